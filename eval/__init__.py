@@ -1,0 +1,1 @@
+"""eval: metrics, benchmark runner, planners, closed-loop runner, decision logs, reports, CLI."""

@@ -1,0 +1,96 @@
+"""Frozen, typed configuration shared by the whole package.
+
+Every quantity is in SI units (m, s, m/s, m/s^2) unless a field's docstring says otherwise.
+Configs validate themselves: call :meth:`validate` (constructors of the core types do) and a
+``ValueError`` names the offending field.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+__all__ = ["DEFAULT_TIME", "Mode", "Outcome", "Role", "TimeConfig"]
+
+
+class Mode(str, enum.Enum):
+    """How an environment produces the vehicles it does not control."""
+
+    REPLAY = "replay"
+    """Vehicles follow a recorded case; controlled agents leave the log at reset."""
+    SIMULATE = "simulate"
+    """Initial conditions and traffic are drawn from distributions."""
+
+
+class Outcome(str, enum.Enum):
+    """Outcome of a merge interaction, seen from the target vehicle."""
+
+    YIELD = "yield"
+    """The target ends behind the host (it let the host in)."""
+    PASS = "pass"
+    """The target ends ahead of the host (the host merged behind it)."""
+
+
+class Role(enum.IntEnum):
+    """Index of a vehicle role along the role axis of sample arrays."""
+
+    HOST = 0
+    TARGET = 1
+    FRONT = 2
+
+
+def _require(cond: bool, cls: str, field: str, msg: str) -> None:
+    if not cond:
+        raise ValueError(f"{cls}.{field}: {msg}")
+
+
+@dataclass(frozen=True)
+class TimeConfig:
+    """Time discretisation of simulation, samples and prediction.
+
+    Attributes:
+        dt: simulation and sampling step [s] (NGSIM records at 10 Hz, so 0.1).
+        horizon: prediction horizon T_h [s] (the paper uses 3 s).
+        history: length of the history window given to predictors [s].
+    """
+
+    dt: float = 0.1
+    horizon: float = 3.0
+    history: float = 1.0
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the field if the configuration is unusable."""
+        import math
+
+        for name in ("dt", "horizon", "history"):
+            val = getattr(self, name)
+            _require(
+                isinstance(val, (int, float)) and math.isfinite(val) and val > 0,
+                "TimeConfig",
+                name,
+                f"must be a finite positive number of seconds, got {val!r}",
+            )
+        for name in ("horizon", "history"):
+            steps = getattr(self, name) / self.dt
+            _require(
+                abs(steps - round(steps)) < 1e-9,
+                "TimeConfig",
+                name,
+                f"must be a whole number of steps of dt={self.dt} s, got {getattr(self, name)} s",
+            )
+
+    @property
+    def horizon_steps(self) -> int:
+        """Number of future steps T = horizon / dt (30 by default)."""
+        return round(self.horizon / self.dt)
+
+    @property
+    def history_steps(self) -> int:
+        """Number of history steps H = history / dt (10 by default)."""
+        return round(self.history / self.dt)
+
+
+DEFAULT_TIME = TimeConfig()

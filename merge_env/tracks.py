@@ -1,0 +1,288 @@
+"""Vehicle tracks and merge cases: the recorded (or simulated) material of the benchmark.
+
+A :class:`Track` is one vehicle over a contiguous run of frames, in SI units and the road frame
+(see :mod:`merge_env.road`). A :class:`Case` is one merge interaction (DESIGN.md section 3): the
+host (merging vehicle), the target (main-lane vehicle it interacts with), the target's front
+vehicle, other nearby vehicles, the merge frame, the outcome and provenance.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from merge_env.config import Outcome
+
+__all__ = ["MAX_SPEED", "Case", "Track"]
+
+MAX_SPEED = 60.0
+"""Speed above which a recorded value is rejected as impossible [m/s] (216 km/h)."""
+
+_TRACK_ARRAYS = ("frames", "x", "y", "v", "a", "lane")
+
+
+def _as(arr: Any, dtype: Any) -> NDArray[Any]:
+    out = np.array(arr, dtype=dtype, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """One vehicle over a contiguous run of frames.
+
+    Attributes:
+        vehicle_id: identifier of the vehicle within its source (NGSIM Vehicle_ID, or the
+            simulator's vehicle index).
+        frames: ``(T,)`` int64 frame numbers, consecutive (step 1).
+        x: ``(T,)`` longitudinal position of the front centre [m].
+        y: ``(T,)`` lateral position of the front centre [m].
+        v: ``(T,)`` longitudinal speed [m/s], ``0 <= v <= MAX_SPEED``.
+        a: ``(T,)`` longitudinal acceleration [m/s^2].
+        lane: ``(T,)`` int16 NGSIM lane number per frame (0 = off the modelled lanes).
+        length: body length [m].
+        width: body width [m].
+        vehicle_class: NGSIM v_Class (1 motorcycle, 2 auto, 3 truck).
+    """
+
+    vehicle_id: int
+    frames: NDArray[np.int64]
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    v: NDArray[np.float64]
+    a: NDArray[np.float64]
+    lane: NDArray[np.int16]
+    length: float
+    width: float
+    vehicle_class: int = 2
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "frames", _as(self.frames, np.int64))
+        for name in ("x", "y", "v", "a"):
+            object.__setattr__(self, name, _as(getattr(self, name), np.float64))
+        object.__setattr__(self, "lane", _as(self.lane, np.int16))
+        object.__setattr__(self, "length", float(self.length))
+        object.__setattr__(self, "width", float(self.width))
+        object.__setattr__(self, "vehicle_id", int(self.vehicle_id))
+        object.__setattr__(self, "vehicle_class", int(self.vehicle_class))
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the field and the vehicle if the track is inconsistent."""
+        who = f"Track(vehicle_id={self.vehicle_id})"
+        n = self.frames.shape[0] if self.frames.ndim == 1 else -1
+        for name in _TRACK_ARRAYS:
+            arr = getattr(self, name)
+            if arr.ndim != 1 or arr.shape[0] != n:
+                raise ValueError(
+                    f"{who}.{name}: expected shape ({n},) like frames, got {arr.shape}"
+                )
+        if n == 0:
+            raise ValueError(f"{who}.frames: a track needs at least one frame")
+        steps = np.diff(self.frames)
+        if np.any(steps != 1):
+            bad = int(np.flatnonzero(steps != 1)[0])
+            raise ValueError(
+                f"{who}.frames: must be consecutive and increasing; frame "
+                f"{int(self.frames[bad])} is followed by {int(self.frames[bad + 1])}"
+            )
+        for name in ("x", "y", "v", "a"):
+            arr = getattr(self, name)
+            if not np.all(np.isfinite(arr)):
+                bad = int(np.flatnonzero(~np.isfinite(arr))[0])
+                raise ValueError(
+                    f"{who}.{name}: non-finite value at frame {int(self.frames[bad])}"
+                )
+        if np.any(self.v < -1e-9) or np.any(self.v > MAX_SPEED):
+            bad = int(np.flatnonzero((self.v < -1e-9) | (self.v > MAX_SPEED))[0])
+            raise ValueError(
+                f"{who}.v: impossible speed {self.v[bad]:.2f} m/s at frame "
+                f"{int(self.frames[bad])} (allowed 0..{MAX_SPEED})"
+            )
+        for name in ("length", "width"):
+            val = getattr(self, name)
+            if not np.isfinite(val) or val <= 0:
+                raise ValueError(f"{who}.{name}: must be a positive length in m, got {val}")
+
+    # ------------------------------------------------------------------ access
+    @property
+    def n_frames(self) -> int:
+        """Number of frames T."""
+        return int(self.frames.shape[0])
+
+    @property
+    def first_frame(self) -> int:
+        return int(self.frames[0])
+
+    @property
+    def last_frame(self) -> int:
+        return int(self.frames[-1])
+
+    def covers(self, first: int, last: int) -> bool:
+        """Whether the track has every frame in ``[first, last]``."""
+        return self.first_frame <= first and last <= self.last_frame
+
+    def index(self, frame: int | NDArray[np.int64]) -> NDArray[np.int64]:
+        """Row index of ``frame`` (array-friendly); raises ``KeyError`` outside the track."""
+        idx = np.asarray(frame, dtype=np.int64) - self.first_frame
+        if np.any(idx < 0) or np.any(idx >= self.n_frames):
+            raise KeyError(
+                f"vehicle {self.vehicle_id}: frame(s) outside {self.first_frame}..{self.last_frame}"
+            )
+        return idx
+
+    def window(self, first: int, last: int) -> Track:
+        """The sub-track with frames ``first..last`` inclusive."""
+        i0, i1 = int(self.index(first)), int(self.index(last)) + 1
+        return Track(
+            self.vehicle_id,
+            self.frames[i0:i1],
+            self.x[i0:i1],
+            self.y[i0:i1],
+            self.v[i0:i1],
+            self.a[i0:i1],
+            self.lane[i0:i1],
+            self.length,
+            self.width,
+            self.vehicle_class,
+        )
+
+    def states(self) -> NDArray[np.float64]:
+        """``(T, 4)`` array of ``(x, y, v, a)`` per frame."""
+        return np.stack([self.x, self.y, self.v, self.a], axis=-1)
+
+    def equals(self, other: Track, atol: float = 0.0) -> bool:
+        """Field-wise equality, positions/speeds within ``atol``."""
+        if (
+            self.vehicle_id != other.vehicle_id
+            or self.n_frames != other.n_frames
+            or not np.array_equal(self.frames, other.frames)
+            or not np.array_equal(self.lane, other.lane)
+            or self.vehicle_class != other.vehicle_class
+        ):
+            return False
+        arrs = ("x", "y", "v", "a")
+        return all(
+            np.allclose(getattr(self, k), getattr(other, k), atol=atol, rtol=0) for k in arrs
+        ) and np.isclose(self.length, other.length, atol=atol) and np.isclose(
+            self.width, other.width, atol=atol
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class Case:
+    """One merge interaction.
+
+    Attributes:
+        case_id: unique identifier (e.g. ``"i80-0400-0415/v1234"`` or ``"sim/s42/17"``).
+        host: the merging vehicle; covers every frame ``first_frame..last_frame``.
+        target: the main-lane vehicle the host interacts with; same coverage as the host.
+        front: the target's leader; same coverage as the host.
+        others: other nearby vehicles, each over any sub-run of the case's frames.
+        merge_frame: first frame the host's reference point is in the merge lane.
+        interaction_start: first frame at which the host and target interact; prediction
+            samples are taken from here (and not before the history window is full).
+        outcome: whether the target yielded (ends behind the host) or passed.
+        dt: time between frames [s].
+        source: provenance: the source file (NGSIM / CommonRoad) or ``"simulator"``.
+        meta: further provenance, e.g. vehicle IDs in the source file, simulator seed and
+            preset, driver parameters. Values are str, int, float or bool.
+    """
+
+    case_id: str
+    host: Track
+    target: Track
+    front: Track
+    merge_frame: int
+    interaction_start: int
+    outcome: Outcome
+    others: tuple[Track, ...] = ()
+    dt: float = 0.1
+    source: str = ""
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "outcome", Outcome(self.outcome))
+        object.__setattr__(self, "others", tuple(self.others))
+        object.__setattr__(self, "merge_frame", int(self.merge_frame))
+        object.__setattr__(self, "interaction_start", int(self.interaction_start))
+        object.__setattr__(self, "meta", MappingProxyType(dict(self.meta)))
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the case and field if the case is inconsistent."""
+        who = f"Case({self.case_id!r})"
+        if not isinstance(self.case_id, str) or not self.case_id:
+            raise ValueError(f"Case.case_id: must be a non-empty string, got {self.case_id!r}")
+        for role in ("host", "target", "front"):
+            tr = getattr(self, role)
+            if not isinstance(tr, Track):
+                raise ValueError(f"{who}.{role}: must be a Track, got {type(tr).__name__}")
+        first, last = self.host.first_frame, self.host.last_frame
+        for role in ("target", "front"):
+            tr = getattr(self, role)
+            if tr.first_frame != first or tr.last_frame != last:
+                raise ValueError(
+                    f"{who}.{role}: must cover the host's frames {first}..{last}, "
+                    f"covers {tr.first_frame}..{tr.last_frame}"
+                )
+        ids = [self.host.vehicle_id, self.target.vehicle_id, self.front.vehicle_id]
+        if len(set(ids)) != 3:
+            raise ValueError(f"{who}: host, target and front must be distinct vehicles, got {ids}")
+        for i, tr in enumerate(self.others):
+            if not isinstance(tr, Track):
+                raise ValueError(f"{who}.others[{i}]: must be a Track")
+            if tr.first_frame < first or tr.last_frame > last:
+                raise ValueError(
+                    f"{who}.others[{i}] (vehicle {tr.vehicle_id}): frames "
+                    f"{tr.first_frame}..{tr.last_frame} outside the case's {first}..{last}"
+                )
+        if not first <= self.merge_frame <= last:
+            raise ValueError(
+                f"{who}.merge_frame: {self.merge_frame} outside the case's frames {first}..{last}"
+            )
+        if not first <= self.interaction_start <= self.merge_frame:
+            raise ValueError(
+                f"{who}.interaction_start: {self.interaction_start} must lie in "
+                f"{first}..merge_frame={self.merge_frame}"
+            )
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"{who}.dt: must be a positive number of seconds, got {self.dt}")
+
+    @property
+    def first_frame(self) -> int:
+        return self.host.first_frame
+
+    @property
+    def last_frame(self) -> int:
+        return self.host.last_frame
+
+    @property
+    def n_frames(self) -> int:
+        return self.host.n_frames
+
+    @property
+    def roles(self) -> tuple[Track, Track, Track]:
+        """``(host, target, front)``, in :class:`merge_env.config.Role` order."""
+        return (self.host, self.target, self.front)
+
+    def role_states(self) -> NDArray[np.float64]:
+        """``(3, T, 4)`` array of ``(x, y, v, a)`` for host, target, front over the case."""
+        return np.stack([tr.states() for tr in self.roles], axis=0)
+
+    def equals(self, other: Case, atol: float = 0.0) -> bool:
+        """Equality of roles, frames, outcome and tracks (within ``atol``)."""
+        return (
+            self.case_id == other.case_id
+            and self.merge_frame == other.merge_frame
+            and self.interaction_start == other.interaction_start
+            and self.outcome == other.outcome
+            and len(self.others) == len(other.others)
+            and all(a.equals(b, atol) for a, b in zip(self.roles, other.roles))
+            and all(a.equals(b, atol) for a, b in zip(self.others, other.others))
+        )

@@ -1,0 +1,1 @@
+"""predictors: the reaction-predictor interface, registry and the HMM / MDN / IRL predictors."""
