@@ -1,0 +1,32 @@
+import subprocess
+import sys
+
+import pytest
+
+from eval.cli import build_parser, main
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.startswith("mergebench 0.1")
+
+
+def test_help_without_command(capsys):
+    assert main([]) == 0
+    assert "usage: mergebench" in capsys.readouterr().out
+
+
+def test_every_available_command_has_help():
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    for name, p in sub.choices.items():
+        assert p.format_help().startswith(f"usage: mergebench {name}")
+
+
+def test_console_entry_point_runs():
+    out = subprocess.run(
+        [sys.executable, "-m", "eval.cli", "--version"], capture_output=True, text=True, check=True
+    )
+    assert "mergebench" in out.stdout
