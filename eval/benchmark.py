@@ -1,0 +1,300 @@
+"""The paper's mini benchmark end to end: data -> samples -> train -> evaluate -> report.
+
+:func:`run_benchmark` is what ``mergebench bench`` runs. With no data directory it makes the
+embedded default data set: synthetic I-80-like interactive merges from the simulator with a fixed
+seed, as many cases as it takes to reach about 7,800 prediction samples, split by case into
+about 7,100 training and 700 test samples (the paper used 7,102 and 708). Every predictor is
+trained on the training split and scored on the test split with the Brier score and the
+fatality-aware decomposition (G, C, D, B_c), with bootstrap confidence intervals over cases.
+
+Outputs in ``out_dir``: ``results.json`` (scores, data summary, config, versions; no wall
+times, so two runs with one seed give identical files), ``timings.json`` (wall times),
+``table.md`` (the paper's Table I layout) and PNG plots.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["DEFAULT_PREDICTORS", "BenchConfig", "run_benchmark"]
+
+DEFAULT_PREDICTORS: tuple[str, ...] = ("uniform", "cv", "hmm", "mdn", "irl")
+"""Predictors the benchmark trains and scores by default: two baselines and the paper's three."""
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Configuration of a benchmark run.
+
+    Attributes:
+        seed: seed of data generation, the split, every predictor and the bootstrap.
+        preset: simulator preset of the default synthetic data.
+        target_samples: total number of prediction samples the default data aims at.
+        test_fraction: fraction of *cases* held out for testing (708 / 7,810 in the paper).
+        predictors: registered predictor names to train and score.
+        normalisation: ``"global"`` (the paper's S over the whole test set) or ``"per_sample"``.
+        n_bootstrap: bootstrap resamples (over cases) for confidence intervals.
+        ci_level: confidence level of the intervals.
+        max_cases: upper bound on simulated cases, whatever the sample count.
+    """
+
+    seed: int = 0
+    preset: str = "i80_congested"
+    target_samples: int = 7810
+    test_fraction: float = 0.0907
+    predictors: tuple[str, ...] = DEFAULT_PREDICTORS
+    normalisation: str = "global"
+    n_bootstrap: int = 1000
+    ci_level: float = 0.95
+    max_cases: int = 2000
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not 0 < self.test_fraction < 1:
+            raise ValueError(f"BenchConfig.test_fraction: must lie in (0, 1), got {self.test_fraction}")
+        if self.target_samples < 10:
+            raise ValueError(f"BenchConfig.target_samples: too few ({self.target_samples})")
+        if self.normalisation not in ("global", "per_sample"):
+            raise ValueError(
+                f"BenchConfig.normalisation: 'global' or 'per_sample', got {self.normalisation!r}"
+            )
+        if not self.predictors:
+            raise ValueError("BenchConfig.predictors: needs at least one predictor")
+
+
+def _versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for pkg in ("mergebench", "numpy", "scipy", "torch", "hmmlearn", "osqp", "gymnasium", "pettingzoo"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _default_cases(cfg: BenchConfig, progress: bool) -> list[Any]:
+    """Simulate cases in blocks until the sample target is reached (deterministic in the seed)."""
+    from merge_env.data.synthetic import generate_cases
+    from merge_env.labelling import count_samples
+    from merge_env.road import RoadGeometry
+
+    road = RoadGeometry.i80()
+    cases: list[Any] = []
+    n_samples = 0
+    block = 0
+    while n_samples < cfg.target_samples and len(cases) < cfg.max_cases:
+        # each block has its own derived seed, so the data set only grows by appending
+        new = generate_cases(64, seed=cfg.seed * 100_003 + block, preset=cfg.preset, progress=progress)
+        for c in new:
+            if n_samples >= cfg.target_samples:
+                break
+            cases.append(c)
+            n_samples += count_samples(c, road)
+        block += 1
+    return cases
+
+
+def run_benchmark(
+    out_dir: str | os.PathLike[str],
+    *,
+    data: str | os.PathLike[str] | None = None,
+    config: BenchConfig | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run the benchmark and write its outputs.
+
+    Args:
+        out_dir: output directory (created if missing).
+        data: a directory (or file) of Parquet cases; ``None`` makes the default synthetic set.
+        config: benchmark configuration; defaults to :class:`BenchConfig()`.
+        progress: show progress bars.
+        log: where stage messages go.
+
+    Returns:
+        The results mapping written to ``results.json``.
+    """
+    from tqdm.auto import tqdm
+
+    from eval.bootstrap import bootstrap_ci
+    from eval.metrics import brier_decomposition
+    from eval.report import format_table, summary_lines
+    from merge_env.labelling import build_samples
+    from merge_env.road import RoadGeometry
+    from merge_env.samples import split_by_case
+    from predictors.registry import make
+
+    cfg = config or BenchConfig()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+
+    # ---------------------------------------------------------------- data
+    if data is None:
+        log(f"[1/4] simulating the default data set ({cfg.preset}, seed {cfg.seed})")
+        cases = _default_cases(cfg, progress)
+        source = f"synthetic:{cfg.preset}:seed={cfg.seed}"
+    else:
+        from merge_env.data.cases import read_cases
+
+        log(f"[1/4] reading cases from {data}")
+        cases = read_cases(data)
+        source = str(data)
+    if len(cases) < 2:
+        raise ValueError(f"the benchmark needs at least 2 cases, got {len(cases)} from {source}")
+    timings["data_s"] = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    road = RoadGeometry.i80()
+    samples = build_samples(cases, road, progress=progress)
+    train_idx, test_idx = split_by_case(samples.case_id, cfg.test_fraction, cfg.seed)
+    train, test = samples.subset(train_idx), samples.subset(test_idx)
+    timings["samples_s"] = time.perf_counter() - t1
+    m = samples.queries.n_patterns
+    log(
+        f"      {len(cases)} cases -> {len(samples)} samples: {len(train)} train / {len(test)} test "
+        f"(split by case)"
+    )
+
+    # ------------------------------------------------------- train and score
+    log(f"[2/4] training and scoring {len(cfg.predictors)} predictors")
+    per_pred: dict[str, Any] = {}
+    probs_by_pred: dict[str, np.ndarray] = {}
+    bar = tqdm(cfg.predictors, desc="predictors", disable=not progress)
+    for name in bar:
+        bar.set_postfix_str(name)
+        model = make(name, random_state=cfg.seed)
+        ts = time.perf_counter()
+        model.fit(train)
+        timings[f"fit_{name}_s"] = time.perf_counter() - ts
+        ts = time.perf_counter()
+        probs = np.asarray(model.predict_proba(test.queries), dtype=np.float64)
+        timings[f"predict_{name}_s"] = time.perf_counter() - ts
+        probs_by_pred[name] = probs
+        scores = brier_decomposition(
+            probs, test.gt, test.queries.criticality, normalisation=cfg.normalisation
+        )
+        ci = bootstrap_ci(
+            probs,
+            test.gt,
+            test.queries.criticality,
+            test.case_id,
+            n_boot=cfg.n_bootstrap,
+            level=cfg.ci_level,
+            seed=cfg.seed,
+            normalisation=cfg.normalisation,
+        )
+        per_pred[name] = {
+            **{k: float(scores[k]) for k in ("B", "G", "C", "D", "Bc")},
+            "n_samples": int(scores["n_samples"]),
+            "normalisation": cfg.normalisation,
+            "ci": {k: [float(ci[k][0]), float(ci[k][1])] for k in ("B", "G", "C", "D", "Bc")},
+        }
+
+    gt_counts = np.bincount(test.gt, minlength=m)
+    results: dict[str, Any] = {
+        "benchmark": "mergebench mini benchmark (Zhan et al., ITSC 2018, Table I layout)",
+        "seed": cfg.seed,
+        "config": {k: v for k, v in asdict(cfg).items() if k != "extra"} | cfg.extra,
+        "versions": _versions(),
+        "data": {
+            "source": source,
+            "n_cases": len(cases),
+            "n_samples": len(samples),
+            "n_train": len(train),
+            "n_test": len(test),
+            "n_test_cases": int(np.unique(test.case_id).size),
+            "patterns": list(samples.pattern_names),
+            "test_gt_counts": {p: int(c) for p, c in zip(samples.pattern_names, gt_counts)},
+            "test_outcomes": {
+                "yield": int(np.sum(test.outcome == 0)),
+                "pass": int(np.sum(test.outcome == 1)),
+            },
+        },
+        "n_bootstrap": cfg.n_bootstrap,
+        "ci_level": cfg.ci_level,
+        "predictors": per_pred,
+    }
+
+    # ------------------------------------------------------------- reports
+    log("[3/4] writing results.json, table.md and plots")
+    _atomic_write_text(out / "results.json", json.dumps(results, indent=2, sort_keys=False) + "\n")
+    table = format_table(results)
+    _atomic_write_text(out / "table.md", "# mergebench benchmark\n\n" + table)
+    t2 = time.perf_counter()
+    _write_plots(out, test, probs_by_pred)
+    timings["plots_s"] = time.perf_counter() - t2
+    timings["total_s"] = time.perf_counter() - t0
+    _atomic_write_text(out / "timings.json", json.dumps(timings, indent=2) + "\n")
+
+    log("[4/4] done\n")
+    log(table)
+    for line in summary_lines(results):
+        log(line)
+    log(f"\noutputs in {out}/ ({timings['total_s']:.0f} s)")
+    return results
+
+
+def _write_plots(out: Path, test: Any, probs_by_pred: dict[str, np.ndarray]) -> list[Path]:
+    """Per-predictor probability-vs-criticality and reliability plots, and an example x-t diagram."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from eval.plots import plot_probability_vs_criticality, plot_reliability, plot_xt_sample
+
+    paths: list[Path] = []
+    for name, probs in probs_by_pred.items():
+        for kind, fn in (("criticality", plot_probability_vs_criticality), ("reliability", plot_reliability)):
+            p = out / f"{kind}_{name}.png"
+            fig = fn(probs, test.gt, test.queries.criticality, title=name) if kind == "criticality" else fn(
+                probs, test.gt, title=name
+            )
+            fig.savefig(p, dpi=110)
+            plt.close(fig)
+            paths.append(p)
+    # the example: the test sample whose ground truth is least ambiguous among the most
+    # interactive (a yield pattern, since those show the gap opening)
+    idx = _example_index(test)
+    p = out / "xt_example.png"
+    fig = plot_xt_sample(test, idx, probs={k: v[idx] for k, v in probs_by_pred.items()})
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(p)
+    return paths
+
+
+def _example_index(test: Any) -> int:
+    rmse = np.take_along_axis(test.proto_rmse, test.gt[:, None], axis=1)[:, 0]
+    order = np.argsort(rmse, kind="stable")
+    for i in order:
+        if test.gt[i] in (0, 1):
+            return int(i)
+    return int(order[0])
+
+

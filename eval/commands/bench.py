@@ -1,0 +1,46 @@
+"""``mergebench bench``: the mini benchmark end to end (data -> train -> evaluate -> table)."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "end to end: data -> train -> evaluate -> table (default: embedded synthetic I-80 data)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", default=None, help="directory of Parquet cases (default: synthetic)")
+    p.add_argument("--out", default="bench_out", help="output directory (default: bench_out)")
+    p.add_argument("--seed", type=int, default=0, help="seed of data, split, models, bootstrap")
+    p.add_argument(
+        "--predictors",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="registered predictors to score (default: uniform cv hmm mdn irl)",
+    )
+    p.add_argument(
+        "--normalisation",
+        choices=("global", "per_sample"),
+        default="global",
+        help="normalisation of the C and D weights (default: the paper's global S)",
+    )
+    p.add_argument("--samples", type=int, default=None, help="target sample count of default data")
+    p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples (default 1000)")
+    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+
+def run(args: argparse.Namespace) -> int:
+    from eval.benchmark import DEFAULT_PREDICTORS, BenchConfig, run_benchmark
+
+    kw = {}
+    if args.samples is not None:
+        kw["target_samples"] = args.samples
+    cfg = BenchConfig(
+        seed=args.seed,
+        predictors=tuple(args.predictors) if args.predictors else DEFAULT_PREDICTORS,
+        normalisation=args.normalisation,
+        n_bootstrap=args.bootstrap,
+        **kw,
+    )
+    run_benchmark(args.out, data=args.data, config=cfg, progress=not args.no_progress)
+    return 0
