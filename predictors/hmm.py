@@ -1,0 +1,257 @@
+"""Hierarchical HMM + GMM predictor (paper section IV-A).
+
+Situation inference: one Gaussian HMM per situation ``k`` (``yield`` / ``pass``, from the case
+outcome) is trained with Baum-Welch (:class:`hmmlearn.hmm.GaussianHMM`) on the observation
+sequences of the history window (gaps and speeds of host, target and front, and the host's
+lateral position; :func:`predictors.features.observation_sequences`, standardised). At inference
+the forward algorithm gives each HMM's log-likelihood of the history; with the situation priors
+(training frequencies) these give the posteriors ``p^k``.
+
+Motion prediction: one Gaussian mixture per situation over the joint host-target future
+(:func:`predictors.features.joint_future_features`: target and host displacement from constant
+speed at a few horizon times plus the current context). ``f^k_j`` is the density of situation
+``k``'s GMM at prototype ``j`` (with the host plan), and
+
+    P_j = Σ_k p^k f^k_j / Σ_j' Σ_k p^k f^k_j'
+
+computed in log space. The forward pass and the GMM densities are batched numpy over all
+queries (the forward pass is tested equal to hmmlearn's ``score``).
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.special import logsumexp
+
+from merge_env.samples import QueryBatch, SampleBatch
+from predictors.base import ReactionPredictor
+from predictors.features import joint_future_features, observation_sequences
+
+__all__ = ["HMMPredictor", "forward_log_likelihood", "gmm_log_density"]
+
+_SITUATIONS = ("yield", "pass")
+_LOG2PI = float(np.log(2.0 * np.pi))
+
+
+def forward_log_likelihood(
+    obs: NDArray[np.float64],
+    startprob: NDArray[np.float64],
+    transmat: NDArray[np.float64],
+    means: NDArray[np.float64],
+    variances: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Log-likelihood of observation sequences under a diagonal Gaussian HMM (forward algorithm).
+
+    Args:
+        obs: ``(N, L, D)`` N sequences of L observations.
+        startprob: ``(S,)`` initial state distribution.
+        transmat: ``(S, S)`` transition matrix (rows sum to 1).
+        means: ``(S, D)`` emission means.
+        variances: ``(S, D)`` emission variances (diagonal covariances).
+
+    Returns:
+        ``(N,)`` ``log p(obs_n)``, equal to hmmlearn's ``GaussianHMM.score`` of each sequence.
+    """
+    obs = np.asarray(obs, dtype=np.float64)
+    if obs.ndim != 3 or obs.shape[-1] != means.shape[1]:
+        raise ValueError(f"forward_log_likelihood: obs must be (N, L, {means.shape[1]}), got {obs.shape}")
+    diff = obs[:, :, None, :] - means[None, None]  # (N, L, S, D)
+    log_e = -0.5 * (np.sum(np.log(variances), -1) + means.shape[1] * _LOG2PI)
+    log_e = log_e[None, None] - 0.5 * np.sum(diff**2 / variances[None, None], -1)  # (N, L, S)
+    with np.errstate(divide="ignore"):
+        log_a, log_pi = np.log(transmat), np.log(startprob)
+    alpha = log_pi[None] + log_e[:, 0]
+    for t in range(1, obs.shape[1]):  # over time only (L ~ 11); vectorised over N and S
+        alpha = logsumexp(alpha[:, :, None] + log_a[None], axis=1) + log_e[:, t]
+    return logsumexp(alpha, axis=1)
+
+
+def gmm_log_density(
+    z: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    means: NDArray[np.float64],
+    prec_chol: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Log-density of points under a full-covariance Gaussian mixture.
+
+    Args:
+        z: ``(..., D)`` points.
+        weights: ``(C,)`` mixing weights.
+        means: ``(C, D)`` component means.
+        prec_chol: ``(C, D, D)`` Cholesky factors of the precisions (scikit-learn's
+            ``precisions_cholesky_``).
+
+    Returns:
+        ``(...)`` log-densities (equal to scikit-learn's ``score_samples``).
+    """
+    d = means.shape[1]
+    y = np.einsum("...d,cde->...ce", z, prec_chol) - np.einsum("cd,cde->ce", means, prec_chol)
+    log_det = np.sum(np.log(np.diagonal(prec_chol, axis1=1, axis2=2)), axis=1)
+    with np.errstate(divide="ignore"):
+        lw = np.log(weights)
+    comp = lw + log_det - 0.5 * d * _LOG2PI - 0.5 * np.sum(y**2, axis=-1)
+    return logsumexp(comp, axis=-1)
+
+
+class HMMPredictor(ReactionPredictor):
+    """One Gaussian HMM and one GMM per situation (yield / pass); the paper's formula for P_j.
+
+    Args:
+        n_states: hidden states of each HMM.
+        n_iter: Baum-Welch iterations.
+        n_mix: components of each situation's GMM.
+        future_steps: horizon steps (1-based) of the joint future features.
+        reg_covar: covariance regularisation of the GMMs (standardised features).
+        min_covar: floor on the HMMs' emission variances (standardised features).
+        random_state: seed of the HMM and GMM initialisations.
+
+    Attributes:
+        situations_: situations that had training samples (subset of ``("yield", "pass")``).
+        log_prior_: ``(K,)`` log situation priors (training frequencies).
+        obs_mean_, obs_scale_: ``(D_o,)`` standardisation of the observations.
+        z_mean_, z_scale_: ``(D_z,)`` standardisation of the joint future features.
+        startprob_, transmat_, means_, vars_: HMM parameters, ``(K, S)``, ``(K, S, S)``,
+            ``(K, S, D_o)``, ``(K, S, D_o)``.
+        gmm_weights_, gmm_means_, gmm_prec_chol_: GMM parameters, ``(K, C)``, ``(K, C, D_z)``,
+            ``(K, C, D_z, D_z)``.
+    """
+
+    kind = "hmm"
+
+    def __init__(
+        self,
+        n_states: int = 3,
+        n_iter: int = 20,
+        n_mix: int = 3,
+        future_steps: tuple[int, ...] = (10, 20, 30),
+        reg_covar: float = 1e-3,
+        min_covar: float = 1e-3,
+        random_state: int = 0,
+    ) -> None:
+        self.n_states = n_states
+        self.n_iter = n_iter
+        self.n_mix = n_mix
+        self.future_steps = future_steps
+        self.reg_covar = reg_covar
+        self.min_covar = min_covar
+        self.random_state = random_state
+
+    def _validate_params(self) -> None:
+        for name in ("n_states", "n_iter", "n_mix"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"HMMPredictor.{name}: must be >= 1, got {getattr(self, name)}")
+        if len(tuple(self.future_steps)) < 1 or min(self.future_steps) < 1:
+            raise ValueError(f"HMMPredictor.future_steps: positive steps, got {self.future_steps}")
+        for name in ("reg_covar", "min_covar"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"HMMPredictor.{name}: must be positive")
+
+    def _z(self, q: QueryBatch, target_x: NDArray[np.float64]) -> NDArray[np.float64]:
+        return joint_future_features(q, target_x, tuple(int(s) for s in self.future_steps))
+
+    def _fit(self, train: SampleBatch) -> None:
+        from hmmlearn.hmm import GaussianHMM
+        from sklearn.mixture import GaussianMixture
+
+        q = train.queries
+        obs = observation_sequences(q)
+        n, length, d_o = obs.shape
+        flat = obs.reshape(-1, d_o)
+        self.obs_mean_ = flat.mean(axis=0)
+        self.obs_scale_ = np.where(flat.std(axis=0) > 1e-9, flat.std(axis=0), 1.0)
+        obs = (obs - self.obs_mean_) / self.obs_scale_
+        z = self._z(q, train.target_future[:, None, :, 0])[:, 0]
+        self.z_mean_ = z.mean(axis=0)
+        self.z_scale_ = np.where(z.std(axis=0) > 1e-9, z.std(axis=0), 1.0)
+        z = (z - self.z_mean_) / self.z_scale_
+
+        s_count = int(self.n_states)
+        sits, prior, pi, a, mu, var, gw, gm, gp = [], [], [], [], [], [], [], [], []
+        for k, name in enumerate(_SITUATIONS):
+            sel = train.outcome == k
+            n_k = int(sel.sum())
+            if n_k < max(2, int(self.n_mix)):
+                continue
+            hmm = GaussianHMM(
+                n_components=s_count, covariance_type="diag", n_iter=int(self.n_iter),
+                min_covar=float(self.min_covar), random_state=int(self.random_state) + k,
+                implementation="log",
+            )  # fmt: skip
+            logging.getLogger("hmmlearn").setLevel(logging.ERROR)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                hmm.fit(obs[sel].reshape(-1, d_o), lengths=[length] * n_k)
+            gmm = GaussianMixture(
+                n_components=min(int(self.n_mix), n_k), covariance_type="full",
+                reg_covar=float(self.reg_covar), random_state=int(self.random_state) + k,
+                max_iter=200,
+            ).fit(z[sel])  # fmt: skip
+            sits.append(name)
+            prior.append(n_k / n)
+            pi.append(hmm.startprob_)
+            a.append(hmm.transmat_)
+            mu.append(hmm.means_)
+            var.append(np.diagonal(hmm.covars_, axis1=1, axis2=2))
+            c = gmm.weights_.shape[0]
+            pad = int(self.n_mix) - c  # pad unused components with zero weight
+            gw.append(np.concatenate([gmm.weights_, np.zeros(pad)]))
+            gm.append(np.concatenate([gmm.means_, np.zeros((pad, z.shape[1]))]))
+            eye = np.broadcast_to(np.eye(z.shape[1]), (pad, z.shape[1], z.shape[1]))
+            gp.append(np.concatenate([gmm.precisions_cholesky_, eye]))
+        if not sits:
+            raise ValueError("HMMPredictor.fit: needs training samples of at least one situation")
+        self.situations_ = tuple(sits)
+        self.log_prior_ = np.log(np.asarray(prior))
+        self.startprob_, self.transmat_ = np.stack(pi), np.stack(a)
+        self.means_, self.vars_ = np.stack(mu), np.stack(var)
+        self.gmm_weights_, self.gmm_means_, self.gmm_prec_chol_ = np.stack(gw), np.stack(gm), np.stack(gp)
+
+    def situation_posteriors(self, queries: QueryBatch) -> NDArray[np.float64]:
+        """Posterior ``p^k`` of each situation in :attr:`situations_`, ``(N, K)``."""
+        self._check_queries(queries)
+        return np.exp(self._log_posteriors(queries))
+
+    def _log_posteriors(self, queries: QueryBatch) -> NDArray[np.float64]:
+        obs = (observation_sequences(queries) - self.obs_mean_) / self.obs_scale_
+        ll = np.stack(
+            [
+                forward_log_likelihood(obs, self.startprob_[k], self.transmat_[k], self.means_[k], self.vars_[k])
+                for k in range(len(self.situations_))
+            ],
+            axis=1,
+        )
+        lp = ll + self.log_prior_
+        return lp - logsumexp(lp, axis=1, keepdims=True)
+
+    def _predict_log_scores(self, queries: QueryBatch) -> NDArray[np.float64]:
+        lp = self._log_posteriors(queries)  # (N, K)
+        z = (self._z(queries, queries.prototypes) - self.z_mean_) / self.z_scale_  # (N, M, Dz)
+        lf = np.stack(
+            [
+                gmm_log_density(z, self.gmm_weights_[k], self.gmm_means_[k], self.gmm_prec_chol_[k])
+                for k in range(len(self.situations_))
+            ],
+            axis=-1,
+        )  # (N, M, K)
+        return logsumexp(lp[:, None, :] + lf, axis=-1)
+
+    _STATE = (
+        "log_prior_", "obs_mean_", "obs_scale_", "z_mean_", "z_scale_", "startprob_",
+        "transmat_", "means_", "vars_", "gmm_weights_", "gmm_means_", "gmm_prec_chol_",
+    )  # fmt: skip
+
+    def _get_state(self) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
+        return {k: getattr(self, k) for k in self._STATE}, {"situations": list(self.situations_)}
+
+    def _set_state(self, arrays: dict[str, NDArray[Any]], extra: dict[str, Any]) -> None:
+        for k in self._STATE:
+            setattr(self, k, np.asarray(arrays[k], dtype=np.float64))
+        self.situations_ = tuple(str(s) for s in extra["situations"])
+        k_ = len(self.situations_)
+        if self.log_prior_.shape != (k_,) or self.means_.shape[0] != k_ or self.gmm_means_.shape[0] != k_:
+            raise ValueError("HMM state arrays do not match the number of situations")
