@@ -1,0 +1,405 @@
+"""Merge-case extraction from recorded vehicle tracks (DESIGN.md section 3).
+
+Definitions (all frames are the recording's frame numbers; ``x`` is the front-centre position):
+
+* **Host**: a vehicle that starts in a ramp lane (``ExtractConfig.ramp_lanes``; I-80: lane 7;
+  US-101: auxiliary lane 6 and on-ramp 7) and later moves into the merge lane (the rightmost
+  main lane; I-80: 6, US-101: 5). With ``require_ramp_entry=False`` a vehicle that only passes
+  through a ramp lane also counts.
+* **Merge frame** ``m``: the first frame whose lane is the merge lane right after a frame in a
+  ramp lane.
+* **Leader / follower at m**: the merge-lane vehicles nearest ahead (``x > x_host``) and behind
+  (``x <= x_host``) of the host at frame ``m``.
+* **Outcome and target**: if the leader was *behind* the host (``x_leader < x_host``) at some
+  frame of the ``pass_lookback`` seconds before ``m`` while the host was in a ramp lane, the
+  host let it pass: ``target = leader``, outcome ``pass``, ``front`` = the target's leader at
+  ``m``. Otherwise the host merged ahead of its follower: ``target = follower``, outcome
+  ``yield``, ``front = leader``.
+* **Interaction start**: the first frame of the last unbroken run of frames ending at ``m - 1``
+  in which the host is in a ramp lane and the target is within ``interaction_distance`` metres
+  of it longitudinally (``|x_target - x_host|``), limited to frames all three roles cover.
+* **Case frames**: from ``keep_before`` seconds before the interaction start (or the first frame
+  all three roles cover) to ``keep_after`` seconds after the merge (or the last covered frame).
+  Prediction samples are later taken at frames ``k`` from ``max(interaction_start, first +
+  H)`` to ``m - 1`` with ``k + T <= last`` (``H``, ``T`` history and horizon steps), so a case
+  needs ``last >= m - 1 + T``.
+* **Others**: every other vehicle in a modelled lane within ``others_distance`` of the host at
+  some case frame, clipped to the case frames.
+
+Hosts that cannot give a case are skipped and counted by reason: ``no_target`` (no merge-lane
+vehicle to play the target), ``no_front``, ``no_interaction`` (the target is farther than
+``interaction_distance`` just before the merge), ``short_future`` (fewer than ``T - 1`` frames
+after the merge), ``short_history`` (no sample frame with a full history window),
+``invalid_case`` (inconsistent tracks). Vehicles the reader dropped are reported with their
+reasons under ``read_skipped``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from merge_env.config import DEFAULT_TIME, Outcome, TimeConfig
+from merge_env.road import RoadGeometry
+from merge_env.tracks import Case, Track
+
+__all__ = [
+    "SKIP_REASONS",
+    "ExtractConfig",
+    "VehicleTable",
+    "count_samples",
+    "extract_cases",
+    "merge_summaries",
+]
+
+SKIP_REASONS: tuple[str, ...] = (
+    "no_target",
+    "no_front",
+    "no_interaction",
+    "short_future",
+    "short_history",
+    "invalid_case",
+)
+"""Reasons a host is skipped by :func:`extract_cases`."""
+
+
+@dataclass(frozen=True)
+class ExtractConfig:
+    """Parameters of merge-case extraction (see the module docstring for the definitions).
+
+    Attributes:
+        ramp_lanes: lanes a host merges from; ``None`` = ``(road.ramp_lane,)``.
+        merge_lane: lane merged into; ``None`` = ``road.merge_lane``.
+        require_ramp_entry: hosts must start in a ramp lane.
+        pass_lookback: how far back a leader that overtook the host counts as the target [s].
+        interaction_distance: longitudinal distance within which host and target interact [m].
+        keep_before: frames kept before the interaction start [s].
+        keep_after: frames kept after the merge frame [s] (at least the horizon + 0.5 s is
+            advisable; samples need the horizon after every frame up to the merge).
+        others_distance: distance from the host within which other vehicles are kept [m].
+        time: time configuration (horizon and history steps).
+    """
+
+    ramp_lanes: tuple[int, ...] | None = None
+    merge_lane: int | None = None
+    require_ramp_entry: bool = True
+    pass_lookback: float = 10.0
+    interaction_distance: float = 40.0
+    keep_before: float = 2.0
+    keep_after: float = 5.0
+    others_distance: float = 80.0
+    time: TimeConfig = DEFAULT_TIME
+
+    def __post_init__(self) -> None:
+        if self.ramp_lanes is not None:
+            object.__setattr__(self, "ramp_lanes", tuple(int(k) for k in self.ramp_lanes))
+            if not self.ramp_lanes:
+                raise ValueError("ExtractConfig.ramp_lanes: needs at least one lane")
+        for f in ("pass_lookback", "interaction_distance", "keep_before", "keep_after",
+                  "others_distance"):
+            v = getattr(self, f)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"ExtractConfig.{f}: must be a non-negative number, got {v!r}")
+
+    def lanes_for(self, road: RoadGeometry) -> tuple[tuple[int, ...], int]:
+        """``(ramp_lanes, merge_lane)`` resolved against ``road``."""
+        ramp = self.ramp_lanes if self.ramp_lanes is not None else (road.ramp_lane,)
+        merge = self.merge_lane if self.merge_lane is not None else road.merge_lane
+        if merge in ramp:
+            raise ValueError(f"ExtractConfig: merge lane {merge} is also a ramp lane {ramp}")
+        return ramp, merge
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleTable:
+    """Columnar vehicle tracks, rows sorted by vehicle key then frame, frames consecutive.
+
+    Attributes:
+        columns: ``vehicle_id, frame, x, y, v, a, lane, length, width, vehicle_class`` arrays,
+            each ``(R,)`` for ``R`` rows (SI units).
+        starts: ``(V,)`` first row of each vehicle.
+        ends: ``(V,)`` one past the last row of each vehicle.
+        source: provenance (file name) used in case IDs and errors.
+        read_skipped: reasons the reader dropped vehicles, passed into the summary.
+    """
+
+    columns: dict[str, NDArray[Any]]
+    starts: NDArray[np.int64]
+    ends: NDArray[np.int64]
+    source: str = ""
+    read_skipped: dict[str, int] | None = None
+
+    @classmethod
+    def from_tracks(cls, tracks: Sequence[Track], source: str = "") -> VehicleTable:
+        """Build from :class:`Track` objects (each a vehicle; IDs may repeat over time)."""
+        if not tracks:
+            cols = {k: np.zeros(0) for k in _COLS}
+            return cls(cols, np.zeros(0, np.int64), np.zeros(0, np.int64), source)
+        counts = np.array([t.n_frames for t in tracks], dtype=np.int64)
+        ends = np.cumsum(counts)
+        starts = ends - counts
+
+        def rep(vals: list[Any], dtype: Any) -> NDArray[Any]:
+            return np.repeat(np.asarray(vals, dtype=dtype), counts)
+
+        cols = {
+            "vehicle_id": rep([t.vehicle_id for t in tracks], np.int64),
+            "frame": np.concatenate([t.frames for t in tracks]),
+            "x": np.concatenate([t.x for t in tracks]),
+            "y": np.concatenate([t.y for t in tracks]),
+            "v": np.concatenate([t.v for t in tracks]),
+            "a": np.concatenate([t.a for t in tracks]),
+            "lane": np.concatenate([t.lane for t in tracks]).astype(np.int16),
+            "length": rep([t.length for t in tracks], np.float64),
+            "width": rep([t.width for t in tracks], np.float64),
+            "vehicle_class": rep([t.vehicle_class for t in tracks], np.int64),
+        }
+        return cls(cols, starts, ends, source)
+
+    @classmethod
+    def from_ngsim(cls, data: Any) -> VehicleTable:
+        """Build from :class:`merge_env.data.ngsim.NgsimData`."""
+        t = data.table
+        cols = {k: t[k].to_numpy() for k in _COLS}
+        src = data.file if data.location is None else f"{data.file}:{data.location}"
+        return cls(cols, data.starts, data.ends, src, dict(data.skipped))
+
+    @property
+    def n_vehicles(self) -> int:
+        return int(self.starts.shape[0])
+
+    def track(self, k: int, first: int | None = None, last: int | None = None) -> Track:
+        """Vehicle ``k`` as a :class:`Track`, optionally limited to frames ``first..last``."""
+        s, e = int(self.starts[k]), int(self.ends[k])
+        f0 = int(self.columns["frame"][s])
+        if first is not None:
+            s2 = s + max(0, first - f0)
+            e = min(e, s + (last - f0) + 1) if last is not None else e
+            s = s2
+        c = self.columns
+        return Track(
+            int(c["vehicle_id"][s]), c["frame"][s:e], c["x"][s:e], c["y"][s:e], c["v"][s:e],
+            c["a"][s:e], c["lane"][s:e], float(c["length"][s]), float(c["width"][s]),
+            int(c["vehicle_class"][s]),
+        )
+
+
+_COLS = ("vehicle_id", "frame", "x", "y", "v", "a", "lane", "length", "width", "vehicle_class")
+
+
+def count_samples(case: Case, time: TimeConfig = DEFAULT_TIME) -> int:
+    """Number of prediction samples a case yields (frames ``k`` from ``max(interaction_start,
+    first + H)`` to ``merge_frame - 1`` with ``k + T <= last``)."""
+    k0 = max(case.interaction_start, case.first_frame + time.history_steps)
+    k1 = min(case.merge_frame - 1, case.last_frame - time.horizon_steps)
+    return max(0, k1 - k0 + 1)
+
+
+def merge_summaries(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Add up extraction summaries (counts per key, nested dicts added key-wise)."""
+    out: dict[str, Any] = {"files": [], "hosts": 0, "cases": 0, "samples": 0,
+                           "by_outcome": {o.value: 0 for o in Outcome}, "skipped": {},
+                           "read_skipped": {}}
+    for s in summaries:
+        out["files"].extend(s.get("files", []))
+        for k in ("hosts", "cases", "samples"):
+            out[k] += int(s.get(k, 0))
+        for k in ("by_outcome", "skipped", "read_skipped"):
+            for r, n in s.get(k, {}).items():
+                out[k][r] = out[k].get(r, 0) + int(n)
+    return out
+
+
+def extract_cases(
+    data: Any,
+    road: RoadGeometry | None = None,
+    config: ExtractConfig | None = None,
+    *,
+    source: str | None = None,
+) -> tuple[list[Case], dict[str, Any]]:
+    """Extract merge cases from the vehicles of one recording.
+
+    Args:
+        data: :class:`merge_env.data.ngsim.NgsimData`, a :class:`VehicleTable` or a sequence
+            of :class:`Track` (one recording: frame numbers shared by all vehicles).
+        road: road geometry (lane numbers); default :meth:`RoadGeometry.i80`.
+        config: :class:`ExtractConfig`.
+        source: provenance for case IDs and ``Case.source`` (default: the file name).
+
+    Returns:
+        ``(cases, summary)`` with ``summary`` = ``{"files", "hosts", "cases", "samples",
+        "by_outcome": {yield, pass}, "skipped": {reason: n}, "read_skipped": {reason: n}}``.
+        Cases come in order of merge frame, then host ID.
+    """
+    road = road or RoadGeometry.i80()
+    cfg = config or ExtractConfig()
+    if isinstance(data, VehicleTable):
+        vt = data
+    elif hasattr(data, "table") and hasattr(data, "starts"):
+        vt = VehicleTable.from_ngsim(data)
+    else:
+        vt = VehicleTable.from_tracks(list(data))
+    src = source if source is not None else vt.source
+    stem = Path(src.split(":")[0]).stem if src else "tracks"
+    if ":" in src:
+        stem = f"{stem}:{src.rsplit(':', 1)[1]}"
+    ramp, merge = cfg.lanes_for(road)
+    tc = cfg.time
+    H, T = tc.history_steps, tc.horizon_steps
+    dt = tc.dt
+    c = vt.columns
+    frame = c["frame"].astype(np.int64)
+    lane = c["lane"].astype(np.int64)
+    x = c["x"].astype(np.float64)
+    n_rows = frame.shape[0]
+    key = np.repeat(np.arange(vt.n_vehicles), vt.ends - vt.starts)
+    kfirst = frame[vt.starts] if vt.n_vehicles else np.zeros(0, np.int64)
+    klast = frame[vt.ends - 1] if vt.n_vehicles else np.zeros(0, np.int64)
+
+    summary: dict[str, Any] = {
+        "files": [src] if src else [],
+        "hosts": 0,
+        "cases": 0,
+        "samples": 0,
+        "by_outcome": {o.value: 0 for o in Outcome},
+        "skipped": {},
+        "read_skipped": dict(vt.read_skipped or {}),
+    }
+    if n_rows == 0:
+        return [], summary
+
+    in_ramp = np.isin(lane, ramp)
+    same = np.r_[key[1:] == key[:-1], False]
+    trans = np.flatnonzero(same & in_ramp & np.r_[lane[1:] == merge, False]) + 1
+    hk, first_idx = np.unique(key[trans], return_index=True)
+    merge_rows = trans[first_idx]
+    if cfg.require_ramp_entry:
+        keep = in_ramp[vt.starts[hk]]
+        hk, merge_rows = hk[keep], merge_rows[keep]
+    summary["hosts"] = int(hk.shape[0])
+
+    by_frame = np.argsort(frame, kind="stable")
+    frame_sorted = frame[by_frame]
+
+    def rows_at(f0: int, f1: int) -> NDArray[np.int64]:
+        a, b = np.searchsorted(frame_sorted, [f0, f1 + 1])
+        return by_frame[a:b]
+
+    def row_of(k: int, f: int) -> int:
+        return int(vt.starts[k] + (f - kfirst[k]))
+
+    def x_of(k: int, f0: int, f1: int) -> NDArray[np.float64]:
+        return x[row_of(k, f0) : row_of(k, f1) + 1]
+
+    def skip(reason: str) -> None:
+        summary["skipped"][reason] = summary["skipped"].get(reason, 0) + 1
+
+    look = round(cfg.pass_lookback / dt)
+    kb, ka = round(cfg.keep_before / dt), round(cfg.keep_after / dt)
+    lanes_all = np.array(sorted({*road.lanes, *ramp, merge}), dtype=np.int64)
+    found: list[tuple[int, int, Case]] = []
+    for h, mr in zip(hk.tolist(), merge_rows.tolist()):
+        m = int(frame[mr])
+        xh = float(x[mr])
+        at = rows_at(m, m)
+        at = at[(lane[at] == merge) & (key[at] != h)]
+        ahead = at[x[at] > xh]
+        behind = at[x[at] <= xh]
+        leader = int(key[ahead[np.argmin(x[ahead])]]) if ahead.size else -1
+        follower = int(key[behind[np.argmax(x[behind])]]) if behind.size else -1
+        outcome = Outcome.YIELD
+        target, front = follower, leader
+        if leader >= 0:
+            f0 = max(m - look, kfirst[h], kfirst[leader])
+            if f0 <= m - 1:
+                xl = x_of(leader, f0, m - 1)
+                xhh = x_of(h, f0, m - 1)
+                ramp_win = in_ramp[row_of(h, f0) : row_of(h, m - 1) + 1]
+                if np.any((xl < xhh) & ramp_win):
+                    outcome = Outcome.PASS
+                    target = leader
+                    xt = float(x[row_of(leader, m)])
+                    ahead2 = ahead[x[ahead] > xt]
+                    front = int(key[ahead2[np.argmin(x[ahead2])]]) if ahead2.size else -1
+        if target < 0:
+            skip("no_target")
+            continue
+        if front < 0:
+            skip("no_front")
+            continue
+        c0 = int(max(kfirst[h], kfirst[target], kfirst[front]))
+        c1 = int(min(klast[h], klast[target], klast[front]))
+        if c1 < m - 1 + T:
+            skip("short_future")
+            continue
+        if c0 > m - 1:
+            skip("short_history")
+            continue
+        xh_w = x_of(h, c0, m - 1)
+        xt_w = x_of(target, c0, m - 1)
+        inter = (np.abs(xt_w - xh_w) <= cfg.interaction_distance) & in_ramp[
+            row_of(h, c0) : row_of(h, m - 1) + 1
+        ]
+        if not inter[-1]:
+            skip("no_interaction")
+            continue
+        brk = np.flatnonzero(~inter)
+        istart = c0 + (int(brk[-1]) + 1 if brk.size else 0)
+        first = max(c0, istart - kb)
+        last = min(c1, m + ka)
+        if max(istart, first + H) > m - 1:
+            skip("short_history")
+            continue
+        # others near the host
+        rows = rows_at(first, last)
+        rows = rows[(key[rows] != h) & (key[rows] != target) & (key[rows] != front)]
+        host_x = x_of(h, first, last)
+        near = (np.abs(x[rows] - host_x[frame[rows] - first]) <= cfg.others_distance) & np.isin(
+            lane[rows], lanes_all
+        )
+        other_keys = np.unique(key[rows[near]])
+        # order others by their first frame, then vehicle ID (deterministic)
+        okf = np.maximum(kfirst[other_keys], first)
+        oid = c["vehicle_id"][vt.starts[other_keys]]
+        other_keys = other_keys[np.lexsort((oid, okf))]
+        try:
+            others = tuple(
+                vt.track(int(k), max(first, int(kfirst[k])), min(last, int(klast[k])))
+                for k in other_keys
+            )
+            hid = int(c["vehicle_id"][vt.starts[h]])
+            case = Case(
+                case_id=f"{stem}/v{hid}/f{m}",
+                host=vt.track(h, first, last),
+                target=vt.track(target, first, last),
+                front=vt.track(front, first, last),
+                merge_frame=m,
+                interaction_start=istart,
+                outcome=outcome,
+                others=others,
+                dt=dt,
+                source=src,
+                meta={
+                    "host_id": hid,
+                    "target_id": int(c["vehicle_id"][vt.starts[target]]),
+                    "front_id": int(c["vehicle_id"][vt.starts[front]]),
+                    "road": road.name,
+                    "extractor": "merge_env.data.extract/1",
+                },
+            )
+        except ValueError:
+            skip("invalid_case")
+            continue
+        found.append((m, hid, case))
+    found.sort(key=lambda t: (t[0], t[1]))
+    cases = [cs for _, _, cs in found]
+    summary["cases"] = len(cases)
+    summary["samples"] = int(sum(count_samples(cs, tc) for cs in cases))
+    for cs in cases:
+        summary["by_outcome"][cs.outcome.value] += 1
+    return cases, summary

@@ -1,0 +1,907 @@
+"""NGSIM trajectory files: reader (three forms) and writer (DESIGN.md section 3).
+
+**Forms read** (detected from the first non-empty line):
+
+* ``txt``: the original whitespace-separated files (``trajectories-0400-0415.txt``), 18 columns,
+  no header.
+* ``csv``: comma-separated with a header row (header spelling varies; see :data:`ALIASES`).
+* ``combined``: the combined CSV of data.transportation.gov with the extra columns ``O_Zone,
+  D_Zone, Int_ID, Section_ID, Direction, Movement, Location``; rows are filtered by ``Location``
+  (``i-80``, ``us-101``; matched case-insensitively).
+
+Columns (units as recorded): Vehicle_ID, Frame_ID, Total_Frames, Global_Time [ms], Local_X,
+Local_Y [ft, front centre], Global_X, Global_Y [ft], v_Length, v_Width [ft], v_Class (1
+motorcycle, 2 auto, 3 truck), v_Vel [ft/s], v_Acc [ft/s^2], Lane_ID, Preceding, Following (0 =
+none), Space_Headway [ft], Time_Headway [s] (9999.99 = none).
+
+**Conversion** to the road frame in SI: ``x = Local_Y * 0.3048`` (longitudinal), ``y = Local_X *
+0.3048`` (lateral, toward the ramp), 1 ft = 0.3048 m exactly.
+
+**Defects handled**: repeated rows (same vehicle and frame; the first is kept, the rest counted
+as ``duplicate_rows``); Vehicle_ID reused (vehicles are keyed by (file, Vehicle_ID), and a
+Vehicle_ID whose frames jump by more than ``split_gap`` frames is split into separate vehicles,
+as happens when the combined file holds several 15-minute periods); noisy positions (smoothed
+before speeds and accelerations are derived, see :class:`Smoothing`).
+
+**Smoothing**: Savitzky-Golay (:func:`scipy.signal.savgol_filter`) on ``x`` and ``y``, with
+speed and acceleration taken as the first and second derivative of the same local polynomial
+fit. It was chosen over the Thiemann-Treiber-Kesting moving average because (1) it preserves the
+level and curvature of genuine manoeuvres (stop-and-go braking, the lane-change S curve) that a
+moving average flattens, (2) position, speed and acceleration come from one fit and so stay
+mutually consistent, and (3) ``mode="interp"`` treats the track ends without the shrinking
+window of TTK. Defaults: a 2.1 s window (21 frames, the order of TTK's recommended 1 s
+position / 2 s acceleration kernels) and polynomial order 3. Speeds below zero after smoothing
+(standstill noise) are clipped to 0.
+
+**Bad input**: a file-level problem (empty file, not NGSIM, missing column, non-numeric field,
+missing value) raises :class:`NgsimFormatError` naming the file, the line and the column. A bad
+vehicle in a good file (frames out of order, a gap in its frames, a position jump larger than
+``max_jump``, an impossible speed, too few frames) is skipped, counted by reason in
+:attr:`NgsimData.skipped` and described in :attr:`NgsimData.problems` (file, vehicle, line or
+frame); with ``strict=True`` it raises instead.
+
+Reading is chunked (pandas' C parser with explicit float64 dtypes, ``chunksize`` rows at a time,
+only the needed columns kept), so a 15-minute file of ~1.2 million rows is read with a few
+hundred MB of memory.
+"""
+
+from __future__ import annotations
+
+import enum
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from merge_env.tracks import MAX_SPEED, Case, Track
+
+__all__ = [
+    "ALIASES",
+    "FT",
+    "NGSIM_COLUMNS",
+    "NO_SMOOTHING",
+    "CaseLayout",
+    "NgsimData",
+    "NgsimForm",
+    "NgsimFormatError",
+    "NgsimNoise",
+    "Smoothing",
+    "SmoothingMethod",
+    "layout_cases",
+    "ngsim_columns",
+    "read_ngsim",
+    "write_ngsim",
+    "write_ngsim_columns",
+]
+
+FT = 0.3048
+"""One foot in metres (exact)."""
+
+NGSIM_COLUMNS: tuple[str, ...] = (
+    "Vehicle_ID",
+    "Frame_ID",
+    "Total_Frames",
+    "Global_Time",
+    "Local_X",
+    "Local_Y",
+    "Global_X",
+    "Global_Y",
+    "v_Length",
+    "v_Width",
+    "v_Class",
+    "v_Vel",
+    "v_Acc",
+    "Lane_ID",
+    "Preceding",
+    "Following",
+    "Space_Headway",
+    "Time_Headway",
+)
+"""The 18 columns of the original files, in order (canonical spelling)."""
+
+COMBINED_EXTRA: tuple[str, ...] = (
+    "O_Zone",
+    "D_Zone",
+    "Int_ID",
+    "Section_ID",
+    "Direction",
+    "Movement",
+    "Location",
+)
+"""Extra columns of the combined CSV."""
+
+ALIASES: dict[str, str] = {
+    **{c.lower(): c for c in NGSIM_COLUMNS + COMBINED_EXTRA},
+    "veh_id": "Vehicle_ID",
+    "vehicleid": "Vehicle_ID",
+    "vehicle id": "Vehicle_ID",
+    "frame": "Frame_ID",
+    "frameid": "Frame_ID",
+    "frame id": "Frame_ID",
+    "total_frame": "Total_Frames",
+    "globaltime": "Global_Time",
+    "epoch_ms": "Global_Time",
+    "v_len": "v_Length",
+    "vehicle_length": "v_Length",
+    "v_wid": "v_Width",
+    "vehicle_width": "v_Width",
+    "vehicle_class": "v_Class",
+    "v_velocity": "v_Vel",
+    "vehicle_velocity": "v_Vel",
+    "v_acceleration": "v_Acc",
+    "vehicle_acceleration": "v_Acc",
+    "lane": "Lane_ID",
+    "laneid": "Lane_ID",
+    "preceeding": "Preceding",
+    "preceding_vehicle": "Preceding",
+    "following_vehicle": "Following",
+    "space_hdwy": "Space_Headway",
+    "spacing": "Space_Headway",
+    "time_hdwy": "Time_Headway",
+    "headway": "Time_Headway",
+}
+"""Lower-cased header spellings seen in circulation -> canonical column name."""
+
+_REQUIRED = (
+    "Vehicle_ID",
+    "Frame_ID",
+    "Local_X",
+    "Local_Y",
+    "v_Length",
+    "v_Width",
+    "v_Class",
+    "v_Vel",
+    "v_Acc",
+    "Lane_ID",
+)
+_NO_PRECEDING_TIME = 9999.99
+
+
+class NgsimForm(str, enum.Enum):
+    """The three forms of NGSIM trajectory files."""
+
+    TXT = "txt"
+    """Original whitespace-separated text, 18 columns, no header."""
+    CSV = "csv"
+    """Comma-separated with a header row."""
+    COMBINED = "combined"
+    """Combined CSV with O_Zone ... Location columns (several locations in one file)."""
+
+
+class NgsimFormatError(ValueError):
+    """A file is not a usable NGSIM trajectory file; the message names file, line and problem."""
+
+
+class SmoothingMethod(str, enum.Enum):
+    """How positions are smoothed before speeds and accelerations are derived."""
+
+    SAVGOL = "savgol"
+    """Savitzky-Golay filter; v and a are the derivatives of the local polynomial fit."""
+    NONE = "none"
+    """Positions kept as recorded; v and a taken from the v_Vel / v_Acc columns."""
+
+
+@dataclass(frozen=True)
+class Smoothing:
+    """Smoothing of recorded positions.
+
+    Attributes:
+        method: :class:`SmoothingMethod`.
+        window: Savitzky-Golay window length [s]; rounded to an odd number of frames and
+            shrunk for shorter tracks.
+        polyorder: order of the local polynomial (must be < the window in frames).
+    """
+
+    method: SmoothingMethod = SmoothingMethod.SAVGOL
+    window: float = 2.1
+    polyorder: int = 3
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "method", SmoothingMethod(self.method))
+        if not (np.isfinite(self.window) and self.window > 0):
+            raise ValueError(f"Smoothing.window: must be a positive time in s, got {self.window}")
+        if not (isinstance(self.polyorder, int) and 1 <= self.polyorder <= 5):
+            raise ValueError(f"Smoothing.polyorder: must be an int in 1..5, got {self.polyorder}")
+
+
+NO_SMOOTHING = Smoothing(method=SmoothingMethod.NONE)
+
+
+@dataclass(frozen=True, eq=False)
+class NgsimData:
+    """The vehicles of one NGSIM file in SI units, one row per vehicle per frame.
+
+    Attributes:
+        file: the source file path.
+        form: the detected :class:`NgsimForm`.
+        location: the ``Location`` kept (combined form), else ``None``.
+        table: columns ``key`` (int64, vehicle key unique within the file), ``vehicle_id``
+            (int64, NGSIM Vehicle_ID), ``frame`` (int64), ``x``, ``y`` [m], ``v`` [m/s],
+            ``a`` [m/s^2] (float64), ``lane`` (int16), ``length``, ``width`` [m] (float64),
+            ``vehicle_class`` (int8); sorted by ``key`` then ``frame``, frames consecutive
+            within a key.
+        starts: ``(V,)`` first row of each vehicle key in ``table``.
+        ends: ``(V,)`` one past the last row of each vehicle key.
+        n_rows: data rows read (after the location filter, before de-duplication).
+        skipped: vehicles (or rows, for ``duplicate_rows``) dropped, by reason.
+        problems: one message per skipped vehicle naming file, vehicle and problem.
+        dt: frame period [s] (0.1 for NGSIM).
+    """
+
+    file: str
+    form: NgsimForm
+    location: str | None
+    table: Any
+    starts: NDArray[np.int64]
+    ends: NDArray[np.int64]
+    n_rows: int
+    skipped: dict[str, int] = field(default_factory=dict)
+    problems: tuple[str, ...] = ()
+    dt: float = 0.1
+
+    @property
+    def n_vehicles(self) -> int:
+        return int(self.starts.shape[0])
+
+    def track(self, i: int) -> Track:
+        """The :class:`Track` of the ``i``-th vehicle key."""
+        s, e = int(self.starts[i]), int(self.ends[i])
+        t = self.table
+        return Track(
+            vehicle_id=int(t["vehicle_id"].iat[s]),
+            frames=t["frame"].to_numpy()[s:e],
+            x=t["x"].to_numpy()[s:e],
+            y=t["y"].to_numpy()[s:e],
+            v=t["v"].to_numpy()[s:e],
+            a=t["a"].to_numpy()[s:e],
+            lane=t["lane"].to_numpy()[s:e],
+            length=float(t["length"].iat[s]),
+            width=float(t["width"].iat[s]),
+            vehicle_class=int(t["vehicle_class"].iat[s]),
+        )
+
+    def tracks(self) -> list[Track]:
+        """All vehicles as :class:`Track` objects, in key order."""
+        return [self.track(i) for i in range(self.n_vehicles)]
+
+
+# ---------------------------------------------------------------------------- detection
+def _first_line(path: Path) -> tuple[int, str]:
+    with open(path, "rb") as fh:
+        for lineno, raw in enumerate(fh, start=1):
+            line = raw.decode("utf-8", errors="replace").strip().lstrip("\ufeff")
+            if line:
+                return lineno, line
+            if lineno > 1000:
+                break
+    raise NgsimFormatError(f"{path}: empty file (no data rows)")
+
+
+def _is_number(tok: str) -> bool:
+    try:
+        float(tok)
+    except ValueError:
+        return False
+    return True
+
+
+def _detect(path: Path) -> tuple[NgsimForm, list[str] | None, str, int]:
+    """Form, canonical column names (None for headerless), separator, header line number."""
+    lineno, line = _first_line(path)
+    sep = "," if "," in line else ("\t" if "\t" in line else None)
+    tokens = [t.strip().strip('"') for t in (line.split(sep) if sep else line.split())]
+    if all(_is_number(t) for t in tokens if t):
+        n = len(tokens)
+        if n != len(NGSIM_COLUMNS):
+            raise NgsimFormatError(
+                f"{path}: line {lineno}: not an NGSIM trajectory file: a headerless row has "
+                f"{n} fields, the original format has {len(NGSIM_COLUMNS)}"
+            )
+        return (NgsimForm.TXT if sep is None else NgsimForm.CSV), None, sep or r"\s+", 0
+    names = [ALIASES.get(t.lower().strip(), t) for t in tokens]
+    known = [n for n in names if n in NGSIM_COLUMNS]
+    if len(known) < 3:
+        raise NgsimFormatError(
+            f"{path}: line {lineno}: not an NGSIM trajectory file (header has none of the "
+            f"NGSIM columns such as Vehicle_ID, Frame_ID, Local_Y; got {line[:80]!r})"
+        )
+    missing = [c for c in _REQUIRED if c not in names]
+    if missing:
+        raise NgsimFormatError(
+            f"{path}: line {lineno}: missing column(s) {', '.join(missing)} in the header"
+        )
+    dup = sorted({n for n in names if names.count(n) > 1 and n in NGSIM_COLUMNS})
+    if dup:
+        raise NgsimFormatError(f"{path}: line {lineno}: column(s) {', '.join(dup)} given twice")
+    form = NgsimForm.COMBINED if "Location" in names else NgsimForm.CSV
+    return form, names, sep or r"\s+", lineno
+
+
+# ---------------------------------------------------------------------------- reading
+_KEEP = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y", "v_Length", "v_Width", "v_Class",
+         "v_Vel", "v_Acc", "Lane_ID")
+
+
+def _locate_bad_value(path: Path, names: list[str], sep: str, header_line: int,
+                      location: str | None) -> str:
+    """Slow path after a parse failure: find the first non-numeric / missing field."""
+    import pandas as pd
+
+    kw: dict[str, Any] = {"sep": sep, "dtype": str, "keep_default_na": False,
+                          "chunksize": 200_000, "skip_blank_lines": True}
+    if header_line:
+        kw.update(header=0, names=names, skiprows=header_line - 1)
+    else:
+        kw.update(header=None, names=names)
+    offset = header_line + 1 if header_line else 1
+    try:
+        reader = pd.read_csv(path, **kw)
+        for chunk in reader:
+            if location is not None and "Location" in chunk:
+                chunk = chunk[chunk["Location"].str.strip().str.lower() == location]
+            for col in _KEEP:
+                s = chunk[col].str.strip()
+                num = pd.to_numeric(s, errors="coerce")
+                bad = num.isna().to_numpy() | ~np.isfinite(num.to_numpy(dtype=float, na_value=np.nan))
+                if bad.any():
+                    i = int(np.flatnonzero(bad)[0])
+                    row = int(chunk.index[i])
+                    val = s.iat[i]
+                    what = "missing value" if val == "" else f"non-numeric value {val!r}"
+                    return f"line {row + offset}: column {col}: {what}"
+    except pd.errors.ParserError as exc:
+        return f"malformed row ({exc})"
+    return "unparseable content"
+
+
+def _read_columns(path: Path, form: NgsimForm, names: list[str] | None, sep: str,
+                  header_line: int, location: str | None, chunksize: int) -> dict[str, Any]:
+    import pandas as pd
+
+    all_names = list(NGSIM_COLUMNS) if names is None else names
+    usecols = [c for c in _KEEP] + (["Location"] if "Location" in all_names else [])
+    dtype: dict[str, Any] = {c: np.float64 for c in _KEEP}
+    if "Location" in all_names:
+        dtype["Location"] = str
+    kw: dict[str, Any] = {
+        "sep": sep,
+        "usecols": usecols,
+        "dtype": dtype,
+        "chunksize": chunksize,
+        "skip_blank_lines": True,
+        "na_values": [""],
+        "keep_default_na": False,
+    }
+    if header_line:
+        kw.update(header=0, names=all_names, skiprows=header_line - 1)
+    else:
+        kw.update(header=None, names=all_names)
+    parts: dict[str, list[Any]] = {c: [] for c in (*_KEEP, "line")}
+    locations: set[str] = set()
+    offset = header_line + 1 if header_line else 1
+    try:
+        for chunk in pd.read_csv(path, engine="c", **kw):
+            lines = chunk.index.to_numpy(dtype=np.int64) + offset
+            if "Location" in chunk:
+                loc = chunk["Location"].fillna("").str.strip().str.lower()
+                if location is None:
+                    locations.update(loc.unique().tolist())
+                else:
+                    keep = (loc == location).to_numpy()
+                    chunk = chunk.loc[keep]
+                    lines = lines[keep]
+            arr = {c: chunk[c].to_numpy(dtype=np.float64) for c in _KEEP}
+            for c in _KEEP:
+                if np.isnan(arr[c]).any():
+                    raise ValueError("missing")
+                parts[c].append(arr[c])
+            parts["line"].append(lines)
+    except (ValueError, pd.errors.ParserError) as exc:
+        where = _locate_bad_value(path, all_names, sep, header_line, location)
+        raise NgsimFormatError(f"{path}: {where}") from exc
+    if location is None and len(locations) > 1:
+        raise NgsimFormatError(
+            f"{path}: combined file holds several locations {sorted(locations)}; choose one "
+            "with location=..."
+        )
+    out = {c: (np.concatenate(v) if v else np.zeros(0)) for c, v in parts.items()}
+    return out
+
+
+def _window_frames(window_s: float, dt: float, n: int, polyorder: int) -> int:
+    w = round(window_s / dt)
+    w = min(w, n)
+    if w % 2 == 0:
+        w -= 1
+    return w if w > polyorder else 0
+
+
+def read_ngsim(
+    path: str | os.PathLike[str],
+    *,
+    location: str | None = None,
+    smoothing: Smoothing = Smoothing(),
+    max_jump: float = 10.0,
+    split_gap: int = 50,
+    min_frames: int = 5,
+    strict: bool = False,
+    chunksize: int = 250_000,
+    dt: float = 0.1,
+) -> NgsimData:
+    """Read one NGSIM trajectory file (any of the three forms) into SI vehicle tracks.
+
+    Args:
+        path: the file.
+        location: for the combined form, the ``Location`` to keep (``"i-80"``, ``"us-101"``,
+            case-insensitive); required if the file holds several locations. Ignored for the
+            other forms.
+        smoothing: position smoothing (see :class:`Smoothing`); ``NO_SMOOTHING`` keeps the
+            recorded positions, speeds and accelerations.
+        max_jump: largest plausible displacement between consecutive frames [m]; a vehicle
+            that moves more is skipped (``position_jump``).
+        split_gap: a Vehicle_ID whose frames jump by more than this many frames is split into
+            separate vehicles (reused IDs); smaller gaps skip the vehicle (``frame_gap``).
+        min_frames: vehicles with fewer frames are skipped (``too_short``).
+        strict: raise :class:`NgsimFormatError` for a bad vehicle instead of skipping it.
+        chunksize: rows parsed per chunk.
+        dt: frame period [s].
+
+    Returns:
+        :class:`NgsimData`.
+
+    Raises:
+        FileNotFoundError: if ``path`` does not exist.
+        NgsimFormatError: for an empty or non-NGSIM file, a missing column, a non-numeric or
+            missing field (naming file, line and column), or a bad vehicle with ``strict``.
+    """
+    import pandas as pd
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: no such NGSIM file")
+    loc = location.strip().lower() if location else None
+    form, names, sep, header_line = _detect(p)
+    raw = _read_columns(p, form, names, sep, header_line, loc, chunksize)
+    n_rows = int(raw["Vehicle_ID"].shape[0])
+    if n_rows == 0:
+        what = f" for location {loc!r}" if loc and form is NgsimForm.COMBINED else ""
+        raise NgsimFormatError(f"{p}: no data rows{what}")
+    for c in ("Vehicle_ID", "Frame_ID", "Lane_ID", "v_Class"):
+        v = raw[c]
+        bad = v != np.round(v)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise NgsimFormatError(
+                f"{p}: line {int(raw['line'][i])}: column {c}: expected an integer, got {v[i]}"
+            )
+    vid = raw["Vehicle_ID"].astype(np.int64)
+    frame = raw["Frame_ID"].astype(np.int64)
+    line = raw["line"]
+    skipped: dict[str, int] = {}
+    problems: list[str] = []
+
+    def skip(reason: str, msg: str, count: int = 1) -> None:
+        if strict:
+            raise NgsimFormatError(f"{p}: {msg}")
+        skipped[reason] = skipped.get(reason, 0) + count
+        problems.append(f"{p}: {msg}")
+
+    # order within each vehicle, in file order (the combined file is unordered: sorted instead)
+    order = np.argsort(vid, kind="stable")
+    sv, sf = vid[order], frame[order]
+    same = np.r_[False, sv[1:] == sv[:-1]]
+    bad_vids: set[int] = set()
+    if form is not NgsimForm.COMBINED:
+        back = same & (np.r_[0, np.diff(sf)] < 0)
+        for i in np.flatnonzero(back)[:10_000]:
+            v = int(sv[i])
+            if v in bad_vids:
+                continue
+            bad_vids.add(v)
+            skip(
+                "frames_out_of_order",
+                f"vehicle {v}: line {int(line[order[i]])}: frame {int(sf[i])} comes after "
+                f"frame {int(sf[i - 1])} (frames out of order)",
+            )
+    order = np.lexsort((frame, vid))
+    sv, sf = vid[order], frame[order]
+    dup = np.r_[False, (sv[1:] == sv[:-1]) & (sf[1:] == sf[:-1])]
+    n_dup = int(dup.sum())
+    if n_dup:
+        skipped["duplicate_rows"] = n_dup
+    order = order[~dup]
+    if bad_vids:
+        order = order[~np.isin(vid[order], np.fromiter(bad_vids, np.int64))]
+    sv, sf = vid[order], frame[order]
+    # split reused IDs at long gaps; short gaps are defects
+    step = np.r_[0, np.diff(sf)]
+    new_id = np.r_[True, sv[1:] != sv[:-1]]
+    new_seg = new_id | (step > split_gap)
+    seg = np.cumsum(new_seg) - 1
+    starts = np.flatnonzero(new_seg)
+    ends = np.r_[starts[1:], sv.shape[0]]
+    x = raw["Local_Y"][order] * FT
+    y = raw["Local_X"][order] * FT
+    ok = np.ones(starts.shape[0], dtype=bool)
+    gap_rows = np.flatnonzero(~new_seg & (step > 1))
+    for i in gap_rows:
+        s = int(seg[i])
+        if ok[s]:
+            ok[s] = False
+            skip("frame_gap", f"vehicle {int(sv[i])}: frames jump from {int(sf[i - 1])} to "
+                 f"{int(sf[i])} (gap in the track)")
+    jump = np.r_[0.0, np.hypot(np.diff(x), np.diff(y))]
+    jump_rows = np.flatnonzero(~new_seg & (jump > max_jump))
+    for i in jump_rows:
+        s = int(seg[i])
+        if ok[s]:
+            ok[s] = False
+            skip("position_jump", f"vehicle {int(sv[i])}: line {int(line[order[i]])}: position "
+                 f"jumps {jump[i]:.1f} m between frames {int(sf[i - 1])} and {int(sf[i])} "
+                 f"(more than {max_jump} m)")
+    lengths = ends - starts
+    for s in np.flatnonzero(ok & (lengths < min_frames)):
+        ok[s] = False
+        skip("too_short", f"vehicle {int(sv[starts[s]])}: only {int(lengths[s])} frame(s) from "
+             f"frame {int(sf[starts[s]])} (fewer than {min_frames})")
+
+    if smoothing.method is SmoothingMethod.SAVGOL:
+        from scipy.signal import savgol_filter
+
+        xs, ys = x.copy(), y.copy()
+        vs = np.zeros_like(x)
+        acc = np.zeros_like(x)
+        po = smoothing.polyorder
+        for s in np.flatnonzero(ok):
+            a0, a1 = int(starts[s]), int(ends[s])
+            w = _window_frames(smoothing.window, dt, a1 - a0, po)
+            if w == 0:
+                continue  # too short to smooth (min_frames <= polyorder): keep raw positions
+            seg_x = x[a0:a1]
+            xs[a0:a1] = savgol_filter(seg_x, w, po, mode="interp")
+            ys[a0:a1] = savgol_filter(y[a0:a1], w, po, mode="interp")
+            vs[a0:a1] = savgol_filter(seg_x, w, po, deriv=1, delta=dt, mode="interp")
+            acc[a0:a1] = savgol_filter(seg_x, w, po, deriv=2, delta=dt, mode="interp")
+        v = np.maximum(vs, 0.0)
+        x, y = xs, ys
+    else:
+        v = raw["v_Vel"][order] * FT
+        acc = raw["v_Acc"][order] * FT
+    too_fast = v > MAX_SPEED
+    for i in np.flatnonzero(too_fast):
+        s = int(seg[i])
+        if ok[s]:
+            ok[s] = False
+            skip("impossible_speed", f"vehicle {int(sv[i])}: speed {v[i]:.1f} m/s at frame "
+                 f"{int(sf[i])} (allowed 0..{MAX_SPEED})")
+    neg = v < 0
+    for i in np.flatnonzero(neg):
+        s = int(seg[i])
+        if ok[s]:
+            ok[s] = False
+            skip("impossible_speed", f"vehicle {int(sv[i])}: negative speed {v[i]:.2f} m/s at "
+                 f"frame {int(sf[i])}")
+
+    keep_rows = ok[seg]
+    first_of_seg = starts[seg]  # per-vehicle constants from each vehicle's first row
+    length = raw["v_Length"][order][first_of_seg] * FT
+    width = raw["v_Width"][order][first_of_seg] * FT
+    vclass = raw["v_Class"][order][first_of_seg]
+    bad_dims = keep_rows & ~((length > 0) & (width > 0))
+    for i in np.flatnonzero(bad_dims):
+        s = int(seg[i])
+        if ok[s]:
+            ok[s] = False
+            skip("bad_dimensions", f"vehicle {int(sv[i])}: non-positive v_Length/v_Width")
+    keep_rows = ok[seg]
+    new_key = np.cumsum(ok) - 1
+    table = pd.DataFrame(
+        {
+            "key": new_key[seg][keep_rows].astype(np.int64),
+            "vehicle_id": sv[keep_rows],
+            "frame": sf[keep_rows],
+            "x": x[keep_rows],
+            "y": y[keep_rows],
+            "v": v[keep_rows],
+            "a": acc[keep_rows],
+            "lane": raw["Lane_ID"][order][keep_rows].astype(np.int16),
+            "length": length[keep_rows],
+            "width": width[keep_rows],
+            "vehicle_class": vclass[keep_rows].astype(np.int8),
+        }
+    )
+    k = table["key"].to_numpy()
+    kst = np.flatnonzero(np.r_[True, k[1:] != k[:-1]]) if k.size else np.zeros(0, np.int64)
+    ken = np.r_[kst[1:], k.size].astype(np.int64)
+    return NgsimData(
+        file=str(p),
+        form=form,
+        location=loc if form is NgsimForm.COMBINED else None,
+        table=table,
+        starts=kst.astype(np.int64),
+        ends=ken,
+        n_rows=n_rows,
+        skipped=skipped,
+        problems=tuple(problems),
+        dt=dt,
+    )
+
+
+# ---------------------------------------------------------------------------- writing
+@dataclass(frozen=True)
+class NgsimNoise:
+    """NGSIM-like measurement noise added by :func:`write_ngsim`.
+
+    NGSIM positions come from video tracking and carry noise of the order of 0.1-1 m; its
+    recorded speeds and accelerations were differentiated from those positions, which makes
+    v_Acc especially noisy. This model adds white Gaussian noise to positions and (if
+    ``derive_speeds``) writes v_Vel / v_Acc as finite differences of the noisy positions.
+
+    Attributes:
+        sd_x: longitudinal position noise standard deviation [m].
+        sd_y: lateral position noise standard deviation [m].
+        derive_speeds: write v_Vel, v_Acc from finite differences of the noisy positions.
+    """
+
+    sd_x: float = 0.3
+    sd_y: float = 0.1
+    derive_speeds: bool = True
+
+    def __post_init__(self) -> None:
+        for f in ("sd_x", "sd_y"):
+            v = getattr(self, f)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"NgsimNoise.{f}: must be a non-negative length in m, got {v}")
+
+
+@dataclass(frozen=True)
+class CaseLayout:
+    """Where :func:`layout_cases` put a case in a combined NGSIM-style recording.
+
+    Attributes:
+        case_id: the case.
+        frame_offset: added to the case's frames to get Frame_IDs.
+        vehicle_ids: NGSIM Vehicle_ID of host, target, front, then the others, in case order.
+    """
+
+    case_id: str
+    frame_offset: int
+    vehicle_ids: tuple[int, ...]
+
+
+def layout_cases(
+    cases: Sequence[Case], *, gap_frames: int = 100, first_frame: int = 1
+) -> tuple[list[Track], list[CaseLayout]]:
+    """Place cases one after another in time with fresh vehicle IDs, as one recording.
+
+    Case ``i`` is shifted so that its first frame comes ``gap_frames`` after the previous
+    case's last frame (the first case starts at ``first_frame``); vehicles get IDs 1, 2, ...
+    in order (host, target, front, others) so no two vehicles share an ID.
+
+    Returns:
+        ``(tracks, layouts)``: the shifted, renumbered tracks and one :class:`CaseLayout` per
+        case.
+
+    Raises:
+        ValueError: if a case lists the same vehicle twice.
+    """
+    tracks: list[Track] = []
+    layouts: list[CaseLayout] = []
+    next_frame, next_id = first_frame, 1
+    for case in cases:
+        members = (*case.roles, *case.others)
+        ids = [t.vehicle_id for t in members]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"case {case.case_id!r}: a vehicle appears twice ({ids})")
+        off = next_frame - case.first_frame
+        new_ids = tuple(range(next_id, next_id + len(members)))
+        for t, nid in zip(members, new_ids):
+            tracks.append(Track(nid, t.frames + off, t.x, t.y, t.v, t.a, t.lane, t.length,
+                                t.width, t.vehicle_class))
+        layouts.append(CaseLayout(case.case_id, off, new_ids))
+        next_frame = case.last_frame + off + 1 + gap_frames
+        next_id += len(members)
+    return tracks, layouts
+
+
+def _tracks_columns(tracks: Sequence[Track]) -> dict[str, NDArray[Any]]:
+    counts = np.array([t.n_frames for t in tracks], dtype=np.int64)
+
+    def cat(name: str) -> NDArray[Any]:
+        return np.concatenate([getattr(t, name) for t in tracks])
+
+    def rep(vals: list[Any], dtype: Any) -> NDArray[Any]:
+        return np.repeat(np.asarray(vals, dtype=dtype), counts)
+
+    return {
+        "vid": rep([t.vehicle_id for t in tracks], np.int64),
+        "frame": cat("frames").astype(np.int64),
+        "x": cat("x"),
+        "y": cat("y"),
+        "v": cat("v"),
+        "a": cat("a"),
+        "lane": cat("lane").astype(np.int64),
+        "length": rep([t.length for t in tracks], np.float64),
+        "width": rep([t.width for t in tracks], np.float64),
+        "cls": rep([t.vehicle_class for t in tracks], np.int64),
+        "total": rep([t.n_frames for t in tracks], np.int64),
+    }
+
+
+def ngsim_columns(
+    cols: dict[str, NDArray[Any]],
+    *,
+    dt: float = 0.1,
+    noise: NgsimNoise | None = None,
+    rng: np.random.Generator | int | None = None,
+    start_time_ms: int = 1113433135300,
+    global_origin: tuple[float, float] = (6042000.0, 2133000.0),
+) -> dict[str, NDArray[Any]]:
+    """The 18 NGSIM columns (feet, rounded as written) from SI per-row arrays.
+
+    Args:
+        cols: per-row arrays ``vid, frame, x, y, v, a, lane, length, width, cls, total`` (SI),
+            rows grouped by vehicle with consecutive frames.
+        dt: frame period [s].
+        noise: optional measurement noise.
+        rng: generator or seed for the noise.
+        start_time_ms: Global_Time of frame 0 [ms].
+        global_origin: Global_X, Global_Y of the local origin [ft] (an I-80-like offset).
+
+    Returns:
+        Column name -> array, in :data:`NGSIM_COLUMNS` order.
+    """
+    vid, frame = cols["vid"], cols["frame"]
+    x, y, v, a = cols["x"], cols["y"], cols["v"], cols["a"]
+    n = vid.shape[0]
+    if noise is not None and n:
+        g = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        x = x + g.normal(0.0, noise.sd_x, n)
+        y = y + g.normal(0.0, noise.sd_y, n)
+        if noise.derive_speeds:
+            same_prev = np.r_[False, vid[1:] == vid[:-1]]
+            dx = np.r_[0.0, np.diff(x)] / dt
+            # backward difference, first frame of a vehicle copies its second
+            v = np.where(same_prev, dx, np.r_[dx[1:], 0.0])
+            v = np.maximum(v, 0.0)
+            dv = np.r_[0.0, np.diff(v)] / dt
+            a = np.where(same_prev, dv, 0.0)
+    lane = cols["lane"]
+    order = np.lexsort((x, lane, frame))
+    fo, lo = frame[order], lane[order]
+    nxt_same = np.r_[(fo[1:] == fo[:-1]) & (lo[1:] == lo[:-1]), False]
+    prv_same = np.r_[False, nxt_same[:-1]]
+    vo = vid[order]
+    prec_o = np.where(nxt_same, np.r_[vo[1:], 0], 0)
+    foll_o = np.where(prv_same, np.r_[0, vo[:-1]], 0)
+    xo = x[order]
+    sh_o = np.where(nxt_same, np.r_[xo[1:], 0.0] - xo, 0.0)
+    preceding = np.empty(n, np.int64)
+    following = np.empty(n, np.int64)
+    space = np.empty(n, np.float64)
+    preceding[order], following[order], space[order] = prec_o, foll_o, sh_o
+    with np.errstate(divide="ignore", invalid="ignore"):
+        th = np.where((preceding > 0) & (v > 0.01), space / np.maximum(v, 1e-9), _NO_PRECEDING_TIME)
+    th = np.minimum(th, _NO_PRECEDING_TIME)
+    lx, ly = y / FT, x / FT
+    return {
+        "Vehicle_ID": vid,
+        "Frame_ID": frame,
+        "Total_Frames": cols["total"],
+        "Global_Time": start_time_ms + np.round(frame * dt * 1000.0).astype(np.int64),
+        "Local_X": np.round(lx, 3),
+        "Local_Y": np.round(ly, 3),
+        "Global_X": np.round(global_origin[0] + lx, 3),
+        "Global_Y": np.round(global_origin[1] + ly, 3),
+        "v_Length": np.round(cols["length"] / FT, 2),
+        "v_Width": np.round(cols["width"] / FT, 2),
+        "v_Class": cols["cls"],
+        "v_Vel": np.round(v / FT, 2),
+        "v_Acc": np.round(a / FT, 2),
+        "Lane_ID": lane,
+        "Preceding": preceding,
+        "Following": following,
+        "Space_Headway": np.round(space / FT, 2),
+        "Time_Headway": np.round(th, 2),
+    }
+
+
+def write_ngsim_columns(
+    columns: dict[str, NDArray[Any]],
+    path: str | os.PathLike[str],
+    *,
+    form: NgsimForm | str = NgsimForm.TXT,
+    location: str = "i-80",
+) -> Path:
+    """Write the 18 NGSIM columns to ``path`` in ``form``, atomically (temp name + rename).
+
+    ``txt`` writes space-separated rows without header; ``csv`` a header row with canonical
+    names; ``combined`` adds the extra columns (``O_Zone`` ... empty, ``Location`` =
+    ``location``) with the header spelling of the data.transportation.gov file
+    (``v_length``, ``v_Width``, ...).
+    """
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    form = NgsimForm(form)
+    p = Path(path)
+    names = list(NGSIM_COLUMNS)
+    arrays = [pa.array(columns[c]) for c in NGSIM_COLUMNS]
+    if form is NgsimForm.COMBINED:
+        n = len(columns["Vehicle_ID"])
+        names = [("v_length" if c == "v_Length" else c) for c in names]
+        for c in COMBINED_EXTRA:
+            names.append(c)
+            arrays.append(pa.array([location] * n if c == "Location" else [None] * n, pa.string()))
+    table = pa.table(arrays, names=names)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    os.close(fd)
+    try:
+        opts = pacsv.WriteOptions(
+            include_header=form is not NgsimForm.TXT,
+            delimiter=" " if form is NgsimForm.TXT else ",",
+            quoting_style="none",
+        )
+        pacsv.write_csv(table, tmp, write_options=opts)
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return p
+
+
+def write_ngsim(
+    data: Sequence[Case] | Sequence[Track],
+    path: str | os.PathLike[str],
+    *,
+    form: NgsimForm | str = NgsimForm.TXT,
+    noise: NgsimNoise | None = None,
+    rng: np.random.Generator | int | None = None,
+    location: str = "i-80",
+    dt: float = 0.1,
+    gap_frames: int = 100,
+) -> list[CaseLayout]:
+    """Write cases or tracks as an NGSIM trajectory file (feet, 10 Hz), atomically.
+
+    Cases are laid out one after another in time with fresh vehicle IDs (see
+    :func:`layout_cases`); tracks are written as given (their IDs must be unique per frame).
+    Preceding / Following are the nearest vehicles ahead / behind in the same lane at each
+    frame (0 = none), Space_Headway the front-to-front distance to the preceding vehicle [ft]
+    (0 = none) and Time_Headway that distance over the vehicle's speed [s] (9999.99 = none or
+    standing). Positions are written with 3 decimals (0.001 ft), speeds, accelerations, sizes
+    and headways with 2.
+
+    Args:
+        data: cases, or tracks.
+        path: destination file.
+        form: ``txt`` (original), ``csv`` (header) or ``combined``.
+        noise: optional :class:`NgsimNoise`.
+        rng: generator or seed for the noise (same seed, same file).
+        location: ``Location`` value of the combined form.
+        dt: frame period [s].
+        gap_frames: frames between consecutive cases.
+
+    Returns:
+        One :class:`CaseLayout` per case (empty when tracks were given).
+
+    Raises:
+        ValueError: for empty input or mixed cases and tracks.
+    """
+    items = list(data)
+    if not items:
+        raise ValueError(f"write_ngsim({path}): nothing to write")
+    if all(isinstance(i, Case) for i in items):
+        tracks, layouts = layout_cases(items, gap_frames=gap_frames)  # type: ignore[arg-type]
+    elif all(isinstance(i, Track) for i in items):
+        tracks, layouts = items, []  # type: ignore[assignment]
+    else:
+        raise ValueError(f"write_ngsim({path}): give either Case or Track objects, not a mix")
+    cols = ngsim_columns(_tracks_columns(tracks), dt=dt, noise=noise, rng=rng)
+    write_ngsim_columns(cols, path, form=form, location=location)
+    return layouts
