@@ -1,0 +1,286 @@
+"""Tests for the NGSIM reader and writer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from merge_env.data.ngsim import (
+    FT,
+    NGSIM_COLUMNS,
+    NO_SMOOTHING,
+    NgsimForm,
+    NgsimFormatError,
+    NgsimNoise,
+    Smoothing,
+    read_ngsim,
+    write_ngsim,
+)
+from merge_env.tracks import Track
+
+
+def _tracks(n_veh=4, n=80, f0=10):
+    out = []
+    for i in range(n_veh):
+        t = np.arange(n) * 0.1
+        x = 20.0 * i + 8.0 * t + 0.2 * t**2
+        out.append(Track(i + 1, np.arange(f0 + i, f0 + i + n), x, np.full(n, 20.13 + 0.01 * i),
+                         8.0 + 0.4 * t, np.full(n, 0.4), np.full(n, 6), 4.5, 1.9))
+    return out
+
+
+# a hand-written original-format file: 2 vehicles x 3 frames, whitespace aligned, no header
+TXT = """\
+    1     12   3  1113433136100   16.467   35.381  6451137.641  1873344.962  14.5  4.9  2  40.00   0.00  2     0     0   0.00   0.00
+    1     13   3  1113433136200   16.447   39.381  6451140.329  1873342.000  14.5  4.9  2  40.00   0.00  2     0     0   0.00   0.00
+    1     14   3  1113433136300   16.426   43.381  6451143.018  1873339.038  14.5  4.9  2  40.00   0.00  2     0     0   0.00   0.00
+    2     13   3  1113433136200   16.000   10.000  6451137.641  1873344.962  15.0  6.0  3  30.00   1.00  2     1     0  29.38   0.98
+    2     14   3  1113433136300   16.000   13.000  6451140.329  1873342.000  15.0  6.0  3  30.00   1.00  2     1     0  30.38   1.01
+    2     15   3  1113433136400   16.000   16.000  6451143.018  1873339.038  15.0  6.0  3  30.00   1.00  2     1     0  31.38   1.04
+"""
+
+CSV_HEADER = ("Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,Global_Y,"
+              "v_Length,v_Width,v_Class,v_Vel,v_Acc,Lane_ID,Preceding,Following,Space_Hdwy,"
+              "Time_Hdwy")
+COMBINED_HEADER = ("Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,"
+                   "Global_Y,v_length,v_Width,v_Class,v_Vel,v_Acc,Lane_ID,O_Zone,D_Zone,Int_ID,"
+                   "Section_ID,Direction,Movement,Preceding,Following,Space_Headway,"
+                   "Time_Headway,Location")
+
+
+def _rows(text):
+    return [ln.split() for ln in text.strip().splitlines()]
+
+
+def _csv(text, header=CSV_HEADER, lower=False):
+    h = header.lower() if lower else header
+    return h + "\n" + "\n".join(",".join(r) for r in _rows(text)) + "\n"
+
+
+def _combined(text, location="i-80", extra_rows=()):
+    lines = [COMBINED_HEADER]
+    for r in list(_rows(text)) + list(extra_rows):
+        lines.append(",".join([*r[:14], "", "", "", "", "", "", *r[14:], location]))
+    return "\n".join(lines) + "\n"
+
+
+def _check_hand_file(d):
+    assert d.n_vehicles == 2
+    t1, t2 = d.tracks()
+    assert t1.vehicle_id == 1 and list(t1.frames) == [12, 13, 14]
+    assert t1.x[0] == pytest.approx(35.381 * 0.3048, abs=1e-12)
+    assert t1.y[0] == pytest.approx(16.467 * 0.3048, abs=1e-12)
+    assert t1.v[0] == pytest.approx(40.0 * FT)
+    assert t1.length == pytest.approx(14.5 * 0.3048) and t1.width == pytest.approx(4.9 * 0.3048)
+    assert t2.vehicle_class == 3 and t2.a[0] == pytest.approx(0.3048)
+    assert list(t2.lane) == [2, 2, 2]
+
+
+def test_reads_original_txt(tmp_path):
+    p = tmp_path / "trajectories-0400-0415.txt"
+    p.write_text(TXT)
+    d = read_ngsim(p, smoothing=NO_SMOOTHING, min_frames=3)
+    assert d.form is NgsimForm.TXT and d.n_rows == 6
+    _check_hand_file(d)
+
+
+@pytest.mark.parametrize("lower", [False, True])
+def test_reads_csv_with_header_aliases(tmp_path, lower):
+    p = tmp_path / "t.csv"
+    p.write_text(_csv(TXT, lower=lower))
+    d = read_ngsim(p, smoothing=NO_SMOOTHING, min_frames=3)
+    assert d.form is NgsimForm.CSV
+    _check_hand_file(d)
+
+
+def test_reads_combined_filters_location_and_dedups(tmp_path):
+    rows = _rows(TXT)
+    us101 = [["7", *r[1:]] for r in rows]  # another vehicle at another location
+    text = _combined(TXT)
+    # append us-101 rows, and repeat two i-80 rows (the combined file's duplicates)
+    lines = text.strip().splitlines()
+    lines += [",".join([*r[:14], "", "", "", "", "", "", *r[14:], "us-101"]) for r in us101]
+    lines += [lines[2], lines[5]]
+    p = tmp_path / "combined.csv"
+    p.write_text("\n".join(lines) + "\n")
+    d = read_ngsim(p, location="I-80", smoothing=NO_SMOOTHING, min_frames=3)
+    assert d.form is NgsimForm.COMBINED and d.location == "i-80"
+    assert d.skipped == {"duplicate_rows": 2}
+    _check_hand_file(d)
+    d2 = read_ngsim(p, location="us-101", smoothing=NO_SMOOTHING, min_frames=3)
+    assert d2.n_vehicles == 1 and d2.track(0).vehicle_id == 7
+    with pytest.raises(NgsimFormatError, match="several locations"):
+        read_ngsim(p)
+    with pytest.raises(NgsimFormatError, match="no data rows for location 'peachtree'"):
+        read_ngsim(p, location="peachtree")
+
+
+@pytest.mark.parametrize("form", list(NgsimForm))
+def test_writer_round_trip_each_form(tmp_path, form):
+    tracks = _tracks()
+    p = tmp_path / f"out.{form.value}"
+    write_ngsim(tracks, p, form=form)
+    d = read_ngsim(p, smoothing=NO_SMOOTHING)
+    assert d.form is form
+    back = d.tracks()
+    assert len(back) == len(tracks)
+    for a, b in zip(tracks, back):
+        assert np.array_equal(a.frames, b.frames) and np.array_equal(a.lane, b.lane)
+        # 3 decimals in ft for positions, 2 for speeds
+        assert np.max(np.abs(a.x - b.x)) <= 0.0005 * FT + 1e-9
+        assert np.max(np.abs(a.y - b.y)) <= 0.0005 * FT + 1e-9
+        assert np.max(np.abs(a.v - b.v)) <= 0.005 * FT + 1e-9
+        assert abs(a.length - b.length) <= 0.005 * FT + 1e-9
+    assert [p.name for p in tmp_path.iterdir()] == [p.name]
+
+
+def test_writer_headways_and_neighbours(tmp_path):
+    p = tmp_path / "h.txt"
+    write_ngsim(_tracks(n_veh=2, n=5, f0=1), p)
+    rows = np.array([ln.split() for ln in p.read_text().splitlines()], dtype=float)
+    assert rows.shape[1] == 18
+    col = {c: i for i, c in enumerate(NGSIM_COLUMNS)}
+    # vehicle 2 starts 20 m ahead of vehicle 1, one frame later: at frame 2 it precedes 1
+    r = rows[(rows[:, col["Vehicle_ID"]] == 1) & (rows[:, col["Frame_ID"]] == 2)][0]
+    assert r[col["Preceding"]] == 2 and r[col["Following"]] == 0
+    gap = 20.0 - (0.8 + 0.2 * 0.01)  # vehicle 2 at t=0 vs vehicle 1 at t=0.1 s
+    assert r[col["Space_Headway"]] == pytest.approx(gap / FT, abs=0.01)
+    assert r[col["Time_Headway"]] == pytest.approx(gap / (r[col["v_Vel"]] * FT), abs=0.01)
+    lead = rows[rows[:, col["Vehicle_ID"]] == 2]
+    assert np.all(lead[:, col["Preceding"]] == 0) and np.all(lead[:, col["Time_Headway"]] == 9999.99)
+    first = rows[(rows[:, col["Vehicle_ID"]] == 1) & (rows[:, col["Frame_ID"]] == 1)][0]
+    assert first[col["Global_Time"]] + 100 == r[col["Global_Time"]]
+
+
+def test_noise_is_seeded_and_smoothing_recovers_speed(tmp_path):
+    tracks = _tracks(n_veh=2, n=150)
+    noise = NgsimNoise(sd_x=0.3, sd_y=0.1)
+    write_ngsim(tracks, tmp_path / "a.txt", noise=noise, rng=5)
+    write_ngsim(tracks, tmp_path / "b.txt", noise=noise, rng=5)
+    write_ngsim(tracks, tmp_path / "c.txt", noise=noise, rng=6)
+    assert (tmp_path / "a.txt").read_bytes() == (tmp_path / "b.txt").read_bytes()
+    assert (tmp_path / "a.txt").read_bytes() != (tmp_path / "c.txt").read_bytes()
+    raw = read_ngsim(tmp_path / "a.txt", smoothing=NO_SMOOTHING).tracks()
+    sm = read_ngsim(tmp_path / "a.txt", smoothing=Smoothing()).tracks()
+    for truth, r, s in zip(tracks, raw, sm):
+        err_raw = np.sqrt(np.mean((r.v - truth.v) ** 2))
+        err_sm = np.sqrt(np.mean((s.v - truth.v) ** 2))
+        assert err_raw > 2.0  # finite differences of 0.3 m noise at 10 Hz
+        assert err_sm < 0.35 * err_raw and err_sm < 0.8
+        assert np.sqrt(np.mean((s.x - truth.x) ** 2)) < 0.3
+
+
+def test_reused_vehicle_id_is_split(tmp_path):
+    t = _tracks(n_veh=1, n=30, f0=10)[0]
+    later = Track(1, t.frames + 500, t.x, t.y, t.v, t.a, t.lane, 4.5, 1.9)
+    write_ngsim([t, later], tmp_path / "r.txt")
+    d = read_ngsim(tmp_path / "r.txt", smoothing=NO_SMOOTHING)
+    assert d.n_vehicles == 2
+    assert [tr.first_frame for tr in d.tracks()] == [10, 510]
+
+
+# ------------------------------------------------------------------ bad input
+def test_empty_file(tmp_path):
+    p = tmp_path / "empty.txt"
+    p.write_text("\n\n")
+    with pytest.raises(NgsimFormatError, match=r"empty\.txt: empty file"):
+        read_ngsim(p)
+
+
+def test_not_ngsim(tmp_path):
+    p = tmp_path / "notes.txt"
+    p.write_text("Dear diary,\ntoday I drove on the I-80.\n")
+    with pytest.raises(NgsimFormatError, match=r"notes\.txt: line 1: not an NGSIM"):
+        read_ngsim(p)
+    q = tmp_path / "numbers.txt"
+    q.write_text("1 2 3\n4 5 6\n")
+    with pytest.raises(NgsimFormatError, match=r"numbers\.txt: line 1: not an NGSIM.*3 fields"):
+        read_ngsim(q)
+    r = tmp_path / "other.csv"
+    r.write_text("a,b,c\n1,2,3\n")
+    with pytest.raises(NgsimFormatError, match=r"other\.csv: line 1: not an NGSIM"):
+        read_ngsim(r)
+
+
+def test_missing_column(tmp_path):
+    p = tmp_path / "m.csv"
+    p.write_text(_csv(TXT).replace("Local_Y", "Local_Q", 1))
+    with pytest.raises(NgsimFormatError, match=r"m\.csv: line 1: missing column\(s\) Local_Y"):
+        read_ngsim(p)
+
+
+def test_non_numeric_field(tmp_path):
+    p = tmp_path / "n.txt"
+    lines = TXT.splitlines()
+    lines[4] = lines[4].replace("13.000", "13.0x0")
+    p.write_text("\n".join(lines) + "\n")
+    with pytest.raises(NgsimFormatError, match=r"n\.txt: line 5: column Local_Y: non-numeric value '13\.0x0'"):
+        read_ngsim(p)
+    q = tmp_path / "n.csv"
+    rows = _csv(TXT).splitlines()
+    rows[2] = rows[2].replace(",40.00,", ",fast,")
+    q.write_text("\n".join(rows) + "\n")
+    with pytest.raises(NgsimFormatError, match=r"n\.csv: line 3: column v_Vel: non-numeric value 'fast'"):
+        read_ngsim(q)
+
+
+def test_frames_out_of_order_skips_vehicle(tmp_path):
+    lines = TXT.splitlines()
+    lines[0], lines[1] = lines[1], lines[0]  # vehicle 1: frame 13 before 12
+    p = tmp_path / "o.txt"
+    p.write_text("\n".join(lines) + "\n")
+    d = read_ngsim(p, smoothing=NO_SMOOTHING, min_frames=2)
+    assert d.skipped == {"frames_out_of_order": 1}
+    assert [t.vehicle_id for t in d.tracks()] == [2]
+    assert "o.txt: vehicle 1: line 2: frame 12 comes after frame 13" in d.problems[0]
+    with pytest.raises(NgsimFormatError, match=r"vehicle 1: line 2: frame 12 comes after"):
+        read_ngsim(p, strict=True, min_frames=2)
+
+
+def test_position_jump_skips_vehicle(tmp_path):
+    tracks = _tracks(n_veh=3, n=40)
+    bad = tracks[1]
+    x = bad.x.copy()
+    x[20:] += 100.0
+    tracks[1] = Track(bad.vehicle_id, bad.frames, x, bad.y, bad.v, bad.a, bad.lane, 4.5, 1.9)
+    p = tmp_path / "j.txt"
+    write_ngsim(tracks, p)
+    d = read_ngsim(p)
+    assert d.skipped == {"position_jump": 1}
+    assert [t.vehicle_id for t in d.tracks()] == [1, 3]
+    assert "vehicle 2:" in d.problems[0] and "jumps 10" in d.problems[0]
+    with pytest.raises(NgsimFormatError, match=r"j\.txt: vehicle 2: line \d+: position jumps"):
+        read_ngsim(p, strict=True)
+
+
+def test_gap_and_short_vehicle_counted(tmp_path):
+    tracks = _tracks(n_veh=3, n=40)
+    t = tracks[0]
+    from merge_env.data.ngsim import _tracks_columns, ngsim_columns, write_ngsim_columns
+
+    cols = _tracks_columns([t, tracks[1], tracks[2].window(tracks[2].first_frame,
+                                                            tracks[2].first_frame + 2)])
+    n0 = t.n_frames
+    drop = np.zeros(len(cols["vid"]), bool)
+    drop[10:13] = True  # vehicle 1 loses frames in the middle
+    cols = {k: v[~drop] for k, v in cols.items()}
+    assert n0 == 40
+    write_ngsim_columns(ngsim_columns(cols), tmp_path / "g.txt")
+    d = read_ngsim(tmp_path / "g.txt")
+    assert d.skipped == {"frame_gap": 1, "too_short": 1}
+    assert [tr.vehicle_id for tr in d.tracks()] == [2]
+    assert any("vehicle 1: frames jump from" in m for m in d.problems)
+
+
+def test_missing_value(tmp_path):
+    lines = TXT.splitlines()
+    lines[2] = " ".join(lines[2].split()[:11])  # a truncated row
+    p = tmp_path / "s.txt"
+    p.write_text("\n".join(lines) + "\n")
+    with pytest.raises(NgsimFormatError, match=r"s\.txt: line 3: column v_Vel: missing value"):
+        read_ngsim(p)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        read_ngsim(tmp_path / "nope.txt")
