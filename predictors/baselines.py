@@ -25,12 +25,16 @@ __all__ = ["ConstantVelocityPredictor", "UniformPredictor"]
 
 
 class UniformPredictor(ReactionPredictor):
-    """Every pattern equally likely. Learns nothing but the pattern set."""
+    """Every pattern equally likely. Learns nothing but the pattern set.
+
+    Args:
+        random_state: unused (the predictor is deterministic); accepted like every predictor's.
+    """
 
     kind = "uniform"
 
-    def __init__(self) -> None:
-        pass
+    def __init__(self, random_state: int = 0) -> None:
+        self.random_state = random_state  # unused (deterministic); kept for a uniform interface
 
     def _fit(self, train: SampleBatch) -> None:
         self.n_train_ = int(train.n_samples)
@@ -58,6 +62,7 @@ class ConstantVelocityPredictor(ReactionPredictor):
     Args:
         scale: RMSE scale [m] of the softmax; ``None`` fits it on the training data by maximum
             likelihood of the ground-truth patterns (bounded to 0.05..100 m).
+        random_state: unused (the fit is deterministic); accepted like every predictor's.
 
     Attributes:
         scale_: the scale used [m].
@@ -65,8 +70,9 @@ class ConstantVelocityPredictor(ReactionPredictor):
 
     kind = "cv"
 
-    def __init__(self, scale: float | None = None) -> None:
+    def __init__(self, scale: float | None = None, random_state: int = 0) -> None:
         self.scale = scale
+        self.random_state = random_state
 
     def _validate_params(self) -> None:
         if self.scale is not None and not (np.isfinite(self.scale) and self.scale > 0):

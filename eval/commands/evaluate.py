@@ -1,0 +1,174 @@
+"""``mergebench evaluate``: score predictors (names or saved models) on cases.
+
+Each ``--predictor`` is a saved model file (scored as is) or a registered name (trained first).
+By default the data are split by case (``--test-fraction``); names are trained on the training
+part and every predictor is scored on the test part. With ``--train-data`` names are trained on
+those cases instead and every predictor is scored on all of ``--data``; with ``--no-split``
+(model files only) all of ``--data`` is scored.
+
+The JSON written to ``--out`` has, per predictor, ``B G C D Bc n_samples normalisation`` and
+bootstrap confidence intervals over cases (``ci``), plus the data summary; ``--per-sample``
+adds the per-sample probabilities, ground truths and case ids for plots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from eval.commands.train import ROADS, load_samples, make_predictor, parse_params
+
+HELP = "score predictors (names or saved models) with B, G, C, D, B_c and bootstrap CIs"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--predictor", required=True, nargs="+", metavar="NAME_OR_MODEL",
+        help="registered predictor names and/or saved model files",
+    )  # fmt: skip
+    p.add_argument("--data", required=True, metavar="DIR", help="directory (or file) of Parquet cases")
+    p.add_argument("--out", required=True, metavar="RESULTS", help="results JSON to write")
+    p.add_argument("--train-data", default=None, metavar="DIR", help="cases to train names on")
+    p.add_argument(
+        "--test-fraction", type=float, default=0.0907,
+        help="fraction of cases held out for scoring when no --train-data (default 0.0907)",
+    )  # fmt: skip
+    p.add_argument("--no-split", action="store_true", help="score on all of --data (model files only)")
+    p.add_argument(
+        "--param", action="append", metavar="KEY=VALUE",
+        help="hyperparameter for predictors trained by name (JSON value), repeatable",
+    )  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of the split, models and bootstrap")
+    p.add_argument(
+        "--normalisation", choices=("global", "per_sample"), default="global",
+        help="normalisation of the C and D weights (default: the paper's global S)",
+    )  # fmt: skip
+    p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples (default 1000)")
+    p.add_argument("--ci-level", type=float, default=0.95, help="confidence level (default 0.95)")
+    p.add_argument("--road", choices=ROADS, default="i80", help="road geometry of the cases")
+    p.add_argument("--per-sample", action="store_true", help="include per-sample values")
+    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+
+def _is_model_file(spec: str) -> bool:
+    return os.path.isfile(spec)
+
+
+def score(
+    probs: Any, test: Any, *, normalisation: str, n_boot: int, level: float, seed: int
+) -> dict[str, Any]:
+    """B, G, C, D, B_c, N, normalisation and bootstrap CIs of ``probs (N, M)`` on ``test``."""
+    import numpy as np
+
+    from eval.bootstrap import bootstrap_ci
+    from eval.metrics import brier_decomposition
+
+    probs = np.asarray(probs, dtype=np.float64)
+    crit = test.queries.criticality
+    scores = brier_decomposition(probs, test.gt, crit, normalisation=normalisation)
+    out: dict[str, Any] = {k: float(scores[k]) for k in ("B", "G", "C", "D", "Bc")}
+    out["n_samples"] = int(scores["n_samples"])
+    out["normalisation"] = normalisation
+    if n_boot > 0:
+        ci = bootstrap_ci(
+            probs, test.gt, crit, test.case_id, n_boot=n_boot, level=level, seed=seed,
+            normalisation=normalisation,
+        )  # fmt: skip
+        out["ci"] = {k: [float(ci[k][0]), float(ci[k][1])] for k in ("B", "G", "C", "D", "Bc")}
+        out["ci_level"] = level
+    return out
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+    from tqdm.auto import tqdm
+
+    from merge_env.samples import split_by_case
+    from predictors.registry import load_model
+
+    progress = not args.no_progress
+    specs = list(args.predictor)
+    names = [s for s in specs if not _is_model_file(s)]
+    if args.no_split and names and args.train_data is None:
+        raise ValueError(
+            f"--no-split scores all of --data, so {names} cannot be trained on it; pass model "
+            "files or --train-data"
+        )
+    data = load_samples(args.data, args.road, progress)
+    if args.train_data is not None:
+        train, test = (load_samples(args.train_data, args.road, progress) if names else None), data
+        split = "train-data"
+    elif args.no_split:
+        train, test, split = None, data, "none"
+    else:
+        tr, te = split_by_case(data.case_id, args.test_fraction, args.seed)
+        train, test, split = data.subset(tr), data.subset(te), f"by case, test fraction {args.test_fraction}"
+    params = parse_params(args.param)
+
+    results: dict[str, Any] = {}
+    per_sample: dict[str, Any] = {}
+    bar = tqdm(specs, desc="evaluate", disable=not progress)
+    for spec in bar:
+        bar.set_postfix_str(spec)
+        if _is_model_file(spec):
+            model, label, origin = load_model(spec), Path(spec).stem, "model file"
+        else:
+            model = make_predictor(spec, params, args.seed).fit(train)
+            label, origin = spec, f"trained on {len(train)} samples"
+        if label in results:
+            label = spec
+        probs = model.predict_proba(test.queries)
+        res = score(
+            probs, test, normalisation=args.normalisation, n_boot=args.bootstrap,
+            level=args.ci_level, seed=args.seed,
+        )  # fmt: skip
+        res["predictor"] = spec
+        res["kind"] = getattr(model, "kind", type(model).__name__)
+        res["origin"] = origin
+        results[label] = res
+        if args.per_sample:
+            per_sample[label] = np.round(probs, 8).tolist()
+
+    out: dict[str, Any] = {
+        "data": {
+            "source": str(args.data),
+            "split": split,
+            "n_test": len(test),
+            "n_test_cases": int(np.unique(test.case_id).size),
+            "n_train": None if train is None else len(train),
+            "patterns": list(test.pattern_names),
+        },
+        "seed": args.seed,
+        "n_bootstrap": args.bootstrap,
+        "predictors": results,
+    }
+    if args.per_sample:
+        out["per_sample"] = {
+            "case_id": test.case_id.tolist(),
+            "frame": test.frame.tolist(),
+            "gt": test.gt.tolist(),
+            "probs": per_sample,
+        }
+    _atomic_write(Path(args.out), json.dumps(out, indent=2) + "\n")
+    print(f"{'predictor':<20} {'B':>7} {'G':>7} {'C':>7} {'D':>7} {'Bc':>7}  N={len(test)}")
+    for label, r in results.items():
+        print(f"{label:<20} {r['B']:7.4f} {r['G']:7.4f} {r['C']:7.4f} {r['D']:7.4f} {r['Bc']:7.4f}")
+    print(f"normalisation: {args.normalisation}; results -> {args.out}")
+    return 0
