@@ -8,18 +8,22 @@ Definitions (all frames are the recording's frame numbers; ``x`` is the front-ce
   through a ramp lane also counts.
 * **Merge frame** ``m``: the first frame whose lane is the merge lane right after a frame in a
   ramp lane.
-* **Leader / follower at m**: the merge-lane vehicles nearest ahead (``x > x_host``) and behind
-  (``x <= x_host``) of the host at frame ``m``.
-* **Outcome and target**: if the leader was *behind* the host (``x_leader < x_host``) at some
-  frame of the ``pass_lookback`` seconds before ``m`` while the host was in a ramp lane, the
-  host let it pass: ``target = leader``, outcome ``pass``, ``front`` = the target's leader at
-  ``m``. Otherwise the host merged ahead of its follower: ``target = follower``, outcome
-  ``yield``, ``front = leader``.
-* **Interaction start**: the first frame of the last unbroken run of frames ending at ``m - 1``
-  in which the host is in a ramp lane and the target is within ``interaction_distance`` metres
-  of it longitudinally (``|x_target - x_host|``), limited to frames all three roles cover.
-* **Case frames**: from ``keep_before`` seconds before the interaction start (or the first frame
-  all three roles cover) to ``keep_after`` seconds after the merge (or the last covered frame).
+* **Reference frame** ``r``: the first frame of the host's unbroken run in the ramp lanes that
+  ends at ``m - 1``, but at most ``target_lookback`` seconds before ``m``.
+* **Target**: the host's lag vehicle at ``r``: the merge-lane vehicle nearest behind the host,
+  counting vehicles whose front is at most ``lag_tolerance`` metres ahead of the host's rear
+  (``x <= x_host - length_host + lag_tolerance``). This is the vehicle the host has to merge in
+  front of, or let pass (the gap-acceptance "lag" vehicle; the simulator places its target the
+  same way). The target must still be in the merge lane at ``m``.
+* **Front**: the target's leader in the merge lane at ``r`` (the host excluded).
+* **Outcome**: ``yield`` if the target is behind the host at ``m`` (``x_target < x_host``: the
+  host merged in front of it), else ``pass`` (the host merged behind it).
+* **Interaction start**: the first frame in ``r..m-1`` (and covered by all three roles) at which
+  the host is past the gore and the time gap between the host's rear and the target's front,
+  ``|x_host - length_host - x_target| / max(v_target, 1 m/s)``, is below ``interaction_gap``
+  (the criterion the simulator uses for its own interaction start).
+* **Case frames**: from ``min(r, interaction start - keep_before)`` (but not before the first
+  frame all three roles cover) to ``keep_after`` seconds after the merge (or the last covered frame).
   Prediction samples are later taken at frames ``k`` from ``max(interaction_start, first +
   H)`` to ``m - 1`` with ``k + T <= last`` (``H``, ``T`` history and horizon steps), so a case
   needs ``last >= m - 1 + T``.
@@ -27,8 +31,9 @@ Definitions (all frames are the recording's frame numbers; ``x`` is the front-ce
   some case frame, clipped to the case frames.
 
 Hosts that cannot give a case are skipped and counted by reason: ``no_target`` (no merge-lane
-vehicle to play the target), ``no_front``, ``no_interaction`` (the target is farther than
-``interaction_distance`` just before the merge), ``short_future`` (fewer than ``T - 1`` frames
+vehicle behind the host at ``r``), ``no_front``, ``target_left_lane`` (the target is not in the
+merge lane at ``m``), ``no_interaction`` (the interaction criterion never holds before the
+merge), ``short_future`` (fewer than ``T - 1`` frames
 after the merge), ``short_history`` (no sample frame with a full history window),
 ``invalid_case`` (inconsistent tracks). Vehicles the reader dropped are reported with their
 reasons under ``read_skipped``.
@@ -60,6 +65,7 @@ __all__ = [
 SKIP_REASONS: tuple[str, ...] = (
     "no_target",
     "no_front",
+    "target_left_lane",
     "no_interaction",
     "short_future",
     "short_history",
@@ -76,8 +82,10 @@ class ExtractConfig:
         ramp_lanes: lanes a host merges from; ``None`` = ``(road.ramp_lane,)``.
         merge_lane: lane merged into; ``None`` = ``road.merge_lane``.
         require_ramp_entry: hosts must start in a ramp lane.
-        pass_lookback: how far back a leader that overtook the host counts as the target [s].
-        interaction_distance: longitudinal distance within which host and target interact [m].
+        target_lookback: longest time before the merge at which the target is chosen [s].
+        lag_tolerance: how far a vehicle's front may be ahead of the host's rear and still be
+            its lag vehicle [m].
+        interaction_gap: time gap host rear - target front below which they interact [s].
         keep_before: frames kept before the interaction start [s].
         keep_after: frames kept after the merge frame [s] (at least the horizon + 0.5 s is
             advisable; samples need the horizon after every frame up to the merge).
@@ -88,8 +96,9 @@ class ExtractConfig:
     ramp_lanes: tuple[int, ...] | None = None
     merge_lane: int | None = None
     require_ramp_entry: bool = True
-    pass_lookback: float = 10.0
-    interaction_distance: float = 40.0
+    target_lookback: float = 20.0
+    lag_tolerance: float = 2.0
+    interaction_gap: float = 3.0
     keep_before: float = 2.0
     keep_after: float = 5.0
     others_distance: float = 80.0
@@ -100,7 +109,7 @@ class ExtractConfig:
             object.__setattr__(self, "ramp_lanes", tuple(int(k) for k in self.ramp_lanes))
             if not self.ramp_lanes:
                 raise ValueError("ExtractConfig.ramp_lanes: needs at least one lane")
-        for f in ("pass_lookback", "interaction_distance", "keep_before", "keep_after",
+        for f in ("target_lookback", "lag_tolerance", "interaction_gap", "keep_before", "keep_after",
                   "others_distance"):
             v = getattr(self, f)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
@@ -299,58 +308,56 @@ def extract_cases(
     def skip(reason: str) -> None:
         summary["skipped"][reason] = summary["skipped"].get(reason, 0) + 1
 
-    look = round(cfg.pass_lookback / dt)
+    look = round(cfg.target_lookback / dt)
     kb, ka = round(cfg.keep_before / dt), round(cfg.keep_after / dt)
     lanes_all = np.array(sorted({*road.lanes, *ramp, merge}), dtype=np.int64)
+    v_all = c["v"].astype(np.float64)
     found: list[tuple[int, int, Case]] = []
     for h, mr in zip(hk.tolist(), merge_rows.tolist()):
         m = int(frame[mr])
-        xh = float(x[mr])
-        at = rows_at(m, m)
+        # reference frame: start of the host's ramp run ending at m-1, within the lookback
+        h0 = int(vt.starts[h])
+        lo = max(h0, mr - look)
+        off = np.flatnonzero(~in_ramp[lo:mr])
+        rr = lo + (int(off[-1]) + 1 if off.size else 0)
+        r = int(frame[rr])
+        xh_r, lh = float(x[rr]), float(c["length"][h0])
+        at = rows_at(r, r)
         at = at[(lane[at] == merge) & (key[at] != h)]
-        ahead = at[x[at] > xh]
-        behind = at[x[at] <= xh]
-        leader = int(key[ahead[np.argmin(x[ahead])]]) if ahead.size else -1
-        follower = int(key[behind[np.argmax(x[behind])]]) if behind.size else -1
-        outcome = Outcome.YIELD
-        target, front = follower, leader
-        if leader >= 0:
-            f0 = max(m - look, kfirst[h], kfirst[leader])
-            if f0 <= m - 1:
-                xl = x_of(leader, f0, m - 1)
-                xhh = x_of(h, f0, m - 1)
-                ramp_win = in_ramp[row_of(h, f0) : row_of(h, m - 1) + 1]
-                if np.any((xl < xhh) & ramp_win):
-                    outcome = Outcome.PASS
-                    target = leader
-                    xt = float(x[row_of(leader, m)])
-                    ahead2 = ahead[x[ahead] > xt]
-                    front = int(key[ahead2[np.argmin(x[ahead2])]]) if ahead2.size else -1
-        if target < 0:
+        lag = at[x[at] <= xh_r - lh + cfg.lag_tolerance]
+        if not lag.size:
             skip("no_target")
             continue
-        if front < 0:
+        trow = lag[np.argmax(x[lag])]
+        target = int(key[trow])
+        ahead = at[x[at] > x[trow]]
+        if not ahead.size:
             skip("no_front")
             continue
+        front = int(key[ahead[np.argmin(x[ahead])]])
         c0 = int(max(kfirst[h], kfirst[target], kfirst[front]))
         c1 = int(min(klast[h], klast[target], klast[front]))
         if c1 < m - 1 + T:
             skip("short_future")
             continue
-        if c0 > m - 1:
+        if lane[row_of(target, m)] != merge:
+            skip("target_left_lane")
+            continue
+        outcome = Outcome.YIELD if x[row_of(target, m)] < x[mr] else Outcome.PASS
+        w0 = max(c0, r)
+        if w0 > m - 1:
             skip("short_history")
             continue
-        xh_w = x_of(h, c0, m - 1)
-        xt_w = x_of(target, c0, m - 1)
-        inter = (np.abs(xt_w - xh_w) <= cfg.interaction_distance) & in_ramp[
-            row_of(h, c0) : row_of(h, m - 1) + 1
-        ]
-        if not inter[-1]:
+        xh_w = x_of(h, w0, m - 1)
+        xt_w = x_of(target, w0, m - 1)
+        vt_w = v_all[row_of(target, w0) : row_of(target, m - 1) + 1]
+        tgap = np.abs(xh_w - lh - xt_w) / np.maximum(vt_w, 1.0)
+        inter = np.flatnonzero((xh_w >= road.gore) & (tgap < cfg.interaction_gap))
+        if not inter.size:
             skip("no_interaction")
             continue
-        brk = np.flatnonzero(~inter)
-        istart = c0 + (int(brk[-1]) + 1 if brk.size else 0)
-        first = max(c0, istart - kb)
+        istart = w0 + int(inter[0])
+        first = max(c0, min(r, istart - kb))
         last = min(c1, m + ka)
         if max(istart, first + H) > m - 1:
             skip("short_history")
