@@ -1,0 +1,729 @@
+"""The ramp-merge simulator: scenario sampling, the model-driven step, case generation, branching.
+
+Scene (``V = 13`` vehicle slots, :mod:`merge_env.state`): slot 0 the host on the ramp lane, slot 1
+the target in the merge lane approaching from behind, slot 2 the target's front vehicle, slots 3-4
+two merge-lane vehicles ahead of the front, slots 5-6 two merge-lane vehicles behind the target,
+slots 7-12 six vehicles in the next main lane. Each main lane's first vehicle follows a virtual
+leader standing for the downstream bottleneck (:mod:`merge_env.drivers`).
+
+Public API:
+
+* :func:`sample_scenarios` -> ``(SimState, SimParams)`` for a list of seeds (one generator per
+  seed, so a scenario does not depend on the others in its batch).
+* :func:`sim_step` -> next :class:`SimState` (drivers + :func:`merge_env.dynamics.step`), with
+  optional overrides of actions (policy-controlled agents) and kinematics (logged vehicles).
+* :func:`simulate_case`, :func:`simulate_cases` -> :class:`merge_env.tracks.Case` objects.
+* :func:`branch` -> counterfactual roll-outs of ``K`` host plans from one state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from merge_env.config import DEFAULT_TIME, Outcome, TimeConfig
+from merge_env.drivers import (
+    DriverParams,
+    DriverPreset,
+    get_preset,
+    idm_accel,
+    lane_change_profile,
+    sample_driver_params,
+    target_utility,
+    update_decision,
+)
+from merge_env.dynamics import DynamicsParams, collision_matrix, off_road, ramp_end_reached, step
+from merge_env.road import RoadGeometry
+from merge_env.state import HOST, TARGET, DriverState, HostMode, SceneState, TargetDecision
+from merge_env.tracks import Case, Track
+
+__all__ = [
+    "N_VEHICLES",
+    "BranchResult",
+    "Override",
+    "SimParams",
+    "SimState",
+    "branch",
+    "sample_scenarios",
+    "sim_step",
+    "simulate_case",
+    "simulate_cases",
+]
+
+N_VEHICLES = 13
+"""Vehicle slots per scenario: host, target, front and 10 others."""
+N_NOISE = 1
+"""Random numbers drawn per scenario and step (the target's utility-noise innovation)."""
+INTRUDE = 0.3
+"""A body occupies a lane for car following when it reaches this far into the lane band [m]."""
+POST_MERGE = 4.5
+"""Simulated time kept after the merge frame in a case [s] (>= horizon + 0.5 s)."""
+COOP_DECEL = 1.5
+"""Strongest braking of a cooperative merge-lane vehicle letting a seeking host in [m/s^2]
+(modelling choice)."""
+MAX_TIME = 90.0
+"""Time limit of a simulated case; a host that has not merged by then is ``"no_merge"`` [s]."""
+
+
+@dataclass(frozen=True, eq=False)
+class SimParams:
+    """Everything constant during an episode, for ``B`` scenarios.
+
+    Attributes:
+        preset: driver calibration. road: geometry. dyn: physical limits. time: time config.
+        drivers: sampled per-driver parameters.
+        vl_x0: ``(B, L)`` initial position of each main lane's virtual leader [m].
+        seeds: ``(B,)`` int64 scenario seeds (-1 if not seeded individually).
+    """
+
+    preset: DriverPreset
+    road: RoadGeometry
+    dyn: DynamicsParams
+    time: TimeConfig
+    drivers: DriverParams
+    vl_x0: NDArray[np.float64]
+    seeds: NDArray[np.int64]
+
+    def take(self, idx: Any) -> SimParams:
+        """Sub-batch (or repeated batch) of scenarios ``idx``."""
+        idx = np.asarray(idx)
+        return replace(self, drivers=self.drivers.take(idx), vl_x0=self.vl_x0[idx],
+                       seeds=self.seeds[idx])
+
+
+@dataclass(frozen=True, eq=False)
+class SimState:
+    """Kinematics plus driver-model state of ``B`` scenarios."""
+
+    scene: SceneState
+    drivers: DriverState
+
+    def take(self, idx: Any) -> SimState:
+        """Sub-batch (or repeated batch) of scenarios ``idx``."""
+        return SimState(self.scene.take(idx), self.drivers.take(idx))
+
+
+@dataclass(frozen=True, eq=False)
+class Override:
+    """Externally imposed motion for one step.
+
+    Attributes:
+        act_mask: ``(B, V)`` bool, vehicles whose actions come from ``actions`` (policies).
+        actions: ``(B, V, 2)`` (acceleration [m/s^2], lateral speed [m/s]) for those vehicles.
+        kin_mask: ``(B, V)`` bool, vehicles placed at ``kin`` after the step (logged vehicles).
+        kin: ``(B, V, 5)`` next ``(x, y, v, a, vy)`` for those vehicles.
+        present: ``(B, V)`` presence after the step, or None to keep it.
+    """
+
+    act_mask: NDArray[np.bool_] | None = None
+    actions: NDArray[np.float64] | None = None
+    kin_mask: NDArray[np.bool_] | None = None
+    kin: NDArray[np.float64] | None = None
+    present: NDArray[np.bool_] | None = None
+
+
+# ----------------------------------------------------------------------------- sampling
+def _sample_one(preset: DriverPreset, road: RoadGeometry, rng: np.random.Generator) -> dict[str, Any]:
+    """Initial conditions of one scenario (arrays with a leading batch axis of 1)."""
+    V, L = N_VEHICLES, len(road.main_lanes)
+    dp = sample_driver_params(preset, rng, 1, V, L)
+    length = np.clip(4.6 + 0.4 * rng.standard_normal(V), 3.8, 5.6)
+    width = np.clip(1.85 + 0.1 * rng.standard_normal(V), 1.6, 2.1)
+    vt = float(dp.traffic_speed[0])
+    merge, other = road.merge_lane, road.main_lanes[-2] if L > 1 else road.merge_lane
+
+    def s_eq(i: int, v: float) -> float:  # IDM equilibrium gap (free term negligible)
+        return float(dp.s0[0, i] + v * dp.T[0, i])
+
+    x = np.zeros(V)
+    y = np.zeros(V)
+    v = np.zeros(V)
+    # host on the ramp, shortly upstream of the gore
+    x[0] = max(road.gore - rng.uniform(5.0, 20.0), road.ramp_start + length[0])
+    y[0] = float(road.lane_center(road.ramp_lane))
+    v[0] = vt * rng.uniform(*preset.host.speed_ratio)
+    # target: behind the host's rear by rel0 (negative = alongside / ahead)
+    v[1] = vt * rng.uniform(0.95, 1.08)
+    x[1] = x[0] - length[0] - rng.uniform(-2.0, 16.0)
+    lo, hi = preset.gap_factor
+    # front, and two more ahead of it
+    v[2] = vt * rng.uniform(0.95, 1.05)
+    x[2] = x[1] + length[2] + s_eq(1, v[1]) * rng.uniform(1.2, 2.2)
+    for i in (3, 4):
+        v[i] = vt * rng.uniform(0.95, 1.05)
+        x[i] = x[i - 1] + length[i] + s_eq(i - 1, v[i - 1]) * rng.uniform(lo, hi)
+    # two followers behind the target, with room for a merge behind it
+    for i, ahead in ((5, 1), (6, 5)):
+        v[i] = vt * rng.uniform(0.95, 1.05)
+        x[i] = x[ahead] - length[ahead] - s_eq(i, v[i]) * rng.uniform(1.2, 2.4)
+    y[1:7] = float(road.lane_center(merge))
+    # next lane: a platoon spanning the scene
+    xs = x[6] - length[6] - rng.uniform(0.0, 10.0)
+    for i in range(7, 13):
+        v[i] = vt * rng.uniform(0.95, 1.05)
+        xs = xs + rng.uniform(lo, hi) * s_eq(i, v[i]) + length[i]
+        x[i] = xs
+    y[7:] = float(road.lane_center(other))
+    # virtual leaders: one equilibrium gap ahead of each lane's first vehicle
+    vl = np.zeros(L)
+    for k, lane in enumerate(road.main_lanes):
+        idx = [i for i in range(1, V) if y[i] == float(road.lane_center(lane))]
+        if idx:
+            first = max(idx, key=lambda i: x[i])
+            vl[k] = x[first] + s_eq(first, v[first]) * rng.uniform(lo, hi)
+        else:
+            vl[k] = x.max() + 50.0
+    # each vehicle's IDM desired speed is at least 20 % above traffic so leaders bind
+    v0 = np.maximum(dp.v0, 1.2 * vt)
+    dp = replace(dp, v0=v0)
+    noise0 = preset.target.noise_sd * rng.standard_normal(1)
+    return {"x": x[None], "y": y[None], "v": v[None], "length": length[None], "width": width[None],
+            "dp": dp, "vl": vl[None], "noise0": noise0}
+
+
+def _cat_params(dps: Sequence[DriverParams]) -> DriverParams:
+    first = dps[0]
+    kw: dict[str, Any] = {}
+    for name in first.__dataclass_fields__:
+        val = getattr(first, name)
+        kw[name] = np.concatenate([getattr(d, name) for d in dps]) if isinstance(val, np.ndarray) else val
+    return DriverParams(**kw)
+
+
+def sample_scenarios(
+    seeds: Sequence[int] | NDArray[np.int64],
+    preset: str | DriverPreset = "i80_congested",
+    road: RoadGeometry | None = None,
+    time: TimeConfig = DEFAULT_TIME,
+    dyn: DynamicsParams | None = None,
+    n_steps: int = 0,
+) -> tuple[SimState, SimParams, NDArray[np.float64]]:
+    """Draw initial conditions and driver parameters for one scenario per seed.
+
+    Args:
+        seeds: ``B`` non-negative integer seeds; scenario ``b`` depends only on ``seeds[b]``.
+        preset: preset name or object. road: geometry (default: the preset's road).
+        time: time config (``dt``). dyn: physical limits (default: ``DynamicsParams(dt)``).
+        n_steps: number of steps of random innovations to pre-draw per scenario.
+
+    Returns:
+        ``(state, params, eps)`` with ``eps`` of shape ``(B, n_steps, N_NOISE)``: standard
+        normal innovations drawn from each scenario's own generator after its initial conditions.
+
+    Raises:
+        ValueError: for an empty or negative seed list, an unknown preset or mismatched dt.
+    """
+    preset = get_preset(preset)
+    road = preset.road if road is None else road
+    if not isinstance(road, RoadGeometry):
+        raise ValueError(f"road: expected a RoadGeometry, got {type(road).__name__}")
+    dyn = DynamicsParams(dt=time.dt) if dyn is None else dyn
+    if abs(dyn.dt - time.dt) > 1e-12:
+        raise ValueError(f"dyn.dt: {dyn.dt} differs from time.dt {time.dt}")
+    seeds_arr = np.asarray(seeds, dtype=np.int64).reshape(-1)
+    if seeds_arr.size == 0:
+        raise ValueError("seeds: need at least one seed")
+    if np.any(seeds_arr < 0):
+        raise ValueError("seeds: must be non-negative integers")
+    parts, eps = [], np.zeros((seeds_arr.size, n_steps, N_NOISE))
+    for b, s in enumerate(seeds_arr):
+        rng = np.random.default_rng(int(s))
+        parts.append(_sample_one(preset, road, rng))
+        if n_steps:
+            eps[b] = rng.standard_normal((n_steps, N_NOISE))
+    cat = lambda k: np.concatenate([p[k] for p in parts])  # noqa: E731
+    scene = SceneState.create(x=cat("x"), y=cat("y"), v=cat("v"), length=cat("length"),
+                              width=cat("width"))
+    drv = DriverState.initial(seeds_arr.size)
+    drv = replace(drv, noise=cat("noise0"))
+    params = SimParams(preset=preset, road=road, dyn=dyn, time=time,
+                       drivers=_cat_params([p["dp"] for p in parts]), vl_x0=cat("vl"),
+                       seeds=seeds_arr)
+    return SimState(scene, drv), params, eps
+
+
+# ----------------------------------------------------------------------------- drivers
+def _virtual_leader_x(params: SimParams, t_sec: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(B, L)`` position of each main lane's virtual leader at time ``t_sec`` ``(B,)``."""
+    d = params.drivers
+    amp = params.preset.stop_and_go
+    om = 2.0 * np.pi / d.wave_period[:, None]
+    t = t_sec[:, None]
+    osc = amp * (np.cos(d.wave_phase) - np.cos(om * t + d.wave_phase)) / om
+    return params.vl_x0 + d.lane_speed * (t + osc)
+
+
+def _virtual_leader_v(params: SimParams, t_sec: NDArray[np.float64]) -> NDArray[np.float64]:
+    d = params.drivers
+    om = 2.0 * np.pi / d.wave_period[:, None]
+    return d.lane_speed * (1.0 + params.preset.stop_and_go * np.sin(om * t_sec[:, None] + d.wave_phase))
+
+
+def _pick(arr: NDArray[Any], idx: NDArray[np.int64]) -> NDArray[Any]:
+    """``arr[b, idx[b]]`` for ``(B, V)`` arr and ``(B,)`` idx."""
+    return np.take_along_axis(arr, idx[:, None], axis=1)[:, 0]
+
+
+def driver_actions(
+    sim: SimState, params: SimParams, eps: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], DriverState]:
+    """Actions of every driver model and the updated driver state.
+
+    Args:
+        sim: current state. params: episode constants.
+        eps: ``(B, N_NOISE)`` standard-normal innovations for this step.
+
+    Returns:
+        ``(actions (B, V, 2), drivers)``: (acceleration [m/s^2], lateral speed [m/s]) per
+        vehicle, and the driver state after this step's decisions.
+    """
+    sc, ds, road, d = sim.scene, sim.drivers, params.road, params.drivers
+    tm, hm = params.preset.target, params.preset.host
+    dt = params.time.dt
+    B, V = sc.x.shape
+    x, y, v, ln, pres = sc.x, sc.y, sc.v, sc.length, sc.present
+    hw = 0.5 * sc.width
+    w = road.lane_width
+    t_sec = sc.t * dt
+    mode = ds.host_mode
+    merge, ramp = road.merge_lane, road.ramp_lane
+    ref_lane = np.floor(y / w).astype(np.int64) + 1
+
+    # ---- car following: leader in each vehicle's lane band (host: ramp or merge lane)
+    follow = ref_lane.copy()
+    follow[:, HOST] = np.where(mode >= HostMode.CHANGING, merge, ramp)
+    lo = (follow - 1) * w + INTRUDE
+    hi = follow * w - INTRUDE
+    occ = ((y + hw)[:, None, :] > lo[:, :, None]) & ((y - hw)[:, None, :] < hi[:, :, None])
+    # a host that has started its lane change is seen in the merge lane (its signal is on)
+    occ[:, :, HOST] |= (mode >= HostMode.CHANGING)[:, None] & (follow == merge)
+    cand = occ & (x[:, None, :] > x[:, :, None]) & pres[:, None, :]
+    cand[:, np.arange(V), np.arange(V)] = False
+    gapm = np.where(cand, (x - ln)[:, None, :] - x[:, :, None], np.inf)
+    j = np.argmin(gapm, axis=2)
+    gap = np.take_along_axis(gapm, j[:, :, None], axis=2)[:, :, 0]
+    v_lead = np.take_along_axis(v, j, axis=1)
+    # virtual leaders of the main lanes
+    li = follow - road.main_lanes[0]
+    in_main = (li >= 0) & (li < len(road.main_lanes))
+    li_c = np.clip(li, 0, len(road.main_lanes) - 1)
+    vlx = np.take_along_axis(_virtual_leader_x(params, t_sec), li_c, axis=1)
+    vlv = np.take_along_axis(_virtual_leader_v(params, t_sec), li_c, axis=1)
+    g_vl = np.where(in_main, vlx - x, np.inf)
+    use_vl = g_vl < gap
+    gap = np.where(use_vl, g_vl, gap)
+    v_lead = np.where(use_vl, vlv, v_lead)
+    dv = np.where(np.isfinite(gap), v - v_lead, 0.0)
+    acc = idm_accel(v, gap, dv, d.v0, d.T, d.a, d.b, d.s0, d.delta)
+
+    # ---- interactive target
+    xh, vh, lh, yh = x[:, HOST], v[:, HOST], ln[:, HOST], y[:, HOST]
+    xt, vt, lt = x[:, TARGET], v[:, TARGET], ln[:, TARGET]
+    tg = (xh - lh - xt) / np.maximum(vt, 1.0)
+    d_end = road.ramp_end - xh
+    ramp_c = float(road.lane_center(ramp))
+    nudge = (ramp_c - yh) / w
+    noise = tm.noise_rho * ds.noise + np.sqrt(1.0 - tm.noise_rho**2) * tm.noise_sd * eps[:, 0]
+    u = target_utility(tm, tg, vh - vt, d_end, nudge, d.courtesy, noise, ds.standoff_steps * dt)
+    passed = xh < xt - lt - 1.0  # host entirely behind the target: resolved as pass
+    merged_ahead = (mode == HostMode.MERGED) & (xh - lh > xt)
+    active = (xh >= road.gore) & (np.abs(tg) < tm.interact_gap) & (mode != HostMode.MERGED) & ~passed
+    dec = update_decision(tm, ds.decision, u, active)
+    dec = np.where(passed & (mode != HostMode.MERGED) & (ds.decision != TargetDecision.UNDECIDED),
+                   TargetDecision.PASS, dec).astype(np.int8)
+    dec = np.where(merged_ahead, TargetDecision.YIELD, dec).astype(np.int8)
+    flips = (dec != ds.decision) & (ds.decision != TargetDecision.UNDECIDED) & (dec != TargetDecision.UNDECIDED)
+    n_changes = ds.n_changes + flips
+    is_pass, is_yield = dec == TargetDecision.PASS, dec == TargetDecision.YIELD
+    T1, a1 = d.T[:, TARGET], d.a[:, TARGET]
+    acc_pass = idm_accel(vt, gap[:, TARGET], dv[:, TARGET], d.v0[:, TARGET], T1 * tm.pass_headway,
+                         a1 * tm.pass_speed_gain, d.b[:, TARGET], d.s0[:, TARGET], d.delta)
+    acc_t = np.where(is_pass, np.minimum(acc_pass, acc[:, TARGET] + 1.0), acc[:, TARGET])
+    gap_y = xh - lh - xt - tm.yield_gap
+    acc_y = idm_accel(vt, gap_y, vt - vh, d.v0[:, TARGET], T1, a1, d.b[:, TARGET],
+                      d.s0[:, TARGET], d.delta)
+    acc_t = np.where(is_yield & (mode != HostMode.MERGED), np.minimum(acc_t, np.maximum(acc_y, -3.5)), acc_t)
+
+    # ---- merging host
+    dh = d
+    a_free = idm_accel(vh, np.inf, 0.0, d.host_desired, dh.T[:, HOST], dh.a[:, HOST],
+                       dh.b[:, HOST], dh.s0[:, HOST], d.delta)
+    stop_x = road.ramp_end + min(10.0, 0.2 * (road.taper_end - road.ramp_end))
+    a_end = idm_accel(vh, stop_x - xh, vh, d.host_desired, dh.T[:, HOST], dh.a[:, HOST],
+                      dh.b[:, HOST], np.full(B, 0.5), d.delta)
+    # lane-6 lead / lag by body centres
+    in6 = pres & (ref_lane == merge)
+    in6[:, HOST] = False
+    rel = (x - 0.5 * ln) - (xh - 0.5 * lh)[:, None]
+    ahead_m = np.where(in6 & (rel > 0), rel, np.inf)
+    behind_m = np.where(in6 & (rel <= 0), -rel, np.inf)
+    lead = np.argmin(ahead_m, axis=1)
+    has_lead = np.isfinite(_pick(ahead_m, lead))
+    lag = np.argmin(behind_m, axis=1)
+    has_lag = np.isfinite(_pick(behind_m, lag))
+    # the target refuses: aim behind it
+    pass_steps = np.where(is_pass, ds.pass_steps + 1, 0)
+    drop = has_lag & (lag == TARGET) & is_pass & (pass_steps * dt > d.patience)
+    behind2 = behind_m.copy()
+    behind2[:, TARGET] = np.inf
+    lag2 = np.argmin(behind2, axis=1)
+    lead = np.where(drop, TARGET, lead)
+    has_lead = has_lead | drop
+    lag = np.where(drop, lag2, lag)
+    has_lag = np.where(drop, np.isfinite(_pick(behind2, lag2)), has_lag)
+    lead_gap = np.where(has_lead, _pick(x - ln, lead) - xh, np.inf)
+    lag_gap = np.where(has_lag, xh - lh - _pick(x, lag), np.inf)
+    v_lag = np.where(has_lag, _pick(v, lag), 0.0)
+    v_ld = np.where(has_lead, _pick(v, lead), vh)
+    # seeking: hold station one desired gap behind the chosen lead at its speed (a smooth
+    # proportional controller; a lead alongside is dropped behind gently, not by hard braking)
+    s_des = dh.s0[:, HOST] + vh * dh.T[:, HOST]
+    v_des = v_ld + 0.2 * np.clip(lead_gap - s_des, -8.0, 8.0)
+    a_ctrl = np.clip(v_des - vh, -2.5, np.maximum(dh.a[:, HOST], 1.5))
+    a_idm = idm_accel(vh, lead_gap, vh - v_ld, d.host_desired, dh.T[:, HOST], dh.a[:, HOST],
+                      dh.b[:, HOST], dh.s0[:, HOST], d.delta)
+    a_aim = np.where(lead_gap > 0.0, np.minimum(np.maximum(a_idm, -3.0), a_ctrl), a_ctrl)
+    a_aim = np.where(has_lead, a_aim, a_free)
+    forced = ds.forced | ((mode == HostMode.SEEK) & (d_end < hm.forced_time * vh + hm.forced_margin))
+    f = np.where(forced, hm.forced_factor, 1.0)
+    lag_ant = lag_gap + 1.0 * np.minimum(vh - v_lag, 0.0)
+    # MOBIL-style safety: the new follower's IDM braking after the insertion stays bounded
+    lag_i = np.where(has_lag, lag, 0)
+    a_lag = idm_accel(v_lag, lag_gap, v_lag - vh, _pick(d.v0, lag_i), _pick(d.T, lag_i),
+                      _pick(d.a, lag_i), _pick(d.b, lag_i), _pick(d.s0, lag_i), d.delta)
+    a_lag = np.where(has_lag, a_lag, 0.0)
+    accept = (
+        (mode == HostMode.SEEK)
+        & (lead_gap / np.maximum(vh, 1.0) >= d.crit_lead * f)
+        & (lag_gap / np.maximum(v_lag, 1.0) >= d.crit_lag * f)
+        & (lead_gap >= hm.min_space * f)
+        & (lag_ant >= hm.min_space * f)
+        & (a_lag >= -np.where(forced, hm.safe_decel_forced, hm.safe_decel))
+    )
+    seek_acc = np.minimum(np.minimum(a_free, a_end), a_aim)
+    acc_h = np.where(mode <= HostMode.SEEK, np.minimum(a_free, a_end), acc[:, HOST])
+    acc_h = np.where(mode == HostMode.SEEK, seek_acc, acc_h)
+    # lateral: nudge while seeking, quintic lane change once accepted
+    t_now = t_sec
+    lc_t0 = np.where(accept, t_now, ds.lc_t0)
+    lc_y0 = np.where(accept, yh, ds.lc_y0)
+    dur = np.clip(np.minimum(d.lc_dur * np.where(forced, 0.6, 1.0),
+                             2.0 * np.maximum(d_end, 0.0) / np.maximum(vh, 1.0)), 2.0, 10.0)
+    lc_dur = np.where(accept, dur, ds.lc_dur)
+    new_mode = np.where(accept, HostMode.CHANGING, mode)
+    y_goal = float(road.lane_center(merge))
+    tau_next = (t_now + dt - lc_t0) / lc_dur
+    y_next = lc_y0 + (y_goal - lc_y0) * lane_change_profile(tau_next)
+    vy_lc = (y_next - yh) / dt
+    vy_nudge = np.clip((ramp_c - d.nudge - yh) / dt, -hm.nudge_speed, hm.nudge_speed)
+    vy_h = np.where(new_mode == HostMode.CHANGING, vy_lc, np.where(new_mode == HostMode.SEEK, vy_nudge, 0.0))
+    new_mode = np.where((new_mode == HostMode.CHANGING) & (tau_next >= 1.0), HostMode.MERGED, new_mode)
+    new_mode = np.where((new_mode == HostMode.APPROACH) & (xh >= road.gore), HostMode.SEEK, new_mode)
+    # MERGED: stay on the lane centre
+    vy_h = np.where(mode == HostMode.MERGED, np.clip((y_goal - yh) / dt, -0.5, 0.5), vy_h)
+
+    acc = acc.copy()
+    # other merge-lane vehicles are mildly cooperative: the host's lag (not the target) lets a
+    # seeking host in by following its rear, braking at most ``COOP_DECEL``
+    coop = (mode == HostMode.SEEK) & has_lag & (lag != TARGET) & (lag_gap > 0.0)
+    if coop.any():
+        li_ = np.where(coop, lag, 0)
+        a_c = idm_accel(v_lag, lag_gap, v_lag - vh, _pick(d.v0, li_), _pick(d.T, li_),
+                        _pick(d.a, li_), _pick(d.b, li_), _pick(d.s0, li_), d.delta)
+        cur = _pick(acc, li_)
+        new_a = np.where(coop, np.minimum(cur, np.maximum(a_c, -COOP_DECEL)), cur)
+        np.put_along_axis(acc, li_[:, None], new_a[:, None], axis=1)
+    acc[:, TARGET] = acc_t
+    acc[:, HOST] = acc_h
+    vy = np.zeros((B, V))
+    vy[:, HOST] = vy_h
+    # lane keeping for main-lane vehicles: steer back to the lane centre
+    centre = road.lane_center(np.clip(ref_lane, road.main_lanes[0], merge))
+    vy[:, 1:] = np.clip((centre[:, 1:] - y[:, 1:]) / dt, -0.5, 0.5)
+    # standoff bookkeeping: host seeking while its body overlaps the target's longitudinally
+    side = (mode == HostMode.SEEK) & (xh > xt - lt) & (xh - lh < xt)
+    drivers = DriverState(
+        host_mode=new_mode.astype(np.int8), lc_t0=lc_t0, lc_y0=lc_y0, lc_dur=lc_dur,
+        forced=forced, decision=dec, n_changes=n_changes, noise=noise,
+        pass_steps=pass_steps, standoff_steps=ds.standoff_steps + side, interaction_step=ds.interaction_step,
+        merge_step=ds.merge_step,
+    )
+    return np.stack([acc, vy], axis=-1), drivers
+
+
+def _geometric_host_mode(scene: SceneState, road: RoadGeometry, prev: NDArray[np.int8]) -> NDArray[np.int8]:
+    """Host phase inferred from its position when a policy (not the model) drives it."""
+    xh, yh, hwh = scene.x[:, HOST], scene.y[:, HOST], 0.5 * scene.width[:, HOST]
+    c6 = float(road.lane_center(road.merge_lane))
+    intr = yh - hwh < road.merge_edge - INTRUDE
+    mode = np.where(xh < road.gore, HostMode.APPROACH, HostMode.SEEK)
+    mode = np.where(intr, HostMode.CHANGING, mode)
+    mode = np.where((np.abs(yh - c6) < 0.3) | (prev == HostMode.MERGED) & (yh < road.merge_edge),
+                    HostMode.MERGED, mode)
+    return mode.astype(np.int8)
+
+
+def sim_step(
+    sim: SimState,
+    params: SimParams,
+    eps: NDArray[np.float64],
+    override: Override | None = None,
+    rng: np.random.Generator | None = None,
+) -> SimState:
+    """One step of the whole scene: driver models, overrides, dynamics, bookkeeping.
+
+    Args:
+        sim: current state. params: episode constants.
+        eps: ``(B, N_NOISE)`` standard-normal innovations for this step.
+        override: actions for policy-controlled vehicles and/or kinematics of logged vehicles.
+        rng: passed to :func:`merge_env.dynamics.step` (only used with actuation noise).
+
+    Returns:
+        The next :class:`SimState`.
+    """
+    actions, drivers = driver_actions(sim, params, eps)
+    host_ext = None
+    if override is not None and override.act_mask is not None:
+        actions = np.where(override.act_mask[..., None], override.actions, actions)
+        host_ext = override.act_mask[:, HOST]
+    scene = step(sim.scene, actions, params.dyn, rng)
+    if override is not None and override.kin_mask is not None:
+        km, kin = override.kin_mask, override.kin
+        pres = scene.present if override.present is None else override.present
+        scene = scene.with_(
+            x=np.where(km, kin[..., 0], scene.x), y=np.where(km, kin[..., 1], scene.y),
+            v=np.where(km, kin[..., 2], scene.v), a=np.where(km, kin[..., 3], scene.a),
+            vy=np.where(km, kin[..., 4], scene.vy), present=pres,
+        )
+        host_ext = km[:, HOST] if host_ext is None else (host_ext | km[:, HOST])
+    if host_ext is not None and host_ext.any():
+        geo = _geometric_host_mode(scene, params.road, drivers.host_mode)
+        drivers = replace(drivers, host_mode=np.where(host_ext, geo, drivers.host_mode).astype(np.int8))
+    # bookkeeping on the new state
+    road = params.road
+    in_merge = scene.y[:, HOST] < road.merge_edge
+    merge_step = np.where((drivers.merge_step < 0) & in_merge, scene.t, drivers.merge_step)
+    tg = (scene.x[:, HOST] - scene.length[:, HOST] - scene.x[:, TARGET]) / np.maximum(scene.v[:, TARGET], 1.0)
+    inter = (scene.x[:, HOST] >= road.gore) & (np.abs(tg) < params.preset.target.interact_gap)
+    inter_step = np.where((drivers.interaction_step < 0) & inter, scene.t, drivers.interaction_step)
+    drivers = replace(drivers, merge_step=merge_step, interaction_step=inter_step)
+    return SimState(scene, drivers)
+
+
+# ----------------------------------------------------------------------------- cases
+def _roll(
+    sim: SimState, params: SimParams, eps: NDArray[np.float64], max_steps: int, post_steps: int
+) -> tuple[NDArray[np.float64], NDArray[np.int64], list[str], list[DriverState], SimState]:
+    """Run model-driven scenarios; returns kinematics (B, S+1, V, 4), end step, reason, final."""
+    B, V = sim.scene.x.shape
+    road = params.road
+    traj = np.zeros((B, max_steps + 1, V, 4))
+    traj[:, 0] = sim.scene.kinematics()
+    done = np.zeros(B, bool)
+    end = np.full(B, max_steps, np.int64)
+    reason = np.array(["no_merge"] * B, dtype=object)
+    snap: list[DriverState | None] = [None] * B
+    for k in range(max_steps):
+        sim = sim_step(sim, params, eps[:, k])
+        sc = sim.scene
+        traj[:, k + 1] = sc.kinematics()
+        col = collision_matrix(sc).any(axis=(1, 2))
+        bad = (off_road(sc, road) | ramp_end_reached(sc, road))[:, HOST]
+        ms = sim.drivers.merge_step
+        fin = (ms >= 0) & (sc.t >= ms + post_steps)
+        for b in np.flatnonzero(~done & (col | bad | fin)):
+            done[b] = True
+            end[b] = k + 1
+            reason[b] = "collision" if col[b] else ("ramp_end" if bad[b] else "ok")
+            snap[b] = sim.drivers.take([b])
+        if done.all():
+            break
+    for b in np.flatnonzero(~done):
+        snap[b] = sim.drivers.take([b])
+    return traj, end, list(reason), snap, sim  # type: ignore[return-value]
+
+
+def _track(vid: int, frames: NDArray[np.int64], kin: NDArray[np.float64], length: float,
+           width: float, road: RoadGeometry) -> Track:
+    lane = road.lane_of(kin[:, 0], kin[:, 1]).astype(np.int16)
+    return Track(vid, frames, kin[:, 0], kin[:, 1], np.maximum(kin[:, 2], 0.0), kin[:, 3], lane,
+                 length, width)
+
+
+def _build_case(
+    b: int, traj: NDArray[np.float64], end: int, ds: DriverState, params: SimParams,
+    sim0: SimState, preset_name: str,
+) -> Case:
+    road = params.road
+    kin = traj[b, : end + 1]  # (S, V, 4)
+    frames = np.arange(end + 1, dtype=np.int64)
+    sc = sim0.scene
+    tracks = [
+        _track(i, frames, kin[:, i], float(sc.length[b, i]), float(sc.width[b, i]), road)
+        for i in range(sc.n_vehicles)
+    ]
+    merge_frame = int(ds.merge_step[0])
+    inter = int(ds.interaction_step[0])
+    inter = merge_frame if inter < 0 or inter > merge_frame else inter
+    outcome = Outcome.YIELD if kin[-1, TARGET, 0] < kin[-1, HOST, 0] else Outcome.PASS
+    seed = int(params.seeds[b])
+    meta: dict[str, Any] = {
+        "seed": seed, "preset": preset_name, "road": road.name,
+        "standoff": bool(ds.standoff_steps[0] >= 10), "standoff_steps": int(ds.standoff_steps[0]),
+        "decision_changes": int(ds.n_changes[0]), "forced_merge": bool(ds.forced[0]),
+        "final_decision": TargetDecision(int(ds.decision[0])).name.lower(),
+    }
+    meta.update({f"param_{k}": v for k, v in params.drivers.scenario_dict(b).items()})
+    return Case(
+        case_id=f"sim/{preset_name}/s{seed}", host=tracks[0], target=tracks[1], front=tracks[2],
+        merge_frame=merge_frame, interaction_start=inter, outcome=outcome,
+        others=tuple(tracks[3:]), dt=params.time.dt, source="simulator", meta=meta,
+    )
+
+
+def simulate_cases(
+    seeds: Sequence[int] | NDArray[np.int64],
+    preset: str | DriverPreset = "i80_congested",
+    road: RoadGeometry | None = None,
+    time: TimeConfig = DEFAULT_TIME,
+    batch_size: int = 256,
+) -> tuple[list[Case], dict[str, int]]:
+    """Simulate one interactive merge per seed, vectorised over scenarios.
+
+    Each scenario depends only on its seed (``simulate_case(s)`` gives the same case as
+    ``simulate_cases([s, ...])``). A case keeps the whole episode from the first frame to
+    :data:`POST_MERGE` seconds after the merge frame.
+
+    Args:
+        seeds: non-negative integer seeds. preset: preset name. road: geometry (default: the
+        preset's). time: time config. batch_size: scenarios stepped together.
+
+    Returns:
+        ``(cases, counts)``: the successful cases in seed order and a count per outcome reason
+        (``"ok"``, ``"no_merge"``, ``"collision"``, ``"ramp_end"``).
+    """
+    pr = get_preset(preset)
+    seeds_arr = np.asarray(seeds, dtype=np.int64).reshape(-1)
+    max_steps = round(MAX_TIME / time.dt)
+    post = round(POST_MERGE / time.dt)
+    cases: list[Case] = []
+    counts = {"ok": 0, "no_merge": 0, "collision": 0, "ramp_end": 0}
+    for s0 in range(0, seeds_arr.size, batch_size):
+        chunk = seeds_arr[s0 : s0 + batch_size]
+        sim0, params, eps = sample_scenarios(chunk, pr, road, time, n_steps=max_steps)
+        traj, end, reason, snaps, _ = _roll(sim0, params, eps, max_steps, post)
+        for b in range(chunk.size):
+            counts[reason[b]] = counts.get(reason[b], 0) + 1
+            if reason[b] == "ok":
+                cases.append(_build_case(b, traj, int(end[b]), snaps[b], params, sim0, pr.name))
+    return cases, counts
+
+
+def simulate_case(
+    seed: int,
+    preset: str | DriverPreset = "i80_congested",
+    road: RoadGeometry | None = None,
+    time: TimeConfig = DEFAULT_TIME,
+) -> tuple[Case | None, str]:
+    """Simulate one interactive merge: ``(case, "ok")`` or ``(None, reason)``.
+
+    Reasons: ``"no_merge"`` (time limit), ``"collision"`` (two model vehicles collided),
+    ``"ramp_end"`` (host left the road / ran out of ramp). Deterministic in ``seed``.
+    """
+    cases, counts = simulate_cases([int(seed)], preset, road, time)
+    if cases:
+        return cases[0], "ok"
+    return None, next(k for k, n in counts.items() if n)
+
+
+# ----------------------------------------------------------------------------- branching
+@dataclass(frozen=True, eq=False)
+class BranchResult:
+    """Counterfactual roll-outs of ``K`` host plans over ``T`` steps.
+
+    Attributes:
+        target: ``(K, T, 4)`` target ``(x, y, v, a)`` at steps 1..T.
+        collision: ``(K,)`` bool, any collision involving the host or target.
+        min_ttc: ``(K,)`` minimum time to collision between host and target [s] (``inf`` if
+            they never close in on each other while laterally overlapping).
+        states: ``(K, T, V, 4)`` kinematics of every vehicle.
+    """
+
+    target: NDArray[np.float64]
+    collision: NDArray[np.bool_]
+    min_ttc: NDArray[np.float64]
+    states: NDArray[np.float64]
+
+
+def _ttc(sc: SceneState) -> NDArray[np.float64]:
+    xh, xt = sc.x[:, HOST], sc.x[:, TARGET]
+    lat = np.abs(sc.y[:, HOST] - sc.y[:, TARGET]) < 0.5 * (sc.width[:, HOST] + sc.width[:, TARGET])
+    h_ahead = xh > xt
+    gap = np.where(h_ahead, xh - sc.length[:, HOST] - xt, xt - sc.length[:, TARGET] - xh)
+    closing = np.where(h_ahead, sc.v[:, TARGET] - sc.v[:, HOST], sc.v[:, HOST] - sc.v[:, TARGET])
+    ttc = np.where(gap <= 0, 0.0, np.where(closing > 1e-9, gap / np.maximum(closing, 1e-9), np.inf))
+    return np.where(lat, ttc, np.inf)
+
+
+def branch(
+    sim: SimState,
+    params: SimParams,
+    host_plans: NDArray[np.float64],
+    rng: np.random.Generator | int,
+) -> BranchResult:
+    """Roll out ``K`` candidate host plans from one scene, the others driven by their models.
+
+    The host follows each plan kinematically (speed and acceleration by finite differences);
+    every other vehicle, the target included, is driven by its model with the **same** random
+    innovations in every branch (drawn once from ``rng``), vectorised over ``K``. Nothing is
+    mutated.
+
+    Args:
+        sim: a state with batch size 1. params: its constants (batch size 1).
+        host_plans: ``(K, T, 2)`` host ``(x, y)`` at steps 1..T [m].
+        rng: generator or seed for the innovations.
+
+    Returns:
+        :class:`BranchResult`.
+
+    Raises:
+        ValueError: for a batch size other than 1 or a malformed / non-finite plan array.
+    """
+    plans = np.asarray(host_plans, dtype=np.float64)
+    if sim.scene.batch_size != 1:
+        raise ValueError(f"branch.sim: expected a single scenario, got batch {sim.scene.batch_size}")
+    if plans.ndim != 3 or plans.shape[2] != 2 or plans.shape[0] < 1 or plans.shape[1] < 1:
+        raise ValueError(f"branch.host_plans: expected shape (K, T, 2), got {plans.shape}")
+    if not np.isfinite(plans).all():
+        raise ValueError("branch.host_plans: non-finite value")
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    K, T, _ = plans.shape
+    dt = params.time.dt
+    eps = gen.standard_normal((T, N_NOISE))
+    st = sim.take(np.zeros(K, np.int64))
+    pr = params.take(np.zeros(K, np.int64))
+    V = st.scene.n_vehicles
+    kin_mask = np.zeros((K, V), bool)
+    kin_mask[:, HOST] = True
+    x_prev, v_prev = st.scene.x[:, HOST], st.scene.v[:, HOST]
+    states = np.zeros((K, T, V, 4))
+    collided = np.zeros(K, bool)
+    min_ttc = np.full(K, np.inf)
+    for k in range(T):
+        xk, yk = plans[:, k, 0], plans[:, k, 1]
+        vk = np.maximum((xk - x_prev) / dt, 0.0)
+        ak = (vk - v_prev) / dt
+        kin = np.zeros((K, V, 5))
+        kin[:, HOST] = np.stack([xk, yk, vk, ak, (yk - st.scene.y[:, HOST]) / dt], axis=-1)
+        st = sim_step(st, pr, np.broadcast_to(eps[k], (K, N_NOISE)), Override(kin_mask=kin_mask, kin=kin))
+        x_prev, v_prev = xk, vk
+        sc = st.scene
+        states[:, k] = sc.kinematics()
+        cm = collision_matrix(sc)
+        collided |= cm[:, HOST].any(axis=1) | cm[:, TARGET].any(axis=1)
+        min_ttc = np.minimum(min_ttc, _ttc(sc))
+    return BranchResult(states[:, :, TARGET].copy(), collided, min_ttc, states)
