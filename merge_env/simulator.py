@@ -62,6 +62,8 @@ INTRUDE = 0.3
 """A body occupies a lane for car following when it reaches this far into the lane band [m]."""
 POST_MERGE = 4.5
 """Simulated time kept after the merge frame in a case [s] (>= horizon + 0.5 s)."""
+SCENE_LEADERS = np.array([-2, 2, 3, 4, -1, 1, 5, 8, 9, 10, 11, 12, -1], dtype=np.int64)
+"""Fixed leader slot of each vehicle of a sampled scene (-1: virtual leader; host: unused)."""
 COOP_DECEL = 1.5
 """Strongest braking of a cooperative merge-lane vehicle letting a seeking host in [m/s^2]
 (modelling choice)."""
@@ -78,6 +80,17 @@ class SimParams:
         drivers: sampled per-driver parameters.
         vl_x0: ``(B, L)`` initial position of each main lane's virtual leader [m].
         seeds: ``(B,)`` int64 scenario seeds (-1 if not seeded individually).
+        home_center: ``(B, V)`` lateral position of each vehicle's own lane centre [m] (lane
+            keeping; the host's entry is unused).
+        lane_idx: ``(B, V)`` int64 index into ``road.main_lanes`` of each vehicle's lane (host:
+            the merge lane's index; used for virtual leaders).
+        leader0: ``(B, V)`` int64 fixed leader slot of each lane-keeping vehicle (-1 = the lane's
+            virtual leader), or None to search leaders pairwise every step (any layout).
+
+    Derived (computed on construction): ``rows (B, 1)``, ``lane_numbers (L,)``,
+    ``wave_omega (B, 1)``, ``cos_phase0 (B, L)``, ``ramp_center``, ``merge_center``, ``stop_x``
+    (where a host that finds no gap stops: 10 m into the taper, at most 20 % of it) and
+    ``noise_gain``.
     """
 
     preset: DriverPreset
@@ -87,12 +100,30 @@ class SimParams:
     drivers: DriverParams
     vl_x0: NDArray[np.float64]
     seeds: NDArray[np.int64]
+    home_center: NDArray[np.float64]
+    lane_idx: NDArray[np.int64]
+    leader0: NDArray[np.int64] | None = None
+
+    def __post_init__(self) -> None:
+        road, d, tm = self.road, self.drivers, self.preset.target
+        B = self.vl_x0.shape[0]
+        set_ = object.__setattr__
+        set_(self, "rows", np.arange(B)[:, None])
+        set_(self, "lane_numbers", np.asarray(road.main_lanes, dtype=np.float64))
+        set_(self, "wave_omega", 2.0 * np.pi / d.wave_period[:, None])
+        set_(self, "cos_phase0", np.cos(d.wave_phase))
+        set_(self, "ramp_center", float(road.lane_center(road.ramp_lane)))
+        set_(self, "merge_center", float(road.lane_center(road.merge_lane)))
+        set_(self, "stop_x", road.ramp_end + min(10.0, 0.2 * (road.taper_end - road.ramp_end)))
+        set_(self, "noise_gain", float(np.sqrt(1.0 - tm.noise_rho**2) * tm.noise_sd))
 
     def take(self, idx: Any) -> SimParams:
         """Sub-batch (or repeated batch) of scenarios ``idx``."""
         idx = np.asarray(idx)
         return replace(self, drivers=self.drivers.take(idx), vl_x0=self.vl_x0[idx],
-                       seeds=self.seeds[idx])
+                       seeds=self.seeds[idx], home_center=self.home_center[idx],
+                       lane_idx=self.lane_idx[idx],
+                       leader0=None if self.leader0 is None else self.leader0[idx])
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,8 +212,11 @@ def _sample_one(preset: DriverPreset, road: RoadGeometry, rng: np.random.Generat
     v0 = np.maximum(dp.v0, 1.2 * vt)
     dp = replace(dp, v0=v0)
     noise0 = preset.target.noise_sd * rng.standard_normal(1)
+    lane_idx = np.full(V, L - 1)
+    lane_idx[7:] = max(L - 2, 0)
     return {"x": x[None], "y": y[None], "v": v[None], "length": length[None], "width": width[None],
-            "dp": dp, "vl": vl[None], "noise0": noise0}
+            "dp": dp, "vl": vl[None], "noise0": noise0, "lane_idx": lane_idx[None],
+            "leader0": SCENE_LEADERS[None], "home": y[None]}
 
 
 def _cat_params(dps: Sequence[DriverParams]) -> DriverParams:
@@ -242,30 +276,69 @@ def sample_scenarios(
     drv = replace(drv, noise=cat("noise0"))
     params = SimParams(preset=preset, road=road, dyn=dyn, time=time,
                        drivers=_cat_params([p["dp"] for p in parts]), vl_x0=cat("vl"),
-                       seeds=seeds_arr)
+                       seeds=seeds_arr, home_center=cat("home"), lane_idx=cat("lane_idx"),
+                       leader0=cat("leader0") if len(road.main_lanes) > 1 else None)
     return SimState(scene, drv), params, eps
 
 
 # ----------------------------------------------------------------------------- drivers
-def _virtual_leader_x(params: SimParams, t_sec: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``(B, L)`` position of each main lane's virtual leader at time ``t_sec`` ``(B,)``."""
-    d = params.drivers
-    amp = params.preset.stop_and_go
-    om = 2.0 * np.pi / d.wave_period[:, None]
-    t = t_sec[:, None]
-    osc = amp * (np.cos(d.wave_phase) - np.cos(om * t + d.wave_phase)) / om
-    return params.vl_x0 + d.lane_speed * (t + osc)
+def _follow_generic(
+    sc: SceneState, params: SimParams, mode: NDArray[np.int8], vlx_all: NDArray[np.float64],
+    vlv_all: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Leader gap and speed ``(B, V)`` by pairwise search (any lane layout; used in replay)."""
+    road = params.road
+    x, y, v, ln, pres = sc.x, sc.y, sc.v, sc.length, sc.present
+    hw = 0.5 * sc.width
+    w = road.lane_width
+    B, V = x.shape
+    follow = np.floor(y / w).astype(np.int64) + 1
+    follow[:, HOST] = np.where(mode >= HostMode.CHANGING, road.merge_lane, road.ramp_lane)
+    lo = (follow - 1) * w + INTRUDE
+    hi = follow * w - INTRUDE
+    occ = ((y + hw)[:, None, :] > lo[:, :, None]) & ((y - hw)[:, None, :] < hi[:, :, None])
+    # a host that has started its lane change is seen in the merge lane (its signal is on)
+    occ[:, :, HOST] |= (mode >= HostMode.CHANGING)[:, None] & (follow == road.merge_lane)
+    cand = occ & (x[:, None, :] > x[:, :, None]) & pres[:, None, :]
+    cand[:, np.arange(V), np.arange(V)] = False
+    gapm = np.where(cand, (x - ln)[:, None, :] - x[:, :, None], np.inf)
+    j = np.argmin(gapm, axis=2)
+    ar = np.arange(B)[:, None]
+    gap = gapm[ar, np.arange(V)[None, :], j]
+    v_lead = v[ar, j]
+    li = follow - road.main_lanes[0]
+    in_main = (li >= 0) & (li < len(road.main_lanes))
+    li_c = np.clip(li, 0, len(road.main_lanes) - 1)
+    g_vl = np.where(in_main, vlx_all[ar, li_c] - x, np.inf)
+    use_vl = g_vl < gap
+    return np.where(use_vl, g_vl, gap), np.where(use_vl, vlv_all[ar, li_c], v_lead)
 
 
-def _virtual_leader_v(params: SimParams, t_sec: NDArray[np.float64]) -> NDArray[np.float64]:
-    d = params.drivers
-    om = 2.0 * np.pi / d.wave_period[:, None]
-    return d.lane_speed * (1.0 + params.preset.stop_and_go * np.sin(om * t_sec[:, None] + d.wave_phase))
-
-
-def _pick(arr: NDArray[Any], idx: NDArray[np.int64]) -> NDArray[Any]:
-    """``arr[b, idx[b]]`` for ``(B, V)`` arr and ``(B,)`` idx."""
-    return np.take_along_axis(arr, idx[:, None], axis=1)[:, 0]
+def _follow_fixed(
+    sc: SceneState, params: SimParams, mode: NDArray[np.int8], vlx_all: NDArray[np.float64],
+    vlv_all: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Leader gap and speed ``(B, V)`` for a lane-keeping scene of known order: each vehicle
+    follows its fixed leader (``params.leader0``, -1 = the lane's virtual leader) or the host when
+    the host's body reaches into its lane ahead of it. Host column: unused (the host's own
+    leader is chosen in :func:`driver_actions`)."""
+    road = params.road
+    x, v, ln = sc.x, sc.v, sc.length
+    ar = params.rows
+    l0, li = params.leader0, params.lane_idx
+    lc = np.maximum(l0, 0)
+    virt = l0 < 0
+    gap = np.where(virt, vlx_all[ar, li] - x, (x - ln)[ar, lc] - x)
+    v_lead = np.where(virt, vlv_all[ar, li], v[ar, lc])
+    # the host as a leader where it reaches into a follower's lane band
+    yh, hwh, xh = sc.y[:, HOST], 0.5 * sc.width[:, HOST], x[:, HOST]
+    lanes = params.lane_numbers
+    occ = ((yh + hwh)[:, None] > (lanes - 1) * road.lane_width + INTRUDE) & (
+        (yh - hwh)[:, None] < lanes * road.lane_width - INTRUDE)
+    occ[:, -1] |= mode >= HostMode.CHANGING
+    g_h = np.where(occ[ar, li] & (xh[:, None] > x), (xh - ln[:, HOST])[:, None] - x, np.inf)
+    use_h = g_h < gap
+    return np.where(use_h, g_h, gap), np.where(use_h, v[:, HOST:HOST + 1], v_lead)
 
 
 def driver_actions(
@@ -286,38 +359,23 @@ def driver_actions(
     dt = params.time.dt
     B, V = sc.x.shape
     x, y, v, ln, pres = sc.x, sc.y, sc.v, sc.length, sc.present
-    hw = 0.5 * sc.width
     w = road.lane_width
     t_sec = sc.t * dt
     mode = ds.host_mode
-    merge, ramp = road.merge_lane, road.ramp_lane
-    ref_lane = np.floor(y / w).astype(np.int64) + 1
+    ar = params.rows[:, 0]
+    merge = road.merge_lane
 
-    # ---- car following: leader in each vehicle's lane band (host: ramp or merge lane)
-    follow = ref_lane.copy()
-    follow[:, HOST] = np.where(mode >= HostMode.CHANGING, merge, ramp)
-    lo = (follow - 1) * w + INTRUDE
-    hi = follow * w - INTRUDE
-    occ = ((y + hw)[:, None, :] > lo[:, :, None]) & ((y - hw)[:, None, :] < hi[:, :, None])
-    # a host that has started its lane change is seen in the merge lane (its signal is on)
-    occ[:, :, HOST] |= (mode >= HostMode.CHANGING)[:, None] & (follow == merge)
-    cand = occ & (x[:, None, :] > x[:, :, None]) & pres[:, None, :]
-    cand[:, np.arange(V), np.arange(V)] = False
-    gapm = np.where(cand, (x - ln)[:, None, :] - x[:, :, None], np.inf)
-    j = np.argmin(gapm, axis=2)
-    gap = np.take_along_axis(gapm, j[:, :, None], axis=2)[:, :, 0]
-    v_lead = np.take_along_axis(v, j, axis=1)
-    # virtual leaders of the main lanes
-    li = follow - road.main_lanes[0]
-    in_main = (li >= 0) & (li < len(road.main_lanes))
-    li_c = np.clip(li, 0, len(road.main_lanes) - 1)
-    vlx = np.take_along_axis(_virtual_leader_x(params, t_sec), li_c, axis=1)
-    vlv = np.take_along_axis(_virtual_leader_v(params, t_sec), li_c, axis=1)
-    g_vl = np.where(in_main, vlx - x, np.inf)
-    use_vl = g_vl < gap
-    gap = np.where(use_vl, g_vl, gap)
-    v_lead = np.where(use_vl, vlv, v_lead)
-    dv = np.where(np.isfinite(gap), v - v_lead, 0.0)
+    # ---- car following (IDM) behind the leader in each vehicle's lane
+    om = params.wave_omega
+    ph = om * t_sec[:, None] + d.wave_phase
+    amp = params.preset.stop_and_go
+    vlx_all = params.vl_x0 + d.lane_speed * (t_sec[:, None] + amp * (params.cos_phase0 - np.cos(ph)) / om)
+    vlv_all = d.lane_speed * (1.0 + amp * np.sin(ph))
+    if params.leader0 is not None:
+        gap, v_lead = _follow_fixed(sc, params, mode, vlx_all, vlv_all)
+    else:
+        gap, v_lead = _follow_generic(sc, params, mode, vlx_all, vlv_all)
+    dv = v - v_lead
     acc = idm_accel(v, gap, dv, d.v0, d.T, d.a, d.b, d.s0, d.delta)
 
     # ---- interactive target
@@ -325,134 +383,123 @@ def driver_actions(
     xt, vt, lt = x[:, TARGET], v[:, TARGET], ln[:, TARGET]
     tg = (xh - lh - xt) / np.maximum(vt, 1.0)
     d_end = road.ramp_end - xh
-    ramp_c = float(road.lane_center(ramp))
-    nudge = (ramp_c - yh) / w
-    noise = tm.noise_rho * ds.noise + np.sqrt(1.0 - tm.noise_rho**2) * tm.noise_sd * eps[:, 0]
-    u = target_utility(tm, tg, vh - vt, d_end, nudge, d.courtesy, noise, ds.standoff_steps * dt)
+    ramp_c = params.ramp_center
+    noise = tm.noise_rho * ds.noise + params.noise_gain * eps[:, 0]
+    u = target_utility(tm, tg, vh - vt, d_end, (ramp_c - yh) / w, d.courtesy, noise,
+                       ds.standoff_steps * dt)
+    not_merged = mode != HostMode.MERGED
     passed = xh < xt - lt - 1.0  # host entirely behind the target: resolved as pass
-    merged_ahead = (mode == HostMode.MERGED) & (xh - lh > xt)
-    active = (xh >= road.gore) & (np.abs(tg) < tm.interact_gap) & (mode != HostMode.MERGED) & ~passed
+    active = (xh >= road.gore) & (np.abs(tg) < tm.interact_gap) & not_merged & ~passed
     dec = update_decision(tm, ds.decision, u, active)
-    dec = np.where(passed & (mode != HostMode.MERGED) & (ds.decision != TargetDecision.UNDECIDED),
-                   TargetDecision.PASS, dec).astype(np.int8)
-    dec = np.where(merged_ahead, TargetDecision.YIELD, dec).astype(np.int8)
-    flips = (dec != ds.decision) & (ds.decision != TargetDecision.UNDECIDED) & (dec != TargetDecision.UNDECIDED)
-    n_changes = ds.n_changes + flips
+    dec[passed & not_merged & (ds.decision != TargetDecision.UNDECIDED)] = TargetDecision.PASS
+    dec[~not_merged & (xh - lh > xt)] = TargetDecision.YIELD
+    und = TargetDecision.UNDECIDED
+    n_changes = ds.n_changes + ((dec != ds.decision) & (ds.decision != und) & (dec != und))
     is_pass, is_yield = dec == TargetDecision.PASS, dec == TargetDecision.YIELD
-    T1, a1 = d.T[:, TARGET], d.a[:, TARGET]
-    acc_pass = idm_accel(vt, gap[:, TARGET], dv[:, TARGET], d.v0[:, TARGET], T1 * tm.pass_headway,
-                         a1 * tm.pass_speed_gain, d.b[:, TARGET], d.s0[:, TARGET], d.delta)
-    acc_t = np.where(is_pass, np.minimum(acc_pass, acc[:, TARGET] + 1.0), acc[:, TARGET])
-    gap_y = xh - lh - xt - tm.yield_gap
-    acc_y = idm_accel(vt, gap_y, vt - vh, d.v0[:, TARGET], T1, a1, d.b[:, TARGET],
-                      d.s0[:, TARGET], d.delta)
-    acc_t = np.where(is_yield & (mode != HostMode.MERGED), np.minimum(acc_t, np.maximum(acc_y, -3.5)), acc_t)
+    T1, a1, b1, s01, v01 = d.T[:, TARGET], d.a[:, TARGET], d.b[:, TARGET], d.s0[:, TARGET], d.v0[:, TARGET]
+    acc_t = acc[:, TARGET]
+    if is_pass.any():
+        acc_pass = idm_accel(vt, gap[:, TARGET], dv[:, TARGET], v01, T1 * tm.pass_headway,
+                             a1 * tm.pass_speed_gain, b1, s01, d.delta)
+        acc_t = np.where(is_pass, np.minimum(acc_pass, acc_t + 1.0), acc_t)
+    yielding = is_yield & not_merged
+    if yielding.any():
+        acc_y = idm_accel(vt, xh - lh - xt - tm.yield_gap, vt - vh, v01, T1, a1, b1, s01, d.delta)
+        acc_t = np.where(yielding, np.minimum(acc_t, np.maximum(acc_y, -3.5)), acc_t)
 
     # ---- merging host
-    dh = d
-    a_free = idm_accel(vh, np.inf, 0.0, d.host_desired, dh.T[:, HOST], dh.a[:, HOST],
-                       dh.b[:, HOST], dh.s0[:, HOST], d.delta)
-    stop_x = road.ramp_end + min(10.0, 0.2 * (road.taper_end - road.ramp_end))
-    a_end = idm_accel(vh, stop_x - xh, vh, d.host_desired, dh.T[:, HOST], dh.a[:, HOST],
-                      dh.b[:, HOST], np.full(B, 0.5), d.delta)
-    # lane-6 lead / lag by body centres
-    in6 = pres & (ref_lane == merge)
+    hT, ha, hb, hs0 = d.T[:, HOST], d.a[:, HOST], d.b[:, HOST], d.s0[:, HOST]
+    a_free = idm_accel(vh, np.inf, 0.0, d.host_desired, hT, ha, hb, hs0, d.delta)
+    a_end = idm_accel(vh, params.stop_x - xh, vh, d.host_desired, hT, ha, hb, 0.5, d.delta)
+    # merge-lane lead / lag by body centres
+    in6 = pres & (np.floor(y / w) + 1 == merge)
     in6[:, HOST] = False
     rel = (x - 0.5 * ln) - (xh - 0.5 * lh)[:, None]
     ahead_m = np.where(in6 & (rel > 0), rel, np.inf)
     behind_m = np.where(in6 & (rel <= 0), -rel, np.inf)
     lead = np.argmin(ahead_m, axis=1)
-    has_lead = np.isfinite(_pick(ahead_m, lead))
+    has_lead = ahead_m[ar, lead] < np.inf
     lag = np.argmin(behind_m, axis=1)
-    has_lag = np.isfinite(_pick(behind_m, lag))
-    # the target refuses: aim behind it
+    has_lag = behind_m[ar, lag] < np.inf
+    # a target that keeps refusing longer than the host's patience: aim behind it
     pass_steps = np.where(is_pass, ds.pass_steps + 1, 0)
     drop = has_lag & (lag == TARGET) & is_pass & (pass_steps * dt > d.patience)
-    behind2 = behind_m.copy()
-    behind2[:, TARGET] = np.inf
-    lag2 = np.argmin(behind2, axis=1)
-    lead = np.where(drop, TARGET, lead)
-    has_lead = has_lead | drop
-    lag = np.where(drop, lag2, lag)
-    has_lag = np.where(drop, np.isfinite(_pick(behind2, lag2)), has_lag)
-    lead_gap = np.where(has_lead, _pick(x - ln, lead) - xh, np.inf)
-    lag_gap = np.where(has_lag, xh - lh - _pick(x, lag), np.inf)
-    v_lag = np.where(has_lag, _pick(v, lag), 0.0)
-    v_ld = np.where(has_lead, _pick(v, lead), vh)
+    if drop.any():
+        behind_m[:, TARGET] = np.inf
+        lag2 = np.argmin(behind_m, axis=1)
+        lead = np.where(drop, TARGET, lead)
+        has_lead = has_lead | drop
+        lag = np.where(drop, lag2, lag)
+        has_lag = np.where(drop, behind_m[ar, lag2] < np.inf, has_lag)
+    lead_gap = np.where(has_lead, (x - ln)[ar, lead] - xh, np.inf)
+    lag_gap = np.where(has_lag, xh - lh - x[ar, lag], np.inf)
+    v_lag = np.where(has_lag, v[ar, lag], 0.0)
+    v_ld = np.where(has_lead, v[ar, lead], vh)
+    a_idm = idm_accel(vh, lead_gap, vh - v_ld, d.host_desired, hT, ha, hb, hs0, d.delta)
     # seeking: hold station one desired gap behind the chosen lead at its speed (a smooth
     # proportional controller; a lead alongside is dropped behind gently, not by hard braking)
-    s_des = dh.s0[:, HOST] + vh * dh.T[:, HOST]
-    v_des = v_ld + 0.2 * np.clip(lead_gap - s_des, -8.0, 8.0)
-    a_ctrl = np.clip(v_des - vh, -2.5, np.maximum(dh.a[:, HOST], 1.5))
-    a_idm = idm_accel(vh, lead_gap, vh - v_ld, d.host_desired, dh.T[:, HOST], dh.a[:, HOST],
-                      dh.b[:, HOST], dh.s0[:, HOST], d.delta)
+    v_des = v_ld + 0.2 * np.clip(lead_gap - (hs0 + vh * hT), -8.0, 8.0)
+    a_ctrl = np.clip(v_des - vh, -2.5, np.maximum(ha, 1.5))
     a_aim = np.where(lead_gap > 0.0, np.minimum(np.maximum(a_idm, -3.0), a_ctrl), a_ctrl)
     a_aim = np.where(has_lead, a_aim, a_free)
-    forced = ds.forced | ((mode == HostMode.SEEK) & (d_end < hm.forced_time * vh + hm.forced_margin))
+    seeking = mode == HostMode.SEEK
+    forced = ds.forced | (seeking & (d_end < hm.forced_time * vh + hm.forced_margin))
     f = np.where(forced, hm.forced_factor, 1.0)
-    lag_ant = lag_gap + 1.0 * np.minimum(vh - v_lag, 0.0)
     # MOBIL-style safety: the new follower's IDM braking after the insertion stays bounded
-    lag_i = np.where(has_lag, lag, 0)
-    a_lag = idm_accel(v_lag, lag_gap, v_lag - vh, _pick(d.v0, lag_i), _pick(d.T, lag_i),
-                      _pick(d.a, lag_i), _pick(d.b, lag_i), _pick(d.s0, lag_i), d.delta)
+    lg = np.where(has_lag, lag, 0)
+    a_lag = idm_accel(v_lag, lag_gap, v_lag - vh, d.v0[ar, lg], d.T[ar, lg], d.a[ar, lg],
+                      d.b[ar, lg], d.s0[ar, lg], d.delta)
     a_lag = np.where(has_lag, a_lag, 0.0)
     accept = (
-        (mode == HostMode.SEEK)
-        & (lead_gap / np.maximum(vh, 1.0) >= d.crit_lead * f)
-        & (lag_gap / np.maximum(v_lag, 1.0) >= d.crit_lag * f)
-        & (lead_gap >= hm.min_space * f)
-        & (lag_ant >= hm.min_space * f)
+        seeking
+        & (lead_gap >= np.maximum(d.crit_lead * np.maximum(vh, 1.0), hm.min_space) * f)
+        & (lag_gap >= np.maximum(d.crit_lag * np.maximum(v_lag, 1.0), hm.min_space) * f)
+        & (lag_gap + np.minimum(vh - v_lag, 0.0) >= hm.min_space * f)
         & (a_lag >= -np.where(forced, hm.safe_decel_forced, hm.safe_decel))
     )
-    seek_acc = np.minimum(np.minimum(a_free, a_end), a_aim)
-    acc_h = np.where(mode <= HostMode.SEEK, np.minimum(a_free, a_end), acc[:, HOST])
-    acc_h = np.where(mode == HostMode.SEEK, seek_acc, acc_h)
+    acc_h = np.where(seeking, np.minimum(np.minimum(a_free, a_end), a_aim),
+                     np.where(mode == HostMode.APPROACH, np.minimum(a_free, a_end), a_idm))
     # lateral: nudge while seeking, quintic lane change once accepted
-    t_now = t_sec
-    lc_t0 = np.where(accept, t_now, ds.lc_t0)
+    lc_t0 = np.where(accept, t_sec, ds.lc_t0)
     lc_y0 = np.where(accept, yh, ds.lc_y0)
     dur = np.clip(np.minimum(d.lc_dur * np.where(forced, 0.6, 1.0),
                              2.0 * np.maximum(d_end, 0.0) / np.maximum(vh, 1.0)), 2.0, 10.0)
     lc_dur = np.where(accept, dur, ds.lc_dur)
     new_mode = np.where(accept, HostMode.CHANGING, mode)
-    y_goal = float(road.lane_center(merge))
-    tau_next = (t_now + dt - lc_t0) / lc_dur
-    y_next = lc_y0 + (y_goal - lc_y0) * lane_change_profile(tau_next)
-    vy_lc = (y_next - yh) / dt
+    y_goal = params.merge_center
+    tau_next = (t_sec + dt - lc_t0) / lc_dur
+    vy_lc = (lc_y0 + (y_goal - lc_y0) * lane_change_profile(tau_next) - yh) / dt
     vy_nudge = np.clip((ramp_c - d.nudge - yh) / dt, -hm.nudge_speed, hm.nudge_speed)
-    vy_h = np.where(new_mode == HostMode.CHANGING, vy_lc, np.where(new_mode == HostMode.SEEK, vy_nudge, 0.0))
-    new_mode = np.where((new_mode == HostMode.CHANGING) & (tau_next >= 1.0), HostMode.MERGED, new_mode)
+    changing = new_mode == HostMode.CHANGING
+    vy_h = np.where(changing, vy_lc, np.where(new_mode == HostMode.SEEK, vy_nudge, 0.0))
+    new_mode = np.where(changing & (tau_next >= 1.0), HostMode.MERGED, new_mode)
     new_mode = np.where((new_mode == HostMode.APPROACH) & (xh >= road.gore), HostMode.SEEK, new_mode)
-    # MERGED: stay on the lane centre
     vy_h = np.where(mode == HostMode.MERGED, np.clip((y_goal - yh) / dt, -0.5, 0.5), vy_h)
 
-    acc = acc.copy()
     # other merge-lane vehicles are mildly cooperative: the host's lag (not the target) lets a
     # seeking host in by following its rear, braking at most ``COOP_DECEL``
-    coop = (mode == HostMode.SEEK) & has_lag & (lag != TARGET) & (lag_gap > 0.0)
+    coop = seeking & has_lag & (lag != TARGET) & (lag_gap > 0.0)
     if coop.any():
-        li_ = np.where(coop, lag, 0)
-        a_c = idm_accel(v_lag, lag_gap, v_lag - vh, _pick(d.v0, li_), _pick(d.T, li_),
-                        _pick(d.a, li_), _pick(d.b, li_), _pick(d.s0, li_), d.delta)
-        cur = _pick(acc, li_)
-        new_a = np.where(coop, np.minimum(cur, np.maximum(a_c, -COOP_DECEL)), cur)
-        np.put_along_axis(acc, li_[:, None], new_a[:, None], axis=1)
+        a_c = idm_accel(v_lag, lag_gap, v_lag - vh, d.v0[ar, lg], d.T[ar, lg], d.a[ar, lg],
+                        d.b[ar, lg], d.s0[ar, lg], d.delta)
+        cur = acc[ar, lg]
+        acc[ar, lg] = np.where(coop, np.minimum(cur, np.maximum(a_c, -COOP_DECEL)), cur)
     acc[:, TARGET] = acc_t
     acc[:, HOST] = acc_h
-    vy = np.zeros((B, V))
-    vy[:, HOST] = vy_h
+    out = np.empty((B, V, 2))
+    out[..., 0] = acc
     # lane keeping for main-lane vehicles: steer back to the lane centre
-    centre = road.lane_center(np.clip(ref_lane, road.main_lanes[0], merge))
-    vy[:, 1:] = np.clip((centre[:, 1:] - y[:, 1:]) / dt, -0.5, 0.5)
+    out[:, 1:, 1] = np.clip((params.home_center[:, 1:] - y[:, 1:]) / dt, -0.5, 0.5)
+    out[:, HOST, 1] = vy_h
     # standoff bookkeeping: host seeking while its body overlaps the target's longitudinally
-    side = (mode == HostMode.SEEK) & (xh > xt - lt) & (xh - lh < xt)
+    side = seeking & (xh > xt - lt) & (xh - lh < xt)
     drivers = DriverState(
         host_mode=new_mode.astype(np.int8), lc_t0=lc_t0, lc_y0=lc_y0, lc_dur=lc_dur,
         forced=forced, decision=dec, n_changes=n_changes, noise=noise,
-        pass_steps=pass_steps, standoff_steps=ds.standoff_steps + side, interaction_step=ds.interaction_step,
-        merge_step=ds.merge_step,
+        pass_steps=pass_steps, standoff_steps=ds.standoff_steps + side,
+        interaction_step=ds.interaction_step, merge_step=ds.merge_step,
     )
-    return np.stack([acc, vy], axis=-1), drivers
+    return out, drivers
 
 
 def _geometric_host_mode(scene: SceneState, road: RoadGeometry, prev: NDArray[np.int8]) -> NDArray[np.int8]:
