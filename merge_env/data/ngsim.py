@@ -23,9 +23,10 @@ Vehicle_ID whose frames jump by more than ``split_gap`` frames is split into sep
 as happens when the combined file holds several 15-minute periods); noisy positions (smoothed
 before speeds and accelerations are derived, see :class:`Smoothing`).
 
-**Smoothing**: Savitzky-Golay (:func:`scipy.signal.savgol_filter`) on ``x`` and ``y``, with
-speed and acceleration taken as the first and second derivative of the same local polynomial
-fit. It was chosen over the Thiemann-Treiber-Kesting moving average because (1) it preserves the
+**Smoothing**: Savitzky-Golay on ``x`` and ``y``, with speed and acceleration taken as the first
+and second derivative of the same local polynomial fit. :func:`savgol_segments` computes exactly
+what :func:`scipy.signal.savgol_filter` (``mode="interp"``) gives per vehicle, vectorised over
+all vehicles at once (a per-vehicle scipy loop took ~10 s on a 1.2-million-row file). It was chosen over the Thiemann-Treiber-Kesting moving average because (1) it preserves the
 level and curvature of genuine manoeuvres (stop-and-go braking, the lane-change S curve) that a
 moving average flattens, (2) position, speed and acceleration come from one fit and so stay
 mutually consistent, and (3) ``mode="interp"`` treats the track ends without the shrinking
@@ -75,6 +76,7 @@ __all__ = [
     "layout_cases",
     "ngsim_columns",
     "read_ngsim",
+    "savgol_segments",
     "write_ngsim",
     "write_ngsim_columns",
 ]
@@ -446,7 +448,8 @@ def read_ngsim(
             that moves more is skipped (``position_jump``).
         split_gap: a Vehicle_ID whose frames jump by more than this many frames is split into
             separate vehicles (reused IDs); smaller gaps skip the vehicle (``frame_gap``).
-        min_frames: vehicles with fewer frames are skipped (``too_short``).
+        min_frames: vehicles with fewer frames are skipped (``too_short``); with smoothing at
+            least ``polyorder + 2``.
         strict: raise :class:`NgsimFormatError` for a bad vehicle instead of skipping it.
         chunksize: rows parsed per chunk.
         dt: frame period [s].
@@ -545,30 +548,17 @@ def read_ngsim(
                  f"jumps {jump[i]:.1f} m between frames {int(sf[i - 1])} and {int(sf[i])} "
                  f"(more than {max_jump} m)")
     lengths = ends - starts
+    if smoothing.method is SmoothingMethod.SAVGOL:
+        min_frames = max(min_frames, smoothing.polyorder + 2)  # the fit needs a window > order
     for s in np.flatnonzero(ok & (lengths < min_frames)):
         ok[s] = False
         skip("too_short", f"vehicle {int(sv[starts[s]])}: only {int(lengths[s])} frame(s) from "
              f"frame {int(sf[starts[s]])} (fewer than {min_frames})")
 
     if smoothing.method is SmoothingMethod.SAVGOL:
-        from scipy.signal import savgol_filter
-
-        xs, ys = x.copy(), y.copy()
-        vs = np.zeros_like(x)
-        acc = np.zeros_like(x)
-        po = smoothing.polyorder
-        for s in np.flatnonzero(ok):
-            a0, a1 = int(starts[s]), int(ends[s])
-            w = _window_frames(smoothing.window, dt, a1 - a0, po)
-            if w == 0:
-                continue  # too short to smooth (min_frames <= polyorder): keep raw positions
-            seg_x = x[a0:a1]
-            xs[a0:a1] = savgol_filter(seg_x, w, po, mode="interp")
-            ys[a0:a1] = savgol_filter(y[a0:a1], w, po, mode="interp")
-            vs[a0:a1] = savgol_filter(seg_x, w, po, deriv=1, delta=dt, mode="interp")
-            acc[a0:a1] = savgol_filter(seg_x, w, po, deriv=2, delta=dt, mode="interp")
-        v = np.maximum(vs, 0.0)
-        x, y = xs, ys
+        sel = np.flatnonzero(ok)
+        x, v, acc, y = savgol_segments(x, y, starts[sel], ends[sel], smoothing, dt)
+        v = np.maximum(v, 0.0)
     else:
         v = raw["v_Vel"][order] * FT
         acc = raw["v_Acc"][order] * FT
@@ -630,6 +620,108 @@ def read_ngsim(
         problems=tuple(problems),
         dt=dt,
     )
+
+
+def _sg_operators(w: int, po: int, dt: float) -> tuple[NDArray[np.float64], int]:
+    """Savitzky-Golay operators: ``ops[d, j, :]`` maps a window of ``w`` samples to the
+    ``d``-th derivative (d = 0, 1, 2) of the local polynomial fit at window position ``j``."""
+    half = w // 2
+    u = np.arange(w, dtype=np.float64) - half
+    A = u[:, None] ** np.arange(po + 1)[None, :]  # (w, po+1)
+    pinv = np.linalg.pinv(A)  # (po+1, w): polynomial coefficients from samples
+    k = np.arange(po + 1, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d0 = u[:, None] ** k[None, :]
+        d1 = np.where(k >= 1, k * u[:, None] ** np.maximum(k - 1, 0), 0.0) / dt
+        d2 = np.where(k >= 2, k * (k - 1) * u[:, None] ** np.maximum(k - 2, 0), 0.0) / dt**2
+    ops = np.stack([d0 @ pinv, d1 @ pinv, d2 @ pinv])  # (3, w, w)
+    return ops, half
+
+
+def savgol_segments(
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    starts: NDArray[np.int64],
+    ends: NDArray[np.int64],
+    smoothing: Smoothing,
+    dt: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Savitzky-Golay smoothing of many tracks at once.
+
+    Equivalent to ``scipy.signal.savgol_filter(seg, w, polyorder, deriv=d, delta=dt,
+    mode="interp")`` on every segment ``starts[i]:ends[i]`` (tested against it), but vectorised
+    over all rows: interior points by one sliding-window product over the concatenated array,
+    the ``w // 2`` points at each end of a segment by the same polynomial fitted to the
+    segment's first / last ``w`` samples. Segments shorter than the window use the largest odd
+    window that fits (or are left unsmoothed if that is not above the polynomial order).
+
+    Args:
+        x: ``(R,)`` longitudinal positions [m]; y: ``(R,)`` lateral positions [m].
+        starts, ends: ``(V,)`` row ranges of the segments to smooth (other rows unchanged;
+            speed and acceleration there are 0).
+        smoothing: window [s] and polynomial order.
+        dt: sample period [s].
+
+    Returns:
+        ``(x_smooth, v, a, y_smooth)``, each ``(R,)``; ``v``, ``a`` are the first and second
+        derivatives of the fit of ``x`` [m/s, m/s^2].
+    """
+    po = smoothing.polyorder
+    xs, ys = x.copy(), y.copy()
+    v = np.zeros_like(x)
+    a = np.zeros_like(x)
+    n = ends - starts
+    w_full = _window_frames(smoothing.window, dt, 10**9, po)
+    by_w: dict[int, NDArray[np.int64]] = {}
+    for i, ni in enumerate(n.tolist()):
+        wi = min(w_full, ni if ni % 2 else ni - 1)
+        if wi > po:
+            by_w.setdefault(wi, []).append(i)  # type: ignore[attr-defined]
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    for w, idx_list in by_w.items():
+        idx = np.asarray(idx_list, dtype=np.int64)
+        ops, half = _sg_operators(w, po, dt)
+        s0, e0 = starts[idx], ends[idx]
+        if w == w_full and x.shape[0] >= w:
+            # interior of every segment: centred windows over the concatenated rows
+            win_x = sliding_window_view(x, w)  # (R-w+1, w)
+            centre = np.stack([ops[0, half], ops[1, half], ops[2, half]], axis=1)  # (w, 3)
+            seg_id = np.zeros(x.shape[0] + 1, dtype=np.int64)
+            np.add.at(seg_id, s0 + half, 1)
+            np.add.at(seg_id, np.maximum(e0 - half, s0 + half), -1)
+            rows = np.cumsum(seg_id)[:-1] > 0  # rows with a full centred window in-segment
+            r = np.flatnonzero(rows)
+            vals = win_x[r - half] @ centre
+            xs[r], v[r], a[r] = vals[:, 0], vals[:, 1], vals[:, 2]
+            ys[r] = sliding_window_view(y, w)[r - half] @ ops[0, half]
+        # edges (and, for short segments, everything not covered above)
+        left = s0[:, None] + np.arange(w)[None, :]  # (k, w) first-w windows
+        right = e0[:, None] - w + np.arange(w)[None, :]
+        if w == w_full:
+            jl = np.arange(half)
+            jr = np.arange(w - half, w)
+        else:  # a segment exactly one window long (or shortened window): all positions
+            jl = np.arange(half)
+            jr = np.arange(half, w)
+        for win, js in ((left, jl), (right, jr)):
+            wx, wy = x[win], y[win]  # (k, w)
+            tgt = win[:, js]  # (k, len(js)) rows to fill
+            xs[tgt] = wx @ ops[0, js].T
+            v[tgt] = wx @ ops[1, js].T
+            a[tgt] = wx @ ops[2, js].T
+            ys[tgt] = wy @ ops[0, js].T
+        if w != w_full:
+            # segments longer than w cannot reach here (w == min(w_full, n)); rows between
+            # the two edge blocks exist only when n > w, i.e. n even: fill the centre window
+            mid = np.flatnonzero(n[idx] > w)
+            for i in mid.tolist():
+                s_i, e_i = int(s0[i]), int(e0[i])
+                for r_ in range(s_i + half, e_i - half):
+                    wx = x[r_ - half : r_ + half + 1]
+                    xs[r_], v[r_], a[r_] = wx @ ops[0, half], wx @ ops[1, half], wx @ ops[2, half]
+                    ys[r_] = y[r_ - half : r_ + half + 1] @ ops[0, half]
+    return xs, v, a, ys
 
 
 # ---------------------------------------------------------------------------- writing

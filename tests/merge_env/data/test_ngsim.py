@@ -284,3 +284,24 @@ def test_missing_value(tmp_path):
 def test_missing_file(tmp_path):
     with pytest.raises(FileNotFoundError):
         read_ngsim(tmp_path / "nope.txt")
+
+
+def test_vectorised_savgol_matches_scipy():
+    from scipy.signal import savgol_filter
+
+    from merge_env.data.ngsim import savgol_segments
+
+    rng = np.random.default_rng(0)
+    lens = [30, 21, 22, 20, 7, 6, 100]
+    x = rng.normal(size=sum(lens)).cumsum()
+    y = rng.normal(size=sum(lens))
+    ends = np.cumsum(lens)
+    starts = ends - np.array(lens)
+    xs, v, a, ys = savgol_segments(x, y, starts, ends, Smoothing(window=2.1, polyorder=3), 0.1)
+    for s, e in zip(starts, ends):
+        n = e - s
+        w = min(21, n if n % 2 else n - 1)
+        for d, got in enumerate((xs, v, a)):
+            ref = savgol_filter(x[s:e], w, 3, deriv=d, delta=0.1, mode="interp")
+            np.testing.assert_allclose(got[s:e], ref, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(ys[s:e], savgol_filter(y[s:e], w, 3, mode="interp"), atol=1e-9)
