@@ -1,0 +1,763 @@
+"""Closed-loop planner testing: a planner acts on what-if predictions; every decision is logged.
+
+DESIGN.md section 10: a what-if answer is an *intervention*. At every decision instant (every
+``decision_interval`` seconds while the host has not merged) the runner
+
+1. builds the ``K`` candidate host plans (:func:`merge_env.prototypes.make_host_plans`, ordered
+   least to most progressive, :func:`eval.planners.order_plans`);
+2. asks the predictor what the target would do under each (:func:`merge_env.whatif.what_if`:
+   probabilities ``(K, M)``, prototypes, criticalities);
+3. in ``simulate`` mode, **branches** the simulator for every plan from the current state with the
+   same random innovations the episode itself will use (same seeds, same target driver, the host
+   following the plan kinematically), and labels the reaction each plan really met by the nearest
+   prototype (RMSE of ``x``) -> an oracle answer (probability 1 on each branch's pattern);
+4. lets the planner choose a plan from the prediction, and again from the oracle answer: the
+   decision is *conservative* / *non-defensive* / *consistent*
+   (:func:`eval.decision_log.label_decision`);
+5. executes the chosen plan (the host follows it kinematically) until the next decision.
+
+Once a decision's horizon has passed, its record is completed with the target's realised pattern
+under the executed plan (nearest prototype to the target's real future), the per-decision C and D
+of the prediction acted on (per-sample normalisation), the realised minimum TTC between host and
+target over the horizon and any collision, and written to the log. In ``replay`` mode the target
+and all other vehicles follow a recorded case; only the executed plan's outcome is known, so
+decisions are labelled ``unknown`` with ``truth_source = "executed_only"``.
+
+When the host's front centre has entered the merge lane, no more decisions are taken; the host's
+driver model completes the lane change (simulate mode) or the host holds its speed and steers to
+the lane centre (replay mode). An episode ends when the host has merged and the last decision's
+horizon has passed, on a collision involving host or target, when the host runs out of ramp, or
+at ``max_time``.
+
+The predictor can be any fitted object with ``predict_proba`` or the string :data:`ORACLE`
+(simulate mode only): the oracle acts on the branch truth, an upper bound for any predictor.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from eval.decision_log import (
+    DecisionLabel,
+    DecisionLogWriter,
+    TruthSource,
+    format_summary,
+    label_decision,
+    per_sample_cd,
+    read_log,
+    summarise,
+    write_parquet,
+)
+from eval.planners import (
+    Planner,
+    PlannerObservation,
+    WhatIfAnswer,
+    expected_criticality,
+    order_plans,
+)
+from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
+
+__all__ = [
+    "DEFAULT_PLAN_KINDS",
+    "ORACLE",
+    "ClosedLoopConfig",
+    "EpisodeResult",
+    "nearest_pattern",
+    "run_closed_loop",
+    "run_episode",
+    "train_predictor",
+]
+
+ORACLE = "oracle"
+"""Predictor name of the oracle: acts on the simulator's branch truth (simulate mode only)."""
+
+DEFAULT_PLAN_KINDS: tuple[str, ...] = ("abort", "wait", "merge_behind", "merge_ahead")
+"""Candidate plans, least to most progressive."""
+
+_HOST, _TARGET, _FRONT = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class ClosedLoopConfig:
+    """Configuration of closed-loop episodes.
+
+    Attributes:
+        mode: ``simulate`` (branch truth, labels) or ``replay`` (recorded traffic, executed-only).
+        preset: simulator preset (simulate mode, and cases simulated for replay).
+        decision_interval: time between decisions while the host has not merged [s].
+        plan_kinds: candidate plan kinds (reordered least to most progressive).
+        max_time: episode time limit [s].
+        fsync_every: log lines between ``fsync`` calls.
+        time: time discretisation (``dt``, horizon, history).
+    """
+
+    mode: Mode = Mode.SIMULATE
+    preset: str = "i80_congested"
+    decision_interval: float = 1.0
+    plan_kinds: tuple[str, ...] = DEFAULT_PLAN_KINDS
+    max_time: float = 60.0
+    fsync_every: int = 20
+    time: TimeConfig = field(default_factory=lambda: DEFAULT_TIME)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "mode", Mode(self.mode))
+        object.__setattr__(self, "plan_kinds", tuple(str(k) for k in self.plan_kinds))
+        order_plans(self.plan_kinds)  # validates the names
+        dt = self.time.dt
+        steps = self.decision_interval / dt
+        if not (self.decision_interval > 0 and abs(steps - round(steps)) < 1e-9):
+            raise ValueError(
+                f"ClosedLoopConfig.decision_interval: must be a positive multiple of dt={dt} s, "
+                f"got {self.decision_interval}"
+            )
+        if round(steps) > self.time.horizon_steps:
+            raise ValueError("ClosedLoopConfig.decision_interval: must not exceed the horizon")
+        if not self.max_time > self.time.horizon:
+            raise ValueError(f"ClosedLoopConfig.max_time: must exceed the horizon, got {self.max_time}")
+        if self.fsync_every < 1:
+            raise ValueError("ClosedLoopConfig.fsync_every: must be >= 1")
+
+    @property
+    def decision_steps(self) -> int:
+        """Steps between decisions."""
+        return round(self.decision_interval / self.time.dt)
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["mode"] = self.mode.value
+        return d
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """Outcome of one closed-loop episode.
+
+    Attributes:
+        episode: index within the run. seed: simulator seed (or ``-1`` in replay).
+        case_id: the replayed case (replay mode) or ``None``.
+        merged: whether the host's front centre entered the merge lane.
+        time_to_merge: time from the episode start to the merge [s] (``None`` if not merged).
+        collision: a collision involving host or target.
+        end_reason: ``"merged"``, ``"collision"``, ``"ramp_end"``, ``"timeout"`` or ``"log_end"``.
+        n_decisions: decisions taken. duration: simulated time [s].
+        labels: count per :class:`DecisionLabel` value.
+        decisions: the completed decision records.
+        trajectory: ``(S, V, 4)`` kinematics of every vehicle over the episode.
+    """
+
+    episode: int
+    seed: int
+    case_id: str | None
+    merged: bool
+    time_to_merge: float | None
+    collision: bool
+    end_reason: str
+    n_decisions: int
+    duration: float
+    labels: dict[str, int]
+    decisions: tuple[dict[str, Any], ...] = field(repr=False)
+    trajectory: NDArray[np.float64] = field(repr=False)
+
+    def record(self, planner: str, predictor: str, mode: Mode) -> dict[str, Any]:
+        """The ``"episode"`` log record."""
+        return {
+            "record": "episode", "planner": planner, "predictor": predictor, "mode": Mode(mode).value,
+            "episode": self.episode, "episode_seed": self.seed, "case_id": self.case_id,
+            "merged": self.merged, "time_to_merge": self.time_to_merge, "collision": self.collision,
+            "end_reason": self.end_reason, "n_decisions": self.n_decisions,
+            "duration": self.duration, "labels": self.labels,
+        }  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- helpers
+def nearest_pattern(target_x: NDArray[np.float64], prototypes_x: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Index of the prototype nearest to a realised target future, by RMSE of ``x``.
+
+    Args:
+        target_x: ``(..., T)`` realised target front positions [m].
+        prototypes_x: ``(..., M, T)`` prototype positions [m].
+
+    Returns:
+        ``(...)`` int64 pattern indices (ties: the least aggressive).
+    """
+    tx = np.asarray(target_x, dtype=np.float64)
+    px = np.asarray(prototypes_x, dtype=np.float64)
+    if px.shape[:-2] != tx.shape[:-1] or px.shape[-1] != tx.shape[-1]:
+        raise ValueError(f"nearest_pattern: target {tx.shape} and prototypes {px.shape} disagree")
+    rmse = np.sqrt(np.mean((px - tx[..., None, :]) ** 2, axis=-1))
+    return np.argmin(rmse, axis=-1).astype(np.int64)
+
+
+def _pair_ttc(kin: NDArray[np.float64], length: NDArray[np.float64], width: NDArray[np.float64]) -> NDArray[np.float64]:
+    """TTC between host and target per step, ``(S,)`` [s] (``inf`` when not closing or not
+    laterally overlapping; 0 when the bodies overlap). ``kin`` is ``(S, V, 4)``; the same
+    definition as :class:`merge_env.simulator.BranchResult.min_ttc`."""
+    xh, yh, vh = kin[:, _HOST, 0], kin[:, _HOST, 1], kin[:, _HOST, 2]
+    xt, yt, vt = kin[:, _TARGET, 0], kin[:, _TARGET, 1], kin[:, _TARGET, 2]
+    lat = np.abs(yh - yt) < 0.5 * (width[_HOST] + width[_TARGET])
+    ahead = xh > xt
+    gap = np.where(ahead, xh - length[_HOST] - xt, xt - length[_TARGET] - xh)
+    closing = np.where(ahead, vt - vh, vh - vt)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ttc = np.where(gap <= 0, 0.0, np.where(closing > 1e-9, gap / np.maximum(closing, 1e-9), np.inf))
+    return np.where(lat, ttc, np.inf)
+
+
+def _history(log: list[NDArray[np.float64]], h: int) -> NDArray[np.float64]:
+    """``(3, H+1, 4)`` host/target/front history from a kinematics log (padded at the start)."""
+    idx = np.arange(len(log) - 1 - h, len(log))
+    idx = np.maximum(idx, 0)
+    arr = np.stack([log[i][:3] for i in idx], axis=1)
+    return arr
+
+
+class _Uniform:
+    """Predictor stand-in used to build prototypes when the oracle decides."""
+
+    def predict_proba(self, queries: Any) -> NDArray[np.float64]:
+        m = queries.n_patterns
+        return np.full((queries.n_samples, m), 1.0 / m)
+
+
+def _branch_eps(sim: Any, params: Any, plans: NDArray[np.float64], eps: NDArray[np.float64]) -> Any:
+    """Counterfactual roll-outs of ``K`` plans with *given* innovations ``eps (T, N_NOISE)``.
+
+    The same roll-out as :func:`merge_env.simulator.branch` (host follows each plan
+    kinematically, everything else by its model, vectorised over K), except that the random
+    innovations are the episode's own for the next ``T`` steps, so the branch of a plan the host
+    follows to the end reproduces the episode.
+    """
+    from merge_env.dynamics import collision_matrix
+    from merge_env.simulator import BranchResult, sim_step
+
+    k_n, t_n, _ = plans.shape
+    dt = params.time.dt
+    st = sim.take(np.zeros(k_n, np.int64))
+    pr = params.take(np.zeros(k_n, np.int64))
+    v_n = st.scene.n_vehicles
+    kin_mask = np.zeros((k_n, v_n), bool)
+    kin_mask[:, _HOST] = True
+    x_prev, v_prev = st.scene.x[:, _HOST], st.scene.v[:, _HOST]
+    states = np.zeros((k_n, t_n, v_n, 4))
+    collided = np.zeros(k_n, bool)
+    min_ttc = np.full(k_n, np.inf)
+    length, width = sim.scene.length[0], sim.scene.width[0]
+    for k in range(t_n):
+        kin = _host_kin(plans[:, k], x_prev, v_prev, st.scene.y[:, _HOST], dt, v_n)
+        st = sim_step(st, pr, np.broadcast_to(eps[k], (k_n, eps.shape[1])), _override(kin_mask, kin))
+        x_prev, v_prev = kin[:, _HOST, 0], kin[:, _HOST, 2]
+        states[:, k] = st.scene.kinematics()
+        cm = collision_matrix(st.scene)
+        collided |= cm[:, _HOST].any(axis=1) | cm[:, _TARGET].any(axis=1)
+    for i in range(k_n):
+        min_ttc[i] = float(np.min(_pair_ttc(states[i], length, width)))
+    return BranchResult(states[:, :, _TARGET].copy(), collided, min_ttc, states)
+
+
+def _override(mask: NDArray[np.bool_], kin: NDArray[np.float64]) -> Any:
+    """Override placing the masked vehicles at ``kin``; their model actions are replaced by the
+    implied (acceleration, lateral speed) too, so a model state that does not fit a
+    plan-driven host (e.g. a lane change it never started) cannot produce invalid actions."""
+    from merge_env.simulator import Override
+
+    return Override(act_mask=mask, actions=kin[..., [3, 4]], kin_mask=mask, kin=kin)
+
+
+def _host_kin(
+    xy: NDArray[np.float64], x_prev: NDArray[np.float64], v_prev: NDArray[np.float64],
+    y_prev: NDArray[np.float64], dt: float, n_vehicles: int,
+) -> NDArray[np.float64]:
+    """``(B, V, 5)`` kinematic override putting the host at ``xy (B, 2)`` (finite differences)."""
+    x, y = xy[:, 0], xy[:, 1]
+    v = np.maximum((x - x_prev) / dt, 0.0)
+    a = (v - v_prev) / dt
+    kin = np.zeros((xy.shape[0], n_vehicles, 5))
+    kin[:, _HOST] = np.stack([x, y, v, a, (y - y_prev) / dt], axis=-1)
+    return kin
+
+
+# ----------------------------------------------------------------------------- worlds
+class _SimWorld:
+    """Simulate mode: the model-driven scene, the host following plans kinematically."""
+
+    def __init__(self, seed: int, cfg: ClosedLoopConfig) -> None:
+        from merge_env.simulator import sample_scenarios
+
+        self.cfg = cfg
+        self.max_steps = round(cfg.max_time / cfg.time.dt)
+        t = cfg.time.horizon_steps
+        self.sim, self.params, eps = sample_scenarios(
+            [int(seed)], cfg.preset, None, cfg.time, n_steps=self.max_steps + t + 1
+        )
+        self.eps = eps[0]
+        self.road = self.params.road
+        sc = self.sim.scene
+        self.length = np.array(sc.length[0])
+        self.width = np.array(sc.width[0])
+        self.k = 0
+        self.handed_over = False
+
+    def kinematics(self) -> NDArray[np.float64]:
+        return self.sim.scene.kinematics()[0]
+
+    def merged(self) -> bool:
+        return bool(self.sim.drivers.merge_step[0] >= 0)
+
+    def merge_step(self) -> int:
+        return int(self.sim.drivers.merge_step[0])
+
+    def branch(self, plans: NDArray[np.float64]) -> Any:
+        t = plans.shape[1]
+        return _branch_eps(self.sim, self.params, plans, self.eps[self.k : self.k + t])
+
+    def step(self, host_xy: NDArray[np.float64] | None) -> None:
+        from merge_env.simulator import sim_step
+        from merge_env.state import HostMode
+
+        sc = self.sim.scene
+        ov = None
+        if host_xy is not None and not self.handed_over:
+            v_n = sc.n_vehicles
+            mask = np.zeros((1, v_n), bool)
+            mask[0, _HOST] = True
+            kin = _host_kin(host_xy[None], sc.x[:, _HOST], sc.v[:, _HOST], sc.y[:, _HOST], self.cfg.time.dt, v_n)
+            ov = _override(mask, kin)
+        elif not self.handed_over:
+            self._hand_over(HostMode)
+        self.sim = sim_step(self.sim, self.params, self.eps[self.k][None], ov)
+        self.k += 1
+
+    def hand_over(self) -> None:
+        from merge_env.state import HostMode
+
+        if not self.handed_over:
+            self._hand_over(HostMode)
+
+    def _hand_over(self, host_mode: Any) -> None:
+        """The host's driver model takes over: it completes the lane change to the lane centre."""
+        ds, sc = self.sim.drivers, self.sim.scene
+        y = float(sc.y[0, _HOST])
+        y_goal = float(self.road.lane_center(self.road.merge_lane))
+        if abs(y - y_goal) < 0.3:
+            mode = np.array([int(host_mode.MERGED)], np.int8)
+        elif y < self.road.merge_edge + 0.5 * float(sc.width[0, _HOST]):
+            mode = np.array([int(host_mode.CHANGING)], np.int8)
+        else:
+            mode = np.array([int(host_mode.SEEK)], np.int8)
+        t_now = float(sc.t[0]) * self.cfg.time.dt
+        self.sim = replace(
+            self.sim,
+            drivers=replace(ds, host_mode=mode, lc_t0=np.array([t_now]), lc_y0=np.array([y]),
+                            lc_dur=np.array([2.0])),
+        )
+        self.handed_over = True
+
+    def terminal(self) -> str | None:
+        from merge_env.dynamics import collision_matrix, off_road, ramp_end_reached
+
+        sc = self.sim.scene
+        cm = collision_matrix(sc)[0]
+        if cm[_HOST].any() or cm[_TARGET].any():
+            return "collision"
+        if (off_road(sc, self.road) | ramp_end_reached(sc, self.road))[0, _HOST]:
+            return "ramp_end"
+        return None
+
+
+class _ReplayWorld:
+    """Replay mode: every vehicle but the host follows a recorded case."""
+
+    def __init__(self, case: Any, cfg: ClosedLoopConfig, road: Any) -> None:
+        self.cfg = cfg
+        self.road = road
+        tracks = [case.host, case.target, case.front, *case.others]
+        f0, f1 = case.host.first_frame, case.host.last_frame
+        self.frames = np.arange(f0, f1 + 1)
+        s, v_n = self.frames.size, len(tracks)
+        self.log = np.zeros((s, v_n, 4))
+        self.present = np.zeros((s, v_n), bool)
+        for i, tr in enumerate(tracks):
+            lo, hi = max(tr.first_frame, f0), min(tr.last_frame, f1)
+            if hi < lo:
+                continue
+            rows = tr.index(np.arange(lo, hi + 1))
+            self.log[lo - f0 : hi - f0 + 1, i] = tr.states()[rows]
+            self.present[lo - f0 : hi - f0 + 1, i] = True
+        self.length = np.array([tr.length for tr in tracks])
+        self.width = np.array([tr.width for tr in tracks])
+        self.max_steps = min(s - 1, round(cfg.max_time / cfg.time.dt))
+        self.k = 0
+        self.cur = self.log[0].copy()
+        self._merge_step = -1
+        self.handed_over = False
+
+    def kinematics(self) -> NDArray[np.float64]:
+        return self.cur.copy()
+
+    def merged(self) -> bool:
+        return self._merge_step >= 0
+
+    def merge_step(self) -> int:
+        return self._merge_step
+
+    def hand_over(self) -> None:
+        self.handed_over = True
+
+    def step(self, host_xy: NDArray[np.float64] | None) -> None:
+        dt = self.cfg.time.dt
+        h = self.cur[_HOST]
+        if host_xy is None or self.handed_over:
+            y_goal = float(self.road.lane_center(self.road.merge_lane))
+            x = h[0] + h[2] * dt
+            y = h[1] + float(np.clip(y_goal - h[1], -0.5 * dt, 0.5 * dt))
+        else:
+            x, y = float(host_xy[0]), float(host_xy[1])
+        v = max((x - h[0]) / dt, 0.0)
+        a = (v - h[2]) / dt
+        self.k += 1
+        nxt = self.log[self.k].copy()
+        nxt[_HOST] = (x, y, v, a)
+        self.cur = nxt
+        if self._merge_step < 0 and y < self.road.merge_edge:
+            self._merge_step = self.k
+
+    def branch(self, plans: NDArray[np.float64]) -> Any:
+        return None
+
+    def terminal(self) -> str | None:
+        from merge_env.dynamics import collision_matrix, off_road, ramp_end_reached
+        from merge_env.state import SceneState
+
+        pres = self.present[self.k].copy()
+        pres[_HOST] = True
+        c = self.cur
+        sc = SceneState.create(
+            x=c[None, :, 0], y=c[None, :, 1], v=np.maximum(c[None, :, 2], 0.0),
+            length=self.length[None], width=self.width[None], present=pres[None],
+        )
+        cm = collision_matrix(sc)[0]
+        if cm[_HOST].any() or (pres[_TARGET] and cm[_TARGET].any()):
+            return "collision"
+        if (off_road(sc, self.road) | ramp_end_reached(sc, self.road))[0, _HOST]:
+            return "ramp_end"
+        return None
+
+
+# ----------------------------------------------------------------------------- episode
+def run_episode(
+    planner: Planner,
+    predictor: Any,
+    *,
+    seed: int = 0,
+    case: Any = None,
+    config: ClosedLoopConfig | None = None,
+    episode: int = 0,
+    planner_name: str | None = None,
+    predictor_name: str = "predictor",
+    on_decision: Callable[[dict[str, Any]], None] | None = None,
+) -> EpisodeResult:
+    """Run one closed-loop episode.
+
+    Args:
+        planner: the planner (its :meth:`~eval.planners.Planner.reset` is called first).
+        predictor: a fitted predictor (``predict_proba``) or :data:`ORACLE` (simulate mode).
+        seed: simulator seed (simulate mode).
+        case: the recorded case to replay (replay mode).
+        config: episode configuration.
+        episode: episode index written in the records.
+        planner_name, predictor_name: names written in the records.
+        on_decision: called with each completed decision record, in order (e.g. a log writer).
+
+    Returns:
+        The :class:`EpisodeResult`.
+
+    Raises:
+        ValueError: the oracle in replay mode, a missing case in replay mode, or bad inputs.
+    """
+    from merge_env.prototypes import make_host_plans
+    from merge_env.whatif import what_if
+
+    cfg = config or ClosedLoopConfig()
+    is_oracle = isinstance(predictor, str) and predictor == ORACLE
+    if isinstance(predictor, str) and not is_oracle:
+        raise ValueError(f"run_episode: predictor must be a fitted predictor or {ORACLE!r}, got {predictor!r}")
+    if not is_oracle and not callable(getattr(predictor, "predict_proba", None)):
+        raise ValueError(f"run_episode: predictor {type(predictor).__name__} has no predict_proba")
+    simulate = cfg.mode is Mode.SIMULATE
+    if not simulate and is_oracle:
+        raise ValueError("run_episode: the oracle needs simulate mode (replay has no branch truth)")
+    if not simulate and case is None:
+        raise ValueError("run_episode: replay mode needs a case")
+    pname = planner_name or planner.name
+    time = cfg.time
+    dt, t_h, h = time.dt, time.horizon_steps, time.history_steps
+    if simulate:
+        world: Any = _SimWorld(seed, cfg)
+    else:
+        from merge_env.road import RoadGeometry
+
+        road_name = str(case.meta.get("road", "i80")) if hasattr(case, "meta") else "i80"
+        road = getattr(RoadGeometry, road_name, RoadGeometry.i80)()
+        world = _ReplayWorld(case, cfg, road)
+        seed = -1
+    road = world.road
+    dims = np.stack([world.length[:3], world.width[:3]], axis=-1)
+    planner.reset()
+    log: list[NDArray[np.float64]] = [world.kinematics()]
+    pending: list[dict[str, Any]] = []
+    done_records: list[dict[str, Any]] = []
+    labels = {lab.value: 0 for lab in DecisionLabel}
+    plan: NDArray[np.float64] | None = None
+    plan_pos = 0
+    n_dec = 0
+    last_dec_step = -1
+    end_reason = "timeout"
+    collision = False
+
+    def complete(rec: dict[str, Any], full: bool) -> None:
+        k0 = rec.pop("_k")
+        protos = rec.pop("_protos_x")
+        probs_exec = np.asarray(rec["probs"][rec["chosen"]])
+        crit_exec = np.asarray(rec["criticality"][rec["chosen"]])
+        seg = np.stack(log[k0 + 1 : k0 + t_h + 1]) if len(log) > k0 + 1 else np.zeros((0, *log[0].shape))
+        if full and seg.shape[0] == t_h:
+            g = int(nearest_pattern(seg[:, _TARGET, 0], protos))
+            c_val, d_val = per_sample_cd(probs_exec[None], np.array([g]), crit_exec[None])
+            rec.update(realised_pattern=g, realised_complete=True, C=float(c_val[0]), D=float(d_val[0]))
+        else:
+            rec.update(realised_pattern=None, realised_complete=False, C=None, D=None)
+        ttc = _pair_ttc(seg, world.length, world.width) if seg.shape[0] else np.array([np.inf])
+        rec["min_ttc"] = float(np.min(ttc))
+        rec["collision"] = bool(np.any(ttc == 0.0)) or (collision and not full)
+        done_records.append(rec)
+        labels[rec["label"]] += 1
+        if on_decision is not None:
+            on_decision(rec)
+
+    for k in range(world.max_steps):
+        if not world.merged() and k % cfg.decision_steps == 0:
+            hist = _history(log, h)
+            obs = PlannerObservation.from_scene(hist, dims, road, time=k * dt)
+            plans, names = make_host_plans(hist, dims, road, cfg.plan_kinds, time)
+            order = order_plans(names)
+            plans, names = plans[order], tuple(names[i] for i in order)
+            res = what_if(hist, dims, plans, _Uniform() if is_oracle else predictor, road, None, time, names)
+            protos_x = np.asarray(res.prototypes[..., 0])
+            predicted = WhatIfAnswer.from_result(res)
+            truth_choice = None
+            bpat = bcol = bttc = None
+            if simulate:
+                br = world.branch(plans)
+                bpat = nearest_pattern(br.target[..., 0], protos_x)
+                truth = WhatIfAnswer.oracle(bpat, res.criticality, names, res.pattern_names)
+                bcol, bttc = br.collision, br.min_ttc
+                answer = truth if is_oracle else predicted
+                chosen = int(planner.choose(obs, answer))
+                truth_choice = int(planner.choose(obs, truth))
+            else:
+                answer = predicted
+                chosen = int(planner.choose(obs, answer))
+            if not 0 <= chosen < len(names):
+                raise ValueError(f"planner {pname!r} chose plan {chosen}, valid 0..{len(names) - 1}")
+            label = label_decision(chosen, truth_choice)
+            rec = {
+                "record": "decision", "planner": pname, "predictor": predictor_name,
+                "mode": cfg.mode.value, "episode": episode, "episode_seed": seed,
+                "decision": n_dec, "step": k, "time": k * dt, "state": asdict(obs),
+                "plan_names": list(names), "pattern_names": list(res.pattern_names),
+                "probs": answer.probs.tolist(), "criticality": answer.criticality.tolist(),
+                "expected_criticality": expected_criticality(answer.probs, answer.criticality).tolist(),
+                "chosen": chosen, "chosen_name": names[chosen],
+                "truth_source": (TruthSource.BRANCH if simulate else TruthSource.EXECUTED_ONLY).value,
+                "branch_pattern": None if bpat is None else bpat.tolist(),
+                "branch_collision": None if bcol is None else np.asarray(bcol).tolist(),
+                "branch_min_ttc": None if bttc is None else [float(x) if np.isfinite(x) else None for x in bttc],
+                "truth_choice": truth_choice,
+                "truth_choice_name": None if truth_choice is None else names[truth_choice],
+                "label": label.value,
+                "_k": k, "_protos_x": protos_x[chosen],
+            }  # fmt: skip
+            pending.append(rec)
+            plan, plan_pos = plans[chosen], 0
+            n_dec += 1
+            last_dec_step = k
+        if world.merged() and not world.handed_over:
+            world.hand_over()
+        if plan is not None and plan_pos < plan.shape[0] and not world.handed_over:
+            world.step(plan[plan_pos])
+            plan_pos += 1
+        else:
+            world.step(None)
+        log.append(world.kinematics())
+        reason = world.terminal()
+        while pending and pending[0]["_k"] + t_h <= k + 1:
+            complete(pending.pop(0), True)
+        if reason is not None:
+            end_reason = reason
+            collision = reason == "collision"
+            break
+        if world.merged() and (last_dec_step < 0 or k + 1 >= last_dec_step + t_h):
+            end_reason = "merged"
+            break
+    else:
+        end_reason = "timeout" if simulate else "log_end"
+    while pending:
+        complete(pending.pop(0), False)
+    ms = world.merge_step()
+    merged = ms >= 0
+    return EpisodeResult(
+        episode=episode, seed=int(seed), case_id=None if case is None else str(case.case_id),
+        merged=merged, time_to_merge=float(ms * dt) if merged else None, collision=collision,
+        end_reason=end_reason, n_decisions=n_dec, duration=(len(log) - 1) * dt, labels=labels,
+        decisions=tuple(done_records), trajectory=np.stack(log),
+    )  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- training
+def train_predictor(
+    name: str,
+    *,
+    n_cases: int = 40,
+    seed: int = 0,
+    preset: str = "i80_congested",
+    params: dict[str, Any] | None = None,
+    time: TimeConfig = DEFAULT_TIME,
+) -> Any:
+    """Train a registered predictor on ``n_cases`` simulated merges (seeded).
+
+    Training cases use seeds ``10_000_000 + 10_000 * seed + i``, disjoint from the episode seeds
+    of :func:`run_closed_loop` (``100_000 * seed + i``) for ``seed < 100``.
+
+    Returns:
+        The fitted predictor.
+
+    Raises:
+        ValueError: unknown predictor, or the simulated cases give no samples.
+    """
+    from merge_env.labelling import build_samples
+    from merge_env.simulator import simulate_cases
+    from predictors.registry import get_factory, make
+
+    kw = dict(params or {})
+    try:
+        if "random_state" in inspect.signature(get_factory(name)).parameters:
+            kw.setdefault("random_state", seed)
+    except (TypeError, ValueError):
+        pass
+    model = make(name, **kw)
+    seeds = 10_000_000 + 10_000 * int(seed) + np.arange(int(n_cases))
+    cases, _ = simulate_cases(seeds, preset, None, time)
+    if len(cases) < 2:
+        raise ValueError(f"train_predictor: only {len(cases)} of {n_cases} simulated cases succeeded")
+    from merge_env.drivers import get_preset
+
+    samples = build_samples(cases, get_preset(preset).road, time=time)
+    if len(samples) == 0:
+        raise ValueError("train_predictor: the simulated cases give no prediction samples")
+    return model.fit(samples)
+
+
+# ----------------------------------------------------------------------------- runs
+def _episode_cases(n: int, seed: int, cfg: ClosedLoopConfig, data: str | os.PathLike[str] | None) -> list[Any]:
+    if data is not None:
+        from merge_env.data.cases import read_cases
+
+        cases = read_cases(data)
+        if not cases:
+            raise ValueError(f"no cases found in {str(data)!r}")
+        return [cases[i % len(cases)] for i in range(n)]
+    from merge_env.simulator import simulate_cases
+
+    cases, _ = simulate_cases(100_000 * int(seed) + np.arange(n), cfg.preset, None, cfg.time)
+    if not cases:
+        raise ValueError("replay: no simulated case succeeded")
+    return [cases[i % len(cases)] for i in range(n)]
+
+
+def run_closed_loop(
+    planners: Sequence[tuple[str, Planner]],
+    predictors: Sequence[tuple[str, Any]],
+    episodes: int,
+    out_dir: str | os.PathLike[str],
+    *,
+    config: ClosedLoopConfig | None = None,
+    seed: int = 0,
+    data: str | os.PathLike[str] | None = None,
+    progress: bool = True,
+    run_info: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Run every planner x predictor pair over the same episodes and write the logs.
+
+    Episode ``i`` uses simulator seed ``100_000 * seed + i`` (simulate mode), or the ``i``-th
+    case (replay mode: cases from ``data``, else simulated with those seeds), for every pair.
+
+    Outputs in ``out_dir``: ``decisions.jsonl`` (run, decision and episode records, written as
+    they complete), ``decisions.parquet``, ``episodes.parquet``, ``summary.json`` and
+    ``summary.md``.
+
+    Returns:
+        The summary (see :func:`eval.decision_log.summarise`).
+    """
+    from tqdm.auto import tqdm
+
+    cfg = config or ClosedLoopConfig()
+    if episodes < 1:
+        raise ValueError(f"run_closed_loop: episodes must be >= 1, got {episodes}")
+    if not planners or not predictors:
+        raise ValueError("run_closed_loop: needs at least one planner and one predictor")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "decisions.jsonl"
+    if log_path.exists():
+        raise FileExistsError(f"{log_path} exists; choose a new --out directory")
+    cases = _episode_cases(episodes, seed, cfg, data) if cfg.mode is Mode.REPLAY else None
+    with DecisionLogWriter(log_path, fsync_every=cfg.fsync_every) as writer:
+        writer.write({
+            "record": "run", "config": cfg.to_json(), "seed": seed, "episodes": episodes,
+            "planners": {n: p.params() for n, p in planners},
+            "predictors": [n for n, _ in predictors], **(run_info or {}),
+        })  # fmt: skip
+        writer.sync()
+        total = len(planners) * len(predictors) * episodes
+        bar = tqdm(total=total, desc="closed-loop", disable=not progress, unit="ep")
+        for pl_name, planner in planners:
+            for pr_name, predictor in predictors:
+                bar.set_postfix_str(f"{pl_name}/{pr_name}")
+                for i in range(episodes):
+                    res = run_episode(
+                        planner, predictor, seed=100_000 * int(seed) + i,
+                        case=None if cases is None else cases[i], config=cfg, episode=i,
+                        planner_name=pl_name, predictor_name=pr_name, on_decision=writer.write,
+                    )  # fmt: skip
+                    writer.write(res.record(pl_name, pr_name, cfg.mode))
+                    bar.update(1)
+        bar.close()
+    contents = read_log(log_path)
+    write_parquet(contents.decisions, out / "decisions.parquet")
+    write_parquet(contents.episodes, out / "episodes.parquet")
+    summary = summarise(contents.decisions, contents.episodes)
+    _atomic_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    _atomic_text(out / "summary.md", format_summary(summary))
+    return summary
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

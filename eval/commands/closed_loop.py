@@ -1,0 +1,77 @@
+"""``mergebench closed-loop``: run planners on reaction predictions and log every decision."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+HELP = (
+    "closed-loop planner testing: planners act on what-if predictions; every decision is logged "
+    "as consistent, conservative or non-defensive"
+)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--planner", required=True, nargs="+", metavar="NAME",
+        help="planner name(s): gap, risk, yield_gate (several run on the same episodes)",
+    )  # fmt: skip
+    p.add_argument(
+        "--predictor", required=True, nargs="+", metavar="NAME_OR_MODEL",
+        help="predictor name(s) (uniform, cv, hmm, mdn, irl, oracle, a plug-in) or saved .npz model(s)",
+    )  # fmt: skip
+    p.add_argument("--episodes", type=int, required=True, metavar="N", help="episodes per planner x predictor")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (must not hold a log)")
+    p.add_argument("--mode", choices=("simulate", "replay"), default="simulate", help="default simulate")
+    p.add_argument("--seed", type=int, default=0, help="seed of episodes and training (default 0)")
+    p.add_argument("--preset", default="i80_congested", help="simulator preset (default i80_congested)")
+    p.add_argument("--data", metavar="DIR", help="replay mode: Parquet cases to replay (default: simulated)")
+    p.add_argument("--decision-interval", type=float, default=1.0, metavar="S",
+                   help="seconds between decisions (default 1.0)")
+    p.add_argument("--train-cases", type=int, default=40, metavar="N",
+                   help="simulated cases to train each named predictor on (default 40)")
+    p.add_argument("--threshold", type=float, default=None, help="risk planner threshold [1/s]")
+    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+
+def _predictor(spec: str, args: argparse.Namespace, log: Any) -> tuple[str, Any]:
+    from pathlib import Path
+
+    from eval.closed_loop import ORACLE, train_predictor
+
+    if spec == ORACLE:
+        return ORACLE, ORACLE
+    if spec.endswith(".npz") or Path(spec).is_file():
+        from predictors.registry import load_model
+
+        model = load_model(spec)
+        return Path(spec).stem, model
+    t0 = time.perf_counter()
+    model = train_predictor(spec, n_cases=args.train_cases, seed=args.seed, preset=args.preset)
+    log(f"trained {spec} on {args.train_cases} simulated cases in {time.perf_counter() - t0:.1f} s")
+    return spec, model
+
+
+def run(args: argparse.Namespace) -> int:
+    from eval import planners as planner_registry
+    from eval.closed_loop import ClosedLoopConfig, run_closed_loop
+    from eval.decision_log import format_summary
+
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    cfg = ClosedLoopConfig(mode=args.mode, preset=args.preset, decision_interval=args.decision_interval)
+    planners = []
+    for name in args.planner:
+        kw = {"threshold": args.threshold} if (name == "risk" and args.threshold is not None) else {}
+        planners.append((name, planner_registry.make(name, **kw)))
+    predictors = [_predictor(spec, args, print) for spec in args.predictor]
+    t0 = time.perf_counter()
+    summary = run_closed_loop(
+        planners, predictors, args.episodes, args.out, config=cfg, seed=args.seed,
+        data=args.data, progress=not args.no_progress,
+        run_info={"predictor_specs": list(args.predictor), "train_cases": args.train_cases},
+    )  # fmt: skip
+    print(format_summary(summary))
+    print(f"logs in {args.out}/ ({time.perf_counter() - t0:.0f} s)")
+    return 0

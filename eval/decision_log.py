@@ -1,0 +1,389 @@
+"""Closed-loop decision logs: labels, the JSON Lines writer and reader, Parquet copies, summaries.
+
+A closed-loop run (:mod:`eval.closed_loop`) writes one JSON object per line to
+``decisions.jsonl``, each with a ``"record"`` key:
+
+* ``"run"`` (first line): the run's configuration (planner, predictor, mode, seed, ...);
+* ``"decision"``: one planner decision, written as soon as it is complete (its horizon has
+  passed, or its episode ended), see :data:`DECISION_FIELDS`;
+* ``"episode"``: one episode's outcome (merge success, time to merge, collision, ...).
+
+Every line is flushed when written and the file is ``fsync``'d every ``fsync_every`` lines and
+on close, so a run that is killed keeps every completed decision; :func:`read_log` tolerates a
+truncated last line (the one being written when the process died). At the end of a run the
+decisions and episodes are copied to Parquet (written to a temporary name, then renamed) and
+:func:`summarise` gives the rates per planner x predictor.
+
+Decision labels (:class:`DecisionLabel`), following the seed paper's definitions of
+conservatism and non-defensiveness, applied to decisions instead of predictions: re-deciding
+with the reactions each candidate plan really met (``truth_choice``), the planner's decision was
+
+* **conservative** when it chose a *less* progressive plan than it would have with the truth
+  (it over-estimated the threat),
+* **non-defensive** when it chose a *more* progressive plan (it under-estimated a real threat),
+* **consistent** otherwise; **unknown** when the truth for every plan is not available (replay
+  mode: only the executed plan's outcome is known, ``truth_source = "executed_only"``).
+
+Per-decision C and D (:func:`per_sample_cd`) are the fatality-aware decomposition of the
+prediction the planner acted on (the executed plan's row), with the realised pattern as ground
+truth and the **per-sample** normalisation ``S_k = sum_{j != g} |Cr_j - Cr_g|`` (0 when
+``S_k = 0``).
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "DECISION_FIELDS",
+    "DecisionLabel",
+    "DecisionLogWriter",
+    "LogContents",
+    "TruthSource",
+    "format_summary",
+    "label_decision",
+    "per_sample_cd",
+    "read_log",
+    "summarise",
+    "write_parquet",
+]
+
+
+class DecisionLabel(str, enum.Enum):
+    """How a decision compares with the decision the truth would have given."""
+
+    CONSISTENT = "consistent"
+    CONSERVATIVE = "conservative"
+    NON_DEFENSIVE = "non_defensive"
+    UNKNOWN = "unknown"
+
+
+class TruthSource(str, enum.Enum):
+    """Where a decision's truth comes from."""
+
+    BRANCH = "branch"
+    """Simulate mode: the simulator was branched for every candidate plan."""
+    EXECUTED_ONLY = "executed_only"
+    """Replay mode: only the executed plan's outcome is known."""
+
+
+DECISION_FIELDS: tuple[str, ...] = (
+    "record", "planner", "predictor", "mode", "episode", "episode_seed", "decision", "step",
+    "time", "state", "plan_names", "pattern_names", "probs", "criticality",
+    "expected_criticality", "chosen", "chosen_name", "truth_source", "branch_pattern",
+    "branch_collision", "branch_min_ttc", "truth_choice", "truth_choice_name", "label",
+    "realised_pattern", "realised_complete", "C", "D", "min_ttc", "collision",
+)  # fmt: skip
+"""Keys of a ``"decision"`` record. Units: ``time`` [s], ``criticality`` and
+``expected_criticality`` [1/s], ``min_ttc`` and ``branch_min_ttc`` [s] (``null`` = no closing
+conflict, infinite TTC). ``probs``/``criticality`` are ``K x M`` nested lists, plans least to
+most progressive; ``branch_*`` are ``K`` lists (``null`` in replay mode)."""
+
+
+def label_decision(chosen: int, truth_choice: int | None) -> DecisionLabel:
+    """Label a decision by comparing plan indices (plans ordered least to most progressive).
+
+    Args:
+        chosen: index of the executed plan.
+        truth_choice: index the planner picks with the true reactions, or ``None`` if unknown.
+    """
+    if truth_choice is None:
+        return DecisionLabel.UNKNOWN
+    if int(chosen) < int(truth_choice):
+        return DecisionLabel.CONSERVATIVE
+    if int(chosen) > int(truth_choice):
+        return DecisionLabel.NON_DEFENSIVE
+    return DecisionLabel.CONSISTENT
+
+
+def per_sample_cd(
+    probs: ArrayLike, gt: ArrayLike, criticality: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Conservatism C and non-defensiveness D of each sample, per-sample normalisation.
+
+    ``C_k = sum_{j: Cr_j > Cr_g} (Cr_j - Cr_g) / S_k * P_j^2``,
+    ``D_k = sum_{j: Cr_j < Cr_g} (Cr_g - Cr_j) / S_k * P_j^2``,
+    ``S_k = sum_{j != g} |Cr_j - Cr_g|`` (C = D = 0 where ``S_k = 0``).
+
+    Args:
+        probs: ``(N, M)`` predicted probabilities.
+        gt: ``(N,)`` ground-truth pattern index.
+        criticality: ``(N, M)`` Cr [1/s].
+
+    Returns:
+        ``(C (N,), D (N,))``.
+    """
+    p = np.asarray(probs, dtype=np.float64)
+    c = np.asarray(criticality, dtype=np.float64)
+    g = np.asarray(gt, dtype=np.int64)
+    if p.ndim != 2 or c.shape != p.shape or g.shape != p.shape[:1]:
+        raise ValueError(
+            f"per_sample_cd: need probs (N, M), gt (N,), criticality (N, M); got {p.shape}, "
+            f"{g.shape}, {c.shape}"
+        )
+    if g.size and (g.min() < 0 or g.max() >= p.shape[1]):
+        raise ValueError(f"per_sample_cd: gt must lie in 0..{p.shape[1] - 1}")
+    cg = np.take_along_axis(c, g[:, None], axis=1)
+    diff = c - cg
+    s = np.abs(diff).sum(axis=1)
+    w = np.divide(diff, s[:, None], out=np.zeros_like(diff), where=s[:, None] > 0)
+    p2 = p * p
+    cons = np.where(diff > 0, w * p2, 0.0).sum(axis=1)
+    nondef = np.where(diff < 0, -w * p2, 0.0).sum(axis=1)
+    return cons, nondef
+
+
+# ----------------------------------------------------------------------------- writing
+def _clean(obj: Any) -> Any:
+    """JSON-able copy: numpy scalars/arrays to Python, non-finite floats to ``None``."""
+    if isinstance(obj, Mapping):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, enum.Enum):
+        return obj.value
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer, int)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    return obj
+
+
+class DecisionLogWriter:
+    """Append-only JSON Lines log, flushed every line and ``fsync``'d every ``fsync_every``.
+
+    Args:
+        path: the ``.jsonl`` file (its directory is created); an existing file is appended to.
+        fsync_every: lines between ``os.fsync`` calls (>= 1).
+
+    Use as a context manager, or call :meth:`close`.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], fsync_every: int = 20) -> None:
+        if not isinstance(fsync_every, int) or fsync_every < 1:
+            raise ValueError(f"DecisionLogWriter.fsync_every: must be an int >= 1, got {fsync_every!r}")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.fsync_every = fsync_every
+        self._fh: IO[str] | None = open(self.path, "a", encoding="utf-8")
+        self._since_sync = 0
+        self.n_written = 0
+
+    def write(self, record: Mapping[str, Any]) -> None:
+        """Write one record (a mapping with a ``"record"`` key) as one line, then flush."""
+        if self._fh is None:
+            raise ValueError(f"DecisionLogWriter: {self.path} is closed")
+        if "record" not in record:
+            raise ValueError("DecisionLogWriter.write: a record needs a 'record' key")
+        line = json.dumps(_clean(record), separators=(",", ":"), allow_nan=False)
+        self._fh.write(line + "\n")
+        self._fh.flush()
+        self.n_written += 1
+        self._since_sync += 1
+        if self._since_sync >= self.fsync_every:
+            self.sync()
+
+    def sync(self) -> None:
+        """``fsync`` the file now."""
+        if self._fh is not None:
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self._since_sync = 0
+
+    def close(self) -> None:
+        """Flush, ``fsync`` and close (idempotent)."""
+        if self._fh is not None:
+            self.sync()
+            self._fh.close()
+            self._fh = None
+
+    def __enter__(self) -> DecisionLogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# ----------------------------------------------------------------------------- reading
+class LogContents:
+    """What :func:`read_log` found.
+
+    Attributes:
+        runs: the ``"run"`` records.
+        decisions: the ``"decision"`` records, in file order.
+        episodes: the ``"episode"`` records.
+        truncated: whether the last line was incomplete (and skipped).
+    """
+
+    def __init__(self) -> None:
+        self.runs: list[dict[str, Any]] = []
+        self.decisions: list[dict[str, Any]] = []
+        self.episodes: list[dict[str, Any]] = []
+        self.truncated = False
+
+
+def read_log(path: str | os.PathLike[str]) -> LogContents:
+    """Read a decision log, tolerating a truncated last line.
+
+    Args:
+        path: a ``decisions.jsonl`` file or a run directory holding one.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: a line other than the last is not valid JSON (naming the file and line).
+    """
+    p = Path(path)
+    if p.is_dir():
+        p = p / "decisions.jsonl"
+    if not p.is_file():
+        raise FileNotFoundError(f"decision log {str(p)!r} does not exist")
+    out = LogContents()
+    data = p.read_bytes()
+    lines = data.split(b"\n")
+    # the writer ends every record with a newline: what follows the last one is a line that was
+    # being written when the process died (kept only if it happens to be complete JSON)
+    tail = lines.pop()
+    sinks = {"run": out.runs, "decision": out.decisions, "episode": out.episodes}
+    for i, raw in enumerate(lines, start=1):
+        if not raw.strip():
+            continue
+        try:
+            rec = json.loads(raw.decode("utf-8"))
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ValueError(f"decision log {str(p)!r}, line {i}: unreadable record ({exc})") from exc
+        if not isinstance(rec, dict) or "record" not in rec:
+            raise ValueError(f"decision log {str(p)!r}, line {i}: not a log record")
+        sinks.get(rec["record"], []).append(rec)
+    if tail.strip():
+        try:
+            rec = json.loads(tail.decode("utf-8"))
+            ok = isinstance(rec, dict) and "record" in rec
+        except (ValueError, UnicodeDecodeError):
+            ok = False
+        if ok:
+            sinks.get(rec["record"], []).append(rec)
+        else:
+            out.truncated = True
+    return out
+
+
+def _atomic(path: Path, write: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_parquet(records: Sequence[Mapping[str, Any]], path: str | os.PathLike[str]) -> Path:
+    """Write records (e.g. ``read_log(...).decisions``) to Parquet atomically.
+
+    Nested values (``state``) become struct columns, ``K x M`` lists become list columns.
+    An empty sequence writes an empty table.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    p = Path(path)
+    table = pa.Table.from_pylist([_clean(dict(r)) for r in records]) if records else pa.table({})
+    _atomic(p, lambda tmp: pq.write_table(table, tmp))
+    return p
+
+
+# ----------------------------------------------------------------------------- summary
+def _rate(num: float, den: float) -> float | None:
+    return float(num) / float(den) if den else None
+
+
+def summarise(
+    decisions: Iterable[Mapping[str, Any]], episodes: Iterable[Mapping[str, Any]]
+) -> dict[str, Any]:
+    """Rates per ``planner x predictor`` (key ``"<planner>/<predictor>"``).
+
+    For each pair: ``n_episodes``, ``n_decisions``, ``n_labelled`` (decisions whose label is
+    known), ``conservative`` / ``non_defensive`` / ``consistent`` (fractions of labelled
+    decisions), ``unknown`` (count), ``collision_rate`` and ``merge_success`` (fractions of
+    episodes), ``time_to_merge_mean`` / ``time_to_merge_median`` [s] over merged episodes,
+    ``mean_C`` / ``mean_D`` (per-sample normalisation) and ``mean_min_ttc`` [s] over decisions
+    with a finite realised TTC.
+    """
+    groups: dict[str, dict[str, list[Mapping[str, Any]]]] = {}
+    for d in decisions:
+        groups.setdefault(f"{d['planner']}/{d['predictor']}", {"d": [], "e": []})["d"].append(d)
+    for e in episodes:
+        groups.setdefault(f"{e['planner']}/{e['predictor']}", {"d": [], "e": []})["e"].append(e)
+    out: dict[str, Any] = {}
+    for key in sorted(groups):
+        ds, es = groups[key]["d"], groups[key]["e"]
+        labels = [d["label"] for d in ds]
+        known = [lab for lab in labels if lab != DecisionLabel.UNKNOWN.value]
+        ttm = [float(e["time_to_merge"]) for e in es if e.get("merged") and e.get("time_to_merge") is not None]
+        cs = [float(d["C"]) for d in ds if d.get("C") is not None]
+        dd = [float(d["D"]) for d in ds if d.get("D") is not None]
+        ttc = [float(d["min_ttc"]) for d in ds if d.get("min_ttc") is not None]
+        planner, _, predictor = key.partition("/")
+        out[key] = {
+            "planner": planner,
+            "predictor": predictor,
+            "n_episodes": len(es),
+            "n_decisions": len(ds),
+            "n_labelled": len(known),
+            **{
+                lab.value: _rate(sum(k == lab.value for k in known), len(known))
+                for lab in (DecisionLabel.CONSERVATIVE, DecisionLabel.NON_DEFENSIVE, DecisionLabel.CONSISTENT)
+            },
+            "unknown": len(labels) - len(known),
+            "collision_rate": _rate(sum(bool(e.get("collision")) for e in es), len(es)),
+            "merge_success": _rate(sum(bool(e.get("merged")) for e in es), len(es)),
+            "time_to_merge_mean": float(np.mean(ttm)) if ttm else None,
+            "time_to_merge_median": float(np.median(ttm)) if ttm else None,
+            "mean_C": float(np.mean(cs)) if cs else None,
+            "mean_D": float(np.mean(dd)) if dd else None,
+            "mean_min_ttc": float(np.mean(ttc)) if ttc else None,
+            "normalisation": "per_sample",
+        }
+    return out
+
+
+def format_summary(summary: Mapping[str, Mapping[str, Any]]) -> str:
+    """A Markdown table of :func:`summarise`'s output."""
+
+    def f(v: Any, pct: bool = False) -> str:
+        if v is None:
+            return "-"
+        return f"{100 * v:.1f}%" if pct else (f"{v:.3f}" if isinstance(v, float) else str(v))
+
+    head = (
+        "| planner | predictor | episodes | decisions | conservative | non-defensive | consistent "
+        "| collisions | merge success | time to merge [s] | mean C | mean D |\n"
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+    )
+    rows = []
+    for s in summary.values():
+        rows.append(
+            f"| {s['planner']} | {s['predictor']} | {s['n_episodes']} | {s['n_decisions']} | "
+            f"{f(s['conservative'], True)} | {f(s['non_defensive'], True)} | {f(s['consistent'], True)} | "
+            f"{f(s['collision_rate'], True)} | {f(s['merge_success'], True)} | "
+            f"{f(s['time_to_merge_mean'])} | {f(s['mean_C'])} | {f(s['mean_D'])} |"
+        )
+    return head + "\n".join(rows) + "\n"
+

@@ -1,0 +1,470 @@
+"""Host planners for closed-loop testing: the interface, a registry and the baselines.
+
+A planner is asked, at every decision instant, to choose one of ``K`` candidate host plans. It
+sees a :class:`PlannerObservation` (a small state summary of host, target and front) and a
+:class:`WhatIfAnswer` for its candidate plans: the probabilities ``P (K, M)`` of the ``M`` target
+reaction patterns under each plan and their criticalities ``Cr (K, M)`` [1/s]. Plans are
+**ordered from least to most progressive** (index 0 is the most cautious plan; the default set
+is ``abort < wait < merge_behind < merge_ahead``, :data:`PLAN_PROGRESSIVENESS`), so a planner
+choosing a lower index than another made the *less aggressive* decision. Patterns are ordered
+from least to most aggressive (``yield_strong .. pass_strong``).
+
+Built-in planners (:func:`make`, :func:`available`):
+
+===========  ===================================================================================
+gap          :class:`GapAcceptancePlanner`: a gap-acceptance rule; ignores the predictions.
+risk         :class:`RiskPlanner`: the most progressive plan whose expected criticality
+             ``sum_j P_kj Cr_kj`` stays below a threshold.
+yield_gate   :class:`YieldGatePlanner`: merges ahead only when the target is predicted to yield.
+===========  ===================================================================================
+
+Every planner is a pure decision rule: the same observation and answer give the same index
+(planners hold no random state; :meth:`Planner.reset` is called at each episode start for the
+ones that keep memory, e.g. the RL policy adapter in :mod:`eval.rl`).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from merge_env.config import Role
+from merge_env.road import RoadGeometry
+
+__all__ = [
+    "PLAN_PROGRESSIVENESS",
+    "GapAcceptancePlanner",
+    "PlanKind",
+    "Planner",
+    "PlannerObservation",
+    "RiskPlanner",
+    "WhatIfAnswer",
+    "YieldGatePlanner",
+    "available",
+    "expected_criticality",
+    "make",
+    "order_plans",
+    "register",
+    "yield_mask",
+]
+
+
+class PlanKind(str, enum.Enum):
+    """Kinds of candidate host plans (names as :func:`merge_env.prototypes.make_host_plans`)."""
+
+    ABORT = "abort"
+    WAIT = "wait"
+    MERGE_BEHIND = "merge_behind"
+    KEEP = "keep"
+    MERGE_AHEAD = "merge_ahead"
+
+
+PLAN_PROGRESSIVENESS: dict[str, int] = {
+    PlanKind.ABORT.value: 0,
+    PlanKind.WAIT.value: 1,
+    PlanKind.MERGE_BEHIND.value: 2,
+    PlanKind.KEEP.value: 3,
+    PlanKind.MERGE_AHEAD.value: 4,
+}
+"""Rank of each plan kind, least to most progressive (aggressive toward the target):
+braking back into the ramp, keeping the ramp lane, slotting in behind the target, changing lane
+at the current speed, accelerating to merge ahead of the target."""
+
+
+def order_plans(names: Sequence[str]) -> NDArray[np.int64]:
+    """Permutation sorting plan names from least to most progressive.
+
+    Args:
+        names: ``K`` plan names, each a :class:`PlanKind` value.
+
+    Returns:
+        ``(K,)`` int64 indices ``idx`` such that ``names[idx]`` is ordered by
+        :data:`PLAN_PROGRESSIVENESS` (stable).
+
+    Raises:
+        ValueError: unknown or duplicated plan names.
+    """
+    names = [str(n) for n in names]
+    unknown = [n for n in names if n not in PLAN_PROGRESSIVENESS]
+    if unknown:
+        raise ValueError(
+            f"order_plans: unknown plan name(s) {unknown}; known: {sorted(PLAN_PROGRESSIVENESS)}"
+        )
+    if len(set(names)) != len(names):
+        raise ValueError(f"order_plans: plan names must be unique, got {names}")
+    ranks = np.array([PLAN_PROGRESSIVENESS[n] for n in names], dtype=np.int64)
+    return np.argsort(ranks, kind="stable").astype(np.int64)
+
+
+def yield_mask(pattern_names: Sequence[str]) -> NDArray[np.bool_]:
+    """``(M,)`` True for the patterns in which the target lets the host in (``yield*`` names)."""
+    return np.array([str(p).startswith("yield") for p in pattern_names], dtype=bool)
+
+
+# ----------------------------------------------------------------------------- inputs
+@dataclass(frozen=True)
+class PlannerObservation:
+    """State summary a planner sees at a decision instant (SI units, road frame).
+
+    Attributes:
+        time: time since the episode start [s].
+        host_x, host_y, host_v: host front-centre position [m] and speed [m/s].
+        target_x, target_v: target front position [m] and speed [m/s].
+        front_x, front_v: front vehicle's front position [m] and speed [m/s].
+        host_length, target_length, front_length: body lengths [m].
+        lag_gap: host rear minus target front [m] (> 0: the host is ahead of the target).
+        lead_gap: front rear minus host front [m] (> 0: room ahead of the host).
+        behind_gap: target rear minus host front [m] (> 0: the target is fully ahead).
+        dist_to_ramp_end: remaining full-width ramp length ahead of the host [m].
+        in_merge_lane: whether the host's front centre is in the merge lane.
+    """
+
+    time: float
+    host_x: float
+    host_y: float
+    host_v: float
+    target_x: float
+    target_v: float
+    front_x: float
+    front_v: float
+    host_length: float
+    target_length: float
+    front_length: float
+    lag_gap: float
+    lead_gap: float
+    behind_gap: float
+    dist_to_ramp_end: float
+    in_merge_lane: bool
+
+    @classmethod
+    def from_scene(
+        cls, history: ArrayLike, dims: ArrayLike, road: RoadGeometry, time: float = 0.0
+    ) -> PlannerObservation:
+        """Summarise a scene.
+
+        Args:
+            history: ``(3, H1, 4)`` host/target/front ``(x, y, v, a)``, current frame last.
+            dims: ``(3, 2)`` body ``(length, width)`` of host, target, front [m].
+            road: road geometry.
+            time: time since the episode start [s].
+
+        Raises:
+            ValueError: wrong shapes or non-finite values.
+        """
+        h = np.asarray(history, dtype=np.float64)
+        d = np.asarray(dims, dtype=np.float64)
+        if h.ndim != 3 or h.shape[0] != 3 or h.shape[2] != 4 or h.shape[1] < 1:
+            raise ValueError(f"PlannerObservation.history: expected (3, H1, 4), got {h.shape}")
+        if d.shape != (3, 2):
+            raise ValueError(f"PlannerObservation.dims: expected (3, 2), got {d.shape}")
+        if not (np.isfinite(h).all() and np.isfinite(d).all()):
+            raise ValueError("PlannerObservation: history and dims must be finite")
+        cur = h[:, -1]
+        hx, hy, hv = (float(v) for v in cur[Role.HOST, :3])
+        tx, tv = float(cur[Role.TARGET, 0]), float(cur[Role.TARGET, 2])
+        fx, fv = float(cur[Role.FRONT, 0]), float(cur[Role.FRONT, 2])
+        lh, lt, lf = (float(v) for v in d[:, 0])
+        return cls(
+            time=float(time),
+            host_x=hx, host_y=hy, host_v=hv,
+            target_x=tx, target_v=tv,
+            front_x=fx, front_v=fv,
+            host_length=lh, target_length=lt, front_length=lf,
+            lag_gap=(hx - lh) - tx,
+            lead_gap=(fx - lf) - hx,
+            behind_gap=(tx - lt) - hx,
+            dist_to_ramp_end=float(road.distance_to_ramp_end(hx)),
+            in_merge_lane=bool(road.lane_of(hx, hy) == road.merge_lane),
+        )  # fmt: skip
+
+    def as_vector(self) -> NDArray[np.float32]:
+        """``(8,)`` float32 features for learned policies: speeds and gaps, scaled to ~unit range."""
+        return np.array(
+            [
+                self.host_v / 10.0, self.target_v / 10.0, self.front_v / 10.0,
+                np.clip(self.lag_gap / 20.0, -5, 5), np.clip(self.lead_gap / 20.0, -5, 5),
+                np.clip(self.behind_gap / 20.0, -5, 5), np.clip(self.dist_to_ramp_end / 100.0, -5, 5),
+                float(self.in_merge_lane),
+            ],
+            dtype=np.float32,
+        )  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class WhatIfAnswer:
+    """What a planner learns about its candidate plans.
+
+    Attributes:
+        probs: ``(K, M)`` predicted probability of each target pattern under each plan; rows
+            non-negative and summing to 1.
+        criticality: ``(K, M)`` Cr of each prototype under each plan [1/s].
+        plan_names: the ``K`` plan names, least to most progressive.
+        pattern_names: the ``M`` pattern names, least to most aggressive.
+    """
+
+    probs: NDArray[np.float64]
+    criticality: NDArray[np.float64]
+    plan_names: tuple[str, ...]
+    pattern_names: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        p = np.array(self.probs, dtype=np.float64, copy=True)
+        c = np.array(self.criticality, dtype=np.float64, copy=True)
+        object.__setattr__(self, "plan_names", tuple(str(n) for n in self.plan_names))
+        object.__setattr__(self, "pattern_names", tuple(str(n) for n in self.pattern_names))
+        k, m = len(self.plan_names), len(self.pattern_names)
+        if p.shape != (k, m):
+            raise ValueError(f"WhatIfAnswer.probs: expected shape ({k}, {m}), got {p.shape}")
+        if c.shape != (k, m):
+            raise ValueError(f"WhatIfAnswer.criticality: expected shape ({k}, {m}), got {c.shape}")
+        if k < 1 or m < 2:
+            raise ValueError(f"WhatIfAnswer: needs K >= 1 plans and M >= 2 patterns, got {k}, {m}")
+        if not (np.isfinite(p).all() and np.isfinite(c).all()):
+            raise ValueError("WhatIfAnswer: probs and criticality must be finite")
+        if np.any(p < -1e-12) or not np.allclose(p.sum(axis=1), 1.0, atol=1e-6):
+            raise ValueError("WhatIfAnswer.probs: rows must be non-negative and sum to 1")
+        if np.any(c < 0):
+            raise ValueError("WhatIfAnswer.criticality: must be non-negative [1/s]")
+        p.setflags(write=False)
+        c.setflags(write=False)
+        object.__setattr__(self, "probs", p)
+        object.__setattr__(self, "criticality", c)
+
+    @classmethod
+    def from_result(cls, result: Any) -> WhatIfAnswer:
+        """From any object with ``probs``, ``criticality``, ``plan_names``, ``pattern_names``
+        (e.g. :class:`merge_env.whatif.WhatIfResult`)."""
+        return cls(result.probs, result.criticality, tuple(result.plan_names), tuple(result.pattern_names))
+
+    @classmethod
+    def oracle(
+        cls,
+        truth: ArrayLike,
+        criticality: ArrayLike,
+        plan_names: Sequence[str],
+        pattern_names: Sequence[str],
+    ) -> WhatIfAnswer:
+        """The answer of an oracle: probability 1 on the realised pattern of each plan.
+
+        Args:
+            truth: ``(K,)`` index of the pattern each plan really met (e.g. from branching the
+                simulator for each plan).
+            criticality: ``(K, M)`` [1/s].
+            plan_names, pattern_names: as the attributes.
+        """
+        g = np.asarray(truth, dtype=np.int64)
+        m = len(pattern_names)
+        if g.ndim != 1 or g.shape[0] != len(plan_names):
+            raise ValueError(f"WhatIfAnswer.oracle: truth must have shape ({len(plan_names)},), got {g.shape}")
+        if g.size and (g.min() < 0 or g.max() >= m):
+            raise ValueError(f"WhatIfAnswer.oracle: pattern indices must lie in 0..{m - 1}")
+        probs = np.zeros((g.shape[0], m))
+        probs[np.arange(g.shape[0]), g] = 1.0
+        return cls(probs, np.asarray(criticality), tuple(plan_names), tuple(pattern_names))
+
+    @property
+    def n_plans(self) -> int:
+        return len(self.plan_names)
+
+    def index_of(self, kind: str | PlanKind) -> int | None:
+        """Index of the plan named ``kind``, or ``None`` if it is not a candidate."""
+        name = PlanKind(kind).value
+        return self.plan_names.index(name) if name in self.plan_names else None
+
+
+def expected_criticality(probs: ArrayLike, criticality: ArrayLike) -> NDArray[np.float64]:
+    """Expected criticality ``sum_j P_kj Cr_kj`` of each plan, ``(K,)`` [1/s]."""
+    p = np.asarray(probs, dtype=np.float64)
+    c = np.asarray(criticality, dtype=np.float64)
+    if p.shape != c.shape or p.ndim != 2:
+        raise ValueError(f"expected_criticality: probs {p.shape} and criticality {c.shape} must be (K, M)")
+    return np.einsum("km,km->k", p, c)
+
+
+# ----------------------------------------------------------------------------- planners
+class Planner(ABC):
+    """Chooses a candidate host plan at every decision instant.
+
+    Subclasses implement :meth:`choose`; it must be a deterministic function of its inputs (and
+    the planner's own episode memory, cleared by :meth:`reset`).
+    """
+
+    name: str = "planner"
+    uses_predictions: bool = True
+    """Whether :meth:`choose` reads ``answer.probs`` (a planner that does not is always
+    *consistent*: the truth cannot change its decision)."""
+
+    def reset(self) -> None:  # noqa: B027 - optional hook
+        """Forget episode memory (called at every episode start)."""
+
+    @abstractmethod
+    def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
+        """Index (into ``answer.plan_names``) of the chosen plan."""
+
+    def params(self) -> dict[str, Any]:
+        """The planner's parameters (JSON-able), recorded in logs."""
+        return {}
+
+    def _fallback(self, answer: WhatIfAnswer, *kinds: PlanKind) -> int:
+        for kind in kinds:
+            idx = answer.index_of(kind)
+            if idx is not None:
+                return idx
+        return 0
+
+
+@dataclass(frozen=True)
+class _GapParams:
+    lag_time: float
+    lead_time: float
+    min_space: float
+
+
+class GapAcceptancePlanner(Planner):
+    """Gap-acceptance rule: merge when the gaps are acceptable, otherwise wait.
+
+    * Merge ahead of the target (``merge_ahead``) when the host's rear is ahead of the target's
+      front by ``max(min_space, lag_time * v_target)`` and the front vehicle's rear is ahead of
+      the host's front by ``max(min_space, lead_time * v_host)``.
+    * Merge behind the target (``merge_behind``) when the target is fully ahead of the host by
+      ``max(min_space, lead_time * v_host)``.
+    * Otherwise ``wait``.
+
+    The predictions are ignored (``uses_predictions = False``).
+
+    Args:
+        lag_time: critical lag time gap [s] (default 1.0 s).
+        lead_time: critical lead time gap [s] (default 0.5 s).
+        min_space: minimum accepted space gap [m] (default 3 m).
+    """
+
+    name = "gap"
+    uses_predictions = False
+
+    def __init__(self, lag_time: float = 1.0, lead_time: float = 0.5, min_space: float = 3.0) -> None:
+        for k, v in (("lag_time", lag_time), ("lead_time", lead_time), ("min_space", min_space)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"GapAcceptancePlanner.{k}: must be a finite number >= 0, got {v!r}")
+        self._p = _GapParams(float(lag_time), float(lead_time), float(min_space))
+
+    def params(self) -> dict[str, Any]:
+        return {"lag_time": self._p.lag_time, "lead_time": self._p.lead_time, "min_space": self._p.min_space}
+
+    def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
+        p = self._p
+        need_lag = max(p.min_space, p.lag_time * max(obs.target_v, 0.0))
+        need_lead = max(p.min_space, p.lead_time * max(obs.host_v, 0.0))
+        ahead = answer.index_of(PlanKind.MERGE_AHEAD)
+        behind = answer.index_of(PlanKind.MERGE_BEHIND)
+        if ahead is not None and obs.lag_gap >= need_lag and obs.lead_gap >= need_lead:
+            return ahead
+        if behind is not None and obs.behind_gap >= need_lead:
+            return behind
+        return self._fallback(answer, PlanKind.WAIT, PlanKind.ABORT)
+
+
+class RiskPlanner(Planner):
+    """Prediction-aware: the most progressive plan whose expected criticality is acceptable.
+
+    Chooses the highest index ``k`` with ``sum_j P_kj Cr_kj <= threshold``; when no plan
+    qualifies, the least progressive plan (index 0, e.g. ``abort``).
+
+    Args:
+        threshold: largest acceptable expected criticality [1/s] (default 0.5 1/s, i.e. an
+            expected time to reach the merging point of 2 s).
+    """
+
+    name = "risk"
+
+    def __init__(self, threshold: float = 0.5) -> None:
+        if not (isinstance(threshold, (int, float)) and math.isfinite(threshold) and threshold >= 0):
+            raise ValueError(f"RiskPlanner.threshold: must be a finite number >= 0, got {threshold!r}")
+        self.threshold = float(threshold)
+
+    def params(self) -> dict[str, Any]:
+        return {"threshold": self.threshold}
+
+    def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
+        risk = expected_criticality(answer.probs, answer.criticality)
+        ok = np.flatnonzero(risk <= self.threshold + 1e-12)
+        return int(ok[-1]) if ok.size else 0
+
+
+class YieldGatePlanner(Planner):
+    """Merges ahead of the target only when the target is predicted to yield, otherwise waits.
+
+    Chooses ``merge_ahead`` when the predicted probability of the yield patterns under that plan
+    is at least ``p_min``; otherwise ``wait`` (``abort`` if there is no wait plan).
+
+    Args:
+        p_min: probability of yielding needed to merge ahead (default 0.5).
+    """
+
+    name = "yield_gate"
+
+    def __init__(self, p_min: float = 0.5) -> None:
+        if not (isinstance(p_min, (int, float)) and 0.0 <= p_min <= 1.0):
+            raise ValueError(f"YieldGatePlanner.p_min: must lie in [0, 1], got {p_min!r}")
+        self.p_min = float(p_min)
+
+    def params(self) -> dict[str, Any]:
+        return {"p_min": self.p_min}
+
+    def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
+        ahead = answer.index_of(PlanKind.MERGE_AHEAD)
+        if ahead is not None:
+            p_yield = float(answer.probs[ahead, yield_mask(answer.pattern_names)].sum())
+            if p_yield >= self.p_min - 1e-12:
+                return ahead
+        return self._fallback(answer, PlanKind.WAIT, PlanKind.ABORT)
+
+
+# ----------------------------------------------------------------------------- registry
+PlannerFactory = Callable[..., Planner]
+
+_REGISTRY: dict[str, PlannerFactory] = {
+    "gap": GapAcceptancePlanner,
+    "risk": RiskPlanner,
+    "yield_gate": YieldGatePlanner,
+}
+
+
+def register(name: str, factory: PlannerFactory, *, overwrite: bool = False) -> None:
+    """Register a planner factory under ``name``.
+
+    Raises:
+        ValueError: empty name, name taken (unless ``overwrite``), or factory not callable.
+    """
+    if not isinstance(name, str) or not name.strip() or name != name.strip():
+        raise ValueError(f"register: planner name must be a non-empty string, got {name!r}")
+    if not callable(factory):
+        raise ValueError(f"register: factory for {name!r} must be callable")
+    if name in _REGISTRY and not overwrite:
+        raise ValueError(f"register: planner {name!r} is already registered")
+    _REGISTRY[name] = factory
+
+
+def available() -> list[str]:
+    """Registered planner names, sorted."""
+    return sorted(_REGISTRY)
+
+
+def make(name: str, **kwargs: Any) -> Planner:
+    """A new planner ``name`` with parameters ``kwargs``.
+
+    Raises:
+        ValueError: unknown name (the message lists the registered ones) or bad parameters.
+    """
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown planner {name!r}; available: {', '.join(available())}")
+    obj = _REGISTRY[name](**kwargs)
+    if not isinstance(obj, Planner):
+        raise ValueError(f"planner {name!r}: factory returned {type(obj).__name__}, not a Planner")
+    return obj

@@ -1,0 +1,113 @@
+"""Planners: ordering, the baselines' decision rules on planted answers, the registry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eval import planners as P
+from merge_env.road import RoadGeometry
+
+PATTERNS = ("yield_strong", "yield_mild", "pass_mild", "pass_strong")
+PLANS = ("abort", "wait", "merge_behind", "merge_ahead")
+
+
+def _obs(**kw: float) -> P.PlannerObservation:
+    base = dict(
+        time=0.0, host_x=150.0, host_y=24.0, host_v=5.0, target_x=130.0, target_v=5.0,
+        front_x=170.0, front_v=5.0, host_length=4.5, target_length=4.5, front_length=4.5,
+        lag_gap=15.5, lead_gap=15.5, behind_gap=-24.5, dist_to_ramp_end=52.3, in_merge_lane=False,
+    )  # fmt: skip
+    base.update(kw)
+    return P.PlannerObservation(**base)
+
+
+def _answer(probs: np.ndarray, crit: np.ndarray) -> P.WhatIfAnswer:
+    return P.WhatIfAnswer(probs, crit, PLANS, PATTERNS)
+
+
+def test_order_plans_least_to_most_progressive() -> None:
+    names = ("merge_ahead", "merge_behind", "wait", "abort")
+    idx = P.order_plans(names)
+    assert [names[i] for i in idx] == list(PLANS)
+    with pytest.raises(ValueError, match="unknown plan"):
+        P.order_plans(("merge_ahead", "fly"))
+    with pytest.raises(ValueError, match="unique"):
+        P.order_plans(("wait", "wait"))
+
+
+def test_observation_from_scene_gaps() -> None:
+    road = RoadGeometry.i80()
+    hist = np.zeros((3, 11, 4))
+    hist[:, -1] = [[150.0, 24.0, 5.0, 0.0], [130.0, 20.13, 6.0, 0.0], [170.0, 20.13, 7.0, 0.0]]
+    dims = np.array([[4.0, 1.8], [5.0, 1.8], [4.5, 1.8]])
+    obs = P.PlannerObservation.from_scene(hist, dims, road, time=2.5)
+    assert obs.lag_gap == pytest.approx(150 - 4 - 130)
+    assert obs.lead_gap == pytest.approx(170 - 4.5 - 150)
+    assert obs.behind_gap == pytest.approx(130 - 5 - 150)
+    assert obs.dist_to_ramp_end == pytest.approx(202.3 - 150)
+    assert not obs.in_merge_lane and obs.time == 2.5
+    assert obs.as_vector().shape == (8,)
+    with pytest.raises(ValueError, match="expected"):
+        P.PlannerObservation.from_scene(hist[:2], dims, road)
+
+
+def test_gap_planner_rules() -> None:
+    gap = P.make("gap")
+    ans = _answer(np.full((4, 4), 0.25), np.zeros((4, 4)))
+    assert PLANS[gap.choose(_obs(), ans)] == "merge_ahead"  # both gaps fine
+    assert PLANS[gap.choose(_obs(lag_gap=2.0), ans)] == "wait"  # target too close behind
+    assert PLANS[gap.choose(_obs(lag_gap=-10.0, behind_gap=8.0), ans)] == "merge_behind"
+    assert PLANS[gap.choose(_obs(lead_gap=1.0), ans)] == "wait"
+    assert not gap.uses_predictions
+
+
+def test_risk_planner_threshold_and_fallback() -> None:
+    risk = P.make("risk", threshold=0.5)
+    crit = np.tile(np.array([0.0, 0.2, 0.8, 1.0]), (4, 1))
+    probs = np.zeros((4, 4))
+    probs[:, 0] = 1.0
+    probs[3] = [0.0, 0.0, 0.5, 0.5]  # merge_ahead: E[Cr] = 0.9
+    probs[2] = [0.5, 0.5, 0.0, 0.0]  # merge_behind: E[Cr] = 0.1
+    assert PLANS[risk.choose(_obs(), _answer(probs, crit))] == "merge_behind"
+    np.testing.assert_allclose(P.expected_criticality(probs, crit), [0.0, 0.0, 0.1, 0.9])
+    # nothing acceptable: the least progressive plan
+    bad = np.tile([0.0, 0.0, 0.0, 1.0], (4, 1))
+    assert risk.choose(_obs(), _answer(bad, crit)) == 0
+    assert P.make("risk", threshold=1.0).choose(_obs(), _answer(bad, crit)) == 3
+
+
+def test_yield_gate_planner() -> None:
+    gate = P.make("yield_gate")
+    crit = np.zeros((4, 4))
+    yields = np.tile([0.6, 0.1, 0.2, 0.1], (4, 1))
+    passes = np.tile([0.1, 0.1, 0.3, 0.5], (4, 1))
+    assert PLANS[gate.choose(_obs(), _answer(yields, crit))] == "merge_ahead"
+    assert PLANS[gate.choose(_obs(), _answer(passes, crit))] == "wait"
+
+
+def test_answer_validation_and_oracle() -> None:
+    with pytest.raises(ValueError, match="sum to 1"):
+        _answer(np.full((4, 4), 0.3), np.zeros((4, 4)))
+    with pytest.raises(ValueError, match="shape"):
+        _answer(np.full((3, 4), 0.25), np.zeros((3, 4)))
+    o = P.WhatIfAnswer.oracle([0, 3, 1, 2], np.ones((4, 4)), PLANS, PATTERNS)
+    np.testing.assert_array_equal(o.probs.argmax(axis=1), [0, 3, 1, 2])
+    assert o.probs.sum() == 4.0
+    with pytest.raises(ValueError, match=r"0\.\.3"):
+        P.WhatIfAnswer.oracle([0, 4, 1, 2], np.ones((4, 4)), PLANS, PATTERNS)
+
+
+def test_registry() -> None:
+    assert {"gap", "risk", "yield_gate"} <= set(P.available())
+    with pytest.raises(ValueError, match="unknown planner"):
+        P.make("nope")
+    with pytest.raises(ValueError, match="threshold"):
+        P.make("risk", threshold=-1.0)
+    P.register("test_always_wait", lambda: P.YieldGatePlanner(p_min=1.0))
+    try:
+        with pytest.raises(ValueError, match="already"):
+            P.register("test_always_wait", P.RiskPlanner)
+        assert isinstance(P.make("test_always_wait"), P.YieldGatePlanner)
+    finally:
+        P._REGISTRY.pop("test_always_wait", None)
