@@ -536,7 +536,8 @@ def run_episode(
         else:
             rec.update(realised_pattern=None, realised_complete=False, C=None, D=None)
         ttc = _pair_ttc(seg, world.length, world.width) if seg.shape[0] else np.array([np.inf])
-        rec["min_ttc"] = float(np.min(ttc))
+        mt = float(np.min(ttc))
+        rec["min_ttc"] = mt if np.isfinite(mt) else None  # None: never closing in (inf)
         rec["collision"] = bool(np.any(ttc == 0.0)) or (collision and not full)
         done_records.append(rec)
         labels[rec["label"]] += 1

@@ -1,0 +1,217 @@
+"""Closed-loop runner: planted situations with known labels, branch truth, replay, killed runs."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from eval import planners as P
+from eval.closed_loop import ORACLE, ClosedLoopConfig, nearest_pattern, run_closed_loop, run_episode
+from eval.decision_log import DECISION_FIELDS, read_log
+from merge_env.samples import DEFAULT_PATTERNS
+from predictors.base import ReactionPredictor
+
+torch.set_num_threads(1)
+YIELDS = {0, 1}  # yield_strong, yield_mild
+
+
+class ConstantPattern(ReactionPredictor):
+    """Test predictor: all probability on one pattern, whatever the query."""
+
+    kind = "test_constant"
+
+    def __init__(self, pattern: int = 0) -> None:
+        self.pattern = pattern
+
+    def _fit(self, train) -> None:  # pragma: no cover - never trained
+        pass
+
+    def _predict_log_scores(self, queries):
+        s = np.full((queries.n_samples, queries.n_patterns), -np.inf)
+        s[:, self.pattern] = 0.0
+        return s
+
+
+def _constant(pattern: int) -> ConstantPattern:
+    p = ConstantPattern(pattern)
+    p.pattern_names_ = DEFAULT_PATTERNS
+    p.n_patterns_ = len(DEFAULT_PATTERNS)
+    return p
+
+
+class DelayedGate(P.YieldGatePlanner):
+    """Waits until ``t_start``, then merges ahead only when the target is predicted to yield."""
+
+    def __init__(self, t_start: float) -> None:
+        super().__init__()
+        self.t_start = t_start
+
+    def choose(self, obs, answer):
+        if obs.time < self.t_start:
+            return answer.index_of("wait")
+        return super().choose(obs, answer)
+
+
+class AlwaysWait(P.Planner):
+    name = "always_wait"
+    uses_predictions = False
+
+    def choose(self, obs, answer):
+        return answer.index_of("wait")
+
+
+AHEAD = 3  # index of merge_ahead in the ordered plans (abort, wait, merge_behind, merge_ahead)
+
+
+def test_nearest_pattern() -> None:
+    protos = np.array([[0.0, 1.0, 2.0], [0.0, 2.0, 4.0], [0.0, 3.0, 6.0]])
+    assert nearest_pattern(np.array([0.0, 1.9, 3.8]), protos) == 1
+    assert nearest_pattern(np.array([0.0, 0.0, 0.0]), protos) == 0
+    with pytest.raises(ValueError, match="disagree"):
+        nearest_pattern(np.zeros(4), protos)
+
+
+def test_oracle_every_decision_consistent() -> None:
+    cfg = ClosedLoopConfig(max_time=12.0)
+    n = 0
+    for planner in (P.make("risk", threshold=0.3), P.make("yield_gate")):
+        res = run_episode(planner, ORACLE, seed=2, config=cfg, predictor_name=ORACLE)
+        for d in res.decisions:
+            assert d["label"] == "consistent"
+            assert d["truth_source"] == "branch"
+            # the oracle's probabilities are the branch truth
+            np.testing.assert_array_equal(np.argmax(d["probs"], axis=1), d["branch_pattern"])
+            assert d["chosen"] == d["truth_choice"]
+            n += 1
+    assert n >= 3
+
+
+def test_pass_predictor_makes_yield_gate_conservative_exactly_when_target_would_yield() -> None:
+    """All mass on pass_strong: the gate always waits; whenever the target would have yielded to
+    merge_ahead (branch truth), the decision is conservative, otherwise consistent."""
+    cfg = ClosedLoopConfig(max_time=10.0)
+    res = run_episode(P.make("yield_gate"), _constant(3), seed=6, config=cfg)
+    assert res.n_decisions >= 8
+    n_cons = 0
+    for d in res.decisions:
+        assert d["chosen_name"] == "wait"
+        would_yield = d["branch_pattern"][AHEAD] in YIELDS
+        assert d["label"] == ("conservative" if would_yield else "consistent")
+        n_cons += would_yield
+        assert set(DECISION_FIELDS) <= set(d)
+    assert n_cons >= 1  # the planted scene has yields (target behind the host early on)
+    assert n_cons < res.n_decisions  # and a later pass, so both branches of the rule are hit
+
+
+def test_yield_predictor_makes_gate_non_defensive_when_target_would_pass() -> None:
+    """The mirror: all mass on yield_strong; once the gate opens it merges ahead, and where the
+    target would really have passed that decision is non-defensive."""
+    cfg = ClosedLoopConfig(max_time=12.0)
+    res = run_episode(DelayedGate(t_start=5.0), _constant(0), seed=6, config=cfg)
+    n_nd = 0
+    for d in res.decisions:
+        if d["time"] < 5.0:
+            assert d["chosen_name"] == "wait" and d["label"] == "consistent"
+            continue
+        assert d["chosen_name"] == "merge_ahead"
+        would_pass = d["branch_pattern"][AHEAD] not in YIELDS
+        assert d["label"] == ("non_defensive" if would_pass else "consistent")
+        n_nd += would_pass
+    assert n_nd >= 1
+
+
+def test_branch_of_executed_plan_reproduces_the_episode() -> None:
+    """With one decision per horizon and a plan the host follows to its end, the branch of the
+    executed plan (same innovations) is exactly what then happens in the episode."""
+    cfg = ClosedLoopConfig(max_time=9.5, decision_interval=3.0)
+    res = run_episode(AlwaysWait(), _constant(0), seed=6, config=cfg)
+    full = [d for d in res.decisions if d["realised_complete"]]
+    assert len(full) >= 2
+    for d in full:
+        assert d["branch_pattern"][d["chosen"]] == d["realised_pattern"]
+        bt = d["branch_min_ttc"][d["chosen"]]
+        assert (bt is None and d["min_ttc"] is None) or bt == pytest.approx(d["min_ttc"], rel=1e-12)
+
+
+def test_same_seed_same_log() -> None:
+    cfg = ClosedLoopConfig(max_time=6.0)
+    a = run_episode(P.make("risk"), _constant(2), seed=3, config=cfg)
+    b = run_episode(P.make("risk"), _constant(2), seed=3, config=cfg)
+    # the discrete content is identical; numbers agree to ~1e-8 only, because the prototypes'
+    # OSQP solvers are reused (warm-started) across calls in merge_env.prototypes
+    keys = ("chosen", "truth_choice", "label", "branch_pattern", "realised_pattern", "step")
+    assert [[d[k] for k in keys] for d in a.decisions] == [[d[k] for k in keys] for d in b.decisions]
+    np.testing.assert_allclose(a.trajectory, b.trajectory, rtol=0, atol=1e-6)
+    np.testing.assert_allclose([d["probs"] for d in a.decisions], [d["probs"] for d in b.decisions], atol=1e-6)
+
+
+def test_replay_mode_is_executed_only(tmp_path) -> None:
+    from merge_env.simulator import simulate_case
+
+    case, why = simulate_case(5)
+    assert case is not None, why
+    cfg = ClosedLoopConfig(mode="replay", max_time=8.0)
+    res = run_episode(P.make("gap"), _constant(1), case=case, config=cfg)
+    assert res.n_decisions >= 1 and res.case_id == case.case_id
+    for d in res.decisions:
+        assert d["label"] == "unknown" and d["truth_source"] == "executed_only"
+        assert d["branch_pattern"] is None and d["truth_choice"] is None
+    with pytest.raises(ValueError, match="simulate mode"):
+        run_episode(P.make("gap"), ORACLE, case=case, config=cfg)
+
+
+def test_run_writes_logs_and_summary(tmp_path) -> None:
+    cfg = ClosedLoopConfig(max_time=5.0)
+    summary = run_closed_loop(
+        [("yield_gate", P.make("yield_gate"))], [("always_pass", _constant(3))], 2, tmp_path,
+        config=cfg, progress=False,
+    )  # fmt: skip
+    s = summary["yield_gate/always_pass"]
+    log = read_log(tmp_path)
+    assert s["n_episodes"] == 2 and s["n_decisions"] == len(log.decisions) > 0
+    assert s["non_defensive"] == 0.0  # always waiting is never more aggressive than the truth
+    assert (tmp_path / "decisions.parquet").is_file() and (tmp_path / "summary.md").is_file()
+    with pytest.raises(FileExistsError):
+        run_closed_loop([("gap", P.make("gap"))], [("o", ORACLE)], 1, tmp_path, config=cfg, progress=False)
+
+
+def test_killed_run_keeps_every_completed_decision(tmp_path) -> None:
+    out = tmp_path / "run"
+    log_path = out / "decisions.jsonl"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-c", "import sys; from eval.cli import main; sys.exit(main())",
+           "closed-loop", "--planner", "gap", "--predictor", "oracle", "--episodes", "50",
+           "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(cmd, cwd=Path(__file__).resolve().parents[2], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    seen = 0
+    deadline = time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if log_path.exists():
+                seen = sum(1 for line in log_path.read_bytes().split(b"\n") if b'"record":"decision"' in line)
+                if seen >= 4:
+                    break
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert seen >= 4
+    log = read_log(log_path)
+    assert len(log.runs) == 1
+    assert len(log.decisions) >= seen
+    for d in log.decisions:
+        assert set(DECISION_FIELDS) <= set(d)
+        assert d["label"] == "consistent"
+    assert not (out / "summary.json").exists()  # the run never finished
