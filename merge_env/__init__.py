@@ -11,14 +11,79 @@ from merge_env.tracks import Case, Track
 
 __version__ = "0.1.0"
 
+GYM_ENV_ID = "mergebench/RampMerge-v0"
+
+
+def _register_gym() -> None:
+    """Register the Gymnasium env (entry point string: nothing heavy is imported)."""
+    import gymnasium
+
+    if GYM_ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=GYM_ENV_ID, entry_point="merge_env.gym_env:RampMergeEnv")
+
+
+def _install_gym_registration() -> None:
+    """Register now if Gymnasium is loaded, else right after it is first imported.
+
+    Importing Gymnasium costs ~0.4 s, so ``import merge_env`` does not do it; a one-shot
+    import hook registers the env as soon as anything imports ``gymnasium``.
+    """
+    import sys
+
+    if "gymnasium" in sys.modules:
+        _register_gym()
+        return
+    import importlib.abc
+    import importlib.util
+
+    class _GymHook(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path, target=None):  # type: ignore[no-untyped-def]
+            if name != "gymnasium":
+                return None
+            if self in sys.meta_path:
+                sys.meta_path.remove(self)
+            spec = importlib.util.find_spec(name)
+            if spec is None or spec.loader is None:
+                return spec
+            loader = spec.loader
+            orig = loader.exec_module
+
+            def exec_module(module):  # type: ignore[no-untyped-def]
+                orig(module)
+                _register_gym()
+
+            loader.exec_module = exec_module  # type: ignore[method-assign]
+            return spec
+
+    sys.meta_path.insert(0, _GymHook())
+
+
+_install_gym_registration()
+
+
+def __getattr__(name: str):  # type: ignore[no-untyped-def]
+    """Lazy exports of the environments (they import PettingZoo / Gymnasium)."""
+    if name == "RampMergeParallelEnv":
+        from merge_env.parallel_env import RampMergeParallelEnv
+
+        return RampMergeParallelEnv
+    if name == "RampMergeEnv":
+        from merge_env.gym_env import RampMergeEnv
+
+        return RampMergeEnv
+    raise AttributeError(f"module 'merge_env' has no attribute {name!r}")
+
 __all__ = [
     "DEFAULT_PATTERNS",
     "DEFAULT_TIME",
+    "GYM_ENV_ID",
     "OFF_ROAD",
     "Case",
     "Mode",
     "Outcome",
     "QueryBatch",
+    "RampMergeEnv",
+    "RampMergeParallelEnv",
     "RoadGeometry",
     "Role",
     "SampleBatch",

@@ -200,14 +200,14 @@ def target_utility(
         standoff: side-by-side time so far [s].
         courtesy: latent courtesy [logit units]. noise: current utility noise [logit units].
     """
-    urg = np.clip(1.0 - d_end / model.urgency_range, 0.0, 1.0)
+    urg = np.minimum(np.maximum(1.0 - d_end / model.urgency_range, 0.0), 1.0)
     return (
         model.bias
-        + model.c_gap * np.clip(tg, -4.0, 4.0)
+        + model.c_gap * np.minimum(np.maximum(tg, -4.0), 4.0)
         + model.c_dv * dv
         + model.c_urgency * urg
-        + model.c_nudge * np.clip(nudge, 0.0, 1.0)
-        + model.c_standoff * np.clip(standoff, 0.0, 10.0)
+        + model.c_nudge * np.minimum(np.maximum(nudge, 0.0), 1.0)
+        + model.c_standoff * np.minimum(np.maximum(standoff, 0.0), 10.0)
         + courtesy
         + noise
     )
@@ -217,14 +217,15 @@ def update_decision(
     model: TargetModel, decision: NDArray[np.int8], u: NDArray[np.float64], active: NDArray[np.bool_]
 ) -> NDArray[np.int8]:
     """Apply the hysteresis rule of :class:`TargetModel` where ``active``; ``(B,)`` int8."""
-    y, p, und = int(TargetDecision.YIELD), int(TargetDecision.PASS), int(TargetDecision.UNDECIDED)
-    new = decision.copy()
+    y, p, und = _YIELD, _PASS, _UNDECIDED
     is_u, is_y, is_p = decision == und, decision == y, decision == p
-    new[is_u & (u > model.enter)] = y
-    new[is_u & (u < -model.enter)] = p
-    new[is_y & (u < -model.switch)] = p
-    new[is_p & (u > model.switch)] = y
-    return np.where(active, new, decision).astype(np.int8)
+    to_y = active & ((is_u & (u > model.enter)) | (is_p & (u > model.switch)))
+    to_p = active & ((is_u & (u < -model.enter)) | (is_y & (u < -model.switch)))
+    new = np.where(to_y, np.int8(y), decision)
+    return np.where(to_p, np.int8(p), new)
+
+
+_UNDECIDED, _YIELD, _PASS = (int(m) for m in TargetDecision)
 
 
 # ----------------------------------------------------------------------------- host
@@ -294,7 +295,7 @@ class HostModel:
 
 def lane_change_profile(tau: NDArray[np.float64]) -> NDArray[np.float64]:
     """Quintic minimum-jerk profile ``s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5`` on ``[0, 1]``."""
-    t = np.clip(tau, 0.0, 1.0)
+    t = np.minimum(np.maximum(tau, 0.0), 1.0)
     return t * t * t * (10.0 + t * (-15.0 + 6.0 * t))
 
 

@@ -282,6 +282,16 @@ def sample_scenarios(
 
 
 # ----------------------------------------------------------------------------- drivers
+# plain-int copies of the enums (comparing numpy arrays with IntEnum members is slow)
+_APPROACH, _SEEK, _CHANGING, _MERGED = (int(m) for m in HostMode)
+_UNDECIDED, _YIELD, _PASS = (int(m) for m in TargetDecision)
+
+
+def _clip(a: Any, lo: Any, hi: Any) -> Any:
+    """``np.clip`` without its dispatch overhead (hot path)."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
 def _follow_generic(
     sc: SceneState, params: SimParams, mode: NDArray[np.int8], vlx_all: NDArray[np.float64],
     vlv_all: NDArray[np.float64],
@@ -293,12 +303,12 @@ def _follow_generic(
     w = road.lane_width
     B, V = x.shape
     follow = np.floor(y / w).astype(np.int64) + 1
-    follow[:, HOST] = np.where(mode >= HostMode.CHANGING, road.merge_lane, road.ramp_lane)
+    follow[:, HOST] = np.where(mode >= _CHANGING, road.merge_lane, road.ramp_lane)
     lo = (follow - 1) * w + INTRUDE
     hi = follow * w - INTRUDE
     occ = ((y + hw)[:, None, :] > lo[:, :, None]) & ((y - hw)[:, None, :] < hi[:, :, None])
     # a host that has started its lane change is seen in the merge lane (its signal is on)
-    occ[:, :, HOST] |= (mode >= HostMode.CHANGING)[:, None] & (follow == road.merge_lane)
+    occ[:, :, HOST] |= (mode >= _CHANGING)[:, None] & (follow == road.merge_lane)
     cand = occ & (x[:, None, :] > x[:, :, None]) & pres[:, None, :]
     cand[:, np.arange(V), np.arange(V)] = False
     gapm = np.where(cand, (x - ln)[:, None, :] - x[:, :, None], np.inf)
@@ -308,7 +318,7 @@ def _follow_generic(
     v_lead = v[ar, j]
     li = follow - road.main_lanes[0]
     in_main = (li >= 0) & (li < len(road.main_lanes))
-    li_c = np.clip(li, 0, len(road.main_lanes) - 1)
+    li_c = _clip(li, 0, len(road.main_lanes) - 1)
     g_vl = np.where(in_main, vlx_all[ar, li_c] - x, np.inf)
     use_vl = g_vl < gap
     return np.where(use_vl, g_vl, gap), np.where(use_vl, vlv_all[ar, li_c], v_lead)
@@ -335,7 +345,7 @@ def _follow_fixed(
     lanes = params.lane_numbers
     occ = ((yh + hwh)[:, None] > (lanes - 1) * road.lane_width + INTRUDE) & (
         (yh - hwh)[:, None] < lanes * road.lane_width - INTRUDE)
-    occ[:, -1] |= mode >= HostMode.CHANGING
+    occ[:, -1] |= mode >= _CHANGING
     g_h = np.where(occ[ar, li] & (xh[:, None] > x), (xh - ln[:, HOST])[:, None] - x, np.inf)
     use_h = g_h < gap
     return np.where(use_h, g_h, gap), np.where(use_h, v[:, HOST:HOST + 1], v_lead)
@@ -387,15 +397,15 @@ def driver_actions(
     noise = tm.noise_rho * ds.noise + params.noise_gain * eps[:, 0]
     u = target_utility(tm, tg, vh - vt, d_end, (ramp_c - yh) / w, d.courtesy, noise,
                        ds.standoff_steps * dt)
-    not_merged = mode != HostMode.MERGED
+    not_merged = mode != _MERGED
     passed = xh < xt - lt - 1.0  # host entirely behind the target: resolved as pass
     active = (xh >= road.gore) & (np.abs(tg) < tm.interact_gap) & not_merged & ~passed
     dec = update_decision(tm, ds.decision, u, active)
-    dec[passed & not_merged & (ds.decision != TargetDecision.UNDECIDED)] = TargetDecision.PASS
-    dec[~not_merged & (xh - lh > xt)] = TargetDecision.YIELD
-    und = TargetDecision.UNDECIDED
+    dec[passed & not_merged & (ds.decision != _UNDECIDED)] = _PASS
+    dec[~not_merged & (xh - lh > xt)] = _YIELD
+    und = _UNDECIDED
     n_changes = ds.n_changes + ((dec != ds.decision) & (ds.decision != und) & (dec != und))
-    is_pass, is_yield = dec == TargetDecision.PASS, dec == TargetDecision.YIELD
+    is_pass, is_yield = dec == _PASS, dec == _YIELD
     T1, a1, b1, s01, v01 = d.T[:, TARGET], d.a[:, TARGET], d.b[:, TARGET], d.s0[:, TARGET], d.v0[:, TARGET]
     acc_t = acc[:, TARGET]
     if is_pass.any():
@@ -438,11 +448,11 @@ def driver_actions(
     a_idm = idm_accel(vh, lead_gap, vh - v_ld, d.host_desired, hT, ha, hb, hs0, d.delta)
     # seeking: hold station one desired gap behind the chosen lead at its speed (a smooth
     # proportional controller; a lead alongside is dropped behind gently, not by hard braking)
-    v_des = v_ld + 0.2 * np.clip(lead_gap - (hs0 + vh * hT), -8.0, 8.0)
-    a_ctrl = np.clip(v_des - vh, -2.5, np.maximum(ha, 1.5))
+    v_des = v_ld + 0.2 * _clip(lead_gap - (hs0 + vh * hT), -8.0, 8.0)
+    a_ctrl = _clip(v_des - vh, -2.5, np.maximum(ha, 1.5))
     a_aim = np.where(lead_gap > 0.0, np.minimum(np.maximum(a_idm, -3.0), a_ctrl), a_ctrl)
     a_aim = np.where(has_lead, a_aim, a_free)
-    seeking = mode == HostMode.SEEK
+    seeking = mode == _SEEK
     forced = ds.forced | (seeking & (d_end < hm.forced_time * vh + hm.forced_margin))
     f = np.where(forced, hm.forced_factor, 1.0)
     # MOBIL-style safety: the new follower's IDM braking after the insertion stays bounded
@@ -458,23 +468,23 @@ def driver_actions(
         & (a_lag >= -np.where(forced, hm.safe_decel_forced, hm.safe_decel))
     )
     acc_h = np.where(seeking, np.minimum(np.minimum(a_free, a_end), a_aim),
-                     np.where(mode == HostMode.APPROACH, np.minimum(a_free, a_end), a_idm))
+                     np.where(mode == _APPROACH, np.minimum(a_free, a_end), a_idm))
     # lateral: nudge while seeking, quintic lane change once accepted
     lc_t0 = np.where(accept, t_sec, ds.lc_t0)
     lc_y0 = np.where(accept, yh, ds.lc_y0)
-    dur = np.clip(np.minimum(d.lc_dur * np.where(forced, 0.6, 1.0),
+    dur = _clip(np.minimum(d.lc_dur * np.where(forced, 0.6, 1.0),
                              2.0 * np.maximum(d_end, 0.0) / np.maximum(vh, 1.0)), 2.0, 10.0)
     lc_dur = np.where(accept, dur, ds.lc_dur)
-    new_mode = np.where(accept, HostMode.CHANGING, mode)
+    new_mode = np.where(accept, _CHANGING, mode)
     y_goal = params.merge_center
     tau_next = (t_sec + dt - lc_t0) / lc_dur
     vy_lc = (lc_y0 + (y_goal - lc_y0) * lane_change_profile(tau_next) - yh) / dt
-    vy_nudge = np.clip((ramp_c - d.nudge - yh) / dt, -hm.nudge_speed, hm.nudge_speed)
-    changing = new_mode == HostMode.CHANGING
-    vy_h = np.where(changing, vy_lc, np.where(new_mode == HostMode.SEEK, vy_nudge, 0.0))
-    new_mode = np.where(changing & (tau_next >= 1.0), HostMode.MERGED, new_mode)
-    new_mode = np.where((new_mode == HostMode.APPROACH) & (xh >= road.gore), HostMode.SEEK, new_mode)
-    vy_h = np.where(mode == HostMode.MERGED, np.clip((y_goal - yh) / dt, -0.5, 0.5), vy_h)
+    vy_nudge = _clip((ramp_c - d.nudge - yh) / dt, -hm.nudge_speed, hm.nudge_speed)
+    changing = new_mode == _CHANGING
+    vy_h = np.where(changing, vy_lc, np.where(new_mode == _SEEK, vy_nudge, 0.0))
+    new_mode = np.where(changing & (tau_next >= 1.0), _MERGED, new_mode)
+    new_mode = np.where((new_mode == _APPROACH) & (xh >= road.gore), _SEEK, new_mode)
+    vy_h = np.where(mode == _MERGED, _clip((y_goal - yh) / dt, -0.5, 0.5), vy_h)
 
     # other merge-lane vehicles are mildly cooperative: the host's lag (not the target) lets a
     # seeking host in by following its rear, braking at most ``COOP_DECEL``
@@ -489,7 +499,7 @@ def driver_actions(
     out = np.empty((B, V, 2))
     out[..., 0] = acc
     # lane keeping for main-lane vehicles: steer back to the lane centre
-    out[:, 1:, 1] = np.clip((params.home_center[:, 1:] - y[:, 1:]) / dt, -0.5, 0.5)
+    out[:, 1:, 1] = _clip((params.home_center[:, 1:] - y[:, 1:]) / dt, -0.5, 0.5)
     out[:, HOST, 1] = vy_h
     # standoff bookkeeping: host seeking while its body overlaps the target's longitudinally
     side = seeking & (xh > xt - lt) & (xh - lh < xt)
@@ -507,10 +517,10 @@ def _geometric_host_mode(scene: SceneState, road: RoadGeometry, prev: NDArray[np
     xh, yh, hwh = scene.x[:, HOST], scene.y[:, HOST], 0.5 * scene.width[:, HOST]
     c6 = float(road.lane_center(road.merge_lane))
     intr = yh - hwh < road.merge_edge - INTRUDE
-    mode = np.where(xh < road.gore, HostMode.APPROACH, HostMode.SEEK)
-    mode = np.where(intr, HostMode.CHANGING, mode)
-    mode = np.where((np.abs(yh - c6) < 0.3) | (prev == HostMode.MERGED) & (yh < road.merge_edge),
-                    HostMode.MERGED, mode)
+    mode = np.where(xh < road.gore, _APPROACH, _SEEK)
+    mode = np.where(intr, _CHANGING, mode)
+    mode = np.where((np.abs(yh - c6) < 0.3) | (prev == _MERGED) & (yh < road.merge_edge),
+                    _MERGED, mode)
     return mode.astype(np.int8)
 
 

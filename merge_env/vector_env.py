@@ -1,0 +1,188 @@
+"""Natively batched Gymnasium ``VectorEnv``: ``num_envs`` ramp-merge scenarios in one numpy step.
+
+Each sub-environment is the host-only env of :mod:`merge_env.gym_env` in ``"simulate"`` mode
+(target and traffic by their driver models): the same observation ``(35,)``, action ``(2,)``,
+reward, termination and truncation (env card in :mod:`merge_env.parallel_env`), but all
+scenarios advance together through :func:`merge_env.simulator.sim_step`.
+
+Autoreset follows Gymnasium's default ``NEXT_STEP`` mode: the step after a sub-environment
+terminated or truncated resets it (its action is ignored) and returns its first observation with
+reward 0 and ``terminated = truncated = False``.
+
+``infos`` holds ``"event"``: ``(num_envs,)`` int8 codes (:data:`EVENTS`: 0 none, 1 collision,
+2 off_road, 3 ramp_end, 4 merged) and ``"reward_terms"``: ``{name: (num_envs,)}``.
+
+Seeding: ``reset(seed=s)`` seeds a generator that draws every scenario seed (initial and
+autoreset ones) and another for the per-step random innovations; the same seed and actions give
+bit-identical trajectories.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields, replace
+from typing import Any, ClassVar
+
+import gymnasium
+import numpy as np
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+from numpy.typing import NDArray
+
+from merge_env.config import DEFAULT_TIME, TimeConfig
+from merge_env.drivers import DriverParams, DriverPreset, get_preset
+from merge_env.dynamics import DynamicsParams, collision_matrix, off_road, ramp_end_reached
+from merge_env.parallel_env import action_space, observation_space, observe, reward_terms
+from merge_env.road import RoadGeometry
+from merge_env.simulator import (
+    N_NOISE,
+    Override,
+    SimParams,
+    SimState,
+    _ttc,
+    sample_scenarios,
+    sim_step,
+)
+from merge_env.state import HOST, TARGET, DriverState, SceneState
+
+__all__ = ["EVENTS", "RampMergeVectorEnv"]
+
+EVENTS = ("", "collision", "off_road", "ramp_end", "merged")
+"""Event names by the integer code in ``infos["event"]``."""
+
+
+def _splice_fields(full: Any, part: Any, idx: NDArray[np.int64], names: list[str]) -> dict[str, Any]:
+    out = {}
+    for name in names:
+        arr = getattr(full, name)
+        if isinstance(arr, np.ndarray):
+            new = arr.copy()
+            new[idx] = getattr(part, name)
+            out[name] = new
+    return out
+
+
+def _splice(sim: SimState, params: SimParams, new_sim: SimState, new_params: SimParams,
+            idx: NDArray[np.int64]) -> tuple[SimState, SimParams]:
+    """Replace scenarios ``idx`` of a batch by freshly sampled ones."""
+    sc = SceneState(**_splice_fields(sim.scene, new_sim.scene, idx, [f.name for f in fields(SceneState)]))
+    ds = DriverState(**_splice_fields(sim.drivers, new_sim.drivers, idx, [f.name for f in fields(DriverState)]))
+    dnames = [f.name for f in fields(DriverParams)]
+    dp = replace(params.drivers, **_splice_fields(params.drivers, new_params.drivers, idx, dnames))
+    pk = _splice_fields(params, new_params, idx, ["vl_x0", "seeds", "home_center", "lane_idx", "leader0"])
+    return SimState(sc, ds), replace(params, drivers=dp, **pk)
+
+
+class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
+    """``num_envs`` host-only ramp-merge scenarios stepped together (see the module docstring).
+
+    Args:
+        num_envs: number of scenarios ``B``.
+        preset: driver preset. road: geometry (default: the preset's). time: time config.
+        max_steps: truncation limit per episode [steps]. dyn: physical limits.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP,
+                                          "render_modes": []}
+
+    def __init__(
+        self,
+        num_envs: int = 1000,
+        preset: str | DriverPreset = "i80_congested",
+        road: RoadGeometry | None = None,
+        time: TimeConfig = DEFAULT_TIME,
+        max_steps: int = 300,
+        dyn: DynamicsParams | None = None,
+    ) -> None:
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs: must be a positive int, got {num_envs!r}")
+        if not isinstance(max_steps, int) or max_steps < 1:
+            raise ValueError(f"max_steps: must be a positive int, got {max_steps!r}")
+        self.preset = get_preset(preset)
+        self.road = self.preset.road if road is None else road
+        if not isinstance(self.road, RoadGeometry):
+            raise ValueError(f"road: expected a RoadGeometry, got {type(self.road).__name__}")
+        self.time = time
+        self.dyn = DynamicsParams(dt=time.dt) if dyn is None else dyn
+        self.num_envs = num_envs
+        self.max_steps = max_steps
+        self.single_observation_space = observation_space()
+        self.single_action_space = action_space("host", self.dyn)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._lo = self.single_action_space.low.astype(np.float64) - 1e-6
+        self._hi = self.single_action_space.high.astype(np.float64) + 1e-6
+        self.sim: SimState | None = None
+        self.params: SimParams | None = None
+        self._needs_reset = np.zeros(num_envs, bool)
+
+    def _new(self, n: int) -> tuple[SimState, SimParams]:
+        seeds = self._seed_rng.integers(0, 2**62, n)
+        sim, params, _ = sample_scenarios(seeds, self.preset, self.road, self.time, self.dyn)
+        return sim, params
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Reset every scenario; returns ``(obs (num_envs, 35), infos)``."""
+        ss = np.random.SeedSequence(seed)
+        a, b = ss.spawn(2)
+        self._seed_rng = np.random.default_rng(a)
+        self._rng = np.random.default_rng(b)
+        self.sim, self.params = self._new(self.num_envs)
+        self._needs_reset[:] = False
+        return self._obs(), {}
+
+    def _obs(self) -> NDArray[np.float32]:
+        sc = self.sim.scene
+        return observe(sc, self.road, HOST, TARGET, sc.t / self.max_steps)
+
+    def step(self, actions: Any) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_],
+                                         NDArray[np.bool_], dict[str, Any]]:
+        """Step every scenario with host actions ``(num_envs, 2)``; autoreset on the next step."""
+        if self.sim is None:
+            raise RuntimeError("call reset() first")
+        act = np.asarray(actions, dtype=np.float64)
+        B = self.num_envs
+        if act.shape != (B, 2):
+            raise ValueError(f"actions: expected shape ({B}, 2), got {act.shape}")
+        if not np.isfinite(act).all():
+            bad = int(np.argwhere(~np.isfinite(act))[0, 0])
+            raise ValueError(f"actions: non-finite value for sub-environment {bad}")
+        out = (act < self._lo) | (act > self._hi)
+        if out.any():
+            bad = int(np.argwhere(out)[0, 0])
+            raise ValueError(f"actions: sub-environment {bad} action {act[bad].tolist()} outside "
+                             f"the action space [{self._lo + 1e-6}, {self._hi - 1e-6}]")
+        prev = self.sim.scene
+        V = prev.n_vehicles
+        mask = np.zeros((B, V), bool)
+        mask[:, HOST] = True
+        full = np.zeros((B, V, 2))
+        full[:, HOST] = act
+        eps = self._rng.standard_normal((B, N_NOISE))
+        sim = sim_step(self.sim, self.params, eps, Override(act_mask=mask, actions=full))
+        sc = sim.scene
+        cm = collision_matrix(sc)
+        col = cm[:, HOST].any(axis=1) | cm[:, TARGET].any(axis=1)
+        offr = off_road(sc, self.road)[:, HOST]
+        rend = ramp_end_reached(sc, self.road)[:, HOST]
+        ms = sim.drivers.merge_step
+        merged = (ms >= 0) & (sc.t >= ms + self.time.horizon_steps)
+        event = np.where(col, 1, np.where(offr, 2, np.where(rend, 3, np.where(merged, 4, 0)))).astype(np.int8)
+        terms = reward_terms(prev, sc, HOST, cm[:, HOST].any(axis=1), offr | rend, ms == sc.t, _ttc(sc))
+        reward = sum(terms.values())
+        terminated = event > 0
+        truncated = ~terminated & (sc.t >= self.max_steps)
+        # NEXT_STEP autoreset: scenarios that ended last step start afresh now
+        rs = np.flatnonzero(self._needs_reset)
+        if rs.size:
+            new_sim, new_params = self._new(rs.size)
+            sim, self.params = _splice(sim, self.params, new_sim, new_params, rs)
+            reward[rs] = 0.0
+            terminated[rs] = False
+            truncated[rs] = False
+            event[rs] = 0
+            for v in terms.values():
+                v[rs] = 0.0
+        self.sim = sim
+        self._needs_reset = terminated | truncated
+        return self._obs(), reward, terminated, truncated, {"event": event, "reward_terms": terms}
