@@ -1,0 +1,472 @@
+"""CommonRoad scenarios: read ramp-merge scenes and extract merge cases (extra ``commonroad``).
+
+Requires ``commonroad-io`` (``pip install mergebench[commonroad]``); it is imported only inside
+the functions, so the rest of the package works without it.
+
+**Expected scenes** (like CommonRoad's NGSIM US-101 scenarios, 2020a XML, 0.1 s steps): main
+lanes split into several lanelets along the road, an on-ramp lanelet with no left neighbour
+that runs (successor) into an auxiliary lanelet beside the rightmost main lane, merges from the
+auxiliary lane into the main lane, every vehicle present from the first time step, 3-17 s long.
+
+**Lanelet mapping** (by adjacency and geometry):
+
+* the *auxiliary* lanelet: has a left neighbour (same direction), no right neighbour, and a
+  predecessor with no left neighbour (the *on-ramp* lanelet);
+* the *merge lane* is the auxiliary lanelet's left neighbour; every main lanelet is numbered by
+  the count of same-direction left neighbours to its left (1 = leftmost), so the segments of one
+  lane share a number; the auxiliary lanelet gets ``merge + 1`` and the on-ramp ``merge + 2``
+  (NGSIM US-101 numbering: 5 main, 6 auxiliary, 7 on-ramp);
+* the *road frame*: ``x`` is the arc length along the merge lane's chained centre lines (its
+  most upstream lanelet followed by successors), ``y = (merge - 0.5) * lane_width - d``, with
+  ``d`` the signed distance to the left of that reference line; the lane width is the merge
+  lanelet's mean width. Positions are shifted from the shape centre (CommonRoad) to the front
+  centre (NGSIM convention) by half the vehicle length. Speeds are the states' velocities, and
+  accelerations the states' where given, else the gradient of the speed.
+* Each vehicle's lane per step is the lanelet containing its centre (0 when none).
+
+The road geometry handed to :func:`merge_env.data.extract.extract_cases` has ``gore`` /
+``ramp_end`` at the start / end of the auxiliary lanelet, ``ramp_start`` at the start of the
+on-ramp lanelet and the section ending at the end of the reference line; ramp lanes are the
+auxiliary and on-ramp lanes. Vehicles with fewer than ``min_frames`` steps are skipped and
+counted as ``short_track``.
+
+:func:`write_commonroad` is the small writer used by the tests (and for exporting synthetic
+cases): a straight road with the main lanes split into three lanelets at the gore and the
+ramp end, an on-ramp lanelet up to the gore and an auxiliary lanelet from the gore to the ramp
+end.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from merge_env.data.extract import ExtractConfig, VehicleTable, extract_cases
+from merge_env.road import RoadGeometry
+from merge_env.tracks import MAX_SPEED, Case, Track
+
+__all__ = [
+    "CommonRoadFormatError",
+    "LaneMap",
+    "extract_commonroad",
+    "map_lanelets",
+    "read_commonroad",
+    "write_commonroad",
+]
+
+
+class CommonRoadFormatError(ValueError):
+    """A scenario that cannot be read or has no recognisable ramp merge."""
+
+
+def _require_commonroad() -> None:
+    try:
+        import commonroad  # noqa: F401
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError(
+            "reading CommonRoad scenarios needs commonroad-io: pip install 'mergebench[commonroad]'"
+        ) from exc
+
+
+@dataclass(frozen=True)
+class LaneMap:
+    """Lanelet -> lane mapping of one scenario.
+
+    Attributes:
+        lane_of_lanelet: lanelet ID -> NGSIM-style lane number.
+        merge_lane: number of the rightmost main lane.
+        aux_lane: number of the auxiliary lane (``merge_lane + 1``).
+        ramp_lane: number of the on-ramp lane (``merge_lane + 2``).
+        reference: ``(P, 2)`` reference polyline (merge-lane centre line, upstream to
+            downstream) [m].
+        lane_width: mean width of the merge lanelets [m].
+        road: road geometry in the road frame (see the module docstring).
+    """
+
+    lane_of_lanelet: dict[int, int]
+    merge_lane: int
+    aux_lane: int
+    ramp_lane: int
+    reference: NDArray[np.float64]
+    lane_width: float
+    road: RoadGeometry
+
+
+def _project(ref: NDArray[np.float64], pts: NDArray[np.float64]) -> tuple[NDArray[np.float64],
+                                                                         NDArray[np.float64]]:
+    """Arc length along ``ref`` and signed left offset of points ``pts`` ``(N, 2)``."""
+    if pts.shape[0] > 4096:  # bound the (N, S, 2) temporaries
+        parts = [_project(ref, pts[i : i + 4096]) for i in range(0, pts.shape[0], 4096)]
+        return np.concatenate([a for a, _ in parts]), np.concatenate([b for _, b in parts])
+    seg0, seg1 = ref[:-1], ref[1:]
+    d = seg1 - seg0
+    seg_len = np.hypot(d[:, 0], d[:, 1])
+    cum = np.r_[0.0, np.cumsum(seg_len)]
+    rel = pts[:, None, :] - seg0[None, :, :]  # (N, S, 2)
+    t = np.clip((rel * d[None]).sum(-1) / np.maximum(seg_len**2, 1e-12)[None], 0.0, 1.0)
+    proj = seg0[None] + t[..., None] * d[None]
+    dist2 = ((pts[:, None, :] - proj) ** 2).sum(-1)
+    j = np.argmin(dist2, axis=1)
+    n = np.arange(pts.shape[0])
+    s = cum[j] + t[n, j] * seg_len[j]
+    # left offset: z of cross(tangent, p - proj)
+    tang = d[j] / np.maximum(seg_len[j], 1e-12)[:, None]
+    diff = pts - proj[n, j]
+    left = tang[:, 0] * diff[:, 1] - tang[:, 1] * diff[:, 0]
+    return s, left
+
+
+def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
+    """Map a scenario's lanelets to main lanes, auxiliary lane and on-ramp (see module docs).
+
+    Raises:
+        CommonRoadFormatError: if no on-ramp -> auxiliary lanelet pair beside a main lane is
+            found.
+    """
+    net = scenario.lanelet_network
+    lanelets = {ll.lanelet_id: ll for ll in net.lanelets}
+
+    def left_of(ll: Any) -> Any:
+        if ll.adj_left is not None and ll.adj_left_same_direction:
+            return lanelets.get(ll.adj_left)
+        return None
+
+    def right_of(ll: Any) -> Any:
+        if ll.adj_right is not None and ll.adj_right_same_direction:
+            return lanelets.get(ll.adj_right)
+        return None
+
+    aux = []
+    for ll in lanelets.values():
+        if left_of(ll) is None or right_of(ll) is not None:
+            continue
+        preds = [lanelets[p] for p in (ll.predecessor or []) if p in lanelets]
+        if any(left_of(p) is None and right_of(p) is None for p in preds):
+            aux.append((ll, next(p for p in preds if left_of(p) is None and right_of(p) is None)))
+    if not aux:
+        raise CommonRoadFormatError(
+            f"{where}: no ramp merge found (need an on-ramp lanelet without neighbours whose "
+            "successor is an auxiliary lanelet right of a main lanelet)"
+        )
+    aux_ll, ramp_ll = aux[0]
+
+    def rank(ll: Any) -> int:
+        k, cur, seen = 1, ll, {ll.lanelet_id}
+        while (nxt := left_of(cur)) is not None and nxt.lanelet_id not in seen:
+            seen.add(nxt.lanelet_id)
+            cur, k = nxt, k + 1
+        return k
+
+    lane_of: dict[int, int] = {}
+    merge_ll = left_of(aux_ll)
+    merge = rank(merge_ll)
+    for lid, ll in lanelets.items():
+        if lid in (aux_ll.lanelet_id, ramp_ll.lanelet_id):
+            continue
+        lane_of[lid] = rank(ll)
+    for a, _ in aux:
+        lane_of[a.lanelet_id] = merge + 1
+    for _, r in aux:
+        lane_of[r.lanelet_id] = merge + 2
+    # reference line: chain the merge lane's lanelets upstream and downstream
+    chain = [merge_ll]
+    cur = merge_ll
+    while True:
+        preds = [lanelets[p] for p in (cur.predecessor or []) if p in lanelets
+                 and lane_of.get(p) == merge]
+        if not preds or preds[0] in chain:
+            break
+        cur = preds[0]
+        chain.insert(0, cur)
+    cur = merge_ll
+    while True:
+        succ = [lanelets[p] for p in (cur.successor or []) if p in lanelets
+                and lane_of.get(p) == merge]
+        if not succ or succ[0] in chain:
+            break
+        cur = succ[0]
+        chain.append(cur)
+    pts = [np.asarray(chain[0].center_vertices, dtype=np.float64)]
+    for ll in chain[1:]:
+        cv = np.asarray(ll.center_vertices, dtype=np.float64)
+        pts.append(cv[1:] if np.allclose(cv[0], pts[-1][-1]) else cv)
+    ref = np.concatenate(pts)
+    widths = [
+        float(np.mean(np.hypot(*(np.asarray(ll.left_vertices) - np.asarray(ll.right_vertices)).T)))
+        for ll in chain
+    ]
+    w = float(np.mean(widths))
+
+    def span(ll: Any) -> tuple[float, float]:
+        s, _ = _project(ref, np.asarray(ll.center_vertices, dtype=np.float64))
+        return float(s.min()), float(s.max())
+
+    r0, _ = span(ramp_ll)
+    g0, g1 = span(aux_ll)
+    total = float(np.sum(np.hypot(*np.diff(ref, axis=0).T)))
+    try:
+        road = RoadGeometry(
+            lane_width=w,
+            main_lanes=(merge - 1, merge) if merge > 1 else (merge,),
+            ramp_lane=merge + 1,
+            section_length=max(total, g1),
+            ramp_start=min(r0, g0),
+            gore=g0,
+            ramp_end=g1,
+            taper_end=g1,
+            name="commonroad",
+        )
+    except ValueError as exc:
+        raise CommonRoadFormatError(f"{where}: unusable ramp geometry ({exc})") from exc
+    return LaneMap(lane_of, merge, merge + 1, merge + 2, ref, w, road)
+
+
+def _lanes_of_points(scenario: Any, lane_map: LaneMap, xy: NDArray[np.float64]) -> NDArray[np.int16]:
+    import shapely
+
+    lane = np.zeros(xy.shape[0], dtype=np.int16)
+    for ll in scenario.lanelet_network.lanelets:
+        poly = shapely.Polygon(np.concatenate([np.asarray(ll.left_vertices),
+                                               np.asarray(ll.right_vertices)[::-1]]))
+        inside = shapely.contains_xy(poly, xy[:, 0], xy[:, 1]) & (lane == 0)
+        lane[inside] = lane_map.lane_of_lanelet.get(ll.lanelet_id, 0)
+    return lane
+
+
+def read_commonroad(
+    path: str | os.PathLike[str], *, min_frames: int = 5
+) -> tuple[list[Track], LaneMap, dict[str, int], float]:
+    """Read a CommonRoad XML scenario into road-frame vehicle tracks.
+
+    Args:
+        path: a CommonRoad 2020a XML file.
+        min_frames: vehicles with fewer time steps are skipped (``short_track``).
+
+    Returns:
+        ``(tracks, lane_map, skipped, dt)``: tracks in SI units in the road frame (frame =
+        CommonRoad time step), the lanelet mapping, vehicles skipped by reason, the time step.
+
+    Raises:
+        FileNotFoundError: if the file does not exist.
+        CommonRoadFormatError: if the file cannot be parsed or has no ramp merge.
+    """
+    _require_commonroad()
+    from commonroad.common.file_reader import CommonRoadFileReader
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: no such CommonRoad file")
+    try:
+        scenario, _ = CommonRoadFileReader(filename_2020a=str(p)).open()
+    except Exception as exc:
+        raise CommonRoadFormatError(f"{p}: not a readable CommonRoad scenario ({exc})") from exc
+    lane_map = map_lanelets(scenario, str(p))
+    dt = float(scenario.dt)
+    skipped: dict[str, int] = {}
+    tracks: list[Track] = []
+    per: list[tuple[int, NDArray[np.int64], NDArray[np.float64], NDArray[np.float64],
+                    NDArray[np.float64], NDArray[np.float64], float, float, int]] = []
+    for ob in scenario.dynamic_obstacles:
+        states = [ob.initial_state]
+        if ob.prediction is not None and hasattr(ob.prediction, "trajectory"):
+            states += list(ob.prediction.trajectory.state_list)
+        if len(states) < min_frames:
+            skipped["short_track"] = skipped.get("short_track", 0) + 1
+            continue
+        steps = np.array([int(s.time_step) for s in states], dtype=np.int64)
+        pos = np.array([np.asarray(s.position, dtype=np.float64) for s in states])
+        vel = np.array([float(getattr(s, "velocity", 0.0) or 0.0) for s in states])
+        acc_list = [getattr(s, "acceleration", None) for s in states]
+        acc = (np.array([float(a) for a in acc_list]) if all(a is not None for a in acc_list)
+               else np.gradient(vel, dt))
+        shape = ob.obstacle_shape
+        length = float(getattr(shape, "length", 4.5))
+        width = float(getattr(shape, "width", 1.8))
+        cls = 3 if "truck" in str(ob.obstacle_type).lower() or "bus" in str(
+            ob.obstacle_type).lower() else (1 if "motorcycle" in str(ob.obstacle_type).lower()
+                                            else 2)
+        per.append((int(ob.obstacle_id), steps, pos, np.abs(vel), acc, length, width, cls))
+    if per:
+        allpos = np.concatenate([q[2] for q in per])
+        s, left = _project(lane_map.reference, allpos)
+        lanes = _lanes_of_points(scenario, lane_map, allpos)
+        i = 0
+        for vid, steps, _pos, vel, acc, length, width, cls in per:
+            n = steps.shape[0]
+            sl = slice(i, i + n)
+            i += n
+            x = s[sl] + length / 2.0
+            y = (lane_map.merge_lane - 0.5) * lane_map.lane_width - left[sl]
+            if np.any(np.diff(steps) != 1) or np.any(vel > MAX_SPEED):
+                key = "frame_gap" if np.any(np.diff(steps) != 1) else "impossible_speed"
+                skipped[key] = skipped.get(key, 0) + 1
+                continue
+            tracks.append(Track(vid, steps, x, y, vel, acc, lanes[sl], length, width, cls))
+    return tracks, lane_map, skipped, dt
+
+
+def extract_commonroad(
+    path: str | os.PathLike[str], config: ExtractConfig | None = None, *, min_frames: int = 5
+) -> tuple[list[Case], dict[str, Any]]:
+    """Read a CommonRoad scenario and extract its merge cases (as for NGSIM).
+
+    The extraction uses the scenario's own road geometry (:class:`LaneMap`) with the auxiliary
+    and on-ramp lanes as ramp lanes unless ``config`` names others.
+
+    Returns:
+        ``(cases, summary)`` as :func:`merge_env.data.extract.extract_cases`, with reader skips
+        (``short_track``, ...) under ``read_skipped``.
+    """
+    tracks, lane_map, skipped, _ = read_commonroad(path, min_frames=min_frames)
+    cfg = config or ExtractConfig()
+    if cfg.ramp_lanes is None:
+        from dataclasses import replace
+
+        cfg = replace(cfg, ramp_lanes=(lane_map.aux_lane, lane_map.ramp_lane),
+                      merge_lane=lane_map.merge_lane)
+    vt = VehicleTable.from_tracks(tracks, source=str(path))
+    vt = VehicleTable(vt.columns, vt.starts, vt.ends, vt.source, dict(skipped))
+    return extract_cases(vt, lane_map.road, cfg)
+
+
+# ----------------------------------------------------------------------------- writer
+def write_commonroad(
+    data: Case | Sequence[Track],
+    path: str | os.PathLike[str],
+    road: RoadGeometry | None = None,
+    *,
+    dt: float = 0.1,
+    upstream: float = 0.0,
+    id_offset: int = 100,
+    all_lanes: bool = True,
+) -> Path:
+    """Write a case (or tracks sharing frame numbers) as a CommonRoad 2020a XML scenario.
+
+    The road is straight along the CommonRoad x axis, lane ``k`` occupying
+    ``-k*w <= y < -(k-1)*w`` (CommonRoad's y points left, the road frame's y right). Main lanes
+    ``1 .. road.merge_lane`` (only ``road.main_lanes`` with ``all_lanes=False``; the reader
+    numbers lanes from the leftmost lanelet, so leaving lanes out renumbers them) are split into three lanelets at ``gore`` and ``ramp_end``; the ramp lane
+    becomes an on-ramp lanelet from ``upstream`` to ``gore`` (no neighbours) followed by an
+    auxiliary lanelet from ``gore`` to ``ramp_end`` right of the merge lane. Vehicles become
+    dynamic obstacles (rectangles) whose centre is the front centre minus half the length, with
+    obstacle ID ``vehicle_id + id_offset`` (CommonRoad IDs are shared with the lanelets, which
+    are numbered from 1); time step = frame - first frame. The file is written atomically.
+
+    Returns:
+        The path written.
+    """
+    _require_commonroad()
+    import tempfile
+    import warnings
+
+    from commonroad.common.common_lanelet import LaneletType
+    from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
+    from commonroad.common.util import FileFormat
+    from commonroad.planning.planning_problem import PlanningProblemSet
+    from commonroad.prediction.prediction import TrajectoryPrediction
+    from commonroad.scenario.lanelet import Lanelet
+    from commonroad.scenario.obstacle import DynamicObstacle, ObstacleType
+    from commonroad.scenario.scenario import Scenario, ScenarioID
+    from commonroad.scenario.state import InitialState, KSState
+    from commonroad.scenario.trajectory import Trajectory
+
+    try:  # commonroad-io >= 2025
+        from commonroad.geometry.obstacle_shapes.rect_obstacle_shape import (
+            RectObstacleShape as Rectangle,
+        )
+    except ImportError:  # pragma: no cover - older commonroad-io
+        from commonroad.geometry.shape import Rectangle  # type: ignore[no-redef]
+
+    road = road or RoadGeometry.i80()
+    tracks = list(data.roles + data.others) if isinstance(data, Case) else list(data)
+    if not tracks:
+        raise ValueError(f"write_commonroad({path}): nothing to write")
+    f0 = min(t.first_frame for t in tracks)
+    w = road.lane_width
+    cuts = [upstream, road.gore, road.ramp_end, road.section_length]
+    scenario = Scenario(dt=dt, scenario_id=ScenarioID(country_id="USA", map_name="Merge",
+                                                      map_id=1))
+    ids: dict[tuple[int, int], int] = {}
+    next_id = [1]
+
+    def lid(lane: int, seg: int) -> int:
+        if (lane, seg) not in ids:
+            ids[(lane, seg)] = next_id[0]
+            next_id[0] += 1
+        return ids[(lane, seg)]
+
+    def make(lane: int, seg: int, x0: float, x1: float, *, left: int | None, right: int | None,
+             pred: list[int], succ: list[int], kind: Any = LaneletType.MAIN_CARRIAGE_WAY) -> Any:
+        xs = np.linspace(x0, x1, 6)
+        yl = np.full_like(xs, -(lane - 1) * w)
+        yr = np.full_like(xs, -lane * w)
+        return Lanelet(
+            np.stack([xs, yl], 1), np.stack([xs, (yl + yr) / 2], 1), np.stack([xs, yr], 1),
+            lid(lane, seg), predecessor=pred, successor=succ,
+            adjacent_left=left, adjacent_left_same_direction=True if left is not None else None,
+            adjacent_right=right,
+            adjacent_right_same_direction=True if right is not None else None,
+            lanelet_type={LaneletType.HIGHWAY, kind},
+        )
+
+    mains = list(range(1, road.merge_lane + 1)) if all_lanes else list(road.main_lanes)
+    ramp = road.ramp_lane
+    lls = []
+    for seg in range(3):
+        for k in mains:
+            left = lid(k - 1, seg) if k - 1 in mains else None
+            right = lid(k + 1, seg) if k + 1 in mains else (
+                lid(ramp, 1) if (k == road.merge_lane and seg == 1) else None)
+            pred = [lid(k, seg - 1)] if seg > 0 else []
+            succ = [lid(k, seg + 1)] if seg < 2 else []
+            lls.append(make(k, seg, cuts[seg], cuts[seg + 1], left=left, right=right,
+                            pred=pred, succ=succ))
+    lls.append(make(ramp, 0, cuts[0], cuts[1], left=None, right=None, pred=[],
+                    succ=[lid(ramp, 1)], kind=LaneletType.ACCESS_RAMP))
+    lls.append(make(ramp, 1, cuts[1], cuts[2], left=lid(road.merge_lane, 1), right=None,
+                    pred=[lid(ramp, 0)], succ=[], kind=LaneletType.ACCESS_RAMP))
+    for ll in lls:
+        scenario.lanelet_network.add_lanelet(ll)
+    for t in tracks:
+        cx = t.x - t.length / 2.0
+        cy = -t.y
+        steps = t.frames - f0
+        states = [
+            KSState(time_step=int(s), position=np.array([cx[i], cy[i]]), velocity=float(t.v[i]),
+                    orientation=0.0, steering_angle=0.0)
+            for i, s in enumerate(steps)
+        ]
+        init = InitialState(time_step=int(steps[0]), position=np.array([cx[0], cy[0]]),
+                            velocity=float(t.v[0]), orientation=0.0, acceleration=float(t.a[0]),
+                            yaw_rate=0.0, slip_angle=0.0)
+        shape = Rectangle(length=t.length, width=t.width)
+        pred = None
+        if len(states) > 1:
+            pred = TrajectoryPrediction(Trajectory(int(steps[1]), states[1:]), shape)
+        otype = {1: ObstacleType.MOTORCYCLE, 3: ObstacleType.TRUCK}.get(t.vehicle_class,
+                                                                         ObstacleType.CAR)
+        scenario.add_objects(DynamicObstacle(int(t.vehicle_id) + id_offset, otype, shape, init,
+                                             pred))
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmpdir = tempfile.mkdtemp(prefix=f".{p.stem}.", dir=p.parent)
+    tmp = os.path.join(tmpdir, p.name)
+    try:
+        writer = CommonRoadFileWriter(scenario, PlanningProblemSet(), author="mergebench",
+                                      affiliation="mergebench", source="mergebench synthetic",
+                                      tags=set(), decimal_precision=4,
+                                      file_format=FileFormat.XML)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            writer.write_to_file(tmp, OverwriteExistingFile.ALWAYS)
+        os.replace(tmp, p)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+        os.rmdir(tmpdir)
+    return p
