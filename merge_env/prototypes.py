@@ -1,0 +1,851 @@
+"""Prototype trajectories of the target's reaction patterns, and host plans for what-if queries.
+
+DESIGN.md section 5 and the seed paper's section III: for each prediction instant and host plan,
+the target's ``M`` reaction patterns (default ``yield_strong``, ``yield_mild``, ``pass_mild``,
+``pass_strong``, least to most aggressive) are represented by one prototype trajectory each.
+
+Each prototype is the solution of a small quadratic programme over the target's longitudinal
+positions ``x_1..x_T`` (frames ``k+1..k+T``). We work in deviations from the target's
+constant-velocity (CV) extrapolation, ``xi_t = x_t - x_0 - v_0 t dt``, so speed, acceleration and
+jerk are linear in ``xi`` (backward differences, the initial speed ``v_0`` and acceleration
+``a_0`` fixed):
+
+    v = v_0 + D xi,   a = D^2 xi,   j = D^3 xi - (a_0 / dt) e_1,      D = backward difference / dt
+
+    minimise   w_acc |a|^2 + w_jerk |j|^2 + w_speed |v - v_0|^2
+    subject to x_{k_m} = b_j                               (the pattern's target, equality)
+               v_min <= v <= v_max,  a_min <= a <= a_max,  |j| <= j_max       (bounds)
+               x_t <= x_front(t) - L_front - min_front_gap                     (front gap)
+
+where ``k_m`` is the host plan's merging step (first step its body overlaps the merge lane, or
+the horizon end, :func:`merge_env.criticality.merging_index`), ``x_front`` the front vehicle
+extrapolated at constant velocity from its current state (never read from the future), and the
+pattern's target position ``b_j`` at ``k_m`` is (see :class:`PatternSpec`):
+
+* yield patterns: ``b = min(x_mp - s - tau * v_host, x_cv + a_off * t_m^2 / 2)``: the target's front
+  stays behind the host's rear at the merging point ``x_mp`` by a space + time gap, and at least
+  as far back as a constant deceleration ``a_off < 0`` would put it;
+* pass patterns: ``b = max(x_mp + L_host + L_target + s + tau * v_host, x_cv + a_off t_m^2 / 2)``: the
+  target's rear is ahead of the host's front by the gap, and at least as far ahead as keeping its
+  speed (``a_off = 0``, ``pass_mild``) or accelerating (``a_off > 0``, ``pass_strong``) would put it.
+
+The targets are strictly increasing with the pattern index, so the prototypes are ordered by
+criticality. Targets outside the kinematically reachable band (extreme jerk-limited braking /
+acceleration profiles, shrunk by ``reach_fraction``, and the front gap) are clipped into it and the
+pattern is flagged ``infeasible`` (its target could not be met within the bounds).
+
+Solution: with all weights shared by the patterns, the equality-constrained QP has the exact
+closed form ``xi = a_0 g + H^{-1} e_k (beta - a_0 g_k) / H^{-1}_{kk}`` (``H`` the cost Hessian,
+``g`` the free response to ``a_0``), evaluated batched over all samples and patterns in numpy.
+Rows whose closed-form solution violates a bound are re-solved with OSQP (one set-up per merging
+step, reused through ``update``, warm-started from the closed form). Rows OSQP finds infeasible
+are solved again with slack on every constraint (soft target, penalised bound violations) and
+flagged ``infeasible``: there are always exactly ``M`` prototypes.
+
+Host plans for what-if queries (:func:`make_host_plans`) use the same QP machinery for the
+host's longitudinal motion and a smooth quintic lane-change profile for its lateral motion.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+
+from merge_env.config import DEFAULT_TIME, Role, TimeConfig
+from merge_env.road import RoadGeometry
+from merge_env.samples import DEFAULT_PATTERNS
+
+__all__ = [
+    "DEFAULT_PROTOTYPE_CONFIG",
+    "HOST_PLAN_KINDS",
+    "HostPlanKind",
+    "PatternKind",
+    "PatternSpec",
+    "PrototypeConfig",
+    "PrototypeSet",
+    "Solver",
+    "build_prototypes",
+    "cv_front_bound",
+    "decision_step",
+    "kinematics",
+    "make_host_plans",
+    "pattern_targets",
+    "solve_longitudinal",
+]
+
+
+class PatternKind(str, enum.Enum):
+    """Whether a reaction pattern lets the host in first or passes the merging point first."""
+
+    YIELD = "yield"
+    PASS = "pass"
+
+
+class Solver(enum.IntEnum):
+    """Which solver produced a prototype (codes in :attr:`PrototypeSet.solver`)."""
+
+    CLOSED_FORM = 0
+    """Exact batched solution of the equality-constrained QP (no inequality active)."""
+    OSQP = 1
+    """OSQP with the hard bounds."""
+    OSQP_SLACK = 2
+    """OSQP with slack on the target and every bound (hard problem infeasible)."""
+
+
+@dataclass(frozen=True)
+class PatternSpec:
+    """One target reaction pattern.
+
+    Attributes:
+        name: pattern name (e.g. ``"yield_mild"``).
+        kind: :class:`PatternKind`: yield (behind the host's merging point) or pass (ahead).
+        time_gap: time gap ``tau`` to the host at its merging instant [s] (times the host's speed).
+        space_gap: space gap ``s`` to the host at its merging instant [m].
+        accel_offset: constant acceleration ``a_off`` relative to the target's current speed whose
+            displacement bounds the target on the far side [m/s^2] (``<= 0`` for yields).
+    """
+
+    name: str
+    kind: PatternKind
+    time_gap: float
+    space_gap: float
+    accel_offset: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", PatternKind(self.kind))
+        for f in ("time_gap", "space_gap", "accel_offset"):
+            v = getattr(self, f)
+            if not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"PatternSpec.{f}: must be a finite number, got {v!r}")
+            object.__setattr__(self, f, float(v))
+        if self.time_gap < 0 or self.space_gap < 0:
+            raise ValueError(f"PatternSpec({self.name!r}).time_gap/space_gap: must be >= 0")
+        if self.kind is PatternKind.YIELD and self.accel_offset > 0:
+            raise ValueError(f"PatternSpec({self.name!r}).accel_offset: must be <= 0 for a yield")
+
+
+DEFAULT_PATTERN_SPECS: tuple[PatternSpec, ...] = (
+    PatternSpec("yield_strong", PatternKind.YIELD, time_gap=1.2, space_gap=3.0, accel_offset=-1.5),
+    PatternSpec("yield_mild", PatternKind.YIELD, time_gap=0.2, space_gap=1.0, accel_offset=-0.4),
+    PatternSpec("pass_mild", PatternKind.PASS, time_gap=0.0, space_gap=0.5, accel_offset=0.0),
+    PatternSpec("pass_strong", PatternKind.PASS, time_gap=0.6, space_gap=2.0, accel_offset=0.8),
+)
+"""Default M = 4 patterns (names = :data:`merge_env.samples.DEFAULT_PATTERNS`). Modelling choices:
+gaps and offsets are tuned so the four prototypes are kinematically plausible, clearly separated in
+criticality and span the targets' real reactions in the simulator's and NGSIM-like cases."""
+
+
+@dataclass(frozen=True)
+class PrototypeConfig:
+    """Configuration of the prototype QPs.
+
+    Attributes:
+        patterns: the ``M`` pattern specs, least to most aggressive: all yields first, then all
+            passes; within each kind the targets must be strictly ordered (yields with
+            non-increasing gaps, passes with non-decreasing gaps, ``accel_offset`` increasing).
+        v_min, v_max: speed bounds [m/s].
+        a_min, a_max: acceleration bounds [m/s^2].
+        j_max: jerk bound ``|j| <= j_max`` [m/s^3].
+        min_front_gap: minimum bumper gap to the (CV-extrapolated) front vehicle [m].
+        w_acc, w_jerk, w_speed: cost weights on squared acceleration, jerk and speed change.
+        reach_fraction: fraction of the extreme (jerk-limited full braking / acceleration)
+            displacement a target may demand before it is clipped and flagged, in (0, 1].
+        clip_spacing: separation kept between clipped targets of neighbouring patterns [m].
+        slack_target_weight: quadratic penalty on missing the target in the slack problem.
+        slack_bound_weight: linear (and 0.1x quadratic) penalty on bound violations in the
+            slack problem.
+        bound_tol: tolerance of the bound check that sends closed-form rows to OSQP.
+        min_decision_time: earliest time at which a pattern's target is imposed [s]: the
+            decision step is ``k_d = max(k_m, ceil(min_decision_time / dt))`` (capped at ``T``),
+            so that a host already overlapping the merge lane still gets distinct patterns.
+    """
+
+    patterns: tuple[PatternSpec, ...] = DEFAULT_PATTERN_SPECS
+    v_min: float = 0.0
+    v_max: float = 40.0
+    a_min: float = -6.0
+    a_max: float = 3.5
+    j_max: float = 12.0
+    min_front_gap: float = 1.5
+    w_acc: float = 1.0
+    w_jerk: float = 0.1
+    w_speed: float = 0.05
+    reach_fraction: float = 0.75
+    clip_spacing: float = 0.5
+    slack_target_weight: float = 100.0
+    slack_bound_weight: float = 1e4
+    bound_tol: float = 1e-6
+    min_decision_time: float = 1.5
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "patterns", tuple(self.patterns))
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the field if the configuration is unusable."""
+        c = "PrototypeConfig"
+        for f in (
+            "v_min", "v_max", "a_min", "a_max", "j_max", "min_front_gap", "w_acc", "w_jerk",
+            "w_speed", "reach_fraction", "clip_spacing", "slack_target_weight",
+            "slack_bound_weight", "bound_tol", "min_decision_time",
+        ):  # fmt: skip
+            v = getattr(self, f)
+            if not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"{c}.{f}: must be a finite number, got {v!r}")
+        if len(self.patterns) < 2:
+            raise ValueError(f"{c}.patterns: needs at least 2 patterns, got {len(self.patterns)}")
+        if not all(isinstance(p, PatternSpec) for p in self.patterns):
+            raise ValueError(f"{c}.patterns: every entry must be a PatternSpec")
+        names = [p.name for p in self.patterns]
+        if len(set(names)) != len(names):
+            raise ValueError(f"{c}.patterns: names must be unique, got {names}")
+        kinds = [p.kind for p in self.patterns]
+        n_y = sum(k is PatternKind.YIELD for k in kinds)
+        if kinds != [PatternKind.YIELD] * n_y + [PatternKind.PASS] * (len(kinds) - n_y):
+            raise ValueError(f"{c}.patterns: all yield patterns must come before pass patterns")
+        offs = [p.accel_offset for p in self.patterns]
+        if any(b <= a for a, b in zip(offs, offs[1:])):
+            raise ValueError(f"{c}.patterns: accel_offset must be strictly increasing, got {offs}")
+        for p, q in zip(self.patterns, self.patterns[1:]):
+            if p.kind is q.kind is PatternKind.YIELD and (
+                q.time_gap > p.time_gap or q.space_gap > p.space_gap
+            ):
+                raise ValueError(
+                    f"{c}.patterns: yield gaps must not increase with aggressiveness "
+                    f"({p.name} -> {q.name})"
+                )
+            if p.kind is q.kind is PatternKind.PASS and (
+                q.time_gap < p.time_gap or q.space_gap < p.space_gap
+            ):
+                raise ValueError(
+                    f"{c}.patterns: pass gaps must not decrease with aggressiveness "
+                    f"({p.name} -> {q.name})"
+                )
+        if not self.v_min >= 0 or not self.v_max > self.v_min:
+            raise ValueError(f"{c}.v_max: need 0 <= v_min < v_max, got {self.v_min}, {self.v_max}")
+        if not self.a_min < 0 < self.a_max:
+            raise ValueError(f"{c}.a_min: need a_min < 0 < a_max, got {self.a_min}, {self.a_max}")
+        if self.j_max <= 0:
+            raise ValueError(f"{c}.j_max: must be positive, got {self.j_max}")
+        if self.min_front_gap < 0:
+            raise ValueError(f"{c}.min_front_gap: must be >= 0, got {self.min_front_gap}")
+        if self.w_acc < 0 or self.w_jerk < 0 or self.w_speed < 0:
+            raise ValueError(f"{c}.w_acc: cost weights must be >= 0")
+        if self.w_acc == 0 and self.w_speed == 0:
+            raise ValueError(f"{c}.w_acc: w_acc or w_speed must be positive (positive definite)")
+        if not 0 < self.reach_fraction <= 1:
+            raise ValueError(f"{c}.reach_fraction: must lie in (0, 1], got {self.reach_fraction}")
+        if self.min_decision_time < 0:
+            raise ValueError(f"{c}.min_decision_time: must be >= 0, got {self.min_decision_time}")
+        if self.clip_spacing < 0 or self.bound_tol <= 0:
+            raise ValueError(f"{c}.clip_spacing: must be >= 0 (and bound_tol > 0)")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Pattern names, least to most aggressive."""
+        return tuple(p.name for p in self.patterns)
+
+    @property
+    def n_patterns(self) -> int:
+        """Number of patterns M."""
+        return len(self.patterns)
+
+
+DEFAULT_PROTOTYPE_CONFIG = PrototypeConfig()
+assert DEFAULT_PROTOTYPE_CONFIG.names == DEFAULT_PATTERNS
+
+
+@dataclass(frozen=True, eq=False)
+class PrototypeSet:
+    """Prototypes of ``N`` queries and ``M`` patterns over ``T`` steps.
+
+    Attributes:
+        x: ``(N, M, T)`` target front position at frames ``k+1..k+T`` [m].
+        v: ``(N, M, T)`` target speed [m/s].
+        a: ``(N, M, T)`` target acceleration [m/s^2].
+        infeasible: ``(N, M)`` True where the pattern's target was clipped or slack was needed.
+        solver: ``(N, M)`` int8 :class:`Solver` code of each row.
+        target: ``(N, M)`` the (clipped) target position at the merging step [m].
+        merge_step: ``(N,)`` merging step ``k_m`` in ``1..T``.
+        decision_step: ``(N,)`` step ``k_d`` at which the pattern targets are imposed.
+        merge_point: ``(N,)`` merging point ``x_mp`` [m].
+        names: pattern names.
+    """
+
+    x: NDArray[np.float64]
+    v: NDArray[np.float64]
+    a: NDArray[np.float64]
+    infeasible: NDArray[np.bool_]
+    solver: NDArray[np.int8]
+    target: NDArray[np.float64]
+    merge_step: NDArray[np.int64]
+    decision_step: NDArray[np.int64]
+    merge_point: NDArray[np.float64]
+    names: tuple[str, ...] = field(default=DEFAULT_PATTERNS)
+
+
+# --------------------------------------------------------------------------- QP algebra
+@lru_cache(maxsize=32)
+def _operators(t: int, dt: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Backward-difference operators D, D^2, D^3 (``(T, T)``, units 1/s^n) on deviations."""
+    d = (np.eye(t) - np.eye(t, k=-1)) / dt
+    d2 = d @ d
+    return d, d2, d2 @ d
+
+
+@lru_cache(maxsize=32)
+def _hessian(t: int, dt: float, w_acc: float, w_jerk: float, w_speed: float) -> tuple[
+    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]
+]:
+    """``(H, H^{-1}, g)``: cost Hessian (cost = xi'H xi - 2 a0 r'xi), its inverse, free response."""
+    d, d2, d3 = _operators(t, dt)
+    h = w_acc * d2.T @ d2 + w_jerk * d3.T @ d3 + w_speed * d.T @ d
+    hinv = np.linalg.inv(h)
+    hinv = 0.5 * (hinv + hinv.T)
+    r = (w_jerk / dt) * d3[0]  # linear term: -2 a0 r' xi, r = (w_jerk/dt) D3' e1
+    g = hinv @ r
+    for arr in (h, hinv, g):
+        arr.setflags(write=False)
+    return h, hinv, g
+
+
+def kinematics(
+    xi: NDArray[np.float64], v0: NDArray[np.float64], a0: NDArray[np.float64], dt: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Speed, acceleration and jerk of deviation trajectories.
+
+    Args:
+        xi: ``(..., T)`` deviations from the CV extrapolation [m].
+        v0: ``(...)`` initial speed [m/s]; a0: ``(...)`` initial acceleration [m/s^2].
+        dt: step [s].
+
+    Returns:
+        ``(v, a, j)`` each ``(..., T)`` in m/s, m/s^2, m/s^3 (backward differences).
+    """
+    dxi = np.diff(xi, axis=-1, prepend=0.0) / dt
+    v = np.asarray(v0)[..., None] + dxi
+    a = np.diff(dxi, axis=-1, prepend=0.0) / dt
+    j = np.diff(a, axis=-1, prepend=np.asarray(a0, dtype=np.float64)[..., None]) / dt
+    return v, a, j
+
+
+def _violation(
+    xi: NDArray[np.float64],
+    v0: NDArray[np.float64],
+    a0: NDArray[np.float64],
+    ub: NDArray[np.float64],
+    cfg: PrototypeConfig,
+    dt: float,
+) -> NDArray[np.float64]:
+    """Largest bound violation per row (``(R,)``, >= 0; units mixed m/s, m/s^2, m/s^3, m)."""
+    v, a, j = kinematics(xi, v0, a0, dt)
+    viol = np.maximum.reduce(
+        [
+            np.max(cfg.v_min - v, axis=-1),
+            np.max(v - cfg.v_max, axis=-1),
+            np.max(cfg.a_min - a, axis=-1),
+            np.max(a - cfg.a_max, axis=-1),
+            np.max(np.abs(j) - cfg.j_max, axis=-1),
+            np.max(xi - ub, axis=-1),
+        ]
+    )
+    return np.maximum(viol, 0.0)
+
+
+class _OsqpTemplates:
+    """OSQP problems for one (T, dt, weights, bounds) set-up, one per merging step, cached."""
+
+    def __init__(self, t: int, dt: float, cfg: PrototypeConfig) -> None:
+        import osqp  # noqa: F401  (fail early if missing)
+
+        self.t, self.dt, self.cfg = t, dt, cfg
+        self.h, _, _ = _hessian(t, dt, cfg.w_acc, cfg.w_jerk, cfg.w_speed)
+        d, d2, d3 = _operators(t, dt)
+        self.g_ineq = np.vstack([d, d2, d3, np.eye(t)])  # (4T, T): v-v0, a, j, xi
+        self.r = (cfg.w_jerk / dt) * d3[0]
+        self._hard: dict[int, object] = {}
+        self._slack: dict[int, object] = {}
+        self.settings = dict(
+            verbose=False, polishing=True, eps_abs=1e-7, eps_rel=1e-7, max_iter=20000,
+            warm_starting=True,
+        )  # fmt: skip
+
+    def _bounds(self, v0: float, a0: float, ub: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+        cfg, t = self.cfg, self.t
+        lo = np.concatenate(
+            [np.full(t, cfg.v_min - v0), np.full(t, cfg.a_min), np.full(t, -cfg.j_max),
+             np.full(t, -np.inf)]
+        )  # fmt: skip
+        hi = np.concatenate(
+            [np.full(t, cfg.v_max - v0), np.full(t, cfg.a_max), np.full(t, cfg.j_max), ub]
+        )
+        lo[2 * t] += a0 / self.dt
+        hi[2 * t] += a0 / self.dt
+        return lo, hi
+
+    def hard(self, k: int):  # noqa: ANN201
+        import osqp
+
+        if k not in self._hard:
+            t = self.t
+            e = np.zeros((1, t))
+            e[0, k - 1] = 1.0
+            a = sp.csc_matrix(np.vstack([e, self.g_ineq]))
+            p = sp.csc_matrix(np.triu(2.0 * self.h))
+            prob = osqp.OSQP()
+            lo = np.concatenate([[0.0], np.full(4 * t, -np.inf)])
+            hi = np.concatenate([[0.0], np.full(4 * t, np.inf)])
+            prob.setup(p, np.zeros(t), a, lo, hi, **self.settings)
+            self._hard[k] = prob
+        return self._hard[k]
+
+    def slack(self, k: int):  # noqa: ANN201
+        import osqp
+
+        if k not in self._slack:
+            t, cfg = self.t, self.cfg
+            ni = 4 * t
+            e = np.zeros((1, t))
+            e[0, k - 1] = 1.0
+            # z = [xi (T), sigma (1), s (ni)]
+            rows = [
+                np.hstack([e, -np.ones((1, 1)), np.zeros((1, ni))]),
+                np.hstack([self.g_ineq, np.zeros((ni, 1)), np.eye(ni)]),
+                np.hstack([self.g_ineq, np.zeros((ni, 1)), -np.eye(ni)]),
+                np.hstack([np.zeros((ni, t + 1)), np.eye(ni)]),
+            ]
+            a = sp.csc_matrix(np.vstack(rows))
+            pd = np.zeros((t + 1 + ni, t + 1 + ni))
+            pd[:t, :t] = 2.0 * self.h
+            pd[t, t] = 2.0 * cfg.slack_target_weight
+            pd[t + 1 :, t + 1 :] = np.eye(ni) * 0.2 * cfg.slack_bound_weight
+            prob = osqp.OSQP()
+            n_c = 1 + 3 * ni
+            prob.setup(
+                sp.csc_matrix(np.triu(pd)), np.zeros(t + 1 + ni), a,
+                np.full(n_c, -np.inf), np.full(n_c, np.inf), **self.settings,
+            )  # fmt: skip
+            self._slack[k] = prob
+        return self._slack[k]
+
+    def solve(
+        self, k: int, beta: float, v0: float, a0: float, ub: NDArray[np.float64],
+        xi_init: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], Solver]:  # fmt: skip
+        import osqp
+
+        t, cfg = self.t, self.cfg
+        q = -2.0 * a0 * self.r
+        lo, hi = self._bounds(v0, a0, ub)
+        prob = self.hard(k)
+        prob.update(q=q, l=np.concatenate([[beta], lo]), u=np.concatenate([[beta], hi]))
+        prob.warm_start(x=xi_init)
+        res = prob.solve(raise_error=False)
+        ok = res.info.status_val in (
+            osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE
+        )
+        if ok and res.x is not None and np.all(np.isfinite(res.x)):
+            xi = np.asarray(res.x, dtype=np.float64)
+            viol = _violation(xi[None], np.array([v0]), np.array([a0]), ub[None], cfg, self.dt)[0]
+            if viol < 1e-3 and abs(xi[k - 1] - beta) < 1e-3:
+                return xi, Solver.OSQP
+        ni = 4 * t
+        prob = self.slack(k)
+        big = np.full(ni, np.inf)
+        qs = np.concatenate([q, [0.0], np.full(ni, cfg.slack_bound_weight)])
+        ls = np.concatenate([[beta], lo, -big, np.zeros(ni)])
+        us = np.concatenate([[beta], big, hi, big])
+        # finite stand-ins for infinite bounds in the slack rows (OSQP handles +-inf, keep them)
+        prob.update(q=qs, l=ls, u=us)
+        res = prob.solve(raise_error=False)
+        if res.x is None or not np.all(np.isfinite(res.x[:t])):  # pragma: no cover - defensive
+            return xi_init, Solver.OSQP_SLACK
+        return np.asarray(res.x[:t], dtype=np.float64), Solver.OSQP_SLACK
+
+
+_TEMPLATE_CACHE: dict[tuple, _OsqpTemplates] = {}
+
+
+def _templates(t: int, dt: float, cfg: PrototypeConfig) -> _OsqpTemplates:
+    key = (t, round(dt, 12), cfg)
+    if key not in _TEMPLATE_CACHE:
+        if len(_TEMPLATE_CACHE) > 8:
+            _TEMPLATE_CACHE.clear()
+        _TEMPLATE_CACHE[key] = _OsqpTemplates(t, dt, cfg)
+    return _TEMPLATE_CACHE[key]
+
+
+def solve_longitudinal(
+    v0: ArrayLike,
+    a0: ArrayLike,
+    step: ArrayLike,
+    beta: ArrayLike,
+    upper: ArrayLike | None,
+    cfg: PrototypeConfig,
+    horizon_steps: int,
+    dt: float,
+    *,
+    use_osqp: bool = True,
+    force_osqp: bool = False,
+) -> tuple[NDArray[np.float64], NDArray[np.int8]]:
+    """Solve ``R`` longitudinal QPs (one equality target each), batched.
+
+    Args:
+        v0: ``(R,)`` initial speeds [m/s]; a0: ``(R,)`` initial accelerations [m/s^2] (clipped
+            into ``[a_min, a_max]``).
+        step: ``(R,)`` int step ``k`` in ``1..T`` of the equality target.
+        beta: ``(R,)`` target deviation ``xi_k`` from the CV extrapolation at step ``k`` [m].
+        upper: ``(R, T)`` upper bounds on ``xi`` (front gap) [m], or None for none.
+        cfg: bounds and weights.
+        horizon_steps: ``T``.
+        dt: step [s].
+        use_osqp: re-solve rows violating a bound with OSQP (False: closed form only).
+        force_osqp: solve every row with OSQP (the per-row baseline of the benchmarks).
+
+    Returns:
+        ``(xi (R, T), solver (R,) int8 Solver codes)``.
+    """
+    t = int(horizon_steps)
+    v0 = np.asarray(v0, dtype=np.float64).reshape(-1)
+    r = v0.shape[0]
+    a0 = np.clip(np.asarray(a0, dtype=np.float64).reshape(-1), cfg.a_min, cfg.a_max)
+    step = np.asarray(step, dtype=np.int64).reshape(-1)
+    beta = np.asarray(beta, dtype=np.float64).reshape(-1)
+    if a0.shape[0] != r or step.shape[0] != r or beta.shape[0] != r:
+        raise ValueError("solve_longitudinal: v0, a0, step and beta must all have shape (R,)")
+    if r and (step.min() < 1 or step.max() > t):
+        raise ValueError(f"solve_longitudinal.step: must lie in 1..{t}")
+    ub = np.full((r, t), np.inf) if upper is None else np.asarray(upper, dtype=np.float64)
+    if ub.shape != (r, t):
+        raise ValueError(f"solve_longitudinal.upper: expected shape ({r}, {t}), got {ub.shape}")
+    _, hinv, g = _hessian(t, float(dt), cfg.w_acc, cfg.w_jerk, cfg.w_speed)
+    kk = step - 1
+    base = a0[:, None] * g[None, :]
+    col = hinv[:, kk].T / hinv[kk, kk][:, None]
+    xi = base + col * (beta - base[np.arange(r), kk])[:, None]
+    solver = np.zeros(r, dtype=np.int8)
+    if not (use_osqp or force_osqp) or r == 0:
+        return xi, solver
+    if force_osqp:
+        bad = np.arange(r)
+    else:
+        bad = np.flatnonzero(_violation(xi, v0, a0, ub, cfg, dt) > cfg.bound_tol)
+    if bad.size:
+        tpl = _templates(t, float(dt), cfg)
+        for i in bad[np.argsort(step[bad], kind="stable")]:
+            xi[i], solver[i] = tpl.solve(int(step[i]), float(beta[i]), float(v0[i]),
+                                         float(a0[i]), ub[i], xi[i])  # fmt: skip
+    return xi, solver
+
+
+# --------------------------------------------------------------------------- reachability
+def _extreme_profiles(
+    v0: NDArray[np.float64], a0: NDArray[np.float64], cfg: PrototypeConfig, t: int, dt: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Deviation ``xi`` of the hardest jerk-limited braking and acceleration, ``(R, T)`` each."""
+    steps = np.arange(1, t + 1) * dt
+    a0 = np.clip(a0, cfg.a_min, cfg.a_max)
+    a_lo = np.maximum(a0[:, None] - cfg.j_max * steps, cfg.a_min)
+    a_hi = np.minimum(a0[:, None] + cfg.j_max * steps, cfg.a_max)
+    v_lo = np.maximum(v0[:, None] + np.cumsum(a_lo, axis=1) * dt, cfg.v_min)
+    v_hi = np.minimum(v0[:, None] + np.cumsum(a_hi, axis=1) * dt, cfg.v_max)
+    cv = v0[:, None] * steps
+    return np.cumsum(v_lo, axis=1) * dt - cv, np.cumsum(v_hi, axis=1) * dt - cv
+
+
+def cv_front_bound(
+    target_x0: ArrayLike,
+    target_v0: ArrayLike,
+    front_x0: ArrayLike,
+    front_v0: ArrayLike,
+    front_length: ArrayLike,
+    min_gap: float,
+    horizon_steps: int,
+    dt: float,
+) -> NDArray[np.float64]:
+    """Upper bound on the target's deviation ``xi`` from CV that keeps the front gap.
+
+    The front vehicle is extrapolated at constant velocity from its current state.
+
+    Returns:
+        ``(N, T)``: ``x_front(t) - L_front - min_gap - (x_0 + v_0 t)`` [m].
+    """
+    steps = np.arange(1, horizon_steps + 1) * dt
+    xf = np.asarray(front_x0, np.float64)[:, None] + np.asarray(front_v0, np.float64)[:, None] * steps
+    cv = np.asarray(target_x0, np.float64)[:, None] + np.asarray(target_v0, np.float64)[:, None] * steps
+    return xf - np.asarray(front_length, np.float64)[:, None] - min_gap - cv
+
+
+def decision_step(
+    merge_step: NDArray[np.int64], cfg: PrototypeConfig, t: int, dt: float
+) -> NDArray[np.int64]:
+    """Step ``k_d = min(max(k_m, ceil(min_decision_time / dt)), T)`` of the pattern targets."""
+    k_min = math.ceil(cfg.min_decision_time / dt - 1e-9)
+    return np.minimum(np.maximum(merge_step, k_min), t).astype(np.int64)
+
+
+def pattern_targets(
+    cfg: PrototypeConfig,
+    x0: NDArray[np.float64],
+    v0: NDArray[np.float64],
+    a0: NDArray[np.float64],
+    target_length: NDArray[np.float64],
+    host_length: NDArray[np.float64],
+    host_x: NDArray[np.float64],
+    host_speed: NDArray[np.float64],
+    step: NDArray[np.int64],
+    front_ub: NDArray[np.float64],
+    dt: float,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Target deviations ``beta (N, M)`` from CV at the decision step, and whether each was clipped.
+
+    Args:
+        cfg: the pattern specs and bounds.
+        x0, v0, a0: ``(N,)`` target's current position [m], speed [m/s], acceleration [m/s^2].
+        target_length, host_length: ``(N,)`` body lengths [m].
+        host_x, host_speed: ``(N,)`` host front position [m] and speed [m/s] at the decision step.
+        step: ``(N,)`` decision step ``k_d`` in ``1..T``.
+        front_ub: ``(N, T)`` front-gap upper bound on the deviation (:func:`cv_front_bound`).
+        dt: step [s].
+
+    Returns:
+        ``(beta (N, M) [m], clipped (N, M) bool)``; ``beta`` strictly increases with the pattern
+        index whenever the reachable band is not empty.
+    """
+    n, t = front_ub.shape
+    m = cfg.n_patterns
+    td = step * dt
+    kk = step - 1
+    cv = x0 + v0 * td
+    host_rear = host_x - host_length
+    raw = np.empty((n, m))
+    for j, p in enumerate(cfg.patterns):
+        kin = cv + 0.5 * p.accel_offset * td**2
+        gap = p.space_gap + p.time_gap * host_speed
+        if p.kind is PatternKind.YIELD:
+            raw[:, j] = np.minimum(host_rear - gap, kin)
+        else:
+            raw[:, j] = np.maximum(host_x + target_length + gap, kin)
+    raw -= cv[:, None]
+    xi_lo, xi_hi = _extreme_profiles(v0, a0, cfg, t, dt)
+    rows = np.arange(n)
+    lo = cfg.reach_fraction * xi_lo[rows, kk]
+    hi = np.minimum(cfg.reach_fraction * xi_hi[rows, kk], front_ub[rows, kk] - cfg.clip_spacing)
+    hi = np.maximum(hi, lo)
+    spacing = np.minimum(cfg.clip_spacing, (hi - lo) / (2 * max(m - 1, 1)))
+    offs = np.arange(m)[None, :] * spacing[:, None]
+    beta = np.clip(raw, lo[:, None] + offs, hi[:, None] - offs[:, ::-1])
+    return beta, np.abs(beta - raw) > 1e-9
+
+
+def build_prototypes(
+    history: ArrayLike,
+    dims: ArrayLike,
+    host_plans: ArrayLike,
+    road: RoadGeometry,
+    cfg: PrototypeConfig | None = None,
+    time: TimeConfig = DEFAULT_TIME,
+    *,
+    use_osqp: bool = True,
+    force_osqp: bool = False,
+) -> PrototypeSet:
+    """The ``M`` prototype trajectories of the target for ``N`` (state, host plan) queries.
+
+    Args:
+        history: ``(N, 3, H1, 4)`` host/target/front ``(x, y, v, a)`` at frames ``k-H..k``; only
+            the current frame (last) is used.
+        dims: ``(N, 3, 2)`` body ``(length, width)`` of host, target, front [m].
+        host_plans: ``(N, T, 2)`` host ``(x, y)`` at frames ``k+1..k+T`` [m].
+        road: road geometry (merge lane for the merging point).
+        cfg: prototype configuration (default :data:`DEFAULT_PROTOTYPE_CONFIG`).
+        time: time configuration (``dt``; ``T`` is taken from ``host_plans``).
+        use_osqp: re-solve bound-violating rows with OSQP (False: closed form only, for tests).
+        force_osqp: solve every row with OSQP (benchmark baseline).
+
+    Returns:
+        A :class:`PrototypeSet` with ``x, v, a (N, M, T)``.
+
+    Raises:
+        ValueError: on inconsistent shapes or non-finite inputs (naming the argument).
+    """
+    from merge_env.criticality import merging_index
+
+    cfg = DEFAULT_PROTOTYPE_CONFIG if cfg is None else cfg
+    hist, dims_a, plans = _check_inputs(history, dims, host_plans)
+    n, t = plans.shape[0], plans.shape[1]
+    m = cfg.n_patterns
+    dt = float(time.dt)
+    cur = hist[:, :, -1, :]
+    host, tgt, front = cur[:, Role.HOST], cur[:, Role.TARGET], cur[:, Role.FRONT]
+    x0, v0 = tgt[:, 0], np.clip(tgt[:, 2], cfg.v_min, cfg.v_max)
+    a0 = np.clip(tgt[:, 3], cfg.a_min, cfg.a_max)
+    k_m, x_mp = merging_index(plans, dims_a[:, Role.HOST], road)
+    step = decision_step(k_m, cfg, t, dt)
+    rows = np.arange(n)
+    prev = np.where(step > 1, plans[rows, np.maximum(step - 2, 0), 0], host[:, 0])
+    v_host = np.maximum((plans[rows, step - 1, 0] - prev) / dt, 0.0)
+    ub = cv_front_bound(
+        x0, v0, front[:, 0], np.maximum(front[:, 2], 0.0), dims_a[:, Role.FRONT, 0],
+        cfg.min_front_gap, t, dt,
+    )  # fmt: skip
+    beta, clipped = pattern_targets(
+        cfg, x0, v0, a0, dims_a[:, Role.TARGET, 0], dims_a[:, Role.HOST, 0],
+        plans[rows, step - 1, 0], v_host, step, ub, dt,
+    )  # fmt: skip
+    rep = lambda arr: np.repeat(arr, m, axis=0)  # noqa: E731
+    xi, solver = solve_longitudinal(
+        rep(v0), rep(a0), rep(step), beta.reshape(-1), rep(ub), cfg, t, dt,
+        use_osqp=use_osqp, force_osqp=force_osqp,
+    )  # fmt: skip
+    v, a, _ = kinematics(xi, rep(v0), rep(a0), dt)
+    steps = np.arange(1, t + 1) * dt
+    x = rep(x0)[:, None] + rep(v0)[:, None] * steps + xi
+    solver = solver.reshape(n, m)
+    return PrototypeSet(
+        x=x.reshape(n, m, t),
+        v=v.reshape(n, m, t),
+        a=a.reshape(n, m, t),
+        infeasible=clipped | (solver == Solver.OSQP_SLACK),
+        solver=solver,
+        target=beta + (x0 + v0 * step * dt)[:, None],
+        merge_step=k_m,
+        decision_step=step,
+        merge_point=x_mp,
+        names=cfg.names,
+    )
+
+
+def _check_inputs(
+    history: ArrayLike, dims: ArrayLike, host_plans: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    hist = np.asarray(history, dtype=np.float64)
+    dims_a = np.asarray(dims, dtype=np.float64)
+    plans = np.asarray(host_plans, dtype=np.float64)
+    if hist.ndim != 4 or hist.shape[1] != 3 or hist.shape[3] != 4 or hist.shape[2] < 1:
+        raise ValueError(f"history: expected shape (N, 3, H1, 4), got {hist.shape}")
+    n = hist.shape[0]
+    if dims_a.shape != (n, 3, 2):
+        raise ValueError(f"dims: expected shape ({n}, 3, 2), got {dims_a.shape}")
+    if plans.ndim != 3 or plans.shape[0] != n or plans.shape[2] != 2 or plans.shape[1] < 1:
+        raise ValueError(f"host_plans: expected shape ({n}, T, 2), got {plans.shape}")
+    for name, arr in (("history", hist), ("dims", dims_a), ("host_plans", plans)):
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name}: contains non-finite values")
+    if np.any(dims_a <= 0):
+        raise ValueError("dims: vehicle lengths and widths must be positive")
+    return hist, dims_a, plans
+
+
+# --------------------------------------------------------------------------- host plans
+class HostPlanKind(str, enum.Enum):
+    """Candidate host plans for what-if queries."""
+
+    MERGE_AHEAD = "merge_ahead"
+    """Accelerate to get ahead of the target and change lane now."""
+    MERGE_BEHIND = "merge_behind"
+    """Slow down to fall in behind the target, change lane after a delay."""
+    WAIT = "wait"
+    """Keep the current speed and stay in the ramp lane."""
+    ABORT = "abort"
+    """Brake firmly and steer back to the ramp-lane centre."""
+    KEEP = "keep"
+    """Keep the current speed and change lane now."""
+
+
+HOST_PLAN_KINDS: tuple[str, ...] = tuple(k.value for k in HostPlanKind)
+
+_HOST_CFG = PrototypeConfig(a_min=-4.0, a_max=2.5, j_max=5.0, w_speed=0.02)
+
+
+def _lane_change(
+    y0: float, y1: float, start: float, duration: float, steps: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Quintic (minimum-jerk) lateral profile from ``y0`` to ``y1`` [m] at times ``steps`` [s]."""
+    s = np.clip((steps - start) / duration, 0.0, 1.0)
+    return y0 + (y1 - y0) * (10 * s**3 - 15 * s**4 + 6 * s**5)
+
+
+def make_host_plans(
+    history: ArrayLike,
+    dims: ArrayLike,
+    road: RoadGeometry,
+    kinds: Sequence[str | HostPlanKind] = (
+        HostPlanKind.MERGE_AHEAD, HostPlanKind.MERGE_BEHIND, HostPlanKind.WAIT, HostPlanKind.ABORT,
+    ),  # fmt: skip
+    time: TimeConfig = DEFAULT_TIME,
+    *,
+    lane_change_duration: float = 3.0,
+    gap: float = 2.0,
+    cfg: PrototypeConfig | None = None,
+) -> tuple[NDArray[np.float64], tuple[str, ...]]:
+    """Candidate host plans from the current scene, built with the prototypes' QP machinery.
+
+    Args:
+        history: ``(3, H1, 4)`` host/target/front states (current frame last).
+        dims: ``(3, 2)`` body ``(length, width)`` of host, target, front [m].
+        road: road geometry (merge-lane centre for the lane change).
+        kinds: plan kinds (see :class:`HostPlanKind`), in output order.
+        time: time configuration (``dt``, ``T``).
+        lane_change_duration: duration of the quintic lane change [s].
+        gap: bumper gap the merge plans aim for to the target at the horizon end [m].
+        cfg: bounds and weights of the host QP (default: comfortable host limits).
+
+    Returns:
+        ``(plans (K, T, 2), names)``: host front ``(x, y)`` at frames ``k+1..k+T`` [m].
+    """
+    cfg = _HOST_CFG if cfg is None else cfg
+    hist = np.asarray(history, dtype=np.float64)
+    dims_a = np.asarray(dims, dtype=np.float64)
+    if hist.ndim != 3 or hist.shape[0] != 3 or hist.shape[2] != 4:
+        raise ValueError(f"history: expected shape (3, H1, 4), got {hist.shape}")
+    if dims_a.shape != (3, 2):
+        raise ValueError(f"dims: expected shape (3, 2), got {dims_a.shape}")
+    try:
+        kinds_e = [HostPlanKind(k) for k in kinds]
+    except ValueError as exc:
+        raise ValueError(f"kinds: {exc}; available: {HOST_PLAN_KINDS}") from None
+    if not kinds_e:
+        raise ValueError("kinds: needs at least one plan kind")
+    t, dt = time.horizon_steps, float(time.dt)
+    steps = np.arange(1, t + 1) * dt
+    (hx, hy, hv, ha), (tx, _, tv, _) = hist[Role.HOST, -1], hist[Role.TARGET, -1]
+    hv = float(np.clip(hv, cfg.v_min, cfg.v_max))
+    lh, lt = dims_a[Role.HOST, 0], dims_a[Role.TARGET, 0]
+    th = t * dt
+    tx_end = tx + tv * th  # target extrapolated at CV
+    y_merge = float(road.lane_center(road.merge_lane))
+    y_ramp = float(road.lane_center(road.ramp_lane))
+    k_n = len(kinds_e)
+    beta = np.zeros(k_n)
+    ys = np.empty((k_n, t))
+    for i, kind in enumerate(kinds_e):
+        cv_end = hx + hv * th
+        if kind is HostPlanKind.MERGE_AHEAD:
+            beta[i] = max(tx_end + lh + gap - cv_end, 0.0)
+            ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)
+        elif kind is HostPlanKind.MERGE_BEHIND:
+            beta[i] = min(tx_end - lt - gap - cv_end, 0.0)
+            ys[i] = _lane_change(hy, y_merge, min(1.0, th / 3), lane_change_duration, steps)
+        elif kind is HostPlanKind.WAIT:
+            beta[i] = 0.0
+            ys[i] = np.full(t, hy)
+        elif kind is HostPlanKind.ABORT:
+            beta[i] = -np.inf  # replaced by the reachable minimum below
+            ys[i] = _lane_change(hy, max(hy, y_ramp), 0.0, lane_change_duration, steps)
+        else:  # KEEP
+            beta[i] = 0.0
+            ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)
+    v0 = np.full(k_n, hv)
+    a0 = np.full(k_n, float(np.clip(ha, cfg.a_min, cfg.a_max)))
+    xi_lo, xi_hi = _extreme_profiles(v0, a0, cfg, t, dt)
+    beta = np.clip(beta, cfg.reach_fraction * xi_lo[:, -1], cfg.reach_fraction * xi_hi[:, -1])
+    xi, _ = solve_longitudinal(v0, a0, np.full(k_n, t), beta, None, cfg, t, dt)
+    xs = hx + hv * steps[None, :] + xi
+    return np.stack([xs, ys], axis=-1), tuple(k.value for k in kinds_e)
