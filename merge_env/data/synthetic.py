@@ -113,11 +113,17 @@ def generate_cases(
     *,
     shard_size: int = DEFAULT_SHARD_SIZE,
     time: TimeConfig = DEFAULT_TIME,
+    progress: bool = False,
 ) -> list[Case]:
     """Exactly ``n_cases`` synthetic cases, in memory, in one process.
 
     The same ``(n_cases, seed, preset, shard_size)`` always give the same cases, identical to
     what :func:`generate` writes.
+
+    Args:
+        n_cases: number of cases (exact). seed: run seed (non-negative). preset: simulator
+        preset. shard_size: attempts simulated together. time: time configuration.
+        progress: show a tqdm progress bar (cases).
 
     Raises:
         ValueError: on bad arguments, or if 20 shards in a row give no case.
@@ -125,13 +131,24 @@ def generate_cases(
     _check_args(n_cases, seed, shard_size)
     out: list[Case] = []
     shard, empty = 0, 0
-    while len(out) < n_cases:
-        cases, _ = simulate_shard(seed, shard, shard_size, preset, time)
-        out.extend(cases)
-        empty = 0 if cases else empty + 1
-        if empty >= 20:
-            raise ValueError(f"preset {preset!r}: the simulator produced no case in 20 shards")
-        shard += 1
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_cases, unit="case", desc="simulate")
+    try:
+        while len(out) < n_cases:
+            cases, _ = simulate_shard(seed, shard, shard_size, preset, time)
+            out.extend(cases)
+            if bar is not None:
+                bar.update(min(len(cases), n_cases - bar.n))
+            empty = 0 if cases else empty + 1
+            if empty >= 20:
+                raise ValueError(f"preset {preset!r}: the simulator produced no case in 20 shards")
+            shard += 1
+    finally:
+        if bar is not None:
+            bar.close()
     return out[:n_cases]
 
 
