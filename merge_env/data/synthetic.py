@@ -126,26 +126,35 @@ def generate_cases(
         progress: show a tqdm progress bar (cases).
 
     Raises:
-        ValueError: on bad arguments, or if 20 shards in a row give no case.
+        ValueError: on bad arguments, or if ``20 * shard_size`` attempts in a row give no case.
     """
     _check_args(n_cases, seed, shard_size)
     out: list[Case] = []
-    shard, empty = 0, 0
+    empty = 0
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=n_cases, unit="case", desc="simulate")
+    from merge_env.simulator import simulate_cases
+
+    attempt = 0
     try:
         while len(out) < n_cases:
-            cases, _ = simulate_shard(seed, shard, shard_size, preset, time)
+            # attempts are independent scenarios, so simulating them in blocks of any size gives
+            # the same cases; blocks are sized to what is still missing (+15 % for rejections)
+            block = int(min(shard_size, np.ceil((n_cases - len(out)) * 1.15) + 2))
+            seeds = scenario_seeds(seed, attempt, block)
+            cases, _ = simulate_cases(seeds, preset=preset, time=time)
+            attempt += block
             out.extend(cases)
             if bar is not None:
                 bar.update(min(len(cases), n_cases - bar.n))
-            empty = 0 if cases else empty + 1
-            if empty >= 20:
-                raise ValueError(f"preset {preset!r}: the simulator produced no case in 20 shards")
-            shard += 1
+            empty = 0 if cases else empty + block
+            if empty >= 20 * shard_size:
+                raise ValueError(
+                    f"preset {preset!r}: the simulator produced no case in {empty} attempts"
+                )
     finally:
         if bar is not None:
             bar.close()
