@@ -87,7 +87,7 @@ from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
-from merge_env.drivers import DriverPreset, get_preset, sample_driver_params
+from merge_env.drivers import DriverPreset, get_preset, idm_accel, sample_driver_params
 from merge_env.dynamics import DynamicsParams, collision_matrix, off_road, ramp_end_reached
 from merge_env.road import RoadGeometry
 from merge_env.simulator import (
@@ -374,10 +374,7 @@ class MergeEpisode:
             ov = Override(act_mask=act_mask, actions=actions, kin_mask=(logged & self.log_present[k])[None],
                           kin=kin, present=pres)
             nxt = sim_step(self.sim, self.params, eps, ov)
-            # hand over logged vehicles whose log runs into a deviating vehicle
-            cm = collision_matrix(nxt.scene)[0]
-            dev = ~logged
-            hit = logged & (cm & dev[None, :]).any(axis=1)
+            hit = self._handover(nxt.scene, logged, k)
             if hit.any():
                 self.released |= hit
                 logged = logged & ~hit
@@ -407,6 +404,35 @@ class MergeEpisode:
         return {"prev": prev, "col": (col_h, col_t), "bad": offr or rend, "merged_now": merged_now,
                 "event": event, "terminated": bool(event), "truncated": (not event) and self.t >= limit,
                 "ttc": _ttc(sc)}
+
+    def _handover(self, scene: SceneState, logged: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
+        """Logged vehicles whose log runs into a deviating vehicle at frame ``k``.
+
+        A vehicle deviates when it is off its own log by more than 0.1 m (or has no log there).
+        A logged vehicle hands over when its logged position overlaps a deviating vehicle, or
+        follows one (lateral overlap, ahead) closer than the log did and so closely that its IDM
+        driver model would brake harder than its comfortable deceleration ``b``.
+        """
+        x, y, v = scene.x[0], scene.y[0], scene.v[0]
+        ln, w, pres = scene.length[0], scene.width[0], scene.present[0]
+        log, lp = self.log[k], self.log_present[k]
+        d = self.params.drivers
+        off = ~lp | (np.abs(x - log[:, 0]) > 0.1) | (np.abs(y - log[:, 1]) > 0.1)
+        dev = ~logged & pres & off
+        if not dev.any():
+            return np.zeros_like(logged)
+        lat = np.abs(y[:, None] - y[None, :]) < 0.5 * (w[:, None] + w[None, :])
+        ahead = (x[None, :] > x[:, None]) & lat & dev[None, :]
+        np.fill_diagonal(ahead, False)
+        gap = np.where(ahead, (x - ln)[None, :] - x[:, None], np.inf)
+        gap_log = (log[:, 0] - ln)[None, :] - log[:, 0][:, None]
+        gap = np.where(gap < gap_log - 0.1, gap, np.inf)
+        j = np.argmin(gap, axis=1)
+        g = gap[np.arange(len(x)), j]
+        a = idm_accel(v, g, np.where(np.isfinite(g), v - v[j], 0.0), d.v0[0], d.T[0], d.a[0],
+                      d.b[0], d.s0[0], d.delta)
+        cm = collision_matrix(scene)[0] & dev[None, :]
+        return logged & pres & (cm.any(axis=1) | (a < -d.b[0]))
 
     def observe(self, agent: str) -> NDArray[np.float32]:
         ego = SLOT[agent]

@@ -470,11 +470,14 @@ def driver_actions(
     acc_h = np.where(seeking, np.minimum(np.minimum(a_free, a_end), a_aim),
                      np.where(mode == _APPROACH, np.minimum(a_free, a_end), a_idm))
     # lateral: nudge while seeking, quintic lane change once accepted
-    lc_t0 = np.where(accept, t_sec, ds.lc_t0)
-    lc_y0 = np.where(accept, yh, ds.lc_y0)
+    # (a host placed in the merge lane by a policy or a log has no lane change on record: start
+    # one from where it is, so its model can take over smoothly)
+    start = accept | ((mode == _CHANGING) & np.isnan(ds.lc_t0))
+    lc_t0 = np.where(start, t_sec, ds.lc_t0)
+    lc_y0 = np.where(start, yh, ds.lc_y0)
     dur = _clip(np.minimum(d.lc_dur * np.where(forced, 0.6, 1.0),
                              2.0 * np.maximum(d_end, 0.0) / np.maximum(vh, 1.0)), 2.0, 10.0)
-    lc_dur = np.where(accept, dur, ds.lc_dur)
+    lc_dur = np.where(start, dur, ds.lc_dur)
     new_mode = np.where(accept, _CHANGING, mode)
     y_goal = params.merge_center
     tau_next = (t_sec + dt - lc_t0) / lc_dur
