@@ -49,6 +49,7 @@ host's longitudinal motion and a smooth quintic lane-change profile for its late
 from __future__ import annotations
 
 import enum
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -103,43 +104,55 @@ class Solver(enum.IntEnum):
 class PatternSpec:
     """One target reaction pattern.
 
+    The pattern's target position at the decision step (time ``t_d``) is the interaction target
+    (yield: the target's front behind the host's rear by ``space_gap + time_gap * v_host``; pass:
+    the target's rear ahead of the host's front by that gap), clipped into the band
+    ``x_cv(t_d) + accel_range * t_d^2 / 2`` around the constant-velocity position ``x_cv``. The
+    band makes each pattern's strength explicit (a yield decelerates at least ``accel_range[1]``
+    and at most ``accel_range[0]`` equivalently) and keeps neighbouring patterns apart.
+
     Attributes:
         name: pattern name (e.g. ``"yield_mild"``).
         kind: :class:`PatternKind`: yield (behind the host's merging point) or pass (ahead).
-        time_gap: time gap ``tau`` to the host at its merging instant [s] (times the host's speed).
-        space_gap: space gap ``s`` to the host at its merging instant [m].
-        accel_offset: constant acceleration ``a_off`` relative to the target's current speed whose
-            displacement bounds the target on the far side [m/s^2] (``<= 0`` for yields).
+        time_gap: time gap ``tau`` to the host at the decision step [s] (times the host's speed).
+        space_gap: space gap ``s`` to the host at the decision step [m].
+        accel_range: ``(lo, hi)`` equivalent constant accelerations bounding the target's
+            displacement from the CV position [m/s^2], ``lo < hi``.
     """
 
     name: str
     kind: PatternKind
     time_gap: float
     space_gap: float
-    accel_offset: float
+    accel_range: tuple[float, float]
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kind", PatternKind(self.kind))
-        for f in ("time_gap", "space_gap", "accel_offset"):
+        for f in ("time_gap", "space_gap"):
             v = getattr(self, f)
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"PatternSpec.{f}: must be a finite number, got {v!r}")
             object.__setattr__(self, f, float(v))
+        rng = tuple(float(v) for v in self.accel_range)
+        if len(rng) != 2 or not all(math.isfinite(v) for v in rng) or not rng[0] < rng[1]:
+            raise ValueError(
+                f"PatternSpec({self.name!r}).accel_range: need finite (lo, hi) with lo < hi, "
+                f"got {self.accel_range!r}"
+            )
+        object.__setattr__(self, "accel_range", rng)
         if self.time_gap < 0 or self.space_gap < 0:
             raise ValueError(f"PatternSpec({self.name!r}).time_gap/space_gap: must be >= 0")
-        if self.kind is PatternKind.YIELD and self.accel_offset > 0:
-            raise ValueError(f"PatternSpec({self.name!r}).accel_offset: must be <= 0 for a yield")
 
 
 DEFAULT_PATTERN_SPECS: tuple[PatternSpec, ...] = (
-    PatternSpec("yield_strong", PatternKind.YIELD, time_gap=1.2, space_gap=3.0, accel_offset=-1.5),
-    PatternSpec("yield_mild", PatternKind.YIELD, time_gap=0.2, space_gap=1.0, accel_offset=-0.4),
-    PatternSpec("pass_mild", PatternKind.PASS, time_gap=0.0, space_gap=0.5, accel_offset=0.0),
-    PatternSpec("pass_strong", PatternKind.PASS, time_gap=0.6, space_gap=2.0, accel_offset=0.8),
+    PatternSpec("yield_strong", PatternKind.YIELD, 1.2, 3.0, accel_range=(-3.0, -1.2)),
+    PatternSpec("yield_mild", PatternKind.YIELD, 0.2, 1.0, accel_range=(-0.9, -0.2)),
+    PatternSpec("pass_mild", PatternKind.PASS, 0.0, 0.5, accel_range=(0.0, 0.5)),
+    PatternSpec("pass_strong", PatternKind.PASS, 0.6, 2.0, accel_range=(0.7, 2.0)),
 )
 """Default M = 4 patterns (names = :data:`merge_env.samples.DEFAULT_PATTERNS`). Modelling choices:
-gaps and offsets are tuned so the four prototypes are kinematically plausible, clearly separated in
-criticality and span the targets' real reactions in the simulator's and NGSIM-like cases."""
+gaps and acceleration bands are tuned so the four prototypes are kinematically plausible, clearly
+separated in criticality (disjoint bands) and span the targets' real reactions."""
 
 
 @dataclass(frozen=True)
@@ -148,8 +161,8 @@ class PrototypeConfig:
 
     Attributes:
         patterns: the ``M`` pattern specs, least to most aggressive: all yields first, then all
-            passes; within each kind the targets must be strictly ordered (yields with
-            non-increasing gaps, passes with non-decreasing gaps, ``accel_offset`` increasing).
+            passes; yields with non-increasing gaps, passes with non-decreasing gaps, and
+            disjoint increasing ``accel_range`` bands (so the targets are strictly ordered).
         v_min, v_max: speed bounds [m/s].
         a_min, a_max: acceleration bounds [m/s^2].
         j_max: jerk bound ``|j| <= j_max`` [m/s^3].
@@ -175,7 +188,7 @@ class PrototypeConfig:
     j_max: float = 12.0
     min_front_gap: float = 1.5
     w_acc: float = 1.0
-    w_jerk: float = 0.1
+    w_jerk: float = 1.0
     w_speed: float = 0.05
     reach_fraction: float = 0.75
     clip_spacing: float = 0.5
@@ -210,9 +223,11 @@ class PrototypeConfig:
         n_y = sum(k is PatternKind.YIELD for k in kinds)
         if kinds != [PatternKind.YIELD] * n_y + [PatternKind.PASS] * (len(kinds) - n_y):
             raise ValueError(f"{c}.patterns: all yield patterns must come before pass patterns")
-        offs = [p.accel_offset for p in self.patterns]
-        if any(b <= a for a, b in zip(offs, offs[1:])):
-            raise ValueError(f"{c}.patterns: accel_offset must be strictly increasing, got {offs}")
+        bands = [p.accel_range for p in self.patterns]
+        if any(q[0] <= p[1] for p, q in itertools.pairwise(bands)):
+            raise ValueError(
+                f"{c}.patterns: accel_range bands must be disjoint and increasing, got {bands}"
+            )
         for p, q in zip(self.patterns, self.patterns[1:]):
             if p.kind is q.kind is PatternKind.YIELD and (
                 q.time_gap > p.time_gap or q.space_gap > p.space_gap
@@ -360,77 +375,106 @@ def _violation(
 
 
 class _OsqpTemplates:
-    """OSQP problems for one (T, dt, weights, bounds) set-up, one per merging step, cached."""
+    """OSQP problems for one (T, dt, weights, bounds) set-up, one per target step, cached.
+
+    OSQP works on the well-conditioned state-space form (the usual MPC layout): variables
+    ``w = [xi, dv, a, j]`` (each ``(T,)``; ``dv = v - v_0``), linked by the backward-difference
+    dynamics as equality rows, with the bounds as boxes on the variables. It is the same QP as
+    the closed form's (same cost, same constraints), only laid out for ADMM.
+    """
 
     def __init__(self, t: int, dt: float, cfg: PrototypeConfig) -> None:
         import osqp  # noqa: F401  (fail early if missing)
 
         self.t, self.dt, self.cfg = t, dt, cfg
-        self.h, _, _ = _hessian(t, dt, cfg.w_acc, cfg.w_jerk, cfg.w_speed)
-        d, d2, d3 = _operators(t, dt)
-        self.g_ineq = np.vstack([d, d2, d3, np.eye(t)])  # (4T, T): v-v0, a, j, xi
-        self.r = (cfg.w_jerk / dt) * d3[0]
+        eye = sp.eye(t, format="csc")
+        sub = sp.eye(t, k=-1, format="csc")
+        zero = sp.csc_matrix((t, t))
+        # dynamics: xi_t - xi_{t-1} - dt dv_t = 0; dv_t - dv_{t-1} - dt a_t = 0;
+        #           a_t - a_{t-1} - dt j_t = a0 [t = 1]
+        self.dyn = sp.vstack(
+            [
+                sp.hstack([eye - sub, -dt * eye, zero, zero]),
+                sp.hstack([zero, eye - sub, -dt * eye, zero]),
+                sp.hstack([zero, zero, eye - sub, -dt * eye]),
+            ]
+        ).tocsc()
+        self.nv = 4 * t
+        self.p_diag = 2.0 * np.concatenate(
+            [np.zeros(t), np.full(t, cfg.w_speed), np.full(t, cfg.w_acc), np.full(t, cfg.w_jerk)]
+        )
         self._hard: dict[int, object] = {}
         self._slack: dict[int, object] = {}
         self.settings = dict(
-            verbose=False, polishing=True, eps_abs=1e-7, eps_rel=1e-7, max_iter=20000,
-            warm_starting=True,
+            verbose=False, polishing=True, eps_abs=1e-5, eps_rel=1e-5, max_iter=1500,
+            warm_starting=True, polish_refine_iter=5,
         )  # fmt: skip
 
-    def _bounds(self, v0: float, a0: float, ub: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+    def _rows(self, k: int) -> sp.csc_matrix:
+        e = sp.csc_matrix(([1.0], ([0], [k - 1])), shape=(1, self.nv))
+        return sp.vstack([e, self.dyn]).tocsc()
+
+    def _box(self, v0: float, ub: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
         cfg, t = self.cfg, self.t
         lo = np.concatenate(
-            [np.full(t, cfg.v_min - v0), np.full(t, cfg.a_min), np.full(t, -cfg.j_max),
-             np.full(t, -np.inf)]
+            [np.full(t, -np.inf), np.full(t, cfg.v_min - v0), np.full(t, cfg.a_min),
+             np.full(t, -cfg.j_max)]
         )  # fmt: skip
         hi = np.concatenate(
-            [np.full(t, cfg.v_max - v0), np.full(t, cfg.a_max), np.full(t, cfg.j_max), ub]
+            [ub, np.full(t, cfg.v_max - v0), np.full(t, cfg.a_max), np.full(t, cfg.j_max)]
         )
-        lo[2 * t] += a0 / self.dt
-        hi[2 * t] += a0 / self.dt
         return lo, hi
 
-    def hard(self, k: int):  # noqa: ANN201
+    def _eq(self, beta: float, a0: float) -> NDArray[np.float64]:
+        b = np.zeros(1 + 3 * self.t)
+        b[0] = beta
+        b[1 + 2 * self.t] = a0
+        return b
+
+    def hard(self, k: int):
         import osqp
 
         if k not in self._hard:
-            t = self.t
-            e = np.zeros((1, t))
-            e[0, k - 1] = 1.0
-            a = sp.csc_matrix(np.vstack([e, self.g_ineq]))
-            p = sp.csc_matrix(np.triu(2.0 * self.h))
+            nv = self.nv
+            a = sp.vstack([self._rows(k), sp.eye(nv, format="csc")]).tocsc()
+            n_c = a.shape[0]
             prob = osqp.OSQP()
-            lo = np.concatenate([[0.0], np.full(4 * t, -np.inf)])
-            hi = np.concatenate([[0.0], np.full(4 * t, np.inf)])
-            prob.setup(p, np.zeros(t), a, lo, hi, **self.settings)
+            prob.setup(
+                sp.diags(self.p_diag, format="csc"), np.zeros(nv), a,
+                np.full(n_c, -1e30), np.full(n_c, 1e30), **self.settings,
+            )  # fmt: skip
             self._hard[k] = prob
         return self._hard[k]
 
-    def slack(self, k: int):  # noqa: ANN201
+    def slack(self, k: int):
         import osqp
 
         if k not in self._slack:
-            t, cfg = self.t, self.cfg
-            ni = 4 * t
-            e = np.zeros((1, t))
-            e[0, k - 1] = 1.0
-            # z = [xi (T), sigma (1), s (ni)]
-            rows = [
-                np.hstack([e, -np.ones((1, 1)), np.zeros((1, ni))]),
-                np.hstack([self.g_ineq, np.zeros((ni, 1)), np.eye(ni)]),
-                np.hstack([self.g_ineq, np.zeros((ni, 1)), -np.eye(ni)]),
-                np.hstack([np.zeros((ni, t + 1)), np.eye(ni)]),
-            ]
-            a = sp.csc_matrix(np.vstack(rows))
-            pd = np.zeros((t + 1 + ni, t + 1 + ni))
-            pd[:t, :t] = 2.0 * self.h
-            pd[t, t] = 2.0 * cfg.slack_target_weight
-            pd[t + 1 :, t + 1 :] = np.eye(ni) * 0.2 * cfg.slack_bound_weight
+            nv, cfg = self.nv, self.cfg
+            # z = [w (nv), sigma (1), s (nv)]: target row xi_k - sigma = beta, boxes softened
+            rows = self._rows(k)
+            top = sp.hstack(
+                [rows, sp.csc_matrix(([-1.0], ([0], [0])), shape=(rows.shape[0], 1)),
+                 sp.csc_matrix((rows.shape[0], nv))]
+            )  # fmt: skip
+            eye = sp.eye(nv, format="csc")
+            col0 = sp.csc_matrix((nv, 1))
+            a = sp.vstack(
+                [
+                    top,
+                    sp.hstack([eye, col0, eye]),
+                    sp.hstack([eye, col0, -eye]),
+                    sp.hstack([sp.csc_matrix((nv, nv)), col0, eye]),
+                ]
+            ).tocsc()
+            pd = np.concatenate(
+                [self.p_diag, [2.0 * cfg.slack_target_weight], np.full(nv, 0.2 * cfg.slack_bound_weight)]
+            )
+            n_c = a.shape[0]
             prob = osqp.OSQP()
-            n_c = 1 + 3 * ni
             prob.setup(
-                sp.csc_matrix(np.triu(pd)), np.zeros(t + 1 + ni), a,
-                np.full(n_c, -np.inf), np.full(n_c, np.inf), **self.settings,
+                sp.diags(pd, format="csc"), np.zeros(2 * nv + 1), a,
+                np.full(n_c, -1e30), np.full(n_c, 1e30), **self.settings,
             )  # fmt: skip
             self._slack[k] = prob
         return self._slack[k]
@@ -441,28 +485,27 @@ class _OsqpTemplates:
     ) -> tuple[NDArray[np.float64], Solver]:  # fmt: skip
         import osqp
 
-        t, cfg = self.t, self.cfg
-        q = -2.0 * a0 * self.r
-        lo, hi = self._bounds(v0, a0, ub)
+        t, cfg, nv = self.t, self.cfg, self.nv
+        lo, hi = self._box(v0, ub)
+        eq = self._eq(beta, a0)
         prob = self.hard(k)
-        prob.update(q=q, l=np.concatenate([[beta], lo]), u=np.concatenate([[beta], hi]))
-        prob.warm_start(x=xi_init)
+        prob.update(l=np.concatenate([eq, lo]), u=np.concatenate([eq, hi]))
+        dv_i, a_i, j_i = (arr[0] for arr in kinematics(xi_init[None], np.zeros(1), np.array([a0]), self.dt))
+        prob.warm_start(x=np.concatenate([xi_init, dv_i, a_i, j_i]))
         res = prob.solve(raise_error=False)
         ok = res.info.status_val in (
             osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE
         )
         if ok and res.x is not None and np.all(np.isfinite(res.x)):
-            xi = np.asarray(res.x, dtype=np.float64)
+            xi = np.asarray(res.x[:t], dtype=np.float64)
             viol = _violation(xi[None], np.array([v0]), np.array([a0]), ub[None], cfg, self.dt)[0]
             if viol < 1e-3 and abs(xi[k - 1] - beta) < 1e-3:
                 return xi, Solver.OSQP
-        ni = 4 * t
         prob = self.slack(k)
-        big = np.full(ni, np.inf)
-        qs = np.concatenate([q, [0.0], np.full(ni, cfg.slack_bound_weight)])
-        ls = np.concatenate([[beta], lo, -big, np.zeros(ni)])
-        us = np.concatenate([[beta], big, hi, big])
-        # finite stand-ins for infinite bounds in the slack rows (OSQP handles +-inf, keep them)
+        big = np.full(nv, 1e30)
+        qs = np.concatenate([np.zeros(nv), [0.0], np.full(nv, cfg.slack_bound_weight)])
+        ls = np.concatenate([eq, lo, -big, np.zeros(nv)])
+        us = np.concatenate([eq, big, hi, big])
         prob.update(q=qs, l=ls, u=us)
         res = prob.solve(raise_error=False)
         if res.x is None or not np.all(np.isfinite(res.x[:t])):  # pragma: no cover - defensive
@@ -627,12 +670,10 @@ def pattern_targets(
     host_rear = host_x - host_length
     raw = np.empty((n, m))
     for j, p in enumerate(cfg.patterns):
-        kin = cv + 0.5 * p.accel_offset * td**2
         gap = p.space_gap + p.time_gap * host_speed
-        if p.kind is PatternKind.YIELD:
-            raw[:, j] = np.minimum(host_rear - gap, kin)
-        else:
-            raw[:, j] = np.maximum(host_x + target_length + gap, kin)
+        inter = host_rear - gap if p.kind is PatternKind.YIELD else host_x + target_length + gap
+        raw[:, j] = np.clip(inter, cv + 0.5 * p.accel_range[0] * td**2,
+                            cv + 0.5 * p.accel_range[1] * td**2)  # fmt: skip
     raw -= cv[:, None]
     xi_lo, xi_hi = _extreme_profiles(v0, a0, cfg, t, dt)
     rows = np.arange(n)
@@ -778,7 +819,7 @@ def make_host_plans(
     road: RoadGeometry,
     kinds: Sequence[str | HostPlanKind] = (
         HostPlanKind.MERGE_AHEAD, HostPlanKind.MERGE_BEHIND, HostPlanKind.WAIT, HostPlanKind.ABORT,
-    ),  # fmt: skip
+    ),
     time: TimeConfig = DEFAULT_TIME,
     *,
     lane_change_duration: float = 3.0,

@@ -15,7 +15,12 @@ from numpy.typing import ArrayLike
 
 from merge_env.config import DEFAULT_TIME, Role, TimeConfig
 from merge_env.criticality import DEFAULT_CAP, criticality
-from merge_env.prototypes import DEFAULT_PROTOTYPE_CONFIG, PrototypeConfig, PrototypeSet, build_prototypes
+from merge_env.prototypes import (
+    DEFAULT_PROTOTYPE_CONFIG,
+    PrototypeConfig,
+    PrototypeSet,
+    build_prototypes,
+)
 from merge_env.road import RoadGeometry
 from merge_env.samples import QueryBatch
 
