@@ -259,7 +259,7 @@ def generate(
     noise: Any = None,
     preset: str = "i80_congested",
     workers: int = 2,
-    shard_size: int = DEFAULT_SHARD_SIZE,
+    shard_size: int | None = None,
     progress: bool = True,
     time: TimeConfig = DEFAULT_TIME,
 ) -> dict[str, Any]:
@@ -275,7 +275,10 @@ def generate(
         noise: :class:`merge_env.data.ngsim.NgsimNoise` for the NGSIM files (or ``None``).
         preset: simulator preset (``i80_congested``, ``us101_moderate``, ``free_flow``).
         workers: processes (1 = in this process).
-        shard_size: attempts per shard.
+        shard_size: attempts per shard; default ``DEFAULT_SHARD_SIZE``, or fewer for small runs
+            (about ``n_cases / (2 * workers)``, at least 10). The cases do not depend on it
+            (they are the first ``n_cases`` successes in attempt order), only their split
+            into files does.
         progress: show a tqdm progress bar (cases).
         time: time configuration.
 
@@ -287,9 +290,12 @@ def generate(
     Raises:
         ValueError: on bad arguments or a manifest from different parameters.
     """
-    _check_args(n_cases, seed, shard_size)
+    _check_args(n_cases, seed, 1)
     if not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValueError(f"workers: must be a positive integer, got {workers!r}")
+    if shard_size is None:
+        shard_size = int(min(DEFAULT_SHARD_SIZE, max(10, np.ceil(n_cases * 1.1 / (2 * workers)))))
+    _check_args(n_cases, seed, shard_size)
     from merge_env.drivers import get_preset
 
     get_preset(preset)  # validates the name

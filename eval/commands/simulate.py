@@ -1,0 +1,57 @@
+"""``mergebench simulate``: synthetic interactive merges as Parquet cases or NGSIM files."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+HELP = "simulate interactive ramp merges into Parquet case shards (or NGSIM-format files)"
+
+PRESETS = ("i80_congested", "us101_moderate", "free_flow")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``mergebench simulate``."""
+    parser.add_argument("--cases", type=int, required=True, metavar="N",
+                        help="number of cases to generate (exact)")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="run seed (default 0)")
+    parser.add_argument("--out", required=True, metavar="DIR",
+                        help="output directory (an interrupted run there is continued)")
+    parser.add_argument("--ngsim-format", action="store_true",
+                        help="write NGSIM original-format .txt files instead of Parquet cases")
+    parser.add_argument("--noise", action="store_true",
+                        help="with --ngsim-format: add NGSIM-like measurement noise")
+    parser.add_argument("--preset", default="i80_congested", choices=PRESETS,
+                        help="traffic / driver preset (default i80_congested)")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                        help="worker processes (default: 2, or 1 on a one-core machine)")
+    parser.add_argument("--shard-size", type=int, default=None, metavar="K",
+                        help="simulation attempts per shard (default: 250, fewer for small runs)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Generate, print the JSON summary (also written to DIR/summary.json); exit code 0."""
+    from merge_env.data import synthetic
+
+    noise = None
+    if args.noise:
+        if not args.ngsim_format:
+            raise ValueError("--noise applies to --ngsim-format output only")
+        from merge_env.data.ngsim import NgsimNoise
+
+        noise = NgsimNoise()
+    summary = synthetic.generate(
+        args.cases,
+        args.seed,
+        args.out,
+        ngsim_format=args.ngsim_format,
+        noise=noise,
+        preset=args.preset,
+        workers=args.workers,
+        shard_size=args.shard_size,
+        progress=not args.no_progress,
+    )
+    print(json.dumps(summary, indent=1, sort_keys=True))
+    return 0
