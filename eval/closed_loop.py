@@ -644,9 +644,13 @@ def train_predictor(
     Raises:
         ValueError: unknown predictor, or the simulated cases give no samples.
     """
-    from merge_env.labelling import build_samples
     from merge_env.simulator import simulate_cases
     from predictors.registry import get_factory, make
+
+    try:
+        from merge_env.labelling import build_samples
+    except ImportError:  # merge_env.labelling (issue 5) not available yet: local adapter
+        build_samples = _build_samples_adapter
 
     kw = dict(params or {})
     try:
@@ -665,6 +669,42 @@ def train_predictor(
     if len(samples) == 0:
         raise ValueError("train_predictor: the simulated cases give no prediction samples")
     return model.fit(samples)
+
+
+def _build_samples_adapter(cases: Sequence[Any], road: Any, *, time: TimeConfig = DEFAULT_TIME,
+                           stride: int = 3) -> Any:
+    """Minimal stand-in for ``merge_env.labelling.build_samples`` (used only when that module
+    is missing): samples at every ``stride``-th frame ``k`` from ``max(interaction_start,
+    first + H)`` to ``merge_frame - 1`` with ``k + T <= last``; queries built on the host's logged
+    future with :func:`merge_env.queries.build_queries`; ground truth = nearest prototype by RMSE
+    of ``x``."""
+    from merge_env.config import Outcome
+    from merge_env.queries import build_queries
+    from merge_env.samples import SampleBatch
+
+    h, t = time.history_steps, time.horizon_steps
+    hist, dims, plans, fut, cid, frames, outc = [], [], [], [], [], [], []
+    for c in cases:
+        first, last = c.host.first_frame, c.host.last_frame
+        for k in range(max(c.interaction_start, first + h), c.merge_frame, stride):
+            if k + t > last:
+                break
+            tr = (c.host, c.target, c.front)
+            hist.append(np.stack([x.states()[x.index(np.arange(k - h, k + 1))] for x in tr]))
+            dims.append([[x.length, x.width] for x in tr])
+            fi = c.host.index(np.arange(k + 1, k + t + 1))
+            plans.append(np.stack([c.host.x[fi], c.host.y[fi]], axis=-1))
+            fut.append(c.target.states()[c.target.index(np.arange(k + 1, k + t + 1))])
+            cid.append(c.case_id)
+            frames.append(k)
+            outc.append(0 if c.outcome == Outcome.YIELD else 1)
+    if not hist:
+        raise ValueError("the cases give no prediction samples")
+    q = build_queries(np.array(hist), np.array(dims), np.array(plans), road, None, time)
+    fut_a = np.array(fut)
+    rmse = np.sqrt(np.mean((q.prototypes - fut_a[:, None, :, 0]) ** 2, axis=-1))
+    return SampleBatch(queries=q, target_future=fut_a, gt=np.argmin(rmse, axis=1), proto_rmse=rmse,
+                       outcome=np.array(outc), case_id=np.array(cid), frame=np.array(frames))
 
 
 # ----------------------------------------------------------------------------- runs
@@ -698,6 +738,9 @@ def run_closed_loop(
 ) -> dict[str, Any]:
     """Run every planner x predictor pair over the same episodes and write the logs.
 
+    Episodes run in episode-major order (episode 0 for every pair, then episode 1, ...), so
+    the log of a run stopped early covers every pair about equally.
+
     Episode ``i`` uses simulator seed ``100_000 * seed + i`` (simulate mode), or the ``i``-th
     case (replay mode: cases from ``data``, else simulated with those seeds), for every pair.
 
@@ -730,10 +773,11 @@ def run_closed_loop(
         writer.sync()
         total = len(planners) * len(predictors) * episodes
         bar = tqdm(total=total, desc="closed-loop", disable=not progress, unit="ep")
-        for pl_name, planner in planners:
-            for pr_name, predictor in predictors:
-                bar.set_postfix_str(f"{pl_name}/{pr_name}")
-                for i in range(episodes):
+        # episode-major order: a run stopped early still covers every pair equally
+        for i in range(episodes):
+            for pl_name, planner in planners:
+                for pr_name, predictor in predictors:
+                    bar.set_postfix_str(f"{pl_name}/{pr_name}")
                     res = run_episode(
                         planner, predictor, seed=100_000 * int(seed) + i,
                         case=None if cases is None else cases[i], config=cfg, episode=i,

@@ -1,0 +1,104 @@
+"""RL: the decision-level env with the what-if observation wrapper, the policy adapter planner,
+and the PPO example on a tiny budget."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from eval.closed_loop import ClosedLoopConfig, run_episode
+from eval.planners import PlannerObservation, WhatIfAnswer
+from eval.rl import N_BASE, PlanChoiceEnv, PolicyPlanner, make_env
+from merge_env.samples import DEFAULT_PATTERNS
+from predictors.conformance import make_synthetic_samples
+from predictors.registry import make
+
+torch.set_num_threads(1)
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def uniform():
+    return make("uniform").fit(make_synthetic_samples(3, 3))
+
+
+class FixedPolicy:
+    def __init__(self, action: int) -> None:
+        self.action = action
+        self.seen: list[np.ndarray] = []
+
+    def predict(self, obs, deterministic=True):
+        self.seen.append(np.asarray(obs))
+        return np.array(self.action), None
+
+
+def test_env_observation_is_state_plus_reaction_probabilities(uniform) -> None:
+    env = make_env(uniform, render_mode="rgb_array")
+    k, m = len(env.unwrapped.plan_kinds), len(DEFAULT_PATTERNS)
+    assert env.unwrapped.plan_kinds == ("abort", "wait", "merge_behind", "merge_ahead")
+    obs, info = env.reset(seed=3)
+    assert obs.shape == (N_BASE + k * m,) and env.observation_space.contains(obs)
+    np.testing.assert_allclose(obs[N_BASE:], 1.0 / m, atol=1e-6)  # the uniform predictor
+    # the wrapper describes exactly the plans the action indexes
+    res = env.last_result
+    np.testing.assert_array_equal(res.queries.host_plan, env.unwrapped.plans()[0])
+    # the policy adapter rebuilds the same observation from a closed-loop decision's inputs
+    hist, dims = env.unwrapped.scene_history()
+    o = PlannerObservation.from_scene(hist, dims, env.unwrapped.road, time=0.0)
+    pol = FixedPolicy(1)
+    assert PolicyPlanner(pol).choose(o, WhatIfAnswer.from_result(res)) == 1
+    np.testing.assert_allclose(pol.seen[-1], obs, atol=1e-6)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    total = 0.0
+    for _ in range(60):
+        obs, r, term, trunc, info = env.step(3)  # merge ahead every time
+        total += r
+        if term or trunc:
+            break
+    assert term and (info["merged"] or info["end_reason"] == "collision")
+    with pytest.raises(ValueError, match="outside"):
+        env.step(7)
+
+
+def test_same_seed_same_episode(uniform) -> None:
+    a, b = PlanChoiceEnv(), PlanChoiceEnv()
+    oa, _ = a.reset(seed=11)
+    ob, _ = b.reset(seed=11)
+    np.testing.assert_array_equal(oa, ob)
+    for act in (1, 1, 2, 0):
+        ra = a.step(act)
+        rb = b.step(act)
+        np.testing.assert_allclose(ra[0], rb[0], atol=1e-6)
+        assert ra[2:4] == rb[2:4]
+
+
+def test_policy_planner_in_closed_loop(uniform) -> None:
+    """The adapter runs in the closed-loop runner; a policy that ignores the probabilities picks
+    the same plan with the oracle answer, so all its decisions are consistent."""
+    res = run_episode(PolicyPlanner(FixedPolicy(3)), uniform, seed=6,
+                      config=ClosedLoopConfig(decision_interval=0.5, max_time=6.0))
+    assert res.n_decisions >= 1
+    for d in res.decisions:
+        assert d["chosen_name"] == "merge_ahead"
+        assert d["truth_choice"] == 3 and d["label"] == "consistent"  # the policy ignores the truth
+
+
+def test_ppo_example_tiny_budget(tmp_path) -> None:
+    spec = importlib.util.spec_from_file_location("ppo_host", ROOT / "examples" / "ppo_host.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rc = mod.main(["--timesteps", "128", "--n-steps", "64", "--predictor", "uniform",
+                   "--train-cases", "6", "--eval-episodes", "1", "--out", str(tmp_path),
+                   "--no-progress"])
+    assert rc == 0
+    res = json.loads((tmp_path / "ppo_result.json").read_text())
+    assert res["timesteps"] == 128 and res["train_wall_s"] > 0
+    assert {"ppo/uniform", "gap/uniform", "risk/uniform"} <= set(res["summary"])
+    assert (tmp_path / "ppo_host.zip").is_file()
+    assert (tmp_path / "eval" / "decisions.jsonl").is_file()
