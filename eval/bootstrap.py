@@ -1,0 +1,141 @@
+"""Bootstrap confidence intervals of the metrics, resampled by **case** (never by frame).
+
+Samples of one case are strongly correlated, so the bootstrap draws whole cases with replacement.
+It is vectorised: the per-sample terms of :func:`eval.metrics.brier_components` are summed per
+case with ``np.bincount``, each bootstrap replicate is a vector of case multiplicities (drawn in
+one go with a seeded generator), and every metric of every replicate is a ratio of weighted sums
+``W @ per_case_sums``. The same seed gives bit-identical intervals.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from eval.metrics import METRIC_NAMES, Normalisation, brier_components, brier_decomposition
+
+__all__ = ["bootstrap_metrics", "case_multiplicities", "metrics_from_case_sums"]
+
+
+def case_multiplicities(
+    n_cases: int, n_boot: int, rng: np.random.Generator, chunk: int = 256
+) -> NDArray[np.float64]:
+    """``(n_boot, n_cases)`` counts of each case in each bootstrap replicate (rows sum to n_cases)."""
+    out = np.empty((n_boot, n_cases), dtype=np.float64)
+    for lo in range(0, n_boot, chunk):
+        hi = min(lo + chunk, n_boot)
+        draws = rng.integers(0, n_cases, size=(hi - lo, n_cases))
+        flat = draws + (np.arange(hi - lo) * n_cases)[:, None]
+        out[lo:hi] = np.bincount(flat.ravel(), minlength=(hi - lo) * n_cases).reshape(
+            hi - lo, n_cases
+        )
+    return out
+
+
+def metrics_from_case_sums(
+    sums: NDArray[np.float64], weights: NDArray[np.float64], m: int, normalisation: Normalisation
+) -> dict[str, NDArray[np.float64]]:
+    """Metrics of weighted case sets.
+
+    Args:
+        sums: ``(n_cases, 8)`` per-case sums of ``b, g, c, d, s, n, cq, dq`` where ``cq``, ``dq`` are the
+            per-sample-normalised ``c/s`` and ``d/s`` (columns 6, 7).
+        weights: ``(R, n_cases)`` case multiplicities.
+        m: number of patterns.
+        normalisation: global or per-sample.
+
+    Returns:
+        ``{metric: (R,)}`` for ``B, G, C, D, Bc``.
+    """
+    tot = weights @ sums  # (R, 8)
+    n = tot[:, 5]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        b = tot[:, 0] / (n * m)
+        g = tot[:, 1] / (n * m)
+        if normalisation is Normalisation.GLOBAL:
+            s = tot[:, 4]
+            c = np.where(s > 0, tot[:, 2] / s, 0.0)
+            d = np.where(s > 0, tot[:, 3] / s, 0.0)
+        else:
+            c, d = tot[:, 6] / n, tot[:, 7] / n
+    return {"B": b, "G": g, "C": c, "D": d, "Bc": g + c + d}
+
+
+def bootstrap_metrics(
+    probs: ArrayLike,
+    gt: ArrayLike,
+    criticality: ArrayLike,
+    case_ids: ArrayLike,
+    *,
+    n_boot: int = 1000,
+    level: float = 0.95,
+    seed: int | np.random.Generator = 0,
+    normalisation: str | Normalisation = "global",
+    mask: ArrayLike | None = None,
+) -> dict[str, Any]:
+    """Point estimates and percentile bootstrap confidence intervals, resampling cases.
+
+    Args:
+        probs: ``(N, M)`` predicted probabilities.
+        gt: ``(N,)`` ground-truth pattern indices.
+        criticality: ``(N, M)`` criticality [1/s].
+        case_ids: ``(N,)`` case identifier of each sample (any hashable dtype: str, int).
+        n_boot: number of bootstrap replicates (>= 1).
+        level: confidence level of the two-sided percentile interval, in (0, 1).
+        seed: seed or generator; the same seed gives the same intervals.
+        normalisation: ``"global"`` or ``"per_sample"`` (see :mod:`eval.metrics`).
+        mask: ``(N,)`` bool, False for samples to leave out.
+
+    Returns:
+        ``{"point": {metric: float}, "ci": {metric: (lo, hi)}, "std": {metric: float},
+        "n_boot", "level", "n_cases", "n_samples", "normalisation"}``; the point estimates equal
+        :func:`eval.metrics.brier_decomposition`'s.
+
+    Raises:
+        ValueError: on invalid inputs, ``n_boot < 1``, ``level`` outside (0, 1), or mismatching
+            ``case_ids``.
+    """
+    if not isinstance(n_boot, (int, np.integer)) or n_boot < 1:
+        raise ValueError(f"n_boot: must be a positive integer, got {n_boot!r}")
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level: must lie in (0, 1), got {level}")
+    norm = Normalisation(normalisation)
+    comp = brier_components(probs, gt, criticality, mask=mask)
+    n = comp["n"].shape[0]
+    ids = np.asarray(case_ids)
+    if ids.shape != (n,):
+        raise ValueError(f"case_ids: expected shape ({n},), got {ids.shape}")
+    keep = comp["n"] > 0
+    _, inv = np.unique(ids[keep], return_inverse=True)
+    n_cases = int(inv.max()) + 1 if inv.size else 0
+    if n_cases == 0:
+        raise ValueError("bootstrap_metrics: no (unmasked) samples to resample")
+    s = comp["s"][keep]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cq = np.where(s > 0, comp["c"][keep] / s, 0.0)
+        dq = np.where(s > 0, comp["d"][keep] / s, 0.0)
+    cols = [comp[k][keep] for k in ("b", "g", "c", "d", "s", "n")] + [cq, dq]
+    sums = np.stack([np.bincount(inv, weights=c, minlength=n_cases) for c in cols], axis=1)
+    m = int(comp["m"])
+    rng = np.random.default_rng(seed)
+    w = case_multiplicities(n_cases, int(n_boot), rng)
+    reps = metrics_from_case_sums(sums, w, m, norm)
+    point_full = brier_decomposition(probs, gt, criticality, normalisation=norm, mask=mask)
+    alpha = (1.0 - level) / 2.0
+    ci, std = {}, {}
+    for k in METRIC_NAMES:
+        lo, hi = np.quantile(reps[k], [alpha, 1.0 - alpha])
+        ci[k] = (float(lo), float(hi))
+        std[k] = float(np.std(reps[k], ddof=1)) if n_boot > 1 else 0.0
+    return {
+        "point": {k: point_full[k] for k in METRIC_NAMES},
+        "ci": ci,
+        "std": std,
+        "n_boot": int(n_boot),
+        "level": float(level),
+        "n_cases": n_cases,
+        "n_samples": point_full["n_samples"],
+        "normalisation": norm.value,
+    }
