@@ -312,6 +312,14 @@ class Planner(ABC):
         """The planner's parameters (JSON-able), recorded in logs."""
         return {}
 
+    @staticmethod
+    def _target_resolved(obs: PlannerObservation, answer: WhatIfAnswer) -> int | None:
+        """``merge_behind``'s index once the target is entirely ahead of the host (it has passed:
+        its reaction no longer matters and every prototype's Cr is at the cap), else ``None``."""
+        if obs.behind_gap > 0.0:
+            return answer.index_of(PlanKind.MERGE_BEHIND)
+        return None
+
     def _fallback(self, answer: WhatIfAnswer, *kinds: PlanKind) -> int:
         for kind in kinds:
             idx = answer.index_of(kind)
@@ -374,7 +382,9 @@ class RiskPlanner(Planner):
     """Prediction-aware: the most progressive plan whose expected criticality is acceptable.
 
     Chooses the highest index ``k`` with ``sum_j P_kj Cr_kj <= threshold``; when no plan
-    qualifies, the least progressive plan (index 0, e.g. ``abort``).
+    qualifies, the least progressive plan (index 0, e.g. ``abort``). Once the target is entirely
+    ahead of the host (``behind_gap > 0``: it has passed, its reaction no longer matters and
+    every prototype's Cr sits at the cap), it takes ``merge_behind``.
 
     Args:
         threshold: largest acceptable expected criticality [1/s] (default 0.5 1/s, i.e. an
@@ -392,6 +402,9 @@ class RiskPlanner(Planner):
         return {"threshold": self.threshold}
 
     def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
+        resolved = self._target_resolved(obs, answer)
+        if resolved is not None:
+            return resolved
         risk = expected_criticality(answer.probs, answer.criticality)
         ok = np.flatnonzero(risk <= self.threshold + 1e-12)
         return int(ok[-1]) if ok.size else 0
@@ -401,7 +414,8 @@ class YieldGatePlanner(Planner):
     """Merges ahead of the target only when the target is predicted to yield, otherwise waits.
 
     Chooses ``merge_ahead`` when the predicted probability of the yield patterns under that plan
-    is at least ``p_min``; otherwise ``wait`` (``abort`` if there is no wait plan).
+    is at least ``p_min``; otherwise ``wait`` (``abort`` if there is no wait plan). Once the
+    target is entirely ahead of the host (it has passed), ``merge_behind``.
 
     Args:
         p_min: probability of yielding needed to merge ahead (default 0.5).
@@ -418,6 +432,9 @@ class YieldGatePlanner(Planner):
         return {"p_min": self.p_min}
 
     def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
+        resolved = self._target_resolved(obs, answer)
+        if resolved is not None:
+            return resolved
         ahead = answer.index_of(PlanKind.MERGE_AHEAD)
         if ahead is not None:
             p_yield = float(answer.probs[ahead, yield_mask(answer.pattern_names)].sum())

@@ -102,6 +102,9 @@ def test_pass_predictor_makes_yield_gate_conservative_exactly_when_target_would_
     assert res.n_decisions >= 8
     n_cons = 0
     for d in res.decisions:
+        if d["state"]["behind_gap"] > 0:  # the target has passed: merge behind it, either way
+            assert d["chosen_name"] == "merge_behind" and d["label"] == "consistent"
+            continue
         assert d["chosen_name"] == "wait"
         would_yield = d["branch_pattern"][AHEAD] in YIELDS
         assert d["label"] == ("conservative" if would_yield else "consistent")
@@ -120,6 +123,9 @@ def test_yield_predictor_makes_gate_non_defensive_when_target_would_pass() -> No
     for d in res.decisions:
         if d["time"] < 5.0:
             assert d["chosen_name"] == "wait" and d["label"] == "consistent"
+            continue
+        if d["state"]["behind_gap"] > 0:
+            assert d["chosen_name"] == "merge_behind" and d["label"] == "consistent"
             continue
         assert d["chosen_name"] == "merge_ahead"
         would_pass = d["branch_pattern"][AHEAD] not in YIELDS

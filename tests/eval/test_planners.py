@@ -84,6 +84,9 @@ def test_yield_gate_planner() -> None:
     passes = np.tile([0.1, 0.1, 0.3, 0.5], (4, 1))
     assert PLANS[gate.choose(_obs(), _answer(yields, crit))] == "merge_ahead"
     assert PLANS[gate.choose(_obs(), _answer(passes, crit))] == "wait"
+    # the target has passed (entirely ahead of the host): merge behind it
+    assert PLANS[gate.choose(_obs(behind_gap=2.0), _answer(yields, crit))] == "merge_behind"
+    assert PLANS[P.make("risk").choose(_obs(behind_gap=2.0), _answer(yields, crit + 10))] == "merge_behind"
 
 
 def test_answer_validation_and_oracle() -> None:
