@@ -98,10 +98,8 @@ def _atomic_write_text(path: Path, text: str) -> None:
 def _default_cases(cfg: BenchConfig, progress: bool) -> list[Any]:
     """Simulate cases in blocks until the sample target is reached (deterministic in the seed)."""
     from merge_env.data.synthetic import generate_cases
-    from merge_env.labelling import count_samples
-    from merge_env.road import RoadGeometry
+    from merge_env.labelling import sample_frames
 
-    road = RoadGeometry.i80()
     cases: list[Any] = []
     n_samples = 0
     block = 0
@@ -112,7 +110,7 @@ def _default_cases(cfg: BenchConfig, progress: bool) -> list[Any]:
             if n_samples >= cfg.target_samples:
                 break
             cases.append(c)
-            n_samples += count_samples(c, road)
+            n_samples += len(sample_frames(c))
         block += 1
     return cases
 
@@ -139,7 +137,7 @@ def run_benchmark(
     """
     from tqdm.auto import tqdm
 
-    from eval.bootstrap import bootstrap_ci
+    from eval.bootstrap import bootstrap_metrics
     from eval.metrics import brier_decomposition
     from eval.report import format_table, summary_lines
     from merge_env.labelling import build_samples
@@ -198,7 +196,7 @@ def run_benchmark(
         scores = brier_decomposition(
             probs, test.gt, test.queries.criticality, normalisation=cfg.normalisation
         )
-        ci = bootstrap_ci(
+        ci = bootstrap_metrics(
             probs,
             test.gt,
             test.queries.criticality,
@@ -207,7 +205,7 @@ def run_benchmark(
             level=cfg.ci_level,
             seed=cfg.seed,
             normalisation=cfg.normalisation,
-        )
+        )["ci"]
         per_pred[name] = {
             **{k: float(scores[k]) for k in ("B", "G", "C", "D", "Bc")},
             "n_samples": int(scores["n_samples"]),
