@@ -80,8 +80,14 @@ def idm_accel(
         Acceleration [m/s^2] (unbounded below; the dynamics apply the physical limits).
     """
     s_star = s0 + np.maximum(0.0, v * T + v * dv / (2.0 * np.sqrt(a * b)))
-    s = np.maximum(gap, 0.1)
-    return a * (1.0 - (v / v0) ** delta - (s_star / s) ** 2)
+    q = s_star / np.maximum(gap, 0.1)
+    r = v / v0
+    if isinstance(delta, float | int) and delta == 4:
+        r = r * r
+        free = r * r  # (v/v0)^4 by two multiplications (np.power is slow)
+    else:
+        free = r**delta
+    return a * (1.0 - free - q * q)
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ __all__ = [
     "DynamicsParams",
     "collision_matrix",
     "collisions",
+    "collisions_of",
     "off_road",
     "ramp_end_reached",
     "step",
@@ -152,6 +153,22 @@ def collision_matrix(state: SceneState) -> NDArray[np.bool_]:
     v = state.n_vehicles
     m[:, np.arange(v), np.arange(v)] = False
     return m
+
+
+def collisions_of(state: SceneState, slots: tuple[int, ...] | list[int]) -> NDArray[np.bool_]:
+    """``(B, len(slots))`` bool: vehicle ``slots[k]`` overlaps any other present vehicle.
+
+    The same test as :func:`collision_matrix` restricted to a few rows (``O(B V)`` instead of
+    ``O(B V^2)``); used by the environments, which only care about their agents.
+    """
+    idx = list(slots)
+    x, y, ln, hw, pres = state.x, state.y, state.length, 0.5 * state.width, state.present
+    xs, ys, ls, hs = x[:, idx, None], y[:, idx, None], ln[:, idx, None], hw[:, idx, None]
+    ov = (xs > (x - ln)[:, None, :]) & ((xs - ls) < x[:, None, :])
+    ov &= np.abs(ys - y[:, None, :]) < (hs + hw[:, None, :])
+    ov &= pres[:, None, :] & pres[:, idx, None]
+    ov[:, np.arange(len(idx)), idx] = False
+    return ov.any(axis=2)
 
 
 def collisions(state: SceneState) -> NDArray[np.bool_]:

@@ -88,7 +88,13 @@ from pettingzoo import ParallelEnv
 
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
 from merge_env.drivers import DriverPreset, get_preset, idm_accel, sample_driver_params
-from merge_env.dynamics import DynamicsParams, collision_matrix, off_road, ramp_end_reached
+from merge_env.dynamics import (
+    DynamicsParams,
+    collision_matrix,
+    collisions_of,
+    off_road,
+    ramp_end_reached,
+)
 from merge_env.road import RoadGeometry
 from merge_env.simulator import (
     N_NOISE,
@@ -387,8 +393,8 @@ class MergeEpisode:
         self.sim = nxt
         self.t += 1
         sc = nxt.scene
-        cm = collision_matrix(sc)[0]
-        col_h, col_t = bool(cm[HOST].any()), bool(cm[TARGET].any())
+        cm = collisions_of(sc, (HOST, TARGET))[0]
+        col_h, col_t = bool(cm[0]), bool(cm[1])
         offr = bool(off_road(sc, self.road)[0, HOST])
         rend = bool(ramp_end_reached(sc, self.road)[0, HOST])
         ms = int(nxt.drivers.merge_step[0])

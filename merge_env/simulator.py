@@ -36,7 +36,14 @@ from merge_env.drivers import (
     target_utility,
     update_decision,
 )
-from merge_env.dynamics import DynamicsParams, collision_matrix, off_road, ramp_end_reached, step
+from merge_env.dynamics import (
+    DynamicsParams,
+    collision_matrix,
+    collisions_of,
+    off_road,
+    ramp_end_reached,
+    step,
+)
 from merge_env.road import RoadGeometry
 from merge_env.state import HOST, TARGET, DriverState, HostMode, SceneState, TargetDecision
 from merge_env.tracks import Case, Track
@@ -116,6 +123,12 @@ class SimParams:
         set_(self, "merge_center", float(road.lane_center(road.merge_lane)))
         set_(self, "stop_x", road.ramp_end + min(10.0, 0.2 * (road.taper_end - road.ramp_end)))
         set_(self, "noise_gain", float(np.sqrt(1.0 - tm.noise_rho**2) * tm.noise_sd))
+        V, L = self.home_center.shape[1], len(road.main_lanes)
+        li = np.clip(self.lane_idx, 0, L - 1)
+        set_(self, "vl_flat", (self.rows * L + li).ravel())
+        if self.leader0 is not None:
+            set_(self, "leader_flat", (self.rows * V + np.maximum(self.leader0, 0)).ravel())
+            set_(self, "virtual", self.leader0 < 0)
 
     def take(self, idx: Any) -> SimParams:
         """Sub-batch (or repeated batch) of scenarios ``idx``."""
@@ -334,19 +347,19 @@ def _follow_fixed(
     leader is chosen in :func:`driver_actions`)."""
     road = params.road
     x, v, ln = sc.x, sc.v, sc.length
-    ar = params.rows
-    l0, li = params.leader0, params.lane_idx
-    lc = np.maximum(l0, 0)
-    virt = l0 < 0
-    gap = np.where(virt, vlx_all[ar, li] - x, (x - ln)[ar, lc] - x)
-    v_lead = np.where(virt, vlv_all[ar, li], v[ar, lc])
+    shape = x.shape
+    virt = params.virtual
+    lf, vf = params.leader_flat, params.vl_flat
+    gap = np.where(virt, vlx_all.take(vf).reshape(shape), (x - ln).take(lf).reshape(shape)) - x
+    v_lead = np.where(virt, vlv_all.take(vf).reshape(shape), v.take(lf).reshape(shape))
     # the host as a leader where it reaches into a follower's lane band
     yh, hwh, xh = sc.y[:, HOST], 0.5 * sc.width[:, HOST], x[:, HOST]
     lanes = params.lane_numbers
     occ = ((yh + hwh)[:, None] > (lanes - 1) * road.lane_width + INTRUDE) & (
         (yh - hwh)[:, None] < lanes * road.lane_width - INTRUDE)
     occ[:, -1] |= mode >= _CHANGING
-    g_h = np.where(occ[ar, li] & (xh[:, None] > x), (xh - ln[:, HOST])[:, None] - x, np.inf)
+    ahead = occ.take(vf).reshape(shape) & (xh[:, None] > x)
+    g_h = np.where(ahead, (xh - ln[:, HOST])[:, None] - x, np.inf)
     use_h = g_h < gap
     return np.where(use_h, g_h, gap), np.where(use_h, v[:, HOST:HOST + 1], v_lead)
 
@@ -783,7 +796,7 @@ def branch(
         x_prev, v_prev = xk, vk
         sc = st.scene
         states[:, k] = sc.kinematics()
-        cm = collision_matrix(sc)
-        collided |= cm[:, HOST].any(axis=1) | cm[:, TARGET].any(axis=1)
+        cm = collisions_of(sc, (HOST, TARGET))
+        collided |= cm[:, 0] | cm[:, 1]
         min_ttc = np.minimum(min_ttc, _ttc(sc))
     return BranchResult(states[:, :, TARGET].copy(), collided, min_ttc, states)

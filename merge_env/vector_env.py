@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.drivers import DriverParams, DriverPreset, get_preset
-from merge_env.dynamics import DynamicsParams, collision_matrix, off_road, ramp_end_reached
+from merge_env.dynamics import DynamicsParams, collisions_of, off_road, ramp_end_reached
 from merge_env.parallel_env import action_space, observation_space, observe, reward_terms
 from merge_env.road import RoadGeometry
 from merge_env.simulator import (
@@ -161,14 +161,14 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         eps = self._rng.standard_normal((B, N_NOISE))
         sim = sim_step(self.sim, self.params, eps, Override(act_mask=mask, actions=full))
         sc = sim.scene
-        cm = collision_matrix(sc)
-        col = cm[:, HOST].any(axis=1) | cm[:, TARGET].any(axis=1)
+        cm = collisions_of(sc, (HOST, TARGET))
+        col = cm[:, 0] | cm[:, 1]
         offr = off_road(sc, self.road)[:, HOST]
         rend = ramp_end_reached(sc, self.road)[:, HOST]
         ms = sim.drivers.merge_step
         merged = (ms >= 0) & (sc.t >= ms + self.time.horizon_steps)
         event = np.where(col, 1, np.where(offr, 2, np.where(rend, 3, np.where(merged, 4, 0)))).astype(np.int8)
-        terms = reward_terms(prev, sc, HOST, cm[:, HOST].any(axis=1), offr | rend, ms == sc.t, _ttc(sc))
+        terms = reward_terms(prev, sc, HOST, cm[:, 0], offr | rend, ms == sc.t, _ttc(sc))
         reward = sum(terms.values())
         terminated = event > 0
         truncated = ~terminated & (sc.t >= self.max_steps)

@@ -5,6 +5,7 @@ from merge_env.dynamics import (
     DynamicsParams,
     collision_matrix,
     collisions,
+    collisions_of,
     off_road,
     ramp_end_reached,
     step,
@@ -76,3 +77,14 @@ def test_off_road_and_ramp_end():
                            v=np.zeros((1, 4)), length=4.5, width=1.8)
     assert off_road(sc, road).tolist() == [[False, True, True, True]]
     assert ramp_end_reached(sc, road).tolist() == [[False, False, False, True]]
+
+
+def test_collisions_of_matches_full_matrix():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 30, (50, 6))
+    y = rng.choice([18.3, 20.13, 21.5, 23.8], (50, 6))
+    pres = rng.random((50, 6)) > 0.2
+    sc = SceneState.create(x=x, y=y, v=np.zeros((50, 6)), length=4.5, width=1.8, present=pres)
+    full = collision_matrix(sc).any(axis=2)
+    assert full.any() and not full.all()
+    assert np.array_equal(collisions_of(sc, (0, 1, 4)), full[:, [0, 1, 4]])

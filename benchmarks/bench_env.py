@@ -1,0 +1,163 @@
+"""Environment throughput: mergebench envs vs highway-env's ``merge-v0``, in one run.
+
+Same 10 Hz scenario size for all: 13 vehicles (host, target, front and 10 others; highway-env's
+merge-v0 gets 8 extra IDM vehicles on top of its 5 so it also has 13). Measures:
+
+* highway-env ``merge-v0`` (simulation_frequency = policy_frequency = 10) env steps/s,
+* :class:`merge_env.RampMergeParallelEnv` env steps/s (both agents act),
+* :class:`merge_env.gym_env.RampMergeEnv` env steps/s,
+* :class:`merge_env.vector_env.RampMergeVectorEnv` scenario-steps/s at 1,000 scenarios,
+* :func:`merge_env.simulator.simulate_cases` cases per minute,
+
+and prints ratios to highway-env (targets: single env >= 50x, vector env >= 1,000,000
+scenario-steps/s) and the peak traced memory (tracemalloc) of each, plus the process peak RSS.
+
+Run: ``.venv/bin/python benchmarks/bench_env.py [--seconds 3]``. Other processes sharing the
+CPU make absolute numbers noisy; ratios within one run are the meaningful figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import time
+import tracemalloc
+import warnings
+from collections.abc import Callable
+
+import numpy as np
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+warnings.filterwarnings("ignore")
+
+
+def _rate(step: Callable[[], int], seconds: float) -> float:
+    """Calls ``step`` (returning units done) for ``seconds``; units per second."""
+    step()  # warm-up
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        n += step()
+    return n / (time.perf_counter() - t0)
+
+
+def _peak_mb(make: Callable[[], Callable[[], int]], n: int = 50) -> float:
+    tracemalloc.start()
+    step = make()
+    for _ in range(n):
+        step()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak / 2**20
+
+
+def make_highway(extra: int = 8) -> Callable[[], int]:
+    import gymnasium
+    import highway_env  # noqa: F401
+    from highway_env import utils
+
+    env = gymnasium.make("merge-v0", config={"simulation_frequency": 10, "policy_frequency": 10})
+    rng = np.random.default_rng(0)
+
+    def reset() -> None:
+        env.reset(seed=int(rng.integers(1 << 30)))
+        base = env.unwrapped
+        road = base.road
+        cls = utils.class_from_path(base.config["other_vehicles_type"])
+        for k in range(extra):
+            lane = road.network.get_lane(("a", "b", k % 2))
+            road.vehicles.append(cls(road, lane.position(130.0 + 25.0 * k, 0.0), speed=29.0))
+        assert len(road.vehicles) == 5 + extra
+
+    reset()
+
+    def step() -> int:
+        _, _, term, trunc, _ = env.step(1)
+        if term or trunc:
+            reset()
+        return 1
+
+    return step
+
+
+def make_parallel() -> Callable[[], int]:
+    from merge_env import RampMergeParallelEnv
+
+    env = RampMergeParallelEnv()
+    env.reset(seed=0)
+    acts = {"host": np.array([0.3, 0.0], np.float32), "target": np.array([0.0], np.float32)}
+
+    def step() -> int:
+        env.step(acts)
+        if not env.agents:
+            env.reset()
+        return 1
+
+    return step
+
+
+def make_gym() -> Callable[[], int]:
+    from merge_env.gym_env import RampMergeEnv
+
+    env = RampMergeEnv()
+    env.reset(seed=0)
+    act = np.array([0.3, 0.0], np.float32)
+
+    def step() -> int:
+        _, _, term, trunc, _ = env.step(act)
+        if term or trunc:
+            env.reset()
+        return 1
+
+    return step
+
+
+def make_vector(n: int = 1000) -> Callable[[], int]:
+    from merge_env.vector_env import RampMergeVectorEnv
+
+    env = RampMergeVectorEnv(n)
+    env.reset(seed=0)
+    acts = np.tile(np.array([0.3, 0.0]), (n, 1))
+
+    def step() -> int:
+        env.step(acts)
+        return n
+
+    return step
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=3.0, help="measuring time per env [s]")
+    ap.add_argument("--scenarios", type=int, default=1000, help="vector env batch size")
+    args = ap.parse_args()
+    rows = []
+    hw = _rate(make_highway(), args.seconds)
+    rows.append(("highway-env merge-v0 (13 veh)", hw, "steps/s", _peak_mb(make_highway, 20)))
+    hw5 = _rate(make_highway(extra=0), args.seconds)
+    rows.append(("highway-env merge-v0 (5 veh, default)", hw5, "steps/s", float("nan")))
+    par = _rate(make_parallel(), args.seconds)
+    rows.append(("RampMergeParallelEnv", par, "steps/s", _peak_mb(make_parallel)))
+    gym = _rate(make_gym(), args.seconds)
+    rows.append(("RampMergeEnv (gymnasium)", gym, "steps/s", _peak_mb(make_gym)))
+    vec = _rate(make_vector(args.scenarios), args.seconds)
+    rows.append((f"RampMergeVectorEnv ({args.scenarios})", vec, "scenario-steps/s",
+                 _peak_mb(lambda: make_vector(args.scenarios), 10)))
+    from merge_env.simulator import simulate_cases
+
+    t0 = time.perf_counter()
+    simulate_cases(range(256))
+    cpm = 256 / (time.perf_counter() - t0) * 60.0
+    rows.append(("simulate_cases (256 seeds)", cpm, "cases/min", float("nan")))
+    print(f"{'env':40s} {'rate':>14s} {'unit':18s} {'x highway':>10s} {'peak MiB':>9s}")
+    for name, rate, unit, mem in rows:
+        ratio = rate / hw if unit != "cases/min" else float("nan")
+        print(f"{name:40s} {rate:14,.0f} {unit:18s} {ratio:10.1f} {mem:9.1f}")
+    print(f"targets: single env >= 50x highway-env -> parallel {par / hw:.1f}x, gym {gym / hw:.1f}x; "
+          f"vector >= 1,000,000 scenario-steps/s -> {vec:,.0f}")
+    print(f"process peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB; "
+          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+
+
+if __name__ == "__main__":
+    main()
