@@ -39,6 +39,7 @@ __all__ = [
     "NotFittedError",
     "PatternMismatchError",
     "ReactionPredictor",
+    "fit_temperature",
     "read_model_file",
 ]
 
@@ -106,6 +107,38 @@ def read_model_file(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[
         )
     meta.setdefault("extra", {})
     return meta, arrays
+
+
+def fit_temperature(
+    log_scores: NDArray[np.float64],
+    gt: NDArray[np.int64],
+    bounds: tuple[float, float] = (0.05, 1000.0),
+) -> float:
+    """Temperature ``tau`` minimising the NLL of ``softmax(log_scores / tau)`` at ``gt``.
+
+    Args:
+        log_scores: ``(N, M)`` unnormalised log-probabilities (held-out samples).
+        gt: ``(N,)`` ground-truth pattern indices.
+        bounds: search interval of ``tau``.
+
+    Returns:
+        The fitted temperature (> 0; 1 leaves the scores unchanged).
+    """
+    from scipy.optimize import minimize_scalar
+
+    s = np.asarray(log_scores, dtype=np.float64)
+    g = np.asarray(gt, dtype=np.int64)
+    if s.ndim != 2 or g.shape != (s.shape[0],) or s.shape[0] == 0:
+        raise ValueError(f"fit_temperature: need (N, M) scores and (N,) gt, got {s.shape}, {g.shape}")
+    s = np.where(np.isfinite(s), s, -1e12)
+    rows = np.arange(s.shape[0])
+
+    def nll(log_tau: float) -> float:
+        z = s / np.exp(log_tau)
+        return float(np.mean(logsumexp(z, axis=1) - z[rows, g]))
+
+    res = minimize_scalar(nll, bounds=tuple(np.log(bounds)), method="bounded")
+    return float(np.exp(res.x))
 
 
 class ReactionPredictor(ABC):

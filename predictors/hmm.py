@@ -2,7 +2,8 @@
 
 Situation inference: one Gaussian HMM per situation ``k`` (``yield`` / ``pass``, from the case
 outcome) is trained with Baum-Welch (:class:`hmmlearn.hmm.GaussianHMM`) on the observation
-sequences of the history window (gaps and speeds of host, target and front, and the host's
+sequences of each case (the history windows of its consecutive samples stitched together,
+:func:`case_sequences`) (gaps and speeds of host, target and front, and the host's
 lateral position; :func:`predictors.features.observation_sequences`, standardised). At inference
 the forward algorithm gives each HMM's log-likelihood of the history; with the situation priors
 (training frequencies) these give the posteriors ``p^k``.
@@ -32,7 +33,7 @@ from merge_env.samples import QueryBatch, SampleBatch
 from predictors.base import ReactionPredictor
 from predictors.features import joint_future_features, observation_sequences
 
-__all__ = ["HMMPredictor", "forward_log_likelihood", "gmm_log_density"]
+__all__ = ["HMMPredictor", "case_sequences", "forward_log_likelihood", "gmm_log_density"]
 
 _SITUATIONS = ("yield", "pass")
 _LOG2PI = float(np.log(2.0 * np.pi))
@@ -98,6 +99,39 @@ def gmm_log_density(
     return logsumexp(comp, axis=-1)
 
 
+def case_sequences(
+    obs: NDArray[np.float64], case_id: NDArray[np.str_], frame: NDArray[np.int64]
+) -> tuple[NDArray[np.float64], list[int]]:
+    """Stitch the overlapping history windows of consecutive samples into whole sequences.
+
+    Samples of one case at consecutive frames ``k, k+1, ...`` have history windows shifted by
+    one frame, so a run of them is one observation sequence: the first window followed by the
+    newest frame of every later sample. Baum-Welch then sees each case's trajectory once,
+    instead of every frame ``H1`` times.
+
+    Args:
+        obs: ``(N, H1, D)`` observation windows.
+        case_id: ``(N,)`` case of each sample.
+        frame: ``(N,)`` prediction frame of each sample.
+
+    Returns:
+        ``(X, lengths)``: the concatenated sequences ``(sum(lengths), D)`` and their lengths,
+        as hmmlearn's ``fit(X, lengths)`` takes them.
+    """
+    order = np.lexsort((frame, case_id))
+    cid, fr = case_id[order], frame[order]
+    new_run = np.ones(len(order), dtype=bool)
+    new_run[1:] = (cid[1:] != cid[:-1]) | (fr[1:] != fr[:-1] + 1)
+    starts = np.flatnonzero(new_run)
+    ends = np.append(starts[1:], len(order))
+    o = obs[order]
+    # each run: the whole first window, then the newest frame of each later sample
+    first = o[starts]  # (R, H1, D)
+    pieces = [first[i] if e - s_ == 1 else np.concatenate([first[i], o[s_ + 1 : e, -1]]) for i, (s_, e) in enumerate(zip(starts, ends))]
+    lengths = [len(p) for p in pieces]
+    return np.concatenate(pieces), lengths
+
+
 class HMMPredictor(ReactionPredictor):
     """One Gaussian HMM and one GMM per situation (yield / pass); the paper's formula for P_j.
 
@@ -160,7 +194,7 @@ class HMMPredictor(ReactionPredictor):
 
         q = train.queries
         obs = observation_sequences(q)
-        n, length, d_o = obs.shape
+        n, _, d_o = obs.shape
         flat = obs.reshape(-1, d_o)
         self.obs_mean_ = flat.mean(axis=0)
         self.obs_scale_ = np.where(flat.std(axis=0) > 1e-9, flat.std(axis=0), 1.0)
@@ -185,7 +219,8 @@ class HMMPredictor(ReactionPredictor):
             logging.getLogger("hmmlearn").setLevel(logging.ERROR)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                hmm.fit(obs[sel].reshape(-1, d_o), lengths=[length] * n_k)
+                x_seq, lengths = case_sequences(obs[sel], train.case_id[sel], train.frame[sel])
+                hmm.fit(x_seq, lengths=lengths)
             gmm = GaussianMixture(
                 n_components=min(int(self.n_mix), n_k), covariance_type="full",
                 reg_covar=float(self.reg_covar), random_state=int(self.random_state) + k,

@@ -13,8 +13,8 @@ extrapolated front) are fed to the network and the log-likelihoods of the protot
 are summed over the horizon (the product of the likelihoods); dividing by ``temperature`` and
 normalising over the M prototypes gives ``P_j``.
 
-Training runs on CPU in float32 with a fixed seed (deterministic for a given thread count);
-inference runs in float64.
+Training and inference run on CPU in float32 with a fixed seed (deterministic for a given
+thread count); the per-step log-likelihoods are summed in float64.
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.config import Role
-from merge_env.samples import QueryBatch, SampleBatch
-from predictors.base import ReactionPredictor
+from merge_env.samples import QueryBatch, SampleBatch, split_by_case
+from predictors.base import ReactionPredictor, fit_temperature
 from predictors.features import (
     MDN_STATE_FEATURES,
     front_extrapolation,
@@ -76,13 +76,17 @@ def rollout_states(
     return states, actions
 
 
-def _build_net(n_in: int, hidden: tuple[int, ...], n_comp: int) -> Any:
+_ACTIVATIONS = ("tanh", "relu", "silu")
+
+
+def _build_net(n_in: int, hidden: tuple[int, ...], n_comp: int, activation: str = "tanh") -> Any:
     import torch.nn as nn
 
+    act = {"tanh": nn.Tanh, "relu": nn.ReLU, "silu": nn.SiLU}[activation]
     layers: list[Any] = []
     width = n_in
     for h in hidden:
-        layers += [nn.Linear(width, h), nn.Tanh()]
+        layers += [nn.Linear(width, h), act()]
         width = h
     layers.append(nn.Linear(width, n_comp * 6))
     return nn.Sequential(*layers)
@@ -108,14 +112,19 @@ class MDNPredictor(ReactionPredictor):
 
     Args:
         n_components: Gaussian components of the mixture.
-        hidden: widths of the hidden layers (tanh).
+        hidden: widths of the hidden layers.
+        activation: hidden-layer activation, ``"tanh"``, ``"relu"`` or ``"silu"``.
         n_epochs: training epochs.
         batch_size: minibatch size.
         lr: Adam learning rate.
         weight_decay: Adam weight decay.
         step_stride: use every ``step_stride``-th horizon step of each training sample.
         temperature: the summed log-likelihoods are divided by this before normalising (1 = the
-            paper's product of likelihoods).
+            paper's product of likelihoods). ``"auto"`` holds out ``validation_fraction`` of the
+            training cases, trains the network on the rest and fits the temperature by
+            maximum likelihood of the held-out ground-truth patterns (the product over 30
+            correlated steps is otherwise far too confident).
+        validation_fraction: fraction of training cases held out when ``temperature="auto"``.
         random_state: seed of initialisation and shuffling.
 
     Attributes:
@@ -123,6 +132,7 @@ class MDNPredictor(ReactionPredictor):
         x_mean_, x_scale_: ``(9,)`` state standardisation; ``y_mean_, y_scale_``: ``(2,)``
             action standardisation.
         train_loss_: final epoch's mean negative log-likelihood (standardised actions).
+        temperature_: the temperature used.
     """
 
     kind = "mdn"
@@ -131,22 +141,26 @@ class MDNPredictor(ReactionPredictor):
         self,
         n_components: int = 5,
         hidden: tuple[int, ...] = (64, 64),
+        activation: str = "tanh",
         n_epochs: int = 30,
         batch_size: int = 512,
         lr: float = 3e-3,
         weight_decay: float = 0.0,
         step_stride: int = 3,
-        temperature: float = 1.0,
+        temperature: float | str = "auto",
+        validation_fraction: float = 0.2,
         random_state: int = 0,
     ) -> None:
         self.n_components = n_components
         self.hidden = hidden
+        self.activation = activation
         self.n_epochs = n_epochs
         self.batch_size = batch_size
         self.lr = lr
         self.weight_decay = weight_decay
         self.step_stride = step_stride
         self.temperature = temperature
+        self.validation_fraction = validation_fraction
         self.random_state = random_state
 
     def _validate_params(self) -> None:
@@ -155,11 +169,35 @@ class MDNPredictor(ReactionPredictor):
                 raise ValueError(f"MDNPredictor.{name}: must be >= 1, got {getattr(self, name)}")
         if not all(int(h) >= 1 for h in self.hidden):
             raise ValueError(f"MDNPredictor.hidden: positive widths, got {self.hidden}")
-        for name in ("lr", "temperature"):
-            if not float(getattr(self, name)) > 0:
-                raise ValueError(f"MDNPredictor.{name}: must be positive")
+        if self.activation not in _ACTIVATIONS:
+            raise ValueError(f"MDNPredictor.activation: one of {_ACTIVATIONS}, got {self.activation!r}")
+        if not float(self.lr) > 0:
+            raise ValueError(f"MDNPredictor.lr: must be positive, got {self.lr}")
+        if self.temperature != "auto" and not (isinstance(self.temperature, (int, float)) and self.temperature > 0):
+            raise ValueError(f"MDNPredictor.temperature: 'auto' or positive, got {self.temperature!r}")
+        if not 0 < float(self.validation_fraction) < 1:
+            raise ValueError("MDNPredictor.validation_fraction: must lie in (0, 1)")
 
     def _fit(self, train: SampleBatch) -> None:
+        if self.temperature != "auto":
+            self._fit_network(train)
+            self.temperature_ = float(self.temperature)
+            return
+        ids = np.unique(train.case_id)
+        if ids.size < 2:
+            self._fit_network(train)
+            self.temperature_ = 1.0
+            return
+        tr, va = split_by_case(train.case_id, float(self.validation_fraction), int(self.random_state))
+        self._fit_network(train.subset(tr))
+        self.pattern_names_ = tuple(train.pattern_names)  # let log_likelihoods run
+        try:
+            held = train.subset(va)
+            self.temperature_ = fit_temperature(self.log_likelihoods(held.queries), held.gt)
+        finally:
+            del self.pattern_names_
+
+    def _fit_network(self, train: SampleBatch) -> None:
         import torch
 
         q = train.queries
@@ -177,7 +215,7 @@ class MDNPredictor(ReactionPredictor):
         hidden = tuple(int(h) for h in self.hidden)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(self.random_state))
-            net = _build_net(xt.shape[1], hidden, n_comp)
+            net = _build_net(xt.shape[1], hidden, n_comp, self.activation)
         gen = torch.Generator().manual_seed(int(self.random_state))
         opt = torch.optim.Adam(net.parameters(), lr=float(self.lr), weight_decay=float(self.weight_decay))
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=int(self.n_epochs))
@@ -198,17 +236,17 @@ class MDNPredictor(ReactionPredictor):
             loss_val = total / count
         self.train_loss_ = loss_val
         self.state_dict_ = {k: v.detach().cpu().numpy().copy() for k, v in net.state_dict().items()}
-        self._net64 = None
+        self._net_cache = None
 
     def _network(self) -> Any:
         import torch
 
-        net = getattr(self, "_net64", None)
+        net = getattr(self, "_net_cache", None)
         if net is None:
-            net = _build_net(len(MDN_STATE_FEATURES), tuple(int(h) for h in self.hidden), int(self.n_components))
+            net = _build_net(len(MDN_STATE_FEATURES), tuple(int(h) for h in self.hidden), int(self.n_components), self.activation)
             net.load_state_dict({k: torch.as_tensor(v) for k, v in self.state_dict_.items()})
-            net = net.double().eval()
-            self._net64 = net
+            net = net.float().eval()
+            self._net_cache = net
         return net
 
     def log_likelihoods(self, queries: QueryBatch) -> NDArray[np.float64]:
@@ -221,28 +259,29 @@ class MDNPredictor(ReactionPredictor):
         ys = (actions - self.y_mean_) / self.y_scale_
         net = self._network()
         with torch.no_grad():
-            xt = torch.as_tensor(xs.reshape(-1, xs.shape[-1]))
-            yt = torch.as_tensor(ys.reshape(-1, 2))
-            ll = _mixture_log_lik(net(xt), yt, int(self.n_components)).numpy()
+            xt = torch.as_tensor(xs.reshape(-1, xs.shape[-1]), dtype=torch.float32)
+            yt = torch.as_tensor(ys.reshape(-1, 2), dtype=torch.float32)
+            ll = _mixture_log_lik(net(xt), yt, int(self.n_components)).numpy().astype(np.float64)
         ll = ll.reshape(actions.shape[:-1]) - np.log(self.y_scale_).sum()
         return ll.sum(axis=-1)
 
     def _predict_log_scores(self, queries: QueryBatch) -> NDArray[np.float64]:
-        return self.log_likelihoods(queries) / float(self.temperature)
+        return self.log_likelihoods(queries) / self.temperature_
 
     def _get_state(self) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
         arrays = {f"net.{k}": v for k, v in self.state_dict_.items()}
         arrays.update(x_mean=self.x_mean_, x_scale=self.x_scale_, y_mean=self.y_mean_, y_scale=self.y_scale_)
-        return arrays, {"train_loss": self.train_loss_}
+        return arrays, {"train_loss": self.train_loss_, "temperature": self.temperature_}
 
     def _set_state(self, arrays: dict[str, NDArray[Any]], extra: dict[str, Any]) -> None:
         import torch
 
         sd = {k[4:]: np.asarray(v, dtype=np.float32) for k, v in arrays.items() if k.startswith("net.")}
-        net = _build_net(len(MDN_STATE_FEATURES), tuple(int(h) for h in self.hidden), int(self.n_components))
+        net = _build_net(len(MDN_STATE_FEATURES), tuple(int(h) for h in self.hidden), int(self.n_components), self.activation)
         net.load_state_dict({k: torch.as_tensor(v) for k, v in sd.items()})  # checks names and shapes
         self.state_dict_ = sd
         for k in ("x_mean", "x_scale", "y_mean", "y_scale"):
             setattr(self, k + "_", np.asarray(arrays[k], dtype=np.float64))
         self.train_loss_ = float(extra["train_loss"])
-        self._net64 = None
+        self.temperature_ = float(extra["temperature"])
+        self._net_cache = None
