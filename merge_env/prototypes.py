@@ -73,6 +73,7 @@ __all__ = [
     "PrototypeSet",
     "Solver",
     "build_prototypes",
+    "closed_form_band",
     "cv_front_bound",
     "decision_step",
     "kinematics",
@@ -646,6 +647,7 @@ def pattern_targets(
     step: NDArray[np.int64],
     front_ub: NDArray[np.float64],
     dt: float,
+    band: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Target deviations ``beta (N, M)`` from CV at the decision step, and whether each was clipped.
 
@@ -657,6 +659,8 @@ def pattern_targets(
         step: ``(N,)`` decision step ``k_d`` in ``1..T``.
         front_ub: ``(N, T)`` front-gap upper bound on the deviation (:func:`cv_front_bound`).
         dt: step [s].
+        band: optional ``(lo, hi, ok)`` from :func:`closed_form_band`: where ``ok``, targets are
+            also clipped into it so the closed form needs no active bound.
 
     Returns:
         ``(beta (N, M) [m], clipped (N, M) bool)``; ``beta`` strictly increases with the pattern
@@ -679,11 +683,71 @@ def pattern_targets(
     rows = np.arange(n)
     lo = cfg.reach_fraction * xi_lo[rows, kk]
     hi = np.minimum(cfg.reach_fraction * xi_hi[rows, kk], front_ub[rows, kk] - cfg.clip_spacing)
+    if band is not None:
+        b_lo, b_hi, b_ok = band
+        lo = np.where(b_ok, np.maximum(lo, b_lo), lo)
+        hi = np.where(b_ok, np.minimum(hi, b_hi), hi)
     hi = np.maximum(hi, lo)
     spacing = np.minimum(cfg.clip_spacing, (hi - lo) / (2 * max(m - 1, 1)))
     offs = np.arange(m)[None, :] * spacing[:, None]
     beta = np.clip(raw, lo[:, None] + offs, hi[:, None] - offs[:, ::-1])
     return beta, np.abs(beta - raw) > 1e-9
+
+
+def closed_form_band(
+    v0: NDArray[np.float64],
+    a0: NDArray[np.float64],
+    step: NDArray[np.int64],
+    upper: NDArray[np.float64],
+    cfg: PrototypeConfig,
+    horizon_steps: int,
+    dt: float,
+    margin: float = 1e-7,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """Exact interval of targets ``beta`` whose closed-form solution violates no bound.
+
+    The closed-form solution is affine in its target, ``xi(beta) = base + h (beta - base_k)``,
+    so every bound row (speed, acceleration, jerk, front gap) is a linear inequality in ``beta``;
+    their intersection is an interval, computed here batched over rows.
+
+    Args:
+        v0, a0: ``(R,)`` initial speed [m/s] and acceleration [m/s^2] (``a0`` clipped).
+        step: ``(R,)`` target step ``k`` in ``1..T``.
+        upper: ``(R, T)`` front-gap upper bound on ``xi`` [m] (``inf`` for none).
+        cfg: bounds and weights; horizon_steps: ``T``; dt: step [s].
+        margin: interval shrink kept on both sides [m].
+
+    Returns:
+        ``(lo (R,), hi (R,), ok (R,))``: the interval in deviation at step ``k`` [m]; ``ok`` is
+        False where it is empty (the free response itself violates a bound).
+    """
+    t = int(horizon_steps)
+    a0 = np.clip(a0, cfg.a_min, cfg.a_max)
+    _, hinv, g = _hessian(t, float(dt), cfg.w_acc, cfg.w_jerk, cfg.w_speed)
+    kk = step - 1
+    r = v0.shape[0]
+    base = a0[:, None] * g[None, :]
+    h = hinv[:, kk].T / hinv[kk, kk][:, None]
+    b_k = base[np.arange(r), kk]
+    # rows: G xi in [l, u] with G xi = G base + (G h) gamma, gamma = beta - base_k
+    vb, ab, jb = kinematics(base, v0, a0, dt)
+    vh, ah, jh = kinematics(h, np.zeros(r), np.zeros(r), dt)
+    gb = np.concatenate([vb, ab, jb, base], axis=1)
+    gh = np.concatenate([vh, ah, jh, h], axis=1)
+    ones = np.ones((r, t))
+    lo_b = np.concatenate([cfg.v_min * ones, cfg.a_min * ones, -cfg.j_max * ones, -np.inf * ones], 1)
+    hi_b = np.concatenate([cfg.v_max * ones, cfg.a_max * ones, cfg.j_max * ones, upper], 1)
+    pos, neg = gh > 1e-12, gh < -1e-12
+    safe = np.where(pos | neg, gh, 1.0)
+    with np.errstate(invalid="ignore"):
+        up = (hi_b - gb) / safe
+        dn = (lo_b - gb) / safe
+    lo_g = np.max(np.where(pos, dn, np.where(neg, up, -np.inf)), axis=1)
+    hi_g = np.min(np.where(pos, up, np.where(neg, dn, np.inf)), axis=1)
+    flat_ok = np.all(pos | neg | ((gb >= lo_b - 1e-9) & (gb <= hi_b + 1e-9)), axis=1)
+    lo_g, hi_g = lo_g + margin, hi_g - margin
+    ok = flat_ok & (hi_g >= lo_g)
+    return lo_g + b_k, hi_g + b_k, ok
 
 
 def build_prototypes(
@@ -739,6 +803,7 @@ def build_prototypes(
     beta, clipped = pattern_targets(
         cfg, x0, v0, a0, dims_a[:, Role.TARGET, 0], dims_a[:, Role.HOST, 0],
         plans[rows, step - 1, 0], v_host, step, ub, dt,
+        band=closed_form_band(v0, a0, step, ub, cfg, t, dt),
     )  # fmt: skip
     rep = lambda arr: np.repeat(arr, m, axis=0)  # noqa: E731
     xi, solver = solve_longitudinal(
@@ -824,6 +889,7 @@ def make_host_plans(
     *,
     lane_change_duration: float = 3.0,
     gap: float = 2.0,
+    min_accel: float = 0.6,
     cfg: PrototypeConfig | None = None,
 ) -> tuple[NDArray[np.float64], tuple[str, ...]]:
     """Candidate host plans from the current scene, built with the prototypes' QP machinery.
@@ -836,6 +902,8 @@ def make_host_plans(
         time: time configuration (``dt``, ``T``).
         lane_change_duration: duration of the quintic lane change [s].
         gap: bumper gap the merge plans aim for to the target at the horizon end [m].
+        min_accel: ``merge_ahead`` / ``merge_behind`` speed up / slow down at least as much as
+            this constant acceleration would over the horizon [m/s^2].
         cfg: bounds and weights of the host QP (default: comfortable host limits).
 
     Returns:
@@ -869,10 +937,10 @@ def make_host_plans(
     for i, kind in enumerate(kinds_e):
         cv_end = hx + hv * th
         if kind is HostPlanKind.MERGE_AHEAD:
-            beta[i] = max(tx_end + lh + gap - cv_end, 0.0)
+            beta[i] = max(tx_end + lh + gap - cv_end, 0.5 * min_accel * th**2)
             ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)
         elif kind is HostPlanKind.MERGE_BEHIND:
-            beta[i] = min(tx_end - lt - gap - cv_end, 0.0)
+            beta[i] = min(tx_end - lt - gap - cv_end, -0.5 * min_accel * th**2)
             ys[i] = _lane_change(hy, y_merge, min(1.0, th / 3), lane_change_duration, steps)
         elif kind is HostPlanKind.WAIT:
             beta[i] = 0.0
@@ -887,6 +955,9 @@ def make_host_plans(
     a0 = np.full(k_n, float(np.clip(ha, cfg.a_min, cfg.a_max)))
     xi_lo, xi_hi = _extreme_profiles(v0, a0, cfg, t, dt)
     beta = np.clip(beta, cfg.reach_fraction * xi_lo[:, -1], cfg.reach_fraction * xi_hi[:, -1])
-    xi, _ = solve_longitudinal(v0, a0, np.full(k_n, t), beta, None, cfg, t, dt)
+    k_end = np.full(k_n, t)
+    b_lo, b_hi, b_ok = closed_form_band(v0, a0, k_end, np.full((k_n, t), np.inf), cfg, t, dt)
+    beta = np.where(b_ok, np.clip(beta, b_lo, np.maximum(b_hi, b_lo)), beta)
+    xi, _ = solve_longitudinal(v0, a0, k_end, beta, None, cfg, t, dt)
     xs = hx + hv * steps[None, :] + xi
     return np.stack([xs, ys], axis=-1), tuple(k.value for k in kinds_e)
