@@ -111,7 +111,7 @@ def test_osqp_handles_active_bound():
 
 
 def test_feasible_within_bounds_and_front_gap(big):
-    hist, dims, plans, p = big
+    hist, dims, _plans, p = big
     cfg = DEFAULT_PROTOTYPE_CONFIG
     ok = ~(p.solver == Solver.OSQP_SLACK)  # slack rows are documented exceptions
     assert ok.mean() > 0.99
@@ -128,7 +128,7 @@ def test_feasible_within_bounds_and_front_gap(big):
 
 
 def test_ordered_by_criticality(big):
-    hist, dims, plans, p = big
+    hist, _dims, _plans, p = big
     cr = criticality(p.x, p.v, p.merge_point, DT, x0=hist[:, 1, -1, 0])
     valid = hist[:, 1, -1, 0] < p.merge_point  # target not yet at the merging point
     frac = np.mean(np.all(np.diff(cr[valid], axis=1) >= 0, axis=1))
@@ -141,7 +141,7 @@ def test_ordered_by_criticality(big):
 
 
 def test_patterns_are_distinct_in_criticality(big):
-    hist, dims, plans, p = big
+    hist, _dims, _plans, p = big
     cr = criticality(p.x, p.v, p.merge_point, DT, x0=hist[:, 1, -1, 0])
     valid = np.all((cr > 0) & (cr < 10), axis=1)
     med = np.median(cr[valid], axis=0)
@@ -165,7 +165,7 @@ def _scene(target_offset: float):
 
 
 def test_yield_prototypes_stay_behind_host_rear():
-    hist, dims, plans, p = _scene(-6.0)  # target front 6 m behind the host's front
+    _hist, dims, plans, p = _scene(-6.0)  # target front 6 m behind the host's front
     k = p.decision_step[0] - 1
     assert k == 19  # first overlap at 2.0 s
     host_rear = plans[0, k, 0] - dims[0, 0, 0]
@@ -174,7 +174,7 @@ def test_yield_prototypes_stay_behind_host_rear():
 
 
 def test_pass_prototypes_get_ahead_of_host_front():
-    hist, dims, plans, p = _scene(10.0)  # target 10 m ahead: keeping its speed passes
+    _hist, dims, plans, p = _scene(10.0)  # target 10 m ahead: keeping its speed passes
     k = p.decision_step[0] - 1
     assert p.x[0, 3, k] > p.x[0, 2, k] > plans[0, k, 0] + dims[0, 1, 0]
     # pass_mild keeps its speed (CV), pass_strong accelerates
