@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -159,12 +160,21 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
 
+    if args.rows <= 0:
+        print("NGSIM read benchmark skipped (--rows 0)")
+    else:
+        bench_reader(args.rows)
+    return bench_generator(args.gen_cases, args.workers)
+
+
+def bench_reader(rows: int) -> None:
+    """Part 1 and 2: build the file, time the baseline and the reader + extractor."""
     from merge_env.data.ngsim import NgsimNoise, ngsim_columns, write_ngsim_columns
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "trajectories-bench.txt"
         t = time.perf_counter()
-        cols = make_recording(args.rows)
+        cols = make_recording(rows)
         ngs = ngsim_columns(cols, noise=NgsimNoise(sd_x=0.3, sd_y=0.1), rng=1)
         write_ngsim_columns(ngs, path)
         gen_s = time.perf_counter() - t
@@ -184,12 +194,16 @@ def main() -> int:
         ok = ours["s"] < 30 and ours["rss_mb"] < 2048
         print(f"target < 30 s and < 2 GB: {'met' if ok else 'MISSED'}")
 
+
+def bench_generator(n: int, workers: int) -> int:
+    """Part 3: cases per minute of the synthetic generator."""
+    if n <= 0:
+        return 0
     try:
         from merge_env.data import synthetic
     except ImportError as exc:  # pragma: no cover
         print(f"generator: not available ({exc})")
         return 0
-    n = args.gen_cases
     t = time.perf_counter()
     cases = synthetic.generate_cases(n, seed=0)
     el = time.perf_counter() - t
@@ -197,16 +211,25 @@ def main() -> int:
           f"{len(cases) / el * 60:,.0f} cases/min")
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
-        summ = synthetic.generate(n, 0, tmp, workers=args.workers, progress=False)
-        el = time.perf_counter() - t
-        print(f"generate({n}, workers={args.workers}) to Parquet shards: {summ['cases']} cases "
-              f"in {el:.2f} s = {summ['cases'] / el * 60:,.0f} cases/min "
-              f"({summ['cases'] / el * 60 / args.workers:,.0f} per worker)")
+        summ = synthetic.generate(n, 0, Path(tmp) / "w1", workers=1, progress=False)
+        el1 = time.perf_counter() - t
+        print(f"generate({n}, workers=1) to Parquet shards: {summ['cases']} cases "
+              f"in {el1:.2f} s = {summ['cases'] / el1 * 60:,.0f} cases/min")
         t = time.perf_counter()
-        summ = synthetic.generate(n, 0, Path(tmp) / "ngsim", workers=args.workers,
+        summ = synthetic.generate(n, 0, tmp, workers=workers, progress=False)
+        el = time.perf_counter() - t
+        print(f"generate({n}, workers={workers}) to Parquet shards: {summ['cases']} cases "
+              f"in {el:.2f} s = {summ['cases'] / el * 60:,.0f} cases/min "
+              f"({summ['cases'] / el * 60 / workers:,.0f} per worker); speed-up over 1 worker "
+              f"x{el1 / el:.2f}")
+        if os.getloadavg()[0] > os.cpu_count():
+            print(f"note: load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
+                  "(other processes compete for the CPUs)")
+        t = time.perf_counter()
+        summ = synthetic.generate(n, 0, Path(tmp) / "ngsim", workers=workers,
                                   ngsim_format=True, progress=False)
         el = time.perf_counter() - t
-        print(f"generate({n}, workers={args.workers}, ngsim_format=True): {summ['cases']} cases "
+        print(f"generate({n}, workers={workers}, ngsim_format=True): {summ['cases']} cases "
               f"in {el:.2f} s = {summ['cases'] / el * 60:,.0f} cases/min")
     return 0
 

@@ -276,7 +276,7 @@ def generate(
         preset: simulator preset (``i80_congested``, ``us101_moderate``, ``free_flow``).
         workers: processes (1 = in this process).
         shard_size: attempts per shard; default ``DEFAULT_SHARD_SIZE``, or fewer for small runs
-            (about ``n_cases / (2 * workers)``, at least 10). The cases do not depend on it
+            (about ``n_cases / (4 * workers)``, at least 10, so the pool stays balanced). The cases do not depend on it
             (they are the first ``n_cases`` successes in attempt order), only their split
             into files does.
         progress: show a tqdm progress bar (cases).
@@ -294,7 +294,7 @@ def generate(
     if not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValueError(f"workers: must be a positive integer, got {workers!r}")
     if shard_size is None:
-        shard_size = int(min(DEFAULT_SHARD_SIZE, max(10, np.ceil(n_cases * 1.1 / (2 * workers)))))
+        shard_size = int(min(DEFAULT_SHARD_SIZE, max(10, np.ceil(n_cases * 1.1 / (4 * workers)))))
     _check_args(n_cases, seed, shard_size)
     from merge_env.drivers import get_preset
 
