@@ -14,7 +14,8 @@ DESIGN.md section 10: a what-if answer is an *intervention*. At every decision i
 4. lets the planner choose a plan from the prediction, and again from the oracle answer: the
    decision is *conservative* / *non-defensive* / *consistent*
    (:func:`eval.decision_log.label_decision`);
-5. executes the chosen plan (the host follows it kinematically) until the next decision.
+5. executes the chosen plan (the host follows it kinematically) until the next decision (a
+   merge plan is followed to its end, see :attr:`ClosedLoopConfig.commit_merges`).
 
 Once a decision's horizon has passed, its record is completed with the target's realised pattern
 under the executed plan (nearest prototype to the target's real future), the per-decision C and D
@@ -62,6 +63,7 @@ from eval.planners import (
     PlannerObservation,
     WhatIfAnswer,
     expected_criticality,
+    front_clearance,
     order_plans,
 )
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
@@ -84,6 +86,7 @@ DEFAULT_PLAN_KINDS: tuple[str, ...] = ("abort", "wait", "merge_behind", "merge_a
 """Candidate plans, least to most progressive."""
 
 _HOST, _TARGET, _FRONT = 0, 1, 2
+_MERGE_PLANS = frozenset({"merge_ahead", "merge_behind", "keep"})
 
 
 @dataclass(frozen=True)
@@ -98,6 +101,10 @@ class ClosedLoopConfig:
         max_time: episode time limit [s].
         fsync_every: log lines between ``fsync`` calls.
         time: time discretisation (``dt``, horizon, history).
+        commit_merges: a chosen merge plan (``merge_ahead``, ``merge_behind``, ``keep``) is
+            followed to its end (or until the host enters the merge lane) before the next
+            decision: a lane change, once begun, is not re-planned every interval (with
+            re-planning, ``merge_behind``'s delayed lane change would never start).
     """
 
     mode: Mode = Mode.SIMULATE
@@ -107,6 +114,7 @@ class ClosedLoopConfig:
     max_time: float = 60.0
     fsync_every: int = 20
     time: TimeConfig = field(default_factory=lambda: DEFAULT_TIME)
+    commit_merges: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mode", Mode(self.mode))
@@ -518,6 +526,7 @@ def run_episode(
     labels = {lab.value: 0 for lab in DecisionLabel}
     plan: NDArray[np.float64] | None = None
     plan_pos = 0
+    plan_name = ""
     n_dec = 0
     last_dec_step = -1
     end_reason = "timeout"
@@ -545,7 +554,11 @@ def run_episode(
             on_decision(rec)
 
     for k in range(world.max_steps):
-        if not world.merged() and k % cfg.decision_steps == 0:
+        committed = (
+            cfg.commit_merges and plan is not None and plan_pos < plan.shape[0]
+            and plan_name in _MERGE_PLANS
+        )  # fmt: skip
+        if not world.merged() and not committed and (last_dec_step < 0 or k - last_dec_step >= cfg.decision_steps):
             hist = _history(log, h)
             obs = PlannerObservation.from_scene(hist, dims, road, time=k * dt)
             plans, names = make_host_plans(hist, dims, road, cfg.plan_kinds, time)
@@ -553,13 +566,14 @@ def run_episode(
             plans, names = plans[order], tuple(names[i] for i in order)
             res = what_if(hist, dims, plans, _Uniform() if is_oracle else predictor, road, None, time, names)
             protos_x = np.asarray(res.prototypes[..., 0])
-            predicted = WhatIfAnswer.from_result(res)
+            clearance = front_clearance(plans, hist, dims, road, dt)
+            predicted = WhatIfAnswer.from_result(res, clearance)
             truth_choice = None
             bpat = bcol = bttc = None
             if simulate:
                 br = world.branch(plans)
                 bpat = nearest_pattern(br.target[..., 0], protos_x)
-                truth = WhatIfAnswer.oracle(bpat, res.criticality, names, res.pattern_names)
+                truth = WhatIfAnswer.oracle(bpat, res.criticality, names, res.pattern_names, clearance)
                 bcol, bttc = br.collision, br.min_ttc
                 answer = truth if is_oracle else predicted
                 chosen = int(planner.choose(obs, answer))
@@ -577,6 +591,7 @@ def run_episode(
                 "plan_names": list(names), "pattern_names": list(res.pattern_names),
                 "probs": answer.probs.tolist(), "criticality": answer.criticality.tolist(),
                 "expected_criticality": expected_criticality(answer.probs, answer.criticality).tolist(),
+                "front_clearance": [float(x) if np.isfinite(x) else None for x in clearance],
                 "chosen": chosen, "chosen_name": names[chosen],
                 "truth_source": (TruthSource.BRANCH if simulate else TruthSource.EXECUTED_ONLY).value,
                 "branch_pattern": None if bpat is None else bpat.tolist(),
@@ -588,7 +603,7 @@ def run_episode(
                 "_k": k, "_protos_x": protos_x[chosen],
             }  # fmt: skip
             pending.append(rec)
-            plan, plan_pos = plans[chosen], 0
+            plan, plan_pos, plan_name = plans[chosen], 0, names[chosen]
             n_dec += 1
             last_dec_step = k
         if world.merged() and not world.handed_over:

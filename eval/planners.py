@@ -49,6 +49,7 @@ __all__ = [
     "YieldGatePlanner",
     "available",
     "expected_criticality",
+    "front_clearance",
     "make",
     "order_plans",
     "register",
@@ -207,12 +208,17 @@ class WhatIfAnswer:
         criticality: ``(K, M)`` Cr of each prototype under each plan [1/s].
         plan_names: the ``K`` plan names, least to most progressive.
         pattern_names: the ``M`` pattern names, least to most aggressive.
+        front_clearance: optional ``(K,)`` smallest bumper gap [m] between the host's front and
+            the rear of the target's front vehicle (extrapolated at constant velocity) while the
+            host's body overlaps the merge lane along each plan (``inf`` if it never does): a
+            kinematic check that does not depend on any prediction. ``None``: not known.
     """
 
     probs: NDArray[np.float64]
     criticality: NDArray[np.float64]
     plan_names: tuple[str, ...]
     pattern_names: tuple[str, ...]
+    front_clearance: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         p = np.array(self.probs, dtype=np.float64, copy=True)
@@ -236,12 +242,25 @@ class WhatIfAnswer:
         c.setflags(write=False)
         object.__setattr__(self, "probs", p)
         object.__setattr__(self, "criticality", c)
+        if self.front_clearance is not None:
+            fc = np.array(self.front_clearance, dtype=np.float64, copy=True)
+            if fc.shape != (k,) or np.isnan(fc).any():
+                raise ValueError(f"WhatIfAnswer.front_clearance: expected ({k},) numbers, got {fc.shape}")
+            fc.setflags(write=False)
+            object.__setattr__(self, "front_clearance", fc)
+
+    def clear_of_front(self, min_gap: float) -> NDArray[np.bool_]:
+        """``(K,)`` plans whose front clearance is at least ``min_gap`` [m] (all, if unknown)."""
+        if self.front_clearance is None:
+            return np.ones(self.n_plans, dtype=bool)
+        return self.front_clearance >= min_gap
 
     @classmethod
-    def from_result(cls, result: Any) -> WhatIfAnswer:
+    def from_result(cls, result: Any, front_clearance: ArrayLike | None = None) -> WhatIfAnswer:
         """From any object with ``probs``, ``criticality``, ``plan_names``, ``pattern_names``
         (e.g. :class:`merge_env.whatif.WhatIfResult`)."""
-        return cls(result.probs, result.criticality, tuple(result.plan_names), tuple(result.pattern_names))
+        return cls(result.probs, result.criticality, tuple(result.plan_names),
+                   tuple(result.pattern_names), front_clearance)
 
     @classmethod
     def oracle(
@@ -250,6 +269,7 @@ class WhatIfAnswer:
         criticality: ArrayLike,
         plan_names: Sequence[str],
         pattern_names: Sequence[str],
+        front_clearance: ArrayLike | None = None,
     ) -> WhatIfAnswer:
         """The answer of an oracle: probability 1 on the realised pattern of each plan.
 
@@ -267,7 +287,7 @@ class WhatIfAnswer:
             raise ValueError(f"WhatIfAnswer.oracle: pattern indices must lie in 0..{m - 1}")
         probs = np.zeros((g.shape[0], m))
         probs[np.arange(g.shape[0]), g] = 1.0
-        return cls(probs, np.asarray(criticality), tuple(plan_names), tuple(pattern_names))
+        return cls(probs, np.asarray(criticality), tuple(plan_names), tuple(pattern_names), front_clearance)
 
     @property
     def n_plans(self) -> int:
@@ -386,27 +406,34 @@ class RiskPlanner(Planner):
     ahead of the host (``behind_gap > 0``: it has passed, its reaction no longer matters and
     every prototype's Cr sits at the cap), it takes ``merge_behind``.
 
+    Plans whose kinematic clearance to the front vehicle (:attr:`WhatIfAnswer.front_clearance`)
+    is below ``min_front_gap`` never qualify (the criticality only concerns the target).
+
     Args:
         threshold: largest acceptable expected criticality [1/s] (default 0.5 1/s, i.e. an
             expected time to reach the merging point of 2 s).
+        min_front_gap: smallest acceptable clearance to the front vehicle [m] (default 2 m).
     """
 
     name = "risk"
 
-    def __init__(self, threshold: float = 0.5) -> None:
+    def __init__(self, threshold: float = 0.5, min_front_gap: float = 2.0) -> None:
         if not (isinstance(threshold, (int, float)) and math.isfinite(threshold) and threshold >= 0):
             raise ValueError(f"RiskPlanner.threshold: must be a finite number >= 0, got {threshold!r}")
+        if not (isinstance(min_front_gap, (int, float)) and math.isfinite(min_front_gap)):
+            raise ValueError(f"RiskPlanner.min_front_gap: must be a finite number, got {min_front_gap!r}")
         self.threshold = float(threshold)
+        self.min_front_gap = float(min_front_gap)
 
     def params(self) -> dict[str, Any]:
-        return {"threshold": self.threshold}
+        return {"threshold": self.threshold, "min_front_gap": self.min_front_gap}
 
     def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
         resolved = self._target_resolved(obs, answer)
         if resolved is not None:
             return resolved
         risk = expected_criticality(answer.probs, answer.criticality)
-        ok = np.flatnonzero(risk <= self.threshold + 1e-12)
+        ok = np.flatnonzero((risk <= self.threshold + 1e-12) & answer.clear_of_front(self.min_front_gap))
         return int(ok[-1]) if ok.size else 0
 
 
@@ -417,26 +444,31 @@ class YieldGatePlanner(Planner):
     is at least ``p_min``; otherwise ``wait`` (``abort`` if there is no wait plan). Once the
     target is entirely ahead of the host (it has passed), ``merge_behind``.
 
+    ``merge_ahead`` also needs a kinematic clearance to the front vehicle of at least
+    ``min_front_gap`` (when the answer carries it).
+
     Args:
         p_min: probability of yielding needed to merge ahead (default 0.5).
+        min_front_gap: smallest acceptable clearance to the front vehicle [m] (default 2 m).
     """
 
     name = "yield_gate"
 
-    def __init__(self, p_min: float = 0.5) -> None:
+    def __init__(self, p_min: float = 0.5, min_front_gap: float = 2.0) -> None:
         if not (isinstance(p_min, (int, float)) and 0.0 <= p_min <= 1.0):
             raise ValueError(f"YieldGatePlanner.p_min: must lie in [0, 1], got {p_min!r}")
         self.p_min = float(p_min)
+        self.min_front_gap = float(min_front_gap)
 
     def params(self) -> dict[str, Any]:
-        return {"p_min": self.p_min}
+        return {"p_min": self.p_min, "min_front_gap": self.min_front_gap}
 
     def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
         resolved = self._target_resolved(obs, answer)
         if resolved is not None:
             return resolved
         ahead = answer.index_of(PlanKind.MERGE_AHEAD)
-        if ahead is not None:
+        if ahead is not None and answer.clear_of_front(self.min_front_gap)[ahead]:
             p_yield = float(answer.probs[ahead, yield_mask(answer.pattern_names)].sum())
             if p_yield >= self.p_min - 1e-12:
                 return ahead
@@ -485,3 +517,34 @@ def make(name: str, **kwargs: Any) -> Planner:
     if not isinstance(obj, Planner):
         raise ValueError(f"planner {name!r}: factory returned {type(obj).__name__}, not a Planner")
     return obj
+
+
+def front_clearance(
+    plans: ArrayLike, history: ArrayLike, dims: ArrayLike, road: RoadGeometry, dt: float
+) -> NDArray[np.float64]:
+    """Kinematic clearance of each host plan to the target's front vehicle.
+
+    The front vehicle is extrapolated at its current speed (nothing from the future is read).
+
+    Args:
+        plans: ``(K, T, 2)`` host front ``(x, y)`` at steps ``1..T`` [m].
+        history: ``(3, H1, 4)`` host/target/front states, current frame last.
+        dims: ``(3, 2)`` body ``(length, width)`` [m].
+        road: geometry (the merge lane).
+        dt: step [s].
+
+    Returns:
+        ``(K,)`` smallest ``front rear - host front`` [m] over the steps at which the host's body
+        overlaps the merge lane; ``inf`` for a plan that never enters it.
+    """
+    p = np.asarray(plans, dtype=np.float64)
+    h = np.asarray(history, dtype=np.float64)
+    d = np.asarray(dims, dtype=np.float64)
+    if p.ndim != 3 or p.shape[2] != 2:
+        raise ValueError(f"front_clearance: plans must be (K, T, 2), got {p.shape}")
+    t = dt * np.arange(1, p.shape[1] + 1)
+    fx0, fv0 = h[Role.FRONT, -1, 0], max(h[Role.FRONT, -1, 2], 0.0)
+    rear = fx0 + fv0 * t - d[Role.FRONT, 0]
+    over = road.body_overlaps_lane(p[..., 0], p[..., 1], d[Role.HOST, 0], d[Role.HOST, 1], road.merge_lane)
+    gap = np.where(over, rear[None, :] - p[..., 0], np.inf)
+    return gap.min(axis=1)

@@ -71,6 +71,12 @@ class AlwaysWait(P.Planner):
 AHEAD = 3  # index of merge_ahead in the ordered plans (abort, wait, merge_behind, merge_ahead)
 
 
+def _clear(d: dict) -> bool:
+    """merge_ahead keeps the yield gate's clearance (2 m) to the front vehicle."""
+    fc = d["front_clearance"][AHEAD]
+    return fc is None or fc >= 2.0
+
+
 def test_nearest_pattern() -> None:
     protos = np.array([[0.0, 1.0, 2.0], [0.0, 2.0, 4.0], [0.0, 3.0, 6.0]])
     assert nearest_pattern(np.array([0.0, 1.9, 3.8]), protos) == 1
@@ -99,14 +105,14 @@ def test_pass_predictor_makes_yield_gate_conservative_exactly_when_target_would_
     merge_ahead (branch truth), the decision is conservative, otherwise consistent."""
     cfg = ClosedLoopConfig(max_time=10.0)
     res = run_episode(P.make("yield_gate"), _constant(3), seed=6, config=cfg)
-    assert res.n_decisions >= 8
+    assert res.n_decisions >= 5
     n_cons = 0
     for d in res.decisions:
         if d["state"]["behind_gap"] > 0:  # the target has passed: merge behind it, either way
             assert d["chosen_name"] == "merge_behind" and d["label"] == "consistent"
             continue
         assert d["chosen_name"] == "wait"
-        would_yield = d["branch_pattern"][AHEAD] in YIELDS
+        would_yield = d["branch_pattern"][AHEAD] in YIELDS and _clear(d)
         assert d["label"] == ("conservative" if would_yield else "consistent")
         n_cons += would_yield
         assert set(DECISION_FIELDS) <= set(d)
@@ -126,6 +132,9 @@ def test_yield_predictor_makes_gate_non_defensive_when_target_would_pass() -> No
             continue
         if d["state"]["behind_gap"] > 0:
             assert d["chosen_name"] == "merge_behind" and d["label"] == "consistent"
+            continue
+        if not _clear(d):  # merge_ahead would run into the front vehicle: the gate waits
+            assert d["chosen_name"] == "wait" and d["label"] == "consistent"
             continue
         assert d["chosen_name"] == "merge_ahead"
         would_pass = d["branch_pattern"][AHEAD] not in YIELDS

@@ -114,3 +114,21 @@ def test_registry() -> None:
         assert isinstance(P.make("test_always_wait"), P.YieldGatePlanner)
     finally:
         P._REGISTRY.pop("test_always_wait", None)
+
+
+def test_front_clearance_known_values() -> None:
+    road = RoadGeometry.i80()
+    hist = np.zeros((3, 11, 4))
+    hist[:, -1] = [[150.0, 23.79, 5.0, 0.0], [130.0, 20.13, 5.0, 0.0], [170.0, 20.13, 2.0, 0.0]]
+    dims = np.array([[4.0, 1.8], [4.0, 1.8], [5.0, 1.8]])
+    t = 0.1 * np.arange(1, 31)
+    stay = np.stack([150 + 5 * t, np.full(30, 23.79)], axis=-1)  # never enters lane 6
+    into = np.stack([150 + 5 * t, np.full(30, 20.13)], axis=-1)  # in lane 6 from step 1
+    fc = P.front_clearance(np.stack([stay, into]), hist, dims, road, 0.1)
+    assert fc[0] == np.inf
+    # front rear 165 + 2 t, host front 150 + 5 t: the gap shrinks to 15 - 3 * 3.0 = 6 m
+    assert fc[1] == pytest.approx(6.0)
+    ans = P.WhatIfAnswer(np.full((2, 4), 0.25), np.zeros((2, 4)), ("wait", "merge_ahead"), PATTERNS, fc)
+    np.testing.assert_array_equal(ans.clear_of_front(7.0), [True, False])
+    assert P.make("risk", min_front_gap=7.0).choose(_obs(), ans) == 0
+    assert P.make("risk", min_front_gap=5.0).choose(_obs(), ans) == 1
