@@ -20,7 +20,7 @@ def test_builtins_are_available_and_made_by_name() -> None:
     assert isinstance(registry.make("uniform"), UniformPredictor)
     cv = registry.make("cv", scale=2.0)
     assert isinstance(cv, ConstantVelocityPredictor) and cv.scale == 2.0
-    with pytest.raises(ValueError, match="unknown predictor 'nope'.*uniform"):
+    with pytest.raises(ValueError, match=r"unknown predictor 'nope'.*uniform"):
         registry.make("nope")
 
 
