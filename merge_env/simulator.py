@@ -365,13 +365,15 @@ def _follow_fixed(
 
 
 def driver_actions(
-    sim: SimState, params: SimParams, eps: NDArray[np.float64]
+    sim: SimState, params: SimParams, eps: NDArray[np.float64], host_external: bool = False
 ) -> tuple[NDArray[np.float64], DriverState]:
     """Actions of every driver model and the updated driver state.
 
     Args:
         sim: current state. params: episode constants.
         eps: ``(B, N_NOISE)`` standard-normal innovations for this step.
+        host_external: every host is driven from outside (policy or log): skip the host model
+            (its actions are returned as zeros and its phase left for the caller to set).
 
     Returns:
         ``(actions (B, V, 2), drivers)``: (acceleration [m/s^2], lateral speed [m/s]) per
@@ -431,9 +433,6 @@ def driver_actions(
         acc_t = np.where(yielding, np.minimum(acc_t, np.maximum(acc_y, -3.5)), acc_t)
 
     # ---- merging host
-    hT, ha, hb, hs0 = d.T[:, HOST], d.a[:, HOST], d.b[:, HOST], d.s0[:, HOST]
-    a_free = idm_accel(vh, np.inf, 0.0, d.host_desired, hT, ha, hb, hs0, d.delta)
-    a_end = idm_accel(vh, params.stop_x - xh, vh, d.host_desired, hT, ha, hb, 0.5, d.delta)
     # merge-lane lead / lag by body centres
     in6 = pres & (np.floor(y / w) + 1 == merge)
     in6[:, HOST] = False
@@ -444,63 +443,75 @@ def driver_actions(
     has_lead = ahead_m[ar, lead] < np.inf
     lag = np.argmin(behind_m, axis=1)
     has_lag = behind_m[ar, lag] < np.inf
-    # a target that keeps refusing longer than the host's patience: aim behind it
     pass_steps = np.where(is_pass, ds.pass_steps + 1, 0)
-    drop = has_lag & (lag == TARGET) & is_pass & (pass_steps * dt > d.patience)
-    if drop.any():
-        behind_m[:, TARGET] = np.inf
-        lag2 = np.argmin(behind_m, axis=1)
-        lead = np.where(drop, TARGET, lead)
-        has_lead = has_lead | drop
-        lag = np.where(drop, lag2, lag)
-        has_lag = np.where(drop, behind_m[ar, lag2] < np.inf, has_lag)
-    lead_gap = np.where(has_lead, (x - ln)[ar, lead] - xh, np.inf)
-    lag_gap = np.where(has_lag, xh - lh - x[ar, lag], np.inf)
-    v_lag = np.where(has_lag, v[ar, lag], 0.0)
-    v_ld = np.where(has_lead, v[ar, lead], vh)
-    a_idm = idm_accel(vh, lead_gap, vh - v_ld, d.host_desired, hT, ha, hb, hs0, d.delta)
-    # seeking: hold station one desired gap behind the chosen lead at its speed (a smooth
-    # proportional controller; a lead alongside is dropped behind gently, not by hard braking)
-    v_des = v_ld + 0.2 * _clip(lead_gap - (hs0 + vh * hT), -8.0, 8.0)
-    a_ctrl = _clip(v_des - vh, -2.5, np.maximum(ha, 1.5))
-    a_aim = np.where(lead_gap > 0.0, np.minimum(np.maximum(a_idm, -3.0), a_ctrl), a_ctrl)
-    a_aim = np.where(has_lead, a_aim, a_free)
     seeking = mode == _SEEK
-    forced = ds.forced | (seeking & (d_end < hm.forced_time * vh + hm.forced_margin))
-    f = np.where(forced, hm.forced_factor, 1.0)
-    # MOBIL-style safety: the new follower's IDM braking after the insertion stays bounded
-    lg = np.where(has_lag, lag, 0)
-    a_lag = idm_accel(v_lag, lag_gap, v_lag - vh, d.v0[ar, lg], d.T[ar, lg], d.a[ar, lg],
-                      d.b[ar, lg], d.s0[ar, lg], d.delta)
-    a_lag = np.where(has_lag, a_lag, 0.0)
-    accept = (
-        seeking
-        & (lead_gap >= np.maximum(d.crit_lead * np.maximum(vh, 1.0), hm.min_space) * f)
-        & (lag_gap >= np.maximum(d.crit_lag * np.maximum(v_lag, 1.0), hm.min_space) * f)
-        & (lag_gap + np.minimum(vh - v_lag, 0.0) >= hm.min_space * f)
-        & (a_lag >= -np.where(forced, hm.safe_decel_forced, hm.safe_decel))
-    )
-    acc_h = np.where(seeking, np.minimum(np.minimum(a_free, a_end), a_aim),
-                     np.where(mode == _APPROACH, np.minimum(a_free, a_end), a_idm))
-    # lateral: nudge while seeking, quintic lane change once accepted
-    # (a host placed in the merge lane by a policy or a log has no lane change on record: start
-    # one from where it is, so its model can take over smoothly)
-    start = accept | ((mode == _CHANGING) & np.isnan(ds.lc_t0))
-    lc_t0 = np.where(start, t_sec, ds.lc_t0)
-    lc_y0 = np.where(start, yh, ds.lc_y0)
-    dur = _clip(np.minimum(d.lc_dur * np.where(forced, 0.6, 1.0),
-                             2.0 * np.maximum(d_end, 0.0) / np.maximum(vh, 1.0)), 2.0, 10.0)
-    lc_dur = np.where(start, dur, ds.lc_dur)
-    new_mode = np.where(accept, _CHANGING, mode)
-    y_goal = params.merge_center
-    tau_next = (t_sec + dt - lc_t0) / lc_dur
-    vy_lc = (lc_y0 + (y_goal - lc_y0) * lane_change_profile(tau_next) - yh) / dt
-    vy_nudge = _clip((ramp_c - d.nudge - yh) / dt, -hm.nudge_speed, hm.nudge_speed)
-    changing = new_mode == _CHANGING
-    vy_h = np.where(changing, vy_lc, np.where(new_mode == _SEEK, vy_nudge, 0.0))
-    new_mode = np.where(changing & (tau_next >= 1.0), _MERGED, new_mode)
-    new_mode = np.where((new_mode == _APPROACH) & (xh >= road.gore), _SEEK, new_mode)
-    vy_h = np.where(mode == _MERGED, _clip((y_goal - yh) / dt, -0.5, 0.5), vy_h)
+    if host_external:
+        # a policy or a log drives the host: only what the other drivers react to is needed
+        lg = np.where(has_lag, lag, 0)
+        lag_gap = np.where(has_lag, xh - lh - x[ar, lag], np.inf)
+        v_lag = np.where(has_lag, v[ar, lag], 0.0)
+        acc_h = vy_h = np.zeros(B)
+        lc_t0, lc_y0, lc_dur, new_mode, forced = ds.lc_t0, ds.lc_y0, ds.lc_dur, mode, ds.forced
+    else:
+        hT, ha, hb, hs0 = d.T[:, HOST], d.a[:, HOST], d.b[:, HOST], d.s0[:, HOST]
+        a_free = idm_accel(vh, np.inf, 0.0, d.host_desired, hT, ha, hb, hs0, d.delta)
+        a_end = idm_accel(vh, params.stop_x - xh, vh, d.host_desired, hT, ha, hb, 0.5, d.delta)
+        # a target that keeps refusing longer than the host's patience: aim behind it
+        drop = has_lag & (lag == TARGET) & is_pass & (pass_steps * dt > d.patience)
+        if drop.any():
+            behind_m[:, TARGET] = np.inf
+            lag2 = np.argmin(behind_m, axis=1)
+            lead = np.where(drop, TARGET, lead)
+            has_lead = has_lead | drop
+            lag = np.where(drop, lag2, lag)
+            has_lag = np.where(drop, behind_m[ar, lag2] < np.inf, has_lag)
+        lead_gap = np.where(has_lead, (x - ln)[ar, lead] - xh, np.inf)
+        lag_gap = np.where(has_lag, xh - lh - x[ar, lag], np.inf)
+        v_lag = np.where(has_lag, v[ar, lag], 0.0)
+        v_ld = np.where(has_lead, v[ar, lead], vh)
+        a_idm = idm_accel(vh, lead_gap, vh - v_ld, d.host_desired, hT, ha, hb, hs0, d.delta)
+        # seeking: hold station one desired gap behind the chosen lead at its speed (a smooth
+        # proportional controller; a lead alongside is dropped behind gently, not by hard braking)
+        v_des = v_ld + 0.2 * _clip(lead_gap - (hs0 + vh * hT), -8.0, 8.0)
+        a_ctrl = _clip(v_des - vh, -2.5, np.maximum(ha, 1.5))
+        a_aim = np.where(lead_gap > 0.0, np.minimum(np.maximum(a_idm, -3.0), a_ctrl), a_ctrl)
+        a_aim = np.where(has_lead, a_aim, a_free)
+        forced = ds.forced | (seeking & (d_end < hm.forced_time * vh + hm.forced_margin))
+        f = np.where(forced, hm.forced_factor, 1.0)
+        # MOBIL-style safety: the new follower's IDM braking after the insertion stays bounded
+        lg = np.where(has_lag, lag, 0)
+        a_lag = idm_accel(v_lag, lag_gap, v_lag - vh, d.v0[ar, lg], d.T[ar, lg], d.a[ar, lg],
+                          d.b[ar, lg], d.s0[ar, lg], d.delta)
+        a_lag = np.where(has_lag, a_lag, 0.0)
+        accept = (
+            seeking
+            & (lead_gap >= np.maximum(d.crit_lead * np.maximum(vh, 1.0), hm.min_space) * f)
+            & (lag_gap >= np.maximum(d.crit_lag * np.maximum(v_lag, 1.0), hm.min_space) * f)
+            & (lag_gap + np.minimum(vh - v_lag, 0.0) >= hm.min_space * f)
+            & (a_lag >= -np.where(forced, hm.safe_decel_forced, hm.safe_decel))
+        )
+        acc_h = np.where(seeking, np.minimum(np.minimum(a_free, a_end), a_aim),
+                         np.where(mode == _APPROACH, np.minimum(a_free, a_end), a_idm))
+        # lateral: nudge while seeking, quintic lane change once accepted
+        # (a host placed in the merge lane by a policy or a log has no lane change on record: start
+        # one from where it is, so its model can take over smoothly)
+        start = accept | ((mode == _CHANGING) & np.isnan(ds.lc_t0))
+        lc_t0 = np.where(start, t_sec, ds.lc_t0)
+        lc_y0 = np.where(start, yh, ds.lc_y0)
+        dur = _clip(np.minimum(d.lc_dur * np.where(forced, 0.6, 1.0),
+                                 2.0 * np.maximum(d_end, 0.0) / np.maximum(vh, 1.0)), 2.0, 10.0)
+        lc_dur = np.where(start, dur, ds.lc_dur)
+        new_mode = np.where(accept, _CHANGING, mode)
+        y_goal = params.merge_center
+        tau_next = (t_sec + dt - lc_t0) / lc_dur
+        vy_lc = (lc_y0 + (y_goal - lc_y0) * lane_change_profile(tau_next) - yh) / dt
+        vy_nudge = _clip((ramp_c - d.nudge - yh) / dt, -hm.nudge_speed, hm.nudge_speed)
+        changing = new_mode == _CHANGING
+        vy_h = np.where(changing, vy_lc, np.where(new_mode == _SEEK, vy_nudge, 0.0))
+        new_mode = np.where(changing & (tau_next >= 1.0), _MERGED, new_mode)
+        new_mode = np.where((new_mode == _APPROACH) & (xh >= road.gore), _SEEK, new_mode)
+        vy_h = np.where(mode == _MERGED, _clip((y_goal - yh) / dt, -0.5, 0.5), vy_h)
+
 
     # other merge-lane vehicles are mildly cooperative: the host's lag (not the target) lets a
     # seeking host in by following its rear, braking at most ``COOP_DECEL``
@@ -558,7 +569,11 @@ def sim_step(
     Returns:
         The next :class:`SimState`.
     """
-    actions, drivers = driver_actions(sim, params, eps)
+    ext = False
+    if override is not None:
+        for m in (override.act_mask, override.kin_mask):
+            ext = ext or (m is not None and bool(m[:, HOST].all()))
+    actions, drivers = driver_actions(sim, params, eps, host_external=ext)
     host_ext = None
     if override is not None and override.act_mask is not None:
         actions = np.where(override.act_mask[..., None], override.actions, actions)
