@@ -11,7 +11,9 @@ auxiliary lane into the main lane, every vehicle present from the first time ste
 **Lanelet mapping** (by adjacency and geometry):
 
 * the *auxiliary* lanelet: has a left neighbour (same direction), no right neighbour, and a
-  predecessor with no left neighbour (the *on-ramp* lanelet);
+  predecessor with no left neighbour (the *on-ramp* lanelet); further on-ramp lanelets upstream
+  (predecessors without a left neighbour) and auxiliary lanelets downstream (successors with a
+  left and no right neighbour) belong to the same lanes;
 * the *merge lane* is the auxiliary lanelet's left neighbour; every main lanelet is numbered by
   the count of same-direction left neighbours to its left (1 = leftmost), so the segments of one
   lane share a number; the auxiliary lanelet gets ``merge + 1`` and the on-ramp ``merge + 2``
@@ -31,9 +33,9 @@ auxiliary and on-ramp lanes. Vehicles with fewer than ``min_frames`` steps are s
 counted as ``short_track``.
 
 :func:`write_commonroad` is the small writer used by the tests (and for exporting synthetic
-cases): a straight road with the main lanes split into three lanelets at the gore and the
-ramp end, an on-ramp lanelet up to the gore and an auxiliary lanelet from the gore to the ramp
-end.
+cases): a straight road with the main lanes split into lanelets at the gore and the ramp end
+(and between, with ``aux_segments`` > 1), on-ramp lanelet(s) up to the gore and auxiliary
+lanelet(s) from the gore to the ramp end.
 """
 
 from __future__ import annotations
@@ -147,12 +149,13 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
         if left_of(ll) is None or right_of(ll) is not None:
             continue
         preds = [lanelets[p] for p in (ll.predecessor or []) if p in lanelets]
-        if any(left_of(p) is None and right_of(p) is None for p in preds):
-            aux.append((ll, next(p for p in preds if left_of(p) is None and right_of(p) is None)))
+        ramps = [p for p in preds if left_of(p) is None]
+        if ramps:
+            aux.append((ll, ramps[0]))
     if not aux:
         raise CommonRoadFormatError(
-            f"{where}: no ramp merge found (need an on-ramp lanelet without neighbours whose "
-            "successor is an auxiliary lanelet right of a main lanelet)"
+            f"{where}: no ramp merge found (need an on-ramp lanelet without a left neighbour "
+            "whose successor is an auxiliary lanelet right of a main lanelet)"
         )
     aux_ll, ramp_ll = aux[0]
 
@@ -163,16 +166,31 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
             cur, k = nxt, k + 1
         return k
 
+    # the on-ramp may be split too: its upstream lanelets without a left neighbour
+    ramp_chain = [ramp_ll]
+    while True:
+        preds = [lanelets[p] for p in (ramp_chain[0].predecessor or []) if p in lanelets]
+        preds = [p for p in preds if left_of(p) is None and p not in ramp_chain]
+        if not preds:
+            break
+        ramp_chain.insert(0, preds[0])
+    # ... and so may the auxiliary lane: downstream lanelets right of a main lanelet
+    aux_chain = [aux_ll]
+    while True:
+        succ = [lanelets[p] for p in (aux_chain[-1].successor or []) if p in lanelets]
+        succ = [q for q in succ if left_of(q) is not None and right_of(q) is None
+                and q not in aux_chain]
+        if not succ:
+            break
+        aux_chain.append(succ[0])
     lane_of: dict[int, int] = {}
     merge_ll = left_of(aux_ll)
     merge = rank(merge_ll)
     for lid, ll in lanelets.items():
-        if lid in (aux_ll.lanelet_id, ramp_ll.lanelet_id):
-            continue
         lane_of[lid] = rank(ll)
-    for a, _ in aux:
+    for a in aux_chain:
         lane_of[a.lanelet_id] = merge + 1
-    for _, r in aux:
+    for r in ramp_chain:
         lane_of[r.lanelet_id] = merge + 2
     # reference line: chain the merge lane's lanelets upstream and downstream
     chain = [merge_ll]
@@ -207,8 +225,9 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
         s, _ = _project(ref, np.asarray(ll.center_vertices, dtype=np.float64))
         return float(s.min()), float(s.max())
 
-    r0, _ = span(ramp_ll)
-    g0, g1 = span(aux_ll)
+    r0 = min(span(r)[0] for r in ramp_chain)
+    g0 = span(aux_chain[0])[0]
+    g1 = max(span(a)[1] for a in aux_chain)
     total = float(np.sum(np.hypot(*np.diff(ref, axis=0).T)))
     try:
         road = RoadGeometry(
@@ -345,15 +364,19 @@ def write_commonroad(
     upstream: float = 0.0,
     id_offset: int = 100,
     all_lanes: bool = True,
+    aux_segments: int = 1,
+    ramp_segments: int = 1,
 ) -> Path:
     """Write a case (or tracks sharing frame numbers) as a CommonRoad 2020a XML scenario.
 
     The road is straight along the CommonRoad x axis, lane ``k`` occupying
     ``-k*w <= y < -(k-1)*w`` (CommonRoad's y points left, the road frame's y right). Main lanes
     ``1 .. road.merge_lane`` (only ``road.main_lanes`` with ``all_lanes=False``; the reader
-    numbers lanes from the leftmost lanelet, so leaving lanes out renumbers them) are split into three lanelets at ``gore`` and ``ramp_end``; the ramp lane
-    becomes an on-ramp lanelet from ``upstream`` to ``gore`` (no neighbours) followed by an
-    auxiliary lanelet from ``gore`` to ``ramp_end`` right of the merge lane. Vehicles become
+    numbers lanes from the leftmost lanelet, so leaving lanes out renumbers them) are split
+    into lanelets at ``gore``, ``ramp_end`` and ``aux_segments - 1`` points between; the ramp
+    lane becomes ``ramp_segments`` on-ramp lanelets from ``upstream`` to ``gore`` (no
+    neighbours) followed by ``aux_segments`` auxiliary lanelets from ``gore`` to ``ramp_end``
+    right of the merge lane. Vehicles become
     dynamic obstacles (rectangles) whose centre is the front centre minus half the length, with
     obstacle ID ``vehicle_id + id_offset`` (CommonRoad IDs are shared with the lanelets, which
     are numbered from 1); time step = frame - first frame. The file is written atomically.
@@ -389,7 +412,12 @@ def write_commonroad(
         raise ValueError(f"write_commonroad({path}): nothing to write")
     f0 = min(t.first_frame for t in tracks)
     w = road.lane_width
-    cuts = [upstream, road.gore, road.ramp_end, road.section_length]
+    if aux_segments < 1 or ramp_segments < 1:
+        raise ValueError("write_commonroad: aux_segments and ramp_segments must be >= 1")
+    aux_cuts = np.linspace(road.gore, road.ramp_end, aux_segments + 1).tolist()
+    cuts = [upstream, *aux_cuts, road.section_length]
+    n_seg = len(cuts) - 1  # main-lane segments; segments 1..aux_segments lie beside the aux lane
+    ramp_cuts = np.linspace(upstream, road.gore, ramp_segments + 1).tolist()
     scenario = Scenario(dt=dt, scenario_id=ScenarioID(country_id="USA", map_name="Merge",
                                                       map_id=1))
     ids: dict[tuple[int, int], int] = {}
@@ -418,19 +446,27 @@ def write_commonroad(
     mains = list(range(1, road.merge_lane + 1)) if all_lanes else list(road.main_lanes)
     ramp = road.ramp_lane
     lls = []
-    for seg in range(3):
+    aux_seg = range(1, aux_segments + 1)
+    for seg in range(n_seg):
         for k in mains:
             left = lid(k - 1, seg) if k - 1 in mains else None
             right = lid(k + 1, seg) if k + 1 in mains else (
-                lid(ramp, 1) if (k == road.merge_lane and seg == 1) else None)
+                lid(ramp, seg) if (k == road.merge_lane and seg in aux_seg) else None)
             pred = [lid(k, seg - 1)] if seg > 0 else []
-            succ = [lid(k, seg + 1)] if seg < 2 else []
+            succ = [lid(k, seg + 1)] if seg < n_seg - 1 else []
             lls.append(make(k, seg, cuts[seg], cuts[seg + 1], left=left, right=right,
                             pred=pred, succ=succ))
-    lls.append(make(ramp, 0, cuts[0], cuts[1], left=None, right=None, pred=[],
-                    succ=[lid(ramp, 1)], kind=LaneletType.ACCESS_RAMP))
-    lls.append(make(ramp, 1, cuts[1], cuts[2], left=lid(road.merge_lane, 1), right=None,
-                    pred=[lid(ramp, 0)], succ=[], kind=LaneletType.ACCESS_RAMP))
+    for j in range(ramp_segments):  # on-ramp: segment ids -ramp_segments .. -1
+        seg = j - ramp_segments
+        succ = [lid(ramp, seg + 1)] if seg < -1 else [lid(ramp, 1)]
+        lls.append(make(ramp, seg, ramp_cuts[j], ramp_cuts[j + 1], left=None, right=None,
+                        pred=[lid(ramp, seg - 1)] if j > 0 else [], succ=succ,
+                        kind=LaneletType.ACCESS_RAMP))
+    for seg in aux_seg:
+        pred = [lid(ramp, seg - 1)] if seg > 1 else [lid(ramp, -1)]
+        succ = [lid(ramp, seg + 1)] if seg < aux_segments else []
+        lls.append(make(ramp, seg, cuts[seg], cuts[seg + 1], left=lid(road.merge_lane, seg),
+                        right=None, pred=pred, succ=succ, kind=LaneletType.ACCESS_RAMP))
     for ll in lls:
         scenario.lanelet_network.add_lanelet(ll)
     for t in tracks:

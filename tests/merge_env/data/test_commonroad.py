@@ -100,3 +100,16 @@ def test_bad_files(tmp_path):
         read_commonroad(p)
     with pytest.raises(FileNotFoundError):
         read_commonroad(tmp_path / "missing.xml")
+
+
+def test_split_on_ramp_and_auxiliary_lane(tmp_path):
+    case = scenes.merge_case(Outcome.YIELD)
+    p = write_commonroad(case, tmp_path / "split.xml", aux_segments=3, ramp_segments=2)
+    _, lane_map, _, _ = read_commonroad(p)
+    assert (lane_map.merge_lane, lane_map.aux_lane, lane_map.ramp_lane) == (6, 7, 8)
+    assert lane_map.road.gore == pytest.approx(117.8)
+    assert lane_map.road.ramp_end == pytest.approx(202.3)
+    assert sorted(set(lane_map.lane_of_lanelet.values())) == [1, 2, 3, 4, 5, 6, 7, 8]
+    cases, summary = extract_commonroad(p)
+    assert summary["cases"] == 1
+    _check(case, cases[0])
