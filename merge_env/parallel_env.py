@@ -77,7 +77,6 @@ constants, for :func:`merge_env.simulator.branch`), ``branch(host_plans, rng)``,
 from __future__ import annotations
 
 import functools
-from collections import deque
 from dataclasses import replace
 from typing import Any, ClassVar
 
@@ -204,7 +203,7 @@ def observe(
     out[:, 32] = road.ramp_width(xe)
     out[:, 33] = ye < road.merge_edge
     out[:, 34] = frac
-    return np.clip(out, OBS_LOW, OBS_HIGH).astype(np.float32)
+    return np.minimum(np.maximum(out, OBS_LOW), OBS_HIGH).astype(np.float32)
 
 
 def reward_terms(
@@ -281,7 +280,6 @@ class MergeEpisode:
         self.log: NDArray[np.float64] | None = None
         self.t = 0
         self.last_event = ""
-        self.hist: deque[NDArray[np.float64]] = deque(maxlen=time.history_steps + 1)
         self.frames: list[SceneState] = []
 
     # ------------------------------------------------------------------ reset
@@ -301,8 +299,6 @@ class MergeEpisode:
             self._reset_replay(case, np.random.default_rng(s_scn))
         self.t = 0
         self.last_event = ""
-        self.hist.clear()
-        self._push_hist()
         self.frames = [self.sim.scene]
 
     def _reset_replay(self, case: Case, rng: np.random.Generator) -> None:
@@ -405,7 +401,6 @@ class MergeEpisode:
                  "ramp_end" if rend else "merged" if done_merge else "")
         limit = self.max_steps if self.log is None else min(self.max_steps, self.log.shape[0] - 1)
         self.last_event = event
-        self._push_hist()
         self.frames.append(sc)
         return {"prev": prev, "col": (col_h, col_t), "bad": offr or rend, "merged_now": merged_now,
                 "event": event, "terminated": bool(event), "truncated": (not event) and self.t >= limit,
@@ -453,15 +448,12 @@ class MergeEpisode:
         t = {k: float(v[0]) for k, v in terms.items()}
         return float(sum(t.values())), t
 
-    def _push_hist(self) -> None:
-        sc = self.sim.scene
-        self.hist.append(np.stack([sc.x[0, :3], sc.y[0, :3], sc.v[0, :3], sc.a[0, :3]], axis=-1))
-
     def scene_history(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         h1 = self.time.history_steps + 1
-        items = list(self.hist)
-        items = [items[0]] * (h1 - len(items)) + items
-        hist = np.stack(items, axis=1)  # (3, H1, 4)
+        frames = self.frames[-h1:]
+        frames = [frames[0]] * (h1 - len(frames)) + frames
+        hist = np.stack([np.stack([f.x[0, :3], f.y[0, :3], f.v[0, :3], f.a[0, :3]], axis=-1)
+                         for f in frames], axis=1)  # (3, H1, 4)
         sc = self.sim.scene
         dims = np.stack([sc.length[0, :3], sc.width[0, :3]], axis=-1)
         return hist, dims
@@ -495,6 +487,12 @@ class _EnvExtras:
         if self._ep.params is None:
             raise RuntimeError("call reset() first")
         return self._ep.params
+
+    @property
+    def episode_frames(self) -> list[SceneState]:
+        """Scene states of the episode so far, from reset (for
+        :func:`merge_env.render.render_episode_gif`)."""
+        return list(self._ep.frames)
 
     def branch(self, host_plans: NDArray[np.float64], rng: np.random.Generator | int = 0) -> BranchResult:
         """:func:`merge_env.simulator.branch` from the current state (nothing is mutated)."""

@@ -42,5 +42,7 @@ def test_gif_of_case_and_of_env_episode(tmp_path):
         shots.append(env.render())
     p2 = render_episode_gif(shots, tmp_path / "env.gif")
     assert len(imageio.mimread(p2)) == 6
+    p3 = render_episode_gif(env.episode_frames, tmp_path / "scenes.gif", road=env.road)
+    assert len(imageio.mimread(p3)) == 6
     with pytest.raises(ValueError, match="no frames"):
         render_episode_gif([], tmp_path / "empty.gif")
