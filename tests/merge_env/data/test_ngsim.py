@@ -305,3 +305,14 @@ def test_vectorised_savgol_matches_scipy():
             ref = savgol_filter(x[s:e], w, 3, deriv=d, delta=0.1, mode="interp")
             np.testing.assert_allclose(got[s:e], ref, atol=1e-9, rtol=0)
         np.testing.assert_allclose(ys[s:e], savgol_filter(y[s:e], w, 3, mode="interp"), atol=1e-9)
+
+
+def test_impossible_speed_skips_vehicle(tmp_path):
+    lines = TXT.splitlines()
+    lines[4] = lines[4].replace("30.00   1.00", "300.00   1.00")  # 91 m/s
+    p = tmp_path / "fast.txt"
+    p.write_text("\n".join(lines) + "\n")
+    d = read_ngsim(p, smoothing=NO_SMOOTHING, min_frames=3)
+    assert d.skipped == {"impossible_speed": 1}
+    assert [t.vehicle_id for t in d.tracks()] == [1]
+    assert "vehicle 2: speed 91.4 m/s at frame 14" in d.problems[0]
