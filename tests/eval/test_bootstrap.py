@@ -1,0 +1,82 @@
+"""Case bootstrap: point estimates, determinism, resampling by case, agreement with a loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eval.bootstrap import bootstrap_metrics, case_multiplicities, metrics_from_case_sums
+from eval.metrics import METRIC_NAMES, Normalisation, brier_decomposition
+
+
+def _data(n=600, m=4, n_cases=30, seed=0):
+    rng = np.random.default_rng(seed)
+    probs = rng.dirichlet(np.ones(m), n)
+    gt = rng.integers(0, m, n)
+    cr = np.sort(rng.uniform(0, 2, (n, m)), axis=1)
+    ids = np.array([f"case{i}" for i in rng.integers(0, n_cases, n)])
+    return probs, gt, cr, ids
+
+
+def test_point_estimates_and_ci_contain_them():
+    probs, gt, cr, ids = _data()
+    r = bootstrap_metrics(probs, gt, cr, ids, n_boot=300, seed=1)
+    ref = brier_decomposition(probs, gt, cr)
+    for k in METRIC_NAMES:
+        assert r["point"][k] == ref[k]
+        lo, hi = r["ci"][k]
+        assert lo <= ref[k] <= hi and hi > lo
+    assert r["n_cases"] == len(np.unique(ids)) and r["n_samples"] == len(gt)
+    assert r["normalisation"] == "global"
+
+
+def test_same_seed_same_intervals_and_different_seed_differs():
+    probs, gt, cr, ids = _data()
+    a = bootstrap_metrics(probs, gt, cr, ids, n_boot=200, seed=7)
+    b = bootstrap_metrics(probs, gt, cr, ids, n_boot=200, seed=7)
+    c = bootstrap_metrics(probs, gt, cr, ids, n_boot=200, seed=8)
+    assert a["ci"] == b["ci"]
+    assert a["ci"] != c["ci"]
+
+
+def test_resamples_whole_cases():
+    """With a single case every replicate is that case: the interval collapses to the point."""
+    probs, gt, cr, _ = _data(n=100)
+    r = bootstrap_metrics(probs, gt, cr, np.zeros(100, int), n_boot=50, seed=0)
+    for k in METRIC_NAMES:
+        assert r["ci"][k][0] == pytest.approx(r["point"][k], rel=1e-12)
+        assert r["ci"][k][1] == pytest.approx(r["point"][k], rel=1e-12)
+
+
+@pytest.mark.parametrize("norm", ["global", "per_sample"])
+def test_matches_naive_loop(norm):
+    probs, gt, cr, ids = _data(n=200, n_cases=12, seed=3)
+    uniq, inv = np.unique(ids, return_inverse=True)
+    w = case_multiplicities(len(uniq), 20, np.random.default_rng(5))
+    assert np.all(w.sum(axis=1) == len(uniq))
+    from eval.metrics import brier_components
+
+    comp = brier_components(probs, gt, cr)
+    s = comp["s"]
+    cols = [comp[k] for k in ("b", "g", "c", "d", "s", "n")] + [comp["c"] / s, comp["d"] / s]
+    sums = np.stack([np.bincount(inv, weights=c, minlength=len(uniq)) for c in cols], 1)
+    fast = metrics_from_case_sums(sums, w, 4, Normalisation(norm))
+    for r in range(w.shape[0]):
+        idx = np.concatenate(
+            [np.tile(np.flatnonzero(inv == c), int(w[r, c])) for c in range(len(uniq))]
+        )
+        ref = brier_decomposition(probs[idx], gt[idx], cr[idx], normalisation=norm)
+        for k in METRIC_NAMES:
+            assert fast[k][r] == pytest.approx(ref[k], rel=1e-10)
+
+
+def test_validation():
+    probs, gt, cr, ids = _data(n=20)
+    with pytest.raises(ValueError, match="case_ids"):
+        bootstrap_metrics(probs, gt, cr, ids[:5])
+    with pytest.raises(ValueError, match="level"):
+        bootstrap_metrics(probs, gt, cr, ids, level=1.5)
+    with pytest.raises(ValueError, match="n_boot"):
+        bootstrap_metrics(probs, gt, cr, ids, n_boot=0)
+    with pytest.raises(ValueError, match="no"):
+        bootstrap_metrics(probs, gt, cr, ids, mask=np.zeros(20, bool))
