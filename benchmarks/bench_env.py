@@ -32,13 +32,15 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 warnings.filterwarnings("ignore")
 
 
-def _rate(step: Callable[[], int], seconds: float) -> float:
-    """Calls ``step`` (returning units done) for ``seconds``; units per second."""
+def _rate(step: Callable[[], int], seconds: float) -> tuple[float, float]:
+    """Calls ``step`` (returning units done) for ``seconds`` of wall time; returns units per
+    wall-clock second and per second of this process's CPU time (less sensitive to other
+    processes sharing the cores)."""
     step()  # warm-up
-    n, t0 = 0, time.perf_counter()
+    n, t0, c0 = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - t0 < seconds:
         n += step()
-    return n / (time.perf_counter() - t0)
+    return n / (time.perf_counter() - t0), n / max(time.process_time() - c0, 1e-9)
 
 
 def _peak_mb(make: Callable[[], Callable[[], int]], n: int = 50) -> float:
@@ -132,29 +134,33 @@ def main() -> None:
     ap.add_argument("--scenarios", type=int, default=1000, help="vector env batch size")
     args = ap.parse_args()
     rows = []
-    hw = _rate(make_highway(), args.seconds)
-    rows.append(("highway-env merge-v0 (13 veh)", hw, "steps/s", _peak_mb(make_highway, 20)))
-    hw5 = _rate(make_highway(extra=0), args.seconds)
-    rows.append(("highway-env merge-v0 (5 veh, default)", hw5, "steps/s", float("nan")))
-    par = _rate(make_parallel(), args.seconds)
-    rows.append(("RampMergeParallelEnv", par, "steps/s", _peak_mb(make_parallel)))
-    gym = _rate(make_gym(), args.seconds)
-    rows.append(("RampMergeEnv (gymnasium)", gym, "steps/s", _peak_mb(make_gym)))
-    vec = _rate(make_vector(args.scenarios), args.seconds)
-    rows.append((f"RampMergeVectorEnv ({args.scenarios})", vec, "scenario-steps/s",
+    hw, hw_c = _rate(make_highway(), args.seconds)
+    rows.append(("highway-env merge-v0 (13 veh)", hw, hw_c, "steps/s", _peak_mb(make_highway, 20)))
+    hw5, hw5_c = _rate(make_highway(extra=0), args.seconds)
+    rows.append(("highway-env merge-v0 (5 veh, default)", hw5, hw5_c, "steps/s", float("nan")))
+    par, par_c = _rate(make_parallel(), args.seconds)
+    rows.append(("RampMergeParallelEnv", par, par_c, "steps/s", _peak_mb(make_parallel)))
+    gym, gym_c = _rate(make_gym(), args.seconds)
+    rows.append(("RampMergeEnv (gymnasium)", gym, gym_c, "steps/s", _peak_mb(make_gym)))
+    vec, vec_c = _rate(make_vector(args.scenarios), args.seconds)
+    rows.append((f"RampMergeVectorEnv ({args.scenarios})", vec, vec_c, "scenario-steps/s",
                  _peak_mb(lambda: make_vector(args.scenarios), 10)))
     from merge_env.simulator import simulate_cases
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     simulate_cases(range(256))
     cpm = 256 / (time.perf_counter() - t0) * 60.0
-    rows.append(("simulate_cases (256 seeds)", cpm, "cases/min", float("nan")))
-    print(f"{'env':40s} {'rate':>14s} {'unit':18s} {'x highway':>10s} {'peak MiB':>9s}")
-    for name, rate, unit, mem in rows:
-        ratio = rate / hw if unit != "cases/min" else float("nan")
-        print(f"{name:40s} {rate:14,.0f} {unit:18s} {ratio:10.1f} {mem:9.1f}")
-    print(f"targets: single env >= 50x highway-env -> parallel {par / hw:.1f}x, gym {gym / hw:.1f}x; "
-          f"vector >= 1,000,000 scenario-steps/s -> {vec:,.0f}")
+    cpm_c = 256 / (time.process_time() - c0) * 60.0
+    rows.append(("simulate_cases (256 seeds)", cpm, cpm_c, "cases/min", float("nan")))
+    print(f"{'env':40s} {'wall rate':>14s} {'CPU rate':>14s} {'unit':18s} {'x hw wall':>9s} "
+          f"{'x hw CPU':>9s} {'peak MiB':>9s}")
+    for name, rate, rate_c, unit, mem in rows:
+        r1 = rate / hw if unit != "cases/min" else float("nan")
+        r2 = rate_c / hw_c if unit != "cases/min" else float("nan")
+        print(f"{name:40s} {rate:14,.0f} {rate_c:14,.0f} {unit:18s} {r1:9.1f} {r2:9.1f} {mem:9.1f}")
+    print(f"targets: single env >= 50x highway-env -> parallel {par / hw:.1f}x (CPU {par_c / hw_c:.1f}x), "
+          f"gym {gym / hw:.1f}x (CPU {gym_c / hw_c:.1f}x); vector >= 1,000,000 scenario-steps/s -> "
+          f"{vec:,.0f} wall, {vec_c:,.0f} per CPU-second")
     print(f"process peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB; "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
 
