@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from eval.metrics import METRIC_NAMES, Normalisation, brier_components, brier_decomposition
+from eval.metrics import METRIC_NAMES, Normalisation, brier_components, per_sample_metrics
 
 __all__ = ["bootstrap_metrics", "case_multiplicities", "metrics_from_case_sums"]
 
@@ -122,7 +122,7 @@ def bootstrap_metrics(
     rng = np.random.default_rng(seed)
     w = case_multiplicities(n_cases, int(n_boot), rng)
     reps = metrics_from_case_sums(sums, w, m, norm)
-    point_full = brier_decomposition(probs, gt, criticality, normalisation=norm, mask=mask)
+    per = per_sample_metrics(comp, norm)
     alpha = (1.0 - level) / 2.0
     ci, std = {}, {}
     for k in METRIC_NAMES:
@@ -130,12 +130,12 @@ def bootstrap_metrics(
         ci[k] = (float(lo), float(hi))
         std[k] = float(np.std(reps[k], ddof=1)) if n_boot > 1 else 0.0
     return {
-        "point": {k: point_full[k] for k in METRIC_NAMES},
+        "point": {k: float(per[k].sum()) for k in METRIC_NAMES},
         "ci": ci,
         "std": std,
         "n_boot": int(n_boot),
         "level": float(level),
         "n_cases": n_cases,
-        "n_samples": point_full["n_samples"],
+        "n_samples": int(comp["n"].sum()),
         "normalisation": norm.value,
     }

@@ -39,6 +39,7 @@ __all__ = [
     "fatality_aware_score",
     "ground_truth_score",
     "non_defensiveness",
+    "per_sample_metrics",
     "validate_inputs",
 ]
 
@@ -144,11 +145,13 @@ def brier_components(
     rows = np.arange(n)
     pg = p[rows, g]
     sq = p * p
-    b = sq.sum(axis=1) - 2.0 * pg + 1.0  # sum_j P_j^2 - 2 P_g + 1 = sum_j (P_j - O_j)^2
+    b = np.maximum(sq.sum(axis=1) - 2.0 * pg + 1.0, 0.0)  # sum_j P_j^2 - 2 P_g + 1 = sum_j (P_j - O_j)^2
     diff = cr - cr[rows, g][:, None]  # Cr_j - Cr_g (0 at j = g)
-    c = np.sum(np.where(diff > 0, diff, 0.0) * sq, axis=1)
-    d = np.sum(np.where(diff < 0, -diff, 0.0) * sq, axis=1)
-    s = np.abs(diff).sum(axis=1)
+    pos = np.maximum(diff, 0.0)  # more critical than the truth
+    neg = pos - diff  # less critical: max(Cr_g - Cr_j, 0)
+    c = np.einsum("ij,ij->i", pos, sq)
+    d = np.einsum("ij,ij->i", neg, sq)
+    s = pos.sum(axis=1) + neg.sum(axis=1)
     w = msk.astype(np.float64)
     return {
         "b": b * w,
@@ -161,7 +164,10 @@ def brier_components(
     }
 
 
-def _per_sample(comp: Mapping[str, NDArray[np.float64]], normalisation: Normalisation) -> dict[str, NDArray[np.float64]]:
+def per_sample_metrics(
+    comp: Mapping[str, NDArray[np.float64]], normalisation: Normalisation
+) -> dict[str, NDArray[np.float64]]:
+    """Per-sample contributions ``{B, G, C, D, Bc: (N,)}`` from :func:`brier_components` terms."""
     n_eff = comp["n"].sum()
     m = float(comp["m"])
     scale = 1.0 / (n_eff * m) if n_eff > 0 else 0.0
@@ -210,7 +216,7 @@ def brier_decomposition(
             f"normalisation: must be one of {[x.value for x in Normalisation]}, got {normalisation!r}"
         ) from None
     comp = brier_components(probs, gt, criticality, mask=mask)
-    per = _per_sample(comp, norm)
+    per = per_sample_metrics(comp, norm)
     out: dict[str, Any] = {k: float(per[k].sum()) for k in METRIC_NAMES}
     out.update(
         n_samples=int(comp["n"].sum()),

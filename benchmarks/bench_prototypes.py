@@ -1,0 +1,98 @@
+"""Benchmark: prototypes + criticality for 10,000 queries (M = 4) vs a per-sample OSQP loop.
+
+Run: ``.venv/bin/python benchmarks/bench_prototypes.py [--n 10000] [--baseline 200]``.
+Prints the batched time (target: under 5 s), the per-sample OSQP baseline measured on a subset in
+the same run, the extrapolated ratio, and quality figures (solver mix, infeasible flags, ordering).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from merge_env.criticality import criticality
+from merge_env.prototypes import Solver, build_prototypes
+from merge_env.queries import build_queries_with_prototypes
+from merge_env.road import RoadGeometry
+
+ROAD = RoadGeometry.i80()
+T, DT, H = 30, 0.1, 10
+
+
+def random_scenes(n: int, seed: int = 0):
+    """Random merge scenes: host on the ramp changing lane, target behind / alongside."""
+    rng = np.random.default_rng(seed)
+    vh, vt = rng.uniform(2, 15, n), rng.uniform(2, 15, n)
+    xh = rng.uniform(130, 190, n)
+    xt = xh + rng.uniform(-25, 5, n)
+    xf = xt + rng.uniform(8, 30, n)
+    vf = np.maximum(vt + rng.uniform(-2, 2, n), 0)
+    yh = ROAD.lane_center(7) + rng.uniform(-0.3, 0.3, n)
+    yt = np.full(n, ROAD.lane_center(6))
+    hist = np.zeros((n, 3, H + 1, 4))
+    ts = np.arange(-H, 1) * DT
+    for r, (x, y, v) in enumerate([(xh, yh, vh), (xt, yt, vt), (xf, yt, vf)]):
+        hist[:, r, :, 0] = x[:, None] + v[:, None] * ts
+        hist[:, r, :, 1] = y[:, None]
+        hist[:, r, :, 2] = v[:, None]
+    hist[:, 1, :, 3] = rng.uniform(-1, 1, n)[:, None]
+    dims = np.tile(np.array([[4.5, 1.8], [4.8, 1.9], [4.2, 1.8]]), (n, 1, 1))
+    steps = np.arange(1, T + 1) * DT
+    lc, ls = rng.uniform(1.5, 8, n), rng.uniform(-2, 2, n)
+    s = np.clip((steps[None] - ls[:, None]) / lc[:, None], 0, 1)
+    ah = rng.uniform(-0.5, 0.5, n)
+    plans = np.stack(
+        [
+            xh[:, None] + vh[:, None] * steps + 0.5 * ah[:, None] * steps**2,
+            yh[:, None] + (ROAD.lane_center(6) - yh[:, None]) * (10 * s**3 - 15 * s**4 + 6 * s**5),
+        ],
+        -1,
+    )
+    return hist, dims, plans
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--n", type=int, default=10_000)
+    ap.add_argument("--baseline", type=int, default=200, help="samples in the OSQP-loop baseline")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    hist, dims, plans = random_scenes(args.n)
+    build_queries_with_prototypes(hist[:10], dims[:10], plans[:10], ROAD)  # warm caches
+    times = []
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        q, p = build_queries_with_prototypes(hist, dims, plans, ROAD)
+        times.append(time.perf_counter() - t0)
+    t_batch = min(times)
+    nb = args.baseline
+    t0 = time.perf_counter()
+    for i in range(nb):  # one sample at a time, every QP through OSQP
+        pb = build_prototypes(hist[i : i + 1], dims[i : i + 1], plans[i : i + 1], ROAD, force_osqp=True)
+        criticality(pb.x, pb.v, pb.merge_point, DT, x0=hist[i : i + 1, 1, -1, 0])
+    t_loop = (time.perf_counter() - t0) / nb * args.n
+    cr = q.criticality
+    valid = hist[:, 1, -1, 0] < p.merge_point
+    ordered = np.mean(np.all(np.diff(cr[valid], axis=1) >= 0, axis=1))
+    unc = valid & np.all((cr > 0) & (cr < 10), axis=1)
+    strict = np.mean(np.all(np.diff(cr[unc], axis=1) > 0, axis=1))
+    mix = np.bincount(p.solver.ravel(), minlength=3) / p.solver.size
+    print(f"prototypes + criticality, N = {args.n}, M = {q.n_patterns}, T = {T}")
+    print(f"  batched (closed form + OSQP fallback): {t_batch:.3f} s  (best of {args.repeat}; target < 5 s)")
+    print(f"  per-sample OSQP loop baseline: {t_loop:.1f} s extrapolated from {nb} samples")
+    print(f"  ratio baseline / batched: {t_loop / t_batch:.0f}x")
+    print(
+        "  solver mix: "
+        + ", ".join(f"{s.name.lower()} {mix[s]:.2%}" for s in Solver)
+    )
+    print("  infeasible (flagged) per pattern: " + ", ".join(
+        f"{n} {f:.1%}" for n, f in zip(q.pattern_names, q.infeasible.mean(0))
+    ))
+    print(f"  ordered by criticality (non-decreasing) on {valid.sum()} valid states: {ordered:.4f}")
+    print(f"  strictly ordered where 0 < Cr < cap ({unc.sum()} states): {strict:.4f}")
+
+
+if __name__ == "__main__":
+    main()
