@@ -46,3 +46,17 @@ def test_gif_of_case_and_of_env_episode(tmp_path):
     assert len(imageio.mimread(p3)) == 6
     with pytest.raises(ValueError, match="no frames"):
         render_episode_gif([], tmp_path / "empty.gif")
+
+
+def test_human_mode_updates_a_window_headless():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    env = RampMergeParallelEnv(render_mode="human")
+    env.reset(seed=0)
+    assert env.render() is None
+    from merge_env import render as R
+
+    assert "im" in R._FIG
+    env.close()
+    assert "im" not in R._FIG
