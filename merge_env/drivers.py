@@ -358,6 +358,8 @@ PRESETS: dict[str, DriverPreset] = {
         stop_and_go=0.1,
         host=HostModel(crit_lead_median=0.29, crit_lag_median=0.45, speed_ratio=(0.7, 1.0),
                        forced_time=2.5),
+        # modelling choice: bias tuned so both outcomes occur in similar shares (~44 % yield)
+        target=TargetModel(bias=0.5),
     ),
     "free_flow": DriverPreset(
         # Free flow (inferred): ~29 m/s main-lane speed, ramp 15-28 m/s, Treiber's IDM defaults
@@ -372,6 +374,8 @@ PRESETS: dict[str, DriverPreset] = {
         ),
         host=HostModel(crit_lead_median=0.55, crit_lag_median=0.6, crit_log_sd=0.6,
                        lc_median=5.0, speed_ratio=(0.75, 1.0), forced_time=3.0),
+        # modelling choice: at motorway speeds time gaps are larger; bias tuned to ~47 % yield
+        target=TargetModel(bias=1.4),
     ),
 }
 """Registered presets, keyed by name (DESIGN.md section 4a)."""
