@@ -18,9 +18,10 @@ none), Space_Headway [ft], Time_Headway [s] (9999.99 = none).
 0.3048`` (lateral, toward the ramp), 1 ft = 0.3048 m exactly.
 
 **Defects handled**: repeated rows (same vehicle and frame; the first is kept, the rest counted
-as ``duplicate_rows``); Vehicle_ID reused (vehicles are keyed by (file, Vehicle_ID), and a
-Vehicle_ID whose frames jump by more than ``split_gap`` frames is split into separate vehicles,
-as happens when the combined file holds several 15-minute periods); noisy positions (smoothed
+as ``duplicate_rows``); Vehicle_ID reused (vehicles are keyed by (file, recording period,
+Vehicle_ID), the period being ``Global_Time - Frame_ID * dt``, constant within one 15-minute
+recording, so the combined file's periods stay apart; a Vehicle_ID whose frames jump by more
+than ``split_gap`` frames is split into separate vehicles too); noisy positions (smoothed
 before speeds and accelerations are derived, see :class:`Smoothing`).
 
 **Smoothing**: Savitzky-Golay on ``x`` and ``y``, with speed and acceleration taken as the first
@@ -346,7 +347,7 @@ def _locate_bad_value(path: Path, names: list[str], sep: str, header_line: int,
         for chunk in reader:
             if location is not None and "Location" in chunk:
                 chunk = chunk[chunk["Location"].str.strip().str.lower() == location]
-            for col in _KEEP:
+            for col in [c for c in (*_KEEP, "Global_Time") if c in chunk]:
                 s = chunk[col].str.strip()
                 num = pd.to_numeric(s, errors="coerce")
                 bad = num.isna().to_numpy() | ~np.isfinite(num.to_numpy(dtype=float, na_value=np.nan))
@@ -366,8 +367,10 @@ def _read_columns(path: Path, form: NgsimForm, names: list[str] | None, sep: str
     import pandas as pd
 
     all_names = list(NGSIM_COLUMNS) if names is None else names
-    usecols = [c for c in _KEEP] + (["Location"] if "Location" in all_names else [])
-    dtype: dict[str, Any] = {c: np.float64 for c in _KEEP}
+    extra = [c for c in ("Global_Time",) if c in all_names]
+    keep = (*_KEEP, *extra)
+    usecols = [*keep] + (["Location"] if "Location" in all_names else [])
+    dtype: dict[str, Any] = {c: np.float64 for c in keep}
     if "Location" in all_names:
         dtype["Location"] = str
     kw: dict[str, Any] = {
@@ -383,7 +386,7 @@ def _read_columns(path: Path, form: NgsimForm, names: list[str] | None, sep: str
         kw.update(header=0, names=all_names, skiprows=header_line - 1)
     else:
         kw.update(header=None, names=all_names)
-    parts: dict[str, list[Any]] = {c: [] for c in (*_KEEP, "line")}
+    parts: dict[str, list[Any]] = {c: [] for c in (*keep, "line")}
     locations: set[str] = set()
     offset = header_line + 1 if header_line else 1
     try:
@@ -394,11 +397,11 @@ def _read_columns(path: Path, form: NgsimForm, names: list[str] | None, sep: str
                 if location is None:
                     locations.update(loc.unique().tolist())
                 else:
-                    keep = (loc == location).to_numpy()
-                    chunk = chunk.loc[keep]
-                    lines = lines[keep]
-            arr = {c: chunk[c].to_numpy(dtype=np.float64) for c in _KEEP}
-            for c in _KEEP:
+                    at_loc = (loc == location).to_numpy()
+                    chunk = chunk.loc[at_loc]
+                    lines = lines[at_loc]
+            arr = {c: chunk[c].to_numpy(dtype=np.float64) for c in keep}
+            for c in keep:
                 if np.isnan(arr[c]).any():
                     raise ValueError("missing")
                 parts[c].append(arr[c])
@@ -494,36 +497,45 @@ def read_ngsim(
         skipped[reason] = skipped.get(reason, 0) + count
         problems.append(f"{p}: {msg}")
 
+    # vehicle key = (Vehicle_ID, recording period). The period is Global_Time - Frame_ID * dt
+    # (constant within one 15-minute recording), so a combined file holding several periods
+    # with reused IDs and restarting frame numbers keeps their vehicles apart.
+    if "Global_Time" in raw:
+        period = np.round((raw["Global_Time"] - frame * dt * 1000.0) / 1000.0).astype(np.int64)
+        period -= period.min()
+    else:
+        period = np.zeros_like(frame)
+    vkey = vid * (int(period.max()) + 1) + period
     # order within each vehicle, in file order (the combined file is unordered: sorted instead)
-    order = np.argsort(vid, kind="stable")
-    sv, sf = vid[order], frame[order]
-    same = np.r_[False, sv[1:] == sv[:-1]]
-    bad_vids: set[int] = set()
+    order = np.argsort(vkey, kind="stable")
+    sk, sf = vkey[order], frame[order]
+    same = np.r_[False, sk[1:] == sk[:-1]]
+    bad_keys: set[int] = set()
     if form is not NgsimForm.COMBINED:
         back = same & (np.r_[0, np.diff(sf)] < 0)
         for i in np.flatnonzero(back)[:10_000]:
-            v = int(sv[i])
-            if v in bad_vids:
+            k = int(sk[i])
+            if k in bad_keys:
                 continue
-            bad_vids.add(v)
+            bad_keys.add(k)
             skip(
                 "frames_out_of_order",
-                f"vehicle {v}: line {int(line[order[i]])}: frame {int(sf[i])} comes after "
-                f"frame {int(sf[i - 1])} (frames out of order)",
+                f"vehicle {int(vid[order[i]])}: line {int(line[order[i]])}: frame {int(sf[i])} "
+                f"comes after frame {int(sf[i - 1])} (frames out of order)",
             )
-    order = np.lexsort((frame, vid))
-    sv, sf = vid[order], frame[order]
-    dup = np.r_[False, (sv[1:] == sv[:-1]) & (sf[1:] == sf[:-1])]
+    order = np.lexsort((frame, vkey))
+    sk, sf = vkey[order], frame[order]
+    dup = np.r_[False, (sk[1:] == sk[:-1]) & (sf[1:] == sf[:-1])]
     n_dup = int(dup.sum())
     if n_dup:
         skipped["duplicate_rows"] = n_dup
     order = order[~dup]
-    if bad_vids:
-        order = order[~np.isin(vid[order], np.fromiter(bad_vids, np.int64))]
-    sv, sf = vid[order], frame[order]
+    if bad_keys:
+        order = order[~np.isin(vkey[order], np.fromiter(bad_keys, np.int64))]
+    sk, sv, sf = vkey[order], vid[order], frame[order]
     # split reused IDs at long gaps; short gaps are defects
     step = np.r_[0, np.diff(sf)]
-    new_id = np.r_[True, sv[1:] != sv[:-1]]
+    new_id = np.r_[True, sk[1:] != sk[:-1]]
     new_seg = new_id | (step > split_gap)
     seg = np.cumsum(new_seg) - 1
     starts = np.flatnonzero(new_seg)

@@ -316,3 +316,19 @@ def test_impossible_speed_skips_vehicle(tmp_path):
     assert d.skipped == {"impossible_speed": 1}
     assert [t.vehicle_id for t in d.tracks()] == [1]
     assert "vehicle 2: speed 91.4 m/s at frame 14" in d.problems[0]
+
+
+def test_combined_periods_with_reused_ids_stay_apart(tmp_path):
+    from merge_env.data.ngsim import _tracks_columns, ngsim_columns, write_ngsim_columns
+
+    a = _tracks(n_veh=2, n=40, f0=10)
+    b = [Track(t.vehicle_id, t.frames, t.x + 50.0, t.y, t.v, t.a, t.lane, 4.5, 1.9) for t in a]
+    ca = ngsim_columns(_tracks_columns(a), start_time_ms=1113433135300)
+    cb = ngsim_columns(_tracks_columns(b), start_time_ms=1113433135300 + 3_600_000)  # 1 h later
+    both = {k: np.concatenate([ca[k], cb[k]]) for k in ca}
+    write_ngsim_columns(both, tmp_path / "c.csv", form="combined")
+    d = read_ngsim(tmp_path / "c.csv", location="i-80", smoothing=NO_SMOOTHING)
+    assert d.n_vehicles == 4 and d.skipped == {}
+    got = d.tracks()
+    assert [t.vehicle_id for t in got] == [1, 1, 2, 2]
+    assert got[1].x[0] - got[0].x[0] == pytest.approx(50.0, abs=1e-3)
