@@ -465,6 +465,15 @@ def driver_actions(
             has_lead = has_lead | drop
             lag = np.where(drop, lag2, lag)
             has_lag = np.where(drop, behind_m[ar, lag2] < np.inf, has_lag)
+        # a yielding target slightly ahead: aim in front of it (else both wait for the other)
+        go = has_lead & (lead == TARGET) & is_yield
+        if go.any():
+            ahead_m[:, TARGET] = np.inf
+            lead2 = np.argmin(ahead_m, axis=1)
+            lead = np.where(go, lead2, lead)
+            has_lead = np.where(go, ahead_m[ar, lead2] < np.inf, has_lead)
+            lag = np.where(go, TARGET, lag)
+            has_lag = has_lag | go
         lead_gap = np.where(has_lead, (x - ln)[ar, lead] - xh, np.inf)
         lag_gap = np.where(has_lag, xh - lh - x[ar, lag], np.inf)
         v_lag = np.where(has_lag, v[ar, lag], 0.0)
