@@ -49,7 +49,7 @@ of the host's front to the ramp end [m], current accelerations [m/s^2]."""
 
 IRL_FEATURES: tuple[str, ...] = (
     "speed_deviation", "acceleration", "jerk", "front_headway", "host_headway",
-    "merge_conflict", "merge_timing",
+    "merge_conflict", "merge_timing", "trend_deviation", "gap_response", "nudge_response",
 )  # fmt: skip
 """IRL trajectory features (see :func:`trajectory_features`)."""
 
@@ -172,6 +172,15 @@ def trajectory_features(
     6. ``merge_conflict``: ``exp(-dT^2 / (2 timing_scale^2))`` with ``dT`` the target's arrival
        time at the merging point minus the host's (time of its first lane overlap);
     7. ``merge_timing``: ``clip(dT, -5, 5)`` [s] (> 0: the target arrives after the host).
+    8. ``trend_deviation``: mean ``(v_t - v_trend,t)^2`` [m^2/s^2], deviation from the speed
+       extrapolated with the target's mean acceleration over the history window (its
+       reaction so far: a target already braking is likely to go on yielding).
+    9. ``gap_response``: ``tanh(g_h / 5 m) * (x_T - x_cv,T) / 10 m``: the target's final
+       displacement from constant speed, signed by the current host gap ``g_h`` (falling back
+       when the host is already ahead of it is "consistent", pushing on is not);
+    10. ``nudge_response``: ``n * (x_T - x_cv,T) / 10 m`` with the host's lateral nudge
+        ``n = clip(1 - (y_host - merge_edge) / 3 m, 0, 1)`` (1 when the host's reference point
+        is at the merge line).
 
     Args:
         queries: the N queries.
@@ -180,7 +189,7 @@ def trajectory_features(
         timing_scale: time scale of the conflict feature [s].
 
     Returns:
-        ``(N, C, 7)`` features.
+        ``(N, C, 10)`` features.
     """
     dt = queries.dt
     n, c, t = x.shape
@@ -214,7 +223,19 @@ def trajectory_features(
     t_tgt = np.where(already, -(x0 - xmp) / np.maximum(cur[:, None, 2], 0.5), t_tgt)
     dtm = np.clip(t_tgt - t_host[:, None], -5.0, 5.0)
     f_conflict = np.exp(-(dtm**2) / (2.0 * timing_scale**2))
-    return np.stack([f_speed, f_acc, f_jerk, f_front, f_host, f_conflict, dtm], axis=-1)
+    a_hist = queries.history[:, _T, :, 3].mean(axis=1)
+    tau = dt * np.arange(1, t + 1)
+    v_trend = np.maximum(cur[:, None, 2] + a_hist[:, None] * tau, 0.0)[:, None, :]
+    f_trend = np.mean((v - v_trend) ** 2, axis=-1)
+    cur_h = queries.history[:, _H, -1]
+    g_h = cur_h[:, 0] - queries.dims[:, _H, 0] - cur[:, 0]
+    disp = (x[..., -1] - (cur[:, None, 0] + cur[:, None, 2] * t * dt)) / 10.0
+    f_gap = np.tanh(g_h / 5.0)[:, None] * disp
+    nudge = np.clip(1.0 - (cur_h[:, 1] - queries.merge_edge) / 3.0, 0.0, 1.0)
+    f_nudge = nudge[:, None] * disp
+    return np.stack(
+        [f_speed, f_acc, f_jerk, f_front, f_host, f_conflict, dtm, f_trend, f_gap, f_nudge], axis=-1
+    )
 
 
 def joint_future_features(

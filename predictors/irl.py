@@ -14,7 +14,8 @@ demonstration). The negative log-likelihood with a small L2 penalty,
     NLL(θ) = mean_k [ θᵀ f(q_demo,k) + log Σ_c exp(-θᵀ f(q_c,k)) ] + l2 ‖θ‖²,
 
 is convex in θ and minimised with L-BFGS (scipy) using its exact gradient. At test time
-``P_j = softmax_j(-θᵀ f(prototype_j))`` over the M prototypes.
+``P_j = softmax_j(-θᵀ f(prototype_j) / τ)`` over the M prototypes (τ = 1 is the plain max-ent
+model; ``temperature="auto"`` fits τ on held-out cases).
 """
 
 from __future__ import annotations
@@ -27,8 +28,8 @@ from scipy.optimize import minimize
 from scipy.special import logsumexp
 
 from merge_env.config import Role
-from merge_env.samples import QueryBatch, SampleBatch
-from predictors.base import ReactionPredictor
+from merge_env.samples import QueryBatch, SampleBatch, split_by_case
+from predictors.base import ReactionPredictor, fit_temperature
 from predictors.features import IRL_FEATURES, trajectory_features
 
 __all__ = ["IRLPredictor"]
@@ -45,17 +46,27 @@ class IRLPredictor(ReactionPredictor):
             the perturbation adds ``c0 + c1 t / T_h`` to the demonstration's acceleration with
             ``c0, c1 ~ N(0, perturb_scale^2)``.
         l2: L2 penalty on θ (standardised features).
-        demonstration: ``"future"`` (the target's real future) or ``"prototype"`` (the
-            ground-truth prototype) as the demonstrated trajectory.
+        demonstration: the demonstrated trajectory: ``"prototype"`` (default: the real future
+            in the prototype representation, i.e. its nearest prototype ``gt``, so θ learns to
+            rank prototypes against the other prototypes and perturbations of the
+            demonstration) or ``"future"`` (the target's raw real future; on the simulator's
+            data this ranks prototypes less well, see benchmarks/bench_predictors.py).
         headway_scale: distance scale of the headway features [m].
         timing_scale: time scale of the merge-conflict feature [s].
         max_iter: L-BFGS iteration budget.
-        random_state: seed of the perturbations.
+        temperature: the prototype costs are divided by this before the softmax (1 = the plain
+            max-ent model). ``"auto"`` holds out ``validation_fraction`` of the training cases,
+            learns θ on the rest and fits the temperature by maximum likelihood of the held-out
+            ground-truth patterns (θ is learned against perturbed candidates, whose spread need
+            not match the prototypes').
+        validation_fraction: fraction of training cases held out when ``temperature="auto"``.
+        random_state: seed of the perturbations and of the validation split.
 
     Attributes:
         theta_: ``(D,)`` cost weights on standardised features (:data:`IRL_FEATURES` order).
         feature_scale_: ``(D,)`` standard deviations used to standardise the features.
         n_iter_: L-BFGS iterations used; ``train_nll_``: final training NLL.
+        temperature_: the temperature used.
     """
 
     kind = "irl"
@@ -65,10 +76,12 @@ class IRLPredictor(ReactionPredictor):
         n_perturbed: int = 8,
         perturb_scale: float = 0.8,
         l2: float = 1e-3,
-        demonstration: str = "future",
+        demonstration: str = "prototype",
         headway_scale: float = 5.0,
         timing_scale: float = 1.0,
         max_iter: int = 200,
+        temperature: float | str = "auto",
+        validation_fraction: float = 0.2,
         random_state: int = 0,
     ) -> None:
         self.n_perturbed = n_perturbed
@@ -78,6 +91,8 @@ class IRLPredictor(ReactionPredictor):
         self.headway_scale = headway_scale
         self.timing_scale = timing_scale
         self.max_iter = max_iter
+        self.temperature = temperature
+        self.validation_fraction = validation_fraction
         self.random_state = random_state
 
     def _validate_params(self) -> None:
@@ -92,6 +107,12 @@ class IRLPredictor(ReactionPredictor):
             raise ValueError(f"IRLPredictor.demonstration: one of {_DEMOS}, got {self.demonstration!r}")
         if int(self.max_iter) < 1:
             raise ValueError("IRLPredictor.max_iter: must be >= 1")
+        if self.temperature != "auto" and not (
+            isinstance(self.temperature, (int, float)) and self.temperature > 0
+        ):
+            raise ValueError(f"IRLPredictor.temperature: 'auto' or positive, got {self.temperature!r}")
+        if not 0 < float(self.validation_fraction) < 1:
+            raise ValueError("IRLPredictor.validation_fraction: must lie in (0, 1)")
 
     def _features(self, q: QueryBatch, x: NDArray[np.float64], v: NDArray[np.float64], a: NDArray[np.float64]) -> NDArray[np.float64]:
         return trajectory_features(
@@ -122,6 +143,17 @@ class IRLPredictor(ReactionPredictor):
         return x, v, a
 
     def _fit(self, train: SampleBatch) -> None:
+        if self.temperature != "auto" or np.unique(train.case_id).size < 2:
+            self._fit_theta(train)
+            self.temperature_ = 1.0 if self.temperature == "auto" else float(self.temperature)
+            return
+        tr, va = split_by_case(train.case_id, float(self.validation_fraction), int(self.random_state))
+        self._fit_theta(train.subset(tr))
+        held = train.subset(va)
+        f = self._features(held.queries, held.queries.prototypes, held.queries.proto_v, held.queries.proto_a)
+        self.temperature_ = fit_temperature(-(f / self.feature_scale_) @ self.theta_, held.gt)
+
+    def _fit_theta(self, train: SampleBatch) -> None:
         q = train.queries
         x, v, a = self._candidates(train)
         f = self._features(q, x, v, a)  # (N, C, D); candidate 0 is the demonstration
@@ -156,7 +188,7 @@ class IRLPredictor(ReactionPredictor):
         return (f / self.feature_scale_) @ self.theta_
 
     def _predict_log_scores(self, queries: QueryBatch) -> NDArray[np.float64]:
-        return -self.cost(queries)
+        return -self.cost(queries) / self.temperature_
 
     def feature_weights(self) -> dict[str, float]:
         """θ per feature name (weights of standardised features; > 0 penalises the feature)."""
@@ -166,7 +198,7 @@ class IRLPredictor(ReactionPredictor):
     def _get_state(self) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
         return (
             {"theta": self.theta_, "feature_scale": self.feature_scale_},
-            {"n_iter": self.n_iter_, "train_nll": self.train_nll_},
+            {"n_iter": self.n_iter_, "train_nll": self.train_nll_, "temperature": self.temperature_},
         )
 
     def _set_state(self, arrays: dict[str, NDArray[Any]], extra: dict[str, Any]) -> None:
@@ -176,4 +208,5 @@ class IRLPredictor(ReactionPredictor):
             raise ValueError(f"IRL weights of shape {theta.shape}, expected ({len(IRL_FEATURES)},)")
         self.theta_, self.feature_scale_ = theta, scale
         self.n_iter_, self.train_nll_ = int(extra["n_iter"]), float(extra["train_nll"])
+        self.temperature_ = float(extra["temperature"])
 

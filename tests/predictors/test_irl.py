@@ -45,13 +45,19 @@ def test_training_prefers_smooth_demonstrations_and_beats_uniform() -> None:
     m = IRLPredictor().fit(train)
     w = m.feature_weights()
     assert set(w) == set(IRL_FEATURES)
-    assert w["jerk"] > 0  # demonstrations are smoother than the perturbed candidates
     p = m.predict_proba(test.queries)
     assert np.mean((p - np.eye(4)[test.gt]) ** 2) < 0.75 * 0.1875
-    # P_j = softmax(-cost)
-    c = m.cost(test.queries)
+    # P_j = softmax(-cost / tau), tau fitted on held-out cases
+    assert m.temperature_ > 0
+    c = m.cost(test.queries) / m.temperature_
     e = np.exp(-(c - c.min(1, keepdims=True)))
     np.testing.assert_allclose(p, e / e.sum(1, keepdims=True), rtol=1e-9)
+    # with temperature 1 it is the plain max-ent softmax over the prototypes
+    plain = IRLPredictor(temperature=1.0, demonstration="future").fit(train)
+    c = plain.cost(test.queries)
+    e = np.exp(-(c - c.min(1, keepdims=True)))
+    np.testing.assert_allclose(plain.predict_proba(test.queries), e / e.sum(1, keepdims=True), rtol=1e-9)
+    assert plain.feature_weights()["jerk"] > 0  # real futures are smoother than perturbations
 
 
 def test_nll_gradient_and_l2() -> None:
@@ -59,7 +65,7 @@ def test_nll_gradient_and_l2() -> None:
     from scipy.special import logsumexp
 
     train = make_synthetic_samples(10, 4, seed=3)
-    m = IRLPredictor(n_perturbed=3)
+    m = IRLPredictor(n_perturbed=3, demonstration="future")
     x, v, a = m._candidates(train)
     f = trajectory_features(train.queries, x, v, a)
     f = f / f.reshape(-1, f.shape[-1]).std(0)
@@ -76,18 +82,20 @@ def test_nll_gradient_and_l2() -> None:
     th = np.random.default_rng(0).normal(size=f.shape[-1])
     assert check_grad(nll, grad, th) < 1e-5
     # the fitted theta is the minimiser: the gradient vanishes there
-    fitted = IRLPredictor(n_perturbed=3, l2=0.1, max_iter=500).fit(train)
+    fitted = IRLPredictor(n_perturbed=3, l2=0.1, max_iter=500, demonstration="future", temperature=1.0).fit(train)
     assert np.linalg.norm(grad(fitted.theta_)) < 1e-4
 
 
 def test_candidates_are_seeded() -> None:
     train = make_synthetic_samples(4, 3, seed=3)
-    a = IRLPredictor(random_state=1)._candidates(train)[0]
-    b = IRLPredictor(random_state=1)._candidates(train)[0]
-    c = IRLPredictor(random_state=2)._candidates(train)[0]
+    a = IRLPredictor(random_state=1, demonstration="future")._candidates(train)[0]
+    b = IRLPredictor(random_state=1, demonstration="future")._candidates(train)[0]
+    c = IRLPredictor(random_state=2, demonstration="future")._candidates(train)[0]
     assert np.array_equal(a, b) and not np.array_equal(a, c)
     # candidate 0 is the demonstration, 1..M the prototypes
     np.testing.assert_array_equal(a[:, 0], train.target_future[..., 0])
     np.testing.assert_array_equal(a[:, 1:5], train.queries.prototypes)
+    d = IRLPredictor(demonstration="prototype")._candidates(train)[0]
+    np.testing.assert_array_equal(d[:, 0], train.queries.prototypes[np.arange(len(train)), train.gt])
     with pytest.raises(ValueError):
         IRLPredictor(n_perturbed=-1).fit(train)
