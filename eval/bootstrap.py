@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from eval.metrics import METRIC_NAMES, Normalisation, brier_components, per_sample_metrics
 
-__all__ = ["bootstrap_metrics", "case_multiplicities", "metrics_from_case_sums"]
+__all__ = ["bootstrap_ci", "bootstrap_metrics", "case_multiplicities", "metrics_from_case_sums"]
 
 
 def case_multiplicities(
@@ -139,3 +139,22 @@ def bootstrap_metrics(
         "n_samples": int(comp["n"].sum()),
         "normalisation": norm.value,
     }
+
+
+def bootstrap_ci(
+    probs: ArrayLike,
+    gt: ArrayLike,
+    criticality: ArrayLike,
+    case_ids: ArrayLike,
+    *,
+    n_boot: int = 1000,
+    level: float = 0.95,
+    seed: int | np.random.Generator = 0,
+    normalisation: str | Normalisation = "global",
+    mask: ArrayLike | None = None,
+) -> dict[str, tuple[float, float]]:
+    """Only the intervals ``{metric: (lo, hi)}`` of :func:`bootstrap_metrics` (same arguments)."""
+    return bootstrap_metrics(
+        probs, gt, criticality, case_ids, n_boot=n_boot, level=level, seed=seed,
+        normalisation=normalisation, mask=mask,
+    )["ci"]  # fmt: skip

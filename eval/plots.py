@@ -26,7 +26,13 @@ from numpy.typing import ArrayLike
 from merge_env.config import Role
 from merge_env.samples import SampleBatch
 
-__all__ = ["plot_probability_vs_criticality", "plot_reliability", "plot_xt", "reliability_curve"]
+__all__ = [
+    "plot_probability_vs_criticality",
+    "plot_reliability",
+    "plot_xt",
+    "plot_xt_sample",
+    "reliability_curve",
+]
 
 _COLORS = ("#1b9e77", "#66a61e", "#e6ab02", "#d95f02", "#7570b3", "#e7298a", "#a6761d")
 
@@ -49,8 +55,9 @@ def plot_xt(
     samples: SampleBatch,
     index: int = 0,
     *,
-    probs: ArrayLike | None = None,
+    probs: ArrayLike | Mapping[str, ArrayLike] | None = None,
     predictor_name: str | None = None,
+    title: str | None = None,
     ax: Axes | None = None,
     path: str | Path | None = None,
 ) -> Figure:
@@ -59,7 +66,9 @@ def plot_xt(
     Args:
         samples: labelled samples.
         index: which sample.
-        probs: optional ``(M,)`` predicted probabilities, shown in the legend.
+        probs: optional ``(M,)`` predicted probabilities, or ``{predictor: (M,)}``, shown in the
+            legend (``P = p1 / p2 / ...`` in the mapping's order).
+        title: optional title (default: case id and frame).
         predictor_name: name shown in the title with the probabilities.
         ax: axes to draw into; path: file to save (PNG, SVG, ...).
 
@@ -70,10 +79,15 @@ def plot_xt(
         raise ValueError(f"index: {index} outside 0..{samples.n_samples - 1}")
     q = samples.queries
     m, t = q.n_patterns, q.horizon_steps
+    pmat, pnames = None, []
     if probs is not None:
-        probs = np.asarray(probs, dtype=np.float64)
-        if probs.shape != (m,):
-            raise ValueError(f"probs: expected shape ({m},), got {probs.shape}")
+        if isinstance(probs, Mapping):
+            pnames = list(probs)
+            pmat = np.stack([np.asarray(probs[k], dtype=np.float64).reshape(-1) for k in pnames])
+        else:
+            pmat = np.asarray(probs, dtype=np.float64).reshape(1, -1)
+        if pmat.shape[1] != m:
+            raise ValueError(f"probs: expected {m} probabilities per predictor, got {pmat.shape[1]}")
     dt = q.dt
     hist = q.history[index]
     h1 = hist.shape[1]
@@ -86,8 +100,8 @@ def plot_xt(
     gt = int(samples.gt[index])
     for j, name in enumerate(q.pattern_names):
         lab = f"{name} (Cr {q.criticality[index, j]:.2f})"
-        if probs is not None:
-            lab += f", P = {probs[j]:.2f}"
+        if pmat is not None:
+            lab += ", P = " + " / ".join(f"{v:.2f}" for v in pmat[:, j])
         if j == gt:
             lab += "  [gt]"
         ax.plot(
@@ -99,9 +113,10 @@ def plot_xt(
     ax.axvline(0.0, color="0.6", lw=0.6)
     ax.set_xlabel("time relative to prediction instant [s]")
     ax.set_ylabel("longitudinal position x [m]")
-    title = f"{samples.case_id[index]} frame {int(samples.frame[index])}"
-    if predictor_name:
-        title += f" - {predictor_name}"
+    if title is None:
+        title = f"{samples.case_id[index]} frame {int(samples.frame[index])}"
+        if predictor_name or pnames:
+            title += " - P: " + (predictor_name or " / ".join(pnames))
     ax.set_title(title)
     ax.legend(fontsize=7, loc="upper left")
     _save(fig, path)
@@ -110,56 +125,103 @@ def plot_xt(
 
 def plot_probability_vs_criticality(
     probs: ArrayLike | Mapping[str, ArrayLike],
+    gt: ArrayLike,
     criticality: ArrayLike,
-    gt: int,
     *,
     pattern_names: Sequence[str] | None = None,
+    title: str | None = None,
+    n_bins: int = 8,
     ax: Axes | None = None,
     path: str | Path | None = None,
 ) -> Figure:
-    """Predicted probability against criticality around the ground truth, for one sample.
+    """Predicted probability against criticality around the ground truth.
+
+    One sample (``criticality (M,)``, ``gt`` an int): ``probs`` is ``(M,)``, ``(K, M)`` for K
+    forecasts, or ``{name: (M,)}``; each forecast is drawn as P_j against Cr_j.
+
+    A test set (``criticality (N, M)``, ``gt (N,)``): ``probs`` is ``(N, M)`` or ``{name: (N, M)}``;
+    every non-truth pair is placed at ``Cr_j - Cr_g`` and the mean probability is drawn per
+    quantile bin on each side (the ground truth's mean ``P_g`` at 0). Mass right of the ground
+    truth is conservative (C), left of it non-defensive (D).
 
     Args:
-        probs: ``(M,)`` probabilities, ``(K, M)`` for K predictors, or ``{name: (M,)}``.
-        criticality: ``(M,)`` criticality of the patterns [1/s].
-        gt: ground-truth pattern index.
-        pattern_names: optional ``M`` names annotated at the points.
+        probs: see above. gt: see above. criticality: ``(M,)`` or ``(N, M)`` [1/s].
+        pattern_names: names annotated at the points (one-sample form).
+        title: axes title. n_bins: bins per side (test-set form).
         ax: axes; path: file to save.
 
     Returns:
-        The Figure. Mass right of the ground truth is conservative, left of it non-defensive.
+        The Figure.
     """
     cr = np.asarray(criticality, dtype=np.float64)
-    if cr.ndim != 1:
-        raise ValueError(f"criticality: expected shape (M,), got {cr.shape}")
-    m = cr.shape[0]
+    if cr.ndim not in (1, 2):
+        raise ValueError(f"criticality: expected shape (M,) or (N, M), got {cr.shape}")
+    m = cr.shape[-1]
     if isinstance(probs, Mapping):
-        names = list(probs)
-        mat = np.stack([np.asarray(probs[k], dtype=np.float64) for k in names])
+        names = [str(k) for k in probs]
+        mats = [np.asarray(probs[k], dtype=np.float64) for k in probs]
     else:
-        mat = np.atleast_2d(np.asarray(probs, dtype=np.float64))
-        names = [f"forecast {i + 1}" for i in range(mat.shape[0])]
-    if mat.shape[1] != m:
-        raise ValueError(f"probs: expected {m} patterns, got shape {mat.shape}")
-    if not 0 <= gt < m:
-        raise ValueError(f"gt: {gt} outside 0..{m - 1}")
-    order = np.argsort(cr, kind="stable")
+        arr = np.asarray(probs, dtype=np.float64)
+        if cr.ndim == 1:
+            arr = np.atleast_2d(arr)
+            names, mats = [f"forecast {i + 1}" for i in range(arr.shape[0])], list(arr)
+        else:
+            names, mats = ["forecast"], [arr]
+    for mat in mats:
+        want = (m,) if cr.ndim == 1 else cr.shape
+        if mat.shape != want:
+            raise ValueError(f"probs: expected shape {want}, got {mat.shape}")
     fig, ax = _figure(ax, (6.0, 4.0))
-    lo, hi = float(cr.min()), float(cr.max())
+    if cr.ndim == 1:
+        g = int(np.asarray(gt))
+        if not 0 <= g < m:
+            raise ValueError(f"gt: {g} outside 0..{m - 1}")
+        order = np.argsort(cr, kind="stable")
+        lo, hi, center = float(cr.min()), float(cr.max()), float(cr[g])
+        for i, (name, row) in enumerate(zip(names, mats)):
+            ax.plot(cr[order], row[order], marker="o", color=_COLORS[i % len(_COLORS)], label=name)
+        if pattern_names is not None:
+            for j, n in enumerate(pattern_names):
+                ax.annotate(n, (cr[j], 0), textcoords="offset points", xytext=(0, -12),
+                            ha="center", fontsize=7)  # fmt: skip
+        ax.set_xlabel("criticality Cr = 1/TTC [1/s]")
+    else:
+        g = np.asarray(gt).astype(np.int64)
+        if g.shape != (cr.shape[0],) or (g.size and (g.min() < 0 or g.max() >= m)):
+            raise ValueError(f"gt: expected ({cr.shape[0]},) indices in 0..{m - 1}")
+        rows = np.arange(cr.shape[0])
+        diff = cr - cr[rows, g][:, None]
+        other = np.ones_like(diff, dtype=bool)
+        other[rows, g] = False
+        dx = diff[other]
+        lo, hi, center = float(min(dx.min(initial=0.0), 0.0)), float(max(dx.max(initial=0.0), 0.0)), 0.0
+        for i, (name, mat) in enumerate(zip(names, mats)):
+            py = mat[other]
+            xs, ys = [], []
+            for side in (dx < 0, dx > 0):
+                if not side.any():
+                    continue
+                q = np.quantile(dx[side], np.linspace(0, 1, n_bins + 1))
+                b = np.clip(np.searchsorted(q, dx[side], side="right") - 1, 0, n_bins - 1)
+                cnt = np.bincount(b, minlength=n_bins)
+                ok = cnt > 0
+                xs.append(np.bincount(b, dx[side], n_bins)[ok] / cnt[ok])
+                ys.append(np.bincount(b, py[side], n_bins)[ok] / cnt[ok])
+            xs.append(np.array([0.0]))
+            ys.append(np.array([mat[rows, g].mean() if g.size else np.nan]))
+            x, y = np.concatenate(xs), np.concatenate(ys)
+            o = np.argsort(x, kind="stable")
+            ax.plot(x[o], y[o], marker="o", color=_COLORS[i % len(_COLORS)], label=name)
+        ax.set_xlabel("Cr_j - Cr_g [1/s] (0 = ground truth)")
     pad = 0.05 * max(hi - lo, 1e-3)
-    ax.axvspan(lo - pad, cr[gt], color="#fb9a99", alpha=0.25, label="non-defensive side")
-    ax.axvspan(cr[gt], hi + pad, color="#a6cee3", alpha=0.25, label="conservative side")
-    ax.axvline(cr[gt], color="k", lw=1.2, label="ground truth")
-    for i, (name, row) in enumerate(zip(names, mat)):
-        ax.plot(cr[order], row[order], marker="o", color=_COLORS[i % len(_COLORS)], label=name)
-    if pattern_names is not None:
-        for j, n in enumerate(pattern_names):
-            ax.annotate(n, (cr[j], 0), textcoords="offset points", xytext=(0, -12),
-                        ha="center", fontsize=7)  # fmt: skip
+    ax.axvspan(lo - pad, center, color="#fb9a99", alpha=0.25, label="non-defensive side")
+    ax.axvspan(center, hi + pad, color="#a6cee3", alpha=0.25, label="conservative side")
+    ax.axvline(center, color="k", lw=1.2, label="ground truth")
     ax.set_xlim(lo - pad, hi + pad)
     ax.set_ylim(-0.08, 1.02)
-    ax.set_xlabel("criticality Cr = 1/TTC [1/s]")
     ax.set_ylabel("predicted probability")
+    if title:
+        ax.set_title(title)
     ax.legend(fontsize=7)
     _save(fig, path)
     return fig
@@ -196,6 +258,7 @@ def plot_reliability(
     gt: ArrayLike,
     *,
     n_bins: int = 10,
+    title: str | None = None,
     ax: Axes | None = None,
     path: str | Path | None = None,
 ) -> Figure:
@@ -205,6 +268,7 @@ def plot_reliability(
         probs: ``(N, M)`` probabilities, or ``{predictor name: (N, M)}``.
         gt: ``(N,)`` ground-truth indices.
         n_bins: number of equal-width probability bins.
+        title: axes title.
         ax: axes; path: file to save.
 
     Returns:
@@ -221,6 +285,12 @@ def plot_reliability(
     ax.set_ylim(0, 1)
     ax.set_xlabel("predicted probability")
     ax.set_ylabel("observed frequency")
+    if title:
+        ax.set_title(title)
     ax.legend(fontsize=7)
     _save(fig, path)
     return fig
+
+
+plot_xt_sample = plot_xt
+"""Alias of :func:`plot_xt` (name used by :mod:`eval.benchmark`)."""

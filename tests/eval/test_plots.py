@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from eval.plots import plot_probability_vs_criticality, plot_reliability, plot_xt, reliability_curve
+from eval.plots import (
+    plot_probability_vs_criticality,
+    plot_reliability,
+    plot_xt,
+    plot_xt_sample,
+    reliability_curve,
+)
 from merge_env.labelling import build_samples
 from merge_env.road import RoadGeometry
 
@@ -28,6 +34,8 @@ def samples():
 def test_xt_diagram(samples, tmp_path):
     path = tmp_path / "xt.png"
     fig = plot_xt(samples, 10, probs=[0.1, 0.6, 0.2, 0.1], predictor_name="toy", path=path)
+    fig2 = plot_xt_sample(samples, 3, probs={"a": [0.1, 0.6, 0.2, 0.1], "b": [0.25] * 4})
+    assert any("0.60 / 0.25" in ln.get_label() for ln in fig2.axes[0].get_lines())
     assert isinstance(fig, Figure) and path.stat().st_size > 1000
     ax = fig.axes[0]
     labels = [line.get_label() for line in ax.get_lines()]
@@ -47,14 +55,30 @@ def test_probability_vs_criticality(tmp_path):
     cr = np.array([0.2, 0.5, 0.9, 1.4])
     fig = plot_probability_vs_criticality(
         {"conservative": [0.05, 0.25, 0.4, 0.3], "non-defensive": [0.4, 0.3, 0.25, 0.05]},
-        cr, 1, pattern_names=["ys", "ym", "pm", "ps"], path=path,
+        1, cr, pattern_names=["ys", "ym", "pm", "ps"], path=path,
     )  # fmt: skip
     assert path.exists()
     lines = [ln for ln in fig.axes[0].get_lines() if ln.get_label() in ("conservative", "non-defensive")]
     assert len(lines) == 2
     np.testing.assert_array_equal(lines[0].get_xdata(), cr)
     with pytest.raises(ValueError, match="gt"):
-        plot_probability_vs_criticality([0.25] * 4, cr, 7)
+        plot_probability_vs_criticality([0.25] * 4, 7, cr)
+
+
+def test_probability_vs_criticality_test_set(samples, tmp_path):
+    q = samples.queries
+    n, m = q.n_samples, q.n_patterns
+    onehot_more = np.eye(m)[np.minimum(samples.gt + 1, m - 1)]  # mass on the next pattern
+    fig = plot_probability_vs_criticality(
+        {"truth": np.eye(m)[samples.gt], "next": onehot_more}, samples.gt, q.criticality,
+        title="set", path=tmp_path / "set.png",
+    )  # fmt: skip
+    lines = {ln.get_label(): ln for ln in fig.axes[0].get_lines()}
+    x, y = np.asarray(lines["truth"].get_xdata()), np.asarray(lines["truth"].get_ydata())
+    assert y[x == 0][0] == 1.0 and np.all(y[x != 0] == 0)
+    xn, yn = np.asarray(lines["next"].get_xdata()), np.asarray(lines["next"].get_ydata())
+    assert np.all(yn[xn < 0] == 0)  # no mass on less critical patterns
+    assert fig.axes[0].get_title() == "set" and n > 0
 
 
 def test_reliability_curve_known_answer():
