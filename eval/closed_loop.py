@@ -750,14 +750,16 @@ def run_closed_loop(
     data: str | os.PathLike[str] | None = None,
     progress: bool = True,
     run_info: dict[str, Any] | None = None,
+    first_episode: int = 0,
 ) -> dict[str, Any]:
     """Run every planner x predictor pair over the same episodes and write the logs.
 
     Episodes run in episode-major order (episode 0 for every pair, then episode 1, ...), so
     the log of a run stopped early covers every pair about equally.
 
-    Episode ``i`` uses simulator seed ``100_000 * seed + i`` (simulate mode), or the ``i``-th
-    case (replay mode: cases from ``data``, else simulated with those seeds), for every pair.
+    Episode ``i`` (``first_episode <= i < first_episode + episodes``) uses simulator seed
+    ``100_000 * seed + i`` (simulate mode), or the ``i``-th case (replay mode: cases from
+    ``data``, else simulated with those seeds), for every pair.
 
     Outputs in ``out_dir``: ``decisions.jsonl`` (run, decision and episode records, written as
     they complete), ``decisions.parquet``, ``episodes.parquet``, ``summary.json`` and
@@ -778,7 +780,10 @@ def run_closed_loop(
     log_path = out / "decisions.jsonl"
     if log_path.exists():
         raise FileExistsError(f"{log_path} exists; choose a new --out directory")
-    cases = _episode_cases(episodes, seed, cfg, data) if cfg.mode is Mode.REPLAY else None
+    if first_episode < 0:
+        raise ValueError(f"run_closed_loop: first_episode must be >= 0, got {first_episode}")
+    n_all = first_episode + episodes
+    cases = _episode_cases(n_all, seed, cfg, data) if cfg.mode is Mode.REPLAY else None
     with DecisionLogWriter(log_path, fsync_every=cfg.fsync_every) as writer:
         writer.write({
             "record": "run", "config": cfg.to_json(), "seed": seed, "episodes": episodes,
@@ -789,7 +794,7 @@ def run_closed_loop(
         total = len(planners) * len(predictors) * episodes
         bar = tqdm(total=total, desc="closed-loop", disable=not progress, unit="ep")
         # episode-major order: a run stopped early still covers every pair equally
-        for i in range(episodes):
+        for i in range(first_episode, n_all):
             for pl_name, planner in planners:
                 for pr_name, predictor in predictors:
                     bar.set_postfix_str(f"{pl_name}/{pr_name}")

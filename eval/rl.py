@@ -19,8 +19,10 @@ Rewards per step (a modelling choice, documented in :data:`REWARDS`): ``progress
 metre the host travels, ``time`` -0.05, ``merge`` +2 when the host's front centre enters the merge
 lane (the episode then terminates), ``collision`` -5 and ``ramp_end`` -5 (terminate).
 
-One env step is one decision (0.5 s = 5 simulator steps by default), as one step of highway-env's
-``merge-v0`` is one policy decision (1 s = 15 simulation steps there).
+One env step is one decision (0.5 s = 5 simulator steps by default; a chosen merge plan is
+followed to its end, up to the 3 s horizon, as the closed-loop runner does with
+``commit_merges``), as one step of highway-env's ``merge-v0`` is one policy decision (1 s = 15
+simulation steps there).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from eval.closed_loop import DEFAULT_PLAN_KINDS, ClosedLoopConfig, _history, _SimWorld
+from eval.closed_loop import _MERGE_PLANS, DEFAULT_PLAN_KINDS, ClosedLoopConfig, _history, _SimWorld
 from eval.planners import Planner, PlannerObservation, WhatIfAnswer, order_plans
 from merge_env.config import DEFAULT_TIME, TimeConfig
 
@@ -152,10 +154,14 @@ class PlanChoiceEnv(gym.Env):
         a = int(np.asarray(action).reshape(-1)[0]) if np.ndim(action) else int(action)
         if not 0 <= a < self.action_space.n:
             raise ValueError(f"PlanChoiceEnv.step: action {a} outside 0..{self.action_space.n - 1}")
-        plan = self.plans()[0][a]
+        plans, names = self.plans()
+        plan = plans[a]
         x0 = float(w.kinematics()[0, 0])
         reason = None
-        for i in range(self.cfg.decision_steps):
+        n = self.cfg.decision_steps
+        if self.cfg.commit_merges and names[a] in _MERGE_PLANS:
+            n = plan.shape[0]  # a lane change, once begun, is followed to its end
+        for i in range(n):
             if w.merged():
                 break
             w.step(plan[i])
@@ -246,8 +252,39 @@ def train_ppo(
         learning_rate=3e-4, seed=seed, verbose=verbose, device="cpu",
         policy_kwargs={"net_arch": [64, 64]},
     )  # fmt: skip
-    model.learn(total_timesteps=int(total_timesteps), progress_bar=progress)
+    callback = _tqdm_callback(int(total_timesteps)) if progress else None
+    model.learn(total_timesteps=int(total_timesteps), callback=callback)
     return model
+
+
+def _tqdm_callback_class() -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class TqdmCallback(BaseCallback):
+        """A tqdm bar over training steps (SB3's own bar needs ``rich``, not a dependency)."""
+
+        def __init__(self, total: int) -> None:
+            super().__init__()
+            self.total = total
+            self.bar: Any = None
+
+        def _on_training_start(self) -> None:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=self.total, desc="PPO", unit="step")
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.training_env.num_envs)
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    return TqdmCallback
+
+
+def _tqdm_callback(total: int) -> Any:
+    return _tqdm_callback_class()(total)
 
 
 class PolicyPlanner(Planner):
