@@ -140,6 +140,7 @@ OBS_HIGH = np.array(
 )
 HOST_META = np.array([[0.0, 0.0], [1.5, 0.0], [-2.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
 TARGET_META = np.array([[0.0], [1.5], [-2.0]])
+_REL = np.array([1.0, 1.0, 1.0, 0.0])  # which kinematic channels are made ego-relative
 REWARD_TERMS = ("progress", "comfort", "lateral", "merge", "headway", "collision", "off_road")
 
 
@@ -172,37 +173,26 @@ def observe(
         scene: ``(B, V)`` scene. road: geometry. ego / other: vehicle slots of the agent and of
         the other agent. frac: ``(B,)`` elapsed fraction of the time limit.
     """
-    x, y, v, a, pres = scene.x, scene.y, scene.v, scene.a, scene.present
+    x, y, pres = scene.x, scene.y, scene.present
     B, V = x.shape
-    xe, ye, ve = x[:, ego], y[:, ego], v[:, ego]
-    out = np.zeros((B, OBS_DIM))
-    out[:, 0] = xe - road.ramp_end
-    out[:, 1] = ye - road.merge_edge
-    out[:, 2] = ve
-    out[:, 3] = a[:, ego]
-    out[:, 4] = scene.vy[:, ego]
-    for k, j in ((5, other), (10, FRONT)):
-        p = pres[:, j]
-        out[:, k] = np.where(p, x[:, j] - xe, 0.0)
-        out[:, k + 1] = np.where(p, y[:, j] - ye, 0.0)
-        out[:, k + 2] = np.where(p, v[:, j] - ve, 0.0)
-        out[:, k + 3] = np.where(p, a[:, j], 0.0)
-        out[:, k + 4] = p
+    kin = np.stack([x, y, scene.v, scene.a], axis=-1)  # (B, V, 4)
+    ego_k = kin[:, ego]
+    rel = kin - ego_k[:, None, :] * _REL  # dx, dy, dv relative; a absolute
+    blocks = rel[:, [other, FRONT]] * pres[:, [other, FRONT], None]
+    blocks = np.concatenate([blocks, pres[:, [other, FRONT], None]], axis=-1).reshape(B, 10)
+    nb = np.zeros((B, N_NEIGHBOURS, 4))
     if V > 3:
-        dx = x[:, 3:] - xe[:, None]
-        key = np.where(pres[:, 3:], np.abs(dx), np.inf)
         n = min(N_NEIGHBOURS, V - 3)
+        key = np.where(pres[:, 3:], np.abs(rel[:, 3:, 0]), np.inf)
         idx = np.argsort(key, axis=1, kind="stable")[:, :n]
-        rows = np.arange(B)[:, None]
-        p = np.isfinite(key[rows, idx])
-        nb = np.stack([np.where(p, dx[rows, idx], 0.0),
-                       np.where(p, y[:, 3:][rows, idx] - ye[:, None], 0.0),
-                       np.where(p, v[:, 3:][rows, idx] - ve[:, None], 0.0), p], axis=-1)
-        out[:, 15:15 + 4 * n] = nb.reshape(B, 4 * n)
-    out[:, 31] = xe - road.gore
-    out[:, 32] = road.ramp_width(xe)
-    out[:, 33] = ye < road.merge_edge
-    out[:, 34] = frac
+        p = np.take_along_axis(pres[:, 3:], idx, axis=1)[..., None]
+        nb[:, :n, :3] = np.take_along_axis(rel[:, 3:, :3], idx[..., None], axis=1) * p
+        nb[:, :n, 3:] = p
+    xe, ye = ego_k[:, 0], ego_k[:, 1]
+    tail = np.stack([xe - road.gore, road.ramp_width(xe), ye < road.merge_edge, frac], axis=-1)
+    head = np.stack([xe - road.ramp_end, ye - road.merge_edge, ego_k[:, 2], ego_k[:, 3],
+                     scene.vy[:, ego]], axis=-1)
+    out = np.concatenate([head, blocks, nb.reshape(B, 4 * N_NEIGHBOURS), tail], axis=1)
     return np.minimum(np.maximum(out, OBS_LOW), OBS_HIGH).astype(np.float32)
 
 
