@@ -8,7 +8,7 @@ those cases instead and every predictor is scored on all of ``--data``; with ``-
 
 The JSON written to ``--out`` has, per predictor, ``B G C D Bc n_samples normalisation`` and
 bootstrap confidence intervals over cases (``ci``), plus the data summary; ``--per-sample``
-adds the per-sample probabilities, ground truths and case ids for plots.
+adds the per-sample metric contributions, probabilities, ground truths and case ids for plots.
 """
 
 from __future__ import annotations
@@ -58,9 +58,11 @@ def _is_model_file(spec: str) -> bool:
 
 
 def score(
-    probs: Any, test: Any, *, normalisation: str, n_boot: int, level: float, seed: int
+    probs: Any, test: Any, *, normalisation: str, n_boot: int, level: float, seed: int,
+    per_sample: bool = False,
 ) -> dict[str, Any]:
-    """B, G, C, D, B_c, N, normalisation and bootstrap CIs of ``probs (N, M)`` on ``test``."""
+    """B, G, C, D, B_c, N, normalisation and bootstrap CIs of ``probs (N, M)`` on ``test``
+    (plus per-sample contributions with ``per_sample``)."""
     import numpy as np
 
     from eval.bootstrap import bootstrap_ci
@@ -79,6 +81,10 @@ def score(
         )  # fmt: skip
         out["ci"] = {k: [float(ci[k][0]), float(ci[k][1])] for k in ("B", "G", "C", "D", "Bc")}
         out["ci_level"] = level
+    if per_sample:
+        out["per_sample"] = {
+            k: np.asarray(v, dtype=np.float64).round(10).tolist() for k, v in scores["per_sample"].items()
+        }
     return out
 
 
@@ -137,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
         probs = model.predict_proba(test.queries)
         res = score(
             probs, test, normalisation=args.normalisation, n_boot=args.bootstrap,
-            level=args.ci_level, seed=args.seed,
+            level=args.ci_level, seed=args.seed, per_sample=args.per_sample,
         )  # fmt: skip
         res["predictor"] = spec
         res["kind"] = getattr(model, "kind", type(model).__name__)
