@@ -366,7 +366,9 @@ def summarise(
 
 
 def format_summary(summary: Mapping[str, Mapping[str, Any]]) -> str:
-    """A Markdown table of :func:`summarise`'s output."""
+    """A Markdown table of :func:`summarise`'s output (label rates are over labelled decisions;
+    ``unknown`` counts the decisions without branch truth, e.g. in replay mode; C and D use the
+    per-sample normalisation)."""
 
     def f(v: Any, pct: bool = False) -> str:
         if v is None:
@@ -375,15 +377,15 @@ def format_summary(summary: Mapping[str, Mapping[str, Any]]) -> str:
 
     head = (
         "| planner | predictor | episodes | decisions | conservative | non-defensive | consistent "
-        "| collisions | merge success | time to merge [s] | mean C | mean D |\n"
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+        "| unknown | collisions | merge success | time to merge [s] | mean C | mean D |\n"
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     )
     rows = []
     for s in summary.values():
         rows.append(
             f"| {s['planner']} | {s['predictor']} | {s['n_episodes']} | {s['n_decisions']} | "
             f"{f(s['conservative'], True)} | {f(s['non_defensive'], True)} | {f(s['consistent'], True)} | "
-            f"{f(s['collision_rate'], True)} | {f(s['merge_success'], True)} | "
+            f"{s['unknown']} | {f(s['collision_rate'], True)} | {f(s['merge_success'], True)} | "
             f"{f(s['time_to_merge_mean'])} | {f(s['mean_C'])} | {f(s['mean_D'])} |"
         )
     return head + "\n".join(rows) + "\n"
