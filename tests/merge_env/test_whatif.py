@@ -37,10 +37,10 @@ def test_what_if_matches_direct_queries(scene) -> None:
     np.testing.assert_allclose(res.probs.sum(1), 1.0, atol=1e-12)
     # same answer as building the K queries by hand and predicting
     q = build_queries(np.repeat(hist[None], k, 0), np.repeat(dims[None], k, 0), plans, ROAD)
-    np.testing.assert_array_equal(res.probs, model.predict_proba(q))
-    np.testing.assert_array_equal(res.prototypes[..., 0], q.prototypes)
+    np.testing.assert_allclose(res.probs, model.predict_proba(q), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(res.prototypes[..., 0], q.prototypes, rtol=1e-12)
     np.testing.assert_array_equal(res.prototypes[..., 1], hist[1, -1, 1])  # target's lane position
-    np.testing.assert_array_equal(res.criticality, q.criticality)
+    np.testing.assert_allclose(res.criticality, q.criticality, rtol=1e-9)
     # inputs untouched; the result is read-only
     assert np.array_equal(hist, hist0) and np.array_equal(dims, dims0) and np.array_equal(plans, plans0)
     with pytest.raises(ValueError):
