@@ -48,7 +48,8 @@ def test_what_if_matches_direct_queries(scene) -> None:
     assert res.expected_criticality().shape == (k,)
     assert len(res.most_likely()) == k
     # the plan changes the answer: merging ahead vs aborting
-    assert not np.allclose(res.probs[0], res.probs[3])
+    assert not np.allclose(np.log(res.probs[0]), np.log(res.probs[3]))
+    assert not np.allclose(res.criticality[0], res.criticality[3])
 
 
 def test_single_plan_and_default_names(scene) -> None:
