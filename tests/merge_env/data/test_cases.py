@@ -8,6 +8,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from merge_env.config import Outcome
 from merge_env.data.cases import (
@@ -139,3 +141,19 @@ def test_atomic_write_leaves_nothing_on_failure(tmp_path, monkeypatch):
     with pytest.raises(OSError):
         mod.write_cases([make_case(0)], tmp_path / "s.parquet")
     assert list(tmp_path.iterdir()) == []
+
+_meta_values = st.one_of(st.booleans(), st.integers(-2**62, 2**62), st.text(max_size=8),
+                         st.floats(allow_nan=False, allow_infinity=False))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31), n_others=st.integers(0, 3),
+       meta=st.dictionaries(st.text(min_size=1, max_size=6), _meta_values, max_size=4))
+def test_round_trip_property(tmp_path_factory, seed, n_others, meta):
+    c = make_case(0, seed=seed, n_others=n_others)
+    c = Case(c.case_id, c.host, c.target, c.front, c.merge_frame, c.interaction_start, c.outcome,
+             others=c.others, meta=meta, source="prop")
+    path = tmp_path_factory.mktemp("prop") / "p.parquet"
+    (back,) = read_cases(write_cases([c], path))
+    assert back.equals(c) and dict(back.meta) == meta
+    assert all(type(back.meta[k]) is type(v) for k, v in meta.items())
