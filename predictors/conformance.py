@@ -209,13 +209,14 @@ def check_predictor(
 
     model = _fresh(factory, params, seed)
     assert isinstance(model, ReactionPredictor), "factory must return a ReactionPredictor"
-    for call in (lambda: model.predict_proba(test), lambda: model.save(Path(tempfile.gettempdir()) / "x")):
-        try:
-            call()
-        except NotFittedError:
-            pass
-        else:
-            raise AssertionError("using the predictor before fit must raise NotFittedError")
+    with tempfile.TemporaryDirectory(dir=tmp_dir) as d:
+        for call in (lambda: model.predict_proba(test), lambda: model.save(Path(d) / "unfitted")):
+            try:
+                call()
+            except NotFittedError:
+                pass
+            else:
+                raise AssertionError("using the predictor before fit must raise NotFittedError")
     assert model.get_params() is not None
     assert model.fit(train) is model, "fit must return self"
     p = model.predict_proba(test)

@@ -216,11 +216,16 @@ class HMMPredictor(ReactionPredictor):
                 min_covar=float(self.min_covar), random_state=int(self.random_state) + k,
                 implementation="log",
             )  # fmt: skip
-            logging.getLogger("hmmlearn").setLevel(logging.ERROR)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                x_seq, lengths = case_sequences(obs[sel], train.case_id[sel], train.frame[sel])
-                hmm.fit(x_seq, lengths=lengths)
+            x_seq, lengths = case_sequences(obs[sel], train.case_id[sel], train.frame[sel])
+            logger = logging.getLogger("hmmlearn")
+            level = logger.level
+            logger.setLevel(logging.ERROR)  # convergence chatter, restored below
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    hmm.fit(x_seq, lengths=lengths)
+            finally:
+                logger.setLevel(level)
             gmm = GaussianMixture(
                 n_components=min(int(self.n_mix), n_k), covariance_type="full",
                 reg_covar=float(self.reg_covar), random_state=int(self.random_state) + k,

@@ -190,12 +190,8 @@ class MDNPredictor(ReactionPredictor):
             return
         tr, va = split_by_case(train.case_id, float(self.validation_fraction), int(self.random_state))
         self._fit_network(train.subset(tr))
-        self.pattern_names_ = tuple(train.pattern_names)  # let log_likelihoods run
-        try:
-            held = train.subset(va)
-            self.temperature_ = fit_temperature(self.log_likelihoods(held.queries), held.gt)
-        finally:
-            del self.pattern_names_
+        held = train.subset(va)
+        self.temperature_ = fit_temperature(self._log_likelihoods(held.queries), held.gt)
 
     def _fit_network(self, train: SampleBatch) -> None:
         import torch
@@ -251,9 +247,12 @@ class MDNPredictor(ReactionPredictor):
 
     def log_likelihoods(self, queries: QueryBatch) -> NDArray[np.float64]:
         """Summed log-likelihood of each prototype's joint actions over the horizon, ``(N, M)``."""
+        self._check_queries(queries)
+        return self._log_likelihoods(queries)
+
+    def _log_likelihoods(self, queries: QueryBatch) -> NDArray[np.float64]:
         import torch
 
-        self._check_queries(queries)
         states, actions = rollout_states(queries, queries.prototypes, queries.proto_v, queries.proto_a)
         xs = (states - self.x_mean_) / self.x_scale_
         ys = (actions - self.y_mean_) / self.y_scale_
@@ -266,7 +265,7 @@ class MDNPredictor(ReactionPredictor):
         return ll.sum(axis=-1)
 
     def _predict_log_scores(self, queries: QueryBatch) -> NDArray[np.float64]:
-        return self.log_likelihoods(queries) / self.temperature_
+        return self._log_likelihoods(queries) / self.temperature_
 
     def _get_state(self) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
         arrays = {f"net.{k}": v for k, v in self.state_dict_.items()}
