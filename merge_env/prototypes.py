@@ -188,6 +188,9 @@ class PrototypeConfig:
         min_decision_time: earliest time at which a pattern's target is imposed [s]: the
             decision step is ``k_d = max(k_m, ceil(min_decision_time / dt))`` (capped at ``T``),
             so that a host already overlapping the merge lane still gets distinct patterns.
+        front_relax_margin: where even the hardest jerk-limited braking cannot keep
+            ``min_front_gap`` to the extrapolated front vehicle, the front bound is relaxed to that
+            braking profile plus this margin [m], and all patterns are flagged ``infeasible``.
     """
 
     patterns: tuple[PatternSpec, ...] = DEFAULT_PATTERN_SPECS
@@ -206,6 +209,7 @@ class PrototypeConfig:
     slack_bound_weight: float = 1e4
     bound_tol: float = 1e-6
     min_decision_time: float = 1.5
+    front_relax_margin: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "patterns", tuple(self.patterns))
@@ -217,7 +221,7 @@ class PrototypeConfig:
         for f in (
             "v_min", "v_max", "a_min", "a_max", "j_max", "min_front_gap", "w_acc", "w_jerk",
             "w_speed", "reach_fraction", "clip_spacing", "slack_target_weight",
-            "slack_bound_weight", "bound_tol", "min_decision_time",
+            "slack_bound_weight", "bound_tol", "min_decision_time", "front_relax_margin",
         ):  # fmt: skip
             v = getattr(self, f)
             if not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -416,7 +420,7 @@ class _OsqpTemplates:
         self._hard: dict[int, object] = {}
         self._slack: dict[int, object] = {}
         self.settings = dict(
-            verbose=False, polishing=True, eps_abs=1e-5, eps_rel=1e-5, max_iter=1500,
+            verbose=False, polishing=True, eps_abs=1e-5, eps_rel=1e-5, max_iter=600,
             warm_starting=True, polish_refine_iter=5,
         )  # fmt: skip
 
@@ -484,7 +488,7 @@ class _OsqpTemplates:
             prob = osqp.OSQP()
             prob.setup(
                 sp.diags(pd, format="csc"), np.zeros(2 * nv + 1), a,
-                np.full(n_c, -1e30), np.full(n_c, 1e30), **self.settings,
+                np.full(n_c, -1e30), np.full(n_c, 1e30), **{**self.settings, "eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 800},
             )  # fmt: skip
             self._slack[k] = prob
         return self._slack[k]
@@ -708,6 +712,8 @@ def pattern_targets(
         b_lo, b_hi, b_ok = band
         lo = np.where(b_ok, np.maximum(lo, b_lo), lo)
         hi = np.where(b_ok, np.minimum(hi, b_hi), hi)
+    # the front gap wins over the reach fraction (down to the hardest braking)
+    lo = np.minimum(lo, np.maximum(hi, xi_lo[rows, kk] + 0.5 * cfg.front_relax_margin))
     hi = np.maximum(hi, lo)
     spacing = np.minimum(cfg.clip_spacing, (hi - lo) / (2 * max(m - 1, 1)))
     offs = np.arange(m)[None, :] * spacing[:, None]
@@ -821,6 +827,12 @@ def build_prototypes(
         x0, v0, front[:, 0], np.maximum(front[:, 2], 0.0), dims_a[:, Role.FRONT, 0],
         cfg.min_front_gap, t, dt,
     )  # fmt: skip
+    # where even the hardest jerk-limited braking cannot keep the gap, relax the front bound to
+    # that braking envelope (plus a margin) and flag every pattern of the sample
+    brake, _ = _extreme_profiles(v0, a0, cfg, t, dt)
+    envelope = brake + cfg.front_relax_margin
+    front_infeasible = np.any(ub < envelope, axis=1)
+    ub = np.where(front_infeasible[:, None], np.maximum(ub, envelope), ub)
     beta, clipped = pattern_targets(
         cfg, x0, v0, a0, dims_a[:, Role.TARGET, 0], dims_a[:, Role.HOST, 0],
         plans[rows, step - 1, 0], v_host, step, ub, dt,
@@ -839,7 +851,7 @@ def build_prototypes(
         x=x.reshape(n, m, t),
         v=v.reshape(n, m, t),
         a=a.reshape(n, m, t),
-        infeasible=clipped | (solver == Solver.OSQP_SLACK),
+        infeasible=clipped | (solver == Solver.OSQP_SLACK) | front_infeasible[:, None],
         solver=solver,
         target=beta + (x0 + v0 * step * dt)[:, None],
         merge_step=k_m,
