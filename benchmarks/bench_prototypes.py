@@ -58,6 +58,8 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=10_000)
     ap.add_argument("--baseline", type=int, default=200, help="samples in the OSQP-loop baseline")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--sim-cases", type=int, default=200, help="simulated cases to label (0: skip)")
+    ap.add_argument("--harsh", type=int, default=2000, help="harsh scenes (close, slower fronts)")
     args = ap.parse_args()
     hist, dims, plans = random_scenes(args.n)
     build_queries_with_prototypes(hist[:10], dims[:10], plans[:10], ROAD)  # warm caches
@@ -92,6 +94,50 @@ def main() -> None:
     ))
     print(f"  ordered by criticality (non-decreasing) on {valid.sum()} valid states: {ordered:.4f}")
     print(f"  strictly ordered where 0 < Cr < cap ({unc.sum()} states): {strict:.4f}")
+    if args.harsh:
+        harsh_report(args.harsh)
+    if args.sim_cases:
+        sim_report(args.sim_cases)
+
+
+def harsh_report(n: int) -> None:
+    """Scenes built to stress the fallbacks: fronts 0.5-12 m ahead and up to 5 m/s slower."""
+    hist, dims, plans = random_scenes(n, seed=9)
+    rng = np.random.default_rng(3)
+    gap = rng.uniform(0.5, 12, n)
+    hist[:, 2, :, 0] = hist[:, 1, :, 0] + dims[:, 2, 0][:, None] + gap[:, None]
+    v = rng.uniform(0, 20, n)
+    hist[:, 1, :, 2] = v[:, None]
+    hist[:, 1, :, 3] = rng.uniform(-4, 3, n)[:, None]
+    hist[:, 2, :, 2] = np.maximum(v + rng.uniform(-5, 2, n), 0)[:, None]
+    t0 = time.perf_counter()
+    _q, p = build_queries_with_prototypes(hist, dims, plans, ROAD)
+    dt_ = time.perf_counter() - t0
+    mix = np.bincount(p.solver.ravel(), minlength=3) / p.solver.size
+    print(f"harsh scenes, N = {n}: {dt_:.2f} s; solver mix " + ", ".join(
+        f"{s.name.lower()} {mix[s]:.2%}" for s in Solver) + f"; flagged {p.infeasible.mean():.1%}")
+
+
+def sim_report(n_cases: int) -> None:
+    try:
+        from merge_env.labelling import build_samples
+        from merge_env.simulator import simulate_cases
+    except ImportError:  # pragma: no cover
+        return
+    cases, _ = simulate_cases(list(range(n_cases)))
+    t0 = time.perf_counter()
+    sb = build_samples(cases, ROAD)
+    dt_ = time.perf_counter() - t0
+    cr = sb.queries.criticality
+    gt = np.bincount(sb.gt, minlength=sb.queries.n_patterns) / max(sb.n_samples, 1)
+    print(f"simulated i80_congested cases (seeds 0..{n_cases - 1}): {len(cases)} cases, "
+          f"{sb.n_samples} samples labelled in {dt_:.2f} s")
+    print("  gt distribution: " + ", ".join(f"{n} {f:.1%}" for n, f in zip(sb.pattern_names, gt)))
+    print(f"  ordered by criticality: {np.mean(np.all(np.diff(cr, axis=1) >= 0, axis=1)):.4f}; "
+          f"all patterns at the cap (target already past x_mp): {np.mean(np.all(cr == 10, axis=1)):.1%}")
+    print("  infeasible per pattern: " + ", ".join(
+        f"{n} {f:.1%}" for n, f in zip(sb.pattern_names, sb.queries.infeasible.mean(0))))
+    print(f"  median RMSE to nearest prototype: {np.median(sb.proto_rmse.min(axis=1)):.3f} m")
 
 
 if __name__ == "__main__":
