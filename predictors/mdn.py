@@ -257,7 +257,7 @@ class MDNPredictor(ReactionPredictor):
         xs = (states - self.x_mean_) / self.x_scale_
         ys = (actions - self.y_mean_) / self.y_scale_
         net = self._network()
-        with torch.no_grad():
+        with torch.inference_mode():
             xt = torch.as_tensor(xs.reshape(-1, xs.shape[-1]), dtype=torch.float32)
             yt = torch.as_tensor(ys.reshape(-1, 2), dtype=torch.float32)
             ll = _mixture_log_lik(net(xt), yt, int(self.n_components)).numpy().astype(np.float64)
