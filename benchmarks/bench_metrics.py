@@ -72,7 +72,13 @@ def main() -> None:
     print(f"  brier_decomposition: {t_metrics:.3f} s")
     print(f"  bootstrap_metrics ({args.n_boot} replicates, by case, incl. metrics): {t_boot:.3f} s")
     print(f"  total: {t_metrics + t_boot:.3f} s (target < 5 s)")
-    print("  " + ", ".join(f"{k} {r[k]:.4f} [{bs['ci'][k][0]:.4f}, {bs['ci'][k][1]:.4f}]" for k in ("B", "G", "C", "D", "Bc")))
+    print(
+        "  "
+        + ", ".join(
+            f"{k} {r[k]:.4f} [{bs['ci'][k][0]:.4f}, {bs['ci'][k][1]:.4f}]"
+            for k in ("B", "G", "C", "D", "Bc")
+        )
+    )
 
     sub = 20_000
     t0 = time.perf_counter()
@@ -85,10 +91,14 @@ def main() -> None:
     t0 = time.perf_counter()
     naive_bootstrap(probs[: 20 * sub], gt[: 20 * sub], cr[: 20 * sub], ids_sub, nb_naive, rng)
     t_nb = (time.perf_counter() - t0) / nb_naive * args.n_boot * n / (20 * sub)
-    print(f"  naive metric loop: {t_naive:.1f} s extrapolated from {sub:,} samples "
-          f"(ratio {t_naive / t_metrics:.0f}x)")
-    print(f"  naive bootstrap (re-index per replicate): {t_nb:.0f} s extrapolated from {nb_naive} "
-          f"replicates on {20 * sub:,} samples (ratio {t_nb / t_boot:.0f}x)")
+    print(
+        f"  naive metric loop: {t_naive:.1f} s extrapolated from {sub:,} samples "
+        f"(ratio {t_naive / t_metrics:.0f}x)"
+    )
+    print(
+        f"  naive bootstrap (re-index per replicate): {t_nb:.0f} s extrapolated from {nb_naive} "
+        f"replicates on {20 * sub:,} samples (ratio {t_nb / t_boot:.0f}x)"
+    )
 
 
 if __name__ == "__main__":

@@ -72,7 +72,9 @@ def main() -> None:
     nb = args.baseline
     t0 = time.perf_counter()
     for i in range(nb):  # one sample at a time, every QP through OSQP
-        pb = build_prototypes(hist[i : i + 1], dims[i : i + 1], plans[i : i + 1], ROAD, force_osqp=True)
+        pb = build_prototypes(
+            hist[i : i + 1], dims[i : i + 1], plans[i : i + 1], ROAD, force_osqp=True
+        )
         criticality(pb.x, pb.v, pb.merge_point, DT, x0=hist[i : i + 1, 1, -1, 0])
     t_loop = (time.perf_counter() - t0) / nb * args.n
     cr = q.criticality
@@ -82,16 +84,16 @@ def main() -> None:
     strict = np.mean(np.all(np.diff(cr[unc], axis=1) > 0, axis=1))
     mix = np.bincount(p.solver.ravel(), minlength=3) / p.solver.size
     print(f"prototypes + criticality, N = {args.n}, M = {q.n_patterns}, T = {T}")
-    print(f"  batched (closed form + OSQP fallback): {t_batch:.3f} s  (best of {args.repeat}; target < 5 s)")
+    print(
+        f"  batched (closed form + OSQP fallback): {t_batch:.3f} s  (best of {args.repeat}; target < 5 s)"
+    )
     print(f"  per-sample OSQP loop baseline: {t_loop:.1f} s extrapolated from {nb} samples")
     print(f"  ratio baseline / batched: {t_loop / t_batch:.0f}x")
+    print("  solver mix: " + ", ".join(f"{s.name.lower()} {mix[s]:.2%}" for s in Solver))
     print(
-        "  solver mix: "
-        + ", ".join(f"{s.name.lower()} {mix[s]:.2%}" for s in Solver)
+        "  infeasible (flagged) per pattern: "
+        + ", ".join(f"{n} {f:.1%}" for n, f in zip(q.pattern_names, q.infeasible.mean(0)))
     )
-    print("  infeasible (flagged) per pattern: " + ", ".join(
-        f"{n} {f:.1%}" for n, f in zip(q.pattern_names, q.infeasible.mean(0))
-    ))
     print(f"  ordered by criticality (non-decreasing) on {valid.sum()} valid states: {ordered:.4f}")
     print(f"  strictly ordered where 0 < Cr < cap ({unc.sum()} states): {strict:.4f}")
     if args.harsh:
@@ -114,8 +116,11 @@ def harsh_report(n: int) -> None:
     _q, p = build_queries_with_prototypes(hist, dims, plans, ROAD)
     dt_ = time.perf_counter() - t0
     mix = np.bincount(p.solver.ravel(), minlength=3) / p.solver.size
-    print(f"harsh scenes, N = {n}: {dt_:.2f} s; solver mix " + ", ".join(
-        f"{s.name.lower()} {mix[s]:.2%}" for s in Solver) + f"; flagged {p.infeasible.mean():.1%}")
+    print(
+        f"harsh scenes, N = {n}: {dt_:.2f} s; solver mix "
+        + ", ".join(f"{s.name.lower()} {mix[s]:.2%}" for s in Solver)
+        + f"; flagged {p.infeasible.mean():.1%}"
+    )
 
 
 def sim_report(n_cases: int) -> None:
@@ -130,13 +135,19 @@ def sim_report(n_cases: int) -> None:
     dt_ = time.perf_counter() - t0
     cr = sb.queries.criticality
     gt = np.bincount(sb.gt, minlength=sb.queries.n_patterns) / max(sb.n_samples, 1)
-    print(f"simulated i80_congested cases (seeds 0..{n_cases - 1}): {len(cases)} cases, "
-          f"{sb.n_samples} samples labelled in {dt_:.2f} s")
+    print(
+        f"simulated i80_congested cases (seeds 0..{n_cases - 1}): {len(cases)} cases, "
+        f"{sb.n_samples} samples labelled in {dt_:.2f} s"
+    )
     print("  gt distribution: " + ", ".join(f"{n} {f:.1%}" for n, f in zip(sb.pattern_names, gt)))
-    print(f"  ordered by criticality: {np.mean(np.all(np.diff(cr, axis=1) >= 0, axis=1)):.4f}; "
-          f"all patterns at the cap (target already past x_mp): {np.mean(np.all(cr == 10, axis=1)):.1%}")
-    print("  infeasible per pattern: " + ", ".join(
-        f"{n} {f:.1%}" for n, f in zip(sb.pattern_names, sb.queries.infeasible.mean(0))))
+    print(
+        f"  ordered by criticality: {np.mean(np.all(np.diff(cr, axis=1) >= 0, axis=1)):.4f}; "
+        f"all patterns at the cap (target already past x_mp): {np.mean(np.all(cr == 10, axis=1)):.1%}"
+    )
+    print(
+        "  infeasible per pattern: "
+        + ", ".join(f"{n} {f:.1%}" for n, f in zip(sb.pattern_names, sb.queries.infeasible.mean(0)))
+    )
     print(f"  median RMSE to nearest prototype: {np.median(sb.proto_rmse.min(axis=1)):.3f} m")
 
 

@@ -92,7 +92,9 @@ def validate_inputs(
         raise ValueError(f"criticality: expected shape ({n}, {m}), got {cr.shape}")
     msk = np.ones(n, dtype=bool) if mask is None else np.asarray(mask)
     if msk.shape != (n,) or msk.dtype != np.bool_:
-        raise ValueError(f"mask: expected a boolean array of shape ({n},), got {msk.dtype} {msk.shape}")
+        raise ValueError(
+            f"mask: expected a boolean array of shape ({n},), got {msk.dtype} {msk.shape}"
+        )
     if not np.all(np.isfinite(p)):
         bad = tuple(int(i) for i in np.argwhere(~np.isfinite(p))[0])
         raise ValueError(f"probs: non-finite value at index {bad}")
@@ -145,7 +147,9 @@ def brier_components(
     rows = np.arange(n)
     pg = p[rows, g]
     sq = p * p
-    b = np.maximum(sq.sum(axis=1) - 2.0 * pg + 1.0, 0.0)  # sum_j P_j^2 - 2 P_g + 1 = sum_j (P_j - O_j)^2
+    b = np.maximum(
+        sq.sum(axis=1) - 2.0 * pg + 1.0, 0.0
+    )  # sum_j P_j^2 - 2 P_g + 1 = sum_j (P_j - O_j)^2
     diff = cr - cr[rows, g][:, None]  # Cr_j - Cr_g (0 at j = g)
     pos = np.maximum(diff, 0.0)  # more critical than the truth
     neg = pos - diff  # less critical: max(Cr_g - Cr_j, 0)
@@ -250,7 +254,9 @@ ground_truth_score.__doc__ = "Ground-truth part G of the fatality-aware score."
 conservatism = _metric("C")
 conservatism.__doc__ = "Conservatism C: weighted squared probabilities of more critical patterns."
 non_defensiveness = _metric("D")
-non_defensiveness.__doc__ = "Non-defensiveness D: weighted squared probabilities of less critical patterns."
+non_defensiveness.__doc__ = (
+    "Non-defensiveness D: weighted squared probabilities of less critical patterns."
+)
 fatality_aware_score = _metric("Bc")
 fatality_aware_score.__doc__ = "Fatality-aware weighted Brier score B_c = G + C + D."
 

@@ -87,7 +87,9 @@ def plot_xt(
         else:
             pmat = np.asarray(probs, dtype=np.float64).reshape(1, -1)
         if pmat.shape[1] != m:
-            raise ValueError(f"probs: expected {m} probabilities per predictor, got {pmat.shape[1]}")
+            raise ValueError(
+                f"probs: expected {m} probabilities per predictor, got {pmat.shape[1]}"
+            )
     dt = q.dt
     hist = q.history[index]
     h1 = hist.shape[1]
@@ -108,7 +110,14 @@ def plot_xt(
             tf, q.prototypes[index, j], color=_COLORS[j % len(_COLORS)],
             lw=2.5 if j == gt else 1.5, ls="--" if q.infeasible[index, j] else "-", label=lab,
         )  # fmt: skip
-    ax.plot(tf, samples.target_future[index, :, 0], color="k", lw=1.2, ls="-.", label="target real future")
+    ax.plot(
+        tf,
+        samples.target_future[index, :, 0],
+        color="k",
+        lw=1.2,
+        ls="-.",
+        label="target real future",
+    )
     ax.axhline(q.merge_point[index], color="#e31a1c", lw=0.8, ls=":", label="merging point")
     ax.axvline(0.0, color="0.6", lw=0.6)
     ax.set_xlabel("time relative to prediction instant [s]")
@@ -194,7 +203,11 @@ def plot_probability_vs_criticality(
         other = np.ones_like(diff, dtype=bool)
         other[rows, g] = False
         dx = diff[other]
-        lo, hi, center = float(min(dx.min(initial=0.0), 0.0)), float(max(dx.max(initial=0.0), 0.0)), 0.0
+        lo, hi, center = (
+            float(min(dx.min(initial=0.0), 0.0)),
+            float(max(dx.max(initial=0.0), 0.0)),
+            0.0,
+        )
         for i, (name, mat) in enumerate(zip(names, mats)):
             py = mat[other]
             xs, ys = [], []
@@ -227,9 +240,7 @@ def plot_probability_vs_criticality(
     return fig
 
 
-def reliability_curve(
-    probs: ArrayLike, gt: ArrayLike, n_bins: int = 10
-) -> dict[str, Any]:
+def reliability_curve(probs: ArrayLike, gt: ArrayLike, n_bins: int = 10) -> dict[str, Any]:
     """Binned predicted probability vs observed frequency over all (sample, pattern) pairs.
 
     Returns:
@@ -280,7 +291,13 @@ def plot_reliability(
     for i, (name, p) in enumerate(items.items()):
         rc = reliability_curve(p, gt, n_bins)
         ok = rc["count"] > 0
-        ax.plot(rc["mean_pred"][ok], rc["freq"][ok], marker="o", color=_COLORS[i % len(_COLORS)], label=name)
+        ax.plot(
+            rc["mean_pred"][ok],
+            rc["freq"][ok],
+            marker="o",
+            color=_COLORS[i % len(_COLORS)],
+            label=name,
+        )
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.set_xlabel("predicted probability")

@@ -57,7 +57,9 @@ def merging_index(
     return (idx + 1).astype(np.int64), x_mp
 
 
-def merging_point(host_plan: ArrayLike, host_dims: ArrayLike, road: RoadGeometry) -> NDArray[np.float64]:
+def merging_point(
+    host_plan: ArrayLike, host_dims: ArrayLike, road: RoadGeometry
+) -> NDArray[np.float64]:
     """Merging point ``x_mp (N,)`` [m] of host plans ``(N, T, 2)`` (see :func:`merging_index`)."""
     return merging_index(host_plan, host_dims, road)[1]
 
@@ -86,7 +88,9 @@ def time_to_reach(
     v = np.asarray(target_v, dtype=np.float64)
     mp = np.asarray(merge_point, dtype=np.float64)
     if x.ndim != 3 or v.shape != x.shape:
-        raise ValueError(f"target_x/target_v: expected equal shapes (N, M, T), got {x.shape}, {v.shape}")
+        raise ValueError(
+            f"target_x/target_v: expected equal shapes (N, M, T), got {x.shape}, {v.shape}"
+        )
     n, m, t = x.shape
     if mp.shape != (n,):
         raise ValueError(f"merge_point: expected shape ({n},), got {mp.shape}")

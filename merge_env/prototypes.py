@@ -322,7 +322,9 @@ class PrototypeSet:
 
 # --------------------------------------------------------------------------- QP algebra
 @lru_cache(maxsize=32)
-def _operators(t: int, dt: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+def _operators(
+    t: int, dt: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Backward-difference operators D, D^2, D^3 (``(T, T)``, units 1/s^n) on deviations."""
     d = (np.eye(t) - np.eye(t, k=-1)) / dt
     d2 = d @ d
@@ -330,9 +332,9 @@ def _operators(t: int, dt: float) -> tuple[NDArray[np.float64], NDArray[np.float
 
 
 @lru_cache(maxsize=32)
-def _hessian(t: int, dt: float, w_acc: float, w_jerk: float, w_speed: float) -> tuple[
-    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]
-]:
+def _hessian(
+    t: int, dt: float, w_acc: float, w_jerk: float, w_speed: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """``(H, H^{-1}, g)``: cost Hessian (cost = xi'H xi - 2 a0 r'xi), its inverse, free response."""
     d, d2, d3 = _operators(t, dt)
     h = w_acc * d2.T @ d2 + w_jerk * d3.T @ d3 + w_speed * d.T @ d
@@ -482,7 +484,11 @@ class _OsqpTemplates:
                 ]
             ).tocsc()
             pd = np.concatenate(
-                [self.p_diag, [2.0 * cfg.slack_target_weight], np.full(nv, 0.2 * cfg.slack_bound_weight)]
+                [
+                    self.p_diag,
+                    [2.0 * cfg.slack_target_weight],
+                    np.full(nv, 0.2 * cfg.slack_bound_weight),
+                ]
             )
             n_c = a.shape[0]
             prob = osqp.OSQP()
@@ -504,11 +510,14 @@ class _OsqpTemplates:
         eq = self._eq(beta, a0)
         prob = self.hard(k)
         prob.update(l=np.concatenate([eq, lo]), u=np.concatenate([eq, hi]))
-        dv_i, a_i, j_i = (arr[0] for arr in kinematics(xi_init[None], np.zeros(1), np.array([a0]), self.dt))
+        dv_i, a_i, j_i = (
+            arr[0] for arr in kinematics(xi_init[None], np.zeros(1), np.array([a0]), self.dt)
+        )
         prob.warm_start(x=np.concatenate([xi_init, dv_i, a_i, j_i]))
         res = prob.solve(raise_error=False)
         ok = res.info.status_val in (
-            osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE
+            osqp.SolverStatus.OSQP_SOLVED,
+            osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
         )
         if ok and res.x is not None and np.all(np.isfinite(res.x)):
             xi = np.asarray(res.x[:t], dtype=np.float64)
@@ -635,8 +644,14 @@ def cv_front_bound(
         ``(N, T)``: ``x_front(t) - L_front - min_gap - (x_0 + v_0 t)`` [m].
     """
     steps = np.arange(1, horizon_steps + 1) * dt
-    xf = np.asarray(front_x0, np.float64)[:, None] + np.asarray(front_v0, np.float64)[:, None] * steps
-    cv = np.asarray(target_x0, np.float64)[:, None] + np.asarray(target_v0, np.float64)[:, None] * steps
+    xf = (
+        np.asarray(front_x0, np.float64)[:, None]
+        + np.asarray(front_v0, np.float64)[:, None] * steps
+    )
+    cv = (
+        np.asarray(target_x0, np.float64)[:, None]
+        + np.asarray(target_v0, np.float64)[:, None] * steps
+    )
     return xf - np.asarray(front_length, np.float64)[:, None] - min_gap - cv
 
 
@@ -762,7 +777,9 @@ def closed_form_band(
     gb = np.concatenate([vb, ab, jb, base], axis=1)
     gh = np.concatenate([vh, ah, jh, h], axis=1)
     ones = np.ones((r, t))
-    lo_b = np.concatenate([cfg.v_min * ones, cfg.a_min * ones, -cfg.j_max * ones, -np.inf * ones], 1)
+    lo_b = np.concatenate(
+        [cfg.v_min * ones, cfg.a_min * ones, -cfg.j_max * ones, -np.inf * ones], 1
+    )
     hi_b = np.concatenate([cfg.v_max * ones, cfg.a_max * ones, cfg.j_max * ones, upper], 1)
     pos, neg = gh > 1e-12, gh < -1e-12
     safe = np.where(pos | neg, gh, 1.0)
@@ -916,7 +933,10 @@ def make_host_plans(
     dims: ArrayLike,
     road: RoadGeometry,
     kinds: Sequence[str | HostPlanKind] = (
-        HostPlanKind.MERGE_AHEAD, HostPlanKind.MERGE_BEHIND, HostPlanKind.WAIT, HostPlanKind.ABORT,
+        HostPlanKind.MERGE_AHEAD,
+        HostPlanKind.MERGE_BEHIND,
+        HostPlanKind.WAIT,
+        HostPlanKind.ABORT,
     ),
     time: TimeConfig = DEFAULT_TIME,
     *,

@@ -86,6 +86,7 @@ def test_bootstrap_ci_is_the_ci_part():
     from eval.bootstrap import bootstrap_ci
 
     probs, gt, cr, ids = _data(n=100)
-    assert bootstrap_ci(probs, gt, cr, ids, n_boot=50, seed=3) == bootstrap_metrics(
-        probs, gt, cr, ids, n_boot=50, seed=3
-    )["ci"]
+    assert (
+        bootstrap_ci(probs, gt, cr, ids, n_boot=50, seed=3)
+        == bootstrap_metrics(probs, gt, cr, ids, n_boot=50, seed=3)["ci"]
+    )

@@ -58,7 +58,9 @@ def test_probability_vs_criticality(tmp_path):
         1, cr, pattern_names=["ys", "ym", "pm", "ps"], path=path,
     )  # fmt: skip
     assert path.exists()
-    lines = [ln for ln in fig.axes[0].get_lines() if ln.get_label() in ("conservative", "non-defensive")]
+    lines = [
+        ln for ln in fig.axes[0].get_lines() if ln.get_label() in ("conservative", "non-defensive")
+    ]
     assert len(lines) == 2
     np.testing.assert_array_equal(lines[0].get_xdata(), cr)
     with pytest.raises(ValueError, match="gt"):

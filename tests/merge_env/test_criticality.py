@@ -62,7 +62,9 @@ def test_interpolation_between_steps_and_cap():
     x = (99.0 + 20.0 * steps)[None, None]  # reaches 100 at 0.05 s -> Cr capped at 10
     v = np.full((1, 1, T), 20.0)
     assert criticality(x, v, np.array([100.0]), DT, x0=np.array([99.0]))[0, 0] == 10.0
-    assert criticality(x, v, np.array([100.0]), DT, cap=30.0, x0=np.array([99.0]))[0, 0] == pytest.approx(20.0)
+    assert criticality(x, v, np.array([100.0]), DT, cap=30.0, x0=np.array([99.0]))[
+        0, 0
+    ] == pytest.approx(20.0)
     x2 = (90.0 + 4.0 * steps)[None, None]  # reaches 100 at 2.5 s, between steps 24 and 25
     v2 = np.full((1, 1, T), 4.0)
     assert criticality(x2, v2, np.array([100.0]), DT)[0, 0] == pytest.approx(1 / 2.5)

@@ -85,7 +85,9 @@ def test_nearest_prototype_known_answer():
     protos = np.array([[[0.0, 0.0], [1.0, 1.0], [3.0, 3.0]]])
     gt, rmse = nearest_prototype(protos, np.array([[1.2, 0.9]]))
     assert gt[0] == 1
-    np.testing.assert_allclose(rmse[0], [np.sqrt((1.44 + 0.81) / 2), np.sqrt(0.05 / 2), np.sqrt((3.24 + 4.41) / 2)])
+    np.testing.assert_allclose(
+        rmse[0], [np.sqrt((1.44 + 0.81) / 2), np.sqrt(0.05 / 2), np.sqrt((3.24 + 4.41) / 2)]
+    )
 
 
 def test_empty_and_dt_mismatch():

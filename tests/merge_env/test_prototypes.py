@@ -223,7 +223,9 @@ def test_make_host_plans():
     assert plans.shape == (len(HOST_PLAN_KINDS), DEFAULT_TIME.horizon_steps, 2)
     assert names == HOST_PLAN_KINDS
     i = {n: k for k, n in enumerate(names)}
-    assert plans[i["merge_ahead"], -1, 0] > plans[i["keep"], -1, 0] >= plans[i["merge_behind"], -1, 0]
+    assert (
+        plans[i["merge_ahead"], -1, 0] > plans[i["keep"], -1, 0] >= plans[i["merge_behind"], -1, 0]
+    )
     assert plans[i["abort"], -1, 0] < plans[i["wait"], -1, 0]
     assert np.allclose(plans[i["wait"], :, 1], hist[0, 0, -1, 1])
     # lane change ends on the merge-lane centre; speeds stay non-negative
