@@ -234,3 +234,33 @@ def test_make_host_plans():
     assert np.all(np.diff(x_all, axis=1) >= -1e-6)
     with pytest.raises(ValueError, match="kinds"):
         make_host_plans(hist[0], dims[0], ROAD, kinds=("fly",))
+
+
+def test_harsh_states_fall_back_and_flag():
+    """Close, slower fronts: OSQP / slack rows appear, are flagged, and unflagged rows are feasible."""
+    n = 300
+    hist, dims, plans = random_states(n, seed=9)
+    rng = np.random.default_rng(3)
+    gap = rng.uniform(0.5, 12, n)
+    hist[:, 2, :, 0] = hist[:, 1, :, 0] + dims[:, 2, 0][:, None] + gap[:, None]
+    v = rng.uniform(0, 20, n)
+    hist[:, 1, :, 2] = v[:, None]
+    hist[:, 1, :, 3] = rng.uniform(-4, 3, n)[:, None]
+    hist[:, 2, :, 2] = np.maximum(v + rng.uniform(-5, 2, n), 0)[:, None]
+    p = build_prototypes(hist, dims, plans, ROAD)
+    assert np.any(p.solver == Solver.OSQP) and np.any(p.solver == Solver.OSQP_SLACK)
+    assert np.all(p.infeasible[p.solver == Solver.OSQP_SLACK])
+    assert np.all(np.isfinite(p.x)) and p.x.shape == (n, 4, T)
+    cfg = DEFAULT_PROTOTYPE_CONFIG
+    from merge_env.prototypes import initial_accel
+
+    a0 = initial_accel(hist[:, 1, -1, 3], hist[:, 1, -1, 2], cfg)
+    j = np.diff(p.a, axis=-1, prepend=np.broadcast_to(a0[:, None, None], (n, 4, 1))) / DT
+    steps = np.arange(1, T + 1) * DT
+    rear = hist[:, 2, -1, 0, None] + hist[:, 2, -1, 2, None] * steps - dims[:, 2, 0, None]
+    ok = ~p.infeasible
+    tol = 1e-3
+    assert ok.sum() > 50
+    assert np.all(p.v[ok] >= -tol) and np.all(p.a[ok] >= cfg.a_min - tol)
+    assert np.all(p.a[ok] <= cfg.a_max + tol) and np.all(np.abs(j[ok]) <= cfg.j_max + tol)
+    assert np.all((rear[:, None, :] - p.x)[ok] >= cfg.min_front_gap - tol)
