@@ -3,7 +3,9 @@
     python benchmarks/bench_rl.py [--steps 2048] [--hw-steps 200] [--predictor uniform]
 
 Trains stable-baselines3 PPO (MlpPolicy 64x64, CPU, 1 thread) for ``--steps`` environment steps
-on :func:`eval.rl.make_env` (one step = one decision: pick a candidate plan, follow it 0.5 s;
+on :func:`eval.rl.make_vec_env` (``--n-envs`` episodes batched: one simulator step and one
+what-if query for all; ``--n-envs 1``: the single env :func:`eval.rl.make_env` with the what-if
+observation wrapper; one step = one decision: pick a candidate plan, follow it 0.5 s;
 observation = 8 state features + the predictor's reaction probabilities of every plan), and for
 ``--hw-steps`` steps on highway-env's ``merge-v0`` (one step = one 1 s policy decision, 15
 simulation steps), in the same run. Prints both rates and the wall time for 100,000 steps,
@@ -21,7 +23,10 @@ import time
 def _ppo_time(env, steps: int, n_steps: int, seed: int) -> float:
     from stable_baselines3 import PPO
 
-    env.reset(seed=seed)
+    if hasattr(env, "num_envs"):
+        env.seed(seed)
+    else:
+        env.reset(seed=seed)
     model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=min(64, n_steps), n_epochs=4,
                 seed=seed, device="cpu", verbose=0, policy_kwargs={"net_arch": [64, 64]})
     t0 = time.perf_counter()
@@ -36,22 +41,26 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=2048, help="PPO steps on the mergebench env")
     p.add_argument("--hw-steps", type=int, default=200, help="PPO steps on highway-env merge-v0 (0: skip)")
-    p.add_argument("--predictor", default="uniform", help="predictor for the observation wrapper")
+    p.add_argument("--predictor", default="hmm", help="predictor of the reaction probabilities")
+    p.add_argument("--n-envs", type=int, default=64, help="batched envs (1: the single wrapped env)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="also write the figures to this JSON file")
     a = p.parse_args()
 
     from eval.closed_loop import train_predictor
-    from eval.rl import make_env
+    from eval.rl import make_env, make_vec_env
 
     pred = train_predictor(a.predictor, n_cases=20, seed=a.seed)
-    n_steps = min(512, a.steps)
-    t_ours = _ppo_time(make_env(pred), a.steps, n_steps, a.seed)
+    env = make_env(pred) if a.n_envs == 1 else make_vec_env(pred, a.n_envs)
+    n_steps = max(1, min(1024, a.steps) // a.n_envs)
+    t_ours = _ppo_time(env, a.steps, n_steps, a.seed)
     out = {"mergebench_steps": a.steps, "mergebench_wall_s": t_ours,
            "mergebench_steps_per_s": a.steps / t_ours,
            "mergebench_100k_s": 100_000 * t_ours / a.steps,
            "mergebench_100k_extrapolated": a.steps < 100_000, "predictor": a.predictor}
-    print(f"mergebench PlanChoiceEnv+WhatIfObservation ({a.predictor}): {a.steps} PPO steps in "
+    kind = "PlanChoiceEnv+WhatIfObservation" if a.n_envs == 1 else f"PlanChoiceVecEnv x{a.n_envs}"
+    out["n_envs"] = a.n_envs
+    print(f"mergebench {kind} ({a.predictor}): {a.steps} PPO steps in "
           f"{t_ours:.1f} s = {a.steps / t_ours:.1f} steps/s -> 100,000 steps: "
           f"{out['mergebench_100k_s'] / 60:.1f} min" + (" (extrapolated)" if a.steps < 100_000 else ""))
     if a.hw_steps > 0:

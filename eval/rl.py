@@ -19,15 +19,16 @@ Rewards per step (a modelling choice, documented in :data:`REWARDS`): ``progress
 metre the host travels, ``time`` -0.05, ``merge`` +2 when the host's front centre enters the merge
 lane (the episode then terminates), ``collision`` -5 and ``ramp_end`` -5 (terminate).
 
-One env step is one decision (0.5 s = 5 simulator steps by default; a chosen merge plan is
-followed to its end, up to the 3 s horizon, as the closed-loop runner does with
-``commit_merges``), as one step of highway-env's ``merge-v0`` is one policy decision (1 s = 15
-simulation steps there).
+One env step is one decision (0.5 s = 5 simulator steps by default), as one step of
+highway-env's ``merge-v0`` is one policy decision (1 s = 15 simulation steps there). A chosen
+merge plan is followed to its end (``commit_merges``, as in the closed-loop runner): while the
+host is committed, the agent's actions are ignored (``info["committed"]``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import fields, is_dataclass, replace
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -39,7 +40,15 @@ from eval.closed_loop import _MERGE_PLANS, DEFAULT_PLAN_KINDS, ClosedLoopConfig,
 from eval.planners import Planner, PlannerObservation, WhatIfAnswer, order_plans
 from merge_env.config import DEFAULT_TIME, TimeConfig
 
-__all__ = ["REWARDS", "PlanChoiceEnv", "PolicyPlanner", "make_env", "train_ppo"]
+__all__ = [
+    "REWARDS",
+    "PlanChoiceEnv",
+    "PolicyPlanner",
+    "make_env",
+    "make_vec_env",
+    "run_ppo_example",
+    "train_ppo",
+]
 
 REWARDS: dict[str, float] = {
     "progress": 0.02,
@@ -52,6 +61,30 @@ REWARDS: dict[str, float] = {
 
 N_BASE = 8
 """Length of the base observation (:meth:`PlannerObservation.as_vector`)."""
+
+
+def _plan_point(plan: NDArray[np.float64], pos: int) -> NDArray[np.float64]:
+    """Host ``(x, y)`` at plan step ``pos`` (0-based), extrapolated at the plan's final
+    velocity past its end."""
+    t = plan.shape[0]
+    if pos < t:
+        return plan[pos]
+    return plan[-1] + (plan[-1] - plan[-2]) * (pos - t + 1)
+
+
+def _step_outcome(
+    dx: float, reason: str | None, merged: bool, k: int, max_steps: int, cfg: ClosedLoopConfig
+) -> tuple[dict[str, float], bool, bool]:
+    terms = {"progress": REWARDS["progress"] * dx, "time": REWARDS["time"]}
+    terminated = False
+    if reason is not None:
+        terms[reason] = REWARDS[reason]
+        terminated = True
+    elif merged:
+        terms["merge"] = REWARDS["merge"]
+        terminated = True
+    truncated = not terminated and k >= max_steps - cfg.decision_steps
+    return terms, terminated, truncated
 
 
 class PlanChoiceEnv(gym.Env):
@@ -93,6 +126,8 @@ class PlanChoiceEnv(gym.Env):
         self._seed_rng = np.random.default_rng()
         self._plans_key: tuple[int, int] | None = None
         self._n_resets = 0
+        self._commit = None
+        self._cur = (np.zeros((0, 2)), 0)
         self._plans: tuple[NDArray[np.float64], tuple[str, ...]] = (np.zeros((0, 0, 2)), ())
 
     # ------------------------------------------------------------ mergebench env API
@@ -132,6 +167,8 @@ class PlanChoiceEnv(gym.Env):
         ep_seed = int((options or {}).get("episode_seed", self._seed_rng.integers(0, 2**31 - 1)))
         self._world = _SimWorld(ep_seed, self.cfg)
         self._n_resets += 1
+        self._commit: str | None = None
+        self._cur: tuple[NDArray[np.float64], int] = (np.zeros((0, 2)), 0)
         self._log = [self._world.kinematics()]
         self._episode_seed = ep_seed
         return self._obs(), {"episode_seed": ep_seed}
@@ -154,34 +191,32 @@ class PlanChoiceEnv(gym.Env):
         a = int(np.asarray(action).reshape(-1)[0]) if np.ndim(action) else int(action)
         if not 0 <= a < self.action_space.n:
             raise ValueError(f"PlanChoiceEnv.step: action {a} outside 0..{self.action_space.n - 1}")
-        plans, names = self.plans()
-        plan = plans[a]
+        committed = self._commit is not None
+        if not committed:
+            plans, names = self.plans()
+            self._commit_plan(plans[a], names[a])
+        plan, pos = self._cur
         x0 = float(w.kinematics()[0, 0])
         reason = None
-        n = self.cfg.decision_steps
-        if self.cfg.commit_merges and names[a] in _MERGE_PLANS:
-            n = plan.shape[0]  # a lane change, once begun, is followed to its end
-        for i in range(n):
-            if w.merged():
-                break
-            w.step(plan[i])
+        for _ in range(self.cfg.decision_steps):
+            w.step(_plan_point(plan, pos))
+            pos += 1
             self._log.append(w.kinematics())
             reason = w.terminal()
-            if reason is not None:
+            if reason is not None or w.merged():
                 break
+        self._cur = (plan, pos)
+        if self._commit is not None and pos >= plan.shape[0]:
+            self._commit = None
         dx = float(w.kinematics()[0, 0]) - x0
-        terms = {"progress": REWARDS["progress"] * dx, "time": REWARDS["time"]}
-        terminated = False
-        if reason is not None:
-            terms[reason] = REWARDS[reason]
-            terminated = True
-        elif w.merged():
-            terms["merge"] = REWARDS["merge"]
-            terminated = True
-        truncated = not terminated and w.k >= w.max_steps - self.cfg.decision_steps
+        terms, terminated, truncated = _step_outcome(dx, reason, w.merged(), w.k, w.max_steps, self.cfg)
         info = {"reward_terms": terms, "merged": w.merged(), "end_reason": reason,
-                "episode_seed": self._episode_seed}
+                "episode_seed": self._episode_seed, "committed": committed}
         return self._obs(), float(sum(terms.values())), terminated, truncated, info
+
+    def _commit_plan(self, plan: NDArray[np.float64], name: str) -> None:
+        self._cur = (plan, 0)
+        self._commit = name if (self.cfg.commit_merges and name in _MERGE_PLANS) else None
 
     def render(self) -> NDArray[np.uint8] | None:
         if self.render_mode != "rgb_array":
@@ -217,6 +252,237 @@ def make_env(predictor: Any, **env_kwargs: Any) -> gym.Env:
     return _SharedPlansWhatIf(env, predictor, plan_kinds=env.plan_kinds)
 
 
+def _splice(batch: Any, one: Any, i: int, n: int) -> Any:
+    """Dataclass ``batch`` (leading batch axis ``n``) with row ``i`` replaced by ``one``'s row 0."""
+    kw: dict[str, Any] = {}
+    for f in fields(batch):
+        a, b = getattr(batch, f.name), getattr(one, f.name)
+        if f.name in ("preset", "road", "dyn", "time"):
+            continue
+        if is_dataclass(a):
+            kw[f.name] = _splice(a, b, i, n)
+        elif isinstance(a, np.ndarray) and a.ndim >= 1 and a.shape[0] == n:
+            c = np.array(a, copy=True)
+            c[i] = b[0]
+            kw[f.name] = c
+    return replace(batch, **kw)
+
+
+class _BatchSim:
+    """``N`` independent simulate-mode episodes stepped together (one batched ``sim_step``);
+    episode ``i`` is exactly what :class:`eval.closed_loop._SimWorld` would simulate for its seed
+    (a scenario depends only on its own seed and innovations)."""
+
+    def __init__(self, seeds: Sequence[int], cfg: ClosedLoopConfig) -> None:
+        from merge_env.simulator import sample_scenarios
+
+        self.cfg = cfg
+        self.n = len(seeds)
+        dt = cfg.time.dt
+        self.max_steps = round(cfg.max_time / dt)
+        self.n_eps = self.max_steps + cfg.time.horizon_steps + 1
+        self.sim, self.params, self.eps = sample_scenarios(
+            [int(s) for s in seeds], cfg.preset, None, cfg.time, n_steps=self.n_eps
+        )
+        self.road = self.params.road
+        self.k = np.zeros(self.n, np.int64)
+        self.logs: list[list[NDArray[np.float64]]] = [[row] for row in self.sim.scene.kinematics()]
+
+    def reset_one(self, i: int, seed: int) -> None:
+        from merge_env.simulator import sample_scenarios
+
+        sim1, par1, eps1 = sample_scenarios([int(seed)], self.cfg.preset, None, self.cfg.time,
+                                            n_steps=self.n_eps)
+        self.sim = _splice(self.sim, sim1, i, self.n)
+        self.params = _splice(self.params, par1, i, self.n)
+        self.eps = np.array(self.eps, copy=True)
+        self.eps[i] = eps1[0]
+        self.k[i] = 0
+        self.logs[i] = [sim1.scene.kinematics()[0]]
+
+    def dims(self, i: int) -> NDArray[np.float64]:
+        sc = self.sim.scene
+        return np.stack([sc.length[i, :3], sc.width[i, :3]], axis=-1)
+
+    def step(self, host_xy: NDArray[np.float64]) -> None:
+        from eval.closed_loop import _host_kin, _override
+        from merge_env.simulator import sim_step
+
+        sc = self.sim.scene
+        v_n = sc.n_vehicles
+        mask = np.zeros((self.n, v_n), bool)
+        mask[:, 0] = True
+        kin = _host_kin(host_xy, sc.x[:, 0], sc.v[:, 0], sc.y[:, 0], self.cfg.time.dt, v_n)
+        eps = self.eps[np.arange(self.n), np.minimum(self.k, self.n_eps - 1)]
+        self.sim = sim_step(self.sim, self.params, eps, _override(mask, kin))
+        self.k += 1
+        kins = self.sim.scene.kinematics()
+        for i in range(self.n):
+            self.logs[i].append(kins[i])
+
+    def merged(self) -> NDArray[np.bool_]:
+        return self.sim.drivers.merge_step >= 0
+
+    def terminal(self) -> list[str | None]:
+        from merge_env.dynamics import collision_matrix, off_road, ramp_end_reached
+
+        sc = self.sim.scene
+        cm = collision_matrix(sc)
+        col = cm[:, 0].any(axis=1) | cm[:, 1].any(axis=1)
+        bad = (off_road(sc, self.road) | ramp_end_reached(sc, self.road))[:, 0]
+        return ["collision" if c else ("ramp_end" if b else None) for c, b in zip(col, bad)]
+
+
+def make_vec_env(predictor: Any, n_envs: int = 16, **env_kwargs: Any) -> Any:
+    """A stable-baselines3 ``VecEnv`` of ``n_envs`` plan-choice episodes, natively batched: one
+    batched simulator step for all envs and **one batched what-if query** per env step
+    (``N * K`` queries through :func:`merge_env.queries.build_queries`, one ``predict_proba``).
+
+    Observations, rewards, terminations and episodes are those of :func:`make_env` with the
+    same seeds (env ``i`` seeded ``seed + i``, episode seeds drawn as
+    :meth:`PlanChoiceEnv.reset` draws them); finished envs reset automatically (SB3 convention:
+    ``info["terminal_observation"]``, ``info["TimeLimit.truncated"]``).
+    """
+    from stable_baselines3.common.vec_env import VecEnv
+
+    from merge_env.prototypes import make_host_plans
+    from merge_env.queries import build_queries
+
+    if n_envs < 1:
+        raise ValueError(f"make_vec_env: n_envs must be >= 1, got {n_envs}")
+    proto = PlanChoiceEnv(**env_kwargs)
+    cfg, kinds = proto.cfg, proto.plan_kinds
+    k_n = len(kinds)
+    m = len(getattr(predictor, "pattern_names_", ()) or ()) or 4
+    h = cfg.time.history_steps
+
+    class PlanChoiceVecEnv(VecEnv):
+        def __init__(self) -> None:
+            low = np.concatenate([np.full(N_BASE, -5.0), np.zeros(k_n * m)]).astype(np.float32)
+            high = np.concatenate([np.full(N_BASE, 5.0), np.ones(k_n * m)]).astype(np.float32)
+            super().__init__(n_envs, spaces.Box(low, high, dtype=np.float32), proto.action_space)
+            self._rngs = [np.random.default_rng() for _ in range(n_envs)]
+            self._actions: NDArray[np.int64] | None = None
+            self.world: _BatchSim | None = None
+
+        def seed(self, seed: int | None = None) -> list[int | None]:
+            self._rngs = [np.random.default_rng(None if seed is None else seed + i) for i in range(n_envs)]
+            return [None if seed is None else seed + i for i in range(n_envs)]
+
+        def _draw(self, i: int) -> int:
+            return int(self._rngs[i].integers(0, 2**31 - 1))
+
+        def _scene(self, i: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+            w = self.world
+            assert w is not None
+            return _history(w.logs[i], h), w.dims(i)
+
+        def _observe(self, idx: Sequence[int]) -> NDArray[np.float32]:
+            """Observations of envs ``idx``; also refreshes their candidate plans."""
+            w = self.world
+            assert w is not None
+            hists, dims, base = [], [], []
+            for i in idx:
+                hist, d = self._scene(i)
+                p, _ = make_host_plans(hist, d, w.road, kinds, cfg.time)
+                self._plans[i] = p
+                hists.append(hist)
+                dims.append(d)
+                base.append(PlannerObservation.from_scene(hist, d, w.road, time=int(w.k[i]) * cfg.time.dt).as_vector())
+            q = build_queries(
+                np.repeat(np.stack(hists), k_n, axis=0), np.repeat(np.stack(dims), k_n, axis=0),
+                np.concatenate([self._plans[i] for i in idx]), w.road, None, cfg.time,
+            )  # fmt: skip
+            probs = np.asarray(predictor.predict_proba(q), dtype=np.float64).reshape(len(idx), -1)
+            return np.concatenate([np.stack(base), np.clip(probs, 0.0, 1.0)], axis=1).astype(np.float32)
+
+        def reset(self) -> NDArray[np.float32]:
+            self.world = _BatchSim([self._draw(i) for i in range(n_envs)], cfg)
+            self._plans: list[NDArray[np.float64]] = [np.zeros((k_n, cfg.time.horizon_steps, 2))] * n_envs
+            self._cur = [(np.zeros((0, 2)), 0)] * n_envs
+            self._commit = [False] * n_envs
+            self._obs = self._observe(range(n_envs))
+            return self._obs
+
+        def step_async(self, actions: NDArray[Any]) -> None:
+            self._actions = np.asarray(actions).reshape(n_envs).astype(np.int64)
+
+        def step_wait(self) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_], list[dict]]:
+            w = self.world
+            assert w is not None and self._actions is not None
+            committed = list(self._commit)
+            for i in range(n_envs):
+                if not self._commit[i]:
+                    a = int(self._actions[i])
+                    self._cur[i] = (self._plans[i][a], 0)
+                    self._commit[i] = cfg.commit_merges and kinds[a] in _MERGE_PLANS
+            x0 = w.sim.scene.x[:, 0].copy()
+            x_end = x0.copy()
+            active = np.ones(n_envs, bool)
+            reasons: list[str | None] = [None] * n_envs
+            merged_at = np.zeros(n_envs, bool)
+            stop: dict[int, tuple[int, int]] = {}
+            for _ in range(cfg.decision_steps):
+                xy = np.stack([_plan_point(self._cur[i][0], self._cur[i][1]) for i in range(n_envs)])
+                w.step(xy)
+                self._cur = [(p, pos + 1) if active[i] else (p, pos) for i, (p, pos) in enumerate(self._cur)]
+                term = w.terminal()
+                mg = w.merged()
+                for i in np.flatnonzero(active):
+                    if term[i] is not None or mg[i]:
+                        reasons[i], merged_at[i] = term[i], bool(mg[i])
+                        active[i] = False
+                        x_end[i] = w.sim.scene.x[i, 0]
+                        stop[i] = (len(w.logs[i]), int(w.k[i]))
+                if not active.any():
+                    break
+            # an env that ended mid-step is observed where it ended (it resets next)
+            for i, (n_log, k_i) in stop.items():
+                del w.logs[i][n_log:]
+                w.k[i] = k_i
+            xs = w.sim.scene.x[:, 0]
+            x_end = np.where(active, xs, x_end)
+            k_end = w.k.copy()
+            rews, dones, infos = np.zeros(n_envs, np.float32), np.zeros(n_envs, bool), []
+            for i in range(n_envs):
+                p, pos = self._cur[i]
+                if self._commit[i] and pos >= p.shape[0]:
+                    self._commit[i] = False
+                terms, te, tr = _step_outcome(float(x_end[i] - x0[i]), reasons[i], bool(merged_at[i]),
+                                              int(k_end[i]), w.max_steps, cfg)
+                rews[i] = sum(terms.values())
+                dones[i] = te or tr
+                infos.append({"reward_terms": terms, "merged": bool(merged_at[i]), "end_reason": reasons[i],
+                              "committed": committed[i], "TimeLimit.truncated": bool(tr and not te)})
+            obs = self._observe(range(n_envs))
+            done_idx = np.flatnonzero(dones)
+            if done_idx.size:
+                for i in done_idx:
+                    infos[i]["terminal_observation"] = obs[i].copy()
+                    w.reset_one(int(i), self._draw(int(i)))
+                    self._commit[i] = False
+                    self._cur[i] = (np.zeros((0, 2)), 0)
+                obs[done_idx] = self._observe(list(done_idx))
+            return obs, rews, dones, infos
+
+        def close(self) -> None:
+            pass
+
+        def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+            return [getattr(self, attr_name, None) for _ in self._get_indices(indices)]
+
+        def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+            setattr(self, attr_name, value)
+
+        def env_method(self, method_name: str, *args: Any, indices: Any = None, **kw: Any) -> list[Any]:
+            raise NotImplementedError("PlanChoiceVecEnv: env_method is not supported")
+
+        def env_is_wrapped(self, wrapper_class: Any, indices: Any = None) -> list[bool]:
+            return [False for _ in self._get_indices(indices)]
+
+    return PlanChoiceVecEnv()
+
+
 def train_ppo(
     predictor: Any,
     total_timesteps: int,
@@ -227,6 +493,7 @@ def train_ppo(
     verbose: int = 0,
     env_kwargs: dict[str, Any] | None = None,
     progress: bool = False,
+    n_envs: int = 1,
 ) -> Any:
     """Train a stable-baselines3 PPO host agent on :func:`make_env` (seeded, CPU, 1 thread).
 
@@ -234,7 +501,9 @@ def train_ppo(
         predictor: fitted reaction predictor for the observation wrapper.
         total_timesteps: environment steps (decisions) to train for.
         seed: seed of PPO and of the episodes.
-        n_steps, batch_size: PPO roll-out length and minibatch size.
+        n_steps, batch_size: PPO roll-out length (per env) and minibatch size.
+        n_envs: ``1``: :func:`make_env` (the what-if wrapper); more: :func:`make_vec_env`
+            (the same observations, predicted in one batched query per step).
 
     Returns:
         The trained ``stable_baselines3.PPO`` model.
@@ -245,8 +514,12 @@ def train_ppo(
     if total_timesteps < 1:
         raise ValueError(f"train_ppo: total_timesteps must be >= 1, got {total_timesteps}")
     torch.set_num_threads(1)
-    env = make_env(predictor, **(env_kwargs or {}))
-    env.reset(seed=seed)
+    if n_envs > 1:
+        env: Any = make_vec_env(predictor, n_envs, **(env_kwargs or {}))
+        env.seed(seed)
+    else:
+        env = make_env(predictor, **(env_kwargs or {}))
+        env.reset(seed=seed)
     model = PPO(
         "MlpPolicy", env, n_steps=n_steps, batch_size=batch_size, n_epochs=4, gamma=0.97,
         learning_rate=3e-4, seed=seed, verbose=verbose, device="cpu",
@@ -327,11 +600,12 @@ def run_ppo_example(
     train_cases: int = 40,
     eval_episodes: int = 50,
     seed: int = 0,
-    n_steps: int = 512,
+    n_steps: int = 1024,
     batch_size: int = 64,
     baselines: Sequence[str] = ("gap", "risk"),
     progress: bool = True,
     log: Any = print,
+    n_envs: int = 64,
 ) -> dict[str, Any]:
     """Train a PPO host agent on the reaction-probability env, then evaluate it with the
     closed-loop runner beside the baseline planners on the same episodes.
@@ -357,8 +631,8 @@ def run_ppo_example(
     t_pred = time.perf_counter() - t0
     log(f"trained predictor {predictor} on {train_cases} simulated cases in {t_pred:.1f} s")
     t1 = time.perf_counter()
-    model = train_ppo(model_pred, timesteps, seed=seed, n_steps=n_steps, batch_size=batch_size,
-                      progress=progress)
+    model = train_ppo(model_pred, timesteps, seed=seed, n_steps=max(1, n_steps // n_envs),
+                      batch_size=batch_size, progress=progress, n_envs=n_envs)
     t_train = time.perf_counter() - t1
     model.save(str(out / "ppo_host.zip"))
     log(f"PPO: {timesteps} env steps in {t_train:.1f} s ({timesteps / t_train:.0f} steps/s)")
@@ -375,7 +649,7 @@ def run_ppo_example(
         "extrapolated_100k_s": 100_000 * t_train / timesteps, "predictor": predictor,
         "predictor_train_s": t_pred, "eval_episodes": eval_episodes,
         "eval_wall_s": time.perf_counter() - t2, "summary": summary,
-        "decision_interval_s": env.cfg.decision_interval,
+        "decision_interval_s": env.cfg.decision_interval, "n_envs": n_envs,
     }  # fmt: skip
     (out / "ppo_result.json").write_text(json.dumps(result, indent=2) + "\n")
     return result

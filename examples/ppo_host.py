@@ -28,7 +28,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--predictor", default="hmm", help="reaction predictor for the observations")
     p.add_argument("--train-cases", type=int, default=40, help="simulated cases to train it on")
     p.add_argument("--eval-episodes", type=int, default=50, help="closed-loop evaluation episodes")
-    p.add_argument("--n-steps", type=int, default=512, help="PPO roll-out length")
+    p.add_argument("--n-steps", type=int, default=1024, help="PPO roll-out length (all envs together)")
+    p.add_argument("--n-envs", type=int, default=64, help="envs batched (one sim step, one what-if query)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/ppo_host", help="output directory")
     p.add_argument("--no-progress", action="store_true")
@@ -36,7 +37,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     res = run_ppo_example(
         a.out, timesteps=a.timesteps, predictor=a.predictor, train_cases=a.train_cases,
         eval_episodes=a.eval_episodes, seed=a.seed, n_steps=a.n_steps,
-        batch_size=min(64, a.n_steps), progress=not a.no_progress,
+        batch_size=min(64, a.n_steps), progress=not a.no_progress, n_envs=a.n_envs,
     )  # fmt: skip
     print(format_summary(res["summary"]))
     print(f"PPO training: {res['timesteps']} steps in {res['train_wall_s']:.1f} s "

@@ -93,12 +93,42 @@ def test_ppo_example_tiny_budget(tmp_path) -> None:
     spec = importlib.util.spec_from_file_location("ppo_host", ROOT / "examples" / "ppo_host.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    rc = mod.main(["--timesteps", "128", "--n-steps", "64", "--predictor", "uniform",
+    rc = mod.main(["--timesteps", "256", "--n-steps", "64", "--n-envs", "8", "--predictor", "uniform",
                    "--train-cases", "6", "--eval-episodes", "1", "--out", str(tmp_path),
                    "--no-progress"])
     assert rc == 0
     res = json.loads((tmp_path / "ppo_result.json").read_text())
-    assert res["timesteps"] == 128 and res["train_wall_s"] > 0
+    assert res["timesteps"] == 256 and res["train_wall_s"] > 0
     assert {"ppo/uniform", "gap/uniform", "risk/uniform"} <= set(res["summary"])
     assert (tmp_path / "ppo_host.zip").is_file()
     assert (tmp_path / "eval" / "decisions.jsonl").is_file()
+
+
+def test_batched_vec_env_matches_single_envs(uniform) -> None:
+    """The natively batched VecEnv gives the observations, rewards and episode ends of the
+    single wrapped envs with the same seeds, across automatic resets."""
+    from eval.rl import make_vec_env
+
+    n = 3
+    vec = make_vec_env(uniform, n_envs=n, max_time=8.0)
+    vec.seed(5)
+    obs_v = vec.reset()
+    singles = [make_env(uniform, max_time=8.0) for _ in range(n)]
+    obs_s = np.stack([e.reset(seed=5 + i)[0] for i, e in enumerate(singles)])
+    np.testing.assert_allclose(obs_v, obs_s, atol=1e-6)
+    rng = np.random.default_rng(0)
+    ended = 0
+    for _ in range(24):
+        acts = rng.choice([0, 1, 1, 2, 3], n)
+        vec.step_async(acts)
+        obs_v, rew_v, done_v, info_v = vec.step_wait()
+        for i, e in enumerate(singles):
+            o, r, term, trunc, _ = e.step(int(acts[i]))
+            assert bool(done_v[i]) == (term or trunc)
+            assert rew_v[i] == pytest.approx(r, abs=1e-4)
+            if term or trunc:
+                np.testing.assert_allclose(info_v[i]["terminal_observation"], o, atol=1e-5)
+                o, _ = e.reset()
+                ended += 1
+            np.testing.assert_allclose(obs_v[i], o, atol=1e-5)
+    assert ended >= 3
