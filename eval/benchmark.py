@@ -40,7 +40,8 @@ class BenchConfig:
         seed: seed of data generation, the split, every predictor and the bootstrap.
         preset: simulator preset of the default synthetic data.
         target_samples: total number of prediction samples the default data aims at.
-        test_fraction: fraction of *cases* held out for testing (708 / 7,810 in the paper).
+        test_fraction: share of *samples* held out for testing, by whole cases (708 / 7,810 in
+            the paper).
         predictors: registered predictor names to train and score.
         normalisation: ``"global"`` (the paper's S over the whole test set) or ``"per_sample"``.
         n_bootstrap: bootstrap resamples (over cases) for confidence intervals.
@@ -169,7 +170,7 @@ def run_benchmark(
     t1 = time.perf_counter()
     road = RoadGeometry.i80()
     samples = build_samples(cases, road, progress=progress)
-    train_idx, test_idx = split_by_case(samples.case_id, cfg.test_fraction, cfg.seed)
+    train_idx, test_idx = split_by_case(samples.case_id, cfg.test_fraction, cfg.seed, by="samples")
     train, test = samples.subset(train_idx), samples.subset(test_idx)
     timings["samples_s"] = time.perf_counter() - t1
     m = samples.queries.n_patterns

@@ -249,25 +249,41 @@ def split_by_case(
     case_ids: Sequence[str] | NDArray[np.str_],
     test_fraction: float,
     seed: int | np.random.Generator,
+    *,
+    by: str = "cases",
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Split sample indices into train and test by **case**, never by frame.
 
     Args:
         case_ids: ``(N,)`` case identifier of each sample.
-        test_fraction: fraction of *cases* put in the test split, in (0, 1).
+        test_fraction: the share held out for testing, in (0, 1): of the *cases* when
+            ``by="cases"``, of the *samples* when ``by="samples"`` (whole cases are drawn in a
+            seeded random order until the test split holds the share of samples closest to it).
         seed: seed or generator; the same seed gives the same split.
+        by: ``"cases"`` or ``"samples"``.
 
     Returns:
-        ``(train_idx, test_idx)``: sorted sample indices; no case appears in both.
+        ``(train_idx, test_idx)``: sorted sample indices; no case appears in both, and both
+        splits hold at least one case.
     """
     if not 0.0 < test_fraction < 1.0:
         raise ValueError(f"split_by_case: test_fraction must lie in (0, 1), got {test_fraction}")
+    if by not in ("cases", "samples"):
+        raise ValueError(f"split_by_case: by must be 'cases' or 'samples', got {by!r}")
     ids = np.asarray(case_ids).astype(str)
-    uniq = np.unique(ids)
+    uniq, inverse, counts = np.unique(ids, return_inverse=True, return_counts=True)
     if uniq.size < 2:
         raise ValueError("split_by_case: needs samples from at least 2 cases")
     rng = np.random.default_rng(seed)
-    n_test = min(max(1, round(test_fraction * uniq.size)), uniq.size - 1)
-    test_cases = rng.choice(uniq, size=n_test, replace=False)
-    is_test = np.isin(ids, test_cases)
+    order = rng.permutation(uniq.size)
+    if by == "cases":
+        n_test = min(max(1, round(test_fraction * uniq.size)), uniq.size - 1)
+    else:
+        cum = np.cumsum(counts[order])
+        # the prefix of the shuffled cases whose sample count is closest to the target
+        n_test = int(np.argmin(np.abs(cum - test_fraction * ids.size))) + 1
+        n_test = min(max(1, n_test), uniq.size - 1)
+    is_test_case = np.zeros(uniq.size, dtype=bool)
+    is_test_case[order[:n_test]] = True
+    is_test = is_test_case[inverse]
     return np.flatnonzero(~is_test), np.flatnonzero(is_test)

@@ -109,3 +109,15 @@ def test_split_by_case_never_splits_a_case():
         split_by_case(ids, 1.0, seed=0)
     with pytest.raises(ValueError, match="at least 2 cases"):
         split_by_case(["a", "a"], 0.5, seed=0)
+
+
+def test_split_by_samples_hits_the_sample_share():
+    rng = np.random.default_rng(1)
+    lengths = rng.integers(20, 90, size=130)
+    ids = np.repeat([f"c{i}" for i in range(130)], lengths)
+    tr, te = split_by_case(ids, 0.09, seed=0, by="samples")
+    assert not set(ids[tr]) & set(ids[te])
+    # whole cases of at most 89 samples: the share is met to within one case
+    assert abs(len(te) - 0.09 * len(ids)) <= 45
+    with pytest.raises(ValueError, match="by must be"):
+        split_by_case(ids, 0.09, seed=0, by="frames")
