@@ -37,7 +37,11 @@ Targets are then clipped (with a small ordered spacing) into (i) the kinematical
 (jerk-limited full braking / acceleration, shrunk by ``reach_fraction``; the front gap) and (ii)
 the exact interval of targets for which the closed-form solution violates no bound
 (:func:`closed_form_band`); a clipped pattern is flagged ``infeasible`` (its target could not be
-met within the bounds without activating one).
+met within the bounds without activating one). Where even the hardest jerk-limited braking cannot
+keep ``min_front_gap`` (front too close and slower), the front bound is relaxed to that braking
+envelope plus ``front_relax_margin`` and all patterns of the sample are flagged. The initial
+acceleration is clipped to what the bounds can absorb (:func:`initial_accel`; recorded data report
+braking at standstill).
 
 Solution: with all weights shared by the patterns, the equality-constrained QP has the exact
 closed form ``xi = a_0 g + H^{-1} e_k (beta - a_0 g_k) / H^{-1}_{kk}`` (``H`` the cost Hessian,
