@@ -26,7 +26,12 @@ PAPER_TABLE_I: Mapping[str, Mapping[str, float]] = {
     "mdn": {"B": 0.1099, "G": 0.0564, "C": 0.0493, "D": 0.1303, "Bc": 0.2361},
     "irl": {"B": 0.1821, "G": 0.1117, "C": 0.0178, "D": 0.0698, "Bc": 0.2053},
 }
-"""Zhan et al. (ITSC 2018), Table I: NGSIM I-80, 7,102 training and 708 test samples."""
+"""Zhan et al. (ITSC 2018), Table I: NGSIM I-80, 7,102 training and 708 test samples.
+
+Kept exactly as printed. Note that the printed IRL column is not self-consistent: its
+G + C + D = 0.1117 + 0.0178 + 0.0698 = 0.1993, while B_c is printed as 0.2053 (the HMM and
+MDN columns add up to within rounding).
+"""
 
 
 def _fmt(x: float) -> str:
