@@ -51,6 +51,7 @@ from eval.decision_log import (
     DecisionLabel,
     DecisionLogWriter,
     TruthSource,
+    _umask,
     format_summary,
     label_decision,
     per_sample_cd,
@@ -822,6 +823,7 @@ def _atomic_text(path: Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
