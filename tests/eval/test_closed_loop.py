@@ -230,3 +230,19 @@ def test_killed_run_keeps_every_completed_decision(tmp_path) -> None:
         assert set(DECISION_FIELDS) <= set(d)
         assert d["label"] == "consistent"
     assert not (out / "summary.json").exists()  # the run never finished
+
+
+def test_cli_closed_loop(tmp_path, capsys) -> None:
+    from eval.cli import main
+
+    rc = main(["closed-loop", "--planner", "nope", "--predictor", "oracle", "--episodes", "1",
+               "--out", str(tmp_path / "a"), "--no-progress"])
+    assert rc == 2 and "unknown planner" in capsys.readouterr().err
+    rc = main(["closed-loop", "--planner", "gap", "risk", "--predictor", "oracle", "--episodes", "1",
+               "--out", str(tmp_path / "b"), "--no-progress", "--seed", "3"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "| gap | oracle | 1 |" in out and "| risk | oracle | 1 |" in out
+    log = read_log(tmp_path / "b")
+    assert {d["label"] for d in log.decisions} == {"consistent"}
+    assert log.runs[0]["seed"] == 3 and len(log.episodes) == 2
