@@ -1,0 +1,47 @@
+"""``mergebench render``: a recorded case (or the first of a directory) to an animated GIF."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "render a case (Parquet file or directory of cases) to an animated GIF"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("source", metavar="CASE_OR_DIR", help="Parquet case file or directory of them")
+    p.add_argument("--out", required=True, metavar="FILE.gif", help="GIF to write")
+    p.add_argument("--case-id", default=None, help="which case (default: the first one)")
+    p.add_argument("--road", choices=("i80", "us101", "free_flow"), default="i80",
+                   help="road geometry to draw (default i80)")
+    p.add_argument("--fps", type=int, default=10, help="frames per second (default 10 = real time)")
+    p.add_argument("--step", type=int, default=1, help="keep every STEP-th frame (default 1)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from merge_env.data.cases import read_cases
+    from merge_env.render import render_episode_gif
+    from merge_env.road import RoadGeometry
+
+    if not str(args.out).lower().endswith(".gif"):
+        raise ValueError(f"--out: expected a .gif path, got {args.out!r}")
+    if args.fps < 1 or args.step < 1:
+        raise ValueError("--fps and --step must be positive")
+    cases = read_cases(args.source)
+    if not cases:
+        raise ValueError(f"{args.source}: holds no case")
+    if args.case_id is None:
+        case = cases[0]
+    else:
+        by_id = {c.case_id: c for c in cases}
+        if args.case_id not in by_id:
+            some = ", ".join(list(by_id)[:5])
+            raise ValueError(f"{args.source}: no case {args.case_id!r} (have e.g. {some})")
+        case = by_id[args.case_id]
+    road = getattr(RoadGeometry, args.road)()
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    path = render_episode_gif(case, out, road=road, fps=args.fps, step=args.step)
+    print(f"{case.case_id} ({case.outcome.value}, {case.n_frames} frames) -> {path}")
+    return 0
