@@ -40,8 +40,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         batch_size=min(64, a.n_steps), progress=not a.no_progress, n_envs=a.n_envs,
     )  # fmt: skip
     print(format_summary(res["summary"]))
-    print(f"PPO training: {res['timesteps']} steps in {res['train_wall_s']:.1f} s "
-          f"(100,000 steps extrapolated: {res['extrapolated_100k_s']:.0f} s)")
+    note = "" if res["timesteps"] >= 100_000 else f" (100,000 steps extrapolated: {res['extrapolated_100k_s']:.0f} s)"
+    print(f"PPO training: {res['timesteps']} steps in {res['train_wall_s']:.1f} s{note}")
     return 0
 
 
