@@ -532,6 +532,7 @@ def run_episode(
     last_dec_step = -1
     end_reason = "timeout"
     collision = False
+    collision_step = -1
 
     def complete(rec: dict[str, Any], full: bool) -> None:
         k0 = rec.pop("_k")
@@ -548,7 +549,8 @@ def run_episode(
         ttc = _pair_ttc(seg, world.length, world.width) if seg.shape[0] else np.array([np.inf])
         mt = float(np.min(ttc))
         rec["min_ttc"] = mt if np.isfinite(mt) else None  # None: never closing in (inf)
-        rec["collision"] = bool(np.any(ttc == 0.0)) or (collision and not full)
+        # a collision involving host or target within this decision's horizon
+        rec["collision"] = bool(np.any(ttc == 0.0)) or (collision and k0 < collision_step <= k0 + t_h)
         done_records.append(rec)
         labels[rec["label"]] += 1
         if on_decision is not None:
@@ -616,11 +618,12 @@ def run_episode(
             world.step(None)
         log.append(world.kinematics())
         reason = world.terminal()
+        if reason == "collision":
+            collision, collision_step = True, k + 1
         while pending and pending[0]["_k"] + t_h <= k + 1:
             complete(pending.pop(0), True)
         if reason is not None:
             end_reason = reason
-            collision = reason == "collision"
             break
         if world.merged() and (last_dec_step < 0 or k + 1 >= last_dec_step + t_h):
             end_reason = "merged"

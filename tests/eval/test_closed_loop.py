@@ -246,3 +246,22 @@ def test_cli_closed_loop(tmp_path, capsys) -> None:
     log = read_log(tmp_path / "b")
     assert {d["label"] for d in log.decisions} == {"consistent"}
     assert log.runs[0]["seed"] == 3 and len(log.episodes) == 2
+
+
+def test_collision_is_logged_on_the_decisions_that_led_to_it() -> None:
+    """The yield predictor makes the gate merge ahead at once; where that episode ends in a
+    collision, the decisions whose horizon covers the collision step say so."""
+    cfg = ClosedLoopConfig(max_time=10.0)
+    found = False
+    for seed in range(6):
+        res = run_episode(P.make("yield_gate", min_front_gap=-100.0), _constant(0), seed=seed, config=cfg)
+        if not res.collision:
+            assert not any(d["collision"] for d in res.decisions)
+            continue
+        found = True
+        end = round(res.duration / cfg.time.dt)
+        for d in res.decisions:
+            covers = d["step"] < end <= d["step"] + cfg.time.horizon_steps
+            assert d["collision"] == covers or (d["min_ttc"] == 0.0 and d["collision"])
+        break
+    assert found
