@@ -18,6 +18,7 @@ Public API:
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -560,6 +561,102 @@ def _geometric_host_mode(scene: SceneState, road: RoadGeometry, prev: NDArray[np
     return mode.astype(np.int8)
 
 
+_KERNELS: Any = None
+"""The :mod:`merge_env.kernels` module once loaded (``False`` if numba is unavailable or
+``MERGEBENCH_NUMBA=0``; then every step takes the numpy reference path)."""
+
+
+def _kernels() -> Any:
+    global _KERNELS
+    if _KERNELS is None:
+        if os.environ.get("MERGEBENCH_NUMBA", "1") == "0":
+            _KERNELS = False
+        else:
+            try:
+                from merge_env import kernels
+            except ImportError:  # pragma: no cover - numba is a dependency
+                kernels = False
+            _KERNELS = kernels
+    return _KERNELS
+
+
+def _kernel_args(params: SimParams) -> tuple[Any, ...]:
+    """The constant kernel arguments of ``params`` (computed once per params object)."""
+    cached = params.__dict__.get("_kargs")
+    if cached is None:
+        k = _kernels()
+        d = params.drivers
+        B, V = params.home_center.shape
+        L = len(params.road.main_lanes)
+        c64 = np.ascontiguousarray
+        cached = (
+            c64(d.v0, np.float64), c64(d.T, np.float64), c64(d.a, np.float64), c64(d.b, np.float64),
+            c64(d.s0, np.float64), c64(d.crit_lead, np.float64), c64(d.crit_lag, np.float64),
+            c64(d.lc_dur, np.float64), c64(d.nudge, np.float64), c64(d.host_desired, np.float64),
+            c64(d.patience, np.float64), c64(d.courtesy, np.float64),
+            c64(params.leader0, np.int64),
+            c64(np.clip(params.lane_idx, 0, L - 1).reshape(B, V), np.int64),
+            c64(params.home_center, np.float64), c64(params.lane_numbers, np.float64),
+        ), k.pack_constants(params, INTRUDE, COOP_DECEL)
+        object.__setattr__(params, "_kargs", cached)
+    return cached
+
+
+def _use_kernel(params: SimParams, override: Override | None) -> bool:
+    return (
+        params.leader0 is not None
+        and params.dyn.accel_noise == 0
+        and (override is None or (override.kin_mask is None and override.present is None))
+        and bool(_kernels())
+    )
+
+
+def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
+                     override: Override | None) -> SimState:
+    """:func:`sim_step` through the fused numba kernel (bit-identical to the numpy path)."""
+    sc, ds = sim.scene, sim.drivers
+    B, V = sc.x.shape
+    eps = np.asarray(eps, dtype=np.float64)
+    if eps.ndim != 2 or eps.shape[0] != B or eps.shape[1] < 1:
+        raise ValueError(f"sim_step.eps: expected shape ({B}, {N_NOISE}), got {eps.shape}")
+    arrs, const = _kernel_args(params)
+    if override is not None and override.act_mask is not None:
+        mask = np.ascontiguousarray(override.act_mask, dtype=np.bool_)
+        act = np.ascontiguousarray(override.actions, dtype=np.float64)
+        if mask.shape != (B, V) or act.shape != (B, V, 2):
+            raise ValueError(f"sim_step.override: expected act_mask {(B, V)} and actions {(B, V, 2)}, "
+                             f"got {mask.shape} and {act.shape}")
+        use, ext = True, bool(mask[:, HOST].all())
+    else:
+        mask, act, use, ext = _NO_MASK, _NO_ACT, False, False
+    # virtual leaders (numpy: its sin / cos, as in the reference path)
+    d, dt = params.drivers, params.time.dt
+    t_col = (sc.t * dt)[:, None]
+    om = params.wave_omega
+    ph = om * t_col + d.wave_phase
+    amp = params.preset.stop_and_go
+    vlx = params.vl_x0 + d.lane_speed * (t_col + amp * (params.cos_phase0 - np.cos(ph)) / om)
+    vlv = d.lane_speed * (1.0 + amp * np.sin(ph))
+    out = _kernels().sim_step_kernel(
+        sc.t, sc.x, sc.y, sc.v, sc.a, sc.vy, sc.length, sc.width, sc.present,
+        ds.host_mode, ds.lc_t0, ds.lc_y0, ds.lc_dur, ds.forced, ds.decision, ds.n_changes,
+        ds.noise, ds.pass_steps, ds.standoff_steps, ds.interaction_step, ds.merge_step,
+        *arrs, vlx, vlv, np.ascontiguousarray(eps[:, 0]), mask, act, use, ext, const,
+    )
+    if out[18]:
+        raise ValueError("step.actions: non-finite (NaN or inf) action")
+    for arr in out[:6]:
+        arr.setflags(write=False)
+    scene = SceneState(t=out[0], x=out[1], y=out[2], v=out[3], a=out[4], vy=out[5],
+                       length=sc.length, width=sc.width, present=sc.present)
+    drivers = DriverState(*out[6:18])
+    return SimState(scene, drivers)
+
+
+_NO_MASK = np.zeros((1, 1), np.bool_)
+_NO_ACT = np.zeros((1, 1, 2))
+
+
 def sim_step(
     sim: SimState,
     params: SimParams,
@@ -568,6 +665,10 @@ def sim_step(
     rng: np.random.Generator | None = None,
 ) -> SimState:
     """One step of the whole scene: driver models, overrides, dynamics, bookkeeping.
+
+    Sampled scenes (fixed leaders) without kinematic overrides or actuation noise go through the
+    fused kernel :func:`merge_env.kernels.sim_step_kernel`; everything else through the numpy
+    reference below (the two agree bit for bit; ``MERGEBENCH_NUMBA=0`` forces numpy).
 
     Args:
         sim: current state. params: episode constants.
@@ -578,6 +679,19 @@ def sim_step(
     Returns:
         The next :class:`SimState`.
     """
+    if _use_kernel(params, override):
+        return _sim_step_kernel(sim, params, eps, override)
+    return _sim_step_numpy(sim, params, eps, override, rng)
+
+
+def _sim_step_numpy(
+    sim: SimState,
+    params: SimParams,
+    eps: NDArray[np.float64],
+    override: Override | None = None,
+    rng: np.random.Generator | None = None,
+) -> SimState:
+    """The numpy reference of :func:`sim_step` (any layout, kinematic overrides, noise)."""
     ext = False
     if override is not None:
         for m in (override.act_mask, override.kin_mask):

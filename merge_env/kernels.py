@@ -1,0 +1,552 @@
+"""Fused numba kernels of the simulator's hot loop (bit-identical to the numpy reference).
+
+:func:`sim_step_kernel` is one model-driven step of :func:`merge_env.simulator.sim_step` for a
+scene with fixed leaders (``SimParams.leader0`` set: every sampled scene) and optional action
+overrides: driver models, dynamics (:func:`merge_env.dynamics.step`) and the merge /
+interaction bookkeeping, looping over ``(B, V)`` once. :func:`observe_kernel` and :func:`events_kernel` compute what
+the environments need after a step (observations, collision / road events, time to collision and
+reward terms) in one pass.
+
+Every formula repeats the numpy reference operation by operation (same association order, the
+``np.maximum`` / ``np.minimum`` NaN semantics, no fused multiply-add: ``@njit`` without
+``fastmath``), so results are IEEE-identical to the numpy path. The trigonometric bottleneck
+speeds (``(B, L)`` virtual-leader position and speed) are computed by numpy in the caller, since
+numpy's vectorised ``sin`` / ``cos`` need not round like libm's.
+
+Scalars are passed packed in one float64 array (indices ``K_*`` below, filled by
+:func:`pack_constants`), which keeps the dispatch signature short and the compiled code shared by
+every preset. Compiled once per machine (``cache=True``, a few seconds) and then loaded from the
+on-disk cache.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+__all__ = ["N_CONST", "events_kernel", "observe_kernel", "pack_constants", "sim_step_kernel"]
+
+# ---------------------------------------------------------------- packed scalar constants
+K_DT = 0  # time.dt [s] (driver models)
+K_DDT = 1  # dyn.dt [s] (dynamics)
+K_W = 2  # lane width [m]
+K_MERGE = 3  # merge lane number (float)
+K_GORE = 4
+K_RAMP_END = 5
+K_STOP_X = 6
+K_RAMP_C = 7  # ramp lane centre [m]
+K_MERGE_C = 8  # merge lane centre [m]
+K_MERGE_EDGE = 9
+K_NOISE_GAIN = 10
+K_DELTA = 11
+K_BIAS = 12
+K_CGAP = 13
+K_CDV = 14
+K_CURG = 15
+K_CNUDGE = 16
+K_CSTAND = 17
+K_RHO = 18
+K_ENTER = 19
+K_SWITCH = 20
+K_URANGE = 21
+K_IGAP = 22
+K_PHEAD = 23
+K_PGAIN = 24
+K_YGAP = 25
+K_MINSP = 26
+K_NSPEED = 27
+K_FTIME = 28
+K_FMARGIN = 29
+K_FFACTOR = 30
+K_SDEC = 31
+K_SDECF = 32
+K_AMIN = 33
+K_AMAX = 34
+K_JERK = 35
+K_VYMAX = 36
+K_AYMAX = 37
+K_INTRUDE = 38
+K_COOP = 39
+K_TAPER_END = 40
+K_LEFT_EDGE = 41
+K_HORIZON = 42  # horizon steps (float)
+N_CONST = 43
+
+# plain-int copies of the enums (merge_env.state)
+_APPROACH, _SEEK, _CHANGING, _MERGED = 0, 1, 2, 3
+_UNDECIDED, _YIELD, _PASS = 0, 1, 2
+
+
+def pack_constants(params: Any, intrude: float, coop_decel: float) -> NDArray[np.float64]:
+    """``(N_CONST,)`` float64 scalars of a :class:`merge_env.simulator.SimParams` for the kernels."""
+    road, tm, hm, dyn = params.road, params.preset.target, params.preset.host, params.dyn
+    c = np.zeros(N_CONST)
+    c[K_DT], c[K_DDT], c[K_W] = params.time.dt, dyn.dt, road.lane_width
+    c[K_MERGE], c[K_GORE], c[K_RAMP_END] = road.merge_lane, road.gore, road.ramp_end
+    c[K_STOP_X], c[K_RAMP_C], c[K_MERGE_C] = params.stop_x, params.ramp_center, params.merge_center
+    c[K_MERGE_EDGE], c[K_NOISE_GAIN], c[K_DELTA] = road.merge_edge, params.noise_gain, params.drivers.delta
+    c[K_BIAS], c[K_CGAP], c[K_CDV], c[K_CURG] = tm.bias, tm.c_gap, tm.c_dv, tm.c_urgency
+    c[K_CNUDGE], c[K_CSTAND], c[K_RHO] = tm.c_nudge, tm.c_standoff, tm.noise_rho
+    c[K_ENTER], c[K_SWITCH], c[K_URANGE], c[K_IGAP] = tm.enter, tm.switch, tm.urgency_range, tm.interact_gap
+    c[K_PHEAD], c[K_PGAIN], c[K_YGAP] = tm.pass_headway, tm.pass_speed_gain, tm.yield_gap
+    c[K_MINSP], c[K_NSPEED], c[K_FTIME] = hm.min_space, hm.nudge_speed, hm.forced_time
+    c[K_FMARGIN], c[K_FFACTOR], c[K_SDEC], c[K_SDECF] = (hm.forced_margin, hm.forced_factor,
+                                                          hm.safe_decel, hm.safe_decel_forced)
+    c[K_AMIN], c[K_AMAX], c[K_JERK] = dyn.a_min, dyn.a_max, dyn.jerk_max
+    c[K_VYMAX], c[K_AYMAX], c[K_INTRUDE], c[K_COOP] = dyn.vy_max, dyn.ay_max, intrude, coop_decel
+    c[K_TAPER_END], c[K_LEFT_EDGE] = road.taper_end, road.left_edge
+    c[K_HORIZON] = params.time.horizon_steps
+    return c
+
+
+# ---------------------------------------------------------------- scalar helpers
+@njit(cache=True)
+def _mx(a: float, b: float) -> float:
+    """``np.maximum`` of two scalars (NaN propagates)."""
+    if a != a:
+        return a
+    return a if a >= b else b
+
+
+@njit(cache=True)
+def _mn(a: float, b: float) -> float:
+    """``np.minimum`` of two scalars (NaN propagates)."""
+    if a != a:
+        return a
+    return a if a <= b else b
+
+
+@njit(cache=True)
+def _idm(v: float, gap: float, dv: float, v0: float, T: float, a: float, b: float, s0: float,
+         delta: float) -> float:
+    """:func:`merge_env.drivers.idm_accel` for scalars (same operation order)."""
+    s_star = s0 + _mx(0.0, v * T + v * dv / (2.0 * math.sqrt(a * b)))
+    q = s_star / _mx(gap, 0.1)
+    r = v / v0
+    if delta == 4.0:
+        r = r * r
+        free = r * r
+    else:
+        free = r**delta
+    return a * (1.0 - free - q * q)
+
+
+@njit(cache=True)
+def _ramp_width(x: float, c: NDArray[np.float64]) -> float:
+    """:meth:`merge_env.road.RoadGeometry.ramp_width` for a scalar [m]."""
+    taper = max(c[K_TAPER_END] - c[K_RAMP_END], 1e-9)
+    frac = _mn(_mx((c[K_TAPER_END] - x) / taper, 0.0), 1.0)
+    return c[K_W] * frac
+
+
+# ---------------------------------------------------------------- the step
+@njit(cache=True)
+def sim_step_kernel(
+    t, x, y, v, a, vy, length, width, present,
+    host_mode, lc_t0, lc_y0, lc_dur, forced, decision, n_changes, noise, pass_steps,
+    standoff_steps, interaction_step, merge_step,
+    p_v0, p_T, p_a, p_b, p_s0, crit_lead, crit_lag, p_lc_dur, p_nudge, host_desired, patience,
+    courtesy, leader0, vl_idx, home_center, lanes, vlx, vlv,
+    eps, act_mask, act, use_act, host_ext_all, c,
+):
+    """One step of every scenario (see :func:`merge_env.simulator.sim_step`).
+
+    Args (``B`` scenarios, ``V`` vehicles, ``L`` main lanes):
+        t ... present: the :class:`merge_env.state.SceneState` arrays (``t (B,)``, others
+            ``(B, V)``). host_mode ... merge_step: the :class:`merge_env.state.DriverState`
+            arrays ``(B,)``. p_v0 ... p_s0: ``(B, V)`` IDM parameters; crit_lead ... courtesy:
+            ``(B,)`` host / target parameters. leader0: ``(B, V)`` int64 fixed leader slot
+            (-1: virtual). vl_idx: ``(B, V)`` int64 lane index (clipped). home_center:
+            ``(B, V)`` [m]. lanes: ``(L,)`` lane numbers (float). vlx, vlv: ``(B, L)`` virtual
+            leader position [m] and speed [m/s] now. eps: ``(B,)`` innovations. act_mask:
+            ``(B, V)`` bool, act: ``(B, V, 2)`` overriding actions (used if ``use_act``).
+            host_ext_all: every host is externally driven (skip the host model).
+            c: packed constants (:func:`pack_constants`).
+
+    Returns:
+        ``(t, x, y, v, a, vy, host_mode, lc_t0, lc_y0, lc_dur, forced, decision, n_changes,
+        noise, pass_steps, standoff_steps, interaction_step, merge_step, bad)``: the next state's
+        arrays and whether any applied action was non-finite.
+    """
+    B, V = x.shape
+    L = lanes.shape[0]
+    dt, ddt, w = c[K_DT], c[K_DDT], c[K_W]
+    merge_f, gore, ramp_end, delta = c[K_MERGE], c[K_GORE], c[K_RAMP_END], c[K_DELTA]
+    intrude, inf = c[K_INTRUDE], np.inf
+    t_n = np.empty(B, np.int64)
+    x_n = np.empty((B, V))
+    y_n = np.empty((B, V))
+    v_n = np.empty((B, V))
+    a_n = np.empty((B, V))
+    vy_n = np.empty((B, V))
+    mode_n = np.empty(B, np.int8)
+    lc_t0_n = np.empty(B)
+    lc_y0_n = np.empty(B)
+    lc_dur_n = np.empty(B)
+    forced_n = np.empty(B, np.bool_)
+    dec_n = np.empty(B, np.int8)
+    nch_n = np.empty(B, np.int64)
+    noise_n = np.empty(B)
+    ps_n = np.empty(B, np.int64)
+    so_n = np.empty(B, np.int64)
+    inter_n = np.empty(B, np.int64)
+    ms_n = np.empty(B, np.int64)
+    acc = np.empty(V)
+    cmd_vy = np.empty(V)
+    occ = np.empty(L, np.bool_)
+    bad = False
+    for b in range(B):
+        t_sec = t[b] * dt
+        mode = host_mode[b]
+        xh, yh, vh, lh = x[b, 0], y[b, 0], v[b, 0], length[b, 0]
+        xt, vt, lt = x[b, 1], v[b, 1], length[b, 1]
+        # ---- car following behind the fixed leader (or the host reaching into the lane)
+        hwh = 0.5 * width[b, 0]
+        for k in range(L):
+            occ[k] = ((yh + hwh) > (lanes[k] - 1.0) * w + intrude) and ((yh - hwh) < lanes[k] * w - intrude)
+        if mode >= _CHANGING:
+            occ[L - 1] = True
+        gap_t = inf
+        dv_t = 0.0
+        acc[0] = 0.0
+        for i in range(1, V):
+            li = vl_idx[b, i]
+            ld = leader0[b, i]
+            xi = x[b, i]
+            if ld < 0:
+                g = vlx[b, li] - xi
+                vl = vlv[b, li]
+            else:
+                g = (x[b, ld] - length[b, ld]) - xi
+                vl = v[b, ld]
+            if occ[li] and xh > xi:
+                gh = (xh - lh) - xi
+                if gh < g:
+                    g = gh
+                    vl = vh
+            dvi = v[b, i] - vl
+            if i == 1:
+                gap_t, dv_t = g, dvi
+            acc[i] = _idm(v[b, i], g, dvi, p_v0[b, i], p_T[b, i], p_a[b, i], p_b[b, i], p_s0[b, i], delta)
+        # ---- interactive target
+        tg = (xh - lh - xt) / _mx(vt, 1.0)
+        d_end = ramp_end - xh
+        nz = c[K_RHO] * noise[b] + c[K_NOISE_GAIN] * eps[b]
+        urg = _mn(_mx(1.0 - d_end / c[K_URANGE], 0.0), 1.0)
+        nudge_l = (c[K_RAMP_C] - yh) / w
+        standoff = standoff_steps[b] * dt
+        u = (c[K_BIAS] + c[K_CGAP] * _mn(_mx(tg, -4.0), 4.0) + c[K_CDV] * (vh - vt)
+             + c[K_CURG] * urg + c[K_CNUDGE] * _mn(_mx(nudge_l, 0.0), 1.0)
+             + c[K_CSTAND] * _mn(_mx(standoff, 0.0), 10.0) + courtesy[b] + nz)
+        not_merged = mode != _MERGED
+        passed = xh < xt - lt - 1.0
+        active = (xh >= gore) and (abs(tg) < c[K_IGAP]) and not_merged and not passed
+        d_old = decision[b]
+        dec = d_old
+        if active:
+            if (d_old == _UNDECIDED and u > c[K_ENTER]) or (d_old == _PASS and u > c[K_SWITCH]):
+                dec = _YIELD
+            if (d_old == _UNDECIDED and u < -c[K_ENTER]) or (d_old == _YIELD and u < -c[K_SWITCH]):
+                dec = _PASS
+        if passed and not_merged and d_old != _UNDECIDED:
+            dec = _PASS
+        if (not not_merged) and (xh - lh > xt):
+            dec = _YIELD
+        n_ch = n_changes[b]
+        if dec != d_old and d_old != _UNDECIDED and dec != _UNDECIDED:
+            n_ch += 1
+        is_pass, is_yield = dec == _PASS, dec == _YIELD
+        T1, a1, b1, s01, v01 = p_T[b, 1], p_a[b, 1], p_b[b, 1], p_s0[b, 1], p_v0[b, 1]
+        acc_t = acc[1]
+        if is_pass:
+            acc_pass = _idm(vt, gap_t, dv_t, v01, T1 * c[K_PHEAD], a1 * c[K_PGAIN], b1, s01, delta)
+            acc_t = _mn(acc_pass, acc_t + 1.0)
+        if is_yield and not_merged:
+            acc_y = _idm(vt, xh - lh - xt - c[K_YGAP], vt - vh, v01, T1, a1, b1, s01, delta)
+            acc_t = _mn(acc_t, _mx(acc_y, -3.5))
+        # ---- merging host: merge-lane lead / lag by body centres
+        relh = xh - 0.5 * lh
+        lead, lead2, lag, lag2 = 0, 0, 0, 0
+        ba, ba2, bb, bb2 = inf, inf, inf, inf
+        for i in range(1, V):
+            if present[b, i] and math.floor(y[b, i] / w) + 1.0 == merge_f:
+                rel = (x[b, i] - 0.5 * length[b, i]) - relh
+                if rel > 0:
+                    if rel < ba:
+                        ba, lead = rel, i
+                    if i != 1 and rel < ba2:
+                        ba2, lead2 = rel, i
+                elif rel <= 0:
+                    if -rel < bb:
+                        bb, lag = -rel, i
+                    if i != 1 and -rel < bb2:
+                        bb2, lag2 = -rel, i
+        has_lead = ba < inf
+        has_lag = bb < inf
+        ps = pass_steps[b] + 1 if is_pass else 0
+        seeking = mode == _SEEK
+        f_old = forced[b]
+        if host_ext_all:
+            lg = lag if has_lag else 0
+            lag_gap = (xh - lh - x[b, lag]) if has_lag else inf
+            v_lag = v[b, lag] if has_lag else 0.0
+            acc_h = 0.0
+            vy_h = 0.0
+            lct0, lcy0, lcd, nmode, frc = lc_t0[b], lc_y0[b], lc_dur[b], mode, f_old
+        else:
+            hT, ha, hb, hs0, hdes = p_T[b, 0], p_a[b, 0], p_b[b, 0], p_s0[b, 0], host_desired[b]
+            a_free = _idm(vh, inf, 0.0, hdes, hT, ha, hb, hs0, delta)
+            a_end = _idm(vh, c[K_STOP_X] - xh, vh, hdes, hT, ha, hb, 0.5, delta)
+            drop = has_lag and lag == 1 and is_pass and (ps * dt > patience[b])
+            if drop:
+                lead = 1
+                has_lead = True
+                lag = lag2
+                has_lag = bb2 < inf
+            go = has_lead and lead == 1 and is_yield
+            if go:
+                lead = lead2
+                has_lead = ba2 < inf
+                lag = 1
+                has_lag = True
+            lead_gap = ((x[b, lead] - length[b, lead]) - xh) if has_lead else inf
+            lag_gap = (xh - lh - x[b, lag]) if has_lag else inf
+            v_lag = v[b, lag] if has_lag else 0.0
+            v_ld = v[b, lead] if has_lead else vh
+            a_idm = _idm(vh, lead_gap, vh - v_ld, hdes, hT, ha, hb, hs0, delta)
+            v_des = v_ld + 0.2 * _mn(_mx(lead_gap - (hs0 + vh * hT), -8.0), 8.0)
+            a_ctrl = _mn(_mx(v_des - vh, -2.5), _mx(ha, 1.5))
+            if lead_gap > 0.0:
+                a_aim = _mn(_mx(a_idm, -3.0), a_ctrl)
+            else:
+                a_aim = a_ctrl
+            if not has_lead:
+                a_aim = a_free
+            frc = f_old or (seeking and (d_end < c[K_FTIME] * vh + c[K_FMARGIN]))
+            f = c[K_FFACTOR] if frc else 1.0
+            lg = lag if has_lag else 0
+            a_lag = _idm(v_lag, lag_gap, v_lag - vh, p_v0[b, lg], p_T[b, lg], p_a[b, lg],
+                         p_b[b, lg], p_s0[b, lg], delta)
+            if not has_lag:
+                a_lag = 0.0
+            minsp = c[K_MINSP]
+            accept = (
+                seeking
+                and (lead_gap >= _mx(crit_lead[b] * _mx(vh, 1.0), minsp) * f)
+                and (lag_gap >= _mx(crit_lag[b] * _mx(v_lag, 1.0), minsp) * f)
+                and (lag_gap + _mn(vh - v_lag, 0.0) >= minsp * f)
+                and (a_lag >= -(c[K_SDECF] if frc else c[K_SDEC]))
+            )
+            if seeking:
+                acc_h = _mn(_mn(a_free, a_end), a_aim)
+            elif mode == _APPROACH:
+                acc_h = _mn(a_free, a_end)
+            else:
+                acc_h = a_idm
+            start = accept or (mode == _CHANGING and math.isnan(lc_t0[b]))
+            lct0 = t_sec if start else lc_t0[b]
+            lcy0 = yh if start else lc_y0[b]
+            dur = _mn(_mx(_mn(p_lc_dur[b] * (0.6 if frc else 1.0),
+                              2.0 * _mx(d_end, 0.0) / _mx(vh, 1.0)), 2.0), 10.0)
+            lcd = dur if start else lc_dur[b]
+            nmode = _CHANGING if accept else mode
+            y_goal = c[K_MERGE_C]
+            tau_next = (t_sec + dt - lct0) / lcd
+            changing = nmode == _CHANGING
+            if changing:
+                tt = _mn(_mx(tau_next, 0.0), 1.0)
+                prof = tt * tt * tt * (10.0 + tt * (-15.0 + 6.0 * tt))
+                vy_h = (lcy0 + (y_goal - lcy0) * prof - yh) / dt
+            elif nmode == _SEEK:
+                vy_h = _mn(_mx((c[K_RAMP_C] - p_nudge[b] - yh) / dt, -c[K_NSPEED]), c[K_NSPEED])
+            else:
+                vy_h = 0.0
+            if changing and tau_next >= 1.0:
+                nmode = _MERGED
+            if nmode == _APPROACH and xh >= gore:
+                nmode = _SEEK
+            if mode == _MERGED:
+                vy_h = _mn(_mx((y_goal - yh) / dt, -0.5), 0.5)
+        # ---- a cooperative lag (not the target) lets a seeking host in
+        if seeking and has_lag and lag != 1 and lag_gap > 0.0:
+            a_c = _idm(v_lag, lag_gap, v_lag - vh, p_v0[b, lg], p_T[b, lg], p_a[b, lg],
+                       p_b[b, lg], p_s0[b, lg], delta)
+            acc[lg] = _mn(acc[lg], _mx(a_c, -c[K_COOP]))
+        acc[1] = acc_t
+        acc[0] = acc_h
+        cmd_vy[0] = vy_h
+        for i in range(1, V):
+            cmd_vy[i] = _mn(_mx((home_center[b, i] - y[b, i]) / dt, -0.5), 0.5)
+        side = seeking and (xh > xt - lt) and (xh - lh < xt)
+        # ---- overrides and dynamics
+        dj = c[K_JERK] * ddt
+        dvy = c[K_AYMAX] * ddt
+        amin, amax, vymax = c[K_AMIN], c[K_AMAX], c[K_VYMAX]
+        for i in range(V):
+            ca, cv = acc[i], cmd_vy[i]
+            if use_act and act_mask[b, i]:
+                ca, cv = act[b, i, 0], act[b, i, 1]
+            if not (math.isfinite(ca) and math.isfinite(cv)):
+                bad = True
+            ai, vyi, vi, xi = a[b, i], vy[b, i], v[b, i], x[b, i]
+            an = _mn(_mx(ca, ai - dj), ai + dj)
+            an = _mn(_mx(an, amin), amax)
+            vyn = _mn(_mx(cv, vyi - dvy), vyi + dvy)
+            vyn = _mn(_mx(vyn, -vymax), vymax)
+            vn = vi + an * ddt
+            xn = xi + vi * ddt + 0.5 * an * ddt * ddt
+            if vn < 0.0:
+                xn = xi + vi * vi / _mx(-2.0 * an, 1e-12)
+                vn = 0.0
+            yn = y[b, i] + vyn * ddt
+            if not present[b, i]:
+                xn, yn, vn, an, vyn = xi, y[b, i], vi, 0.0, 0.0
+            x_n[b, i], y_n[b, i], v_n[b, i], a_n[b, i], vy_n[b, i] = xn, yn, vn, an, vyn
+        tn = t[b] + 1
+        t_n[b] = tn
+        # ---- host phase from its position when a policy drives it
+        xhn, yhn = x_n[b, 0], y_n[b, 0]
+        if use_act and act_mask[b, 0]:
+            gm = _APPROACH if xhn < gore else _SEEK
+            if yhn - hwh < c[K_MERGE_EDGE] - intrude:
+                gm = _CHANGING
+            if abs(yhn - c[K_MERGE_C]) < 0.3 or (nmode == _MERGED and yhn < c[K_MERGE_EDGE]):
+                gm = _MERGED
+            nmode = gm
+        # ---- bookkeeping on the new state
+        ms = merge_step[b]
+        if ms < 0 and yhn < c[K_MERGE_EDGE]:
+            ms = tn
+        tg2 = (xhn - lh - x_n[b, 1]) / _mx(v_n[b, 1], 1.0)
+        ist = interaction_step[b]
+        if ist < 0 and xhn >= gore and abs(tg2) < c[K_IGAP]:
+            ist = tn
+        mode_n[b] = nmode
+        lc_t0_n[b], lc_y0_n[b], lc_dur_n[b], forced_n[b] = lct0, lcy0, lcd, frc
+        dec_n[b], nch_n[b], noise_n[b], ps_n[b] = dec, n_ch, nz, ps
+        so_n[b] = standoff_steps[b] + (1 if side else 0)
+        inter_n[b], ms_n[b] = ist, ms
+    return (t_n, x_n, y_n, v_n, a_n, vy_n, mode_n, lc_t0_n, lc_y0_n, lc_dur_n, forced_n, dec_n,
+            nch_n, noise_n, ps_n, so_n, inter_n, ms_n, bad)
+
+
+# ---------------------------------------------------------------- environment outputs
+@njit(cache=True)
+def observe_kernel(x, y, v, a, vy, present, ego, other, frac, low, high, c):
+    """Observation vectors ``(B, 35)`` float32 of slot ``ego`` (:func:`merge_env.parallel_env.observe`).
+
+    Args:
+        x, y, v, a, vy, present: ``(B, V)`` scene arrays. ego / other: slots of the agent and of
+        the other agent. frac: ``(B,)`` elapsed fraction of the time limit. low, high: ``(35,)``
+        float64 bounds. c: packed constants.
+    """
+    B, V = x.shape
+    out = np.zeros((B, 35), np.float32)
+    row = np.zeros(35)
+    n = min(4, V - 3) if V > 3 else 0
+    keys = np.empty(max(V - 3, 1))
+    order = np.empty(max(V - 3, 1), np.int64)
+    for b in range(B):
+        xe, ye, ve, ae = x[b, ego], y[b, ego], v[b, ego], a[b, ego]
+        az = ae * 0.0
+        row[:] = 0.0
+        row[0] = xe - c[K_RAMP_END]
+        row[1] = ye - c[K_MERGE_EDGE]
+        row[2] = ve
+        row[3] = ae
+        row[4] = vy[b, ego]
+        for k in range(2):
+            s = other if k == 0 else 2
+            p = 1.0 if present[b, s] else 0.0
+            o = 5 + 5 * k
+            row[o] = (x[b, s] - xe) * p
+            row[o + 1] = (y[b, s] - ye) * p
+            row[o + 2] = (v[b, s] - ve) * p
+            row[o + 3] = (a[b, s] - az) * p
+            row[o + 4] = p
+        if n > 0:
+            m = V - 3
+            for j in range(m):  # stable insertion sort of |dx| (absent: inf)
+                s = j + 3
+                key = abs(x[b, s] - xe) if present[b, s] else np.inf
+                pos = j
+                while pos > 0 and keys[pos - 1] > key:
+                    keys[pos] = keys[pos - 1]
+                    order[pos] = order[pos - 1]
+                    pos -= 1
+                keys[pos] = key
+                order[pos] = s
+            for j in range(n):
+                s = order[j]
+                p = 1.0 if present[b, s] else 0.0
+                o = 15 + 4 * j
+                row[o] = (x[b, s] - xe) * p
+                row[o + 1] = (y[b, s] - ye) * p
+                row[o + 2] = (v[b, s] - ve) * p
+                row[o + 3] = p
+        row[31] = xe - c[K_GORE]
+        row[32] = _ramp_width(xe, c)
+        row[33] = 1.0 if ye < c[K_MERGE_EDGE] else 0.0
+        row[34] = frac[b]
+        for k in range(35):
+            out[b, k] = np.float32(_mn(_mx(row[k], low[k]), high[k]))
+    return out
+
+
+@njit(cache=True)
+def events_kernel(x, y, v, length, width, present, c):
+    """Per-scenario events after a step: ``(col_host, col_target, off_road, ramp_end, ttc)``.
+
+    ``col_*``: ``(B,)`` bool, the host / target body overlaps any other present vehicle
+    (:func:`merge_env.dynamics.collisions_of`); ``off_road`` / ``ramp_end``: ``(B,)`` bool for the
+    host (:func:`merge_env.dynamics.off_road`, :func:`merge_env.dynamics.ramp_end_reached`);
+    ``ttc``: ``(B,)`` host-target time to collision [s] (``merge_env.simulator._ttc``).
+    """
+    B, V = x.shape
+    col = np.zeros((B, 2), np.bool_)
+    offr = np.zeros(B, np.bool_)
+    rend = np.zeros(B, np.bool_)
+    ttc = np.empty(B)
+    me, le = c[K_MERGE_EDGE], c[K_LEFT_EDGE]
+    for b in range(B):
+        for k in range(2):
+            if not present[b, k]:
+                continue
+            xs, ys, ls, hs = x[b, k], y[b, k], length[b, k], 0.5 * width[b, k]
+            hit = False
+            for j in range(V):
+                if j == k or not present[b, j]:
+                    continue
+                if (xs > x[b, j] - length[b, j]) and (xs - ls < x[b, j]) and (
+                        abs(ys - y[b, j]) < hs + 0.5 * width[b, j]):
+                    hit = True
+                    break
+            col[b, k] = hit
+        xh, yh, wh = x[b, 0], y[b, 0], width[b, 0]
+        if present[b, 0]:
+            half = wh / 2.0
+            right = _mx(me + _ramp_width(xh, c), me)
+            on = ((yh - half) >= le - 1e-9) and ((yh + half) <= right + 1e-9)
+            offr[b] = not on
+            rend[b] = (yh >= me) and (_ramp_width(xh, c) < wh)
+        xt = x[b, 1]
+        lat = abs(yh - y[b, 1]) < 0.5 * (wh + width[b, 1])
+        if xh > xt:
+            gap = xh - length[b, 0] - xt
+            closing = v[b, 1] - v[b, 0]
+        else:
+            gap = xt - length[b, 1] - xh
+            closing = v[b, 0] - v[b, 1]
+        if not lat:
+            ttc[b] = np.inf
+        elif gap <= 0:
+            ttc[b] = 0.0
+        elif closing > 1e-9:
+            ttc[b] = gap / _mx(closing, 1e-9)
+        else:
+            ttc[b] = np.inf
+    return col[:, 0].copy(), col[:, 1].copy(), offr, rend, ttc
