@@ -4,7 +4,7 @@ Run:  .venv/bin/python benchmarks/bench_predictors.py [--cases-seed 0] [--repeat
 
 Data: the default synthetic data of ``mergebench bench`` (simulated ``i80_congested`` cases,
 fixed seed, ~7,800 samples), labelled with :func:`merge_env.labelling.build_samples` and split
-by case (test fraction 0.0907, seed 0). Every predictor is trained on the training split and
+by case exactly as ``mergebench bench`` splits it (~9 % of the samples, whole cases, seed 0). Every predictor is trained on the training split and
 scored on the test split; the table prints B, G, C, D, B_c (global normalisation) with the
 ratio of B to the ``uniform`` baseline measured in the same run (target: B <= 0.75 * uniform).
 
@@ -39,7 +39,10 @@ def _data(seed: int) -> tuple[Any, Any]:
     t0 = time.perf_counter()
     cases = _default_cases(cfg, progress=False)
     samples = build_samples(cases, RoadGeometry.i80())
-    tr, te = split_by_case(samples.case_id, cfg.test_fraction, cfg.seed)
+    try:  # the same split as `mergebench bench` (a share of samples, by whole cases)
+        tr, te = split_by_case(samples.case_id, cfg.test_fraction, cfg.seed, by="samples")
+    except TypeError:  # older split_by_case without `by`
+        tr, te = split_by_case(samples.case_id, cfg.test_fraction, cfg.seed)
     train, test = samples.subset(tr), samples.subset(te)
     print(
         f"data: {len(cases)} cases -> {len(samples)} samples, {len(train)} train / {len(test)} "

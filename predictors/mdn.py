@@ -119,6 +119,9 @@ class MDNPredictor(ReactionPredictor):
         lr: Adam learning rate.
         weight_decay: Adam weight decay.
         step_stride: use every ``step_stride``-th horizon step of each training sample.
+        include_accelerations: whether the state includes the current accelerations of host
+            and target (the last two :data:`MDN_STATE_FEATURES`); without them the network
+            models the actions given positions and speeds only.
         temperature: the summed log-likelihoods are divided by this before normalising (1 = the
             paper's product of likelihoods). ``"auto"`` holds out ``validation_fraction`` of the
             training cases, trains the network on the rest and fits the temperature by
@@ -147,6 +150,7 @@ class MDNPredictor(ReactionPredictor):
         lr: float = 3e-3,
         weight_decay: float = 0.0,
         step_stride: int = 3,
+        include_accelerations: bool = True,
         temperature: float | str = "auto",
         validation_fraction: float = 0.2,
         random_state: int = 0,
@@ -159,6 +163,7 @@ class MDNPredictor(ReactionPredictor):
         self.lr = lr
         self.weight_decay = weight_decay
         self.step_stride = step_stride
+        self.include_accelerations = include_accelerations
         self.temperature = temperature
         self.validation_fraction = validation_fraction
         self.random_state = random_state
@@ -199,6 +204,7 @@ class MDNPredictor(ReactionPredictor):
         q = train.queries
         fut = train.target_future[:, None]
         states, actions = rollout_states(q, fut[..., 0], fut[..., 2], fut[..., 3])
+        states = states[..., : self._n_inputs()]
         sl = slice(None, None, int(self.step_stride))
         x = states[:, 0, sl].reshape(-1, states.shape[-1])
         y = actions[:, 0, sl].reshape(-1, 2)
@@ -234,12 +240,15 @@ class MDNPredictor(ReactionPredictor):
         self.state_dict_ = {k: v.detach().cpu().numpy().copy() for k, v in net.state_dict().items()}
         self._net_cache = None
 
+    def _n_inputs(self) -> int:
+        return len(MDN_STATE_FEATURES) - (0 if self.include_accelerations else 2)
+
     def _network(self) -> Any:
         import torch
 
         net = getattr(self, "_net_cache", None)
         if net is None:
-            net = _build_net(len(MDN_STATE_FEATURES), tuple(int(h) for h in self.hidden), int(self.n_components), self.activation)
+            net = _build_net(self._n_inputs(), tuple(int(h) for h in self.hidden), int(self.n_components), self.activation)
             net.load_state_dict({k: torch.as_tensor(v) for k, v in self.state_dict_.items()})
             net = net.float().eval()
             self._net_cache = net
@@ -254,6 +263,7 @@ class MDNPredictor(ReactionPredictor):
         import torch
 
         states, actions = rollout_states(queries, queries.prototypes, queries.proto_v, queries.proto_a)
+        states = states[..., : self._n_inputs()]
         xs = (states - self.x_mean_) / self.x_scale_
         ys = (actions - self.y_mean_) / self.y_scale_
         net = self._network()
@@ -276,7 +286,7 @@ class MDNPredictor(ReactionPredictor):
         import torch
 
         sd = {k[4:]: np.asarray(v, dtype=np.float32) for k, v in arrays.items() if k.startswith("net.")}
-        net = _build_net(len(MDN_STATE_FEATURES), tuple(int(h) for h in self.hidden), int(self.n_components), self.activation)
+        net = _build_net(self._n_inputs(), tuple(int(h) for h in self.hidden), int(self.n_components), self.activation)
         net.load_state_dict({k: torch.as_tensor(v) for k, v in sd.items()})  # checks names and shapes
         self.state_dict_ = sd
         for k in ("x_mean", "x_scale", "y_mean", "y_scale"):

@@ -62,3 +62,13 @@ def test_invalid_hyperparameters() -> None:
     for kw in ({"temperature": 0}, {"temperature": "hot"}, {"activation": "sigmoid"}, {"n_epochs": 0}):
         with pytest.raises(ValueError):
             MDNPredictor(**kw).fit(train)
+
+
+def test_state_without_accelerations(tmp_path) -> None:
+    from predictors.conformance import check_predictor
+
+    train = make_synthetic_samples(10, 6, seed=5)
+    params = {"include_accelerations": False, "n_epochs": 2, "hidden": (8,)}
+    check_predictor(MDNPredictor, train, params=params, tmp_dir=tmp_path)
+    m = MDNPredictor(**params).fit(train)
+    assert m.x_mean_.shape == (7,)  # the two acceleration features are left out
