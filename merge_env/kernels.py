@@ -145,56 +145,51 @@ def _ramp_width(x: float, c: NDArray[np.float64]) -> float:
 
 # ---------------------------------------------------------------- the step
 @njit(cache=True)
-def sim_step_kernel(
-    t, x, y, v, a, vy, length, width, present,
-    host_mode, lc_t0, lc_y0, lc_dur, forced, decision, n_changes, noise, pass_steps,
-    standoff_steps, interaction_step, merge_step,
-    p_v0, p_T, p_a, p_b, p_s0, crit_lead, crit_lag, p_lc_dur, p_nudge, host_desired, patience,
-    courtesy, leader0, vl_idx, home_center, lanes, vlx, vlv,
-    eps, act_mask, act, use_act, host_ext_all, c,
-):
+def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes,
+                    vlx, vlv, eps, act_mask, act, use_act, host_ext_all, c):
     """One step of every scenario (see :func:`merge_env.simulator.sim_step`).
 
     Args (``B`` scenarios, ``V`` vehicles, ``L`` main lanes):
-        t ... present: the :class:`merge_env.state.SceneState` arrays (``t (B,)``, others
-            ``(B, V)``). host_mode ... merge_step: the :class:`merge_env.state.DriverState`
-            arrays ``(B,)``. p_v0 ... p_s0: ``(B, V)`` IDM parameters; crit_lead ... courtesy:
-            ``(B,)`` host / target parameters. leader0: ``(B, V)`` int64 fixed leader slot
-            (-1: virtual). vl_idx: ``(B, V)`` int64 lane index (clipped). home_center:
-            ``(B, V)`` [m]. lanes: ``(L,)`` lane numbers (float). vlx, vlv: ``(B, L)`` virtual
-            leader position [m] and speed [m/s] now. eps: ``(B,)`` innovations. act_mask:
-            ``(B, V)`` bool, act: ``(B, V, 2)`` overriding actions (used if ``use_act``).
-            host_ext_all: every host is externally driven (skip the host model).
-            c: packed constants (:func:`pack_constants`).
+        t: ``(B,)`` int64 steps since reset. kin: ``(5, B, V)`` ``x, y, v, a, vy`` of the
+            :class:`merge_env.state.SceneState`. length, width: ``(B, V)`` [m]. present:
+            ``(B, V)`` bool.
+        dflt: ``(4, B)`` driver state ``lc_t0, lc_y0, lc_dur, noise``; dint: ``(5, B)`` int64
+            ``n_changes, pass_steps, standoff_steps, interaction_step, merge_step``; dsmall:
+            ``(2, B)`` int8 ``host_mode, decision``; forced: ``(B,)`` bool
+            (:class:`merge_env.state.DriverState`).
+        pf: ``(6, B, V)`` IDM ``v0, T, a, b, s0`` and lane-keeping ``home_center``. pb:
+            ``(7, B)`` ``crit_lead, crit_lag, lc_dur, nudge, host_desired, patience, courtesy``.
+            pi: ``(2, B, V)`` int64 fixed leader slot (-1: virtual) and clipped lane index.
+            lanes: ``(L,)`` lane numbers (float). vlx, vlv: ``(B, L)`` virtual leader position
+            [m] and speed [m/s] now. eps: ``(B,)`` innovations. act_mask: ``(B, V)`` bool, act:
+            ``(B, V, 2)`` overriding actions (used if ``use_act``). host_ext_all: every host is
+            externally driven (skip the host model). c: packed constants (:func:`pack_constants`).
 
     Returns:
-        ``(t, x, y, v, a, vy, host_mode, lc_t0, lc_y0, lc_dur, forced, decision, n_changes,
-        noise, pass_steps, standoff_steps, interaction_step, merge_step, bad)``: the next state's
-        arrays and whether any applied action was non-finite.
+        ``(t, kin, dflt, dint, dsmall, forced, bad)``: the next state in the same layout and
+        whether any applied action was non-finite.
     """
+    x, y, v, a, vy = kin[0], kin[1], kin[2], kin[3], kin[4]
+    lc_t0, lc_y0, lc_dur, noise = dflt[0], dflt[1], dflt[2], dflt[3]
+    n_changes, pass_steps, standoff_steps, interaction_step, merge_step = (
+        dint[0], dint[1], dint[2], dint[3], dint[4])
+    host_mode, decision = dsmall[0], dsmall[1]
+    p_v0, p_T, p_a, p_b, p_s0, home_center = pf[0], pf[1], pf[2], pf[3], pf[4], pf[5]
+    crit_lead, crit_lag, p_lc_dur, p_nudge, host_desired, patience, courtesy = (
+        pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6])
+    leader0, vl_idx = pi[0], pi[1]
     B, V = x.shape
     L = lanes.shape[0]
     dt, ddt, w = c[K_DT], c[K_DDT], c[K_W]
     merge_f, gore, ramp_end, delta = c[K_MERGE], c[K_GORE], c[K_RAMP_END], c[K_DELTA]
     intrude, inf = c[K_INTRUDE], np.inf
     t_n = np.empty(B, np.int64)
-    x_n = np.empty((B, V))
-    y_n = np.empty((B, V))
-    v_n = np.empty((B, V))
-    a_n = np.empty((B, V))
-    vy_n = np.empty((B, V))
-    mode_n = np.empty(B, np.int8)
-    lc_t0_n = np.empty(B)
-    lc_y0_n = np.empty(B)
-    lc_dur_n = np.empty(B)
+    kin_n = np.empty((5, B, V))
+    x_n, y_n, v_n, a_n, vy_n = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
+    dflt_n = np.empty((4, B))
+    dint_n = np.empty((5, B), np.int64)
+    dsmall_n = np.empty((2, B), np.int8)
     forced_n = np.empty(B, np.bool_)
-    dec_n = np.empty(B, np.int8)
-    nch_n = np.empty(B, np.int64)
-    noise_n = np.empty(B)
-    ps_n = np.empty(B, np.int64)
-    so_n = np.empty(B, np.int64)
-    inter_n = np.empty(B, np.int64)
-    ms_n = np.empty(B, np.int64)
     acc = np.empty(V)
     cmd_vy = np.empty(V)
     occ = np.empty(L, np.bool_)
@@ -425,13 +420,13 @@ def sim_step_kernel(
         ist = interaction_step[b]
         if ist < 0 and xhn >= gore and abs(tg2) < c[K_IGAP]:
             ist = tn
-        mode_n[b] = nmode
-        lc_t0_n[b], lc_y0_n[b], lc_dur_n[b], forced_n[b] = lct0, lcy0, lcd, frc
-        dec_n[b], nch_n[b], noise_n[b], ps_n[b] = dec, n_ch, nz, ps
-        so_n[b] = standoff_steps[b] + (1 if side else 0)
-        inter_n[b], ms_n[b] = ist, ms
-    return (t_n, x_n, y_n, v_n, a_n, vy_n, mode_n, lc_t0_n, lc_y0_n, lc_dur_n, forced_n, dec_n,
-            nch_n, noise_n, ps_n, so_n, inter_n, ms_n, bad)
+        dsmall_n[0, b], dsmall_n[1, b] = nmode, dec
+        dflt_n[0, b], dflt_n[1, b], dflt_n[2, b], dflt_n[3, b] = lct0, lcy0, lcd, nz
+        forced_n[b] = frc
+        dint_n[0, b], dint_n[1, b] = n_ch, ps
+        dint_n[2, b] = standoff_steps[b] + (1 if side else 0)
+        dint_n[3, b], dint_n[4, b] = ist, ms
+    return t_n, kin_n, dflt_n, dint_n, dsmall_n, forced_n, bad
 
 
 # ---------------------------------------------------------------- environment outputs

@@ -77,6 +77,7 @@ constants, for :func:`merge_env.simulator.branch`), ``branch(host_plans, rng)``,
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import replace
 from typing import Any, ClassVar
 
@@ -101,8 +102,10 @@ from merge_env.simulator import (
     Override,
     SimParams,
     SimState,
+    _kernels,
     _ttc,
     branch,
+    kernel_consts,
     sample_scenarios,
     sim_step,
 )
@@ -164,15 +167,27 @@ def action_space(agent: str, dyn: DynamicsParams, meta: bool = False) -> gymnasi
     raise ValueError(f"agent: unknown agent {agent!r}; agents are {AGENTS}")
 
 
+OBS_LOW64 = OBS_LOW.astype(np.float64)
+OBS_HIGH64 = OBS_HIGH.astype(np.float64)
+
+
 def observe(
-    scene: SceneState, road: RoadGeometry, ego: int, other: int, frac: NDArray[np.float64]
+    scene: SceneState, road: RoadGeometry, ego: int, other: int, frac: NDArray[np.float64],
+    consts: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float32]:
     """Observation vectors ``(B, 35)`` of vehicle slot ``ego`` (see the env card).
 
     Args:
         scene: ``(B, V)`` scene. road: geometry. ego / other: vehicle slots of the agent and of
         the other agent. frac: ``(B,)`` elapsed fraction of the time limit.
+        consts: packed constants of the episode's ``SimParams``
+            (:func:`merge_env.simulator.kernel_consts`, for ``road``): computes the same values
+            with the fused :func:`merge_env.kernels.observe_kernel`.
     """
+    if consts is not None:
+        return _kernels().observe_kernel(scene.x, scene.y, scene.v, scene.a, scene.vy, scene.present,
+                                         ego, other, np.asarray(frac, dtype=np.float64), OBS_LOW64,
+                                         OBS_HIGH64, consts)
     x, y, pres = scene.x, scene.y, scene.present
     B, V = x.shape
     kin = np.stack([x, y, scene.v, scene.a], axis=-1)  # (B, V, 4)
@@ -229,14 +244,26 @@ def _check_action(agent: str, act: Any, space: gymnasium.spaces.Space, meta: boo
         arr = np.asarray(act, dtype=np.float64)
         if arr.shape != space.shape:
             raise ValueError(f"actions[{agent!r}]: expected shape {space.shape}, got {arr.shape}")
-        if not np.isfinite(arr).all():
-            raise ValueError(f"actions[{agent!r}]: non-finite value in {arr.tolist()}")
-        lo, hi = space.low, space.high
-        if np.any(arr < lo - 1e-6) or np.any(arr > hi + 1e-6):
-            raise ValueError(f"actions[{agent!r}]: {arr.tolist()} outside the action space "
+        vals = arr.tolist()  # python floats: cheaper than numpy reductions on 1-2 numbers
+        if not all(math.isfinite(z) for z in vals):
+            raise ValueError(f"actions[{agent!r}]: non-finite value in {vals}")
+        lo_t, hi_t = _tolerant_bounds(space)
+        if any(z < lo or z > hi for z, lo, hi in zip(vals, lo_t, hi_t)):
+            lo, hi = space.low, space.high
+            raise ValueError(f"actions[{agent!r}]: {vals} outside the action space "
                              f"[{lo.tolist()}, {hi.tolist()}]")
-        cmd = arr
+        return np.array([vals[0], vals[1] if len(vals) > 1 else 0.0])
     return np.array([cmd[0], cmd[1] if cmd.shape[0] > 1 else 0.0])
+
+
+def _tolerant_bounds(space: gymnasium.spaces.Box) -> tuple[list[float], list[float]]:
+    """``(low - 1e-6, high + 1e-6)`` of a Box as python floats (computed in the Box's dtype, as
+    the array comparison did), cached on the space."""
+    b = space.__dict__.get("_mb_tol")
+    if b is None or b[0] is not space.low or b[1] is not space.high:
+        b = (space.low, space.high, (space.low - 1e-6).tolist(), (space.high + 1e-6).tolist())
+        space.__dict__["_mb_tol"] = b
+    return b[2], b[3]
 
 
 class MergeEpisode:
@@ -271,6 +298,7 @@ class MergeEpisode:
         self.t = 0
         self.last_event = ""
         self.frames: list[SceneState] = []
+        self._consts: NDArray[np.float64] | None = None
 
     # ------------------------------------------------------------------ reset
     def reset(self, seed: int | None, case: Case | None) -> None:
@@ -290,6 +318,8 @@ class MergeEpisode:
         self.t = 0
         self.last_event = ""
         self.frames = [self.sim.scene]
+        # packed constants for the fused kernels (None: numpy reference path)
+        self._consts = kernel_consts(self.params) if _kernels() else None
 
     def _reset_replay(self, case: Case, rng: np.random.Generator) -> None:
         if not isinstance(case, Case):
@@ -358,6 +388,8 @@ class MergeEpisode:
             actions[0, SLOT[agent]] = cmd
         eps = self.rng.standard_normal((1, N_NOISE))
         ov = Override(act_mask=act_mask, actions=actions)
+        if self.log is None and self._consts is not None:
+            return self._step_fast(prev, eps, ov)
         if self.log is not None:
             k = self.t + 1
             logged = ~self.released & ~act_mask[0]
@@ -396,6 +428,26 @@ class MergeEpisode:
                 "event": event, "terminated": bool(event), "truncated": (not event) and self.t >= limit,
                 "ttc": _ttc(sc)}
 
+    def _step_fast(self, prev: SceneState, eps: NDArray[np.float64], ov: Override) -> dict[str, Any]:
+        """:meth:`step` in simulate mode with the fused kernels (the same values)."""
+        nxt = sim_step(self.sim, self.params, eps, ov)
+        self.sim = nxt
+        self.t += 1
+        sc = nxt.scene
+        col_h, col_t, offr_a, rend_a, ttc = _kernels().events_kernel(
+            sc.x, sc.y, sc.v, sc.length, sc.width, sc.present, self._consts)
+        col_h, col_t, offr, rend = bool(col_h[0]), bool(col_t[0]), bool(offr_a[0]), bool(rend_a[0])
+        ms = int(nxt.drivers.merge_step[0])
+        end_merge = True if self.end_on_merge is None else self.end_on_merge
+        done_merge = end_merge and ms >= 0 and self.t >= ms + self.time.horizon_steps
+        event = ("collision" if (col_h or col_t) else "off_road" if offr else
+                 "ramp_end" if rend else "merged" if done_merge else "")
+        self.last_event = event
+        self.frames.append(sc)
+        return {"prev": prev, "col": (col_h, col_t), "bad": offr or rend, "merged_now": ms == self.t,
+                "event": event, "terminated": bool(event),
+                "truncated": (not event) and self.t >= self.max_steps, "ttc": ttc}
+
     def _handover(self, scene: SceneState, logged: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
         """Logged vehicles whose log runs into a deviating vehicle at frame ``k``.
 
@@ -428,10 +480,27 @@ class MergeEpisode:
     def observe(self, agent: str) -> NDArray[np.float32]:
         ego = SLOT[agent]
         other = TARGET if ego == HOST else HOST
-        return observe(self.sim.scene, self.road, ego, other, np.array([self.t / self.max_steps]))[0]
+        return observe(self.sim.scene, self.road, ego, other, np.array([self.t / self.max_steps]),
+                       self._consts)[0]
 
     def rewards(self, agent: str, ev: dict[str, Any]) -> tuple[float, dict[str, float]]:
         ego = SLOT[agent]
+        if self._consts is not None:
+            # scalar form of reward_terms (the same floating-point operations)
+            sc, px = self.sim.scene, ev["prev"].x
+            is_host = ego == HOST
+            a_e = float(sc.a[0, ego])
+            vy_e = float(sc.vy[0, ego])
+            t = {
+                "progress": 0.01 * (float(sc.x[0, ego]) - float(px[0, ego])),
+                "comfort": -0.005 * (a_e * a_e),
+                "lateral": -0.01 * (vy_e * vy_e) if is_host else 0.0,
+                "merge": float(ev["merged_now"]) if is_host else 0.0,
+                "headway": -0.1 * float(ev["ttc"][0] < 2.0),
+                "collision": -10.0 * float(ev["col"][0] if is_host else ev["col"][1]),
+                "off_road": -10.0 * float(ev["bad"]) if is_host else 0.0,
+            }
+            return float(sum(t.values())), t
         col = np.array([ev["col"][0] if ego == HOST else ev["col"][1]])
         terms = reward_terms(ev["prev"], self.sim.scene, ego, col, np.array([ev["bad"]]),
                              np.array([ev["merged_now"]]), ev["ttc"])

@@ -581,25 +581,32 @@ def _kernels() -> Any:
 
 
 def _kernel_args(params: SimParams) -> tuple[Any, ...]:
-    """The constant kernel arguments of ``params`` (computed once per params object)."""
+    """The constant kernel arguments of ``params`` (``pf, pb, pi, lanes, consts``; computed once
+    per params object)."""
     cached = params.__dict__.get("_kargs")
     if cached is None:
-        k = _kernels()
         d = params.drivers
         B, V = params.home_center.shape
         L = len(params.road.main_lanes)
-        c64 = np.ascontiguousarray
-        cached = (
-            c64(d.v0, np.float64), c64(d.T, np.float64), c64(d.a, np.float64), c64(d.b, np.float64),
-            c64(d.s0, np.float64), c64(d.crit_lead, np.float64), c64(d.crit_lag, np.float64),
-            c64(d.lc_dur, np.float64), c64(d.nudge, np.float64), c64(d.host_desired, np.float64),
-            c64(d.patience, np.float64), c64(d.courtesy, np.float64),
-            c64(params.leader0, np.int64),
-            c64(np.clip(params.lane_idx, 0, L - 1).reshape(B, V), np.int64),
-            c64(params.home_center, np.float64), c64(params.lane_numbers, np.float64),
-        ), k.pack_constants(params, INTRUDE, COOP_DECEL)
+        f64 = np.float64
+        pf = np.stack([np.broadcast_to(np.asarray(z, f64), (B, V))
+                       for z in (d.v0, d.T, d.a, d.b, d.s0, params.home_center)])
+        pb = np.stack([np.asarray(z, f64).reshape(B) for z in (
+            d.crit_lead, d.crit_lag, d.lc_dur, d.nudge, d.host_desired, d.patience, d.courtesy)])
+        pi = np.stack([np.asarray(params.leader0, np.int64).reshape(B, V),
+                       np.clip(params.lane_idx, 0, L - 1).astype(np.int64).reshape(B, V)])
+        cached = (pf, pb, pi, np.ascontiguousarray(params.lane_numbers, f64), kernel_consts(params))
         object.__setattr__(params, "_kargs", cached)
     return cached
+
+
+def kernel_consts(params: SimParams) -> NDArray[np.float64]:
+    """Packed scalar constants of ``params`` for :mod:`merge_env.kernels` (cached on it)."""
+    c = params.__dict__.get("_kconst")
+    if c is None:
+        c = _kernels().pack_constants(params, INTRUDE, COOP_DECEL)
+        object.__setattr__(params, "_kconst", c)
+    return c
 
 
 def _use_kernel(params: SimParams, override: Override | None) -> bool:
@@ -619,7 +626,7 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
     eps = np.asarray(eps, dtype=np.float64)
     if eps.ndim != 2 or eps.shape[0] != B or eps.shape[1] < 1:
         raise ValueError(f"sim_step.eps: expected shape ({B}, {N_NOISE}), got {eps.shape}")
-    arrs, const = _kernel_args(params)
+    pf, pb, pi, lanes, const = _kernel_args(params)
     if override is not None and override.act_mask is not None:
         mask = np.ascontiguousarray(override.act_mask, dtype=np.bool_)
         act = np.ascontiguousarray(override.actions, dtype=np.float64)
@@ -637,19 +644,35 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
     amp = params.preset.stop_and_go
     vlx = params.vl_x0 + d.lane_speed * (t_col + amp * (params.cos_phase0 - np.cos(ph)) / om)
     vlv = d.lane_speed * (1.0 + amp * np.sin(ph))
-    out = _kernels().sim_step_kernel(
-        sc.t, sc.x, sc.y, sc.v, sc.a, sc.vy, sc.length, sc.width, sc.present,
-        ds.host_mode, ds.lc_t0, ds.lc_y0, ds.lc_dur, ds.forced, ds.decision, ds.n_changes,
-        ds.noise, ds.pass_steps, ds.standoff_steps, ds.interaction_step, ds.merge_step,
-        *arrs, vlx, vlv, np.ascontiguousarray(eps[:, 0]), mask, act, use, ext, const,
+    # states made by the kernel carry their packed blocks; others are packed here
+    kin = sc.__dict__.get("_blk")
+    if kin is None:
+        kin = np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy]).astype(np.float64, copy=False)
+    dblk = ds.__dict__.get("_blk")
+    if dblk is None:
+        dblk = (np.stack([ds.lc_t0, ds.lc_y0, ds.lc_dur, ds.noise]).astype(np.float64, copy=False),
+                np.stack([ds.n_changes, ds.pass_steps, ds.standoff_steps, ds.interaction_step,
+                          ds.merge_step]).astype(np.int64, copy=False),
+                np.stack([ds.host_mode, ds.decision]).astype(np.int8, copy=False))
+    t_n, kin_n, dflt, dint, dsm, forced, bad = _kernels().sim_step_kernel(
+        sc.t, kin, sc.length, sc.width, sc.present, dblk[0], dblk[1], dblk[2],
+        np.asarray(ds.forced, np.bool_), pf, pb, pi, lanes, vlx, vlv,
+        np.ascontiguousarray(eps[:, 0]), mask, act, use, ext, const,
     )
-    if out[18]:
+    if bad:
         raise ValueError("step.actions: non-finite (NaN or inf) action")
-    for arr in out[:6]:
+    x, y, v, a, vy = kin_n
+    for arr in (t_n, x, y, v, a, vy):
         arr.setflags(write=False)
-    scene = SceneState(t=out[0], x=out[1], y=out[2], v=out[3], a=out[4], vy=out[5],
-                       length=sc.length, width=sc.width, present=sc.present)
-    drivers = DriverState(*out[6:18])
+    scene = SceneState(t=t_n, x=x, y=y, v=v, a=a, vy=vy, length=sc.length, width=sc.width,
+                       present=sc.present)
+    object.__setattr__(scene, "_blk", kin_n)
+    drivers = DriverState(
+        host_mode=dsm[0], lc_t0=dflt[0], lc_y0=dflt[1], lc_dur=dflt[2], forced=forced,
+        decision=dsm[1], n_changes=dint[0], noise=dflt[3], pass_steps=dint[1],
+        standoff_steps=dint[2], interaction_step=dint[3], merge_step=dint[4],
+    )
+    object.__setattr__(drivers, "_blk", (dflt, dint, dsm))
     return SimState(scene, drivers)
 
 
