@@ -2,7 +2,8 @@
 
     python benchmarks/bench_rl.py [--steps 2048] [--hw-steps 200] [--predictor uniform]
 
-Trains stable-baselines3 PPO (MlpPolicy 64x64, CPU, 1 thread) for ``--steps`` environment steps
+Trains stable-baselines3 PPO (MlpPolicy 64x64, CPU, 1 thread, 4 epochs; minibatch 256 on
+mergebench's roll-outs of 1,024 steps, 64 on highway-env's of 128) for ``--steps`` environment steps
 on :func:`eval.rl.make_vec_env` (``--n-envs`` episodes batched: one simulator step and one
 what-if query for all; ``--n-envs 1``: the single env :func:`eval.rl.make_env` with the what-if
 observation wrapper; one step = one decision: pick a candidate plan, follow it 0.5 s;
@@ -20,14 +21,14 @@ import json
 import time
 
 
-def _ppo_time(env, steps: int, n_steps: int, seed: int) -> float:
+def _ppo_time(env, steps: int, n_steps: int, seed: int, batch_size: int = 64) -> float:
     from stable_baselines3 import PPO
 
     if hasattr(env, "num_envs"):
         env.seed(seed)
     else:
         env.reset(seed=seed)
-    model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=min(64, n_steps), n_epochs=4,
+    model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=batch_size, n_epochs=4,
                 seed=seed, device="cpu", verbose=0, policy_kwargs={"net_arch": [64, 64]})
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps)
@@ -53,7 +54,7 @@ def main() -> None:
     pred = train_predictor(a.predictor, n_cases=20, seed=a.seed)
     env = make_env(pred) if a.n_envs == 1 else make_vec_env(pred, a.n_envs)
     n_steps = max(1, min(1024, a.steps) // a.n_envs)
-    t_ours = _ppo_time(env, a.steps, n_steps, a.seed)
+    t_ours = _ppo_time(env, a.steps, n_steps, a.seed, min(256, n_steps * a.n_envs))
     out = {"mergebench_steps": a.steps, "mergebench_wall_s": t_ours,
            "mergebench_steps_per_s": a.steps / t_ours,
            "mergebench_100k_s": 100_000 * t_ours / a.steps,
@@ -68,7 +69,7 @@ def main() -> None:
         import highway_env  # noqa: F401  (registers the envs)
 
         hw = gym.make("merge-v0")
-        t_hw = _ppo_time(hw, a.hw_steps, min(128, a.hw_steps), a.seed)
+        t_hw = _ppo_time(hw, a.hw_steps, min(128, a.hw_steps), a.seed, min(64, a.hw_steps))
         out.update(highway_steps=a.hw_steps, highway_wall_s=t_hw, highway_steps_per_s=a.hw_steps / t_hw,
                    highway_100k_s=100_000 * t_hw / a.hw_steps)
         print(f"highway-env merge-v0: {a.hw_steps} PPO steps in {t_hw:.1f} s = "

@@ -30,6 +30,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--eval-episodes", type=int, default=50, help="closed-loop evaluation episodes")
     p.add_argument("--n-steps", type=int, default=1024, help="PPO roll-out length (all envs together)")
     p.add_argument("--n-envs", type=int, default=64, help="envs batched (one sim step, one what-if query)")
+    p.add_argument("--batch-size", type=int, default=256, help="PPO minibatch size")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/ppo_host", help="output directory")
     p.add_argument("--no-progress", action="store_true")
@@ -37,7 +38,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     res = run_ppo_example(
         a.out, timesteps=a.timesteps, predictor=a.predictor, train_cases=a.train_cases,
         eval_episodes=a.eval_episodes, seed=a.seed, n_steps=a.n_steps,
-        batch_size=min(64, a.n_steps), progress=not a.no_progress, n_envs=a.n_envs,
+        batch_size=min(a.batch_size, a.n_steps), progress=not a.no_progress, n_envs=a.n_envs,
     )  # fmt: skip
     print(format_summary(res["summary"]))
     note = "" if res["timesteps"] >= 100_000 else f" (100,000 steps extrapolated: {res['extrapolated_100k_s']:.0f} s)"
