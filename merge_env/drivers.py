@@ -456,6 +456,9 @@ def _lognormal(rng: np.random.Generator, median: float, log_sd: float, rng_clip:
     return np.clip(median * np.exp(log_sd * rng.standard_normal(n)), *rng_clip)
 
 
+_UNIFORM_BOUNDS: dict[tuple[Any, ...], tuple[NDArray[np.float64], ...]] = {}
+
+
 def sample_driver_params(
     preset: DriverPreset, rng: np.random.Generator, batch: int, n_vehicles: int, n_lanes: int
 ) -> DriverParams:
@@ -465,22 +468,49 @@ def sample_driver_params(
         preset: calibration. rng: generator (same state -> bit-identical draws).
         batch: ``B``. n_vehicles: ``V``. n_lanes: number of main lanes ``L``.
     """
-    idm = preset.idm.sample(rng, (batch, n_vehicles))
-    h = preset.host
+    # The draws come in four calls whose streams equal the one-call-per-parameter reference
+    # (consecutive standard normals concatenate; ``uniform`` with array bounds draws element by
+    # element through the same C routine as scalar bounds), so the values are bit-identical.
+    B, V, L = batch, n_vehicles, n_lanes
+    h, idm = preset.host, preset.idm
+    z = rng.standard_normal(5 * B * V + 4 * B)
+    out: dict[str, Any] = {}
+    for k, name in enumerate(("v0", "T", "a", "b", "s0")):
+        mean, sd, lo, hi = getattr(idm, name)
+        out[name] = np.minimum(np.maximum(mean + sd * z[k * B * V:(k + 1) * B * V].reshape(B, V), lo), hi)
+    o = 5 * B * V
     mean, sd, lo, hi = preset.traffic_speed
-    traffic = np.clip(mean + sd * rng.standard_normal(batch), lo, hi)
+    traffic = np.minimum(np.maximum(mean + sd * z[o:o + B], lo), hi)
+
+    def lognormal(k: int, median: float, log_sd: float, clip: tuple[float, float]) -> NDArray[np.float64]:
+        zz = z[o + (k + 1) * B:o + (k + 2) * B]
+        return np.minimum(np.maximum(median * np.exp(log_sd * zz), clip[0]), clip[1])
+
+    key = (h.nudge_max, h.desired_ratio, h.patience, preset.wave_period, B, L)
+    bounds = _UNIFORM_BOUNDS.get(key)
+    if bounds is None:
+        wp0, wp1 = preset.wave_period
+        bounds = (np.repeat([0.2, h.desired_ratio[0], h.patience[0]], B),
+                  np.repeat([h.nudge_max, h.desired_ratio[1], h.patience[1]], B),
+                  np.concatenate([np.full(B, wp0), np.zeros(B * L), np.full(B * L, 0.95)]),
+                  np.concatenate([np.full(B, wp1), np.full(B * L, 2 * np.pi), np.full(B * L, 1.05)]))
+        if len(_UNIFORM_BOUNDS) < 64:
+            _UNIFORM_BOUNDS[key] = bounds
+    u1 = rng.uniform(bounds[0], bounds[1])
+    courtesy = preset.target.courtesy_sd * rng.standard_normal(B)
+    u2 = rng.uniform(bounds[2], bounds[3])
     return DriverParams(
-        **idm,
-        delta=preset.idm.delta,
-        crit_lead=_lognormal(rng, h.crit_lead_median, h.crit_log_sd, h.crit_range, batch),
-        crit_lag=_lognormal(rng, h.crit_lag_median, h.crit_log_sd, h.crit_range, batch),
-        lc_dur=_lognormal(rng, h.lc_median, h.lc_log_sd, h.lc_range, batch),
-        nudge=rng.uniform(0.2, h.nudge_max, batch),
-        host_desired=traffic * rng.uniform(*h.desired_ratio, batch),
-        patience=rng.uniform(*h.patience, batch),
-        courtesy=preset.target.courtesy_sd * rng.standard_normal(batch),
+        **out,
+        delta=idm.delta,
+        crit_lead=lognormal(0, h.crit_lead_median, h.crit_log_sd, h.crit_range),
+        crit_lag=lognormal(1, h.crit_lag_median, h.crit_log_sd, h.crit_range),
+        lc_dur=lognormal(2, h.lc_median, h.lc_log_sd, h.lc_range),
+        nudge=u1[:B],
+        host_desired=traffic * u1[B:2 * B],
+        patience=u1[2 * B:],
+        courtesy=courtesy,
         traffic_speed=traffic,
-        wave_period=rng.uniform(*preset.wave_period, batch),
-        wave_phase=rng.uniform(0.0, 2 * np.pi, (batch, n_lanes)),
-        lane_speed=traffic[:, None] * rng.uniform(0.95, 1.05, (batch, n_lanes)),
+        wave_period=u2[:B],
+        wave_phase=u2[B:B + B * L].reshape(B, L),
+        lane_speed=traffic[:, None] * u2[B + B * L:].reshape(B, L),
     )

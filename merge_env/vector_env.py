@@ -38,7 +38,9 @@ from merge_env.simulator import (
     Override,
     SimParams,
     SimState,
+    _kernels,
     _ttc,
+    kernel_consts,
     sample_scenarios,
     sim_step,
 )
@@ -114,6 +116,8 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self.sim: SimState | None = None
         self.params: SimParams | None = None
         self._needs_reset = np.zeros(num_envs, bool)
+        self._mask: NDArray[np.bool_] | None = None
+        self._full: NDArray[np.float64] | None = None
 
     def _new(self, n: int) -> tuple[SimState, SimParams]:
         seeds = self._seed_rng.integers(0, 2**62, n)
@@ -131,9 +135,13 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._needs_reset[:] = False
         return self._obs(), {}
 
+    def _consts(self) -> NDArray[np.float64] | None:
+        """Packed kernel constants of the current params (None: numpy reference path)."""
+        return kernel_consts(self.params) if _kernels() else None
+
     def _obs(self) -> NDArray[np.float32]:
         sc = self.sim.scene
-        return observe(sc, self.road, HOST, TARGET, sc.t / self.max_steps)
+        return observe(sc, self.road, HOST, TARGET, sc.t / self.max_steps, self._consts())
 
     def step(self, actions: Any) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_],
                                          NDArray[np.bool_], dict[str, Any]]:
@@ -154,21 +162,30 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
                              f"the action space [{self._lo + 1e-6}, {self._hi - 1e-6}]")
         prev = self.sim.scene
         V = prev.n_vehicles
-        mask = np.zeros((B, V), bool)
-        mask[:, HOST] = True
-        full = np.zeros((B, V, 2))
+        if self._mask is None or self._mask.shape != (B, V):
+            self._mask = np.zeros((B, V), bool)
+            self._mask[:, HOST] = True
+            self._full = np.zeros((B, V, 2))
+        full = self._full  # read by sim_step only, never kept: reused across steps
         full[:, HOST] = act
         eps = self._rng.standard_normal((B, N_NOISE))
-        sim = sim_step(self.sim, self.params, eps, Override(act_mask=mask, actions=full))
+        sim = sim_step(self.sim, self.params, eps, Override(act_mask=self._mask, actions=full))
         sc = sim.scene
-        cm = collisions_of(sc, (HOST, TARGET))
-        col = cm[:, 0] | cm[:, 1]
-        offr = off_road(sc, self.road)[:, HOST]
-        rend = ramp_end_reached(sc, self.road)[:, HOST]
+        consts = self._consts()
+        if consts is not None:
+            col_h, col_t, offr, rend, ttc = _kernels().events_kernel(
+                sc.x, sc.y, sc.v, sc.length, sc.width, sc.present, consts)
+        else:
+            cm = collisions_of(sc, (HOST, TARGET))
+            col_h, col_t = cm[:, 0], cm[:, 1]
+            offr = off_road(sc, self.road)[:, HOST]
+            rend = ramp_end_reached(sc, self.road)[:, HOST]
+            ttc = _ttc(sc)
+        col = col_h | col_t
         ms = sim.drivers.merge_step
         merged = (ms >= 0) & (sc.t >= ms + self.time.horizon_steps)
         event = np.where(col, 1, np.where(offr, 2, np.where(rend, 3, np.where(merged, 4, 0)))).astype(np.int8)
-        terms = reward_terms(prev, sc, HOST, cm[:, 0], offr | rend, ms == sc.t, _ttc(sc))
+        terms = reward_terms(prev, sc, HOST, col_h, offr | rend, ms == sc.t, ttc)
         reward = sum(terms.values())
         terminated = event > 0
         truncated = ~terminated & (sc.t >= self.max_steps)
