@@ -14,12 +14,13 @@ times, so two runs with one seed give identical files), ``timings.json`` (wall t
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -138,13 +139,10 @@ def run_benchmark(
     """
     from tqdm.auto import tqdm
 
-    from eval.bootstrap import bootstrap_metrics
-    from eval.metrics import brier_decomposition
     from eval.report import format_table, summary_lines
     from merge_env.labelling import build_samples
     from merge_env.road import RoadGeometry
     from merge_env.samples import split_by_case
-    from predictors.registry import make
 
     cfg = config or BenchConfig()
     out = Path(out_dir)
@@ -184,35 +182,9 @@ def run_benchmark(
     per_pred: dict[str, Any] = {}
     probs_by_pred: dict[str, np.ndarray] = {}
     bar = tqdm(cfg.predictors, desc="predictors", disable=not progress)
-    for name in bar:
-        bar.set_postfix_str(name)
-        model = make(name, random_state=cfg.seed)
-        ts = time.perf_counter()
-        model.fit(train)
-        timings[f"fit_{name}_s"] = time.perf_counter() - ts
-        ts = time.perf_counter()
-        probs = np.asarray(model.predict_proba(test.queries), dtype=np.float64)
-        timings[f"predict_{name}_s"] = time.perf_counter() - ts
-        probs_by_pred[name] = probs
-        scores = brier_decomposition(
-            probs, test.gt, test.queries.criticality, normalisation=cfg.normalisation
-        )
-        ci = bootstrap_metrics(
-            probs,
-            test.gt,
-            test.queries.criticality,
-            test.case_id,
-            n_boot=cfg.n_bootstrap,
-            level=cfg.ci_level,
-            seed=cfg.seed,
-            normalisation=cfg.normalisation,
-        )["ci"]
-        per_pred[name] = {
-            **{k: float(scores[k]) for k in ("B", "G", "C", "D", "Bc")},
-            "n_samples": int(scores["n_samples"]),
-            "normalisation": cfg.normalisation,
-            "ci": {k: [float(ci[k][0]), float(ci[k][1])] for k in ("B", "G", "C", "D", "Bc")},
-        }
+    with _torch_threads(1):
+        for name in bar:
+            _fit_and_score(name, cfg, train, test, bar, per_pred, probs_by_pred, timings)
 
     gt_counts = np.bincount(test.gt, minlength=m)
     results: dict[str, Any] = {
@@ -256,6 +228,69 @@ def run_benchmark(
         log(line)
     log(f"\noutputs in {out}/ ({timings['total_s']:.0f} s)")
     return results
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int) -> Iterator[None]:
+    """Run torch on ``n`` intra-op threads, then restore the previous setting.
+
+    The predictors' networks are small: on a 2-core machine thread hand-offs cost more than
+    they save, and with other load they slow training by an order of magnitude.
+    """
+    try:
+        import torch
+    except ImportError:  # pragma: no cover - torch is a dependency
+        yield
+        return
+    old = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
+def _fit_and_score(
+    name: str,
+    cfg: BenchConfig,
+    train: Any,
+    test: Any,
+    bar: Any,
+    per_pred: dict[str, Any],
+    probs_by_pred: dict[str, np.ndarray],
+    timings: dict[str, float],
+) -> None:
+    """Train predictor ``name``, score it on ``test`` and record scores, probabilities, times."""
+    from eval.bootstrap import bootstrap_metrics
+    from eval.metrics import brier_decomposition
+    from predictors.registry import make
+
+    bar.set_postfix_str(name)
+    model = make(name, random_state=cfg.seed)
+    ts = time.perf_counter()
+    model.fit(train)
+    timings[f"fit_{name}_s"] = time.perf_counter() - ts
+    ts = time.perf_counter()
+    probs = np.asarray(model.predict_proba(test.queries), dtype=np.float64)
+    timings[f"predict_{name}_s"] = time.perf_counter() - ts
+    probs_by_pred[name] = probs
+    scores = brier_decomposition(probs, test.gt, test.queries.criticality, normalisation=cfg.normalisation)
+    ci = bootstrap_metrics(
+        probs,
+        test.gt,
+        test.queries.criticality,
+        test.case_id,
+        n_boot=cfg.n_bootstrap,
+        level=cfg.ci_level,
+        seed=cfg.seed,
+        normalisation=cfg.normalisation,
+    )["ci"]
+    per_pred[name] = {
+        **{k: float(scores[k]) for k in ("B", "G", "C", "D", "Bc")},
+        "n_samples": int(scores["n_samples"]),
+        "normalisation": cfg.normalisation,
+        "ci": {k: [float(ci[k][0]), float(ci[k][1])] for k in ("B", "G", "C", "D", "Bc")},
+    }
 
 
 def _write_plots(out: Path, test: Any, probs_by_pred: dict[str, np.ndarray]) -> list[Path]:
