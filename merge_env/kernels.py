@@ -9,7 +9,8 @@ reward terms) in one pass.
 
 Every formula repeats the numpy reference operation by operation (same association order, the
 ``np.maximum`` / ``np.minimum`` NaN semantics, no fused multiply-add: ``@njit`` without
-``fastmath``), so results are IEEE-identical to the numpy path. The trigonometric bottleneck
+``fastmath``; ``error_model="numpy"``: a division by zero gives inf / NaN as in numpy), so
+results are IEEE-identical to the numpy path. The trigonometric bottleneck
 speeds (``(B, L)`` virtual-leader position and speed) are computed by numpy in the caller, since
 numpy's vectorised ``sin`` / ``cos`` need not round like libm's.
 
@@ -104,7 +105,7 @@ def pack_constants(params: Any, intrude: float, coop_decel: float) -> NDArray[np
 
 
 # ---------------------------------------------------------------- scalar helpers
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _mx(a: float, b: float) -> float:
     """``np.maximum`` of two scalars (NaN propagates)."""
     if a != a:
@@ -112,7 +113,7 @@ def _mx(a: float, b: float) -> float:
     return a if a >= b else b
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _mn(a: float, b: float) -> float:
     """``np.minimum`` of two scalars (NaN propagates)."""
     if a != a:
@@ -120,7 +121,7 @@ def _mn(a: float, b: float) -> float:
     return a if a <= b else b
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _idm(v: float, gap: float, dv: float, v0: float, T: float, a: float, b: float, s0: float,
          delta: float) -> float:
     """:func:`merge_env.drivers.idm_accel` for scalars (same operation order)."""
@@ -135,7 +136,7 @@ def _idm(v: float, gap: float, dv: float, v0: float, T: float, a: float, b: floa
     return a * (1.0 - free - q * q)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _ramp_width(x: float, c: NDArray[np.float64]) -> float:
     """:meth:`merge_env.road.RoadGeometry.ramp_width` for a scalar [m]."""
     taper = max(c[K_TAPER_END] - c[K_RAMP_END], 1e-9)
@@ -144,7 +145,7 @@ def _ramp_width(x: float, c: NDArray[np.float64]) -> float:
 
 
 # ---------------------------------------------------------------- the step
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes,
                     vlx, vlv, eps, act_mask, act, use_act, host_ext_all, c):
     """One step of every scenario (see :func:`merge_env.simulator.sim_step`).
@@ -430,7 +431,7 @@ def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, 
 
 
 # ---------------------------------------------------------------- environment outputs
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def observe_kernel(x, y, v, a, vy, present, ego, other, frac, low, high, c):
     """Observation vectors ``(B, 35)`` float32 of slot ``ego`` (:func:`merge_env.parallel_env.observe`).
 
@@ -492,7 +493,7 @@ def observe_kernel(x, y, v, a, vy, present, ego, other, frac, low, high, c):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def events_kernel(x, y, v, length, width, present, c):
     """Per-scenario events after a step: ``(col_host, col_target, off_road, ramp_end, ttc)``.
 

@@ -18,6 +18,7 @@ Public API:
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -124,12 +125,22 @@ class SimParams:
         set_(self, "merge_center", float(road.lane_center(road.merge_lane)))
         set_(self, "stop_x", road.ramp_end + min(10.0, 0.2 * (road.taper_end - road.ramp_end)))
         set_(self, "noise_gain", float(np.sqrt(1.0 - tm.noise_rho**2) * tm.noise_sd))
-        V, L = self.home_center.shape[1], len(road.main_lanes)
-        li = np.clip(self.lane_idx, 0, L - 1)
-        set_(self, "vl_flat", (self.rows * L + li).ravel())
-        if self.leader0 is not None:
-            set_(self, "leader_flat", (self.rows * V + np.maximum(self.leader0, 0)).ravel())
-            set_(self, "virtual", self.leader0 < 0)
+
+    @functools.cached_property
+    def vl_flat(self) -> NDArray[np.int64]:
+        """``(B V,)`` flat index into ``(B, L)`` lane arrays of each vehicle's lane (numpy path)."""
+        L = len(self.road.main_lanes)
+        return (self.rows * L + np.clip(self.lane_idx, 0, L - 1)).ravel()
+
+    @functools.cached_property
+    def leader_flat(self) -> NDArray[np.int64]:
+        """``(B V,)`` flat index into ``(B, V)`` arrays of each vehicle's fixed leader."""
+        return (self.rows * self.home_center.shape[1] + np.maximum(self.leader0, 0)).ravel()
+
+    @functools.cached_property
+    def virtual(self) -> NDArray[np.bool_]:
+        """``(B, V)`` bool: the fixed leader is the lane's virtual leader."""
+        return self.leader0 < 0
 
     def take(self, idx: Any) -> SimParams:
         """Sub-batch (or repeated batch) of scenarios ``idx``."""

@@ -38,6 +38,7 @@ from merge_env.simulator import (
     Override,
     SimParams,
     SimState,
+    _kernel_args,
     _kernels,
     _ttc,
     kernel_consts,
@@ -63,6 +64,28 @@ def _splice_fields(full: Any, part: Any, idx: NDArray[np.int64], names: list[str
     return out
 
 
+def _concat_sims(a: SimState, b: SimState) -> SimState:
+    """Scenarios of ``a`` followed by those of ``b``."""
+    cat = {f.name: np.concatenate([getattr(a.scene, f.name), getattr(b.scene, f.name)])
+           for f in fields(SceneState)}
+    for arr in cat.values():
+        arr.setflags(write=False)
+    dcat = {f.name: np.concatenate([getattr(a.drivers, f.name), getattr(b.drivers, f.name)])
+            for f in fields(DriverState)}
+    return SimState(SceneState(**cat), DriverState(**dcat))
+
+
+def _concat_params(a: SimParams, b: SimParams) -> SimParams:
+    """Scenarios of ``a`` followed by those of ``b`` (same preset, road, dyn and time)."""
+    dp = {f.name: (np.concatenate([getattr(a.drivers, f.name), getattr(b.drivers, f.name)])
+                   if isinstance(getattr(a.drivers, f.name), np.ndarray) else getattr(a.drivers, f.name))
+          for f in fields(DriverParams)}
+    kw = {name: np.concatenate([getattr(a, name), getattr(b, name)])
+          for name in ("vl_x0", "seeds", "home_center", "lane_idx")}
+    leader0 = None if a.leader0 is None else np.concatenate([a.leader0, b.leader0])
+    return replace(a, drivers=DriverParams(**dp), leader0=leader0, **kw)
+
+
 def _splice(sim: SimState, params: SimParams, new_sim: SimState, new_params: SimParams,
             idx: NDArray[np.int64]) -> tuple[SimState, SimParams]:
     """Replace scenarios ``idx`` of a batch by freshly sampled ones."""
@@ -72,6 +95,49 @@ def _splice(sim: SimState, params: SimParams, new_sim: SimState, new_params: Sim
     dp = replace(params.drivers, **_splice_fields(params.drivers, new_params.drivers, idx, dnames))
     pk = _splice_fields(params, new_params, idx, ["vl_x0", "seeds", "home_center", "lane_idx", "leader0"])
     return SimState(sc, ds), replace(params, drivers=dp, **pk)
+
+
+def _splice_fresh(sim: SimState, params: SimParams, new_sim: SimState, new_params: SimParams,
+                  idx: NDArray[np.int64]) -> tuple[SimState, SimParams]:
+    """:func:`_splice` for a state just returned by the step kernel and not yet published.
+
+    Its packed blocks (the arrays behind ``x, y, v, a, vy`` and the driver state) belong to
+    nobody else yet, so rows ``idx`` are written into them in place; the arrays the state shares
+    with earlier states (``t`` is rebuilt, ``length``, ``width``, ``present``) and every
+    params array are copied, and the packed kernel arguments are spliced instead of re-stacked.
+    Falls back to :func:`_splice` for states without blocks.
+    """
+    sc, ds = sim.scene, sim.drivers
+    kin, dblk = sc.__dict__.get("_blk"), ds.__dict__.get("_blk")
+    kargs = params.__dict__.get("_kargs")
+    if kin is None or dblk is None or kargs is None:
+        return _splice(sim, params, new_sim, new_params, idx)
+    ns, nd = new_sim.scene, new_sim.drivers
+    for k, name in enumerate(("x", "y", "v", "a", "vy")):
+        kin[k, idx] = getattr(ns, name)
+    dflt, dint, dsm = dblk
+    for k, name in enumerate(("lc_t0", "lc_y0", "lc_dur", "noise")):
+        dflt[k, idx] = getattr(nd, name)
+    for k, name in enumerate(("n_changes", "pass_steps", "standoff_steps", "interaction_step", "merge_step")):
+        dint[k, idx] = getattr(nd, name)
+    dsm[0, idx], dsm[1, idx] = nd.host_mode, nd.decision
+    ds.forced[idx] = nd.forced
+    shared = _splice_fields(sc, ns, idx, ["t", "length", "width", "present"])
+    for arr in shared.values():
+        arr.setflags(write=False)
+    scene = SceneState(x=sc.x, y=sc.y, v=sc.v, a=sc.a, vy=sc.vy, **shared)
+    object.__setattr__(scene, "_blk", kin)
+    dnames = [f.name for f in fields(DriverParams)]
+    dp = replace(params.drivers, **_splice_fields(params.drivers, new_params.drivers, idx, dnames))
+    pk = _splice_fields(params, new_params, idx, ["vl_x0", "seeds", "home_center", "lane_idx", "leader0"])
+    new_p = replace(params, drivers=dp, **pk)
+    pf, pb, pi, lanes, consts = kargs
+    npf, npb, npi, _, _ = _kernel_args(new_params)
+    pf, pb, pi = pf.copy(), pb.copy(), pi.copy()
+    pf[:, idx], pb[:, idx], pi[:, idx] = npf, npb, npi
+    object.__setattr__(new_p, "_kargs", (pf, pb, pi, lanes, consts))
+    object.__setattr__(new_p, "_kconst", consts)
+    return SimState(scene, ds), new_p
 
 
 class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
@@ -117,12 +183,37 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self.params: SimParams | None = None
         self._needs_reset = np.zeros(num_envs, bool)
         self._mask: NDArray[np.bool_] | None = None
+        self._pool: tuple[SimState, SimParams, int] | None = None
+        self._pool_pos = 0
+        self._pool_size = 256
         self._full: NDArray[np.float64] | None = None
 
     def _new(self, n: int) -> tuple[SimState, SimParams]:
-        seeds = self._seed_rng.integers(0, 2**62, n)
-        sim, params, _ = sample_scenarios(seeds, self.preset, self.road, self.time, self.dyn)
-        return sim, params
+        """The next ``n`` scenarios of the seed stream.
+
+        Autoresets take them from a pool sampled ahead in one batch (sampling has a large fixed
+        cost per call). The seeds are the same as drawing them ``n`` at a time (``integers``
+        over a power-of-two range uses one 64-bit draw per value) and a scenario depends only on
+        its seed, so pooling changes no value.
+        """
+        if n >= self._pool_size:
+            seeds = self._seed_rng.integers(0, 2**62, n)
+            sim, params, _ = sample_scenarios(seeds, self.preset, self.road, self.time, self.dyn)
+            return sim, params
+        if self._pool is None or self._pool_pos + n > self._pool[2]:
+            left = None
+            if self._pool is not None and self._pool_pos < self._pool[2]:
+                left = np.arange(self._pool_pos, self._pool[2])
+                left = (self._pool[0].take(left), self._pool[1].take(left))
+            seeds = self._seed_rng.integers(0, 2**62, self._pool_size)
+            sim, params, _ = sample_scenarios(seeds, self.preset, self.road, self.time, self.dyn)
+            if left is not None:  # keep the order of the stream: leftovers first
+                sim = _concat_sims(left[0], sim)
+                params = _concat_params(left[1], params)
+            self._pool, self._pool_pos = (sim, params, sim.scene.batch_size), 0
+        idx = np.arange(self._pool_pos, self._pool_pos + n)
+        self._pool_pos += n
+        return self._pool[0].take(idx), self._pool[1].take(idx)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[NDArray[np.float32], dict[str, Any]]:
@@ -130,6 +221,8 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         ss = np.random.SeedSequence(seed)
         a, b = ss.spawn(2)
         self._seed_rng = np.random.default_rng(a)
+        self._pool = None
+        self._pool_pos = 0
         self._rng = np.random.default_rng(b)
         self.sim, self.params = self._new(self.num_envs)
         self._needs_reset[:] = False
@@ -193,7 +286,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         rs = np.flatnonzero(self._needs_reset)
         if rs.size:
             new_sim, new_params = self._new(rs.size)
-            sim, self.params = _splice(sim, self.params, new_sim, new_params, rs)
+            sim, self.params = _splice_fresh(sim, self.params, new_sim, new_params, rs)
             reward[rs] = 0.0
             terminated[rs] = False
             truncated[rs] = False
