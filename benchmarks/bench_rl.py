@@ -2,8 +2,8 @@
 
     python benchmarks/bench_rl.py [--steps 2048] [--hw-steps 200] [--predictor uniform]
 
-Trains stable-baselines3 PPO (MlpPolicy 64x64, CPU, 1 thread, 4 epochs; minibatch 256 on
-mergebench's roll-outs of 1,024 steps, 64 on highway-env's of 128) for ``--steps`` environment steps
+Trains stable-baselines3 PPO (MlpPolicy 64x64, CPU, 1 thread, 4 epochs; minibatch 64 (or
+``--batch-size``) on mergebench's roll-outs of 1,024 steps, 64 on highway-env's of 128) for ``--steps`` environment steps
 on :func:`eval.rl.make_vec_env` (``--n-envs`` episodes batched: one simulator step and one
 what-if query for all; ``--n-envs 1``: the single env :func:`eval.rl.make_env` with the what-if
 observation wrapper; one step = one decision: pick a candidate plan, follow it 0.5 s;
@@ -44,6 +44,7 @@ def main() -> None:
     p.add_argument("--hw-steps", type=int, default=200, help="PPO steps on highway-env merge-v0 (0: skip)")
     p.add_argument("--predictor", default="hmm", help="predictor of the reaction probabilities")
     p.add_argument("--n-envs", type=int, default=64, help="batched envs (1: the single wrapped env)")
+    p.add_argument("--batch-size", type=int, default=64, help="PPO minibatch size on mergebench")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="also write the figures to this JSON file")
     a = p.parse_args()
@@ -54,7 +55,7 @@ def main() -> None:
     pred = train_predictor(a.predictor, n_cases=20, seed=a.seed)
     env = make_env(pred) if a.n_envs == 1 else make_vec_env(pred, a.n_envs)
     n_steps = max(1, min(1024, a.steps) // a.n_envs)
-    t_ours = _ppo_time(env, a.steps, n_steps, a.seed, min(256, n_steps * a.n_envs))
+    t_ours = _ppo_time(env, a.steps, n_steps, a.seed, min(a.batch_size, n_steps * a.n_envs))
     out = {"mergebench_steps": a.steps, "mergebench_wall_s": t_ours,
            "mergebench_steps_per_s": a.steps / t_ours,
            "mergebench_100k_s": 100_000 * t_ours / a.steps,

@@ -601,7 +601,7 @@ def run_ppo_example(
     eval_episodes: int = 50,
     seed: int = 0,
     n_steps: int = 1024,
-    batch_size: int = 256,
+    batch_size: int = 64,
     baselines: Sequence[str] = ("gap", "risk"),
     progress: bool = True,
     log: Any = print,

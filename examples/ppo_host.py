@@ -30,7 +30,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--eval-episodes", type=int, default=50, help="closed-loop evaluation episodes")
     p.add_argument("--n-steps", type=int, default=1024, help="PPO roll-out length (all envs together)")
     p.add_argument("--n-envs", type=int, default=64, help="envs batched (one sim step, one what-if query)")
-    p.add_argument("--batch-size", type=int, default=256, help="PPO minibatch size")
+    p.add_argument("--batch-size", type=int, default=64,
+                   help="PPO minibatch size (256: about 25%% faster, but a weaker agent at 100k steps)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/ppo_host", help="output directory")
     p.add_argument("--no-progress", action="store_true")
