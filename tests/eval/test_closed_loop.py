@@ -160,12 +160,8 @@ def test_same_seed_same_log() -> None:
     cfg = ClosedLoopConfig(max_time=6.0)
     a = run_episode(P.make("risk"), _constant(2), seed=3, config=cfg)
     b = run_episode(P.make("risk"), _constant(2), seed=3, config=cfg)
-    # the discrete content is identical; numbers agree to ~1e-8 only, because the prototypes'
-    # OSQP solvers are reused (warm-started) across calls in merge_env.prototypes
-    keys = ("chosen", "truth_choice", "label", "branch_pattern", "realised_pattern", "step")
-    assert [[d[k] for k in keys] for d in a.decisions] == [[d[k] for k in keys] for d in b.decisions]
-    np.testing.assert_allclose(a.trajectory, b.trajectory, rtol=0, atol=1e-6)
-    np.testing.assert_allclose([d["probs"] for d in a.decisions], [d["probs"] for d in b.decisions], atol=1e-6)
+    assert a.decisions == b.decisions  # bit-identical records
+    np.testing.assert_array_equal(a.trajectory, b.trajectory)
 
 
 def test_replay_mode_is_executed_only(tmp_path) -> None:
