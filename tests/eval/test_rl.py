@@ -132,3 +132,10 @@ def test_batched_vec_env_matches_single_envs(uniform) -> None:
                 ended += 1
             np.testing.assert_allclose(obs_v[i], o, atol=1e-5)
     assert ended >= 3
+
+
+def test_gymnasium_env_checker(uniform) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(PlanChoiceEnv(render_mode="rgb_array"))
+    check_env(make_env(uniform), skip_render_check=True)
