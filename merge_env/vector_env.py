@@ -127,14 +127,20 @@ def _splice_fresh(sim: SimState, params: SimParams, new_sim: SimState, new_param
         arr.setflags(write=False)
     scene = SceneState(x=sc.x, y=sc.y, v=sc.v, a=sc.a, vy=sc.vy, **shared)
     object.__setattr__(scene, "_blk", kin)
-    dnames = [f.name for f in fields(DriverParams)]
-    dp = replace(params.drivers, **_splice_fields(params.drivers, new_params.drivers, idx, dnames))
-    pk = _splice_fields(params, new_params, idx, ["vl_x0", "seeds", "home_center", "lane_idx", "leader0"])
-    new_p = replace(params, drivers=dp, **pk)
+    # params: splice the packed kernel arguments and make the per-driver fields views of them
+    # (one copy per block instead of one per field)
     pf, pb, pi, lanes, consts = kargs
     npf, npb, npi, _, _ = _kernel_args(new_params)
     pf, pb, pi = pf.copy(), pb.copy(), pi.copy()
     pf[:, idx], pb[:, idx], pi[:, idx] = npf, npb, npi
+    d, nd_ = params.drivers, new_params.drivers
+    small = _splice_fields(d, nd_, idx, ["traffic_speed", "wave_period", "wave_phase", "lane_speed"])
+    dp = replace(d, v0=pf[0], T=pf[1], a=pf[2], b=pf[3], s0=pf[4], crit_lead=pb[0],
+                 crit_lag=pb[1], lc_dur=pb[2], nudge=pb[3], host_desired=pb[4], patience=pb[5],
+                 courtesy=pb[6], **small)
+    pk = _splice_fields(params, new_params, idx, ["vl_x0", "seeds", "lane_idx"])
+    new_p = replace(params, drivers=dp, home_center=pf[5],
+                    leader0=pi[0] if params.leader0 is not None else None, **pk)
     object.__setattr__(new_p, "_kargs", (pf, pb, pi, lanes, consts))
     object.__setattr__(new_p, "_kconst", consts)
     return SimState(scene, ds), new_p
