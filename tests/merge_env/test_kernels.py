@@ -1,0 +1,145 @@
+"""The fused numba kernels agree bit for bit with the numpy reference path."""
+
+from dataclasses import fields
+
+import numpy as np
+import pytest
+
+import merge_env.simulator as sim_mod
+from merge_env.dynamics import collisions_of, off_road, ramp_end_reached
+from merge_env.gym_env import RampMergeEnv
+from merge_env.parallel_env import RampMergeParallelEnv, observe
+from merge_env.simulator import Override, kernel_consts, sample_scenarios, sim_step, simulate_cases
+from merge_env.state import HOST, TARGET
+from merge_env.vector_env import RampMergeVectorEnv
+
+
+@pytest.fixture
+def numpy_path(monkeypatch):
+    """Context: force the numpy reference path inside the test."""
+
+    class _Ctx:
+        def __enter__(self):
+            monkeypatch.setattr(sim_mod, "_KERNELS", False)
+
+        def __exit__(self, *exc):
+            monkeypatch.setattr(sim_mod, "_KERNELS", None)
+
+    return _Ctx()
+
+
+def _same(a, b, path=""):
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            _same(a[k], b[k], f"{path}/{k}")
+    elif isinstance(a, tuple | list):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _same(x, y, f"{path}[{i}]")
+    elif isinstance(a, np.ndarray):
+        assert a.shape == b.shape and a.dtype == b.dtype, path
+        assert np.array_equal(a, b, equal_nan=True), path
+    else:
+        assert a == b or (a != a and b != b), (path, a, b)
+
+
+def _state_equal(s1, s2):
+    for part in ("scene", "drivers"):
+        for f in fields(getattr(s1, part)):
+            _same(getattr(getattr(s1, part), f.name), getattr(getattr(s2, part), f.name), f.name)
+
+
+def test_kernels_are_available():
+    assert sim_mod._kernels()
+
+
+@pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate", "free_flow"])
+def test_simulate_cases_identical(preset, numpy_path):
+    seeds = [3, 17, 101, 2024]
+    fast, c_fast = simulate_cases(seeds, preset)
+    with numpy_path:
+        ref, c_ref = simulate_cases(seeds, preset)
+    assert c_fast == c_ref and len(fast) == len(ref)
+    for a, b in zip(fast, ref):
+        assert a.equals(b) and a.meta == b.meta
+
+
+def test_sim_step_with_overrides_identical(numpy_path):
+    sim0, params, eps = sample_scenarios(range(8), n_steps=80)
+    B, V = sim0.scene.x.shape
+    rng = np.random.default_rng(0)
+    for masks in ([HOST], [HOST, TARGET], [TARGET], []):
+        mask = np.zeros((B, V), bool)
+        mask[:, masks] = True
+        mask[0] = False  # one scenario model-driven
+        a, b = sim0, sim0
+        for k in range(80):
+            act = np.stack([rng.uniform(-4, 3, (B, V)), rng.uniform(-1.5, 1.0, (B, V))], -1)
+            ov = Override(act_mask=mask, actions=act)
+            a = sim_step(a, params, eps[:, k], ov)
+            with numpy_path:
+                b = sim_step(b, params, eps[:, k], ov)
+            _state_equal(a, b)
+
+
+def test_observation_and_event_kernels_identical():
+    sim, params, eps = sample_scenarios(range(50), n_steps=60)
+    c = kernel_consts(params)
+    for k in range(60):
+        sim = sim_step(sim, params, eps[:, k])
+        sc = sim.scene
+        frac = sc.t / 300
+        for ego, other in ((HOST, TARGET), (TARGET, HOST)):
+            _same(observe(sc, params.road, ego, other, frac, c), observe(sc, params.road, ego, other, frac))
+        col_h, col_t, offr, rend, ttc = sim_mod._kernels().events_kernel(
+            sc.x, sc.y, sc.v, sc.length, sc.width, sc.present, c)
+        cm = collisions_of(sc, (HOST, TARGET))
+        _same((col_h, col_t), (cm[:, 0], cm[:, 1]))
+        _same(offr, off_road(sc, params.road)[:, HOST])
+        _same(rend, ramp_end_reached(sc, params.road)[:, HOST])
+        _same(ttc, sim_mod._ttc(sc))
+
+
+def test_batched_sampling_identical(monkeypatch):
+    seeds = [0, 5, 99, 2**40 + 1]
+    a = sample_scenarios(seeds, "us101_moderate", n_steps=7)
+    monkeypatch.setattr(sim_mod, "_AFFINE_UNIFORM", False)
+    b = sample_scenarios(seeds, "us101_moderate", n_steps=7)
+    _state_equal(a[0], b[0])
+    _same(a[2], b[2])
+    for f in fields(a[1].drivers):
+        _same(getattr(a[1].drivers, f.name), getattr(b[1].drivers, f.name), f.name)
+    for name in ("vl_x0", "seeds", "home_center", "lane_idx", "leader0"):
+        _same(getattr(a[1], name), getattr(b[1], name), name)
+
+
+def _run_envs():
+    rng = np.random.default_rng(1)
+    out = []
+    env = RampMergeEnv()
+    out.append(env.reset(seed=3)[0])
+    for k in range(150):
+        res = env.step(np.array([rng.uniform(-3, 2), rng.uniform(-1.5, 0.5)], np.float32))
+        out.append(res)
+        if res[2] or res[3]:
+            out.append(env.reset(seed=k)[0])
+    penv = RampMergeParallelEnv()
+    out.append(penv.reset(seed=4)[0])
+    for k in range(150):
+        out.append(penv.step({"host": np.array([rng.uniform(-3, 2), rng.uniform(-1.5, 0.5)], np.float32),
+                              "target": np.array([rng.uniform(-2, 1)], np.float32)}))
+        if not penv.agents:
+            out.append(penv.reset(seed=k)[0])
+    venv = RampMergeVectorEnv(24, max_steps=40)
+    out.append(venv.reset(seed=2)[0])
+    for _ in range(100):
+        out.append(venv.step(np.stack([rng.uniform(-3, 2, 24), rng.uniform(-1.5, 0.5, 24)], 1)))
+    return out
+
+
+def test_envs_identical(numpy_path):
+    fast = _run_envs()
+    with numpy_path:
+        ref = _run_envs()
+    _same(fast, ref)
