@@ -18,7 +18,6 @@ import contextlib
 import json
 import os
 import platform
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
@@ -26,6 +25,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from merge_env.io import atomic_write_text
 
 __all__ = ["DEFAULT_PREDICTORS", "BenchConfig", "run_benchmark"]
 
@@ -84,17 +85,6 @@ def _versions() -> dict[str, str]:
         except PackageNotFoundError:
             out[pkg] = "not installed"
     return out
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _default_cases(cfg: BenchConfig, progress: bool) -> list[Any]:
@@ -213,14 +203,14 @@ def run_benchmark(
 
     # ------------------------------------------------------------- reports
     log("[3/4] writing results.json, table.md and plots")
-    _atomic_write_text(out / "results.json", json.dumps(results, indent=2, sort_keys=False) + "\n")
+    atomic_write_text(out / "results.json", json.dumps(results, indent=2, sort_keys=False) + "\n")
     table = format_table(results)
-    _atomic_write_text(out / "table.md", "# mergebench benchmark\n\n" + table)
+    atomic_write_text(out / "table.md", "# mergebench benchmark\n\n" + table)
     t2 = time.perf_counter()
     _write_plots(out, test, probs_by_pred)
     timings["plots_s"] = time.perf_counter() - t2
     timings["total_s"] = time.perf_counter() - t0
-    _atomic_write_text(out / "timings.json", json.dumps(timings, indent=2) + "\n")
+    atomic_write_text(out / "timings.json", json.dumps(timings, indent=2) + "\n")
 
     log("[4/4] done\n")
     log(table)

@@ -21,7 +21,6 @@ from __future__ import annotations
 import inspect
 import json
 import os
-import tempfile
 import zipfile
 from abc import ABC, abstractmethod
 from pathlib import Path
@@ -31,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import logsumexp
 
+from merge_env.io import atomic_path
 from merge_env.samples import QueryBatch, SampleBatch
 
 __all__ = [
@@ -290,16 +290,8 @@ class ReactionPredictor(ABC):
         if any(v.dtype == object for v in payload.values()):
             raise TypeError(f"{type(self).__name__}: object arrays cannot be saved safely")
         payload[_META_KEY] = np.array(json.dumps(meta, default=_json_default))
-        p.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=p.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, **payload)
-            os.replace(tmp, p)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_path(p, suffix=".npz") as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **payload)
         return p
 
     @classmethod

@@ -14,7 +14,6 @@ adds the per-sample metric contributions, probabilities, ground truths and case 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -88,24 +87,11 @@ def score(
     return out
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    import tempfile
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def run(args: argparse.Namespace) -> int:
     import numpy as np
     from tqdm.auto import tqdm
 
+    from merge_env.io import atomic_write_json
     from merge_env.samples import split_by_case
     from predictors.registry import load_model
 
@@ -172,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
             "gt": test.gt.tolist(),
             "probs": per_sample,
         }
-    _atomic_write(Path(args.out), json.dumps(out, indent=2) + "\n")
+    atomic_write_json(args.out, out)
     print(f"{'predictor':<20} {'B':>7} {'G':>7} {'C':>7} {'D':>7} {'Bc':>7}  N={len(test)}")
     for label, r in results.items():
         print(f"{label:<20} {r['B']:7.4f} {r['G']:7.4f} {r['C']:7.4f} {r['D']:7.4f} {r['Bc']:7.4f}")

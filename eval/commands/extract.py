@@ -30,20 +30,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _atomic_json(obj: Any, path: Path) -> None:
-    import os
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(obj, fh, indent=1, sort_keys=True)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def run(args: argparse.Namespace) -> int:
     """Read and extract every file first, then write one shard per file and the summary.
 
@@ -54,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
 
     from merge_env.data.cases import write_cases
     from merge_env.data.extract import ExtractConfig, extract_cases, merge_summaries
+    from merge_env.io import atomic_write_json
     from merge_env.road import RoadGeometry
 
     files = [Path(f) for f in args.files]
@@ -97,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
             "problems": summ.get("problems", [])})
     total = merge_summaries([s for _, _, s in results])
     total["per_file"] = per_file
-    _atomic_json(total, out / "summary.json")
+    atomic_write_json(out / "summary.json", total, indent=1, sort_keys=True)
     print(json.dumps({k: v for k, v in total.items() if k != "per_file"}, indent=1,
                      sort_keys=True))
     return 0

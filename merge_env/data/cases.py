@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -50,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from merge_env.config import Outcome
+from merge_env.io import atomic_path
 from merge_env.tracks import Case, Track
 
 __all__ = [
@@ -239,15 +239,8 @@ def write_cases(cases: Sequence[Case], path: str | os.PathLike[str]) -> Path:
 
     path = Path(path)
     table = cases_to_table(list(cases))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         pq.write_table(table, tmp, compression="zstd")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 

@@ -50,6 +50,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.data.extract import ExtractConfig, VehicleTable, extract_cases
+from merge_env.io import atomic_path
 from merge_env.road import RoadGeometry
 from merge_env.tracks import MAX_SPEED, Case, Track
 
@@ -385,7 +386,6 @@ def write_commonroad(
         The path written.
     """
     _require_commonroad()
-    import tempfile
     import warnings
 
     from commonroad.common.common_lanelet import LaneletType
@@ -490,19 +490,10 @@ def write_commonroad(
         scenario.add_objects(DynamicObstacle(int(t.vehicle_id) + id_offset, otype, shape, init,
                                              pred))
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmpdir = tempfile.mkdtemp(prefix=f".{p.stem}.", dir=p.parent)
-    tmp = os.path.join(tmpdir, p.name)
-    try:
-        writer = CommonRoadFileWriter(scenario, PlanningProblemSet(), author="mergebench",
-                                      affiliation="mergebench", source="mergebench synthetic",
-                                      tags=set(), decimal_precision=4,
-                                      file_format=FileFormat.XML)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)
-            writer.write_to_file(tmp, OverwriteExistingFile.ALWAYS)
-        os.replace(tmp, p)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
-        os.rmdir(tmpdir)
+    writer = CommonRoadFileWriter(scenario, PlanningProblemSet(), author="mergebench",
+                                  affiliation="mergebench", source="mergebench synthetic",
+                                  tags=set(), decimal_precision=4, file_format=FileFormat.XML)
+    with atomic_path(p, suffix=".xml") as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        writer.write_to_file(str(tmp), OverwriteExistingFile.ALWAYS)
     return p

@@ -51,7 +51,6 @@ from __future__ import annotations
 
 import enum
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +59,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from merge_env.io import atomic_path
 from merge_env.tracks import MAX_SPEED, Case, Track
 
 __all__ = [
@@ -943,20 +943,13 @@ def write_ngsim_columns(
             names.append(c)
             arrays.append(pa.array([location] * n if c == "Location" else [None] * n, pa.string()))
     table = pa.table(arrays, names=names)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    os.close(fd)
-    try:
-        opts = pacsv.WriteOptions(
-            include_header=form is not NgsimForm.TXT,
-            delimiter=" " if form is NgsimForm.TXT else ",",
-            quoting_style="none",
-        )
+    opts = pacsv.WriteOptions(
+        include_header=form is not NgsimForm.TXT,
+        delimiter=" " if form is NgsimForm.TXT else ",",
+        quoting_style="none",
+    )
+    with atomic_path(p) as tmp:
         pacsv.write_csv(table, tmp, write_options=opts)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return p
 
 

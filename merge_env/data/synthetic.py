@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import time as _time
 from collections.abc import Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -44,6 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.config import DEFAULT_TIME, Outcome, TimeConfig
+from merge_env.io import atomic_write_json
 from merge_env.tracks import Case
 
 __all__ = [
@@ -162,17 +162,6 @@ def generate_cases(
 
 
 # ----------------------------------------------------------------------------- files
-def _atomic_json(obj: Any, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(obj, fh, indent=1, sort_keys=True)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _shard_name(k: int, ngsim_format: bool) -> str:
     return f"trajectories-{k:05d}.txt" if ngsim_format else f"cases-{k:05d}.parquet"
 
@@ -331,7 +320,7 @@ def generate(
     else:
         manifest = {"format": _FORMAT, "version": _VERSION, "params": params, "shards": {},
                     "complete": False}
-    _atomic_json(manifest, mpath)
+    atomic_write_json(mpath, manifest, indent=1, sort_keys=True)
 
     def done_plan() -> tuple[list[int], int | None]:
         """Shards needed so far (contiguous from 0) and whether the count is reached."""
@@ -376,7 +365,7 @@ def generate(
                 for k in todo[:1]:
                     kk, rec = _shard_job(*job_args, k, shard_size, *tail, None)
                     manifest["shards"][str(kk)] = rec
-                    _atomic_json(manifest, mpath)
+                    atomic_write_json(mpath, manifest, indent=1, sort_keys=True)
             else:
                 for k in todo[: max(0, 2 * workers - len(running))]:
                     running[pool.submit(_shard_job, *job_args, k, shard_size, *tail, None)] = k
@@ -386,7 +375,7 @@ def generate(
                         running.pop(fut)
                         kk, rec = fut.result()
                         manifest["shards"][str(kk)] = rec
-                        _atomic_json(manifest, mpath)
+                        atomic_write_json(mpath, manifest, indent=1, sort_keys=True)
             if bar is not None:
                 bar.n = progress_total()
                 bar.refresh()
@@ -419,13 +408,13 @@ def generate(
         f.unlink(missing_ok=True)
         del manifest["shards"][k]
     manifest["complete"] = True
-    _atomic_json(manifest, mpath)
+    atomic_write_json(mpath, manifest, indent=1, sort_keys=True)
     summary = _summary(manifest, needed)
     el = _time.perf_counter() - t0
     summary["seconds"] = round(el, 3)
     summary["cases_per_minute"] = round(summary["cases"] / el * 60.0, 1) if el > 0 else None
     summary["workers"] = int(workers)
-    _atomic_json(summary, out / SUMMARY)
+    atomic_write_json(out / SUMMARY, summary, indent=1, sort_keys=True)
     return summary
 
 
