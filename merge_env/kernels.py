@@ -29,7 +29,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-__all__ = ["N_CONST", "events_kernel", "observe_kernel", "pack_constants", "sim_step_kernel"]
+__all__ = ["N_CONST", "events_kernel", "observe_kernel", "pack_constants", "roll_events_kernel", "sim_step_kernel"]
 
 # ---------------------------------------------------------------- packed scalar constants
 K_DT = 0  # time.dt [s] (driver models)
@@ -546,3 +546,37 @@ def events_kernel(x, y, v, length, width, present, c):
         else:
             ttc[b] = np.inf
     return col[:, 0].copy(), col[:, 1].copy(), offr, rend, ttc
+
+
+@njit(cache=True, error_model="numpy")
+def roll_events_kernel(x, y, length, width, present, c):
+    """Per-scenario ``(any_collision, host_bad)``, both ``(B,)`` bool, for the case generator.
+
+    ``any_collision``: some pair of present bodies overlaps (``collision_matrix(...).any()``);
+    ``host_bad``: the host is off the road or ran out of ramp (``off_road | ramp_end_reached``).
+    """
+    B, V = x.shape
+    col = np.zeros(B, np.bool_)
+    bad = np.zeros(B, np.bool_)
+    me, le = c[K_MERGE_EDGE], c[K_LEFT_EDGE]
+    for b in range(B):
+        hit = False
+        for i in range(V):
+            if not present[b, i]:
+                continue
+            xi, yi, li, hi = x[b, i], y[b, i], length[b, i], 0.5 * width[b, i]
+            for j in range(i + 1, V):
+                if present[b, j] and (xi > x[b, j] - length[b, j]) and (xi - li < x[b, j]) and (
+                        abs(yi - y[b, j]) < hi + 0.5 * width[b, j]):
+                    hit = True
+                    break
+            if hit:
+                break
+        col[b] = hit
+        if present[b, 0]:
+            xh, yh, wh = x[b, 0], y[b, 0], width[b, 0]
+            half = wh / 2.0
+            right = _mx(me + _ramp_width(xh, c), me)
+            on = ((yh - half) >= le - 1e-9) and ((yh + half) <= right + 1e-9)
+            bad[b] = (not on) or ((yh >= me) and (_ramp_width(xh, c) < wh))
+    return col, bad

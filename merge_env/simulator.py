@@ -948,9 +948,15 @@ def _roll(
     for k in range(max_steps):
         sim = sim_step(sim, params, eps[:, k])
         sc = sim.scene
-        traj[:, k + 1] = sc.kinematics()
-        col = collision_matrix(sc).any(axis=(1, 2))
-        bad = (off_road(sc, road) | ramp_end_reached(sc, road))[:, HOST]
+        kin = sc.__dict__.get("_blk")
+        if kin is not None:
+            traj[:, k + 1] = kin[:4].transpose(1, 2, 0)
+            col, bad = _kernels().roll_events_kernel(sc.x, sc.y, sc.length, sc.width, sc.present,
+                                                     kernel_consts(params))
+        else:
+            traj[:, k + 1] = sc.kinematics()
+            col = collision_matrix(sc).any(axis=(1, 2))
+            bad = (off_road(sc, road) | ramp_end_reached(sc, road))[:, HOST]
         ms = sim.drivers.merge_step
         fin = (ms >= 0) & (sc.t >= ms + post_steps)
         for b in np.flatnonzero(~done & (col | bad | fin)):
@@ -966,8 +972,11 @@ def _roll(
 
 
 def _track(vid: int, frames: NDArray[np.int64], kin: NDArray[np.float64], length: float,
-           width: float, road: RoadGeometry) -> Track:
-    lane = road.lane_of(kin[:, 0], kin[:, 1]).astype(np.int16)
+           width: float, road: RoadGeometry, lane: NDArray[np.int16] | None = None) -> Track:
+    if lane is None:
+        lane = road.lane_of(kin[:, 0], kin[:, 1]).astype(np.int16)
+    else:
+        lane = np.ascontiguousarray(lane)
     return Track(vid, frames, kin[:, 0], kin[:, 1], np.maximum(kin[:, 2], 0.0), kin[:, 3], lane,
                  length, width)
 
@@ -980,8 +989,10 @@ def _build_case(
     kin = traj[b, : end + 1]  # (S, V, 4)
     frames = np.arange(end + 1, dtype=np.int64)
     sc = sim0.scene
+    lanes = road.lane_of(kin[:, :, 0], kin[:, :, 1]).astype(np.int16)  # (S, V), one call
     tracks = [
-        _track(i, frames, kin[:, i], float(sc.length[b, i]), float(sc.width[b, i]), road)
+        _track(i, frames, kin[:, i], float(sc.length[b, i]), float(sc.width[b, i]), road,
+               lanes[:, i])
         for i in range(sc.n_vehicles)
     ]
     merge_frame = int(ds.merge_step[0])
