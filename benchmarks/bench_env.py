@@ -133,6 +133,17 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=3.0, help="measuring time per env [s]")
     ap.add_argument("--scenarios", type=int, default=1000, help="vector env batch size")
     args = ap.parse_args()
+    # numba kernels: compiled on the first run (cache=True), loaded from the on-disk cache after
+    t0 = time.perf_counter()
+    from merge_env.simulator import _kernels, simulate_cases
+
+    ker = _kernels()
+    simulate_cases([0])
+    make_gym()()
+    make_vector(4)()
+    jit_s = time.perf_counter() - t0
+    cache_state = "numpy only (numba unavailable)" if not ker else (
+        "compiled or loaded from cache, see merge_env/__pycache__/kernels.*.nbi")
     rows = []
     hw, hw_c = _rate(make_highway(), args.seconds)
     rows.append(("highway-env merge-v0 (13 veh)", hw, hw_c, "steps/s", _peak_mb(make_highway, 20)))
@@ -145,8 +156,6 @@ def main() -> None:
     vec, vec_c = _rate(make_vector(args.scenarios), args.seconds)
     rows.append((f"RampMergeVectorEnv ({args.scenarios})", vec, vec_c, "scenario-steps/s",
                  _peak_mb(lambda: make_vector(args.scenarios), 10)))
-    from merge_env.simulator import simulate_cases
-
     t0, c0 = time.perf_counter(), time.process_time()
     simulate_cases(range(256))
     cpm = 256 / (time.perf_counter() - t0) * 60.0
@@ -161,6 +170,7 @@ def main() -> None:
     print(f"targets: single env >= 50x highway-env -> parallel {par / hw:.1f}x (CPU {par_c / hw_c:.1f}x), "
           f"gym {gym / hw:.1f}x (CPU {gym_c / hw_c:.1f}x); vector >= 1,000,000 scenario-steps/s -> "
           f"{vec:,.0f} wall, {vec_c:,.0f} per CPU-second")
+    print(f"kernel start-up (numba import + compile or cache load + first steps): {jit_s:.1f} s; {cache_state}")
     print(f"process peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB; "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
 
