@@ -147,7 +147,8 @@ def _ramp_width(x: float, c: NDArray[np.float64]) -> float:
 # ---------------------------------------------------------------- the step
 @njit(cache=True, error_model="numpy")
 def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes,
-                    vlx, vlv, eps, act_mask, act, use_act, host_ext_all, c):
+                    vlx, vlv, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin,
+                    host_ext_all, c):
     """One step of every scenario (see :func:`merge_env.simulator.sim_step`).
 
     Args (``B`` scenarios, ``V`` vehicles, ``L`` main lanes):
@@ -163,8 +164,10 @@ def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, 
             pi: ``(2, B, V)`` int64 fixed leader slot (-1: virtual) and clipped lane index.
             lanes: ``(L,)`` lane numbers (float). vlx, vlv: ``(B, L)`` virtual leader position
             [m] and speed [m/s] now. eps: ``(B,)`` innovations. act_mask: ``(B, V)`` bool, act:
-            ``(B, V, 2)`` overriding actions (used if ``use_act``). host_ext_all: every host is
-            externally driven (skip the host model). c: packed constants (:func:`pack_constants`).
+            ``(B, V, 2)`` overriding actions (used if ``use_act``). kin_mask: ``(B, V)`` bool,
+            kin_over: ``(B, V, 5)`` kinematics ``x, y, v, a, vy`` imposed after the step (used if
+            ``use_kin``). host_ext_all: every host is externally driven (skip the host model).
+            c: packed constants (:func:`pack_constants`).
 
     Returns:
         ``(t, kin, dflt, dint, dsmall, forced, bad)``: the next state in the same layout and
@@ -401,12 +404,15 @@ def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, 
             yn = y[b, i] + vyn * ddt
             if not present[b, i]:
                 xn, yn, vn, an, vyn = xi, y[b, i], vi, 0.0, 0.0
+            if use_kin and kin_mask[b, i]:
+                xn, yn, vn = kin_over[b, i, 0], kin_over[b, i, 1], kin_over[b, i, 2]
+                an, vyn = kin_over[b, i, 3], kin_over[b, i, 4]
             x_n[b, i], y_n[b, i], v_n[b, i], a_n[b, i], vy_n[b, i] = xn, yn, vn, an, vyn
         tn = t[b] + 1
         t_n[b] = tn
         # ---- host phase from its position when a policy drives it
         xhn, yhn = x_n[b, 0], y_n[b, 0]
-        if use_act and act_mask[b, 0]:
+        if (use_act and act_mask[b, 0]) or (use_kin and kin_mask[b, 0]):
             gm = _APPROACH if xhn < gore else _SEEK
             if yhn - hwh < c[K_MERGE_EDGE] - intrude:
                 gm = _CHANGING

@@ -797,7 +797,7 @@ def _use_kernel(params: SimParams, override: Override | None) -> bool:
     return (
         params.leader0 is not None
         and params.dyn.accel_noise == 0
-        and (override is None or (override.kin_mask is None and override.present is None))
+        and (override is None or override.kin_mask is not None or override.present is None)
         and bool(_kernels())
     )
 
@@ -820,6 +820,16 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
         use, ext = True, bool(mask[:, HOST].all())
     else:
         mask, act, use, ext = _NO_MASK, _NO_ACT, False, False
+    if override is not None and override.kin_mask is not None:
+        kmask = np.ascontiguousarray(override.kin_mask, dtype=np.bool_)
+        kin_o = np.ascontiguousarray(override.kin, dtype=np.float64)
+        if kmask.shape != (B, V) or kin_o.shape != (B, V, 5):
+            raise ValueError(f"sim_step.override: expected kin_mask {(B, V)} and kin {(B, V, 5)}, "
+                             f"got {kmask.shape} and {kin_o.shape}")
+        use_kin = True
+        ext = ext or bool(kmask[:, HOST].all())
+    else:
+        kmask, kin_o, use_kin = _NO_MASK, _NO_KIN, False
     # virtual leaders (numpy: its sin / cos, as in the reference path)
     d, dt = params.drivers, params.time.dt
     t_col = (sc.t * dt)[:, None]
@@ -841,15 +851,19 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
     t_n, kin_n, dflt, dint, dsm, forced, bad = _kernels().sim_step_kernel(
         sc.t, kin, sc.length, sc.width, sc.present, dblk[0], dblk[1], dblk[2],
         np.asarray(ds.forced, np.bool_), pf, pb, pi, lanes, vlx, vlv,
-        np.ascontiguousarray(eps[:, 0]), mask, act, use, ext, const,
+        np.ascontiguousarray(eps[:, 0]), mask, act, use, kmask, kin_o, use_kin, ext, const,
     )
     if bad:
         raise ValueError("step.actions: non-finite (NaN or inf) action")
     x, y, v, a, vy = kin_n
     for arr in (t_n, x, y, v, a, vy):
         arr.setflags(write=False)
+    present = sc.present
+    if override is not None and override.present is not None:
+        present = np.array(override.present, dtype=np.bool_)
+        present.setflags(write=False)
     scene = SceneState(t=t_n, x=x, y=y, v=v, a=a, vy=vy, length=sc.length, width=sc.width,
-                       present=sc.present)
+                       present=present)
     object.__setattr__(scene, "_blk", kin_n)
     drivers = DriverState(
         host_mode=dsm[0], lc_t0=dflt[0], lc_y0=dflt[1], lc_dur=dflt[2], forced=forced,
@@ -862,6 +876,7 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
 
 _NO_MASK = np.zeros((1, 1), np.bool_)
 _NO_ACT = np.zeros((1, 1, 2))
+_NO_KIN = np.zeros((1, 1, 5))
 
 
 def sim_step(

@@ -83,6 +83,33 @@ def test_sim_step_with_overrides_identical(numpy_path):
             _state_equal(a, b)
 
 
+def test_sim_step_with_kinematic_overrides_identical(numpy_path):
+    """Host placed kinematically (as branch, the closed loop and eval.rl do), with and without
+    a presence override and action overrides of the target."""
+    sim0, params, eps = sample_scenarios(range(6), n_steps=60)
+    B, V = sim0.scene.x.shape
+    for act_target, rows in ((False, slice(None)), (True, slice(1, None))):
+        kmask = np.zeros((B, V), bool)
+        kmask[rows, HOST] = True
+        amask = np.zeros((B, V), bool)
+        amask[:, TARGET] = act_target
+        a = b = sim0
+        for k in range(60):
+            sc = a.scene
+            kin = np.zeros((B, V, 5))
+            kin[:, HOST] = np.stack([sc.x[:, HOST] + 0.6 + 0.01 * k, sc.y[:, HOST] - 0.03, sc.v[:, HOST],
+                                     np.full(B, 0.1), np.full(B, -0.3)], -1)
+            act = np.zeros((B, V, 2))
+            act[:, TARGET, 0] = -0.5
+            pres = np.ones((B, V), bool) if k % 2 else None
+            ov = Override(act_mask=amask if act_target else None, actions=act if act_target else None,
+                          kin_mask=kmask, kin=kin, present=pres)
+            a = sim_step(a, params, eps[:, k], ov)
+            with numpy_path:
+                b = sim_step(b, params, eps[:, k], ov)
+            _state_equal(a, b)
+
+
 def test_observation_and_event_kernels_identical():
     sim, params, eps = sample_scenarios(range(50), n_steps=60)
     c = kernel_consts(params)
