@@ -64,6 +64,17 @@ def _splice_fields(full: Any, part: Any, idx: NDArray[np.int64], names: list[str
     return out
 
 
+def _splice_rows(full: Any, part: Any, src: NDArray[np.int64], idx: NDArray[np.int64],
+                 names: list[str]) -> dict[str, Any]:
+    """Copies of arrays ``names`` of ``full`` with rows ``idx`` set to rows ``src`` of ``part``."""
+    out = {}
+    for name in names:
+        new = getattr(full, name).copy()
+        new[idx] = getattr(part, name)[src]
+        out[name] = new
+    return out
+
+
 def _concat_sims(a: SimState, b: SimState) -> SimState:
     """Scenarios of ``a`` followed by those of ``b``."""
     cat = {f.name: np.concatenate([getattr(a.scene, f.name), getattr(b.scene, f.name)])
@@ -97,32 +108,33 @@ def _splice(sim: SimState, params: SimParams, new_sim: SimState, new_params: Sim
     return SimState(sc, ds), replace(params, drivers=dp, **pk)
 
 
-def _splice_fresh(sim: SimState, params: SimParams, new_sim: SimState, new_params: SimParams,
-                  idx: NDArray[np.int64]) -> tuple[SimState, SimParams]:
+def _splice_fresh(sim: SimState, params: SimParams, src_sim: SimState, src_params: SimParams,
+                  src: NDArray[np.int64], idx: NDArray[np.int64]) -> tuple[SimState, SimParams]:
     """:func:`_splice` for a state just returned by the step kernel and not yet published.
 
     Its packed blocks (the arrays behind ``x, y, v, a, vy`` and the driver state) belong to
     nobody else yet, so rows ``idx`` are written into them in place; the arrays the state shares
     with earlier states (``t`` is rebuilt, ``length``, ``width``, ``present``) and every
     params array are copied, and the packed kernel arguments are spliced instead of re-stacked.
-    Falls back to :func:`_splice` for states without blocks.
+    Rows ``idx`` of the batch get rows ``src`` of ``src_sim`` / ``src_params`` (a sampled pool,
+    read without building a sub-batch). Falls back to :func:`_splice` for states without blocks.
     """
     sc, ds = sim.scene, sim.drivers
     kin, dblk = sc.__dict__.get("_blk"), ds.__dict__.get("_blk")
     kargs = params.__dict__.get("_kargs")
     if kin is None or dblk is None or kargs is None:
-        return _splice(sim, params, new_sim, new_params, idx)
-    ns, nd = new_sim.scene, new_sim.drivers
+        return _splice(sim, params, src_sim.take(src), src_params.take(src), idx)
+    ns, nd = src_sim.scene, src_sim.drivers
     for k, name in enumerate(("x", "y", "v", "a", "vy")):
-        kin[k, idx] = getattr(ns, name)
+        kin[k, idx] = getattr(ns, name)[src]
     dflt, dint, dsm = dblk
     for k, name in enumerate(("lc_t0", "lc_y0", "lc_dur", "noise")):
-        dflt[k, idx] = getattr(nd, name)
+        dflt[k, idx] = getattr(nd, name)[src]
     for k, name in enumerate(("n_changes", "pass_steps", "standoff_steps", "interaction_step", "merge_step")):
-        dint[k, idx] = getattr(nd, name)
-    dsm[0, idx], dsm[1, idx] = nd.host_mode, nd.decision
-    ds.forced[idx] = nd.forced
-    shared = _splice_fields(sc, ns, idx, ["t", "length", "width", "present"])
+        dint[k, idx] = getattr(nd, name)[src]
+    dsm[0, idx], dsm[1, idx] = nd.host_mode[src], nd.decision[src]
+    ds.forced[idx] = nd.forced[src]
+    shared = _splice_rows(sc, ns, src, idx, ["t", "length", "width", "present"])
     for arr in shared.values():
         arr.setflags(write=False)
     scene = SceneState(x=sc.x, y=sc.y, v=sc.v, a=sc.a, vy=sc.vy, **shared)
@@ -130,15 +142,15 @@ def _splice_fresh(sim: SimState, params: SimParams, new_sim: SimState, new_param
     # params: splice the packed kernel arguments and make the per-driver fields views of them
     # (one copy per block instead of one per field)
     pf, pb, pi, lanes, consts = kargs
-    npf, npb, npi, _, _ = _kernel_args(new_params)
+    npf, npb, npi, _, _ = _kernel_args(src_params)
     pf, pb, pi = pf.copy(), pb.copy(), pi.copy()
-    pf[:, idx], pb[:, idx], pi[:, idx] = npf, npb, npi
-    d, nd_ = params.drivers, new_params.drivers
-    small = _splice_fields(d, nd_, idx, ["traffic_speed", "wave_period", "wave_phase", "lane_speed"])
+    pf[:, idx], pb[:, idx], pi[:, idx] = npf[:, src], npb[:, src], npi[:, src]
+    d, nd_ = params.drivers, src_params.drivers
+    small = _splice_rows(d, nd_, src, idx, ["traffic_speed", "wave_period", "wave_phase", "lane_speed"])
     dp = replace(d, v0=pf[0], T=pf[1], a=pf[2], b=pf[3], s0=pf[4], crit_lead=pb[0],
                  crit_lag=pb[1], lc_dur=pb[2], nudge=pb[3], host_desired=pb[4], patience=pb[5],
                  courtesy=pb[6], **small)
-    pk = _splice_fields(params, new_params, idx, ["vl_x0", "seeds", "lane_idx"])
+    pk = _splice_rows(params, src_params, src, idx, ["vl_x0", "seeds", "lane_idx"])
     new_p = replace(params, drivers=dp, home_center=pf[5],
                     leader0=pi[0] if params.leader0 is not None else None, **pk)
     object.__setattr__(new_p, "_kargs", (pf, pb, pi, lanes, consts))
@@ -194,8 +206,8 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._pool_size = 256
         self._full: NDArray[np.float64] | None = None
 
-    def _new(self, n: int) -> tuple[SimState, SimParams]:
-        """The next ``n`` scenarios of the seed stream.
+    def _draw(self, n: int) -> tuple[SimState, SimParams, NDArray[np.int64]]:
+        """The next ``n`` scenarios of the seed stream, as rows ``idx`` of a sampled batch.
 
         Autoresets take them from a pool sampled ahead in one batch (sampling has a large fixed
         cost per call). The seeds are the same as drawing them ``n`` at a time (``integers``
@@ -205,7 +217,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         if n >= self._pool_size:
             seeds = self._seed_rng.integers(0, 2**62, n)
             sim, params, _ = sample_scenarios(seeds, self.preset, self.road, self.time, self.dyn)
-            return sim, params
+            return sim, params, np.arange(n)
         if self._pool is None or self._pool_pos + n > self._pool[2]:
             left = None
             if self._pool is not None and self._pool_pos < self._pool[2]:
@@ -219,7 +231,14 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             self._pool, self._pool_pos = (sim, params, sim.scene.batch_size), 0
         idx = np.arange(self._pool_pos, self._pool_pos + n)
         self._pool_pos += n
-        return self._pool[0].take(idx), self._pool[1].take(idx)
+        return self._pool[0], self._pool[1], idx
+
+    def _new(self, n: int) -> tuple[SimState, SimParams]:
+        """The next ``n`` scenarios of the seed stream as their own batch."""
+        sim, params, idx = self._draw(n)
+        if idx.size == sim.scene.batch_size:
+            return sim, params
+        return sim.take(idx), params.take(idx)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[NDArray[np.float32], dict[str, Any]]:
@@ -291,8 +310,8 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         # NEXT_STEP autoreset: scenarios that ended last step start afresh now
         rs = np.flatnonzero(self._needs_reset)
         if rs.size:
-            new_sim, new_params = self._new(rs.size)
-            sim, self.params = _splice_fresh(sim, self.params, new_sim, new_params, rs)
+            src_sim, src_params, src = self._draw(rs.size)
+            sim, self.params = _splice_fresh(sim, self.params, src_sim, src_params, src, rs)
             reward[rs] = 0.0
             terminated[rs] = False
             truncated[rs] = False
