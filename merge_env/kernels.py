@@ -29,7 +29,15 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-__all__ = ["N_CONST", "events_kernel", "observe_kernel", "pack_constants", "roll_events_kernel", "sim_step_kernel"]
+__all__ = [
+    "N_CONST",
+    "events_kernel",
+    "observe_kernel",
+    "pack_constants",
+    "roll_events_kernel",
+    "sim_step_kernel",
+    "vector_outputs_kernel",
+]
 
 # ---------------------------------------------------------------- packed scalar constants
 K_DT = 0  # time.dt [s] (driver models)
@@ -586,3 +594,52 @@ def roll_events_kernel(x, y, length, width, present, c):
             on = ((yh - half) >= le - 1e-9) and ((yh + half) <= right + 1e-9)
             bad[b] = (not on) or ((yh >= me) and (_ramp_width(xh, c) < wh))
     return col, bad
+
+
+@njit(cache=True, error_model="numpy")
+def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_step, max_steps, c):
+    """Host-env outputs of every scenario after a step (:class:`merge_env.vector_env.RampMergeVectorEnv`).
+
+    Args:
+        px: ``(B, V)`` positions before the step [m]. x ... present: the new scene. t: ``(B,)``
+        steps. merge_step: ``(B,)`` merge step (-1 before). max_steps: truncation limit.
+        c: packed constants.
+
+    Returns:
+        ``(terms (7, B), reward (B,), event (B,) int8, terminated (B,), truncated (B,))``: the
+        reward terms of :func:`merge_env.parallel_env.reward_terms` for the host (in the order of
+        ``REWARD_TERMS``), their sum (same order, from 0), the event code (``vector_env.EVENTS``)
+        and the end flags.
+    """
+    col_h, col_t, offr, rend, ttc = events_kernel(x, y, v, length, width, present, c)
+    B = x.shape[0]
+    hz = np.int64(c[K_HORIZON])
+    terms = np.empty((7, B))
+    reward = np.empty(B)
+    event = np.zeros(B, np.int8)
+    term = np.zeros(B, np.bool_)
+    trunc = np.zeros(B, np.bool_)
+    for b in range(B):
+        ah, vyh = a[b, 0], vy[b, 0]
+        ms = merge_step[b]
+        r0 = 0.01 * (x[b, 0] - px[b, 0])
+        r1 = -0.005 * (ah * ah)
+        r2 = -0.01 * (vyh * vyh)
+        r3 = 1.0 if ms == t[b] else 0.0
+        r4 = -0.1 * (1.0 if ttc[b] < 2.0 else 0.0)
+        r5 = -10.0 * (1.0 if col_h[b] else 0.0)
+        r6 = -10.0 * (1.0 if (offr[b] or rend[b]) else 0.0)
+        terms[0, b], terms[1, b], terms[2, b], terms[3, b] = r0, r1, r2, r3
+        terms[4, b], terms[5, b], terms[6, b] = r4, r5, r6
+        reward[b] = 0.0 + r0 + r1 + r2 + r3 + r4 + r5 + r6
+        if col_h[b] or col_t[b]:
+            event[b] = 1
+        elif offr[b]:
+            event[b] = 2
+        elif rend[b]:
+            event[b] = 3
+        elif ms >= 0 and t[b] >= ms + hz:
+            event[b] = 4
+        term[b] = event[b] > 0
+        trunc[b] = (not term[b]) and t[b] >= max_steps
+    return terms, reward, event, term, trunc

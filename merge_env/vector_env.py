@@ -31,7 +31,13 @@ from numpy.typing import NDArray
 from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.drivers import DriverParams, DriverPreset, get_preset
 from merge_env.dynamics import DynamicsParams, collisions_of, off_road, ramp_end_reached
-from merge_env.parallel_env import action_space, observation_space, observe, reward_terms
+from merge_env.parallel_env import (
+    REWARD_TERMS,
+    action_space,
+    observation_space,
+    observe,
+    reward_terms,
+)
 from merge_env.road import RoadGeometry
 from merge_env.simulator import (
     N_NOISE,
@@ -291,22 +297,24 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         sc = sim.scene
         consts = self._consts()
         if consts is not None:
-            col_h, col_t, offr, rend, ttc = _kernels().events_kernel(
-                sc.x, sc.y, sc.v, sc.length, sc.width, sc.present, consts)
+            tb, reward, event, terminated, truncated = _kernels().vector_outputs_kernel(
+                prev.x, sc.x, sc.y, sc.v, sc.a, sc.vy, sc.length, sc.width, sc.present, sc.t,
+                sim.drivers.merge_step, self.max_steps, consts)
+            terms = dict(zip(REWARD_TERMS, tb))
         else:
             cm = collisions_of(sc, (HOST, TARGET))
             col_h, col_t = cm[:, 0], cm[:, 1]
             offr = off_road(sc, self.road)[:, HOST]
             rend = ramp_end_reached(sc, self.road)[:, HOST]
             ttc = _ttc(sc)
-        col = col_h | col_t
-        ms = sim.drivers.merge_step
-        merged = (ms >= 0) & (sc.t >= ms + self.time.horizon_steps)
-        event = np.where(col, 1, np.where(offr, 2, np.where(rend, 3, np.where(merged, 4, 0)))).astype(np.int8)
-        terms = reward_terms(prev, sc, HOST, col_h, offr | rend, ms == sc.t, ttc)
-        reward = sum(terms.values())
-        terminated = event > 0
-        truncated = ~terminated & (sc.t >= self.max_steps)
+            col = col_h | col_t
+            ms = sim.drivers.merge_step
+            merged = (ms >= 0) & (sc.t >= ms + self.time.horizon_steps)
+            event = np.where(col, 1, np.where(offr, 2, np.where(rend, 3, np.where(merged, 4, 0)))).astype(np.int8)
+            terms = reward_terms(prev, sc, HOST, col_h, offr | rend, ms == sc.t, ttc)
+            reward = sum(terms.values())
+            terminated = event > 0
+            truncated = ~terminated & (sc.t >= self.max_steps)
         # NEXT_STEP autoreset: scenarios that ended last step start afresh now
         rs = np.flatnonzero(self._needs_reset)
         if rs.size:
