@@ -15,6 +15,12 @@ reward 0 and ``terminated = truncated = False``.
 Seeding: ``reset(seed=s)`` seeds a generator that draws every scenario seed (initial and
 autoreset ones) and another for the per-step random innovations; the same seed and actions give
 bit-identical trajectories.
+
+Performance: a step is one call of the fused kernels of :mod:`merge_env.kernels` (driver models,
+dynamics, then events, rewards and observations) over all scenarios. Autoreset scenarios come
+from a pool of 256 sampled ahead in one batch (the same seed stream, so the same scenarios), and
+are written into the arrays of the freshly stepped state before it is returned; parameter arrays
+are copied, never changed in place.
 """
 
 from __future__ import annotations
