@@ -158,6 +158,11 @@ class SceneState:
         """A copy with some fields replaced (arrays made read-only, not validated)."""
         return replace(self, **{k: _ro(np.asarray(v_)) for k, v_ in changes.items()})
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle / copy the fields only (not the packed kernel block a step may attach: a copy
+        would no longer share memory with the fields)."""
+        return {k: v for k, v in self.__dict__.items() if k != "_blk"}
+
 
 class HostMode(enum.IntEnum):
     """Phase of the merging-host driver model."""
@@ -239,3 +244,8 @@ class DriverState:
         """Sub-batch (or repeated batch) of scenarios ``idx``."""
         idx = np.asarray(idx)
         return DriverState(**{f.name: getattr(self, f.name)[idx].copy() for f in fields(self)})
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle / copy the fields only (not the packed kernel block a step may attach: a copy
+        would no longer share memory with the fields)."""
+        return {k: v for k, v in self.__dict__.items() if k != "_blk"}
