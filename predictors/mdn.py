@@ -1,20 +1,29 @@
 """Mixture density network predictor (paper section IV-B), in PyTorch.
 
-An MLP maps the state at one step (:data:`predictors.features.MDN_STATE_FEATURES`: gaps, speeds,
-host lateral position, distance to the ramp end, current accelerations; standardised) to a
-mixture of ``n_components`` bivariate Gaussians over the **joint** next actions
+An MLP maps the state at one instant (:data:`predictors.features.MDN_STATE_FEATURES`: gaps,
+speeds, host lateral position, distance to the ramp end, current accelerations; standardised)
+to a mixture of ``n_components`` bivariate Gaussians over the **joint** actions
 ``(a_host, a_target)`` (standardised), with full 2x2 covariances (two scales and a correlation
-per component). It is trained by maximum likelihood on the states along the logged futures of
-the training samples (host along its logged future, target along its real future, front
-extrapolated at constant speed), every ``step_stride``-th step of the horizon.
+per component).
 
-For a query and prototype ``j``, the states along the prototype (with the host plan and the
-extrapolated front) are fed to the network and the log-likelihoods of the prototype's actions
-are summed over the horizon (the product of the likelihoods); dividing by ``temperature`` and
-normalising over the M prototypes gives ``P_j``.
+Actions live on a coarse time grid: the horizon is cut into blocks of ``block_steps`` steps
+(0.5 s by default) and the action of a block is each vehicle's mean acceleration over it (its
+speed change divided by the block's duration), taken from the state at the block's start. The
+network is trained by maximum likelihood on the blocks along the logged futures of the training
+samples (host along its logged future, target along its real future, front extrapolated at
+constant speed), exactly the blocks it scores at inference.
+
+For a query and prototype ``j``, the states at the block starts along the prototype (with the
+host plan and the extrapolated front) are fed to the network and the log-likelihoods of the
+prototype's block actions are summed over the horizon (the product of the likelihoods);
+dividing by ``temperature`` and normalising over the M prototypes gives ``P_j``.
+
+``n_nets`` networks with different seeds are trained and their log-likelihoods averaged (a
+geometric mean of their densities): on the simulator's data a single small network's ranking
+of the prototypes varies strongly with its seed, the average is much more stable.
 
 Training and inference run on CPU in float32 with a fixed seed (deterministic for a given
-thread count); the per-step log-likelihoods are summed in float64.
+thread count); the per-block log-likelihoods are summed in float64.
 """
 
 from __future__ import annotations
@@ -35,7 +44,7 @@ from predictors.features import (
     state_features,
 )
 
-__all__ = ["MDNPredictor", "rollout_states"]
+__all__ = ["MDNPredictor", "block_rollout", "rollout_states"]
 
 _H, _T, _F = int(Role.HOST), int(Role.TARGET), int(Role.FRONT)
 
@@ -76,6 +85,47 @@ def rollout_states(
     return states, actions
 
 
+def block_starts(horizon_steps: int, block_steps: int) -> NDArray[np.int64]:
+    """First step of each block: ``0, L, 2L, ...`` below the horizon (the last may be shorter)."""
+    return np.arange(0, int(horizon_steps), int(block_steps), dtype=np.int64)
+
+
+def block_rollout(
+    queries: QueryBatch,
+    target_x: NDArray[np.float64],
+    target_v: NDArray[np.float64],
+    target_a: NDArray[np.float64],
+    block_steps: int,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """MDN states and joint block actions along C candidate target futures.
+
+    The horizon is cut into blocks of ``block_steps`` steps (the last one shorter when the
+    horizon is not a multiple). The action of a block is each vehicle's mean acceleration over
+    it, ``(v_end - v_start) / duration`` (the speed change actually performed).
+
+    Args:
+        queries: the N queries (host plan, history, dims).
+        target_x, target_v, target_a: ``(N, C, T)`` candidate target futures.
+        block_steps: steps per block (1: every step's acceleration).
+
+    Returns:
+        ``states (N, C, B, 9)`` at the block starts (the first is now) and ``actions
+        (N, C, B, 2)`` ``(a_host, a_target)`` [m/s^2], ``B = ceil(T / block_steps)``.
+    """
+    states, _ = rollout_states(queries, target_x, target_v, target_a)
+    t = target_x.shape[-1]
+    starts = block_starts(t, block_steps)
+    ends = np.minimum(starts + int(block_steps), t)
+    _, _, hv, _ = host_kinematics(queries)
+    cur = queries.history[:, :, -1]
+    hv = np.concatenate([cur[:, _H, 2, None], hv], axis=-1)[:, None]  # (N, 1, T+1), step 0 = now
+    tv = np.concatenate([np.broadcast_to(cur[:, None, _T, 2, None], (*target_v.shape[:2], 1)), target_v], -1)
+    dur = (ends - starts) * queries.dt
+    a_h = (hv[..., ends] - hv[..., starts]) / dur
+    a_t = (tv[..., ends] - tv[..., starts]) / dur
+    return states[:, :, starts], np.stack(np.broadcast_arrays(a_h, a_t), axis=-1)
+
+
 _ACTIVATIONS = ("tanh", "relu", "silu")
 
 
@@ -114,27 +164,32 @@ class MDNPredictor(ReactionPredictor):
         n_components: Gaussian components of the mixture.
         hidden: widths of the hidden layers.
         activation: hidden-layer activation, ``"tanh"``, ``"relu"`` or ``"silu"``.
-        n_epochs: training epochs.
+        n_epochs: training epochs (few: the small networks overfit the ~130 training cases'
+            drivers with more).
         batch_size: minibatch size.
-        lr: Adam learning rate.
+        lr: Adam learning rate (cosine-annealed to 0 over the epochs).
         weight_decay: Adam weight decay.
-        step_stride: use every ``step_stride``-th horizon step of each training sample.
+        block_steps: steps per action block (the actions are the mean accelerations over
+            blocks of ``block_steps * dt``; 1 = every step).
+        n_nets: networks trained with different seeds; their log-likelihoods are averaged.
         include_accelerations: whether the state includes the current accelerations of host
             and target (the last two :data:`MDN_STATE_FEATURES`); without them the network
-            models the actions given positions and speeds only.
+            models the actions given positions and speeds only (far less accurate).
         temperature: the summed log-likelihoods are divided by this before normalising (1 = the
             paper's product of likelihoods). ``"auto"`` holds out ``validation_fraction`` of the
-            training cases, trains the network on the rest and fits the temperature by
-            maximum likelihood of the held-out ground-truth patterns (the product over 30
-            correlated steps is otherwise far too confident).
+            training cases, trains the networks on the rest and fits the temperature by
+            maximum likelihood of the held-out ground-truth patterns (the product over
+            correlated blocks is otherwise over-confident).
         validation_fraction: fraction of training cases held out when ``temperature="auto"``.
-        random_state: seed of initialisation and shuffling.
+        random_state: seed of initialisation and shuffling (network ``e`` of the ensemble uses
+            ``random_state * 1000 + e``).
 
     Attributes:
-        state_dict_: the network weights (name -> float32 array).
-        x_mean_, x_scale_: ``(9,)`` state standardisation; ``y_mean_, y_scale_``: ``(2,)``
+        state_dicts_: per network, its weights (name -> float32 array).
+        x_mean_, x_scale_: state standardisation; ``y_mean_, y_scale_``: ``(2,)``
             action standardisation.
-        train_loss_: final epoch's mean negative log-likelihood (standardised actions).
+        train_loss_: final epoch's mean negative log-likelihood (standardised actions), averaged
+            over the networks.
         temperature_: the temperature used.
     """
 
@@ -142,14 +197,15 @@ class MDNPredictor(ReactionPredictor):
 
     def __init__(
         self,
-        n_components: int = 5,
-        hidden: tuple[int, ...] = (64, 64),
+        n_components: int = 3,
+        hidden: tuple[int, ...] = (32, 32),
         activation: str = "tanh",
-        n_epochs: int = 30,
+        n_epochs: int = 15,
         batch_size: int = 512,
         lr: float = 3e-3,
         weight_decay: float = 0.0,
-        step_stride: int = 3,
+        block_steps: int = 5,
+        n_nets: int = 5,
         include_accelerations: bool = True,
         temperature: float | str = "auto",
         validation_fraction: float = 0.2,
@@ -162,14 +218,15 @@ class MDNPredictor(ReactionPredictor):
         self.batch_size = batch_size
         self.lr = lr
         self.weight_decay = weight_decay
-        self.step_stride = step_stride
+        self.block_steps = block_steps
+        self.n_nets = n_nets
         self.include_accelerations = include_accelerations
         self.temperature = temperature
         self.validation_fraction = validation_fraction
         self.random_state = random_state
 
     def _validate_params(self) -> None:
-        for name in ("n_components", "n_epochs", "batch_size", "step_stride"):
+        for name in ("n_components", "n_epochs", "batch_size", "block_steps", "n_nets"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"MDNPredictor.{name}: must be >= 1, got {getattr(self, name)}")
         if not all(int(h) >= 1 for h in self.hidden):
@@ -198,16 +255,17 @@ class MDNPredictor(ReactionPredictor):
         held = train.subset(va)
         self.temperature_ = fit_temperature(self._log_likelihoods(held.queries), held.gt)
 
+    def _blocks(self, q: QueryBatch, x: Any, v: Any, a: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        states, actions = block_rollout(q, x, v, a, int(self.block_steps))
+        return states[..., : self._n_inputs()], actions
+
     def _fit_network(self, train: SampleBatch) -> None:
         import torch
 
-        q = train.queries
         fut = train.target_future[:, None]
-        states, actions = rollout_states(q, fut[..., 0], fut[..., 2], fut[..., 3])
-        states = states[..., : self._n_inputs()]
-        sl = slice(None, None, int(self.step_stride))
-        x = states[:, 0, sl].reshape(-1, states.shape[-1])
-        y = actions[:, 0, sl].reshape(-1, 2)
+        states, actions = self._blocks(train.queries, fut[..., 0], fut[..., 2], fut[..., 3])
+        x = states.reshape(-1, states.shape[-1])
+        y = actions.reshape(-1, 2)
         self.x_mean_, self.y_mean_ = x.mean(0), y.mean(0)
         self.x_scale_ = np.where(x.std(0) > 1e-9, x.std(0), 1.0)
         self.y_scale_ = np.where(y.std(0) > 1e-9, y.std(0), 1.0)
@@ -215,82 +273,98 @@ class MDNPredictor(ReactionPredictor):
         yt = torch.as_tensor((y - self.y_mean_) / self.y_scale_, dtype=torch.float32)
         n_comp = int(self.n_components)
         hidden = tuple(int(h) for h in self.hidden)
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(int(self.random_state))
-            net = _build_net(xt.shape[1], hidden, n_comp, self.activation)
-        gen = torch.Generator().manual_seed(int(self.random_state))
-        opt = torch.optim.Adam(net.parameters(), lr=float(self.lr), weight_decay=float(self.weight_decay))
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=int(self.n_epochs))
         bs = int(self.batch_size)
-        loss_val = float("nan")
-        for _ in range(int(self.n_epochs)):
-            perm = torch.randperm(xt.shape[0], generator=gen)
-            total, count = 0.0, 0
-            for i in range(0, xt.shape[0], bs):
-                idx = perm[i : i + bs]
-                loss = -_mixture_log_lik(net(xt[idx]), yt[idx], n_comp).mean()
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-                total += float(loss.detach()) * len(idx)
-                count += len(idx)
-            sched.step()
-            loss_val = total / count
-        self.train_loss_ = loss_val
-        self.state_dict_ = {k: v.detach().cpu().numpy().copy() for k, v in net.state_dict().items()}
+        self.state_dicts_: list[dict[str, NDArray[np.float32]]] = []
+        losses = []
+        for e in range(int(self.n_nets)):
+            seed = int(self.random_state) * 1000 + e
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(seed)
+                net = _build_net(xt.shape[1], hidden, n_comp, self.activation)
+            gen = torch.Generator().manual_seed(seed)
+            opt = torch.optim.Adam(net.parameters(), lr=float(self.lr), weight_decay=float(self.weight_decay))
+            sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=int(self.n_epochs))
+            loss_val = float("nan")
+            for _ in range(int(self.n_epochs)):
+                perm = torch.randperm(xt.shape[0], generator=gen)
+                total, count = 0.0, 0
+                for i in range(0, xt.shape[0], bs):
+                    idx = perm[i : i + bs]
+                    loss = -_mixture_log_lik(net(xt[idx]), yt[idx], n_comp).mean()
+                    opt.zero_grad()
+                    loss.backward()
+                    opt.step()
+                    total += float(loss.detach()) * len(idx)
+                    count += len(idx)
+                sched.step()
+                loss_val = total / count
+            losses.append(loss_val)
+            self.state_dicts_.append({k: v.detach().cpu().numpy().copy() for k, v in net.state_dict().items()})
+        self.train_loss_ = float(np.mean(losses))
         self._net_cache = None
 
     def _n_inputs(self) -> int:
         return len(MDN_STATE_FEATURES) - (0 if self.include_accelerations else 2)
 
-    def _network(self) -> Any:
+    def _networks(self) -> list[Any]:
         import torch
 
-        net = getattr(self, "_net_cache", None)
-        if net is None:
-            net = _build_net(self._n_inputs(), tuple(int(h) for h in self.hidden), int(self.n_components), self.activation)
-            net.load_state_dict({k: torch.as_tensor(v) for k, v in self.state_dict_.items()})
-            net = net.float().eval()
-            self._net_cache = net
-        return net
+        nets = getattr(self, "_net_cache", None)
+        if nets is None:
+            nets = []
+            for sd in self.state_dicts_:
+                net = _build_net(self._n_inputs(), tuple(int(h) for h in self.hidden), int(self.n_components), self.activation)
+                net.load_state_dict({k: torch.as_tensor(v) for k, v in sd.items()})  # checks names and shapes
+                nets.append(net.float().eval())
+            self._net_cache = nets
+        return nets
 
     def log_likelihoods(self, queries: QueryBatch) -> NDArray[np.float64]:
-        """Summed log-likelihood of each prototype's joint actions over the horizon, ``(N, M)``."""
+        """Summed log-likelihood of each prototype's joint block actions over the horizon,
+        ``(N, M)`` (averaged over the networks)."""
         self._check_queries(queries)
         return self._log_likelihoods(queries)
 
     def _log_likelihoods(self, queries: QueryBatch) -> NDArray[np.float64]:
         import torch
 
-        states, actions = rollout_states(queries, queries.prototypes, queries.proto_v, queries.proto_a)
-        states = states[..., : self._n_inputs()]
+        states, actions = self._blocks(queries, queries.prototypes, queries.proto_v, queries.proto_a)
         xs = (states - self.x_mean_) / self.x_scale_
         ys = (actions - self.y_mean_) / self.y_scale_
-        net = self._network()
+        n_comp = int(self.n_components)
+        total = np.zeros(actions.shape[:-1])
         with torch.inference_mode():
             xt = torch.as_tensor(xs.reshape(-1, xs.shape[-1]), dtype=torch.float32)
             yt = torch.as_tensor(ys.reshape(-1, 2), dtype=torch.float32)
-            ll = _mixture_log_lik(net(xt), yt, int(self.n_components)).numpy().astype(np.float64)
-        ll = ll.reshape(actions.shape[:-1]) - np.log(self.y_scale_).sum()
+            nets = self._networks()
+            for net in nets:
+                ll = _mixture_log_lik(net(xt), yt, n_comp).numpy().astype(np.float64)
+                total += ll.reshape(actions.shape[:-1])
+        ll = total / len(nets) - np.log(self.y_scale_).sum()
         return ll.sum(axis=-1)
 
     def _predict_log_scores(self, queries: QueryBatch) -> NDArray[np.float64]:
         return self._log_likelihoods(queries) / self.temperature_
 
     def _get_state(self) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
-        arrays = {f"net.{k}": v for k, v in self.state_dict_.items()}
+        arrays = {f"net.{e}.{k}": v for e, sd in enumerate(self.state_dicts_) for k, v in sd.items()}
         arrays.update(x_mean=self.x_mean_, x_scale=self.x_scale_, y_mean=self.y_mean_, y_scale=self.y_scale_)
         return arrays, {"train_loss": self.train_loss_, "temperature": self.temperature_}
 
     def _set_state(self, arrays: dict[str, NDArray[Any]], extra: dict[str, Any]) -> None:
-        import torch
-
-        sd = {k[4:]: np.asarray(v, dtype=np.float32) for k, v in arrays.items() if k.startswith("net.")}
-        net = _build_net(self._n_inputs(), tuple(int(h) for h in self.hidden), int(self.n_components), self.activation)
-        net.load_state_dict({k: torch.as_tensor(v) for k, v in sd.items()})  # checks names and shapes
-        self.state_dict_ = sd
+        n_nets = int(self.n_nets)
+        sds: list[dict[str, NDArray[np.float32]]] = [{} for _ in range(n_nets)]
+        for key, v in arrays.items():
+            if not key.startswith("net."):
+                continue
+            e, _, name = key[4:].partition(".")
+            if not e.isdigit() or int(e) >= n_nets:
+                raise ValueError(f"MDN state: unexpected array {key!r} for n_nets = {n_nets}")
+            sds[int(e)][name] = np.asarray(v, dtype=np.float32)
+        self.state_dicts_ = sds
+        self._net_cache = None
+        self._networks()  # checks names and shapes (RuntimeError on a mismatch)
         for k in ("x_mean", "x_scale", "y_mean", "y_scale"):
             setattr(self, k + "_", np.asarray(arrays[k], dtype=np.float64))
         self.train_loss_ = float(extra["train_loss"])
         self.temperature_ = float(extra["temperature"])
-        self._net_cache = None
