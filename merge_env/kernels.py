@@ -83,7 +83,8 @@ K_COOP = 39
 K_TAPER_END = 40
 K_LEFT_EDGE = 41
 K_HORIZON = 42  # horizon steps (float)
-N_CONST = 43
+K_AMP = 43  # relative stop-and-go amplitude of the virtual leaders
+N_CONST = 44
 
 # plain-int copies of the enums (merge_env.state)
 _APPROACH, _SEEK, _CHANGING, _MERGED = 0, 1, 2, 3
@@ -109,6 +110,7 @@ def pack_constants(params: Any, intrude: float, coop_decel: float) -> NDArray[np
     c[K_VYMAX], c[K_AYMAX], c[K_INTRUDE], c[K_COOP] = dyn.vy_max, dyn.ay_max, intrude, coop_decel
     c[K_TAPER_END], c[K_LEFT_EDGE] = road.taper_end, road.left_edge
     c[K_HORIZON] = params.time.horizon_steps
+    c[K_AMP] = params.preset.stop_and_go
     return c
 
 
@@ -155,7 +157,7 @@ def _ramp_width(x: float, c: NDArray[np.float64]) -> float:
 # ---------------------------------------------------------------- the step
 @njit(cache=True, error_model="numpy")
 def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes,
-                    vlx, vlv, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin,
+                    pl, om, cph, sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin,
                     host_ext_all, c):
     """One step of every scenario (see :func:`merge_env.simulator.sim_step`).
 
@@ -170,8 +172,10 @@ def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, 
         pf: ``(6, B, V)`` IDM ``v0, T, a, b, s0`` and lane-keeping ``home_center``. pb:
             ``(7, B)`` ``crit_lead, crit_lag, lc_dur, nudge, host_desired, patience, courtesy``.
             pi: ``(2, B, V)`` int64 fixed leader slot (-1: virtual) and clipped lane index.
-            lanes: ``(L,)`` lane numbers (float). vlx, vlv: ``(B, L)`` virtual leader position
-            [m] and speed [m/s] now. eps: ``(B,)`` innovations. act_mask: ``(B, V)`` bool, act:
+            lanes: ``(L,)`` lane numbers (float). pl: ``(3, B, L)`` virtual leaders'
+            ``vl_x0`` [m], ``lane_speed`` [m/s] and ``cos(wave_phase)``; om: ``(B,)`` wave
+            angular frequency [rad/s]; cph, sph: ``(B, L)`` cos and sin of the wave phase now
+            (numpy's, so that the virtual leaders match the numpy path). eps: ``(B,)`` innovations. act_mask: ``(B, V)`` bool, act:
             ``(B, V, 2)`` overriding actions (used if ``use_act``). kin_mask: ``(B, V)`` bool,
             kin_over: ``(B, V, 5)`` kinematics ``x, y, v, a, vy`` imposed after the step (used if
             ``use_kin``). host_ext_all: every host is externally driven (skip the host model).
@@ -205,9 +209,15 @@ def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, 
     acc = np.empty(V)
     cmd_vy = np.empty(V)
     occ = np.empty(L, np.bool_)
+    vlx = np.empty(L)
+    vlv = np.empty(L)
+    amp = c[K_AMP]
     bad = False
     for b in range(B):
         t_sec = t[b] * dt
+        for k in range(L):  # virtual leaders (simulator._sim_step_numpy's formulas)
+            vlx[k] = pl[0, b, k] + pl[1, b, k] * (t_sec + amp * (pl[2, b, k] - cph[b, k]) / om[b])
+            vlv[k] = pl[1, b, k] * (1.0 + amp * sph[b, k])
         mode = host_mode[b]
         xh, yh, vh, lh = x[b, 0], y[b, 0], v[b, 0], length[b, 0]
         xt, vt, lt = x[b, 1], v[b, 1], length[b, 1]
@@ -225,8 +235,8 @@ def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, 
             ld = leader0[b, i]
             xi = x[b, i]
             if ld < 0:
-                g = vlx[b, li] - xi
-                vl = vlv[b, li]
+                g = vlx[li] - xi
+                vl = vlv[li]
             else:
                 g = (x[b, ld] - length[b, ld]) - xi
                 vl = v[b, ld]

@@ -765,8 +765,8 @@ def _kernels() -> Any:
 
 
 def _kernel_args(params: SimParams) -> tuple[Any, ...]:
-    """The constant kernel arguments of ``params`` (``pf, pb, pi, lanes, consts``; computed once
-    per params object)."""
+    """The constant kernel arguments of ``params`` (``pf, pb, pi, pl, om, lanes, consts``;
+    computed once per params object)."""
     cached = params.__dict__.get("_kargs")
     if cached is None:
         d = params.drivers
@@ -779,7 +779,10 @@ def _kernel_args(params: SimParams) -> tuple[Any, ...]:
             d.crit_lead, d.crit_lag, d.lc_dur, d.nudge, d.host_desired, d.patience, d.courtesy)])
         pi = np.stack([np.asarray(params.leader0, np.int64).reshape(B, V),
                        np.clip(params.lane_idx, 0, L - 1).astype(np.int64).reshape(B, V)])
-        cached = (pf, pb, pi, np.ascontiguousarray(params.lane_numbers, f64), kernel_consts(params))
+        pl = np.stack([np.asarray(z, f64).reshape(B, L)
+                       for z in (params.vl_x0, d.lane_speed, params.cos_phase0)])
+        om = np.ascontiguousarray(np.asarray(params.wave_omega, f64).reshape(B))
+        cached = (pf, pb, pi, pl, om, np.ascontiguousarray(params.lane_numbers, f64), kernel_consts(params))
         object.__setattr__(params, "_kargs", cached)
     return cached
 
@@ -810,7 +813,7 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
     eps = np.asarray(eps, dtype=np.float64)
     if eps.ndim != 2 or eps.shape[0] != B or eps.shape[1] < 1:
         raise ValueError(f"sim_step.eps: expected shape ({B}, {N_NOISE}), got {eps.shape}")
-    pf, pb, pi, lanes, const = _kernel_args(params)
+    pf, pb, pi, pl, om, lanes, const = _kernel_args(params)
     if override is not None and override.act_mask is not None:
         mask = np.ascontiguousarray(override.act_mask, dtype=np.bool_)
         act = np.ascontiguousarray(override.actions, dtype=np.float64)
@@ -830,14 +833,8 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
         ext = ext or bool(kmask[:, HOST].all())
     else:
         kmask, kin_o, use_kin = _NO_MASK, _NO_KIN, False
-    # virtual leaders (numpy: its sin / cos, as in the reference path)
-    d, dt = params.drivers, params.time.dt
-    t_col = (sc.t * dt)[:, None]
-    om = params.wave_omega
-    ph = om * t_col + d.wave_phase
-    amp = params.preset.stop_and_go
-    vlx = params.vl_x0 + d.lane_speed * (t_col + amp * (params.cos_phase0 - np.cos(ph)) / om)
-    vlv = d.lane_speed * (1.0 + amp * np.sin(ph))
+    # phase of the virtual leaders' stop-and-go wave: numpy's sin / cos, as in the reference path
+    ph = params.wave_omega * (sc.t * params.time.dt)[:, None] + params.drivers.wave_phase
     # states made by the kernel carry their packed blocks; others are packed here
     kin = sc.__dict__.get("_blk")
     if kin is None:
@@ -850,7 +847,7 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
                 np.stack([ds.host_mode, ds.decision]).astype(np.int8, copy=False))
     t_n, kin_n, dflt, dint, dsm, forced, bad = _kernels().sim_step_kernel(
         sc.t, kin, sc.length, sc.width, sc.present, dblk[0], dblk[1], dblk[2],
-        np.asarray(ds.forced, np.bool_), pf, pb, pi, lanes, vlx, vlv,
+        np.asarray(ds.forced, np.bool_), pf, pb, pi, lanes, pl, om, np.cos(ph), np.sin(ph),
         np.ascontiguousarray(eps[:, 0]), mask, act, use, kmask, kin_o, use_kin, ext, const,
     )
     if bad:

@@ -153,10 +153,11 @@ def _splice_fresh(sim: SimState, params: SimParams, src_sim: SimState, src_param
     object.__setattr__(scene, "_blk", kin)
     # params: splice the packed kernel arguments and make the per-driver fields views of them
     # (one copy per block instead of one per field)
-    pf, pb, pi, lanes, consts = kargs
-    npf, npb, npi, _, _ = _kernel_args(src_params)
-    pf, pb, pi = pf.copy(), pb.copy(), pi.copy()
+    pf, pb, pi, pl, om, lanes, consts = kargs
+    npf, npb, npi, npl, nom, _, _ = _kernel_args(src_params)
+    pf, pb, pi, pl, om = pf.copy(), pb.copy(), pi.copy(), pl.copy(), om.copy()
     pf[:, idx], pb[:, idx], pi[:, idx] = npf[:, src], npb[:, src], npi[:, src]
+    pl[:, idx], om[idx] = npl[:, src], nom[src]
     d, nd_ = params.drivers, src_params.drivers
     small = _splice_rows(d, nd_, src, idx, ["traffic_speed", "wave_period", "wave_phase", "lane_speed"])
     dp = replace(d, v0=pf[0], T=pf[1], a=pf[2], b=pf[3], s0=pf[4], crit_lead=pb[0],
@@ -165,7 +166,7 @@ def _splice_fresh(sim: SimState, params: SimParams, src_sim: SimState, src_param
     pk = _splice_rows(params, src_params, src, idx, ["vl_x0", "seeds", "lane_idx"])
     new_p = replace(params, drivers=dp, home_center=pf[5],
                     leader0=pi[0] if params.leader0 is not None else None, **pk)
-    object.__setattr__(new_p, "_kargs", (pf, pb, pi, lanes, consts))
+    object.__setattr__(new_p, "_kargs", (pf, pb, pi, pl, om, lanes, consts))
     object.__setattr__(new_p, "_kconst", consts)
     return SimState(scene, ds), new_p
 
