@@ -11,10 +11,15 @@ DESIGN.md section 10: a what-if answer is an *intervention*. At every decision i
    same random innovations the episode itself will use (same seeds, same target driver, the host
    following the plan kinematically), and labels the reaction each plan really met by the nearest
    prototype (RMSE of ``x``) -> an oracle answer (probability 1 on each branch's pattern);
-4. lets the planner choose a plan from the prediction, and again from the oracle answer: the
+4. computes the plan-level safety quantities that complement the criticality
+   (:mod:`eval.planners`): the kinematic clearance of each plan to the target's front vehicle,
+   to the other merge-lane vehicles at constant speed (the target's followers), the host-target
+   bumper gap along every prototype while the host is in the merge lane, and the room left
+   before the ramp end;
+5. lets the planner choose a plan from the prediction, and again from the oracle answer: the
    decision is *conservative* / *non-defensive* / *consistent*
    (:func:`eval.decision_log.label_decision`);
-5. executes the chosen plan (the host follows it kinematically) until the next decision (a
+6. executes the chosen plan (the host follows it kinematically) until the next decision (a
    merge plan is followed to its end, see :attr:`ClosedLoopConfig.commit_merges`).
 
 Once a decision's horizon has passed, its record is completed with the target's realised pattern
@@ -66,6 +71,9 @@ from eval.planners import (
     expected_criticality,
     front_clearance,
     order_plans,
+    ramp_margin,
+    target_clearance,
+    traffic_clearance,
 )
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
 
@@ -221,6 +229,16 @@ def _pair_ttc(kin: NDArray[np.float64], length: NDArray[np.float64], width: NDAr
     return np.where(lat, ttc, np.inf)
 
 
+def _merge_lane_others(
+    kin: NDArray[np.float64], length: NDArray[np.float64], present: NDArray[np.bool_], road: Any
+) -> NDArray[np.float64]:
+    """``(V', 3)`` ``(x, v, length)`` of the present vehicles (not host, not target) whose front
+    centre is in the merge lane (the target's front and followers), from ``kin (V, 4)``."""
+    sel = np.asarray(present, bool) & (road.lane_of(kin[:, 0], kin[:, 1]) == road.merge_lane)
+    sel[[_HOST, _TARGET]] = False
+    return np.stack([kin[sel, 0], kin[sel, 2], np.asarray(length)[sel]], axis=-1)
+
+
 def _history(log: list[NDArray[np.float64]], h: int) -> NDArray[np.float64]:
     """``(3, H+1, 4)`` host/target/front history from a kinematics log (padded at the start)."""
     idx = np.arange(len(log) - 1 - h, len(log))
@@ -318,6 +336,10 @@ class _SimWorld:
     def kinematics(self) -> NDArray[np.float64]:
         return self.sim.scene.kinematics()[0]
 
+    def merge_lane_others(self) -> NDArray[np.float64]:
+        """``(V', 3)`` current ``(x, v, length)`` of the merge-lane vehicles but host and target."""
+        return _merge_lane_others(self.kinematics(), self.length, np.asarray(self.sim.scene.present[0]), self.road)
+
     def merged(self) -> bool:
         return bool(self.sim.drivers.merge_step[0] >= 0)
 
@@ -411,6 +433,10 @@ class _ReplayWorld:
 
     def kinematics(self) -> NDArray[np.float64]:
         return self.cur.copy()
+
+    def merge_lane_others(self) -> NDArray[np.float64]:
+        """``(V', 3)`` current ``(x, v, length)`` of the merge-lane vehicles but host and target."""
+        return _merge_lane_others(self.cur, self.length, self.present[self.k], self.road)
 
     def merged(self) -> bool:
         return self._merge_step >= 0
@@ -570,13 +596,17 @@ def run_episode(
             res = what_if(hist, dims, plans, _Uniform() if is_oracle else predictor, road, None, time, names)
             protos_x = np.asarray(res.prototypes[..., 0])
             clearance = front_clearance(plans, hist, dims, road, dt)
-            predicted = WhatIfAnswer.from_result(res, clearance)
+            t_clear = target_clearance(plans, protos_x, dims, road)
+            f_clear = traffic_clearance(plans, world.merge_lane_others(), dims[_HOST], road, dt)
+            r_margin = ramp_margin(plans, float(hist[_HOST, -1, 0]), float(dims[_HOST, 1]), road, dt)
+            predicted = WhatIfAnswer.from_result(res, clearance, t_clear, f_clear, r_margin)
             truth_choice = None
             bpat = bcol = bttc = None
             if simulate:
                 br = world.branch(plans)
                 bpat = nearest_pattern(br.target[..., 0], protos_x)
-                truth = WhatIfAnswer.oracle(bpat, res.criticality, names, res.pattern_names, clearance)
+                truth = WhatIfAnswer.oracle(bpat, res.criticality, names, res.pattern_names, clearance,
+                                            t_clear, f_clear, r_margin)
                 bcol, bttc = br.collision, br.min_ttc
                 answer = truth if is_oracle else predicted
                 chosen = int(planner.choose(obs, answer))
@@ -595,6 +625,9 @@ def run_episode(
                 "probs": answer.probs.tolist(), "criticality": answer.criticality.tolist(),
                 "expected_criticality": expected_criticality(answer.probs, answer.criticality).tolist(),
                 "front_clearance": [float(x) if np.isfinite(x) else None for x in clearance],
+                "target_clearance": [[float(x) if np.isfinite(x) else None for x in row] for row in t_clear],
+                "traffic_clearance": [float(x) if np.isfinite(x) else None for x in f_clear],
+                "ramp_margin": [float(x) if np.isfinite(x) else None for x in r_margin],
                 "chosen": chosen, "chosen_name": names[chosen],
                 "truth_source": (TruthSource.BRANCH if simulate else TruthSource.EXECUTED_ONLY).value,
                 "branch_pattern": None if bpat is None else bpat.tolist(),

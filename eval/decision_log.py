@@ -80,13 +80,18 @@ class TruthSource(str, enum.Enum):
 DECISION_FIELDS: tuple[str, ...] = (
     "record", "planner", "predictor", "mode", "episode", "episode_seed", "decision", "step",
     "time", "state", "plan_names", "pattern_names", "probs", "criticality",
-    "expected_criticality", "front_clearance", "chosen", "chosen_name", "truth_source", "branch_pattern",
+    "expected_criticality", "front_clearance", "target_clearance", "traffic_clearance", "ramp_margin",
+    "chosen", "chosen_name", "truth_source", "branch_pattern",
     "branch_collision", "branch_min_ttc", "truth_choice", "truth_choice_name", "label",
     "realised_pattern", "realised_complete", "C", "D", "min_ttc", "collision",
 )  # fmt: skip
 """Keys of a ``"decision"`` record. Units: ``time`` [s], ``criticality`` and
 ``expected_criticality`` [1/s], ``front_clearance`` (per plan, kinematic, ``null`` = never in
-the merge lane) [m], ``min_ttc`` and ``branch_min_ttc`` [s] (``null`` = no closing
+the merge lane) [m], ``target_clearance`` (``K x M``: host-target bumper gap along each plan and
+prototype while the host is in the merge lane, ``null`` = never in it) [m],
+``traffic_clearance`` (per plan: the same to the other merge-lane vehicles at constant speed)
+[m], ``ramp_margin`` (per plan, :func:`eval.planners.ramp_margin`) [m], ``min_ttc`` and
+``branch_min_ttc`` [s] (``null`` = no closing
 conflict, infinite TTC). ``probs``/``criticality`` are ``K x M`` nested lists, plans least to
 most progressive; ``branch_*`` are ``K`` lists (``null`` in replay mode)."""
 

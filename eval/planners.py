@@ -51,8 +51,12 @@ __all__ = [
     "expected_criticality",
     "front_clearance",
     "make",
+    "merge_lane_overlap",
     "order_plans",
+    "ramp_margin",
     "register",
+    "target_clearance",
+    "traffic_clearance",
     "yield_mask",
 ]
 
@@ -212,6 +216,17 @@ class WhatIfAnswer:
             the rear of the target's front vehicle (extrapolated at constant velocity) while the
             host's body overlaps the merge lane along each plan (``inf`` if it never does): a
             kinematic check that does not depend on any prediction. ``None``: not known.
+        target_clearance: optional ``(K, M)`` smallest bumper gap [m] between the host's and the
+            target's bodies (either order) along each plan against each target prototype, over
+            the steps at which the host's body overlaps the merge lane (``inf`` if it never
+            does; negative: the bodies overlap longitudinally while the host is in the lane),
+            :func:`target_clearance`. It reads the prototypes, not the probabilities.
+        traffic_clearance: optional ``(K,)`` the same gap to every other vehicle in the merge
+            lane but the target (the target's followers, its front), each extrapolated at
+            constant speed, :func:`traffic_clearance`.
+        ramp_margin: optional ``(K,)`` smallest room [m] left before the ramp end, after a stop
+            at a firm deceleration, while the host's front centre is still outside the merge lane
+            along each plan (:func:`ramp_margin`; ``inf`` once in the lane from the first step).
     """
 
     probs: NDArray[np.float64]
@@ -219,6 +234,9 @@ class WhatIfAnswer:
     plan_names: tuple[str, ...]
     pattern_names: tuple[str, ...]
     front_clearance: NDArray[np.float64] | None = None
+    target_clearance: NDArray[np.float64] | None = None
+    traffic_clearance: NDArray[np.float64] | None = None
+    ramp_margin: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         p = np.array(self.probs, dtype=np.float64, copy=True)
@@ -248,6 +266,15 @@ class WhatIfAnswer:
                 raise ValueError(f"WhatIfAnswer.front_clearance: expected ({k},) numbers, got {fc.shape}")
             fc.setflags(write=False)
             object.__setattr__(self, "front_clearance", fc)
+        for name, shape in (("target_clearance", (k, m)), ("traffic_clearance", (k,)), ("ramp_margin", (k,))):
+            val = getattr(self, name)
+            if val is None:
+                continue
+            arr = np.array(val, dtype=np.float64, copy=True)
+            if arr.shape != shape or np.isnan(arr).any():
+                raise ValueError(f"WhatIfAnswer.{name}: expected {shape} numbers, got {arr.shape}")
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
 
     def clear_of_front(self, min_gap: float) -> NDArray[np.bool_]:
         """``(K,)`` plans whose front clearance is at least ``min_gap`` [m] (all, if unknown)."""
@@ -255,12 +282,48 @@ class WhatIfAnswer:
             return np.ones(self.n_plans, dtype=bool)
         return self.front_clearance >= min_gap
 
+    def can_stop_before_ramp_end(self, min_margin: float = 0.0) -> NDArray[np.bool_]:
+        """``(K,)`` plans whose ramp margin is at least ``min_margin`` [m] (all, if unknown)."""
+        if self.ramp_margin is None:
+            return np.ones(self.n_plans, dtype=bool)
+        return self.ramp_margin >= min_margin
+
+    def enters_merge_lane(self) -> NDArray[np.bool_]:
+        """``(K,)`` plans along which the host's body enters the merge lane within the horizon
+        (a finite :attr:`front_clearance`; all, if unknown). A merge plan whose lane change
+        cannot start safely within the horizon stays in its lane and does not."""
+        if self.front_clearance is None:
+            return np.ones(self.n_plans, dtype=bool)
+        return np.isfinite(self.front_clearance)
+
+    def clear_of_traffic(self, min_gap: float) -> NDArray[np.bool_]:
+        """``(K,)`` plans whose traffic clearance is at least ``min_gap`` [m] (all, if unknown)."""
+        if self.traffic_clearance is None:
+            return np.ones(self.n_plans, dtype=bool)
+        return self.traffic_clearance >= min_gap
+
+    def conflict_probability(self, min_gap: float) -> NDArray[np.float64]:
+        """``(K,)`` predicted probability that the target's reaction leaves less than
+        ``min_gap`` [m] between the bodies while the host is in the merge lane,
+        ``sum_j P_kj [target_clearance_kj < min_gap]`` (zeros if the clearance is unknown)."""
+        if self.target_clearance is None:
+            return np.zeros(self.n_plans)
+        return np.einsum("km,km->k", self.probs, (self.target_clearance < min_gap).astype(np.float64))
+
     @classmethod
-    def from_result(cls, result: Any, front_clearance: ArrayLike | None = None) -> WhatIfAnswer:
+    def from_result(
+        cls,
+        result: Any,
+        front_clearance: ArrayLike | None = None,
+        target_clearance: ArrayLike | None = None,
+        traffic_clearance: ArrayLike | None = None,
+        ramp_margin: ArrayLike | None = None,
+    ) -> WhatIfAnswer:
         """From any object with ``probs``, ``criticality``, ``plan_names``, ``pattern_names``
         (e.g. :class:`merge_env.whatif.WhatIfResult`)."""
         return cls(result.probs, result.criticality, tuple(result.plan_names),
-                   tuple(result.pattern_names), front_clearance)
+                   tuple(result.pattern_names), front_clearance, target_clearance, traffic_clearance,
+                   ramp_margin)
 
     @classmethod
     def oracle(
@@ -270,6 +333,9 @@ class WhatIfAnswer:
         plan_names: Sequence[str],
         pattern_names: Sequence[str],
         front_clearance: ArrayLike | None = None,
+        target_clearance: ArrayLike | None = None,
+        traffic_clearance: ArrayLike | None = None,
+        ramp_margin: ArrayLike | None = None,
     ) -> WhatIfAnswer:
         """The answer of an oracle: probability 1 on the realised pattern of each plan.
 
@@ -277,7 +343,8 @@ class WhatIfAnswer:
             truth: ``(K,)`` index of the pattern each plan really met (e.g. from branching the
                 simulator for each plan).
             criticality: ``(K, M)`` [1/s].
-            plan_names, pattern_names: as the attributes.
+            plan_names, pattern_names, front_clearance, target_clearance, traffic_clearance,
+                ramp_margin: as the attributes.
         """
         g = np.asarray(truth, dtype=np.int64)
         m = len(pattern_names)
@@ -287,7 +354,8 @@ class WhatIfAnswer:
             raise ValueError(f"WhatIfAnswer.oracle: pattern indices must lie in 0..{m - 1}")
         probs = np.zeros((g.shape[0], m))
         probs[np.arange(g.shape[0]), g] = 1.0
-        return cls(probs, np.asarray(criticality), tuple(plan_names), tuple(pattern_names), front_clearance)
+        return cls(probs, np.asarray(criticality), tuple(plan_names), tuple(pattern_names),
+                   front_clearance, target_clearance, traffic_clearance, ramp_margin)
 
     @property
     def n_plans(self) -> int:
@@ -340,6 +408,14 @@ class Planner(ABC):
             return answer.index_of(PlanKind.MERGE_BEHIND)
         return None
 
+    def _hold(self, answer: WhatIfAnswer) -> int:
+        """``wait`` if it can still stop before the ramp end (:attr:`WhatIfAnswer.ramp_margin`),
+        else ``abort`` (brake); without a ramp margin, ``wait``."""
+        wait = answer.index_of(PlanKind.WAIT)
+        if wait is not None and answer.can_stop_before_ramp_end()[wait]:
+            return wait
+        return self._fallback(answer, PlanKind.ABORT, PlanKind.WAIT)
+
     def _fallback(self, answer: WhatIfAnswer, *kinds: PlanKind) -> int:
         for kind in kinds:
             idx = answer.index_of(kind)
@@ -364,6 +440,16 @@ class GapAcceptancePlanner(Planner):
     * Merge behind the target (``merge_behind``) when the target is fully ahead of the host by
       ``max(min_space, lead_time * v_host)``.
     * Otherwise ``wait``.
+
+    A merge plan is taken only if its kinematic clearance to the other merge-lane vehicles
+    (:attr:`WhatIfAnswer.traffic_clearance`: the target's followers and front at constant speed)
+    is at least ``min_space`` while the host's body is in the merge lane (the rule's gaps are
+    measured now; a host slowing down behind the target can drift alongside its follower). The
+    plans themselves time their lane change to keep a safe gap to the constant-speed target
+    (:func:`merge_env.prototypes.make_host_plans`).
+
+    When the host waits, it waits with ``wait`` while that plan can still stop before the ramp
+    end (:attr:`WhatIfAnswer.ramp_margin` >= 0, a firm 3 m/s^2 stop), else with ``abort``.
 
     The predictions are ignored (``uses_predictions = False``).
 
@@ -391,11 +477,12 @@ class GapAcceptancePlanner(Planner):
         need_lead = max(p.min_space, p.lead_time * max(obs.host_v, 0.0))
         ahead = answer.index_of(PlanKind.MERGE_AHEAD)
         behind = answer.index_of(PlanKind.MERGE_BEHIND)
-        if ahead is not None and obs.lag_gap >= need_lag and obs.lead_gap >= need_lead:
+        clear = answer.clear_of_traffic(p.min_space)
+        if ahead is not None and obs.lag_gap >= need_lag and obs.lead_gap >= need_lead and clear[ahead]:
             return ahead
-        if behind is not None and obs.behind_gap >= need_lead:
+        if behind is not None and obs.behind_gap >= need_lead and clear[behind]:
             return behind
-        return self._fallback(answer, PlanKind.WAIT, PlanKind.ABORT)
+        return self._hold(answer)
 
 
 class RiskPlanner(Planner):
@@ -406,35 +493,100 @@ class RiskPlanner(Planner):
     ahead of the host (``behind_gap > 0``: it has passed, its reaction no longer matters and
     every prototype's Cr sits at the cap), it takes ``merge_behind``.
 
-    Plans whose kinematic clearance to the front vehicle (:attr:`WhatIfAnswer.front_clearance`)
-    is below ``min_front_gap`` never qualify (the criticality only concerns the target).
+    The criticality (the target's time to reach the plan's merging point) does not see a host
+    that is still beside the target, or drops back beside it, while its body is already in the
+    merge lane; a plan-level safety check complements it. A plan qualifies only if
+
+    * its predicted **conflict probability** :meth:`WhatIfAnswer.conflict_probability`, the
+      probability mass of the target prototypes that leave less than ``min_gap`` between the
+      bodies while the host is in the merge lane (:attr:`WhatIfAnswer.target_clearance`), is at
+      most ``max_conflict``;
+    * its kinematic clearance to the target's front vehicle (:attr:`WhatIfAnswer.front_clearance`)
+      is at least ``min_front_gap``, and to the other merge-lane vehicles at constant speed (the
+      target's followers, :attr:`WhatIfAnswer.traffic_clearance`) at least ``min_traffic_gap``.
+
+    * the host can still stop before the ramp end while it is outside the merge lane
+      (:attr:`WhatIfAnswer.ramp_margin` >= 0; a plan that runs off the ramp is not a plan).
+
+    Among the qualifying plans, those that really enter the merge lane within the horizon
+    (:meth:`WhatIfAnswer.enters_merge_lane`) come first: a merge plan whose lane change cannot
+    start safely stays in its lane and is no more progressive than ``wait``.
+
+    Once the target has passed, ``merge_behind`` is taken when it is clear of the front vehicle and
+    the traffic (the target's reaction no longer matters), else ``wait`` (``abort`` when waiting
+    would run off the ramp).
+
+    Modelling choices (defaults): ``min_gap = 2 m`` is about the mean jam distance of the
+    simulator's drivers (IDM ``s0`` 2.02 +- 0.91 m); the prototypes end their decision step
+    ``space_gap + time_gap * v`` clear of the host for a pattern that is reachable, so a smaller
+    clearance flags a pattern the target cannot fulfil without a conflict (e.g. a strong pass
+    while the host is already ahead of it in congestion). ``max_conflict = 0.3`` tolerates one
+    conflicting pattern of the four under the uninformative uniform predictor (1/4 each) but not
+    two, and rejects a plan whose conflicting patterns an informed predictor thinks likely; the
+    merge plans themselves already keep ``2 m + 0.5 s`` to the constant-speed target
+    (:func:`merge_env.prototypes.make_host_plans`), so the prototype check guards against the
+    target's *reaction*. ``min_traffic_gap = 2 m``: the same jam distance, to followers that are
+    assumed not to brake for the host (constant speed). The ramp check stops at 3 m/s^2.
 
     Args:
         threshold: largest acceptable expected criticality [1/s] (default 0.5 1/s, i.e. an
             expected time to reach the merging point of 2 s).
         min_front_gap: smallest acceptable clearance to the front vehicle [m] (default 2 m).
+        min_gap: smallest acceptable host-target bumper gap along a prototype [m] (default 2 m).
+        max_conflict: largest acceptable conflict probability (default 0.3).
+        min_traffic_gap: smallest acceptable clearance to the other merge-lane vehicles [m]
+            (default 2 m).
     """
 
     name = "risk"
 
-    def __init__(self, threshold: float = 0.5, min_front_gap: float = 2.0) -> None:
+    def __init__(
+        self,
+        threshold: float = 0.5,
+        min_front_gap: float = 2.0,
+        min_gap: float = 2.0,
+        max_conflict: float = 0.3,
+        min_traffic_gap: float = 2.0,
+    ) -> None:
         if not (isinstance(threshold, (int, float)) and math.isfinite(threshold) and threshold >= 0):
             raise ValueError(f"RiskPlanner.threshold: must be a finite number >= 0, got {threshold!r}")
-        if not (isinstance(min_front_gap, (int, float)) and math.isfinite(min_front_gap)):
-            raise ValueError(f"RiskPlanner.min_front_gap: must be a finite number, got {min_front_gap!r}")
+        for k, v in (("min_front_gap", min_front_gap), ("min_gap", min_gap), ("min_traffic_gap", min_traffic_gap)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise ValueError(f"RiskPlanner.{k}: must be a finite number, got {v!r}")
+        if not (isinstance(max_conflict, (int, float)) and 0.0 <= max_conflict <= 1.0):
+            raise ValueError(f"RiskPlanner.max_conflict: must lie in [0, 1], got {max_conflict!r}")
         self.threshold = float(threshold)
         self.min_front_gap = float(min_front_gap)
+        self.min_gap = float(min_gap)
+        self.max_conflict = float(max_conflict)
+        self.min_traffic_gap = float(min_traffic_gap)
 
     def params(self) -> dict[str, Any]:
-        return {"threshold": self.threshold, "min_front_gap": self.min_front_gap}
+        return {"threshold": self.threshold, "min_front_gap": self.min_front_gap, "min_gap": self.min_gap,
+                "max_conflict": self.max_conflict, "min_traffic_gap": self.min_traffic_gap}
+
+    def kinematically_clear(self, answer: WhatIfAnswer) -> NDArray[np.bool_]:
+        """``(K,)`` plans clear of the front vehicle and the other merge-lane traffic."""
+        return answer.clear_of_front(self.min_front_gap) & answer.clear_of_traffic(self.min_traffic_gap)
+
+    def admissible(self, answer: WhatIfAnswer) -> NDArray[np.bool_]:
+        """``(K,)`` plans passing the safety check (kinematic clearances and conflict probability)."""
+        conflict = answer.conflict_probability(self.min_gap)
+        return self.kinematically_clear(answer) & (conflict <= self.max_conflict + 1e-12)
 
     def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
         resolved = self._target_resolved(obs, answer)
         if resolved is not None:
-            return resolved
+            if (self.kinematically_clear(answer) & answer.can_stop_before_ramp_end())[resolved]:
+                return resolved
+            return self._hold(answer)
         risk = expected_criticality(answer.probs, answer.criticality)
-        ok = np.flatnonzero((risk <= self.threshold + 1e-12) & answer.clear_of_front(self.min_front_gap))
-        return int(ok[-1]) if ok.size else 0
+        good = (risk <= self.threshold + 1e-12) & self.admissible(answer) & answer.can_stop_before_ramp_end()
+        for cand in (good & answer.enters_merge_lane(), good):
+            ok = np.flatnonzero(cand)
+            if ok.size:
+                return int(ok[-1])
+        return 0
 
 
 class YieldGatePlanner(Planner):
@@ -548,3 +700,121 @@ def front_clearance(
     over = road.body_overlaps_lane(p[..., 0], p[..., 1], d[Role.HOST, 0], d[Role.HOST, 1], road.merge_lane)
     gap = np.where(over, rear[None, :] - p[..., 0], np.inf)
     return gap.min(axis=1)
+
+
+def merge_lane_overlap(plans: ArrayLike, host_dims: ArrayLike, road: RoadGeometry) -> NDArray[np.bool_]:
+    """``(K, T)`` whether the host's body overlaps the merge lane at each plan step.
+
+    Args:
+        plans: ``(K, T, 2)`` host front ``(x, y)`` [m].
+        host_dims: host ``(length, width)`` [m].
+        road: geometry (the merge lane).
+    """
+    p = np.asarray(plans, dtype=np.float64)
+    d = np.asarray(host_dims, dtype=np.float64)
+    if p.ndim != 3 or p.shape[2] != 2:
+        raise ValueError(f"merge_lane_overlap: plans must be (K, T, 2), got {p.shape}")
+    return road.body_overlaps_lane(p[..., 0], p[..., 1], d[0], d[1], road.merge_lane)
+
+
+def _bumper_gap(host_front: NDArray[np.float64], host_length: float, other_front: NDArray[np.float64],
+                other_length: ArrayLike) -> NDArray[np.float64]:
+    """Longitudinal bumper gap between two bodies in either order [m] (negative: they overlap)."""
+    return np.maximum((host_front - host_length) - other_front, (other_front - other_length) - host_front)
+
+
+def target_clearance(
+    plans: ArrayLike, prototypes_x: ArrayLike, dims: ArrayLike, road: RoadGeometry
+) -> NDArray[np.float64]:
+    """Smallest bumper gap between host and target along each plan, against each prototype.
+
+    Args:
+        plans: ``(K, T, 2)`` host front ``(x, y)`` at steps ``1..T`` [m].
+        prototypes_x: ``(K, M, T)`` target front ``x`` of each prototype under each plan [m].
+        dims: ``(3, 2)`` body ``(length, width)`` of host, target, front [m].
+        road: geometry (the merge lane, which is the target's lane).
+
+    Returns:
+        ``(K, M)``: ``min_t max(host rear - target front, target rear - host front)`` [m] over
+        the steps at which the host's body overlaps the merge lane (``inf`` if it never does);
+        negative when the bodies overlap longitudinally there, i.e. a side-by-side conflict that
+        the criticality (time for the target's front to reach the merging point) does not see.
+    """
+    p = np.asarray(plans, dtype=np.float64)
+    px = np.asarray(prototypes_x, dtype=np.float64)
+    d = np.asarray(dims, dtype=np.float64)
+    if px.ndim != 3 or px.shape[0] != p.shape[0] or px.shape[2] != p.shape[1]:
+        raise ValueError(f"target_clearance: prototypes {px.shape} do not match plans {p.shape}")
+    over = merge_lane_overlap(p, d[Role.HOST], road)
+    gap = _bumper_gap(p[:, None, :, 0], d[Role.HOST, 0], px, d[Role.TARGET, 0])
+    return np.where(over[:, None, :], gap, np.inf).min(axis=-1)
+
+
+def traffic_clearance(
+    plans: ArrayLike,
+    others: ArrayLike,
+    host_dims: ArrayLike,
+    road: RoadGeometry,
+    dt: float,
+) -> NDArray[np.float64]:
+    """Smallest bumper gap between the host and the other merge-lane vehicles along each plan.
+
+    The other vehicles are extrapolated at their current speed (a follower that does not brake
+    for the host: the no-reaction case; nothing from the future is read).
+
+    Args:
+        plans: ``(K, T, 2)`` host front ``(x, y)`` at steps ``1..T`` [m].
+        others: ``(V, 3)`` current ``(x, v, length)`` of the merge-lane vehicles other than the
+            target (e.g. its follower and its front) [m, m/s, m]; ``V`` may be 0.
+        host_dims: host ``(length, width)`` [m].
+        road: geometry (the merge lane).
+        dt: step [s].
+
+    Returns:
+        ``(K,)`` ``min`` over vehicles and over the steps at which the host's body overlaps the
+        merge lane of the bumper gap in either order [m] (``inf`` if none).
+    """
+    p = np.asarray(plans, dtype=np.float64)
+    o = np.asarray(others, dtype=np.float64).reshape(-1, 3)
+    d = np.asarray(host_dims, dtype=np.float64)
+    k_n, t_n = p.shape[:2]
+    if o.shape[0] == 0:
+        return np.full(k_n, np.inf)
+    t = dt * np.arange(1, t_n + 1)
+    ox = o[:, 0:1] + np.maximum(o[:, 1:2], 0.0) * t[None, :]  # (V, T)
+    over = merge_lane_overlap(p, d, road)
+    gap = _bumper_gap(p[:, None, :, 0], d[0], ox[None], o[None, :, 2:3])  # (K, V, T)
+    return np.where(over[:, None, :], gap, np.inf).min(axis=(1, 2))
+
+
+def ramp_margin(
+    plans: ArrayLike, host_x: float, host_width: float, road: RoadGeometry, dt: float, decel: float = 3.0
+) -> NDArray[np.float64]:
+    """Room left before the ramp runs out along each plan [m].
+
+    Args:
+        plans: ``(K, T, 2)`` host front ``(x, y)`` at steps ``1..T`` [m].
+        host_x: current host front position [m] (for the speed at step 1).
+        host_width: host body width [m].
+        road: geometry (``ramp_end``, the taper, the merge lane).
+        dt: step [s].
+        decel: deceleration of a stop [m/s^2] (default 3 m/s^2, firm but not an emergency).
+
+    Returns:
+        ``(K,)``: for a plan along which the host's front centre reaches the merge lane, the
+        distance from that point to where the tapered ramp becomes narrower than the host (where
+        the simulator ends an episode that has not merged); for a plan that stays on the ramp,
+        ``min_t (ramp_end - x_t - v_t^2 / (2 decel))``, the room left before the full-width ramp
+        ends after a stop. Negative: the plan runs off the ramp (or cannot stop before its end).
+    """
+    p = np.asarray(plans, dtype=np.float64)
+    x = p[..., 0]
+    x_prev = np.concatenate([np.full((p.shape[0], 1), float(host_x)), x[:, :-1]], axis=1)
+    v = np.maximum((x - x_prev) / dt, 0.0)
+    in_lane = road.lane_of(x, p[..., 1]) == road.merge_lane
+    enters = in_lane.any(axis=1)
+    taper = road.taper_end - road.ramp_end
+    x_lim = road.ramp_end + taper * max(0.0, 1.0 - float(host_width) / road.lane_width)
+    x_in = x[np.arange(p.shape[0]), np.argmax(in_lane, axis=1)]
+    stop = (road.ramp_end - x - v**2 / (2.0 * decel)).min(axis=1)
+    return np.where(enters, x_lim - x_in, stop)

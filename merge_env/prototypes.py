@@ -908,9 +908,11 @@ class HostPlanKind(str, enum.Enum):
     """Candidate host plans for what-if queries."""
 
     MERGE_AHEAD = "merge_ahead"
-    """Accelerate to get ahead of the target and change lane now."""
+    """Accelerate to get ahead of the target; change lane once the host's rear is clear ahead of
+    the target's front (target at constant speed), else stay in the ramp lane."""
     MERGE_BEHIND = "merge_behind"
-    """Slow down to fall in behind the target, change lane after a delay."""
+    """Slow down to fall in behind the target; change lane once the host's front is clear behind
+    the target's rear (target at constant speed), else stay in the ramp lane."""
     WAIT = "wait"
     """Keep the current speed and stay in the ramp lane."""
     ABORT = "abort"
@@ -948,6 +950,8 @@ def make_host_plans(
     gap: float = 2.0,
     min_accel: float = 0.6,
     cfg: PrototypeConfig | None = None,
+    lc_gap: float = 2.0,
+    lc_time_gap: float = 0.5,
 ) -> tuple[NDArray[np.float64], tuple[str, ...]]:
     """Candidate host plans from the current scene, built with the prototypes' QP machinery.
 
@@ -958,10 +962,23 @@ def make_host_plans(
         kinds: plan kinds (see :class:`HostPlanKind`), in output order.
         time: time configuration (``dt``, ``T``).
         lane_change_duration: duration of the quintic lane change [s].
-        gap: bumper gap the merge plans aim for to the target at the horizon end [m].
+        gap: bumper gap the merge plans aim for at the horizon end beyond the lane change's safe
+            gap (``lc_gap + lc_time_gap * v``) to the target (and, ``merge_ahead``, to the
+            front vehicle, both at constant speed) [m]. When the target-front gap cannot hold
+            the host with both, ``merge_ahead`` aims at the middle of it.
         min_accel: ``merge_ahead`` / ``merge_behind`` speed up / slow down at least as much as
             this constant acceleration would over the horizon [m/s^2].
         cfg: bounds and weights of the host QP (default: comfortable host limits).
+        lc_gap, lc_time_gap: safe longitudinal gap of the merge plans' lane change, ``lc_gap +
+            lc_time_gap * v`` [m] with ``v`` the speed of the rear vehicle of the pair (modelling
+            choice: 2 m + 0.5 s). ``merge_behind`` / ``merge_ahead`` start their lane change at
+            the earliest step from which, at every step where the host's body overlaps the merge
+            lane, the host's front stays that far behind the target's rear (``merge_behind``) or
+            the host's rear that far ahead of the target's front (``merge_ahead``), with the
+            target extrapolated at constant speed (the host's own longitudinal profile is
+            known). If no start within the horizon keeps the gap, the plan stays in its lane
+            (it slows down / speeds up there and a later decision re-plans). ``keep`` changes
+            lane at once (no check).
 
     Returns:
         ``(plans (K, T, 2), names)``: host front ``(x, y)`` at frames ``k+1..k+T`` [m].
@@ -982,10 +999,12 @@ def make_host_plans(
     t, dt = time.horizon_steps, float(time.dt)
     steps = np.arange(1, t + 1) * dt
     (hx, hy, hv, ha), (tx, _, tv, _) = hist[Role.HOST, -1], hist[Role.TARGET, -1]
+    fx, fv = hist[Role.FRONT, -1, 0], max(float(hist[Role.FRONT, -1, 2]), 0.0)
     hv = float(np.clip(hv, cfg.v_min, cfg.v_max))
-    lh, lt = dims_a[Role.HOST, 0], dims_a[Role.TARGET, 0]
+    lh, lt, lf = dims_a[Role.HOST, 0], dims_a[Role.TARGET, 0], dims_a[Role.FRONT, 0]
     th = t * dt
     tx_end = tx + tv * th  # target extrapolated at CV
+    fx_end = fx + fv * th  # front extrapolated at CV
     y_merge = float(road.lane_center(road.merge_lane))
     y_ramp = float(road.lane_center(road.ramp_lane))
     k_n = len(kinds_e)
@@ -994,11 +1013,21 @@ def make_host_plans(
     for i, kind in enumerate(kinds_e):
         cv_end = hx + hv * th
         if kind is HostPlanKind.MERGE_AHEAD:
-            beta[i] = max(tx_end + lh + gap - cv_end, 0.5 * min_accel * th**2)
-            ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)
+            # ahead of the target (its safe gap + gap), behind the front (the same); if the
+            # target-front gap cannot hold both, the middle of it
+            want = max(
+                tx_end + lh + gap + lc_gap + lc_time_gap * max(tv, 0.0) - cv_end,
+                0.5 * min_accel * th**2,
+            )
+            cap = fx_end - lf - gap - lc_gap - lc_time_gap * fv - cv_end
+            beta[i] = want if want <= cap else 0.5 * (want + cap)
+            ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)  # timed below
         elif kind is HostPlanKind.MERGE_BEHIND:
-            beta[i] = min(tx_end - lt - gap - cv_end, -0.5 * min_accel * th**2)
-            ys[i] = _lane_change(hy, y_merge, min(1.0, th / 3), lane_change_duration, steps)
+            # behind the target (slowing down by min_accel unless it is already clear ahead)
+            aim = gap + lc_gap + lc_time_gap * max(tv, 0.0)
+            clear = (tx - lt) - hx >= aim
+            beta[i] = min(tx_end - lt - aim - cv_end, 0.0 if clear else -0.5 * min_accel * th**2)
+            ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)  # timed below
         elif kind is HostPlanKind.WAIT:
             beta[i] = 0.0
             ys[i] = np.full(t, hy)
@@ -1017,4 +1046,57 @@ def make_host_plans(
     beta = np.where(b_ok, np.clip(beta, b_lo, np.maximum(b_hi, b_lo)), beta)
     xi, _ = solve_longitudinal(v0, a0, k_end, beta, None, cfg, t, dt)
     xs = hx + hv * steps[None, :] + xi
+    for i, kind in enumerate(kinds_e):
+        if kind in (HostPlanKind.MERGE_AHEAD, HostPlanKind.MERGE_BEHIND):
+            ys[i] = _timed_lane_change(
+                xs[i], hx, hv, hy, y_merge, tx, tv, fx, fv, lh, lt, lf, dims_a[Role.HOST, 1], road,
+                ahead=kind is HostPlanKind.MERGE_AHEAD, duration=lane_change_duration,
+                steps=steps, lc_gap=lc_gap, lc_time_gap=lc_time_gap,
+            )  # fmt: skip
     return np.stack([xs, ys], axis=-1), tuple(k.value for k in kinds_e)
+
+
+def _timed_lane_change(
+    xs: NDArray[np.float64],
+    hx: float,
+    hv: float,
+    hy: float,
+    y_merge: float,
+    tx: float,
+    tv: float,
+    fx: float,
+    fv: float,
+    lh: float,
+    lt: float,
+    lf: float,
+    wh: float,
+    road: RoadGeometry,
+    *,
+    ahead: bool,
+    duration: float,
+    steps: NDArray[np.float64],
+    lc_gap: float,
+    lc_time_gap: float,
+) -> NDArray[np.float64]:
+    """Lateral profile ``(T,)`` of a merge plan whose lane change starts at the earliest step
+    that keeps the safe gaps to the constant-speed target (and, merging ahead of it, to the
+    constant-speed front vehicle) while the body overlaps the merge lane (see
+    :func:`make_host_plans`); constant ``hy`` if no start within the horizon does."""
+    dt = float(steps[0])
+    starts = np.concatenate([[0.0], steps])  # candidate start times (S,)
+    y = _lane_change(hy, y_merge, starts[:, None], duration, steps[None, :])  # (S, T)
+    over = road.body_overlaps_lane(xs[None, :], y, lh, wh, road.merge_lane)
+    tv_c = max(tv, 0.0)
+    t_front = tx + tv_c * steps
+    vh = np.diff(np.concatenate([[hx], xs])) / dt
+    need_h = lc_gap + lc_time_gap * np.maximum(vh, 0.0)  # the host is the rear vehicle
+    if ahead:  # host rear ahead of the target's front, host front behind the front's rear
+        f_rear = fx + fv * steps - lf
+        short = ((xs - lh) - t_front < lc_gap + lc_time_gap * tv_c) | (f_rear - xs < need_h)
+    else:  # host front behind the target's rear
+        short = (t_front - lt) - xs < need_h
+    bad = over & short[None, :]
+    ok = ~bad.any(axis=1)
+    if not ok.any():
+        return np.full(steps.shape[0], hy)
+    return y[int(np.argmax(ok))]

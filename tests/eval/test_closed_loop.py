@@ -244,13 +244,24 @@ def test_cli_closed_loop(tmp_path, capsys) -> None:
     assert log.runs[0]["seed"] == 3 and len(log.episodes) == 2
 
 
+class AlwaysKeep(P.Planner):
+    """Changes lane at once at the current speed (``keep``: no gap check at all)."""
+
+    name = "always_keep"
+    uses_predictions = False
+
+    def choose(self, obs, answer):
+        return answer.index_of("keep")
+
+
 def test_collision_is_logged_on_the_decisions_that_led_to_it() -> None:
-    """The yield predictor makes the gate merge ahead at once; where that episode ends in a
-    collision, the decisions whose horizon covers the collision step say so."""
-    cfg = ClosedLoopConfig(max_time=10.0)
+    """A host that changes lane at once whatever the gaps (``keep``, the one unchecked plan);
+    where that episode ends in a collision, the decisions whose horizon covers the collision
+    step say so."""
+    cfg = ClosedLoopConfig(max_time=10.0, plan_kinds=("abort", "wait", "keep"))
     found = False
     for seed in range(6):
-        res = run_episode(P.make("yield_gate", min_front_gap=-100.0), _constant(0), seed=seed, config=cfg)
+        res = run_episode(AlwaysKeep(), _constant(0), seed=seed, config=cfg)
         if not res.collision:
             assert not any(d["collision"] for d in res.decisions)
             continue

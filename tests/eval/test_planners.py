@@ -132,3 +132,88 @@ def test_front_clearance_known_values() -> None:
     np.testing.assert_array_equal(ans.clear_of_front(7.0), [True, False])
     assert P.make("risk", min_front_gap=7.0).choose(_obs(), ans) == 0
     assert P.make("risk", min_front_gap=5.0).choose(_obs(), ans) == 1
+
+
+def test_target_clearance_known_values() -> None:
+    """Host in lane 6 from step 1 at 5 m/s; a prototype alongside (conflict), one 10 m behind."""
+    road = RoadGeometry.i80()
+    dims = np.array([[4.0, 1.8], [5.0, 1.8], [4.5, 1.8]])
+    t = 0.1 * np.arange(1, 31)
+    into = np.stack([150 + 5 * t, np.full(30, 20.13)], axis=-1)
+    stay = np.stack([150 + 5 * t, np.full(30, 23.79)], axis=-1)
+    protos = np.stack([
+        np.stack([150 + 5 * t, 150 - 4 - 10 + 5 * t]),  # alongside; 10 m behind the host's rear
+        np.stack([150 + 5 * t, 150 - 4 - 10 + 5 * t]),
+    ])  # fmt: skip
+    tc = P.target_clearance(np.stack([into, stay]), protos, dims, road)
+    # alongside: max(146 - 150, 145 - 150) = -4 (overlap); behind: host rear - target front = 10
+    np.testing.assert_allclose(tc[0], [-4.0, 10.0])
+    assert np.all(tc[1] == np.inf)  # never in the merge lane
+    # a target ahead of the host: target rear - host front
+    ahead = np.stack([150 + 5 + 5 + 7 * t, 150 + 5 + 5 + 7 * t])[None]
+    assert P.target_clearance(into[None], ahead, dims, road)[0, 0] == pytest.approx(5.0 + 2 * 0.1)
+
+
+def test_traffic_clearance_and_ramp_margin_known_values() -> None:
+    road = RoadGeometry.i80()
+    t = 0.1 * np.arange(1, 31)
+    into = np.stack([150 + 5 * t, np.full(30, 20.13)], axis=-1)
+    stay = np.stack([150 + 5 * t, np.full(30, 23.79)], axis=-1)
+    plans = np.stack([into, stay])
+    # a follower 3 m behind the host's rear (4 m long host) at 7 m/s: closes 2 m/s for 3 s
+    fol = np.array([[150.0 - 4.0 - 3.0, 7.0, 4.5]])
+    tr = P.traffic_clearance(plans, fol, [4.0, 1.8], road, 0.1)
+    assert tr[0] == pytest.approx(3.0 - 2.0 * 3.0) and tr[1] == np.inf
+    assert np.all(P.traffic_clearance(plans, np.zeros((0, 3)), [4.0, 1.8], road, 0.1) == np.inf)
+    # ramp: the stay plan ends at 165 m at 5 m/s: 202.3 - 165 - 25 / 6 m are left
+    rm = P.ramp_margin(plans, 150.0, 1.8, road, 0.1)
+    assert rm[1] == pytest.approx(202.3 - 165.0 - 25.0 / 6.0)
+    x_lim = road.ramp_end + (road.taper_end - road.ramp_end) * (1 - 1.8 / road.lane_width)
+    assert rm[0] == pytest.approx(x_lim - 150.5)  # in the merge lane at step 1
+    fast = np.stack([195 + 10 * t, np.full(30, 23.79)], axis=-1)[None]
+    assert P.ramp_margin(fast, 194.0, 1.8, road, 0.1)[0] < 0
+
+
+def test_risk_planner_safety_check() -> None:
+    """E[Cr] alone admits merge_ahead; a conflicting prototype carrying more than max_conflict,
+    a follower too close, or running off the ramp each reject it."""
+    risk = P.make("risk")  # threshold 0.5, min_gap 2 m, max_conflict 0.3, min_traffic_gap 2 m
+    crit = np.zeros((4, 4))
+    probs = np.full((4, 4), 0.25)
+    inf = np.inf
+    tc = np.array([[inf] * 4, [inf] * 4, [5.0, 5.0, 5.0, 5.0], [5.0, 5.0, -1.0, -3.0]])
+    fc = np.array([inf, inf, 8.0, 8.0])
+    ans = P.WhatIfAnswer(probs, crit, PLANS, PATTERNS, fc, tc)
+    np.testing.assert_allclose(ans.conflict_probability(2.0), [0, 0, 0, 0.5])
+    assert PLANS[risk.choose(_obs(), ans)] == "merge_behind"
+    skew = np.tile([0.4, 0.4, 0.15, 0.05], (4, 1))  # conflict mass 0.2 <= 0.3
+    assert PLANS[risk.choose(_obs(), P.WhatIfAnswer(skew, crit, PLANS, PATTERNS, fc, tc))] == "merge_ahead"
+    # a follower 1 m behind along merge_behind: wait
+    tr = np.array([inf, inf, 1.0, 5.0])
+    ans = P.WhatIfAnswer(skew, crit, PLANS, PATTERNS, fc, tc, tr)
+    assert PLANS[risk.choose(_obs(), ans)] == "merge_ahead"
+    ans = P.WhatIfAnswer(probs, crit, PLANS, PATTERNS, fc, tc, tr)
+    assert PLANS[risk.choose(_obs(), ans)] == "wait"
+    # a merge plan that cannot start its lane change (front clearance inf) ranks below one that does
+    fc2 = np.array([inf, inf, 8.0, inf])
+    ans = P.WhatIfAnswer(skew, crit, PLANS, PATTERNS, fc2, tc)
+    assert PLANS[risk.choose(_obs(), ans)] == "merge_behind"
+    # waiting would run off the ramp: abort
+    rm = np.array([1.0, -2.0, 5.0, 5.0])
+    ans = P.WhatIfAnswer(probs, crit, PLANS, PATTERNS, fc, tc, tr, rm)
+    assert PLANS[risk.choose(_obs(), ans)] == "abort"
+    # the target has passed but the follower is too close: wait, not merge_behind
+    assert PLANS[risk.choose(_obs(behind_gap=2.0), P.WhatIfAnswer(probs, crit, PLANS, PATTERNS, fc, None, tr))] == "wait"
+
+
+def test_gap_planner_checks_traffic_and_ramp() -> None:
+    gap = P.make("gap")
+    probs, crit = np.full((4, 4), 0.25), np.zeros((4, 4))
+    obs = _obs(lag_gap=-10.0, behind_gap=8.0)
+    tr = np.array([np.inf, np.inf, 1.0, 1.0])  # the target's follower 1 m off along the merges
+    assert PLANS[gap.choose(obs, P.WhatIfAnswer(probs, crit, PLANS, PATTERNS, traffic_clearance=tr))] == "wait"
+    tr_ok = np.array([np.inf, np.inf, 4.0, 4.0])
+    assert PLANS[gap.choose(obs, P.WhatIfAnswer(probs, crit, PLANS, PATTERNS, traffic_clearance=tr_ok))] == "merge_behind"
+    rm = np.array([3.0, -1.0, 3.0, 3.0])  # waiting at speed would run off the ramp: brake
+    ans = P.WhatIfAnswer(probs, crit, PLANS, PATTERNS, traffic_clearance=tr, ramp_margin=rm)
+    assert PLANS[gap.choose(obs, ans)] == "abort"

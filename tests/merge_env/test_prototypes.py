@@ -219,6 +219,7 @@ def test_bad_inputs():
 
 def test_make_host_plans():
     hist, dims, _ = random_states(1, seed=4)
+    hist[0, 2, :, 0] += 200.0  # the front far ahead: merge_ahead is free to speed up
     plans, names = make_host_plans(hist[0], dims[0], ROAD, kinds=HOST_PLAN_KINDS)
     assert plans.shape == (len(HOST_PLAN_KINDS), DEFAULT_TIME.horizon_steps, 2)
     assert names == HOST_PLAN_KINDS
@@ -234,6 +235,79 @@ def test_make_host_plans():
     assert np.all(np.diff(x_all, axis=1) >= -1e-6)
     with pytest.raises(ValueError, match="kinds"):
         make_host_plans(hist[0], dims[0], ROAD, kinds=("fly",))
+
+
+def _plan_scene(host_x, host_v, target_x, target_v, front_x, front_v):
+    """``(3, H+1, 4)`` constant-speed history: host on the ramp-lane centre, target and front on
+    the merge-lane centre; bodies 4.5 / 4.8 / 4.2 m long."""
+    hist = np.zeros((3, H + 1, 4))
+    ts = np.arange(-H, 1) * DT
+    for r, (x, v, lane) in enumerate(
+        [(host_x, host_v, 7), (target_x, target_v, 6), (front_x, front_v, 6)]
+    ):
+        hist[r, :, 0] = x + v * ts
+        hist[r, :, 1] = ROAD.lane_center(lane)
+        hist[r, :, 2] = v
+    dims = np.array([[4.5, 1.8], [4.8, 1.9], [4.2, 1.8]])
+    return hist, dims
+
+
+def _overlap(plan, dims):
+    return ROAD.body_overlaps_lane(plan[:, 0], plan[:, 1], dims[0, 0], dims[0, 1], ROAD.merge_lane)
+
+
+def test_merge_behind_does_not_cut_in_beside_the_target():
+    """Target alongside at the host's speed: merge_behind brakes and its body enters the merge
+    lane only at the end of the horizon, once its front is 2 m + 0.5 s behind the target's rear
+    (the old plan changed lane after 1 s, beside the target)."""
+    hist, dims = _plan_scene(150.0, 5.0, 150.0, 5.0, 300.0, 5.0)
+    plans, _ = make_host_plans(hist, dims, ROAD, kinds=("merge_behind", "wait"))
+    mb = plans[0]
+    over = _overlap(mb, dims)
+    assert not over[:25].any()
+    v = np.diff(np.concatenate([[150.0], mb[:, 0]])) / DT
+    t_rear = 150.0 + 5.0 * np.arange(1, T + 1) * DT - 4.8
+    assert np.all((t_rear - mb[:, 0])[over] >= 2.0 + 0.5 * v[over] - 1e-9)
+    assert mb[-1, 0] < plans[1, -1, 0] - 2.0  # it slows down (min_accel 0.6 m/s^2: 2.7 m)
+
+
+def test_merge_behind_changes_lane_once_clear_behind_the_target():
+    """Target 10 m ahead (rear to front) at the host's speed: clear by 2 + 0.5 * 5 m at once, the
+    lane change starts now and ends on the merge-lane centre. Target rear level with the host's
+    front but 1.5 m/s faster: the body enters the merge lane later than a lane change begun now
+    (``keep``) would, and only where the gap holds."""
+    hist, dims = _plan_scene(150.0, 5.0, 150.0 + 4.8 + 10.0, 5.0, 300.0, 5.0)
+    mb = make_host_plans(hist, dims, ROAD, kinds=("merge_behind",))[0][0]
+    assert mb[0, 1] < ROAD.lane_center(7) and abs(mb[-1, 1] - ROAD.lane_center(6)) < 1e-9
+    hist, dims = _plan_scene(150.0, 5.0, 150.0 + 4.8, 6.5, 300.0, 6.5)
+    plans, _ = make_host_plans(hist, dims, ROAD, kinds=("merge_behind", "keep"))
+    mb = plans[0]
+    steps = np.arange(1, T + 1) * DT
+    t_rear = 150.0 + 6.5 * steps
+    v = np.diff(np.concatenate([[150.0], mb[:, 0]])) / DT
+    over, over_keep = _overlap(mb, dims), _overlap(plans[1], dims)
+    assert over.any() and np.argmax(over) > np.argmax(over_keep)
+    assert np.all((t_rear - mb[:, 0])[over] >= 2.0 + 0.5 * v[over] - 1e-9)
+    # the keep plan (no check) would have entered with less than that
+    vk = np.diff(np.concatenate([[150.0], plans[1, :, 0]])) / DT
+    assert np.any((t_rear - plans[1, :, 0])[over_keep] < 2.0 + 0.5 * vk[over_keep])
+
+
+def test_merge_ahead_keeps_clear_of_target_and_front():
+    """Room between target and front: merge_ahead changes lane with the host's rear 2 m + 0.5 s
+    ahead of the target's front and its front 2 m + 0.5 s behind the front's rear (both at
+    constant speed). A gap too short for the host: its body stays out of the merge lane."""
+    steps = np.arange(1, T + 1) * DT
+    hist, dims = _plan_scene(150.0, 5.0, 140.0, 5.0, 175.0, 5.0)
+    ma = make_host_plans(hist, dims, ROAD, kinds=("merge_ahead",))[0][0]
+    v = np.diff(np.concatenate([[150.0], ma[:, 0]])) / DT
+    over = _overlap(ma, dims)
+    assert over.any()
+    assert np.all(((ma[:, 0] - 4.5) - (140.0 + 5.0 * steps))[over] >= 2.0 + 0.5 * 5.0 - 1e-9)
+    assert np.all(((175.0 + 5.0 * steps - 4.2) - ma[:, 0])[over] >= 2.0 + 0.5 * v[over] - 1e-9)
+    hist, dims = _plan_scene(150.0, 5.0, 145.0, 5.0, 160.0, 5.0)  # 10.8 m between them
+    ma = make_host_plans(hist, dims, ROAD, kinds=("merge_ahead",))[0][0]
+    assert not _overlap(ma, dims).any()
 
 
 def test_harsh_states_fall_back_and_flag():
