@@ -247,7 +247,10 @@ class ReactionPredictor(ABC):
         dead = ~np.isfinite(s).any(axis=1) | np.isposinf(s).any(axis=1)
         if dead.any():
             s[dead] = 0.0
-        return s - logsumexp(s, axis=1, keepdims=True)
+        # every row has a finite maximum here; the same operations as scipy's logsumexp,
+        # without its per-call overhead (it dominated small what-if queries)
+        mx = s.max(axis=1, keepdims=True)
+        return s - (np.log(np.sum(np.exp(s - mx), axis=1, keepdims=True)) + mx)
 
     def predict_proba(self, queries: QueryBatch) -> NDArray[np.float64]:
         """Probabilities ``(N, M)`` of the M patterns; rows are non-negative and sum to 1.
