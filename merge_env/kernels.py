@@ -37,6 +37,7 @@ __all__ = [
     "roll_events_kernel",
     "sim_step_kernel",
     "vector_outputs_kernel",
+    "vector_step_kernel",
 ]
 
 # ---------------------------------------------------------------- packed scalar constants
@@ -155,36 +156,19 @@ def _ramp_width(x: float, c: NDArray[np.float64]) -> float:
 
 
 # ---------------------------------------------------------------- the step
+_NO_SKIP = np.zeros(0, np.bool_)
+_NO_MASK2 = np.zeros((1, 1), np.bool_)
+_NO_KIN3 = np.zeros((1, 1, 5))
+
+
 @njit(cache=True, error_model="numpy")
-def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes,
-                    pl, om, cph, sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin,
-                    host_ext_all, c):
-    """One step of every scenario (see :func:`merge_env.simulator.sim_step`).
-
-    Args (``B`` scenarios, ``V`` vehicles, ``L`` main lanes):
-        t: ``(B,)`` int64 steps since reset. kin: ``(5, B, V)`` ``x, y, v, a, vy`` of the
-            :class:`merge_env.state.SceneState`. length, width: ``(B, V)`` [m]. present:
-            ``(B, V)`` bool.
-        dflt: ``(4, B)`` driver state ``lc_t0, lc_y0, lc_dur, noise``; dint: ``(5, B)`` int64
-            ``n_changes, pass_steps, standoff_steps, interaction_step, merge_step``; dsmall:
-            ``(2, B)`` int8 ``host_mode, decision``; forced: ``(B,)`` bool
-            (:class:`merge_env.state.DriverState`).
-        pf: ``(6, B, V)`` IDM ``v0, T, a, b, s0`` and lane-keeping ``home_center``. pb:
-            ``(7, B)`` ``crit_lead, crit_lag, lc_dur, nudge, host_desired, patience, courtesy``.
-            pi: ``(2, B, V)`` int64 fixed leader slot (-1: virtual) and clipped lane index.
-            lanes: ``(L,)`` lane numbers (float). pl: ``(3, B, L)`` virtual leaders'
-            ``vl_x0`` [m], ``lane_speed`` [m/s] and ``cos(wave_phase)``; om: ``(B,)`` wave
-            angular frequency [rad/s]; cph, sph: ``(B, L)`` cos and sin of the wave phase now
-            (numpy's, so that the virtual leaders match the numpy path). eps: ``(B,)`` innovations. act_mask: ``(B, V)`` bool, act:
-            ``(B, V, 2)`` overriding actions (used if ``use_act``). kin_mask: ``(B, V)`` bool,
-            kin_over: ``(B, V, 5)`` kinematics ``x, y, v, a, vy`` imposed after the step (used if
-            ``use_kin``). host_ext_all: every host is externally driven (skip the host model).
-            c: packed constants (:func:`pack_constants`).
-
-    Returns:
-        ``(t, kin, dflt, dint, dsmall, forced, bad)``: the next state in the same layout and
-        whether any applied action was non-finite.
-    """
+def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes, pl, om, cph,
+              sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin, host_ext_all, c, acc,
+              cmd_vy, occ, vlx, vlv, t_n, kin_n, dflt_n, dint_n, dsmall_n, forced_n):
+    """Scenarios ``lo <= b < hi`` of :func:`sim_step_kernel`, except those with ``skip[b]`` (an
+    empty ``skip``: none): reads rows ``b`` of the inputs, writes rows ``b`` of the outputs
+    ``t_n ... forced_n`` (scratch ``acc, cmd_vy (V,)``, ``occ, vlx, vlv (L,)``); returns whether
+    an applied action was non-finite. Rows are independent of each other."""
     x, y, v, a, vy = kin[0], kin[1], kin[2], kin[3], kin[4]
     lc_t0, lc_y0, lc_dur, noise = dflt[0], dflt[1], dflt[2], dflt[3]
     n_changes, pass_steps, standoff_steps, interaction_step, merge_step = (
@@ -194,26 +178,18 @@ def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, 
     crit_lead, crit_lag, p_lc_dur, p_nudge, host_desired, patience, courtesy = (
         pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6])
     leader0, vl_idx = pi[0], pi[1]
-    B, V = x.shape
+    V = x.shape[1]
     L = lanes.shape[0]
     dt, ddt, w = c[K_DT], c[K_DDT], c[K_W]
     merge_f, gore, ramp_end, delta = c[K_MERGE], c[K_GORE], c[K_RAMP_END], c[K_DELTA]
     intrude, inf = c[K_INTRUDE], np.inf
-    t_n = np.empty(B, np.int64)
-    kin_n = np.empty((5, B, V))
-    x_n, y_n, v_n, a_n, vy_n = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
-    dflt_n = np.empty((4, B))
-    dint_n = np.empty((5, B), np.int64)
-    dsmall_n = np.empty((2, B), np.int8)
-    forced_n = np.empty(B, np.bool_)
-    acc = np.empty(V)
-    cmd_vy = np.empty(V)
-    occ = np.empty(L, np.bool_)
-    vlx = np.empty(L)
-    vlv = np.empty(L)
     amp = c[K_AMP]
+    x_n, y_n, v_n, a_n, vy_n = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
     bad = False
-    for b in range(B):
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
+            continue
         t_sec = t[b] * dt
         for k in range(L):  # virtual leaders (simulator._sim_step_numpy's formulas)
             vlx[k] = pl[0, b, k] + pl[1, b, k] * (t_sec + amp * (pl[2, b, k] - cph[b, k]) / om[b])
@@ -451,26 +427,69 @@ def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, 
         dint_n[0, b], dint_n[1, b] = n_ch, ps
         dint_n[2, b] = standoff_steps[b] + (1 if side else 0)
         dint_n[3, b], dint_n[4, b] = ist, ms
+    return bad
+
+
+@njit(cache=True, error_model="numpy")
+def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes,
+                    pl, om, cph, sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin,
+                    host_ext_all, c):
+    """One step of every scenario (see :func:`merge_env.simulator.sim_step`).
+
+    Args (``B`` scenarios, ``V`` vehicles, ``L`` main lanes):
+        t: ``(B,)`` int64 steps since reset. kin: ``(5, B, V)`` ``x, y, v, a, vy`` of the
+            :class:`merge_env.state.SceneState`. length, width: ``(B, V)`` [m]. present:
+            ``(B, V)`` bool.
+        dflt: ``(4, B)`` driver state ``lc_t0, lc_y0, lc_dur, noise``; dint: ``(5, B)`` int64
+            ``n_changes, pass_steps, standoff_steps, interaction_step, merge_step``; dsmall:
+            ``(2, B)`` int8 ``host_mode, decision``; forced: ``(B,)`` bool
+            (:class:`merge_env.state.DriverState`).
+        pf: ``(6, B, V)`` IDM ``v0, T, a, b, s0`` and lane-keeping ``home_center``. pb:
+            ``(7, B)`` ``crit_lead, crit_lag, lc_dur, nudge, host_desired, patience, courtesy``.
+            pi: ``(2, B, V)`` int64 fixed leader slot (-1: virtual) and clipped lane index.
+            lanes: ``(L,)`` lane numbers (float). pl: ``(3, B, L)`` virtual leaders'
+            ``vl_x0`` [m], ``lane_speed`` [m/s] and ``cos(wave_phase)``; om: ``(B,)`` wave
+            angular frequency [rad/s]; cph, sph: ``(B, L)`` cos and sin of the wave phase now
+            (numpy's, so that the virtual leaders match the numpy path). eps: ``(B,)`` innovations. act_mask: ``(B, V)`` bool, act:
+            ``(B, V, 2)`` overriding actions (used if ``use_act``). kin_mask: ``(B, V)`` bool,
+            kin_over: ``(B, V, 5)`` kinematics ``x, y, v, a, vy`` imposed after the step (used if
+            ``use_kin``). host_ext_all: every host is externally driven (skip the host model).
+            c: packed constants (:func:`pack_constants`).
+
+    Returns:
+        ``(t, kin, dflt, dint, dsmall, forced, bad)``: the next state in the same layout and
+        whether any applied action was non-finite.
+    """
+    B, V = kin.shape[1], kin.shape[2]
+    L = lanes.shape[0]
+    t_n = np.empty(B, np.int64)
+    kin_n = np.empty((5, B, V))
+    dflt_n = np.empty((4, B))
+    dint_n = np.empty((5, B), np.int64)
+    dsmall_n = np.empty((2, B), np.int8)
+    forced_n = np.empty(B, np.bool_)
+    acc = np.empty(V)
+    cmd_vy = np.empty(V)
+    occ = np.empty(L, np.bool_)
+    vlx = np.empty(L)
+    vlv = np.empty(L)
+    bad = _step_rows(0, B, _NO_SKIP, t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes,
+                     pl, om, cph, sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin,
+                     host_ext_all, c, acc, cmd_vy, occ, vlx, vlv, t_n, kin_n, dflt_n, dint_n,
+                     dsmall_n, forced_n)
     return t_n, kin_n, dflt_n, dint_n, dsmall_n, forced_n, bad
 
 
 # ---------------------------------------------------------------- environment outputs
-@njit(cache=True, error_model="numpy")
-def observe_kernel(x, y, v, a, vy, present, ego, other, frac, low, high, c):
-    """Observation vectors ``(B, 35)`` float32 of slot ``ego`` (:func:`merge_env.parallel_env.observe`).
-
-    Args:
-        x, y, v, a, vy, present: ``(B, V)`` scene arrays. ego / other: slots of the agent and of
-        the other agent. frac: ``(B,)`` elapsed fraction of the time limit. low, high: ``(35,)``
-        float64 bounds. c: packed constants.
-    """
-    B, V = x.shape
-    out = np.zeros((B, 35), np.float32)
+@njit(cache=True, error_model="numpy", inline="always")
+def _observe_rows(lo, hi, x, y, v, a, vy, present, ego, other, frac, low, high, c, out):
+    """Rows ``lo <= b < hi`` of :func:`observe_kernel` into ``out``."""
+    V = x.shape[1]
     row = np.zeros(35)
-    n = min(4, V - 3) if V > 3 else 0
     keys = np.empty(max(V - 3, 1))
     order = np.empty(max(V - 3, 1), np.int64)
-    for b in range(B):
+    n = min(4, V - 3) if V > 3 else 0
+    for b in range(lo, hi):
         xe, ye, ve, ae = x[b, ego], y[b, ego], v[b, ego], a[b, ego]
         az = ae * 0.0
         row[:] = 0.0
@@ -514,27 +533,36 @@ def observe_kernel(x, y, v, a, vy, present, ego, other, frac, low, high, c):
         row[34] = frac[b]
         for k in range(35):
             out[b, k] = np.float32(_mn(_mx(row[k], low[k]), high[k]))
-    return out
 
 
 @njit(cache=True, error_model="numpy")
-def events_kernel(x, y, v, length, width, present, c):
-    """Per-scenario events after a step: ``(col_host, col_target, off_road, ramp_end, ttc)``.
+def observe_kernel(x, y, v, a, vy, present, ego, other, frac, low, high, c):
+    """Observation vectors ``(B, 35)`` float32 of slot ``ego`` (:func:`merge_env.parallel_env.observe`).
 
-    ``col_*``: ``(B,)`` bool, the host / target body overlaps any other present vehicle
-    (:func:`merge_env.dynamics.collisions_of`); ``off_road`` / ``ramp_end``: ``(B,)`` bool for the
-    host (:func:`merge_env.dynamics.off_road`, :func:`merge_env.dynamics.ramp_end_reached`);
-    ``ttc``: ``(B,)`` host-target time to collision [s] (``merge_env.simulator._ttc``).
+    Args:
+        x, y, v, a, vy, present: ``(B, V)`` scene arrays. ego / other: slots of the agent and of
+        the other agent. frac: ``(B,)`` elapsed fraction of the time limit. low, high: ``(35,)``
+        float64 bounds. c: packed constants.
     """
-    B, V = x.shape
-    col = np.zeros((B, 2), np.bool_)
-    offr = np.zeros(B, np.bool_)
-    rend = np.zeros(B, np.bool_)
-    ttc = np.empty(B)
+    B = x.shape[0]
+    out = np.zeros((B, 35), np.float32)
+    _observe_rows(0, B, x, y, v, a, vy, present, ego, other, frac, low, high, c, out)
+    return out
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _events_rows(lo, hi, skip, x, y, v, length, width, present, c, col, offr, rend, ttc):
+    """Rows ``lo <= b < hi`` of :func:`events_kernel` (except ``skip[b]``; empty: none) into
+    ``col (B, 2)``, ``offr``, ``rend``, ``ttc`` (``offr`` / ``rend`` untouched for an absent host)."""
+    V = x.shape[1]
     me, le = c[K_MERGE_EDGE], c[K_LEFT_EDGE]
-    for b in range(B):
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
+            continue
         for k in range(2):
             if not present[b, k]:
+                col[b, k] = False
                 continue
             xs, ys, ls, hs = x[b, k], y[b, k], length[b, k], 0.5 * width[b, k]
             hit = False
@@ -569,6 +597,23 @@ def events_kernel(x, y, v, length, width, present, c):
             ttc[b] = gap / _mx(closing, 1e-9)
         else:
             ttc[b] = np.inf
+
+
+@njit(cache=True, error_model="numpy")
+def events_kernel(x, y, v, length, width, present, c):
+    """Per-scenario events after a step: ``(col_host, col_target, off_road, ramp_end, ttc)``.
+
+    ``col_*``: ``(B,)`` bool, the host / target body overlaps any other present vehicle
+    (:func:`merge_env.dynamics.collisions_of`); ``off_road`` / ``ramp_end``: ``(B,)`` bool for the
+    host (:func:`merge_env.dynamics.off_road`, :func:`merge_env.dynamics.ramp_end_reached`);
+    ``ttc``: ``(B,)`` host-target time to collision [s] (``merge_env.simulator._ttc``).
+    """
+    B = x.shape[0]
+    col = np.zeros((B, 2), np.bool_)
+    offr = np.zeros(B, np.bool_)
+    rend = np.zeros(B, np.bool_)
+    ttc = np.empty(B)
+    _events_rows(0, B, _NO_SKIP, x, y, v, length, width, present, c, col, offr, rend, ttc)
     return col[:, 0].copy(), col[:, 1].copy(), offr, rend, ttc
 
 
@@ -606,6 +651,49 @@ def roll_events_kernel(x, y, length, width, present, c):
     return col, bad
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _outputs_rows(lo, hi, skip, px, x, a, vy, t, merge_step, max_steps, c, col, offr, rend, ttc,
+                  terms, reward, event, term, trunc):
+    """Rows ``lo <= b < hi`` of :func:`vector_outputs_kernel` from the events of
+    :func:`_events_rows`; rows with ``skip[b]`` (empty: none) get zeros and ``False``."""
+    hz = np.int64(c[K_HORIZON])
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
+            for k in range(7):
+                terms[k, b] = 0.0
+            reward[b] = 0.0
+            event[b] = 0
+            term[b] = False
+            trunc[b] = False
+            continue
+        ah, vyh = a[b, 0], vy[b, 0]
+        ms = merge_step[b]
+        col_h = col[b, 0]
+        r0 = 0.01 * (x[b, 0] - px[b, 0])
+        r1 = -0.005 * (ah * ah)
+        r2 = -0.01 * (vyh * vyh)
+        r3 = 1.0 if ms == t[b] else 0.0
+        r4 = -0.1 * (1.0 if ttc[b] < 2.0 else 0.0)
+        r5 = -10.0 * (1.0 if col_h else 0.0)
+        r6 = -10.0 * (1.0 if (offr[b] or rend[b]) else 0.0)
+        terms[0, b], terms[1, b], terms[2, b], terms[3, b] = r0, r1, r2, r3
+        terms[4, b], terms[5, b], terms[6, b] = r4, r5, r6
+        reward[b] = 0.0 + r0 + r1 + r2 + r3 + r4 + r5 + r6
+        ev = 0
+        if col_h or col[b, 1]:
+            ev = 1
+        elif offr[b]:
+            ev = 2
+        elif rend[b]:
+            ev = 3
+        elif ms >= 0 and t[b] >= ms + hz:
+            ev = 4
+        event[b] = ev
+        term[b] = ev > 0
+        trunc[b] = (ev == 0) and t[b] >= max_steps
+
+
 @njit(cache=True, error_model="numpy")
 def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_step, max_steps, c):
     """Host-env outputs of every scenario after a step (:class:`merge_env.vector_env.RampMergeVectorEnv`).
@@ -621,35 +709,120 @@ def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_s
         ``REWARD_TERMS``), their sum (same order, from 0), the event code (``vector_env.EVENTS``)
         and the end flags.
     """
-    col_h, col_t, offr, rend, ttc = events_kernel(x, y, v, length, width, present, c)
     B = x.shape[0]
-    hz = np.int64(c[K_HORIZON])
+    col = np.zeros((B, 2), np.bool_)
+    offr = np.zeros(B, np.bool_)
+    rend = np.zeros(B, np.bool_)
+    ttc = np.empty(B)
+    _events_rows(0, B, _NO_SKIP, x, y, v, length, width, present, c, col, offr, rend, ttc)
     terms = np.empty((7, B))
     reward = np.empty(B)
     event = np.zeros(B, np.int8)
     term = np.zeros(B, np.bool_)
     trunc = np.zeros(B, np.bool_)
-    for b in range(B):
-        ah, vyh = a[b, 0], vy[b, 0]
-        ms = merge_step[b]
-        r0 = 0.01 * (x[b, 0] - px[b, 0])
-        r1 = -0.005 * (ah * ah)
-        r2 = -0.01 * (vyh * vyh)
-        r3 = 1.0 if ms == t[b] else 0.0
-        r4 = -0.1 * (1.0 if ttc[b] < 2.0 else 0.0)
-        r5 = -10.0 * (1.0 if col_h[b] else 0.0)
-        r6 = -10.0 * (1.0 if (offr[b] or rend[b]) else 0.0)
-        terms[0, b], terms[1, b], terms[2, b], terms[3, b] = r0, r1, r2, r3
-        terms[4, b], terms[5, b], terms[6, b] = r4, r5, r6
-        reward[b] = 0.0 + r0 + r1 + r2 + r3 + r4 + r5 + r6
-        if col_h[b] or col_t[b]:
-            event[b] = 1
-        elif offr[b]:
-            event[b] = 2
-        elif rend[b]:
-            event[b] = 3
-        elif ms >= 0 and t[b] >= ms + hz:
-            event[b] = 4
-        term[b] = event[b] > 0
-        trunc[b] = (not term[b]) and t[b] >= max_steps
+    _outputs_rows(0, B, _NO_SKIP, px, x, a, vy, t, merge_step, max_steps, c, col, offr, rend, ttc,
+                  terms, reward, event, term, trunc)
     return terms, reward, event, term, trunc
+
+
+@njit(cache=True, error_model="numpy")
+def vector_step_kernel(act, act_lo, act_hi, full, mask, need, src0,
+                       t, kin, dflt, dint, dsm, forced, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n,
+                       length, width, present, pf, pb, pi, pl, om, ext_f, ext_i,
+                       q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb,
+                       q_pi, q_pl, q_om, q_ext_f, q_ext_i,
+                       lanes, cph, sph, eps, ph_n, max_steps, low, high, c):
+    """One step of :class:`merge_env.vector_env.RampMergeVectorEnv` in one call.
+
+    Checks the host actions ``act (B, 2)`` (finite, within ``[act_lo, act_hi]``), steps every
+    scenario not flagged in ``need`` from the state ``t ... forced`` into the env-owned buffers
+    ``t_n ... forced_n`` (:func:`_step_rows`, host actions through ``full (B, V, 2)`` /
+    ``mask``), then (NEXT_STEP autoreset) writes rows ``src0, src0 + 1, ...`` of the sampled pool
+    ``q_*`` into the flagged rows, in order: the new state and, in place, the episode arrays
+    ``length, width, present``, the packed parameters ``pf, pb, pi, pl, om`` and the extra
+    parameters ``ext_f (B, 2 + L)`` (traffic speed, wave period, wave phase) and ``ext_i
+    (B, 1 + V)`` (seed, lane index). Computes events, reward terms, end flags (reset rows: zeros
+    and ``False``), observations of the new state and the wave phase ``ph_n (B, L)`` of the
+    next step. Nothing is written before the checks pass, and nothing but ``t_n ... forced_n``
+    before the step is known to have applied only finite actions.
+
+    Returns:
+        ``(code, row, terms (7, B), reward, event, terminated, truncated, obs (B, 35) float32,
+        n_ended)``: ``code`` 0 on success, 1 non-finite action of scenario ``row``, 2 action of
+        ``row`` outside the bounds, 3 a non-finite applied (model) action; ``n_ended`` counts the
+        scenarios that terminated or were truncated (reset on the next step).
+    """
+    B, V = kin.shape[1], kin.shape[2]
+    L = lanes.shape[0]
+    terms = np.zeros((7, B))
+    reward = np.zeros(B)
+    event = np.zeros(B, np.int8)
+    term = np.zeros(B, np.bool_)
+    trunc = np.zeros(B, np.bool_)
+    obs = np.zeros((B, 35), np.float32)
+    for b in range(B):
+        if not (math.isfinite(act[b, 0]) and math.isfinite(act[b, 1])):
+            return 1, b, terms, reward, event, term, trunc, obs, 0
+    for b in range(B):
+        if (act[b, 0] < act_lo[0] or act[b, 1] < act_lo[1] or act[b, 0] > act_hi[0]
+                or act[b, 1] > act_hi[1]):
+            return 2, b, terms, reward, event, term, trunc, obs, 0
+    for b in range(B):
+        full[b, 0, 0] = act[b, 0]
+        full[b, 0, 1] = act[b, 1]
+    bad = _step_rows(0, B, need, t, kin, length, width, present, dflt, dint, dsm, forced, pf, pb,
+                     pi, lanes, pl, om, cph, sph, eps, mask, full, True, _NO_MASK2, _NO_KIN3, False,
+                     True, c, np.empty(V), np.empty(V), np.empty(L, np.bool_), np.empty(L),
+                     np.empty(L), t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n)
+    if bad:
+        return 3, 0, terms, reward, event, term, trunc, obs, 0
+    j = 0
+    for b in range(B):  # autoreset rows from the pool
+        if not need[b]:
+            continue
+        s = src0 + j
+        j += 1
+        t_n[b] = q_t[s]
+        for k in range(5):
+            for i in range(V):
+                kin_n[k, b, i] = q_kin[k, s, i]
+        for k in range(4):
+            dflt_n[k, b] = q_dflt[k, s]
+        for k in range(5):
+            dint_n[k, b] = q_dint[k, s]
+        dsm_n[0, b], dsm_n[1, b] = q_dsm[0, s], q_dsm[1, s]
+        forced_n[b] = q_forced[s]
+        for i in range(V):
+            length[b, i], width[b, i], present[b, i] = q_len[s, i], q_wid[s, i], q_pres[s, i]
+            for k in range(6):
+                pf[k, b, i] = q_pf[k, s, i]
+            pi[0, b, i], pi[1, b, i] = q_pi[0, s, i], q_pi[1, s, i]
+        for k in range(7):
+            pb[k, b] = q_pb[k, s]
+        for k in range(3):
+            for i in range(L):
+                pl[k, b, i] = q_pl[k, s, i]
+        om[b] = q_om[s]
+        for k in range(ext_f.shape[1]):
+            ext_f[b, k] = q_ext_f[s, k]
+        for k in range(ext_i.shape[1]):
+            ext_i[b, k] = q_ext_i[s, k]
+    x, y, v, a, vy = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
+    col = np.zeros((B, 2), np.bool_)
+    offr = np.zeros(B, np.bool_)
+    rend = np.zeros(B, np.bool_)
+    ttc = np.empty(B)
+    _events_rows(0, B, need, x, y, v, length, width, present, c, col, offr, rend, ttc)
+    _outputs_rows(0, B, need, kin[0], x, a, vy, t_n, dint_n[4], max_steps, c, col, offr, rend, ttc,
+                  terms, reward, event, term, trunc)
+    frac = np.empty(B)
+    n_end = 0
+    dt = c[K_DT]
+    for b in range(B):
+        frac[b] = t_n[b] / max_steps
+        if term[b] or trunc[b]:
+            n_end += 1
+        for k in range(L):
+            ph_n[b, k] = om[b] * (t_n[b] * dt) + ext_f[b, 2 + k]
+    _observe_rows(0, B, x, y, v, a, vy, present, 0, 1, frac, low, high, c, obs)
+    return 0, 0, terms, reward, event, term, trunc, obs, n_end

@@ -16,11 +16,19 @@ Seeding: ``reset(seed=s)`` seeds a generator that draws every scenario seed (ini
 autoreset ones) and another for the per-step random innovations; the same seed and actions give
 bit-identical trajectories.
 
-Performance: a step is one call of the fused kernels of :mod:`merge_env.kernels` (driver models,
-dynamics, then events, rewards and observations) over all scenarios. Autoreset scenarios come
-from a pool of 256 sampled ahead in one batch (the same seed stream, so the same scenarios), and
-are written into the arrays of the freshly stepped state before it is returned; parameter arrays
-are copied, never changed in place.
+Performance: with the numba kernels a step is one call of
+:func:`merge_env.kernels.vector_step_kernel` (action checks, driver models, dynamics, autoreset,
+events, rewards, observations) plus numpy's ``cos`` / ``sin`` of the wave phase and the noise draw
+for the next step. Unlike the rest of the simulator (where :func:`merge_env.simulator.sim_step`
+returns a new immutable state every step), the env keeps the state and parameters in env-private
+packed buffers: the kernel steps the state from one buffer into a second (the two alternate) and
+writes autoreset scenarios, parameters included, in place into the rows they replace. Nothing
+outside the env sees these buffers: :attr:`RampMergeVectorEnv.sim` and
+:attr:`RampMergeVectorEnv.params` are read-only snapshots (copies) built on access. Autoreset
+scenarios come from a pool of 256 sampled ahead in one batch (the same seed stream, so the same
+scenarios); the noise innovations of step ``k`` are drawn at the end of step ``k - 1`` (the same
+stream of values). Without numba (``MERGEBENCH_NUMBA=0``) the env steps through the numpy
+reference path of :func:`merge_env.simulator.sim_step`; both give identical values.
 """
 
 from __future__ import annotations
@@ -38,6 +46,8 @@ from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.drivers import DriverParams, DriverPreset, get_preset
 from merge_env.dynamics import DynamicsParams, collisions_of, off_road, ramp_end_reached
 from merge_env.parallel_env import (
+    OBS_HIGH64,
+    OBS_LOW64,
     REWARD_TERMS,
     action_space,
     observation_space,
@@ -171,6 +181,32 @@ def _splice_fresh(sim: SimState, params: SimParams, src_sim: SimState, src_param
     return SimState(scene, ds), new_p
 
 
+def _pack_pool(sim: SimState, params: SimParams) -> tuple[NDArray[Any], ...]:
+    """Packed arrays of a sampled batch for :func:`merge_env.kernels.vector_step_kernel` (cached
+    on ``params``): ``t, kin, dflt, dint, dsm, forced, length, width, present, pf, pb, pi, pl,
+    om, ext_f, ext_i`` (``ext_f (B, 2 + L)``: traffic speed, wave period, wave phase; ``ext_i
+    (B, 1 + V)``: seed, lane index)."""
+    pk = params.__dict__.get("_vpack")
+    if pk is None:
+        sc, ds, d = sim.scene, sim.drivers, params.drivers
+        pf, pb, pi, pl, om, _, _ = _kernel_args(params)
+        c = np.ascontiguousarray
+        pk = (
+            c(sc.t, np.int64),
+            np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy]).astype(np.float64, copy=False),
+            np.stack([ds.lc_t0, ds.lc_y0, ds.lc_dur, ds.noise]).astype(np.float64, copy=False),
+            np.stack([ds.n_changes, ds.pass_steps, ds.standoff_steps, ds.interaction_step,
+                      ds.merge_step]).astype(np.int64, copy=False),
+            np.stack([ds.host_mode, ds.decision]).astype(np.int8, copy=False),
+            c(ds.forced, np.bool_), c(sc.length, np.float64), c(sc.width, np.float64),
+            c(sc.present, np.bool_), c(pf), c(pb), c(pi), c(pl), c(om),
+            np.concatenate([d.traffic_speed[:, None], d.wave_period[:, None], d.wave_phase], axis=1),
+            np.concatenate([params.seeds[:, None], params.lane_idx], axis=1).astype(np.int64),
+        )
+        object.__setattr__(params, "_vpack", pk)
+    return pk
+
+
 class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
     """``num_envs`` host-only ramp-merge scenarios stepped together (see the module docstring).
 
@@ -210,8 +246,10 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._lo = self.single_action_space.low.astype(np.float64) - 1e-6
         self._hi = self.single_action_space.high.astype(np.float64) + 1e-6
-        self.sim: SimState | None = None
-        self.params: SimParams | None = None
+        self._sim: SimState | None = None  # numpy path (no kernels)
+        self._params: SimParams | None = None
+        self._fast = False  # kernel path: state and parameters in the buffers below
+        self._buf: dict[str, Any] = {}
         self._needs_reset = np.zeros(num_envs, bool)
         self._mask: NDArray[np.bool_] | None = None
         self._pool: tuple[SimState, SimParams, int] | None = None
@@ -253,6 +291,54 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             return sim, params
         return sim.take(idx), params.take(idx)
 
+    @property
+    def sim(self) -> SimState | None:
+        """The current state of every scenario (kernel path: a read-only copy of the env's
+        buffers, made on each access)."""
+        if not self._fast:
+            return self._sim
+        bf = self._buf
+        t, kin, dflt, dint, dsm, forced = bf["state"]
+
+        def ro(arr: NDArray[Any]) -> NDArray[Any]:
+            arr = arr.copy()
+            arr.setflags(write=False)
+            return arr
+
+        scene = SceneState(t=ro(t), x=ro(kin[0]), y=ro(kin[1]), v=ro(kin[2]), a=ro(kin[3]),
+                           vy=ro(kin[4]), length=ro(bf["length"]), width=ro(bf["width"]),
+                           present=ro(bf["present"]))
+        drivers = DriverState(
+            host_mode=dsm[0].copy(), lc_t0=dflt[0].copy(), lc_y0=dflt[1].copy(),
+            lc_dur=dflt[2].copy(), forced=forced.copy(), decision=dsm[1].copy(),
+            n_changes=dint[0].copy(), noise=dflt[3].copy(), pass_steps=dint[1].copy(),
+            standoff_steps=dint[2].copy(), interaction_step=dint[3].copy(),
+            merge_step=dint[4].copy())
+        return SimState(scene, drivers)
+
+    @property
+    def params(self) -> SimParams | None:
+        """The episode constants of every scenario (kernel path: a copy of the env's buffers,
+        made on each access)."""
+        if not self._fast:
+            return self._params
+        bf = self._buf
+        pf, pb, pi, pl = (bf[k].copy() for k in ("pf", "pb", "pi", "pl"))
+        ef, ei = bf["ext_f"], bf["ext_i"]
+        base = self._params
+        dp = replace(base.drivers, v0=pf[0], T=pf[1], a=pf[2], b=pf[3], s0=pf[4], crit_lead=pb[0],
+                     crit_lag=pb[1], lc_dur=pb[2], nudge=pb[3], host_desired=pb[4],
+                     patience=pb[5], courtesy=pb[6], traffic_speed=ef[:, 0].copy(),
+                     wave_period=ef[:, 1].copy(), wave_phase=ef[:, 2:].copy(), lane_speed=pl[1])
+        return replace(base, drivers=dp, vl_x0=pl[0], seeds=ei[:, 0].copy(), home_center=pf[5],
+                       lane_idx=ei[:, 1:].copy(),
+                       leader0=pi[0] if base.leader0 is not None else None)
+
+    def _draw_packed(self, n: int) -> tuple[tuple[NDArray[Any], ...], int]:
+        """:meth:`_draw` as packed pool arrays and the first of ``n`` consecutive rows."""
+        sim, params, idx = self._draw(n)
+        return _pack_pool(sim, params), int(idx[0])
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         """Reset every scenario; returns ``(obs (num_envs, 35), infos)``."""
@@ -262,27 +348,63 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._pool = None
         self._pool_pos = 0
         self._rng = np.random.default_rng(b)
-        self.sim, self.params = self._new(self.num_envs)
+        self._fast = False
+        self._sim, self._params = self._new(self.num_envs)
         self._needs_reset[:] = False
+        p = self._params
+        if _kernels() and p.leader0 is not None and p.dyn.accel_noise == 0:
+            self._init_buffers()
         return self._obs(), {}
+
+    def _init_buffers(self) -> None:
+        """Kernel path: copy the initial batch into the env-private buffers."""
+        B, V = self._sim.scene.x.shape
+        first = _pack_pool(self._sim, self._params)
+        (t, kin, dflt, dint, dsm, forced, length, width, present, pf, pb, pi, pl, om, ef,
+         ei) = (arr.copy() for arr in first)
+        other = tuple(np.empty_like(arr) for arr in (t, kin, dflt, dint, dsm, forced))
+        bf = {"state": (t, kin, dflt, dint, dsm, forced), "next": other, "length": length,
+              "width": width, "present": present, "pf": pf, "pb": pb, "pi": pi, "pl": pl,
+              "om": om, "ext_f": ef, "ext_i": ei, "lanes": np.ascontiguousarray(
+                  self._params.lane_numbers, np.float64), "consts": kernel_consts(self._params)}
+        bf["mask"] = np.zeros((B, V), bool)
+        bf["mask"][:, HOST] = True
+        bf["full"] = np.zeros((B, V, 2))
+        bf["eps"] = np.empty(B)
+        bf["ph"] = om[:, None] * (t * self.time.dt)[:, None] + ef[:, 2:]
+        bf["cph"], bf["sph"] = np.empty_like(bf["ph"]), np.empty_like(bf["ph"])
+        bf["n_end"] = 0
+        bf["pool"] = first
+        self._buf = bf
+        self._rng.standard_normal(out=bf["eps"])  # the first step's innovations
+        self._fast = True
+        self._sim = None  # the buffers hold the state from now on
 
     def _consts(self) -> NDArray[np.float64] | None:
         """Packed kernel constants of the current params (None: numpy reference path)."""
-        return kernel_consts(self.params) if _kernels() else None
+        return kernel_consts(self._params) if _kernels() else None
 
     def _obs(self) -> NDArray[np.float32]:
-        sc = self.sim.scene
+        if self._fast:
+            bf = self._buf
+            t, kin = bf["state"][0], bf["state"][1]
+            return _kernels().observe_kernel(kin[0], kin[1], kin[2], kin[3], kin[4], bf["present"],
+                                             HOST, TARGET, t / self.max_steps, OBS_LOW64,
+                                             OBS_HIGH64, bf["consts"])
+        sc = self._sim.scene
         return observe(sc, self.road, HOST, TARGET, sc.t / self.max_steps, self._consts())
 
     def step(self, actions: Any) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_],
                                          NDArray[np.bool_], dict[str, Any]]:
         """Step every scenario with host actions ``(num_envs, 2)``; autoreset on the next step."""
-        if self.sim is None:
+        if self._sim is None and not self._fast:
             raise RuntimeError("call reset() first")
         act = np.asarray(actions, dtype=np.float64)
         B = self.num_envs
         if act.shape != (B, 2):
             raise ValueError(f"actions: expected shape ({B}, 2), got {act.shape}")
+        if self._fast:
+            return self._step_kernel(np.ascontiguousarray(act))
         if not np.isfinite(act).all():
             bad = int(np.argwhere(~np.isfinite(act))[0, 0])
             raise ValueError(f"actions: non-finite value for sub-environment {bad}")
@@ -291,7 +413,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             bad = int(np.argwhere(out)[0, 0])
             raise ValueError(f"actions: sub-environment {bad} action {act[bad].tolist()} outside "
                              f"the action space [{self._lo + 1e-6}, {self._hi - 1e-6}]")
-        prev = self.sim.scene
+        prev = self._sim.scene
         V = prev.n_vehicles
         if self._mask is None or self._mask.shape != (B, V):
             self._mask = np.zeros((B, V), bool)
@@ -300,7 +422,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         full = self._full  # read by sim_step only, never kept: reused across steps
         full[:, HOST] = act
         eps = self._rng.standard_normal((B, N_NOISE))
-        sim = sim_step(self.sim, self.params, eps, Override(act_mask=self._mask, actions=full))
+        sim = sim_step(self._sim, self._params, eps, Override(act_mask=self._mask, actions=full))
         sc = sim.scene
         consts = self._consts()
         if consts is not None:
@@ -326,13 +448,53 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         rs = np.flatnonzero(self._needs_reset)
         if rs.size:
             src_sim, src_params, src = self._draw(rs.size)
-            sim, self.params = _splice_fresh(sim, self.params, src_sim, src_params, src, rs)
+            sim, self._params = _splice_fresh(sim, self._params, src_sim, src_params, src, rs)
             reward[rs] = 0.0
             terminated[rs] = False
             truncated[rs] = False
             event[rs] = 0
             for v in terms.values():
                 v[rs] = 0.0
-        self.sim = sim
+        self._sim = sim
         self._needs_reset = terminated | truncated
         return self._obs(), reward, terminated, truncated, {"event": event, "reward_terms": terms}
+
+    def _step_kernel(self, act: NDArray[np.float64]) -> tuple[
+            NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+        """:meth:`step` through :func:`merge_env.kernels.vector_step_kernel` (same values)."""
+        bf = self._buf
+        np.cos(bf["ph"], out=bf["cph"])
+        np.sin(bf["ph"], out=bf["sph"])
+        n = bf["n_end"]
+        if n:
+            pool, src0 = self._draw_packed(n)
+            bf["pool"] = pool
+        else:
+            pool, src0 = bf["pool"], 0  # unused: no scenario restarts
+        q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb, q_pi, q_pl, \
+            q_om, q_ef, q_ei = pool
+        t, kin, dflt, dint, dsm, forced = bf["state"]
+        t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n = nxt = bf["next"]
+        ph_n = np.empty_like(bf["ph"])
+        code, row, tb, reward, event, terminated, truncated, obs, n_end = _kernels().vector_step_kernel(
+            act, self._lo, self._hi, bf["full"], bf["mask"], self._needs_reset, src0,
+            t, kin, dflt, dint, dsm, forced, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n,
+            bf["length"], bf["width"], bf["present"], bf["pf"], bf["pb"], bf["pi"], bf["pl"],
+            bf["om"], bf["ext_f"], bf["ext_i"],
+            q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb, q_pi,
+            q_pl, q_om, q_ef, q_ei,
+            bf["lanes"], bf["cph"], bf["sph"], bf["eps"], ph_n, self.max_steps, OBS_LOW64,
+            OBS_HIGH64, bf["consts"])
+        if code == 1:
+            raise ValueError(f"actions: non-finite value for sub-environment {row}")
+        if code == 2:
+            raise ValueError(f"actions: sub-environment {row} action {act[row].tolist()} outside "
+                             f"the action space [{self._lo + 1e-6}, {self._hi - 1e-6}]")
+        if code == 3:
+            raise ValueError("step.actions: non-finite (NaN or inf) action")
+        bf["state"], bf["next"] = nxt, bf["state"]
+        bf["ph"], bf["n_end"] = ph_n, n_end
+        self._needs_reset = terminated | truncated
+        self._rng.standard_normal(out=bf["eps"])  # the next step's innovations
+        terms = dict(zip(REWARD_TERMS, tb))
+        return obs, reward, terminated, truncated, {"event": event, "reward_terms": terms}

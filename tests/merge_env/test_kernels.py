@@ -170,3 +170,38 @@ def test_envs_identical(numpy_path):
     with numpy_path:
         ref = _run_envs()
     _same(fast, ref)
+
+
+def _run_vector(pool_size):
+    rng = np.random.default_rng(7)
+    env = RampMergeVectorEnv(12, max_steps=15)
+    env._pool_size = pool_size
+    out = [env.reset(seed=5)[0]]
+    snaps = []
+    for k in range(70):
+        act = np.stack([rng.uniform(-3, 2, 12), rng.uniform(-1.5, 0.5, 12)], 1)
+        if k == 20:  # a rejected step changes nothing
+            bad = act.copy()
+            bad[4, 0] = 9.0
+            with pytest.raises(ValueError, match="sub-environment 4"):
+                env.step(bad)
+        out.append(env.step(act))
+        if k % 9 == 0:
+            snaps.append((env.sim, env.params))
+    return out, snaps
+
+
+@pytest.mark.parametrize("pool_size", [256, 5])
+def test_vector_env_kernel_path_identical(pool_size, numpy_path):
+    """The fused vector-env step (env-private buffers, in-place autoreset) against the numpy
+    path: outputs, and the ``sim`` / ``params`` snapshots, with many autoresets."""
+    fast, snaps_f = _run_vector(pool_size)
+    with numpy_path:
+        ref, snaps_r = _run_vector(pool_size)
+    _same(fast, ref)
+    for (sa, pa), (sb, pb) in zip(snaps_f, snaps_r):
+        _state_equal(sa, sb)
+        for f in fields(pa.drivers):
+            _same(getattr(pa.drivers, f.name), getattr(pb.drivers, f.name), f.name)
+        for name in ("vl_x0", "seeds", "home_center", "lane_idx", "leader0", "wave_omega", "cos_phase0"):
+            _same(getattr(pa, name), getattr(pb, name), name)
