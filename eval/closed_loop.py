@@ -110,10 +110,12 @@ class ClosedLoopConfig:
         max_time: episode time limit [s].
         fsync_every: log lines between ``fsync`` calls.
         time: time discretisation (``dt``, horizon, history).
-        commit_merges: a chosen merge plan (``merge_ahead``, ``merge_behind``, ``keep``) is
-            followed to its end (or until the host enters the merge lane) before the next
-            decision: a lane change, once begun, is not re-planned every interval (with
-            re-planning, ``merge_behind``'s delayed lane change would never start).
+        commit_merges: a chosen merge plan (``merge_ahead``, ``merge_behind``, ``keep``) whose
+            body enters the merge lane within the horizon is followed to its end (or until the
+            host enters the merge lane) before the next decision: a lane change, once begun, is
+            not re-planned every interval. A merge plan that stays out of the merge lane (its
+            lane change could not start safely) is re-planned at the next interval like
+            ``wait``.
     """
 
     mode: Mode = Mode.SIMULATE
@@ -554,6 +556,7 @@ def run_episode(
     plan: NDArray[np.float64] | None = None
     plan_pos = 0
     plan_name = ""
+    plan_enters = False
     n_dec = 0
     last_dec_step = -1
     end_reason = "timeout"
@@ -585,7 +588,7 @@ def run_episode(
     for k in range(world.max_steps):
         committed = (
             cfg.commit_merges and plan is not None and plan_pos < plan.shape[0]
-            and plan_name in _MERGE_PLANS
+            and plan_name in _MERGE_PLANS and plan_enters
         )  # fmt: skip
         if not world.merged() and not committed and (last_dec_step < 0 or k - last_dec_step >= cfg.decision_steps):
             hist = _history(log, h)
@@ -597,7 +600,8 @@ def run_episode(
             protos_x = np.asarray(res.prototypes[..., 0])
             clearance = front_clearance(plans, hist, dims, road, dt)
             t_clear = target_clearance(plans, protos_x, dims, road)
-            f_clear = traffic_clearance(plans, world.merge_lane_others(), dims[_HOST], road, dt)
+            f_clear = traffic_clearance(plans, world.merge_lane_others(), dims[_HOST], road, dt,
+                                        host_x=float(hist[_HOST, -1, 0]))
             r_margin = ramp_margin(plans, float(hist[_HOST, -1, 0]), float(dims[_HOST, 1]), road, dt)
             predicted = WhatIfAnswer.from_result(res, clearance, t_clear, f_clear, r_margin)
             truth_choice = None
@@ -640,6 +644,7 @@ def run_episode(
             }  # fmt: skip
             pending.append(rec)
             plan, plan_pos, plan_name = plans[chosen], 0, names[chosen]
+            plan_enters = bool(np.isfinite(clearance[chosen]))  # its body enters the merge lane
             n_dec += 1
             last_dec_step = k
         if world.merged() and not world.handed_over:

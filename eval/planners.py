@@ -429,6 +429,7 @@ class _GapParams:
     lag_time: float
     lead_time: float
     min_space: float
+    min_traffic_gap: float
 
 
 class GapAcceptancePlanner(Planner):
@@ -442,14 +443,16 @@ class GapAcceptancePlanner(Planner):
     * Otherwise ``wait``.
 
     A merge plan is taken only if its kinematic clearance to the other merge-lane vehicles
-    (:attr:`WhatIfAnswer.traffic_clearance`: the target's followers and front at constant speed)
-    is at least ``min_space`` while the host's body is in the merge lane (the rule's gaps are
+    (:attr:`WhatIfAnswer.traffic_clearance`: the target's followers and front at constant speed,
+    bumper gap less a 0.5 s time gap of the rear vehicle) is at least ``min_traffic_gap`` while
+    the host's body is in the merge lane (the rule's gaps are
     measured now; a host slowing down behind the target can drift alongside its follower). The
     plans themselves time their lane change to keep a safe gap to the constant-speed target
     (:func:`merge_env.prototypes.make_host_plans`).
 
-    When the host waits, it waits with ``wait`` while that plan can still stop before the ramp
-    end (:attr:`WhatIfAnswer.ramp_margin` >= 0, a firm 3 m/s^2 stop), else with ``abort``.
+    No plan is taken that could not stop before the ramp end while the host is still outside
+    the merge lane (:attr:`WhatIfAnswer.ramp_margin` >= 0, a firm 3 m/s^2 stop): when the host
+    waits, it waits with ``wait`` while that plan can, else with ``abort``.
 
     The predictions are ignored (``uses_predictions = False``).
 
@@ -457,19 +460,25 @@ class GapAcceptancePlanner(Planner):
         lag_time: critical lag time gap [s] (default 1.0 s).
         lead_time: critical lead time gap [s] (default 0.5 s).
         min_space: minimum accepted space gap [m] (default 3 m).
+        min_traffic_gap: minimum traffic clearance of a merge plan [m] (default 1 m, the smallest
+            jam distance of the simulator's drivers, on top of the time gap).
     """
 
     name = "gap"
     uses_predictions = False
 
-    def __init__(self, lag_time: float = 1.0, lead_time: float = 0.5, min_space: float = 3.0) -> None:
-        for k, v in (("lag_time", lag_time), ("lead_time", lead_time), ("min_space", min_space)):
+    def __init__(
+        self, lag_time: float = 1.0, lead_time: float = 0.5, min_space: float = 3.0, min_traffic_gap: float = 1.0
+    ) -> None:
+        for k, v in (("lag_time", lag_time), ("lead_time", lead_time), ("min_space", min_space),
+                     ("min_traffic_gap", min_traffic_gap)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"GapAcceptancePlanner.{k}: must be a finite number >= 0, got {v!r}")
-        self._p = _GapParams(float(lag_time), float(lead_time), float(min_space))
+        self._p = _GapParams(float(lag_time), float(lead_time), float(min_space), float(min_traffic_gap))
 
     def params(self) -> dict[str, Any]:
-        return {"lag_time": self._p.lag_time, "lead_time": self._p.lead_time, "min_space": self._p.min_space}
+        return {"lag_time": self._p.lag_time, "lead_time": self._p.lead_time, "min_space": self._p.min_space,
+                "min_traffic_gap": self._p.min_traffic_gap}
 
     def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
         p = self._p
@@ -477,7 +486,7 @@ class GapAcceptancePlanner(Planner):
         need_lead = max(p.min_space, p.lead_time * max(obs.host_v, 0.0))
         ahead = answer.index_of(PlanKind.MERGE_AHEAD)
         behind = answer.index_of(PlanKind.MERGE_BEHIND)
-        clear = answer.clear_of_traffic(p.min_space)
+        clear = answer.clear_of_traffic(p.min_traffic_gap) & answer.can_stop_before_ramp_end()
         if ahead is not None and obs.lag_gap >= need_lag and obs.lead_gap >= need_lead and clear[ahead]:
             return ahead
         if behind is not None and obs.behind_gap >= need_lead and clear[behind]:
@@ -525,8 +534,11 @@ class RiskPlanner(Planner):
     two, and rejects a plan whose conflicting patterns an informed predictor thinks likely; the
     merge plans themselves already keep ``2 m + 0.5 s`` to the constant-speed target
     (:func:`merge_env.prototypes.make_host_plans`), so the prototype check guards against the
-    target's *reaction*. ``min_traffic_gap = 2 m``: the same jam distance, to followers that are
-    assumed not to brake for the host (constant speed). The ramp check stops at 3 m/s^2.
+    target's *reaction*. ``min_traffic_gap = 1 m`` on top of a 0.5 s time gap of the rear
+    vehicle (:func:`traffic_clearance`): the smallest jam distance of the simulator's drivers,
+    to followers that are assumed not to brake for the host (constant speed); a follower queued
+    at standstill behind a host waiting at the ramp end lets it go. The ramp check stops at
+    3 m/s^2.
 
     Args:
         threshold: largest acceptable expected criticality [1/s] (default 0.5 1/s, i.e. an
@@ -534,8 +546,8 @@ class RiskPlanner(Planner):
         min_front_gap: smallest acceptable clearance to the front vehicle [m] (default 2 m).
         min_gap: smallest acceptable host-target bumper gap along a prototype [m] (default 2 m).
         max_conflict: largest acceptable conflict probability (default 0.3).
-        min_traffic_gap: smallest acceptable clearance to the other merge-lane vehicles [m]
-            (default 2 m).
+        min_traffic_gap: smallest acceptable clearance to the other merge-lane vehicles, on top
+            of their 0.5 s time gap [m] (default 1 m).
     """
 
     name = "risk"
@@ -546,7 +558,7 @@ class RiskPlanner(Planner):
         min_front_gap: float = 2.0,
         min_gap: float = 2.0,
         max_conflict: float = 0.3,
-        min_traffic_gap: float = 2.0,
+        min_traffic_gap: float = 1.0,
     ) -> None:
         if not (isinstance(threshold, (int, float)) and math.isfinite(threshold) and threshold >= 0):
             raise ValueError(f"RiskPlanner.threshold: must be a finite number >= 0, got {threshold!r}")
@@ -756,8 +768,11 @@ def traffic_clearance(
     host_dims: ArrayLike,
     road: RoadGeometry,
     dt: float,
+    *,
+    host_x: float | None = None,
+    time_gap: float = 0.5,
 ) -> NDArray[np.float64]:
-    """Smallest bumper gap between the host and the other merge-lane vehicles along each plan.
+    """Smallest time-gap-corrected bumper gap between the host and the other merge-lane vehicles.
 
     The other vehicles are extrapolated at their current speed (a follower that does not brake
     for the host: the no-reaction case; nothing from the future is read).
@@ -769,10 +784,16 @@ def traffic_clearance(
         host_dims: host ``(length, width)`` [m].
         road: geometry (the merge lane).
         dt: step [s].
+        host_x: current host front position [m] (the host's speed at step 1; default: that of
+            step 2).
+        time_gap: time gap [s] kept on top of the bumper gap by the rear vehicle of each pair
+            (modelling choice: 0.5 s; a follower queued at standstill behind the host needs only
+            the bumper gap, a moving one needs more).
 
     Returns:
         ``(K,)`` ``min`` over vehicles and over the steps at which the host's body overlaps the
-        merge lane of the bumper gap in either order [m] (``inf`` if none).
+        merge lane of ``bumper gap (either order) - time_gap * v_rear`` [m], ``v_rear`` the speed
+        of whichever of the two is behind (``inf`` if the host never overlaps the lane).
     """
     p = np.asarray(plans, dtype=np.float64)
     o = np.asarray(others, dtype=np.float64).reshape(-1, 3)
@@ -781,10 +802,16 @@ def traffic_clearance(
     if o.shape[0] == 0:
         return np.full(k_n, np.inf)
     t = dt * np.arange(1, t_n + 1)
-    ox = o[:, 0:1] + np.maximum(o[:, 1:2], 0.0) * t[None, :]  # (V, T)
+    vo = np.maximum(o[:, 1:2], 0.0)
+    ox = o[:, 0:1] + vo * t[None, :]  # (V, T)
+    hx = p[..., 0]
+    x0 = (2 * hx[:, 0] - hx[:, 1]) if (host_x is None and t_n > 1) else np.full(k_n, hx[0, 0] if host_x is None else host_x)
+    vh = np.maximum(np.diff(np.concatenate([x0[:, None], hx], axis=1), axis=1) / dt, 0.0)  # (K, T)
     over = merge_lane_overlap(p, d, road)
-    gap = _bumper_gap(p[:, None, :, 0], d[0], ox[None], o[None, :, 2:3])  # (K, V, T)
-    return np.where(over[:, None, :], gap, np.inf).min(axis=(1, 2))
+    host_ahead = (hx[:, None, :] - d[0]) - ox[None] > (ox[None] - o[None, :, 2:3]) - hx[:, None, :]
+    gap = _bumper_gap(hx[:, None, :], d[0], ox[None], o[None, :, 2:3])  # (K, V, T)
+    v_rear = np.where(host_ahead, vo[None], vh[:, None, :])
+    return np.where(over[:, None, :], gap - time_gap * v_rear, np.inf).min(axis=(1, 2))
 
 
 def ramp_margin(

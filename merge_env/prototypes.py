@@ -1024,9 +1024,11 @@ def make_host_plans(
             ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)  # timed below
         elif kind is HostPlanKind.MERGE_BEHIND:
             # behind the target (slowing down by min_accel unless it is already clear ahead)
+            # (with the target already clear ahead: follow it, speeding up by up to min_accel)
             aim = gap + lc_gap + lc_time_gap * max(tv, 0.0)
             clear = (tx - lt) - hx >= aim
-            beta[i] = min(tx_end - lt - aim - cv_end, 0.0 if clear else -0.5 * min_accel * th**2)
+            bound = 0.5 * min_accel * th**2
+            beta[i] = min(tx_end - lt - aim - cv_end, bound if clear else -bound)
             ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)  # timed below
         elif kind is HostPlanKind.WAIT:
             beta[i] = 0.0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import signal
 import subprocess
@@ -272,3 +273,22 @@ def test_collision_is_logged_on_the_decisions_that_led_to_it() -> None:
             assert d["collision"] == covers or (d["min_ttc"] == 0.0 and d["collision"])
         break
     assert found
+
+
+def test_merge_plan_that_stays_out_of_the_lane_is_replanned_next_interval() -> None:
+    """A merge plan whose lane change cannot start safely (its body never enters the merge lane:
+    ``front_clearance`` null) is re-planned after one decision interval; a merge plan that
+    enters the lane is followed until the host has merged."""
+    cfg = ClosedLoopConfig(max_time=20.0)
+    res = run_episode(P.make("risk"), _constant(0), seed=3, config=cfg)
+    ds = res.decisions
+    n_out = 0
+    for d, nxt in itertools.pairwise(ds):
+        if d["chosen_name"] in ("merge_ahead", "merge_behind"):
+            assert d["front_clearance"][d["chosen"]] is None  # only the last one may enter
+            assert nxt["step"] - d["step"] == cfg.decision_steps
+            n_out += 1
+    assert n_out >= 5
+    last = ds[-1]
+    assert last["chosen_name"] in ("merge_ahead", "merge_behind")
+    assert last["front_clearance"][last["chosen"]] is not None and res.merged and not res.collision

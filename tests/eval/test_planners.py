@@ -160,10 +160,21 @@ def test_traffic_clearance_and_ramp_margin_known_values() -> None:
     into = np.stack([150 + 5 * t, np.full(30, 20.13)], axis=-1)
     stay = np.stack([150 + 5 * t, np.full(30, 23.79)], axis=-1)
     plans = np.stack([into, stay])
-    # a follower 3 m behind the host's rear (4 m long host) at 7 m/s: closes 2 m/s for 3 s
+    # a follower 3 m behind the host's rear (4 m long host) at 7 m/s: closes 2 m/s for 3 s, and
+    # needs 0.5 s * 7 m/s on top
     fol = np.array([[150.0 - 4.0 - 3.0, 7.0, 4.5]])
-    tr = P.traffic_clearance(plans, fol, [4.0, 1.8], road, 0.1)
-    assert tr[0] == pytest.approx(3.0 - 2.0 * 3.0) and tr[1] == np.inf
+    tr = P.traffic_clearance(plans, fol, [4.0, 1.8], road, 0.1, host_x=150.0)
+    assert tr[0] == pytest.approx(3.0 - 2.0 * 3.0 - 0.5 * 7.0) and tr[1] == np.inf
+    tr0 = P.traffic_clearance(plans, fol, [4.0, 1.8], road, 0.1, host_x=150.0, time_gap=0.0)
+    assert tr0[0] == pytest.approx(3.0 - 2.0 * 3.0)
+    # a follower queued at standstill 1 m behind: the host pulls away (1 + 0.5 m at step 1)
+    queued = np.array([[150.0 - 4.0 - 1.0, 0.0, 4.5]])
+    assert P.traffic_clearance(plans, queued, [4.0, 1.8], road, 0.1, host_x=150.0)[0] == pytest.approx(1.5)
+    # a vehicle ahead at 4 m/s, its rear 6 m ahead of the host's front: the host is the rear one
+    lead = np.array([[150.0 + 6.0 + 4.5, 4.0, 4.5]])
+    assert P.traffic_clearance(plans, lead, [4.0, 1.8], road, 0.1, host_x=150.0)[0] == pytest.approx(
+        6.0 - 1.0 * 3.0 - 0.5 * 5.0
+    )
     assert np.all(P.traffic_clearance(plans, np.zeros((0, 3)), [4.0, 1.8], road, 0.1) == np.inf)
     # ramp: the stay plan ends at 165 m at 5 m/s: 202.3 - 165 - 25 / 6 m are left
     rm = P.ramp_margin(plans, 150.0, 1.8, road, 0.1)
@@ -188,8 +199,8 @@ def test_risk_planner_safety_check() -> None:
     assert PLANS[risk.choose(_obs(), ans)] == "merge_behind"
     skew = np.tile([0.4, 0.4, 0.15, 0.05], (4, 1))  # conflict mass 0.2 <= 0.3
     assert PLANS[risk.choose(_obs(), P.WhatIfAnswer(skew, crit, PLANS, PATTERNS, fc, tc))] == "merge_ahead"
-    # a follower 1 m behind along merge_behind: wait
-    tr = np.array([inf, inf, 1.0, 5.0])
+    # a follower too close along merge_behind (0.5 m < 1 m): wait
+    tr = np.array([inf, inf, 0.5, 5.0])
     ans = P.WhatIfAnswer(skew, crit, PLANS, PATTERNS, fc, tc, tr)
     assert PLANS[risk.choose(_obs(), ans)] == "merge_ahead"
     ans = P.WhatIfAnswer(probs, crit, PLANS, PATTERNS, fc, tc, tr)
@@ -210,7 +221,7 @@ def test_gap_planner_checks_traffic_and_ramp() -> None:
     gap = P.make("gap")
     probs, crit = np.full((4, 4), 0.25), np.zeros((4, 4))
     obs = _obs(lag_gap=-10.0, behind_gap=8.0)
-    tr = np.array([np.inf, np.inf, 1.0, 1.0])  # the target's follower 1 m off along the merges
+    tr = np.array([np.inf, np.inf, 0.5, 0.5])  # the target's follower too close along the merges
     assert PLANS[gap.choose(obs, P.WhatIfAnswer(probs, crit, PLANS, PATTERNS, traffic_clearance=tr))] == "wait"
     tr_ok = np.array([np.inf, np.inf, 4.0, 4.0])
     assert PLANS[gap.choose(obs, P.WhatIfAnswer(probs, crit, PLANS, PATTERNS, traffic_clearance=tr_ok))] == "merge_behind"
