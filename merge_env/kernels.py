@@ -23,10 +23,11 @@ on-disk cache.
 from __future__ import annotations
 
 import math
+import types
 from typing import Any
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 from numpy.typing import NDArray
 
 __all__ = [
@@ -38,6 +39,7 @@ __all__ = [
     "sim_step_kernel",
     "vector_outputs_kernel",
     "vector_step_kernel",
+    "vector_step_kernel_parallel",
 ]
 
 # ---------------------------------------------------------------- packed scalar constants
@@ -726,58 +728,31 @@ def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_s
 
 
 @njit(cache=True, error_model="numpy")
-def vector_step_kernel(act, act_lo, act_hi, full, mask, need, src0,
-                       t, kin, dflt, dint, dsm, forced, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n,
-                       length, width, present, pf, pb, pi, pl, om, ext_f, ext_i,
-                       q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb,
-                       q_pi, q_pl, q_om, q_ext_f, q_ext_i,
-                       lanes, cph, sph, eps, ph_n, max_steps, low, high, c):
-    """One step of :class:`merge_env.vector_env.RampMergeVectorEnv` in one call.
-
-    Checks the host actions ``act (B, 2)`` (finite, within ``[act_lo, act_hi]``), steps every
-    scenario not flagged in ``need`` from the state ``t ... forced`` into the env-owned buffers
-    ``t_n ... forced_n`` (:func:`_step_rows`, host actions through ``full (B, V, 2)`` /
-    ``mask``), then (NEXT_STEP autoreset) writes rows ``src0, src0 + 1, ...`` of the sampled pool
-    ``q_*`` into the flagged rows, in order: the new state and, in place, the episode arrays
-    ``length, width, present``, the packed parameters ``pf, pb, pi, pl, om`` and the extra
-    parameters ``ext_f (B, 2 + L)`` (traffic speed, wave period, wave phase) and ``ext_i
-    (B, 1 + V)`` (seed, lane index). Computes events, reward terms, end flags (reset rows: zeros
-    and ``False``), observations of the new state and the wave phase ``ph_n (B, L)`` of the
-    next step. Nothing is written before the checks pass, and nothing but ``t_n ... forced_n``
-    before the step is known to have applied only finite actions.
-
-    Returns:
-        ``(code, row, terms (7, B), reward, event, terminated, truncated, obs (B, 35) float32,
-        n_ended)``: ``code`` 0 on success, 1 non-finite action of scenario ``row``, 2 action of
-        ``row`` outside the bounds, 3 a non-finite applied (model) action; ``n_ended`` counts the
-        scenarios that terminated or were truncated (reset on the next step).
-    """
-    B, V = kin.shape[1], kin.shape[2]
-    L = lanes.shape[0]
-    terms = np.zeros((7, B))
-    reward = np.zeros(B)
-    event = np.zeros(B, np.int8)
-    term = np.zeros(B, np.bool_)
-    trunc = np.zeros(B, np.bool_)
-    obs = np.zeros((B, 35), np.float32)
+def _vector_check(act, act_lo, act_hi, full):
+    """``(code, row)`` of the first bad host action (0: none), then the actions into ``full``."""
+    B = act.shape[0]
     for b in range(B):
         if not (math.isfinite(act[b, 0]) and math.isfinite(act[b, 1])):
-            return 1, b, terms, reward, event, term, trunc, obs, 0
+            return 1, b
     for b in range(B):
         if (act[b, 0] < act_lo[0] or act[b, 1] < act_lo[1] or act[b, 0] > act_hi[0]
                 or act[b, 1] > act_hi[1]):
-            return 2, b, terms, reward, event, term, trunc, obs, 0
+            return 2, b
     for b in range(B):
         full[b, 0, 0] = act[b, 0]
         full[b, 0, 1] = act[b, 1]
-    bad = _step_rows(0, B, need, t, kin, length, width, present, dflt, dint, dsm, forced, pf, pb,
-                     pi, lanes, pl, om, cph, sph, eps, mask, full, True, _NO_MASK2, _NO_KIN3, False,
-                     True, c, np.empty(V), np.empty(V), np.empty(L, np.bool_), np.empty(L),
-                     np.empty(L), t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n)
-    if bad:
-        return 3, 0, terms, reward, event, term, trunc, obs, 0
+    return 0, 0
+
+
+@njit(cache=True, error_model="numpy")
+def _vector_reset(need, src0, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, length, width, present,
+                  pf, pb, pi, pl, om, ext_f, ext_i, q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced,
+                  q_len, q_wid, q_pres, q_pf, q_pb, q_pi, q_pl, q_om, q_ext_f, q_ext_i):
+    """Rows ``src0, src0 + 1, ...`` of the pool ``q_*`` into the rows flagged in ``need``."""
+    B, V = kin_n.shape[1], kin_n.shape[2]
+    L = pl.shape[2]
     j = 0
-    for b in range(B):  # autoreset rows from the pool
+    for b in range(B):
         if not need[b]:
             continue
         s = src0 + j
@@ -807,22 +782,108 @@ def vector_step_kernel(act, act_lo, act_hi, full, mask, need, src0,
             ext_f[b, k] = q_ext_f[s, k]
         for k in range(ext_i.shape[1]):
             ext_i[b, k] = q_ext_i[s, k]
+
+
+@njit(cache=True, error_model="numpy")
+def _vector_after(lo, hi, need, px, t_n, kin_n, dint_n, length, width, present, om, ext_f,
+                  max_steps, low, high, c, col, offr, rend, ttc, terms, reward, event, term, trunc,
+                  obs, ph_n):
+    """Rows ``lo <= b < hi`` after the step: events, reward terms, end flags (rows flagged in
+    ``need``: zeros), observations and the next wave phase; returns how many rows ended."""
+    L = ph_n.shape[1]
     x, y, v, a, vy = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
-    col = np.zeros((B, 2), np.bool_)
-    offr = np.zeros(B, np.bool_)
-    rend = np.zeros(B, np.bool_)
-    ttc = np.empty(B)
-    _events_rows(0, B, need, x, y, v, length, width, present, c, col, offr, rend, ttc)
-    _outputs_rows(0, B, need, kin[0], x, a, vy, t_n, dint_n[4], max_steps, c, col, offr, rend, ttc,
+    _events_rows(lo, hi, need, x, y, v, length, width, present, c, col, offr, rend, ttc)
+    _outputs_rows(lo, hi, need, px, x, a, vy, t_n, dint_n[4], max_steps, c, col, offr, rend, ttc,
                   terms, reward, event, term, trunc)
-    frac = np.empty(B)
+    frac = np.empty(hi)  # rows lo.. used
     n_end = 0
     dt = c[K_DT]
-    for b in range(B):
+    for b in range(lo, hi):
         frac[b] = t_n[b] / max_steps
         if term[b] or trunc[b]:
             n_end += 1
         for k in range(L):
             ph_n[b, k] = om[b] * (t_n[b] * dt) + ext_f[b, 2 + k]
-    _observe_rows(0, B, x, y, v, a, vy, present, 0, 1, frac, low, high, c, obs)
-    return 0, 0, terms, reward, event, term, trunc, obs, n_end
+    _observe_rows(lo, hi, x, y, v, a, vy, present, 0, 1, frac, low, high, c, obs)
+    return n_end
+
+
+def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
+                 t, kin, dflt, dint, dsm, forced, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n,
+                 length, width, present, pf, pb, pi, pl, om, ext_f, ext_i,
+                 q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb,
+                 q_pi, q_pl, q_om, q_ext_f, q_ext_i,
+                 lanes, cph, sph, eps, ph_n, max_steps, low, high, c, chunk):
+    """One step of :class:`merge_env.vector_env.RampMergeVectorEnv` in one call.
+
+    Checks the host actions ``act (B, 2)`` (finite, within ``[act_lo, act_hi]``), steps every
+    scenario not flagged in ``need`` from the state ``t ... forced`` into the env-owned buffers
+    ``t_n ... forced_n`` (:func:`_step_rows`, host actions through ``full (B, V, 2)`` /
+    ``mask``), then (NEXT_STEP autoreset) writes rows ``src0, src0 + 1, ...`` of the sampled pool
+    ``q_*`` into the flagged rows, in order: the new state and, in place, the episode arrays
+    ``length, width, present``, the packed parameters ``pf, pb, pi, pl, om`` and the extra
+    parameters ``ext_f (B, 2 + L)`` (traffic speed, wave period, wave phase) and ``ext_i
+    (B, 1 + V)`` (seed, lane index). Computes events, reward terms, end flags (reset rows: zeros
+    and ``False``), observations of the new state and the wave phase ``ph_n (B, L)`` of the
+    next step. Nothing is written before the checks pass, and nothing but ``t_n ... forced_n``
+    before the step is known to have applied only finite actions. Rows are processed in blocks
+    of ``chunk`` (in parallel in :func:`vector_step_kernel_parallel`; the values do not depend
+    on the blocks).
+
+    Returns:
+        ``(code, row, terms (7, B), reward, event, terminated, truncated, obs (B, 35) float32,
+        n_ended)``: ``code`` 0 on success, 1 non-finite action of scenario ``row``, 2 action of
+        ``row`` outside the bounds, 3 a non-finite applied (model) action; ``n_ended`` counts the
+        scenarios that terminated or were truncated (reset on the next step).
+    """
+    B, V = kin.shape[1], kin.shape[2]
+    L = lanes.shape[0]
+    terms = np.zeros((7, B))
+    reward = np.zeros(B)
+    event = np.zeros(B, np.int8)
+    term = np.zeros(B, np.bool_)
+    trunc = np.zeros(B, np.bool_)
+    obs = np.zeros((B, 35), np.float32)
+    code, row = _vector_check(act, act_lo, act_hi, full)
+    if code:
+        return code, row, terms, reward, event, term, trunc, obs, 0
+    nch = (B + chunk - 1) // chunk
+    bad = np.zeros(nch, np.bool_)
+    for ch in prange(nch):
+        lo = ch * chunk
+        bad[ch] = _step_rows(lo, min(B, lo + chunk), need, t, kin, length, width, present, dflt,
+                             dint, dsm, forced, pf, pb, pi, lanes, pl, om, cph, sph, eps, mask, full,
+                             True, _NO_MASK2, _NO_KIN3, False, True, c, np.empty(V), np.empty(V),
+                             np.empty(L, np.bool_), np.empty(L), np.empty(L), t_n, kin_n, dflt_n,
+                             dint_n, dsm_n, forced_n)
+    if bad.any():
+        return 3, 0, terms, reward, event, term, trunc, obs, 0
+    _vector_reset(need, src0, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, length, width, present,
+                  pf, pb, pi, pl, om, ext_f, ext_i, q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced,
+                  q_len, q_wid, q_pres, q_pf, q_pb, q_pi, q_pl, q_om, q_ext_f, q_ext_i)
+    col = np.zeros((B, 2), np.bool_)
+    offr = np.zeros(B, np.bool_)
+    rend = np.zeros(B, np.bool_)
+    ttc = np.empty(B)
+    ends = np.zeros(nch, np.int64)
+    for ch in prange(nch):
+        lo = ch * chunk
+        ends[ch] = _vector_after(lo, min(B, lo + chunk), need, kin[0], t_n, kin_n, dint_n, length,
+                                 width, present, om, ext_f, max_steps, low, high, c, col, offr, rend,
+                                 ttc, terms, reward, event, term, trunc, obs, ph_n)
+    return 0, 0, terms, reward, event, term, trunc, obs, ends.sum()
+
+
+def _named(fn: Any, name: str) -> Any:
+    """A copy of function ``fn`` called ``name`` (its own entry in numba's on-disk cache, which is
+    keyed by the function's name)."""
+    f = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
+    f.__qualname__, f.__doc__, f.__module__ = name, fn.__doc__, fn.__module__
+    return f
+
+
+vector_step_kernel = njit(cache=True, error_model="numpy")(_named(_vector_step, "vector_step_kernel"))
+"""Serial :func:`_vector_step` (``prange`` runs as ``range``)."""
+vector_step_kernel_parallel = njit(cache=True, error_model="numpy", parallel=True)(
+    _named(_vector_step, "vector_step_kernel_parallel"))
+"""Threaded :func:`_vector_step`: blocks of rows over numba's threads (compiled on first use)."""

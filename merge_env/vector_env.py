@@ -29,10 +29,20 @@ scenarios come from a pool of 256 sampled ahead in one batch (the same seed stre
 scenarios); the noise innovations of step ``k`` are drawn at the end of step ``k - 1`` (the same
 stream of values). Without numba (``MERGEBENCH_NUMBA=0``) the env steps through the numpy
 reference path of :func:`merge_env.simulator.sim_step`; both give identical values.
+
+Threads: ``MERGEBENCH_VECTOR_THREADS=N`` (``0``: numba's thread count) steps batches of at least
+:data:`PARALLEL_MIN_ENVS` scenarios in ``N`` blocks of rows on numba's threads
+(:func:`merge_env.kernels.vector_step_kernel_parallel`, compiled on first use; identical values,
+the rows are independent). Off by default: on the shared 2-core development machine the threaded
+step was slower than the serial one with the OpenMP layer's default spin-waiting (its idle
+threads compete with other processes for the cores), about as fast as serial with the
+workqueue layer and only somewhat faster with ``OMP_WAIT_POLICY=passive``; GNU OpenMP is
+also not fork-safe. Worth trying on a machine with free cores.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import fields, replace
 from typing import Any, ClassVar
 
@@ -207,6 +217,21 @@ def _pack_pool(sim: SimState, params: SimParams) -> tuple[NDArray[Any], ...]:
     return pk
 
 
+PARALLEL_MIN_ENVS = 256
+"""Smallest batch that :envvar:`MERGEBENCH_VECTOR_THREADS` steps on several threads."""
+
+
+def _threads(num_envs: int) -> int:
+    """Threads for the kernel step: ``MERGEBENCH_VECTOR_THREADS`` (default 1: serial; ``0``:
+    numba's thread count) for batches of at least :data:`PARALLEL_MIN_ENVS` scenarios."""
+    want = int(os.environ.get("MERGEBENCH_VECTOR_THREADS", "1"))
+    if want == 1 or num_envs < PARALLEL_MIN_ENVS:
+        return 1
+    import numba
+
+    return max(1, min(want if want > 0 else numba.get_num_threads(), numba.get_num_threads()))
+
+
 class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
     """``num_envs`` host-only ramp-merge scenarios stepped together (see the module docstring).
 
@@ -249,6 +274,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._sim: SimState | None = None  # numpy path (no kernels)
         self._params: SimParams | None = None
         self._fast = False  # kernel path: state and parameters in the buffers below
+        self._threads = _threads(num_envs)
         self._buf: dict[str, Any] = {}
         self._needs_reset = np.zeros(num_envs, bool)
         self._mask: NDArray[np.bool_] | None = None
@@ -476,7 +502,11 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         t, kin, dflt, dint, dsm, forced = bf["state"]
         t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n = nxt = bf["next"]
         ph_n = np.empty_like(bf["ph"])
-        code, row, tb, reward, event, terminated, truncated, obs, n_end = _kernels().vector_step_kernel(
+        ker = _kernels()
+        kernel, chunk = ker.vector_step_kernel, self.num_envs
+        if self._threads > 1:
+            kernel, chunk = ker.vector_step_kernel_parallel, -(-self.num_envs // self._threads)
+        code, row, tb, reward, event, terminated, truncated, obs, n_end = kernel(
             act, self._lo, self._hi, bf["full"], bf["mask"], self._needs_reset, src0,
             t, kin, dflt, dint, dsm, forced, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n,
             bf["length"], bf["width"], bf["present"], bf["pf"], bf["pb"], bf["pi"], bf["pl"],
@@ -484,7 +514,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb, q_pi,
             q_pl, q_om, q_ef, q_ei,
             bf["lanes"], bf["cph"], bf["sph"], bf["eps"], ph_n, self.max_steps, OBS_LOW64,
-            OBS_HIGH64, bf["consts"])
+            OBS_HIGH64, bf["consts"], chunk)
         if code == 1:
             raise ValueError(f"actions: non-finite value for sub-environment {row}")
         if code == 2:

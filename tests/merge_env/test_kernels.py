@@ -205,3 +205,21 @@ def test_vector_env_kernel_path_identical(pool_size, numpy_path):
             _same(getattr(pa.drivers, f.name), getattr(pb.drivers, f.name), f.name)
         for name in ("vl_x0", "seeds", "home_center", "lane_idx", "leader0", "wave_omega", "cos_phase0"):
             _same(getattr(pa, name), getattr(pb, name), name)
+
+
+def test_vector_env_threads_identical(monkeypatch):
+    """The threaded vector-env kernel (blocks of rows) gives the serial kernel's values."""
+
+    def run():
+        env = RampMergeVectorEnv(300, max_steps=12)
+        rng = np.random.default_rng(3)
+        out = [env.reset(seed=1)[0]]
+        for _ in range(30):
+            out.append(env.step(np.stack([rng.uniform(-3, 2, 300), rng.uniform(-1.5, 0.5, 300)], 1)))
+        return out, env._threads
+
+    serial, n1 = run()
+    monkeypatch.setenv("MERGEBENCH_VECTOR_THREADS", "2")
+    threaded, n2 = run()
+    assert n1 == 1 and n2 == min(2, __import__("numba").get_num_threads())
+    _same(serial, threaded)
