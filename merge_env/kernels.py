@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 __all__ = [
     "N_CONST",
     "events_kernel",
+    "libm_trig_is_numpy",
     "observe_kernel",
     "pack_constants",
     "roll_events_kernel",
@@ -787,9 +788,10 @@ def _vector_reset(need, src0, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, lengt
 @njit(cache=True, error_model="numpy")
 def _vector_after(lo, hi, need, px, t_n, kin_n, dint_n, length, width, present, om, ext_f,
                   max_steps, low, high, c, col, offr, rend, ttc, terms, reward, event, term, trunc,
-                  obs, ph_n):
+                  obs, ph_n, trig, cph, sph):
     """Rows ``lo <= b < hi`` after the step: events, reward terms, end flags (rows flagged in
-    ``need``: zeros), observations and the next wave phase; returns how many rows ended."""
+    ``need``: zeros), observations and the next wave phase (with ``trig``, also its cosine and
+    sine into ``cph``, ``sph``); returns how many rows ended."""
     L = ph_n.shape[1]
     x, y, v, a, vy = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
     _events_rows(lo, hi, need, x, y, v, length, width, present, c, col, offr, rend, ttc)
@@ -803,7 +805,11 @@ def _vector_after(lo, hi, need, px, t_n, kin_n, dint_n, length, width, present, 
         if term[b] or trunc[b]:
             n_end += 1
         for k in range(L):
-            ph_n[b, k] = om[b] * (t_n[b] * dt) + ext_f[b, 2 + k]
+            ph = om[b] * (t_n[b] * dt) + ext_f[b, 2 + k]
+            ph_n[b, k] = ph
+            if trig:
+                cph[b, k] = math.cos(ph)
+                sph[b, k] = math.sin(ph)
     _observe_rows(lo, hi, x, y, v, a, vy, present, 0, 1, frac, low, high, c, obs)
     return n_end
 
@@ -813,7 +819,7 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
                  length, width, present, pf, pb, pi, pl, om, ext_f, ext_i,
                  q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb,
                  q_pi, q_pl, q_om, q_ext_f, q_ext_i,
-                 lanes, cph, sph, eps, ph_n, max_steps, low, high, c, chunk):
+                 lanes, cph, sph, eps, ph_n, max_steps, low, high, c, chunk, trig):
     """One step of :class:`merge_env.vector_env.RampMergeVectorEnv` in one call.
 
     Checks the host actions ``act (B, 2)`` (finite, within ``[act_lo, act_hi]``), steps every
@@ -825,7 +831,9 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
     parameters ``ext_f (B, 2 + L)`` (traffic speed, wave period, wave phase) and ``ext_i
     (B, 1 + V)`` (seed, lane index). Computes events, reward terms, end flags (reset rows: zeros
     and ``False``), observations of the new state and the wave phase ``ph_n (B, L)`` of the
-    next step. Nothing is written before the checks pass, and nothing but ``t_n ... forced_n``
+    next step (with ``trig``: its cosine and sine, in place into ``cph``, ``sph``; for a libm whose
+    ``cos`` / ``sin`` equal numpy's, see :func:`libm_trig_is_numpy`). Nothing is written before
+    the checks pass, and nothing but ``t_n ... forced_n``
     before the step is known to have applied only finite actions. Rows are processed in blocks
     of ``chunk`` (in parallel in :func:`vector_step_kernel_parallel`; the values do not depend
     on the blocks).
@@ -870,7 +878,7 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
         lo = ch * chunk
         ends[ch] = _vector_after(lo, min(B, lo + chunk), need, kin[0], t_n, kin_n, dint_n, length,
                                  width, present, om, ext_f, max_steps, low, high, c, col, offr, rend,
-                                 ttc, terms, reward, event, term, trunc, obs, ph_n)
+                                 ttc, terms, reward, event, term, trunc, obs, ph_n, trig, cph, sph)
     return 0, 0, terms, reward, event, term, trunc, obs, ends.sum()
 
 
@@ -887,3 +895,29 @@ vector_step_kernel = njit(cache=True, error_model="numpy")(_named(_vector_step, 
 vector_step_kernel_parallel = njit(cache=True, error_model="numpy", parallel=True)(
     _named(_vector_step, "vector_step_kernel_parallel"))
 """Threaded :func:`_vector_step`: blocks of rows over numba's threads (compiled on first use)."""
+
+
+@njit(cache=True, error_model="numpy")
+def _libm_trig(x):
+    c = np.empty_like(x)
+    s = np.empty_like(x)
+    for i in range(x.shape[0]):
+        c[i] = math.cos(x[i])
+        s[i] = math.sin(x[i])
+    return c, s
+
+
+_TRIG_OK: list[bool] = []
+
+
+def libm_trig_is_numpy() -> bool:
+    """Whether the kernels' ``math.cos`` / ``math.sin`` equal ``np.cos`` / ``np.sin`` bit for bit
+    on a sample of wave phases (checked once per process; the simulator's reference path uses
+    numpy's, which a numpy with its own vectorised float64 ``sin`` / ``cos`` would not match)."""
+    if not _TRIG_OK:
+        rng = np.random.default_rng(2024)
+        x = np.concatenate([rng.uniform(0.0, 2.0 * np.pi, 40000), rng.uniform(0.0, 2000.0, 40000),
+                            np.arange(4000) * (np.pi / 256)])
+        c, s = _libm_trig(x)
+        _TRIG_OK.append(bool(np.array_equal(c, np.cos(x)) and np.array_equal(s, np.sin(x))))
+    return _TRIG_OK[0]

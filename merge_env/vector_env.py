@@ -18,9 +18,10 @@ bit-identical trajectories.
 
 Performance: with the numba kernels a step is one call of
 :func:`merge_env.kernels.vector_step_kernel` (action checks, driver models, dynamics, autoreset,
-events, rewards, observations) plus numpy's ``cos`` / ``sin`` of the wave phase and the noise draw
-for the next step. Unlike the rest of the simulator (where :func:`merge_env.simulator.sim_step`
-returns a new immutable state every step), the env keeps the state and parameters in env-private
+events, rewards, observations, and, where libm's ``cos`` / ``sin`` agree with numpy's
+(:func:`merge_env.kernels.libm_trig_is_numpy`), the next wave phase's; else numpy computes them)
+and the noise draw for the next step. Unlike the rest of the simulator (where
+:func:`merge_env.simulator.sim_step` returns a new immutable state every step), the env keeps the state and parameters in env-private
 packed buffers: the kernel steps the state from one buffer into a second (the two alternate) and
 writes autoreset scenarios, parameters included, in place into the rows they replace. Nothing
 outside the env sees these buffers: :attr:`RampMergeVectorEnv.sim` and
@@ -398,7 +399,8 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         bf["full"] = np.zeros((B, V, 2))
         bf["eps"] = np.empty(B)
         bf["ph"] = om[:, None] * (t * self.time.dt)[:, None] + ef[:, 2:]
-        bf["cph"], bf["sph"] = np.empty_like(bf["ph"]), np.empty_like(bf["ph"])
+        bf["cph"], bf["sph"] = np.cos(bf["ph"]), np.sin(bf["ph"])
+        bf["trig"] = bool(_kernels().libm_trig_is_numpy())
         bf["n_end"] = 0
         bf["pool"] = first
         self._buf = bf
@@ -489,8 +491,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
         """:meth:`step` through :func:`merge_env.kernels.vector_step_kernel` (same values)."""
         bf = self._buf
-        np.cos(bf["ph"], out=bf["cph"])
-        np.sin(bf["ph"], out=bf["sph"])
+        if not bf["trig"]:  # else the last kernel call computed them
+            np.cos(bf["ph"], out=bf["cph"])
+            np.sin(bf["ph"], out=bf["sph"])
         n = bf["n_end"]
         if n:
             pool, src0 = self._draw_packed(n)
@@ -514,7 +517,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb, q_pi,
             q_pl, q_om, q_ef, q_ei,
             bf["lanes"], bf["cph"], bf["sph"], bf["eps"], ph_n, self.max_steps, OBS_LOW64,
-            OBS_HIGH64, bf["consts"], chunk)
+            OBS_HIGH64, bf["consts"], chunk, bf["trig"])
         if code == 1:
             raise ValueError(f"actions: non-finite value for sub-environment {row}")
         if code == 2:

@@ -223,3 +223,14 @@ def test_vector_env_threads_identical(monkeypatch):
     threaded, n2 = run()
     assert n1 == 1 and n2 == min(2, __import__("numba").get_num_threads())
     _same(serial, threaded)
+
+
+def test_vector_env_numpy_trig_fallback_identical(monkeypatch):
+    """Where libm's cos / sin would differ from numpy's, the env takes numpy's: same values."""
+    import merge_env.kernels as kernels
+
+    assert kernels.libm_trig_is_numpy() in (True, False)
+    fast, _ = _run_vector(256)
+    monkeypatch.setattr(kernels, "_TRIG_OK", [False])
+    ref, _ = _run_vector(256)
+    _same(fast, ref)
