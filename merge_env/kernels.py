@@ -160,8 +160,6 @@ def _ramp_width(x: float, c: NDArray[np.float64]) -> float:
 
 # ---------------------------------------------------------------- the step
 _NO_SKIP = np.zeros(0, np.bool_)
-_NO_MASK2 = np.zeros((1, 1), np.bool_)
-_NO_KIN3 = np.zeros((1, 1, 5))
 
 
 @njit(cache=True, error_model="numpy")
@@ -476,7 +474,7 @@ def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, 
     occ = np.empty(L, np.bool_)
     vlx = np.empty(L)
     vlv = np.empty(L)
-    bad = _step_rows(0, B, _NO_SKIP, t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes,
+    bad = _step_rows(B - B, B, np.zeros(0, np.bool_), t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes,
                      pl, om, cph, sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin,
                      host_ext_all, c, acc, cmd_vy, occ, vlx, vlv, t_n, kin_n, dflt_n, dint_n,
                      dsmall_n, forced_n)
@@ -817,7 +815,7 @@ def _vector_after(lo, hi, need, px, t_n, kin_n, dint_n, length, width, present, 
 def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
                  t, kin, dflt, dint, dsm, forced, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n,
                  length, width, present, pf, pb, pi, pl, om, ext_f, ext_i,
-                 q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb,
+                 ro_t, ro_len, ro_wid, ro_pres, q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb,
                  q_pi, q_pl, q_om, q_ext_f, q_ext_i,
                  lanes, cph, sph, eps, ph_n, max_steps, low, high, c, chunk, trig):
     """One step of :class:`merge_env.vector_env.RampMergeVectorEnv` in one call.
@@ -834,7 +832,9 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
     next step (with ``trig``: its cosine and sine, in place into ``cph``, ``sph``; for a libm whose
     ``cos`` / ``sin`` equal numpy's, see :func:`libm_trig_is_numpy`). Nothing is written before
     the checks pass, and nothing but ``t_n ... forced_n``
-    before the step is known to have applied only finite actions. Rows are processed in blocks
+    before the step is known to have applied only finite actions. ``ro_t, ro_len, ro_wid,
+    ro_pres`` are read-only views of ``t, length, width, present`` (so that the step shares the
+    compiled :func:`_step_rows` of :func:`sim_step_kernel`, which gets read-only state). Rows are processed in blocks
     of ``chunk`` (in parallel in :func:`vector_step_kernel_parallel`; the values do not depend
     on the blocks).
 
@@ -857,11 +857,13 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
         return code, row, terms, reward, event, term, trunc, obs, 0
     nch = (B + chunk - 1) // chunk
     bad = np.zeros(nch, np.bool_)
+    yes = B > 0  # a run-time bool: the same _step_rows specialisation as sim_step_kernel's
     for ch in prange(nch):
         lo = ch * chunk
-        bad[ch] = _step_rows(lo, min(B, lo + chunk), need, t, kin, length, width, present, dflt,
-                             dint, dsm, forced, pf, pb, pi, lanes, pl, om, cph, sph, eps, mask, full,
-                             True, _NO_MASK2, _NO_KIN3, False, True, c, np.empty(V), np.empty(V),
+        bad[ch] = _step_rows(lo, min(B, lo + chunk), need, ro_t, kin, ro_len, ro_wid, ro_pres,
+                             dflt, dint, dsm, forced, pf, pb, pi, lanes, pl, om, cph, sph, eps, mask,
+                             full, yes, np.zeros((1, 1), np.bool_), np.zeros((1, 1, 5)), not yes, yes,
+                             c, np.empty(V), np.empty(V),
                              np.empty(L, np.bool_), np.empty(L), np.empty(L), t_n, kin_n, dflt_n,
                              dint_n, dsm_n, forced_n)
     if bad.any():

@@ -218,6 +218,13 @@ def _pack_pool(sim: SimState, params: SimParams) -> tuple[NDArray[Any], ...]:
     return pk
 
 
+def _ro_view(arr: NDArray[Any]) -> NDArray[Any]:
+    """A read-only view of ``arr`` (which stays writable)."""
+    view = arr.view()
+    view.flags.writeable = False
+    return view
+
+
 PARALLEL_MIN_ENVS = 256
 """Smallest batch that :envvar:`MERGEBENCH_VECTOR_THREADS` steps on several threads."""
 
@@ -325,7 +332,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         if not self._fast:
             return self._sim
         bf = self._buf
-        t, kin, dflt, dint, dsm, forced = bf["state"]
+        t, kin, dflt, dint, dsm, forced, _ = bf["state"]
 
         def ro(arr: NDArray[Any]) -> NDArray[Any]:
             arr = arr.copy()
@@ -389,8 +396,10 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         first = _pack_pool(self._sim, self._params)
         (t, kin, dflt, dint, dsm, forced, length, width, present, pf, pb, pi, pl, om, ef,
          ei) = (arr.copy() for arr in first)
-        other = tuple(np.empty_like(arr) for arr in (t, kin, dflt, dint, dsm, forced))
-        bf = {"state": (t, kin, dflt, dint, dsm, forced), "next": other, "length": length,
+        t2 = np.empty_like(t)
+        other = (t2, *(np.empty_like(arr) for arr in (kin, dflt, dint, dsm, forced)), _ro_view(t2))
+        bf = {"state": (t, kin, dflt, dint, dsm, forced, _ro_view(t)), "next": other,
+              "ro": tuple(_ro_view(arr) for arr in (length, width, present)), "length": length,
               "width": width, "present": present, "pf": pf, "pb": pb, "pi": pi, "pl": pl,
               "om": om, "ext_f": ef, "ext_i": ei, "lanes": np.ascontiguousarray(
                   self._params.lane_numbers, np.float64), "consts": kernel_consts(self._params)}
@@ -502,8 +511,8 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             pool, src0 = bf["pool"], 0  # unused: no scenario restarts
         q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb, q_pi, q_pl, \
             q_om, q_ef, q_ei = pool
-        t, kin, dflt, dint, dsm, forced = bf["state"]
-        t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n = nxt = bf["next"]
+        t, kin, dflt, dint, dsm, forced, ro_t = bf["state"]
+        t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, _ = nxt = bf["next"]
         ph_n = np.empty_like(bf["ph"])
         ker = _kernels()
         kernel, chunk = ker.vector_step_kernel, self.num_envs
@@ -513,7 +522,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             act, self._lo, self._hi, bf["full"], bf["mask"], self._needs_reset, src0,
             t, kin, dflt, dint, dsm, forced, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n,
             bf["length"], bf["width"], bf["present"], bf["pf"], bf["pb"], bf["pi"], bf["pl"],
-            bf["om"], bf["ext_f"], bf["ext_i"],
+            bf["om"], bf["ext_f"], bf["ext_i"], ro_t, *bf["ro"],
             q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb, q_pi,
             q_pl, q_om, q_ef, q_ei,
             bf["lanes"], bf["cph"], bf["sph"], bf["eps"], ph_n, self.max_steps, OBS_LOW64,
