@@ -5,19 +5,26 @@ scene with fixed leaders (``SimParams.leader0`` set: every sampled scene) and op
 overrides: driver models, dynamics (:func:`merge_env.dynamics.step`) and the merge /
 interaction bookkeeping, looping over ``(B, V)`` once. :func:`observe_kernel` and :func:`events_kernel` compute what
 the environments need after a step (observations, collision / road events, time to collision and
-reward terms) in one pass.
+reward terms) in one pass. :func:`vector_step_kernel` is a whole step of
+:class:`merge_env.vector_env.RampMergeVectorEnv` in one call (action checks, the step, autoreset
+from a sampled pool into env-owned buffers, events, rewards, observations); the kernels share
+row-range helpers (``_step_rows``, ``_events_rows``, ``_outputs_rows``, ``_observe_rows``), so each
+formula exists once. :func:`vector_step_kernel_parallel` runs blocks of rows on numba's threads
+(opt-in, see :mod:`merge_env.vector_env`).
 
 Every formula repeats the numpy reference operation by operation (same association order, the
 ``np.maximum`` / ``np.minimum`` NaN semantics, no fused multiply-add: ``@njit`` without
 ``fastmath``; ``error_model="numpy"``: a division by zero gives inf / NaN as in numpy), so
-results are IEEE-identical to the numpy path. The trigonometric bottleneck
-speeds (``(B, L)`` virtual-leader position and speed) are computed by numpy in the caller, since
-numpy's vectorised ``sin`` / ``cos`` need not round like libm's.
+results are IEEE-identical to the numpy path. The ``cos`` / ``sin`` of the virtual leaders'
+stop-and-go wave phase are computed by numpy in the caller, since numpy's vectorised ``sin`` /
+``cos`` need not round like libm's (the vector env lets the kernel compute them where
+:func:`libm_trig_is_numpy` finds them equal).
 
 Scalars are passed packed in one float64 array (indices ``K_*`` below, filled by
 :func:`pack_constants`), which keeps the dispatch signature short and the compiled code shared by
-every preset. Compiled once per machine (``cache=True``, a few seconds) and then loaded from the
-on-disk cache.
+every preset. Compiled once per machine (``cache=True``; about 20 s of CPU for all of them on the
+2-core development machine, the threaded kernel another ~10 s on first use) and then loaded from
+the on-disk cache (about 1 s).
 """
 
 from __future__ import annotations
