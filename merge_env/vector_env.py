@@ -34,11 +34,12 @@ reference path of :func:`merge_env.simulator.sim_step`; both give identical valu
 Threads: ``MERGEBENCH_VECTOR_THREADS=N`` (``0``: numba's thread count) steps batches of at least
 :data:`PARALLEL_MIN_ENVS` scenarios in ``N`` blocks of rows on numba's threads
 (:func:`merge_env.kernels.vector_step_kernel_parallel`, compiled on first use; identical values,
-the rows are independent). Off by default: on the shared 2-core development machine the threaded
-step was slower than the serial one with the OpenMP layer's default spin-waiting (its idle
-threads compete with other processes for the cores), about as fast as serial with the
-workqueue layer and only somewhat faster with ``OMP_WAIT_POLICY=passive``; GNU OpenMP is
-also not fork-safe. Worth trying on a machine with free cores.
+the rows are independent). Off by default: on the shared 2-core development machine (1,000
+scenarios, OpenMP layer) it gave about 1.2 M scenario-steps/s wall against 0.9-1.0 M serial
+while the other core was mostly idle (load ~1.1; at twice the CPU time per step), but with
+three other busy processes (load ~3.5) the OpenMP threads' spin-waiting collapsed it to 14-290 k
+(``OMP_WAIT_POLICY=passive``: ~1.0 M; the workqueue layer: ~0.6 M). GNU OpenMP is also not
+fork-safe. Worth trying on a machine with free cores.
 """
 
 from __future__ import annotations
