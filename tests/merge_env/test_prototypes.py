@@ -21,41 +21,14 @@ from merge_env.prototypes import (
 )
 from merge_env.road import RoadGeometry
 from merge_env.samples import DEFAULT_PATTERNS
+from merge_env.scenes import random_merge_scenes
 
 ROAD = RoadGeometry.i80()
 T, DT, H = 30, 0.1, 10
 
 
 def random_states(n: int, seed: int = 0):
-    """Random valid merge scenes: host on the ramp changing lane, target behind/alongside."""
-    rng = np.random.default_rng(seed)
-    vh, vt = rng.uniform(2, 15, n), rng.uniform(2, 15, n)
-    xh = rng.uniform(130, 190, n)
-    xt = xh + rng.uniform(-25, 5, n)
-    xf = xt + rng.uniform(8, 30, n)
-    vf = np.maximum(vt + rng.uniform(-2, 2, n), 0)
-    yh = ROAD.lane_center(7) + rng.uniform(-0.3, 0.3, n)
-    yt = np.full(n, ROAD.lane_center(6))
-    hist = np.zeros((n, 3, H + 1, 4))
-    ts = np.arange(-H, 1) * DT
-    for r, (x, y, v) in enumerate([(xh, yh, vh), (xt, yt, vt), (xf, yt, vf)]):
-        hist[:, r, :, 0] = x[:, None] + v[:, None] * ts
-        hist[:, r, :, 1] = y[:, None]
-        hist[:, r, :, 2] = v[:, None]
-    hist[:, 1, :, 3] = rng.uniform(-1, 1, n)[:, None]
-    dims = np.tile(np.array([[4.5, 1.8], [4.8, 1.9], [4.2, 1.8]]), (n, 1, 1))
-    steps = np.arange(1, T + 1) * DT
-    lc, ls = rng.uniform(1.5, 8, n), rng.uniform(-2, 2, n)
-    s = np.clip((steps[None] - ls[:, None]) / lc[:, None], 0, 1)
-    ah = rng.uniform(-0.5, 0.5, n)
-    plans = np.stack(
-        [
-            xh[:, None] + vh[:, None] * steps + 0.5 * ah[:, None] * steps**2,
-            yh[:, None] + (ROAD.lane_center(6) - yh[:, None]) * (10 * s**3 - 15 * s**4 + 6 * s**5),
-        ],
-        -1,
-    )
-    return hist, dims, plans
+    return random_merge_scenes(n, seed, ROAD)
 
 
 @pytest.fixture(scope="module")
