@@ -42,7 +42,6 @@ The predictor can be any fitted object with ``predict_proba`` or the string :dat
 from __future__ import annotations
 
 import inspect
-import json
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -56,7 +55,6 @@ from eval.decision_log import (
     DecisionLabel,
     DecisionLogWriter,
     TruthSource,
-    _umask,
     format_summary,
     label_decision,
     per_sample_cd,
@@ -76,6 +74,7 @@ from eval.planners import (
     traffic_clearance,
 )
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
+from merge_env.io import atomic_write_json, atomic_write_text
 
 __all__ = [
     "DEFAULT_PLAN_KINDS",
@@ -257,41 +256,6 @@ class _Uniform:
         return np.full((queries.n_samples, m), 1.0 / m)
 
 
-def _branch_eps(sim: Any, params: Any, plans: NDArray[np.float64], eps: NDArray[np.float64]) -> Any:
-    """Counterfactual roll-outs of ``K`` plans with *given* innovations ``eps (T, N_NOISE)``.
-
-    The same roll-out as :func:`merge_env.simulator.branch` (host follows each plan
-    kinematically, everything else by its model, vectorised over K), except that the random
-    innovations are the episode's own for the next ``T`` steps, so the branch of a plan the host
-    follows to the end reproduces the episode.
-    """
-    from merge_env.dynamics import collision_matrix
-    from merge_env.simulator import BranchResult, sim_step
-
-    k_n, t_n, _ = plans.shape
-    dt = params.time.dt
-    st = sim.take(np.zeros(k_n, np.int64))
-    pr = params.take(np.zeros(k_n, np.int64))
-    v_n = st.scene.n_vehicles
-    kin_mask = np.zeros((k_n, v_n), bool)
-    kin_mask[:, _HOST] = True
-    x_prev, v_prev = st.scene.x[:, _HOST], st.scene.v[:, _HOST]
-    states = np.zeros((k_n, t_n, v_n, 4))
-    collided = np.zeros(k_n, bool)
-    min_ttc = np.full(k_n, np.inf)
-    length, width = sim.scene.length[0], sim.scene.width[0]
-    for k in range(t_n):
-        kin = _host_kin(plans[:, k], x_prev, v_prev, st.scene.y[:, _HOST], dt, v_n)
-        st = sim_step(st, pr, np.broadcast_to(eps[k], (k_n, eps.shape[1])), _override(kin_mask, kin))
-        x_prev, v_prev = kin[:, _HOST, 0], kin[:, _HOST, 2]
-        states[:, k] = st.scene.kinematics()
-        cm = collision_matrix(st.scene)
-        collided |= cm[:, _HOST].any(axis=1) | cm[:, _TARGET].any(axis=1)
-    for i in range(k_n):
-        min_ttc[i] = float(np.min(_pair_ttc(states[i], length, width)))
-    return BranchResult(states[:, :, _TARGET].copy(), collided, min_ttc, states)
-
-
 def _override(mask: NDArray[np.bool_], kin: NDArray[np.float64]) -> Any:
     """Override placing the masked vehicles at ``kin``; their model actions are replaced by the
     implied (acceleration, lateral speed) too, so a model state that does not fit a
@@ -349,8 +313,10 @@ class _SimWorld:
         return int(self.sim.drivers.merge_step[0])
 
     def branch(self, plans: NDArray[np.float64]) -> Any:
+        from merge_env.simulator import branch
+
         t = plans.shape[1]
-        return _branch_eps(self.sim, self.params, plans, self.eps[self.k : self.k + t])
+        return branch(self.sim, self.params, plans, eps=self.eps[self.k : self.k + t])
 
     def step(self, host_xy: NDArray[np.float64] | None) -> None:
         from merge_env.simulator import sim_step
@@ -852,20 +818,6 @@ def run_closed_loop(
     write_parquet(contents.decisions, out / "decisions.parquet")
     write_parquet(contents.episodes, out / "episodes.parquet")
     summary = summarise(contents.decisions, contents.episodes)
-    _atomic_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
-    _atomic_text(out / "summary.md", format_summary(summary))
+    atomic_write_json(out / "summary.json", summary)
+    atomic_write_text(out / "summary.md", format_summary(summary))
     return summary
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

@@ -1192,7 +1192,9 @@ def branch(
     sim: SimState,
     params: SimParams,
     host_plans: NDArray[np.float64],
-    rng: np.random.Generator | int,
+    rng: np.random.Generator | int | None = None,
+    *,
+    eps: NDArray[np.float64] | None = None,
 ) -> BranchResult:
     """Roll out ``K`` candidate host plans from one scene, the others driven by their models.
 
@@ -1204,7 +1206,13 @@ def branch(
     Args:
         sim: a state with batch size 1. params: its constants (batch size 1).
         host_plans: ``(K, T, 2)`` host ``(x, y)`` at steps 1..T [m].
-        rng: generator or seed for the innovations.
+        rng: generator or seed for the innovations (ignored when ``eps`` is given).
+        eps: ``(T, N_NOISE)`` the innovations to use, e.g. an episode's own next ``T`` draws,
+            so that the branch of the plan the host then follows reproduces the episode.
+
+    The host's model actions are replaced by the plan's implied (acceleration, lateral speed)
+    as well as its position, so a host-model state that does not fit a plan-driven host (a
+    lane change it never started) cannot produce invalid actions.
 
     Returns:
         :class:`BranchResult`.
@@ -1219,10 +1227,17 @@ def branch(
         raise ValueError(f"branch.host_plans: expected shape (K, T, 2), got {plans.shape}")
     if not np.isfinite(plans).all():
         raise ValueError("branch.host_plans: non-finite value")
-    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     K, T, _ = plans.shape
+    if eps is None:
+        if rng is None:
+            raise ValueError("branch: give rng (a generator or seed) or eps")
+        gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        eps = gen.standard_normal((T, N_NOISE))
+    else:
+        eps = np.asarray(eps, dtype=np.float64)
+        if eps.shape != (T, N_NOISE) or not np.isfinite(eps).all():
+            raise ValueError(f"branch.eps: expected finite values of shape ({T}, {N_NOISE}), got {eps.shape}")
     dt = params.time.dt
-    eps = gen.standard_normal((T, N_NOISE))
     st = sim.take(np.zeros(K, np.int64))
     pr = params.take(np.zeros(K, np.int64))
     V = st.scene.n_vehicles
@@ -1238,7 +1253,8 @@ def branch(
         ak = (vk - v_prev) / dt
         kin = np.zeros((K, V, 5))
         kin[:, HOST] = np.stack([xk, yk, vk, ak, (yk - st.scene.y[:, HOST]) / dt], axis=-1)
-        st = sim_step(st, pr, np.broadcast_to(eps[k], (K, N_NOISE)), Override(kin_mask=kin_mask, kin=kin))
+        over = Override(act_mask=kin_mask, actions=kin[..., [3, 4]], kin_mask=kin_mask, kin=kin)
+        st = sim_step(st, pr, np.broadcast_to(eps[k], (K, N_NOISE)), over)
         x_prev, v_prev = xk, vk
         sc = st.scene
         states[:, k] = sc.kinematics()
