@@ -31,6 +31,7 @@ from merge_env.parallel_env import (
     REWARD_TERMS,
     MergeEpisode,
     _check_action,
+    _check_env_args,
     _EnvExtras,
     action_space,
     observation_space,
@@ -63,14 +64,7 @@ class RampMergeEnv(_EnvExtras, gymnasium.Env):
         dyn: DynamicsParams | None = None,
         end_on_merge: bool | None = None,
     ) -> None:
-        try:
-            self.mode = Mode(mode)
-        except ValueError:
-            raise ValueError(f"mode: must be 'simulate' or 'replay', got {mode!r}") from None
-        if self.mode is Mode.REPLAY and case is None:
-            raise ValueError("case: replay mode needs a Case (or pass options={'case': ...} to reset)")
-        if render_mode not in (None, "rgb_array", "human"):
-            raise ValueError(f"render_mode: must be None, 'rgb_array' or 'human', got {render_mode!r}")
+        self.mode = _check_env_args(mode, case, render_mode)
         if target not in ("log", "model"):
             raise ValueError(f"target: must be 'log' or 'model', got {target!r}")
         self.render_mode = render_mode

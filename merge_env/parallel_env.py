@@ -256,6 +256,19 @@ def _check_action(agent: str, act: Any, space: gymnasium.spaces.Space, meta: boo
     return np.array([cmd[0], cmd[1] if cmd.shape[0] > 1 else 0.0])
 
 
+def _check_env_args(mode: str | Mode, case: Case | None, render_mode: str | None) -> Mode:
+    """Validate the constructor arguments shared by the envs; returns the mode."""
+    try:
+        m = Mode(mode)
+    except ValueError:
+        raise ValueError(f"mode: must be 'simulate' or 'replay', got {mode!r}") from None
+    if m is Mode.REPLAY and case is None:
+        raise ValueError("case: replay mode needs a Case (or pass options={'case': ...} to reset)")
+    if render_mode not in (None, "rgb_array", "human"):
+        raise ValueError(f"render_mode: must be None, 'rgb_array' or 'human', got {render_mode!r}")
+    return m
+
+
 def _tolerant_bounds(space: gymnasium.spaces.Box) -> tuple[list[float], list[float]]:
     """``(low - 1e-6, high + 1e-6)`` of a Box as python floats (computed in the Box's dtype, as
     the array comparison did), cached on the space."""
@@ -604,14 +617,7 @@ class RampMergeParallelEnv(_EnvExtras, ParallelEnv):
         dyn: DynamicsParams | None = None,
         end_on_merge: bool | None = None,
     ) -> None:
-        try:
-            self.mode = Mode(mode)
-        except ValueError:
-            raise ValueError(f"mode: must be 'simulate' or 'replay', got {mode!r}") from None
-        if self.mode is Mode.REPLAY and case is None:
-            raise ValueError("case: replay mode needs a Case (or pass options={'case': ...} to reset)")
-        if render_mode not in (None, "rgb_array", "human"):
-            raise ValueError(f"render_mode: must be None, 'rgb_array' or 'human', got {render_mode!r}")
+        self.mode = _check_env_args(mode, case, render_mode)
         self.render_mode = render_mode
         self.meta_actions = bool(meta_actions)
         self.default_case = case

@@ -183,34 +183,29 @@ class Override:
 
 
 # ----------------------------------------------------------------------------- sampling
-def _sample_one(preset: DriverPreset, road: RoadGeometry, rng: np.random.Generator) -> dict[str, Any]:
-    """Initial conditions of one scenario (arrays with a leading batch axis of 1).
+def _place_vehicles(
+    u: Any, vt: Any, lr: Any, s_eq: Any, road: RoadGeometry, maximum: Any
+) -> tuple[list[Any], list[Any]]:
+    """Initial positions and speeds of the 13 scene vehicles from the 27 initial uniforms.
 
-    The uniforms of the initial positions and speeds are drawn in one ``rng.uniform`` call with
-    array bounds (the same stream and the same values as one call per draw).
+    Shared by the one-scenario reference (:func:`_sample_one`, Python floats, ``maximum=max``)
+    and the batched sampler (:func:`_sample_batch`, ``(B,)`` arrays, ``np.maximum``): the same
+    operations in the same order, so both give the same values.
+
+    Args:
+        u: the 27 uniforms in draw order (each a float or a ``(B,)`` array).
+        vt: traffic speed [m/s]. lr: the 13 vehicle lengths [m].
+        s_eq: ``s_eq(i, v)``, vehicle i's IDM equilibrium gap at speed v [m].
+        road: geometry (gore, ramp start). maximum: elementwise maximum of two values.
+
+    Returns:
+        ``(x, v)``: lists of the 13 front positions [m] and speeds [m/s].
     """
-    V, L = N_VEHICLES, len(road.main_lanes)
-    dp = sample_driver_params(preset, rng, 1, V, L)
-    z = rng.standard_normal(2 * V)
-    length = np.minimum(np.maximum(4.6 + 0.4 * z[:V], 3.8), 5.6)
-    width = np.minimum(np.maximum(1.85 + 0.1 * z[V:], 1.6), 2.1)
-    lo, hi = preset.gap_factor
-    sr0, sr1 = preset.host.speed_ratio
-    lows, highs = _init_bounds(lo, hi, sr0, sr1)
-    u = rng.uniform(lows, highs).tolist()
-    vt = float(dp.traffic_speed[0])
-    s0r, Tr, lr = dp.s0[0].tolist(), dp.T[0].tolist(), length.tolist()
-    merge, other = road.merge_lane, road.main_lanes[-2] if L > 1 else road.merge_lane
-    c_merge = (merge - 0.5) * road.lane_width
-    c_other = (other - 0.5) * road.lane_width
-
-    def s_eq(i: int, v: float) -> float:  # IDM equilibrium gap (free term negligible)
-        return s0r[i] + v * Tr[i]
-
-    x = [0.0] * V
-    v = [0.0] * V
+    V = N_VEHICLES
+    x: list[Any] = [0.0] * V
+    v: list[Any] = [0.0] * V
     # host on the ramp, shortly upstream of the gore
-    x[0] = max(road.gore - u[0], road.ramp_start + lr[0])
+    x[0] = maximum(road.gore - u[0], road.ramp_start + lr[0])
     v[0] = vt * u[1]
     # target: behind the host's rear by rel0 (negative = alongside / ahead)
     v[1] = vt * u[2]
@@ -236,6 +231,34 @@ def _sample_one(preset: DriverPreset, road: RoadGeometry, rng: np.random.Generat
         xs = xs + u[k + 1] * s_eq(i, v[i]) + lr[i]
         x[i] = xs
         k += 2
+    return x, v
+
+
+def _sample_one(preset: DriverPreset, road: RoadGeometry, rng: np.random.Generator) -> dict[str, Any]:
+    """Initial conditions of one scenario (arrays with a leading batch axis of 1).
+
+    The uniforms of the initial positions and speeds are drawn in one ``rng.uniform`` call with
+    array bounds (the same stream and the same values as one call per draw).
+    """
+    V, L = N_VEHICLES, len(road.main_lanes)
+    dp = sample_driver_params(preset, rng, 1, V, L)
+    z = rng.standard_normal(2 * V)
+    length = np.minimum(np.maximum(4.6 + 0.4 * z[:V], 3.8), 5.6)
+    width = np.minimum(np.maximum(1.85 + 0.1 * z[V:], 1.6), 2.1)
+    lo, hi = preset.gap_factor
+    sr0, sr1 = preset.host.speed_ratio
+    lows, highs = _init_bounds(lo, hi, sr0, sr1)
+    u = rng.uniform(lows, highs).tolist()
+    vt = float(dp.traffic_speed[0])
+    s0r, Tr, lr = dp.s0[0].tolist(), dp.T[0].tolist(), length.tolist()
+    merge, other = road.merge_lane, road.main_lanes[-2] if L > 1 else road.merge_lane
+    c_merge = (merge - 0.5) * road.lane_width
+    c_other = (other - 0.5) * road.lane_width
+
+    def s_eq(i: int, v: float) -> float:  # IDM equilibrium gap (free term negligible)
+        return s0r[i] + v * Tr[i]
+
+    x, v = _place_vehicles(u, vt, lr, s_eq, road, max)
     ramp_y = (road.ramp_lane - 0.5) * road.lane_width
     y = [ramp_y] + [c_merge] * 6 + [c_other] * 6
     # virtual leaders: one equilibrium gap ahead of each lane's first vehicle
@@ -437,34 +460,12 @@ def _sample_batch(
     u = unif(u3[:, :27], lows, highs).T  # (27, B): row k = the k-th draw of every seed
     vt = traffic
     s0, T = out["s0"], out["T"]
-    x, v = [None] * V, [None] * V
     lr = [length[:, i] for i in range(V)]
 
     def s_eq(i: int, vi: NDArray[np.float64]) -> NDArray[np.float64]:
         return s0[:, i] + vi * T[:, i]
 
-    x[0] = np.maximum(road.gore - u[0], road.ramp_start + lr[0])
-    v[0] = vt * u[1]
-    v[1] = vt * u[2]
-    x[1] = x[0] - lr[0] - u[3]
-    v[2] = vt * u[4]
-    x[2] = x[1] + lr[2] + s_eq(1, v[1]) * u[5]
-    k = 6
-    for i in (3, 4):
-        v[i] = vt * u[k]
-        x[i] = x[i - 1] + lr[i] + s_eq(i - 1, v[i - 1]) * u[k + 1]
-        k += 2
-    for i, ahead in ((5, 1), (6, 5)):
-        v[i] = vt * u[k]
-        x[i] = x[ahead] - lr[ahead] - s_eq(i, v[i]) * u[k + 1]
-        k += 2
-    xs = x[6] - lr[6] - u[k]
-    k += 1
-    for i in range(7, 13):
-        v[i] = vt * u[k]
-        xs = xs + u[k + 1] * s_eq(i, v[i]) + lr[i]
-        x[i] = xs
-        k += 2
+    x, v = _place_vehicles(u, vt, lr, s_eq, road, np.maximum)
     X, Vv = np.stack(x, axis=1), np.stack(v, axis=1)
     vl = np.zeros((B, L))
     j = 27
