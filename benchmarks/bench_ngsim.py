@@ -31,9 +31,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-CHILD_BASELINE = """
+PEAK_MB = """
 import resource, sys, time, json
-import pandas as pd
 
 def peak_mb():
     # VmHWM: peak RSS of this process image (ru_maxrss can carry the parent's peak over exec)
@@ -44,6 +43,10 @@ def peak_mb():
     except OSError:
         pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+"""
+
+CHILD_BASELINE = PEAK_MB + """
+import pandas as pd
 t = time.perf_counter()
 df = pd.read_csv(sys.argv[1], sep=r"\\s+", header=None)
 el = time.perf_counter() - t
@@ -51,21 +54,10 @@ print(json.dumps({"s": el, "rows": len(df),
                   "rss_mb": peak_mb()}))
 """
 
-CHILD_READER = """
-import resource, sys, time, json
+CHILD_READER = PEAK_MB + """
 sys.path.insert(0, sys.argv[2])
 from merge_env.data.ngsim import read_ngsim
 from merge_env.data.extract import extract_cases
-
-def peak_mb():
-    # VmHWM: peak RSS of this process image (ru_maxrss can carry the parent's peak over exec)
-    try:
-        for line in open("/proc/self/status"):
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 t = time.perf_counter()
 d = read_ngsim(sys.argv[1])
 t1 = time.perf_counter()
