@@ -252,7 +252,6 @@ def _fit_and_score(
 ) -> None:
     """Train predictor ``name``, score it on ``test`` and record scores, probabilities, times."""
     from eval.bootstrap import bootstrap_metrics
-    from eval.metrics import brier_decomposition
     from predictors.registry import make
 
     bar.set_postfix_str(name)
@@ -264,8 +263,8 @@ def _fit_and_score(
     probs = np.asarray(model.predict_proba(test.queries), dtype=np.float64)
     timings[f"predict_{name}_s"] = time.perf_counter() - ts
     probs_by_pred[name] = probs
-    scores = brier_decomposition(probs, test.gt, test.queries.criticality, normalisation=cfg.normalisation)
-    ci = bootstrap_metrics(
+    # one call: the point estimates (brier_decomposition's) and the intervals by case
+    res = bootstrap_metrics(
         probs,
         test.gt,
         test.queries.criticality,
@@ -274,10 +273,11 @@ def _fit_and_score(
         level=cfg.ci_level,
         seed=cfg.seed,
         normalisation=cfg.normalisation,
-    )["ci"]
+    )
+    scores, ci = res["point"], res["ci"]
     per_pred[name] = {
         **{k: float(scores[k]) for k in ("B", "G", "C", "D", "Bc")},
-        "n_samples": int(scores["n_samples"]),
+        "n_samples": int(res["n_samples"]),
         "normalisation": cfg.normalisation,
         "ci": {k: [float(ci[k][0]), float(ci[k][1])] for k in ("B", "G", "C", "D", "Bc")},
     }
