@@ -5,9 +5,9 @@ merge-v0 gets 8 extra IDM vehicles on top of its 5 so it also has 13). Measures:
 
 * highway-env ``merge-v0`` (simulation_frequency = policy_frequency = 10) env steps/s,
 * :class:`merge_env.RampMergeParallelEnv` env steps/s (both agents act),
-* :class:`merge_env.gym_env.RampMergeEnv` env steps/s,
-* :class:`merge_env.vector_env.RampMergeVectorEnv` scenario-steps/s at 1,000 scenarios,
-* :func:`merge_env.simulator.simulate_cases` cases per minute,
+* :class:`merge_env.envs.gym_env.RampMergeEnv` env steps/s,
+* :class:`merge_env.envs.vector_env.RampMergeVectorEnv` scenario-steps/s at 1,000 scenarios,
+* :func:`merge_env.sim.simulator.simulate_cases` cases per minute,
 
 and prints ratios to highway-env (targets: single env >= 50x, vector env >= 1,000,000
 scenario-steps/s) and the peak traced memory (tracemalloc) of each, plus the process peak RSS.
@@ -99,7 +99,7 @@ def make_parallel() -> Callable[[], int]:
 
 
 def make_gym() -> Callable[[], int]:
-    from merge_env.gym_env import RampMergeEnv
+    from merge_env.envs.gym_env import RampMergeEnv
 
     env = RampMergeEnv()
     env.reset(seed=0)
@@ -115,7 +115,7 @@ def make_gym() -> Callable[[], int]:
 
 
 def make_vector(n: int = 1000) -> Callable[[], int]:
-    from merge_env.vector_env import RampMergeVectorEnv
+    from merge_env.envs.vector_env import RampMergeVectorEnv
 
     env = RampMergeVectorEnv(n)
     env.reset(seed=0)
@@ -135,7 +135,7 @@ def main() -> None:
     args = ap.parse_args()
     # numba kernels: compiled on the first run (cache=True), loaded from the on-disk cache after
     t0 = time.perf_counter()
-    from merge_env.simulator import _kernels, simulate_cases
+    from merge_env.sim.simulator import _kernels, simulate_cases
 
     ker = _kernels()
     simulate_cases([0])

@@ -3,7 +3,7 @@
 Run:  .venv/bin/python benchmarks/bench_predictors.py [--cases-seed 0] [--repeats 5]
 
 Data: the default synthetic data of ``mergebench bench`` (simulated ``i80_congested`` cases,
-fixed seed, ~7,800 samples), labelled with :func:`merge_env.labelling.build_samples` and split
+fixed seed, ~7,800 samples), labelled with :func:`merge_env.prediction.labelling.build_samples` and split
 by case exactly as ``mergebench bench`` splits it (~9 % of the samples, whole cases, seed 0). Every predictor is trained on the training split and
 scored on the test split; the table prints B, G, C, D, B_c (global normalisation) with the
 ratio of B to the ``uniform`` baseline measured in the same run (target: B <= 0.75 * uniform).
@@ -31,7 +31,7 @@ TARGETS = {"fit_s": 120.0, "throughput": 5000.0, "throughput_mdn": 2000.0, "what
 
 def _data(seed: int) -> tuple[Any, Any]:
     from eval.benchmark import BenchConfig, _default_cases
-    from merge_env.labelling import build_samples
+    from merge_env.prediction.labelling import build_samples
     from merge_env.road import RoadGeometry
     from merge_env.samples import split_by_case
 
@@ -67,10 +67,10 @@ def _throughput(model: Any, queries: Any, repeats: int) -> float:
 
 
 def _whatif(model: Any, test: Any, n_scenes: int, repeats: int) -> dict[str, float]:
-    from merge_env.prototypes import make_host_plans
-    from merge_env.queries import build_queries
+    from merge_env.prediction.prototypes import make_host_plans
+    from merge_env.prediction.queries import build_queries
+    from merge_env.prediction.whatif import what_if
     from merge_env.road import RoadGeometry
-    from merge_env.whatif import what_if
 
     road = RoadGeometry.i80()
     kinds = ("merge_ahead", "merge_behind", "wait", "abort", "keep")

@@ -12,11 +12,11 @@ import time
 
 import numpy as np
 
-from merge_env.criticality import criticality
-from merge_env.prototypes import Solver, build_prototypes
-from merge_env.queries import build_queries_with_prototypes
+from merge_env.prediction.criticality import criticality
+from merge_env.prediction.prototypes import Solver, build_prototypes
+from merge_env.prediction.queries import build_queries_with_prototypes
 from merge_env.road import RoadGeometry
-from merge_env.scenes import random_merge_scenes
+from merge_env.sim.scenes import random_merge_scenes
 
 ROAD = RoadGeometry.i80()
 T, DT, H = 30, 0.1, 10
@@ -98,8 +98,8 @@ def harsh_report(n: int) -> None:
 
 def sim_report(n_cases: int) -> None:
     try:
-        from merge_env.labelling import build_samples
-        from merge_env.simulator import simulate_cases
+        from merge_env.prediction.labelling import build_samples
+        from merge_env.sim.simulator import simulate_cases
     except ImportError:  # pragma: no cover
         return
     cases, _ = simulate_cases(list(range(n_cases)))

@@ -90,7 +90,7 @@ def _versions() -> dict[str, str]:
 def _default_cases(cfg: BenchConfig, progress: bool) -> list[Any]:
     """Simulate cases in blocks until the sample target is reached (deterministic in the seed)."""
     from merge_env.data.synthetic import generate_cases
-    from merge_env.labelling import sample_frames
+    from merge_env.prediction.labelling import sample_frames
 
     cases: list[Any] = []
     n_samples = 0
@@ -130,7 +130,7 @@ def run_benchmark(
     from tqdm.auto import tqdm
 
     from eval.report import format_table, summary_lines
-    from merge_env.labelling import build_samples
+    from merge_env.prediction.labelling import build_samples
     from merge_env.road import RoadGeometry
     from merge_env.samples import split_by_case
 

@@ -3,9 +3,9 @@
 DESIGN.md section 10: a what-if answer is an *intervention*. At every decision instant (every
 ``decision_interval`` seconds while the host has not merged) the runner
 
-1. builds the ``K`` candidate host plans (:func:`merge_env.prototypes.make_host_plans`, ordered
+1. builds the ``K`` candidate host plans (:func:`merge_env.prediction.prototypes.make_host_plans`, ordered
    least to most progressive, :func:`eval.planners.order_plans`);
-2. asks the predictor what the target would do under each (:func:`merge_env.whatif.what_if`:
+2. asks the predictor what the target would do under each (:func:`merge_env.prediction.whatif.what_if`:
    probabilities ``(K, M)``, prototypes, criticalities);
 3. in ``simulate`` mode, **branches** the simulator for every plan from the current state with the
    same random innovations the episode itself will use (same seeds, same target driver, the host
@@ -218,7 +218,7 @@ def nearest_pattern(target_x: NDArray[np.float64], prototypes_x: NDArray[np.floa
 def _pair_ttc(kin: NDArray[np.float64], length: NDArray[np.float64], width: NDArray[np.float64]) -> NDArray[np.float64]:
     """TTC between host and target per step, ``(S,)`` [s] (``inf`` when not closing or not
     laterally overlapping; 0 when the bodies overlap). ``kin`` is ``(S, V, 4)``; the same
-    definition as :class:`merge_env.simulator.BranchResult.min_ttc`."""
+    definition as :class:`merge_env.sim.simulator.BranchResult.min_ttc`."""
     xh, yh, vh = kin[:, _HOST, 0], kin[:, _HOST, 1], kin[:, _HOST, 2]
     xt, yt, vt = kin[:, _TARGET, 0], kin[:, _TARGET, 1], kin[:, _TARGET, 2]
     lat = np.abs(yh - yt) < 0.5 * (width[_HOST] + width[_TARGET])
@@ -260,7 +260,7 @@ def _override(mask: NDArray[np.bool_], kin: NDArray[np.float64]) -> Any:
     """Override placing the masked vehicles at ``kin``; their model actions are replaced by the
     implied (acceleration, lateral speed) too, so a model state that does not fit a
     plan-driven host (e.g. a lane change it never started) cannot produce invalid actions."""
-    from merge_env.simulator import Override
+    from merge_env.sim.simulator import Override
 
     return Override(act_mask=mask, actions=kin[..., [3, 4]], kin_mask=mask, kin=kin)
 
@@ -283,7 +283,7 @@ class _SimWorld:
     """Simulate mode: the model-driven scene, the host following plans kinematically."""
 
     def __init__(self, seed: int, cfg: ClosedLoopConfig) -> None:
-        from merge_env.simulator import sample_scenarios
+        from merge_env.sim.simulator import sample_scenarios
 
         self.cfg = cfg
         self.max_steps = round(cfg.max_time / cfg.time.dt)
@@ -313,14 +313,14 @@ class _SimWorld:
         return int(self.sim.drivers.merge_step[0])
 
     def branch(self, plans: NDArray[np.float64]) -> Any:
-        from merge_env.simulator import branch
+        from merge_env.sim.simulator import branch
 
         t = plans.shape[1]
         return branch(self.sim, self.params, plans, eps=self.eps[self.k : self.k + t])
 
     def step(self, host_xy: NDArray[np.float64] | None) -> None:
-        from merge_env.simulator import sim_step
-        from merge_env.state import HostMode
+        from merge_env.sim.simulator import sim_step
+        from merge_env.sim.state import HostMode
 
         sc = self.sim.scene
         ov = None
@@ -336,7 +336,7 @@ class _SimWorld:
         self.k += 1
 
     def hand_over(self) -> None:
-        from merge_env.state import HostMode
+        from merge_env.sim.state import HostMode
 
         if not self.handed_over:
             self._hand_over(HostMode)
@@ -361,7 +361,7 @@ class _SimWorld:
         self.handed_over = True
 
     def terminal(self) -> str | None:
-        from merge_env.dynamics import collision_matrix, off_road, ramp_end_reached
+        from merge_env.sim.dynamics import collision_matrix, off_road, ramp_end_reached
 
         sc = self.sim.scene
         cm = collision_matrix(sc)[0]
@@ -437,8 +437,8 @@ class _ReplayWorld:
         return None
 
     def terminal(self) -> str | None:
-        from merge_env.dynamics import collision_matrix, off_road, ramp_end_reached
-        from merge_env.state import SceneState
+        from merge_env.sim.dynamics import collision_matrix, off_road, ramp_end_reached
+        from merge_env.sim.state import SceneState
 
         pres = self.present[self.k].copy()
         pres[_HOST] = True
@@ -486,8 +486,8 @@ def run_episode(
     Raises:
         ValueError: the oracle in replay mode, a missing case in replay mode, or bad inputs.
     """
-    from merge_env.prototypes import make_host_plans
-    from merge_env.whatif import what_if
+    from merge_env.prediction.prototypes import make_host_plans
+    from merge_env.prediction.whatif import what_if
 
     cfg = config or ClosedLoopConfig()
     is_oracle = isinstance(predictor, str) and predictor == ORACLE
@@ -667,12 +667,12 @@ def train_predictor(
     Raises:
         ValueError: unknown predictor, or the simulated cases give no samples.
     """
-    from merge_env.simulator import simulate_cases
+    from merge_env.sim.simulator import simulate_cases
     from predictors.registry import get_factory, make
 
     try:
-        from merge_env.labelling import build_samples
-    except ImportError:  # merge_env.labelling (issue 5) not available yet: local adapter
+        from merge_env.prediction.labelling import build_samples
+    except ImportError:  # merge_env.prediction.labelling (issue 5) not available yet: local adapter
         build_samples = _build_samples_adapter
 
     kw = dict(params or {})
@@ -686,7 +686,7 @@ def train_predictor(
     cases, _ = simulate_cases(seeds, preset, None, time)
     if len(cases) < 2:
         raise ValueError(f"train_predictor: only {len(cases)} of {n_cases} simulated cases succeeded")
-    from merge_env.drivers import get_preset
+    from merge_env.sim.drivers import get_preset
 
     samples = build_samples(cases, get_preset(preset).road, time=time)
     if len(samples) == 0:
@@ -696,13 +696,13 @@ def train_predictor(
 
 def _build_samples_adapter(cases: Sequence[Any], road: Any, *, time: TimeConfig = DEFAULT_TIME,
                            stride: int = 3) -> Any:
-    """Minimal stand-in for ``merge_env.labelling.build_samples`` (used only when that module
+    """Minimal stand-in for ``merge_env.prediction.labelling.build_samples`` (used only when that module
     is missing): samples at every ``stride``-th frame ``k`` from ``max(interaction_start,
     first + H)`` to ``merge_frame - 1`` with ``k + T <= last``; queries built on the host's logged
-    future with :func:`merge_env.queries.build_queries`; ground truth = nearest prototype by RMSE
+    future with :func:`merge_env.prediction.queries.build_queries`; ground truth = nearest prototype by RMSE
     of ``x``."""
     from merge_env.config import Outcome
-    from merge_env.queries import build_queries
+    from merge_env.prediction.queries import build_queries
     from merge_env.samples import SampleBatch
 
     h, t = time.history_steps, time.horizon_steps
@@ -739,7 +739,7 @@ def _episode_cases(n: int, seed: int, cfg: ClosedLoopConfig, data: str | os.Path
         if not cases:
             raise ValueError(f"no cases found in {str(data)!r}")
         return [cases[i % len(cases)] for i in range(n)]
-    from merge_env.simulator import simulate_cases
+    from merge_env.sim.simulator import simulate_cases
 
     cases, _ = simulate_cases(100_000 * int(seed) + np.arange(n), cfg.preset, None, cfg.time)
     if not cases:

@@ -62,7 +62,7 @@ __all__ = [
 
 
 class PlanKind(str, enum.Enum):
-    """Kinds of candidate host plans (names as :func:`merge_env.prototypes.make_host_plans`)."""
+    """Kinds of candidate host plans (names as :func:`merge_env.prediction.prototypes.make_host_plans`)."""
 
     ABORT = "abort"
     WAIT = "wait"
@@ -320,7 +320,7 @@ class WhatIfAnswer:
         ramp_margin: ArrayLike | None = None,
     ) -> WhatIfAnswer:
         """From any object with ``probs``, ``criticality``, ``plan_names``, ``pattern_names``
-        (e.g. :class:`merge_env.whatif.WhatIfResult`)."""
+        (e.g. :class:`merge_env.prediction.whatif.WhatIfResult`)."""
         return cls(result.probs, result.criticality, tuple(result.plan_names),
                    tuple(result.pattern_names), front_clearance, target_clearance, traffic_clearance,
                    ramp_margin)
@@ -448,7 +448,7 @@ class GapAcceptancePlanner(Planner):
     the host's body is in the merge lane (the rule's gaps are
     measured now; a host slowing down behind the target can drift alongside its follower). The
     plans themselves time their lane change to keep a safe gap to the constant-speed target
-    (:func:`merge_env.prototypes.make_host_plans`).
+    (:func:`merge_env.prediction.prototypes.make_host_plans`).
 
     No plan is taken that could not stop before the ramp end while the host is still outside
     the merge lane (:attr:`WhatIfAnswer.ramp_margin` >= 0, a firm 3 m/s^2 stop): when the host
@@ -533,7 +533,7 @@ class RiskPlanner(Planner):
     conflicting pattern of the four under the uninformative uniform predictor (1/4 each) but not
     two, and rejects a plan whose conflicting patterns an informed predictor thinks likely; the
     merge plans themselves already keep ``2 m + 0.5 s`` to the constant-speed target
-    (:func:`merge_env.prototypes.make_host_plans`), so the prototype check guards against the
+    (:func:`merge_env.prediction.prototypes.make_host_plans`), so the prototype check guards against the
     target's *reaction*. ``min_traffic_gap = 1 m`` on top of a 0.5 s time gap of the rear
     vehicle (:func:`traffic_clearance`): the smallest jam distance of the simulator's drivers,
     to followers that are assumed not to brake for the host (constant speed); a follower queued

@@ -5,9 +5,9 @@
   as the closed-loop planners do) and the host follows it for ``decision_interval`` seconds in the
   simulator, with the target driven by its interactive model (simulate mode). The base
   observation is :meth:`eval.planners.PlannerObservation.as_vector` (8 features); the env exposes
-  ``scene_history()``, ``road`` and ``time``, so :class:`merge_env.wrappers.WhatIfObservation`
+  ``scene_history()``, ``road`` and ``time``, so :class:`merge_env.envs.wrappers.WhatIfObservation`
   appends the predicted reaction probabilities ``(K * M,)`` of the same plans.
-  ``render_mode="rgb_array"`` draws with :func:`merge_env.render.render_frame`.
+  ``render_mode="rgb_array"`` draws with :func:`merge_env.envs.render.render_frame`.
 * :func:`make_env` — the env wrapped with the what-if observation wrapper.
 * :func:`train_ppo` — stable-baselines3 PPO on it.
 * :class:`PolicyPlanner` — a :class:`eval.planners.Planner` around a trained policy, so the same
@@ -134,7 +134,7 @@ class PlanChoiceEnv(gym.Env):
     @property
     def road(self) -> Any:
         if self._world is None:
-            from merge_env.drivers import get_preset
+            from merge_env.sim.drivers import get_preset
 
             return get_preset(self.cfg.preset).road
         return self._world.road
@@ -176,7 +176,7 @@ class PlanChoiceEnv(gym.Env):
     def plans(self) -> tuple[NDArray[np.float64], tuple[str, ...]]:
         """The current candidate plans ``(K, T, 2)`` and names (least to most progressive),
         built once per step (cached until the scene moves on)."""
-        from merge_env.prototypes import make_host_plans
+        from merge_env.prediction.prototypes import make_host_plans
 
         key = (self._n_resets, len(self._log))
         if self._plans_key != key:
@@ -221,22 +221,22 @@ class PlanChoiceEnv(gym.Env):
     def render(self) -> NDArray[np.uint8] | None:
         if self.render_mode != "rgb_array":
             return None
-        from merge_env.render import render_frame
+        from merge_env.envs.render import render_frame
 
         w = self._require()
         return render_frame(w.sim.scene, w.road, t=w.k * self.cfg.time.dt)
 
 
 def make_env(predictor: Any, **env_kwargs: Any) -> gym.Env:
-    """:class:`PlanChoiceEnv` wrapped with :class:`merge_env.wrappers.WhatIfObservation`
+    """:class:`PlanChoiceEnv` wrapped with :class:`merge_env.envs.wrappers.WhatIfObservation`
     (observation: 8 state features + ``K * M`` reaction probabilities of the env's plans).
 
     The wrapper's query reuses the env's candidate plans of the current step (built once per
     step, :meth:`PlanChoiceEnv.plans`), so the plans the probabilities describe are exactly the
     plans the action indexes.
     """
-    from merge_env.whatif import what_if
-    from merge_env.wrappers import WhatIfObservation
+    from merge_env.envs.wrappers import WhatIfObservation
+    from merge_env.prediction.whatif import what_if
 
     class _SharedPlansWhatIf(WhatIfObservation):
         def query(self) -> Any:
@@ -274,7 +274,7 @@ class _BatchSim:
     (a scenario depends only on its own seed and innovations)."""
 
     def __init__(self, seeds: Sequence[int], cfg: ClosedLoopConfig) -> None:
-        from merge_env.simulator import sample_scenarios
+        from merge_env.sim.simulator import sample_scenarios
 
         self.cfg = cfg
         self.n = len(seeds)
@@ -289,7 +289,7 @@ class _BatchSim:
         self.logs: list[list[NDArray[np.float64]]] = [[row] for row in self.sim.scene.kinematics()]
 
     def reset_one(self, i: int, seed: int) -> None:
-        from merge_env.simulator import sample_scenarios
+        from merge_env.sim.simulator import sample_scenarios
 
         sim1, par1, eps1 = sample_scenarios([int(seed)], self.cfg.preset, None, self.cfg.time,
                                             n_steps=self.n_eps)
@@ -306,7 +306,7 @@ class _BatchSim:
 
     def step(self, host_xy: NDArray[np.float64]) -> None:
         from eval.closed_loop import _host_kin, _override
-        from merge_env.simulator import sim_step
+        from merge_env.sim.simulator import sim_step
 
         sc = self.sim.scene
         v_n = sc.n_vehicles
@@ -324,7 +324,7 @@ class _BatchSim:
         return self.sim.drivers.merge_step >= 0
 
     def terminal(self) -> list[str | None]:
-        from merge_env.dynamics import collision_matrix, off_road, ramp_end_reached
+        from merge_env.sim.dynamics import collision_matrix, off_road, ramp_end_reached
 
         sc = self.sim.scene
         cm = collision_matrix(sc)
@@ -336,7 +336,7 @@ class _BatchSim:
 def make_vec_env(predictor: Any, n_envs: int = 16, **env_kwargs: Any) -> Any:
     """A stable-baselines3 ``VecEnv`` of ``n_envs`` plan-choice episodes, natively batched: one
     batched simulator step for all envs and **one batched what-if query** per env step
-    (``N * K`` queries through :func:`merge_env.queries.build_queries`, one ``predict_proba``).
+    (``N * K`` queries through :func:`merge_env.prediction.queries.build_queries`, one ``predict_proba``).
 
     Observations, rewards, terminations and episodes are those of :func:`make_env` with the
     same seeds (env ``i`` seeded ``seed + i``, episode seeds drawn as
@@ -345,8 +345,8 @@ def make_vec_env(predictor: Any, n_envs: int = 16, **env_kwargs: Any) -> Any:
     """
     from stable_baselines3.common.vec_env import VecEnv
 
-    from merge_env.prototypes import make_host_plans
-    from merge_env.queries import build_queries
+    from merge_env.prediction.prototypes import make_host_plans
+    from merge_env.prediction.queries import build_queries
 
     if n_envs < 1:
         raise ValueError(f"make_vec_env: n_envs must be >= 1, got {n_envs}")

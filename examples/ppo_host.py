@@ -5,7 +5,7 @@ with the closed-loop runner and decision log beside the ``gap`` and ``risk`` pla
 
 The environment is :class:`eval.rl.PlanChoiceEnv` (one step = one decision: choose one of the
 candidate host plans, least to most progressive, followed for 0.5 s) with the target driven by
-its interactive model, wrapped with :class:`merge_env.wrappers.WhatIfObservation` (8 state
+its interactive model, wrapped with :class:`merge_env.envs.wrappers.WhatIfObservation` (8 state
 features + the predicted reaction probabilities of every plan). See :func:`eval.rl.run_ppo_example`.
 """
 

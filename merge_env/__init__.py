@@ -19,7 +19,7 @@ def _register_gym() -> None:
     import gymnasium
 
     if GYM_ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=GYM_ENV_ID, entry_point="merge_env.gym_env:RampMergeEnv")
+        gymnasium.register(id=GYM_ENV_ID, entry_point="merge_env.envs.gym_env:RampMergeEnv")
 
 
 def _install_gym_registration() -> None:
@@ -64,11 +64,11 @@ _install_gym_registration()
 def __getattr__(name: str):  # type: ignore[no-untyped-def]
     """Lazy exports of the environments (they import PettingZoo / Gymnasium)."""
     if name == "RampMergeParallelEnv":
-        from merge_env.parallel_env import RampMergeParallelEnv
+        from merge_env.envs.parallel_env import RampMergeParallelEnv
 
         return RampMergeParallelEnv
     if name == "RampMergeEnv":
-        from merge_env.gym_env import RampMergeEnv
+        from merge_env.envs.gym_env import RampMergeEnv
 
         return RampMergeEnv
     raise AttributeError(f"module 'merge_env' has no attribute {name!r}")

@@ -59,7 +59,7 @@ class QueryBatch:
         infeasible: ``(N, M)`` True where a pattern's QP needed slack (its targets could not all
             be met within the bounds); such prototypes are still usable trajectories.
         criticality: ``(N, M)`` Cr_j = 1/TTC of the target's front to the merging point [1/s],
-            capped (see :mod:`merge_env.criticality`).
+            capped (see :mod:`merge_env.prediction.criticality`).
         merge_point: ``(N,)`` longitudinal merging point x_mp of the host plan [m].
         ramp_end: ``(N,)`` longitudinal position of the end of the full-width ramp lane [m].
         merge_edge: ``(N,)`` lateral position of the line between merge and ramp lane [m].

@@ -68,7 +68,7 @@ ax.set_xlabel("time [s]"); ax.set_ylabel("longitudinal position x [m]"); ax.lege
 fig.savefig(OUT / "case_xt.png", dpi=90); plt.close(fig)
 print("saved", OUT / "case_xt.png")""")
 
-code("""from merge_env.render import case_frames, render_episode_gif
+code("""from merge_env.envs.render import case_frames, render_episode_gif
 
 gif = render_episode_gif(case, OUT / "case.gif", road=road, step=5 if FAST else 2)
 frame = case_frames(case, road, step=10_000)[0]
@@ -80,7 +80,7 @@ Every frame from the start of the interaction until the merge is a sample: the h
 host, target and front, the host's (logged) plan over 3 s, the M = 4 prototype reactions of
 the target for that plan, their criticality (1/TTC to the merging point), and the prototype
 nearest to what the target really did.""")
-code("""from merge_env.labelling import build_samples
+code("""from merge_env.prediction.labelling import build_samples
 from merge_env.samples import split_by_case
 
 samples = build_samples(cases, road)
@@ -126,7 +126,7 @@ md("""## 5. What if the host takes this plan?
 The environment answers from its current state, for K candidate host plans at once, without
 advancing or changing itself.""")
 code("""from merge_env import RampMergeParallelEnv
-from merge_env.prototypes import make_host_plans
+from merge_env.prediction.prototypes import make_host_plans
 
 env = RampMergeParallelEnv()
 env.reset(seed=3)

@@ -21,7 +21,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from merge_env.data.cases import read_cases
-    from merge_env.render import render_episode_gif
+    from merge_env.envs.render import render_episode_gif
     from merge_env.road import RoadGeometry
 
     if not str(args.out).lower().endswith(".gif"):

@@ -45,7 +45,7 @@ def make_predictor(name: str, params: dict[str, Any], seed: int | None) -> Any:
 def load_samples(data: str, road_name: str, progress: bool) -> Any:
     """Read Parquet cases from ``data`` and label them into a SampleBatch."""
     from merge_env.data.cases import read_cases
-    from merge_env.labelling import build_samples
+    from merge_env.prediction.labelling import build_samples
     from merge_env.road import RoadGeometry
 
     cases = read_cases(data)

@@ -3,7 +3,7 @@
 **Distribution.** Case ``i`` of a run with seed ``S`` is the simulator's scenario with scenario
 seed :func:`scenario_seeds` ``(S, i)`` (a 63-bit integer hashed from ``(S, i)`` by
 :class:`numpy.random.SeedSequence`, so runs with different seeds never share scenarios). Each
-scenario draws its traffic state and drivers from the preset (``merge_env.drivers.PRESETS``;
+scenario draws its traffic state and drivers from the preset (``merge_env.sim.drivers.PRESETS``;
 DESIGN.md section 4a): the main-lane traffic speed and stop-and-go wave, the host on the ramp
 shortly upstream of the gore, the target in the merge lane a little behind the host's rear,
 its front and further main-lane vehicles at preset gap factors of their IDM equilibrium gaps,
@@ -90,7 +90,7 @@ def simulate_shard(
 ) -> tuple[list[Case], dict[str, int]]:
     """The cases of shard ``shard`` (attempts ``shard*shard_size ...``) and the simulator's
     counts per reason (``ok``, ``no_merge``, ...)."""
-    from merge_env.simulator import simulate_cases
+    from merge_env.sim.simulator import simulate_cases
 
     seeds = scenario_seeds(seed, shard * shard_size, shard_size)
     cases, counts = simulate_cases(seeds, preset=preset, time=time)
@@ -136,7 +136,7 @@ def generate_cases(
         from tqdm import tqdm
 
         bar = tqdm(total=n_cases, unit="case", desc="simulate")
-    from merge_env.simulator import simulate_cases
+    from merge_env.sim.simulator import simulate_cases
 
     attempt = 0
     try:
@@ -285,7 +285,7 @@ def generate(
     if shard_size is None:
         shard_size = int(min(DEFAULT_SHARD_SIZE, max(10, np.ceil(n_cases * 1.1 / (4 * workers)))))
     _check_args(n_cases, seed, shard_size)
-    from merge_env.drivers import get_preset
+    from merge_env.sim.drivers import get_preset
 
     get_preset(preset)  # validates the name
     t0 = _time.perf_counter()

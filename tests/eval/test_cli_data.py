@@ -25,7 +25,7 @@ def _json_out(capsys):
 
 
 def test_simulate_writes_cases_and_summary(tmp_path, capsys):
-    pytest.importorskip("merge_env.simulator")
+    pytest.importorskip("merge_env.sim.simulator")
     out = tmp_path / "sim"
     rc = main(["simulate", "--cases", "6", "--seed", "2", "--out", str(out), "--workers", "1",
                "--shard-size", "4", "--no-progress"])
@@ -38,7 +38,7 @@ def test_simulate_writes_cases_and_summary(tmp_path, capsys):
 
 
 def test_simulate_ngsim_then_extract(tmp_path, capsys):
-    pytest.importorskip("merge_env.simulator")
+    pytest.importorskip("merge_env.sim.simulator")
     sim = tmp_path / "ngsim"
     assert main(["simulate", "--cases", "5", "--seed", "2", "--out", str(sim), "--ngsim-format",
                  "--noise", "--workers", "1", "--no-progress"]) == 0

@@ -10,7 +10,7 @@ import torch
 
 from eval.cli import main
 from merge_env.data.cases import write_cases
-from merge_env.simulator import simulate_cases
+from merge_env.sim.simulator import simulate_cases
 from predictors.registry import load_model
 
 torch.set_num_threads(1)

@@ -166,7 +166,7 @@ def test_same_seed_same_log() -> None:
 
 
 def test_replay_mode_is_executed_only(tmp_path) -> None:
-    from merge_env.simulator import simulate_case
+    from merge_env.sim.simulator import simulate_case
 
     case, why = simulate_case(5)
     assert case is not None, why

@@ -16,11 +16,11 @@ from eval.plots import (
     plot_xt_sample,
     reliability_curve,
 )
-from merge_env.labelling import build_samples
+from merge_env.prediction.labelling import build_samples
 from merge_env.road import RoadGeometry
 
 _spec = importlib.util.spec_from_file_location(
-    "_lab_tests", Path(__file__).parents[1] / "merge_env" / "test_labelling.py"
+    "_lab_tests", Path(__file__).parents[1] / "merge_env" / "prediction" / "test_labelling.py"
 )
 _mod = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_mod)

@@ -61,7 +61,7 @@ def test_handmade_scene_round_trip(tmp_path, outcome):
 
 
 def test_simulated_cases_round_trip(tmp_path):
-    sim = pytest.importorskip("merge_env.simulator")
+    sim = pytest.importorskip("merge_env.sim.simulator")
     cases, _ = sim.simulate_cases(range(12))
     checked = 0
     for c in cases:

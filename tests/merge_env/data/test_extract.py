@@ -73,7 +73,7 @@ def test_round_trip_with_noise_and_smoothing(tmp_path):
 
 
 def test_simulator_round_trip(tmp_path):
-    sim = pytest.importorskip("merge_env.simulator")
+    sim = pytest.importorskip("merge_env.sim.simulator")
     cases, _ = sim.simulate_cases(range(40))
     assert len(cases) >= 30
     layouts = write_ngsim(cases, tmp_path / "sim.txt")

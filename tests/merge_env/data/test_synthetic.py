@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-pytest.importorskip("merge_env.simulator")
+pytest.importorskip("merge_env.sim.simulator")
 
 from merge_env.data import synthetic
 from merge_env.data.cases import read_cases

@@ -1,0 +1,118 @@
+"""Gymnasium single-agent environment of the ramp merge: the policy drives the ``host``.
+
+Registered as ``mergebench/RampMerge-v0`` on ``import merge_env``::
+
+    import gymnasium, merge_env
+    env = gymnasium.make("mergebench/RampMerge-v0")
+
+Everything else follows the env card of :mod:`merge_env.envs.parallel_env`, seen from the host: the
+observation is the host's ``(35,)`` float32 vector, the action the host's ``(2,)`` Box
+(acceleration [m/s^2] in [-8, 4], lateral speed [m/s] in [-2.5, 2.5]) or, with
+``meta_actions=True``, ``Discrete(5)``; the reward is the host's (named terms in
+``info["reward_terms"]``); termination and truncation as there.
+
+The target is driven by its interactive driver model (``"simulate"`` mode), or, when replaying a
+case (``reset(options={"case": case})``), by its log (``target="log"``, default) with handover to
+the model if the log would run into the host, or by the model from reset (``target="model"``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium
+import numpy as np
+from numpy.typing import NDArray
+
+from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
+from merge_env.envs.parallel_env import (
+    REWARD_TERMS,
+    MergeEpisode,
+    _check_action,
+    _check_env_args,
+    _EnvExtras,
+    action_space,
+    observation_space,
+)
+from merge_env.road import RoadGeometry
+from merge_env.sim.drivers import DriverPreset
+from merge_env.sim.dynamics import DynamicsParams
+from merge_env.sim.state import TARGET
+from merge_env.tracks import Case
+
+__all__ = ["ENV_ID", "RampMergeEnv", "register"]
+
+ENV_ID = "mergebench/RampMerge-v0"
+
+
+class RampMergeEnv(_EnvExtras, gymnasium.Env):
+    """Single-agent (host) Gymnasium env; see the module docstring."""
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+
+    def __init__(
+        self,
+        mode: str | Mode = "simulate",
+        preset: str | DriverPreset = "i80_congested",
+        road: RoadGeometry | None = None,
+        time: TimeConfig = DEFAULT_TIME,
+        render_mode: str | None = None,
+        max_steps: int = 300,
+        meta_actions: bool = False,
+        case: Case | None = None,
+        target: str = "log",
+        dyn: DynamicsParams | None = None,
+        end_on_merge: bool | None = None,
+    ) -> None:
+        self.mode = _check_env_args(mode, case, render_mode)
+        if target not in ("log", "model"):
+            raise ValueError(f"target: must be 'log' or 'model', got {target!r}")
+        self.render_mode = render_mode
+        self.meta_actions = bool(meta_actions)
+        self.default_case = case
+        self.target_mode = target
+        self._ep = MergeEpisode(preset, road, time, dyn, ("host",), max_steps, end_on_merge)
+        self.observation_space = observation_space()
+        self.action_space = action_space("host", self._ep.dyn, self.meta_actions)
+        self._done = True
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Start an episode; ``options={"case": case}`` replays a case (else simulate mode)."""
+        super().reset(seed=seed)
+        options = options or {}
+        case = options.get("case", self.default_case if self.mode is Mode.REPLAY else None)
+        self._ep.reset(seed, case)
+        if case is not None and self.target_mode == "model":
+            self._ep.released[TARGET] = True
+        self._done = False
+        return self._ep.observe("host"), {"reward_terms": dict.fromkeys(REWARD_TERMS, 0.0), "event": ""}
+
+    def step(self, action: Any) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        """Advance one step with the host's action (validated; out-of-space raises)."""
+        if self._done:
+            raise RuntimeError("step() called on a finished episode; call reset()")
+        cmd = _check_action("host", action, self.action_space, self.meta_actions)
+        ev = self._ep.step({"host": cmd})
+        rew, terms = self._ep.rewards("host", ev)
+        self._done = ev["terminated"] or ev["truncated"]
+        info = {"reward_terms": terms, "event": ev["event"]}
+        return self._ep.observe("host"), rew, ev["terminated"], ev["truncated"], info
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """An RGB frame (``"rgb_array"``) or a window update (``"human"``)."""
+        if self._ep.sim is None:
+            raise RuntimeError("call reset() before render()")
+        return self._render()
+
+    def close(self) -> None:
+        from merge_env.envs import render
+
+        render.close_human()
+
+
+def register() -> None:
+    """Register :data:`ENV_ID` with Gymnasium (idempotent)."""
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=ENV_ID, entry_point="merge_env.envs.gym_env:RampMergeEnv",
+                           max_episode_steps=None)

@@ -1,0 +1,694 @@
+"""PettingZoo ``ParallelEnv`` of the ramp merge: agents ``host`` and ``target``.
+
+Env card
+========
+
+**Scenario.** An I-80-like ramp merge (:mod:`merge_env.road`): the ``host`` drives on the ramp
+(lane 7) and must merge into lane 6, where the ``target`` approaches from behind with its
+``front`` vehicle ahead, plus 10 other vehicles in lanes 5 and 6 driven by the IDM
+(:mod:`merge_env.sim.drivers`). ``dt`` = 0.1 s (one env step = one simulator step).
+
+**Modes** (``mode=``): ``"simulate"`` (default) draws initial conditions and drivers from the
+preset (``preset=``, default ``"i80_congested"``); ``reset(options={"case": case})`` (or
+``mode="replay"`` with ``case=``) replays a :class:`merge_env.tracks.Case`: every vehicle follows
+its log; the controlled agents leave the log from reset; a logged vehicle hands over to its IDM
+driver model when its log would run into a deviating vehicle.
+
+**Agents.** ``host`` (vehicle slot 0) and ``target`` (slot 1). Both act every step.
+
+**Actions** (continuous, default; ``float32`` Box, values outside the box raise ``ValueError``):
+
+====== ===== ============================================= ======= ===========
+agent  index meaning                                       unit    range
+====== ===== ============================================= ======= ===========
+host   0     longitudinal acceleration command             m/s^2   [-8, 4]
+host   1     lateral speed command (+ toward the ramp)     m/s     [-2.5, 2.5]
+target 0     longitudinal acceleration command             m/s^2   [-8, 4]
+====== ===== ============================================= ======= ===========
+
+The dynamics further limit jerk (15 m/s^3) and the rate of lateral speed (4 m/s^2).
+With ``meta_actions=True`` the spaces are ``Discrete``: host 0 keep (a=0, vy=0), 1 accelerate
+(+1.5), 2 brake (-2.0), 3 steer toward the merge lane (vy=-1.0), 4 steer back (vy=+1.0);
+target 0 keep, 1 accelerate (+1.5), 2 brake (-2.0).
+
+**Observations** (``float32`` vector of 35, the same layout for both agents; ego = the agent,
+other = the other agent, front = the target's front vehicle; ``d*`` = other minus ego):
+
+===== ============================================== ====== ==============
+index meaning                                        unit   range
+===== ============================================== ====== ==============
+0     ego x - ramp end                               m      [-1000, 1000]
+1     ego y - merge-lane/ramp boundary (+ = ramp)    m      [-20, 20]
+2     ego speed                                      m/s    [0, 60]
+3     ego acceleration                               m/s^2  [-20, 20]
+4     ego lateral speed                              m/s    [-5, 5]
+5-9   other agent dx, dy, dv, a, present(0/1)        m, m, m/s, m/s^2, -
+10-14 front dx, dy, dv, a, present                   same
+15-30 4 nearest other vehicles by abs(dx): dx, dy, dv, present (4 each; absent = 0)
+31    ego x - gore                                   m      [-1000, 1000]
+32    ramp width at ego x                            m      [0, 10]
+33    ego reference point in the merge lane (0/1)    -      [0, 1]
+34    elapsed fraction of the time limit             -      [0, 1]
+===== ============================================== ====== ==============
+
+Bounds: dx in [-1000, 1000] m, dy in [-20, 20] m, dv in [-60, 60] m/s, a in [-20, 20] m/s^2.
+
+**Rewards** (per step; the named terms are in ``infos[agent]["reward_terms"]`` and sum to the
+reward): ``progress`` +0.01 per metre travelled; ``comfort`` -0.005 a^2; ``lateral`` -0.01 vy^2
+(host); ``merge`` +1 on the step the host's reference point enters the merge lane (host);
+``headway`` -0.1 while the host-target time to collision is below 2 s; ``collision`` -10 if the
+agent's body overlaps another; ``off_road`` -10 if the host leaves the road or runs out of ramp.
+
+**Termination** (both agents together): a collision involving either agent; the host off the
+road or at the ramp end without merging; the merge completed and ``horizon`` (3 s) past
+(``infos[agent]["event"]`` names it: ``collision``, ``off_road``, ``ramp_end``, ``merged``).
+**Truncation**: ``max_steps`` (default 300 = 30 s) or the end of a replayed log.
+
+**Arguments**: ``mode``, ``preset``, ``road``, ``time``, ``render_mode`` (``"rgb_array"`` /
+``"human"``), ``max_steps``, ``meta_actions``, ``case`` (for replay), ``dyn``, ``end_on_merge``
+(terminate ``horizon`` after the merge; default: True when simulating, False when replaying, so
+a replay runs to the end of its log).
+
+Extras: ``road``, ``time``, ``sim_state`` / ``sim_params`` (the pure simulator state and
+constants, for :func:`merge_env.sim.simulator.branch`), ``branch(host_plans, rng)``,
+``scene_history()``, ``what_if(host_plans, predictor)``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import replace
+from typing import Any, ClassVar
+
+import gymnasium
+import numpy as np
+from numpy.typing import NDArray
+from pettingzoo import ParallelEnv
+
+from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
+from merge_env.road import RoadGeometry
+from merge_env.sim.drivers import DriverPreset, get_preset, idm_accel, sample_driver_params
+from merge_env.sim.dynamics import (
+    DynamicsParams,
+    collision_matrix,
+    collisions_of,
+    off_road,
+    ramp_end_reached,
+)
+from merge_env.sim.simulator import (
+    N_NOISE,
+    BranchResult,
+    Override,
+    SimParams,
+    SimState,
+    _kernels,
+    _ttc,
+    branch,
+    kernel_consts,
+    sample_scenarios,
+    sim_step,
+)
+from merge_env.sim.state import FRONT, HOST, TARGET, DriverState, SceneState
+from merge_env.tracks import Case
+
+__all__ = [
+    "AGENTS",
+    "OBS_DIM",
+    "RampMergeParallelEnv",
+    "action_space",
+    "observation_space",
+    "observe",
+    "reward_terms",
+]
+
+AGENTS = ("host", "target")
+SLOT = {"host": HOST, "target": TARGET}
+N_NEIGHBOURS = 4
+OBS_DIM = 5 + 5 + 5 + 4 * N_NEIGHBOURS + 4
+_DX, _DY, _DV, _A = 1000.0, 20.0, 60.0, 20.0
+OBS_LOW = np.array(
+    [-_DX, -_DY, 0.0, -_A, -5.0]
+    + [-_DX, -_DY, -_DV, -_A, 0.0] * 2
+    + [-_DX, -_DY, -_DV, 0.0] * N_NEIGHBOURS
+    + [-_DX, 0.0, 0.0, 0.0],
+    dtype=np.float32,
+)
+OBS_HIGH = np.array(
+    [_DX, _DY, 60.0, _A, 5.0]
+    + [_DX, _DY, _DV, _A, 1.0] * 2
+    + [_DX, _DY, _DV, 1.0] * N_NEIGHBOURS
+    + [_DX, 10.0, 1.0, 1.0],
+    dtype=np.float32,
+)
+HOST_META = np.array([[0.0, 0.0], [1.5, 0.0], [-2.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
+TARGET_META = np.array([[0.0], [1.5], [-2.0]])
+_REL = np.array([1.0, 1.0, 1.0, 0.0])  # which kinematic channels are made ego-relative
+REWARD_TERMS = ("progress", "comfort", "lateral", "merge", "headway", "collision", "off_road")
+
+
+def observation_space() -> gymnasium.spaces.Box:
+    """The ``(35,)`` float32 observation space (see the env card)."""
+    return gymnasium.spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
+
+
+def action_space(agent: str, dyn: DynamicsParams, meta: bool = False) -> gymnasium.spaces.Space:
+    """Action space of ``agent`` (``"host"``: (accel, lateral speed); ``"target"``: (accel,))."""
+    if agent == "host":
+        if meta:
+            return gymnasium.spaces.Discrete(len(HOST_META))
+        return gymnasium.spaces.Box(np.array([dyn.a_min, -dyn.vy_max], np.float32),
+                                    np.array([dyn.a_max, dyn.vy_max], np.float32), dtype=np.float32)
+    if agent == "target":
+        if meta:
+            return gymnasium.spaces.Discrete(len(TARGET_META))
+        return gymnasium.spaces.Box(np.array([dyn.a_min], np.float32), np.array([dyn.a_max], np.float32),
+                                    dtype=np.float32)
+    raise ValueError(f"agent: unknown agent {agent!r}; agents are {AGENTS}")
+
+
+OBS_LOW64 = OBS_LOW.astype(np.float64)
+OBS_HIGH64 = OBS_HIGH.astype(np.float64)
+
+
+def observe(
+    scene: SceneState, road: RoadGeometry, ego: int, other: int, frac: NDArray[np.float64],
+    consts: NDArray[np.float64] | None = None,
+) -> NDArray[np.float32]:
+    """Observation vectors ``(B, 35)`` of vehicle slot ``ego`` (see the env card).
+
+    Args:
+        scene: ``(B, V)`` scene. road: geometry. ego / other: vehicle slots of the agent and of
+        the other agent. frac: ``(B,)`` elapsed fraction of the time limit.
+        consts: packed constants of the episode's ``SimParams``
+            (:func:`merge_env.sim.simulator.kernel_consts`, for ``road``): computes the same values
+            with the fused :func:`merge_env.sim.kernels.observe_kernel`.
+    """
+    if consts is not None:
+        return _kernels().observe_kernel(scene.x, scene.y, scene.v, scene.a, scene.vy, scene.present,
+                                         ego, other, np.asarray(frac, dtype=np.float64), OBS_LOW64,
+                                         OBS_HIGH64, consts)
+    x, y, pres = scene.x, scene.y, scene.present
+    B, V = x.shape
+    kin = np.stack([x, y, scene.v, scene.a], axis=-1)  # (B, V, 4)
+    ego_k = kin[:, ego]
+    rel = kin - ego_k[:, None, :] * _REL  # dx, dy, dv relative; a absolute
+    blocks = rel[:, [other, FRONT]] * pres[:, [other, FRONT], None]
+    blocks = np.concatenate([blocks, pres[:, [other, FRONT], None]], axis=-1).reshape(B, 10)
+    nb = np.zeros((B, N_NEIGHBOURS, 4))
+    if V > 3:
+        n = min(N_NEIGHBOURS, V - 3)
+        key = np.where(pres[:, 3:], np.abs(rel[:, 3:, 0]), np.inf)
+        idx = np.argsort(key, axis=1, kind="stable")[:, :n]
+        p = np.take_along_axis(pres[:, 3:], idx, axis=1)[..., None]
+        nb[:, :n, :3] = np.take_along_axis(rel[:, 3:, :3], idx[..., None], axis=1) * p
+        nb[:, :n, 3:] = p
+    xe, ye = ego_k[:, 0], ego_k[:, 1]
+    tail = np.stack([xe - road.gore, road.ramp_width(xe), ye < road.merge_edge, frac], axis=-1)
+    head = np.stack([xe - road.ramp_end, ye - road.merge_edge, ego_k[:, 2], ego_k[:, 3],
+                     scene.vy[:, ego]], axis=-1)
+    out = np.concatenate([head, blocks, nb.reshape(B, 4 * N_NEIGHBOURS), tail], axis=1)
+    return np.minimum(np.maximum(out, OBS_LOW), OBS_HIGH).astype(np.float32)
+
+
+def reward_terms(
+    prev: SceneState, scene: SceneState, ego: int, collided: NDArray[np.bool_],
+    host_bad: NDArray[np.bool_], merged_now: NDArray[np.bool_], ttc: NDArray[np.float64],
+) -> dict[str, NDArray[np.float64]]:
+    """Named reward terms ``{name: (B,)}`` of vehicle slot ``ego`` for one step (env card)."""
+    is_host = ego == HOST
+    zero = np.zeros(scene.batch_size)
+    return {
+        "progress": 0.01 * (scene.x[:, ego] - prev.x[:, ego]),
+        "comfort": -0.005 * scene.a[:, ego] ** 2,
+        "lateral": -0.01 * scene.vy[:, ego] ** 2 if is_host else zero,
+        "merge": merged_now.astype(np.float64) if is_host else zero,
+        "headway": -0.1 * (ttc < 2.0),
+        "collision": -10.0 * collided,
+        "off_road": -10.0 * host_bad if is_host else zero,
+    }
+
+
+def _check_action(agent: str, act: Any, space: gymnasium.spaces.Space, meta: bool) -> NDArray[np.float64]:
+    """Validate one agent's action; return the continuous command ``(2,)``."""
+    if meta:
+        try:
+            k = int(act)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions[{agent!r}]: expected an integer meta-action, got {act!r}") from None
+        if np.ndim(act) != 0 or k != act or not 0 <= k < space.n:
+            raise ValueError(f"actions[{agent!r}]: meta-action {act!r} outside 0..{space.n - 1}")
+        table = HOST_META if agent == "host" else TARGET_META
+        cmd = table[k]
+    else:
+        arr = np.asarray(act, dtype=np.float64)
+        if arr.shape != space.shape:
+            raise ValueError(f"actions[{agent!r}]: expected shape {space.shape}, got {arr.shape}")
+        vals = arr.tolist()  # python floats: cheaper than numpy reductions on 1-2 numbers
+        if not all(math.isfinite(z) for z in vals):
+            raise ValueError(f"actions[{agent!r}]: non-finite value in {vals}")
+        lo_t, hi_t = _tolerant_bounds(space)
+        if any(z < lo or z > hi for z, lo, hi in zip(vals, lo_t, hi_t)):
+            lo, hi = space.low, space.high
+            raise ValueError(f"actions[{agent!r}]: {vals} outside the action space "
+                             f"[{lo.tolist()}, {hi.tolist()}]")
+        return np.array([vals[0], vals[1] if len(vals) > 1 else 0.0])
+    return np.array([cmd[0], cmd[1] if cmd.shape[0] > 1 else 0.0])
+
+
+def _check_env_args(mode: str | Mode, case: Case | None, render_mode: str | None) -> Mode:
+    """Validate the constructor arguments shared by the envs; returns the mode."""
+    try:
+        m = Mode(mode)
+    except ValueError:
+        raise ValueError(f"mode: must be 'simulate' or 'replay', got {mode!r}") from None
+    if m is Mode.REPLAY and case is None:
+        raise ValueError("case: replay mode needs a Case (or pass options={'case': ...} to reset)")
+    if render_mode not in (None, "rgb_array", "human"):
+        raise ValueError(f"render_mode: must be None, 'rgb_array' or 'human', got {render_mode!r}")
+    return m
+
+
+def _tolerant_bounds(space: gymnasium.spaces.Box) -> tuple[list[float], list[float]]:
+    """``(low - 1e-6, high + 1e-6)`` of a Box as python floats (computed in the Box's dtype, as
+    the array comparison did), cached on the space."""
+    b = space.__dict__.get("_mb_tol")
+    if b is None or b[0] is not space.low or b[1] is not space.high:
+        b = (space.low, space.high, (space.low - 1e-6).tolist(), (space.high + 1e-6).tolist())
+        space.__dict__["_mb_tol"] = b
+    return b[2], b[3]
+
+
+class MergeEpisode:
+    """One episode (batch 1) of the ramp merge with a set of policy-controlled agents.
+
+    The engine shared by :class:`RampMergeParallelEnv` and :class:`merge_env.envs.gym_env.RampMergeEnv`.
+    """
+
+    def __init__(self, preset: str | DriverPreset, road: RoadGeometry | None, time: TimeConfig,
+                 dyn: DynamicsParams | None, controlled: tuple[str, ...], max_steps: int,
+                 end_on_merge: bool | None = None) -> None:
+        self.preset = get_preset(preset)
+        self.road = self.preset.road if road is None else road
+        if not isinstance(self.road, RoadGeometry):
+            raise ValueError(f"road: expected a RoadGeometry, got {type(self.road).__name__}")
+        if not isinstance(time, TimeConfig):
+            raise ValueError(f"time: expected a TimeConfig, got {type(time).__name__}")
+        self.time = time
+        self.dyn = DynamicsParams(dt=time.dt) if dyn is None else dyn
+        if abs(self.dyn.dt - time.dt) > 1e-12:
+            raise ValueError(f"dyn.dt: {self.dyn.dt} differs from time.dt {time.dt}")
+        if not isinstance(max_steps, int) or max_steps < 1:
+            raise ValueError(f"max_steps: must be a positive int, got {max_steps!r}")
+        self.max_steps = max_steps
+        self.controlled = controlled
+        self.end_on_merge = end_on_merge
+        self.sim: SimState | None = None
+        self.params: SimParams | None = None
+        self.rng = np.random.default_rng()
+        self.case: Case | None = None
+        self.log: NDArray[np.float64] | None = None
+        self.t = 0
+        self.last_event = ""
+        self.frames: list[SceneState] = []
+        self._consts: NDArray[np.float64] | None = None
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, seed: int | None, case: Case | None) -> None:
+        if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ValueError(f"seed: must be a non-negative int or None, got {seed!r}")
+        ss = np.random.SeedSequence(seed)
+        s_scn, s_run = ss.spawn(2)
+        self.rng = np.random.default_rng(s_run)
+        self.case = case
+        if case is None:
+            scn_seed = int(s_scn.generate_state(1, np.uint32)[0])
+            self.sim, self.params, _ = sample_scenarios([scn_seed], self.preset, self.road,
+                                                        self.time, self.dyn)
+            self.log = None
+        else:
+            self._reset_replay(case, np.random.default_rng(s_scn))
+        self.t = 0
+        self.last_event = ""
+        self.frames = [self.sim.scene]
+        # packed constants for the fused kernels (None: numpy reference path)
+        self._consts = kernel_consts(self.params) if _kernels() else None
+
+    def _reset_replay(self, case: Case, rng: np.random.Generator) -> None:
+        if not isinstance(case, Case):
+            raise ValueError(f"options['case']: expected a Case, got {type(case).__name__}")
+        if abs(case.dt - self.time.dt) > 1e-9:
+            raise ValueError(f"options['case']: case dt {case.dt} s differs from the env's {self.time.dt} s")
+        if case.n_frames < 2:
+            raise ValueError(f"options['case']: case {case.case_id!r} has fewer than 2 frames")
+        case.validate()
+        tracks = [case.host, case.target, case.front, *case.others]
+        V, F = len(tracks), case.n_frames
+        f0 = case.first_frame
+        log = np.zeros((F, V, 5))
+        pres = np.zeros((F, V), bool)
+        dims = np.zeros((V, 2))
+        for i, tr in enumerate(tracks):
+            sl = slice(tr.first_frame - f0, tr.last_frame - f0 + 1)
+            log[sl, i, 0], log[sl, i, 1], log[sl, i, 2], log[sl, i, 3] = tr.x, tr.y, tr.v, tr.a
+            vy = np.zeros(tr.n_frames)
+            if tr.n_frames > 1:
+                vy[1:] = np.diff(tr.y) / case.dt
+                vy[0] = vy[1]
+            log[sl, i, 4] = vy
+            pres[sl, i] = True
+            dims[i] = tr.length, tr.width
+            if not (np.abs(vy) <= self.dyn.vy_max + 1e-6).all():
+                raise ValueError(f"options['case']: vehicle {tr.vehicle_id} moves laterally faster "
+                                 f"than vy_max={self.dyn.vy_max} m/s (inconsistent track)")
+        far = -1e4 - 100.0 * np.arange(V)  # parking spots of absent vehicles (never interact)
+        x0 = np.where(pres[0], log[0, :, 0], far)
+        self.log, self.log_present = log, pres
+        self.released = np.zeros(V, bool)
+        L = len(self.road.main_lanes)
+        dp = sample_driver_params(self.preset, rng, 1, V, L)
+        vt = float(np.median(case.target.v))
+        dp = replace(dp, v0=np.maximum(dp.v0, 1.2 * max(vt, 1.0)),
+                     traffic_speed=np.array([vt]), lane_speed=np.full((1, L), vt))
+        lanes = np.clip(np.floor(log[np.argmax(pres, axis=0), np.arange(V), 1] / self.road.lane_width) + 1,
+                        self.road.main_lanes[0], self.road.merge_lane)
+        scene = SceneState.create(x=x0[None], y=log[0, :, 1][None], v=log[0, :, 2][None],
+                                  length=dims[:, 0][None], width=dims[:, 1][None],
+                                  a=log[0, :, 3][None], vy=log[0, :, 4][None], present=pres[0][None])
+        self.params = SimParams(
+            preset=self.preset, road=self.road, dyn=self.dyn, time=self.time, drivers=dp,
+            vl_x0=np.full((1, L), 1e6), seeds=np.array([-1]),
+            home_center=self.road.lane_center(lanes)[None],
+            lane_idx=np.full((1, V), L - 1), leader0=None,
+        )
+        drv = DriverState.initial(1)
+        from merge_env.sim.simulator import _geometric_host_mode
+
+        drv = replace(drv, host_mode=_geometric_host_mode(scene, self.road, drv.host_mode),
+                      noise=self.preset.target.noise_sd * rng.standard_normal(1))
+        self.sim = SimState(scene, drv)
+
+    # ------------------------------------------------------------------ step
+    def step(self, cmds: dict[str, NDArray[np.float64]]) -> dict[str, Any]:
+        """Advance one step with validated commands ``{agent: (2,)}``; returns step events."""
+        assert self.sim is not None and self.params is not None
+        prev = self.sim.scene
+        V = prev.n_vehicles
+        act_mask = np.zeros((1, V), bool)
+        actions = np.zeros((1, V, 2))
+        for agent, cmd in cmds.items():
+            act_mask[0, SLOT[agent]] = True
+            actions[0, SLOT[agent]] = cmd
+        eps = self.rng.standard_normal((1, N_NOISE))
+        ov = Override(act_mask=act_mask, actions=actions)
+        if self.log is None and self._consts is not None:
+            return self._step_fast(prev, eps, ov)
+        if self.log is not None:
+            k = self.t + 1
+            logged = ~self.released & ~act_mask[0]
+            kin = self.log[k][None]
+            pres = np.where(logged, self.log_present[k], prev.present[0])[None]
+            ov = Override(act_mask=act_mask, actions=actions, kin_mask=(logged & self.log_present[k])[None],
+                          kin=kin, present=pres)
+            nxt = sim_step(self.sim, self.params, eps, ov)
+            hit = self._handover(nxt.scene, logged, k)
+            if hit.any():
+                self.released |= hit
+                logged = logged & ~hit
+                ov = Override(act_mask=act_mask, actions=actions,
+                              kin_mask=(logged & self.log_present[k])[None], kin=kin,
+                              present=np.where(logged, self.log_present[k], prev.present[0] | hit)[None])
+                nxt = sim_step(self.sim, self.params, eps, ov)
+        else:
+            nxt = sim_step(self.sim, self.params, eps, ov)
+        self.sim = nxt
+        self.t += 1
+        sc = nxt.scene
+        cm = collisions_of(sc, (HOST, TARGET))[0]
+        col_h, col_t = bool(cm[0]), bool(cm[1])
+        offr = bool(off_road(sc, self.road)[0, HOST])
+        rend = bool(ramp_end_reached(sc, self.road)[0, HOST])
+        ms = int(nxt.drivers.merge_step[0])
+        merged_now = ms == self.t
+        end_merge = (self.log is None) if self.end_on_merge is None else self.end_on_merge
+        done_merge = end_merge and ms >= 0 and self.t >= ms + self.time.horizon_steps
+        event = ("collision" if (col_h or col_t) else "off_road" if offr else
+                 "ramp_end" if rend else "merged" if done_merge else "")
+        limit = self.max_steps if self.log is None else min(self.max_steps, self.log.shape[0] - 1)
+        self.last_event = event
+        self.frames.append(sc)
+        return {"prev": prev, "col": (col_h, col_t), "bad": offr or rend, "merged_now": merged_now,
+                "event": event, "terminated": bool(event), "truncated": (not event) and self.t >= limit,
+                "ttc": _ttc(sc)}
+
+    def _step_fast(self, prev: SceneState, eps: NDArray[np.float64], ov: Override) -> dict[str, Any]:
+        """:meth:`step` in simulate mode with the fused kernels (the same values)."""
+        nxt = sim_step(self.sim, self.params, eps, ov)
+        self.sim = nxt
+        self.t += 1
+        sc = nxt.scene
+        col_h, col_t, offr_a, rend_a, ttc = _kernels().events_kernel(
+            sc.x, sc.y, sc.v, sc.length, sc.width, sc.present, self._consts)
+        col_h, col_t, offr, rend = bool(col_h[0]), bool(col_t[0]), bool(offr_a[0]), bool(rend_a[0])
+        ms = int(nxt.drivers.merge_step[0])
+        end_merge = True if self.end_on_merge is None else self.end_on_merge
+        done_merge = end_merge and ms >= 0 and self.t >= ms + self.time.horizon_steps
+        event = ("collision" if (col_h or col_t) else "off_road" if offr else
+                 "ramp_end" if rend else "merged" if done_merge else "")
+        self.last_event = event
+        self.frames.append(sc)
+        return {"prev": prev, "col": (col_h, col_t), "bad": offr or rend, "merged_now": ms == self.t,
+                "event": event, "terminated": bool(event),
+                "truncated": (not event) and self.t >= self.max_steps, "ttc": ttc}
+
+    def _handover(self, scene: SceneState, logged: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
+        """Logged vehicles whose log runs into a deviating vehicle at frame ``k``.
+
+        A vehicle deviates when it is off its own log by more than 0.1 m (or has no log there).
+        A logged vehicle hands over when its logged position overlaps a deviating vehicle, or
+        follows one (lateral overlap, ahead) closer than the log did and so closely that its IDM
+        driver model would brake harder than its comfortable deceleration ``b``.
+        """
+        x, y, v = scene.x[0], scene.y[0], scene.v[0]
+        ln, w, pres = scene.length[0], scene.width[0], scene.present[0]
+        log, lp = self.log[k], self.log_present[k]
+        d = self.params.drivers
+        off = ~lp | (np.abs(x - log[:, 0]) > 0.1) | (np.abs(y - log[:, 1]) > 0.1)
+        dev = ~logged & pres & off
+        if not dev.any():
+            return np.zeros_like(logged)
+        lat = np.abs(y[:, None] - y[None, :]) < 0.5 * (w[:, None] + w[None, :])
+        ahead = (x[None, :] > x[:, None]) & lat & dev[None, :]
+        np.fill_diagonal(ahead, False)
+        gap = np.where(ahead, (x - ln)[None, :] - x[:, None], np.inf)
+        gap_log = (log[:, 0] - ln)[None, :] - log[:, 0][:, None]
+        gap = np.where(gap < gap_log - 0.1, gap, np.inf)
+        j = np.argmin(gap, axis=1)
+        g = gap[np.arange(len(x)), j]
+        a = idm_accel(v, g, np.where(np.isfinite(g), v - v[j], 0.0), d.v0[0], d.T[0], d.a[0],
+                      d.b[0], d.s0[0], d.delta)
+        cm = collision_matrix(scene)[0] & dev[None, :]
+        return logged & pres & (cm.any(axis=1) | (a < -d.b[0]))
+
+    def observe(self, agent: str) -> NDArray[np.float32]:
+        ego = SLOT[agent]
+        other = TARGET if ego == HOST else HOST
+        return observe(self.sim.scene, self.road, ego, other, np.array([self.t / self.max_steps]),
+                       self._consts)[0]
+
+    def rewards(self, agent: str, ev: dict[str, Any]) -> tuple[float, dict[str, float]]:
+        ego = SLOT[agent]
+        if self._consts is not None:
+            # scalar form of reward_terms (the same floating-point operations)
+            sc, px = self.sim.scene, ev["prev"].x
+            is_host = ego == HOST
+            a_e = float(sc.a[0, ego])
+            vy_e = float(sc.vy[0, ego])
+            t = {
+                "progress": 0.01 * (float(sc.x[0, ego]) - float(px[0, ego])),
+                "comfort": -0.005 * (a_e * a_e),
+                "lateral": -0.01 * (vy_e * vy_e) if is_host else 0.0,
+                "merge": float(ev["merged_now"]) if is_host else 0.0,
+                "headway": -0.1 * float(ev["ttc"][0] < 2.0),
+                "collision": -10.0 * float(ev["col"][0] if is_host else ev["col"][1]),
+                "off_road": -10.0 * float(ev["bad"]) if is_host else 0.0,
+            }
+            return float(sum(t.values())), t
+        col = np.array([ev["col"][0] if ego == HOST else ev["col"][1]])
+        terms = reward_terms(ev["prev"], self.sim.scene, ego, col, np.array([ev["bad"]]),
+                             np.array([ev["merged_now"]]), ev["ttc"])
+        t = {k: float(v[0]) for k, v in terms.items()}
+        return float(sum(t.values())), t
+
+    def scene_history(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        h1 = self.time.history_steps + 1
+        frames = self.frames[-h1:]
+        frames = [frames[0]] * (h1 - len(frames)) + frames
+        hist = np.stack([np.stack([f.x[0, :3], f.y[0, :3], f.v[0, :3], f.a[0, :3]], axis=-1)
+                         for f in frames], axis=1)  # (3, H1, 4)
+        sc = self.sim.scene
+        dims = np.stack([sc.length[0, :3], sc.width[0, :3]], axis=-1)
+        return hist, dims
+
+
+class _EnvExtras:
+    """Accessors shared by the environments (``road``, ``time``, state, branching, what-if)."""
+
+    _ep: MergeEpisode
+
+    @property
+    def road(self) -> RoadGeometry:
+        """The road geometry."""
+        return self._ep.road
+
+    @property
+    def time(self) -> TimeConfig:
+        """The time configuration."""
+        return self._ep.time
+
+    @property
+    def sim_state(self) -> SimState:
+        """Current pure simulator state (batch 1); raises before ``reset``."""
+        if self._ep.sim is None:
+            raise RuntimeError("call reset() first")
+        return self._ep.sim
+
+    @property
+    def sim_params(self) -> SimParams:
+        """Constants of the current episode (batch 1), for :func:`merge_env.sim.simulator.branch`."""
+        if self._ep.params is None:
+            raise RuntimeError("call reset() first")
+        return self._ep.params
+
+    @property
+    def episode_frames(self) -> list[SceneState]:
+        """Scene states of the episode so far, from reset (for
+        :func:`merge_env.envs.render.render_episode_gif`)."""
+        return list(self._ep.frames)
+
+    def branch(self, host_plans: NDArray[np.float64], rng: np.random.Generator | int = 0) -> BranchResult:
+        """:func:`merge_env.sim.simulator.branch` from the current state (nothing is mutated)."""
+        return branch(self.sim_state, self.sim_params, host_plans, rng)
+
+    def scene_history(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(history (3, H1, 4), dims (3, 2))`` of host, target, front: ``(x, y, v, a)`` over
+        the last ``H1 = time.history_steps + 1`` steps (the last is now; padded by repeating the
+        first state when the episode is younger) and ``(length, width)`` [m]."""
+        if self._ep.sim is None:
+            raise RuntimeError("call reset() first")
+        return self._ep.scene_history()
+
+    def what_if(self, host_plans: NDArray[np.float64], predictor: Any) -> Any:
+        """Reaction probabilities for ``K`` candidate host plans ``(K, T, 2)`` from the current
+        state, without advancing the env: delegates to :func:`merge_env.prediction.whatif.what_if`."""
+        from merge_env.prediction import whatif
+
+        return whatif.what_if(*self.scene_history(), host_plans, predictor, road=self.road,
+                              time=self.time)
+
+    def _render(self) -> NDArray[np.uint8] | None:
+        from merge_env.envs import render
+
+        if self.render_mode is None:  # type: ignore[attr-defined]
+            return None
+        frame = render.render_frame(self._ep.sim.scene, self.road, t=self._ep.t * self.time.dt)
+        if self.render_mode == "human":  # type: ignore[attr-defined]
+            render.show_human(frame)
+            return None
+        return frame
+
+
+class RampMergeParallelEnv(_EnvExtras, ParallelEnv):
+    """PettingZoo ParallelEnv of the ramp merge (see the module docstring, the env card)."""
+
+    metadata: ClassVar[dict[str, Any]] = {"name": "mergebench_ramp_merge_v0", "render_modes": ["rgb_array", "human"],
+                "render_fps": 10, "is_parallelizable": True}
+
+    def __init__(
+        self,
+        mode: str | Mode = "simulate",
+        preset: str | DriverPreset = "i80_congested",
+        road: RoadGeometry | None = None,
+        time: TimeConfig = DEFAULT_TIME,
+        render_mode: str | None = None,
+        max_steps: int = 300,
+        meta_actions: bool = False,
+        case: Case | None = None,
+        dyn: DynamicsParams | None = None,
+        end_on_merge: bool | None = None,
+    ) -> None:
+        self.mode = _check_env_args(mode, case, render_mode)
+        self.render_mode = render_mode
+        self.meta_actions = bool(meta_actions)
+        self.default_case = case
+        self._ep = MergeEpisode(preset, road, time, dyn, AGENTS, max_steps, end_on_merge)
+        self.possible_agents = list(AGENTS)
+        self.agents: list[str] = []
+        self._obs_space = observation_space()
+        self._act_spaces = {a: action_space(a, self._ep.dyn, self.meta_actions) for a in AGENTS}
+
+    @functools.cache  # noqa: B019 - spaces must be the same object each call
+    def observation_space(self, agent: str) -> gymnasium.spaces.Space:
+        if agent not in AGENTS:
+            raise ValueError(f"agent: unknown agent {agent!r}; agents are {AGENTS}")
+        return self._obs_space
+
+    @functools.cache  # noqa: B019
+    def action_space(self, agent: str) -> gymnasium.spaces.Space:
+        if agent not in AGENTS:
+            raise ValueError(f"agent: unknown agent {agent!r}; agents are {AGENTS}")
+        return self._act_spaces[agent]
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[dict[str, NDArray[np.float32]], dict[str, dict[str, Any]]]:
+        """Start an episode; ``options={"case": case}`` replays a case (else simulate mode).
+
+        Other option keys are ignored (PettingZoo's API test passes arbitrary options).
+        """
+        options = options or {}
+        case = options.get("case", self.default_case if self.mode is Mode.REPLAY else None)
+        self._ep.reset(seed, case)
+        self.agents = list(AGENTS)
+        obs = {a: self._ep.observe(a) for a in self.agents}
+        infos = {a: {"reward_terms": dict.fromkeys(REWARD_TERMS, 0.0), "event": ""} for a in self.agents}
+        return obs, infos
+
+    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        """Advance one step; ``actions`` must hold an action for every live agent."""
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset()")
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions: expected a dict {{agent: action}}, got {type(actions).__name__}")
+        unknown = set(actions) - set(self.agents)
+        if unknown:
+            raise ValueError(f"actions: unknown agent(s) {sorted(unknown)}; live agents {self.agents}")
+        missing = set(self.agents) - set(actions)
+        if missing:
+            raise ValueError(f"actions: missing action(s) for {sorted(missing)}")
+        cmds = {a: _check_action(a, actions[a], self._act_spaces[a], self.meta_actions) for a in self.agents}
+        ev = self._ep.step(cmds)
+        obs, rew, term, trunc, infos = {}, {}, {}, {}, {}
+        for a in self.agents:
+            obs[a] = self._ep.observe(a)
+            rew[a], terms = self._ep.rewards(a, ev)
+            term[a] = ev["terminated"]
+            trunc[a] = ev["truncated"]
+            infos[a] = {"reward_terms": terms, "event": ev["event"]}
+        if ev["terminated"] or ev["truncated"]:
+            self.agents = []
+        return obs, rew, term, trunc, infos
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """An RGB frame ``(H, W, 3)`` uint8 (``"rgb_array"``) or a window update (``"human"``)."""
+        if self._ep.sim is None:
+            raise RuntimeError("call reset() before render()")
+        return self._render()
+
+    def close(self) -> None:
+        from merge_env.envs import render
+
+        render.close_human()
+
+    def state(self) -> NDArray[np.float64]:
+        """Global state: ``(V, 4)`` kinematics of every vehicle, flattened."""
+        return self.sim_state.scene.kinematics()[0].ravel()

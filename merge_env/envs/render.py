@@ -1,0 +1,185 @@
+"""Rendering of ramp-merge scenes: RGB frames, a human window and episode GIFs.
+
+Frames are drawn with numpy (a top-down view of the road band around the host: asphalt, lane
+markings, the ramp lane and its taper, vehicle boxes coloured by role: host blue, target red,
+front green, others grey). This matches highway-env's top-down look (its colour scheme and
+view) without needing its object model, and is fast enough to render every step. ``"human"``
+mode shows frames in a matplotlib window. :func:`render_episode_gif` writes a GIF with imageio.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from merge_env.road import RoadGeometry
+from merge_env.sim.state import FRONT, HOST, TARGET, SceneState
+from merge_env.tracks import Case
+
+__all__ = ["case_frames", "close_human", "render_episode_gif", "render_frame", "show_human"]
+
+COLORS = {
+    "grass": (100, 160, 90), "road": (100, 100, 100), "mark": (240, 240, 240),
+    "host": (50, 200, 255), "target": (230, 60, 60), "front": (60, 200, 90), "other": (200, 200, 200),
+}
+
+
+def render_frame(
+    scene: SceneState,
+    road: RoadGeometry,
+    b: int = 0,
+    t: float | None = None,
+    view: float = 120.0,
+    width_px: int = 600,
+    scale: float | None = None,
+) -> NDArray[np.uint8]:
+    """Top-down RGB frame of scenario ``b``, centred on the host.
+
+    Args:
+        scene: scene state. road: geometry. b: scenario index. t: time [s] (drawn as a tick bar).
+        view: longitudinal extent of the view [m]. width_px: image width [px].
+        scale: pixels per metre (default ``width_px / view``).
+
+    Returns:
+        ``(H, width_px, 3)`` uint8 image; ``x`` increases to the right, the ramp at the bottom.
+    """
+    if not 0 <= b < scene.batch_size:
+        raise ValueError(f"b: scenario index {b} outside 0..{scene.batch_size - 1}")
+    s = width_px / view if scale is None else scale
+    y_top = road.left_edge - 2.0
+    y_bot = road.merge_edge + road.lane_width + 2.0
+    h_px = max(round((y_bot - y_top) * s), 8)
+    x0 = float(scene.x[b, HOST]) - 0.5 * view
+    img = np.empty((h_px, width_px, 3), np.uint8)
+    img[:] = COLORS["grass"]
+    xs = x0 + (np.arange(width_px) + 0.5) / s  # world x of each column
+    ys = y_top + (np.arange(h_px) + 0.5) / s  # world y of each row
+    right = np.maximum(road.right_edge(xs), road.merge_edge)
+    on = (ys[:, None] >= road.left_edge) & (ys[:, None] <= right[None, :])
+    img[on] = COLORS["road"]
+    # lane markings: dashed between main lanes, solid ramp line upstream of the gore
+    dash = (np.floor(xs / 3.0) % 2 == 0)[None, :]
+    for k in range(1, len(road.main_lanes)):
+        yl = road.left_edge + k * road.lane_width
+        row = np.abs(ys - yl) < 0.08
+        img[row[:, None] & dash] = COLORS["mark"]
+    row = np.abs(ys - road.merge_edge) < 0.1
+    solid = (xs < road.gore)[None, :]
+    img[row[:, None] & (solid | dash) & (road.ramp_width(xs) > 0)[None, :]] = COLORS["mark"]
+    for edge in (road.left_edge,):
+        img[(np.abs(ys - edge) < 0.1)[:, None] & np.ones((1, width_px), bool)] = COLORS["mark"]
+    # vehicles
+    V = scene.n_vehicles
+    for i in range(V):
+        if not scene.present[b, i]:
+            continue
+        role = "host" if i == HOST else "target" if i == TARGET else "front" if i == FRONT else "other"
+        xf, yc = float(scene.x[b, i]), float(scene.y[b, i])
+        ln, wd = float(scene.length[b, i]), float(scene.width[b, i])
+        c0, c1 = int((xf - ln - x0) * s), int(np.ceil((xf - x0) * s))
+        r0, r1 = int((yc - wd / 2 - y_top) * s), int(np.ceil((yc + wd / 2 - y_top) * s))
+        c0, c1 = max(c0, 0), min(c1, width_px)
+        r0, r1 = max(r0, 0), min(r1, h_px)
+        if c0 < c1 and r0 < r1:
+            img[r0:r1, c0:c1] = COLORS[role]
+            img[r0:r1, max(c1 - 2, c0):c1] = (30, 30, 30)  # front bumper
+    if t is not None:
+        img[:2, : min(width_px, int(width_px * ((t % 10.0) / 10.0)))] = (255, 255, 0)
+    return img
+
+
+_FIG: dict[str, Any] = {}
+
+
+def show_human(frame: NDArray[np.uint8]) -> None:
+    """Show ``frame`` in a matplotlib window (``render_mode="human"``)."""
+    import matplotlib.pyplot as plt
+
+    if "im" not in _FIG:
+        plt.ion()
+        fig, ax = plt.subplots(figsize=(frame.shape[1] / 100, frame.shape[0] / 100 + 0.3))
+        ax.set_axis_off()
+        _FIG.update(fig=fig, im=ax.imshow(frame))
+    else:
+        _FIG["im"].set_data(frame)
+    _FIG["fig"].canvas.draw_idle()
+    plt.pause(0.001)
+
+
+def close_human() -> None:
+    """Close the human-mode window, if any."""
+    if "fig" in _FIG:
+        import matplotlib.pyplot as plt
+
+        plt.close(_FIG["fig"])
+        _FIG.clear()
+
+
+def case_frames(case: Case, road: RoadGeometry, step: int = 1, **kw: Any) -> list[NDArray[np.uint8]]:
+    """Frames of a recorded case (every ``step``-th frame), via :func:`render_frame`."""
+    tracks = [case.host, case.target, case.front, *case.others]
+    f0 = case.first_frame
+    out = []
+    for f in range(case.first_frame, case.last_frame + 1, step):
+        x = np.full((1, len(tracks)), -1e4)
+        y = np.zeros((1, len(tracks)))
+        pres = np.zeros((1, len(tracks)), bool)
+        for i, tr in enumerate(tracks):
+            if tr.first_frame <= f <= tr.last_frame:
+                k = f - tr.first_frame
+                x[0, i], y[0, i], pres[0, i] = tr.x[k], tr.y[k], True
+        sc = SceneState.create(x=x, y=y, v=np.zeros_like(x),
+                               length=np.array([[tr.length for tr in tracks]]),
+                               width=np.array([[tr.width for tr in tracks]]), present=pres)
+        out.append(render_frame(sc, road, t=(f - f0) * case.dt, **kw))
+    return out
+
+
+def render_episode_gif(
+    source: Case | Sequence[SceneState] | Sequence[NDArray[np.uint8]],
+    path: str | Path,
+    road: RoadGeometry | None = None,
+    fps: int = 10,
+    step: int = 1,
+) -> Path:
+    """Write a GIF of a whole episode.
+
+    Args:
+        source: a :class:`Case`, a sequence of scene states (e.g. an env's recorded frames,
+            ``env.frames``), or ready RGB frames.
+        path: output ``.gif`` path (written to a temporary name, then renamed).
+        road: geometry (default I-80; ignored for ready frames). fps: frames per second.
+        step: keep every ``step``-th frame.
+
+    Returns:
+        The path written.
+
+    Raises:
+        ValueError: for an empty episode or an unsupported source.
+    """
+    import imageio.v2 as imageio
+
+    road = RoadGeometry.i80() if road is None else road
+    if isinstance(source, Case):
+        frames = case_frames(source, road, step=step)
+    else:
+        seq = list(source)[::step]
+        if not seq:
+            raise ValueError("source: the episode has no frames")
+        if isinstance(seq[0], SceneState):
+            frames = [render_frame(sc, road) for sc in seq]  # type: ignore[arg-type]
+        elif isinstance(seq[0], np.ndarray):
+            frames = [np.asarray(f, np.uint8) for f in seq]
+        else:
+            raise ValueError(f"source: unsupported frame type {type(seq[0]).__name__}")
+    if not frames:
+        raise ValueError("source: the episode has no frames")
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp.gif")
+    imageio.mimsave(tmp, frames, duration=1.0 / fps, loop=0)
+    tmp.replace(path)
+    return path

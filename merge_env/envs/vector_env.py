@@ -1,0 +1,543 @@
+"""Natively batched Gymnasium ``VectorEnv``: ``num_envs`` ramp-merge scenarios in one numpy step.
+
+Each sub-environment is the host-only env of :mod:`merge_env.envs.gym_env` in ``"simulate"`` mode
+(target and traffic by their driver models): the same observation ``(35,)``, action ``(2,)``,
+reward, termination and truncation (env card in :mod:`merge_env.envs.parallel_env`), but all
+scenarios advance together through :func:`merge_env.sim.simulator.sim_step`.
+
+Autoreset follows Gymnasium's default ``NEXT_STEP`` mode: the step after a sub-environment
+terminated or truncated resets it (its action is ignored) and returns its first observation with
+reward 0 and ``terminated = truncated = False``.
+
+``infos`` holds ``"event"``: ``(num_envs,)`` int8 codes (:data:`EVENTS`: 0 none, 1 collision,
+2 off_road, 3 ramp_end, 4 merged) and ``"reward_terms"``: ``{name: (num_envs,)}``.
+
+Seeding: ``reset(seed=s)`` seeds a generator that draws every scenario seed (initial and
+autoreset ones) and another for the per-step random innovations; the same seed and actions give
+bit-identical trajectories.
+
+Performance: with the numba kernels a step is one call of
+:func:`merge_env.sim.kernels.vector_step_kernel` (action checks, driver models, dynamics, autoreset,
+events, rewards, observations, and, where libm's ``cos`` / ``sin`` agree with numpy's
+(:func:`merge_env.sim.kernels.libm_trig_is_numpy`), the next wave phase's; else numpy computes them)
+and the noise draw for the next step. Unlike the rest of the simulator (where
+:func:`merge_env.sim.simulator.sim_step` returns a new immutable state every step), the env keeps the state and parameters in env-private
+packed buffers: the kernel steps the state from one buffer into a second (the two alternate) and
+writes autoreset scenarios, parameters included, in place into the rows they replace. Nothing
+outside the env sees these buffers: :attr:`RampMergeVectorEnv.sim` and
+:attr:`RampMergeVectorEnv.params` are read-only snapshots (copies) built on access. Autoreset
+scenarios come from a pool of 256 sampled ahead in one batch (the same seed stream, so the same
+scenarios); the noise innovations of step ``k`` are drawn at the end of step ``k - 1`` (the same
+stream of values). Without numba (``MERGEBENCH_NUMBA=0``) the env steps through the numpy
+reference path of :func:`merge_env.sim.simulator.sim_step`; both give identical values.
+
+Threads: ``MERGEBENCH_VECTOR_THREADS=N`` (``0``: numba's thread count) steps batches of at least
+:data:`PARALLEL_MIN_ENVS` scenarios in ``N`` blocks of rows on numba's threads
+(:func:`merge_env.sim.kernels.vector_step_kernel_parallel`, compiled on first use; identical values,
+the rows are independent). Off by default: on the shared 2-core development machine (1,000
+scenarios, OpenMP layer) it gave about 1.2 M scenario-steps/s wall against 0.9-1.0 M serial
+while the other core was mostly idle (load ~1.1; at twice the CPU time per step), but with
+three other busy processes (load ~3.5) the OpenMP threads' spin-waiting collapsed it to 14-290 k
+(``OMP_WAIT_POLICY=passive``: ~1.0 M; the workqueue layer: ~0.6 M). GNU OpenMP is also not
+fork-safe. Worth trying on a machine with free cores.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import fields, replace
+from typing import Any, ClassVar
+
+import gymnasium
+import numpy as np
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+from numpy.typing import NDArray
+
+from merge_env.config import DEFAULT_TIME, TimeConfig
+from merge_env.envs.parallel_env import (
+    OBS_HIGH64,
+    OBS_LOW64,
+    REWARD_TERMS,
+    action_space,
+    observation_space,
+    observe,
+    reward_terms,
+)
+from merge_env.road import RoadGeometry
+from merge_env.sim.drivers import DriverParams, DriverPreset, get_preset
+from merge_env.sim.dynamics import DynamicsParams, collisions_of, off_road, ramp_end_reached
+from merge_env.sim.simulator import (
+    N_NOISE,
+    Override,
+    SimParams,
+    SimState,
+    _kernel_args,
+    _kernels,
+    _ttc,
+    kernel_consts,
+    sample_scenarios,
+    sim_step,
+)
+from merge_env.sim.state import HOST, TARGET, DriverState, SceneState
+
+__all__ = ["EVENTS", "RampMergeVectorEnv"]
+
+EVENTS = ("", "collision", "off_road", "ramp_end", "merged")
+"""Event names by the integer code in ``infos["event"]``."""
+
+
+def _splice_fields(full: Any, part: Any, idx: NDArray[np.int64], names: list[str]) -> dict[str, Any]:
+    out = {}
+    for name in names:
+        arr = getattr(full, name)
+        if isinstance(arr, np.ndarray):
+            new = arr.copy()
+            new[idx] = getattr(part, name)
+            out[name] = new
+    return out
+
+
+def _splice_rows(full: Any, part: Any, src: NDArray[np.int64], idx: NDArray[np.int64],
+                 names: list[str]) -> dict[str, Any]:
+    """Copies of arrays ``names`` of ``full`` with rows ``idx`` set to rows ``src`` of ``part``."""
+    out = {}
+    for name in names:
+        new = getattr(full, name).copy()
+        new[idx] = getattr(part, name)[src]
+        out[name] = new
+    return out
+
+
+def _concat_sims(a: SimState, b: SimState) -> SimState:
+    """Scenarios of ``a`` followed by those of ``b``."""
+    cat = {f.name: np.concatenate([getattr(a.scene, f.name), getattr(b.scene, f.name)])
+           for f in fields(SceneState)}
+    for arr in cat.values():
+        arr.setflags(write=False)
+    dcat = {f.name: np.concatenate([getattr(a.drivers, f.name), getattr(b.drivers, f.name)])
+            for f in fields(DriverState)}
+    return SimState(SceneState(**cat), DriverState(**dcat))
+
+
+def _concat_params(a: SimParams, b: SimParams) -> SimParams:
+    """Scenarios of ``a`` followed by those of ``b`` (same preset, road, dyn and time)."""
+    dp = {f.name: (np.concatenate([getattr(a.drivers, f.name), getattr(b.drivers, f.name)])
+                   if isinstance(getattr(a.drivers, f.name), np.ndarray) else getattr(a.drivers, f.name))
+          for f in fields(DriverParams)}
+    kw = {name: np.concatenate([getattr(a, name), getattr(b, name)])
+          for name in ("vl_x0", "seeds", "home_center", "lane_idx")}
+    leader0 = None if a.leader0 is None else np.concatenate([a.leader0, b.leader0])
+    return replace(a, drivers=DriverParams(**dp), leader0=leader0, **kw)
+
+
+def _splice(sim: SimState, params: SimParams, new_sim: SimState, new_params: SimParams,
+            idx: NDArray[np.int64]) -> tuple[SimState, SimParams]:
+    """Replace scenarios ``idx`` of a batch by freshly sampled ones."""
+    sc = SceneState(**_splice_fields(sim.scene, new_sim.scene, idx, [f.name for f in fields(SceneState)]))
+    ds = DriverState(**_splice_fields(sim.drivers, new_sim.drivers, idx, [f.name for f in fields(DriverState)]))
+    dnames = [f.name for f in fields(DriverParams)]
+    dp = replace(params.drivers, **_splice_fields(params.drivers, new_params.drivers, idx, dnames))
+    pk = _splice_fields(params, new_params, idx, ["vl_x0", "seeds", "home_center", "lane_idx", "leader0"])
+    return SimState(sc, ds), replace(params, drivers=dp, **pk)
+
+
+def _splice_fresh(sim: SimState, params: SimParams, src_sim: SimState, src_params: SimParams,
+                  src: NDArray[np.int64], idx: NDArray[np.int64]) -> tuple[SimState, SimParams]:
+    """:func:`_splice` for a state just returned by the step kernel and not yet published.
+
+    Its packed blocks (the arrays behind ``x, y, v, a, vy`` and the driver state) belong to
+    nobody else yet, so rows ``idx`` are written into them in place; the arrays the state shares
+    with earlier states (``t`` is rebuilt, ``length``, ``width``, ``present``) and every
+    params array are copied, and the packed kernel arguments are spliced instead of re-stacked.
+    Rows ``idx`` of the batch get rows ``src`` of ``src_sim`` / ``src_params`` (a sampled pool,
+    read without building a sub-batch). Falls back to :func:`_splice` for states without blocks.
+    """
+    sc, ds = sim.scene, sim.drivers
+    kin, dblk = sc.__dict__.get("_blk"), ds.__dict__.get("_blk")
+    kargs = params.__dict__.get("_kargs")
+    if kin is None or dblk is None or kargs is None:
+        return _splice(sim, params, src_sim.take(src), src_params.take(src), idx)
+    ns, nd = src_sim.scene, src_sim.drivers
+    for k, name in enumerate(("x", "y", "v", "a", "vy")):
+        kin[k, idx] = getattr(ns, name)[src]
+    dflt, dint, dsm = dblk
+    for k, name in enumerate(("lc_t0", "lc_y0", "lc_dur", "noise")):
+        dflt[k, idx] = getattr(nd, name)[src]
+    for k, name in enumerate(("n_changes", "pass_steps", "standoff_steps", "interaction_step", "merge_step")):
+        dint[k, idx] = getattr(nd, name)[src]
+    dsm[0, idx], dsm[1, idx] = nd.host_mode[src], nd.decision[src]
+    ds.forced[idx] = nd.forced[src]
+    shared = _splice_rows(sc, ns, src, idx, ["t", "length", "width", "present"])
+    for arr in shared.values():
+        arr.setflags(write=False)
+    scene = SceneState(x=sc.x, y=sc.y, v=sc.v, a=sc.a, vy=sc.vy, **shared)
+    object.__setattr__(scene, "_blk", kin)
+    # params: splice the packed kernel arguments and make the per-driver fields views of them
+    # (one copy per block instead of one per field)
+    pf, pb, pi, pl, om, lanes, consts = kargs
+    npf, npb, npi, npl, nom, _, _ = _kernel_args(src_params)
+    pf, pb, pi, pl, om = pf.copy(), pb.copy(), pi.copy(), pl.copy(), om.copy()
+    pf[:, idx], pb[:, idx], pi[:, idx] = npf[:, src], npb[:, src], npi[:, src]
+    pl[:, idx], om[idx] = npl[:, src], nom[src]
+    d, nd_ = params.drivers, src_params.drivers
+    small = _splice_rows(d, nd_, src, idx, ["traffic_speed", "wave_period", "wave_phase", "lane_speed"])
+    dp = replace(d, v0=pf[0], T=pf[1], a=pf[2], b=pf[3], s0=pf[4], crit_lead=pb[0],
+                 crit_lag=pb[1], lc_dur=pb[2], nudge=pb[3], host_desired=pb[4], patience=pb[5],
+                 courtesy=pb[6], **small)
+    pk = _splice_rows(params, src_params, src, idx, ["vl_x0", "seeds", "lane_idx"])
+    new_p = replace(params, drivers=dp, home_center=pf[5],
+                    leader0=pi[0] if params.leader0 is not None else None, **pk)
+    object.__setattr__(new_p, "_kargs", (pf, pb, pi, pl, om, lanes, consts))
+    object.__setattr__(new_p, "_kconst", consts)
+    return SimState(scene, ds), new_p
+
+
+def _pack_pool(sim: SimState, params: SimParams) -> tuple[NDArray[Any], ...]:
+    """Packed arrays of a sampled batch for :func:`merge_env.sim.kernels.vector_step_kernel` (cached
+    on ``params``): ``t, kin, dflt, dint, dsm, forced, length, width, present, pf, pb, pi, pl,
+    om, ext_f, ext_i`` (``ext_f (B, 2 + L)``: traffic speed, wave period, wave phase; ``ext_i
+    (B, 1 + V)``: seed, lane index)."""
+    pk = params.__dict__.get("_vpack")
+    if pk is None:
+        sc, ds, d = sim.scene, sim.drivers, params.drivers
+        pf, pb, pi, pl, om, _, _ = _kernel_args(params)
+        c = np.ascontiguousarray
+        pk = (
+            c(sc.t, np.int64),
+            np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy]).astype(np.float64, copy=False),
+            np.stack([ds.lc_t0, ds.lc_y0, ds.lc_dur, ds.noise]).astype(np.float64, copy=False),
+            np.stack([ds.n_changes, ds.pass_steps, ds.standoff_steps, ds.interaction_step,
+                      ds.merge_step]).astype(np.int64, copy=False),
+            np.stack([ds.host_mode, ds.decision]).astype(np.int8, copy=False),
+            c(ds.forced, np.bool_), c(sc.length, np.float64), c(sc.width, np.float64),
+            c(sc.present, np.bool_), c(pf), c(pb), c(pi), c(pl), c(om),
+            np.concatenate([d.traffic_speed[:, None], d.wave_period[:, None], d.wave_phase], axis=1),
+            np.concatenate([params.seeds[:, None], params.lane_idx], axis=1).astype(np.int64),
+        )
+        object.__setattr__(params, "_vpack", pk)
+    return pk
+
+
+def _ro_view(arr: NDArray[Any]) -> NDArray[Any]:
+    """A read-only view of ``arr`` (which stays writable)."""
+    view = arr.view()
+    view.flags.writeable = False
+    return view
+
+
+PARALLEL_MIN_ENVS = 256
+"""Smallest batch that :envvar:`MERGEBENCH_VECTOR_THREADS` steps on several threads."""
+
+
+def _threads(num_envs: int) -> int:
+    """Threads for the kernel step: ``MERGEBENCH_VECTOR_THREADS`` (default 1: serial; ``0``:
+    numba's thread count) for batches of at least :data:`PARALLEL_MIN_ENVS` scenarios."""
+    want = int(os.environ.get("MERGEBENCH_VECTOR_THREADS", "1"))
+    if want == 1 or num_envs < PARALLEL_MIN_ENVS:
+        return 1
+    import numba
+
+    return max(1, min(want if want > 0 else numba.get_num_threads(), numba.get_num_threads()))
+
+
+class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
+    """``num_envs`` host-only ramp-merge scenarios stepped together (see the module docstring).
+
+    Args:
+        num_envs: number of scenarios ``B``.
+        preset: driver preset. road: geometry (default: the preset's). time: time config.
+        max_steps: truncation limit per episode [steps]. dyn: physical limits.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP,
+                                          "render_modes": []}
+
+    def __init__(
+        self,
+        num_envs: int = 1000,
+        preset: str | DriverPreset = "i80_congested",
+        road: RoadGeometry | None = None,
+        time: TimeConfig = DEFAULT_TIME,
+        max_steps: int = 300,
+        dyn: DynamicsParams | None = None,
+    ) -> None:
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs: must be a positive int, got {num_envs!r}")
+        if not isinstance(max_steps, int) or max_steps < 1:
+            raise ValueError(f"max_steps: must be a positive int, got {max_steps!r}")
+        self.preset = get_preset(preset)
+        self.road = self.preset.road if road is None else road
+        if not isinstance(self.road, RoadGeometry):
+            raise ValueError(f"road: expected a RoadGeometry, got {type(self.road).__name__}")
+        self.time = time
+        self.dyn = DynamicsParams(dt=time.dt) if dyn is None else dyn
+        self.num_envs = num_envs
+        self.max_steps = max_steps
+        self.single_observation_space = observation_space()
+        self.single_action_space = action_space("host", self.dyn)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._lo = self.single_action_space.low.astype(np.float64) - 1e-6
+        self._hi = self.single_action_space.high.astype(np.float64) + 1e-6
+        self._sim: SimState | None = None  # numpy path (no kernels)
+        self._params: SimParams | None = None
+        self._fast = False  # kernel path: state and parameters in the buffers below
+        self._threads = _threads(num_envs)
+        self._buf: dict[str, Any] = {}
+        self._needs_reset = np.zeros(num_envs, bool)
+        self._mask: NDArray[np.bool_] | None = None
+        self._pool: tuple[SimState, SimParams, int] | None = None
+        self._pool_pos = 0
+        self._pool_size = 256
+        self._full: NDArray[np.float64] | None = None
+
+    def _draw(self, n: int) -> tuple[SimState, SimParams, NDArray[np.int64]]:
+        """The next ``n`` scenarios of the seed stream, as rows ``idx`` of a sampled batch.
+
+        Autoresets take them from a pool sampled ahead in one batch (sampling has a large fixed
+        cost per call). The seeds are the same as drawing them ``n`` at a time (``integers``
+        over a power-of-two range uses one 64-bit draw per value) and a scenario depends only on
+        its seed, so pooling changes no value.
+        """
+        if n >= self._pool_size:
+            seeds = self._seed_rng.integers(0, 2**62, n)
+            sim, params, _ = sample_scenarios(seeds, self.preset, self.road, self.time, self.dyn)
+            return sim, params, np.arange(n)
+        if self._pool is None or self._pool_pos + n > self._pool[2]:
+            left = None
+            if self._pool is not None and self._pool_pos < self._pool[2]:
+                left = np.arange(self._pool_pos, self._pool[2])
+                left = (self._pool[0].take(left), self._pool[1].take(left))
+            seeds = self._seed_rng.integers(0, 2**62, self._pool_size)
+            sim, params, _ = sample_scenarios(seeds, self.preset, self.road, self.time, self.dyn)
+            if left is not None:  # keep the order of the stream: leftovers first
+                sim = _concat_sims(left[0], sim)
+                params = _concat_params(left[1], params)
+            self._pool, self._pool_pos = (sim, params, sim.scene.batch_size), 0
+        idx = np.arange(self._pool_pos, self._pool_pos + n)
+        self._pool_pos += n
+        return self._pool[0], self._pool[1], idx
+
+    def _new(self, n: int) -> tuple[SimState, SimParams]:
+        """The next ``n`` scenarios of the seed stream as their own batch."""
+        sim, params, idx = self._draw(n)
+        if idx.size == sim.scene.batch_size:
+            return sim, params
+        return sim.take(idx), params.take(idx)
+
+    @property
+    def sim(self) -> SimState | None:
+        """The current state of every scenario (kernel path: a read-only copy of the env's
+        buffers, made on each access)."""
+        if not self._fast:
+            return self._sim
+        bf = self._buf
+        t, kin, dflt, dint, dsm, forced, _ = bf["state"]
+
+        def ro(arr: NDArray[Any]) -> NDArray[Any]:
+            arr = arr.copy()
+            arr.setflags(write=False)
+            return arr
+
+        scene = SceneState(t=ro(t), x=ro(kin[0]), y=ro(kin[1]), v=ro(kin[2]), a=ro(kin[3]),
+                           vy=ro(kin[4]), length=ro(bf["length"]), width=ro(bf["width"]),
+                           present=ro(bf["present"]))
+        drivers = DriverState(
+            host_mode=dsm[0].copy(), lc_t0=dflt[0].copy(), lc_y0=dflt[1].copy(),
+            lc_dur=dflt[2].copy(), forced=forced.copy(), decision=dsm[1].copy(),
+            n_changes=dint[0].copy(), noise=dflt[3].copy(), pass_steps=dint[1].copy(),
+            standoff_steps=dint[2].copy(), interaction_step=dint[3].copy(),
+            merge_step=dint[4].copy())
+        return SimState(scene, drivers)
+
+    @property
+    def params(self) -> SimParams | None:
+        """The episode constants of every scenario (kernel path: a copy of the env's buffers,
+        made on each access)."""
+        if not self._fast:
+            return self._params
+        bf = self._buf
+        pf, pb, pi, pl = (bf[k].copy() for k in ("pf", "pb", "pi", "pl"))
+        ef, ei = bf["ext_f"], bf["ext_i"]
+        base = self._params
+        dp = replace(base.drivers, v0=pf[0], T=pf[1], a=pf[2], b=pf[3], s0=pf[4], crit_lead=pb[0],
+                     crit_lag=pb[1], lc_dur=pb[2], nudge=pb[3], host_desired=pb[4],
+                     patience=pb[5], courtesy=pb[6], traffic_speed=ef[:, 0].copy(),
+                     wave_period=ef[:, 1].copy(), wave_phase=ef[:, 2:].copy(), lane_speed=pl[1])
+        return replace(base, drivers=dp, vl_x0=pl[0], seeds=ei[:, 0].copy(), home_center=pf[5],
+                       lane_idx=ei[:, 1:].copy(),
+                       leader0=pi[0] if base.leader0 is not None else None)
+
+    def _draw_packed(self, n: int) -> tuple[tuple[NDArray[Any], ...], int]:
+        """:meth:`_draw` as packed pool arrays and the first of ``n`` consecutive rows."""
+        sim, params, idx = self._draw(n)
+        return _pack_pool(sim, params), int(idx[0])
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Reset every scenario; returns ``(obs (num_envs, 35), infos)``."""
+        ss = np.random.SeedSequence(seed)
+        a, b = ss.spawn(2)
+        self._seed_rng = np.random.default_rng(a)
+        self._pool = None
+        self._pool_pos = 0
+        self._rng = np.random.default_rng(b)
+        self._fast = False
+        self._sim, self._params = self._new(self.num_envs)
+        self._needs_reset[:] = False
+        p = self._params
+        if _kernels() and p.leader0 is not None and p.dyn.accel_noise == 0:
+            self._init_buffers()
+        return self._obs(), {}
+
+    def _init_buffers(self) -> None:
+        """Kernel path: copy the initial batch into the env-private buffers."""
+        B, V = self._sim.scene.x.shape
+        first = _pack_pool(self._sim, self._params)
+        (t, kin, dflt, dint, dsm, forced, length, width, present, pf, pb, pi, pl, om, ef,
+         ei) = (arr.copy() for arr in first)
+        t2 = np.empty_like(t)
+        other = (t2, *(np.empty_like(arr) for arr in (kin, dflt, dint, dsm, forced)), _ro_view(t2))
+        bf = {"state": (t, kin, dflt, dint, dsm, forced, _ro_view(t)), "next": other,
+              "ro": tuple(_ro_view(arr) for arr in (length, width, present)), "length": length,
+              "width": width, "present": present, "pf": pf, "pb": pb, "pi": pi, "pl": pl,
+              "om": om, "ext_f": ef, "ext_i": ei, "lanes": np.ascontiguousarray(
+                  self._params.lane_numbers, np.float64), "consts": kernel_consts(self._params)}
+        bf["mask"] = np.zeros((B, V), bool)
+        bf["mask"][:, HOST] = True
+        bf["full"] = np.zeros((B, V, 2))
+        bf["eps"] = np.empty(B)
+        bf["ph"] = om[:, None] * (t * self.time.dt)[:, None] + ef[:, 2:]
+        bf["cph"], bf["sph"] = np.cos(bf["ph"]), np.sin(bf["ph"])
+        bf["trig"] = bool(_kernels().libm_trig_is_numpy())
+        bf["n_end"] = 0
+        bf["pool"] = first
+        self._buf = bf
+        self._rng.standard_normal(out=bf["eps"])  # the first step's innovations
+        self._fast = True
+        self._sim = None  # the buffers hold the state from now on
+
+    def _consts(self) -> NDArray[np.float64] | None:
+        """Packed kernel constants of the current params (None: numpy reference path)."""
+        return kernel_consts(self._params) if _kernels() else None
+
+    def _obs(self) -> NDArray[np.float32]:
+        if self._fast:
+            bf = self._buf
+            t, kin = bf["state"][0], bf["state"][1]
+            return _kernels().observe_kernel(kin[0], kin[1], kin[2], kin[3], kin[4], bf["present"],
+                                             HOST, TARGET, t / self.max_steps, OBS_LOW64,
+                                             OBS_HIGH64, bf["consts"])
+        sc = self._sim.scene
+        return observe(sc, self.road, HOST, TARGET, sc.t / self.max_steps, self._consts())
+
+    def step(self, actions: Any) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_],
+                                         NDArray[np.bool_], dict[str, Any]]:
+        """Step every scenario with host actions ``(num_envs, 2)``; autoreset on the next step."""
+        if self._sim is None and not self._fast:
+            raise RuntimeError("call reset() first")
+        act = np.asarray(actions, dtype=np.float64)
+        B = self.num_envs
+        if act.shape != (B, 2):
+            raise ValueError(f"actions: expected shape ({B}, 2), got {act.shape}")
+        if self._fast:
+            return self._step_kernel(np.ascontiguousarray(act))
+        if not np.isfinite(act).all():
+            bad = int(np.argwhere(~np.isfinite(act))[0, 0])
+            raise ValueError(f"actions: non-finite value for sub-environment {bad}")
+        out = (act < self._lo) | (act > self._hi)
+        if out.any():
+            bad = int(np.argwhere(out)[0, 0])
+            raise ValueError(f"actions: sub-environment {bad} action {act[bad].tolist()} outside "
+                             f"the action space [{self._lo + 1e-6}, {self._hi - 1e-6}]")
+        prev = self._sim.scene
+        V = prev.n_vehicles
+        if self._mask is None or self._mask.shape != (B, V):
+            self._mask = np.zeros((B, V), bool)
+            self._mask[:, HOST] = True
+            self._full = np.zeros((B, V, 2))
+        full = self._full  # read by sim_step only, never kept: reused across steps
+        full[:, HOST] = act
+        eps = self._rng.standard_normal((B, N_NOISE))
+        sim = sim_step(self._sim, self._params, eps, Override(act_mask=self._mask, actions=full))
+        sc = sim.scene
+        consts = self._consts()
+        if consts is not None:
+            tb, reward, event, terminated, truncated = _kernels().vector_outputs_kernel(
+                prev.x, sc.x, sc.y, sc.v, sc.a, sc.vy, sc.length, sc.width, sc.present, sc.t,
+                sim.drivers.merge_step, self.max_steps, consts)
+            terms = dict(zip(REWARD_TERMS, tb))
+        else:
+            cm = collisions_of(sc, (HOST, TARGET))
+            col_h, col_t = cm[:, 0], cm[:, 1]
+            offr = off_road(sc, self.road)[:, HOST]
+            rend = ramp_end_reached(sc, self.road)[:, HOST]
+            ttc = _ttc(sc)
+            col = col_h | col_t
+            ms = sim.drivers.merge_step
+            merged = (ms >= 0) & (sc.t >= ms + self.time.horizon_steps)
+            event = np.where(col, 1, np.where(offr, 2, np.where(rend, 3, np.where(merged, 4, 0)))).astype(np.int8)
+            terms = reward_terms(prev, sc, HOST, col_h, offr | rend, ms == sc.t, ttc)
+            reward = sum(terms.values())
+            terminated = event > 0
+            truncated = ~terminated & (sc.t >= self.max_steps)
+        # NEXT_STEP autoreset: scenarios that ended last step start afresh now
+        rs = np.flatnonzero(self._needs_reset)
+        if rs.size:
+            src_sim, src_params, src = self._draw(rs.size)
+            sim, self._params = _splice_fresh(sim, self._params, src_sim, src_params, src, rs)
+            reward[rs] = 0.0
+            terminated[rs] = False
+            truncated[rs] = False
+            event[rs] = 0
+            for v in terms.values():
+                v[rs] = 0.0
+        self._sim = sim
+        self._needs_reset = terminated | truncated
+        return self._obs(), reward, terminated, truncated, {"event": event, "reward_terms": terms}
+
+    def _step_kernel(self, act: NDArray[np.float64]) -> tuple[
+            NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+        """:meth:`step` through :func:`merge_env.sim.kernels.vector_step_kernel` (same values)."""
+        bf = self._buf
+        if not bf["trig"]:  # else the last kernel call computed them
+            np.cos(bf["ph"], out=bf["cph"])
+            np.sin(bf["ph"], out=bf["sph"])
+        n = bf["n_end"]
+        if n:
+            pool, src0 = self._draw_packed(n)
+            bf["pool"] = pool
+        else:
+            pool, src0 = bf["pool"], 0  # unused: no scenario restarts
+        q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb, q_pi, q_pl, \
+            q_om, q_ef, q_ei = pool
+        t, kin, dflt, dint, dsm, forced, ro_t = bf["state"]
+        t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, _ = nxt = bf["next"]
+        ph_n = np.empty_like(bf["ph"])
+        ker = _kernels()
+        kernel, chunk = ker.vector_step_kernel, self.num_envs
+        if self._threads > 1:
+            kernel, chunk = ker.vector_step_kernel_parallel, -(-self.num_envs // self._threads)
+        code, row, tb, reward, event, terminated, truncated, obs, n_end = kernel(
+            act, self._lo, self._hi, bf["full"], bf["mask"], self._needs_reset, src0,
+            t, kin, dflt, dint, dsm, forced, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n,
+            bf["length"], bf["width"], bf["present"], bf["pf"], bf["pb"], bf["pi"], bf["pl"],
+            bf["om"], bf["ext_f"], bf["ext_i"], ro_t, *bf["ro"],
+            q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb, q_pi,
+            q_pl, q_om, q_ef, q_ei,
+            bf["lanes"], bf["cph"], bf["sph"], bf["eps"], ph_n, self.max_steps, OBS_LOW64,
+            OBS_HIGH64, bf["consts"], chunk, bf["trig"])
+        if code == 1:
+            raise ValueError(f"actions: non-finite value for sub-environment {row}")
+        if code == 2:
+            raise ValueError(f"actions: sub-environment {row} action {act[row].tolist()} outside "
+                             f"the action space [{self._lo + 1e-6}, {self._hi - 1e-6}]")
+        if code == 3:
+            raise ValueError("step.actions: non-finite (NaN or inf) action")
+        bf["state"], bf["next"] = nxt, bf["state"]
+        bf["ph"], bf["n_end"] = ph_n, n_end
+        self._needs_reset = terminated | truncated
+        self._rng.standard_normal(out=bf["eps"])  # the next step's innovations
+        terms = dict(zip(REWARD_TERMS, tb))
+        return obs, reward, terminated, truncated, {"event": event, "reward_terms": terms}

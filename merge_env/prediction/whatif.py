@@ -1,0 +1,158 @@
+"""What-if queries: "what if I (the host) take this plan?" for K candidate plans at once.
+
+:func:`what_if` takes the current scene (history of host, target and front), ``K`` candidate host
+plans and any fitted reaction predictor, builds the ``K`` queries with
+:func:`merge_env.prediction.queries.build_queries` (the one history broadcast over the plans) and returns
+the predicted pattern probabilities with the prototypes and their criticalities. It is a pure
+function: it reads arrays, never an environment, so nothing is advanced or mutated. The
+environments' ``what_if(host_plans, predictor)`` methods call it with their
+``scene_history()``.
+
+Nothing here imports :mod:`predictors`: the predictor is any object with
+``predict_proba(QueryBatch) -> (N, M)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from merge_env.config import DEFAULT_TIME, Role, TimeConfig
+from merge_env.road import RoadGeometry
+from merge_env.samples import QueryBatch
+
+__all__ = ["ProbabilisticPredictor", "WhatIfResult", "what_if"]
+
+
+class ProbabilisticPredictor(Protocol):
+    """Anything with ``predict_proba(queries) -> (N, M)`` (e.g. a fitted ReactionPredictor)."""
+
+    def predict_proba(self, queries: QueryBatch) -> NDArray[np.float64]: ...
+
+
+@dataclass(frozen=True, eq=False)
+class WhatIfResult:
+    """Answer to a what-if query over K candidate host plans.
+
+    Attributes:
+        probs: ``(K, M)`` probability of each target reaction pattern under each plan.
+        prototypes: ``(K, M, T, 2)`` prototype trajectories of the target, ``(x, y)`` of its
+            front centre [m] at frames ``k+1..k+T`` (prototypes are longitudinal; ``y`` is the
+            target's current lateral position).
+        criticality: ``(K, M)`` Cr_j = 1/TTC to the plan's merging point [1/s], capped.
+        infeasible: ``(K, M)`` True where a prototype's QP needed slack.
+        pattern_names: the M pattern names, least to most aggressive.
+        plan_names: the K plan names.
+        queries: the :class:`QueryBatch` given to the predictor (one query per plan).
+    """
+
+    probs: NDArray[np.float64]
+    prototypes: NDArray[np.float64]
+    criticality: NDArray[np.float64]
+    infeasible: NDArray[np.bool_]
+    pattern_names: tuple[str, ...]
+    plan_names: tuple[str, ...]
+    queries: QueryBatch
+
+    @property
+    def n_plans(self) -> int:
+        """Number of plans K."""
+        return int(self.probs.shape[0])
+
+    def expected_criticality(self) -> NDArray[np.float64]:
+        """``(K,)`` probability-weighted criticality of each plan [1/s]."""
+        return np.sum(self.probs * self.criticality, axis=1)
+
+    def most_likely(self) -> tuple[str, ...]:
+        """The most likely pattern name under each plan."""
+        return tuple(self.pattern_names[j] for j in np.argmax(self.probs, axis=1))
+
+
+def what_if(
+    history: ArrayLike,
+    dims: ArrayLike,
+    host_plans: ArrayLike,
+    predictor: ProbabilisticPredictor,
+    road: RoadGeometry,
+    proto_cfg: Any = None,
+    time: TimeConfig = DEFAULT_TIME,
+    plan_names: Sequence[str] | None = None,
+) -> WhatIfResult:
+    """Predict the target's reaction to each of K candidate host plans from the current scene.
+
+    Args:
+        history: ``(3, H1, 4)`` states ``(x, y, v, a)`` of host, target, front at frames
+            ``k-H..k`` (current frame last).
+        dims: ``(3, 2)`` body ``(length, width)`` of host, target, front [m].
+        host_plans: ``(K, T, 2)`` candidate host front ``(x, y)`` at frames ``k+1..k+T`` [m]
+            (a single ``(T, 2)`` plan is taken as K = 1).
+        predictor: a fitted predictor (``predict_proba(QueryBatch) -> (K, M)``).
+        road: road geometry.
+        proto_cfg: :class:`merge_env.prediction.prototypes.PrototypeConfig` (default: the default patterns).
+        time: time configuration (``T`` must match the plans).
+        plan_names: K names of the plans (default ``plan_0 .. plan_{K-1}``).
+
+    Returns:
+        A :class:`WhatIfResult`.
+
+    Raises:
+        ValueError: inconsistent shapes, non-finite values, or a predictor output that is not
+            ``(K, M)`` probabilities.
+    """
+    from merge_env.prediction.queries import build_queries
+
+    hist = np.asarray(history, dtype=np.float64)
+    dims_a = np.asarray(dims, dtype=np.float64)
+    plans = np.asarray(host_plans, dtype=np.float64)
+    if hist.ndim != 3 or hist.shape[0] != 3 or hist.shape[2] != 4:
+        raise ValueError(f"what_if: history must be (3, H1, 4), got {hist.shape}")
+    if dims_a.shape != (3, 2):
+        raise ValueError(f"what_if: dims must be (3, 2), got {dims_a.shape}")
+    if plans.ndim == 2:
+        plans = plans[None]
+    if plans.ndim != 3 or plans.shape[2] != 2 or plans.shape[0] < 1:
+        raise ValueError(f"what_if: host_plans must be (K, T, 2) with K >= 1, got {plans.shape}")
+    if plans.shape[1] != time.horizon_steps:
+        raise ValueError(
+            f"what_if: host_plans have {plans.shape[1]} steps, the horizon has {time.horizon_steps}"
+        )
+    for name, arr in (("history", hist), ("dims", dims_a), ("host_plans", plans)):
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"what_if: {name} contains non-finite values")
+    if not callable(getattr(predictor, "predict_proba", None)):
+        raise ValueError(f"what_if: predictor {type(predictor).__name__} has no predict_proba")
+    k = plans.shape[0]
+    names = tuple(f"plan_{i}" for i in range(k)) if plan_names is None else tuple(map(str, plan_names))
+    if len(names) != k:
+        raise ValueError(f"what_if: {len(names)} plan names for {k} plans")
+
+    queries = build_queries(
+        np.broadcast_to(hist, (k, *hist.shape)),
+        np.broadcast_to(dims_a, (k, 3, 2)),
+        plans,
+        road,
+        proto_cfg,
+        time,
+    )
+    probs = np.asarray(predictor.predict_proba(queries), dtype=np.float64)
+    m = queries.n_patterns
+    if probs.shape != (k, m) or not np.all(np.isfinite(probs)) or np.any(probs < 0):
+        raise ValueError(f"what_if: predictor returned {probs.shape} values, expected (K, M) = ({k}, {m}) probabilities")
+    y = np.broadcast_to(hist[Role.TARGET, -1, 1], queries.prototypes.shape)
+    protos = np.stack([queries.prototypes, y], axis=-1)
+    out = [probs, protos, np.array(queries.criticality), np.array(queries.infeasible)]
+    for arr in out:
+        arr.setflags(write=False)
+    return WhatIfResult(
+        probs=out[0],
+        prototypes=out[1],
+        criticality=out[2],
+        infeasible=out[3],
+        pattern_names=tuple(queries.pattern_names),
+        plan_names=names,
+        queries=queries,
+    )

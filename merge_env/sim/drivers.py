@@ -1,0 +1,516 @@
+"""Driver models for the vehicles no policy controls, and their calibrated presets.
+
+Three models, all pure vectorised functions over ``(B,)`` or ``(B, V)`` arrays:
+
+* **Main-lane IDM** (:func:`idm_accel`): the Intelligent Driver Model (Treiber, Hennecke &
+  Helbing 2000) with heterogeneous per-driver parameters, plus lane keeping. Each lane's first
+  vehicle follows a *virtual leader* that stands for the downstream bottleneck (its speed is the
+  preset's traffic speed, with a stop-and-go oscillation in congestion), so main-lane speeds match
+  the measured ones although the IDM desired speeds are motorway speeds.
+* **Interactive target** (:func:`target_utility`, :func:`update_decision`): a logistic choice
+  between yielding and passing with hysteresis (see :class:`TargetModel` for every coefficient).
+* **Merging host** (:class:`HostModel`, :func:`lane_change_profile`): gap acceptance with
+  log-normal critical lead / lag gaps, a lateral nudge toward the merge lane while seeking, a
+  forced merge (relaxed thresholds) near the ramp end, and a quintic (minimum-jerk) lane change of
+  log-normal duration.
+
+Presets (:data:`PRESETS`, :func:`get_preset`) take their inputs from DESIGN.md section 4a (facts
+measured on NGSIM by published analyses); values marked *inferred* there are modelling choices.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from merge_env.road import RoadGeometry
+from merge_env.sim.state import TargetDecision
+
+__all__ = [
+    "PRESETS",
+    "DriverParams",
+    "DriverPreset",
+    "HostModel",
+    "IDMDistribution",
+    "TargetModel",
+    "get_preset",
+    "idm_accel",
+    "lane_change_profile",
+    "sample_driver_params",
+    "target_utility",
+    "update_decision",
+]
+
+
+def _check(cls: str, obj: Any) -> None:
+    for f in fields(obj):
+        val = getattr(obj, f.name)
+        if isinstance(val, float | int) and not isinstance(val, bool) and not math.isfinite(val):
+            raise ValueError(f"{cls}.{f.name}: must be finite, got {val!r}")
+
+
+# ----------------------------------------------------------------------------- IDM
+def idm_accel(
+    v: NDArray[np.float64],
+    gap: NDArray[np.float64],
+    dv: NDArray[np.float64],
+    v0: NDArray[np.float64],
+    T: NDArray[np.float64],
+    a: NDArray[np.float64],
+    b: NDArray[np.float64],
+    s0: NDArray[np.float64],
+    delta: float | NDArray[np.float64] = 4.0,
+) -> NDArray[np.float64]:
+    """Intelligent Driver Model acceleration (broadcasting over any shape).
+
+    ``a_IDM = a [1 - (v/v0)^delta - (s*/s)^2]``, ``s* = s0 + max(0, v T + v dv / (2 sqrt(a b)))``.
+
+    Args:
+        v: own speed [m/s].
+        gap: bumper-to-bumper gap to the leader [m] (``inf`` for a free road); clipped to 0.1 m.
+        dv: approach rate ``v - v_leader`` [m/s].
+        v0: desired speed [m/s]. T: desired time headway [s]. a: maximum acceleration [m/s^2].
+        b: comfortable deceleration [m/s^2]. s0: jam distance [m]. delta: free-road exponent.
+
+    Returns:
+        Acceleration [m/s^2] (unbounded below; the dynamics apply the physical limits).
+    """
+    s_star = s0 + np.maximum(0.0, v * T + v * dv / (2.0 * np.sqrt(a * b)))
+    q = s_star / np.maximum(gap, 0.1)
+    r = v / v0
+    if isinstance(delta, float | int) and delta == 4:
+        r = r * r
+        free = r * r  # (v/v0)^4 by two multiplications (np.power is slow)
+    else:
+        free = r**delta
+    return a * (1.0 - free - q * q)
+
+
+@dataclass(frozen=True)
+class IDMDistribution:
+    """Per-driver IDM parameter distribution: independent normals truncated by clipping.
+
+    Defaults are the NGSIM US-101 fit quoted in DESIGN.md section 4a (v0 32 ± 6 m/s,
+    T 1.29 ± 0.45 s, a 1.11 ± 0.40 m/s^2, b 1.69 ± 0.87 m/s^2, s0 2.02 ± 0.91 m, delta 4);
+    the clip ranges are modelling choices that keep every sampled driver plausible.
+
+    Attributes:
+        v0, T, a, b, s0: ``(mean, sd, lo, hi)`` of desired speed [m/s], time headway [s],
+            maximum acceleration [m/s^2], comfortable deceleration [m/s^2], jam distance [m].
+        delta: free-road exponent (fixed).
+    """
+
+    v0: tuple[float, float, float, float] = (32.0, 6.0, 20.0, 44.0)
+    T: tuple[float, float, float, float] = (1.29, 0.45, 0.6, 2.5)
+    a: tuple[float, float, float, float] = (1.11, 0.40, 0.5, 2.5)
+    b: tuple[float, float, float, float] = (1.69, 0.87, 0.8, 4.0)
+    s0: tuple[float, float, float, float] = (2.02, 0.91, 1.0, 4.0)
+    delta: float = 4.0
+
+    def sample(self, rng: np.random.Generator, shape: tuple[int, ...]) -> dict[str, NDArray[np.float64]]:
+        """Draw ``{v0, T, a, b, s0}`` arrays of ``shape``."""
+        out = {}
+        for name in ("v0", "T", "a", "b", "s0"):
+            mean, sd, lo, hi = getattr(self, name)
+            out[name] = np.clip(mean + sd * rng.standard_normal(shape), lo, hi)
+        return out
+
+
+# ----------------------------------------------------------------------------- target
+@dataclass(frozen=True)
+class TargetModel:
+    """Interactive target: logistic yield/pass choice with hysteresis. Every number here is a
+    **modelling choice** (the decision is not published in a copyable form, DESIGN.md 4a).
+
+    Utility of yielding (logit units)::
+
+        u = bias + c_gap * tg + c_dv * (v_host - v_target) + c_urgency * urgency
+            + c_nudge * nudge + c_standoff * standoff + courtesy + noise
+
+    * ``tg`` = (host rear - target front) / max(v_target, 1) [s]: positive when the host is
+      already ahead; clipped to ``[-4, 4]`` s.
+    * ``urgency`` = ``clip(1 - d_end / urgency_range, 0, 1)`` with ``d_end`` the host's
+      distance to the ramp end [m].
+    * ``nudge`` = lateral displacement of the host from its ramp-lane centre toward the merge
+      lane, in lane widths, clipped to ``[0, 1]``.
+    * ``standoff`` = time the host has spent side by side with the target while seeking [s]
+      (drivers give in to a persistent merger), clipped to ``[0, 10]`` s.
+    * ``courtesy`` ~ N(0, courtesy_sd) per target driver (latent).
+    * ``noise``: AR(1) with coefficient ``noise_rho`` per step and stationary sd ``noise_sd``.
+
+    Hysteresis: undecided -> yield if ``u > enter``; -> pass if ``u < -enter``; a yielding
+    target switches to pass only if ``u < -switch`` and a passing one to yield only if
+    ``u > switch`` (``switch > enter``); between, the decision persists (standoffs and late
+    yields arise when the utility hovers near zero while the host nudges).
+
+    Attributes:
+        bias, c_gap [1/s], c_dv [s/m], c_urgency, c_nudge, c_standoff [1/s], courtesy_sd, noise_sd, noise_rho,
+        enter, switch: see above.
+        urgency_range: distance to the ramp end over which urgency grows from 0 to 1 [m].
+        interact_gap: the target starts deciding when ``|tg|`` is below this [s] and the host is
+            past the gore.
+        pass_headway: factor on the target's time headway while passing (closing the gap).
+        pass_speed_gain: factor on its speed-limited acceleration while passing.
+        yield_gap: extra distance the yielding target wants behind the host's rear [m].
+    """
+
+    bias: float = 0.0
+    c_gap: float = 1.4
+    c_dv: float = 0.35
+    c_urgency: float = 2.0
+    c_nudge: float = 1.5
+    c_standoff: float = 0.5
+    courtesy_sd: float = 0.9
+    noise_sd: float = 0.8
+    noise_rho: float = 0.97
+    enter: float = 0.4
+    switch: float = 1.0
+    urgency_range: float = 60.0
+    interact_gap: float = 2.0
+    pass_headway: float = 0.5
+    pass_speed_gain: float = 1.3
+    yield_gap: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check("TargetModel", self)
+        if not self.switch >= self.enter >= 0:
+            raise ValueError("TargetModel.switch: need switch >= enter >= 0 (hysteresis)")
+        if not 0 <= self.noise_rho < 1:
+            raise ValueError("TargetModel.noise_rho: must lie in [0, 1)")
+        for name in ("urgency_range", "interact_gap", "pass_headway", "pass_speed_gain"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"TargetModel.{name}: must be positive")
+
+
+def target_utility(
+    model: TargetModel,
+    tg: NDArray[np.float64],
+    dv: NDArray[np.float64],
+    d_end: NDArray[np.float64],
+    nudge: NDArray[np.float64],
+    courtesy: NDArray[np.float64],
+    noise: NDArray[np.float64],
+    standoff: NDArray[np.float64] | float = 0.0,
+) -> NDArray[np.float64]:
+    """Yield utility ``u`` (logit units) of :class:`TargetModel`, all inputs ``(B,)``.
+
+    Args:
+        tg: time gap of the host's rear ahead of the target's front [s].
+        dv: host speed minus target speed [m/s].
+        d_end: host's distance to the ramp end [m].
+        nudge: host's lateral displacement toward the merge lane [lane widths].
+        standoff: side-by-side time so far [s].
+        courtesy: latent courtesy [logit units]. noise: current utility noise [logit units].
+    """
+    urg = np.minimum(np.maximum(1.0 - d_end / model.urgency_range, 0.0), 1.0)
+    return (
+        model.bias
+        + model.c_gap * np.minimum(np.maximum(tg, -4.0), 4.0)
+        + model.c_dv * dv
+        + model.c_urgency * urg
+        + model.c_nudge * np.minimum(np.maximum(nudge, 0.0), 1.0)
+        + model.c_standoff * np.minimum(np.maximum(standoff, 0.0), 10.0)
+        + courtesy
+        + noise
+    )
+
+
+def update_decision(
+    model: TargetModel, decision: NDArray[np.int8], u: NDArray[np.float64], active: NDArray[np.bool_]
+) -> NDArray[np.int8]:
+    """Apply the hysteresis rule of :class:`TargetModel` where ``active``; ``(B,)`` int8."""
+    y, p, und = _YIELD, _PASS, _UNDECIDED
+    is_u, is_y, is_p = decision == und, decision == y, decision == p
+    to_y = active & ((is_u & (u > model.enter)) | (is_p & (u > model.switch)))
+    to_p = active & ((is_u & (u < -model.enter)) | (is_y & (u < -model.switch)))
+    new = np.where(to_y, np.int8(y), decision)
+    return np.where(to_p, np.int8(p), new)
+
+
+_UNDECIDED, _YIELD, _PASS = (int(m) for m in TargetDecision)
+
+
+# ----------------------------------------------------------------------------- host
+@dataclass(frozen=True)
+class HostModel:
+    """Merging host: gap acceptance, nudging and forced merge.
+
+    Critical gaps are log-normal per driver (DESIGN.md 4a: I-80 medians lead 0.24 s, lag 0.34 s,
+    log-sd about 1.1; US-101 0.29 s / 0.45 s; free flow about 0.5-0.6 s). A gap is accepted
+    when the lead time gap (lead's rear minus host front, over host speed) and the lag time gap
+    (host rear minus lag's front, over the lag's speed) both exceed the driver's critical gaps
+    **and** both space gaps exceed ``min_space`` (a modelling choice: a time gap alone is
+    meaningless at crawling speeds). Lane-change durations are log-normal (median 4.5 s on I-80 /
+    US-101, 5 s in free flow, within 2-10 s).
+
+    Attributes:
+        crit_lead_median, crit_lag_median: critical gap medians [s].
+        crit_log_sd: log-sd of the critical gaps; clip range ``crit_range`` [s].
+        lc_median, lc_log_sd, lc_range: lane-change duration distribution [s].
+        min_space: minimum accepted space gap, lead and lag [m] (modelling choice).
+        nudge_max: range of the per-driver lateral nudge toward the merge line while seeking [m]
+            (uniform in ``[0.2, nudge_max]``; modelling choice).
+        nudge_speed: lateral speed of the nudge [m/s] (modelling choice).
+        forced_time: the forced-merge regime starts when the distance to the ramp end is below
+            ``forced_time * v + forced_margin`` (modelling choice) [s].
+        forced_margin: see above [m].
+        forced_factor: factor on critical gaps and ``min_space`` in the forced regime.
+        safe_decel: MOBIL-style safety criterion (Kesting, Treiber & Helbing 2007): a gap is
+            accepted only if the new follower's IDM deceleration after the insertion stays below
+            this [m/s^2] (modelling choice). safe_decel_forced: the same in the forced regime.
+        patience: ``(lo, hi)`` uniform range of how long the host keeps trying to merge ahead
+            of a target that refuses before dropping behind it [s] (modelling choice; a patient
+            host produces side-by-side standoffs and, with growing urgency, late yields).
+        speed_ratio: range of the host's initial speed relative to the main-lane traffic speed.
+        desired_ratio: range of the host's desired speed on the ramp relative to traffic speed.
+    """
+
+    crit_lead_median: float = 0.24
+    crit_lag_median: float = 0.34
+    crit_log_sd: float = 1.1
+    crit_range: tuple[float, float] = (0.1, 3.0)
+    lc_median: float = 4.5
+    lc_log_sd: float = 0.35
+    lc_range: tuple[float, float] = (2.0, 10.0)
+    min_space: float = 2.5
+    nudge_max: float = 0.9
+    nudge_speed: float = 0.3
+    forced_time: float = 2.0
+    forced_margin: float = 10.0
+    forced_factor: float = 0.4
+    safe_decel: float = 3.0
+    safe_decel_forced: float = 5.0
+    patience: tuple[float, float] = (0.0, 5.0)
+    speed_ratio: tuple[float, float] = (0.6, 0.95)
+    desired_ratio: tuple[float, float] = (0.9, 1.2)
+
+    def __post_init__(self) -> None:
+        _check("HostModel", self)
+        for name in ("crit_lead_median", "crit_lag_median", "lc_median", "min_space"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"HostModel.{name}: must be positive")
+        for name in ("crit_range", "lc_range", "speed_ratio", "desired_ratio", "patience"):
+            lo, hi = getattr(self, name)
+            if not (0 < lo or name == "patience") or not 0 <= lo <= hi:
+                raise ValueError(f"HostModel.{name}: need 0 < lo <= hi, got {(lo, hi)}")
+
+
+def lane_change_profile(tau: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Quintic minimum-jerk profile ``s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5`` on ``[0, 1]``."""
+    t = np.minimum(np.maximum(tau, 0.0), 1.0)
+    return t * t * t * (10.0 + t * (-15.0 + 6.0 * t))
+
+
+# ----------------------------------------------------------------------------- presets
+@dataclass(frozen=True)
+class DriverPreset:
+    """Traffic, driver and road calibration of one scenario family (DESIGN.md section 4a).
+
+    Attributes:
+        name: preset key.
+        road: road geometry preset.
+        traffic_speed: ``(mean, sd, lo, hi)`` of the main-lane traffic speed per scenario [m/s].
+        stop_and_go: relative amplitude of the bottleneck speed oscillation (0 = steady).
+        wave_period: ``(lo, hi)`` of its period [s].
+        idm: per-driver IDM distribution.
+        gap_factor: ``(lo, hi)`` spread of initial headways relative to the IDM equilibrium.
+        host: merging-host model. target: interactive-target model.
+    """
+
+    name: str
+    road: RoadGeometry
+    traffic_speed: tuple[float, float, float, float]
+    stop_and_go: float = 0.0
+    wave_period: tuple[float, float] = (30.0, 60.0)
+    idm: IDMDistribution = field(default_factory=IDMDistribution)
+    gap_factor: tuple[float, float] = (0.9, 1.6)
+    host: HostModel = field(default_factory=HostModel)
+    target: TargetModel = field(default_factory=TargetModel)
+
+    def __post_init__(self) -> None:
+        mean, sd, lo, hi = self.traffic_speed
+        if not (0 < lo <= mean <= hi and sd >= 0):
+            raise ValueError(f"DriverPreset.traffic_speed: need 0 < lo <= mean <= hi, sd >= 0, got {self.traffic_speed}")
+        if not 0 <= self.stop_and_go < 1:
+            raise ValueError("DriverPreset.stop_and_go: must lie in [0, 1)")
+
+
+PRESETS: dict[str, DriverPreset] = {
+    "i80_congested": DriverPreset(
+        # I-80 5:00-5:30 pm: downstream median speed 5.9 m/s (IQR 3.7-7.9); issue: 5-10 m/s.
+        # Ramp speed in lane 7 about 2.5-3.1 m/s -> host starts at 0.45-0.8 x traffic speed.
+        name="i80_congested",
+        road=RoadGeometry.i80(),
+        traffic_speed=(6.5, 1.3, 5.0, 10.0),
+        stop_and_go=0.2,
+        host=HostModel(),
+    ),
+    "us101_moderate": DriverPreset(
+        # US-101 7:50-8:05 am: 7.7-11.9 m/s at the merge, up to 18 m/s downstream; issue: 12-18.
+        # Critical gap medians lead 0.29 s, lag 0.45 s; ramp vehicles enter at 10-20 m/s.
+        name="us101_moderate",
+        road=RoadGeometry.us101(),
+        traffic_speed=(15.0, 1.5, 12.0, 18.0),
+        stop_and_go=0.1,
+        host=HostModel(crit_lead_median=0.29, crit_lag_median=0.45, speed_ratio=(0.7, 1.0),
+                       forced_time=2.5),
+        # modelling choice: bias tuned so both outcomes occur in similar shares (~44 % yield)
+        target=TargetModel(bias=0.5),
+    ),
+    "free_flow": DriverPreset(
+        # Free flow (inferred): ~29 m/s main-lane speed, ramp 15-28 m/s, Treiber's IDM defaults
+        # with narrower spreads, critical gaps ~0.5-0.6 s (I-24 free-flow class), LC median 5 s.
+        name="free_flow",
+        road=RoadGeometry.free_flow(),
+        traffic_speed=(27.0, 1.5, 24.0, 30.0),
+        stop_and_go=0.0,
+        idm=IDMDistribution(
+            v0=(33.0, 2.0, 29.0, 38.0), T=(1.5, 0.2, 1.0, 2.0), a=(1.0, 0.15, 0.7, 1.5),
+            b=(1.5, 0.2, 1.0, 2.0), s0=(2.0, 0.3, 1.5, 3.0),
+        ),
+        host=HostModel(crit_lead_median=0.55, crit_lag_median=0.6, crit_log_sd=0.6,
+                       lc_median=5.0, speed_ratio=(0.75, 1.0), forced_time=3.0),
+        # modelling choice: at motorway speeds time gaps are larger; bias tuned to ~47 % yield
+        target=TargetModel(bias=1.4),
+    ),
+}
+"""Registered presets, keyed by name (DESIGN.md section 4a)."""
+
+
+def get_preset(name: str | DriverPreset) -> DriverPreset:
+    """Look up a preset by name (a :class:`DriverPreset` is returned unchanged).
+
+    Raises:
+        ValueError: for an unknown name, listing the known ones.
+    """
+    if isinstance(name, DriverPreset):
+        return name
+    try:
+        return PRESETS[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"preset: unknown preset {name!r}; known: {sorted(PRESETS)}") from None
+
+
+# ----------------------------------------------------------------------------- parameters
+@dataclass(frozen=True, eq=False)
+class DriverParams:
+    """Sampled per-driver parameters of ``B`` scenarios with ``V`` vehicles.
+
+    Attributes:
+        v0, T, a, b, s0: ``(B, V)`` IDM parameters (see :func:`idm_accel`).
+        delta: IDM exponent.
+        crit_lead, crit_lag: ``(B,)`` host critical gaps [s].
+        lc_dur: ``(B,)`` host lane-change duration [s].
+        nudge: ``(B,)`` host lateral nudge amplitude [m].
+        host_desired: ``(B,)`` host desired speed on the ramp [m/s].
+        patience: ``(B,)`` host patience with a refusing target [s].
+        courtesy: ``(B,)`` latent courtesy of the target [logit units].
+        traffic_speed: ``(B,)`` main-lane bottleneck speed [m/s].
+        wave_period: ``(B,)`` stop-and-go period [s]. wave_phase: ``(B, L)`` phase per main lane.
+        lane_speed: ``(B, L)`` bottleneck speed per main lane [m/s].
+    """
+
+    v0: NDArray[np.float64]
+    T: NDArray[np.float64]
+    a: NDArray[np.float64]
+    b: NDArray[np.float64]
+    s0: NDArray[np.float64]
+    delta: float
+    crit_lead: NDArray[np.float64]
+    crit_lag: NDArray[np.float64]
+    lc_dur: NDArray[np.float64]
+    nudge: NDArray[np.float64]
+    host_desired: NDArray[np.float64]
+    patience: NDArray[np.float64]
+    courtesy: NDArray[np.float64]
+    traffic_speed: NDArray[np.float64]
+    wave_period: NDArray[np.float64]
+    wave_phase: NDArray[np.float64]
+    lane_speed: NDArray[np.float64]
+
+    def take(self, idx: Any) -> DriverParams:
+        """Sub-batch (or repeated batch) of scenarios ``idx``."""
+        idx = np.asarray(idx)
+        kw = {f.name: getattr(self, f.name) for f in fields(self)}
+        return DriverParams(**{k: (v[idx] if isinstance(v, np.ndarray) else v) for k, v in kw.items()})
+
+    def scenario_dict(self, b: int) -> dict[str, float]:
+        """Flat ``{name: float}`` of scenario ``b``'s host/target/traffic parameters (for meta)."""
+        out = {}
+        for name in ("crit_lead", "crit_lag", "lc_dur", "nudge", "host_desired", "patience", "courtesy",
+                     "traffic_speed", "wave_period"):
+            out[name] = float(getattr(self, name)[b])
+        for name in ("v0", "T", "a", "b", "s0"):
+            arr = getattr(self, name)
+            out[f"host_{name}"] = float(arr[b, 0])
+            out[f"target_{name}"] = float(arr[b, 1])
+        return out
+
+
+def _lognormal(rng: np.random.Generator, median: float, log_sd: float, rng_clip: tuple[float, float],
+               n: int) -> NDArray[np.float64]:
+    return np.clip(median * np.exp(log_sd * rng.standard_normal(n)), *rng_clip)
+
+
+_UNIFORM_BOUNDS: dict[tuple[Any, ...], tuple[NDArray[np.float64], ...]] = {}
+
+
+def sample_driver_params(
+    preset: DriverPreset, rng: np.random.Generator, batch: int, n_vehicles: int, n_lanes: int
+) -> DriverParams:
+    """Draw the heterogeneous parameters of ``batch`` scenarios (seeded by ``rng``).
+
+    Args:
+        preset: calibration. rng: generator (same state -> bit-identical draws).
+        batch: ``B``. n_vehicles: ``V``. n_lanes: number of main lanes ``L``.
+    """
+    # The draws come in four calls whose streams equal the one-call-per-parameter reference
+    # (consecutive standard normals concatenate; ``uniform`` with array bounds draws element by
+    # element through the same C routine as scalar bounds), so the values are bit-identical.
+    B, V, L = batch, n_vehicles, n_lanes
+    h, idm = preset.host, preset.idm
+    z = rng.standard_normal(5 * B * V + 4 * B)
+    out: dict[str, Any] = {}
+    for k, name in enumerate(("v0", "T", "a", "b", "s0")):
+        mean, sd, lo, hi = getattr(idm, name)
+        out[name] = np.minimum(np.maximum(mean + sd * z[k * B * V:(k + 1) * B * V].reshape(B, V), lo), hi)
+    o = 5 * B * V
+    mean, sd, lo, hi = preset.traffic_speed
+    traffic = np.minimum(np.maximum(mean + sd * z[o:o + B], lo), hi)
+
+    def lognormal(k: int, median: float, log_sd: float, clip: tuple[float, float]) -> NDArray[np.float64]:
+        zz = z[o + (k + 1) * B:o + (k + 2) * B]
+        return np.minimum(np.maximum(median * np.exp(log_sd * zz), clip[0]), clip[1])
+
+    key = (h.nudge_max, h.desired_ratio, h.patience, preset.wave_period, B, L)
+    bounds = _UNIFORM_BOUNDS.get(key)
+    if bounds is None:
+        wp0, wp1 = preset.wave_period
+        bounds = (np.repeat([0.2, h.desired_ratio[0], h.patience[0]], B),
+                  np.repeat([h.nudge_max, h.desired_ratio[1], h.patience[1]], B),
+                  np.concatenate([np.full(B, wp0), np.zeros(B * L), np.full(B * L, 0.95)]),
+                  np.concatenate([np.full(B, wp1), np.full(B * L, 2 * np.pi), np.full(B * L, 1.05)]))
+        if len(_UNIFORM_BOUNDS) < 64:
+            _UNIFORM_BOUNDS[key] = bounds
+    u1 = rng.uniform(bounds[0], bounds[1])
+    courtesy = preset.target.courtesy_sd * rng.standard_normal(B)
+    u2 = rng.uniform(bounds[2], bounds[3])
+    return DriverParams(
+        **out,
+        delta=idm.delta,
+        crit_lead=lognormal(0, h.crit_lead_median, h.crit_log_sd, h.crit_range),
+        crit_lag=lognormal(1, h.crit_lag_median, h.crit_log_sd, h.crit_range),
+        lc_dur=lognormal(2, h.lc_median, h.lc_log_sd, h.lc_range),
+        nudge=u1[:B],
+        host_desired=traffic * u1[B:2 * B],
+        patience=u1[2 * B:],
+        courtesy=courtesy,
+        traffic_speed=traffic,
+        wave_period=u2[:B],
+        wave_phase=u2[B:B + B * L].reshape(B, L),
+        lane_speed=traffic[:, None] * u2[B + B * L:].reshape(B, L),
+    )

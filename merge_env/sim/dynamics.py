@@ -1,0 +1,192 @@
+"""Pure, vectorised vehicle dynamics and event detection.
+
+Longitudinal motion is a double integrator whose acceleration is limited in value
+(``a_min..a_max``) and rate (jerk ``jerk_max``); the speed never goes negative (a vehicle that would
+reverse stops exactly). Lateral motion integrates a commanded lateral speed, limited in value
+(``vy_max``) and rate (``ay_max``); drivers produce it from a smooth (quintic, minimum-jerk)
+lane-change profile.
+
+Per step of ``dt`` with the applied acceleration ``a'`` (the command after the limits)::
+
+    x' = x + v dt + a' dt^2 / 2,   v' = v + a' dt,   y' = y + vy' dt
+
+so a vehicle fed its own logged actions (``a'`` = the logged acceleration of the next frame,
+``vy'`` = its logged lateral displacement / dt) reproduces its logged positions to rounding error.
+
+Collisions are axis-aligned box overlaps of the bodies ``[x - length, x] x [y - w/2, y + w/2]``
+(the road is straight in the road frame and heading angles in a merge are a few degrees).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from merge_env.road import RoadGeometry
+from merge_env.sim.state import SceneState
+
+__all__ = [
+    "DynamicsParams",
+    "collision_matrix",
+    "collisions",
+    "collisions_of",
+    "off_road",
+    "ramp_end_reached",
+    "step",
+]
+
+
+@dataclass(frozen=True)
+class DynamicsParams:
+    """Physical limits of the vehicles (the same for every vehicle).
+
+    Attributes:
+        dt: time step [s].
+        a_min: strongest braking [m/s^2] (negative; -8 is about a dry-road emergency stop).
+        a_max: strongest acceleration [m/s^2].
+        jerk_max: largest rate of change of acceleration [m/s^3] (both signs).
+        vy_max: largest lateral speed [m/s].
+        ay_max: largest rate of change of lateral speed [m/s^2].
+        accel_noise: standard deviation of additive actuation noise on the acceleration of
+            model-driven vehicles [m/s^2] (0 = deterministic dynamics, no draws).
+    """
+
+    dt: float = 0.1
+    a_min: float = -8.0
+    a_max: float = 4.0
+    jerk_max: float = 15.0
+    vy_max: float = 2.5
+    ay_max: float = 4.0
+    accel_noise: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("dt", "a_max", "jerk_max", "vy_max", "ay_max"):
+            val = getattr(self, name)
+            if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
+                raise ValueError(f"DynamicsParams.{name}: must be a finite positive number, got {val!r}")
+        if not (isinstance(self.a_min, (int, float)) and math.isfinite(self.a_min) and self.a_min < 0):
+            raise ValueError(f"DynamicsParams.a_min: must be a finite negative number, got {self.a_min!r}")
+        if not (math.isfinite(self.accel_noise) and self.accel_noise >= 0):
+            raise ValueError(f"DynamicsParams.accel_noise: must be >= 0, got {self.accel_noise!r}")
+
+
+def step(
+    state: SceneState,
+    actions: NDArray[np.float64],
+    params: DynamicsParams,
+    rng: np.random.Generator | None = None,
+) -> SceneState:
+    """Advance every scenario by one step ``dt``.
+
+    Args:
+        state: current scene, ``(B, V)`` arrays.
+        actions: ``(B, V, 2)`` commanded ``(longitudinal acceleration [m/s^2], lateral speed
+            [m/s])``; limited by ``params`` (acceleration and jerk, lateral speed and its rate).
+            Absent vehicles are not moved.
+        params: physical limits.
+        rng: random generator, used only when ``params.accel_noise > 0``.
+
+    Returns:
+        The next state (new read-only arrays; ``t`` incremented).
+
+    Raises:
+        ValueError: if ``actions`` has the wrong shape or a non-finite entry, or noise is
+            requested without a generator.
+    """
+    actions = np.asarray(actions, dtype=np.float64)
+    if actions.shape != (*state.x.shape, 2):
+        raise ValueError(f"step.actions: expected shape {(*state.x.shape, 2)}, got {actions.shape}")
+    if not np.isfinite(actions).all():
+        raise ValueError("step.actions: non-finite (NaN or inf) action")
+    dt = params.dt
+    acc = actions[..., 0]
+    if params.accel_noise > 0:
+        if rng is None:
+            raise ValueError("step.rng: a Generator is required when accel_noise > 0")
+        acc = acc + params.accel_noise * rng.standard_normal(acc.shape)
+    dj = params.jerk_max * dt
+    a_new = np.minimum(np.maximum(acc, state.a - dj), state.a + dj)
+    a_new = np.minimum(np.maximum(a_new, params.a_min), params.a_max)
+    dvy = params.ay_max * dt
+    vy_new = np.minimum(np.maximum(actions[..., 1], state.vy - dvy), state.vy + dvy)
+    vy_new = np.minimum(np.maximum(vy_new, -params.vy_max), params.vy_max)
+    v = state.v
+    v_new = v + a_new * dt
+    x_new = state.x + v * dt + 0.5 * a_new * dt * dt
+    stop = v_new < 0.0
+    if stop.any():
+        # decelerating through zero: stop exactly where v reaches 0 (x advances v^2 / (2|a|))
+        x_stop = state.x + v * v / np.maximum(-2.0 * a_new, 1e-12)
+        x_new = np.where(stop, x_stop, x_new)
+        v_new = np.where(stop, 0.0, v_new)
+    y_new = state.y + vy_new * dt
+    pres = state.present
+    if not pres.all():
+        x_new = np.where(pres, x_new, state.x)
+        y_new = np.where(pres, y_new, state.y)
+        v_new = np.where(pres, v_new, state.v)
+        a_new = np.where(pres, a_new, 0.0)
+        vy_new = np.where(pres, vy_new, 0.0)
+    for arr in (x_new, y_new, v_new, a_new, vy_new):
+        arr.setflags(write=False)
+    t_new = state.t + 1
+    t_new.setflags(write=False)
+    return SceneState(
+        t=t_new, x=x_new, y=y_new, v=v_new, a=a_new, vy=vy_new,
+        length=state.length, width=state.width, present=pres,
+    )
+
+
+def collision_matrix(state: SceneState) -> NDArray[np.bool_]:
+    """``(B, V, V)`` symmetric bool: bodies ``i`` and ``j`` overlap (diagonal False).
+
+    Touching edges do not count. Absent vehicles never collide.
+    """
+    x, y, ln, hw = state.x, state.y, state.length, 0.5 * state.width
+    ov_x = (x[:, :, None] > (x - ln)[:, None, :]) & ((x - ln)[:, :, None] < x[:, None, :])
+    ov_y = np.abs(y[:, :, None] - y[:, None, :]) < (hw[:, :, None] + hw[:, None, :])
+    pres = state.present[:, :, None] & state.present[:, None, :]
+    m = ov_x & ov_y & pres
+    v = state.n_vehicles
+    m[:, np.arange(v), np.arange(v)] = False
+    return m
+
+
+def collisions_of(state: SceneState, slots: tuple[int, ...] | list[int]) -> NDArray[np.bool_]:
+    """``(B, len(slots))`` bool: vehicle ``slots[k]`` overlaps any other present vehicle.
+
+    The same test as :func:`collision_matrix` restricted to a few rows (``O(B V)`` instead of
+    ``O(B V^2)``); used by the environments, which only care about their agents.
+    """
+    idx = list(slots)
+    x, y, ln, hw, pres = state.x, state.y, state.length, 0.5 * state.width, state.present
+    xs, ys, ls, hs = x[:, idx, None], y[:, idx, None], ln[:, idx, None], hw[:, idx, None]
+    ov = (xs > (x - ln)[:, None, :]) & ((xs - ls) < x[:, None, :])
+    ov &= np.abs(ys - y[:, None, :]) < (hs + hw[:, None, :])
+    ov &= pres[:, None, :] & pres[:, idx, None]
+    ov[:, np.arange(len(idx)), idx] = False
+    return ov.any(axis=2)
+
+
+def collisions(state: SceneState) -> NDArray[np.bool_]:
+    """``(B, V)`` bool: vehicle is in collision with any other."""
+    return collision_matrix(state).any(axis=2)
+
+
+def off_road(state: SceneState, road: RoadGeometry) -> NDArray[np.bool_]:
+    """``(B, V)`` bool: a present vehicle's body is laterally outside the road at its front.
+
+    Uses :meth:`merge_env.road.RoadGeometry.body_on_road` (the taper narrows the ramp lane).
+    """
+    on = road.body_on_road(state.x, state.y, state.length, state.width)
+    return state.present & ~on
+
+
+def ramp_end_reached(state: SceneState, road: RoadGeometry) -> NDArray[np.bool_]:
+    """``(B, V)`` bool: the reference point is still in the ramp lane where the tapered ramp
+    has become narrower than the vehicle (it ran out of acceleration lane without merging)."""
+    in_ramp = state.y >= road.merge_edge
+    return state.present & in_ramp & (road.ramp_width(state.x) < state.width)

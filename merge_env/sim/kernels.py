@@ -1,0 +1,932 @@
+"""Fused numba kernels of the simulator's hot loop (bit-identical to the numpy reference).
+
+:func:`sim_step_kernel` is one model-driven step of :func:`merge_env.sim.simulator.sim_step` for a
+scene with fixed leaders (``SimParams.leader0`` set: every sampled scene) and optional action
+overrides: driver models, dynamics (:func:`merge_env.sim.dynamics.step`) and the merge /
+interaction bookkeeping, looping over ``(B, V)`` once. :func:`observe_kernel` and :func:`events_kernel` compute what
+the environments need after a step (observations, collision / road events, time to collision and
+reward terms) in one pass. :func:`vector_step_kernel` is a whole step of
+:class:`merge_env.envs.vector_env.RampMergeVectorEnv` in one call (action checks, the step, autoreset
+from a sampled pool into env-owned buffers, events, rewards, observations); the kernels share
+row-range helpers (``_step_rows``, ``_events_rows``, ``_outputs_rows``, ``_observe_rows``), so each
+formula exists once. :func:`vector_step_kernel_parallel` runs blocks of rows on numba's threads
+(opt-in, see :mod:`merge_env.envs.vector_env`).
+
+Every formula repeats the numpy reference operation by operation (same association order, the
+``np.maximum`` / ``np.minimum`` NaN semantics, no fused multiply-add: ``@njit`` without
+``fastmath``; ``error_model="numpy"``: a division by zero gives inf / NaN as in numpy), so
+results are IEEE-identical to the numpy path. The ``cos`` / ``sin`` of the virtual leaders'
+stop-and-go wave phase are computed by numpy in the caller, since numpy's vectorised ``sin`` /
+``cos`` need not round like libm's (the vector env lets the kernel compute them where
+:func:`libm_trig_is_numpy` finds them equal).
+
+Scalars are passed packed in one float64 array (indices ``K_*`` below, filled by
+:func:`pack_constants`), which keeps the dispatch signature short and the compiled code shared by
+every preset. Compiled once per machine (``cache=True``; about 20 s of CPU for all of them on the
+2-core development machine, the threaded kernel another ~10 s on first use) and then loaded from
+the on-disk cache (about 1 s).
+"""
+
+from __future__ import annotations
+
+import math
+import types
+from typing import Any
+
+import numpy as np
+from numba import njit, prange
+from numpy.typing import NDArray
+
+__all__ = [
+    "N_CONST",
+    "events_kernel",
+    "libm_trig_is_numpy",
+    "observe_kernel",
+    "pack_constants",
+    "roll_events_kernel",
+    "sim_step_kernel",
+    "vector_outputs_kernel",
+    "vector_step_kernel",
+    "vector_step_kernel_parallel",
+]
+
+# ---------------------------------------------------------------- packed scalar constants
+K_DT = 0  # time.dt [s] (driver models)
+K_DDT = 1  # dyn.dt [s] (dynamics)
+K_W = 2  # lane width [m]
+K_MERGE = 3  # merge lane number (float)
+K_GORE = 4
+K_RAMP_END = 5
+K_STOP_X = 6
+K_RAMP_C = 7  # ramp lane centre [m]
+K_MERGE_C = 8  # merge lane centre [m]
+K_MERGE_EDGE = 9
+K_NOISE_GAIN = 10
+K_DELTA = 11
+K_BIAS = 12
+K_CGAP = 13
+K_CDV = 14
+K_CURG = 15
+K_CNUDGE = 16
+K_CSTAND = 17
+K_RHO = 18
+K_ENTER = 19
+K_SWITCH = 20
+K_URANGE = 21
+K_IGAP = 22
+K_PHEAD = 23
+K_PGAIN = 24
+K_YGAP = 25
+K_MINSP = 26
+K_NSPEED = 27
+K_FTIME = 28
+K_FMARGIN = 29
+K_FFACTOR = 30
+K_SDEC = 31
+K_SDECF = 32
+K_AMIN = 33
+K_AMAX = 34
+K_JERK = 35
+K_VYMAX = 36
+K_AYMAX = 37
+K_INTRUDE = 38
+K_COOP = 39
+K_TAPER_END = 40
+K_LEFT_EDGE = 41
+K_HORIZON = 42  # horizon steps (float)
+K_AMP = 43  # relative stop-and-go amplitude of the virtual leaders
+N_CONST = 44
+
+# plain-int copies of the enums (merge_env.sim.state)
+_APPROACH, _SEEK, _CHANGING, _MERGED = 0, 1, 2, 3
+_UNDECIDED, _YIELD, _PASS = 0, 1, 2
+
+
+def pack_constants(params: Any, intrude: float, coop_decel: float) -> NDArray[np.float64]:
+    """``(N_CONST,)`` float64 scalars of a :class:`merge_env.sim.simulator.SimParams` for the kernels."""
+    road, tm, hm, dyn = params.road, params.preset.target, params.preset.host, params.dyn
+    c = np.zeros(N_CONST)
+    c[K_DT], c[K_DDT], c[K_W] = params.time.dt, dyn.dt, road.lane_width
+    c[K_MERGE], c[K_GORE], c[K_RAMP_END] = road.merge_lane, road.gore, road.ramp_end
+    c[K_STOP_X], c[K_RAMP_C], c[K_MERGE_C] = params.stop_x, params.ramp_center, params.merge_center
+    c[K_MERGE_EDGE], c[K_NOISE_GAIN], c[K_DELTA] = road.merge_edge, params.noise_gain, params.drivers.delta
+    c[K_BIAS], c[K_CGAP], c[K_CDV], c[K_CURG] = tm.bias, tm.c_gap, tm.c_dv, tm.c_urgency
+    c[K_CNUDGE], c[K_CSTAND], c[K_RHO] = tm.c_nudge, tm.c_standoff, tm.noise_rho
+    c[K_ENTER], c[K_SWITCH], c[K_URANGE], c[K_IGAP] = tm.enter, tm.switch, tm.urgency_range, tm.interact_gap
+    c[K_PHEAD], c[K_PGAIN], c[K_YGAP] = tm.pass_headway, tm.pass_speed_gain, tm.yield_gap
+    c[K_MINSP], c[K_NSPEED], c[K_FTIME] = hm.min_space, hm.nudge_speed, hm.forced_time
+    c[K_FMARGIN], c[K_FFACTOR], c[K_SDEC], c[K_SDECF] = (hm.forced_margin, hm.forced_factor,
+                                                          hm.safe_decel, hm.safe_decel_forced)
+    c[K_AMIN], c[K_AMAX], c[K_JERK] = dyn.a_min, dyn.a_max, dyn.jerk_max
+    c[K_VYMAX], c[K_AYMAX], c[K_INTRUDE], c[K_COOP] = dyn.vy_max, dyn.ay_max, intrude, coop_decel
+    c[K_TAPER_END], c[K_LEFT_EDGE] = road.taper_end, road.left_edge
+    c[K_HORIZON] = params.time.horizon_steps
+    c[K_AMP] = params.preset.stop_and_go
+    return c
+
+
+# ---------------------------------------------------------------- scalar helpers
+@njit(cache=True, error_model="numpy")
+def _mx(a: float, b: float) -> float:
+    """``np.maximum`` of two scalars (NaN propagates)."""
+    if a != a:
+        return a
+    return a if a >= b else b
+
+
+@njit(cache=True, error_model="numpy")
+def _mn(a: float, b: float) -> float:
+    """``np.minimum`` of two scalars (NaN propagates)."""
+    if a != a:
+        return a
+    return a if a <= b else b
+
+
+@njit(cache=True, error_model="numpy")
+def _idm(v: float, gap: float, dv: float, v0: float, T: float, a: float, b: float, s0: float,
+         delta: float) -> float:
+    """:func:`merge_env.sim.drivers.idm_accel` for scalars (same operation order)."""
+    s_star = s0 + _mx(0.0, v * T + v * dv / (2.0 * math.sqrt(a * b)))
+    q = s_star / _mx(gap, 0.1)
+    r = v / v0
+    if delta == 4.0:
+        r = r * r
+        free = r * r
+    else:
+        free = r**delta
+    return a * (1.0 - free - q * q)
+
+
+@njit(cache=True, error_model="numpy")
+def _ramp_width(x: float, c: NDArray[np.float64]) -> float:
+    """:meth:`merge_env.road.RoadGeometry.ramp_width` for a scalar [m]."""
+    taper = max(c[K_TAPER_END] - c[K_RAMP_END], 1e-9)
+    frac = _mn(_mx((c[K_TAPER_END] - x) / taper, 0.0), 1.0)
+    return c[K_W] * frac
+
+
+# ---------------------------------------------------------------- the step
+_NO_SKIP = np.zeros(0, np.bool_)
+
+
+@njit(cache=True, error_model="numpy")
+def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes, pl, om, cph,
+              sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin, host_ext_all, c, acc,
+              cmd_vy, occ, vlx, vlv, t_n, kin_n, dflt_n, dint_n, dsmall_n, forced_n):
+    """Scenarios ``lo <= b < hi`` of :func:`sim_step_kernel`, except those with ``skip[b]`` (an
+    empty ``skip``: none): reads rows ``b`` of the inputs, writes rows ``b`` of the outputs
+    ``t_n ... forced_n`` (scratch ``acc, cmd_vy (V,)``, ``occ, vlx, vlv (L,)``); returns whether
+    an applied action was non-finite. Rows are independent of each other."""
+    x, y, v, a, vy = kin[0], kin[1], kin[2], kin[3], kin[4]
+    lc_t0, lc_y0, lc_dur, noise = dflt[0], dflt[1], dflt[2], dflt[3]
+    n_changes, pass_steps, standoff_steps, interaction_step, merge_step = (
+        dint[0], dint[1], dint[2], dint[3], dint[4])
+    host_mode, decision = dsmall[0], dsmall[1]
+    p_v0, p_T, p_a, p_b, p_s0, home_center = pf[0], pf[1], pf[2], pf[3], pf[4], pf[5]
+    crit_lead, crit_lag, p_lc_dur, p_nudge, host_desired, patience, courtesy = (
+        pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6])
+    leader0, vl_idx = pi[0], pi[1]
+    V = x.shape[1]
+    L = lanes.shape[0]
+    dt, ddt, w = c[K_DT], c[K_DDT], c[K_W]
+    merge_f, gore, ramp_end, delta = c[K_MERGE], c[K_GORE], c[K_RAMP_END], c[K_DELTA]
+    intrude, inf = c[K_INTRUDE], np.inf
+    amp = c[K_AMP]
+    x_n, y_n, v_n, a_n, vy_n = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
+    bad = False
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
+            continue
+        t_sec = t[b] * dt
+        for k in range(L):  # virtual leaders (simulator._sim_step_numpy's formulas)
+            vlx[k] = pl[0, b, k] + pl[1, b, k] * (t_sec + amp * (pl[2, b, k] - cph[b, k]) / om[b])
+            vlv[k] = pl[1, b, k] * (1.0 + amp * sph[b, k])
+        mode = host_mode[b]
+        xh, yh, vh, lh = x[b, 0], y[b, 0], v[b, 0], length[b, 0]
+        xt, vt, lt = x[b, 1], v[b, 1], length[b, 1]
+        # ---- car following behind the fixed leader (or the host reaching into the lane)
+        hwh = 0.5 * width[b, 0]
+        for k in range(L):
+            occ[k] = ((yh + hwh) > (lanes[k] - 1.0) * w + intrude) and ((yh - hwh) < lanes[k] * w - intrude)
+        if mode >= _CHANGING:
+            occ[L - 1] = True
+        gap_t = inf
+        dv_t = 0.0
+        acc[0] = 0.0
+        for i in range(1, V):
+            li = vl_idx[b, i]
+            ld = leader0[b, i]
+            xi = x[b, i]
+            if ld < 0:
+                g = vlx[li] - xi
+                vl = vlv[li]
+            else:
+                g = (x[b, ld] - length[b, ld]) - xi
+                vl = v[b, ld]
+            if occ[li] and xh > xi:
+                gh = (xh - lh) - xi
+                if gh < g:
+                    g = gh
+                    vl = vh
+            dvi = v[b, i] - vl
+            if i == 1:
+                gap_t, dv_t = g, dvi
+            acc[i] = _idm(v[b, i], g, dvi, p_v0[b, i], p_T[b, i], p_a[b, i], p_b[b, i], p_s0[b, i], delta)
+        # ---- interactive target
+        tg = (xh - lh - xt) / _mx(vt, 1.0)
+        d_end = ramp_end - xh
+        nz = c[K_RHO] * noise[b] + c[K_NOISE_GAIN] * eps[b]
+        urg = _mn(_mx(1.0 - d_end / c[K_URANGE], 0.0), 1.0)
+        nudge_l = (c[K_RAMP_C] - yh) / w
+        standoff = standoff_steps[b] * dt
+        u = (c[K_BIAS] + c[K_CGAP] * _mn(_mx(tg, -4.0), 4.0) + c[K_CDV] * (vh - vt)
+             + c[K_CURG] * urg + c[K_CNUDGE] * _mn(_mx(nudge_l, 0.0), 1.0)
+             + c[K_CSTAND] * _mn(_mx(standoff, 0.0), 10.0) + courtesy[b] + nz)
+        not_merged = mode != _MERGED
+        passed = xh < xt - lt - 1.0
+        active = (xh >= gore) and (abs(tg) < c[K_IGAP]) and not_merged and not passed
+        d_old = decision[b]
+        dec = d_old
+        if active:
+            if (d_old == _UNDECIDED and u > c[K_ENTER]) or (d_old == _PASS and u > c[K_SWITCH]):
+                dec = _YIELD
+            if (d_old == _UNDECIDED and u < -c[K_ENTER]) or (d_old == _YIELD and u < -c[K_SWITCH]):
+                dec = _PASS
+        if passed and not_merged and d_old != _UNDECIDED:
+            dec = _PASS
+        if (not not_merged) and (xh - lh > xt):
+            dec = _YIELD
+        n_ch = n_changes[b]
+        if dec != d_old and d_old != _UNDECIDED and dec != _UNDECIDED:
+            n_ch += 1
+        is_pass, is_yield = dec == _PASS, dec == _YIELD
+        T1, a1, b1, s01, v01 = p_T[b, 1], p_a[b, 1], p_b[b, 1], p_s0[b, 1], p_v0[b, 1]
+        acc_t = acc[1]
+        if is_pass:
+            acc_pass = _idm(vt, gap_t, dv_t, v01, T1 * c[K_PHEAD], a1 * c[K_PGAIN], b1, s01, delta)
+            acc_t = _mn(acc_pass, acc_t + 1.0)
+        if is_yield and not_merged:
+            acc_y = _idm(vt, xh - lh - xt - c[K_YGAP], vt - vh, v01, T1, a1, b1, s01, delta)
+            acc_t = _mn(acc_t, _mx(acc_y, -3.5))
+        # ---- merging host: merge-lane lead / lag by body centres
+        relh = xh - 0.5 * lh
+        lead, lead2, lag, lag2 = 0, 0, 0, 0
+        ba, ba2, bb, bb2 = inf, inf, inf, inf
+        for i in range(1, V):
+            if present[b, i] and math.floor(y[b, i] / w) + 1.0 == merge_f:
+                rel = (x[b, i] - 0.5 * length[b, i]) - relh
+                if rel > 0:
+                    if rel < ba:
+                        ba, lead = rel, i
+                    if i != 1 and rel < ba2:
+                        ba2, lead2 = rel, i
+                elif rel <= 0:
+                    if -rel < bb:
+                        bb, lag = -rel, i
+                    if i != 1 and -rel < bb2:
+                        bb2, lag2 = -rel, i
+        has_lead = ba < inf
+        has_lag = bb < inf
+        ps = pass_steps[b] + 1 if is_pass else 0
+        seeking = mode == _SEEK
+        f_old = forced[b]
+        if host_ext_all:
+            lg = lag if has_lag else 0
+            lag_gap = (xh - lh - x[b, lag]) if has_lag else inf
+            v_lag = v[b, lag] if has_lag else 0.0
+            acc_h = 0.0
+            vy_h = 0.0
+            lct0, lcy0, lcd, nmode, frc = lc_t0[b], lc_y0[b], lc_dur[b], mode, f_old
+        else:
+            hT, ha, hb, hs0, hdes = p_T[b, 0], p_a[b, 0], p_b[b, 0], p_s0[b, 0], host_desired[b]
+            a_free = _idm(vh, inf, 0.0, hdes, hT, ha, hb, hs0, delta)
+            a_end = _idm(vh, c[K_STOP_X] - xh, vh, hdes, hT, ha, hb, 0.5, delta)
+            drop = has_lag and lag == 1 and is_pass and (ps * dt > patience[b])
+            if drop:
+                lead = 1
+                has_lead = True
+                lag = lag2
+                has_lag = bb2 < inf
+            go = has_lead and lead == 1 and is_yield
+            if go:
+                lead = lead2
+                has_lead = ba2 < inf
+                lag = 1
+                has_lag = True
+            lead_gap = ((x[b, lead] - length[b, lead]) - xh) if has_lead else inf
+            lag_gap = (xh - lh - x[b, lag]) if has_lag else inf
+            v_lag = v[b, lag] if has_lag else 0.0
+            v_ld = v[b, lead] if has_lead else vh
+            a_idm = _idm(vh, lead_gap, vh - v_ld, hdes, hT, ha, hb, hs0, delta)
+            v_des = v_ld + 0.2 * _mn(_mx(lead_gap - (hs0 + vh * hT), -8.0), 8.0)
+            a_ctrl = _mn(_mx(v_des - vh, -2.5), _mx(ha, 1.5))
+            if lead_gap > 0.0:
+                a_aim = _mn(_mx(a_idm, -3.0), a_ctrl)
+            else:
+                a_aim = a_ctrl
+            if not has_lead:
+                a_aim = a_free
+            frc = f_old or (seeking and (d_end < c[K_FTIME] * vh + c[K_FMARGIN]))
+            f = c[K_FFACTOR] if frc else 1.0
+            lg = lag if has_lag else 0
+            a_lag = _idm(v_lag, lag_gap, v_lag - vh, p_v0[b, lg], p_T[b, lg], p_a[b, lg],
+                         p_b[b, lg], p_s0[b, lg], delta)
+            if not has_lag:
+                a_lag = 0.0
+            minsp = c[K_MINSP]
+            accept = (
+                seeking
+                and (lead_gap >= _mx(crit_lead[b] * _mx(vh, 1.0), minsp) * f)
+                and (lag_gap >= _mx(crit_lag[b] * _mx(v_lag, 1.0), minsp) * f)
+                and (lag_gap + _mn(vh - v_lag, 0.0) >= minsp * f)
+                and (a_lag >= -(c[K_SDECF] if frc else c[K_SDEC]))
+            )
+            if seeking:
+                acc_h = _mn(_mn(a_free, a_end), a_aim)
+            elif mode == _APPROACH:
+                acc_h = _mn(a_free, a_end)
+            else:
+                acc_h = a_idm
+            start = accept or (mode == _CHANGING and math.isnan(lc_t0[b]))
+            lct0 = t_sec if start else lc_t0[b]
+            lcy0 = yh if start else lc_y0[b]
+            dur = _mn(_mx(_mn(p_lc_dur[b] * (0.6 if frc else 1.0),
+                              2.0 * _mx(d_end, 0.0) / _mx(vh, 1.0)), 2.0), 10.0)
+            lcd = dur if start else lc_dur[b]
+            nmode = _CHANGING if accept else mode
+            y_goal = c[K_MERGE_C]
+            tau_next = (t_sec + dt - lct0) / lcd
+            changing = nmode == _CHANGING
+            if changing:
+                tt = _mn(_mx(tau_next, 0.0), 1.0)
+                prof = tt * tt * tt * (10.0 + tt * (-15.0 + 6.0 * tt))
+                vy_h = (lcy0 + (y_goal - lcy0) * prof - yh) / dt
+            elif nmode == _SEEK:
+                vy_h = _mn(_mx((c[K_RAMP_C] - p_nudge[b] - yh) / dt, -c[K_NSPEED]), c[K_NSPEED])
+            else:
+                vy_h = 0.0
+            if changing and tau_next >= 1.0:
+                nmode = _MERGED
+            if nmode == _APPROACH and xh >= gore:
+                nmode = _SEEK
+            if mode == _MERGED:
+                vy_h = _mn(_mx((y_goal - yh) / dt, -0.5), 0.5)
+        # ---- a cooperative lag (not the target) lets a seeking host in
+        if seeking and has_lag and lag != 1 and lag_gap > 0.0:
+            a_c = _idm(v_lag, lag_gap, v_lag - vh, p_v0[b, lg], p_T[b, lg], p_a[b, lg],
+                       p_b[b, lg], p_s0[b, lg], delta)
+            acc[lg] = _mn(acc[lg], _mx(a_c, -c[K_COOP]))
+        acc[1] = acc_t
+        acc[0] = acc_h
+        cmd_vy[0] = vy_h
+        for i in range(1, V):
+            cmd_vy[i] = _mn(_mx((home_center[b, i] - y[b, i]) / dt, -0.5), 0.5)
+        side = seeking and (xh > xt - lt) and (xh - lh < xt)
+        # ---- overrides and dynamics
+        dj = c[K_JERK] * ddt
+        dvy = c[K_AYMAX] * ddt
+        amin, amax, vymax = c[K_AMIN], c[K_AMAX], c[K_VYMAX]
+        for i in range(V):
+            ca, cv = acc[i], cmd_vy[i]
+            if use_act and act_mask[b, i]:
+                ca, cv = act[b, i, 0], act[b, i, 1]
+            if not (math.isfinite(ca) and math.isfinite(cv)):
+                bad = True
+            ai, vyi, vi, xi = a[b, i], vy[b, i], v[b, i], x[b, i]
+            an = _mn(_mx(ca, ai - dj), ai + dj)
+            an = _mn(_mx(an, amin), amax)
+            vyn = _mn(_mx(cv, vyi - dvy), vyi + dvy)
+            vyn = _mn(_mx(vyn, -vymax), vymax)
+            vn = vi + an * ddt
+            xn = xi + vi * ddt + 0.5 * an * ddt * ddt
+            if vn < 0.0:
+                xn = xi + vi * vi / _mx(-2.0 * an, 1e-12)
+                vn = 0.0
+            yn = y[b, i] + vyn * ddt
+            if not present[b, i]:
+                xn, yn, vn, an, vyn = xi, y[b, i], vi, 0.0, 0.0
+            if use_kin and kin_mask[b, i]:
+                xn, yn, vn = kin_over[b, i, 0], kin_over[b, i, 1], kin_over[b, i, 2]
+                an, vyn = kin_over[b, i, 3], kin_over[b, i, 4]
+            x_n[b, i], y_n[b, i], v_n[b, i], a_n[b, i], vy_n[b, i] = xn, yn, vn, an, vyn
+        tn = t[b] + 1
+        t_n[b] = tn
+        # ---- host phase from its position when a policy drives it
+        xhn, yhn = x_n[b, 0], y_n[b, 0]
+        if (use_act and act_mask[b, 0]) or (use_kin and kin_mask[b, 0]):
+            gm = _APPROACH if xhn < gore else _SEEK
+            if yhn - hwh < c[K_MERGE_EDGE] - intrude:
+                gm = _CHANGING
+            if abs(yhn - c[K_MERGE_C]) < 0.3 or (nmode == _MERGED and yhn < c[K_MERGE_EDGE]):
+                gm = _MERGED
+            nmode = gm
+        # ---- bookkeeping on the new state
+        ms = merge_step[b]
+        if ms < 0 and yhn < c[K_MERGE_EDGE]:
+            ms = tn
+        tg2 = (xhn - lh - x_n[b, 1]) / _mx(v_n[b, 1], 1.0)
+        ist = interaction_step[b]
+        if ist < 0 and xhn >= gore and abs(tg2) < c[K_IGAP]:
+            ist = tn
+        dsmall_n[0, b], dsmall_n[1, b] = nmode, dec
+        dflt_n[0, b], dflt_n[1, b], dflt_n[2, b], dflt_n[3, b] = lct0, lcy0, lcd, nz
+        forced_n[b] = frc
+        dint_n[0, b], dint_n[1, b] = n_ch, ps
+        dint_n[2, b] = standoff_steps[b] + (1 if side else 0)
+        dint_n[3, b], dint_n[4, b] = ist, ms
+    return bad
+
+
+@njit(cache=True, error_model="numpy")
+def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes,
+                    pl, om, cph, sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin,
+                    host_ext_all, c):
+    """One step of every scenario (see :func:`merge_env.sim.simulator.sim_step`).
+
+    Args (``B`` scenarios, ``V`` vehicles, ``L`` main lanes):
+        t: ``(B,)`` int64 steps since reset. kin: ``(5, B, V)`` ``x, y, v, a, vy`` of the
+            :class:`merge_env.sim.state.SceneState`. length, width: ``(B, V)`` [m]. present:
+            ``(B, V)`` bool.
+        dflt: ``(4, B)`` driver state ``lc_t0, lc_y0, lc_dur, noise``; dint: ``(5, B)`` int64
+            ``n_changes, pass_steps, standoff_steps, interaction_step, merge_step``; dsmall:
+            ``(2, B)`` int8 ``host_mode, decision``; forced: ``(B,)`` bool
+            (:class:`merge_env.sim.state.DriverState`).
+        pf: ``(6, B, V)`` IDM ``v0, T, a, b, s0`` and lane-keeping ``home_center``. pb:
+            ``(7, B)`` ``crit_lead, crit_lag, lc_dur, nudge, host_desired, patience, courtesy``.
+            pi: ``(2, B, V)`` int64 fixed leader slot (-1: virtual) and clipped lane index.
+            lanes: ``(L,)`` lane numbers (float). pl: ``(3, B, L)`` virtual leaders'
+            ``vl_x0`` [m], ``lane_speed`` [m/s] and ``cos(wave_phase)``; om: ``(B,)`` wave
+            angular frequency [rad/s]; cph, sph: ``(B, L)`` cos and sin of the wave phase now
+            (numpy's, so that the virtual leaders match the numpy path). eps: ``(B,)`` innovations. act_mask: ``(B, V)`` bool, act:
+            ``(B, V, 2)`` overriding actions (used if ``use_act``). kin_mask: ``(B, V)`` bool,
+            kin_over: ``(B, V, 5)`` kinematics ``x, y, v, a, vy`` imposed after the step (used if
+            ``use_kin``). host_ext_all: every host is externally driven (skip the host model).
+            c: packed constants (:func:`pack_constants`).
+
+    Returns:
+        ``(t, kin, dflt, dint, dsmall, forced, bad)``: the next state in the same layout and
+        whether any applied action was non-finite.
+    """
+    B, V = kin.shape[1], kin.shape[2]
+    L = lanes.shape[0]
+    t_n = np.empty(B, np.int64)
+    kin_n = np.empty((5, B, V))
+    dflt_n = np.empty((4, B))
+    dint_n = np.empty((5, B), np.int64)
+    dsmall_n = np.empty((2, B), np.int8)
+    forced_n = np.empty(B, np.bool_)
+    acc = np.empty(V)
+    cmd_vy = np.empty(V)
+    occ = np.empty(L, np.bool_)
+    vlx = np.empty(L)
+    vlv = np.empty(L)
+    bad = _step_rows(B - B, B, np.zeros(0, np.bool_), t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes,
+                     pl, om, cph, sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin,
+                     host_ext_all, c, acc, cmd_vy, occ, vlx, vlv, t_n, kin_n, dflt_n, dint_n,
+                     dsmall_n, forced_n)
+    return t_n, kin_n, dflt_n, dint_n, dsmall_n, forced_n, bad
+
+
+# ---------------------------------------------------------------- environment outputs
+@njit(cache=True, error_model="numpy", inline="always")
+def _observe_rows(lo, hi, x, y, v, a, vy, present, ego, other, frac, low, high, c, out):
+    """Rows ``lo <= b < hi`` of :func:`observe_kernel` into ``out``."""
+    V = x.shape[1]
+    row = np.zeros(35)
+    keys = np.empty(max(V - 3, 1))
+    order = np.empty(max(V - 3, 1), np.int64)
+    n = min(4, V - 3) if V > 3 else 0
+    for b in range(lo, hi):
+        xe, ye, ve, ae = x[b, ego], y[b, ego], v[b, ego], a[b, ego]
+        az = ae * 0.0
+        row[:] = 0.0
+        row[0] = xe - c[K_RAMP_END]
+        row[1] = ye - c[K_MERGE_EDGE]
+        row[2] = ve
+        row[3] = ae
+        row[4] = vy[b, ego]
+        for k in range(2):
+            s = other if k == 0 else 2
+            p = 1.0 if present[b, s] else 0.0
+            o = 5 + 5 * k
+            row[o] = (x[b, s] - xe) * p
+            row[o + 1] = (y[b, s] - ye) * p
+            row[o + 2] = (v[b, s] - ve) * p
+            row[o + 3] = (a[b, s] - az) * p
+            row[o + 4] = p
+        if n > 0:
+            m = V - 3
+            for j in range(m):  # stable insertion sort of |dx| (absent: inf)
+                s = j + 3
+                key = abs(x[b, s] - xe) if present[b, s] else np.inf
+                pos = j
+                while pos > 0 and keys[pos - 1] > key:
+                    keys[pos] = keys[pos - 1]
+                    order[pos] = order[pos - 1]
+                    pos -= 1
+                keys[pos] = key
+                order[pos] = s
+            for j in range(n):
+                s = order[j]
+                p = 1.0 if present[b, s] else 0.0
+                o = 15 + 4 * j
+                row[o] = (x[b, s] - xe) * p
+                row[o + 1] = (y[b, s] - ye) * p
+                row[o + 2] = (v[b, s] - ve) * p
+                row[o + 3] = p
+        row[31] = xe - c[K_GORE]
+        row[32] = _ramp_width(xe, c)
+        row[33] = 1.0 if ye < c[K_MERGE_EDGE] else 0.0
+        row[34] = frac[b]
+        for k in range(35):
+            out[b, k] = np.float32(_mn(_mx(row[k], low[k]), high[k]))
+
+
+@njit(cache=True, error_model="numpy")
+def observe_kernel(x, y, v, a, vy, present, ego, other, frac, low, high, c):
+    """Observation vectors ``(B, 35)`` float32 of slot ``ego`` (:func:`merge_env.envs.parallel_env.observe`).
+
+    Args:
+        x, y, v, a, vy, present: ``(B, V)`` scene arrays. ego / other: slots of the agent and of
+        the other agent. frac: ``(B,)`` elapsed fraction of the time limit. low, high: ``(35,)``
+        float64 bounds. c: packed constants.
+    """
+    B = x.shape[0]
+    out = np.zeros((B, 35), np.float32)
+    _observe_rows(0, B, x, y, v, a, vy, present, ego, other, frac, low, high, c, out)
+    return out
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _events_rows(lo, hi, skip, x, y, v, length, width, present, c, col, offr, rend, ttc):
+    """Rows ``lo <= b < hi`` of :func:`events_kernel` (except ``skip[b]``; empty: none) into
+    ``col (B, 2)``, ``offr``, ``rend``, ``ttc`` (``offr`` / ``rend`` untouched for an absent host)."""
+    V = x.shape[1]
+    me, le = c[K_MERGE_EDGE], c[K_LEFT_EDGE]
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
+            continue
+        for k in range(2):
+            if not present[b, k]:
+                col[b, k] = False
+                continue
+            xs, ys, ls, hs = x[b, k], y[b, k], length[b, k], 0.5 * width[b, k]
+            hit = False
+            for j in range(V):
+                if j == k or not present[b, j]:
+                    continue
+                if (xs > x[b, j] - length[b, j]) and (xs - ls < x[b, j]) and (
+                        abs(ys - y[b, j]) < hs + 0.5 * width[b, j]):
+                    hit = True
+                    break
+            col[b, k] = hit
+        xh, yh, wh = x[b, 0], y[b, 0], width[b, 0]
+        if present[b, 0]:
+            half = wh / 2.0
+            right = _mx(me + _ramp_width(xh, c), me)
+            on = ((yh - half) >= le - 1e-9) and ((yh + half) <= right + 1e-9)
+            offr[b] = not on
+            rend[b] = (yh >= me) and (_ramp_width(xh, c) < wh)
+        xt = x[b, 1]
+        lat = abs(yh - y[b, 1]) < 0.5 * (wh + width[b, 1])
+        if xh > xt:
+            gap = xh - length[b, 0] - xt
+            closing = v[b, 1] - v[b, 0]
+        else:
+            gap = xt - length[b, 1] - xh
+            closing = v[b, 0] - v[b, 1]
+        if not lat:
+            ttc[b] = np.inf
+        elif gap <= 0:
+            ttc[b] = 0.0
+        elif closing > 1e-9:
+            ttc[b] = gap / _mx(closing, 1e-9)
+        else:
+            ttc[b] = np.inf
+
+
+@njit(cache=True, error_model="numpy")
+def events_kernel(x, y, v, length, width, present, c):
+    """Per-scenario events after a step: ``(col_host, col_target, off_road, ramp_end, ttc)``.
+
+    ``col_*``: ``(B,)`` bool, the host / target body overlaps any other present vehicle
+    (:func:`merge_env.sim.dynamics.collisions_of`); ``off_road`` / ``ramp_end``: ``(B,)`` bool for the
+    host (:func:`merge_env.sim.dynamics.off_road`, :func:`merge_env.sim.dynamics.ramp_end_reached`);
+    ``ttc``: ``(B,)`` host-target time to collision [s] (``merge_env.sim.simulator._ttc``).
+    """
+    B = x.shape[0]
+    col = np.zeros((B, 2), np.bool_)
+    offr = np.zeros(B, np.bool_)
+    rend = np.zeros(B, np.bool_)
+    ttc = np.empty(B)
+    _events_rows(0, B, _NO_SKIP, x, y, v, length, width, present, c, col, offr, rend, ttc)
+    return col[:, 0].copy(), col[:, 1].copy(), offr, rend, ttc
+
+
+@njit(cache=True, error_model="numpy")
+def roll_events_kernel(x, y, length, width, present, c):
+    """Per-scenario ``(any_collision, host_bad)``, both ``(B,)`` bool, for the case generator.
+
+    ``any_collision``: some pair of present bodies overlaps (``collision_matrix(...).any()``);
+    ``host_bad``: the host is off the road or ran out of ramp (``off_road | ramp_end_reached``).
+    """
+    B, V = x.shape
+    col = np.zeros(B, np.bool_)
+    bad = np.zeros(B, np.bool_)
+    me, le = c[K_MERGE_EDGE], c[K_LEFT_EDGE]
+    for b in range(B):
+        hit = False
+        for i in range(V):
+            if not present[b, i]:
+                continue
+            xi, yi, li, hi = x[b, i], y[b, i], length[b, i], 0.5 * width[b, i]
+            for j in range(i + 1, V):
+                if present[b, j] and (xi > x[b, j] - length[b, j]) and (xi - li < x[b, j]) and (
+                        abs(yi - y[b, j]) < hi + 0.5 * width[b, j]):
+                    hit = True
+                    break
+            if hit:
+                break
+        col[b] = hit
+        if present[b, 0]:
+            xh, yh, wh = x[b, 0], y[b, 0], width[b, 0]
+            half = wh / 2.0
+            right = _mx(me + _ramp_width(xh, c), me)
+            on = ((yh - half) >= le - 1e-9) and ((yh + half) <= right + 1e-9)
+            bad[b] = (not on) or ((yh >= me) and (_ramp_width(xh, c) < wh))
+    return col, bad
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _outputs_rows(lo, hi, skip, px, x, a, vy, t, merge_step, max_steps, c, col, offr, rend, ttc,
+                  terms, reward, event, term, trunc):
+    """Rows ``lo <= b < hi`` of :func:`vector_outputs_kernel` from the events of
+    :func:`_events_rows`; rows with ``skip[b]`` (empty: none) get zeros and ``False``."""
+    hz = np.int64(c[K_HORIZON])
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
+            for k in range(7):
+                terms[k, b] = 0.0
+            reward[b] = 0.0
+            event[b] = 0
+            term[b] = False
+            trunc[b] = False
+            continue
+        ah, vyh = a[b, 0], vy[b, 0]
+        ms = merge_step[b]
+        col_h = col[b, 0]
+        r0 = 0.01 * (x[b, 0] - px[b, 0])
+        r1 = -0.005 * (ah * ah)
+        r2 = -0.01 * (vyh * vyh)
+        r3 = 1.0 if ms == t[b] else 0.0
+        r4 = -0.1 * (1.0 if ttc[b] < 2.0 else 0.0)
+        r5 = -10.0 * (1.0 if col_h else 0.0)
+        r6 = -10.0 * (1.0 if (offr[b] or rend[b]) else 0.0)
+        terms[0, b], terms[1, b], terms[2, b], terms[3, b] = r0, r1, r2, r3
+        terms[4, b], terms[5, b], terms[6, b] = r4, r5, r6
+        reward[b] = 0.0 + r0 + r1 + r2 + r3 + r4 + r5 + r6
+        ev = 0
+        if col_h or col[b, 1]:
+            ev = 1
+        elif offr[b]:
+            ev = 2
+        elif rend[b]:
+            ev = 3
+        elif ms >= 0 and t[b] >= ms + hz:
+            ev = 4
+        event[b] = ev
+        term[b] = ev > 0
+        trunc[b] = (ev == 0) and t[b] >= max_steps
+
+
+@njit(cache=True, error_model="numpy")
+def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_step, max_steps, c):
+    """Host-env outputs of every scenario after a step (:class:`merge_env.envs.vector_env.RampMergeVectorEnv`).
+
+    Args:
+        px: ``(B, V)`` positions before the step [m]. x ... present: the new scene. t: ``(B,)``
+        steps. merge_step: ``(B,)`` merge step (-1 before). max_steps: truncation limit.
+        c: packed constants.
+
+    Returns:
+        ``(terms (7, B), reward (B,), event (B,) int8, terminated (B,), truncated (B,))``: the
+        reward terms of :func:`merge_env.envs.parallel_env.reward_terms` for the host (in the order of
+        ``REWARD_TERMS``), their sum (same order, from 0), the event code (``vector_env.EVENTS``)
+        and the end flags.
+    """
+    B = x.shape[0]
+    col = np.zeros((B, 2), np.bool_)
+    offr = np.zeros(B, np.bool_)
+    rend = np.zeros(B, np.bool_)
+    ttc = np.empty(B)
+    _events_rows(0, B, _NO_SKIP, x, y, v, length, width, present, c, col, offr, rend, ttc)
+    terms = np.empty((7, B))
+    reward = np.empty(B)
+    event = np.zeros(B, np.int8)
+    term = np.zeros(B, np.bool_)
+    trunc = np.zeros(B, np.bool_)
+    _outputs_rows(0, B, _NO_SKIP, px, x, a, vy, t, merge_step, max_steps, c, col, offr, rend, ttc,
+                  terms, reward, event, term, trunc)
+    return terms, reward, event, term, trunc
+
+
+@njit(cache=True, error_model="numpy")
+def _vector_check(act, act_lo, act_hi, full):
+    """``(code, row)`` of the first bad host action (0: none), then the actions into ``full``."""
+    B = act.shape[0]
+    for b in range(B):
+        if not (math.isfinite(act[b, 0]) and math.isfinite(act[b, 1])):
+            return 1, b
+    for b in range(B):
+        if (act[b, 0] < act_lo[0] or act[b, 1] < act_lo[1] or act[b, 0] > act_hi[0]
+                or act[b, 1] > act_hi[1]):
+            return 2, b
+    for b in range(B):
+        full[b, 0, 0] = act[b, 0]
+        full[b, 0, 1] = act[b, 1]
+    return 0, 0
+
+
+@njit(cache=True, error_model="numpy")
+def _vector_reset(need, src0, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, length, width, present,
+                  pf, pb, pi, pl, om, ext_f, ext_i, q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced,
+                  q_len, q_wid, q_pres, q_pf, q_pb, q_pi, q_pl, q_om, q_ext_f, q_ext_i):
+    """Rows ``src0, src0 + 1, ...`` of the pool ``q_*`` into the rows flagged in ``need``."""
+    B, V = kin_n.shape[1], kin_n.shape[2]
+    L = pl.shape[2]
+    j = 0
+    for b in range(B):
+        if not need[b]:
+            continue
+        s = src0 + j
+        j += 1
+        t_n[b] = q_t[s]
+        for k in range(5):
+            for i in range(V):
+                kin_n[k, b, i] = q_kin[k, s, i]
+        for k in range(4):
+            dflt_n[k, b] = q_dflt[k, s]
+        for k in range(5):
+            dint_n[k, b] = q_dint[k, s]
+        dsm_n[0, b], dsm_n[1, b] = q_dsm[0, s], q_dsm[1, s]
+        forced_n[b] = q_forced[s]
+        for i in range(V):
+            length[b, i], width[b, i], present[b, i] = q_len[s, i], q_wid[s, i], q_pres[s, i]
+            for k in range(6):
+                pf[k, b, i] = q_pf[k, s, i]
+            pi[0, b, i], pi[1, b, i] = q_pi[0, s, i], q_pi[1, s, i]
+        for k in range(7):
+            pb[k, b] = q_pb[k, s]
+        for k in range(3):
+            for i in range(L):
+                pl[k, b, i] = q_pl[k, s, i]
+        om[b] = q_om[s]
+        for k in range(ext_f.shape[1]):
+            ext_f[b, k] = q_ext_f[s, k]
+        for k in range(ext_i.shape[1]):
+            ext_i[b, k] = q_ext_i[s, k]
+
+
+@njit(cache=True, error_model="numpy")
+def _vector_after(lo, hi, need, px, t_n, kin_n, dint_n, length, width, present, om, ext_f,
+                  max_steps, low, high, c, col, offr, rend, ttc, terms, reward, event, term, trunc,
+                  obs, ph_n, trig, cph, sph):
+    """Rows ``lo <= b < hi`` after the step: events, reward terms, end flags (rows flagged in
+    ``need``: zeros), observations and the next wave phase (with ``trig``, also its cosine and
+    sine into ``cph``, ``sph``); returns how many rows ended."""
+    L = ph_n.shape[1]
+    x, y, v, a, vy = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
+    _events_rows(lo, hi, need, x, y, v, length, width, present, c, col, offr, rend, ttc)
+    _outputs_rows(lo, hi, need, px, x, a, vy, t_n, dint_n[4], max_steps, c, col, offr, rend, ttc,
+                  terms, reward, event, term, trunc)
+    frac = np.empty(hi)  # rows lo.. used
+    n_end = 0
+    dt = c[K_DT]
+    for b in range(lo, hi):
+        frac[b] = t_n[b] / max_steps
+        if term[b] or trunc[b]:
+            n_end += 1
+        for k in range(L):
+            ph = om[b] * (t_n[b] * dt) + ext_f[b, 2 + k]
+            ph_n[b, k] = ph
+            if trig:
+                cph[b, k] = math.cos(ph)
+                sph[b, k] = math.sin(ph)
+    _observe_rows(lo, hi, x, y, v, a, vy, present, 0, 1, frac, low, high, c, obs)
+    return n_end
+
+
+def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
+                 t, kin, dflt, dint, dsm, forced, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n,
+                 length, width, present, pf, pb, pi, pl, om, ext_f, ext_i,
+                 ro_t, ro_len, ro_wid, ro_pres, q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb,
+                 q_pi, q_pl, q_om, q_ext_f, q_ext_i,
+                 lanes, cph, sph, eps, ph_n, max_steps, low, high, c, chunk, trig):
+    """One step of :class:`merge_env.envs.vector_env.RampMergeVectorEnv` in one call.
+
+    Checks the host actions ``act (B, 2)`` (finite, within ``[act_lo, act_hi]``), steps every
+    scenario not flagged in ``need`` from the state ``t ... forced`` into the env-owned buffers
+    ``t_n ... forced_n`` (:func:`_step_rows`, host actions through ``full (B, V, 2)`` /
+    ``mask``), then (NEXT_STEP autoreset) writes rows ``src0, src0 + 1, ...`` of the sampled pool
+    ``q_*`` into the flagged rows, in order: the new state and, in place, the episode arrays
+    ``length, width, present``, the packed parameters ``pf, pb, pi, pl, om`` and the extra
+    parameters ``ext_f (B, 2 + L)`` (traffic speed, wave period, wave phase) and ``ext_i
+    (B, 1 + V)`` (seed, lane index). Computes events, reward terms, end flags (reset rows: zeros
+    and ``False``), observations of the new state and the wave phase ``ph_n (B, L)`` of the
+    next step (with ``trig``: its cosine and sine, in place into ``cph``, ``sph``; for a libm whose
+    ``cos`` / ``sin`` equal numpy's, see :func:`libm_trig_is_numpy`). Nothing is written before
+    the checks pass, and nothing but ``t_n ... forced_n``
+    before the step is known to have applied only finite actions. ``ro_t, ro_len, ro_wid,
+    ro_pres`` are read-only views of ``t, length, width, present`` (so that the step shares the
+    compiled :func:`_step_rows` of :func:`sim_step_kernel`, which gets read-only state). Rows are processed in blocks
+    of ``chunk`` (in parallel in :func:`vector_step_kernel_parallel`; the values do not depend
+    on the blocks).
+
+    Returns:
+        ``(code, row, terms (7, B), reward, event, terminated, truncated, obs (B, 35) float32,
+        n_ended)``: ``code`` 0 on success, 1 non-finite action of scenario ``row``, 2 action of
+        ``row`` outside the bounds, 3 a non-finite applied (model) action; ``n_ended`` counts the
+        scenarios that terminated or were truncated (reset on the next step).
+    """
+    B, V = kin.shape[1], kin.shape[2]
+    L = lanes.shape[0]
+    terms = np.zeros((7, B))
+    reward = np.zeros(B)
+    event = np.zeros(B, np.int8)
+    term = np.zeros(B, np.bool_)
+    trunc = np.zeros(B, np.bool_)
+    obs = np.zeros((B, 35), np.float32)
+    code, row = _vector_check(act, act_lo, act_hi, full)
+    if code:
+        return code, row, terms, reward, event, term, trunc, obs, 0
+    nch = (B + chunk - 1) // chunk
+    bad = np.zeros(nch, np.bool_)
+    yes = B > 0  # a run-time bool: the same _step_rows specialisation as sim_step_kernel's
+    for ch in prange(nch):
+        lo = ch * chunk
+        bad[ch] = _step_rows(lo, min(B, lo + chunk), need, ro_t, kin, ro_len, ro_wid, ro_pres,
+                             dflt, dint, dsm, forced, pf, pb, pi, lanes, pl, om, cph, sph, eps, mask,
+                             full, yes, np.zeros((1, 1), np.bool_), np.zeros((1, 1, 5)), not yes, yes,
+                             c, np.empty(V), np.empty(V),
+                             np.empty(L, np.bool_), np.empty(L), np.empty(L), t_n, kin_n, dflt_n,
+                             dint_n, dsm_n, forced_n)
+    if bad.any():
+        return 3, 0, terms, reward, event, term, trunc, obs, 0
+    _vector_reset(need, src0, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, length, width, present,
+                  pf, pb, pi, pl, om, ext_f, ext_i, q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced,
+                  q_len, q_wid, q_pres, q_pf, q_pb, q_pi, q_pl, q_om, q_ext_f, q_ext_i)
+    col = np.zeros((B, 2), np.bool_)
+    offr = np.zeros(B, np.bool_)
+    rend = np.zeros(B, np.bool_)
+    ttc = np.empty(B)
+    ends = np.zeros(nch, np.int64)
+    for ch in prange(nch):
+        lo = ch * chunk
+        ends[ch] = _vector_after(lo, min(B, lo + chunk), need, kin[0], t_n, kin_n, dint_n, length,
+                                 width, present, om, ext_f, max_steps, low, high, c, col, offr, rend,
+                                 ttc, terms, reward, event, term, trunc, obs, ph_n, trig, cph, sph)
+    return 0, 0, terms, reward, event, term, trunc, obs, ends.sum()
+
+
+def _named(fn: Any, name: str) -> Any:
+    """A copy of function ``fn`` called ``name`` (its own entry in numba's on-disk cache, which is
+    keyed by the function's name)."""
+    f = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
+    f.__qualname__, f.__doc__, f.__module__ = name, fn.__doc__, fn.__module__
+    return f
+
+
+vector_step_kernel = njit(cache=True, error_model="numpy")(_named(_vector_step, "vector_step_kernel"))
+"""Serial :func:`_vector_step` (``prange`` runs as ``range``)."""
+vector_step_kernel_parallel = njit(cache=True, error_model="numpy", parallel=True)(
+    _named(_vector_step, "vector_step_kernel_parallel"))
+"""Threaded :func:`_vector_step`: blocks of rows over numba's threads (compiled on first use)."""
+
+
+@njit(cache=True, error_model="numpy")
+def _libm_trig(x):
+    c = np.empty_like(x)
+    s = np.empty_like(x)
+    for i in range(x.shape[0]):
+        c[i] = math.cos(x[i])
+        s[i] = math.sin(x[i])
+    return c, s
+
+
+_TRIG_OK: list[bool] = []
+
+
+def libm_trig_is_numpy() -> bool:
+    """Whether the kernels' ``math.cos`` / ``math.sin`` equal ``np.cos`` / ``np.sin`` bit for bit
+    on a sample of wave phases (checked once per process; the simulator's reference path uses
+    numpy's, which a numpy with its own vectorised float64 ``sin`` / ``cos`` would not match)."""
+    if not _TRIG_OK:
+        rng = np.random.default_rng(2024)
+        x = np.concatenate([rng.uniform(0.0, 2.0 * np.pi, 40000), rng.uniform(0.0, 2000.0, 40000),
+                            np.arange(4000) * (np.pi / 256)])
+        c, s = _libm_trig(x)
+        _TRIG_OK.append(bool(np.array_equal(c, np.cos(x)) and np.array_equal(s, np.sin(x))))
+    return _TRIG_OK[0]

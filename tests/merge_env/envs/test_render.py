@@ -1,0 +1,62 @@
+import imageio.v2 as imageio
+import numpy as np
+import pytest
+
+from merge_env.envs.gym_env import RampMergeEnv
+from merge_env.envs.parallel_env import RampMergeParallelEnv
+from merge_env.envs.render import COLORS, render_episode_gif, render_frame
+from merge_env.sim.simulator import simulate_case
+from merge_env.sim.state import SceneState
+
+
+def test_rgb_array_frame_shows_host_and_target():
+    env = RampMergeParallelEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    colours = {tuple(c) for c in frame.reshape(-1, 3)}
+    assert COLORS["host"] in colours and COLORS["road"] in colours
+
+
+def test_planted_vehicle_drawn_where_it_is():
+    from merge_env.road import RoadGeometry
+
+    road = RoadGeometry.i80()
+    sc = SceneState.create(x=[[150.0]], y=[[float(road.lane_center(7))]], v=[[0.0]], length=5.0, width=2.0)
+    img = render_frame(sc, road, view=100.0, width_px=500)  # 5 px per m, host centred
+    _rows, cols = np.nonzero((img == COLORS["host"]).all(axis=-1))
+    assert 250 - 26 <= cols.min() and cols.max() <= 250  # body spans x in [145, 150] m
+    assert cols.max() - cols.min() >= 20
+
+
+def test_gif_of_case_and_of_env_episode(tmp_path):
+    case, _ = simulate_case(2)
+    p = render_episode_gif(case, tmp_path / "case.gif", step=10)
+    frames = imageio.mimread(p)
+    assert len(frames) == len(range(case.first_frame, case.last_frame + 1, 10))
+    env = RampMergeEnv(render_mode="rgb_array")
+    env.reset(seed=1)
+    shots = [env.render()]
+    for _ in range(5):
+        env.step(np.zeros(2, np.float32))
+        shots.append(env.render())
+    p2 = render_episode_gif(shots, tmp_path / "env.gif")
+    assert len(imageio.mimread(p2)) == 6
+    p3 = render_episode_gif(env.episode_frames, tmp_path / "scenes.gif", road=env.road)
+    assert len(imageio.mimread(p3)) == 6
+    with pytest.raises(ValueError, match="no frames"):
+        render_episode_gif([], tmp_path / "empty.gif")
+
+
+def test_human_mode_updates_a_window_headless():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    env = RampMergeParallelEnv(render_mode="human")
+    env.reset(seed=0)
+    assert env.render() is None
+    from merge_env.envs import render as R
+
+    assert "im" in R._FIG
+    env.close()
+    assert "im" not in R._FIG

@@ -1,0 +1,96 @@
+"""What-if queries: K plans -> (K, M) probabilities, prototypes and criticalities, purely."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from merge_env.prediction.prototypes import make_host_plans
+from merge_env.prediction.queries import build_queries
+from merge_env.prediction.whatif import WhatIfResult, what_if
+from merge_env.road import RoadGeometry
+from predictors.baselines import ConstantVelocityPredictor
+from predictors.conformance import make_synthetic_samples
+from predictors.irl import IRLPredictor
+
+ROAD = RoadGeometry.i80()
+
+
+@pytest.fixture(scope="module")
+def scene():
+    s = make_synthetic_samples(8, 4, seed=11)
+    model = IRLPredictor(max_iter=50).fit(s)
+    i = 5
+    return s.queries.history[i].copy(), s.queries.dims[i].copy(), model
+
+
+def test_what_if_matches_direct_queries(scene) -> None:
+    hist, dims, model = scene
+    plans, names = make_host_plans(hist, dims, ROAD, kinds=("merge_ahead", "merge_behind", "wait", "abort", "keep"))
+    hist0, dims0, plans0 = hist.copy(), dims.copy(), plans.copy()
+    res = what_if(hist, dims, plans, model, ROAD, plan_names=names)
+    assert isinstance(res, WhatIfResult)
+    k, t = plans.shape[:2]
+    assert res.probs.shape == (k, 4) and res.criticality.shape == (k, 4)
+    assert res.prototypes.shape == (k, 4, t, 2) and res.infeasible.shape == (k, 4)
+    assert res.plan_names == names and res.pattern_names == model.pattern_names_
+    np.testing.assert_allclose(res.probs.sum(1), 1.0, atol=1e-12)
+    # same answer as building the K queries by hand and predicting
+    q = build_queries(np.repeat(hist[None], k, 0), np.repeat(dims[None], k, 0), plans, ROAD)
+    np.testing.assert_allclose(res.probs, model.predict_proba(q), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(res.prototypes[..., 0], q.prototypes, rtol=1e-12)
+    np.testing.assert_array_equal(res.prototypes[..., 1], hist[1, -1, 1])  # target's lane position
+    np.testing.assert_allclose(res.criticality, q.criticality, rtol=1e-9)
+    # inputs untouched; the result is read-only
+    assert np.array_equal(hist, hist0) and np.array_equal(dims, dims0) and np.array_equal(plans, plans0)
+    with pytest.raises(ValueError):
+        res.probs[0, 0] = 1.0
+    assert res.expected_criticality().shape == (k,)
+    assert len(res.most_likely()) == k
+    # the plan changes the answer: merging ahead vs aborting
+    assert not np.allclose(np.log(res.probs[0]), np.log(res.probs[3]))
+    assert not np.allclose(res.criticality[0], res.criticality[3])
+
+
+def test_single_plan_and_default_names(scene) -> None:
+    hist, dims, _ = scene
+    plans, _ = make_host_plans(hist, dims, ROAD)
+    res = what_if(hist, dims, plans[0], ConstantVelocityPredictor(scale=1.0).fit(make_synthetic_samples(2, 2)), ROAD)
+    assert res.probs.shape == (1, 4) and res.plan_names == ("plan_0",)
+
+
+def test_what_if_validates_inputs(scene) -> None:
+    hist, dims, model = scene
+    plans, _ = make_host_plans(hist, dims, ROAD)
+    with pytest.raises(ValueError, match="history"):
+        what_if(hist[:2], dims, plans, model, ROAD)
+    with pytest.raises(ValueError, match="dims"):
+        what_if(hist, dims[:2], plans, model, ROAD)
+    with pytest.raises(ValueError, match="steps"):
+        what_if(hist, dims, plans[:, :10], model, ROAD)
+    with pytest.raises(ValueError, match="plan names"):
+        what_if(hist, dims, plans, model, ROAD, plan_names=["a"])
+    with pytest.raises(ValueError, match="predict_proba"):
+        what_if(hist, dims, plans, object(), ROAD)  # type: ignore[arg-type]
+    bad = plans.copy()
+    bad[0, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        what_if(hist, dims, bad, model, ROAD)
+
+
+def test_env_what_if_does_not_change_the_env(scene) -> None:
+    from merge_env.envs.gym_env import RampMergeEnv
+
+    _, _, model = scene
+    env = RampMergeEnv()
+    env.reset(seed=3)
+    for _ in range(5):
+        env.step(env.action_space.sample() * 0)
+    hist, dims = env.scene_history()
+    plans, names = make_host_plans(hist, dims, env.road)
+    res = env.what_if(plans, model)
+    assert res.probs.shape == (len(names), 4)
+    hist2, dims2 = env.scene_history()
+    assert np.array_equal(hist, hist2) and np.array_equal(dims, dims2)
+    # the same query from the function gives the same answer
+    np.testing.assert_array_equal(res.probs, what_if(hist, dims, plans, model, env.road).probs)

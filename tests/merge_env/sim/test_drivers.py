@@ -1,0 +1,91 @@
+import numpy as np
+import pytest
+
+from merge_env.sim.drivers import (
+    PRESETS,
+    TargetModel,
+    get_preset,
+    idm_accel,
+    lane_change_profile,
+    sample_driver_params,
+    update_decision,
+)
+from merge_env.sim.dynamics import DynamicsParams, step
+from merge_env.sim.state import SceneState, TargetDecision
+
+IDM = dict(v0=30.0, T=1.5, a=1.0, b=1.5, s0=2.0)
+
+
+def _run_follower(leader_x, leader_v, v_init, n):
+    """Simulate one IDM follower behind a (constant-speed) leader with the real dynamics."""
+    dyn = DynamicsParams()
+    sc = SceneState.create(x=[[0.0]], y=[[0.0]], v=[[v_init]], length=4.5, width=1.8)
+    for k in range(n):
+        lx = leader_x + leader_v * k * dyn.dt
+        gap = np.array([[lx - 4.5 - sc.x[0, 0]]]) if np.isfinite(leader_x) else np.array([[np.inf]])
+        acc = idm_accel(sc.v, gap, sc.v - leader_v, **IDM)
+        sc = step(sc, np.stack([acc, np.zeros_like(acc)], axis=-1), dyn)
+    return sc
+
+
+def test_follower_stops_at_jam_distance_behind_stopped_leader():
+    sc = _run_follower(leader_x=60.0, leader_v=0.0, v_init=10.0, n=1500)
+    gap = 60.0 - 4.5 - sc.x[0, 0]
+    assert sc.v[0, 0] < 1e-3
+    assert gap == pytest.approx(IDM["s0"], abs=0.05)
+
+
+def test_free_vehicle_converges_to_desired_speed():
+    sc = _run_follower(leader_x=np.inf, leader_v=0.0, v_init=5.0, n=3000)
+    # IDM free road: v -> v0 (delta = 4 approaches slowly at the end)
+    assert sc.v[0, 0] == pytest.approx(IDM["v0"], rel=0.02)
+
+
+def test_idm_equilibrium_has_zero_acceleration():
+    v = 10.0
+    s_eq = (IDM["s0"] + v * IDM["T"]) / np.sqrt(1 - (v / IDM["v0"]) ** 4)
+    assert idm_accel(np.array(v), np.array(s_eq), np.array(0.0), **IDM) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_lane_change_profile_endpoints_and_symmetry():
+    s = lane_change_profile(np.array([-1.0, 0.0, 0.5, 1.0, 2.0]))
+    assert s.tolist() == [0.0, 0.0, 0.5, 1.0, 1.0]
+
+
+def test_hysteresis_rule():
+    m = TargetModel(enter=0.4, switch=1.0)
+    U, Y, P = (int(TargetDecision.UNDECIDED), int(TargetDecision.YIELD), int(TargetDecision.PASS))
+    dec = np.array([U, U, U, Y, Y, P, P, U], np.int8)
+    u = np.array([0.5, -0.5, 0.2, -0.8, -1.2, 0.8, 1.2, 5.0])
+    active = np.array([True] * 7 + [False])
+    assert update_decision(m, dec, u, active).tolist() == [Y, P, U, Y, P, P, Y, U]
+
+
+def test_presets_and_their_speed_ranges():
+    assert set(PRESETS) == {"i80_congested", "us101_moderate", "free_flow"}
+    lo = {k: p.traffic_speed[2] for k, p in PRESETS.items()}
+    hi = {k: p.traffic_speed[3] for k, p in PRESETS.items()}
+    assert (lo["i80_congested"], hi["i80_congested"]) == (5.0, 10.0)
+    assert (lo["us101_moderate"], hi["us101_moderate"]) == (12.0, 18.0)
+    assert lo["free_flow"] > hi["us101_moderate"]
+    with pytest.raises(ValueError, match="unknown preset"):
+        get_preset("nope")
+
+
+def test_sampling_is_seeded_and_heterogeneous():
+    p = get_preset("i80_congested")
+    a = sample_driver_params(p, np.random.default_rng(3), 4, 13, 2)
+    b = sample_driver_params(p, np.random.default_rng(3), 4, 13, 2)
+    assert np.array_equal(a.T, b.T) and np.array_equal(a.crit_lag, b.crit_lag)
+    assert np.std(a.T) > 0.05
+    # log-normal critical gaps with the I-80 medians (0.24 s lead, 0.34 s lag)
+    big = sample_driver_params(p, np.random.default_rng(0), 20000, 1, 2)
+    assert np.median(big.crit_lead) == pytest.approx(0.24, rel=0.05)
+    assert np.median(big.crit_lag) == pytest.approx(0.34, rel=0.05)
+
+
+def test_invalid_model_config_raises():
+    with pytest.raises(ValueError, match=r"TargetModel\.switch"):
+        TargetModel(enter=1.0, switch=0.5)
+    with pytest.raises(ValueError, match=r"TargetModel\.bias"):
+        TargetModel(bias=float("nan"))

@@ -1,0 +1,242 @@
+"""The fused numba kernels agree bit for bit with the numpy reference path."""
+
+from dataclasses import fields
+
+import numpy as np
+import pytest
+
+import merge_env.sim.simulator as sim_mod
+from merge_env.envs.gym_env import RampMergeEnv
+from merge_env.envs.parallel_env import RampMergeParallelEnv, observe
+from merge_env.envs.vector_env import RampMergeVectorEnv
+from merge_env.sim.dynamics import collisions_of, off_road, ramp_end_reached
+from merge_env.sim.simulator import (
+    Override,
+    kernel_consts,
+    sample_scenarios,
+    sim_step,
+    simulate_cases,
+)
+from merge_env.sim.state import HOST, TARGET
+
+
+@pytest.fixture
+def numpy_path(monkeypatch):
+    """Context: force the numpy reference path inside the test."""
+
+    class _Ctx:
+        def __enter__(self):
+            monkeypatch.setattr(sim_mod, "_KERNELS", False)
+
+        def __exit__(self, *exc):
+            monkeypatch.setattr(sim_mod, "_KERNELS", None)
+
+    return _Ctx()
+
+
+def _same(a, b, path=""):
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            _same(a[k], b[k], f"{path}/{k}")
+    elif isinstance(a, tuple | list):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _same(x, y, f"{path}[{i}]")
+    elif isinstance(a, np.ndarray):
+        assert a.shape == b.shape and a.dtype == b.dtype, path
+        assert np.array_equal(a, b, equal_nan=True), path
+    else:
+        assert a == b or (a != a and b != b), (path, a, b)
+
+
+def _state_equal(s1, s2):
+    for part in ("scene", "drivers"):
+        for f in fields(getattr(s1, part)):
+            _same(getattr(getattr(s1, part), f.name), getattr(getattr(s2, part), f.name), f.name)
+
+
+def test_kernels_are_available():
+    assert sim_mod._kernels()
+
+
+@pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate", "free_flow"])
+def test_simulate_cases_identical(preset, numpy_path):
+    seeds = [3, 17, 101, 2024]
+    fast, c_fast = simulate_cases(seeds, preset)
+    with numpy_path:
+        ref, c_ref = simulate_cases(seeds, preset)
+    assert c_fast == c_ref and len(fast) == len(ref)
+    for a, b in zip(fast, ref):
+        assert a.equals(b) and a.meta == b.meta
+
+
+def test_sim_step_with_overrides_identical(numpy_path):
+    sim0, params, eps = sample_scenarios(range(8), n_steps=80)
+    B, V = sim0.scene.x.shape
+    rng = np.random.default_rng(0)
+    for masks in ([HOST], [HOST, TARGET], [TARGET], []):
+        mask = np.zeros((B, V), bool)
+        mask[:, masks] = True
+        mask[0] = False  # one scenario model-driven
+        a, b = sim0, sim0
+        for k in range(80):
+            act = np.stack([rng.uniform(-4, 3, (B, V)), rng.uniform(-1.5, 1.0, (B, V))], -1)
+            ov = Override(act_mask=mask, actions=act)
+            a = sim_step(a, params, eps[:, k], ov)
+            with numpy_path:
+                b = sim_step(b, params, eps[:, k], ov)
+            _state_equal(a, b)
+
+
+def test_sim_step_with_kinematic_overrides_identical(numpy_path):
+    """Host placed kinematically (as branch, the closed loop and eval.rl do), with and without
+    a presence override and action overrides of the target."""
+    sim0, params, eps = sample_scenarios(range(6), n_steps=60)
+    B, V = sim0.scene.x.shape
+    for act_target, rows in ((False, slice(None)), (True, slice(1, None))):
+        kmask = np.zeros((B, V), bool)
+        kmask[rows, HOST] = True
+        amask = np.zeros((B, V), bool)
+        amask[:, TARGET] = act_target
+        a = b = sim0
+        for k in range(60):
+            sc = a.scene
+            kin = np.zeros((B, V, 5))
+            kin[:, HOST] = np.stack([sc.x[:, HOST] + 0.6 + 0.01 * k, sc.y[:, HOST] - 0.03, sc.v[:, HOST],
+                                     np.full(B, 0.1), np.full(B, -0.3)], -1)
+            act = np.zeros((B, V, 2))
+            act[:, TARGET, 0] = -0.5
+            pres = np.ones((B, V), bool) if k % 2 else None
+            ov = Override(act_mask=amask if act_target else None, actions=act if act_target else None,
+                          kin_mask=kmask, kin=kin, present=pres)
+            a = sim_step(a, params, eps[:, k], ov)
+            with numpy_path:
+                b = sim_step(b, params, eps[:, k], ov)
+            _state_equal(a, b)
+
+
+def test_observation_and_event_kernels_identical():
+    sim, params, eps = sample_scenarios(range(50), n_steps=60)
+    c = kernel_consts(params)
+    for k in range(60):
+        sim = sim_step(sim, params, eps[:, k])
+        sc = sim.scene
+        frac = sc.t / 300
+        for ego, other in ((HOST, TARGET), (TARGET, HOST)):
+            _same(observe(sc, params.road, ego, other, frac, c), observe(sc, params.road, ego, other, frac))
+        col_h, col_t, offr, rend, ttc = sim_mod._kernels().events_kernel(
+            sc.x, sc.y, sc.v, sc.length, sc.width, sc.present, c)
+        cm = collisions_of(sc, (HOST, TARGET))
+        _same((col_h, col_t), (cm[:, 0], cm[:, 1]))
+        _same(offr, off_road(sc, params.road)[:, HOST])
+        _same(rend, ramp_end_reached(sc, params.road)[:, HOST])
+        _same(ttc, sim_mod._ttc(sc))
+
+
+def test_batched_sampling_identical(monkeypatch):
+    seeds = [0, 5, 99, 2**40 + 1]
+    a = sample_scenarios(seeds, "us101_moderate", n_steps=7)
+    monkeypatch.setattr(sim_mod, "_AFFINE_UNIFORM", False)
+    b = sample_scenarios(seeds, "us101_moderate", n_steps=7)
+    _state_equal(a[0], b[0])
+    _same(a[2], b[2])
+    for f in fields(a[1].drivers):
+        _same(getattr(a[1].drivers, f.name), getattr(b[1].drivers, f.name), f.name)
+    for name in ("vl_x0", "seeds", "home_center", "lane_idx", "leader0"):
+        _same(getattr(a[1], name), getattr(b[1], name), name)
+
+
+def _run_envs():
+    rng = np.random.default_rng(1)
+    out = []
+    env = RampMergeEnv()
+    out.append(env.reset(seed=3)[0])
+    for k in range(150):
+        res = env.step(np.array([rng.uniform(-3, 2), rng.uniform(-1.5, 0.5)], np.float32))
+        out.append(res)
+        if res[2] or res[3]:
+            out.append(env.reset(seed=k)[0])
+    penv = RampMergeParallelEnv()
+    out.append(penv.reset(seed=4)[0])
+    for k in range(150):
+        out.append(penv.step({"host": np.array([rng.uniform(-3, 2), rng.uniform(-1.5, 0.5)], np.float32),
+                              "target": np.array([rng.uniform(-2, 1)], np.float32)}))
+        if not penv.agents:
+            out.append(penv.reset(seed=k)[0])
+    venv = RampMergeVectorEnv(24, max_steps=40)
+    out.append(venv.reset(seed=2)[0])
+    for _ in range(100):
+        out.append(venv.step(np.stack([rng.uniform(-3, 2, 24), rng.uniform(-1.5, 0.5, 24)], 1)))
+    return out
+
+
+def test_envs_identical(numpy_path):
+    fast = _run_envs()
+    with numpy_path:
+        ref = _run_envs()
+    _same(fast, ref)
+
+
+def _run_vector(pool_size):
+    rng = np.random.default_rng(7)
+    env = RampMergeVectorEnv(12, max_steps=15)
+    env._pool_size = pool_size
+    out = [env.reset(seed=5)[0]]
+    snaps = []
+    for k in range(70):
+        act = np.stack([rng.uniform(-3, 2, 12), rng.uniform(-1.5, 0.5, 12)], 1)
+        if k == 20:  # a rejected step changes nothing
+            bad = act.copy()
+            bad[4, 0] = 9.0
+            with pytest.raises(ValueError, match="sub-environment 4"):
+                env.step(bad)
+        out.append(env.step(act))
+        if k % 9 == 0:
+            snaps.append((env.sim, env.params))
+    return out, snaps
+
+
+@pytest.mark.parametrize("pool_size", [256, 5])
+def test_vector_env_kernel_path_identical(pool_size, numpy_path):
+    """The fused vector-env step (env-private buffers, in-place autoreset) against the numpy
+    path: outputs, and the ``sim`` / ``params`` snapshots, with many autoresets."""
+    fast, snaps_f = _run_vector(pool_size)
+    with numpy_path:
+        ref, snaps_r = _run_vector(pool_size)
+    _same(fast, ref)
+    for (sa, pa), (sb, pb) in zip(snaps_f, snaps_r):
+        _state_equal(sa, sb)
+        for f in fields(pa.drivers):
+            _same(getattr(pa.drivers, f.name), getattr(pb.drivers, f.name), f.name)
+        for name in ("vl_x0", "seeds", "home_center", "lane_idx", "leader0", "wave_omega", "cos_phase0"):
+            _same(getattr(pa, name), getattr(pb, name), name)
+
+
+def test_vector_env_threads_identical(monkeypatch):
+    """The threaded vector-env kernel (blocks of rows) gives the serial kernel's values."""
+
+    def run():
+        env = RampMergeVectorEnv(300, max_steps=12)
+        rng = np.random.default_rng(3)
+        out = [env.reset(seed=1)[0]]
+        for _ in range(30):
+            out.append(env.step(np.stack([rng.uniform(-3, 2, 300), rng.uniform(-1.5, 0.5, 300)], 1)))
+        return out, env._threads
+
+    serial, n1 = run()
+    monkeypatch.setenv("MERGEBENCH_VECTOR_THREADS", "2")
+    threaded, n2 = run()
+    assert n1 == 1 and n2 == min(2, __import__("numba").get_num_threads())
+    _same(serial, threaded)
+
+
+def test_vector_env_numpy_trig_fallback_identical(monkeypatch):
+    """Where libm's cos / sin would differ from numpy's, the env takes numpy's: same values."""
+    import merge_env.sim.kernels as kernels
+
+    assert kernels.libm_trig_is_numpy() in (True, False)
+    fast, _ = _run_vector(256)
+    monkeypatch.setattr(kernels, "_TRIG_OK", [False])
+    ref, _ = _run_vector(256)
+    _same(fast, ref)

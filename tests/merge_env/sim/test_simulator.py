@@ -1,0 +1,105 @@
+import numpy as np
+import pytest
+
+from merge_env.config import Outcome
+from merge_env.sim.simulator import (
+    N_VEHICLES,
+    branch,
+    sample_scenarios,
+    sim_step,
+    simulate_case,
+    simulate_cases,
+)
+
+
+@pytest.fixture(scope="module")
+def batch():
+    return simulate_cases(range(200))
+
+
+def test_outcome_proportions_and_rare_collisions(batch):
+    cases, counts = batch
+    n = sum(counts.values())
+    assert n == 200
+    assert counts["collision"] < 0.01 * n
+    assert len(cases) >= 0.9 * n
+    yields = np.mean([c.outcome is Outcome.YIELD for c in cases])
+    assert 0.25 <= yields <= 0.75
+
+
+def test_case_structure(batch):
+    cases, _ = batch
+    for c in cases[:50]:
+        assert c.source == "simulator" and c.meta["preset"] == "i80_congested"
+        assert len(c.others) == N_VEHICLES - 3
+        assert c.interaction_start <= c.merge_frame
+        assert (c.last_frame - c.merge_frame) * c.dt >= 3.5
+        # merge frame: first frame the host's reference point is in lane 6
+        assert c.host.lane[c.merge_frame] == 6
+        assert (c.host.lane[: c.merge_frame] == 7).all()
+        end_behind = c.target.x[-1] < c.host.x[-1]
+        assert (c.outcome is Outcome.YIELD) == end_behind
+        for key in ("seed", "standoff", "decision_changes", "forced_merge", "param_crit_lag"):
+            assert key in c.meta
+    # several seconds of interaction before the merge on average
+    k0 = [max(c.interaction_start, c.first_frame + 10) for c in cases]
+    assert np.mean([c.merge_frame - k for c, k in zip(cases, k0)]) > 30
+
+
+def test_behaviour_variety(batch):
+    cases, _ = batch
+    assert any(c.meta["standoff"] for c in cases)
+    assert any(c.meta["decision_changes"] > 0 for c in cases)
+    assert any(c.meta["forced_merge"] for c in cases)
+    speeds = np.array([np.median(c.target.v) for c in cases])
+    assert 5.0 <= np.median(speeds) <= 10.0
+
+
+def test_seeded_bit_identical_and_batch_independent(batch):
+    cases, _ = batch
+    by_seed = {c.meta["seed"]: c for c in cases}
+    seed = next(iter(by_seed))
+    one, reason = simulate_case(seed)
+    assert reason == "ok"
+    assert one.equals(by_seed[seed])  # atol = 0: bit-identical
+    assert np.array_equal(one.target.x, by_seed[seed].target.x)
+
+
+def test_other_presets_run():
+    for name, lo, hi in (("us101_moderate", 12.0, 18.0), ("free_flow", 20.0, 32.0)):
+        cases, counts = simulate_cases(range(10), preset=name)
+        assert counts["collision"] == 0 and len(cases) >= 8
+        assert lo - 2 <= np.median([np.median(c.front.v) for c in cases]) <= hi + 2
+
+
+def test_bad_inputs():
+    with pytest.raises(ValueError, match="preset"):
+        simulate_case(0, preset="nope")
+    with pytest.raises(ValueError, match="seeds"):
+        sample_scenarios([-1])
+
+
+def test_branch_shapes_determinism_and_no_mutation():
+    sim, params, eps = sample_scenarios([7], n_steps=40)
+    for k in range(40):
+        sim = sim_step(sim, params, eps[:, k])
+    x0 = sim.scene.x.copy()
+    sc = sim.scene
+    T, dt = 30, 0.1
+    t = np.arange(1, T + 1) * dt
+    xh, vh, yh = sc.x[0, 0], sc.v[0, 0], sc.y[0, 0]
+    stay = np.stack([xh + vh * t, np.full(T, yh)], axis=-1)
+    # plan 2: jump onto the target's lane right at its nose (its body overlaps the target's)
+    ram = np.stack([sc.x[0, 1] + sc.v[0, 1] * t + 1.0, np.full(T, sc.y[0, 1])], axis=-1)
+    plans = np.stack([stay, stay, ram])
+    res = branch(sim, params, plans, rng=3)
+    assert res.target.shape == (3, T, 4) and res.collision.shape == (3,) and res.min_ttc.shape == (3,)
+    assert np.array_equal(res.target[0], res.target[1])  # same plan, same random stream
+    assert res.collision.tolist()[2] is True
+    assert np.array_equal(sim.scene.x, x0)
+    again = branch(sim, params, plans, rng=3)
+    assert np.array_equal(again.target, res.target)
+    with pytest.raises(ValueError, match="host_plans"):
+        branch(sim, params, plans[..., :1], rng=0)
+    with pytest.raises(ValueError, match="non-finite"):
+        branch(sim, params, np.full((1, 3, 2), np.nan), rng=0)
