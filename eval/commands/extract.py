@@ -17,7 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("files", nargs="+", metavar="FILE",
                         help="NGSIM trajectory files (.txt / .csv) or CommonRoad scenarios (.xml)")
     parser.add_argument("--out", required=True, metavar="DIR",
-                        help="output directory for the case shards and summary.json")
+                        help="output case directory (tracks/*.parquet, cases.parquet, "
+                             "_meta/summary.json)")
     parser.add_argument("--location", choices=LOCATIONS, default=None,
                         help="NGSIM location: filters the combined CSV and picks the road "
                              "(default: i-80 lanes; required for a combined file holding both)")
@@ -38,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     """
     from tqdm import tqdm
 
-    from merge_env.data.cases import write_cases
+    from merge_env.data.cases import META_DIR, TRACKS_DIR, write_case_dir
     from merge_env.data.extract import ExtractConfig, extract_cases, merge_summaries
     from merge_env.io import atomic_write_json
     from merge_env.road import RoadGeometry
@@ -74,17 +75,16 @@ def run(args: argparse.Namespace) -> int:
             summ["problems"] = list(data.problems[:50])
         results.append((f, cases, summ))
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    names = [f"cases-{i:03d}-{f.stem}.parquet" for i, (f, _, _) in enumerate(results)]
+    write_case_dir(out, [(name, cases) for name, (_, cases, _) in zip(names, results)])
     per_file = []
-    for i, (f, cases, summ) in enumerate(results):
-        name = f"cases-{i:03d}-{f.stem}.parquet"
-        write_cases(cases, out / name)
-        per_file.append({"file": str(f), "shard": name, **{k: summ[k] for k in (
+    for name, (f, _, summ) in zip(names, results):
+        per_file.append({"file": str(f), "shard": f"{TRACKS_DIR}/{name}", **{k: summ[k] for k in (
             "hosts", "cases", "samples", "by_outcome", "skipped", "read_skipped")},
             "problems": summ.get("problems", [])})
     total = merge_summaries([s for _, _, s in results])
     total["per_file"] = per_file
-    atomic_write_json(out / "summary.json", total, indent=1, sort_keys=True)
+    atomic_write_json(out / META_DIR / "summary.json", total, indent=1, sort_keys=True)
     print(json.dumps({k: v for k, v in total.items() if k != "per_file"}, indent=1,
                      sort_keys=True))
     return 0

@@ -19,21 +19,36 @@ preset, k)``. Shards are generated until ``n_cases`` successes are reached; the 
 shard is cut to the exact count and later shards are not kept. The output therefore does not
 depend on the number of workers or on interruptions.
 
-**Files** in ``out_dir``: ``cases-00000.parquet`` ... (the case format of
-:mod:`merge_env.data.cases`), or with ``ngsim_format=True`` ``trajectories-00000.txt`` ... (the
-original 18-column NGSIM form, cases laid out one after another, optional NGSIM-like noise
-seeded by ``(seed, shard)``); ``manifest.json`` (parameters and finished shards, rewritten
-atomically after every shard) and ``summary.json``. Every file is written under a temporary name
-and renamed, so an interrupted run leaves only finished shards; running again with the same
-parameters continues where it stopped.
+**Files** in ``out_dir``: a case directory (:mod:`merge_env.data.cases`, documented in
+``docs/data-format.md``): ``tracks/cases-00000.parquet`` ... (the shards), ``cases.parquet``
+(one row per case, written last) and ``_meta/manifest.json`` (parameters and, per finished
+shard, its size, sha256, case ids and counts; rewritten atomically after every shard) plus
+``_meta/summary.json`` (the only file with timings). With ``ngsim_format=True`` the shards are
+``trajectories-00000.txt`` ... in ``out_dir`` (the original 18-column NGSIM form, cases laid
+out one after another, optional NGSIM-like noise seeded by ``(seed, shard)``) beside
+``_meta/``. Every file is written under a temporary name and renamed, so an interrupted run
+leaves only finished shards; running again with the same parameters verifies them against the
+manifest, simulates damaged or missing ones again and continues where it stopped. The same
+command gives byte-identical shards, case table and manifest.
+
+**Processes.** Workers are tied to the process that started them (Linux ``PR_SET_PDEATHSIG``
+plus a parent-watching thread everywhere), so a ``kill -9`` of the run ends its workers too;
+a lock on ``_meta/.lock`` refuses a second run into a directory still being written.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import hashlib
 import json
 import os
+import re
+import signal
+import sys
+import threading
 import time as _time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict
 from pathlib import Path
@@ -43,11 +58,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.config import DEFAULT_TIME, Outcome, TimeConfig
+from merge_env.data.cases import (
+    CASE_TABLE,
+    META_DIR,
+    TRACKS_DIR,
+    read_cases,
+    write_case_table,
+    write_cases,
+)
 from merge_env.io import atomic_write_json
 from merge_env.tracks import Case
 
 __all__ = [
     "DEFAULT_SHARD_SIZE",
+    "LOCK",
     "MANIFEST",
     "SUMMARY",
     "generate",
@@ -60,10 +84,14 @@ __all__ = [
 
 DEFAULT_SHARD_SIZE = 250
 """Attempts per shard."""
-MANIFEST = "manifest.json"
-SUMMARY = "summary.json"
+MANIFEST = f"{META_DIR}/manifest.json"
+"""The run's manifest, relative to the output directory."""
+SUMMARY = f"{META_DIR}/summary.json"
+"""The run's summary (with timings), relative to the output directory."""
+LOCK = f"{META_DIR}/.lock"
+"""Lock file held while a run writes into the output directory."""
 _FORMAT = "mergebench-synthetic"
-_VERSION = 1
+_VERSION = 2
 
 
 def scenario_seeds(seed: int, start: int, count: int) -> NDArray[np.int64]:
@@ -161,9 +189,85 @@ def generate_cases(
     return out[:n_cases]
 
 
+# ----------------------------------------------------------------------------- workers
+_PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
+_WATCH_INTERVAL_S = 0.25
+
+
+def _pid_alive(pid: int) -> bool:
+    if os.name != "posix":
+        return True  # os.kill(pid, 0) would terminate the process on Windows
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _watch_parent(parent_pid: int, ppid: int) -> None:
+    while True:
+        _time.sleep(_WATCH_INTERVAL_S)
+        if os.getppid() != ppid or not _pid_alive(parent_pid):
+            os._exit(1)
+
+
+def _worker_init(parent_pid: int) -> None:
+    """Pool initializer: make this worker die with the process that started the run.
+
+    On Linux the kernel kills the worker when its parent dies (``PR_SET_PDEATHSIG``); on
+    every platform a daemon thread also exits the worker once its parent process is gone or
+    it has been re-parented (checked every 0.25 s), so no worker outlives a ``kill -9``.
+    """
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):  # no prctl: the watchdog thread still applies
+            pass
+    ppid = os.getppid()
+    if not _pid_alive(parent_pid):  # the parent died before the death signal was armed
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent_pid, ppid), daemon=True,
+                     name="mergebench-parent-watch").start()
+
+
+@contextlib.contextmanager
+def _run_lock(out: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``out`` for the run (and its workers, which inherit it)."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock
+        yield
+        return
+    path = out / LOCK
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ValueError(
+                f"{out}: another simulate run (or its workers) is writing here; wait for it "
+                "to end or use another --out directory"
+            ) from None
+        yield
+    finally:
+        os.close(fd)
+
+
 # ----------------------------------------------------------------------------- files
 def _shard_name(k: int, ngsim_format: bool) -> str:
-    return f"trajectories-{k:05d}.txt" if ngsim_format else f"cases-{k:05d}.parquet"
+    return f"trajectories-{k:05d}.txt" if ngsim_format else f"{TRACKS_DIR}/cases-{k:05d}.parquet"
+
+
+_SHARD_FILE = {False: re.compile(r"cases-\d{5,}\.parquet"),
+               True: re.compile(r"trajectories-\d{5,}\.txt")}
+
+
+def _shard_dir(out: Path, ngsim_format: bool) -> Path:
+    return out if ngsim_format else out / TRACKS_DIR
 
 
 def _write_shard(cases: list[Case], path: Path, ngsim_format: bool, noise: dict[str, Any] | None,
@@ -172,24 +276,36 @@ def _write_shard(cases: list[Case], path: Path, ngsim_format: bool, noise: dict[
         from merge_env.data.ngsim import NgsimNoise, write_ngsim
 
         if not cases:
+            path.unlink(missing_ok=True)
             return  # nothing to write; the manifest records a shard of 0 cases
         nz = NgsimNoise(**noise) if noise is not None else None
         rng = np.random.default_rng(list(noise_seed))
         write_ngsim(cases, path, noise=nz, rng=rng)
     else:
-        from merge_env.data.cases import write_cases
-
         write_cases(cases, path)
 
 
-def _shard_record(cases: list[Case], counts: dict[str, int], name: str) -> dict[str, Any]:
+def _digest(path: Path) -> tuple[int, str]:
+    """Size [bytes] and sha256 (hex) of ``path``."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return path.stat().st_size, h.hexdigest()
+
+
+def _shard_record(cases: list[Case], counts: dict[str, int], name: str,
+                  path: Path) -> dict[str, Any]:
     from merge_env.data.extract import count_samples
 
     by = {o.value: 0 for o in Outcome}
     for c in cases:
         by[c.outcome.value] += 1
+    size, sha = _digest(path) if path.exists() else (0, None)
     return {
         "file": name,
+        "bytes": size,
+        "sha256": sha,
         "cases": len(cases),
         "by_outcome": by,
         "samples": int(sum(count_samples(c) for c in cases)),
@@ -207,8 +323,134 @@ def _shard_job(
     if keep is not None:
         cases = cases[:keep]
     name = _shard_name(shard, ngsim_format)
-    _write_shard(cases, Path(out_dir) / name, ngsim_format, noise, (seed, shard))
-    return shard, _shard_record(cases, counts, name)
+    path = Path(out_dir) / name
+    _write_shard(cases, path, ngsim_format, noise, (seed, shard))
+    return shard, _shard_record(cases, counts, name, path)
+
+
+def _verify_shard(out: Path, rec: dict[str, Any]) -> str | None:
+    """What is wrong with a recorded shard on disk, or ``None`` if it is as recorded."""
+    path = out / rec["file"]
+    if rec["sha256"] is None:  # an NGSIM shard of 0 cases: no file
+        return None if rec["cases"] == 0 and not path.exists() else "unexpected file"
+    if not path.is_file():
+        return "missing"
+    size, sha = _digest(path)
+    if size != rec["bytes"]:
+        return f"damaged ({size} bytes, the manifest says {rec['bytes']})"
+    if sha != rec["sha256"]:
+        return "damaged (sha256 differs from the manifest)"
+    return None
+
+
+def _int_map(v: Any) -> bool:
+    return isinstance(v, dict) and all(
+        isinstance(k, str) and isinstance(n, int) and not isinstance(n, bool) and n >= 0
+        for k, n in v.items())
+
+
+def _count(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+def _record_problem(k: Any, rec: Any, ngsim_format: Any) -> str | None:
+    if not isinstance(k, str) or not k.isdigit():
+        return f"shard key {k!r} is not a shard number"
+    if not isinstance(rec, dict):
+        return f"shards[{k!r}] is not an object"
+    if rec.get("file") != _shard_name(int(k), bool(ngsim_format)):
+        return f"shards[{k!r}].file is {rec.get('file')!r}, expected " \
+               f"{_shard_name(int(k), bool(ngsim_format))!r}"
+    sha = rec.get("sha256")
+    checks = {
+        "bytes": _count(rec.get("bytes")),
+        "sha256": "sha256" in rec and (
+            sha is None or (isinstance(sha, str) and bool(re.fullmatch(r"[0-9a-f]{64}", sha)))),
+        "cases": _count(rec.get("cases")),
+        "samples": _count(rec.get("samples")),
+        "by_outcome": _int_map(rec.get("by_outcome")),
+        "sim": _int_map(rec.get("sim")),
+        "case_ids": isinstance(rec.get("case_ids"), list)
+        and all(isinstance(c, str) for c in rec["case_ids"])
+        and len(rec["case_ids"]) == rec.get("cases"),
+    }
+    bad = [key for key, ok in checks.items() if not ok]
+    if bad:
+        return f"shards[{k!r}]: missing or ill-typed {', '.join(bad)}"
+    return None
+
+
+def _manifest_problem(m: Any) -> str | None:
+    """Why ``m`` is not a well-formed manifest of this version, or ``None``."""
+    if not isinstance(m, dict):
+        return f"a JSON {type(m).__name__}, not an object"
+    if m.get("format") != _FORMAT:
+        return f"format is {m.get('format')!r}, expected {_FORMAT!r}"
+    if m.get("version") != _VERSION:
+        return f"version {m.get('version')!r}, this mergebench writes version {_VERSION}"
+    if not isinstance(m.get("params"), dict):
+        return "no 'params' object"
+    if not isinstance(m.get("shards"), dict):
+        return "no 'shards' object"
+    if not isinstance(m.get("complete"), bool):
+        return "no 'complete' flag"
+    for k, rec in m["shards"].items():
+        problem = _record_problem(k, rec, m["params"].get("ngsim_format"))
+        if problem:
+            return problem
+    return None
+
+
+def _load_manifest(out: Path, params: dict[str, Any], log: Callable[[str], None]
+                   ) -> dict[str, Any]:
+    """The manifest to continue from: a new one, or the verified one on disk."""
+    mpath = out / MANIFEST
+    fix = f"delete {mpath} to start over, or use another --out directory"
+    if not mpath.exists():
+        if (out / "manifest.json").exists():
+            raise ValueError(f"{out}: holds a run in the version-1 layout (manifest.json beside "
+                             "the shards); use another --out directory")
+        return {"format": _FORMAT, "version": _VERSION, "params": params, "shards": {},
+                "complete": False}
+    try:
+        manifest = json.loads(mpath.read_text(encoding="utf-8"))
+    except (OSError, ValueError, RecursionError) as exc:
+        raise ValueError(f"{mpath}: unreadable manifest ({exc}); {fix}") from None
+    problem = _manifest_problem(manifest)
+    if problem:
+        raise ValueError(f"{mpath}: malformed manifest: {problem}; {fix}")
+    if manifest["params"] != params:
+        diff = sorted(k for k in {*params, *manifest["params"]}
+                      if manifest["params"].get(k) != params.get(k))
+        raise ValueError(
+            f"{out}: holds a run with other parameters ({', '.join(diff)} differ); "
+            "use another --out directory"
+        )
+    kept = {}
+    for k in sorted(manifest["shards"], key=int):
+        rec = manifest["shards"][k]
+        problem = _verify_shard(out, rec)
+        if problem is None:
+            kept[k] = rec
+        else:
+            log(f"simulate: shard {k} ({rec['file']}) {problem}; simulating it again")
+            (out / rec["file"]).unlink(missing_ok=True)
+    manifest["shards"] = kept
+    manifest["complete"] = False
+    return manifest
+
+
+def _remove_strays(out: Path, ngsim_format: bool, keep: set[str]) -> None:
+    """Remove shard files of this run's kind not in ``keep`` and stale temporary files."""
+    d = _shard_dir(out, ngsim_format)
+    if not d.is_dir():
+        return
+    name_re = _SHARD_FILE[ngsim_format]
+    tmp_re = re.compile(rf"\.{name_re.pattern}\..+")  # atomic_path's temporary names
+    for q in d.iterdir():
+        rel = q.relative_to(out).as_posix()
+        if (name_re.fullmatch(q.name) and rel not in keep) or tmp_re.fullmatch(q.name):
+            q.unlink(missing_ok=True)
 
 
 def _summary(manifest: dict[str, Any], needed: list[int]) -> dict[str, Any]:
@@ -239,6 +481,10 @@ def _summary(manifest: dict[str, Any], needed: list[int]) -> dict[str, Any]:
     }
 
 
+def _stderr(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
 def generate(
     n_cases: int,
     seed: int,
@@ -251,33 +497,44 @@ def generate(
     shard_size: int | None = None,
     progress: bool = True,
     time: TimeConfig = DEFAULT_TIME,
+    log: Callable[[str], None] = _stderr,
 ) -> dict[str, Any]:
     """Generate ``n_cases`` synthetic merges into ``out_dir`` with a process pool; resumable.
+
+    The output is a case directory (:mod:`merge_env.data.cases`: ``tracks/cases-00000.parquet``
+    ..., ``cases.parquet``, ``_meta/manifest.json``, ``_meta/summary.json``), or with
+    ``ngsim_format`` ``trajectories-00000.txt`` ... plus ``_meta/``. The same arguments give
+    byte-identical shards, case table and manifest; timings are only in the summary.
 
     Args:
         n_cases: number of cases wanted (exact).
         seed: run seed (non-negative); same arguments, same files.
         out_dir: output directory (created). If it holds a manifest of a run with the same
-            parameters, finished shards are kept and the run continues; a manifest of other
-            parameters is an error.
+            parameters, the recorded shards are verified (size and sha256), damaged or missing
+            ones are simulated again (``log`` says which), and the run continues; a manifest
+            of other parameters, a malformed one or a run in the version-1 layout is an
+            error. While a run writes into ``out_dir`` (lock file ``_meta/.lock``), another
+            run there is refused.
         ngsim_format: write NGSIM original-format ``.txt`` files instead of Parquet case shards.
         noise: :class:`merge_env.data.ngsim.NgsimNoise` for the NGSIM files (or ``None``).
         preset: simulator preset (``i80_congested``, ``us101_moderate``, ``free_flow``).
-        workers: processes (1 = in this process).
+        workers: processes (1 = in this process). Workers die with the calling process.
         shard_size: attempts per shard; default ``DEFAULT_SHARD_SIZE``, or fewer for small runs
             (about ``n_cases / (4 * workers)``, at least 10, so the pool stays balanced). The cases do not depend on it
             (they are the first ``n_cases`` successes in attempt order), only their split
             into files does.
         progress: show a tqdm progress bar (cases).
         time: time configuration.
+        log: receives one line per shard found damaged on resume (default: stderr).
 
     Returns:
-        The summary (also written to ``summary.json``): ``cases``, ``by_outcome``, ``samples``,
-        ``skipped`` (simulator rejections by reason), ``attempts``, ``shards``, ``seconds``,
-        ``cases_per_minute``, ``seed``, ``preset``, ``format``.
+        The summary (also written to ``_meta/summary.json``): ``cases``, ``by_outcome``,
+        ``samples``, ``skipped`` (simulator rejections by reason), ``attempts``, ``shards``,
+        ``seconds``, ``cases_per_minute``, ``seed``, ``preset``, ``format``, ``workers``.
 
     Raises:
-        ValueError: on bad arguments or a manifest from different parameters.
+        ValueError: on bad arguments, a manifest that is malformed or from different
+            parameters, or a directory another run is writing into.
     """
     _check_args(n_cases, seed, 1)
     if not isinstance(workers, (int, np.integer)) or workers < 1:
@@ -297,29 +554,20 @@ def generate(
     params = {"n_cases": int(n_cases), "seed": int(seed), "preset": str(preset),
               "ngsim_format": bool(ngsim_format), "noise": noise_d, "shard_size": int(shard_size),
               "time": asdict(time)}
+    with _run_lock(out):
+        manifest = _load_manifest(out, params, log)
+        return _run(manifest, out, params, workers, progress, t0)
+
+
+def _run(manifest: dict[str, Any], out: Path, params: dict[str, Any], workers: int,
+         progress: bool, t0: float) -> dict[str, Any]:
+    """The body of :func:`generate`, under the run lock."""
+    n_cases, seed, shard_size = params["n_cases"], params["seed"], params["shard_size"]
+    ngsim_format = params["ngsim_format"]
     mpath = out / MANIFEST
-    if mpath.exists():
-        try:
-            manifest = json.loads(mpath.read_text())
-            ok = manifest.get("format") == _FORMAT and manifest.get("version") == _VERSION
-        except ValueError:
-            ok = False
-        if not ok:
-            raise ValueError(f"{mpath}: not a mergebench synthetic-run manifest")
-        if manifest["params"] != params:
-            diff = sorted(k for k in params if manifest["params"].get(k) != params[k])
-            raise ValueError(
-                f"{out}: holds a run with other parameters ({', '.join(diff)} differ); "
-                "use another --out directory"
-            )
-        # drop records whose file has gone missing
-        manifest["shards"] = {
-            k: r for k, r in manifest["shards"].items()
-            if r["cases"] == 0 or (out / r["file"]).exists()
-        }
-    else:
-        manifest = {"format": _FORMAT, "version": _VERSION, "params": params, "shards": {},
-                    "complete": False}
+    (out / CASE_TABLE).unlink(missing_ok=True)  # unfinished until written again at the end
+    (out / SUMMARY).unlink(missing_ok=True)
+    _remove_strays(out, ngsim_format, {r["file"] for r in manifest["shards"].values()})
     atomic_write_json(mpath, manifest, indent=1, sort_keys=True)
 
     def done_plan() -> tuple[list[int], int | None]:
@@ -342,10 +590,12 @@ def generate(
         needed, _ = done_plan()
         return min(n_cases, sum(manifest["shards"][str(k)]["cases"] for k in needed))
 
-    time_cfg = asdict(time)
     job_args = (str(out), int(seed))
-    tail = (str(preset), bool(ngsim_format), noise_d, time_cfg)
-    pool = ProcessPoolExecutor(max_workers=workers) if workers > 1 and n_cases > 0 else None
+    tail = (params["preset"], bool(ngsim_format), params["noise"], params["time"])
+    pool = None
+    if workers > 1 and n_cases > 0:
+        pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init,
+                                   initargs=(os.getpid(),))
     try:
         running: dict[Future[Any], int] = {}
         while True:
@@ -397,18 +647,17 @@ def generate(
         if ngsim_format:  # the file holds no case structure: simulate the shard again
             _, rec = _shard_job(*job_args, last, shard_size, *tail, keep)
         else:
-            from merge_env.data.cases import read_cases
-
-            cut = read_cases(out / rec["file"])[:keep]
-            _write_shard(cut, out / rec["file"], False, None, (seed, last))
-            rec = _shard_record(cut, rec["sim"], rec["file"])
+            path = out / rec["file"]
+            cut = read_cases(path)[:keep]
+            _write_shard(cut, path, False, None, (seed, last))
+            rec = _shard_record(cut, rec["sim"], rec["file"], path)
         manifest["shards"][str(last)] = rec
-    for k in [k for k in manifest["shards"] if int(k) not in needed]:
-        f = out / manifest["shards"][k]["file"]
-        f.unlink(missing_ok=True)
-        del manifest["shards"][k]
+    manifest["shards"] = {str(k): manifest["shards"][str(k)] for k in needed}
+    _remove_strays(out, ngsim_format, {r["file"] for r in manifest["shards"].values()})
     manifest["complete"] = True
     atomic_write_json(mpath, manifest, indent=1, sort_keys=True)
+    if not ngsim_format:
+        write_case_table(out)
     summary = _summary(manifest, needed)
     el = _time.perf_counter() - t0
     summary["seconds"] = round(el, 3)
@@ -420,14 +669,12 @@ def generate(
 
 def read_generated(out_dir: str | os.PathLike[str]) -> list[Case]:
     """The cases of a finished Parquet run in ``out_dir``, in shard order."""
-    from merge_env.data.cases import read_cases
-
     return read_cases(out_dir)
 
 
 def iter_shards(out_dir: str | os.PathLike[str]) -> Iterable[Path]:
     """The shard files of a run, in order (from its manifest)."""
-    m = json.loads((Path(out_dir) / MANIFEST).read_text())
+    m = json.loads((Path(out_dir) / MANIFEST).read_text(encoding="utf-8"))
     for k in sorted(m["shards"], key=int):
-        if m["shards"][k]["cases"]:
+        if m["shards"][k]["cases"] or m["shards"][k]["sha256"]:
             yield Path(out_dir) / m["shards"][k]["file"]

@@ -2,7 +2,16 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time as _t
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -45,8 +54,10 @@ def test_generate_pool_matches_in_memory(tmp_path, reference):
     on_disk = json.loads((tmp_path / synthetic.SUMMARY).read_text())
     assert on_disk["cases"] == N and on_disk["skipped"] == summary["skipped"]
     assert summary["attempts"] >= N
-    names = sorted(p.name for p in tmp_path.iterdir())
-    assert all(n.startswith("cases-") or n in ("manifest.json", "summary.json") for n in names)
+    names = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*") if p.is_file())
+    assert names == ["_meta/.lock", "_meta/manifest.json", "_meta/summary.json", "cases.parquet",
+                     "tracks/cases-00000.parquet", "tracks/cases-00001.parquet",
+                     "tracks/cases-00002.parquet"]
 
 
 def test_resume_after_interruption(tmp_path, reference, monkeypatch):
@@ -65,15 +76,18 @@ def test_resume_after_interruption(tmp_path, reference, monkeypatch):
     monkeypatch.setattr(synthetic, "_shard_job", flaky)
     with pytest.raises(KeyboardInterrupt):
         synthetic.generate(N, 3, tmp_path, workers=1, shard_size=SHARD, progress=False)
-    files = sorted(p.name for p in tmp_path.iterdir())
-    assert files == ["cases-00000.parquet", "cases-00001.parquet", "manifest.json"]
-    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    files = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*") if p.is_file())
+    assert files == ["_meta/.lock", "_meta/manifest.json", "tracks/cases-00000.parquet",
+                     "tracks/cases-00001.parquet"]
+    manifest = json.loads((tmp_path / synthetic.MANIFEST).read_text())
     assert sorted(manifest["shards"]) == ["0", "1"] and not manifest["complete"]
-    mtime = (tmp_path / "cases-00000.parquet").stat().st_mtime_ns
+    with pytest.raises(FileNotFoundError, match="unfinished"):  # no case table yet
+        read_cases(tmp_path)
+    mtime = (tmp_path / "tracks" / "cases-00000.parquet").stat().st_mtime_ns
     calls.clear()
     synthetic.generate(N, 3, tmp_path, workers=1, shard_size=SHARD, progress=False)
     assert 0 not in calls and 1 not in calls  # finished shards kept
-    assert (tmp_path / "cases-00000.parquet").stat().st_mtime_ns == mtime
+    assert (tmp_path / "tracks" / "cases-00000.parquet").stat().st_mtime_ns == mtime
     got = read_cases(tmp_path)
     assert all(a.equals(b) for a, b in zip(reference, got)) and len(got) == N
 
@@ -100,3 +114,175 @@ def test_ngsim_format_end_to_end(tmp_path, reference):
     assert N - 2 <= len(got) <= N  # a well-posed simulator case is extracted again
     ref_out = {c.outcome for c in reference}
     assert {c.outcome for c in got} <= ref_out
+
+
+# ----------------------------------------------------------------------------- determinism, resume
+def _files(d):
+    """``{relative path: bytes}`` of a run's files, without the summary (timings) and lock."""
+    return {p.relative_to(d).as_posix(): p.read_bytes() for p in sorted(d.rglob("*"))
+            if p.is_file() and p.name not in ("summary.json", ".lock")}
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A finished run (3 shards) and its files."""
+    d = tmp_path_factory.mktemp("finished")
+    synthetic.generate(N, 3, d, workers=2, shard_size=SHARD, progress=False)
+    return d, _files(d)
+
+
+def test_same_command_same_bytes(tmp_path, finished):
+    d, ref = finished
+    synthetic.generate(N, 3, tmp_path, workers=2, shard_size=SHARD, progress=False)
+    assert _files(tmp_path) == ref
+    manifest = json.loads(ref["_meta/manifest.json"])
+    assert "seconds" not in json.dumps(manifest) and manifest["complete"]
+    rec = manifest["shards"]["1"]
+    assert rec["file"] == "tracks/cases-00001.parquet"
+    assert rec["bytes"] == len(ref[rec["file"]])
+    assert rec["sha256"] == hashlib.sha256(ref[rec["file"]]).hexdigest()
+    assert "seconds" in json.loads((d / synthetic.SUMMARY).read_text())
+
+
+def _truncate(p):
+    p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+
+
+def _flip(p):
+    b = bytearray(p.read_bytes())
+    b[len(b) // 2] ^= 0xFF
+    p.write_bytes(bytes(b))
+
+
+@pytest.mark.parametrize(("damage", "problem"), [
+    (_truncate, r"damaged \(\d+ bytes, the manifest says \d+\)"),
+    (_flip, r"damaged \(sha256 differs from the manifest\)"),
+    (lambda p: p.unlink(), r"missing"),
+])
+def test_resume_regenerates_damaged_shards(tmp_path, finished, reference, damage, problem):
+    src, ref = finished
+    shutil.copytree(src, tmp_path / "run")
+    run = tmp_path / "run"
+    damage(run / "tracks" / "cases-00001.parquet")
+    lines = []
+    summary = synthetic.generate(N, 3, run, workers=1, shard_size=SHARD, progress=False,
+                                 log=lines.append)
+    assert len(lines) == 1
+    assert re.fullmatch(r"simulate: shard 1 \(tracks/cases-00001\.parquet\) " + problem
+                        + r"; simulating it again", lines[0])
+    assert summary["cases"] == N and _files(run) == ref
+    assert all(a.equals(b) for a, b in zip(reference, read_cases(run)))
+
+
+def test_resume_removes_files_the_manifest_does_not_know(tmp_path, finished):
+    src, ref = finished
+    shutil.copytree(src, tmp_path / "run")
+    run = tmp_path / "run"
+    shutil.copy(run / "tracks" / "cases-00000.parquet", run / "tracks" / "cases-00007.parquet")
+    (run / "tracks" / ".cases-00003.parquet.x1y2.tmp").write_bytes(b"half")
+    synthetic.generate(N, 3, run, workers=1, shard_size=SHARD, progress=False)
+    assert _files(run) == ref and len(read_cases(run)) == N
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("[]", r"malformed manifest: a JSON list, not an object"),
+    ('{"format": "mergebench-synthetic", "version": 2, "shards": {}, "complete": false}',
+     r"malformed manifest: no 'params' object"),
+    ("{not json", r"unreadable manifest \(Expecting property name"),
+    ('{"format": "mergebench-synthetic", "version": 1}', r"malformed manifest: version 1"),
+    ("SHARD_NO_SHA", r"malformed manifest: shards\['0'\]: missing or ill-typed sha256"),
+    ("SHARD_ESCAPE", r"malformed manifest: shards\['0'\]\.file is '\.\./x\.parquet'"),
+])
+def test_malformed_manifest_is_a_clear_error(tmp_path, finished, text, message):
+    src, _ = finished
+    shutil.copytree(src, tmp_path / "run")
+    mpath = tmp_path / "run" / synthetic.MANIFEST
+    if text.startswith("SHARD_"):
+        m = json.loads(mpath.read_text())
+        if text == "SHARD_NO_SHA":
+            del m["shards"]["0"]["sha256"]
+        else:
+            m["shards"]["0"]["file"] = "../x.parquet"
+        text = json.dumps(m)
+    mpath.write_text(text)
+    with pytest.raises(ValueError, match=re.escape(str(mpath)) + ": " + message):
+        synthetic.generate(N, 3, tmp_path / "run", workers=1, shard_size=SHARD, progress=False)
+
+
+def test_version_1_run_and_locked_directory_refused(tmp_path):
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "manifest.json").write_text('{"format": "mergebench-synthetic", "version": 1}')
+    with pytest.raises(ValueError, match=r"version-1 layout"):
+        synthetic.generate(2, 3, old, workers=1, shard_size=SHARD, progress=False)
+    fcntl = pytest.importorskip("fcntl")
+    busy = tmp_path / "busy"
+    (busy / "_meta").mkdir(parents=True)
+    with open(busy / synthetic.LOCK, "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        with pytest.raises(ValueError, match=r"another simulate run \(or its workers\)"):
+            synthetic.generate(2, 3, busy, workers=1, shard_size=SHARD, progress=False)
+    assert synthetic.generate(2, 3, busy, workers=1, shard_size=SHARD, progress=False)["cases"] == 2
+
+
+# ----------------------------------------------------------------------------- kill -9
+def _proc_stat(pid):
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text.rsplit(")", 1)[1].split()
+    return fields[0], int(fields[1])  # state, ppid
+
+
+def _children(pid):
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            st = _proc_stat(d.name)
+            if st is not None and st[1] == pid:
+                out.append(int(d.name))
+    return out
+
+
+def _running(pid):
+    st = _proc_stat(pid)
+    return st is not None and st[0] not in ("Z", "X")
+
+
+def _snapshot(d):
+    return {p.relative_to(d).as_posix(): p.stat().st_size for p in d.rglob("*") if p.is_file()}
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_kill_9_of_simulate_ends_its_workers(tmp_path):
+    root = Path(__file__).resolve().parents[3]
+    env = {**os.environ,
+           "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "eval.cli", "simulate", "--cases", "100000", "--workers", "2",
+         "--shard-size", "10", "--out", str(out), "--no-progress"],
+        cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = _t.monotonic() + 120
+        kids = []
+        while _t.monotonic() < deadline and proc.poll() is None:
+            kids = _children(proc.pid)
+            if len(kids) >= 2 and list(out.glob("tracks/cases-*.parquet")):
+                break
+            _t.sleep(0.05)
+        assert proc.poll() is None and len(kids) >= 2, "simulate did not start its workers"
+    finally:
+        proc.kill()  # SIGKILL: no clean-up in the parent
+        proc.wait()
+    deadline = _t.monotonic() + 10
+    while any(_running(k) for k in kids) and _t.monotonic() < deadline:
+        _t.sleep(0.05)
+    alive = [k for k in kids if _running(k)]
+    for k in alive:  # do not leave them behind if the test fails
+        os.kill(k, signal.SIGKILL)
+    assert alive == [], "workers outlived their parent"
+    before = _snapshot(out)
+    _t.sleep(1.5)
+    assert _snapshot(out) == before
