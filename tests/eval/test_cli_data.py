@@ -32,9 +32,61 @@ def test_simulate_writes_cases_and_summary(tmp_path, capsys):
     assert rc == 0
     summary = _json_out(capsys)
     assert summary["cases"] == 6 and sum(summary["by_outcome"].values()) == 6
-    assert json.loads((out / "summary.json").read_text())["cases"] == 6
+    assert json.loads((out / "_meta" / "summary.json").read_text())["cases"] == 6
     cases = read_cases(out)
     assert len(cases) == 6 and all(c.source == "simulator" for c in cases)
+
+
+def _read_both_ways(out):
+    """The tracks table and the case table of a case directory, via pandas and pyarrow."""
+    pd = pytest.importorskip("pandas")
+    ds = pytest.importorskip("pyarrow.dataset")
+    tracks = pd.read_parquet(out / "tracks")
+    table = pd.read_parquet(out / "cases.parquet")
+    assert ds.dataset(out / "tracks").count_rows() == len(tracks)
+    assert ds.dataset(out / "cases.parquet").to_table().num_rows == len(table)
+    return tracks, table
+
+
+def test_simulate_directory_reads_with_pandas_and_pyarrow(tmp_path, capsys):
+    pytest.importorskip("merge_env.sim.simulator")
+    out = tmp_path / "sim"
+    assert main(["simulate", "--cases", "20", "--out", str(out), "--no-progress"]) == 0
+    summary = _json_out(capsys)
+    tracks, table = _read_both_ways(out)
+    cases = read_cases(out)
+    assert len(table) == 20 == summary["cases"] and table.case_id.tolist() == [
+        c.case_id for c in cases]
+    assert (table.outcome == "yield").sum() == summary["by_outcome"]["yield"]
+    assert table.merge_frame.tolist() == [c.merge_frame for c in cases]
+    assert set(table.road) == {"i80"} and set(table.source) == {"simulator"}
+    assert set(table.shard) == {f"tracks/{p.name}" for p in (out / "tracks").glob("*.parquet")}
+    assert len(tracks) == sum(t.n_frames for c in cases for t in (*c.roles, *c.others))
+    first = cases[0]
+    rows = tracks[(tracks.case_id == first.case_id) & (tracks.role == "target")]
+    assert rows.frame.tolist() == first.target.frames.tolist()
+    assert rows.v.tolist() == first.target.v.tolist()
+
+
+def test_simulate_resume_errors_are_one_line(tmp_path, capsys):
+    pytest.importorskip("merge_env.sim.simulator")
+    out = tmp_path / "sim"
+    argv = ["simulate", "--cases", "3", "--out", str(out), "--workers", "1", "--no-progress"]
+    assert main(argv) == 0
+    capsys.readouterr()
+    (out / "_meta" / "manifest.json").write_text("[]")
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "manifest.json: malformed manifest: a JSON list" in err and "Traceback" not in err
+    (out / "_meta" / "manifest.json").unlink()
+    assert main(argv) == 0
+    capsys.readouterr()
+    shard = next((out / "tracks").glob("*.parquet"))
+    shard.write_bytes(shard.read_bytes()[:100])
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert f"shard 0 (tracks/{shard.name}) damaged (100 bytes" in err
+    assert len(read_cases(out)) == 3
 
 
 def test_simulate_ngsim_then_extract(tmp_path, capsys):
@@ -51,8 +103,12 @@ def test_simulate_ngsim_then_extract(tmp_path, capsys):
     assert 4 <= summary["cases"] <= 5 and summary["samples"] > 0
     assert set(summary["by_outcome"]) == {"yield", "pass"}
     assert len(read_cases(ext)) == summary["cases"]
-    on_disk = json.loads((ext / "summary.json").read_text())
+    on_disk = json.loads((ext / "_meta" / "summary.json").read_text())
     assert on_disk["per_file"][0]["file"] == files[0]
+    tracks, table = _read_both_ways(ext)
+    assert len(table) == summary["cases"] and set(table.road) == {"i80"}
+    assert set(table.shard) == {p["shard"] for p in on_disk["per_file"]}
+    assert set(tracks.case_id) == set(table.case_id)
 
 
 def test_extract_handmade_forms(tmp_path, capsys):
@@ -65,8 +121,9 @@ def test_extract_handmade_forms(tmp_path, capsys):
     assert rc == 0
     summary = _json_out(capsys)
     assert summary["cases"] == 4 and summary["by_outcome"] == {"yield": 2, "pass": 2}
-    assert sorted(p.name for p in out.glob("*.parquet")) == ["cases-000-a.parquet",
-                                                             "cases-001-b.parquet"]
+    assert sorted(p.name for p in (out / "tracks").glob("*.parquet")) == [
+        "cases-000-a.parquet", "cases-001-b.parquet"]
+    assert len(read_cases(out)) == 4
 
 
 def test_extract_bad_file_writes_nothing(tmp_path, capsys):
