@@ -783,6 +783,7 @@ def _read_shard(shard: Path) -> list[Case]:
         raise CaseFormatError(f"{shard}: missing column(s) {', '.join(missing)}")
     try:
         table = pf.read(columns=list(CASE_COLUMNS))
+        table.validate(full=True)  # e.g. dictionary indices out of range in corrupt pages
     except Exception as exc:
         raise CaseFormatError(f"{shard}: unreadable Parquet data ({_short(str(exc), 200)})") \
             from exc
@@ -795,6 +796,7 @@ def _read_table_file(path: Path) -> Any:
     _check_format(meta, str(path), _FORMAT_TABLE)
     try:
         table = pf.read()
+        table.validate(full=True)
     except Exception as exc:
         raise CaseFormatError(f"{path}: unreadable Parquet data ({_short(str(exc), 200)})") \
             from exc
