@@ -17,7 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="number of cases to generate (exact)")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="run seed (default 0)")
     parser.add_argument("--out", required=True, metavar="DIR",
-                        help="output directory (an interrupted run there is continued)")
+                        help="output case directory (tracks/*.parquet, cases.parquet, _meta/); "
+                             "an interrupted run there is verified and continued")
     parser.add_argument("--ngsim-format", action="store_true",
                         help="write NGSIM original-format .txt files instead of Parquet cases")
     parser.add_argument("--noise", action="store_true",
@@ -32,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Generate, print the JSON summary (also written to DIR/summary.json); exit code 0."""
+    """Generate, print the JSON summary (also written to DIR/_meta/summary.json); exit code 0."""
     from merge_env.data import synthetic
 
     noise = None
