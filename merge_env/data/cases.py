@@ -648,12 +648,27 @@ def _checked_columns(
     return out
 
 
-def _str_array(col: Any) -> NDArray[np.object_]:
-    import pyarrow as pa
+def _first_mismatch(col: Any, values: Sequence[str], want: NDArray[np.int64]) -> int | None:
+    """First row whose string is not ``values[want[row]]``, or ``None``.
 
-    if pa.types.is_dictionary(col.type):
-        col = col.cast(col.type.value_type)
-    return np.asarray(col.to_numpy(zero_copy_only=False), dtype=object)
+    Rows are matched to the first position of their string in ``values`` (-1 if absent), in
+    pyarrow, without decoding the strings into Python objects.
+    """
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    is_dict = pa.types.is_dictionary(col.type)
+    value_set = pa.array(list(values), col.type.value_type if is_dict else col.type)
+
+    def codes(arr: Any) -> NDArray[np.int64]:
+        found = pc.fill_null(pc.index_in(arr, value_set=value_set), -1)
+        return np.asarray(found.to_numpy(zero_copy_only=False), dtype=np.int64)
+
+    parts = [codes(ch.dictionary)[ch.indices.to_numpy(zero_copy_only=False)] if is_dict
+             else codes(ch) for ch in col.chunks]  # indices were validated (full=True)
+    got = np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+    bad = np.flatnonzero(got != want)
+    return int(bad[0]) if bad.size else None
 
 
 def _constant_per_track(arrays: Mapping[str, Any], starts: NDArray[np.int64], where: str,
@@ -693,6 +708,11 @@ def table_to_cases(table: Any, where: str = "<table>") -> list[Case]:
     meta = table.schema.metadata or {}
     _check_format(meta, where, _FORMAT_SHARD)
     records = _records(meta, where)
+    try:
+        table.validate(full=True)  # e.g. dictionary indices out of range in corrupt pages
+    except Exception as exc:
+        raise CaseFormatError(f"{where}: corrupt column data ({_short(str(exc), 200)})") \
+            from exc
     arrays = _checked_columns(table, _TRACK_SPEC, where)
     n = table.num_rows
     ci, ti = arrays["case_index"], arrays["track_index"]
@@ -709,22 +729,23 @@ def table_to_cases(table: Any, where: str = "<table>") -> list[Case]:
     else:
         starts = np.zeros(0, dtype=np.int64)
     ends = np.r_[starts[1:], n].astype(np.int64)
-    ids = np.array([r["case_id"] for r in records] or [""], dtype=object)
-    case_ids = _str_array(arrays["case_id"])
-    if n and not np.array_equal(case_ids, ids[ci]):
-        r = int(np.flatnonzero(case_ids != ids[ci])[0])
-        raise CaseFormatError(
-            f"{where}: column 'case_id': {_short(case_ids[r])} at row {r}, but case index "
-            f"{int(ci[r])} is {_short(ids[ci[r]])} in the case records"
-        )
-    roles = _str_array(arrays["role"])
-    want = np.array(_ROLE_NAMES, dtype=object)[np.minimum(ti, 3)]
-    if n and not np.array_equal(roles, want):
-        r = int(np.flatnonzero(roles != want)[0])
-        raise CaseFormatError(
-            f"{where}: column 'role': {_short(roles[r])} at row {r} for track_index "
-            f"{int(ti[r])} (expected {want[r]!r})"
-        )
+    ids = [r["case_id"] for r in records]
+    first = {cid: i for i, cid in reversed(list(enumerate(ids)))}
+    if n:
+        want = np.array([first[cid] for cid in ids], dtype=np.int64)[ci]
+        r = _first_mismatch(arrays["case_id"], ids, want)
+        if r is not None:
+            raise CaseFormatError(
+                f"{where}: column 'case_id': {_short(arrays['case_id'][r].as_py())} at row {r}, "
+                f"but case index {int(ci[r])} is {_short(ids[ci[r]])} in the case records"
+            )
+        want = np.minimum(ti, 3)
+        r = _first_mismatch(arrays["role"], _ROLE_NAMES, want)
+        if r is not None:
+            raise CaseFormatError(
+                f"{where}: column 'role': {_short(arrays['role'][r].as_py())} at row {r} for "
+                f"track_index {int(ti[r])} (expected {_ROLE_NAMES[want[r]]!r})"
+            )
     _constant_per_track(arrays, starts, where, ci, ti)
     by_case: list[list[Track]] = [[] for _ in records]
     for s, e in zip(starts.tolist(), ends.tolist()):
@@ -783,7 +804,6 @@ def _read_shard(shard: Path) -> list[Case]:
         raise CaseFormatError(f"{shard}: missing column(s) {', '.join(missing)}")
     try:
         table = pf.read(columns=list(CASE_COLUMNS))
-        table.validate(full=True)  # e.g. dictionary indices out of range in corrupt pages
     except Exception as exc:
         raise CaseFormatError(f"{shard}: unreadable Parquet data ({_short(str(exc), 200)})") \
             from exc
