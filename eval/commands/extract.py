@@ -26,7 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-smoothing", action="store_true",
                         help="keep recorded positions, speeds and accelerations")
     parser.add_argument("--strict", action="store_true",
-                        help="fail on a bad vehicle instead of skipping and counting it")
+                        help="fail on a bad vehicle (or a CommonRoad scene without a ramp "
+                             "merge) instead of skipping and counting it")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -64,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
         if f.suffix.lower() == ".xml":
             from merge_env.data.commonroad import extract_commonroad
 
-            cases, summ = extract_commonroad(f, ExtractConfig(ramp_lanes=ramp) if ramp else None)
+            cases, summ = extract_commonroad(f, ExtractConfig(ramp_lanes=ramp) if ramp else None,
+                                             strict=args.strict)
         else:
             from merge_env.data.ngsim import NO_SMOOTHING, Smoothing, read_ngsim
 

@@ -41,6 +41,7 @@ lanelet(s) from the gore to the ramp end.
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,23 +50,60 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from merge_env.data.errors import one_line
 from merge_env.data.extract import ExtractConfig, VehicleTable, extract_cases
 from merge_env.io import atomic_path
 from merge_env.road import RoadGeometry
 from merge_env.tracks import MAX_SPEED, Case, Track
 
 __all__ = [
+    "SUPPORTED_VERSIONS",
+    "CommonRoadData",
     "CommonRoadFormatError",
     "LaneMap",
+    "NoRampMergeError",
     "extract_commonroad",
     "map_lanelets",
     "read_commonroad",
+    "resample_track",
     "write_commonroad",
 ]
 
 
 class CommonRoadFormatError(ValueError):
-    """A scenario that cannot be read or has no recognisable ramp merge."""
+    """A scenario that cannot be read or has no recognisable ramp merge; the message names
+    the file and the problem (and the obstacle and time step where there is one)."""
+
+
+class NoRampMergeError(CommonRoadFormatError):
+    """A readable scene without an on-ramp -> auxiliary lanelet pair (not a merge scene)."""
+
+
+SUPPORTED_VERSIONS: tuple[str, ...] = ("2018b", "2020a")
+"""``commonRoadVersion`` values read (as commonroad-io reads them)."""
+
+
+@dataclass(frozen=True, eq=False)
+class CommonRoadData:
+    """The vehicles of one CommonRoad scenario in the road frame.
+
+    Attributes:
+        file: the source file path.
+        tracks: one :class:`Track` per usable obstacle, SI units, frame = time step.
+        lane_map: the lanelet mapping.
+        skipped: obstacles dropped, by reason (``short_track``, ``non_finite_value``,
+            ``bad_dimensions``, ``bad_state``, ``frame_gap``, ``impossible_speed``).
+        problems: one message per obstacle dropped for a defect, naming file, obstacle and
+            (where there is one) the time step.
+        dt: the scenario's ``timeStepSize`` [s].
+    """
+
+    file: str
+    tracks: list[Track]
+    lane_map: LaneMap
+    skipped: dict[str, int]
+    problems: tuple[str, ...]
+    dt: float
 
 
 def _require_commonroad() -> None:
@@ -154,7 +192,7 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
         if ramps:
             aux.append((ll, ramps[0]))
     if not aux:
-        raise CommonRoadFormatError(
+        raise NoRampMergeError(
             f"{where}: no ramp merge found (need an on-ramp lanelet without a left neighbour "
             "whose successor is an auxiliary lanelet right of a main lanelet)"
         )
@@ -259,59 +297,160 @@ def _lanes_of_points(scenario: Any, lane_map: LaneMap, xy: NDArray[np.float64]) 
     return lane
 
 
+def _read_header(p: Path) -> tuple[str, float]:
+    """``(commonRoadVersion, timeStepSize)`` from the root element, checked before
+    commonroad-io reads the file (whose errors on a bad header name neither the file nor the
+    problem). Only the root start tag is parsed."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        _, root = next(iter(ET.iterparse(str(p), events=("start",))))
+    except (ET.ParseError, StopIteration) as exc:
+        raise CommonRoadFormatError(f"{p}: not an XML file ({one_line(exc)})") from None
+    if root.tag != "commonRoad":
+        raise CommonRoadFormatError(
+            f"{p}: not a CommonRoad scenario (root element <{root.tag[:40]}>, expected "
+            "<commonRoad>)")
+    version = root.get("commonRoadVersion")
+    if version not in SUPPORTED_VERSIONS:
+        raise CommonRoadFormatError(
+            f"{p}: commonRoadVersion {version!r} is not supported (supported: "
+            f"{', '.join(SUPPORTED_VERSIONS)})")
+    if version == "2018b" and root.get("tags") is None:
+        raise CommonRoadFormatError(
+            f"{p}: the header says commonRoadVersion 2018b but has no 'tags' attribute, which "
+            "every 2018b file has; if the file is in the 2020a layout (a <scenarioTags> "
+            'element), set commonRoadVersion="2020a"')
+    text = root.get("timeStepSize")
+    try:
+        dt = float(text) if text is not None else float("nan")
+    except ValueError:
+        dt = float("nan")
+    if not (np.isfinite(dt) and dt > 0):
+        raise CommonRoadFormatError(
+            f"{p}: timeStepSize must be a positive, finite number of seconds, got {text!r}")
+    return version, dt
+
+
+class _BadObstacle(Exception):
+    """An obstacle that cannot become a track: ``(reason, message)``."""
+
+
+def _obstacle_arrays(ob: Any, dt: float) -> tuple[NDArray[np.int64], NDArray[np.float64],
+                                                  NDArray[np.float64], NDArray[np.float64]]:
+    """``(steps, positions (n, 2), speeds, accelerations)`` of one obstacle, checked."""
+    states = [ob.initial_state]
+    if ob.prediction is not None and hasattr(ob.prediction, "trajectory"):
+        states += list(ob.prediction.trajectory.state_list)
+    steps = [getattr(s, "time_step", None) for s in states]
+    for k in steps:
+        if not isinstance(k, (int, np.integer)):
+            raise _BadObstacle("bad_state", f"time step {k!r} is not an exact integer")
+    try:
+        pos = np.array([np.asarray(s.position, dtype=np.float64).reshape(2) for s in states])
+        vel = np.array([float(getattr(s, "velocity", 0.0) or 0.0) for s in states])
+        acc_list = [getattr(s, "acceleration", None) for s in states]
+        acc = (np.array([float(a) for a in acc_list]) if all(a is not None for a in acc_list)
+               else None)
+    except (TypeError, ValueError) as exc:
+        raise _BadObstacle("bad_state", f"state is not a point with exact values "
+                                        f"({one_line(exc)})") from None
+    step = np.asarray(steps, dtype=np.int64)
+    for name, arr in (("position", pos), ("velocity", vel), ("acceleration", acc)):
+        if arr is not None and not np.all(np.isfinite(arr)):
+            i = int(np.flatnonzero((~np.isfinite(arr.reshape(arr.shape[0], -1))).any(1))[0])
+            raise _BadObstacle("non_finite_value", f"time step {int(step[i])}: non-finite "
+                                                   f"{name} {arr[i].tolist()}")
+    if acc is None:
+        acc = np.gradient(vel, dt) if vel.shape[0] > 1 else np.zeros_like(vel)
+    return step, pos, vel, acc
+
+
 def read_commonroad(
-    path: str | os.PathLike[str], *, min_frames: int = 5
-) -> tuple[list[Track], LaneMap, dict[str, int], float]:
+    path: str | os.PathLike[str], *, min_frames: int = 5, strict: bool = False
+) -> CommonRoadData:
     """Read a CommonRoad XML scenario into road-frame vehicle tracks.
 
     Args:
-        path: a CommonRoad 2020a XML file.
+        path: a CommonRoad 2020a (or 2018b) XML file.
         min_frames: vehicles with fewer time steps are skipped (``short_track``).
+        strict: raise :class:`CommonRoadFormatError` for a bad obstacle instead of skipping
+            it.
 
     Returns:
-        ``(tracks, lane_map, skipped, dt)``: tracks in SI units in the road frame (frame =
-        CommonRoad time step), the lanelet mapping, vehicles skipped by reason, the time step.
+        :class:`CommonRoadData`: tracks in SI units in the road frame at the scenario's own
+        time step (frame = CommonRoad time step), the lanelet mapping, obstacles skipped by
+        reason and described one per line, the time step.
 
     Raises:
         FileNotFoundError: if the file does not exist.
-        CommonRoadFormatError: if the file cannot be parsed or has no ramp merge.
+        NoRampMergeError: if the scene has no ramp merge (see :func:`map_lanelets`).
+        CommonRoadFormatError: if the file cannot be parsed, its ``timeStepSize`` is not a
+            positive finite number, or (``strict``) an obstacle is unusable.
     """
     _require_commonroad()
     from commonroad.common.file_reader import CommonRoadFileReader
 
     p = Path(path)
+    if p.is_dir():
+        raise CommonRoadFormatError(f"{p}: is a directory, not a CommonRoad scenario")
     if not p.is_file():
         raise FileNotFoundError(f"{p}: no such CommonRoad file")
+    _, dt = _read_header(p)
     try:
-        scenario, _ = CommonRoadFileReader(filename_2020a=str(p)).open()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            scenario, _ = CommonRoadFileReader(filename_2020a=str(p)).open()
     except Exception as exc:
-        raise CommonRoadFormatError(f"{p}: not a readable CommonRoad scenario ({exc})") from exc
-    lane_map = map_lanelets(scenario, str(p))
-    dt = float(scenario.dt)
+        raise CommonRoadFormatError(
+            f"{p}: not a readable CommonRoad scenario ({one_line(exc)})") from None
+    try:
+        lane_map = map_lanelets(scenario, str(p))
+    except CommonRoadFormatError:
+        raise
+    except Exception as exc:  # lanelets commonroad-io accepted but no geometry can use
+        raise CommonRoadFormatError(
+            f"{p}: unusable lanelet network ({one_line(exc)})") from None
     skipped: dict[str, int] = {}
+    problems: list[str] = []
+
+    def skip(reason: str, ob_id: int, msg: str) -> None:
+        text = f"{p}: obstacle {ob_id}: {msg}"
+        if strict:
+            raise CommonRoadFormatError(text)
+        skipped[reason] = skipped.get(reason, 0) + 1
+        problems.append(text)
+
     tracks: list[Track] = []
     per: list[tuple[int, NDArray[np.int64], NDArray[np.float64], NDArray[np.float64],
-                    NDArray[np.float64], NDArray[np.float64], float, float, int]] = []
+                    NDArray[np.float64], float, float, int]] = []
     for ob in scenario.dynamic_obstacles:
-        states = [ob.initial_state]
-        if ob.prediction is not None and hasattr(ob.prediction, "trajectory"):
-            states += list(ob.prediction.trajectory.state_list)
-        if len(states) < min_frames:
+        oid = int(ob.obstacle_id)
+        try:
+            steps, pos, vel, acc = _obstacle_arrays(ob, dt)
+        except _BadObstacle as exc:
+            skip(exc.args[0], oid, exc.args[1])
+            continue
+        if steps.shape[0] < min_frames:
             skipped["short_track"] = skipped.get("short_track", 0) + 1
             continue
-        steps = np.array([int(s.time_step) for s in states], dtype=np.int64)
-        pos = np.array([np.asarray(s.position, dtype=np.float64) for s in states])
-        vel = np.array([float(getattr(s, "velocity", 0.0) or 0.0) for s in states])
-        acc_list = [getattr(s, "acceleration", None) for s in states]
-        acc = (np.array([float(a) for a in acc_list]) if all(a is not None for a in acc_list)
-               else np.gradient(vel, dt))
         shape = ob.obstacle_shape
         length = float(getattr(shape, "length", 4.5))
         width = float(getattr(shape, "width", 1.8))
-        cls = 3 if "truck" in str(ob.obstacle_type).lower() or "bus" in str(
-            ob.obstacle_type).lower() else (1 if "motorcycle" in str(ob.obstacle_type).lower()
-                                            else 2)
-        per.append((int(ob.obstacle_id), steps, pos, np.abs(vel), acc, length, width, cls))
+        if not (np.isfinite(length) and np.isfinite(width) and length > 0 and width > 0):
+            skip("bad_dimensions", oid, f"shape {length} x {width} m is not a positive size")
+            continue
+        if np.any(np.diff(steps) != 1):
+            skip("frame_gap", oid, f"time steps not consecutive from {int(steps[0])}")
+            continue
+        if np.any(np.abs(vel) > MAX_SPEED):
+            i = int(np.flatnonzero(np.abs(vel) > MAX_SPEED)[0])
+            skip("impossible_speed", oid, f"time step {int(steps[i])}: speed {vel[i]:.1f} m/s "
+                 f"(allowed 0..{MAX_SPEED})")
+            continue
+        kind = str(ob.obstacle_type).lower()
+        cls = 3 if "truck" in kind or "bus" in kind else (1 if "motorcycle" in kind else 2)
+        per.append((oid, steps, pos, np.abs(vel), acc, length, width, cls))
     if per:
         allpos = np.concatenate([q[2] for q in per])
         s, left = _project(lane_map.reference, allpos)
@@ -323,36 +462,87 @@ def read_commonroad(
             i += n
             x = s[sl] + length / 2.0
             y = (lane_map.merge_lane - 0.5) * lane_map.lane_width - left[sl]
-            if np.any(np.diff(steps) != 1) or np.any(vel > MAX_SPEED):
-                key = "frame_gap" if np.any(np.diff(steps) != 1) else "impossible_speed"
-                skipped[key] = skipped.get(key, 0) + 1
-                continue
             tracks.append(Track(vid, steps, x, y, vel, acc, lanes[sl], length, width, cls))
-    return tracks, lane_map, skipped, dt
+    return CommonRoadData(str(p), tracks, lane_map, skipped, tuple(problems), dt)
+
+
+def resample_track(track: Track, dt_in: float, dt_out: float) -> Track | None:
+    """A track recorded every ``dt_in`` seconds (frame ``k`` at ``k * dt_in``) on the grid of
+    ``dt_out``: frames ``j`` with ``j * dt_out`` inside the track's time span; positions,
+    speeds and accelerations linearly interpolated, the lane taken from the nearest sample.
+
+    Returns:
+        The resampled track, or None if no grid time falls inside its span.
+    """
+    t = track.frames * dt_in
+    j0 = int(np.ceil(t[0] / dt_out - 1e-9))
+    j1 = int(np.floor(t[-1] / dt_out + 1e-9))
+    if j1 < j0:
+        return None
+    j = np.arange(j0, j1 + 1, dtype=np.int64)
+    tj = np.clip(j * dt_out, t[0], t[-1])
+    near = np.clip(np.rint((tj - t[0]) / dt_in).astype(np.int64), 0, track.n_frames - 1)
+
+    def at(a: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.interp(tj, t, a)
+
+    return Track(track.vehicle_id, j, at(track.x), at(track.y), at(track.v), at(track.a),
+                 track.lane[near], track.length, track.width, track.vehicle_class)
 
 
 def extract_commonroad(
-    path: str | os.PathLike[str], config: ExtractConfig | None = None, *, min_frames: int = 5
+    path: str | os.PathLike[str], config: ExtractConfig | None = None, *, min_frames: int = 5,
+    strict: bool = False,
 ) -> tuple[list[Case], dict[str, Any]]:
     """Read a CommonRoad scenario and extract its merge cases (as for NGSIM).
 
     The extraction uses the scenario's own road geometry (:class:`LaneMap`) with the auxiliary
-    and on-ramp lanes as ramp lanes unless ``config`` names others.
+    and on-ramp lanes as ramp lanes unless ``config`` names others. A scenario whose
+    ``timeStepSize`` differs from ``config.time.dt`` is resampled to it
+    (:func:`resample_track`), so cases always have the benchmark's time step.
+
+    A scene without a ramp merge (:class:`NoRampMergeError`) gives no cases and is counted
+    under ``read_skipped`` as ``scene_no_ramp_merge`` with its message in ``problems``, so a
+    batch of scenes goes on; with ``strict`` it raises.
 
     Returns:
         ``(cases, summary)`` as :func:`merge_env.data.extract.extract_cases`, with reader skips
-        (``short_track``, ...) under ``read_skipped``.
+        (``short_track``, ``non_finite_value``, ...) under ``read_skipped`` and one message per
+        skipped obstacle or scene under ``problems``.
     """
-    tracks, lane_map, skipped, _ = read_commonroad(path, min_frames=min_frames)
     cfg = config or ExtractConfig()
+    try:
+        data = read_commonroad(path, min_frames=min_frames, strict=strict)
+    except NoRampMergeError as exc:
+        if strict:
+            raise
+        empty = VehicleTable.from_tracks([], source=str(path))
+        _, summary = extract_cases(VehicleTable(empty.columns, empty.starts, empty.ends,
+                                                empty.source, {"scene_no_ramp_merge": 1}),
+                                   None, cfg)
+        summary["problems"] = [str(exc)]
+        return [], summary
+    lane_map = data.lane_map
     if cfg.ramp_lanes is None:
         from dataclasses import replace
 
         cfg = replace(cfg, ramp_lanes=(lane_map.aux_lane, lane_map.ramp_lane),
                       merge_lane=lane_map.merge_lane)
+    tracks, skipped = data.tracks, dict(data.skipped)
+    dt_out = cfg.time.dt
+    if abs(data.dt - dt_out) > 1e-9 * dt_out:
+        tracks = []
+        for tr in data.tracks:
+            r = resample_track(tr, data.dt, dt_out)
+            if r is None or r.n_frames < min_frames:
+                skipped["short_track"] = skipped.get("short_track", 0) + 1
+            else:
+                tracks.append(r)
     vt = VehicleTable.from_tracks(tracks, source=str(path))
-    vt = VehicleTable(vt.columns, vt.starts, vt.ends, vt.source, dict(skipped))
-    return extract_cases(vt, lane_map.road, cfg)
+    vt = VehicleTable(vt.columns, vt.starts, vt.ends, vt.source, skipped)
+    cases, summary = extract_cases(vt, lane_map.road, cfg)
+    summary["problems"] = list(data.problems)
+    return cases, summary
 
 
 # ----------------------------------------------------------------------------- writer
@@ -386,8 +576,6 @@ def write_commonroad(
         The path written.
     """
     _require_commonroad()
-    import warnings
-
     from commonroad.common.common_lanelet import LaneletType
     from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
     from commonroad.common.util import FileFormat

@@ -49,9 +49,14 @@ hundred MB of memory.
 
 from __future__ import annotations
 
+import csv
 import enum
 import os
-from collections.abc import Sequence
+import re
+import warnings
+from array import array
+from collections.abc import Iterator, Sequence
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -59,6 +64,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from merge_env.data.errors import one_line
 from merge_env.io import atomic_path
 from merge_env.tracks import MAX_SPEED, Case, Track
 
@@ -273,149 +279,294 @@ class NgsimData:
         return [self.track(i) for i in range(self.n_vehicles)]
 
 
-# ---------------------------------------------------------------------------- detection
-def _first_line(path: Path) -> tuple[int, str]:
-    with open(path, "rb") as fh:
-        for lineno, raw in enumerate(fh, start=1):
-            line = raw.decode("utf-8", errors="replace").strip().lstrip("\ufeff")
-            if line:
-                return lineno, line
-            if lineno > 1000:
-                break
-    raise NgsimFormatError(f"{path}: empty file (no data rows)")
+# ---------------------------------------------------------------------------- lines
+_FIELD = re.compile(r"[^ \t]+")
+_NOT_UTF8 = re.compile("[\udc80-\udcff]")
+_MAX_HEADER_FIELDS = 200
+"""A first line with more fields than this is not an NGSIM header or row (not split further)."""
+
+
+def _lines(path: Path) -> Iterator[tuple[int, str]]:
+    """Physical lines ``(number from 1, text without terminator)``, split where pandas' parser
+    splits them (``\\n``, ``\\r\\n`` or ``\\r``). Bytes that are not UTF-8 are kept as lone
+    surrogates (see :func:`_not_utf8`). One line at a time: memory is bounded by the longest
+    line."""
+    with open(path, encoding="utf-8", errors="surrogateescape", newline=None) as fh:
+        for i, line in enumerate(fh, start=1):
+            text = line.rstrip("\n")
+            yield i, (text.lstrip("\ufeff") if i == 1 else text)
+
+
+def _blank(text: str) -> bool:
+    """Whether pandas skips the line as blank (spaces and tabs only)."""
+    return not text.strip(" \t")
+
+
+def _not_utf8(text: str) -> str | None:
+    """Description of the first byte of ``text`` that is not UTF-8, or None."""
+    m = _NOT_UTF8.search(text)
+    if m is None:
+        return None
+    return (f"byte 0x{ord(m.group()) - 0xDC00:02x} at character {m.start() + 1} is not UTF-8 "
+            "text")
+
+
+def _fields(text: str, sep: str) -> list[str]:
+    """The fields of one line as pandas splits them (``sep`` = ``r"\\s+"``, ``","`` or tab)."""
+    if sep == r"\s+":
+        return _FIELD.findall(text)
+    if '"' in text:
+        return next(csv.reader([text], delimiter=sep))
+    return text.split(sep)
+
+
+def _count_fields(text: str, sep: str) -> int:
+    """``len(_fields(text, sep))`` without building the list for an unquoted line."""
+    if sep == r"\s+":
+        return sum(1 for _ in _FIELD.finditer(text))
+    if '"' in text:
+        return len(_fields(text, sep))
+    return text.count(sep) + 1
 
 
 def _is_number(tok: str) -> bool:
+    """Whether pandas' C parser reads ``tok`` as a float64 (no ``nan``, no ``1_000``)."""
+    t = tok.strip()
+    if not t or "_" in t or t.lstrip("+-").lower() == "nan":
+        return False
     try:
-        float(tok)
+        float(t)
     except ValueError:
         return False
     return True
 
 
-def _detect(path: Path) -> tuple[NgsimForm, list[str] | None, str, int]:
-    """Form, canonical column names (None for headerless), separator, header line number."""
-    lineno, line = _first_line(path)
-    sep = "," if "," in line else ("\t" if "\t" in line else None)
-    tokens = [t.strip().strip('"') for t in (line.split(sep) if sep else line.split())]
-    if all(_is_number(t) for t in tokens if t):
-        n = len(tokens)
-        if n != len(NGSIM_COLUMNS):
+class _DataLines:
+    """Physical line number of each data row (pandas skips blank lines, so ``row + offset``
+    is wrong after one). Built on first use only: messages are rare, files are long."""
+
+    def __init__(self, path: Path, header_line: int) -> None:
+        self.path, self.header_line = path, header_line
+        self._numbers: NDArray[np.int64] | None = None
+
+    def __call__(self, row: int) -> int:
+        if self._numbers is None:
+            nums = array("q", (n for n, text in _lines(self.path)
+                               if n > self.header_line and not _blank(text)))
+            self._numbers = np.frombuffer(nums, dtype=np.int64) if nums else np.zeros(0, np.int64)
+        r = int(row)
+        return int(self._numbers[r]) if r < self._numbers.shape[0] else r + self.header_line + 1
+
+
+# ---------------------------------------------------------------------------- detection
+def _detect(path: Path) -> tuple[NgsimForm, list[str], str, int]:
+    """Form, canonical column names, separator, header line number (0 = no header).
+
+    Also checks the first data row's field count: pandas would take one extra field there
+    as the row index (or drop it), silently shifting every column.
+    """
+    with closing(_lines(path)) as lines:
+        first = next(((n, t) for n, t in lines if not _blank(t) or n > 1000), None)
+        if first is None or _blank(first[1]):
+            raise NgsimFormatError(f"{path}: empty file (no data rows)")
+        lineno, line = first
+        bad = _not_utf8(line)
+        if bad:
+            raise NgsimFormatError(f"{path}: line {lineno}: {bad}")
+        line = line.strip()
+        sep = "," if "," in line else ("\t" if "\t" in line else r"\s+")
+        n = _count_fields(line, sep)
+        if n > _MAX_HEADER_FIELDS:
             raise NgsimFormatError(
-                f"{path}: line {lineno}: not an NGSIM trajectory file: a headerless row has "
-                f"{n} fields, the original format has {len(NGSIM_COLUMNS)}"
+                f"{path}: line {lineno}: not an NGSIM trajectory file (the first line has "
+                f"{n:,} fields; NGSIM has {len(NGSIM_COLUMNS)}, the combined CSV "
+                f"{len(NGSIM_COLUMNS) + len(COMBINED_EXTRA)})")
+        tokens = [t.strip().strip('"') for t in _fields(line, sep)]
+        if all(_is_number(t) for t in tokens if t):
+            if n != len(NGSIM_COLUMNS):
+                raise NgsimFormatError(
+                    f"{path}: line {lineno}: not an NGSIM trajectory file: a headerless row has "
+                    f"{n} fields, the original format has {len(NGSIM_COLUMNS)}"
+                )
+            return (NgsimForm.TXT if sep == r"\s+" else NgsimForm.CSV), list(NGSIM_COLUMNS), sep, 0
+        names = [ALIASES.get(t.lower().strip(), t) for t in tokens]
+        known = [c for c in names if c in NGSIM_COLUMNS]
+        if len(known) < 3:
+            raise NgsimFormatError(
+                f"{path}: line {lineno}: not an NGSIM trajectory file (header has none of the "
+                f"NGSIM columns such as Vehicle_ID, Frame_ID, Local_Y; got {line[:80]!r})"
             )
-        return (NgsimForm.TXT if sep is None else NgsimForm.CSV), None, sep or r"\s+", 0
-    names = [ALIASES.get(t.lower().strip(), t) for t in tokens]
-    known = [n for n in names if n in NGSIM_COLUMNS]
-    if len(known) < 3:
-        raise NgsimFormatError(
-            f"{path}: line {lineno}: not an NGSIM trajectory file (header has none of the "
-            f"NGSIM columns such as Vehicle_ID, Frame_ID, Local_Y; got {line[:80]!r})"
-        )
-    missing = [c for c in _REQUIRED if c not in names]
-    if missing:
-        raise NgsimFormatError(
-            f"{path}: line {lineno}: missing column(s) {', '.join(missing)} in the header"
-        )
-    dup = sorted({n for n in names if names.count(n) > 1 and n in NGSIM_COLUMNS})
-    if dup:
-        raise NgsimFormatError(f"{path}: line {lineno}: column(s) {', '.join(dup)} given twice")
+        missing = [c for c in _REQUIRED if c not in names]
+        if missing:
+            raise NgsimFormatError(
+                f"{path}: line {lineno}: missing column(s) {', '.join(missing)} in the header"
+            )
+        dup = sorted({c for c in names if names.count(c) > 1})
+        if dup:
+            raise NgsimFormatError(
+                f"{path}: line {lineno}: column(s) {', '.join(map(repr, dup))} given twice")
+        for dl, text in lines:
+            if not _blank(text):
+                m = _count_fields(text, sep)
+                if m != len(names):
+                    raise NgsimFormatError(f"{path}: line {dl}: {m:,} fields, the header on line "
+                                           f"{lineno} has {len(names)}")
+                break
     form = NgsimForm.COMBINED if "Location" in names else NgsimForm.CSV
-    return form, names, sep or r"\s+", lineno
+    return form, names, sep, lineno
 
 
 # ---------------------------------------------------------------------------- reading
 _KEEP = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y", "v_Length", "v_Width", "v_Class",
          "v_Vel", "v_Acc", "Lane_ID")
+_INT_RANGES: dict[str, tuple[int, int]] = {
+    "Vehicle_ID": (0, 2**53),
+    "Frame_ID": (0, 2**31 - 1),
+    "Lane_ID": (0, int(np.iinfo(np.int16).max)),
+    "v_Class": (0, int(np.iinfo(np.int8).max)),
+}
+"""Integer columns and their accepted ranges (the stored dtypes: lane int16, class int8; IDs
+exact in float64); values outside are rejected, never wrapped."""
+_FINITE = ("Local_X", "Local_Y", "v_Length", "v_Width", "v_Vel", "v_Acc")
+"""Columns whose non-finite values (``inf``, ``1e400``) skip the vehicle."""
 
 
-def _locate_bad_value(path: Path, names: list[str], sep: str, header_line: int,
-                      location: str | None) -> str:
-    """Slow path after a parse failure: find the first non-numeric / missing field."""
+class _Malformed(Exception):
+    """A chunk has a missing field: find and describe it on the slow path."""
+
+
+def _locate_problem(path: Path, names: list[str], sep: str, header_line: int) -> str | None:
+    """Slow path after a parse failure: the first line that is not UTF-8, has the wrong
+    number of fields, or a missing / non-numeric value; ``"line N: ..."`` or None."""
+    numeric = {j for j, c in enumerate(names) if c in NGSIM_COLUMNS}
+    needed = {j for j, c in enumerate(names) if c in (*_KEEP, "Global_Time")} | {len(names) - 1}
+    with closing(_lines(path)) as lines:
+        for lineno, text in lines:
+            if lineno <= header_line or _blank(text):
+                continue
+            bad = _not_utf8(text)
+            if bad:
+                return f"line {lineno}: {bad}"
+            n = _count_fields(text, sep)
+            if n != len(names):
+                return f"line {lineno}: {n:,} fields, expected {len(names)}"
+            for j, tok in enumerate(_fields(text, sep)):
+                tok = tok.strip()
+                if not tok:
+                    if j in needed:
+                        return f"line {lineno}: column {names[j]}: missing value"
+                elif j in numeric and not _is_number(tok):
+                    return f"line {lineno}: column {names[j]}: non-numeric value {tok[:40]!r}"
+    return None
+
+
+def _read_columns(path: Path, names: list[str], sep: str, header_line: int,
+                  location: str | None, chunksize: int) -> dict[str, Any]:
+    """The needed columns as float64 (``Location`` filtered), plus ``row``: data-row index.
+
+    Every column is parsed (no ``usecols``): pandas then rejects a row with too many fields
+    as soon as it reads it, instead of accepting it (with ``usecols``, and with memory
+    growing by tens of kB per extra field). A row with too few fields leaves the last
+    column empty; that and any other problem is described by :func:`_locate_problem`.
+    """
     import pandas as pd
 
-    kw: dict[str, Any] = {"sep": sep, "dtype": str, "keep_default_na": False,
-                          "chunksize": 200_000, "skip_blank_lines": True}
-    if header_line:
-        kw.update(header=0, names=names, skiprows=header_line - 1)
-    else:
-        kw.update(header=None, names=names)
-    offset = header_line + 1 if header_line else 1
-    try:
-        reader = pd.read_csv(path, **kw)
-        for chunk in reader:
-            if location is not None and "Location" in chunk:
-                chunk = chunk[chunk["Location"].str.strip().str.lower() == location]
-            for col in [c for c in (*_KEEP, "Global_Time") if c in chunk]:
-                s = chunk[col].str.strip()
-                num = pd.to_numeric(s, errors="coerce")
-                bad = num.isna().to_numpy() | ~np.isfinite(num.to_numpy(dtype=float, na_value=np.nan))
-                if bad.any():
-                    i = int(np.flatnonzero(bad)[0])
-                    row = int(chunk.index[i])
-                    val = s.iat[i]
-                    what = "missing value" if val == "" else f"non-numeric value {val!r}"
-                    return f"line {row + offset}: column {col}: {what}"
-    except pd.errors.ParserError as exc:
-        return f"malformed row ({exc})"
-    return "unparseable content"
-
-
-def _read_columns(path: Path, form: NgsimForm, names: list[str] | None, sep: str,
-                  header_line: int, location: str | None, chunksize: int) -> dict[str, Any]:
-    import pandas as pd
-
-    all_names = list(NGSIM_COLUMNS) if names is None else names
-    extra = [c for c in ("Global_Time",) if c in all_names]
-    keep = (*_KEEP, *extra)
-    usecols = [*keep] + (["Location"] if "Location" in all_names else [])
-    dtype: dict[str, Any] = {c: np.float64 for c in keep}
-    if "Location" in all_names:
-        dtype["Location"] = str
+    keep = (*_KEEP, *[c for c in ("Global_Time",) if c in names])
     kw: dict[str, Any] = {
         "sep": sep,
-        "usecols": usecols,
-        "dtype": dtype,
+        "names": names,
+        "dtype": {c: (np.float64 if c in NGSIM_COLUMNS else str) for c in names},
         "chunksize": chunksize,
         "skip_blank_lines": True,
         "na_values": [""],
         "keep_default_na": False,
+        "index_col": False,
+        "encoding": "utf-8",
+        "engine": "c",
     }
     if header_line:
-        kw.update(header=0, names=all_names, skiprows=header_line - 1)
+        kw.update(header=0, skiprows=header_line - 1)
     else:
-        kw.update(header=None, names=all_names)
-    parts: dict[str, list[Any]] = {c: [] for c in (*keep, "line")}
+        kw.update(header=None)
+    parts: dict[str, list[Any]] = {c: [] for c in (*keep, "row")}
     locations: set[str] = set()
-    offset = header_line + 1 if header_line else 1
+    seen = 0
     try:
-        for chunk in pd.read_csv(path, engine="c", **kw):
-            lines = chunk.index.to_numpy(dtype=np.int64) + offset
-            if "Location" in chunk:
-                loc = chunk["Location"].fillna("").str.strip().str.lower()
-                if location is None:
-                    locations.update(loc.unique().tolist())
-                else:
-                    at_loc = (loc == location).to_numpy()
-                    chunk = chunk.loc[at_loc]
-                    lines = lines[at_loc]
-            arr = {c: chunk[c].to_numpy(dtype=np.float64) for c in keep}
-            for c in keep:
-                if np.isnan(arr[c]).any():
-                    raise ValueError("missing")
-                parts[c].append(arr[c])
-            parts["line"].append(lines)
-    except (ValueError, pd.errors.ParserError) as exc:
-        where = _locate_bad_value(path, all_names, sep, header_line, location)
-        raise NgsimFormatError(f"{path}: {where}") from exc
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", pd.errors.ParserWarning)
+            for chunk in pd.read_csv(path, **kw):
+                rows = np.arange(seen, seen + len(chunk), dtype=np.int64)
+                seen += len(chunk)
+                for c in (*keep, names[-1]):
+                    if chunk[c].isna().any():
+                        raise _Malformed(c)
+                if "Location" in chunk:
+                    loc = chunk["Location"].str.strip().str.lower()
+                    if location is None:
+                        locations.update(loc.unique().tolist())
+                    else:
+                        at_loc = (loc == location).to_numpy()
+                        chunk = chunk.loc[at_loc]
+                        rows = rows[at_loc]
+                for c in keep:
+                    parts[c].append(chunk[c].to_numpy(dtype=np.float64))
+                parts["row"].append(rows)
+    except (_Malformed, ValueError, OverflowError, pd.errors.ParserError,
+            pd.errors.ParserWarning) as exc:
+        where = _locate_problem(path, names, sep, header_line)
+        raise NgsimFormatError(f"{path}: {where or 'unreadable content (' + one_line(exc) + ')'}"
+                               ) from None
     if location is None and len(locations) > 1:
         raise NgsimFormatError(
             f"{path}: combined file holds several locations {sorted(locations)}; choose one "
-            "with location=..."
+            "with --location (mergebench extract) or location=... (read_ngsim)"
         )
-    out = {c: (np.concatenate(v) if v else np.zeros(0)) for c, v in parts.items()}
-    return out
+    return {c: (np.concatenate(v) if v else np.zeros(0)) for c, v in parts.items()}
+
+
+def _num(v: float) -> str:
+    """A field value as the user wrote it, near enough (``70000``, ``1e+20``, ``inf``)."""
+    return str(int(v)) if np.isfinite(v) and v == np.round(v) and abs(v) < 1e15 else f"{v:g}"
+
+
+def _check_integers(path: Path, raw: dict[str, Any], lines: _DataLines) -> None:
+    """Raise for an integer column outside its range (never wrap) or a non-finite time."""
+    for c, (lo, hi) in _INT_RANGES.items():
+        v = raw[c]
+        bad = ~((v >= lo) & (v <= hi) & (v == np.round(v)))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            what = ("expected an integer" if np.isfinite(v[i]) and lo <= v[i] <= hi
+                    else "out of range")
+            raise NgsimFormatError(f"{path}: line {lines(raw['row'][i])}: column {c}: {what} "
+                                   f"(allowed {lo}..{hi}), got {_num(v[i])}")
+    if "Global_Time" in raw:
+        bad = ~np.isfinite(raw["Global_Time"])
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise NgsimFormatError(f"{path}: line {lines(raw['row'][i])}: column Global_Time: "
+                                   f"not a finite time, got {_num(raw['Global_Time'][i])}")
+
+
+def _vehicle_keys(vid: NDArray[np.int64], frame: NDArray[np.int64],
+                  global_time: NDArray[np.float64] | None, dt: float) -> NDArray[np.int64]:
+    """Dense key per row for (Vehicle_ID, recording period), ordered by ID then period.
+
+    The period is ``Global_Time - Frame_ID * dt`` [s], constant within one 15-minute
+    recording, so a combined file holding several periods with reused IDs and restarting
+    frame numbers keeps their vehicles apart. Ranked, not packed into one integer, so no
+    value can overflow.
+    """
+    if global_time is None:
+        period = np.zeros(vid.shape[0])
+    else:
+        period = np.round((global_time - frame * dt * 1000.0) / 1000.0)
+    o = np.lexsort((period, vid))
+    vo, po = vid[o], period[o]
+    new = np.r_[True, (vo[1:] != vo[:-1]) | (po[1:] != po[:-1])]
+    key = np.empty(vid.shape[0], dtype=np.int64)
+    key[o] = np.cumsum(new) - 1
+    return key
 
 
 def _window_frames(window_s: float, dt: float, n: int, polyorder: int) -> int:
@@ -462,80 +613,96 @@ def read_ngsim(
 
     Raises:
         FileNotFoundError: if ``path`` does not exist.
-        NgsimFormatError: for an empty or non-NGSIM file, a missing column, a non-numeric or
-            missing field (naming file, line and column), or a bad vehicle with ``strict``.
+        NgsimFormatError: for a file-level problem (see the module docstring), or a bad
+            vehicle with ``strict``.
     """
     import pandas as pd
 
     p = Path(path)
+    if p.is_dir():
+        raise NgsimFormatError(f"{p}: is a directory, not an NGSIM trajectory file")
     if not p.is_file():
         raise FileNotFoundError(f"{p}: no such NGSIM file")
     loc = location.strip().lower() if location else None
     form, names, sep, header_line = _detect(p)
-    raw = _read_columns(p, form, names, sep, header_line, loc, chunksize)
+    lines = _DataLines(p, header_line)
+    raw = _read_columns(p, names, sep, header_line, loc, chunksize)
     n_rows = int(raw["Vehicle_ID"].shape[0])
     if n_rows == 0:
         what = f" for location {loc!r}" if loc and form is NgsimForm.COMBINED else ""
         raise NgsimFormatError(f"{p}: no data rows{what}")
-    for c in ("Vehicle_ID", "Frame_ID", "Lane_ID", "v_Class"):
-        v = raw[c]
-        bad = v != np.round(v)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise NgsimFormatError(
-                f"{p}: line {int(raw['line'][i])}: column {c}: expected an integer, got {v[i]}"
-            )
+    _check_integers(p, raw, lines)
     vid = raw["Vehicle_ID"].astype(np.int64)
     frame = raw["Frame_ID"].astype(np.int64)
-    line = raw["line"]
+    row = raw["row"]
+    vkey = _vehicle_keys(vid, frame, raw.get("Global_Time"), dt)
     skipped: dict[str, int] = {}
     problems: list[str] = []
+    bad_keys: set[int] = set()
 
-    def skip(reason: str, msg: str, count: int = 1) -> None:
+    def skip(reason: str, msg: str, key: int | None = None) -> None:
         if strict:
             raise NgsimFormatError(f"{p}: {msg}")
-        skipped[reason] = skipped.get(reason, 0) + count
+        if key is not None:
+            if key in bad_keys:
+                return
+            bad_keys.add(key)
+        skipped[reason] = skipped.get(reason, 0) + 1
         problems.append(f"{p}: {msg}")
 
-    # vehicle key = (Vehicle_ID, recording period). The period is Global_Time - Frame_ID * dt
-    # (constant within one 15-minute recording), so a combined file holding several periods
-    # with reused IDs and restarting frame numbers keeps their vehicles apart.
-    if "Global_Time" in raw:
-        period = np.round((raw["Global_Time"] - frame * dt * 1000.0) / 1000.0).astype(np.int64)
-        period -= period.min()
-    else:
-        period = np.zeros_like(frame)
-    vkey = vid * (int(period.max()) + 1) + period
+    # non-finite positions, sizes, speeds: the vehicle is unusable (reported, not silently lost)
+    nonfinite = np.zeros(n_rows, dtype=bool)
+    for c in _FINITE:
+        nonfinite |= ~np.isfinite(raw[c])
+    if nonfinite.any():
+        at = np.flatnonzero(nonfinite)
+        _, first = np.unique(vkey[at], return_index=True)
+        for i in at[np.sort(first)].tolist():
+            c = next(c for c in _FINITE if not np.isfinite(raw[c][i]))
+            skip("non_finite_value", f"vehicle {int(vid[i])}: line {lines(row[i])}: column {c}: "
+                 f"{_num(raw[c][i])} is not a finite number", int(vkey[i]))
     # order within each vehicle, in file order (the combined file is unordered: sorted instead)
-    order = np.argsort(vkey, kind="stable")
-    sk, sf = vkey[order], frame[order]
-    same = np.r_[False, sk[1:] == sk[:-1]]
-    bad_keys: set[int] = set()
     if form is not NgsimForm.COMBINED:
-        back = same & (np.r_[0, np.diff(sf)] < 0)
-        for i in np.flatnonzero(back)[:10_000]:
-            k = int(sk[i])
-            if k in bad_keys:
-                continue
-            bad_keys.add(k)
-            skip(
-                "frames_out_of_order",
-                f"vehicle {int(vid[order[i]])}: line {int(line[order[i]])}: frame {int(sf[i])} "
-                f"comes after frame {int(sf[i - 1])} (frames out of order)",
-            )
+        order = np.argsort(vkey, kind="stable")
+        sk, sf = vkey[order], frame[order]
+        back = np.r_[False, sk[1:] == sk[:-1]] & (np.r_[0, np.diff(sf)] < 0)
+        for i in np.flatnonzero(back)[:10_000].tolist():
+            skip("frames_out_of_order",
+                 f"vehicle {int(vid[order[i]])}: line {lines(row[order[i]])}: frame "
+                 f"{int(sf[i])} comes after frame {int(sf[i - 1])} (frames out of order)",
+                 int(sk[i]))
     order = np.lexsort((frame, vkey))
     sk, sf = vkey[order], frame[order]
     dup = np.r_[False, (sk[1:] == sk[:-1]) & (sf[1:] == sf[:-1])]
-    n_dup = int(dup.sum())
-    if n_dup:
-        skipped["duplicate_rows"] = n_dup
+    if dup.any():
+        # repeated rows: identical ones are counted and dropped; rows that disagree mean two
+        # vehicles share the ID (or the file is corrupt): the vehicle is skipped, reported
+        head = np.maximum.accumulate(np.where(dup, 0, np.arange(dup.shape[0])))
+        di = np.flatnonzero(dup)
+        hi = head[di]
+        differs = np.zeros(di.shape[0], dtype=bool)
+        for c in _KEEP[2:]:
+            col = raw[c][order]
+            differs |= col[di] != col[hi]
+        for j in np.flatnonzero(differs).tolist():
+            a, b = int(order[hi[j]]), int(order[di[j]])
+            c = next(c for c in _KEEP[2:] if raw[c][a] != raw[c][b])
+            skip("conflicting_rows",
+                 f"vehicle {int(vid[a])}: frame {int(frame[a])}: lines {lines(row[a])} and "
+                 f"{lines(row[b])} disagree ({c} {_num(raw[c][a])} vs {_num(raw[c][b])}); "
+                 "two vehicles may share the Vehicle_ID", int(vkey[a]))
+            if len(bad_keys) >= 10_000:
+                break
+        n_dup = int((~differs).sum())
+        if n_dup:
+            skipped["duplicate_rows"] = n_dup
     order = order[~dup]
     if bad_keys:
         order = order[~np.isin(vkey[order], np.fromiter(bad_keys, np.int64))]
     sk, sv, sf = vkey[order], vid[order], frame[order]
     # split reused IDs at long gaps; short gaps are defects
     step = np.r_[0, np.diff(sf)]
-    new_id = np.r_[True, sk[1:] != sk[:-1]]
+    new_id = np.r_[sk[:1] == sk[:1], sk[1:] != sk[:-1]]  # (no rows left: empty)
     new_seg = new_id | (step > split_gap)
     seg = np.cumsum(new_seg) - 1
     starts = np.flatnonzero(new_seg)
@@ -543,63 +710,56 @@ def read_ngsim(
     x = raw["Local_Y"][order] * FT
     y = raw["Local_X"][order] * FT
     ok = np.ones(starts.shape[0], dtype=bool)
-    gap_rows = np.flatnonzero(~new_seg & (step > 1))
-    for i in gap_rows:
-        s = int(seg[i])
-        if ok[s]:
-            ok[s] = False
-            skip("frame_gap", f"vehicle {int(sv[i])}: frames jump from {int(sf[i - 1])} to "
-                 f"{int(sf[i])} (gap in the track)")
-    jump = np.r_[0.0, np.hypot(np.diff(x), np.diff(y))]
-    jump_rows = np.flatnonzero(~new_seg & (jump > max_jump))
-    for i in jump_rows:
-        s = int(seg[i])
-        if ok[s]:
-            ok[s] = False
-            skip("position_jump", f"vehicle {int(sv[i])}: line {int(line[order[i]])}: position "
-                 f"jumps {jump[i]:.1f} m between frames {int(sf[i - 1])} and {int(sf[i])} "
-                 f"(more than {max_jump} m)")
+
+    def skip_rows(rows_: NDArray[np.intp], reason: str, describe: Any) -> None:
+        for i in rows_.tolist():
+            s = int(seg[i])
+            if ok[s]:
+                ok[s] = False
+                skip(reason, describe(i))
+
+    skip_rows(np.flatnonzero(~new_seg & (step > 1)), "frame_gap",
+              lambda i: f"vehicle {int(sv[i])}: frames jump from {int(sf[i - 1])} to "
+                        f"{int(sf[i])} (gap in the track)")
+    with np.errstate(over="ignore", invalid="ignore"):
+        jump = np.r_[0.0, np.hypot(np.diff(x), np.diff(y))]
+    skip_rows(np.flatnonzero(~new_seg & ~(jump <= max_jump)), "position_jump",
+              lambda i: f"vehicle {int(sv[i])}: line {lines(row[order[i]])}: position jumps "
+                        f"{jump[i]:.1f} m between frames {int(sf[i - 1])} and {int(sf[i])} "
+                        f"(more than {max_jump} m)")
     lengths = ends - starts
     if smoothing.method is SmoothingMethod.SAVGOL:
         min_frames = max(min_frames, smoothing.polyorder + 2)  # the fit needs a window > order
-    for s in np.flatnonzero(ok & (lengths < min_frames)):
+    for s in np.flatnonzero(ok & (lengths < min_frames)).tolist():
         ok[s] = False
         skip("too_short", f"vehicle {int(sv[starts[s]])}: only {int(lengths[s])} frame(s) from "
              f"frame {int(sf[starts[s]])} (fewer than {min_frames})")
 
     if smoothing.method is SmoothingMethod.SAVGOL:
         sel = np.flatnonzero(ok)
-        x, v, acc, y = savgol_segments(x, y, starts[sel], ends[sel], smoothing, dt)
+        with np.errstate(over="ignore", invalid="ignore"):
+            x, v, acc, y = savgol_segments(x, y, starts[sel], ends[sel], smoothing, dt)
         v = np.maximum(v, 0.0)
     else:
         v = raw["v_Vel"][order] * FT
         acc = raw["v_Acc"][order] * FT
-    too_fast = v > MAX_SPEED
-    for i in np.flatnonzero(too_fast):
-        s = int(seg[i])
-        if ok[s]:
-            ok[s] = False
-            skip("impossible_speed", f"vehicle {int(sv[i])}: speed {v[i]:.1f} m/s at frame "
-                 f"{int(sf[i])} (allowed 0..{MAX_SPEED})")
-    neg = v < 0
-    for i in np.flatnonzero(neg):
-        s = int(seg[i])
-        if ok[s]:
-            ok[s] = False
-            skip("impossible_speed", f"vehicle {int(sv[i])}: negative speed {v[i]:.2f} m/s at "
-                 f"frame {int(sf[i])}")
+    skip_rows(np.flatnonzero(ok[seg] & ~(np.isfinite(x) & np.isfinite(y) & np.isfinite(v)
+                                       & np.isfinite(acc))), "non_finite_value",
+              lambda i: f"vehicle {int(sv[i])}: positions too large to smooth (non-finite "
+                        f"position, speed or acceleration at frame {int(sf[i])})")
+    skip_rows(np.flatnonzero(ok[seg] & (v > MAX_SPEED)), "impossible_speed",
+              lambda i: f"vehicle {int(sv[i])}: speed {v[i]:.1f} m/s at frame {int(sf[i])} "
+                        f"(allowed 0..{MAX_SPEED})")
+    skip_rows(np.flatnonzero(ok[seg] & (v < 0)), "impossible_speed",
+              lambda i: f"vehicle {int(sv[i])}: negative speed {v[i]:.2f} m/s at frame "
+                        f"{int(sf[i])}")
 
-    keep_rows = ok[seg]
     first_of_seg = starts[seg]  # per-vehicle constants from each vehicle's first row
     length = raw["v_Length"][order][first_of_seg] * FT
     width = raw["v_Width"][order][first_of_seg] * FT
     vclass = raw["v_Class"][order][first_of_seg]
-    bad_dims = keep_rows & ~((length > 0) & (width > 0))
-    for i in np.flatnonzero(bad_dims):
-        s = int(seg[i])
-        if ok[s]:
-            ok[s] = False
-            skip("bad_dimensions", f"vehicle {int(sv[i])}: non-positive v_Length/v_Width")
+    skip_rows(np.flatnonzero(ok[seg] & ~((length > 0) & (width > 0))), "bad_dimensions",
+              lambda i: f"vehicle {int(sv[i])}: non-positive v_Length/v_Width")
     keep_rows = ok[seg]
     new_key = np.cumsum(ok) - 1
     table = pd.DataFrame(

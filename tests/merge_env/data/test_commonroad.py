@@ -43,8 +43,9 @@ def test_handmade_scene_round_trip(tmp_path, outcome):
     case = scenes.merge_case(outcome, f0=30)
     p = write_commonroad(case, tmp_path / "scene.xml")
     assert [q.name for q in tmp_path.iterdir()] == ["scene.xml"]
-    tracks, lane_map, skipped, dt = read_commonroad(p)
-    assert dt == pytest.approx(0.1) and skipped == {}
+    data = read_commonroad(p)
+    tracks, lane_map = data.tracks, data.lane_map
+    assert data.dt == pytest.approx(0.1) and data.skipped == {} and data.problems == ()
     # six main lanes (1 leftmost), auxiliary lane 7 and on-ramp 8, like NGSIM US-101's 5/6/7
     assert (lane_map.merge_lane, lane_map.aux_lane, lane_map.ramp_lane) == (6, 7, 8)
     assert lane_map.road.gore == pytest.approx(117.8) and lane_map.road.ramp_end == pytest.approx(
@@ -87,8 +88,7 @@ def test_short_tracks_counted(tmp_path):
     c2 = Case(case.case_id, case.host, case.target, case.front, case.merge_frame,
               case.interaction_start, case.outcome, others=(short,))
     p = write_commonroad(c2, tmp_path / "s.xml")
-    _, _, skipped, _ = read_commonroad(p)
-    assert skipped == {"short_track": 1}
+    assert read_commonroad(p).skipped == {"short_track": 1}
     _, summary = extract_commonroad(p)
     assert summary["read_skipped"] == {"short_track": 1} and summary["cases"] == 1
 
@@ -105,7 +105,7 @@ def test_bad_files(tmp_path):
 def test_split_on_ramp_and_auxiliary_lane(tmp_path):
     case = scenes.merge_case(Outcome.YIELD)
     p = write_commonroad(case, tmp_path / "split.xml", aux_segments=3, ramp_segments=2)
-    _, lane_map, _, _ = read_commonroad(p)
+    lane_map = read_commonroad(p).lane_map
     assert (lane_map.merge_lane, lane_map.aux_lane, lane_map.ramp_lane) == (6, 7, 8)
     assert lane_map.road.gore == pytest.approx(117.8)
     assert lane_map.road.ramp_end == pytest.approx(202.3)

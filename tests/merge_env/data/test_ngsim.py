@@ -95,7 +95,7 @@ def test_reads_csv_with_header_aliases(tmp_path, lower):
 
 def test_reads_combined_filters_location_and_dedups(tmp_path):
     rows = _rows(TXT)
-    us101 = [["7", *r[1:]] for r in rows]  # another vehicle at another location
+    us101 = [["7", *r[1:]] for r in rows[:3]]  # another vehicle at another location
     text = _combined(TXT)
     # append us-101 rows, and repeat two i-80 rows (the combined file's duplicates)
     lines = text.strip().splitlines()
