@@ -277,8 +277,14 @@ def test_missing_value(tmp_path):
     lines[2] = " ".join(lines[2].split()[:11])  # a truncated row
     p = tmp_path / "s.txt"
     p.write_text("\n".join(lines) + "\n")
-    with pytest.raises(NgsimFormatError, match=r"s\.txt: line 3: column v_Vel: missing value"):
+    with pytest.raises(NgsimFormatError, match=r"s\.txt: line 3: 11 fields, expected 18"):
         read_ngsim(p)
+    q = tmp_path / "s.csv"
+    rows = _csv(TXT).splitlines()
+    rows[2] = rows[2].replace(",40.00,", ",,")  # an empty field
+    q.write_text("\n".join(rows) + "\n")
+    with pytest.raises(NgsimFormatError, match=r"s\.csv: line 3: column v_Vel: missing value"):
+        read_ngsim(q)
 
 
 def test_missing_file(tmp_path):
