@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+import json
+import os
+import resource
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from eval.cli import main
 from merge_env.data.ngsim import (
     FT,
     NGSIM_COLUMNS,
@@ -338,3 +346,222 @@ def test_combined_periods_with_reused_ids_stay_apart(tmp_path):
     got = d.tracks()
     assert [t.vehicle_id for t in got] == [1, 1, 2, 2]
     assert got[1].x[0] - got[0].x[0] == pytest.approx(50.0, abs=1e-3)
+
+
+# ------------------------------------------------------------------ hostile input (issue 14)
+def _txt_rows(n_veh=3, n=40):
+    """Original-format rows written field by field (independent of the writer): vehicle i
+    drives at 30 ft/s in lane 2 from Local_Y = 50 i ft; rows grouped by vehicle."""
+    rows = []
+    for i in range(1, n_veh + 1):
+        for k in range(n):
+            f = 10 + k
+            rows.append(f"{i} {f} {n} {1113433135300 + 100 * f} 18.000 {50.0 * i + 3.0 * k:.3f} "
+                        f"6451000.000 1873000.000 15.00 6.00 2 30.00 0.00 2 0 0 0.00 9999.99")
+    return rows
+
+
+def _write(path, rows, form="txt"):
+    text = "\n".join(rows) + "\n"
+    if form == "csv":
+        text = _csv(text)
+    elif form == "combined":
+        text = _combined(text)
+    path.write_text(text)
+    return path
+
+
+def _row_line(form, i):
+    """Physical line number of data row ``i`` (0-based) in a file made by :func:`_write`."""
+    return i + (1 if form == "txt" else 2)
+
+
+@pytest.mark.parametrize("form", ["txt", "csv", "combined"])
+@pytest.mark.parametrize("change", ["drop_last", "extra_5000", "extra_1"])
+def test_wrong_field_count_is_an_error(tmp_path, form, change):
+    rows = _txt_rows()
+    sep = "," if form != "txt" else " "
+    p = _write(tmp_path / f"f.{form}", rows, form)
+    lines = p.read_text().splitlines()
+    j = _row_line(form, 7) - 1
+    if change == "drop_last":
+        lines[j] = lines[j].rsplit(sep, 1)[0]
+    else:
+        lines[j] += (sep + "1") * int(change.split("_")[1])
+    p.write_text("\n".join(lines) + "\n")
+    n_fields = len(lines[j].split(sep))
+    expected = 18 if form != "combined" else 25
+    with pytest.raises(NgsimFormatError, match=rf"f\.{form}: line {j + 1}: {n_fields:,} fields, "
+                                               rf"expected {expected}"):
+        read_ngsim(p, location="i-80")
+
+
+@pytest.mark.parametrize(("form", "n"), [("csv", 18), ("combined", 25)])
+def test_extra_field_on_first_data_row_is_an_error(tmp_path, form, n):
+    # pandas would take the first field as the row index and shift every column silently
+    p = _write(tmp_path / f"g.{form}", _txt_rows(), form)
+    lines = p.read_text().splitlines()
+    lines[1] = "99," + lines[1]
+    p.write_text("\n".join(lines) + "\n")
+    with pytest.raises(NgsimFormatError, match=rf"line 2: {n + 1} fields, the header on line 1 "
+                                               rf"has {n}$"):
+        read_ngsim(p, location="i-80")
+
+
+_PEAK = """
+import json, sys
+def peak_mb():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+from eval.cli import main
+import merge_env.data.ngsim, merge_env.data.extract, merge_env.data.cases, pandas, pyarrow
+before = peak_mb()
+rc = main(sys.argv[1:])
+vm = [ln for ln in open("/proc/self/status") if ln.startswith("VmPeak:")][0].split()[1]
+print(json.dumps({"rc": rc, "before": before, "after": peak_mb(), "vm_peak_mb": int(vm) / 1024}))
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc (VmHWM)")
+def test_line_with_many_extra_fields_bounded_memory(tmp_path):
+    """Issue 14: a line with 20,000 extra fields took 1-3.6 GB and was accepted; 1,000,000
+    drove extract to the OOM killer. Now: an error naming the line, memory bounded."""
+    rows = _txt_rows(n_veh=20, n=100)
+    rows[1500] += " 1" * 20_000
+    p = _write(tmp_path / "wide.txt", rows)
+    size_mb = p.stat().st_size / 2**20
+
+    def limit():  # keep a regression from taking the machine down with it
+        resource.setrlimit(resource.RLIMIT_AS, (3 * 2**30, 3 * 2**30))
+
+    out = subprocess.run([sys.executable, "-c", _PEAK, "extract", str(p), "--out",
+                          str(tmp_path / "cases"), "--no-progress"], capture_output=True,
+                         text=True, preexec_fn=limit, timeout=300, env=_env())
+    assert out.returncode == 0, out.stderr[-2000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["rc"] == 2
+    err = out.stderr.strip().splitlines()
+    assert err == [f"mergebench extract: error: {p}: line 1501: 20,018 fields, expected 18"]
+    assert got["after"] - got["before"] < 64 + 20 * size_mb, got
+    assert not (tmp_path / "cases").exists()
+
+
+def _env():
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[3])
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+@pytest.mark.parametrize(("col", "value", "shown"), [
+    (13, "70000", r"Lane_ID: out of range \(allowed 0..32767\), got 70000"),
+    (10, "300", r"v_Class: out of range \(allowed 0..127\), got 300"),
+    (0, "1e20", r"Vehicle_ID: out of range \(allowed 0..9007199254740992\), got 1e\+20"),
+    (1, "-3", r"Frame_ID: out of range \(allowed 0..2147483647\), got -3"),
+    (13, "inf", "Lane_ID: out of range .*got inf"),
+    (13, "2.5", r"Lane_ID: expected an integer .*got 2.5"),
+])
+@pytest.mark.parametrize("strict", [False, True])
+def test_integers_out_of_range_are_rejected(tmp_path, col, value, shown, strict):
+    rows = _txt_rows()
+    fields = rows[30].split()
+    fields[col] = value
+    rows[30] = " ".join(fields)
+    p = _write(tmp_path / "ints.txt", rows)
+    with pytest.raises(NgsimFormatError, match=rf"ints\.txt: line 31: column {shown}"):
+        read_ngsim(p, strict=strict)
+
+
+@pytest.mark.parametrize(("col", "name"), [(5, "Local_Y"), (4, "Local_X"), (8, "v_Length")])
+def test_non_finite_vehicle_is_reported(tmp_path, col, name):
+    rows = _txt_rows()
+    for j in range(40, 80):  # vehicle 2, its whole track
+        f = rows[j].split()
+        f[col] = "inf"
+        rows[j] = " ".join(f)
+    p = _write(tmp_path / "inf.txt", rows)
+    d = read_ngsim(p)
+    assert d.skipped == {"non_finite_value": 1}
+    assert [t.vehicle_id for t in d.tracks()] == [1, 3]
+    assert d.problems == (f"{p}: vehicle 2: line 41: column {name}: inf is not a finite number",)
+    with pytest.raises(NgsimFormatError, match=rf"vehicle 2: line 41: column {name}: inf"):
+        read_ngsim(p, strict=True)
+
+
+def test_conflicting_rows_of_a_reused_id_are_reported(tmp_path):
+    rows = _txt_rows()
+    same = rows[45]  # vehicle 2, frame 15: repeated exactly (the combined file does that)
+    other = rows[47].split()
+    other[0] = "3"  # vehicle 3's frame 17 row again, from another vehicle: Local_Y differs
+    p = _write(tmp_path / "c.csv", [*rows, same, " ".join(other)], "combined")
+    d = read_ngsim(p, location="i-80", smoothing=NO_SMOOTHING)
+    assert d.skipped == {"conflicting_rows": 1, "duplicate_rows": 1}
+    assert [t.vehicle_id for t in d.tracks()] == [1, 2]
+    # vehicle 3's own frame-17 row is data row 87 (line 89, after the header), the copy line 123
+    assert d.problems == (f"{p}: vehicle 3: frame 17: lines 89 and 123 disagree (Local_Y "
+                          "171 vs 121); two vehicles may share the Vehicle_ID",)
+    with pytest.raises(NgsimFormatError, match="vehicle 3: frame 17: lines 89 and 123 disagree"):
+        read_ngsim(p, location="i-80", strict=True)
+
+
+@pytest.mark.parametrize("form", ["txt", "csv", "combined"])
+def test_non_utf8_bytes_name_file_and_line(tmp_path, form):
+    p = _write(tmp_path / f"u.{form}", _txt_rows(), form)
+    lines = p.read_bytes().split(b"\n")
+    j = _row_line(form, 12) - 1
+    lines[j] = lines[j].replace(b"18.000", b"18.0\xff0", 1)
+    p.write_bytes(b"\n".join(lines))
+    with pytest.raises(NgsimFormatError, match=rf"u\.{form}: line {j + 1}: byte 0xff at "
+                                               r"character \d+ is not UTF-8 text"):
+        read_ngsim(p, location="i-80")
+
+
+def test_blank_lines_keep_line_numbers(tmp_path):
+    rows = _txt_rows()
+    rows[50] = rows[50].replace(" 30.00 ", " x ")
+    text = "\n\n" + "\n".join(rows[:20]) + "\n   \n\r\n" + "\n".join(rows[20:]) + "\n"
+    p = tmp_path / "b.txt"
+    p.write_text(text)
+    with pytest.raises(NgsimFormatError, match=r"b\.txt: line 55: column v_Vel: non-numeric"):
+        read_ngsim(p)
+    rows = _txt_rows()
+    rows[45] = rows[45].replace(" 2 0 0 0.00", " 2 0 0 0.00").replace("18.000", "inf", 1)
+    p.write_text("\n\n" + "\n".join(rows[:20]) + "\n   \n\n" + "\n".join(rows[20:]) + "\n")
+    d = read_ngsim(p)
+    assert d.problems == (f"{p}: vehicle 2: line 50: column Local_X: inf is not a finite number",)
+
+
+def test_several_locations_names_the_cli_option(tmp_path, capsys):
+    rows = _txt_rows()
+    text = _combined("\n".join(rows[:40]))
+    text += "\n".join(",".join([*r.split()[:14], "", "", "", "", "", "", *r.split()[14:],
+                                "us-101"]) for r in rows[40:]) + "\n"
+    p = tmp_path / "both.csv"
+    p.write_text(text)
+    assert main(["extract", str(p), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "several locations ['i-80', 'us-101']" in err[0]
+    assert "--location" in err[0] and str(p) in err[0]
+    assert main(["extract", str(p), "--out", str(tmp_path / "o"), "--location", "us-101",
+                 "--no-progress"]) == 0
+
+
+def test_cli_reports_skips_and_strict_fails(tmp_path, capsys):
+    rows = _txt_rows()
+    rows[100] = rows[100].replace("15.00 6.00", "inf 6.00")  # vehicle 3's v_Length
+    p = _write(tmp_path / "t.txt", rows)
+    assert main(["extract", str(p), "--out", str(tmp_path / "o"), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert json.loads(out[out.index("{"):])["read_skipped"] == {"non_finite_value": 1}
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["per_file"][0]["problems"] == [
+        f"{p}: vehicle 3: line 101: column v_Length: inf is not a finite number"]
+    proc = subprocess.run([sys.executable, "-m", "eval.cli", "extract", str(p), "--out",
+                           str(tmp_path / "o2"), "--strict", "--no-progress"],
+                          capture_output=True, text=True, env=_env(), timeout=300)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        f"mergebench extract: error: {p}: vehicle 3: line 101: column v_Length: inf is not a "
+        "finite number"]
+    assert not (tmp_path / "o2").exists()
