@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import importlib.util
+import json
+import os
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +15,9 @@ import pytest
 
 pytest.importorskip("commonroad")
 
+from eval.cli import main
 from merge_env.config import Outcome
+from merge_env.data.cases import read_cases
 from merge_env.data.commonroad import (
     CommonRoadFormatError,
     extract_commonroad,
@@ -113,3 +120,134 @@ def test_split_on_ramp_and_auxiliary_lane(tmp_path):
     cases, summary = extract_commonroad(p)
     assert summary["cases"] == 1
     _check(case, cases[0])
+
+
+# ------------------------------------------------------------------ hostile input (issue 14)
+_spec_xml = importlib.util.spec_from_file_location(
+    "commonroad_xml", Path(__file__).parent / "fixtures" / "commonroad_xml.py")
+crxml = importlib.util.module_from_spec(_spec_xml)
+sys.modules.setdefault("commonroad_xml", crxml)  # its dataclass looks its module up
+_spec_xml.loader.exec_module(crxml)
+
+
+def _cli_json(capsys):
+    out = capsys.readouterr().out
+    return json.loads(out[out.index("{"):])
+
+
+def test_scripted_scene_extracts_one_yield(tmp_path):
+    p = tmp_path / "s.xml"
+    p.write_text(crxml.scene_xml(dt=0.1))
+    cases, summary = extract_commonroad(p)
+    assert summary["cases"] == 1 and summary["by_outcome"]["yield"] == 1
+    c = cases[0]
+    assert (c.host.vehicle_id, c.target.vehicle_id, c.front.vehicle_id) == (101, 102, 103)
+    assert summary["problems"] == [] and summary["read_skipped"] == {}
+
+
+@pytest.mark.parametrize("dt", [0.04, 0.05, 0.2])
+def test_time_step_size_is_honoured(tmp_path, capsys, dt):
+    """Issue 14: a 0.04 s scenario was stored as if its steps were 0.1 s apart."""
+    ref, p = tmp_path / "ref.xml", tmp_path / f"dt{dt}.xml"
+    ref.write_text(crxml.scene_xml(dt=0.1))
+    p.write_text(crxml.scene_xml(dt=dt))
+    assert main(["extract", str(ref), "--out", str(tmp_path / "a"), "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["extract", str(p), "--out", str(tmp_path / "b"), "--no-progress"]) == 0
+    assert _cli_json(capsys)["cases"] == 1
+    (want,), (got,) = read_cases(tmp_path / "a"), read_cases(tmp_path / "b")
+    assert got.dt == pytest.approx(0.1)
+    assert got.merge_frame == want.merge_frame and got.outcome == want.outcome
+    host = got.host
+    t = host.frames * 0.1  # time step 0 at t = 0 in the script
+    tol = 0.02 if dt > 0.1 else 2e-3  # linear interpolation between samples
+    np.testing.assert_allclose(host.x, 120.0 + 5.0 * t + 0.05 * t**2, atol=tol)
+    np.testing.assert_allclose(host.v, 5.0 + 0.1 * t, atol=2e-4)
+    np.testing.assert_allclose(host.a, 0.1, atol=2e-4)
+    np.testing.assert_allclose(got.target.v, 5.5 - 0.16 * got.target.frames * 0.1, atol=2e-4)
+
+
+@pytest.mark.parametrize("dt", ["0", "-0.1", "nan", "inf", "abc", None])
+def test_bad_time_step_size_names_the_file(tmp_path, capsys, dt):
+    p = tmp_path / "bad_dt.xml"
+    text = crxml.scene_xml(dt=dt if dt is not None else 0.1)
+    if dt is None:
+        text = text.replace('timeStepSize="0.1" ', "")
+    p.write_text(text)
+    with pytest.raises(CommonRoadFormatError, match=r"bad_dt\.xml: timeStepSize must be a "
+                                                    r"positive, finite number of seconds"):
+        read_commonroad(p)
+    assert main(["extract", str(p), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(p) in err[0] and repr(dt) in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(("edit", "what"), [
+    (lambda k, v: [float("nan"), v[1], v[2], v[3]] if k == 30 else v, r"position \[nan, "),
+    (lambda k, v: [v[0], float("inf"), v[2], v[3]] if k == 30 else v, r"position \[[-\d.]+, inf"),
+    (lambda k, v: [v[0], v[1], float("nan"), v[3]] if k == 30 else v, r"velocity nan$"),
+])
+def test_non_finite_state_is_reported(tmp_path, edit, what):
+    p = tmp_path / "nan.xml"
+    p.write_text(crxml.scene_xml(edit={104: edit}))
+    data = read_commonroad(p)
+    assert data.skipped == {"non_finite_value": 1}
+    assert sorted(t.vehicle_id for t in data.tracks) == [101, 102, 103, 105]
+    assert len(data.problems) == 1
+    assert re.fullmatch(rf"{re.escape(str(p))}: obstacle 104: time step 30: non-finite {what}.*",
+                        data.problems[0])
+    _, summary = extract_commonroad(p)
+    assert summary["cases"] == 1 and summary["read_skipped"] == {"non_finite_value": 1}
+    assert summary["problems"] == list(data.problems)
+    with pytest.raises(CommonRoadFormatError, match=r"nan\.xml: obstacle 104: time step 30"):
+        read_commonroad(p, strict=True)
+
+
+def test_2018b_header_on_2020a_body_is_explained(tmp_path, capsys):
+    p = tmp_path / "old.xml"
+    p.write_text(crxml.scene_xml(version="2018b"))
+    with pytest.raises(CommonRoadFormatError, match=r"old\.xml: the header says "
+                                                    r"commonRoadVersion 2018b but has no 'tags'"):
+        read_commonroad(p)
+    q = tmp_path / "future.xml"
+    q.write_text(crxml.scene_xml(version="2031x"))
+    with pytest.raises(CommonRoadFormatError, match=r"future\.xml: commonRoadVersion '2031x' is "
+                                                    r"not supported \(supported: 2018b, 2020a\)"):
+        read_commonroad(q)
+    r = tmp_path / "cut.xml"
+    r.write_text(crxml.scene_xml()[:5000])
+    with pytest.raises(CommonRoadFormatError, match=r"cut\.xml: not a readable CommonRoad"):
+        read_commonroad(r)
+    assert main(["extract", str(p), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "NoneType" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_batch_skips_scenes_without_a_ramp_merge(tmp_path, capsys):
+    """Issue 14: a batch aborted at the first scene without an on-ramp lanelet."""
+    files = [tmp_path / "a.xml", tmp_path / "plain.xml", tmp_path / "b.xml"]
+    files[0].write_text(crxml.scene_xml())
+    files[1].write_text(crxml.scene_xml(ramp=False))
+    files[2].write_text(crxml.scene_xml(dt=0.05))
+    args = ["extract", *map(str, files), "--out", str(tmp_path / "o"), "--no-progress"]
+    assert main(args) == 0
+    summary = _cli_json(capsys)
+    assert summary["cases"] == 2 and summary["read_skipped"] == {"scene_no_ramp_merge": 1}
+    assert len(read_cases(tmp_path / "o")) == 2
+    per_file = json.loads((tmp_path / "o" / "summary.json").read_text())["per_file"]
+    assert [f["cases"] for f in per_file] == [1, 0, 1]
+    assert per_file[1]["problems"] == [f"{files[1]}: no ramp merge found (need an on-ramp "
+                                       "lanelet without a left neighbour whose successor is an "
+                                       "auxiliary lanelet right of a main lanelet)"]
+    proc = subprocess.run([sys.executable, "-m", "eval.cli", *args[:-2], str(tmp_path / "s"),
+                           "--strict", "--no-progress"], capture_output=True, text=True,
+                          timeout=300, env={**os.environ, "PYTHONPATH": str(
+                              Path(__file__).resolve().parents[3]) + os.pathsep
+                              + os.environ.get("PYTHONPATH", "")})
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        f"mergebench extract: error: {files[1]}: no ramp merge found (need an on-ramp lanelet "
+        "without a left neighbour whose successor is an auxiliary lanelet right of a main "
+        "lanelet)"]
+    assert not (tmp_path / "s").exists()
