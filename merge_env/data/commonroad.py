@@ -172,6 +172,13 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
     """
     net = scenario.lanelet_network
     lanelets = {ll.lanelet_id: ll for ll in net.lanelets}
+    for ll in lanelets.values():
+        for side in ("left", "center", "right"):
+            v = np.asarray(getattr(ll, f"{side}_vertices"), dtype=np.float64)
+            if v.ndim != 2 or v.shape[0] < 2 or v.shape[1] != 2 or not np.all(np.isfinite(v)):
+                raise CommonRoadFormatError(
+                    f"{where}: lanelet {ll.lanelet_id}: {side} bound needs at least two finite "
+                    f"points, got {v.tolist()[:4]}")
 
     def left_of(ll: Any) -> Any:
         if ll.adj_left is not None and ll.adj_left_same_direction:
