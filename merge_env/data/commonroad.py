@@ -32,6 +32,22 @@ on-ramp lanelet and the section ending at the end of the reference line; ramp la
 auxiliary and on-ramp lanes. Vehicles with fewer than ``min_frames`` steps are skipped and
 counted as ``short_track``.
 
+**Time step**: ``timeStepSize`` is read from the header and must be a positive, finite number
+of seconds; tracks keep it (:attr:`CommonRoadData.dt`) and :func:`extract_commonroad`
+resamples them to the extraction's time step (0.1 s by default), so cases always have the
+benchmark's ``dt`` and correctly scaled speeds and accelerations.
+
+**Bad input**: a file that cannot be used raises :class:`CommonRoadFormatError` with one line
+naming the file and the problem: not XML, not ``<commonRoad>``, an unsupported
+``commonRoadVersion`` (a 2018b header on a 2020a body is recognised and explained), a bad
+``timeStepSize``, lanelet bounds that are not finite polylines, anything commonroad-io rejects.
+A bad obstacle is skipped, counted by reason (``non_finite_value`` for NaN / inf positions,
+speeds or accelerations, ``bad_dimensions``, ``bad_state``, ``frame_gap``,
+``impossible_speed``) and described in :attr:`CommonRoadData.problems` (file, obstacle, time
+step); with ``strict`` it raises. A readable scene without a ramp merge raises
+:class:`NoRampMergeError`; :func:`extract_commonroad` (and so ``mergebench extract`` on a batch
+of scenes) skips it instead and counts it as ``scene_no_ramp_merge`` unless ``strict``.
+
 :func:`write_commonroad` is the small writer used by the tests (and for exporting synthetic
 cases): a straight road with the main lanes split into lanelets at the gore and the ramp end
 (and between, with ``aux_segments`` > 1), on-ramp lanelet(s) up to the gore and auxiliary
@@ -167,8 +183,9 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
     """Map a scenario's lanelets to main lanes, auxiliary lane and on-ramp (see module docs).
 
     Raises:
-        CommonRoadFormatError: if no on-ramp -> auxiliary lanelet pair beside a main lane is
-            found.
+        NoRampMergeError: if no on-ramp -> auxiliary lanelet pair beside a main lane is found.
+        CommonRoadFormatError: if a lanelet bound is not a finite polyline, or the ramp
+            geometry is unusable.
     """
     net = scenario.lanelet_network
     lanelets = {ll.lanelet_id: ll for ll in net.lanelets}

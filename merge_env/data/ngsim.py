@@ -35,16 +35,34 @@ window of TTK. Defaults: a 2.1 s window (21 frames, the order of TTK's recommend
 position / 2 s acceleration kernels) and polynomial order 3. Speeds below zero after smoothing
 (standstill noise) are clipped to 0.
 
-**Bad input**: a file-level problem (empty file, not NGSIM, missing column, non-numeric field,
-missing value) raises :class:`NgsimFormatError` naming the file, the line and the column. A bad
-vehicle in a good file (frames out of order, a gap in its frames, a position jump larger than
-``max_jump``, an impossible speed, too few frames) is skipped, counted by reason in
-:attr:`NgsimData.skipped` and described in :attr:`NgsimData.problems` (file, vehicle, line or
-frame); with ``strict=True`` it raises instead.
+**Bad input** (the policy, tested in ``tests/merge_env/data/test_ngsim.py`` and fuzzed in
+``test_fuzz_readers.py``): a file-level problem raises :class:`NgsimFormatError` with one line
+naming the file, the line (physical line number, blank lines counted) and, where there is one,
+the column; nothing is skipped silently and nothing is wrapped:
 
-Reading is chunked (pandas' C parser with explicit float64 dtypes, ``chunksize`` rows at a time,
-only the needed columns kept), so a 15-minute file of ~1.2 million rows is read with a few
-hundred MB of memory.
+* an empty file, not NGSIM, a missing or repeated column in the header;
+* a row with the wrong number of fields (a missing last field, extra fields: one or a million);
+* a byte that is not UTF-8 (``line N: byte 0xff at character C is not UTF-8 text``);
+* a non-numeric or missing value in a numeric column;
+* an integer column out of range or not integral (never wrapped): Vehicle_ID 0..2^53,
+  Frame_ID 0..2^31-1, Lane_ID 0..32767, v_Class 0..127; a non-finite Global_Time;
+* a combined file holding several locations when none is chosen (``--location`` at the CLI).
+
+A bad vehicle in a good file is skipped, counted by reason in :attr:`NgsimData.skipped` and
+described in :attr:`NgsimData.problems` (file, vehicle, line or frame); with ``strict=True``
+it raises instead. Reasons: ``non_finite_value`` (``inf`` / ``1e400`` in Local_X, Local_Y,
+v_Length, v_Width, v_Vel or v_Acc, or values too large to smooth), ``conflicting_rows`` (two
+rows for one vehicle and frame that disagree, e.g. a Vehicle_ID reused by two vehicles in one
+recording period), ``frames_out_of_order``, ``frame_gap``, ``position_jump`` (more than
+``max_jump``), ``impossible_speed``, ``bad_dimensions``, ``too_short``. Identical repeated
+rows are dropped and counted as ``duplicate_rows`` (rows, not vehicles; no message).
+
+Reading is chunked (pandas' C parser with explicit float64 dtypes, ``chunksize`` rows at a
+time, only the needed columns kept), so a 15-minute file of ~1.2 million rows is read with a
+few hundred MB of memory. Every column is parsed (no ``usecols``), so a row with extra fields
+is rejected as soon as it is read: memory stays within a small multiple of the file size
+(with ``usecols`` pandas accepted such rows, at ~46 kB per extra field). The slow path that
+describes a failure reads one line at a time.
 """
 
 from __future__ import annotations
