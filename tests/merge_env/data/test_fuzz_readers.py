@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from merge_env.data.ngsim import NgsimData, NgsimFormatError, read_ngsim
@@ -178,8 +178,10 @@ def _check_ngsim(path: Path, **kw) -> None:
     except NgsimFormatError as exc:
         msg = str(exc)
         assert msg.startswith(str(path)) and "\n" not in msg, msg
+        event("NgsimFormatError: " + re.sub(r"\d+", "N", msg[len(str(path)) + 2:])[:40])
         return
     assert isinstance(d, NgsimData)
+    event(f"read, skipped {sorted(d.skipped)}")
     for t in d.tracks():  # each validates: finite, consecutive frames, speed in range
         assert t.n_frames >= 1
     assert sum(d.skipped.values()) >= len(d.problems)
@@ -333,7 +335,9 @@ def test_commonroad_corruptions_raise_only_the_format_error(tmp_path, ops, stric
     except CommonRoadFormatError as exc:
         msg = str(exc)
         assert msg.startswith(str(p)) and "\n" not in msg, msg
+        event(f"{type(exc).__name__}: " + re.sub(r"\d+", "N", msg[len(str(p)) + 2:])[:40])
         return
+    event(f"read, skipped {sorted(got.skipped)}")
     for t in got.tracks:
         assert t.n_frames >= 5 and np.all(np.isfinite(t.x))
     assert got.dt > 0 and np.isfinite(got.dt)
