@@ -14,7 +14,8 @@ elements replaced, repeated or removed. Properties:
 * it does not hang: every example has a deadline (small files, so the deadline is generous);
 * it stays within a memory bound: the peak resident set (``VmHWM``, reset before each example
   through ``/proc/self/clear_refs``) grows by less than 64 MB + 20 x the file size on a
-  moderate file with a line of up to 50,000 extra fields.
+  moderate NGSIM file (2,000 rows) with a line of up to 50,000 extra fields, and on a
+  moderate CommonRoad scene (~0.6 MB), each randomly corrupted.
 
 Settings come from a hypothesis profile: ``readers-fuzz`` (default, a few dozen examples per
 property, about half a minute in all) or ``readers-fuzz-ci`` (more examples); pick one with
@@ -261,6 +262,7 @@ def test_ngsim_memory_stays_bounded(tmp_path, form, row, n_extra, token, col):
 
 # ------------------------------------------------------------------ CommonRoad properties
 CR_BASE = crxml.scene_xml(duration=1.2).encode()
+CR_MODERATE = crxml.scene_xml(dt=0.04, duration=20.0).encode()
 
 _NUMBER = re.compile(rb">(-?[0-9][0-9.e+-]*)<")
 _ELEMENT = re.compile(rb"<(lanelet|dynamicObstacle|state|point|leftBound|rightBound|"
@@ -341,6 +343,32 @@ def test_commonroad_corruptions_raise_only_the_format_error(tmp_path, ops, stric
     for t in got.tracks:
         assert t.n_frames >= 5 and np.all(np.isfinite(t.x))
     assert got.dt > 0 and np.isfinite(got.dt)
+
+
+@pytest.mark.filterwarnings("ignore")
+@pytest.mark.skipif(not _can_reset_peak(), reason="needs /proc/self/clear_refs (Linux)")
+@settings(FUZZ, max_examples=max(FUZZ.max_examples // 3, 5))
+@given(st.lists(xml_ops(), min_size=0, max_size=2))
+def test_commonroad_memory_stays_bounded(tmp_path, ops):
+    """A moderate scene (20 s at 0.04 s steps, ~0.6 MB), randomly corrupted."""
+    pytest.importorskip("commonroad")
+    from merge_env.data.commonroad import CommonRoadFormatError, read_commonroad
+
+    data = CR_MODERATE
+    for op in ops:
+        data = _apply_xml_op(data, op)
+    p = tmp_path / "moderate.xml"
+    p.write_bytes(data)
+    size_mb = p.stat().st_size / 2**20
+    with open("/proc/self/clear_refs", "w") as fh:
+        fh.write("5")
+    before = _rss_mb()
+    try:
+        read_commonroad(p)
+    except CommonRoadFormatError:
+        pass
+    grew = _peak_mb() - before
+    assert grew < 64 + 20 * size_mb, f"peak RSS grew by {grew:.0f} MB on a {size_mb:.2f} MB file"
 
 
 def test_commonroad_base_file_reads(tmp_path):
