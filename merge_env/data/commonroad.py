@@ -356,6 +356,10 @@ def _read_header(p: Path) -> tuple[str, float]:
     return version, dt
 
 
+_MAX_STEP = 2**31 - 1
+"""Largest time step accepted (about 6.8 years at 0.1 s)."""
+
+
 class _BadObstacle(Exception):
     """An obstacle that cannot become a track: ``(reason, message)``."""
 
@@ -368,15 +372,16 @@ def _obstacle_arrays(ob: Any, dt: float) -> tuple[NDArray[np.int64], NDArray[np.
         states += list(ob.prediction.trajectory.state_list)
     steps = [getattr(s, "time_step", None) for s in states]
     for k in steps:
-        if not isinstance(k, (int, np.integer)):
-            raise _BadObstacle("bad_state", f"time step {k!r} is not an exact integer")
+        if not isinstance(k, (int, np.integer)) or not 0 <= k <= _MAX_STEP:
+            raise _BadObstacle("bad_state", f"time step {str(k)[:40]} is not an exact integer "
+                                            f"in 0..{_MAX_STEP}")
     try:
         pos = np.array([np.asarray(s.position, dtype=np.float64).reshape(2) for s in states])
         vel = np.array([float(getattr(s, "velocity", 0.0) or 0.0) for s in states])
         acc_list = [getattr(s, "acceleration", None) for s in states]
         acc = (np.array([float(a) for a in acc_list]) if all(a is not None for a in acc_list)
                else None)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise _BadObstacle("bad_state", f"state is not a point with exact values "
                                         f"({one_line(exc)})") from None
     step = np.asarray(steps, dtype=np.int64)

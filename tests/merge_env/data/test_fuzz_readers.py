@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
 from merge_env.data.ngsim import NgsimData, NgsimFormatError, read_ngsim
@@ -323,6 +323,8 @@ def _apply_xml_op(data: bytes, op: tuple) -> bytes:
 @pytest.mark.filterwarnings("ignore")
 @FUZZ
 @given(st.lists(xml_ops(), min_size=1, max_size=3), st.booleans())
+@example(ops=[("number", 3, b"nan")], strict=False)  # found: NaN lanelet vertex (shapely)
+@example(ops=[("number", 710, b"9" * 40)], strict=False)  # found: huge time step (overflow)
 def test_commonroad_corruptions_raise_only_the_format_error(tmp_path, ops, strict):
     pytest.importorskip("commonroad")
     from merge_env.data.commonroad import CommonRoadFormatError, read_commonroad
