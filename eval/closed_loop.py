@@ -3,8 +3,8 @@
 DESIGN.md section 10: a what-if answer is an *intervention*. At every decision instant (every
 ``decision_interval`` seconds while the host has not merged) the runner
 
-1. builds the ``K`` candidate host plans (:func:`merge_env.prediction.prototypes.make_host_plans`, ordered
-   least to most progressive, :func:`eval.planners.order_plans`);
+1. builds the ``K`` candidate host plans (:func:`merge_env.prediction.prototypes.make_host_plans`:
+   named :class:`~merge_env.prediction.prototypes.HostPlans`, least to most progressive);
 2. asks the predictor what the target would do under each (:func:`merge_env.prediction.whatif.what_if`:
    probabilities ``(K, M)``, prototypes, criticalities);
 3. in ``simulate`` mode, **branches** the simulator for every plan from the current state with the
@@ -75,6 +75,7 @@ from eval.planners import (
 )
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
 from merge_env.io import atomic_write_json, atomic_write_text
+from merge_env.prediction.prototypes import DEFAULT_PLAN_KINDS
 
 __all__ = [
     "DEFAULT_PLAN_KINDS",
@@ -90,9 +91,6 @@ __all__ = [
 ORACLE = "oracle"
 """Predictor name of the oracle: acts on the simulator's branch truth (simulate mode only)."""
 
-DEFAULT_PLAN_KINDS: tuple[str, ...] = ("abort", "wait", "merge_behind", "merge_ahead")
-"""Candidate plans, least to most progressive."""
-
 _HOST, _TARGET, _FRONT = 0, 1, 2
 _MERGE_PLANS = frozenset({"merge_ahead", "merge_behind", "keep"})
 
@@ -105,7 +103,8 @@ class ClosedLoopConfig:
         mode: ``simulate`` (branch truth, labels) or ``replay`` (recorded traffic, executed-only).
         preset: simulator preset (simulate mode, and cases simulated for replay).
         decision_interval: time between decisions while the host has not merged [s].
-        plan_kinds: candidate plan kinds (reordered least to most progressive).
+        plan_kinds: candidate plan kinds (the plans are taken least to most progressive,
+            :class:`~merge_env.prediction.prototypes.PlanKind` order).
         max_time: episode time limit [s].
         fsync_every: log lines between ``fsync`` calls.
         time: time discretisation (``dt``, horizon, history).
@@ -559,10 +558,9 @@ def run_episode(
         if not world.merged() and not committed and (last_dec_step < 0 or k - last_dec_step >= cfg.decision_steps):
             hist = _history(log, h)
             obs = PlannerObservation.from_scene(hist, dims, road, time=k * dt)
-            plans, names = make_host_plans(hist, dims, road, cfg.plan_kinds, time)
-            order = order_plans(names)
-            plans, names = plans[order], tuple(names[i] for i in order)
-            res = what_if(hist, dims, plans, _Uniform() if is_oracle else predictor, road, None, time, names)
+            host_plans = make_host_plans(hist, dims, road, cfg.plan_kinds, time)  # least to most progressive
+            plans, names = host_plans.plans, host_plans.names
+            res = what_if(hist, dims, host_plans, _Uniform() if is_oracle else predictor, road, None, time)
             protos_x = np.asarray(res.prototypes[..., 0])
             clearance = front_clearance(plans, hist, dims, road, dt)
             t_clear = target_clearance(plans, protos_x, dims, road)

@@ -3,11 +3,15 @@
 A planner is asked, at every decision instant, to choose one of ``K`` candidate host plans. It
 sees a :class:`PlannerObservation` (a small state summary of host, target and front) and a
 :class:`WhatIfAnswer` for its candidate plans: the probabilities ``P (K, M)`` of the ``M`` target
-reaction patterns under each plan and their criticalities ``Cr (K, M)`` [1/s]. Plans are
-**ordered from least to most progressive** (index 0 is the most cautious plan; the default set
-is ``abort < wait < merge_behind < merge_ahead``, :data:`PLAN_PROGRESSIVENESS`), so a planner
-choosing a lower index than another made the *less aggressive* decision. Patterns are ordered
-from least to most aggressive (``yield_strong .. pass_strong``).
+reaction patterns under each plan and their criticalities ``Cr (K, M)`` [1/s]. Plans are named
+by their :class:`~merge_env.prediction.prototypes.PlanKind` (one enum for the whole package) and
+the closed loop passes them in its order, **least to most progressive**
+(:func:`merge_env.prediction.prototypes.make_host_plans`; the default set is
+``abort < wait < merge_behind < merge_ahead``, :data:`PLAN_PROGRESSIVENESS`), so a planner
+choosing a lower index than another made the *less aggressive* decision. The built-in planners
+pick by kind and rank (:meth:`WhatIfAnswer.index_of`, :meth:`WhatIfAnswer.ranks`), and refuse
+unnamed plans (``plan_0 ..``) rather than guess. Patterns are ordered from least to most
+aggressive (``yield_strong .. pass_strong``).
 
 Built-in planners (:func:`make`, :func:`available`):
 
@@ -25,7 +29,6 @@ ones that keep memory, e.g. the RL policy adapter in :mod:`eval.rl`).
 
 from __future__ import annotations
 
-import enum
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
@@ -36,6 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from merge_env.config import Role
+from merge_env.prediction.prototypes import PlanKind, plan_order
 from merge_env.road import RoadGeometry
 
 __all__ = [
@@ -61,30 +65,17 @@ __all__ = [
 ]
 
 
-class PlanKind(str, enum.Enum):
-    """Kinds of candidate host plans (names as :func:`merge_env.prediction.prototypes.make_host_plans`)."""
-
-    ABORT = "abort"
-    WAIT = "wait"
-    MERGE_BEHIND = "merge_behind"
-    KEEP = "keep"
-    MERGE_AHEAD = "merge_ahead"
-
-
-PLAN_PROGRESSIVENESS: dict[str, int] = {
-    PlanKind.ABORT.value: 0,
-    PlanKind.WAIT.value: 1,
-    PlanKind.MERGE_BEHIND.value: 2,
-    PlanKind.KEEP.value: 3,
-    PlanKind.MERGE_AHEAD.value: 4,
-}
-"""Rank of each plan kind, least to most progressive (aggressive toward the target):
-braking back into the ramp, keeping the ramp lane, slotting in behind the target, changing lane
-at the current speed, accelerating to merge ahead of the target."""
+PLAN_PROGRESSIVENESS: dict[str, int] = {k.value: k.rank for k in PlanKind}
+"""Rank of each plan kind, least to most progressive (aggressive toward the target), from the
+declaration order of :class:`merge_env.prediction.prototypes.PlanKind`: braking back into the
+ramp, keeping the ramp lane, slotting in behind the target, changing lane at the current speed,
+accelerating to merge ahead of the target."""
 
 
 def order_plans(names: Sequence[str]) -> NDArray[np.int64]:
     """Permutation sorting plan names from least to most progressive.
+
+    The same order as :func:`merge_env.prediction.prototypes.plan_order` (which it calls).
 
     Args:
         names: ``K`` plan names, each a :class:`PlanKind` value.
@@ -96,16 +87,10 @@ def order_plans(names: Sequence[str]) -> NDArray[np.int64]:
     Raises:
         ValueError: unknown or duplicated plan names.
     """
-    names = [str(n) for n in names]
-    unknown = [n for n in names if n not in PLAN_PROGRESSIVENESS]
-    if unknown:
-        raise ValueError(
-            f"order_plans: unknown plan name(s) {unknown}; known: {sorted(PLAN_PROGRESSIVENESS)}"
-        )
-    if len(set(names)) != len(names):
-        raise ValueError(f"order_plans: plan names must be unique, got {names}")
-    ranks = np.array([PLAN_PROGRESSIVENESS[n] for n in names], dtype=np.int64)
-    return np.argsort(ranks, kind="stable").astype(np.int64)
+    try:
+        return plan_order(names)
+    except ValueError as exc:
+        raise ValueError(f"order_plans: {exc}") from None
 
 
 def yield_mask(pattern_names: Sequence[str]) -> NDArray[np.bool_]:
@@ -210,7 +195,10 @@ class WhatIfAnswer:
         probs: ``(K, M)`` predicted probability of each target pattern under each plan; rows
             non-negative and summing to 1.
         criticality: ``(K, M)`` Cr of each prototype under each plan [1/s].
-        plan_names: the ``K`` plan names, least to most progressive.
+        plan_names: the ``K`` plan names (:class:`PlanKind` values for the built-in planners,
+            which pick plans by kind and rank them by :attr:`PlanKind.rank`, so the row order
+            does not matter to them; other names are allowed, but asking for the kinds of such
+            unnamed plans, :meth:`plan_kinds`, is an error).
         pattern_names: the ``M`` pattern names, least to most aggressive.
         front_clearance: optional ``(K,)`` smallest bumper gap [m] between the host's front and
             the rear of the target's front vehicle (extrapolated at constant velocity) while the
@@ -361,10 +349,39 @@ class WhatIfAnswer:
     def n_plans(self) -> int:
         return len(self.plan_names)
 
+    def plan_kinds(self) -> tuple[PlanKind, ...]:
+        """The :class:`PlanKind` of each plan.
+
+        Raises:
+            ValueError: a plan name that is not a plan kind (e.g. the ``plan_0 ..`` of unnamed
+                plans): a planner that picks by kind cannot guess which plan is which.
+        """
+        bad = [n for n in self.plan_names if n not in PLAN_PROGRESSIVENESS]
+        if bad:
+            raise ValueError(
+                f"WhatIfAnswer: plan name(s) {bad} are not plan kinds {sorted(PLAN_PROGRESSIVENESS)}; "
+                "a planner that picks by kind needs named plans: pass the HostPlans of "
+                "make_host_plans to what_if (or plan_names=...)"
+            )
+        return tuple(PlanKind(n) for n in self.plan_names)
+
+    def ranks(self) -> NDArray[np.int64]:
+        """``(K,)`` :attr:`PlanKind.rank` of each plan (0: least progressive).
+
+        Raises:
+            ValueError: unnamed plans (see :meth:`plan_kinds`).
+        """
+        return np.array([k.rank for k in self.plan_kinds()], dtype=np.int64)
+
     def index_of(self, kind: str | PlanKind) -> int | None:
-        """Index of the plan named ``kind``, or ``None`` if it is not a candidate."""
-        name = PlanKind(kind).value
-        return self.plan_names.index(name) if name in self.plan_names else None
+        """Index of the plan of ``kind``, or ``None`` if it is not a candidate.
+
+        Raises:
+            ValueError: unnamed plans (see :meth:`plan_kinds`).
+        """
+        k = PlanKind(kind)
+        kinds = self.plan_kinds()
+        return kinds.index(k) if k in kinds else None
 
 
 def expected_criticality(probs: ArrayLike, criticality: ArrayLike) -> NDArray[np.float64]:
@@ -497,8 +514,9 @@ class GapAcceptancePlanner(Planner):
 class RiskPlanner(Planner):
     """Prediction-aware: the most progressive plan whose expected criticality is acceptable.
 
-    Chooses the highest index ``k`` with ``sum_j P_kj Cr_kj <= threshold``; when no plan
-    qualifies, the least progressive plan (index 0, e.g. ``abort``). Once the target is entirely
+    Chooses the most progressive plan ``k`` (highest :attr:`PlanKind.rank`) with
+    ``sum_j P_kj Cr_kj <= threshold``; when no plan qualifies, the least progressive plan
+    (e.g. ``abort``). Once the target is entirely
     ahead of the host (``behind_gap > 0``: it has passed, its reaction no longer matters and
     every prototype's Cr sits at the cap), it takes ``merge_behind``.
 
@@ -594,11 +612,12 @@ class RiskPlanner(Planner):
             return self._hold(answer)
         risk = expected_criticality(answer.probs, answer.criticality)
         good = (risk <= self.threshold + 1e-12) & self.admissible(answer) & answer.can_stop_before_ramp_end()
+        ranks = answer.ranks()
         for cand in (good & answer.enters_merge_lane(), good):
             ok = np.flatnonzero(cand)
             if ok.size:
-                return int(ok[-1])
-        return 0
+                return int(ok[np.argmax(ranks[ok])])
+        return int(np.argmin(ranks))
 
 
 class YieldGatePlanner(Planner):

@@ -131,9 +131,10 @@ from merge_env.prediction.prototypes import make_host_plans
 env = RampMergeParallelEnv()
 env.reset(seed=3)
 history, dims = env.scene_history()
-plans, plan_names = make_host_plans(history, dims, env.road)
+plans = make_host_plans(history, dims, env.road)  # HostPlans: plans (K, T, 2) and their names
 before = env.state().copy()
-answer = env.what_if(plans, models["irl"])
+answer = env.what_if(plans, models["irl"])  # keeps the plans' names and order
+plan_names = answer.plan_names
 assert np.array_equal(before, env.state()), "what-if must not change the environment"
 print("plans:", plan_names)
 print("patterns:", answer.pattern_names)

@@ -4,7 +4,8 @@
 probabilities of the target under the host's candidate plans: the ``K`` plans of
 :func:`merge_env.prediction.prototypes.make_host_plans` (kinds configurable) are scored with
 :func:`merge_env.prediction.whatif.what_if` and the ``(K, M)`` probabilities are flattened (plan-major) and
-appended. The wrapped environment must expose ``scene_history() -> (history (3, H1, 4),
+appended, plans least to most progressive (:class:`merge_env.prediction.prototypes.PlanKind`
+order, :attr:`WhatIfObservation.plan_kinds`). The wrapped environment must expose ``scene_history() -> (history (3, H1, 4),
 dims (3, 2))``, ``road`` and ``time`` (on itself or on ``env.unwrapped``), as the mergebench
 environments do. Nothing in the environment is advanced or mutated by the query.
 """
@@ -18,12 +19,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from merge_env.prediction.prototypes import DEFAULT_PLAN_KINDS, plan_order
 from merge_env.prediction.whatif import ProbabilisticPredictor, WhatIfResult, what_if
 
 __all__ = ["DEFAULT_PLAN_KINDS", "WhatIfObservation"]
 
-DEFAULT_PLAN_KINDS: tuple[str, ...] = ("merge_ahead", "merge_behind", "wait", "abort")
-"""Candidate host plans scored by default (see :class:`merge_env.prediction.prototypes.HostPlanKind`)."""
 
 _KEY = "what_if"
 
@@ -69,7 +69,8 @@ class WhatIfObservation(gym.ObservationWrapper):
         super().__init__(env)
         self._source = _scene_source(env)
         self.predictor = predictor
-        self.plan_kinds = tuple(plan_kinds)
+        kinds = tuple(str(getattr(k, "value", k)) for k in plan_kinds)
+        self.plan_kinds = tuple(kinds[i] for i in plan_order(kinds)) if kinds else ()
         if not self.plan_kinds:
             raise ValueError("WhatIfObservation: needs at least one plan kind")
         m = n_patterns if n_patterns is not None else len(getattr(predictor, "pattern_names_", ()) or ()) or 4
@@ -102,8 +103,8 @@ class WhatIfObservation(gym.ObservationWrapper):
         src = self._source
         history, dims = src.scene_history()
         road, time = src.road, src.time
-        plans, names = make_host_plans(history, dims, road, self.plan_kinds, time)
-        result = what_if(history, dims, plans, self.predictor, road, self.proto_cfg, time, names)
+        plans = make_host_plans(history, dims, road, self.plan_kinds, time)
+        result = what_if(history, dims, plans, self.predictor, road, self.proto_cfg, time)
         if result.probs.shape != (len(self.plan_kinds), self.n_patterns):
             raise ValueError(
                 f"WhatIfObservation: predictor answered {result.probs.shape}, expected "

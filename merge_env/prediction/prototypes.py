@@ -74,11 +74,14 @@ from merge_env.road import RoadGeometry
 from merge_env.samples import DEFAULT_PATTERNS
 
 __all__ = [
+    "DEFAULT_PLAN_KINDS",
     "DEFAULT_PROTOTYPE_CONFIG",
     "HOST_PLAN_KINDS",
     "HostPlanKind",
+    "HostPlans",
     "PatternKind",
     "PatternSpec",
+    "PlanKind",
     "PrototypeConfig",
     "PrototypeSet",
     "Solver",
@@ -90,6 +93,7 @@ __all__ = [
     "kinematics",
     "make_host_plans",
     "pattern_targets",
+    "plan_order",
     "solve_longitudinal",
 ]
 
@@ -904,24 +908,133 @@ def _check_inputs(
 
 
 # --------------------------------------------------------------------------- host plans
-class HostPlanKind(str, enum.Enum):
-    """Candidate host plans for what-if queries."""
+class PlanKind(str, enum.Enum):
+    """Kinds of candidate host plans, **declared least to most progressive**.
 
-    MERGE_AHEAD = "merge_ahead"
-    """Accelerate to get ahead of the target; change lane once the host's rear is clear ahead of
-    the target's front (target at constant speed), else stay in the ramp lane."""
+    The declaration order is *the* plan order of the package (:attr:`rank`): braking back into
+    the ramp, keeping the ramp lane, slotting in behind the target, changing lane at the current
+    speed, accelerating to merge ahead of the target. :func:`make_host_plans` returns its plans
+    in this order whatever order the kinds are asked in, and planners rank plans by it.
+    """
+
+    ABORT = "abort"
+    """Brake firmly and steer back to the ramp-lane centre."""
+    WAIT = "wait"
+    """Keep the current speed and stay in the ramp lane."""
     MERGE_BEHIND = "merge_behind"
     """Slow down to fall in behind the target; change lane once the host's front is clear behind
     the target's rear (target at constant speed), else stay in the ramp lane."""
-    WAIT = "wait"
-    """Keep the current speed and stay in the ramp lane."""
-    ABORT = "abort"
-    """Brake firmly and steer back to the ramp-lane centre."""
     KEEP = "keep"
     """Keep the current speed and change lane now."""
+    MERGE_AHEAD = "merge_ahead"
+    """Accelerate to get ahead of the target; change lane once the host's rear is clear ahead of
+    the target's front (target at constant speed), else stay in the ramp lane."""
+
+    @property
+    def rank(self) -> int:
+        """Position in the plan order, 0 (least progressive, ``abort``) .. 4 (``merge_ahead``)."""
+        return _PLAN_RANK[self]
 
 
-HOST_PLAN_KINDS: tuple[str, ...] = tuple(k.value for k in HostPlanKind)
+_PLAN_RANK: dict[PlanKind, int] = {k: i for i, k in enumerate(PlanKind)}
+
+HostPlanKind = PlanKind
+"""Former name of :class:`PlanKind` (the same enum)."""
+
+HOST_PLAN_KINDS: tuple[str, ...] = tuple(k.value for k in PlanKind)
+"""All plan kinds, least to most progressive."""
+
+DEFAULT_PLAN_KINDS: tuple[str, ...] = (
+    PlanKind.ABORT.value, PlanKind.WAIT.value, PlanKind.MERGE_BEHIND.value, PlanKind.MERGE_AHEAD.value,
+)
+"""The candidate plans used by default (what-if wrapper, closed loop, RL), least to most progressive."""
+
+
+def plan_order(kinds: Sequence[str | PlanKind]) -> NDArray[np.int64]:
+    """Permutation sorting plan kinds least to most progressive (:attr:`PlanKind.rank`).
+
+    Args:
+        kinds: ``K`` plan kinds or their names.
+
+    Returns:
+        ``(K,)`` int64 indices ``idx`` such that ``kinds[idx]`` is in :class:`PlanKind` order.
+
+    Raises:
+        ValueError: an unknown or a repeated kind.
+    """
+    names = [k.value if isinstance(k, PlanKind) else str(k) for k in kinds]
+    unknown = [n for n in names if n not in PlanKind._value2member_map_]
+    if unknown:
+        raise ValueError(f"kinds: unknown plan kind(s) {unknown}; available: {HOST_PLAN_KINDS}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"kinds: plan kinds must be unique, got {names}")
+    ranks = np.array([PlanKind(n).rank for n in names], dtype=np.int64)
+    return np.argsort(ranks, kind="stable").astype(np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class HostPlans:
+    """``K`` candidate host plans with their kinds, least to most progressive.
+
+    Made by :func:`make_host_plans`; :func:`merge_env.prediction.whatif.what_if` (and the envs'
+    ``what_if``) take the names from it. For the README's two-name habit it unpacks as
+    ``plans, names = host_plans`` (and ``host_plans[0]`` / ``[1]`` are those two), and
+    ``np.asarray(host_plans)`` is the ``(K, T, 2)`` array.
+
+    Attributes:
+        plans: ``(K, T, 2)`` host front ``(x, y)`` at frames ``k+1..k+T`` [m] (read-only).
+        kinds: the ``K`` :class:`PlanKind` of the rows. Given in another order, rows and kinds
+            are sorted into :class:`PlanKind` order.
+    """
+
+    plans: NDArray[np.float64]
+    kinds: tuple[PlanKind, ...]
+
+    def __post_init__(self) -> None:
+        p = np.array(self.plans, dtype=np.float64, copy=True)
+        kinds = tuple(self.kinds)
+        if p.ndim != 3 or p.shape[2] != 2 or p.shape[0] < 1:
+            raise ValueError(f"HostPlans.plans: expected (K, T, 2) with K >= 1, got {p.shape}")
+        if len(kinds) != p.shape[0]:
+            raise ValueError(f"HostPlans: {len(kinds)} kinds for {p.shape[0]} plans")
+        order = plan_order(kinds)
+        p = p[order]
+        p.setflags(write=False)
+        object.__setattr__(self, "plans", p)
+        object.__setattr__(self, "kinds", tuple(PlanKind(kinds[i]) for i in order))
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The plan names (the :class:`PlanKind` values), row order."""
+        return tuple(k.value for k in self.kinds)
+
+    @property
+    def n_plans(self) -> int:
+        """Number of plans ``K``."""
+        return len(self.kinds)
+
+    def index(self, kind: str | PlanKind) -> int:
+        """Row of the plan of ``kind``.
+
+        Raises:
+            ValueError: not a plan kind, or not among these plans.
+        """
+        k = PlanKind(kind)
+        if k not in self.kinds:
+            raise ValueError(f"HostPlans: no {k.value!r} plan among {self.names}")
+        return self.kinds.index(k)
+
+    def __iter__(self):
+        """``plans, names = host_plans``."""
+        return iter((self.plans, self.names))
+
+    def __getitem__(self, i: int):
+        """``host_plans[0]`` is :attr:`plans`, ``host_plans[1]`` :attr:`names` (as the tuple)."""
+        return (self.plans, self.names)[i]
+
+    def __array__(self, dtype=None, copy=None):
+        """The ``(K, T, 2)`` plans as an array."""
+        return np.asarray(self.plans, dtype=dtype)
 
 _HOST_CFG = PrototypeConfig(a_min=-4.0, a_max=2.5, j_max=5.0, w_speed=0.02)
 
@@ -938,12 +1051,7 @@ def make_host_plans(
     history: ArrayLike,
     dims: ArrayLike,
     road: RoadGeometry,
-    kinds: Sequence[str | HostPlanKind] = (
-        HostPlanKind.MERGE_AHEAD,
-        HostPlanKind.MERGE_BEHIND,
-        HostPlanKind.WAIT,
-        HostPlanKind.ABORT,
-    ),
+    kinds: Sequence[str | PlanKind] = DEFAULT_PLAN_KINDS,
     time: TimeConfig = DEFAULT_TIME,
     *,
     lane_change_duration: float = 3.0,
@@ -952,14 +1060,16 @@ def make_host_plans(
     cfg: PrototypeConfig | None = None,
     lc_gap: float = 2.0,
     lc_time_gap: float = 0.5,
-) -> tuple[NDArray[np.float64], tuple[str, ...]]:
+) -> HostPlans:
     """Candidate host plans from the current scene, built with the prototypes' QP machinery.
 
     Args:
         history: ``(3, H1, 4)`` host/target/front states (current frame last).
         dims: ``(3, 2)`` body ``(length, width)`` of host, target, front [m].
         road: road geometry (merge-lane centre for the lane change).
-        kinds: plan kinds (see :class:`HostPlanKind`), in output order.
+        kinds: which plans (see :class:`PlanKind`; default :data:`DEFAULT_PLAN_KINDS`); the
+            plans come out least to most progressive (:class:`PlanKind` order) whatever the
+            order asked.
         time: time configuration (``dt``, ``T``).
         lane_change_duration: duration of the quintic lane change [s].
         gap: bumper gap the merge plans aim for at the horizon end beyond the lane change's safe
@@ -981,7 +1091,12 @@ def make_host_plans(
             lane at once (no check).
 
     Returns:
-        ``(plans (K, T, 2), names)``: host front ``(x, y)`` at frames ``k+1..k+T`` [m].
+        :class:`HostPlans`: ``plans (K, T, 2)``, host front ``(x, y)`` at frames ``k+1..k+T``
+        [m], with their ``kinds`` / ``names``, least to most progressive (unpacks as
+        ``plans, names``).
+
+    Raises:
+        ValueError: wrong shapes, an unknown or repeated kind, or no kind.
     """
     cfg = _HOST_CFG if cfg is None else cfg
     hist = np.asarray(history, dtype=np.float64)
@@ -990,12 +1105,10 @@ def make_host_plans(
         raise ValueError(f"history: expected shape (3, H1, 4), got {hist.shape}")
     if dims_a.shape != (3, 2):
         raise ValueError(f"dims: expected shape (3, 2), got {dims_a.shape}")
-    try:
-        kinds_e = [HostPlanKind(k) for k in kinds]
-    except ValueError as exc:
-        raise ValueError(f"kinds: {exc}; available: {HOST_PLAN_KINDS}") from None
-    if not kinds_e:
+    kinds = list(kinds)
+    if not kinds:
         raise ValueError("kinds: needs at least one plan kind")
+    kinds_e = [PlanKind(kinds[i]) for i in plan_order(kinds)]
     t, dt = time.horizon_steps, float(time.dt)
     steps = np.arange(1, t + 1) * dt
     (hx, hy, hv, ha), (tx, _, tv, _) = hist[Role.HOST, -1], hist[Role.TARGET, -1]
@@ -1012,7 +1125,7 @@ def make_host_plans(
     ys = np.empty((k_n, t))
     for i, kind in enumerate(kinds_e):
         cv_end = hx + hv * th
-        if kind is HostPlanKind.MERGE_AHEAD:
+        if kind is PlanKind.MERGE_AHEAD:
             # ahead of the target (its safe gap + gap), behind the front (the same); if the
             # target-front gap cannot hold both, the middle of it
             want = max(
@@ -1022,7 +1135,7 @@ def make_host_plans(
             cap = fx_end - lf - gap - lc_gap - lc_time_gap * fv - cv_end
             beta[i] = want if want <= cap else 0.5 * (want + cap)
             ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)  # timed below
-        elif kind is HostPlanKind.MERGE_BEHIND:
+        elif kind is PlanKind.MERGE_BEHIND:
             # behind the target (slowing down by min_accel unless it is already clear ahead)
             # (with the target already clear ahead: follow it, speeding up by up to min_accel)
             aim = gap + lc_gap + lc_time_gap * max(tv, 0.0)
@@ -1030,10 +1143,10 @@ def make_host_plans(
             bound = 0.5 * min_accel * th**2
             beta[i] = min(tx_end - lt - aim - cv_end, bound if clear else -bound)
             ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)  # timed below
-        elif kind is HostPlanKind.WAIT:
+        elif kind is PlanKind.WAIT:
             beta[i] = 0.0
             ys[i] = np.full(t, hy)
-        elif kind is HostPlanKind.ABORT:
+        elif kind is PlanKind.ABORT:
             beta[i] = -np.inf  # replaced by the reachable minimum below
             ys[i] = _lane_change(hy, max(hy, y_ramp), 0.0, lane_change_duration, steps)
         else:  # KEEP
@@ -1049,13 +1162,13 @@ def make_host_plans(
     xi, _ = solve_longitudinal(v0, a0, k_end, beta, None, cfg, t, dt)
     xs = hx + hv * steps[None, :] + xi
     for i, kind in enumerate(kinds_e):
-        if kind in (HostPlanKind.MERGE_AHEAD, HostPlanKind.MERGE_BEHIND):
+        if kind in (PlanKind.MERGE_AHEAD, PlanKind.MERGE_BEHIND):
             ys[i] = _timed_lane_change(
                 xs[i], hx, hv, hy, y_merge, tx, tv, fx, fv, lh, lt, lf, dims_a[Role.HOST, 1], road,
-                ahead=kind is HostPlanKind.MERGE_AHEAD, duration=lane_change_duration,
+                ahead=kind is PlanKind.MERGE_AHEAD, duration=lane_change_duration,
                 steps=steps, lc_gap=lc_gap, lc_time_gap=lc_time_gap,
             )  # fmt: skip
-    return np.stack([xs, ys], axis=-1), tuple(k.value for k in kinds_e)
+    return HostPlans(np.stack([xs, ys], axis=-1), tuple(kinds_e))
 
 
 def _timed_lane_change(

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from merge_env.config import DEFAULT_TIME, Role, TimeConfig
+from merge_env.prediction.prototypes import HostPlans
 from merge_env.road import RoadGeometry
 from merge_env.samples import QueryBatch
 
@@ -75,7 +76,7 @@ class WhatIfResult:
 def what_if(
     history: ArrayLike,
     dims: ArrayLike,
-    host_plans: ArrayLike,
+    host_plans: HostPlans | ArrayLike,
     predictor: ProbabilisticPredictor,
     road: RoadGeometry,
     proto_cfg: Any = None,
@@ -88,13 +89,17 @@ def what_if(
         history: ``(3, H1, 4)`` states ``(x, y, v, a)`` of host, target, front at frames
             ``k-H..k`` (current frame last).
         dims: ``(3, 2)`` body ``(length, width)`` of host, target, front [m].
-        host_plans: ``(K, T, 2)`` candidate host front ``(x, y)`` at frames ``k+1..k+T`` [m]
-            (a single ``(T, 2)`` plan is taken as K = 1).
+        host_plans: the :class:`~merge_env.prediction.prototypes.HostPlans` of
+            :func:`~merge_env.prediction.prototypes.make_host_plans` (the answer keeps their
+            names and order), or bare ``(K, T, 2)`` host front ``(x, y)`` at frames
+            ``k+1..k+T`` [m] (a single ``(T, 2)`` plan is taken as K = 1).
         predictor: a fitted predictor (``predict_proba(QueryBatch) -> (K, M)``).
         road: road geometry.
         proto_cfg: :class:`merge_env.prediction.prototypes.PrototypeConfig` (default: the default patterns).
         time: time configuration (``T`` must match the plans).
-        plan_names: K names of the plans (default ``plan_0 .. plan_{K-1}``).
+        plan_names: K names of bare plans (default ``plan_0 .. plan_{K-1}``: unnamed plans,
+            which a planner that picks by plan kind refuses); for :class:`HostPlans` their
+            names (a different list is an error).
 
     Returns:
         A :class:`WhatIfResult`.
@@ -107,7 +112,16 @@ def what_if(
 
     hist = np.asarray(history, dtype=np.float64)
     dims_a = np.asarray(dims, dtype=np.float64)
-    plans = np.asarray(host_plans, dtype=np.float64)
+    if isinstance(host_plans, HostPlans):
+        if plan_names is not None and tuple(map(str, plan_names)) != host_plans.names:
+            raise ValueError(
+                f"what_if: plan_names {list(plan_names)} differ from the plans' own names "
+                f"{list(host_plans.names)}"
+            )
+        plan_names = host_plans.names
+        plans = host_plans.plans
+    else:
+        plans = np.asarray(host_plans, dtype=np.float64)
     if hist.ndim != 3 or hist.shape[0] != 3 or hist.shape[2] != 4:
         raise ValueError(f"what_if: history must be (3, H1, 4), got {hist.shape}")
     if dims_a.shape != (3, 2):

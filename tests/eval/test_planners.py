@@ -36,6 +36,25 @@ def test_order_plans_least_to_most_progressive() -> None:
         P.order_plans(("wait", "wait"))
 
 
+def test_planners_pick_by_plan_kind_not_by_row_and_refuse_unnamed_plans() -> None:
+    """The same answer with its rows reversed gives the same chosen plan kind; an answer whose
+    plans are unnamed (plan_0..) is an error for every built-in planner."""
+    rng = np.random.default_rng(0)
+    probs = rng.dirichlet(np.ones(4), size=4)
+    crit = np.array([[0.0] * 4, [0.1] * 4, [0.3] * 4, [0.45] * 4])
+    fwd = P.WhatIfAnswer(probs, crit, PLANS, PATTERNS)
+    rev = P.WhatIfAnswer(probs[::-1], crit[::-1], PLANS[::-1], PATTERNS)
+    assert P.PlanKind is __import__("merge_env.prediction.prototypes", fromlist=["PlanKind"]).PlanKind
+    assert fwd.ranks().tolist() == [0, 1, 2, 4] and rev.ranks().tolist() == [4, 2, 1, 0]
+    unnamed = P.WhatIfAnswer(probs, crit, ("plan_0", "plan_1", "plan_2", "plan_3"), PATTERNS)
+    for name in ("gap", "risk", "yield_gate"):
+        planner = P.make(name)
+        assert PLANS[planner.choose(_obs(), fwd)] == PLANS[::-1][planner.choose(_obs(), rev)]
+        with pytest.raises(ValueError, match="not plan kinds"):
+            planner.choose(_obs(), unnamed)
+    assert PLANS[P.make("risk").choose(_obs(), fwd)] == "merge_ahead"
+
+
 def test_observation_from_scene_gaps() -> None:
     road = RoadGeometry.i80()
     hist = np.zeros((3, 11, 4))

@@ -8,10 +8,13 @@ import pytest
 from merge_env.config import DEFAULT_TIME
 from merge_env.prediction.criticality import criticality
 from merge_env.prediction.prototypes import (
+    DEFAULT_PLAN_KINDS,
     DEFAULT_PROTOTYPE_CONFIG,
     HOST_PLAN_KINDS,
+    HostPlans,
     PatternKind,
     PatternSpec,
+    PlanKind,
     PrototypeConfig,
     Solver,
     build_prototypes,
@@ -210,6 +213,30 @@ def test_make_host_plans():
         make_host_plans(hist[0], dims[0], ROAD, kinds=("fly",))
 
 
+def test_host_plans_carry_their_names_in_one_order():
+    """Whatever order the kinds are asked in, the plans come out least to most progressive
+    (abort, wait, merge_behind, keep, merge_ahead), each row the plan of its name."""
+    hist, dims, _ = random_states(1, seed=4)
+    hist[0, 2, :, 0] += 200.0
+    asked = ("merge_ahead", "abort", "keep", "wait", "merge_behind")
+    hp = make_host_plans(hist[0], dims[0], ROAD, kinds=asked)
+    assert isinstance(hp, HostPlans)
+    assert hp.names == ("abort", "wait", "merge_behind", "keep", "merge_ahead")
+    assert hp.kinds == tuple(PlanKind) and [k.rank for k in hp.kinds] == [0, 1, 2, 3, 4]
+    for kind in asked:  # each row is the plan built alone for that kind
+        alone = make_host_plans(hist[0], dims[0], ROAD, kinds=(kind,)).plans[0]
+        np.testing.assert_allclose(hp.plans[hp.index(kind)], alone, rtol=0, atol=1e-9)
+    plans, names = hp  # the README's unpacking
+    assert plans is hp.plans and names == hp.names and np.asarray(hp).shape == plans.shape
+    assert make_host_plans(hist[0], dims[0], ROAD).names == DEFAULT_PLAN_KINDS
+    assert DEFAULT_PLAN_KINDS == ("abort", "wait", "merge_behind", "merge_ahead")
+    with pytest.raises(ValueError, match="unique"):
+        make_host_plans(hist[0], dims[0], ROAD, kinds=("wait", "wait"))
+    with pytest.raises(ValueError, match="no 'keep' plan"):
+        make_host_plans(hist[0], dims[0], ROAD).index("keep")
+    assert not hp.plans.flags.writeable
+
+
 def _plan_scene(host_x, host_v, target_x, target_v, front_x, front_v):
     """``(3, H+1, 4)`` constant-speed history: host on the ramp-lane centre, target and front on
     the merge-lane centre; bodies 4.5 / 4.8 / 4.2 m long."""
@@ -234,14 +261,14 @@ def test_merge_behind_does_not_cut_in_beside_the_target():
     lane only at the end of the horizon, once its front is 2 m + 0.5 s behind the target's rear
     (the old plan changed lane after 1 s, beside the target)."""
     hist, dims = _plan_scene(150.0, 5.0, 150.0, 5.0, 300.0, 5.0)
-    plans, _ = make_host_plans(hist, dims, ROAD, kinds=("merge_behind", "wait"))
-    mb = plans[0]
+    hp = make_host_plans(hist, dims, ROAD, kinds=("merge_behind", "wait"))
+    mb, wait = hp.plans[hp.index("merge_behind")], hp.plans[hp.index("wait")]
     over = _overlap(mb, dims)
     assert not over[:25].any()
     v = np.diff(np.concatenate([[150.0], mb[:, 0]])) / DT
     t_rear = 150.0 + 5.0 * np.arange(1, T + 1) * DT - 4.8
     assert np.all((t_rear - mb[:, 0])[over] >= 2.0 + 0.5 * v[over] - 1e-9)
-    assert mb[-1, 0] < plans[1, -1, 0] - 2.0  # it slows down (min_accel 0.6 m/s^2: 2.7 m)
+    assert mb[-1, 0] < wait[-1, 0] - 2.0  # it slows down (min_accel 0.6 m/s^2: 2.7 m)
 
 
 def test_merge_behind_changes_lane_once_clear_behind_the_target():
@@ -253,17 +280,17 @@ def test_merge_behind_changes_lane_once_clear_behind_the_target():
     mb = make_host_plans(hist, dims, ROAD, kinds=("merge_behind",))[0][0]
     assert mb[0, 1] < ROAD.lane_center(7) and abs(mb[-1, 1] - ROAD.lane_center(6)) < 1e-9
     hist, dims = _plan_scene(150.0, 5.0, 150.0 + 4.8, 6.5, 300.0, 6.5)
-    plans, _ = make_host_plans(hist, dims, ROAD, kinds=("merge_behind", "keep"))
-    mb = plans[0]
+    hp = make_host_plans(hist, dims, ROAD, kinds=("merge_behind", "keep"))
+    mb, keep = hp.plans[hp.index("merge_behind")], hp.plans[hp.index("keep")]
     steps = np.arange(1, T + 1) * DT
     t_rear = 150.0 + 6.5 * steps
     v = np.diff(np.concatenate([[150.0], mb[:, 0]])) / DT
-    over, over_keep = _overlap(mb, dims), _overlap(plans[1], dims)
+    over, over_keep = _overlap(mb, dims), _overlap(keep, dims)
     assert over.any() and np.argmax(over) > np.argmax(over_keep)
     assert np.all((t_rear - mb[:, 0])[over] >= 2.0 + 0.5 * v[over] - 1e-9)
     # the keep plan (no check) would have entered with less than that
-    vk = np.diff(np.concatenate([[150.0], plans[1, :, 0]])) / DT
-    assert np.any((t_rear - plans[1, :, 0])[over_keep] < 2.0 + 0.5 * vk[over_keep])
+    vk = np.diff(np.concatenate([[150.0], keep[:, 0]])) / DT
+    assert np.any((t_rear - keep[:, 0])[over_keep] < 2.0 + 0.5 * vk[over_keep])
 
 
 def test_merge_ahead_keeps_clear_of_target_and_front():

@@ -94,3 +94,37 @@ def test_env_what_if_does_not_change_the_env(scene) -> None:
     assert np.array_equal(hist, hist2) and np.array_equal(dims, dims2)
     # the same query from the function gives the same answer
     np.testing.assert_array_equal(res.probs, what_if(hist, dims, plans, model, env.road).probs)
+
+
+def test_what_if_keeps_the_names_and_order_of_host_plans(scene) -> None:
+    """The answer to env.what_if(make_host_plans(...)) is named by plan kind, least to most
+    progressive (it used to say plan_0..plan_3, in most-progressive-first order)."""
+    from eval.planners import RiskPlanner, WhatIfAnswer
+    from merge_env.envs.parallel_env import RampMergeParallelEnv
+    from merge_env.prediction.prototypes import HostPlans
+
+    _, _, model = scene
+    env = RampMergeParallelEnv()
+    env.reset(seed=3)
+    hp = make_host_plans(*env.scene_history(), env.road)
+    assert isinstance(hp, HostPlans)
+    res = env.what_if(hp, model)
+    assert res.plan_names == ("abort", "wait", "merge_behind", "merge_ahead") == hp.names
+    hist, dims = env.scene_history()
+    direct = what_if(hist, dims, hp.plans, model, env.road, plan_names=hp.names)
+    np.testing.assert_array_equal(res.probs, direct.probs)
+    with pytest.raises(ValueError, match="differ from the plans' own names"):
+        what_if(hist, dims, hp, model, env.road, plan_names=tuple(reversed(hp.names)))
+    # unnamed plans: a planner that picks by kind refuses instead of guessing (risk took plan_3)
+    unnamed = what_if(hist, dims, hp.plans, model, env.road)
+    assert unnamed.plan_names == ("plan_0", "plan_1", "plan_2", "plan_3")
+    with pytest.raises(ValueError, match="not plan kinds"):
+        RiskPlanner().choose(_obs_of(hist, dims, env.road), WhatIfAnswer.from_result(unnamed))
+    chosen = RiskPlanner().choose(_obs_of(hist, dims, env.road), WhatIfAnswer.from_result(res))
+    assert res.plan_names[chosen] != "abort"
+
+
+def _obs_of(hist, dims, road):
+    from eval.planners import PlannerObservation
+
+    return PlannerObservation.from_scene(hist, dims, road)
