@@ -114,6 +114,7 @@ def run_benchmark(
     config: BenchConfig | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    road: str | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark and write its outputs.
 
@@ -123,6 +124,9 @@ def run_benchmark(
         config: benchmark configuration; defaults to :class:`BenchConfig()`.
         progress: show progress bars.
         log: where stage messages go.
+        road: road preset of the cases, only for cases whose metadata names no preset road
+            (default: the road in the cases' metadata, :func:`merge_env.tracks.road_of_cases`;
+            a different one is an error).
 
     Returns:
         The results mapping written to ``results.json``.
@@ -131,8 +135,8 @@ def run_benchmark(
 
     from eval.report import format_table, summary_lines
     from merge_env.prediction.labelling import build_samples
-    from merge_env.road import RoadGeometry
     from merge_env.samples import split_by_case
+    from merge_env.tracks import road_of_cases
 
     cfg = config or BenchConfig()
     out = Path(out_dir)
@@ -156,8 +160,7 @@ def run_benchmark(
     timings["data_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
-    road = RoadGeometry.i80()
-    samples = build_samples(cases, road, progress=progress)
+    samples = build_samples(cases, road_of_cases(cases, road, source=source), progress=progress)
     train_idx, test_idx = split_by_case(samples.case_id, cfg.test_fraction, cfg.seed, by="samples")
     train, test = samples.subset(train_idx), samples.subset(test_idx)
     timings["samples_s"] = time.perf_counter() - t1

@@ -505,11 +505,9 @@ def run_episode(
     if simulate:
         world: Any = _SimWorld(seed, cfg)
     else:
-        from merge_env.road import RoadGeometry
+        from merge_env.tracks import road_of_cases
 
-        road_name = str(case.meta.get("road", "i80")) if hasattr(case, "meta") else "i80"
-        road = getattr(RoadGeometry, road_name, RoadGeometry.i80)()
-        world = _ReplayWorld(case, cfg, road)
+        world = _ReplayWorld(case, cfg, road_of_cases([case], source=f"case {case.case_id}"))
         seed = -1
     road = world.road
     dims = np.stack([world.length[:3], world.width[:3]], axis=-1)

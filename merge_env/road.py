@@ -22,7 +22,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["OFF_ROAD", "RoadGeometry"]
+__all__ = ["OFF_ROAD", "ROAD_PRESETS", "RoadGeometry"]
+
+ROAD_PRESETS: tuple[str, ...] = ("i80", "us101", "free_flow")
+"""Names of the preset geometries (:meth:`RoadGeometry.preset`), as cases name them in their
+``meta["road"]``."""
 
 OFF_ROAD = 0
 """Lane index returned for a point on no modelled lane."""
@@ -60,6 +64,17 @@ class RoadGeometry:
         self.validate()
 
     # ------------------------------------------------------------------ presets
+    @classmethod
+    def preset(cls, name: str) -> RoadGeometry:
+        """The preset geometry called ``name`` (one of :data:`ROAD_PRESETS`).
+
+        Raises:
+            ValueError: an unknown name (the message lists the presets).
+        """
+        if name not in ROAD_PRESETS:
+            raise ValueError(f"unknown road {name!r}; presets: {', '.join(ROAD_PRESETS)}")
+        return getattr(cls, name)()
+
     @classmethod
     def i80(cls) -> RoadGeometry:
         """NGSIM I-80 (Emeryville, CA), the Powell St on-ramp (lane 7) merging into lane 6.

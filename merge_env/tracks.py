@@ -8,7 +8,7 @@ vehicle, other nearby vehicles, the merge frame, the outcome and provenance.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
@@ -17,8 +17,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.config import Outcome
+from merge_env.road import ROAD_PRESETS, RoadGeometry
 
-__all__ = ["MAX_SPEED", "Case", "Track"]
+__all__ = ["MAX_SPEED", "Case", "Track", "road_of_cases"]
 
 MAX_SPEED = 60.0
 """Speed above which a recorded value is rejected as impossible [m/s] (216 km/h)."""
@@ -286,3 +287,42 @@ class Case:
             and all(a.equals(b, atol) for a, b in zip(self.roles, other.roles))
             and all(a.equals(b, atol) for a, b in zip(self.others, other.others))
         )
+
+
+def road_of_cases(cases: Sequence[Case], road: str | None = None, *, source: str = "cases") -> RoadGeometry:
+    """The road geometry the cases were recorded on, from their metadata (``meta["road"]``).
+
+    Cases from the simulator and from the NGSIM / CommonRoad extractors name their road. A
+    preset name (:data:`merge_env.road.ROAD_PRESETS`) gives that geometry, and an explicit
+    ``road`` that disagrees with it is an error; cases whose road is not a preset (or that name
+    none) need an explicit ``road``.
+
+    Args:
+        cases: the cases (all on one road).
+        road: an explicitly requested preset name, e.g. a CLI ``--road`` (``None``: from the data).
+        source: what to call the cases in messages (e.g. their directory).
+
+    Returns:
+        The :class:`merge_env.road.RoadGeometry`.
+
+    Raises:
+        ValueError: cases on several roads, a requested road that disagrees with the cases', an
+            unknown road name, or no road named anywhere.
+    """
+    names = sorted({str(c.meta["road"]) for c in cases if "road" in c.meta})
+    if len(names) > 1:
+        raise ValueError(f"{source}: cases from several roads ({', '.join(names)}); use one road's cases")
+    name = names[0] if names else None
+    if name in ROAD_PRESETS:
+        if road is not None and road != name:
+            raise ValueError(
+                f"{source}: road {road!r} was requested but the cases' metadata says road {name!r}; "
+                "drop --road (the road comes from the cases)"
+            )
+        return RoadGeometry.preset(name)
+    if road is None:
+        what = f"road {name!r}, not a preset" if name else "no road"
+        raise ValueError(
+            f"{source}: the cases' metadata names {what}; pass --road ({', '.join(ROAD_PRESETS)})"
+        )
+    return RoadGeometry.preset(road)

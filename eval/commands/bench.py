@@ -24,6 +24,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="global",
         help="normalisation of the C and D weights (default: the paper's global S)",
     )
+    p.add_argument(
+        "--road", metavar="NAME", default=None,
+        help="road preset of --data: i80, us101, free_flow (default: the road named in the cases' "
+        "metadata; a different one is an error)",
+    )
     p.add_argument("--samples", type=int, default=None, help="target sample count of default data")
     p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples (default 1000)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -42,5 +47,5 @@ def run(args: argparse.Namespace) -> int:
         n_bootstrap=args.bootstrap,
         **kw,
     )
-    run_benchmark(args.out, data=args.data, config=cfg, progress=not args.no_progress)
+    run_benchmark(args.out, data=args.data, config=cfg, progress=not args.no_progress, road=args.road)
     return 0

@@ -18,7 +18,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from eval.commands.train import ROADS, load_samples, make_predictor, parse_params
+from eval.commands.train import ROAD_HELP, load_samples, make_predictor, parse_params
 
 HELP = "score predictors (names or saved models) with B, G, C, D, B_c and bootstrap CIs"
 
@@ -47,7 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples (default 1000)")
     p.add_argument("--ci-level", type=float, default=0.95, help="confidence level (default 0.95)")
-    p.add_argument("--road", choices=ROADS, default="i80", help="road geometry of the cases")
+    p.add_argument("--road", metavar="NAME", default=None, help=ROAD_HELP)
     p.add_argument("--per-sample", action="store_true", help="include per-sample values")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
 

@@ -11,8 +11,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("source", metavar="CASE_OR_DIR", help="Parquet case file or directory of them")
     p.add_argument("--out", required=True, metavar="FILE.gif", help="GIF to write")
     p.add_argument("--case-id", default=None, help="which case (default: the first one)")
-    p.add_argument("--road", choices=("i80", "us101", "free_flow"), default="i80",
-                   help="road geometry to draw (default i80)")
+    p.add_argument("--road", metavar="NAME", default=None,
+                   help="road preset to draw: i80, us101, free_flow (default: the case's, from its metadata; "
+                        "a different one is an error)")
     p.add_argument("--fps", type=int, default=10, help="frames per second (default 10 = real time)")
     p.add_argument("--step", type=int, default=1, help="keep every STEP-th frame (default 1)")
 
@@ -22,7 +23,7 @@ def run(args: argparse.Namespace) -> int:
 
     from merge_env.data.cases import read_cases
     from merge_env.envs.render import render_episode_gif
-    from merge_env.road import RoadGeometry
+    from merge_env.tracks import road_of_cases
 
     if not str(args.out).lower().endswith(".gif"):
         raise ValueError(f"--out: expected a .gif path, got {args.out!r}")
@@ -39,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
             some = ", ".join(list(by_id)[:5])
             raise ValueError(f"{args.source}: no case {args.case_id!r} (have e.g. {some})")
         case = by_id[args.case_id]
-    road = getattr(RoadGeometry, args.road)()
+    road = road_of_cases([case], args.road, source=f"{args.source} case {case.case_id}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     path = render_episode_gif(case, out, road=road, fps=args.fps, step=args.step)

@@ -8,7 +8,10 @@ from typing import Any
 
 HELP = "train a predictor (hmm, mdn, irl, cv, uniform or a plug-in) on cases and save the model"
 
-ROADS = ("i80", "us101", "free_flow")
+ROAD_HELP = (
+    "road preset of the cases: i80, us101, free_flow (default: the road named in the cases' "
+    "metadata; a different one is an error)"
+)
 
 
 def parse_params(items: list[str] | None) -> dict[str, Any]:
@@ -42,16 +45,17 @@ def make_predictor(name: str, params: dict[str, Any], seed: int | None) -> Any:
     return make(name, **kw)
 
 
-def load_samples(data: str, road_name: str, progress: bool) -> Any:
-    """Read Parquet cases from ``data`` and label them into a SampleBatch."""
+def load_samples(data: str, road_name: str | None, progress: bool) -> Any:
+    """Read Parquet cases from ``data`` and label them into a SampleBatch on the cases' road
+    (:func:`merge_env.tracks.road_of_cases`; ``road_name`` only for cases that name no preset)."""
     from merge_env.data.cases import read_cases
     from merge_env.prediction.labelling import build_samples
-    from merge_env.road import RoadGeometry
+    from merge_env.tracks import road_of_cases
 
     cases = read_cases(data)
     if not cases:
         raise ValueError(f"no cases found in {data!r}")
-    road = getattr(RoadGeometry, road_name)()
+    road = road_of_cases(cases, road_name, source=data)
     samples = build_samples(cases, road, progress=progress)
     if len(samples) == 0:
         raise ValueError(f"the {len(cases)} cases in {data!r} give no prediction samples")
@@ -67,7 +71,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="hyperparameter (JSON value), repeatable, e.g. --param n_epochs=10",
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="random_state of the predictor (default 0)")
-    p.add_argument("--road", choices=ROADS, default="i80", help="road geometry of the cases")
+    p.add_argument("--road", metavar="NAME", default=None, help=ROAD_HELP)
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 

@@ -123,3 +123,25 @@ def test_case_meta_is_read_only():
     assert c.meta["seed"] == 3
     with pytest.raises(TypeError):
         c.meta["seed"] = 4  # type: ignore[index]
+
+
+def test_road_of_cases_from_metadata() -> None:
+    from merge_env.road import RoadGeometry
+    from merge_env.tracks import road_of_cases
+
+    def case(meta):
+        return make_case(meta=meta)
+
+    assert road_of_cases([case({"road": "us101"})]) == RoadGeometry.us101()
+    assert road_of_cases([case({"road": "us101"})], "us101") == RoadGeometry.us101()
+    with pytest.raises(ValueError, match="'i80' was requested but the cases' metadata says road 'us101'"):
+        road_of_cases([case({"road": "us101"})], "i80")
+    with pytest.raises(ValueError, match="several roads"):
+        road_of_cases([case({"road": "us101"}), case({"road": "i80"})])
+    with pytest.raises(ValueError, match="names no road; pass --road"):
+        road_of_cases([case({})])
+    with pytest.raises(ValueError, match="'commonroad', not a preset"):
+        road_of_cases([case({"road": "commonroad"})])
+    assert road_of_cases([case({"road": "commonroad"})], "free_flow") == RoadGeometry.free_flow()
+    with pytest.raises(ValueError, match="unknown road 'mars'"):
+        road_of_cases([case({})], "mars")
