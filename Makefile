@@ -14,7 +14,7 @@ BENCH_OUT ?= bench_out
 $(BENCH_VENV)/.installed $(TEST_VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(@D)
 	$(@D)/bin/pip install --quiet --upgrade pip
-	$(@D)/bin/pip install --quiet "$(TORCH_SPEC)" -e ".[dev,commonroad]"
+	$(@D)/bin/pip install --quiet "$(TORCH_SPEC)" -e ".[dev,commonroad,bench]"
 	touch $@
 
 bench: $(BENCH_VENV)/.installed

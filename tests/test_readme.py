@@ -18,3 +18,20 @@ def test_readme_names_the_two_commands():
     assert "make bench" in text and "make test" in text
     ci = (README.parent / ".ci" / "run").read_text()
     assert "make test" in ci
+
+
+def test_highway_env_is_only_a_bench_extra():
+    """The package never imports highway-env: it is the `bench` extra (benchmarks/), and the
+    README's dependency table says so (it used to claim highway-env draws the renders)."""
+    import tomllib
+
+    root = README.parent
+    proj = tomllib.loads((root / "pyproject.toml").read_text())["project"]
+    assert not any(d.startswith("highway-env") for d in proj["dependencies"])
+    assert any(d.startswith("highway-env") for d in proj["optional-dependencies"]["bench"])
+    for pkg in ("merge_env", "predictors", "eval"):
+        for f in (root / pkg).rglob("*.py"):
+            assert not re.search(r"^\s*(import|from)\s+highway_env", f.read_text(), re.M), f
+    row = next(line for line in README.read_text().splitlines() if line.startswith("| highway-env"))
+    assert "extra `bench`" in row and "render" not in row
+    assert ".[dev,commonroad,bench]" in (root / "Makefile").read_text()

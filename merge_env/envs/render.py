@@ -1,9 +1,11 @@
 """Rendering of ramp-merge scenes: RGB frames, a human window and episode GIFs.
 
-Frames are drawn with numpy (a top-down view of the road band around the host: asphalt, lane
-markings, the ramp lane and its taper, vehicle boxes coloured by role: host blue, target red,
-front green, others grey). This matches highway-env's top-down look (its colour scheme and
-view) without needing its object model, and is fast enough to render every step. ``"human"``
+Frames are drawn with numpy (a top-down view of the road band around the host, by default
+1,280 px for 100 m: asphalt, lane markings, the ramp lane and its taper, outlined vehicle boxes
+with a dark front band, coloured by role: host blue, target red, front yellow, others grey), on
+the road geometry of the episode or case (:func:`merge_env.tracks.road_of_cases`). Like
+highway-env's top-down view, without needing highway-env (it is not a dependency of the
+package), and fast enough to render every step. ``"human"``
 mode shows frames in a matplotlib window. :func:`render_episode_gif` writes a GIF with imageio.
 """
 
@@ -18,13 +20,19 @@ from numpy.typing import NDArray
 
 from merge_env.road import RoadGeometry
 from merge_env.sim.state import FRONT, HOST, TARGET, SceneState
-from merge_env.tracks import Case
+from merge_env.tracks import Case, road_of_cases
 
 __all__ = ["case_frames", "close_human", "render_episode_gif", "render_frame", "show_human"]
 
+VIEW_M = 100.0
+"""Default longitudinal extent of a frame [m]."""
+WIDTH_PX = 1280
+"""Default frame width [px]."""
+
 COLORS = {
     "grass": (100, 160, 90), "road": (100, 100, 100), "mark": (240, 240, 240),
-    "host": (50, 200, 255), "target": (230, 60, 60), "front": (60, 200, 90), "other": (200, 200, 200),
+    "host": (50, 200, 255), "target": (230, 60, 60), "front": (240, 200, 40), "other": (200, 200, 200),
+    "outline": (20, 20, 20),
 }
 
 
@@ -33,15 +41,19 @@ def render_frame(
     road: RoadGeometry,
     b: int = 0,
     t: float | None = None,
-    view: float = 120.0,
-    width_px: int = 600,
+    view: float = VIEW_M,
+    width_px: int = WIDTH_PX,
     scale: float | None = None,
 ) -> NDArray[np.uint8]:
     """Top-down RGB frame of scenario ``b``, centred on the host.
 
+    At the defaults (1,280 px for 100 m: 12.8 px/m) a car of 4.5 x 1.8 m is a 58 x 23 px box
+    with a dark outline and a dark front bumper; the I-80 road band is 1,280 x 192 px.
+
     Args:
         scene: scene state. road: geometry. b: scenario index. t: time [s] (drawn as a tick bar).
-        view: longitudinal extent of the view [m]. width_px: image width [px].
+        view: longitudinal extent of the view [m] (default 100 m).
+        width_px: image width [px] (default 1,280).
         scale: pixels per metre (default ``width_px / view``).
 
     Returns:
@@ -61,17 +73,20 @@ def render_frame(
     right = np.maximum(road.right_edge(xs), road.merge_edge)
     on = (ys[:, None] >= road.left_edge) & (ys[:, None] <= right[None, :])
     img[on] = COLORS["road"]
-    # lane markings: dashed between main lanes, solid ramp line upstream of the gore
-    dash = (np.floor(xs / 3.0) % 2 == 0)[None, :]
+    # lane markings (at least 2 px thick): dashed 3 m / 9 m between main lanes, the ramp line
+    # solid upstream of the gore and dashed after it, solid edge lines
+    half = max(0.08, 1.0 / s)
+    dash = (np.floor(xs / 3.0) % 4 == 0)[None, :]
     for k in range(1, len(road.main_lanes)):
         yl = road.left_edge + k * road.lane_width
-        row = np.abs(ys - yl) < 0.08
+        row = np.abs(ys - yl) < half
         img[row[:, None] & dash] = COLORS["mark"]
-    row = np.abs(ys - road.merge_edge) < 0.1
+    row = np.abs(ys - road.merge_edge) < half
     solid = (xs < road.gore)[None, :]
     img[row[:, None] & (solid | dash) & (road.ramp_width(xs) > 0)[None, :]] = COLORS["mark"]
-    for edge in (road.left_edge,):
-        img[(np.abs(ys - edge) < 0.1)[:, None] & np.ones((1, width_px), bool)] = COLORS["mark"]
+    img[(np.abs(ys - road.left_edge) < half)[:, None] & np.ones((1, width_px), bool)] = COLORS["mark"]
+    edge = np.abs(ys[:, None] - right[None, :]) < half
+    img[edge] = COLORS["mark"]
     # vehicles
     V = scene.n_vehicles
     for i in range(V):
@@ -85,10 +100,14 @@ def render_frame(
         c0, c1 = max(c0, 0), min(c1, width_px)
         r0, r1 = max(r0, 0), min(r1, h_px)
         if c0 < c1 and r0 < r1:
-            img[r0:r1, c0:c1] = COLORS[role]
-            img[r0:r1, max(c1 - 2, c0):c1] = (30, 30, 30)  # front bumper
+            img[r0:r1, c0:c1] = COLORS["outline"]
+            bw = max(1, round(0.12 * s))  # outline width [px]
+            img[r0 + bw : r1 - bw, c0 + bw : c1 - bw] = COLORS[role]
+            fb = max(2, round(0.35 * s))  # front bumper / windscreen band [px]
+            img[r0 + bw : r1 - bw, max(c1 - bw - fb, c0):c1 - bw] = COLORS["outline"]
     if t is not None:
-        img[:2, : min(width_px, int(width_px * ((t % 10.0) / 10.0)))] = (255, 255, 0)
+        bar = max(2, round(0.25 * s))
+        img[:bar, : min(width_px, int(width_px * ((t % 10.0) / 10.0)))] = (255, 255, 0)
     return img
 
 
@@ -152,7 +171,8 @@ def render_episode_gif(
         source: a :class:`Case`, a sequence of scene states (e.g. an env's recorded frames,
             ``env.frames``), or ready RGB frames.
         path: output ``.gif`` path (written to a temporary name, then renamed).
-        road: geometry (default I-80; ignored for ready frames). fps: frames per second.
+        road: geometry (default: a case's own road, :func:`merge_env.tracks.road_of_cases`;
+            I-80 for scene states; ignored for ready frames). fps: frames per second.
         step: keep every ``step``-th frame.
 
     Returns:
@@ -163,14 +183,15 @@ def render_episode_gif(
     """
     import imageio.v2 as imageio
 
-    road = RoadGeometry.i80() if road is None else road
     if isinstance(source, Case):
+        road = road_of_cases([source]) if road is None else road
         frames = case_frames(source, road, step=step)
     else:
         seq = list(source)[::step]
         if not seq:
             raise ValueError("source: the episode has no frames")
         if isinstance(seq[0], SceneState):
+            road = RoadGeometry.i80() if road is None else road
             frames = [render_frame(sc, road) for sc in seq]  # type: ignore[arg-type]
         elif isinstance(seq[0], np.ndarray):
             frames = [np.asarray(f, np.uint8) for f in seq]

@@ -60,3 +60,34 @@ def test_human_mode_updates_a_window_headless():
     assert "im" in R._FIG
     env.close()
     assert "im" not in R._FIG
+
+
+def test_case_gif_is_readable_and_on_the_cases_road(tmp_path):
+    """At least 1,200 px wide, each role a box of tens of pixels, drawn on the case's own road
+    (us101 case: the host sits on asphalt; with the I-80 geometry its lane would be grass)."""
+    from merge_env.road import RoadGeometry
+    from merge_env.sim.simulator import simulate_cases
+
+    cases, _ = simulate_cases(range(3), preset="us101_moderate")
+    case = cases[0]
+    p = render_episode_gif(case, tmp_path / "c.gif", step=case.n_frames)  # the first frame
+    frame = np.asarray(imageio.mimread(p)[0])[..., :3]
+    assert frame.shape[1] >= 1200 and frame.shape[0] >= 150
+    for role in ("host", "target", "front"):
+        rows, cols = np.nonzero((frame == COLORS[role]).all(axis=-1))
+        assert cols.max() - cols.min() + 1 >= 40, role  # a 4+ m car: 40+ px long
+        assert rows.max() - rows.min() + 1 >= 15, role  # 1.6+ m wide: 15+ px
+    rows, cols = np.nonzero((frame == COLORS["host"]).all(axis=-1))
+    ring = frame[rows.min() - 6 : rows.max() + 7, cols.min() - 6 : cols.max() + 7]
+    assert not (ring == COLORS["grass"]).all(axis=-1).any()  # on the road
+    i80 = render_frame(_scene_of(case), RoadGeometry.i80())
+    assert (i80 == COLORS["grass"]).all(axis=-1).any()  # the wrong road: grass in view
+
+
+def _scene_of(case):
+    """The case's host, target and front at its first frame."""
+    tracks = [case.host, case.target, case.front]
+    return SceneState.create(
+        x=[[tr.x[0] for tr in tracks]], y=[[tr.y[0] for tr in tracks]], v=[[0.0] * 3],
+        length=[[tr.length for tr in tracks]], width=[[tr.width for tr in tracks]],
+    )  # fmt: skip
