@@ -575,13 +575,12 @@ def run_episode(
                                             t_clear, f_clear, r_margin)
                 bcol, bttc = br.collision, br.min_ttc
                 answer = truth if is_oracle else predicted
-                chosen = int(planner.choose(obs, answer))
-                truth_choice = int(planner.choose(obs, truth))
+                decision = planner.decide(obs, answer)
+                truth_choice = planner.decide(obs, truth).index
             else:
                 answer = predicted
-                chosen = int(planner.choose(obs, answer))
-            if not 0 <= chosen < len(names):
-                raise ValueError(f"planner {pname!r} chose plan {chosen}, valid 0..{len(names) - 1}")
+                decision = planner.decide(obs, answer)
+            chosen = decision.index
             label = label_decision(chosen, truth_choice)
             rec = {
                 "record": "decision", "planner": pname, "predictor": predictor_name,
@@ -594,7 +593,7 @@ def run_episode(
                 "target_clearance": [[float(x) if np.isfinite(x) else None for x in row] for row in t_clear],
                 "traffic_clearance": [float(x) if np.isfinite(x) else None for x in f_clear],
                 "ramp_margin": [float(x) if np.isfinite(x) else None for x in r_margin],
-                "chosen": chosen, "chosen_name": names[chosen],
+                "chosen": chosen, "chosen_name": names[chosen], "reason": decision.reason,
                 "truth_source": (TruthSource.BRANCH if simulate else TruthSource.EXECUTED_ONLY).value,
                 "branch_pattern": None if bpat is None else bpat.tolist(),
                 "branch_collision": None if bcol is None else np.asarray(bcol).tolist(),

@@ -82,7 +82,7 @@ DECISION_FIELDS: tuple[str, ...] = (
     "record", "planner", "predictor", "mode", "episode", "episode_seed", "decision", "step",
     "time", "state", "plan_names", "pattern_names", "probs", "criticality",
     "expected_criticality", "front_clearance", "target_clearance", "traffic_clearance", "ramp_margin",
-    "chosen", "chosen_name", "truth_source", "branch_pattern",
+    "chosen", "chosen_name", "reason", "truth_source", "branch_pattern",
     "branch_collision", "branch_min_ttc", "truth_choice", "truth_choice_name", "label",
     "realised_pattern", "realised_complete", "C", "D", "min_ttc", "collision",
 )  # fmt: skip
@@ -94,7 +94,8 @@ prototype while the host is in the merge lane, ``null`` = never in it) [m],
 [m], ``ramp_margin`` (per plan, :func:`eval.planners.ramp_margin`) [m], ``min_ttc`` and
 ``branch_min_ttc`` [s] (``null`` = no closing
 conflict, infinite TTC). ``probs``/``criticality`` are ``K x M`` nested lists, plans least to
-most progressive; ``branch_*`` are ``K`` lists (``null`` in replay mode)."""
+most progressive; ``branch_*`` are ``K`` lists (``null`` in replay mode). ``reason`` is the
+planner's reason for its choice (:class:`eval.planners.Decision`), ``null`` when it gives none."""
 
 
 def label_decision(chosen: int, truth_choice: int | None) -> DecisionLabel:

@@ -13,7 +13,8 @@ pick by kind and rank (:meth:`WhatIfAnswer.index_of`, :meth:`WhatIfAnswer.ranks`
 unnamed plans (``plan_0 ..``) rather than guess. Patterns are ordered from least to most
 aggressive (``yield_strong .. pass_strong``).
 
-Built-in planners (:func:`make`, :func:`available`):
+Built-in planners (:func:`make`, :func:`available`; plug-ins come through the entry-point group
+``mergebench.planners`` or as ``module:Class``, contract in ``docs/plugins.md``):
 
 ===========  ===================================================================================
 gap          :class:`GapAcceptancePlanner`: a gap-acceptance rule; ignores the predictions.
@@ -29,10 +30,13 @@ ones that keep memory, e.g. the RL policy adapter in :mod:`eval.rl`).
 
 from __future__ import annotations
 
+import importlib
+import inspect
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from importlib import metadata
 from typing import Any
 
 import numpy as np
@@ -43,7 +47,9 @@ from merge_env.prediction.prototypes import PlanKind, plan_order
 from merge_env.road import RoadGeometry
 
 __all__ = [
+    "ENTRY_POINT_GROUP",
     "PLAN_PROGRESSIVENESS",
+    "Decision",
     "GapAcceptancePlanner",
     "PlanKind",
     "Planner",
@@ -52,8 +58,10 @@ __all__ = [
     "WhatIfAnswer",
     "YieldGatePlanner",
     "available",
+    "check_planner_class",
     "expected_criticality",
     "front_clearance",
+    "get_factory",
     "make",
     "merge_lane_overlap",
     "order_plans",
@@ -61,6 +69,7 @@ __all__ = [
     "register",
     "target_clearance",
     "traffic_clearance",
+    "unregister",
     "yield_mask",
 ]
 
@@ -394,11 +403,48 @@ def expected_criticality(probs: ArrayLike, criticality: ArrayLike) -> NDArray[np
 
 
 # ----------------------------------------------------------------------------- planners
-class Planner(ABC):
-    """Chooses a candidate host plan at every decision instant.
+@dataclass(frozen=True)
+class Decision:
+    """A planner's choice with an optional reason (written to the decision log).
 
-    Subclasses implement :meth:`choose`; it must be a deterministic function of its inputs (and
-    the planner's own episode memory, cleared by :meth:`reset`).
+    ``int(decision)`` (and ``operator.index``) is the chosen index, so code that expects
+    :meth:`Planner.choose` to return an ``int`` keeps working.
+
+    Attributes:
+        index: index into ``answer.plan_names`` of the chosen plan.
+        reason: a short human-readable reason, or ``None``.
+    """
+
+    index: int
+    reason: str | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.index, bool) or not isinstance(self.index, (int, np.integer)):
+            raise ValueError(f"Decision.index: must be an int, got {self.index!r}")
+        object.__setattr__(self, "index", int(self.index))
+        if self.reason is not None and not isinstance(self.reason, str):
+            raise ValueError(f"Decision.reason: must be a string or None, got {type(self.reason).__name__}")
+
+    def __int__(self) -> int:
+        return self.index
+
+    def __index__(self) -> int:
+        return self.index
+
+
+class Planner(ABC):
+    """Chooses a candidate host plan at every decision instant (the plug-in contract).
+
+    A planner (built in or a plug-in, see ``docs/plugins.md``) subclasses :class:`Planner` and
+
+    * implements :meth:`choose` ``(obs, answer) -> int | Decision``: a deterministic function of
+      its inputs (and the planner's own episode memory, cleared by :meth:`reset`); return a
+      :class:`Decision` to log a reason with the choice;
+    * stores each constructor argument under its own name (``self.threshold = threshold``), as
+      scikit-learn estimators do: :meth:`get_params` reads them back from the ``__init__``
+      signature and the closed loop logs them;
+    * optionally sets a class attribute :attr:`name`, overrides :meth:`reset` and sets
+      :attr:`uses_predictions` to ``False`` for a rule that ignores ``answer.probs``.
     """
 
     name: str = "planner"
@@ -410,12 +456,54 @@ class Planner(ABC):
         """Forget episode memory (called at every episode start)."""
 
     @abstractmethod
-    def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
-        """Index (into ``answer.plan_names``) of the chosen plan."""
+    def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int | Decision:
+        """Index (into ``answer.plan_names``) of the chosen plan, or a :class:`Decision`."""
+
+    def decide(self, obs: PlannerObservation, answer: WhatIfAnswer) -> Decision:
+        """:meth:`choose` as a :class:`Decision` (index checked against the K plans).
+
+        Raises:
+            ValueError: ``choose`` returned something else than an int or a Decision, or an
+                index outside ``0..K-1``.
+        """
+        out = self.choose(obs, answer)
+        dec = out if isinstance(out, Decision) else Decision(out)
+        if not 0 <= dec.index < answer.n_plans:
+            raise ValueError(
+                f"planner {self.name!r} chose plan {dec.index}, valid 0..{answer.n_plans - 1}"
+            )
+        return dec
+
+    @classmethod
+    def _param_names(cls) -> list[str]:
+        sig = inspect.signature(cls.__init__)
+        return [
+            p.name
+            for p in sig.parameters.values()
+            if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
+        ]
+
+    def get_params(self) -> dict[str, Any]:
+        """The constructor's arguments, read back from the attributes of the same names
+        (scikit-learn's ``get_params``).
+
+        Raises:
+            ValueError: an ``__init__`` argument not stored under its own name.
+        """
+        out: dict[str, Any] = {}
+        for key in self._param_names():
+            if not hasattr(self, key):
+                raise ValueError(
+                    f"{type(self).__name__}: constructor argument {key!r} is not stored as "
+                    f"self.{key} (a planner keeps each __init__ argument under its own name, "
+                    "so that its parameters can be logged; or override params())"
+                )
+            out[key] = getattr(self, key)
+        return out
 
     def params(self) -> dict[str, Any]:
-        """The planner's parameters (JSON-able), recorded in logs."""
-        return {}
+        """The planner's parameters (JSON-able), recorded in logs: :meth:`get_params`."""
+        return self.get_params()
 
     @staticmethod
     def _target_resolved(obs: PlannerObservation, answer: WhatIfAnswer) -> int | None:
@@ -439,14 +527,6 @@ class Planner(ABC):
             if idx is not None:
                 return idx
         return 0
-
-
-@dataclass(frozen=True)
-class _GapParams:
-    lag_time: float
-    lead_time: float
-    min_space: float
-    min_traffic_gap: float
 
 
 class GapAcceptancePlanner(Planner):
@@ -491,19 +571,17 @@ class GapAcceptancePlanner(Planner):
                      ("min_traffic_gap", min_traffic_gap)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"GapAcceptancePlanner.{k}: must be a finite number >= 0, got {v!r}")
-        self._p = _GapParams(float(lag_time), float(lead_time), float(min_space), float(min_traffic_gap))
-
-    def params(self) -> dict[str, Any]:
-        return {"lag_time": self._p.lag_time, "lead_time": self._p.lead_time, "min_space": self._p.min_space,
-                "min_traffic_gap": self._p.min_traffic_gap}
+        self.lag_time = float(lag_time)
+        self.lead_time = float(lead_time)
+        self.min_space = float(min_space)
+        self.min_traffic_gap = float(min_traffic_gap)
 
     def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
-        p = self._p
-        need_lag = max(p.min_space, p.lag_time * max(obs.target_v, 0.0))
-        need_lead = max(p.min_space, p.lead_time * max(obs.host_v, 0.0))
+        need_lag = max(self.min_space, self.lag_time * max(obs.target_v, 0.0))
+        need_lead = max(self.min_space, self.lead_time * max(obs.host_v, 0.0))
         ahead = answer.index_of(PlanKind.MERGE_AHEAD)
         behind = answer.index_of(PlanKind.MERGE_BEHIND)
-        clear = answer.clear_of_traffic(p.min_traffic_gap) & answer.can_stop_before_ramp_end()
+        clear = answer.clear_of_traffic(self.min_traffic_gap) & answer.can_stop_before_ramp_end()
         if ahead is not None and obs.lag_gap >= need_lag and obs.lead_gap >= need_lead and clear[ahead]:
             return ahead
         if behind is not None and obs.behind_gap >= need_lead and clear[behind]:
@@ -591,10 +669,6 @@ class RiskPlanner(Planner):
         self.max_conflict = float(max_conflict)
         self.min_traffic_gap = float(min_traffic_gap)
 
-    def params(self) -> dict[str, Any]:
-        return {"threshold": self.threshold, "min_front_gap": self.min_front_gap, "min_gap": self.min_gap,
-                "max_conflict": self.max_conflict, "min_traffic_gap": self.min_traffic_gap}
-
     def kinematically_clear(self, answer: WhatIfAnswer) -> NDArray[np.bool_]:
         """``(K,)`` plans clear of the front vehicle and the other merge-lane traffic."""
         return answer.clear_of_front(self.min_front_gap) & answer.clear_of_traffic(self.min_traffic_gap)
@@ -643,9 +717,6 @@ class YieldGatePlanner(Planner):
         self.p_min = float(p_min)
         self.min_front_gap = float(min_front_gap)
 
-    def params(self) -> dict[str, Any]:
-        return {"p_min": self.p_min, "min_front_gap": self.min_front_gap}
-
     def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
         resolved = self._target_resolved(obs, answer)
         if resolved is not None:
@@ -659,17 +730,27 @@ class YieldGatePlanner(Planner):
 
 
 # ----------------------------------------------------------------------------- registry
+ENTRY_POINT_GROUP = "mergebench.planners"
+"""Entry-point group through which installed packages add planners (``name = "module:Class"``)."""
+
 PlannerFactory = Callable[..., Planner]
 
-_REGISTRY: dict[str, PlannerFactory] = {
+_BUILTIN: dict[str, PlannerFactory] = {
     "gap": GapAcceptancePlanner,
     "risk": RiskPlanner,
     "yield_gate": YieldGatePlanner,
 }
+_REGISTERED: dict[str, PlannerFactory] = {}
+
+
+def _entry_points() -> dict[str, metadata.EntryPoint]:
+    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
 
 
 def register(name: str, factory: PlannerFactory, *, overwrite: bool = False) -> None:
-    """Register a planner factory under ``name``.
+    """Register a planner factory (usually a :class:`Planner` subclass) under ``name``.
+
+    Names registered here take precedence over entry points; built-in names cannot be taken.
 
     Raises:
         ValueError: empty name, name taken (unless ``overwrite``), or factory not callable.
@@ -678,27 +759,111 @@ def register(name: str, factory: PlannerFactory, *, overwrite: bool = False) -> 
         raise ValueError(f"register: planner name must be a non-empty string, got {name!r}")
     if not callable(factory):
         raise ValueError(f"register: factory for {name!r} must be callable")
-    if name in _REGISTRY and not overwrite:
+    if (name in _REGISTERED or name in _BUILTIN) and not overwrite:
         raise ValueError(f"register: planner {name!r} is already registered")
-    _REGISTRY[name] = factory
+    _REGISTERED[name] = factory
+
+
+def unregister(name: str) -> None:
+    """Remove a name added by :func:`register` (built-ins and entry points stay)."""
+    if name not in _REGISTERED:
+        raise ValueError(f"unregister: {name!r} was not registered with register()")
+    del _REGISTERED[name]
 
 
 def available() -> list[str]:
-    """Registered planner names, sorted."""
-    return sorted(_REGISTRY)
+    """Every planner name: built-ins, registered ones and entry points (``mergebench.planners``), sorted."""
+    return sorted({*_BUILTIN, *_REGISTERED, *_entry_points()})
 
 
-def make(name: str, **kwargs: Any) -> Planner:
-    """A new planner ``name`` with parameters ``kwargs``.
+def _import_target(spec: str) -> Any:
+    module, _, attr = spec.partition(":")
+    if not module or not attr:
+        raise ValueError(f"planner {spec!r}: expected a name or 'module:Class'")
+    try:
+        obj: Any = importlib.import_module(module)
+    except ImportError as exc:
+        raise ValueError(f"planner {spec!r}: cannot import module {module!r}: {exc}") from None
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ValueError(f"planner {spec!r}: module {module!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    return obj
+
+
+def check_planner_class(cls: Any, spec: str = "") -> None:
+    """Raise a clear ``ValueError`` if ``cls`` is not a usable :class:`Planner` subclass.
+
+    Args:
+        cls: the class to check.
+        spec: how the user named it (for the message).
 
     Raises:
-        ValueError: unknown name (the message lists the registered ones) or bad parameters.
+        ValueError: not a class, not a subclass of :class:`Planner`, or abstract methods left
+            unimplemented (the message names them).
     """
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown planner {name!r}; available: {', '.join(available())}")
-    obj = _REGISTRY[name](**kwargs)
+    who = f"planner {spec or getattr(cls, '__name__', cls)!r}"
+    if not isinstance(cls, type) or not issubclass(cls, Planner):
+        raise ValueError(
+            f"{who}: {getattr(cls, '__name__', cls)!r} is not a subclass of eval.planners.Planner "
+            "(a plug-in planner subclasses Planner and implements choose(obs, answer); see docs/plugins.md)"
+        )
+    missing = sorted(getattr(cls, "__abstractmethods__", ()))
+    if missing:
+        raise ValueError(
+            f"{who}: {cls.__name__} does not implement {', '.join(m + '(obs, answer)' if m == 'choose' else m for m in missing)} "
+            "(see docs/plugins.md)"
+        )
+
+
+def get_factory(spec: str) -> PlannerFactory:
+    """The factory behind a planner name (built-in, registered, entry point) or ``module:Class``.
+
+    Raises:
+        ValueError: unknown name (the message lists the available ones), an entry point or a
+            ``module:Class`` that cannot be loaded, or a class that misses part of the
+            :class:`Planner` contract.
+    """
+    if not isinstance(spec, str) or not spec:
+        raise ValueError(f"planner: expected a name or 'module:Class', got {spec!r}")
+    if spec in _REGISTERED:
+        factory = _REGISTERED[spec]
+    elif spec in _BUILTIN:
+        factory = _BUILTIN[spec]
+    elif spec in (eps := _entry_points()):
+        try:
+            factory = eps[spec].load()
+        except Exception as exc:
+            raise ValueError(
+                f"planner {spec!r}: entry point {eps[spec].value!r} of group {ENTRY_POINT_GROUP!r} "
+                f"failed to load: {exc}"
+            ) from exc
+    elif ":" in spec:
+        factory = _import_target(spec)
+    else:
+        raise ValueError(
+            f"unknown planner {spec!r}; available: {', '.join(available())} (or 'module:Class')"
+        )
+    if isinstance(factory, type):
+        check_planner_class(factory, spec)
+    elif not callable(factory):
+        raise ValueError(f"planner {spec!r}: {factory!r} is not callable")
+    return factory
+
+
+def make(spec: str, **kwargs: Any) -> Planner:
+    """A new planner from a name or ``module:Class``, with parameters ``kwargs``.
+
+    Raises:
+        ValueError: unknown name (the message lists the registered ones), a plug-in that misses
+            part of the contract, or bad parameters.
+    """
+    factory = get_factory(spec)
+    obj = factory(**kwargs)
     if not isinstance(obj, Planner):
-        raise ValueError(f"planner {name!r}: factory returned {type(obj).__name__}, not a Planner")
+        raise ValueError(f"planner {spec!r}: factory returned {type(obj).__name__}, not a Planner")
+    check_planner_class(type(obj), spec)
+    obj.params()  # a parameter not kept under its own name fails here, not in the log
     return obj
 
 

@@ -12,7 +12,8 @@ irl       :class:`predictors.irl.IRLPredictor` (paper section IV-C)
 
 Third-party packages add predictors through the entry-point group ``mergebench.predictors``
 (``name = "package.module:Factory"`` in their metadata); the factory is a callable returning a
-:class:`~predictors.base.ReactionPredictor` (usually the class itself). Names registered in
+:class:`~predictors.base.ReactionPredictor` (usually the class itself). The plug-in contract
+(what a subclass implements) is written in ``docs/plugins.md``. Names registered in
 code with :func:`register` take precedence over entry points; built-in names cannot be
 shadowed by entry points.
 """
@@ -30,6 +31,7 @@ from predictors.base import ModelFileError, ReactionPredictor, read_model_file
 __all__ = [
     "ENTRY_POINT_GROUP",
     "available",
+    "check_predictor_class",
     "get_factory",
     "load_model",
     "make",
@@ -124,12 +126,44 @@ def make(name: str, **kwargs: Any) -> ReactionPredictor:
     Raises:
         ValueError: unknown name, or the factory did not return a ReactionPredictor.
     """
-    obj = get_factory(name)(**kwargs)
+    factory = get_factory(name)
+    if isinstance(factory, type):
+        check_predictor_class(factory, name)
+    obj = factory(**kwargs)
     if not isinstance(obj, ReactionPredictor):
         raise ValueError(
             f"predictor {name!r}: factory returned {type(obj).__name__}, not a ReactionPredictor"
         )
+    try:
+        obj.get_params()
+    except AttributeError as exc:
+        raise ValueError(
+            f"predictor {name!r}: {type(obj).__name__} does not keep each __init__ argument under "
+            f"its own name ({exc}); see docs/plugins.md"
+        ) from None
     return obj
+
+
+def check_predictor_class(cls: type, name: str = "") -> None:
+    """Raise a clear ``ValueError`` if ``cls`` misses part of the predictor plug-in contract.
+
+    Raises:
+        ValueError: not a :class:`~predictors.base.ReactionPredictor` subclass, or abstract
+            methods (``_fit``, ``_predict_log_scores``) left unimplemented (the message names them).
+    """
+    who = f"predictor {name or cls.__name__!r}"
+    if not issubclass(cls, ReactionPredictor):
+        raise ValueError(
+            f"{who}: {cls.__name__} is not a subclass of predictors.base.ReactionPredictor "
+            "(see docs/plugins.md)"
+        )
+    missing = sorted(getattr(cls, "__abstractmethods__", ()))
+    if missing:
+        sigs = {"_fit": "_fit(self, train)", "_predict_log_scores": "_predict_log_scores(self, queries)"}
+        raise ValueError(
+            f"{who}: {cls.__name__} does not implement {', '.join(sigs.get(m, m) for m in missing)} "
+            "(see docs/plugins.md)"
+        )
 
 
 def load_model(path: str | os.PathLike[str]) -> ReactionPredictor:

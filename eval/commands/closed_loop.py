@@ -14,8 +14,9 @@ HELP = (
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "--planner", required=True, nargs="+", metavar="NAME",
-        help="planner name(s): gap, risk, yield_gate (several run on the same episodes)",
+        "--planner", required=True, nargs="+", metavar="NAME_OR_MODULE:CLASS",
+        help="planner(s): gap, risk, yield_gate, a plug-in of the entry-point group "
+        "mergebench.planners, or module:Class (several run on the same episodes)",
     )  # fmt: skip
     p.add_argument(
         "--predictor", required=True, nargs="+", metavar="NAME_OR_MODEL",

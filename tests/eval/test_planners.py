@@ -132,7 +132,7 @@ def test_registry() -> None:
             P.register("test_always_wait", P.RiskPlanner)
         assert isinstance(P.make("test_always_wait"), P.YieldGatePlanner)
     finally:
-        P._REGISTRY.pop("test_always_wait", None)
+        P.unregister("test_always_wait")
 
 
 def test_front_clearance_known_values() -> None:

@@ -134,3 +134,38 @@ def test_load_model_dispatches_on_kind(tmp_path) -> None:
         loaded = registry.load_model(path)
         assert type(loaded) is type(model)
         assert np.array_equal(loaded.predict_proba(train.queries), model.predict_proba(train.queries))
+
+
+def test_plugin_class_missing_part_of_the_contract_gets_a_clear_message() -> None:
+    from predictors.base import ReactionPredictor
+
+    class NoPredict(ReactionPredictor):
+        kind = "no_predict"
+
+        def _fit(self, train):
+            pass
+
+    class Hidden(ReactionPredictor):
+        kind = "hidden"
+
+        def __init__(self, alpha=1.0):
+            self._alpha = alpha
+
+        def _fit(self, train):
+            pass
+
+        def _predict_log_scores(self, queries):
+            return np.zeros((queries.n_samples, queries.n_patterns))
+
+    for name, cls in (("t_no_predict", NoPredict), ("t_hidden", Hidden), ("t_str", str)):
+        registry.register(name, cls)
+    try:
+        with pytest.raises(ValueError, match=r"NoPredict does not implement _predict_log_scores\(self, queries\)"):
+            registry.make("t_no_predict")
+        with pytest.raises(ValueError, match="does not keep each __init__ argument under its own name"):
+            registry.make("t_hidden")
+        with pytest.raises(ValueError, match=r"not a subclass of predictors\.base\.ReactionPredictor"):
+            registry.make("t_str")
+    finally:
+        for name in ("t_no_predict", "t_hidden", "t_str"):
+            registry.unregister(name)
