@@ -7,6 +7,8 @@ merge-v0 gets 8 extra IDM vehicles on top of its 5 so it also has 13). Measures:
 * :class:`merge_env.RampMergeParallelEnv` env steps/s (both agents act),
 * :class:`merge_env.envs.gym_env.RampMergeEnv` env steps/s,
 * :class:`merge_env.envs.vector_env.RampMergeVectorEnv` scenario-steps/s at 1,000 scenarios,
+* a bare batched numpy IDM step of the same batch (``--scenarios`` x 10 vehicles, no
+  observations, events or rewards), the ceiling of a numpy step, and the vector env's ratio to it,
 * :func:`merge_env.sim.simulator.simulate_cases` cases per minute,
 
 and prints ratios to highway-env (targets: single env >= 50x, vector env >= 1,000,000
@@ -128,6 +130,37 @@ def make_vector(n: int = 1000) -> Callable[[], int]:
     return step
 
 
+def make_numpy_idm(n: int = 1000, n_vehicles: int = 10, dt: float = 0.1) -> Callable[[], int]:
+    """A bare batched numpy IDM step of ``n`` single-lane platoons of ``n_vehicles`` (leader
+    gaps, IDM accelerations, Euler update; no observations, events or rewards): the ceiling a
+    numpy step of the same batch could reach."""
+    rng = np.random.default_rng(0)
+    length, v0, T, a, b, s0 = 4.5, 30.0, 1.5, 1.5, 2.0, 2.0
+    x0 = np.cumsum(rng.uniform(15.0, 40.0, (n, n_vehicles)), axis=1)[:, ::-1].copy()  # column 0 leads
+    v_init = rng.uniform(5.0, 25.0, (n, n_vehicles))
+    x, v = x0.copy(), v_init.copy()
+    sq = 2.0 * np.sqrt(a * b)
+
+    def step() -> int:
+        nonlocal x, v
+        gap = np.empty_like(x)
+        dv = np.empty_like(v)
+        gap[:, 0] = np.inf
+        dv[:, 0] = 0.0
+        gap[:, 1:] = x[:, :-1] - length - x[:, 1:]
+        dv[:, 1:] = v[:, 1:] - v[:, :-1]
+        s_star = s0 + np.maximum(0.0, v * T + v * dv / sq)
+        acc = a * (1.0 - (v / v0) ** 4 - (s_star / np.maximum(gap, 0.1)) ** 2)
+        acc = np.clip(acc, -8.0, 4.0)
+        x = x + v * dt + 0.5 * acc * dt * dt
+        v = np.maximum(v + acc * dt, 0.0)
+        if not np.isfinite(x).all() or (gap[:, 1:] < -50).any():  # keep the state bounded
+            x, v = x0.copy(), v_init.copy()
+        return n
+
+    return step
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=3.0, help="measuring time per env [s]")
@@ -135,9 +168,9 @@ def main() -> None:
     args = ap.parse_args()
     # numba kernels: compiled on the first run (cache=True), loaded from the on-disk cache after
     t0 = time.perf_counter()
-    from merge_env.sim.simulator import _kernels, simulate_cases
+    from merge_env.sim.simulator import fused_kernels, simulate_cases
 
-    ker = _kernels()
+    ker = fused_kernels()
     simulate_cases([0])
     make_gym()()
     make_vector(4)()
@@ -156,6 +189,8 @@ def main() -> None:
     vec, vec_c = _rate(make_vector(args.scenarios), args.seconds)
     rows.append((f"RampMergeVectorEnv ({args.scenarios})", vec, vec_c, "scenario-steps/s",
                  _peak_mb(lambda: make_vector(args.scenarios), 10)))
+    idm, idm_c = _rate(make_numpy_idm(args.scenarios), args.seconds)
+    rows.append((f"bare numpy IDM step ({args.scenarios} x 10)", idm, idm_c, "scenario-steps/s", float("nan")))
     t0, c0 = time.perf_counter(), time.process_time()
     simulate_cases(range(256))
     cpm = 256 / (time.perf_counter() - t0) * 60.0
@@ -170,6 +205,8 @@ def main() -> None:
     print(f"targets: single env >= 50x highway-env -> parallel {par / hw:.1f}x (CPU {par_c / hw_c:.1f}x), "
           f"gym {gym / hw:.1f}x (CPU {gym_c / hw_c:.1f}x); vector >= 1,000,000 scenario-steps/s -> "
           f"{vec:,.0f} wall, {vec_c:,.0f} per CPU-second")
+    print(f"vector env / bare numpy IDM step of the same batch: {vec / idm:.2f}x wall "
+          f"({vec_c / idm_c:.2f}x CPU)")
     print(f"kernel start-up (numba import + compile or cache load + first steps): {jit_s:.1f} s; {cache_state}")
     print(f"process peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB; "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")

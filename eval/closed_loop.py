@@ -1,6 +1,6 @@
 """Closed-loop planner testing: a planner acts on what-if predictions; every decision is logged.
 
-DESIGN.md section 10: a what-if answer is an *intervention*. At every decision instant (every
+docs/DESIGN.md section 10: a what-if answer is an *intervention*. At every decision instant (every
 ``decision_interval`` seconds while the host has not merged) the runner
 
 1. builds the ``K`` candidate host plans (:func:`merge_env.prediction.prototypes.make_host_plans`, ordered
@@ -44,12 +44,13 @@ from __future__ import annotations
 import inspect
 import os
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from tqdm.auto import tqdm
 
 from eval.decision_log import (
     DecisionLabel,
@@ -73,14 +74,28 @@ from eval.planners import (
     target_clearance,
     traffic_clearance,
 )
+from eval.worlds import ReplayWorld, SimWorld, scene_history
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
+from merge_env.data.cases import read_cases
 from merge_env.io import atomic_write_json, atomic_write_text
+from merge_env.prediction.labelling import build_samples
+from merge_env.prediction.prototypes import make_host_plans
+from merge_env.prediction.whatif import what_if
+from merge_env.road import RoadGeometry
+from merge_env.sim.drivers import get_preset
+from merge_env.sim.dynamics import ttc_of
+from merge_env.sim.simulator import simulate_cases
+from merge_env.sim.state import HOST, TARGET
+from predictors.registry import get_factory, make
 
 __all__ = [
     "DEFAULT_PLAN_KINDS",
+    "MERGE_PLANS",
     "ORACLE",
     "ClosedLoopConfig",
     "EpisodeResult",
+    "complete_decision",
+    "decide",
     "nearest_pattern",
     "run_closed_loop",
     "run_episode",
@@ -93,8 +108,9 @@ ORACLE = "oracle"
 DEFAULT_PLAN_KINDS: tuple[str, ...] = ("abort", "wait", "merge_behind", "merge_ahead")
 """Candidate plans, least to most progressive."""
 
-_HOST, _TARGET, _FRONT = 0, 1, 2
-_MERGE_PLANS = frozenset({"merge_ahead", "merge_behind", "keep"})
+MERGE_PLANS = frozenset({"merge_ahead", "merge_behind", "keep"})
+"""Plan kinds that change lane into the merge lane (followed to their end once begun, see
+:attr:`ClosedLoopConfig.commit_merges`)."""
 
 
 @dataclass(frozen=True)
@@ -215,37 +231,11 @@ def nearest_pattern(target_x: NDArray[np.float64], prototypes_x: NDArray[np.floa
     return np.argmin(rmse, axis=-1).astype(np.int64)
 
 
-def _pair_ttc(kin: NDArray[np.float64], length: NDArray[np.float64], width: NDArray[np.float64]) -> NDArray[np.float64]:
-    """TTC between host and target per step, ``(S,)`` [s] (``inf`` when not closing or not
-    laterally overlapping; 0 when the bodies overlap). ``kin`` is ``(S, V, 4)``; the same
-    definition as :class:`merge_env.sim.simulator.BranchResult.min_ttc`."""
-    xh, yh, vh = kin[:, _HOST, 0], kin[:, _HOST, 1], kin[:, _HOST, 2]
-    xt, yt, vt = kin[:, _TARGET, 0], kin[:, _TARGET, 1], kin[:, _TARGET, 2]
-    lat = np.abs(yh - yt) < 0.5 * (width[_HOST] + width[_TARGET])
-    ahead = xh > xt
-    gap = np.where(ahead, xh - length[_HOST] - xt, xt - length[_TARGET] - xh)
-    closing = np.where(ahead, vt - vh, vh - vt)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ttc = np.where(gap <= 0, 0.0, np.where(closing > 1e-9, gap / np.maximum(closing, 1e-9), np.inf))
-    return np.where(lat, ttc, np.inf)
-
-
-def _merge_lane_others(
-    kin: NDArray[np.float64], length: NDArray[np.float64], present: NDArray[np.bool_], road: Any
-) -> NDArray[np.float64]:
-    """``(V', 3)`` ``(x, v, length)`` of the present vehicles (not host, not target) whose front
-    centre is in the merge lane (the target's front and followers), from ``kin (V, 4)``."""
-    sel = np.asarray(present, bool) & (road.lane_of(kin[:, 0], kin[:, 1]) == road.merge_lane)
-    sel[[_HOST, _TARGET]] = False
-    return np.stack([kin[sel, 0], kin[sel, 2], np.asarray(length)[sel]], axis=-1)
-
-
-def _history(log: list[NDArray[np.float64]], h: int) -> NDArray[np.float64]:
-    """``(3, H+1, 4)`` host/target/front history from a kinematics log (padded at the start)."""
-    idx = np.arange(len(log) - 1 - h, len(log))
-    idx = np.maximum(idx, 0)
-    arr = np.stack([log[i][:3] for i in idx], axis=1)
-    return arr
+def pair_ttc_log(kin: NDArray[np.float64], length: NDArray[np.float64], width: NDArray[np.float64]) -> NDArray[np.float64]:
+    """TTC between host and target per step, ``(S,)`` [s], of a kinematics log ``kin (S, V, 4)``
+    with body sizes ``(V,)`` (:func:`merge_env.sim.dynamics.ttc_of`, the definition of
+    :attr:`merge_env.sim.simulator.BranchResult.min_ttc`)."""
+    return ttc_of(kin[..., 0], kin[..., 1], kin[..., 2], length, width)
 
 
 class _Uniform:
@@ -256,206 +246,147 @@ class _Uniform:
         return np.full((queries.n_samples, m), 1.0 / m)
 
 
-def _override(mask: NDArray[np.bool_], kin: NDArray[np.float64]) -> Any:
-    """Override placing the masked vehicles at ``kin``; their model actions are replaced by the
-    implied (acceleration, lateral speed) too, so a model state that does not fit a
-    plan-driven host (e.g. a lane change it never started) cannot produce invalid actions."""
-    from merge_env.sim.simulator import Override
-
-    return Override(act_mask=mask, actions=kin[..., [3, 4]], kin_mask=mask, kin=kin)
-
-
-def _host_kin(
-    xy: NDArray[np.float64], x_prev: NDArray[np.float64], v_prev: NDArray[np.float64],
-    y_prev: NDArray[np.float64], dt: float, n_vehicles: int,
-) -> NDArray[np.float64]:
-    """``(B, V, 5)`` kinematic override putting the host at ``xy (B, 2)`` (finite differences)."""
-    x, y = xy[:, 0], xy[:, 1]
-    v = np.maximum((x - x_prev) / dt, 0.0)
-    a = (v - v_prev) / dt
-    kin = np.zeros((xy.shape[0], n_vehicles, 5))
-    kin[:, _HOST] = np.stack([x, y, v, a, (y - y_prev) / dt], axis=-1)
-    return kin
-
-
-# ----------------------------------------------------------------------------- worlds
-class _SimWorld:
-    """Simulate mode: the model-driven scene, the host following plans kinematically."""
-
-    def __init__(self, seed: int, cfg: ClosedLoopConfig) -> None:
-        from merge_env.sim.simulator import sample_scenarios
-
-        self.cfg = cfg
-        self.max_steps = round(cfg.max_time / cfg.time.dt)
-        t = cfg.time.horizon_steps
-        self.sim, self.params, eps = sample_scenarios(
-            [int(seed)], cfg.preset, None, cfg.time, n_steps=self.max_steps + t + 1
-        )
-        self.eps = eps[0]
-        self.road = self.params.road
-        sc = self.sim.scene
-        self.length = np.array(sc.length[0])
-        self.width = np.array(sc.width[0])
-        self.k = 0
-        self.handed_over = False
-
-    def kinematics(self) -> NDArray[np.float64]:
-        return self.sim.scene.kinematics()[0]
-
-    def merge_lane_others(self) -> NDArray[np.float64]:
-        """``(V', 3)`` current ``(x, v, length)`` of the merge-lane vehicles but host and target."""
-        return _merge_lane_others(self.kinematics(), self.length, np.asarray(self.sim.scene.present[0]), self.road)
-
-    def merged(self) -> bool:
-        return bool(self.sim.drivers.merge_step[0] >= 0)
-
-    def merge_step(self) -> int:
-        return int(self.sim.drivers.merge_step[0])
-
-    def branch(self, plans: NDArray[np.float64]) -> Any:
-        from merge_env.sim.simulator import branch
-
-        t = plans.shape[1]
-        return branch(self.sim, self.params, plans, eps=self.eps[self.k : self.k + t])
-
-    def step(self, host_xy: NDArray[np.float64] | None) -> None:
-        from merge_env.sim.simulator import sim_step
-        from merge_env.sim.state import HostMode
-
-        sc = self.sim.scene
-        ov = None
-        if host_xy is not None and not self.handed_over:
-            v_n = sc.n_vehicles
-            mask = np.zeros((1, v_n), bool)
-            mask[0, _HOST] = True
-            kin = _host_kin(host_xy[None], sc.x[:, _HOST], sc.v[:, _HOST], sc.y[:, _HOST], self.cfg.time.dt, v_n)
-            ov = _override(mask, kin)
-        elif not self.handed_over:
-            self._hand_over(HostMode)
-        self.sim = sim_step(self.sim, self.params, self.eps[self.k][None], ov)
-        self.k += 1
-
-    def hand_over(self) -> None:
-        from merge_env.sim.state import HostMode
-
-        if not self.handed_over:
-            self._hand_over(HostMode)
-
-    def _hand_over(self, host_mode: Any) -> None:
-        """The host's driver model takes over: it completes the lane change to the lane centre."""
-        ds, sc = self.sim.drivers, self.sim.scene
-        y = float(sc.y[0, _HOST])
-        y_goal = float(self.road.lane_center(self.road.merge_lane))
-        if abs(y - y_goal) < 0.3:
-            mode = np.array([int(host_mode.MERGED)], np.int8)
-        elif y < self.road.merge_edge + 0.5 * float(sc.width[0, _HOST]):
-            mode = np.array([int(host_mode.CHANGING)], np.int8)
-        else:
-            mode = np.array([int(host_mode.SEEK)], np.int8)
-        t_now = float(sc.t[0]) * self.cfg.time.dt
-        self.sim = replace(
-            self.sim,
-            drivers=replace(ds, host_mode=mode, lc_t0=np.array([t_now]), lc_y0=np.array([y]),
-                            lc_dur=np.array([2.0])),
-        )
-        self.handed_over = True
-
-    def terminal(self) -> str | None:
-        from merge_env.sim.dynamics import collision_matrix, off_road, ramp_end_reached
-
-        sc = self.sim.scene
-        cm = collision_matrix(sc)[0]
-        if cm[_HOST].any() or cm[_TARGET].any():
-            return "collision"
-        if (off_road(sc, self.road) | ramp_end_reached(sc, self.road))[0, _HOST]:
-            return "ramp_end"
-        return None
-
-
-class _ReplayWorld:
-    """Replay mode: every vehicle but the host follows a recorded case."""
-
-    def __init__(self, case: Any, cfg: ClosedLoopConfig, road: Any) -> None:
-        self.cfg = cfg
-        self.road = road
-        tracks = [case.host, case.target, case.front, *case.others]
-        f0, f1 = case.host.first_frame, case.host.last_frame
-        self.frames = np.arange(f0, f1 + 1)
-        s, v_n = self.frames.size, len(tracks)
-        self.log = np.zeros((s, v_n, 4))
-        self.present = np.zeros((s, v_n), bool)
-        for i, tr in enumerate(tracks):
-            lo, hi = max(tr.first_frame, f0), min(tr.last_frame, f1)
-            if hi < lo:
-                continue
-            rows = tr.index(np.arange(lo, hi + 1))
-            self.log[lo - f0 : hi - f0 + 1, i] = tr.states()[rows]
-            self.present[lo - f0 : hi - f0 + 1, i] = True
-        self.length = np.array([tr.length for tr in tracks])
-        self.width = np.array([tr.width for tr in tracks])
-        self.max_steps = min(s - 1, round(cfg.max_time / cfg.time.dt))
-        self.k = 0
-        self.cur = self.log[0].copy()
-        self._merge_step = -1
-        self.handed_over = False
-
-    def kinematics(self) -> NDArray[np.float64]:
-        return self.cur.copy()
-
-    def merge_lane_others(self) -> NDArray[np.float64]:
-        """``(V', 3)`` current ``(x, v, length)`` of the merge-lane vehicles but host and target."""
-        return _merge_lane_others(self.cur, self.length, self.present[self.k], self.road)
-
-    def merged(self) -> bool:
-        return self._merge_step >= 0
-
-    def merge_step(self) -> int:
-        return self._merge_step
-
-    def hand_over(self) -> None:
-        self.handed_over = True
-
-    def step(self, host_xy: NDArray[np.float64] | None) -> None:
-        dt = self.cfg.time.dt
-        h = self.cur[_HOST]
-        if host_xy is None or self.handed_over:
-            y_goal = float(self.road.lane_center(self.road.merge_lane))
-            x = h[0] + h[2] * dt
-            y = h[1] + float(np.clip(y_goal - h[1], -0.5 * dt, 0.5 * dt))
-        else:
-            x, y = float(host_xy[0]), float(host_xy[1])
-        v = max((x - h[0]) / dt, 0.0)
-        a = (v - h[2]) / dt
-        self.k += 1
-        nxt = self.log[self.k].copy()
-        nxt[_HOST] = (x, y, v, a)
-        self.cur = nxt
-        if self._merge_step < 0 and y < self.road.merge_edge:
-            self._merge_step = self.k
-
-    def branch(self, plans: NDArray[np.float64]) -> Any:
-        return None
-
-    def terminal(self) -> str | None:
-        from merge_env.sim.dynamics import collision_matrix, off_road, ramp_end_reached
-        from merge_env.sim.state import SceneState
-
-        pres = self.present[self.k].copy()
-        pres[_HOST] = True
-        c = self.cur
-        sc = SceneState.create(
-            x=c[None, :, 0], y=c[None, :, 1], v=np.maximum(c[None, :, 2], 0.0),
-            length=self.length[None], width=self.width[None], present=pres[None],
-        )
-        cm = collision_matrix(sc)[0]
-        if cm[_HOST].any() or (pres[_TARGET] and cm[_TARGET].any()):
-            return "collision"
-        if (off_road(sc, self.road) | ramp_end_reached(sc, self.road))[0, _HOST]:
-            return "ramp_end"
-        return None
-
-
 # ----------------------------------------------------------------------------- episode
+def _finite_or_none(values: Any) -> list[Any]:
+    """A list of floats with non-finite values as ``None`` (JSON)."""
+    return [float(x) if np.isfinite(x) else None for x in values]
+
+
+def decide(
+    world: SimWorld | ReplayWorld,
+    planner: Planner,
+    predictor: Any,
+    log: list[NDArray[np.float64]],
+    k: int,
+    cfg: ClosedLoopConfig,
+    *,
+    is_oracle: bool = False,
+    names_in_record: tuple[str, str, int, int, int] = ("planner", "predictor", 0, 0, 0),
+) -> dict[str, Any]:
+    """One decision at step ``k``: candidate plans, what-if prediction, (simulate mode) branch
+    truth, plan-level safety quantities and the planner's choice.
+
+    Args:
+        world: the episode's world. planner: the planner. predictor: a fitted predictor
+        (ignored when ``is_oracle``). log: ``(V, 4)`` kinematics of every step so far (the last
+        is now). k: the step. cfg: episode configuration.
+        names_in_record: ``(planner_name, predictor_name, episode, episode_seed, decision)``.
+
+    Returns:
+        The decision record, with two private keys for :func:`complete_decision`: ``"_k"`` (the
+        step) and ``"_protos_x"`` (the executed plan's prototypes, ``(M, T)``), and
+        ``"_plan"`` (the chosen plan ``(T, 2)``).
+    """
+    time = cfg.time
+    dt = time.dt
+    simulate = cfg.mode is Mode.SIMULATE
+    pname, prname, episode, seed, n_dec = names_in_record
+    road = world.road
+    dims = np.stack([world.length[:3], world.width[:3]], axis=-1)
+    hist = scene_history(log, time.history_steps)
+    obs = PlannerObservation.from_scene(hist, dims, road, time=k * dt)
+    plans, names = make_host_plans(hist, dims, road, cfg.plan_kinds, time)
+    order = order_plans(names)
+    plans, names = plans[order], tuple(names[i] for i in order)
+    res = what_if(hist, dims, plans, _Uniform() if is_oracle else predictor, road, None, time, names)
+    protos_x = np.asarray(res.prototypes[..., 0])
+    clearance = front_clearance(plans, hist, dims, road, dt)
+    t_clear = target_clearance(plans, protos_x, dims, road)
+    f_clear = traffic_clearance(plans, world.merge_lane_others(), dims[HOST], road, dt,
+                                host_x=float(hist[HOST, -1, 0]))
+    r_margin = ramp_margin(plans, float(hist[HOST, -1, 0]), float(dims[HOST, 1]), road, dt)
+    predicted = WhatIfAnswer.from_result(res, clearance, t_clear, f_clear, r_margin)
+    truth_choice = None
+    bpat = bcol = bttc = None
+    if simulate:
+        br = world.branch(plans)
+        bpat = nearest_pattern(br.target[..., 0], protos_x)
+        truth = WhatIfAnswer.oracle(bpat, res.criticality, names, res.pattern_names, clearance,
+                                    t_clear, f_clear, r_margin)
+        bcol, bttc = br.collision, br.min_ttc
+        answer = truth if is_oracle else predicted
+        chosen = int(planner.choose(obs, answer))
+        truth_choice = int(planner.choose(obs, truth))
+    else:
+        answer = predicted
+        chosen = int(planner.choose(obs, answer))
+    if not 0 <= chosen < len(names):
+        raise ValueError(f"planner {pname!r} chose plan {chosen}, valid 0..{len(names) - 1}")
+    label = label_decision(chosen, truth_choice)
+    return {
+        "record": "decision", "planner": pname, "predictor": prname,
+        "mode": cfg.mode.value, "episode": episode, "episode_seed": seed,
+        "decision": n_dec, "step": k, "time": k * dt, "state": asdict(obs),
+        "plan_names": list(names), "pattern_names": list(res.pattern_names),
+        "probs": answer.probs.tolist(), "criticality": answer.criticality.tolist(),
+        "expected_criticality": expected_criticality(answer.probs, answer.criticality).tolist(),
+        "front_clearance": _finite_or_none(clearance),
+        "target_clearance": [_finite_or_none(row) for row in t_clear],
+        "traffic_clearance": _finite_or_none(f_clear),
+        "ramp_margin": _finite_or_none(r_margin),
+        "chosen": chosen, "chosen_name": names[chosen],
+        "truth_source": (TruthSource.BRANCH if simulate else TruthSource.EXECUTED_ONLY).value,
+        "branch_pattern": None if bpat is None else bpat.tolist(),
+        "branch_collision": None if bcol is None else np.asarray(bcol).tolist(),
+        "branch_min_ttc": None if bttc is None else _finite_or_none(bttc),
+        "truth_choice": truth_choice,
+        "truth_choice_name": None if truth_choice is None else names[truth_choice],
+        "label": label.value,
+        "_k": k, "_protos_x": protos_x[chosen], "_plan": plans[chosen],
+        "_enters": bool(np.isfinite(clearance[chosen])),  # the plan's body enters the merge lane
+    }  # fmt: skip
+
+
+def complete_decision(
+    rec: dict[str, Any], log: list[NDArray[np.float64]], length: NDArray[np.float64],
+    width: NDArray[np.float64], horizon_steps: int, full: bool, collision_step: int = -1,
+) -> dict[str, Any]:
+    """Complete a decision record of :func:`decide` (in place; returned) once its horizon has
+    passed (``full``) or the episode ended first: the target's realised pattern, C and D of the
+    prediction acted on, the realised minimum TTC and whether a collision involving host or
+    target happened within the horizon (``collision_step``: the step of the episode's
+    collision, -1 none)."""
+    t_h = horizon_steps
+    k0 = rec.pop("_k")
+    protos = rec.pop("_protos_x")
+    for key in ("_plan", "_enters"):
+        rec.pop(key, None)
+    probs_exec = np.asarray(rec["probs"][rec["chosen"]])
+    crit_exec = np.asarray(rec["criticality"][rec["chosen"]])
+    seg = np.stack(log[k0 + 1 : k0 + t_h + 1]) if len(log) > k0 + 1 else np.zeros((0, *log[0].shape))
+    if full and seg.shape[0] == t_h:
+        g = int(nearest_pattern(seg[:, TARGET, 0], protos))
+        c_val, d_val = per_sample_cd(probs_exec[None], np.array([g]), crit_exec[None])
+        rec.update(realised_pattern=g, realised_complete=True, C=float(c_val[0]), D=float(d_val[0]))
+    else:
+        rec.update(realised_pattern=None, realised_complete=False, C=None, D=None)
+    ttc = pair_ttc_log(seg, length, width) if seg.shape[0] else np.array([np.inf])
+    mt = float(np.min(ttc))
+    rec["min_ttc"] = mt if np.isfinite(mt) else None  # None: never closing in (inf)
+    rec["collision"] = bool(np.any(ttc == 0.0)) or (collision_step >= 0 and k0 < collision_step <= k0 + t_h)
+    return rec
+
+
+def _check_predictor(predictor: Any, simulate: bool, case: Any) -> bool:
+    """Validate ``run_episode``'s predictor and mode; returns whether it is the oracle."""
+    is_oracle = isinstance(predictor, str) and predictor == ORACLE
+    if isinstance(predictor, str) and not is_oracle:
+        raise ValueError(f"run_episode: predictor must be a fitted predictor or {ORACLE!r}, got {predictor!r}")
+    if not is_oracle and not callable(getattr(predictor, "predict_proba", None)):
+        raise ValueError(f"run_episode: predictor {type(predictor).__name__} has no predict_proba")
+    if not simulate and is_oracle:
+        raise ValueError("run_episode: the oracle needs simulate mode (replay has no branch truth)")
+    if not simulate and case is None:
+        raise ValueError("run_episode: replay mode needs a case")
+    return is_oracle
+
+
+def _replay_road(case: Any) -> RoadGeometry:
+    """The road a replayed case was recorded on (its ``meta["road"]``, default I-80)."""
+    road_name = str(case.meta.get("road", "i80")) if hasattr(case, "meta") else "i80"
+    return getattr(RoadGeometry, road_name, RoadGeometry.i80)()
+
+
 def run_episode(
     planner: Planner,
     predictor: Any,
@@ -468,7 +399,8 @@ def run_episode(
     predictor_name: str = "predictor",
     on_decision: Callable[[dict[str, Any]], None] | None = None,
 ) -> EpisodeResult:
-    """Run one closed-loop episode.
+    """Run one closed-loop episode: the loop of :func:`decide`, executing the chosen plan, and
+    :func:`complete_decision`.
 
     Args:
         planner: the planner (its :meth:`~eval.planners.Planner.reset` is called first).
@@ -486,34 +418,16 @@ def run_episode(
     Raises:
         ValueError: the oracle in replay mode, a missing case in replay mode, or bad inputs.
     """
-    from merge_env.prediction.prototypes import make_host_plans
-    from merge_env.prediction.whatif import what_if
-
     cfg = config or ClosedLoopConfig()
-    is_oracle = isinstance(predictor, str) and predictor == ORACLE
-    if isinstance(predictor, str) and not is_oracle:
-        raise ValueError(f"run_episode: predictor must be a fitted predictor or {ORACLE!r}, got {predictor!r}")
-    if not is_oracle and not callable(getattr(predictor, "predict_proba", None)):
-        raise ValueError(f"run_episode: predictor {type(predictor).__name__} has no predict_proba")
     simulate = cfg.mode is Mode.SIMULATE
-    if not simulate and is_oracle:
-        raise ValueError("run_episode: the oracle needs simulate mode (replay has no branch truth)")
-    if not simulate and case is None:
-        raise ValueError("run_episode: replay mode needs a case")
+    is_oracle = _check_predictor(predictor, simulate, case)
     pname = planner_name or planner.name
-    time = cfg.time
-    dt, t_h, h = time.dt, time.horizon_steps, time.history_steps
+    dt, t_h = cfg.time.dt, cfg.time.horizon_steps
     if simulate:
-        world: Any = _SimWorld(seed, cfg)
+        world: SimWorld | ReplayWorld = SimWorld(seed, cfg)
     else:
-        from merge_env.road import RoadGeometry
-
-        road_name = str(case.meta.get("road", "i80")) if hasattr(case, "meta") else "i80"
-        road = getattr(RoadGeometry, road_name, RoadGeometry.i80)()
-        world = _ReplayWorld(case, cfg, road)
+        world = ReplayWorld(case, cfg, _replay_road(case))
         seed = -1
-    road = world.road
-    dims = np.stack([world.length[:3], world.width[:3]], axis=-1)
     planner.reset()
     log: list[NDArray[np.float64]] = [world.kinematics()]
     pending: list[dict[str, Any]] = []
@@ -526,26 +440,10 @@ def run_episode(
     n_dec = 0
     last_dec_step = -1
     end_reason = "timeout"
-    collision = False
     collision_step = -1
 
     def complete(rec: dict[str, Any], full: bool) -> None:
-        k0 = rec.pop("_k")
-        protos = rec.pop("_protos_x")
-        probs_exec = np.asarray(rec["probs"][rec["chosen"]])
-        crit_exec = np.asarray(rec["criticality"][rec["chosen"]])
-        seg = np.stack(log[k0 + 1 : k0 + t_h + 1]) if len(log) > k0 + 1 else np.zeros((0, *log[0].shape))
-        if full and seg.shape[0] == t_h:
-            g = int(nearest_pattern(seg[:, _TARGET, 0], protos))
-            c_val, d_val = per_sample_cd(probs_exec[None], np.array([g]), crit_exec[None])
-            rec.update(realised_pattern=g, realised_complete=True, C=float(c_val[0]), D=float(d_val[0]))
-        else:
-            rec.update(realised_pattern=None, realised_complete=False, C=None, D=None)
-        ttc = _pair_ttc(seg, world.length, world.width) if seg.shape[0] else np.array([np.inf])
-        mt = float(np.min(ttc))
-        rec["min_ttc"] = mt if np.isfinite(mt) else None  # None: never closing in (inf)
-        # a collision involving host or target within this decision's horizon
-        rec["collision"] = bool(np.any(ttc == 0.0)) or (collision and k0 < collision_step <= k0 + t_h)
+        complete_decision(rec, log, world.length, world.width, t_h, full, collision_step)
         done_records.append(rec)
         labels[rec["label"]] += 1
         if on_decision is not None:
@@ -554,63 +452,13 @@ def run_episode(
     for k in range(world.max_steps):
         committed = (
             cfg.commit_merges and plan is not None and plan_pos < plan.shape[0]
-            and plan_name in _MERGE_PLANS and plan_enters
+            and plan_name in MERGE_PLANS and plan_enters
         )  # fmt: skip
         if not world.merged() and not committed and (last_dec_step < 0 or k - last_dec_step >= cfg.decision_steps):
-            hist = _history(log, h)
-            obs = PlannerObservation.from_scene(hist, dims, road, time=k * dt)
-            plans, names = make_host_plans(hist, dims, road, cfg.plan_kinds, time)
-            order = order_plans(names)
-            plans, names = plans[order], tuple(names[i] for i in order)
-            res = what_if(hist, dims, plans, _Uniform() if is_oracle else predictor, road, None, time, names)
-            protos_x = np.asarray(res.prototypes[..., 0])
-            clearance = front_clearance(plans, hist, dims, road, dt)
-            t_clear = target_clearance(plans, protos_x, dims, road)
-            f_clear = traffic_clearance(plans, world.merge_lane_others(), dims[_HOST], road, dt,
-                                        host_x=float(hist[_HOST, -1, 0]))
-            r_margin = ramp_margin(plans, float(hist[_HOST, -1, 0]), float(dims[_HOST, 1]), road, dt)
-            predicted = WhatIfAnswer.from_result(res, clearance, t_clear, f_clear, r_margin)
-            truth_choice = None
-            bpat = bcol = bttc = None
-            if simulate:
-                br = world.branch(plans)
-                bpat = nearest_pattern(br.target[..., 0], protos_x)
-                truth = WhatIfAnswer.oracle(bpat, res.criticality, names, res.pattern_names, clearance,
-                                            t_clear, f_clear, r_margin)
-                bcol, bttc = br.collision, br.min_ttc
-                answer = truth if is_oracle else predicted
-                chosen = int(planner.choose(obs, answer))
-                truth_choice = int(planner.choose(obs, truth))
-            else:
-                answer = predicted
-                chosen = int(planner.choose(obs, answer))
-            if not 0 <= chosen < len(names):
-                raise ValueError(f"planner {pname!r} chose plan {chosen}, valid 0..{len(names) - 1}")
-            label = label_decision(chosen, truth_choice)
-            rec = {
-                "record": "decision", "planner": pname, "predictor": predictor_name,
-                "mode": cfg.mode.value, "episode": episode, "episode_seed": seed,
-                "decision": n_dec, "step": k, "time": k * dt, "state": asdict(obs),
-                "plan_names": list(names), "pattern_names": list(res.pattern_names),
-                "probs": answer.probs.tolist(), "criticality": answer.criticality.tolist(),
-                "expected_criticality": expected_criticality(answer.probs, answer.criticality).tolist(),
-                "front_clearance": [float(x) if np.isfinite(x) else None for x in clearance],
-                "target_clearance": [[float(x) if np.isfinite(x) else None for x in row] for row in t_clear],
-                "traffic_clearance": [float(x) if np.isfinite(x) else None for x in f_clear],
-                "ramp_margin": [float(x) if np.isfinite(x) else None for x in r_margin],
-                "chosen": chosen, "chosen_name": names[chosen],
-                "truth_source": (TruthSource.BRANCH if simulate else TruthSource.EXECUTED_ONLY).value,
-                "branch_pattern": None if bpat is None else bpat.tolist(),
-                "branch_collision": None if bcol is None else np.asarray(bcol).tolist(),
-                "branch_min_ttc": None if bttc is None else [float(x) if np.isfinite(x) else None for x in bttc],
-                "truth_choice": truth_choice,
-                "truth_choice_name": None if truth_choice is None else names[truth_choice],
-                "label": label.value,
-                "_k": k, "_protos_x": protos_x[chosen],
-            }  # fmt: skip
+            rec = decide(world, planner, predictor, log, k, cfg, is_oracle=is_oracle,
+                         names_in_record=(pname, predictor_name, episode, seed, n_dec))
+            plan, plan_pos, plan_name, plan_enters = rec["_plan"], 0, rec["chosen_name"], rec["_enters"]
             pending.append(rec)
-            plan, plan_pos, plan_name = plans[chosen], 0, names[chosen]
-            plan_enters = bool(np.isfinite(clearance[chosen]))  # its body enters the merge lane
             n_dec += 1
             last_dec_step = k
         if world.merged() and not world.handed_over:
@@ -623,7 +471,7 @@ def run_episode(
         log.append(world.kinematics())
         reason = world.terminal()
         if reason == "collision":
-            collision, collision_step = True, k + 1
+            collision_step = k + 1
         while pending and pending[0]["_k"] + t_h <= k + 1:
             complete(pending.pop(0), True)
         if reason is not None:
@@ -640,9 +488,10 @@ def run_episode(
     merged = ms >= 0
     return EpisodeResult(
         episode=episode, seed=int(seed), case_id=None if case is None else str(case.case_id),
-        merged=merged, time_to_merge=float(ms * dt) if merged else None, collision=collision,
-        end_reason=end_reason, n_decisions=n_dec, duration=(len(log) - 1) * dt, labels=labels,
-        decisions=tuple(done_records), trajectory=np.stack(log),
+        merged=merged, time_to_merge=float(ms * dt) if merged else None,
+        collision=collision_step >= 0, end_reason=end_reason, n_decisions=n_dec,
+        duration=(len(log) - 1) * dt, labels=labels, decisions=tuple(done_records),
+        trajectory=np.stack(log),
     )  # fmt: skip
 
 
@@ -667,14 +516,6 @@ def train_predictor(
     Raises:
         ValueError: unknown predictor, or the simulated cases give no samples.
     """
-    from merge_env.sim.simulator import simulate_cases
-    from predictors.registry import get_factory, make
-
-    try:
-        from merge_env.prediction.labelling import build_samples
-    except ImportError:  # merge_env.prediction.labelling (issue 5) not available yet: local adapter
-        build_samples = _build_samples_adapter
-
     kw = dict(params or {})
     try:
         if "random_state" in inspect.signature(get_factory(name)).parameters:
@@ -686,61 +527,19 @@ def train_predictor(
     cases, _ = simulate_cases(seeds, preset, None, time)
     if len(cases) < 2:
         raise ValueError(f"train_predictor: only {len(cases)} of {n_cases} simulated cases succeeded")
-    from merge_env.sim.drivers import get_preset
-
     samples = build_samples(cases, get_preset(preset).road, time=time)
     if len(samples) == 0:
         raise ValueError("train_predictor: the simulated cases give no prediction samples")
     return model.fit(samples)
 
 
-def _build_samples_adapter(cases: Sequence[Any], road: Any, *, time: TimeConfig = DEFAULT_TIME,
-                           stride: int = 3) -> Any:
-    """Minimal stand-in for ``merge_env.prediction.labelling.build_samples`` (used only when that module
-    is missing): samples at every ``stride``-th frame ``k`` from ``max(interaction_start,
-    first + H)`` to ``merge_frame - 1`` with ``k + T <= last``; queries built on the host's logged
-    future with :func:`merge_env.prediction.queries.build_queries`; ground truth = nearest prototype by RMSE
-    of ``x``."""
-    from merge_env.config import Outcome
-    from merge_env.prediction.queries import build_queries
-    from merge_env.samples import SampleBatch
-
-    h, t = time.history_steps, time.horizon_steps
-    hist, dims, plans, fut, cid, frames, outc = [], [], [], [], [], [], []
-    for c in cases:
-        first, last = c.host.first_frame, c.host.last_frame
-        for k in range(max(c.interaction_start, first + h), c.merge_frame, stride):
-            if k + t > last:
-                break
-            tr = (c.host, c.target, c.front)
-            hist.append(np.stack([x.states()[x.index(np.arange(k - h, k + 1))] for x in tr]))
-            dims.append([[x.length, x.width] for x in tr])
-            fi = c.host.index(np.arange(k + 1, k + t + 1))
-            plans.append(np.stack([c.host.x[fi], c.host.y[fi]], axis=-1))
-            fut.append(c.target.states()[c.target.index(np.arange(k + 1, k + t + 1))])
-            cid.append(c.case_id)
-            frames.append(k)
-            outc.append(0 if c.outcome == Outcome.YIELD else 1)
-    if not hist:
-        raise ValueError("the cases give no prediction samples")
-    q = build_queries(np.array(hist), np.array(dims), np.array(plans), road, None, time)
-    fut_a = np.array(fut)
-    rmse = np.sqrt(np.mean((q.prototypes - fut_a[:, None, :, 0]) ** 2, axis=-1))
-    return SampleBatch(queries=q, target_future=fut_a, gt=np.argmin(rmse, axis=1), proto_rmse=rmse,
-                       outcome=np.array(outc), case_id=np.array(cid), frame=np.array(frames))
-
-
 # ----------------------------------------------------------------------------- runs
 def _episode_cases(n: int, seed: int, cfg: ClosedLoopConfig, data: str | os.PathLike[str] | None) -> list[Any]:
     if data is not None:
-        from merge_env.data.cases import read_cases
-
         cases = read_cases(data)
         if not cases:
             raise ValueError(f"no cases found in {str(data)!r}")
         return [cases[i % len(cases)] for i in range(n)]
-    from merge_env.sim.simulator import simulate_cases
-
     cases, _ = simulate_cases(100_000 * int(seed) + np.arange(n), cfg.preset, None, cfg.time)
     if not cases:
         raise ValueError("replay: no simulated case succeeded")
@@ -776,8 +575,6 @@ def run_closed_loop(
     Returns:
         The summary (see :func:`eval.decision_log.summarise`).
     """
-    from tqdm.auto import tqdm
-
     cfg = config or ClosedLoopConfig()
     if episodes < 1:
         raise ValueError(f"run_closed_loop: episodes must be >= 1, got {episodes}")

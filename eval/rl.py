@@ -36,8 +36,9 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from eval.closed_loop import _MERGE_PLANS, DEFAULT_PLAN_KINDS, ClosedLoopConfig, _history, _SimWorld
+from eval.closed_loop import DEFAULT_PLAN_KINDS, MERGE_PLANS, ClosedLoopConfig
 from eval.planners import Planner, PlannerObservation, WhatIfAnswer, order_plans
+from eval.worlds import SimWorld, scene_history
 from merge_env.config import DEFAULT_TIME, TimeConfig
 
 __all__ = [
@@ -121,7 +122,7 @@ class PlanChoiceEnv(gym.Env):
         self.render_mode = render_mode
         self.action_space = spaces.Discrete(len(self.plan_kinds))
         self.observation_space = spaces.Box(-5.0, 5.0, (N_BASE,), np.float32)
-        self._world: _SimWorld | None = None
+        self._world: SimWorld | None = None
         self._log: list[NDArray[np.float64]] = []
         self._seed_rng = np.random.default_rng()
         self._plans_key: tuple[int, int] | None = None
@@ -147,9 +148,9 @@ class PlanChoiceEnv(gym.Env):
         """``(history (3, H1, 4), dims (3, 2))`` of host, target, front at the current step."""
         w = self._require()
         dims = np.stack([w.length[:3], w.width[:3]], axis=-1)
-        return _history(self._log, self.cfg.time.history_steps), dims
+        return scene_history(self._log, self.cfg.time.history_steps), dims
 
-    def _require(self) -> _SimWorld:
+    def _require(self) -> SimWorld:
         if self._world is None:
             raise ValueError("PlanChoiceEnv: call reset() first")
         return self._world
@@ -165,7 +166,7 @@ class PlanChoiceEnv(gym.Env):
         if seed is not None:
             self._seed_rng = np.random.default_rng(seed)
         ep_seed = int((options or {}).get("episode_seed", self._seed_rng.integers(0, 2**31 - 1)))
-        self._world = _SimWorld(ep_seed, self.cfg)
+        self._world = SimWorld(ep_seed, self.cfg)
         self._n_resets += 1
         self._commit: str | None = None
         self._cur: tuple[NDArray[np.float64], int] = (np.zeros((0, 2)), 0)
@@ -216,7 +217,7 @@ class PlanChoiceEnv(gym.Env):
 
     def _commit_plan(self, plan: NDArray[np.float64], name: str) -> None:
         self._cur = (plan, 0)
-        self._commit = name if (self.cfg.commit_merges and name in _MERGE_PLANS) else None
+        self._commit = name if (self.cfg.commit_merges and name in MERGE_PLANS) else None
 
     def render(self) -> NDArray[np.uint8] | None:
         if self.render_mode != "rgb_array":
@@ -270,7 +271,7 @@ def _splice(batch: Any, one: Any, i: int, n: int) -> Any:
 
 class _BatchSim:
     """``N`` independent simulate-mode episodes stepped together (one batched ``sim_step``);
-    episode ``i`` is exactly what :class:`eval.closed_loop._SimWorld` would simulate for its seed
+    episode ``i`` is exactly what :class:`eval.worlds.SimWorld` would simulate for its seed
     (a scenario depends only on its own seed and innovations)."""
 
     def __init__(self, seeds: Sequence[int], cfg: ClosedLoopConfig) -> None:
@@ -305,16 +306,13 @@ class _BatchSim:
         return np.stack([sc.length[i, :3], sc.width[i, :3]], axis=-1)
 
     def step(self, host_xy: NDArray[np.float64]) -> None:
-        from eval.closed_loop import _host_kin, _override
-        from merge_env.sim.simulator import sim_step
+        from merge_env.sim.simulator import host_override, plan_kinematics, sim_step
 
         sc = self.sim.scene
         v_n = sc.n_vehicles
-        mask = np.zeros((self.n, v_n), bool)
-        mask[:, 0] = True
-        kin = _host_kin(host_xy, sc.x[:, 0], sc.v[:, 0], sc.y[:, 0], self.cfg.time.dt, v_n)
+        kin = plan_kinematics(host_xy, sc.x[:, 0], sc.v[:, 0], sc.y[:, 0], self.cfg.time.dt)
         eps = self.eps[np.arange(self.n), np.minimum(self.k, self.n_eps - 1)]
-        self.sim = sim_step(self.sim, self.params, eps, _override(mask, kin))
+        self.sim = sim_step(self.sim, self.params, eps, host_override(kin, v_n))
         self.k += 1
         kins = self.sim.scene.kinematics()
         for i in range(self.n):
@@ -324,13 +322,9 @@ class _BatchSim:
         return self.sim.drivers.merge_step >= 0
 
     def terminal(self) -> list[str | None]:
-        from merge_env.sim.dynamics import collision_matrix, off_road, ramp_end_reached
+        from merge_env.sim.dynamics import host_end_reasons
 
-        sc = self.sim.scene
-        cm = collision_matrix(sc)
-        col = cm[:, 0].any(axis=1) | cm[:, 1].any(axis=1)
-        bad = (off_road(sc, self.road) | ramp_end_reached(sc, self.road))[:, 0]
-        return ["collision" if c else ("ramp_end" if b else None) for c, b in zip(col, bad)]
+        return host_end_reasons(self.sim.scene, self.road)
 
 
 def make_vec_env(predictor: Any, n_envs: int = 16, **env_kwargs: Any) -> Any:
@@ -375,7 +369,7 @@ def make_vec_env(predictor: Any, n_envs: int = 16, **env_kwargs: Any) -> Any:
         def _scene(self, i: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
             w = self.world
             assert w is not None
-            return _history(w.logs[i], h), w.dims(i)
+            return scene_history(w.logs[i], h), w.dims(i)
 
         def _observe(self, idx: Sequence[int]) -> NDArray[np.float32]:
             """Observations of envs ``idx``; also refreshes their candidate plans."""
@@ -415,7 +409,7 @@ def make_vec_env(predictor: Any, n_envs: int = 16, **env_kwargs: Any) -> Any:
                 if not self._commit[i]:
                     a = int(self._actions[i])
                     self._cur[i] = (self._plans[i][a], 0)
-                    self._commit[i] = cfg.commit_merges and kinds[a] in _MERGE_PLANS
+                    self._commit[i] = cfg.commit_merges and kinds[a] in MERGE_PLANS
             x0 = w.sim.scene.x[:, 0].copy()
             x_end = x0.copy()
             active = np.ones(n_envs, bool)

@@ -271,6 +271,27 @@ class Case:
         """``(host, target, front)``, in :class:`merge_env.config.Role` order."""
         return (self.host, self.target, self.front)
 
+    @property
+    def vehicles(self) -> tuple[Track, ...]:
+        """Every track in vehicle-slot order: host, target, front, then the others."""
+        return (self.host, self.target, self.front, *self.others)
+
+    def scene_log(self) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """The case as a scene log over the host's frames ``first_frame..last_frame``:
+        ``(kin (F, V, 4), present (F, V))``, ``(x, y, v, a)`` of every vehicle of
+        :attr:`vehicles` (zeros where a vehicle has no track frame, ``present`` False there)."""
+        tracks = self.vehicles
+        f0, f1 = self.first_frame, self.last_frame
+        kin = np.zeros((f1 - f0 + 1, len(tracks), 4))
+        present = np.zeros((f1 - f0 + 1, len(tracks)), bool)
+        for i, tr in enumerate(tracks):
+            lo, hi = max(tr.first_frame, f0), min(tr.last_frame, f1)
+            if hi < lo:
+                continue
+            kin[lo - f0 : hi - f0 + 1, i] = tr.states()[tr.index(np.arange(lo, hi + 1))]
+            present[lo - f0 : hi - f0 + 1, i] = True
+        return kin, present
+
     def role_states(self) -> NDArray[np.float64]:
         """``(3, T, 4)`` array of ``(x, y, v, a)`` for host, target, front over the case."""
         return np.stack([tr.states() for tr in self.roles], axis=0)

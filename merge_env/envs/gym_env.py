@@ -24,28 +24,31 @@ import gymnasium
 import numpy as np
 from numpy.typing import NDArray
 
+from merge_env import GYM_ENV_ID
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
 from merge_env.envs.parallel_env import (
     REWARD_TERMS,
+    EnvExtras,
     MergeEpisode,
-    _check_action,
-    _check_env_args,
-    _EnvExtras,
     action_space,
+    check_action,
+    check_env_args,
     observation_space,
 )
+from merge_env.envs.rewards import RewardWeights
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverPreset
 from merge_env.sim.dynamics import DynamicsParams
 from merge_env.sim.state import TARGET
 from merge_env.tracks import Case
 
-__all__ = ["ENV_ID", "RampMergeEnv", "register"]
+__all__ = ["ENV_ID", "RampMergeEnv"]
 
-ENV_ID = "mergebench/RampMerge-v0"
+ENV_ID = GYM_ENV_ID
+"""The Gymnasium id (registered by ``import merge_env``)."""
 
 
-class RampMergeEnv(_EnvExtras, gymnasium.Env):
+class RampMergeEnv(EnvExtras, gymnasium.Env):
     """Single-agent (host) Gymnasium env; see the module docstring."""
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -63,15 +66,17 @@ class RampMergeEnv(_EnvExtras, gymnasium.Env):
         target: str = "log",
         dyn: DynamicsParams | None = None,
         end_on_merge: bool | None = None,
+        reward_weights: RewardWeights | dict[str, float] | None = None,
     ) -> None:
-        self.mode = _check_env_args(mode, case, render_mode)
+        self.mode = check_env_args(mode, case, render_mode)
         if target not in ("log", "model"):
             raise ValueError(f"target: must be 'log' or 'model', got {target!r}")
         self.render_mode = render_mode
         self.meta_actions = bool(meta_actions)
         self.default_case = case
         self.target_mode = target
-        self._ep = MergeEpisode(preset, road, time, dyn, ("host",), max_steps, end_on_merge)
+        self._ep = MergeEpisode(preset, road, time, dyn, ("host",), max_steps, end_on_merge,
+                                reward_weights)
         self.observation_space = observation_space()
         self.action_space = action_space("host", self._ep.dyn, self.meta_actions)
         self._done = True
@@ -92,7 +97,7 @@ class RampMergeEnv(_EnvExtras, gymnasium.Env):
         """Advance one step with the host's action (validated; out-of-space raises)."""
         if self._done:
             raise RuntimeError("step() called on a finished episode; call reset()")
-        cmd = _check_action("host", action, self.action_space, self.meta_actions)
+        cmd = check_action("host", action, self.action_space, self.meta_actions)
         ev = self._ep.step({"host": cmd})
         rew, terms = self._ep.rewards("host", ev)
         self._done = ev["terminated"] or ev["truncated"]
@@ -110,9 +115,3 @@ class RampMergeEnv(_EnvExtras, gymnasium.Env):
 
         render.close_human()
 
-
-def register() -> None:
-    """Register :data:`ENV_ID` with Gymnasium (idempotent)."""
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="merge_env.envs.gym_env:RampMergeEnv",
-                           max_episode_steps=None)

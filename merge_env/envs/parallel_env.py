@@ -87,24 +87,27 @@ from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
+from merge_env.envs.rewards import REWARD_TERMS, RewardWeights
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverPreset, get_preset, idm_accel, sample_driver_params
 from merge_env.sim.dynamics import (
     DynamicsParams,
     collision_matrix,
     collisions_of,
+    host_target_ttc,
     off_road,
     ramp_end_reached,
 )
+from merge_env.sim.kernels import EVENTS, event_code, reward_row, reward_rows
 from merge_env.sim.simulator import (
     N_NOISE,
     BranchResult,
     Override,
     SimParams,
     SimState,
-    _kernels,
-    _ttc,
     branch,
+    fused_kernels,
+    geometric_host_mode,
     kernel_consts,
     sample_scenarios,
     sim_step,
@@ -144,7 +147,6 @@ OBS_HIGH = np.array(
 HOST_META = np.array([[0.0, 0.0], [1.5, 0.0], [-2.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
 TARGET_META = np.array([[0.0], [1.5], [-2.0]])
 _REL = np.array([1.0, 1.0, 1.0, 0.0])  # which kinematic channels are made ego-relative
-REWARD_TERMS = ("progress", "comfort", "lateral", "merge", "headway", "collision", "off_road")
 
 
 def observation_space() -> gymnasium.spaces.Box:
@@ -185,7 +187,7 @@ def observe(
             with the fused :func:`merge_env.sim.kernels.observe_kernel`.
     """
     if consts is not None:
-        return _kernels().observe_kernel(scene.x, scene.y, scene.v, scene.a, scene.vy, scene.present,
+        return fused_kernels().observe_kernel(scene.x, scene.y, scene.v, scene.a, scene.vy, scene.present,
                                          ego, other, np.asarray(frac, dtype=np.float64), OBS_LOW64,
                                          OBS_HIGH64, consts)
     x, y, pres = scene.x, scene.y, scene.present
@@ -214,22 +216,25 @@ def observe(
 def reward_terms(
     prev: SceneState, scene: SceneState, ego: int, collided: NDArray[np.bool_],
     host_bad: NDArray[np.bool_], merged_now: NDArray[np.bool_], ttc: NDArray[np.float64],
+    weights: RewardWeights | None = None,
 ) -> dict[str, NDArray[np.float64]]:
-    """Named reward terms ``{name: (B,)}`` of vehicle slot ``ego`` for one step (env card)."""
-    is_host = ego == HOST
-    zero = np.zeros(scene.batch_size)
-    return {
-        "progress": 0.01 * (scene.x[:, ego] - prev.x[:, ego]),
-        "comfort": -0.005 * scene.a[:, ego] ** 2,
-        "lateral": -0.01 * scene.vy[:, ego] ** 2 if is_host else zero,
-        "merge": merged_now.astype(np.float64) if is_host else zero,
-        "headway": -0.1 * (ttc < 2.0),
-        "collision": -10.0 * collided,
-        "off_road": -10.0 * host_bad if is_host else zero,
-    }
+    """Named reward terms ``{name: (B,)}`` of vehicle slot ``ego`` for one step (env card;
+    :func:`merge_env.sim.kernels.reward_row` with ``weights``, default
+    :data:`merge_env.envs.rewards.DEFAULT_REWARD_WEIGHTS`)."""
+    w = RewardWeights.coerce(weights).packed()
+    B = scene.batch_size
+
+    def col(z: Any, dtype: Any) -> NDArray[Any]:
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(z, dtype), (B,)))
+
+    terms, _ = reward_rows(col(scene.x[:, ego] - prev.x[:, ego], np.float64), col(scene.a[:, ego], np.float64),
+                           col(scene.vy[:, ego], np.float64), col(merged_now, np.bool_),
+                           col(ttc, np.float64), col(collided, np.bool_), col(host_bad, np.bool_),
+                           ego == HOST, w)
+    return dict(zip(REWARD_TERMS, terms))
 
 
-def _check_action(agent: str, act: Any, space: gymnasium.spaces.Space, meta: bool) -> NDArray[np.float64]:
+def check_action(agent: str, act: Any, space: gymnasium.spaces.Space, meta: bool) -> NDArray[np.float64]:
     """Validate one agent's action; return the continuous command ``(2,)``."""
     if meta:
         try:
@@ -256,7 +261,7 @@ def _check_action(agent: str, act: Any, space: gymnasium.spaces.Space, meta: boo
     return np.array([cmd[0], cmd[1] if cmd.shape[0] > 1 else 0.0])
 
 
-def _check_env_args(mode: str | Mode, case: Case | None, render_mode: str | None) -> Mode:
+def check_env_args(mode: str | Mode, case: Case | None, render_mode: str | None) -> Mode:
     """Validate the constructor arguments shared by the envs; returns the mode."""
     try:
         m = Mode(mode)
@@ -287,7 +292,8 @@ class MergeEpisode:
 
     def __init__(self, preset: str | DriverPreset, road: RoadGeometry | None, time: TimeConfig,
                  dyn: DynamicsParams | None, controlled: tuple[str, ...], max_steps: int,
-                 end_on_merge: bool | None = None) -> None:
+                 end_on_merge: bool | None = None,
+                 reward_weights: RewardWeights | dict[str, float] | None = None) -> None:
         self.preset = get_preset(preset)
         self.road = self.preset.road if road is None else road
         if not isinstance(self.road, RoadGeometry):
@@ -301,6 +307,8 @@ class MergeEpisode:
         if not isinstance(max_steps, int) or max_steps < 1:
             raise ValueError(f"max_steps: must be a positive int, got {max_steps!r}")
         self.max_steps = max_steps
+        self.reward_weights = RewardWeights.coerce(reward_weights)
+        self._rw = self.reward_weights.packed()
         self.controlled = controlled
         self.end_on_merge = end_on_merge
         self.sim: SimState | None = None
@@ -332,7 +340,7 @@ class MergeEpisode:
         self.last_event = ""
         self.frames = [self.sim.scene]
         # packed constants for the fused kernels (None: numpy reference path)
-        self._consts = kernel_consts(self.params) if _kernels() else None
+        self._consts = kernel_consts(self.params) if fused_kernels() else None
 
     def _reset_replay(self, case: Case, rng: np.random.Generator) -> None:
         if not isinstance(case, Case):
@@ -342,21 +350,19 @@ class MergeEpisode:
         if case.n_frames < 2:
             raise ValueError(f"options['case']: case {case.case_id!r} has fewer than 2 frames")
         case.validate()
-        tracks = [case.host, case.target, case.front, *case.others]
-        V, F = len(tracks), case.n_frames
-        f0 = case.first_frame
+        tracks = case.vehicles
+        kin4, pres = case.scene_log()
+        F, V = pres.shape
         log = np.zeros((F, V, 5))
-        pres = np.zeros((F, V), bool)
+        log[..., :4] = kin4
         dims = np.zeros((V, 2))
         for i, tr in enumerate(tracks):
-            sl = slice(tr.first_frame - f0, tr.last_frame - f0 + 1)
-            log[sl, i, 0], log[sl, i, 1], log[sl, i, 2], log[sl, i, 3] = tr.x, tr.y, tr.v, tr.a
+            sl = slice(tr.first_frame - case.first_frame, tr.last_frame - case.first_frame + 1)
             vy = np.zeros(tr.n_frames)
             if tr.n_frames > 1:
                 vy[1:] = np.diff(tr.y) / case.dt
                 vy[0] = vy[1]
             log[sl, i, 4] = vy
-            pres[sl, i] = True
             dims[i] = tr.length, tr.width
             if not (np.abs(vy) <= self.dyn.vy_max + 1e-6).all():
                 raise ValueError(f"options['case']: vehicle {tr.vehicle_id} moves laterally faster "
@@ -382,9 +388,8 @@ class MergeEpisode:
             lane_idx=np.full((1, V), L - 1), leader0=None,
         )
         drv = DriverState.initial(1)
-        from merge_env.sim.simulator import _geometric_host_mode
 
-        drv = replace(drv, host_mode=_geometric_host_mode(scene, self.road, drv.host_mode),
+        drv = replace(drv, host_mode=geometric_host_mode(scene, self.road, drv.host_mode),
                       noise=self.preset.target.noise_sd * rng.standard_normal(1))
         self.sim = SimState(scene, drv)
 
@@ -432,14 +437,13 @@ class MergeEpisode:
         merged_now = ms == self.t
         end_merge = (self.log is None) if self.end_on_merge is None else self.end_on_merge
         done_merge = end_merge and ms >= 0 and self.t >= ms + self.time.horizon_steps
-        event = ("collision" if (col_h or col_t) else "off_road" if offr else
-                 "ramp_end" if rend else "merged" if done_merge else "")
+        event = EVENTS[event_code(col_h or col_t, offr, rend, done_merge)]
         limit = self.max_steps if self.log is None else min(self.max_steps, self.log.shape[0] - 1)
         self.last_event = event
         self.frames.append(sc)
         return {"prev": prev, "col": (col_h, col_t), "bad": offr or rend, "merged_now": merged_now,
                 "event": event, "terminated": bool(event), "truncated": (not event) and self.t >= limit,
-                "ttc": _ttc(sc)}
+                "ttc": host_target_ttc(sc)}
 
     def _step_fast(self, prev: SceneState, eps: NDArray[np.float64], ov: Override) -> dict[str, Any]:
         """:meth:`step` in simulate mode with the fused kernels (the same values)."""
@@ -447,14 +451,13 @@ class MergeEpisode:
         self.sim = nxt
         self.t += 1
         sc = nxt.scene
-        col_h, col_t, offr_a, rend_a, ttc = _kernels().events_kernel(
+        col_h, col_t, offr_a, rend_a, ttc = fused_kernels().events_kernel(
             sc.x, sc.y, sc.v, sc.length, sc.width, sc.present, self._consts)
         col_h, col_t, offr, rend = bool(col_h[0]), bool(col_t[0]), bool(offr_a[0]), bool(rend_a[0])
         ms = int(nxt.drivers.merge_step[0])
         end_merge = True if self.end_on_merge is None else self.end_on_merge
         done_merge = end_merge and ms >= 0 and self.t >= ms + self.time.horizon_steps
-        event = ("collision" if (col_h or col_t) else "off_road" if offr else
-                 "ramp_end" if rend else "merged" if done_merge else "")
+        event = EVENTS[event_code(col_h or col_t, offr, rend, done_merge)]
         self.last_event = event
         self.frames.append(sc)
         return {"prev": prev, "col": (col_h, col_t), "bad": offr or rend, "merged_now": ms == self.t,
@@ -497,28 +500,15 @@ class MergeEpisode:
                        self._consts)[0]
 
     def rewards(self, agent: str, ev: dict[str, Any]) -> tuple[float, dict[str, float]]:
+        """``(reward, {term: value})`` of ``agent`` for the step of events ``ev``."""
         ego = SLOT[agent]
-        if self._consts is not None:
-            # scalar form of reward_terms (the same floating-point operations)
-            sc, px = self.sim.scene, ev["prev"].x
-            is_host = ego == HOST
-            a_e = float(sc.a[0, ego])
-            vy_e = float(sc.vy[0, ego])
-            t = {
-                "progress": 0.01 * (float(sc.x[0, ego]) - float(px[0, ego])),
-                "comfort": -0.005 * (a_e * a_e),
-                "lateral": -0.01 * (vy_e * vy_e) if is_host else 0.0,
-                "merge": float(ev["merged_now"]) if is_host else 0.0,
-                "headway": -0.1 * float(ev["ttc"][0] < 2.0),
-                "collision": -10.0 * float(ev["col"][0] if is_host else ev["col"][1]),
-                "off_road": -10.0 * float(ev["bad"]) if is_host else 0.0,
-            }
-            return float(sum(t.values())), t
-        col = np.array([ev["col"][0] if ego == HOST else ev["col"][1]])
-        terms = reward_terms(ev["prev"], self.sim.scene, ego, col, np.array([ev["bad"]]),
-                             np.array([ev["merged_now"]]), ev["ttc"])
-        t = {k: float(v[0]) for k, v in terms.items()}
-        return float(sum(t.values())), t
+        sc, px = self.sim.scene, ev["prev"].x
+        is_host = ego == HOST
+        r = reward_row(float(sc.x[0, ego]) - float(px[0, ego]), float(sc.a[0, ego]),
+                       float(sc.vy[0, ego]), bool(ev["merged_now"]), float(ev["ttc"][0]),
+                       bool(ev["col"][0] if is_host else ev["col"][1]), bool(ev["bad"]), is_host,
+                       self._rw)
+        return r[7], dict(zip(REWARD_TERMS, r[:7]))
 
     def scene_history(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         h1 = self.time.history_steps + 1
@@ -531,7 +521,7 @@ class MergeEpisode:
         return hist, dims
 
 
-class _EnvExtras:
+class EnvExtras:
     """Accessors shared by the environments (``road``, ``time``, state, branching, what-if)."""
 
     _ep: MergeEpisode
@@ -598,7 +588,7 @@ class _EnvExtras:
         return frame
 
 
-class RampMergeParallelEnv(_EnvExtras, ParallelEnv):
+class RampMergeParallelEnv(EnvExtras, ParallelEnv):
     """PettingZoo ParallelEnv of the ramp merge (see the module docstring, the env card)."""
 
     metadata: ClassVar[dict[str, Any]] = {"name": "mergebench_ramp_merge_v0", "render_modes": ["rgb_array", "human"],
@@ -616,12 +606,14 @@ class RampMergeParallelEnv(_EnvExtras, ParallelEnv):
         case: Case | None = None,
         dyn: DynamicsParams | None = None,
         end_on_merge: bool | None = None,
+        reward_weights: RewardWeights | dict[str, float] | None = None,
     ) -> None:
-        self.mode = _check_env_args(mode, case, render_mode)
+        self.mode = check_env_args(mode, case, render_mode)
         self.render_mode = render_mode
         self.meta_actions = bool(meta_actions)
         self.default_case = case
-        self._ep = MergeEpisode(preset, road, time, dyn, AGENTS, max_steps, end_on_merge)
+        self._ep = MergeEpisode(preset, road, time, dyn, AGENTS, max_steps, end_on_merge,
+                                reward_weights)
         self.possible_agents = list(AGENTS)
         self.agents: list[str] = []
         self._obs_space = observation_space()
@@ -665,7 +657,7 @@ class RampMergeParallelEnv(_EnvExtras, ParallelEnv):
         missing = set(self.agents) - set(actions)
         if missing:
             raise ValueError(f"actions: missing action(s) for {sorted(missing)}")
-        cmds = {a: _check_action(a, actions[a], self._act_spaces[a], self.meta_actions) for a in self.agents}
+        cmds = {a: check_action(a, actions[a], self._act_spaces[a], self.meta_actions) for a in self.agents}
         ev = self._ep.step(cmds)
         obs, rew, term, trunc, infos = {}, {}, {}, {}, {}
         for a in self.agents:

@@ -58,23 +58,29 @@ from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.envs.parallel_env import (
     OBS_HIGH64,
     OBS_LOW64,
-    REWARD_TERMS,
     action_space,
     observation_space,
     observe,
     reward_terms,
 )
+from merge_env.envs.rewards import REWARD_TERMS, RewardWeights
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverParams, DriverPreset, get_preset
-from merge_env.sim.dynamics import DynamicsParams, collisions_of, off_road, ramp_end_reached
+from merge_env.sim.dynamics import (
+    DynamicsParams,
+    collisions_of,
+    host_target_ttc,
+    off_road,
+    ramp_end_reached,
+)
+from merge_env.sim.kernels import EVENTS, event_codes
 from merge_env.sim.simulator import (
     N_NOISE,
     Override,
     SimParams,
     SimState,
-    _kernel_args,
-    _kernels,
-    _ttc,
+    fused_kernels,
+    kernel_args,
     kernel_consts,
     sample_scenarios,
     sim_step,
@@ -83,8 +89,6 @@ from merge_env.sim.state import HOST, TARGET, DriverState, SceneState
 
 __all__ = ["EVENTS", "RampMergeVectorEnv"]
 
-EVENTS = ("", "collision", "off_road", "ramp_end", "merged")
-"""Event names by the integer code in ``infos["event"]``."""
 
 
 def _splice_fields(full: Any, part: Any, idx: NDArray[np.int64], names: list[str]) -> dict[str, Any]:
@@ -176,7 +180,7 @@ def _splice_fresh(sim: SimState, params: SimParams, src_sim: SimState, src_param
     # params: splice the packed kernel arguments and make the per-driver fields views of them
     # (one copy per block instead of one per field)
     pf, pb, pi, pl, om, lanes, consts = kargs
-    npf, npb, npi, npl, nom, _, _ = _kernel_args(src_params)
+    npf, npb, npi, npl, nom, _, _ = kernel_args(src_params)
     pf, pb, pi, pl, om = pf.copy(), pb.copy(), pi.copy(), pl.copy(), om.copy()
     pf[:, idx], pb[:, idx], pi[:, idx] = npf[:, src], npb[:, src], npi[:, src]
     pl[:, idx], om[idx] = npl[:, src], nom[src]
@@ -201,7 +205,7 @@ def _pack_pool(sim: SimState, params: SimParams) -> tuple[NDArray[Any], ...]:
     pk = params.__dict__.get("_vpack")
     if pk is None:
         sc, ds, d = sim.scene, sim.drivers, params.drivers
-        pf, pb, pi, pl, om, _, _ = _kernel_args(params)
+        pf, pb, pi, pl, om, _, _ = kernel_args(params)
         c = np.ascontiguousarray
         pk = (
             c(sc.t, np.int64),
@@ -248,6 +252,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         num_envs: number of scenarios ``B``.
         preset: driver preset. road: geometry (default: the preset's). time: time config.
         max_steps: truncation limit per episode [steps]. dyn: physical limits.
+        reward_weights: :class:`merge_env.envs.rewards.RewardWeights` (or a dict of overrides).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP,
@@ -261,6 +266,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         time: TimeConfig = DEFAULT_TIME,
         max_steps: int = 300,
         dyn: DynamicsParams | None = None,
+        reward_weights: RewardWeights | dict[str, float] | None = None,
     ) -> None:
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs: must be a positive int, got {num_envs!r}")
@@ -274,6 +280,8 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self.dyn = DynamicsParams(dt=time.dt) if dyn is None else dyn
         self.num_envs = num_envs
         self.max_steps = max_steps
+        self.reward_weights = RewardWeights.coerce(reward_weights)
+        self._rw = self.reward_weights.packed()
         self.single_observation_space = observation_space()
         self.single_action_space = action_space("host", self.dyn)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
@@ -387,7 +395,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._sim, self._params = self._new(self.num_envs)
         self._needs_reset[:] = False
         p = self._params
-        if _kernels() and p.leader0 is not None and p.dyn.accel_noise == 0:
+        if fused_kernels() and p.leader0 is not None and p.dyn.accel_noise == 0:
             self._init_buffers()
         return self._obs(), {}
 
@@ -410,7 +418,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         bf["eps"] = np.empty(B)
         bf["ph"] = om[:, None] * (t * self.time.dt)[:, None] + ef[:, 2:]
         bf["cph"], bf["sph"] = np.cos(bf["ph"]), np.sin(bf["ph"])
-        bf["trig"] = bool(_kernels().libm_trig_is_numpy())
+        bf["trig"] = bool(fused_kernels().libm_trig_is_numpy())
         bf["n_end"] = 0
         bf["pool"] = first
         self._buf = bf
@@ -420,13 +428,13 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
 
     def _consts(self) -> NDArray[np.float64] | None:
         """Packed kernel constants of the current params (None: numpy reference path)."""
-        return kernel_consts(self._params) if _kernels() else None
+        return kernel_consts(self._params) if fused_kernels() else None
 
     def _obs(self) -> NDArray[np.float32]:
         if self._fast:
             bf = self._buf
             t, kin = bf["state"][0], bf["state"][1]
-            return _kernels().observe_kernel(kin[0], kin[1], kin[2], kin[3], kin[4], bf["present"],
+            return fused_kernels().observe_kernel(kin[0], kin[1], kin[2], kin[3], kin[4], bf["present"],
                                              HOST, TARGET, t / self.max_steps, OBS_LOW64,
                                              OBS_HIGH64, bf["consts"])
         sc = self._sim.scene
@@ -464,21 +472,20 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         sc = sim.scene
         consts = self._consts()
         if consts is not None:
-            tb, reward, event, terminated, truncated = _kernels().vector_outputs_kernel(
+            tb, reward, event, terminated, truncated = fused_kernels().vector_outputs_kernel(
                 prev.x, sc.x, sc.y, sc.v, sc.a, sc.vy, sc.length, sc.width, sc.present, sc.t,
-                sim.drivers.merge_step, self.max_steps, consts)
+                sim.drivers.merge_step, self.max_steps, consts, self._rw)
             terms = dict(zip(REWARD_TERMS, tb))
         else:
             cm = collisions_of(sc, (HOST, TARGET))
             col_h, col_t = cm[:, 0], cm[:, 1]
             offr = off_road(sc, self.road)[:, HOST]
             rend = ramp_end_reached(sc, self.road)[:, HOST]
-            ttc = _ttc(sc)
-            col = col_h | col_t
+            ttc = host_target_ttc(sc)
             ms = sim.drivers.merge_step
             merged = (ms >= 0) & (sc.t >= ms + self.time.horizon_steps)
-            event = np.where(col, 1, np.where(offr, 2, np.where(rend, 3, np.where(merged, 4, 0)))).astype(np.int8)
-            terms = reward_terms(prev, sc, HOST, col_h, offr | rend, ms == sc.t, ttc)
+            event = event_codes(col_h | col_t, offr, rend, merged)
+            terms = reward_terms(prev, sc, HOST, col_h, offr | rend, ms == sc.t, ttc, self.reward_weights)
             reward = sum(terms.values())
             terminated = event > 0
             truncated = ~terminated & (sc.t >= self.max_steps)
@@ -515,7 +522,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         t, kin, dflt, dint, dsm, forced, ro_t = bf["state"]
         t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, _ = nxt = bf["next"]
         ph_n = np.empty_like(bf["ph"])
-        ker = _kernels()
+        ker = fused_kernels()
         kernel, chunk = ker.vector_step_kernel, self.num_envs
         if self._threads > 1:
             kernel, chunk = ker.vector_step_kernel_parallel, -(-self.num_envs // self._threads)
@@ -527,7 +534,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb, q_pi,
             q_pl, q_om, q_ef, q_ei,
             bf["lanes"], bf["cph"], bf["sph"], bf["eps"], ph_n, self.max_steps, OBS_LOW64,
-            OBS_HIGH64, bf["consts"], chunk, bf["trig"])
+            OBS_HIGH64, bf["consts"], self._rw, chunk, bf["trig"])
         if code == 1:
             raise ValueError(f"actions: non-finite value for sub-environment {row}")
         if code == 2:

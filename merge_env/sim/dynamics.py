@@ -26,13 +26,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.road import RoadGeometry
-from merge_env.sim.state import SceneState
+from merge_env.sim.kernels import pair_ttc_rows
+from merge_env.sim.state import HOST, TARGET, SceneState
 
 __all__ = [
     "DynamicsParams",
     "collision_matrix",
     "collisions",
     "collisions_of",
+    "host_end_reasons",
+    "host_target_ttc",
     "off_road",
     "ramp_end_reached",
     "step",
@@ -190,3 +193,29 @@ def ramp_end_reached(state: SceneState, road: RoadGeometry) -> NDArray[np.bool_]
     has become narrower than the vehicle (it ran out of acceleration lane without merging)."""
     in_ramp = state.y >= road.merge_edge
     return state.present & in_ramp & (road.ramp_width(state.x) < state.width)
+
+
+def host_end_reasons(state: SceneState, road: RoadGeometry) -> list[str | None]:
+    """Per scenario, what ends a host-driven episode now: ``"collision"`` (host or target
+    overlaps another present vehicle), ``"ramp_end"`` (the host is off the road or ran out of
+    ramp) or ``None``."""
+    col = collisions_of(state, (HOST, TARGET)).any(axis=1)
+    bad = (off_road(state, road) | ramp_end_reached(state, road))[:, HOST]
+    return ["collision" if c else ("ramp_end" if b else None) for c, b in zip(col.tolist(), bad.tolist())]
+
+
+def host_target_ttc(state: SceneState) -> NDArray[np.float64]:
+    """``(B,)`` host-target time to collision [s] (:func:`merge_env.sim.kernels.pair_ttc`)."""
+    return ttc_of(state.x, state.y, state.v, state.length, state.width)
+
+
+def ttc_of(x: NDArray[np.float64], y: NDArray[np.float64], v: NDArray[np.float64],
+           length: NDArray[np.float64], width: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Host-target time to collision [s] of ``(..., V)`` positions, speeds and body sizes
+    (broadcast against each other; slots :data:`~merge_env.sim.state.HOST` and
+    :data:`~merge_env.sim.state.TARGET`), shape ``(...)``."""
+    cols = np.broadcast_arrays(*(np.asarray(z, np.float64)[..., [HOST, TARGET]] for z in (x, y, v, length, width)))
+    shape = cols[0].shape[:-1]
+    flat = [np.ascontiguousarray(c[..., k].reshape(-1)) for k in (0, 1) for c in cols]
+    # argument order of pair_ttc: host (x, y, v, length, width), then target
+    return pair_ttc_rows(*flat).reshape(shape)

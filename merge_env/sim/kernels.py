@@ -38,11 +38,21 @@ from numba import njit, prange
 from numpy.typing import NDArray
 
 __all__ = [
+    "EVENTS",
     "N_CONST",
+    "N_REWARD_WEIGHTS",
+    "REWARD_TERMS",
+    "event_code",
+    "event_codes",
     "events_kernel",
     "libm_trig_is_numpy",
     "observe_kernel",
     "pack_constants",
+    "pair_ttc",
+    "pair_ttc_rows",
+    "quintic",
+    "reward_row",
+    "reward_rows",
     "roll_events_kernel",
     "sim_step_kernel",
     "vector_outputs_kernel",
@@ -163,6 +173,121 @@ def _ramp_width(x: float, c: NDArray[np.float64]) -> float:
     taper = max(c[K_TAPER_END] - c[K_RAMP_END], 1e-9)
     frac = _mn(_mx((c[K_TAPER_END] - x) / taper, 0.0), 1.0)
     return c[K_W] * frac
+
+
+# ---------------------------------------------------------------- formulas shared with the numpy path
+# Written once here and used by both paths: the numpy path calls the compiled functions (or, for
+# :func:`quintic`, the plain-Python source on arrays). They live in this file because numba's
+# on-disk cache is invalidated only by changes to the file of the function compiled.
+EVENTS = ("", "collision", "off_road", "ramp_end", "merged")
+"""Event names by integer code (:func:`event_code`)."""
+
+REWARD_TERMS = ("progress", "comfort", "lateral", "merge", "headway", "collision", "off_road")
+"""Names of the reward terms, in the order of :func:`reward_row`."""
+
+N_REWARD_WEIGHTS = 8
+"""Length of a packed reward-weight vector (:meth:`merge_env.envs.rewards.RewardWeights.packed`)."""
+
+
+def quintic(t: Any) -> Any:
+    """Minimum-jerk blend ``10 t^3 - 15 t^4 + 6 t^5`` of ``t`` in ``[0, 1]`` (no clipping;
+    plain arithmetic, so the same source serves numpy arrays and, compiled, the kernels)."""
+    return t * t * t * (10.0 + t * (-15.0 + 6.0 * t))
+
+
+_quintic = njit(cache=True, error_model="numpy", inline="always")(quintic)
+
+
+@njit(cache=True, error_model="numpy")
+def pair_ttc(xh, yh, vh, lh, wh, xt, yt, vt, lt, wt):
+    """Host-target time to collision [s] from their front positions, lateral positions, speeds
+    and body sizes: the gap between the bodies over the closing speed while they overlap
+    laterally; 0 when the bodies overlap longitudinally, ``inf`` when not closing in or not
+    overlapping laterally."""
+    if not abs(yh - yt) < 0.5 * (wh + wt):
+        return np.inf
+    if xh > xt:
+        gap = xh - lh - xt
+        closing = vt - vh
+    else:
+        gap = xt - lt - xh
+        closing = vh - vt
+    if gap <= 0:
+        return 0.0
+    if closing > 1e-9:
+        return gap / _mx(closing, 1e-9)
+    return np.inf
+
+
+@njit(cache=True, error_model="numpy")
+def pair_ttc_rows(xh, yh, vh, lh, wh, xt, yt, vt, lt, wt):
+    """:func:`pair_ttc` of 1-D arrays (same length; ``(n,)`` float64)."""
+    n = xh.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = pair_ttc(xh[i], yh[i], vh[i], lh[i], wh[i], xt[i], yt[i], vt[i], lt[i], wt[i])
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def event_code(collided, off_road, ramp_end, merged):
+    """Episode-ending event by priority (index into :data:`EVENTS`): 1 a collision of host or
+    target, 2 the host off the road, 3 the host at the ramp end, 4 the merge completed, else 0."""
+    if collided:
+        return 1
+    if off_road:
+        return 2
+    if ramp_end:
+        return 3
+    if merged:
+        return 4
+    return 0
+
+
+@njit(cache=True, error_model="numpy")
+def event_codes(collided, off_road, ramp_end, merged):
+    """:func:`event_code` of 1-D bool arrays, ``(n,)`` int8."""
+    n = collided.shape[0]
+    out = np.empty(n, np.int8)
+    for i in range(n):
+        out[i] = event_code(collided[i], off_road[i], ramp_end[i], merged[i])
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def reward_row(dx, a, vy, merged_now, ttc, collided, bad, is_host, w):
+    """One agent's reward terms for one step, in the order of :data:`REWARD_TERMS`, and their
+    sum (from 0): ``(progress, comfort, lateral, merge, headway, collision, off_road, total)``.
+
+    ``dx``: distance travelled [m]; ``a``, ``vy``: acceleration [m/s^2] and lateral speed [m/s]
+    after the step; ``merged_now``: the host entered the merge lane this step; ``ttc``: host-target
+    time to collision [s]; ``collided``: the agent's body overlaps another; ``bad``: the host
+    left the road or ran out of ramp; ``w``: packed weights (``progress, comfort, lateral,
+    merge, headway, headway_ttc, collision, off_road``). The lateral, merge and off-road terms
+    are the host's only (0 for the target).
+    """
+    r0 = w[0] * dx
+    r1 = w[1] * (a * a)
+    r2 = w[2] * (vy * vy) if is_host else 0.0
+    r3 = w[3] * (1.0 if merged_now else 0.0) if is_host else 0.0
+    r4 = w[4] * (1.0 if ttc < w[5] else 0.0)
+    r5 = w[6] * (1.0 if collided else 0.0)
+    r6 = w[7] * (1.0 if bad else 0.0) if is_host else 0.0
+    return r0, r1, r2, r3, r4, r5, r6, 0.0 + r0 + r1 + r2 + r3 + r4 + r5 + r6
+
+
+@njit(cache=True, error_model="numpy")
+def reward_rows(dx, a, vy, merged_now, ttc, collided, bad, is_host, w):
+    """:func:`reward_row` of 1-D arrays: ``(terms (7, n), total (n,))``."""
+    n = dx.shape[0]
+    terms = np.empty((7, n))
+    total = np.empty(n)
+    for i in range(n):
+        r = reward_row(dx[i], a[i], vy[i], merged_now[i], ttc[i], collided[i], bad[i], is_host, w)
+        terms[0, i], terms[1, i], terms[2, i], terms[3, i] = r[0], r[1], r[2], r[3]
+        terms[4, i], terms[5, i], terms[6, i] = r[4], r[5], r[6]
+        total[i] = r[7]
+    return terms, total
 
 
 # ---------------------------------------------------------------- the step
@@ -359,8 +484,7 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
             tau_next = (t_sec + dt - lct0) / lcd
             changing = nmode == _CHANGING
             if changing:
-                tt = _mn(_mx(tau_next, 0.0), 1.0)
-                prof = tt * tt * tt * (10.0 + tt * (-15.0 + 6.0 * tt))
+                prof = _quintic(_mn(_mx(tau_next, 0.0), 1.0))
                 vy_h = (lcy0 + (y_goal - lcy0) * prof - yh) / dt
             elif nmode == _SEEK:
                 vy_h = _mn(_mx((c[K_RAMP_C] - p_nudge[b] - yh) / dt, -c[K_NSPEED]), c[K_NSPEED])
@@ -589,22 +713,8 @@ def _events_rows(lo, hi, skip, x, y, v, length, width, present, c, col, offr, re
             on = ((yh - half) >= le - 1e-9) and ((yh + half) <= right + 1e-9)
             offr[b] = not on
             rend[b] = (yh >= me) and (_ramp_width(xh, c) < wh)
-        xt = x[b, 1]
-        lat = abs(yh - y[b, 1]) < 0.5 * (wh + width[b, 1])
-        if xh > xt:
-            gap = xh - length[b, 0] - xt
-            closing = v[b, 1] - v[b, 0]
-        else:
-            gap = xt - length[b, 1] - xh
-            closing = v[b, 0] - v[b, 1]
-        if not lat:
-            ttc[b] = np.inf
-        elif gap <= 0:
-            ttc[b] = 0.0
-        elif closing > 1e-9:
-            ttc[b] = gap / _mx(closing, 1e-9)
-        else:
-            ttc[b] = np.inf
+        ttc[b] = pair_ttc(xh, yh, v[b, 0], length[b, 0], wh, x[b, 1], y[b, 1], v[b, 1],
+                          length[b, 1], width[b, 1])
 
 
 @njit(cache=True, error_model="numpy")
@@ -660,7 +770,7 @@ def roll_events_kernel(x, y, length, width, present, c):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _outputs_rows(lo, hi, skip, px, x, a, vy, t, merge_step, max_steps, c, col, offr, rend, ttc,
+def _outputs_rows(lo, hi, skip, px, x, a, vy, t, merge_step, max_steps, c, rw, col, offr, rend, ttc,
                   terms, reward, event, term, trunc):
     """Rows ``lo <= b < hi`` of :func:`vector_outputs_kernel` from the events of
     :func:`_events_rows`; rows with ``skip[b]`` (empty: none) get zeros and ``False``."""
@@ -675,35 +785,20 @@ def _outputs_rows(lo, hi, skip, px, x, a, vy, t, merge_step, max_steps, c, col, 
             term[b] = False
             trunc[b] = False
             continue
-        ah, vyh = a[b, 0], vy[b, 0]
         ms = merge_step[b]
-        col_h = col[b, 0]
-        r0 = 0.01 * (x[b, 0] - px[b, 0])
-        r1 = -0.005 * (ah * ah)
-        r2 = -0.01 * (vyh * vyh)
-        r3 = 1.0 if ms == t[b] else 0.0
-        r4 = -0.1 * (1.0 if ttc[b] < 2.0 else 0.0)
-        r5 = -10.0 * (1.0 if col_h else 0.0)
-        r6 = -10.0 * (1.0 if (offr[b] or rend[b]) else 0.0)
-        terms[0, b], terms[1, b], terms[2, b], terms[3, b] = r0, r1, r2, r3
-        terms[4, b], terms[5, b], terms[6, b] = r4, r5, r6
-        reward[b] = 0.0 + r0 + r1 + r2 + r3 + r4 + r5 + r6
-        ev = 0
-        if col_h or col[b, 1]:
-            ev = 1
-        elif offr[b]:
-            ev = 2
-        elif rend[b]:
-            ev = 3
-        elif ms >= 0 and t[b] >= ms + hz:
-            ev = 4
+        r = reward_row(x[b, 0] - px[b, 0], a[b, 0], vy[b, 0], ms == t[b], ttc[b], col[b, 0],
+                       offr[b] or rend[b], True, rw)
+        terms[0, b], terms[1, b], terms[2, b], terms[3, b] = r[0], r[1], r[2], r[3]
+        terms[4, b], terms[5, b], terms[6, b] = r[4], r[5], r[6]
+        reward[b] = r[7]
+        ev = event_code(col[b, 0] or col[b, 1], offr[b], rend[b], ms >= 0 and t[b] >= ms + hz)
         event[b] = ev
         term[b] = ev > 0
         trunc[b] = (ev == 0) and t[b] >= max_steps
 
 
 @njit(cache=True, error_model="numpy")
-def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_step, max_steps, c):
+def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_step, max_steps, c, rw):
     """Host-env outputs of every scenario after a step (:class:`merge_env.envs.vector_env.RampMergeVectorEnv`).
 
     Args:
@@ -728,7 +823,7 @@ def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_s
     event = np.zeros(B, np.int8)
     term = np.zeros(B, np.bool_)
     trunc = np.zeros(B, np.bool_)
-    _outputs_rows(0, B, _NO_SKIP, px, x, a, vy, t, merge_step, max_steps, c, col, offr, rend, ttc,
+    _outputs_rows(0, B, _NO_SKIP, px, x, a, vy, t, merge_step, max_steps, c, rw, col, offr, rend, ttc,
                   terms, reward, event, term, trunc)
     return terms, reward, event, term, trunc
 
@@ -792,7 +887,7 @@ def _vector_reset(need, src0, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, lengt
 
 @njit(cache=True, error_model="numpy")
 def _vector_after(lo, hi, need, px, t_n, kin_n, dint_n, length, width, present, om, ext_f,
-                  max_steps, low, high, c, col, offr, rend, ttc, terms, reward, event, term, trunc,
+                  max_steps, low, high, c, rw, col, offr, rend, ttc, terms, reward, event, term, trunc,
                   obs, ph_n, trig, cph, sph):
     """Rows ``lo <= b < hi`` after the step: events, reward terms, end flags (rows flagged in
     ``need``: zeros), observations and the next wave phase (with ``trig``, also its cosine and
@@ -800,7 +895,7 @@ def _vector_after(lo, hi, need, px, t_n, kin_n, dint_n, length, width, present, 
     L = ph_n.shape[1]
     x, y, v, a, vy = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
     _events_rows(lo, hi, need, x, y, v, length, width, present, c, col, offr, rend, ttc)
-    _outputs_rows(lo, hi, need, px, x, a, vy, t_n, dint_n[4], max_steps, c, col, offr, rend, ttc,
+    _outputs_rows(lo, hi, need, px, x, a, vy, t_n, dint_n[4], max_steps, c, rw, col, offr, rend, ttc,
                   terms, reward, event, term, trunc)
     frac = np.empty(hi)  # rows lo.. used
     n_end = 0
@@ -824,7 +919,7 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
                  length, width, present, pf, pb, pi, pl, om, ext_f, ext_i,
                  ro_t, ro_len, ro_wid, ro_pres, q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb,
                  q_pi, q_pl, q_om, q_ext_f, q_ext_i,
-                 lanes, cph, sph, eps, ph_n, max_steps, low, high, c, chunk, trig):
+                 lanes, cph, sph, eps, ph_n, max_steps, low, high, c, rw, chunk, trig):
     """One step of :class:`merge_env.envs.vector_env.RampMergeVectorEnv` in one call.
 
     Checks the host actions ``act (B, 2)`` (finite, within ``[act_lo, act_hi]``), steps every
@@ -886,7 +981,7 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
     for ch in prange(nch):
         lo = ch * chunk
         ends[ch] = _vector_after(lo, min(B, lo + chunk), need, kin[0], t_n, kin_n, dint_n, length,
-                                 width, present, om, ext_f, max_steps, low, high, c, col, offr, rend,
+                                 width, present, om, ext_f, max_steps, low, high, c, rw, col, offr, rend,
                                  ttc, terms, reward, event, term, trunc, obs, ph_n, trig, cph, sph)
     return 0, 0, terms, reward, event, term, trunc, obs, ends.sum()
 

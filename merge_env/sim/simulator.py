@@ -43,6 +43,7 @@ from merge_env.sim.dynamics import (
     DynamicsParams,
     collision_matrix,
     collisions_of,
+    host_target_ttc,
     off_road,
     ramp_end_reached,
     step,
@@ -57,6 +58,12 @@ __all__ = [
     "SimParams",
     "SimState",
     "branch",
+    "fused_kernels",
+    "geometric_host_mode",
+    "host_override",
+    "kernel_args",
+    "kernel_consts",
+    "plan_kinematics",
     "sample_scenarios",
     "sim_step",
     "simulate_case",
@@ -812,7 +819,7 @@ def driver_actions(
     return out, drivers
 
 
-def _geometric_host_mode(scene: SceneState, road: RoadGeometry, prev: NDArray[np.int8]) -> NDArray[np.int8]:
+def geometric_host_mode(scene: SceneState, road: RoadGeometry, prev: NDArray[np.int8]) -> NDArray[np.int8]:
     """Host phase inferred from its position when a policy (not the model) drives it."""
     xh, yh, hwh = scene.x[:, HOST], scene.y[:, HOST], 0.5 * scene.width[:, HOST]
     c6 = float(road.lane_center(road.merge_lane))
@@ -829,7 +836,9 @@ _KERNELS: Any = None
 ``MERGEBENCH_NUMBA=0``; then every step takes the numpy reference path)."""
 
 
-def _kernels() -> Any:
+def fused_kernels() -> Any:
+    """The :mod:`merge_env.sim.kernels` module, or ``False`` when ``MERGEBENCH_NUMBA=0`` (every
+    step then takes the numpy reference path)."""
     global _KERNELS
     if _KERNELS is None:
         if os.environ.get("MERGEBENCH_NUMBA", "1") == "0":
@@ -843,7 +852,7 @@ def _kernels() -> Any:
     return _KERNELS
 
 
-def _kernel_args(params: SimParams) -> tuple[Any, ...]:
+def kernel_args(params: SimParams) -> tuple[Any, ...]:
     """The constant kernel arguments of ``params`` (``pf, pb, pi, pl, om, lanes, consts``;
     computed once per params object)."""
     cached = params.__dict__.get("_kargs")
@@ -870,7 +879,7 @@ def kernel_consts(params: SimParams) -> NDArray[np.float64]:
     """Packed scalar constants of ``params`` for :mod:`merge_env.sim.kernels` (cached on it)."""
     c = params.__dict__.get("_kconst")
     if c is None:
-        c = _kernels().pack_constants(params, INTRUDE, COOP_DECEL)
+        c = fused_kernels().pack_constants(params, INTRUDE, COOP_DECEL)
         object.__setattr__(params, "_kconst", c)
     return c
 
@@ -880,7 +889,7 @@ def _use_kernel(params: SimParams, override: Override | None) -> bool:
         params.leader0 is not None
         and params.dyn.accel_noise == 0
         and (override is None or override.kin_mask is not None or override.present is None)
-        and bool(_kernels())
+        and bool(fused_kernels())
     )
 
 
@@ -892,7 +901,7 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
     eps = np.asarray(eps, dtype=np.float64)
     if eps.ndim != 2 or eps.shape[0] != B or eps.shape[1] < 1:
         raise ValueError(f"sim_step.eps: expected shape ({B}, {N_NOISE}), got {eps.shape}")
-    pf, pb, pi, pl, om, lanes, const = _kernel_args(params)
+    pf, pb, pi, pl, om, lanes, const = kernel_args(params)
     if override is not None and override.act_mask is not None:
         mask = np.ascontiguousarray(override.act_mask, dtype=np.bool_)
         act = np.ascontiguousarray(override.actions, dtype=np.float64)
@@ -924,7 +933,7 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
                 np.stack([ds.n_changes, ds.pass_steps, ds.standoff_steps, ds.interaction_step,
                           ds.merge_step]).astype(np.int64, copy=False),
                 np.stack([ds.host_mode, ds.decision]).astype(np.int8, copy=False))
-    t_n, kin_n, dflt, dint, dsm, forced, bad = _kernels().sim_step_kernel(
+    t_n, kin_n, dflt, dint, dsm, forced, bad = fused_kernels().sim_step_kernel(
         sc.t, kin, sc.length, sc.width, sc.present, dblk[0], dblk[1], dblk[2],
         np.asarray(ds.forced, np.bool_), pf, pb, pi, lanes, pl, om, np.cos(ph), np.sin(ph),
         np.ascontiguousarray(eps[:, 0]), mask, act, use, kmask, kin_o, use_kin, ext, const,
@@ -1010,7 +1019,7 @@ def _sim_step_numpy(
         )
         host_ext = km[:, HOST] if host_ext is None else (host_ext | km[:, HOST])
     if host_ext is not None and host_ext.any():
-        geo = _geometric_host_mode(scene, params.road, drivers.host_mode)
+        geo = geometric_host_mode(scene, params.road, drivers.host_mode)
         drivers = replace(drivers, host_mode=np.where(host_ext, geo, drivers.host_mode).astype(np.int8))
     # bookkeeping on the new state
     road = params.road
@@ -1042,7 +1051,7 @@ def _roll(
         kin = sc.__dict__.get("_blk")
         if kin is not None:
             traj[:, k + 1] = kin[:4].transpose(1, 2, 0)
-            col, bad = _kernels().roll_events_kernel(sc.x, sc.y, sc.length, sc.width, sc.present,
+            col, bad = fused_kernels().roll_events_kernel(sc.x, sc.y, sc.length, sc.width, sc.present,
                                                      kernel_consts(params))
         else:
             traj[:, k + 1] = sc.kinematics()
@@ -1179,14 +1188,29 @@ class BranchResult:
     states: NDArray[np.float64]
 
 
-def _ttc(sc: SceneState) -> NDArray[np.float64]:
-    xh, xt = sc.x[:, HOST], sc.x[:, TARGET]
-    lat = np.abs(sc.y[:, HOST] - sc.y[:, TARGET]) < 0.5 * (sc.width[:, HOST] + sc.width[:, TARGET])
-    h_ahead = xh > xt
-    gap = np.where(h_ahead, xh - sc.length[:, HOST] - xt, xt - sc.length[:, TARGET] - xh)
-    closing = np.where(h_ahead, sc.v[:, TARGET] - sc.v[:, HOST], sc.v[:, HOST] - sc.v[:, TARGET])
-    ttc = np.where(gap <= 0, 0.0, np.where(closing > 1e-9, gap / np.maximum(closing, 1e-9), np.inf))
-    return np.where(lat, ttc, np.inf)
+def plan_kinematics(xy: NDArray[np.float64], x_prev: Any, v_prev: Any, y_prev: Any, dt: float) -> NDArray[np.float64]:
+    """``(..., 5)`` kinematics ``x, y, v, a, vy`` of a host moved to the plan points ``xy
+    (..., 2)`` [m] from ``x_prev, v_prev, y_prev`` by finite differences over ``dt`` [s] (the
+    speed is clipped at 0)."""
+    x, y = xy[..., 0], xy[..., 1]
+    v = np.maximum((x - x_prev) / dt, 0.0)
+    a = (v - v_prev) / dt
+    return np.stack([x, y, v, a, (y - y_prev) / dt], axis=-1)
+
+
+def host_override(host_kin: NDArray[np.float64], n_vehicles: int) -> Override:
+    """Override placing the host of each scenario at ``host_kin (B, 5)`` (:func:`plan_kinematics`).
+
+    The host's model actions are replaced by the implied (acceleration, lateral speed) too, so
+    a host-model state that does not fit a plan-driven host (a lane change it never started)
+    cannot produce invalid actions.
+    """
+    B = host_kin.shape[0]
+    mask = np.zeros((B, n_vehicles), bool)
+    mask[:, HOST] = True
+    kin = np.zeros((B, n_vehicles, 5))
+    kin[:, HOST] = host_kin
+    return Override(act_mask=mask, actions=kin[..., [3, 4]], kin_mask=mask, kin=kin)
 
 
 def branch(
@@ -1242,24 +1266,18 @@ def branch(
     st = sim.take(np.zeros(K, np.int64))
     pr = params.take(np.zeros(K, np.int64))
     V = st.scene.n_vehicles
-    kin_mask = np.zeros((K, V), bool)
-    kin_mask[:, HOST] = True
     x_prev, v_prev = st.scene.x[:, HOST], st.scene.v[:, HOST]
     states = np.zeros((K, T, V, 4))
     collided = np.zeros(K, bool)
     min_ttc = np.full(K, np.inf)
     for k in range(T):
-        xk, yk = plans[:, k, 0], plans[:, k, 1]
-        vk = np.maximum((xk - x_prev) / dt, 0.0)
-        ak = (vk - v_prev) / dt
-        kin = np.zeros((K, V, 5))
-        kin[:, HOST] = np.stack([xk, yk, vk, ak, (yk - st.scene.y[:, HOST]) / dt], axis=-1)
-        over = Override(act_mask=kin_mask, actions=kin[..., [3, 4]], kin_mask=kin_mask, kin=kin)
+        hk = plan_kinematics(plans[:, k], x_prev, v_prev, st.scene.y[:, HOST], dt)
+        over = host_override(hk, V)
         st = sim_step(st, pr, np.broadcast_to(eps[k], (K, N_NOISE)), over)
-        x_prev, v_prev = xk, vk
+        x_prev, v_prev = hk[:, 0], hk[:, 2]
         sc = st.scene
         states[:, k] = sc.kinematics()
         cm = collisions_of(sc, (HOST, TARGET))
         collided |= cm[:, 0] | cm[:, 1]
-        min_ttc = np.minimum(min_ttc, _ttc(sc))
+        min_ttc = np.minimum(min_ttc, host_target_ttc(sc))
     return BranchResult(states[:, :, TARGET].copy(), collided, min_ttc, states)

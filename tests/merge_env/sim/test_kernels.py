@@ -9,7 +9,7 @@ import merge_env.sim.simulator as sim_mod
 from merge_env.envs.gym_env import RampMergeEnv
 from merge_env.envs.parallel_env import RampMergeParallelEnv, observe
 from merge_env.envs.vector_env import RampMergeVectorEnv
-from merge_env.sim.dynamics import collisions_of, off_road, ramp_end_reached
+from merge_env.sim.dynamics import collisions_of, host_target_ttc, off_road, ramp_end_reached
 from merge_env.sim.simulator import (
     Override,
     kernel_consts,
@@ -57,7 +57,7 @@ def _state_equal(s1, s2):
 
 
 def test_kernels_are_available():
-    assert sim_mod._kernels()
+    assert sim_mod.fused_kernels()
 
 
 @pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate", "free_flow"])
@@ -125,13 +125,13 @@ def test_observation_and_event_kernels_identical():
         frac = sc.t / 300
         for ego, other in ((HOST, TARGET), (TARGET, HOST)):
             _same(observe(sc, params.road, ego, other, frac, c), observe(sc, params.road, ego, other, frac))
-        col_h, col_t, offr, rend, ttc = sim_mod._kernels().events_kernel(
+        col_h, col_t, offr, rend, ttc = sim_mod.fused_kernels().events_kernel(
             sc.x, sc.y, sc.v, sc.length, sc.width, sc.present, c)
         cm = collisions_of(sc, (HOST, TARGET))
         _same((col_h, col_t), (cm[:, 0], cm[:, 1]))
         _same(offr, off_road(sc, params.road)[:, HOST])
         _same(rend, ramp_end_reached(sc, params.road)[:, HOST])
-        _same(ttc, sim_mod._ttc(sc))
+        _same(ttc, host_target_ttc(sc))
 
 
 def test_batched_sampling_identical(monkeypatch):

@@ -1,0 +1,206 @@
+"""The worlds a closed-loop episode runs in (:mod:`eval.closed_loop`).
+
+A world holds the scene of one episode and advances it one step at a time with the host placed
+at the next point of the plan being executed (or, once handed over, driven by itself):
+
+* :class:`SimWorld` (simulate mode): the model-driven scene of a sampled scenario, the host
+  following plans kinematically (:func:`merge_env.sim.simulator.plan_kinematics`); it can
+  branch the simulator for candidate plans with the episode's own random innovations.
+* :class:`ReplayWorld` (replay mode): every vehicle but the host follows a recorded case.
+
+Both expose ``road``, ``length``, ``width`` ``(V,)`` [m], ``max_steps``, ``handed_over`` and
+``kinematics()`` ``(V, 4)``, ``merge_lane_others()``, ``merged()``, ``merge_step()``,
+``branch(plans)``, ``step(host_xy)``, ``hand_over()``, ``terminal()``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from merge_env.road import RoadGeometry
+from merge_env.sim.dynamics import host_end_reasons
+from merge_env.sim.simulator import (
+    BranchResult,
+    branch,
+    host_override,
+    plan_kinematics,
+    sample_scenarios,
+    sim_step,
+)
+from merge_env.sim.state import HOST, TARGET, HostMode, SceneState
+from merge_env.tracks import Case
+
+if TYPE_CHECKING:  # a type only: eval.closed_loop imports this module
+    from eval.closed_loop import ClosedLoopConfig
+
+__all__ = ["ReplayWorld", "SimWorld", "merge_lane_others", "scene_history"]
+
+
+def merge_lane_others(
+    kin: NDArray[np.float64], length: NDArray[np.float64], present: NDArray[np.bool_], road: RoadGeometry
+) -> NDArray[np.float64]:
+    """``(V', 3)`` ``(x, v, length)`` of the present vehicles (not host, not target) whose front
+    centre is in the merge lane (the target's front and followers), from ``kin (V, 4)``."""
+    sel = np.asarray(present, bool) & (road.lane_of(kin[:, 0], kin[:, 1]) == road.merge_lane)
+    sel[[HOST, TARGET]] = False
+    return np.stack([kin[sel, 0], kin[sel, 2], np.asarray(length)[sel]], axis=-1)
+
+
+def scene_history(log: list[NDArray[np.float64]], h: int) -> NDArray[np.float64]:
+    """``(3, h + 1, 4)`` host / target / front history from a kinematics log of ``(V, 4)``
+    frames (the last ``h + 1``; padded by repeating the first frame when the log is shorter)."""
+    idx = np.maximum(np.arange(len(log) - 1 - h, len(log)), 0)
+    return np.stack([log[i][:3] for i in idx], axis=1)
+
+
+class SimWorld:
+    """Simulate mode: the model-driven scene, the host following plans kinematically."""
+
+    def __init__(self, seed: int, cfg: ClosedLoopConfig) -> None:
+        self.cfg = cfg
+        self.max_steps = round(cfg.max_time / cfg.time.dt)
+        t = cfg.time.horizon_steps
+        self.sim, self.params, eps = sample_scenarios(
+            [int(seed)], cfg.preset, None, cfg.time, n_steps=self.max_steps + t + 1
+        )
+        self.eps = eps[0]
+        self.road = self.params.road
+        sc = self.sim.scene
+        self.length = np.array(sc.length[0])
+        self.width = np.array(sc.width[0])
+        self.k = 0
+        self.handed_over = False
+
+    def kinematics(self) -> NDArray[np.float64]:
+        """``(V, 4)`` current ``(x, y, v, a)``."""
+        return self.sim.scene.kinematics()[0]
+
+    def merge_lane_others(self) -> NDArray[np.float64]:
+        """``(V', 3)`` current ``(x, v, length)`` of the merge-lane vehicles but host and target."""
+        return merge_lane_others(self.kinematics(), self.length, np.asarray(self.sim.scene.present[0]), self.road)
+
+    def merged(self) -> bool:
+        """Whether the host's reference point has entered the merge lane."""
+        return bool(self.sim.drivers.merge_step[0] >= 0)
+
+    def merge_step(self) -> int:
+        """The merge step (-1 before)."""
+        return int(self.sim.drivers.merge_step[0])
+
+    def branch(self, plans: NDArray[np.float64]) -> BranchResult:
+        """:func:`merge_env.sim.simulator.branch` of ``plans (K, T, 2)`` from now, with the
+        innovations the episode itself will use."""
+        t = plans.shape[1]
+        return branch(self.sim, self.params, plans, eps=self.eps[self.k : self.k + t])
+
+    def step(self, host_xy: NDArray[np.float64] | None) -> None:
+        """One step, the host at ``host_xy (2,)`` (``None``: handed over to its driver model)."""
+        sc = self.sim.scene
+        ov = None
+        if host_xy is not None and not self.handed_over:
+            kin = plan_kinematics(host_xy[None], sc.x[:, HOST], sc.v[:, HOST], sc.y[:, HOST], self.cfg.time.dt)
+            ov = host_override(kin, sc.n_vehicles)
+        elif not self.handed_over:
+            self.hand_over()
+        self.sim = sim_step(self.sim, self.params, self.eps[self.k][None], ov)
+        self.k += 1
+
+    def hand_over(self) -> None:
+        """The host's driver model takes over: it completes the lane change to the lane centre."""
+        if self.handed_over:
+            return
+        ds, sc = self.sim.drivers, self.sim.scene
+        y = float(sc.y[0, HOST])
+        y_goal = float(self.road.lane_center(self.road.merge_lane))
+        if abs(y - y_goal) < 0.3:
+            mode = np.array([int(HostMode.MERGED)], np.int8)
+        elif y < self.road.merge_edge + 0.5 * float(sc.width[0, HOST]):
+            mode = np.array([int(HostMode.CHANGING)], np.int8)
+        else:
+            mode = np.array([int(HostMode.SEEK)], np.int8)
+        t_now = float(sc.t[0]) * self.cfg.time.dt
+        self.sim = replace(
+            self.sim,
+            drivers=replace(ds, host_mode=mode, lc_t0=np.array([t_now]), lc_y0=np.array([y]),
+                            lc_dur=np.array([2.0])),
+        )
+        self.handed_over = True
+
+    def terminal(self) -> str | None:
+        """What ends the episode now (:func:`merge_env.sim.dynamics.host_end_reasons`)."""
+        return host_end_reasons(self.sim.scene, self.road)[0]
+
+
+class ReplayWorld:
+    """Replay mode: every vehicle but the host follows a recorded case."""
+
+    def __init__(self, case: Case, cfg: ClosedLoopConfig, road: RoadGeometry) -> None:
+        self.cfg = cfg
+        self.road = road
+        tracks = case.vehicles
+        self.frames = np.arange(case.first_frame, case.last_frame + 1)
+        self.log, self.present = case.scene_log()
+        self.length = np.array([tr.length for tr in tracks])
+        self.width = np.array([tr.width for tr in tracks])
+        self.max_steps = min(self.frames.size - 1, round(cfg.max_time / cfg.time.dt))
+        self.k = 0
+        self.cur = self.log[0].copy()
+        self._merge_step = -1
+        self.handed_over = False
+
+    def kinematics(self) -> NDArray[np.float64]:
+        """``(V, 4)`` current ``(x, y, v, a)``."""
+        return self.cur.copy()
+
+    def merge_lane_others(self) -> NDArray[np.float64]:
+        """``(V', 3)`` current ``(x, v, length)`` of the merge-lane vehicles but host and target."""
+        return merge_lane_others(self.cur, self.length, self.present[self.k], self.road)
+
+    def merged(self) -> bool:
+        """Whether the host's reference point has entered the merge lane."""
+        return self._merge_step >= 0
+
+    def merge_step(self) -> int:
+        """The merge step (-1 before)."""
+        return self._merge_step
+
+    def hand_over(self) -> None:
+        """From now on the host holds its speed and steers to the merge-lane centre."""
+        self.handed_over = True
+
+    def step(self, host_xy: NDArray[np.float64] | None) -> None:
+        """One step of the log, the host at ``host_xy (2,)`` (``None`` or handed over: holding
+        its speed and steering to the merge-lane centre at 0.5 m/s)."""
+        dt = self.cfg.time.dt
+        h = self.cur[HOST]
+        if host_xy is None or self.handed_over:
+            y_goal = float(self.road.lane_center(self.road.merge_lane))
+            xy = np.array([h[0] + h[2] * dt, h[1] + float(np.clip(y_goal - h[1], -0.5 * dt, 0.5 * dt))])
+        else:
+            xy = np.array([float(host_xy[0]), float(host_xy[1])])
+        kin = plan_kinematics(xy, h[0], h[2], h[1], dt)
+        self.k += 1
+        nxt = self.log[self.k].copy()
+        nxt[HOST] = kin[:4]
+        self.cur = nxt
+        if self._merge_step < 0 and kin[1] < self.road.merge_edge:
+            self._merge_step = self.k
+
+    def branch(self, plans: NDArray[np.float64]) -> Any:
+        """No branch truth in replay mode: ``None``."""
+        return None
+
+    def terminal(self) -> str | None:
+        """What ends the episode now (:func:`merge_env.sim.dynamics.host_end_reasons`)."""
+        pres = self.present[self.k].copy()
+        pres[HOST] = True
+        c = self.cur
+        sc = SceneState.create(
+            x=c[None, :, 0], y=c[None, :, 1], v=np.maximum(c[None, :, 2], 0.0),
+            length=self.length[None], width=self.width[None], present=pres[None],
+        )
+        return host_end_reasons(sc, self.road)[0]
