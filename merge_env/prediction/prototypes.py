@@ -64,6 +64,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -88,6 +89,7 @@ __all__ = [
     "decision_step",
     "initial_accel",
     "kinematics",
+    "lane_change_path",
     "make_host_plans",
     "pattern_targets",
     "solve_longitudinal",
@@ -926,10 +928,13 @@ HOST_PLAN_KINDS: tuple[str, ...] = tuple(k.value for k in HostPlanKind)
 _HOST_CFG = PrototypeConfig(a_min=-4.0, a_max=2.5, j_max=5.0, w_speed=0.02)
 
 
-def _lane_change(
-    y0: float, y1: float, start: float, duration: float, steps: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """Quintic (minimum-jerk) lateral profile from ``y0`` to ``y1`` [m] at times ``steps`` [s]."""
+def lane_change_path(y0: Any, y1: Any, start: Any, duration: Any, steps: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Quintic (minimum-jerk) lateral profile of host plans from ``y0`` to ``y1`` [m] starting at
+    ``start`` over ``duration`` [s], at times ``steps`` [s] (broadcasting).
+
+    The polynomial is evaluated in power form (``10 s^3 - 15 s^4 + 6 s^5``), which rounds
+    differently from the drivers' Horner form (:func:`merge_env.sim.kernels.quintic`); the plans
+    and prototypes keep it so that their published values do not change."""
     s = np.clip((steps - start) / duration, 0.0, 1.0)
     return y0 + (y1 - y0) * (10 * s**3 - 15 * s**4 + 6 * s**5)
 
@@ -1021,7 +1026,7 @@ def make_host_plans(
             )
             cap = fx_end - lf - gap - lc_gap - lc_time_gap * fv - cv_end
             beta[i] = want if want <= cap else 0.5 * (want + cap)
-            ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)  # timed below
+            ys[i] = lane_change_path(hy, y_merge, 0.0, lane_change_duration, steps)  # timed below
         elif kind is HostPlanKind.MERGE_BEHIND:
             # behind the target (slowing down by min_accel unless it is already clear ahead)
             # (with the target already clear ahead: follow it, speeding up by up to min_accel)
@@ -1029,16 +1034,16 @@ def make_host_plans(
             clear = (tx - lt) - hx >= aim
             bound = 0.5 * min_accel * th**2
             beta[i] = min(tx_end - lt - aim - cv_end, bound if clear else -bound)
-            ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)  # timed below
+            ys[i] = lane_change_path(hy, y_merge, 0.0, lane_change_duration, steps)  # timed below
         elif kind is HostPlanKind.WAIT:
             beta[i] = 0.0
             ys[i] = np.full(t, hy)
         elif kind is HostPlanKind.ABORT:
             beta[i] = -np.inf  # replaced by the reachable minimum below
-            ys[i] = _lane_change(hy, max(hy, y_ramp), 0.0, lane_change_duration, steps)
+            ys[i] = lane_change_path(hy, max(hy, y_ramp), 0.0, lane_change_duration, steps)
         else:  # KEEP
             beta[i] = 0.0
-            ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)
+            ys[i] = lane_change_path(hy, y_merge, 0.0, lane_change_duration, steps)
     v0 = np.full(k_n, hv)
     a0 = np.full(k_n, float(np.clip(ha, cfg.a_min, cfg.a_max)))
     xi_lo, xi_hi = _extreme_profiles(v0, a0, cfg, t, dt)
@@ -1086,7 +1091,7 @@ def _timed_lane_change(
     :func:`make_host_plans`); constant ``hy`` if no start within the horizon does."""
     dt = float(steps[0])
     starts = np.concatenate([[0.0], steps])  # candidate start times (S,)
-    y = _lane_change(hy, y_merge, starts[:, None], duration, steps[None, :])  # (S, T)
+    y = lane_change_path(hy, y_merge, starts[:, None], duration, steps[None, :])  # (S, T)
     over = road.body_overlaps_lane(xs[None, :], y, lh, wh, road.merge_lane)
     tv_c = max(tv, 0.0)
     t_front = tx + tv_c * steps

@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.road import RoadGeometry
+from merge_env.sim.kernels import quintic
 from merge_env.sim.state import TargetDecision
 
 __all__ = [
@@ -301,8 +302,7 @@ class HostModel:
 
 def lane_change_profile(tau: NDArray[np.float64]) -> NDArray[np.float64]:
     """Quintic minimum-jerk profile ``s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5`` on ``[0, 1]``."""
-    t = np.minimum(np.maximum(tau, 0.0), 1.0)
-    return t * t * t * (10.0 + t * (-15.0 + 6.0 * t))
+    return quintic(np.minimum(np.maximum(tau, 0.0), 1.0))
 
 
 # ----------------------------------------------------------------------------- presets

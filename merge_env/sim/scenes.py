@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.config import DEFAULT_TIME, TimeConfig
+from merge_env.prediction.prototypes import lane_change_path
 from merge_env.road import RoadGeometry
 
 __all__ = ["random_merge_scenes"]
@@ -59,12 +60,11 @@ def random_merge_scenes(
     dims = np.tile(np.array([[4.5, 1.8], [4.8, 1.9], [4.2, 1.8]]), (n, 1, 1))
     steps = np.arange(1, t + 1) * dt
     lc, ls = rng.uniform(1.5, 8, n), rng.uniform(-2, 2, n)
-    s = np.clip((steps[None] - ls[:, None]) / lc[:, None], 0, 1)
     ah = rng.uniform(-0.5, 0.5, n)
     plans = np.stack(
         [
             xh[:, None] + vh[:, None] * steps + 0.5 * ah[:, None] * steps**2,
-            yh[:, None] + (road.lane_center(merge) - yh[:, None]) * (10 * s**3 - 15 * s**4 + 6 * s**5),
+            lane_change_path(yh[:, None], road.lane_center(merge), ls[:, None], lc[:, None], steps[None]),
         ],
         -1,
     )
