@@ -31,18 +31,17 @@ ones that keep memory, e.g. the RL policy adapter in :mod:`eval.rl`).
 from __future__ import annotations
 
 import importlib
-import inspect
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from importlib import metadata
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from merge_env.config import Role
+from merge_env.plugins import constructor_params, entry_points, load_entry_point
 from merge_env.prediction.prototypes import PlanKind, plan_order
 from merge_env.road import RoadGeometry
 
@@ -474,15 +473,6 @@ class Planner(ABC):
             )
         return dec
 
-    @classmethod
-    def _param_names(cls) -> list[str]:
-        sig = inspect.signature(cls.__init__)
-        return [
-            p.name
-            for p in sig.parameters.values()
-            if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
-        ]
-
     def get_params(self) -> dict[str, Any]:
         """The constructor's arguments, read back from the attributes of the same names
         (scikit-learn's ``get_params``).
@@ -491,7 +481,7 @@ class Planner(ABC):
             ValueError: an ``__init__`` argument not stored under its own name.
         """
         out: dict[str, Any] = {}
-        for key in self._param_names():
+        for key in constructor_params(type(self)):
             if not hasattr(self, key):
                 raise ValueError(
                     f"{type(self).__name__}: constructor argument {key!r} is not stored as "
@@ -743,10 +733,6 @@ _BUILTIN: dict[str, PlannerFactory] = {
 _REGISTERED: dict[str, PlannerFactory] = {}
 
 
-def _entry_points() -> dict[str, metadata.EntryPoint]:
-    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
-
-
 def register(name: str, factory: PlannerFactory, *, overwrite: bool = False) -> None:
     """Register a planner factory (usually a :class:`Planner` subclass) under ``name``.
 
@@ -773,7 +759,7 @@ def unregister(name: str) -> None:
 
 def available() -> list[str]:
     """Every planner name: built-ins, registered ones and entry points (``mergebench.planners``), sorted."""
-    return sorted({*_BUILTIN, *_REGISTERED, *_entry_points()})
+    return sorted({*_BUILTIN, *_REGISTERED, *entry_points(ENTRY_POINT_GROUP)})
 
 
 def _import_target(spec: str) -> Any:
@@ -830,14 +816,8 @@ def get_factory(spec: str) -> PlannerFactory:
         factory = _REGISTERED[spec]
     elif spec in _BUILTIN:
         factory = _BUILTIN[spec]
-    elif spec in (eps := _entry_points()):
-        try:
-            factory = eps[spec].load()
-        except Exception as exc:
-            raise ValueError(
-                f"planner {spec!r}: entry point {eps[spec].value!r} of group {ENTRY_POINT_GROUP!r} "
-                f"failed to load: {exc}"
-            ) from exc
+    elif spec in (eps := entry_points(ENTRY_POINT_GROUP)):
+        factory = load_entry_point(eps[spec], "planner")
     elif ":" in spec:
         factory = _import_target(spec)
     else:

@@ -18,7 +18,6 @@ and the two state hooks :meth:`ReactionPredictor._get_state` / :meth:`ReactionPr
 
 from __future__ import annotations
 
-import inspect
 import json
 import os
 import zipfile
@@ -31,6 +30,7 @@ from numpy.typing import NDArray
 from scipy.special import logsumexp
 
 from merge_env.io import atomic_path
+from merge_env.plugins import constructor_params
 from merge_env.samples import QueryBatch, SampleBatch
 
 __all__ = [
@@ -155,12 +155,7 @@ class ReactionPredictor(ABC):
     # ------------------------------------------------------------- parameters
     @classmethod
     def _param_names(cls) -> list[str]:
-        sig = inspect.signature(cls.__init__)
-        return [
-            p.name
-            for p in sig.parameters.values()
-            if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
-        ]
+        return constructor_params(cls)
 
     def get_params(self) -> dict[str, Any]:
         """The hyperparameters given to ``__init__`` (scikit-learn's ``get_params``)."""

@@ -26,6 +26,7 @@ from collections.abc import Callable
 from importlib import metadata
 from typing import Any
 
+from merge_env.plugins import entry_points, load_entry_point
 from predictors.base import ModelFileError, ReactionPredictor, read_model_file
 
 __all__ = [
@@ -63,8 +64,7 @@ def _resolve(target: str) -> Factory:
 
 
 def _entry_points() -> dict[str, metadata.EntryPoint]:
-    eps = metadata.entry_points(group=ENTRY_POINT_GROUP)
-    return {ep.name: ep for ep in eps}
+    return entry_points(ENTRY_POINT_GROUP)
 
 
 def register(name: str, factory: Factory, *, overwrite: bool = False) -> None:
@@ -107,16 +107,7 @@ def get_factory(name: str) -> Factory:
         return _resolve(_BUILTIN[name])
     eps = _entry_points()
     if name in eps:
-        try:
-            factory = eps[name].load()
-        except Exception as exc:
-            raise ValueError(
-                f"predictor {name!r}: entry point {eps[name].value!r} of group "
-                f"{ENTRY_POINT_GROUP!r} failed to load: {exc}"
-            ) from exc
-        if not callable(factory):
-            raise ValueError(f"predictor {name!r}: entry point {eps[name].value!r} is not callable")
-        return factory  # type: ignore[no-any-return]
+        return load_entry_point(eps[name], "predictor")  # type: ignore[no-any-return]
     raise ValueError(f"unknown predictor {name!r}; available: {', '.join(available())}")
 
 

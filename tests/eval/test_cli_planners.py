@@ -8,7 +8,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import pytest
@@ -56,20 +55,12 @@ class HiddenParams(Planner):
 
 
 @pytest.fixture
-def plugin_dir(tmp_path, monkeypatch):
-    site = tmp_path / "site"
-    site.mkdir()
-    (site / "mb_planner_mod.py").write_text(textwrap.dedent(PLUGIN))
-    dist = site / "mb_planners-0.1.dist-info"
-    dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: mb-planners\nVersion: 0.1\n")
-    (dist / "entry_points.txt").write_text(
+def plugin_dir(install_distribution):
+    return install_distribution(
+        "mb_planner_mod", PLUGIN,
         "[mergebench.planners]\ncautious = mb_planner_mod:CautiousPlanner\n"
-        "nochoose = mb_planner_mod:NoChoose\nbroken = mb_planner_mod:DoesNotExist\n"
+        "nochoose = mb_planner_mod:NoChoose\nbroken = mb_planner_mod:DoesNotExist\n",
     )
-    monkeypatch.syspath_prepend(str(site))
-    yield site
-    sys.modules.pop("mb_planner_mod", None)
 
 
 def test_installed_planner_runs_through_the_cli(plugin_dir, tmp_path) -> None:

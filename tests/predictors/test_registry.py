@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-import textwrap
-
 import numpy as np
 import pytest
 
@@ -78,19 +75,13 @@ class AggressivePredictor(ReactionPredictor):
 
 
 @pytest.fixture
-def plugin_on_path(tmp_path, monkeypatch):
+def plugin_on_path(install_distribution):
     """A third-party distribution installed on sys.path: module + dist-info with entry points."""
-    (tmp_path / "mb_plugin_mod.py").write_text(textwrap.dedent(PLUGIN))
-    dist = tmp_path / "mb_plugin-0.1.dist-info"
-    dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: mb-plugin\nVersion: 0.1\n")
-    (dist / "entry_points.txt").write_text(
+    install_distribution(
+        "mb_plugin_mod", PLUGIN,
         "[mergebench.predictors]\naggressive = mb_plugin_mod:AggressivePredictor\n"
-        "broken = mb_plugin_mod:DoesNotExist\n"
+        "broken = mb_plugin_mod:DoesNotExist\n",
     )
-    monkeypatch.syspath_prepend(str(tmp_path))
-    yield
-    sys.modules.pop("mb_plugin_mod", None)
 
 
 def test_third_party_entry_point_is_found_by_name(plugin_on_path, tmp_path) -> None:
