@@ -73,21 +73,37 @@ from merge_env.sim.dynamics import (
     off_road,
     ramp_end_reached,
 )
-from merge_env.sim.kernels import EVENTS, event_codes
+from merge_env.sim.kernels import (
+    EVENTS,
+    KIN_FIELDS,
+    STATE_FLOAT,
+    STATE_INT,
+    STATE_SMALL,
+    event_codes,
+)
 from merge_env.sim.simulator import (
     N_NOISE,
     Override,
     SimParams,
     SimState,
+    drivers_from_blocks,
     fused_kernels,
     kernel_args,
     kernel_consts,
+    params_from_blocks,
     sample_scenarios,
     sim_step,
+    state_blocks,
 )
 from merge_env.sim.state import HOST, TARGET, DriverState, SceneState
 
-__all__ = ["EVENTS", "RampMergeVectorEnv"]
+__all__ = ["EVENTS", "EXTRA_DRIVER_FIELDS", "RampMergeVectorEnv"]
+
+EXTRA_DRIVER_FIELDS = ("traffic_speed", "wave_period", "wave_phase", "lane_speed")
+"""The :class:`merge_env.sim.drivers.DriverParams` fields the kernels do not read (or read
+through a derived block): spliced field by field at autoreset; ``traffic_speed``,
+``wave_period``, ``wave_phase`` travel in the pool's ``ext_f`` columns (``lane_speed`` is in
+``pl``)."""
 
 
 
@@ -163,14 +179,11 @@ def _splice_fresh(sim: SimState, params: SimParams, src_sim: SimState, src_param
     if kin is None or dblk is None or kargs is None:
         return _splice(sim, params, src_sim.take(src), src_params.take(src), idx)
     ns, nd = src_sim.scene, src_sim.drivers
-    for k, name in enumerate(("x", "y", "v", "a", "vy")):
+    for k, name in enumerate(KIN_FIELDS):
         kin[k, idx] = getattr(ns, name)[src]
-    dflt, dint, dsm = dblk
-    for k, name in enumerate(("lc_t0", "lc_y0", "lc_dur", "noise")):
-        dflt[k, idx] = getattr(nd, name)[src]
-    for k, name in enumerate(("n_changes", "pass_steps", "standoff_steps", "interaction_step", "merge_step")):
-        dint[k, idx] = getattr(nd, name)[src]
-    dsm[0, idx], dsm[1, idx] = nd.host_mode[src], nd.decision[src]
+    for names, blk in zip((STATE_FLOAT, STATE_INT, STATE_SMALL), dblk):
+        for k, name in enumerate(names):
+            blk[k, idx] = getattr(nd, name)[src]
     ds.forced[idx] = nd.forced[src]
     shared = _splice_rows(sc, ns, src, idx, ["t", "length", "width", "present"])
     for arr in shared.values():
@@ -184,14 +197,9 @@ def _splice_fresh(sim: SimState, params: SimParams, src_sim: SimState, src_param
     pf, pb, pi, pl, om = pf.copy(), pb.copy(), pi.copy(), pl.copy(), om.copy()
     pf[:, idx], pb[:, idx], pi[:, idx] = npf[:, src], npb[:, src], npi[:, src]
     pl[:, idx], om[idx] = npl[:, src], nom[src]
-    d, nd_ = params.drivers, src_params.drivers
-    small = _splice_rows(d, nd_, src, idx, ["traffic_speed", "wave_period", "wave_phase", "lane_speed"])
-    dp = replace(d, v0=pf[0], T=pf[1], a=pf[2], b=pf[3], s0=pf[4], crit_lead=pb[0],
-                 crit_lag=pb[1], lc_dur=pb[2], nudge=pb[3], host_desired=pb[4], patience=pb[5],
-                 courtesy=pb[6], **small)
-    pk = _splice_rows(params, src_params, src, idx, ["vl_x0", "seeds", "lane_idx"])
-    new_p = replace(params, drivers=dp, home_center=pf[5],
-                    leader0=pi[0] if params.leader0 is not None else None, **pk)
+    small = _splice_rows(params.drivers, src_params.drivers, src, idx, list(EXTRA_DRIVER_FIELDS))
+    pk = _splice_rows(params, src_params, src, idx, ["seeds", "lane_idx"])
+    new_p = params_from_blocks(params, pf, pb, pl, pi, **small, **pk)
     object.__setattr__(new_p, "_kargs", (pf, pb, pi, pl, om, lanes, consts))
     object.__setattr__(new_p, "_kconst", consts)
     return SimState(scene, ds), new_p
@@ -209,14 +217,12 @@ def _pack_pool(sim: SimState, params: SimParams) -> tuple[NDArray[Any], ...]:
         c = np.ascontiguousarray
         pk = (
             c(sc.t, np.int64),
-            np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy]).astype(np.float64, copy=False),
-            np.stack([ds.lc_t0, ds.lc_y0, ds.lc_dur, ds.noise]).astype(np.float64, copy=False),
-            np.stack([ds.n_changes, ds.pass_steps, ds.standoff_steps, ds.interaction_step,
-                      ds.merge_step]).astype(np.int64, copy=False),
-            np.stack([ds.host_mode, ds.decision]).astype(np.int8, copy=False),
+            np.stack([getattr(sc, n) for n in KIN_FIELDS]).astype(np.float64, copy=False),
+            *state_blocks(ds),
             c(ds.forced, np.bool_), c(sc.length, np.float64), c(sc.width, np.float64),
             c(sc.present, np.bool_), c(pf), c(pb), c(pi), c(pl), c(om),
-            np.concatenate([d.traffic_speed[:, None], d.wave_period[:, None], d.wave_phase], axis=1),
+            np.concatenate([np.asarray(getattr(d, n), np.float64).reshape(d.v0.shape[0], -1)
+                            for n in EXTRA_DRIVER_FIELDS if n != "lane_speed"], axis=1),
             np.concatenate([params.seeds[:, None], params.lane_idx], axis=1).astype(np.int64),
         )
         object.__setattr__(params, "_vpack", pk)
@@ -348,15 +354,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             arr.setflags(write=False)
             return arr
 
-        scene = SceneState(t=ro(t), x=ro(kin[0]), y=ro(kin[1]), v=ro(kin[2]), a=ro(kin[3]),
-                           vy=ro(kin[4]), length=ro(bf["length"]), width=ro(bf["width"]),
-                           present=ro(bf["present"]))
-        drivers = DriverState(
-            host_mode=dsm[0].copy(), lc_t0=dflt[0].copy(), lc_y0=dflt[1].copy(),
-            lc_dur=dflt[2].copy(), forced=forced.copy(), decision=dsm[1].copy(),
-            n_changes=dint[0].copy(), noise=dflt[3].copy(), pass_steps=dint[1].copy(),
-            standoff_steps=dint[2].copy(), interaction_step=dint[3].copy(),
-            merge_step=dint[4].copy())
+        scene = SceneState(t=ro(t), **{n: ro(kin[k]) for k, n in enumerate(KIN_FIELDS)},
+                           length=ro(bf["length"]), width=ro(bf["width"]), present=ro(bf["present"]))
+        drivers = drivers_from_blocks(dflt.copy(), dint.copy(), dsm.copy(), forced.copy())
         return SimState(scene, drivers)
 
     @property
@@ -368,14 +368,10 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         bf = self._buf
         pf, pb, pi, pl = (bf[k].copy() for k in ("pf", "pb", "pi", "pl"))
         ef, ei = bf["ext_f"], bf["ext_i"]
-        base = self._params
-        dp = replace(base.drivers, v0=pf[0], T=pf[1], a=pf[2], b=pf[3], s0=pf[4], crit_lead=pb[0],
-                     crit_lag=pb[1], lc_dur=pb[2], nudge=pb[3], host_desired=pb[4],
-                     patience=pb[5], courtesy=pb[6], traffic_speed=ef[:, 0].copy(),
-                     wave_period=ef[:, 1].copy(), wave_phase=ef[:, 2:].copy(), lane_speed=pl[1])
-        return replace(base, drivers=dp, vl_x0=pl[0], seeds=ei[:, 0].copy(), home_center=pf[5],
-                       lane_idx=ei[:, 1:].copy(),
-                       leader0=pi[0] if base.leader0 is not None else None)
+        L = pl.shape[2]
+        return params_from_blocks(self._params, pf, pb, pl, pi, traffic_speed=ef[:, 0].copy(),
+                                  wave_period=ef[:, 1].copy(), wave_phase=ef[:, 2:2 + L].copy(),
+                                  seeds=ei[:, 0].copy(), lane_idx=ei[:, 1:].copy())
 
     def _draw_packed(self, n: int) -> tuple[tuple[NDArray[Any], ...], int]:
         """:meth:`_draw` as packed pool arrays and the first of ``n`` consecutive rows."""

@@ -60,52 +60,100 @@ __all__ = [
     "vector_step_kernel_parallel",
 ]
 
-# ---------------------------------------------------------------- packed scalar constants
-K_DT = 0  # time.dt [s] (driver models)
-K_DDT = 1  # dyn.dt [s] (dynamics)
-K_W = 2  # lane width [m]
-K_MERGE = 3  # merge lane number (float)
-K_GORE = 4
-K_RAMP_END = 5
-K_STOP_X = 6
-K_RAMP_C = 7  # ramp lane centre [m]
-K_MERGE_C = 8  # merge lane centre [m]
-K_MERGE_EDGE = 9
-K_NOISE_GAIN = 10
-K_DELTA = 11
-K_BIAS = 12
-K_CGAP = 13
-K_CDV = 14
-K_CURG = 15
-K_CNUDGE = 16
-K_CSTAND = 17
-K_RHO = 18
-K_ENTER = 19
-K_SWITCH = 20
-K_URANGE = 21
-K_IGAP = 22
-K_PHEAD = 23
-K_PGAIN = 24
-K_YGAP = 25
-K_MINSP = 26
-K_NSPEED = 27
-K_FTIME = 28
-K_FMARGIN = 29
-K_FFACTOR = 30
-K_SDEC = 31
-K_SDECF = 32
-K_AMIN = 33
-K_AMAX = 34
-K_JERK = 35
-K_VYMAX = 36
-K_AYMAX = 37
-K_INTRUDE = 38
-K_COOP = 39
-K_TAPER_END = 40
-K_LEFT_EDGE = 41
-K_HORIZON = 42  # horizon steps (float)
-K_AMP = 43  # relative stop-and-go amplitude of the virtual leaders
-N_CONST = 44
+# ---------------------------------------------------------------- the kernel interface
+# Everything the kernels read is declared here once; packing (merge_env.sim.simulator.kernel_args,
+# pack_constants, the vector env's pools and buffers) and unpacking (the vector env's snapshots)
+# iterate these lists. A new driver parameter: a field of DriverParams (or SimParams), its
+# sampler, its name in one list below, and a row index where the kernel reads it.
+VEHICLE_PARAMS = ("v0", "T", "a", "b", "s0", "home_center")
+"""Rows of ``pf (n, B, V)`` float64: per-vehicle parameters (a :class:`DriverParams` field,
+else a :class:`SimParams` field)."""
+SCENARIO_PARAMS = ("crit_lead", "crit_lag", "lc_dur", "nudge", "host_desired", "patience", "courtesy")
+"""Rows of ``pb (n, B)`` float64: per-scenario driver parameters (:class:`DriverParams`)."""
+LANE_PARAMS = ("vl_x0", "lane_speed", "cos_phase0")
+"""Rows of ``pl (n, B, L)`` float64: per-main-lane parameters (``cos_phase0`` is derived by
+:class:`SimParams` from ``wave_phase``)."""
+INDEX_PARAMS = ("leader0", "lane_idx")
+"""Rows of ``pi (n, B, V)`` int64: fixed leader slot (-1: virtual leader) and clipped lane index."""
+KIN_FIELDS = ("x", "y", "v", "a", "vy")
+"""Rows of ``kin (5, B, V)`` float64 (:class:`merge_env.sim.state.SceneState`)."""
+STATE_FLOAT = ("lc_t0", "lc_y0", "lc_dur", "noise")
+"""Rows of ``dflt (n, B)`` float64 (:class:`merge_env.sim.state.DriverState`)."""
+STATE_INT = ("n_changes", "pass_steps", "standoff_steps", "interaction_step", "merge_step")
+"""Rows of ``dint (n, B)`` int64 (:class:`merge_env.sim.state.DriverState`)."""
+STATE_SMALL = ("host_mode", "decision")
+"""Rows of ``dsmall (n, B)`` int8 (:class:`merge_env.sim.state.DriverState`; ``forced`` is its
+own ``(B,)`` bool array)."""
+
+P_V0, P_T, P_A, P_B, P_S0, P_HOME = (VEHICLE_PARAMS.index(n) for n in ("v0", "T", "a", "b", "s0", "home_center"))
+S_CRIT_LEAD, S_CRIT_LAG, S_LC_DUR, S_NUDGE, S_HOST_DESIRED, S_PATIENCE, S_COURTESY = (
+    SCENARIO_PARAMS.index(n)
+    for n in ("crit_lead", "crit_lag", "lc_dur", "nudge", "host_desired", "patience", "courtesy"))
+L_VL_X0, L_SPEED, L_COS0 = (LANE_PARAMS.index(n) for n in ("vl_x0", "lane_speed", "cos_phase0"))
+I_LEADER, I_LANE = (INDEX_PARAMS.index(n) for n in ("leader0", "lane_idx"))
+D_LC_T0, D_LC_Y0, D_LC_DUR, D_NOISE = (STATE_FLOAT.index(n) for n in ("lc_t0", "lc_y0", "lc_dur", "noise"))
+D_N_CHANGES, D_PASS, D_STANDOFF, D_INTERACTION, D_MERGE = (
+    STATE_INT.index(n) for n in ("n_changes", "pass_steps", "standoff_steps", "interaction_step", "merge_step"))
+D_MODE, D_DECISION = (STATE_SMALL.index(n) for n in ("host_mode", "decision"))
+
+CONSTANTS = (
+    ("dt", "time.dt"),  # driver-model step [s]
+    ("ddt", "dyn.dt"),  # dynamics step [s]
+    ("w", "road.lane_width"),  # [m]
+    ("merge", "road.merge_lane"),  # merge lane number (float)
+    ("gore", "road.gore"),
+    ("ramp_end", "road.ramp_end"),
+    ("stop_x", "stop_x"),
+    ("ramp_c", "ramp_center"),  # ramp lane centre [m]
+    ("merge_c", "merge_center"),  # merge lane centre [m]
+    ("merge_edge", "road.merge_edge"),
+    ("noise_gain", "noise_gain"),
+    ("delta", "drivers.delta"),
+    ("bias", "preset.target.bias"),
+    ("cgap", "preset.target.c_gap"),
+    ("cdv", "preset.target.c_dv"),
+    ("curg", "preset.target.c_urgency"),
+    ("cnudge", "preset.target.c_nudge"),
+    ("cstand", "preset.target.c_standoff"),
+    ("rho", "preset.target.noise_rho"),
+    ("enter", "preset.target.enter"),
+    ("switch", "preset.target.switch"),
+    ("urange", "preset.target.urgency_range"),
+    ("igap", "preset.target.interact_gap"),
+    ("phead", "preset.target.pass_headway"),
+    ("pgain", "preset.target.pass_speed_gain"),
+    ("ygap", "preset.target.yield_gap"),
+    ("minsp", "preset.host.min_space"),
+    ("nspeed", "preset.host.nudge_speed"),
+    ("ftime", "preset.host.forced_time"),
+    ("fmargin", "preset.host.forced_margin"),
+    ("ffactor", "preset.host.forced_factor"),
+    ("sdec", "preset.host.safe_decel"),
+    ("sdecf", "preset.host.safe_decel_forced"),
+    ("amin", "dyn.a_min"),
+    ("amax", "dyn.a_max"),
+    ("jerk", "dyn.jerk_max"),
+    ("vymax", "dyn.vy_max"),
+    ("aymax", "dyn.ay_max"),
+    ("intrude", "=intrude"),  # an argument of pack_constants
+    ("coop", "=coop_decel"),  # an argument of pack_constants
+    ("taper_end", "road.taper_end"),
+    ("left_edge", "road.left_edge"),
+    ("horizon", "time.horizon_steps"),  # (float)
+    ("amp", "preset.stop_and_go"),  # relative stop-and-go amplitude of the virtual leaders
+)
+"""The packed scalar constants ``c (N_CONST,)``: ``(name, source)`` in index order; the source
+is an attribute path on :class:`merge_env.sim.simulator.SimParams` or ``=argument`` of
+:func:`pack_constants`. ``K_<NAME>`` is the index of each (the kernels read ``c[K_<NAME>]``)."""
+_K = [name for name, _ in CONSTANTS]
+(K_DT, K_DDT, K_W, K_MERGE, K_GORE, K_RAMP_END, K_STOP_X, K_RAMP_C, K_MERGE_C, K_MERGE_EDGE,
+ K_NOISE_GAIN, K_DELTA, K_BIAS, K_CGAP, K_CDV, K_CURG, K_CNUDGE, K_CSTAND, K_RHO, K_ENTER,
+ K_SWITCH, K_URANGE, K_IGAP, K_PHEAD, K_PGAIN, K_YGAP, K_MINSP, K_NSPEED, K_FTIME, K_FMARGIN,
+ K_FFACTOR, K_SDEC, K_SDECF, K_AMIN, K_AMAX, K_JERK, K_VYMAX, K_AYMAX, K_INTRUDE, K_COOP,
+ K_TAPER_END, K_LEFT_EDGE, K_HORIZON, K_AMP) = (_K.index(n) for n in _K)
+N_CONST = len(CONSTANTS)
+if any(globals().get(f"K_{n.upper()}") != k for k, n in enumerate(_K)):  # pragma: no cover
+    raise ImportError("merge_env.sim.kernels: the K_* indices do not match CONSTANTS")
 
 # plain-int copies of the enums (merge_env.sim.state)
 _APPROACH, _SEEK, _CHANGING, _MERGED = 0, 1, 2, 3
@@ -113,25 +161,18 @@ _UNDECIDED, _YIELD, _PASS = 0, 1, 2
 
 
 def pack_constants(params: Any, intrude: float, coop_decel: float) -> NDArray[np.float64]:
-    """``(N_CONST,)`` float64 scalars of a :class:`merge_env.sim.simulator.SimParams` for the kernels."""
-    road, tm, hm, dyn = params.road, params.preset.target, params.preset.host, params.dyn
+    """``(N_CONST,)`` float64 scalars of a :class:`merge_env.sim.simulator.SimParams` for the
+    kernels, in the order of :data:`CONSTANTS`."""
+    args = {"intrude": intrude, "coop_decel": coop_decel}
     c = np.zeros(N_CONST)
-    c[K_DT], c[K_DDT], c[K_W] = params.time.dt, dyn.dt, road.lane_width
-    c[K_MERGE], c[K_GORE], c[K_RAMP_END] = road.merge_lane, road.gore, road.ramp_end
-    c[K_STOP_X], c[K_RAMP_C], c[K_MERGE_C] = params.stop_x, params.ramp_center, params.merge_center
-    c[K_MERGE_EDGE], c[K_NOISE_GAIN], c[K_DELTA] = road.merge_edge, params.noise_gain, params.drivers.delta
-    c[K_BIAS], c[K_CGAP], c[K_CDV], c[K_CURG] = tm.bias, tm.c_gap, tm.c_dv, tm.c_urgency
-    c[K_CNUDGE], c[K_CSTAND], c[K_RHO] = tm.c_nudge, tm.c_standoff, tm.noise_rho
-    c[K_ENTER], c[K_SWITCH], c[K_URANGE], c[K_IGAP] = tm.enter, tm.switch, tm.urgency_range, tm.interact_gap
-    c[K_PHEAD], c[K_PGAIN], c[K_YGAP] = tm.pass_headway, tm.pass_speed_gain, tm.yield_gap
-    c[K_MINSP], c[K_NSPEED], c[K_FTIME] = hm.min_space, hm.nudge_speed, hm.forced_time
-    c[K_FMARGIN], c[K_FFACTOR], c[K_SDEC], c[K_SDECF] = (hm.forced_margin, hm.forced_factor,
-                                                          hm.safe_decel, hm.safe_decel_forced)
-    c[K_AMIN], c[K_AMAX], c[K_JERK] = dyn.a_min, dyn.a_max, dyn.jerk_max
-    c[K_VYMAX], c[K_AYMAX], c[K_INTRUDE], c[K_COOP] = dyn.vy_max, dyn.ay_max, intrude, coop_decel
-    c[K_TAPER_END], c[K_LEFT_EDGE] = road.taper_end, road.left_edge
-    c[K_HORIZON] = params.time.horizon_steps
-    c[K_AMP] = params.preset.stop_and_go
+    for k, (_, src) in enumerate(CONSTANTS):
+        if src.startswith("="):
+            c[k] = args[src[1:]]
+            continue
+        val: Any = params
+        for part in src.split("."):
+            val = getattr(val, part)
+        c[k] = val
     return c
 
 
@@ -303,14 +344,15 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
     ``t_n ... forced_n`` (scratch ``acc, cmd_vy (V,)``, ``occ, vlx, vlv (L,)``); returns whether
     an applied action was non-finite. Rows are independent of each other."""
     x, y, v, a, vy = kin[0], kin[1], kin[2], kin[3], kin[4]
-    lc_t0, lc_y0, lc_dur, noise = dflt[0], dflt[1], dflt[2], dflt[3]
+    lc_t0, lc_y0, lc_dur, noise = dflt[D_LC_T0], dflt[D_LC_Y0], dflt[D_LC_DUR], dflt[D_NOISE]
     n_changes, pass_steps, standoff_steps, interaction_step, merge_step = (
-        dint[0], dint[1], dint[2], dint[3], dint[4])
-    host_mode, decision = dsmall[0], dsmall[1]
-    p_v0, p_T, p_a, p_b, p_s0, home_center = pf[0], pf[1], pf[2], pf[3], pf[4], pf[5]
+        dint[D_N_CHANGES], dint[D_PASS], dint[D_STANDOFF], dint[D_INTERACTION], dint[D_MERGE])
+    host_mode, decision = dsmall[D_MODE], dsmall[D_DECISION]
+    p_v0, p_T, p_a, p_b, p_s0, home_center = pf[P_V0], pf[P_T], pf[P_A], pf[P_B], pf[P_S0], pf[P_HOME]
     crit_lead, crit_lag, p_lc_dur, p_nudge, host_desired, patience, courtesy = (
-        pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6])
-    leader0, vl_idx = pi[0], pi[1]
+        pb[S_CRIT_LEAD], pb[S_CRIT_LAG], pb[S_LC_DUR], pb[S_NUDGE], pb[S_HOST_DESIRED],
+        pb[S_PATIENCE], pb[S_COURTESY])
+    leader0, vl_idx = pi[I_LEADER], pi[I_LANE]
     V = x.shape[1]
     L = lanes.shape[0]
     dt, ddt, w = c[K_DT], c[K_DDT], c[K_W]
@@ -325,8 +367,8 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
             continue
         t_sec = t[b] * dt
         for k in range(L):  # virtual leaders (simulator._sim_step_numpy's formulas)
-            vlx[k] = pl[0, b, k] + pl[1, b, k] * (t_sec + amp * (pl[2, b, k] - cph[b, k]) / om[b])
-            vlv[k] = pl[1, b, k] * (1.0 + amp * sph[b, k])
+            vlx[k] = pl[L_VL_X0, b, k] + pl[L_SPEED, b, k] * (t_sec + amp * (pl[L_COS0, b, k] - cph[b, k]) / om[b])
+            vlv[k] = pl[L_SPEED, b, k] * (1.0 + amp * sph[b, k])
         mode = host_mode[b]
         xh, yh, vh, lh = x[b, 0], y[b, 0], v[b, 0], length[b, 0]
         xt, vt, lt = x[b, 1], v[b, 1], length[b, 1]
@@ -553,12 +595,12 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
         ist = interaction_step[b]
         if ist < 0 and xhn >= gore and abs(tg2) < c[K_IGAP]:
             ist = tn
-        dsmall_n[0, b], dsmall_n[1, b] = nmode, dec
-        dflt_n[0, b], dflt_n[1, b], dflt_n[2, b], dflt_n[3, b] = lct0, lcy0, lcd, nz
+        dsmall_n[D_MODE, b], dsmall_n[D_DECISION, b] = nmode, dec
+        dflt_n[D_LC_T0, b], dflt_n[D_LC_Y0, b], dflt_n[D_LC_DUR, b], dflt_n[D_NOISE, b] = lct0, lcy0, lcd, nz
         forced_n[b] = frc
-        dint_n[0, b], dint_n[1, b] = n_ch, ps
-        dint_n[2, b] = standoff_steps[b] + (1 if side else 0)
-        dint_n[3, b], dint_n[4, b] = ist, ms
+        dint_n[D_N_CHANGES, b], dint_n[D_PASS, b] = n_ch, ps
+        dint_n[D_STANDOFF, b] = standoff_steps[b] + (1 if side else 0)
+        dint_n[D_INTERACTION, b], dint_n[D_MERGE, b] = ist, ms
     return bad
 
 
@@ -596,9 +638,9 @@ def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, 
     L = lanes.shape[0]
     t_n = np.empty(B, np.int64)
     kin_n = np.empty((5, B, V))
-    dflt_n = np.empty((4, B))
-    dint_n = np.empty((5, B), np.int64)
-    dsmall_n = np.empty((2, B), np.int8)
+    dflt_n = np.empty((len(STATE_FLOAT), B))
+    dint_n = np.empty((len(STATE_INT), B), np.int64)
+    dsmall_n = np.empty((len(STATE_SMALL), B), np.int8)
     forced_n = np.empty(B, np.bool_)
     acc = np.empty(V)
     cmd_vy = np.empty(V)
@@ -862,20 +904,22 @@ def _vector_reset(need, src0, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, lengt
         for k in range(5):
             for i in range(V):
                 kin_n[k, b, i] = q_kin[k, s, i]
-        for k in range(4):
+        for k in range(dflt_n.shape[0]):
             dflt_n[k, b] = q_dflt[k, s]
-        for k in range(5):
+        for k in range(dint_n.shape[0]):
             dint_n[k, b] = q_dint[k, s]
-        dsm_n[0, b], dsm_n[1, b] = q_dsm[0, s], q_dsm[1, s]
+        for k in range(dsm_n.shape[0]):
+            dsm_n[k, b] = q_dsm[k, s]
         forced_n[b] = q_forced[s]
         for i in range(V):
             length[b, i], width[b, i], present[b, i] = q_len[s, i], q_wid[s, i], q_pres[s, i]
-            for k in range(6):
+            for k in range(pf.shape[0]):
                 pf[k, b, i] = q_pf[k, s, i]
-            pi[0, b, i], pi[1, b, i] = q_pi[0, s, i], q_pi[1, s, i]
-        for k in range(7):
+            for k in range(pi.shape[0]):
+                pi[k, b, i] = q_pi[k, s, i]
+        for k in range(pb.shape[0]):
             pb[k, b] = q_pb[k, s]
-        for k in range(3):
+        for k in range(pl.shape[0]):
             for i in range(L):
                 pl[k, b, i] = q_pl[k, s, i]
         om[b] = q_om[s]
@@ -895,7 +939,7 @@ def _vector_after(lo, hi, need, px, t_n, kin_n, dint_n, length, width, present, 
     L = ph_n.shape[1]
     x, y, v, a, vy = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
     _events_rows(lo, hi, need, x, y, v, length, width, present, c, col, offr, rend, ttc)
-    _outputs_rows(lo, hi, need, px, x, a, vy, t_n, dint_n[4], max_steps, c, rw, col, offr, rend, ttc,
+    _outputs_rows(lo, hi, need, px, x, a, vy, t_n, dint_n[D_MERGE], max_steps, c, rw, col, offr, rend, ttc,
                   terms, reward, event, term, trunc)
     frac = np.empty(hi)  # rows lo.. used
     n_end = 0

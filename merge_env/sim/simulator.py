@@ -21,7 +21,7 @@ from __future__ import annotations
 import functools
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -48,6 +48,15 @@ from merge_env.sim.dynamics import (
     ramp_end_reached,
     step,
 )
+from merge_env.sim.kernels import (
+    INDEX_PARAMS,
+    LANE_PARAMS,
+    SCENARIO_PARAMS,
+    STATE_FLOAT,
+    STATE_INT,
+    STATE_SMALL,
+    VEHICLE_PARAMS,
+)
 from merge_env.sim.state import HOST, TARGET, DriverState, HostMode, SceneState, TargetDecision
 from merge_env.tracks import Case, Track
 
@@ -58,16 +67,19 @@ __all__ = [
     "SimParams",
     "SimState",
     "branch",
+    "drivers_from_blocks",
     "fused_kernels",
     "geometric_host_mode",
     "host_override",
     "kernel_args",
     "kernel_consts",
+    "params_from_blocks",
     "plan_kinematics",
     "sample_scenarios",
     "sim_step",
     "simulate_case",
     "simulate_cases",
+    "state_blocks",
 ]
 
 N_VEHICLES = 13
@@ -852,27 +864,73 @@ def fused_kernels() -> Any:
     return _KERNELS
 
 
+_DRIVER_FIELDS = frozenset(f.name for f in fields(DriverParams))
+_PARAM_FIELDS = frozenset(f.name for f in fields(SimParams))
+
+
+def _param_field(params: SimParams, name: str) -> Any:
+    """Parameter ``name`` of ``params``: a :class:`DriverParams` field, else a :class:`SimParams`
+    attribute."""
+    return getattr(params.drivers, name) if name in _DRIVER_FIELDS else getattr(params, name)
+
+
 def kernel_args(params: SimParams) -> tuple[Any, ...]:
-    """The constant kernel arguments of ``params`` (``pf, pb, pi, pl, om, lanes, consts``;
-    computed once per params object)."""
+    """The constant kernel arguments of ``params`` (``pf, pb, pi, pl, om, lanes, consts``, the
+    rows in the order of :data:`merge_env.sim.kernels.VEHICLE_PARAMS`, ``SCENARIO_PARAMS``,
+    ``INDEX_PARAMS``, ``LANE_PARAMS``; computed once per params object)."""
     cached = params.__dict__.get("_kargs")
     if cached is None:
-        d = params.drivers
         B, V = params.home_center.shape
         L = len(params.road.main_lanes)
         f64 = np.float64
-        pf = np.stack([np.broadcast_to(np.asarray(z, f64), (B, V))
-                       for z in (d.v0, d.T, d.a, d.b, d.s0, params.home_center)])
-        pb = np.stack([np.asarray(z, f64).reshape(B) for z in (
-            d.crit_lead, d.crit_lag, d.lc_dur, d.nudge, d.host_desired, d.patience, d.courtesy)])
-        pi = np.stack([np.asarray(params.leader0, np.int64).reshape(B, V),
-                       np.clip(params.lane_idx, 0, L - 1).astype(np.int64).reshape(B, V)])
-        pl = np.stack([np.asarray(z, f64).reshape(B, L)
-                       for z in (params.vl_x0, d.lane_speed, params.cos_phase0)])
+        pf = np.stack([np.broadcast_to(np.asarray(_param_field(params, n), f64), (B, V))
+                       for n in VEHICLE_PARAMS])
+        pb = np.stack([np.asarray(_param_field(params, n), f64).reshape(B) for n in SCENARIO_PARAMS])
+        index = {"leader0": np.asarray(params.leader0, np.int64).reshape(B, V),
+                 "lane_idx": np.clip(params.lane_idx, 0, L - 1).astype(np.int64).reshape(B, V)}
+        pi = np.stack([index[n] for n in INDEX_PARAMS])
+        pl = np.stack([np.asarray(_param_field(params, n), f64).reshape(B, L) for n in LANE_PARAMS])
         om = np.ascontiguousarray(np.asarray(params.wave_omega, f64).reshape(B))
         cached = (pf, pb, pi, pl, om, np.ascontiguousarray(params.lane_numbers, f64), kernel_consts(params))
         object.__setattr__(params, "_kargs", cached)
     return cached
+
+
+def params_from_blocks(params: SimParams, pf: NDArray[np.float64], pb: NDArray[np.float64],
+                       pl: NDArray[np.float64], pi: NDArray[np.int64], **extra: Any) -> SimParams:
+    """``params`` with its kernel-read parameters taken from the packed blocks of
+    :func:`kernel_args` (as views of them); ``extra``: further :class:`DriverParams` or
+    :class:`SimParams` fields to set (they win). Derived fields are recomputed."""
+    dkw: dict[str, Any] = {}
+    pkw: dict[str, Any] = {}
+    for names, blk in ((VEHICLE_PARAMS, pf), (SCENARIO_PARAMS, pb), (LANE_PARAMS, pl)):
+        for k, name in enumerate(names):
+            if name in _DRIVER_FIELDS:
+                dkw[name] = blk[k]
+            elif name in _PARAM_FIELDS:
+                pkw[name] = blk[k]  # else derived (cos_phase0)
+    if params.leader0 is not None:
+        pkw["leader0"] = pi[INDEX_PARAMS.index("leader0")]
+    for name, val in extra.items():
+        (dkw if name in _DRIVER_FIELDS else pkw)[name] = val
+    return replace(params, drivers=replace(params.drivers, **dkw), **pkw)
+
+
+def state_blocks(ds: DriverState) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int8]]:
+    """The driver state packed for the kernels: ``(dflt, dint, dsmall)`` with the rows of
+    :data:`merge_env.sim.kernels.STATE_FLOAT`, ``STATE_INT``, ``STATE_SMALL``."""
+    return (np.stack([getattr(ds, n) for n in STATE_FLOAT]).astype(np.float64, copy=False),
+            np.stack([getattr(ds, n) for n in STATE_INT]).astype(np.int64, copy=False),
+            np.stack([getattr(ds, n) for n in STATE_SMALL]).astype(np.int8, copy=False))
+
+
+def drivers_from_blocks(dflt: NDArray[np.float64], dint: NDArray[np.int64], dsmall: NDArray[np.int8],
+                        forced: NDArray[np.bool_]) -> DriverState:
+    """The :class:`DriverState` whose fields are the rows of the packed blocks (views)."""
+    kw: dict[str, Any] = {"forced": forced}
+    for names, blk in ((STATE_FLOAT, dflt), (STATE_INT, dint), (STATE_SMALL, dsmall)):
+        kw.update({n: blk[k] for k, n in enumerate(names)})
+    return DriverState(**kw)
 
 
 def kernel_consts(params: SimParams) -> NDArray[np.float64]:
@@ -929,10 +987,7 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
         kin = np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy]).astype(np.float64, copy=False)
     dblk = ds.__dict__.get("_blk")
     if dblk is None:
-        dblk = (np.stack([ds.lc_t0, ds.lc_y0, ds.lc_dur, ds.noise]).astype(np.float64, copy=False),
-                np.stack([ds.n_changes, ds.pass_steps, ds.standoff_steps, ds.interaction_step,
-                          ds.merge_step]).astype(np.int64, copy=False),
-                np.stack([ds.host_mode, ds.decision]).astype(np.int8, copy=False))
+        dblk = state_blocks(ds)
     t_n, kin_n, dflt, dint, dsm, forced, bad = fused_kernels().sim_step_kernel(
         sc.t, kin, sc.length, sc.width, sc.present, dblk[0], dblk[1], dblk[2],
         np.asarray(ds.forced, np.bool_), pf, pb, pi, lanes, pl, om, np.cos(ph), np.sin(ph),
@@ -950,11 +1005,7 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
     scene = SceneState(t=t_n, x=x, y=y, v=v, a=a, vy=vy, length=sc.length, width=sc.width,
                        present=present)
     object.__setattr__(scene, "_blk", kin_n)
-    drivers = DriverState(
-        host_mode=dsm[0], lc_t0=dflt[0], lc_y0=dflt[1], lc_dur=dflt[2], forced=forced,
-        decision=dsm[1], n_changes=dint[0], noise=dflt[3], pass_steps=dint[1],
-        standoff_steps=dint[2], interaction_step=dint[3], merge_step=dint[4],
-    )
+    drivers = drivers_from_blocks(dflt, dint, dsm, forced)
     object.__setattr__(drivers, "_blk", (dflt, dint, dsm))
     return SimState(scene, drivers)
 

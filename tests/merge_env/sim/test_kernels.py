@@ -240,3 +240,29 @@ def test_vector_env_numpy_trig_fallback_identical(monkeypatch):
     monkeypatch.setattr(kernels, "_TRIG_OK", [False])
     ref, _ = _run_vector(256)
     _same(fast, ref)
+
+
+def test_kernel_interface_lists_cover_every_field() -> None:
+    """Every sampled driver parameter and driver-state field travels through a declared list
+    (so adding one to a list is all the packing / unpacking needs)."""
+    import merge_env.sim.kernels as kernels
+    from merge_env.envs.vector_env import EXTRA_DRIVER_FIELDS
+    from merge_env.sim.drivers import DriverParams
+    from merge_env.sim.state import DriverState
+
+    listed = set(kernels.VEHICLE_PARAMS + kernels.SCENARIO_PARAMS + kernels.LANE_PARAMS + EXTRA_DRIVER_FIELDS)
+    assert {f.name for f in fields(DriverParams)} - {"delta"} <= listed
+    state = set(kernels.STATE_FLOAT + kernels.STATE_INT + kernels.STATE_SMALL) | {"forced"}
+    assert state == {f.name for f in fields(DriverState)}
+    _, params, _ = sample_scenarios([3, 4], "us101_moderate")
+    c = kernels.pack_constants(params, 0.3, 1.5)
+    assert c.shape == (kernels.N_CONST,) and np.isfinite(c).all()
+    assert c[kernels.K_GORE] == params.road.gore and c[kernels.K_BIAS] == params.preset.target.bias
+    pf, pb, pi, pl, _, _, _ = sim_mod.kernel_args(params)
+    back = sim_mod.params_from_blocks(params, pf, pb, pl, pi)
+    for k, name in enumerate(kernels.VEHICLE_PARAMS):
+        src = back.drivers if hasattr(back.drivers, name) else back
+        np.testing.assert_array_equal(getattr(src, name), pf[k])
+    for k, name in enumerate(kernels.SCENARIO_PARAMS):
+        np.testing.assert_array_equal(getattr(back.drivers, name), pb[k])
+    np.testing.assert_array_equal(back.cos_phase0, params.cos_phase0)
