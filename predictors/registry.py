@@ -12,7 +12,8 @@ irl       :class:`predictors.irl.IRLPredictor` (paper section IV-C)
 
 Third-party packages add predictors through the entry-point group ``mergebench.predictors``
 (``name = "package.module:Factory"`` in their metadata); the factory is a callable returning a
-:class:`~predictors.base.ReactionPredictor` (usually the class itself). Names registered in
+:class:`~predictors.base.ReactionPredictor` (usually the class itself). The plug-in contract
+(what a subclass implements) is written in ``docs/plugins.md``. Names registered in
 code with :func:`register` take precedence over entry points; built-in names cannot be
 shadowed by entry points.
 """
@@ -25,11 +26,13 @@ from collections.abc import Callable
 from importlib import metadata
 from typing import Any
 
+from merge_env.plugins import entry_points, load_entry_point
 from predictors.base import ModelFileError, ReactionPredictor, read_model_file
 
 __all__ = [
     "ENTRY_POINT_GROUP",
     "available",
+    "check_predictor_class",
     "get_factory",
     "load_model",
     "make",
@@ -61,8 +64,7 @@ def _resolve(target: str) -> Factory:
 
 
 def _entry_points() -> dict[str, metadata.EntryPoint]:
-    eps = metadata.entry_points(group=ENTRY_POINT_GROUP)
-    return {ep.name: ep for ep in eps}
+    return entry_points(ENTRY_POINT_GROUP)
 
 
 def register(name: str, factory: Factory, *, overwrite: bool = False) -> None:
@@ -105,16 +107,7 @@ def get_factory(name: str) -> Factory:
         return _resolve(_BUILTIN[name])
     eps = _entry_points()
     if name in eps:
-        try:
-            factory = eps[name].load()
-        except Exception as exc:
-            raise ValueError(
-                f"predictor {name!r}: entry point {eps[name].value!r} of group "
-                f"{ENTRY_POINT_GROUP!r} failed to load: {exc}"
-            ) from exc
-        if not callable(factory):
-            raise ValueError(f"predictor {name!r}: entry point {eps[name].value!r} is not callable")
-        return factory  # type: ignore[no-any-return]
+        return load_entry_point(eps[name], "predictor")  # type: ignore[no-any-return]
     raise ValueError(f"unknown predictor {name!r}; available: {', '.join(available())}")
 
 
@@ -124,12 +117,44 @@ def make(name: str, **kwargs: Any) -> ReactionPredictor:
     Raises:
         ValueError: unknown name, or the factory did not return a ReactionPredictor.
     """
-    obj = get_factory(name)(**kwargs)
+    factory = get_factory(name)
+    if isinstance(factory, type):
+        check_predictor_class(factory, name)
+    obj = factory(**kwargs)
     if not isinstance(obj, ReactionPredictor):
         raise ValueError(
             f"predictor {name!r}: factory returned {type(obj).__name__}, not a ReactionPredictor"
         )
+    try:
+        obj.get_params()
+    except AttributeError as exc:
+        raise ValueError(
+            f"predictor {name!r}: {type(obj).__name__} does not keep each __init__ argument under "
+            f"its own name ({exc}); see docs/plugins.md"
+        ) from None
     return obj
+
+
+def check_predictor_class(cls: type, name: str = "") -> None:
+    """Raise a clear ``ValueError`` if ``cls`` misses part of the predictor plug-in contract.
+
+    Raises:
+        ValueError: not a :class:`~predictors.base.ReactionPredictor` subclass, or abstract
+            methods (``_fit``, ``_predict_log_scores``) left unimplemented (the message names them).
+    """
+    who = f"predictor {name or cls.__name__!r}"
+    if not issubclass(cls, ReactionPredictor):
+        raise ValueError(
+            f"{who}: {cls.__name__} is not a subclass of predictors.base.ReactionPredictor "
+            "(see docs/plugins.md)"
+        )
+    missing = sorted(getattr(cls, "__abstractmethods__", ()))
+    if missing:
+        sigs = {"_fit": "_fit(self, train)", "_predict_log_scores": "_predict_log_scores(self, queries)"}
+        raise ValueError(
+            f"{who}: {cls.__name__} does not implement {', '.join(sigs.get(m, m) for m in missing)} "
+            "(see docs/plugins.md)"
+        )
 
 
 def load_model(path: str | os.PathLike[str]) -> ReactionPredictor:
