@@ -17,9 +17,10 @@ elements replaced, repeated or removed. Properties:
   moderate NGSIM file (2,000 rows) with a line of up to 50,000 extra fields, and on a
   moderate CommonRoad scene (~0.6 MB), each randomly corrupted.
 
-Settings come from a hypothesis profile: ``readers-fuzz`` (default, a few dozen examples per
-property, about half a minute in all) or ``readers-fuzz-ci`` (more examples); pick one with
-``MERGEBENCH_FUZZ_PROFILE=readers-fuzz-ci``.
+Settings come from a hypothesis profile: ``readers-fuzz`` (default: 50 examples per property,
+a third of that for the memory properties; seconds, not minutes) or ``readers-fuzz-ci`` (300,
+and a longer deadline); pick one with ``MERGEBENCH_FUZZ_PROFILE=readers-fuzz-ci``. Corruptions
+that once broke a reader are kept as explicit ``@example`` cases.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from hypothesis import strategies as st
 from merge_env.data.ngsim import NgsimData, NgsimFormatError, read_ngsim
 
 settings.register_profile(
-    "readers-fuzz", max_examples=25, deadline=timedelta(seconds=10), derandomize=False,
+    "readers-fuzz", max_examples=50, deadline=timedelta(seconds=10), derandomize=False,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 settings.register_profile(
     "readers-fuzz-ci", max_examples=300, deadline=timedelta(seconds=20),
@@ -236,6 +237,17 @@ def _can_reset_peak() -> bool:
         return False
 
 
+def _assert_memory_bounded(path: Path, read) -> None:
+    """``read()`` (of ``path``) grows the peak RSS by less than 64 MB + 20 x the file size."""
+    size_mb = path.stat().st_size / 2**20
+    with open("/proc/self/clear_refs", "w") as fh:
+        fh.write("5")  # reset VmHWM to the current RSS
+    before = _rss_mb()
+    read()
+    grew = _peak_mb() - before
+    assert grew < 64 + 20 * size_mb, f"peak RSS grew by {grew:.0f} MB on a {size_mb:.2f} MB file"
+
+
 @pytest.mark.skipif(not _can_reset_peak(), reason="needs /proc/self/clear_refs (Linux)")
 @settings(FUZZ, max_examples=max(FUZZ.max_examples // 3, 5))
 @given(st.sampled_from(["txt", "csv", "combined"]), st.integers(0, 1999),
@@ -251,13 +263,7 @@ def test_ngsim_memory_stays_bounded(tmp_path, form, row, n_extra, token, col):
     lines[i % len(lines)] += (sep + b"7") * n_extra
     p = tmp_path / f"moderate.{'txt' if form == 'txt' else 'csv'}"
     p.write_bytes(b"\n".join(lines) + b"\n")
-    size_mb = p.stat().st_size / 2**20
-    with open("/proc/self/clear_refs", "w") as fh:
-        fh.write("5")
-    before = _rss_mb()
-    _check_ngsim(p)
-    grew = _peak_mb() - before
-    assert grew < 64 + 20 * size_mb, f"peak RSS grew by {grew:.0f} MB on a {size_mb:.2f} MB file"
+    _assert_memory_bounded(p, lambda: _check_ngsim(p))
 
 
 # ------------------------------------------------------------------ CommonRoad properties
@@ -320,6 +326,13 @@ def _apply_xml_op(data: bytes, op: tuple) -> bytes:
     return _apply_byte_op(data, arg)
 
 
+def _write_corrupted(base: bytes, ops: list[tuple], path: Path) -> Path:
+    for op in ops:
+        base = _apply_xml_op(base, op)
+    path.write_bytes(base)
+    return path
+
+
 @pytest.mark.filterwarnings("ignore")
 @FUZZ
 @given(st.lists(xml_ops(), min_size=1, max_size=3), st.booleans())
@@ -329,11 +342,7 @@ def test_commonroad_corruptions_raise_only_the_format_error(tmp_path, ops, stric
     pytest.importorskip("commonroad")
     from merge_env.data.commonroad import CommonRoadFormatError, read_commonroad
 
-    data = CR_BASE
-    for op in ops:
-        data = _apply_xml_op(data, op)
-    p = tmp_path / "fuzz.xml"
-    p.write_bytes(data)
+    p = _write_corrupted(CR_BASE, ops, tmp_path / "fuzz.xml")
     try:
         got = read_commonroad(p, strict=strict)
     except CommonRoadFormatError as exc:
@@ -356,21 +365,15 @@ def test_commonroad_memory_stays_bounded(tmp_path, ops):
     pytest.importorskip("commonroad")
     from merge_env.data.commonroad import CommonRoadFormatError, read_commonroad
 
-    data = CR_MODERATE
-    for op in ops:
-        data = _apply_xml_op(data, op)
-    p = tmp_path / "moderate.xml"
-    p.write_bytes(data)
-    size_mb = p.stat().st_size / 2**20
-    with open("/proc/self/clear_refs", "w") as fh:
-        fh.write("5")
-    before = _rss_mb()
-    try:
-        read_commonroad(p)
-    except CommonRoadFormatError:
-        pass
-    grew = _peak_mb() - before
-    assert grew < 64 + 20 * size_mb, f"peak RSS grew by {grew:.0f} MB on a {size_mb:.2f} MB file"
+    p = _write_corrupted(CR_MODERATE, ops, tmp_path / "moderate.xml")
+
+    def read() -> None:
+        try:
+            read_commonroad(p)
+        except CommonRoadFormatError:
+            pass
+
+    _assert_memory_bounded(p, read)
 
 
 def test_commonroad_base_file_reads(tmp_path):
