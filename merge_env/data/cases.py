@@ -51,6 +51,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.config import Outcome
+from merge_env.data.errors import one_line
 from merge_env.io import atomic_path
 from merge_env.tracks import Case, Track
 
@@ -495,7 +496,7 @@ def _open(path: Path) -> tuple[Any, dict[bytes, bytes]]:
     except FileNotFoundError:
         raise
     except Exception as exc:
-        raise CaseFormatError(f"{path}: not a Parquet case file ({_short(str(exc), 200)})") from exc
+        raise CaseFormatError(f"{path}: not a Parquet case file ({one_line(exc)})") from exc
     if rows < 0 or rows > max(_MIN_ROWS, size * _MAX_ROWS_PER_BYTE):
         raise CaseFormatError(
             f"{path}: the footer claims {rows} rows in a file of {size} bytes; corrupt or "
@@ -585,7 +586,7 @@ def _records(meta: Mapping[bytes, bytes], where: str) -> list[dict[str, Any]]:
         records = json.loads(raw.decode("utf-8"))
     except (ValueError, RecursionError) as exc:
         raise CaseFormatError(
-            f"{where}: unreadable 'mergebench.cases' metadata ({_short(str(exc), 120)})"
+            f"{where}: unreadable 'mergebench.cases' metadata ({one_line(exc, 120)})"
         ) from exc
     if not isinstance(records, list):
         raise CaseFormatError(
@@ -711,7 +712,7 @@ def table_to_cases(table: Any, where: str = "<table>") -> list[Case]:
     try:
         table.validate(full=True)  # e.g. dictionary indices out of range in corrupt pages
     except Exception as exc:
-        raise CaseFormatError(f"{where}: corrupt column data ({_short(str(exc), 200)})") \
+        raise CaseFormatError(f"{where}: corrupt column data ({one_line(exc)})") \
             from exc
     arrays = _checked_columns(table, _TRACK_SPEC, where)
     n = table.num_rows
@@ -805,7 +806,7 @@ def _read_shard(shard: Path) -> list[Case]:
     try:
         table = pf.read(columns=list(CASE_COLUMNS))
     except Exception as exc:
-        raise CaseFormatError(f"{shard}: unreadable Parquet data ({_short(str(exc), 200)})") \
+        raise CaseFormatError(f"{shard}: unreadable Parquet data ({one_line(exc)})") \
             from exc
     return table_to_cases(table, where=str(shard))
 
@@ -818,7 +819,7 @@ def _read_table_file(path: Path) -> Any:
         table = pf.read()
         table.validate(full=True)
     except Exception as exc:
-        raise CaseFormatError(f"{path}: unreadable Parquet data ({_short(str(exc), 200)})") \
+        raise CaseFormatError(f"{path}: unreadable Parquet data ({one_line(exc)})") \
             from exc
     _checked_columns(table, _TABLE_SPEC, str(path))
     return table

@@ -58,33 +58,53 @@ from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.envs.parallel_env import (
     OBS_HIGH64,
     OBS_LOW64,
-    REWARD_TERMS,
     action_space,
     observation_space,
     observe,
     reward_terms,
 )
+from merge_env.envs.rewards import REWARD_TERMS, RewardWeights
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverParams, DriverPreset, get_preset
-from merge_env.sim.dynamics import DynamicsParams, collisions_of, off_road, ramp_end_reached
+from merge_env.sim.dynamics import (
+    DynamicsParams,
+    collisions_of,
+    host_target_ttc,
+    off_road,
+    ramp_end_reached,
+)
+from merge_env.sim.kernels import (
+    EVENTS,
+    KIN_FIELDS,
+    STATE_FLOAT,
+    STATE_INT,
+    STATE_SMALL,
+    event_codes,
+)
 from merge_env.sim.simulator import (
     N_NOISE,
     Override,
     SimParams,
     SimState,
-    _kernel_args,
-    _kernels,
-    _ttc,
+    drivers_from_blocks,
+    fused_kernels,
+    kernel_args,
     kernel_consts,
+    params_from_blocks,
     sample_scenarios,
     sim_step,
+    state_blocks,
 )
 from merge_env.sim.state import HOST, TARGET, DriverState, SceneState
 
-__all__ = ["EVENTS", "RampMergeVectorEnv"]
+__all__ = ["EVENTS", "EXTRA_DRIVER_FIELDS", "RampMergeVectorEnv"]
 
-EVENTS = ("", "collision", "off_road", "ramp_end", "merged")
-"""Event names by the integer code in ``infos["event"]``."""
+EXTRA_DRIVER_FIELDS = ("traffic_speed", "wave_period", "wave_phase", "lane_speed")
+"""The :class:`merge_env.sim.drivers.DriverParams` fields the kernels do not read (or read
+through a derived block): spliced field by field at autoreset; ``traffic_speed``,
+``wave_period``, ``wave_phase`` travel in the pool's ``ext_f`` columns (``lane_speed`` is in
+``pl``)."""
+
 
 
 def _splice_fields(full: Any, part: Any, idx: NDArray[np.int64], names: list[str]) -> dict[str, Any]:
@@ -159,14 +179,11 @@ def _splice_fresh(sim: SimState, params: SimParams, src_sim: SimState, src_param
     if kin is None or dblk is None or kargs is None:
         return _splice(sim, params, src_sim.take(src), src_params.take(src), idx)
     ns, nd = src_sim.scene, src_sim.drivers
-    for k, name in enumerate(("x", "y", "v", "a", "vy")):
+    for k, name in enumerate(KIN_FIELDS):
         kin[k, idx] = getattr(ns, name)[src]
-    dflt, dint, dsm = dblk
-    for k, name in enumerate(("lc_t0", "lc_y0", "lc_dur", "noise")):
-        dflt[k, idx] = getattr(nd, name)[src]
-    for k, name in enumerate(("n_changes", "pass_steps", "standoff_steps", "interaction_step", "merge_step")):
-        dint[k, idx] = getattr(nd, name)[src]
-    dsm[0, idx], dsm[1, idx] = nd.host_mode[src], nd.decision[src]
+    for names, blk in zip((STATE_FLOAT, STATE_INT, STATE_SMALL), dblk):
+        for k, name in enumerate(names):
+            blk[k, idx] = getattr(nd, name)[src]
     ds.forced[idx] = nd.forced[src]
     shared = _splice_rows(sc, ns, src, idx, ["t", "length", "width", "present"])
     for arr in shared.values():
@@ -176,18 +193,13 @@ def _splice_fresh(sim: SimState, params: SimParams, src_sim: SimState, src_param
     # params: splice the packed kernel arguments and make the per-driver fields views of them
     # (one copy per block instead of one per field)
     pf, pb, pi, pl, om, lanes, consts = kargs
-    npf, npb, npi, npl, nom, _, _ = _kernel_args(src_params)
+    npf, npb, npi, npl, nom, _, _ = kernel_args(src_params)
     pf, pb, pi, pl, om = pf.copy(), pb.copy(), pi.copy(), pl.copy(), om.copy()
     pf[:, idx], pb[:, idx], pi[:, idx] = npf[:, src], npb[:, src], npi[:, src]
     pl[:, idx], om[idx] = npl[:, src], nom[src]
-    d, nd_ = params.drivers, src_params.drivers
-    small = _splice_rows(d, nd_, src, idx, ["traffic_speed", "wave_period", "wave_phase", "lane_speed"])
-    dp = replace(d, v0=pf[0], T=pf[1], a=pf[2], b=pf[3], s0=pf[4], crit_lead=pb[0],
-                 crit_lag=pb[1], lc_dur=pb[2], nudge=pb[3], host_desired=pb[4], patience=pb[5],
-                 courtesy=pb[6], **small)
-    pk = _splice_rows(params, src_params, src, idx, ["vl_x0", "seeds", "lane_idx"])
-    new_p = replace(params, drivers=dp, home_center=pf[5],
-                    leader0=pi[0] if params.leader0 is not None else None, **pk)
+    small = _splice_rows(params.drivers, src_params.drivers, src, idx, list(EXTRA_DRIVER_FIELDS))
+    pk = _splice_rows(params, src_params, src, idx, ["seeds", "lane_idx"])
+    new_p = params_from_blocks(params, pf, pb, pl, pi, **small, **pk)
     object.__setattr__(new_p, "_kargs", (pf, pb, pi, pl, om, lanes, consts))
     object.__setattr__(new_p, "_kconst", consts)
     return SimState(scene, ds), new_p
@@ -201,18 +213,16 @@ def _pack_pool(sim: SimState, params: SimParams) -> tuple[NDArray[Any], ...]:
     pk = params.__dict__.get("_vpack")
     if pk is None:
         sc, ds, d = sim.scene, sim.drivers, params.drivers
-        pf, pb, pi, pl, om, _, _ = _kernel_args(params)
+        pf, pb, pi, pl, om, _, _ = kernel_args(params)
         c = np.ascontiguousarray
         pk = (
             c(sc.t, np.int64),
-            np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy]).astype(np.float64, copy=False),
-            np.stack([ds.lc_t0, ds.lc_y0, ds.lc_dur, ds.noise]).astype(np.float64, copy=False),
-            np.stack([ds.n_changes, ds.pass_steps, ds.standoff_steps, ds.interaction_step,
-                      ds.merge_step]).astype(np.int64, copy=False),
-            np.stack([ds.host_mode, ds.decision]).astype(np.int8, copy=False),
+            np.stack([getattr(sc, n) for n in KIN_FIELDS]).astype(np.float64, copy=False),
+            *state_blocks(ds),
             c(ds.forced, np.bool_), c(sc.length, np.float64), c(sc.width, np.float64),
             c(sc.present, np.bool_), c(pf), c(pb), c(pi), c(pl), c(om),
-            np.concatenate([d.traffic_speed[:, None], d.wave_period[:, None], d.wave_phase], axis=1),
+            np.concatenate([np.asarray(getattr(d, n), np.float64).reshape(d.v0.shape[0], -1)
+                            for n in EXTRA_DRIVER_FIELDS if n != "lane_speed"], axis=1),
             np.concatenate([params.seeds[:, None], params.lane_idx], axis=1).astype(np.int64),
         )
         object.__setattr__(params, "_vpack", pk)
@@ -248,6 +258,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         num_envs: number of scenarios ``B``.
         preset: driver preset. road: geometry (default: the preset's). time: time config.
         max_steps: truncation limit per episode [steps]. dyn: physical limits.
+        reward_weights: :class:`merge_env.envs.rewards.RewardWeights` (or a dict of overrides).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP,
@@ -261,6 +272,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         time: TimeConfig = DEFAULT_TIME,
         max_steps: int = 300,
         dyn: DynamicsParams | None = None,
+        reward_weights: RewardWeights | dict[str, float] | None = None,
     ) -> None:
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs: must be a positive int, got {num_envs!r}")
@@ -274,6 +286,8 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self.dyn = DynamicsParams(dt=time.dt) if dyn is None else dyn
         self.num_envs = num_envs
         self.max_steps = max_steps
+        self.reward_weights = RewardWeights.coerce(reward_weights)
+        self._rw = self.reward_weights.packed()
         self.single_observation_space = observation_space()
         self.single_action_space = action_space("host", self.dyn)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
@@ -340,15 +354,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             arr.setflags(write=False)
             return arr
 
-        scene = SceneState(t=ro(t), x=ro(kin[0]), y=ro(kin[1]), v=ro(kin[2]), a=ro(kin[3]),
-                           vy=ro(kin[4]), length=ro(bf["length"]), width=ro(bf["width"]),
-                           present=ro(bf["present"]))
-        drivers = DriverState(
-            host_mode=dsm[0].copy(), lc_t0=dflt[0].copy(), lc_y0=dflt[1].copy(),
-            lc_dur=dflt[2].copy(), forced=forced.copy(), decision=dsm[1].copy(),
-            n_changes=dint[0].copy(), noise=dflt[3].copy(), pass_steps=dint[1].copy(),
-            standoff_steps=dint[2].copy(), interaction_step=dint[3].copy(),
-            merge_step=dint[4].copy())
+        scene = SceneState(t=ro(t), **{n: ro(kin[k]) for k, n in enumerate(KIN_FIELDS)},
+                           length=ro(bf["length"]), width=ro(bf["width"]), present=ro(bf["present"]))
+        drivers = drivers_from_blocks(dflt.copy(), dint.copy(), dsm.copy(), forced.copy())
         return SimState(scene, drivers)
 
     @property
@@ -360,14 +368,10 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         bf = self._buf
         pf, pb, pi, pl = (bf[k].copy() for k in ("pf", "pb", "pi", "pl"))
         ef, ei = bf["ext_f"], bf["ext_i"]
-        base = self._params
-        dp = replace(base.drivers, v0=pf[0], T=pf[1], a=pf[2], b=pf[3], s0=pf[4], crit_lead=pb[0],
-                     crit_lag=pb[1], lc_dur=pb[2], nudge=pb[3], host_desired=pb[4],
-                     patience=pb[5], courtesy=pb[6], traffic_speed=ef[:, 0].copy(),
-                     wave_period=ef[:, 1].copy(), wave_phase=ef[:, 2:].copy(), lane_speed=pl[1])
-        return replace(base, drivers=dp, vl_x0=pl[0], seeds=ei[:, 0].copy(), home_center=pf[5],
-                       lane_idx=ei[:, 1:].copy(),
-                       leader0=pi[0] if base.leader0 is not None else None)
+        L = pl.shape[2]
+        return params_from_blocks(self._params, pf, pb, pl, pi, traffic_speed=ef[:, 0].copy(),
+                                  wave_period=ef[:, 1].copy(), wave_phase=ef[:, 2:2 + L].copy(),
+                                  seeds=ei[:, 0].copy(), lane_idx=ei[:, 1:].copy())
 
     def _draw_packed(self, n: int) -> tuple[tuple[NDArray[Any], ...], int]:
         """:meth:`_draw` as packed pool arrays and the first of ``n`` consecutive rows."""
@@ -387,7 +391,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._sim, self._params = self._new(self.num_envs)
         self._needs_reset[:] = False
         p = self._params
-        if _kernels() and p.leader0 is not None and p.dyn.accel_noise == 0:
+        if fused_kernels() and p.leader0 is not None and p.dyn.accel_noise == 0:
             self._init_buffers()
         return self._obs(), {}
 
@@ -410,7 +414,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         bf["eps"] = np.empty(B)
         bf["ph"] = om[:, None] * (t * self.time.dt)[:, None] + ef[:, 2:]
         bf["cph"], bf["sph"] = np.cos(bf["ph"]), np.sin(bf["ph"])
-        bf["trig"] = bool(_kernels().libm_trig_is_numpy())
+        bf["trig"] = bool(fused_kernels().libm_trig_is_numpy())
         bf["n_end"] = 0
         bf["pool"] = first
         self._buf = bf
@@ -420,13 +424,13 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
 
     def _consts(self) -> NDArray[np.float64] | None:
         """Packed kernel constants of the current params (None: numpy reference path)."""
-        return kernel_consts(self._params) if _kernels() else None
+        return kernel_consts(self._params) if fused_kernels() else None
 
     def _obs(self) -> NDArray[np.float32]:
         if self._fast:
             bf = self._buf
             t, kin = bf["state"][0], bf["state"][1]
-            return _kernels().observe_kernel(kin[0], kin[1], kin[2], kin[3], kin[4], bf["present"],
+            return fused_kernels().observe_kernel(kin[0], kin[1], kin[2], kin[3], kin[4], bf["present"],
                                              HOST, TARGET, t / self.max_steps, OBS_LOW64,
                                              OBS_HIGH64, bf["consts"])
         sc = self._sim.scene
@@ -464,21 +468,20 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         sc = sim.scene
         consts = self._consts()
         if consts is not None:
-            tb, reward, event, terminated, truncated = _kernels().vector_outputs_kernel(
+            tb, reward, event, terminated, truncated = fused_kernels().vector_outputs_kernel(
                 prev.x, sc.x, sc.y, sc.v, sc.a, sc.vy, sc.length, sc.width, sc.present, sc.t,
-                sim.drivers.merge_step, self.max_steps, consts)
+                sim.drivers.merge_step, self.max_steps, consts, self._rw)
             terms = dict(zip(REWARD_TERMS, tb))
         else:
             cm = collisions_of(sc, (HOST, TARGET))
             col_h, col_t = cm[:, 0], cm[:, 1]
             offr = off_road(sc, self.road)[:, HOST]
             rend = ramp_end_reached(sc, self.road)[:, HOST]
-            ttc = _ttc(sc)
-            col = col_h | col_t
+            ttc = host_target_ttc(sc)
             ms = sim.drivers.merge_step
             merged = (ms >= 0) & (sc.t >= ms + self.time.horizon_steps)
-            event = np.where(col, 1, np.where(offr, 2, np.where(rend, 3, np.where(merged, 4, 0)))).astype(np.int8)
-            terms = reward_terms(prev, sc, HOST, col_h, offr | rend, ms == sc.t, ttc)
+            event = event_codes(col_h | col_t, offr, rend, merged)
+            terms = reward_terms(prev, sc, HOST, col_h, offr | rend, ms == sc.t, ttc, self.reward_weights)
             reward = sum(terms.values())
             terminated = event > 0
             truncated = ~terminated & (sc.t >= self.max_steps)
@@ -515,7 +518,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         t, kin, dflt, dint, dsm, forced, ro_t = bf["state"]
         t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, _ = nxt = bf["next"]
         ph_n = np.empty_like(bf["ph"])
-        ker = _kernels()
+        ker = fused_kernels()
         kernel, chunk = ker.vector_step_kernel, self.num_envs
         if self._threads > 1:
             kernel, chunk = ker.vector_step_kernel_parallel, -(-self.num_envs // self._threads)
@@ -527,7 +530,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb, q_pi,
             q_pl, q_om, q_ef, q_ei,
             bf["lanes"], bf["cph"], bf["sph"], bf["eps"], ph_n, self.max_steps, OBS_LOW64,
-            OBS_HIGH64, bf["consts"], chunk, bf["trig"])
+            OBS_HIGH64, bf["consts"], self._rw, chunk, bf["trig"])
         if code == 1:
             raise ValueError(f"actions: non-finite value for sub-environment {row}")
         if code == 2:
