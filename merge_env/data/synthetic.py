@@ -216,7 +216,8 @@ def _watch_parent(parent_pid: int, ppid: int) -> None:
 def _worker_init(parent_pid: int) -> None:
     """Pool initializer: make this worker die with the process that started the run.
 
-    On Linux the kernel kills the worker when its parent dies (``PR_SET_PDEATHSIG``); on
+    The worker ignores SIGINT (a Ctrl-C reaches the whole process group; the parent stops the
+    run). On Linux the kernel kills the worker when its parent dies (``PR_SET_PDEATHSIG``); on
     every platform a daemon thread also exits the worker once its parent process is gone or
     it has been re-parented (checked every 0.25 s), so no worker outlives a ``kill -9``.
     """
@@ -226,6 +227,7 @@ def _worker_init(parent_pid: int) -> None:
             libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
         except (OSError, AttributeError):  # no prctl: the watchdog thread still applies
             pass
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     ppid = os.getppid()
     if not _pid_alive(parent_pid):  # the parent died before the death signal was armed
         os._exit(1)
@@ -453,6 +455,19 @@ def _remove_strays(out: Path, ngsim_format: bool, keep: set[str]) -> None:
             q.unlink(missing_ok=True)
 
 
+def _check_no_foreign_shards(out: Path) -> None:
+    """Refuse a directory holding case shards that this kind of run did not write."""
+    foreign = sorted(q.relative_to(out).as_posix() for q in (
+        *out.glob("*.parquet"), *(out / TRACKS_DIR).glob("*.parquet"))
+        if q.name[0] not in "._" and q.name != CASE_TABLE
+        and not (q.parent.name == TRACKS_DIR and _SHARD_FILE[False].fullmatch(q.name)))
+    if foreign:
+        raise ValueError(
+            f"{out}: holds case shards of another kind of run ({', '.join(foreign[:3])}"
+            f"{', ...' if len(foreign) > 3 else ''}); use another --out directory"
+        )
+
+
 def _summary(manifest: dict[str, Any], needed: list[int]) -> dict[str, Any]:
     by = {o.value: 0 for o in Outcome}
     skipped: dict[str, int] = {}
@@ -556,6 +571,7 @@ def generate(
               "time": asdict(time)}
     with _run_lock(out):
         manifest = _load_manifest(out, params, log)
+        _check_no_foreign_shards(out)
         return _run(manifest, out, params, workers, progress, t0)
 
 
@@ -596,6 +612,7 @@ def _run(manifest: dict[str, Any], out: Path, params: dict[str, Any], workers: i
     if workers > 1 and n_cases > 0:
         pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init,
                                    initargs=(os.getpid(),))
+    finished_ok = False
     try:
         running: dict[Future[Any], int] = {}
         while True:
@@ -631,9 +648,12 @@ def _run(manifest: dict[str, Any], out: Path, params: dict[str, Any], workers: i
                 bar.refresh()
         for fut in running:
             fut.cancel()
+        finished_ok = True
     finally:
         if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+            # on success wait for started shards (no file may land after the clean-up below);
+            # on an error or Ctrl-C return at once: the workers end with this process
+            pool.shutdown(wait=finished_ok, cancel_futures=True)
         if bar is not None:
             bar.n = progress_total()
             bar.close()

@@ -124,6 +124,14 @@ def test_extract_handmade_forms(tmp_path, capsys):
     assert sorted(p.name for p in (out / "tracks").glob("*.parquet")) == [
         "cases-000-a.parquet", "cases-001-b.parquet"]
     assert len(read_cases(out)) == 4
+    # the same command again replaces its shards; another run into the same --out is refused
+    assert main(["extract", str(tmp_path / "a.txt"), str(tmp_path / "b.csv"), "--location",
+                 "i-80", "--out", str(out), "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["extract", str(tmp_path / "b.csv"), "--location", "i-80", "--out", str(out),
+                 "--no-progress"]) == 2
+    assert "already holds other case shards (cases-000-a.parquet, cases-001-b" in capsys.readouterr().err
+    assert len(read_cases(out)) == 4
 
 
 def test_extract_bad_file_writes_nothing(tmp_path, capsys):

@@ -19,7 +19,7 @@ import pytest
 pytest.importorskip("merge_env.sim.simulator")
 
 from merge_env.data import synthetic
-from merge_env.data.cases import read_cases
+from merge_env.data.cases import read_cases, write_case_dir, write_cases
 from merge_env.data.extract import extract_cases
 from merge_env.data.ngsim import NgsimNoise, read_ngsim
 
@@ -223,6 +223,16 @@ def test_version_1_run_and_locked_directory_refused(tmp_path):
         with pytest.raises(ValueError, match=r"another simulate run \(or its workers\)"):
             synthetic.generate(2, 3, busy, workers=1, shard_size=SHARD, progress=False)
     assert synthetic.generate(2, 3, busy, workers=1, shard_size=SHARD, progress=False)["cases"] == 2
+
+
+def test_directory_of_other_shards_refused(tmp_path, reference):
+    write_case_dir(tmp_path / "ext", {"cases-000-a.parquet": reference[:1]})
+    write_cases(reference[:1], tmp_path / "flat" / "mine.parquet")
+    for d, name in ((tmp_path / "ext", "tracks/cases-000-a.parquet"),
+                    (tmp_path / "flat", "mine.parquet")):
+        with pytest.raises(ValueError, match=rf"holds case shards of another kind of run \({name}"):
+            synthetic.generate(2, 3, d, workers=1, shard_size=SHARD, progress=False)
+    assert [c.case_id for c in read_cases(tmp_path / "ext")] == [reference[0].case_id]
 
 
 # ----------------------------------------------------------------------------- kill -9
