@@ -7,6 +7,20 @@ Submodules: :mod:`merge_env.data.cases` (on-disk case format), :mod:`merge_env.d
 here; the others load on first use.
 """
 
-from merge_env.data.cases import SCHEMA_VERSION, CaseFormatError, read_cases, write_cases
+from merge_env.data.cases import (
+    SCHEMA_VERSION,
+    CaseFormatError,
+    read_case_table,
+    read_cases,
+    write_case_dir,
+    write_cases,
+)
 
-__all__ = ["SCHEMA_VERSION", "CaseFormatError", "read_cases", "write_cases"]
+__all__ = [
+    "SCHEMA_VERSION",
+    "CaseFormatError",
+    "read_case_table",
+    "read_cases",
+    "write_case_dir",
+    "write_cases",
+]
