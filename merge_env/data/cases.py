@@ -366,13 +366,15 @@ def _case_table(rows: Sequence[tuple[str, Mapping[str, Any]]]) -> Any:
     return pa.table(columns).replace_schema_metadata(_file_metadata(_FORMAT_TABLE))
 
 
-def _tracks_shards(out: Path) -> list[Path]:
-    tracks = out / TRACKS_DIR
-    if not tracks.is_dir():
+def _parquet_files(d: Path) -> list[Path]:
+    """``d``'s ``*.parquet`` files, names starting with ``.`` or ``_`` skipped, sorted."""
+    if not d.is_dir():
         return []
-    return sorted(
-        q for q in tracks.glob("*.parquet") if q.name[0] not in "._" and q.is_file()
-    )
+    return sorted(q for q in d.glob("*.parquet") if q.name[0] not in "._" and q.is_file())
+
+
+def _tracks_shards(out: Path) -> list[Path]:
+    return _parquet_files(out / TRACKS_DIR)
 
 
 def write_case_table(out_dir: str | os.PathLike[str]) -> Path:
@@ -435,14 +437,12 @@ def write_case_dir(
             raise ValueError(f"shard name {name!r}: expected a plain file name ending .parquet")
     if len(set(names)) != len(names):
         raise ValueError("shard names: each name may appear once")
-    if out.is_dir():
-        flat = [q.name for q in out.glob("*.parquet") if q.name != CASE_TABLE
-                and q.name[0] not in "._"]
-        if flat:
-            raise ValueError(
-                f"{out}: holds case shards in the flat version-1 layout ({', '.join(flat[:3])}); "
-                "write into another directory"
-            )
+    flat = [q.name for q in _parquet_files(out) if q.name != CASE_TABLE]
+    if flat:
+        raise ValueError(
+            f"{out}: holds case shards in the flat version-1 layout ({', '.join(flat[:3])}); "
+            "write into another directory"
+        )
     others = [q for q in _tracks_shards(out) if q.name not in set(names)]
     if others and not replace:
         raise ValueError(
@@ -474,7 +474,7 @@ def case_shards(path: str | os.PathLike[str]) -> list[Path]:
     if p.is_dir():
         if is_case_dir(p):
             return _tracks_shards(p)
-        return sorted(q for q in p.glob("*.parquet") if q.name[0] not in "._" and q.is_file())
+        return _parquet_files(p)
     if not p.exists():
         raise FileNotFoundError(f"{p}: no such case file or directory")
     return [p]
