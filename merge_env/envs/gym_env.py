@@ -34,6 +34,7 @@ from merge_env.envs.parallel_env import (
     action_space,
     observation_space,
 )
+from merge_env.envs.seeding import check_seed, next_episode_seed
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverPreset
 from merge_env.sim.dynamics import DynamicsParams
@@ -78,11 +79,16 @@ class RampMergeEnv(_EnvExtras, gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        """Start an episode; ``options={"case": case}`` replays a case (else simulate mode)."""
+        """Start an episode; ``options={"case": case}`` replays a case (else simulate mode).
+
+        ``seed`` re-seeds :attr:`np_random` and starts the episode of that seed; without it the
+        episode seed is drawn from :attr:`np_random` (:mod:`merge_env.envs.seeding`).
+        """
+        check_seed(seed)
         super().reset(seed=seed)
         options = options or {}
         case = options.get("case", self.default_case if self.mode is Mode.REPLAY else None)
-        self._ep.reset(seed, case)
+        self._ep.reset(next_episode_seed(seed, self.np_random), case)
         if case is not None and self.target_mode == "model":
             self._ep.released[TARGET] = True
         self._done = False

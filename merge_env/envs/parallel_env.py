@@ -62,31 +62,48 @@ agent's body overlaps another; ``off_road`` -10 if the host leaves the road or r
 **Termination** (both agents together): a collision involving either agent; the host off the
 road or at the ramp end without merging; the merge completed and ``horizon`` (3 s) past
 (``infos[agent]["event"]`` names it: ``collision``, ``off_road``, ``ramp_end``, ``merged``).
-**Truncation**: ``max_steps`` (default 300 = 30 s) or the end of a replayed log.
+**Truncation**: ``max_cycles`` (default 300 steps = 30 s; ``max_steps`` in the Gymnasium envs) or
+the end of a replayed log.
+
+**State** (``state()``, ``state_space``): ``(x, y, v, a)`` of every vehicle slot, flattened
+(``4 V`` float64: ``V`` = 13 when simulating, the case's vehicle count when replaying; absent
+vehicles are parked far behind the road at ``x`` < -10,000 m). Bounds: ``x`` in [-1e6, 1e6] m,
+``y`` in [-1e3, 1e3] m, ``v`` in [0, 1e3] m/s, ``a`` in [-100, 100] m/s^2 (no vehicle reaches
+them; logged accelerations may exceed the dynamics' limits).
+
+**Seeding**: ``reset(seed=s)`` re-seeds ``np_random`` and starts the episode of seed ``s``;
+``reset()`` continues from ``np_random`` (:mod:`merge_env.envs.seeding`).
 
 **Arguments**: ``mode``, ``preset``, ``road``, ``time``, ``render_mode`` (``"rgb_array"`` /
-``"human"``), ``max_steps``, ``meta_actions``, ``case`` (for replay), ``dyn``, ``end_on_merge``
+``"human"``), ``max_cycles`` (``max_steps``: deprecated alias), ``meta_actions``, ``case`` (for replay), ``dyn``, ``end_on_merge``
 (terminate ``horizon`` after the merge; default: True when simulating, False when replaying, so
 a replay runs to the end of its log).
 
 Extras: ``road``, ``time``, ``sim_state`` / ``sim_params`` (the pure simulator state and
 constants, for :func:`merge_env.sim.simulator.branch`), ``branch(host_plans, rng)``,
 ``scene_history()``, ``what_if(host_plans, predictor)``.
+
+PettingZoo-style factories: :func:`parallel_env` (this env) and :func:`env` (its AEC conversion),
+e.g. for ``pettingzoo.test.max_cycles_test(merge_env.envs.parallel_env)``.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+import warnings
 from dataclasses import replace
 from typing import Any, ClassVar
 
 import gymnasium
 import numpy as np
+from gymnasium.utils import seeding
 from numpy.typing import NDArray
-from pettingzoo import ParallelEnv
+from pettingzoo import AECEnv, ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec
 
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
+from merge_env.envs.seeding import check_seed, next_episode_seed
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverPreset, get_preset, idm_accel, sample_driver_params
 from merge_env.sim.dynamics import (
@@ -98,6 +115,7 @@ from merge_env.sim.dynamics import (
 )
 from merge_env.sim.simulator import (
     N_NOISE,
+    N_VEHICLES,
     BranchResult,
     Override,
     SimParams,
@@ -117,9 +135,12 @@ __all__ = [
     "OBS_DIM",
     "RampMergeParallelEnv",
     "action_space",
+    "env",
     "observation_space",
     "observe",
+    "parallel_env",
     "reward_terms",
+    "state_space",
 ]
 
 AGENTS = ("host", "target")
@@ -165,6 +186,16 @@ def action_space(agent: str, dyn: DynamicsParams, meta: bool = False) -> gymnasi
         return gymnasium.spaces.Box(np.array([dyn.a_min], np.float32), np.array([dyn.a_max], np.float32),
                                     dtype=np.float32)
     raise ValueError(f"agent: unknown agent {agent!r}; agents are {AGENTS}")
+
+
+STATE_LOW = np.array([-1e6, -1e3, 0.0, -100.0])
+STATE_HIGH = np.array([1e6, 1e3, 1e3, 100.0])
+
+
+def state_space(n_vehicles: int) -> gymnasium.spaces.Box:
+    """The ``(4 n_vehicles,)`` float64 space of :meth:`RampMergeParallelEnv.state` (env card)."""
+    return gymnasium.spaces.Box(np.tile(STATE_LOW, n_vehicles), np.tile(STATE_HIGH, n_vehicles),
+                                dtype=np.float64)
 
 
 OBS_LOW64 = OBS_LOW.astype(np.float64)
@@ -611,21 +642,37 @@ class RampMergeParallelEnv(_EnvExtras, ParallelEnv):
         road: RoadGeometry | None = None,
         time: TimeConfig = DEFAULT_TIME,
         render_mode: str | None = None,
-        max_steps: int = 300,
+        max_cycles: int = 300,
         meta_actions: bool = False,
         case: Case | None = None,
         dyn: DynamicsParams | None = None,
         end_on_merge: bool | None = None,
+        max_steps: int | None = None,
     ) -> None:
+        if max_steps is not None:
+            warnings.warn("RampMergeParallelEnv: max_steps is deprecated, use max_cycles "
+                          "(the PettingZoo name)", DeprecationWarning, stacklevel=2)
+            max_cycles = max_steps
         self.mode = _check_env_args(mode, case, render_mode)
         self.render_mode = render_mode
         self.meta_actions = bool(meta_actions)
         self.default_case = case
-        self._ep = MergeEpisode(preset, road, time, dyn, AGENTS, max_steps, end_on_merge)
+        self._ep = MergeEpisode(preset, road, time, dyn, AGENTS, max_cycles, end_on_merge)
+        self.max_cycles = max_cycles
         self.possible_agents = list(AGENTS)
         self.agents: list[str] = []
         self._obs_space = observation_space()
         self._act_spaces = {a: action_space(a, self._ep.dyn, self.meta_actions) for a in AGENTS}
+        self.state_space = state_space(N_VEHICLES if case is None else 3 + len(case.others))
+        self._np_random: np.random.Generator | None = None
+
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The env's generator: re-seeded by ``reset(seed=s)``, drawn from by ``reset()``
+        (from OS entropy on first use when never seeded)."""
+        if self._np_random is None:
+            self._np_random, _ = seeding.np_random()
+        return self._np_random
 
     @functools.cache  # noqa: B019 - spaces must be the same object each call
     def observation_space(self, agent: str) -> gymnasium.spaces.Space:
@@ -644,10 +691,18 @@ class RampMergeParallelEnv(_EnvExtras, ParallelEnv):
         """Start an episode; ``options={"case": case}`` replays a case (else simulate mode).
 
         Other option keys are ignored (PettingZoo's API test passes arbitrary options).
+        ``seed`` re-seeds :attr:`np_random` and starts the episode of that seed; without it the
+        episode seed is drawn from :attr:`np_random` (:mod:`merge_env.envs.seeding`).
         """
+        check_seed(seed)
+        if seed is not None:
+            self._np_random, _ = seeding.np_random(int(seed))
         options = options or {}
         case = options.get("case", self.default_case if self.mode is Mode.REPLAY else None)
-        self._ep.reset(seed, case)
+        self._ep.reset(next_episode_seed(seed, self.np_random), case)
+        n_veh = self._ep.sim.scene.n_vehicles
+        if self.state_space.shape != (4 * n_veh,):
+            self.state_space = state_space(n_veh)
         self.agents = list(AGENTS)
         obs = {a: self._ep.observe(a) for a in self.agents}
         infos = {a: {"reward_terms": dict.fromkeys(REWARD_TERMS, 0.0), "event": ""} for a in self.agents}
@@ -690,5 +745,15 @@ class RampMergeParallelEnv(_EnvExtras, ParallelEnv):
         render.close_human()
 
     def state(self) -> NDArray[np.float64]:
-        """Global state: ``(V, 4)`` kinematics of every vehicle, flattened."""
+        """Global state: ``(V, 4)`` kinematics of every vehicle, flattened (in :attr:`state_space`)."""
         return self.sim_state.scene.kinematics()[0].ravel()
+
+
+def parallel_env(**kwargs: Any) -> RampMergeParallelEnv:
+    """PettingZoo-style factory: ``RampMergeParallelEnv(**kwargs)``."""
+    return RampMergeParallelEnv(**kwargs)
+
+
+def env(**kwargs: Any) -> AECEnv:
+    """PettingZoo-style factory: the AEC conversion of ``RampMergeParallelEnv(**kwargs)``."""
+    return parallel_to_aec(RampMergeParallelEnv(**kwargs))

@@ -14,7 +14,8 @@ reward 0 and ``terminated = truncated = False``.
 
 Seeding: ``reset(seed=s)`` seeds a generator that draws every scenario seed (initial and
 autoreset ones) and another for the per-step random innovations; the same seed and actions give
-bit-identical trajectories.
+bit-identical trajectories. It also re-seeds :attr:`np_random`, from which a ``reset()`` without
+a seed draws its seed ``s`` (:mod:`merge_env.envs.seeding`), so seeded runs stay reproducible.
 
 Performance: with the numba kernels a step is one call of
 :func:`merge_env.sim.kernels.vector_step_kernel` (action checks, driver models, dynamics, autoreset,
@@ -64,6 +65,7 @@ from merge_env.envs.parallel_env import (
     observe,
     reward_terms,
 )
+from merge_env.envs.seeding import check_seed, next_episode_seed
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverParams, DriverPreset, get_preset
 from merge_env.sim.dynamics import DynamicsParams, collisions_of, off_road, ramp_end_reached
@@ -376,8 +378,14 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        """Reset every scenario; returns ``(obs (num_envs, 35), infos)``."""
-        ss = np.random.SeedSequence(seed)
+        """Reset every scenario; returns ``(obs (num_envs, 35), infos)``.
+
+        ``seed`` re-seeds :attr:`np_random` and starts the scenarios of that seed; without it
+        the seed is drawn from :attr:`np_random` (:mod:`merge_env.envs.seeding`).
+        """
+        check_seed(seed)
+        super().reset(seed=seed)
+        ss = np.random.SeedSequence(next_episode_seed(seed, self.np_random))
         a, b = ss.spawn(2)
         self._seed_rng = np.random.default_rng(a)
         self._pool = None

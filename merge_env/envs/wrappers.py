@@ -38,7 +38,7 @@ def _scene_source(env: gym.Env) -> Any:
     )
 
 
-class WhatIfObservation(gym.ObservationWrapper):
+class WhatIfObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """Append what-if reaction probabilities ``(K * M,)`` to the host's observation.
 
     For a :class:`gymnasium.spaces.Box` observation space the probabilities are concatenated to
@@ -66,7 +66,9 @@ class WhatIfObservation(gym.ObservationWrapper):
         n_patterns: int | None = None,
         proto_cfg: Any = None,
     ) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, predictor=predictor, plan_kinds=plan_kinds,
+                                                 n_patterns=n_patterns, proto_cfg=proto_cfg)
+        gym.ObservationWrapper.__init__(self, env)
         self._source = _scene_source(env)
         self.predictor = predictor
         self.plan_kinds = tuple(plan_kinds)

@@ -3,10 +3,17 @@ import types
 
 import numpy as np
 import pytest
-from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
+from pettingzoo.test import (
+    api_test,
+    max_cycles_test,
+    parallel_api_test,
+    parallel_seed_test,
+    state_test,
+)
 from pettingzoo.utils.conversions import parallel_to_aec
 
 import merge_env
+from merge_env.envs import parallel_env as parallel_env_module
 from merge_env.envs.parallel_env import OBS_DIM, RampMergeParallelEnv
 from merge_env.sim.simulator import simulate_case
 
@@ -30,6 +37,30 @@ def test_pettingzoo_api_tests():
     parallel_api_test(merge_env.RampMergeParallelEnv(), num_cycles=150)
     parallel_seed_test(lambda: RampMergeParallelEnv(), num_cycles=100)
     api_test(parallel_to_aec(RampMergeParallelEnv()), num_cycles=100)
+
+
+def test_pettingzoo_state_and_max_cycles_tests():
+    state_test(parallel_env_module.env(), parallel_env_module.parallel_env(), num_cycles=60)
+    max_cycles_test(parallel_env_module)  # the module's env() / parallel_env(max_cycles=...)
+
+
+def test_state_space_follows_the_replayed_case(case):
+    env = RampMergeParallelEnv(mode="replay", case=case)
+    n_veh = 3 + len(case.others)
+    assert env.state_space.shape == (4 * n_veh,)
+    env.reset(seed=0)
+    assert env.state_space.contains(env.state())
+
+
+def test_max_steps_is_a_deprecated_alias_of_max_cycles():
+    with pytest.warns(DeprecationWarning, match="max_cycles"):
+        old = RampMergeParallelEnv(max_steps=3)
+    assert old.max_cycles == 3
+    for env in (old, RampMergeParallelEnv(max_cycles=3)):
+        env.reset(seed=0)
+        for _ in range(3):
+            _, _, term, trunc, _ = env.step({a: env.action_space(a).sample() * 0 for a in env.agents})
+        assert trunc == {"host": True, "target": True} and not any(term.values())
 
 
 def test_meta_actions_api():
