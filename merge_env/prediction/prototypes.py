@@ -77,6 +77,7 @@ __all__ = [
     "DEFAULT_PLAN_KINDS",
     "DEFAULT_PROTOTYPE_CONFIG",
     "HOST_PLAN_KINDS",
+    "HostPlanBatch",
     "HostPlanKind",
     "HostPlans",
     "PatternKind",
@@ -92,6 +93,7 @@ __all__ = [
     "initial_accel",
     "kinematics",
     "make_host_plans",
+    "make_host_plans_batch",
     "pattern_targets",
     "plan_order",
     "solve_longitudinal",
@@ -1098,93 +1100,172 @@ def make_host_plans(
     Raises:
         ValueError: wrong shapes, an unknown or repeated kind, or no kind.
     """
-    cfg = _HOST_CFG if cfg is None else cfg
     hist = np.asarray(history, dtype=np.float64)
     dims_a = np.asarray(dims, dtype=np.float64)
     if hist.ndim != 3 or hist.shape[0] != 3 or hist.shape[2] != 4:
         raise ValueError(f"history: expected shape (3, H1, 4), got {hist.shape}")
     if dims_a.shape != (3, 2):
         raise ValueError(f"dims: expected shape (3, 2), got {dims_a.shape}")
+    batch = make_host_plans_batch(
+        hist[None], dims_a[None], road, kinds, time, lane_change_duration=lane_change_duration,
+        gap=gap, min_accel=min_accel, cfg=cfg, lc_gap=lc_gap, lc_time_gap=lc_time_gap,
+    )  # fmt: skip
+    return batch.scene(0)
+
+
+@dataclass(frozen=True, eq=False)
+class HostPlanBatch:
+    """The candidate host plans of ``N`` scenes at once (:func:`make_host_plans_batch`).
+
+    Attributes:
+        plans: ``(N, K, T, 2)`` host front ``(x, y)`` at frames ``k+1..k+T`` of each scene [m].
+        kinds: the ``K`` :class:`PlanKind` of the plan axis, least to most progressive.
+    """
+
+    plans: NDArray[np.float64]
+    kinds: tuple[PlanKind, ...]
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.plans, dtype=np.float64)
+        if p.ndim != 4 or p.shape[3] != 2 or p.shape[1] != len(self.kinds):
+            raise ValueError(f"HostPlanBatch.plans: expected (N, {len(self.kinds)}, T, 2), got {p.shape}")
+        if [self.kinds[i] for i in plan_order(self.kinds)] != list(self.kinds):
+            raise ValueError(f"HostPlanBatch.kinds: must be least to most progressive, got {self.kinds}")
+        object.__setattr__(self, "plans", p)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The plan names (the :class:`PlanKind` values) along the plan axis."""
+        return tuple(k.value for k in self.kinds)
+
+    def __len__(self) -> int:
+        return self.plans.shape[0]
+
+    def scene(self, i: int) -> HostPlans:
+        """The plans of scene ``i`` as :class:`HostPlans`."""
+        return HostPlans(self.plans[i], self.kinds)
+
+
+def make_host_plans_batch(
+    histories: ArrayLike,
+    dims: ArrayLike,
+    road: RoadGeometry,
+    kinds: Sequence[str | PlanKind] = DEFAULT_PLAN_KINDS,
+    time: TimeConfig = DEFAULT_TIME,
+    *,
+    lane_change_duration: float = 3.0,
+    gap: float = 2.0,
+    min_accel: float = 0.6,
+    cfg: PrototypeConfig | None = None,
+    lc_gap: float = 2.0,
+    lc_time_gap: float = 0.5,
+) -> HostPlanBatch:
+    """:func:`make_host_plans` for ``N`` scenes at once (vectorised over the scenes; one batched
+    longitudinal solve for all ``N K`` plans). Scene ``i`` gets the plans that
+    :func:`make_host_plans` gives for ``histories[i], dims[i]`` (identical where the closed form
+    solves the plan; within OSQP's tolerance where it falls back to OSQP, whose warm start
+    depends on the previous solve).
+
+    Args:
+        histories: ``(N, 3, H1, 4)`` host/target/front states of each scene (current frame last).
+        dims: ``(N, 3, 2)`` body ``(length, width)`` of host, target, front [m].
+        road, kinds, time, lane_change_duration, gap, min_accel, cfg, lc_gap, lc_time_gap: as
+            for :func:`make_host_plans`.
+
+    Returns:
+        :class:`HostPlanBatch`: plans ``(N, K, T, 2)`` and their kinds (least to most progressive).
+
+    Raises:
+        ValueError: wrong shapes, an unknown or repeated kind, or no kind.
+    """
+    cfg = _HOST_CFG if cfg is None else cfg
+    hist = np.asarray(histories, dtype=np.float64)
+    dims_a = np.asarray(dims, dtype=np.float64)
+    if hist.ndim != 4 or hist.shape[1] != 3 or hist.shape[3] != 4:
+        raise ValueError(f"histories: expected shape (N, 3, H1, 4), got {hist.shape}")
+    n = hist.shape[0]
+    if dims_a.shape != (n, 3, 2):
+        raise ValueError(f"dims: expected shape ({n}, 3, 2), got {dims_a.shape}")
     kinds = list(kinds)
     if not kinds:
         raise ValueError("kinds: needs at least one plan kind")
     kinds_e = [PlanKind(kinds[i]) for i in plan_order(kinds)]
     t, dt = time.horizon_steps, float(time.dt)
     steps = np.arange(1, t + 1) * dt
-    (hx, hy, hv, ha), (tx, _, tv, _) = hist[Role.HOST, -1], hist[Role.TARGET, -1]
-    fx, fv = hist[Role.FRONT, -1, 0], max(float(hist[Role.FRONT, -1, 2]), 0.0)
-    hv = float(np.clip(hv, cfg.v_min, cfg.v_max))
-    lh, lt, lf = dims_a[Role.HOST, 0], dims_a[Role.TARGET, 0], dims_a[Role.FRONT, 0]
+    now = hist[:, :, -1]  # (N, 3, 4)
+    hx, hy, hv, ha = (now[:, Role.HOST, j] for j in range(4))
+    tx, tv = now[:, Role.TARGET, 0], now[:, Role.TARGET, 2]
+    fx, fv = now[:, Role.FRONT, 0], np.maximum(now[:, Role.FRONT, 2], 0.0)
+    hv = np.clip(hv, cfg.v_min, cfg.v_max)
+    lh, lt, lf = dims_a[:, Role.HOST, 0], dims_a[:, Role.TARGET, 0], dims_a[:, Role.FRONT, 0]
     th = t * dt
     tx_end = tx + tv * th  # target extrapolated at CV
     fx_end = fx + fv * th  # front extrapolated at CV
+    tv_c = np.maximum(tv, 0.0)
     y_merge = float(road.lane_center(road.merge_lane))
     y_ramp = float(road.lane_center(road.ramp_lane))
     k_n = len(kinds_e)
-    beta = np.zeros(k_n)
-    ys = np.empty((k_n, t))
+    beta = np.zeros((n, k_n))
+    ys = np.empty((n, k_n, t))
+    cv_end = hx + hv * th
     for i, kind in enumerate(kinds_e):
-        cv_end = hx + hv * th
         if kind is PlanKind.MERGE_AHEAD:
             # ahead of the target (its safe gap + gap), behind the front (the same); if the
             # target-front gap cannot hold both, the middle of it
-            want = max(
-                tx_end + lh + gap + lc_gap + lc_time_gap * max(tv, 0.0) - cv_end,
-                0.5 * min_accel * th**2,
-            )
+            want = np.maximum(tx_end + lh + gap + lc_gap + lc_time_gap * tv_c - cv_end,
+                              0.5 * min_accel * th**2)
             cap = fx_end - lf - gap - lc_gap - lc_time_gap * fv - cv_end
-            beta[i] = want if want <= cap else 0.5 * (want + cap)
-            ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)  # timed below
+            beta[:, i] = np.where(want <= cap, want, 0.5 * (want + cap))
+            # (the lateral profile is timed below)
         elif kind is PlanKind.MERGE_BEHIND:
             # behind the target (slowing down by min_accel unless it is already clear ahead)
             # (with the target already clear ahead: follow it, speeding up by up to min_accel)
-            aim = gap + lc_gap + lc_time_gap * max(tv, 0.0)
+            aim = gap + lc_gap + lc_time_gap * tv_c
             clear = (tx - lt) - hx >= aim
             bound = 0.5 * min_accel * th**2
-            beta[i] = min(tx_end - lt - aim - cv_end, bound if clear else -bound)
-            ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)  # timed below
+            beta[:, i] = np.minimum(tx_end - lt - aim - cv_end, np.where(clear, bound, -bound))
         elif kind is PlanKind.WAIT:
-            beta[i] = 0.0
-            ys[i] = np.full(t, hy)
+            ys[:, i] = hy[:, None]
         elif kind is PlanKind.ABORT:
-            beta[i] = -np.inf  # replaced by the reachable minimum below
-            ys[i] = _lane_change(hy, max(hy, y_ramp), 0.0, lane_change_duration, steps)
+            beta[:, i] = -np.inf  # replaced by the reachable minimum below
+            ys[:, i] = _lane_change(hy[:, None], np.maximum(hy, y_ramp)[:, None], 0.0,
+                                    lane_change_duration, steps)
         else:  # KEEP
-            beta[i] = 0.0
-            ys[i] = _lane_change(hy, y_merge, 0.0, lane_change_duration, steps)
-    v0 = np.full(k_n, hv)
-    a0 = np.full(k_n, float(np.clip(ha, cfg.a_min, cfg.a_max)))
+            ys[:, i] = _lane_change(hy[:, None], y_merge, 0.0, lane_change_duration, steps)
+    v0 = np.repeat(hv, k_n)
+    a0 = np.repeat(np.clip(ha, cfg.a_min, cfg.a_max), k_n)
+    beta = beta.reshape(-1)
     xi_lo, xi_hi = _extreme_profiles(v0, a0, cfg, t, dt)
     beta = np.clip(beta, cfg.reach_fraction * xi_lo[:, -1], cfg.reach_fraction * xi_hi[:, -1])
-    k_end = np.full(k_n, t)
-    b_lo, b_hi, b_ok = closed_form_band(v0, a0, k_end, np.full((k_n, t), np.inf), cfg, t, dt)
+    k_end = np.full(n * k_n, t)
+    b_lo, b_hi, b_ok = closed_form_band(v0, a0, k_end, np.full((n * k_n, t), np.inf), cfg, t, dt)
     beta = np.where(b_ok, np.clip(beta, b_lo, np.maximum(b_hi, b_lo)), beta)
     xi, _ = solve_longitudinal(v0, a0, k_end, beta, None, cfg, t, dt)
-    xs = hx + hv * steps[None, :] + xi
+    xs = hx[:, None, None] + hv[:, None, None] * steps + xi.reshape(n, k_n, t)
     for i, kind in enumerate(kinds_e):
         if kind in (PlanKind.MERGE_AHEAD, PlanKind.MERGE_BEHIND):
-            ys[i] = _timed_lane_change(
-                xs[i], hx, hv, hy, y_merge, tx, tv, fx, fv, lh, lt, lf, dims_a[Role.HOST, 1], road,
-                ahead=kind is PlanKind.MERGE_AHEAD, duration=lane_change_duration,
+            ys[:, i] = _timed_lane_change(
+                xs[:, i], hx, hv, hy, y_merge, tx, tv_c, fx, fv, lh, lt, lf, dims_a[:, Role.HOST, 1],
+                road, ahead=kind is PlanKind.MERGE_AHEAD, duration=lane_change_duration,
                 steps=steps, lc_gap=lc_gap, lc_time_gap=lc_time_gap,
             )  # fmt: skip
-    return HostPlans(np.stack([xs, ys], axis=-1), tuple(kinds_e))
+    return HostPlanBatch(np.stack([xs, ys], axis=-1), tuple(kinds_e))
 
 
 def _timed_lane_change(
     xs: NDArray[np.float64],
-    hx: float,
-    hv: float,
-    hy: float,
+    hx: NDArray[np.float64],
+    hv: NDArray[np.float64],
+    hy: NDArray[np.float64],
     y_merge: float,
-    tx: float,
-    tv: float,
-    fx: float,
-    fv: float,
-    lh: float,
-    lt: float,
-    lf: float,
-    wh: float,
+    tx: NDArray[np.float64],
+    tv_c: NDArray[np.float64],
+    fx: NDArray[np.float64],
+    fv: NDArray[np.float64],
+    lh: NDArray[np.float64],
+    lt: NDArray[np.float64],
+    lf: NDArray[np.float64],
+    wh: NDArray[np.float64],
     road: RoadGeometry,
     *,
     ahead: bool,
@@ -1193,25 +1274,26 @@ def _timed_lane_change(
     lc_gap: float,
     lc_time_gap: float,
 ) -> NDArray[np.float64]:
-    """Lateral profile ``(T,)`` of a merge plan whose lane change starts at the earliest step
-    that keeps the safe gaps to the constant-speed target (and, merging ahead of it, to the
-    constant-speed front vehicle) while the body overlaps the merge lane (see
-    :func:`make_host_plans`); constant ``hy`` if no start within the horizon does."""
+    """Lateral profiles ``(N, T)`` of ``N`` scenes' merge plans ``xs (N, T)``: each lane change
+    starts at the earliest step that keeps the safe gaps to the constant-speed target (speed
+    ``tv_c >= 0``; and, merging ahead of it, to the constant-speed front vehicle) while the body
+    overlaps the merge lane (see :func:`make_host_plans`); constant ``hy`` if no start within
+    the horizon does. The other arguments are ``(N,)`` per scene."""
     dt = float(steps[0])
     starts = np.concatenate([[0.0], steps])  # candidate start times (S,)
-    y = _lane_change(hy, y_merge, starts[:, None], duration, steps[None, :])  # (S, T)
-    over = road.body_overlaps_lane(xs[None, :], y, lh, wh, road.merge_lane)
-    tv_c = max(tv, 0.0)
-    t_front = tx + tv_c * steps
-    vh = np.diff(np.concatenate([[hx], xs])) / dt
+    y = _lane_change(hy[:, None, None], y_merge, starts[None, :, None], duration,
+                     steps[None, None, :])  # (N, S, T)
+    over = road.body_overlaps_lane(xs[:, None, :], y, lh[:, None, None], wh[:, None, None],
+                                   road.merge_lane)
+    t_front = tx[:, None] + tv_c[:, None] * steps
+    vh = np.diff(np.concatenate([hx[:, None], xs], axis=1), axis=1) / dt
     need_h = lc_gap + lc_time_gap * np.maximum(vh, 0.0)  # the host is the rear vehicle
     if ahead:  # host rear ahead of the target's front, host front behind the front's rear
-        f_rear = fx + fv * steps - lf
-        short = ((xs - lh) - t_front < lc_gap + lc_time_gap * tv_c) | (f_rear - xs < need_h)
+        f_rear = fx[:, None] + fv[:, None] * steps - lf[:, None]
+        short = (((xs - lh[:, None]) - t_front < lc_gap + lc_time_gap * tv_c[:, None])
+                 | (f_rear - xs < need_h))
     else:  # host front behind the target's rear
-        short = (t_front - lt) - xs < need_h
-    bad = over & short[None, :]
-    ok = ~bad.any(axis=1)
-    if not ok.any():
-        return np.full(steps.shape[0], hy)
-    return y[int(np.argmax(ok))]
+        short = (t_front - lt[:, None]) - xs < need_h
+    ok = ~(over & short[:, None, :]).any(axis=2)  # (N, S)
+    first = y[np.arange(y.shape[0]), np.argmax(ok, axis=1)]
+    return np.where(ok.any(axis=1)[:, None], first, hy[:, None])

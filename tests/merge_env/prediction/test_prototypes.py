@@ -11,6 +11,7 @@ from merge_env.prediction.prototypes import (
     DEFAULT_PLAN_KINDS,
     DEFAULT_PROTOTYPE_CONFIG,
     HOST_PLAN_KINDS,
+    HostPlanBatch,
     HostPlans,
     PatternKind,
     PatternSpec,
@@ -20,6 +21,7 @@ from merge_env.prediction.prototypes import (
     build_prototypes,
     kinematics,
     make_host_plans,
+    make_host_plans_batch,
     solve_longitudinal,
 )
 from merge_env.road import RoadGeometry
@@ -235,6 +237,31 @@ def test_host_plans_carry_their_names_in_one_order():
     with pytest.raises(ValueError, match="no 'keep' plan"):
         make_host_plans(hist[0], dims[0], ROAD).index("keep")
     assert not hp.plans.flags.writeable
+
+
+def test_make_host_plans_batch_equals_one_scene_at_a_time():
+    """Each scene of a batch gets the plans it gets alone, whatever the other scenes are (a
+    merge-ahead scene with the front far ahead, a crowded one, random ones)."""
+    hist, dims, _ = random_states(12, seed=7)
+    hist[0, 2, :, 0] += 200.0
+    hist[1, 1, :, 0] = hist[1, 0, :, 0] + 1.0  # target beside the host
+    batch = make_host_plans_batch(hist, dims, ROAD, kinds=("merge_ahead", "wait", "abort", "keep",
+                                                            "merge_behind"))
+    assert isinstance(batch, HostPlanBatch) and len(batch) == 12
+    assert batch.names == ("abort", "wait", "merge_behind", "keep", "merge_ahead")
+    assert batch.plans.shape == (12, 5, DEFAULT_TIME.horizon_steps, 2)
+    for i in range(12):
+        alone = make_host_plans(hist[i], dims[i], ROAD, kinds=HOST_PLAN_KINDS)
+        np.testing.assert_array_equal(batch.plans[i], alone.plans)
+        assert batch.scene(i).names == alone.names
+    rev = make_host_plans_batch(hist[::-1], dims[::-1], ROAD, kinds=HOST_PLAN_KINDS)
+    np.testing.assert_array_equal(rev.plans, batch.plans[::-1])
+    with pytest.raises(ValueError, match="histories"):
+        make_host_plans_batch(hist[0], dims[0], ROAD)
+    with pytest.raises(ValueError, match="dims"):
+        make_host_plans_batch(hist, dims[:3], ROAD)
+    with pytest.raises(ValueError, match="least to most progressive"):
+        HostPlanBatch(batch.plans[:, ::-1], tuple(reversed(batch.kinds)))
 
 
 def _plan_scene(host_x, host_v, target_x, target_v, front_x, front_v):
