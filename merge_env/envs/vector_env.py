@@ -7,7 +7,12 @@ scenarios advance together through :func:`merge_env.sim.simulator.sim_step`.
 
 Autoreset follows Gymnasium's default ``NEXT_STEP`` mode: the step after a sub-environment
 terminated or truncated resets it (its action is ignored) and returns its first observation with
-reward 0 and ``terminated = truncated = False``.
+reward 0 and ``terminated = truncated = False``. With ``autoreset_mode="same_step"``
+(``AutoresetMode.SAME_STEP``) a sub-environment that ends is reset at the end of that same step:
+the step returns its new episode's first observation, and its last one in
+``infos["final_obs"]`` (``(num_envs, 35)``, valid where ``infos["_final_obs"]``); ``reward``,
+``terminated``, ``truncated``, ``event`` and ``reward_terms`` are those of the step that ended
+it (what stable-baselines3 expects; :class:`merge_env.envs.sb3.SB3VecEnv` uses this mode).
 
 ``infos`` holds ``"event"``: ``(num_envs,)`` int8 codes (:data:`EVENTS`: 0 none, 1 collision,
 2 off_road, 3 ramp_end, 4 merged) and ``"reward_terms"``: ``{name: (num_envs,)}``.
@@ -250,6 +255,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         num_envs: number of scenarios ``B``.
         preset: driver preset. road: geometry (default: the preset's). time: time config.
         max_steps: truncation limit per episode [steps]. dyn: physical limits.
+        autoreset_mode: ``"next_step"`` (default) or ``"same_step"`` (see the module docstring).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP,
@@ -263,7 +269,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         time: TimeConfig = DEFAULT_TIME,
         max_steps: int = 300,
         dyn: DynamicsParams | None = None,
+        autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
     ) -> None:
+        self.autoreset_mode = autoreset_mode
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs: must be a positive int, got {num_envs!r}")
         if not isinstance(max_steps, int) or max_steps < 1:
@@ -293,6 +301,25 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._pool_pos = 0
         self._pool_size = 256
         self._full: NDArray[np.float64] | None = None
+
+    @property
+    def autoreset_mode(self) -> AutoresetMode:
+        """``NEXT_STEP`` or ``SAME_STEP`` (settable, as the enum, its value or ``"next_step"`` /
+        ``"same_step"``; also ``metadata["autoreset_mode"]``)."""
+        return self.metadata["autoreset_mode"]
+
+    @autoreset_mode.setter
+    def autoreset_mode(self, value: str | AutoresetMode) -> None:
+        names = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
+        try:
+            mode = names.get(value, None) if isinstance(value, str) else None
+            mode = mode or AutoresetMode(value)
+        except ValueError:
+            mode = None
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(f"autoreset_mode: must be 'next_step' or 'same_step', got {value!r}")
+        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        self._same_step = mode is AutoresetMode.SAME_STEP
 
     def _draw(self, n: int) -> tuple[SimState, SimParams, NDArray[np.int64]]:
         """The next ``n`` scenarios of the seed stream, as rows ``idx`` of a sampled batch.
@@ -442,7 +469,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
 
     def step(self, actions: Any) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_],
                                          NDArray[np.bool_], dict[str, Any]]:
-        """Step every scenario with host actions ``(num_envs, 2)``; autoreset on the next step."""
+        """Step every scenario with host actions ``(num_envs, 2)`` (autoreset: see the module docstring)."""
         if self._sim is None and not self._fast:
             raise RuntimeError("call reset() first")
         act = np.asarray(actions, dtype=np.float64)
@@ -450,7 +477,17 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         if act.shape != (B, 2):
             raise ValueError(f"actions: expected shape ({B}, 2), got {act.shape}")
         if self._fast:
-            return self._step_kernel(np.ascontiguousarray(act))
+            out = self._step_kernel(np.ascontiguousarray(act))
+        else:
+            out = self._step_numpy(act)
+        if self._same_step:
+            return self._reset_ended(*out)
+        return out
+
+    def _step_numpy(self, act: NDArray[np.float64]) -> tuple[
+            NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+        """:meth:`step` through the numpy reference path."""
+        B = self.num_envs
         if not np.isfinite(act).all():
             bad = int(np.argwhere(~np.isfinite(act))[0, 0])
             raise ValueError(f"actions: non-finite value for sub-environment {bad}")
@@ -504,6 +541,43 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._sim = sim
         self._needs_reset = terminated | truncated
         return self._obs(), reward, terminated, truncated, {"event": event, "reward_terms": terms}
+
+    def _reset_ended(self, obs: NDArray[np.float32], reward: NDArray[np.float64],
+                     terminated: NDArray[np.bool_], truncated: NDArray[np.bool_], infos: dict[str, Any]
+                     ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_],
+                                NDArray[np.bool_], dict[str, Any]]:
+        """``SAME_STEP`` autoreset: reset the scenarios that just ended, now (the same scenarios
+        of the seed stream, in the same order, as ``NEXT_STEP`` would on the next step)."""
+        ended = terminated | truncated
+        infos["final_obs"] = obs.copy()
+        infos["_final_obs"] = ended
+        rs = np.flatnonzero(ended)
+        if not rs.size:
+            return obs, reward, terminated, truncated, infos
+        if self._fast:
+            bf = self._buf
+            pool, src0 = self._draw_packed(rs.size)
+            t, kin, dflt, dint, dsm, forced, _ = bf["state"]
+            _kernels().vector_reset_kernel(
+                ended, src0, t, kin, dflt, dint, dsm, forced, bf["length"], bf["width"],
+                bf["present"], bf["pf"], bf["pb"], bf["pi"], bf["pl"], bf["om"], bf["ext_f"],
+                bf["ext_i"], *pool)
+            om, ef = bf["om"], bf["ext_f"]
+            ph = om[rs, None] * (t[rs] * self.time.dt)[:, None] + ef[rs, 2:]
+            bf["ph"][rs] = ph
+            if bf["trig"]:  # the kernel computes the next step's cos / sin: update those rows
+                bf["cph"][rs], bf["sph"][rs] = np.cos(ph), np.sin(ph)
+            bf["n_end"] = 0
+            obs[rs] = _kernels().observe_kernel(
+                kin[0, rs], kin[1, rs], kin[2, rs], kin[3, rs], kin[4, rs], bf["present"][rs],
+                HOST, TARGET, t[rs] / self.max_steps, OBS_LOW64, OBS_HIGH64, bf["consts"])
+        else:
+            src_sim, src_params, src = self._draw(rs.size)
+            self._sim, self._params = _splice_fresh(self._sim, self._params, src_sim, src_params,
+                                                    src, rs)
+            obs = self._obs()
+        self._needs_reset = np.zeros(self.num_envs, bool)
+        return obs, reward, terminated, truncated, infos
 
     def _step_kernel(self, act: NDArray[np.float64]) -> tuple[
             NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:

@@ -46,6 +46,7 @@ __all__ = [
     "roll_events_kernel",
     "sim_step_kernel",
     "vector_outputs_kernel",
+    "vector_reset_kernel",
     "vector_step_kernel",
     "vector_step_kernel_parallel",
 ]
@@ -889,6 +890,12 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
                                  width, present, om, ext_f, max_steps, low, high, c, col, offr, rend,
                                  ttc, terms, reward, event, term, trunc, obs, ph_n, trig, cph, sph)
     return 0, 0, terms, reward, event, term, trunc, obs, ends.sum()
+
+
+vector_reset_kernel = _vector_reset
+"""The autoreset writes of :func:`_vector_step` on their own: rows ``src0, src0 + 1, ...`` of the
+pool ``q_*`` into the rows flagged in ``need`` of a state and its episode arrays, in place (for
+:class:`merge_env.envs.vector_env.RampMergeVectorEnv`'s ``SAME_STEP`` autoreset)."""
 
 
 def _named(fn: Any, name: str) -> Any:

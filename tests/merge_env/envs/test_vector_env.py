@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from gymnasium.vector import AutoresetMode
 
 from merge_env.envs.vector_env import EVENTS, RampMergeVectorEnv
 
@@ -64,3 +65,45 @@ def test_bad_actions_raise():
         env.step(np.array([[0.0, 0.0], [5.0, 0.0]]))
     with pytest.raises(ValueError, match="num_envs"):
         RampMergeVectorEnv(0)
+
+
+_SAME_STEP_RUN = """
+import sys, numpy as np
+from merge_env.envs.vector_env import RampMergeVectorEnv
+env = RampMergeVectorEnv(8, max_steps=7, autoreset_mode="same_step")
+obs, _ = env.reset(seed=2)
+out, fin = [obs], []
+for k in range(20):
+    obs, r, te, tr, info = env.step(np.tile([0.6, -0.4], (8, 1)))
+    out.append(obs)
+    fin.append(np.where(info["_final_obs"][:, None], info["final_obs"], 0.0))
+np.savez(sys.argv[1], obs=np.array(out), fin=np.array(fin))
+"""
+
+
+def test_same_step_autoreset_identical_on_kernel_and_numpy_paths(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    res = {}
+    for flag in ("1", "0"):
+        path = tmp_path / f"run{flag}.npz"
+        subprocess.run([sys.executable, "-c", _SAME_STEP_RUN, str(path)], check=True,
+                       env={**os.environ, "MERGEBENCH_NUMBA": flag})
+        res[flag] = np.load(path)
+    for key in ("obs", "fin"):
+        np.testing.assert_array_equal(res["1"][key], res["0"][key])
+    assert (res["1"]["fin"] != 0).any()  # episodes did end (time limit 7 in 20 steps)
+
+
+def test_same_step_autoreset_mode():
+    env = RampMergeVectorEnv(3, max_steps=4, autoreset_mode="same_step")
+    assert env.metadata["autoreset_mode"] is AutoresetMode.SAME_STEP is env.autoreset_mode
+    env.reset(seed=0)
+    for _ in range(4):
+        obs, _r, term, trunc, info = env.step(np.zeros((3, 2)))
+    assert (term | trunc).all() and info["_final_obs"].all()
+    assert (obs[:, 34] == 0).all() and (info["final_obs"][:, 34] == 1).all()  # elapsed fraction
+    with pytest.raises(ValueError, match="autoreset_mode"):
+        RampMergeVectorEnv(3, autoreset_mode="disabled")
