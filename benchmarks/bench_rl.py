@@ -1,17 +1,23 @@
-"""PPO wall time: mergebench's reaction-probability host env vs highway-env's ``merge-v0``.
+"""SB3 PPO throughput on mergebench's envs against highway-env's ``merge-v0``, in one run.
 
-    python benchmarks/bench_rl.py [--steps 2048] [--hw-steps 200] [--predictor uniform]
+    python benchmarks/bench_rl.py [--steps 2048] [--hw-steps 200] [--n-envs 64] [--json out.json]
 
-Trains stable-baselines3 PPO (MlpPolicy 64x64, CPU, 1 thread, 4 epochs; minibatch 64 (or
-``--batch-size``) on mergebench's roll-outs of 1,024 steps, 64 on highway-env's of 128) for ``--steps`` environment steps
-on :func:`eval.rl.make_vec_env` (``--n-envs`` episodes batched: one simulator step and one
-what-if query for all; ``--n-envs 1``: the single env :func:`eval.rl.make_env` with the what-if
-observation wrapper; one step = one decision: pick a candidate plan, follow it 0.5 s;
-observation = 8 state features + the predictor's reaction probabilities of every plan), and for
-``--hw-steps`` steps on highway-env's ``merge-v0`` (one step = one 1 s policy decision, 15
-simulation steps), in the same run. Prints both rates and the wall time for 100,000 steps,
-**extrapolated** linearly from the measured steps unless ``--steps 100000`` is given (the
-target is under 3 minutes; the issue quotes about 23 minutes for merge-v0 on this machine).
+Trains stable-baselines3 PPO (MlpPolicy 64x64, CPU, 1 torch thread, 4 epochs, minibatch 64,
+roll-outs of 1,024 steps over all envs; highway-env: 128) and times ``learn`` (after an untimed
+warm-up that compiles the numba kernels) on:
+
+* ``adapter``: :class:`merge_env.sb3.SB3VecEnv` over ``RampMergeVectorEnv(--n-envs)`` (the
+  continuous host task, all envs in one batched step);
+* ``sb3_make_vec_env``: SB3's own ``make_vec_env("mergebench/RampMerge-v0", n_envs=--n-envs)``
+  (a ``DummyVecEnv`` of Gymnasium envs, the same task one env at a time);
+* ``plan_choice``: :class:`eval.rl.PlanChoiceVecEnv` (``--n-envs`` decision-level episodes: pick
+  a candidate plan, follow it 0.5 s; observation = 8 state features + the ``--predictor``'s
+  reaction probabilities of every plan; batched plans and one what-if query per step);
+* ``highway``: highway-env ``merge-v0`` (one step = one 1 s policy decision, 15 simulation
+  steps; one env, as its simulation is per env anyway).
+
+Prints steps/s of each and the ratios to highway-env measured in this run (the machine is shared:
+compare ratios, not absolute rates); ``--json`` also writes them.
 """
 
 from __future__ import annotations
@@ -19,68 +25,74 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from typing import Any
+
+import gymnasium as gym
+import highway_env  # noqa: F401  (registers merge-v0)
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
+
+import merge_env
+from eval.closed_loop import train_predictor
+from eval.rl import PlanChoiceVecEnv
+from merge_env.envs.vector_env import RampMergeVectorEnv
+from merge_env.sb3 import SB3VecEnv
+
+ROLLOUT = 1024
 
 
-def _ppo_time(env, steps: int, n_steps: int, seed: int, batch_size: int = 64) -> float:
-    from stable_baselines3 import PPO
-
-    if hasattr(env, "num_envs"):
-        env.seed(seed)
-    else:
-        env.reset(seed=seed)
-    model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=batch_size, n_epochs=4,
+def _ppo_rate(env: Any, steps: int, rollout: int, seed: int) -> float:
+    """PPO steps per second of ``learn(steps)`` on ``env`` (after a one-roll-out warm-up)."""
+    n = getattr(env, "num_envs", 1)
+    n_steps = max(1, rollout // n)
+    model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=min(64, n_steps * n), n_epochs=4,
                 seed=seed, device="cpu", verbose=0, policy_kwargs={"net_arch": [64, 64]})
+    model.learn(total_timesteps=n_steps * n)  # warm-up: kernels compiled / loaded, caches filled
     t0 = time.perf_counter()
-    model.learn(total_timesteps=steps)
-    return time.perf_counter() - t0
+    model.learn(total_timesteps=steps, reset_num_timesteps=True)
+    return steps / (time.perf_counter() - t0)
 
 
 def main() -> None:
-    import torch
-
     torch.set_num_threads(1)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=2048, help="PPO steps on the mergebench env")
-    p.add_argument("--hw-steps", type=int, default=200, help="PPO steps on highway-env merge-v0 (0: skip)")
-    p.add_argument("--predictor", default="hmm", help="predictor of the reaction probabilities")
-    p.add_argument("--n-envs", type=int, default=64, help="batched envs (1: the single wrapped env)")
-    p.add_argument("--batch-size", type=int, default=64, help="PPO minibatch size on mergebench")
+    p.add_argument("--steps", type=int, default=2048, help="timed PPO steps on each mergebench env")
+    p.add_argument("--hw-steps", type=int, default=200, help="timed PPO steps on highway-env merge-v0")
+    p.add_argument("--n-envs", type=int, default=64, help="envs per vector env")
+    p.add_argument("--predictor", default="hmm", help="predictor of the plan-choice observations")
+    p.add_argument("--only", nargs="*", default=None,
+                   help="subset of: adapter sb3_make_vec_env plan_choice highway")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="also write the figures to this JSON file")
     a = p.parse_args()
-
-    from eval.closed_loop import train_predictor
-    from eval.rl import make_env, make_vec_env
-
-    pred = train_predictor(a.predictor, n_cases=20, seed=a.seed)
-    env = make_env(pred) if a.n_envs == 1 else make_vec_env(pred, a.n_envs)
-    n_steps = max(1, min(1024, a.steps) // a.n_envs)
-    t_ours = _ppo_time(env, a.steps, n_steps, a.seed, min(a.batch_size, n_steps * a.n_envs))
-    out = {"mergebench_steps": a.steps, "mergebench_wall_s": t_ours,
-           "mergebench_steps_per_s": a.steps / t_ours,
-           "mergebench_100k_s": 100_000 * t_ours / a.steps,
-           "mergebench_100k_extrapolated": a.steps < 100_000, "predictor": a.predictor}
-    kind = "PlanChoiceEnv+WhatIfObservation" if a.n_envs == 1 else f"PlanChoiceVecEnv x{a.n_envs}"
-    out["n_envs"] = a.n_envs
-    print(f"mergebench {kind} ({a.predictor}): {a.steps} PPO steps in "
-          f"{t_ours:.1f} s = {a.steps / t_ours:.1f} steps/s -> 100,000 steps: "
-          f"{out['mergebench_100k_s'] / 60:.1f} min" + (" (extrapolated)" if a.steps < 100_000 else ""))
-    if a.hw_steps > 0:
-        import gymnasium as gym
-        import highway_env  # noqa: F401  (registers the envs)
-
-        hw = gym.make("merge-v0")
-        t_hw = _ppo_time(hw, a.hw_steps, min(128, a.hw_steps), a.seed, min(64, a.hw_steps))
-        out.update(highway_steps=a.hw_steps, highway_wall_s=t_hw, highway_steps_per_s=a.hw_steps / t_hw,
-                   highway_100k_s=100_000 * t_hw / a.hw_steps)
-        print(f"highway-env merge-v0: {a.hw_steps} PPO steps in {t_hw:.1f} s = "
-              f"{a.hw_steps / t_hw:.1f} steps/s -> 100,000 steps: {out['highway_100k_s'] / 60:.1f} min "
-              "(extrapolated)")
-        out["speedup_vs_highway"] = out["highway_100k_s"] / out["mergebench_100k_s"]
-        print(f"ratio (highway-env time / mergebench time per step): {out['speedup_vs_highway']:.2f}x")
-    target = 180.0
-    print(f"target 100,000 steps < {target:.0f} s: "
-          f"{'met' if out['mergebench_100k_s'] < target else 'MISSED'} ({out['mergebench_100k_s']:.0f} s)")
+    which = a.only or ["adapter", "sb3_make_vec_env", "plan_choice", "highway"]
+    rates: dict[str, float] = {}
+    for name in which:
+        if name == "adapter":
+            rates[name] = _ppo_rate(SB3VecEnv(RampMergeVectorEnv(a.n_envs)), a.steps, ROLLOUT, a.seed)
+        elif name == "sb3_make_vec_env":
+            env = make_vec_env(merge_env.GYM_ENV_ID, n_envs=a.n_envs, seed=a.seed)
+            rates[name] = _ppo_rate(env, a.steps, ROLLOUT, a.seed)
+        elif name == "plan_choice":
+            pred = train_predictor(a.predictor, n_cases=20, seed=a.seed)
+            env = PlanChoiceVecEnv(pred, a.n_envs)
+            env.seed(a.seed)
+            rates[name] = _ppo_rate(env, a.steps, ROLLOUT, a.seed)
+        elif name == "highway":
+            rates[name] = _ppo_rate(gym.make("merge-v0"), a.hw_steps, min(128, a.hw_steps), a.seed)
+        else:
+            raise SystemExit(f"--only: unknown {name!r}")
+        print(f"{name:18s} {rates[name]:10.1f} PPO steps/s", flush=True)
+    out: dict[str, Any] = {"n_envs": a.n_envs, "steps": a.steps, "hw_steps": a.hw_steps,
+                           "predictor": a.predictor, "steps_per_s": rates}
+    if "highway" in rates:
+        out["x_highway"] = {k: v / rates["highway"] for k, v in rates.items() if k != "highway"}
+        for k, v in out["x_highway"].items():
+            print(f"{k:18s} {v:8.1f}x highway-env merge-v0 per PPO step")
+    if "adapter" in rates and "sb3_make_vec_env" in rates:
+        out["adapter_x_sb3_make_vec_env"] = rates["adapter"] / rates["sb3_make_vec_env"]
+        print(f"adapter / SB3 make_vec_env: {out['adapter_x_sb3_make_vec_env']:.1f}x")
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(out, fh, indent=2)

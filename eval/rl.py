@@ -27,22 +27,50 @@ host is committed, the agent's actions are ignored (``info["committed"]``).
 
 from __future__ import annotations
 
+import json
+import time
 from collections.abc import Sequence
 from dataclasses import fields, is_dataclass, replace
+from pathlib import Path
 from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
+import torch
 from gymnasium import spaces
 from numpy.typing import NDArray
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnv
+from tqdm.auto import tqdm
 
-from eval.closed_loop import _MERGE_PLANS, DEFAULT_PLAN_KINDS, ClosedLoopConfig, _history, _SimWorld
+from eval import planners as planner_registry
+from eval.closed_loop import (
+    _MERGE_PLANS,
+    DEFAULT_PLAN_KINDS,
+    ClosedLoopConfig,
+    _history,
+    _host_kin,
+    _override,
+    _SimWorld,
+    run_closed_loop,
+    train_predictor,
+)
 from eval.planners import Planner, PlannerObservation, WhatIfAnswer, order_plans
 from merge_env.config import DEFAULT_TIME, TimeConfig
+from merge_env.envs.render import render_frame
+from merge_env.envs.wrappers import WhatIfObservation
+from merge_env.prediction.prototypes import make_host_plans, make_host_plans_batch
+from merge_env.prediction.queries import build_queries
+from merge_env.prediction.whatif import what_if
+from merge_env.sim.drivers import get_preset
+from merge_env.sim.dynamics import collision_matrix, off_road, ramp_end_reached
+from merge_env.sim.simulator import sample_scenarios, sim_step
 
 __all__ = [
     "REWARDS",
     "PlanChoiceEnv",
+    "PlanChoiceVecEnv",
     "PolicyPlanner",
     "make_env",
     "make_vec_env",
@@ -134,8 +162,6 @@ class PlanChoiceEnv(gym.Env):
     @property
     def road(self) -> Any:
         if self._world is None:
-            from merge_env.sim.drivers import get_preset
-
             return get_preset(self.cfg.preset).road
         return self._world.road
 
@@ -176,8 +202,6 @@ class PlanChoiceEnv(gym.Env):
     def plans(self) -> tuple[NDArray[np.float64], tuple[str, ...]]:
         """The current candidate plans ``(K, T, 2)`` and names (least to most progressive),
         built once per step (cached until the scene moves on)."""
-        from merge_env.prediction.prototypes import make_host_plans
-
         key = (self._n_resets, len(self._log))
         if self._plans_key != key:
             hist, dims = self.scene_history()
@@ -221,8 +245,6 @@ class PlanChoiceEnv(gym.Env):
     def render(self) -> NDArray[np.uint8] | None:
         if self.render_mode != "rgb_array":
             return None
-        from merge_env.envs.render import render_frame
-
         w = self._require()
         return render_frame(w.sim.scene, w.road, t=w.k * self.cfg.time.dt)
 
@@ -235,9 +257,6 @@ def make_env(predictor: Any, **env_kwargs: Any) -> gym.Env:
     step, :meth:`PlanChoiceEnv.plans`), so the plans the probabilities describe are exactly the
     plans the action indexes.
     """
-    from merge_env.envs.wrappers import WhatIfObservation
-    from merge_env.prediction.whatif import what_if
-
     class _SharedPlansWhatIf(WhatIfObservation):
         def query(self) -> Any:
             base = self.env.unwrapped
@@ -274,8 +293,6 @@ class _BatchSim:
     (a scenario depends only on its own seed and innovations)."""
 
     def __init__(self, seeds: Sequence[int], cfg: ClosedLoopConfig) -> None:
-        from merge_env.sim.simulator import sample_scenarios
-
         self.cfg = cfg
         self.n = len(seeds)
         dt = cfg.time.dt
@@ -289,8 +306,6 @@ class _BatchSim:
         self.logs: list[list[NDArray[np.float64]]] = [[row] for row in self.sim.scene.kinematics()]
 
     def reset_one(self, i: int, seed: int) -> None:
-        from merge_env.sim.simulator import sample_scenarios
-
         sim1, par1, eps1 = sample_scenarios([int(seed)], self.cfg.preset, None, self.cfg.time,
                                             n_steps=self.n_eps)
         self.sim = _splice(self.sim, sim1, i, self.n)
@@ -300,14 +315,7 @@ class _BatchSim:
         self.k[i] = 0
         self.logs[i] = [sim1.scene.kinematics()[0]]
 
-    def dims(self, i: int) -> NDArray[np.float64]:
-        sc = self.sim.scene
-        return np.stack([sc.length[i, :3], sc.width[i, :3]], axis=-1)
-
     def step(self, host_xy: NDArray[np.float64]) -> None:
-        from eval.closed_loop import _host_kin, _override
-        from merge_env.sim.simulator import sim_step
-
         sc = self.sim.scene
         v_n = sc.n_vehicles
         mask = np.zeros((self.n, v_n), bool)
@@ -324,8 +332,6 @@ class _BatchSim:
         return self.sim.drivers.merge_step >= 0
 
     def terminal(self) -> list[str | None]:
-        from merge_env.sim.dynamics import collision_matrix, off_road, ramp_end_reached
-
         sc = self.sim.scene
         cm = collision_matrix(sc)
         col = cm[:, 0].any(axis=1) | cm[:, 1].any(axis=1)
@@ -333,154 +339,169 @@ class _BatchSim:
         return ["collision" if c else ("ramp_end" if b else None) for c, b in zip(col, bad)]
 
 
-def make_vec_env(predictor: Any, n_envs: int = 16, **env_kwargs: Any) -> Any:
+class PlanChoiceVecEnv(VecEnv):
     """A stable-baselines3 ``VecEnv`` of ``n_envs`` plan-choice episodes, natively batched: one
-    batched simulator step for all envs and **one batched what-if query** per env step
-    (``N * K`` queries through :func:`merge_env.prediction.queries.build_queries`, one ``predict_proba``).
+    batched simulator step for all envs, the candidate plans of every env in one
+    :func:`merge_env.prediction.prototypes.make_host_plans_batch` call and **one batched what-if
+    query** per env step (``N * K`` queries through :func:`merge_env.prediction.queries.build_queries`,
+    one ``predict_proba``).
 
     Observations, rewards, terminations and episodes are those of :func:`make_env` with the
     same seeds (env ``i`` seeded ``seed + i``, episode seeds drawn as
     :meth:`PlanChoiceEnv.reset` draws them); finished envs reset automatically (SB3 convention:
     ``info["terminal_observation"]``, ``info["TimeLimit.truncated"]``).
+
+    Args:
+        predictor: fitted reaction predictor (``predict_proba``; ``pattern_names_`` gives ``M``).
+        n_envs: number of episodes ``N`` stepped together.
+        **env_kwargs: :class:`PlanChoiceEnv` arguments (preset, decision interval, plan kinds,
+            time limit, time).
     """
-    from stable_baselines3.common.vec_env import VecEnv
 
-    from merge_env.prediction.prototypes import make_host_plans
-    from merge_env.prediction.queries import build_queries
+    def __init__(self, predictor: Any, n_envs: int = 16, **env_kwargs: Any) -> None:
+        if not isinstance(n_envs, int) or n_envs < 1:
+            raise ValueError(f"PlanChoiceVecEnv: n_envs must be an int >= 1, got {n_envs!r}")
+        proto = PlanChoiceEnv(**env_kwargs)
+        self.predictor = predictor
+        self.cfg, self.plan_kinds = proto.cfg, proto.plan_kinds
+        k_n = len(self.plan_kinds)
+        m = len(getattr(predictor, "pattern_names_", ()) or ()) or 4
+        low = np.concatenate([np.full(N_BASE, -5.0), np.zeros(k_n * m)]).astype(np.float32)
+        high = np.concatenate([np.full(N_BASE, 5.0), np.ones(k_n * m)]).astype(np.float32)
+        super().__init__(n_envs, spaces.Box(low, high, dtype=np.float32), proto.action_space)
+        self._rngs = [np.random.default_rng() for _ in range(n_envs)]
+        self._actions: NDArray[np.int64] | None = None
+        self._merge_plan = np.array([k in _MERGE_PLANS for k in self.plan_kinds])
+        self.world: _BatchSim | None = None
 
-    if n_envs < 1:
-        raise ValueError(f"make_vec_env: n_envs must be >= 1, got {n_envs}")
-    proto = PlanChoiceEnv(**env_kwargs)
-    cfg, kinds = proto.cfg, proto.plan_kinds
-    k_n = len(kinds)
-    m = len(getattr(predictor, "pattern_names_", ()) or ()) or 4
-    h = cfg.time.history_steps
+    def seed(self, seed: int | None = None) -> list[int | None]:
+        """Seed env ``i`` with ``seed + i`` (its episode seeds; ``None``: OS entropy)."""
+        n = self.num_envs
+        self._rngs = [np.random.default_rng(None if seed is None else seed + i) for i in range(n)]
+        return [None if seed is None else seed + i for i in range(n)]
 
-    class PlanChoiceVecEnv(VecEnv):
-        def __init__(self) -> None:
-            low = np.concatenate([np.full(N_BASE, -5.0), np.zeros(k_n * m)]).astype(np.float32)
-            high = np.concatenate([np.full(N_BASE, 5.0), np.ones(k_n * m)]).astype(np.float32)
-            super().__init__(n_envs, spaces.Box(low, high, dtype=np.float32), proto.action_space)
-            self._rngs = [np.random.default_rng() for _ in range(n_envs)]
-            self._actions: NDArray[np.int64] | None = None
-            self.world: _BatchSim | None = None
+    def _draw(self, i: int) -> int:
+        return int(self._rngs[i].integers(0, 2**31 - 1))
 
-        def seed(self, seed: int | None = None) -> list[int | None]:
-            self._rngs = [np.random.default_rng(None if seed is None else seed + i) for i in range(n_envs)]
-            return [None if seed is None else seed + i for i in range(n_envs)]
+    def _observe(self, idx: Sequence[int]) -> NDArray[np.float32]:
+        """Observations of envs ``idx``; also refreshes their candidate plans."""
+        w = self.world
+        assert w is not None
+        cfg, h = self.cfg, self.cfg.time.history_steps
+        idx = list(idx)
+        hists = np.stack([_history(w.logs[i], h) for i in idx])
+        sc = w.sim.scene
+        dims = np.stack([sc.length[idx, :3], sc.width[idx, :3]], axis=-1)
+        batch = make_host_plans_batch(hists, dims, w.road, self.plan_kinds, cfg.time)
+        if batch.names != self.plan_kinds:  # pragma: no cover - both use the one plan order
+            raise RuntimeError(f"PlanChoiceVecEnv: plans {batch.names} != actions {self.plan_kinds}")
+        self._plans[idx] = batch.plans
+        k_n = len(self.plan_kinds)
+        base = [PlannerObservation.from_scene(hists[j], dims[j], w.road, time=int(w.k[i]) * cfg.time.dt)
+                .as_vector() for j, i in enumerate(idx)]
+        q = build_queries(
+            np.repeat(hists, k_n, axis=0), np.repeat(dims, k_n, axis=0),
+            batch.plans.reshape(-1, *batch.plans.shape[2:]), w.road, None, cfg.time,
+        )  # fmt: skip
+        probs = np.asarray(self.predictor.predict_proba(q), dtype=np.float64).reshape(len(idx), -1)
+        return np.concatenate([np.stack(base), np.clip(probs, 0.0, 1.0)], axis=1).astype(np.float32)
 
-        def _draw(self, i: int) -> int:
-            return int(self._rngs[i].integers(0, 2**31 - 1))
+    def reset(self) -> NDArray[np.float32]:
+        """Start a new episode in every env (episode seeds drawn from the envs' generators)."""
+        n, cfg = self.num_envs, self.cfg
+        self.world = _BatchSim([self._draw(i) for i in range(n)], cfg)
+        self._plans = np.zeros((n, len(self.plan_kinds), cfg.time.horizon_steps, 2))
+        self._cur = [(np.zeros((0, 2)), 0)] * n
+        self._commit = [False] * n
+        self._obs = self._observe(range(n))
+        return self._obs
 
-        def _scene(self, i: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-            w = self.world
-            assert w is not None
-            return _history(w.logs[i], h), w.dims(i)
+    def step_async(self, actions: NDArray[Any]) -> None:
+        """Store the plan indices ``(n_envs,)`` of the next :meth:`step_wait`."""
+        self._actions = np.asarray(actions).reshape(self.num_envs).astype(np.int64)
 
-        def _observe(self, idx: Sequence[int]) -> NDArray[np.float32]:
-            """Observations of envs ``idx``; also refreshes their candidate plans."""
-            w = self.world
-            assert w is not None
-            hists, dims, base = [], [], []
-            for i in idx:
-                hist, d = self._scene(i)
-                p, _ = make_host_plans(hist, d, w.road, kinds, cfg.time)
-                self._plans[i] = p
-                hists.append(hist)
-                dims.append(d)
-                base.append(PlannerObservation.from_scene(hist, d, w.road, time=int(w.k[i]) * cfg.time.dt).as_vector())
-            q = build_queries(
-                np.repeat(np.stack(hists), k_n, axis=0), np.repeat(np.stack(dims), k_n, axis=0),
-                np.concatenate([self._plans[i] for i in idx]), w.road, None, cfg.time,
-            )  # fmt: skip
-            probs = np.asarray(predictor.predict_proba(q), dtype=np.float64).reshape(len(idx), -1)
-            return np.concatenate([np.stack(base), np.clip(probs, 0.0, 1.0)], axis=1).astype(np.float32)
+    def step_wait(self) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_], list[dict]]:
+        """Follow the chosen plans for one decision interval in every env (SB3 convention)."""
+        w, cfg, n_envs = self.world, self.cfg, self.num_envs
+        assert w is not None and self._actions is not None
+        committed = list(self._commit)
+        for i in range(n_envs):
+            if not self._commit[i]:
+                a = int(self._actions[i])
+                self._cur[i] = (self._plans[i, a].copy(), 0)  # _observe overwrites _plans
+                self._commit[i] = bool(cfg.commit_merges and self._merge_plan[a])
+        x0 = w.sim.scene.x[:, 0].copy()
+        x_end = x0.copy()
+        active = np.ones(n_envs, bool)
+        reasons: list[str | None] = [None] * n_envs
+        merged_at = np.zeros(n_envs, bool)
+        stop: dict[int, tuple[int, int]] = {}
+        for _ in range(cfg.decision_steps):
+            xy = np.stack([_plan_point(p, pos) for p, pos in self._cur])
+            w.step(xy)
+            self._cur = [(p, pos + 1) if active[i] else (p, pos) for i, (p, pos) in enumerate(self._cur)]
+            term = w.terminal()
+            mg = w.merged()
+            for i in np.flatnonzero(active):
+                if term[i] is not None or mg[i]:
+                    reasons[i], merged_at[i] = term[i], bool(mg[i])
+                    active[i] = False
+                    x_end[i] = w.sim.scene.x[i, 0]
+                    stop[i] = (len(w.logs[i]), int(w.k[i]))
+            if not active.any():
+                break
+        # an env that ended mid-step is observed where it ended (it resets next)
+        for i, (n_log, k_i) in stop.items():
+            del w.logs[i][n_log:]
+            w.k[i] = k_i
+        xs = w.sim.scene.x[:, 0]
+        x_end = np.where(active, xs, x_end)
+        k_end = w.k.copy()
+        rews, dones, infos = np.zeros(n_envs, np.float32), np.zeros(n_envs, bool), []
+        for i in range(n_envs):
+            p, pos = self._cur[i]
+            if self._commit[i] and pos >= p.shape[0]:
+                self._commit[i] = False
+            terms, te, tr = _step_outcome(float(x_end[i] - x0[i]), reasons[i], bool(merged_at[i]),
+                                          int(k_end[i]), w.max_steps, cfg)
+            rews[i] = sum(terms.values())
+            dones[i] = te or tr
+            infos.append({"reward_terms": terms, "merged": bool(merged_at[i]), "end_reason": reasons[i],
+                          "committed": committed[i], "TimeLimit.truncated": bool(tr and not te)})
+        obs = self._observe(range(n_envs))
+        done_idx = np.flatnonzero(dones)
+        if done_idx.size:
+            for i in done_idx:
+                infos[i]["terminal_observation"] = obs[i].copy()
+                w.reset_one(int(i), self._draw(int(i)))
+                self._commit[i] = False
+                self._cur[i] = (np.zeros((0, 2)), 0)
+            obs[done_idx] = self._observe(list(done_idx))
+        return obs, rews, dones, infos
 
-        def reset(self) -> NDArray[np.float32]:
-            self.world = _BatchSim([self._draw(i) for i in range(n_envs)], cfg)
-            self._plans: list[NDArray[np.float64]] = [np.zeros((k_n, cfg.time.horizon_steps, 2))] * n_envs
-            self._cur = [(np.zeros((0, 2)), 0)] * n_envs
-            self._commit = [False] * n_envs
-            self._obs = self._observe(range(n_envs))
-            return self._obs
+    def close(self) -> None:
+        """Nothing to release."""
 
-        def step_async(self, actions: NDArray[Any]) -> None:
-            self._actions = np.asarray(actions).reshape(n_envs).astype(np.int64)
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        """This env's attribute ``attr_name`` (``None`` if missing), once per index."""
+        return [getattr(self, attr_name, None) for _ in self._get_indices(indices)]
 
-        def step_wait(self) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_], list[dict]]:
-            w = self.world
-            assert w is not None and self._actions is not None
-            committed = list(self._commit)
-            for i in range(n_envs):
-                if not self._commit[i]:
-                    a = int(self._actions[i])
-                    self._cur[i] = (self._plans[i][a], 0)
-                    self._commit[i] = cfg.commit_merges and kinds[a] in _MERGE_PLANS
-            x0 = w.sim.scene.x[:, 0].copy()
-            x_end = x0.copy()
-            active = np.ones(n_envs, bool)
-            reasons: list[str | None] = [None] * n_envs
-            merged_at = np.zeros(n_envs, bool)
-            stop: dict[int, tuple[int, int]] = {}
-            for _ in range(cfg.decision_steps):
-                xy = np.stack([_plan_point(self._cur[i][0], self._cur[i][1]) for i in range(n_envs)])
-                w.step(xy)
-                self._cur = [(p, pos + 1) if active[i] else (p, pos) for i, (p, pos) in enumerate(self._cur)]
-                term = w.terminal()
-                mg = w.merged()
-                for i in np.flatnonzero(active):
-                    if term[i] is not None or mg[i]:
-                        reasons[i], merged_at[i] = term[i], bool(mg[i])
-                        active[i] = False
-                        x_end[i] = w.sim.scene.x[i, 0]
-                        stop[i] = (len(w.logs[i]), int(w.k[i]))
-                if not active.any():
-                    break
-            # an env that ended mid-step is observed where it ended (it resets next)
-            for i, (n_log, k_i) in stop.items():
-                del w.logs[i][n_log:]
-                w.k[i] = k_i
-            xs = w.sim.scene.x[:, 0]
-            x_end = np.where(active, xs, x_end)
-            k_end = w.k.copy()
-            rews, dones, infos = np.zeros(n_envs, np.float32), np.zeros(n_envs, bool), []
-            for i in range(n_envs):
-                p, pos = self._cur[i]
-                if self._commit[i] and pos >= p.shape[0]:
-                    self._commit[i] = False
-                terms, te, tr = _step_outcome(float(x_end[i] - x0[i]), reasons[i], bool(merged_at[i]),
-                                              int(k_end[i]), w.max_steps, cfg)
-                rews[i] = sum(terms.values())
-                dones[i] = te or tr
-                infos.append({"reward_terms": terms, "merged": bool(merged_at[i]), "end_reason": reasons[i],
-                              "committed": committed[i], "TimeLimit.truncated": bool(tr and not te)})
-            obs = self._observe(range(n_envs))
-            done_idx = np.flatnonzero(dones)
-            if done_idx.size:
-                for i in done_idx:
-                    infos[i]["terminal_observation"] = obs[i].copy()
-                    w.reset_one(int(i), self._draw(int(i)))
-                    self._commit[i] = False
-                    self._cur[i] = (np.zeros((0, 2)), 0)
-                obs[done_idx] = self._observe(list(done_idx))
-            return obs, rews, dones, infos
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        """Set an attribute (shared by every env)."""
+        setattr(self, attr_name, value)
 
-        def close(self) -> None:
-            pass
+    def env_method(self, method_name: str, *args: Any, indices: Any = None, **kw: Any) -> list[Any]:
+        """Not available: the envs are rows of one batched simulation."""
+        raise NotImplementedError("PlanChoiceVecEnv: env_method is not supported")
 
-        def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
-            return [getattr(self, attr_name, None) for _ in self._get_indices(indices)]
+    def env_is_wrapped(self, wrapper_class: Any, indices: Any = None) -> list[bool]:
+        """No env is wrapped."""
+        return [False for _ in self._get_indices(indices)]
 
-        def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
-            setattr(self, attr_name, value)
 
-        def env_method(self, method_name: str, *args: Any, indices: Any = None, **kw: Any) -> list[Any]:
-            raise NotImplementedError("PlanChoiceVecEnv: env_method is not supported")
-
-        def env_is_wrapped(self, wrapper_class: Any, indices: Any = None) -> list[bool]:
-            return [False for _ in self._get_indices(indices)]
-
-    return PlanChoiceVecEnv()
+def make_vec_env(predictor: Any, n_envs: int = 16, **env_kwargs: Any) -> PlanChoiceVecEnv:
+    """``PlanChoiceVecEnv(predictor, n_envs, **env_kwargs)`` (see :class:`PlanChoiceVecEnv`)."""
+    return PlanChoiceVecEnv(predictor, n_envs, **env_kwargs)
 
 
 def train_ppo(
@@ -508,9 +529,6 @@ def train_ppo(
     Returns:
         The trained ``stable_baselines3.PPO`` model.
     """
-    import torch
-    from stable_baselines3 import PPO
-
     if total_timesteps < 1:
         raise ValueError(f"train_ppo: total_timesteps must be >= 1, got {total_timesteps}")
     torch.set_num_threads(1)
@@ -525,39 +543,28 @@ def train_ppo(
         learning_rate=3e-4, seed=seed, verbose=verbose, device="cpu",
         policy_kwargs={"net_arch": [64, 64]},
     )  # fmt: skip
-    callback = _tqdm_callback(int(total_timesteps)) if progress else None
+    callback = TqdmCallback(int(total_timesteps)) if progress else None
     model.learn(total_timesteps=int(total_timesteps), callback=callback)
     return model
 
 
-def _tqdm_callback_class() -> Any:
-    from stable_baselines3.common.callbacks import BaseCallback
+class TqdmCallback(BaseCallback):
+    """A tqdm bar over training steps (SB3's own bar needs ``rich``, not a dependency)."""
 
-    class TqdmCallback(BaseCallback):
-        """A tqdm bar over training steps (SB3's own bar needs ``rich``, not a dependency)."""
+    def __init__(self, total: int) -> None:
+        super().__init__()
+        self.total = total
+        self.bar: Any = None
 
-        def __init__(self, total: int) -> None:
-            super().__init__()
-            self.total = total
-            self.bar: Any = None
+    def _on_training_start(self) -> None:
+        self.bar = tqdm(total=self.total, desc="PPO", unit="step")
 
-        def _on_training_start(self) -> None:
-            from tqdm.auto import tqdm
+    def _on_step(self) -> bool:
+        self.bar.update(self.training_env.num_envs)
+        return True
 
-            self.bar = tqdm(total=self.total, desc="PPO", unit="step")
-
-        def _on_step(self) -> bool:
-            self.bar.update(self.training_env.num_envs)
-            return True
-
-        def _on_training_end(self) -> None:
-            self.bar.close()
-
-    return TqdmCallback
-
-
-def _tqdm_callback(total: int) -> Any:
-    return _tqdm_callback_class()(total)
+    def _on_training_end(self) -> None:
+        self.bar.close()
 
 
 class PolicyPlanner(Planner):
@@ -617,13 +624,6 @@ def run_ppo_example(
     Returns:
         The mapping written to ``ppo_result.json``.
     """
-    import json
-    import time
-    from pathlib import Path
-
-    from eval import planners as planner_registry
-    from eval.closed_loop import run_closed_loop, train_predictor
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -13,7 +13,7 @@ import torch
 
 from eval.closed_loop import ClosedLoopConfig, run_episode
 from eval.planners import PlannerObservation, WhatIfAnswer
-from eval.rl import N_BASE, PlanChoiceEnv, PolicyPlanner, make_env
+from eval.rl import N_BASE, PlanChoiceEnv, PlanChoiceVecEnv, PolicyPlanner, make_env, make_vec_env
 from merge_env.samples import DEFAULT_PATTERNS
 from predictors.conformance import make_synthetic_samples
 from predictors.registry import make
@@ -107,8 +107,6 @@ def test_ppo_example_tiny_budget(tmp_path) -> None:
 def test_batched_vec_env_matches_single_envs(uniform) -> None:
     """The natively batched VecEnv gives the observations, rewards and episode ends of the
     single wrapped envs with the same seeds, across automatic resets."""
-    from eval.rl import make_vec_env
-
     n = 3
     vec = make_vec_env(uniform, n_envs=n, max_time=8.0)
     vec.seed(5)
@@ -139,3 +137,25 @@ def test_gymnasium_env_checker(uniform) -> None:
 
     check_env(PlanChoiceEnv(render_mode="rgb_array"))
     check_env(make_env(uniform), skip_render_check=True)
+
+
+def test_plan_choice_vec_env_with_sb3_tools(uniform) -> None:
+    """VecMonitor, VecNormalize, evaluate_policy and PPO on the batched plan-choice env."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    vec = PlanChoiceVecEnv(uniform, n_envs=4, max_time=4.0)
+    assert isinstance(make_vec_env(uniform, n_envs=2), PlanChoiceVecEnv)
+    vec.seed(0)
+    env = VecNormalize(VecMonitor(vec))
+    model = PPO("MlpPolicy", env, n_steps=16, batch_size=32, n_epochs=1, seed=0, device="cpu",
+                policy_kwargs={"net_arch": [16]})
+    model.learn(total_timesteps=64)
+    limit = round(4.0 / 0.5)  # decisions before the time limit
+    lengths = [ep["l"] for ep in model.ep_info_buffer]
+    assert lengths and all(1 <= n_dec <= limit for n_dec in lengths)
+    mean, _ = evaluate_policy(model, env, n_eval_episodes=4)
+    assert np.isfinite(mean)
+    with pytest.raises(ValueError, match="n_envs"):
+        PlanChoiceVecEnv(uniform, n_envs=0)
