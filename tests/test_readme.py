@@ -13,6 +13,13 @@ def test_readme_quick_start_runs(capsys):
     assert "'Bc'" in out and "merge_ahead" in out
 
 
+def test_readme_rl_quick_start_runs():
+    """The second block: SB3 PPO on SB3VecEnv and on the plan-choice vec env."""
+    code = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)[1]
+    assert "SB3VecEnv" in code and "PlanChoiceVecEnv" in code
+    exec(compile(code, "README.md", "exec"), {"__name__": "readme"})
+
+
 def test_readme_names_the_two_commands():
     text = README.read_text()
     assert "make bench" in text and "make test" in text
