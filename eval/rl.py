@@ -46,17 +46,14 @@ from tqdm.auto import tqdm
 
 from eval import planners as planner_registry
 from eval.closed_loop import (
-    _MERGE_PLANS,
     DEFAULT_PLAN_KINDS,
+    MERGE_PLANS,
     ClosedLoopConfig,
-    _history,
-    _host_kin,
-    _override,
-    _SimWorld,
     run_closed_loop,
     train_predictor,
 )
 from eval.planners import Planner, PlannerObservation, WhatIfAnswer, order_plans
+from eval.worlds import SimWorld, scene_history
 from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.envs.render import render_frame
 from merge_env.envs.wrappers import WhatIfObservation
@@ -64,8 +61,8 @@ from merge_env.prediction.prototypes import make_host_plans, make_host_plans_bat
 from merge_env.prediction.queries import build_queries
 from merge_env.prediction.whatif import what_if
 from merge_env.sim.drivers import get_preset
-from merge_env.sim.dynamics import collision_matrix, off_road, ramp_end_reached
-from merge_env.sim.simulator import sample_scenarios, sim_step
+from merge_env.sim.dynamics import host_end_reasons
+from merge_env.sim.simulator import host_override, plan_kinematics, sample_scenarios, sim_step
 
 __all__ = [
     "REWARDS",
@@ -149,7 +146,7 @@ class PlanChoiceEnv(gym.Env):
         self.render_mode = render_mode
         self.action_space = spaces.Discrete(len(self.plan_kinds))
         self.observation_space = spaces.Box(-5.0, 5.0, (N_BASE,), np.float32)
-        self._world: _SimWorld | None = None
+        self._world: SimWorld | None = None
         self._log: list[NDArray[np.float64]] = []
         self._seed_rng = np.random.default_rng()
         self._plans_key: tuple[int, int] | None = None
@@ -173,9 +170,9 @@ class PlanChoiceEnv(gym.Env):
         """``(history (3, H1, 4), dims (3, 2))`` of host, target, front at the current step."""
         w = self._require()
         dims = np.stack([w.length[:3], w.width[:3]], axis=-1)
-        return _history(self._log, self.cfg.time.history_steps), dims
+        return scene_history(self._log, self.cfg.time.history_steps), dims
 
-    def _require(self) -> _SimWorld:
+    def _require(self) -> SimWorld:
         if self._world is None:
             raise ValueError("PlanChoiceEnv: call reset() first")
         return self._world
@@ -191,7 +188,7 @@ class PlanChoiceEnv(gym.Env):
         if seed is not None:
             self._seed_rng = np.random.default_rng(seed)
         ep_seed = int((options or {}).get("episode_seed", self._seed_rng.integers(0, 2**31 - 1)))
-        self._world = _SimWorld(ep_seed, self.cfg)
+        self._world = SimWorld(ep_seed, self.cfg)
         self._n_resets += 1
         self._commit: str | None = None
         self._cur: tuple[NDArray[np.float64], int] = (np.zeros((0, 2)), 0)
@@ -240,7 +237,7 @@ class PlanChoiceEnv(gym.Env):
 
     def _commit_plan(self, plan: NDArray[np.float64], name: str) -> None:
         self._cur = (plan, 0)
-        self._commit = name if (self.cfg.commit_merges and name in _MERGE_PLANS) else None
+        self._commit = name if (self.cfg.commit_merges and name in MERGE_PLANS) else None
 
     def render(self) -> NDArray[np.uint8] | None:
         if self.render_mode != "rgb_array":
@@ -289,7 +286,7 @@ def _splice(batch: Any, one: Any, i: int, n: int) -> Any:
 
 class _BatchSim:
     """``N`` independent simulate-mode episodes stepped together (one batched ``sim_step``);
-    episode ``i`` is exactly what :class:`eval.closed_loop._SimWorld` would simulate for its seed
+    episode ``i`` is exactly what :class:`eval.worlds.SimWorld` would simulate for its seed
     (a scenario depends only on its own seed and innovations)."""
 
     def __init__(self, seeds: Sequence[int], cfg: ClosedLoopConfig) -> None:
@@ -318,11 +315,9 @@ class _BatchSim:
     def step(self, host_xy: NDArray[np.float64]) -> None:
         sc = self.sim.scene
         v_n = sc.n_vehicles
-        mask = np.zeros((self.n, v_n), bool)
-        mask[:, 0] = True
-        kin = _host_kin(host_xy, sc.x[:, 0], sc.v[:, 0], sc.y[:, 0], self.cfg.time.dt, v_n)
+        kin = plan_kinematics(host_xy, sc.x[:, 0], sc.v[:, 0], sc.y[:, 0], self.cfg.time.dt)
         eps = self.eps[np.arange(self.n), np.minimum(self.k, self.n_eps - 1)]
-        self.sim = sim_step(self.sim, self.params, eps, _override(mask, kin))
+        self.sim = sim_step(self.sim, self.params, eps, host_override(kin, v_n))
         self.k += 1
         kins = self.sim.scene.kinematics()
         for i in range(self.n):
@@ -332,11 +327,7 @@ class _BatchSim:
         return self.sim.drivers.merge_step >= 0
 
     def terminal(self) -> list[str | None]:
-        sc = self.sim.scene
-        cm = collision_matrix(sc)
-        col = cm[:, 0].any(axis=1) | cm[:, 1].any(axis=1)
-        bad = (off_road(sc, self.road) | ramp_end_reached(sc, self.road))[:, 0]
-        return ["collision" if c else ("ramp_end" if b else None) for c, b in zip(col, bad)]
+        return host_end_reasons(self.sim.scene, self.road)
 
 
 class PlanChoiceVecEnv(VecEnv):
@@ -371,7 +362,7 @@ class PlanChoiceVecEnv(VecEnv):
         super().__init__(n_envs, spaces.Box(low, high, dtype=np.float32), proto.action_space)
         self._rngs = [np.random.default_rng() for _ in range(n_envs)]
         self._actions: NDArray[np.int64] | None = None
-        self._merge_plan = np.array([k in _MERGE_PLANS for k in self.plan_kinds])
+        self._merge_plan = np.array([k in MERGE_PLANS for k in self.plan_kinds])
         self.world: _BatchSim | None = None
 
     def seed(self, seed: int | None = None) -> list[int | None]:
@@ -389,7 +380,7 @@ class PlanChoiceVecEnv(VecEnv):
         assert w is not None
         cfg, h = self.cfg, self.cfg.time.history_steps
         idx = list(idx)
-        hists = np.stack([_history(w.logs[i], h) for i in idx])
+        hists = np.stack([scene_history(w.logs[i], h) for i in idx])
         sc = w.sim.scene
         dims = np.stack([sc.length[idx, :3], sc.width[idx, :3]], axis=-1)
         batch = make_host_plans_batch(hists, dims, w.road, self.plan_kinds, cfg.time)

@@ -64,6 +64,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -92,6 +93,7 @@ __all__ = [
     "decision_step",
     "initial_accel",
     "kinematics",
+    "lane_change_path",
     "make_host_plans",
     "make_host_plans_batch",
     "pattern_targets",
@@ -1041,10 +1043,13 @@ class HostPlans:
 _HOST_CFG = PrototypeConfig(a_min=-4.0, a_max=2.5, j_max=5.0, w_speed=0.02)
 
 
-def _lane_change(
-    y0: float, y1: float, start: float, duration: float, steps: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """Quintic (minimum-jerk) lateral profile from ``y0`` to ``y1`` [m] at times ``steps`` [s]."""
+def lane_change_path(y0: Any, y1: Any, start: Any, duration: Any, steps: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Quintic (minimum-jerk) lateral profile of host plans from ``y0`` to ``y1`` [m] starting at
+    ``start`` over ``duration`` [s], at times ``steps`` [s] (broadcasting).
+
+    The polynomial is evaluated in power form (``10 s^3 - 15 s^4 + 6 s^5``), which rounds
+    differently from the drivers' Horner form (:func:`merge_env.sim.kernels.quintic`); the plans
+    and prototypes keep it so that their published values do not change."""
     s = np.clip((steps - start) / duration, 0.0, 1.0)
     return y0 + (y1 - y0) * (10 * s**3 - 15 * s**4 + 6 * s**5)
 
@@ -1228,10 +1233,10 @@ def make_host_plans_batch(
             ys[:, i] = hy[:, None]
         elif kind is PlanKind.ABORT:
             beta[:, i] = -np.inf  # replaced by the reachable minimum below
-            ys[:, i] = _lane_change(hy[:, None], np.maximum(hy, y_ramp)[:, None], 0.0,
+            ys[:, i] = lane_change_path(hy[:, None], np.maximum(hy, y_ramp)[:, None], 0.0,
                                     lane_change_duration, steps)
         else:  # KEEP
-            ys[:, i] = _lane_change(hy[:, None], y_merge, 0.0, lane_change_duration, steps)
+            ys[:, i] = lane_change_path(hy[:, None], y_merge, 0.0, lane_change_duration, steps)
     v0 = np.repeat(hv, k_n)
     a0 = np.repeat(np.clip(ha, cfg.a_min, cfg.a_max), k_n)
     beta = beta.reshape(-1)
@@ -1281,7 +1286,7 @@ def _timed_lane_change(
     the horizon does. The other arguments are ``(N,)`` per scene."""
     dt = float(steps[0])
     starts = np.concatenate([[0.0], steps])  # candidate start times (S,)
-    y = _lane_change(hy[:, None, None], y_merge, starts[None, :, None], duration,
+    y = lane_change_path(hy[:, None, None], y_merge, starts[None, :, None], duration,
                      steps[None, None, :])  # (N, S, T)
     over = road.body_overlaps_lane(xs[:, None, :], y, lh[:, None, None], wh[:, None, None],
                                    road.merge_lane)
