@@ -30,14 +30,14 @@ TARGETS = {"fit_s": 120.0, "throughput": 5000.0, "throughput_mdn": 2000.0, "what
 
 
 def _data(seed: int) -> tuple[Any, Any]:
-    from eval.benchmark import BenchConfig, _default_cases
+    from eval.benchmark import BenchConfig, default_cases
     from merge_env.prediction.labelling import build_samples
     from merge_env.road import RoadGeometry
     from merge_env.samples import split_by_case
 
     cfg = BenchConfig(seed=seed)
     t0 = time.perf_counter()
-    cases = _default_cases(cfg, progress=False)
+    cases = default_cases(cfg, progress=False)
     samples = build_samples(cases, RoadGeometry.i80())
     try:  # the same split as `mergebench bench` (a share of samples, by whole cases)
         tr, te = split_by_case(samples.case_id, cfg.test_fraction, cfg.seed, by="samples")

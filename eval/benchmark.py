@@ -87,7 +87,7 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def _default_cases(cfg: BenchConfig, progress: bool) -> list[Any]:
+def default_cases(cfg: BenchConfig, progress: bool) -> list[Any]:
     """Simulate cases in blocks until the sample target is reached (deterministic in the seed)."""
     from merge_env.data.synthetic import generate_cases
     from merge_env.prediction.labelling import sample_frames
@@ -143,7 +143,7 @@ def run_benchmark(
     # ---------------------------------------------------------------- data
     if data is None:
         log(f"[1/4] simulating the default data set ({cfg.preset}, seed {cfg.seed})")
-        cases = _default_cases(cfg, progress)
+        cases = default_cases(cfg, progress)
         source = f"synthetic:{cfg.preset}:seed={cfg.seed}"
     else:
         from merge_env.data.cases import read_cases

@@ -23,7 +23,6 @@ __all__ = [
     "IRL_FEATURES",
     "MDN_STATE_FEATURES",
     "OBSERVATION_FEATURES",
-    "candidate_kinematics",
     "front_extrapolation",
     "host_kinematics",
     "host_lane_overlap",
@@ -135,16 +134,6 @@ def state_features(
         host[..., 1] - merge_edge, ramp_end - host[..., 0], host[..., 3], target[..., 3],
     )  # fmt: skip
     return np.stack(arrs, axis=-1)
-
-
-def candidate_kinematics(
-    x: NDArray[np.float64], x0: NDArray[np.float64], v0: NDArray[np.float64], dt: float
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Speeds and accelerations ``(..., T)`` of position sequences ``x (..., T)`` by backward
-    differences from the current position ``x0 (...)`` and speed ``v0 (...)``."""
-    v = np.diff(np.concatenate([x0[..., None], x], axis=-1), axis=-1) / dt
-    a = np.diff(np.concatenate([v0[..., None], v], axis=-1), axis=-1) / dt
-    return v, a
 
 
 def trajectory_features(

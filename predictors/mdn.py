@@ -142,7 +142,7 @@ def _build_net(n_in: int, hidden: tuple[int, ...], n_comp: int, activation: str 
     return nn.Sequential(*layers)
 
 
-def _mixture_log_lik(out: Any, y: Any, n_comp: int) -> Any:
+def mixture_log_lik(out: Any, y: Any, n_comp: int) -> Any:
     """Log-likelihood ``(...,)`` of 2-D targets ``y (..., 2)`` under the network output."""
     import torch
 
@@ -290,7 +290,7 @@ class MDNPredictor(ReactionPredictor):
                 total, count = 0.0, 0
                 for i in range(0, xt.shape[0], bs):
                     idx = perm[i : i + bs]
-                    loss = -_mixture_log_lik(net(xt[idx]), yt[idx], n_comp).mean()
+                    loss = -mixture_log_lik(net(xt[idx]), yt[idx], n_comp).mean()
                     opt.zero_grad()
                     loss.backward()
                     opt.step()
@@ -338,7 +338,7 @@ class MDNPredictor(ReactionPredictor):
             yt = torch.as_tensor(ys.reshape(-1, 2), dtype=torch.float32)
             nets = self._networks()
             for net in nets:
-                ll = _mixture_log_lik(net(xt), yt, n_comp).numpy().astype(np.float64)
+                ll = mixture_log_lik(net(xt), yt, n_comp).numpy().astype(np.float64)
                 total += ll.reshape(actions.shape[:-1])
         ll = total / len(nets) - np.log(self.y_scale_).sum()
         return ll.sum(axis=-1)

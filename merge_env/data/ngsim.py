@@ -813,7 +813,8 @@ def layout_cases(
     return tracks, layouts
 
 
-def _tracks_columns(tracks: Sequence[Track]) -> dict[str, NDArray[Any]]:
+def tracks_columns(tracks: Sequence[Track]) -> dict[str, NDArray[Any]]:
+    """Concatenated per-frame columns of ``tracks`` (the input of :func:`ngsim_columns`)."""
     counts = np.array([t.n_frames for t in tracks], dtype=np.int64)
 
     def cat(name: str) -> NDArray[Any]:
@@ -999,6 +1000,6 @@ def write_ngsim(
         tracks, layouts = items, []  # type: ignore[assignment]
     else:
         raise ValueError(f"write_ngsim({path}): give either Case or Track objects, not a mix")
-    cols = ngsim_columns(_tracks_columns(tracks), dt=dt, noise=noise, rng=rng)
+    cols = ngsim_columns(tracks_columns(tracks), dt=dt, noise=noise, rng=rng)
     write_ngsim_columns(cols, path, form=form, location=location)
     return layouts

@@ -33,7 +33,6 @@ from __future__ import annotations
 import json
 import os
 import time as _time
-from collections.abc import Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict
 from pathlib import Path
@@ -52,8 +51,6 @@ __all__ = [
     "SUMMARY",
     "generate",
     "generate_cases",
-    "iter_shards",
-    "read_generated",
     "scenario_seeds",
     "simulate_shard",
 ]
@@ -417,17 +414,3 @@ def generate(
     atomic_write_json(out / SUMMARY, summary, indent=1, sort_keys=True)
     return summary
 
-
-def read_generated(out_dir: str | os.PathLike[str]) -> list[Case]:
-    """The cases of a finished Parquet run in ``out_dir``, in shard order."""
-    from merge_env.data.cases import read_cases
-
-    return read_cases(out_dir)
-
-
-def iter_shards(out_dir: str | os.PathLike[str]) -> Iterable[Path]:
-    """The shard files of a run, in order (from its manifest)."""
-    m = json.loads((Path(out_dir) / MANIFEST).read_text())
-    for k in sorted(m["shards"], key=int):
-        if m["shards"][k]["cases"]:
-            yield Path(out_dir) / m["shards"][k]["file"]

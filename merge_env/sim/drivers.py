@@ -451,11 +451,6 @@ class DriverParams:
         return out
 
 
-def _lognormal(rng: np.random.Generator, median: float, log_sd: float, rng_clip: tuple[float, float],
-               n: int) -> NDArray[np.float64]:
-    return np.clip(median * np.exp(log_sd * rng.standard_normal(n)), *rng_clip)
-
-
 _UNIFORM_BOUNDS: dict[tuple[Any, ...], tuple[NDArray[np.float64], ...]] = {}
 
 

@@ -9,7 +9,7 @@ import torch
 from scipy.stats import multivariate_normal
 
 from predictors.conformance import make_synthetic_samples
-from predictors.mdn import MDNPredictor, _mixture_log_lik, block_rollout, rollout_states
+from predictors.mdn import MDNPredictor, block_rollout, mixture_log_lik, rollout_states
 
 torch.set_num_threads(1)
 
@@ -20,7 +20,7 @@ def test_mixture_log_lik_is_a_bivariate_normal() -> None:
     rho = np.tanh(rho_raw) * 0.95
     out = torch.tensor([[50.0, *mu, *np.log(s), rho_raw, 0.0, 0, 0, 0, 0, 0]], dtype=torch.float64)
     y = torch.tensor([[0.2, 0.1]], dtype=torch.float64)
-    ours = float(_mixture_log_lik(out, y, 2)[0])
+    ours = float(mixture_log_lik(out, y, 2)[0])
     cov = np.array([[s[0] ** 2, rho * s[0] * s[1]], [rho * s[0] * s[1], s[1] ** 2]])
     assert ours == pytest.approx(multivariate_normal(mu, cov).logpdf([0.2, 0.1]), abs=1e-9)
 

@@ -128,10 +128,10 @@ def test_skip_reasons_counted():
 
 
 def test_gappy_host_dropped_by_reader_and_reported(tmp_path):
-    from merge_env.data.ngsim import _tracks_columns, ngsim_columns, write_ngsim_columns
+    from merge_env.data.ngsim import ngsim_columns, tracks_columns, write_ngsim_columns
 
     c = merge_case(Outcome.PASS, others=False)
-    cols = _tracks_columns(list(c.roles))
+    cols = tracks_columns(list(c.roles))
     keep = np.ones(cols["vid"].shape[0], bool)
     keep[30:33] = False  # host loses 3 frames
     write_ngsim_columns(ngsim_columns({k: v[keep] for k, v in cols.items()}), tmp_path / "g.txt")

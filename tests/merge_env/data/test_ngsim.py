@@ -256,9 +256,9 @@ def test_position_jump_skips_vehicle(tmp_path):
 def test_gap_and_short_vehicle_counted(tmp_path):
     tracks = _tracks(n_veh=3, n=40)
     t = tracks[0]
-    from merge_env.data.ngsim import _tracks_columns, ngsim_columns, write_ngsim_columns
+    from merge_env.data.ngsim import ngsim_columns, tracks_columns, write_ngsim_columns
 
-    cols = _tracks_columns([t, tracks[1], tracks[2].window(tracks[2].first_frame,
+    cols = tracks_columns([t, tracks[1], tracks[2].window(tracks[2].first_frame,
                                                             tracks[2].first_frame + 2)])
     n0 = t.n_frames
     drop = np.zeros(len(cols["vid"]), bool)
@@ -319,12 +319,12 @@ def test_impossible_speed_skips_vehicle(tmp_path):
 
 
 def test_combined_periods_with_reused_ids_stay_apart(tmp_path):
-    from merge_env.data.ngsim import _tracks_columns, ngsim_columns, write_ngsim_columns
+    from merge_env.data.ngsim import ngsim_columns, tracks_columns, write_ngsim_columns
 
     a = _tracks(n_veh=2, n=40, f0=10)
     b = [Track(t.vehicle_id, t.frames, t.x + 50.0, t.y, t.v, t.a, t.lane, 4.5, 1.9) for t in a]
-    ca = ngsim_columns(_tracks_columns(a), start_time_ms=1113433135300)
-    cb = ngsim_columns(_tracks_columns(b), start_time_ms=1113433135300 + 3_600_000)  # 1 h later
+    ca = ngsim_columns(tracks_columns(a), start_time_ms=1113433135300)
+    cb = ngsim_columns(tracks_columns(b), start_time_ms=1113433135300 + 3_600_000)  # 1 h later
     both = {k: np.concatenate([ca[k], cb[k]]) for k in ca}
     write_ngsim_columns(both, tmp_path / "c.csv", form="combined")
     d = read_ngsim(tmp_path / "c.csv", location="i-80", smoothing=NO_SMOOTHING)
