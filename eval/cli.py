@@ -1,4 +1,4 @@
-"""The ``mergebench`` command-line entry point (DESIGN.md section 8)."""
+"""The ``mergebench`` command-line entry point (docs/DESIGN.md section 8)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Brier score and the fatality-aware weighted Brier score (DESIGN.md section 6, paper section V).
+"""Brier score and the fatality-aware weighted Brier score (docs/DESIGN.md section 6, paper section V).
 
 With ``P_j(k)`` the predicted probability of pattern ``j`` in sample ``k``, ``O_j(k)`` the one-hot
 outcome of the ground truth ``g_k``, ``N`` (unmasked) samples and ``M`` patterns:

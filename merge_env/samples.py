@@ -1,4 +1,4 @@
-"""Prediction queries and labelled samples (DESIGN.md section 3), as batched arrays.
+"""Prediction queries and labelled samples (docs/DESIGN.md section 3), as batched arrays.
 
 A :class:`QueryBatch` is what a predictor sees: for each of ``N`` prediction instants ``k``, the
 history of host, target and front, the host plan over the horizon, and the ``M`` prototype

@@ -1,7 +1,7 @@
 """Vehicle tracks and merge cases: the recorded (or simulated) material of the benchmark.
 
 A :class:`Track` is one vehicle over a contiguous run of frames, in SI units and the road frame
-(see :mod:`merge_env.road`). A :class:`Case` is one merge interaction (DESIGN.md section 3): the
+(see :mod:`merge_env.road`). A :class:`Case` is one merge interaction (docs/DESIGN.md section 3): the
 host (merging vehicle), the target (main-lane vehicle it interacts with), the target's front
 vehicle, other nearby vehicles, the merge frame, the outcome and provenance.
 """

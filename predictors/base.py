@@ -1,4 +1,4 @@
-"""The reaction-predictor interface (DESIGN.md section 7).
+"""The reaction-predictor interface (docs/DESIGN.md section 7).
 
 A reaction predictor answers, for each of ``N`` queries (history of host, target and front, a
 host plan and the ``M`` prototype trajectories of the target built for it), the probabilities of

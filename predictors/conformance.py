@@ -1,6 +1,6 @@
 """Shared conformance checks for reaction predictors, and a tiny synthetic sample generator.
 
-:func:`check_predictor` runs the checks every registered predictor must pass (DESIGN.md
+:func:`check_predictor` runs the checks every registered predictor must pass (docs/DESIGN.md
 section 7): error before fit, output shape ``(N, M)``, finite, non-negative rows summing to 1
 within 1e-6, seeded determinism, identical outputs after a save/load round trip (through the
 class and through :func:`predictors.registry.load_model`), a batch of one equals the

@@ -1,4 +1,4 @@
-"""The on-disk case format: Parquet shards of merge cases (DESIGN.md section 3).
+"""The on-disk case format: Parquet shards of merge cases (docs/DESIGN.md section 3).
 
 One shard is one Parquet file holding any number of :class:`~merge_env.tracks.Case` objects.
 

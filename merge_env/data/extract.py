@@ -1,4 +1,4 @@
-"""Merge-case extraction from recorded vehicle tracks (DESIGN.md section 3).
+"""Merge-case extraction from recorded vehicle tracks (docs/DESIGN.md section 3).
 
 Definitions (all frames are the recording's frame numbers; ``x`` is the front-centre position):
 

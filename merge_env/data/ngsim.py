@@ -1,4 +1,4 @@
-"""NGSIM trajectory files: reader (three forms) and writer (DESIGN.md section 3).
+"""NGSIM trajectory files: reader (three forms) and writer (docs/DESIGN.md section 3).
 
 **Forms read** (detected from the first non-empty line):
 

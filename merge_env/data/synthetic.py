@@ -4,7 +4,7 @@
 seed :func:`scenario_seeds` ``(S, i)`` (a 63-bit integer hashed from ``(S, i)`` by
 :class:`numpy.random.SeedSequence`, so runs with different seeds never share scenarios). Each
 scenario draws its traffic state and drivers from the preset (``merge_env.sim.drivers.PRESETS``;
-DESIGN.md section 4a): the main-lane traffic speed and stop-and-go wave, the host on the ramp
+docs/DESIGN.md section 4a): the main-lane traffic speed and stop-and-go wave, the host on the ramp
 shortly upstream of the gore, the target in the merge lane a little behind the host's rear,
 its front and further main-lane vehicles at preset gap factors of their IDM equilibrium gaps,
 per-driver IDM parameters, the host's log-normal critical gaps and lane-change duration, and

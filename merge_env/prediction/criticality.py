@@ -1,4 +1,4 @@
-"""Merging point and criticality Cr = 1/TTC (DESIGN.md section 6, the seed paper's section V).
+"""Merging point and criticality Cr = 1/TTC (docs/DESIGN.md section 6, the seed paper's section V).
 
 Merging point ``x_mp``: the longitudinal position of the host's rear end (``x - length``) at the
 first instant its body overlaps the target's lane (the merge lane) along the host plan; if it

@@ -1,4 +1,4 @@
-"""Ground-truth labelling: turn merge cases into labelled prediction samples (DESIGN.md section 3).
+"""Ground-truth labelling: turn merge cases into labelled prediction samples (docs/DESIGN.md section 3).
 
 For every case, samples are taken at each frame ``k`` from ``max(interaction_start, first + H)``
 to ``merge_frame - 1`` with ``k + T <= last_frame`` (full history window and full horizon). The

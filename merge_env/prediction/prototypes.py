@@ -1,6 +1,6 @@
 """Prototype trajectories of the target's reaction patterns, and host plans for what-if queries.
 
-DESIGN.md section 5 and the seed paper's section III: for each prediction instant and host plan,
+docs/DESIGN.md section 5 and the seed paper's section III: for each prediction instant and host plan,
 the target's ``M`` reaction patterns (default ``yield_strong``, ``yield_mild``, ``pass_mild``,
 ``pass_strong``, least to most aggressive) are represented by one prototype trajectory each.
 

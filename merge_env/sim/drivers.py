@@ -14,7 +14,7 @@ Three models, all pure vectorised functions over ``(B,)`` or ``(B, V)`` arrays:
   forced merge (relaxed thresholds) near the ramp end, and a quintic (minimum-jerk) lane change of
   log-normal duration.
 
-Presets (:data:`PRESETS`, :func:`get_preset`) take their inputs from DESIGN.md section 4a (facts
+Presets (:data:`PRESETS`, :func:`get_preset`) take their inputs from docs/DESIGN.md section 4a (facts
 measured on NGSIM by published analyses); values marked *inferred* there are modelling choices.
 """
 
@@ -95,7 +95,7 @@ def idm_accel(
 class IDMDistribution:
     """Per-driver IDM parameter distribution: independent normals truncated by clipping.
 
-    Defaults are the NGSIM US-101 fit quoted in DESIGN.md section 4a (v0 32 ± 6 m/s,
+    Defaults are the NGSIM US-101 fit quoted in docs/DESIGN.md section 4a (v0 32 ± 6 m/s,
     T 1.29 ± 0.45 s, a 1.11 ± 0.40 m/s^2, b 1.69 ± 0.87 m/s^2, s0 2.02 ± 0.91 m, delta 4);
     the clip ranges are modelling choices that keep every sampled driver plausible.
 
@@ -125,7 +125,7 @@ class IDMDistribution:
 @dataclass(frozen=True)
 class TargetModel:
     """Interactive target: logistic yield/pass choice with hysteresis. Every number here is a
-    **modelling choice** (the decision is not published in a copyable form, DESIGN.md 4a).
+    **modelling choice** (the decision is not published in a copyable form, docs/DESIGN.md 4a).
 
     Utility of yielding (logit units)::
 
@@ -240,7 +240,7 @@ _UNDECIDED, _YIELD, _PASS = (int(m) for m in TargetDecision)
 class HostModel:
     """Merging host: gap acceptance, nudging and forced merge.
 
-    Critical gaps are log-normal per driver (DESIGN.md 4a: I-80 medians lead 0.24 s, lag 0.34 s,
+    Critical gaps are log-normal per driver (docs/DESIGN.md 4a: I-80 medians lead 0.24 s, lag 0.34 s,
     log-sd about 1.1; US-101 0.29 s / 0.45 s; free flow about 0.5-0.6 s). A gap is accepted
     when the lead time gap (lead's rear minus host front, over host speed) and the lag time gap
     (host rear minus lag's front, over the lag's speed) both exceed the driver's critical gaps
@@ -308,7 +308,7 @@ def lane_change_profile(tau: NDArray[np.float64]) -> NDArray[np.float64]:
 # ----------------------------------------------------------------------------- presets
 @dataclass(frozen=True)
 class DriverPreset:
-    """Traffic, driver and road calibration of one scenario family (DESIGN.md section 4a).
+    """Traffic, driver and road calibration of one scenario family (docs/DESIGN.md section 4a).
 
     Attributes:
         name: preset key.
@@ -378,7 +378,7 @@ PRESETS: dict[str, DriverPreset] = {
         target=TargetModel(bias=1.4),
     ),
 }
-"""Registered presets, keyed by name (DESIGN.md section 4a)."""
+"""Registered presets, keyed by name (docs/DESIGN.md section 4a)."""
 
 
 def get_preset(name: str | DriverPreset) -> DriverPreset:

@@ -3,7 +3,7 @@
 Shapes are written once here and used everywhere: ``B`` scenarios (batch), ``V`` vehicles per
 scenario. Vehicle slot 0 is the host (merging vehicle), slot 1 the target (the main-lane vehicle
 approaching from behind), slot 2 the target's front vehicle, slots 3.. other traffic
-(:data:`HOST`, :data:`TARGET`, :data:`FRONT`). Positions follow DESIGN.md section 2: ``x``
+(:data:`HOST`, :data:`TARGET`, :data:`FRONT`). Positions follow docs/DESIGN.md section 2: ``x``
 longitudinal (direction of travel), ``y`` lateral toward the ramp, reference point = front centre,
 rear = ``x - length``.
 
