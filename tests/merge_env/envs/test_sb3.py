@@ -66,17 +66,11 @@ def test_vec_monitor_vec_normalize_evaluate_policy_and_ppo():
         env.env_method("render")
 
 
-def _ppo_params(seed: int) -> list[np.ndarray]:
-    torch.set_num_threads(1)
-    env = SB3VecEnv(RampMergeVectorEnv(4, max_steps=40))
-    model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, n_epochs=1, seed=seed, device="cpu",
-                policy_kwargs={"net_arch": [16]})
-    model.learn(total_timesteps=1024)
-    return [p.detach().numpy().copy() for p in model.policy.parameters()]
+def test_ppo_on_the_adapter_is_reproducible(ppo_params):
+    def run(seed):
+        return ppo_params(SB3VecEnv(RampMergeVectorEnv(4, max_steps=40)), seed, 64)
 
-
-def test_ppo_on_the_adapter_is_reproducible():
-    a, b = _ppo_params(0), _ppo_params(0)
+    a, b = run(0), run(0)
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x, y)
 

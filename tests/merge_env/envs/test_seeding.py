@@ -64,22 +64,13 @@ def test_unseeded_resets_continue_from_the_seeded_generator(make, reset):
     assert not np.array_equal(reset(e1, None), reset(e2, None))
 
 
-def _ppo_params(seed: int):
-    import torch
-    from stable_baselines3 import PPO
+def test_sb3_ppo_with_the_same_seed_gives_identical_parameters(ppo_params):
+    def run(seed):  # short episodes: several unseeded resets within the 1,024 steps
+        return ppo_params(gymnasium.make(merge_env.GYM_ENV_ID, max_steps=40), seed, 256)
 
-    torch.set_num_threads(1)
-    env = gymnasium.make(merge_env.GYM_ENV_ID, max_steps=40)  # short episodes: several resets
-    model = PPO("MlpPolicy", env, n_steps=256, batch_size=64, n_epochs=1, seed=seed, device="cpu",
-                policy_kwargs={"net_arch": [16]})
-    model.learn(total_timesteps=1024)
-    return [p.detach().numpy().copy() for p in model.policy.parameters()]
-
-
-def test_sb3_ppo_with_the_same_seed_gives_identical_parameters():
-    a, b = _ppo_params(0), _ppo_params(0)
+    a, b = run(0), run(0)
     assert len(a) == len(b)
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x, y)
-    c = _ppo_params(1)
+    c = run(1)
     assert any(not np.array_equal(x, y) for x, y in zip(a, c))
