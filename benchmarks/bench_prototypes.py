@@ -16,7 +16,7 @@ from merge_env.prediction.criticality import criticality
 from merge_env.prediction.prototypes import Solver, build_prototypes
 from merge_env.prediction.queries import build_queries_with_prototypes
 from merge_env.road import RoadGeometry
-from merge_env.sim.scenes import random_merge_scenes
+from merge_env.sim.scenes import close_slow_fronts, random_merge_scenes
 
 ROAD = RoadGeometry.i80()
 T, DT, H = 30, 0.1, 10
@@ -78,13 +78,7 @@ def main() -> None:
 def harsh_report(n: int) -> None:
     """Scenes built to stress the fallbacks: fronts 0.5-12 m ahead and up to 5 m/s slower."""
     hist, dims, plans = random_scenes(n, seed=9)
-    rng = np.random.default_rng(3)
-    gap = rng.uniform(0.5, 12, n)
-    hist[:, 2, :, 0] = hist[:, 1, :, 0] + dims[:, 2, 0][:, None] + gap[:, None]
-    v = rng.uniform(0, 20, n)
-    hist[:, 1, :, 2] = v[:, None]
-    hist[:, 1, :, 3] = rng.uniform(-4, 3, n)[:, None]
-    hist[:, 2, :, 2] = np.maximum(v + rng.uniform(-5, 2, n), 0)[:, None]
+    close_slow_fronts(hist, dims, seed=3)
     t0 = time.perf_counter()
     _q, p = build_queries_with_prototypes(hist, dims, plans, ROAD)
     dt_ = time.perf_counter() - t0

@@ -142,19 +142,8 @@ def bootstrap_metrics(
 
 
 def bootstrap_ci(
-    probs: ArrayLike,
-    gt: ArrayLike,
-    criticality: ArrayLike,
-    case_ids: ArrayLike,
-    *,
-    n_boot: int = 1000,
-    level: float = 0.95,
-    seed: int | np.random.Generator = 0,
-    normalisation: str | Normalisation = "global",
-    mask: ArrayLike | None = None,
+    probs: ArrayLike, gt: ArrayLike, criticality: ArrayLike, case_ids: ArrayLike, **kwargs: Any
 ) -> dict[str, tuple[float, float]]:
-    """Only the intervals ``{metric: (lo, hi)}`` of :func:`bootstrap_metrics` (same arguments)."""
-    return bootstrap_metrics(
-        probs, gt, criticality, case_ids, n_boot=n_boot, level=level, seed=seed,
-        normalisation=normalisation, mask=mask,
-    )["ci"]  # fmt: skip
+    """Only the intervals ``{metric: (lo, hi)}`` of :func:`bootstrap_metrics` (same arguments:
+    ``n_boot``, ``level``, ``seed``, ``normalisation``, ``mask``)."""
+    return bootstrap_metrics(probs, gt, criticality, case_ids, **kwargs)["ci"]

@@ -44,6 +44,15 @@ def _figure(ax: Axes | None, figsize: tuple[float, float]) -> tuple[Figure, Axes
     return fig, fig.add_subplot(1, 1, 1)
 
 
+def _finish(fig: Figure, ax: Any, title: str | None, path: str | Path | None) -> Figure:
+    """Title (if any), a small legend, save (if ``path``); returns ``fig``."""
+    if title:
+        ax.set_title(title)
+    ax.legend(fontsize=7)
+    _save(fig, path)
+    return fig
+
+
 def _save(fig: Figure, path: str | Path | None) -> None:
     if path is not None:
         path = Path(path)
@@ -233,11 +242,7 @@ def plot_probability_vs_criticality(
     ax.set_xlim(lo - pad, hi + pad)
     ax.set_ylim(-0.08, 1.02)
     ax.set_ylabel("predicted probability")
-    if title:
-        ax.set_title(title)
-    ax.legend(fontsize=7)
-    _save(fig, path)
-    return fig
+    return _finish(fig, ax, title, path)
 
 
 def reliability_curve(probs: ArrayLike, gt: ArrayLike, n_bins: int = 10) -> dict[str, Any]:
@@ -302,11 +307,7 @@ def plot_reliability(
     ax.set_ylim(0, 1)
     ax.set_xlabel("predicted probability")
     ax.set_ylabel("observed frequency")
-    if title:
-        ax.set_title(title)
-    ax.legend(fontsize=7)
-    _save(fig, path)
-    return fig
+    return _finish(fig, ax, title, path)
 
 
 plot_xt_sample = plot_xt

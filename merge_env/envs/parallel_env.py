@@ -90,14 +90,7 @@ from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
 from merge_env.envs.rewards import REWARD_TERMS, RewardWeights
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverPreset, get_preset, idm_accel, sample_driver_params
-from merge_env.sim.dynamics import (
-    DynamicsParams,
-    collision_matrix,
-    collisions_of,
-    host_target_ttc,
-    off_road,
-    ramp_end_reached,
-)
+from merge_env.sim.dynamics import DynamicsParams, collision_matrix, host_events, host_target_ttc
 from merge_env.sim.kernels import EVENTS, event_code, reward_row, reward_rows
 from merge_env.sim.simulator import (
     N_NOISE,
@@ -429,10 +422,8 @@ class MergeEpisode:
         self.sim = nxt
         self.t += 1
         sc = nxt.scene
-        cm = collisions_of(sc, (HOST, TARGET))[0]
-        col_h, col_t = bool(cm[0]), bool(cm[1])
-        offr = bool(off_road(sc, self.road)[0, HOST])
-        rend = bool(ramp_end_reached(sc, self.road)[0, HOST])
+        cm, offr_a, rend_a = host_events(sc, self.road)
+        col_h, col_t, offr, rend = bool(cm[0, 0]), bool(cm[0, 1]), bool(offr_a[0]), bool(rend_a[0])
         ms = int(nxt.drivers.merge_step[0])
         merged_now = ms == self.t
         end_merge = (self.log is None) if self.end_on_merge is None else self.end_on_merge

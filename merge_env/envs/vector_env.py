@@ -66,13 +66,7 @@ from merge_env.envs.parallel_env import (
 from merge_env.envs.rewards import REWARD_TERMS, RewardWeights
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverParams, DriverPreset, get_preset
-from merge_env.sim.dynamics import (
-    DynamicsParams,
-    collisions_of,
-    host_target_ttc,
-    off_road,
-    ramp_end_reached,
-)
+from merge_env.sim.dynamics import DynamicsParams, host_events, host_target_ttc
 from merge_env.sim.kernels import (
     EVENTS,
     KIN_FIELDS,
@@ -473,10 +467,8 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
                 sim.drivers.merge_step, self.max_steps, consts, self._rw)
             terms = dict(zip(REWARD_TERMS, tb))
         else:
-            cm = collisions_of(sc, (HOST, TARGET))
+            cm, offr, rend = host_events(sc, self.road)
             col_h, col_t = cm[:, 0], cm[:, 1]
-            offr = off_road(sc, self.road)[:, HOST]
-            rend = ramp_end_reached(sc, self.road)[:, HOST]
             ttc = host_target_ttc(sc)
             ms = sim.drivers.merge_step
             merged = (ms >= 0) & (sc.t >= ms + self.time.horizon_steps)

@@ -35,6 +35,7 @@ __all__ = [
     "collisions",
     "collisions_of",
     "host_end_reasons",
+    "host_events",
     "host_target_ttc",
     "off_road",
     "ramp_end_reached",
@@ -195,12 +196,20 @@ def ramp_end_reached(state: SceneState, road: RoadGeometry) -> NDArray[np.bool_]
     return state.present & in_ramp & (road.ramp_width(state.x) < state.width)
 
 
+def host_events(state: SceneState, road: RoadGeometry) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
+    """``(collided (B, 2), off_road (B,), ramp_end (B,))``: the host / target body overlaps
+    another present vehicle; the host is off the road; the host ran out of ramp."""
+    return (collisions_of(state, (HOST, TARGET)), off_road(state, road)[:, HOST],
+            ramp_end_reached(state, road)[:, HOST])
+
+
 def host_end_reasons(state: SceneState, road: RoadGeometry) -> list[str | None]:
     """Per scenario, what ends a host-driven episode now: ``"collision"`` (host or target
     overlaps another present vehicle), ``"ramp_end"`` (the host is off the road or ran out of
     ramp) or ``None``."""
-    col = collisions_of(state, (HOST, TARGET)).any(axis=1)
-    bad = (off_road(state, road) | ramp_end_reached(state, road))[:, HOST]
+    cm, offr, rend = host_events(state, road)
+    col = cm.any(axis=1)
+    bad = offr | rend
     return ["collision" if c else ("ramp_end" if b else None) for c, b in zip(col.tolist(), bad.tolist())]
 
 

@@ -759,6 +759,18 @@ def _events_rows(lo, hi, skip, x, y, v, length, width, present, c, col, offr, re
                           length[b, 1], width[b, 1])
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _events_all(x, y, v, length, width, present, c):
+    """:func:`_events_rows` of every row into new ``(col (B, 2), offr, rend, ttc)``."""
+    B = x.shape[0]
+    col = np.zeros((B, 2), np.bool_)
+    offr = np.zeros(B, np.bool_)
+    rend = np.zeros(B, np.bool_)
+    ttc = np.empty(B)
+    _events_rows(0, B, _NO_SKIP, x, y, v, length, width, present, c, col, offr, rend, ttc)
+    return col, offr, rend, ttc
+
+
 @njit(cache=True, error_model="numpy")
 def events_kernel(x, y, v, length, width, present, c):
     """Per-scenario events after a step: ``(col_host, col_target, off_road, ramp_end, ttc)``.
@@ -768,12 +780,7 @@ def events_kernel(x, y, v, length, width, present, c):
     host (:func:`merge_env.sim.dynamics.off_road`, :func:`merge_env.sim.dynamics.ramp_end_reached`);
     ``ttc``: ``(B,)`` host-target time to collision [s] (``merge_env.sim.simulator._ttc``).
     """
-    B = x.shape[0]
-    col = np.zeros((B, 2), np.bool_)
-    offr = np.zeros(B, np.bool_)
-    rend = np.zeros(B, np.bool_)
-    ttc = np.empty(B)
-    _events_rows(0, B, _NO_SKIP, x, y, v, length, width, present, c, col, offr, rend, ttc)
+    col, offr, rend, ttc = _events_all(x, y, v, length, width, present, c)
     return col[:, 0].copy(), col[:, 1].copy(), offr, rend, ttc
 
 
@@ -855,11 +862,7 @@ def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_s
         and the end flags.
     """
     B = x.shape[0]
-    col = np.zeros((B, 2), np.bool_)
-    offr = np.zeros(B, np.bool_)
-    rend = np.zeros(B, np.bool_)
-    ttc = np.empty(B)
-    _events_rows(0, B, _NO_SKIP, x, y, v, length, width, present, c, col, offr, rend, ttc)
+    col, offr, rend, ttc = _events_all(x, y, v, length, width, present, c)
     terms = np.empty((7, B))
     reward = np.empty(B)
     event = np.zeros(B, np.int8)

@@ -15,7 +15,7 @@ from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.prediction.prototypes import lane_change_path
 from merge_env.road import RoadGeometry
 
-__all__ = ["random_merge_scenes"]
+__all__ = ["close_slow_fronts", "random_merge_scenes"]
 
 
 def random_merge_scenes(
@@ -69,3 +69,17 @@ def random_merge_scenes(
         -1,
     )
     return hist, dims, plans
+
+
+def close_slow_fronts(hist: NDArray[np.float64], dims: NDArray[np.float64], seed: int = 3) -> None:
+    """Make the scenes of ``hist (n, 3, H1, 4)`` harsh, in place: each front 0.5-12 m ahead of
+    its target and up to 5 m/s slower, target speeds 0-20 m/s and accelerations -4..3 m/s^2
+    (stresses the prototypes' slack / OSQP fallbacks)."""
+    n = hist.shape[0]
+    rng = np.random.default_rng(seed)
+    gap = rng.uniform(0.5, 12, n)
+    hist[:, 2, :, 0] = hist[:, 1, :, 0] + dims[:, 2, 0][:, None] + gap[:, None]
+    v = rng.uniform(0, 20, n)
+    hist[:, 1, :, 2] = v[:, None]
+    hist[:, 1, :, 3] = rng.uniform(-4, 3, n)[:, None]
+    hist[:, 2, :, 2] = np.maximum(v + rng.uniform(-5, 2, n), 0)[:, None]

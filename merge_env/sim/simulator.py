@@ -1042,14 +1042,10 @@ def sim_step(
     return _sim_step_numpy(sim, params, eps, override, rng)
 
 
-def _sim_step_numpy(
-    sim: SimState,
-    params: SimParams,
-    eps: NDArray[np.float64],
-    override: Override | None = None,
-    rng: np.random.Generator | None = None,
-) -> SimState:
-    """The numpy reference of :func:`sim_step` (any layout, kinematic overrides, noise)."""
+def _sim_step_numpy(sim: SimState, params: SimParams, eps: NDArray[np.float64], override: Override | None,
+                    rng: np.random.Generator | None) -> SimState:
+    """The numpy reference of :func:`sim_step` (any layout, kinematic overrides, noise; same
+    arguments)."""
     ext = False
     if override is not None:
         for m in (override.act_mask, override.kin_mask):

@@ -21,7 +21,7 @@ from merge_env.prediction.prototypes import (
 )
 from merge_env.road import RoadGeometry
 from merge_env.samples import DEFAULT_PATTERNS
-from merge_env.sim.scenes import random_merge_scenes
+from merge_env.sim.scenes import close_slow_fronts, random_merge_scenes
 
 ROAD = RoadGeometry.i80()
 T, DT, H = 30, 0.1, 10
@@ -287,13 +287,7 @@ def test_harsh_states_fall_back_and_flag():
     """Close, slower fronts: OSQP / slack rows appear, are flagged, and unflagged rows are feasible."""
     n = 300
     hist, dims, plans = random_states(n, seed=9)
-    rng = np.random.default_rng(3)
-    gap = rng.uniform(0.5, 12, n)
-    hist[:, 2, :, 0] = hist[:, 1, :, 0] + dims[:, 2, 0][:, None] + gap[:, None]
-    v = rng.uniform(0, 20, n)
-    hist[:, 1, :, 2] = v[:, None]
-    hist[:, 1, :, 3] = rng.uniform(-4, 3, n)[:, None]
-    hist[:, 2, :, 2] = np.maximum(v + rng.uniform(-5, 2, n), 0)[:, None]
+    close_slow_fronts(hist, dims, seed=3)
     p = build_prototypes(hist, dims, plans, ROAD)
     assert np.any(p.solver == Solver.OSQP) and np.any(p.solver == Solver.OSQP_SLACK)
     assert np.all(p.infeasible[p.solver == Solver.OSQP_SLACK])
