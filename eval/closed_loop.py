@@ -3,8 +3,8 @@
 docs/DESIGN.md section 10: a what-if answer is an *intervention*. At every decision instant (every
 ``decision_interval`` seconds while the host has not merged) the runner
 
-1. builds the ``K`` candidate host plans (:func:`merge_env.prediction.prototypes.make_host_plans`, ordered
-   least to most progressive, :func:`eval.planners.order_plans`);
+1. builds the ``K`` candidate host plans (:func:`merge_env.prediction.prototypes.make_host_plans`:
+   named :class:`~merge_env.prediction.prototypes.HostPlans`, least to most progressive);
 2. asks the predictor what the target would do under each (:func:`merge_env.prediction.whatif.what_if`:
    probabilities ``(K, M)``, prototypes, criticalities);
 3. in ``simulate`` mode, **branches** the simulator for every plan from the current state with the
@@ -79,13 +79,14 @@ from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
 from merge_env.data.cases import read_cases
 from merge_env.io import atomic_write_json, atomic_write_text
 from merge_env.prediction.labelling import build_samples
-from merge_env.prediction.prototypes import make_host_plans
+from merge_env.prediction.prototypes import DEFAULT_PLAN_KINDS, make_host_plans
 from merge_env.prediction.whatif import what_if
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import get_preset
 from merge_env.sim.dynamics import ttc_of
 from merge_env.sim.simulator import simulate_cases
 from merge_env.sim.state import HOST, TARGET
+from merge_env.tracks import road_of_cases
 from predictors.registry import get_factory, make
 
 __all__ = [
@@ -105,9 +106,6 @@ __all__ = [
 ORACLE = "oracle"
 """Predictor name of the oracle: acts on the simulator's branch truth (simulate mode only)."""
 
-DEFAULT_PLAN_KINDS: tuple[str, ...] = ("abort", "wait", "merge_behind", "merge_ahead")
-"""Candidate plans, least to most progressive."""
-
 MERGE_PLANS = frozenset({"merge_ahead", "merge_behind", "keep"})
 """Plan kinds that change lane into the merge lane (followed to their end once begun, see
 :attr:`ClosedLoopConfig.commit_merges`)."""
@@ -121,7 +119,8 @@ class ClosedLoopConfig:
         mode: ``simulate`` (branch truth, labels) or ``replay`` (recorded traffic, executed-only).
         preset: simulator preset (simulate mode, and cases simulated for replay).
         decision_interval: time between decisions while the host has not merged [s].
-        plan_kinds: candidate plan kinds (reordered least to most progressive).
+        plan_kinds: candidate plan kinds (the plans are taken least to most progressive,
+            :class:`~merge_env.prediction.prototypes.PlanKind` order).
         max_time: episode time limit [s].
         fsync_every: log lines between ``fsync`` calls.
         time: time discretisation (``dt``, horizon, history).
@@ -285,10 +284,9 @@ def decide(
     dims = np.stack([world.length[:3], world.width[:3]], axis=-1)
     hist = scene_history(log, time.history_steps)
     obs = PlannerObservation.from_scene(hist, dims, road, time=k * dt)
-    plans, names = make_host_plans(hist, dims, road, cfg.plan_kinds, time)
-    order = order_plans(names)
-    plans, names = plans[order], tuple(names[i] for i in order)
-    res = what_if(hist, dims, plans, _Uniform() if is_oracle else predictor, road, None, time, names)
+    host_plans = make_host_plans(hist, dims, road, cfg.plan_kinds, time)  # least to most progressive
+    plans, names = host_plans.plans, host_plans.names
+    res = what_if(hist, dims, host_plans, _Uniform() if is_oracle else predictor, road, None, time)
     protos_x = np.asarray(res.prototypes[..., 0])
     clearance = front_clearance(plans, hist, dims, road, dt)
     t_clear = target_clearance(plans, protos_x, dims, road)
@@ -305,13 +303,12 @@ def decide(
                                     t_clear, f_clear, r_margin)
         bcol, bttc = br.collision, br.min_ttc
         answer = truth if is_oracle else predicted
-        chosen = int(planner.choose(obs, answer))
-        truth_choice = int(planner.choose(obs, truth))
+        decision = planner.decide(obs, answer)
+        truth_choice = planner.decide(obs, truth).index
     else:
         answer = predicted
-        chosen = int(planner.choose(obs, answer))
-    if not 0 <= chosen < len(names):
-        raise ValueError(f"planner {pname!r} chose plan {chosen}, valid 0..{len(names) - 1}")
+        decision = planner.decide(obs, answer)
+    chosen = decision.index
     label = label_decision(chosen, truth_choice)
     return {
         "record": "decision", "planner": pname, "predictor": prname,
@@ -324,7 +321,7 @@ def decide(
         "target_clearance": [_finite_or_none(row) for row in t_clear],
         "traffic_clearance": _finite_or_none(f_clear),
         "ramp_margin": _finite_or_none(r_margin),
-        "chosen": chosen, "chosen_name": names[chosen],
+        "chosen": chosen, "chosen_name": names[chosen], "reason": decision.reason,
         "truth_source": (TruthSource.BRANCH if simulate else TruthSource.EXECUTED_ONLY).value,
         "branch_pattern": None if bpat is None else bpat.tolist(),
         "branch_collision": None if bcol is None else np.asarray(bcol).tolist(),
@@ -382,9 +379,9 @@ def _check_predictor(predictor: Any, simulate: bool, case: Any) -> bool:
 
 
 def _replay_road(case: Any) -> RoadGeometry:
-    """The road a replayed case was recorded on (its ``meta["road"]``, default I-80)."""
-    road_name = str(case.meta.get("road", "i80")) if hasattr(case, "meta") else "i80"
-    return getattr(RoadGeometry, road_name, RoadGeometry.i80)()
+    """The road a replayed case was recorded on (its ``meta["road"]``,
+    :func:`merge_env.tracks.road_of_cases`; an error if it names no preset)."""
+    return road_of_cases([case], source=f"case {case.case_id}")
 
 
 def run_episode(
