@@ -1,4 +1,5 @@
-"""The on-disk case format: Parquet shards of merge cases and case directories.
+"""The on-disk case format: Parquet shards of merge cases and case directories
+(docs/DESIGN.md section 3).
 
 The full schema (columns, dtypes, units, frames, versions) is documented in
 ``docs/data-format.md``; this docstring is the short form.

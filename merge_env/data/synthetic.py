@@ -4,7 +4,7 @@
 seed :func:`scenario_seeds` ``(S, i)`` (a 63-bit integer hashed from ``(S, i)`` by
 :class:`numpy.random.SeedSequence`, so runs with different seeds never share scenarios). Each
 scenario draws its traffic state and drivers from the preset (``merge_env.sim.drivers.PRESETS``;
-DESIGN.md section 4a): the main-lane traffic speed and stop-and-go wave, the host on the ramp
+docs/DESIGN.md section 4a): the main-lane traffic speed and stop-and-go wave, the host on the ramp
 shortly upstream of the gore, the target in the merge lane a little behind the host's rear,
 its front and further main-lane vehicles at preset gap factors of their IDM equilibrium gaps,
 per-driver IDM parameters, the host's log-normal critical gaps and lane-change duration, and
@@ -48,7 +48,7 @@ import signal
 import sys
 import threading
 import time as _time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict
 from pathlib import Path
@@ -76,8 +76,6 @@ __all__ = [
     "SUMMARY",
     "generate",
     "generate_cases",
-    "iter_shards",
-    "read_generated",
     "scenario_seeds",
     "simulate_shard",
 ]
@@ -685,16 +683,3 @@ def _run(manifest: dict[str, Any], out: Path, params: dict[str, Any], workers: i
     summary["workers"] = int(workers)
     atomic_write_json(out / SUMMARY, summary, indent=1, sort_keys=True)
     return summary
-
-
-def read_generated(out_dir: str | os.PathLike[str]) -> list[Case]:
-    """The cases of a finished Parquet run in ``out_dir``, in shard order."""
-    return read_cases(out_dir)
-
-
-def iter_shards(out_dir: str | os.PathLike[str]) -> Iterable[Path]:
-    """The shard files of a run, in order (from its manifest)."""
-    m = json.loads((Path(out_dir) / MANIFEST).read_text(encoding="utf-8"))
-    for k in sorted(m["shards"], key=int):
-        if m["shards"][k]["cases"] or m["shards"][k]["sha256"]:
-            yield Path(out_dir) / m["shards"][k]["file"]

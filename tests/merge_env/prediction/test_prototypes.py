@@ -11,6 +11,7 @@ from merge_env.prediction.prototypes import (
     DEFAULT_PLAN_KINDS,
     DEFAULT_PROTOTYPE_CONFIG,
     HOST_PLAN_KINDS,
+    HostPlanBatch,
     HostPlans,
     PatternKind,
     PatternSpec,
@@ -20,11 +21,12 @@ from merge_env.prediction.prototypes import (
     build_prototypes,
     kinematics,
     make_host_plans,
+    make_host_plans_batch,
     solve_longitudinal,
 )
 from merge_env.road import RoadGeometry
 from merge_env.samples import DEFAULT_PATTERNS
-from merge_env.sim.scenes import random_merge_scenes
+from merge_env.sim.scenes import close_slow_fronts, random_merge_scenes
 
 ROAD = RoadGeometry.i80()
 T, DT, H = 30, 0.1, 10
@@ -237,6 +239,31 @@ def test_host_plans_carry_their_names_in_one_order():
     assert not hp.plans.flags.writeable
 
 
+def test_make_host_plans_batch_equals_one_scene_at_a_time():
+    """Each scene of a batch gets the plans it gets alone, whatever the other scenes are (a
+    merge-ahead scene with the front far ahead, a crowded one, random ones)."""
+    hist, dims, _ = random_states(12, seed=7)
+    hist[0, 2, :, 0] += 200.0
+    hist[1, 1, :, 0] = hist[1, 0, :, 0] + 1.0  # target beside the host
+    batch = make_host_plans_batch(hist, dims, ROAD, kinds=("merge_ahead", "wait", "abort", "keep",
+                                                            "merge_behind"))
+    assert isinstance(batch, HostPlanBatch) and len(batch) == 12
+    assert batch.names == ("abort", "wait", "merge_behind", "keep", "merge_ahead")
+    assert batch.plans.shape == (12, 5, DEFAULT_TIME.horizon_steps, 2)
+    for i in range(12):
+        alone = make_host_plans(hist[i], dims[i], ROAD, kinds=HOST_PLAN_KINDS)
+        np.testing.assert_array_equal(batch.plans[i], alone.plans)
+        assert batch.scene(i).names == alone.names
+    rev = make_host_plans_batch(hist[::-1], dims[::-1], ROAD, kinds=HOST_PLAN_KINDS)
+    np.testing.assert_array_equal(rev.plans, batch.plans[::-1])
+    with pytest.raises(ValueError, match="histories"):
+        make_host_plans_batch(hist[0], dims[0], ROAD)
+    with pytest.raises(ValueError, match="dims"):
+        make_host_plans_batch(hist, dims[:3], ROAD)
+    with pytest.raises(ValueError, match="least to most progressive"):
+        HostPlanBatch(batch.plans[:, ::-1], tuple(reversed(batch.kinds)))
+
+
 def _plan_scene(host_x, host_v, target_x, target_v, front_x, front_v):
     """``(3, H+1, 4)`` constant-speed history: host on the ramp-lane centre, target and front on
     the merge-lane centre; bodies 4.5 / 4.8 / 4.2 m long."""
@@ -314,13 +341,7 @@ def test_harsh_states_fall_back_and_flag():
     """Close, slower fronts: OSQP / slack rows appear, are flagged, and unflagged rows are feasible."""
     n = 300
     hist, dims, plans = random_states(n, seed=9)
-    rng = np.random.default_rng(3)
-    gap = rng.uniform(0.5, 12, n)
-    hist[:, 2, :, 0] = hist[:, 1, :, 0] + dims[:, 2, 0][:, None] + gap[:, None]
-    v = rng.uniform(0, 20, n)
-    hist[:, 1, :, 2] = v[:, None]
-    hist[:, 1, :, 3] = rng.uniform(-4, 3, n)[:, None]
-    hist[:, 2, :, 2] = np.maximum(v + rng.uniform(-5, 2, n), 0)[:, None]
+    close_slow_fronts(hist, dims, seed=3)
     p = build_prototypes(hist, dims, plans, ROAD)
     assert np.any(p.solver == Solver.OSQP) and np.any(p.solver == Solver.OSQP_SLACK)
     assert np.all(p.infeasible[p.solver == Solver.OSQP_SLACK])
