@@ -5,13 +5,16 @@ memory bound.
 Every read either returns cases or raises :class:`CaseFormatError` (or ``FileNotFoundError``)
 whose message names the file. A hang is caught by ``faulthandler`` (the process is ended with
 a traceback after :data:`HANG_S`); memory is bounded per example through ``tracemalloc``
-(numpy / Python allocations) and pyarrow's memory pool peak.
+(numpy / Python allocations) and pyarrow's memory pool peak. By default a fixed set of 120
+examples per property (40 for directories) runs in seconds; ``MERGEBENCH_FUZZ_PROFILE=
+readers-fuzz-ci`` (any name ending ``-ci``) draws 800 fresh ones per property.
 """
 
 from __future__ import annotations
 
 import faulthandler
 import json
+import os
 import tracemalloc
 
 import numpy as np
@@ -37,9 +40,12 @@ from merge_env.tracks import Case, Track
 HANG_S = 30.0
 MEMORY_BOUND = 64 << 20  # bytes, per read of a file of ~30 KB
 ALLOWED = (CaseFormatError, FileNotFoundError)
-FUZZ = settings(max_examples=120, deadline=None, derandomize=True, database=None,
-                suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                       HealthCheck.too_slow])
+# a fixed, quick set by default; MERGEBENCH_FUZZ_PROFILE=...-ci (as for the readers' suite):
+# 800 fresh random examples per property (minutes)
+_DEEP = os.environ.get("MERGEBENCH_FUZZ_PROFILE", "").endswith("-ci")
+FUZZ = settings(max_examples=800 if _DEEP else 120, deadline=None, derandomize=not _DEEP,
+                database=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                      HealthCheck.too_slow])
 
 
 def _track(vid, f0, n, x0, v, lane):
@@ -277,7 +283,7 @@ def test_corrupted_metadata(tmp_path, base, version, fmt, record_edits, raw):
 
 
 # ----------------------------------------------------------------------------- directories
-@settings(FUZZ, max_examples=40)
+@settings(FUZZ, max_examples=200 if _DEEP else 40)
 @given(target=st.sampled_from([CASE_TABLE, f"{TRACKS_DIR}/cases-000.parquet",
                                f"{TRACKS_DIR}/cases-001.parquet"]),
        ops=_byte_ops)
