@@ -14,10 +14,12 @@ adds the per-sample metric contributions, probabilities, ground truths and case 
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 from pathlib import Path
 from typing import Any
 
+from eval.commands.options import add_backend_arguments, backend_config
 from eval.commands.train import ROADS, load_samples, make_predictor, parse_params
 
 HELP = "score predictors (names or saved models) with B, G, C, D, B_c and bootstrap CIs"
@@ -50,6 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--road", choices=ROADS, default="i80", help="road geometry of the cases")
     p.add_argument("--per-sample", action="store_true", help="include per-sample values")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    add_backend_arguments(p)
 
 
 def _is_model_file(spec: str) -> bool:
@@ -87,13 +90,42 @@ def score(
     return out
 
 
+def score_predictor(
+    spec: str, *, train: Any, test: Any, params: dict[str, Any], seed: int, normalisation: str,
+    n_boot: int, level: float, per_sample: bool,
+) -> tuple[str, dict[str, Any], Any]:
+    """One unit of ``evaluate``: load (model file) or train (registered name) the predictor
+    ``spec``, predict ``test`` and score it. Returns ``(label, scores, probs)``.
+
+    Runs torch on one thread (:func:`merge_env.backends.fixed_torch_threads`), so the result does
+    not depend on the process or back end it runs in.
+    """
+    import numpy as np
+
+    from merge_env.backends import fixed_torch_threads
+    from predictors.registry import load_model
+
+    with fixed_torch_threads(1):
+        if _is_model_file(spec):
+            model, label, origin = load_model(spec), Path(spec).stem, "model file"
+        else:
+            model = make_predictor(spec, params, seed).fit(train)
+            label, origin = spec, f"trained on {len(train)} samples"
+        probs = np.asarray(model.predict_proba(test.queries), dtype=np.float64)
+    res = score(probs, test, normalisation=normalisation, n_boot=n_boot, level=level, seed=seed,
+                per_sample=per_sample)
+    res["predictor"] = spec
+    res["kind"] = getattr(model, "kind", type(model).__name__)
+    res["origin"] = origin
+    return label, res, probs
+
+
 def run(args: argparse.Namespace) -> int:
     import numpy as np
-    from tqdm.auto import tqdm
 
+    from merge_env.backends import map_tasks
     from merge_env.io import atomic_write_json
     from merge_env.samples import split_by_case
-    from predictors.registry import load_model
 
     progress = not args.no_progress
     specs = list(args.predictor)
@@ -116,24 +148,17 @@ def run(args: argparse.Namespace) -> int:
 
     results: dict[str, Any] = {}
     per_sample: dict[str, Any] = {}
-    bar = tqdm(specs, desc="evaluate", disable=not progress)
-    for spec in bar:
-        bar.set_postfix_str(spec)
-        if _is_model_file(spec):
-            model, label, origin = load_model(spec), Path(spec).stem, "model file"
-        else:
-            model = make_predictor(spec, params, args.seed).fit(train)
-            label, origin = spec, f"trained on {len(train)} samples"
+    unit = functools.partial(
+        score_predictor, train=train, test=test, params=params, seed=args.seed,
+        normalisation=args.normalisation, n_boot=args.bootstrap, level=args.ci_level,
+        per_sample=args.per_sample,
+    )  # fmt: skip
+    # one unit of work per predictor; results are kept in the order the user named them
+    scored = map_tasks(unit, specs, backend_config(args), desc="evaluate", progress=progress,
+                       unit="predictor")
+    for spec, (label, res, probs) in zip(specs, scored):
         if label in results:
             label = spec
-        probs = model.predict_proba(test.queries)
-        res = score(
-            probs, test, normalisation=args.normalisation, n_boot=args.bootstrap,
-            level=args.ci_level, seed=args.seed, per_sample=args.per_sample,
-        )  # fmt: skip
-        res["predictor"] = spec
-        res["kind"] = getattr(model, "kind", type(model).__name__)
-        res["origin"] = origin
         results[label] = res
         if args.per_sample:
             per_sample[label] = np.round(probs, 8).tolist()

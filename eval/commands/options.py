@@ -1,0 +1,42 @@
+"""Command-line options shared by several subcommands (not a subcommand itself).
+
+:func:`add_backend_arguments` adds ``--backend``, ``--ray-address`` and ``--workers`` to the long
+commands (``simulate``, ``evaluate``, ``closed-loop``, ...); :func:`backend_config` turns them into
+a :class:`merge_env.backends.BackendConfig`.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from merge_env.backends import BackendConfig, BackendKind
+
+__all__ = ["add_backend_arguments", "backend_config"]
+
+
+def add_backend_arguments(p: argparse.ArgumentParser, *, default_workers: int = 1) -> None:
+    """Add the back-end switch: where this command's units of work run."""
+    g = p.add_argument_group("back end (where the work runs; results do not depend on it)")
+    g.add_argument(
+        "--backend", choices=[k.value for k in BackendKind], default=BackendKind.LOCAL.value,
+        help="local (this machine's process pool, default) or ray (a Ray cluster; needs the "
+             "'ray' extra)",
+    )  # fmt: skip
+    g.add_argument(
+        "--ray-address", default=None, metavar="ADDR",
+        help="Ray cluster address (default: $RAY_ADDRESS, else a local Ray instance)",
+    )  # fmt: skip
+    g.add_argument(
+        "--workers", type=int, default=default_workers, metavar="N",
+        help=f"local worker processes, or CPUs of a local Ray instance (default {default_workers})",
+    )  # fmt: skip
+
+
+def backend_config(args: argparse.Namespace) -> BackendConfig:
+    """The :class:`~merge_env.backends.BackendConfig` of parsed arguments."""
+    kind = BackendKind(args.backend)
+    if args.ray_address is not None and kind is not BackendKind.RAY:
+        raise ValueError("--ray-address needs --backend ray")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    return BackendConfig(kind=kind, workers=args.workers, address=args.ray_address)
