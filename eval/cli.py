@@ -61,9 +61,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 0
+    from merge_env.backends import BackendError
+
     try:
         return int(args._run(args) or 0)
-    except (ValueError, FileNotFoundError, FileExistsError) as exc:
+    except (ValueError, FileNotFoundError, FileExistsError, BackendError) as exc:
         print(f"mergebench {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

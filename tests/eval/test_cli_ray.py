@@ -1,0 +1,38 @@
+"""The long commands on ``--backend ray`` give the same files as on the local back end."""
+
+from __future__ import annotations
+
+import pytest
+
+from eval.cli import main
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    ray = pytest.importorskip("ray", reason="the ray extra is not installed")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def cases(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cases")
+    assert main(["simulate", "--cases", "24", "--seed", "3", "--out", str(out), "--no-progress"]) == 0
+    return out
+
+
+def test_evaluate_identical_on_ray(ray_local, cases, tmp_path) -> None:
+    common = ["evaluate", "--predictor", "uniform", "cv", "irl", "--data", str(cases),
+              "--bootstrap", "100", "--no-progress"]
+    assert main([*common, "--out", str(tmp_path / "local.json")]) == 0
+    assert main([*common, "--out", str(tmp_path / "ray.json"), "--backend", "ray",
+                 "--workers", "2"]) == 0
+    assert (tmp_path / "local.json").read_bytes() == (tmp_path / "ray.json").read_bytes()
+
+
+def test_ray_address_needs_the_ray_backend(cases, tmp_path, capsys) -> None:
+    rc = main(["evaluate", "--predictor", "uniform", "--data", str(cases), "--out",
+               str(tmp_path / "x.json"), "--ray-address", "127.0.0.1:1", "--no-progress"])
+    assert rc == 2
+    assert "--ray-address needs --backend ray" in capsys.readouterr().err
