@@ -301,7 +301,7 @@ class MergeEpisode:
             raise ValueError(f"max_steps: must be a positive int, got {max_steps!r}")
         self.max_steps = max_steps
         self.reward_weights = RewardWeights.coerce(reward_weights)
-        self._rw = self.reward_weights.packed()
+        self._rw = tuple(self.reward_weights.packed().tolist())  # python floats: a cheap scalar path
         self.controlled = controlled
         self.end_on_merge = end_on_merge
         self.sim: SimState | None = None

@@ -270,10 +270,11 @@ def pair_ttc_rows(xh, yh, vh, lh, wh, xt, yt, vt, lt, wt):
     return out
 
 
-@njit(cache=True, error_model="numpy")
-def event_code(collided, off_road, ramp_end, merged):
+def event_code(collided: Any, off_road: Any, ramp_end: Any, merged: Any) -> int:
     """Episode-ending event by priority (index into :data:`EVENTS`): 1 a collision of host or
-    target, 2 the host off the road, 3 the host at the ramp end, 4 the merge completed, else 0."""
+    target, 2 the host off the road, 3 the host at the ramp end, 4 the merge completed, else 0.
+
+    Plain Python (cheap to call per step from Python); the kernels use it compiled."""
     if collided:
         return 1
     if off_road:
@@ -285,18 +286,21 @@ def event_code(collided, off_road, ramp_end, merged):
     return 0
 
 
+_event_code = njit(cache=True, error_model="numpy", inline="always")(event_code)
+
+
 @njit(cache=True, error_model="numpy")
 def event_codes(collided, off_road, ramp_end, merged):
     """:func:`event_code` of 1-D bool arrays, ``(n,)`` int8."""
     n = collided.shape[0]
     out = np.empty(n, np.int8)
     for i in range(n):
-        out[i] = event_code(collided[i], off_road[i], ramp_end[i], merged[i])
+        out[i] = _event_code(collided[i], off_road[i], ramp_end[i], merged[i])
     return out
 
 
-@njit(cache=True, error_model="numpy")
-def reward_row(dx, a, vy, merged_now, ttc, collided, bad, is_host, w):
+def reward_row(dx: float, a: float, vy: float, merged_now: bool, ttc: float, collided: bool, bad: bool,
+               is_host: bool, w: Any) -> tuple[float, ...]:
     """One agent's reward terms for one step, in the order of :data:`REWARD_TERMS`, and their
     sum (from 0): ``(progress, comfort, lateral, merge, headway, collision, off_road, total)``.
 
@@ -304,8 +308,10 @@ def reward_row(dx, a, vy, merged_now, ttc, collided, bad, is_host, w):
     after the step; ``merged_now``: the host entered the merge lane this step; ``ttc``: host-target
     time to collision [s]; ``collided``: the agent's body overlaps another; ``bad``: the host
     left the road or ran out of ramp; ``w``: packed weights (``progress, comfort, lateral,
-    merge, headway, headway_ttc, collision, off_road``). The lateral, merge and off-road terms
-    are the host's only (0 for the target).
+    merge, headway, headway_ttc, collision, off_road``; an array or a tuple). The lateral,
+    merge and off-road terms are the host's only (0 for the target).
+
+    Plain Python (cheap to call per step from Python on floats); the kernels use it compiled.
     """
     r0 = w[0] * dx
     r1 = w[1] * (a * a)
@@ -317,6 +323,9 @@ def reward_row(dx, a, vy, merged_now, ttc, collided, bad, is_host, w):
     return r0, r1, r2, r3, r4, r5, r6, 0.0 + r0 + r1 + r2 + r3 + r4 + r5 + r6
 
 
+_reward_row = njit(cache=True, error_model="numpy", inline="always")(reward_row)
+
+
 @njit(cache=True, error_model="numpy")
 def reward_rows(dx, a, vy, merged_now, ttc, collided, bad, is_host, w):
     """:func:`reward_row` of 1-D arrays: ``(terms (7, n), total (n,))``."""
@@ -324,7 +333,7 @@ def reward_rows(dx, a, vy, merged_now, ttc, collided, bad, is_host, w):
     terms = np.empty((7, n))
     total = np.empty(n)
     for i in range(n):
-        r = reward_row(dx[i], a[i], vy[i], merged_now[i], ttc[i], collided[i], bad[i], is_host, w)
+        r = _reward_row(dx[i], a[i], vy[i], merged_now[i], ttc[i], collided[i], bad[i], is_host, w)
         terms[0, i], terms[1, i], terms[2, i], terms[3, i] = r[0], r[1], r[2], r[3]
         terms[4, i], terms[5, i], terms[6, i] = r[4], r[5], r[6]
         total[i] = r[7]
@@ -835,12 +844,12 @@ def _outputs_rows(lo, hi, skip, px, x, a, vy, t, merge_step, max_steps, c, rw, c
             trunc[b] = False
             continue
         ms = merge_step[b]
-        r = reward_row(x[b, 0] - px[b, 0], a[b, 0], vy[b, 0], ms == t[b], ttc[b], col[b, 0],
-                       offr[b] or rend[b], True, rw)
+        r = _reward_row(x[b, 0] - px[b, 0], a[b, 0], vy[b, 0], ms == t[b], ttc[b], col[b, 0],
+                        offr[b] or rend[b], True, rw)
         terms[0, b], terms[1, b], terms[2, b], terms[3, b] = r[0], r[1], r[2], r[3]
         terms[4, b], terms[5, b], terms[6, b] = r[4], r[5], r[6]
         reward[b] = r[7]
-        ev = event_code(col[b, 0] or col[b, 1], offr[b], rend[b], ms >= 0 and t[b] >= ms + hz)
+        ev = _event_code(col[b, 0] or col[b, 1], offr[b], rend[b], ms >= 0 and t[b] >= ms + hz)
         event[b] = ev
         term[b] = ev > 0
         trunc[b] = (ev == 0) and t[b] >= max_steps

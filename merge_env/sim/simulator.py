@@ -924,13 +924,15 @@ def state_blocks(ds: DriverState) -> tuple[NDArray[np.float64], NDArray[np.int64
             np.stack([getattr(ds, n) for n in STATE_SMALL]).astype(np.int8, copy=False))
 
 
+_STATE_ROWS = tuple((n, j, k) for j, names in enumerate((STATE_FLOAT, STATE_INT, STATE_SMALL))
+                    for k, n in enumerate(names))
+
+
 def drivers_from_blocks(dflt: NDArray[np.float64], dint: NDArray[np.int64], dsmall: NDArray[np.int8],
                         forced: NDArray[np.bool_]) -> DriverState:
     """The :class:`DriverState` whose fields are the rows of the packed blocks (views)."""
-    kw: dict[str, Any] = {"forced": forced}
-    for names, blk in ((STATE_FLOAT, dflt), (STATE_INT, dint), (STATE_SMALL, dsmall)):
-        kw.update({n: blk[k] for k, n in enumerate(names)})
-    return DriverState(**kw)
+    blocks = (dflt, dint, dsmall)
+    return DriverState(forced=forced, **{n: blocks[j][k] for n, j, k in _STATE_ROWS})
 
 
 def kernel_consts(params: SimParams) -> NDArray[np.float64]:
@@ -951,6 +953,17 @@ def _use_kernel(params: SimParams, override: Override | None) -> bool:
     )
 
 
+def _override_pair(mask: Any, values: Any, names: tuple[str, str], B: int, V: int, width: int
+                   ) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+    """An override's mask ``(B, V)`` and values ``(B, V, width)`` as contiguous arrays, checked."""
+    m = np.ascontiguousarray(mask, dtype=np.bool_)
+    a = np.ascontiguousarray(values, dtype=np.float64)
+    if m.shape != (B, V) or a.shape != (B, V, width):
+        raise ValueError(f"sim_step.override: expected {names[0]} {(B, V)} and {names[1]} {(B, V, width)}, "
+                         f"got {m.shape} and {a.shape}")
+    return m, a
+
+
 def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
                      override: Override | None) -> SimState:
     """:func:`sim_step` through the fused numba kernel (bit-identical to the numpy path)."""
@@ -961,20 +974,12 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
         raise ValueError(f"sim_step.eps: expected shape ({B}, {N_NOISE}), got {eps.shape}")
     pf, pb, pi, pl, om, lanes, const = kernel_args(params)
     if override is not None and override.act_mask is not None:
-        mask = np.ascontiguousarray(override.act_mask, dtype=np.bool_)
-        act = np.ascontiguousarray(override.actions, dtype=np.float64)
-        if mask.shape != (B, V) or act.shape != (B, V, 2):
-            raise ValueError(f"sim_step.override: expected act_mask {(B, V)} and actions {(B, V, 2)}, "
-                             f"got {mask.shape} and {act.shape}")
+        mask, act = _override_pair(override.act_mask, override.actions, ("act_mask", "actions"), B, V, 2)
         use, ext = True, bool(mask[:, HOST].all())
     else:
         mask, act, use, ext = _NO_MASK, _NO_ACT, False, False
     if override is not None and override.kin_mask is not None:
-        kmask = np.ascontiguousarray(override.kin_mask, dtype=np.bool_)
-        kin_o = np.ascontiguousarray(override.kin, dtype=np.float64)
-        if kmask.shape != (B, V) or kin_o.shape != (B, V, 5):
-            raise ValueError(f"sim_step.override: expected kin_mask {(B, V)} and kin {(B, V, 5)}, "
-                             f"got {kmask.shape} and {kin_o.shape}")
+        kmask, kin_o = _override_pair(override.kin_mask, override.kin, ("kin_mask", "kin"), B, V, 5)
         use_kin = True
         ext = ext or bool(kmask[:, HOST].all())
     else:
