@@ -1,6 +1,7 @@
 # Two entry points, each creating and using its own virtual environment:
 #   make bench   - the main job: `mergebench bench` on the embedded default data
 #   make test    - the whole test suite: ruff + pytest
+#   make docs    - the documentation site (Sphinx) into docs/_build/html, warnings as errors
 # TORCH_SPEC pins the CPU build that lies on these machines' disk; elsewhere override it,
 # e.g. `make test TORCH_SPEC=torch` to take whatever torch>=2.8 your platform offers.
 PYTHON ?= python3
@@ -9,12 +10,12 @@ BENCH_VENV ?= .venv-bench
 TEST_VENV ?= .venv-test
 BENCH_OUT ?= bench_out
 
-.PHONY: bench test clean
+.PHONY: bench test docs clean
 
 $(BENCH_VENV)/.installed $(TEST_VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(@D)
 	$(@D)/bin/pip install --quiet --upgrade pip
-	$(@D)/bin/pip install --quiet "$(TORCH_SPEC)" -e ".[dev,commonroad]"
+	$(@D)/bin/pip install --quiet "$(TORCH_SPEC)" -e ".[dev,commonroad,docs]"
 	touch $@
 
 bench: $(BENCH_VENV)/.installed
@@ -24,5 +25,9 @@ test: $(TEST_VENV)/.installed
 	$(TEST_VENV)/bin/ruff check .
 	$(TEST_VENV)/bin/python -m pytest
 
+docs: $(TEST_VENV)/.installed
+	$(TEST_VENV)/bin/sphinx-build -b html -W --keep-going -q docs docs/_build/html
+	$(TEST_VENV)/bin/python docs/check_site.py docs/_build/html
+
 clean:
-	rm -rf $(BENCH_VENV) $(TEST_VENV) $(BENCH_OUT) .pytest_cache .ruff_cache
+	rm -rf $(BENCH_VENV) $(TEST_VENV) $(BENCH_OUT) .pytest_cache .ruff_cache docs/_build docs/_generated
