@@ -8,20 +8,14 @@ Definitions (all frames are the recording's frame numbers; ``x`` is the front-ce
   through a ramp lane also counts.
 * **Merge frame** ``m``: the first frame whose lane is the merge lane right after a frame in a
   ramp lane.
-* **Reference frame** ``r``: the first frame of the host's unbroken run in the ramp lanes that
-  ends at ``m - 1``, but at most ``target_lookback`` seconds before ``m``.
-* **Target**: the host's lag vehicle at ``r``: the merge-lane vehicle nearest behind the host,
-  counting vehicles whose front is at most ``lag_tolerance`` metres ahead of the host's rear
-  (``x <= x_host - length_host + lag_tolerance``). This is the vehicle the host has to merge in
-  front of, or let pass (the gap-acceptance "lag" vehicle; the simulator places its target the
-  same way). The target must still be in the merge lane at ``m``.
-* **Front**: the target's leader in the merge lane at ``r`` (the host excluded).
-* **Outcome**: ``yield`` if the target is behind the host at ``m`` (``x_target < x_host``: the
-  host merged in front of it), else ``pass`` (the host merged behind it).
-* **Interaction start**: the first frame in ``r..m-1`` (and covered by all three roles) at which
-  the host is past the gore and the time gap between the host's rear and the target's front,
-  ``|x_host - length_host - x_target| / max(v_target, 1 m/s)``, is below ``interaction_gap``
-  (the criterion the simulator uses for its own interaction start).
+* **Target, front, outcome, interaction start**: :func:`merge_env.targets.merge_roles` (one
+  definition shared with the simulator; ``docs/extraction.md``): at ``m`` the new follower F
+  and new leader L; F (``yield``) if it was alongside or ahead of the host during the
+  interaction window (the host's ramp run before ``m``, at most ``target_lookback``, past the
+  gore), else L (``pass``) if it was alongside or behind, else F as a yield if it came within
+  ``interaction_gap`` (a free gap). The front is the target's leader at ``m``. The interaction
+  start (not before the first frame all three roles cover) is the first window frame with the
+  bodies' time gap below ``interaction_gap``; ``r`` is the first frame of the window.
 * **Case frames**: from ``min(r, interaction start - keep_before)`` (but not before the first
   frame all three roles cover) to ``keep_after`` seconds after the merge (or the last covered frame).
   Prediction samples are later taken at frames ``k`` from ``max(interaction_start, first +
@@ -31,12 +25,12 @@ Definitions (all frames are the recording's frame numbers; ``x`` is the front-ce
   some case frame, clipped to the case frames.
 
 Hosts that cannot give a case are skipped and counted by reason: ``no_target`` (no merge-lane
-vehicle behind the host at ``r``), ``no_front``, ``target_left_lane`` (the target is not in the
-merge lane at ``m``), ``no_interaction`` (the interaction criterion never holds before the
-merge), ``short_future`` (fewer than ``T - 1`` frames
-after the merge), ``short_history`` (no sample frame with a full history window),
-``invalid_case`` (inconsistent tracks). Vehicles the reader dropped are reported with their
-reasons under ``read_skipped``.
+vehicle at ``m``), ``no_front`` (the target has no leader),
+``no_interaction`` (a free gap whose follower never came within the interaction gap),
+``short_future`` (fewer than ``T - 1`` frames after the merge), ``short_history`` (no sample
+frame with a full history window), ``invalid_case`` (inconsistent tracks); the summary lists up
+to :data:`SKIP_EXAMPLES` of them per reason (``skip_examples``, as ``file/v<host>/f<merge>``).
+Vehicles the reader dropped are reported with their reasons under ``read_skipped``.
 """
 
 from __future__ import annotations
@@ -51,9 +45,11 @@ from numpy.typing import NDArray
 
 from merge_env.config import DEFAULT_TIME, Outcome, TimeConfig
 from merge_env.road import RoadGeometry
+from merge_env.targets import TargetRule, merge_roles
 from merge_env.tracks import Case, Track
 
 __all__ = [
+    "SKIP_EXAMPLES",
     "SKIP_REASONS",
     "ExtractConfig",
     "VehicleTable",
@@ -65,13 +61,14 @@ __all__ = [
 SKIP_REASONS: tuple[str, ...] = (
     "no_target",
     "no_front",
-    "target_left_lane",
     "no_interaction",
     "short_future",
     "short_history",
     "invalid_case",
 )
 """Reasons a host is skipped by :func:`extract_cases`."""
+SKIP_EXAMPLES = 5
+"""Example hosts listed per skip reason in a summary (``skip_examples``)."""
 
 
 @dataclass(frozen=True)
@@ -82,10 +79,10 @@ class ExtractConfig:
         ramp_lanes: lanes a host merges from; ``None`` = ``(road.ramp_lane,)``.
         merge_lane: lane merged into; ``None`` = ``road.merge_lane``.
         require_ramp_entry: hosts must start in a ramp lane.
-        target_lookback: longest time before the merge at which the target is chosen [s].
-        lag_tolerance: how far a vehicle's front may be ahead of the host's rear and still be
-            its lag vehicle [m].
-        interaction_gap: time gap host rear - target front below which they interact [s].
+        target_lookback: longest interaction window before the merge [s].
+        beside_margin: body overlap beyond which a merge-lane vehicle counts as alongside the
+            host [m] (:class:`merge_env.targets.TargetRule`).
+        interaction_gap: time gap between host and target bodies below which they interact [s].
         keep_before: frames kept before the interaction start [s].
         keep_after: frames kept after the merge frame [s] (at least the horizon + 0.5 s is
             advisable; samples need the horizon after every frame up to the merge).
@@ -96,9 +93,9 @@ class ExtractConfig:
     ramp_lanes: tuple[int, ...] | None = None
     merge_lane: int | None = None
     require_ramp_entry: bool = True
-    target_lookback: float = 20.0
-    lag_tolerance: float = 2.0
-    interaction_gap: float = 3.0
+    target_lookback: float = TargetRule.lookback
+    beside_margin: float = TargetRule.beside_margin
+    interaction_gap: float = TargetRule.interaction_gap
     keep_before: float = 2.0
     keep_after: float = 5.0
     others_distance: float = 80.0
@@ -109,11 +106,16 @@ class ExtractConfig:
             object.__setattr__(self, "ramp_lanes", tuple(int(k) for k in self.ramp_lanes))
             if not self.ramp_lanes:
                 raise ValueError("ExtractConfig.ramp_lanes: needs at least one lane")
-        for f in ("target_lookback", "lag_tolerance", "interaction_gap", "keep_before", "keep_after",
+        for f in ("target_lookback", "beside_margin", "interaction_gap", "keep_before", "keep_after",
                   "others_distance"):
             v = getattr(self, f)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"ExtractConfig.{f}: must be a non-negative number, got {v!r}")
+
+    def rule(self) -> TargetRule:
+        """The :class:`merge_env.targets.TargetRule` of this configuration."""
+        return TargetRule(beside_margin=self.beside_margin, interaction_gap=self.interaction_gap,
+                          lookback=self.target_lookback)
 
     def lanes_for(self, road: RoadGeometry) -> tuple[tuple[int, ...], int]:
         """``(ramp_lanes, merge_lane)`` resolved against ``road``."""
@@ -210,10 +212,11 @@ def count_samples(case: Case, time: TimeConfig = DEFAULT_TIME) -> int:
 
 
 def merge_summaries(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Add up extraction summaries (counts per key, nested dicts added key-wise)."""
+    """Add up extraction summaries (counts per key, nested dicts added key-wise; the first
+    :data:`SKIP_EXAMPLES` examples per skip reason kept)."""
     out: dict[str, Any] = {"files": [], "hosts": 0, "cases": 0, "samples": 0,
                            "by_outcome": {o.value: 0 for o in Outcome}, "skipped": {},
-                           "read_skipped": {}}
+                           "skip_examples": {}, "read_skipped": {}}
     for s in summaries:
         out["files"].extend(s.get("files", []))
         for k in ("hosts", "cases", "samples"):
@@ -221,6 +224,9 @@ def merge_summaries(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
         for k in ("by_outcome", "skipped", "read_skipped"):
             for r, n in s.get(k, {}).items():
                 out[k][r] = out[k].get(r, 0) + int(n)
+        for r, ex in s.get("skip_examples", {}).items():
+            got = out["skip_examples"].setdefault(r, [])
+            got.extend(ex[: max(0, SKIP_EXAMPLES - len(got))])
     return out
 
 
@@ -277,6 +283,7 @@ def extract_cases(
         "samples": 0,
         "by_outcome": {o.value: 0 for o in Outcome},
         "skipped": {},
+        "skip_examples": {},
         "read_skipped": dict(vt.read_skipped or {}),
     }
     if n_rows == 0:
@@ -305,62 +312,58 @@ def extract_cases(
     def x_of(k: int, f0: int, f1: int) -> NDArray[np.float64]:
         return x[row_of(k, f0) : row_of(k, f1) + 1]
 
-    def skip(reason: str) -> None:
+    def skip(reason: str, host_id: int, m: int) -> None:
         summary["skipped"][reason] = summary["skipped"].get(reason, 0) + 1
+        ex = summary["skip_examples"].setdefault(reason, [])
+        if len(ex) < SKIP_EXAMPLES:
+            ex.append(f"{stem}/v{host_id}/f{m}")
 
-    look = round(cfg.target_lookback / dt)
+    rule = cfg.rule()
+    look = round(rule.lookback / dt)
     kb, ka = round(cfg.keep_before / dt), round(cfg.keep_after / dt)
     lanes_all = np.array(sorted({*road.lanes, *ramp, merge}), dtype=np.int64)
     v_all = c["v"].astype(np.float64)
+    length_k = c["length"][vt.starts].astype(np.float64) if vt.n_vehicles else np.zeros(0)
     found: list[tuple[int, int, Case]] = []
     for h, mr in zip(hk.tolist(), merge_rows.tolist()):
         m = int(frame[mr])
-        # reference frame: start of the host's ramp run ending at m-1, within the lookback
-        h0 = int(vt.starts[h])
-        lo = max(h0, mr - look)
-        off = np.flatnonzero(~in_ramp[lo:mr])
-        rr = lo + (int(off[-1]) + 1 if off.size else 0)
-        r = int(frame[rr])
-        xh_r, lh = float(x[rr]), float(c["length"][h0])
-        at = rows_at(r, r)
+        hid = int(c["vehicle_id"][vt.starts[h]])
+        # dense window (frames f0..m) of the host and the merge-lane vehicles at the merge frame
+        f0 = max(int(kfirst[h]), m - look)
+        at = rows_at(m, m)
         at = at[(lane[at] == merge) & (key[at] != h)]
-        lag = at[x[at] <= xh_r - lh + cfg.lag_tolerance]
-        if not lag.size:
-            skip("no_target")
+        cols_k = np.r_[h, key[at]].astype(np.int64)
+        S, N = m - f0 + 1, cols_k.shape[0]
+        X, Vw, Lw = np.full((S, N), np.nan), np.zeros((S, N)), np.zeros((S, N), np.int64)
+        for j, k in enumerate(cols_k.tolist()):
+            a0, a1 = max(f0, int(kfirst[k])), min(m, int(klast[k]))
+            if a0 > a1:
+                continue
+            sl = slice(row_of(k, a0), row_of(k, a1) + 1)
+            X[a0 - f0 : a1 - f0 + 1, j] = x[sl]
+            Vw[a0 - f0 : a1 - f0 + 1, j] = v_all[sl]
+            Lw[a0 - f0 : a1 - f0 + 1, j] = lane[sl]
+        roles = merge_roles(X, Vw, Lw, length_k[cols_k], 0, m - f0, ramp_lanes=ramp,
+                            merge_lane=merge, gore=road.gore, dt=dt, rule=rule)
+        if roles.reason is not None:
+            skip(roles.reason, hid, m)
             continue
-        trow = lag[np.argmax(x[lag])]
-        target = int(key[trow])
-        ahead = at[x[at] > x[trow]]
-        if not ahead.size:
-            skip("no_front")
-            continue
-        front = int(key[ahead[np.argmin(x[ahead])]])
+        target, front = int(cols_k[roles.target]), int(cols_k[roles.front])
+        outcome = roles.outcome
+        r = f0 + roles.window_start
         c0 = int(max(kfirst[h], kfirst[target], kfirst[front]))
+        istart = max(f0 + roles.interaction_start, c0)
         c1 = int(min(klast[h], klast[target], klast[front]))
         if c1 < m - 1 + T:
-            skip("short_future")
+            skip("short_future", hid, m)
             continue
-        if lane[row_of(target, m)] != merge:
-            skip("target_left_lane")
+        if max(c0, r) > m - 1:
+            skip("short_history", hid, m)
             continue
-        outcome = Outcome.YIELD if x[row_of(target, m)] < x[mr] else Outcome.PASS
-        w0 = max(c0, r)
-        if w0 > m - 1:
-            skip("short_history")
-            continue
-        xh_w = x_of(h, w0, m - 1)
-        xt_w = x_of(target, w0, m - 1)
-        vt_w = v_all[row_of(target, w0) : row_of(target, m - 1) + 1]
-        tgap = np.abs(xh_w - lh - xt_w) / np.maximum(vt_w, 1.0)
-        inter = np.flatnonzero((xh_w >= road.gore) & (tgap < cfg.interaction_gap))
-        if not inter.size:
-            skip("no_interaction")
-            continue
-        istart = w0 + int(inter[0])
         first = max(c0, min(r, istart - kb))
         last = min(c1, m + ka)
         if max(istart, first + H) > m - 1:
-            skip("short_history")
+            skip("short_history", hid, m)
             continue
         # others near the host
         rows = rows_at(first, last)
@@ -379,7 +382,6 @@ def extract_cases(
                 vt.track(int(k), max(first, int(kfirst[k])), min(last, int(klast[k])))
                 for k in other_keys
             )
-            hid = int(c["vehicle_id"][vt.starts[h]])
             case = Case(
                 case_id=f"{stem}/v{hid}/f{m}",
                 host=vt.track(h, first, last),
@@ -396,11 +398,11 @@ def extract_cases(
                     "target_id": int(c["vehicle_id"][vt.starts[target]]),
                     "front_id": int(c["vehicle_id"][vt.starts[front]]),
                     "road": road.name,
-                    "extractor": "merge_env.data.extract/1",
+                    "extractor": "merge_env.data.extract/2",
                 },
             )
         except ValueError:
-            skip("invalid_case")
+            skip("invalid_case", hid, m)
             continue
         found.append((m, hid, case))
     found.sort(key=lambda t: (t[0], t[1]))

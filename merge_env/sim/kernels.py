@@ -209,7 +209,7 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
         hwh = 0.5 * width[b, 0]
         for k in range(L):
             occ[k] = ((yh + hwh) > (lanes[k] - 1.0) * w + intrude) and ((yh - hwh) < lanes[k] * w - intrude)
-        if mode >= _CHANGING:
+        if mode >= _CHANGING and yh - hwh < c[K_MERGE_EDGE]:  # signalling and over the line
             occ[L - 1] = True
         gap_t = inf
         dv_t = 0.0

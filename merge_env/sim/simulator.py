@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from merge_env.config import DEFAULT_TIME, Outcome, TimeConfig
+from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import (
     DriverParams,
@@ -48,6 +48,7 @@ from merge_env.sim.dynamics import (
     step,
 )
 from merge_env.sim.state import HOST, TARGET, DriverState, HostMode, SceneState, TargetDecision
+from merge_env.targets import merge_roles
 from merge_env.tracks import Case, Track
 
 __all__ = [
@@ -210,9 +211,10 @@ def _place_vehicles(
     # target: behind the host's rear by rel0 (negative = alongside / ahead)
     v[1] = vt * u[2]
     x[1] = x[0] - lr[0] - u[3]
-    # front, and two more ahead of it
+    # front, and two more ahead of it; the front starts ahead of the host (its rear at least at
+    # the host's front), so that the target, not the front, is the vehicle the host meets
     v[2] = vt * u[4]
-    x[2] = x[1] + lr[2] + s_eq(1, v[1]) * u[5]
+    x[2] = maximum(x[1] + lr[2] + s_eq(1, v[1]) * u[5], x[0] + lr[2])
     k = 6
     for i in (3, 4):
         v[i] = vt * u[k]
@@ -584,8 +586,9 @@ def _follow_generic(
     lo = (follow - 1) * w + INTRUDE
     hi = follow * w - INTRUDE
     occ = ((y + hw)[:, None, :] > lo[:, :, None]) & ((y - hw)[:, None, :] < hi[:, :, None])
-    # a host that has started its lane change is seen in the merge lane (its signal is on)
-    occ[:, :, HOST] |= (mode >= _CHANGING)[:, None] & (follow == road.merge_lane)
+    # a host changing lanes is seen in the merge lane once its body is over the line
+    over = (mode >= _CHANGING) & (y[:, HOST] - hw[:, HOST] < road.merge_edge)
+    occ[:, :, HOST] |= over[:, None] & (follow == road.merge_lane)
     cand = occ & (x[:, None, :] > x[:, :, None]) & pres[:, None, :]
     cand[:, np.arange(V), np.arange(V)] = False
     gapm = np.where(cand, (x - ln)[:, None, :] - x[:, :, None], np.inf)
@@ -621,7 +624,9 @@ def _follow_fixed(
     lanes = params.lane_numbers
     occ = ((yh + hwh)[:, None] > (lanes - 1) * road.lane_width + INTRUDE) & (
         (yh - hwh)[:, None] < lanes * road.lane_width - INTRUDE)
-    occ[:, -1] |= mode >= _CHANGING
+    # a host changing lanes counts in the merge lane once its body is over the line (not while
+    # it is still on the ramp)
+    occ[:, -1] |= (mode >= _CHANGING) & (yh - hwh < road.merge_edge)
     ahead = occ.take(vf).reshape(shape) & (xh[:, None] > x)
     g_h = np.where(ahead, (xh - ln[:, HOST])[:, None] - x, np.inf)
     use_h = g_h < gap
@@ -1075,34 +1080,43 @@ def _track(vid: int, frames: NDArray[np.int64], kin: NDArray[np.float64], length
 def _build_case(
     b: int, traj: NDArray[np.float64], end: int, ds: DriverState, params: SimParams,
     sim0: SimState, preset_name: str,
-) -> Case:
+) -> tuple[Case | None, str]:
+    """The case of scenario ``b`` with its roles chosen by :func:`merge_env.targets.merge_roles`
+    (the definition the extractor uses), or ``(None, skip reason)`` when that finds none."""
     road = params.road
     kin = traj[b, : end + 1]  # (S, V, 4)
     frames = np.arange(end + 1, dtype=np.int64)
     sc = sim0.scene
     lanes = road.lane_of(kin[:, :, 0], kin[:, :, 1]).astype(np.int16)  # (S, V), one call
+    merge_frame = int(ds.merge_step[0])
+    roles = merge_roles(kin[:, :, 0], kin[:, :, 2], lanes, sc.length[b], HOST, merge_frame,
+                        ramp_lanes=(road.ramp_lane,), merge_lane=road.merge_lane, gore=road.gore,
+                        dt=params.time.dt)
+    if roles.reason is not None:
+        return None, roles.reason
     tracks = [
         _track(i, frames, kin[:, i], float(sc.length[b, i]), float(sc.width[b, i]), road,
                lanes[:, i])
         for i in range(sc.n_vehicles)
     ]
-    merge_frame = int(ds.merge_step[0])
-    inter = int(ds.interaction_step[0])
+    target, front = roles.target, roles.front
+    inter = int(ds.interaction_step[0]) if target == TARGET else roles.interaction_start
     inter = merge_frame if inter < 0 or inter > merge_frame else inter
-    outcome = Outcome.YIELD if kin[-1, TARGET, 0] < kin[-1, HOST, 0] else Outcome.PASS
     seed = int(params.seeds[b])
     meta: dict[str, Any] = {
         "seed": seed, "preset": preset_name, "road": road.name,
         "standoff": bool(ds.standoff_steps[0] >= 10), "standoff_steps": int(ds.standoff_steps[0]),
         "decision_changes": int(ds.n_changes[0]), "forced_merge": bool(ds.forced[0]),
         "final_decision": TargetDecision(int(ds.decision[0])).name.lower(),
+        "target_slot": int(target), "front_slot": int(front),
     }
     meta.update({f"param_{k}": v for k, v in params.drivers.scenario_dict(b).items()})
+    others = tuple(tracks[i] for i in range(sc.n_vehicles) if i not in (HOST, target, front))
     return Case(
-        case_id=f"sim/{preset_name}/s{seed}", host=tracks[0], target=tracks[1], front=tracks[2],
-        merge_frame=merge_frame, interaction_start=inter, outcome=outcome,
-        others=tuple(tracks[3:]), dt=params.time.dt, source="simulator", meta=meta,
-    )
+        case_id=f"sim/{preset_name}/s{seed}", host=tracks[HOST], target=tracks[target],
+        front=tracks[front], merge_frame=merge_frame, interaction_start=inter,
+        outcome=roles.outcome, others=others, dt=params.time.dt, source="simulator", meta=meta,
+    ), "ok"
 
 
 def simulate_cases(
@@ -1124,7 +1138,8 @@ def simulate_cases(
 
     Returns:
         ``(cases, counts)``: the successful cases in seed order and a count per outcome reason
-        (``"ok"``, ``"no_merge"``, ``"collision"``, ``"ramp_end"``).
+        (``"ok"``, ``"no_merge"``, ``"collision"``, ``"ramp_end"``, and the skip reasons of
+        :func:`merge_env.targets.merge_roles` for merges without a target by its definition).
     """
     pr = get_preset(preset)
     seeds_arr = np.asarray(seeds, dtype=np.int64).reshape(-1)
@@ -1137,9 +1152,12 @@ def simulate_cases(
         sim0, params, eps = sample_scenarios(chunk, pr, road, time, n_steps=max_steps)
         traj, end, reason, snaps, _ = _roll(sim0, params, eps, max_steps, post)
         for b in range(chunk.size):
-            counts[reason[b]] = counts.get(reason[b], 0) + 1
-            if reason[b] == "ok":
-                cases.append(_build_case(b, traj, int(end[b]), snaps[b], params, sim0, pr.name))
+            why = reason[b]
+            if why == "ok":
+                case, why = _build_case(b, traj, int(end[b]), snaps[b], params, sim0, pr.name)
+                if case is not None:
+                    cases.append(case)
+            counts[why] = counts.get(why, 0) + 1
     return cases, counts
 
 
@@ -1152,7 +1170,9 @@ def simulate_case(
     """Simulate one interactive merge: ``(case, "ok")`` or ``(None, reason)``.
 
     Reasons: ``"no_merge"`` (time limit), ``"collision"`` (two model vehicles collided),
-    ``"ramp_end"`` (host left the road / ran out of ramp). Deterministic in ``seed``.
+    ``"ramp_end"`` (host left the road / ran out of ramp), or a skip reason of
+    :func:`merge_env.targets.merge_roles` (``"no_interaction"`` ...: the merge has no target by
+    the extraction definition). Deterministic in ``seed``.
     """
     cases, counts = simulate_cases([int(seed)], preset, road, time)
     if cases:

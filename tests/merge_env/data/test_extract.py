@@ -79,17 +79,10 @@ def test_simulator_round_trip(tmp_path):
     layouts = write_ngsim(cases, tmp_path / "sim.txt")
     got, summary = extract_cases(read_ngsim(tmp_path / "sim.txt", smoothing=NO_SMOOTHING))
     by = _by_host(got)
-    well_posed = 0
+    # the simulator chooses its roles with the extractor's definition: every case comes back
+    assert summary["cases"] == len(cases) and summary["skipped"] == {}
     for c, lay in zip(cases, layouts):
-        if c.interaction_start >= c.merge_frame:
-            continue  # no interaction in the simulator's own terms: no samples
-        # the simulator's target must be the host's lag vehicle at the start (its front ahead
-        # of the host's rear); otherwise the data definition picks the front vehicle instead
-        if c.front.x[0] <= c.host.x[0] - c.host.length + 2.0:
-            continue
-        well_posed += 1
         _assert_same(c, by[lay.vehicle_ids[0]], lay, tol=0.0005 * FT + 1e-9)
-    assert well_posed >= 25
     assert set(summary["by_outcome"]) == {"yield", "pass"}
 
 
@@ -100,19 +93,14 @@ def _tracks(case: Case):
 def test_skip_reasons_counted():
     base = merge_case(Outcome.YIELD, others=False)
     host, target, front = base.roles
+    m = base.merge_frame
     cases = {}
     # no front: drop it
     cases["no_front"] = [host, target]
-    # no target: drop it
-    cases["no_target"] = [host, front]
+    # no target: no merge-lane vehicle at all
+    cases["no_target"] = [host]
     # short future: cut every track 10 frames after the merge
-    m = base.merge_frame
     cases["short_future"] = [t.window(t.first_frame, m + 10) for t in base.roles]
-    # target leaves the merge lane before the merge
-    lane = target.lane.copy()
-    lane[m - 5 :] = 5
-    cases["target_left_lane"] = [host, Track(2, target.frames, target.x, target.y, target.v,
-                                             target.a, lane, 4.8, 1.8), front]
     # no interaction: target 60 m behind (time gap > 3 s)
     far = Track(2, target.frames, target.x - 60, target.y, target.v, target.a, target.lane, 4.8, 1.8)
     cases["no_interaction"] = [host, far, front]
@@ -120,6 +108,7 @@ def test_skip_reasons_counted():
         got, summary = extract_cases(tracks)
         assert got == [], reason
         assert summary["skipped"] == {reason: 1}, reason
+        assert summary["skip_examples"] == {reason: [f"tracks/v1/f{m}"]}, reason
         assert summary["hosts"] == 1
     # short history: the case starts 5 frames before the merge
     cut = [t.window(m - 5, t.last_frame) for t in base.roles]
