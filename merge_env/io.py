@@ -10,12 +10,13 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "atomic_write_json", "atomic_write_text"]
+__all__ = ["atomic_dir", "atomic_path", "atomic_write_json", "atomic_write_text"]
 
 
 def _umask() -> int:
@@ -64,3 +65,30 @@ def atomic_write_json(path: str | os.PathLike[str], obj: Any, **dump_kw: Any) ->
     """Write ``obj`` as JSON (``indent=2`` unless given) plus a newline to ``path`` atomically."""
     dump_kw.setdefault("indent", 2)
     return atomic_write_text(path, json.dumps(obj, **dump_kw) + "\n")
+
+
+@contextlib.contextmanager
+def atomic_dir(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a temporary directory beside ``path``; on success it takes ``path``'s place.
+
+    A directory already at ``path`` is replaced as a whole (renamed aside, the new one renamed
+    in, the old one deleted), so ``path`` never holds a mix of the old and the new contents;
+    the caller decides beforehand whether replacing it is allowed. On any exception the
+    temporary directory is removed and ``path`` is untouched.
+    """
+    final = Path(path)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
+    try:
+        yield tmp
+        os.chmod(tmp, 0o777 & ~_umask())
+        old = None
+        if final.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".old", dir=final.parent))
+            os.replace(final, old)
+        os.replace(tmp, final)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

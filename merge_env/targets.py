@@ -78,6 +78,10 @@ class MergeRoles:
         window_start: first row of the host's ramp run within the lookback.
         interaction_start: row of the interaction start, or -1.
         reason: skip reason, or ``None`` for a usable case.
+        slack: how far the quantities that decided the target lay from the thresholds whose
+            other side would give another target [m] (the smallest of them; a time gap counts
+            as its distance at the target's speed). Positions that move by less cannot
+            change the target.
     """
 
     target: int
@@ -86,6 +90,7 @@ class MergeRoles:
     window_start: int
     interaction_start: int
     reason: str | None
+    slack: float = np.inf
 
 
 def ramp_run_start(in_ramp: NDArray[np.bool_], merge_row: int, lookback: int) -> int:
@@ -136,43 +141,59 @@ def merge_roles(
     f = int(np.nanargmax(np.where(behind, xm, np.nan))) if behind.any() else -1
     ld = int(np.nanargmin(np.where(ahead, xm, np.nan))) if ahead.any() else -1
 
-    def fail(reason: str, target: int = -1) -> MergeRoles:
-        return MergeRoles(target, -1, None, r, -1, reason)
-
-    if f < 0 and ld < 0:
-        return fail("no_target")
     rows = np.arange(r, m)
     rows = rows[xh[rows] >= gore]
     margin = rule.beside_margin
+    # which vehicle is F and which L: decided by the front positions at the merge frame
+    slack = float(np.min(np.abs(xm[cand] - xh[m]))) if cand.any() else np.inf
 
-    def alongside(k: int, sign: float) -> NDArray[np.bool_]:
+    def fail(reason: str, target: int = -1) -> MergeRoles:
+        return MergeRoles(target, -1, None, r, -1, reason, slack)
+
+    if f < 0 and ld < 0:
+        return fail("no_target")
+
+    def overlap(k: int, sign: float) -> float:
+        """Largest overlap past the host's rear (F) / front (L) in the window [m]."""
         if k < 0 or not rows.size:
-            return np.zeros(rows.size, bool)
+            return -np.inf
         in_lane = lane[rows, k] == merge_lane
         if sign > 0:  # F: front ahead of the host's rear
             over = x[rows, k] - (xh[rows] - lh)
         else:  # L: rear behind the host's front
             over = xh[rows] - (x[rows, k] - float(length[k]))
-        return in_lane & (over > margin)
+        over = over[in_lane & np.isfinite(over)]
+        return float(over.max()) if over.size else -np.inf
 
-    if alongside(f, 1.0).any():
+    of, ol = overlap(f, 1.0), overlap(ld, -1.0)
+    # the slack counts only the thresholds whose other side would give another target
+    if of > margin:
         target, outcome = f, Outcome.YIELD
-    elif alongside(ld, -1.0).any():
+        if ol > margin:
+            slack = min(slack, of - margin)
+    elif ol > margin:
         target, outcome = ld, Outcome.PASS
+        slack = min(slack, margin - of, ol - margin)
     elif f >= 0:
         target, outcome = f, Outcome.YIELD
+        slack = min(slack, margin - ol)
     else:
+        slack = min(slack, margin - ol)
         return fail("no_interaction")
     lt = float(length[target])
     xt = x[rows, target]
     clear = np.maximum(np.maximum(xh[rows] - lh - xt, xt - lt - xh[rows]), 0.0)
-    tgap = clear / np.maximum(v[rows, target], 1.0)
-    near = np.flatnonzero((lane[rows, target] == merge_lane) & (tgap < rule.interaction_gap))
+    reach = rule.interaction_gap * np.maximum(v[rows, target], 1.0)
+    ok = (lane[rows, target] == merge_lane) & np.isfinite(clear)
+    near = np.flatnonzero(ok & (clear < reach))
+    if not (of > margin or ol > margin) and ok.any():  # a free gap: decided by the gap
+        slack = min(slack, float(np.min(np.abs(clear[ok] - reach[ok]))) if not near.size
+                    else float(np.max(reach[near] - clear[near])))
     if not near.size:
         return fail("no_interaction", target)
     istart = int(rows[near[0]])
     in_front = cand & (xm > xm[target])
     if not in_front.any():
-        return MergeRoles(target, -1, outcome, r, istart, "no_front")
+        return MergeRoles(target, -1, outcome, r, istart, "no_front", slack)
     front = int(np.nanargmin(np.where(in_front, xm, np.nan)))
-    return MergeRoles(target, front, outcome, r, istart, None)
+    return MergeRoles(target, front, outcome, r, istart, None, slack)

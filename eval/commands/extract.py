@@ -10,6 +10,38 @@ from typing import Any
 HELP = "extract merge cases from NGSIM files (txt / csv / combined) or CommonRoad XML scenarios"
 
 LOCATIONS = ("i-80", "us-101")
+TOOL = "mergebench extract"
+"""``tool`` entry of the summary.json an extract run writes (marks its output directory)."""
+
+
+def check_out_dir(out: Path) -> None:
+    """Refuse an ``--out`` that exists and is neither empty nor an earlier extract output (a
+    ``summary.json`` written by ``extract`` beside ``cases-*.parquet`` shards and nothing else).
+
+    Raises:
+        FileExistsError: naming the directory and what is in the way.
+    """
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise FileExistsError(f"--out {out}: exists and is not a directory")
+    names = sorted(p.name for p in out.iterdir())
+    if not names:
+        return
+    foreign = [n for n in names if n != "summary.json"
+               and not (n.startswith("cases-") and n.endswith(".parquet"))]
+    ours = False
+    if "summary.json" in names:
+        try:
+            prev = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+            # marked by ``tool``; outputs of earlier versions by their per-file summary
+            ours = prev.get("tool") == TOOL or {"per_file", "by_outcome"} <= set(prev)
+        except (OSError, ValueError, AttributeError, TypeError):
+            ours = False
+    if foreign or not ours:
+        what = f"it holds {', '.join(foreign[:3])}" if foreign else "it is no extract output"
+        raise FileExistsError(f"--out {out}: directory not empty and {what}; give a new or empty "
+                              "directory (an earlier extract output there is replaced)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -17,7 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("files", nargs="+", metavar="FILE",
                         help="NGSIM trajectory files (.txt / .csv) or CommonRoad scenarios (.xml)")
     parser.add_argument("--out", required=True, metavar="DIR",
-                        help="output directory for the case shards and summary.json")
+                        help="output directory for the case shards and summary.json: new, "
+                             "empty, or an earlier extract output (replaced as a whole)")
     parser.add_argument("--location", choices=LOCATIONS, default=None,
                         help="NGSIM location: filters the combined CSV and picks the road "
                              "(default: i-80 lanes; required for a combined file holding both)")
@@ -34,19 +67,27 @@ def run(args: argparse.Namespace) -> int:
     """Read and extract every file first, then write one shard per file and the summary.
 
     Nothing is written if any file fails (the error names the file, line / vehicle and
-    problem). Prints the JSON summary (cases by outcome, samples, skipped by reason).
+    problem). The output directory is built beside ``--out`` and then takes its place, so it
+    holds exactly one run: an earlier extract output there is replaced as a whole, any other
+    non-empty directory is refused (:func:`check_out_dir`). Prints the JSON summary (cases by
+    outcome, samples, skipped by reason with example hosts).
     """
     from tqdm import tqdm
 
     from merge_env.data.cases import write_cases
     from merge_env.data.extract import ExtractConfig, extract_cases, merge_summaries
-    from merge_env.io import atomic_write_json
+    from merge_env.io import atomic_dir, atomic_write_json
     from merge_env.road import RoadGeometry
 
     files = [Path(f) for f in args.files]
     for f in files:
+        if f.is_dir():
+            raise ValueError(f"{f}: is a directory, not a trajectory file; give the files in it "
+                             f"(for example {f / '*.txt'})")
         if not f.is_file():
             raise FileNotFoundError(f"{f}: no such file")
+    out = Path(args.out)
+    check_out_dir(out)
     us101 = args.location == "us-101"
     road = RoadGeometry.us101() if us101 else RoadGeometry.i80()
     ramp = None
@@ -73,18 +114,18 @@ def run(args: argparse.Namespace) -> int:
             cases, summ = extract_cases(data, road, cfg)
             summ["problems"] = list(data.problems[:50])
         results.append((f, cases, summ))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     per_file = []
-    for i, (f, cases, summ) in enumerate(results):
-        name = f"cases-{i:03d}-{f.stem}.parquet"
-        write_cases(cases, out / name)
-        per_file.append({"file": str(f), "shard": name, **{k: summ[k] for k in (
-            "hosts", "cases", "samples", "by_outcome", "skipped", "read_skipped")},
-            "problems": summ.get("problems", [])})
     total = merge_summaries([s for _, _, s in results])
-    total["per_file"] = per_file
-    atomic_write_json(out / "summary.json", total, indent=1, sort_keys=True)
+    total["tool"] = TOOL
+    with atomic_dir(out) as tmp:
+        for i, (f, cases, summ) in enumerate(results):
+            name = f"cases-{i:03d}-{f.stem}.parquet"
+            write_cases(cases, tmp / name)
+            per_file.append({"file": str(f), "shard": name, **{k: summ.get(k, {}) for k in (
+                "hosts", "cases", "samples", "by_outcome", "skipped", "skip_examples",
+                "read_skipped")}, "problems": summ.get("problems", [])})
+        total["per_file"] = per_file
+        atomic_write_json(tmp / "summary.json", total, indent=1, sort_keys=True)
     print(json.dumps({k: v for k, v in total.items() if k != "per_file"}, indent=1,
                      sort_keys=True))
     return 0

@@ -77,6 +77,10 @@ SCENE_LEADERS = np.array([-2, 2, 3, 4, -1, 1, 5, 8, 9, 10, 11, 12, -1], dtype=np
 COOP_DECEL = 1.5
 """Strongest braking of a cooperative merge-lane vehicle letting a seeking host in [m/s^2]
 (modelling choice)."""
+ROLE_SLACK = 0.75
+"""Least slack of a simulated merge's roles (:attr:`merge_env.targets.MergeRoles.slack`) [m]:
+closer calls are dropped as ``"ambiguous_target"`` (an NGSIM file's rounded, smoothed, noisy
+positions could decide them the other way; modelling choice)."""
 MAX_TIME = 90.0
 """Time limit of a simulated case; a host that has not merged by then is ``"no_merge"`` [s]."""
 
@@ -1094,6 +1098,8 @@ def _build_case(
                         dt=params.time.dt)
     if roles.reason is not None:
         return None, roles.reason
+    if roles.slack < ROLE_SLACK:
+        return None, "ambiguous_target"
     tracks = [
         _track(i, frames, kin[:, i], float(sc.length[b, i]), float(sc.width[b, i]), road,
                lanes[:, i])
@@ -1139,7 +1145,9 @@ def simulate_cases(
     Returns:
         ``(cases, counts)``: the successful cases in seed order and a count per outcome reason
         (``"ok"``, ``"no_merge"``, ``"collision"``, ``"ramp_end"``, and the skip reasons of
-        :func:`merge_env.targets.merge_roles` for merges without a target by its definition).
+        :func:`merge_env.targets.merge_roles` for merges without a target by its definition, and
+        ``"ambiguous_target"`` for merges whose roles it decides by less than
+        :data:`ROLE_SLACK`).
     """
     pr = get_preset(preset)
     seeds_arr = np.asarray(seeds, dtype=np.int64).reshape(-1)
@@ -1172,7 +1180,7 @@ def simulate_case(
     Reasons: ``"no_merge"`` (time limit), ``"collision"`` (two model vehicles collided),
     ``"ramp_end"`` (host left the road / ran out of ramp), or a skip reason of
     :func:`merge_env.targets.merge_roles` (``"no_interaction"`` ...: the merge has no target by
-    the extraction definition). Deterministic in ``seed``.
+    the extraction definition) or ``"ambiguous_target"``. Deterministic in ``seed``.
     """
     cases, counts = simulate_cases([int(seed)], preset, road, time)
     if cases:

@@ -84,6 +84,37 @@ def test_extract_bad_file_writes_nothing(tmp_path, capsys):
     assert "nope.txt: no such file" in capsys.readouterr().err
 
 
+def test_extract_twice_into_one_out_keeps_only_the_second_run(tmp_path, capsys):
+    a, b = tmp_path / "a.txt", tmp_path / "b.txt"
+    write_ngsim([scenes.merge_case(Outcome.YIELD, i=i) for i in range(3)], a)
+    write_ngsim([scenes.merge_case(Outcome.PASS)], b)
+    out = tmp_path / "out"
+    assert main(["extract", str(a), "--out", str(out), "--no-progress"]) == 0
+    assert _json_out(capsys)["cases"] == 3
+    assert main(["extract", str(b), "--out", str(out), "--no-progress"]) == 0
+    assert _json_out(capsys)["cases"] == 1
+    assert sorted(p.name for p in out.iterdir()) == ["cases-000-b.parquet", "summary.json"]
+    got = [c for p in out.glob("*.parquet") for c in read_cases(p)]
+    assert [c.outcome for c in got] == [Outcome.PASS]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]  # no leftovers
+
+
+def test_extract_refuses_foreign_out_and_directory_file(tmp_path, capsys):
+    a = tmp_path / "a.txt"
+    write_ngsim([scenes.merge_case(Outcome.YIELD)], a)
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "notes.md").write_text("mine\n")
+    assert main(["extract", str(a), "--out", str(busy), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {busy}: directory not empty and it holds notes.md" in err
+    assert [p.name for p in busy.iterdir()] == ["notes.md"]
+    assert main(["extract", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"{tmp_path}: is a directory, not a trajectory file" in err
+    assert "Traceback" not in err and not (tmp_path / "o").exists()
+
+
 def test_extract_commonroad(tmp_path, capsys):
     pytest.importorskip("commonroad")
     from merge_env.data.commonroad import write_commonroad

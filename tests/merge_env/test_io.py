@@ -4,7 +4,7 @@ import stat
 
 import pytest
 
-from merge_env.io import atomic_path, atomic_write_json, atomic_write_text
+from merge_env.io import atomic_dir, atomic_path, atomic_write_json, atomic_write_text
 
 
 def test_atomic_write_text_and_json(tmp_path):
@@ -37,3 +37,17 @@ def test_unserialisable_json_writes_nothing(tmp_path):
     with pytest.raises(TypeError):
         atomic_write_json(tmp_path / "x.json", {"a": object()})
     assert list(tmp_path.iterdir()) == []
+
+
+def test_atomic_dir_replaces_whole_directory_or_nothing(tmp_path):
+    d = tmp_path / "out"
+    d.mkdir()
+    (d / "old.txt").write_text("old")
+    with pytest.raises(RuntimeError), atomic_dir(d) as tmp:
+        (tmp / "new.txt").write_text("new")
+        raise RuntimeError("boom")
+    assert [p.name for p in d.iterdir()] == ["old.txt"]
+    with atomic_dir(d) as tmp:
+        (tmp / "new.txt").write_text("new")
+    assert [p.name for p in d.iterdir()] == ["new.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
