@@ -280,7 +280,8 @@ def test_merge_plan_that_stays_out_of_the_lane_is_replanned_next_interval() -> N
     ``front_clearance`` null) is re-planned after one decision interval; a merge plan that
     enters the lane is followed until the host has merged."""
     cfg = ClosedLoopConfig(max_time=20.0)
-    res = run_episode(P.make("risk"), _constant(0), seed=3, config=cfg)
+    # seed 5: a scene whose host tries several merge plans that stay out of the lane first
+    res = run_episode(P.make("risk"), _constant(0), seed=5, config=cfg)
     ds = res.decisions
     n_out = 0
     for d, nxt in itertools.pairwise(ds):
