@@ -12,9 +12,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.config import DEFAULT_TIME, TimeConfig
+from merge_env.prediction.prototypes import lane_change_path
 from merge_env.road import RoadGeometry
 
-__all__ = ["random_merge_scenes"]
+__all__ = ["close_slow_fronts", "random_merge_scenes"]
 
 
 def random_merge_scenes(
@@ -59,13 +60,26 @@ def random_merge_scenes(
     dims = np.tile(np.array([[4.5, 1.8], [4.8, 1.9], [4.2, 1.8]]), (n, 1, 1))
     steps = np.arange(1, t + 1) * dt
     lc, ls = rng.uniform(1.5, 8, n), rng.uniform(-2, 2, n)
-    s = np.clip((steps[None] - ls[:, None]) / lc[:, None], 0, 1)
     ah = rng.uniform(-0.5, 0.5, n)
     plans = np.stack(
         [
             xh[:, None] + vh[:, None] * steps + 0.5 * ah[:, None] * steps**2,
-            yh[:, None] + (road.lane_center(merge) - yh[:, None]) * (10 * s**3 - 15 * s**4 + 6 * s**5),
+            lane_change_path(yh[:, None], road.lane_center(merge), ls[:, None], lc[:, None], steps[None]),
         ],
         -1,
     )
     return hist, dims, plans
+
+
+def close_slow_fronts(hist: NDArray[np.float64], dims: NDArray[np.float64], seed: int = 3) -> None:
+    """Make the scenes of ``hist (n, 3, H1, 4)`` harsh, in place: each front 0.5-12 m ahead of
+    its target and up to 5 m/s slower, target speeds 0-20 m/s and accelerations -4..3 m/s^2
+    (stresses the prototypes' slack / OSQP fallbacks)."""
+    n = hist.shape[0]
+    rng = np.random.default_rng(seed)
+    gap = rng.uniform(0.5, 12, n)
+    hist[:, 2, :, 0] = hist[:, 1, :, 0] + dims[:, 2, 0][:, None] + gap[:, None]
+    v = rng.uniform(0, 20, n)
+    hist[:, 1, :, 2] = v[:, None]
+    hist[:, 1, :, 3] = rng.uniform(-4, 3, n)[:, None]
+    hist[:, 2, :, 2] = np.maximum(v + rng.uniform(-5, 2, n), 0)[:, None]

@@ -9,7 +9,7 @@ import merge_env.sim.simulator as sim_mod
 from merge_env.envs.gym_env import RampMergeEnv
 from merge_env.envs.parallel_env import RampMergeParallelEnv, observe
 from merge_env.envs.vector_env import RampMergeVectorEnv
-from merge_env.sim.dynamics import collisions_of, off_road, ramp_end_reached
+from merge_env.sim.dynamics import collisions_of, host_target_ttc, off_road, ramp_end_reached
 from merge_env.sim.simulator import (
     Override,
     kernel_consts,
@@ -57,7 +57,7 @@ def _state_equal(s1, s2):
 
 
 def test_kernels_are_available():
-    assert sim_mod._kernels()
+    assert sim_mod.fused_kernels()
 
 
 @pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate", "free_flow"])
@@ -125,13 +125,13 @@ def test_observation_and_event_kernels_identical():
         frac = sc.t / 300
         for ego, other in ((HOST, TARGET), (TARGET, HOST)):
             _same(observe(sc, params.road, ego, other, frac, c), observe(sc, params.road, ego, other, frac))
-        col_h, col_t, offr, rend, ttc = sim_mod._kernels().events_kernel(
+        col_h, col_t, offr, rend, ttc = sim_mod.fused_kernels().events_kernel(
             sc.x, sc.y, sc.v, sc.length, sc.width, sc.present, c)
         cm = collisions_of(sc, (HOST, TARGET))
         _same((col_h, col_t), (cm[:, 0], cm[:, 1]))
         _same(offr, off_road(sc, params.road)[:, HOST])
         _same(rend, ramp_end_reached(sc, params.road)[:, HOST])
-        _same(ttc, sim_mod._ttc(sc))
+        _same(ttc, host_target_ttc(sc))
 
 
 def test_batched_sampling_identical(monkeypatch):
@@ -240,3 +240,29 @@ def test_vector_env_numpy_trig_fallback_identical(monkeypatch):
     monkeypatch.setattr(kernels, "_TRIG_OK", [False])
     ref, _ = _run_vector(256)
     _same(fast, ref)
+
+
+def test_kernel_interface_lists_cover_every_field() -> None:
+    """Every sampled driver parameter and driver-state field travels through a declared list
+    (so adding one to a list is all the packing / unpacking needs)."""
+    import merge_env.sim.kernels as kernels
+    from merge_env.envs.vector_env import EXTRA_DRIVER_FIELDS
+    from merge_env.sim.drivers import DriverParams
+    from merge_env.sim.state import DriverState
+
+    listed = set(kernels.VEHICLE_PARAMS + kernels.SCENARIO_PARAMS + kernels.LANE_PARAMS + EXTRA_DRIVER_FIELDS)
+    assert {f.name for f in fields(DriverParams)} - {"delta"} <= listed
+    state = set(kernels.STATE_FLOAT + kernels.STATE_INT + kernels.STATE_SMALL) | {"forced"}
+    assert state == {f.name for f in fields(DriverState)}
+    _, params, _ = sample_scenarios([3, 4], "us101_moderate")
+    c = kernels.pack_constants(params, 0.3, 1.5)
+    assert c.shape == (kernels.N_CONST,) and np.isfinite(c).all()
+    assert c[kernels.K_GORE] == params.road.gore and c[kernels.K_BIAS] == params.preset.target.bias
+    pf, pb, pi, pl, _, _, _ = sim_mod.kernel_args(params)
+    back = sim_mod.params_from_blocks(params, pf, pb, pl, pi)
+    for k, name in enumerate(kernels.VEHICLE_PARAMS):
+        src = back.drivers if hasattr(back.drivers, name) else back
+        np.testing.assert_array_equal(getattr(src, name), pf[k])
+    for k, name in enumerate(kernels.SCENARIO_PARAMS):
+        np.testing.assert_array_equal(getattr(back.drivers, name), pb[k])
+    np.testing.assert_array_equal(back.cos_phase0, params.cos_phase0)
