@@ -10,6 +10,47 @@ from typing import Any
 HELP = "extract merge cases from NGSIM files (txt / csv / combined) or CommonRoad XML scenarios"
 
 LOCATIONS = ("i-80", "us-101")
+TOOL = "mergebench extract"
+"""``tool`` entry of the _meta/summary.json an extract run writes (marks its output directory)."""
+
+
+def check_out_dir(out: Path) -> None:
+    """Refuse an ``--out`` that exists and is neither empty nor an earlier extract output: a
+    case directory (``tracks/``, ``cases.parquet``, ``_meta/`` with a ``summary.json`` written
+    by ``extract``) or the flat layout of earlier versions (``cases-*.parquet`` shards beside
+    such a ``summary.json``), and nothing else.
+
+    Raises:
+        FileExistsError: naming the directory and what is in the way.
+    """
+    from merge_env.data.cases import CASE_TABLE, META_DIR, TRACKS_DIR
+
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise FileExistsError(f"--out {out}: exists and is not a directory")
+    names = sorted(p.name for p in out.iterdir())
+    if not names:
+        return
+    if META_DIR in names or TRACKS_DIR in names:
+        summary = out / META_DIR / "summary.json"
+        foreign = [n for n in names if n not in (META_DIR, TRACKS_DIR, CASE_TABLE)]
+    else:
+        summary = out / "summary.json"
+        foreign = [n for n in names if n != "summary.json"
+                   and not (n.startswith("cases-") and n.endswith(".parquet"))]
+    ours = False
+    if summary.is_file():
+        try:
+            prev = json.loads(summary.read_text(encoding="utf-8"))
+            # marked by ``tool``; outputs of earlier versions by their per-file summary
+            ours = prev.get("tool") == TOOL or {"per_file", "by_outcome"} <= set(prev)
+        except (OSError, ValueError, AttributeError, TypeError):
+            ours = False
+    if foreign or not ours:
+        what = f"it holds {', '.join(foreign[:3])}" if foreign else "it is no extract output"
+        raise FileExistsError(f"--out {out}: directory not empty and {what}; give a new or empty "
+                              "directory (an earlier extract output there is replaced)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -18,7 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="NGSIM trajectory files (.txt / .csv) or CommonRoad scenarios (.xml)")
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="output case directory (tracks/*.parquet, cases.parquet, "
-                             "_meta/summary.json)")
+                             "_meta/summary.json): new, empty, or an earlier extract output "
+                             "(replaced as a whole)")
     parser.add_argument("--location", choices=LOCATIONS, default=None,
                         help="NGSIM location: filters the combined CSV and picks the road "
                              "(default: i-80 lanes; required for a combined file holding both)")
@@ -36,19 +78,27 @@ def run(args: argparse.Namespace) -> int:
     """Read and extract every file first, then write one shard per file and the summary.
 
     Nothing is written if any file fails (the error names the file, line / vehicle and
-    problem). Prints the JSON summary (cases by outcome, samples, skipped by reason).
+    problem). The output directory is built beside ``--out`` and then takes its place, so it
+    holds exactly one run: an earlier extract output there is replaced as a whole, any other
+    non-empty directory is refused (:func:`check_out_dir`). Prints the JSON summary (cases by
+    outcome, samples, skipped by reason with example hosts).
     """
     from tqdm import tqdm
 
     from merge_env.data.cases import META_DIR, TRACKS_DIR, write_case_dir
     from merge_env.data.extract import ExtractConfig, extract_cases, merge_summaries
-    from merge_env.io import atomic_write_json
+    from merge_env.io import atomic_dir, atomic_write_json
     from merge_env.road import RoadGeometry
 
     files = [Path(f) for f in args.files]
     for f in files:
+        if f.is_dir():
+            raise ValueError(f"{f}: is a directory, not a trajectory file; give the files in it "
+                             f"(for example {f / '*.txt'})")
         if not f.is_file():
             raise FileNotFoundError(f"{f}: no such file")
+    out = Path(args.out)
+    check_out_dir(out)
     us101 = args.location == "us-101"
     road = RoadGeometry.us101() if us101 else RoadGeometry.i80()
     ramp = None
@@ -76,17 +126,19 @@ def run(args: argparse.Namespace) -> int:
             cases, summ = extract_cases(data, road, cfg)
             summ["problems"] = list(data.problems[:50])
         results.append((f, cases, summ))
-    out = Path(args.out)
-    names = [f"cases-{i:03d}-{f.stem}.parquet" for i, (f, _, _) in enumerate(results)]
-    write_case_dir(out, [(name, cases) for name, (_, cases, _) in zip(names, results)])
     per_file = []
-    for name, (f, _, summ) in zip(names, results):
-        per_file.append({"file": str(f), "shard": f"{TRACKS_DIR}/{name}", **{k: summ[k] for k in (
-            "hosts", "cases", "samples", "by_outcome", "skipped", "read_skipped")},
-            "problems": summ.get("problems", [])})
     total = merge_summaries([s for _, _, s in results])
-    total["per_file"] = per_file
-    atomic_write_json(out / META_DIR / "summary.json", total, indent=1, sort_keys=True)
+    total["tool"] = TOOL
+    names = [f"cases-{i:03d}-{f.stem}.parquet" for i, (f, _, _) in enumerate(results)]
+    with atomic_dir(out) as tmp:
+        write_case_dir(tmp, [(name, cases) for name, (_, cases, _) in zip(names, results)])
+        for name, (f, _, summ) in zip(names, results):
+            per_file.append({"file": str(f), "shard": f"{TRACKS_DIR}/{name}", **{
+                k: summ.get(k, {}) for k in ("hosts", "cases", "samples", "by_outcome",
+                                             "skipped", "skip_examples", "read_skipped")},
+                "problems": summ.get("problems", [])})
+        total["per_file"] = per_file
+        atomic_write_json(tmp / META_DIR / "summary.json", total, indent=1, sort_keys=True)
     print(json.dumps({k: v for k, v in total.items() if k != "per_file"}, indent=1,
                      sort_keys=True))
     return 0

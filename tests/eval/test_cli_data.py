@@ -124,14 +124,15 @@ def test_extract_handmade_forms(tmp_path, capsys):
     assert sorted(p.name for p in (out / "tracks").glob("*.parquet")) == [
         "cases-000-a.parquet", "cases-001-b.parquet"]
     assert len(read_cases(out)) == 4
-    # the same command again replaces its shards; another run into the same --out is refused
-    assert main(["extract", str(tmp_path / "a.txt"), str(tmp_path / "b.csv"), "--location",
-                 "i-80", "--out", str(out), "--no-progress"]) == 0
+    # an earlier flat (version-1) extract output is replaced by a case directory
+    flat = tmp_path / "flat"
+    flat.mkdir()
+    (flat / "cases-000-a.parquet").write_bytes(b"old")
+    (flat / "summary.json").write_text(json.dumps({"per_file": [], "by_outcome": {}}))
+    assert main(["extract", str(tmp_path / "a.txt"), "--out", str(flat), "--no-progress"]) == 0
     capsys.readouterr()
-    assert main(["extract", str(tmp_path / "b.csv"), "--location", "i-80", "--out", str(out),
-                 "--no-progress"]) == 2
-    assert "already holds other case shards (cases-000-a.parquet, cases-001-b" in capsys.readouterr().err
-    assert len(read_cases(out)) == 4
+    assert sorted(p.name for p in flat.iterdir()) == ["_meta", "cases.parquet", "tracks"]
+    assert len(read_cases(flat)) == 2
 
 
 def test_extract_bad_file_writes_nothing(tmp_path, capsys):
@@ -147,6 +148,44 @@ def test_extract_bad_file_writes_nothing(tmp_path, capsys):
     assert not out.exists()
     assert main(["extract", str(tmp_path / "nope.txt"), "--out", str(out)]) == 2
     assert "nope.txt: no such file" in capsys.readouterr().err
+
+
+def test_extract_twice_into_one_out_keeps_only_the_second_run(tmp_path, capsys):
+    a, b = tmp_path / "a.txt", tmp_path / "b.txt"
+    write_ngsim([scenes.merge_case(Outcome.YIELD, i=i) for i in range(3)], a)
+    write_ngsim([scenes.merge_case(Outcome.PASS)], b)
+    out = tmp_path / "out"
+    assert main(["extract", str(a), "--out", str(out), "--no-progress"]) == 0
+    assert _json_out(capsys)["cases"] == 3
+    assert main(["extract", str(b), "--out", str(out), "--no-progress"]) == 0
+    assert _json_out(capsys)["cases"] == 1
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == [
+        "_meta/summary.json", "cases.parquet", "tracks/cases-000-b.parquet"]
+    got = read_cases(out)
+    assert [c.outcome for c in got] == [Outcome.PASS]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]  # no leftovers
+
+
+def test_extract_refuses_foreign_out_and_directory_file(tmp_path, capsys):
+    a = tmp_path / "a.txt"
+    write_ngsim([scenes.merge_case(Outcome.YIELD)], a)
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "notes.md").write_text("mine\n")
+    assert main(["extract", str(a), "--out", str(busy), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {busy}: directory not empty and it holds notes.md" in err
+    assert [p.name for p in busy.iterdir()] == ["notes.md"]
+    sim = tmp_path / "sim"  # a simulate output is no extract output
+    (sim / "_meta").mkdir(parents=True)
+    (sim / "_meta" / "summary.json").write_text('{"cases": 0, "format": "cases"}')
+    assert main(["extract", str(a), "--out", str(sim), "--no-progress"]) == 2
+    assert f"--out {sim}: directory not empty and it is no extract output" in \
+        capsys.readouterr().err
+    assert main(["extract", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"{tmp_path}: is a directory, not a trajectory file" in err
+    assert "Traceback" not in err and not (tmp_path / "o").exists()
 
 
 def test_extract_commonroad(tmp_path, capsys):
