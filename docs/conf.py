@@ -38,7 +38,7 @@ extensions = [
 ]
 
 source_suffix = {".rst": "restructuredtext", ".md": "myst-nb", ".ipynb": "myst-nb"}
-exclude_patterns = ["_build", "_ext", "**.ipynb_checkpoints", "CONTRACTS.md"]
+exclude_patterns = ["_build", "_ext", "**.ipynb_checkpoints"]
 html_theme = "furo"
 html_title = f"mergebench {release}"
 html_static_path: list[str] = []
@@ -55,8 +55,11 @@ nb_execution_show_tb = True
 
 autosummary_generate = True
 autosummary_imported_members = False
-autodoc_default_options = {"members": True, "show-inheritance": True}
-autodoc_typehints = "description"
+# packages re-export names from their modules (``merge_env.Case``): document each name once, where
+# it is defined
+autodoc_default_options = {"members": True, "show-inheritance": True, "ignore-module-all": True}
+autodoc_typehints = "signature"
+autodoc_inherit_docstrings = False  # third-party base classes' docstrings are not ours to render
 autodoc_member_order = "bysource"
 napoleon_google_docstring = True
 napoleon_numpy_docstring = True

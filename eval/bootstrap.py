@@ -89,8 +89,9 @@ def bootstrap_metrics(
         mask: ``(N,)`` bool, False for samples to leave out.
 
     Returns:
-        ``{"point": {metric: float}, "ci": {metric: (lo, hi)}, "std": {metric: float},
-        "n_boot", "level", "n_cases", "n_samples", "normalisation"}``; the point estimates equal
+        A dict with keys ``point`` (metric -> float), ``ci`` (metric -> ``(lo, hi)``), ``std``
+        (metric -> float), ``n_boot``, ``level``, ``n_cases``, ``n_samples`` and
+        ``normalisation``; the point estimates equal
         :func:`eval.metrics.brier_decomposition`'s.
 
     Raises:

@@ -165,6 +165,7 @@ class ClosedLoopConfig:
         return round(self.decision_interval / self.time.dt)
 
     def to_json(self) -> dict[str, Any]:
+        """The configuration as a JSON-ready dict (enums as their values)."""
         d = asdict(self)
         d["mode"] = self.mode.value
         return d

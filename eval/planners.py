@@ -339,8 +339,12 @@ class WhatIfAnswer:
             truth: ``(K,)`` index of the pattern each plan really met (e.g. from branching the
                 simulator for each plan).
             criticality: ``(K, M)`` [1/s].
-            plan_names, pattern_names, front_clearance, target_clearance, traffic_clearance,
-                ramp_margin: as the attributes.
+            plan_names: as the attribute.
+            pattern_names: as the attribute.
+            front_clearance: as the attribute.
+            target_clearance: as the attribute.
+            traffic_clearance: as the attribute.
+            ramp_margin: as the attribute.
         """
         g = np.asarray(truth, dtype=np.int64)
         m = len(pattern_names)
@@ -355,6 +359,7 @@ class WhatIfAnswer:
 
     @property
     def n_plans(self) -> int:
+        """Number of candidate plans K."""
         return len(self.plan_names)
 
     def plan_kinds(self) -> tuple[PlanKind, ...]:

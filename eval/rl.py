@@ -158,12 +158,14 @@ class PlanChoiceEnv(gym.Env):
     # ------------------------------------------------------------ mergebench env API
     @property
     def road(self) -> Any:
+        """The road geometry of the current episode."""
         if self._world is None:
             return get_preset(self.cfg.preset).road
         return self._world.road
 
     @property
     def time(self) -> TimeConfig:
+        """The time configuration (step, history, horizon) of the env."""
         return self.cfg.time
 
     def scene_history(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -215,6 +215,7 @@ class SampleBatch:
 
     @property
     def n_samples(self) -> int:
+        """Number of samples N."""
         return self.queries.n_samples
 
     def __len__(self) -> int:
@@ -222,6 +223,7 @@ class SampleBatch:
 
     @property
     def pattern_names(self) -> tuple[str, ...]:
+        """The M reaction-pattern names, from the queries."""
         return self.queries.pattern_names
 
     def subset(self, idx: NDArray[Any] | slice | Sequence[int]) -> SampleBatch:

@@ -118,10 +118,12 @@ class Track:
 
     @property
     def first_frame(self) -> int:
+        """First frame of the track."""
         return int(self.frames[0])
 
     @property
     def last_frame(self) -> int:
+        """Last frame of the track."""
         return int(self.frames[-1])
 
     def covers(self, first: int, last: int) -> bool:
@@ -257,14 +259,17 @@ class Case:
 
     @property
     def first_frame(self) -> int:
+        """First frame of the case (the earliest frame of any track)."""
         return self.host.first_frame
 
     @property
     def last_frame(self) -> int:
+        """Last frame of the case (the latest frame of any track)."""
         return self.host.last_frame
 
     @property
     def n_frames(self) -> int:
+        """Number of frames from first_frame to last_frame inclusive."""
         return self.host.n_frames
 
     @property

@@ -8,6 +8,7 @@ HELP = "render a case (Parquet file or directory of cases) to an animated GIF"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Add the arguments of ``mergebench render``."""
     p.add_argument("source", metavar="CASE_OR_DIR", help="Parquet case file or directory of them")
     p.add_argument("--out", required=True, metavar="FILE.gif", help="GIF to write")
     p.add_argument("--case-id", default=None, help="which case (default: the first one)")
@@ -19,6 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``mergebench render``; returns the exit code."""
     from pathlib import Path
 
     from merge_env.data.cases import read_cases

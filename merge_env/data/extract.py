@@ -182,6 +182,7 @@ class VehicleTable:
 
     @property
     def n_vehicles(self) -> int:
+        """Number of vehicles in the table."""
         return int(self.starts.shape[0])
 
     def track(self, k: int, first: int | None = None, last: int | None = None) -> Track:

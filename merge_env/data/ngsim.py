@@ -273,6 +273,7 @@ class NgsimData:
 
     @property
     def n_vehicles(self) -> int:
+        """Number of distinct vehicles read."""
         return int(self.starts.shape[0])
 
     def track(self, i: int) -> Track:

@@ -42,9 +42,10 @@ index meaning                                        unit   range
 2     ego speed                                      m/s    [0, 60]
 3     ego acceleration                               m/s^2  [-20, 20]
 4     ego lateral speed                              m/s    [-5, 5]
-5-9   other agent dx, dy, dv, a, present(0/1)        m, m, m/s, m/s^2, -
-10-14 front dx, dy, dv, a, present                   same
-15-30 4 nearest other vehicles by abs(dx): dx, dy, dv, present (4 each; absent = 0)
+5-9   other agent dx, dy, dv, a, present(0/1)        SI     see below
+10-14 front dx, dy, dv, a, present                   SI     see below
+15-30 4 nearest others by abs(dx): dx, dy, dv,       SI     see below
+      present each (absent vehicle = 0)
 31    ego x - gore                                   m      [-1000, 1000]
 32    ramp width at ego x                            m      [0, 10]
 33    ego reference point in the merge lane (0/1)    -      [0, 1]

@@ -26,8 +26,8 @@ __all__ = ["build_samples", "nearest_prototype", "sample_frames"]
 
 
 def sample_frames(case: Case, time: TimeConfig = DEFAULT_TIME) -> NDArray[np.int64]:
-    """Prediction frames ``k`` of a case: ``max(interaction_start, first + H) .. merge_frame - 1``
-    with ``k + T <= last_frame`` (possibly empty)."""
+    """Prediction frames ``k`` of a case, from ``max(interaction_start, first + H)`` to
+    ``merge_frame - 1`` with ``k + T <= last_frame`` (possibly empty)."""
     h, t = time.history_steps, time.horizon_steps
     lo = max(case.interaction_start, case.first_frame + h)
     hi = min(case.merge_frame - 1, case.last_frame - t)

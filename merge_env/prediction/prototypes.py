@@ -8,7 +8,7 @@ Each prototype is the solution of a small quadratic programme over the target's 
 positions ``x_1..x_T`` (frames ``k+1..k+T``). We work in deviations from the target's
 constant-velocity (CV) extrapolation, ``xi_t = x_t - x_0 - v_0 t dt``, so speed, acceleration and
 jerk are linear in ``xi`` (backward differences, the initial speed ``v_0`` and acceleration
-``a_0`` fixed):
+``a_0`` fixed)::
 
     v = v_0 + D xi,   a = D^2 xi,   j = D^3 xi - (a_0 / dt) e_1,      D = backward difference / dt
 

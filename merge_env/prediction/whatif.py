@@ -32,7 +32,9 @@ __all__ = ["ProbabilisticPredictor", "WhatIfResult", "what_if"]
 class ProbabilisticPredictor(Protocol):
     """Anything with ``predict_proba(queries) -> (N, M)`` (e.g. a fitted ReactionPredictor)."""
 
-    def predict_proba(self, queries: QueryBatch) -> NDArray[np.float64]: ...
+    def predict_proba(self, queries: QueryBatch) -> NDArray[np.float64]:
+        """Probabilities ``(N, M)`` of the ``M`` reaction patterns; rows sum to 1."""
+        ...
 
 
 @dataclass(frozen=True, eq=False)
