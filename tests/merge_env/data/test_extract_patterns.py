@@ -27,7 +27,7 @@ LOCATIONS = {"i-80": [p for p in PATTERNS if p.location == "i-80"],
 
 def _extract(files, out: Path, *extra: str) -> dict:
     assert main(["extract", *map(str, files), "--out", str(out), "--no-progress", *extra]) == 0
-    return json.loads((out / "summary.json").read_text())
+    return json.loads((out / "_meta" / "summary.json").read_text())
 
 
 def _check(pats, out: Path, summary: dict) -> None:
@@ -86,4 +86,4 @@ def test_patterns_cli_as_typed(tmp_path):
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
     assert summary["skip_examples"]["no_interaction"]
-    _check(pats, tmp_path / "out", json.loads((tmp_path / "out" / "summary.json").read_text()))
+    _check(pats, tmp_path / "out", json.loads((tmp_path / "out" / "_meta" / "summary.json").read_text()))
