@@ -32,9 +32,8 @@ def _extract(files, out: Path, *extra: str) -> dict:
 
 def _check(pats, out: Path, summary: dict) -> None:
     got = {}
-    for shard in sorted(out.glob("*.parquet")):
-        for c in read_cases(shard):
-            got[c.meta["host_id"]] = c
+    for c in read_cases(out):
+        got[c.meta["host_id"]] = c
     merging = [p for p in pats if p.merge_frame is not None]
     assert summary["hosts"] == len(merging)  # the host that never merges is no host
     expected_cases = [p for p in merging if p.target is not None]
