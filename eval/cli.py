@@ -17,6 +17,8 @@ COMMANDS: tuple[str, ...] = (
     "bench",
     "closed-loop",
     "render",
+    "stats",
+    "calibrate",
 )
 """Subcommands, in the order ``--help`` lists them; each lives in ``eval.commands.<name>``."""
 

@@ -7,6 +7,8 @@
   ground truth for one sample and one or more predictors, shading the conservative (more
   critical) and non-defensive (less critical) sides, like the paper's illustration.
 * :func:`plot_reliability`: reliability diagram over all (sample, pattern) pairs.
+* :func:`plot_merge_stats`: ECDFs of merge statistics (:mod:`merge_env.data.stats`) against a
+  reference's samples or quantiles.
 
 Every function takes arrays or a :class:`merge_env.samples.SampleBatch`, draws into ``ax`` if
 given (else a new figure), saves to ``path`` if given, and returns the Figure.
@@ -27,6 +29,7 @@ from merge_env.config import Role
 from merge_env.samples import SampleBatch
 
 __all__ = [
+    "plot_merge_stats",
     "plot_probability_vs_criticality",
     "plot_reliability",
     "plot_xt",
@@ -311,3 +314,55 @@ def plot_reliability(
 
 plot_xt_sample = plot_xt
 """Alias of :func:`plot_xt` (name used by :mod:`eval.benchmark`)."""
+
+
+def plot_merge_stats(
+    samples: Mapping[str, ArrayLike],
+    keys: Sequence[str],
+    *,
+    reference: Mapping[str, Any] | None = None,
+    label: str = "cases",
+    ncols: int = 4,
+    path: str | Path | None = None,
+) -> Figure:
+    """A grid of ECDFs, one panel per quantity, with the reference drawn over it.
+
+    Args:
+        samples: ``{key: values}`` (as from :func:`merge_env.data.stats.merge_samples`).
+        keys: quantities to draw, one panel each.
+        reference: a reference (:func:`merge_env.data.stats.load_reference`): its samples as a
+            second ECDF where it has them, else its quantiles as markers.
+        label: legend label of ``samples``.
+        ncols: panels per row.
+        path: where to save the figure.
+    """
+    from merge_env.data.stats import QUANTILES
+
+    keys = list(keys)
+    nrows = max(1, -(-len(keys) // ncols))
+    fig = Figure(figsize=(3.2 * ncols, 2.6 * nrows), dpi=100)
+    ref_q = (reference or {}).get("quantities", {})
+    ref_s = (reference or {}).get("samples", {})
+    for i, key in enumerate(keys):
+        ax = fig.add_subplot(nrows, ncols, i + 1)
+        vals = np.sort(np.asarray(samples.get(key, []), dtype=np.float64))
+        vals = vals[np.isfinite(vals)]
+        if vals.size:
+            ax.step(vals, np.arange(1, vals.size + 1) / vals.size, where="post", color=_COLORS[0],
+                    label=label)
+        if key in ref_s and len(ref_s[key]):
+            r = np.sort(np.asarray(ref_s[key], dtype=np.float64))
+            ax.step(r, np.arange(1, r.size + 1) / r.size, where="post", color=_COLORS[3],
+                    label="reference")
+        elif key in ref_q:
+            pts = [(ref_q[key][n], q) for n, q in QUANTILES if n in ref_q[key]]
+            if pts:
+                ax.plot(*zip(*pts), "D", color=_COLORS[3], label="reference")
+        ax.set_title(key, fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.set_ylim(0, 1)
+        if i == 0:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    _save(fig, path)
+    return fig

@@ -1,0 +1,79 @@
+"""``mergebench stats``: merge statistics of a case set, against a reference if given."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+HELP = "merge statistics of a case set (accepted gaps, speeds, positions, states) vs a reference"
+
+MAX_STATE_SAMPLES = 5000
+"""Per-frame quantities keep at most this many samples in stats.json (evenly strided)."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``mergebench stats``."""
+    parser.add_argument("data", metavar="DIR", help="directory (or file) of Parquet cases")
+    parser.add_argument("--out", default=None, metavar="STATS.json",
+                        help="output JSON (default DIR/stats.json); the table (.md) and the plot "
+                             "(.png) are written beside it")
+    parser.add_argument("--reference", default=None, metavar="REF.json",
+                        help="reference: a JSON file (a reference or another stats.json) or a "
+                             "shipped name (ngsim_i80, ngsim_us101)")
+    parser.add_argument("--road", default=None, choices=("i80", "us101", "free_flow"),
+                        help="road geometry of every case (default: each case's meta 'road')")
+    parser.add_argument("--no-plots", action="store_true", help="do not draw the ECDF plot")
+
+
+def stats_document(cases: list, source: str, reference: dict | None = None, road: object = None) -> dict:
+    """The stats.json mapping of ``cases``: quantities, (strided) samples and the comparison."""
+    from merge_env.data import stats as st
+
+    samples = st.merge_samples(cases, road=road)
+    summ = st.summary(samples)
+    doc = {
+        "source": source,
+        "n_cases": len(cases),
+        "quantities": summ,
+        "samples": {
+            k: [round(float(x), 4) for x in
+                (v[:: max(1, -(-v.size // MAX_STATE_SAMPLES))] if k in st.STATE_KEYS else v)]
+            for k, v in samples.items()
+        },
+    }
+    if reference is not None:
+        doc["reference"] = reference.get("source", "")
+        doc["comparison"] = st.compare(summ, reference, samples)
+    return doc
+
+
+def run(args: argparse.Namespace) -> int:
+    """Compute, write stats.json / .md / .png, print the table; exit code 0."""
+    import json
+
+    import numpy as np
+
+    from merge_env.data import stats as st
+    from merge_env.data.cases import read_cases
+    from merge_env.io import atomic_path, atomic_write_text
+    from merge_env.road import RoadGeometry
+
+    cases = read_cases(args.data)
+    if not cases:
+        raise ValueError(f"{args.data}: no cases")
+    road = getattr(RoadGeometry, args.road)() if args.road else None
+    ref = st.load_reference(args.reference) if args.reference else None
+    out = Path(args.out) if args.out else Path(args.data) / "stats.json"
+    doc = stats_document(cases, str(args.data), ref, road)
+    table = st.comparison_table(doc["quantities"], doc.get("comparison"), ref)
+    atomic_write_text(out, json.dumps(doc, indent=1, allow_nan=True) + "\n")
+    atomic_write_text(out.with_suffix(".md"), f"# merge statistics of {args.data}\n\n{table}")
+    if not args.no_plots:
+        from eval.plots import plot_merge_stats
+
+        with atomic_path(out.with_suffix(".png"), suffix=".png") as tmp:
+            plot_merge_stats({k: np.asarray(v) for k, v in doc["samples"].items()}, st.STAT_KEYS,
+                             reference=ref, label=f"{len(cases)} cases", path=tmp)
+    print(table)
+    print(f"wrote {out}, {out.with_suffix('.md')}" + ("" if args.no_plots else f", {out.with_suffix('.png')}"))
+    return 0
