@@ -2,14 +2,19 @@
 
 :func:`run_benchmark` is what ``mergebench bench`` runs. With no data directory it makes the
 embedded default data set: synthetic I-80-like interactive merges from the simulator with a fixed
-seed, as many cases as it takes to reach about 7,800 prediction samples, split by case into
-about 7,100 training and 700 test samples (the paper used 7,102 and 708). Every predictor is
-trained on the training split and scored on the test split with the Brier score and the
-fatality-aware decomposition (G, C, D, B_c), with bootstrap confidence intervals over cases.
+seed, as many cases as it takes to reach about 7,800 prediction samples (the paper's count), with
+prediction instants spaced ``sample_stride`` frames apart so that the samples come from many
+cases (about 1,300 instead of about 130 with every frame), split by case into 80 % training and
+20 % test samples. Every predictor is trained on the training split and scored on the test split
+with the Brier score and the fatality-aware decomposition (G, C, D, B_c), with bootstrap
+confidence intervals over cases, and every pair of predictors is compared with a paired
+bootstrap by case (:func:`eval.bootstrap.paired_differences`).
 
-Outputs in ``out_dir``: ``results.json`` (scores, data summary, config, versions; no wall
-times, so two runs with one seed give identical files), ``timings.json`` (wall times),
-``table.md`` (the paper's Table I layout) and PNG plots.
+Outputs in ``out_dir``: ``results.json`` (scores, paired differences, data summary, config,
+versions; no wall times, so two runs with one seed give identical files), ``timings.json`` (wall
+times), ``table.md`` (the paper's Table I layout and the paired differences), ``stats.json`` (the
+data set's merge statistics against its NGSIM reference, :mod:`merge_env.data.stats`), PNG plots
+and ``report.html`` (all of it in one self-contained page).
 """
 
 from __future__ import annotations
@@ -41,9 +46,12 @@ class BenchConfig:
     Attributes:
         seed: seed of data generation, the split, every predictor and the bootstrap.
         preset: simulator preset of the default synthetic data.
+        preset_file: a calibrated preset (``mergebench calibrate --out``) used instead of
+            ``preset`` for the default data.
         target_samples: total number of prediction samples the default data aims at.
-        test_fraction: share of *samples* held out for testing, by whole cases (708 / 7,810 in
-            the paper).
+        sample_stride: frames between two prediction instants of a case (10 = 1 s).
+        test_fraction: share of *samples* held out for testing, by whole cases (the paper held
+            out 708 / 7,810; 0.2 here so that the intervals separate the predictors).
         predictors: registered predictor names to train and score.
         normalisation: ``"global"`` (the paper's S over the whole test set) or ``"per_sample"``.
         n_bootstrap: bootstrap resamples (over cases) for confidence intervals.
@@ -53,13 +61,15 @@ class BenchConfig:
 
     seed: int = 0
     preset: str = "i80_congested"
+    preset_file: str | None = None
     target_samples: int = 7810
-    test_fraction: float = 0.0907
+    sample_stride: int = 10
+    test_fraction: float = 0.2
     predictors: tuple[str, ...] = DEFAULT_PREDICTORS
     normalisation: str = "global"
     n_bootstrap: int = 1000
     ci_level: float = 0.95
-    max_cases: int = 2000
+    max_cases: int = 5000
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -73,6 +83,8 @@ class BenchConfig:
             )
         if not self.predictors:
             raise ValueError("BenchConfig.predictors: needs at least one predictor")
+        if self.sample_stride < 1:
+            raise ValueError(f"BenchConfig.sample_stride: must be >= 1 frame, got {self.sample_stride}")
 
 
 def _versions() -> dict[str, str]:
@@ -87,22 +99,31 @@ def _versions() -> dict[str, str]:
     return out
 
 
+def bench_preset(cfg: BenchConfig) -> Any:
+    """The :class:`merge_env.sim.drivers.DriverPreset` of the default data."""
+    from merge_env.sim.drivers import get_preset
+    from merge_env.sim.preset_files import load_preset
+
+    return load_preset(cfg.preset_file) if cfg.preset_file else get_preset(cfg.preset)
+
+
 def _default_cases(cfg: BenchConfig, progress: bool) -> list[Any]:
     """Simulate cases in blocks until the sample target is reached (deterministic in the seed)."""
     from merge_env.data.synthetic import generate_cases
     from merge_env.prediction.labelling import sample_frames
 
+    preset = bench_preset(cfg)
     cases: list[Any] = []
     n_samples = 0
     block = 0
     while n_samples < cfg.target_samples and len(cases) < cfg.max_cases:
         # each block has its own derived seed, so the data set only grows by appending
-        new = generate_cases(64, seed=cfg.seed * 100_003 + block, preset=cfg.preset, progress=progress)
+        new = generate_cases(256, seed=cfg.seed * 100_003 + block, preset=preset, progress=progress)
         for c in new:
             if n_samples >= cfg.target_samples:
                 break
             cases.append(c)
-            n_samples += len(sample_frames(c))
+            n_samples += len(sample_frames(c, stride=cfg.sample_stride))
         block += 1
     return cases
 
@@ -129,9 +150,10 @@ def run_benchmark(
     """
     from tqdm.auto import tqdm
 
-    from eval.report import format_table, summary_lines
+    from eval.bootstrap import paired_differences
+    from eval.report import format_paired_table, format_table, summary_lines, write_html_report
+    from merge_env.data import stats as st
     from merge_env.prediction.labelling import build_samples
-    from merge_env.road import RoadGeometry
     from merge_env.samples import split_by_case
 
     cfg = config or BenchConfig()
@@ -142,9 +164,10 @@ def run_benchmark(
 
     # ---------------------------------------------------------------- data
     if data is None:
-        log(f"[1/4] simulating the default data set ({cfg.preset}, seed {cfg.seed})")
+        name = cfg.preset_file or cfg.preset
+        log(f"[1/4] simulating the default data set ({name}, seed {cfg.seed})")
         cases = _default_cases(cfg, progress)
-        source = f"synthetic:{cfg.preset}:seed={cfg.seed}"
+        source = f"synthetic:{name}:seed={cfg.seed}"
     else:
         from merge_env.data.cases import read_cases
 
@@ -156,8 +179,8 @@ def run_benchmark(
     timings["data_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
-    road = RoadGeometry.i80()
-    samples = build_samples(cases, road, progress=progress)
+    road = st.road_of(cases[0]) if "road" in cases[0].meta else bench_preset(cfg).road
+    samples = build_samples(cases, road, progress=progress, stride=cfg.sample_stride)
     train_idx, test_idx = split_by_case(samples.case_id, cfg.test_fraction, cfg.seed, by="samples")
     train, test = samples.subset(train_idx), samples.subset(test_idx)
     timings["samples_s"] = time.perf_counter() - t1
@@ -176,6 +199,12 @@ def run_benchmark(
         for name in bar:
             _fit_and_score(name, cfg, train, test, bar, per_pred, probs_by_pred, timings)
 
+    paired = {}
+    if len(probs_by_pred) >= 2:
+        paired = paired_differences(
+            probs_by_pred, test.gt, test.queries.criticality, test.case_id, n_boot=cfg.n_bootstrap,
+            level=cfg.ci_level, seed=cfg.seed, normalisation=cfg.normalisation,
+        )
     gt_counts = np.bincount(test.gt, minlength=m)
     results: dict[str, Any] = {
         "benchmark": "mergebench mini benchmark (Zhan et al., ITSC 2018, Table I layout)",
@@ -199,15 +228,27 @@ def run_benchmark(
         "n_bootstrap": cfg.n_bootstrap,
         "ci_level": cfg.ci_level,
         "predictors": per_pred,
+        "paired": {
+            pair: {k: {"diff": v["diff"], "ci": list(v["ci"]), "p_a_better": v["p_a_better"]}
+                   for k, v in row.items()}
+            for pair, row in paired.items()
+        },
     }
 
     # ------------------------------------------------------------- reports
-    log("[3/4] writing results.json, table.md and plots")
+    log("[3/4] writing results.json, table.md, stats.json, plots and report.html")
     atomic_write_text(out / "results.json", json.dumps(results, indent=2, sort_keys=False) + "\n")
     table = format_table(results)
-    atomic_write_text(out / "table.md", "# mergebench benchmark\n\n" + table)
+    paired_md = format_paired_table(results)
+    atomic_write_text(out / "table.md", "# mergebench benchmark\n\n" + table + "\n" + paired_md)
     t2 = time.perf_counter()
-    _write_plots(out, test, probs_by_pred)
+    ref_name = st.reference_for(road.name)
+    ref = st.load_reference(ref_name) if ref_name else None
+    doc = st.stats_document(cases, source, ref, road)
+    atomic_write_text(out / "stats.json", json.dumps(doc, indent=1) + "\n")
+    stats_md = st.comparison_table(doc["quantities"], doc.get("comparison"), ref)
+    figures = _write_plots(out, test, probs_by_pred, doc, ref)
+    write_html_report(out / "report.html", results, table, paired_md, stats_md, figures)
     timings["plots_s"] = time.perf_counter() - t2
     timings["total_s"] = time.perf_counter() - t0
     atomic_write_text(out / "timings.json", json.dumps(timings, indent=2) + "\n")
@@ -283,8 +324,12 @@ def _fit_and_score(
     }
 
 
-def _write_plots(out: Path, test: Any, probs_by_pred: dict[str, np.ndarray]) -> list[Path]:
-    """Per-predictor probability-vs-criticality and reliability plots, and an example x-t diagram."""
+def _write_plots(
+    out: Path, test: Any, probs_by_pred: dict[str, np.ndarray], stats_doc: dict[str, Any],
+    reference: dict[str, Any] | None,
+) -> list[Path]:
+    """Per-predictor probability-vs-criticality and reliability plots, an example x-t diagram and
+    the ECDFs of the data set's merge statistics against its reference."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -309,6 +354,14 @@ def _write_plots(out: Path, test: Any, probs_by_pred: dict[str, np.ndarray]) -> 
     fig = plot_xt_sample(test, idx, probs={k: v[idx] for k, v in probs_by_pred.items()})
     fig.savefig(p, dpi=110)
     plt.close(fig)
+    paths.append(p)
+    from eval.plots import plot_merge_stats
+    from merge_env.data.stats import STAT_KEYS
+
+    p = out / "stats.png"
+    samples = {k: np.asarray(v) for k, v in stats_doc["samples"].items()}
+    plot_merge_stats(samples, STAT_KEYS, reference=reference, label=f"{stats_doc['n_cases']} cases",
+                     path=p)
     paths.append(p)
     return paths
 

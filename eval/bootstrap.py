@@ -9,6 +9,7 @@ one go with a seeded generator), and every metric of every replicate is a ratio 
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -16,7 +17,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from eval.metrics import METRIC_NAMES, Normalisation, brier_components, per_sample_metrics
 
-__all__ = ["bootstrap_ci", "bootstrap_metrics", "case_multiplicities", "metrics_from_case_sums"]
+__all__ = [
+    "bootstrap_ci",
+    "bootstrap_metrics",
+    "case_multiplicities",
+    "metrics_from_case_sums",
+    "paired_differences",
+]
 
 
 def case_multiplicities(
@@ -63,6 +70,31 @@ def metrics_from_case_sums(
     return {"B": b, "G": g, "C": c, "D": d, "Bc": g + c + d}
 
 
+def _case_sums(
+    probs: ArrayLike, gt: ArrayLike, criticality: ArrayLike, case_ids: ArrayLike,
+    mask: ArrayLike | None,
+) -> tuple[dict[str, Any], NDArray[np.float64], int]:
+    """Per-sample components, their ``(n_cases, 8)`` per-case sums (cases in sorted-id order) and
+    the number of cases."""
+    comp = brier_components(probs, gt, criticality, mask=mask)
+    n = comp["n"].shape[0]
+    ids = np.asarray(case_ids)
+    if ids.shape != (n,):
+        raise ValueError(f"case_ids: expected shape ({n},), got {ids.shape}")
+    keep = comp["n"] > 0
+    _, inv = np.unique(ids[keep], return_inverse=True)
+    n_cases = int(inv.max()) + 1 if inv.size else 0
+    if n_cases == 0:
+        raise ValueError("bootstrap_metrics: no (unmasked) samples to resample")
+    s = comp["s"][keep]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cq = np.where(s > 0, comp["c"][keep] / s, 0.0)
+        dq = np.where(s > 0, comp["d"][keep] / s, 0.0)
+    cols = [comp[k][keep] for k in ("b", "g", "c", "d", "s", "n")] + [cq, dq]
+    sums = np.stack([np.bincount(inv, weights=c, minlength=n_cases) for c in cols], axis=1)
+    return comp, sums, n_cases
+
+
 def bootstrap_metrics(
     probs: ArrayLike,
     gt: ArrayLike,
@@ -102,22 +134,7 @@ def bootstrap_metrics(
     if not 0.0 < level < 1.0:
         raise ValueError(f"level: must lie in (0, 1), got {level}")
     norm = Normalisation(normalisation)
-    comp = brier_components(probs, gt, criticality, mask=mask)
-    n = comp["n"].shape[0]
-    ids = np.asarray(case_ids)
-    if ids.shape != (n,):
-        raise ValueError(f"case_ids: expected shape ({n},), got {ids.shape}")
-    keep = comp["n"] > 0
-    _, inv = np.unique(ids[keep], return_inverse=True)
-    n_cases = int(inv.max()) + 1 if inv.size else 0
-    if n_cases == 0:
-        raise ValueError("bootstrap_metrics: no (unmasked) samples to resample")
-    s = comp["s"][keep]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cq = np.where(s > 0, comp["c"][keep] / s, 0.0)
-        dq = np.where(s > 0, comp["d"][keep] / s, 0.0)
-    cols = [comp[k][keep] for k in ("b", "g", "c", "d", "s", "n")] + [cq, dq]
-    sums = np.stack([np.bincount(inv, weights=c, minlength=n_cases) for c in cols], axis=1)
+    comp, sums, n_cases = _case_sums(probs, gt, criticality, case_ids, mask)
     m = int(comp["m"])
     rng = np.random.default_rng(seed)
     w = case_multiplicities(n_cases, int(n_boot), rng)
@@ -158,3 +175,57 @@ def bootstrap_ci(
         probs, gt, criticality, case_ids, n_boot=n_boot, level=level, seed=seed,
         normalisation=normalisation, mask=mask,
     )["ci"]  # fmt: skip
+
+
+def paired_differences(
+    probs: Mapping[str, ArrayLike],
+    gt: ArrayLike,
+    criticality: ArrayLike,
+    case_ids: ArrayLike,
+    *,
+    metrics: Sequence[str] = ("B", "Bc"),
+    n_boot: int = 1000,
+    level: float = 0.95,
+    seed: int | np.random.Generator = 0,
+    normalisation: str | Normalisation = "global",
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """Differences of metrics between every pair of predictors, with a **paired** bootstrap by case.
+
+    All predictors are scored on the same samples; each replicate draws one case multiplicity
+    vector and applies it to every predictor, so the interval of ``metric(a) - metric(b)`` keeps
+    the correlation between the two (much narrower than comparing two separate intervals).
+
+    Args:
+        probs: ``{name: (N, M) probabilities}`` on the same samples, at least two.
+        gt, criticality, case_ids: as for :func:`bootstrap_metrics`.
+        metrics: metrics to difference (of ``B G C D Bc``).
+        n_boot, level, seed, normalisation: as for :func:`bootstrap_metrics`.
+
+    Returns:
+        ``{"a - b": {metric: {"diff": float, "ci": (lo, hi), "p_a_better": float}}}`` for every
+        pair ``a`` before ``b`` in ``probs`` order; ``p_a_better`` is the share of replicates in
+        which ``a`` scores lower (better) than ``b``.
+    """
+    if len(probs) < 2:
+        raise ValueError(f"paired_differences: needs at least two predictors, got {list(probs)}")
+    norm = Normalisation(normalisation)
+    names = list(probs)
+    sums, m = {}, 0
+    for name in names:
+        comp, sums[name], n_cases = _case_sums(probs[name], gt, criticality, case_ids, None)
+        m = int(comp["m"])
+    rng = np.random.default_rng(seed)
+    w = np.concatenate([np.ones((1, n_cases)), case_multiplicities(n_cases, int(n_boot), rng)])
+    reps = {name: metrics_from_case_sums(sums[name], w, m, norm) for name in names}
+    alpha = (1.0 - level) / 2.0
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            row = {}
+            for k in metrics:
+                d = reps[a][k] - reps[b][k]
+                lo, hi = np.quantile(d[1:], [alpha, 1.0 - alpha])
+                row[k] = {"diff": float(d[0]), "ci": (float(lo), float(hi)),
+                          "p_a_better": float(np.mean(d[1:] < 0))}
+            out[f"{a} - {b}"] = row
+    return out

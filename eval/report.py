@@ -2,15 +2,31 @@
 
 The input is the ``results`` mapping that :func:`eval.benchmark.run_benchmark` writes to
 ``results.json``: ``results["predictors"][name]`` holds ``B G C D Bc n_samples normalisation``
-and ``ci`` (``{metric: [low, high]}``).
+and ``ci`` (``{metric: [low, high]}``); ``results["paired"]["a - b"][metric]`` holds ``diff``,
+``ci`` and ``p_a_better`` of the paired bootstrap. :func:`write_html_report` puts the tables and
+the plots (embedded as base64 PNG) into one self-contained ``report.html``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import base64
+import html
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
-__all__ = ["METRIC_ROWS", "PAPER_TABLE_I", "format_table", "leaning", "summary_lines"]
+from merge_env.io import atomic_write_text
+
+__all__ = [
+    "METRIC_ROWS",
+    "PAPER_TABLE_I",
+    "format_paired_table",
+    "format_table",
+    "leaning",
+    "summary_lines",
+    "write_html_report",
+]
 
 METRIC_ROWS: tuple[tuple[str, str], ...] = (
     ("B", "B (Brier)"),
@@ -105,3 +121,96 @@ def summary_lines(results: Mapping[str, Any]) -> list[str]:
             + (" (C > D)" if lean == "conservative" else " (D > C)" if lean == "non-defensive" else "")
         )
     return out
+
+
+def format_paired_table(results: Mapping[str, Any]) -> str:
+    """Markdown table of the paired differences: one row per pair, ``B`` and ``B_c`` columns.
+
+    A difference whose interval excludes 0 is marked with ``*`` (the two predictors are told
+    apart at the table's confidence level); negative means the first predictor scores better.
+    """
+    paired: Mapping[str, Mapping[str, Any]] = results.get("paired", {})
+    if not paired:
+        return ""
+    metrics = list(next(iter(paired.values())))
+    labels = dict(METRIC_ROWS)
+    head = ["pair (a - b)", *(f"\u0394{labels.get(k, k).split(' ')[0]} [CI]" for k in metrics)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for pair, row in paired.items():
+        cells = [pair]
+        for k in metrics:
+            d = row[k]
+            lo, hi = d["ci"]
+            star = "*" if lo > 0 or hi < 0 else ""
+            cells.append(f"{d['diff']:+.4f} [{lo:+.4f}, {hi:+.4f}]{star}")
+        lines.append("| " + " | ".join(cells) + " |")
+    level = results.get("ci_level", 0.95)
+    return (
+        "## Paired differences\n\n" + "\n".join(lines) + "\n\n"
+        f"Paired bootstrap by case ({results.get('n_bootstrap', '?')} resamples, {level:.0%}): each "
+        "resample weights every predictor's test cases alike. Negative: a scores lower (better) "
+        "than b. * the interval excludes 0.\n"
+    )
+
+
+_CSS = (
+    "body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em}"
+    "table{border-collapse:collapse;font-size:13px;margin:1em 0}"
+    "td,th{border:1px solid #ccc;padding:3px 6px;text-align:right}"
+    "td:first-child,th:first-child{text-align:left}img{max-width:100%}"
+    "figure{display:inline-block;margin:0.5em;vertical-align:top}"
+)
+
+
+def _md_to_html(text: str) -> str:
+    import markdown
+
+    return markdown.markdown(text, extensions=["tables"])
+
+
+def write_html_report(
+    path: str | os.PathLike[str],
+    results: Mapping[str, Any],
+    table_md: str,
+    paired_md: str,
+    stats_md: str,
+    figures: Sequence[str | os.PathLike[str]],
+) -> Path:
+    """Write one self-contained HTML page: tables, paired comparisons, stats, every figure.
+
+    Args:
+        path: output file (written atomically).
+        results: the benchmark results mapping (for the heading and the data summary).
+        table_md: :func:`format_table`'s Markdown. paired_md: :func:`format_paired_table`'s.
+        stats_md: the data set's merge statistics against its reference (Markdown).
+        figures: PNG files to embed, each as an ``<img>`` with a base64 data URI whose ``alt`` is
+            the file name.
+
+    Returns:
+        The path written.
+    """
+    data = results.get("data", {})
+    parts = [
+        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>mergebench benchmark</title>",
+        f"<style>{_CSS}</style></head><body>",
+        f"<h1>{html.escape(str(results.get('benchmark', 'mergebench benchmark')))}</h1>",
+        "<p>" + html.escape(
+            f"data: {data.get('source', '?')}; {data.get('n_cases', '?')} cases, "
+            f"{data.get('n_train', '?')} train / {data.get('n_test', '?')} test samples "
+            f"({data.get('n_test_cases', '?')} test cases); seed {results.get('seed', '?')}"
+        ) + "</p>",
+        "<h2>Scores</h2>", _md_to_html(table_md),
+        _md_to_html(paired_md) if paired_md else "",
+        "<h2>Merge statistics of the data set</h2>", _md_to_html(stats_md),
+        "<h2>Figures</h2>",
+    ]
+    for fig in figures:
+        p = Path(fig)
+        b64 = base64.b64encode(p.read_bytes()).decode("ascii")
+        name = html.escape(p.name)
+        parts.append(
+            f"<figure><img alt='{name}' src='data:image/png;base64,{b64}'>"
+            f"<figcaption>{name}</figcaption></figure>"
+        )
+    parts.append("</body></html>\n")
+    return atomic_write_text(path, "\n".join(parts))

@@ -25,6 +25,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="normalisation of the C and D weights (default: the paper's global S)",
     )
     p.add_argument("--samples", type=int, default=None, help="target sample count of default data")
+    p.add_argument("--preset-file", default=None, metavar="PRESET.json",
+                   help="calibrated preset (mergebench calibrate) for the default data")
+    p.add_argument("--sample-stride", type=int, default=None, metavar="K",
+                   help="frames between prediction instants of a case (default 10)")
     p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples (default 1000)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
@@ -35,6 +39,13 @@ def run(args: argparse.Namespace) -> int:
     kw = {}
     if args.samples is not None:
         kw["target_samples"] = args.samples
+    if args.sample_stride is not None:
+        kw["sample_stride"] = args.sample_stride
+    if args.preset_file is not None:
+        from merge_env.sim.preset_files import load_preset
+
+        load_preset(args.preset_file)  # a bad file fails here, before any work
+        kw["preset_file"] = args.preset_file
     cfg = BenchConfig(
         seed=args.seed,
         predictors=tuple(args.predictors) if args.predictors else DEFAULT_PREDICTORS,

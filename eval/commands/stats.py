@@ -7,10 +7,6 @@ from pathlib import Path
 
 HELP = "merge statistics of a case set (accepted gaps, speeds, positions, states) vs a reference"
 
-MAX_STATE_SAMPLES = 5000
-"""Per-frame quantities keep at most this many samples in stats.json (evenly strided)."""
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``mergebench stats``."""
     parser.add_argument("data", metavar="DIR", help="directory (or file) of Parquet cases")
@@ -23,28 +19,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--road", default=None, choices=("i80", "us101", "free_flow"),
                         help="road geometry of every case (default: each case's meta 'road')")
     parser.add_argument("--no-plots", action="store_true", help="do not draw the ECDF plot")
-
-
-def stats_document(cases: list, source: str, reference: dict | None = None, road: object = None) -> dict:
-    """The stats.json mapping of ``cases``: quantities, (strided) samples and the comparison."""
-    from merge_env.data import stats as st
-
-    samples = st.merge_samples(cases, road=road)
-    summ = st.summary(samples)
-    doc = {
-        "source": source,
-        "n_cases": len(cases),
-        "quantities": summ,
-        "samples": {
-            k: [round(float(x), 4) for x in
-                (v[:: max(1, -(-v.size // MAX_STATE_SAMPLES))] if k in st.STATE_KEYS else v)]
-            for k, v in samples.items()
-        },
-    }
-    if reference is not None:
-        doc["reference"] = reference.get("source", "")
-        doc["comparison"] = st.compare(summ, reference, samples)
-    return doc
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     road = getattr(RoadGeometry, args.road)() if args.road else None
     ref = st.load_reference(args.reference) if args.reference else None
     out = Path(args.out) if args.out else Path(args.data) / "stats.json"
-    doc = stats_document(cases, str(args.data), ref, road)
+    doc = st.stats_document(cases, str(args.data), ref, road)
     table = st.comparison_table(doc["quantities"], doc.get("comparison"), ref)
     atomic_write_text(out, json.dumps(doc, indent=1, allow_nan=True) + "\n")
     atomic_write_text(out.with_suffix(".md"), f"# merge statistics of {args.data}\n\n{table}")

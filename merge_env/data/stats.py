@@ -61,7 +61,9 @@ __all__ = [
     "comparison_table",
     "load_reference",
     "merge_samples",
+    "reference_for",
     "road_of",
+    "stats_document",
     "summarise",
     "summary",
 ]
@@ -111,6 +113,9 @@ UNITS: Mapping[str, str] = {
 
 REFERENCES: Mapping[str, str] = {"ngsim_i80": "ngsim_i80.json", "ngsim_us101": "ngsim_us101.json"}
 """Shipped references (name -> file in ``merge_env/data/references``)."""
+
+MAX_STATE_SAMPLES = 5000
+"""Per-frame quantities keep at most this many samples in a stats document (evenly strided)."""
 
 _ROADS = {"i80": RoadGeometry.i80, "us101": RoadGeometry.us101, "free_flow": RoadGeometry.free_flow}
 
@@ -392,3 +397,41 @@ def comparison_table(
     if reference is not None:
         caption = f"\nReference: {reference.get('source', '?')}\n"
     return "\n".join(lines) + "\n" + caption
+
+
+def stats_document(
+    cases: Sequence[Case],
+    source: str,
+    reference: Mapping[str, Any] | None = None,
+    road: RoadGeometry | None = None,
+) -> dict[str, Any]:
+    """The ``stats.json`` mapping of ``cases`` (what ``mergebench stats`` writes).
+
+    Returns:
+        ``{"source", "n_cases", "quantities": summary, "samples": {key: list}}`` (per-frame keys
+        strided to at most :data:`MAX_STATE_SAMPLES` values, rounded to 4 decimals) and, with a
+        reference, ``"reference"`` (its source) and ``"comparison"`` (:func:`compare`). The
+        mapping is itself a valid reference for :func:`load_reference`.
+    """
+    samples = merge_samples(cases, road=road)
+    summ = summary(samples)
+    doc: dict[str, Any] = {
+        "source": source,
+        "n_cases": len(cases),
+        "quantities": summ,
+        "samples": {
+            k: [round(float(x), 4) for x in
+                (v[:: max(1, -(-v.size // MAX_STATE_SAMPLES))] if k in STATE_KEYS else v)]
+            for k, v in samples.items()
+        },
+    }
+    if reference is not None:
+        doc["reference"] = reference.get("source", "")
+        doc["comparison"] = compare(summ, reference, samples)
+    return doc
+
+
+def reference_for(road_name: str) -> str | None:
+    """Name of the shipped reference of a road (``i80`` -> ``ngsim_i80``), or None."""
+    name = f"ngsim_{road_name}"
+    return name if name in REFERENCES else None

@@ -25,13 +25,19 @@ from merge_env.tracks import Case
 __all__ = ["build_samples", "nearest_prototype", "sample_frames"]
 
 
-def sample_frames(case: Case, time: TimeConfig = DEFAULT_TIME) -> NDArray[np.int64]:
+def sample_frames(case: Case, time: TimeConfig = DEFAULT_TIME, stride: int = 1) -> NDArray[np.int64]:
     """Prediction frames ``k`` of a case: ``max(interaction_start, first + H) .. merge_frame - 1``
-    with ``k + T <= last_frame`` (possibly empty)."""
+    with ``k + T <= last_frame`` (possibly empty), every ``stride``-th frame from the first.
+
+    Spaced instants (``stride > 1``) carry nearly as much information per case as every frame,
+    since neighbouring frames of one case are strongly correlated.
+    """
+    if int(stride) < 1:
+        raise ValueError(f"stride: must be a positive number of frames, got {stride}")
     h, t = time.history_steps, time.horizon_steps
     lo = max(case.interaction_start, case.first_frame + h)
     hi = min(case.merge_frame - 1, case.last_frame - t)
-    return np.arange(lo, hi + 1, dtype=np.int64) if hi >= lo else np.zeros(0, dtype=np.int64)
+    return np.arange(lo, hi + 1, int(stride), dtype=np.int64) if hi >= lo else np.zeros(0, dtype=np.int64)
 
 
 def nearest_prototype(
@@ -60,6 +66,7 @@ def build_samples(
     proto_cfg: PrototypeConfig | None = None,
     time: TimeConfig = DEFAULT_TIME,
     progress: bool = False,
+    stride: int = 1,
 ) -> SampleBatch:
     """Labelled samples of all cases.
 
@@ -69,6 +76,7 @@ def build_samples(
         proto_cfg: prototype configuration (default patterns if None).
         time: time configuration (history window, horizon).
         progress: show a tqdm progress bar over the cases.
+        stride: take every ``stride``-th prediction frame of a case (:func:`sample_frames`).
 
     Returns:
         A :class:`SampleBatch` (possibly with 0 samples) whose queries use the host's logged
@@ -89,7 +97,7 @@ def build_samples(
             raise ValueError(
                 f"Case({case.case_id!r}).dt: {case.dt} s differs from TimeConfig.dt={time.dt} s"
             )
-        ks = sample_frames(case, time)
+        ks = sample_frames(case, time, stride)
         if ks.size == 0:
             continue
         states = case.role_states()  # (3, F, 4)

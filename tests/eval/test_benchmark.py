@@ -33,8 +33,46 @@ def test_outputs_written(small_run):
     assert on_disk["predictors"]["uniform"]["B"] == pytest.approx(3 / 16)
     assert on_disk["data"]["n_train"] + on_disk["data"]["n_test"] == on_disk["data"]["n_samples"]
     assert on_disk["data"]["n_samples"] >= 400
+
     table = (out / "table.md").read_text()
     assert "| B (Brier) |" in table and "paper IRL" in table and "Not comparable" in table
+    # paired comparison: the uniform forecast is (M - 1) / M^2 whatever the data
+    pair = on_disk["paired"]["uniform - cv"]
+    assert set(pair) == {"B", "Bc"}
+    assert pair["B"]["diff"] == pytest.approx(3 / 16 - on_disk["predictors"]["cv"]["B"])
+    assert pair["B"]["ci"][0] <= pair["B"]["diff"] <= pair["B"]["ci"][1]
+    assert "## Paired differences" in table and "| uniform - cv |" in table
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["n_cases"] == on_disk["data"]["n_cases"] and "comparison" in stats
+
+
+def test_report_html_embeds_every_figure(small_run):
+    import base64
+    from html.parser import HTMLParser
+
+    out, _ = small_run
+
+    class Imgs(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.imgs, self.tables = {}, 0
+
+        def handle_starttag(self, tag, attrs):
+            a = dict(attrs)
+            if tag == "img":
+                self.imgs[a["alt"]] = a["src"]
+            self.tables += tag == "table"
+
+    parser = Imgs()
+    parser.feed((out / "report.html").read_text())
+    pngs = {p.name for p in out.glob("*.png")}
+    assert pngs >= {"xt_example.png", "stats.png", "criticality_cv.png", "reliability_uniform.png"}
+    assert set(parser.imgs) == pngs
+    for name, src in parser.imgs.items():
+        head, b64 = src.split(",", 1)
+        assert head == "data:image/png;base64", name
+        assert base64.b64decode(b64) == (out / name).read_bytes(), name
+    assert parser.tables == 3  # scores, paired differences, merge statistics
 
 
 def test_same_seed_same_results(small_run, tmp_path):

@@ -90,3 +90,45 @@ def test_bootstrap_ci_is_the_ci_part():
         bootstrap_ci(probs, gt, cr, ids, n_boot=50, seed=3)
         == bootstrap_metrics(probs, gt, cr, ids, n_boot=50, seed=3)["ci"]
     )
+
+
+def test_paired_differences_known_answers():
+    from eval.bootstrap import paired_differences
+
+    probs, gt, cr, ids = _data()
+    m = probs.shape[1]
+    perfect = np.eye(m)[gt]
+    uniform = np.full_like(probs, 1.0 / m)
+    res = paired_differences({"u": uniform, "p": perfect, "r": probs}, gt, cr, ids, n_boot=200, seed=3)
+    assert list(res) == ["u - p", "u - r", "p - r"]
+    # per-sample Brier of a uniform forecast is the constant (M - 1) / M^2 above a perfect one, so
+    # every weighted resample gives the same difference: a degenerate interval
+    d = res["u - p"]["B"]
+    assert d["diff"] == pytest.approx((m - 1) / m**2)
+    assert d["ci"][0] == pytest.approx(d["ci"][1]) == pytest.approx(d["diff"])
+    assert d["p_a_better"] == 0.0
+    ref = brier_decomposition(probs, gt, cr)
+    assert res["p - r"]["Bc"]["diff"] == pytest.approx(0.0 - ref["Bc"])
+    assert res["p - r"]["B"]["p_a_better"] == 1.0
+
+
+def test_paired_interval_narrower_than_separate_intervals_for_correlated_predictors():
+    from eval.bootstrap import paired_differences
+
+    probs, gt, cr, ids = _data(seed=4)
+    rng = np.random.default_rng(5)
+    other = probs + 0.02 * rng.dirichlet(np.ones(probs.shape[1]), probs.shape[0])
+    other /= other.sum(axis=1, keepdims=True)
+    pair = paired_differences({"a": probs, "b": other}, gt, cr, ids, n_boot=400, seed=1)["a - b"]["B"]
+    sep_a = bootstrap_metrics(probs, gt, cr, ids, n_boot=400, seed=1)["ci"]["B"]
+    sep_b = bootstrap_metrics(other, gt, cr, ids, n_boot=400, seed=1)["ci"]["B"]
+    assert pair["ci"][1] - pair["ci"][0] < 0.2 * min(sep_a[1] - sep_a[0], sep_b[1] - sep_b[0])
+    assert pair["ci"][0] <= pair["diff"] <= pair["ci"][1]
+
+
+def test_paired_differences_needs_two():
+    from eval.bootstrap import paired_differences
+
+    probs, gt, cr, ids = _data()
+    with pytest.raises(ValueError, match="two predictors"):
+        paired_differences({"a": probs}, gt, cr, ids)

@@ -43,3 +43,14 @@ def test_leaning_and_summary():
     assert leaning({"C": 0.02, "D": 0.02}) == "balanced"
     lines = summary_lines(_results())
     assert "leans conservative (C > D)" in lines[0] and "leans non-defensive (D > C)" in lines[1]
+
+
+def test_paired_table_marks_separated_pairs():
+    from eval.report import format_paired_table
+
+    res = {"n_bootstrap": 10, "ci_level": 0.95, "paired": {
+        "a - b": {"B": {"diff": -0.02, "ci": [-0.03, -0.01], "p_a_better": 1.0},
+                  "Bc": {"diff": 0.001, "ci": [-0.004, 0.006], "p_a_better": 0.4}}}}
+    md = format_paired_table(res)
+    assert "| a - b | -0.0200 [-0.0300, -0.0100]* | +0.0010 [-0.0040, +0.0060] |" in md
+    assert format_paired_table({"predictors": {}}) == ""

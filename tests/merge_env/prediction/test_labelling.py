@@ -8,6 +8,7 @@ import pytest
 from merge_env.config import DEFAULT_TIME, Outcome, TimeConfig
 from merge_env.prediction.labelling import build_samples, nearest_prototype, sample_frames
 from merge_env.road import RoadGeometry
+from merge_env.sim.simulator import simulate_case
 from merge_env.tracks import Case, Track
 
 ROAD = RoadGeometry.i80()
@@ -105,3 +106,12 @@ def test_simulated_cases_if_available():
     cr = sb.queries.criticality
     assert np.mean(np.all(np.diff(cr, axis=1) >= 0, axis=1)) >= 0.99
     assert len(np.unique(sb.gt)) >= 3
+
+
+def test_sample_frames_stride_spaces_the_instants():
+    case, _ = simulate_case(3)
+    every = sample_frames(case)
+    spaced = sample_frames(case, stride=10)
+    assert np.array_equal(spaced, every[::10])
+    with pytest.raises(ValueError, match="stride"):
+        sample_frames(case, stride=0)
