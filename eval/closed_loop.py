@@ -75,6 +75,7 @@ from eval.planners import (
 )
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
 from merge_env.io import atomic_write_json, atomic_write_text
+from merge_env.sim.drivers import DriverPreset
 
 __all__ = [
     "DEFAULT_PLAN_KINDS",
@@ -103,7 +104,8 @@ class ClosedLoopConfig:
 
     Attributes:
         mode: ``simulate`` (branch truth, labels) or ``replay`` (recorded traffic, executed-only).
-        preset: simulator preset (simulate mode, and cases simulated for replay).
+        preset: simulator preset name or :class:`~merge_env.sim.drivers.DriverPreset` (e.g. a
+            calibrated preset file's) (simulate mode, and cases simulated for replay).
         decision_interval: time between decisions while the host has not merged [s].
         plan_kinds: candidate plan kinds (reordered least to most progressive).
         max_time: episode time limit [s].
@@ -118,7 +120,7 @@ class ClosedLoopConfig:
     """
 
     mode: Mode = Mode.SIMULATE
-    preset: str = "i80_congested"
+    preset: str | DriverPreset = "i80_congested"
     decision_interval: float = 1.0
     plan_kinds: tuple[str, ...] = DEFAULT_PLAN_KINDS
     max_time: float = 60.0
@@ -652,7 +654,7 @@ def train_predictor(
     *,
     n_cases: int = 40,
     seed: int = 0,
-    preset: str = "i80_congested",
+    preset: str | DriverPreset = "i80_congested",
     params: dict[str, Any] | None = None,
     time: TimeConfig = DEFAULT_TIME,
 ) -> Any:

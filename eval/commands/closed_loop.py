@@ -26,6 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=("simulate", "replay"), default="simulate", help="default simulate")
     p.add_argument("--seed", type=int, default=0, help="seed of episodes and training (default 0)")
     p.add_argument("--preset", default="i80_congested", help="simulator preset (default i80_congested)")
+    p.add_argument("--preset-file", default=None, metavar="PRESET.json",
+                   help="a calibrated preset (mergebench calibrate --out) instead of --preset")
     p.add_argument("--data", metavar="DIR", help="replay mode: Parquet cases to replay (default: simulated)")
     p.add_argument("--decision-interval", type=float, default=1.0, metavar="S",
                    help="seconds between decisions (default 1.0)")
@@ -48,7 +50,7 @@ def _predictor(spec: str, args: argparse.Namespace, log: Any) -> tuple[str, Any]
         model = load_model(spec)
         return Path(spec).stem, model
     t0 = time.perf_counter()
-    model = train_predictor(spec, n_cases=args.train_cases, seed=args.seed, preset=args.preset)
+    model = train_predictor(spec, n_cases=args.train_cases, seed=args.seed, preset=args.preset_obj)
     log(f"trained {spec} on {args.train_cases} simulated cases in {time.perf_counter() - t0:.1f} s")
     return spec, model
 
@@ -60,7 +62,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    cfg = ClosedLoopConfig(mode=args.mode, preset=args.preset, decision_interval=args.decision_interval)
+    args.preset_obj = args.preset
+    if args.preset_file:
+        from merge_env.sim.preset_files import load_preset
+
+        args.preset_obj = load_preset(args.preset_file)
+    cfg = ClosedLoopConfig(mode=args.mode, preset=args.preset_obj, decision_interval=args.decision_interval)
     planners = []
     for name in args.planner:
         kw = {"threshold": args.threshold} if (name == "risk" and args.threshold is not None) else {}

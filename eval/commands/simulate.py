@@ -24,6 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --ngsim-format: add NGSIM-like measurement noise")
     parser.add_argument("--preset", default="i80_congested", choices=PRESETS,
                         help="traffic / driver preset (default i80_congested)")
+    parser.add_argument("--preset-file", default=None, metavar="PRESET.json",
+                        help="a calibrated preset (mergebench calibrate --out) instead of --preset")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="worker processes (default: 2, or 1 on a one-core machine)")
     parser.add_argument("--shard-size", type=int, default=None, metavar="K",
@@ -34,6 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Generate, print the JSON summary (also written to DIR/summary.json); exit code 0."""
     from merge_env.data import synthetic
+    from merge_env.sim.preset_files import load_preset
 
     noise = None
     if args.noise:
@@ -48,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
         args.out,
         ngsim_format=args.ngsim_format,
         noise=noise,
-        preset=args.preset,
+        preset=load_preset(args.preset_file) if args.preset_file else args.preset,
         workers=args.workers,
         shard_size=args.shard_size,
         progress=not args.no_progress,

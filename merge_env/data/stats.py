@@ -56,6 +56,7 @@ __all__ = [
     "REFERENCES",
     "STATE_KEYS",
     "STAT_KEYS",
+    "UNITS",
     "StatsConfig",
     "compare",
     "comparison_table",

@@ -37,7 +37,7 @@ from collections.abc import Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,6 +45,9 @@ from numpy.typing import NDArray
 from merge_env.config import DEFAULT_TIME, Outcome, TimeConfig
 from merge_env.io import atomic_write_json
 from merge_env.tracks import Case
+
+if TYPE_CHECKING:
+    from merge_env.sim.drivers import DriverPreset
 
 __all__ = [
     "DEFAULT_SHARD_SIZE",
@@ -85,7 +88,7 @@ def simulate_shard(
     seed: int,
     shard: int,
     shard_size: int,
-    preset: str = "i80_congested",
+    preset: str | DriverPreset = "i80_congested",
     time: TimeConfig = DEFAULT_TIME,
 ) -> tuple[list[Case], dict[str, int]]:
     """The cases of shard ``shard`` (attempts ``shard*shard_size ...``) and the simulator's
@@ -109,7 +112,7 @@ def _check_args(n_cases: int, seed: int, shard_size: int) -> None:
 def generate_cases(
     n_cases: int,
     seed: int = 0,
-    preset: str = "i80_congested",
+    preset: str | DriverPreset = "i80_congested",
     *,
     shard_size: int = DEFAULT_SHARD_SIZE,
     time: TimeConfig = DEFAULT_TIME,
@@ -199,7 +202,7 @@ def _shard_record(cases: list[Case], counts: dict[str, int], name: str) -> dict[
 
 
 def _shard_job(
-    out_dir: str, seed: int, shard: int, shard_size: int, preset: str, ngsim_format: bool,
+    out_dir: str, seed: int, shard: int, shard_size: int, preset: str | DriverPreset, ngsim_format: bool,
     noise: dict[str, Any] | None, time_cfg: dict[str, float], keep: int | None,
 ) -> tuple[int, dict[str, Any]]:
     """Worker: simulate shard ``shard``, write it (atomically), return its manifest record."""
@@ -234,7 +237,7 @@ def _summary(manifest: dict[str, Any], needed: list[int]) -> dict[str, Any]:
         "attempts": attempts,
         "shards": [manifest["shards"][str(k)]["file"] for k in needed],
         "seed": p["seed"],
-        "preset": p["preset"],
+        "preset": p["preset"] if isinstance(p["preset"], str) else p["preset"]["name"],
         "format": "ngsim" if p["ngsim_format"] else "cases",
     }
 
@@ -246,7 +249,7 @@ def generate(
     *,
     ngsim_format: bool = False,
     noise: Any = None,
-    preset: str = "i80_congested",
+    preset: str | DriverPreset = "i80_congested",
     workers: int = 2,
     shard_size: int | None = None,
     progress: bool = True,
@@ -262,7 +265,9 @@ def generate(
             parameters is an error.
         ngsim_format: write NGSIM original-format ``.txt`` files instead of Parquet case shards.
         noise: :class:`merge_env.data.ngsim.NgsimNoise` for the NGSIM files (or ``None``).
-        preset: simulator preset (``i80_congested``, ``us101_moderate``, ``free_flow``).
+        preset: simulator preset (``i80_congested``, ``us101_moderate``, ``free_flow``) or a
+            :class:`~merge_env.sim.drivers.DriverPreset` (e.g. a calibrated preset file's); the
+            manifest then records all its fields, so a resumed run must use the same values.
         workers: processes (1 = in this process).
         shard_size: attempts per shard; default ``DEFAULT_SHARD_SIZE``, or fewer for small runs
             (about ``n_cases / (4 * workers)``, at least 10, so the pool stays balanced). The cases do not depend on it
@@ -285,16 +290,19 @@ def generate(
     if shard_size is None:
         shard_size = int(min(DEFAULT_SHARD_SIZE, max(10, np.ceil(n_cases * 1.1 / (4 * workers)))))
     _check_args(n_cases, seed, shard_size)
+    # the simulator is imported when needed, as everywhere in this module (light import)
     from merge_env.sim.drivers import get_preset
+    from merge_env.sim.preset_files import preset_to_dict
 
     get_preset(preset)  # validates the name
+    preset_key: Any = preset if isinstance(preset, str) else preset_to_dict(preset)
     t0 = _time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     noise_d = None
     if noise is not None:
         noise_d = asdict(noise) if not isinstance(noise, dict) else dict(noise)
-    params = {"n_cases": int(n_cases), "seed": int(seed), "preset": str(preset),
+    params = {"n_cases": int(n_cases), "seed": int(seed), "preset": preset_key,
               "ngsim_format": bool(ngsim_format), "noise": noise_d, "shard_size": int(shard_size),
               "time": asdict(time)}
     mpath = out / MANIFEST
@@ -344,7 +352,7 @@ def generate(
 
     time_cfg = asdict(time)
     job_args = (str(out), int(seed))
-    tail = (str(preset), bool(ngsim_format), noise_d, time_cfg)
+    tail = (preset, bool(ngsim_format), noise_d, time_cfg)
     pool = ProcessPoolExecutor(max_workers=workers) if workers > 1 and n_cases > 0 else None
     try:
         running: dict[Future[Any], int] = {}

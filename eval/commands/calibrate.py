@@ -1,0 +1,73 @@
+"""``mergebench calibrate``: fit a preset's behaviour parameters to merge-statistics targets."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+HELP = "fit a simulator preset to merge-statistics targets (optuna TPE, resumable SQLite study)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``mergebench calibrate``."""
+    parser.add_argument("--preset", default="i80_congested",
+                        choices=("i80_congested", "us101_moderate", "free_flow"),
+                        help="base preset (default i80_congested)")
+    parser.add_argument("--targets", default=None, metavar="TARGETS.json",
+                        help="target quantiles: a reference JSON, a stats.json or a shipped name "
+                             "(ngsim_i80, ngsim_us101)")
+    parser.add_argument("--data", default=None, metavar="REAL_CASES_DIR",
+                        help="real cases whose stats are targets too (override --targets per key)")
+    parser.add_argument("--trials", type=int, required=True, metavar="N",
+                        help="trials in the study (a resumed study runs only the missing ones)")
+    parser.add_argument("--out", required=True, metavar="PRESET.json", help="calibrated preset file")
+    parser.add_argument("--storage", default=None, metavar="URL",
+                        help="optuna storage (default sqlite:///PRESET.db beside --out)")
+    parser.add_argument("--cases", type=int, default=300, metavar="K",
+                        help="scenarios simulated per trial (default 300)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sampler and scenarios")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Calibrate, write PRESET.json and PRESET.md (targets before / after), print the report."""
+    from merge_env.data import stats as st
+    from merge_env.io import atomic_write_text
+    from merge_env.sim.calibration import calibrate, report_table
+    from merge_env.sim.preset_files import save_preset
+
+    if args.targets is None and args.data is None:
+        raise ValueError("calibrate: needs --targets and/or --data")
+    if args.trials < 1 or args.cases < 10:
+        raise ValueError("calibrate: --trials must be >= 1 and --cases >= 10")
+    targets = st.load_reference(args.targets) if args.targets else {"source": "", "quantities": {}}
+    if args.data:
+        from merge_env.data.cases import read_cases
+
+        real = st.summary(st.merge_samples(read_cases(args.data)))
+        targets = {**targets, "source": f"{targets['source']} + stats of {args.data}".strip(" +"),
+                   "quantities": {**targets["quantities"],
+                                  **{k: v for k, v in real.items() if v["n"] > 0}}}
+    out = Path(args.out)
+    storage = args.storage or f"sqlite:///{out.with_suffix('.db')}"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    res = calibrate(args.preset, targets, args.trials, storage=storage, n_cases=args.cases,
+                    seed=args.seed, progress=not args.no_progress)
+    table = report_table(targets, res.before, res.after)
+    provenance = {
+        "targets": targets.get("source", ""), "base_preset": args.preset, "trials": res.n_trials,
+        "cases_per_trial": args.cases, "seed": args.seed, "study": res.study_name,
+        "params": res.params, "loss_before": res.loss_before, "loss_after": res.loss_after,
+        "seconds_this_run": round(res.seconds, 1),
+    }
+    save_preset(res.preset, out, calibration=provenance)
+    report = (
+        f"# calibration of {args.preset}\n\nTargets: {targets.get('source', '')}\n\n"
+        f"{res.n_trials} trials ({args.cases} scenarios each, seed {args.seed}), study "
+        f"`{res.study_name}` in `{storage}`; loss {res.loss_before:.4f} -> {res.loss_after:.4f}; "
+        f"this run {res.seconds:.0f} s.\n\nParameters: "
+        + ", ".join(f"`{k}` = {v:.4g}" for k, v in res.params.items()) + "\n\n" + table
+    )
+    atomic_write_text(out.with_suffix(".md"), report)
+    print(report)
+    return 0

@@ -1,0 +1,112 @@
+"""Calibration: recovering known parameters, resuming a study, the CLI's outputs."""
+
+from __future__ import annotations
+
+import json
+
+import optuna
+import pytest
+
+from eval.cli import main
+from merge_env.sim.calibration import (
+    ParamSpec,
+    apply_params,
+    calibrate,
+    evaluate_preset,
+    target_loss,
+)
+from merge_env.sim.drivers import get_preset
+from merge_env.sim.preset_files import load_preset
+
+SPEED = (ParamSpec("traffic_speed", 0.8, 1.6, mode="scale"),)
+
+
+def test_apply_params_sets_and_scales():
+    base = get_preset("i80_congested")
+    p = apply_params(base, (*SPEED, ParamSpec("host.crit_lead_median", 0.1, 1.0)),
+                     {"traffic_speed": 1.5, "host.crit_lead_median": 0.5})
+    assert p.traffic_speed == pytest.approx(tuple(1.5 * v for v in base.traffic_speed))
+    assert p.host.crit_lead_median == 0.5 and p.host.crit_lag_median == base.host.crit_lag_median
+    with pytest.raises(ValueError, match="no field"):
+        apply_params(base, (ParamSpec("host.nonsense", 0, 1),), {"host.nonsense": 0.5})
+
+
+def test_loss_is_zero_on_the_targets_and_grows_away():
+    stats = {"merger_speed": {"p50": 4.0}, "accepted_lag_gap_s": {"p50": 2.0, "p10": 1.0}}
+    targets = {"quantities": stats}
+    assert target_loss(stats, targets) == 0.0
+    off = {"merger_speed": {"p50": 4.5}, "accepted_lag_gap_s": {"p50": 2.0, "p10": 1.0}}
+    # (0.5 / max(4, 0.5))^2 over three target rows
+    assert target_loss(off, targets) == pytest.approx((0.5 / 4.0) ** 2 / 3)
+
+
+def test_calibration_recovers_a_known_traffic_speed(tmp_path):
+    base = get_preset("i80_congested")
+    known = apply_params(base, SPEED, {"traffic_speed": 1.3})
+    stats, _ = evaluate_preset(known, range(500, 560))  # other scenarios than the fit's
+    targets = {"quantities": {k: {q: stats[k][q] for q in ("p25", "p50", "p75")}
+                              for k in ("merger_speed", "state_speed")}}
+    res = calibrate(base, targets, 12, storage=f"sqlite:///{tmp_path / 's.db'}", space=SPEED,
+                    n_cases=60, seed=1, progress=False)
+    assert res.params["traffic_speed"] == pytest.approx(1.3, abs=0.15)
+    assert res.loss_after < res.loss_before
+    assert res.n_trials == 12
+
+
+def test_interrupted_study_resumes(tmp_path):
+    storage = f"sqlite:///{tmp_path / 's.db'}"
+    targets = {"quantities": {"merger_speed": {"p50": 6.0}}}
+
+    def interrupt(number):
+        if number == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        calibrate("i80_congested", targets, 6, storage=storage, space=SPEED, n_cases=20,
+                  progress=False, objective_hook=interrupt)
+    first = optuna.load_study(study_name="calibrate-i80_congested", storage=storage)
+    done = [t for t in first.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(done) == 3
+    res = calibrate("i80_congested", targets, 6, storage=storage, space=SPEED, n_cases=20,
+                    progress=False)
+    again = optuna.load_study(study_name="calibrate-i80_congested", storage=storage)
+    complete = [t for t in again.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(complete) == 6 == res.n_trials
+    assert [t.params for t in complete[:3]] == [t.params for t in done]
+
+
+def test_cli_writes_a_preset_that_simulate_accepts(tmp_path, capsys):
+    out = tmp_path / "cal" / "p.json"
+    targets = tmp_path / "t.json"
+    targets.write_text(json.dumps({"source": "hand", "quantities": {"merger_speed": {"p50": 5.0}}}))
+    args = ["calibrate", "--preset", "i80_congested", "--targets", str(targets), "--trials", "2",
+            "--cases", "20", "--out", str(out), "--no-progress"]
+    assert main(args) == 0
+    doc = json.loads(out.read_text())
+    assert doc["calibration"]["trials"] == 2 and doc["calibration"]["targets"] == "hand"
+    preset = load_preset(out)
+    assert preset.name == "i80_congested"
+    md = out.with_suffix(".md").read_text()
+    assert "| merger_speed | p50 | 5 |" in md
+    assert out.with_suffix(".db").is_file()
+    # a second run with more trials continues the same study
+    assert main([*args[:6], "3", *args[7:]]) == 0
+    assert json.loads(out.read_text())["calibration"]["trials"] == 3
+    sim = tmp_path / "sim"
+    assert main(["simulate", "--cases", "3", "--out", str(sim), "--preset-file", str(out),
+                 "--workers", "1", "--no-progress"]) == 0
+    from merge_env.data.synthetic import read_generated
+
+    cases = read_generated(sim)
+    assert len(cases) == 3
+    assert cases[0].meta["param_traffic_speed"] >= preset.traffic_speed[2] - 1e-9
+
+
+def test_cli_rejects_a_bad_preset_file(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"format": "mergebench-preset", "version": 1,
+                               "preset": {"name": "x", "hostt": {}}}))
+    assert main(["simulate", "--cases", "1", "--out", str(tmp_path / "o"), "--preset-file",
+                 str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.json" in err and "hostt" in err and len(err.strip().splitlines()) == 1
