@@ -268,6 +268,14 @@ class HostModel:
             host produces side-by-side standoffs and, with growing urgency, late yields).
         speed_ratio: range of the host's initial speed relative to the main-lane traffic speed.
         desired_ratio: range of the host's desired speed on the ramp relative to traffic speed.
+        seek_headway: factor on the host's time headway while it seeks a gap and changes lane
+            (< 1: a "rolling squeeze" into a short lead gap, as measured on NGSIM; 1 = its own
+            headway). After the merge frame the factor relaxes toward 1 with time scale
+            ``relax_time`` (:func:`merge_env.sim.kernels.seek_headway_factor`).
+        seek_speed_gain: speed above its chosen lead the seeking host aims at [m/s] (a merger
+            that accelerates through the lane; its desired speed still caps it).
+        relax_time: relaxation time of the headway after the merge [s] (DESIGN.md 4a: gaps relax
+            with a time constant of about 7.5 s on US-101).
     """
 
     crit_lead_median: float = 0.24
@@ -288,10 +296,14 @@ class HostModel:
     patience: tuple[float, float] = (0.0, 5.0)
     speed_ratio: tuple[float, float] = (0.6, 0.95)
     desired_ratio: tuple[float, float] = (0.9, 1.2)
+    seek_headway: float = 1.0
+    seek_speed_gain: float = 0.0
+    relax_time: float = 7.5
 
     def __post_init__(self) -> None:
         _check("HostModel", self)
-        for name in ("crit_lead_median", "crit_lag_median", "lc_median", "min_space"):
+        for name in ("crit_lead_median", "crit_lag_median", "lc_median", "min_space", "seek_headway",
+                     "relax_time"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"HostModel.{name}: must be positive")
         for name in ("crit_range", "lc_range", "speed_ratio", "desired_ratio", "patience"):

@@ -54,6 +54,7 @@ __all__ = [
     "reward_row",
     "reward_rows",
     "roll_events_kernel",
+    "seek_headway_factor",
     "sim_step_kernel",
     "vector_outputs_kernel",
     "vector_step_kernel",
@@ -105,7 +106,10 @@ K_TAPER_END = 40
 K_LEFT_EDGE = 41
 K_HORIZON = 42  # horizon steps (float)
 K_AMP = 43  # relative stop-and-go amplitude of the virtual leaders
-N_CONST = 44
+K_SEEK_HEAD = 44  # host.seek_headway
+K_SEEK_DV = 45  # host.seek_speed_gain [m/s]
+K_RELAX = 46  # host.relax_time [s]
+N_CONST = 47
 
 # plain-int copies of the enums (merge_env.sim.state)
 _APPROACH, _SEEK, _CHANGING, _MERGED = 0, 1, 2, 3
@@ -132,6 +136,7 @@ def pack_constants(params: Any, intrude: float, coop_decel: float) -> NDArray[np
     c[K_TAPER_END], c[K_LEFT_EDGE] = road.taper_end, road.left_edge
     c[K_HORIZON] = params.time.horizon_steps
     c[K_AMP] = params.preset.stop_and_go
+    c[K_SEEK_HEAD], c[K_SEEK_DV], c[K_RELAX] = hm.seek_headway, hm.seek_speed_gain, hm.relax_time
     return c
 
 
@@ -196,6 +201,18 @@ def quintic(t: Any) -> Any:
 
 
 _quintic = njit(cache=True, error_model="numpy", inline="always")(quintic)
+
+
+def seek_headway_factor(seek_headway: Any, since: Any, relax_time: Any) -> Any:
+    """Factor on the host's time headway: ``seek_headway`` while it seeks and changes lane
+    (``since`` = 0), relaxing toward 1 after the merge like ``1 - (1 - seek_headway) /
+    (1 + since / relax_time)`` (``since``: time since the merge frame [s]; a rational relaxation,
+    no ``exp``, so the numpy and numba paths round alike). Plain arithmetic: the same source
+    serves numpy arrays and, compiled, the kernels."""
+    return 1.0 - (1.0 - seek_headway) / (1.0 + since / relax_time)
+
+
+_seek_headway_factor = njit(cache=True, error_model="numpy", inline="always")(seek_headway_factor)
 
 
 @njit(cache=True, error_model="numpy")
@@ -443,8 +460,10 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
             lag_gap = (xh - lh - x[b, lag]) if has_lag else inf
             v_lag = v[b, lag] if has_lag else 0.0
             v_ld = v[b, lead] if has_lead else vh
-            a_idm = _idm(vh, lead_gap, vh - v_ld, hdes, hT, ha, hb, hs0, delta)
-            v_des = v_ld + 0.2 * _mn(_mx(lead_gap - (hs0 + vh * hT), -8.0), 8.0)
+            since = (t[b] - merge_step[b]) * dt if merge_step[b] >= 0 else 0.0
+            hTe = hT * _seek_headway_factor(c[K_SEEK_HEAD], since, c[K_RELAX])
+            a_idm = _idm(vh, lead_gap, vh - v_ld, hdes, hTe, ha, hb, hs0, delta)
+            v_des = v_ld + c[K_SEEK_DV] + 0.2 * _mn(_mx(lead_gap - (hs0 + vh * hTe), -8.0), 8.0)
             a_ctrl = _mn(_mx(v_des - vh, -2.5), _mx(ha, 1.5))
             if lead_gap > 0.0:
                 a_aim = _mn(_mx(a_idm, -3.0), a_ctrl)

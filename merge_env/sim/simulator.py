@@ -48,6 +48,7 @@ from merge_env.sim.dynamics import (
     ramp_end_reached,
     step,
 )
+from merge_env.sim.kernels import seek_headway_factor
 from merge_env.sim.state import HOST, TARGET, DriverState, HostMode, SceneState, TargetDecision
 from merge_env.tracks import Case, Track
 
@@ -749,10 +750,15 @@ def driver_actions(
         lag_gap = np.where(has_lag, xh - lh - x[ar, lag], np.inf)
         v_lag = np.where(has_lag, v[ar, lag], 0.0)
         v_ld = np.where(has_lead, v[ar, lead], vh)
-        a_idm = idm_accel(vh, lead_gap, vh - v_ld, d.host_desired, hT, ha, hb, hs0, d.delta)
-        # seeking: hold station one desired gap behind the chosen lead at its speed (a smooth
-        # proportional controller; a lead alongside is dropped behind gently, not by hard braking)
-        v_des = v_ld + 0.2 * _clip(lead_gap - (hs0 + vh * hT), -8.0, 8.0)
+        # a squeezing merger holds a shorter headway (``seek_headway``) until the merge frame,
+        # then relaxes back to its own (DESIGN.md 4a: time constant about 7.5 s)
+        since = np.where(ds.merge_step >= 0, (sc.t - ds.merge_step) * dt, 0.0)
+        hTe = hT * seek_headway_factor(hm.seek_headway, since, hm.relax_time)
+        a_idm = idm_accel(vh, lead_gap, vh - v_ld, d.host_desired, hTe, ha, hb, hs0, d.delta)
+        # seeking: hold station one desired gap behind the chosen lead at its speed plus
+        # ``seek_speed_gain`` (a smooth proportional controller; a lead alongside is dropped
+        # behind gently, not by hard braking)
+        v_des = v_ld + hm.seek_speed_gain + 0.2 * _clip(lead_gap - (hs0 + vh * hTe), -8.0, 8.0)
         a_ctrl = _clip(v_des - vh, -2.5, np.maximum(ha, 1.5))
         a_aim = np.where(lead_gap > 0.0, np.minimum(np.maximum(a_idm, -3.0), a_ctrl), a_ctrl)
         a_aim = np.where(has_lead, a_aim, a_free)

@@ -71,6 +71,26 @@ def test_simulate_cases_identical(preset, numpy_path):
         assert a.equals(b) and a.meta == b.meta
 
 
+def test_squeezing_host_identical(numpy_path):
+    """A host with the squeeze / relaxation parameters away from their neutral defaults."""
+    from dataclasses import replace
+
+    from merge_env.sim.drivers import get_preset
+
+    base = get_preset("i80_congested")
+    preset = replace(base, host=replace(base.host, seek_headway=0.45, seek_speed_gain=0.8,
+                                        relax_time=5.0))
+    seeds = list(range(40))
+    fast, c_fast = simulate_cases(seeds, preset)
+    with numpy_path:
+        ref, c_ref = simulate_cases(seeds, preset)
+    assert c_fast == c_ref and len(fast) == len(ref) > 20
+    for a, b in zip(fast, ref):
+        assert a.equals(b) and a.meta == b.meta
+    plain, _ = simulate_cases(seeds, base)
+    assert not all(a.equals(b) for a, b in zip(fast, plain))  # the parameters act
+
+
 def test_sim_step_with_overrides_identical(numpy_path):
     sim0, params, eps = sample_scenarios(range(8), n_steps=80)
     B, V = sim0.scene.x.shape
