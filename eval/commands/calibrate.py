@@ -11,8 +11,11 @@ HELP = "fit a simulator preset to merge-statistics targets (optuna TPE, resumabl
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``mergebench calibrate``."""
     parser.add_argument("--preset", default="i80_congested",
-                        choices=("i80_congested", "us101_moderate", "free_flow"),
+                        choices=("i80_congested", "us101_moderate", "free_flow", "i80_calibrated",
+                                 "us101_calibrated"),
                         help="base preset (default i80_congested)")
+    parser.add_argument("--preset-file", default=None, metavar="BASE.json",
+                        help="start from a preset file (e.g. an earlier calibration) instead of --preset")
     parser.add_argument("--targets", default=None, metavar="TARGETS.json",
                         help="target quantiles: a reference JSON, a stats.json or a shipped name "
                              "(ngsim_i80, ngsim_us101)")
@@ -51,18 +54,21 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     storage = args.storage or f"sqlite:///{out.with_suffix('.db')}"
     out.parent.mkdir(parents=True, exist_ok=True)
-    res = calibrate(args.preset, targets, args.trials, storage=storage, n_cases=args.cases,
+    from merge_env.sim.preset_files import load_preset
+
+    base = load_preset(args.preset_file) if args.preset_file else args.preset
+    res = calibrate(base, targets, args.trials, storage=storage, n_cases=args.cases,
                     seed=args.seed, progress=not args.no_progress)
     table = report_table(targets, res.before, res.after)
     provenance = {
-        "targets": targets.get("source", ""), "base_preset": args.preset, "trials": res.n_trials,
+        "targets": targets.get("source", ""), "base_preset": args.preset_file or args.preset, "trials": res.n_trials,
         "cases_per_trial": args.cases, "seed": args.seed, "study": res.study_name,
         "params": res.params, "loss_before": res.loss_before, "loss_after": res.loss_after,
         "seconds_this_run": round(res.seconds, 1),
     }
     save_preset(res.preset, out, calibration=provenance)
     report = (
-        f"# calibration of {args.preset}\n\nTargets: {targets.get('source', '')}\n\n"
+        f"# calibration of {args.preset_file or args.preset}\n\nTargets: {targets.get('source', '')}\n\n"
         f"{res.n_trials} trials ({args.cases} scenarios each, seed {args.seed}), study "
         f"`{res.study_name}` in `{storage}`; loss {res.loss_before:.4f} -> {res.loss_after:.4f}; "
         f"this run {res.seconds:.0f} s.\n\nParameters: "

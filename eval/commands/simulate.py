@@ -8,7 +8,7 @@ import os
 
 HELP = "simulate interactive ramp merges into Parquet case shards (or NGSIM-format files)"
 
-PRESETS = ("i80_congested", "us101_moderate", "free_flow")
+PRESETS = ("i80_congested", "us101_moderate", "free_flow", "i80_calibrated", "us101_calibrated")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

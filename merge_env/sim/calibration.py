@@ -82,12 +82,16 @@ DEFAULT_SPACE: tuple[ParamSpec, ...] = (
     ParamSpec("host.crit_lag_median", 0.05, 1.5, log=True),
     ParamSpec("host.min_space", 0.5, 6.0),
     ParamSpec("host.lc_median", 2.5, 7.0),
+    ParamSpec("host.seek_headway", 0.15, 1.0),
+    ParamSpec("host.seek_speed_gain", 0.0, 3.0),
     ParamSpec("target.bias", -2.0, 3.0),
     ParamSpec("target.yield_gap", 0.0, 4.0),
+    ParamSpec("target.yield_headway", 0.2, 1.0),
     ParamSpec("gap_factor", 0.6, 1.6, mode="scale"),
 )
 """Parameters :func:`calibrate` fits by default (critical gaps, host and traffic speeds, space
-gaps, lane-change duration, the target's yield bias and gap, the traffic's initial headways)."""
+gaps, lane-change duration, the host's squeeze (headway factor and speed gain while seeking),
+the target's yield bias and gap, the traffic's initial headways)."""
 
 
 def _get(obj: Any, path: str) -> Any:
@@ -136,8 +140,12 @@ def target_rows(targets: Mapping[str, Any]) -> list[tuple[str, str, float]]:
 
 
 def target_loss(stats: Mapping[str, Mapping[str, float]], targets: Mapping[str, Any],
-                ok_share: float = 1.0) -> float:
-    """The calibration loss of ``stats`` (a :func:`merge_env.data.stats.summary`) against ``targets``."""
+                ok_share: float = 1.0, yield_share: float = 0.5) -> float:
+    """The calibration loss of ``stats`` (a :func:`merge_env.data.stats.summary`) against ``targets``.
+
+    ``ok_share`` (scenarios that merged) below 0.9 and ``yield_share`` (cases the target
+    yielded) outside 0.3-0.7 are penalised: both outcomes must stay common (DESIGN.md 4).
+    """
     rows = target_rows(targets)
     if not rows:
         raise ValueError("targets: no numeric quantiles to calibrate to")
@@ -146,16 +154,20 @@ def target_loss(stats: Mapping[str, Mapping[str, float]], targets: Mapping[str, 
         sim = stats.get(key, {}).get(name, math.nan)
         scale = max(abs(val), SCALE_FLOOR[UNITS[key]])
         errs.append(((sim - val) / scale) ** 2 if math.isfinite(sim) else 25.0)
-    return float(np.mean(errs) + 5.0 * max(0.0, 0.9 - ok_share))
+    return float(np.mean(errs) + 5.0 * max(0.0, 0.9 - ok_share)
+                 + 5.0 * max(0.0, abs(yield_share - 0.5) - 0.2))
 
 
-def evaluate_preset(preset: DriverPreset, seeds: Sequence[int]) -> tuple[dict[str, Any], float]:
-    """Simulate ``seeds`` with ``preset``: ``(stats summary, share of scenarios that merged)``."""
+def evaluate_preset(preset: DriverPreset, seeds: Sequence[int]) -> tuple[dict[str, Any], float, float]:
+    """Simulate ``seeds`` with ``preset``: ``(stats summary, share of scenarios that merged,
+    share of cases in which the target yielded)``."""
+    from merge_env.config import Outcome
     from merge_env.sim.simulator import simulate_cases
 
     cases, counts = simulate_cases(list(seeds), preset)
     total = max(1, sum(counts.values()))
-    return summary(merge_samples(cases, road=preset.road)), counts.get("ok", 0) / total
+    yields = sum(c.outcome is Outcome.YIELD for c in cases) / max(1, len(cases))
+    return summary(merge_samples(cases, road=preset.road)), counts.get("ok", 0) / total, yields
 
 
 @dataclass(frozen=True)
@@ -224,8 +236,8 @@ def calibrate(
         study_name=name, storage=storage, load_if_exists=True, direction="minimize",
         sampler=optuna.samplers.TPESampler(seed=seed, n_startup_trials=min(10, max(2, n_trials // 4))),
     )
-    before, ok0 = evaluate_preset(base, seeds)
-    loss0 = target_loss(before, targets, ok0)
+    before, ok0, y0 = evaluate_preset(base, seeds)
+    loss0 = target_loss(before, targets, ok0, y0)
     done = sum(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
     if done == 0:
         # the base preset is the first trial, so calibration never ends worse than it started
@@ -241,8 +253,8 @@ def calibrate(
             cand = apply_params(base, space, vals)
         except ValueError:
             return 1e3
-        st, ok = evaluate_preset(cand, seeds)
-        return target_loss(st, targets, ok)
+        st, ok, ys = evaluate_preset(cand, seeds)
+        return target_loss(st, targets, ok, ys)
 
     remaining = max(0, int(n_trials) - done)
     bar = tqdm(total=remaining, desc=f"calibrate {base.name}", unit="trial", disable=not progress)
@@ -253,10 +265,10 @@ def calibrate(
     best = study.best_trial
     params = {s.path: float(best.params[s.path]) for s in space if s.path in best.params}
     best_preset = apply_params(base, space, params)
-    after, ok1 = evaluate_preset(best_preset, seeds)
+    after, ok1, y1 = evaluate_preset(best_preset, seeds)
     return CalibrationResult(
         preset=best_preset, params=params, before=before, after=after, loss_before=loss0,
-        loss_after=target_loss(after, targets, ok1),
+        loss_after=target_loss(after, targets, ok1, y1),
         n_trials=sum(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials),
         seconds=_time.perf_counter() - t0, study_name=name, storage=storage,
     )

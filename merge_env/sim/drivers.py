@@ -157,6 +157,9 @@ class TargetModel:
         pass_headway: factor on the target's time headway while passing (closing the gap).
         pass_speed_gain: factor on its speed-limited acceleration while passing.
         yield_gap: extra distance the yielding target wants behind the host's rear [m].
+        yield_headway: factor on the yielding target's time headway behind the host (< 1: the
+            new follower accepts a short gap); after the merge it relaxes toward 1 with the
+            host's ``relax_time`` (:func:`merge_env.sim.kernels.seek_headway_factor`).
     """
 
     bias: float = 0.0
@@ -175,6 +178,7 @@ class TargetModel:
     pass_headway: float = 0.5
     pass_speed_gain: float = 1.3
     yield_gap: float = 1.0
+    yield_headway: float = 1.0
 
     def __post_init__(self) -> None:
         _check("TargetModel", self)
@@ -182,7 +186,7 @@ class TargetModel:
             raise ValueError("TargetModel.switch: need switch >= enter >= 0 (hysteresis)")
         if not 0 <= self.noise_rho < 1:
             raise ValueError("TargetModel.noise_rho: must lie in [0, 1)")
-        for name in ("urgency_range", "interact_gap", "pass_headway", "pass_speed_gain"):
+        for name in ("urgency_range", "interact_gap", "pass_headway", "pass_speed_gain", "yield_headway"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"TargetModel.{name}: must be positive")
 
@@ -389,8 +393,45 @@ PRESETS: dict[str, DriverPreset] = {
         # modelling choice: at motorway speeds time gaps are larger; bias tuned to ~47 % yield
         target=TargetModel(bias=1.4),
     ),
+    "i80_calibrated": DriverPreset(
+        # i80_congested recalibrated (issue 12). I-80 5:00-5:30 pm. Inputs (DESIGN.md 4a): downstream median speed 5.9 m/s (IQR 3.7-7.9),
+        # ramp speed in lane 7 about 2.5-3.1 m/s, critical gap medians lead 0.24 s / lag 0.34 s.
+        # Behaviour parameters fitted by ``mergebench calibrate`` to the NGSIM I-80 merge figures
+        # (merge_env/data/references/ngsim_i80.json; the fit and its provenance:
+        # merge_env/sim/calibrations/i80_congested.json, docs/calibration.md): a squeezing host
+        # (seek_headway, seek_speed_gain) and a yielding follower with a short headway that both
+        # relax after the merge. The fit lowers the traffic speed to about 3.7 m/s (the mergers'
+        # speed, 3.6 m/s, is a target) and raises the critical gap medians above the inputs.
+        name="i80_calibrated",
+        road=RoadGeometry.i80(),
+        traffic_speed=(3.66, 0.732, 2.82, 5.63),
+        stop_and_go=0.2,
+        gap_factor=(1.37, 2.44),
+        host=HostModel(crit_lead_median=0.785, crit_lag_median=0.963, lc_median=6.6, min_space=1.4,
+                       speed_ratio=(0.396, 0.627), desired_ratio=(1.29, 1.72), seek_headway=0.297,
+                       seek_speed_gain=2.82),
+        target=TargetModel(bias=-1.83, yield_gap=3.67, yield_headway=0.383),
+    ),
+    "us101_calibrated": DriverPreset(
+        # us101_moderate recalibrated (issue 12). US-101 7:50-8:05 am. Inputs (DESIGN.md 4a): 7.7-11.9 m/s at the merge, up to 18 m/s
+        # downstream; critical gap medians lead 0.29 s, lag 0.45 s; ramp entrants at 10-20 m/s.
+        # Behaviour parameters fitted by ``mergebench calibrate`` to the NGSIM US-101 merge
+        # figures (merge_env/data/references/ngsim_us101.json; merge_env/sim/calibrations/
+        # us101_moderate.json, docs/calibration.md).
+        name="us101_calibrated",
+        road=RoadGeometry.us101(),
+        traffic_speed=(15.6, 1.56, 12.5, 18.7),
+        stop_and_go=0.1,
+        gap_factor=(0.803, 1.43),
+        host=HostModel(crit_lead_median=0.115, crit_lag_median=0.112, lc_median=4.01, min_space=1.7,
+                       speed_ratio=(0.932, 1.33), desired_ratio=(1.35, 1.8), seek_headway=0.194,
+                       seek_speed_gain=1.47, forced_time=2.5),
+        target=TargetModel(bias=-1.38, yield_gap=2.12, yield_headway=0.964),
+    ),
 }
-"""Registered presets, keyed by name (DESIGN.md section 4a)."""
+"""Registered presets, keyed by name (DESIGN.md section 4a). ``i80_calibrated`` and
+``us101_calibrated`` are ``i80_congested`` and ``us101_moderate`` fitted to NGSIM merge
+statistics by ``mergebench calibrate`` (docs/calibration.md)."""
 
 
 def get_preset(name: str | DriverPreset) -> DriverPreset:

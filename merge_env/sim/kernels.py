@@ -109,7 +109,8 @@ K_AMP = 43  # relative stop-and-go amplitude of the virtual leaders
 K_SEEK_HEAD = 44  # host.seek_headway
 K_SEEK_DV = 45  # host.seek_speed_gain [m/s]
 K_RELAX = 46  # host.relax_time [s]
-N_CONST = 47
+K_YHEAD = 47  # target.yield_headway
+N_CONST = 48
 
 # plain-int copies of the enums (merge_env.sim.state)
 _APPROACH, _SEEK, _CHANGING, _MERGED = 0, 1, 2, 3
@@ -137,6 +138,7 @@ def pack_constants(params: Any, intrude: float, coop_decel: float) -> NDArray[np
     c[K_HORIZON] = params.time.horizon_steps
     c[K_AMP] = params.preset.stop_and_go
     c[K_SEEK_HEAD], c[K_SEEK_DV], c[K_RELAX] = hm.seek_headway, hm.seek_speed_gain, hm.relax_time
+    c[K_YHEAD] = tm.yield_headway
     return c
 
 
@@ -408,9 +410,14 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
         if is_pass:
             acc_pass = _idm(vt, gap_t, dv_t, v01, T1 * c[K_PHEAD], a1 * c[K_PGAIN], b1, s01, delta)
             acc_t = _mn(acc_pass, acc_t + 1.0)
-        if is_yield and not_merged:
-            acc_y = _idm(vt, xh - lh - xt - c[K_YGAP], vt - vh, v01, T1, a1, b1, s01, delta)
-            acc_t = _mn(acc_t, _mx(acc_y, -3.5))
+        since = (t[b] - merge_step[b]) * dt if merge_step[b] >= 0 else 0.0
+        if is_yield and (not_merged or (xh - lh > xt and c[K_YHEAD] != 1.0)):
+            T_y = T1 * _seek_headway_factor(c[K_YHEAD], since, c[K_RELAX])
+            acc_y = _idm(vt, xh - lh - xt - c[K_YGAP], vt - vh, v01, T_y, a1, b1, s01, delta)
+            if not_merged:
+                acc_t = _mn(acc_t, _mx(acc_y, -3.5))
+            else:
+                acc_t = _mx(acc_y, -3.5)
         # ---- merging host: merge-lane lead / lag by body centres
         relh = xh - 0.5 * lh
         lead, lead2, lag, lag2 = 0, 0, 0, 0
@@ -460,7 +467,6 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
             lag_gap = (xh - lh - x[b, lag]) if has_lag else inf
             v_lag = v[b, lag] if has_lag else 0.0
             v_ld = v[b, lead] if has_lead else vh
-            since = (t[b] - merge_step[b]) * dt if merge_step[b] >= 0 else 0.0
             hTe = hT * _seek_headway_factor(c[K_SEEK_HEAD], since, c[K_RELAX])
             a_idm = _idm(vh, lead_gap, vh - v_ld, hdes, hTe, ha, hb, hs0, delta)
             v_des = v_ld + c[K_SEEK_DV] + 0.2 * _mn(_mx(lead_gap - (hs0 + vh * hTe), -8.0), 8.0)

@@ -699,10 +699,17 @@ def driver_actions(
         acc_pass = idm_accel(vt, gap[:, TARGET], dv[:, TARGET], v01, T1 * tm.pass_headway,
                              a1 * tm.pass_speed_gain, b1, s01, d.delta)
         acc_t = np.where(is_pass, np.minimum(acc_pass, acc_t + 1.0), acc_t)
+    # time since the merge frame [s] (0 before): squeezed headways relax back over it
+    since = np.where(ds.merge_step >= 0, (sc.t - ds.merge_step) * dt, 0.0)
     yielding = is_yield & not_merged
-    if yielding.any():
-        acc_y = idm_accel(vt, xh - lh - xt - tm.yield_gap, vt - vh, v01, T1, a1, b1, s01, d.delta)
+    # a target that yielded with a shorter headway (``yield_headway`` < 1) keeps following the
+    # merged host's rear with it, relaxing back to its own (DESIGN.md 4a)
+    relaxing = is_yield & ~not_merged & (xh - lh > xt) & (tm.yield_headway != 1.0)
+    if yielding.any() or relaxing.any():
+        T_y = T1 * seek_headway_factor(tm.yield_headway, since, hm.relax_time)
+        acc_y = idm_accel(vt, xh - lh - xt - tm.yield_gap, vt - vh, v01, T_y, a1, b1, s01, d.delta)
         acc_t = np.where(yielding, np.minimum(acc_t, np.maximum(acc_y, -3.5)), acc_t)
+        acc_t = np.where(relaxing, np.maximum(acc_y, -3.5), acc_t)
 
     # ---- merging host
     # merge-lane lead / lag by body centres
@@ -752,7 +759,6 @@ def driver_actions(
         v_ld = np.where(has_lead, v[ar, lead], vh)
         # a squeezing merger holds a shorter headway (``seek_headway``) until the merge frame,
         # then relaxes back to its own (DESIGN.md 4a: time constant about 7.5 s)
-        since = np.where(ds.merge_step >= 0, (sc.t - ds.merge_step) * dt, 0.0)
         hTe = hT * seek_headway_factor(hm.seek_headway, since, hm.relax_time)
         a_idm = idm_accel(vh, lead_gap, vh - v_ld, d.host_desired, hTe, ha, hb, hs0, d.delta)
         # seeking: hold station one desired gap behind the chosen lead at its speed plus

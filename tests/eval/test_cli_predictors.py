@@ -44,7 +44,8 @@ def test_train_then_evaluate(data_dir, tmp_path, capsys) -> None:
     for r in preds.values():
         assert {"B", "G", "C", "D", "Bc", "n_samples", "normalisation", "ci"} <= set(r)
         assert r["normalisation"] == "global" and r["n_samples"] == res["data"]["n_test"]
-        assert r["ci"]["B"][0] <= r["B"] <= r["ci"]["B"][1]
+        # (a constant score, e.g. the uniform forecast's, may differ from its interval by an ulp)
+        assert r["ci"]["B"][0] - 1e-12 <= r["B"] <= r["ci"]["B"][1] + 1e-12
         assert r["Bc"] == pytest.approx(r["G"] + r["C"] + r["D"])
     assert preds["uniform"]["B"] == pytest.approx(3 / 16)
     assert preds["irl"]["origin"] == "model file" and preds["cv"]["origin"].startswith("trained")

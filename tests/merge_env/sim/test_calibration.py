@@ -43,7 +43,7 @@ def test_loss_is_zero_on_the_targets_and_grows_away():
 def test_calibration_recovers_a_known_traffic_speed(tmp_path):
     base = get_preset("i80_congested")
     known = apply_params(base, SPEED, {"traffic_speed": 1.3})
-    stats, _ = evaluate_preset(known, range(500, 560))  # other scenarios than the fit's
+    stats, _, _ = evaluate_preset(known, range(500, 560))  # other scenarios than the fit's
     targets = {"quantities": {k: {q: stats[k][q] for q in ("p25", "p50", "p75")}
                               for k in ("merger_speed", "state_speed")}}
     res = calibrate(base, targets, 12, storage=f"sqlite:///{tmp_path / 's.db'}", space=SPEED,

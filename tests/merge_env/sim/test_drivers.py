@@ -62,7 +62,8 @@ def test_hysteresis_rule():
 
 
 def test_presets_and_their_speed_ranges():
-    assert set(PRESETS) == {"i80_congested", "us101_moderate", "free_flow"}
+    assert set(PRESETS) == {"i80_congested", "us101_moderate", "free_flow", "i80_calibrated",
+                            "us101_calibrated"}
     lo = {k: p.traffic_speed[2] for k, p in PRESETS.items()}
     hi = {k: p.traffic_speed[3] for k, p in PRESETS.items()}
     assert (lo["i80_congested"], hi["i80_congested"]) == (5.0, 10.0)

@@ -79,7 +79,8 @@ def test_squeezing_host_identical(numpy_path):
 
     base = get_preset("i80_congested")
     preset = replace(base, host=replace(base.host, seek_headway=0.45, seek_speed_gain=0.8,
-                                        relax_time=5.0))
+                                        relax_time=5.0),
+                     target=replace(base.target, yield_headway=0.5))
     seeds = list(range(40))
     fast, c_fast = simulate_cases(seeds, preset)
     with numpy_path:

@@ -27,3 +27,15 @@ def test_invalid_value_names_file_and_field(tmp_path):
     path.write_text("{}")
     with pytest.raises(ValueError, match="not a mergebench preset file"):
         load_preset(path)
+
+
+@pytest.mark.parametrize(("name", "base"), [("i80_calibrated", "i80_congested"),
+                                            ("us101_calibrated", "us101_moderate")])
+def test_shipped_calibration_files_are_the_calibrated_presets(name, base):
+    from importlib import resources
+
+    path = resources.files("merge_env.sim").joinpath("calibrations", f"{name}.json")
+    doc = json.loads(path.read_text())
+    assert load_preset(path) == PRESETS[name]
+    cal = doc["calibration"]
+    assert cal["base_preset"] == base and cal["trials"] >= 100 and cal["loss_after"] < cal["loss_before"]
