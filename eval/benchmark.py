@@ -109,7 +109,7 @@ def bench_preset(cfg: BenchConfig) -> Any:
     return load_preset(cfg.preset_file) if cfg.preset_file else get_preset(cfg.preset)
 
 
-def _default_cases(cfg: BenchConfig, progress: bool) -> list[Any]:
+def default_cases(cfg: BenchConfig, progress: bool) -> list[Any]:
     """Simulate cases in blocks until the sample target is reached (deterministic in the seed)."""
     from merge_env.data.synthetic import generate_cases
     from merge_env.prediction.labelling import sample_frames
@@ -137,6 +137,7 @@ def run_benchmark(
     config: BenchConfig | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    road: str | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark and write its outputs.
 
@@ -146,6 +147,9 @@ def run_benchmark(
         config: benchmark configuration; defaults to :class:`BenchConfig()`.
         progress: show progress bars.
         log: where stage messages go.
+        road: road preset of the cases, only for cases whose metadata names no preset road
+            (default: the road in the cases' metadata, :func:`merge_env.tracks.road_of_cases`;
+            a different one is an error).
 
     Returns:
         The results mapping written to ``results.json``.
@@ -157,6 +161,7 @@ def run_benchmark(
     from merge_env.data import stats as st
     from merge_env.prediction.labelling import build_samples
     from merge_env.samples import split_by_case
+    from merge_env.tracks import road_of_cases
 
     cfg = config or BenchConfig()
     out = Path(out_dir)
@@ -168,7 +173,7 @@ def run_benchmark(
     if data is None:
         name = cfg.preset_file or cfg.preset
         log(f"[1/4] simulating the default data set ({name}, seed {cfg.seed})")
-        cases = _default_cases(cfg, progress)
+        cases = default_cases(cfg, progress)
         source = f"synthetic:{name}:seed={cfg.seed}"
     else:
         from merge_env.data.cases import read_cases
@@ -181,8 +186,8 @@ def run_benchmark(
     timings["data_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
-    road = st.road_of(cases[0]) if "road" in cases[0].meta else bench_preset(cfg).road
-    samples = build_samples(cases, road, progress=progress, stride=cfg.sample_stride)
+    road_geom = road_of_cases(cases, road, source=source)
+    samples = build_samples(cases, road_geom, progress=progress, stride=cfg.sample_stride)
     train_idx, test_idx = split_by_case(samples.case_id, cfg.test_fraction, cfg.seed, by="samples")
     train, test = samples.subset(train_idx), samples.subset(test_idx)
     timings["samples_s"] = time.perf_counter() - t1
@@ -244,9 +249,9 @@ def run_benchmark(
     paired_md = format_paired_table(results)
     atomic_write_text(out / "table.md", "# mergebench benchmark\n\n" + table + "\n" + paired_md)
     t2 = time.perf_counter()
-    ref_name = st.reference_for(road.name)
+    ref_name = st.reference_for(road_geom.name)
     ref = st.load_reference(ref_name) if ref_name else None
-    doc = st.stats_document(cases, source, ref, road)
+    doc = st.stats_document(cases, source, ref, road_geom)
     atomic_write_text(out / "stats.json", json.dumps(doc, indent=1) + "\n")
     stats_md = st.comparison_table(doc["quantities"], doc.get("comparison"), ref)
     figures = _write_plots(out, test, probs_by_pred, doc, ref)

@@ -3,13 +3,18 @@
 A planner is asked, at every decision instant, to choose one of ``K`` candidate host plans. It
 sees a :class:`PlannerObservation` (a small state summary of host, target and front) and a
 :class:`WhatIfAnswer` for its candidate plans: the probabilities ``P (K, M)`` of the ``M`` target
-reaction patterns under each plan and their criticalities ``Cr (K, M)`` [1/s]. Plans are
-**ordered from least to most progressive** (index 0 is the most cautious plan; the default set
-is ``abort < wait < merge_behind < merge_ahead``, :data:`PLAN_PROGRESSIVENESS`), so a planner
-choosing a lower index than another made the *less aggressive* decision. Patterns are ordered
-from least to most aggressive (``yield_strong .. pass_strong``).
+reaction patterns under each plan and their criticalities ``Cr (K, M)`` [1/s]. Plans are named
+by their :class:`~merge_env.prediction.prototypes.PlanKind` (one enum for the whole package) and
+the closed loop passes them in its order, **least to most progressive**
+(:func:`merge_env.prediction.prototypes.make_host_plans`; the default set is
+``abort < wait < merge_behind < merge_ahead``, :data:`PLAN_PROGRESSIVENESS`), so a planner
+choosing a lower index than another made the *less aggressive* decision. The built-in planners
+pick by kind and rank (:meth:`WhatIfAnswer.index_of`, :meth:`WhatIfAnswer.ranks`), and refuse
+unnamed plans (``plan_0 ..``) rather than guess. Patterns are ordered from least to most
+aggressive (``yield_strong .. pass_strong``).
 
-Built-in planners (:func:`make`, :func:`available`):
+Built-in planners (:func:`make`, :func:`available`; plug-ins come through the entry-point group
+``mergebench.planners`` or as ``module:Class``, contract in ``docs/plugins.md``):
 
 ===========  ===================================================================================
 gap          :class:`GapAcceptancePlanner`: a gap-acceptance rule; ignores the predictions.
@@ -25,7 +30,7 @@ ones that keep memory, e.g. the RL policy adapter in :mod:`eval.rl`).
 
 from __future__ import annotations
 
-import enum
+import importlib
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
@@ -36,10 +41,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from merge_env.config import Role
+from merge_env.plugins import constructor_params, entry_points, load_entry_point
+from merge_env.prediction.prototypes import PlanKind, plan_order
 from merge_env.road import RoadGeometry
 
 __all__ = [
+    "ENTRY_POINT_GROUP",
     "PLAN_PROGRESSIVENESS",
+    "Decision",
     "GapAcceptancePlanner",
     "PlanKind",
     "Planner",
@@ -48,8 +57,10 @@ __all__ = [
     "WhatIfAnswer",
     "YieldGatePlanner",
     "available",
+    "check_planner_class",
     "expected_criticality",
     "front_clearance",
+    "get_factory",
     "make",
     "merge_lane_overlap",
     "order_plans",
@@ -57,34 +68,22 @@ __all__ = [
     "register",
     "target_clearance",
     "traffic_clearance",
+    "unregister",
     "yield_mask",
 ]
 
 
-class PlanKind(str, enum.Enum):
-    """Kinds of candidate host plans (names as :func:`merge_env.prediction.prototypes.make_host_plans`)."""
-
-    ABORT = "abort"
-    WAIT = "wait"
-    MERGE_BEHIND = "merge_behind"
-    KEEP = "keep"
-    MERGE_AHEAD = "merge_ahead"
-
-
-PLAN_PROGRESSIVENESS: dict[str, int] = {
-    PlanKind.ABORT.value: 0,
-    PlanKind.WAIT.value: 1,
-    PlanKind.MERGE_BEHIND.value: 2,
-    PlanKind.KEEP.value: 3,
-    PlanKind.MERGE_AHEAD.value: 4,
-}
-"""Rank of each plan kind, least to most progressive (aggressive toward the target):
-braking back into the ramp, keeping the ramp lane, slotting in behind the target, changing lane
-at the current speed, accelerating to merge ahead of the target."""
+PLAN_PROGRESSIVENESS: dict[str, int] = {k.value: k.rank for k in PlanKind}
+"""Rank of each plan kind, least to most progressive (aggressive toward the target), from the
+declaration order of :class:`merge_env.prediction.prototypes.PlanKind`: braking back into the
+ramp, keeping the ramp lane, slotting in behind the target, changing lane at the current speed,
+accelerating to merge ahead of the target."""
 
 
 def order_plans(names: Sequence[str]) -> NDArray[np.int64]:
     """Permutation sorting plan names from least to most progressive.
+
+    The same order as :func:`merge_env.prediction.prototypes.plan_order` (which it calls).
 
     Args:
         names: ``K`` plan names, each a :class:`PlanKind` value.
@@ -96,16 +95,10 @@ def order_plans(names: Sequence[str]) -> NDArray[np.int64]:
     Raises:
         ValueError: unknown or duplicated plan names.
     """
-    names = [str(n) for n in names]
-    unknown = [n for n in names if n not in PLAN_PROGRESSIVENESS]
-    if unknown:
-        raise ValueError(
-            f"order_plans: unknown plan name(s) {unknown}; known: {sorted(PLAN_PROGRESSIVENESS)}"
-        )
-    if len(set(names)) != len(names):
-        raise ValueError(f"order_plans: plan names must be unique, got {names}")
-    ranks = np.array([PLAN_PROGRESSIVENESS[n] for n in names], dtype=np.int64)
-    return np.argsort(ranks, kind="stable").astype(np.int64)
+    try:
+        return plan_order(names)
+    except ValueError as exc:
+        raise ValueError(f"order_plans: {exc}") from None
 
 
 def yield_mask(pattern_names: Sequence[str]) -> NDArray[np.bool_]:
@@ -210,7 +203,10 @@ class WhatIfAnswer:
         probs: ``(K, M)`` predicted probability of each target pattern under each plan; rows
             non-negative and summing to 1.
         criticality: ``(K, M)`` Cr of each prototype under each plan [1/s].
-        plan_names: the ``K`` plan names, least to most progressive.
+        plan_names: the ``K`` plan names (:class:`PlanKind` values for the built-in planners,
+            which pick plans by kind and rank them by :attr:`PlanKind.rank`, so the row order
+            does not matter to them; other names are allowed, but asking for the kinds of such
+            unnamed plans, :meth:`plan_kinds`, is an error).
         pattern_names: the ``M`` pattern names, least to most aggressive.
         front_clearance: optional ``(K,)`` smallest bumper gap [m] between the host's front and
             the rear of the target's front vehicle (extrapolated at constant velocity) while the
@@ -343,8 +339,12 @@ class WhatIfAnswer:
             truth: ``(K,)`` index of the pattern each plan really met (e.g. from branching the
                 simulator for each plan).
             criticality: ``(K, M)`` [1/s].
-            plan_names, pattern_names, front_clearance, target_clearance, traffic_clearance,
-                ramp_margin: as the attributes.
+            plan_names: as the attribute.
+            pattern_names: as the attribute.
+            front_clearance: as the attribute.
+            target_clearance: as the attribute.
+            traffic_clearance: as the attribute.
+            ramp_margin: as the attribute.
         """
         g = np.asarray(truth, dtype=np.int64)
         m = len(pattern_names)
@@ -359,12 +359,42 @@ class WhatIfAnswer:
 
     @property
     def n_plans(self) -> int:
+        """Number of candidate plans K."""
         return len(self.plan_names)
 
+    def plan_kinds(self) -> tuple[PlanKind, ...]:
+        """The :class:`PlanKind` of each plan.
+
+        Raises:
+            ValueError: a plan name that is not a plan kind (e.g. the ``plan_0 ..`` of unnamed
+                plans): a planner that picks by kind cannot guess which plan is which.
+        """
+        bad = [n for n in self.plan_names if n not in PLAN_PROGRESSIVENESS]
+        if bad:
+            raise ValueError(
+                f"WhatIfAnswer: plan name(s) {bad} are not plan kinds {sorted(PLAN_PROGRESSIVENESS)}; "
+                "a planner that picks by kind needs named plans: pass the HostPlans of "
+                "make_host_plans to what_if (or plan_names=...)"
+            )
+        return tuple(PlanKind(n) for n in self.plan_names)
+
+    def ranks(self) -> NDArray[np.int64]:
+        """``(K,)`` :attr:`PlanKind.rank` of each plan (0: least progressive).
+
+        Raises:
+            ValueError: unnamed plans (see :meth:`plan_kinds`).
+        """
+        return np.array([k.rank for k in self.plan_kinds()], dtype=np.int64)
+
     def index_of(self, kind: str | PlanKind) -> int | None:
-        """Index of the plan named ``kind``, or ``None`` if it is not a candidate."""
-        name = PlanKind(kind).value
-        return self.plan_names.index(name) if name in self.plan_names else None
+        """Index of the plan of ``kind``, or ``None`` if it is not a candidate.
+
+        Raises:
+            ValueError: unnamed plans (see :meth:`plan_kinds`).
+        """
+        k = PlanKind(kind)
+        kinds = self.plan_kinds()
+        return kinds.index(k) if k in kinds else None
 
 
 def expected_criticality(probs: ArrayLike, criticality: ArrayLike) -> NDArray[np.float64]:
@@ -377,11 +407,48 @@ def expected_criticality(probs: ArrayLike, criticality: ArrayLike) -> NDArray[np
 
 
 # ----------------------------------------------------------------------------- planners
-class Planner(ABC):
-    """Chooses a candidate host plan at every decision instant.
+@dataclass(frozen=True)
+class Decision:
+    """A planner's choice with an optional reason (written to the decision log).
 
-    Subclasses implement :meth:`choose`; it must be a deterministic function of its inputs (and
-    the planner's own episode memory, cleared by :meth:`reset`).
+    ``int(decision)`` (and ``operator.index``) is the chosen index, so code that expects
+    :meth:`Planner.choose` to return an ``int`` keeps working.
+
+    Attributes:
+        index: index into ``answer.plan_names`` of the chosen plan.
+        reason: a short human-readable reason, or ``None``.
+    """
+
+    index: int
+    reason: str | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.index, bool) or not isinstance(self.index, (int, np.integer)):
+            raise ValueError(f"Decision.index: must be an int, got {self.index!r}")
+        object.__setattr__(self, "index", int(self.index))
+        if self.reason is not None and not isinstance(self.reason, str):
+            raise ValueError(f"Decision.reason: must be a string or None, got {type(self.reason).__name__}")
+
+    def __int__(self) -> int:
+        return self.index
+
+    def __index__(self) -> int:
+        return self.index
+
+
+class Planner(ABC):
+    """Chooses a candidate host plan at every decision instant (the plug-in contract).
+
+    A planner (built in or a plug-in, see ``docs/plugins.md``) subclasses :class:`Planner` and
+
+    * implements :meth:`choose` ``(obs, answer) -> int | Decision``: a deterministic function of
+      its inputs (and the planner's own episode memory, cleared by :meth:`reset`); return a
+      :class:`Decision` to log a reason with the choice;
+    * stores each constructor argument under its own name (``self.threshold = threshold``), as
+      scikit-learn estimators do: :meth:`get_params` reads them back from the ``__init__``
+      signature and the closed loop logs them;
+    * optionally sets a class attribute :attr:`name`, overrides :meth:`reset` and sets
+      :attr:`uses_predictions` to ``False`` for a rule that ignores ``answer.probs``.
     """
 
     name: str = "planner"
@@ -393,12 +460,45 @@ class Planner(ABC):
         """Forget episode memory (called at every episode start)."""
 
     @abstractmethod
-    def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
-        """Index (into ``answer.plan_names``) of the chosen plan."""
+    def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int | Decision:
+        """Index (into ``answer.plan_names``) of the chosen plan, or a :class:`Decision`."""
+
+    def decide(self, obs: PlannerObservation, answer: WhatIfAnswer) -> Decision:
+        """:meth:`choose` as a :class:`Decision` (index checked against the K plans).
+
+        Raises:
+            ValueError: ``choose`` returned something else than an int or a Decision, or an
+                index outside ``0..K-1``.
+        """
+        out = self.choose(obs, answer)
+        dec = out if isinstance(out, Decision) else Decision(out)
+        if not 0 <= dec.index < answer.n_plans:
+            raise ValueError(
+                f"planner {self.name!r} chose plan {dec.index}, valid 0..{answer.n_plans - 1}"
+            )
+        return dec
+
+    def get_params(self) -> dict[str, Any]:
+        """The constructor's arguments, read back from the attributes of the same names
+        (scikit-learn's ``get_params``).
+
+        Raises:
+            ValueError: an ``__init__`` argument not stored under its own name.
+        """
+        out: dict[str, Any] = {}
+        for key in constructor_params(type(self)):
+            if not hasattr(self, key):
+                raise ValueError(
+                    f"{type(self).__name__}: constructor argument {key!r} is not stored as "
+                    f"self.{key} (a planner keeps each __init__ argument under its own name, "
+                    "so that its parameters can be logged; or override params())"
+                )
+            out[key] = getattr(self, key)
+        return out
 
     def params(self) -> dict[str, Any]:
-        """The planner's parameters (JSON-able), recorded in logs."""
-        return {}
+        """The planner's parameters (JSON-able), recorded in logs: :meth:`get_params`."""
+        return self.get_params()
 
     @staticmethod
     def _target_resolved(obs: PlannerObservation, answer: WhatIfAnswer) -> int | None:
@@ -422,14 +522,6 @@ class Planner(ABC):
             if idx is not None:
                 return idx
         return 0
-
-
-@dataclass(frozen=True)
-class _GapParams:
-    lag_time: float
-    lead_time: float
-    min_space: float
-    min_traffic_gap: float
 
 
 class GapAcceptancePlanner(Planner):
@@ -474,19 +566,17 @@ class GapAcceptancePlanner(Planner):
                      ("min_traffic_gap", min_traffic_gap)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"GapAcceptancePlanner.{k}: must be a finite number >= 0, got {v!r}")
-        self._p = _GapParams(float(lag_time), float(lead_time), float(min_space), float(min_traffic_gap))
-
-    def params(self) -> dict[str, Any]:
-        return {"lag_time": self._p.lag_time, "lead_time": self._p.lead_time, "min_space": self._p.min_space,
-                "min_traffic_gap": self._p.min_traffic_gap}
+        self.lag_time = float(lag_time)
+        self.lead_time = float(lead_time)
+        self.min_space = float(min_space)
+        self.min_traffic_gap = float(min_traffic_gap)
 
     def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
-        p = self._p
-        need_lag = max(p.min_space, p.lag_time * max(obs.target_v, 0.0))
-        need_lead = max(p.min_space, p.lead_time * max(obs.host_v, 0.0))
+        need_lag = max(self.min_space, self.lag_time * max(obs.target_v, 0.0))
+        need_lead = max(self.min_space, self.lead_time * max(obs.host_v, 0.0))
         ahead = answer.index_of(PlanKind.MERGE_AHEAD)
         behind = answer.index_of(PlanKind.MERGE_BEHIND)
-        clear = answer.clear_of_traffic(p.min_traffic_gap) & answer.can_stop_before_ramp_end()
+        clear = answer.clear_of_traffic(self.min_traffic_gap) & answer.can_stop_before_ramp_end()
         if ahead is not None and obs.lag_gap >= need_lag and obs.lead_gap >= need_lead and clear[ahead]:
             return ahead
         if behind is not None and obs.behind_gap >= need_lead and clear[behind]:
@@ -497,8 +587,9 @@ class GapAcceptancePlanner(Planner):
 class RiskPlanner(Planner):
     """Prediction-aware: the most progressive plan whose expected criticality is acceptable.
 
-    Chooses the highest index ``k`` with ``sum_j P_kj Cr_kj <= threshold``; when no plan
-    qualifies, the least progressive plan (index 0, e.g. ``abort``). Once the target is entirely
+    Chooses the most progressive plan ``k`` (highest :attr:`PlanKind.rank`) with
+    ``sum_j P_kj Cr_kj <= threshold``; when no plan qualifies, the least progressive plan
+    (e.g. ``abort``). Once the target is entirely
     ahead of the host (``behind_gap > 0``: it has passed, its reaction no longer matters and
     every prototype's Cr sits at the cap), it takes ``merge_behind``.
 
@@ -573,10 +664,6 @@ class RiskPlanner(Planner):
         self.max_conflict = float(max_conflict)
         self.min_traffic_gap = float(min_traffic_gap)
 
-    def params(self) -> dict[str, Any]:
-        return {"threshold": self.threshold, "min_front_gap": self.min_front_gap, "min_gap": self.min_gap,
-                "max_conflict": self.max_conflict, "min_traffic_gap": self.min_traffic_gap}
-
     def kinematically_clear(self, answer: WhatIfAnswer) -> NDArray[np.bool_]:
         """``(K,)`` plans clear of the front vehicle and the other merge-lane traffic."""
         return answer.clear_of_front(self.min_front_gap) & answer.clear_of_traffic(self.min_traffic_gap)
@@ -594,11 +681,12 @@ class RiskPlanner(Planner):
             return self._hold(answer)
         risk = expected_criticality(answer.probs, answer.criticality)
         good = (risk <= self.threshold + 1e-12) & self.admissible(answer) & answer.can_stop_before_ramp_end()
+        ranks = answer.ranks()
         for cand in (good & answer.enters_merge_lane(), good):
             ok = np.flatnonzero(cand)
             if ok.size:
-                return int(ok[-1])
-        return 0
+                return int(ok[np.argmax(ranks[ok])])
+        return int(np.argmin(ranks))
 
 
 class YieldGatePlanner(Planner):
@@ -624,9 +712,6 @@ class YieldGatePlanner(Planner):
         self.p_min = float(p_min)
         self.min_front_gap = float(min_front_gap)
 
-    def params(self) -> dict[str, Any]:
-        return {"p_min": self.p_min, "min_front_gap": self.min_front_gap}
-
     def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
         resolved = self._target_resolved(obs, answer)
         if resolved is not None:
@@ -640,17 +725,23 @@ class YieldGatePlanner(Planner):
 
 
 # ----------------------------------------------------------------------------- registry
+ENTRY_POINT_GROUP = "mergebench.planners"
+"""Entry-point group through which installed packages add planners (``name = "module:Class"``)."""
+
 PlannerFactory = Callable[..., Planner]
 
-_REGISTRY: dict[str, PlannerFactory] = {
+_BUILTIN: dict[str, PlannerFactory] = {
     "gap": GapAcceptancePlanner,
     "risk": RiskPlanner,
     "yield_gate": YieldGatePlanner,
 }
+_REGISTERED: dict[str, PlannerFactory] = {}
 
 
 def register(name: str, factory: PlannerFactory, *, overwrite: bool = False) -> None:
-    """Register a planner factory under ``name``.
+    """Register a planner factory (usually a :class:`Planner` subclass) under ``name``.
+
+    Names registered here take precedence over entry points; built-in names cannot be taken.
 
     Raises:
         ValueError: empty name, name taken (unless ``overwrite``), or factory not callable.
@@ -659,27 +750,105 @@ def register(name: str, factory: PlannerFactory, *, overwrite: bool = False) -> 
         raise ValueError(f"register: planner name must be a non-empty string, got {name!r}")
     if not callable(factory):
         raise ValueError(f"register: factory for {name!r} must be callable")
-    if name in _REGISTRY and not overwrite:
+    if (name in _REGISTERED or name in _BUILTIN) and not overwrite:
         raise ValueError(f"register: planner {name!r} is already registered")
-    _REGISTRY[name] = factory
+    _REGISTERED[name] = factory
+
+
+def unregister(name: str) -> None:
+    """Remove a name added by :func:`register` (built-ins and entry points stay)."""
+    if name not in _REGISTERED:
+        raise ValueError(f"unregister: {name!r} was not registered with register()")
+    del _REGISTERED[name]
 
 
 def available() -> list[str]:
-    """Registered planner names, sorted."""
-    return sorted(_REGISTRY)
+    """Every planner name: built-ins, registered ones and entry points (``mergebench.planners``), sorted."""
+    return sorted({*_BUILTIN, *_REGISTERED, *entry_points(ENTRY_POINT_GROUP)})
 
 
-def make(name: str, **kwargs: Any) -> Planner:
-    """A new planner ``name`` with parameters ``kwargs``.
+def _import_target(spec: str) -> Any:
+    module, _, attr = spec.partition(":")
+    if not module or not attr:
+        raise ValueError(f"planner {spec!r}: expected a name or 'module:Class'")
+    try:
+        obj: Any = importlib.import_module(module)
+    except ImportError as exc:
+        raise ValueError(f"planner {spec!r}: cannot import module {module!r}: {exc}") from None
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ValueError(f"planner {spec!r}: module {module!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    return obj
+
+
+def check_planner_class(cls: Any, spec: str = "") -> None:
+    """Raise a clear ``ValueError`` if ``cls`` is not a usable :class:`Planner` subclass.
+
+    Args:
+        cls: the class to check.
+        spec: how the user named it (for the message).
 
     Raises:
-        ValueError: unknown name (the message lists the registered ones) or bad parameters.
+        ValueError: not a class, not a subclass of :class:`Planner`, or abstract methods left
+            unimplemented (the message names them).
     """
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown planner {name!r}; available: {', '.join(available())}")
-    obj = _REGISTRY[name](**kwargs)
+    who = f"planner {spec or getattr(cls, '__name__', cls)!r}"
+    if not isinstance(cls, type) or not issubclass(cls, Planner):
+        raise ValueError(
+            f"{who}: {getattr(cls, '__name__', cls)!r} is not a subclass of eval.planners.Planner "
+            "(a plug-in planner subclasses Planner and implements choose(obs, answer); see docs/plugins.md)"
+        )
+    missing = sorted(getattr(cls, "__abstractmethods__", ()))
+    if missing:
+        raise ValueError(
+            f"{who}: {cls.__name__} does not implement {', '.join(m + '(obs, answer)' if m == 'choose' else m for m in missing)} "
+            "(see docs/plugins.md)"
+        )
+
+
+def get_factory(spec: str) -> PlannerFactory:
+    """The factory behind a planner name (built-in, registered, entry point) or ``module:Class``.
+
+    Raises:
+        ValueError: unknown name (the message lists the available ones), an entry point or a
+            ``module:Class`` that cannot be loaded, or a class that misses part of the
+            :class:`Planner` contract.
+    """
+    if not isinstance(spec, str) or not spec:
+        raise ValueError(f"planner: expected a name or 'module:Class', got {spec!r}")
+    if spec in _REGISTERED:
+        factory = _REGISTERED[spec]
+    elif spec in _BUILTIN:
+        factory = _BUILTIN[spec]
+    elif spec in (eps := entry_points(ENTRY_POINT_GROUP)):
+        factory = load_entry_point(eps[spec], "planner")
+    elif ":" in spec:
+        factory = _import_target(spec)
+    else:
+        raise ValueError(
+            f"unknown planner {spec!r}; available: {', '.join(available())} (or 'module:Class')"
+        )
+    if isinstance(factory, type):
+        check_planner_class(factory, spec)
+    elif not callable(factory):
+        raise ValueError(f"planner {spec!r}: {factory!r} is not callable")
+    return factory
+
+
+def make(spec: str, **kwargs: Any) -> Planner:
+    """A new planner from a name or ``module:Class``, with parameters ``kwargs``.
+
+    Raises:
+        ValueError: unknown name (the message lists the registered ones), a plug-in that misses
+            part of the contract, or bad parameters.
+    """
+    factory = get_factory(spec)
+    obj = factory(**kwargs)
     if not isinstance(obj, Planner):
-        raise ValueError(f"planner {name!r}: factory returned {type(obj).__name__}, not a Planner")
+        raise ValueError(f"planner {spec!r}: factory returned {type(obj).__name__}, not a Planner")
+    check_planner_class(type(obj), spec)
+    obj.params()  # a parameter not kept under its own name fails here, not in the log
     return obj
 
 

@@ -1,4 +1,4 @@
-"""Prediction queries and labelled samples (DESIGN.md section 3), as batched arrays.
+"""Prediction queries and labelled samples (docs/DESIGN.md section 3), as batched arrays.
 
 A :class:`QueryBatch` is what a predictor sees: for each of ``N`` prediction instants ``k``, the
 history of host, target and front, the host plan over the horizon, and the ``M`` prototype
@@ -215,6 +215,7 @@ class SampleBatch:
 
     @property
     def n_samples(self) -> int:
+        """Number of samples N."""
         return self.queries.n_samples
 
     def __len__(self) -> int:
@@ -222,6 +223,7 @@ class SampleBatch:
 
     @property
     def pattern_names(self) -> tuple[str, ...]:
+        """The M reaction-pattern names, from the queries."""
         return self.queries.pattern_names
 
     def subset(self, idx: NDArray[Any] | slice | Sequence[int]) -> SampleBatch:

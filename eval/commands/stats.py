@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     cases = read_cases(args.data)
     if not cases:
         raise ValueError(f"{args.data}: no cases")
-    road = getattr(RoadGeometry, args.road)() if args.road else None
+    road = RoadGeometry.preset(args.road) if args.road else None
     ref = st.load_reference(args.reference) if args.reference else None
     out = Path(args.out) if args.out else Path(args.data) / "stats.json"
     doc = st.stats_document(cases, str(args.data), ref, road)

@@ -48,7 +48,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.road import RoadGeometry
-from merge_env.tracks import Case
+from merge_env.tracks import Case, road_of_cases
 
 __all__ = [
     "MERGE_KEYS",
@@ -63,7 +63,6 @@ __all__ = [
     "load_reference",
     "merge_samples",
     "reference_for",
-    "road_of",
     "stats_document",
     "summarise",
     "summary",
@@ -118,7 +117,6 @@ REFERENCES: Mapping[str, str] = {"ngsim_i80": "ngsim_i80.json", "ngsim_us101": "
 MAX_STATE_SAMPLES = 5000
 """Per-frame quantities keep at most this many samples in a stats document (evenly strided)."""
 
-_ROADS = {"i80": RoadGeometry.i80, "us101": RoadGeometry.us101, "free_flow": RoadGeometry.free_flow}
 
 
 @dataclass(frozen=True)
@@ -133,22 +131,6 @@ class StatsConfig:
 
     min_speed: float = 0.5
     lc_speed: float = 0.1
-
-
-def road_of(case: Case) -> RoadGeometry:
-    """The road geometry a case was recorded on, from ``meta["road"]`` (``i80``, ``us101``,
-    ``free_flow``).
-
-    Raises:
-        ValueError: when the case names no known road.
-    """
-    name = case.meta.get("road")
-    if name not in _ROADS:
-        raise ValueError(
-            f"case {case.case_id!r}: meta 'road' is {name!r}; known roads: {sorted(_ROADS)} "
-            "(pass the geometry explicitly)"
-        )
-    return _ROADS[name]()
 
 
 def _grid(case: Case) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64],
@@ -204,7 +186,8 @@ def merge_samples(
 
     Args:
         cases: merge cases (simulated or extracted).
-        road: geometry of every case; ``None`` takes each case's own (:func:`road_of`).
+        road: geometry of every case; ``None`` takes each case's own
+            (:func:`merge_env.tracks.road_of_cases`).
         config: measurement definitions.
 
     Returns:
@@ -214,7 +197,7 @@ def merge_samples(
     cfg = config or StatsConfig()
     out: dict[str, list[Any]] = {k: [] for k in STAT_KEYS}
     for case in cases:
-        rd = road or road_of(case)
+        rd = road or road_of_cases([case], source=f"case {case.case_id!r}")
         ml = rd.merge_lane
         k = case.merge_frame - case.first_frame
         h = case.host

@@ -1,4 +1,4 @@
-"""Ground-truth labelling: turn merge cases into labelled prediction samples (DESIGN.md section 3).
+"""Ground-truth labelling: turn merge cases into labelled prediction samples (docs/DESIGN.md section 3).
 
 For every case, samples are taken at each frame ``k`` from ``max(interaction_start, first + H)``
 to ``merge_frame - 1`` with ``k + T <= last_frame`` (full history window and full horizon). The
@@ -26,8 +26,9 @@ __all__ = ["build_samples", "nearest_prototype", "sample_frames"]
 
 
 def sample_frames(case: Case, time: TimeConfig = DEFAULT_TIME, stride: int = 1) -> NDArray[np.int64]:
-    """Prediction frames ``k`` of a case: ``max(interaction_start, first + H) .. merge_frame - 1``
-    with ``k + T <= last_frame`` (possibly empty), every ``stride``-th frame from the first.
+    """Prediction frames ``k`` of a case, from ``max(interaction_start, first + H)`` to
+    ``merge_frame - 1`` with ``k + T <= last_frame`` (possibly empty), every ``stride``-th
+    frame from the first.
 
     Spaced instants (``stride > 1``) carry nearly as much information per case as every frame,
     since neighbouring frames of one case are strongly correlated.

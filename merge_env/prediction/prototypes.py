@@ -1,6 +1,6 @@
 """Prototype trajectories of the target's reaction patterns, and host plans for what-if queries.
 
-DESIGN.md section 5 and the seed paper's section III: for each prediction instant and host plan,
+docs/DESIGN.md section 5 and the seed paper's section III: for each prediction instant and host plan,
 the target's ``M`` reaction patterns (default ``yield_strong``, ``yield_mild``, ``pass_mild``,
 ``pass_strong``, least to most aggressive) are represented by one prototype trajectory each.
 
@@ -8,7 +8,7 @@ Each prototype is the solution of a small quadratic programme over the target's 
 positions ``x_1..x_T`` (frames ``k+1..k+T``). We work in deviations from the target's
 constant-velocity (CV) extrapolation, ``xi_t = x_t - x_0 - v_0 t dt``, so speed, acceleration and
 jerk are linear in ``xi`` (backward differences, the initial speed ``v_0`` and acceleration
-``a_0`` fixed):
+``a_0`` fixed)::
 
     v = v_0 + D xi,   a = D^2 xi,   j = D^3 xi - (a_0 / dt) e_1,      D = backward difference / dt
 
@@ -75,11 +75,15 @@ from merge_env.road import RoadGeometry
 from merge_env.samples import DEFAULT_PATTERNS
 
 __all__ = [
+    "DEFAULT_PLAN_KINDS",
     "DEFAULT_PROTOTYPE_CONFIG",
     "HOST_PLAN_KINDS",
+    "HostPlanBatch",
     "HostPlanKind",
+    "HostPlans",
     "PatternKind",
     "PatternSpec",
+    "PlanKind",
     "PrototypeConfig",
     "PrototypeSet",
     "Solver",
@@ -91,7 +95,9 @@ __all__ = [
     "kinematics",
     "lane_change_path",
     "make_host_plans",
+    "make_host_plans_batch",
     "pattern_targets",
+    "plan_order",
     "solve_longitudinal",
 ]
 
@@ -906,24 +912,133 @@ def _check_inputs(
 
 
 # --------------------------------------------------------------------------- host plans
-class HostPlanKind(str, enum.Enum):
-    """Candidate host plans for what-if queries."""
+class PlanKind(str, enum.Enum):
+    """Kinds of candidate host plans, **declared least to most progressive**.
 
-    MERGE_AHEAD = "merge_ahead"
-    """Accelerate to get ahead of the target; change lane once the host's rear is clear ahead of
-    the target's front (target at constant speed), else stay in the ramp lane."""
+    The declaration order is *the* plan order of the package (:attr:`rank`): braking back into
+    the ramp, keeping the ramp lane, slotting in behind the target, changing lane at the current
+    speed, accelerating to merge ahead of the target. :func:`make_host_plans` returns its plans
+    in this order whatever order the kinds are asked in, and planners rank plans by it.
+    """
+
+    ABORT = "abort"
+    """Brake firmly and steer back to the ramp-lane centre."""
+    WAIT = "wait"
+    """Keep the current speed and stay in the ramp lane."""
     MERGE_BEHIND = "merge_behind"
     """Slow down to fall in behind the target; change lane once the host's front is clear behind
     the target's rear (target at constant speed), else stay in the ramp lane."""
-    WAIT = "wait"
-    """Keep the current speed and stay in the ramp lane."""
-    ABORT = "abort"
-    """Brake firmly and steer back to the ramp-lane centre."""
     KEEP = "keep"
     """Keep the current speed and change lane now."""
+    MERGE_AHEAD = "merge_ahead"
+    """Accelerate to get ahead of the target; change lane once the host's rear is clear ahead of
+    the target's front (target at constant speed), else stay in the ramp lane."""
+
+    @property
+    def rank(self) -> int:
+        """Position in the plan order, 0 (least progressive, ``abort``) .. 4 (``merge_ahead``)."""
+        return _PLAN_RANK[self]
 
 
-HOST_PLAN_KINDS: tuple[str, ...] = tuple(k.value for k in HostPlanKind)
+_PLAN_RANK: dict[PlanKind, int] = {k: i for i, k in enumerate(PlanKind)}
+
+HostPlanKind = PlanKind
+"""Former name of :class:`PlanKind` (the same enum)."""
+
+HOST_PLAN_KINDS: tuple[str, ...] = tuple(k.value for k in PlanKind)
+"""All plan kinds, least to most progressive."""
+
+DEFAULT_PLAN_KINDS: tuple[str, ...] = (
+    PlanKind.ABORT.value, PlanKind.WAIT.value, PlanKind.MERGE_BEHIND.value, PlanKind.MERGE_AHEAD.value,
+)
+"""The candidate plans used by default (what-if wrapper, closed loop, RL), least to most progressive."""
+
+
+def plan_order(kinds: Sequence[str | PlanKind]) -> NDArray[np.int64]:
+    """Permutation sorting plan kinds least to most progressive (:attr:`PlanKind.rank`).
+
+    Args:
+        kinds: ``K`` plan kinds or their names.
+
+    Returns:
+        ``(K,)`` int64 indices ``idx`` such that ``kinds[idx]`` is in :class:`PlanKind` order.
+
+    Raises:
+        ValueError: an unknown or a repeated kind.
+    """
+    names = [k.value if isinstance(k, PlanKind) else str(k) for k in kinds]
+    unknown = [n for n in names if n not in PlanKind._value2member_map_]
+    if unknown:
+        raise ValueError(f"kinds: unknown plan kind(s) {unknown}; available: {HOST_PLAN_KINDS}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"kinds: plan kinds must be unique, got {names}")
+    ranks = np.array([PlanKind(n).rank for n in names], dtype=np.int64)
+    return np.argsort(ranks, kind="stable").astype(np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class HostPlans:
+    """``K`` candidate host plans with their kinds, least to most progressive.
+
+    Made by :func:`make_host_plans`; :func:`merge_env.prediction.whatif.what_if` (and the envs'
+    ``what_if``) take the names from it. For the README's two-name habit it unpacks as
+    ``plans, names = host_plans`` (and ``host_plans[0]`` / ``[1]`` are those two), and
+    ``np.asarray(host_plans)`` is the ``(K, T, 2)`` array.
+
+    Attributes:
+        plans: ``(K, T, 2)`` host front ``(x, y)`` at frames ``k+1..k+T`` [m] (read-only).
+        kinds: the ``K`` :class:`PlanKind` of the rows. Given in another order, rows and kinds
+            are sorted into :class:`PlanKind` order.
+    """
+
+    plans: NDArray[np.float64]
+    kinds: tuple[PlanKind, ...]
+
+    def __post_init__(self) -> None:
+        p = np.array(self.plans, dtype=np.float64, copy=True)
+        kinds = tuple(self.kinds)
+        if p.ndim != 3 or p.shape[2] != 2 or p.shape[0] < 1:
+            raise ValueError(f"HostPlans.plans: expected (K, T, 2) with K >= 1, got {p.shape}")
+        if len(kinds) != p.shape[0]:
+            raise ValueError(f"HostPlans: {len(kinds)} kinds for {p.shape[0]} plans")
+        order = plan_order(kinds)
+        p = p[order]
+        p.setflags(write=False)
+        object.__setattr__(self, "plans", p)
+        object.__setattr__(self, "kinds", tuple(PlanKind(kinds[i]) for i in order))
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The plan names (the :class:`PlanKind` values), row order."""
+        return tuple(k.value for k in self.kinds)
+
+    @property
+    def n_plans(self) -> int:
+        """Number of plans ``K``."""
+        return len(self.kinds)
+
+    def index(self, kind: str | PlanKind) -> int:
+        """Row of the plan of ``kind``.
+
+        Raises:
+            ValueError: not a plan kind, or not among these plans.
+        """
+        k = PlanKind(kind)
+        if k not in self.kinds:
+            raise ValueError(f"HostPlans: no {k.value!r} plan among {self.names}")
+        return self.kinds.index(k)
+
+    def __iter__(self):
+        """``plans, names = host_plans``."""
+        return iter((self.plans, self.names))
+
+    def __getitem__(self, i: int):
+        """``host_plans[0]`` is :attr:`plans`, ``host_plans[1]`` :attr:`names` (as the tuple)."""
+        return (self.plans, self.names)[i]
+
+    def __array__(self, dtype=None, copy=None):
+        """The ``(K, T, 2)`` plans as an array."""
+        return np.asarray(self.plans, dtype=dtype)
 
 _HOST_CFG = PrototypeConfig(a_min=-4.0, a_max=2.5, j_max=5.0, w_speed=0.02)
 
@@ -943,12 +1058,7 @@ def make_host_plans(
     history: ArrayLike,
     dims: ArrayLike,
     road: RoadGeometry,
-    kinds: Sequence[str | HostPlanKind] = (
-        HostPlanKind.MERGE_AHEAD,
-        HostPlanKind.MERGE_BEHIND,
-        HostPlanKind.WAIT,
-        HostPlanKind.ABORT,
-    ),
+    kinds: Sequence[str | PlanKind] = DEFAULT_PLAN_KINDS,
     time: TimeConfig = DEFAULT_TIME,
     *,
     lane_change_duration: float = 3.0,
@@ -957,14 +1067,16 @@ def make_host_plans(
     cfg: PrototypeConfig | None = None,
     lc_gap: float = 2.0,
     lc_time_gap: float = 0.5,
-) -> tuple[NDArray[np.float64], tuple[str, ...]]:
+) -> HostPlans:
     """Candidate host plans from the current scene, built with the prototypes' QP machinery.
 
     Args:
         history: ``(3, H1, 4)`` host/target/front states (current frame last).
         dims: ``(3, 2)`` body ``(length, width)`` of host, target, front [m].
         road: road geometry (merge-lane centre for the lane change).
-        kinds: plan kinds (see :class:`HostPlanKind`), in output order.
+        kinds: which plans (see :class:`PlanKind`; default :data:`DEFAULT_PLAN_KINDS`); the
+            plans come out least to most progressive (:class:`PlanKind` order) whatever the
+            order asked.
         time: time configuration (``dt``, ``T``).
         lane_change_duration: duration of the quintic lane change [s].
         gap: bumper gap the merge plans aim for at the horizon end beyond the lane change's safe
@@ -986,97 +1098,179 @@ def make_host_plans(
             lane at once (no check).
 
     Returns:
-        ``(plans (K, T, 2), names)``: host front ``(x, y)`` at frames ``k+1..k+T`` [m].
+        :class:`HostPlans`: ``plans (K, T, 2)``, host front ``(x, y)`` at frames ``k+1..k+T``
+        [m], with their ``kinds`` / ``names``, least to most progressive (unpacks as
+        ``plans, names``).
+
+    Raises:
+        ValueError: wrong shapes, an unknown or repeated kind, or no kind.
     """
-    cfg = _HOST_CFG if cfg is None else cfg
     hist = np.asarray(history, dtype=np.float64)
     dims_a = np.asarray(dims, dtype=np.float64)
     if hist.ndim != 3 or hist.shape[0] != 3 or hist.shape[2] != 4:
         raise ValueError(f"history: expected shape (3, H1, 4), got {hist.shape}")
     if dims_a.shape != (3, 2):
         raise ValueError(f"dims: expected shape (3, 2), got {dims_a.shape}")
-    try:
-        kinds_e = [HostPlanKind(k) for k in kinds]
-    except ValueError as exc:
-        raise ValueError(f"kinds: {exc}; available: {HOST_PLAN_KINDS}") from None
-    if not kinds_e:
+    batch = make_host_plans_batch(
+        hist[None], dims_a[None], road, kinds, time, lane_change_duration=lane_change_duration,
+        gap=gap, min_accel=min_accel, cfg=cfg, lc_gap=lc_gap, lc_time_gap=lc_time_gap,
+    )  # fmt: skip
+    return batch.scene(0)
+
+
+@dataclass(frozen=True, eq=False)
+class HostPlanBatch:
+    """The candidate host plans of ``N`` scenes at once (:func:`make_host_plans_batch`).
+
+    Attributes:
+        plans: ``(N, K, T, 2)`` host front ``(x, y)`` at frames ``k+1..k+T`` of each scene [m].
+        kinds: the ``K`` :class:`PlanKind` of the plan axis, least to most progressive.
+    """
+
+    plans: NDArray[np.float64]
+    kinds: tuple[PlanKind, ...]
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.plans, dtype=np.float64)
+        if p.ndim != 4 or p.shape[3] != 2 or p.shape[1] != len(self.kinds):
+            raise ValueError(f"HostPlanBatch.plans: expected (N, {len(self.kinds)}, T, 2), got {p.shape}")
+        if [self.kinds[i] for i in plan_order(self.kinds)] != list(self.kinds):
+            raise ValueError(f"HostPlanBatch.kinds: must be least to most progressive, got {self.kinds}")
+        object.__setattr__(self, "plans", p)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The plan names (the :class:`PlanKind` values) along the plan axis."""
+        return tuple(k.value for k in self.kinds)
+
+    def __len__(self) -> int:
+        return self.plans.shape[0]
+
+    def scene(self, i: int) -> HostPlans:
+        """The plans of scene ``i`` as :class:`HostPlans`."""
+        return HostPlans(self.plans[i], self.kinds)
+
+
+def make_host_plans_batch(
+    histories: ArrayLike,
+    dims: ArrayLike,
+    road: RoadGeometry,
+    kinds: Sequence[str | PlanKind] = DEFAULT_PLAN_KINDS,
+    time: TimeConfig = DEFAULT_TIME,
+    *,
+    lane_change_duration: float = 3.0,
+    gap: float = 2.0,
+    min_accel: float = 0.6,
+    cfg: PrototypeConfig | None = None,
+    lc_gap: float = 2.0,
+    lc_time_gap: float = 0.5,
+) -> HostPlanBatch:
+    """:func:`make_host_plans` for ``N`` scenes at once (vectorised over the scenes; one batched
+    longitudinal solve for all ``N K`` plans). Scene ``i`` gets the plans that
+    :func:`make_host_plans` gives for ``histories[i], dims[i]`` (identical where the closed form
+    solves the plan; within OSQP's tolerance where it falls back to OSQP, whose warm start
+    depends on the previous solve).
+
+    Args:
+        histories: ``(N, 3, H1, 4)`` host/target/front states of each scene (current frame last).
+        dims: ``(N, 3, 2)`` body ``(length, width)`` of host, target, front [m].
+        road, kinds, time, lane_change_duration, gap, min_accel, cfg, lc_gap, lc_time_gap: as
+            for :func:`make_host_plans`.
+
+    Returns:
+        :class:`HostPlanBatch`: plans ``(N, K, T, 2)`` and their kinds (least to most progressive).
+
+    Raises:
+        ValueError: wrong shapes, an unknown or repeated kind, or no kind.
+    """
+    cfg = _HOST_CFG if cfg is None else cfg
+    hist = np.asarray(histories, dtype=np.float64)
+    dims_a = np.asarray(dims, dtype=np.float64)
+    if hist.ndim != 4 or hist.shape[1] != 3 or hist.shape[3] != 4:
+        raise ValueError(f"histories: expected shape (N, 3, H1, 4), got {hist.shape}")
+    n = hist.shape[0]
+    if dims_a.shape != (n, 3, 2):
+        raise ValueError(f"dims: expected shape ({n}, 3, 2), got {dims_a.shape}")
+    kinds = list(kinds)
+    if not kinds:
         raise ValueError("kinds: needs at least one plan kind")
+    kinds_e = [PlanKind(kinds[i]) for i in plan_order(kinds)]
     t, dt = time.horizon_steps, float(time.dt)
     steps = np.arange(1, t + 1) * dt
-    (hx, hy, hv, ha), (tx, _, tv, _) = hist[Role.HOST, -1], hist[Role.TARGET, -1]
-    fx, fv = hist[Role.FRONT, -1, 0], max(float(hist[Role.FRONT, -1, 2]), 0.0)
-    hv = float(np.clip(hv, cfg.v_min, cfg.v_max))
-    lh, lt, lf = dims_a[Role.HOST, 0], dims_a[Role.TARGET, 0], dims_a[Role.FRONT, 0]
+    now = hist[:, :, -1]  # (N, 3, 4)
+    hx, hy, hv, ha = (now[:, Role.HOST, j] for j in range(4))
+    tx, tv = now[:, Role.TARGET, 0], now[:, Role.TARGET, 2]
+    fx, fv = now[:, Role.FRONT, 0], np.maximum(now[:, Role.FRONT, 2], 0.0)
+    hv = np.clip(hv, cfg.v_min, cfg.v_max)
+    lh, lt, lf = dims_a[:, Role.HOST, 0], dims_a[:, Role.TARGET, 0], dims_a[:, Role.FRONT, 0]
     th = t * dt
     tx_end = tx + tv * th  # target extrapolated at CV
     fx_end = fx + fv * th  # front extrapolated at CV
+    tv_c = np.maximum(tv, 0.0)
     y_merge = float(road.lane_center(road.merge_lane))
     y_ramp = float(road.lane_center(road.ramp_lane))
     k_n = len(kinds_e)
-    beta = np.zeros(k_n)
-    ys = np.empty((k_n, t))
+    beta = np.zeros((n, k_n))
+    ys = np.empty((n, k_n, t))
+    cv_end = hx + hv * th
     for i, kind in enumerate(kinds_e):
-        cv_end = hx + hv * th
-        if kind is HostPlanKind.MERGE_AHEAD:
+        if kind is PlanKind.MERGE_AHEAD:
             # ahead of the target (its safe gap + gap), behind the front (the same); if the
             # target-front gap cannot hold both, the middle of it
-            want = max(
-                tx_end + lh + gap + lc_gap + lc_time_gap * max(tv, 0.0) - cv_end,
-                0.5 * min_accel * th**2,
-            )
+            want = np.maximum(tx_end + lh + gap + lc_gap + lc_time_gap * tv_c - cv_end,
+                              0.5 * min_accel * th**2)
             cap = fx_end - lf - gap - lc_gap - lc_time_gap * fv - cv_end
-            beta[i] = want if want <= cap else 0.5 * (want + cap)
-            ys[i] = lane_change_path(hy, y_merge, 0.0, lane_change_duration, steps)  # timed below
-        elif kind is HostPlanKind.MERGE_BEHIND:
+            beta[:, i] = np.where(want <= cap, want, 0.5 * (want + cap))
+            # (the lateral profile is timed below)
+        elif kind is PlanKind.MERGE_BEHIND:
             # behind the target (slowing down by min_accel unless it is already clear ahead)
             # (with the target already clear ahead: follow it, speeding up by up to min_accel)
-            aim = gap + lc_gap + lc_time_gap * max(tv, 0.0)
+            aim = gap + lc_gap + lc_time_gap * tv_c
             clear = (tx - lt) - hx >= aim
             bound = 0.5 * min_accel * th**2
-            beta[i] = min(tx_end - lt - aim - cv_end, bound if clear else -bound)
-            ys[i] = lane_change_path(hy, y_merge, 0.0, lane_change_duration, steps)  # timed below
-        elif kind is HostPlanKind.WAIT:
-            beta[i] = 0.0
-            ys[i] = np.full(t, hy)
-        elif kind is HostPlanKind.ABORT:
-            beta[i] = -np.inf  # replaced by the reachable minimum below
-            ys[i] = lane_change_path(hy, max(hy, y_ramp), 0.0, lane_change_duration, steps)
+            beta[:, i] = np.minimum(tx_end - lt - aim - cv_end, np.where(clear, bound, -bound))
+        elif kind is PlanKind.WAIT:
+            ys[:, i] = hy[:, None]
+        elif kind is PlanKind.ABORT:
+            beta[:, i] = -np.inf  # replaced by the reachable minimum below
+            ys[:, i] = lane_change_path(hy[:, None], np.maximum(hy, y_ramp)[:, None], 0.0,
+                                    lane_change_duration, steps)
         else:  # KEEP
-            beta[i] = 0.0
-            ys[i] = lane_change_path(hy, y_merge, 0.0, lane_change_duration, steps)
-    v0 = np.full(k_n, hv)
-    a0 = np.full(k_n, float(np.clip(ha, cfg.a_min, cfg.a_max)))
+            ys[:, i] = lane_change_path(hy[:, None], y_merge, 0.0, lane_change_duration, steps)
+    v0 = np.repeat(hv, k_n)
+    a0 = np.repeat(np.clip(ha, cfg.a_min, cfg.a_max), k_n)
+    beta = beta.reshape(-1)
     xi_lo, xi_hi = _extreme_profiles(v0, a0, cfg, t, dt)
     beta = np.clip(beta, cfg.reach_fraction * xi_lo[:, -1], cfg.reach_fraction * xi_hi[:, -1])
-    k_end = np.full(k_n, t)
-    b_lo, b_hi, b_ok = closed_form_band(v0, a0, k_end, np.full((k_n, t), np.inf), cfg, t, dt)
+    k_end = np.full(n * k_n, t)
+    b_lo, b_hi, b_ok = closed_form_band(v0, a0, k_end, np.full((n * k_n, t), np.inf), cfg, t, dt)
     beta = np.where(b_ok, np.clip(beta, b_lo, np.maximum(b_hi, b_lo)), beta)
     xi, _ = solve_longitudinal(v0, a0, k_end, beta, None, cfg, t, dt)
-    xs = hx + hv * steps[None, :] + xi
+    xs = hx[:, None, None] + hv[:, None, None] * steps + xi.reshape(n, k_n, t)
     for i, kind in enumerate(kinds_e):
-        if kind in (HostPlanKind.MERGE_AHEAD, HostPlanKind.MERGE_BEHIND):
-            ys[i] = _timed_lane_change(
-                xs[i], hx, hv, hy, y_merge, tx, tv, fx, fv, lh, lt, lf, dims_a[Role.HOST, 1], road,
-                ahead=kind is HostPlanKind.MERGE_AHEAD, duration=lane_change_duration,
+        if kind in (PlanKind.MERGE_AHEAD, PlanKind.MERGE_BEHIND):
+            ys[:, i] = _timed_lane_change(
+                xs[:, i], hx, hv, hy, y_merge, tx, tv_c, fx, fv, lh, lt, lf, dims_a[:, Role.HOST, 1],
+                road, ahead=kind is PlanKind.MERGE_AHEAD, duration=lane_change_duration,
                 steps=steps, lc_gap=lc_gap, lc_time_gap=lc_time_gap,
             )  # fmt: skip
-    return np.stack([xs, ys], axis=-1), tuple(k.value for k in kinds_e)
+    return HostPlanBatch(np.stack([xs, ys], axis=-1), tuple(kinds_e))
 
 
 def _timed_lane_change(
     xs: NDArray[np.float64],
-    hx: float,
-    hv: float,
-    hy: float,
+    hx: NDArray[np.float64],
+    hv: NDArray[np.float64],
+    hy: NDArray[np.float64],
     y_merge: float,
-    tx: float,
-    tv: float,
-    fx: float,
-    fv: float,
-    lh: float,
-    lt: float,
-    lf: float,
-    wh: float,
+    tx: NDArray[np.float64],
+    tv_c: NDArray[np.float64],
+    fx: NDArray[np.float64],
+    fv: NDArray[np.float64],
+    lh: NDArray[np.float64],
+    lt: NDArray[np.float64],
+    lf: NDArray[np.float64],
+    wh: NDArray[np.float64],
     road: RoadGeometry,
     *,
     ahead: bool,
@@ -1085,25 +1279,26 @@ def _timed_lane_change(
     lc_gap: float,
     lc_time_gap: float,
 ) -> NDArray[np.float64]:
-    """Lateral profile ``(T,)`` of a merge plan whose lane change starts at the earliest step
-    that keeps the safe gaps to the constant-speed target (and, merging ahead of it, to the
-    constant-speed front vehicle) while the body overlaps the merge lane (see
-    :func:`make_host_plans`); constant ``hy`` if no start within the horizon does."""
+    """Lateral profiles ``(N, T)`` of ``N`` scenes' merge plans ``xs (N, T)``: each lane change
+    starts at the earliest step that keeps the safe gaps to the constant-speed target (speed
+    ``tv_c >= 0``; and, merging ahead of it, to the constant-speed front vehicle) while the body
+    overlaps the merge lane (see :func:`make_host_plans`); constant ``hy`` if no start within
+    the horizon does. The other arguments are ``(N,)`` per scene."""
     dt = float(steps[0])
     starts = np.concatenate([[0.0], steps])  # candidate start times (S,)
-    y = lane_change_path(hy, y_merge, starts[:, None], duration, steps[None, :])  # (S, T)
-    over = road.body_overlaps_lane(xs[None, :], y, lh, wh, road.merge_lane)
-    tv_c = max(tv, 0.0)
-    t_front = tx + tv_c * steps
-    vh = np.diff(np.concatenate([[hx], xs])) / dt
+    y = lane_change_path(hy[:, None, None], y_merge, starts[None, :, None], duration,
+                     steps[None, None, :])  # (N, S, T)
+    over = road.body_overlaps_lane(xs[:, None, :], y, lh[:, None, None], wh[:, None, None],
+                                   road.merge_lane)
+    t_front = tx[:, None] + tv_c[:, None] * steps
+    vh = np.diff(np.concatenate([hx[:, None], xs], axis=1), axis=1) / dt
     need_h = lc_gap + lc_time_gap * np.maximum(vh, 0.0)  # the host is the rear vehicle
     if ahead:  # host rear ahead of the target's front, host front behind the front's rear
-        f_rear = fx + fv * steps - lf
-        short = ((xs - lh) - t_front < lc_gap + lc_time_gap * tv_c) | (f_rear - xs < need_h)
+        f_rear = fx[:, None] + fv[:, None] * steps - lf[:, None]
+        short = (((xs - lh[:, None]) - t_front < lc_gap + lc_time_gap * tv_c[:, None])
+                 | (f_rear - xs < need_h))
     else:  # host front behind the target's rear
-        short = (t_front - lt) - xs < need_h
-    bad = over & short[None, :]
-    ok = ~bad.any(axis=1)
-    if not ok.any():
-        return np.full(steps.shape[0], hy)
-    return y[int(np.argmax(ok))]
+        short = (t_front - lt[:, None]) - xs < need_h
+    ok = ~(over & short[:, None, :]).any(axis=2)  # (N, S)
+    first = y[np.arange(y.shape[0]), np.argmax(ok, axis=1)]
+    return np.where(ok.any(axis=1)[:, None], first, hy[:, None])

@@ -21,13 +21,13 @@ from __future__ import annotations
 import functools
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from merge_env.config import DEFAULT_TIME, Outcome, TimeConfig
+from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import (
     DriverParams,
@@ -48,8 +48,18 @@ from merge_env.sim.dynamics import (
     ramp_end_reached,
     step,
 )
-from merge_env.sim.kernels import seek_headway_factor
+from merge_env.sim.kernels import (
+    INDEX_PARAMS,
+    LANE_PARAMS,
+    SCENARIO_PARAMS,
+    STATE_FLOAT,
+    STATE_INT,
+    STATE_SMALL,
+    VEHICLE_PARAMS,
+    seek_headway_factor,
+)
 from merge_env.sim.state import HOST, TARGET, DriverState, HostMode, SceneState, TargetDecision
+from merge_env.targets import merge_roles
 from merge_env.tracks import Case, Track
 
 __all__ = [
@@ -59,16 +69,19 @@ __all__ = [
     "SimParams",
     "SimState",
     "branch",
+    "drivers_from_blocks",
     "fused_kernels",
     "geometric_host_mode",
     "host_override",
     "kernel_args",
     "kernel_consts",
+    "params_from_blocks",
     "plan_kinematics",
     "sample_scenarios",
     "sim_step",
     "simulate_case",
     "simulate_cases",
+    "state_blocks",
 ]
 
 N_VEHICLES = 13
@@ -84,6 +97,10 @@ SCENE_LEADERS = np.array([-2, 2, 3, 4, -1, 1, 5, 8, 9, 10, 11, 12, -1], dtype=np
 COOP_DECEL = 1.5
 """Strongest braking of a cooperative merge-lane vehicle letting a seeking host in [m/s^2]
 (modelling choice)."""
+ROLE_SLACK = 0.75
+"""Least slack of a simulated merge's roles (:attr:`merge_env.targets.MergeRoles.slack`) [m]:
+closer calls are dropped as ``"ambiguous_target"`` (an NGSIM file's rounded, smoothed, noisy
+positions could decide them the other way; modelling choice)."""
 MAX_TIME = 90.0
 """Time limit of a simulated case; a host that has not merged by then is ``"no_merge"`` [s]."""
 
@@ -218,9 +235,10 @@ def _place_vehicles(
     # target: behind the host's rear by rel0 (negative = alongside / ahead)
     v[1] = vt * u[2]
     x[1] = x[0] - lr[0] - u[3]
-    # front, and two more ahead of it
+    # front, and two more ahead of it; the front starts ahead of the host (its rear at least at
+    # the host's front), so that the target, not the front, is the vehicle the host meets
     v[2] = vt * u[4]
-    x[2] = x[1] + lr[2] + s_eq(1, v[1]) * u[5]
+    x[2] = maximum(x[1] + lr[2] + s_eq(1, v[1]) * u[5], x[0] + lr[2])
     k = 6
     for i in (3, 4):
         v[i] = vt * u[k]
@@ -592,8 +610,9 @@ def _follow_generic(
     lo = (follow - 1) * w + INTRUDE
     hi = follow * w - INTRUDE
     occ = ((y + hw)[:, None, :] > lo[:, :, None]) & ((y - hw)[:, None, :] < hi[:, :, None])
-    # a host that has started its lane change is seen in the merge lane (its signal is on)
-    occ[:, :, HOST] |= (mode >= _CHANGING)[:, None] & (follow == road.merge_lane)
+    # a host changing lanes is seen in the merge lane once its body is over the line
+    over = (mode >= _CHANGING) & (y[:, HOST] - hw[:, HOST] < road.merge_edge)
+    occ[:, :, HOST] |= over[:, None] & (follow == road.merge_lane)
     cand = occ & (x[:, None, :] > x[:, :, None]) & pres[:, None, :]
     cand[:, np.arange(V), np.arange(V)] = False
     gapm = np.where(cand, (x - ln)[:, None, :] - x[:, :, None], np.inf)
@@ -629,7 +648,9 @@ def _follow_fixed(
     lanes = params.lane_numbers
     occ = ((yh + hwh)[:, None] > (lanes - 1) * road.lane_width + INTRUDE) & (
         (yh - hwh)[:, None] < lanes * road.lane_width - INTRUDE)
-    occ[:, -1] |= mode >= _CHANGING
+    # a host changing lanes counts in the merge lane once its body is over the line (not while
+    # it is still on the ramp)
+    occ[:, -1] |= (mode >= _CHANGING) & (yh - hwh < road.merge_edge)
     ahead = occ.take(vf).reshape(shape) & (xh[:, None] > x)
     g_h = np.where(ahead, (xh - ln[:, HOST])[:, None] - x, np.inf)
     use_h = g_h < gap
@@ -864,27 +885,75 @@ def fused_kernels() -> Any:
     return _KERNELS
 
 
+_DRIVER_FIELDS = frozenset(f.name for f in fields(DriverParams))
+_PARAM_FIELDS = frozenset(f.name for f in fields(SimParams))
+
+
+def _param_field(params: SimParams, name: str) -> Any:
+    """Parameter ``name`` of ``params``: a :class:`DriverParams` field, else a :class:`SimParams`
+    attribute."""
+    return getattr(params.drivers, name) if name in _DRIVER_FIELDS else getattr(params, name)
+
+
 def kernel_args(params: SimParams) -> tuple[Any, ...]:
-    """The constant kernel arguments of ``params`` (``pf, pb, pi, pl, om, lanes, consts``;
-    computed once per params object)."""
+    """The constant kernel arguments of ``params`` (``pf, pb, pi, pl, om, lanes, consts``, the
+    rows in the order of :data:`merge_env.sim.kernels.VEHICLE_PARAMS`, ``SCENARIO_PARAMS``,
+    ``INDEX_PARAMS``, ``LANE_PARAMS``; computed once per params object)."""
     cached = params.__dict__.get("_kargs")
     if cached is None:
-        d = params.drivers
         B, V = params.home_center.shape
         L = len(params.road.main_lanes)
         f64 = np.float64
-        pf = np.stack([np.broadcast_to(np.asarray(z, f64), (B, V))
-                       for z in (d.v0, d.T, d.a, d.b, d.s0, params.home_center)])
-        pb = np.stack([np.asarray(z, f64).reshape(B) for z in (
-            d.crit_lead, d.crit_lag, d.lc_dur, d.nudge, d.host_desired, d.patience, d.courtesy)])
-        pi = np.stack([np.asarray(params.leader0, np.int64).reshape(B, V),
-                       np.clip(params.lane_idx, 0, L - 1).astype(np.int64).reshape(B, V)])
-        pl = np.stack([np.asarray(z, f64).reshape(B, L)
-                       for z in (params.vl_x0, d.lane_speed, params.cos_phase0)])
+        pf = np.stack([np.broadcast_to(np.asarray(_param_field(params, n), f64), (B, V))
+                       for n in VEHICLE_PARAMS])
+        pb = np.stack([np.asarray(_param_field(params, n), f64).reshape(B) for n in SCENARIO_PARAMS])
+        index = {"leader0": np.asarray(params.leader0, np.int64).reshape(B, V),
+                 "lane_idx": np.clip(params.lane_idx, 0, L - 1).astype(np.int64).reshape(B, V)}
+        pi = np.stack([index[n] for n in INDEX_PARAMS])
+        pl = np.stack([np.asarray(_param_field(params, n), f64).reshape(B, L) for n in LANE_PARAMS])
         om = np.ascontiguousarray(np.asarray(params.wave_omega, f64).reshape(B))
         cached = (pf, pb, pi, pl, om, np.ascontiguousarray(params.lane_numbers, f64), kernel_consts(params))
         object.__setattr__(params, "_kargs", cached)
     return cached
+
+
+def params_from_blocks(params: SimParams, pf: NDArray[np.float64], pb: NDArray[np.float64],
+                       pl: NDArray[np.float64], pi: NDArray[np.int64], **extra: Any) -> SimParams:
+    """``params`` with its kernel-read parameters taken from the packed blocks of
+    :func:`kernel_args` (as views of them); ``extra``: further :class:`DriverParams` or
+    :class:`SimParams` fields to set (they win). Derived fields are recomputed."""
+    dkw: dict[str, Any] = {}
+    pkw: dict[str, Any] = {}
+    for names, blk in ((VEHICLE_PARAMS, pf), (SCENARIO_PARAMS, pb), (LANE_PARAMS, pl)):
+        for k, name in enumerate(names):
+            if name in _DRIVER_FIELDS:
+                dkw[name] = blk[k]
+            elif name in _PARAM_FIELDS:
+                pkw[name] = blk[k]  # else derived (cos_phase0)
+    if params.leader0 is not None:
+        pkw["leader0"] = pi[INDEX_PARAMS.index("leader0")]
+    for name, val in extra.items():
+        (dkw if name in _DRIVER_FIELDS else pkw)[name] = val
+    return replace(params, drivers=replace(params.drivers, **dkw), **pkw)
+
+
+def state_blocks(ds: DriverState) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int8]]:
+    """The driver state packed for the kernels: ``(dflt, dint, dsmall)`` with the rows of
+    :data:`merge_env.sim.kernels.STATE_FLOAT`, ``STATE_INT``, ``STATE_SMALL``."""
+    return (np.stack([getattr(ds, n) for n in STATE_FLOAT]).astype(np.float64, copy=False),
+            np.stack([getattr(ds, n) for n in STATE_INT]).astype(np.int64, copy=False),
+            np.stack([getattr(ds, n) for n in STATE_SMALL]).astype(np.int8, copy=False))
+
+
+_STATE_ROWS = tuple((n, j, k) for j, names in enumerate((STATE_FLOAT, STATE_INT, STATE_SMALL))
+                    for k, n in enumerate(names))
+
+
+def drivers_from_blocks(dflt: NDArray[np.float64], dint: NDArray[np.int64], dsmall: NDArray[np.int8],
+                        forced: NDArray[np.bool_]) -> DriverState:
+    """The :class:`DriverState` whose fields are the rows of the packed blocks (views)."""
+    blocks = (dflt, dint, dsmall)
+    return DriverState(forced=forced, **{n: blocks[j][k] for n, j, k in _STATE_ROWS})
 
 
 def kernel_consts(params: SimParams) -> NDArray[np.float64]:
@@ -905,6 +974,17 @@ def _use_kernel(params: SimParams, override: Override | None) -> bool:
     )
 
 
+def _override_pair(mask: Any, values: Any, names: tuple[str, str], B: int, V: int, width: int
+                   ) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+    """An override's mask ``(B, V)`` and values ``(B, V, width)`` as contiguous arrays, checked."""
+    m = np.ascontiguousarray(mask, dtype=np.bool_)
+    a = np.ascontiguousarray(values, dtype=np.float64)
+    if m.shape != (B, V) or a.shape != (B, V, width):
+        raise ValueError(f"sim_step.override: expected {names[0]} {(B, V)} and {names[1]} {(B, V, width)}, "
+                         f"got {m.shape} and {a.shape}")
+    return m, a
+
+
 def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
                      override: Override | None) -> SimState:
     """:func:`sim_step` through the fused numba kernel (bit-identical to the numpy path)."""
@@ -915,20 +995,12 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
         raise ValueError(f"sim_step.eps: expected shape ({B}, {N_NOISE}), got {eps.shape}")
     pf, pb, pi, pl, om, lanes, const = kernel_args(params)
     if override is not None and override.act_mask is not None:
-        mask = np.ascontiguousarray(override.act_mask, dtype=np.bool_)
-        act = np.ascontiguousarray(override.actions, dtype=np.float64)
-        if mask.shape != (B, V) or act.shape != (B, V, 2):
-            raise ValueError(f"sim_step.override: expected act_mask {(B, V)} and actions {(B, V, 2)}, "
-                             f"got {mask.shape} and {act.shape}")
+        mask, act = _override_pair(override.act_mask, override.actions, ("act_mask", "actions"), B, V, 2)
         use, ext = True, bool(mask[:, HOST].all())
     else:
         mask, act, use, ext = _NO_MASK, _NO_ACT, False, False
     if override is not None and override.kin_mask is not None:
-        kmask = np.ascontiguousarray(override.kin_mask, dtype=np.bool_)
-        kin_o = np.ascontiguousarray(override.kin, dtype=np.float64)
-        if kmask.shape != (B, V) or kin_o.shape != (B, V, 5):
-            raise ValueError(f"sim_step.override: expected kin_mask {(B, V)} and kin {(B, V, 5)}, "
-                             f"got {kmask.shape} and {kin_o.shape}")
+        kmask, kin_o = _override_pair(override.kin_mask, override.kin, ("kin_mask", "kin"), B, V, 5)
         use_kin = True
         ext = ext or bool(kmask[:, HOST].all())
     else:
@@ -941,10 +1013,7 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
         kin = np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy]).astype(np.float64, copy=False)
     dblk = ds.__dict__.get("_blk")
     if dblk is None:
-        dblk = (np.stack([ds.lc_t0, ds.lc_y0, ds.lc_dur, ds.noise]).astype(np.float64, copy=False),
-                np.stack([ds.n_changes, ds.pass_steps, ds.standoff_steps, ds.interaction_step,
-                          ds.merge_step]).astype(np.int64, copy=False),
-                np.stack([ds.host_mode, ds.decision]).astype(np.int8, copy=False))
+        dblk = state_blocks(ds)
     t_n, kin_n, dflt, dint, dsm, forced, bad = fused_kernels().sim_step_kernel(
         sc.t, kin, sc.length, sc.width, sc.present, dblk[0], dblk[1], dblk[2],
         np.asarray(ds.forced, np.bool_), pf, pb, pi, lanes, pl, om, np.cos(ph), np.sin(ph),
@@ -962,11 +1031,7 @@ def _sim_step_kernel(sim: SimState, params: SimParams, eps: NDArray[np.float64],
     scene = SceneState(t=t_n, x=x, y=y, v=v, a=a, vy=vy, length=sc.length, width=sc.width,
                        present=present)
     object.__setattr__(scene, "_blk", kin_n)
-    drivers = DriverState(
-        host_mode=dsm[0], lc_t0=dflt[0], lc_y0=dflt[1], lc_dur=dflt[2], forced=forced,
-        decision=dsm[1], n_changes=dint[0], noise=dflt[3], pass_steps=dint[1],
-        standoff_steps=dint[2], interaction_step=dint[3], merge_step=dint[4],
-    )
+    drivers = drivers_from_blocks(dflt, dint, dsm, forced)
     object.__setattr__(drivers, "_blk", (dflt, dint, dsm))
     return SimState(scene, drivers)
 
@@ -1003,14 +1068,10 @@ def sim_step(
     return _sim_step_numpy(sim, params, eps, override, rng)
 
 
-def _sim_step_numpy(
-    sim: SimState,
-    params: SimParams,
-    eps: NDArray[np.float64],
-    override: Override | None = None,
-    rng: np.random.Generator | None = None,
-) -> SimState:
-    """The numpy reference of :func:`sim_step` (any layout, kinematic overrides, noise)."""
+def _sim_step_numpy(sim: SimState, params: SimParams, eps: NDArray[np.float64], override: Override | None,
+                    rng: np.random.Generator | None) -> SimState:
+    """The numpy reference of :func:`sim_step` (any layout, kinematic overrides, noise; same
+    arguments)."""
     ext = False
     if override is not None:
         for m in (override.act_mask, override.kin_mask):
@@ -1096,34 +1157,45 @@ def _track(vid: int, frames: NDArray[np.int64], kin: NDArray[np.float64], length
 def _build_case(
     b: int, traj: NDArray[np.float64], end: int, ds: DriverState, params: SimParams,
     sim0: SimState, preset_name: str,
-) -> Case:
+) -> tuple[Case | None, str]:
+    """The case of scenario ``b`` with its roles chosen by :func:`merge_env.targets.merge_roles`
+    (the definition the extractor uses), or ``(None, skip reason)`` when that finds none."""
     road = params.road
     kin = traj[b, : end + 1]  # (S, V, 4)
     frames = np.arange(end + 1, dtype=np.int64)
     sc = sim0.scene
     lanes = road.lane_of(kin[:, :, 0], kin[:, :, 1]).astype(np.int16)  # (S, V), one call
+    merge_frame = int(ds.merge_step[0])
+    roles = merge_roles(kin[:, :, 0], kin[:, :, 2], lanes, sc.length[b], HOST, merge_frame,
+                        ramp_lanes=(road.ramp_lane,), merge_lane=road.merge_lane, gore=road.gore,
+                        dt=params.time.dt)
+    if roles.reason is not None:
+        return None, roles.reason
+    if roles.slack < ROLE_SLACK:
+        return None, "ambiguous_target"
     tracks = [
         _track(i, frames, kin[:, i], float(sc.length[b, i]), float(sc.width[b, i]), road,
                lanes[:, i])
         for i in range(sc.n_vehicles)
     ]
-    merge_frame = int(ds.merge_step[0])
-    inter = int(ds.interaction_step[0])
+    target, front = roles.target, roles.front
+    inter = int(ds.interaction_step[0]) if target == TARGET else roles.interaction_start
     inter = merge_frame if inter < 0 or inter > merge_frame else inter
-    outcome = Outcome.YIELD if kin[-1, TARGET, 0] < kin[-1, HOST, 0] else Outcome.PASS
     seed = int(params.seeds[b])
     meta: dict[str, Any] = {
         "seed": seed, "preset": preset_name, "road": road.name,
         "standoff": bool(ds.standoff_steps[0] >= 10), "standoff_steps": int(ds.standoff_steps[0]),
         "decision_changes": int(ds.n_changes[0]), "forced_merge": bool(ds.forced[0]),
         "final_decision": TargetDecision(int(ds.decision[0])).name.lower(),
+        "target_slot": int(target), "front_slot": int(front),
     }
     meta.update({f"param_{k}": v for k, v in params.drivers.scenario_dict(b).items()})
+    others = tuple(tracks[i] for i in range(sc.n_vehicles) if i not in (HOST, target, front))
     return Case(
-        case_id=f"sim/{preset_name}/s{seed}", host=tracks[0], target=tracks[1], front=tracks[2],
-        merge_frame=merge_frame, interaction_start=inter, outcome=outcome,
-        others=tuple(tracks[3:]), dt=params.time.dt, source="simulator", meta=meta,
-    )
+        case_id=f"sim/{preset_name}/s{seed}", host=tracks[HOST], target=tracks[target],
+        front=tracks[front], merge_frame=merge_frame, interaction_start=inter,
+        outcome=roles.outcome, others=others, dt=params.time.dt, source="simulator", meta=meta,
+    ), "ok"
 
 
 def simulate_cases(
@@ -1145,7 +1217,10 @@ def simulate_cases(
 
     Returns:
         ``(cases, counts)``: the successful cases in seed order and a count per outcome reason
-        (``"ok"``, ``"no_merge"``, ``"collision"``, ``"ramp_end"``).
+        (``"ok"``, ``"no_merge"``, ``"collision"``, ``"ramp_end"``, and the skip reasons of
+        :func:`merge_env.targets.merge_roles` for merges without a target by its definition, and
+        ``"ambiguous_target"`` for merges whose roles it decides by less than
+        :data:`ROLE_SLACK`).
     """
     pr = get_preset(preset)
     seeds_arr = np.asarray(seeds, dtype=np.int64).reshape(-1)
@@ -1158,9 +1233,12 @@ def simulate_cases(
         sim0, params, eps = sample_scenarios(chunk, pr, road, time, n_steps=max_steps)
         traj, end, reason, snaps, _ = _roll(sim0, params, eps, max_steps, post)
         for b in range(chunk.size):
-            counts[reason[b]] = counts.get(reason[b], 0) + 1
-            if reason[b] == "ok":
-                cases.append(_build_case(b, traj, int(end[b]), snaps[b], params, sim0, pr.name))
+            why = reason[b]
+            if why == "ok":
+                case, why = _build_case(b, traj, int(end[b]), snaps[b], params, sim0, pr.name)
+                if case is not None:
+                    cases.append(case)
+            counts[why] = counts.get(why, 0) + 1
     return cases, counts
 
 
@@ -1173,7 +1251,9 @@ def simulate_case(
     """Simulate one interactive merge: ``(case, "ok")`` or ``(None, reason)``.
 
     Reasons: ``"no_merge"`` (time limit), ``"collision"`` (two model vehicles collided),
-    ``"ramp_end"`` (host left the road / ran out of ramp). Deterministic in ``seed``.
+    ``"ramp_end"`` (host left the road / ran out of ramp), or a skip reason of
+    :func:`merge_env.targets.merge_roles` (``"no_interaction"`` ...: the merge has no target by
+    the extraction definition) or ``"ambiguous_target"``. Deterministic in ``seed``.
     """
     cases, counts = simulate_cases([int(seed)], preset, road, time)
     if cases:

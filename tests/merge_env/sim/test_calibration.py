@@ -95,9 +95,9 @@ def test_cli_writes_a_preset_that_simulate_accepts(tmp_path, capsys):
     sim = tmp_path / "sim"
     assert main(["simulate", "--cases", "3", "--out", str(sim), "--preset-file", str(out),
                  "--workers", "1", "--no-progress"]) == 0
-    from merge_env.data.synthetic import read_generated
+    from merge_env.data.cases import read_cases
 
-    cases = read_generated(sim)
+    cases = read_cases(sim)
     assert len(cases) == 3
     assert cases[0].meta["param_traffic_speed"] >= preset.traffic_speed[2] - 1e-9
 
