@@ -38,6 +38,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from IPython.display import Image, display
 
 FAST = os.environ.get("MERGEBENCH_NB_FAST") == "1"
 N_CASES = 16 if FAST else 60
@@ -65,12 +66,13 @@ for tr, name, col in [(case.host, "host (merging)", "tab:red"), (case.target, "t
     ax.plot(t, tr.x, color=col, label=name)
 ax.axvline((case.merge_frame - case.first_frame) * case.dt, color="k", ls=":", label="merge frame")
 ax.set_xlabel("time [s]"); ax.set_ylabel("longitudinal position x [m]"); ax.legend()
-fig.savefig(OUT / "case_xt.png", dpi=90); plt.close(fig)
+fig.savefig(OUT / "case_xt.png", dpi=90); display(fig); plt.close(fig)
 print("saved", OUT / "case_xt.png")""")
 
 code("""from merge_env.envs.render import case_frames, render_episode_gif
 
 gif = render_episode_gif(case, OUT / "case.gif", road=road, step=5 if FAST else 2)
+display(Image(filename=str(gif)))
 frame = case_frames(case, road, step=10_000)[0]
 print("rendered", gif.name, "| first frame shape:", frame.shape)""")
 
@@ -113,12 +115,12 @@ code("""from eval.plots import plot_probability_vs_criticality, plot_reliability
 
 i = int(np.argmax(test.gt <= 1)) if np.any(test.gt <= 1) else 0
 fig = plot_xt(test, i, probs={n: m.predict_proba(test.queries.subset([i]))[0] for n, m in models.items()})
-fig.savefig(OUT / "xt_sample.png", dpi=90); plt.close(fig)
+fig.savefig(OUT / "xt_sample.png", dpi=90); display(fig); plt.close(fig)
 fig = plot_probability_vs_criticality(models["irl"].predict_proba(test.queries), test.gt,
                                       test.queries.criticality, title="irl")
-fig.savefig(OUT / "criticality_irl.png", dpi=90); plt.close(fig)
+fig.savefig(OUT / "criticality_irl.png", dpi=90); display(fig); plt.close(fig)
 fig = plot_reliability({n: m.predict_proba(test.queries) for n, m in models.items()}, test.gt)
-fig.savefig(OUT / "reliability.png", dpi=90); plt.close(fig)
+fig.savefig(OUT / "reliability.png", dpi=90); display(fig); plt.close(fig)
 print("plots:", sorted(p.name for p in OUT.glob("*.png")))""")
 
 md("""## 5. What if the host takes this plan?
