@@ -8,9 +8,17 @@ the ``M`` reaction patterns. Predictors follow scikit-learn's estimator habits:
 - ``fit(train: SampleBatch) -> self`` learns state kept in attributes with a trailing underscore;
 - ``predict_proba(queries: QueryBatch) -> (N, M)`` rows are non-negative and sum to 1;
 - using a predictor before ``fit`` raises :class:`NotFittedError`;
-- ``save(path)`` / ``load(path)`` use a ``.npz`` archive read with ``allow_pickle=False`` (it
-  cannot execute code), holding a JSON header with the model kind, the format version, the
-  hyperparameters and the pattern set the model was trained for.
+- ``save(path)`` / ``load(path)`` use a ``.npz`` archive (written to exactly ``path``) holding a
+  JSON header with the model kind, the format version, the hyperparameters and the pattern set
+  the model was trained for, and one ``.npy`` member per learned array.
+
+Model files are untrusted input. :meth:`ReactionPredictor.load` checks them against their
+header before anything is used: the archive's directory first (member names, declared sizes,
+bounded by :data:`MAX_HEADER_BYTES` / :data:`MAX_MODEL_BYTES` before any decompression), then
+the header (a JSON object with the expected keys and types), then each member's ``.npy`` header
+against the shape and dtype the predictor expects (:meth:`ReactionPredictor._state_spec`), and
+last its values (finite, positive or on the simplex where the model needs it). Nothing is
+unpickled. Every problem raises :class:`ModelFileError` naming the file.
 
 Subclasses implement :meth:`ReactionPredictor._fit`, :meth:`ReactionPredictor._predict_log_scores`
 and the two state hooks :meth:`ReactionPredictor._get_state` / :meth:`ReactionPredictor._set_state`.
@@ -20,9 +28,13 @@ from __future__ import annotations
 
 import inspect
 import json
+import math
 import os
+import struct
 import zipfile
+import zlib
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -35,18 +47,42 @@ from merge_env.samples import QueryBatch, SampleBatch
 
 __all__ = [
     "FORMAT_VERSION",
+    "MAX_HEADER_BYTES",
+    "MAX_MODEL_BYTES",
+    "ArraySpec",
     "ModelFileError",
     "NotFittedError",
     "PatternMismatchError",
     "ReactionPredictor",
     "fit_temperature",
+    "header_number",
+    "positive_number",
     "read_model_file",
+    "read_model_header",
 ]
 
 FORMAT_VERSION = 1
 """Version of the model-file layout written by :meth:`ReactionPredictor.save`."""
 
+MAX_HEADER_BYTES = 1 << 20
+"""Largest JSON header accepted [bytes] (a real one is a few kB)."""
+
+MAX_MODEL_BYTES = 1 << 28
+"""Largest total uncompressed size of a model file's members accepted [bytes], checked from
+the archive's directory before anything is decompressed."""
+
 _META_KEY = "__meta__"
+_MAX_MEMBERS = 10_000
+_FLOAT_DTYPES = (np.dtype("<f4"), np.dtype("<f8"))
+_HEADER_TYPES: dict[str, tuple[type, ...]] = {
+    "kind": (str,), "format_version": (int,), "params": (dict,), "pattern_names": (list,),
+    "extra": (dict,), "class": (str,),
+}  # fmt: skip
+# what a damaged archive or .npy header can raise while being read (converted to ModelFileError)
+_READ_ERRORS = (
+    OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError,
+    RuntimeError, struct.error, SyntaxError, TypeError, KeyError, MemoryError, OverflowError,
+)  # fmt: skip
 
 
 class NotFittedError(ValueError, AttributeError):
@@ -69,43 +105,247 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"hyperparameter of type {type(obj).__name__} is not JSON serialisable")
 
 
+@dataclass(frozen=True)
+class ArraySpec:
+    """What one learned array of a model file must look like (see
+    :meth:`ReactionPredictor._state_spec`).
+
+    Attributes:
+        shape: the exact shape.
+        dtypes: accepted dtypes (default float32 / float64, little-endian).
+        positive: every value ``> 0`` (scales, variances).
+        nonnegative: every value ``>= 0`` (probabilities, mixing weights).
+
+    Every value must be finite.
+    """
+
+    shape: tuple[int, ...]
+    dtypes: tuple[np.dtype[Any], ...] = _FLOAT_DTYPES
+    positive: bool = False
+    nonnegative: bool = False
+
+
+def header_number(
+    value: Any, name: str, *, integer: bool = False, positive: bool = False, finite: bool = True
+) -> float:
+    """Check a number read from a JSON header (or given as a hyperparameter).
+
+    Args:
+        value: the value; ``bool`` is not a number here, and an integer must be an ``int``.
+        name: what it is, for the message.
+        integer: require an ``int``.
+        positive: require ``> 0``.
+        finite: require a finite value.
+
+    Returns:
+        ``value`` as a float.
+
+    Raises:
+        ValueError: naming ``name`` and the value.
+    """
+    ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
+    if isinstance(value, bool) or not ok_type:
+        want = "an integer" if integer else "a real number"
+        raise ValueError(f"{name}: must be {want}, got {value!r}")
+    try:
+        f = float(value)
+    except OverflowError:
+        raise ValueError(f"{name}: {value!r} is out of range") from None
+    if finite and not math.isfinite(f):
+        raise ValueError(f"{name}: must be finite, got {value!r}")
+    if positive and not f > 0:
+        raise ValueError(f"{name}: must be positive, got {value!r}")
+    return f
+
+
+def positive_number(value: Any, name: str) -> float:
+    """``value`` as a float if it is a positive, finite real number (not a bool), else
+    ``ValueError`` naming ``name`` (e.g. a temperature or a scale)."""
+    return header_number(value, name, positive=True)
+
+
+class _Archive:
+    """A model file opened for checked reading: the zip directory is checked on opening."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self.label = f"model file {str(self.path)!r}"
+        if not self.path.is_file():
+            if self.path.exists():
+                raise ModelFileError(f"{self.label} is not a file")
+            raise FileNotFoundError(f"model file {str(self.path)!r} does not exist")
+        try:
+            if not zipfile.is_zipfile(self.path):
+                raise ModelFileError(f"{self.label} is not a model file (not an .npz archive)")
+            self.zf = zipfile.ZipFile(self.path)
+            infos = self.zf.infolist()
+        except _READ_ERRORS as exc:
+            raise ModelFileError(f"{self.label} is corrupt or not a model file: {exc}") from exc
+        try:
+            self.members = self._check_directory(infos)
+        except BaseException:
+            self.zf.close()
+            raise
+
+    def _check_directory(self, infos: list[zipfile.ZipInfo]) -> dict[str, zipfile.ZipInfo]:
+        if len(infos) > _MAX_MEMBERS:
+            raise ModelFileError(f"{self.label}: {len(infos)} members, more than a model has")
+        members: dict[str, zipfile.ZipInfo] = {}
+        total = 0
+        for info in infos:
+            if not info.filename.endswith(".npy"):
+                raise ModelFileError(f"{self.label}: unexpected member {info.filename!r} (not .npy)")
+            name = info.filename[: -len(".npy")]
+            if name in members:
+                raise ModelFileError(f"{self.label}: member {info.filename!r} appears twice")
+            members[name] = info
+            total += info.file_size
+        if _META_KEY not in members:
+            raise ModelFileError(f"{self.label} has no {_META_KEY} header; not a model file")
+        if members[_META_KEY].file_size > MAX_HEADER_BYTES:
+            raise ModelFileError(
+                f"{self.label}: header of {members[_META_KEY].file_size} bytes, more than "
+                f"{MAX_HEADER_BYTES}"
+            )
+        if total > MAX_MODEL_BYTES:
+            raise ModelFileError(
+                f"{self.label}: members of {total} bytes uncompressed, more than the "
+                f"{MAX_MODEL_BYTES} bytes a model file may hold"
+            )
+        return members
+
+    def close(self) -> None:
+        self.zf.close()
+
+    def __enter__(self) -> _Archive:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def read(self, name: str, spec: ArraySpec | None = None) -> NDArray[Any]:
+        """Member ``name``, its ``.npy`` header checked against ``spec`` before its data is read
+        (without ``spec``: any non-object array), then its values."""
+        info = self.members[name]
+        what = f"{self.label}, member {name!r}"
+        try:
+            with self.zf.open(info) as fh:
+                major, _ = np.lib.format.read_magic(fh)
+                if major == 1:
+                    shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+                elif major == 2:
+                    shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+                else:
+                    raise ModelFileError(f"{what}: unsupported .npy format version {major}")
+                if dtype.hasobject:
+                    raise ModelFileError(f"{what}: holds Python objects, which model files never do")
+                if spec is not None and tuple(shape) != spec.shape:
+                    raise ModelFileError(f"{what}: shape {tuple(shape)}, expected {spec.shape}")
+                if spec is not None and dtype not in spec.dtypes:
+                    raise ModelFileError(
+                        f"{what}: dtype {dtype}, expected {' or '.join(str(d) for d in spec.dtypes)}"
+                    )
+                nbytes = math.prod(shape) * dtype.itemsize
+                if nbytes != info.file_size - fh.tell():
+                    raise ModelFileError(
+                        f"{what}: {nbytes} bytes of data declared, the archive holds "
+                        f"{info.file_size - fh.tell()}"
+                    )
+                data = fh.read(nbytes)
+        except ModelFileError:
+            raise
+        except _READ_ERRORS as exc:
+            raise ModelFileError(f"{what} is corrupt: {exc}") from exc
+        if len(data) != nbytes:
+            raise ModelFileError(f"{what} is truncated")
+        try:
+            arr = np.frombuffer(data, dtype=dtype).reshape(shape, order="F" if fortran else "C").copy()
+        except _READ_ERRORS as exc:
+            raise ModelFileError(f"{what} is corrupt: {exc}") from exc
+        if spec is not None:
+            _check_values(arr, spec, what)
+        return arr
+
+    def header(self) -> dict[str, Any]:
+        """The JSON header, checked: an object with the expected keys of the expected types."""
+        raw = self.read(_META_KEY)
+        if raw.dtype.kind != "U" or raw.shape != ():
+            raise ModelFileError(f"{self.label}: header is not a JSON string")
+        try:
+            meta = json.loads(str(raw))
+        except (ValueError, RecursionError) as exc:
+            raise ModelFileError(f"{self.label}: unreadable header: {exc}") from exc
+        if not isinstance(meta, dict):
+            raise ModelFileError(
+                f"{self.label}: header is a JSON {type(meta).__name__}, not an object; not a model file"
+            )
+        for key in ("kind", "format_version", "params", "pattern_names"):
+            if key not in meta:
+                raise ModelFileError(f"{self.label}: header lacks {key!r}")
+        meta.setdefault("extra", {})
+        for key, types in _HEADER_TYPES.items():
+            if key in meta and (not isinstance(meta[key], types) or isinstance(meta[key], bool)):
+                raise ModelFileError(
+                    f"{self.label}: header field {key!r} is {meta[key]!r}, expected "
+                    f"{' or '.join(t.__name__ for t in types)}"
+                )
+        if meta["format_version"] != FORMAT_VERSION:
+            raise ModelFileError(
+                f"{self.label}: format version {meta['format_version']!r}, this version of "
+                f"mergebench reads version {FORMAT_VERSION}"
+            )
+        names = meta["pattern_names"]
+        if not all(isinstance(n, str) for n in names) or len(set(names)) != len(names) or len(names) < 2:
+            raise ModelFileError(
+                f"{self.label}: header field 'pattern_names' must be 2 or more distinct names, "
+                f"got {names!r}"
+            )
+        return meta
+
+
+def _check_values(arr: NDArray[Any], spec: ArraySpec, what: str) -> None:
+    if arr.dtype.kind in "fc" and not np.all(np.isfinite(arr)):
+        raise ModelFileError(f"{what}: holds NaN or infinite values")
+    if spec.positive and not np.all(arr > 0):
+        raise ModelFileError(f"{what}: values must be positive, found {arr.min()!r}")
+    if spec.nonnegative and not np.all(arr >= 0):
+        raise ModelFileError(f"{what}: values must be >= 0, found {arr.min()!r}")
+
+
+def read_model_header(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The checked JSON header of a model file (no array is read).
+
+    Returns:
+        The header: ``kind`` (str), ``format_version`` (int), ``params`` (dict),
+        ``pattern_names`` (list of str), ``extra`` (dict), maybe ``class``.
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        ModelFileError: not a model file, a damaged or oversized one, or another format version.
+    """
+    with _Archive(path) as ar:
+        return ar.header()
+
+
 def read_model_file(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[str, NDArray[Any]]]:
     """Read a model file written by :meth:`ReactionPredictor.save` without executing code.
 
+    The arrays are checked only for being plain (non-object) arrays within the size bounds;
+    :meth:`ReactionPredictor.load` checks them against the model's expectations.
+
     Args:
-        path: the ``.npz`` model file.
+        path: the model file.
 
     Returns:
-        ``(meta, arrays)``: the JSON header (keys ``kind``, ``format_version``, ``params``,
-        ``pattern_names``, ``extra``) and the learned arrays.
+        ``(meta, arrays)``: the JSON header (see :func:`read_model_header`) and the arrays.
 
     Raises:
         FileNotFoundError: the file does not exist.
         ModelFileError: the file is not a readable model file or has another format version.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"model file {str(p)!r} does not exist")
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            arrays = {k: np.array(z[k]) for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise ModelFileError(f"model file {str(p)!r} is corrupt or not a model file: {exc}") from exc
-    if _META_KEY not in arrays:
-        raise ModelFileError(f"model file {str(p)!r} has no {_META_KEY} header; not a model file")
-    try:
-        meta = json.loads(str(arrays.pop(_META_KEY)))
-    except (TypeError, ValueError) as exc:
-        raise ModelFileError(f"model file {str(p)!r}: unreadable header: {exc}") from exc
-    for key in ("kind", "format_version", "params", "pattern_names"):
-        if key not in meta:
-            raise ModelFileError(f"model file {str(p)!r}: header lacks {key!r}")
-    if meta["format_version"] != FORMAT_VERSION:
-        raise ModelFileError(
-            f"model file {str(p)!r}: format version {meta['format_version']!r}, this version of "
-            f"mergebench reads version {FORMAT_VERSION}"
-        )
-    meta.setdefault("extra", {})
+    with _Archive(path) as ar:
+        meta = ar.header()
+        arrays = {name: ar.read(name) for name in ar.members if name != _META_KEY}
     return meta, arrays
 
 
@@ -267,19 +507,25 @@ class ReactionPredictor(ABC):
         """Learned state as ``(arrays, extra JSON-able values)``; override in subclasses."""
         return {}, {}
 
+    def _state_spec(self, extra: dict[str, Any]) -> dict[str, ArraySpec]:
+        """The arrays a saved model of these hyperparameters holds, with their shapes (override
+        in subclasses; ``extra`` is the header's ``extra``, for sizes recorded there). Raise
+        ``ValueError`` when ``extra`` is unusable."""
+        return {}
+
     def _set_state(self, arrays: dict[str, NDArray[Any]], extra: dict[str, Any]) -> None:  # noqa: B027
-        """Restore the learned state from :meth:`_get_state`'s output; override in subclasses."""
+        """Restore the learned state from :meth:`_get_state`'s output; override in subclasses.
+        ``arrays`` have been checked against :meth:`_state_spec`; check ``extra``'s values
+        here (``ValueError``)."""
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the fitted model to ``path`` (a ``.npz`` archive), atomically.
+        """Write the fitted model to exactly ``path`` (a ``.npz`` archive), atomically.
 
         Returns:
-            The path written (``.npz`` is appended when missing, as numpy does).
+            The path written.
         """
         self._check_fitted()
         p = Path(path)
-        if p.suffix != ".npz":
-            p = p.with_name(p.name + ".npz")
         arrays, extra = self._get_state()
         meta = {
             "kind": self.kind,
@@ -293,30 +539,45 @@ class ReactionPredictor(ABC):
         if any(v.dtype == object for v in payload.values()):
             raise TypeError(f"{type(self).__name__}: object arrays cannot be saved safely")
         payload[_META_KEY] = np.array(json.dumps(meta, default=_json_default))
-        with atomic_path(p, suffix=".npz") as tmp, open(tmp, "wb") as fh:
+        with atomic_path(p, suffix=p.suffix or ".npz") as tmp, open(tmp, "wb") as fh:
             np.savez(fh, **payload)
         return p
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> ReactionPredictor:
-        """Read a model saved by :meth:`save` (no code is executed).
+        """Read a model saved by :meth:`save` (no code is executed), checking it first: the
+        header, then each array's shape and dtype against what the hyperparameters imply
+        (before reading it), then the values.
 
         Raises:
-            ModelFileError: corrupt file, other format version, or a model of another kind.
+            FileNotFoundError: no such file.
+            ModelFileError: corrupt, oversized or inconsistent file, other format version, or a
+                model of another kind.
         """
-        meta, arrays = read_model_file(path)
-        if meta["kind"] != cls.kind:
-            raise ModelFileError(
-                f"model file {str(path)!r} holds a {meta['kind']!r} model, not {cls.kind!r}"
-            )
+        with _Archive(path) as ar:
+            meta = ar.header()
+            label = ar.label
+            if meta["kind"] != cls.kind:
+                raise ModelFileError(f"{label} holds a {meta['kind']!r} model, not {cls.kind!r}")
+            try:
+                obj = cls(**meta["params"])
+                obj._validate_params()
+                spec = obj._state_spec(meta["extra"])
+            except (KeyError, TypeError, ValueError, OverflowError) as exc:
+                raise ModelFileError(f"{label}: invalid header: {exc}") from exc
+            present = set(ar.members) - {_META_KEY}
+            missing = sorted(set(spec) - present)
+            if missing:
+                raise ModelFileError(f"{label}: lacks the member(s) {missing}")
+            unexpected = sorted(present - set(spec))
+            if unexpected:
+                raise ModelFileError(f"{label}: unexpected member(s) {unexpected[:5]}")
+            arrays = {name: ar.read(name, spec[name]) for name in spec}
         try:
-            obj = cls(**meta["params"])
             obj._set_state(arrays, meta["extra"])
-        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-            raise ModelFileError(f"model file {str(path)!r}: cannot restore the model: {exc}") from exc
-        names = tuple(str(n) for n in meta["pattern_names"])
-        if len(names) < 2:
-            raise ModelFileError(f"model file {str(path)!r}: pattern set {names} is too small")
+        except (KeyError, TypeError, ValueError, RuntimeError, OverflowError) as exc:
+            raise ModelFileError(f"{label}: cannot restore the model: {exc}") from exc
+        names = tuple(meta["pattern_names"])
         obj.pattern_names_ = names
         obj.n_patterns_ = len(names)
         return obj

@@ -19,7 +19,7 @@ from scipy.special import log_softmax
 
 from merge_env.config import Role
 from merge_env.samples import QueryBatch, SampleBatch
-from predictors.base import ReactionPredictor
+from predictors.base import ReactionPredictor, header_number, positive_number
 
 __all__ = ["ConstantVelocityPredictor", "UniformPredictor"]
 
@@ -46,7 +46,9 @@ class UniformPredictor(ReactionPredictor):
         return {}, {"n_train": self.n_train_}
 
     def _set_state(self, arrays: dict[str, NDArray[Any]], extra: dict[str, Any]) -> None:
-        self.n_train_ = int(extra["n_train"])
+        self.n_train_ = int(header_number(extra["n_train"], "n_train", integer=True))
+        if self.n_train_ < 0:
+            raise ValueError(f"n_train: must be >= 0, got {self.n_train_}")
 
 
 def _cv_rmse(queries: QueryBatch) -> NDArray[np.float64]:
@@ -75,8 +77,8 @@ class ConstantVelocityPredictor(ReactionPredictor):
         self.random_state = random_state
 
     def _validate_params(self) -> None:
-        if self.scale is not None and not (np.isfinite(self.scale) and self.scale > 0):
-            raise ValueError(f"ConstantVelocityPredictor.scale: must be positive, got {self.scale}")
+        if self.scale is not None:
+            positive_number(self.scale, "ConstantVelocityPredictor.scale")
 
     def _fit(self, train: SampleBatch) -> None:
         if self.scale is not None:
@@ -100,4 +102,4 @@ class ConstantVelocityPredictor(ReactionPredictor):
         return {}, {"scale": self.scale_}
 
     def _set_state(self, arrays: dict[str, NDArray[Any]], extra: dict[str, Any]) -> None:
-        self.scale_ = float(extra["scale"])
+        self.scale_ = positive_number(extra["scale"], "scale")

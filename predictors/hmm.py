@@ -30,8 +30,8 @@ from numpy.typing import NDArray
 from scipy.special import logsumexp
 
 from merge_env.samples import QueryBatch, SampleBatch
-from predictors.base import ReactionPredictor
-from predictors.features import joint_future_features, observation_sequences
+from predictors.base import ArraySpec, ReactionPredictor
+from predictors.features import OBSERVATION_FEATURES, joint_future_features, observation_sequences
 
 __all__ = ["HMMPredictor", "case_sequences", "forward_log_likelihood", "gmm_log_density"]
 
@@ -288,10 +288,26 @@ class HMMPredictor(ReactionPredictor):
     def _get_state(self) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
         return {k: getattr(self, k) for k in self._STATE}, {"situations": list(self.situations_)}
 
+    def _state_spec(self, extra: dict[str, Any]) -> dict[str, ArraySpec]:
+        sits = extra["situations"]
+        if not isinstance(sits, list) or not sits or len(set(sits)) != len(sits) or not set(sits) <= set(_SITUATIONS):
+            raise ValueError(f"situations: distinct names out of {_SITUATIONS}, got {sits!r}")
+        k, s, c = len(sits), int(self.n_states), int(self.n_mix)
+        d_o, d_z = len(OBSERVATION_FEATURES), 2 * len(tuple(self.future_steps)) + 4
+        return {
+            "log_prior_": ArraySpec((k,)), "obs_mean_": ArraySpec((d_o,)),
+            "obs_scale_": ArraySpec((d_o,), positive=True), "z_mean_": ArraySpec((d_z,)),
+            "z_scale_": ArraySpec((d_z,), positive=True),
+            "startprob_": ArraySpec((k, s), nonnegative=True),
+            "transmat_": ArraySpec((k, s, s), nonnegative=True),
+            "means_": ArraySpec((k, s, d_o)), "vars_": ArraySpec((k, s, d_o), positive=True),
+            "gmm_weights_": ArraySpec((k, c), nonnegative=True), "gmm_means_": ArraySpec((k, c, d_z)),
+            "gmm_prec_chol_": ArraySpec((k, c, d_z, d_z)),
+        }  # fmt: skip
+
     def _set_state(self, arrays: dict[str, NDArray[Any]], extra: dict[str, Any]) -> None:
         for k in self._STATE:
             setattr(self, k, np.asarray(arrays[k], dtype=np.float64))
-        self.situations_ = tuple(str(s) for s in extra["situations"])
-        k_ = len(self.situations_)
-        if self.log_prior_.shape != (k_,) or self.means_.shape[0] != k_ or self.gmm_means_.shape[0] != k_:
-            raise ValueError("HMM state arrays do not match the number of situations")
+        self.situations_ = tuple(extra["situations"])
+        if not np.all(np.diagonal(self.gmm_prec_chol_, axis1=-2, axis2=-1) > 0):
+            raise ValueError("gmm_prec_chol_: Cholesky factors need a positive diagonal")

@@ -29,7 +29,13 @@ from scipy.special import logsumexp
 
 from merge_env.config import Role
 from merge_env.samples import QueryBatch, SampleBatch, split_by_case
-from predictors.base import ReactionPredictor, fit_temperature
+from predictors.base import (
+    ArraySpec,
+    ReactionPredictor,
+    fit_temperature,
+    header_number,
+    positive_number,
+)
 from predictors.features import IRL_FEATURES, trajectory_features
 
 __all__ = ["IRLPredictor"]
@@ -107,10 +113,8 @@ class IRLPredictor(ReactionPredictor):
             raise ValueError(f"IRLPredictor.demonstration: one of {_DEMOS}, got {self.demonstration!r}")
         if int(self.max_iter) < 1:
             raise ValueError("IRLPredictor.max_iter: must be >= 1")
-        if self.temperature != "auto" and not (
-            isinstance(self.temperature, (int, float)) and self.temperature > 0
-        ):
-            raise ValueError(f"IRLPredictor.temperature: 'auto' or positive, got {self.temperature!r}")
+        if self.temperature != "auto":
+            positive_number(self.temperature, "IRLPredictor.temperature ('auto' or a number)")
         if not 0 < float(self.validation_fraction) < 1:
             raise ValueError("IRLPredictor.validation_fraction: must lie in (0, 1)")
 
@@ -201,12 +205,13 @@ class IRLPredictor(ReactionPredictor):
             {"n_iter": self.n_iter_, "train_nll": self.train_nll_, "temperature": self.temperature_},
         )
 
-    def _set_state(self, arrays: dict[str, NDArray[Any]], extra: dict[str, Any]) -> None:
-        theta = np.asarray(arrays["theta"], dtype=np.float64)
-        scale = np.asarray(arrays["feature_scale"], dtype=np.float64)
-        if theta.shape != (len(IRL_FEATURES),) or scale.shape != theta.shape:
-            raise ValueError(f"IRL weights of shape {theta.shape}, expected ({len(IRL_FEATURES)},)")
-        self.theta_, self.feature_scale_ = theta, scale
-        self.n_iter_, self.train_nll_ = int(extra["n_iter"]), float(extra["train_nll"])
-        self.temperature_ = float(extra["temperature"])
+    def _state_spec(self, extra: dict[str, Any]) -> dict[str, ArraySpec]:
+        d = (len(IRL_FEATURES),)
+        return {"theta": ArraySpec(d), "feature_scale": ArraySpec(d, positive=True)}
 
+    def _set_state(self, arrays: dict[str, NDArray[Any]], extra: dict[str, Any]) -> None:
+        self.theta_ = np.asarray(arrays["theta"], dtype=np.float64)
+        self.feature_scale_ = np.asarray(arrays["feature_scale"], dtype=np.float64)
+        self.n_iter_ = int(header_number(extra["n_iter"], "n_iter", integer=True))
+        self.train_nll_ = header_number(extra["train_nll"], "train_nll", finite=False)
+        self.temperature_ = positive_number(extra["temperature"], "temperature")

@@ -36,7 +36,13 @@ from numpy.typing import NDArray
 
 from merge_env.config import Role
 from merge_env.samples import QueryBatch, SampleBatch, split_by_case
-from predictors.base import ReactionPredictor, fit_temperature
+from predictors.base import (
+    ArraySpec,
+    ReactionPredictor,
+    fit_temperature,
+    header_number,
+    positive_number,
+)
 from predictors.features import (
     MDN_STATE_FEATURES,
     front_extrapolation,
@@ -235,8 +241,8 @@ class MDNPredictor(ReactionPredictor):
             raise ValueError(f"MDNPredictor.activation: one of {_ACTIVATIONS}, got {self.activation!r}")
         if not float(self.lr) > 0:
             raise ValueError(f"MDNPredictor.lr: must be positive, got {self.lr}")
-        if self.temperature != "auto" and not (isinstance(self.temperature, (int, float)) and self.temperature > 0):
-            raise ValueError(f"MDNPredictor.temperature: 'auto' or positive, got {self.temperature!r}")
+        if self.temperature != "auto":
+            positive_number(self.temperature, "MDNPredictor.temperature ('auto' or a number)")
         if not 0 < float(self.validation_fraction) < 1:
             raise ValueError("MDNPredictor.validation_fraction: must lie in (0, 1)")
 
@@ -351,20 +357,34 @@ class MDNPredictor(ReactionPredictor):
         arrays.update(x_mean=self.x_mean_, x_scale=self.x_scale_, y_mean=self.y_mean_, y_scale=self.y_scale_)
         return arrays, {"train_loss": self.train_loss_, "temperature": self.temperature_}
 
+    def _state_spec(self, extra: dict[str, Any]) -> dict[str, ArraySpec]:
+        n_in, hidden, n_nets = self._n_inputs(), [int(h) for h in self.hidden], int(self.n_nets)
+        if n_nets * 2 * (len(hidden) + 1) > 10_000:
+            raise ValueError(f"n_nets = {n_nets} and {len(hidden)} hidden layers: too many arrays")
+        widths = [n_in, *hidden, int(self.n_components) * 6]
+        f32 = (np.dtype("<f4"),)
+        spec: dict[str, ArraySpec] = {}
+        for e in range(n_nets):
+            for i in range(len(widths) - 1):  # nn.Sequential: Linear layers at even indices
+                spec[f"net.{e}.{2 * i}.weight"] = ArraySpec((widths[i + 1], widths[i]), f32)
+                spec[f"net.{e}.{2 * i}.bias"] = ArraySpec((widths[i + 1],), f32)
+        spec.update(
+            x_mean=ArraySpec((n_in,)), x_scale=ArraySpec((n_in,), positive=True),
+            y_mean=ArraySpec((2,)), y_scale=ArraySpec((2,), positive=True),
+        )  # fmt: skip
+        return spec
+
     def _set_state(self, arrays: dict[str, NDArray[Any]], extra: dict[str, Any]) -> None:
         n_nets = int(self.n_nets)
         sds: list[dict[str, NDArray[np.float32]]] = [{} for _ in range(n_nets)]
         for key, v in arrays.items():
-            if not key.startswith("net."):
-                continue
-            e, _, name = key[4:].partition(".")
-            if not e.isdigit() or int(e) >= n_nets:
-                raise ValueError(f"MDN state: unexpected array {key!r} for n_nets = {n_nets}")
-            sds[int(e)][name] = np.asarray(v, dtype=np.float32)
+            if key.startswith("net."):
+                e, _, name = key[4:].partition(".")
+                sds[int(e)][name] = np.asarray(v, dtype=np.float32)
         self.state_dicts_ = sds
         self._net_cache = None
         self._networks()  # checks names and shapes (RuntimeError on a mismatch)
         for k in ("x_mean", "x_scale", "y_mean", "y_scale"):
             setattr(self, k + "_", np.asarray(arrays[k], dtype=np.float64))
-        self.train_loss_ = float(extra["train_loss"])
-        self.temperature_ = float(extra["temperature"])
+        self.train_loss_ = header_number(extra["train_loss"], "train_loss", finite=False)
+        self.temperature_ = positive_number(extra["temperature"], "temperature")

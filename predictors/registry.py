@@ -25,7 +25,7 @@ from collections.abc import Callable
 from importlib import metadata
 from typing import Any
 
-from predictors.base import ModelFileError, ReactionPredictor, read_model_file
+from predictors.base import ModelFileError, ReactionPredictor, read_model_header
 
 __all__ = [
     "ENTRY_POINT_GROUP",
@@ -139,8 +139,7 @@ def load_model(path: str | os.PathLike[str]) -> ReactionPredictor:
         FileNotFoundError: no such file.
         ModelFileError: corrupt file, other format version, or an unknown kind.
     """
-    meta, _ = read_model_file(path)
-    kind = meta["kind"]
+    kind = read_model_header(path)["kind"]
     try:
         factory = get_factory(kind)
     except ValueError as exc:

@@ -65,8 +65,8 @@ def test_pattern_set_mismatch_is_a_clear_error(train) -> None:
 
 def test_model_file_header_and_errors(train, tmp_path) -> None:
     m = ConstantVelocityPredictor().fit(train)
-    path = m.save(tmp_path / "cv")  # .npz appended
-    assert path.name == "cv.npz"
+    path = m.save(tmp_path / "cv.model")  # exactly the path given, whatever its suffix
+    assert path == tmp_path / "cv.model" and path.is_file() and not (tmp_path / "cv.model.npz").exists()
     meta, arrays = read_model_file(path)
     assert meta["kind"] == "cv" and meta["format_version"] == FORMAT_VERSION
     assert tuple(meta["pattern_names"]) == DEFAULT_PATTERNS
@@ -113,5 +113,5 @@ def test_irl_weights_of_wrong_shape_are_rejected(train, tmp_path) -> None:
     meta, arrays = read_model_file(path)
     arrays["theta"] = np.zeros(3)
     np.savez(tmp_path / "bad.npz", __meta__=np.array(json.dumps(meta)), **arrays)
-    with pytest.raises(ModelFileError, match="cannot restore"):
+    with pytest.raises(ModelFileError, match=r"member 'theta': shape \(3,\), expected \(10,\)"):
         load_model(tmp_path / "bad.npz")
