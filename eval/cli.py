@@ -7,7 +7,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-__all__ = ["COMMANDS", "build_parser", "main"]
+__all__ = ["COMMANDS", "EXIT_INTERRUPTED", "RESUME_HINTS", "build_parser", "main"]
 
 COMMANDS: tuple[str, ...] = (
     "simulate",
@@ -19,6 +19,15 @@ COMMANDS: tuple[str, ...] = (
     "render",
 )
 """Subcommands, in the order ``--help`` lists them; each lives in ``eval.commands.<name>``."""
+
+EXIT_INTERRUPTED = 130
+"""Exit code after Ctrl-C (SIGINT), as shells report ``128 + SIGINT``."""
+
+RESUME_HINTS: dict[str, str] = {
+    "simulate": "run the same command to resume",
+    "closed-loop": "run the same command with --resume to resume",
+}
+"""What to do after an interrupted, resumable subcommand (the others leave nothing behind)."""
 
 
 def _version() -> str:
@@ -55,16 +64,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; returns the process exit code."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "_run", None):
-        parser.print_help()
-        return 0
+    """Run the CLI; returns the process exit code (2 for usage and input errors, 130 after
+    Ctrl-C, with one line and no traceback)."""
+    command = None
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        command = getattr(args, "command", None)
+        if not getattr(args, "_run", None):
+            parser.print_usage(sys.stderr)
+            print("mergebench: error: a COMMAND is required (see mergebench --help)", file=sys.stderr)
+            return 2
         return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        hint = RESUME_HINTS.get(command or "")
+        name = f"mergebench {command}" if command else "mergebench"
+        print(f"{name}: interrupted" + (f"; {hint}" if hint else ""), file=sys.stderr)
+        return EXIT_INTERRUPTED
     except (ValueError, FileNotFoundError, FileExistsError) as exc:
-        print(f"mergebench {args.command}: error: {exc}", file=sys.stderr)
+        print(f"mergebench {command}: error: {exc}", file=sys.stderr)
         return 2
 
 

@@ -59,6 +59,7 @@ from eval.decision_log import (
     label_decision,
     per_sample_cd,
     read_log,
+    resume_log,
     summarise,
     write_parquet,
 )
@@ -759,6 +760,7 @@ def run_closed_loop(
     progress: bool = True,
     run_info: dict[str, Any] | None = None,
     first_episode: int = 0,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Run every planner x predictor pair over the same episodes and write the logs.
 
@@ -773,6 +775,10 @@ def run_closed_loop(
     they complete), ``decisions.parquet``, ``episodes.parquet``, ``summary.json`` and
     ``summary.md``.
 
+    With ``resume``, an existing log in ``out_dir`` of a run with the same arguments is
+    continued (:func:`eval.decision_log.resume_log`): its completed episodes are kept, the rest
+    are run, and the outputs equal an uninterrupted run's.
+
     Returns:
         The summary (see :func:`eval.decision_log.summarise`).
     """
@@ -786,25 +792,31 @@ def run_closed_loop(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "decisions.jsonl"
-    if log_path.exists():
-        raise FileExistsError(f"{log_path} exists; choose a new --out directory")
+    if log_path.exists() and not resume:
+        raise FileExistsError(f"{log_path} exists; continue that run with --resume, or choose a new --out directory")
     if first_episode < 0:
         raise ValueError(f"run_closed_loop: first_episode must be >= 0, got {first_episode}")
     n_all = first_episode + episodes
     cases = _episode_cases(n_all, seed, cfg, data) if cfg.mode is Mode.REPLAY else None
+    run_record = {
+        "record": "run", "config": cfg.to_json(), "seed": seed, "episodes": episodes,
+        "planners": {n: p.params() for n, p in planners},
+        "predictors": [n for n, _ in predictors], **(run_info or {}),
+    }  # fmt: skip
+    appending = resume and log_path.exists()
+    done = resume_log(log_path, run_record) if appending else set()
     with DecisionLogWriter(log_path, fsync_every=cfg.fsync_every) as writer:
-        writer.write({
-            "record": "run", "config": cfg.to_json(), "seed": seed, "episodes": episodes,
-            "planners": {n: p.params() for n, p in planners},
-            "predictors": [n for n, _ in predictors], **(run_info or {}),
-        })  # fmt: skip
-        writer.sync()
+        if not appending:
+            writer.write(run_record)
+            writer.sync()
         total = len(planners) * len(predictors) * episodes
-        bar = tqdm(total=total, desc="closed-loop", disable=not progress, unit="ep")
+        bar = tqdm(total=total, initial=len(done), desc="closed-loop", disable=not progress, unit="ep")
         # episode-major order: a run stopped early still covers every pair equally
         for i in range(first_episode, n_all):
             for pl_name, planner in planners:
                 for pr_name, predictor in predictors:
+                    if (i, pl_name, pr_name) in done:
+                        continue
                     bar.set_postfix_str(f"{pl_name}/{pr_name}")
                     res = run_episode(
                         planner, predictor, seed=100_000 * int(seed) + i,

@@ -55,6 +55,7 @@ __all__ = [
     "label_decision",
     "per_sample_cd",
     "read_log",
+    "resume_log",
     "summarise",
     "write_parquet",
 ]
@@ -287,6 +288,66 @@ def read_log(path: str | os.PathLike[str]) -> LogContents:
         else:
             out.truncated = True
     return out
+
+
+def resume_log(path: str | os.PathLike[str], run_record: Mapping[str, Any]) -> set[tuple[int, str, str]]:
+    """Prepare the log of an interrupted run to be continued, and say what it completed.
+
+    The log must have been written by the same run: its first record must equal ``run_record``
+    (as written). Everything after the last ``"episode"`` record (the decisions of the episode
+    that was running when the process died, and a truncated last line) is cut off, atomically,
+    so that appending the remaining episodes gives the log an uninterrupted run writes.
+
+    Args:
+        path: the ``decisions.jsonl`` file.
+        run_record: the ``"run"`` record the continuing run would write.
+
+    Returns:
+        The completed episodes as ``(episode, planner, predictor)``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: a damaged log (naming the file and line), or one written by another run
+            (naming the settings that differ).
+    """
+    p = Path(path)
+    data = p.read_bytes()
+    expected = json.loads(json.dumps(_clean(run_record)))
+    done: set[tuple[int, str, str]] = set()
+    keep, start, line_no = 0, 0, 0
+    while True:
+        end = data.find(b"\n", start)
+        if end < 0:
+            break  # what follows the last newline was being written when the process died
+        line_no += 1
+        raw, start = data[start:end], end + 1
+        if not raw.strip():
+            continue
+        try:
+            rec = json.loads(raw.decode("utf-8"))
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ValueError(f"decision log {str(p)!r}, line {line_no}: unreadable record ({exc})") from exc
+        if not isinstance(rec, dict) or "record" not in rec:
+            raise ValueError(f"decision log {str(p)!r}, line {line_no}: not a log record")
+        if keep == 0:
+            if rec["record"] != "run":
+                raise ValueError(f"decision log {str(p)!r} does not start with a run record")
+            if rec != expected:
+                diff = sorted(k for k in {*rec, *expected} if rec.get(k) != expected.get(k))
+                raise ValueError(
+                    f"decision log {str(p)!r} was written by a run with other settings "
+                    f"({', '.join(diff)} differ); resume with the same arguments, or choose a new --out"
+                )
+            keep = start
+        elif rec["record"] == "episode":
+            done.add((int(rec["episode"]), str(rec["planner"]), str(rec["predictor"])))
+            keep = start
+    if keep == 0:
+        raise ValueError(f"decision log {str(p)!r} has no complete run record; choose a new --out")
+    if keep < len(data):
+        with atomic_path(p) as tmp:
+            tmp.write_bytes(data[:keep])
+    return done
 
 
 def _atomic(path: Path, write: Any) -> None:

@@ -122,6 +122,16 @@ def validate_inputs(
     return p, g, cr, msk
 
 
+def _finite_scale(cr: NDArray[np.float64], n: int, m: int) -> float:
+    """A power of two (exact) to multiply ``cr`` by so that its differences and their sums over
+    N samples and M patterns cannot overflow: 1.0 unless ``cr`` is huge. C and D are ratios of
+    criticality sums, so they do not depend on the scale."""
+    big = float(np.max(np.abs(cr))) if cr.size else 0.0
+    if big <= np.finfo(np.float64).max / (4.0 * m * max(n, 1)):
+        return 1.0
+    return float(np.ldexp(1.0, -int(np.frexp(big)[1])))  # max |cr| < 1 afterwards
+
+
 def brier_components(
     probs: ArrayLike,
     gt: ArrayLike,
@@ -136,7 +146,10 @@ def brier_components(
         ``(N,)`` arrays (zero where masked out): ``b = sum_j (P_j - O_j)^2``,
         ``g = (P_g - 1)^2``, ``c = sum_{Cr_j > Cr_g} (Cr_j - Cr_g) P_j^2``,
         ``d = sum_{Cr_j < Cr_g} (Cr_g - Cr_j) P_j^2``, ``s = sum_{j != g} |Cr_j - Cr_g|`` and
-        ``n = 1`` (the sample count), plus ``M`` as a 0-d array under ``m``.
+        ``n = 1`` (the sample count), plus ``M`` as a 0-d array under ``m`` and the factor
+        ``cr_scale`` (0-d) the criticalities were multiplied by: 1, unless they are so large
+        that these sums could overflow (beyond about ``1e300 / (N M)``); then a power of two,
+        which leaves every metric unchanged (``c``, ``d`` and ``s`` are in the scaled units).
     """
     if validate:
         p, g, cr, msk = validate_inputs(probs, gt, criticality, mask)
@@ -144,6 +157,9 @@ def brier_components(
         p, g, cr = (np.asarray(a) for a in (probs, gt, criticality))
         msk = np.ones(p.shape[0], bool) if mask is None else np.asarray(mask, bool)
     n, m = p.shape
+    cr_scale = _finite_scale(cr, n, m)
+    if cr_scale != 1.0:
+        cr = cr * cr_scale
     rows = np.arange(n)
     pg = p[rows, g]
     sq = p * p
@@ -165,6 +181,7 @@ def brier_components(
         "s": s * w,
         "n": w,
         "m": np.asarray(float(m)),
+        "cr_scale": np.asarray(cr_scale),
     }
 
 
@@ -207,11 +224,13 @@ def brier_decomposition(
 
     Returns:
         A dict with float aggregates ``B, G, C, D, Bc``, ``n_samples`` (unmasked count),
-        ``normalisation`` (its name), ``S`` (the global normaliser), and ``per_sample``: a dict of
+        ``normalisation`` (its name), ``S`` (the global normaliser [1/s]; ``inf`` when it is
+        beyond the float range, which leaves the other values finite), and ``per_sample``: a dict of
         ``(N,)`` arrays per metric that sum to the aggregates (0 where masked out).
 
     Raises:
-        ValueError: on invalid inputs (see :func:`validate_inputs`) or normalisation.
+        ValueError: on invalid inputs (see :func:`validate_inputs`) or normalisation, or when
+            no sample is left to score (empty input, every sample masked out).
     """
     try:
         norm = Normalisation(normalisation)
@@ -220,12 +239,19 @@ def brier_decomposition(
             f"normalisation: must be one of {[x.value for x in Normalisation]}, got {normalisation!r}"
         ) from None
     comp = brier_components(probs, gt, criticality, mask=mask)
+    if not comp["n"].sum() > 0:
+        raise ValueError(
+            "brier_decomposition: no samples to score "
+            + ("(every sample is masked out)" if comp["n"].size else "(empty input)")
+        )
     per = per_sample_metrics(comp, norm)
     out: dict[str, Any] = {k: float(per[k].sum()) for k in METRIC_NAMES}
+    with np.errstate(over="ignore"):  # S itself may lie beyond the float range
+        s_total = float(comp["s"].sum() / comp["cr_scale"])
     out.update(
         n_samples=int(comp["n"].sum()),
         normalisation=norm.value,
-        S=float(comp["s"].sum()),
+        S=s_total,
         per_sample=per,
     )
     return out

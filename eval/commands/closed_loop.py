@@ -22,7 +22,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="predictor name(s) (uniform, cv, hmm, mdn, irl, oracle, a plug-in) or saved .npz model(s)",
     )  # fmt: skip
     p.add_argument("--episodes", type=int, required=True, metavar="N", help="episodes per planner x predictor")
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory (must not hold a log)")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output directory (must not hold a log, unless --resume)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the interrupted run whose log is in --out (same arguments): its "
+                        "completed episodes are kept, the rest are run")
     p.add_argument("--mode", choices=("simulate", "replay"), default="simulate", help="default simulate")
     p.add_argument("--seed", type=int, default=0, help="seed of episodes and training (default 0)")
     p.add_argument("--preset", default="i80_congested", help="simulator preset (default i80_congested)")
@@ -39,23 +43,34 @@ def _predictor(spec: str, args: argparse.Namespace, log: Any) -> tuple[str, Any]
     from pathlib import Path
 
     from eval.closed_loop import ORACLE, train_predictor
+    from eval.commands.train import is_model_file
 
     if spec == ORACLE:
         return ORACLE, ORACLE
-    if spec.endswith(".npz") or Path(spec).is_file():
+    if is_model_file(spec, (ORACLE,)):
         from predictors.registry import load_model
 
-        model = load_model(spec)
-        return Path(spec).stem, model
+        return Path(spec).stem, load_model(spec)
     t0 = time.perf_counter()
     model = train_predictor(spec, n_cases=args.train_cases, seed=args.seed, preset=args.preset)
     log(f"trained {spec} on {args.train_cases} simulated cases in {time.perf_counter() - t0:.1f} s")
     return spec, model
 
 
+def _file_digest(path: str) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
 def run(args: argparse.Namespace) -> int:
     from eval import planners as planner_registry
-    from eval.closed_loop import ClosedLoopConfig, run_closed_loop
+    from eval.closed_loop import ORACLE, ClosedLoopConfig, run_closed_loop
+    from eval.commands.train import is_model_file
     from eval.decision_log import format_summary
 
     if args.episodes < 1:
@@ -65,12 +80,21 @@ def run(args: argparse.Namespace) -> int:
     for name in args.planner:
         kw = {"threshold": args.threshold} if (name == "risk" and args.threshold is not None) else {}
         planners.append((name, planner_registry.make(name, **kw)))
+    from pathlib import Path
+
+    log_path = Path(args.out) / "decisions.jsonl"
+    if log_path.exists() and not args.resume:  # before any training
+        raise FileExistsError(f"{log_path} exists; continue that run with --resume, or choose a new --out directory")
+    # every predictor is checked before any is trained; a resumed run verifies the model files
+    files = {spec: _file_digest(spec) for spec in args.predictor if is_model_file(spec, (ORACLE,))}
     predictors = [_predictor(spec, args, print) for spec in args.predictor]
     t0 = time.perf_counter()
+    run_info: dict[str, Any] = {"predictor_specs": list(args.predictor), "train_cases": args.train_cases}
+    if files:
+        run_info["model_sha256"] = files
     summary = run_closed_loop(
         planners, predictors, args.episodes, args.out, config=cfg, seed=args.seed,
-        data=args.data, progress=not args.no_progress,
-        run_info={"predictor_specs": list(args.predictor), "train_cases": args.train_cases},
+        data=args.data, progress=not args.no_progress, run_info=run_info, resume=args.resume,
     )  # fmt: skip
     print(format_summary(summary))
     print(f"logs in {args.out}/ ({time.perf_counter() - t0:.0f} s)")

@@ -14,11 +14,10 @@ adds the per-sample metric contributions, probabilities, ground truths and case 
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 from typing import Any
 
-from eval.commands.train import ROADS, load_samples, make_predictor, parse_params
+from eval.commands.train import ROADS, is_model_file, load_samples, make_predictor, parse_params
 
 HELP = "score predictors (names or saved models) with B, G, C, D, B_c and bootstrap CIs"
 
@@ -50,10 +49,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--road", choices=ROADS, default="i80", help="road geometry of the cases")
     p.add_argument("--per-sample", action="store_true", help="include per-sample values")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
-
-
-def _is_model_file(spec: str) -> bool:
-    return os.path.isfile(spec)
 
 
 def score(
@@ -97,7 +92,12 @@ def run(args: argparse.Namespace) -> int:
 
     progress = not args.no_progress
     specs = list(args.predictor)
-    names = [s for s in specs if not _is_model_file(s)]
+    # names, hyperparameters and model files are checked before the (slow) labelling
+    params = parse_params(args.param)
+    models = {s: load_model(s) for s in specs if is_model_file(s)}
+    names = [s for s in specs if s not in models]
+    for name in names:
+        make_predictor(name, params, args.seed)
     if args.no_split and names and args.train_data is None:
         raise ValueError(
             f"--no-split scores all of --data, so {names} cannot be trained on it; pass model "
@@ -112,15 +112,14 @@ def run(args: argparse.Namespace) -> int:
     else:
         tr, te = split_by_case(data.case_id, args.test_fraction, args.seed)
         train, test, split = data.subset(tr), data.subset(te), f"by case, test fraction {args.test_fraction}"
-    params = parse_params(args.param)
 
     results: dict[str, Any] = {}
     per_sample: dict[str, Any] = {}
     bar = tqdm(specs, desc="evaluate", disable=not progress)
     for spec in bar:
         bar.set_postfix_str(spec)
-        if _is_model_file(spec):
-            model, label, origin = load_model(spec), Path(spec).stem, "model file"
+        if spec in models:
+            model, label, origin = models[spec], Path(spec).stem, "model file"
         else:
             model = make_predictor(spec, params, args.seed).fit(train)
             label, origin = spec, f"trained on {len(train)} samples"

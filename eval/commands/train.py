@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+from pathlib import Path
 from typing import Any
 
 HELP = "train a predictor (hmm, mdn, irl, cv, uniform or a plug-in) on cases and save the model"
 
 ROADS = ("i80", "us101", "free_flow")
+
+RAW_DATA_SUFFIXES = (".txt", ".csv", ".xml")
+"""Suffixes of raw trajectory data (NGSIM text/CSV, CommonRoad XML) that ``extract`` converts."""
 
 
 def parse_params(items: list[str] | None) -> dict[str, Any]:
@@ -26,12 +31,68 @@ def parse_params(items: list[str] | None) -> dict[str, Any]:
     return out
 
 
+def is_model_file(spec: str, extra_names: tuple[str, ...] = ()) -> bool:
+    """Whether a ``--predictor`` value is a saved model file (True) or a predictor name (False).
+
+    Args:
+        spec: the value as typed.
+        extra_names: names accepted besides the registered ones (e.g. ``oracle``).
+
+    Raises:
+        FileNotFoundError: it looks like a path (a directory part or ``.npz``) that does not exist.
+        ValueError: neither a file nor a registered name (the message lists the names).
+    """
+    from predictors.registry import available
+
+    if os.path.isfile(spec):
+        return True
+    if spec in extra_names or spec in available():
+        return False
+    if os.path.isdir(spec):
+        raise ValueError(f"--predictor {spec!r} is a directory, not a model file")
+    if os.sep in spec or spec.endswith(".npz"):
+        raise FileNotFoundError(f"model file {spec!r} does not exist")
+    names = ", ".join([*available(), *extra_names])
+    raise ValueError(f"unknown predictor {spec!r}: not a model file, and not a predictor name ({names})")
+
+
+def check_params(name: str, params: dict[str, Any]) -> None:
+    """Check that predictor ``name`` takes every hyperparameter in ``params``.
+
+    Raises:
+        ValueError: unknown predictor, or a parameter it does not take (naming the valid ones).
+    """
+    import inspect
+
+    from predictors.registry import get_factory
+
+    factory = get_factory(name)
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):  # a factory without a signature: it checks its own
+        return
+    kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values()):
+        return
+    valid = [p.name for p in sig.parameters.values() if p.kind in kinds]
+    for key in params:
+        if key not in valid:
+            raise ValueError(
+                f"--param {key}: predictor {name!r} has no hyperparameter {key!r}; valid: {', '.join(valid)}"
+            )
+
+
 def make_predictor(name: str, params: dict[str, Any], seed: int | None) -> Any:
-    """A registered predictor with ``params``; ``random_state=seed`` where it takes one."""
+    """A registered predictor with ``params``; ``random_state=seed`` where it takes one.
+
+    Raises:
+        ValueError: unknown name or hyperparameter (see :func:`check_params`).
+    """
     import inspect
 
     from predictors.registry import get_factory, make
 
+    check_params(name, params)
     kw = dict(params)
     if seed is not None and "random_state" not in kw:
         try:
@@ -39,7 +100,27 @@ def make_predictor(name: str, params: dict[str, Any], seed: int | None) -> Any:
                 kw["random_state"] = seed
         except (TypeError, ValueError):
             pass
-    return make(name, **kw)
+    try:
+        return make(name, **kw)
+    except TypeError as exc:
+        raise ValueError(f"predictor {name!r}: {exc}") from exc
+
+
+def no_cases_error(data: str) -> ValueError:
+    """The error for a ``--data`` without cases, hinting at ``extract`` where it holds raw data."""
+    p = Path(data)
+    raw = sorted(f.suffix for f in p.iterdir() if f.suffix.lower() in RAW_DATA_SUFFIXES) if p.is_dir() else []
+    if p.is_file() and p.suffix.lower() in RAW_DATA_SUFFIXES:
+        raw = [p.suffix]
+    if raw:
+        kinds = ", ".join(sorted(set(raw)))
+        files = f"{str(p).rstrip(os.sep)}{os.sep}*{max(set(raw), key=raw.count)}" if p.is_dir() else data
+        return ValueError(
+            f"no cases found in {data!r}: it holds {len(raw)} raw data file(s) ({kinds}), not "
+            f"Parquet cases; convert them first with `mergebench extract {files} --out CASES_DIR`"
+        )
+    return ValueError(f"no cases found in {data!r} (expected Parquet case shards, e.g. from "
+                      "`mergebench simulate` or `mergebench extract`)")
 
 
 def load_samples(data: str, road_name: str, progress: bool) -> Any:
@@ -50,7 +131,7 @@ def load_samples(data: str, road_name: str, progress: bool) -> Any:
 
     cases = read_cases(data)
     if not cases:
-        raise ValueError(f"no cases found in {data!r}")
+        raise no_cases_error(data)
     road = getattr(RoadGeometry, road_name)()
     samples = build_samples(cases, road, progress=progress)
     if len(samples) == 0:
@@ -61,7 +142,8 @@ def load_samples(data: str, road_name: str, progress: bool) -> Any:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--predictor", required=True, metavar="NAME", help="registered predictor name")
     p.add_argument("--data", required=True, metavar="DIR", help="directory (or file) of Parquet cases")
-    p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.npz)")
+    p.add_argument("--out", required=True, metavar="MODEL",
+                   help="model file to write (an .npz archive, written to exactly this path)")
     p.add_argument(
         "--param", action="append", metavar="KEY=VALUE",
         help="hyperparameter (JSON value), repeatable, e.g. --param n_epochs=10",
@@ -77,12 +159,13 @@ def run(args: argparse.Namespace) -> int:
     from tqdm.auto import tqdm
 
     progress = not args.no_progress
+    # the name and hyperparameters are checked before the (slow) labelling
+    model = make_predictor(args.predictor, parse_params(args.param), args.seed)
     with tqdm(total=3, desc="train", disable=not progress) as bar:
         bar.set_postfix_str("samples")
         samples = load_samples(args.data, args.road, progress)
         bar.update()
         bar.set_postfix_str(f"fit {args.predictor}")
-        model = make_predictor(args.predictor, parse_params(args.param), args.seed)
         t0 = time.perf_counter()
         model.fit(samples)
         fit_s = time.perf_counter() - t0
