@@ -13,9 +13,12 @@ def test_version(capsys):
     assert capsys.readouterr().out.startswith("mergebench 0.1")
 
 
-def test_help_without_command(capsys):
-    assert main([]) == 0
-    assert "usage: mergebench" in capsys.readouterr().out
+def test_bare_command_prints_usage_and_exits_2():
+    # as typed: `mergebench` with no COMMAND is a usage error (it exited 0 before)
+    out = subprocess.run([sys.executable, "-m", "eval.cli"], capture_output=True, text=True)
+    assert out.returncode == 2
+    assert out.stderr.startswith("usage: mergebench") and "a COMMAND is required" in out.stderr
+    assert "Traceback" not in out.stderr
 
 
 def test_every_available_command_has_help():
