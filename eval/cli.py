@@ -77,13 +77,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
-        hint = RESUME_HINTS.get(command or "")
-        name = f"mergebench {command}" if command else "mergebench"
-        print(f"{name}: interrupted" + (f"; {hint}" if hint else ""), file=sys.stderr)
-        return EXIT_INTERRUPTED
+        pass  # reported below, once the traceback's frames are gone (progress bars closed)
     except (ValueError, FileNotFoundError, FileExistsError) as exc:
         print(f"mergebench {command}: error: {exc}", file=sys.stderr)
         return 2
+    hint = RESUME_HINTS.get(command or "")
+    name = f"mergebench {command}" if command else "mergebench"
+    print(f"{name}: interrupted" + (f"; {hint}" if hint else ""), file=sys.stderr)
+    return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":  # pragma: no cover

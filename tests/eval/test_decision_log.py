@@ -15,6 +15,7 @@ from eval.decision_log import (
     label_decision,
     per_sample_cd,
     read_log,
+    resume_log,
     summarise,
     write_parquet,
 )
@@ -118,3 +119,27 @@ def test_summary_rates() -> None:
     assert s["mean_C"] == pytest.approx(0.2)
     assert "| gap | uniform | 3 | 5 | 50.0% |" in format_summary(summarise(decs, eps))
     json.dumps(s)
+
+
+def test_resume_log_keeps_completed_episodes_and_cuts_the_rest(tmp_path):
+    run = {"record": "run", "seed": 1, "planners": {"gap": {}}, "predictors": ("cv",)}
+    lines = [
+        '{"record":"run","seed":1,"planners":{"gap":{}},"predictors":["cv"]}',
+        '{"record":"decision","planner":"gap","predictor":"cv","episode":0}',
+        '{"record":"episode","planner":"gap","predictor":"cv","episode":0}',
+        '{"record":"decision","planner":"gap","predictor":"cv","episode":1}',
+    ]
+    log = tmp_path / "decisions.jsonl"
+    log.write_text("\n".join(lines) + '\n{"record":"decis')  # killed while writing a line
+    assert resume_log(log, run) == {(0, "gap", "cv")}
+    assert log.read_text() == "\n".join(lines[:3]) + "\n"
+    assert resume_log(log, run) == {(0, "gap", "cv")}  # idempotent
+    with pytest.raises(ValueError, match=r"other settings \(seed differ\)"):
+        resume_log(log, {**run, "seed": 2})
+    only_run = tmp_path / "run_only.jsonl"
+    only_run.write_text(lines[0] + "\n")
+    assert resume_log(only_run, run) == set() and only_run.read_text() == lines[0] + "\n"
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text(lines[1] + "\n")
+    with pytest.raises(ValueError, match="does not start with a run record"):
+        resume_log(bad, run)

@@ -174,3 +174,32 @@ def test_property_bounds(inp, norm):
     pj = probs.copy()
     pj[np.arange(len(gt)), gt] = 0
     assert r["C"] + r["D"] <= (pj**2).max() + 1e-12
+
+
+def test_no_samples_is_an_error_not_zeros():
+    with pytest.raises(ValueError, match=r"no samples to score \(empty input\)"):
+        brier_decomposition(np.zeros((0, 4)), np.zeros(0, int), np.zeros((0, 4)))
+    with pytest.raises(ValueError, match=r"every sample is masked out"):
+        brier_decomposition(np.full((3, 4), 0.25), np.zeros(3, int), CR, mask=np.zeros(3, bool))
+
+
+@pytest.mark.parametrize("norm", ["global", "per_sample"])
+def test_huge_criticalities_stay_finite_without_warnings(norm):
+    import warnings
+
+    probs = np.array([[0.1, 0.6, 0.2, 0.1], [0.5, 0.2, 0.2, 0.1]])
+    gt = np.array([1, 3])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow warnings either
+        huge = brier_decomposition(probs, gt, CR[:2] / CR[:2].max() * 1e308, normalisation=norm)
+        ref = brier_decomposition(probs, gt, CR[:2], normalisation=norm)
+        mixed = brier_decomposition(probs, gt, np.array([[0, 1e308, -1e308, 5e307], [1e308, 0, -1e308, 1]]),
+                                    normalisation=norm)  # fmt: skip
+    for k in METRIC_NAMES:
+        # C and D are ratios of criticality differences: scaling every Cr leaves them unchanged
+        assert np.isfinite(huge[k]) and huge[k] == pytest.approx(ref[k], rel=1e-12)
+        assert np.isfinite(mixed[k])
+    assert mixed["Bc"] == pytest.approx(mixed["G"] + mixed["C"] + mixed["D"])
+    # sample 1 of `mixed`: truth 3 (Cr 1), P^2 mass on patterns 0 (Cr 1e308) and 1 (Cr 0)
+    assert mixed["C"] > 0 and mixed["D"] > 0
+    assert np.isinf(mixed["S"])  # the normaliser itself lies beyond the float range

@@ -1,0 +1,156 @@
+"""The CLI as a careful user meets it: model paths, bad names and parameters, raw data given
+where cases are expected, Ctrl-C (issue 14)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+import merge_env.prediction.labelling as labelling
+from eval import closed_loop
+from eval.cli import main
+from merge_env.data.cases import write_cases
+from merge_env.sim.simulator import simulate_cases
+
+torch.set_num_threads(1)
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def mergebench(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.run([sys.executable, "-m", "eval.cli", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cases")
+    cases, _ = simulate_cases(range(8), preset="i80_congested")
+    assert len(cases) >= 4
+    write_cases(cases, d / "cases.parquet")
+    return d
+
+
+def test_train_writes_exactly_the_out_path_and_evaluate_and_closed_loop_take_it(data_dir, tmp_path, capsys):
+    model = tmp_path / "hmm.model"
+    assert main(["train", "--predictor", "hmm", "--data", str(data_dir), "--out", str(model),
+                 "--param", "n_iter=3", "--no-progress"]) == 0  # fmt: skip
+    assert model.is_file() and not (tmp_path / "hmm.model.npz").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["hmm.model"]  # no temporary left
+    out = tmp_path / "results.json"
+    assert main(["evaluate", "--predictor", str(model), "--data", str(data_dir), "--out", str(out),
+                 "--no-split", "--bootstrap", "0", "--no-progress"]) == 0  # fmt: skip
+    res = json.loads(out.read_text())["predictors"]["hmm"]
+    assert res["origin"] == "model file" and res["kind"] == "hmm" and 0 < res["B"] < 1
+    cl = tmp_path / "cl"
+    assert main(["closed-loop", "--planner", "gap", "--predictor", str(model), "--episodes", "1",
+                 "--out", str(cl), "--no-progress"]) == 0  # fmt: skip
+    summary = json.loads((cl / "summary.json").read_text())
+    assert list(summary) == ["gap/hmm"] and summary["gap/hmm"]["n_episodes"] == 1
+    capsys.readouterr()
+
+
+def test_unknown_hyperparameter_is_a_clear_error(data_dir, tmp_path):
+    r = mergebench("train", "--predictor", "hmm", "--data", str(data_dir), "--out", "m.npz",
+                   "--param", "foo=1", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    line = r.stderr.strip().splitlines()[-1]
+    assert "--param foo: predictor 'hmm' has no hyperparameter 'foo'" in line
+    assert "n_states" in line and "random_state" in line
+    assert not (tmp_path / "m.npz").exists()
+
+
+@pytest.fixture
+def no_labelling(monkeypatch):
+    def fail(*args, **kwargs):
+        raise AssertionError("labelling started before the predictor names were checked")
+
+    monkeypatch.setattr(labelling, "build_samples", fail)
+    monkeypatch.setattr(closed_loop, "train_predictor", fail)
+
+
+def test_unknown_names_and_parameters_are_rejected_before_labelling(data_dir, tmp_path, capsys, no_labelling):
+    common = ["--data", str(data_dir), "--out", str(tmp_path / "o"), "--no-progress"]
+    assert main(["train", "--predictor", "hmmm", *common]) == 2
+    assert "unknown predictor 'hmmm'" in capsys.readouterr().err
+    assert main(["evaluate", "--predictor", "cv", "hmmm", *common]) == 2
+    err = capsys.readouterr().err
+    assert "unknown predictor 'hmmm': not a model file, and not a predictor name" in err and "irl" in err
+    assert main(["evaluate", "--predictor", "cv", "--param", "n_states=2", *common]) == 2
+    assert "--param n_states: predictor 'cv' has no hyperparameter" in capsys.readouterr().err
+    assert main(["evaluate", "--predictor", str(tmp_path / "missing.npz"), *common]) == 2
+    assert "model file" in capsys.readouterr().err
+    assert main(["closed-loop", "--planner", "gap", "--predictor", "cv", "hmmm", "--episodes", "1",
+                 "--out", str(tmp_path / "cl"), "--no-progress"]) == 2  # fmt: skip
+    assert "unknown predictor 'hmmm'" in capsys.readouterr().err
+    assert not (tmp_path / "cl").exists()
+
+
+def test_evaluate_on_raw_ngsim_text_hints_at_extract(tmp_path):
+    raw = tmp_path / "ngsim"
+    raw.mkdir()
+    row = "1 1 1 1113433136100 16.467 35.381 6042842.116 2133117.662 14.3 6.4 2 40.00 0.00 2 0 0 0.00 0.00"
+    (raw / "trajectories-0400-0415.txt").write_text(row + "\n")
+    r = mergebench("evaluate", "--predictor", "uniform", "--data", str(raw), "--out", "r.json", cwd=tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    line = r.stderr.strip().splitlines()[-1]
+    assert "no cases found" in line and "raw data file(s) (.txt)" in line
+    assert f"mergebench extract {raw}{os.sep}*.txt --out CASES_DIR" in line
+
+
+def interrupt(args: list[str], cwd: Path, ready: str) -> subprocess.CompletedProcess[str]:
+    """Run ``mergebench ARGS``, send SIGINT (as Ctrl-C does) once stderr shows ``ready``."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    p = subprocess.Popen([sys.executable, "-m", "eval.cli", *args], cwd=cwd, env=env, text=True,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    seen = ""
+    try:
+        while ready not in seen:
+            ch = p.stderr.read(1)
+            if not ch:
+                break
+            seen += ch
+        time.sleep(0.5)
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    return subprocess.CompletedProcess(p.args, p.returncode, out, seen + err)
+
+
+def test_ctrl_c_during_train_is_one_line_and_exit_130(data_dir, tmp_path):
+    r = interrupt(["train", "--predictor", "mdn", "--data", str(data_dir), "--out", "m.npz",
+                   "--param", "n_epochs=100000"], tmp_path, "fit mdn")  # fmt: skip
+    assert r.returncode == 130, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr and "KeyboardInterrupt" not in r.stderr
+    assert r.stderr.strip().splitlines()[-1] == "mergebench train: interrupted"
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing half-written
+
+
+def test_ctrl_c_during_simulate_says_how_to_resume(tmp_path):
+    r = interrupt(["simulate", "--cases", "100000", "--workers", "1", "--out", "sim"], tmp_path, "%")
+    assert r.returncode == 130, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr and "KeyboardInterrupt" not in r.stderr
+    assert r.stderr.strip().splitlines()[-1] == "mergebench simulate: interrupted; run the same command to resume"
+
+
+def test_ctrl_c_during_closed_loop_says_how_to_resume(tmp_path):
+    r = interrupt(["closed-loop", "--planner", "gap", "--predictor", "cv", "--episodes", "500",
+                   "--train-cases", "4", "--out", "cl"], tmp_path, "closed-loop:")  # fmt: skip
+    assert r.returncode == 130, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines()[-1] == (
+        "mergebench closed-loop: interrupted; run the same command with --resume to resume"
+    )
+    assert (tmp_path / "cl" / "decisions.jsonl").is_file()
