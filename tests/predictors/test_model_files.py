@@ -108,7 +108,7 @@ def test_zero_feature_scale_is_rejected(saved, tmp_path) -> None:
 def test_temperature_must_be_positive_and_finite(saved, tmp_path, kind, temperature) -> None:
     meta = header_with(saved[kind])
     meta["extra"] = {**meta["extra"], "temperature": temperature}
-    with pytest.raises(ModelFileError, match="temperature"):
+    with pytest.raises(ModelFileError, match="temperature: must be"):
         load_model(rewrite(saved[kind], tmp_path / "t.npz", meta=meta))
 
 
@@ -128,7 +128,7 @@ def test_cv_scale_must_be_positive(saved, tmp_path) -> None:
 @pytest.mark.parametrize("version", [True, 1.0, "1", None])
 def test_format_version_must_be_an_int(saved, tmp_path, version) -> None:
     out = rewrite(saved["irl"], tmp_path / "v.npz", meta=header_with(saved["irl"], format_version=version))
-    with pytest.raises(ModelFileError, match="format_version"):
+    with pytest.raises(ModelFileError, match="header field .format_version. is"):
         load_model(out)
 
 
