@@ -63,6 +63,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is in ``exc``'s chain of causes and contexts."""
+    seen: set[int] = set()
+    cur: BaseException | None = exc
+    while cur is not None and id(cur) not in seen:
+        if isinstance(cur, KeyboardInterrupt):
+            return True
+        seen.add(id(cur))
+        cur = cur.__cause__ or cur.__context__
+    return False
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the process exit code (2 for usage and input errors, 130 after
     Ctrl-C, with one line and no traceback)."""
@@ -78,6 +90,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
         pass  # reported below, once the traceback's frames are gone (progress bars closed)
+    except SystemError as exc:  # Ctrl-C inside compiled code (numba) surfaces wrapped in one
+        if not _caused_by_interrupt(exc):
+            raise
     except (ValueError, FileNotFoundError, FileExistsError) as exc:
         print(f"mergebench {command}: error: {exc}", file=sys.stderr)
         return 2
