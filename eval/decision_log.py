@@ -36,7 +36,7 @@ import enum
 import json
 import math
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -245,6 +245,23 @@ class LogContents:
         self.truncated = False
 
 
+def _complete_records(p: Path, data: bytes) -> Iterator[tuple[int, dict[str, Any]]]:
+    """``(offset just past its newline, record)`` of every newline-terminated record of the log
+    ``data`` read from ``p`` (blank lines skipped; what follows the last newline is not read)."""
+    end = 0
+    for i, raw in enumerate(data.split(b"\n")[:-1], start=1):
+        end += len(raw) + 1
+        if not raw.strip():
+            continue
+        try:
+            rec = json.loads(raw.decode("utf-8"))
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ValueError(f"decision log {str(p)!r}, line {i}: unreadable record ({exc})") from exc
+        if not isinstance(rec, dict) or "record" not in rec:
+            raise ValueError(f"decision log {str(p)!r}, line {i}: not a log record")
+        yield end, rec
+
+
 def read_log(path: str | os.PathLike[str]) -> LogContents:
     """Read a decision log, tolerating a truncated last line.
 
@@ -262,20 +279,11 @@ def read_log(path: str | os.PathLike[str]) -> LogContents:
         raise FileNotFoundError(f"decision log {str(p)!r} does not exist")
     out = LogContents()
     data = p.read_bytes()
-    lines = data.split(b"\n")
     # the writer ends every record with a newline: what follows the last one is a line that was
     # being written when the process died (kept only if it happens to be complete JSON)
-    tail = lines.pop()
+    tail = data[data.rfind(b"\n") + 1 :]
     sinks = {"run": out.runs, "decision": out.decisions, "episode": out.episodes}
-    for i, raw in enumerate(lines, start=1):
-        if not raw.strip():
-            continue
-        try:
-            rec = json.loads(raw.decode("utf-8"))
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise ValueError(f"decision log {str(p)!r}, line {i}: unreadable record ({exc})") from exc
-        if not isinstance(rec, dict) or "record" not in rec:
-            raise ValueError(f"decision log {str(p)!r}, line {i}: not a log record")
+    for _, rec in _complete_records(p, data):
         sinks.get(rec["record"], []).append(rec)
     if tail.strip():
         try:
@@ -314,21 +322,8 @@ def resume_log(path: str | os.PathLike[str], run_record: Mapping[str, Any]) -> s
     data = p.read_bytes()
     expected = json.loads(json.dumps(_clean(run_record)))
     done: set[tuple[int, str, str]] = set()
-    keep, start, line_no = 0, 0, 0
-    while True:
-        end = data.find(b"\n", start)
-        if end < 0:
-            break  # what follows the last newline was being written when the process died
-        line_no += 1
-        raw, start = data[start:end], end + 1
-        if not raw.strip():
-            continue
-        try:
-            rec = json.loads(raw.decode("utf-8"))
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise ValueError(f"decision log {str(p)!r}, line {line_no}: unreadable record ({exc})") from exc
-        if not isinstance(rec, dict) or "record" not in rec:
-            raise ValueError(f"decision log {str(p)!r}, line {line_no}: not a log record")
+    keep = 0
+    for end, rec in _complete_records(p, data):
         if keep == 0:
             if rec["record"] != "run":
                 raise ValueError(f"decision log {str(p)!r} does not start with a run record")
@@ -338,10 +333,10 @@ def resume_log(path: str | os.PathLike[str], run_record: Mapping[str, Any]) -> s
                     f"decision log {str(p)!r} was written by a run with other settings "
                     f"({', '.join(diff)} differ); resume with the same arguments, or choose a new --out"
                 )
-            keep = start
+            keep = end
         elif rec["record"] == "episode":
             done.add((int(rec["episode"]), str(rec["planner"]), str(rec["predictor"])))
-            keep = start
+            keep = end
     if keep == 0:
         raise ValueError(f"decision log {str(p)!r} has no complete run record; choose a new --out")
     if keep < len(data):

@@ -17,8 +17,6 @@ import torch
 import merge_env.prediction.labelling as labelling
 from eval import closed_loop
 from eval.cli import main
-from merge_env.data.cases import write_cases
-from merge_env.sim.simulator import simulate_cases
 
 torch.set_num_threads(1)
 
@@ -29,15 +27,6 @@ def mergebench(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     return subprocess.run([sys.executable, "-m", "eval.cli", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=300)  # fmt: skip
-
-
-@pytest.fixture(scope="module")
-def data_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("cases")
-    cases, _ = simulate_cases(range(8), preset="i80_congested")
-    assert len(cases) >= 4
-    write_cases(cases, d / "cases.parquet")
-    return d
 
 
 def test_train_writes_exactly_the_out_path_and_evaluate_and_closed_loop_take_it(data_dir, tmp_path, capsys):

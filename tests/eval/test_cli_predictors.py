@@ -9,20 +9,9 @@ import pytest
 import torch
 
 from eval.cli import main
-from merge_env.data.cases import write_cases
-from merge_env.sim.simulator import simulate_cases
 from predictors.registry import load_model
 
 torch.set_num_threads(1)
-
-
-@pytest.fixture(scope="module")
-def data_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("cases")
-    cases, _ = simulate_cases(range(8), preset="i80_congested")
-    assert len(cases) >= 4
-    write_cases(cases, d / "cases.parquet")
-    return d
 
 
 def test_train_then_evaluate(data_dir, tmp_path, capsys) -> None:

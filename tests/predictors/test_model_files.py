@@ -128,7 +128,7 @@ def test_cv_scale_must_be_positive(saved, tmp_path) -> None:
 @pytest.mark.parametrize("version", [True, 1.0, "1", None])
 def test_format_version_must_be_an_int(saved, tmp_path, version) -> None:
     out = rewrite(saved["irl"], tmp_path / "v.npz", meta=header_with(saved["irl"], format_version=version))
-    with pytest.raises(ModelFileError, match="header field .format_version. is"):
+    with pytest.raises(ModelFileError, match=r"header field 'format_version' is"):
         load_model(out)
 
 
