@@ -37,6 +37,7 @@ __all__ = ["HMMPredictor", "case_sequences", "forward_log_likelihood", "gmm_log_
 
 _SITUATIONS = ("yield", "pass")
 _LOG2PI = float(np.log(2.0 * np.pi))
+_MAX_COUNT = 2**31 - 1  # largest count hyperparameter (states, iterations, steps) accepted
 
 
 def forward_log_likelihood(
@@ -177,9 +178,10 @@ class HMMPredictor(ReactionPredictor):
 
     def _validate_params(self) -> None:
         for name in ("n_states", "n_iter", "n_mix"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"HMMPredictor.{name}: must be >= 1, got {getattr(self, name)}")
-        if len(tuple(self.future_steps)) < 1 or min(self.future_steps) < 1:
+            if not 1 <= int(getattr(self, name)) <= _MAX_COUNT:
+                raise ValueError(f"HMMPredictor.{name}: must lie in 1..{_MAX_COUNT}, got {getattr(self, name)}")
+        steps = tuple(self.future_steps)
+        if len(steps) < 1 or not all(1 <= int(s) <= _MAX_COUNT for s in steps):
             raise ValueError(f"HMMPredictor.future_steps: positive steps, got {self.future_steps}")
         for name in ("reg_covar", "min_covar"):
             if not float(getattr(self, name)) > 0:

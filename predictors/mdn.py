@@ -163,6 +163,10 @@ def _mixture_log_lik(out: Any, y: Any, n_comp: int) -> Any:
     return torch.logsumexp(comp, dim=-1)
 
 
+_MAX_COUNT = 2**31 - 1
+"""Largest count hyperparameter (components, widths, epochs, block steps ...) accepted."""
+
+
 class MDNPredictor(ReactionPredictor):
     """Mixture density network over joint (host, target) actions; P_j from prototype likelihoods.
 
@@ -233,9 +237,9 @@ class MDNPredictor(ReactionPredictor):
 
     def _validate_params(self) -> None:
         for name in ("n_components", "n_epochs", "batch_size", "block_steps", "n_nets"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"MDNPredictor.{name}: must be >= 1, got {getattr(self, name)}")
-        if not all(int(h) >= 1 for h in self.hidden):
+            if not 1 <= int(getattr(self, name)) <= _MAX_COUNT:
+                raise ValueError(f"MDNPredictor.{name}: must lie in 1..{_MAX_COUNT}, got {getattr(self, name)}")
+        if not all(1 <= int(h) <= _MAX_COUNT for h in self.hidden):
             raise ValueError(f"MDNPredictor.hidden: positive widths, got {self.hidden}")
         if self.activation not in _ACTIVATIONS:
             raise ValueError(f"MDNPredictor.activation: one of {_ACTIVATIONS}, got {self.activation!r}")

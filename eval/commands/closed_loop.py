@@ -14,8 +14,9 @@ HELP = (
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "--planner", required=True, nargs="+", metavar="NAME",
-        help="planner name(s): gap, risk, yield_gate (several run on the same episodes)",
+        "--planner", required=True, nargs="+", metavar="NAME_OR_MODULE:CLASS",
+        help="planner(s): gap, risk, yield_gate, a plug-in of the entry-point group "
+        "mergebench.planners, or module:Class (several run on the same episodes)",
     )  # fmt: skip
     p.add_argument(
         "--predictor", required=True, nargs="+", metavar="NAME_OR_MODEL",
@@ -68,6 +69,8 @@ def _file_digest(path: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from eval import planners as planner_registry
     from eval.closed_loop import ORACLE, ClosedLoopConfig, run_closed_loop
     from eval.commands.train import is_model_file
@@ -80,8 +83,6 @@ def run(args: argparse.Namespace) -> int:
     for name in args.planner:
         kw = {"threshold": args.threshold} if (name == "risk" and args.threshold is not None) else {}
         planners.append((name, planner_registry.make(name, **kw)))
-    from pathlib import Path
-
     log_path = Path(args.out) / "decisions.jsonl"
     if log_path.exists() and not args.resume:  # before any training
         raise FileExistsError(f"{log_path} exists; continue that run with --resume, or choose a new --out directory")

@@ -38,11 +38,21 @@ from numba import njit, prange
 from numpy.typing import NDArray
 
 __all__ = [
+    "EVENTS",
     "N_CONST",
+    "N_REWARD_WEIGHTS",
+    "REWARD_TERMS",
+    "event_code",
+    "event_codes",
     "events_kernel",
     "libm_trig_is_numpy",
     "observe_kernel",
     "pack_constants",
+    "pair_ttc",
+    "pair_ttc_rows",
+    "quintic",
+    "reward_row",
+    "reward_rows",
     "roll_events_kernel",
     "sim_step_kernel",
     "vector_outputs_kernel",
@@ -50,52 +60,100 @@ __all__ = [
     "vector_step_kernel_parallel",
 ]
 
-# ---------------------------------------------------------------- packed scalar constants
-K_DT = 0  # time.dt [s] (driver models)
-K_DDT = 1  # dyn.dt [s] (dynamics)
-K_W = 2  # lane width [m]
-K_MERGE = 3  # merge lane number (float)
-K_GORE = 4
-K_RAMP_END = 5
-K_STOP_X = 6
-K_RAMP_C = 7  # ramp lane centre [m]
-K_MERGE_C = 8  # merge lane centre [m]
-K_MERGE_EDGE = 9
-K_NOISE_GAIN = 10
-K_DELTA = 11
-K_BIAS = 12
-K_CGAP = 13
-K_CDV = 14
-K_CURG = 15
-K_CNUDGE = 16
-K_CSTAND = 17
-K_RHO = 18
-K_ENTER = 19
-K_SWITCH = 20
-K_URANGE = 21
-K_IGAP = 22
-K_PHEAD = 23
-K_PGAIN = 24
-K_YGAP = 25
-K_MINSP = 26
-K_NSPEED = 27
-K_FTIME = 28
-K_FMARGIN = 29
-K_FFACTOR = 30
-K_SDEC = 31
-K_SDECF = 32
-K_AMIN = 33
-K_AMAX = 34
-K_JERK = 35
-K_VYMAX = 36
-K_AYMAX = 37
-K_INTRUDE = 38
-K_COOP = 39
-K_TAPER_END = 40
-K_LEFT_EDGE = 41
-K_HORIZON = 42  # horizon steps (float)
-K_AMP = 43  # relative stop-and-go amplitude of the virtual leaders
-N_CONST = 44
+# ---------------------------------------------------------------- the kernel interface
+# Everything the kernels read is declared here once; packing (merge_env.sim.simulator.kernel_args,
+# pack_constants, the vector env's pools and buffers) and unpacking (the vector env's snapshots)
+# iterate these lists. A new driver parameter: a field of DriverParams (or SimParams), its
+# sampler, its name in one list below, and a row index where the kernel reads it.
+VEHICLE_PARAMS = ("v0", "T", "a", "b", "s0", "home_center")
+"""Rows of ``pf (n, B, V)`` float64: per-vehicle parameters (a :class:`DriverParams` field,
+else a :class:`SimParams` field)."""
+SCENARIO_PARAMS = ("crit_lead", "crit_lag", "lc_dur", "nudge", "host_desired", "patience", "courtesy")
+"""Rows of ``pb (n, B)`` float64: per-scenario driver parameters (:class:`DriverParams`)."""
+LANE_PARAMS = ("vl_x0", "lane_speed", "cos_phase0")
+"""Rows of ``pl (n, B, L)`` float64: per-main-lane parameters (``cos_phase0`` is derived by
+:class:`SimParams` from ``wave_phase``)."""
+INDEX_PARAMS = ("leader0", "lane_idx")
+"""Rows of ``pi (n, B, V)`` int64: fixed leader slot (-1: virtual leader) and clipped lane index."""
+KIN_FIELDS = ("x", "y", "v", "a", "vy")
+"""Rows of ``kin (5, B, V)`` float64 (:class:`merge_env.sim.state.SceneState`)."""
+STATE_FLOAT = ("lc_t0", "lc_y0", "lc_dur", "noise")
+"""Rows of ``dflt (n, B)`` float64 (:class:`merge_env.sim.state.DriverState`)."""
+STATE_INT = ("n_changes", "pass_steps", "standoff_steps", "interaction_step", "merge_step")
+"""Rows of ``dint (n, B)`` int64 (:class:`merge_env.sim.state.DriverState`)."""
+STATE_SMALL = ("host_mode", "decision")
+"""Rows of ``dsmall (n, B)`` int8 (:class:`merge_env.sim.state.DriverState`; ``forced`` is its
+own ``(B,)`` bool array)."""
+
+P_V0, P_T, P_A, P_B, P_S0, P_HOME = (VEHICLE_PARAMS.index(n) for n in ("v0", "T", "a", "b", "s0", "home_center"))
+S_CRIT_LEAD, S_CRIT_LAG, S_LC_DUR, S_NUDGE, S_HOST_DESIRED, S_PATIENCE, S_COURTESY = (
+    SCENARIO_PARAMS.index(n)
+    for n in ("crit_lead", "crit_lag", "lc_dur", "nudge", "host_desired", "patience", "courtesy"))
+L_VL_X0, L_SPEED, L_COS0 = (LANE_PARAMS.index(n) for n in ("vl_x0", "lane_speed", "cos_phase0"))
+I_LEADER, I_LANE = (INDEX_PARAMS.index(n) for n in ("leader0", "lane_idx"))
+D_LC_T0, D_LC_Y0, D_LC_DUR, D_NOISE = (STATE_FLOAT.index(n) for n in ("lc_t0", "lc_y0", "lc_dur", "noise"))
+D_N_CHANGES, D_PASS, D_STANDOFF, D_INTERACTION, D_MERGE = (
+    STATE_INT.index(n) for n in ("n_changes", "pass_steps", "standoff_steps", "interaction_step", "merge_step"))
+D_MODE, D_DECISION = (STATE_SMALL.index(n) for n in ("host_mode", "decision"))
+
+CONSTANTS = (
+    ("dt", "time.dt"),  # driver-model step [s]
+    ("ddt", "dyn.dt"),  # dynamics step [s]
+    ("w", "road.lane_width"),  # [m]
+    ("merge", "road.merge_lane"),  # merge lane number (float)
+    ("gore", "road.gore"),
+    ("ramp_end", "road.ramp_end"),
+    ("stop_x", "stop_x"),
+    ("ramp_c", "ramp_center"),  # ramp lane centre [m]
+    ("merge_c", "merge_center"),  # merge lane centre [m]
+    ("merge_edge", "road.merge_edge"),
+    ("noise_gain", "noise_gain"),
+    ("delta", "drivers.delta"),
+    ("bias", "preset.target.bias"),
+    ("cgap", "preset.target.c_gap"),
+    ("cdv", "preset.target.c_dv"),
+    ("curg", "preset.target.c_urgency"),
+    ("cnudge", "preset.target.c_nudge"),
+    ("cstand", "preset.target.c_standoff"),
+    ("rho", "preset.target.noise_rho"),
+    ("enter", "preset.target.enter"),
+    ("switch", "preset.target.switch"),
+    ("urange", "preset.target.urgency_range"),
+    ("igap", "preset.target.interact_gap"),
+    ("phead", "preset.target.pass_headway"),
+    ("pgain", "preset.target.pass_speed_gain"),
+    ("ygap", "preset.target.yield_gap"),
+    ("minsp", "preset.host.min_space"),
+    ("nspeed", "preset.host.nudge_speed"),
+    ("ftime", "preset.host.forced_time"),
+    ("fmargin", "preset.host.forced_margin"),
+    ("ffactor", "preset.host.forced_factor"),
+    ("sdec", "preset.host.safe_decel"),
+    ("sdecf", "preset.host.safe_decel_forced"),
+    ("amin", "dyn.a_min"),
+    ("amax", "dyn.a_max"),
+    ("jerk", "dyn.jerk_max"),
+    ("vymax", "dyn.vy_max"),
+    ("aymax", "dyn.ay_max"),
+    ("intrude", "=intrude"),  # an argument of pack_constants
+    ("coop", "=coop_decel"),  # an argument of pack_constants
+    ("taper_end", "road.taper_end"),
+    ("left_edge", "road.left_edge"),
+    ("horizon", "time.horizon_steps"),  # (float)
+    ("amp", "preset.stop_and_go"),  # relative stop-and-go amplitude of the virtual leaders
+)
+"""The packed scalar constants ``c (N_CONST,)``: ``(name, source)`` in index order; the source
+is an attribute path on :class:`merge_env.sim.simulator.SimParams` or ``=argument`` of
+:func:`pack_constants`. ``K_<NAME>`` is the index of each (the kernels read ``c[K_<NAME>]``)."""
+_K = [name for name, _ in CONSTANTS]
+(K_DT, K_DDT, K_W, K_MERGE, K_GORE, K_RAMP_END, K_STOP_X, K_RAMP_C, K_MERGE_C, K_MERGE_EDGE,
+ K_NOISE_GAIN, K_DELTA, K_BIAS, K_CGAP, K_CDV, K_CURG, K_CNUDGE, K_CSTAND, K_RHO, K_ENTER,
+ K_SWITCH, K_URANGE, K_IGAP, K_PHEAD, K_PGAIN, K_YGAP, K_MINSP, K_NSPEED, K_FTIME, K_FMARGIN,
+ K_FFACTOR, K_SDEC, K_SDECF, K_AMIN, K_AMAX, K_JERK, K_VYMAX, K_AYMAX, K_INTRUDE, K_COOP,
+ K_TAPER_END, K_LEFT_EDGE, K_HORIZON, K_AMP) = (_K.index(n) for n in _K)
+N_CONST = len(CONSTANTS)
+if any(globals().get(f"K_{n.upper()}") != k for k, n in enumerate(_K)):  # pragma: no cover
+    raise ImportError("merge_env.sim.kernels: the K_* indices do not match CONSTANTS")
 
 # plain-int copies of the enums (merge_env.sim.state)
 _APPROACH, _SEEK, _CHANGING, _MERGED = 0, 1, 2, 3
@@ -103,25 +161,18 @@ _UNDECIDED, _YIELD, _PASS = 0, 1, 2
 
 
 def pack_constants(params: Any, intrude: float, coop_decel: float) -> NDArray[np.float64]:
-    """``(N_CONST,)`` float64 scalars of a :class:`merge_env.sim.simulator.SimParams` for the kernels."""
-    road, tm, hm, dyn = params.road, params.preset.target, params.preset.host, params.dyn
+    """``(N_CONST,)`` float64 scalars of a :class:`merge_env.sim.simulator.SimParams` for the
+    kernels, in the order of :data:`CONSTANTS`."""
+    args = {"intrude": intrude, "coop_decel": coop_decel}
     c = np.zeros(N_CONST)
-    c[K_DT], c[K_DDT], c[K_W] = params.time.dt, dyn.dt, road.lane_width
-    c[K_MERGE], c[K_GORE], c[K_RAMP_END] = road.merge_lane, road.gore, road.ramp_end
-    c[K_STOP_X], c[K_RAMP_C], c[K_MERGE_C] = params.stop_x, params.ramp_center, params.merge_center
-    c[K_MERGE_EDGE], c[K_NOISE_GAIN], c[K_DELTA] = road.merge_edge, params.noise_gain, params.drivers.delta
-    c[K_BIAS], c[K_CGAP], c[K_CDV], c[K_CURG] = tm.bias, tm.c_gap, tm.c_dv, tm.c_urgency
-    c[K_CNUDGE], c[K_CSTAND], c[K_RHO] = tm.c_nudge, tm.c_standoff, tm.noise_rho
-    c[K_ENTER], c[K_SWITCH], c[K_URANGE], c[K_IGAP] = tm.enter, tm.switch, tm.urgency_range, tm.interact_gap
-    c[K_PHEAD], c[K_PGAIN], c[K_YGAP] = tm.pass_headway, tm.pass_speed_gain, tm.yield_gap
-    c[K_MINSP], c[K_NSPEED], c[K_FTIME] = hm.min_space, hm.nudge_speed, hm.forced_time
-    c[K_FMARGIN], c[K_FFACTOR], c[K_SDEC], c[K_SDECF] = (hm.forced_margin, hm.forced_factor,
-                                                          hm.safe_decel, hm.safe_decel_forced)
-    c[K_AMIN], c[K_AMAX], c[K_JERK] = dyn.a_min, dyn.a_max, dyn.jerk_max
-    c[K_VYMAX], c[K_AYMAX], c[K_INTRUDE], c[K_COOP] = dyn.vy_max, dyn.ay_max, intrude, coop_decel
-    c[K_TAPER_END], c[K_LEFT_EDGE] = road.taper_end, road.left_edge
-    c[K_HORIZON] = params.time.horizon_steps
-    c[K_AMP] = params.preset.stop_and_go
+    for k, (_, src) in enumerate(CONSTANTS):
+        if src.startswith("="):
+            c[k] = args[src[1:]]
+            continue
+        val: Any = params
+        for part in src.split("."):
+            val = getattr(val, part)
+        c[k] = val
     return c
 
 
@@ -165,6 +216,121 @@ def _ramp_width(x: float, c: NDArray[np.float64]) -> float:
     return c[K_W] * frac
 
 
+# ---------------------------------------------------------------- formulas shared with the numpy path
+# Written once here and used by both paths: the numpy path calls the compiled functions (or, for
+# :func:`quintic`, the plain-Python source on arrays). They live in this file because numba's
+# on-disk cache is invalidated only by changes to the file of the function compiled.
+EVENTS = ("", "collision", "off_road", "ramp_end", "merged")
+"""Event names by integer code (:func:`event_code`)."""
+
+REWARD_TERMS = ("progress", "comfort", "lateral", "merge", "headway", "collision", "off_road")
+"""Names of the reward terms, in the order of :func:`reward_row`."""
+
+N_REWARD_WEIGHTS = 8
+"""Length of a packed reward-weight vector (:meth:`merge_env.envs.rewards.RewardWeights.packed`)."""
+
+
+def quintic(t: Any) -> Any:
+    """Minimum-jerk blend ``10 t^3 - 15 t^4 + 6 t^5`` of ``t`` in ``[0, 1]`` (no clipping;
+    plain arithmetic, so the same source serves numpy arrays and, compiled, the kernels)."""
+    return t * t * t * (10.0 + t * (-15.0 + 6.0 * t))
+
+
+_quintic = njit(cache=True, error_model="numpy", inline="always")(quintic)
+
+
+@njit(cache=True, error_model="numpy")
+def pair_ttc(xh, yh, vh, lh, wh, xt, yt, vt, lt, wt):
+    """Host-target time to collision [s] from their front positions, lateral positions, speeds
+    and body sizes: the gap between the bodies over the closing speed while they overlap
+    laterally; 0 when the bodies overlap longitudinally, ``inf`` when not closing in or not
+    overlapping laterally."""
+    if not abs(yh - yt) < 0.5 * (wh + wt):
+        return np.inf
+    if xh > xt:
+        gap = xh - lh - xt
+        closing = vt - vh
+    else:
+        gap = xt - lt - xh
+        closing = vh - vt
+    if gap <= 0:
+        return 0.0
+    if closing > 1e-9:
+        return gap / _mx(closing, 1e-9)
+    return np.inf
+
+
+@njit(cache=True, error_model="numpy")
+def pair_ttc_rows(xh, yh, vh, lh, wh, xt, yt, vt, lt, wt):
+    """:func:`pair_ttc` of 1-D arrays (same length; ``(n,)`` float64)."""
+    n = xh.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = pair_ttc(xh[i], yh[i], vh[i], lh[i], wh[i], xt[i], yt[i], vt[i], lt[i], wt[i])
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def event_code(collided, off_road, ramp_end, merged):
+    """Episode-ending event by priority (index into :data:`EVENTS`): 1 a collision of host or
+    target, 2 the host off the road, 3 the host at the ramp end, 4 the merge completed, else 0."""
+    if collided:
+        return 1
+    if off_road:
+        return 2
+    if ramp_end:
+        return 3
+    if merged:
+        return 4
+    return 0
+
+
+@njit(cache=True, error_model="numpy")
+def event_codes(collided, off_road, ramp_end, merged):
+    """:func:`event_code` of 1-D bool arrays, ``(n,)`` int8."""
+    n = collided.shape[0]
+    out = np.empty(n, np.int8)
+    for i in range(n):
+        out[i] = event_code(collided[i], off_road[i], ramp_end[i], merged[i])
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def reward_row(dx, a, vy, merged_now, ttc, collided, bad, is_host, w):
+    """One agent's reward terms for one step, in the order of :data:`REWARD_TERMS`, and their
+    sum (from 0): ``(progress, comfort, lateral, merge, headway, collision, off_road, total)``.
+
+    ``dx``: distance travelled [m]; ``a``, ``vy``: acceleration [m/s^2] and lateral speed [m/s]
+    after the step; ``merged_now``: the host entered the merge lane this step; ``ttc``: host-target
+    time to collision [s]; ``collided``: the agent's body overlaps another; ``bad``: the host
+    left the road or ran out of ramp; ``w``: packed weights (``progress, comfort, lateral,
+    merge, headway, headway_ttc, collision, off_road``). The lateral, merge and off-road terms
+    are the host's only (0 for the target).
+    """
+    r0 = w[0] * dx
+    r1 = w[1] * (a * a)
+    r2 = w[2] * (vy * vy) if is_host else 0.0
+    r3 = w[3] * (1.0 if merged_now else 0.0) if is_host else 0.0
+    r4 = w[4] * (1.0 if ttc < w[5] else 0.0)
+    r5 = w[6] * (1.0 if collided else 0.0)
+    r6 = w[7] * (1.0 if bad else 0.0) if is_host else 0.0
+    return r0, r1, r2, r3, r4, r5, r6, 0.0 + r0 + r1 + r2 + r3 + r4 + r5 + r6
+
+
+@njit(cache=True, error_model="numpy")
+def reward_rows(dx, a, vy, merged_now, ttc, collided, bad, is_host, w):
+    """:func:`reward_row` of 1-D arrays: ``(terms (7, n), total (n,))``."""
+    n = dx.shape[0]
+    terms = np.empty((7, n))
+    total = np.empty(n)
+    for i in range(n):
+        r = reward_row(dx[i], a[i], vy[i], merged_now[i], ttc[i], collided[i], bad[i], is_host, w)
+        terms[0, i], terms[1, i], terms[2, i], terms[3, i] = r[0], r[1], r[2], r[3]
+        terms[4, i], terms[5, i], terms[6, i] = r[4], r[5], r[6]
+        total[i] = r[7]
+    return terms, total
+
+
 # ---------------------------------------------------------------- the step
 _NO_SKIP = np.zeros(0, np.bool_)
 
@@ -178,14 +344,15 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
     ``t_n ... forced_n`` (scratch ``acc, cmd_vy (V,)``, ``occ, vlx, vlv (L,)``); returns whether
     an applied action was non-finite. Rows are independent of each other."""
     x, y, v, a, vy = kin[0], kin[1], kin[2], kin[3], kin[4]
-    lc_t0, lc_y0, lc_dur, noise = dflt[0], dflt[1], dflt[2], dflt[3]
+    lc_t0, lc_y0, lc_dur, noise = dflt[D_LC_T0], dflt[D_LC_Y0], dflt[D_LC_DUR], dflt[D_NOISE]
     n_changes, pass_steps, standoff_steps, interaction_step, merge_step = (
-        dint[0], dint[1], dint[2], dint[3], dint[4])
-    host_mode, decision = dsmall[0], dsmall[1]
-    p_v0, p_T, p_a, p_b, p_s0, home_center = pf[0], pf[1], pf[2], pf[3], pf[4], pf[5]
+        dint[D_N_CHANGES], dint[D_PASS], dint[D_STANDOFF], dint[D_INTERACTION], dint[D_MERGE])
+    host_mode, decision = dsmall[D_MODE], dsmall[D_DECISION]
+    p_v0, p_T, p_a, p_b, p_s0, home_center = pf[P_V0], pf[P_T], pf[P_A], pf[P_B], pf[P_S0], pf[P_HOME]
     crit_lead, crit_lag, p_lc_dur, p_nudge, host_desired, patience, courtesy = (
-        pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6])
-    leader0, vl_idx = pi[0], pi[1]
+        pb[S_CRIT_LEAD], pb[S_CRIT_LAG], pb[S_LC_DUR], pb[S_NUDGE], pb[S_HOST_DESIRED],
+        pb[S_PATIENCE], pb[S_COURTESY])
+    leader0, vl_idx = pi[I_LEADER], pi[I_LANE]
     V = x.shape[1]
     L = lanes.shape[0]
     dt, ddt, w = c[K_DT], c[K_DDT], c[K_W]
@@ -200,8 +367,8 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
             continue
         t_sec = t[b] * dt
         for k in range(L):  # virtual leaders (simulator._sim_step_numpy's formulas)
-            vlx[k] = pl[0, b, k] + pl[1, b, k] * (t_sec + amp * (pl[2, b, k] - cph[b, k]) / om[b])
-            vlv[k] = pl[1, b, k] * (1.0 + amp * sph[b, k])
+            vlx[k] = pl[L_VL_X0, b, k] + pl[L_SPEED, b, k] * (t_sec + amp * (pl[L_COS0, b, k] - cph[b, k]) / om[b])
+            vlv[k] = pl[L_SPEED, b, k] * (1.0 + amp * sph[b, k])
         mode = host_mode[b]
         xh, yh, vh, lh = x[b, 0], y[b, 0], v[b, 0], length[b, 0]
         xt, vt, lt = x[b, 1], v[b, 1], length[b, 1]
@@ -359,8 +526,7 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
             tau_next = (t_sec + dt - lct0) / lcd
             changing = nmode == _CHANGING
             if changing:
-                tt = _mn(_mx(tau_next, 0.0), 1.0)
-                prof = tt * tt * tt * (10.0 + tt * (-15.0 + 6.0 * tt))
+                prof = _quintic(_mn(_mx(tau_next, 0.0), 1.0))
                 vy_h = (lcy0 + (y_goal - lcy0) * prof - yh) / dt
             elif nmode == _SEEK:
                 vy_h = _mn(_mx((c[K_RAMP_C] - p_nudge[b] - yh) / dt, -c[K_NSPEED]), c[K_NSPEED])
@@ -429,12 +595,12 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
         ist = interaction_step[b]
         if ist < 0 and xhn >= gore and abs(tg2) < c[K_IGAP]:
             ist = tn
-        dsmall_n[0, b], dsmall_n[1, b] = nmode, dec
-        dflt_n[0, b], dflt_n[1, b], dflt_n[2, b], dflt_n[3, b] = lct0, lcy0, lcd, nz
+        dsmall_n[D_MODE, b], dsmall_n[D_DECISION, b] = nmode, dec
+        dflt_n[D_LC_T0, b], dflt_n[D_LC_Y0, b], dflt_n[D_LC_DUR, b], dflt_n[D_NOISE, b] = lct0, lcy0, lcd, nz
         forced_n[b] = frc
-        dint_n[0, b], dint_n[1, b] = n_ch, ps
-        dint_n[2, b] = standoff_steps[b] + (1 if side else 0)
-        dint_n[3, b], dint_n[4, b] = ist, ms
+        dint_n[D_N_CHANGES, b], dint_n[D_PASS, b] = n_ch, ps
+        dint_n[D_STANDOFF, b] = standoff_steps[b] + (1 if side else 0)
+        dint_n[D_INTERACTION, b], dint_n[D_MERGE, b] = ist, ms
     return bad
 
 
@@ -472,9 +638,9 @@ def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, 
     L = lanes.shape[0]
     t_n = np.empty(B, np.int64)
     kin_n = np.empty((5, B, V))
-    dflt_n = np.empty((4, B))
-    dint_n = np.empty((5, B), np.int64)
-    dsmall_n = np.empty((2, B), np.int8)
+    dflt_n = np.empty((len(STATE_FLOAT), B))
+    dint_n = np.empty((len(STATE_INT), B), np.int64)
+    dsmall_n = np.empty((len(STATE_SMALL), B), np.int8)
     forced_n = np.empty(B, np.bool_)
     acc = np.empty(V)
     cmd_vy = np.empty(V)
@@ -589,22 +755,8 @@ def _events_rows(lo, hi, skip, x, y, v, length, width, present, c, col, offr, re
             on = ((yh - half) >= le - 1e-9) and ((yh + half) <= right + 1e-9)
             offr[b] = not on
             rend[b] = (yh >= me) and (_ramp_width(xh, c) < wh)
-        xt = x[b, 1]
-        lat = abs(yh - y[b, 1]) < 0.5 * (wh + width[b, 1])
-        if xh > xt:
-            gap = xh - length[b, 0] - xt
-            closing = v[b, 1] - v[b, 0]
-        else:
-            gap = xt - length[b, 1] - xh
-            closing = v[b, 0] - v[b, 1]
-        if not lat:
-            ttc[b] = np.inf
-        elif gap <= 0:
-            ttc[b] = 0.0
-        elif closing > 1e-9:
-            ttc[b] = gap / _mx(closing, 1e-9)
-        else:
-            ttc[b] = np.inf
+        ttc[b] = pair_ttc(xh, yh, v[b, 0], length[b, 0], wh, x[b, 1], y[b, 1], v[b, 1],
+                          length[b, 1], width[b, 1])
 
 
 @njit(cache=True, error_model="numpy")
@@ -660,7 +812,7 @@ def roll_events_kernel(x, y, length, width, present, c):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _outputs_rows(lo, hi, skip, px, x, a, vy, t, merge_step, max_steps, c, col, offr, rend, ttc,
+def _outputs_rows(lo, hi, skip, px, x, a, vy, t, merge_step, max_steps, c, rw, col, offr, rend, ttc,
                   terms, reward, event, term, trunc):
     """Rows ``lo <= b < hi`` of :func:`vector_outputs_kernel` from the events of
     :func:`_events_rows`; rows with ``skip[b]`` (empty: none) get zeros and ``False``."""
@@ -675,35 +827,20 @@ def _outputs_rows(lo, hi, skip, px, x, a, vy, t, merge_step, max_steps, c, col, 
             term[b] = False
             trunc[b] = False
             continue
-        ah, vyh = a[b, 0], vy[b, 0]
         ms = merge_step[b]
-        col_h = col[b, 0]
-        r0 = 0.01 * (x[b, 0] - px[b, 0])
-        r1 = -0.005 * (ah * ah)
-        r2 = -0.01 * (vyh * vyh)
-        r3 = 1.0 if ms == t[b] else 0.0
-        r4 = -0.1 * (1.0 if ttc[b] < 2.0 else 0.0)
-        r5 = -10.0 * (1.0 if col_h else 0.0)
-        r6 = -10.0 * (1.0 if (offr[b] or rend[b]) else 0.0)
-        terms[0, b], terms[1, b], terms[2, b], terms[3, b] = r0, r1, r2, r3
-        terms[4, b], terms[5, b], terms[6, b] = r4, r5, r6
-        reward[b] = 0.0 + r0 + r1 + r2 + r3 + r4 + r5 + r6
-        ev = 0
-        if col_h or col[b, 1]:
-            ev = 1
-        elif offr[b]:
-            ev = 2
-        elif rend[b]:
-            ev = 3
-        elif ms >= 0 and t[b] >= ms + hz:
-            ev = 4
+        r = reward_row(x[b, 0] - px[b, 0], a[b, 0], vy[b, 0], ms == t[b], ttc[b], col[b, 0],
+                       offr[b] or rend[b], True, rw)
+        terms[0, b], terms[1, b], terms[2, b], terms[3, b] = r[0], r[1], r[2], r[3]
+        terms[4, b], terms[5, b], terms[6, b] = r[4], r[5], r[6]
+        reward[b] = r[7]
+        ev = event_code(col[b, 0] or col[b, 1], offr[b], rend[b], ms >= 0 and t[b] >= ms + hz)
         event[b] = ev
         term[b] = ev > 0
         trunc[b] = (ev == 0) and t[b] >= max_steps
 
 
 @njit(cache=True, error_model="numpy")
-def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_step, max_steps, c):
+def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_step, max_steps, c, rw):
     """Host-env outputs of every scenario after a step (:class:`merge_env.envs.vector_env.RampMergeVectorEnv`).
 
     Args:
@@ -728,7 +865,7 @@ def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_s
     event = np.zeros(B, np.int8)
     term = np.zeros(B, np.bool_)
     trunc = np.zeros(B, np.bool_)
-    _outputs_rows(0, B, _NO_SKIP, px, x, a, vy, t, merge_step, max_steps, c, col, offr, rend, ttc,
+    _outputs_rows(0, B, _NO_SKIP, px, x, a, vy, t, merge_step, max_steps, c, rw, col, offr, rend, ttc,
                   terms, reward, event, term, trunc)
     return terms, reward, event, term, trunc
 
@@ -767,20 +904,22 @@ def _vector_reset(need, src0, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, lengt
         for k in range(5):
             for i in range(V):
                 kin_n[k, b, i] = q_kin[k, s, i]
-        for k in range(4):
+        for k in range(dflt_n.shape[0]):
             dflt_n[k, b] = q_dflt[k, s]
-        for k in range(5):
+        for k in range(dint_n.shape[0]):
             dint_n[k, b] = q_dint[k, s]
-        dsm_n[0, b], dsm_n[1, b] = q_dsm[0, s], q_dsm[1, s]
+        for k in range(dsm_n.shape[0]):
+            dsm_n[k, b] = q_dsm[k, s]
         forced_n[b] = q_forced[s]
         for i in range(V):
             length[b, i], width[b, i], present[b, i] = q_len[s, i], q_wid[s, i], q_pres[s, i]
-            for k in range(6):
+            for k in range(pf.shape[0]):
                 pf[k, b, i] = q_pf[k, s, i]
-            pi[0, b, i], pi[1, b, i] = q_pi[0, s, i], q_pi[1, s, i]
-        for k in range(7):
+            for k in range(pi.shape[0]):
+                pi[k, b, i] = q_pi[k, s, i]
+        for k in range(pb.shape[0]):
             pb[k, b] = q_pb[k, s]
-        for k in range(3):
+        for k in range(pl.shape[0]):
             for i in range(L):
                 pl[k, b, i] = q_pl[k, s, i]
         om[b] = q_om[s]
@@ -792,7 +931,7 @@ def _vector_reset(need, src0, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, lengt
 
 @njit(cache=True, error_model="numpy")
 def _vector_after(lo, hi, need, px, t_n, kin_n, dint_n, length, width, present, om, ext_f,
-                  max_steps, low, high, c, col, offr, rend, ttc, terms, reward, event, term, trunc,
+                  max_steps, low, high, c, rw, col, offr, rend, ttc, terms, reward, event, term, trunc,
                   obs, ph_n, trig, cph, sph):
     """Rows ``lo <= b < hi`` after the step: events, reward terms, end flags (rows flagged in
     ``need``: zeros), observations and the next wave phase (with ``trig``, also its cosine and
@@ -800,7 +939,7 @@ def _vector_after(lo, hi, need, px, t_n, kin_n, dint_n, length, width, present, 
     L = ph_n.shape[1]
     x, y, v, a, vy = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
     _events_rows(lo, hi, need, x, y, v, length, width, present, c, col, offr, rend, ttc)
-    _outputs_rows(lo, hi, need, px, x, a, vy, t_n, dint_n[4], max_steps, c, col, offr, rend, ttc,
+    _outputs_rows(lo, hi, need, px, x, a, vy, t_n, dint_n[D_MERGE], max_steps, c, rw, col, offr, rend, ttc,
                   terms, reward, event, term, trunc)
     frac = np.empty(hi)  # rows lo.. used
     n_end = 0
@@ -824,7 +963,7 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
                  length, width, present, pf, pb, pi, pl, om, ext_f, ext_i,
                  ro_t, ro_len, ro_wid, ro_pres, q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb,
                  q_pi, q_pl, q_om, q_ext_f, q_ext_i,
-                 lanes, cph, sph, eps, ph_n, max_steps, low, high, c, chunk, trig):
+                 lanes, cph, sph, eps, ph_n, max_steps, low, high, c, rw, chunk, trig):
     """One step of :class:`merge_env.envs.vector_env.RampMergeVectorEnv` in one call.
 
     Checks the host actions ``act (B, 2)`` (finite, within ``[act_lo, act_hi]``), steps every
@@ -886,7 +1025,7 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
     for ch in prange(nch):
         lo = ch * chunk
         ends[ch] = _vector_after(lo, min(B, lo + chunk), need, kin[0], t_n, kin_n, dint_n, length,
-                                 width, present, om, ext_f, max_steps, low, high, c, col, offr, rend,
+                                 width, present, om, ext_f, max_steps, low, high, c, rw, col, offr, rend,
                                  ttc, terms, reward, event, term, trunc, obs, ph_n, trig, cph, sph)
     return 0, 0, terms, reward, event, term, trunc, obs, ends.sum()
 

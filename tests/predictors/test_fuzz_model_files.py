@@ -44,6 +44,7 @@ FUZZ = settings(
     deadline=timedelta(seconds=20),
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
     database=None,
+    derandomize=True,  # the same examples on every run (no flaky CI); raise max_examples locally to explore
 )
 
 

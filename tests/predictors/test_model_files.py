@@ -179,6 +179,11 @@ def test_hyperparameters_that_imply_other_shapes(saved, tmp_path) -> None:
     meta["params"] = {**meta["params"], "n_states": 3}
     with pytest.raises(ModelFileError, match="'startprob_': shape"):
         load_model(rewrite(saved["hmm"], tmp_path / "s3.npz", meta=meta))
+    # found by the fuzz suite: a huge count loaded fine, then overflowed at prediction
+    meta = header_with(saved["mdn"])
+    meta["params"] = {**meta["params"], "block_steps": 9.223372036854776e18}
+    with pytest.raises(ModelFileError, match=r"MDNPredictor.block_steps: must lie in 1\.\.2147483647"):
+        load_model(rewrite(saved["mdn"], tmp_path / "bs.npz", meta=meta))
     meta = header_with(saved["irl"])
     meta["params"] = {**meta["params"], "no_such_param": 1}
     with pytest.raises(ModelFileError, match=r"invalid header: .*no_such_param"):
