@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -96,6 +97,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, FileExistsError) as exc:
         print(f"mergebench {command}: error: {exc}", file=sys.stderr)
         return 2
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C while exiting changes nothing
     hint = RESUME_HINTS.get(command or "")
     name = f"mergebench {command}" if command else "mergebench"
     print(f"{name}: interrupted" + (f"; {hint}" if hint else ""), file=sys.stderr)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -97,13 +98,14 @@ def test_evaluate_on_raw_ngsim_text_hints_at_extract(tmp_path):
 
 
 def interrupt(args: list[str], cwd: Path, ready: str) -> subprocess.CompletedProcess[str]:
-    """Run ``mergebench ARGS``, send SIGINT (as Ctrl-C does) once stderr shows ``ready``."""
+    """Run ``mergebench ARGS``, send SIGINT (as Ctrl-C does) once stderr matches ``ready`` (a
+    regular expression)."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     p = subprocess.Popen([sys.executable, "-m", "eval.cli", *args], cwd=cwd, env=env, text=True,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
     seen = ""
     try:
-        while ready not in seen:
+        while not re.search(ready, seen):
             ch = p.stderr.read(1)
             if not ch:
                 break
@@ -128,7 +130,9 @@ def test_ctrl_c_during_train_is_one_line_and_exit_130(data_dir, tmp_path):
 
 
 def test_ctrl_c_during_simulate_says_how_to_resume(tmp_path):
-    r = interrupt(["simulate", "--cases", "100000", "--workers", "1", "--out", "sim"], tmp_path, "%")
+    # once the first shard is done (the bar shows a rate): steady state, compilation finished
+    r = interrupt(["simulate", "--cases", "100000", "--workers", "1", "--shard-size", "20", "--out", "sim"],
+                  tmp_path, r"[0-9.]+case/s")  # fmt: skip
     assert r.returncode == 130, r.stderr[-2000:]
     assert "Traceback" not in r.stderr and "KeyboardInterrupt" not in r.stderr
     assert r.stderr.strip().splitlines()[-1] == "mergebench simulate: interrupted; run the same command to resume"
@@ -136,7 +140,7 @@ def test_ctrl_c_during_simulate_says_how_to_resume(tmp_path):
 
 def test_ctrl_c_during_closed_loop_says_how_to_resume(tmp_path):
     r = interrupt(["closed-loop", "--planner", "gap", "--predictor", "cv", "--episodes", "500",
-                   "--train-cases", "4", "--out", "cl"], tmp_path, "closed-loop:")  # fmt: skip
+                   "--train-cases", "4", "--out", "cl"], tmp_path, r"[0-9.]+ep/s")  # fmt: skip
     assert r.returncode == 130, r.stderr[-2000:]
     assert "Traceback" not in r.stderr
     assert r.stderr.strip().splitlines()[-1] == (
