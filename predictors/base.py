@@ -179,6 +179,8 @@ class _Archive:
                 raise ModelFileError(f"{self.label} is not a model file (not an .npz archive)")
             self.zf = zipfile.ZipFile(self.path)
             infos = self.zf.infolist()
+        except ModelFileError:
+            raise
         except _READ_ERRORS as exc:
             raise ModelFileError(f"{self.label} is corrupt or not a model file: {exc}") from exc
         try:
@@ -307,9 +309,9 @@ def _check_values(arr: NDArray[Any], spec: ArraySpec, what: str) -> None:
     if arr.dtype.kind in "fc" and not np.all(np.isfinite(arr)):
         raise ModelFileError(f"{what}: holds NaN or infinite values")
     if spec.positive and not np.all(arr > 0):
-        raise ModelFileError(f"{what}: values must be positive, found {arr.min()!r}")
+        raise ModelFileError(f"{what}: values must be positive, found {float(arr.min())!r}")
     if spec.nonnegative and not np.all(arr >= 0):
-        raise ModelFileError(f"{what}: values must be >= 0, found {arr.min()!r}")
+        raise ModelFileError(f"{what}: values must be >= 0, found {float(arr.min())!r}")
 
 
 def read_model_header(path: str | os.PathLike[str]) -> dict[str, Any]:
