@@ -93,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
     run_info: dict[str, Any] = {"predictor_specs": list(args.predictor), "train_cases": args.train_cases}
     if files:
         run_info["model_sha256"] = files
+    if args.data is not None:  # replayed cases: a resumed run must replay the same ones
+        run_info["data"] = str(args.data)
     summary = run_closed_loop(
         planners, predictors, args.episodes, args.out, config=cfg, seed=args.seed,
         data=args.data, progress=not args.no_progress, run_info=run_info, resume=args.resume,
