@@ -7,14 +7,20 @@ scenarios advance together through :func:`merge_env.sim.simulator.sim_step`.
 
 Autoreset follows Gymnasium's default ``NEXT_STEP`` mode: the step after a sub-environment
 terminated or truncated resets it (its action is ignored) and returns its first observation with
-reward 0 and ``terminated = truncated = False``.
+reward 0 and ``terminated = truncated = False``. With ``autoreset_mode="same_step"``
+(``AutoresetMode.SAME_STEP``) a sub-environment that ends is reset at the end of that same step:
+the step returns its new episode's first observation, and its last one in
+``infos["final_obs"]`` (``(num_envs, 35)``, valid where ``infos["_final_obs"]``); ``reward``,
+``terminated``, ``truncated``, ``event`` and ``reward_terms`` are those of the step that ended
+it (what stable-baselines3 expects; :class:`merge_env.envs.sb3.SB3VecEnv` uses this mode).
 
 ``infos`` holds ``"event"``: ``(num_envs,)`` int8 codes (:data:`EVENTS`: 0 none, 1 collision,
 2 off_road, 3 ramp_end, 4 merged) and ``"reward_terms"``: ``{name: (num_envs,)}``.
 
 Seeding: ``reset(seed=s)`` seeds a generator that draws every scenario seed (initial and
 autoreset ones) and another for the per-step random innovations; the same seed and actions give
-bit-identical trajectories.
+bit-identical trajectories. It also re-seeds :attr:`np_random`, from which a ``reset()`` without
+a seed draws its seed ``s`` (:mod:`merge_env.envs.seeding`), so seeded runs stay reproducible.
 
 Performance: with the numba kernels a step is one call of
 :func:`merge_env.sim.kernels.vector_step_kernel` (action checks, driver models, dynamics, autoreset,
@@ -64,15 +70,10 @@ from merge_env.envs.parallel_env import (
     reward_terms,
 )
 from merge_env.envs.rewards import REWARD_TERMS, RewardWeights
+from merge_env.envs.seeding import check_seed, next_episode_seed
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverParams, DriverPreset, get_preset
-from merge_env.sim.dynamics import (
-    DynamicsParams,
-    collisions_of,
-    host_target_ttc,
-    off_road,
-    ramp_end_reached,
-)
+from merge_env.sim.dynamics import DynamicsParams, host_events, host_target_ttc
 from merge_env.sim.kernels import (
     EVENTS,
     KIN_FIELDS,
@@ -259,6 +260,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         preset: driver preset. road: geometry (default: the preset's). time: time config.
         max_steps: truncation limit per episode [steps]. dyn: physical limits.
         reward_weights: :class:`merge_env.envs.rewards.RewardWeights` (or a dict of overrides).
+        autoreset_mode: ``"next_step"`` (default) or ``"same_step"`` (see the module docstring).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP,
@@ -273,7 +275,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         max_steps: int = 300,
         dyn: DynamicsParams | None = None,
         reward_weights: RewardWeights | dict[str, float] | None = None,
+        autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
     ) -> None:
+        self.autoreset_mode = autoreset_mode
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs: must be a positive int, got {num_envs!r}")
         if not isinstance(max_steps, int) or max_steps < 1:
@@ -305,6 +309,25 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._pool_pos = 0
         self._pool_size = 256
         self._full: NDArray[np.float64] | None = None
+
+    @property
+    def autoreset_mode(self) -> AutoresetMode:
+        """``NEXT_STEP`` or ``SAME_STEP`` (settable, as the enum, its value or ``"next_step"`` /
+        ``"same_step"``; also ``metadata["autoreset_mode"]``)."""
+        return self.metadata["autoreset_mode"]
+
+    @autoreset_mode.setter
+    def autoreset_mode(self, value: str | AutoresetMode) -> None:
+        names = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
+        try:
+            mode = names.get(value, None) if isinstance(value, str) else None
+            mode = mode or AutoresetMode(value)
+        except ValueError:
+            mode = None
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(f"autoreset_mode: must be 'next_step' or 'same_step', got {value!r}")
+        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        self._same_step = mode is AutoresetMode.SAME_STEP
 
     def _draw(self, n: int) -> tuple[SimState, SimParams, NDArray[np.int64]]:
         """The next ``n`` scenarios of the seed stream, as rows ``idx`` of a sampled batch.
@@ -380,8 +403,14 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        """Reset every scenario; returns ``(obs (num_envs, 35), infos)``."""
-        ss = np.random.SeedSequence(seed)
+        """Reset every scenario; returns ``(obs (num_envs, 35), infos)``.
+
+        ``seed`` re-seeds :attr:`np_random` and starts the scenarios of that seed; without it
+        the seed is drawn from :attr:`np_random` (:mod:`merge_env.envs.seeding`).
+        """
+        check_seed(seed)
+        super().reset(seed=seed)
+        ss = np.random.SeedSequence(next_episode_seed(seed, self.np_random))
         a, b = ss.spawn(2)
         self._seed_rng = np.random.default_rng(a)
         self._pool = None
@@ -438,7 +467,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
 
     def step(self, actions: Any) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_],
                                          NDArray[np.bool_], dict[str, Any]]:
-        """Step every scenario with host actions ``(num_envs, 2)``; autoreset on the next step."""
+        """Step every scenario with host actions ``(num_envs, 2)`` (autoreset: see the module docstring)."""
         if self._sim is None and not self._fast:
             raise RuntimeError("call reset() first")
         act = np.asarray(actions, dtype=np.float64)
@@ -446,7 +475,17 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         if act.shape != (B, 2):
             raise ValueError(f"actions: expected shape ({B}, 2), got {act.shape}")
         if self._fast:
-            return self._step_kernel(np.ascontiguousarray(act))
+            out = self._step_kernel(np.ascontiguousarray(act))
+        else:
+            out = self._step_numpy(act)
+        if self._same_step:
+            return self._reset_ended(*out)
+        return out
+
+    def _step_numpy(self, act: NDArray[np.float64]) -> tuple[
+            NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+        """:meth:`step` through the numpy reference path."""
+        B = self.num_envs
         if not np.isfinite(act).all():
             bad = int(np.argwhere(~np.isfinite(act))[0, 0])
             raise ValueError(f"actions: non-finite value for sub-environment {bad}")
@@ -473,10 +512,8 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
                 sim.drivers.merge_step, self.max_steps, consts, self._rw)
             terms = dict(zip(REWARD_TERMS, tb))
         else:
-            cm = collisions_of(sc, (HOST, TARGET))
+            cm, offr, rend = host_events(sc, self.road)
             col_h, col_t = cm[:, 0], cm[:, 1]
-            offr = off_road(sc, self.road)[:, HOST]
-            rend = ramp_end_reached(sc, self.road)[:, HOST]
             ttc = host_target_ttc(sc)
             ms = sim.drivers.merge_step
             merged = (ms >= 0) & (sc.t >= ms + self.time.horizon_steps)
@@ -499,6 +536,43 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._sim = sim
         self._needs_reset = terminated | truncated
         return self._obs(), reward, terminated, truncated, {"event": event, "reward_terms": terms}
+
+    def _reset_ended(self, obs: NDArray[np.float32], reward: NDArray[np.float64],
+                     terminated: NDArray[np.bool_], truncated: NDArray[np.bool_], infos: dict[str, Any]
+                     ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_],
+                                NDArray[np.bool_], dict[str, Any]]:
+        """``SAME_STEP`` autoreset: reset the scenarios that just ended, now (the same scenarios
+        of the seed stream, in the same order, as ``NEXT_STEP`` would on the next step)."""
+        ended = terminated | truncated
+        infos["final_obs"] = obs.copy()
+        infos["_final_obs"] = ended
+        rs = np.flatnonzero(ended)
+        if not rs.size:
+            return obs, reward, terminated, truncated, infos
+        if self._fast:
+            bf = self._buf
+            pool, src0 = self._draw_packed(rs.size)
+            t, kin, dflt, dint, dsm, forced, _ = bf["state"]
+            fused_kernels().vector_reset_kernel(
+                ended, src0, t, kin, dflt, dint, dsm, forced, bf["length"], bf["width"],
+                bf["present"], bf["pf"], bf["pb"], bf["pi"], bf["pl"], bf["om"], bf["ext_f"],
+                bf["ext_i"], *pool)
+            om, ef = bf["om"], bf["ext_f"]
+            ph = om[rs, None] * (t[rs] * self.time.dt)[:, None] + ef[rs, 2:]
+            bf["ph"][rs] = ph
+            if bf["trig"]:  # the kernel computes the next step's cos / sin: update those rows
+                bf["cph"][rs], bf["sph"][rs] = np.cos(ph), np.sin(ph)
+            bf["n_end"] = 0
+            obs[rs] = fused_kernels().observe_kernel(
+                kin[0, rs], kin[1, rs], kin[2, rs], kin[3, rs], kin[4, rs], bf["present"][rs],
+                HOST, TARGET, t[rs] / self.max_steps, OBS_LOW64, OBS_HIGH64, bf["consts"])
+        else:
+            src_sim, src_params, src = self._draw(rs.size)
+            self._sim, self._params = _splice_fresh(self._sim, self._params, src_sim, src_params,
+                                                    src, rs)
+            obs = self._obs()
+        self._needs_reset = np.zeros(self.num_envs, bool)
+        return obs, reward, terminated, truncated, infos
 
     def _step_kernel(self, act: NDArray[np.float64]) -> tuple[
             NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:

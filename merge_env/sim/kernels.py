@@ -56,6 +56,7 @@ __all__ = [
     "roll_events_kernel",
     "sim_step_kernel",
     "vector_outputs_kernel",
+    "vector_reset_kernel",
     "vector_step_kernel",
     "vector_step_kernel_parallel",
 ]
@@ -759,6 +760,18 @@ def _events_rows(lo, hi, skip, x, y, v, length, width, present, c, col, offr, re
                           length[b, 1], width[b, 1])
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _events_all(x, y, v, length, width, present, c):
+    """:func:`_events_rows` of every row into new ``(col (B, 2), offr, rend, ttc)``."""
+    B = x.shape[0]
+    col = np.zeros((B, 2), np.bool_)
+    offr = np.zeros(B, np.bool_)
+    rend = np.zeros(B, np.bool_)
+    ttc = np.empty(B)
+    _events_rows(0, B, _NO_SKIP, x, y, v, length, width, present, c, col, offr, rend, ttc)
+    return col, offr, rend, ttc
+
+
 @njit(cache=True, error_model="numpy")
 def events_kernel(x, y, v, length, width, present, c):
     """Per-scenario events after a step: ``(col_host, col_target, off_road, ramp_end, ttc)``.
@@ -768,12 +781,7 @@ def events_kernel(x, y, v, length, width, present, c):
     host (:func:`merge_env.sim.dynamics.off_road`, :func:`merge_env.sim.dynamics.ramp_end_reached`);
     ``ttc``: ``(B,)`` host-target time to collision [s] (``merge_env.sim.simulator._ttc``).
     """
-    B = x.shape[0]
-    col = np.zeros((B, 2), np.bool_)
-    offr = np.zeros(B, np.bool_)
-    rend = np.zeros(B, np.bool_)
-    ttc = np.empty(B)
-    _events_rows(0, B, _NO_SKIP, x, y, v, length, width, present, c, col, offr, rend, ttc)
+    col, offr, rend, ttc = _events_all(x, y, v, length, width, present, c)
     return col[:, 0].copy(), col[:, 1].copy(), offr, rend, ttc
 
 
@@ -855,11 +863,7 @@ def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_s
         and the end flags.
     """
     B = x.shape[0]
-    col = np.zeros((B, 2), np.bool_)
-    offr = np.zeros(B, np.bool_)
-    rend = np.zeros(B, np.bool_)
-    ttc = np.empty(B)
-    _events_rows(0, B, _NO_SKIP, x, y, v, length, width, present, c, col, offr, rend, ttc)
+    col, offr, rend, ttc = _events_all(x, y, v, length, width, present, c)
     terms = np.empty((7, B))
     reward = np.empty(B)
     event = np.zeros(B, np.int8)
@@ -1028,6 +1032,12 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
                                  width, present, om, ext_f, max_steps, low, high, c, rw, col, offr, rend,
                                  ttc, terms, reward, event, term, trunc, obs, ph_n, trig, cph, sph)
     return 0, 0, terms, reward, event, term, trunc, obs, ends.sum()
+
+
+vector_reset_kernel = _vector_reset
+"""The autoreset writes of :func:`_vector_step` on their own: rows ``src0, src0 + 1, ...`` of the
+pool ``q_*`` into the rows flagged in ``need`` of a state and its episode arrays, in place (for
+:class:`merge_env.envs.vector_env.RampMergeVectorEnv`'s ``SAME_STEP`` autoreset)."""
 
 
 def _named(fn: Any, name: str) -> Any:
