@@ -41,6 +41,7 @@ The predictor can be any fitted object with ``predict_proba`` or the string :dat
 
 from __future__ import annotations
 
+import functools
 import inspect
 import os
 from collections.abc import Callable, Sequence
@@ -76,6 +77,7 @@ from eval.planners import (
     traffic_clearance,
 )
 from eval.worlds import ReplayWorld, SimWorld, scene_history
+from merge_env.backends import BackendConfig, BackendKind, fixed_torch_threads, run_tasks
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
 from merge_env.data.cases import read_cases
 from merge_env.io import atomic_write_json, atomic_write_text
@@ -545,6 +547,52 @@ def _episode_cases(n: int, seed: int, cfg: ClosedLoopConfig, data: str | os.Path
     return [cases[i % len(cases)] for i in range(n)]
 
 
+def episode_blocks(first: int, stop: int, backend: BackendConfig) -> list[tuple[int, int]]:
+    """Episodes ``first .. stop - 1`` cut into contiguous blocks, the closed loop's units of work
+    (about four per worker, so the workers stay busy; the blocks never change the results)."""
+    n = stop - first
+    size = max(1, -(-n // (4 * max(1, backend.workers))))
+    return [(a, min(a + size, stop)) for a in range(first, stop, size)]
+
+
+def run_episode_block(
+    block: tuple[int, int],
+    *,
+    planners: Sequence[tuple[str, Planner]],
+    predictors: Sequence[tuple[str, Any]],
+    config: ClosedLoopConfig,
+    seed: int,
+    cases: Sequence[Any] | None,
+    done: frozenset[tuple[int, str, str]] = frozenset(),
+    on_record: Callable[[dict[str, Any]], None] | None = None,
+    on_episode: Callable[[], None] | None = None,
+) -> list[dict[str, Any]]:
+    """One unit of the closed loop: episodes ``block[0] .. block[1] - 1`` for every planner x
+    predictor pair (episode-major), skipping the ``(episode, planner, predictor)`` in ``done``.
+
+    Returns the decision and episode records in log order; with ``on_record`` each record is
+    handed over as soon as it exists instead (and the returned list is empty). Runs torch on one
+    thread, so the records do not depend on the process or back end.
+    """
+    out: list[dict[str, Any]] = []
+    emit = on_record or out.append
+    with fixed_torch_threads(1):
+        for i in range(*block):
+            for pl_name, planner in planners:
+                for pr_name, predictor in predictors:
+                    if (i, pl_name, pr_name) in done:
+                        continue
+                    res = run_episode(
+                        planner, predictor, seed=100_000 * int(seed) + i,
+                        case=None if cases is None else cases[i], config=config, episode=i,
+                        planner_name=pl_name, predictor_name=pr_name, on_decision=emit,
+                    )  # fmt: skip
+                    emit(res.record(pl_name, pr_name, config.mode))
+                    if on_episode is not None:
+                        on_episode()
+    return out
+
+
 def run_closed_loop(
     planners: Sequence[tuple[str, Planner]],
     predictors: Sequence[tuple[str, Any]],
@@ -558,6 +606,7 @@ def run_closed_loop(
     run_info: dict[str, Any] | None = None,
     first_episode: int = 0,
     resume: bool = False,
+    backend: BackendConfig | None = None,
 ) -> dict[str, Any]:
     """Run every planner x predictor pair over the same episodes and write the logs.
 
@@ -575,6 +624,11 @@ def run_closed_loop(
     With ``resume``, an existing log in ``out_dir`` of a run with the same arguments is
     continued (:func:`eval.decision_log.resume_log`): its completed episodes are kept, the rest
     are run, and the outputs equal an uninterrupted run's.
+
+    ``backend`` (:mod:`merge_env.backends`) says where episodes run: by default in this process,
+    each record written as it completes; with more local workers or on Ray, blocks of episodes
+    (:func:`episode_blocks`) run in parallel and their records are written in episode order, so
+    the logs and the summary are identical.
 
     Returns:
         The summary (see :func:`eval.decision_log.summarise`).
@@ -605,22 +659,32 @@ def run_closed_loop(
             writer.write(run_record)
             writer.sync()
         total = len(planners) * len(predictors) * episodes
-        bar = tqdm(total=total, initial=len(done), desc="closed-loop", disable=not progress, unit="ep")
-        # episode-major order: a run stopped early still covers every pair equally
-        for i in range(first_episode, n_all):
-            for pl_name, planner in planners:
-                for pr_name, predictor in predictors:
-                    if (i, pl_name, pr_name) in done:
-                        continue
-                    bar.set_postfix_str(f"{pl_name}/{pr_name}")
-                    res = run_episode(
-                        planner, predictor, seed=100_000 * int(seed) + i,
-                        case=None if cases is None else cases[i], config=cfg, episode=i,
-                        planner_name=pl_name, predictor_name=pr_name, on_decision=writer.write,
-                    )  # fmt: skip
-                    writer.write(res.record(pl_name, pr_name, cfg.mode))
-                    bar.update(1)
-        bar.close()
+        unit = functools.partial(
+            run_episode_block, planners=tuple(planners), predictors=tuple(predictors), config=cfg,
+            seed=seed, cases=cases, done=frozenset(done),
+        )  # fmt: skip
+        be = backend or BackendConfig()
+        if be.kind is BackendKind.LOCAL and be.workers == 1:
+            # in this process: every record is written (and flushed) as soon as it exists
+            with fixed_torch_threads(1):
+                bar = tqdm(total=total, initial=len(done), desc="closed-loop", disable=not progress,
+                           unit="ep")
+                for i in range(first_episode, n_all):
+                    unit((i, i + 1), on_record=writer.write, on_episode=lambda: bar.update(1))
+                bar.close()
+        else:
+            # blocks of episodes as units of work; written in episode order as they complete,
+            # so the log is the same as the in-process one
+            blocks = episode_blocks(first_episode, n_all, be)
+            pending: dict[int, list[dict[str, Any]]] = {}
+            nxt = 0
+            for k, records in run_tasks(unit, blocks, be, desc="closed-loop", progress=progress,
+                                        unit="block"):
+                pending[k] = records
+                while nxt in pending:
+                    for rec in pending.pop(nxt):
+                        writer.write(rec)
+                    nxt += 1
     contents = read_log(log_path)
     write_parquet(contents.decisions, out / "decisions.parquet")
     write_parquet(contents.episodes, out / "episodes.parquet")

@@ -6,6 +6,8 @@ import argparse
 import time
 from typing import Any
 
+from eval.commands.options import add_backend_arguments, backend_config
+
 HELP = (
     "closed-loop planner testing: planners act on what-if predictions; every decision is logged "
     "as consistent, conservative or non-defensive"
@@ -39,6 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="simulated cases to train each named predictor on (default 40)")
     p.add_argument("--threshold", type=float, default=None, help="risk planner threshold [1/s]")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    add_backend_arguments(p)
 
 
 def _predictor(spec: str, args: argparse.Namespace, log: Any) -> tuple[str, Any]:
@@ -100,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
     summary = run_closed_loop(
         planners, predictors, args.episodes, args.out, config=cfg, seed=args.seed,
         data=args.data, progress=not args.no_progress, run_info=run_info, resume=args.resume,
+        backend=backend_config(args),
     )  # fmt: skip
     print(format_summary(summary))
     print(f"logs in {args.out}/ ({time.perf_counter() - t0:.0f} s)")

@@ -36,3 +36,21 @@ def test_ray_address_needs_the_ray_backend(cases, tmp_path, capsys) -> None:
                str(tmp_path / "x.json"), "--ray-address", "127.0.0.1:1", "--no-progress"])
     assert rc == 2
     assert "--ray-address needs --backend ray" in capsys.readouterr().err
+
+
+def test_closed_loop_identical_on_ray(ray_local, tmp_path) -> None:
+    common = ["closed-loop", "--planner", "gap", "risk", "--predictor", "uniform", "cv",
+              "--episodes", "4", "--seed", "1", "--no-progress"]
+    assert main([*common, "--out", str(tmp_path / "local")]) == 0
+    assert main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray", "--workers", "2"]) == 0
+    for name in ("decisions.jsonl", "summary.json", "summary.md"):
+        assert (tmp_path / "local" / name).read_bytes() == (tmp_path / "ray" / name).read_bytes(), name
+
+
+def test_closed_loop_local_pool_identical(tmp_path) -> None:
+    common = ["closed-loop", "--planner", "gap", "--predictor", "uniform", "--episodes", "3",
+              "--seed", "2", "--no-progress"]
+    assert main([*common, "--out", str(tmp_path / "one")]) == 0
+    assert main([*common, "--out", str(tmp_path / "two"), "--workers", "2"]) == 0
+    for name in ("decisions.jsonl", "summary.json"):
+        assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes(), name
