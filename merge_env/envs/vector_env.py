@@ -50,7 +50,6 @@ from typing import Any, ClassVar
 
 import gymnasium
 import numpy as np
-from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
@@ -96,6 +95,13 @@ from merge_env.sim.simulator import (
     state_blocks,
 )
 from merge_env.sim.state import HOST, TARGET, DriverState, SceneState
+
+try:
+    from gymnasium.vector import AutoresetMode
+
+    _NEXT_STEP: Any = AutoresetMode.NEXT_STEP
+except ImportError:  # gymnasium 1.0 (RLlib <= 2.48 pins it): next-step autoreset is its only mode
+    _NEXT_STEP = "NextStep"
 
 __all__ = ["EVENTS", "EXTRA_DRIVER_FIELDS", "RampMergeVectorEnv"]
 
@@ -261,7 +267,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         reward_weights: :class:`merge_env.envs.rewards.RewardWeights` (or a dict of overrides).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP,
+    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": _NEXT_STEP,
                                           "render_modes": []}
 
     def __init__(
