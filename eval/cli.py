@@ -1,4 +1,4 @@
-"""The ``mergebench`` command-line entry point (DESIGN.md section 8)."""
+"""The ``mergebench`` command-line entry point (docs/DESIGN.md section 8)."""
 
 from __future__ import annotations
 
@@ -61,9 +61,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 0
+    from merge_env.backends import BackendError
+
     try:
         return int(args._run(args) or 0)
-    except (ValueError, FileNotFoundError, FileExistsError) as exc:
+    except (ValueError, FileNotFoundError, FileExistsError, BackendError) as exc:
         print(f"mergebench {args.command}: error: {exc}", file=sys.stderr)
         return 2
 
