@@ -7,7 +7,11 @@ The environment is :class:`merge_env.envs.parallel_env.RampMergeParallelEnv` (Pe
 :class:`ray.rllib.env.wrappers.pettingzoo_env.ParallelPettingZooEnv`. Each agent has its own
 RLModule (``policy_mapping_fn`` maps an agent id to the module of the same name); RLlib scales the
 policies' actions from [-1, 1] to each agent's action box and clips them to it. Ray runs locally
-on ``--num-cpus`` CPUs and is shut down at the end. Needs ``pip install "mergebench[rllib]"``.
+on ``--num-cpus`` CPUs and is shut down at the end.
+
+Needs ``pip install "mergebench[rllib]"`` (ray[rllib] >= 2.49), which cannot be installed beside
+the ``commonroad`` extra: Ray >= 2.49 needs protobuf >= 3.20.3 and commonroad-io pins 3.20.2 (or
+3.20.1), while ray[rllib] <= 2.48 pins gymnasium 1.0.0, older than this package's gymnasium >= 1.1.
 """
 
 from __future__ import annotations
@@ -66,8 +70,8 @@ def build_config(
 
 
 def episode_returns(result: dict[str, Any]) -> dict[str, float | None]:
-    """Mean episode return per agent in one ``Algorithm.train()`` result (None before an
-    episode has ended)."""
+    """Mean episode return per agent in one ``Algorithm.train()`` result (RLlib averages over
+    its metrics window, by default the last 100 episodes; None before an episode has ended)."""
     means = result.get("env_runners", {}).get("agent_episode_returns_mean", {})
     return {agent: (float(means[agent]) if agent in means else None) for agent in AGENTS}
 

@@ -56,6 +56,7 @@ from typing import Any, ClassVar
 
 import gymnasium
 import numpy as np
+from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
@@ -96,13 +97,6 @@ from merge_env.sim.simulator import (
     state_blocks,
 )
 from merge_env.sim.state import HOST, TARGET, DriverState, SceneState
-
-try:
-    from gymnasium.vector import AutoresetMode
-
-    _NEXT_STEP: Any = AutoresetMode.NEXT_STEP
-except ImportError:  # gymnasium 1.0 (RLlib <= 2.48 pins it): next-step autoreset is its only mode
-    _NEXT_STEP = "NextStep"
 
 __all__ = ["EVENTS", "EXTRA_DRIVER_FIELDS", "RampMergeVectorEnv"]
 
@@ -269,7 +263,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         autoreset_mode: ``"next_step"`` (default) or ``"same_step"`` (see the module docstring).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": _NEXT_STEP,
+    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP,
                                           "render_modes": []}
 
     def __init__(
