@@ -76,6 +76,16 @@ def episode_returns(result: dict[str, Any]) -> dict[str, float | None]:
     return {agent: (float(means[agent]) if agent in means else None) for agent in AGENTS}
 
 
+def format_iteration(i: int, result: dict[str, Any]) -> str:
+    """One line for iteration ``i``: env steps and episodes so far, return mean per agent."""
+    runners = result.get("env_runners", {})
+    steps = int(runners.get("num_env_steps_sampled_lifetime", 0))  # a float in Ray 2.61
+    episodes = int(runners.get("num_episodes_lifetime", 0))
+    shown = "  ".join(f"{agent} {'n/a' if r is None else f'{r:8.3f}'}"
+                      for agent, r in episode_returns(result).items())
+    return f"iteration {i}: env steps {steps:6d}  episodes {episodes:4d}  return mean: {shown}"
+
+
 def train(iterations: int = 3, *, num_cpus: int = 2, **config: Any) -> list[dict[str, Any]]:
     """Start a local Ray on ``num_cpus`` CPUs, run ``iterations`` PPO iterations, shut Ray down;
     returns the ``Algorithm.train()`` result of every iteration."""
@@ -111,13 +121,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         max_steps=a.max_steps, preset=a.preset, seed=a.seed,
     )  # fmt: skip
     for i, result in enumerate(results, 1):
-        runners = result.get("env_runners", {})
-        rets = episode_returns(result)
-        shown = "  ".join(
-            f"{agent} {'n/a' if r is None else f'{r:8.3f}'}" for agent, r in rets.items()
-        )
-        print(f"iteration {i}: env steps {runners.get('num_env_steps_sampled_lifetime', 0):6d}  "
-              f"episodes {runners.get('num_episodes_lifetime', 0):4d}  return mean: {shown}")
+        print(format_iteration(i, result))
     return 0
 
 

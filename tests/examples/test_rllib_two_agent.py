@@ -4,6 +4,7 @@ budget; skipped without ``mergebench[rllib]``)."""
 from __future__ import annotations
 
 import importlib.util
+import re
 from pathlib import Path
 
 import pytest
@@ -21,10 +22,20 @@ def _example():
     return mod
 
 
-def test_one_iteration_trains_both_policies() -> None:
+def test_one_iteration_trains_both_policies(monkeypatch, capsys) -> None:
     mod = _example()
-    (result,) = mod.train(1, num_cpus=2, train_batch=64, minibatch=32, epochs=1,
-                          env_runners=0, max_steps=40, seed=0)
+    results: list[dict] = []
+
+    def recording_train(*args, **kwargs):
+        results.extend(real_train(*args, **kwargs))
+        return results
+
+    real_train = mod.train
+    monkeypatch.setattr(mod, "train", recording_train)
+    rc = mod.main(["--iterations", "1", "--train-batch", "64", "--minibatch", "32",
+                   "--epochs", "1", "--env-runners", "0", "--max-steps", "40", "--num-cpus", "2"])
+    assert rc == 0
+    (result,) = results
     runners = result["env_runners"]
     assert runners["num_env_steps_sampled_lifetime"] >= 64
     # both agents act every step, so each module sampled (and trained on) as many steps
@@ -34,6 +45,6 @@ def test_one_iteration_trains_both_policies() -> None:
         assert stats["num_module_steps_trained"] > 0
         assert all(key in stats for key in ("policy_loss", "vf_loss", "entropy"))
     # 40-step episodes: at least one ended within 64 steps, so both agents have a return mean
-    returns = mod.episode_returns(result)
-    assert set(returns) == {"host", "target"}
-    assert all(r is not None for r in returns.values())
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert re.fullmatch(r"iteration 1: env steps +\d+  episodes +[1-9]\d*  return mean: "
+                        r"host +-?\d+\.\d{3}  target +-?\d+\.\d{3}", line), line
