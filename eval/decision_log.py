@@ -36,7 +36,7 @@ import enum
 import json
 import math
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -55,6 +55,7 @@ __all__ = [
     "label_decision",
     "per_sample_cd",
     "read_log",
+    "resume_log",
     "summarise",
     "write_parquet",
 ]
@@ -245,6 +246,23 @@ class LogContents:
         self.truncated = False
 
 
+def _complete_records(p: Path, data: bytes) -> Iterator[tuple[int, dict[str, Any]]]:
+    """``(offset just past its newline, record)`` of every newline-terminated record of the log
+    ``data`` read from ``p`` (blank lines skipped; what follows the last newline is not read)."""
+    end = 0
+    for i, raw in enumerate(data.split(b"\n")[:-1], start=1):
+        end += len(raw) + 1
+        if not raw.strip():
+            continue
+        try:
+            rec = json.loads(raw.decode("utf-8"))
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ValueError(f"decision log {str(p)!r}, line {i}: unreadable record ({exc})") from exc
+        if not isinstance(rec, dict) or "record" not in rec:
+            raise ValueError(f"decision log {str(p)!r}, line {i}: not a log record")
+        yield end, rec
+
+
 def read_log(path: str | os.PathLike[str]) -> LogContents:
     """Read a decision log, tolerating a truncated last line.
 
@@ -262,20 +280,11 @@ def read_log(path: str | os.PathLike[str]) -> LogContents:
         raise FileNotFoundError(f"decision log {str(p)!r} does not exist")
     out = LogContents()
     data = p.read_bytes()
-    lines = data.split(b"\n")
     # the writer ends every record with a newline: what follows the last one is a line that was
     # being written when the process died (kept only if it happens to be complete JSON)
-    tail = lines.pop()
+    tail = data[data.rfind(b"\n") + 1 :]
     sinks = {"run": out.runs, "decision": out.decisions, "episode": out.episodes}
-    for i, raw in enumerate(lines, start=1):
-        if not raw.strip():
-            continue
-        try:
-            rec = json.loads(raw.decode("utf-8"))
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise ValueError(f"decision log {str(p)!r}, line {i}: unreadable record ({exc})") from exc
-        if not isinstance(rec, dict) or "record" not in rec:
-            raise ValueError(f"decision log {str(p)!r}, line {i}: not a log record")
+    for _, rec in _complete_records(p, data):
         sinks.get(rec["record"], []).append(rec)
     if tail.strip():
         try:
@@ -288,6 +297,53 @@ def read_log(path: str | os.PathLike[str]) -> LogContents:
         else:
             out.truncated = True
     return out
+
+
+def resume_log(path: str | os.PathLike[str], run_record: Mapping[str, Any]) -> set[tuple[int, str, str]]:
+    """Prepare the log of an interrupted run to be continued, and say what it completed.
+
+    The log must have been written by the same run: its first record must equal ``run_record``
+    (as written). Everything after the last ``"episode"`` record (the decisions of the episode
+    that was running when the process died, and a truncated last line) is cut off, atomically,
+    so that appending the remaining episodes gives the log an uninterrupted run writes.
+
+    Args:
+        path: the ``decisions.jsonl`` file.
+        run_record: the ``"run"`` record the continuing run would write.
+
+    Returns:
+        The completed episodes as ``(episode, planner, predictor)``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: a damaged log (naming the file and line), or one written by another run
+            (naming the settings that differ).
+    """
+    p = Path(path)
+    data = p.read_bytes()
+    expected = json.loads(json.dumps(_clean(run_record)))
+    done: set[tuple[int, str, str]] = set()
+    keep = 0
+    for end, rec in _complete_records(p, data):
+        if keep == 0:
+            if rec["record"] != "run":
+                raise ValueError(f"decision log {str(p)!r} does not start with a run record")
+            if rec != expected:
+                diff = sorted(k for k in {*rec, *expected} if rec.get(k) != expected.get(k))
+                raise ValueError(
+                    f"decision log {str(p)!r} was written by a run with other settings "
+                    f"({', '.join(diff)} differ); resume with the same arguments, or choose a new --out"
+                )
+            keep = end
+        elif rec["record"] == "episode":
+            done.add((int(rec["episode"]), str(rec["planner"]), str(rec["predictor"])))
+            keep = end
+    if keep == 0:
+        raise ValueError(f"decision log {str(p)!r} has no complete run record; choose a new --out")
+    if keep < len(data):
+        with atomic_path(p) as tmp:
+            tmp.write_bytes(data[:keep])
+    return done
 
 
 def _atomic(path: Path, write: Any) -> None:
