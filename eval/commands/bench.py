@@ -8,6 +8,7 @@ HELP = "end to end: data -> train -> evaluate -> table (default: embedded synthe
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``mergebench bench``."""
     p.add_argument("--data", default=None, help="directory of Parquet cases (default: synthetic)")
     p.add_argument("--out", default="bench_out", help="output directory (default: bench_out)")
     p.add_argument("--seed", type=int, default=0, help="seed of data, split, models, bootstrap")
@@ -39,6 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the benchmark (results.json, table.md, report.html, plots); exit code 0."""
     from eval.benchmark import DEFAULT_PREDICTORS, BenchConfig, run_benchmark
 
     kw = {}
