@@ -63,3 +63,4 @@ autodoc_inherit_docstrings = False  # third-party base classes' docstrings are n
 autodoc_member_order = "bysource"
 napoleon_google_docstring = True
 napoleon_numpy_docstring = True
+napoleon_attr_annotations = False  # the Attributes sections give shapes and units in words

@@ -549,7 +549,7 @@ def _episode_cases(n: int, seed: int, cfg: ClosedLoopConfig, data: str | os.Path
 
 
 def episode_blocks(first: int, stop: int, backend: BackendConfig) -> list[tuple[int, int]]:
-    """Episodes ``first .. stop - 1`` cut into contiguous blocks, the closed loop's units of work
+    """The episodes from ``first`` to ``stop - 1`` cut into contiguous blocks, the closed loop's units of work
     (about four per worker, so the workers stay busy; the blocks never change the results)."""
     n = stop - first
     size = max(1, -(-n // (4 * max(1, backend.workers))))
@@ -568,7 +568,7 @@ def run_episode_block(
     on_record: Callable[[dict[str, Any]], None] | None = None,
     on_episode: Callable[[], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """One unit of the closed loop: episodes ``block[0] .. block[1] - 1`` for every planner x
+    """One unit of the closed loop: the episodes from ``block[0]`` to ``block[1] - 1`` for every planner x
     predictor pair (episode-major), skipping the ``(episode, planner, predictor)`` in ``done``.
 
     Returns the decision and episode records in log order; with ``on_record`` each record is

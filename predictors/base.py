@@ -387,8 +387,8 @@ class ReactionPredictor(ABC):
     """Base class of reaction predictors.
 
     Attributes (after ``fit``):
-        pattern_names_: the ``M`` pattern names the model was trained for.
-        n_patterns_: ``M``.
+        ``pattern_names_``: the ``M`` pattern names the model was trained for.
+        ``n_patterns_``: ``M``.
     """
 
     kind: ClassVar[str] = "base"
