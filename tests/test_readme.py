@@ -41,4 +41,5 @@ def test_highway_env_is_only_a_bench_extra():
             assert not re.search(r"^\s*(import|from)\s+highway_env", f.read_text(), re.M), f
     row = next(line for line in README.read_text().splitlines() if line.startswith("| highway-env"))
     assert "extra `bench`" in row and "render" not in row
-    assert ".[dev,commonroad,bench]" in (root / "Makefile").read_text()
+    extras = re.search(r"^\$\(TEST_VENV\)/\.installed: EXTRAS = (\S+)", (root / "Makefile").read_text(), re.M)
+    assert extras is not None and "bench" in extras.group(1).split(",")  # the test venv has it
