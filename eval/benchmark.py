@@ -20,18 +20,20 @@ and ``report.html`` (all of it in one self-contained page).
 
 from __future__ import annotations
 
-import contextlib
+import functools
 import json
 import os
 import platform
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
+from merge_env.backends import BackendConfig, fixed_torch_threads, map_tasks
 from merge_env.io import atomic_write_text
 
 __all__ = ["DEFAULT_PREDICTORS", "BenchConfig", "run_benchmark"]
@@ -138,6 +140,7 @@ def run_benchmark(
     progress: bool = True,
     log: Callable[[str], None] = print,
     road: str | None = None,
+    backend: BackendConfig | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark and write its outputs.
 
@@ -150,12 +153,12 @@ def run_benchmark(
         road: road preset of the cases, only for cases whose metadata names no preset road
             (default: the road in the cases' metadata, :func:`merge_env.tracks.road_of_cases`;
             a different one is an error).
+        backend: where the predictors train (:mod:`merge_env.backends`; one unit per
+            predictor; default in this process). The results do not depend on it.
 
     Returns:
         The results mapping written to ``results.json``.
     """
-    from tqdm.auto import tqdm
-
     from eval.bootstrap import paired_differences
     from eval.report import format_paired_table, format_table, summary_lines, write_html_report
     from merge_env.data import stats as st
@@ -201,10 +204,12 @@ def run_benchmark(
     log(f"[2/4] training and scoring {len(cfg.predictors)} predictors")
     per_pred: dict[str, Any] = {}
     probs_by_pred: dict[str, np.ndarray] = {}
-    bar = tqdm(cfg.predictors, desc="predictors", disable=not progress)
-    with _torch_threads(1):
-        for name in bar:
-            _fit_and_score(name, cfg, train, test, bar, per_pred, probs_by_pred, timings)
+    unit = functools.partial(fit_and_score, cfg=cfg, train=train, test=test)
+    scored = map_tasks(unit, cfg.predictors, backend, desc="predictors", progress=progress,
+                       unit="predictor")
+    for name, (scores, probs, times) in zip(cfg.predictors, scored):
+        per_pred[name], probs_by_pred[name] = scores, probs
+        timings.update(times)
 
     paired = {}
     if len(probs_by_pred) >= 2:
@@ -268,49 +273,31 @@ def run_benchmark(
     return results
 
 
-@contextlib.contextmanager
-def _torch_threads(n: int) -> Iterator[None]:
-    """Run torch on ``n`` intra-op threads, then restore the previous setting.
+def fit_and_score(
+    name: str, *, cfg: BenchConfig, train: Any, test: Any
+) -> tuple[dict[str, Any], NDArray[np.float64], dict[str, float]]:
+    """One unit of the benchmark: train predictor ``name``, score it on ``test``.
 
-    The predictors' networks are small: on a 2-core machine thread hand-offs cost more than
-    they save, and with other load they slow training by an order of magnitude.
+    Runs torch on one thread (:func:`merge_env.backends.fixed_torch_threads`): the predictors'
+    networks are small, thread hand-offs cost more than they save on a loaded machine, and the
+    scores must not depend on the process or back end the unit runs in.
+
+    Returns:
+        ``(scores, probs (N, M), timings)``: the metrics with their intervals by case, the
+        predicted probabilities and the fit / predict seconds.
     """
-    try:
-        import torch
-    except ImportError:  # pragma: no cover - torch is a dependency
-        yield
-        return
-    old = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(old)
-
-
-def _fit_and_score(
-    name: str,
-    cfg: BenchConfig,
-    train: Any,
-    test: Any,
-    bar: Any,
-    per_pred: dict[str, Any],
-    probs_by_pred: dict[str, np.ndarray],
-    timings: dict[str, float],
-) -> None:
-    """Train predictor ``name``, score it on ``test`` and record scores, probabilities, times."""
     from eval.bootstrap import bootstrap_metrics
     from predictors.registry import make
 
-    bar.set_postfix_str(name)
-    model = make(name, random_state=cfg.seed)
-    ts = time.perf_counter()
-    model.fit(train)
-    timings[f"fit_{name}_s"] = time.perf_counter() - ts
-    ts = time.perf_counter()
-    probs = np.asarray(model.predict_proba(test.queries), dtype=np.float64)
-    timings[f"predict_{name}_s"] = time.perf_counter() - ts
-    probs_by_pred[name] = probs
+    timings: dict[str, float] = {}
+    with fixed_torch_threads(1):
+        model = make(name, random_state=cfg.seed)
+        ts = time.perf_counter()
+        model.fit(train)
+        timings[f"fit_{name}_s"] = time.perf_counter() - ts
+        ts = time.perf_counter()
+        probs = np.asarray(model.predict_proba(test.queries), dtype=np.float64)
+        timings[f"predict_{name}_s"] = time.perf_counter() - ts
     # one call: the point estimates (brier_decomposition's) and the intervals by case
     res = bootstrap_metrics(
         probs,
@@ -323,12 +310,13 @@ def _fit_and_score(
         normalisation=cfg.normalisation,
     )
     scores, ci = res["point"], res["ci"]
-    per_pred[name] = {
+    out = {
         **{k: float(scores[k]) for k in ("B", "G", "C", "D", "Bc")},
         "n_samples": int(res["n_samples"]),
         "normalisation": cfg.normalisation,
         "ci": {k: [float(ci[k][0]), float(ci[k][1])] for k in ("B", "G", "C", "D", "Bc")},
     }
+    return out, probs, timings
 
 
 def _write_plots(

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from eval.commands.options import add_backend_arguments, backend_config
+
 HELP = "end to end: data -> train -> evaluate -> table (default: embedded synthetic I-80 data)"
 
 
@@ -37,6 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="frames between prediction instants of a case (default 10)")
     p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples (default 1000)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    add_backend_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,5 +63,6 @@ def run(args: argparse.Namespace) -> int:
         n_bootstrap=args.bootstrap,
         **kw,
     )
-    run_benchmark(args.out, data=args.data, config=cfg, progress=not args.no_progress, road=args.road)
+    run_benchmark(args.out, data=args.data, config=cfg, progress=not args.no_progress, road=args.road,
+                  backend=backend_config(args))
     return 0
