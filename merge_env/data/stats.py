@@ -1,4 +1,4 @@
-"""Merge statistics of a case set (DESIGN.md section 4b), and their comparison with a reference.
+"""Merge statistics of a case set (docs/DESIGN.md section 4b), and their comparison with a reference.
 
 The quantities the merging literature uses to judge a merge model, computed the same way on
 simulated cases and on cases extracted from real files. The *merger* is the case's host; the

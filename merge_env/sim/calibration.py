@@ -144,7 +144,7 @@ def target_loss(stats: Mapping[str, Mapping[str, float]], targets: Mapping[str, 
     """The calibration loss of ``stats`` (a :func:`merge_env.data.stats.summary`) against ``targets``.
 
     ``ok_share`` (scenarios that merged) below 0.9 and ``yield_share`` (cases the target
-    yielded) outside 0.3-0.7 are penalised: both outcomes must stay common (DESIGN.md 4).
+    yielded) outside 0.3-0.7 are penalised: both outcomes must stay common (docs/DESIGN.md 4).
     """
     rows = target_rows(targets)
     if not rows:

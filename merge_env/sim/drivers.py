@@ -278,7 +278,7 @@ class HostModel:
             ``relax_time`` (:func:`merge_env.sim.kernels.seek_headway_factor`).
         seek_speed_gain: speed above its chosen lead the seeking host aims at [m/s] (a merger
             that accelerates through the lane; its desired speed still caps it).
-        relax_time: relaxation time of the headway after the merge [s] (DESIGN.md 4a: gaps relax
+        relax_time: relaxation time of the headway after the merge [s] (docs/DESIGN.md 4a: gaps relax
             with a time constant of about 7.5 s on US-101).
     """
 
@@ -394,7 +394,7 @@ PRESETS: dict[str, DriverPreset] = {
         target=TargetModel(bias=1.4),
     ),
     "i80_calibrated": DriverPreset(
-        # i80_congested recalibrated (issue 12). I-80 5:00-5:30 pm. Inputs (DESIGN.md 4a): downstream median speed 5.9 m/s (IQR 3.7-7.9),
+        # i80_congested recalibrated (issue 12). I-80 5:00-5:30 pm. Inputs (docs/DESIGN.md 4a): downstream median speed 5.9 m/s (IQR 3.7-7.9),
         # ramp speed in lane 7 about 2.5-3.1 m/s, critical gap medians lead 0.24 s / lag 0.34 s.
         # Behaviour parameters fitted by ``mergebench calibrate`` to the NGSIM I-80 merge figures
         # (merge_env/data/references/ngsim_i80.json; the fit and its provenance:
@@ -413,7 +413,7 @@ PRESETS: dict[str, DriverPreset] = {
         target=TargetModel(bias=-1.83, yield_gap=3.67, yield_headway=0.383),
     ),
     "us101_calibrated": DriverPreset(
-        # us101_moderate recalibrated (issue 12). US-101 7:50-8:05 am. Inputs (DESIGN.md 4a): 7.7-11.9 m/s at the merge, up to 18 m/s
+        # us101_moderate recalibrated (issue 12). US-101 7:50-8:05 am. Inputs (docs/DESIGN.md 4a): 7.7-11.9 m/s at the merge, up to 18 m/s
         # downstream; critical gap medians lead 0.29 s, lag 0.45 s; ramp entrants at 10-20 m/s.
         # Behaviour parameters fitted by ``mergebench calibrate`` to the NGSIM US-101 merge
         # figures (merge_env/data/references/ngsim_us101.json; merge_env/sim/calibrations/

@@ -724,7 +724,7 @@ def driver_actions(
     since = np.where(ds.merge_step >= 0, (sc.t - ds.merge_step) * dt, 0.0)
     yielding = is_yield & not_merged
     # a target that yielded with a shorter headway (``yield_headway`` < 1) keeps following the
-    # merged host's rear with it, relaxing back to its own (DESIGN.md 4a)
+    # merged host's rear with it, relaxing back to its own (docs/DESIGN.md 4a)
     relaxing = is_yield & ~not_merged & (xh - lh > xt) & (tm.yield_headway != 1.0)
     if yielding.any() or relaxing.any():
         T_y = T1 * seek_headway_factor(tm.yield_headway, since, hm.relax_time)
@@ -779,7 +779,7 @@ def driver_actions(
         v_lag = np.where(has_lag, v[ar, lag], 0.0)
         v_ld = np.where(has_lead, v[ar, lead], vh)
         # a squeezing merger holds a shorter headway (``seek_headway``) until the merge frame,
-        # then relaxes back to its own (DESIGN.md 4a: time constant about 7.5 s)
+        # then relaxes back to its own (docs/DESIGN.md 4a: time constant about 7.5 s)
         hTe = hT * seek_headway_factor(hm.seek_headway, since, hm.relax_time)
         a_idm = idm_accel(vh, lead_gap, vh - v_ld, d.host_desired, hTe, ha, hb, hs0, d.delta)
         # seeking: hold station one desired gap behind the chosen lead at its speed plus

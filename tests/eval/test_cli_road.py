@@ -90,7 +90,7 @@ def test_bench_on_us101_data(us101, tmp_path, capsys) -> None:
     n101, _ = _cv_b(cases, RoadGeometry.us101())
     out = tmp_path / "bench"
     argv = ["bench", "--data", str(d), "--out", str(out), "--predictors", "uniform", "cv",
-            "--bootstrap", "10", "--no-progress"]  # fmt: skip
+            "--bootstrap", "10", "--sample-stride", "1", "--no-progress"]  # fmt: skip
     assert main(argv) == 0
     res = json.loads((out / "results.json").read_text())
     assert res["data"]["n_samples"] == n101
