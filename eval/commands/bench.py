@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import argparse
 
+from eval.commands.options import add_backend_arguments, backend_config
+
 HELP = "end to end: data -> train -> evaluate -> table (default: embedded synthetic I-80 data)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``mergebench bench``."""
     p.add_argument("--data", default=None, help="directory of Parquet cases (default: synthetic)")
     p.add_argument("--out", default="bench_out", help="output directory (default: bench_out)")
     p.add_argument("--seed", type=int, default=0, help="seed of data, split, models, bootstrap")
@@ -30,16 +33,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "metadata; a different one is an error)",
     )
     p.add_argument("--samples", type=int, default=None, help="target sample count of default data")
+    p.add_argument("--preset-file", default=None, metavar="PRESET.json",
+                   help="calibrated preset (mergebench calibrate) for the default data")
+    p.add_argument("--sample-stride", type=int, default=None, metavar="K",
+                   help="frames between prediction instants of a case (default 10)")
     p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples (default 1000)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    add_backend_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the benchmark (results.json, table.md, report.html, plots); exit code 0."""
     from eval.benchmark import DEFAULT_PREDICTORS, BenchConfig, run_benchmark
 
     kw = {}
     if args.samples is not None:
         kw["target_samples"] = args.samples
+    if args.sample_stride is not None:
+        kw["sample_stride"] = args.sample_stride
+    if args.preset_file is not None:
+        from merge_env.sim.preset_files import load_preset
+
+        load_preset(args.preset_file)  # a bad file fails here, before any work
+        kw["preset_file"] = args.preset_file
     cfg = BenchConfig(
         seed=args.seed,
         predictors=tuple(args.predictors) if args.predictors else DEFAULT_PREDICTORS,
@@ -47,5 +63,6 @@ def run(args: argparse.Namespace) -> int:
         n_bootstrap=args.bootstrap,
         **kw,
     )
-    run_benchmark(args.out, data=args.data, config=cfg, progress=not args.no_progress, road=args.road)
+    run_benchmark(args.out, data=args.data, config=cfg, progress=not args.no_progress, road=args.road,
+                  backend=backend_config(args))
     return 0

@@ -6,6 +6,8 @@ import argparse
 import time
 from typing import Any
 
+from eval.commands.options import add_backend_arguments, backend_config
+
 HELP = (
     "closed-loop planner testing: planners act on what-if predictions; every decision is logged "
     "as consistent, conservative or non-defensive"
@@ -13,6 +15,7 @@ HELP = (
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Add the arguments of ``mergebench closed-loop``."""
     p.add_argument(
         "--planner", required=True, nargs="+", metavar="NAME_OR_MODULE:CLASS",
         help="planner(s): gap, risk, yield_gate, a plug-in of the entry-point group "
@@ -23,10 +26,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="predictor name(s) (uniform, cv, hmm, mdn, irl, oracle, a plug-in) or saved .npz model(s)",
     )  # fmt: skip
     p.add_argument("--episodes", type=int, required=True, metavar="N", help="episodes per planner x predictor")
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory (must not hold a log)")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output directory (must not hold a log, unless --resume)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the interrupted run whose log is in --out (same arguments): its "
+                        "completed episodes are kept, the rest are run")
     p.add_argument("--mode", choices=("simulate", "replay"), default="simulate", help="default simulate")
     p.add_argument("--seed", type=int, default=0, help="seed of episodes and training (default 0)")
     p.add_argument("--preset", default="i80_congested", help="simulator preset (default i80_congested)")
+    p.add_argument("--preset-file", default=None, metavar="PRESET.json",
+                   help="a calibrated preset (mergebench calibrate --out) instead of --preset")
     p.add_argument("--data", metavar="DIR", help="replay mode: Parquet cases to replay (default: simulated)")
     p.add_argument("--decision-interval", type=float, default=1.0, metavar="S",
                    help="seconds between decisions (default 1.0)")
@@ -34,44 +43,74 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="simulated cases to train each named predictor on (default 40)")
     p.add_argument("--threshold", type=float, default=None, help="risk planner threshold [1/s]")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    add_backend_arguments(p)
 
 
 def _predictor(spec: str, args: argparse.Namespace, log: Any) -> tuple[str, Any]:
     from pathlib import Path
 
     from eval.closed_loop import ORACLE, train_predictor
+    from eval.commands.train import is_model_file
 
     if spec == ORACLE:
         return ORACLE, ORACLE
-    if spec.endswith(".npz") or Path(spec).is_file():
+    if is_model_file(spec, (ORACLE,)):
         from predictors.registry import load_model
 
-        model = load_model(spec)
-        return Path(spec).stem, model
+        return Path(spec).stem, load_model(spec)
     t0 = time.perf_counter()
-    model = train_predictor(spec, n_cases=args.train_cases, seed=args.seed, preset=args.preset)
+    model = train_predictor(spec, n_cases=args.train_cases, seed=args.seed, preset=args.preset_obj)
     log(f"trained {spec} on {args.train_cases} simulated cases in {time.perf_counter() - t0:.1f} s")
     return spec, model
 
 
+def _file_digest(path: str) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
 def run(args: argparse.Namespace) -> int:
+    """Run ``mergebench closed-loop``; returns the exit code."""
+    from pathlib import Path
+
     from eval import planners as planner_registry
-    from eval.closed_loop import ClosedLoopConfig, run_closed_loop
+    from eval.closed_loop import ORACLE, ClosedLoopConfig, run_closed_loop
+    from eval.commands.train import is_model_file
     from eval.decision_log import format_summary
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    cfg = ClosedLoopConfig(mode=args.mode, preset=args.preset, decision_interval=args.decision_interval)
+    args.preset_obj = args.preset
+    if args.preset_file:
+        from merge_env.sim.preset_files import load_preset
+
+        args.preset_obj = load_preset(args.preset_file)
+    cfg = ClosedLoopConfig(mode=args.mode, preset=args.preset_obj, decision_interval=args.decision_interval)
     planners = []
     for name in args.planner:
         kw = {"threshold": args.threshold} if (name == "risk" and args.threshold is not None) else {}
         planners.append((name, planner_registry.make(name, **kw)))
+    log_path = Path(args.out) / "decisions.jsonl"
+    if log_path.exists() and not args.resume:  # before any training
+        raise FileExistsError(f"{log_path} exists; continue that run with --resume, or choose a new --out directory")
+    # every predictor is checked before any is trained; a resumed run verifies the model files
+    files = {spec: _file_digest(spec) for spec in args.predictor if is_model_file(spec, (ORACLE,))}
     predictors = [_predictor(spec, args, print) for spec in args.predictor]
     t0 = time.perf_counter()
+    run_info: dict[str, Any] = {"predictor_specs": list(args.predictor), "train_cases": args.train_cases}
+    if files:
+        run_info["model_sha256"] = files
+    if args.data is not None:  # replayed cases: a resumed run must replay the same ones
+        run_info["data"] = str(args.data)
     summary = run_closed_loop(
         planners, predictors, args.episodes, args.out, config=cfg, seed=args.seed,
-        data=args.data, progress=not args.no_progress,
-        run_info={"predictor_specs": list(args.predictor), "train_cases": args.train_cases},
+        data=args.data, progress=not args.no_progress, run_info=run_info, resume=args.resume,
+        backend=backend_config(args),
     )  # fmt: skip
     print(format_summary(summary))
     print(f"logs in {args.out}/ ({time.perf_counter() - t0:.0f} s)")

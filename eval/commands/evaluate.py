@@ -15,17 +15,17 @@ from __future__ import annotations
 
 import argparse
 import functools
-import os
 from pathlib import Path
 from typing import Any
 
 from eval.commands.options import add_backend_arguments, backend_config
-from eval.commands.train import ROAD_HELP, load_samples, make_predictor, parse_params
+from eval.commands.train import ROAD_HELP, is_model_file, load_samples, make_predictor, parse_params
 
 HELP = "score predictors (names or saved models) with B, G, C, D, B_c and bootstrap CIs"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Add the arguments of ``mergebench evaluate``."""
     p.add_argument(
         "--predictor", required=True, nargs="+", metavar="NAME_OR_MODEL",
         help="registered predictor names and/or saved model files",
@@ -53,10 +53,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--per-sample", action="store_true", help="include per-sample values")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     add_backend_arguments(p)
-
-
-def _is_model_file(spec: str) -> bool:
-    return os.path.isfile(spec)
 
 
 def score(
@@ -106,7 +102,7 @@ def score_predictor(
     from predictors.registry import load_model
 
     with fixed_torch_threads(1):
-        if _is_model_file(spec):
+        if is_model_file(spec):
             model, label, origin = load_model(spec), Path(spec).stem, "model file"
         else:
             model = make_predictor(spec, params, seed).fit(train)
@@ -121,15 +117,22 @@ def score_predictor(
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``mergebench evaluate``; returns the exit code."""
     import numpy as np
 
     from merge_env.backends import map_tasks
     from merge_env.io import atomic_write_json
     from merge_env.samples import split_by_case
+    from predictors.registry import load_model
 
     progress = not args.no_progress
     specs = list(args.predictor)
-    names = [s for s in specs if not _is_model_file(s)]
+    # names, hyperparameters and model files are checked before the (slow) labelling
+    params = parse_params(args.param)
+    models = {s: load_model(s) for s in specs if is_model_file(s)}
+    names = [s for s in specs if s not in models]
+    for name in names:
+        make_predictor(name, params, args.seed)
     if args.no_split and names and args.train_data is None:
         raise ValueError(
             f"--no-split scores all of --data, so {names} cannot be trained on it; pass model "
@@ -144,7 +147,6 @@ def run(args: argparse.Namespace) -> int:
     else:
         tr, te = split_by_case(data.case_id, args.test_fraction, args.seed)
         train, test, split = data.subset(tr), data.subset(te), f"by case, test fraction {args.test_fraction}"
-    params = parse_params(args.param)
 
     results: dict[str, Any] = {}
     per_sample: dict[str, Any] = {}

@@ -52,7 +52,7 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -68,6 +68,9 @@ from merge_env.data.cases import (
 )
 from merge_env.io import atomic_write_json
 from merge_env.tracks import Case
+
+if TYPE_CHECKING:
+    from merge_env.sim.drivers import DriverPreset
 
 __all__ = [
     "DEFAULT_SHARD_SIZE",
@@ -111,7 +114,7 @@ def simulate_shard(
     seed: int,
     shard: int,
     shard_size: int,
-    preset: str = "i80_congested",
+    preset: str | DriverPreset = "i80_congested",
     time: TimeConfig = DEFAULT_TIME,
 ) -> tuple[list[Case], dict[str, int]]:
     """The cases of shard ``shard`` (attempts ``shard*shard_size ...``) and the simulator's
@@ -135,7 +138,7 @@ def _check_args(n_cases: int, seed: int, shard_size: int) -> None:
 def generate_cases(
     n_cases: int,
     seed: int = 0,
-    preset: str = "i80_congested",
+    preset: str | DriverPreset = "i80_congested",
     *,
     shard_size: int = DEFAULT_SHARD_SIZE,
     time: TimeConfig = DEFAULT_TIME,
@@ -315,8 +318,8 @@ def _shard_record(cases: list[Case], counts: dict[str, int], name: str,
 
 
 def _shard_job(
-    out_dir: str, seed: int, shard: int, shard_size: int, preset: str, ngsim_format: bool,
-    noise: dict[str, Any] | None, time_cfg: dict[str, float], keep: int | None,
+    out_dir: str, seed: int, shard: int, shard_size: int, preset: str | DriverPreset,
+    ngsim_format: bool, noise: dict[str, Any] | None, time_cfg: dict[str, float], keep: int | None,
 ) -> tuple[int, dict[str, Any]]:
     """Worker: simulate shard ``shard``, write it (atomically), return its manifest record."""
     cases, counts = simulate_shard(seed, shard, shard_size, preset, TimeConfig(**time_cfg))
@@ -489,7 +492,7 @@ def _summary(manifest: dict[str, Any], needed: list[int]) -> dict[str, Any]:
         "attempts": attempts,
         "shards": [manifest["shards"][str(k)]["file"] for k in needed],
         "seed": p["seed"],
-        "preset": p["preset"],
+        "preset": p["preset"] if isinstance(p["preset"], str) else p["preset"]["name"],
         "format": "ngsim" if p["ngsim_format"] else "cases",
     }
 
@@ -505,7 +508,7 @@ def generate(
     *,
     ngsim_format: bool = False,
     noise: Any = None,
-    preset: str = "i80_congested",
+    preset: str | DriverPreset = "i80_congested",
     workers: int = 2,
     shard_size: int | None = None,
     progress: bool = True,
@@ -530,7 +533,9 @@ def generate(
             run there is refused.
         ngsim_format: write NGSIM original-format ``.txt`` files instead of Parquet case shards.
         noise: :class:`merge_env.data.ngsim.NgsimNoise` for the NGSIM files (or ``None``).
-        preset: simulator preset (``i80_congested``, ``us101_moderate``, ``free_flow``).
+        preset: simulator preset (``i80_congested``, ``us101_moderate``, ``free_flow``) or a
+            :class:`~merge_env.sim.drivers.DriverPreset` (e.g. a calibrated preset file's); the
+            manifest then records all its fields, so a resumed run must use the same values.
         workers: processes (1 = in this process). Workers die with the calling process.
         shard_size: attempts per shard; default ``DEFAULT_SHARD_SIZE``, or fewer for small runs
             (about ``n_cases / (4 * workers)``, at least 10, so the pool stays balanced). The cases do not depend on it
@@ -555,27 +560,31 @@ def generate(
     if shard_size is None:
         shard_size = int(min(DEFAULT_SHARD_SIZE, max(10, np.ceil(n_cases * 1.1 / (4 * workers)))))
     _check_args(n_cases, seed, shard_size)
+    # the simulator is imported when needed, as everywhere in this module (light import)
     from merge_env.sim.drivers import get_preset
+    from merge_env.sim.preset_files import preset_to_dict
 
     get_preset(preset)  # validates the name
+    preset_key: Any = preset if isinstance(preset, str) else preset_to_dict(preset)
     t0 = _time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     noise_d = None
     if noise is not None:
         noise_d = asdict(noise) if not isinstance(noise, dict) else dict(noise)
-    params = {"n_cases": int(n_cases), "seed": int(seed), "preset": str(preset),
+    params = {"n_cases": int(n_cases), "seed": int(seed), "preset": preset_key,
               "ngsim_format": bool(ngsim_format), "noise": noise_d, "shard_size": int(shard_size),
               "time": asdict(time)}
     with _run_lock(out):
         manifest = _load_manifest(out, params, log)
         _check_no_foreign_shards(out)
-        return _run(manifest, out, params, workers, progress, t0)
+        return _run(manifest, out, params, preset, workers, progress, t0)
 
 
-def _run(manifest: dict[str, Any], out: Path, params: dict[str, Any], workers: int,
-         progress: bool, t0: float) -> dict[str, Any]:
-    """The body of :func:`generate`, under the run lock."""
+def _run(manifest: dict[str, Any], out: Path, params: dict[str, Any],
+         preset: str | DriverPreset, workers: int, progress: bool, t0: float) -> dict[str, Any]:
+    """The body of :func:`generate`, under the run lock (``params["preset"]`` is the preset's
+    manifest form; ``preset`` what the workers simulate)."""
     n_cases, seed, shard_size = params["n_cases"], params["seed"], params["shard_size"]
     ngsim_format = params["ngsim_format"]
     mpath = out / MANIFEST
@@ -605,7 +614,7 @@ def _run(manifest: dict[str, Any], out: Path, params: dict[str, Any], workers: i
         return min(n_cases, sum(manifest["shards"][str(k)]["cases"] for k in needed))
 
     job_args = (str(out), int(seed))
-    tail = (params["preset"], bool(ngsim_format), params["noise"], params["time"])
+    tail = (preset, bool(ngsim_format), params["noise"], params["time"])
     pool = None
     if workers > 1 and n_cases > 0:
         pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init,

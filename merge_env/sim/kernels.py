@@ -54,6 +54,7 @@ __all__ = [
     "reward_row",
     "reward_rows",
     "roll_events_kernel",
+    "seek_headway_factor",
     "sim_step_kernel",
     "vector_outputs_kernel",
     "vector_reset_kernel",
@@ -142,6 +143,10 @@ CONSTANTS = (
     ("left_edge", "road.left_edge"),
     ("horizon", "time.horizon_steps"),  # (float)
     ("amp", "preset.stop_and_go"),  # relative stop-and-go amplitude of the virtual leaders
+    ("seek_head", "preset.host.seek_headway"),  # squeezing host's headway factor
+    ("seek_dv", "preset.host.seek_speed_gain"),  # [m/s]
+    ("relax", "preset.host.relax_time"),  # [s]
+    ("yhead", "preset.target.yield_headway"),  # yielding follower's headway factor
 )
 """The packed scalar constants ``c (N_CONST,)``: ``(name, source)`` in index order; the source
 is an attribute path on :class:`merge_env.sim.simulator.SimParams` or ``=argument`` of
@@ -151,7 +156,8 @@ _K = [name for name, _ in CONSTANTS]
  K_NOISE_GAIN, K_DELTA, K_BIAS, K_CGAP, K_CDV, K_CURG, K_CNUDGE, K_CSTAND, K_RHO, K_ENTER,
  K_SWITCH, K_URANGE, K_IGAP, K_PHEAD, K_PGAIN, K_YGAP, K_MINSP, K_NSPEED, K_FTIME, K_FMARGIN,
  K_FFACTOR, K_SDEC, K_SDECF, K_AMIN, K_AMAX, K_JERK, K_VYMAX, K_AYMAX, K_INTRUDE, K_COOP,
- K_TAPER_END, K_LEFT_EDGE, K_HORIZON, K_AMP) = (_K.index(n) for n in _K)
+ K_TAPER_END, K_LEFT_EDGE, K_HORIZON, K_AMP, K_SEEK_HEAD, K_SEEK_DV, K_RELAX,
+ K_YHEAD) = (_K.index(n) for n in _K)
 N_CONST = len(CONSTANTS)
 if any(globals().get(f"K_{n.upper()}") != k for k, n in enumerate(_K)):  # pragma: no cover
     raise ImportError("merge_env.sim.kernels: the K_* indices do not match CONSTANTS")
@@ -238,6 +244,18 @@ def quintic(t: Any) -> Any:
 
 
 _quintic = njit(cache=True, error_model="numpy", inline="always")(quintic)
+
+
+def seek_headway_factor(seek_headway: Any, since: Any, relax_time: Any) -> Any:
+    """Factor on the host's time headway: ``seek_headway`` while it seeks and changes lane
+    (``since`` = 0), relaxing toward 1 after the merge like ``1 - (1 - seek_headway) /
+    (1 + since / relax_time)`` (``since``: time since the merge frame [s]; a rational relaxation,
+    no ``exp``, so the numpy and numba paths round alike). Plain arithmetic: the same source
+    serves numpy arrays and, compiled, the kernels."""
+    return 1.0 - (1.0 - seek_headway) / (1.0 + since / relax_time)
+
+
+_seek_headway_factor = njit(cache=True, error_model="numpy", inline="always")(seek_headway_factor)
 
 
 @njit(cache=True, error_model="numpy")
@@ -443,9 +461,14 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
         if is_pass:
             acc_pass = _idm(vt, gap_t, dv_t, v01, T1 * c[K_PHEAD], a1 * c[K_PGAIN], b1, s01, delta)
             acc_t = _mn(acc_pass, acc_t + 1.0)
-        if is_yield and not_merged:
-            acc_y = _idm(vt, xh - lh - xt - c[K_YGAP], vt - vh, v01, T1, a1, b1, s01, delta)
-            acc_t = _mn(acc_t, _mx(acc_y, -3.5))
+        since = (t[b] - merge_step[b]) * dt if merge_step[b] >= 0 else 0.0
+        if is_yield and (not_merged or (xh - lh > xt and c[K_YHEAD] != 1.0)):
+            T_y = T1 * _seek_headway_factor(c[K_YHEAD], since, c[K_RELAX])
+            acc_y = _idm(vt, xh - lh - xt - c[K_YGAP], vt - vh, v01, T_y, a1, b1, s01, delta)
+            if not_merged:
+                acc_t = _mn(acc_t, _mx(acc_y, -3.5))
+            else:
+                acc_t = _mx(acc_y, -3.5)
         # ---- merging host: merge-lane lead / lag by body centres
         relh = xh - 0.5 * lh
         lead, lead2, lag, lag2 = 0, 0, 0, 0
@@ -495,8 +518,9 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
             lag_gap = (xh - lh - x[b, lag]) if has_lag else inf
             v_lag = v[b, lag] if has_lag else 0.0
             v_ld = v[b, lead] if has_lead else vh
-            a_idm = _idm(vh, lead_gap, vh - v_ld, hdes, hT, ha, hb, hs0, delta)
-            v_des = v_ld + 0.2 * _mn(_mx(lead_gap - (hs0 + vh * hT), -8.0), 8.0)
+            hTe = hT * _seek_headway_factor(c[K_SEEK_HEAD], since, c[K_RELAX])
+            a_idm = _idm(vh, lead_gap, vh - v_ld, hdes, hTe, ha, hb, hs0, delta)
+            v_des = v_ld + c[K_SEEK_DV] + 0.2 * _mn(_mx(lead_gap - (hs0 + vh * hTe), -8.0), 8.0)
             a_ctrl = _mn(_mx(v_des - vh, -2.5), _mx(ha, 1.5))
             if lead_gap > 0.0:
                 a_aim = _mn(_mx(a_idm, -3.0), a_ctrl)

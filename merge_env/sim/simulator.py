@@ -56,6 +56,7 @@ from merge_env.sim.kernels import (
     STATE_INT,
     STATE_SMALL,
     VEHICLE_PARAMS,
+    seek_headway_factor,
 )
 from merge_env.sim.state import HOST, TARGET, DriverState, HostMode, SceneState, TargetDecision
 from merge_env.targets import merge_roles
@@ -719,10 +720,17 @@ def driver_actions(
         acc_pass = idm_accel(vt, gap[:, TARGET], dv[:, TARGET], v01, T1 * tm.pass_headway,
                              a1 * tm.pass_speed_gain, b1, s01, d.delta)
         acc_t = np.where(is_pass, np.minimum(acc_pass, acc_t + 1.0), acc_t)
+    # time since the merge frame [s] (0 before): squeezed headways relax back over it
+    since = np.where(ds.merge_step >= 0, (sc.t - ds.merge_step) * dt, 0.0)
     yielding = is_yield & not_merged
-    if yielding.any():
-        acc_y = idm_accel(vt, xh - lh - xt - tm.yield_gap, vt - vh, v01, T1, a1, b1, s01, d.delta)
+    # a target that yielded with a shorter headway (``yield_headway`` < 1) keeps following the
+    # merged host's rear with it, relaxing back to its own (docs/DESIGN.md 4a)
+    relaxing = is_yield & ~not_merged & (xh - lh > xt) & (tm.yield_headway != 1.0)
+    if yielding.any() or relaxing.any():
+        T_y = T1 * seek_headway_factor(tm.yield_headway, since, hm.relax_time)
+        acc_y = idm_accel(vt, xh - lh - xt - tm.yield_gap, vt - vh, v01, T_y, a1, b1, s01, d.delta)
         acc_t = np.where(yielding, np.minimum(acc_t, np.maximum(acc_y, -3.5)), acc_t)
+        acc_t = np.where(relaxing, np.maximum(acc_y, -3.5), acc_t)
 
     # ---- merging host
     # merge-lane lead / lag by body centres
@@ -770,10 +778,14 @@ def driver_actions(
         lag_gap = np.where(has_lag, xh - lh - x[ar, lag], np.inf)
         v_lag = np.where(has_lag, v[ar, lag], 0.0)
         v_ld = np.where(has_lead, v[ar, lead], vh)
-        a_idm = idm_accel(vh, lead_gap, vh - v_ld, d.host_desired, hT, ha, hb, hs0, d.delta)
-        # seeking: hold station one desired gap behind the chosen lead at its speed (a smooth
-        # proportional controller; a lead alongside is dropped behind gently, not by hard braking)
-        v_des = v_ld + 0.2 * _clip(lead_gap - (hs0 + vh * hT), -8.0, 8.0)
+        # a squeezing merger holds a shorter headway (``seek_headway``) until the merge frame,
+        # then relaxes back to its own (docs/DESIGN.md 4a: time constant about 7.5 s)
+        hTe = hT * seek_headway_factor(hm.seek_headway, since, hm.relax_time)
+        a_idm = idm_accel(vh, lead_gap, vh - v_ld, d.host_desired, hTe, ha, hb, hs0, d.delta)
+        # seeking: hold station one desired gap behind the chosen lead at its speed plus
+        # ``seek_speed_gain`` (a smooth proportional controller; a lead alongside is dropped
+        # behind gently, not by hard braking)
+        v_des = v_ld + hm.seek_speed_gain + 0.2 * _clip(lead_gap - (hs0 + vh * hTe), -8.0, 8.0)
         a_ctrl = _clip(v_des - vh, -2.5, np.maximum(ha, 1.5))
         a_aim = np.where(lead_gap > 0.0, np.minimum(np.maximum(a_idm, -3.0), a_ctrl), a_ctrl)
         a_aim = np.where(has_lead, a_aim, a_free)
