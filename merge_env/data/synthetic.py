@@ -96,7 +96,7 @@ _VERSION = 2
 
 
 def scenario_seeds(seed: int, start: int, count: int) -> NDArray[np.int64]:
-    """Scenario seeds of attempts ``start .. start+count-1`` of a run with ``seed``.
+    """Scenario seeds of the attempts from ``start`` to ``start + count - 1`` of a run with ``seed``.
 
     Returns:
         ``(count,)`` non-negative int64 seeds, each a hash of ``(seed, attempt)``.
