@@ -30,14 +30,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _digest(out: Path) -> dict[str, str]:
-    files = sorted(p for p in out.rglob("*") if p.is_file() and p.name != "summary.json")
+    files = sorted(p for p in out.rglob("*") if p.is_file() and p.name not in ("summary.json", ".lock"))
     return {str(p.relative_to(out)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files}
 
 
 def _simulate(out: Path, cases: int, backend: str, workers: int) -> float:
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    # one shard size for all runs: the default depends on --workers, the files on the shard size
     argv = [sys.executable, "-m", "eval.cli", "simulate", "--cases", str(cases), "--seed", "0",
-            "--out", str(out), "--backend", backend, "--workers", str(workers), "--no-progress"]
+            "--out", str(out), "--backend", backend, "--workers", str(workers), "--no-progress",
+            "--shard-size", str(max(10, cases // 16))]
     t = time.perf_counter()
     subprocess.run(argv, check=True, env=env, cwd=ROOT, stdout=subprocess.DEVNULL)
     return time.perf_counter() - t

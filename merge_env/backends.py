@@ -34,8 +34,9 @@ import signal
 import socket
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -43,12 +44,14 @@ __all__ = [
     "BackendConfig",
     "BackendError",
     "BackendKind",
+    "TaskPool",
     "default_workers",
     "die_with_parent",
     "fixed_torch_threads",
     "map_tasks",
     "ray_session",
     "run_tasks",
+    "task_pool",
 ]
 
 T = TypeVar("T")
@@ -141,55 +144,179 @@ def fixed_torch_threads(n: int = 1) -> Iterator[None]:
 
 # --- local process pool ------------------------------------------------------------------------
 
-_PR_SET_PDEATHSIG = 1
+_PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
+_WATCH_INTERVAL_S = 0.25
 
 
-def die_with_parent(parent_pid: int | None = None) -> None:
-    """Make this (worker) process end when its parent dies, even by ``kill -9``.
+def _pid_alive(pid: int) -> bool:
+    if os.name != "posix":
+        return True  # os.kill(pid, 0) would terminate the process on Windows
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
-    On Linux the kernel delivers ``SIGKILL`` on the parent's death (``prctl(PR_SET_PDEATHSIG)``);
-    everywhere a daemon thread also polls the parent's pid once a second and exits when the
-    process has been re-parented. Used as the initializer of every local worker pool.
+
+def _watch_parent(parent_pid: int, ppid: int) -> None:
+    while True:
+        time.sleep(_WATCH_INTERVAL_S)
+        if os.getppid() != ppid or not _pid_alive(parent_pid):
+            os._exit(1)
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Pool initializer: make this worker die with the process that started it.
+
+    The worker ignores SIGINT (a Ctrl-C reaches the whole process group; the parent stops the
+    run). On Linux the kernel kills the worker when its parent dies (``PR_SET_PDEATHSIG``); on
+    every platform a daemon thread also exits the worker once its parent process is gone or it
+    has been re-parented (checked every 0.25 s), so no worker outlives a ``kill -9``.
     """
-    parent = os.getppid() if parent_pid is None else parent_pid
     if sys.platform.startswith("linux"):
-        with contextlib.suppress(OSError, AttributeError):
-            libc = ctypes.CDLL("libc.so.6", use_errno=True)
-            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    if os.getppid() != parent:  # the parent died before the call above took effect
-        os._exit(1)
-
-    def watch() -> None:
-        import time
-
-        while True:
-            time.sleep(1.0)
-            if os.getppid() != parent:
-                os._exit(1)
-
-    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
-
-
-def _run_local(fn: Callable[[T], R], tasks: Sequence[T], cfg: BackendConfig) -> Iterator[tuple[int, R]]:
-    if cfg.workers == 1 or len(tasks) <= 1:
-        for i, task in enumerate(tasks):
-            yield i, fn(task)
-        return
-    with ProcessPoolExecutor(max_workers=cfg.workers, initializer=die_with_parent,
-                             initargs=(os.getpid(),)) as pool:
-        running: dict[Future[R], int] = {}
-        nxt = 0
         try:
-            while nxt < len(tasks) or running:
-                while nxt < len(tasks) and len(running) < cfg.in_flight:
-                    running[pool.submit(fn, tasks[nxt])] = nxt
-                    nxt += 1
-                done, _ = wait(running, return_when=FIRST_COMPLETED)
-                for fut in sorted(done, key=running.__getitem__):
-                    yield running.pop(fut), fut.result()
-        finally:
-            for fut in running:
-                fut.cancel()
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):  # no prctl: the watchdog thread still applies
+            pass
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    ppid = os.getppid()
+    if not _pid_alive(parent_pid):  # the parent died before the death signal was armed
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent_pid, ppid), daemon=True,
+                     name="mergebench-parent-watch").start()
+
+
+# --- task pools ------------------------------------------------------------------------------
+
+
+class TaskPool:
+    """Submit units of work and collect them as they finish (see :func:`task_pool`).
+
+    ``submit(fn, *args)`` returns a handle; ``wait(handles)`` blocks until at least one is done
+    and returns the done ones (in submission order); ``result(handle)`` gives a unit's result or
+    raises its error. The in-process pool runs a unit at ``submit``.
+    """
+
+    def submit(self, fn: Callable[..., R], *args: Any) -> Any:
+        """Start ``fn(*args)``; returns its handle."""
+        raise NotImplementedError
+
+    def wait(self, handles: Sequence[Any]) -> list[Any]:
+        """The handles among ``handles`` that are done (at least one)."""
+        raise NotImplementedError
+
+    def result(self, handle: Any) -> Any:
+        """The result of a done unit (its exception is raised here)."""
+        raise NotImplementedError
+
+    def cancel(self, handles: Sequence[Any]) -> None:
+        """Cancel units that have not finished (best effort)."""
+
+
+class _Done:
+    __slots__ = ("error", "value")
+
+    def __init__(self, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
+        self.value, self.error = None, None
+        try:
+            self.value = fn(*args)
+        except Exception as exc:
+            self.error = exc
+
+
+class _InProcess(TaskPool):
+    def submit(self, fn: Callable[..., R], *args: Any) -> Any:
+        return _Done(fn, args)
+
+    def wait(self, handles: Sequence[Any]) -> list[Any]:
+        return list(handles)
+
+    def result(self, handle: Any) -> Any:
+        if handle.error is not None:
+            raise handle.error
+        return handle.value
+
+
+class _LocalPool(TaskPool):
+    def __init__(self, pool: ProcessPoolExecutor) -> None:
+        self.pool = pool
+
+    def submit(self, fn: Callable[..., R], *args: Any) -> Any:
+        return self.pool.submit(fn, *args)
+
+    def wait(self, handles: Sequence[Any]) -> list[Any]:
+        done, _ = wait(list(handles), return_when=FIRST_COMPLETED)
+        return [h for h in handles if h in done]
+
+    def result(self, handle: Any) -> Any:
+        return handle.result()
+
+    def cancel(self, handles: Sequence[Any]) -> None:
+        for h in handles:
+            h.cancel()
+
+
+class _RayPool(TaskPool):
+    def __init__(self, ray: Any, cfg: BackendConfig) -> None:
+        self.ray = ray
+        self.remote = ray.remote(max_retries=cfg.max_retries, retry_exceptions=False)(_call)
+        self.refs: dict[int, Any] = {}  # id(fn) -> object-store reference of fn
+
+    def submit(self, fn: Callable[..., R], *args: Any) -> Any:
+        ref = self.refs.get(id(fn))
+        if ref is None:
+            ref = self.refs[id(fn)] = (self.ray.put(fn), fn)  # keep fn alive: ids stay unique
+        return self.remote.remote(ref[0], *args)
+
+    def wait(self, handles: Sequence[Any]) -> list[Any]:
+        done, _ = self.ray.wait(list(handles), num_returns=1)
+        ids = set(done)
+        return [h for h in handles if h in ids]
+
+    def result(self, handle: Any) -> Any:
+        try:
+            return self.ray.get(handle)
+        except Exception as exc:
+            err = _explain(self.ray, exc)
+            if err is exc:
+                raise
+            raise err from exc
+
+    def cancel(self, handles: Sequence[Any]) -> None:
+        for h in handles:
+            with contextlib.suppress(Exception):
+                self.ray.cancel(h, force=True)
+
+
+@contextlib.contextmanager
+def task_pool(config: BackendConfig | None = None, *, wait_on_exit: bool = True) -> Iterator[TaskPool]:
+    """A :class:`TaskPool` on the configured back end, closed on exit.
+
+    Local with ``workers = 1``: in this process. Local with more: a process pool whose workers
+    die with their parent (:func:`die_with_parent`); on exit it waits for started units when
+    ``wait_on_exit`` (no file may land after the caller's clean-up), else returns at once (after
+    an error or Ctrl-C the workers end with this process). Ray: tasks on the session of
+    :func:`ray_session`.
+    """
+    cfg = config or BackendConfig()
+    if cfg.kind is BackendKind.RAY:
+        with ray_session(cfg) as ray:
+            yield _RayPool(ray, cfg)
+        return
+    if cfg.workers == 1:
+        yield _InProcess()
+        return
+    pool = ProcessPoolExecutor(max_workers=cfg.workers, initializer=die_with_parent,
+                               initargs=(os.getpid(),))
+    ok = False
+    try:
+        yield _LocalPool(pool)
+        ok = True
+    finally:
+        pool.shutdown(wait=ok and wait_on_exit, cancel_futures=True)
 
 
 # --- Ray -----------------------------------------------------------------------------------------
@@ -254,9 +381,9 @@ def ray_session(cfg: BackendConfig) -> Iterator[Any]:
             ray.shutdown()
 
 
-def _call(fn: Callable[[T], R], task: T) -> R:
+def _call(fn: Callable[..., R], *args: Any) -> R:
     """Body of every Ray task (Ray resolves ``fn`` from the object store)."""
-    return fn(task)
+    return fn(*args)
 
 
 def _explain(ray: Any, exc: BaseException) -> BaseException:
@@ -273,34 +400,6 @@ def _explain(ray: Any, exc: BaseException) -> BaseException:
     if isinstance(exc, ray.exceptions.RayTaskError) and isinstance(cause, Exception):
         return cause  # the unit's own exception, as the local back end raises it
     return BackendError(f"a Ray task failed: {text.splitlines()[0]}")
-
-
-def _run_ray(fn: Callable[[T], R], tasks: Sequence[T], cfg: BackendConfig) -> Iterator[tuple[int, R]]:
-    with ray_session(cfg) as ray:
-        remote = ray.remote(max_retries=cfg.max_retries, retry_exceptions=False)(_call)
-        fn_ref = ray.put(fn)
-        running: dict[Any, int] = {}
-        nxt = 0
-        try:
-            while nxt < len(tasks) or running:
-                while nxt < len(tasks) and len(running) < cfg.in_flight:
-                    running[remote.remote(fn_ref, tasks[nxt])] = nxt
-                    nxt += 1
-                done, _ = ray.wait(list(running), num_returns=1)
-                for ref in done:
-                    i = running.pop(ref)
-                    try:
-                        result = ray.get(ref)
-                    except Exception as exc:
-                        err = _explain(ray, exc)
-                        if err is exc:
-                            raise
-                        raise err from exc
-                    yield i, result
-        finally:
-            for ref in running:
-                with contextlib.suppress(Exception):
-                    ray.cancel(ref, force=True)
 
 
 def run_tasks(
@@ -323,11 +422,22 @@ def run_tasks(
 
     cfg = config or BackendConfig()
     tasks = list(tasks)
-    runner = _run_ray if cfg.kind is BackendKind.RAY else _run_local
-    with tqdm(total=len(tasks), desc=desc or None, disable=not progress, unit=unit) as bar:
-        for i, result in runner(fn, tasks, cfg):
-            bar.update(1)
-            yield i, result
+    with tqdm(total=len(tasks), desc=desc or None, disable=not progress, unit=unit) as bar, \
+            task_pool(cfg) as pool:
+        running: dict[Any, int] = {}
+        nxt = 0
+        try:
+            while nxt < len(tasks) or running:
+                while nxt < len(tasks) and len(running) < cfg.in_flight:
+                    running[pool.submit(fn, tasks[nxt])] = nxt
+                    nxt += 1
+                for handle in pool.wait(list(running)):
+                    i = running.pop(handle)
+                    result = pool.result(handle)
+                    bar.update(1)
+                    yield i, result
+        finally:
+            pool.cancel(list(running))
 
 
 def map_tasks(

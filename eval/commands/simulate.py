@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
+
+from eval.commands.options import add_backend_arguments, backend_config
+from merge_env.backends import default_workers
 
 HELP = "simulate interactive ramp merges into Parquet case shards (or NGSIM-format files)"
 
@@ -27,11 +29,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="traffic / driver preset (default i80_congested)")
     parser.add_argument("--preset-file", default=None, metavar="PRESET.json",
                         help="a calibrated preset (mergebench calibrate --out) instead of --preset")
-    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
-                        help="worker processes (default: 2, or 1 on a one-core machine)")
     parser.add_argument("--shard-size", type=int, default=None, metavar="K",
                         help="simulation attempts per shard (default: 250, fewer for small runs)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_backend_arguments(parser, default_workers=default_workers())
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         shard_size=args.shard_size,
         progress=not args.no_progress,
+        backend=backend_config(args),
     )
     print(json.dumps(summary, indent=1, sort_keys=True))
     return 0

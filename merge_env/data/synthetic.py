@@ -39,17 +39,13 @@ a lock on ``_meta/.lock`` refuses a second run into a directory still being writ
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import hashlib
 import json
 import os
 import re
-import signal
 import sys
-import threading
 import time as _time
 from collections.abc import Callable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -57,6 +53,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from merge_env.backends import BackendConfig, task_pool
 from merge_env.config import DEFAULT_TIME, Outcome, TimeConfig
 from merge_env.data.cases import (
     CASE_TABLE,
@@ -188,52 +185,6 @@ def generate_cases(
         if bar is not None:
             bar.close()
     return out[:n_cases]
-
-
-# ----------------------------------------------------------------------------- workers
-_PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
-_WATCH_INTERVAL_S = 0.25
-
-
-def _pid_alive(pid: int) -> bool:
-    if os.name != "posix":
-        return True  # os.kill(pid, 0) would terminate the process on Windows
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _watch_parent(parent_pid: int, ppid: int) -> None:
-    while True:
-        _time.sleep(_WATCH_INTERVAL_S)
-        if os.getppid() != ppid or not _pid_alive(parent_pid):
-            os._exit(1)
-
-
-def _worker_init(parent_pid: int) -> None:
-    """Pool initializer: make this worker die with the process that started the run.
-
-    The worker ignores SIGINT (a Ctrl-C reaches the whole process group; the parent stops the
-    run). On Linux the kernel kills the worker when its parent dies (``PR_SET_PDEATHSIG``); on
-    every platform a daemon thread also exits the worker once its parent process is gone or
-    it has been re-parented (checked every 0.25 s), so no worker outlives a ``kill -9``.
-    """
-    if sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-        except (OSError, AttributeError):  # no prctl: the watchdog thread still applies
-            pass
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    ppid = os.getppid()
-    if not _pid_alive(parent_pid):  # the parent died before the death signal was armed
-        os._exit(1)
-    threading.Thread(target=_watch_parent, args=(parent_pid, ppid), daemon=True,
-                     name="mergebench-parent-watch").start()
 
 
 @contextlib.contextmanager
@@ -514,6 +465,7 @@ def generate(
     progress: bool = True,
     time: TimeConfig = DEFAULT_TIME,
     log: Callable[[str], None] = _stderr,
+    backend: BackendConfig | None = None,
 ) -> dict[str, Any]:
     """Generate ``n_cases`` synthetic merges into ``out_dir`` with a process pool; resumable.
 
@@ -544,6 +496,10 @@ def generate(
         progress: show a tqdm progress bar (cases).
         time: time configuration.
         log: receives one line per shard found damaged on resume (default: stderr).
+        backend: where shards are simulated (:mod:`merge_env.backends`); default the local
+            pool of ``workers`` processes. On Ray each shard is a task that writes its file
+            atomically into ``out_dir`` (on a cluster: storage every node reaches); the files
+            are the same on every back end.
 
     Returns:
         The summary (also written to ``_meta/summary.json``): ``cases``, ``by_outcome``,
@@ -578,11 +534,12 @@ def generate(
     with _run_lock(out):
         manifest = _load_manifest(out, params, log)
         _check_no_foreign_shards(out)
-        return _run(manifest, out, params, preset, workers, progress, t0)
+        return _run(manifest, out, params, preset, workers, progress, t0, backend)
 
 
 def _run(manifest: dict[str, Any], out: Path, params: dict[str, Any],
-         preset: str | DriverPreset, workers: int, progress: bool, t0: float) -> dict[str, Any]:
+         preset: str | DriverPreset, workers: int, progress: bool, t0: float,
+         backend: BackendConfig | None = None) -> dict[str, Any]:
     """The body of :func:`generate`, under the run lock (``params["preset"]`` is the preset's
     manifest form; ``preset`` what the workers simulate)."""
     n_cases, seed, shard_size = params["n_cases"], params["seed"], params["shard_size"]
@@ -615,55 +572,44 @@ def _run(manifest: dict[str, Any], out: Path, params: dict[str, Any],
 
     job_args = (str(out), int(seed))
     tail = (preset, bool(ngsim_format), params["noise"], params["time"])
-    pool = None
-    if workers > 1 and n_cases > 0:
-        pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init,
-                                   initargs=(os.getpid(),))
-    finished_ok = False
-    try:
-        running: dict[Future[Any], int] = {}
-        while True:
-            needed, end = done_plan()
-            if end is not None or n_cases == 0:
-                break
-            # expected shards still needed, from the success rate so far
-            have = sum(manifest["shards"][str(k)]["cases"] for k in needed)
-            att = sum(sum(manifest["shards"][str(k)]["sim"].values()) for k in needed)
-            rate = (have / att) if att else 1.0
-            missing = max(n_cases - have, 1)
-            want = int(np.ceil(missing / max(rate * shard_size, 1e-9)))
-            next_k = len(needed)
-            todo = [k for k in range(next_k, next_k + max(want, 1))
-                    if str(k) not in manifest["shards"] and k not in running.values()]
-            if pool is None:
-                for k in todo[:1]:
-                    kk, rec = _shard_job(*job_args, k, shard_size, *tail, None)
-                    manifest["shards"][str(kk)] = rec
-                    atomic_write_json(mpath, manifest, indent=1, sort_keys=True)
-            else:
-                for k in todo[: max(0, 2 * workers - len(running))]:
+    be = backend or BackendConfig(workers=int(workers))
+    if n_cases == 0:
+        be = BackendConfig()
+    in_flight = 2 * be.workers
+    # on success the pool waits for started shards (no file may land after the clean-up below);
+    # on an error or Ctrl-C it returns at once: local workers end with this process
+    with task_pool(be, wait_on_exit=True) as pool:
+        running: dict[Any, int] = {}
+        try:
+            while True:
+                needed, end = done_plan()
+                if end is not None or n_cases == 0:
+                    break
+                # expected shards still needed, from the success rate so far
+                have = sum(manifest["shards"][str(k)]["cases"] for k in needed)
+                att = sum(sum(manifest["shards"][str(k)]["sim"].values()) for k in needed)
+                rate = (have / att) if att else 1.0
+                missing = max(n_cases - have, 1)
+                want = int(np.ceil(missing / max(rate * shard_size, 1e-9)))
+                next_k = len(needed)
+                todo = [k for k in range(next_k, next_k + max(want, 1))
+                        if str(k) not in manifest["shards"] and k not in running.values()]
+                for k in todo[: max(0, in_flight - len(running))]:
                     running[pool.submit(_shard_job, *job_args, k, shard_size, *tail, None)] = k
                 if running:
-                    finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        running.pop(fut)
-                        kk, rec = fut.result()
+                    for handle in pool.wait(list(running)):
+                        running.pop(handle)
+                        kk, rec = pool.result(handle)
                         manifest["shards"][str(kk)] = rec
                         atomic_write_json(mpath, manifest, indent=1, sort_keys=True)
+                if bar is not None:
+                    bar.n = progress_total()
+                    bar.refresh()
+        finally:
+            pool.cancel(list(running))
             if bar is not None:
                 bar.n = progress_total()
-                bar.refresh()
-        for fut in running:
-            fut.cancel()
-        finished_ok = True
-    finally:
-        if pool is not None:
-            # on success wait for started shards (no file may land after the clean-up below);
-            # on an error or Ctrl-C return at once: the workers end with this process
-            pool.shutdown(wait=finished_ok, cancel_futures=True)
-        if bar is not None:
-            bar.n = progress_total()
-            bar.close()
+                bar.close()
     needed, _ = done_plan()
     # cut the last needed shard to the exact count; remove shards beyond it
     total = sum(manifest["shards"][str(k)]["cases"] for k in needed)

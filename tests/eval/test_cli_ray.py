@@ -54,3 +54,16 @@ def test_closed_loop_local_pool_identical(tmp_path) -> None:
     assert main([*common, "--out", str(tmp_path / "two"), "--workers", "2"]) == 0
     for name in ("decisions.jsonl", "summary.json"):
         assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes(), name
+
+
+def _files(root):
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.name not in ("summary.json", ".lock")}
+
+
+def test_simulate_identical_on_ray(ray_local, tmp_path) -> None:
+    common = ["simulate", "--cases", "30", "--seed", "5", "--shard-size", "10", "--no-progress"]
+    assert main([*common, "--out", str(tmp_path / "local"), "--workers", "2"]) == 0
+    assert main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray", "--workers", "2"]) == 0
+    local, ray = _files(tmp_path / "local"), _files(tmp_path / "ray")
+    assert len(local) >= 5 and local == ray  # shards, case table and manifest, byte for byte
