@@ -1,4 +1,5 @@
-"""Shared fixtures: a third-party distribution installed on sys.path (plug-in tests)."""
+"""Shared fixtures: a third-party distribution installed on sys.path (plug-in tests); a local Ray
+instance (back-end tests)."""
 
 from __future__ import annotations
 
@@ -32,3 +33,14 @@ def install_distribution(tmp_path, monkeypatch) -> Iterator[Callable[[str, str, 
     yield install
     for m in modules:
         sys.modules.pop(m, None)
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    """A local Ray instance with 2 CPUs for the tests of one module (skips without the ``ray``
+    extra); the back ends reuse it instead of starting their own. Shut down after the module, so
+    tests that need no open session (an unreachable address) are not affected."""
+    ray = pytest.importorskip("ray", reason="the ray extra is not installed")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()

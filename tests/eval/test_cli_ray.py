@@ -8,14 +8,6 @@ from eval.cli import main
 
 
 @pytest.fixture(scope="module")
-def ray_local():
-    ray = pytest.importorskip("ray", reason="the ray extra is not installed")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield ray
-    ray.shutdown()
-
-
-@pytest.fixture(scope="module")
 def cases(tmp_path_factory):
     out = tmp_path_factory.mktemp("cases")
     assert main(["simulate", "--cases", "24", "--seed", "3", "--out", str(out), "--no-progress"]) == 0

@@ -69,12 +69,6 @@ def test_missing_ray_gives_the_extra_hint(monkeypatch) -> None:
         map_tasks(square, range(2), BackendConfig(kind="ray"))
 
 
-@pytest.fixture(scope="module")
-def ray_local():
-    ray = pytest.importorskip("ray", reason="the ray extra is not installed")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield ray
-    ray.shutdown()
 
 
 def test_ray_matches_local(ray_local) -> None:
