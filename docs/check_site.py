@@ -74,7 +74,10 @@ def check(site: Path) -> list[str]:
         need(rel, "page missing", p.exists())
         if p.exists():
             need(rel, "no executed cell outputs", pages[p].outputs >= 3)
-            need(rel, "no output image", any(not s.startswith("_static") for s in pages[p].images))
+            shown = [s for s in pages[p].images if not s.startswith("_static")]
+            need(rel, "fewer than 2 output images", len(shown) >= 2)
+            text = p.read_text(encoding="utf-8")
+            need(rel, "a figure printed as text instead of shown", "&lt;Figure size" not in text)
     res = site / "_generated/results.html"
     need("results", "page missing", res.exists())
     if res.exists():

@@ -66,7 +66,7 @@ for tr, name, col in [(case.host, "host (merging)", "tab:red"), (case.target, "t
     ax.plot(t, tr.x, color=col, label=name)
 ax.axvline((case.merge_frame - case.first_frame) * case.dt, color="k", ls=":", label="merge frame")
 ax.set_xlabel("time [s]"); ax.set_ylabel("longitudinal position x [m]"); ax.legend()
-fig.savefig(OUT / "case_xt.png", dpi=90); display(fig); plt.close(fig)
+fig.savefig(OUT / "case_xt.png", dpi=90); plt.close(fig); display(Image(filename=str(OUT / "case_xt.png")))
 print("saved", OUT / "case_xt.png")""")
 
 code("""from merge_env.envs.render import case_frames, render_episode_gif
@@ -115,12 +115,12 @@ code("""from eval.plots import plot_probability_vs_criticality, plot_reliability
 
 i = int(np.argmax(test.gt <= 1)) if np.any(test.gt <= 1) else 0
 fig = plot_xt(test, i, probs={n: m.predict_proba(test.queries.subset([i]))[0] for n, m in models.items()})
-fig.savefig(OUT / "xt_sample.png", dpi=90); display(fig); plt.close(fig)
+fig.savefig(OUT / "xt_sample.png", dpi=90); plt.close(fig); display(Image(filename=str(OUT / "xt_sample.png")))
 fig = plot_probability_vs_criticality(models["irl"].predict_proba(test.queries), test.gt,
                                       test.queries.criticality, title="irl")
-fig.savefig(OUT / "criticality_irl.png", dpi=90); display(fig); plt.close(fig)
+fig.savefig(OUT / "criticality_irl.png", dpi=90); plt.close(fig); display(Image(filename=str(OUT / "criticality_irl.png")))
 fig = plot_reliability({n: m.predict_proba(test.queries) for n, m in models.items()}, test.gt)
-fig.savefig(OUT / "reliability.png", dpi=90); display(fig); plt.close(fig)
+fig.savefig(OUT / "reliability.png", dpi=90); plt.close(fig); display(Image(filename=str(OUT / "reliability.png")))
 print("plots:", sorted(p.name for p in OUT.glob("*.png")))""")
 
 md("""## 5. What if the host takes this plan?

@@ -48,8 +48,8 @@ index meaning                                        unit   range
       present each (absent vehicle = 0)
 31    ego x - gore                                   m      [-1000, 1000]
 32    ramp width at ego x                            m      [0, 10]
-33    ego reference point in the merge lane (0/1)    -      [0, 1]
-34    elapsed fraction of the time limit             -      [0, 1]
+33    ego reference point in the merge lane (0/1)    1      [0, 1]
+34    elapsed fraction of the time limit             1      [0, 1]
 ===== ============================================== ====== ==============
 
 Bounds: dx in [-1000, 1000] m, dy in [-20, 20] m, dv in [-60, 60] m/s, a in [-20, 20] m/s^2.
