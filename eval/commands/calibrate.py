@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from eval.commands.options import add_backend_arguments, backend_config
+
 HELP = "fit a simulator preset to merge-statistics targets (optuna TPE, resumable SQLite study)"
 
 
@@ -30,6 +32,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scenarios simulated per trial (default 300)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sampler and scenarios")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--batch", type=int, default=None, metavar="K",
+                        help="trials simulated in parallel, told back in trial order (default: "
+                             "--workers; the study depends on K, not on the back end)")
+    add_backend_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -57,8 +63,10 @@ def run(args: argparse.Namespace) -> int:
     from merge_env.sim.preset_files import load_preset
 
     base = load_preset(args.preset_file) if args.preset_file else args.preset
+    backend = backend_config(args)
+    batch = args.batch if args.batch is not None else backend.workers
     res = calibrate(base, targets, args.trials, storage=storage, n_cases=args.cases,
-                    seed=args.seed, progress=not args.no_progress)
+                    seed=args.seed, progress=not args.no_progress, backend=backend, batch=batch)
     table = report_table(targets, res.before, res.after)
     provenance = {
         "targets": targets.get("source", ""), "base_preset": args.preset_file or args.preset, "trials": res.n_trials,

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from merge_env.backends import BackendConfig, BackendKind, map_tasks
 from merge_env.data.stats import QUANTILES, UNITS, merge_samples, summary
 from merge_env.sim.drivers import DriverPreset, get_preset
 
@@ -193,6 +194,45 @@ class CalibrationResult:
     storage: str
 
 
+def trial_loss(values: Mapping[str, float], *, base: DriverPreset, space: Sequence[ParamSpec],
+               seeds: Sequence[int], targets: Mapping[str, Any]) -> float:
+    """One unit of calibration: the loss of ``base`` with the parameter ``values`` (1e3 when the
+    values make an invalid preset)."""
+    try:
+        cand = apply_params(base, space, values)
+    except ValueError:
+        return 1e3
+    st, ok, ys = evaluate_preset(cand, seeds)
+    return target_loss(st, targets, ok, ys)
+
+
+def _optimize_batched(study: Any, space: Sequence[ParamSpec], base: DriverPreset,
+                      seeds: Sequence[int], targets: Mapping[str, Any], remaining: int, batch: int,
+                      backend: BackendConfig | None, bar: Any,
+                      hook: Callable[[int], None] | None) -> None:
+    """Ask ``batch`` trials, simulate them as units on ``backend``, tell them in trial order."""
+    import functools
+
+    import optuna
+
+    for t in study.trials:  # trials of an interrupted batch: never told
+        if t.state == optuna.trial.TrialState.RUNNING:
+            study.tell(t.number, state=optuna.trial.TrialState.FAIL)
+    unit = functools.partial(trial_loss, base=base, space=space, seeds=list(seeds), targets=targets)
+    while remaining > 0:
+        trials = [study.ask() for _ in range(min(batch, remaining))]
+        values = []
+        for trial in trials:
+            if hook is not None:
+                hook(trial.number)
+            values.append({s.path: trial.suggest_float(s.path, s.low, s.high, log=s.log)
+                           for s in space})
+        for trial, loss in zip(trials, map_tasks(unit, values, backend)):
+            study.tell(trial, loss)
+            bar.update(1)
+        remaining -= len(trials)
+
+
 def calibrate(
     preset: str | DriverPreset,
     targets: Mapping[str, Any],
@@ -205,6 +245,8 @@ def calibrate(
     study_name: str | None = None,
     progress: bool = True,
     objective_hook: Callable[[int], None] | None = None,
+    backend: BackendConfig | None = None,
+    batch: int = 1,
 ) -> CalibrationResult:
     """Fit ``space`` of ``preset`` to ``targets`` with optuna's seeded TPE sampler.
 
@@ -220,6 +262,12 @@ def calibrate(
         progress: tqdm progress bar over the trials.
         objective_hook: called with the trial number before each trial (tests use it to
             interrupt a run).
+        backend: where trials are simulated (:mod:`merge_env.backends`); default this process.
+        batch: trials asked of the sampler at a time and simulated in parallel on ``backend``;
+            they are told back in trial order, so the study is the same on every back end for a
+            given ``batch`` (``batch = 1``: one trial after the other, as ``study.optimize``).
+            An interrupted batch leaves its trials unfinished in the storage; a resumed run
+            marks them failed and runs the missing ones.
 
     Returns:
         A :class:`CalibrationResult`.
@@ -259,7 +307,11 @@ def calibrate(
     remaining = max(0, int(n_trials) - done)
     bar = tqdm(total=remaining, desc=f"calibrate {base.name}", unit="trial", disable=not progress)
     try:
-        study.optimize(objective, n_trials=remaining, callbacks=[lambda s, t: bar.update(1)])
+        if batch <= 1 and (backend is None or backend.kind is BackendKind.LOCAL):
+            study.optimize(objective, n_trials=remaining, callbacks=[lambda s, t: bar.update(1)])
+        else:
+            _optimize_batched(study, space, base, seeds, targets, remaining, max(1, batch),
+                              backend, bar, objective_hook)
     finally:
         bar.close()
     best = study.best_trial

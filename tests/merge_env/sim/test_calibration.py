@@ -110,3 +110,42 @@ def test_cli_rejects_a_bad_preset_file(tmp_path, capsys):
                  str(bad)]) == 2
     err = capsys.readouterr().err
     assert "bad.json" in err and "hostt" in err and len(err.strip().splitlines()) == 1
+
+
+def _study(storage):
+    st = optuna.load_study(study_name="calibrate-i80_congested", storage=storage)
+    return [(t.params, t.value) for t in st.trials if t.state == optuna.trial.TrialState.COMPLETE]
+
+
+def test_batched_trials_same_study_on_local_pool_and_ray(tmp_path, ray_local):
+    from merge_env.backends import BackendConfig
+
+    targets = {"quantities": {"merger_speed": {"p50": 6.0}}}
+    runs = {}
+    for name, be in (("pool", BackendConfig(workers=2)), ("ray", BackendConfig(kind="ray", workers=2))):
+        storage = f"sqlite:///{tmp_path / (name + '.db')}"
+        res = calibrate("i80_congested", targets, 4, storage=storage, space=SPEED, n_cases=20,
+                        progress=False, backend=be, batch=2)
+        assert res.n_trials == 4
+        runs[name] = _study(storage)
+    assert runs["pool"] == runs["ray"] and len(runs["pool"]) == 4
+
+
+def test_interrupted_batched_study_resumes(tmp_path):
+    from merge_env.backends import BackendConfig
+
+    storage = f"sqlite:///{tmp_path / 's.db'}"
+    targets = {"quantities": {"merger_speed": {"p50": 6.0}}}
+
+    def interrupt(number):
+        if number == 3:
+            raise KeyboardInterrupt
+
+    be = BackendConfig(workers=2)
+    with pytest.raises(KeyboardInterrupt):  # in the second batch (trials 3 and 4)
+        calibrate("i80_congested", targets, 6, storage=storage, space=SPEED, n_cases=20,
+                  progress=False, objective_hook=interrupt, backend=be, batch=2)
+    done = _study(storage)
+    res = calibrate("i80_congested", targets, 6, storage=storage, space=SPEED, n_cases=20,
+                    progress=False, backend=be, batch=2)
+    assert res.n_trials == 6 and _study(storage)[: len(done)] == done
