@@ -667,12 +667,11 @@ def run_closed_loop(
         be = backend or BackendConfig()
         if be.kind is BackendKind.LOCAL and be.workers == 1:
             # in this process: every record is written (and flushed) as soon as it exists
-            with fixed_torch_threads(1):
-                bar = tqdm(total=total, initial=len(done), desc="closed-loop", disable=not progress,
-                           unit="ep")
-                for i in range(first_episode, n_all):
-                    unit((i, i + 1), on_record=writer.write, on_episode=lambda: bar.update(1))
-                bar.close()
+            bar = tqdm(total=total, initial=len(done), desc="closed-loop", disable=not progress,
+                       unit="ep")
+            for i in range(first_episode, n_all):
+                unit((i, i + 1), on_record=writer.write, on_episode=lambda: bar.update(1))
+            bar.close()
         else:
             # blocks of episodes as units of work; written in episode order as they complete,
             # so the log is the same as the in-process one

@@ -87,11 +87,11 @@ def score(
 
 
 def score_predictor(
-    spec: str, *, train: Any, test: Any, params: dict[str, Any], seed: int, normalisation: str,
-    n_boot: int, level: float, per_sample: bool,
+    spec: str, *, models: dict[str, Any], train: Any, test: Any, params: dict[str, Any], seed: int,
+    normalisation: str, n_boot: int, level: float, per_sample: bool,
 ) -> tuple[str, dict[str, Any], Any]:
-    """One unit of ``evaluate``: load (model file) or train (registered name) the predictor
-    ``spec``, predict ``test`` and score it. Returns ``(label, scores, probs)``.
+    """One unit of ``evaluate``: take the loaded model file ``models[spec]``, or train the
+    registered name ``spec``; predict ``test`` and score it. Returns ``(label, scores, probs)``.
 
     Runs torch on one thread (:func:`merge_env.backends.fixed_torch_threads`), so the result does
     not depend on the process or back end it runs in.
@@ -99,11 +99,10 @@ def score_predictor(
     import numpy as np
 
     from merge_env.backends import fixed_torch_threads
-    from predictors.registry import load_model
 
     with fixed_torch_threads(1):
-        if is_model_file(spec):
-            model, label, origin = load_model(spec), Path(spec).stem, "model file"
+        if spec in models:
+            model, label, origin = models[spec], Path(spec).stem, "model file"
         else:
             model = make_predictor(spec, params, seed).fit(train)
             label, origin = spec, f"trained on {len(train)} samples"
@@ -151,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
     results: dict[str, Any] = {}
     per_sample: dict[str, Any] = {}
     unit = functools.partial(
-        score_predictor, train=train, test=test, params=params, seed=args.seed,
+        score_predictor, models=models, train=train, test=test, params=params, seed=args.seed,
         normalisation=args.normalisation, n_boot=args.bootstrap, level=args.ci_level,
         per_sample=args.per_sample,
     )  # fmt: skip

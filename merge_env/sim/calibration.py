@@ -38,8 +38,10 @@ __all__ = [
     "calibrate",
     "evaluate_preset",
     "report_table",
+    "suggest",
     "target_loss",
     "target_rows",
+    "trial_loss",
 ]
 
 SCALE_FLOOR: Mapping[str, float] = {"s": 0.5, "m": 3.0, "m/s": 0.5, "m/s^2": 0.2, "-": 0.1,
@@ -194,6 +196,11 @@ class CalibrationResult:
     storage: str
 
 
+def suggest(trial: Any, space: Sequence[ParamSpec]) -> dict[str, float]:
+    """The optuna ``trial``'s values of the parameters in ``space`` (``{path: value}``)."""
+    return {s.path: trial.suggest_float(s.path, s.low, s.high, log=s.log) for s in space}
+
+
 def trial_loss(values: Mapping[str, float], *, base: DriverPreset, space: Sequence[ParamSpec],
                seeds: Sequence[int], targets: Mapping[str, Any]) -> float:
     """One unit of calibration: the loss of ``base`` with the parameter ``values`` (1e3 when the
@@ -225,8 +232,7 @@ def _optimize_batched(study: Any, space: Sequence[ParamSpec], base: DriverPreset
         for trial in trials:
             if hook is not None:
                 hook(trial.number)
-            values.append({s.path: trial.suggest_float(s.path, s.low, s.high, log=s.log)
-                           for s in space})
+            values.append(suggest(trial, space))
         for trial, loss in zip(trials, map_tasks(unit, values, backend)):
             study.tell(trial, loss)
             bar.update(1)
@@ -296,13 +302,8 @@ def calibrate(
     def objective(trial: Any) -> float:
         if objective_hook is not None:
             objective_hook(trial.number)
-        vals = {s.path: trial.suggest_float(s.path, s.low, s.high, log=s.log) for s in space}
-        try:
-            cand = apply_params(base, space, vals)
-        except ValueError:
-            return 1e3
-        st, ok, ys = evaluate_preset(cand, seeds)
-        return target_loss(st, targets, ok, ys)
+        return trial_loss(suggest(trial, space), base=base, space=space, seeds=seeds,
+                          targets=targets)
 
     remaining = max(0, int(n_trials) - done)
     bar = tqdm(total=remaining, desc=f"calibrate {base.name}", unit="trial", disable=not progress)
