@@ -1,14 +1,47 @@
 """Shared fixtures: a third-party distribution installed on sys.path (plug-in tests); a local Ray
-instance (back-end tests)."""
+instance (back-end tests). The ``hang_guard(seconds)`` marker: a test that runs longer fails with
+a traceback of where it was (catches hangs in the fuzz suites; not a speed check)."""
 
 from __future__ import annotations
 
+import faulthandler
+import signal
 import sys
 import textwrap
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+
+
+def pytest_configure(config) -> None:
+    config.addinivalue_line(
+        "markers", "hang_guard(seconds): fail the test with a traceback if it has not finished after "
+        "that long (a hang; speed is measured in benchmarks/, never asserted)")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_call(item):
+    """The ``hang_guard`` marker: SIGALRM fails the test with a traceback of where it hung; if the
+    interpreter cannot get there (stuck in C code), faulthandler ends the run 60 s later."""
+    marker = item.get_closest_marker("hang_guard")
+    if marker is None or not hasattr(signal, "SIGALRM"):
+        yield
+        return
+    seconds = float(marker.args[0])
+
+    def hung(signum, frame):
+        pytest.fail(f"hang_guard: {item.name} still running after {seconds:.0f} s (a hang?)")
+
+    previous = signal.signal(signal.SIGALRM, hung)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    faulthandler.dump_traceback_later(seconds + 60.0, exit=True)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+        faulthandler.cancel_dump_traceback_later()
 
 
 @pytest.fixture

@@ -5,9 +5,9 @@ and values replaced; members removed, added, or replaced by arrays of other shap
 dtypes), :func:`predictors.registry.load_model` either returns a model whose predictions are
 finite probabilities (or the documented :class:`PatternMismatchError` when the header's
 pattern set was changed), or raises :class:`ModelFileError` (the documented error class); it
-never raises anything else, never hangs (hypothesis' per-example deadline is a generous hang
-guard, not a timing assertion) and never allocates more than :data:`MEMORY_BOUND` (traced
-with :mod:`tracemalloc`).
+never raises anything else, never hangs (the ``hang_guard`` marker of tests/conftest.py fails a
+hung test with a traceback; no timing is asserted) and never allocates more than
+:data:`MEMORY_BOUND` (traced with :mod:`tracemalloc`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ import io
 import json
 import tracemalloc
 import zipfile
-from datetime import timedelta
 from pathlib import Path
 
 import numpy as np
@@ -39,9 +38,13 @@ MEMORY_BOUND = 64 << 20
 """Peak traced allocation allowed while loading and using one fuzzed file [bytes] (the
 models are a few kB)."""
 
+HANG_S = 300.0
+"""Seconds after which a test of this module counts as hung (each takes seconds)."""
+pytestmark = pytest.mark.hang_guard(HANG_S)
+
 FUZZ = settings(
     max_examples=150,
-    deadline=timedelta(seconds=20),
+    deadline=None,  # hangs: the hang_guard marker below; speed is not asserted
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
     database=None,
     derandomize=True,  # the same examples on every run (no flaky CI); raise max_examples locally to explore

@@ -11,15 +11,16 @@ elements replaced, repeated or removed. Properties:
   (:class:`~merge_env.data.ngsim.NgsimFormatError`,
   :class:`~merge_env.data.commonroad.CommonRoadFormatError`) with a one-line message naming
   the file: never another exception type;
-* it does not hang: every example has a deadline (small files, so the deadline is generous);
+* it does not hang: each test runs under the ``hang_guard`` marker (tests/conftest.py), which
+  fails a test still running after :data:`HANG_S` with a traceback of where it hung (no per-example deadline: speed is not
+  asserted here);
 * it stays within a memory bound: the peak resident set (``VmHWM``, reset before each example
   through ``/proc/self/clear_refs``) grows by less than 64 MB + 20 x the file size on a
   moderate NGSIM file (2,000 rows) with a line of up to 50,000 extra fields, and on a
   moderate CommonRoad scene (~0.6 MB), each randomly corrupted.
 
 Settings come from a hypothesis profile: ``readers-fuzz`` (default: 50 examples per property,
-a third of that for the memory properties; seconds, not minutes) or ``readers-fuzz-ci`` (300,
-and a longer deadline); pick one with ``MERGEBENCH_FUZZ_PROFILE=readers-fuzz-ci``. Corruptions
+a third of that for the memory properties; seconds, not minutes) or ``readers-fuzz-ci`` (300); pick one with ``MERGEBENCH_FUZZ_PROFILE=readers-fuzz-ci``. Corruptions
 that once broke a reader are kept as explicit ``@example`` cases.
 """
 
@@ -29,7 +30,6 @@ import importlib.util
 import os
 import re
 import sys
-from datetime import timedelta
 from pathlib import Path
 
 import numpy as np
@@ -40,12 +40,15 @@ from hypothesis import strategies as st
 from merge_env.data.ngsim import NgsimData, NgsimFormatError, read_ngsim
 
 settings.register_profile(
-    "readers-fuzz", max_examples=50, deadline=timedelta(seconds=10), derandomize=False,
+    "readers-fuzz", max_examples=50, deadline=None, derandomize=False,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 settings.register_profile(
-    "readers-fuzz-ci", max_examples=300, deadline=timedelta(seconds=20),
+    "readers-fuzz-ci", max_examples=300, deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 FUZZ = settings.get_profile(os.environ.get("MERGEBENCH_FUZZ_PROFILE", "readers-fuzz"))
+HANG_S = 600.0
+"""Seconds after which a test of this module counts as hung (the ci profile takes ~1 min)."""
+pytestmark = pytest.mark.hang_guard(HANG_S)
 
 HOSTILE = ["", "nan", "NaN", "inf", "-inf", "1e400", "-1", "0", "70000", "300", "1e20", "2.5",
            "x", "\udcff", '"', "1_0", "0x10", "9" * 40, "-0", " ", ",", "\t", "1e-400"]
