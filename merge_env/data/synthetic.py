@@ -575,7 +575,6 @@ def _run(manifest: dict[str, Any], out: Path, params: dict[str, Any],
     be = backend or BackendConfig(workers=int(workers))
     if n_cases == 0:
         be = BackendConfig()
-    in_flight = 2 * be.workers
     # on success the pool waits for started shards (no file may land after the clean-up below);
     # on an error or Ctrl-C it returns at once: local workers end with this process
     with task_pool(be, wait_on_exit=True) as pool:
@@ -594,7 +593,7 @@ def _run(manifest: dict[str, Any], out: Path, params: dict[str, Any],
                 next_k = len(needed)
                 todo = [k for k in range(next_k, next_k + max(want, 1))
                         if str(k) not in manifest["shards"] and k not in running.values()]
-                for k in todo[: max(0, in_flight - len(running))]:
+                for k in todo[: max(0, be.in_flight - len(running))]:
                     running[pool.submit(_shard_job, *job_args, k, shard_size, *tail, None)] = k
                 if running:
                     for handle in pool.wait(list(running)):
