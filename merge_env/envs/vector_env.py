@@ -230,6 +230,31 @@ def _pack_pool(sim: SimState, params: SimParams) -> tuple[NDArray[Any], ...]:
     return pk
 
 
+POOL_AXES = (0, 1, 1, 1, 1, 0, 0, 0, 0, 1, 1, 1, 1, 0, 0, 0)
+"""The scenario axis of each array of a packed pool (:func:`_pack_pool`'s order)."""
+
+
+def _pool_len(pool: tuple[NDArray[Any], ...]) -> int:
+    return int(pool[0].shape[0])
+
+
+def _pool_join(parts: list[tuple[NDArray[Any], ...]]) -> tuple[NDArray[Any], ...]:
+    """The scenarios of packed pools ``parts`` in order, as one packed pool of new contiguous
+    arrays (``parts`` may be row ranges of pools: :func:`_pool_rows`), read-only where
+    :func:`_pack_pool`'s are (the kernels' compiled signatures stay the same)."""
+    out = []
+    for arrs, ax in zip(zip(*parts), POOL_AXES):
+        new = np.concatenate(arrs, axis=ax)
+        new.flags.writeable = arrs[0].flags.writeable
+        out.append(new)
+    return tuple(out)
+
+
+def _pool_rows(pool: tuple[NDArray[Any], ...], lo: int, hi: int) -> tuple[NDArray[Any], ...]:
+    """Scenarios ``lo <= s < hi`` of a packed pool (views)."""
+    return tuple(arr[lo:hi] if ax == 0 else arr[:, lo:hi] for arr, ax in zip(pool, POOL_AXES))
+
+
 def _ro_view(arr: NDArray[Any]) -> NDArray[Any]:
     """A read-only view of ``arr`` (which stays writable)."""
     view = arr.view()
@@ -308,6 +333,12 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._pool: tuple[SimState, SimParams, int] | None = None
         self._pool_pos = 0
         self._pool_size = 256
+        # kernel path: the pool packed (its next row), and scenarios sampled ahead of the pool
+        self._ppool: tuple[NDArray[Any], ...] | None = None
+        self._ppos = 0
+        self._ahead: tuple[NDArray[Any], ...] | None = None
+        self._apos = 0
+        self._ahead_size = 1024
         self._full: NDArray[np.float64] | None = None
 
     @property
@@ -396,10 +427,36 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
                                   wave_period=ef[:, 1].copy(), wave_phase=ef[:, 2:2 + L].copy(),
                                   seeds=ei[:, 0].copy(), lane_idx=ei[:, 1:].copy())
 
+    def _fetch_packed(self, n: int) -> tuple[NDArray[Any], ...]:
+        """The next ``n`` scenarios of the seed stream, packed (kernel path). They are sampled
+        ahead in batches of ``_ahead_size`` (one call of the sampler per batch, which has a
+        large fixed cost; the seeds are the same as drawing them ``n`` at a time, see
+        :meth:`_draw`)."""
+        parts = []
+        while n > 0:
+            if self._ahead is None or self._apos >= _pool_len(self._ahead):
+                seeds = self._seed_rng.integers(0, 2**62, self._ahead_size)
+                sim, params, _ = sample_scenarios(seeds, self.preset, self.road, self.time, self.dyn)
+                self._ahead, self._apos = _pack_pool(sim, params), 0
+            k = min(n, _pool_len(self._ahead) - self._apos)
+            parts.append(_pool_rows(self._ahead, self._apos, self._apos + k))
+            self._apos += k
+            n -= k
+        return _pool_join(parts)
+
     def _draw_packed(self, n: int) -> tuple[tuple[NDArray[Any], ...], int]:
-        """:meth:`_draw` as packed pool arrays and the first of ``n`` consecutive rows."""
-        sim, params, idx = self._draw(n)
-        return _pack_pool(sim, params), int(idx[0])
+        """:meth:`_draw` on packed arrays (kernel path): a packed pool and the first of ``n``
+        consecutive rows of it (the same scenarios, in the same order)."""
+        if n >= self._pool_size:
+            return self._fetch_packed(n), 0
+        pool = self._ppool
+        if pool is None or self._ppos + n > _pool_len(pool):
+            parts = [] if pool is None else [_pool_rows(pool, self._ppos, _pool_len(pool))]
+            self._ppool = pool = _pool_join([*parts, self._fetch_packed(self._pool_size)])
+            self._ppos = 0
+        src0 = self._ppos
+        self._ppos += n
+        return pool, src0
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[NDArray[np.float32], dict[str, Any]]:
@@ -415,6 +472,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._seed_rng = np.random.default_rng(a)
         self._pool = None
         self._pool_pos = 0
+        self._ppool, self._ppos, self._ahead, self._apos = None, 0, None, 0
         self._rng = np.random.default_rng(b)
         self._fast = False
         self._sim, self._params = self._new(self.num_envs)
@@ -446,6 +504,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         bf["trig"] = bool(fused_kernels().libm_trig_is_numpy())
         bf["n_end"] = 0
         bf["pool"] = first
+        if self._pool is not None:  # what is left of the first pool continues, packed
+            self._ppool, self._ppos = _pack_pool(self._pool[0], self._pool[1]), self._pool_pos
+            self._pool = None
         self._buf = bf
         self._rng.standard_normal(out=bf["eps"])  # the first step's innovations
         self._fast = True

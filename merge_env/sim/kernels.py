@@ -45,6 +45,7 @@ __all__ = [
     "event_code",
     "event_codes",
     "events_kernel",
+    "floor_bounds",
     "libm_trig_is_numpy",
     "observe_kernel",
     "pack_constants",
@@ -67,9 +68,10 @@ __all__ = [
 # pack_constants, the vector env's pools and buffers) and unpacking (the vector env's snapshots)
 # iterate these lists. A new driver parameter: a field of DriverParams (or SimParams), its
 # sampler, its name in one list below, and a row index where the kernel reads it.
-VEHICLE_PARAMS = ("v0", "T", "a", "b", "s0", "home_center")
+VEHICLE_PARAMS = ("v0", "T", "a", "b", "s0", "home_center", "idm_scale")
 """Rows of ``pf (n, B, V)`` float64: per-vehicle parameters (a :class:`DriverParams` field,
-else a :class:`SimParams` field)."""
+else a :class:`SimParams` field; ``idm_scale`` = ``2 sqrt(a b)`` is derived by
+:class:`SimParams`)."""
 SCENARIO_PARAMS = ("crit_lead", "crit_lag", "lc_dur", "nudge", "host_desired", "patience", "courtesy")
 """Rows of ``pb (n, B)`` float64: per-scenario driver parameters (:class:`DriverParams`)."""
 LANE_PARAMS = ("vl_x0", "lane_speed", "cos_phase0")
@@ -87,7 +89,8 @@ STATE_SMALL = ("host_mode", "decision")
 """Rows of ``dsmall (n, B)`` int8 (:class:`merge_env.sim.state.DriverState`; ``forced`` is its
 own ``(B,)`` bool array)."""
 
-P_V0, P_T, P_A, P_B, P_S0, P_HOME = (VEHICLE_PARAMS.index(n) for n in ("v0", "T", "a", "b", "s0", "home_center"))
+P_V0, P_T, P_A, P_B, P_S0, P_HOME, P_SCALE = (
+    VEHICLE_PARAMS.index(n) for n in ("v0", "T", "a", "b", "s0", "home_center", "idm_scale"))
 S_CRIT_LEAD, S_CRIT_LAG, S_LC_DUR, S_NUDGE, S_HOST_DESIRED, S_PATIENCE, S_COURTESY = (
     SCENARIO_PARAMS.index(n)
     for n in ("crit_lead", "crit_lag", "lc_dur", "nudge", "host_desired", "patience", "courtesy"))
@@ -147,17 +150,19 @@ CONSTANTS = (
     ("seek_dv", "preset.host.seek_speed_gain"),  # [m/s]
     ("relax", "preset.host.relax_time"),  # [s]
     ("yhead", "preset.target.yield_headway"),  # yielding follower's headway factor
+    ("merge_y_lo", "=merge_y_lo"),  # merge lane by position: merge_y_lo <= y < merge_y_hi [m]
+    ("merge_y_hi", "=merge_y_hi"),  # (floor_bounds of road.lane_width, road.merge_lane - 1)
 )
 """The packed scalar constants ``c (N_CONST,)``: ``(name, source)`` in index order; the source
-is an attribute path on :class:`merge_env.sim.simulator.SimParams` or ``=argument`` of
-:func:`pack_constants`. ``K_<NAME>`` is the index of each (the kernels read ``c[K_<NAME>]``)."""
+is an attribute path on :class:`merge_env.sim.simulator.SimParams` or ``=name``, an argument of
+:func:`pack_constants` or a value it derives (``merge_y_lo``, ``merge_y_hi``). ``K_<NAME>`` is the index of each (the kernels read ``c[K_<NAME>]``)."""
 _K = [name for name, _ in CONSTANTS]
 (K_DT, K_DDT, K_W, K_MERGE, K_GORE, K_RAMP_END, K_STOP_X, K_RAMP_C, K_MERGE_C, K_MERGE_EDGE,
  K_NOISE_GAIN, K_DELTA, K_BIAS, K_CGAP, K_CDV, K_CURG, K_CNUDGE, K_CSTAND, K_RHO, K_ENTER,
  K_SWITCH, K_URANGE, K_IGAP, K_PHEAD, K_PGAIN, K_YGAP, K_MINSP, K_NSPEED, K_FTIME, K_FMARGIN,
  K_FFACTOR, K_SDEC, K_SDECF, K_AMIN, K_AMAX, K_JERK, K_VYMAX, K_AYMAX, K_INTRUDE, K_COOP,
  K_TAPER_END, K_LEFT_EDGE, K_HORIZON, K_AMP, K_SEEK_HEAD, K_SEEK_DV, K_RELAX,
- K_YHEAD) = (_K.index(n) for n in _K)
+ K_YHEAD, K_MERGE_Y_LO, K_MERGE_Y_HI) = (_K.index(n) for n in _K)
 N_CONST = len(CONSTANTS)
 if any(globals().get(f"K_{n.upper()}") != k for k, n in enumerate(_K)):  # pragma: no cover
     raise ImportError("merge_env.sim.kernels: the K_* indices do not match CONSTANTS")
@@ -167,10 +172,35 @@ _APPROACH, _SEEK, _CHANGING, _MERGED = 0, 1, 2, 3
 _UNDECIDED, _YIELD, _PASS = 0, 1, 2
 
 
+def floor_bounds(w: float, k: float) -> tuple[float, float]:
+    """The doubles ``(lo, hi)`` with ``math.floor(y / w) == k`` exactly when ``lo <= y < hi``,
+    for every double ``y`` (``w`` finite and positive, ``k`` a small integer; NaN and infinite
+    ``y`` fail both sides).
+
+    Correctly rounded division is monotonic in ``y``, so ``{y : y / w >= q}`` is ``[first(q),
+    inf)`` for the smallest double ``first(q)`` it holds for, found by stepping from ``q * w``
+    one ulp at a time. The kernels test a vehicle's lane this way (two compares instead of a
+    division, the same answer as ``floor(y / w) + 1 == lane`` of the numpy path)."""
+    if not (math.isfinite(w) and w > 0 and float(k).is_integer()):
+        raise ValueError(f"floor_bounds: need a finite w > 0 and an integer k, got {w!r}, {k!r}")
+
+    def first(q: float) -> float:
+        y = q * w
+        while y / w >= q:
+            y = math.nextafter(y, -math.inf)
+        while y / w < q:
+            y = math.nextafter(y, math.inf)
+        return y
+
+    return first(float(k)), first(float(k) + 1.0)
+
+
 def pack_constants(params: Any, intrude: float, coop_decel: float) -> NDArray[np.float64]:
     """``(N_CONST,)`` float64 scalars of a :class:`merge_env.sim.simulator.SimParams` for the
     kernels, in the order of :data:`CONSTANTS`."""
-    args = {"intrude": intrude, "coop_decel": coop_decel}
+    road = params.road
+    lo, hi = floor_bounds(road.lane_width, road.merge_lane - 1)
+    args = {"intrude": intrude, "coop_decel": coop_decel, "merge_y_lo": lo, "merge_y_hi": hi}
     c = np.zeros(N_CONST)
     for k, (_, src) in enumerate(CONSTANTS):
         if src.startswith("="):
@@ -204,7 +234,15 @@ def _mn(a: float, b: float) -> float:
 def _idm(v: float, gap: float, dv: float, v0: float, T: float, a: float, b: float, s0: float,
          delta: float) -> float:
     """:func:`merge_env.sim.drivers.idm_accel` for scalars (same operation order)."""
-    s_star = s0 + _mx(0.0, v * T + v * dv / (2.0 * math.sqrt(a * b)))
+    return _idm_scaled(v, gap, dv, v0, T, a, 2.0 * math.sqrt(a * b), s0, delta)
+
+
+@njit(cache=True, error_model="numpy")
+def _idm_scaled(v: float, gap: float, dv: float, v0: float, T: float, a: float, scale: float,
+                s0: float, delta: float) -> float:
+    """:func:`_idm` given ``scale = 2 sqrt(a b)`` (a vehicle's own parameters: the packed
+    ``idm_scale`` row, computed once per episode instead of a square root per call)."""
+    s_star = s0 + _mx(0.0, v * T + v * dv / scale)
     q = s_star / _mx(gap, 0.1)
     r = v / v0
     if delta == 4.0:
@@ -213,6 +251,19 @@ def _idm(v: float, gap: float, dv: float, v0: float, T: float, a: float, b: floa
     else:
         free = r**delta
     return a * (1.0 - free - q * q)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _idm_row(v, gap, dv, v0, T, a, scale, s0, delta, out):
+    """``out[i] = _idm_scaled(...)`` of slots ``1 <= i < V`` of one scenario's rows: a loop
+    without branches over contiguous arrays, which LLVM vectorises (the usual ``delta = 4``
+    as a constant, so that no lane calls ``pow``)."""
+    if delta == 4.0:
+        for i in range(1, v.shape[0]):
+            out[i] = _idm_scaled(v[i], gap[i], dv[i], v0[i], T[i], a[i], scale[i], s0[i], 4.0)
+    else:
+        for i in range(1, v.shape[0]):
+            out[i] = _idm_scaled(v[i], gap[i], dv[i], v0[i], T[i], a[i], scale[i], s0[i], delta)
 
 
 @njit(cache=True, error_model="numpy")
@@ -377,6 +428,7 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
         dint[D_N_CHANGES], dint[D_PASS], dint[D_STANDOFF], dint[D_INTERACTION], dint[D_MERGE])
     host_mode, decision = dsmall[D_MODE], dsmall[D_DECISION]
     p_v0, p_T, p_a, p_b, p_s0, home_center = pf[P_V0], pf[P_T], pf[P_A], pf[P_B], pf[P_S0], pf[P_HOME]
+    p_scale = pf[P_SCALE]
     crit_lead, crit_lag, p_lc_dur, p_nudge, host_desired, patience, courtesy = (
         pb[S_CRIT_LEAD], pb[S_CRIT_LAG], pb[S_LC_DUR], pb[S_NUDGE], pb[S_HOST_DESIRED],
         pb[S_PATIENCE], pb[S_COURTESY])
@@ -384,9 +436,12 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
     V = x.shape[1]
     L = lanes.shape[0]
     dt, ddt, w = c[K_DT], c[K_DDT], c[K_W]
-    merge_f, gore, ramp_end, delta = c[K_MERGE], c[K_GORE], c[K_RAMP_END], c[K_DELTA]
+    gore, ramp_end, delta = c[K_GORE], c[K_RAMP_END], c[K_DELTA]
     intrude, inf = c[K_INTRUDE], np.inf
     amp = c[K_AMP]
+    y_lo, y_hi = c[K_MERGE_Y_LO], c[K_MERGE_Y_HI]
+    gaps = np.empty(V)  # car-following gaps and approach rates of the row
+    dvs = np.empty(V)
     x_n, y_n, v_n, a_n, vy_n = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
     bad = False
     use_skip = skip.shape[0] > 0
@@ -424,10 +479,11 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
                 if gh < g:
                     g = gh
                     vl = vh
-            dvi = v[b, i] - vl
-            if i == 1:
-                gap_t, dv_t = g, dvi
-            acc[i] = _idm(v[b, i], g, dvi, p_v0[b, i], p_T[b, i], p_a[b, i], p_b[b, i], p_s0[b, i], delta)
+            gaps[i] = g
+            dvs[i] = v[b, i] - vl
+        if V > 1:
+            gap_t, dv_t = gaps[1], dvs[1]
+        _idm_row(v[b], gaps, dvs, p_v0[b], p_T[b], p_a[b], p_scale[b], p_s0[b], delta, acc)
         # ---- interactive target
         tg = (xh - lh - xt) / _mx(vt, 1.0)
         d_end = ramp_end - xh
@@ -464,7 +520,8 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
         since = (t[b] - merge_step[b]) * dt if merge_step[b] >= 0 else 0.0
         if is_yield and (not_merged or (xh - lh > xt and c[K_YHEAD] != 1.0)):
             T_y = T1 * _seek_headway_factor(c[K_YHEAD], since, c[K_RELAX])
-            acc_y = _idm(vt, xh - lh - xt - c[K_YGAP], vt - vh, v01, T_y, a1, b1, s01, delta)
+            acc_y = _idm_scaled(vt, xh - lh - xt - c[K_YGAP], vt - vh, v01, T_y, a1, p_scale[b, 1], s01,
+                                delta)
             if not_merged:
                 acc_t = _mn(acc_t, _mx(acc_y, -3.5))
             else:
@@ -474,7 +531,8 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
         lead, lead2, lag, lag2 = 0, 0, 0, 0
         ba, ba2, bb, bb2 = inf, inf, inf, inf
         for i in range(1, V):
-            if present[b, i] and math.floor(y[b, i] / w) + 1.0 == merge_f:
+            yi = y[b, i]  # in the merge lane: floor(yi / w) + 1 == merge (floor_bounds)
+            if present[b, i] and yi >= y_lo and yi < y_hi:
                 rel = (x[b, i] - 0.5 * length[b, i]) - relh
                 if rel > 0:
                     if rel < ba:
@@ -499,9 +557,10 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
             vy_h = 0.0
             lct0, lcy0, lcd, nmode, frc = lc_t0[b], lc_y0[b], lc_dur[b], mode, f_old
         else:
-            hT, ha, hb, hs0, hdes = p_T[b, 0], p_a[b, 0], p_b[b, 0], p_s0[b, 0], host_desired[b]
-            a_free = _idm(vh, inf, 0.0, hdes, hT, ha, hb, hs0, delta)
-            a_end = _idm(vh, c[K_STOP_X] - xh, vh, hdes, hT, ha, hb, 0.5, delta)
+            hT, ha, hs0, hdes = p_T[b, 0], p_a[b, 0], p_s0[b, 0], host_desired[b]
+            hsc = p_scale[b, 0]
+            a_free = _idm_scaled(vh, inf, 0.0, hdes, hT, ha, hsc, hs0, delta)
+            a_end = _idm_scaled(vh, c[K_STOP_X] - xh, vh, hdes, hT, ha, hsc, 0.5, delta)
             drop = has_lag and lag == 1 and is_pass and (ps * dt > patience[b])
             if drop:
                 lead = 1
@@ -519,7 +578,7 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
             v_lag = v[b, lag] if has_lag else 0.0
             v_ld = v[b, lead] if has_lead else vh
             hTe = hT * _seek_headway_factor(c[K_SEEK_HEAD], since, c[K_RELAX])
-            a_idm = _idm(vh, lead_gap, vh - v_ld, hdes, hTe, ha, hb, hs0, delta)
+            a_idm = _idm_scaled(vh, lead_gap, vh - v_ld, hdes, hTe, ha, hsc, hs0, delta)
             v_des = v_ld + c[K_SEEK_DV] + 0.2 * _mn(_mx(lead_gap - (hs0 + vh * hTe), -8.0), 8.0)
             a_ctrl = _mn(_mx(v_des - vh, -2.5), _mx(ha, 1.5))
             if lead_gap > 0.0:
@@ -531,8 +590,8 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
             frc = f_old or (seeking and (d_end < c[K_FTIME] * vh + c[K_FMARGIN]))
             f = c[K_FFACTOR] if frc else 1.0
             lg = lag if has_lag else 0
-            a_lag = _idm(v_lag, lag_gap, v_lag - vh, p_v0[b, lg], p_T[b, lg], p_a[b, lg],
-                         p_b[b, lg], p_s0[b, lg], delta)
+            a_lag = _idm_scaled(v_lag, lag_gap, v_lag - vh, p_v0[b, lg], p_T[b, lg], p_a[b, lg],
+                                p_scale[b, lg], p_s0[b, lg], delta)
             if not has_lag:
                 a_lag = 0.0
             minsp = c[K_MINSP]
@@ -574,14 +633,15 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
                 vy_h = _mn(_mx((y_goal - yh) / dt, -0.5), 0.5)
         # ---- a cooperative lag (not the target) lets a seeking host in
         if seeking and has_lag and lag != 1 and lag_gap > 0.0:
-            a_c = _idm(v_lag, lag_gap, v_lag - vh, p_v0[b, lg], p_T[b, lg], p_a[b, lg],
-                       p_b[b, lg], p_s0[b, lg], delta)
+            a_c = _idm_scaled(v_lag, lag_gap, v_lag - vh, p_v0[b, lg], p_T[b, lg], p_a[b, lg],
+                              p_scale[b, lg], p_s0[b, lg], delta)
             acc[lg] = _mn(acc[lg], _mx(a_c, -c[K_COOP]))
         acc[1] = acc_t
         acc[0] = acc_h
         cmd_vy[0] = vy_h
         for i in range(1, V):
-            cmd_vy[i] = _mn(_mx((home_center[b, i] - y[b, i]) / dt, -0.5), 0.5)
+            dy = home_center[b, i] - y[b, i]  # in its lane (dy = +-0): dy / dt is dy, no division
+            cmd_vy[i] = _mn(_mx(dy / dt if dy != 0.0 else dy, -0.5), 0.5)
         side = seeking and (xh > xt - lt) and (xh - lh < xt)
         # ---- overrides and dynamics
         dj = c[K_JERK] * ddt

@@ -152,6 +152,14 @@ class SimParams:
         set_(self, "noise_gain", float(np.sqrt(1.0 - tm.noise_rho**2) * tm.noise_sd))
 
     @functools.cached_property
+    def idm_scale(self) -> NDArray[np.float64]:
+        """``(B, V)`` ``2 sqrt(a b)`` of each vehicle's IDM parameters [m/s^2] (the denominator
+        of :func:`merge_env.sim.drivers.idm_accel`'s braking term, the same expression; the
+        kernels read it packed instead of taking a square root per call)."""
+        d = self.drivers
+        return 2.0 * np.sqrt(np.asarray(d.a, np.float64) * np.asarray(d.b, np.float64))
+
+    @functools.cached_property
     def vl_flat(self) -> NDArray[np.int64]:
         """``(B V,)`` flat index into ``(B, L)`` lane arrays of each vehicle's lane (numpy path)."""
         L = len(self.road.main_lanes)
@@ -929,7 +937,7 @@ def params_from_blocks(params: SimParams, pf: NDArray[np.float64], pb: NDArray[n
             if name in _DRIVER_FIELDS:
                 dkw[name] = blk[k]
             elif name in _PARAM_FIELDS:
-                pkw[name] = blk[k]  # else derived (cos_phase0)
+                pkw[name] = blk[k]  # else derived (cos_phase0, idm_scale)
     if params.leader0 is not None:
         pkw["leader0"] = pi[INDEX_PARAMS.index("leader0")]
     for name, val in extra.items():

@@ -1,5 +1,6 @@
 """The fused numba kernels agree bit for bit with the numpy reference path."""
 
+import math
 from dataclasses import fields
 
 import numpy as np
@@ -199,10 +200,11 @@ def test_envs_identical(numpy_path):
     _same(fast, ref)
 
 
-def _run_vector(pool_size):
+def _run_vector(pool_size, ahead=1024):
     rng = np.random.default_rng(7)
     env = RampMergeVectorEnv(12, max_steps=15)
     env._pool_size = pool_size
+    env._ahead_size = ahead  # kernel path: scenarios sampled ahead per batch
     out = [env.reset(seed=5)[0]]
     snaps = []
     for k in range(70):
@@ -218,11 +220,12 @@ def _run_vector(pool_size):
     return out, snaps
 
 
-@pytest.mark.parametrize("pool_size", [256, 5])
-def test_vector_env_kernel_path_identical(pool_size, numpy_path):
-    """The fused vector-env step (env-private buffers, in-place autoreset) against the numpy
-    path: outputs, and the ``sim`` / ``params`` snapshots, with many autoresets."""
-    fast, snaps_f = _run_vector(pool_size)
+@pytest.mark.parametrize(("pool_size", "ahead"), [(256, 1024), (5, 7), (5, 2)])
+def test_vector_env_kernel_path_identical(pool_size, ahead, numpy_path):
+    """The fused vector-env step (env-private buffers, in-place autoreset, packed pools
+    sampled ahead in batches of ``ahead``, across batch boundaries) against the numpy path:
+    outputs, and the ``sim`` / ``params`` snapshots, with many autoresets."""
+    fast, snaps_f = _run_vector(pool_size, ahead)
     with numpy_path:
         ref, snaps_r = _run_vector(pool_size)
     _same(fast, ref)
@@ -230,7 +233,8 @@ def test_vector_env_kernel_path_identical(pool_size, numpy_path):
         _state_equal(sa, sb)
         for f in fields(pa.drivers):
             _same(getattr(pa.drivers, f.name), getattr(pb.drivers, f.name), f.name)
-        for name in ("vl_x0", "seeds", "home_center", "lane_idx", "leader0", "wave_omega", "cos_phase0"):
+        for name in ("vl_x0", "seeds", "home_center", "lane_idx", "leader0", "wave_omega", "cos_phase0",
+                     "idm_scale"):
             _same(getattr(pa, name), getattr(pb, name), name)
 
 
@@ -287,3 +291,28 @@ def test_kernel_interface_lists_cover_every_field() -> None:
     for k, name in enumerate(kernels.SCENARIO_PARAMS):
         np.testing.assert_array_equal(getattr(back.drivers, name), pb[k])
     np.testing.assert_array_equal(back.cos_phase0, params.cos_phase0)
+
+
+@pytest.mark.parametrize("w", [3.7, 3.5, 0.1, 3.0, 1e-3])
+@pytest.mark.parametrize("k", [-2, 0, 1, 5, 6])
+def test_floor_bounds_match_floor_division(w, k) -> None:
+    """``lo <= y < hi`` (the kernels' lane test) is ``floor(y / w) == k`` for every double
+    near both bounds (ulp by ulp), far from them, and for inf / NaN."""
+    import merge_env.sim.kernels as kernels
+
+    lo, hi = kernels.floor_bounds(w, k)
+    ys = [math.nan, math.inf, -math.inf, 0.0, -0.0]
+    for edge in (lo, hi, k * w, (k + 1) * w):
+        y = edge
+        for _ in range(6):
+            y = math.nextafter(y, -math.inf)
+        for _ in range(13):
+            ys.append(y)
+            y = math.nextafter(y, math.inf)
+    ys += list(np.random.default_rng(1).uniform((k - 3) * w, (k + 4) * w, 2000))
+    for y in ys:
+        want = math.isfinite(y) and math.floor(y / w) == k
+        assert (lo <= y < hi) == want, (w, k, y)
+    assert lo / w >= k > math.nextafter(lo, -math.inf) / w
+    with pytest.raises(ValueError, match="floor_bounds"):
+        kernels.floor_bounds(0.0, 1)
