@@ -754,8 +754,8 @@ def _observe_rows(lo, hi, x, y, v, a, vy, present, ego, other, frac, low, high, 
     """Rows ``lo <= b < hi`` of :func:`observe_kernel` into ``out``."""
     V = x.shape[1]
     row = np.zeros(35)
-    keys = np.empty(max(V - 3, 1))
-    order = np.empty(max(V - 3, 1), np.int64)
+    keys = np.empty(4)
+    order = np.empty(4, np.int64)
     n = min(4, V - 3) if V > 3 else 0
     for b in range(lo, hi):
         xe, ye, ve, ae = x[b, ego], y[b, ego], v[b, ego], a[b, ego]
@@ -777,10 +777,19 @@ def _observe_rows(lo, hi, x, y, v, a, vy, present, ego, other, frac, low, high, 
             row[o + 4] = p
         if n > 0:
             m = V - 3
-            for j in range(m):  # stable insertion sort of |dx| (absent: inf)
+            cnt = 0  # the n first of a stable insertion sort of |dx| (absent: inf), kept alone:
+            blocked = False  # a later key enters them only past the n-th (and no NaN dropped)
+            for j in range(m):
                 s = j + 3
                 key = abs(x[b, s] - xe) if present[b, s] else np.inf
-                pos = j
+                if cnt == n:
+                    if blocked or not (keys[n - 1] > key):  # (NaN: does not enter)
+                        blocked = blocked or key != key  # a NaN stops every later key
+                        continue
+                    pos = n - 1  # the n-th drops out
+                else:
+                    pos = cnt
+                    cnt += 1
                 while pos > 0 and keys[pos - 1] > key:
                     keys[pos] = keys[pos - 1]
                     order[pos] = order[pos - 1]
@@ -834,13 +843,9 @@ def _events_rows(lo, hi, skip, x, y, v, length, width, present, c, col, offr, re
                 continue
             xs, ys, ls, hs = x[b, k], y[b, k], length[b, k], 0.5 * width[b, k]
             hit = False
-            for j in range(V):
-                if j == k or not present[b, j]:
-                    continue
-                if (xs > x[b, j] - length[b, j]) and (xs - ls < x[b, j]) and (
-                        abs(ys - y[b, j]) < hs + 0.5 * width[b, j]):
-                    hit = True
-                    break
+            for j in range(V):  # no branches: & of the tests, | over the others
+                hit |= ((j != k) & present[b, j] & (xs > x[b, j] - length[b, j]) & (xs - ls < x[b, j])
+                        & (abs(ys - y[b, j]) < hs + 0.5 * width[b, j]))
             col[b, k] = hit
         xh, yh, wh = x[b, 0], y[b, 0], width[b, 0]
         if present[b, 0]:
