@@ -8,7 +8,7 @@ import pytest
 
 import merge_env.sim.simulator as sim_mod
 from merge_env.envs.gym_env import RampMergeEnv
-from merge_env.envs.parallel_env import RampMergeParallelEnv, observe
+from merge_env.envs.parallel_env import OBS_HIGH64, OBS_LOW64, RampMergeParallelEnv, observe
 from merge_env.envs.vector_env import RampMergeVectorEnv
 from merge_env.sim.dynamics import collisions_of, host_target_ttc, off_road, ramp_end_reached
 from merge_env.sim.simulator import (
@@ -18,7 +18,7 @@ from merge_env.sim.simulator import (
     sim_step,
     simulate_cases,
 )
-from merge_env.sim.state import HOST, TARGET
+from merge_env.sim.state import HOST, TARGET, SceneState
 
 
 @pytest.fixture
@@ -316,3 +316,48 @@ def test_floor_bounds_match_floor_division(w, k) -> None:
     assert lo / w >= k > math.nextafter(lo, -math.inf) / w
     with pytest.raises(ValueError, match="floor_bounds"):
         kernels.floor_bounds(0.0, 1)
+
+
+def _first4_insertion(keys):
+    """Slots (from 3) of the 4 first of a stable insertion sort of ``keys`` (the kernels'
+    documented order; NaN keys stop later keys from passing them)."""
+    lst = []
+    for j, key in enumerate(keys):
+        pos = len(lst)
+        while pos > 0 and lst[pos - 1][0] > key:
+            pos -= 1
+        lst.insert(pos, (key, j + 3))
+    return [s for _, s in lst[:4]]
+
+
+def test_observation_neighbours_ties_absent_and_nan():
+    """The 4 nearest others in the observation: ties in ``|dx|`` keep slot order (as numpy's
+    stable argsort), absent vehicles come last; with a NaN position the kernel keeps the
+    insertion-sort order it documents."""
+    rng = np.random.default_rng(11)
+    B, V = 400, 13
+    xe = rng.uniform(-50, 50, B)
+    d = rng.choice([0.0, 2.5, 5.0, 7.5, 10.0], (B, V))  # many equal |dx|, both signs
+    x = xe[:, None] + d * rng.choice([-1.0, 1.0], (B, V))
+    x[:, 0] = xe
+    pres = rng.random((B, V)) > 0.3
+    pres[:, 0] = True
+    sc = SceneState.create(x=x, y=rng.uniform(-4, 8, (B, V)), v=rng.uniform(0, 20, (B, V)),
+                           length=4.5, width=1.8, present=pres)
+    _, params, _ = sample_scenarios([0])
+    c = kernel_consts(params)
+    frac = np.zeros(B)
+    _same(observe(sc, params.road, HOST, TARGET, frac, c), observe(sc, params.road, HOST, TARGET, frac))
+    # NaN positions (not reachable by a step, which rejects non-finite actions): the kernel's order
+    xn = x.copy()
+    xn[rng.random((B, V)) < 0.15] = np.nan
+    xn[:, 0] = xe
+    obs = sim_mod.fused_kernels().observe_kernel(
+        xn, sc.y, sc.v, sc.a, sc.vy, pres, HOST, TARGET, frac, OBS_LOW64, OBS_HIGH64, c)
+    for b in range(B):
+        keys = [abs(xn[b, s] - xe[b]) if pres[b, s] else math.inf for s in range(3, V)]
+        want = [1.0 if pres[b, s] else 0.0 for s in _first4_insertion(keys)]
+        assert obs[b, 18:31:4].tolist() == want, b
+        dy = [np.float32(np.clip((sc.y[b, s] - sc.y[b, 0]) * pres[b, s], OBS_LOW64[16 + 4 * j],
+                                 OBS_HIGH64[16 + 4 * j])) for j, s in enumerate(_first4_insertion(keys))]
+        assert obs[b, 16:31:4].tolist() == dy, b
