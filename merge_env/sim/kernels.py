@@ -850,10 +850,11 @@ def _events_rows(lo, hi, skip, x, y, v, length, width, present, c, col, offr, re
         xh, yh, wh = x[b, 0], y[b, 0], width[b, 0]
         if present[b, 0]:
             half = wh / 2.0
-            right = _mx(me + _ramp_width(xh, c), me)
+            rw_h = _ramp_width(xh, c)
+            right = _mx(me + rw_h, me)
             on = ((yh - half) >= le - 1e-9) and ((yh + half) <= right + 1e-9)
             offr[b] = not on
-            rend[b] = (yh >= me) and (_ramp_width(xh, c) < wh)
+            rend[b] = (yh >= me) and (rw_h < wh)
         ttc[b] = pair_ttc(xh, yh, v[b, 0], length[b, 0], wh, x[b, 1], y[b, 1], v[b, 1],
                           length[b, 1], width[b, 1])
 
@@ -1094,12 +1095,13 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
     """
     B, V = kin.shape[1], kin.shape[2]
     L = lanes.shape[0]
-    terms = np.zeros((7, B))
-    reward = np.zeros(B)
-    event = np.zeros(B, np.int8)
-    term = np.zeros(B, np.bool_)
-    trunc = np.zeros(B, np.bool_)
-    obs = np.zeros((B, 35), np.float32)
+    # every entry is written below (restarted rows: zeros) unless a check fails (then unused)
+    terms = np.empty((7, B))
+    reward = np.empty(B)
+    event = np.empty(B, np.int8)
+    term = np.empty(B, np.bool_)
+    trunc = np.empty(B, np.bool_)
+    obs = np.empty((B, 35), np.float32)
     code, row = _vector_check(act, act_lo, act_hi, full)
     if code:
         return code, row, terms, reward, event, term, trunc, obs, 0
