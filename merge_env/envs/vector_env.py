@@ -32,8 +32,9 @@ packed buffers: the kernel steps the state from one buffer into a second (the tw
 writes autoreset scenarios, parameters included, in place into the rows they replace. Nothing
 outside the env sees these buffers: :attr:`RampMergeVectorEnv.sim` and
 :attr:`RampMergeVectorEnv.params` are read-only snapshots (copies) built on access. Autoreset
-scenarios come from a pool of 256 sampled ahead in one batch (the same seed stream, so the same
-scenarios); the noise innovations of step ``k`` are drawn at the end of step ``k - 1`` (the same
+scenarios come from a pool of 256 (the same seed stream, so the same scenarios); on the kernel
+path the pool is kept packed (the kernel reads its rows directly) and its scenarios are sampled
+ahead in batches of 1,024 (the sampler has a large cost per call); the noise innovations of step ``k`` are drawn at the end of step ``k - 1`` (the same
 stream of values). Without numba (``MERGEBENCH_NUMBA=0``) the env steps through the numpy
 reference path of :func:`merge_env.sim.simulator.sim_step`; both give identical values.
 
