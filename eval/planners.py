@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from merge_env.config import Role
-from merge_env.plugins import constructor_params, entry_points, load_entry_point
+from merge_env.plugins import Registry, constructor_params
 from merge_env.prediction.prototypes import PlanKind, plan_order
 from merge_env.road import RoadGeometry
 
@@ -730,12 +730,11 @@ ENTRY_POINT_GROUP = "mergebench.planners"
 
 PlannerFactory = Callable[..., Planner]
 
-_BUILTIN: dict[str, PlannerFactory] = {
+_REGISTRY = Registry("planner", ENTRY_POINT_GROUP, {
     "gap": GapAcceptancePlanner,
     "risk": RiskPlanner,
     "yield_gate": YieldGatePlanner,
-}
-_REGISTERED: dict[str, PlannerFactory] = {}
+})
 
 
 def register(name: str, factory: PlannerFactory, *, overwrite: bool = False) -> None:
@@ -746,25 +745,17 @@ def register(name: str, factory: PlannerFactory, *, overwrite: bool = False) -> 
     Raises:
         ValueError: empty name, name taken (unless ``overwrite``), or factory not callable.
     """
-    if not isinstance(name, str) or not name.strip() or name != name.strip():
-        raise ValueError(f"register: planner name must be a non-empty string, got {name!r}")
-    if not callable(factory):
-        raise ValueError(f"register: factory for {name!r} must be callable")
-    if (name in _REGISTERED or name in _BUILTIN) and not overwrite:
-        raise ValueError(f"register: planner {name!r} is already registered")
-    _REGISTERED[name] = factory
+    _REGISTRY.register(name, factory, overwrite=overwrite)
 
 
 def unregister(name: str) -> None:
     """Remove a name added by :func:`register` (built-ins and entry points stay)."""
-    if name not in _REGISTERED:
-        raise ValueError(f"unregister: {name!r} was not registered with register()")
-    del _REGISTERED[name]
+    _REGISTRY.unregister(name)
 
 
 def available() -> list[str]:
     """Every planner name: built-ins, registered ones and entry points (``mergebench.planners``), sorted."""
-    return sorted({*_BUILTIN, *_REGISTERED, *entry_points(ENTRY_POINT_GROUP)})
+    return _REGISTRY.available()
 
 
 def _import_target(spec: str) -> Any:
@@ -817,15 +808,10 @@ def get_factory(spec: str) -> PlannerFactory:
     """
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"planner: expected a name or 'module:Class', got {spec!r}")
-    if spec in _REGISTERED:
-        factory = _REGISTERED[spec]
-    elif spec in _BUILTIN:
-        factory = _BUILTIN[spec]
-    elif spec in (eps := entry_points(ENTRY_POINT_GROUP)):
-        factory = load_entry_point(eps[spec], "planner")
-    elif ":" in spec:
+    factory = _REGISTRY.lookup(spec)
+    if factory is None and ":" in spec:
         factory = _import_target(spec)
-    else:
+    elif factory is None:
         raise ValueError(
             f"unknown planner {spec!r}; available: {', '.join(available())} (or 'module:Class')"
         )

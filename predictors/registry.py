@@ -20,13 +20,11 @@ shadowed by entry points.
 
 from __future__ import annotations
 
-import importlib
 import os
 from collections.abc import Callable
-from importlib import metadata
 from typing import Any
 
-from merge_env.plugins import entry_points, load_entry_point
+from merge_env.plugins import Registry
 from predictors.base import ModelFileError, ReactionPredictor, read_model_header
 
 __all__ = [
@@ -45,26 +43,13 @@ ENTRY_POINT_GROUP = "mergebench.predictors"
 
 Factory = Callable[..., ReactionPredictor]
 
-_BUILTIN: dict[str, str] = {
+_REGISTRY = Registry("predictor", ENTRY_POINT_GROUP, {
     "uniform": "predictors.baselines:UniformPredictor",
     "cv": "predictors.baselines:ConstantVelocityPredictor",
     "hmm": "predictors.hmm:HMMPredictor",
     "mdn": "predictors.mdn:MDNPredictor",
     "irl": "predictors.irl:IRLPredictor",
-}
-_REGISTERED: dict[str, Factory] = {}
-
-
-def _resolve(target: str) -> Factory:
-    module, _, attr = target.partition(":")
-    obj: Any = importlib.import_module(module)
-    for part in attr.split("."):
-        obj = getattr(obj, part)
-    return obj  # type: ignore[no-any-return]
-
-
-def _entry_points() -> dict[str, metadata.EntryPoint]:
-    return entry_points(ENTRY_POINT_GROUP)
+})
 
 
 def register(name: str, factory: Factory, *, overwrite: bool = False) -> None:
@@ -74,25 +59,17 @@ def register(name: str, factory: Factory, *, overwrite: bool = False) -> None:
         ValueError: ``name`` is empty or already taken (unless ``overwrite``), or ``factory`` is
             not callable.
     """
-    if not isinstance(name, str) or not name or name != name.strip():
-        raise ValueError(f"register: predictor name must be a non-empty string, got {name!r}")
-    if not callable(factory):
-        raise ValueError(f"register: factory for {name!r} must be callable")
-    if not overwrite and (name in _REGISTERED or name in _BUILTIN):
-        raise ValueError(f"register: predictor name {name!r} is already registered")
-    _REGISTERED[name] = factory
+    _REGISTRY.register(name, factory, overwrite=overwrite)
 
 
 def unregister(name: str) -> None:
     """Remove a name added by :func:`register` (built-ins and entry points stay)."""
-    if name not in _REGISTERED:
-        raise ValueError(f"unregister: {name!r} was not registered with register()")
-    del _REGISTERED[name]
+    _REGISTRY.unregister(name)
 
 
 def available() -> list[str]:
     """Every predictor name: built-ins, registered ones and entry points, sorted."""
-    return sorted({*_BUILTIN, *_REGISTERED, *_entry_points()})
+    return _REGISTRY.available()
 
 
 def get_factory(name: str) -> Factory:
@@ -101,14 +78,10 @@ def get_factory(name: str) -> Factory:
     Raises:
         ValueError: no predictor of that name (the message lists the available ones).
     """
-    if name in _REGISTERED:
-        return _REGISTERED[name]
-    if name in _BUILTIN:
-        return _resolve(_BUILTIN[name])
-    eps = _entry_points()
-    if name in eps:
-        return load_entry_point(eps[name], "predictor")  # type: ignore[no-any-return]
-    raise ValueError(f"unknown predictor {name!r}; available: {', '.join(available())}")
+    factory = _REGISTRY.lookup(name)
+    if factory is None:
+        raise ValueError(f"unknown predictor {name!r}; available: {', '.join(available())}")
+    return factory
 
 
 def make(name: str, **kwargs: Any) -> ReactionPredictor:

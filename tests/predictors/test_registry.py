@@ -113,7 +113,7 @@ def test_entry_point_discovery_is_dynamic(monkeypatch) -> None:
             return metadata.EntryPoints([ep])
         return real(**kw)
 
-    monkeypatch.setattr(registry.metadata, "entry_points", fake)
+    monkeypatch.setattr(metadata, "entry_points", fake)
     assert "uni2" in registry.available()
     assert isinstance(registry.make("uni2"), UniformPredictor)
 
