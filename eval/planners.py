@@ -730,32 +730,15 @@ ENTRY_POINT_GROUP = "mergebench.planners"
 
 PlannerFactory = Callable[..., Planner]
 
-_REGISTRY = Registry("planner", ENTRY_POINT_GROUP, {
+_REGISTRY: Registry[Planner] = Registry("planner", ENTRY_POINT_GROUP, {
     "gap": GapAcceptancePlanner,
     "risk": RiskPlanner,
     "yield_gate": YieldGatePlanner,
 })
 
-
-def register(name: str, factory: PlannerFactory, *, overwrite: bool = False) -> None:
-    """Register a planner factory (usually a :class:`Planner` subclass) under ``name``.
-
-    Names registered here take precedence over entry points; built-in names cannot be taken.
-
-    Raises:
-        ValueError: empty name, name taken (unless ``overwrite``), or factory not callable.
-    """
-    _REGISTRY.register(name, factory, overwrite=overwrite)
-
-
-def unregister(name: str) -> None:
-    """Remove a name added by :func:`register` (built-ins and entry points stay)."""
-    _REGISTRY.unregister(name)
-
-
-def available() -> list[str]:
-    """Every planner name: built-ins, registered ones and entry points (``mergebench.planners``), sorted."""
-    return _REGISTRY.available()
+register = _REGISTRY.register
+unregister = _REGISTRY.unregister
+available = _REGISTRY.available
 
 
 def _import_target(spec: str) -> Any:

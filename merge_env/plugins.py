@@ -14,7 +14,7 @@ import importlib
 import inspect
 from collections.abc import Callable, Mapping
 from importlib import metadata
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 __all__ = ["Registry", "constructor_params", "entry_points", "load_entry_point", "resolve_target"]
 
@@ -61,7 +61,10 @@ def resolve_target(target: str) -> Any:
     return obj
 
 
-class Registry:
+T = TypeVar("T")
+
+
+class Registry(Generic[T]):
     """Names -> factories of one kind of plug-in: built-ins, names registered in code, entry points.
 
     Registered names take precedence over entry points; built-in names can be neither
@@ -71,16 +74,19 @@ class Registry:
         what: the kind, as error messages name it (``"planner"``, ``"predictor"``).
         group: the entry-point group (``"mergebench.planners"``, ...).
         builtin: built-in names -> factory, or ``"module:Attr"`` imported on first use.
+
+    A registry module exposes the bound methods as its functions
+    (``register = REGISTRY.register``, ...).
     """
 
-    def __init__(self, what: str, group: str, builtin: Mapping[str, Callable[..., Any] | str]) -> None:
+    def __init__(self, what: str, group: str, builtin: Mapping[str, Callable[..., T] | str]) -> None:
         self.what = what
         self.group = group
         self._builtin = dict(builtin)
-        self._registered: dict[str, Callable[..., Any]] = {}
+        self._registered: dict[str, Callable[..., T]] = {}
 
-    def register(self, name: str, factory: Callable[..., Any], *, overwrite: bool = False) -> None:
-        """Register ``factory`` under ``name``.
+    def register(self, name: str, factory: Callable[..., T], *, overwrite: bool = False) -> None:
+        """Register ``factory`` (a callable returning the plug-in, usually its class) under ``name``.
 
         Raises:
             ValueError: ``name`` is empty or already taken (unless ``overwrite``), or ``factory``
@@ -108,7 +114,7 @@ class Registry:
         """Every name: built-ins, registered ones and entry points, sorted."""
         return sorted({*self._builtin, *self._registered, *entry_points(self.group)})
 
-    def lookup(self, name: str) -> Callable[..., Any] | None:
+    def lookup(self, name: str) -> Callable[..., T] | None:
         """The factory behind ``name`` (registered, then built-in, then entry point), or ``None``.
 
         Raises:

@@ -43,7 +43,7 @@ ENTRY_POINT_GROUP = "mergebench.predictors"
 
 Factory = Callable[..., ReactionPredictor]
 
-_REGISTRY = Registry("predictor", ENTRY_POINT_GROUP, {
+_REGISTRY: Registry[ReactionPredictor] = Registry("predictor", ENTRY_POINT_GROUP, {
     "uniform": "predictors.baselines:UniformPredictor",
     "cv": "predictors.baselines:ConstantVelocityPredictor",
     "hmm": "predictors.hmm:HMMPredictor",
@@ -51,25 +51,9 @@ _REGISTRY = Registry("predictor", ENTRY_POINT_GROUP, {
     "irl": "predictors.irl:IRLPredictor",
 })
 
-
-def register(name: str, factory: Factory, *, overwrite: bool = False) -> None:
-    """Register ``factory`` (a callable returning a ReactionPredictor) under ``name``.
-
-    Raises:
-        ValueError: ``name`` is empty or already taken (unless ``overwrite``), or ``factory`` is
-            not callable.
-    """
-    _REGISTRY.register(name, factory, overwrite=overwrite)
-
-
-def unregister(name: str) -> None:
-    """Remove a name added by :func:`register` (built-ins and entry points stay)."""
-    _REGISTRY.unregister(name)
-
-
-def available() -> list[str]:
-    """Every predictor name: built-ins, registered ones and entry points, sorted."""
-    return _REGISTRY.available()
+register = _REGISTRY.register
+unregister = _REGISTRY.unregister
+available = _REGISTRY.available
 
 
 def get_factory(name: str) -> Factory:
