@@ -58,7 +58,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -257,22 +257,20 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
         lane_of[r.lanelet_id] = merge + 2
     # reference line: chain the merge lane's lanelets upstream and downstream
     chain = [merge_ll]
-    cur = merge_ll
-    while True:
-        preds = [lanelets[p] for p in (cur.predecessor or []) if p in lanelets
-                 and lane_of.get(p) == merge]
-        if not preds or preds[0] in chain:
-            break
-        cur = preds[0]
-        chain.insert(0, cur)
-    cur = merge_ll
-    while True:
-        succ = [lanelets[p] for p in (cur.successor or []) if p in lanelets
-                and lane_of.get(p) == merge]
-        if not succ or succ[0] in chain:
-            break
-        cur = succ[0]
-        chain.append(cur)
+
+    def walk(link: str, add: Callable[[Any], None]) -> None:
+        # follow ``link`` (predecessor / successor) along the merge lane until it ends or loops
+        cur = merge_ll
+        while True:
+            nxt = [lanelets[p] for p in (getattr(cur, link) or []) if p in lanelets
+                   and lane_of.get(p) == merge]
+            if not nxt or nxt[0] in chain:
+                break
+            cur = nxt[0]
+            add(cur)
+
+    walk("predecessor", lambda ll: chain.insert(0, ll))
+    walk("successor", chain.append)
     pts = [np.asarray(chain[0].center_vertices, dtype=np.float64)]
     for ll in chain[1:]:
         cv = np.asarray(ll.center_vertices, dtype=np.float64)

@@ -174,18 +174,9 @@ ALIASES: dict[str, str] = {
 }
 """Lower-cased header spellings seen in circulation -> canonical column name."""
 
-_REQUIRED = (
-    "Vehicle_ID",
-    "Frame_ID",
-    "Local_X",
-    "Local_Y",
-    "v_Length",
-    "v_Width",
-    "v_Class",
-    "v_Vel",
-    "v_Acc",
-    "Lane_ID",
-)
+_OPTIONAL = ("Total_Frames", "Global_Time", "Global_X", "Global_Y", "Preceding", "Following",
+             "Space_Headway", "Time_Headway")  # a header may leave these out
+_REQUIRED = tuple(c for c in NGSIM_COLUMNS if c not in _OPTIONAL)
 _NO_PRECEDING_TIME = 9999.99
 
 
