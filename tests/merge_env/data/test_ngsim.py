@@ -188,48 +188,28 @@ def test_reused_vehicle_id_is_split(tmp_path):
 
 
 # ------------------------------------------------------------------ bad input
-def test_empty_file(tmp_path):
-    p = tmp_path / "empty.txt"
-    p.write_text("\n\n")
-    with pytest.raises(NgsimFormatError, match=r"empty\.txt: empty file"):
+def _edit(text: str, line: int, old: str, new: str) -> str:
+    """``text`` with ``old`` replaced by ``new`` on line ``line`` (0-based)."""
+    lines = text.splitlines()
+    lines[line] = lines[line].replace(old, new)
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize(("name", "text", "match"), [
+    ("empty.txt", "\n\n", r"empty\.txt: empty file"),
+    ("notes.txt", "Dear diary,\ntoday I drove on the I-80.\n", r"notes\.txt: line 1: not an NGSIM"),
+    ("numbers.txt", "1 2 3\n4 5 6\n", r"numbers\.txt: line 1: not an NGSIM.*3 fields"),
+    ("other.csv", "a,b,c\n1,2,3\n", r"other\.csv: line 1: not an NGSIM"),
+    ("m.csv", _csv(TXT).replace("Local_Y", "Local_Q", 1), r"m\.csv: line 1: missing column\(s\) Local_Y"),
+    ("n.txt", _edit(TXT, 4, "13.000", "13.0x0"),
+     r"n\.txt: line 5: column Local_Y: non-numeric value '13\.0x0'"),
+    ("n.csv", _edit(_csv(TXT), 2, ",40.00,", ",fast,"), r"n\.csv: line 3: column v_Vel: non-numeric value 'fast'"),
+])  # fmt: skip
+def test_bad_file_is_a_one_line_error(tmp_path, name, text, match):
+    p = tmp_path / name
+    p.write_text(text)
+    with pytest.raises(NgsimFormatError, match=match):
         read_ngsim(p)
-
-
-def test_not_ngsim(tmp_path):
-    p = tmp_path / "notes.txt"
-    p.write_text("Dear diary,\ntoday I drove on the I-80.\n")
-    with pytest.raises(NgsimFormatError, match=r"notes\.txt: line 1: not an NGSIM"):
-        read_ngsim(p)
-    q = tmp_path / "numbers.txt"
-    q.write_text("1 2 3\n4 5 6\n")
-    with pytest.raises(NgsimFormatError, match=r"numbers\.txt: line 1: not an NGSIM.*3 fields"):
-        read_ngsim(q)
-    r = tmp_path / "other.csv"
-    r.write_text("a,b,c\n1,2,3\n")
-    with pytest.raises(NgsimFormatError, match=r"other\.csv: line 1: not an NGSIM"):
-        read_ngsim(r)
-
-
-def test_missing_column(tmp_path):
-    p = tmp_path / "m.csv"
-    p.write_text(_csv(TXT).replace("Local_Y", "Local_Q", 1))
-    with pytest.raises(NgsimFormatError, match=r"m\.csv: line 1: missing column\(s\) Local_Y"):
-        read_ngsim(p)
-
-
-def test_non_numeric_field(tmp_path):
-    p = tmp_path / "n.txt"
-    lines = TXT.splitlines()
-    lines[4] = lines[4].replace("13.000", "13.0x0")
-    p.write_text("\n".join(lines) + "\n")
-    with pytest.raises(NgsimFormatError, match=r"n\.txt: line 5: column Local_Y: non-numeric value '13\.0x0'"):
-        read_ngsim(p)
-    q = tmp_path / "n.csv"
-    rows = _csv(TXT).splitlines()
-    rows[2] = rows[2].replace(",40.00,", ",fast,")
-    q.write_text("\n".join(rows) + "\n")
-    with pytest.raises(NgsimFormatError, match=r"n\.csv: line 3: column v_Vel: non-numeric value 'fast'"):
-        read_ngsim(q)
 
 
 def test_frames_out_of_order_skips_vehicle(tmp_path):

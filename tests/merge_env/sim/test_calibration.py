@@ -8,6 +8,7 @@ import optuna
 import pytest
 
 from eval.cli import main
+from merge_env.backends import BackendConfig
 from merge_env.sim.calibration import (
     ParamSpec,
     apply_params,
@@ -53,28 +54,6 @@ def test_calibration_recovers_a_known_traffic_speed(tmp_path):
     assert res.n_trials == 12
 
 
-def test_interrupted_study_resumes(tmp_path):
-    storage = f"sqlite:///{tmp_path / 's.db'}"
-    targets = {"quantities": {"merger_speed": {"p50": 6.0}}}
-
-    def interrupt(number):
-        if number == 3:
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        calibrate("i80_congested", targets, 6, storage=storage, space=SPEED, n_cases=20,
-                  progress=False, objective_hook=interrupt)
-    first = optuna.load_study(study_name="calibrate-i80_congested", storage=storage)
-    done = [t for t in first.trials if t.state == optuna.trial.TrialState.COMPLETE]
-    assert len(done) == 3
-    res = calibrate("i80_congested", targets, 6, storage=storage, space=SPEED, n_cases=20,
-                    progress=False)
-    again = optuna.load_study(study_name="calibrate-i80_congested", storage=storage)
-    complete = [t for t in again.trials if t.state == optuna.trial.TrialState.COMPLETE]
-    assert len(complete) == 6 == res.n_trials
-    assert [t.params for t in complete[:3]] == [t.params for t in done]
-
-
 def test_cli_writes_a_preset_that_simulate_accepts(tmp_path, capsys):
     out = tmp_path / "cal" / "p.json"
     targets = tmp_path / "t.json"
@@ -118,8 +97,6 @@ def _study(storage):
 
 
 def test_batched_trials_same_study_on_local_pool_and_ray(tmp_path, ray_local):
-    from merge_env.backends import BackendConfig
-
     targets = {"quantities": {"merger_speed": {"p50": 6.0}}}
     runs = {}
     for name, be in (("pool", BackendConfig(workers=2)), ("ray", BackendConfig(kind="ray", workers=2))):
@@ -131,21 +108,23 @@ def test_batched_trials_same_study_on_local_pool_and_ray(tmp_path, ray_local):
     assert runs["pool"] == runs["ray"] and len(runs["pool"]) == 4
 
 
-def test_interrupted_batched_study_resumes(tmp_path):
-    from merge_env.backends import BackendConfig
-
+@pytest.mark.parametrize(("batched", "n_done"), [(False, 3), (True, 2)], ids=["sequential", "batched"])
+def test_interrupted_study_resumes(tmp_path, batched, n_done):
+    """Interrupted before trial 3 (batched: in the second batch, trials 2 and 3), a second run
+    continues the same study: the finished trials are kept as they were, the rest are run."""
     storage = f"sqlite:///{tmp_path / 's.db'}"
     targets = {"quantities": {"merger_speed": {"p50": 6.0}}}
+    how = {"backend": BackendConfig(workers=2), "batch": 2} if batched else {}
 
     def interrupt(number):
         if number == 3:
             raise KeyboardInterrupt
 
-    be = BackendConfig(workers=2)
-    with pytest.raises(KeyboardInterrupt):  # in the second batch (trials 3 and 4)
+    with pytest.raises(KeyboardInterrupt):
         calibrate("i80_congested", targets, 6, storage=storage, space=SPEED, n_cases=20,
-                  progress=False, objective_hook=interrupt, backend=be, batch=2)
+                  progress=False, objective_hook=interrupt, **how)
     done = _study(storage)
+    assert len(done) == n_done
     res = calibrate("i80_congested", targets, 6, storage=storage, space=SPEED, n_cases=20,
-                    progress=False, backend=be, batch=2)
-    assert res.n_trials == 6 and _study(storage)[: len(done)] == done
+                    progress=False, **how)
+    assert res.n_trials == 6 and len(_study(storage)) == 6 and _study(storage)[:n_done] == done
