@@ -75,10 +75,12 @@ from merge_env.road import RoadGeometry
 from merge_env.samples import DEFAULT_PATTERNS
 
 __all__ = [
+    "DEFAULT_HOST_PLAN_CONFIG",
     "DEFAULT_PLAN_KINDS",
     "DEFAULT_PROTOTYPE_CONFIG",
     "HOST_PLAN_KINDS",
     "HostPlanBatch",
+    "HostPlanConfig",
     "HostPlanKind",
     "HostPlans",
     "PatternKind",
@@ -1040,7 +1042,42 @@ class HostPlans:
         """The ``(K, T, 2)`` plans as an array."""
         return np.asarray(self.plans, dtype=dtype)
 
-_HOST_CFG = PrototypeConfig(a_min=-4.0, a_max=2.5, j_max=5.0, w_speed=0.02)
+@dataclass(frozen=True)
+class HostPlanConfig:
+    """How :func:`make_host_plans` / :func:`make_host_plans_batch` shape the candidate host plans.
+
+    Attributes:
+        lane_change_duration: duration of the quintic lane change [s].
+        gap: bumper gap the merge plans aim for at the horizon end beyond the lane change's safe
+            gap (``lc_gap + lc_time_gap * v``) to the target (and, ``merge_ahead``, to the
+            front vehicle, both at constant speed) [m]. When the target-front gap cannot hold
+            the host with both, ``merge_ahead`` aims at the middle of it.
+        min_accel: ``merge_ahead`` / ``merge_behind`` speed up / slow down at least as much as
+            this constant acceleration would over the horizon [m/s^2].
+        qp: bounds and weights of the host QP (default: comfortable host limits, ``a`` in
+            [-4, 2.5] m/s^2, jerk up to 5 m/s^3).
+        lc_gap, lc_time_gap: safe longitudinal gap of the merge plans' lane change, ``lc_gap +
+            lc_time_gap * v`` [m, s] with ``v`` the speed of the rear vehicle of the pair
+            (modelling choice: 2 m + 0.5 s). ``merge_behind`` / ``merge_ahead`` start their lane
+            change at the earliest step from which, at every step where the host's body overlaps
+            the merge lane, the host's front stays that far behind the target's rear
+            (``merge_behind``) or the host's rear that far ahead of the target's front
+            (``merge_ahead``), with the target extrapolated at constant speed (the host's own
+            longitudinal profile is known). If no start within the horizon keeps the gap, the
+            plan stays in its lane (it slows down / speeds up there and a later decision
+            re-plans). ``keep`` changes lane at once (no check).
+    """
+
+    lane_change_duration: float = 3.0
+    gap: float = 2.0
+    min_accel: float = 0.6
+    qp: PrototypeConfig = PrototypeConfig(a_min=-4.0, a_max=2.5, j_max=5.0, w_speed=0.02)
+    lc_gap: float = 2.0
+    lc_time_gap: float = 0.5
+
+
+DEFAULT_HOST_PLAN_CONFIG = HostPlanConfig()
+"""The host plans' default shape (:class:`HostPlanConfig`)."""
 
 
 def lane_change_path(y0: Any, y1: Any, start: Any, duration: Any, steps: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -1060,13 +1097,7 @@ def make_host_plans(
     road: RoadGeometry,
     kinds: Sequence[str | PlanKind] = DEFAULT_PLAN_KINDS,
     time: TimeConfig = DEFAULT_TIME,
-    *,
-    lane_change_duration: float = 3.0,
-    gap: float = 2.0,
-    min_accel: float = 0.6,
-    cfg: PrototypeConfig | None = None,
-    lc_gap: float = 2.0,
-    lc_time_gap: float = 0.5,
+    config: HostPlanConfig = DEFAULT_HOST_PLAN_CONFIG,
 ) -> HostPlans:
     """Candidate host plans from the current scene, built with the prototypes' QP machinery.
 
@@ -1078,24 +1109,7 @@ def make_host_plans(
             plans come out least to most progressive (:class:`PlanKind` order) whatever the
             order asked.
         time: time configuration (``dt``, ``T``).
-        lane_change_duration: duration of the quintic lane change [s].
-        gap: bumper gap the merge plans aim for at the horizon end beyond the lane change's safe
-            gap (``lc_gap + lc_time_gap * v``) to the target (and, ``merge_ahead``, to the
-            front vehicle, both at constant speed) [m]. When the target-front gap cannot hold
-            the host with both, ``merge_ahead`` aims at the middle of it.
-        min_accel: ``merge_ahead`` / ``merge_behind`` speed up / slow down at least as much as
-            this constant acceleration would over the horizon [m/s^2].
-        cfg: bounds and weights of the host QP (default: comfortable host limits).
-        lc_gap, lc_time_gap: safe longitudinal gap of the merge plans' lane change, ``lc_gap +
-            lc_time_gap * v`` [m] with ``v`` the speed of the rear vehicle of the pair (modelling
-            choice: 2 m + 0.5 s). ``merge_behind`` / ``merge_ahead`` start their lane change at
-            the earliest step from which, at every step where the host's body overlaps the merge
-            lane, the host's front stays that far behind the target's rear (``merge_behind``) or
-            the host's rear that far ahead of the target's front (``merge_ahead``), with the
-            target extrapolated at constant speed (the host's own longitudinal profile is
-            known). If no start within the horizon keeps the gap, the plan stays in its lane
-            (it slows down / speeds up there and a later decision re-plans). ``keep`` changes
-            lane at once (no check).
+        config: lane change, gaps and host QP of the plans (:class:`HostPlanConfig`).
 
     Returns:
         :class:`HostPlans`: ``plans (K, T, 2)``, host front ``(x, y)`` at frames ``k+1..k+T``
@@ -1111,11 +1125,7 @@ def make_host_plans(
         raise ValueError(f"history: expected shape (3, H1, 4), got {hist.shape}")
     if dims_a.shape != (3, 2):
         raise ValueError(f"dims: expected shape (3, 2), got {dims_a.shape}")
-    batch = make_host_plans_batch(
-        hist[None], dims_a[None], road, kinds, time, lane_change_duration=lane_change_duration,
-        gap=gap, min_accel=min_accel, cfg=cfg, lc_gap=lc_gap, lc_time_gap=lc_time_gap,
-    )  # fmt: skip
-    return batch.scene(0)
+    return make_host_plans_batch(hist[None], dims_a[None], road, kinds, time, config).scene(0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -1157,13 +1167,7 @@ def make_host_plans_batch(
     road: RoadGeometry,
     kinds: Sequence[str | PlanKind] = DEFAULT_PLAN_KINDS,
     time: TimeConfig = DEFAULT_TIME,
-    *,
-    lane_change_duration: float = 3.0,
-    gap: float = 2.0,
-    min_accel: float = 0.6,
-    cfg: PrototypeConfig | None = None,
-    lc_gap: float = 2.0,
-    lc_time_gap: float = 0.5,
+    config: HostPlanConfig = DEFAULT_HOST_PLAN_CONFIG,
 ) -> HostPlanBatch:
     """:func:`make_host_plans` for ``N`` scenes at once (vectorised over the scenes; one batched
     longitudinal solve for all ``N K`` plans). Scene ``i`` gets the plans that
@@ -1174,8 +1178,7 @@ def make_host_plans_batch(
     Args:
         histories: ``(N, 3, H1, 4)`` host/target/front states of each scene (current frame last).
         dims: ``(N, 3, 2)`` body ``(length, width)`` of host, target, front [m].
-        road, kinds, time, lane_change_duration, gap, min_accel, cfg, lc_gap, lc_time_gap: as
-            for :func:`make_host_plans`.
+        road, kinds, time, config: as for :func:`make_host_plans`.
 
     Returns:
         :class:`HostPlanBatch`: plans ``(N, K, T, 2)`` and their kinds (least to most progressive).
@@ -1183,7 +1186,9 @@ def make_host_plans_batch(
     Raises:
         ValueError: wrong shapes, an unknown or repeated kind, or no kind.
     """
-    cfg = _HOST_CFG if cfg is None else cfg
+    cfg = config.qp
+    lane_change_duration, gap, min_accel = config.lane_change_duration, config.gap, config.min_accel
+    lc_gap, lc_time_gap = config.lc_gap, config.lc_time_gap
     hist = np.asarray(histories, dtype=np.float64)
     dims_a = np.asarray(dims, dtype=np.float64)
     if hist.ndim != 4 or hist.shape[1] != 3 or hist.shape[3] != 4:
