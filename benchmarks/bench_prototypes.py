@@ -14,7 +14,7 @@ import numpy as np
 
 from merge_env.prediction.criticality import criticality
 from merge_env.prediction.prototypes import Solver, build_prototypes
-from merge_env.prediction.queries import build_queries_with_prototypes
+from merge_env.prediction.queries import build_queries
 from merge_env.road import RoadGeometry
 from merge_env.sim.scenes import close_slow_fronts, random_merge_scenes
 
@@ -35,11 +35,11 @@ def main() -> None:
     ap.add_argument("--harsh", type=int, default=2000, help="harsh scenes (close, slower fronts)")
     args = ap.parse_args()
     hist, dims, plans = random_scenes(args.n)
-    build_queries_with_prototypes(hist[:10], dims[:10], plans[:10], ROAD)  # warm caches
+    build_queries(hist[:10], dims[:10], plans[:10], ROAD)  # warm caches
     times = []
     for _ in range(args.repeat):
         t0 = time.perf_counter()
-        q, p = build_queries_with_prototypes(hist, dims, plans, ROAD)
+        q, p = build_queries(hist, dims, plans, ROAD, return_prototypes=True)
         times.append(time.perf_counter() - t0)
     t_batch = min(times)
     nb = args.baseline
@@ -80,7 +80,7 @@ def harsh_report(n: int) -> None:
     hist, dims, plans = random_scenes(n, seed=9)
     close_slow_fronts(hist, dims, seed=3)
     t0 = time.perf_counter()
-    _q, p = build_queries_with_prototypes(hist, dims, plans, ROAD)
+    _q, p = build_queries(hist, dims, plans, ROAD, return_prototypes=True)
     dt_ = time.perf_counter() - t0
     mix = np.bincount(p.solver.ravel(), minlength=3) / p.solver.size
     print(

@@ -24,10 +24,10 @@ from merge_env.prediction.prototypes import (
 from merge_env.road import RoadGeometry
 from merge_env.samples import QueryBatch
 
-__all__ = ["build_queries", "build_queries_with_prototypes"]
+__all__ = ["build_queries"]
 
 
-def build_queries_with_prototypes(
+def build_queries(
     history: ArrayLike,
     dims: ArrayLike,
     host_plans: ArrayLike,
@@ -36,8 +36,29 @@ def build_queries_with_prototypes(
     time: TimeConfig = DEFAULT_TIME,
     *,
     cap: float = DEFAULT_CAP,
-) -> tuple[QueryBatch, PrototypeSet]:
-    """Like :func:`build_queries`, also returning the :class:`PrototypeSet` (solver codes etc.)."""
+    return_prototypes: bool = False,
+) -> QueryBatch | tuple[QueryBatch, PrototypeSet]:
+    """Queries for ``N`` (scene, host plan) pairs.
+
+    Args:
+        history: ``(N, 3, H1, 4)`` host/target/front ``(x, y, v, a)`` at frames ``k-H..k``.
+        dims: ``(N, 3, 2)`` body ``(length, width)`` of host, target, front [m].
+        host_plans: ``(N, T, 2)`` host front ``(x, y)`` at frames ``k+1..k+T`` [m],
+            ``T = time.horizon_steps``.
+        road: road geometry.
+        proto_cfg: prototype configuration (default: the four default patterns).
+        time: time configuration.
+        cap: criticality cap [1/s] (:func:`merge_env.prediction.criticality.criticality`).
+        return_prototypes: also return the :class:`PrototypeSet` (solver codes etc.).
+
+    Returns:
+        A :class:`QueryBatch` with prototypes ``(N, M, T)``, criticality ``(N, M)`` [1/s],
+        merging points ``(N,)`` [m] and the infeasibility flags; with ``return_prototypes``,
+        ``(queries, prototypes)``.
+
+    Raises:
+        ValueError: on inconsistent shapes or non-finite inputs, naming the argument.
+    """
     cfg = DEFAULT_PROTOTYPE_CONFIG if proto_cfg is None else proto_cfg
     hist = np.asarray(history, dtype=np.float64)
     plans = np.asarray(host_plans, dtype=np.float64)
@@ -66,33 +87,4 @@ def build_queries_with_prototypes(
         pattern_names=cfg.names,
         dt=time.dt,
     )
-    return q, protos
-
-
-def build_queries(
-    history: ArrayLike,
-    dims: ArrayLike,
-    host_plans: ArrayLike,
-    road: RoadGeometry,
-    proto_cfg: PrototypeConfig | None = None,
-    time: TimeConfig = DEFAULT_TIME,
-) -> QueryBatch:
-    """Queries for ``N`` (scene, host plan) pairs.
-
-    Args:
-        history: ``(N, 3, H1, 4)`` host/target/front ``(x, y, v, a)`` at frames ``k-H..k``.
-        dims: ``(N, 3, 2)`` body ``(length, width)`` of host, target, front [m].
-        host_plans: ``(N, T, 2)`` host front ``(x, y)`` at frames ``k+1..k+T`` [m],
-            ``T = time.horizon_steps``.
-        road: road geometry.
-        proto_cfg: prototype configuration (default: the four default patterns).
-        time: time configuration.
-
-    Returns:
-        A :class:`QueryBatch` with prototypes ``(N, M, T)``, criticality ``(N, M)`` [1/s],
-        merging points ``(N,)`` [m] and the infeasibility flags.
-
-    Raises:
-        ValueError: on inconsistent shapes or non-finite inputs, naming the argument.
-    """
-    return build_queries_with_prototypes(history, dims, host_plans, road, proto_cfg, time)[0]
+    return (q, protos) if return_prototypes else q

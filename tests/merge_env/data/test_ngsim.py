@@ -195,6 +195,9 @@ def _edit(text: str, line: int, old: str, new: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+_ROW_3 = TXT.splitlines()[2]
+
+
 @pytest.mark.parametrize(("name", "text", "match"), [
     ("empty.txt", "\n\n", r"empty\.txt: empty file"),
     ("notes.txt", "Dear diary,\ntoday I drove on the I-80.\n", r"notes\.txt: line 1: not an NGSIM"),
@@ -204,6 +207,10 @@ def _edit(text: str, line: int, old: str, new: str) -> str:
     ("n.txt", _edit(TXT, 4, "13.000", "13.0x0"),
      r"n\.txt: line 5: column Local_Y: non-numeric value '13\.0x0'"),
     ("n.csv", _edit(_csv(TXT), 2, ",40.00,", ",fast,"), r"n\.csv: line 3: column v_Vel: non-numeric value 'fast'"),
+    ("s.txt", _edit(TXT, 2, _ROW_3, " ".join(_ROW_3.split()[:11])),  # a truncated row
+     r"s\.txt: line 3: 11 fields, expected 18"),
+    ("s.csv", _edit(_csv(TXT), 2, ",40.00,", ",,"),  # an empty field
+     r"s\.csv: line 3: column v_Vel: missing value"),
 ])  # fmt: skip
 def test_bad_file_is_a_one_line_error(tmp_path, name, text, match):
     p = tmp_path / name
@@ -260,21 +267,6 @@ def test_gap_and_short_vehicle_counted(tmp_path):
     assert any("vehicle 1: frames jump from" in m for m in d.problems)
 
 
-def test_missing_value(tmp_path):
-    lines = TXT.splitlines()
-    lines[2] = " ".join(lines[2].split()[:11])  # a truncated row
-    p = tmp_path / "s.txt"
-    p.write_text("\n".join(lines) + "\n")
-    with pytest.raises(NgsimFormatError, match=r"s\.txt: line 3: 11 fields, expected 18"):
-        read_ngsim(p)
-    q = tmp_path / "s.csv"
-    rows = _csv(TXT).splitlines()
-    rows[2] = rows[2].replace(",40.00,", ",,")  # an empty field
-    q.write_text("\n".join(rows) + "\n")
-    with pytest.raises(NgsimFormatError, match=r"s\.csv: line 3: column v_Vel: missing value"):
-        read_ngsim(q)
-
-
 def test_missing_file(tmp_path):
     with pytest.raises(FileNotFoundError):
         read_ngsim(tmp_path / "nope.txt")
@@ -302,10 +294,8 @@ def test_vectorised_savgol_matches_scipy():
 
 
 def test_impossible_speed_skips_vehicle(tmp_path):
-    lines = TXT.splitlines()
-    lines[4] = lines[4].replace("30.00   1.00", "300.00   1.00")  # 91 m/s
     p = tmp_path / "fast.txt"
-    p.write_text("\n".join(lines) + "\n")
+    p.write_text(_edit(TXT, 4, "30.00   1.00", "300.00   1.00"))  # 91 m/s
     d = read_ngsim(p, smoothing=NO_SMOOTHING, min_frames=3)
     assert d.skipped == {"impossible_speed": 1}
     assert [t.vehicle_id for t in d.tracks()] == [1]

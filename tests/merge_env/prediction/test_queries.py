@@ -10,7 +10,7 @@ import pytest
 
 from merge_env.prediction.criticality import criticality, merging_point
 from merge_env.prediction.prototypes import Solver, build_prototypes
-from merge_env.prediction.queries import build_queries, build_queries_with_prototypes
+from merge_env.prediction.queries import build_queries
 from merge_env.road import RoadGeometry
 from merge_env.samples import DEFAULT_PATTERNS, QueryBatch
 
@@ -48,7 +48,7 @@ def test_front_extrapolated_from_history_only():
     np.testing.assert_array_equal(q1.prototypes, q2.prototypes)
     h3 = hist.copy()
     h3[:, 2, -1, 0] = hist[:, 1, -1, 0] + 9.0  # front close ahead: pass prototypes are capped
-    q3, p3 = build_queries_with_prototypes(h3, dims, plans, ROAD)
+    q3, p3 = build_queries(h3, dims, plans, ROAD, return_prototypes=True)
     assert not np.array_equal(q3.prototypes, q1.prototypes)
     steps = np.arange(1, 31) * 0.1
     rear = h3[:, 2, -1, 0, None] + h3[:, 2, -1, 2, None] * steps - dims[:, 2, 0, None]
