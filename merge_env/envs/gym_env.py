@@ -25,23 +25,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env import GYM_ENV_ID
-from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
+from merge_env.config import Mode
 from merge_env.envs.parallel_env import (
     REWARD_TERMS,
+    EnvConfig,
     EnvExtras,
-    MergeEpisode,
     action_space,
     check_action,
-    check_env_args,
     observation_space,
 )
-from merge_env.envs.rewards import RewardWeights
 from merge_env.envs.seeding import check_seed, next_episode_seed
-from merge_env.road import RoadGeometry
-from merge_env.sim.drivers import DriverPreset
-from merge_env.sim.dynamics import DynamicsParams
 from merge_env.sim.state import TARGET
-from merge_env.tracks import Case
 
 __all__ = ["ENV_ID", "RampMergeEnv"]
 
@@ -50,34 +44,32 @@ ENV_ID = GYM_ENV_ID
 
 
 class RampMergeEnv(EnvExtras, gymnasium.Env):
-    """Single-agent (host) Gymnasium env; see the module docstring."""
+    """Single-agent (host) Gymnasium env; see the module docstring.
+
+    Args (keyword only):
+        config, **options: the :class:`merge_env.envs.parallel_env.EnvConfig` fields shared with
+            the PettingZoo env (``mode``, ``preset``, ``road``, ``time``, ``render_mode``,
+            ``meta_actions``, ``case``, ``dyn``, ``end_on_merge``, ``reward_weights``), one by one
+            or whole.
+        max_steps: episode length in steps (truncation; default 300 = 30 s).
+        target: how a replayed case drives the target: ``"log"`` (default) or ``"model"``.
+    """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
 
     def __init__(
         self,
-        mode: str | Mode = "simulate",
-        preset: str | DriverPreset = "i80_congested",
-        road: RoadGeometry | None = None,
-        time: TimeConfig = DEFAULT_TIME,
-        render_mode: str | None = None,
+        *,
+        config: EnvConfig | None = None,
         max_steps: int = 300,
-        meta_actions: bool = False,
-        case: Case | None = None,
         target: str = "log",
-        dyn: DynamicsParams | None = None,
-        end_on_merge: bool | None = None,
-        reward_weights: RewardWeights | dict[str, float] | None = None,
+        **options: Any,
     ) -> None:
-        self.mode = check_env_args(mode, case, render_mode)
+        cfg = EnvConfig.of(config, **options)
         if target not in ("log", "model"):
             raise ValueError(f"target: must be 'log' or 'model', got {target!r}")
-        self.render_mode = render_mode
-        self.meta_actions = bool(meta_actions)
-        self.default_case = case
         self.target_mode = target
-        self._ep = MergeEpisode(preset, road, time, dyn, ("host",), max_steps, end_on_merge,
-                                reward_weights)
+        self._setup(cfg, ("host",), max_steps)
         self.observation_space = observation_space()
         self.action_space = action_space("host", self._ep.dyn, self.meta_actions)
         self._done = True

@@ -75,10 +75,10 @@ them; logged accelerations may exceed the dynamics' limits).
 **Seeding**: ``reset(seed=s)`` re-seeds ``np_random`` and starts the episode of seed ``s``;
 ``reset()`` continues from ``np_random`` (:mod:`merge_env.envs.seeding`).
 
-**Arguments**: ``mode``, ``preset``, ``road``, ``time``, ``render_mode`` (``"rgb_array"`` /
-``"human"``), ``max_cycles`` (``max_steps``: deprecated alias), ``meta_actions``, ``case`` (for replay), ``dyn``, ``end_on_merge``
-(terminate ``horizon`` after the merge; default: True when simulating, False when replaying, so
-a replay runs to the end of its log).
+**Arguments** (keyword only): the fields of :class:`EnvConfig`, shared with the Gymnasium env
+(``mode``, ``preset``, ``road``, ``time``, ``render_mode``, ``meta_actions``, ``case``, ``dyn``,
+``end_on_merge``, ``reward_weights``), given one by one or as ``config=EnvConfig(...)``, and
+``max_cycles`` (``max_steps``: deprecated alias).
 
 Extras: ``road``, ``time``, ``sim_state`` / ``sim_params`` (the pure simulator state and
 constants, for :func:`merge_env.sim.simulator.branch`), ``branch(host_plans, rng)``,
@@ -93,7 +93,7 @@ from __future__ import annotations
 import functools
 import math
 import warnings
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
 import gymnasium
@@ -130,6 +130,7 @@ from merge_env.tracks import Case
 __all__ = [
     "AGENTS",
     "OBS_DIM",
+    "EnvConfig",
     "RampMergeParallelEnv",
     "action_space",
     "env",
@@ -286,17 +287,71 @@ def check_action(agent: str, act: Any, space: gymnasium.spaces.Space, meta: bool
     return np.array([cmd[0], cmd[1] if cmd.shape[0] > 1 else 0.0])
 
 
-def check_env_args(mode: str | Mode, case: Case | None, render_mode: str | None) -> Mode:
-    """Validate the constructor arguments shared by the envs; returns the mode."""
-    try:
-        m = Mode(mode)
-    except ValueError:
-        raise ValueError(f"mode: must be 'simulate' or 'replay', got {mode!r}") from None
-    if m is Mode.REPLAY and case is None:
-        raise ValueError("case: replay mode needs a Case (or pass options={'case': ...} to reset)")
-    if render_mode not in (None, "rgb_array", "human"):
-        raise ValueError(f"render_mode: must be None, 'rgb_array' or 'human', got {render_mode!r}")
-    return m
+@dataclass(frozen=True, eq=False)
+class EnvConfig:
+    """The arguments the ramp-merge envs share (:class:`RampMergeParallelEnv`,
+    :class:`merge_env.envs.gym_env.RampMergeEnv`), validated on construction.
+
+    The envs take these as keyword arguments (``RampMergeEnv(preset="us101_moderate")``,
+    ``gymnasium.make(id, reward_weights={...})``) or whole (``config=EnvConfig(...)``).
+
+    Attributes:
+        mode: ``"simulate"`` (sampled scenes) or ``"replay"`` (a case's log; needs ``case`` or
+            ``reset(options={"case": ...})``); a :class:`merge_env.config.Mode` after validation.
+        preset: driver preset (name or :class:`merge_env.sim.drivers.DriverPreset`).
+        road: road geometry (default: the preset's road).
+        time: time configuration (step ``dt`` [s], history and horizon).
+        render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+        meta_actions: ``Discrete(5)`` meta actions instead of the continuous ``(2,)`` Box.
+        case: the case ``reset()`` replays by default in replay mode.
+        dyn: vehicle dynamics limits (default ``DynamicsParams(dt=time.dt)``).
+        end_on_merge: terminate ``horizon`` after the merge (default: True when simulating,
+            False when replaying, so a replay runs to the end of its log).
+        reward_weights: :class:`merge_env.envs.rewards.RewardWeights` or a dict of its terms.
+
+    Compared by identity (a case holds arrays).
+
+    Raises:
+        ValueError: an unknown mode or render mode, or replay mode without a case.
+    """
+
+    mode: str | Mode = "simulate"
+    preset: str | DriverPreset = "i80_congested"
+    road: RoadGeometry | None = None
+    time: TimeConfig = DEFAULT_TIME
+    render_mode: str | None = None
+    meta_actions: bool = False
+    case: Case | None = None
+    dyn: DynamicsParams | None = None
+    end_on_merge: bool | None = None
+    reward_weights: RewardWeights | dict[str, float] | None = None
+
+    def __post_init__(self) -> None:
+        try:
+            m = Mode(self.mode)
+        except ValueError:
+            raise ValueError(f"mode: must be 'simulate' or 'replay', got {self.mode!r}") from None
+        if m is Mode.REPLAY and self.case is None:
+            raise ValueError("case: replay mode needs a Case (or pass options={'case': ...} to reset)")
+        if self.render_mode not in (None, "rgb_array", "human"):
+            raise ValueError(
+                f"render_mode: must be None, 'rgb_array' or 'human', got {self.render_mode!r}")
+        object.__setattr__(self, "mode", m)
+        object.__setattr__(self, "meta_actions", bool(self.meta_actions))
+
+    @classmethod
+    def of(cls, config: EnvConfig | None = None, **options: Any) -> EnvConfig:
+        """``config`` (default: all defaults) with the fields in ``options`` replaced.
+
+        Raises:
+            ValueError: ``config`` is not an :class:`EnvConfig`, or an invalid field.
+            TypeError: an ``options`` key that is not a field (as for any unexpected keyword).
+        """
+        if config is None:
+            return cls(**options)
+        if not isinstance(config, cls):
+            raise ValueError(f"config: expected an EnvConfig, got {type(config).__name__}")
+        return replace(config, **options)
 
 
 def _tolerant_bounds(space: gymnasium.spaces.Box) -> tuple[list[float], list[float]]:
@@ -549,6 +604,16 @@ class EnvExtras:
 
     _ep: MergeEpisode
 
+    def _setup(self, config: EnvConfig, controlled: tuple[str, ...], max_steps: int) -> None:
+        """Keep ``config`` and start the episode engine for the ``controlled`` agents."""
+        self.config = config
+        self.mode = config.mode
+        self.render_mode = config.render_mode
+        self.meta_actions = config.meta_actions
+        self.default_case = config.case
+        self._ep = MergeEpisode(config.preset, config.road, config.time, config.dyn, controlled,
+                                max_steps, config.end_on_merge, config.reward_weights)
+
     @property
     def road(self) -> RoadGeometry:
         """The road geometry."""
@@ -619,34 +684,23 @@ class RampMergeParallelEnv(EnvExtras, ParallelEnv):
 
     def __init__(
         self,
-        mode: str | Mode = "simulate",
-        preset: str | DriverPreset = "i80_congested",
-        road: RoadGeometry | None = None,
-        time: TimeConfig = DEFAULT_TIME,
-        render_mode: str | None = None,
+        *,
+        config: EnvConfig | None = None,
         max_cycles: int = 300,
-        meta_actions: bool = False,
-        case: Case | None = None,
-        dyn: DynamicsParams | None = None,
-        end_on_merge: bool | None = None,
-        reward_weights: RewardWeights | dict[str, float] | None = None,
         max_steps: int | None = None,
+        **options: Any,
     ) -> None:
         if max_steps is not None:
             warnings.warn("RampMergeParallelEnv: max_steps is deprecated, use max_cycles "
                           "(the PettingZoo name)", DeprecationWarning, stacklevel=2)
             max_cycles = max_steps
-        self.mode = check_env_args(mode, case, render_mode)
-        self.render_mode = render_mode
-        self.meta_actions = bool(meta_actions)
-        self.default_case = case
-        self._ep = MergeEpisode(preset, road, time, dyn, AGENTS, max_cycles, end_on_merge,
-                                reward_weights)
+        self._setup(EnvConfig.of(config, **options), AGENTS, max_cycles)
         self.max_cycles = max_cycles
         self.possible_agents = list(AGENTS)
         self.agents: list[str] = []
         self._obs_space = observation_space()
         self._act_spaces = {a: action_space(a, self._ep.dyn, self.meta_actions) for a in AGENTS}
+        case = self.default_case
         self.state_space = state_space(N_VEHICLES if case is None else 3 + len(case.others))
         self._np_random: np.random.Generator | None = None
 

@@ -14,7 +14,8 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 import merge_env
 from merge_env.envs import parallel_env as parallel_env_module
-from merge_env.envs.parallel_env import OBS_DIM, RampMergeParallelEnv
+from merge_env.envs.gym_env import RampMergeEnv
+from merge_env.envs.parallel_env import OBS_DIM, EnvConfig, RampMergeParallelEnv
 from merge_env.sim.simulator import simulate_case
 
 
@@ -168,6 +169,24 @@ def test_bad_actions_raise(actions, match):
     env.reset(seed=0)
     with pytest.raises(ValueError, match=match):
         env.step(actions)
+
+
+def test_both_envs_take_the_shared_arguments_as_an_env_config(case):
+    """Keywords and ``config=EnvConfig(...)`` build the same env; keywords override the config."""
+    cfg = EnvConfig(mode="replay", case=case, preset="us101_moderate", meta_actions=True)
+    for make in (RampMergeParallelEnv, RampMergeEnv):
+        a = make(mode="replay", case=case, preset="us101_moderate", meta_actions=True)
+        b = make(config=cfg)
+        assert a.mode is b.mode is merge_env.config.Mode.REPLAY and a.default_case is case
+        assert a.meta_actions and b.meta_actions and a.road == b.road
+        assert a.road.name == b.road.name == "us101"  # the us101_moderate preset's road
+        assert make(config=cfg, preset="free_flow").road.name == "free_flow"
+        with pytest.raises(TypeError, match="colour"):
+            make(colour="red")
+        with pytest.raises(TypeError):
+            make("replay")  # keyword only
+        with pytest.raises(ValueError, match="config: expected an EnvConfig"):
+            make(config={"mode": "replay"})
 
 
 def test_bad_config_and_case_raise(case):
