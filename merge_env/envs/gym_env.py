@@ -102,14 +102,3 @@ class RampMergeEnv(EnvExtras, gymnasium.Env):
         info = {"reward_terms": terms, "event": ev["event"]}
         return self._ep.observe("host"), rew, ev["terminated"], ev["truncated"], info
 
-    def render(self) -> NDArray[np.uint8] | None:
-        """An RGB frame (``"rgb_array"``) or a window update (``"human"``)."""
-        if self._ep.sim is None:
-            raise RuntimeError("call reset() before render()")
-        return self._render()
-
-    def close(self) -> None:
-        from merge_env.envs import render
-
-        render.close_human()
-

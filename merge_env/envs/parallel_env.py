@@ -664,8 +664,20 @@ class EnvExtras:
         return whatif.what_if(*self.scene_history(), host_plans, predictor, road=self.road,
                               time=self.time)
 
+    def render(self) -> NDArray[np.uint8] | None:
+        """An RGB frame ``(H, W, 3)`` uint8 (``"rgb_array"``) or a window update (``"human"``)."""
+        if self._ep.sim is None:
+            raise RuntimeError("call reset() before render()")
+        return self._render()
+
+    def close(self) -> None:
+        """Close the ``"human"`` render window, if one is open."""
+        from merge_env.envs import render  # matplotlib: loaded only when rendering
+
+        render.close_human()
+
     def _render(self) -> NDArray[np.uint8] | None:
-        from merge_env.envs import render
+        from merge_env.envs import render  # matplotlib: loaded only when rendering
 
         if self.render_mode is None:  # type: ignore[attr-defined]
             return None
@@ -770,17 +782,6 @@ class RampMergeParallelEnv(EnvExtras, ParallelEnv):
         if ev["terminated"] or ev["truncated"]:
             self.agents = []
         return obs, rew, term, trunc, infos
-
-    def render(self) -> NDArray[np.uint8] | None:
-        """An RGB frame ``(H, W, 3)`` uint8 (``"rgb_array"``) or a window update (``"human"``)."""
-        if self._ep.sim is None:
-            raise RuntimeError("call reset() before render()")
-        return self._render()
-
-    def close(self) -> None:
-        from merge_env.envs import render
-
-        render.close_human()
 
     def state(self) -> NDArray[np.float64]:
         """Global state: ``(V, 4)`` kinematics of every vehicle, flattened (in :attr:`state_space`)."""
