@@ -32,11 +32,22 @@ def add_backend_arguments(p: argparse.ArgumentParser, *, default_workers: int = 
     )  # fmt: skip
 
 
+_FLAGS = {"kind": "--backend", "workers": "--workers", "address": "--ray-address"}
+"""BackendConfig field -> the command-line flag that sets it."""
+
+
 def backend_config(args: argparse.Namespace) -> BackendConfig:
-    """The :class:`~merge_env.backends.BackendConfig` of parsed arguments."""
-    kind = BackendKind(args.backend)
-    if args.ray_address is not None and kind is not BackendKind.RAY:
-        raise ValueError("--ray-address needs --backend ray")
-    if args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
-    return BackendConfig(kind=kind, workers=args.workers, address=args.ray_address)
+    """The :class:`~merge_env.backends.BackendConfig` of parsed arguments.
+
+    Raises:
+        ValueError: :class:`~merge_env.backends.BackendConfig`'s own check, naming the flag
+            (``--workers: must be a positive integer, got 0``).
+    """
+    try:
+        return BackendConfig(kind=BackendKind(args.backend), workers=args.workers,
+                             address=args.ray_address)
+    except ValueError as exc:
+        field, sep, problem = str(exc).partition(": ")
+        if not sep or field not in _FLAGS:
+            raise
+        raise ValueError(f"{_FLAGS[field]}: {problem}") from None

@@ -23,11 +23,17 @@ def test_evaluate_identical_on_ray(ray_local, cases, tmp_path) -> None:
     assert (tmp_path / "local.json").read_bytes() == (tmp_path / "ray.json").read_bytes()
 
 
-def test_ray_address_needs_the_ray_backend(cases, tmp_path, capsys) -> None:
+@pytest.mark.parametrize(("flags", "message"), [
+    (["--ray-address", "127.0.0.1:1"], "--ray-address: only the ray back end takes a cluster address"),
+    (["--workers", "0"], "--workers: must be a positive integer, got 0"),
+])  # fmt: skip
+def test_bad_backend_flags_are_one_line_errors(cases, tmp_path, capsys, flags, message) -> None:
+    """BackendConfig's own check, worded with the flag's name."""
     rc = main(["evaluate", "--predictor", "uniform", "--data", str(cases), "--out",
-               str(tmp_path / "x.json"), "--ray-address", "127.0.0.1:1", "--no-progress"])
+               str(tmp_path / "x.json"), *flags, "--no-progress"])
     assert rc == 2
-    assert "--ray-address needs --backend ray" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
 
 
 def test_closed_loop_identical_on_ray(ray_local, tmp_path) -> None:
