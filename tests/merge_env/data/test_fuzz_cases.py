@@ -3,16 +3,16 @@ and metadata never crash with an unexpected exception type, never hang and stay 
 memory bound.
 
 Every read either returns cases or raises :class:`CaseFormatError` (or ``FileNotFoundError``)
-whose message names the file. A hang is caught by ``faulthandler`` (the process is ended with
-a traceback after :data:`HANG_S`); memory is bounded per example through ``tracemalloc``
-(numpy / Python allocations) and pyarrow's memory pool peak. By default a fixed set of 120
-examples per property (40 for directories) runs in seconds; ``MERGEBENCH_FUZZ_PROFILE=
-readers-fuzz-ci`` (any name ending ``-ci``) draws 800 fresh ones per property.
+whose message names the file. A hang is caught by the ``hang_guard`` marker (tests/conftest.py:
+a test still running after :data:`HANG_S` fails with a traceback of where it hung); memory is
+bounded per example through ``tracemalloc`` (numpy / Python allocations) and pyarrow's memory
+pool peak. By default a fixed set of 120 examples per property (40 for directories) runs in
+seconds; ``MERGEBENCH_FUZZ_PROFILE=readers-fuzz-ci`` (any name ending ``-ci``) draws 800 fresh
+ones per property.
 """
 
 from __future__ import annotations
 
-import faulthandler
 import json
 import os
 import tracemalloc
@@ -37,7 +37,9 @@ from merge_env.data.cases import (
 )
 from merge_env.tracks import Case, Track
 
-HANG_S = 30.0
+HANG_S = 600.0
+"""Seconds after which a test of this module counts as hung (the ci profile takes minutes)."""
+pytestmark = pytest.mark.hang_guard(HANG_S)
 MEMORY_BOUND = 64 << 20  # bytes, per read of a file of ~30 KB
 ALLOWED = (CaseFormatError, FileNotFoundError)
 # a fixed, quick set by default; MERGEBENCH_FUZZ_PROFILE=...-ci (as for the readers' suite):
@@ -82,19 +84,16 @@ def _memory_tracing():
 
 
 def _read(path, reader=read_cases):
-    """Read ``path`` under the hang guard and the memory bound; returns the result or error."""
+    """Read ``path`` under the memory bound; returns the result or error."""
     pool = pa.default_memory_pool()
     arrow_peak, arrow_now = pool.max_memory(), pool.bytes_allocated()
     tracemalloc.reset_peak()
-    faulthandler.dump_traceback_later(HANG_S, exit=True)
     try:
         result = reader(path)
     except ALLOWED as exc:
         result = exc
     except Exception as exc:  # an unexpected type: the property fails
         raise AssertionError(f"unexpected {type(exc).__name__}: {exc}") from exc
-    finally:
-        faulthandler.cancel_dump_traceback_later()
     peak = tracemalloc.get_traced_memory()[1]
     assert peak <= MEMORY_BOUND, f"read used {peak} bytes (Python / numpy)"
     assert pool.max_memory() <= max(arrow_peak, arrow_now + MEMORY_BOUND), \
