@@ -70,7 +70,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from merge_env.config import DEFAULT_TIME, Role, TimeConfig
+from merge_env.config import DEFAULT_TIME, Outcome, Role, TimeConfig
 from merge_env.road import RoadGeometry
 from merge_env.samples import DEFAULT_PATTERNS
 
@@ -104,11 +104,9 @@ __all__ = [
 ]
 
 
-class PatternKind(str, enum.Enum):
-    """Whether a reaction pattern lets the host in first or passes the merging point first."""
-
-    YIELD = "yield"
-    PASS = "pass"
+PatternKind = Outcome
+"""Whether a reaction pattern lets the host in first (``YIELD``) or passes the merging point
+first (``PASS``): the :class:`merge_env.config.Outcome` the pattern leads to (the same enum)."""
 
 
 class Solver(enum.IntEnum):
