@@ -298,14 +298,15 @@ def decide(
     f_clear = traffic_clearance(plans, world.merge_lane_others(), dims[HOST], road, dt,
                                 host_x=float(hist[HOST, -1, 0]))
     r_margin = ramp_margin(plans, float(hist[HOST, -1, 0]), float(dims[HOST, 1]), road, dt)
-    predicted = WhatIfAnswer.from_result(res, clearance, t_clear, f_clear, r_margin)
+    clearances = {"front_clearance": clearance, "target_clearance": t_clear,
+                  "traffic_clearance": f_clear, "ramp_margin": r_margin}
+    predicted = WhatIfAnswer.from_result(res, **clearances)
     truth_choice = None
     bpat = bcol = bttc = None
     if simulate:
         br = world.branch(plans)
         bpat = nearest_pattern(br.target[..., 0], protos_x)
-        truth = WhatIfAnswer.oracle(bpat, res.criticality, names, res.pattern_names, clearance,
-                                    t_clear, f_clear, r_margin)
+        truth = WhatIfAnswer.oracle(bpat, res.criticality, names, res.pattern_names, **clearances)
         bcol, bttc = br.collision, br.min_ttc
         answer = truth if is_oracle else predicted
         decision = planner.decide(obs, answer)

@@ -307,19 +307,13 @@ class WhatIfAnswer:
         return np.einsum("km,km->k", self.probs, (self.target_clearance < min_gap).astype(np.float64))
 
     @classmethod
-    def from_result(
-        cls,
-        result: Any,
-        front_clearance: ArrayLike | None = None,
-        target_clearance: ArrayLike | None = None,
-        traffic_clearance: ArrayLike | None = None,
-        ramp_margin: ArrayLike | None = None,
-    ) -> WhatIfAnswer:
+    def from_result(cls, result: Any, **clearances: ArrayLike | None) -> WhatIfAnswer:
         """From any object with ``probs``, ``criticality``, ``plan_names``, ``pattern_names``
-        (e.g. :class:`merge_env.prediction.whatif.WhatIfResult`)."""
+        (e.g. :class:`merge_env.prediction.whatif.WhatIfResult`); ``clearances``: any of the
+        attributes ``front_clearance``, ``target_clearance``, ``traffic_clearance``,
+        ``ramp_margin`` by name."""
         return cls(result.probs, result.criticality, tuple(result.plan_names),
-                   tuple(result.pattern_names), front_clearance, target_clearance, traffic_clearance,
-                   ramp_margin)
+                   tuple(result.pattern_names), **clearances)
 
     @classmethod
     def oracle(
@@ -328,10 +322,7 @@ class WhatIfAnswer:
         criticality: ArrayLike,
         plan_names: Sequence[str],
         pattern_names: Sequence[str],
-        front_clearance: ArrayLike | None = None,
-        target_clearance: ArrayLike | None = None,
-        traffic_clearance: ArrayLike | None = None,
-        ramp_margin: ArrayLike | None = None,
+        **clearances: ArrayLike | None,
     ) -> WhatIfAnswer:
         """The answer of an oracle: probability 1 on the realised pattern of each plan.
 
@@ -341,10 +332,8 @@ class WhatIfAnswer:
             criticality: ``(K, M)`` [1/s].
             plan_names: as the attribute.
             pattern_names: as the attribute.
-            front_clearance: as the attribute.
-            target_clearance: as the attribute.
-            traffic_clearance: as the attribute.
-            ramp_margin: as the attribute.
+            clearances: any of the attributes ``front_clearance``, ``target_clearance``,
+                ``traffic_clearance``, ``ramp_margin`` by name (as :meth:`from_result`).
         """
         g = np.asarray(truth, dtype=np.int64)
         m = len(pattern_names)
@@ -355,7 +344,7 @@ class WhatIfAnswer:
         probs = np.zeros((g.shape[0], m))
         probs[np.arange(g.shape[0]), g] = 1.0
         return cls(probs, np.asarray(criticality), tuple(plan_names), tuple(pattern_names),
-                   front_clearance, target_clearance, traffic_clearance, ramp_margin)
+                   **clearances)
 
     @property
     def n_plans(self) -> int:
