@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import logging
 import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -33,69 +35,134 @@ from merge_env.samples import QueryBatch, SampleBatch
 from predictors.base import ArraySpec, ReactionPredictor
 from predictors.features import OBSERVATION_FEATURES, joint_future_features, observation_sequences
 
-__all__ = ["HMMPredictor", "case_sequences", "forward_log_likelihood", "gmm_log_density"]
+__all__ = [
+    "GaussianHMMParams",
+    "GaussianMixtureParams",
+    "HMMPredictor",
+    "case_sequences",
+    "forward_log_likelihood",
+    "gmm_log_density",
+]
 
 _SITUATIONS = ("yield", "pass")
 _LOG2PI = float(np.log(2.0 * np.pi))
 _MAX_COUNT = 2**31 - 1  # largest count hyperparameter (states, iterations, steps) accepted
 
 
-def forward_log_likelihood(
-    obs: NDArray[np.float64],
-    startprob: NDArray[np.float64],
-    transmat: NDArray[np.float64],
-    means: NDArray[np.float64],
-    variances: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """Log-likelihood of observation sequences under a diagonal Gaussian HMM (forward algorithm).
+def _check_shapes(cls: str, params: Any, want: dict[str, tuple[int, ...]]) -> None:
+    for name, shape in want.items():
+        got = np.shape(getattr(params, name))
+        if got != shape:
+            raise ValueError(f"{cls}.{name}: expected shape {shape}, got {got}")
 
-    Args:
-        obs: ``(N, L, D)`` N sequences of L observations.
+
+@dataclass(frozen=True, eq=False)
+class GaussianHMMParams:
+    """Parameters of one diagonal Gaussian HMM with ``S`` states over ``D``-dimensional observations.
+
+    Attributes:
         startprob: ``(S,)`` initial state distribution.
         transmat: ``(S, S)`` transition matrix (rows sum to 1).
         means: ``(S, D)`` emission means.
         variances: ``(S, D)`` emission variances (diagonal covariances).
+    """
+
+    startprob: NDArray[np.float64]
+    transmat: NDArray[np.float64]
+    means: NDArray[np.float64]
+    variances: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        s, d = (*np.shape(self.means), 0, 0)[:2]  # (a wrong ndim fails the check below)
+        want = {"startprob": (s,), "transmat": (s, s), "means": (s, d), "variances": (s, d)}
+        _check_shapes("GaussianHMMParams", self, want)
+
+    @classmethod
+    def from_hmmlearn(cls, hmm: Any) -> GaussianHMMParams:
+        """The parameters of a fitted ``hmmlearn.hmm.GaussianHMM`` with ``covariance_type="diag"``."""
+        return cls(hmm.startprob_, hmm.transmat_, hmm.means_, np.diagonal(hmm.covars_, axis1=1, axis2=2))
+
+
+@dataclass(frozen=True, eq=False)
+class GaussianMixtureParams:
+    """Parameters of one full-covariance Gaussian mixture with ``C`` components in ``D`` dimensions.
+
+    Attributes:
+        weights: ``(C,)`` mixing weights (a zero weight marks an unused component).
+        means: ``(C, D)`` component means.
+        prec_chol: ``(C, D, D)`` Cholesky factors of the precisions (scikit-learn's
+            ``precisions_cholesky_``).
+    """
+
+    weights: NDArray[np.float64]
+    means: NDArray[np.float64]
+    prec_chol: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        c, d = (*np.shape(self.means), 0, 0)[:2]  # (a wrong ndim fails the check below)
+        _check_shapes("GaussianMixtureParams", self, {"weights": (c,), "means": (c, d), "prec_chol": (c, d, d)})
+
+    @classmethod
+    def from_sklearn(cls, gmm: Any, n_components: int | None = None) -> GaussianMixtureParams:
+        """The parameters of a fitted ``sklearn.mixture.GaussianMixture`` (``covariance_type="full"``),
+        padded to ``n_components`` with zero-weight unit components (so that mixtures fitted with
+        fewer components stack)."""
+        c, d = gmm.means_.shape
+        pad = 0 if n_components is None else int(n_components) - c
+        eye = np.broadcast_to(np.eye(d), (pad, d, d))
+        return cls(
+            np.concatenate([gmm.weights_, np.zeros(pad)]),
+            np.concatenate([gmm.means_, np.zeros((pad, d))]),
+            np.concatenate([gmm.precisions_cholesky_, eye]),
+        )
+
+
+def _stack(params: Sequence[Any]) -> tuple[NDArray[np.float64], ...]:
+    """Each field of equal-shaped parameter dataclasses stacked along a new first axis."""
+    return tuple(np.stack([getattr(p, f.name) for p in params]) for f in fields(params[0]))
+
+
+def forward_log_likelihood(obs: NDArray[np.float64], hmm: GaussianHMMParams) -> NDArray[np.float64]:
+    """Log-likelihood of observation sequences under a diagonal Gaussian HMM (forward algorithm).
+
+    Args:
+        obs: ``(N, L, D)`` N sequences of L observations.
+        hmm: the HMM's parameters (``S`` states, ``D`` dimensions).
 
     Returns:
         ``(N,)`` ``log p(obs_n)``, equal to hmmlearn's ``GaussianHMM.score`` of each sequence.
     """
     obs = np.asarray(obs, dtype=np.float64)
+    means, variances = hmm.means, hmm.variances
     if obs.ndim != 3 or obs.shape[-1] != means.shape[1]:
         raise ValueError(f"forward_log_likelihood: obs must be (N, L, {means.shape[1]}), got {obs.shape}")
     diff = obs[:, :, None, :] - means[None, None]  # (N, L, S, D)
     log_e = -0.5 * (np.sum(np.log(variances), -1) + means.shape[1] * _LOG2PI)
     log_e = log_e[None, None] - 0.5 * np.sum(diff**2 / variances[None, None], -1)  # (N, L, S)
     with np.errstate(divide="ignore"):
-        log_a, log_pi = np.log(transmat), np.log(startprob)
+        log_a, log_pi = np.log(hmm.transmat), np.log(hmm.startprob)
     alpha = log_pi[None] + log_e[:, 0]
     for t in range(1, obs.shape[1]):  # over time only (L ~ 11); vectorised over N and S
         alpha = logsumexp(alpha[:, :, None] + log_a[None], axis=1) + log_e[:, t]
     return logsumexp(alpha, axis=1)
 
 
-def gmm_log_density(
-    z: NDArray[np.float64],
-    weights: NDArray[np.float64],
-    means: NDArray[np.float64],
-    prec_chol: NDArray[np.float64],
-) -> NDArray[np.float64]:
+def gmm_log_density(z: NDArray[np.float64], gmm: GaussianMixtureParams) -> NDArray[np.float64]:
     """Log-density of points under a full-covariance Gaussian mixture.
 
     Args:
         z: ``(..., D)`` points.
-        weights: ``(C,)`` mixing weights.
-        means: ``(C, D)`` component means.
-        prec_chol: ``(C, D, D)`` Cholesky factors of the precisions (scikit-learn's
-            ``precisions_cholesky_``).
+        gmm: the mixture's parameters (``C`` components, ``D`` dimensions).
 
     Returns:
         ``(...)`` log-densities (equal to scikit-learn's ``score_samples``).
     """
+    means, prec_chol = gmm.means, gmm.prec_chol
     d = means.shape[1]
     y = np.einsum("...d,cde->...ce", z, prec_chol) - np.einsum("cd,cde->ce", means, prec_chol)
     log_det = np.sum(np.log(np.diagonal(prec_chol, axis1=1, axis2=2)), axis=1)
     with np.errstate(divide="ignore"):
-        lw = np.log(weights)
+        lw = np.log(gmm.weights)
     comp = lw + log_det - 0.5 * d * _LOG2PI - 0.5 * np.sum(y**2, axis=-1)
     return logsumexp(comp, axis=-1)
 
@@ -154,6 +221,9 @@ class HMMPredictor(ReactionPredictor):
             ``(K, S, D_o)``, ``(K, S, D_o)``.
         gmm_weights_, gmm_means_, gmm_prec_chol_: GMM parameters, ``(K, C)``, ``(K, C, D_z)``,
             ``(K, C, D_z, D_z)``.
+        hmms_, gmms_: the same per situation, as :class:`GaussianHMMParams` /
+            :class:`GaussianMixtureParams` (what :func:`forward_log_likelihood` and
+            :func:`gmm_log_density` take).
     """
 
     kind = "hmm"
@@ -207,7 +277,10 @@ class HMMPredictor(ReactionPredictor):
         z = (z - self.z_mean_) / self.z_scale_
 
         s_count = int(self.n_states)
-        sits, prior, pi, a, mu, var, gw, gm, gp = [], [], [], [], [], [], [], [], []
+        sits: list[str] = []
+        prior: list[float] = []
+        hmms: list[GaussianHMMParams] = []
+        gmms: list[GaussianMixtureParams] = []
         for k, name in enumerate(_SITUATIONS):
             sel = train.outcome == k
             n_k = int(sel.sum())
@@ -235,23 +308,24 @@ class HMMPredictor(ReactionPredictor):
             ).fit(z[sel])  # fmt: skip
             sits.append(name)
             prior.append(n_k / n)
-            pi.append(hmm.startprob_)
-            a.append(hmm.transmat_)
-            mu.append(hmm.means_)
-            var.append(np.diagonal(hmm.covars_, axis1=1, axis2=2))
-            c = gmm.weights_.shape[0]
-            pad = int(self.n_mix) - c  # pad unused components with zero weight
-            gw.append(np.concatenate([gmm.weights_, np.zeros(pad)]))
-            gm.append(np.concatenate([gmm.means_, np.zeros((pad, z.shape[1]))]))
-            eye = np.broadcast_to(np.eye(z.shape[1]), (pad, z.shape[1], z.shape[1]))
-            gp.append(np.concatenate([gmm.precisions_cholesky_, eye]))
+            hmms.append(GaussianHMMParams.from_hmmlearn(hmm))
+            gmms.append(GaussianMixtureParams.from_sklearn(gmm, n_components=int(self.n_mix)))
         if not sits:
             raise ValueError("HMMPredictor.fit: needs training samples of at least one situation")
         self.situations_ = tuple(sits)
         self.log_prior_ = np.log(np.asarray(prior))
-        self.startprob_, self.transmat_ = np.stack(pi), np.stack(a)
-        self.means_, self.vars_ = np.stack(mu), np.stack(var)
-        self.gmm_weights_, self.gmm_means_, self.gmm_prec_chol_ = np.stack(gw), np.stack(gm), np.stack(gp)
+        self.startprob_, self.transmat_, self.means_, self.vars_ = _stack(hmms)
+        self.gmm_weights_, self.gmm_means_, self.gmm_prec_chol_ = _stack(gmms)
+
+    @property
+    def hmms_(self) -> tuple[GaussianHMMParams, ...]:
+        """Each situation's HMM, in :attr:`situations_` order (views of the stacked attributes)."""
+        return tuple(map(GaussianHMMParams, self.startprob_, self.transmat_, self.means_, self.vars_))
+
+    @property
+    def gmms_(self) -> tuple[GaussianMixtureParams, ...]:
+        """Each situation's GMM, in :attr:`situations_` order (views of the stacked attributes)."""
+        return tuple(map(GaussianMixtureParams, self.gmm_weights_, self.gmm_means_, self.gmm_prec_chol_))
 
     def situation_posteriors(self, queries: QueryBatch) -> NDArray[np.float64]:
         """Posterior ``p^k`` of each situation in :attr:`situations_`, ``(N, K)``."""
@@ -260,26 +334,14 @@ class HMMPredictor(ReactionPredictor):
 
     def _log_posteriors(self, queries: QueryBatch) -> NDArray[np.float64]:
         obs = (observation_sequences(queries) - self.obs_mean_) / self.obs_scale_
-        ll = np.stack(
-            [
-                forward_log_likelihood(obs, self.startprob_[k], self.transmat_[k], self.means_[k], self.vars_[k])
-                for k in range(len(self.situations_))
-            ],
-            axis=1,
-        )
+        ll = np.stack([forward_log_likelihood(obs, hmm) for hmm in self.hmms_], axis=1)
         lp = ll + self.log_prior_
         return lp - logsumexp(lp, axis=1, keepdims=True)
 
     def _predict_log_scores(self, queries: QueryBatch) -> NDArray[np.float64]:
         lp = self._log_posteriors(queries)  # (N, K)
         z = (self._z(queries, queries.prototypes) - self.z_mean_) / self.z_scale_  # (N, M, Dz)
-        lf = np.stack(
-            [
-                gmm_log_density(z, self.gmm_weights_[k], self.gmm_means_[k], self.gmm_prec_chol_[k])
-                for k in range(len(self.situations_))
-            ],
-            axis=-1,
-        )  # (N, M, K)
+        lf = np.stack([gmm_log_density(z, gmm) for gmm in self.gmms_], axis=-1)  # (N, M, K)
         return logsumexp(lp[:, None, :] + lf, axis=-1)
 
     _STATE = (

@@ -8,7 +8,14 @@ from hmmlearn.hmm import GaussianHMM
 from sklearn.mixture import GaussianMixture
 
 from predictors.conformance import make_synthetic_samples
-from predictors.hmm import HMMPredictor, case_sequences, forward_log_likelihood, gmm_log_density
+from predictors.hmm import (
+    GaussianHMMParams,
+    GaussianMixtureParams,
+    HMMPredictor,
+    case_sequences,
+    forward_log_likelihood,
+    gmm_log_density,
+)
 
 
 def test_forward_pass_equals_hmmlearn_score() -> None:
@@ -17,13 +24,17 @@ def test_forward_pass_equals_hmmlearn_score() -> None:
     x = rng.normal(size=(200, 4)) + np.repeat(rng.normal(size=(20, 4)) * 3, 10, axis=0)
     hmm.fit(x, lengths=[10] * 20)
     seqs = rng.normal(size=(7, 11, 4)) * 2
-    ours = forward_log_likelihood(
-        seqs, hmm.startprob_, hmm.transmat_, hmm.means_, np.diagonal(hmm.covars_, axis1=1, axis2=2)
+    params = GaussianHMMParams(
+        hmm.startprob_, hmm.transmat_, hmm.means_, np.diagonal(hmm.covars_, axis1=1, axis2=2)
     )
+    ours = forward_log_likelihood(seqs, params)
+    assert np.array_equal(ours, forward_log_likelihood(seqs, GaussianHMMParams.from_hmmlearn(hmm)))
     theirs = np.array([hmm.score(s) for s in seqs])
     np.testing.assert_allclose(ours, theirs, rtol=1e-10, atol=1e-8)
     with pytest.raises(ValueError, match="obs must be"):
-        forward_log_likelihood(seqs[..., :2], hmm.startprob_, hmm.transmat_, hmm.means_, hmm.means_)
+        forward_log_likelihood(seqs[..., :2], params)
+    with pytest.raises(ValueError, match=r"GaussianHMMParams.transmat: expected shape \(3, 3\)"):
+        GaussianHMMParams(hmm.startprob_, hmm.transmat_[:2], hmm.means_, params.variances)
 
 
 def test_gmm_density_equals_sklearn() -> None:
@@ -31,8 +42,14 @@ def test_gmm_density_equals_sklearn() -> None:
     z = rng.normal(size=(300, 5)) @ rng.normal(size=(5, 5))
     gmm = GaussianMixture(3, covariance_type="full", random_state=0).fit(z)
     pts = rng.normal(size=(4, 6, 5))
-    ours = gmm_log_density(pts, gmm.weights_, gmm.means_, gmm.precisions_cholesky_)
+    ours = gmm_log_density(pts, GaussianMixtureParams(gmm.weights_, gmm.means_, gmm.precisions_cholesky_))
     np.testing.assert_allclose(ours, gmm.score_samples(pts.reshape(-1, 5)).reshape(4, 6), rtol=1e-10)
+    # padded with zero-weight components (to stack with larger mixtures): the same density
+    padded = GaussianMixtureParams.from_sklearn(gmm, n_components=5)
+    assert padded.weights.shape == (5,) and np.all(padded.weights[3:] == 0)
+    np.testing.assert_allclose(gmm_log_density(pts, padded), ours, rtol=1e-12)
+    with pytest.raises(ValueError, match=r"GaussianMixtureParams.prec_chol: expected shape \(3, 5, 5\)"):
+        GaussianMixtureParams(gmm.weights_, gmm.means_, gmm.precisions_cholesky_[:, :4])
 
 
 def test_case_sequences_stitch_consecutive_windows() -> None:
@@ -71,7 +88,10 @@ def test_paper_formula_in_log_space() -> None:
 
     z = (joint_future_features(q, q.prototypes) - model.z_mean_) / model.z_scale_
     f = np.stack(
-        [np.exp(gmm_log_density(z, model.gmm_weights_[k], model.gmm_means_[k], model.gmm_prec_chol_[k])) for k in range(2)],
+        [
+            np.exp(gmm_log_density(z, GaussianMixtureParams(model.gmm_weights_[k], model.gmm_means_[k], model.gmm_prec_chol_[k])))
+            for k in range(2)
+        ],
         -1,
     )  # f^k_j
     num = np.sum(post[:, None, :] * f, -1)
