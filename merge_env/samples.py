@@ -20,22 +20,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from merge_env.checks import check_finite, check_positive, check_shape
+
 __all__ = ["DEFAULT_PATTERNS", "QueryBatch", "SampleBatch", "split_by_case"]
 
 DEFAULT_PATTERNS: tuple[str, ...] = ("yield_strong", "yield_mild", "pass_mild", "pass_strong")
 """Default M = 4 reaction patterns, from least to most aggressive (increasing criticality)."""
-
-
-def _check_shape(cls: str, name: str, arr: NDArray[Any], shape: tuple[int | None, ...]) -> None:
-    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
-        want = "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
-        raise ValueError(f"{cls}.{name}: expected shape {want}, got {arr.shape}")
-
-
-def _check_finite(cls: str, name: str, arr: NDArray[Any]) -> None:
-    if not np.all(np.isfinite(arr)):
-        bad = np.argwhere(~np.isfinite(arr))[0]
-        raise ValueError(f"{cls}.{name}: non-finite value at index {tuple(int(i) for i in bad)}")
 
 
 def _freeze(obj: Any, name: str, dtype: Any) -> None:
@@ -98,12 +88,12 @@ class QueryBatch:
         """Raise ``ValueError`` naming the field if shapes or values are inconsistent."""
         c = "QueryBatch"
         n, m = self.n_samples, self.n_patterns
-        _check_shape(c, "history", self.history, (None, 3, None, 4))
+        check_shape(c, "history", self.history, (None, 3, None, 4))
         h1, t = self.history.shape[2], self.host_plan.shape[1] if self.host_plan.ndim == 3 else 0
         if h1 < 1:
             raise ValueError(f"{c}.history: needs at least the current frame")
-        _check_shape(c, "dims", self.dims, (n, 3, 2))
-        _check_shape(c, "host_plan", self.host_plan, (n, None, 2))
+        check_shape(c, "dims", self.dims, (n, 3, 2))
+        check_shape(c, "host_plan", self.host_plan, (n, None, 2))
         if t < 1:
             raise ValueError(f"{c}.host_plan: needs at least one future step")
         if m < 2:
@@ -111,19 +101,17 @@ class QueryBatch:
         if len(set(self.pattern_names)) != m:
             raise ValueError(f"{c}.pattern_names: names must be unique, got {self.pattern_names}")
         for name in ("prototypes", "proto_v", "proto_a"):
-            _check_shape(c, name, getattr(self, name), (n, m, t))
-        _check_shape(c, "infeasible", self.infeasible, (n, m))
-        _check_shape(c, "criticality", self.criticality, (n, m))
+            check_shape(c, name, getattr(self, name), (n, m, t))
+        check_shape(c, "infeasible", self.infeasible, (n, m))
+        check_shape(c, "criticality", self.criticality, (n, m))
         for name in ("merge_point", "ramp_end", "merge_edge"):
-            _check_shape(c, name, getattr(self, name), (n,))
+            check_shape(c, name, getattr(self, name), (n,))
         for name in self._FLOAT:
-            _check_finite(c, name, getattr(self, name))
-        if np.any(self.dims <= 0):
-            raise ValueError(f"{c}.dims: vehicle lengths and widths must be positive")
+            check_finite(c, name, getattr(self, name))
+        check_positive(c, "dims", self.dims, "m")
         if np.any(self.criticality < 0):
             raise ValueError(f"{c}.criticality: must be non-negative (1/TTC)")
-        if not (np.isfinite(self.dt) and self.dt > 0):
-            raise ValueError(f"{c}.dt: must be a positive number of seconds, got {self.dt}")
+        check_positive(c, "dt", self.dt, "s")
 
     @property
     def n_samples(self) -> int:
@@ -201,17 +189,17 @@ class SampleBatch:
         if not isinstance(q, QueryBatch):
             raise ValueError(f"{c}.queries: must be a QueryBatch, got {type(q).__name__}")
         n, m, t = q.n_samples, q.n_patterns, q.horizon_steps
-        _check_shape(c, "target_future", self.target_future, (n, t, 4))
-        _check_finite(c, "target_future", self.target_future)
-        _check_shape(c, "gt", self.gt, (n,))
+        check_shape(c, "target_future", self.target_future, (n, t, 4))
+        check_finite(c, "target_future", self.target_future)
+        check_shape(c, "gt", self.gt, (n,))
         if n and (self.gt.min() < 0 or self.gt.max() >= m):
             raise ValueError(f"{c}.gt: pattern indices must lie in 0..{m - 1}")
-        _check_shape(c, "proto_rmse", self.proto_rmse, (n, m))
-        _check_shape(c, "outcome", self.outcome, (n,))
+        check_shape(c, "proto_rmse", self.proto_rmse, (n, m))
+        check_shape(c, "outcome", self.outcome, (n,))
         if n and not np.all(np.isin(self.outcome, (0, 1))):
             raise ValueError(f"{c}.outcome: must be 0 (yield) or 1 (pass)")
-        _check_shape(c, "case_id", self.case_id, (n,))
-        _check_shape(c, "frame", self.frame, (n,))
+        check_shape(c, "case_id", self.case_id, (n,))
+        check_shape(c, "frame", self.frame, (n,))
 
     @property
     def n_samples(self) -> int:

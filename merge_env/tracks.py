@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from merge_env.checks import check_finite, check_positive, check_shape
 from merge_env.config import Outcome
 from merge_env.road import ROAD_PRESETS, RoadGeometry
 
@@ -78,11 +79,7 @@ class Track:
         who = f"Track(vehicle_id={self.vehicle_id})"
         n = self.frames.shape[0] if self.frames.ndim == 1 else -1
         for name in _TRACK_ARRAYS:
-            arr = getattr(self, name)
-            if arr.ndim != 1 or arr.shape[0] != n:
-                raise ValueError(
-                    f"{who}.{name}: expected shape ({n},) like frames, got {arr.shape}"
-                )
+            check_shape(who, name, getattr(self, name), (n,))
         if n == 0:
             raise ValueError(f"{who}.frames: a track needs at least one frame")
         steps = np.diff(self.frames)
@@ -93,12 +90,7 @@ class Track:
                 f"{int(self.frames[bad])} is followed by {int(self.frames[bad + 1])}"
             )
         for name in ("x", "y", "v", "a"):
-            arr = getattr(self, name)
-            if not np.all(np.isfinite(arr)):
-                bad = int(np.flatnonzero(~np.isfinite(arr))[0])
-                raise ValueError(
-                    f"{who}.{name}: non-finite value at frame {int(self.frames[bad])}"
-                )
+            check_finite(who, name, getattr(self, name), frames=self.frames)
         if np.any(self.v < -1e-9) or np.any(self.v > MAX_SPEED):
             bad = int(np.flatnonzero((self.v < -1e-9) | (self.v > MAX_SPEED))[0])
             raise ValueError(
@@ -106,9 +98,7 @@ class Track:
                 f"{int(self.frames[bad])} (allowed 0..{MAX_SPEED})"
             )
         for name in ("length", "width"):
-            val = getattr(self, name)
-            if not np.isfinite(val) or val <= 0:
-                raise ValueError(f"{who}.{name}: must be a positive length in m, got {val}")
+            check_positive(who, name, getattr(self, name), "m")
 
     # ------------------------------------------------------------------ access
     @property

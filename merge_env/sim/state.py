@@ -20,6 +20,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from merge_env.checks import check_finite, check_positive, check_shape
+
 __all__ = [
     "FRONT",
     "HOST",
@@ -119,21 +121,14 @@ class SceneState:
         if self.x.ndim != 2:
             raise ValueError(f"SceneState.x: expected shape (B, V), got {shape}")
         for name in (*_KIN, "present"):
-            arr = getattr(self, name)
-            if arr.shape != shape:
-                raise ValueError(f"SceneState.{name}: expected shape {shape}, got {arr.shape}")
-        if self.t.shape != shape[:1]:
-            raise ValueError(f"SceneState.t: expected shape {shape[:1]}, got {self.t.shape}")
+            check_shape("SceneState", name, getattr(self, name), shape)
+        check_shape("SceneState", "t", self.t, shape[:1])
         for name in _KIN:
-            arr = getattr(self, name)
-            if not np.all(np.isfinite(arr)):
-                bad = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
-                raise ValueError(f"SceneState.{name}: non-finite value at index {bad}")
+            check_finite("SceneState", name, getattr(self, name))
         if np.any(self.v < 0):
             raise ValueError("SceneState.v: speeds must be >= 0 m/s")
         for name in ("length", "width"):
-            if np.any(getattr(self, name) <= 0):
-                raise ValueError(f"SceneState.{name}: body sizes must be positive [m]")
+            check_positive("SceneState", name, getattr(self, name), "m")
 
     @property
     def batch_size(self) -> int:

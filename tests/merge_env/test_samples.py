@@ -59,13 +59,13 @@ def test_subset_and_concat_round_trip():
     ("over", "match"),
     [
         ({"history": np.zeros((6, 2, 11, 4))}, r"QueryBatch\.history: expected shape"),
-        ({"dims": np.zeros((6, 3, 2))}, r"QueryBatch\.dims: vehicle lengths"),
+        ({"dims": np.zeros((6, 3, 2))}, r"QueryBatch\.dims: must be positive \[m\], got 0\.0 at index \(0, 0, 0\)"),
         ({"prototypes": np.zeros((6, 4, 29))}, r"QueryBatch\.prototypes: expected shape \(6, 4, 30\)"),
         ({"criticality": -np.ones((6, 4))}, r"criticality: must be non-negative"),
         ({"merge_point": np.full(6, np.nan)}, r"merge_point: non-finite value at index \(0,\)"),
         ({"pattern_names": ("a", "a", "b", "c")}, r"pattern_names: names must be unique"),
         ({"infeasible": np.zeros((6, 3), bool)}, r"infeasible: expected shape"),
-        ({"dt": 0.0}, r"QueryBatch\.dt"),
+        ({"dt": 0.0}, r"QueryBatch\.dt: must be positive \[s\], got 0\.0"),
     ],
 )
 def test_query_batch_errors(over, match):

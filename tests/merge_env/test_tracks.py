@@ -69,8 +69,8 @@ def test_track_arrays_are_read_only_copies():
         ({"y": np.r_[np.zeros(10), np.nan, np.zeros(39)]}, r"y: non-finite value at frame 110"),
         ({"v": np.r_[np.full(5, 10.0), MAX_SPEED + 1, np.full(44, 10.0)]}, r"v: impossible speed.*frame 105"),
         ({"v": np.r_[np.full(5, 10.0), -1.0, np.full(44, 10.0)]}, r"v: impossible speed"),
-        ({"length": 0.0}, r"length: must be a positive"),
-        ({"width": float("nan")}, r"width: must be a positive"),
+        ({"length": 0.0}, r"length: must be positive \[m\], got 0\.0"),
+        ({"width": float("nan")}, r"width: must be positive \[m\], got nan"),
     ],
 )
 def test_track_errors_name_field_and_vehicle(over, match):
