@@ -244,8 +244,7 @@ class Case:
                 f"{who}.interaction_start: {self.interaction_start} must lie in "
                 f"{first}..merge_frame={self.merge_frame}"
             )
-        if not (np.isfinite(self.dt) and self.dt > 0):
-            raise ValueError(f"{who}.dt: must be a positive number of seconds, got {self.dt}")
+        check_positive(who, "dt", self.dt, "s")
 
     @property
     def first_frame(self) -> int:

@@ -105,7 +105,7 @@ def test_case_roles_and_states():
         ({"merge_frame": 150}, r"\.merge_frame: 150 outside"),
         ({"interaction_start": 131}, r"\.interaction_start: 131"),
         ({"interaction_start": 99}, r"\.interaction_start"),
-        ({"dt": 0.0}, r"\.dt"),
+        ({"dt": 0.0}, r"^Case\('c1'\)\.dt: must be positive \[s\], got 0\.0$"),
     ],
 )
 def test_case_errors_name_the_field(over, match):
