@@ -1253,7 +1253,7 @@ def make_host_plans_batch(
     for i, kind in enumerate(kinds_e):
         if kind in (PlanKind.MERGE_AHEAD, PlanKind.MERGE_BEHIND):
             ys[:, i] = _timed_lane_change(
-                xs[:, i], hx, hv, hy, y_merge, tx, tv_c, fx, fv, lh, lt, lf, dims_a[:, Role.HOST, 1],
+                xs[:, i], hx, hy, y_merge, tx, tv_c, fx, fv, lh, lt, lf, dims_a[:, Role.HOST, 1],
                 road, ahead=kind is PlanKind.MERGE_AHEAD, duration=lane_change_duration,
                 steps=steps, lc_gap=lc_gap, lc_time_gap=lc_time_gap,
             )  # fmt: skip
@@ -1263,7 +1263,6 @@ def make_host_plans_batch(
 def _timed_lane_change(
     xs: NDArray[np.float64],
     hx: NDArray[np.float64],
-    hv: NDArray[np.float64],
     hy: NDArray[np.float64],
     y_merge: float,
     tx: NDArray[np.float64],
