@@ -753,14 +753,13 @@ def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, 
 def _observe_rows(lo, hi, x, y, v, a, vy, present, ego, other, frac, low, high, c, out):
     """Rows ``lo <= b < hi`` of :func:`observe_kernel` into ``out``."""
     V = x.shape[1]
-    row = np.zeros(35)
+    row = np.zeros(35)  # each row writes the same entries; the others (neighbours past n) stay 0
     keys = np.empty(4)
     order = np.empty(4, np.int64)
     n = min(4, V - 3) if V > 3 else 0
     for b in range(lo, hi):
         xe, ye, ve, ae = x[b, ego], y[b, ego], v[b, ego], a[b, ego]
         az = ae * 0.0
-        row[:] = 0.0
         row[0] = xe - c[K_RAMP_END]
         row[1] = ye - c[K_MERGE_EDGE]
         row[2] = ve
