@@ -7,9 +7,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _sources() -> list[Path]:
+    """Hand-written sources only: build outputs (docs/_build, docs/_generated, caches) are not
+    read; executed notebooks there hold long base64 lines."""
     out = []
     for sub in ("merge_env", "predictors", "eval", "benchmarks", "notebooks", "docs"):
-        out += [p for p in (ROOT / sub).rglob("*") if p.suffix in (".py", ".md", ".ipynb")]
+        out += [
+            p for p in (ROOT / sub).rglob("*")
+            if p.suffix in (".py", ".md", ".ipynb")
+            and not any(part.startswith(("_build", "_generated", ".")) for part in p.relative_to(ROOT).parts)
+        ]
     return [*out, ROOT / "README.md"]
 
 
@@ -20,7 +26,7 @@ def test_design_references_resolve() -> None:
     n_refs = 0
     for path in _sources():
         text = path.read_text()
-        for m in re.finditer(r"(\S*)DESIGN\.md", text):
+        for m in re.finditer(r"(\S{0,80})DESIGN\.md", text):
             if path.name == "CONTRACTS.md" and m.group(1).endswith("("):
                 continue  # the relative link beside DESIGN.md
             assert m.group(1).endswith("docs/") or path.parent.name == "docs", f"{path}: {m.group(0)}"
