@@ -1,22 +1,64 @@
-"""Atomic file output: write to a temporary name beside the target, then rename.
+"""Atomic file output, on a local disk or any filesystem pyarrow reaches.
 
 Every file the package writes (cases, NGSIM files, model files, results, logs' final copies)
 goes through :func:`atomic_path`, so an interrupted or failed write never leaves a half-written
 file under the final name: either the old file (or none) is there, or the complete new one.
+
+**Where.** A target is a plain path or a URI, resolved by :func:`location` with
+:mod:`pyarrow.fs`: a plain path or ``file://`` URI is the local filesystem (a shared mount is
+local too); ``s3://``, ``gs://`` / ``gcs://``, ``hdfs://``, ``abfs://`` are pyarrow's own
+filesystems (:meth:`pyarrow.fs.FileSystem.from_uri`, credentials from the usual environment);
+any other scheme fsspec knows (``memory://``, ``az://``, ...) is wrapped as
+``PyFileSystem(FSSpecHandler(...))`` when ``fsspec`` and its plug-in are installed. Every
+write, read, listing and delete goes through the resulting :class:`Location`, the same code for
+every filesystem.
+
+**Guarantee per filesystem** (:func:`atomic_path`):
+
+* local disk, ``file://``, a shared mount (NFS, Lustre, ...), HDFS, and fsspec filesystems
+  that rename: the file is written under a hidden temporary name (``.NAME.XXXX.tmp``) in the
+  destination directory, then moved onto the final name. A local rename is atomic (POSIX
+  ``rename``), so readers see the old file or the complete new one; a killed writer leaves at
+  most a hidden temporary file, which the next run removes where it matters (``simulate``).
+* object stores (S3, GCS, Azure: no rename): the file is first written completely to a local
+  temporary file, then uploaded in one request (or one multipart upload) under its final
+  name; the store makes an object visible only when its upload completes, so readers see the
+  old object or the complete new one, and a killed writer leaves nothing. Ctrl-C during the
+  upload is held back until it has finished (an interrupted pyarrow stream would otherwise be
+  completed with what it holds).
 """
 
 from __future__ import annotations
 
 import contextlib
+import fnmatch
 import json
 import os
+import posixpath
+import re
 import shutil
+import signal
 import tempfile
+import threading
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_dir", "atomic_path", "atomic_write_json", "atomic_write_text"]
+__all__ = [
+    "Location",
+    "atomic_dir",
+    "atomic_path",
+    "atomic_write_json",
+    "atomic_write_text",
+    "is_uri",
+    "location",
+    "make_dir",
+]
+
+_URI = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]+)://")
+# pyarrow type names (or fsspec protocols) of stores without rename: write the final name once
+_OBJECT_STORES = frozenset({"s3", "s3a", "gcs", "gs", "abfs", "abfss", "az", "adl", "oss"})
 
 
 def _umask() -> int:
@@ -25,43 +67,316 @@ def _umask() -> int:
     return mask
 
 
-@contextlib.contextmanager
-def atomic_path(path: str | os.PathLike[str], suffix: str = ".tmp") -> Iterator[Path]:
-    """Yield a temporary path in ``path``'s directory; on success it replaces ``path``.
+def is_uri(target: Any) -> bool:
+    """Whether ``target`` is a URI (``scheme://...``) rather than a plain local path."""
+    return isinstance(target, Location) or (isinstance(target, str) and bool(_URI.match(target)))
 
-    The parent directory is created if needed. The temporary file is hidden (a leading dot)
-    and gets the usual permissions (``0666 & ~umask``) before the rename. On any exception the
-    temporary file is removed and the exception propagates; ``path`` is untouched.
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
+@dataclass(frozen=True)
+class Location:
+    """A file or directory on a :class:`pyarrow.fs.FileSystem`, with a path-like interface.
+
+    Made by :func:`location`; ``loc / "name"`` is a child. Attributes: ``fs`` the filesystem,
+    ``path`` the path on it (absolute for the local filesystem, ``bucket/key`` on object
+    stores), ``display`` how messages name it (the path or URI as the user wrote it, plus the
+    children's names) and ``query`` the URI's query string (options such as ``region``).
+    """
+
+    fs: Any
+    path: str
+    display: str
+    query: str = ""
+
+    # ------------------------------------------------------------------ names
+    def __truediv__(self, rel: str | os.PathLike[str]) -> Location:
+        rel = os.fspath(rel).replace("\\", "/").strip("/")
+        if self._plain:
+            return Location(self.fs, posixpath.join(self.path, rel),
+                            str(Path(self.display) / rel), self.query)
+        return Location(self.fs, posixpath.join(self.path, rel),
+                        self.display.rstrip("/") + "/" + rel, self.query)
+
+    def __str__(self) -> str:
+        return self.display
+
+    @property
+    def name(self) -> str:
+        """The last component of the path."""
+        return posixpath.basename(self.path.rstrip("/"))
+
+    @property
+    def parent(self) -> Location:
+        """The directory holding this location."""
+        path = posixpath.dirname(self.path.rstrip("/"))
+        if self._plain:
+            return Location(self.fs, path, str(Path(self.display).parent), self.query)
+        head = self.display.rstrip("/").rsplit("/", 1)[0]
+        return Location(self.fs, path, head, self.query)
+
+    @property
+    def _plain(self) -> bool:
+        """Whether this location was given as a plain local path (not a URI)."""
+        return not _URI.match(self.display)
+
+    def plain(self) -> Path | Location:
+        """A :class:`~pathlib.Path` (as the user wrote it) for a location given as a plain
+        path, else this location."""
+        return Path(self.display) if self._plain else self
+
+    @property
+    def uri(self) -> str:
+        """A string :func:`location` resolves to this place again (e.g. in a worker process):
+        the absolute path on the local filesystem, else the URI with its query."""
+        if self.local is not None:
+            return self.path
+        return self.display + (f"?{self.query}" if self.query else "")
+
+    @property
+    def local(self) -> Path | None:
+        """The local path, or ``None`` on another filesystem."""
+        import pyarrow.fs as pafs
+
+        return Path(self.path) if isinstance(self.fs, pafs.LocalFileSystem) else None
+
+    @property
+    def renames(self) -> bool:
+        """Whether the filesystem moves files by renaming (not an object store)."""
+        fs = self.fs
+        name = fs.type_name
+        if name == "subtree":
+            name = fs.base_fs.type_name
+        if name.startswith("py::fsspec+"):
+            name = name[len("py::fsspec+"):]
+        return name not in _OBJECT_STORES
+
+    # ------------------------------------------------------------------ queries
+    def _type(self) -> Any:
+        return self.fs.get_file_info(self.path).type
+
+    def exists(self) -> bool:
+        """Whether a file or directory is there."""
+        import pyarrow.fs as pafs
+
+        return self._type() != pafs.FileType.NotFound
+
+    def is_file(self) -> bool:
+        """Whether a file is there."""
+        import pyarrow.fs as pafs
+
+        return self._type() == pafs.FileType.File
+
+    def is_dir(self) -> bool:
+        """Whether a directory is there (on object stores: any object below this prefix)."""
+        import pyarrow.fs as pafs
+
+        return self._type() == pafs.FileType.Directory
+
+    def size(self) -> int:
+        """Size of the file [bytes]; ``FileNotFoundError`` if there is none."""
+        import pyarrow.fs as pafs
+
+        info = self.fs.get_file_info(self.path)
+        if info.type != pafs.FileType.File:
+            raise FileNotFoundError(f"{self}: no such file")
+        return int(info.size)
+
+    def iterdir(self) -> list[Location]:
+        """The entries of this directory (files and directories), sorted by name; none if it
+        does not exist."""
+        import pyarrow.fs as pafs
+
+        if not self.is_dir():
+            return []
+        infos = self.fs.get_file_info(pafs.FileSelector(self.path, allow_not_found=True))
+        return [self / posixpath.basename(i.path) for i in sorted(infos, key=lambda i: i.path)]
+
+    def glob(self, pattern: str) -> list[Location]:
+        """The entries of this directory whose name matches ``pattern`` (:mod:`fnmatch`)."""
+        return [q for q in self.iterdir() if fnmatch.fnmatchcase(q.name, pattern)]
+
+    # ------------------------------------------------------------------ reading
+    def open_input(self) -> Any:
+        """A seekable pyarrow input file (a context manager); ``FileNotFoundError`` if absent."""
+        return self.fs.open_input_file(self.path)
+
+    def read_bytes(self) -> bytes:
+        """The file's contents."""
+        with self.open_input() as fh:
+            return fh.read()
+
+    def read_text(self, encoding: str = "utf-8") -> str:
+        """The file's contents, decoded."""
+        return self.read_bytes().decode(encoding)
+
+    # ------------------------------------------------------------------ changes
+    def mkdir(self) -> None:
+        """Create this directory and its parents (nothing if it exists)."""
+        self.fs.create_dir(self.path, recursive=True)
+
+    def unlink(self, missing_ok: bool = True) -> None:
+        """Delete this file (``missing_ok``: no error if there is none)."""
+        try:
+            self.fs.delete_file(self.path)
+        except FileNotFoundError:
+            if not missing_ok:
+                raise
+
+
+def location(target: str | os.PathLike[str] | Location) -> Location:
+    """Resolve a plain path or a URI to a :class:`Location` (see the module docstring).
+
+    Raises:
+        ValueError: one line naming ``target``, for an unknown scheme, a malformed URI or a
+            filesystem that cannot be opened (pyarrow's or fsspec's error included).
+    """
+    import pyarrow.fs as pafs
+
+    if isinstance(target, Location):
+        return target
+    text = os.fspath(target)
+    m = _URI.match(text)
+    if not m:
+        return Location(pafs.LocalFileSystem(), os.path.abspath(text), text)
+    scheme = m.group(1).lower()
+    base, _, query = text.partition("?")
+    try:
+        fs, path = pafs.FileSystem.from_uri(text)
+    except (ValueError, OSError) as exc:
+        if "Unrecognized filesystem type" not in str(exc):
+            raise ValueError(f"{text}: cannot open this location ({_one_line(exc)})") from None
+        fs, path = _fsspec_filesystem(text, scheme)
+    return Location(fs, path, base, query)
+
+
+def _fsspec_filesystem(text: str, scheme: str) -> tuple[Any, str]:
+    """The fsspec filesystem of a scheme pyarrow lacks, wrapped for pyarrow, and the path."""
+    known = "plain paths, file://, s3://, gs://, hdfs://, abfs://"
+    try:
+        import fsspec
+    except ImportError:
+        raise ValueError(f"{text}: unknown filesystem scheme {scheme!r} (pyarrow knows {known}; "
+                         "install fsspec for more)") from None
+    from pyarrow.fs import FSSpecHandler, PyFileSystem
+
+    try:
+        fs, path = fsspec.core.url_to_fs(text)
+    except ValueError:
+        raise ValueError(f"{text}: unknown filesystem scheme {scheme!r} (neither pyarrow, which "
+                         f"knows {known}, nor fsspec knows it)") from None
+    except (ImportError, OSError) as exc:
+        raise ValueError(f"{text}: cannot open this location ({_one_line(exc)})") from None
+    return PyFileSystem(FSSpecHandler(fs)), path
+
+
+def make_dir(target: str | os.PathLike[str] | Location) -> Location:
+    """Create the directory ``target`` (a path or URI) and its parents; returns its location.
+
+    Raises:
+        ValueError: one line naming it, if it cannot be created or the filesystem cannot be
+            reached (an unreachable bucket or endpoint, missing credentials, no permission).
+    """
+    loc = location(target)
+    try:
+        loc.mkdir()
+    except OSError as exc:
+        raise ValueError(f"{loc}: cannot create or reach this directory ({_one_line(exc)})") \
+            from None
+    return loc
+
+
+@contextlib.contextmanager
+def _sigint_held() -> Iterator[None]:
+    """Hold Ctrl-C back until the block ends (main thread only), then raise it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[Any] = []
+    previous = signal.signal(signal.SIGINT, lambda *a: got.append(a))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if got:
+        raise KeyboardInterrupt
+
+
+def _copy_up(src: Path, dest: Location) -> None:
+    """Copy the local file ``src`` to ``dest`` in one stream, closed only when complete."""
+    data = src.read_bytes()
+    with _sigint_held():
+        stream = dest.fs.open_output_stream(dest.path)
+        try:
+            stream.write(data)
+        finally:
+            stream.close()
+
+
+def _commit(tmp: Path, final: Location) -> None:
+    """Put the complete local file ``tmp`` under ``final`` (module docstring: how, per
+    filesystem)."""
+    if final.local is not None:  # tmp is beside final: a rename
+        os.chmod(tmp, 0o666 & ~_umask())
+        final.fs.move(str(tmp), final.path)
+    elif final.renames:
+        staged = final.parent / f".{final.name}.{os.urandom(6).hex()}.tmp"
+        try:
+            _copy_up(tmp, staged)
+            final.fs.move(staged.path, final.path)
+        except BaseException:
+            with contextlib.suppress(Exception):
+                staged.unlink()
+            raise
+    else:
+        _copy_up(tmp, final)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike[str] | Location, suffix: str = ".tmp") -> Iterator[Path]:
+    """Yield a local temporary path to write to; on success it replaces ``path``.
+
+    ``path`` is a plain path, a URI or a :class:`Location`. For a local target the temporary
+    file is hidden (a leading dot) in ``path``'s directory and gets the usual permissions
+    (``0666 & ~umask``) before the rename; for another filesystem it is in the system's
+    temporary directory and is then moved or uploaded as the module docstring says. The parent
+    directory is created if needed. On any exception the temporary file is removed and the
+    exception propagates; ``path`` is untouched.
 
     Args:
-        path: final path.
+        path: final path or URI.
         suffix: suffix of the temporary name (some writers infer the format from it).
 
     Yields:
-        The temporary path to write to (it exists, empty).
+        The local temporary path to write to (it exists, empty).
     """
-    final = Path(path)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=suffix, dir=final.parent)
+    final = location(path)
+    make_dir(final.parent)
+    local = final.local
+    where = str(local.parent) if local is not None else None
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=suffix, dir=where)
     os.close(fd)
     tmp = Path(tmp_name)
     try:
         yield tmp
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, final)
-    except BaseException:
+        _commit(tmp, final)
+    finally:
         tmp.unlink(missing_ok=True)
-        raise
 
 
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
-    """Write ``text`` (UTF-8) to ``path`` atomically; returns the path."""
+def atomic_write_text(path: str | os.PathLike[str] | Location, text: str) -> Path | Location:
+    """Write ``text`` (UTF-8) to ``path`` (a path or URI) atomically; returns it (a ``Path``
+    for a plain path, else its :class:`Location`)."""
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
-    return Path(path)
+    return location(path).plain()
 
 
-def atomic_write_json(path: str | os.PathLike[str], obj: Any, **dump_kw: Any) -> Path:
+def atomic_write_json(path: str | os.PathLike[str] | Location, obj: Any,
+                      **dump_kw: Any) -> Path | Location:
     """Write ``obj`` as JSON (``indent=2`` unless given) plus a newline to ``path`` atomically."""
     dump_kw.setdefault("indent", 2)
     return atomic_write_text(path, json.dumps(obj, **dump_kw) + "\n")
@@ -74,7 +389,8 @@ def atomic_dir(path: str | os.PathLike[str]) -> Iterator[Path]:
     A directory already at ``path`` is replaced as a whole (renamed aside, the new one renamed
     in, the old one deleted), so ``path`` never holds a mix of the old and the new contents;
     the caller decides beforehand whether replacing it is allowed. On any exception the
-    temporary directory is removed and ``path`` is untouched.
+    temporary directory is removed and ``path`` is untouched. Local paths only (a directory
+    cannot be swapped atomically on an object store).
     """
     final = Path(path)
     final.parent.mkdir(parents=True, exist_ok=True)

@@ -36,7 +36,9 @@ size allows are refused before anything is decoded, so memory stays bounded by a
 of the file size.
 
 Writes are atomic (:func:`merge_env.io.atomic_path`): an interrupted write never leaves a
-partial ``*.parquet`` under its final name.
+partial ``*.parquet`` under its final name. Every path argument may also be a URI
+(``file://``, ``s3://``, ``gs://``, ...; :func:`merge_env.io.location`): reads, listings and
+writes go through the same :mod:`pyarrow.fs` layer for every filesystem.
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ from numpy.typing import NDArray
 
 from merge_env.config import Outcome
 from merge_env.data.errors import one_line
-from merge_env.io import atomic_path
+from merge_env.io import Location, atomic_path, location
 from merge_env.tracks import Case, Track
 
 __all__ = [
@@ -297,15 +299,16 @@ def cases_to_table(cases: Sequence[Case]) -> Any:
     return pa.table(columns, schema=_schema().with_metadata(meta))
 
 
-def _write_table(table: Any, path: Path) -> Path:
+def _write_table(table: Any, path: str | os.PathLike[str] | Location) -> Path | Location:
     import pyarrow.parquet as pq
 
     with atomic_path(path) as tmp:
         pq.write_table(table, tmp, compression="zstd")
-    return path
+    return location(path).plain()
 
 
-def write_cases(cases: Sequence[Case], path: str | os.PathLike[str]) -> Path:
+def write_cases(cases: Sequence[Case], path: str | os.PathLike[str] | Location
+                ) -> Path | Location:
     """Write ``cases`` to one self-contained Parquet shard at ``path``, atomically.
 
     The file is written under a hidden temporary name in the same directory, then renamed onto
@@ -314,15 +317,16 @@ def write_cases(cases: Sequence[Case], path: str | os.PathLike[str]) -> Path:
 
     Args:
         cases: the cases to store (may be empty).
-        path: destination file; should end in ``.parquet`` to be found by directory reads.
+        path: destination file (a path or URI); should end in ``.parquet`` to be found by
+            directory reads.
 
     Returns:
-        The destination path.
+        The destination (a ``Path`` for a plain path, else its ``Location``).
 
     Raises:
         ValueError: if an element is not a Case or its meta cannot be stored.
     """
-    return _write_table(cases_to_table(list(cases)), Path(path))
+    return _write_table(cases_to_table(list(cases)), path)
 
 
 def _meta_column(key: str, values: list[Any]) -> Any:
@@ -367,34 +371,33 @@ def _case_table(rows: Sequence[tuple[str, Mapping[str, Any]]]) -> Any:
     return pa.table(columns).replace_schema_metadata(_file_metadata(_FORMAT_TABLE))
 
 
-def _parquet_files(d: Path) -> list[Path]:
+def _parquet_files(d: Location) -> list[Location]:
     """``d``'s ``*.parquet`` files, names starting with ``.`` or ``_`` skipped, sorted."""
-    if not d.is_dir():
-        return []
-    return sorted(q for q in d.glob("*.parquet") if q.name[0] not in "._" and q.is_file())
+    return [q for q in d.glob("*.parquet") if q.name[0] not in "._" and q.is_file()]
 
 
-def _tracks_shards(out: Path) -> list[Path]:
+def _tracks_shards(out: Location) -> list[Location]:
     return _parquet_files(out / TRACKS_DIR)
 
 
-def write_case_table(out_dir: str | os.PathLike[str]) -> Path:
+def write_case_table(out_dir: str | os.PathLike[str] | Location) -> Path | Location:
     """(Re)write ``out_dir/cases.parquet`` from the shards in ``out_dir/tracks/``, atomically.
 
     Only the shards' footers are read. Call this after the last shard is written; until then
     the directory reads as unfinished.
 
     Args:
-        out_dir: a case directory (its ``tracks/`` may be empty or missing: an empty table).
+        out_dir: a case directory, path or URI (its ``tracks/`` may be empty or missing: an
+            empty table).
 
     Returns:
-        The path of the case table.
+        The case table's path (a ``Path`` for a plain path, else its ``Location``).
 
     Raises:
         CaseFormatError: if a shard is unreadable (the message names it).
         ValueError: if a meta key clashes with a case-table column.
     """
-    out = Path(out_dir)
+    out = location(out_dir)
     rows: list[tuple[str, Mapping[str, Any]]] = []
     for shard in _tracks_shards(out):
         _, meta = _open(shard)
@@ -405,18 +408,18 @@ def write_case_table(out_dir: str | os.PathLike[str]) -> Path:
 
 
 def write_case_dir(
-    out_dir: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str] | Location,
     shards: Mapping[str, Sequence[Case]] | Sequence[tuple[str, Sequence[Case]]],
     *,
     replace: bool = False,
-) -> Path:
+) -> Path | Location:
     """Write a case directory: ``tracks/<name>`` per shard, then ``cases.parquet``.
 
     The case table is removed first and written last, so an interrupted call leaves a
     directory that :func:`read_cases` reports as unfinished, never a mix.
 
     Args:
-        out_dir: the directory (created if needed).
+        out_dir: the directory, path or URI (created if needed).
         shards: ``{file name: cases}`` (or ``(name, cases)`` pairs), names like
             ``cases-000.parquet`` (no directories, no leading ``.`` or ``_``), in read order.
         replace: remove shards already in ``tracks/`` that are not in ``shards``; without it
@@ -429,7 +432,7 @@ def write_case_dir(
         ValueError: on a bad shard name, a directory holding other shards (and not
             ``replace``), one in the flat version-1 layout, or cases that cannot be stored.
     """
-    out = Path(out_dir)
+    out = location(out_dir)
     items = list(shards.items()) if isinstance(shards, Mapping) else list(shards)
     names = [name for name, _ in items]
     for name in names:
@@ -459,19 +462,23 @@ def write_case_dir(
 
 
 # ----------------------------------------------------------------------------- reading
-def is_case_dir(path: str | os.PathLike[str]) -> bool:
-    """Whether ``path`` is a case directory of version 2 (it has a ``tracks/`` folder)."""
-    return (Path(path) / TRACKS_DIR).is_dir()
+def is_case_dir(path: str | os.PathLike[str] | Location) -> bool:
+    """Whether ``path`` (a path or URI) is a case directory of version 2 (it has a ``tracks/``
+    folder)."""
+    return (location(path) / TRACKS_DIR).is_dir()
 
 
-def case_shards(path: str | os.PathLike[str]) -> list[Path]:
+def case_shards(path: str | os.PathLike[str] | Location) -> list[Path] | list[Location]:
     """The shard files :func:`read_cases` would read from ``path`` (a file or a directory).
 
     A case directory gives its ``tracks/*.parquet``; another directory (version-1 layout, or
     any folder of shards) its ``*.parquet`` files; names starting with ``.`` or ``_`` are
-    skipped; sorted by name.
+    skipped; sorted by name. ``Path`` objects for a plain path, ``Location`` objects for a URI.
     """
-    p = Path(path)
+    return [q.plain() for q in _case_shards(location(path))]  # type: ignore[return-value]
+
+
+def _case_shards(p: Location) -> list[Location]:
     if p.is_dir():
         if is_case_dir(p):
             return _tracks_shards(p)
@@ -481,15 +488,15 @@ def case_shards(path: str | os.PathLike[str]) -> list[Path]:
     return [p]
 
 
-def _open(path: Path) -> tuple[Any, dict[bytes, bytes]]:
+def _open(path: Location) -> tuple[Any, dict[bytes, bytes]]:
     """Open ``path`` as Parquet and check its footer against the size bounds."""
     import pyarrow.parquet as pq
 
     if path.is_dir():
         raise CaseFormatError(f"{path}: is a directory, not a Parquet case file")
     try:
-        size = path.stat().st_size
-        pf = pq.ParquetFile(path)
+        size = path.size()
+        pf = pq.ParquetFile(path.path, filesystem=path.fs)
         md = pf.metadata
         rows = int(md.num_rows)
         inflated = sum(int(md.row_group(i).total_byte_size) for i in range(md.num_row_groups))
@@ -797,7 +804,7 @@ def table_to_cases(table: Any, where: str = "<table>") -> list[Case]:
     return out
 
 
-def _read_shard(shard: Path) -> list[Case]:
+def _read_shard(shard: Location) -> list[Case]:
     pf, meta = _open(shard)
     _check_format(meta, str(shard), _FORMAT_SHARD)
     names = pf.schema_arrow.names
@@ -812,7 +819,7 @@ def _read_shard(shard: Path) -> list[Case]:
     return table_to_cases(table, where=str(shard))
 
 
-def _read_table_file(path: Path) -> Any:
+def _read_table_file(path: Location) -> Any:
     """The validated case table of a case directory (``cases.parquet``)."""
     pf, meta = _open(path)
     _check_format(meta, str(path), _FORMAT_TABLE)
@@ -826,7 +833,7 @@ def _read_table_file(path: Path) -> Any:
     return table
 
 
-def read_case_table(path: str | os.PathLike[str]) -> Any:
+def read_case_table(path: str | os.PathLike[str] | Location) -> Any:
     """The case table (one row per case) of a case directory, a folder of shards or a shard.
 
     For a case directory this is its ``cases.parquet`` (validated); otherwise it is built
@@ -840,7 +847,7 @@ def read_case_table(path: str | os.PathLike[str]) -> Any:
         FileNotFoundError: if ``path`` does not exist, or a case directory has no case table.
         CaseFormatError: if a file is unreadable or malformed (the message names it).
     """
-    p = Path(path)
+    p = location(path)
     if p.is_dir() and is_case_dir(p):
         table_path = p / CASE_TABLE
         if not table_path.is_file():
@@ -850,7 +857,7 @@ def read_case_table(path: str | os.PathLike[str]) -> Any:
             )
         return _read_table_file(table_path)
     rows: list[tuple[str, Mapping[str, Any]]] = []
-    for shard in case_shards(p):
+    for shard in _case_shards(p):
         _, meta = _open(shard)
         _check_format(meta, str(shard), _FORMAT_SHARD)
         rows.extend((shard.name, rec) for rec in _records(meta, str(shard)))
@@ -879,11 +886,11 @@ def _check_against_table(cases: Sequence[tuple[str, Case]], table: Any, where: s
                 )
 
 
-def read_cases(path: str | os.PathLike[str]) -> list[Case]:
+def read_cases(path: str | os.PathLike[str] | Location) -> list[Case]:
     """Read the cases of a case directory, a folder of shards, or one shard.
 
     Args:
-        path: a case directory (``tracks/`` + ``cases.parquet``: its shards are read in name
+        path: a path or URI: a case directory (``tracks/`` + ``cases.parquet``: its shards are read in name
             order and checked against the case table), any other directory (its ``*.parquet``
             shards, names starting with ``.`` or ``_`` skipped, in name order; the version-1
             layout) or a shard file.
@@ -898,10 +905,10 @@ def read_cases(path: str | os.PathLike[str]) -> list[Case]:
             schema version, a column of the wrong type or range, or inconsistent contents;
             the message names the file and the column or case.
     """
-    p = Path(path)
+    p = location(path)
     table = read_case_table(p) if p.is_dir() and is_case_dir(p) else None
     pairs: list[tuple[str, Case]] = []
-    for shard in case_shards(p):
+    for shard in _case_shards(p):
         rel = f"{TRACKS_DIR}/{shard.name}" if table is not None else shard.name
         pairs.extend((rel, c) for c in _read_shard(shard))
     if table is not None:

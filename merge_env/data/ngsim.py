@@ -83,7 +83,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.data.errors import one_line
-from merge_env.io import atomic_path
+from merge_env.io import Location, atomic_path
+from merge_env.io import location as resolve_location
 from merge_env.tracks import MAX_SPEED, Case, Track
 
 __all__ = [
@@ -1097,12 +1098,13 @@ def ngsim_columns(
 
 def write_ngsim_columns(
     columns: dict[str, NDArray[Any]],
-    path: str | os.PathLike[str],
+    path: str | os.PathLike[str] | Location,
     *,
     form: NgsimForm | str = NgsimForm.TXT,
     location: str = "i-80",
-) -> Path:
-    """Write the 18 NGSIM columns to ``path`` in ``form``, atomically (temp name + rename).
+) -> Path | Location:
+    """Write the 18 NGSIM columns to ``path`` (a path or URI) in ``form``, atomically
+    (:func:`merge_env.io.atomic_path`).
 
     ``txt`` writes space-separated rows without header; ``csv`` a header row with canonical
     names; ``combined`` adds the extra columns (``O_Zone`` ... empty, ``Location`` =
@@ -1113,7 +1115,6 @@ def write_ngsim_columns(
     import pyarrow.csv as pacsv
 
     form = NgsimForm(form)
-    p = Path(path)
     names = list(NGSIM_COLUMNS)
     arrays = [pa.array(columns[c]) for c in NGSIM_COLUMNS]
     if form is NgsimForm.COMBINED:
@@ -1128,14 +1129,14 @@ def write_ngsim_columns(
         delimiter=" " if form is NgsimForm.TXT else ",",
         quoting_style="none",
     )
-    with atomic_path(p) as tmp:
+    with atomic_path(path) as tmp:
         pacsv.write_csv(table, tmp, write_options=opts)
-    return p
+    return resolve_location(path).plain()
 
 
 def write_ngsim(
     data: Sequence[Case] | Sequence[Track],
-    path: str | os.PathLike[str],
+    path: str | os.PathLike[str] | Location,
     *,
     form: NgsimForm | str = NgsimForm.TXT,
     noise: NgsimNoise | None = None,
@@ -1156,7 +1157,7 @@ def write_ngsim(
 
     Args:
         data: cases, or tracks.
-        path: destination file.
+        path: destination file (a path or URI).
         form: ``txt`` (original), ``csv`` (header) or ``combined``.
         noise: optional :class:`NgsimNoise`.
         rng: generator or seed for the noise (same seed, same file).

@@ -26,8 +26,10 @@ shard, its size, sha256, case ids and counts; rewritten atomically after every s
 ``_meta/summary.json`` (the only file with timings). With ``ngsim_format=True`` the shards are
 ``trajectories-00000.txt`` ... in ``out_dir`` (the original 18-column NGSIM form, cases laid
 out one after another, optional NGSIM-like noise seeded by ``(seed, shard)``) beside
-``_meta/``. Every file is written under a temporary name and renamed, so an interrupted run
-leaves only finished shards; running again with the same parameters verifies them against the
+``_meta/``. ``out_dir`` may be a URI (``s3://``, ``gs://``, ``file://``, ...): every file
+goes through :mod:`merge_env.io` (a temporary name and a rename, or on object stores one
+upload under the final name once the file is complete), so an interrupted run leaves only
+finished shards on every filesystem; running again with the same parameters verifies them against the
 manifest, simulates damaged or missing ones again and continues where it stopped. The same
 command gives byte-identical shards, case table and manifest.
 
@@ -47,7 +49,6 @@ import sys
 import time as _time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -63,7 +64,7 @@ from merge_env.data.cases import (
     write_case_table,
     write_cases,
 )
-from merge_env.io import atomic_write_json
+from merge_env.io import Location, atomic_write_json, location, make_dir
 from merge_env.tracks import Case
 
 if TYPE_CHECKING:
@@ -188,14 +189,18 @@ def generate_cases(
 
 
 @contextlib.contextmanager
-def _run_lock(out: Path) -> Iterator[None]:
-    """Hold an exclusive lock on ``out`` for the run (and its workers, which inherit it)."""
+def _run_lock(out: Location) -> Iterator[None]:
+    """Hold an exclusive lock on ``out`` for the run (and its workers, which inherit it); on
+    the local filesystem only (object stores have no locks)."""
     try:
         import fcntl
     except ImportError:  # not POSIX: no lock
         yield
         return
-    path = out / LOCK
+    if out.local is None:
+        yield
+        return
+    path = out.local / LOCK
     path.parent.mkdir(parents=True, exist_ok=True)
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:
@@ -220,17 +225,17 @@ _SHARD_FILE = {False: re.compile(r"cases-\d{5,}\.parquet"),
                True: re.compile(r"trajectories-\d{5,}\.txt")}
 
 
-def _shard_dir(out: Path, ngsim_format: bool) -> Path:
+def _shard_dir(out: Location, ngsim_format: bool) -> Location:
     return out if ngsim_format else out / TRACKS_DIR
 
 
-def _write_shard(cases: list[Case], path: Path, ngsim_format: bool, noise: dict[str, Any] | None,
+def _write_shard(cases: list[Case], path: Location, ngsim_format: bool, noise: dict[str, Any] | None,
                  noise_seed: tuple[int, int]) -> None:
     if ngsim_format:
         from merge_env.data.ngsim import NgsimNoise, write_ngsim
 
         if not cases:
-            path.unlink(missing_ok=True)
+            path.unlink()
             return  # nothing to write; the manifest records a shard of 0 cases
         nz = NgsimNoise(**noise) if noise is not None else None
         rng = np.random.default_rng(list(noise_seed))
@@ -239,17 +244,19 @@ def _write_shard(cases: list[Case], path: Path, ngsim_format: bool, noise: dict[
         write_cases(cases, path)
 
 
-def _digest(path: Path) -> tuple[int, str]:
+def _digest(path: Location) -> tuple[int, str]:
     """Size [bytes] and sha256 (hex) of ``path``."""
     h = hashlib.sha256()
-    with open(path, "rb") as fh:
+    size = 0
+    with path.open_input() as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
-    return path.stat().st_size, h.hexdigest()
+            size += len(block)
+    return size, h.hexdigest()
 
 
 def _shard_record(cases: list[Case], counts: dict[str, int], name: str,
-                  path: Path) -> dict[str, Any]:
+                  path: Location) -> dict[str, Any]:
     from merge_env.data.extract import count_samples
 
     by = {o.value: 0 for o in Outcome}
@@ -272,17 +279,18 @@ def _shard_job(
     out_dir: str, seed: int, shard: int, shard_size: int, preset: str | DriverPreset,
     ngsim_format: bool, noise: dict[str, Any] | None, time_cfg: dict[str, float], keep: int | None,
 ) -> tuple[int, dict[str, Any]]:
-    """Worker: simulate shard ``shard``, write it (atomically), return its manifest record."""
+    """Worker: simulate shard ``shard``, write it (atomically) into ``out_dir`` (a path or URI,
+    :attr:`merge_env.io.Location.uri`), return its manifest record."""
     cases, counts = simulate_shard(seed, shard, shard_size, preset, TimeConfig(**time_cfg))
     if keep is not None:
         cases = cases[:keep]
     name = _shard_name(shard, ngsim_format)
-    path = Path(out_dir) / name
+    path = location(out_dir) / name
     _write_shard(cases, path, ngsim_format, noise, (seed, shard))
     return shard, _shard_record(cases, counts, name, path)
 
 
-def _verify_shard(out: Path, rec: dict[str, Any]) -> str | None:
+def _verify_shard(out: Location, rec: dict[str, Any]) -> str | None:
     """What is wrong with a recorded shard on disk, or ``None`` if it is as recorded."""
     path = out / rec["file"]
     if rec["sha256"] is None:  # an NGSIM shard of 0 cases: no file
@@ -355,7 +363,7 @@ def _manifest_problem(m: Any) -> str | None:
     return None
 
 
-def _load_manifest(out: Path, params: dict[str, Any], log: Callable[[str], None]
+def _load_manifest(out: Location, params: dict[str, Any], log: Callable[[str], None]
                    ) -> dict[str, Any]:
     """The manifest to continue from: a new one, or the verified one on disk."""
     mpath = out / MANIFEST
@@ -388,31 +396,29 @@ def _load_manifest(out: Path, params: dict[str, Any], log: Callable[[str], None]
             kept[k] = rec
         else:
             log(f"simulate: shard {k} ({rec['file']}) {problem}; simulating it again")
-            (out / rec["file"]).unlink(missing_ok=True)
+            (out / rec["file"]).unlink()
     manifest["shards"] = kept
     manifest["complete"] = False
     return manifest
 
 
-def _remove_strays(out: Path, ngsim_format: bool, keep: set[str]) -> None:
+def _remove_strays(out: Location, ngsim_format: bool, keep: set[str]) -> None:
     """Remove shard files of this run's kind not in ``keep`` and stale temporary files."""
     d = _shard_dir(out, ngsim_format)
-    if not d.is_dir():
-        return
     name_re = _SHARD_FILE[ngsim_format]
     tmp_re = re.compile(rf"\.{name_re.pattern}\..+")  # atomic_path's temporary names
     for q in d.iterdir():
-        rel = q.relative_to(out).as_posix()
+        rel = q.name if ngsim_format else f"{TRACKS_DIR}/{q.name}"
         if (name_re.fullmatch(q.name) and rel not in keep) or tmp_re.fullmatch(q.name):
-            q.unlink(missing_ok=True)
+            q.unlink()
 
 
-def _check_no_foreign_shards(out: Path) -> None:
+def _check_no_foreign_shards(out: Location) -> None:
     """Refuse a directory holding case shards that this kind of run did not write."""
-    foreign = sorted(q.relative_to(out).as_posix() for q in (
-        *out.glob("*.parquet"), *(out / TRACKS_DIR).glob("*.parquet"))
-        if q.name[0] not in "._" and q.name != CASE_TABLE
-        and not (q.parent.name == TRACKS_DIR and _SHARD_FILE[False].fullmatch(q.name)))
+    top = [q.name for q in out.glob("*.parquet") if q.name[0] not in "._" and q.name != CASE_TABLE]
+    tracks = [f"{TRACKS_DIR}/{q.name}" for q in (out / TRACKS_DIR).glob("*.parquet")
+              if q.name[0] not in "._" and not _SHARD_FILE[False].fullmatch(q.name)]
+    foreign = sorted(top + tracks)
     if foreign:
         raise ValueError(
             f"{out}: holds case shards of another kind of run ({', '.join(foreign[:3])}"
@@ -477,12 +483,13 @@ def generate(
     Args:
         n_cases: number of cases wanted (exact).
         seed: run seed (non-negative); same arguments, same files.
-        out_dir: output directory (created). If it holds a manifest of a run with the same
+        out_dir: output directory (created), a path or a URI (``file://``, ``s3://``, ``gs://``,
+            ...; :mod:`merge_env.io`, whose atomic writes hold on every filesystem). If it holds a manifest of a run with the same
             parameters, the recorded shards are verified (size and sha256), damaged or missing
             ones are simulated again (``log`` says which), and the run continues; a manifest
             of other parameters, a malformed one or a run in the version-1 layout is an
-            error. While a run writes into ``out_dir`` (lock file ``_meta/.lock``), another
-            run there is refused.
+            error. While a run writes into a local ``out_dir`` (lock file ``_meta/.lock``),
+            another run there is refused; object stores have no lock (one run per prefix).
         ngsim_format: write NGSIM original-format ``.txt`` files instead of Parquet case shards.
         noise: :class:`merge_env.data.ngsim.NgsimNoise` for the NGSIM files (or ``None``).
         preset: simulator preset (``i80_congested``, ``us101_moderate``, ``free_flow``) or a
@@ -499,7 +506,7 @@ def generate(
         backend: where shards are simulated (:mod:`merge_env.backends`); default the local
             pool of ``workers`` processes. On Ray each shard is a task that writes its file
             atomically into ``out_dir`` (on a cluster: storage every node reaches); the files
-            are the same on every back end.
+            are the same on every back end. Give a URI or shared mount every node reaches.
 
     Returns:
         The summary (also written to ``_meta/summary.json``): ``cases``, ``by_outcome``,
@@ -523,8 +530,7 @@ def generate(
     get_preset(preset)  # validates the name
     preset_key: Any = preset if isinstance(preset, str) else preset_to_dict(preset)
     t0 = _time.perf_counter()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_dir(out_dir)
     noise_d = None
     if noise is not None:
         noise_d = asdict(noise) if not isinstance(noise, dict) else dict(noise)
@@ -537,7 +543,7 @@ def generate(
         return _run(manifest, out, params, preset, workers, progress, t0, backend)
 
 
-def _run(manifest: dict[str, Any], out: Path, params: dict[str, Any],
+def _run(manifest: dict[str, Any], out: Location, params: dict[str, Any],
          preset: str | DriverPreset, workers: int, progress: bool, t0: float,
          backend: BackendConfig | None = None) -> dict[str, Any]:
     """The body of :func:`generate`, under the run lock (``params["preset"]`` is the preset's
@@ -545,8 +551,8 @@ def _run(manifest: dict[str, Any], out: Path, params: dict[str, Any],
     n_cases, seed, shard_size = params["n_cases"], params["seed"], params["shard_size"]
     ngsim_format = params["ngsim_format"]
     mpath = out / MANIFEST
-    (out / CASE_TABLE).unlink(missing_ok=True)  # unfinished until written again at the end
-    (out / SUMMARY).unlink(missing_ok=True)
+    (out / CASE_TABLE).unlink()  # unfinished until written again at the end
+    (out / SUMMARY).unlink()
     _remove_strays(out, ngsim_format, {r["file"] for r in manifest["shards"].values()})
     atomic_write_json(mpath, manifest, indent=1, sort_keys=True)
 
@@ -570,7 +576,7 @@ def _run(manifest: dict[str, Any], out: Path, params: dict[str, Any],
         needed, _ = done_plan()
         return min(n_cases, sum(manifest["shards"][str(k)]["cases"] for k in needed))
 
-    job_args = (str(out), int(seed))
+    job_args = (out.uri, int(seed))
     tail = (preset, bool(ngsim_format), params["noise"], params["time"])
     be = backend or BackendConfig(workers=int(workers))
     if n_cases == 0:
