@@ -27,14 +27,13 @@ import platform
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.backends import BackendConfig, fixed_torch_threads, map_tasks
-from merge_env.io import atomic_write_text
+from merge_env.io import Location, atomic_path, atomic_write_text, make_dir
 
 __all__ = ["DEFAULT_PREDICTORS", "BenchConfig", "run_benchmark"]
 
@@ -145,7 +144,8 @@ def run_benchmark(
     """Run the benchmark and write its outputs.
 
     Args:
-        out_dir: output directory (created if missing).
+        out_dir: output directory (created if missing), a path or a URI (``file://``,
+            ``s3://``, ``gs://``, ...); every file is written atomically (:mod:`merge_env.io`).
         data: a directory (or file) of Parquet cases; ``None`` makes the default synthetic set.
         config: benchmark configuration; defaults to :class:`BenchConfig()`.
         progress: show progress bars.
@@ -167,8 +167,7 @@ def run_benchmark(
     from merge_env.tracks import road_of_cases
 
     cfg = config or BenchConfig()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_dir(out_dir)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
 
@@ -320,9 +319,9 @@ def fit_and_score(
 
 
 def _write_plots(
-    out: Path, test: Any, probs_by_pred: dict[str, np.ndarray], stats_doc: dict[str, Any],
+    out: Location, test: Any, probs_by_pred: dict[str, np.ndarray], stats_doc: dict[str, Any],
     reference: dict[str, Any] | None,
-) -> list[Path]:
+) -> list[Location]:
     """Per-predictor probability-vs-criticality and reliability plots, an example x-t diagram and
     the ECDFs of the data set's merge statistics against its reference."""
     import matplotlib
@@ -332,31 +331,36 @@ def _write_plots(
 
     from eval.plots import plot_probability_vs_criticality, plot_reliability, plot_xt_sample
 
-    paths: list[Path] = []
+    paths: list[Location] = []
+
+    def save(fig: Any, p: Location) -> None:
+        with atomic_path(p, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=110)
+        plt.close(fig)
+
     for name, probs in probs_by_pred.items():
         for kind, fn in (("criticality", plot_probability_vs_criticality), ("reliability", plot_reliability)):
             p = out / f"{kind}_{name}.png"
             fig = fn(probs, test.gt, test.queries.criticality, title=name) if kind == "criticality" else fn(
                 probs, test.gt, title=name
             )
-            fig.savefig(p, dpi=110)
-            plt.close(fig)
+            save(fig, p)
             paths.append(p)
     # the example: the test sample whose ground truth is least ambiguous among the most
     # interactive (a yield pattern, since those show the gap opening)
     idx = _example_index(test)
     p = out / "xt_example.png"
     fig = plot_xt_sample(test, idx, probs={k: v[idx] for k, v in probs_by_pred.items()})
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
+    save(fig, p)
     paths.append(p)
     from eval.plots import plot_merge_stats
     from merge_env.data.stats import STAT_KEYS
 
     p = out / "stats.png"
     samples = {k: np.asarray(v) for k, v in stats_doc["samples"].items()}
-    plot_merge_stats(samples, STAT_KEYS, reference=reference, label=f"{stats_doc['n_cases']} cases",
-                     path=p)
+    with atomic_path(p, suffix=".png") as tmp:
+        plot_merge_stats(samples, STAT_KEYS, reference=reference,
+                         label=f"{stats_doc['n_cases']} cases", path=tmp)
     paths.append(p)
     return paths
 

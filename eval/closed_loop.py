@@ -46,7 +46,6 @@ import inspect
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -80,7 +79,7 @@ from eval.worlds import ReplayWorld, SimWorld, scene_history
 from merge_env.backends import BackendConfig, BackendKind, fixed_torch_threads, run_tasks
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
 from merge_env.data.cases import read_cases
-from merge_env.io import atomic_write_json, atomic_write_text
+from merge_env.io import WorkingCopy, atomic_write_json, atomic_write_text, make_dir
 from merge_env.prediction.labelling import build_samples
 from merge_env.prediction.prototypes import DEFAULT_PLAN_KINDS, make_host_plans
 from merge_env.prediction.whatif import what_if
@@ -94,6 +93,7 @@ from predictors.registry import get_factory, make
 
 __all__ = [
     "DEFAULT_PLAN_KINDS",
+    "LOG_UPLOAD_EVERY_S",
     "MERGE_PLANS",
     "ORACLE",
     "ClosedLoopConfig",
@@ -108,6 +108,10 @@ __all__ = [
 
 ORACLE = "oracle"
 """Predictor name of the oracle: acts on the simulator's branch truth (simulate mode only)."""
+
+LOG_UPLOAD_EVERY_S = 30.0
+"""Least time between two uploads of the decision log when ``out_dir`` is on a filesystem
+without appends (an object store) [s]; the log is also uploaded when the run ends or stops."""
 
 MERGE_PLANS = frozenset({"merge_ahead", "merge_behind", "keep"})
 """Plan kinds that change lane into the merge lane (followed to their end once begun, see
@@ -618,9 +622,12 @@ def run_closed_loop(
     ``100_000 * seed + i`` (simulate mode), or the ``i``-th case (replay mode: cases from
     ``data``, else simulated with those seeds), for every pair.
 
-    Outputs in ``out_dir``: ``decisions.jsonl`` (run, decision and episode records, written as
-    they complete), ``decisions.parquet``, ``episodes.parquet``, ``summary.json`` and
-    ``summary.md``.
+    Outputs in ``out_dir`` (a path or a URI, :mod:`merge_env.io`): ``decisions.jsonl`` (run,
+    decision and episode records, written as they complete), ``decisions.parquet``,
+    ``episodes.parquet``, ``summary.json`` and ``summary.md``. On a filesystem without appends
+    (object stores) the log is written to a local working copy and uploaded atomically every
+    ``LOG_UPLOAD_EVERY_S`` seconds at an episode's end, and when the run ends or stops
+    (:class:`merge_env.io.WorkingCopy`); ``resume`` continues from the uploaded log.
 
     With ``resume``, an existing log in ``out_dir`` of a run with the same arguments is
     continued (:func:`eval.decision_log.resume_log`): its completed episodes are kept, the rest
@@ -639,11 +646,10 @@ def run_closed_loop(
         raise ValueError(f"run_closed_loop: episodes must be >= 1, got {episodes}")
     if not planners or not predictors:
         raise ValueError("run_closed_loop: needs at least one planner and one predictor")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    log_path = out / "decisions.jsonl"
-    if log_path.exists() and not resume:
-        raise FileExistsError(f"{log_path} exists; continue that run with --resume, or choose a new --out directory")
+    out = make_dir(out_dir)
+    log_loc = out / "decisions.jsonl"
+    if log_loc.exists() and not resume:
+        raise FileExistsError(f"{log_loc} exists; continue that run with --resume, or choose a new --out directory")
     if first_episode < 0:
         raise ValueError(f"run_closed_loop: first_episode must be >= 0, got {first_episode}")
     n_all = first_episode + episodes
@@ -653,6 +659,28 @@ def run_closed_loop(
         "planners": {n: p.params() for n, p in planners},
         "predictors": [n for n, _ in predictors], **(run_info or {}),
     }  # fmt: skip
+    with WorkingCopy(log_loc, every_s=LOG_UPLOAD_EVERY_S) as copy:
+        _write_log(copy, run_record, resume, planners, predictors, first_episode, n_all, cfg,
+                   seed, cases, progress, backend)
+        contents = read_log(copy.path)
+    write_parquet(contents.decisions, out / "decisions.parquet")
+    write_parquet(contents.episodes, out / "episodes.parquet")
+    summary = summarise(contents.decisions, contents.episodes)
+    atomic_write_json(out / "summary.json", summary)
+    atomic_write_text(out / "summary.md", format_summary(summary))
+    return summary
+
+
+def _write_log(
+    copy: WorkingCopy, run_record: dict[str, Any], resume: bool,
+    planners: Sequence[tuple[str, Planner]], predictors: Sequence[tuple[str, Any]],
+    first_episode: int, n_all: int, cfg: ClosedLoopConfig, seed: int, cases: Any,
+    progress: bool, backend: BackendConfig | None,
+) -> None:
+    """The episodes of :func:`run_closed_loop` into the log ``copy.path`` (continued if
+    ``resume``); ``copy`` is pushed at episode ends when due."""
+    log_path = copy.path
+    episodes = n_all - first_episode
     appending = resume and log_path.exists()
     done = resume_log(log_path, run_record) if appending else set()
     with DecisionLogWriter(log_path, fsync_every=cfg.fsync_every) as writer:
@@ -669,8 +697,12 @@ def run_closed_loop(
             # in this process: every record is written (and flushed) as soon as it exists
             bar = tqdm(total=total, initial=len(done), desc="closed-loop", disable=not progress,
                        unit="ep")
+            def episode_done() -> None:
+                bar.update(1)
+                copy.push()
+
             for i in range(first_episode, n_all):
-                unit((i, i + 1), on_record=writer.write, on_episode=lambda: bar.update(1))
+                unit((i, i + 1), on_record=writer.write, on_episode=episode_done)
             bar.close()
         else:
             # blocks of episodes as units of work; written in episode order as they complete,
@@ -685,10 +717,4 @@ def run_closed_loop(
                     for rec in pending.pop(nxt):
                         writer.write(rec)
                     nxt += 1
-    contents = read_log(log_path)
-    write_parquet(contents.decisions, out / "decisions.parquet")
-    write_parquet(contents.episodes, out / "episodes.parquet")
-    summary = summarise(contents.decisions, contents.episodes)
-    atomic_write_json(out / "summary.json", summary)
-    atomic_write_text(out / "summary.md", format_summary(summary))
-    return summary
+                copy.push()

@@ -43,7 +43,7 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from merge_env.io import atomic_path
+from merge_env.io import Location, atomic_path, location
 
 __all__ = [
     "DECISION_FIELDS",
@@ -346,13 +346,15 @@ def resume_log(path: str | os.PathLike[str], run_record: Mapping[str, Any]) -> s
     return done
 
 
-def _atomic(path: Path, write: Any) -> None:
+def _atomic(path: Path | Location, write: Any) -> None:
     with atomic_path(path) as tmp:
         write(str(tmp))
 
 
-def write_parquet(records: Sequence[Mapping[str, Any]], path: str | os.PathLike[str]) -> Path:
-    """Write records (e.g. ``read_log(...).decisions``) to Parquet atomically.
+def write_parquet(records: Sequence[Mapping[str, Any]],
+                  path: str | os.PathLike[str] | Location) -> Path | Location:
+    """Write records (e.g. ``read_log(...).decisions``) to Parquet atomically (``path`` a path
+    or URI, :mod:`merge_env.io`).
 
     Nested values (``state``) become struct columns, ``K x M`` lists become list columns.
     An empty sequence writes an empty table.
@@ -360,7 +362,7 @@ def write_parquet(records: Sequence[Mapping[str, Any]], path: str | os.PathLike[
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    p = Path(path)
+    p = location(path).plain()
     table = pa.Table.from_pylist([_clean(dict(r)) for r in records]) if records else pa.table({})
     _atomic(p, lambda tmp: pq.write_table(table, tmp))
     return p

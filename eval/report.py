@@ -16,7 +16,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from merge_env.io import atomic_write_text
+from merge_env.io import Location, atomic_write_text, location
 
 __all__ = [
     "METRIC_ROWS",
@@ -169,21 +169,21 @@ def _md_to_html(text: str) -> str:
 
 
 def write_html_report(
-    path: str | os.PathLike[str],
+    path: str | os.PathLike[str] | Location,
     results: Mapping[str, Any],
     table_md: str,
     paired_md: str,
     stats_md: str,
-    figures: Sequence[str | os.PathLike[str]],
-) -> Path:
+    figures: Sequence[str | os.PathLike[str] | Location],
+) -> Path | Location:
     """Write one self-contained HTML page: tables, paired comparisons, stats, every figure.
 
     Args:
-        path: output file (written atomically).
+        path: output file, a path or URI (written atomically, :mod:`merge_env.io`).
         results: the benchmark results mapping (for the heading and the data summary).
         table_md: :func:`format_table`'s Markdown. paired_md: :func:`format_paired_table`'s.
         stats_md: the data set's merge statistics against its reference (Markdown).
-        figures: PNG files to embed, each as an ``<img>`` with a base64 data URI whose ``alt`` is
+        figures: PNG files (paths or URIs) to embed, each as an ``<img>`` with a base64 data URI whose ``alt`` is
             the file name.
 
     Returns:
@@ -205,7 +205,7 @@ def write_html_report(
         "<h2>Figures</h2>",
     ]
     for fig in figures:
-        p = Path(fig)
+        p = location(fig)
         b64 = base64.b64encode(p.read_bytes()).decode("ascii")
         name = html.escape(p.name)
         parts.append(

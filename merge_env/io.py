@@ -40,6 +40,7 @@ import shutil
 import signal
 import tempfile
 import threading
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +48,7 @@ from typing import Any
 
 __all__ = [
     "Location",
+    "WorkingCopy",
     "atomic_dir",
     "atomic_path",
     "atomic_write_json",
@@ -150,8 +152,8 @@ class Location:
         name = fs.type_name
         if name == "subtree":
             name = fs.base_fs.type_name
-        if name.startswith("py::fsspec+"):
-            name = name[len("py::fsspec+"):]
+        if name.startswith("py::fsspec+"):  # fsspec's protocol, or a tuple of its names
+            return not _OBJECT_STORES.intersection(re.findall(r"[a-z0-9]+", name[11:]))
         return name not in _OBJECT_STORES
 
     # ------------------------------------------------------------------ queries
@@ -408,3 +410,53 @@ def atomic_dir(path: str | os.PathLike[str]) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+class WorkingCopy:
+    """A file that is appended to in place (a log), on any filesystem.
+
+    On the local filesystem :attr:`path` is the file itself and :meth:`push` does nothing
+    (the writer's own flushes and ``fsync`` make it durable). Elsewhere (no appends on object
+    stores) :attr:`path` is a local copy, downloaded first if the file exists, and
+    :meth:`push` replaces the remote file with it atomically (:func:`atomic_path`): when
+    asked with ``force``, or when ``every_s`` seconds have passed since the last push, and
+    always on leaving the ``with`` block (also after an error or Ctrl-C). A killed process
+    therefore loses at most ``every_s`` seconds of the remote log, never its consistency.
+
+    Args:
+        target: the file (path, URI or :class:`Location`).
+        every_s: least time between two pushes that are not forced [s].
+    """
+
+    def __init__(self, target: str | os.PathLike[str] | Location, every_s: float = 30.0) -> None:
+        self.target = location(target)
+        self.every_s = float(every_s)
+        self._tmpdir: str | None = None
+        if self.target.local is not None:
+            self.path = self.target.local
+        else:
+            self._tmpdir = tempfile.mkdtemp(prefix="mergebench-")
+            self.path = Path(self._tmpdir) / self.target.name
+            if self.target.is_file():
+                self.path.write_bytes(self.target.read_bytes())
+        self._last = time.monotonic()
+
+    def push(self, force: bool = False) -> None:
+        """Copy the local file to the target (if not local, and if due or ``force``)."""
+        if self._tmpdir is None or not self.path.exists():
+            return
+        if not force and time.monotonic() - self._last < self.every_s:
+            return
+        with atomic_path(self.target) as tmp:
+            shutil.copyfile(self.path, tmp)
+        self._last = time.monotonic()
+
+    def __enter__(self) -> WorkingCopy:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            self.push(force=True)
+        finally:
+            if self._tmpdir is not None:
+                shutil.rmtree(self._tmpdir, ignore_errors=True)

@@ -76,12 +76,11 @@ def _file_digest(path: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mergebench closed-loop``; returns the exit code."""
-    from pathlib import Path
-
     from eval import planners as planner_registry
     from eval.closed_loop import ORACLE, ClosedLoopConfig, run_closed_loop
     from eval.commands.train import is_model_file
     from eval.decision_log import format_summary
+    from merge_env.io import location
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
@@ -95,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     for name in args.planner:
         kw = {"threshold": args.threshold} if (name == "risk" and args.threshold is not None) else {}
         planners.append((name, planner_registry.make(name, **kw)))
-    log_path = Path(args.out) / "decisions.jsonl"
+    log_path = location(args.out) / "decisions.jsonl"
     if log_path.exists() and not args.resume:  # before any training
         raise FileExistsError(f"{log_path} exists; continue that run with --resume, or choose a new --out directory")
     # every predictor is checked before any is trained; a resumed run verifies the model files

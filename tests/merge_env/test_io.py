@@ -51,3 +51,107 @@ def test_atomic_dir_replaces_whole_directory_or_nothing(tmp_path):
         (tmp / "new.txt").write_text("new")
     assert [p.name for p in d.iterdir()] == ["new.txt"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+# ----------------------------------------------------------------------------- other filesystems
+fsspec = pytest.importorskip("fsspec", reason="fsspec (dev extra) is not installed")
+pafs = pytest.importorskip("pyarrow.fs")
+
+from fsspec.implementations.memory import MemoryFileSystem  # noqa: E402
+
+from merge_env.io import Location, WorkingCopy, location, make_dir  # noqa: E402
+
+
+class ObjectStoreFS(MemoryFileSystem):
+    """An in-memory stand-in for an object store: no rename, and it records every upload."""
+
+    protocol = ("s3",)
+    root_marker = ""
+    uploads: list[str] = []  # noqa: RUF012 (class-level record, as fsspec's store)
+
+    def mv(self, *args, **kwargs):
+        raise AssertionError("object stores have no rename; atomic writes must not use one")
+
+    def _open(self, path, mode="rb", **kwargs):
+        if "w" in mode:
+            type(self).uploads.append(path)
+        return super()._open(path, mode, **kwargs)
+
+
+@pytest.fixture
+def store():
+    fs = ObjectStoreFS(skip_instance_cache=True)
+    fs.store = {}  # its own objects, not the shared memory store
+    fs.pseudo_dirs = [""]
+    ObjectStoreFS.uploads = []
+    wrapped = pafs.PyFileSystem(pafs.FSSpecHandler(fs))
+    return Location(wrapped, "bucket/run", "s3://bucket/run")
+
+
+def test_object_store_gets_one_upload_under_the_final_name(store):
+    root = store
+    assert not root.renames
+    out = atomic_write_json(root / "results.json", {"x": 1})
+    assert isinstance(out, Location) and out.read_text() == '{\n  "x": 1\n}\n'
+    assert [u.lstrip("/") for u in ObjectStoreFS.uploads] == ["bucket/run/results.json"]
+    with pytest.raises(RuntimeError), atomic_path(root / "results.json") as tmp:
+        tmp.write_text("half-writ")
+        raise RuntimeError("boom")
+    assert out.read_text() == '{\n  "x": 1\n}\n' and len(ObjectStoreFS.uploads) == 1
+    assert [q.name for q in root.iterdir()] == ["results.json"]
+
+
+def test_renaming_filesystem_stages_then_moves(tmp_path):
+    sub = pafs.SubTreeFileSystem(str(tmp_path), pafs.LocalFileSystem())
+    root = Location(sub, "out", "subtree://out")
+    assert root.local is None and root.renames
+    atomic_write_text(root / "a" / "b.txt", "hello")
+    assert (tmp_path / "out/a/b.txt").read_text() == "hello"
+    assert [q.name for q in (root / "a").iterdir()] == ["b.txt"]  # the staged copy is gone
+    assert (root / "a" / "b.txt").size() == 5 and (root / "a").is_dir()
+    (root / "a" / "b.txt").unlink()
+    assert not (root / "a" / "b.txt").exists()
+
+
+def test_locations_of_paths_and_uris(tmp_path):
+    plain = location(tmp_path / "x")
+    assert plain.local == tmp_path / "x" and plain.plain() == tmp_path / "x"
+    assert str(plain / "a/b.txt") == str(tmp_path / "x" / "a" / "b.txt")
+    uri = location((tmp_path / "x").as_uri())
+    assert uri.local == tmp_path / "x" and uri.plain() is uri
+    assert str(uri / "a") == (tmp_path / "x").as_uri() + "/a" and (uri / "a").parent == uri
+    mem = location("memory://bucket/k?opt=1")
+    assert mem.local is None and mem.uri == "memory://bucket/k?opt=1"
+    assert (mem / "f").uri == "memory://bucket/k/f?opt=1"
+    with pytest.raises(ValueError, match=r"nosuch://b: unknown filesystem scheme 'nosuch'"):
+        location("nosuch://b")
+    with pytest.raises(ValueError, match=r"^file://host/x: cannot open this location \(Unsup"):
+        location("file://host/x")
+
+
+def test_make_dir_maps_filesystem_errors(tmp_path):
+    (tmp_path / "f").write_text("a file")
+    with pytest.raises(ValueError, match=r"f/sub: cannot create or reach this directory"):
+        make_dir(tmp_path / "f" / "sub")
+
+
+def test_working_copy_uploads_on_exit_and_when_due(store):
+    root = store
+    target = root / "log.jsonl"
+    with WorkingCopy(target, every_s=3600) as copy:
+        assert copy.path.parent.exists() and copy.path != target
+        copy.path.write_text("a\n")
+        copy.push()  # not due yet
+        assert not target.exists()
+        copy.push(force=True)
+        assert target.read_text() == "a\n"
+        with open(copy.path, "a") as fh:
+            fh.write("b\n")
+    assert target.read_text() == "a\nb\n" and not copy.path.exists()
+    with WorkingCopy(target) as again:  # an existing remote file is downloaded first
+        assert again.path.read_text() == "a\nb\n"
+
+
+def test_working_copy_of_a_local_file_is_the_file(tmp_path):
+    with WorkingCopy(tmp_path / "log.jsonl") as copy:
+        assert copy.path == tmp_path / "log.jsonl"
