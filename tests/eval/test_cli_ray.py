@@ -2,6 +2,13 @@
 
 from __future__ import annotations
 
+import json
+import os
+import signal
+import threading
+import time
+
+import pandas as pd
 import pytest
 
 from eval.cli import main
@@ -59,3 +66,76 @@ def test_simulate_identical_on_ray(ray_local, tmp_path) -> None:
     assert main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray", "--workers", "2"]) == 0
     local, ray = _files(tmp_path / "local"), _files(tmp_path / "ray")
     assert len(local) >= 5 and local == ray  # shards, case table and manifest, byte for byte
+
+
+def _parent(pid: int) -> int:
+    with open(f"/proc/{pid}/stat", "rb") as fh:
+        return int(fh.read().rsplit(b")", 1)[1].split()[1])
+
+
+def _descends_from_us(pid: int) -> bool:
+    try:
+        while pid > 1:
+            pid = _parent(pid)
+            if pid == os.getpid():
+                return True
+    except (OSError, ValueError, IndexError):
+        pass
+    return False
+
+
+def _workers_running_a_unit() -> list[int]:
+    """Pids of this test's Ray workers that are running a unit (Ray titles a worker
+    ``ray::<function>`` while it runs a task, ``ray::IDLE`` otherwise); workers of other Ray
+    instances on the machine are left alone."""
+    pids = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/cmdline", "rb") as fh:
+                title = fh.read()
+        except OSError:
+            continue
+        if title.startswith(b"ray::_call") and _descends_from_us(int(d)):
+            pids.append(int(d))
+    return pids
+
+
+@pytest.mark.hang_guard(180)
+def test_simulate_survives_a_killed_ray_worker(ray_local, tmp_path) -> None:
+    """SIGKILL a Ray worker while it simulates a shard: Ray runs the shard again, and the output
+    has every shard once, byte-identical to the local back end's."""
+    if not os.path.isdir("/proc/self"):
+        pytest.skip("finds Ray's worker processes through /proc (Linux)")
+    common = ["simulate", "--cases", "60", "--seed", "7", "--shard-size", "20", "--no-progress"]
+    assert main([*common, "--out", str(tmp_path / "local"), "--workers", "2"]) == 0
+    killed: list[int] = []
+    stop = threading.Event()
+
+    def kill_one_running_worker() -> None:
+        while not stop.is_set() and not killed:
+            for pid in _workers_running_a_unit():
+                os.kill(pid, signal.SIGKILL)
+                killed.append(pid)
+                break
+            time.sleep(0.005)
+
+    killer = threading.Thread(target=kill_one_running_worker, daemon=True)
+    killer.start()
+    try:
+        rc = main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray", "--workers", "2"])
+    finally:
+        stop.set()
+        killer.join()
+    assert killed, "no Ray worker was seen running a shard"
+    with pytest.raises(ProcessLookupError):
+        os.kill(killed[0], 0)  # it really died
+    assert rc == 0
+    local, ray = _files(tmp_path / "local"), _files(tmp_path / "ray")
+    assert len(local) >= 5 and local == ray
+    manifest = json.loads((tmp_path / "ray" / "_meta" / "manifest.json").read_text())
+    ids = [c for rec in manifest["shards"].values() for c in rec["case_ids"]]
+    table = pd.read_parquet(tmp_path / "ray" / "cases.parquet")
+    assert len(ids) == len(set(ids)) == 60 and table["case_id"].tolist() == ids
+    assert len(pd.read_parquet(tmp_path / "ray" / "tracks")["case_id"].unique()) == 60
