@@ -12,7 +12,7 @@ HELP = "end to end: data -> train -> evaluate -> table (default: embedded synthe
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``mergebench bench``."""
     p.add_argument("--data", default=None, help="directory of Parquet cases (default: synthetic)")
-    p.add_argument("--out", default="bench_out", help="output directory (default: bench_out)")
+    p.add_argument("--out", default="bench_out", help="output directory, a path or a URI (file://, s3://, ...; default: bench_out)")
     p.add_argument("--seed", type=int, default=0, help="seed of data, split, models, bootstrap")
     p.add_argument(
         "--predictors",

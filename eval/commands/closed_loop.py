@@ -27,7 +27,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     p.add_argument("--episodes", type=int, required=True, metavar="N", help="episodes per planner x predictor")
     p.add_argument("--out", required=True, metavar="DIR",
-                   help="output directory (must not hold a log, unless --resume)")
+                   help="output directory, a path or a URI (file://, s3://, gs://, ...); "
+                        "must not hold a log, unless --resume")
     p.add_argument("--resume", action="store_true",
                    help="continue the interrupted run whose log is in --out (same arguments): its "
                         "completed episodes are kept, the rest are run")

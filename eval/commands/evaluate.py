@@ -31,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="registered predictor names and/or saved model files",
     )  # fmt: skip
     p.add_argument("--data", required=True, metavar="DIR", help="directory (or file) of Parquet cases")
-    p.add_argument("--out", required=True, metavar="RESULTS", help="results JSON to write")
+    p.add_argument("--out", required=True, metavar="RESULTS", help="results JSON to write (a path or a URI: file://, s3://, gs://, ...)")
     p.add_argument("--train-data", default=None, metavar="DIR", help="cases to train names on")
     p.add_argument(
         "--test-fraction", type=float, default=0.0907,

@@ -19,8 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="number of cases to generate (exact)")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="run seed (default 0)")
     parser.add_argument("--out", required=True, metavar="DIR",
-                        help="output case directory (tracks/*.parquet, cases.parquet, _meta/); "
-                             "an interrupted run there is verified and continued")
+                        help="output case directory (tracks/*.parquet, cases.parquet, _meta/), "
+                             "a path or a URI (file://, s3://, gs://, ...); an interrupted run "
+                             "there is verified and continued")
     parser.add_argument("--ngsim-format", action="store_true",
                         help="write NGSIM original-format .txt files instead of Parquet cases")
     parser.add_argument("--noise", action="store_true",
