@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
+import os
 
 HELP = "merge statistics of a case set (accepted gaps, speeds, positions, states) vs a reference"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``mergebench stats``."""
-    parser.add_argument("data", metavar="DIR", help="directory (or file) of Parquet cases")
+    parser.add_argument("data", metavar="DIR",
+                        help="directory (or file) of Parquet cases, a path or a URI (file://, "
+                             "s3://, ...)")
     parser.add_argument("--out", default=None, metavar="STATS.json",
                         help="output JSON (default DIR/stats.json); the table (.md) and the plot "
                              "(.png) are written beside it")
@@ -29,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
 
     from merge_env.data import stats as st
     from merge_env.data.cases import read_cases
-    from merge_env.io import atomic_path, atomic_write_text
+    from merge_env.io import atomic_path, atomic_write_text, location
     from merge_env.road import RoadGeometry
 
     cases = read_cases(args.data)
@@ -37,17 +39,19 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"{args.data}: no cases")
     road = RoadGeometry.preset(args.road) if args.road else None
     ref = st.load_reference(args.reference) if args.reference else None
-    out = Path(args.out) if args.out else Path(args.data) / "stats.json"
+    out = location(args.out) if args.out else location(args.data) / "stats.json"
+    stem = os.path.splitext(out.name)[0]
+    md, png = out.parent / f"{stem}.md", out.parent / f"{stem}.png"
     doc = st.stats_document(cases, str(args.data), ref, road)
     table = st.comparison_table(doc["quantities"], doc.get("comparison"), ref)
     atomic_write_text(out, json.dumps(doc, indent=1, allow_nan=True) + "\n")
-    atomic_write_text(out.with_suffix(".md"), f"# merge statistics of {args.data}\n\n{table}")
+    atomic_write_text(md, f"# merge statistics of {args.data}\n\n{table}")
     if not args.no_plots:
         from eval.plots import plot_merge_stats
 
-        with atomic_path(out.with_suffix(".png"), suffix=".png") as tmp:
+        with atomic_path(png, suffix=".png") as tmp:
             plot_merge_stats({k: np.asarray(v) for k, v in doc["samples"].items()}, st.STAT_KEYS,
                              reference=ref, label=f"{len(cases)} cases", path=tmp)
     print(table)
-    print(f"wrote {out}, {out.with_suffix('.md')}" + ("" if args.no_plots else f", {out.with_suffix('.png')}"))
+    print(f"wrote {out}, {md}" + ("" if args.no_plots else f", {png}"))
     return 0

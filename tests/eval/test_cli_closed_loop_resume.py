@@ -3,11 +3,7 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pandas as pd
@@ -26,23 +22,14 @@ def n_episode_records(log: Path) -> int:
     return log.read_bytes().count(b'"record":"episode"') if log.exists() else 0
 
 
-def test_resume_after_sigkill_gives_the_uninterrupted_outputs(tmp_path, capsys):
+def test_resume_after_sigkill_gives_the_uninterrupted_outputs(tmp_path, capsys, kill_cli_when):
     ref, run = tmp_path / "ref", tmp_path / "run"
     assert main([*ARGS, "--out", str(ref)]) == 0
     capsys.readouterr()
 
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    p = subprocess.Popen([sys.executable, "-m", "eval.cli", *ARGS, "--out", str(run)], env=env,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
     log = run / "decisions.jsonl"
-    try:
-        deadline = time.monotonic() + 240
-        while n_episode_records(log) < 4 and p.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.01)
-        os.kill(p.pid, signal.SIGKILL)
-    finally:
-        p.wait()
-    assert p.returncode == -signal.SIGKILL
+    rc = kill_cli_when([*ARGS, "--out", str(run)], lambda: n_episode_records(log) >= 4)
+    assert rc == -signal.SIGKILL
     done = n_episode_records(log)
     assert 4 <= done < TOTAL, f"killed after {done} of {TOTAL} episodes"
     assert not (run / "summary.json").exists()

@@ -10,11 +10,7 @@ local-only: it has no local path, so every write, listing, read and resume goes 
 from __future__ import annotations
 
 import json
-import os
 import signal
-import subprocess
-import sys
-import time
 import uuid
 from pathlib import Path
 
@@ -99,24 +95,15 @@ def _shards_recorded(manifest: Path) -> int:
         return 0
 
 
-@pytest.mark.hang_guard(240)
-def test_simulate_killed_then_resumed_on_a_file_uri(tmp_path) -> None:
+@pytest.mark.hang_guard(300)
+def test_simulate_killed_then_resumed_on_a_file_uri(tmp_path, kill_cli_when) -> None:
     args = ["simulate", "--cases", "300", "--seed", "2", "--shard-size", "10", "--workers", "1",
             "--no-progress"]
     ref, run = tmp_path / "ref", tmp_path / "run"
     assert main([*args, "--out", str(ref)]) == 0
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    p = subprocess.Popen([sys.executable, "-m", "eval.cli", *args, "--out", run.as_uri()],
-                         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     manifest = run / "_meta" / "manifest.json"
-    try:
-        deadline = time.monotonic() + 200
-        while _shards_recorded(manifest) < 3 and p.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.01)
-        os.kill(p.pid, signal.SIGKILL)
-    finally:
-        p.wait()
-    assert p.returncode == -signal.SIGKILL
+    rc = kill_cli_when([*args, "--out", run.as_uri()], lambda: _shards_recorded(manifest) >= 3)
+    assert rc == -signal.SIGKILL
     done = _shards_recorded(manifest)
     assert 3 <= done < len(json.loads((ref / "_meta/manifest.json").read_text())["shards"])
     assert not (run / "cases.parquet").exists()
@@ -197,3 +184,15 @@ def test_unreachable_bucket_is_one_line_exit_2(monkeypatch, capsys) -> None:
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "Traceback" not in err
     assert "s3://mergebench-test/run: cannot create or reach this directory" in err
+
+
+def test_stats_of_a_case_directory_on_a_non_local_filesystem(plain_sim, tmp_path, memfs) -> None:
+    fs, root = memfs
+    for rel, data in _files(plain_sim).items():
+        fs.pipe_file(f"{root}/cases/{rel}", data)
+    assert main(["stats", str(plain_sim), "--out", str(tmp_path / "s.json"), "--no-plots"]) == 0
+    assert main(["stats", f"memory://{root}/cases", "--no-plots"]) == 0  # DIR/stats.json
+    plain = json.loads((tmp_path / "s.json").read_text())
+    mem = json.loads(fs.cat_file(f"{root}/cases/stats.json"))
+    assert mem["quantities"] == plain["quantities"] and mem["n_cases"] == 30
+    assert fs.exists(f"{root}/cases/stats.md")
