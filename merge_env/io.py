@@ -385,16 +385,23 @@ def atomic_write_json(path: str | os.PathLike[str] | Location, obj: Any,
 
 
 @contextlib.contextmanager
-def atomic_dir(path: str | os.PathLike[str]) -> Iterator[Path]:
+def atomic_dir(path: str | os.PathLike[str] | Location) -> Iterator[Path]:
     """Yield a temporary directory beside ``path``; on success it takes ``path``'s place.
 
     A directory already at ``path`` is replaced as a whole (renamed aside, the new one renamed
     in, the old one deleted), so ``path`` never holds a mix of the old and the new contents;
     the caller decides beforehand whether replacing it is allowed. On any exception the
-    temporary directory is removed and ``path`` is untouched. Local paths only (a directory
-    cannot be swapped atomically on an object store).
+    temporary directory is removed and ``path`` is untouched.
+
+    Raises:
+        ValueError: if ``path`` is not on the local filesystem (a ``file://`` URI is): a
+            directory cannot be swapped in whole on an object store.
     """
-    final = Path(path)
+    loc = location(path)
+    if loc.local is None:
+        raise ValueError(f"{path}: a directory is replaced as a whole by a rename, so it must be "
+                         "on the local filesystem (or a shared mount); write it there and copy it")
+    final = Path(path) if not is_uri(path) else loc.local
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
     try:

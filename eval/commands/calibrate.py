@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 from eval.commands.options import add_backend_arguments, backend_config
@@ -25,7 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="real cases whose stats are targets too (override --targets per key)")
     parser.add_argument("--trials", type=int, required=True, metavar="N",
                         help="trials in the study (a resumed study runs only the missing ones)")
-    parser.add_argument("--out", required=True, metavar="PRESET.json", help="calibrated preset file")
+    parser.add_argument("--out", required=True, metavar="PRESET.json",
+                        help="calibrated preset file, a path or a URI (file://, s3://, ...; a "
+                             "URI not on this machine needs --storage)")
     parser.add_argument("--storage", default=None, metavar="URL",
                         help="optuna storage (default sqlite:///PRESET.db beside --out)")
     parser.add_argument("--cases", type=int, default=300, metavar="K",
@@ -41,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Calibrate, write PRESET.json and PRESET.md (targets before / after), print the report."""
     from merge_env.data import stats as st
-    from merge_env.io import atomic_write_text
+    from merge_env.io import atomic_write_text, location, make_dir
     from merge_env.sim.calibration import calibrate, report_table
     from merge_env.sim.preset_files import save_preset
 
@@ -57,9 +60,14 @@ def run(args: argparse.Namespace) -> int:
         targets = {**targets, "source": f"{targets['source']} + stats of {args.data}".strip(" +"),
                    "quantities": {**targets["quantities"],
                                   **{k: v for k, v in real.items() if v["n"] > 0}}}
-    out = Path(args.out)
-    storage = args.storage or f"sqlite:///{out.with_suffix('.db')}"
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out = location(args.out)  # a path or a URI; optuna's SQLite study needs a local file
+    given = out.plain()
+    db = (given if isinstance(given, Path) else out.local)
+    if args.storage is None and db is None:
+        raise ValueError(f"--out {args.out}: not on the local filesystem, so the study cannot be "
+                         "beside it; give --storage (e.g. sqlite:///study.db or a database URL)")
+    storage = args.storage or f"sqlite:///{db.with_suffix('.db')}"  # type: ignore[union-attr]
+    make_dir(out.parent)
     from merge_env.sim.preset_files import load_preset
 
     base = load_preset(args.preset_file) if args.preset_file else args.preset
@@ -74,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         "params": res.params, "loss_before": res.loss_before, "loss_after": res.loss_after,
         "seconds_this_run": round(res.seconds, 1),
     }
-    save_preset(res.preset, out, calibration=provenance)
+    save_preset(res.preset, args.out, calibration=provenance)
     report = (
         f"# calibration of {args.preset_file or args.preset}\n\nTargets: {targets.get('source', '')}\n\n"
         f"{res.n_trials} trials ({args.cases} scenarios each, seed {args.seed}), study "
@@ -82,6 +90,6 @@ def run(args: argparse.Namespace) -> int:
         f"this run {res.seconds:.0f} s.\n\nParameters: "
         + ", ".join(f"`{k}` = {v:.4g}" for k, v in res.params.items()) + "\n\n" + table
     )
-    atomic_write_text(out.with_suffix(".md"), report)
+    atomic_write_text(out.parent / f"{os.path.splitext(out.name)[0]}.md", report)
     print(report)
     return 0

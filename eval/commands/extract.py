@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
 
     from merge_env.data.cases import META_DIR, TRACKS_DIR, write_case_dir
     from merge_env.data.extract import ExtractConfig, extract_cases, merge_summaries
-    from merge_env.io import atomic_dir, atomic_write_json
+    from merge_env.io import atomic_dir, atomic_write_json, is_uri, location
     from merge_env.road import RoadGeometry
 
     files = [Path(f) for f in args.files]
@@ -97,7 +97,10 @@ def run(args: argparse.Namespace) -> int:
                              f"(for example {f / '*.txt'})")
         if not f.is_file():
             raise FileNotFoundError(f"{f}: no such file")
-    out = Path(args.out)
+    out = location(args.out).local if is_uri(args.out) else Path(args.out)  # file:// is local
+    if out is None:
+        raise ValueError(f"--out {args.out}: extract replaces its case directory as a whole by a "
+                         "rename, so it must be on the local filesystem (or a shared mount)")
     check_out_dir(out)
     us101 = args.location == "us-101"
     road = RoadGeometry.us101() if us101 else RoadGeometry.i80()

@@ -196,3 +196,25 @@ def test_stats_of_a_case_directory_on_a_non_local_filesystem(plain_sim, tmp_path
     mem = json.loads(fs.cat_file(f"{root}/cases/stats.json"))
     assert mem["quantities"] == plain["quantities"] and mem["n_cases"] == 30
     assert fs.exists(f"{root}/cases/stats.md")
+
+
+def test_calibrate_writes_its_preset_to_a_uri(tmp_path, memfs, capsys) -> None:
+    fs, root = memfs
+    targets = tmp_path / "t.json"
+    targets.write_text(json.dumps({"source": "hand", "quantities": {"merger_speed": {"p50": 5.0}}}))
+    args = ["calibrate", "--preset", "i80_congested", "--targets", str(targets), "--trials", "2",
+            "--cases", "20", "--no-progress", "--out", f"memory://{root}/cal/p.json"]
+    assert main(args) == 2  # the SQLite study cannot live in memory://
+    assert "give --storage" in capsys.readouterr().err
+    assert main([*args, "--storage", f"sqlite:///{tmp_path / 'study.db'}"]) == 0
+    doc = json.loads(fs.cat_file(f"{root}/cal/p.json"))
+    assert doc["calibration"]["trials"] == 2 and doc["calibration"]["targets"] == "hand"
+    assert b"| merger_speed | p50 | 5 |" in fs.cat_file(f"{root}/cal/p.md")
+
+
+def test_extract_needs_a_local_out(tmp_path, capsys) -> None:
+    raw = tmp_path / "t.txt"
+    raw.write_text("")
+    assert main(["extract", str(raw), "--out", "memory://x/cases", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("must be on the local filesystem (or a shared mount)") and "\n" not in err

@@ -155,3 +155,12 @@ def test_working_copy_uploads_on_exit_and_when_due(store):
 def test_working_copy_of_a_local_file_is_the_file(tmp_path):
     with WorkingCopy(tmp_path / "log.jsonl") as copy:
         assert copy.path == tmp_path / "log.jsonl"
+
+
+def test_atomic_dir_needs_the_local_filesystem(tmp_path):
+    with atomic_dir((tmp_path / "d").as_uri()) as tmp:
+        (tmp / "a.txt").write_text("a")
+    assert [p.name for p in (tmp_path / "d").iterdir()] == ["a.txt"]
+    with pytest.raises(ValueError, match="must be on the local filesystem"), \
+            atomic_dir("memory://somewhere/d"):
+        pass
