@@ -63,7 +63,9 @@ def _files(root):
 def test_simulate_identical_on_ray(ray_local, tmp_path) -> None:
     common = ["simulate", "--cases", "30", "--seed", "5", "--shard-size", "10", "--no-progress"]
     assert main([*common, "--out", str(tmp_path / "local"), "--workers", "2"]) == 0
-    assert main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray", "--workers", "2"]) == 0
+    # the Ray tasks resolve the URI themselves (merge_env.io) to write their shards
+    assert main([*common, "--out", (tmp_path / "ray").as_uri(), "--backend", "ray",
+                 "--workers", "2"]) == 0
     local, ray = _files(tmp_path / "local"), _files(tmp_path / "ray")
     assert len(local) >= 5 and local == ray  # shards, case table and manifest, byte for byte
 

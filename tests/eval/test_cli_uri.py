@@ -161,7 +161,7 @@ def test_bench_writes_to_a_uri(plain_sim, tmp_path) -> None:
     names = {p.name for p in (tmp_path / "plain").iterdir()}
     assert {"results.json", "table.md", "report.html", "stats.json"} <= names
     assert names == {p.name for p in (tmp_path / "uri").iterdir()}  # no temporary file left
-    for name in ("results.json", "table.md", "stats.json"):
+    for name in names - {"timings.json"}:  # results, tables, plots, report.html
         assert (tmp_path / "uri" / name).read_bytes() == (tmp_path / "plain" / name).read_bytes()
 
 
