@@ -44,6 +44,7 @@ import contextlib
 import hashlib
 import json
 import os
+import posixpath
 import re
 import sys
 import time as _time
@@ -411,6 +412,12 @@ def _remove_strays(out: Location, ngsim_format: bool, keep: set[str]) -> None:
         rel = q.name if ngsim_format else f"{TRACKS_DIR}/{q.name}"
         if (name_re.fullmatch(q.name) and rel not in keep) or tmp_re.fullmatch(q.name):
             q.unlink()
+    # temporaries of the manifest, summary and case table left by a killed run
+    for where, names in ((out / META_DIR, (MANIFEST, SUMMARY)), (out, (CASE_TABLE,))):
+        pattern = "|".join(re.escape(posixpath.basename(n)) for n in names)
+        for q in where.glob(".*"):
+            if re.fullmatch(rf"\.(?:{pattern})\..+", q.name):
+                q.unlink()
 
 
 def _check_no_foreign_shards(out: Location) -> None:

@@ -80,12 +80,15 @@ def test_simulate_resume_on_a_non_local_filesystem(plain_sim, memfs, capsys) -> 
     fs.rm(f"{d}/cases.parquet")
     fs.pipe_file(f"{d}/tracks/cases-00001.parquet", b"garbage")
     fs.rm(f"{d}/tracks/cases-00002.parquet")
+    for stale in ("_meta/.manifest.json.1a2b.tmp", ".cases.parquet.3c4d.tmp",
+                  "tracks/.cases-00002.parquet.5e6f.tmp"):  # a killed run's temporaries
+        fs.pipe_file(f"{d}/{stale}", b"half")
     capsys.readouterr()
     assert main([*SIM, "--out", f"memory://{d}", "--workers", "1"]) == 0
     err = capsys.readouterr().err
     assert "shard 1 (tracks/cases-00001.parquet) damaged" in err
     assert "shard 2 (tracks/cases-00002.parquet) missing" in err
-    assert _mem_files(fs, d) == _files(plain_sim)
+    assert _mem_files(fs, d) == _files(plain_sim)  # the temporaries are gone too
 
 
 def _shards_recorded(manifest: Path) -> int:
@@ -108,7 +111,9 @@ def test_simulate_killed_then_resumed_on_a_file_uri(tmp_path, kill_cli_when) -> 
     assert 3 <= done < len(json.loads((ref / "_meta/manifest.json").read_text())["shards"])
     assert not (run / "cases.parquet").exists()
     assert main([*args, "--out", run.as_uri()]) == 0
-    assert _files(run) == _files(ref)
+    got, want = _files(run), _files(ref)
+    assert sorted(got) == sorted(want)
+    assert [k for k in want if got[k] != want[k]] == []
 
 
 def test_evaluate_reads_and_writes_uris(plain_sim, tmp_path, memfs) -> None:
