@@ -24,8 +24,9 @@ every filesystem.
   temporary file, then uploaded in one request (or one multipart upload) under its final
   name; the store makes an object visible only when its upload completes, so readers see the
   old object or the complete new one, and a killed writer leaves nothing. Ctrl-C during the
-  upload is held back until it has finished (an interrupted pyarrow stream would otherwise be
-  completed with what it holds).
+  upload is held back until it has finished; an upload that fails midway (the network) is
+  removed again, best effort, since closing a pyarrow stream completes it with what it holds:
+  readers then find no object rather than part of one.
 """
 
 from __future__ import annotations
@@ -309,13 +310,19 @@ def _sigint_held() -> Iterator[None]:
 
 def _copy_up(src: Path, dest: Location) -> None:
     """Copy the local file ``src`` to ``dest`` in one stream, closed only when complete."""
-    data = src.read_bytes()
-    with _sigint_held():
+    with _sigint_held(), open(src, "rb") as fh:
         stream = dest.fs.open_output_stream(dest.path)
         try:
-            stream.write(data)
-        finally:
-            stream.close()
+            shutil.copyfileobj(fh, stream, 1 << 22)
+        except BaseException:
+            # pyarrow's streams have no abort: closing (or dropping) one completes the upload
+            # with what it holds, so the object is removed again (best effort): none, not part
+            with contextlib.suppress(Exception):
+                stream.close()
+            with contextlib.suppress(Exception):
+                dest.unlink()
+            raise
+        stream.close()
 
 
 def _commit(tmp: Path, final: Location) -> None:

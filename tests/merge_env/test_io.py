@@ -72,10 +72,17 @@ class ObjectStoreFS(MemoryFileSystem):
     def mv(self, *args, **kwargs):
         raise AssertionError("object stores have no rename; atomic writes must not use one")
 
+    fail_writes = False
+
     def _open(self, path, mode="rb", **kwargs):
+        f = super()._open(path, mode, **kwargs)
         if "w" in mode:
             type(self).uploads.append(path)
-        return super()._open(path, mode, **kwargs)
+            if self.fail_writes:  # the network fails mid-upload; closing still commits (as S3)
+                def broken(data):
+                    raise OSError("connection reset")
+                f.write = broken
+        return f
 
 
 @pytest.fixture
@@ -99,6 +106,14 @@ def test_object_store_gets_one_upload_under_the_final_name(store):
         raise RuntimeError("boom")
     assert out.read_text() == '{\n  "x": 1\n}\n' and len(ObjectStoreFS.uploads) == 1
     assert [q.name for q in root.iterdir()] == ["results.json"]
+
+
+def test_object_store_upload_failing_midway_leaves_no_partial_object(store, monkeypatch):
+    root = store
+    monkeypatch.setattr(ObjectStoreFS, "fail_writes", True)
+    with pytest.raises(OSError, match="connection reset"):
+        atomic_write_text(root / "results.json", "x" * 100)
+    assert ObjectStoreFS.uploads and not (root / "results.json").exists()
 
 
 def test_renaming_filesystem_stages_then_moves(tmp_path):
