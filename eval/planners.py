@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from merge_env.config import Role
-from merge_env.plugins import constructor_params, entry_points, load_entry_point
+from merge_env.plugins import Registry, constructor_params
 from merge_env.prediction.prototypes import PlanKind, plan_order
 from merge_env.road import RoadGeometry
 
@@ -307,19 +307,13 @@ class WhatIfAnswer:
         return np.einsum("km,km->k", self.probs, (self.target_clearance < min_gap).astype(np.float64))
 
     @classmethod
-    def from_result(
-        cls,
-        result: Any,
-        front_clearance: ArrayLike | None = None,
-        target_clearance: ArrayLike | None = None,
-        traffic_clearance: ArrayLike | None = None,
-        ramp_margin: ArrayLike | None = None,
-    ) -> WhatIfAnswer:
+    def from_result(cls, result: Any, **clearances: ArrayLike | None) -> WhatIfAnswer:
         """From any object with ``probs``, ``criticality``, ``plan_names``, ``pattern_names``
-        (e.g. :class:`merge_env.prediction.whatif.WhatIfResult`)."""
+        (e.g. :class:`merge_env.prediction.whatif.WhatIfResult`); ``clearances``: any of the
+        attributes ``front_clearance``, ``target_clearance``, ``traffic_clearance``,
+        ``ramp_margin`` by name."""
         return cls(result.probs, result.criticality, tuple(result.plan_names),
-                   tuple(result.pattern_names), front_clearance, target_clearance, traffic_clearance,
-                   ramp_margin)
+                   tuple(result.pattern_names), **clearances)
 
     @classmethod
     def oracle(
@@ -328,10 +322,7 @@ class WhatIfAnswer:
         criticality: ArrayLike,
         plan_names: Sequence[str],
         pattern_names: Sequence[str],
-        front_clearance: ArrayLike | None = None,
-        target_clearance: ArrayLike | None = None,
-        traffic_clearance: ArrayLike | None = None,
-        ramp_margin: ArrayLike | None = None,
+        **clearances: ArrayLike | None,
     ) -> WhatIfAnswer:
         """The answer of an oracle: probability 1 on the realised pattern of each plan.
 
@@ -341,10 +332,8 @@ class WhatIfAnswer:
             criticality: ``(K, M)`` [1/s].
             plan_names: as the attribute.
             pattern_names: as the attribute.
-            front_clearance: as the attribute.
-            target_clearance: as the attribute.
-            traffic_clearance: as the attribute.
-            ramp_margin: as the attribute.
+            clearances: any of the attributes ``front_clearance``, ``target_clearance``,
+                ``traffic_clearance``, ``ramp_margin`` by name (as :meth:`from_result`).
         """
         g = np.asarray(truth, dtype=np.int64)
         m = len(pattern_names)
@@ -355,7 +344,7 @@ class WhatIfAnswer:
         probs = np.zeros((g.shape[0], m))
         probs[np.arange(g.shape[0]), g] = 1.0
         return cls(probs, np.asarray(criticality), tuple(plan_names), tuple(pattern_names),
-                   front_clearance, target_clearance, traffic_clearance, ramp_margin)
+                   **clearances)
 
     @property
     def n_plans(self) -> int:
@@ -730,41 +719,15 @@ ENTRY_POINT_GROUP = "mergebench.planners"
 
 PlannerFactory = Callable[..., Planner]
 
-_BUILTIN: dict[str, PlannerFactory] = {
+_REGISTRY: Registry[Planner] = Registry("planner", ENTRY_POINT_GROUP, {
     "gap": GapAcceptancePlanner,
     "risk": RiskPlanner,
     "yield_gate": YieldGatePlanner,
-}
-_REGISTERED: dict[str, PlannerFactory] = {}
+})
 
-
-def register(name: str, factory: PlannerFactory, *, overwrite: bool = False) -> None:
-    """Register a planner factory (usually a :class:`Planner` subclass) under ``name``.
-
-    Names registered here take precedence over entry points; built-in names cannot be taken.
-
-    Raises:
-        ValueError: empty name, name taken (unless ``overwrite``), or factory not callable.
-    """
-    if not isinstance(name, str) or not name.strip() or name != name.strip():
-        raise ValueError(f"register: planner name must be a non-empty string, got {name!r}")
-    if not callable(factory):
-        raise ValueError(f"register: factory for {name!r} must be callable")
-    if (name in _REGISTERED or name in _BUILTIN) and not overwrite:
-        raise ValueError(f"register: planner {name!r} is already registered")
-    _REGISTERED[name] = factory
-
-
-def unregister(name: str) -> None:
-    """Remove a name added by :func:`register` (built-ins and entry points stay)."""
-    if name not in _REGISTERED:
-        raise ValueError(f"unregister: {name!r} was not registered with register()")
-    del _REGISTERED[name]
-
-
-def available() -> list[str]:
-    """Every planner name: built-ins, registered ones and entry points (``mergebench.planners``), sorted."""
-    return sorted({*_BUILTIN, *_REGISTERED, *entry_points(ENTRY_POINT_GROUP)})
+register = _REGISTRY.register
+unregister = _REGISTRY.unregister
+available = _REGISTRY.available
 
 
 def _import_target(spec: str) -> Any:
@@ -817,15 +780,10 @@ def get_factory(spec: str) -> PlannerFactory:
     """
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"planner: expected a name or 'module:Class', got {spec!r}")
-    if spec in _REGISTERED:
-        factory = _REGISTERED[spec]
-    elif spec in _BUILTIN:
-        factory = _BUILTIN[spec]
-    elif spec in (eps := entry_points(ENTRY_POINT_GROUP)):
-        factory = load_entry_point(eps[spec], "planner")
-    elif ":" in spec:
+    factory = _REGISTRY.lookup(spec)
+    if factory is None and ":" in spec:
         factory = _import_target(spec)
-    else:
+    elif factory is None:
         raise ValueError(
             f"unknown planner {spec!r}; available: {', '.join(available())} (or 'module:Class')"
         )
