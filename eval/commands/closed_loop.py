@@ -27,7 +27,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     p.add_argument("--episodes", type=int, required=True, metavar="N", help="episodes per planner x predictor")
     p.add_argument("--out", required=True, metavar="DIR",
-                   help="output directory (must not hold a log, unless --resume)")
+                   help="output directory, a path or a URI (file://, s3://, gs://, ...); "
+                        "must not hold a log, unless --resume")
     p.add_argument("--resume", action="store_true",
                    help="continue the interrupted run whose log is in --out (same arguments): its "
                         "completed episodes are kept, the rest are run")
@@ -76,12 +77,11 @@ def _file_digest(path: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mergebench closed-loop``; returns the exit code."""
-    from pathlib import Path
-
     from eval import planners as planner_registry
     from eval.closed_loop import ORACLE, ClosedLoopConfig, run_closed_loop
     from eval.commands.train import is_model_file
     from eval.decision_log import format_summary
+    from merge_env.io import location
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     for name in args.planner:
         kw = {"threshold": args.threshold} if (name == "risk" and args.threshold is not None) else {}
         planners.append((name, planner_registry.make(name, **kw)))
-    log_path = Path(args.out) / "decisions.jsonl"
+    log_path = location(args.out) / "decisions.jsonl"
     if log_path.exists() and not args.resume:  # before any training
         raise FileExistsError(f"{log_path} exists; continue that run with --resume, or choose a new --out directory")
     # every predictor is checked before any is trained; a resumed run verifies the model files
