@@ -2,7 +2,7 @@
 
 :func:`run_benchmark` is what ``mergebench bench`` runs. With no data directory it makes the
 embedded default data set: synthetic I-80-like interactive merges from the simulator (the
-``i80_calibrated`` preset, fitted to NGSIM I-80 merge statistics) with a fixed
+``i80_congested`` preset, fitted to NGSIM I-80 merge statistics) with a fixed
 seed, as many cases as it takes to reach about 7,800 prediction samples (the paper's count), with
 prediction instants spaced ``sample_stride`` frames apart so that the samples come from many
 cases (about 1,300 instead of about 130 with every frame), split by case into 80 % training and
@@ -48,7 +48,7 @@ class BenchConfig:
 
     Attributes:
         seed: seed of data generation, the split, every predictor and the bootstrap.
-        preset: simulator preset of the default synthetic data (``i80_calibrated``: the preset
+        preset: simulator preset of the default synthetic data (``i80_congested``: the preset
             fitted to NGSIM I-80 merge statistics, docs/calibration.md).
         preset_file: a calibrated preset (``mergebench calibrate --out``) used instead of
             ``preset`` for the default data.
@@ -64,7 +64,7 @@ class BenchConfig:
     """
 
     seed: int = 0
-    preset: str = "i80_calibrated"
+    preset: str = "i80_congested"
     preset_file: str | None = None
     target_samples: int = 7810
     sample_stride: int = 10

@@ -13,8 +13,7 @@ HELP = "fit a simulator preset to merge-statistics targets (optuna TPE, resumabl
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``mergebench calibrate``."""
     parser.add_argument("--preset", default="i80_congested",
-                        choices=("i80_congested", "us101_moderate", "free_flow", "i80_calibrated",
-                                 "us101_calibrated"),
+                        choices=("i80_congested", "us101_moderate", "free_flow"),
                         help="base preset (default i80_congested)")
     parser.add_argument("--preset-file", default=None, metavar="BASE.json",
                         help="start from a preset file (e.g. an earlier calibration) instead of --preset")

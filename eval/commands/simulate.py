@@ -10,7 +10,7 @@ from merge_env.backends import default_workers
 
 HELP = "simulate interactive ramp merges into Parquet case shards (or NGSIM-format files)"
 
-PRESETS = ("i80_congested", "us101_moderate", "free_flow", "i80_calibrated", "us101_calibrated")
+PRESETS = ("i80_congested", "us101_moderate", "free_flow")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

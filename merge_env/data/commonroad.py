@@ -26,10 +26,12 @@ auxiliary lane into the main lane, every vehicle present from the first time ste
   accelerations the states' where given, else the gradient of the speed.
 * Each vehicle's lane per step is the lanelet containing its centre (0 when none).
 
-The road geometry handed to :func:`merge_env.data.extract.extract_cases` has ``gore`` /
-``ramp_end`` at the start / end of the auxiliary lanelet, ``ramp_start`` at the start of the
-on-ramp lanelet and the section ending at the end of the reference line; ramp lanes are the
-auxiliary and on-ramp lanes. Vehicles with fewer than ``min_frames`` steps are skipped and
+The road geometry handed to :func:`merge_env.data.extract.extract_cases` has ``gore`` at the
+start of the auxiliary lanelets, ``ramp_end`` at the end of the last full-width one and
+``taper_end`` at the end of the chain (downstream auxiliary lanelets that narrow are the taper;
+:func:`write_commonroad` writes the road's taper as one such lanelet), ``ramp_start`` at the
+start of the on-ramp lanelet and the section ending at the end of the reference line; ramp lanes
+are the auxiliary and on-ramp lanes. Vehicles with fewer than ``min_frames`` steps are skipped and
 counted as ``short_track``.
 
 **Time step**: ``timeStepSize`` is read from the header and must be a positive, finite number
@@ -291,6 +293,12 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
     r0 = min(span(r)[0] for r in ramp_chain)
     g0 = span(aux_chain[0])[0]
     g1 = max(span(a)[1] for a in aux_chain)
+    # a taper: the auxiliary chain's downstream lanelets that narrow below full width; the
+    # ramp lane ends (full width) where they begin
+    full = [float(np.min(np.hypot(*(np.asarray(a.left_vertices) - np.asarray(a.right_vertices)).T)))
+            >= _TAPER_FULL_SHARE * w for a in aux_chain]
+    n_full = len(full) - full[::-1].index(True) if any(full) else len(full)
+    ramp_end = max(span(a)[1] for a in aux_chain[:n_full])
     total = float(np.sum(np.hypot(*np.diff(ref, axis=0).T)))
     try:
         road = RoadGeometry(
@@ -300,7 +308,7 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
             section_length=max(total, g1),
             ramp_start=min(r0, g0),
             gore=g0,
-            ramp_end=g1,
+            ramp_end=ramp_end,
             taper_end=g1,
             name="commonroad",
         )
@@ -357,6 +365,10 @@ def _read_header(p: Path) -> tuple[str, float]:
 
 
 _MAX_STEP = 2**31 - 1
+_TAPER_END_WIDTH = 0.01
+"""Width of a written taper lanelet at its downstream end [m] (a lanelet needs some width)."""
+_TAPER_FULL_SHARE = 0.95
+"""An auxiliary lanelet narrower than this share of the lane width somewhere is a taper."""
 """Largest time step accepted (about 6.8 years at 0.1 s)."""
 
 
@@ -596,7 +608,8 @@ def write_commonroad(
     into lanelets at ``gore``, ``ramp_end`` and ``aux_segments - 1`` points between; the ramp
     lane becomes ``ramp_segments`` on-ramp lanelets from ``upstream`` to ``gore`` (no
     neighbours) followed by ``aux_segments`` auxiliary lanelets from ``gore`` to ``ramp_end``
-    right of the merge lane. Vehicles become
+    right of the merge lane and, where the road has a taper, one lanelet from ``ramp_end`` to
+    ``taper_end`` narrowing linearly to almost nothing (main lanes are split there too). Vehicles become
     dynamic obstacles (rectangles) whose centre is the front centre minus half the length, with
     obstacle ID ``vehicle_id + id_offset`` (CommonRoad IDs are shared with the lanelets, which
     are numbered from 1); time step = frame - first frame. The file is written atomically.
@@ -632,8 +645,10 @@ def write_commonroad(
     if aux_segments < 1 or ramp_segments < 1:
         raise ValueError("write_commonroad: aux_segments and ramp_segments must be >= 1")
     aux_cuts = np.linspace(road.gore, road.ramp_end, aux_segments + 1).tolist()
-    cuts = [upstream, *aux_cuts, road.section_length]
-    n_seg = len(cuts) - 1  # main-lane segments; segments 1..aux_segments lie beside the aux lane
+    # the taper (the ramp lane narrowing from ramp_end to taper_end) is one more lanelet
+    taper = road.ramp_end < road.taper_end < road.section_length
+    cuts = [upstream, *aux_cuts, *([road.taper_end] if taper else []), road.section_length]
+    n_seg = len(cuts) - 1  # main-lane segments; segments 1..aux_segments (+ taper) beside the aux lane
     ramp_cuts = np.linspace(upstream, road.gore, ramp_segments + 1).tolist()
     scenario = Scenario(dt=dt, scenario_id=ScenarioID(country_id="USA", map_name="Merge",
                                                       map_id=1))
@@ -647,10 +662,14 @@ def write_commonroad(
         return ids[(lane, seg)]
 
     def make(lane: int, seg: int, x0: float, x1: float, *, left: int | None, right: int | None,
-             pred: list[int], succ: list[int], kind: Any = LaneletType.MAIN_CARRIAGE_WAY) -> Any:
+             pred: list[int], succ: list[int], kind: Any = LaneletType.MAIN_CARRIAGE_WAY,
+             narrowing: bool = False) -> Any:
         xs = np.linspace(x0, x1, 6)
         yl = np.full_like(xs, -(lane - 1) * w)
-        yr = np.full_like(xs, -lane * w)
+        # a narrowing lanelet's right edge runs linearly to (almost) its left edge, as the ramp
+        # lane's in RoadGeometry.ramp_width
+        width = w * np.maximum(np.linspace(1.0, 0.0, 6), _TAPER_END_WIDTH / w) if narrowing else w
+        yr = yl - width
         return Lanelet(
             np.stack([xs, yl], 1), np.stack([xs, (yl + yr) / 2], 1), np.stack([xs, yr], 1),
             lid(lane, seg), predecessor=pred, successor=succ,
@@ -663,7 +682,7 @@ def write_commonroad(
     mains = list(range(1, road.merge_lane + 1)) if all_lanes else list(road.main_lanes)
     ramp = road.ramp_lane
     lls = []
-    aux_seg = range(1, aux_segments + 1)
+    aux_seg = range(1, aux_segments + 1 + int(taper))
     for seg in range(n_seg):
         for k in mains:
             left = lid(k - 1, seg) if k - 1 in mains else None
@@ -681,9 +700,10 @@ def write_commonroad(
                         kind=LaneletType.ACCESS_RAMP))
     for seg in aux_seg:
         pred = [lid(ramp, seg - 1)] if seg > 1 else [lid(ramp, -1)]
-        succ = [lid(ramp, seg + 1)] if seg < aux_segments else []
+        succ = [lid(ramp, seg + 1)] if seg < aux_seg[-1] else []
         lls.append(make(ramp, seg, cuts[seg], cuts[seg + 1], left=lid(road.merge_lane, seg),
-                        right=None, pred=pred, succ=succ, kind=LaneletType.ACCESS_RAMP))
+                        right=None, pred=pred, succ=succ, kind=LaneletType.ACCESS_RAMP,
+                        narrowing=seg > aux_segments))
     for ll in lls:
         scenario.lanelet_network.add_lanelet(ll)
     for t in tracks:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from importlib import resources
 from typing import Any
 
 import numpy as np
@@ -29,6 +30,7 @@ from numpy.typing import NDArray
 
 from merge_env.road import RoadGeometry
 from merge_env.sim.kernels import quintic
+from merge_env.sim.preset_files import load_preset
 from merge_env.sim.state import TargetDecision
 
 __all__ = [
@@ -355,28 +357,18 @@ class DriverPreset:
             raise ValueError("DriverPreset.stop_and_go: must lie in [0, 1)")
 
 
+def _shipped(name: str) -> DriverPreset:
+    """The calibrated preset ``name`` as ``mergebench calibrate`` wrote it (merge_env/sim/calibrations/)."""
+    return load_preset(resources.files("merge_env.sim").joinpath("calibrations", f"{name}.json"))
+
+
 PRESETS: dict[str, DriverPreset] = {
-    "i80_congested": DriverPreset(
-        # I-80 5:00-5:30 pm: downstream median speed 5.9 m/s (IQR 3.7-7.9); issue: 5-10 m/s.
-        # Ramp speed in lane 7 about 2.5-3.1 m/s -> host starts at 0.45-0.8 x traffic speed.
-        name="i80_congested",
-        road=RoadGeometry.i80(),
-        traffic_speed=(6.5, 1.3, 5.0, 10.0),
-        stop_and_go=0.2,
-        host=HostModel(),
-    ),
-    "us101_moderate": DriverPreset(
-        # US-101 7:50-8:05 am: 7.7-11.9 m/s at the merge, up to 18 m/s downstream; issue: 12-18.
-        # Critical gap medians lead 0.29 s, lag 0.45 s; ramp vehicles enter at 10-20 m/s.
-        name="us101_moderate",
-        road=RoadGeometry.us101(),
-        traffic_speed=(15.0, 1.5, 12.0, 18.0),
-        stop_and_go=0.1,
-        host=HostModel(crit_lead_median=0.29, crit_lag_median=0.45, speed_ratio=(0.7, 1.0),
-                       forced_time=2.5),
-        # modelling choice: bias tuned so both outcomes occur in similar shares (~44 % yield)
-        target=TargetModel(bias=0.5),
-    ),
+    # I-80 5:00-5:30 pm and US-101 7:50-8:05 am: the behaviour parameters are fitted by
+    # ``mergebench calibrate`` to NGSIM merge statistics (merge_env/data/references/ngsim_*.json);
+    # the fitted values and their provenance live once, in merge_env/sim/calibrations/<name>.json
+    # (docs/calibration.md). Inputs of the fit: docs/DESIGN.md section 4a.
+    "i80_congested": _shipped("i80_congested"),
+    "us101_moderate": _shipped("us101_moderate"),
     "free_flow": DriverPreset(
         # Free flow (inferred): ~29 m/s main-lane speed, ramp 15-28 m/s, Treiber's IDM defaults
         # with narrower spreads, critical gaps ~0.5-0.6 s (I-24 free-flow class), LC median 5 s.
@@ -393,45 +385,10 @@ PRESETS: dict[str, DriverPreset] = {
         # modelling choice: at motorway speeds time gaps are larger; bias tuned to ~47 % yield
         target=TargetModel(bias=1.4),
     ),
-    "i80_calibrated": DriverPreset(
-        # i80_congested recalibrated (issue 12). I-80 5:00-5:30 pm. Inputs (docs/DESIGN.md 4a): downstream median speed 5.9 m/s (IQR 3.7-7.9),
-        # ramp speed in lane 7 about 2.5-3.1 m/s, critical gap medians lead 0.24 s / lag 0.34 s.
-        # Behaviour parameters fitted by ``mergebench calibrate`` to the NGSIM I-80 merge figures
-        # (merge_env/data/references/ngsim_i80.json; the fit and its provenance:
-        # merge_env/sim/calibrations/i80_calibrated.json, docs/calibration.md): a squeezing host
-        # (seek_headway, seek_speed_gain) and a yielding follower with a short headway that both
-        # relax after the merge. The fit lowers the traffic speed to about 3.7 m/s (the mergers'
-        # speed, 3.6 m/s, is a target) and raises the critical gap medians above the inputs.
-        name="i80_calibrated",
-        road=RoadGeometry.i80(),
-        traffic_speed=(3.66, 0.732, 2.82, 5.63),
-        stop_and_go=0.2,
-        gap_factor=(1.37, 2.44),
-        host=HostModel(crit_lead_median=0.785, crit_lag_median=0.963, lc_median=6.6, min_space=1.4,
-                       speed_ratio=(0.396, 0.627), desired_ratio=(1.29, 1.72), seek_headway=0.297,
-                       seek_speed_gain=2.82),
-        target=TargetModel(bias=-1.83, yield_gap=3.67, yield_headway=0.383),
-    ),
-    "us101_calibrated": DriverPreset(
-        # us101_moderate recalibrated (issue 12). US-101 7:50-8:05 am. Inputs (docs/DESIGN.md 4a): 7.7-11.9 m/s at the merge, up to 18 m/s
-        # downstream; critical gap medians lead 0.29 s, lag 0.45 s; ramp entrants at 10-20 m/s.
-        # Behaviour parameters fitted by ``mergebench calibrate`` to the NGSIM US-101 merge
-        # figures (merge_env/data/references/ngsim_us101.json; merge_env/sim/calibrations/
-        # us101_calibrated.json, docs/calibration.md).
-        name="us101_calibrated",
-        road=RoadGeometry.us101(),
-        traffic_speed=(15.6, 1.56, 12.5, 18.7),
-        stop_and_go=0.1,
-        gap_factor=(0.803, 1.43),
-        host=HostModel(crit_lead_median=0.115, crit_lag_median=0.112, lc_median=4.01, min_space=1.7,
-                       speed_ratio=(0.932, 1.33), desired_ratio=(1.35, 1.8), seek_headway=0.194,
-                       seek_speed_gain=1.47, forced_time=2.5),
-        target=TargetModel(bias=-1.38, yield_gap=2.12, yield_headway=0.964),
-    ),
 }
-"""Registered presets, keyed by name (docs/DESIGN.md section 4a). ``i80_calibrated`` and
-``us101_calibrated`` are ``i80_congested`` and ``us101_moderate`` fitted to NGSIM merge
-statistics by ``mergebench calibrate`` (docs/calibration.md)."""
+"""Registered presets, keyed by name (docs/DESIGN.md section 4a). ``i80_congested`` and
+``us101_moderate`` are fitted to NGSIM merge statistics by ``mergebench calibrate``
+(docs/calibration.md) and read from the shipped calibration files; ``free_flow`` is set by hand."""
 
 
 def get_preset(name: str | DriverPreset) -> DriverPreset:

@@ -462,7 +462,7 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
             acc_pass = _idm(vt, gap_t, dv_t, v01, T1 * c[K_PHEAD], a1 * c[K_PGAIN], b1, s01, delta)
             acc_t = _mn(acc_pass, acc_t + 1.0)
         since = (t[b] - merge_step[b]) * dt if merge_step[b] >= 0 else 0.0
-        if is_yield and (not_merged or (xh - lh > xt and c[K_YHEAD] != 1.0)):
+        if is_yield and (not_merged or (xh - lh > xt and c[K_YHEAD] != 1.0 and xh - lh - xt <= gap_t)):
             T_y = T1 * _seek_headway_factor(c[K_YHEAD], since, c[K_RELAX])
             acc_y = _idm(vt, xh - lh - xt - c[K_YGAP], vt - vh, v01, T_y, a1, b1, s01, delta)
             if not_merged:
@@ -536,13 +536,20 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
             if not has_lag:
                 a_lag = 0.0
             minsp = c[K_MINSP]
+            safe = -(c[K_SDECF] if frc else c[K_SDEC])
+            lag_space = lag_gap + _mn(vh - v_lag, 0.0)
             accept = (
                 seeking
                 and (lead_gap >= _mx(crit_lead[b] * _mx(vh, 1.0), minsp) * f)
                 and (lag_gap >= _mx(crit_lag[b] * _mx(v_lag, 1.0), minsp) * f)
-                and (lag_gap + _mn(vh - v_lag, 0.0) >= minsp * f)
-                and (a_lag >= -(c[K_SDECF] if frc else c[K_SDEC]))
+                and (lag_space >= minsp * f)
+                and (a_lag >= safe)
+                and (a_idm >= safe)
             )
+            # simulator.driver_actions: a lane change whose space closes before the host is over
+            # the line is abandoned
+            abort = (mode == _CHANGING and yh >= c[K_MERGE_EDGE]
+                     and (lead_gap < minsp * f or lag_space < minsp * f))
             if seeking:
                 acc_h = _mn(_mn(a_free, a_end), a_aim)
             elif mode == _APPROACH:
@@ -555,7 +562,7 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
             dur = _mn(_mx(_mn(p_lc_dur[b] * (0.6 if frc else 1.0),
                               2.0 * _mx(d_end, 0.0) / _mx(vh, 1.0)), 2.0), 10.0)
             lcd = dur if start else lc_dur[b]
-            nmode = _CHANGING if accept else mode
+            nmode = _CHANGING if accept else (_SEEK if abort else mode)
             y_goal = c[K_MERGE_C]
             tau_next = (t_sec + dt - lct0) / lcd
             changing = nmode == _CHANGING

@@ -14,10 +14,12 @@ import json
 import os
 import typing
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from merge_env.io import atomic_write_text
-from merge_env.sim.drivers import DriverPreset
+
+if TYPE_CHECKING:
+    from merge_env.sim.drivers import DriverPreset
 
 __all__ = ["FORMAT", "load_preset", "preset_from_dict", "preset_to_dict", "save_preset"]
 
@@ -60,6 +62,10 @@ def preset_from_dict(data: dict[str, Any], where: str = "preset") -> DriverPrese
     Raises:
         ValueError: naming the field on unknown fields or invalid values.
     """
+    # imported here, not at module top: merge_env.sim.drivers reads its shipped calibrated presets
+    # with this module while it is being imported (the module-level import would be a cycle)
+    from merge_env.sim.drivers import DriverPreset
+
     return _build(DriverPreset, data, where)
 
 

@@ -724,8 +724,10 @@ def driver_actions(
     since = np.where(ds.merge_step >= 0, (sc.t - ds.merge_step) * dt, 0.0)
     yielding = is_yield & not_merged
     # a target that yielded with a shorter headway (``yield_headway`` < 1) keeps following the
-    # merged host's rear with it, relaxing back to its own (docs/DESIGN.md 4a)
-    relaxing = is_yield & ~not_merged & (xh - lh > xt) & (tm.yield_headway != 1.0)
+    # merged host's rear with it, relaxing back to its own (docs/DESIGN.md 4a), while the host
+    # is its nearest leader (not when the host merged in front of the target's own leader)
+    relaxing = (is_yield & ~not_merged & (xh - lh > xt) & (tm.yield_headway != 1.0)
+                & (xh - lh - xt <= gap[:, TARGET]))
     if yielding.any() or relaxing.any():
         T_y = T1 * seek_headway_factor(tm.yield_headway, since, hm.relax_time)
         acc_y = idm_accel(vt, xh - lh - xt - tm.yield_gap, vt - vh, v01, T_y, a1, b1, s01, d.delta)
@@ -796,13 +798,24 @@ def driver_actions(
         a_lag = idm_accel(v_lag, lag_gap, v_lag - vh, d.v0[ar, lg], d.T[ar, lg], d.a[ar, lg],
                           d.b[ar, lg], d.s0[ar, lg], d.delta)
         a_lag = np.where(has_lag, a_lag, 0.0)
+        safe = -np.where(forced, hm.safe_decel_forced, hm.safe_decel)
+        # space left to the chosen lead and, one second ahead, to the lag [m]
+        lead_space = lead_gap
+        lag_space = lag_gap + np.minimum(vh - v_lag, 0.0)
         accept = (
             seeking
             & (lead_gap >= np.maximum(d.crit_lead * np.maximum(vh, 1.0), hm.min_space) * f)
             & (lag_gap >= np.maximum(d.crit_lag * np.maximum(v_lag, 1.0), hm.min_space) * f)
-            & (lag_gap + np.minimum(vh - v_lag, 0.0) >= hm.min_space * f)
-            & (a_lag >= -np.where(forced, hm.safe_decel_forced, hm.safe_decel))
+            & (lag_space >= hm.min_space * f)
+            & (a_lag >= safe)
+            # and the host's own braking behind the lead it squeezes in front of stays bounded
+            & (a_idm >= safe)
         )
+        # a lane change whose space closes before the host's reference point is over the line
+        # is abandoned: back to seeking (the lag sped up, or the host had to stop behind its lead
+        # and a faster vehicle comes alongside)
+        abort = (mode == _CHANGING) & (yh >= road.merge_edge) & (
+            (lead_space < hm.min_space * f) | (lag_space < hm.min_space * f))
         acc_h = np.where(seeking, np.minimum(np.minimum(a_free, a_end), a_aim),
                          np.where(mode == _APPROACH, np.minimum(a_free, a_end), a_idm))
         # lateral: nudge while seeking, quintic lane change once accepted
@@ -814,7 +827,7 @@ def driver_actions(
         dur = _clip(np.minimum(d.lc_dur * np.where(forced, 0.6, 1.0),
                                  2.0 * np.maximum(d_end, 0.0) / np.maximum(vh, 1.0)), 2.0, 10.0)
         lc_dur = np.where(start, dur, ds.lc_dur)
-        new_mode = np.where(accept, _CHANGING, mode)
+        new_mode = np.where(accept, _CHANGING, np.where(abort, _SEEK, mode))
         y_goal = params.merge_center
         tau_next = (t_sec + dt - lc_t0) / lc_dur
         vy_lc = (lc_y0 + (y_goal - lc_y0) * lane_change_profile(tau_next) - yh) / dt

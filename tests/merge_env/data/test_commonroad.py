@@ -57,6 +57,8 @@ def test_handmade_scene_round_trip(tmp_path, outcome):
     assert (lane_map.merge_lane, lane_map.aux_lane, lane_map.ramp_lane) == (6, 7, 8)
     assert lane_map.road.gore == pytest.approx(117.8) and lane_map.road.ramp_end == pytest.approx(
         202.3)
+    # the taper lanelet (narrowing from ramp_end) reads back as the taper
+    assert lane_map.road.taper_end == pytest.approx(RoadGeometry.i80().taper_end)
     assert lane_map.lane_width == pytest.approx(3.66)
     host = next(t for t in tracks if t.vehicle_id == 101)
     # host centre starts on the on-ramp lanelet (just before the gore), runs into the

@@ -86,8 +86,8 @@ def test_seeded_runs_bit_identical():
     assert np.array_equal(run(), run())
 
 
-def test_replay_reproduces_log_within_1e6(case):
-    env = RampMergeParallelEnv()
+def _replay(case, **kw):
+    env = RampMergeParallelEnv(**kw)
     env.reset(seed=0, options={"case": case})
     tracks = [case.host, case.target, case.front, *case.others]
     err = 0.0
@@ -98,7 +98,18 @@ def test_replay_reproduces_log_within_1e6(case):
         err = max(err, float(np.abs(np.stack([sc.x[0], sc.y[0]], -1) - logged).max()))
         if term["host"] or trunc["host"]:
             break
+    return k, term, trunc, err
+
+
+def test_replay_reproduces_log_within_1e6(case):
+    # an episode long enough for the whole log: the replay ends (truncated) at its last frame
+    k, term, trunc, err = _replay(case, max_cycles=case.n_frames + 10)
     assert k == case.n_frames - 2 and trunc["host"] and not term["host"]
+    assert err < 1e-6
+    # the default episode (300 steps = 30 s) truncates a longer log at its limit
+    limit = 300
+    k, term, trunc, err = _replay(case)
+    assert k == min(case.n_frames - 2, limit - 1) and trunc["host"] and not term["host"]
     assert err < 1e-6
 
 

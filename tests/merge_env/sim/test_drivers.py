@@ -1,3 +1,6 @@
+import dataclasses
+import math
+
 import numpy as np
 import pytest
 
@@ -62,13 +65,14 @@ def test_hysteresis_rule():
 
 
 def test_presets_and_their_speed_ranges():
-    assert set(PRESETS) == {"i80_congested", "us101_moderate", "free_flow", "i80_calibrated",
-                            "us101_calibrated"}
+    assert set(PRESETS) == {"i80_congested", "us101_moderate", "free_flow"}
     lo = {k: p.traffic_speed[2] for k, p in PRESETS.items()}
     hi = {k: p.traffic_speed[3] for k, p in PRESETS.items()}
-    assert (lo["i80_congested"], hi["i80_congested"]) == (5.0, 10.0)
-    assert (lo["us101_moderate"], hi["us101_moderate"]) == (12.0, 18.0)
-    assert lo["free_flow"] > hi["us101_moderate"]
+    # the mergers ride with the traffic: each site's band holds the NGSIM mergers' speeds
+    # (I-80 median about 3.6 m/s; US-101: merge-area speeds 7.7-11.9, up to 18 m/s downstream)
+    assert lo["i80_congested"] < 3.6 < hi["i80_congested"] < 7.7
+    assert lo["us101_moderate"] < 14.0 < hi["us101_moderate"] <= 19.0
+    assert hi["i80_congested"] < lo["us101_moderate"] and hi["us101_moderate"] < lo["free_flow"]
     with pytest.raises(ValueError, match="unknown preset"):
         get_preset("nope")
 
@@ -79,10 +83,14 @@ def test_sampling_is_seeded_and_heterogeneous():
     b = sample_driver_params(p, np.random.default_rng(3), 4, 13, 2)
     assert np.array_equal(a.T, b.T) and np.array_equal(a.crit_lag, b.crit_lag)
     assert np.std(a.T) > 0.05
-    # log-normal critical gaps with the I-80 medians (0.24 s lead, 0.34 s lag)
-    big = sample_driver_params(p, np.random.default_rng(0), 20000, 1, 2)
+    # log-normal critical gaps with the preset's medians and log-sd (here the literature's I-80
+    # medians, 0.24 s lead and 0.34 s lag, log-sd 1.1: the quartiles lie at exp(+-0.674 * 1.1))
+    host = dataclasses.replace(p.host, crit_lead_median=0.24, crit_lag_median=0.34, crit_log_sd=1.1)
+    big = sample_driver_params(dataclasses.replace(p, host=host), np.random.default_rng(0), 20000, 1, 2)
     assert np.median(big.crit_lead) == pytest.approx(0.24, rel=0.05)
     assert np.median(big.crit_lag) == pytest.approx(0.34, rel=0.05)
+    q25, q75 = np.quantile(big.crit_lag, [0.25, 0.75])
+    assert (q25, q75) == pytest.approx((0.34 * math.exp(-0.674 * 1.1), 0.34 * math.exp(0.674 * 1.1)), rel=0.06)
 
 
 def test_invalid_model_config_raises():

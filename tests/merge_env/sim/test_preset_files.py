@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
+from importlib import resources
 
 import pytest
 
 from merge_env.sim.drivers import PRESETS
-from merge_env.sim.preset_files import load_preset, save_preset
+from merge_env.sim.preset_files import load_preset, preset_to_dict, save_preset
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
@@ -29,13 +30,19 @@ def test_invalid_value_names_file_and_field(tmp_path):
         load_preset(path)
 
 
-@pytest.mark.parametrize(("name", "base"), [("i80_calibrated", "i80_congested"),
-                                            ("us101_calibrated", "us101_moderate")])
-def test_shipped_calibration_files_are_the_calibrated_presets(name, base):
-    from importlib import resources
-
+@pytest.mark.parametrize("name", ["i80_congested", "us101_moderate"])
+def test_shipped_calibrations_are_the_registered_presets(name):
     path = resources.files("merge_env.sim").joinpath("calibrations", f"{name}.json")
     doc = json.loads(path.read_text())
-    assert load_preset(path) == PRESETS[name]
+    # the file is what save_preset writes for the registered preset (the numbers live only there)
+    assert doc["preset"] == preset_to_dict(PRESETS[name]) and PRESETS[name].name == name
     cal = doc["calibration"]
-    assert cal["base_preset"] == base and cal["trials"] >= 100 and cal["loss_after"] < cal["loss_before"]
+    assert cal["base_preset"] == name and cal["trials"] >= 100 and cal["loss_after"] < cal["loss_before"]
+    # every fitted parameter the provenance names is a parameter of the preset
+    host, target = PRESETS[name].host, PRESETS[name].target
+    for key in cal["params"]:
+        group, _, field = key.partition(".")
+        if field:
+            assert hasattr({"host": host, "target": target}[group], field), key
+        else:
+            assert hasattr(PRESETS[name], group), key

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from merge_env.config import Outcome
+from merge_env.sim.drivers import get_preset
 from merge_env.sim.simulator import (
     N_VEHICLES,
     branch,
@@ -51,8 +52,10 @@ def test_behaviour_variety(batch):
     assert any(c.meta["standoff"] for c in cases)
     assert any(c.meta["decision_changes"] > 0 for c in cases)
     assert any(c.meta["forced_merge"] for c in cases)
+    # the targets ride with the main-lane traffic: inside the preset's bottleneck speed band
+    _, _, lo, hi = get_preset("i80_congested").traffic_speed
     speeds = np.array([np.median(c.target.v) for c in cases])
-    assert 5.0 <= np.median(speeds) <= 10.0
+    assert lo <= np.median(speeds) <= hi
 
 
 def test_seeded_bit_identical_and_batch_independent(batch):
