@@ -9,7 +9,8 @@ Env card
 (:mod:`merge_env.sim.drivers`). ``dt`` = 0.1 s (one env step = one simulator step).
 
 **Modes** (``mode=``): ``"simulate"`` (default) draws initial conditions and drivers from the
-preset (``preset=``, default ``"i80_congested"``); ``reset(options={"case": case})`` (or
+preset (``preset=``, default ``"i80_congested"``: I-80 congestion fitted to NGSIM merge
+statistics, docs/calibration.md); ``reset(options={"case": case})`` (or
 ``mode="replay"`` with ``case=``) replays a :class:`merge_env.tracks.Case`: every vehicle follows
 its log; the controlled agents leave the log from reset; a logged vehicle hands over to its IDM
 driver model when its log would run into a deviating vehicle.
