@@ -278,11 +278,10 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
         cv = np.asarray(ll.center_vertices, dtype=np.float64)
         pts.append(cv[1:] if np.allclose(cv[0], pts[-1][-1]) else cv)
     ref = np.concatenate(pts)
-    widths = [
-        float(np.mean(np.hypot(*(np.asarray(ll.left_vertices) - np.asarray(ll.right_vertices)).T)))
-        for ll in chain
-    ]
-    w = float(np.mean(widths))
+    def widths(ll: Any) -> NDArray[np.float64]:  # lanelet width at each vertex [m]
+        return np.hypot(*(np.asarray(ll.left_vertices) - np.asarray(ll.right_vertices)).T)
+
+    w = float(np.mean([float(np.mean(widths(ll))) for ll in chain]))
 
     def span(ll: Any) -> tuple[float, float]:
         s, _ = _project(ref, np.asarray(ll.center_vertices, dtype=np.float64))
@@ -293,8 +292,7 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
     g1 = max(span(a)[1] for a in aux_chain)
     # a taper: the auxiliary chain's downstream lanelets that narrow below full width; the
     # ramp lane ends (full width) where they begin
-    full = [float(np.min(np.hypot(*(np.asarray(a.left_vertices) - np.asarray(a.right_vertices)).T)))
-            >= _TAPER_FULL_SHARE * w for a in aux_chain]
+    full = [float(np.min(widths(a))) >= _TAPER_FULL_SHARE * w for a in aux_chain]
     n_full = len(full) - full[::-1].index(True) if any(full) else len(full)
     ramp_end = max(span(a)[1] for a in aux_chain[:n_full])
     total = float(np.sum(np.hypot(*np.diff(ref, axis=0).T)))
