@@ -2,11 +2,11 @@
 
 :func:`run_benchmark` is what ``mergebench bench`` runs. With no data directory it makes the
 embedded default data set: synthetic I-80-like interactive merges from the simulator (the
-``i80_congested`` preset, fitted to NGSIM I-80 merge statistics) with a fixed
-seed, as many cases as it takes to reach about 7,800 prediction samples (the paper's count), with
-prediction instants spaced ``sample_stride`` frames apart so that the samples come from many
-cases (about 1,300 instead of about 130 with every frame), split by case into 80 % training and
-20 % test samples. Every predictor is trained on the training split and scored on the test split
+``i80_congested`` preset, fitted to NGSIM I-80 merge statistics) with a fixed seed, as many
+cases as it takes to reach about 7,800 prediction samples (the paper's count), with prediction
+instants spaced ``sample_stride`` frames apart so that the samples come from many cases (about
+560 instead of about 60 with every frame), split by case into 80 % training and 20 % test
+samples. Every predictor is trained on the training split and scored on the test split
 with the Brier score and the fatality-aware decomposition (G, C, D, B_c), with bootstrap
 confidence intervals over cases, and every pair of predictors is compared with a paired
 bootstrap by case (:func:`eval.bootstrap.paired_differences`).
