@@ -105,20 +105,22 @@ def test_pass_predictor_makes_yield_gate_conservative_exactly_when_target_would_
     """All mass on pass_strong: the gate always waits; whenever the target would have yielded to
     merge_ahead (branch truth), the decision is conservative, otherwise consistent."""
     cfg = ClosedLoopConfig(max_time=10.0)
-    res = run_episode(P.make("yield_gate"), _constant(3), seed=6, config=cfg)
-    assert res.n_decisions >= 5
-    n_cons = 0
-    for d in res.decisions:
-        if d["state"]["behind_gap"] > 0:  # the target has passed: merge behind it, either way
-            assert d["chosen_name"] == "merge_behind" and d["label"] == "consistent"
-            continue
-        assert d["chosen_name"] == "wait"
-        would_yield = d["branch_pattern"][AHEAD] in YIELDS and _clear(d)
-        assert d["label"] == ("conservative" if would_yield else "consistent")
-        n_cons += would_yield
-        assert set(DECISION_FIELDS) <= set(d)
-    assert n_cons >= 1  # the planted scene has yields (target behind the host early on)
-    assert n_cons < res.n_decisions  # and a later pass, so both branches of the rule are hit
+    n_cons = n_dec = 0
+    for seed in range(4):  # seeds 0-2: scenes with a yield (target behind the host early on)
+        res = run_episode(P.make("yield_gate"), _constant(3), seed=seed, config=cfg)
+        assert res.n_decisions >= 5
+        for d in res.decisions:
+            if d["state"]["behind_gap"] > 0:  # the target has passed: merge behind it, either way
+                assert d["chosen_name"] == "merge_behind" and d["label"] == "consistent"
+                continue
+            assert d["chosen_name"] == "wait"
+            would_yield = d["branch_pattern"][AHEAD] in YIELDS and _clear(d)
+            assert d["label"] == ("conservative" if would_yield else "consistent")
+            n_cons += would_yield
+            assert set(DECISION_FIELDS) <= set(d)
+        n_dec += res.n_decisions
+    assert n_cons >= 2  # yields ...
+    assert n_cons < n_dec  # ... and passes, so both branches of the rule are hit
 
 
 def test_yield_predictor_makes_gate_non_defensive_when_target_would_pass() -> None:
@@ -278,18 +280,23 @@ def test_collision_is_logged_on_the_decisions_that_led_to_it() -> None:
 def test_merge_plan_that_stays_out_of_the_lane_is_replanned_next_interval() -> None:
     """A merge plan whose lane change cannot start safely (its body never enters the merge lane:
     ``front_clearance`` null) is re-planned after one decision interval; a merge plan that
-    enters the lane is followed until the host has merged."""
+    enters the lane is followed to its end (one horizon) unless the host merges first."""
     cfg = ClosedLoopConfig(max_time=20.0)
-    # seed 5: a scene whose host tries several merge plans that stay out of the lane first
+    # seed 5: a congested scene whose host tries many merge plans that stay out of the lane, then
+    # plans that enter it but end before the slow host has merged
     res = run_episode(P.make("risk"), _constant(0), seed=5, config=cfg)
     ds = res.decisions
-    n_out = 0
+    n_out = n_in = 0
     for d, nxt in itertools.pairwise(ds):
         if d["chosen_name"] in ("merge_ahead", "merge_behind"):
-            assert d["front_clearance"][d["chosen"]] is None  # only the last one may enter
-            assert nxt["step"] - d["step"] == cfg.decision_steps
-            n_out += 1
-    assert n_out >= 5
+            if d["front_clearance"][d["chosen"]] is None:
+                assert nxt["step"] - d["step"] == cfg.decision_steps
+                n_out += 1
+            else:  # followed to its end: the host had not merged, so it plans again
+                assert nxt["step"] - d["step"] == cfg.time.horizon_steps
+                n_in += 1
+    assert n_out >= 5 and n_in >= 1
     last = ds[-1]
-    assert last["chosen_name"] in ("merge_ahead", "merge_behind")
-    assert last["front_clearance"][last["chosen"]] is not None and res.merged and not res.collision
+    assert last["chosen_name"] in ("merge_ahead", "merge_behind") and not res.collision
+    if last["front_clearance"][last["chosen"]] is not None and not res.merged:  # still followed
+        assert round(res.duration / cfg.time.dt) - last["step"] <= cfg.time.horizon_steps

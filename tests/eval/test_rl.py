@@ -106,7 +106,12 @@ def test_ppo_example_tiny_budget(tmp_path) -> None:
 
 def test_batched_vec_env_matches_single_envs(uniform) -> None:
     """The natively batched VecEnv gives the observations, rewards and episode ends of the
-    single wrapped envs with the same seeds, across automatic resets."""
+    single wrapped envs with the same seeds, across automatic resets.
+
+    The candidate plans come from one batched solve in the VecEnv and one solve per env here:
+    identical where the closed form solves a plan, within OSQP's tolerance (eps 1e-5, 1e-4 with
+    slack) where it falls back to OSQP (make_host_plans_batch), which the congested scenes with
+    a stopped host do; the states then agree to millimetres and the observations to 1e-3."""
     n = 3
     vec = make_vec_env(uniform, n_envs=n, max_time=8.0)
     vec.seed(5)
@@ -125,10 +130,10 @@ def test_batched_vec_env_matches_single_envs(uniform) -> None:
             assert bool(done_v[i]) == (term or trunc)
             assert rew_v[i] == pytest.approx(r, abs=1e-4)
             if term or trunc:
-                np.testing.assert_allclose(info_v[i]["terminal_observation"], o, atol=1e-5)
+                np.testing.assert_allclose(info_v[i]["terminal_observation"], o, atol=1e-3)
                 o, _ = e.reset()
                 ended += 1
-            np.testing.assert_allclose(obs_v[i], o, atol=1e-5)
+            np.testing.assert_allclose(obs_v[i], o, atol=1e-3)
     assert ended >= 3
 
 

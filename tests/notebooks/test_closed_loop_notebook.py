@@ -25,6 +25,6 @@ def test_closed_loop_notebook_executes(monkeypatch) -> None:
     )
     assert "decisions in 6 episodes" in outputs  # 2 predictors x 3 episodes
     counts = ast.literal_eval(re.search(r"\{'consistent'[^}]*\}", outputs).group(0))
-    # the planted episodes (45..47 of seed 0) hold decisions the timeline must mark
+    # the planted episodes (32..34 of seed 0) hold decisions the timeline must mark
     assert counts["conservative"] + counts["non_defensive"] >= 1
     assert "episode.gif" in outputs and "merged:" in outputs
