@@ -17,7 +17,7 @@ from merge_env.sim.simulator import (
     sim_step,
     simulate_cases,
 )
-from merge_env.sim.state import HOST, TARGET
+from merge_env.sim.state import HOST, TARGET, HostMode
 
 
 @pytest.fixture
@@ -90,6 +90,22 @@ def test_squeezing_host_identical(numpy_path):
         assert a.equals(b) and a.meta == b.meta
     plain, _ = simulate_cases(seeds, base)
     assert not all(a.equals(b) for a, b in zip(fast, plain))  # the parameters act
+
+
+@pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate"])
+def test_abandoned_lane_changes_identical(preset, numpy_path):
+    """Step by step through lane changes the host abandons (CHANGING -> SEEK): both paths."""
+    sim0, params, eps = sample_scenarios(range(60), preset, n_steps=200)
+    a, b = sim0, sim0
+    aborts = 0
+    for k in range(200):
+        prev = a.drivers.host_mode
+        a = sim_step(a, params, eps[:, k])
+        with numpy_path:
+            b = sim_step(b, params, eps[:, k])
+        _state_equal(a, b)
+        aborts += int(np.sum((prev == int(HostMode.CHANGING)) & (a.drivers.host_mode == int(HostMode.SEEK))))
+    assert aborts >= 1
 
 
 def test_sim_step_with_overrides_identical(numpy_path):

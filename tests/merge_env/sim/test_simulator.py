@@ -3,6 +3,7 @@ import pytest
 
 from merge_env.config import Outcome
 from merge_env.sim.drivers import get_preset
+from merge_env.sim.dynamics import collision_matrix
 from merge_env.sim.simulator import (
     N_VEHICLES,
     branch,
@@ -11,6 +12,7 @@ from merge_env.sim.simulator import (
     simulate_case,
     simulate_cases,
 )
+from merge_env.sim.state import HOST, HostMode
 
 
 @pytest.fixture(scope="module")
@@ -26,6 +28,32 @@ def test_outcome_proportions_and_rare_collisions(batch):
     assert len(cases) >= 0.9 * n
     yields = np.mean([c.outcome is Outcome.YIELD for c in cases])
     assert 0.25 <= yields <= 0.75
+
+
+@pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate"])
+def test_squeezing_merger_abandons_closing_lane_changes_and_does_not_collide(preset):
+    """The calibrated hosts squeeze into short gaps; a lane change whose space closes before the
+    host's reference point is over the line is abandoned (back to seeking), never later, and
+    the scenes end without collisions."""
+    n = 200
+    sim, params, eps = sample_scenarios(range(n), preset, n_steps=400)
+    edge = params.road.merge_edge
+    changing, seek = int(HostMode.CHANGING), int(HostMode.SEEK)
+    aborts, collided, done = 0, np.zeros(n, bool), np.zeros(n, bool)
+    for k in range(400):
+        prev = sim
+        sim = sim_step(sim, params, eps[:, k])
+        ab = (prev.drivers.host_mode == changing) & (sim.drivers.host_mode == seek) & ~done
+        assert (prev.scene.y[ab, HOST] >= edge).all()  # still on the ramp side of the line
+        aborts += int(ab.sum())
+        col = collision_matrix(sim.scene).any(axis=(1, 2)) & ~done
+        collided |= col
+        ms = sim.drivers.merge_step
+        done |= col | ((ms >= 0) & (sim.scene.t >= ms + 50))
+    assert aborts >= 1 and done.mean() > 0.9
+    assert collided.sum() < 0.01 * n
+    _, counts = simulate_cases(range(n), preset)
+    assert counts["collision"] < 0.01 * sum(counts.values())
 
 
 def test_case_structure(batch):
