@@ -6,18 +6,19 @@ import argparse
 import os
 from pathlib import Path
 
-from eval.commands.options import add_backend_arguments, backend_config
+from eval.commands.options import (
+    add_backend_arguments,
+    add_preset_arguments,
+    backend_config,
+    preset_of,
+)
 
 HELP = "fit a simulator preset to merge-statistics targets (optuna TPE, resumable SQLite study)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``mergebench calibrate``."""
-    parser.add_argument("--preset", default="i80_congested",
-                        choices=("i80_congested", "us101_moderate", "free_flow"),
-                        help="base preset (default i80_congested)")
-    parser.add_argument("--preset-file", default=None, metavar="BASE.json",
-                        help="start from a preset file (e.g. an earlier calibration) instead of --preset")
+    add_preset_arguments(parser, file_help="start from a preset file (e.g. an earlier calibration) instead of --preset")
     parser.add_argument("--targets", default=None, metavar="TARGETS.json",
                         help="target quantiles: a reference JSON, a stats.json or a shipped name "
                              "(ngsim_i80, ngsim_us101)")
@@ -67,9 +68,8 @@ def run(args: argparse.Namespace) -> int:
                          "beside it; give --storage (e.g. sqlite:///study.db or a database URL)")
     storage = args.storage or f"sqlite:///{db.with_suffix('.db')}"  # type: ignore[union-attr]
     make_dir(out.parent)
-    from merge_env.sim.preset_files import load_preset
 
-    base = load_preset(args.preset_file) if args.preset_file else args.preset
+    base = preset_of(args)
     backend = backend_config(args)
     batch = args.batch if args.batch is not None else backend.workers
     res = calibrate(base, targets, args.trials, storage=storage, n_cases=args.cases,

@@ -6,7 +6,12 @@ import argparse
 import time
 from typing import Any
 
-from eval.commands.options import add_backend_arguments, backend_config
+from eval.commands.options import (
+    add_backend_arguments,
+    add_preset_arguments,
+    backend_config,
+    preset_of,
+)
 
 HELP = (
     "closed-loop planner testing: planners act on what-if predictions; every decision is logged "
@@ -34,9 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "completed episodes are kept, the rest are run")
     p.add_argument("--mode", choices=("simulate", "replay"), default="simulate", help="default simulate")
     p.add_argument("--seed", type=int, default=0, help="seed of episodes and training (default 0)")
-    p.add_argument("--preset", default="i80_congested", help="simulator preset (default i80_congested)")
-    p.add_argument("--preset-file", default=None, metavar="PRESET.json",
-                   help="a calibrated preset (mergebench calibrate --out) instead of --preset")
+    add_preset_arguments(p, file_help="a calibrated preset (mergebench calibrate --out) instead of --preset")
     p.add_argument("--data", metavar="DIR", help="replay mode: Parquet cases to replay (default: simulated)")
     p.add_argument("--decision-interval", type=float, default=1.0, metavar="S",
                    help="seconds between decisions (default 1.0)")
@@ -85,11 +88,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    args.preset_obj = args.preset
-    if args.preset_file:
-        from merge_env.sim.preset_files import load_preset
-
-        args.preset_obj = load_preset(args.preset_file)
+    args.preset_obj = preset_of(args)
     cfg = ClosedLoopConfig(mode=args.mode, preset=args.preset_obj, decision_interval=args.decision_interval)
     planners = []
     for name in args.planner:

@@ -2,16 +2,19 @@
 
 :func:`add_backend_arguments` adds ``--backend``, ``--ray-address`` and ``--workers`` to the long
 commands (``simulate``, ``evaluate``, ``closed-loop``, ...); :func:`backend_config` turns them into
-a :class:`merge_env.backends.BackendConfig`.
+a :class:`merge_env.backends.BackendConfig`. :func:`add_preset_arguments` adds ``--preset`` and
+``--preset-file`` to the commands that simulate (``simulate``, ``calibrate``, ``closed-loop``);
+:func:`preset_of` turns them into a preset.
 """
 
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 from merge_env.backends import BackendConfig, BackendKind
 
-__all__ = ["add_backend_arguments", "backend_config"]
+__all__ = ["add_backend_arguments", "add_preset_arguments", "backend_config", "preset_of"]
 
 
 def add_backend_arguments(p: argparse.ArgumentParser, *, default_workers: int = 1) -> None:
@@ -51,3 +54,28 @@ def backend_config(args: argparse.Namespace) -> BackendConfig:
         if not sep or field not in _FLAGS:
             raise
         raise ValueError(f"{_FLAGS[field]}: {problem}") from None
+
+
+def add_preset_arguments(p: argparse.ArgumentParser, *, file_help: str) -> None:
+    """Add ``--preset NAME`` and ``--preset-file PRESET.json`` (the file wins where both are given).
+
+    The names are checked when the command runs (:func:`merge_env.sim.drivers.get_preset` names
+    the known ones), so ``--help`` does not import the simulator.
+    """
+    p.add_argument("--preset", default="i80_congested", metavar="NAME",
+                   help="simulator preset: i80_congested (default), us101_moderate or free_flow")
+    p.add_argument("--preset-file", default=None, metavar="PRESET.json", help=file_help)
+
+
+def preset_of(args: argparse.Namespace) -> Any:
+    """The preset that ``--preset`` / ``--preset-file`` name: the loaded
+    :class:`~merge_env.sim.drivers.DriverPreset` of a file, else the checked preset name (a bad
+    name or file raises ``ValueError``)."""
+    # imported here: the simulator (numba) loads only for commands that run, not for --help
+    from merge_env.sim.drivers import get_preset
+    from merge_env.sim.preset_files import load_preset
+
+    if args.preset_file:
+        return load_preset(args.preset_file)
+    get_preset(args.preset)  # an unknown name fails here, naming the known ones
+    return args.preset

@@ -5,12 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 
-from eval.commands.options import add_backend_arguments, backend_config
+from eval.commands.options import (
+    add_backend_arguments,
+    add_preset_arguments,
+    backend_config,
+    preset_of,
+)
 from merge_env.backends import default_workers
 
 HELP = "simulate interactive ramp merges into Parquet case shards (or NGSIM-format files)"
-
-PRESETS = ("i80_congested", "us101_moderate", "free_flow")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,10 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write NGSIM original-format .txt files instead of Parquet cases")
     parser.add_argument("--noise", action="store_true",
                         help="with --ngsim-format: add NGSIM-like measurement noise")
-    parser.add_argument("--preset", default="i80_congested", choices=PRESETS,
-                        help="traffic / driver preset (default i80_congested)")
-    parser.add_argument("--preset-file", default=None, metavar="PRESET.json",
-                        help="a calibrated preset (mergebench calibrate --out) instead of --preset")
+    add_preset_arguments(parser, file_help="a calibrated preset (mergebench calibrate --out) instead of --preset")
     parser.add_argument("--shard-size", type=int, default=None, metavar="K",
                         help="simulation attempts per shard (default: 250, fewer for small runs)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -39,7 +39,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Generate, print the JSON summary (also written to DIR/_meta/summary.json); exit code 0."""
     from merge_env.data import synthetic
-    from merge_env.sim.preset_files import load_preset
 
     noise = None
     if args.noise:
@@ -54,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         args.out,
         ngsim_format=args.ngsim_format,
         noise=noise,
-        preset=load_preset(args.preset_file) if args.preset_file else args.preset,
+        preset=preset_of(args),
         workers=args.workers,
         shard_size=args.shard_size,
         progress=not args.no_progress,
