@@ -44,13 +44,13 @@ ENV_ID = GYM_ENV_ID
 
 
 class RampMergeEnv(EnvExtras, gymnasium.Env):
-    """Single-agent (host) Gymnasium env; see the module docstring.
+    """Single-agent (host) Gymnasium env; see the module docstring. Every argument is keyword-only.
 
-    Args (keyword only):
-        config, **options: the :class:`merge_env.envs.parallel_env.EnvConfig` fields shared with
-            the PettingZoo env (``mode``, ``preset``, ``road``, ``time``, ``render_mode``,
-            ``meta_actions``, ``case``, ``dyn``, ``end_on_merge``, ``reward_weights``), one by one
-            or whole.
+    Args:
+        config: the :class:`merge_env.envs.parallel_env.EnvConfig` fields shared with the
+            PettingZoo env (``mode``, ``preset``, ``road``, ``time``, ``render_mode``,
+            ``meta_actions``, ``case``, ``dyn``, ``end_on_merge``, ``reward_weights``), whole.
+        options: the same fields one by one, as keywords (they override ``config``'s).
         max_steps: episode length in steps (truncation; default 300 = 30 s).
         target: how a replayed case drives the target: ``"log"`` (default) or ``"model"``.
     """
