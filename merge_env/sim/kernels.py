@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 
 __all__ = [
     "EVENTS",
+    "LEADER_SEARCH",
     "N_CONST",
     "N_REWARD_WEIGHTS",
     "REWARD_TERMS",
@@ -78,7 +79,12 @@ LANE_PARAMS = ("vl_x0", "lane_speed", "cos_phase0")
 """Rows of ``pl (n, B, L)`` float64: per-main-lane parameters (``cos_phase0`` is derived by
 :class:`SimParams` from ``wave_phase``)."""
 INDEX_PARAMS = ("leader0", "lane_idx")
-"""Rows of ``pi (n, B, V)`` int64: fixed leader slot (-1: virtual leader) and clipped lane index."""
+"""Rows of ``pi (n, B, V)`` int64: fixed leader slot (-1: virtual leader, :data:`LEADER_SEARCH`:
+the nearest vehicle ahead in the follower's lane, searched every step) and clipped lane index."""
+LEADER_SEARCH = -3
+"""``leader0`` entry of a vehicle without a fixed leader (any lane layout, e.g. a replayed log):
+its leader is the nearest present vehicle ahead whose body reaches into its lane, or the lane's
+virtual leader if nearer (:func:`_nearest_leader`)."""
 KIN_FIELDS = ("x", "y", "v", "a", "vy")
 """Rows of ``kin (5, B, V)`` float64 (:class:`merge_env.sim.state.SceneState`)."""
 STATE_FLOAT = ("lc_t0", "lc_y0", "lc_dur", "noise")
@@ -266,6 +272,41 @@ def _idm_row(v, gap, dv, v0, T, a, scale, s0, delta, out):
             out[i] = _idm_scaled(v[i], gap[i], dv[i], v0[i], T[i], a[i], scale[i], s0[i], delta)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _nearest_leader(b, i, x, y, v, length, width, present, over, lanes, vlx, vlv, c):
+    """Leader gap [m] and speed [m/s] of follower ``i`` of scenario ``b`` without a fixed leader:
+    the nearest present vehicle ahead whose body reaches into the follower's lane (band
+    ``floor(y / w) + 1`` less ``intrude`` at each side; a host with ``over`` counts in the merge
+    lane), else vehicle 0's speed at an infinite gap; the lane's virtual leader (``vlx, vlv``)
+    where nearer."""
+    w, intrude = c[K_W], c[K_INTRUDE]
+    xi = x[b, i]
+    fl = math.floor(y[b, i] / w) + 1.0
+    lo = (fl - 1.0) * w + intrude
+    hi = fl * w - intrude
+    in_merge = fl == c[K_MERGE]
+    best = np.inf
+    jb = 0
+    for j in range(x.shape[1]):
+        if j == i or not present[b, j] or not x[b, j] > xi:
+            continue
+        hw = 0.5 * width[b, j]
+        occ = (y[b, j] + hw) > lo and (y[b, j] - hw) < hi
+        if j == 0 and over and in_merge:
+            occ = True
+        if occ:
+            g = (x[b, j] - length[b, j]) - xi
+            if g < best:
+                best, jb = g, j
+    gap, vl = best, v[b, jb]
+    li = fl - lanes[0]
+    if li >= 0.0 and li < lanes.shape[0]:
+        g_vl = vlx[int(li)] - xi
+        if g_vl < gap:
+            gap, vl = g_vl, vlv[int(li)]
+    return gap, vl
+
+
 @njit(cache=True, error_model="numpy")
 def _ramp_width(x: float, c: NDArray[np.float64]) -> float:
     """:meth:`merge_env.road.RoadGeometry.ramp_width` for a scalar [m]."""
@@ -416,8 +457,9 @@ _NO_SKIP = np.zeros(0, np.bool_)
 
 @njit(cache=True, error_model="numpy")
 def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes, pl, om, cph,
-              sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin, host_ext_all, c, acc,
-              cmd_vy, occ, vlx, vlv, t_n, kin_n, dflt_n, dint_n, dsmall_n, forced_n):
+              sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin, noise_a, use_noise,
+              host_ext_all, c, acc, cmd_vy, occ, vlx, vlv, t_n, kin_n, dflt_n, dint_n, dsmall_n,
+              forced_n):
     """Scenarios ``lo <= b < hi`` of :func:`sim_step_kernel`, except those with ``skip[b]`` (an
     empty ``skip``: none): reads rows ``b`` of the inputs, writes rows ``b`` of the outputs
     ``t_n ... forced_n`` (scratch ``acc, cmd_vy (V,)``, ``occ, vlx, vlv (L,)``); returns whether
@@ -459,7 +501,8 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
         hwh = 0.5 * width[b, 0]
         for k in range(L):
             occ[k] = ((yh + hwh) > (lanes[k] - 1.0) * w + intrude) and ((yh - hwh) < lanes[k] * w - intrude)
-        if mode >= _CHANGING and yh - hwh < c[K_MERGE_EDGE]:  # signalling and over the line
+        over = mode >= _CHANGING and yh - hwh < c[K_MERGE_EDGE]  # signalling and over the line
+        if over:
             occ[L - 1] = True
         gap_t = inf
         dv_t = 0.0
@@ -468,6 +511,11 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
             li = vl_idx[b, i]
             ld = leader0[b, i]
             xi = x[b, i]
+            if ld == LEADER_SEARCH:
+                g, vl = _nearest_leader(b, i, x, y, v, length, width, present, over, lanes, vlx, vlv, c)
+                gaps[i] = g
+                dvs[i] = v[b, i] - vl
+                continue
             if ld < 0:
                 g = vlx[li] - xi
                 vl = vlv[li]
@@ -660,6 +708,8 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
                 ca, cv = act[b, i, 0], act[b, i, 1]
             if not (math.isfinite(ca) and math.isfinite(cv)):
                 bad = True
+            if use_noise:  # actuation noise (drawn by the caller: dynamics.step's draw)
+                ca = ca + noise_a[b, i]
             ai, vyi, vi, xi = a[b, i], vy[b, i], v[b, i], x[b, i]
             an = _mn(_mx(ca, ai - dj), ai + dj)
             an = _mn(_mx(an, amin), amax)
@@ -708,7 +758,7 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
 @njit(cache=True, error_model="numpy")
 def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes,
                     pl, om, cph, sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin,
-                    host_ext_all, c):
+                    noise_a, use_noise, host_ext_all, c):
     """One step of every scenario (see :func:`merge_env.sim.simulator.sim_step`).
 
     Args (``B`` scenarios, ``V`` vehicles, ``L`` main lanes):
@@ -728,7 +778,9 @@ def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, 
             (numpy's, so that the virtual leaders match the numpy path). eps: ``(B,)`` innovations. act_mask: ``(B, V)`` bool, act:
             ``(B, V, 2)`` overriding actions (used if ``use_act``). kin_mask: ``(B, V)`` bool,
             kin_over: ``(B, V, 5)`` kinematics ``x, y, v, a, vy`` imposed after the step (used if
-            ``use_kin``). host_ext_all: every host is externally driven (skip the host model).
+            ``use_kin``). noise_a: ``(B, V)`` actuation noise [m/s^2] added to the applied
+            accelerations (used if ``use_noise``). host_ext_all: every host is externally
+            driven (skip the host model).
             c: packed constants (:func:`pack_constants`).
 
     Returns:
@@ -750,7 +802,7 @@ def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, 
     vlv = np.empty(L)
     bad = _step_rows(B - B, B, np.zeros(0, np.bool_), t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes,
                      pl, om, cph, sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin,
-                     host_ext_all, c, acc, cmd_vy, occ, vlx, vlv, t_n, kin_n, dflt_n, dint_n,
+                     noise_a, use_noise, host_ext_all, c, acc, cmd_vy, occ, vlx, vlv, t_n, kin_n, dflt_n, dint_n,
                      dsmall_n, forced_n)
     return t_n, kin_n, dflt_n, dint_n, dsmall_n, forced_n, bad
 
@@ -1118,7 +1170,8 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
         lo = ch * chunk
         bad[ch] = _step_rows(lo, min(B, lo + chunk), need, ro_t, kin, ro_len, ro_wid, ro_pres,
                              dflt, dint, dsm, forced, pf, pb, pi, lanes, pl, om, cph, sph, eps, mask,
-                             full, yes, np.zeros((1, 1), np.bool_), np.zeros((1, 1, 5)), not yes, yes,
+                             full, yes, np.zeros((1, 1), np.bool_), np.zeros((1, 1, 5)), not yes,
+                             np.zeros((1, 1)), not yes, yes,
                              c, np.empty(V), np.empty(V),
                              np.empty(L, np.bool_), np.empty(L), np.empty(L), t_n, kin_n, dflt_n,
                              dint_n, dsm_n, forced_n)

@@ -1,7 +1,10 @@
 """The fused numba kernels agree bit for bit with the numpy reference path."""
 
+import importlib.util
 import math
-from dataclasses import fields
+import sys
+from dataclasses import fields, replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,18 +24,39 @@ from merge_env.sim.simulator import (
 from merge_env.sim.state import HOST, TARGET, HostMode, SceneState
 
 
+def _load_reference():
+    """The numpy oracle ``reference.py`` beside this file (tests are not a package)."""
+    spec = importlib.util.spec_from_file_location("merge_sim_reference", Path(__file__).with_name("reference.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+reference = _load_reference()
+
+
 @pytest.fixture
 def numpy_path(monkeypatch):
-    """Context: force the numpy reference path inside the test."""
+    """Context: inside it, every step takes the numpy oracle (:func:`reference.sim_step`, in
+    every module that imported ``sim_step``) and the environments' numpy outputs."""
 
     class _Ctx:
         def __enter__(self):
+            self.patched = [m for m in list(sys.modules.values())
+                            if getattr(m, "sim_step", None) is sim_mod.sim_step]
+            for m in self.patched:
+                m.sim_step = reference.sim_step
             monkeypatch.setattr(sim_mod, "_KERNELS", False)
 
         def __exit__(self, *exc):
+            for m in self.patched:
+                m.sim_step = _KERNEL_STEP
             monkeypatch.setattr(sim_mod, "_KERNELS", None)
 
     return _Ctx()
+
+
+_KERNEL_STEP = sim_mod.sim_step
 
 
 def _same(a, b, path=""):
@@ -74,8 +98,6 @@ def test_simulate_cases_identical(preset, numpy_path):
 
 def test_squeezing_host_identical(numpy_path):
     """A host with the squeeze / relaxation parameters away from their neutral defaults."""
-    from dataclasses import replace
-
     from merge_env.sim.drivers import get_preset
 
     base = get_preset("i80_congested")
@@ -152,6 +174,109 @@ def test_sim_step_with_kinematic_overrides_identical(numpy_path):
             with numpy_path:
                 b = sim_step(b, params, eps[:, k], ov)
             _state_equal(a, b)
+
+
+@pytest.mark.parametrize("preset", ["i80_congested", "free_flow"])
+def test_searched_leaders_identical(preset, numpy_path):
+    """Scenes without fixed leaders (``leader0`` None: the nearest leader searched every step, as
+    in a replayed log or a one-lane road), model-driven and with the host driven from outside."""
+    sim0, params, eps = sample_scenarios(range(40), preset, n_steps=220)
+    params = replace(params, leader0=None)
+    B, V = sim0.scene.x.shape
+    rng = np.random.default_rng(5)
+    for ext in (False, True):
+        mask = np.zeros((B, V), bool)
+        mask[1:, HOST] = ext
+        a = b = sim0
+        changed = 0
+        for k in range(220):
+            act = np.stack([rng.uniform(-4, 3, (B, V)), rng.uniform(-1.5, 1.0, (B, V))], -1)
+            ov = Override(act_mask=mask, actions=act) if ext else None
+            a = sim_step(a, params, eps[:, k], ov)
+            with numpy_path:
+                b = sim_step(b, params, eps[:, k], ov)
+            _state_equal(a, b)
+            changed += int(np.sum(a.drivers.host_mode == int(HostMode.MERGED)))
+        assert changed > 0  # hosts do merge, so the merge-lane leader search is exercised
+
+
+def test_searched_leaders_follow_the_nearest_vehicle_ahead():
+    """A known answer of the leader search: a follower brakes behind a slow car 15 m ahead in its
+    lane, not for one in the next lane, and drives freely with nobody ahead."""
+    sim0, params, eps = sample_scenarios([0], n_steps=1)
+    params = replace(params, leader0=None, vl_x0=np.full_like(params.vl_x0, 1e6))
+    road = params.road
+    V = sim0.scene.x.shape[1]
+    x = np.full((1, V), -500.0) - np.arange(V) * 30.0
+    y = np.full((1, V), road.lane_center(road.main_lanes[0]))
+    v = np.full((1, V), 20.0)
+    x[0, 2], x[0, 3], v[0, 3] = 100.0, 115.0 + 4.5, 5.0  # slot 3: 15 m ahead of slot 2, slow
+    x[0, 4], y[0, 4], v[0, 4] = 300.0, road.lane_center(road.main_lanes[-1]), 20.0
+    x[0, 5], y[0, 5], v[0, 5] = 305.0, road.lane_center(road.main_lanes[0]), 1.0  # other lane
+    x[0, 0], y[0, 0] = -2000.0, road.lane_center(road.ramp_lane)
+    scene = SceneState.create(x=x, y=y, v=v, length=4.5, width=1.8)
+    nxt = sim_step(replace(sim0, scene=scene), params, eps[:, 0]).scene
+    assert nxt.a[0, 2] < -1.0  # brakes for its slow leader
+    assert nxt.a[0, 4] > 0.0  # free road ahead in its own lane
+
+
+def test_accel_noise_identical(numpy_path):
+    """Actuation noise: the step draws it from ``rng`` as dynamics.step does (same values)."""
+    sim0, params, eps = sample_scenarios(range(10), n_steps=60)
+    params = replace(params, dyn=replace(params.dyn, accel_noise=0.4))
+    ra, rb = np.random.default_rng(9), np.random.default_rng(9)
+    a = b = sim0
+    for k in range(60):
+        a = sim_step(a, params, eps[:, k], rng=ra)
+        with numpy_path:
+            b = sim_step(b, params, eps[:, k], rng=rb)
+        _state_equal(a, b)
+    quiet = sim0
+    for k in range(60):
+        quiet = sim_step(quiet, replace(params, dyn=replace(params.dyn, accel_noise=0.0)), eps[:, k])
+    assert not np.array_equal(quiet.scene.x, a.scene.x)  # the noise acts
+    with pytest.raises(ValueError, match="rng"):
+        sim_step(sim0, params, eps[:, 0])
+
+
+def test_presence_override_without_kinematics_identical(numpy_path):
+    """A presence override alone sets the presence after the step (both paths)."""
+    sim0, params, eps = sample_scenarios(range(6), n_steps=40)
+    B, V = sim0.scene.x.shape
+    a = b = sim0
+    for k in range(40):
+        pres = np.ones((B, V), bool)
+        pres[:, 5 + k % 4] = False
+        ov = Override(present=pres)
+        a = sim_step(a, params, eps[:, k], ov)
+        with numpy_path:
+            b = sim_step(b, params, eps[:, k], ov)
+        _state_equal(a, b)
+        assert np.array_equal(a.scene.present, pres)
+
+
+def _run_replay(case):
+    rng = np.random.default_rng(2)
+    out = []
+    env = RampMergeParallelEnv()
+    out.append(env.reset(seed=0, options={"case": case})[0])
+    for _ in range(case.n_frames - 1):
+        res = env.step({"host": np.array([rng.uniform(-3, 2), rng.uniform(-1.5, 0.5)]),
+                        "target": np.array([rng.uniform(-2, 1)])})
+        out.append(res)
+        if not env.agents:
+            break
+    return out
+
+
+def test_replay_identical(numpy_path):
+    """A replayed log (no fixed leaders, kinematic and presence overrides, hand-overs)."""
+    cases, _ = simulate_cases([3, 17], "us101_moderate")
+    for case in cases:
+        fast = _run_replay(case)
+        with numpy_path:
+            ref = _run_replay(case)
+        _same(fast, ref)
 
 
 def test_observation_and_event_kernels_identical():

@@ -1,0 +1,347 @@
+"""The numpy reference of the driver-model step (a test oracle, not production code).
+
+:func:`sim_step` here is the vectorised numpy formulation of
+:func:`merge_env.sim.simulator.sim_step`, which runs the scalar kernel
+:func:`merge_env.sim.kernels.sim_step_kernel`. ``tests/merge_env/sim/test_kernels.py`` holds the
+two equal bit for bit on every path (fixed and searched leaders, action / kinematic / presence
+overrides, actuation noise); the formulas are written independently of the kernel's loops, so a
+change of the model must be made in both (this file documents the model array by array).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from merge_env.sim.drivers import idm_accel, lane_change_profile, target_utility, update_decision
+from merge_env.sim.dynamics import step
+from merge_env.sim.kernels import seek_headway_factor
+from merge_env.sim.simulator import (
+    COOP_DECEL,
+    INTRUDE,
+    Override,
+    SimParams,
+    SimState,
+    geometric_host_mode,
+)
+from merge_env.sim.state import HOST, TARGET, DriverState, HostMode, SceneState, TargetDecision
+
+# plain-int copies of the enums (comparing numpy arrays with IntEnum members is slow)
+_APPROACH, _SEEK, _CHANGING, _MERGED = (int(m) for m in HostMode)
+_UNDECIDED, _YIELD, _PASS = (int(m) for m in TargetDecision)
+
+
+def _clip(a: Any, lo: Any, hi: Any) -> Any:
+    """``np.clip`` without its dispatch overhead (hot path)."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
+def _follow_generic(
+    sc: SceneState, params: SimParams, mode: NDArray[np.int8], vlx_all: NDArray[np.float64],
+    vlv_all: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Leader gap and speed ``(B, V)`` by pairwise search (any lane layout; used in replay)."""
+    road = params.road
+    x, y, v, ln, pres = sc.x, sc.y, sc.v, sc.length, sc.present
+    hw = 0.5 * sc.width
+    w = road.lane_width
+    B, V = x.shape
+    follow = np.floor(y / w).astype(np.int64) + 1
+    follow[:, HOST] = np.where(mode >= _CHANGING, road.merge_lane, road.ramp_lane)
+    lo = (follow - 1) * w + INTRUDE
+    hi = follow * w - INTRUDE
+    occ = ((y + hw)[:, None, :] > lo[:, :, None]) & ((y - hw)[:, None, :] < hi[:, :, None])
+    # a host changing lanes is seen in the merge lane once its body is over the line
+    over = (mode >= _CHANGING) & (y[:, HOST] - hw[:, HOST] < road.merge_edge)
+    occ[:, :, HOST] |= over[:, None] & (follow == road.merge_lane)
+    cand = occ & (x[:, None, :] > x[:, :, None]) & pres[:, None, :]
+    cand[:, np.arange(V), np.arange(V)] = False
+    gapm = np.where(cand, (x - ln)[:, None, :] - x[:, :, None], np.inf)
+    j = np.argmin(gapm, axis=2)
+    ar = np.arange(B)[:, None]
+    gap = gapm[ar, np.arange(V)[None, :], j]
+    v_lead = v[ar, j]
+    li = follow - road.main_lanes[0]
+    in_main = (li >= 0) & (li < len(road.main_lanes))
+    li_c = _clip(li, 0, len(road.main_lanes) - 1)
+    g_vl = np.where(in_main, vlx_all[ar, li_c] - x, np.inf)
+    use_vl = g_vl < gap
+    return np.where(use_vl, g_vl, gap), np.where(use_vl, vlv_all[ar, li_c], v_lead)
+
+
+def _follow_fixed(
+    sc: SceneState, params: SimParams, mode: NDArray[np.int8], vlx_all: NDArray[np.float64],
+    vlv_all: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Leader gap and speed ``(B, V)`` for a lane-keeping scene of known order: each vehicle
+    follows its fixed leader (``params.leader0``, -1 = the lane's virtual leader) or the host when
+    the host's body reaches into its lane ahead of it. Host column: unused (the host's own
+    leader is chosen in :func:`driver_actions`)."""
+    road = params.road
+    x, v, ln = sc.x, sc.v, sc.length
+    shape = x.shape
+    virt = params.virtual
+    lf, vf = params.leader_flat, params.vl_flat
+    gap = np.where(virt, vlx_all.take(vf).reshape(shape), (x - ln).take(lf).reshape(shape)) - x
+    v_lead = np.where(virt, vlv_all.take(vf).reshape(shape), v.take(lf).reshape(shape))
+    # the host as a leader where it reaches into a follower's lane band
+    yh, hwh, xh = sc.y[:, HOST], 0.5 * sc.width[:, HOST], x[:, HOST]
+    lanes = params.lane_numbers
+    occ = ((yh + hwh)[:, None] > (lanes - 1) * road.lane_width + INTRUDE) & (
+        (yh - hwh)[:, None] < lanes * road.lane_width - INTRUDE)
+    # a host changing lanes counts in the merge lane once its body is over the line (not while
+    # it is still on the ramp)
+    occ[:, -1] |= (mode >= _CHANGING) & (yh - hwh < road.merge_edge)
+    ahead = occ.take(vf).reshape(shape) & (xh[:, None] > x)
+    g_h = np.where(ahead, (xh - ln[:, HOST])[:, None] - x, np.inf)
+    use_h = g_h < gap
+    return np.where(use_h, g_h, gap), np.where(use_h, v[:, HOST:HOST + 1], v_lead)
+
+
+def driver_actions(
+    sim: SimState, params: SimParams, eps: NDArray[np.float64], host_external: bool = False
+) -> tuple[NDArray[np.float64], DriverState]:
+    """Actions of every driver model and the updated driver state.
+
+    Args:
+        sim: current state. params: episode constants.
+        eps: ``(B, N_NOISE)`` standard-normal innovations for this step.
+        host_external: every host is driven from outside (policy or log): skip the host model
+            (its actions are returned as zeros and its phase left for the caller to set).
+
+    Returns:
+        ``(actions (B, V, 2), drivers)``: (acceleration [m/s^2], lateral speed [m/s]) per
+        vehicle, and the driver state after this step's decisions.
+    """
+    sc, ds, road, d = sim.scene, sim.drivers, params.road, params.drivers
+    tm, hm = params.preset.target, params.preset.host
+    dt = params.time.dt
+    B, V = sc.x.shape
+    x, y, v, ln, pres = sc.x, sc.y, sc.v, sc.length, sc.present
+    w = road.lane_width
+    t_sec = sc.t * dt
+    mode = ds.host_mode
+    ar = params.rows[:, 0]
+    merge = road.merge_lane
+
+    # ---- car following (IDM) behind the leader in each vehicle's lane
+    om = params.wave_omega
+    ph = om * t_sec[:, None] + d.wave_phase
+    amp = params.preset.stop_and_go
+    vlx_all = params.vl_x0 + d.lane_speed * (t_sec[:, None] + amp * (params.cos_phase0 - np.cos(ph)) / om)
+    vlv_all = d.lane_speed * (1.0 + amp * np.sin(ph))
+    if params.leader0 is not None:
+        gap, v_lead = _follow_fixed(sc, params, mode, vlx_all, vlv_all)
+    else:
+        gap, v_lead = _follow_generic(sc, params, mode, vlx_all, vlv_all)
+    dv = v - v_lead
+    acc = idm_accel(v, gap, dv, d.v0, d.T, d.a, d.b, d.s0, d.delta)
+
+    # ---- interactive target
+    xh, vh, lh, yh = x[:, HOST], v[:, HOST], ln[:, HOST], y[:, HOST]
+    xt, vt, lt = x[:, TARGET], v[:, TARGET], ln[:, TARGET]
+    tg = (xh - lh - xt) / np.maximum(vt, 1.0)
+    d_end = road.ramp_end - xh
+    ramp_c = params.ramp_center
+    noise = tm.noise_rho * ds.noise + params.noise_gain * eps[:, 0]
+    u = target_utility(tm, tg, vh - vt, d_end, (ramp_c - yh) / w, d.courtesy, noise,
+                       ds.standoff_steps * dt)
+    not_merged = mode != _MERGED
+    passed = xh < xt - lt - 1.0  # host entirely behind the target: resolved as pass
+    active = (xh >= road.gore) & (np.abs(tg) < tm.interact_gap) & not_merged & ~passed
+    dec = update_decision(tm, ds.decision, u, active)
+    dec[passed & not_merged & (ds.decision != _UNDECIDED)] = _PASS
+    dec[~not_merged & (xh - lh > xt)] = _YIELD
+    und = _UNDECIDED
+    n_changes = ds.n_changes + ((dec != ds.decision) & (ds.decision != und) & (dec != und))
+    is_pass, is_yield = dec == _PASS, dec == _YIELD
+    T1, a1, b1, s01, v01 = d.T[:, TARGET], d.a[:, TARGET], d.b[:, TARGET], d.s0[:, TARGET], d.v0[:, TARGET]
+    acc_t = acc[:, TARGET]
+    if is_pass.any():
+        acc_pass = idm_accel(vt, gap[:, TARGET], dv[:, TARGET], v01, T1 * tm.pass_headway,
+                             a1 * tm.pass_speed_gain, b1, s01, d.delta)
+        acc_t = np.where(is_pass, np.minimum(acc_pass, acc_t + 1.0), acc_t)
+    # time since the merge frame [s] (0 before): squeezed headways relax back over it
+    since = np.where(ds.merge_step >= 0, (sc.t - ds.merge_step) * dt, 0.0)
+    yielding = is_yield & not_merged
+    # a target that yielded with a shorter headway (``yield_headway`` < 1) keeps following the
+    # merged host's rear with it, relaxing back to its own (docs/DESIGN.md 4a), while the host
+    # is its nearest leader (not when the host merged in front of the target's own leader)
+    relaxing = (is_yield & ~not_merged & (xh - lh > xt) & (tm.yield_headway != 1.0)
+                & (xh - lh - xt <= gap[:, TARGET]))
+    if yielding.any() or relaxing.any():
+        T_y = T1 * seek_headway_factor(tm.yield_headway, since, hm.relax_time)
+        acc_y = idm_accel(vt, xh - lh - xt - tm.yield_gap, vt - vh, v01, T_y, a1, b1, s01, d.delta)
+        acc_t = np.where(yielding, np.minimum(acc_t, np.maximum(acc_y, -3.5)), acc_t)
+        acc_t = np.where(relaxing, np.maximum(acc_y, -3.5), acc_t)
+
+    # ---- merging host
+    # merge-lane lead / lag by body centres
+    in6 = pres & (np.floor(y / w) + 1 == merge)
+    in6[:, HOST] = False
+    rel = (x - 0.5 * ln) - (xh - 0.5 * lh)[:, None]
+    ahead_m = np.where(in6 & (rel > 0), rel, np.inf)
+    behind_m = np.where(in6 & (rel <= 0), -rel, np.inf)
+    lead = np.argmin(ahead_m, axis=1)
+    has_lead = ahead_m[ar, lead] < np.inf
+    lag = np.argmin(behind_m, axis=1)
+    has_lag = behind_m[ar, lag] < np.inf
+    pass_steps = np.where(is_pass, ds.pass_steps + 1, 0)
+    seeking = mode == _SEEK
+    if host_external:
+        # a policy or a log drives the host: only what the other drivers react to is needed
+        lg = np.where(has_lag, lag, 0)
+        lag_gap = np.where(has_lag, xh - lh - x[ar, lag], np.inf)
+        v_lag = np.where(has_lag, v[ar, lag], 0.0)
+        acc_h = vy_h = np.zeros(B)
+        lc_t0, lc_y0, lc_dur, new_mode, forced = ds.lc_t0, ds.lc_y0, ds.lc_dur, mode, ds.forced
+    else:
+        hT, ha, hb, hs0 = d.T[:, HOST], d.a[:, HOST], d.b[:, HOST], d.s0[:, HOST]
+        a_free = idm_accel(vh, np.inf, 0.0, d.host_desired, hT, ha, hb, hs0, d.delta)
+        a_end = idm_accel(vh, params.stop_x - xh, vh, d.host_desired, hT, ha, hb, 0.5, d.delta)
+        # a target that keeps refusing longer than the host's patience: aim behind it
+        drop = has_lag & (lag == TARGET) & is_pass & (pass_steps * dt > d.patience)
+        if drop.any():
+            behind_m[:, TARGET] = np.inf
+            lag2 = np.argmin(behind_m, axis=1)
+            lead = np.where(drop, TARGET, lead)
+            has_lead = has_lead | drop
+            lag = np.where(drop, lag2, lag)
+            has_lag = np.where(drop, behind_m[ar, lag2] < np.inf, has_lag)
+        # a yielding target slightly ahead: aim in front of it (else both wait for the other)
+        go = has_lead & (lead == TARGET) & is_yield
+        if go.any():
+            ahead_m[:, TARGET] = np.inf
+            lead2 = np.argmin(ahead_m, axis=1)
+            lead = np.where(go, lead2, lead)
+            has_lead = np.where(go, ahead_m[ar, lead2] < np.inf, has_lead)
+            lag = np.where(go, TARGET, lag)
+            has_lag = has_lag | go
+        lead_gap = np.where(has_lead, (x - ln)[ar, lead] - xh, np.inf)
+        lag_gap = np.where(has_lag, xh - lh - x[ar, lag], np.inf)
+        v_lag = np.where(has_lag, v[ar, lag], 0.0)
+        v_ld = np.where(has_lead, v[ar, lead], vh)
+        # a squeezing merger holds a shorter headway (``seek_headway``) until the merge frame,
+        # then relaxes back to its own (docs/DESIGN.md 4a: time constant about 7.5 s)
+        hTe = hT * seek_headway_factor(hm.seek_headway, since, hm.relax_time)
+        a_idm = idm_accel(vh, lead_gap, vh - v_ld, d.host_desired, hTe, ha, hb, hs0, d.delta)
+        # seeking: hold station one desired gap behind the chosen lead at its speed plus
+        # ``seek_speed_gain`` (a smooth proportional controller; a lead alongside is dropped
+        # behind gently, not by hard braking)
+        v_des = v_ld + hm.seek_speed_gain + 0.2 * _clip(lead_gap - (hs0 + vh * hTe), -8.0, 8.0)
+        a_ctrl = _clip(v_des - vh, -2.5, np.maximum(ha, 1.5))
+        a_aim = np.where(lead_gap > 0.0, np.minimum(np.maximum(a_idm, -3.0), a_ctrl), a_ctrl)
+        a_aim = np.where(has_lead, a_aim, a_free)
+        forced = ds.forced | (seeking & (d_end < hm.forced_time * vh + hm.forced_margin))
+        f = np.where(forced, hm.forced_factor, 1.0)
+        # MOBIL-style safety: the new follower's IDM braking after the insertion stays bounded
+        lg = np.where(has_lag, lag, 0)
+        a_lag = idm_accel(v_lag, lag_gap, v_lag - vh, d.v0[ar, lg], d.T[ar, lg], d.a[ar, lg],
+                          d.b[ar, lg], d.s0[ar, lg], d.delta)
+        a_lag = np.where(has_lag, a_lag, 0.0)
+        safe = -np.where(forced, hm.safe_decel_forced, hm.safe_decel)
+        # space left to the chosen lead and, one second ahead, to the lag [m]
+        lead_space = lead_gap
+        lag_space = lag_gap + np.minimum(vh - v_lag, 0.0)
+        accept = (
+            seeking
+            & (lead_gap >= np.maximum(d.crit_lead * np.maximum(vh, 1.0), hm.min_space) * f)
+            & (lag_gap >= np.maximum(d.crit_lag * np.maximum(v_lag, 1.0), hm.min_space) * f)
+            & (lag_space >= hm.min_space * f)
+            & (a_lag >= safe)
+            # and the host's own braking behind the lead it squeezes in front of stays bounded
+            & (a_idm >= safe)
+        )
+        # a lane change whose space closes before the host's reference point is over the line
+        # is abandoned: back to seeking (the lag sped up, or the host had to stop behind its lead
+        # and a faster vehicle comes alongside)
+        abort = (mode == _CHANGING) & (yh >= road.merge_edge) & (
+            (lead_space < hm.min_space * f) | (lag_space < hm.min_space * f))
+        acc_h = np.where(seeking, np.minimum(np.minimum(a_free, a_end), a_aim),
+                         np.where(mode == _APPROACH, np.minimum(a_free, a_end), a_idm))
+        # lateral: nudge while seeking, quintic lane change once accepted
+        # (a host placed in the merge lane by a policy or a log has no lane change on record: start
+        # one from where it is, so its model can take over smoothly)
+        start = accept | ((mode == _CHANGING) & np.isnan(ds.lc_t0))
+        lc_t0 = np.where(start, t_sec, ds.lc_t0)
+        lc_y0 = np.where(start, yh, ds.lc_y0)
+        dur = _clip(np.minimum(d.lc_dur * np.where(forced, 0.6, 1.0),
+                                 2.0 * np.maximum(d_end, 0.0) / np.maximum(vh, 1.0)), 2.0, 10.0)
+        lc_dur = np.where(start, dur, ds.lc_dur)
+        new_mode = np.where(accept, _CHANGING, np.where(abort, _SEEK, mode))
+        y_goal = params.merge_center
+        tau_next = (t_sec + dt - lc_t0) / lc_dur
+        vy_lc = (lc_y0 + (y_goal - lc_y0) * lane_change_profile(tau_next) - yh) / dt
+        vy_nudge = _clip((ramp_c - d.nudge - yh) / dt, -hm.nudge_speed, hm.nudge_speed)
+        changing = new_mode == _CHANGING
+        vy_h = np.where(changing, vy_lc, np.where(new_mode == _SEEK, vy_nudge, 0.0))
+        new_mode = np.where(changing & (tau_next >= 1.0), _MERGED, new_mode)
+        new_mode = np.where((new_mode == _APPROACH) & (xh >= road.gore), _SEEK, new_mode)
+        vy_h = np.where(mode == _MERGED, _clip((y_goal - yh) / dt, -0.5, 0.5), vy_h)
+
+
+    # other merge-lane vehicles are mildly cooperative: the host's lag (not the target) lets a
+    # seeking host in by following its rear, braking at most ``COOP_DECEL``
+    coop = seeking & has_lag & (lag != TARGET) & (lag_gap > 0.0)
+    if coop.any():
+        a_c = idm_accel(v_lag, lag_gap, v_lag - vh, d.v0[ar, lg], d.T[ar, lg], d.a[ar, lg],
+                        d.b[ar, lg], d.s0[ar, lg], d.delta)
+        cur = acc[ar, lg]
+        acc[ar, lg] = np.where(coop, np.minimum(cur, np.maximum(a_c, -COOP_DECEL)), cur)
+    acc[:, TARGET] = acc_t
+    acc[:, HOST] = acc_h
+    out = np.empty((B, V, 2))
+    out[..., 0] = acc
+    # lane keeping for main-lane vehicles: steer back to the lane centre
+    out[:, 1:, 1] = _clip((params.home_center[:, 1:] - y[:, 1:]) / dt, -0.5, 0.5)
+    out[:, HOST, 1] = vy_h
+    # standoff bookkeeping: host seeking while its body overlaps the target's longitudinally
+    side = seeking & (xh > xt - lt) & (xh - lh < xt)
+    drivers = DriverState(
+        host_mode=new_mode.astype(np.int8), lc_t0=lc_t0, lc_y0=lc_y0, lc_dur=lc_dur,
+        forced=forced, decision=dec, n_changes=n_changes, noise=noise,
+        pass_steps=pass_steps, standoff_steps=ds.standoff_steps + side,
+        interaction_step=ds.interaction_step, merge_step=ds.merge_step,
+    )
+    return out, drivers
+
+
+def sim_step(sim: SimState, params: SimParams, eps: NDArray[np.float64], override: Override | None = None,
+             rng: np.random.Generator | None = None) -> SimState:
+    """The numpy reference of :func:`merge_env.sim.simulator.sim_step` (same arguments)."""
+    ext = False
+    if override is not None:
+        for m in (override.act_mask, override.kin_mask):
+            ext = ext or (m is not None and bool(m[:, HOST].all()))
+    actions, drivers = driver_actions(sim, params, eps, host_external=ext)
+    host_ext = None
+    if override is not None and override.act_mask is not None:
+        actions = np.where(override.act_mask[..., None], override.actions, actions)
+        host_ext = override.act_mask[:, HOST]
+    scene = step(sim.scene, actions, params.dyn, rng)
+    if override is not None and override.kin_mask is not None:
+        km, kin = override.kin_mask, override.kin
+        pres = scene.present if override.present is None else override.present
+        scene = scene.with_(
+            x=np.where(km, kin[..., 0], scene.x), y=np.where(km, kin[..., 1], scene.y),
+            v=np.where(km, kin[..., 2], scene.v), a=np.where(km, kin[..., 3], scene.a),
+            vy=np.where(km, kin[..., 4], scene.vy), present=pres,
+        )
+        host_ext = km[:, HOST] if host_ext is None else (host_ext | km[:, HOST])
+    elif override is not None and override.present is not None:
+        scene = scene.with_(present=override.present)
+    if host_ext is not None and host_ext.any():
+        geo = geometric_host_mode(scene, params.road, drivers.host_mode)
+        drivers = replace(drivers, host_mode=np.where(host_ext, geo, drivers.host_mode).astype(np.int8))
+    # bookkeeping on the new state
+    road = params.road
+    in_merge = scene.y[:, HOST] < road.merge_edge
+    merge_step = np.where((drivers.merge_step < 0) & in_merge, scene.t, drivers.merge_step)
+    tg = (scene.x[:, HOST] - scene.length[:, HOST] - scene.x[:, TARGET]) / np.maximum(scene.v[:, TARGET], 1.0)
+    inter = (scene.x[:, HOST] >= road.gore) & (np.abs(tg) < params.preset.target.interact_gap)
+    inter_step = np.where((drivers.interaction_step < 0) & inter, scene.t, drivers.interaction_step)
+    drivers = replace(drivers, merge_step=merge_step, interaction_step=inter_step)
+    return SimState(scene, drivers)
