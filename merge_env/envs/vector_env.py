@@ -35,8 +35,9 @@ outside the env sees these buffers: :attr:`RampMergeVectorEnv.sim` and
 scenarios come from a pool of 256 (the same seed stream, so the same scenarios); on the kernel
 path the pool is kept packed (the kernel reads its rows directly) and its scenarios are sampled
 ahead in batches of 1,024 (the sampler has a large cost per call); the noise innovations of step ``k`` are drawn at the end of step ``k - 1`` (the same
-stream of values). Without numba (``MERGEBENCH_NUMBA=0``) the env steps through the numpy
-reference path of :func:`merge_env.sim.simulator.sim_step`; both give identical values.
+stream of values). With ``MERGEBENCH_NUMBA=0`` the env steps scenario batches through
+:func:`merge_env.sim.simulator.sim_step` (the same step kernel) and computes its other outputs
+with numpy; both give identical values.
 
 Threads: ``MERGEBENCH_VECTOR_THREADS=N`` (``0``: numba's thread count) steps batches of at least
 :data:`PARALLEL_MIN_ENVS` scenarios in ``N`` blocks of rows on numba's threads

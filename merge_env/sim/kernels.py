@@ -1,9 +1,10 @@
 """Fused numba kernels of the simulator's hot loop (bit-identical to the numpy reference).
 
-:func:`sim_step_kernel` is one model-driven step of :func:`merge_env.sim.simulator.sim_step` for a
-scene with fixed leaders (``SimParams.leader0`` set: every sampled scene) and optional action
-overrides: driver models, dynamics (:func:`merge_env.sim.dynamics.step`) and the merge /
-interaction bookkeeping, looping over ``(B, V)`` once. :func:`observe_kernel` and :func:`events_kernel` compute what
+:func:`sim_step_kernel` is the implementation of :func:`merge_env.sim.simulator.sim_step`: driver
+models (fixed leaders of a sampled scene or leaders searched each step, :data:`LEADER_SEARCH`),
+action / kinematic overrides, dynamics (the formulas of :func:`merge_env.sim.dynamics.step`,
+actuation noise passed in) and the merge / interaction bookkeeping, looping over ``(B, V)``
+once. :func:`observe_kernel` and :func:`events_kernel` compute what
 the environments need after a step (observations, collision / road events, time to collision and
 reward terms) in one pass. :func:`vector_step_kernel` is a whole step of
 :class:`merge_env.envs.vector_env.RampMergeVectorEnv` in one call (action checks, the step, autoreset
@@ -12,7 +13,8 @@ row-range helpers (``_step_rows``, ``_events_rows``, ``_outputs_rows``, ``_obser
 formula exists once. :func:`vector_step_kernel_parallel` runs blocks of rows on numba's threads
 (opt-in, see :mod:`merge_env.envs.vector_env`).
 
-Every formula repeats the numpy reference operation by operation (same association order, the
+Every formula repeats the numpy oracle (``tests/merge_env/sim/reference.py`` for the step; the
+numpy functions of the envs for their outputs) operation by operation (same association order, the
 ``np.maximum`` / ``np.minimum`` NaN semantics, no fused multiply-add: ``@njit`` without
 ``fastmath``; ``error_model="numpy"``: a division by zero gives inf / NaN as in numpy), so
 results are IEEE-identical to the numpy path. The ``cos`` / ``sin`` of the virtual leaders'
@@ -491,7 +493,7 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
         if use_skip and skip[b]:
             continue
         t_sec = t[b] * dt
-        for k in range(L):  # virtual leaders (simulator._sim_step_numpy's formulas)
+        for k in range(L):  # virtual leaders (the numpy oracle's formulas)
             vlx[k] = pl[L_VL_X0, b, k] + pl[L_SPEED, b, k] * (t_sec + amp * (pl[L_COS0, b, k] - cph[b, k]) / om[b])
             vlv[k] = pl[L_SPEED, b, k] * (1.0 + amp * sph[b, k])
         mode = host_mode[b]
@@ -653,7 +655,7 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
                 and (a_lag >= safe)
                 and (a_idm >= safe)
             )
-            # simulator.driver_actions: a lane change whose space closes before the host is over
+            # a lane change whose space closes before the host is over
             # the line is abandoned
             abort = (mode == _CHANGING and yh >= c[K_MERGE_EDGE]
                      and (lead_gap < minsp * f or lag_space < minsp * f))

@@ -10,8 +10,9 @@ Public API:
 
 * :func:`sample_scenarios` -> ``(SimState, SimParams)`` for a list of seeds (one generator per
   seed, so a scenario does not depend on the others in its batch).
-* :func:`sim_step` -> next :class:`SimState` (drivers + :func:`merge_env.sim.dynamics.step`), with
-  optional overrides of actions (policy-controlled agents) and kinematics (logged vehicles).
+* :func:`sim_step` -> next :class:`SimState` (driver models, dynamics and bookkeeping in the
+  kernel :func:`merge_env.sim.kernels.sim_step_kernel`), with optional overrides of actions
+  (policy-controlled agents) and kinematics (logged vehicles).
 * :func:`simulate_case`, :func:`simulate_cases` -> :class:`merge_env.tracks.Case` objects.
 * :func:`branch` -> counterfactual roll-outs of ``K`` host plans from one state.
 """
