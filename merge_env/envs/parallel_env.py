@@ -420,7 +420,7 @@ class MergeEpisode:
         self.t = 0
         self.last_event = ""
         self.frames = [self.sim.scene]
-        # packed constants for the fused kernels (None: numpy reference path)
+        # packed constants for the fused output kernels (None: MERGEBENCH_NUMBA=0, numpy outputs)
         self._consts = kernel_consts(self.params) if fused_kernels() else None
 
     def _reset_replay(self, case: Case, rng: np.random.Generator) -> None:

@@ -515,7 +515,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._sim = None  # the buffers hold the state from now on
 
     def _consts(self) -> NDArray[np.float64] | None:
-        """Packed kernel constants of the current params (None: numpy reference path)."""
+        """Packed kernel constants of the current params (None: ``MERGEBENCH_NUMBA=0``, numpy outputs)."""
         return kernel_consts(self._params) if fused_kernels() else None
 
     def _obs(self) -> NDArray[np.float32]:
@@ -547,7 +547,8 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
 
     def _step_numpy(self, act: NDArray[np.float64]) -> tuple[
             NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
-        """:meth:`step` through the numpy reference path."""
+        """:meth:`step` through :func:`merge_env.sim.simulator.sim_step` with numpy outputs (events,
+        rewards, observations)."""
         B = self.num_envs
         if not np.isfinite(act).all():
             bad = int(np.argwhere(~np.isfinite(act))[0, 0])
