@@ -200,6 +200,21 @@ def test_searched_leaders_identical(preset, numpy_path):
         assert changed > 0  # hosts do merge, so the merge-lane leader search is exercised
 
 
+def test_one_main_lane_road_identical(numpy_path):
+    """A road with one main lane samples scenes without fixed leaders: whole cases agree."""
+    from merge_env.sim.drivers import get_preset
+
+    road = replace(get_preset("us101_moderate").road, main_lanes=(5,), ramp_lane=6)
+    seeds = list(range(12))
+    assert sample_scenarios(seeds, "us101_moderate", road=road)[1].leader0 is None
+    fast, c_fast = simulate_cases(seeds, "us101_moderate", road=road)
+    with numpy_path:
+        ref, c_ref = simulate_cases(seeds, "us101_moderate", road=road)
+    assert c_fast == c_ref and len(fast) == len(ref) > 0
+    for a, b in zip(fast, ref):
+        assert a.equals(b) and a.meta == b.meta
+
+
 def test_searched_leaders_follow_the_nearest_vehicle_ahead():
     """A known answer of the leader search: a follower brakes behind a slow car 15 m ahead in its
     lane, not for one in the next lane, and drives freely with nobody ahead."""
