@@ -35,8 +35,9 @@ outside the env sees these buffers: :attr:`RampMergeVectorEnv.sim` and
 scenarios come from a pool of 256 (the same seed stream, so the same scenarios); on the kernel
 path the pool is kept packed (the kernel reads its rows directly) and its scenarios are sampled
 ahead in batches of 1,024 (the sampler has a large cost per call); the noise innovations of step ``k`` are drawn at the end of step ``k - 1`` (the same
-stream of values). Without numba (``MERGEBENCH_NUMBA=0``) the env steps through the numpy
-reference path of :func:`merge_env.sim.simulator.sim_step`; both give identical values.
+stream of values). With ``MERGEBENCH_NUMBA=0`` the env steps scenario batches through
+:func:`merge_env.sim.simulator.sim_step` (the same step kernel) and computes its other outputs
+with numpy; both give identical values.
 
 Threads: ``MERGEBENCH_VECTOR_THREADS=N`` (``0``: numba's thread count) steps batches of at least
 :data:`PARALLEL_MIN_ENVS` scenarios in ``N`` blocks of rows on numba's threads
@@ -514,7 +515,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._sim = None  # the buffers hold the state from now on
 
     def _consts(self) -> NDArray[np.float64] | None:
-        """Packed kernel constants of the current params (None: numpy reference path)."""
+        """Packed kernel constants of the current params (None: ``MERGEBENCH_NUMBA=0``, numpy outputs)."""
         return kernel_consts(self._params) if fused_kernels() else None
 
     def _obs(self) -> NDArray[np.float32]:
@@ -546,7 +547,8 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
 
     def _step_numpy(self, act: NDArray[np.float64]) -> tuple[
             NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
-        """:meth:`step` through the numpy reference path."""
+        """:meth:`step` through :func:`merge_env.sim.simulator.sim_step` with numpy outputs (events,
+        rewards, observations)."""
         B = self.num_envs
         if not np.isfinite(act).all():
             bad = int(np.argwhere(~np.isfinite(act))[0, 0])
