@@ -168,15 +168,13 @@ def main() -> None:
     args = ap.parse_args()
     # numba kernels: compiled on the first run (cache=True), loaded from the on-disk cache after
     t0 = time.perf_counter()
-    from merge_env.sim.simulator import fused_kernels, simulate_cases
+    from merge_env.sim.simulator import simulate_cases
 
-    ker = fused_kernels()
     simulate_cases([0])
     make_gym()()
     make_vector(4)()
     jit_s = time.perf_counter() - t0
-    cache_state = "numpy only (numba unavailable)" if not ker else (
-        "compiled or loaded from cache, see merge_env/__pycache__/kernels.*.nbi")
+    cache_state = "compiled or loaded from cache, see merge_env/__pycache__/kernels.*.nbi"
     rows = []
     hw, hw_c = _rate(make_highway(), args.seconds)
     rows.append(("highway-env merge-v0 (13 veh)", hw, hw_c, "steps/s", _peak_mb(make_highway, 20)))

@@ -109,8 +109,15 @@ from merge_env.envs.rewards import REWARD_TERMS, RewardWeights
 from merge_env.envs.seeding import check_seed, next_episode_seed
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverPreset, get_preset, idm_accel, sample_driver_params
-from merge_env.sim.dynamics import DynamicsParams, collision_matrix, host_events, host_target_ttc
-from merge_env.sim.kernels import EVENTS, event_code, reward_row, reward_rows
+from merge_env.sim.dynamics import DynamicsParams, collision_matrix
+from merge_env.sim.kernels import (
+    EVENTS,
+    event_code,
+    events_kernel,
+    observe_kernel,
+    reward_row,
+    reward_rows,
+)
 from merge_env.sim.simulator import (
     N_NOISE,
     N_VEHICLES,
@@ -119,13 +126,12 @@ from merge_env.sim.simulator import (
     SimParams,
     SimState,
     branch,
-    fused_kernels,
     geometric_host_mode,
     kernel_consts,
     sample_scenarios,
     sim_step,
 )
-from merge_env.sim.state import FRONT, HOST, TARGET, DriverState, SceneState
+from merge_env.sim.state import HOST, TARGET, DriverState, SceneState
 from merge_env.tracks import Case
 
 __all__ = [
@@ -163,7 +169,6 @@ OBS_HIGH = np.array(
 )
 HOST_META = np.array([[0.0, 0.0], [1.5, 0.0], [-2.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
 TARGET_META = np.array([[0.0], [1.5], [-2.0]])
-_REL = np.array([1.0, 1.0, 1.0, 0.0])  # which kinematic channels are made ego-relative
 
 
 def observation_space() -> gymnasium.spaces.Box:
@@ -202,42 +207,20 @@ OBS_HIGH64 = OBS_HIGH.astype(np.float64)
 
 def observe(
     scene: SceneState, road: RoadGeometry, ego: int, other: int, frac: NDArray[np.float64],
-    consts: NDArray[np.float64] | None = None,
+    consts: NDArray[np.float64],
 ) -> NDArray[np.float32]:
-    """Observation vectors ``(B, 35)`` of vehicle slot ``ego`` (see the env card).
+    """Observation vectors ``(B, 35)`` of vehicle slot ``ego`` (see the env card), computed by
+    :func:`merge_env.sim.kernels.observe_kernel`.
 
     Args:
         scene: ``(B, V)`` scene. road: geometry. ego / other: vehicle slots of the agent and of
         the other agent. frac: ``(B,)`` elapsed fraction of the time limit.
         consts: packed constants of the episode's ``SimParams``
-            (:func:`merge_env.sim.simulator.kernel_consts`, for ``road``): computes the same values
-            with the fused :func:`merge_env.sim.kernels.observe_kernel`.
+            (:func:`merge_env.sim.simulator.kernel_consts`, for ``road``: the kernel reads the
+            road's geometry from them).
     """
-    if consts is not None:
-        return fused_kernels().observe_kernel(scene.x, scene.y, scene.v, scene.a, scene.vy, scene.present,
-                                         ego, other, np.asarray(frac, dtype=np.float64), OBS_LOW64,
-                                         OBS_HIGH64, consts)
-    x, y, pres = scene.x, scene.y, scene.present
-    B, V = x.shape
-    kin = np.stack([x, y, scene.v, scene.a], axis=-1)  # (B, V, 4)
-    ego_k = kin[:, ego]
-    rel = kin - ego_k[:, None, :] * _REL  # dx, dy, dv relative; a absolute
-    blocks = rel[:, [other, FRONT]] * pres[:, [other, FRONT], None]
-    blocks = np.concatenate([blocks, pres[:, [other, FRONT], None]], axis=-1).reshape(B, 10)
-    nb = np.zeros((B, N_NEIGHBOURS, 4))
-    if V > 3:
-        n = min(N_NEIGHBOURS, V - 3)
-        key = np.where(pres[:, 3:], np.abs(rel[:, 3:, 0]), np.inf)
-        idx = np.argsort(key, axis=1, kind="stable")[:, :n]
-        p = np.take_along_axis(pres[:, 3:], idx, axis=1)[..., None]
-        nb[:, :n, :3] = np.take_along_axis(rel[:, 3:, :3], idx[..., None], axis=1) * p
-        nb[:, :n, 3:] = p
-    xe, ye = ego_k[:, 0], ego_k[:, 1]
-    tail = np.stack([xe - road.gore, road.ramp_width(xe), ye < road.merge_edge, frac], axis=-1)
-    head = np.stack([xe - road.ramp_end, ye - road.merge_edge, ego_k[:, 2], ego_k[:, 3],
-                     scene.vy[:, ego]], axis=-1)
-    out = np.concatenate([head, blocks, nb.reshape(B, 4 * N_NEIGHBOURS), tail], axis=1)
-    return np.minimum(np.maximum(out, OBS_LOW), OBS_HIGH).astype(np.float32)
+    return observe_kernel(scene.x, scene.y, scene.v, scene.a, scene.vy, scene.present, ego, other,
+                          np.asarray(frac, dtype=np.float64), OBS_LOW64, OBS_HIGH64, consts)
 
 
 def reward_terms(
@@ -400,7 +383,7 @@ class MergeEpisode:
         self.t = 0
         self.last_event = ""
         self.frames: list[SceneState] = []
-        self._consts: NDArray[np.float64] | None = None
+        self._consts = np.zeros(0)  # packed constants of the params (set by reset)
 
     # ------------------------------------------------------------------ reset
     def reset(self, seed: int | None, case: Case | None) -> None:
@@ -420,8 +403,8 @@ class MergeEpisode:
         self.t = 0
         self.last_event = ""
         self.frames = [self.sim.scene]
-        # packed constants for the fused output kernels (None: MERGEBENCH_NUMBA=0, numpy outputs)
-        self._consts = kernel_consts(self.params) if fused_kernels() else None
+        # packed constants of the params for the output kernels (observations, events)
+        self._consts = kernel_consts(self.params)
 
     def _reset_replay(self, case: Case, rng: np.random.Generator) -> None:
         if not isinstance(case, Case):
@@ -487,8 +470,6 @@ class MergeEpisode:
             actions[0, SLOT[agent]] = cmd
         eps = self.rng.standard_normal((1, N_NOISE))
         ov = Override(act_mask=act_mask, actions=actions)
-        if self.log is None and self._consts is not None:
-            return self._step_fast(prev, eps, ov)
         if self.log is not None:
             k = self.t + 1
             logged = ~self.released & ~act_mask[0]
@@ -510,38 +491,19 @@ class MergeEpisode:
         self.sim = nxt
         self.t += 1
         sc = nxt.scene
-        cm, offr_a, rend_a = host_events(sc, self.road)
-        col_h, col_t, offr, rend = bool(cm[0, 0]), bool(cm[0, 1]), bool(offr_a[0]), bool(rend_a[0])
+        col_h, col_t, offr_a, rend_a, ttc = events_kernel(sc.x, sc.y, sc.v, sc.length, sc.width, sc.present,
+                                                          self._consts)
+        col_h, col_t, offr, rend = bool(col_h[0]), bool(col_t[0]), bool(offr_a[0]), bool(rend_a[0])
         ms = int(nxt.drivers.merge_step[0])
-        merged_now = ms == self.t
         end_merge = (self.log is None) if self.end_on_merge is None else self.end_on_merge
         done_merge = end_merge and ms >= 0 and self.t >= ms + self.time.horizon_steps
         event = EVENTS[event_code(col_h or col_t, offr, rend, done_merge)]
         limit = self.max_steps if self.log is None else min(self.max_steps, self.log.shape[0] - 1)
         self.last_event = event
         self.frames.append(sc)
-        return {"prev": prev, "col": (col_h, col_t), "bad": offr or rend, "merged_now": merged_now,
-                "event": event, "terminated": bool(event), "truncated": (not event) and self.t >= limit,
-                "ttc": host_target_ttc(sc)}
-
-    def _step_fast(self, prev: SceneState, eps: NDArray[np.float64], ov: Override) -> dict[str, Any]:
-        """:meth:`step` in simulate mode with the fused kernels (the same values)."""
-        nxt = sim_step(self.sim, self.params, eps, ov)
-        self.sim = nxt
-        self.t += 1
-        sc = nxt.scene
-        col_h, col_t, offr_a, rend_a, ttc = fused_kernels().events_kernel(
-            sc.x, sc.y, sc.v, sc.length, sc.width, sc.present, self._consts)
-        col_h, col_t, offr, rend = bool(col_h[0]), bool(col_t[0]), bool(offr_a[0]), bool(rend_a[0])
-        ms = int(nxt.drivers.merge_step[0])
-        end_merge = True if self.end_on_merge is None else self.end_on_merge
-        done_merge = end_merge and ms >= 0 and self.t >= ms + self.time.horizon_steps
-        event = EVENTS[event_code(col_h or col_t, offr, rend, done_merge)]
-        self.last_event = event
-        self.frames.append(sc)
         return {"prev": prev, "col": (col_h, col_t), "bad": offr or rend, "merged_now": ms == self.t,
-                "event": event, "terminated": bool(event),
-                "truncated": (not event) and self.t >= self.max_steps, "ttc": ttc}
+                "event": event, "terminated": bool(event), "truncated": (not event) and self.t >= limit,
+                "ttc": ttc}
 
     def _handover(self, scene: SceneState, logged: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
         """Logged vehicles whose log runs into a deviating vehicle at frame ``k``.

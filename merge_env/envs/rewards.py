@@ -1,7 +1,7 @@
 """Reward of the environments: the named per-step terms and their weights.
 
 One formula (:func:`merge_env.sim.kernels.reward_row`) serves every environment and path (the
-parallel / gym env's scalar step, the numpy reference path and the vector env's fused kernel);
+parallel / gym env's scalar step, the vector env's batch and fused steps, the tests' numpy oracle);
 :class:`RewardWeights` holds its weights, settable by users through the environments'
 ``reward_weights`` argument (like highway-env's reward config keys). Terms, in order
 (:data:`REWARD_TERMS`)::

@@ -22,7 +22,7 @@ autoreset ones) and another for the per-step random innovations; the same seed a
 bit-identical trajectories. It also re-seeds :attr:`np_random`, from which a ``reset()`` without
 a seed draws its seed ``s`` (:mod:`merge_env.envs.seeding`), so seeded runs stay reproducible.
 
-Performance: with the numba kernels a step is one call of
+Performance: a step is one call of
 :func:`merge_env.sim.kernels.vector_step_kernel` (action checks, driver models, dynamics, autoreset,
 events, rewards, observations, and, where libm's ``cos`` / ``sin`` agree with numpy's
 (:func:`merge_env.sim.kernels.libm_trig_is_numpy`), the next wave phase's; else numpy computes them)
@@ -35,9 +35,10 @@ outside the env sees these buffers: :attr:`RampMergeVectorEnv.sim` and
 scenarios come from a pool of 256 (the same seed stream, so the same scenarios); on the kernel
 path the pool is kept packed (the kernel reads its rows directly) and its scenarios are sampled
 ahead in batches of 1,024 (the sampler has a large cost per call); the noise innovations of step ``k`` are drawn at the end of step ``k - 1`` (the same
-stream of values). With ``MERGEBENCH_NUMBA=0`` the env steps scenario batches through
-:func:`merge_env.sim.simulator.sim_step` (the same step kernel) and computes its other outputs
-with numpy; both give identical values.
+stream of values). Scenarios the fused step does not cover (searched leaders, actuation noise)
+step through :func:`merge_env.sim.simulator.sim_step` (the same step kernel), with their outputs
+from :func:`merge_env.sim.kernels.vector_outputs_kernel` and
+:func:`merge_env.sim.kernels.observe_kernel` (the fused step's own output functions).
 
 Threads: ``MERGEBENCH_VECTOR_THREADS=N`` (``0``: numba's thread count) steps batches of at least
 :data:`PARALLEL_MIN_ENVS` scenarios in ``N`` blocks of rows on numba's threads
@@ -69,20 +70,24 @@ from merge_env.envs.parallel_env import (
     action_space,
     observation_space,
     observe,
-    reward_terms,
 )
 from merge_env.envs.rewards import REWARD_TERMS, RewardWeights
 from merge_env.envs.seeding import check_seed, next_episode_seed
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverParams, DriverPreset, get_preset
-from merge_env.sim.dynamics import DynamicsParams, host_events, host_target_ttc
+from merge_env.sim.dynamics import DynamicsParams
 from merge_env.sim.kernels import (
     EVENTS,
     KIN_FIELDS,
     STATE_FLOAT,
     STATE_INT,
     STATE_SMALL,
-    event_codes,
+    libm_trig_is_numpy,
+    observe_kernel,
+    vector_outputs_kernel,
+    vector_reset_kernel,
+    vector_step_kernel,
+    vector_step_kernel_parallel,
 )
 from merge_env.sim.simulator import (
     N_NOISE,
@@ -90,7 +95,6 @@ from merge_env.sim.simulator import (
     SimParams,
     SimState,
     drivers_from_blocks,
-    fused_kernels,
     kernel_args,
     kernel_consts,
     params_from_blocks,
@@ -325,9 +329,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._lo = self.single_action_space.low.astype(np.float64) - 1e-6
         self._hi = self.single_action_space.high.astype(np.float64) + 1e-6
-        self._sim: SimState | None = None  # numpy path (no kernels)
+        self._sim: SimState | None = None  # batch-by-batch step (no fused step)
         self._params: SimParams | None = None
-        self._fast = False  # kernel path: state and parameters in the buffers below
+        self._fast = False  # fused step: state and parameters in the buffers below
         self._threads = _threads(num_envs)
         self._buf: dict[str, Any] = {}
         self._needs_reset = np.zeros(num_envs, bool)
@@ -480,7 +484,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._sim, self._params = self._new(self.num_envs)
         self._needs_reset[:] = False
         p = self._params
-        if fused_kernels() and p.leader0 is not None and p.dyn.accel_noise == 0:
+        if p.leader0 is not None and p.dyn.accel_noise == 0:
             self._init_buffers()
         return self._obs(), {}
 
@@ -503,7 +507,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         bf["eps"] = np.empty(B)
         bf["ph"] = om[:, None] * (t * self.time.dt)[:, None] + ef[:, 2:]
         bf["cph"], bf["sph"] = np.cos(bf["ph"]), np.sin(bf["ph"])
-        bf["trig"] = bool(fused_kernels().libm_trig_is_numpy())
+        bf["trig"] = bool(libm_trig_is_numpy())
         bf["n_end"] = 0
         bf["pool"] = first
         if self._pool is not None:  # what is left of the first pool continues, packed
@@ -514,17 +518,16 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._fast = True
         self._sim = None  # the buffers hold the state from now on
 
-    def _consts(self) -> NDArray[np.float64] | None:
-        """Packed kernel constants of the current params (None: ``MERGEBENCH_NUMBA=0``, numpy outputs)."""
-        return kernel_consts(self._params) if fused_kernels() else None
+    def _consts(self) -> NDArray[np.float64]:
+        """Packed kernel constants of the current params."""
+        return kernel_consts(self._params)
 
     def _obs(self) -> NDArray[np.float32]:
         if self._fast:
             bf = self._buf
             t, kin = bf["state"][0], bf["state"][1]
-            return fused_kernels().observe_kernel(kin[0], kin[1], kin[2], kin[3], kin[4], bf["present"],
-                                             HOST, TARGET, t / self.max_steps, OBS_LOW64,
-                                             OBS_HIGH64, bf["consts"])
+            return observe_kernel(kin[0], kin[1], kin[2], kin[3], kin[4], bf["present"], HOST, TARGET,
+                                  t / self.max_steps, OBS_LOW64, OBS_HIGH64, bf["consts"])
         sc = self._sim.scene
         return observe(sc, self.road, HOST, TARGET, sc.t / self.max_steps, self._consts())
 
@@ -540,15 +543,15 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         if self._fast:
             out = self._step_kernel(np.ascontiguousarray(act))
         else:
-            out = self._step_numpy(act)
+            out = self._step_sim(act)
         if self._same_step:
             return self._reset_ended(*out)
         return out
 
-    def _step_numpy(self, act: NDArray[np.float64]) -> tuple[
+    def _step_sim(self, act: NDArray[np.float64]) -> tuple[
             NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
-        """:meth:`step` through :func:`merge_env.sim.simulator.sim_step` with numpy outputs (events,
-        rewards, observations)."""
+        """:meth:`step` through :func:`merge_env.sim.simulator.sim_step`, the outputs (events,
+        rewards, observations) from the kernels."""
         B = self.num_envs
         if not np.isfinite(act).all():
             bad = int(np.argwhere(~np.isfinite(act))[0, 0])
@@ -569,23 +572,10 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         eps = self._rng.standard_normal((B, N_NOISE))
         sim = sim_step(self._sim, self._params, eps, Override(act_mask=self._mask, actions=full))
         sc = sim.scene
-        consts = self._consts()
-        if consts is not None:
-            tb, reward, event, terminated, truncated = fused_kernels().vector_outputs_kernel(
-                prev.x, sc.x, sc.y, sc.v, sc.a, sc.vy, sc.length, sc.width, sc.present, sc.t,
-                sim.drivers.merge_step, self.max_steps, consts, self._rw)
-            terms = dict(zip(REWARD_TERMS, tb))
-        else:
-            cm, offr, rend = host_events(sc, self.road)
-            col_h, col_t = cm[:, 0], cm[:, 1]
-            ttc = host_target_ttc(sc)
-            ms = sim.drivers.merge_step
-            merged = (ms >= 0) & (sc.t >= ms + self.time.horizon_steps)
-            event = event_codes(col_h | col_t, offr, rend, merged)
-            terms = reward_terms(prev, sc, HOST, col_h, offr | rend, ms == sc.t, ttc, self.reward_weights)
-            reward = sum(terms.values())
-            terminated = event > 0
-            truncated = ~terminated & (sc.t >= self.max_steps)
+        tb, reward, event, terminated, truncated = vector_outputs_kernel(
+            prev.x, sc.x, sc.y, sc.v, sc.a, sc.vy, sc.length, sc.width, sc.present, sc.t,
+            sim.drivers.merge_step, self.max_steps, self._consts(), self._rw)
+        terms = dict(zip(REWARD_TERMS, tb))
         # NEXT_STEP autoreset: scenarios that ended last step start afresh now
         rs = np.flatnonzero(self._needs_reset)
         if rs.size:
@@ -617,7 +607,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             bf = self._buf
             pool, src0 = self._draw_packed(rs.size)
             t, kin, dflt, dint, dsm, forced, _ = bf["state"]
-            fused_kernels().vector_reset_kernel(
+            vector_reset_kernel(
                 ended, src0, t, kin, dflt, dint, dsm, forced, bf["length"], bf["width"],
                 bf["present"], bf["pf"], bf["pb"], bf["pi"], bf["pl"], bf["om"], bf["ext_f"],
                 bf["ext_i"], *pool)
@@ -627,7 +617,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             if bf["trig"]:  # the kernel computes the next step's cos / sin: update those rows
                 bf["cph"][rs], bf["sph"][rs] = np.cos(ph), np.sin(ph)
             bf["n_end"] = 0
-            obs[rs] = fused_kernels().observe_kernel(
+            obs[rs] = observe_kernel(
                 kin[0, rs], kin[1, rs], kin[2, rs], kin[3, rs], kin[4, rs], bf["present"][rs],
                 HOST, TARGET, t[rs] / self.max_steps, OBS_LOW64, OBS_HIGH64, bf["consts"])
         else:
@@ -656,10 +646,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         t, kin, dflt, dint, dsm, forced, ro_t = bf["state"]
         t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, _ = nxt = bf["next"]
         ph_n = np.empty_like(bf["ph"])
-        ker = fused_kernels()
-        kernel, chunk = ker.vector_step_kernel, self.num_envs
+        kernel, chunk = vector_step_kernel, self.num_envs
         if self._threads > 1:
-            kernel, chunk = ker.vector_step_kernel_parallel, -(-self.num_envs // self._threads)
+            kernel, chunk = vector_step_kernel_parallel, -(-self.num_envs // self._threads)
         code, row, tb, reward, event, terminated, truncated, obs, n_end = kernel(
             act, self._lo, self._hi, bf["full"], bf["mask"], self._needs_reset, src0,
             t, kin, dflt, dint, dsm, forced, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n,

@@ -20,7 +20,6 @@ Public API:
 from __future__ import annotations
 
 import functools
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 from typing import Any
@@ -38,11 +37,8 @@ from merge_env.sim.drivers import (
 )
 from merge_env.sim.dynamics import (
     DynamicsParams,
-    collision_matrix,
     collisions_of,
     host_target_ttc,
-    off_road,
-    ramp_end_reached,
 )
 from merge_env.sim.kernels import (
     INDEX_PARAMS,
@@ -54,6 +50,7 @@ from merge_env.sim.kernels import (
     STATE_SMALL,
     VEHICLE_PARAMS,
     pack_constants,
+    roll_events_kernel,
     sim_step_kernel,
 )
 from merge_env.sim.state import HOST, TARGET, DriverState, HostMode, SceneState, TargetDecision
@@ -68,7 +65,6 @@ __all__ = [
     "SimState",
     "branch",
     "drivers_from_blocks",
-    "fused_kernels",
     "geometric_host_mode",
     "host_override",
     "kernel_args",
@@ -607,29 +603,6 @@ def geometric_host_mode(scene: SceneState, road: RoadGeometry, prev: NDArray[np.
     return mode.astype(np.int8)
 
 
-_KERNELS: Any = None
-"""The :mod:`merge_env.sim.kernels` module once loaded (``False`` with ``MERGEBENCH_NUMBA=0``)."""
-
-
-def fused_kernels() -> Any:
-    """The :mod:`merge_env.sim.kernels` module for the environments' fused outputs
-    (observations, events, the vector env's whole step), or ``False`` when
-    ``MERGEBENCH_NUMBA=0``: those outputs are then computed with numpy. :func:`sim_step`
-    always runs :func:`merge_env.sim.kernels.sim_step_kernel` (for pure-Python execution of the
-    kernels set numba's ``NUMBA_DISABLE_JIT=1``)."""
-    global _KERNELS
-    if _KERNELS is None:
-        if os.environ.get("MERGEBENCH_NUMBA", "1") == "0":
-            _KERNELS = False
-        else:
-            try:
-                from merge_env.sim import kernels
-            except ImportError:  # pragma: no cover - numba is a dependency
-                kernels = False
-            _KERNELS = kernels
-    return _KERNELS
-
-
 _DRIVER_FIELDS = frozenset(f.name for f in fields(DriverParams))
 _PARAM_FIELDS = frozenset(f.name for f in fields(SimParams))
 
@@ -817,7 +790,6 @@ def _roll(
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], list[str], list[DriverState], SimState]:
     """Run model-driven scenarios; returns kinematics (B, S+1, V, 4), end step, reason, final."""
     B, V = sim.scene.x.shape
-    road = params.road
     traj = np.zeros((B, max_steps + 1, V, 4))
     traj[:, 0] = sim.scene.kinematics()
     done = np.zeros(B, bool)
@@ -827,15 +799,9 @@ def _roll(
     for k in range(max_steps):
         sim = sim_step(sim, params, eps[:, k])
         sc = sim.scene
-        kin = sc.__dict__.get("_blk")
-        if kin is not None and fused_kernels():
-            traj[:, k + 1] = kin[:4].transpose(1, 2, 0)
-            col, bad = fused_kernels().roll_events_kernel(sc.x, sc.y, sc.length, sc.width, sc.present,
-                                                     kernel_consts(params))
-        else:
-            traj[:, k + 1] = sc.kinematics()
-            col = collision_matrix(sc).any(axis=(1, 2))
-            bad = (off_road(sc, road) | ramp_end_reached(sc, road))[:, HOST]
+        kin = sc.__dict__.get("_blk")  # sim_step's packed kinematics (x, y, v, a, vy)
+        traj[:, k + 1] = sc.kinematics() if kin is None else kin[:4].transpose(1, 2, 0)
+        col, bad = roll_events_kernel(sc.x, sc.y, sc.length, sc.width, sc.present, kernel_consts(params))
         ms = sim.drivers.merge_step
         fin = (ms >= 0) & (sc.t >= ms + post_steps)
         for b in np.flatnonzero(~done & (col | bad | fin)):

@@ -67,34 +67,26 @@ def test_bad_actions_raise():
         RampMergeVectorEnv(0)
 
 
-_SAME_STEP_RUN = """
-import sys, numpy as np
-from merge_env.envs.vector_env import RampMergeVectorEnv
-env = RampMergeVectorEnv(8, max_steps=7, autoreset_mode="same_step")
-obs, _ = env.reset(seed=2)
-out, fin = [obs], []
-for k in range(20):
-    obs, r, te, tr, info = env.step(np.tile([0.6, -0.4], (8, 1)))
-    out.append(obs)
-    fin.append(np.where(info["_final_obs"][:, None], info["final_obs"], 0.0))
-np.savez(sys.argv[1], obs=np.array(out), fin=np.array(fin))
-"""
+def _same_step_run():
+    env = RampMergeVectorEnv(8, max_steps=7, autoreset_mode="same_step")
+    obs, _ = env.reset(seed=2)
+    out, fin = [obs], []
+    for _ in range(20):
+        obs, _r, _te, _tr, info = env.step(np.tile([0.6, -0.4], (8, 1)))
+        out.append(obs)
+        fin.append(np.where(info["_final_obs"][:, None], info["final_obs"], 0.0))
+    return np.array(out), np.array(fin)
 
 
-def test_same_step_autoreset_identical_on_kernel_and_numpy_paths(tmp_path):
-    import os
-    import subprocess
-    import sys
-
-    res = {}
-    for flag in ("1", "0"):
-        path = tmp_path / f"run{flag}.npz"
-        subprocess.run([sys.executable, "-c", _SAME_STEP_RUN, str(path)], check=True,
-                       env={**os.environ, "MERGEBENCH_NUMBA": flag})
-        res[flag] = np.load(path)
-    for key in ("obs", "fin"):
-        np.testing.assert_array_equal(res["1"][key], res["0"][key])
-    assert (res["1"]["fin"] != 0).any()  # episodes did end (time limit 7 in 20 steps)
+def test_same_step_autoreset_identical_on_fused_and_batch_paths(monkeypatch):
+    """``SAME_STEP`` autoreset gives the same observations on the fused step and on the
+    batch-by-batch step (``sim_step``, as for searched leaders)."""
+    fused = _same_step_run()
+    monkeypatch.setattr(RampMergeVectorEnv, "_init_buffers", lambda env: None)  # no fused step
+    batch = _same_step_run()
+    for a, b in zip(fused, batch):
+        np.testing.assert_array_equal(a, b)
+    assert (fused[1] != 0).any()  # episodes did end (time limit 7 in 20 steps)
 
 
 def test_same_step_autoreset_mode():

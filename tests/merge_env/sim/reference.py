@@ -6,6 +6,11 @@
 two equal bit for bit on every path (fixed and searched leaders, action / kinematic / presence
 overrides, actuation noise); the formulas are written independently of the kernel's loops, so a
 change of the model must be made in both (this file documents the model array by array).
+
+The environments' outputs have numpy oracles here too, with the signatures of the kernels they
+mirror (:func:`observe_kernel`, :func:`events_kernel`, :func:`roll_events_kernel`,
+:func:`vector_outputs_kernel`): the observation written array by array, the events from
+:mod:`merge_env.sim.dynamics`' vectorised tests on a road rebuilt from the packed constants.
 """
 
 from __future__ import annotations
@@ -16,9 +21,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from merge_env.sim import kernels as K
 from merge_env.sim.drivers import idm_accel, lane_change_profile, target_utility, update_decision
-from merge_env.sim.dynamics import step
-from merge_env.sim.kernels import seek_headway_factor
+from merge_env.sim.dynamics import (
+    collision_matrix,
+    collisions_of,
+    host_target_ttc,
+    off_road,
+    ramp_end_reached,
+    step,
+)
+from merge_env.sim.kernels import event_codes, reward_rows, seek_headway_factor
 from merge_env.sim.simulator import (
     COOP_DECEL,
     INTRUDE,
@@ -27,7 +40,15 @@ from merge_env.sim.simulator import (
     SimState,
     geometric_host_mode,
 )
-from merge_env.sim.state import HOST, TARGET, DriverState, HostMode, SceneState, TargetDecision
+from merge_env.sim.state import (
+    FRONT,
+    HOST,
+    TARGET,
+    DriverState,
+    HostMode,
+    SceneState,
+    TargetDecision,
+)
 
 # plain-int copies of the enums (comparing numpy arrays with IntEnum members is slow)
 _APPROACH, _SEEK, _CHANGING, _MERGED = (int(m) for m in HostMode)
@@ -345,3 +366,85 @@ def sim_step(sim: SimState, params: SimParams, eps: NDArray[np.float64], overrid
     inter_step = np.where((drivers.interaction_step < 0) & inter, scene.t, drivers.interaction_step)
     drivers = replace(drivers, merge_step=merge_step, interaction_step=inter_step)
     return SimState(scene, drivers)
+
+
+# ----------------------------------------------------------------------------- env outputs
+class ConstRoad:
+    """The road geometry the output kernels read from the packed constants ``c``
+    (:data:`merge_env.sim.kernels.CONSTANTS`), with :class:`merge_env.road.RoadGeometry`'s
+    numpy methods (ramp width, right edge, body on the road)."""
+
+    def __init__(self, c: NDArray[np.float64]) -> None:
+        self.lane_width, self.gore, self.ramp_end = c[K.K_W], c[K.K_GORE], c[K.K_RAMP_END]
+        self.taper_end, self.merge_edge, self.left_edge = c[K.K_TAPER_END], c[K.K_MERGE_EDGE], c[K.K_LEFT_EDGE]
+
+    def ramp_width(self, x: Any) -> NDArray[np.float64]:
+        x = np.asarray(x, dtype=np.float64)
+        taper = max(self.taper_end - self.ramp_end, 1e-9)
+        return self.lane_width * np.clip((self.taper_end - x) / taper, 0.0, 1.0)
+
+    def body_on_road(self, x: Any, y: Any, length: Any, width: Any) -> NDArray[np.bool_]:
+        half = np.asarray(width, dtype=np.float64) / 2.0
+        right = np.maximum(self.merge_edge + self.ramp_width(x), self.merge_edge)
+        return ((y - half) >= self.left_edge - 1e-9) & ((y + half) <= right + 1e-9)
+
+
+_REL = np.array([1.0, 1.0, 1.0, 0.0])  # which kinematic channels are made ego-relative
+N_NEIGHBOURS = 4
+
+
+def observe_kernel(x, y, v, a, vy, present, ego, other, frac, low, high, c):
+    """Numpy oracle of :func:`merge_env.sim.kernels.observe_kernel` (``(B, 35)`` float32)."""
+    road = ConstRoad(c)
+    pres = present
+    B, V = x.shape
+    kin = np.stack([x, y, v, a], axis=-1)  # (B, V, 4)
+    ego_k = kin[:, ego]
+    rel = kin - ego_k[:, None, :] * _REL  # dx, dy, dv relative; a absolute
+    blocks = rel[:, [other, FRONT]] * pres[:, [other, FRONT], None]
+    blocks = np.concatenate([blocks, pres[:, [other, FRONT], None]], axis=-1).reshape(B, 10)
+    nb = np.zeros((B, N_NEIGHBOURS, 4))
+    if V > 3:
+        n = min(N_NEIGHBOURS, V - 3)
+        key = np.where(pres[:, 3:], np.abs(rel[:, 3:, 0]), np.inf)
+        idx = np.argsort(key, axis=1, kind="stable")[:, :n]
+        p = np.take_along_axis(pres[:, 3:], idx, axis=1)[..., None]
+        nb[:, :n, :3] = np.take_along_axis(rel[:, 3:, :3], idx[..., None], axis=1) * p
+        nb[:, :n, 3:] = p
+    xe, ye = ego_k[:, 0], ego_k[:, 1]
+    tail = np.stack([xe - road.gore, road.ramp_width(xe), ye < road.merge_edge, frac], axis=-1)
+    head = np.stack([xe - road.ramp_end, ye - road.merge_edge, ego_k[:, 2], ego_k[:, 3], vy[:, ego]], axis=-1)
+    out = np.concatenate([head, blocks, nb.reshape(B, 4 * N_NEIGHBOURS), tail], axis=1)
+    return np.minimum(np.maximum(out, low), high).astype(np.float32)
+
+
+def _scene(x, y, v, length, width, present, a=0.0, vy=0.0) -> SceneState:
+    return SceneState.create(x=x, y=y, v=v, length=length, width=width, a=a, vy=vy, present=present)
+
+
+def events_kernel(x, y, v, length, width, present, c):
+    """Numpy oracle of :func:`merge_env.sim.kernels.events_kernel`."""
+    sc, road = _scene(x, y, v, length, width, present), ConstRoad(c)
+    cm = collisions_of(sc, (HOST, TARGET))
+    return (cm[:, 0], cm[:, 1], off_road(sc, road)[:, HOST], ramp_end_reached(sc, road)[:, HOST],
+            host_target_ttc(sc))
+
+
+def roll_events_kernel(x, y, length, width, present, c):
+    """Numpy oracle of :func:`merge_env.sim.kernels.roll_events_kernel`."""
+    sc, road = _scene(x, y, np.zeros_like(x), length, width, present), ConstRoad(c)
+    return (collision_matrix(sc).any(axis=(1, 2)),
+            (off_road(sc, road) | ramp_end_reached(sc, road))[:, HOST])
+
+
+def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_step, max_steps, c, rw):
+    """Numpy oracle of :func:`merge_env.sim.kernels.vector_outputs_kernel`."""
+    col_h, col_t, offr, rend, ttc = events_kernel(x, y, v, length, width, present, c)
+    merged = (merge_step >= 0) & (t >= merge_step + c[K.K_HORIZON])
+    event = event_codes(col_h | col_t, offr, rend, merged)
+    dx = np.ascontiguousarray(x[:, HOST] - px[:, HOST])
+    terms, _ = reward_rows(dx, np.ascontiguousarray(a[:, HOST]), np.ascontiguousarray(vy[:, HOST]),
+                           merge_step == t, ttc, col_h, offr | rend, True, rw)
+    reward = sum(terms)  # the numpy path's sum of the named terms, from 0
+    terminated = event > 0
+    return terms, reward, event, terminated, ~terminated & (t >= max_steps)

@@ -9,6 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import merge_env.envs.parallel_env as parallel_mod
+import merge_env.envs.vector_env as vector_mod
+import merge_env.sim.kernels as kernels_mod
 import merge_env.sim.simulator as sim_mod
 from merge_env.envs.gym_env import RampMergeEnv
 from merge_env.envs.parallel_env import OBS_HIGH64, OBS_LOW64, RampMergeParallelEnv, observe
@@ -35,10 +38,15 @@ def _load_reference():
 reference = _load_reference()
 
 
+_ORACLE_OUTPUTS = ("observe_kernel", "events_kernel", "roll_events_kernel", "vector_outputs_kernel")
+
+
 @pytest.fixture
-def numpy_path(monkeypatch):
+def numpy_path():
     """Context: inside it, every step takes the numpy oracle (:func:`reference.sim_step`, in
-    every module that imported ``sim_step``) and the environments' numpy outputs."""
+    every module that imported ``sim_step``), the environments' outputs (observations, events,
+    rewards) the numpy oracles of the output kernels, and the vector env steps batch by batch
+    (no fused step)."""
 
     class _Ctx:
         def __enter__(self):
@@ -46,12 +54,17 @@ def numpy_path(monkeypatch):
                             if getattr(m, "sim_step", None) is sim_mod.sim_step]
             for m in self.patched:
                 m.sim_step = reference.sim_step
-            monkeypatch.setattr(sim_mod, "_KERNELS", False)
+            self.mp = pytest.MonkeyPatch()
+            for mod in (parallel_mod, vector_mod, sim_mod):
+                for name in _ORACLE_OUTPUTS:
+                    if hasattr(mod, name):
+                        self.mp.setattr(mod, name, getattr(reference, name))
+            self.mp.setattr(RampMergeVectorEnv, "_init_buffers", lambda env: None)
 
         def __exit__(self, *exc):
             for m in self.patched:
                 m.sim_step = _KERNEL_STEP
-            monkeypatch.setattr(sim_mod, "_KERNELS", None)
+            self.mp.undo()
 
     return _Ctx()
 
@@ -79,10 +92,6 @@ def _state_equal(s1, s2):
     for part in ("scene", "drivers"):
         for f in fields(getattr(s1, part)):
             _same(getattr(getattr(s1, part), f.name), getattr(getattr(s2, part), f.name), f.name)
-
-
-def test_kernels_are_available():
-    assert sim_mod.fused_kernels()
 
 
 @pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate", "free_flow"])
@@ -302,8 +311,10 @@ def test_observation_and_event_kernels_identical():
         sc = sim.scene
         frac = sc.t / 300
         for ego, other in ((HOST, TARGET), (TARGET, HOST)):
-            _same(observe(sc, params.road, ego, other, frac, c), observe(sc, params.road, ego, other, frac))
-        col_h, col_t, offr, rend, ttc = sim_mod.fused_kernels().events_kernel(
+            _same(observe(sc, params.road, ego, other, frac, c),
+                  reference.observe_kernel(sc.x, sc.y, sc.v, sc.a, sc.vy, sc.present, ego, other, frac,
+                                           OBS_LOW64, OBS_HIGH64, c))
+        col_h, col_t, offr, rend, ttc = kernels_mod.events_kernel(
             sc.x, sc.y, sc.v, sc.length, sc.width, sc.present, c)
         cm = collisions_of(sc, (HOST, TARGET))
         _same((col_h, col_t), (cm[:, 0], cm[:, 1]))
@@ -503,12 +514,14 @@ def test_observation_neighbours_ties_absent_and_nan():
     _, params, _ = sample_scenarios([0])
     c = kernel_consts(params)
     frac = np.zeros(B)
-    _same(observe(sc, params.road, HOST, TARGET, frac, c), observe(sc, params.road, HOST, TARGET, frac))
+    _same(observe(sc, params.road, HOST, TARGET, frac, c),
+          reference.observe_kernel(sc.x, sc.y, sc.v, sc.a, sc.vy, pres, HOST, TARGET, frac, OBS_LOW64,
+                                   OBS_HIGH64, c))
     # NaN positions (not reachable by a step, which rejects non-finite actions): the kernel's order
     xn = x.copy()
     xn[rng.random((B, V)) < 0.15] = np.nan
     xn[:, 0] = xe
-    obs = sim_mod.fused_kernels().observe_kernel(
+    obs = kernels_mod.observe_kernel(
         xn, sc.y, sc.v, sc.a, sc.vy, pres, HOST, TARGET, frac, OBS_LOW64, OBS_HIGH64, c)
     for b in range(B):
         keys = [abs(xn[b, s] - xe[b]) if pres[b, s] else math.inf for s in range(3, V)]
