@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.road import RoadGeometry
-from merge_env.sim.kernels import pair_ttc_rows
+from merge_env.sim.kernels import overlap_matrix, pair_ttc_rows, road_flag_rows
 from merge_env.sim.state import HOST, TARGET, SceneState
 
 __all__ = [
@@ -145,34 +145,18 @@ def step(
 
 
 def collision_matrix(state: SceneState) -> NDArray[np.bool_]:
-    """``(B, V, V)`` symmetric bool: bodies ``i`` and ``j`` overlap (diagonal False).
+    """``(B, V, V)`` symmetric bool: bodies ``i`` and ``j`` overlap (diagonal False;
+    :func:`merge_env.sim.kernels.bodies_overlap`, the kernels' test).
 
     Touching edges do not count. Absent vehicles never collide.
     """
-    x, y, ln, hw = state.x, state.y, state.length, 0.5 * state.width
-    ov_x = (x[:, :, None] > (x - ln)[:, None, :]) & ((x - ln)[:, :, None] < x[:, None, :])
-    ov_y = np.abs(y[:, :, None] - y[:, None, :]) < (hw[:, :, None] + hw[:, None, :])
-    pres = state.present[:, :, None] & state.present[:, None, :]
-    m = ov_x & ov_y & pres
-    v = state.n_vehicles
-    m[:, np.arange(v), np.arange(v)] = False
-    return m
+    return overlap_matrix(state.x, state.y, state.length, state.width, state.present)
 
 
 def collisions_of(state: SceneState, slots: tuple[int, ...] | list[int]) -> NDArray[np.bool_]:
-    """``(B, len(slots))`` bool: vehicle ``slots[k]`` overlaps any other present vehicle.
-
-    The same test as :func:`collision_matrix` restricted to a few rows (``O(B V)`` instead of
-    ``O(B V^2)``); used by the environments, which only care about their agents.
-    """
-    idx = list(slots)
-    x, y, ln, hw, pres = state.x, state.y, state.length, 0.5 * state.width, state.present
-    xs, ys, ls, hs = x[:, idx, None], y[:, idx, None], ln[:, idx, None], hw[:, idx, None]
-    ov = (xs > (x - ln)[:, None, :]) & ((xs - ls) < x[:, None, :])
-    ov &= np.abs(ys - y[:, None, :]) < (hs + hw[:, None, :])
-    ov &= pres[:, None, :] & pres[:, idx, None]
-    ov[:, np.arange(len(idx)), idx] = False
-    return ov.any(axis=2)
+    """``(B, len(slots))`` bool: vehicle ``slots[k]`` overlaps any other present vehicle
+    (the rows ``slots`` of :func:`collision_matrix`)."""
+    return collision_matrix(state)[:, list(slots)].any(axis=2)
 
 
 def collisions(state: SceneState) -> NDArray[np.bool_]:
@@ -180,20 +164,25 @@ def collisions(state: SceneState) -> NDArray[np.bool_]:
     return collision_matrix(state).any(axis=2)
 
 
-def off_road(state: SceneState, road: RoadGeometry) -> NDArray[np.bool_]:
-    """``(B, V)`` bool: a present vehicle's body is laterally outside the road at its front.
+def _road_flags(state: SceneState, road: RoadGeometry) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """``(off_road, ramp_end)`` ``(B, V)`` of :func:`merge_env.sim.kernels.road_flag_rows`."""
+    return road_flag_rows(state.x, state.y, state.width, state.present, float(road.lane_width),
+                          float(road.ramp_end), float(road.taper_end), float(road.merge_edge),
+                          float(road.left_edge))
 
-    Uses :meth:`merge_env.road.RoadGeometry.body_on_road` (the taper narrows the ramp lane).
-    """
-    on = road.body_on_road(state.x, state.y, state.length, state.width)
-    return state.present & ~on
+
+def off_road(state: SceneState, road: RoadGeometry) -> NDArray[np.bool_]:
+    """``(B, V)`` bool: a present vehicle's body is laterally outside the road at its front
+    (:func:`merge_env.sim.kernels.road_flags`, the kernels' test; the taper narrows the ramp
+    lane, as :meth:`merge_env.road.RoadGeometry.body_on_road`)."""
+    return _road_flags(state, road)[0]
 
 
 def ramp_end_reached(state: SceneState, road: RoadGeometry) -> NDArray[np.bool_]:
     """``(B, V)`` bool: the reference point is still in the ramp lane where the tapered ramp
-    has become narrower than the vehicle (it ran out of acceleration lane without merging)."""
-    in_ramp = state.y >= road.merge_edge
-    return state.present & in_ramp & (road.ramp_width(state.x) < state.width)
+    has become narrower than the vehicle (it ran out of acceleration lane without merging;
+    :func:`merge_env.sim.kernels.road_flags`)."""
+    return _road_flags(state, road)[1]
 
 
 def host_events(state: SceneState, road: RoadGeometry) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:

@@ -45,18 +45,23 @@ __all__ = [
     "N_CONST",
     "N_REWARD_WEIGHTS",
     "REWARD_TERMS",
+    "bodies_overlap",
     "event_code",
     "event_codes",
     "events_kernel",
     "floor_bounds",
     "libm_trig_is_numpy",
     "observe_kernel",
+    "overlap_matrix",
     "pack_constants",
     "pair_ttc",
     "pair_ttc_rows",
     "quintic",
+    "ramp_width",
     "reward_row",
     "reward_rows",
+    "road_flag_rows",
+    "road_flags",
     "roll_events_kernel",
     "seek_headway_factor",
     "sim_step_kernel",
@@ -309,12 +314,72 @@ def _nearest_leader(b, i, x, y, v, length, width, present, over, lanes, vlx, vlv
     return gap, vl
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def ramp_width(x, lane_width, ramp_end, taper_end):
+    """:meth:`merge_env.road.RoadGeometry.ramp_width` for a scalar [m]: the full lane width up
+    to ``ramp_end``, a linear taper to 0 at ``taper_end``."""
+    taper = max(taper_end - ramp_end, 1e-9)
+    frac = _mn(_mx((taper_end - x) / taper, 0.0), 1.0)
+    return lane_width * frac
+
+
 @njit(cache=True, error_model="numpy")
 def _ramp_width(x: float, c: NDArray[np.float64]) -> float:
-    """:meth:`merge_env.road.RoadGeometry.ramp_width` for a scalar [m]."""
-    taper = max(c[K_TAPER_END] - c[K_RAMP_END], 1e-9)
-    frac = _mn(_mx((c[K_TAPER_END] - x) / taper, 0.0), 1.0)
-    return c[K_W] * frac
+    """:func:`ramp_width` with the road of the packed constants ``c``."""
+    return ramp_width(x, c[K_W], c[K_RAMP_END], c[K_TAPER_END])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def bodies_overlap(xi, yi, li, wi, xj, yj, lj, wj):
+    """Whether the bodies ``[x - length, x] x [y - width / 2, y + width / 2]`` of vehicles ``i``
+    and ``j`` overlap (touching edges do not count): the one collision test of every caller
+    (the kernels, :mod:`merge_env.sim.dynamics`). Without branches (``&``)."""
+    return (xi > xj - lj) & (xi - li < xj) & (abs(yi - yj) < 0.5 * wi + 0.5 * wj)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def road_flags(y, width, ramp_w, merge_edge, left_edge):
+    """``(off_road, ramp_end)`` of a body of ``width`` at lateral position ``y`` where the ramp
+    lane is ``ramp_w`` wide: the body is laterally outside the road (left of ``left_edge`` or
+    right of the ramp's right edge, 1e-9 m tolerance); the reference point is in the ramp lane
+    where the ramp has become narrower than the body."""
+    half = width / 2.0
+    right = _mx(merge_edge + ramp_w, merge_edge)
+    on = ((y - half) >= left_edge - 1e-9) and ((y + half) <= right + 1e-9)
+    return not on, (y >= merge_edge) and (ramp_w < width)
+
+
+@njit(cache=True, error_model="numpy")
+def overlap_matrix(x, y, length, width, present):
+    """``(B, V, V)`` bool :func:`bodies_overlap` of every pair of present vehicles (diagonal
+    False) of ``(B, V)`` scene arrays."""
+    B, V = x.shape
+    m = np.zeros((B, V, V), np.bool_)
+    for b in range(B):
+        for i in range(V):
+            if not present[b, i]:
+                continue
+            for j in range(V):
+                if j != i and present[b, j]:
+                    m[b, i, j] = bodies_overlap(x[b, i], y[b, i], length[b, i], width[b, i],
+                                                x[b, j], y[b, j], length[b, j], width[b, j])
+    return m
+
+
+@njit(cache=True, error_model="numpy")
+def road_flag_rows(x, y, width, present, lane_width, ramp_end, taper_end, merge_edge, left_edge):
+    """:func:`road_flags` of ``(B, V)`` scene arrays: ``(off_road, ramp_end)``, both ``(B, V)``
+    bool (False for absent vehicles)."""
+    B, V = x.shape
+    off = np.zeros((B, V), np.bool_)
+    rend = np.zeros((B, V), np.bool_)
+    for b in range(B):
+        for i in range(V):
+            if present[b, i]:
+                off[b, i], rend[b, i] = road_flags(y[b, i], width[b, i],
+                                                   ramp_width(x[b, i], lane_width, ramp_end, taper_end),
+                                                   merge_edge, left_edge)
+    return off, rend
 
 
 # ---------------------------------------------------------------- formulas shared with the numpy path
@@ -901,20 +966,15 @@ def _events_rows(lo, hi, skip, x, y, v, length, width, present, c, col, offr, re
             if not present[b, k]:
                 col[b, k] = False
                 continue
-            xs, ys, ls, hs = x[b, k], y[b, k], length[b, k], 0.5 * width[b, k]
+            xs, ys, ls, ws = x[b, k], y[b, k], length[b, k], width[b, k]
             hit = False
             for j in range(V):  # no branches: & of the tests, | over the others
-                hit |= ((j != k) & present[b, j] & (xs > x[b, j] - length[b, j]) & (xs - ls < x[b, j])
-                        & (abs(ys - y[b, j]) < hs + 0.5 * width[b, j]))
+                hit |= ((j != k) & present[b, j]
+                        & bodies_overlap(xs, ys, ls, ws, x[b, j], y[b, j], length[b, j], width[b, j]))
             col[b, k] = hit
         xh, yh, wh = x[b, 0], y[b, 0], width[b, 0]
         if present[b, 0]:
-            half = wh / 2.0
-            rw_h = _ramp_width(xh, c)
-            right = _mx(me + rw_h, me)
-            on = ((yh - half) >= le - 1e-9) and ((yh + half) <= right + 1e-9)
-            offr[b] = not on
-            rend[b] = (yh >= me) and (rw_h < wh)
+            offr[b], rend[b] = road_flags(yh, wh, _ramp_width(xh, c), me, le)
         ttc[b] = pair_ttc(xh, yh, v[b, 0], length[b, 0], wh, x[b, 1], y[b, 1], v[b, 1],
                           length[b, 1], width[b, 1])
 
@@ -960,21 +1020,17 @@ def roll_events_kernel(x, y, length, width, present, c):
         for i in range(V):
             if not present[b, i]:
                 continue
-            xi, yi, li, hi = x[b, i], y[b, i], length[b, i], 0.5 * width[b, i]
+            xi, yi, li, wi = x[b, i], y[b, i], length[b, i], width[b, i]
             for j in range(i + 1, V):
-                if present[b, j] and (xi > x[b, j] - length[b, j]) and (xi - li < x[b, j]) and (
-                        abs(yi - y[b, j]) < hi + 0.5 * width[b, j]):
+                if present[b, j] and bodies_overlap(xi, yi, li, wi, x[b, j], y[b, j], length[b, j], width[b, j]):
                     hit = True
                     break
             if hit:
                 break
         col[b] = hit
         if present[b, 0]:
-            xh, yh, wh = x[b, 0], y[b, 0], width[b, 0]
-            half = wh / 2.0
-            right = _mx(me + _ramp_width(xh, c), me)
-            on = ((yh - half) >= le - 1e-9) and ((yh + half) <= right + 1e-9)
-            bad[b] = (not on) or ((yh >= me) and (_ramp_width(xh, c) < wh))
+            off, rend = road_flags(y[b, 0], width[b, 0], _ramp_width(x[b, 0], c), me, le)
+            bad[b] = off or rend
     return col, bad
 
 

@@ -9,8 +9,8 @@ change of the model must be made in both (this file documents the model array by
 
 The environments' outputs have numpy oracles here too, with the signatures of the kernels they
 mirror (:func:`observe_kernel`, :func:`events_kernel`, :func:`roll_events_kernel`,
-:func:`vector_outputs_kernel`): the observation written array by array, the events from
-:mod:`merge_env.sim.dynamics`' vectorised tests on a road rebuilt from the packed constants.
+:func:`vector_outputs_kernel`): the observation and the event tests (body overlaps, off road,
+ramp end) written array by array on a road rebuilt from the packed constants.
 """
 
 from __future__ import annotations
@@ -23,14 +23,7 @@ from numpy.typing import NDArray
 
 from merge_env.sim import kernels as K
 from merge_env.sim.drivers import idm_accel, lane_change_profile, target_utility, update_decision
-from merge_env.sim.dynamics import (
-    collision_matrix,
-    collisions_of,
-    host_target_ttc,
-    off_road,
-    ramp_end_reached,
-    step,
-)
+from merge_env.sim.dynamics import host_target_ttc, step
 from merge_env.sim.kernels import event_codes, reward_rows, seek_headway_factor
 from merge_env.sim.simulator import (
     COOP_DECEL,
@@ -416,6 +409,32 @@ def observe_kernel(x, y, v, a, vy, present, ego, other, frac, low, high, c):
     head = np.stack([xe - road.ramp_end, ye - road.merge_edge, ego_k[:, 2], ego_k[:, 3], vy[:, ego]], axis=-1)
     out = np.concatenate([head, blocks, nb.reshape(B, 4 * N_NEIGHBOURS), tail], axis=1)
     return np.minimum(np.maximum(out, low), high).astype(np.float32)
+
+
+def collision_matrix(state: SceneState) -> NDArray[np.bool_]:
+    """Numpy oracle of :func:`merge_env.sim.dynamics.collision_matrix` (``(B, V, V)``)."""
+    x, y, ln, hw = state.x, state.y, state.length, 0.5 * state.width
+    ov_x = (x[:, :, None] > (x - ln)[:, None, :]) & ((x - ln)[:, :, None] < x[:, None, :])
+    ov_y = np.abs(y[:, :, None] - y[:, None, :]) < (hw[:, :, None] + hw[:, None, :])
+    m = ov_x & ov_y & state.present[:, :, None] & state.present[:, None, :]
+    v = state.n_vehicles
+    m[:, np.arange(v), np.arange(v)] = False
+    return m
+
+
+def collisions_of(state: SceneState, slots: tuple[int, ...]) -> NDArray[np.bool_]:
+    """Numpy oracle of :func:`merge_env.sim.dynamics.collisions_of`."""
+    return collision_matrix(state)[:, list(slots)].any(axis=2)
+
+
+def off_road(state: SceneState, road: ConstRoad) -> NDArray[np.bool_]:
+    """Numpy oracle of :func:`merge_env.sim.dynamics.off_road`."""
+    return state.present & ~road.body_on_road(state.x, state.y, state.length, state.width)
+
+
+def ramp_end_reached(state: SceneState, road: ConstRoad) -> NDArray[np.bool_]:
+    """Numpy oracle of :func:`merge_env.sim.dynamics.ramp_end_reached`."""
+    return state.present & (state.y >= road.merge_edge) & (road.ramp_width(state.x) < state.width)
 
 
 def _scene(x, y, v, length, width, present, a=0.0, vy=0.0) -> SceneState:

@@ -321,6 +321,34 @@ def test_observation_and_event_kernels_identical():
         _same(offr, off_road(sc, params.road)[:, HOST])
         _same(rend, ramp_end_reached(sc, params.road)[:, HOST])
         _same(ttc, host_target_ttc(sc))
+        _same((col_h, col_t, offr, rend, ttc),
+              reference.events_kernel(sc.x, sc.y, sc.v, sc.length, sc.width, sc.present, c))
+        _same(kernels_mod.roll_events_kernel(sc.x, sc.y, sc.length, sc.width, sc.present, c),
+              reference.roll_events_kernel(sc.x, sc.y, sc.length, sc.width, sc.present, c))
+
+
+def test_dynamics_event_tests_match_the_oracle():
+    """The event tests of :mod:`merge_env.sim.dynamics` (built on the kernels' scalar
+    ``bodies_overlap`` / ``road_flags``) against the array-by-array oracle, on dense random
+    scenes (many overlaps, bodies across the road edges and the taper, absent vehicles)."""
+    from merge_env.sim.dynamics import collision_matrix
+
+    rng = np.random.default_rng(4)
+    _, params, _ = sample_scenarios([0])
+    road, c = params.road, kernel_consts(params)
+    B, V = 300, 9
+    sc = SceneState.create(x=rng.uniform(road.ramp_end - 80, road.taper_end + 20, (B, V)),
+                           y=rng.uniform(road.left_edge - 2, road.merge_edge + road.lane_width + 2, (B, V)),
+                           v=rng.uniform(0, 30, (B, V)), length=rng.choice([4.0, 4.5, 12.0], (B, V)),
+                           width=rng.choice([1.8, 2.0, 2.5], (B, V)), present=rng.random((B, V)) > 0.2)
+    cm = collision_matrix(sc)
+    _same(cm, reference.collision_matrix(sc))
+    assert cm.any() and not cm.all()
+    cr = reference.ConstRoad(c)
+    _same(off_road(sc, road), reference.off_road(sc, cr))
+    _same(ramp_end_reached(sc, road), reference.ramp_end_reached(sc, cr))
+    _same(collisions_of(sc, (HOST, TARGET, 5)), reference.collisions_of(sc, (HOST, TARGET, 5)))
+    assert off_road(sc, road).any() and ramp_end_reached(sc, road).any()
 
 
 def test_batched_sampling_identical(monkeypatch):
