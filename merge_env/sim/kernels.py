@@ -13,11 +13,11 @@ row-range helpers (``_step_rows``, ``_events_rows``, ``_outputs_rows``, ``_obser
 formula exists once. :func:`vector_step_kernel_parallel` runs blocks of rows on numba's threads
 (opt-in, see :mod:`merge_env.envs.vector_env`).
 
-Every formula repeats the numpy oracle (``tests/merge_env/sim/reference.py`` for the step; the
-numpy functions of the envs for their outputs) operation by operation (same association order, the
+Every formula repeats the numpy oracle (``tests/merge_env/sim/reference.py``, for the step and
+the environments' outputs; the kernels are the only production implementation) operation by operation (same association order, the
 ``np.maximum`` / ``np.minimum`` NaN semantics, no fused multiply-add: ``@njit`` without
 ``fastmath``; ``error_model="numpy"``: a division by zero gives inf / NaN as in numpy), so
-results are IEEE-identical to the numpy path. The ``cos`` / ``sin`` of the virtual leaders'
+results are IEEE-identical to the oracle. The ``cos`` / ``sin`` of the virtual leaders'
 stop-and-go wave phase are computed by numpy in the caller, since numpy's vectorised ``sin`` /
 ``cos`` need not round like libm's (the vector env lets the kernel compute them where
 :func:`libm_trig_is_numpy` finds them equal).
@@ -382,9 +382,10 @@ def road_flag_rows(x, y, width, present, lane_width, ramp_end, taper_end, merge_
     return off, rend
 
 
-# ---------------------------------------------------------------- formulas shared with the numpy path
-# Written once here and used by both paths: the numpy path calls the compiled functions (or, for
-# :func:`quintic`, the plain-Python source on arrays). They live in this file because numba's
+# ---------------------------------------------------------------- formulas shared with array code
+# Written once here and used by the kernels and by the array code of the simulator, the envs, the
+# closed loop and the oracles: those call the compiled functions (or, for :func:`quintic`, the
+# plain-Python source on arrays). They live in this file because numba's
 # on-disk cache is invalidated only by changes to the file of the function compiled.
 EVENTS = ("", "collision", "off_road", "ramp_end", "merged")
 """Event names by integer code (:func:`event_code`)."""
@@ -998,7 +999,7 @@ def events_kernel(x, y, v, length, width, present, c):
     ``col_*``: ``(B,)`` bool, the host / target body overlaps any other present vehicle
     (:func:`merge_env.sim.dynamics.collisions_of`); ``off_road`` / ``ramp_end``: ``(B,)`` bool for the
     host (:func:`merge_env.sim.dynamics.off_road`, :func:`merge_env.sim.dynamics.ramp_end_reached`);
-    ``ttc``: ``(B,)`` host-target time to collision [s] (``merge_env.sim.simulator._ttc``).
+    ``ttc``: ``(B,)`` host-target time to collision [s] (:func:`pair_ttc`).
     """
     col, offr, rend, ttc = _events_all(x, y, v, length, width, present, c)
     return col[:, 0].copy(), col[:, 1].copy(), offr, rend, ttc
