@@ -477,7 +477,7 @@ class MergeEpisode:
             pres = np.where(logged, self.log_present[k], prev.present[0])[None]
             ov = Override(act_mask=act_mask, actions=actions, kin_mask=(logged & self.log_present[k])[None],
                           kin=kin, present=pres)
-            nxt = sim_step(self.sim, self.params, eps, ov)
+            nxt = sim_step(self.sim, self.params, eps, ov, self.rng)
             hit = self._handover(nxt.scene, logged, k)
             if hit.any():
                 self.released |= hit
@@ -485,9 +485,9 @@ class MergeEpisode:
                 ov = Override(act_mask=act_mask, actions=actions,
                               kin_mask=(logged & self.log_present[k])[None], kin=kin,
                               present=np.where(logged, self.log_present[k], prev.present[0] | hit)[None])
-                nxt = sim_step(self.sim, self.params, eps, ov)
+                nxt = sim_step(self.sim, self.params, eps, ov, self.rng)
         else:
-            nxt = sim_step(self.sim, self.params, eps, ov)
+            nxt = sim_step(self.sim, self.params, eps, ov, self.rng)
         self.sim = nxt
         self.t += 1
         sc = nxt.scene

@@ -570,7 +570,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         full = self._full  # read by sim_step only, never kept: reused across steps
         full[:, HOST] = act
         eps = self._rng.standard_normal((B, N_NOISE))
-        sim = sim_step(self._sim, self._params, eps, Override(act_mask=self._mask, actions=full))
+        sim = sim_step(self._sim, self._params, eps, Override(act_mask=self._mask, actions=full), self._rng)
         sc = sim.scene
         tb, reward, event, terminated, truncated = vector_outputs_kernel(
             prev.x, sc.x, sc.y, sc.v, sc.a, sc.vy, sc.length, sc.width, sc.present, sc.t,
