@@ -883,6 +883,7 @@ def _observe_rows(lo, hi, x, y, v, a, vy, present, ego, other, frac, low, high, 
     row = np.zeros(35)  # each row writes the same entries; the others (neighbours past n) stay 0
     keys = np.empty(4)
     order = np.empty(4, np.int64)
+    kall = np.empty(max(V - 3, 0))  # the sort keys of a row
     n = min(4, V - 3) if V > 3 else 0
     for b in range(lo, hi):
         xe, ye, ve, ae = x[b, ego], y[b, ego], v[b, ego], a[b, ego]
@@ -903,11 +904,17 @@ def _observe_rows(lo, hi, x, y, v, a, vy, present, ego, other, frac, low, high, 
             row[o + 4] = p
         if n > 0:
             m = V - 3
-            cnt = 0  # the n first of a stable insertion sort of |dx| (absent: inf), kept alone:
-            blocked = False  # a later key enters them only past the n-th (and no NaN dropped)
+            fast = n == 4
             for j in range(m):
                 s = j + 3
                 key = abs(x[b, s] - xe) if present[b, s] else np.inf
+                kall[j] = key
+                fast &= key == key
+            cnt = 0  # the n first of a stable insertion sort of |dx| (absent: inf), kept alone:
+            blocked = False  # a later key enters them only past the n-th (and no NaN dropped)
+            for j in range(0 if fast else m):
+                s = j + 3
+                key = kall[j]
                 if cnt == n:
                     if blocked or not (keys[n - 1] > key):  # (NaN: does not enter)
                         blocked = blocked or key != key  # a NaN stops every later key
@@ -922,6 +929,20 @@ def _observe_rows(lo, hi, x, y, v, a, vy, present, ego, other, frac, low, high, 
                     pos -= 1
                 keys[pos] = key
                 order[pos] = s
+            if fast:  # no NaN key and n = 4: the same insertions without branches. The kept
+                # keys are sorted, so c0 => c1 => c2 => c3 (key j moves left past those greater
+                # than it; while filling, j <= i marks slot i as not yet taken, passed alike)
+                k0 = k1 = k2 = k3 = np.inf
+                o0 = o1 = o2 = o3 = 0
+                for j in range(m):
+                    q, s = kall[j], j + 3
+                    c0, c1 = (k0 > q) | (j <= 0), (k1 > q) | (j <= 1)
+                    c2, c3 = (k2 > q) | (j <= 2), (k3 > q) | (j <= 3)
+                    k3, o3 = (k2, o2) if c2 else ((q, s) if c3 else (k3, o3))
+                    k2, o2 = (k1, o1) if c1 else ((q, s) if c2 else (k2, o2))
+                    k1, o1 = (k0, o0) if c0 else ((q, s) if c1 else (k1, o1))
+                    k0, o0 = (q, s) if c0 else (k0, o0)
+                order[0], order[1], order[2], order[3] = o0, o1, o2, o3
             for j in range(n):
                 s = order[j]
                 p = 1.0 if present[b, s] else 0.0
