@@ -102,6 +102,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"mergebench {command}: error: {exc}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C while exiting changes nothing
+    # CPython marks a KeyboardInterrupt that passed out of an exec() of source text (numba's first
+    # compilation generates code that way) as unhandled, though it was caught here; under
+    # ``python -m eval.cli`` that mark ends the process by SIGINT (-2) instead of our exit code.
+    # Evaluating any source text clears the mark.
+    exec("pass")
     hint = RESUME_HINTS.get(command or "")
     name = f"mergebench {command}" if command else "mergebench"
     print(f"{name}: interrupted" + (f"; {hint}" if hint else ""), file=sys.stderr)

@@ -147,3 +147,21 @@ def test_ctrl_c_during_closed_loop_says_how_to_resume(tmp_path):
         "mergebench closed-loop: interrupted; run the same command with --resume to resume"
     )
     assert (tmp_path / "cl" / "decisions.jsonl").is_file()
+
+
+def test_ctrl_c_inside_generated_code_still_exits_130(tmp_path):
+    # numba's first compilation runs generated source through exec(); a KeyboardInterrupt that
+    # passes out of such an exec() is marked unhandled by CPython, and under `python -m` the
+    # process then died by SIGINT (-2) although the CLI caught it (seen with a cold numba cache)
+    (tmp_path / "interrupted_cli.py").write_text(
+        "import sys\n"
+        "import eval.commands.stats as stats\n"
+        "stats.run = lambda args: exec('raise KeyboardInterrupt')\n"
+        "from eval.cli import main\n"
+        "sys.exit(main(['stats', 'cases']))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(tmp_path)])}
+    r = subprocess.run([sys.executable, "-m", "interrupted_cli"], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 130, r.stderr[-2000:]
+    assert r.stderr.strip().splitlines()[-1] == "mergebench stats: interrupted"
