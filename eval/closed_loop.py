@@ -151,6 +151,7 @@ class ClosedLoopConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mode", Mode(self.mode))
+        get_preset(self.preset)  # an unknown name fails here, naming the known ones
         object.__setattr__(self, "plan_kinds", tuple(str(k) for k in self.plan_kinds))
         order_plans(self.plan_kinds)  # validates the names
         dt = self.time.dt

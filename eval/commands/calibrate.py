@@ -46,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
     from merge_env.data import stats as st
     from merge_env.io import atomic_write_text, location, make_dir
     from merge_env.sim.calibration import calibrate, report_table
+    from merge_env.sim.drivers import get_preset
     from merge_env.sim.preset_files import save_preset
 
     if args.targets is None and args.data is None:
@@ -60,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
         targets = {**targets, "source": f"{targets['source']} + stats of {args.data}".strip(" +"),
                    "quantities": {**targets["quantities"],
                                   **{k: v for k, v in real.items() if v["n"] > 0}}}
+    base = get_preset(preset_of(args))  # a bad name or file fails before anything is written
     out = location(args.out)  # a path or a URI; optuna's SQLite study needs a local file
     given = out.plain()
     db = (given if isinstance(given, Path) else out.local)
@@ -68,8 +70,6 @@ def run(args: argparse.Namespace) -> int:
                          "beside it; give --storage (e.g. sqlite:///study.db or a database URL)")
     storage = args.storage or f"sqlite:///{db.with_suffix('.db')}"  # type: ignore[union-attr]
     make_dir(out.parent)
-
-    base = preset_of(args)
     backend = backend_config(args)
     batch = args.batch if args.batch is not None else backend.workers
     res = calibrate(base, targets, args.trials, storage=storage, n_cases=args.cases,

@@ -59,7 +59,7 @@ def backend_config(args: argparse.Namespace) -> BackendConfig:
 def add_preset_arguments(p: argparse.ArgumentParser, *, file_help: str) -> None:
     """Add ``--preset NAME`` and ``--preset-file PRESET.json`` (the file wins where both are given).
 
-    The names are checked when the command runs (:func:`merge_env.sim.drivers.get_preset` names
+    A name is checked by the code that takes it (:func:`merge_env.sim.drivers.get_preset` names
     the known ones), so ``--help`` does not import the simulator.
     """
     p.add_argument("--preset", default="i80_congested", metavar="NAME",
@@ -69,13 +69,11 @@ def add_preset_arguments(p: argparse.ArgumentParser, *, file_help: str) -> None:
 
 def preset_of(args: argparse.Namespace) -> Any:
     """The preset that ``--preset`` / ``--preset-file`` name: the loaded
-    :class:`~merge_env.sim.drivers.DriverPreset` of a file, else the checked preset name (a bad
-    name or file raises ``ValueError``)."""
+    :class:`~merge_env.sim.drivers.DriverPreset` of a file (a bad file raises ``ValueError``),
+    else the name, checked where it is used (``generate``, ``calibrate``, ``ClosedLoopConfig``)."""
+    if not args.preset_file:
+        return args.preset
     # imported here: the simulator (numba) loads only for commands that run, not for --help
-    from merge_env.sim.drivers import get_preset
     from merge_env.sim.preset_files import load_preset
 
-    if args.preset_file:
-        return load_preset(args.preset_file)
-    get_preset(args.preset)  # an unknown name fails here, naming the known ones
-    return args.preset
+    return load_preset(args.preset_file)

@@ -85,6 +85,19 @@ def test_unknown_names_and_parameters_are_rejected_before_labelling(data_dir, tm
     assert not (tmp_path / "cl").exists()
 
 
+@pytest.mark.parametrize("command", [
+    ["simulate", "--cases", "2"],
+    ["calibrate", "--targets", "ngsim_i80", "--trials", "1"],
+    ["closed-loop", "--planner", "gap", "--predictor", "cv", "--episodes", "1"],
+])
+def test_unknown_preset_is_one_line_and_nothing_is_written(command, tmp_path, capsys, no_labelling):
+    out = tmp_path / "new" / "o"  # calibrate's PRESET.json, the others' directory
+    assert main([*command, "--preset", "nope", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nope" in err[0] and "i80_congested" in err[0]
+    assert not list(tmp_path.iterdir())
+
+
 def test_evaluate_on_raw_ngsim_text_hints_at_extract(tmp_path):
     raw = tmp_path / "ngsim"
     raw.mkdir()
