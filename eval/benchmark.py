@@ -27,13 +27,32 @@ import platform
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from eval.bootstrap import bootstrap_metrics, paired_differences
+from eval.plots import (
+    plot_merge_stats,
+    plot_probability_vs_criticality,
+    plot_reliability,
+    plot_xt_sample,
+)
+from eval.report import format_paired_table, format_table, summary_lines, write_html_report
 from merge_env.backends import BackendConfig, fixed_torch_threads, map_tasks
+from merge_env.data import stats as st
+from merge_env.data.cases import read_cases
+from merge_env.data.stats import STAT_KEYS
+from merge_env.data.synthetic import generate_cases
 from merge_env.io import Location, atomic_path, atomic_write_text, make_dir
+from merge_env.prediction.labelling import build_samples, sample_frames
+from merge_env.samples import split_by_case
+from merge_env.sim.drivers import get_preset
+from merge_env.sim.preset_files import load_preset
+from merge_env.tracks import road_of_cases
+from predictors.registry import make
 
 __all__ = ["DEFAULT_PREDICTORS", "BenchConfig", "run_benchmark"]
 
@@ -91,8 +110,6 @@ class BenchConfig:
 
 
 def _versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
     out = {"python": platform.python_version()}
     for pkg in ("mergebench", "numpy", "scipy", "torch", "hmmlearn", "osqp", "gymnasium", "pettingzoo"):
         try:
@@ -104,16 +121,12 @@ def _versions() -> dict[str, str]:
 
 def bench_preset(cfg: BenchConfig) -> Any:
     """The :class:`merge_env.sim.drivers.DriverPreset` of the default data."""
-    from merge_env.sim.drivers import get_preset
-    from merge_env.sim.preset_files import load_preset
 
     return load_preset(cfg.preset_file) if cfg.preset_file else get_preset(cfg.preset)
 
 
 def default_cases(cfg: BenchConfig, progress: bool) -> list[Any]:
     """Simulate cases in blocks until the sample target is reached (deterministic in the seed)."""
-    from merge_env.data.synthetic import generate_cases
-    from merge_env.prediction.labelling import sample_frames
 
     preset = bench_preset(cfg)
     cases: list[Any] = []
@@ -159,12 +172,6 @@ def run_benchmark(
     Returns:
         The results mapping written to ``results.json``.
     """
-    from eval.bootstrap import paired_differences
-    from eval.report import format_paired_table, format_table, summary_lines, write_html_report
-    from merge_env.data import stats as st
-    from merge_env.prediction.labelling import build_samples
-    from merge_env.samples import split_by_case
-    from merge_env.tracks import road_of_cases
 
     cfg = config or BenchConfig()
     out = make_dir(out_dir)
@@ -178,8 +185,6 @@ def run_benchmark(
         cases = default_cases(cfg, progress)
         source = f"synthetic:{name}:seed={cfg.seed}"
     else:
-        from merge_env.data.cases import read_cases
-
         log(f"[1/4] reading cases from {data}")
         cases = read_cases(data)
         source = str(data)
@@ -285,8 +290,6 @@ def fit_and_score(
         ``(scores, probs (N, M), timings)``: the metrics with their intervals by case, the
         predicted probabilities and the fit / predict seconds.
     """
-    from eval.bootstrap import bootstrap_metrics
-    from predictors.registry import make
 
     timings: dict[str, float] = {}
     with fixed_torch_threads(1):
@@ -324,12 +327,12 @@ def _write_plots(
 ) -> list[Location]:
     """Per-predictor probability-vs-criticality and reliability plots, an example x-t diagram and
     the ECDFs of the data set's merge statistics against its reference."""
+    # imported here: matplotlib loads only when something is plotted
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from eval.plots import plot_probability_vs_criticality, plot_reliability, plot_xt_sample
 
     paths: list[Location] = []
 
@@ -353,8 +356,6 @@ def _write_plots(
     fig = plot_xt_sample(test, idx, probs={k: v[idx] for k, v in probs_by_pred.items()})
     save(fig, p)
     paths.append(p)
-    from eval.plots import plot_merge_stats
-    from merge_env.data.stats import STAT_KEYS
 
     p = out / "stats.png"
     samples = {k: np.asarray(v) for k, v in stats_doc["samples"].items()}

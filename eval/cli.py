@@ -7,6 +7,7 @@ import importlib
 import signal
 import sys
 from collections.abc import Sequence
+from importlib.metadata import version
 
 __all__ = ["COMMANDS", "EXIT_INTERRUPTED", "RESUME_HINTS", "build_parser", "main"]
 
@@ -35,10 +36,9 @@ RESUME_HINTS: dict[str, str] = {
 
 def _version() -> str:
     try:
-        from importlib.metadata import version
-
         return version("mergebench")
     except Exception:  # not installed (running from a source tree)
+        # imported here: only a source tree without package metadata needs it
         from merge_env import __version__
 
         return __version__
@@ -81,6 +81,7 @@ def _caused_by_interrupt(exc: BaseException) -> bool:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the process exit code (2 for usage and input errors, 130 after
     Ctrl-C, with one line and no traceback)."""
+    # imported here: `mergebench --help` loads no package module (each command imports its own)
     from merge_env.backends import BackendError
 
     command = None

@@ -359,6 +359,7 @@ def write_parquet(records: Sequence[Mapping[str, Any]],
     Nested values (``state``) become struct columns, ``K x M`` lists become list columns.
     An empty sequence writes an empty table.
     """
+    # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
     import pyarrow as pa
     import pyarrow.parquet as pq
 

@@ -26,6 +26,7 @@ from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
 from merge_env.config import Role
+from merge_env.data.stats import QUANTILES
 from merge_env.samples import SampleBatch
 
 __all__ = [
@@ -337,7 +338,6 @@ def plot_merge_stats(
         ncols: panels per row.
         path: where to save the figure.
     """
-    from merge_env.data.stats import QUANTILES
 
     keys = list(keys)
     nrows = max(1, -(-len(keys) // ncols))

@@ -163,6 +163,7 @@ _CSS = (
 
 
 def _md_to_html(text: str) -> str:
+    # imported here: markdown loads only when report.html is written
     import markdown
 
     return markdown.markdown(text, extensions=["tables"])

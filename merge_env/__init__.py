@@ -4,6 +4,10 @@ Nothing here imports :mod:`predictors` or :mod:`eval` at module level; the what-
 predictor object.
 """
 
+import importlib.abc
+import importlib.util
+import sys
+
 from merge_env.config import DEFAULT_TIME, Mode, Outcome, Role, TimeConfig
 from merge_env.road import OFF_ROAD, RoadGeometry
 from merge_env.samples import DEFAULT_PATTERNS, QueryBatch, SampleBatch, split_by_case
@@ -16,6 +20,7 @@ GYM_ENV_ID = "mergebench/RampMerge-v0"
 
 def _register_gym() -> None:
     """Register the Gymnasium env (entry point string: nothing heavy is imported)."""
+    # imported here: gymnasium loads only when the registration hook runs
     import gymnasium
 
     if GYM_ENV_ID not in gymnasium.registry:
@@ -28,13 +33,10 @@ def _install_gym_registration() -> None:
     Importing Gymnasium costs ~0.4 s, so ``import merge_env`` does not do it; a one-shot
     import hook registers the env as soon as anything imports ``gymnasium``.
     """
-    import sys
 
     if "gymnasium" in sys.modules:
         _register_gym()
         return
-    import importlib.abc
-    import importlib.util
 
     class _GymHook(importlib.abc.MetaPathFinder):
         def find_spec(self, name, path, target=None):  # type: ignore[no-untyped-def]
@@ -64,10 +66,12 @@ _install_gym_registration()
 def __getattr__(name: str):  # type: ignore[no-untyped-def]
     """Lazy exports of the environments (they import PettingZoo / Gymnasium)."""
     if name == "RampMergeParallelEnv":
+        # imported here: the envs (PettingZoo, Gymnasium, the kernels) load only when first used
         from merge_env.envs.parallel_env import RampMergeParallelEnv
 
         return RampMergeParallelEnv
     if name == "RampMergeEnv":
+        # imported here, as above
         from merge_env.envs.gym_env import RampMergeEnv
 
         return RampMergeEnv

@@ -40,6 +40,8 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
+from tqdm.auto import tqdm
+
 __all__ = [
     "BackendConfig",
     "BackendError",
@@ -130,6 +132,7 @@ def fixed_torch_threads(n: int = 1) -> Iterator[None]:
     Without torch installed the block runs unchanged.
     """
     try:
+        # imported here: torch loads only where a network is built or run (`import predictors` stays light)
         import torch
     except ImportError:  # pragma: no cover - torch is a dependency
         yield
@@ -324,6 +327,7 @@ def task_pool(config: BackendConfig | None = None, *, wait_on_exit: bool = True)
 
 def _import_ray() -> Any:
     try:
+        # imported here: the optional ray extra, needed only for --backend ray
         import ray
     except ImportError as exc:
         raise BackendError(RAY_EXTRA_HINT) from exc
@@ -418,7 +422,6 @@ def run_tasks(
         BackendError: Ray is missing or unreachable, or a worker cannot import a package.
         Exception: whatever ``fn`` raised for a unit (the first one), as the local back end does.
     """
-    from tqdm.auto import tqdm
 
     cfg = config or BackendConfig()
     tasks = list(tasks)

@@ -8,6 +8,7 @@ Configs validate themselves: call :meth:`validate` (constructors of the core typ
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 __all__ = ["DEFAULT_TIME", "Mode", "Outcome", "Role", "TimeConfig"]
@@ -63,7 +64,6 @@ class TimeConfig:
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the field if the configuration is unusable."""
-        import math
 
         for name in ("dt", "horizon", "history"):
             val = getattr(self, name)

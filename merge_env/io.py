@@ -142,6 +142,7 @@ class Location:
     @property
     def local(self) -> Path | None:
         """The local path, or ``None`` on another filesystem."""
+        # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
         import pyarrow.fs as pafs
 
         return Path(self.path) if isinstance(self.fs, pafs.LocalFileSystem) else None
@@ -163,24 +164,28 @@ class Location:
 
     def exists(self) -> bool:
         """Whether a file or directory is there."""
+        # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
         import pyarrow.fs as pafs
 
         return self._type() != pafs.FileType.NotFound
 
     def is_file(self) -> bool:
         """Whether a file is there."""
+        # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
         import pyarrow.fs as pafs
 
         return self._type() == pafs.FileType.File
 
     def is_dir(self) -> bool:
         """Whether a directory is there (on object stores: any object below this prefix)."""
+        # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
         import pyarrow.fs as pafs
 
         return self._type() == pafs.FileType.Directory
 
     def size(self) -> int:
         """Size of the file [bytes]; ``FileNotFoundError`` if there is none."""
+        # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
         import pyarrow.fs as pafs
 
         info = self.fs.get_file_info(self.path)
@@ -191,6 +196,7 @@ class Location:
     def iterdir(self) -> list[Location]:
         """The entries of this directory (files and directories), sorted by name; none if it
         does not exist."""
+        # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
         import pyarrow.fs as pafs
 
         if not self.is_dir():
@@ -237,6 +243,7 @@ def location(target: str | os.PathLike[str] | Location) -> Location:
         ValueError: one line naming ``target``, for an unknown scheme, a malformed URI or a
             filesystem that cannot be opened (pyarrow's or fsspec's error included).
     """
+    # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
     import pyarrow.fs as pafs
 
     if isinstance(target, Location):
@@ -260,10 +267,12 @@ def _fsspec_filesystem(text: str, scheme: str) -> tuple[Any, str]:
     """The fsspec filesystem of a scheme pyarrow lacks, wrapped for pyarrow, and the path."""
     known = "plain paths, file://, s3://, gs://, hdfs://, abfs://"
     try:
+        # imported here: fsspec is optional: only for its URI schemes beyond pyarrow's
         import fsspec
     except ImportError:
         raise ValueError(f"{text}: unknown filesystem scheme {scheme!r} (pyarrow knows {known}; "
                          "install fsspec for more)") from None
+    # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
     from pyarrow.fs import FSSpecHandler, PyFileSystem
 
     try:

@@ -366,6 +366,7 @@ def fit_temperature(
     Returns:
         The fitted temperature (> 0; 1 leaves the scores unchanged).
     """
+    # imported here: this part of scipy loads only where it is used
     from scipy.optimize import minimize_scalar
 
     s = np.asarray(log_scores, dtype=np.float64)

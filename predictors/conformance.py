@@ -24,6 +24,7 @@ import numpy as np
 from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.road import RoadGeometry
 from merge_env.samples import DEFAULT_PATTERNS, QueryBatch, SampleBatch
+from predictors import registry
 from predictors.base import NotFittedError, PatternMismatchError, ReactionPredictor
 
 __all__ = ["check_predictor", "make_synthetic_samples"]
@@ -197,7 +198,6 @@ def check_predictor(
     Raises:
         AssertionError: a check failed (the message says which).
     """
-    from predictors import registry
 
     if isinstance(factory, str):
         name = factory

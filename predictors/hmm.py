@@ -261,6 +261,7 @@ class HMMPredictor(ReactionPredictor):
         return joint_future_features(q, target_x, tuple(int(s) for s in self.future_steps))
 
     def _fit(self, train: SampleBatch) -> None:
+        # imported here: hmmlearn loads only when an HMM is fitted
         from hmmlearn.hmm import GaussianHMM
         from sklearn.mixture import GaussianMixture
 

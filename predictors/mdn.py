@@ -136,6 +136,7 @@ _ACTIVATIONS = ("tanh", "relu", "silu")
 
 
 def _build_net(n_in: int, hidden: tuple[int, ...], n_comp: int, activation: str = "tanh") -> Any:
+    # imported here: torch loads only where a network is built or run (`import predictors` stays light)
     import torch.nn as nn
 
     act = {"tanh": nn.Tanh, "relu": nn.ReLU, "silu": nn.SiLU}[activation]
@@ -150,6 +151,7 @@ def _build_net(n_in: int, hidden: tuple[int, ...], n_comp: int, activation: str 
 
 def mixture_log_lik(out: Any, y: Any, n_comp: int) -> Any:
     """Log-likelihood ``(...,)`` of 2-D targets ``y (..., 2)`` under the network output."""
+    # imported here: torch loads only where a network is built or run (`import predictors` stays light)
     import torch
 
     out = out.reshape(*out.shape[:-1], n_comp, 6)
@@ -270,6 +272,7 @@ class MDNPredictor(ReactionPredictor):
         return states[..., : self._n_inputs()], actions
 
     def _fit_network(self, train: SampleBatch) -> None:
+        # imported here: torch loads only where a network is built or run (`import predictors` stays light)
         import torch
 
         fut = train.target_future[:, None]
@@ -317,6 +320,7 @@ class MDNPredictor(ReactionPredictor):
         return len(MDN_STATE_FEATURES) - (0 if self.include_accelerations else 2)
 
     def _networks(self) -> list[Any]:
+        # imported here: torch loads only where a network is built or run (`import predictors` stays light)
         import torch
 
         nets = getattr(self, "_net_cache", None)
@@ -336,6 +340,7 @@ class MDNPredictor(ReactionPredictor):
         return self._log_likelihoods(queries)
 
     def _log_likelihoods(self, queries: QueryBatch) -> NDArray[np.float64]:
+        # imported here: torch loads only where a network is built or run (`import predictors` stays light)
         import torch
 
         states, actions = self._blocks(queries, queries.prototypes, queries.proto_v, queries.proto_a)

@@ -51,6 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _predictor(spec: str, args: argparse.Namespace, log: Any) -> tuple[str, Any]:
+    # imported here: imported when the command runs: `mergebench --help` loads none of this
     from pathlib import Path
 
     from eval.closed_loop import ORACLE, train_predictor
@@ -59,6 +60,7 @@ def _predictor(spec: str, args: argparse.Namespace, log: Any) -> tuple[str, Any]
     if spec == ORACLE:
         return ORACLE, ORACLE
     if is_model_file(spec, (ORACLE,)):
+        # imported here: imported when the command runs: `mergebench --help` loads none of this
         from predictors.registry import load_model
 
         return Path(spec).stem, load_model(spec)
@@ -69,6 +71,7 @@ def _predictor(spec: str, args: argparse.Namespace, log: Any) -> tuple[str, Any]
 
 
 def _file_digest(path: str) -> str:
+    # imported here: imported when the command runs: `mergebench --help` loads none of this
     import hashlib
 
     h = hashlib.sha256()
@@ -80,6 +83,7 @@ def _file_digest(path: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mergebench closed-loop``; returns the exit code."""
+    # imported here: imported when the command runs: `mergebench --help` loads none of this
     from eval import planners as planner_registry
     from eval.closed_loop import ORACLE, ClosedLoopConfig, run_closed_loop
     from eval.commands.train import is_model_file

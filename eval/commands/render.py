@@ -21,6 +21,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mergebench render``; returns the exit code."""
+    # imported here: imported when the command runs: `mergebench --help` loads none of this
     from pathlib import Path
 
     from merge_env.data.cases import read_cases

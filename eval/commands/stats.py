@@ -25,6 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Compute, write stats.json / .md / .png, print the table; exit code 0."""
+    # imported here: imported when the command runs: `mergebench --help` loads none of this
     import json
 
     import numpy as np
@@ -47,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
     atomic_write_text(out, json.dumps(doc, indent=1, allow_nan=True) + "\n")
     atomic_write_text(md, f"# merge statistics of {args.data}\n\n{table}")
     if not args.no_plots:
+        # imported here: imported when the command runs: `mergebench --help` loads none of this
         from eval.plots import plot_merge_stats
 
         with atomic_path(png, suffix=".png") as tmp:

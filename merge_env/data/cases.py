@@ -244,6 +244,7 @@ def cases_to_table(cases: Sequence[Case]) -> Any:
     Raises:
         ValueError: if an element is not a :class:`Case` or its meta is not JSON-serialisable.
     """
+    # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
     import pyarrow as pa
 
     tracks: list[Track] = []
@@ -300,6 +301,7 @@ def cases_to_table(cases: Sequence[Case]) -> Any:
 
 
 def _write_table(table: Any, path: str | os.PathLike[str] | Location) -> Path | Location:
+    # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
     import pyarrow.parquet as pq
 
     with atomic_path(path) as tmp:
@@ -331,6 +333,7 @@ def write_cases(cases: Sequence[Case], path: str | os.PathLike[str] | Location
 
 def _meta_column(key: str, values: list[Any]) -> Any:
     """One case-table column for meta ``key`` (``None`` where a case lacks it)."""
+    # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
     import pyarrow as pa
 
     kinds = {type(v) for v in values if v is not None}
@@ -348,6 +351,7 @@ def _meta_column(key: str, values: list[Any]) -> Any:
 
 def _case_table(rows: Sequence[tuple[str, Mapping[str, Any]]]) -> Any:
     """The case table of ``(shard, record)`` rows (records as stored in shard metadata)."""
+    # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
     import pyarrow as pa
 
     recs = [r for _, r in rows]
@@ -490,6 +494,7 @@ def _case_shards(p: Location) -> list[Location]:
 
 def _open(path: Location) -> tuple[Any, dict[bytes, bytes]]:
     """Open ``path`` as Parquet and check its footer against the size bounds."""
+    # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
     import pyarrow.parquet as pq
 
     if path.is_dir():
@@ -604,6 +609,7 @@ def _records(meta: Mapping[bytes, bytes], where: str) -> list[dict[str, Any]]:
 
 
 def _kind_ok(typ: Any, kind: str) -> bool:
+    # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
     import pyarrow as pa
 
     t = pa.types
@@ -623,6 +629,7 @@ def _checked_columns(
     table: Any, spec: Mapping[str, tuple[str, int | None, int | None, Any]], where: str
 ) -> dict[str, Any]:
     """Type / null / range check of ``spec``'s columns; numeric ones come back as numpy."""
+    # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
     import pyarrow.compute as pc
 
     names = table.column_names
@@ -663,6 +670,7 @@ def _first_mismatch(col: Any, values: Sequence[str], want: NDArray[np.int64]) ->
     Rows are matched to the first position of their string in ``values`` (-1 if absent), in
     pyarrow, without decoding the strings into Python objects.
     """
+    # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
     import pyarrow as pa
     import pyarrow.compute as pc
 

@@ -60,8 +60,9 @@ from __future__ import annotations
 
 import os
 import warnings
+import xml.etree.ElementTree as ET
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -314,6 +315,7 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
 
 
 def _lanes_of_points(scenario: Any, lane_map: LaneMap, xy: NDArray[np.float64]) -> NDArray[np.int16]:
+    # imported here: shapely (with the commonroad extra) loads only for CommonRoad scenarios
     import shapely
 
     lane = np.zeros(xy.shape[0], dtype=np.int16)
@@ -329,7 +331,6 @@ def _read_header(p: Path) -> tuple[str, float]:
     """``(commonRoadVersion, timeStepSize)`` from the root element, checked before
     commonroad-io reads the file (whose errors on a bad header name neither the file nor the
     problem). Only the root start tag is parsed."""
-    import xml.etree.ElementTree as ET
 
     try:
         _, root = next(iter(ET.iterparse(str(p), events=("start",))))
@@ -426,6 +427,7 @@ def read_commonroad(
             positive finite number, or (``strict``) an obstacle is unusable.
     """
     _require_commonroad()
+    # imported here: the optional commonroad extra, needed only for CommonRoad scenarios
     from commonroad.common.file_reader import CommonRoadFileReader
 
     p = Path(path)
@@ -561,8 +563,6 @@ def extract_commonroad(
         return [], summary
     lane_map = data.lane_map
     if cfg.ramp_lanes is None:
-        from dataclasses import replace
-
         cfg = replace(cfg, ramp_lanes=(lane_map.aux_lane, lane_map.ramp_lane),
                       merge_lane=lane_map.merge_lane)
     tracks, skipped = data.tracks, dict(data.skipped)
@@ -614,6 +614,7 @@ def write_commonroad(
         The path written.
     """
     _require_commonroad()
+    # imported here: the optional commonroad extra, needed only for CommonRoad scenarios
     from commonroad.common.common_lanelet import LaneletType
     from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
     from commonroad.common.util import FileFormat
@@ -626,6 +627,7 @@ def write_commonroad(
     from commonroad.scenario.trajectory import Trajectory
 
     try:  # commonroad-io >= 2025
+        # imported here: the optional commonroad extra, needed only for CommonRoad scenarios
         from commonroad.geometry.obstacle_shapes.rect_obstacle_shape import (
             RectObstacleShape as Rectangle,
         )

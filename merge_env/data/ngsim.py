@@ -80,6 +80,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import NDArray
 
 from merge_env.data.errors import one_line
@@ -480,6 +481,7 @@ def _read_columns(path: Path, names: list[str], sep: str, header_line: int,
     growing by tens of kB per extra field). A row with too few fields leaves the last
     column empty; that and any other problem is described by :func:`_locate_problem`.
     """
+    # imported here: pandas loads with the first file read (`import merge_env` stays light)
     import pandas as pd
 
     keep = (*_KEEP, *[c for c in ("Global_Time",) if c in names])
@@ -627,6 +629,7 @@ def read_ngsim(
         NgsimFormatError: for a file-level problem (see the module docstring), or a bad
             vehicle with ``strict``.
     """
+    # imported here: pandas loads with the first file read (`import merge_env` stays light)
     import pandas as pd
 
     p = Path(path)
@@ -860,7 +863,6 @@ def savgol_segments(
         wi = min(w_full, ni if ni % 2 else ni - 1)
         if wi > po:
             by_w.setdefault(wi, []).append(i)  # type: ignore[attr-defined]
-    from numpy.lib.stride_tricks import sliding_window_view
 
     for w, idx_list in by_w.items():
         idx = np.asarray(idx_list, dtype=np.int64)
@@ -1102,6 +1104,7 @@ def write_ngsim_columns(
     ``location``) with the header spelling of the data.transportation.gov file
     (``v_length``, ``v_Width``, ...).
     """
+    # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
     import pyarrow as pa
     import pyarrow.csv as pacsv
 

@@ -323,6 +323,7 @@ def compare(
         restricted to the reference's p25..p75 range, scipy.stats.wasserstein_distance) only
         where the reference holds samples of the key.
     """
+    # imported here: this part of scipy loads only where it is used
     from scipy.stats import wasserstein_distance
 
     out: dict[str, dict[str, float]] = {}

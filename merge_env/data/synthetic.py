@@ -54,6 +54,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
+from tqdm import tqdm
 
 from merge_env.backends import BackendConfig, task_pool
 from merge_env.config import DEFAULT_TIME, Outcome, TimeConfig
@@ -65,6 +66,8 @@ from merge_env.data.cases import (
     write_case_table,
     write_cases,
 )
+from merge_env.data.extract import count_samples
+from merge_env.data.ngsim import NgsimNoise, write_ngsim
 from merge_env.io import Location, atomic_write_json, location, make_dir
 from merge_env.tracks import Case
 
@@ -118,6 +121,7 @@ def simulate_shard(
 ) -> tuple[list[Case], dict[str, int]]:
     """The cases of shard ``shard`` (attempts ``shard*shard_size ...``) and the simulator's
     counts per reason (``ok``, ``no_merge``, ...)."""
+    # imported here: the simulator (numba kernels) loads only where cases are simulated
     from merge_env.sim.simulator import simulate_cases
 
     seeds = scenario_seeds(seed, shard * shard_size, shard_size)
@@ -161,9 +165,8 @@ def generate_cases(
     empty = 0
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=n_cases, unit="case", desc="simulate")
+    # imported here, as in simulate_shard
     from merge_env.sim.simulator import simulate_cases
 
     attempt = 0
@@ -194,6 +197,7 @@ def _run_lock(out: Location) -> Iterator[None]:
     """Hold an exclusive lock on ``out`` for the run (and its workers, which inherit it); on
     the local filesystem only (object stores have no locks)."""
     try:
+        # imported here: fcntl is POSIX-only: imported where the lock is taken
         import fcntl
     except ImportError:  # not POSIX: no lock
         yield
@@ -233,8 +237,6 @@ def _shard_dir(out: Location, ngsim_format: bool) -> Location:
 def _write_shard(cases: list[Case], path: Location, ngsim_format: bool, noise: dict[str, Any] | None,
                  noise_seed: tuple[int, int]) -> None:
     if ngsim_format:
-        from merge_env.data.ngsim import NgsimNoise, write_ngsim
-
         if not cases:
             path.unlink()
             return  # nothing to write; the manifest records a shard of 0 cases
@@ -258,8 +260,6 @@ def _digest(path: Location) -> tuple[int, str]:
 
 def _shard_record(cases: list[Case], counts: dict[str, int], name: str,
                   path: Location) -> dict[str, Any]:
-    from merge_env.data.extract import count_samples
-
     by = {o.value: 0 for o in Outcome}
     for c in cases:
         by[c.outcome.value] += 1
@@ -575,8 +575,6 @@ def _run(manifest: dict[str, Any], out: Location, params: dict[str, Any],
 
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=n_cases, unit="case", desc="simulate")
 
     def progress_total() -> int:

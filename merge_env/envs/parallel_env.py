@@ -622,6 +622,7 @@ class EnvExtras:
     def what_if(self, host_plans: NDArray[np.float64], predictor: Any) -> Any:
         """Reaction probabilities for ``K`` candidate host plans ``(K, T, 2)`` from the current
         state, without advancing the env: delegates to :func:`merge_env.prediction.whatif.what_if`."""
+        # imported here: a module-level import would load the prediction stack with every env
         from merge_env.prediction import whatif
 
         return whatif.what_if(*self.scene_history(), host_plans, predictor, road=self.road,

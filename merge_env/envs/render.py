@@ -116,6 +116,7 @@ _FIG: dict[str, Any] = {}
 
 def show_human(frame: NDArray[np.uint8]) -> None:
     """Show ``frame`` in a matplotlib window (``render_mode="human"``)."""
+    # imported here: matplotlib loads only when something is plotted
     import matplotlib.pyplot as plt
 
     if "im" not in _FIG:
@@ -132,6 +133,7 @@ def show_human(frame: NDArray[np.uint8]) -> None:
 def close_human() -> None:
     """Close the human-mode window, if any."""
     if "fig" in _FIG:
+        # imported here: matplotlib loads only when something is plotted
         import matplotlib.pyplot as plt
 
         plt.close(_FIG["fig"])
@@ -181,6 +183,7 @@ def render_episode_gif(
     Raises:
         ValueError: for an empty episode or an unsupported source.
     """
+    # imported here: imageio loads only when a GIF is written
     import imageio.v2 as imageio
 
     if isinstance(source, Case):

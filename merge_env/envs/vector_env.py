@@ -58,6 +58,7 @@ from dataclasses import fields, replace
 from typing import Any, ClassVar
 
 import gymnasium
+import numba
 import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
@@ -278,7 +279,6 @@ def _threads(num_envs: int) -> int:
     want = int(os.environ.get("MERGEBENCH_VECTOR_THREADS", "1"))
     if want == 1 or num_envs < PARALLEL_MIN_ENVS:
         return 1
-    import numba
 
     return max(1, min(want if want > 0 else numba.get_num_threads(), numba.get_num_threads()))
 

@@ -19,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from merge_env.prediction.prototypes import DEFAULT_PLAN_KINDS, plan_order
+from merge_env.prediction.prototypes import DEFAULT_PLAN_KINDS, make_host_plans, plan_order
 from merge_env.prediction.whatif import ProbabilisticPredictor, WhatIfResult, what_if
 
 __all__ = ["DEFAULT_PLAN_KINDS", "WhatIfObservation"]
@@ -100,7 +100,6 @@ class WhatIfObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
 
     def query(self) -> WhatIfResult:
         """Run the what-if query for the current scene (no environment state changes)."""
-        from merge_env.prediction.prototypes import make_host_plans
 
         src = self._source
         history, dims = src.scene_history()

@@ -14,9 +14,10 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
+from tqdm.auto import tqdm
 
 from merge_env.config import DEFAULT_TIME, Outcome, TimeConfig
-from merge_env.prediction.prototypes import PrototypeConfig
+from merge_env.prediction.prototypes import DEFAULT_PROTOTYPE_CONFIG, PrototypeConfig
 from merge_env.prediction.queries import build_queries
 from merge_env.road import RoadGeometry
 from merge_env.samples import QueryBatch, SampleBatch
@@ -90,8 +91,6 @@ def build_samples(
     hists, dims, plans, futures, outcomes, ids, frames = [], [], [], [], [], [], []
     it = cases
     if progress:
-        from tqdm.auto import tqdm
-
         it = tqdm(cases, desc="labelling", unit="case")
     for case in it:
         if abs(case.dt - time.dt) > 1e-9:
@@ -131,8 +130,6 @@ def build_samples(
 
 
 def _empty(road: RoadGeometry, proto_cfg: PrototypeConfig | None, time: TimeConfig) -> SampleBatch:
-    from merge_env.prediction.prototypes import DEFAULT_PROTOTYPE_CONFIG
-
     cfg = DEFAULT_PROTOTYPE_CONFIG if proto_cfg is None else proto_cfg
     m, t, h1 = cfg.n_patterns, time.horizon_steps, time.history_steps + 1
     z = np.zeros

@@ -71,6 +71,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from merge_env.config import DEFAULT_TIME, Outcome, Role, TimeConfig
+from merge_env.prediction.criticality import merging_index
 from merge_env.road import RoadGeometry
 from merge_env.samples import DEFAULT_PATTERNS
 
@@ -460,6 +461,7 @@ class _OsqpTemplates:
         return b
 
     def hard(self, k: int):
+        # imported here: osqp loads only when a plan needs its QP
         import osqp
 
         if k not in self._hard:
@@ -475,6 +477,7 @@ class _OsqpTemplates:
         return self._hard[k]
 
     def slack(self, k: int):
+        # imported here: osqp loads only when a plan needs its QP
         import osqp
 
         if k not in self._slack:
@@ -515,6 +518,7 @@ class _OsqpTemplates:
         self, k: int, beta: float, v0: float, a0: float, ub: NDArray[np.float64],
         xi_init: NDArray[np.float64],
     ) -> tuple[NDArray[np.float64], Solver]:  # fmt: skip
+        # imported here: osqp loads only when a plan needs its QP
         import osqp
 
         t, cfg, nv = self.t, self.cfg, self.nv
@@ -836,7 +840,6 @@ def build_prototypes(
     Raises:
         ValueError: on inconsistent shapes or non-finite inputs (naming the argument).
     """
-    from merge_env.prediction.criticality import merging_index
 
     cfg = DEFAULT_PROTOTYPE_CONFIG if cfg is None else cfg
     hist, dims_a, plans = _check_inputs(history, dims, host_plans)

@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from merge_env.config import DEFAULT_TIME, Role, TimeConfig
 from merge_env.prediction.prototypes import HostPlans
+from merge_env.prediction.queries import build_queries
 from merge_env.road import RoadGeometry
 from merge_env.samples import QueryBatch
 
@@ -110,7 +111,6 @@ def what_if(
         ValueError: inconsistent shapes, non-finite values, or a predictor output that is not
             ``(K, M)`` probabilities.
     """
-    from merge_env.prediction.queries import build_queries
 
     hist = np.asarray(history, dtype=np.float64)
     dims_a = np.asarray(dims, dtype=np.float64)

@@ -17,6 +17,7 @@ scenarios end in a merge.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time as _time
 from collections.abc import Callable, Mapping, Sequence
@@ -24,10 +25,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from merge_env.backends import BackendConfig, BackendKind, map_tasks
+from merge_env.config import Outcome
 from merge_env.data.stats import QUANTILES, UNITS, merge_samples, summary
 from merge_env.sim.drivers import DriverPreset, get_preset
+from merge_env.sim.simulator import simulate_cases
 
 __all__ = [
     "DEFAULT_SPACE",
@@ -164,8 +168,6 @@ def target_loss(stats: Mapping[str, Mapping[str, float]], targets: Mapping[str, 
 def evaluate_preset(preset: DriverPreset, seeds: Sequence[int]) -> tuple[dict[str, Any], float, float]:
     """Simulate ``seeds`` with ``preset``: ``(stats summary, share of scenarios that merged,
     share of cases in which the target yielded)``."""
-    from merge_env.config import Outcome
-    from merge_env.sim.simulator import simulate_cases
 
     cases, counts = simulate_cases(list(seeds), preset)
     total = max(1, sum(counts.values()))
@@ -218,8 +220,8 @@ def _optimize_batched(study: Any, space: Sequence[ParamSpec], base: DriverPreset
                       backend: BackendConfig | None, bar: Any,
                       hook: Callable[[int], None] | None) -> None:
     """Ask ``batch`` trials, simulate them as units on ``backend``, tell them in trial order."""
-    import functools
 
+    # imported here: optuna loads only when a calibration runs
     import optuna
 
     for t in study.trials:  # trials of an interrupted batch: never told
@@ -278,8 +280,8 @@ def calibrate(
     Returns:
         A :class:`CalibrationResult`.
     """
+    # imported here: optuna loads only when a calibration runs
     import optuna
-    from tqdm.auto import tqdm
 
     t0 = _time.perf_counter()
     base = get_preset(preset)
