@@ -112,10 +112,15 @@ def test_evaluate_on_raw_ngsim_text_hints_at_extract(tmp_path):
 
 def interrupt(args: list[str], cwd: Path, ready: str) -> subprocess.CompletedProcess[str]:
     """Run ``mergebench ARGS``, send SIGINT (as Ctrl-C does) once stderr matches ``ready`` (a
-    regular expression)."""
+    regular expression).
+
+    The child starts with SIGINT's default disposition, as a command typed at a terminal does: a
+    test run launched in the background of a non-interactive shell (``cmd &``) inherits SIGINT
+    ignored, and Python then installs no KeyboardInterrupt handler at all."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     p = subprocess.Popen([sys.executable, "-m", "eval.cli", *args], cwd=cwd, env=env, text=True,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     seen = ""
     try:
         while not re.search(ready, seen):
