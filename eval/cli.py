@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
+import threading
 from collections.abc import Sequence
 from importlib.metadata import version
+from typing import Any
 
-__all__ = ["COMMANDS", "EXIT_INTERRUPTED", "RESUME_HINTS", "build_parser", "main"]
+__all__ = ["COMMANDS", "EXIT_INTERRUPTED", "RESUME_HINTS", "build_parser", "interrupt_handler", "main"]
 
 COMMANDS: tuple[str, ...] = (
     "simulate",
@@ -78,9 +81,33 @@ def _caused_by_interrupt(exc: BaseException) -> bool:
     return False
 
 
+def interrupt_handler(signum: int, frame: Any) -> None:
+    """SIGINT as ``KeyboardInterrupt``, like Python's default handler, except where CPython would
+    lose it: raised inside the weakref callback of an import's module lock (a lazy import that is
+    finishing), the exception is printed as "Exception ignored in ... _get_module_lock ... cb" and
+    the command runs on. There the signal is sent again 50 ms later, once the callback is done."""
+    f = frame
+    while f is not None:
+        if f.f_code.co_name == "cb" and "importlib._bootstrap" in f.f_code.co_filename:
+            threading.Timer(0.05, lambda: os.kill(os.getpid(), signum)).start()
+            return
+        f = f.f_back
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the process exit code (2 for usage and input errors, 130 after
     Ctrl-C, with one line and no traceback)."""
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is signal.default_int_handler:  # not where SIGINT is ignored (``cmd &``) or taken
+        signal.signal(signal.SIGINT, interrupt_handler)
+    try:
+        return _main(argv)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     # imported here: `mergebench --help` loads no package module (each command imports its own)
     from merge_env.backends import BackendError
 

@@ -17,7 +17,7 @@ import torch
 
 import merge_env.prediction.labelling as labelling
 from eval import closed_loop
-from eval.cli import main
+from eval.cli import interrupt_handler, main
 
 torch.set_num_threads(1)
 
@@ -183,3 +183,20 @@ def test_ctrl_c_inside_generated_code_still_exits_130(tmp_path):
                        capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 130, r.stderr[-2000:]
     assert r.stderr.strip().splitlines()[-1] == "mergebench stats: interrupted"
+
+
+def test_ctrl_c_inside_an_import_lock_callback_is_sent_again_not_lost(monkeypatch):
+    # a KeyboardInterrupt raised in importlib's module-lock weakref callback is printed as
+    # "Exception ignored" and lost (seen in CI: Ctrl-C just after `train` began, torch importing)
+    sent = []
+    monkeypatch.setattr(os, "kill", lambda pid, sig: sent.append((pid, sig)))
+    ns: dict = {}
+    code = "def cb(handler, signum):\n    import sys\n    handler(signum, sys._getframe())\n"
+    exec(compile(code, "<frozen importlib._bootstrap>", "exec"), ns)
+    ns["cb"](interrupt_handler, signal.SIGINT)  # returns: raising here would be lost
+    deadline = time.monotonic() + 10
+    while not sent and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert sent == [(os.getpid(), signal.SIGINT)]
+    with pytest.raises(KeyboardInterrupt):  # anywhere else: Python's default behaviour
+        interrupt_handler(signal.SIGINT, sys._getframe())
