@@ -44,7 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark (results.json, table.md, report.html, plots); exit code 0."""
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
+    # imported when the command runs: `mergebench --help` loads none of this
     from eval.benchmark import DEFAULT_PREDICTORS, BenchConfig, run_benchmark
 
     kw = {}
@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     if args.sample_stride is not None:
         kw["sample_stride"] = args.sample_stride
     if args.preset_file is not None:
-        # imported here: imported when the command runs: `mergebench --help` loads none of this
+        # imported when the command runs: `mergebench --help` loads none of this
         from merge_env.sim.preset_files import load_preset
 
         load_preset(args.preset_file)  # a bad file fails here, before any work

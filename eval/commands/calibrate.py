@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Calibrate, write PRESET.json and PRESET.md (targets before / after), print the report."""
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
+    # imported when the command runs: `mergebench --help` loads none of this
     from merge_env.data import stats as st
     from merge_env.io import atomic_write_text, location, make_dir
     from merge_env.sim.calibration import calibrate, report_table
@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("calibrate: --trials must be >= 1 and --cases >= 10")
     targets = st.load_reference(args.targets) if args.targets else {"source": "", "quantities": {}}
     if args.data:
-        # imported here: imported when the command runs: `mergebench --help` loads none of this
+        # imported when the command runs: `mergebench --help` loads none of this
         from merge_env.data.cases import read_cases
 
         real = st.summary(st.merge_samples(read_cases(args.data)))

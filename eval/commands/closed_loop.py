@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import time
+from pathlib import Path
 from typing import Any
 
 from eval.commands.options import (
@@ -51,16 +53,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _predictor(spec: str, args: argparse.Namespace, log: Any) -> tuple[str, Any]:
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
-    from pathlib import Path
-
+    # imported when the command runs: `mergebench --help` loads none of this
     from eval.closed_loop import ORACLE, train_predictor
     from eval.commands.train import is_model_file
 
     if spec == ORACLE:
         return ORACLE, ORACLE
     if is_model_file(spec, (ORACLE,)):
-        # imported here: imported when the command runs: `mergebench --help` loads none of this
+        # imported when the command runs: `mergebench --help` loads none of this
         from predictors.registry import load_model
 
         return Path(spec).stem, load_model(spec)
@@ -71,9 +71,6 @@ def _predictor(spec: str, args: argparse.Namespace, log: Any) -> tuple[str, Any]
 
 
 def _file_digest(path: str) -> str:
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
-    import hashlib
-
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
@@ -83,7 +80,7 @@ def _file_digest(path: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mergebench closed-loop``; returns the exit code."""
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
+    # imported when the command runs: `mergebench --help` loads none of this
     from eval import planners as planner_registry
     from eval.closed_loop import ORACLE, ClosedLoopConfig, run_closed_loop
     from eval.commands.train import is_model_file

@@ -61,7 +61,7 @@ def score(
 ) -> dict[str, Any]:
     """B, G, C, D, B_c, N, normalisation and bootstrap CIs of ``probs (N, M)`` on ``test``
     (plus per-sample contributions with ``per_sample``)."""
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
+    # imported when the command runs: `mergebench --help` loads none of this
     import numpy as np
 
     from eval.bootstrap import bootstrap_ci
@@ -97,7 +97,7 @@ def score_predictor(
     Runs torch on one thread (:func:`merge_env.backends.fixed_torch_threads`), so the result does
     not depend on the process or back end it runs in.
     """
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
+    # imported when the command runs: `mergebench --help` loads none of this
     import numpy as np
 
     from merge_env.backends import fixed_torch_threads
@@ -119,7 +119,7 @@ def score_predictor(
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mergebench evaluate``; returns the exit code."""
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
+    # imported when the command runs: `mergebench --help` loads none of this
     import numpy as np
 
     from merge_env.backends import map_tasks

@@ -23,7 +23,7 @@ def check_out_dir(out: Path) -> None:
     Raises:
         FileExistsError: naming the directory and what is in the way.
     """
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
+    # imported when the command runs: `mergebench --help` loads none of this
     from merge_env.data.cases import CASE_TABLE, META_DIR, TRACKS_DIR
 
     if not out.exists():
@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     non-empty directory is refused (:func:`check_out_dir`). Prints the JSON summary (cases by
     outcome, samples, skipped by reason with example hosts).
     """
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
+    # imported when the command runs: `mergebench --help` loads none of this
     from tqdm import tqdm
 
     from merge_env.data.cases import META_DIR, TRACKS_DIR, write_case_dir
@@ -119,13 +119,13 @@ def run(args: argparse.Namespace) -> int:
     results: list[tuple[Path, list[Any], dict[str, Any]]] = []
     for f in tqdm(files, desc="extract", unit="file", disable=args.no_progress):
         if f.suffix.lower() == ".xml":
-            # imported here: imported when the command runs: `mergebench --help` loads none of this
+            # imported when the command runs: `mergebench --help` loads none of this
             from merge_env.data.commonroad import extract_commonroad
 
             cases, summ = extract_commonroad(f, ExtractConfig(ramp_lanes=ramp) if ramp else None,
                                              strict=args.strict)
         else:
-            # imported here: imported when the command runs: `mergebench --help` loads none of this
+            # imported when the command runs: `mergebench --help` loads none of this
             from merge_env.data.ngsim import NO_SMOOTHING, Smoothing, read_ngsim
 
             data = read_ngsim(f, location=args.location, strict=args.strict,

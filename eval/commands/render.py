@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 HELP = "render a case (Parquet file or directory of cases) to an animated GIF"
 
@@ -21,9 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mergebench render``; returns the exit code."""
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
-    from pathlib import Path
-
+    # imported when the command runs: `mergebench --help` loads none of this
     from merge_env.data.cases import read_cases
     from merge_env.envs.render import render_episode_gif
     from merge_env.tracks import road_of_cases

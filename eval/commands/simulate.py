@@ -38,14 +38,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Generate, print the JSON summary (also written to DIR/_meta/summary.json); exit code 0."""
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
+    # imported when the command runs: `mergebench --help` loads none of this
     from merge_env.data import synthetic
 
     noise = None
     if args.noise:
         if not args.ngsim_format:
             raise ValueError("--noise applies to --ngsim-format output only")
-        # imported here: imported when the command runs: `mergebench --help` loads none of this
+        # imported when the command runs: `mergebench --help` loads none of this
         from merge_env.data.ngsim import NgsimNoise
 
         noise = NgsimNoise()

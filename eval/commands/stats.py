@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 
 HELP = "merge statistics of a case set (accepted gaps, speeds, positions, states) vs a reference"
@@ -25,9 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Compute, write stats.json / .md / .png, print the table; exit code 0."""
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
-    import json
-
+    # imported when the command runs: `mergebench --help` loads none of this
     import numpy as np
 
     from merge_env.data import stats as st
@@ -48,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     atomic_write_text(out, json.dumps(doc, indent=1, allow_nan=True) + "\n")
     atomic_write_text(md, f"# merge statistics of {args.data}\n\n{table}")
     if not args.no_plots:
-        # imported here: imported when the command runs: `mergebench --help` loads none of this
+        # imported when the command runs: `mergebench --help` loads none of this
         from eval.plots import plot_merge_stats
 
         with atomic_path(png, suffix=".png") as tmp:

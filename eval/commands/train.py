@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +47,7 @@ def is_model_file(spec: str, extra_names: tuple[str, ...] = ()) -> bool:
         FileNotFoundError: it looks like a path (a directory part or ``.npz``) that does not exist.
         ValueError: neither a file nor a registered name (the message lists the names).
     """
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
+    # imported when the command runs: `mergebench --help` loads none of this
     from predictors.registry import available
 
     if os.path.isfile(spec):
@@ -66,9 +68,7 @@ def check_params(name: str, params: dict[str, Any]) -> None:
     Raises:
         ValueError: unknown predictor, or a parameter it does not take (naming the valid ones).
     """
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
-    import inspect
-
+    # imported when the command runs: `mergebench --help` loads none of this
     from predictors.registry import get_factory
 
     factory = get_factory(name)
@@ -93,9 +93,7 @@ def make_predictor(name: str, params: dict[str, Any], seed: int | None) -> Any:
     Raises:
         ValueError: unknown name or hyperparameter (see :func:`check_params`).
     """
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
-    import inspect
-
+    # imported when the command runs: `mergebench --help` loads none of this
     from predictors.registry import get_factory, make
 
     check_params(name, params)
@@ -132,7 +130,7 @@ def no_cases_error(data: str) -> ValueError:
 def load_samples(data: str, road_name: str | None, progress: bool) -> Any:
     """Read Parquet cases from ``data`` and label them into a SampleBatch on the cases' road
     (:func:`merge_env.tracks.road_of_cases`; ``road_name`` only for cases that name no preset)."""
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
+    # imported when the command runs: `mergebench --help` loads none of this
     from merge_env.data.cases import read_cases
     from merge_env.prediction.labelling import build_samples
     from merge_env.tracks import road_of_cases
@@ -164,9 +162,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mergebench train``; returns the exit code."""
-    # imported here: imported when the command runs: `mergebench --help` loads none of this
-    import time
-
+    # imported when the command runs: `mergebench --help` loads none of this
     from tqdm.auto import tqdm
 
     progress = not args.no_progress
