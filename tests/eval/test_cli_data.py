@@ -111,6 +111,23 @@ def test_simulate_ngsim_then_extract(tmp_path, capsys):
     assert set(tracks.case_id) == set(table.case_id)
 
 
+def test_extract_of_another_site_without_location_warns(tmp_path, capsys):
+    # US-101 recordings read with the default (I-80) lanes give no host: said, not silently empty
+    sim = tmp_path / "ngsim"
+    assert main(["simulate", "--preset", "us101_moderate", "--cases", "3", "--seed", "0", "--out",
+                 str(sim), "--ngsim-format", "--workers", "1", "--no-progress"]) == 0  # fmt: skip
+    capsys.readouterr()
+    files = sorted(str(p) for p in sim.glob("trajectories-*.txt"))
+    assert main(["extract", *files, "--out", str(tmp_path / "wrong"), "--no-progress"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["hosts"] == 0
+    assert "no merging vehicle found" in err and "--location us-101" in err
+    assert main(["extract", *files, "--location", "us-101", "--out", str(tmp_path / "right"),
+                 "--no-progress"]) == 0  # fmt: skip
+    out, err = capsys.readouterr()
+    assert json.loads(out)["cases"] == 3 and "warning" not in err
+
+
 def test_extract_handmade_forms(tmp_path, capsys):
     cases = [scenes.merge_case(Outcome.YIELD, i=0), scenes.merge_case(Outcome.PASS, i=1)]
     write_ngsim(cases, tmp_path / "a.txt")
