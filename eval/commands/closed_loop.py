@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_backend_arguments(p)
 
 
-def _predictor(spec: str, args: argparse.Namespace, log: Any) -> tuple[str, Any]:
+def _predictor(spec: str, args: argparse.Namespace, preset: Any, log: Any) -> tuple[str, Any]:
     # imported when the command runs: `mergebench --help` loads none of this
     from eval.closed_loop import ORACLE, train_predictor
     from eval.commands.train import is_model_file
@@ -65,7 +65,7 @@ def _predictor(spec: str, args: argparse.Namespace, log: Any) -> tuple[str, Any]
 
         return Path(spec).stem, load_model(spec)
     t0 = time.perf_counter()
-    model = train_predictor(spec, n_cases=args.train_cases, seed=args.seed, preset=args.preset_obj)
+    model = train_predictor(spec, n_cases=args.train_cases, seed=args.seed, preset=preset)
     log(f"trained {spec} on {args.train_cases} simulated cases in {time.perf_counter() - t0:.1f} s")
     return spec, model
 
@@ -89,8 +89,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    args.preset_obj = preset_of(args)
-    cfg = ClosedLoopConfig(mode=args.mode, preset=args.preset_obj, decision_interval=args.decision_interval)
+    cfg = ClosedLoopConfig(mode=args.mode, preset=preset_of(args), decision_interval=args.decision_interval)
     planners = []
     for name in args.planner:
         kw = {"threshold": args.threshold} if (name == "risk" and args.threshold is not None) else {}
@@ -100,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
         raise FileExistsError(f"{log_path} exists; continue that run with --resume, or choose a new --out directory")
     # every predictor is checked before any is trained; a resumed run verifies the model files
     files = {spec: _file_digest(spec) for spec in args.predictor if is_model_file(spec, (ORACLE,))}
-    predictors = [_predictor(spec, args, print) for spec in args.predictor]
+    predictors = [_predictor(spec, args, cfg.preset, print) for spec in args.predictor]
     t0 = time.perf_counter()
     run_info: dict[str, Any] = {"predictor_specs": list(args.predictor), "train_cases": args.train_cases}
     if files:

@@ -150,10 +150,11 @@ def run(args: argparse.Namespace) -> int:
     print(json.dumps({k: v for k, v in total.items() if k != "per_file"}, indent=1,
                      sort_keys=True))
     if total["hosts"] == 0 and not any(f.suffix.lower() == ".xml" for f in files):
-        lanes = ",".join(str(v) for v in (cfg.ramp_lanes or (road.ramp_lane,)))
+        ramp_lanes, merge_lane = cfg.lanes_for(road)
+        lanes = ",".join(str(v) for v in ramp_lanes)
         site = "US-101" if us101 else "I-80"
         print(f"mergebench extract: warning: no merging vehicle found (none moves from ramp "
-              f"lane(s) {lanes} into lane {cfg.merge_lane or road.merge_lane} within the {site} "
+              f"lane(s) {lanes} into lane {merge_lane} within the {site} "
               "merge section); for US-101 recordings give --location us-101, for other lane "
               "numbers --ramp-lanes", file=sys.stderr)
     return 0
