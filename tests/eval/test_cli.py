@@ -1,5 +1,7 @@
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -29,7 +31,10 @@ def test_every_available_command_has_help():
 
 
 def test_console_entry_point_runs():
-    out = subprocess.run(
-        [sys.executable, "-m", "eval.cli", "--version"], capture_output=True, text=True, check=True
-    )
-    assert "mergebench" in out.stdout
+    """The installed ``mergebench`` console script (what a user types), not ``python -m``."""
+    script = shutil.which("mergebench", path=str(Path(sys.executable).parent))
+    assert script is not None, "the mergebench console script is not installed beside python"
+    out = subprocess.run([script, "--version"], capture_output=True, text=True, check=True)
+    assert out.stdout.startswith("mergebench ")
+    out = subprocess.run([script, "stats", "--help"], capture_output=True, text=True, check=True)
+    assert out.stdout.startswith("usage: mergebench stats")

@@ -455,11 +455,29 @@ def test_vector_env_numpy_trig_fallback_identical(monkeypatch):
     """Where libm's cos / sin would differ from numpy's, the env takes numpy's: same values."""
     import merge_env.sim.kernels as kernels
 
-    assert kernels.libm_trig_is_numpy() in (True, False)
     fast, _ = _run_vector(256)
     monkeypatch.setattr(kernels, "_TRIG_OK", [False])
     ref, _ = _run_vector(256)
     _same(fast, ref)
+
+
+def test_libm_trig_check_detects_a_one_ulp_difference(monkeypatch):
+    """The trig check compares the kernels' trig values with numpy's bit for bit: a kernel trig
+    equal to numpy's is accepted, one whose cosine is one ulp off at a single phase is not."""
+    import merge_env.sim.kernels as kernels
+
+    def numpy_trig(v):
+        return np.cos(v), np.sin(v)
+
+    def one_ulp_off(v):
+        c, s = np.cos(v), np.sin(v)
+        c[7] = np.nextafter(c[7], np.inf)
+        return c, s
+
+    for trig, expected in ((numpy_trig, True), (one_ulp_off, False)):
+        monkeypatch.setattr(kernels, "_libm_trig", trig)
+        monkeypatch.setattr(kernels, "_TRIG_OK", [])
+        assert kernels.libm_trig_is_numpy() is expected
 
 
 def test_kernel_interface_lists_cover_every_field() -> None:
