@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from importlib.metadata import version
 from typing import Any
 
-__all__ = ["COMMANDS", "EXIT_INTERRUPTED", "RESUME_HINTS", "build_parser", "interrupt_handler", "main"]
+__all__ = ["COMMANDS", "EXIT_BROKEN_PIPE", "EXIT_INTERRUPTED", "RESUME_HINTS", "build_parser", "interrupt_handler", "main"]
 
 COMMANDS: tuple[str, ...] = (
     "simulate",
@@ -29,6 +29,10 @@ COMMANDS: tuple[str, ...] = (
 
 EXIT_INTERRUPTED = 130
 """Exit code after Ctrl-C (SIGINT), as shells report ``128 + SIGINT``."""
+
+EXIT_BROKEN_PIPE = 141
+"""Exit code when stdout's reader has gone (``mergebench stats DIR | head``), as shells report
+``128 + SIGPIPE`` for a tool that the signal ended; nothing is printed."""
 
 RESUME_HINTS: dict[str, str] = {
     "simulate": "run the same command to resume",
@@ -110,6 +114,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _main(argv: Sequence[str] | None) -> int:
     # imported here: `mergebench --help` loads no package module (each command imports its own)
     from merge_env.backends import BackendError
+    from merge_env.io import describe_os_error
 
     command = None
     try:
@@ -120,14 +125,28 @@ def _main(argv: Sequence[str] | None) -> int:
             parser.print_usage(sys.stderr)
             print("mergebench: error: a COMMAND is required (see mergebench --help)", file=sys.stderr)
             return 2
-        return int(args._run(args) or 0)
+        code = int(args._run(args) or 0)
+        sys.stdout.flush()  # a closed pipe (`mergebench stats ... | head`) is seen here
+        return code
     except KeyboardInterrupt:
         pass  # reported below, once the traceback's frames are gone (progress bars closed)
     except SystemError as exc:  # Ctrl-C inside compiled code (numba) surfaces wrapped in one
         if not _caused_by_interrupt(exc):
             raise
-    except (ValueError, FileNotFoundError, FileExistsError, BackendError) as exc:
+    except (ValueError, BackendError) as exc:
         print(f"mergebench {command}: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # the reader of stdout went away (`| head`): quiet, as `cat` is
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # Python's own flush at exit must not fail again
+        os.close(devnull)
+        return EXIT_BROKEN_PIPE
+    except OSError as exc:  # every OS error of every command: one line (merge_env.io wording)
+        print(f"mergebench {command}: error: {describe_os_error(exc)}", file=sys.stderr)
+        return 2
+    except RecursionError:  # a deeply nested JSON input (the readers name the file where they can)
+        print(f"mergebench {command}: error: an input nests too deeply (JSON nesting depth)",
+              file=sys.stderr)
         return 2
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C while exiting changes nothing
     # CPython marks a KeyboardInterrupt that passed out of an exec() of source text (numba's first

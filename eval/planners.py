@@ -783,6 +783,10 @@ def get_factory(spec: str) -> PlannerFactory:
     factory = _REGISTRY.lookup(spec)
     if factory is None and ":" in spec:
         factory = _import_target(spec)
+        if not isinstance(factory, type):  # `os:system` is no planner and must not be called
+            raise ValueError(f"planner {spec!r}: {type(factory).__name__} "
+                             f"{getattr(factory, '__name__', '')!s} is not a class; "
+                             "'module:Class' names a Planner subclass")
     elif factory is None:
         raise ValueError(
             f"unknown planner {spec!r}; available: {', '.join(available())} (or 'module:Class')"
@@ -802,7 +806,10 @@ def make(spec: str, **kwargs: Any) -> Planner:
             part of the contract, or bad parameters.
     """
     factory = get_factory(spec)
-    obj = factory(**kwargs)
+    try:
+        obj = factory(**kwargs)
+    except TypeError as exc:  # a factory that does not take these parameters
+        raise ValueError(f"planner {spec!r}: {exc}") from None
     if not isinstance(obj, Planner):
         raise ValueError(f"planner {spec!r}: factory returned {type(obj).__name__}, not a Planner")
     check_planner_class(type(obj), spec)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import dataclasses
 import enum
 import os
 import re
@@ -110,6 +111,12 @@ class BackendConfig:
             raise ValueError(f"max_in_flight: must be an integer >= 0, got {self.max_in_flight!r}")
         if self.address is not None and self.kind is not BackendKind.RAY:
             raise ValueError("address: only the ray back end takes a cluster address")
+
+    def for_units(self, units: int) -> BackendConfig:
+        """This configuration with ``workers`` capped at ``units`` (at least 1): a job of three
+        units starts at most three worker processes, whatever ``--workers`` says."""
+        n = max(1, min(self.workers, int(units)))
+        return self if n == self.workers else dataclasses.replace(self, workers=n)
 
     @property
     def in_flight(self) -> int:
@@ -423,8 +430,8 @@ def run_tasks(
         Exception: whatever ``fn`` raised for a unit (the first one), as the local back end does.
     """
 
-    cfg = config or BackendConfig()
     tasks = list(tasks)
+    cfg = (config or BackendConfig()).for_units(len(tasks))
     with tqdm(total=len(tasks), desc=desc or None, disable=not progress, unit=unit) as bar, \
             task_pool(cfg) as pool:
         running: dict[Any, int] = {}

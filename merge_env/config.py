@@ -11,7 +11,36 @@ import enum
 import math
 from dataclasses import dataclass
 
-__all__ = ["DEFAULT_TIME", "Mode", "Outcome", "Role", "TimeConfig"]
+__all__ = ["DEFAULT_TIME", "LIMITS", "Limits", "Mode", "Outcome", "Role", "TimeConfig"]
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Upper bounds (inclusive) of the size-like inputs, checked before any work: the memory and
+    processes a run takes grow with these, so a mistyped value is an error, not an exhausted
+    machine (docs/cli.md lists them per flag).
+
+    Attributes:
+        cases: cases a ``simulate`` / ``generate`` / ``calibrate`` run makes.
+        shard_size: simulation attempts per shard (one shard is held in memory).
+        workers: local worker processes (also capped at the number of units of work).
+        seed: run seeds (``2**63 - 1``, numpy's int64).
+        bootstrap: bootstrap resamples of ``evaluate``.
+        episodes: closed-loop episodes per pair.
+        trials: calibration trials.
+    """
+
+    cases: int = 10_000_000
+    shard_size: int = 10_000
+    workers: int = 256
+    seed: int = 2**63 - 1
+    bootstrap: int = 100_000
+    episodes: int = 1_000_000
+    trials: int = 100_000
+
+
+LIMITS = Limits()
+"""The bounds every command and API checks."""
 
 
 class Mode(str, enum.Enum):

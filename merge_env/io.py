@@ -32,6 +32,7 @@ every filesystem.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fnmatch
 import json
 import os
@@ -54,9 +55,11 @@ __all__ = [
     "atomic_path",
     "atomic_write_json",
     "atomic_write_text",
+    "describe_os_error",
     "is_uri",
     "location",
     "make_dir",
+    "replaceable_dir",
 ]
 
 _URI = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]+)://")
@@ -78,6 +81,47 @@ def is_uri(target: Any) -> bool:
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return text if len(text) <= 300 else text[:297] + "..."
+
+
+_OS_ERROR_HINTS: dict[int, str] = {
+    errno.ENOSPC: "no space left on the device: free some space or write elsewhere",
+    errno.EDQUOT: "disk quota exceeded: free some space or write elsewhere",
+    errno.EFBIG: "file too large for this filesystem or the file-size limit (ulimit -f)",
+    errno.EROFS: "read-only filesystem: write elsewhere",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "operation not permitted",
+    errno.EISDIR: "is a directory (a file name was expected)",
+    errno.ENOTDIR: "a part of the path is a file, not a directory",
+    errno.ENAMETOOLONG: "file name too long for this filesystem",
+    errno.EEXIST: "already exists",
+    errno.ENOENT: "no such file or directory",
+    errno.ELOOP: "too many levels of symbolic links",
+    errno.EMFILE: "too many open files (ulimit -n)",
+    errno.EIO: "input/output error on the device",
+    errno.EBUSY: "device or resource busy (a mount point?)",
+    errno.EXDEV: "cannot move across filesystems",
+}
+"""The one wording of each OS error the commands report (:func:`describe_os_error`)."""
+
+
+def describe_os_error(exc: OSError) -> str:
+    """One line for an OS error: the file(s) it names, what went wrong and the errno name
+    (``/out/x.parquet: no space left on the device: free some space or write elsewhere
+    [ENOSPC]``); the line every command prints for it (``mergebench`` exits 2). An error
+    raised with a message of ours (no errno) keeps its message."""
+    code = exc.errno
+    if code is None:  # pyarrow's C++ errors carry the errno in the text only
+        m = re.search(r"\[errno (\d+)\]", str(exc), re.IGNORECASE)
+        if m is None or int(m.group(1)) not in _OS_ERROR_HINTS:
+            return _one_line(exc)
+        code = int(m.group(1))
+        text = re.sub(r"\s*\[errno \d+\].*$", "", str(exc), flags=re.IGNORECASE | re.DOTALL)
+        return _one_line(f"{text.rstrip('. ')}: {_OS_ERROR_HINTS[code]} [{errno.errorcode[code]}]")
+    what = _OS_ERROR_HINTS.get(code) or (exc.strerror or os.strerror(code)).lower()
+    name = errno.errorcode.get(code, str(code))
+    files = [os.fsdecode(f) for f in (exc.filename, exc.filename2) if f is not None]
+    where = " -> ".join(f if len(f) <= 200 else f[:97] + "..." + f[-100:] for f in files)
+    return _one_line(f"{where + ': ' if where else ''}{what} [{name}]")
 
 
 @dataclass(frozen=True)
@@ -400,34 +444,67 @@ def atomic_write_json(path: str | os.PathLike[str] | Location, obj: Any,
     return atomic_write_text(path, json.dumps(obj, **dump_kw) + "\n")
 
 
+def replaceable_dir(path: str | os.PathLike[str]) -> Path:
+    """The local directory that :func:`atomic_dir` replaces for ``path``: absolute, with ``.``
+    and ``..`` resolved and a symbolic link followed (the directory it points to is replaced;
+    the link stays).
+
+    Raises:
+        ValueError: one line, for the filesystem root, or the current directory or one above it
+            (a directory being replaced cannot be the one the command runs in).
+    """
+    final = Path(os.path.realpath(os.fspath(path)))
+    if final.parent == final:
+        raise ValueError(f"{path}: is the filesystem root; give a new directory")
+    cwd = Path(os.path.realpath(os.getcwd()))
+    if final == cwd or final in cwd.parents:
+        raise ValueError(f"{path}: is the current directory or holds it ({final}); it is replaced "
+                         "as a whole, so give a new directory")
+    return final
+
+
 @contextlib.contextmanager
 def atomic_dir(path: str | os.PathLike[str] | Location) -> Iterator[Path]:
     """Yield a temporary directory beside ``path``; on success it takes ``path``'s place.
 
     A directory already at ``path`` is replaced as a whole (renamed aside, the new one renamed
     in, the old one deleted), so ``path`` never holds a mix of the old and the new contents;
-    the caller decides beforehand whether replacing it is allowed. On any exception the
-    temporary directory is removed and ``path`` is untouched.
+    the caller decides beforehand whether replacing it is allowed. ``path`` is resolved by
+    :func:`replaceable_dir` (``.``, ``dir/..``, a symbolic link). On any exception the
+    temporary directory is removed, an old directory already renamed aside is put back, and
+    ``path`` is untouched.
 
     Raises:
         ValueError: if ``path`` is not on the local filesystem (a ``file://`` URI is): a
-            directory cannot be swapped in whole on an object store.
+            directory cannot be swapped in whole on an object store; or as
+            :func:`replaceable_dir`.
     """
     loc = location(path)
     if loc.local is None:
         raise ValueError(f"{path}: a directory is replaced as a whole by a rename, so it must be "
                          "on the local filesystem (or a shared mount); write it there and copy it")
-    final = Path(path) if not is_uri(path) else loc.local
+    final = replaceable_dir(loc.local if is_uri(path) else os.fspath(path))  # type: ignore[arg-type]
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
+    old: Path | None = None
     try:
         yield tmp
         os.chmod(tmp, 0o777 & ~_umask())
-        old = None
         if final.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".old", dir=final.parent))
-            os.replace(final, old)
-        os.replace(tmp, final)
+            try:
+                os.replace(final, old)
+            except BaseException:
+                old.rmdir()
+                old = None
+                raise
+        try:
+            os.replace(tmp, final)
+        except BaseException:
+            if old is not None:  # put the old directory back
+                os.replace(old, final)
+                old = None
+            raise
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
     except BaseException:

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import argparse
 
-from eval.commands.options import add_backend_arguments, backend_config
+from eval.commands.options import (
+    add_backend_arguments,
+    backend_config,
+    check_bound,
+    check_out_dir,
+)
 
 HELP = "end to end: data -> train -> evaluate -> table (default: embedded synthetic I-80 data)"
 
@@ -47,6 +52,14 @@ def run(args: argparse.Namespace) -> int:
     # imported when the command runs: `mergebench --help` loads none of this
     from eval.benchmark import DEFAULT_PREDICTORS, BenchConfig, run_benchmark
 
+    check_bound("--seed", args.seed, hi=2**32 - 1)  # numpy seeds of the data, split and models
+    check_bound("--bootstrap", args.bootstrap)
+    if args.samples is not None:
+        check_bound("--samples", args.samples, lo=1)
+    if args.sample_stride is not None:
+        check_bound("--sample-stride", args.sample_stride, lo=1, hi=10_000)
+    check_out_dir("--out", args.out)
+    backend = backend_config(args)
     kw = {}
     if args.samples is not None:
         kw["target_samples"] = args.samples
@@ -66,5 +79,5 @@ def run(args: argparse.Namespace) -> int:
         **kw,
     )
     run_benchmark(args.out, data=args.data, config=cfg, progress=not args.no_progress, road=args.road,
-                  backend=backend_config(args))
+                  backend=backend)
     return 0

@@ -7,9 +7,12 @@ import os
 from pathlib import Path
 
 from eval.commands.options import (
+    LIMITS,
     add_backend_arguments,
     add_preset_arguments,
     backend_config,
+    check_bound,
+    check_out_file,
     preset_of,
 )
 
@@ -52,8 +55,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.targets is None and args.data is None:
         raise ValueError("calibrate: needs --targets and/or --data")
-    if args.trials < 1 or args.cases < 10:
-        raise ValueError("calibrate: --trials must be >= 1 and --cases >= 10")
+    check_bound("--trials", args.trials, lo=1)
+    check_bound("--cases", args.cases, lo=10, hi=LIMITS["--shard-size"])  # one batch in memory
+    check_bound("--seed", args.seed, hi=2**32 - 1)  # optuna's sampler seed
+    if args.batch is not None:
+        check_bound("--batch", args.batch, lo=1)
+    check_out_file("--out", args.out)
+    backend_config(args)
     targets = st.load_reference(args.targets) if args.targets else {"source": "", "quantities": {}}
     if args.data:
         # imported when the command runs: `mergebench --help` loads none of this
@@ -74,8 +82,16 @@ def run(args: argparse.Namespace) -> int:
     make_dir(out.parent)
     backend = backend_config(args)
     batch = args.batch if args.batch is not None else backend.workers
-    res = calibrate(base, targets, args.trials, storage=storage, n_cases=args.cases,
-                    seed=args.seed, progress=not args.no_progress, backend=backend, batch=batch)
+    new_db = db is not None and args.storage is None and not db.with_suffix(".db").exists()
+    try:
+        res = calibrate(base, targets, args.trials, storage=storage, n_cases=args.cases,
+                        seed=args.seed, progress=not args.no_progress, backend=backend,
+                        batch=batch)
+    except BaseException:
+        # a study that could not even be created (full disk, read-only) leaves no empty database
+        if new_db and db.with_suffix(".db").is_file() and db.with_suffix(".db").stat().st_size == 0:  # type: ignore[union-attr]
+            db.with_suffix(".db").unlink()  # type: ignore[union-attr]
+        raise
     table = report_table(targets, res.before, res.after)
     provenance = {
         "targets": targets.get("source", ""), "base_preset": args.preset_file or args.preset, "trials": res.n_trials,

@@ -9,9 +9,13 @@ from pathlib import Path
 from typing import Any
 
 from eval.commands.options import (
+    LIMITS,
     add_backend_arguments,
     add_preset_arguments,
     backend_config,
+    check_bound,
+    check_finite,
+    check_out_dir,
     preset_of,
 )
 
@@ -87,8 +91,16 @@ def run(args: argparse.Namespace) -> int:
     from eval.decision_log import format_summary
     from merge_env.io import location
 
-    if args.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    check_bound("--episodes", args.episodes, lo=1)
+    check_bound("--seed", args.seed, hi=2**32 - 1)  # the episodes' numpy seeds
+    check_bound("--train-cases", args.train_cases, lo=1, hi=LIMITS["--shard-size"])
+    check_finite("--decision-interval", args.decision_interval, 0.0, 60.0)
+    if args.decision_interval <= 0:
+        raise ValueError(f"--decision-interval: must be > 0, got {args.decision_interval!r}")
+    if args.threshold is not None:
+        check_finite("--threshold", args.threshold, 0.0, 1e6)
+    check_out_dir("--out", args.out)
+    backend_config(args)
     cfg = ClosedLoopConfig(mode=args.mode, preset=preset_of(args), decision_interval=args.decision_interval)
     planners = []
     for name in args.planner:

@@ -18,7 +18,13 @@ import functools
 from pathlib import Path
 from typing import Any
 
-from eval.commands.options import add_backend_arguments, backend_config
+from eval.commands.options import (
+    add_backend_arguments,
+    backend_config,
+    check_bound,
+    check_finite,
+    check_out_file,
+)
 from eval.commands.train import ROAD_HELP, is_model_file, load_samples, make_predictor, parse_params
 
 HELP = "score predictors (names or saved models) with B, G, C, D, B_c and bootstrap CIs"
@@ -42,12 +48,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--param", action="append", metavar="KEY=VALUE",
         help="hyperparameter for predictors trained by name (JSON value), repeatable",
     )  # fmt: skip
-    p.add_argument("--seed", type=int, default=0, help="seed of the split, models and bootstrap")
+    p.add_argument("--seed", type=int, default=0, help="seed of the split, models and bootstrap (0 to 2**32 - 1)")
     p.add_argument(
         "--normalisation", choices=("global", "per_sample"), default="global",
         help="normalisation of the C and D weights (default: the paper's global S)",
     )  # fmt: skip
-    p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples (default 1000)")
+    p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples (default 1000; 0 to 100,000)")
     p.add_argument("--ci-level", type=float, default=0.95, help="confidence level (default 0.95)")
     p.add_argument("--road", metavar="NAME", default=None, help=ROAD_HELP)
     p.add_argument("--per-sample", action="store_true", help="include per-sample values")
@@ -129,6 +135,15 @@ def run(args: argparse.Namespace) -> int:
 
     progress = not args.no_progress
     specs = list(args.predictor)
+    # flags first: a bad one fails before any work, not after the run
+    check_bound("--bootstrap", args.bootstrap)
+    check_bound("--seed", args.seed, hi=2**32 - 1)  # the split's and bootstrap's numpy seeds
+    check_finite("--ci-level", args.ci_level, 0.0, 1.0)
+    if not 0.0 < args.ci_level < 1.0:
+        raise ValueError(f"--ci-level: must be in (0, 1), got {args.ci_level!r}")
+    check_finite("--test-fraction", args.test_fraction, 0.0, 1.0)
+    check_out_file("--out", args.out)
+    backend_config(args)
     # names, hyperparameters and model files are checked before the (slow) labelling
     params = parse_params(args.param)
     models = {s: load_model(s) for s in specs if is_model_file(s)}

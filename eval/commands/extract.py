@@ -15,10 +15,15 @@ TOOL = "mergebench extract"
 """``tool`` entry of the _meta/summary.json an extract run writes (marks its output directory)."""
 
 
+STATS_FILES = ("stats.json", "stats.md", "stats.png")
+"""What ``mergebench stats DIR`` writes into a case directory by default (part of it)."""
+
+
 def check_out_dir(out: Path) -> None:
     """Refuse an ``--out`` that exists and is neither empty nor an earlier extract output: a
     case directory (``tracks/``, ``cases.parquet``, ``_meta/`` with a ``summary.json`` written
-    by ``extract``) or the flat layout of earlier versions (``cases-*.parquet`` shards beside
+    by ``extract``, and the ``stats.json`` / ``.md`` / ``.png`` that ``mergebench stats`` puts
+    there by default) or the flat layout of earlier versions (``cases-*.parquet`` shards beside
     such a ``summary.json``), and nothing else.
 
     Raises:
@@ -36,7 +41,7 @@ def check_out_dir(out: Path) -> None:
         return
     if META_DIR in names or TRACKS_DIR in names:
         summary = out / META_DIR / "summary.json"
-        foreign = [n for n in names if n not in (META_DIR, TRACKS_DIR, CASE_TABLE)]
+        foreign = [n for n in names if n not in (META_DIR, TRACKS_DIR, CASE_TABLE, *STATS_FILES)]
     else:
         summary = out / "summary.json"
         foreign = [n for n in names if n != "summary.json"
@@ -90,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
 
     from merge_env.data.cases import META_DIR, TRACKS_DIR, write_case_dir
     from merge_env.data.extract import ExtractConfig, extract_cases, merge_summaries
-    from merge_env.io import atomic_dir, atomic_write_json, is_uri, location
+    from merge_env.io import atomic_dir, atomic_write_json, is_uri, location, replaceable_dir
     from merge_env.road import RoadGeometry
 
     files = [Path(f) for f in args.files]
@@ -104,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
     if out is None:
         raise ValueError(f"--out {args.out}: extract replaces its case directory as a whole by a "
                          "rename, so it must be on the local filesystem (or a shared mount)")
+    out = replaceable_dir(out)  # `.`, `dir/..` and a symbolic link resolved before any check
     check_out_dir(out)
     us101 = args.location == "us-101"
     road = RoadGeometry.us101() if us101 else RoadGeometry.i80()

@@ -4,17 +4,119 @@
 commands (``simulate``, ``evaluate``, ``closed-loop``, ...); :func:`backend_config` turns them into
 a :class:`merge_env.backends.BackendConfig`. :func:`add_preset_arguments` adds ``--preset`` and
 ``--preset-file`` to the commands that simulate (``simulate``, ``calibrate``, ``closed-loop``);
-:func:`preset_of` turns them into a preset.
+:func:`preset_of` turns them into a preset. :func:`check_out_file` and :func:`check_out_dir` check
+an output path before any work, :func:`check_bound` a size-like value against its documented
+upper bound (:data:`LIMITS`).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
+from pathlib import Path
 from typing import Any
 
 from merge_env.backends import BackendConfig, BackendKind
+from merge_env.config import LIMITS as BOUNDS
+from merge_env.io import is_uri
 
-__all__ = ["add_backend_arguments", "add_preset_arguments", "backend_config", "preset_of"]
+__all__ = [
+    "LIMITS",
+    "add_backend_arguments",
+    "add_preset_arguments",
+    "backend_config",
+    "check_bound",
+    "check_finite",
+    "check_out_dir",
+    "check_out_file",
+    "preset_of",
+]
+
+LIMITS: dict[str, int] = {
+    "--cases": BOUNDS.cases,
+    "--shard-size": BOUNDS.shard_size,
+    "--workers": BOUNDS.workers,
+    "--episodes": BOUNDS.episodes,
+    "--trials": BOUNDS.trials,
+    "--bootstrap": BOUNDS.bootstrap,
+    "--seed": BOUNDS.seed,
+    "--batch": BOUNDS.workers,
+    "--samples": 10_000_000,
+    "--fps": 100,
+    "--step": 100_000,
+}
+"""Upper bound of each size-like flag (inclusive), checked before any work; the memory a run
+takes grows with these (docs/cli.md lists them)."""
+
+_NAME_MAX = 255
+"""Longest file name (one path component) that the usual filesystems take, in bytes."""
+
+
+def check_bound(flag: str, value: Any, lo: int = 0, hi: int | None = None) -> int:
+    """``value`` as an int in ``[lo, hi]`` (``hi`` default :data:`LIMITS` ``[flag]``).
+
+    Raises:
+        ValueError: naming the flag and the bounds (``--cases: must be an integer in [0,
+            10000000], got 10**12``).
+    """
+    top = LIMITS[flag] if hi is None else hi
+    ok = isinstance(value, int) and not isinstance(value, bool) and lo <= value <= top
+    if not ok:
+        shown = repr(value) if not isinstance(value, int) or abs(value) < 10**30 else "a huge number"
+        raise ValueError(f"{flag}: must be an integer in [{lo}, {top}], got {shown}")
+    return value
+
+
+def _check_path_names(flag: str, path: Path) -> None:
+    for part in path.parts:
+        if len(os.fsencode(part)) > _NAME_MAX:
+            raise ValueError(f"{flag}: a file name in {str(path)[:80]!r}... is longer than "
+                             f"{_NAME_MAX} bytes")
+    for parent in path.absolute().parents:
+        if parent.exists() and not parent.is_dir():
+            raise ValueError(f"{flag} {path}: {parent} is a file, not a directory")
+
+
+def check_out_file(flag: str, target: Any) -> None:
+    """Check an output file path before any work: not an existing directory, no too-long name,
+    no file where a parent directory must be (URIs are checked when written).
+
+    Raises:
+        ValueError: one line naming the flag and the path.
+    """
+    if target is None or is_uri(str(target)):
+        return
+    path = Path(target)
+    _check_path_names(flag, path)
+    if str(target).endswith(("/", os.sep)) or path.is_dir():
+        raise ValueError(f"{flag} {target}: is a directory; give a file name")
+
+
+def check_out_dir(flag: str, target: Any) -> None:
+    """Check an output directory path before any work: not an existing file, no too-long name,
+    no file where a parent directory must be (URIs are checked when written).
+
+    Raises:
+        ValueError: one line naming the flag and the path.
+    """
+    if target is None or is_uri(str(target)):
+        return
+    path = Path(target)
+    _check_path_names(flag, path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{flag} {target}: exists and is not a directory")
+
+
+def check_finite(flag: str, value: float, lo: float, hi: float) -> float:
+    """``value`` as a finite float in ``[lo, hi]``.
+
+    Raises:
+        ValueError: naming the flag and the bounds.
+    """
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and lo <= value <= hi):
+        raise ValueError(f"{flag}: must be a finite number in [{lo:g}, {hi:g}], got {value!r}")
+    return float(value)
 
 
 def add_backend_arguments(p: argparse.ArgumentParser, *, default_workers: int = 1) -> None:
@@ -46,6 +148,7 @@ def backend_config(args: argparse.Namespace) -> BackendConfig:
         ValueError: :class:`~merge_env.backends.BackendConfig`'s own check, naming the flag
             (``--workers: must be a positive integer, got 0``).
     """
+    check_bound("--workers", args.workers, lo=1)
     try:
         return BackendConfig(kind=BackendKind(args.backend), workers=args.workers,
                              address=args.ray_address)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from eval.commands.options import check_bound, check_out_file
+
 HELP = "render a case (Parquet file or directory of cases) to an animated GIF"
 
 
@@ -29,8 +31,9 @@ def run(args: argparse.Namespace) -> int:
 
     if not str(args.out).lower().endswith(".gif"):
         raise ValueError(f"--out: expected a .gif path, got {args.out!r}")
-    if args.fps < 1 or args.step < 1:
-        raise ValueError("--fps and --step must be positive")
+    check_bound("--fps", args.fps, lo=1)
+    check_bound("--step", args.step, lo=1)
+    check_out_file("--out", args.out)
     cases = read_cases(args.source)
     if not cases:
         raise ValueError(f"{args.source}: holds no case")
@@ -43,8 +46,6 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"{args.source}: no case {args.case_id!r} (have e.g. {some})")
         case = by_id[args.case_id]
     road = road_of_cases([case], args.road, source=f"{args.source} case {case.case_id}")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    path = render_episode_gif(case, out, road=road, fps=args.fps, step=args.step)
+    path = render_episode_gif(case, Path(args.out), road=road, fps=args.fps, step=args.step)
     print(f"{case.case_id} ({case.outcome.value}, {case.n_frames} frames) -> {path}")
     return 0

@@ -6,6 +6,8 @@ import argparse
 import json
 import os
 
+from eval.commands.options import check_out_file
+
 HELP = "merge statistics of a case set (accepted gaps, speeds, positions, states) vs a reference"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from merge_env.io import atomic_path, atomic_write_text, location
     from merge_env.road import RoadGeometry
 
+    check_out_file("--out", args.out)
     cases = read_cases(args.data)
     if not cases:
         raise ValueError(f"{args.data}: no cases")

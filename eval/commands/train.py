@@ -10,6 +10,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from eval.commands.options import check_bound, check_out_file
+
 HELP = "train a predictor (hmm, mdn, irl, cv, uniform or a plug-in) on cases and save the model"
 
 ROAD_HELP = (
@@ -166,6 +168,8 @@ def run(args: argparse.Namespace) -> int:
     from tqdm.auto import tqdm
 
     progress = not args.no_progress
+    check_bound("--seed", args.seed, hi=2**32 - 1)  # the predictors' numpy / torch seeds
+    check_out_file("--out", args.out)
     # the name and hyperparameters are checked before the (slow) labelling
     model = make_predictor(args.predictor, parse_params(args.param), args.seed)
     with tqdm(total=3, desc="train", disable=not progress) as bar:

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import itertools
 import json
 import os
 import posixpath
@@ -57,7 +58,7 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from merge_env.backends import BackendConfig, task_pool
-from merge_env.config import DEFAULT_TIME, Outcome, TimeConfig
+from merge_env.config import DEFAULT_TIME, LIMITS, Outcome, TimeConfig
 from merge_env.data.cases import (
     CASE_TABLE,
     META_DIR,
@@ -129,13 +130,47 @@ def simulate_shard(
     return cases, {k: int(v) for k, v in counts.items() if v}
 
 
+def no_case_limit(shard_size: int) -> int:
+    """Attempts in a row that may give no case before a run stops (``20 * shard_size``): a
+    preset whose scenarios all fail is an error, not an endless (or memory-hungry) run."""
+    return 20 * int(shard_size)
+
+
+def _check_no_case_run(manifest: dict[str, Any], needed: list[int], shard_size: int,
+                       preset: Any) -> None:
+    """Raise if the shards so far end in :func:`no_case_limit` attempts without a case."""
+    empty = 0
+    for k in reversed(needed):
+        rec = manifest["shards"][str(k)]
+        if rec["cases"]:
+            break
+        empty += sum(rec["sim"].values())
+    if empty >= no_case_limit(shard_size):
+        name = preset if isinstance(preset, str) else preset.get("name", "?")
+        raise ValueError(f"preset {name!r}: the simulator produced no case in {empty} attempts "
+                         f"in a row (skipped: {_reasons(manifest, needed)})")
+
+
+def _reasons(manifest: dict[str, Any], needed: list[int]) -> str:
+    counts: dict[str, int] = {}
+    for k in needed:
+        for r, n in manifest["shards"][str(k)]["sim"].items():
+            if r != "ok":
+                counts[r] = counts.get(r, 0) + n
+    return ", ".join(f"{r} {n}" for r, n in sorted(counts.items())) or "none"
+
+
+def _check_int(name: str, value: Any, lo: int, hi: int) -> None:
+    ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool) and lo <= value <= hi
+    if not ok:
+        shown = "a huge number" if isinstance(value, int) and abs(value) > 10**30 else repr(value)
+        raise ValueError(f"{name}: must be an integer in [{lo}, {hi}], got {shown}")
+
+
 def _check_args(n_cases: int, seed: int, shard_size: int) -> None:
-    if not isinstance(n_cases, (int, np.integer)) or n_cases < 0:
-        raise ValueError(f"n_cases: must be a non-negative integer, got {n_cases!r}")
-    if not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed: must be a non-negative integer, got {seed!r}")
-    if not isinstance(shard_size, (int, np.integer)) or shard_size < 1:
-        raise ValueError(f"shard_size: must be a positive integer, got {shard_size!r}")
+    _check_int("n_cases", n_cases, 0, LIMITS.cases)
+    _check_int("seed", seed, 0, LIMITS.seed)
+    _check_int("shard_size", shard_size, 1, LIMITS.shard_size)
 
 
 def generate_cases(
@@ -182,7 +217,7 @@ def generate_cases(
             if bar is not None:
                 bar.update(min(len(cases), n_cases - bar.n))
             empty = 0 if cases else empty + block
-            if empty >= 20 * shard_size:
+            if empty >= no_case_limit(shard_size):
                 raise ValueError(
                     f"preset {preset!r}: the simulator produced no case in {empty} attempts"
                 )
@@ -373,6 +408,7 @@ def _load_manifest(out: Location, params: dict[str, Any], log: Callable[[str], N
         if (out / "manifest.json").exists():
             raise ValueError(f"{out}: holds a run in the version-1 layout (manifest.json beside "
                              "the shards); use another --out directory")
+        _check_no_unrecorded_shards(out, params["ngsim_format"])
         return {"format": _FORMAT, "version": _VERSION, "params": params, "shards": {},
                 "complete": False}
     try:
@@ -403,11 +439,32 @@ def _load_manifest(out: Location, params: dict[str, Any], log: Callable[[str], N
     return manifest
 
 
-def _remove_strays(out: Location, ngsim_format: bool, keep: set[str]) -> None:
-    """Remove shard files of this run's kind not in ``keep`` and stale temporary files."""
+def _check_no_unrecorded_shards(out: Location, ngsim_format: bool) -> None:
+    """Refuse a directory without a manifest that holds files named as this run's shards: they
+    are not this package's (a run writes its manifest before any shard), so they are the
+    user's, and a run would replace or delete them."""
     d = _shard_dir(out, ngsim_format)
     name_re = _SHARD_FILE[ngsim_format]
-    tmp_re = re.compile(rf"\.{name_re.pattern}\..+")  # atomic_path's temporary names
+    found = sorted(q.name for q in d.iterdir() if name_re.fullmatch(q.name)) if d.is_dir() else []
+    if found:
+        raise ValueError(
+            f"{out}: holds {', '.join(found[:3])}{', ...' if len(found) > 3 else ''} but no "
+            f"{MANIFEST} of a run; those files would be replaced: use an empty or new --out "
+            "directory"
+        )
+
+
+_TMP_TAIL = r"\.[a-z0-9_]+\.tmp"
+"""How :func:`merge_env.io.atomic_path` ends a temporary name (``.NAME.XXXXXXXX.tmp``: mkstemp's
+random letters and digits, or hex digits for a staged upload)."""
+
+
+def _remove_strays(out: Location, ngsim_format: bool, keep: set[str]) -> None:
+    """Remove shard files of this run's kind not in ``keep`` and stale temporary files (only
+    names :func:`merge_env.io.atomic_path` makes: a user's ``.NAME.backup`` stays)."""
+    d = _shard_dir(out, ngsim_format)
+    name_re = _SHARD_FILE[ngsim_format]
+    tmp_re = re.compile(rf"\.{name_re.pattern}{_TMP_TAIL}")  # atomic_path's temporary names
     for q in d.iterdir():
         rel = q.name if ngsim_format else f"{TRACKS_DIR}/{q.name}"
         if (name_re.fullmatch(q.name) and rel not in keep) or tmp_re.fullmatch(q.name):
@@ -416,7 +473,7 @@ def _remove_strays(out: Location, ngsim_format: bool, keep: set[str]) -> None:
     for where, names in ((out / META_DIR, (MANIFEST, SUMMARY)), (out, (CASE_TABLE,))):
         pattern = "|".join(re.escape(posixpath.basename(n)) for n in names)
         for q in where.glob(".*"):
-            if re.fullmatch(rf"\.(?:{pattern})\..+", q.name):
+            if re.fullmatch(rf"\.(?:{pattern}){_TMP_TAIL}", q.name):
                 q.unlink()
 
 
@@ -583,7 +640,8 @@ def _run(manifest: dict[str, Any], out: Location, params: dict[str, Any],
 
     job_args = (out.uri, int(seed))
     tail = (preset, bool(ngsim_format), params["noise"], params["time"])
-    be = backend or BackendConfig(workers=int(workers))
+    # a worker per shard at most: the run needs at least ceil(n_cases / shard_size) shards
+    be = (backend or BackendConfig(workers=int(workers))).for_units(-(-n_cases // shard_size))
     if n_cases == 0:
         be = BackendConfig()
     # on success the pool waits for started shards (no file may land after the clean-up below);
@@ -599,12 +657,17 @@ def _run(manifest: dict[str, Any], out: Location, params: dict[str, Any],
                 have = sum(manifest["shards"][str(k)]["cases"] for k in needed)
                 att = sum(sum(manifest["shards"][str(k)]["sim"].values()) for k in needed)
                 rate = (have / att) if att else 1.0
+                _check_no_case_run(manifest, needed, shard_size, params["preset"])
                 missing = max(n_cases - have, 1)
-                want = int(np.ceil(missing / max(rate * shard_size, 1e-9)))
+                # at most the pool's free slots are submitted, so only those are listed (a rate
+                # of 0 would otherwise ask for ~1e9 shards)
+                want = max(1, int(min(np.ceil(missing / max(rate * shard_size, 1e-9)), 1e9)))
                 next_k = len(needed)
-                todo = [k for k in range(next_k, next_k + max(want, 1))
-                        if str(k) not in manifest["shards"] and k not in running.values()]
-                for k in todo[: max(0, be.in_flight - len(running))]:
+                free = max(0, be.in_flight - len(running))
+                todo = list(itertools.islice(
+                    (k for k in range(next_k, next_k + want)
+                     if str(k) not in manifest["shards"] and k not in running.values()), free))
+                for k in todo:
                     running[pool.submit(_shard_job, *job_args, k, shard_size, *tail, None)] = k
                 if running:
                     for handle in pool.wait(list(running)):

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from merge_env.io import atomic_path
 from merge_env.road import RoadGeometry
 from merge_env.sim.state import FRONT, HOST, TARGET, SceneState
 from merge_env.tracks import Case, road_of_cases
@@ -172,7 +173,7 @@ def render_episode_gif(
     Args:
         source: a :class:`Case`, a sequence of scene states (e.g. an env's recorded frames,
             ``env.frames``), or ready RGB frames.
-        path: output ``.gif`` path (written to a temporary name, then renamed).
+        path: output ``.gif`` path (written atomically, :func:`merge_env.io.atomic_path`).
         road: geometry (default: a case's own road, :func:`merge_env.tracks.road_of_cases`;
             I-80 for scene states; ignored for ready frames). fps: frames per second.
         step: keep every ``step``-th frame.
@@ -203,7 +204,6 @@ def render_episode_gif(
     if not frames:
         raise ValueError("source: the episode has no frames")
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp.gif")
-    imageio.mimsave(tmp, frames, duration=1.0 / fps, loop=0)
-    tmp.replace(path)
+    with atomic_path(path, suffix=".gif") as tmp:  # nothing left under any name on failure
+        imageio.mimsave(tmp, frames, duration=1.0 / fps, loop=0)
     return path

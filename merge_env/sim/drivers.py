@@ -50,10 +50,36 @@ __all__ = [
 
 
 def _check(cls: str, obj: Any) -> None:
+    """Every number field (and tuple item) of ``obj`` is a real number and finite."""
     for f in fields(obj):
         val = getattr(obj, f.name)
-        if isinstance(val, float | int) and not isinstance(val, bool) and not math.isfinite(val):
-            raise ValueError(f"{cls}.{f.name}: must be finite, got {val!r}")
+        items = val if isinstance(val, tuple) else (val,)
+        for v in items:
+            if isinstance(v, str | bool) or not isinstance(v, float | int | np.floating | np.integer):
+                if isinstance(val, tuple) or f.type in ("float", "int"):
+                    raise ValueError(f"{cls}.{f.name}: must be a number, got {v!r}")
+                continue
+            if not math.isfinite(v):
+                raise ValueError(f"{cls}.{f.name}: must be finite, got {val!r}")
+
+
+def _check_range(cls: str, name: str, pair: tuple[float, float], positive: bool = True) -> None:
+    """A ``(lo, hi)`` range: ``lo <= hi`` (and ``lo > 0`` where ``positive``, else ``lo >= 0``)."""
+    if len(pair) != 2:
+        raise ValueError(f"{cls}.{name}: must be (lo, hi), got {pair!r}")
+    lo, hi = pair
+    if not ((lo > 0) if positive else (lo >= 0)) or not lo <= hi:
+        need = "0 < lo <= hi" if positive else "0 <= lo <= hi"
+        raise ValueError(f"{cls}.{name}: need {need}, got {pair}")
+
+
+def _check_signs(cls: str, obj: Any, positive: tuple[str, ...], nonneg: tuple[str, ...]) -> None:
+    for name in positive:
+        if not getattr(obj, name) > 0:
+            raise ValueError(f"{cls}.{name}: must be positive, got {getattr(obj, name)!r}")
+    for name in nonneg:
+        if not getattr(obj, name) >= 0:
+            raise ValueError(f"{cls}.{name}: must be >= 0, got {getattr(obj, name)!r}")
 
 
 # ----------------------------------------------------------------------------- IDM
@@ -113,6 +139,19 @@ class IDMDistribution:
     b: tuple[float, float, float, float] = (1.69, 0.87, 0.8, 4.0)
     s0: tuple[float, float, float, float] = (2.02, 0.91, 1.0, 4.0)
     delta: float = 4.0
+
+    def __post_init__(self) -> None:
+        _check("IDMDistribution", self)
+        for name in ("v0", "T", "a", "b", "s0"):
+            val = getattr(self, name)
+            if len(val) != 4:
+                raise ValueError(f"IDMDistribution.{name}: must be (mean, sd, lo, hi), got {val!r}")
+            mean, sd, lo, hi = val
+            if not (0 < lo <= mean <= hi and sd >= 0):
+                raise ValueError(f"IDMDistribution.{name}: need 0 < lo <= mean <= hi and sd >= 0, "
+                                 f"got {val}")
+        if not 0 < self.delta <= 20:
+            raise ValueError(f"IDMDistribution.delta: must lie in (0, 20], got {self.delta!r}")
 
     def sample(self, rng: np.random.Generator, shape: tuple[int, ...]) -> dict[str, NDArray[np.float64]]:
         """Draw ``{v0, T, a, b, s0}`` arrays of ``shape``."""
@@ -191,6 +230,7 @@ class TargetModel:
         for name in ("urgency_range", "interact_gap", "pass_headway", "pass_speed_gain", "yield_headway"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"TargetModel.{name}: must be positive")
+        _check_signs("TargetModel", self, (), ("courtesy_sd", "noise_sd", "yield_gap"))
 
 
 def target_utility(
@@ -313,9 +353,13 @@ class HostModel:
             if getattr(self, name) <= 0:
                 raise ValueError(f"HostModel.{name}: must be positive")
         for name in ("crit_range", "lc_range", "speed_ratio", "desired_ratio", "patience"):
-            lo, hi = getattr(self, name)
-            if not (0 < lo or name == "patience") or not 0 <= lo <= hi:
-                raise ValueError(f"HostModel.{name}: need 0 < lo <= hi, got {(lo, hi)}")
+            _check_range("HostModel", name, getattr(self, name), positive=name != "patience")
+        _check_signs("HostModel", self, ("nudge_speed", "forced_factor", "safe_decel",
+                                         "safe_decel_forced"),
+                     ("crit_log_sd", "lc_log_sd", "forced_time", "forced_margin",
+                      "seek_speed_gain"))
+        if not self.nudge_max >= 0.2:  # the per-driver nudge is uniform in [0.2, nudge_max]
+            raise ValueError(f"HostModel.nudge_max: must be >= 0.2 m, got {self.nudge_max!r}")
 
 
 def lane_change_profile(tau: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -350,6 +394,19 @@ class DriverPreset:
     target: TargetModel = field(default_factory=TargetModel)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"DriverPreset.name: must be a non-empty string, got {self.name!r}")
+        for name, cls in (("road", RoadGeometry), ("idm", IDMDistribution), ("host", HostModel),
+                          ("target", TargetModel)):
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(f"DriverPreset.{name}: must be a {cls.__name__}, got "
+                                 f"{type(getattr(self, name)).__name__}")
+        _check("DriverPreset", self)
+        if len(self.traffic_speed) != 4:
+            raise ValueError(f"DriverPreset.traffic_speed: must be (mean, sd, lo, hi), got "
+                             f"{self.traffic_speed!r}")
+        _check_range("DriverPreset", "wave_period", self.wave_period)
+        _check_range("DriverPreset", "gap_factor", self.gap_factor)
         mean, sd, lo, hi = self.traffic_speed
         if not (0 < lo <= mean <= hi and sd >= 0):
             raise ValueError(f"DriverPreset.traffic_speed: need 0 < lo <= mean <= hi, sd >= 0, got {self.traffic_speed}")

@@ -32,7 +32,8 @@ def test_evaluate_identical_on_ray(ray_local, cases, tmp_path) -> None:
 
 @pytest.mark.parametrize(("flags", "message"), [
     (["--ray-address", "127.0.0.1:1"], "--ray-address: only the ray back end takes a cluster address"),
-    (["--workers", "0"], "--workers: must be a positive integer, got 0"),
+    (["--workers", "0"], "--workers: must be an integer in [1, 256], got 0"),
+    (["--workers", "1000"], "--workers: must be an integer in [1, 256], got 1000"),
 ])  # fmt: skip
 def test_bad_backend_flags_are_one_line_errors(cases, tmp_path, capsys, flags, message) -> None:
     """BackendConfig's own check, worded with the flag's name."""
