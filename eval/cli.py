@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import os
 import signal
@@ -33,6 +34,9 @@ EXIT_INTERRUPTED = 130
 EXIT_BROKEN_PIPE = 141
 """Exit code when stdout's reader has gone (``mergebench stats DIR | head``), as shells report
 ``128 + SIGPIPE`` for a tool that the signal ended; nothing is printed."""
+
+WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS})
+"""Errors only a write raises: one without a file name is about the command's ``--out``."""
 
 RESUME_HINTS: dict[str, str] = {
     "simulate": "run the same command to resume",
@@ -114,9 +118,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _main(argv: Sequence[str] | None) -> int:
     # imported here: `mergebench --help` loads no package module (each command imports its own)
     from merge_env.backends import BackendError
-    from merge_env.io import describe_os_error
+    from merge_env.io import describe_os_error, os_error_code
 
     command = None
+    args = None
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
@@ -142,7 +147,11 @@ def _main(argv: Sequence[str] | None) -> int:
         os.close(devnull)
         return EXIT_BROKEN_PIPE
     except OSError as exc:  # every OS error of every command: one line (merge_env.io wording)
-        print(f"mergebench {command}: error: {describe_os_error(exc)}", file=sys.stderr)
+        line = describe_os_error(exc)
+        out = getattr(args, "out", None) if args is not None else None
+        if exc.filename is None and out is not None and os_error_code(exc) in WRITE_ERRNOS:
+            line = f"--out {out}: {line}"  # pyarrow / PIL name no file: the output it was
+        print(f"mergebench {command}: error: {line}", file=sys.stderr)
         return 2
     except RecursionError:  # a deeply nested JSON input (the readers name the file where they can)
         print(f"mergebench {command}: error: an input nests too deeply (JSON nesting depth)",

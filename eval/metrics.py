@@ -28,6 +28,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from merge_env.config import PROB_SUM_TOL
+
 __all__ = [
     "METRICS",
     "METRIC_NAMES",
@@ -46,8 +48,6 @@ __all__ = [
 METRIC_NAMES: tuple[str, ...] = ("B", "G", "C", "D", "Bc")
 """Aggregate keys of :func:`brier_decomposition`, in report order."""
 
-PROB_SUM_TOL = 1e-6
-"""Tolerance on ``|sum_j P_j - 1|`` and on negative probabilities."""
 
 
 class Normalisation(str, enum.Enum):
@@ -70,14 +70,15 @@ def validate_inputs(
     Args:
         probs: ``(N, M)`` predicted probabilities, rows non-negative and summing to 1.
         gt: ``(N,)`` integer ground-truth pattern indices in ``0..M-1``.
-        criticality: ``(N, M)`` finite criticality of each pattern [1/s].
+        criticality: ``(N, M)`` finite, non-negative criticality of each pattern [1/s].
         mask: ``(N,)`` bool, True for samples to score (default: all).
 
     Returns:
         ``(probs, gt, criticality, mask)`` as float64 / int64 / float64 / bool arrays.
 
     Raises:
-        ValueError: naming the argument, for wrong shapes, NaN / inf, negative probabilities,
+        ValueError: naming the argument, for wrong shapes, NaN / inf, negative probabilities or
+            criticalities,
             rows not summing to 1, non-integer or out-of-range ``gt``.
     """
     p = np.asarray(probs, dtype=np.float64)
@@ -101,6 +102,10 @@ def validate_inputs(
     if not np.all(np.isfinite(cr)):
         bad = tuple(int(i) for i in np.argwhere(~np.isfinite(cr))[0])
         raise ValueError(f"criticality: non-finite value at index {bad}")
+    if np.any(cr < 0):  # a rate [1/s]; a negative one would swap the roles of C and D
+        bad = tuple(int(i) for i in np.argwhere(cr < 0)[0])
+        raise ValueError(f"criticality: negative value {cr[bad]:.3g} at index {bad} (a rate "
+                         "[1/s], >= 0)")
     if np.any(p < -PROB_SUM_TOL):
         bad = tuple(int(i) for i in np.argwhere(p < -PROB_SUM_TOL)[0])
         raise ValueError(f"probs: negative probability {p[bad]:.3g} at index {bad}")
@@ -124,12 +129,20 @@ def validate_inputs(
 
 def _finite_scale(cr: NDArray[np.float64], n: int, m: int) -> float:
     """A power of two (exact) to multiply ``cr`` by so that its differences and their sums over
-    N samples and M patterns cannot overflow: 1.0 unless ``cr`` is huge. C and D are ratios of
+    N samples and M patterns can neither overflow nor underflow: 1.0 unless ``cr`` is huge or
+    tiny. C and D are ratios of
     criticality sums, so they do not depend on the scale."""
     big = float(np.max(np.abs(cr))) if cr.size else 0.0
-    if big <= np.finfo(np.float64).max / (4.0 * m * max(n, 1)):
+    if _TINY_CR <= big <= np.finfo(np.float64).max / (4.0 * m * max(n, 1)) or big == 0.0:
         return 1.0
-    return float(np.ldexp(1.0, -int(np.frexp(big)[1])))  # max |cr| < 1 afterwards
+    # max |cr| in [0.5, 1) afterwards (at least 2**-75 for subnormal input, whose factor is
+    # capped at 2**1000): huge values cannot overflow, tiny ones no longer make 1 / S infinite
+    # (C = inf, D = NaN)
+    return float(np.ldexp(1.0, min(-int(np.frexp(big)[1]), 1000)))  # 2**1000: still finite
+
+
+_TINY_CR = 2.0**-200
+"""Below this largest ``|Cr|`` the criticalities are rescaled (:func:`_finite_scale`)."""
 
 
 def brier_components(

@@ -48,6 +48,7 @@ __all__ = [
     "BackendError",
     "BackendKind",
     "TaskPool",
+    "check_backend",
     "default_workers",
     "die_with_parent",
     "fixed_torch_threads",
@@ -361,6 +362,20 @@ def _check_reachable(address: str) -> None:
             f"({exc.strerror or type(exc).__name__}); start it with `ray start --head` or check "
             "--ray-address / RAY_ADDRESS"
         ) from exc
+
+
+def check_backend(cfg: BackendConfig) -> None:
+    """Fail fast, before a command writes anything, where the back end cannot run: Ray missing,
+    or a cluster address nothing answers on (a local back end always can).
+
+    Raises:
+        BackendError: one line, as :func:`ray_session` would raise it later.
+    """
+    if cfg.kind is not BackendKind.RAY:
+        return
+    ray = _import_ray()
+    if not ray.is_initialized() and cfg.ray_address:
+        _check_reachable(cfg.ray_address)
 
 
 @contextlib.contextmanager

@@ -11,7 +11,7 @@ import enum
 import math
 from dataclasses import dataclass
 
-__all__ = ["DEFAULT_TIME", "LIMITS", "Limits", "Mode", "Outcome", "Role", "TimeConfig"]
+__all__ = ["DEFAULT_TIME", "LIMITS", "PROB_SUM_TOL", "Limits", "Mode", "Outcome", "Role", "TimeConfig"]
 
 
 @dataclass(frozen=True)
@@ -41,6 +41,10 @@ class Limits:
 
 LIMITS = Limits()
 """The bounds every command and API checks."""
+
+PROB_SUM_TOL = 1e-6
+"""Tolerance on ``|sum_j P_j - 1|`` and on negative probabilities of a predictor's rows (the
+metrics' and :func:`merge_env.prediction.whatif.what_if`'s check)."""
 
 
 class Mode(str, enum.Enum):

@@ -43,7 +43,7 @@ import signal
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -55,10 +55,13 @@ __all__ = [
     "atomic_path",
     "atomic_write_json",
     "atomic_write_text",
+    "GCS_RETRY_LIMIT_S",
     "describe_os_error",
+    "interruptible",
     "is_uri",
     "location",
     "make_dir",
+    "os_error_code",
     "replaceable_dir",
 ]
 
@@ -104,17 +107,24 @@ _OS_ERROR_HINTS: dict[int, str] = {
 """The one wording of each OS error the commands report (:func:`describe_os_error`)."""
 
 
+def os_error_code(exc: OSError) -> int | None:
+    """The errno of an OS error: its own, or for pyarrow's C++ errors (which carry it in the
+    text only, ``... [errno 28] No space left on device``) the one named there."""
+    if exc.errno is not None:
+        return int(exc.errno)
+    m = re.search(r"\[errno (\d+)\]", str(exc), re.IGNORECASE)
+    return int(m.group(1)) if m is not None and int(m.group(1)) in _OS_ERROR_HINTS else None
+
+
 def describe_os_error(exc: OSError) -> str:
     """One line for an OS error: the file(s) it names, what went wrong and the errno name
     (``/out/x.parquet: no space left on the device: free some space or write elsewhere
     [ENOSPC]``); the line every command prints for it (``mergebench`` exits 2). An error
     raised with a message of ours (no errno) keeps its message."""
-    code = exc.errno
-    if code is None:  # pyarrow's C++ errors carry the errno in the text only
-        m = re.search(r"\[errno (\d+)\]", str(exc), re.IGNORECASE)
-        if m is None or int(m.group(1)) not in _OS_ERROR_HINTS:
-            return _one_line(exc)
-        code = int(m.group(1))
+    code = os_error_code(exc)
+    if code is None:
+        return _one_line(exc)
+    if exc.errno is None:  # pyarrow's wording, its errno replaced by ours
         text = re.sub(r"\s*\[errno \d+\].*$", "", str(exc), flags=re.IGNORECASE | re.DOTALL)
         return _one_line(f"{text.rstrip('. ')}: {_OS_ERROR_HINTS[code]} [{errno.errorcode[code]}]")
     what = _OS_ERROR_HINTS.get(code) or (exc.strerror or os.strerror(code)).lower()
@@ -268,8 +278,13 @@ class Location:
 
     # ------------------------------------------------------------------ changes
     def mkdir(self) -> None:
-        """Create this directory and its parents (nothing if it exists)."""
-        self.fs.create_dir(self.path, recursive=True)
+        """Create this directory and its parents (nothing if it exists). On a remote filesystem
+        (the first request of a run, which may wait on the network) Ctrl-C works: see
+        :func:`interruptible`."""
+        if self.local is not None:
+            self.fs.create_dir(self.path, recursive=True)
+        else:
+            interruptible(self.fs.create_dir, self.path, recursive=True)
 
     def unlink(self, missing_ok: bool = True) -> None:
         """Delete this file (``missing_ok``: no error if there is none)."""
@@ -278,6 +293,42 @@ class Location:
         except FileNotFoundError:
             if not missing_ok:
                 raise
+
+
+def interruptible(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)`` in a helper thread, so that Ctrl-C in the main thread raises
+    ``KeyboardInterrupt`` at once even while ``fn`` blocks in C++ (pyarrow's network clients
+    check no signal). After Ctrl-C the helper thread is left to finish (a daemon: it does not
+    keep the process alive). Returns ``fn``'s result or raises its exception."""
+    if threading.current_thread() is not threading.main_thread():
+        return fn(*args, **kwargs)
+    box: dict[str, Any] = {}
+
+    def call() -> None:
+        try:
+            box["result"] = fn(*args, **kwargs)
+        except BaseException as exc:  # handed to the caller
+            box["error"] = exc
+
+    t = threading.Thread(target=call, name="mergebench-io", daemon=True)
+    t.start()
+    while t.is_alive():
+        t.join(0.1)
+    if "error" in box:
+        raise box["error"]
+    return box.get("result")
+
+
+GCS_RETRY_LIMIT_S = 3
+"""Retry limit [s] a ``gs://`` / ``gcs://`` location gets unless its URI sets
+``retry_limit_seconds``: pyarrow's default retries for 15 minutes, so an unreachable store (no
+network, no credentials) would hang a command instead of failing with one line."""
+
+
+def _with_default_options(text: str, scheme: str) -> str:
+    if scheme in ("gs", "gcs") and "retry_limit_seconds=" not in text:
+        return f"{text}{'&' if '?' in text else '?'}retry_limit_seconds={GCS_RETRY_LIMIT_S}"
+    return text
 
 
 def location(target: str | os.PathLike[str] | Location) -> Location:
@@ -299,7 +350,7 @@ def location(target: str | os.PathLike[str] | Location) -> Location:
     scheme = m.group(1).lower()
     base, _, query = text.partition("?")
     try:
-        fs, path = pafs.FileSystem.from_uri(text)
+        fs, path = pafs.FileSystem.from_uri(_with_default_options(text, scheme))
     except (ValueError, OSError) as exc:
         if "Unrecognized filesystem type" not in str(exc):
             raise ValueError(f"{text}: cannot open this location ({_one_line(exc)})") from None

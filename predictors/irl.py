@@ -161,9 +161,20 @@ class IRLPredictor(ReactionPredictor):
         q = train.queries
         x, v, a = self._candidates(train)
         f = self._features(q, x, v, a)  # (N, C, D); candidate 0 is the demonstration
-        scale = f.reshape(-1, f.shape[-1]).std(axis=0)
-        scale = np.where(scale > 1e-12, scale, 1.0)
-        f = (f - f.reshape(-1, f.shape[-1]).mean(axis=0)) / scale
+        flat = f.reshape(-1, f.shape[-1])
+        if not np.all(np.isfinite(flat)):
+            raise ValueError("IRLPredictor.fit: the trajectory features are not finite "
+                             "(samples with inf / NaN states?)")
+        with np.errstate(over="ignore", invalid="ignore"):
+            scale = flat.std(axis=0)
+        if not np.all(np.isfinite(scale)):
+            # features near the float range (x 1e150) overflow in the squares: the std of
+            # each column in units of its largest |value| instead
+            big = np.max(np.abs(flat), axis=0)
+            big = np.where(big > 0, big, 1.0)
+            scale = (flat / big).std(axis=0) * big
+        scale = np.where((scale > 1e-12) & np.isfinite(scale), scale, 1.0)
+        f = (f - flat.mean(axis=0)) / scale
         f_demo = f[:, 0]
         l2 = float(self.l2)
         n = f.shape[0]

@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     from eval.benchmark import DEFAULT_PREDICTORS, BenchConfig, run_benchmark
 
     check_bound("--seed", args.seed, hi=2**32 - 1)  # numpy seeds of the data, split and models
-    check_bound("--bootstrap", args.bootstrap)
+    check_bound("--bootstrap", args.bootstrap, lo=1)  # the report's intervals need resamples
     if args.samples is not None:
         check_bound("--samples", args.samples, lo=1)
     if args.sample_stride is not None:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -82,6 +84,25 @@ def _file_digest(path: str) -> str:
     return h.hexdigest()
 
 
+def _remove_log_without_episodes(log_path: Any) -> None:
+    """Delete a new run's ``decisions.jsonl`` that records no finished episode (nothing in it
+    would be kept by ``--resume``), best effort."""
+    try:
+        text = log_path.read_text() if log_path.exists() else None
+    except OSError:
+        return
+    if text is None:
+        return
+    for line in text.splitlines():
+        try:
+            if json.loads(line).get("record") == "episode":
+                return
+        except (ValueError, AttributeError):
+            continue  # a line cut short by the failed write
+    with contextlib.suppress(OSError):
+        log_path.unlink()
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``mergebench closed-loop``; returns the exit code."""
     # imported when the command runs: `mergebench --help` loads none of this
@@ -118,11 +139,17 @@ def run(args: argparse.Namespace) -> int:
         run_info["model_sha256"] = files
     if args.data is not None:  # replayed cases: a resumed run must replay the same ones
         run_info["data"] = str(args.data)
-    summary = run_closed_loop(
-        planners, predictors, args.episodes, args.out, config=cfg, seed=args.seed,
-        data=args.data, progress=not args.no_progress, run_info=run_info, resume=args.resume,
-        backend=backend_config(args),
-    )  # fmt: skip
+    fresh = not log_path.exists()
+    try:
+        summary = run_closed_loop(
+            planners, predictors, args.episodes, args.out, config=cfg, seed=args.seed,
+            data=args.data, progress=not args.no_progress, run_info=run_info, resume=args.resume,
+            backend=backend_config(args),
+        )  # fmt: skip
+    except OSError:
+        if fresh:  # a full disk or read-only target: no log without a finished episode is left
+            _remove_log_without_episodes(log_path)
+        raise
     print(format_summary(summary))
     print(f"logs in {args.out}/ ({time.perf_counter() - t0:.0f} s)")
     return 0

@@ -57,7 +57,7 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from merge_env.backends import BackendConfig, task_pool
+from merge_env.backends import BackendConfig, check_backend, task_pool
 from merge_env.config import DEFAULT_TIME, LIMITS, Outcome, TimeConfig
 from merge_env.data.cases import (
     CASE_TABLE,
@@ -593,6 +593,8 @@ def generate(
 
     get_preset(preset)  # validates the name
     preset_key: Any = preset if isinstance(preset, str) else preset_to_dict(preset)
+    if backend is not None:
+        check_backend(backend)  # an unreachable cluster fails before _meta/ is made
     t0 = _time.perf_counter()
     out = make_dir(out_dir)
     noise_d = None

@@ -34,7 +34,7 @@ from merge_env.envs.parallel_env import (
     check_action,
     observation_space,
 )
-from merge_env.envs.seeding import check_seed, next_episode_seed
+from merge_env.envs.seeding import check_options, check_seed, next_episode_seed
 from merge_env.sim.state import TARGET
 
 __all__ = ["ENV_ID", "RampMergeEnv"]
@@ -83,7 +83,7 @@ class RampMergeEnv(EnvExtras, gymnasium.Env):
         """
         check_seed(seed)
         super().reset(seed=seed)
-        options = options or {}
+        options = check_options(options)
         case = options.get("case", self.default_case if self.mode is Mode.REPLAY else None)
         self._ep.reset(next_episode_seed(seed, self.np_random), case)
         if case is not None and self.target_mode == "model":

@@ -106,7 +106,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
 from merge_env.envs.rewards import REWARD_TERMS, RewardWeights
-from merge_env.envs.seeding import check_seed, next_episode_seed
+from merge_env.envs.seeding import check_options, check_seed, next_episode_seed
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverPreset, get_preset, idm_accel, sample_driver_params
 from merge_env.sim.dynamics import DynamicsParams, collision_matrix
@@ -144,6 +144,7 @@ __all__ = [
     "observation_space",
     "observe",
     "parallel_env",
+    "real_actions",
     "reward_terms",
     "state_space",
 ]
@@ -244,10 +245,27 @@ def reward_terms(
     return dict(zip(REWARD_TERMS, terms))
 
 
+def real_actions(act: Any, where: str) -> NDArray[np.float64]:
+    """``act`` as a float64 array, refusing what ``np.asarray(act, float)`` would silently
+    change: complex numbers (the imaginary part dropped), strings, booleans, objects.
+
+    Raises:
+        ValueError: naming ``where`` and the kind of value.
+    """
+    arr = np.asarray(act)
+    if arr.dtype.kind not in "iuf":
+        kinds = {"c": "complex", "b": "boolean", "U": "string", "S": "bytes", "O": "object"}
+        raise ValueError(f"{where}: expected real numbers, got {kinds.get(arr.dtype.kind, str(arr.dtype))} "
+                         f"values")
+    return arr.astype(np.float64, copy=False)
+
+
 def check_action(agent: str, act: Any, space: gymnasium.spaces.Space, meta: bool) -> NDArray[np.float64]:
     """Validate one agent's action; return the continuous command ``(2,)``."""
     if meta:
         try:
+            if np.iscomplexobj(act) or isinstance(act, str | bytes | bool | np.bool_):
+                raise TypeError
             k = int(act)
         except (TypeError, ValueError):
             raise ValueError(f"actions[{agent!r}]: expected an integer meta-action, got {act!r}") from None
@@ -256,7 +274,7 @@ def check_action(agent: str, act: Any, space: gymnasium.spaces.Space, meta: bool
         table = HOST_META if agent == "host" else TARGET_META
         cmd = table[k]
     else:
-        arr = np.asarray(act, dtype=np.float64)
+        arr = real_actions(act, f"actions[{agent!r}]")
         if arr.shape != space.shape:
             raise ValueError(f"actions[{agent!r}]: expected shape {space.shape}, got {arr.shape}")
         vals = arr.tolist()  # python floats: cheaper than numpy reductions on 1-2 numbers
@@ -383,6 +401,7 @@ class MergeEpisode:
         self.t = 0
         self.last_event = ""
         self.frames: list[SceneState] = []
+        self.keep_frames = True  # False: only the last history_steps + 1 (bounded memory)
         self._consts = np.zeros(0)  # packed constants of the params (set by reset)
 
     # ------------------------------------------------------------------ reset
@@ -501,6 +520,8 @@ class MergeEpisode:
         limit = self.max_steps if self.log is None else min(self.max_steps, self.log.shape[0] - 1)
         self.last_event = event
         self.frames.append(sc)
+        if not self.keep_frames and len(self.frames) > self.time.history_steps + 1:
+            del self.frames[0]  # what scene_history reads is kept; ~2 KB a step otherwise
         return {"prev": prev, "col": (col_h, col_t), "bad": offr or rend, "merged_now": ms == self.t,
                 "event": event, "terminated": bool(event), "truncated": (not event) and self.t >= limit,
                 "ttc": ttc}
@@ -576,6 +597,7 @@ class EnvExtras:
         self.default_case = config.case
         self._ep = MergeEpisode(config.preset, config.road, config.time, config.dyn, controlled,
                                 max_steps, config.end_on_merge, config.reward_weights)
+        self._ep.keep_frames = config.render_mode is not None
 
     @property
     def road(self) -> RoadGeometry:
@@ -604,7 +626,10 @@ class EnvExtras:
     @property
     def episode_frames(self) -> list[SceneState]:
         """Scene states of the episode so far, from reset (for
-        :func:`merge_env.envs.render.render_episode_gif`)."""
+        :func:`merge_env.envs.render.render_episode_gif`). Kept whole where the env renders
+        (``render_mode`` set); with ``render_mode=None`` only the last ``history_steps + 1``
+        (what the observations and what-if queries read), so long episodes take bounded
+        memory."""
         return list(self._ep.frames)
 
     def branch(self, host_plans: NDArray[np.float64], rng: np.random.Generator | int = 0) -> BranchResult:
@@ -711,7 +736,7 @@ class RampMergeParallelEnv(EnvExtras, ParallelEnv):
         check_seed(seed)
         if seed is not None:
             self._np_random, _ = seeding.np_random(int(seed))
-        options = options or {}
+        options = check_options(options)
         case = options.get("case", self.default_case if self.mode is Mode.REPLAY else None)
         self._ep.reset(next_episode_seed(seed, self.np_random), case)
         n_veh = self._ep.sim.scene.n_vehicles

@@ -11,6 +11,7 @@ mode shows frames in a matplotlib window. :func:`render_episode_gif` writes a GI
 
 from __future__ import annotations
 
+import io
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -204,6 +205,8 @@ def render_episode_gif(
     if not frames:
         raise ValueError("source: the episode has no frames")
     path = Path(path)
+    buf = io.BytesIO()  # encoded in memory: a full disk fails one plain write, not the encoder
+    imageio.mimsave(buf, frames, format="GIF", duration=1.0 / fps, loop=0)
     with atomic_path(path, suffix=".gif") as tmp:  # nothing left under any name on failure
-        imageio.mimsave(tmp, frames, duration=1.0 / fps, loop=0)
+        tmp.write_bytes(buf.getvalue())
     return path

@@ -71,9 +71,10 @@ from merge_env.envs.parallel_env import (
     action_space,
     observation_space,
     observe,
+    real_actions,
 )
 from merge_env.envs.rewards import REWARD_TERMS, RewardWeights
-from merge_env.envs.seeding import check_seed, next_episode_seed
+from merge_env.envs.seeding import check_options, check_seed, next_episode_seed
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverParams, DriverPreset, get_preset
 from merge_env.sim.dynamics import DynamicsParams
@@ -269,6 +270,9 @@ def _ro_view(arr: NDArray[Any]) -> NDArray[Any]:
     return view
 
 
+MAX_ENVS = 1_000_000
+"""Most scenarios of one :class:`RampMergeVectorEnv` (about 2 KB of state each)."""
+
 PARALLEL_MIN_ENVS = 256
 """Smallest batch that :envvar:`MERGEBENCH_VECTOR_THREADS` steps on several threads."""
 
@@ -276,7 +280,11 @@ PARALLEL_MIN_ENVS = 256
 def _threads(num_envs: int) -> int:
     """Threads for the kernel step: ``MERGEBENCH_VECTOR_THREADS`` (default 1: serial; ``0``:
     numba's thread count) for batches of at least :data:`PARALLEL_MIN_ENVS` scenarios."""
-    want = int(os.environ.get("MERGEBENCH_VECTOR_THREADS", "1"))
+    raw = os.environ.get("MERGEBENCH_VECTOR_THREADS", "1").strip() or "1"
+    if not raw.isdigit() or len(raw) > 6:
+        raise ValueError(f"MERGEBENCH_VECTOR_THREADS: must be a thread count >= 0 (0: numba's), "
+                         f"got {raw[:40]!r}")
+    want = int(raw)
     if want == 1 or num_envs < PARALLEL_MIN_ENVS:
         return 1
 
@@ -309,9 +317,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
     ) -> None:
         self.autoreset_mode = autoreset_mode
-        if not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs: must be a positive int, got {num_envs!r}")
-        if not isinstance(max_steps, int) or max_steps < 1:
+        if not isinstance(num_envs, int) or isinstance(num_envs, bool) or not 1 <= num_envs <= MAX_ENVS:
+            raise ValueError(f"num_envs: must be an int in [1, {MAX_ENVS}], got {num_envs!r}")
+        if not isinstance(max_steps, int) or isinstance(max_steps, bool) or max_steps < 1:
             raise ValueError(f"max_steps: must be a positive int, got {max_steps!r}")
         self.preset = get_preset(preset)
         self.road = self.preset.road if road is None else road
@@ -472,6 +480,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         the seed is drawn from :attr:`np_random` (:mod:`merge_env.envs.seeding`).
         """
         check_seed(seed)
+        check_options(options)
         super().reset(seed=seed)
         ss = np.random.SeedSequence(next_episode_seed(seed, self.np_random))
         a, b = ss.spawn(2)
@@ -536,7 +545,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         """Step every scenario with host actions ``(num_envs, 2)`` (autoreset: see the module docstring)."""
         if self._sim is None and not self._fast:
             raise RuntimeError("call reset() first")
-        act = np.asarray(actions, dtype=np.float64)
+        act = real_actions(actions, "actions")
         B = self.num_envs
         if act.shape != (B, 2):
             raise ValueError(f"actions: expected shape ({B}, 2), got {act.shape}")

@@ -21,13 +21,14 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from merge_env.config import DEFAULT_TIME, Role, TimeConfig
+from merge_env.config import DEFAULT_TIME, PROB_SUM_TOL, Role, TimeConfig
+from merge_env.prediction.criticality import DEFAULT_CAP
 from merge_env.prediction.prototypes import HostPlans
 from merge_env.prediction.queries import build_queries
 from merge_env.road import RoadGeometry
 from merge_env.samples import QueryBatch
 
-__all__ = ["ProbabilisticPredictor", "WhatIfResult", "what_if"]
+__all__ = ["ProbabilisticPredictor", "WhatIfResult", "plans_off_road", "what_if"]
 
 
 class ProbabilisticPredictor(Protocol):
@@ -47,7 +48,9 @@ class WhatIfResult:
         prototypes: ``(K, M, T, 2)`` prototype trajectories of the target, ``(x, y)`` of its
             front centre [m] at frames ``k+1..k+T`` (prototypes are longitudinal; ``y`` is the
             target's current lateral position).
-        criticality: ``(K, M)`` Cr_j = 1/TTC to the plan's merging point [1/s], capped.
+        criticality: ``(K, M)`` Cr_j = 1/TTC to the plan's merging point [1/s], capped; the cap
+            for every pattern of a plan that leaves the road (:func:`plans_off_road`), so it
+            never looks safest.
         infeasible: ``(K, M)`` True where a prototype's QP needed slack.
         pattern_names: the M pattern names, least to most aggressive.
         plan_names: the K plan names.
@@ -74,6 +77,20 @@ class WhatIfResult:
     def most_likely(self) -> tuple[str, ...]:
         """The most likely pattern name under each plan."""
         return tuple(self.pattern_names[j] for j in np.argmax(self.probs, axis=1))
+
+
+def plans_off_road(plans: ArrayLike, dims: ArrayLike, road: RoadGeometry) -> NDArray[np.bool_]:
+    """``(K,)`` True for host plans whose body leaves the road laterally at some step (past the
+    left edge, or beyond the ramp's outer edge, which tapers to the merge line after
+    ``ramp_end``: :meth:`~merge_env.road.RoadGeometry.body_on_road`).
+
+    Args:
+        plans: ``(K, T, 2)`` host front ``(x, y)`` [m]. dims: ``(3, 2)`` body sizes [m] (row 0
+            the host's). road: geometry.
+    """
+    p = np.asarray(plans, dtype=np.float64)
+    length, width = np.asarray(dims, dtype=np.float64)[Role.HOST]
+    return ~np.all(road.body_on_road(p[..., 0], p[..., 1], length, width), axis=1)
 
 
 def what_if(
@@ -158,9 +175,16 @@ def what_if(
     m = queries.n_patterns
     if probs.shape != (k, m) or not np.all(np.isfinite(probs)) or np.any(probs < 0):
         raise ValueError(f"what_if: predictor returned {probs.shape} values, expected (K, M) = ({k}, {m}) probabilities")
+    dev = np.abs(probs.sum(axis=1) - 1.0)
+    if np.any(dev > PROB_SUM_TOL):
+        row = int(np.argmax(dev))
+        raise ValueError(f"what_if: predictor's row {row} (plan {names[row]!r}) sums to "
+                         f"{probs[row].sum():.6g}, not 1 (tolerance {PROB_SUM_TOL})")
     y = np.broadcast_to(hist[Role.TARGET, -1, 1], queries.prototypes.shape)
     protos = np.stack([queries.prototypes, y], axis=-1)
-    out = [probs, protos, np.array(queries.criticality), np.array(queries.infeasible)]
+    crit = np.array(queries.criticality)
+    crit[plans_off_road(plans, dims_a, road)] = DEFAULT_CAP  # leaving the road is never safe
+    out = [probs, protos, crit, np.array(queries.infeasible)]
     for arr in out:
         arr.setflags(write=False)
     return WhatIfResult(

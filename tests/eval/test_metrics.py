@@ -193,7 +193,8 @@ def test_huge_criticalities_stay_finite_without_warnings(norm):
         warnings.simplefilter("error")  # no overflow warnings either
         huge = brier_decomposition(probs, gt, CR[:2] / CR[:2].max() * 1e308, normalisation=norm)
         ref = brier_decomposition(probs, gt, CR[:2], normalisation=norm)
-        mixed = brier_decomposition(probs, gt, np.array([[0, 1e308, -1e308, 5e307], [1e308, 0, -1e308, 1]]),
+        # criticality is a rate in [0, cap]: negative values are refused (issue 25)
+        mixed = brier_decomposition(probs, gt, np.array([[0, 1e308, 1e308, 5e307], [1e308, 0, 1e308, 1]]),
                                     normalisation=norm)  # fmt: skip
     for k in METRIC_NAMES:
         # C and D are ratios of criticality differences: scaling every Cr leaves them unchanged
@@ -203,3 +204,20 @@ def test_huge_criticalities_stay_finite_without_warnings(norm):
     # sample 1 of `mixed`: truth 3 (Cr 1), P^2 mass on patterns 0 (Cr 1e308) and 1 (Cr 0)
     assert mixed["C"] > 0 and mixed["D"] > 0
     assert np.isinf(mixed["S"])  # the normaliser itself lies beyond the float range
+
+
+def test_negative_criticality_is_refused_naming_the_index():
+    probs = np.array([[0.7, 0.3], [0.4, 0.6]])
+    with pytest.raises(ValueError, match=r"criticality: negative value -2 at index \(1, 0\)"):
+        brier_decomposition(probs, np.array([0, 1]), np.array([[1.0, 0.0], [-2.0, 3.0]]))
+
+
+@pytest.mark.parametrize("norm", ["global", "per_sample"])
+def test_subnormal_criticality_gives_the_same_metrics_as_scaled(norm):
+    probs = np.array([[0.1, 0.6, 0.2, 0.1], [0.5, 0.2, 0.2, 0.1]])
+    gt = np.array([1, 3])
+    steps = np.array([[1.0, 3.0, 5.0, 7.0], [2.0, 0.0, 4.0, 9.0]])
+    tiny = brier_decomposition(probs, gt, steps * 5e-324, normalisation=norm)  # exact subnormals
+    ref = brier_decomposition(probs, gt, steps, normalisation=norm)
+    for k in METRIC_NAMES:  # C and D no longer inf / NaN: they are ratios, scale-free
+        assert np.isfinite(tiny[k]) and tiny[k] == pytest.approx(ref[k], rel=1e-9), k

@@ -99,3 +99,13 @@ def test_candidates_are_seeded() -> None:
     np.testing.assert_array_equal(d[:, 0], train.queries.prototypes[np.arange(len(train)), train.gt])
     with pytest.raises(ValueError):
         IRLPredictor(n_perturbed=-1).fit(train)
+
+
+def test_huge_features_give_a_finite_scale_that_load_accepts(tmp_path, monkeypatch) -> None:
+    plain = IRLPredictor._features
+    monkeypatch.setattr(IRLPredictor, "_features", lambda self, *a: plain(self, *a) * 1e150)
+    model = IRLPredictor(max_iter=20).fit(make_synthetic_samples(6, 3, seed=2))
+    assert np.all(np.isfinite(model.feature_scale_)) and np.all(model.feature_scale_ > 1e140)
+    path = model.save(tmp_path / "irl.npz")
+    back = type(model).load(path)  # the file it wrote is one it reads (issue 25: scale was inf)
+    np.testing.assert_array_equal(back.feature_scale_, model.feature_scale_)

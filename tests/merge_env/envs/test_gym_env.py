@@ -85,3 +85,36 @@ def test_scene_history_and_branch_from_env():
     res = env.branch(plans, rng=0)
     assert res.target.shape == (1, T, 4)
     assert np.array_equal(env.sim_state.scene.x, sc.x)  # branching does not mutate the env
+
+
+def test_complex_string_and_boolean_actions_are_refused():
+    env = gymnasium.make(ENV_ID)
+    env.reset(seed=0)
+    for bad, kind in (([0.5 + 1j, 0.0], "complex"), (["0.5", "0"], "string"), ([True, False], "boolean")):
+        with pytest.raises(ValueError, match=f"expected real numbers, got {kind} values"):
+            env.step(bad)
+    env.step(np.zeros(2))  # a real action still steps
+    env.close()
+
+
+def test_reset_options_must_be_a_mapping():
+    env = gymnasium.make(ENV_ID)
+    with pytest.raises(ValueError, match="options: expected a dict .* got list"):
+        env.reset(seed=0, options=[1, 2])
+    env.reset(seed=0, options={})
+    env.close()
+
+
+def test_episode_frames_are_bounded_without_rendering_and_kept_with_it():
+    quiet = RampMergeEnv()
+    drawn = RampMergeEnv(render_mode="rgb_array")
+    for env in (quiet, drawn):
+        env.reset(seed=3)
+        for _ in range(40):
+            _, _, term, trunc, _ = env.step(np.zeros(2))
+            if term or trunc:
+                break
+    h1 = quiet.time.history_steps + 1
+    assert len(quiet.episode_frames) == h1 < len(drawn.episode_frames)
+    # what the observations read is the same either way
+    np.testing.assert_array_equal(quiet.scene_history()[0], drawn.scene_history()[0])

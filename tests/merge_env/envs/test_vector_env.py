@@ -99,3 +99,24 @@ def test_same_step_autoreset_mode():
     assert (obs[:, 34] == 0).all() and (info["final_obs"][:, 34] == 1).all()  # elapsed fraction
     with pytest.raises(ValueError, match="autoreset_mode"):
         RampMergeVectorEnv(3, autoreset_mode="disabled")
+
+
+def test_num_envs_must_be_a_true_int_in_range():
+    for bad in (True, 0, 10**7, 2.0):
+        with pytest.raises(ValueError, match=r"num_envs: must be an int in \[1, 1000000\]"):
+            RampMergeVectorEnv(bad)
+
+
+def test_bad_thread_variable_names_itself(monkeypatch):
+    monkeypatch.setenv("MERGEBENCH_VECTOR_THREADS", "abc")
+    with pytest.raises(ValueError, match="MERGEBENCH_VECTOR_THREADS: must be a thread count >= 0.*'abc'"):
+        RampMergeVectorEnv(2)
+
+
+def test_complex_vector_actions_and_list_options_are_refused():
+    env = RampMergeVectorEnv(2)
+    with pytest.raises(ValueError, match="options: expected a dict"):
+        env.reset(seed=0, options=[1, 2])
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="actions: expected real numbers, got complex values"):
+        env.step(np.zeros((2, 2)) + 0.5j)

@@ -128,3 +128,29 @@ def _obs_of(hist, dims, road):
     from eval.planners import PlannerObservation
 
     return PlannerObservation.from_scene(hist, dims, road)
+
+
+class _Unnormalised:
+    """A predictor whose rows sum to 3.6 (issue 25)."""
+
+    def predict_proba(self, queries):
+        return np.full((queries.history.shape[0], 4), 0.9)
+
+
+def test_rows_not_summing_to_one_are_refused(scene) -> None:
+    hist, dims, _ = scene
+    plans, names = make_host_plans(hist, dims, ROAD)
+    with pytest.raises(ValueError, match=r"row 0 \(plan '.*'\) sums to 3\.6, not 1"):
+        what_if(hist, dims, plans, _Unnormalised(), ROAD, plan_names=names)
+
+
+def test_a_plan_that_leaves_the_road_gets_the_cap_not_zero(scene) -> None:
+    hist, dims, model = scene
+    plans, names = make_host_plans(hist, dims, ROAD, kinds=("merge_ahead", "keep"))
+    off = plans.copy()
+    off[1, 5:, 1] = ROAD.left_edge - 10.0  # plan 1 swerves 10 m past the road's left edge
+    res = what_if(hist, dims, off, model, ROAD, plan_names=names)
+    ref = what_if(hist, dims, plans, model, ROAD, plan_names=names)
+    np.testing.assert_array_equal(res.criticality[1], 10.0)  # DEFAULT_CAP: never the safest
+    np.testing.assert_array_equal(res.criticality[0], ref.criticality[0])
+    assert res.expected_criticality()[1] == pytest.approx(10.0)
