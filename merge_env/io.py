@@ -49,13 +49,13 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "GCS_RETRY_LIMIT_S",
     "Location",
     "WorkingCopy",
     "atomic_dir",
     "atomic_path",
     "atomic_write_json",
     "atomic_write_text",
-    "GCS_RETRY_LIMIT_S",
     "describe_os_error",
     "interruptible",
     "is_uri",

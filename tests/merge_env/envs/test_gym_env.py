@@ -91,7 +91,7 @@ def test_complex_string_and_boolean_actions_are_refused():
     env = gymnasium.make(ENV_ID)
     env.reset(seed=0)
     for bad, kind in (([0.5 + 1j, 0.0], "complex"), (["0.5", "0"], "string"), ([True, False], "boolean")):
-        with pytest.raises(ValueError, match=f"expected real numbers, got {kind} values"):
+        with pytest.raises(ValueError, match=rf"expected real numbers, got {kind} values"):
             env.step(bad)
     env.step(np.zeros(2))  # a real action still steps
     env.close()
@@ -99,7 +99,7 @@ def test_complex_string_and_boolean_actions_are_refused():
 
 def test_reset_options_must_be_a_mapping():
     env = gymnasium.make(ENV_ID)
-    with pytest.raises(ValueError, match="options: expected a dict .* got list"):
+    with pytest.raises(ValueError, match=r"options: expected a dict .* got list"):
         env.reset(seed=0, options=[1, 2])
     env.reset(seed=0, options={})
     env.close()

@@ -109,7 +109,7 @@ def test_num_envs_must_be_a_true_int_in_range():
 
 def test_bad_thread_variable_names_itself(monkeypatch):
     monkeypatch.setenv("MERGEBENCH_VECTOR_THREADS", "abc")
-    with pytest.raises(ValueError, match="MERGEBENCH_VECTOR_THREADS: must be a thread count >= 0.*'abc'"):
+    with pytest.raises(ValueError, match=r"MERGEBENCH_VECTOR_THREADS: must be a thread count >= 0.*'abc'"):
         RampMergeVectorEnv(2)
 
 
