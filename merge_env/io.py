@@ -384,13 +384,19 @@ def make_dir(target: str | os.PathLike[str] | Location) -> Location:
     """Create the directory ``target`` (a path or URI) and its parents; returns its location.
 
     Raises:
-        ValueError: one line naming it, if it cannot be created or the filesystem cannot be
-            reached (an unreachable bucket or endpoint, missing credentials, no permission).
+        ValueError: one line naming it, if it cannot be created (read-only, no space, a file in
+            the way: worded as :func:`describe_os_error`) or the filesystem cannot be reached
+            (an unreachable bucket or endpoint, missing credentials, no permission).
     """
     loc = location(target)
     try:
         loc.mkdir()
     except OSError as exc:
+        code = os_error_code(exc)
+        if loc.local is not None and code is not None:  # worded as every OS error is
+            what = _OS_ERROR_HINTS.get(code) or os.strerror(code).lower()
+            raise ValueError(f"{loc}: cannot create or reach this directory: {what} "
+                             f"[{errno.errorcode.get(code, code)}]") from None
         raise ValueError(f"{loc}: cannot create or reach this directory ({_one_line(exc)})") \
             from None
     return loc
