@@ -54,6 +54,7 @@ __all__ = [
     "NotFittedError",
     "PatternMismatchError",
     "ReactionPredictor",
+    "bounded_count",
     "fit_temperature",
     "header_number",
     "positive_number",
@@ -156,6 +157,19 @@ def header_number(
     if positive and not f > 0:
         raise ValueError(f"{name}: must be positive, got {value!r}")
     return f
+
+
+def bounded_count(value: Any, name: str, hi: int, lo: int = 1) -> int:
+    """``value`` as an int in ``[lo, hi]``: a size-like hyperparameter (states, widths, epochs)
+    with its documented upper bound (memory and time grow with it).
+
+    Raises:
+        ValueError: naming ``name`` and the bounds.
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
+        shown = "a huge number" if isinstance(value, int) and abs(value) > 10**30 else repr(value)
+        raise ValueError(f"{name}: must be an integer in [{lo}, {hi}], got {shown}")
+    return int(value)
 
 
 def positive_number(value: Any, name: str) -> float:
@@ -438,6 +452,16 @@ class ReactionPredictor(ABC):
         self._fit(train)
         self.pattern_names_ = tuple(train.pattern_names)
         self.n_patterns_ = len(self.pattern_names_)
+        return self
+
+    def validate_params(self) -> ReactionPredictor:
+        """Check the hyperparameters now (``fit`` does too), so that a bad one fails before
+        any data is loaded; returns ``self``.
+
+        Raises:
+            ValueError: naming the hyperparameter and its bounds.
+        """
+        self._validate_params()
         return self
 
     def _validate_params(self) -> None:  # noqa: B027 - optional hook

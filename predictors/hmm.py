@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from scipy.special import logsumexp
 
 from merge_env.samples import QueryBatch, SampleBatch
-from predictors.base import ArraySpec, ReactionPredictor
+from predictors.base import ArraySpec, ReactionPredictor, bounded_count
 from predictors.features import OBSERVATION_FEATURES, joint_future_features, observation_sequences
 
 __all__ = [
@@ -46,7 +46,9 @@ __all__ = [
 
 _SITUATIONS = ("yield", "pass")
 _LOG2PI = float(np.log(2.0 * np.pi))
-_MAX_COUNT = 2**31 - 1  # largest count hyperparameter (states, iterations, steps) accepted
+PARAM_BOUNDS: dict[str, int] = {"n_states": 64, "n_iter": 100_000, "n_mix": 64}
+"""Upper bound of each count hyperparameter (``n_states = 10**6`` would need 1e12 transition
+probabilities)."""
 
 
 def _check_shapes(cls: str, params: Any, want: dict[str, tuple[int, ...]]) -> None:
@@ -247,12 +249,13 @@ class HMMPredictor(ReactionPredictor):
         self.random_state = random_state
 
     def _validate_params(self) -> None:
-        for name in ("n_states", "n_iter", "n_mix"):
-            if not 1 <= int(getattr(self, name)) <= _MAX_COUNT:
-                raise ValueError(f"HMMPredictor.{name}: must lie in 1..{_MAX_COUNT}, got {getattr(self, name)}")
-        steps = tuple(self.future_steps)
-        if len(steps) < 1 or not all(1 <= int(s) <= _MAX_COUNT for s in steps):
-            raise ValueError(f"HMMPredictor.future_steps: positive steps, got {self.future_steps}")
+        for name, hi in PARAM_BOUNDS.items():
+            bounded_count(getattr(self, name), f"HMMPredictor.{name}", hi)
+        steps = tuple(self.future_steps) if isinstance(self.future_steps, (tuple, list)) else ()
+        if not 1 <= len(steps) <= 64:
+            raise ValueError(f"HMMPredictor.future_steps: 1 to 64 steps, got {self.future_steps!r}")
+        for s in steps:
+            bounded_count(s, "HMMPredictor.future_steps", 10_000)
         for name in ("reg_covar", "min_covar"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"HMMPredictor.{name}: must be positive")

@@ -39,6 +39,7 @@ from merge_env.samples import QueryBatch, SampleBatch, split_by_case
 from predictors.base import (
     ArraySpec,
     ReactionPredictor,
+    bounded_count,
     fit_temperature,
     header_number,
     positive_number,
@@ -165,8 +166,15 @@ def mixture_log_lik(out: Any, y: Any, n_comp: int) -> Any:
     return torch.logsumexp(comp, dim=-1)
 
 
-_MAX_COUNT = 2**31 - 1
-"""Largest count hyperparameter (components, widths, epochs, block steps ...) accepted."""
+PARAM_BOUNDS: dict[str, int] = {"n_components": 64, "n_epochs": 100_000, "batch_size": 1_000_000,
+                                "block_steps": 1_000, "n_nets": 64}
+"""Upper bound of each count hyperparameter (memory and time grow with them)."""
+MAX_WIDTH = 4096
+"""Widest hidden layer (``hidden=[40000, 40000]`` would be 1.6e9 weights)."""
+MAX_LAYERS = 16
+"""Most hidden layers."""
+MAX_LR = 10.0
+"""Largest learning rate (Adam's steps are about ``lr``; larger ones only give NaN)."""
 
 
 class MDNPredictor(ReactionPredictor):
@@ -238,15 +246,20 @@ class MDNPredictor(ReactionPredictor):
         self.random_state = random_state
 
     def _validate_params(self) -> None:
-        for name in ("n_components", "n_epochs", "batch_size", "block_steps", "n_nets"):
-            if not 1 <= int(getattr(self, name)) <= _MAX_COUNT:
-                raise ValueError(f"MDNPredictor.{name}: must lie in 1..{_MAX_COUNT}, got {getattr(self, name)}")
-        if not all(1 <= int(h) <= _MAX_COUNT for h in self.hidden):
-            raise ValueError(f"MDNPredictor.hidden: positive widths, got {self.hidden}")
+        for name, hi in PARAM_BOUNDS.items():
+            bounded_count(getattr(self, name), f"MDNPredictor.{name}", hi)
+        if not isinstance(self.hidden, (tuple, list)) or not 1 <= len(self.hidden) <= MAX_LAYERS:
+            raise ValueError(f"MDNPredictor.hidden: 1 to {MAX_LAYERS} layer widths, got {self.hidden!r}")
+        for h in self.hidden:
+            bounded_count(h, "MDNPredictor.hidden", MAX_WIDTH)
         if self.activation not in _ACTIVATIONS:
             raise ValueError(f"MDNPredictor.activation: one of {_ACTIVATIONS}, got {self.activation!r}")
-        if not float(self.lr) > 0:
-            raise ValueError(f"MDNPredictor.lr: must be positive, got {self.lr}")
+        lr = positive_number(self.lr, "MDNPredictor.lr")
+        if lr > MAX_LR:
+            raise ValueError(f"MDNPredictor.lr: must be at most {MAX_LR:g}, got {self.lr!r}")
+        wd = header_number(self.weight_decay, "MDNPredictor.weight_decay")
+        if not 0 <= wd <= 1:
+            raise ValueError(f"MDNPredictor.weight_decay: must lie in [0, 1], got {self.weight_decay!r}")
         if self.temperature != "auto":
             positive_number(self.temperature, "MDNPredictor.temperature ('auto' or a number)")
         if not 0 < float(self.validation_fraction) < 1:

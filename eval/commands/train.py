@@ -107,9 +107,16 @@ def make_predictor(name: str, params: dict[str, Any], seed: int | None) -> Any:
         except (TypeError, ValueError):
             pass
     try:
-        return make(name, **kw)
+        model = make(name, **kw)
     except TypeError as exc:
         raise ValueError(f"predictor {name!r}: {exc}") from exc
+    validate = getattr(model, "validate_params", None)  # plug-ins need not have it
+    if callable(validate):
+        try:
+            validate()  # bounds of size-like hyperparameters: before any data is loaded
+        except ValueError as exc:
+            raise ValueError(f"--param: {exc}") from None
+    return model
 
 
 def no_cases_error(data: str) -> ValueError:
