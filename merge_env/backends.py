@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import dataclasses
 import enum
 import os
 import re
@@ -47,6 +48,7 @@ __all__ = [
     "BackendError",
     "BackendKind",
     "TaskPool",
+    "check_backend",
     "default_workers",
     "die_with_parent",
     "fixed_torch_threads",
@@ -110,6 +112,12 @@ class BackendConfig:
             raise ValueError(f"max_in_flight: must be an integer >= 0, got {self.max_in_flight!r}")
         if self.address is not None and self.kind is not BackendKind.RAY:
             raise ValueError("address: only the ray back end takes a cluster address")
+
+    def for_units(self, units: int) -> BackendConfig:
+        """This configuration with ``workers`` capped at ``units`` (at least 1): a job of three
+        units starts at most three worker processes, whatever ``--workers`` says."""
+        n = max(1, min(self.workers, int(units)))
+        return self if n == self.workers else dataclasses.replace(self, workers=n)
 
     @property
     def in_flight(self) -> int:
@@ -356,6 +364,20 @@ def _check_reachable(address: str) -> None:
         ) from exc
 
 
+def check_backend(cfg: BackendConfig) -> None:
+    """Fail fast, before a command writes anything, where the back end cannot run: Ray missing,
+    or a cluster address nothing answers on (a local back end always can).
+
+    Raises:
+        BackendError: one line, as :func:`ray_session` would raise it later.
+    """
+    if cfg.kind is not BackendKind.RAY:
+        return
+    ray = _import_ray()
+    if not ray.is_initialized() and cfg.ray_address:
+        _check_reachable(cfg.ray_address)
+
+
 @contextlib.contextmanager
 def ray_session(cfg: BackendConfig) -> Iterator[Any]:
     """The ``ray`` module, connected: to the configured cluster, or to a local instance started
@@ -423,8 +445,8 @@ def run_tasks(
         Exception: whatever ``fn`` raised for a unit (the first one), as the local back end does.
     """
 
-    cfg = config or BackendConfig()
     tasks = list(tasks)
+    cfg = (config or BackendConfig()).for_units(len(tasks))
     with tqdm(total=len(tasks), desc=desc or None, disable=not progress, unit=unit) as bar, \
             task_pool(cfg) as pool:
         running: dict[Any, int] = {}

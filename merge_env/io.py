@@ -32,6 +32,7 @@ every filesystem.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fnmatch
 import json
 import os
@@ -42,21 +43,26 @@ import signal
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "GCS_RETRY_LIMIT_S",
     "Location",
     "WorkingCopy",
     "atomic_dir",
     "atomic_path",
     "atomic_write_json",
     "atomic_write_text",
+    "describe_os_error",
+    "interruptible",
     "is_uri",
     "location",
     "make_dir",
+    "os_error_code",
+    "replaceable_dir",
 ]
 
 _URI = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]+)://")
@@ -78,6 +84,54 @@ def is_uri(target: Any) -> bool:
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return text if len(text) <= 300 else text[:297] + "..."
+
+
+_OS_ERROR_HINTS: dict[int, str] = {
+    errno.ENOSPC: "no space left on the device: free some space or write elsewhere",
+    errno.EDQUOT: "disk quota exceeded: free some space or write elsewhere",
+    errno.EFBIG: "file too large for this filesystem or the file-size limit (ulimit -f)",
+    errno.EROFS: "read-only filesystem: write elsewhere",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "operation not permitted",
+    errno.EISDIR: "is a directory (a file name was expected)",
+    errno.ENOTDIR: "a part of the path is a file, not a directory",
+    errno.ENAMETOOLONG: "file name too long for this filesystem",
+    errno.EEXIST: "already exists",
+    errno.ENOENT: "no such file or directory",
+    errno.ELOOP: "too many levels of symbolic links",
+    errno.EMFILE: "too many open files (ulimit -n)",
+    errno.EIO: "input/output error on the device",
+    errno.EBUSY: "device or resource busy (a mount point?)",
+    errno.EXDEV: "cannot move across filesystems",
+}
+"""The one wording of each OS error the commands report (:func:`describe_os_error`)."""
+
+
+def os_error_code(exc: OSError) -> int | None:
+    """The errno of an OS error: its own, or for pyarrow's C++ errors (which carry it in the
+    text only, ``... [errno 28] No space left on device``) the one named there."""
+    if exc.errno is not None:
+        return int(exc.errno)
+    m = re.search(r"\[errno (\d+)\]", str(exc), re.IGNORECASE)
+    return int(m.group(1)) if m is not None and int(m.group(1)) in _OS_ERROR_HINTS else None
+
+
+def describe_os_error(exc: OSError) -> str:
+    """One line for an OS error: the file(s) it names, what went wrong and the errno name
+    (``/out/x.parquet: no space left on the device: free some space or write elsewhere
+    [ENOSPC]``); the line every command prints for it (``mergebench`` exits 2). An error
+    raised with a message of ours (no errno) keeps its message."""
+    code = os_error_code(exc)
+    if code is None:
+        return _one_line(exc)
+    if exc.errno is None:  # pyarrow's wording, its errno replaced by ours
+        text = re.sub(r"\s*\[errno \d+\].*$", "", str(exc), flags=re.IGNORECASE | re.DOTALL)
+        return _one_line(f"{text.rstrip('. ')}: {_OS_ERROR_HINTS[code]} [{errno.errorcode[code]}]")
+    what = _OS_ERROR_HINTS.get(code) or (exc.strerror or os.strerror(code)).lower()
+    name = errno.errorcode.get(code, str(code))
+    files = [os.fsdecode(f) for f in (exc.filename, exc.filename2) if f is not None]
+    where = " -> ".join(f if len(f) <= 200 else f[:97] + "..." + f[-100:] for f in files)
+    return _one_line(f"{where + ': ' if where else ''}{what} [{name}]")
 
 
 @dataclass(frozen=True)
@@ -224,8 +278,13 @@ class Location:
 
     # ------------------------------------------------------------------ changes
     def mkdir(self) -> None:
-        """Create this directory and its parents (nothing if it exists)."""
-        self.fs.create_dir(self.path, recursive=True)
+        """Create this directory and its parents (nothing if it exists). On a remote filesystem
+        (the first request of a run, which may wait on the network) Ctrl-C works: see
+        :func:`interruptible`."""
+        if self.local is not None:
+            self.fs.create_dir(self.path, recursive=True)
+        else:
+            interruptible(self.fs.create_dir, self.path, recursive=True)
 
     def unlink(self, missing_ok: bool = True) -> None:
         """Delete this file (``missing_ok``: no error if there is none)."""
@@ -234,6 +293,42 @@ class Location:
         except FileNotFoundError:
             if not missing_ok:
                 raise
+
+
+def interruptible(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)`` in a helper thread, so that Ctrl-C in the main thread raises
+    ``KeyboardInterrupt`` at once even while ``fn`` blocks in C++ (pyarrow's network clients
+    check no signal). After Ctrl-C the helper thread is left to finish (a daemon: it does not
+    keep the process alive). Returns ``fn``'s result or raises its exception."""
+    if threading.current_thread() is not threading.main_thread():
+        return fn(*args, **kwargs)
+    box: dict[str, Any] = {}
+
+    def call() -> None:
+        try:
+            box["result"] = fn(*args, **kwargs)
+        except BaseException as exc:  # handed to the caller
+            box["error"] = exc
+
+    t = threading.Thread(target=call, name="mergebench-io", daemon=True)
+    t.start()
+    while t.is_alive():
+        t.join(0.1)
+    if "error" in box:
+        raise box["error"]
+    return box.get("result")
+
+
+GCS_RETRY_LIMIT_S = 3
+"""Retry limit [s] a ``gs://`` / ``gcs://`` location gets unless its URI sets
+``retry_limit_seconds``: pyarrow's default retries for 15 minutes, so an unreachable store (no
+network, no credentials) would hang a command instead of failing with one line."""
+
+
+def _with_default_options(text: str, scheme: str) -> str:
+    if scheme in ("gs", "gcs") and "retry_limit_seconds=" not in text:
+        return f"{text}{'&' if '?' in text else '?'}retry_limit_seconds={GCS_RETRY_LIMIT_S}"
+    return text
 
 
 def location(target: str | os.PathLike[str] | Location) -> Location:
@@ -255,7 +350,7 @@ def location(target: str | os.PathLike[str] | Location) -> Location:
     scheme = m.group(1).lower()
     base, _, query = text.partition("?")
     try:
-        fs, path = pafs.FileSystem.from_uri(text)
+        fs, path = pafs.FileSystem.from_uri(_with_default_options(text, scheme))
     except (ValueError, OSError) as exc:
         if "Unrecognized filesystem type" not in str(exc):
             raise ValueError(f"{text}: cannot open this location ({_one_line(exc)})") from None
@@ -289,13 +384,19 @@ def make_dir(target: str | os.PathLike[str] | Location) -> Location:
     """Create the directory ``target`` (a path or URI) and its parents; returns its location.
 
     Raises:
-        ValueError: one line naming it, if it cannot be created or the filesystem cannot be
-            reached (an unreachable bucket or endpoint, missing credentials, no permission).
+        ValueError: one line naming it, if it cannot be created (read-only, no space, a file in
+            the way: worded as :func:`describe_os_error`) or the filesystem cannot be reached
+            (an unreachable bucket or endpoint, missing credentials, no permission).
     """
     loc = location(target)
     try:
         loc.mkdir()
     except OSError as exc:
+        code = os_error_code(exc)
+        if loc.local is not None and code is not None:  # worded as every OS error is
+            what = _OS_ERROR_HINTS.get(code) or os.strerror(code).lower()
+            raise ValueError(f"{loc}: cannot create or reach this directory: {what} "
+                             f"[{errno.errorcode.get(code, code)}]") from None
         raise ValueError(f"{loc}: cannot create or reach this directory ({_one_line(exc)})") \
             from None
     return loc
@@ -400,34 +501,67 @@ def atomic_write_json(path: str | os.PathLike[str] | Location, obj: Any,
     return atomic_write_text(path, json.dumps(obj, **dump_kw) + "\n")
 
 
+def replaceable_dir(path: str | os.PathLike[str]) -> Path:
+    """The local directory that :func:`atomic_dir` replaces for ``path``: absolute, with ``.``
+    and ``..`` resolved and a symbolic link followed (the directory it points to is replaced;
+    the link stays).
+
+    Raises:
+        ValueError: one line, for the filesystem root, or the current directory or one above it
+            (a directory being replaced cannot be the one the command runs in).
+    """
+    final = Path(os.path.realpath(os.fspath(path)))
+    if final.parent == final:
+        raise ValueError(f"{path}: is the filesystem root; give a new directory")
+    cwd = Path(os.path.realpath(os.getcwd()))
+    if final == cwd or final in cwd.parents:
+        raise ValueError(f"{path}: is the current directory or holds it ({final}); it is replaced "
+                         "as a whole, so give a new directory")
+    return final
+
+
 @contextlib.contextmanager
 def atomic_dir(path: str | os.PathLike[str] | Location) -> Iterator[Path]:
     """Yield a temporary directory beside ``path``; on success it takes ``path``'s place.
 
     A directory already at ``path`` is replaced as a whole (renamed aside, the new one renamed
     in, the old one deleted), so ``path`` never holds a mix of the old and the new contents;
-    the caller decides beforehand whether replacing it is allowed. On any exception the
-    temporary directory is removed and ``path`` is untouched.
+    the caller decides beforehand whether replacing it is allowed. ``path`` is resolved by
+    :func:`replaceable_dir` (``.``, ``dir/..``, a symbolic link). On any exception the
+    temporary directory is removed, an old directory already renamed aside is put back, and
+    ``path`` is untouched.
 
     Raises:
         ValueError: if ``path`` is not on the local filesystem (a ``file://`` URI is): a
-            directory cannot be swapped in whole on an object store.
+            directory cannot be swapped in whole on an object store; or as
+            :func:`replaceable_dir`.
     """
     loc = location(path)
     if loc.local is None:
         raise ValueError(f"{path}: a directory is replaced as a whole by a rename, so it must be "
                          "on the local filesystem (or a shared mount); write it there and copy it")
-    final = Path(path) if not is_uri(path) else loc.local
+    final = replaceable_dir(loc.local if is_uri(path) else os.fspath(path))  # type: ignore[arg-type]
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
+    old: Path | None = None
     try:
         yield tmp
         os.chmod(tmp, 0o777 & ~_umask())
-        old = None
         if final.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".old", dir=final.parent))
-            os.replace(final, old)
-        os.replace(tmp, final)
+            try:
+                os.replace(final, old)
+            except BaseException:
+                old.rmdir()
+                old = None
+                raise
+        try:
+            os.replace(tmp, final)
+        except BaseException:
+            if old is not None:  # put the old directory back
+                os.replace(old, final)
+                old = None
+            raise
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
     except BaseException:

@@ -3,15 +3,21 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
+import json
 import time
 from pathlib import Path
 from typing import Any
 
 from eval.commands.options import (
+    LIMITS,
     add_backend_arguments,
     add_preset_arguments,
     backend_config,
+    check_bound,
+    check_finite,
+    check_out_dir,
     preset_of,
 )
 
@@ -78,6 +84,25 @@ def _file_digest(path: str) -> str:
     return h.hexdigest()
 
 
+def _remove_log_without_episodes(log_path: Any) -> None:
+    """Delete a new run's ``decisions.jsonl`` that records no finished episode (nothing in it
+    would be kept by ``--resume``), best effort."""
+    try:
+        text = log_path.read_text() if log_path.exists() else None
+    except OSError:
+        return
+    if text is None:
+        return
+    for line in text.splitlines():
+        try:
+            if json.loads(line).get("record") == "episode":
+                return
+        except (ValueError, AttributeError):
+            continue  # a line cut short by the failed write
+    with contextlib.suppress(OSError):
+        log_path.unlink()
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``mergebench closed-loop``; returns the exit code."""
     # imported when the command runs: `mergebench --help` loads none of this
@@ -87,8 +112,16 @@ def run(args: argparse.Namespace) -> int:
     from eval.decision_log import format_summary
     from merge_env.io import location
 
-    if args.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    check_bound("--episodes", args.episodes, lo=1)
+    check_bound("--seed", args.seed, hi=2**32 - 1)  # the episodes' numpy seeds
+    check_bound("--train-cases", args.train_cases, lo=1, hi=LIMITS["--shard-size"])
+    check_finite("--decision-interval", args.decision_interval, 0.0, 60.0)
+    if args.decision_interval <= 0:
+        raise ValueError(f"--decision-interval: must be > 0, got {args.decision_interval!r}")
+    if args.threshold is not None:
+        check_finite("--threshold", args.threshold, 0.0, 1e6)
+    check_out_dir("--out", args.out)
+    backend_config(args)
     cfg = ClosedLoopConfig(mode=args.mode, preset=preset_of(args), decision_interval=args.decision_interval)
     planners = []
     for name in args.planner:
@@ -106,11 +139,17 @@ def run(args: argparse.Namespace) -> int:
         run_info["model_sha256"] = files
     if args.data is not None:  # replayed cases: a resumed run must replay the same ones
         run_info["data"] = str(args.data)
-    summary = run_closed_loop(
-        planners, predictors, args.episodes, args.out, config=cfg, seed=args.seed,
-        data=args.data, progress=not args.no_progress, run_info=run_info, resume=args.resume,
-        backend=backend_config(args),
-    )  # fmt: skip
+    fresh = not log_path.exists()
+    try:
+        summary = run_closed_loop(
+            planners, predictors, args.episodes, args.out, config=cfg, seed=args.seed,
+            data=args.data, progress=not args.no_progress, run_info=run_info, resume=args.resume,
+            backend=backend_config(args),
+        )  # fmt: skip
+    except OSError:
+        if fresh:  # a full disk or read-only target: no log without a finished episode is left
+            _remove_log_without_episodes(log_path)
+        raise
     print(format_summary(summary))
     print(f"logs in {args.out}/ ({time.perf_counter() - t0:.0f} s)")
     return 0

@@ -10,6 +10,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from eval.commands.options import check_bound, check_out_file
+
 HELP = "train a predictor (hmm, mdn, irl, cv, uniform or a plug-in) on cases and save the model"
 
 ROAD_HELP = (
@@ -105,9 +107,16 @@ def make_predictor(name: str, params: dict[str, Any], seed: int | None) -> Any:
         except (TypeError, ValueError):
             pass
     try:
-        return make(name, **kw)
+        model = make(name, **kw)
     except TypeError as exc:
         raise ValueError(f"predictor {name!r}: {exc}") from exc
+    validate = getattr(model, "validate_params", None)  # plug-ins need not have it
+    if callable(validate):
+        try:
+            validate()  # bounds of size-like hyperparameters: before any data is loaded
+        except ValueError as exc:
+            raise ValueError(f"--param: {exc}") from None
+    return model
 
 
 def no_cases_error(data: str) -> ValueError:
@@ -166,6 +175,8 @@ def run(args: argparse.Namespace) -> int:
     from tqdm.auto import tqdm
 
     progress = not args.no_progress
+    check_bound("--seed", args.seed, hi=2**32 - 1)  # the predictors' numpy / torch seeds
+    check_out_file("--out", args.out)
     # the name and hyperparameters are checked before the (slow) labelling
     model = make_predictor(args.predictor, parse_params(args.param), args.seed)
     with tqdm(total=3, desc="train", disable=not progress) as bar:
