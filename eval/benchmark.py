@@ -52,6 +52,7 @@ from merge_env.samples import split_by_case
 from merge_env.sim.drivers import get_preset
 from merge_env.sim.preset_files import load_preset
 from merge_env.tracks import road_of_cases
+from predictors.family import predict_with_truth
 from predictors.registry import make
 
 __all__ = ["DEFAULT_PREDICTORS", "BenchConfig", "run_benchmark"]
@@ -298,7 +299,8 @@ def fit_and_score(
         model.fit(train)
         timings[f"fit_{name}_s"] = time.perf_counter() - ts
         ts = time.perf_counter()
-        probs = np.asarray(model.predict_proba(test.queries), dtype=np.float64)
+        # a family member that mixes with the oracle gets the ground truth; others ignore it
+        probs = predict_with_truth(model, test.queries, test.gt)
         timings[f"predict_{name}_s"] = time.perf_counter() - ts
     # one call: the point estimates (brier_decomposition's) and the intervals by case
     res = bootstrap_metrics(

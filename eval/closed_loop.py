@@ -45,7 +45,7 @@ import functools
 import inspect
 import os
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -89,6 +89,7 @@ from merge_env.sim.dynamics import ttc_of
 from merge_env.sim.simulator import simulate_cases
 from merge_env.sim.state import HOST, TARGET
 from merge_env.tracks import road_of_cases
+from predictors.family import mix_truth, truth_free, truth_weight
 from predictors.registry import get_factory, make
 
 __all__ = [
@@ -296,7 +297,11 @@ def decide(
     obs = PlannerObservation.from_scene(hist, dims, road, time=k * dt)
     host_plans = make_host_plans(hist, dims, road, cfg.plan_kinds, time)  # least to most progressive
     plans, names = host_plans.plans, host_plans.names
-    res = what_if(hist, dims, host_plans, _Uniform() if is_oracle else predictor, road, None, time)
+    # a family member that mixes with the oracle predicts without it here; the truth is mixed in
+    # below, once the branches are known (predictors.family)
+    w_truth = 0.0 if is_oracle else truth_weight(predictor)
+    res = what_if(hist, dims, host_plans, _Uniform() if is_oracle else truth_free(predictor), road,
+                  None, time)
     protos_x = np.asarray(res.prototypes[..., 0])
     clearance = front_clearance(plans, hist, dims, road, dt)
     t_clear = target_clearance(plans, protos_x, dims, road)
@@ -312,6 +317,8 @@ def decide(
         br = world.branch(plans)
         bpat = nearest_pattern(br.target[..., 0], protos_x)
         truth = WhatIfAnswer.oracle(bpat, res.criticality, names, res.pattern_names, **clearances)
+        if w_truth > 0:
+            predicted = replace(predicted, probs=mix_truth(predicted.probs, bpat, w_truth))
         bcol, bttc = br.collision, br.min_ttc
         answer = truth if is_oracle else predicted
         decision = planner.decide(obs, answer)
@@ -382,6 +389,8 @@ def _check_predictor(predictor: Any, simulate: bool, case: Any) -> bool:
         raise ValueError(f"run_episode: predictor must be a fitted predictor or {ORACLE!r}, got {predictor!r}")
     if not is_oracle and not callable(getattr(predictor, "predict_proba", None)):
         raise ValueError(f"run_episode: predictor {type(predictor).__name__} has no predict_proba")
+    if not simulate and truth_weight(predictor) > 0:
+        raise ValueError("run_episode: a predictor that mixes with the oracle needs simulate mode")
     if not simulate and is_oracle:
         raise ValueError("run_episode: the oracle needs simulate mode (replay has no branch truth)")
     if not simulate and case is None:

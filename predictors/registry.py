@@ -10,6 +10,11 @@ mdn       :class:`predictors.mdn.MDNPredictor` (paper section IV-B)
 irl       :class:`predictors.irl.IRLPredictor` (paper section IV-C)
 ========  ==============================================================
 
+Family members (:mod:`predictors.family`): ``BASE+TRANSFORM[+TRANSFORM...]`` names a
+registered predictor followed by transforms of its probabilities, e.g. ``hmm+shift:-0.3``,
+``irl+temp:2``, ``cv+mix_uniform:0.5``; :func:`make` builds the base with the keyword arguments
+and wraps it in a :class:`~predictors.family.FamilyMember`.
+
 Third-party packages add predictors through the entry-point group ``mergebench.predictors``
 (``name = "package.module:Factory"`` in their metadata); the factory is a callable returning a
 :class:`~predictors.base.ReactionPredictor` (usually the class itself). The plug-in contract
@@ -20,12 +25,14 @@ shadowed by entry points.
 
 from __future__ import annotations
 
+import inspect
 import os
 from collections.abc import Callable
 from typing import Any
 
 from merge_env.plugins import Registry
 from predictors.base import ModelFileError, ReactionPredictor, read_model_header
+from predictors.family import FamilyMember, is_member_spec, parse_member
 
 __all__ = [
     "ENTRY_POINT_GROUP",
@@ -59,12 +66,33 @@ available = _REGISTRY.available
 def get_factory(name: str) -> Factory:
     """The factory behind ``name``.
 
+    A family member's name (``BASE+TRANSFORM...``) gives a factory that takes the base's
+    hyperparameters (its signature is the base's) and returns the wrapped, unfitted member.
+
     Raises:
-        ValueError: no predictor of that name (the message lists the available ones).
+        ValueError: no predictor of that name (the message lists the available ones), or a
+            family member's transform is malformed.
     """
+    if is_member_spec(name):
+        return _member_factory(name)
     factory = _REGISTRY.lookup(name)
     if factory is None:
         raise ValueError(f"unknown predictor {name!r}; available: {', '.join(available())}")
+    return factory
+
+
+def _member_factory(name: str) -> Factory:
+    base, transforms = parse_member(name)
+    base_factory = get_factory(base)
+    text = "+".join(map(str, transforms))
+
+    def factory(**kwargs: Any) -> ReactionPredictor:
+        return FamilyMember(make(base, **kwargs), text)
+
+    try:
+        factory.__signature__ = inspect.signature(base_factory)  # type: ignore[attr-defined]
+    except (TypeError, ValueError):  # a factory without a signature: take any keywords
+        pass
     return factory
 
 

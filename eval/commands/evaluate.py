@@ -98,9 +98,8 @@ def score_predictor(
     not depend on the process or back end it runs in.
     """
     # imported when the command runs: `mergebench --help` loads none of this
-    import numpy as np
-
     from merge_env.backends import fixed_torch_threads
+    from predictors.family import predict_with_truth
 
     with fixed_torch_threads(1):
         if spec in models:
@@ -108,7 +107,8 @@ def score_predictor(
         else:
             model = make_predictor(spec, params, seed).fit(train)
             label, origin = spec, f"trained on {len(train)} samples"
-        probs = np.asarray(model.predict_proba(test.queries), dtype=np.float64)
+        # a family member that mixes with the oracle gets the ground truth; others ignore it
+        probs = predict_with_truth(model, test.queries, test.gt)
     res = score(probs, test, normalisation=normalisation, n_boot=n_boot, level=level, seed=seed,
                 per_sample=per_sample)
     res["predictor"] = spec

@@ -48,11 +48,15 @@ def is_model_file(spec: str, extra_names: tuple[str, ...] = ()) -> bool:
         ValueError: neither a file nor a registered name (the message lists the names).
     """
     # imported when the command runs: `mergebench --help` loads none of this
-    from predictors.registry import available
+    from predictors.family import is_member_spec
+    from predictors.registry import available, get_factory
 
     if os.path.isfile(spec):
         return True
     if spec in extra_names or spec in available():
+        return False
+    if is_member_spec(spec) and not spec.endswith(".npz"):
+        get_factory(spec)  # a family member (BASE+TRANSFORM): its base and transforms are checked
         return False
     if os.path.isdir(spec):
         raise ValueError(f"--predictor {spec!r} is a directory, not a model file")
