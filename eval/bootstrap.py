@@ -21,6 +21,7 @@ __all__ = [
     "bootstrap_ci",
     "bootstrap_metrics",
     "case_multiplicities",
+    "case_sums",
     "metrics_from_case_sums",
     "paired_differences",
 ]
@@ -70,7 +71,7 @@ def metrics_from_case_sums(
     return {"B": b, "G": g, "C": c, "D": d, "Bc": g + c + d}
 
 
-def _case_sums(
+def case_sums(
     probs: ArrayLike, gt: ArrayLike, criticality: ArrayLike, case_ids: ArrayLike,
     mask: ArrayLike | None,
 ) -> tuple[dict[str, Any], NDArray[np.float64], int]:
@@ -135,7 +136,7 @@ def bootstrap_metrics(
     if not 0.0 < level < 1.0:
         raise ValueError(f"level: must lie in (0, 1), got {level}")
     norm = Normalisation(normalisation)
-    comp, sums, n_cases = _case_sums(probs, gt, criticality, case_ids, mask)
+    comp, sums, n_cases = case_sums(probs, gt, criticality, case_ids, mask)
     m = int(comp["m"])
     rng = np.random.default_rng(seed)
     w = case_multiplicities(n_cases, int(n_boot), rng)
@@ -202,7 +203,7 @@ def paired_differences(
     names = list(probs)
     sums, m = {}, 0
     for name in names:
-        comp, sums[name], n_cases = _case_sums(probs[name], gt, criticality, case_ids, None)
+        comp, sums[name], n_cases = case_sums(probs[name], gt, criticality, case_ids, None)
         m = int(comp["m"])
     rng = np.random.default_rng(seed)
     w = np.concatenate([np.ones((1, n_cases)), case_multiplicities(n_cases, int(n_boot), rng)])

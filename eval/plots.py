@@ -7,6 +7,9 @@
   ground truth for one sample and one or more predictors, shading the conservative (more
   critical) and non-defensive (less critical) sides, like the paper's illustration.
 * :func:`plot_reliability`: reliability diagram over all (sample, pattern) pairs.
+* :func:`plot_metric_vs_outcome`: the metric-validity grid of a study (:mod:`eval.study`): one
+  panel per offline metric x online outcome, one point per predictor with both intervals, and
+  Kendall's tau in the panel title.
 * :func:`plot_merge_stats`: ECDFs of merge statistics (:mod:`merge_env.data.stats`) against a
   reference's samples or quantiles.
 
@@ -31,6 +34,7 @@ from merge_env.samples import SampleBatch
 
 __all__ = [
     "plot_merge_stats",
+    "plot_metric_vs_outcome",
     "plot_probability_vs_criticality",
     "plot_reliability",
     "plot_xt",
@@ -364,6 +368,56 @@ def plot_merge_stats(
         ax.set_ylim(0, 1)
         if i == 0:
             ax.legend(fontsize=7)
+    fig.tight_layout()
+    _save(fig, path)
+    return fig
+
+
+def plot_metric_vs_outcome(
+    offline: Mapping[str, ArrayLike],
+    offline_ci: Mapping[str, ArrayLike],
+    online: Mapping[str, ArrayLike],
+    online_ci: Mapping[str, ArrayLike],
+    taus: Mapping[str, Mapping[str, float | None]] | None = None,
+    *,
+    title: str | None = None,
+    path: str | Path | None = None,
+) -> Figure:
+    """A grid with one panel per offline metric (rows) x online outcome (columns): one point per
+    predictor (family member) at (offline value, online value), with both intervals as error bars.
+
+    Args:
+        offline: ``{metric: (n,)}`` offline values per member.
+        offline_ci: ``{metric: (n, 2)}`` their intervals.
+        online: ``{outcome: (n,)}`` online values per member (rates, or seconds for a delay).
+        online_ci: ``{outcome: (n, 2)}`` their intervals.
+        taus: ``{metric: {outcome: tau}}`` shown in the panel titles (None / NaN: "—").
+        title: figure title. path: file to save.
+
+    Returns:
+        The Figure.
+    """
+    metrics, outcomes = list(offline), list(online)
+    fig = Figure(figsize=(2.9 * len(outcomes), 2.5 * len(metrics)), dpi=100)
+    for r, k in enumerate(metrics):
+        x = np.asarray(offline[k], dtype=np.float64)
+        xci = np.asarray(offline_ci[k], dtype=np.float64).reshape(-1, 2)
+        for c, o in enumerate(outcomes):
+            ax = fig.add_subplot(len(metrics), len(outcomes), r * len(outcomes) + c + 1)
+            y = np.asarray(online[o], dtype=np.float64)
+            yci = np.asarray(online_ci[o], dtype=np.float64).reshape(-1, 2)
+            xerr = np.abs(np.stack([x - xci[:, 0], xci[:, 1] - x]))
+            yerr = np.abs(np.stack([y - yci[:, 0], yci[:, 1] - y]))
+            ax.errorbar(x, y, xerr=np.nan_to_num(xerr), yerr=np.nan_to_num(yerr), fmt="o", ms=3,
+                        color=_COLORS[r % len(_COLORS)], ecolor="0.7", elinewidth=0.8)
+            t = None if taus is None else taus.get(k, {}).get(o)
+            t_txt = "—" if t is None or not np.isfinite(t) else f"{t:+.2f}"
+            ax.set_title(f"tau = {t_txt}", fontsize=8)
+            ax.tick_params(labelsize=6)
+            ax.set_xlabel(k, fontsize=7)
+            ax.set_ylabel(o, fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     _save(fig, path)
     return fig

@@ -25,6 +25,7 @@ __all__ = [
     "format_table",
     "leaning",
     "summary_lines",
+    "write_html_page",
     "write_html_report",
 ]
 
@@ -191,18 +192,37 @@ def write_html_report(
         The path written.
     """
     data = results.get("data", {})
-    parts = [
-        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>mergebench benchmark</title>",
-        f"<style>{_CSS}</style></head><body>",
-        f"<h1>{html.escape(str(results.get('benchmark', 'mergebench benchmark')))}</h1>",
-        "<p>" + html.escape(
-            f"data: {data.get('source', '?')}; {data.get('n_cases', '?')} cases, "
-            f"{data.get('n_train', '?')} train / {data.get('n_test', '?')} test samples "
-            f"({data.get('n_test_cases', '?')} test cases); seed {results.get('seed', '?')}"
-        ) + "</p>",
-        "<h2>Scores</h2>", _md_to_html(table_md),
-        _md_to_html(paired_md) if paired_md else "",
+    intro = "<p>" + html.escape(
+        f"data: {data.get('source', '?')}; {data.get('n_cases', '?')} cases, "
+        f"{data.get('n_train', '?')} train / {data.get('n_test', '?')} test samples "
+        f"({data.get('n_test_cases', '?')} test cases); seed {results.get('seed', '?')}"
+    ) + "</p>"
+    body = "\n".join([
+        intro, "<h2>Scores</h2>", _md_to_html(table_md), _md_to_html(paired_md) if paired_md else "",
         "<h2>Merge statistics of the data set</h2>", _md_to_html(stats_md),
+    ])  # fmt: skip
+    return _write_page(path, "mergebench benchmark",
+                       str(results.get("benchmark", "mergebench benchmark")), body, figures)
+
+
+def write_html_page(
+    path: str | os.PathLike[str] | Location, title: str, markdown_text: str,
+    figures: Sequence[str | os.PathLike[str] | Location],
+) -> Path | Location:
+    """Write one self-contained HTML page: ``markdown_text`` (tables allowed) and every figure
+    (PNG files embedded as base64, each captioned by its file name), atomically; returns the path."""
+    return _write_page(path, title, "", _md_to_html(markdown_text), figures)
+
+
+def _write_page(
+    path: str | os.PathLike[str] | Location, title: str, heading: str, body_html: str,
+    figures: Sequence[str | os.PathLike[str] | Location],
+) -> Path | Location:
+    parts = [
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
+        f"<style>{_CSS}</style></head><body>",
+        f"<h1>{html.escape(heading)}</h1>" if heading else "",
+        body_html,
         "<h2>Figures</h2>",
     ]
     for fig in figures:
