@@ -9,18 +9,19 @@ criticality-dependent ones read the queries' per-pattern criticality ``Cr (N, M)
 Transforms (``u_j`` is the pattern's criticality rescaled within its row to ``[0, 1]``:
 ``(Cr_j - min Cr) / (max Cr - min Cr)``, 0 when every pattern has the same criticality):
 
-===============  ==========================================================================
-``temp:T``       temperature: ``p_j ∝ p_j^(1/T)``, ``T > 0`` (1: identity; > 1 flatter)
-``shift:s``      move the share ``|s|`` of the mass (``-1 <= s <= 1``) to the row's most
-                 critical patterns (``s > 0``: over-estimating the threat, raises C) or its least
-                 critical ones (``s < 0``: under-estimating it, raises D); ties share equally
-``bias:b``       criticality-dependent bias: ``p_j ∝ p_j exp(b u_j)`` (``b > 0`` toward more
-                 critical patterns, the more so the more critical; any real ``b``)
+=================  ========================================================================
+``temp:T``         temperature: ``p_j ∝ p_j^(1/T)``, ``T > 0`` (1: identity; > 1 flatter)
+``shift:s``        move the share ``|s|`` of the mass (``-1 <= s <= 1``) to the row's most
+                   critical patterns (``s > 0``: over-estimating the threat, raises C) or its
+                   least critical ones (``s < 0``: under-estimating it, raises D); ties share
+                   equally
+``bias:b``         criticality-dependent bias: ``p_j ∝ p_j exp(b u_j)`` (``b > 0`` toward more
+                   critical patterns, the more so the more critical; any real ``b``)
 ``mix_uniform:w``  ``(1 - w) p + w / M``, ``0 <= w <= 1``
 ``mix_oracle:w``   ``(1 - w) p + w onehot(truth)``, ``0 <= w <= 1``: needs the truth, so it is
-                 scored with :func:`predict_with_truth` (offline: the ground-truth pattern;
-                 closed loop, simulate mode: the branch truth); it must be the last transform
-===============  ==========================================================================
+                   scored with :func:`predict_with_truth` (offline: the ground-truth pattern;
+                   closed loop, simulate mode: the branch truth); it must be the last transform
+=================  ========================================================================
 
 A member is named ``BASE+TRANSFORM[+TRANSFORM...]``, e.g. ``hmm+shift:-0.3``, ``irl+temp:2``,
 ``cv+mix_uniform:0.5``, ``hmm+bias:2+mix_oracle:0.25``; :func:`predictors.registry.make`
@@ -224,7 +225,7 @@ def mix_truth(probs: ArrayLike, truth: ArrayLike, weight: float) -> NDArray[np.f
 
 # ----------------------------------------------------------------------------- estimator
 class FamilyMember(ReactionPredictor):
-    """A fitted predictor's probabilities passed through :class:`Transform` s.
+    """A fitted predictor's probabilities passed through transforms (:class:`Transform`).
 
     Args:
         estimator: the base predictor (fitted by :meth:`fit`, or already fitted).
