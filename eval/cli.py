@@ -22,6 +22,7 @@ COMMANDS: tuple[str, ...] = (
     "evaluate",
     "bench",
     "closed-loop",
+    "study",
     "render",
     "stats",
     "calibrate",
@@ -41,6 +42,7 @@ WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS})
 RESUME_HINTS: dict[str, str] = {
     "simulate": "run the same command to resume",
     "closed-loop": "run the same command with --resume to resume",
+    "study": "run the same command with --resume to resume",
 }
 """What to do after an interrupted, resumable subcommand (the others leave nothing behind)."""
 
