@@ -17,12 +17,14 @@ All helpers are vectorised over any broadcastable shape of positions.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["OFF_ROAD", "ROAD_PRESETS", "RoadGeometry"]
+__all__ = ["OFF_ROAD", "ROAD_META_KEYS", "ROAD_PRESETS", "RoadGeometry"]
 
 ROAD_PRESETS: tuple[str, ...] = ("i80", "us101", "free_flow")
 """Names of the preset geometries (:meth:`RoadGeometry.preset`), as cases name them in their
@@ -30,6 +32,13 @@ ROAD_PRESETS: tuple[str, ...] = ("i80", "us101", "free_flow")
 
 OFF_ROAD = 0
 """Lane index returned for a point on no modelled lane."""
+
+ROAD_META_KEYS: tuple[str, ...] = (
+    "road_lane_width", "road_main_lanes", "road_ramp_lane", "road_section_length",
+    "road_ramp_start", "road_gore", "road_ramp_end", "road_taper_end",
+)
+"""Case ``meta`` keys holding a road geometry that is not a preset (:meth:`RoadGeometry.to_meta`;
+``road_main_lanes`` is a comma-separated string such as ``"5,6"``, lengths in metres)."""
 
 
 @dataclass(frozen=True)
@@ -117,6 +126,59 @@ class RoadGeometry:
             taper_end=360.0,
             name="free_flow",
         )
+
+    # ----------------------------------------------------------- case metadata
+    def to_meta(self) -> dict[str, float | int | str]:
+        """The geometry as flat case ``meta`` entries (:data:`ROAD_META_KEYS`; the name goes in
+        ``meta["road"]``), so a case recorded on a road that is no preset (a CommonRoad scene)
+        carries its own road."""
+        return {
+            "road_lane_width": float(self.lane_width),
+            "road_main_lanes": ",".join(str(k) for k in self.main_lanes),
+            "road_ramp_lane": int(self.ramp_lane),
+            "road_section_length": float(self.section_length),
+            "road_ramp_start": float(self.ramp_start),
+            "road_gore": float(self.gore),
+            "road_ramp_end": float(self.ramp_end),
+            "road_taper_end": float(self.taper_end),
+        }
+
+    @classmethod
+    def from_meta(cls, meta: Mapping[str, Any]) -> RoadGeometry | None:
+        """The geometry a case's ``meta`` carries (:meth:`to_meta`), or None if it carries none.
+
+        Raises:
+            ValueError: some but not all of :data:`ROAD_META_KEYS` present, or a bad value
+                (the message names the key).
+        """
+        have = [k for k in ROAD_META_KEYS if meta.get(k) is not None]
+        if not have:
+            return None
+        missing = [k for k in ROAD_META_KEYS if k not in have]
+        if missing:
+            raise ValueError(f"meta: road geometry incomplete, missing {', '.join(missing)}")
+        try:
+            lanes = tuple(int(v) for v in str(meta["road_main_lanes"]).split(","))
+        except ValueError:
+            raise ValueError(f"meta: road_main_lanes: expected lane numbers like '5,6', got "
+                             f"{meta['road_main_lanes']!r}") from None
+        f = {k: meta[f"road_{k}"] for k in ("lane_width", "section_length", "ramp_start", "gore",
+                                            "ramp_end", "taper_end")}
+        return cls(main_lanes=lanes, ramp_lane=int(meta["road_ramp_lane"]),
+                   name=str(meta.get("road", "custom")), **{k: float(v) for k, v in f.items()})
+
+    def differences(self, other: RoadGeometry, tol: float = 1e-3) -> list[str]:
+        """Fields in which two geometries differ (lengths by more than ``tol`` m), as
+        ``"field a vs b"`` strings; empty when they agree."""
+        out = []
+        for k in ("lane_width", "section_length", "ramp_start", "gore", "ramp_end", "taper_end"):
+            a, b = getattr(self, k), getattr(other, k)
+            if abs(a - b) > tol:
+                out.append(f"{k} {a:.4g} vs {b:.4g} m")
+        for k in ("main_lanes", "ramp_lane"):
+            if getattr(self, k) != getattr(other, k):
+                out.append(f"{k} {getattr(self, k)} vs {getattr(other, k)}")
+        return out
 
     # --------------------------------------------------------------- validation
     def validate(self) -> None:

@@ -308,9 +308,11 @@ def road_of_cases(cases: Sequence[Case], road: str | None = None, *, source: str
     """The road geometry the cases were recorded on, from their metadata (``meta["road"]``).
 
     Cases from the simulator and from the NGSIM / CommonRoad extractors name their road. A
-    preset name (:data:`merge_env.road.ROAD_PRESETS`) gives that geometry, and an explicit
-    ``road`` that disagrees with it is an error; cases whose road is not a preset (or that name
-    none) need an explicit ``road``.
+    preset name (:data:`merge_env.road.ROAD_PRESETS`) gives that geometry; cases on a road that
+    is no preset (CommonRoad scenes) carry the geometry itself (:meth:`RoadGeometry.to_meta`),
+    and all of them must carry the same one. An explicit ``road`` that disagrees with the
+    cases' (any ``road`` for cases carrying their own geometry) is an error; cases that name
+    no preset and carry no geometry (older extracts) need an explicit ``road``.
 
     Args:
         cases: the cases (all on one road).
@@ -321,8 +323,8 @@ def road_of_cases(cases: Sequence[Case], road: str | None = None, *, source: str
         The :class:`merge_env.road.RoadGeometry`.
 
     Raises:
-        ValueError: cases on several roads, a requested road that disagrees with the cases', an
-            unknown road name, or no road named anywhere.
+        ValueError: cases on several roads (or several geometries), a requested road that
+            disagrees with the cases', an unknown road name, or no road named anywhere.
     """
     names = sorted({str(c.meta["road"]) for c in cases if "road" in c.meta})
     if len(names) > 1:
@@ -335,6 +337,29 @@ def road_of_cases(cases: Sequence[Case], road: str | None = None, *, source: str
                 "drop --road (the road comes from the cases)"
             )
         return RoadGeometry.preset(name)
+    own: RoadGeometry | None = None
+    for c in cases:
+        try:
+            g = RoadGeometry.from_meta(c.meta)
+        except ValueError as exc:
+            raise ValueError(f"{source}: case {c.case_id!r}: {exc}") from None
+        if g is None:
+            if own is not None:
+                raise ValueError(f"{source}: case {c.case_id!r} carries no road geometry but "
+                                 "others do; use one extraction's cases")
+            continue
+        if own is None:
+            own = g
+        elif diff := own.differences(g):
+            raise ValueError(f"{source}: cases on several {name} road geometries (case "
+                             f"{c.case_id!r}: {', '.join(diff[:3])}); use one road's cases")
+    if own is not None:
+        if road is not None:
+            raise ValueError(
+                f"{source}: road {road!r} was requested but the cases carry their own road "
+                f"geometry ({name}: gore {own.gore:.1f} m, ramp end {own.ramp_end:.1f} m); drop --road"
+            )
+        return own
     if road is None:
         what = f"road {name!r}, not a preset" if name else "no road"
         raise ValueError(

@@ -89,7 +89,12 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from merge_env.data.cases import META_DIR, TRACKS_DIR, write_case_dir
-    from merge_env.data.extract import ExtractConfig, extract_cases, merge_summaries
+    from merge_env.data.extract import (
+        ExtractConfig,
+        drop_duplicate_merges,
+        extract_cases,
+        merge_summaries,
+    )
     from merge_env.io import atomic_dir, atomic_write_json, is_uri, location
     from merge_env.road import RoadGeometry
 
@@ -134,6 +139,9 @@ def run(args: argparse.Namespace) -> int:
             cases, summ = extract_cases(data, road, cfg)
             summ["problems"] = list(data.problems[:50])
         results.append((f, cases, summ))
+    # one recorded merge repeated by several scenes / files is kept once (and counted)
+    deduped = drop_duplicate_merges([(c, s) for _, c, s in results], cfg.time)
+    results = [(f, c, s) for (f, _, _), (c, s) in zip(results, deduped)]
     per_file = []
     total = merge_summaries([s for _, _, s in results])
     total["tool"] = TOOL

@@ -20,7 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="reference: a JSON file (a reference or another stats.json) or a "
                              "shipped name (ngsim_i80, ngsim_us101)")
     parser.add_argument("--road", default=None, choices=("i80", "us101", "free_flow"),
-                        help="road geometry of every case (default: each case's meta 'road')")
+                        help="road geometry of every case, only for cases that name no preset "
+                             "and carry no geometry (default: each case's own road; a "
+                             "disagreeing one is an error)")
     parser.add_argument("--no-plots", action="store_true", help="do not draw the ECDF plot")
 
 
@@ -32,12 +34,13 @@ def run(args: argparse.Namespace) -> int:
     from merge_env.data import stats as st
     from merge_env.data.cases import read_cases
     from merge_env.io import atomic_path, atomic_write_text, location
-    from merge_env.road import RoadGeometry
+    from merge_env.tracks import road_of_cases
 
     cases = read_cases(args.data)
     if not cases:
         raise ValueError(f"{args.data}: no cases")
-    road = RoadGeometry.preset(args.road) if args.road else None
+    # an explicit --road must agree with the cases' own road (road_of_cases checks it)
+    road = road_of_cases(cases, args.road, source=str(args.data)) if args.road else None
     ref = st.load_reference(args.reference) if args.reference else None
     out = location(args.out) if args.out else location(args.data) / "stats.json"
     stem = os.path.splitext(out.name)[0]

@@ -28,7 +28,9 @@ Hosts that cannot give a case are skipped and counted by reason: ``no_target`` (
 vehicle at ``m``), ``no_front`` (the target has no leader),
 ``no_interaction`` (a free gap whose follower never came within the interaction gap),
 ``short_future`` (fewer than ``T - 1`` frames after the merge), ``short_history`` (no sample
-frame with a full history window), ``invalid_case`` (inconsistent tracks); the summary lists up
+frame with a full history window), ``invalid_case`` (inconsistent tracks), and, across the files
+of one extraction, ``duplicate_merge`` (a merge another file or scene already gave, kept once:
+:func:`drop_duplicate_merges`); the summary lists up
 to :data:`SKIP_EXAMPLES` of them per reason (``skip_examples``, as ``file/v<host>/f<merge>``).
 Vehicles the reader dropped are reported with their reasons under ``read_skipped``.
 """
@@ -44,18 +46,21 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.config import DEFAULT_TIME, Outcome, TimeConfig
-from merge_env.road import RoadGeometry
+from merge_env.road import ROAD_PRESETS, RoadGeometry
 from merge_env.targets import TargetRule, merge_roles
 from merge_env.tracks import Case, Track
 
 __all__ = [
+    "DUPLICATE_TOLERANCE",
     "SKIP_EXAMPLES",
     "SKIP_REASONS",
     "ExtractConfig",
     "VehicleTable",
     "count_samples",
+    "drop_duplicate_merges",
     "extract_cases",
     "merge_summaries",
+    "same_merge",
 ]
 
 SKIP_REASONS: tuple[str, ...] = (
@@ -69,6 +74,9 @@ SKIP_REASONS: tuple[str, ...] = (
 """Reasons a host is skipped by :func:`extract_cases`."""
 SKIP_EXAMPLES = 5
 """Example hosts listed per skip reason in a summary (``skip_examples``)."""
+DUPLICATE_TOLERANCE = 0.05
+"""Largest difference of position [m] and speed [m/s] at which two role tracks of merges with the
+same host and merge frame are one merge (:func:`same_merge`)."""
 
 
 @dataclass(frozen=True)
@@ -212,6 +220,71 @@ def count_samples(case: Case, time: TimeConfig = DEFAULT_TIME) -> int:
     return max(0, k1 - k0 + 1)
 
 
+def same_merge(a: Case, b: Case, tol: float = DUPLICATE_TOLERANCE) -> bool:
+    """Whether two cases are one recorded merge: same road (``meta["road"]``), same host,
+    target and front vehicle IDs, same merge frame, and role tracks (host, target, front) that
+    share frames and agree on them within ``tol`` (``x``, ``y`` [m], ``v`` [m/s]), as the
+    scene variants of one CommonRoad recording (or one NGSIM file read twice) give."""
+    if a.merge_frame != b.merge_frame or a.meta.get("road") != b.meta.get("road"):
+        return False
+    for ta, tb in zip(a.roles, b.roles):
+        if ta.vehicle_id != tb.vehicle_id:
+            return False
+        f0, f1 = max(ta.first_frame, tb.first_frame), min(ta.last_frame, tb.last_frame)
+        if f1 < f0:
+            return False
+        ia, ib = ta.index(np.arange(f0, f1 + 1)), tb.index(np.arange(f0, f1 + 1))
+        for k in ("x", "y", "v"):
+            if np.max(np.abs(getattr(ta, k)[ia] - getattr(tb, k)[ib])) > tol:
+                return False
+    return True
+
+
+def drop_duplicate_merges(
+    batches: Sequence[tuple[list[Case], dict[str, Any]]], time: TimeConfig = DEFAULT_TIME,
+    tol: float = DUPLICATE_TOLERANCE,
+) -> list[tuple[list[Case], dict[str, Any]]]:
+    """Keep each recorded merge once across the extraction results of several files / scenes.
+
+    A case that is :func:`same_merge` as a case of an earlier batch (or earlier in its own) is
+    dropped from its batch and counted in that batch's summary as ``skipped.duplicate_merge``
+    (hosts stay counted; ``cases``, ``samples`` and ``by_outcome`` count the kept cases), with
+    ``"<dropped id> = <kept id>"`` examples under ``skip_examples.duplicate_merge``. So a merge
+    that several scene variants repeat weighs once in statistics and cannot fall on both
+    sides of a train / test split.
+
+    Args:
+        batches: ``(cases, summary)`` per file, as :func:`extract_cases` returns them.
+        time: time configuration (for the sample count).
+        tol: :func:`same_merge` tolerance.
+
+    Returns:
+        New ``(cases, summary)`` pairs in the same order (the summaries are copies).
+    """
+    seen: dict[tuple[Any, ...], list[Case]] = {}
+    out = []
+    for cases, summ in batches:
+        kept, dups = [], []
+        for cs in cases:
+            key = (cs.meta.get("road"), cs.host.vehicle_id, cs.merge_frame)
+            first = next((k for k in seen.get(key, []) if same_merge(k, cs, tol)), None)
+            if first is None:
+                seen.setdefault(key, []).append(cs)
+                kept.append(cs)
+            else:
+                dups.append(f"{cs.case_id} = {first.case_id}")
+        s = {**summ, "skipped": dict(summ.get("skipped", {})),
+             "skip_examples": {k: list(v) for k, v in summ.get("skip_examples", {}).items()}}
+        if dups:
+            s["skipped"]["duplicate_merge"] = s["skipped"].get("duplicate_merge", 0) + len(dups)
+            s["skip_examples"]["duplicate_merge"] = dups[:SKIP_EXAMPLES]
+            s["cases"] = len(kept)
+            s["samples"] = int(sum(count_samples(cs, time) for cs in kept))
+            s["by_outcome"] = {o.value: sum(cs.outcome is o for cs in kept) for o in Outcome}
+        out.append((kept, s))
+    return out
+
+
 def merge_summaries(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Add up extraction summaries (counts per key, nested dicts added key-wise; the first
     :data:`SKIP_EXAMPLES` examples per skip reason kept)."""
@@ -325,6 +398,8 @@ def extract_cases(
     lanes_all = np.array(sorted({*road.lanes, *ramp, merge}), dtype=np.int64)
     v_all = c["v"].astype(np.float64)
     length_k = c["length"][vt.starts].astype(np.float64) if vt.n_vehicles else np.zeros(0)
+    # a road that is no preset (a CommonRoad scene's) travels with the cases
+    road_meta = {} if road.name in ROAD_PRESETS else road.to_meta()
     found: list[tuple[int, int, Case]] = []
     for h, mr in zip(hk.tolist(), merge_rows.tolist()):
         m = int(frame[mr])
@@ -399,6 +474,7 @@ def extract_cases(
                     "target_id": int(c["vehicle_id"][vt.starts[target]]),
                     "front_id": int(c["vehicle_id"][vt.starts[front]]),
                     "road": road.name,
+                    **road_meta,
                     "extractor": "merge_env.data.extract/2",
                 },
             )

@@ -137,10 +137,12 @@ def test_extract_handmade_forms(tmp_path, capsys):
                "--out", str(out), "--no-progress"])
     assert rc == 0
     summary = _json_out(capsys)
-    assert summary["cases"] == 4 and summary["by_outcome"] == {"yield": 2, "pass": 2}
+    # b.csv holds a.txt's recording again: its merges are duplicates, kept once (issue 24)
+    assert summary["cases"] == 2 and summary["by_outcome"] == {"yield": 1, "pass": 1}
+    assert summary["hosts"] == 4 and summary["skipped"] == {"duplicate_merge": 2}
     assert sorted(p.name for p in (out / "tracks").glob("*.parquet")) == [
         "cases-000-a.parquet", "cases-001-b.parquet"]
-    assert len(read_cases(out)) == 4
+    assert len(read_cases(out)) == 2
     # an earlier flat (version-1) extract output is replaced by a case directory
     flat = tmp_path / "flat"
     flat.mkdir()

@@ -145,3 +145,21 @@ def test_road_of_cases_from_metadata() -> None:
     assert road_of_cases([case({"road": "commonroad"})], "free_flow") == RoadGeometry.free_flow()
     with pytest.raises(ValueError, match="unknown road 'mars'"):
         road_of_cases([case({})], "mars")
+
+
+def test_road_of_cases_carrying_their_own_geometry() -> None:
+    from merge_env.road import RoadGeometry
+    from merge_env.tracks import road_of_cases
+
+    scene = RoadGeometry(gore=100.7, ramp_end=243.2, taper_end=270.0, ramp_start=20.0,
+                         section_length=400.0, name="commonroad")
+    meta = {"road": "commonroad", **scene.to_meta()}
+    assert RoadGeometry.from_meta(meta) == scene
+    assert road_of_cases([make_case(meta=meta), make_case(meta=dict(meta))]) == scene
+    with pytest.raises(ValueError, match="'us101' was requested but the cases carry their own"):
+        road_of_cases([make_case(meta=meta)], "us101")
+    other = {**meta, "road_gore": 120.0}
+    with pytest.raises(ValueError, match=r"several commonroad road geometries .*gore 100\.7 vs 120"):
+        road_of_cases([make_case(meta=meta), make_case(meta=other)])
+    with pytest.raises(ValueError, match="incomplete, missing road_taper_end"):
+        road_of_cases([make_case(meta={k: v for k, v in meta.items() if k != "road_taper_end"})])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
 import os
@@ -231,7 +232,9 @@ def test_batch_skips_scenes_without_a_ramp_merge(tmp_path, capsys):
     files = [tmp_path / "a.xml", tmp_path / "plain.xml", tmp_path / "b.xml"]
     files[0].write_text(crxml.scene_xml())
     files[1].write_text(crxml.scene_xml(ramp=False))
-    files[2].write_text(crxml.scene_xml(dt=0.05))
+    # another merge (other vehicles): the same one at another time step is a duplicate_merge
+    other = [dataclasses.replace(s, obstacle_id=s.obstacle_id + 50) for s in crxml.yield_scene()]
+    files[2].write_text(crxml.scene_xml(other, dt=0.05))
     args = ["extract", *map(str, files), "--out", str(tmp_path / "o"), "--no-progress"]
     assert main(args) == 0
     summary = _cli_json(capsys)
