@@ -92,7 +92,7 @@ def test_stats_on_the_scenes_road_and_a_disagreeing_road_is_an_error(extracted, 
     assert "drop --road" in err and not (tmp_path / "b.json").exists()
 
 
-def test_render_bench_train_and_calibrate_need_no_road(extracted, tmp_path, capsys):
+def test_render_bench_train_evaluate_closed_loop_and_calibrate_need_no_road(extracted, tmp_path, capsys):
     assert main(["render", str(extracted), "--out", str(tmp_path / "a.gif"), "--step",
                  "20"]) == 0
     assert main(["render", str(extracted), "--out", str(tmp_path / "b.gif"), "--road",
@@ -104,6 +104,12 @@ def test_render_bench_train_and_calibrate_need_no_road(extracted, tmp_path, caps
     assert res["data"]["n_cases"] == 4 and res["data"]["n_samples"] > 0
     assert main(["train", "--predictor", "cv", "--data", str(extracted), "--out",
                  str(tmp_path / "cv.npz"), "--no-progress"]) == 0
+    assert main(["evaluate", "--predictor", str(tmp_path / "cv.npz"), "--data", str(extracted),
+                 "--out", str(tmp_path / "ev.json"), "--no-split", "--bootstrap", "10",
+                 "--no-progress"]) == 0
+    assert main(["closed-loop", "--planner", "gap", "--predictor", "cv", "--episodes", "2",
+                 "--mode", "replay", "--data", str(extracted), "--out", str(tmp_path / "cl"),
+                 "--train-cases", "10", "--no-progress"]) == 0
     assert main(["calibrate", "--data", str(extracted), "--trials", "2", "--cases", "10",
                  "--out", str(tmp_path / "cal" / "p.json"), "--no-progress"]) == 0
     doc = json.loads((tmp_path / "cal" / "p.json").read_text())
