@@ -261,7 +261,7 @@ def run_benchmark(
     ref_name = st.reference_for(road_geom.name)
     ref = st.load_reference(ref_name) if ref_name else None
     doc = st.stats_document(cases, source, ref, road_geom)
-    atomic_write_text(out / "stats.json", json.dumps(doc, indent=1) + "\n")
+    atomic_write_text(out / "stats.json", json.dumps(doc, indent=1, allow_nan=False) + "\n")
     stats_md = st.comparison_table(doc["quantities"], doc.get("comparison"), ref)
     figures = _write_plots(out, test, probs_by_pred, doc, ref)
     write_html_report(out / "report.html", results, table, paired_md, stats_md, figures)

@@ -32,6 +32,7 @@ EXIT_INTERRUPTED = 130
 
 RESUME_HINTS: dict[str, str] = {
     "simulate": "run the same command to resume",
+    "calibrate": "run the same command to resume",
     "closed-loop": "run the same command with --resume to resume",
 }
 """What to do after an interrupted, resumable subcommand (the others leave nothing behind)."""

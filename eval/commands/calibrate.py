@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import os
+import sys
 from pathlib import Path
 
 from eval.commands.options import (
@@ -31,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "URI not on this machine needs --storage)")
     parser.add_argument("--storage", default=None, metavar="URL",
                         help="optuna storage (default sqlite:///PRESET.db beside --out)")
+    parser.add_argument("--new-study", action="store_true",
+                        help="replace the stored study, even one run with other targets, preset, "
+                             "cases or seed (without it such a study is an error)")
     parser.add_argument("--cases", type=int, default=300, metavar="K",
                         help="scenarios simulated per trial (default 300)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sampler and scenarios")
@@ -46,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     # imported when the command runs: `mergebench --help` loads none of this
     from merge_env.data import stats as st
     from merge_env.io import atomic_write_text, location, make_dir
-    from merge_env.sim.calibration import calibrate, report_table
+    from merge_env.sim.calibration import calibrate, finite_targets, report_table
     from merge_env.sim.drivers import get_preset
     from merge_env.sim.preset_files import save_preset
 
@@ -63,6 +68,12 @@ def run(args: argparse.Namespace) -> int:
         targets = {**targets, "source": f"{targets['source']} + stats of {args.data}".strip(" +"),
                    "quantities": {**targets["quantities"],
                                   **{k: v for k, v in real.items() if v["n"] > 0}}}
+    targets, dropped = finite_targets(targets)
+    if dropped:
+        print(f"mergebench calibrate: targets without finite values left out: "
+              f"{', '.join(dropped)}", file=sys.stderr)
+    if not targets["quantities"]:
+        raise ValueError("calibrate: no target quantity has a finite value (--targets / --data)")
     base = get_preset(preset_of(args))  # a bad name or file fails before anything is written
     out = location(args.out)  # a path or a URI; optuna's SQLite study needs a local file
     given = out.plain()
@@ -74,8 +85,12 @@ def run(args: argparse.Namespace) -> int:
     make_dir(out.parent)
     backend = backend_config(args)
     batch = args.batch if args.batch is not None else backend.workers
+    # SQLAlchemy logs (with a traceback) a connection it could not reset when Ctrl-C lands
+    # inside a database call; the CLI reports the interruption in one line
+    logging.getLogger("sqlalchemy").setLevel(logging.CRITICAL)
     res = calibrate(base, targets, args.trials, storage=storage, n_cases=args.cases,
-                    seed=args.seed, progress=not args.no_progress, backend=backend, batch=batch)
+                    seed=args.seed, progress=not args.no_progress, backend=backend, batch=batch,
+                    new_study=args.new_study)
     table = report_table(targets, res.before, res.after)
     provenance = {
         "targets": targets.get("source", ""), "base_preset": args.preset_file or args.preset, "trials": res.n_trials,

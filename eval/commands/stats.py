@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     md, png = out.parent / f"{stem}.md", out.parent / f"{stem}.png"
     doc = st.stats_document(cases, str(args.data), ref, road)
     table = st.comparison_table(doc["quantities"], doc.get("comparison"), ref)
-    atomic_write_text(out, json.dumps(doc, indent=1, allow_nan=True) + "\n")
+    atomic_write_text(out, json.dumps(doc, indent=1, allow_nan=False) + "\n")
     atomic_write_text(md, f"# merge statistics of {args.data}\n\n{table}")
     if not args.no_plots:
         # imported when the command runs: `mergebench --help` loads none of this

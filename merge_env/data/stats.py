@@ -28,6 +28,11 @@ the nearest with its front at or behind it. Gaps are bumper to bumper:
 Time gaps are left out (not counted in ``n``) where the dividing speed is below
 :attr:`StatsConfig.min_speed`: a time gap is meaningless for a standing vehicle.
 
+Shares (``let_by_share``, unit ``share``: one 0/1 value per case) are compared as shares: the
+difference of the two shares in percentage points with a 95 % binomial (Wald) interval, never by
+a median (the median of 0/1 values says nothing). ``stats.json`` is strict JSON: a quantity
+without values has ``null`` quantiles.
+
 A *reference* (:func:`load_reference`) is a JSON mapping ``{"source": str, "quantities": {key:
 {"p10": .., "p50": .., ...}}, "samples": {key: [..]}}`` (``samples`` optional), e.g. the NGSIM
 figures shipped in ``merge_env/data/references/`` or the ``stats`` of a real case set.
@@ -54,6 +59,7 @@ __all__ = [
     "MERGE_KEYS",
     "QUANTILES",
     "REFERENCES",
+    "SHARE_Z",
     "STATE_KEYS",
     "STAT_KEYS",
     "UNITS",
@@ -63,7 +69,9 @@ __all__ = [
     "load_reference",
     "merge_samples",
     "reference_for",
+    "share_difference",
     "stats_document",
+    "strict_json",
     "summarise",
     "summary",
 ]
@@ -299,38 +307,75 @@ def load_reference(path_or_name: str | os.PathLike[str]) -> dict[str, Any]:
         if k not in STAT_KEYS:
             raise ValueError(f"{where}: quantities.{k}: unknown quantity; known: {list(STAT_KEYS)}")
         if not isinstance(q, dict) or not all(
-            isinstance(val, (int, float)) for name, val in q.items() if name != "note"
+            val is None or (isinstance(val, (int, float)) and not isinstance(val, bool))
+            for name, val in q.items() if name != "note"
         ):
-            raise ValueError(f"{where}: quantities.{k}: must map p10..p90/mean/n to numbers")
+            raise ValueError(f"{where}: quantities.{k}: must map p10..p90/mean/n to numbers "
+                             "(or null where the quantity has no values)")
     samples = ref.get("samples") or {}
     if not isinstance(samples, dict):
         raise ValueError(f"{where}: samples: must map key -> list of numbers")
-    ref["samples"] = {k: np.asarray(v, dtype=np.float64) for k, v in samples.items()}
+    try:
+        ref["samples"] = {k: np.asarray([math.nan if x is None else x for x in v],
+                                        dtype=np.float64) for k, v in samples.items()}
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: samples: must map key -> list of numbers") from None
     ref.setdefault("source", where)
     return ref
+
+
+SHARE_Z = 1.959964
+"""Normal quantile of the 95 % binomial interval of a share difference."""
+
+
+def share_difference(share: float, n: int, ref_share: float, ref_n: int | None) -> dict[str, Any]:
+    """A share against a reference share, in percentage points, with a 95 % Wald interval
+    (binomial variances of both shares; the reference's only when its ``n`` is known).
+
+    Returns:
+        ``{"share", "reference_share", "share_diff_points", "share_diff_ci_points": [lo, hi]}``.
+    """
+    var = share * (1.0 - share) / max(n, 1)
+    if ref_n:
+        var += ref_share * (1.0 - ref_share) / ref_n
+    d = 100.0 * (share - ref_share)
+    half = 100.0 * SHARE_Z * math.sqrt(var)
+    return {"share": share, "reference_share": ref_share, "share_diff_points": d,
+            "share_diff_ci_points": [d - half, d + half]}
 
 
 def compare(
     stats: Mapping[str, Mapping[str, float]],
     reference: Mapping[str, Any],
     samples: Mapping[str, NDArray[np.float64]] | None = None,
-) -> dict[str, dict[str, float]]:
-    """Row-wise comparison with a reference, for the quantities the reference has a median of.
+) -> dict[str, dict[str, Any]]:
+    """Row-wise comparison with a reference, for the quantities the reference has a median of
+    (shares: a mean).
 
     Returns:
         ``{key: {"reference_p50", "ratio_of_medians", "median_diff", "wasserstein_iqr"}}``;
         ``wasserstein_iqr`` (the 1-D Wasserstein distance between the two sample sets, both
         restricted to the reference's p25..p75 range, scipy.stats.wasserstein_distance) only
-        where the reference holds samples of the key.
+        where the reference holds samples of the key. Shares (unit ``share``) get
+        :func:`share_difference` instead.
     """
     # imported here: this part of scipy loads only where it is used
     from scipy.stats import wasserstein_distance
 
-    out: dict[str, dict[str, float]] = {}
+    out: dict[str, dict[str, Any]] = {}
     ref_q = reference.get("quantities", {})
     ref_s = reference.get("samples", {})
     for key, q in ref_q.items():
-        if "p50" not in q or key not in stats:
+        if key not in stats:
+            continue
+        if UNITS[key] == "share":
+            share, n = stats[key].get("mean"), stats[key].get("n", 0)
+            rshare = q.get("mean")
+            if _finite(share) and _finite(rshare) and n:
+                out[key] = share_difference(float(share), int(n), float(rshare),
+                                            int(q["n"]) if _finite(q.get("n")) else None)
+            continue
+        if not (_finite(q.get("p50")) and _finite(stats[key].get("p50"))):
             continue
         med, rmed = float(stats[key]["p50"]), float(q["p50"])
         row = {
@@ -340,13 +385,30 @@ def compare(
         }
         if samples is not None and key in ref_s and key in samples and len(ref_s[key]):
             r = np.asarray(ref_s[key], dtype=np.float64)
-            lo, hi = np.quantile(r, [0.25, 0.75])
+            r = r[np.isfinite(r)]
+            lo, hi = np.quantile(r, [0.25, 0.75]) if r.size else (math.nan, math.nan)
             a = np.asarray(samples[key])
             a = a[(a >= lo) & (a <= hi)]
             b = r[(r >= lo) & (r <= hi)]
             row["wasserstein_iqr"] = float(wasserstein_distance(a, b)) if a.size and b.size else math.nan
         out[key] = row
     return out
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def strict_json(obj: Any) -> Any:
+    """``obj`` with every non-finite float replaced by ``None`` (JSON ``null``), so it dumps as
+    strict JSON (``allow_nan=False``)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {k: strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    return obj
 
 
 def _f(x: Any) -> str:
@@ -374,13 +436,21 @@ def comparison_table(
         if comparison is not None:
             c = comparison.get(key, {})
             rq = ref_q.get(key, {})
-            cells += [_f(rq.get("p10")), _f(rq.get("p50")), _f(rq.get("p90")),
-                      _f(c.get("ratio_of_medians")), _f(c.get("median_diff")),
-                      _f(c.get("wasserstein_iqr"))]
+            if UNITS[key] == "share":  # a share against a share, never by its median
+                d = c.get("share_diff_points")
+                lo, hi = c.get("share_diff_ci_points") or (None, None)
+                diff = "-" if d is None else (
+                    f"{d:+.1f} pts [{lo:+.1f}, {hi:+.1f}]" if _finite(lo) else f"{d:+.1f} pts")
+                cells += ["-", f"share {_f(rq.get('mean'))}", "-", "-", diff, "-"]
+            else:
+                cells += [_f(rq.get("p10")), _f(rq.get("p50")), _f(rq.get("p90")),
+                          _f(c.get("ratio_of_medians")), _f(c.get("median_diff")),
+                          _f(c.get("wasserstein_iqr"))]
         lines.append("| " + " | ".join(cells) + " |")
     caption = ""
     if reference is not None:
-        caption = f"\nReference: {reference.get('source', '?')}\n"
+        caption = (f"\nReference: {reference.get('source', '?')}. Shares: the reference's share "
+                   "and the difference in percentage points (95 % binomial interval).\n")
     return "\n".join(lines) + "\n" + caption
 
 
@@ -396,7 +466,8 @@ def stats_document(
         ``{"source", "n_cases", "quantities": summary, "samples": {key: list}}`` (per-frame keys
         strided to at most :data:`MAX_STATE_SAMPLES` values, rounded to 4 decimals) and, with a
         reference, ``"reference"`` (its source) and ``"comparison"`` (:func:`compare`). The
-        mapping is itself a valid reference for :func:`load_reference`.
+        mapping is itself a valid reference for :func:`load_reference`, and strict JSON
+        (:func:`strict_json`: ``None`` where a quantity has no values).
     """
     samples = merge_samples(cases, road=road)
     summ = summary(samples)
@@ -413,7 +484,7 @@ def stats_document(
     if reference is not None:
         doc["reference"] = reference.get("source", "")
         doc["comparison"] = compare(summ, reference, samples)
-    return doc
+    return strict_json(doc)
 
 
 def reference_for(road_name: str) -> str | None:

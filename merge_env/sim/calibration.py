@@ -11,42 +11,95 @@ the parameters only).
 Loss: the mean over every target quantile ``q`` of every target quantity of
 ``((sim_q - target_q) / scale)^2`` with ``scale = max(|target_q|, floor)`` and a floor per unit
 (:data:`SCALE_FLOOR`: 0.5 s, 3 m, 0.5 m/s, ...), plus a penalty when fewer than 90 % of the
-scenarios end in a merge.
+scenarios end in a merge. Target values that are not finite numbers are left out
+(:func:`finite_targets`), and a share (``let_by_share``) is a target by its mean only.
+
+**One study, one fit.** A study is bound to the fingerprint of everything that decides its
+losses (:func:`study_fingerprint`: targets, base preset contents, scenarios per trial, seed,
+parameter space, loss definition, code version), kept in the study's user attributes; a stored
+study with another fingerprint is refused (:class:`StudyMismatchError`, naming what differs)
+unless ``new_study`` replaces it. An SQLite study is locked while a run uses it
+(:class:`StudyBusyError` for a second run). The sampler's state is saved in the study after every
+told batch and restored on resume, so an interrupted and resumed study has the same trials as an
+uninterrupted one. Storage problems (a file that is not an SQLite database, an SQLite database
+that is not an optuna study, a bad URL, a locked or corrupt database) raise
+:class:`StudyStorageError` with one line, and a file that is not an optuna study is never
+modified.
 """
 
 from __future__ import annotations
 
+import base64
+import contextlib
 import dataclasses
 import functools
+import hashlib
+import json
 import math
+import os
+import pickle
+import sqlite3
 import time as _time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
 
+from merge_env import __version__
 from merge_env.backends import BackendConfig, BackendKind, map_tasks
 from merge_env.config import Outcome
-from merge_env.data.stats import QUANTILES, UNITS, merge_samples, summary
+from merge_env.data.errors import one_line
+from merge_env.data.stats import QUANTILES, UNITS, StatsConfig, merge_samples, summary
 from merge_env.sim.drivers import DriverPreset, get_preset
+from merge_env.sim.preset_files import preset_to_dict
 from merge_env.sim.simulator import simulate_cases
+
+try:  # POSIX: the SQLite study's lock file
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: no lock
+    fcntl = None  # type: ignore[assignment]
 
 __all__ = [
     "DEFAULT_SPACE",
+    "LOSS_VERSION",
     "SCALE_FLOOR",
     "CalibrationResult",
     "ParamSpec",
+    "StudyBusyError",
+    "StudyMismatchError",
+    "StudyStorageError",
     "apply_params",
     "calibrate",
+    "check_storage",
     "evaluate_preset",
+    "finite_targets",
     "report_table",
+    "study_fingerprint",
+    "study_lock",
     "suggest",
     "target_loss",
     "target_rows",
     "trial_loss",
 ]
+
+LOSS_VERSION = "2"
+"""Version of the loss definition (:func:`target_loss`, :func:`target_rows`); part of a study's
+fingerprint, so a changed definition never continues an old study."""
+
+
+class StudyStorageError(ValueError):
+    """The optuna storage cannot be used (one line naming it and the problem)."""
+
+
+class StudyMismatchError(ValueError):
+    """A stored study was run with another fingerprint (one line naming what differs)."""
+
+
+class StudyBusyError(ValueError):
+    """Another calibration run holds the study's lock."""
 
 SCALE_FLOOR: Mapping[str, float] = {"s": 0.5, "m": 3.0, "m/s": 0.5, "m/s^2": 0.2, "-": 0.1,
                                     "share": 0.1}
@@ -137,13 +190,25 @@ def apply_params(preset: DriverPreset, space: Sequence[ParamSpec], values: Mappi
 
 
 def target_rows(targets: Mapping[str, Any]) -> list[tuple[str, str, float]]:
-    """``(key, stat, value)`` of every numeric target quantile / mean in a reference mapping."""
+    """``(key, stat, value)`` of every finite numeric target quantile / mean in a reference
+    mapping; of a share (unit ``share``, e.g. ``let_by_share``) only its mean: the quantiles of
+    0/1 values are no target."""
     rows = []
     for key, q in targets.get("quantities", {}).items():
-        for name in _STAT_NAMES:
-            if isinstance(q.get(name), (int, float)):
-                rows.append((key, name, float(q[name])))
+        for name in ("mean",) if UNITS.get(key) == "share" else _STAT_NAMES:
+            val = q.get(name)
+            if isinstance(val, (int, float)) and not isinstance(val, bool) and math.isfinite(val):
+                rows.append((key, name, float(val)))
     return rows
+
+
+def finite_targets(targets: Mapping[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """``targets`` without the quantities that hold no finite target value (a ``stats.json`` of
+    a case set without a quantity has ``null`` / NaN quantiles there), and the keys left out."""
+    keep = {k for k, _, _ in target_rows(targets)}
+    quantities = targets.get("quantities", {})
+    dropped = [k for k in quantities if k not in keep]
+    return {**targets, "quantities": {k: q for k, q in quantities.items() if k in keep}}, dropped
 
 
 def target_loss(stats: Mapping[str, Mapping[str, float]], targets: Mapping[str, Any],
@@ -198,6 +263,102 @@ class CalibrationResult:
     storage: str
 
 
+def _digest(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+def study_fingerprint(base: DriverPreset, targets: Mapping[str, Any], *, n_cases: int, seed: int,
+                      space: Sequence[ParamSpec]) -> dict[str, str]:
+    """What decides a study's losses, part by part (``{part: value or short hash}``): the target
+    rows, the base preset's contents, scenarios per trial, seed, parameter space, loss definition
+    (:data:`LOSS_VERSION`, :data:`SCALE_FLOOR`, the stats definitions) and code version."""
+    return {
+        "targets": _digest(target_rows(targets)),
+        "base preset": _digest(preset_to_dict(base)),
+        "cases per trial": str(int(n_cases)),
+        "seed": str(int(seed)),
+        "parameter space": _digest([dataclasses.astuple(p) for p in space]),
+        "loss definition": f"{LOSS_VERSION}/"
+                           f"{_digest([dict(SCALE_FLOOR), dataclasses.asdict(StatsConfig())])}",
+        "code version": __version__,
+    }
+
+
+def _sqlite_path(storage: str) -> Path | None:
+    """The database file of an ``sqlite:///`` URL (None for other URLs and in-memory ones)."""
+    if not storage.startswith("sqlite:///"):
+        return None
+    rest = storage[len("sqlite:///"):].split("?", 1)[0]
+    return Path(rest) if rest and rest != ":memory:" else None
+
+
+def check_storage(storage: str) -> None:
+    """Refuse, before optuna touches it, an SQLite file that is not an optuna study.
+
+    A missing file is fine (the study is created). An existing one must be an SQLite database
+    holding optuna's tables (``studies``, ``version_info``); anything else (an empty file,
+    another format, a corrupt, locked or foreign database) raises :class:`StudyStorageError`
+    and the file is left as it is (it is opened read-only).
+    """
+    path = _sqlite_path(storage)
+    if path is None or not path.exists():
+        return
+    where = f"storage {storage}"
+    if path.is_dir():
+        raise StudyStorageError(f"{where}: {path} is a directory, not an SQLite database")
+    with path.open("rb") as f:
+        head = f.read(16)
+    if head != b"SQLite format 3\x00":
+        what = "an empty file" if not head else "not an SQLite database"
+        raise StudyStorageError(f"{where}: {path} is {what}, so not an optuna study; remove it "
+                                "or give another --storage (it was left as it is)")
+    try:
+        con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=1.0)
+        try:
+            tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        finally:
+            con.close()
+    except sqlite3.Error as exc:
+        raise StudyStorageError(f"{where}: cannot read {path} ({one_line(exc)})") from None
+    if tables and not {"studies", "version_info"} <= tables:
+        raise StudyStorageError(
+            f"{where}: {path} is an SQLite database but not an optuna study (tables: "
+            f"{', '.join(sorted(tables)[:5])}); give another --storage (it was left as it is)")
+
+
+@contextlib.contextmanager
+def study_lock(storage: str) -> Iterator[None]:
+    """Hold the lock of an SQLite study (``<db>.lock`` beside it, ``flock``) for a run.
+
+    Raises:
+        StudyBusyError: another run holds it. Storages other than SQLite files are not locked.
+    """
+    path = _sqlite_path(storage)
+    if path is None or fcntl is None:
+        yield
+        return
+    lock = path.with_name(path.name + ".lock")
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise StudyBusyError(f"storage {storage}: another calibrate run is using this study "
+                                 f"(lock {lock} held); wait for it to finish") from None
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+_SAMPLER_ATTR = "mergebench_sampler"
+_FINGERPRINT_ATTR = "mergebench_fingerprint"
+
+
+def _save_sampler(study: Any) -> None:
+    """The sampler's state (pickled, as optuna's FAQ resumes a sampler) in the study."""
+    study.set_user_attr(_SAMPLER_ATTR, base64.b64encode(pickle.dumps(study.sampler)).decode())
+
+
 def suggest(trial: Any, space: Sequence[ParamSpec]) -> dict[str, float]:
     """The optuna ``trial``'s values of the parameters in ``space`` (``{path: value}``)."""
     return {s.path: trial.suggest_float(s.path, s.low, s.high, log=s.log) for s in space}
@@ -215,30 +376,71 @@ def trial_loss(values: Mapping[str, float], *, base: DriverPreset, space: Sequen
     return target_loss(st, targets, ok, ys)
 
 
-def _optimize_batched(study: Any, space: Sequence[ParamSpec], base: DriverPreset,
-                      seeds: Sequence[int], targets: Mapping[str, Any], remaining: int, batch: int,
-                      backend: BackendConfig | None, bar: Any,
-                      hook: Callable[[int], None] | None) -> None:
-    """Ask ``batch`` trials, simulate them as units on ``backend``, tell them in trial order."""
-
+def _run_trials(study: Any, space: Sequence[ParamSpec], base: DriverPreset,
+                seeds: Sequence[int], targets: Mapping[str, Any], remaining: int, batch: int,
+                backend: BackendConfig | None, bar: Any,
+                hook: Callable[[int], None] | None) -> None:
+    """Ask ``batch`` trials, simulate them (in this process for one local trial at a time, else
+    as units on ``backend``), tell them in trial order, save the sampler's state."""
     # imported here: optuna loads only when a calibration runs
     import optuna
 
-    for t in study.trials:  # trials of an interrupted batch: never told
-        if t.state == optuna.trial.TrialState.RUNNING:
-            study.tell(t.number, state=optuna.trial.TrialState.FAIL)
     unit = functools.partial(trial_loss, base=base, space=space, seeds=list(seeds), targets=targets)
+    local = batch <= 1 and (backend is None or backend.kind is BackendKind.LOCAL)
     while remaining > 0:
         trials = [study.ask() for _ in range(min(batch, remaining))]
-        values = []
-        for trial in trials:
-            if hook is not None:
-                hook(trial.number)
-            values.append(suggest(trial, space))
-        for trial, loss in zip(trials, map_tasks(unit, values, backend)):
+        try:
+            values = []
+            for trial in trials:
+                if hook is not None:
+                    hook(trial.number)
+                values.append(suggest(trial, space))
+            losses = [unit(values[0])] if local else map_tasks(unit, values, backend)
+        except BaseException:
+            for trial in trials:  # interrupted: these trials never finished
+                with contextlib.suppress(Exception):
+                    study.tell(trial, state=optuna.trial.TrialState.FAIL)
+            raise
+        for trial, loss in zip(trials, losses):
             study.tell(trial, loss)
             bar.update(1)
+        _save_sampler(study)
         remaining -= len(trials)
+
+
+def _open_study(name: str, storage: str, fingerprint: dict[str, str], sampler: Any,
+                new_study: bool) -> Any:
+    """Create or load the study; check its fingerprint and restore its sampler's state."""
+    # imported here: optuna loads only when a calibration runs
+    import optuna
+
+    store = optuna.storages.RDBStorage(storage)
+    existing = [s.study_name for s in optuna.get_all_study_summaries(store)]
+    if name in existing and new_study:
+        optuna.delete_study(study_name=name, storage=store)
+    elif name in existing:
+        study = optuna.load_study(study_name=name, storage=store, sampler=sampler)
+        stored = study.user_attrs.get(_FINGERPRINT_ATTR)
+        if stored is None and study.trials:
+            raise StudyMismatchError(
+                f"storage {storage}: study {name!r} has {len(study.trials)} trials but no "
+                "fingerprint (made by an earlier version), so what it was fitted to is unknown; "
+                "pass --new-study to replace it or give another --out / --storage")
+        if stored is not None and stored != fingerprint:
+            diff = [f"{k} ({stored.get(k, '?')} vs {v})" for k, v in fingerprint.items()
+                    if stored.get(k) != v]
+            raise StudyMismatchError(
+                f"storage {storage}: study {name!r} was run with other {', '.join(diff)}; pass "
+                "--new-study to replace it or give another --out / --storage")
+        state = study.user_attrs.get(_SAMPLER_ATTR)
+        if state is not None:
+            study.sampler = pickle.loads(base64.b64decode(state))
+        study.set_user_attr(_FINGERPRINT_ATTR, fingerprint)
+        return study
+    study = optuna.create_study(study_name=name, storage=store, direction="minimize",
+                                sampler=sampler)
+    study.set_user_attr(_FINGERPRINT_ATTR, fingerprint)
+    return study
 
 
 def calibrate(
@@ -255,6 +457,7 @@ def calibrate(
     objective_hook: Callable[[int], None] | None = None,
     backend: BackendConfig | None = None,
     batch: int = 1,
+    new_study: bool = False,
 ) -> CalibrationResult:
     """Fit ``space`` of ``preset`` to ``targets`` with optuna's seeded TPE sampler.
 
@@ -273,58 +476,71 @@ def calibrate(
         backend: where trials are simulated (:mod:`merge_env.backends`); default this process.
         batch: trials asked of the sampler at a time and simulated in parallel on ``backend``;
             they are told back in trial order, so the study is the same on every back end for a
-            given ``batch`` (``batch = 1``: one trial after the other, as ``study.optimize``).
-            An interrupted batch leaves its trials unfinished in the storage; a resumed run
-            marks them failed and runs the missing ones.
+            given ``batch`` (``batch = 1``: one trial after the other). An interrupted batch's
+            trials are marked failed, and a resumed run (the sampler's saved state restored)
+            runs the missing ones as the uninterrupted run would have.
+        new_study: replace a stored study of this name whatever it was run with.
 
     Returns:
         A :class:`CalibrationResult`.
+
+    Raises:
+        StudyMismatchError: the stored study has another :func:`study_fingerprint`.
+        StudyBusyError: another run holds the SQLite study's lock.
+        StudyStorageError: the storage cannot be used (see :func:`check_storage`).
     """
     # imported here: optuna loads only when a calibration runs
     import optuna
+    import sqlalchemy.exc
 
     t0 = _time.perf_counter()
     base = get_preset(preset)
     name = study_name or f"calibrate-{base.name}"
     seeds = list(range(seed * 1_000_003, seed * 1_000_003 + int(n_cases)))
+    if not target_rows(targets):
+        raise ValueError("targets: no finite quantiles to calibrate to")
+    fingerprint = study_fingerprint(base, targets, n_cases=n_cases, seed=seed, space=space)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(
-        study_name=name, storage=storage, load_if_exists=True, direction="minimize",
-        sampler=optuna.samplers.TPESampler(seed=seed, n_startup_trials=min(10, max(2, n_trials // 4))),
-    )
-    before, ok0, y0 = evaluate_preset(base, seeds)
-    loss0 = target_loss(before, targets, ok0, y0)
-    done = sum(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
-    if done == 0:
-        # the base preset is the first trial, so calibration never ends worse than it started
-        start = {s.path: 1.0 if s.mode == "scale" else float(_get(base, s.path)) for s in space}
-        study.enqueue_trial({s.path: min(max(start[s.path], s.low), s.high) for s in space},
-                            skip_if_exists=True)
-
-    def objective(trial: Any) -> float:
-        if objective_hook is not None:
-            objective_hook(trial.number)
-        return trial_loss(suggest(trial, space), base=base, space=space, seeds=seeds,
-                          targets=targets)
-
-    remaining = max(0, int(n_trials) - done)
-    bar = tqdm(total=remaining, desc=f"calibrate {base.name}", unit="trial", disable=not progress)
-    try:
-        if batch <= 1 and (backend is None or backend.kind is BackendKind.LOCAL):
-            study.optimize(objective, n_trials=remaining, callbacks=[lambda s, t: bar.update(1)])
-        else:
-            _optimize_batched(study, space, base, seeds, targets, remaining, max(1, batch),
-                              backend, bar, objective_hook)
-    finally:
-        bar.close()
-    best = study.best_trial
+    check_storage(storage)
+    storage_errors = (sqlalchemy.exc.SQLAlchemyError, optuna.exceptions.StorageInternalError,
+                      sqlite3.Error, ImportError)
+    with study_lock(storage):
+        try:
+            sampler = optuna.samplers.TPESampler(
+                seed=seed, n_startup_trials=min(10, max(2, n_trials // 4)))
+            study = _open_study(name, storage, fingerprint, sampler, new_study)
+            for t in study.trials:  # trials of a run killed mid-batch: never told
+                if t.state == optuna.trial.TrialState.RUNNING:
+                    study.tell(t.number, state=optuna.trial.TrialState.FAIL)
+            before, ok0, y0 = evaluate_preset(base, seeds)
+            loss0 = target_loss(before, targets, ok0, y0)
+            done = sum(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
+            waiting = any(t.state == optuna.trial.TrialState.WAITING for t in study.trials)
+            if done == 0 and not waiting:
+                # the base preset is the first trial, so calibration never ends worse than it
+                # started
+                start = {s.path: 1.0 if s.mode == "scale" else float(_get(base, s.path))
+                         for s in space}
+                study.enqueue_trial({s.path: min(max(start[s.path], s.low), s.high)
+                                     for s in space})
+            remaining = max(0, int(n_trials) - done)
+            bar = tqdm(total=remaining, desc=f"calibrate {base.name}", unit="trial",
+                       disable=not progress)
+            try:
+                _run_trials(study, space, base, seeds, targets, remaining, max(1, batch),
+                            backend, bar, objective_hook)
+            finally:
+                bar.close()
+            best = study.best_trial
+            n_done = sum(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
+        except storage_errors as exc:
+            raise StudyStorageError(f"storage {storage}: {one_line(exc)}") from None
     params = {s.path: float(best.params[s.path]) for s in space if s.path in best.params}
     best_preset = apply_params(base, space, params)
     after, ok1, y1 = evaluate_preset(best_preset, seeds)
     return CalibrationResult(
         preset=best_preset, params=params, before=before, after=after, loss_before=loss0,
-        loss_after=target_loss(after, targets, ok1, y1),
-        n_trials=sum(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials),
+        loss_after=target_loss(after, targets, ok1, y1), n_trials=n_done,
         seconds=_time.perf_counter() - t0, study_name=name, storage=storage,
     )
 

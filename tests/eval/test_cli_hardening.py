@@ -147,6 +147,16 @@ def test_ctrl_c_during_train_is_one_line_and_exit_130(data_dir, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing half-written
 
 
+def test_ctrl_c_during_calibrate_is_one_line(tmp_path):
+    """Issue 24: optuna logged the failed trial with a 53-line traceback before the line."""
+    r = interrupt(["calibrate", "--targets", "ngsim_i80", "--trials", "500", "--cases", "20",
+                   "--out", "p.json"], tmp_path, r" 3/500 ")  # fmt: skip
+    assert r.returncode == 130, r.stderr[-2000:]
+    lines = [ln for ln in r.stderr.replace("\r", "\n").splitlines()
+             if ln.strip() and not ln.startswith("calibrate i80_congested")]
+    assert lines == ["mergebench calibrate: interrupted; run the same command to resume"]
+
+
 def test_ctrl_c_during_simulate_says_how_to_resume(tmp_path):
     # once the first shard is done (the bar shows a rate): steady state, compilation finished
     r = interrupt(["simulate", "--cases", "100000", "--workers", "1", "--shard-size", "20", "--out", "sim"],

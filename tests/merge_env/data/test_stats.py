@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
+import importlib.util
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,8 +13,22 @@ import pytest
 from eval.cli import main
 from merge_env.config import Outcome
 from merge_env.data.cases import write_cases
-from merge_env.data.stats import StatsConfig, compare, load_reference, merge_samples, summary
+from merge_env.data.stats import (
+    StatsConfig,
+    compare,
+    comparison_table,
+    load_reference,
+    merge_samples,
+    stats_document,
+    summary,
+)
+from merge_env.sim.calibration import finite_targets
 from merge_env.tracks import Case, Track
+
+_spec = importlib.util.spec_from_file_location(
+    "data_scenes", Path(__file__).parent / "fixtures" / "scenes.py")
+scenes = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(scenes)
 
 DT = 0.1
 N = 41  # frames 0..40, t = 0..4 s
@@ -136,3 +153,34 @@ def test_cli_bad_reference_is_one_line_error(tmp_path, capsys):
     assert main(["stats", str(tmp_path / "cases"), "--reference", str(bad), "--no-plots"]) == 2
     err = capsys.readouterr().err
     assert "bad.json" in err and "nonsense" in err and len(err.strip().splitlines()) == 1
+
+
+def test_shares_are_compared_as_shares_not_by_a_median():
+    """Issue 24: 36.5 % against 0 % showed as 'diff p50 0' (the medians of 0/1 values)."""
+    stats = {"let_by_share": {"p10": 0.0, "p25": 0.0, "p50": 0.0, "p75": 0.0, "p90": 0.0,
+                              "mean": 0.0, "n": 100}}
+    ref = {"source": "real", "quantities": {"let_by_share": {"p50": 0.0, "mean": 0.365, "n": 200}}}
+    row = compare(stats, ref)["let_by_share"]
+    assert "median_diff" not in row
+    assert row["share_diff_points"] == pytest.approx(-36.5)
+    half = 100 * 1.959964 * (0.365 * 0.635 / 200) ** 0.5
+    assert row["share_diff_ci_points"] == pytest.approx([-36.5 - half, -36.5 + half])
+    table = comparison_table(stats, {"let_by_share": row}, ref)
+    assert "-36.5 pts [-43.2, -29.8]" in table and "share 0.365" in table
+
+
+def test_stats_document_is_strict_json_and_reads_back_as_targets(tmp_path):
+    """Issue 24: stats.json held bare NaN for quantities without values (not strict JSON)."""
+    case = scenes.merge_case(Outcome.YIELD)
+    # the host never on the ramp lane (7) before the merge: no per-frame state rows
+    host = dataclasses.replace(case.host, lane=np.where(case.host.lane == 7, 8, case.host.lane))
+    case = dataclasses.replace(case, host=host, meta={"road": "i80"})
+    doc = stats_document([case], "one case")
+    text = json.dumps(doc, allow_nan=False)
+    assert doc["quantities"]["state_speed"] == {"p10": None, "p25": None, "p50": None,
+                                                "p75": None, "p90": None, "mean": None, "n": 0}
+    (tmp_path / "stats.json").write_text(text)
+    ref = load_reference(tmp_path / "stats.json")
+    targets, dropped = finite_targets(ref)
+    assert dropped == [k for k in doc["quantities"] if doc["quantities"][k]["n"] == 0]
+    assert "state_speed" in dropped and "merger_speed" in targets["quantities"]

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import math
+import sqlite3
 
 import optuna
 import pytest
@@ -14,10 +16,12 @@ from merge_env.sim.calibration import (
     apply_params,
     calibrate,
     evaluate_preset,
+    study_lock,
     target_loss,
+    target_rows,
 )
 from merge_env.sim.drivers import get_preset
-from merge_env.sim.preset_files import load_preset
+from merge_env.sim.preset_files import load_preset, save_preset
 
 SPEED = (ParamSpec("traffic_speed", 0.8, 1.6, mode="scale"),)
 
@@ -128,3 +132,99 @@ def test_interrupted_study_resumes(tmp_path, batched, n_done):
     res = calibrate("i80_congested", targets, 6, storage=storage, space=SPEED, n_cases=20,
                     progress=False, **how)
     assert res.n_trials == 6 and len(_study(storage)) == 6 and _study(storage)[:n_done] == done
+    # ... and is the study an uninterrupted run makes: the sampler's state was restored (a
+    # reseeded sampler replayed its first draws; issue 24)
+    whole = f"sqlite:///{tmp_path / 'whole.db'}"
+    calibrate("i80_congested", targets, 6, storage=whole, space=SPEED, n_cases=20,
+              progress=False, **how)
+    assert _study(storage) == _study(whole)
+
+
+def _cli(tmp_path, *extra, targets=None):
+    if targets is None:
+        targets = tmp_path / "t.json"
+        if not targets.exists():
+            targets.write_text(json.dumps({"source": "hand",
+                                           "quantities": {"merger_speed": {"p50": 5.0}}}))
+    return ["calibrate", "--targets", str(targets), "--trials", "2", "--cases", "20",
+            "--out", str(tmp_path / "cal" / "p.json"), "--no-progress", *extra]
+
+
+def _err(capsys):
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err
+    return err
+
+
+def test_cli_refuses_a_study_run_with_other_targets_preset_or_cases(tmp_path, capsys):
+    """Issue 24: the study key was only the preset name, so a run with other --targets,
+    --preset-file or --cases continued (and reported) the old study."""
+    assert main(_cli(tmp_path)) == 0
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"source": "b", "quantities": {"merger_speed": {"p50": 7.0}}}))
+    capsys.readouterr()
+    assert main(_cli(tmp_path, targets=other)) == 2
+    err = _err(capsys)
+    assert "study 'calibrate-i80_congested'" in err and "other targets (" in err
+    assert "--new-study" in err and "cases per trial" not in err
+    assert main([*_cli(tmp_path)[:-1], "--cases", "30", "--no-progress"]) == 2
+    assert "other cases per trial (20 vs 30)" in _err(capsys)
+    # a preset file of the same name with other contents is another base
+    base = tmp_path / "base.json"
+    save_preset(apply_params(get_preset("i80_congested"), SPEED, {"traffic_speed": 1.1}), base)
+    assert main([*_cli(tmp_path), "--preset-file", str(base)]) == 2
+    assert "other base preset (" in _err(capsys)
+    assert main(_cli(tmp_path, "--new-study", targets=other)) == 0
+    doc = json.loads((tmp_path / "cal" / "p.json").read_text())
+    assert doc["calibration"]["trials"] == 2 and doc["calibration"]["targets"] == "b"
+
+
+def test_cli_refuses_a_second_run_on_a_locked_study(tmp_path, capsys):
+    db = tmp_path / "cal" / "p.db"
+    db.parent.mkdir()
+    with study_lock(f"sqlite:///{db}"):
+        assert main(_cli(tmp_path)) == 2
+    assert "another calibrate run is using this study" in _err(capsys)
+    assert not (tmp_path / "cal" / "p.json").exists()
+
+
+@pytest.mark.parametrize("kind", ["text", "empty", "foreign"])
+def test_cli_never_modifies_a_file_that_is_not_an_optuna_study(tmp_path, capsys, kind):
+    db = tmp_path / "cal" / "p.db"
+    db.parent.mkdir()
+    if kind == "foreign":
+        con = sqlite3.connect(db)
+        con.execute("CREATE TABLE measurements (x REAL)")
+        con.commit()
+        con.close()
+    else:
+        db.write_bytes(b"" if kind == "empty" else b"my notes, not a database\n")
+    before = db.read_bytes()
+    assert main(_cli(tmp_path)) == 2
+    err = _err(capsys)
+    assert "not an optuna study" in err and str(db) in err
+    assert db.read_bytes() == before and not (tmp_path / "cal" / "p.json").exists()
+
+
+def test_cli_bad_storage_url_is_one_line(tmp_path, capsys):
+    assert main([*_cli(tmp_path), "--storage", "nosuchdb://x/y"]) == 2
+    assert "storage nosuchdb://x/y:" in _err(capsys)
+
+
+def test_cli_skips_targets_without_finite_values(tmp_path, capsys):
+    """Issue 24: a stats.json target with a NaN quantity made every trial's loss NaN and the
+    run ended with optuna's 'Record does not exist.'"""
+    targets = tmp_path / "stats.json"
+    targets.write_text('{"source": "real", "quantities": {"merger_speed": {"p50": 5.0, "n": 9}, '
+                       '"state_speed": {"p50": NaN, "p90": null, "n": 0}}}')
+    assert main(_cli(tmp_path, targets=targets)) == 0
+    assert "targets without finite values left out: state_speed" in capsys.readouterr().err
+    doc = json.loads((tmp_path / "cal" / "p.json").read_text())
+    assert math.isfinite(doc["calibration"]["loss_after"])
+
+
+def test_a_share_is_a_target_by_its_mean_only():
+    rows = target_rows({"quantities": {"let_by_share": {"p10": 0, "p50": 0, "p90": 1,
+                                                        "mean": 0.365, "n": 52},
+                                       "merger_speed": {"p50": 5.0}}})
+    assert rows == [("let_by_share", "mean", 0.365), ("merger_speed", "p50", 5.0)]
