@@ -41,6 +41,7 @@ WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS})
 
 RESUME_HINTS: dict[str, str] = {
     "simulate": "run the same command to resume",
+    "calibrate": "run the same command to resume",
     "closed-loop": "run the same command with --resume to resume",
     "study": "run the same command with --resume to resume",
 }
