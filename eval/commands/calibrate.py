@@ -101,14 +101,10 @@ def run(args: argparse.Namespace) -> int:
         res = calibrate(base, targets, args.trials, storage=storage, n_cases=args.cases,
                         seed=args.seed, progress=not args.no_progress, backend=backend,
                         batch=batch, new_study=args.new_study)
-    except BaseException as exc:
+    except BaseException:
         # a study that could not even be created (full disk, read-only) leaves no empty database
         if new_db and db.with_suffix(".db").is_file() and db.with_suffix(".db").stat().st_size == 0:  # type: ignore[union-attr]
             db.with_suffix(".db").unlink()  # type: ignore[union-attr]
-        if type(exc).__name__ == "OperationalError":  # sqlalchemy's / sqlite's: the storage
-            first = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
-            raise ValueError(f"study database {storage}: cannot be written "
-                             f"({first})") from None
         raise
     table = report_table(targets, res.before, res.after)
     provenance = {

@@ -534,7 +534,11 @@ def calibrate(
             best = study.best_trial
             n_done = sum(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
         except storage_errors as exc:
-            raise StudyStorageError(f"storage {storage}: {one_line(exc)}") from None
+            # SQLAlchemy's text repeats the SQL statement; the driver's own error says the cause
+            cause = getattr(exc, "orig", None) or exc
+            if isinstance(cause, sqlite3.OperationalError) and "disk i/o" in str(cause).lower():
+                cause = "cannot be written (disk I/O error)"  # SQLite's word for a full disk
+            raise StudyStorageError(f"storage {storage}: {one_line(cause)}") from None
     params = {s.path: float(best.params[s.path]) for s in space if s.path in best.params}
     best_preset = apply_params(base, space, params)
     after, ok1, y1 = evaluate_preset(best_preset, seeds)

@@ -54,7 +54,7 @@ def _commands(data: Path, ngsim: Path, out: Path) -> dict[str, list[str]]:
 
 NO_PROGRESS = {"render", "stats"}  # the commands without a progress bar
 # what may stay: the lock of a resumable simulate run (a rerun resumes or starts over there)
-ALLOWED = {"simulate": {"sim/_meta/.lock"}}
+ALLOWED = {"simulate": {"sim/_meta/.lock"}, "calibrate": {"p.db.lock"}}  # run locks
 
 
 def _left(root: Path) -> set[str]:
