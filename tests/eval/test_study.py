@@ -14,6 +14,7 @@ import pandas as pd
 import pytest
 from scipy.stats import kendalltau
 
+from eval.cli import main
 from eval.study import online_outcomes
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -79,12 +80,16 @@ def test_outputs_read_back(study: Path) -> None:
     assert (study / "study.md").read_text().startswith("# mergebench study")
 
 
-def test_second_run_refused_and_bad_family(study: Path, tmp_path: Path) -> None:
-    p = cli("study", "--family", *MEMBERS, "--planners", "risk", "--episodes", "3", "--out", str(study))
-    assert p.returncode == 2 and "--resume" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+def test_second_run_refused_and_bad_family(study: Path, tmp_path: Path, capsys) -> None:
+    # in process (main as the entry point calls it): these fail before any work
+    assert main(["study", "--family", *MEMBERS, "--planners", "risk", "--episodes", "3",
+                 "--train-cases", "8", "--test-cases", "5", "--out", str(study)]) == 2
+    err = capsys.readouterr().err
+    assert "--resume" in err and "decisions.jsonl" in err and len(err.strip().splitlines()) == 1
     out = tmp_path / "bad"
-    p = cli("study", "--family", "cv+temp:1", "cv+warp:2", "hmm", "--out", str(out))
-    assert p.returncode == 2 and "cv+warp:2" in p.stderr and "unknown kind 'warp'" in p.stderr
+    assert main(["study", "--family", "cv+temp:1", "cv+warp:2", "hmm", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "cv+warp:2" in err and "unknown kind 'warp'" in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
 
 
