@@ -94,6 +94,10 @@ OUTCOMES: tuple[str, ...] = (
 UNSAFE_OUTCOMES: tuple[str, ...] = ("collision", "near_miss", "unsafe", "avoidable")
 """The outcomes the headline comparison tau(B_c) - tau(B) is made for."""
 
+# the settings the closed-loop episodes depend on (a resumed study must keep them; the bootstrap
+# and the offline test set may change)
+_EPISODE_KEYS = ("preset", "planners", "members", "episodes", "train_cases", "sample_stride", "seed",
+                 "max_time")
 _RATIO_OUTCOMES = {"conservative": "n_conservative", "non_defensive": "n_non_defensive"}
 
 
@@ -283,6 +287,10 @@ def _offline(
     return pd.DataFrame(rows), {k: np.stack(v, axis=1) for k, v in reps.items()}
 
 
+def _ratio(num: NDArray[np.float64], den: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.divide(num, den, out=np.zeros_like(num, dtype=np.float64), where=den > 0)
+
+
 def _online_values(
     table: pd.DataFrame, planner: str, members: Sequence[str], weights: NDArray[np.float64],
 ) -> tuple[dict[str, NDArray[np.float64]], dict[str, NDArray[np.float64]]]:
@@ -307,9 +315,9 @@ def _online_values(
     n = mat("n_decisions", members)
     for c, col in _RATIO_OUTCOMES.items():
         v = mat(col, members)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            point[c] = v.sum(1) / n.sum(1)
-            reps[c] = (weights @ v.T) / (weights @ n.T)
+        # a member without decisions (on a replicate) has a share of 0, not NaN
+        point[c] = _ratio(v.sum(1), n.sum(1))
+        reps[c] = _ratio(weights @ v.T, weights @ n.T)
     delay = mat("time_to_merge", members) - mat("time_to_merge", [ORACLE])
     point["delay"], reps["delay"] = delay.mean(1), (weights @ delay.T) / weights.sum(1, keepdims=True)
     return point, reps
@@ -448,7 +456,7 @@ def run_study(
     run_closed_loop(
         planners, [*members.items(), (ORACLE, ORACLE)], cfg.episodes, cl_dir, config=cl_cfg,
         seed=cfg.seed, progress=progress, resume=resume, backend=backend,
-        run_info={"study": cfg.to_json()},
+        run_info={"study": {k: v for k, v in cfg.to_json().items() if k in _EPISODE_KEYS}},
     )  # fmt: skip
     contents = _read_log(cl_dir / "decisions.jsonl")
     table = online_outcomes(contents.decisions, contents.episodes, near_miss_ttc=cfg.near_miss_ttc,

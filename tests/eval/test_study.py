@@ -34,12 +34,14 @@ def _strict(text: str) -> dict:
     return json.loads(text, parse_constant=bad)
 
 
+TINY = ["--family", *MEMBERS, "--planners", "risk", "--episodes", "3", "--train-cases", "8",
+        "--test-cases", "5", "--no-progress"]  # fmt: skip
+
+
 @pytest.fixture(scope="module")
 def study(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("study") / "s"
-    p = cli("study", "--family", *MEMBERS, "--planners", "risk", "--episodes", "3",
-            "--train-cases", "8", "--test-cases", "5", "--bootstrap", "40", "--out", str(out),
-            "--no-progress")  # fmt: skip
+    p = cli("study", *TINY, "--bootstrap", "40", "--out", str(out))
     assert p.returncode == 0, p.stderr
     return out
 
@@ -91,6 +93,18 @@ def test_second_run_refused_and_bad_family(study: Path, tmp_path: Path, capsys) 
     err = capsys.readouterr().err
     assert "cv+warp:2" in err and "unknown kind 'warp'" in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_resume_keeps_the_episodes(study: Path) -> None:
+    log = (study / "closed_loop" / "decisions.jsonl").read_bytes()
+    before = _strict((study / "study.json").read_text())
+    # another bootstrap size: the episodes are kept, the taus recomputed
+    assert main(["study", *TINY, "--bootstrap", "30", "--out", str(study), "--resume"]) == 0
+    assert (study / "closed_loop" / "decisions.jsonl").read_bytes() == log
+    after = _strict((study / "study.json").read_text())
+    assert after["config"]["n_bootstrap"] == 30
+    assert after["offline"][0]["B"] == before["offline"][0]["B"]
+    assert after["planners"]["risk"]["online"] == before["planners"]["risk"]["online"]
 
 
 def test_online_outcomes_on_hand_made_records() -> None:
