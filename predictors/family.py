@@ -249,16 +249,21 @@ class FamilyMember(ReactionPredictor):
             )
         self.transforms_ = parse_transforms(self.transforms)
 
+    def _active(self) -> tuple[Transform, ...]:
+        """The transforms predictions use: those parsed at ``fit`` (as scikit-learn, a
+        ``set_params`` after ``fit`` takes effect at the next ``fit``), else the parameter's."""
+        return getattr(self, "transforms_", None) or parse_transforms(self.transforms)
+
     @property
     def name(self) -> str:
         """``BASE+TRANSFORMS``: the name :func:`predictors.registry.make` builds it from."""
         base = getattr(self.estimator, "kind", type(self.estimator).__name__)
-        return f"{base}{MEMBER_SEP}{MEMBER_SEP.join(map(str, parse_transforms(self.transforms)))}"
+        return f"{base}{MEMBER_SEP}{MEMBER_SEP.join(map(str, self._active()))}"
 
     @property
     def truth_weight(self) -> float:
         """The ``mix_oracle`` weight (0 when the member does not mix with the truth)."""
-        last = parse_transforms(self.transforms)[-1]
+        last = self._active()[-1]
         return last.value if last.kind is TransformKind.MIX_ORACLE else 0.0
 
     @classmethod
