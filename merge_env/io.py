@@ -125,8 +125,9 @@ def describe_os_error(exc: OSError) -> str:
     if code is None:
         return _one_line(exc)
     if exc.errno is None:  # pyarrow's wording, its errno replaced by ours
-        text = re.sub(r"\s*\[errno \d+\].*$", "", str(exc), flags=re.IGNORECASE | re.DOTALL)
-        return _one_line(f"{text.rstrip('. ')}: {_OS_ERROR_HINTS[code]} [{errno.errorcode[code]}]")
+        text = re.sub(r"(?:\.?\s*Detail:)?\s*\[errno \d+\].*$", "", str(exc),
+                      flags=re.IGNORECASE | re.DOTALL)
+        return _one_line(f"{text.rstrip('.: ')}: {_OS_ERROR_HINTS[code]} [{errno.errorcode[code]}]")
     what = _OS_ERROR_HINTS.get(code) or (exc.strerror or os.strerror(code)).lower()
     name = errno.errorcode.get(code, str(code))
     files = [os.fsdecode(f) for f in (exc.filename, exc.filename2) if f is not None]

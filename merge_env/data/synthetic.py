@@ -82,6 +82,7 @@ __all__ = [
     "SUMMARY",
     "generate",
     "generate_cases",
+    "no_case_limit",
     "scenario_seeds",
     "simulate_shard",
 ]
@@ -603,6 +604,8 @@ def generate(
     params = {"n_cases": int(n_cases), "seed": int(seed), "preset": preset_key,
               "ngsim_format": bool(ngsim_format), "noise": noise_d, "shard_size": int(shard_size),
               "time": asdict(time)}
+    if not (out / MANIFEST).exists():  # before the lock makes _meta/ there
+        _check_no_unrecorded_shards(out, bool(ngsim_format))
     with _run_lock(out):
         manifest = _load_manifest(out, params, log)
         _check_no_foreign_shards(out)

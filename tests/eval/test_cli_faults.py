@@ -178,3 +178,22 @@ def test_stats_into_a_closed_pipe_is_quiet(data_dir, tmp_path):
     assert "Traceback" not in err and "BrokenPipe" not in err and err.strip() == ""
     assert p.returncode == 141
     assert (tmp_path / "s.json").is_file()  # the work itself was done
+
+
+def test_extract_out_on_a_symlink_dot_and_parent_forms(ngsim_file, tmp_path, monkeypatch, capsys):
+    real = tmp_path / "cases"
+    assert main(["extract", str(ngsim_file), "--out", str(real), "--no-progress"]) == 0
+    # stats' default output inside the case directory does not stop a re-extract there
+    assert main(["stats", str(real), "--no-plots"]) == 0 and (real / "stats.json").is_file()
+    link = tmp_path / "link"
+    link.symlink_to(real)
+    assert main(["extract", str(ngsim_file), "--out", str(link), "--no-progress"]) == 0
+    assert link.is_symlink() and (real / "cases.parquet").is_file()
+    assert main(["extract", str(ngsim_file), "--out", str(real / "tracks" / ".."), "--no-progress"]) == 0
+    monkeypatch.chdir(real)
+    capsys.readouterr()
+    assert main(["extract", str(ngsim_file), "--out", ".", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is the current directory or holds it" in err[0]
+    strays = [p for p in tmp_path.rglob(".*") if p.name.endswith((".old", ".tmp"))]
+    assert strays == []  # no .NAME.XXXX.old left anywhere (one was inside tracks/)

@@ -179,3 +179,88 @@ def test_atomic_dir_needs_the_local_filesystem(tmp_path):
     with pytest.raises(ValueError, match="must be on the local filesystem"), \
             atomic_dir("memory://somewhere/d"):
         pass
+
+
+# --- issue 25: OS errors worded once, directories replaced safely, remote calls interruptible
+
+
+@pytest.mark.parametrize(("code", "words"), [
+    (28, "no space left on the device"), (27, "file too large"), (30, "read-only filesystem"),
+    (21, "is a directory"), (36, "file name too long"), (13, "permission denied"),
+])  # fmt: skip
+def test_describe_os_error_is_one_line_with_the_file_and_the_errno_name(code, words):
+    import errno
+
+    from merge_env.io import describe_os_error
+
+    line = describe_os_error(OSError(code, os.strerror(code), "/out/x.parquet"))
+    assert line.startswith("/out/x.parquet: ") and words in line
+    assert line.endswith(f"[{errno.errorcode[code]}]") and "\n" not in line
+    # pyarrow's C++ errors name the errno in their text only
+    pa = OSError("Error writing bytes to file. Detail: [errno 28] No space left on device")
+    assert describe_os_error(pa) == ("Error writing bytes to file: no space left on the device: "
+                                     "free some space or write elsewhere [ENOSPC]")
+    assert describe_os_error(FileNotFoundError("x.json: no such preset file")) == "x.json: no such preset file"
+
+
+def test_atomic_dir_resolves_dot_parent_and_symlinks(tmp_path, monkeypatch):
+    from merge_env.io import replaceable_dir
+
+    real = tmp_path / "real"
+    real.mkdir()
+    (real / "old.txt").write_text("old")
+    link = tmp_path / "link"
+    link.symlink_to(real)
+    with atomic_dir(link) as tmp:  # the directory it points to is replaced; the link stays
+        (tmp / "new.txt").write_text("new")
+    assert link.is_symlink() and sorted(p.name for p in real.iterdir()) == ["new.txt"]
+    with atomic_dir(real / "sub" / "..") as tmp:  # `dir/..` is dir
+        (tmp / "again.txt").write_text("x")
+    assert sorted(p.name for p in real.iterdir()) == ["again.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link", "real"]  # no .NAME.XXXX.old
+    monkeypatch.chdir(real)
+    for cwd_like in (".", "..", str(tmp_path)):
+        with pytest.raises(ValueError, match="is the current directory or holds it"):
+            replaceable_dir(cwd_like)
+    with pytest.raises(ValueError, match="is the filesystem root"):
+        replaceable_dir("/")
+
+
+def test_atomic_dir_puts_the_old_directory_back_when_the_swap_fails(tmp_path, monkeypatch):
+    import merge_env.io as mio
+
+    final = tmp_path / "out"
+    final.mkdir()
+    (final / "keep.txt").write_text("old")
+    real_replace = os.replace
+
+    def failing(src, dst):
+        if str(src).endswith(".tmp"):  # the new directory's rename fails (EBUSY, ENOSPC ...)
+            raise OSError(16, "Device or resource busy", str(dst))
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(mio.os, "replace", failing)
+    with pytest.raises(OSError), atomic_dir(final) as tmp:
+        (tmp / "new.txt").write_text("new")
+    assert (final / "keep.txt").read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # nothing stray
+
+
+def test_remote_mkdir_is_interruptible_and_gcs_gets_a_retry_limit():
+    import signal
+    import threading
+    import time
+
+    from merge_env.io import GCS_RETRY_LIMIT_S, interruptible, location
+
+    gone = threading.Event()
+    threading.Timer(0.2, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        interruptible(gone.wait, 60)  # a call blocked in C++ (here: waiting 60 s)
+    gone.set()
+    assert time.monotonic() - t0 < 30  # not the whole wait
+    fs = location("gs://bucket/run").fs
+    assert fs.__reduce__()[1][0]["retry_time_limit"].total_seconds() == GCS_RETRY_LIMIT_S
+    fs = location("gs://bucket/run?retry_limit_seconds=9").fs
+    assert fs.__reduce__()[1][0]["retry_time_limit"].total_seconds() == 9

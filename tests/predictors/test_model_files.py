@@ -170,11 +170,15 @@ def test_oversized_member_is_refused_from_the_zip_directory(saved, tmp_path) -> 
 
 
 def test_hyperparameters_that_imply_other_shapes(saved, tmp_path) -> None:
-    # a header asking for a huge network: refused by shape, nothing that size is allocated
+    # a header asking for a huge network: refused by the width bound (issue 25; before, by
+    # shape), nothing that size is allocated
     meta = header_with(saved["mdn"])
     meta["params"] = {**meta["params"], "hidden": [10**9]}
-    with pytest.raises(ModelFileError, match=r"'net.0.0.weight': shape \(8, 9\), expected \(1000000000, 9\)"):
+    with pytest.raises(ModelFileError, match=r"MDNPredictor.hidden: must be an integer in \[1, 4096\], got 1000000000"):
         load_model(rewrite(saved["mdn"], tmp_path / "big.npz", meta=meta))
+    meta["params"] = {**meta["params"], "hidden": [16, *meta["params"]["hidden"][1:]]}  # in bounds, other shapes
+    with pytest.raises(ModelFileError, match=r"'net.0.0.weight': shape \(8, 9\), expected \(16, 9\)"):
+        load_model(rewrite(saved["mdn"], tmp_path / "other.npz", meta=meta))
     meta = header_with(saved["hmm"])
     meta["params"] = {**meta["params"], "n_states": 3}
     with pytest.raises(ModelFileError, match="'startprob_': shape"):
@@ -182,7 +186,7 @@ def test_hyperparameters_that_imply_other_shapes(saved, tmp_path) -> None:
     # found by the fuzz suite: a huge count loaded fine, then overflowed at prediction
     meta = header_with(saved["mdn"])
     meta["params"] = {**meta["params"], "block_steps": 9.223372036854776e18}
-    with pytest.raises(ModelFileError, match=r"MDNPredictor.block_steps: must lie in 1\.\.2147483647"):
+    with pytest.raises(ModelFileError, match=r"MDNPredictor.block_steps: must be an integer in \[1, 1000\]"):
         load_model(rewrite(saved["mdn"], tmp_path / "bs.npz", meta=meta))
     meta = header_with(saved["irl"])
     meta["params"] = {**meta["params"], "no_such_param": 1}

@@ -296,3 +296,58 @@ def test_kill_9_of_simulate_ends_its_workers(tmp_path):
     before = _snapshot(out)
     _t.sleep(1.5)
     assert _snapshot(out) == before
+
+
+def test_an_unlucky_first_shard_asks_for_a_few_shards_not_a_billion(tmp_path):
+    """Seed 20's first attempt is a rejected scenario: a success rate of 0 after one shard made
+    the run list ~1e9 shards (MemoryError; issue 25)."""
+    s = synthetic.generate(1, 20, tmp_path / "run", shard_size=1, workers=1, progress=False)
+    assert s["cases"] == 1 and s["attempts"] == 2 and s["skipped"] == {"ambiguous_target": 1}
+
+
+def test_a_preset_that_never_gives_a_case_stops_after_the_no_case_limit(tmp_path, monkeypatch):
+    import merge_env.sim.simulator as simulator
+
+    calls: list[int] = []
+
+    def nothing(seeds, **kw):
+        calls.append(len(seeds))
+        return [], {"no_merge": len(seeds)}
+
+    monkeypatch.setattr(simulator, "simulate_cases", nothing)
+    with pytest.raises(ValueError, match=r"no case in 40 attempts in a row \(skipped: no_merge 40\)"):
+        synthetic.generate(5, 0, tmp_path / "run", shard_size=2, workers=1, progress=False)
+    assert sum(calls) == synthetic.no_case_limit(2) == 40  # then it stops
+    with pytest.raises(ValueError, match="no case in 20 attempts"):
+        synthetic.generate_cases(5, 0, shard_size=1)
+
+
+def test_workers_are_capped_at_the_shards_of_the_run(tmp_path, monkeypatch):
+    """``--workers 1000`` for a one-shard job forked 1,001 processes (issue 25)."""
+    seen = []
+    real = synthetic.task_pool
+
+    def spy(cfg, **kw):
+        seen.append(cfg.workers)
+        return real(cfg, **kw)
+
+    monkeypatch.setattr(synthetic, "task_pool", spy)
+    synthetic.generate(2, 0, tmp_path / "run", shard_size=10, workers=200, progress=False)
+    assert seen == [1]  # one shard: in this process
+
+
+def test_user_files_in_a_directory_without_a_manifest_are_never_touched(tmp_path):
+    run = tmp_path / "mine"
+    run.mkdir()
+    (run / "trajectories-00007.txt").write_text("my recording\n")
+    (run / ".trajectories-00001.txt.backup").write_text("my backup\n")
+    with pytest.raises(ValueError, match=r"holds trajectories-00007.txt but no _meta/manifest.json"):
+        synthetic.generate(2, 0, run, ngsim_format=True, workers=1, progress=False)
+    assert sorted(p.name for p in run.iterdir()) == [".trajectories-00001.txt.backup",
+                                                     "trajectories-00007.txt"]
+    # a backup beside a real run survives the run's clean-up too (only atomic_path's *.tmp go)
+    other = tmp_path / "run"
+    other.mkdir()
+    (other / ".trajectories-00000.txt.backup").write_text("keep\n")
+    synthetic.generate(2, 0, other, ngsim_format=True, workers=1, progress=False)
+    assert (other / ".trajectories-00000.txt.backup").read_text() == "keep\n"
