@@ -271,6 +271,20 @@ def summary(samples: Mapping[str, NDArray[np.float64]]) -> dict[str, dict[str, f
     return {k: summarise(samples[k]) for k in STAT_KEYS if k in samples}
 
 
+REFERENCE_MAX_ABS = 1e12
+"""Largest magnitude of a number in a reference (speeds, gaps, positions and counts)."""
+
+
+def _finite_number(val: Any) -> bool:
+    """A JSON number (not a bool) at most :data:`REFERENCE_MAX_ABS` in size, or NaN (what
+    :func:`summarise` writes for a quantity without data); not infinite."""
+    if isinstance(val, bool) or not isinstance(val, (int, float)):
+        return False
+    if isinstance(val, int):  # compared as an int: 10**400 has no float
+        return abs(val) <= REFERENCE_MAX_ABS
+    return math.isnan(val) or abs(val) <= REFERENCE_MAX_ABS
+
+
 def load_reference(path_or_name: str | os.PathLike[str]) -> dict[str, Any]:
     """Read a reference: a shipped name (``ngsim_i80``, ``ngsim_us101``) or a JSON file.
 
@@ -293,18 +307,29 @@ def load_reference(path_or_name: str | os.PathLike[str]) -> dict[str, Any]:
         ref = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ValueError(f"{where}: line {exc.lineno}: not valid JSON ({exc.msg})") from None
+    except RecursionError:
+        raise ValueError(f"{where}: JSON nested too deeply for a reference") from None
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise ValueError(f"{where}: not a valid reference ({str(exc)[:100]})") from None
     if not isinstance(ref, dict) or not isinstance(ref.get("quantities"), dict):
         raise ValueError(f"{where}: needs a 'quantities' mapping of key -> quantiles")
     for k, q in ref["quantities"].items():
         if k not in STAT_KEYS:
             raise ValueError(f"{where}: quantities.{k}: unknown quantity; known: {list(STAT_KEYS)}")
         if not isinstance(q, dict) or not all(
-            isinstance(val, (int, float)) for name, val in q.items() if name != "note"
+            _finite_number(val) for name, val in q.items() if name != "note"
         ):
-            raise ValueError(f"{where}: quantities.{k}: must map p10..p90/mean/n to numbers")
+            raise ValueError(f"{where}: quantities.{k}: must map p10..p90/mean/n to numbers "
+                             f"(NaN, or at most {REFERENCE_MAX_ABS:g} in magnitude)")
     samples = ref.get("samples") or {}
     if not isinstance(samples, dict):
         raise ValueError(f"{where}: samples: must map key -> list of numbers")
+    for k, v in samples.items():
+        if k not in STAT_KEYS:
+            raise ValueError(f"{where}: samples.{k}: unknown quantity; known: {list(STAT_KEYS)}")
+        if not isinstance(v, list) or not all(_finite_number(x) for x in v):
+            raise ValueError(f"{where}: samples.{k}: must be a list of numbers (NaN, or at most "
+                             f"{REFERENCE_MAX_ABS:g} in magnitude)")
     ref["samples"] = {k: np.asarray(v, dtype=np.float64) for k, v in samples.items()}
     ref.setdefault("source", where)
     return ref
