@@ -103,9 +103,9 @@ def test_candidates_are_seeded() -> None:
 
 def test_huge_features_give_a_finite_scale_that_load_accepts(tmp_path, monkeypatch) -> None:
     plain = IRLPredictor._features
-    monkeypatch.setattr(IRLPredictor, "_features", lambda self, *a: plain(self, *a) * 1e150)
+    monkeypatch.setattr(IRLPredictor, "_features", lambda self, *a: plain(self, *a) * 1e160)  # squares overflow
     model = IRLPredictor(max_iter=20).fit(make_synthetic_samples(6, 3, seed=2))
-    assert np.all(np.isfinite(model.feature_scale_)) and np.all(model.feature_scale_ > 1e140)
+    assert np.all(np.isfinite(model.feature_scale_)) and np.all(model.feature_scale_ > 1e150)
     path = model.save(tmp_path / "irl.npz")
     back = type(model).load(path)  # the file it wrote is one it reads (issue 25: scale was inf)
     np.testing.assert_array_equal(back.feature_scale_, model.feature_scale_)
