@@ -351,3 +351,13 @@ def test_user_files_in_a_directory_without_a_manifest_are_never_touched(tmp_path
     (other / ".trajectories-00000.txt.backup").write_text("keep\n")
     synthetic.generate(2, 0, other, ngsim_format=True, workers=1, progress=False)
     assert (other / ".trajectories-00000.txt.backup").read_text() == "keep\n"
+
+
+def test_an_unreachable_ray_cluster_fails_before_meta_is_made(tmp_path):
+    from merge_env.backends import BackendConfig, BackendError
+
+    out = tmp_path / "run"
+    with pytest.raises(BackendError):  # Ray missing, or nothing answers on the address
+        synthetic.generate(2, 0, out, workers=1, progress=False,
+                           backend=BackendConfig(kind="ray", address="127.0.0.1:1"))
+    assert not out.exists()
