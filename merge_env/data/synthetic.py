@@ -441,17 +441,19 @@ def _load_manifest(out: Location, params: dict[str, Any], log: Callable[[str], N
 
 
 def _check_no_unrecorded_shards(out: Location, ngsim_format: bool) -> None:
-    """Refuse a directory without a manifest that holds files named as this run's shards: they
-    are not this package's (a run writes its manifest before any shard), so they are the
-    user's, and a run would replace or delete them."""
+    """Refuse a directory that no run ever wrote into (no ``_meta/``: a run makes it before any
+    shard, and it stays when only the manifest is deleted to start over) but that holds files
+    named as this run's shards: they are the user's, and a run would replace or delete them."""
+    if (out / META_DIR).exists():
+        return
     d = _shard_dir(out, ngsim_format)
     name_re = _SHARD_FILE[ngsim_format]
     found = sorted(q.name for q in d.iterdir() if name_re.fullmatch(q.name)) if d.is_dir() else []
     if found:
         raise ValueError(
-            f"{out}: holds {', '.join(found[:3])}{', ...' if len(found) > 3 else ''} but no "
-            f"{MANIFEST} of a run; those files would be replaced: use an empty or new --out "
-            "directory"
+            f"{out}: holds {', '.join(found[:3])}{', ...' if len(found) > 3 else ''} but is no "
+            f"simulate run (no {META_DIR}/); those files would be replaced: use an empty or new "
+            "--out directory"
         )
 
 

@@ -341,7 +341,7 @@ def test_user_files_in_a_directory_without_a_manifest_are_never_touched(tmp_path
     run.mkdir()
     (run / "trajectories-00007.txt").write_text("my recording\n")
     (run / ".trajectories-00001.txt.backup").write_text("my backup\n")
-    with pytest.raises(ValueError, match=r"holds trajectories-00007.txt but no _meta/manifest.json"):
+    with pytest.raises(ValueError, match=r"holds trajectories-00007.txt but is no simulate run \(no _meta/\)"):
         synthetic.generate(2, 0, run, ngsim_format=True, workers=1, progress=False)
     assert sorted(p.name for p in run.iterdir()) == [".trajectories-00001.txt.backup",
                                                      "trajectories-00007.txt"]
