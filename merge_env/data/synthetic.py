@@ -82,6 +82,7 @@ __all__ = [
     "SUMMARY",
     "generate",
     "generate_cases",
+    "no_case_limit",
     "scenario_seeds",
     "simulate_shard",
 ]
@@ -440,17 +441,19 @@ def _load_manifest(out: Location, params: dict[str, Any], log: Callable[[str], N
 
 
 def _check_no_unrecorded_shards(out: Location, ngsim_format: bool) -> None:
-    """Refuse a directory without a manifest that holds files named as this run's shards: they
-    are not this package's (a run writes its manifest before any shard), so they are the
-    user's, and a run would replace or delete them."""
+    """Refuse a directory that no run ever wrote into (no ``_meta/``: a run makes it before any
+    shard, and it stays when only the manifest is deleted to start over) but that holds files
+    named as this run's shards: they are the user's, and a run would replace or delete them."""
+    if (out / META_DIR).exists():
+        return
     d = _shard_dir(out, ngsim_format)
     name_re = _SHARD_FILE[ngsim_format]
     found = sorted(q.name for q in d.iterdir() if name_re.fullmatch(q.name)) if d.is_dir() else []
     if found:
         raise ValueError(
-            f"{out}: holds {', '.join(found[:3])}{', ...' if len(found) > 3 else ''} but no "
-            f"{MANIFEST} of a run; those files would be replaced: use an empty or new --out "
-            "directory"
+            f"{out}: holds {', '.join(found[:3])}{', ...' if len(found) > 3 else ''} but is no "
+            f"simulate run (no {META_DIR}/); those files would be replaced: use an empty or new "
+            "--out directory"
         )
 
 
@@ -603,6 +606,8 @@ def generate(
     params = {"n_cases": int(n_cases), "seed": int(seed), "preset": preset_key,
               "ngsim_format": bool(ngsim_format), "noise": noise_d, "shard_size": int(shard_size),
               "time": asdict(time)}
+    if not (out / MANIFEST).exists():  # before the lock makes _meta/ there
+        _check_no_unrecorded_shards(out, bool(ngsim_format))
     with _run_lock(out):
         manifest = _load_manifest(out, params, log)
         _check_no_foreign_shards(out)
