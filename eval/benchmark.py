@@ -49,8 +49,7 @@ from merge_env.data.synthetic import generate_cases
 from merge_env.io import Location, atomic_path, atomic_write_text, make_dir
 from merge_env.prediction.labelling import build_samples, sample_frames
 from merge_env.samples import split_by_case
-from merge_env.sim.drivers import get_preset
-from merge_env.sim.preset_files import load_preset
+from merge_env.sim.drivers import get_preset, preset_from_file
 from merge_env.tracks import road_of_cases
 from predictors.registry import make
 
@@ -122,7 +121,7 @@ def _versions() -> dict[str, str]:
 def bench_preset(cfg: BenchConfig) -> Any:
     """The :class:`merge_env.sim.drivers.DriverPreset` of the default data."""
 
-    return load_preset(cfg.preset_file) if cfg.preset_file else get_preset(cfg.preset)
+    return preset_from_file(cfg.preset_file) if cfg.preset_file else get_preset(cfg.preset)
 
 
 def default_cases(cfg: BenchConfig, progress: bool) -> list[Any]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import sys
@@ -98,7 +99,9 @@ def run(args: argparse.Namespace) -> int:
         "params": res.params, "loss_before": res.loss_before, "loss_after": res.loss_after,
         "seconds_this_run": round(res.seconds, 1),
     }
-    save_preset(res.preset, args.out, calibration=provenance)
+    # the file's name is the calibrated preset's name (what its cases are labelled with)
+    save_preset(dataclasses.replace(res.preset, name=Path(out.name).stem), args.out,
+                calibration=provenance)
     report = (
         f"# calibration of {args.preset_file or args.preset}\n\nTargets: {targets.get('source', '')}\n\n"
         f"{res.n_trials} trials ({args.cases} scenarios each, seed {args.seed}), study "

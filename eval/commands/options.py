@@ -70,10 +70,12 @@ def add_preset_arguments(p: argparse.ArgumentParser, *, file_help: str) -> None:
 def preset_of(args: argparse.Namespace) -> Any:
     """The preset that ``--preset`` / ``--preset-file`` name: the loaded
     :class:`~merge_env.sim.drivers.DriverPreset` of a file (a bad file raises ``ValueError``),
-    else the name, checked where it is used (``generate``, ``calibrate``, ``ClosedLoopConfig``)."""
+    named after the file (``cal/us101_v2.json`` -> ``us101_v2``: the file's name labels its
+    cases, not the name of the preset it was calibrated from), else the name, checked where it
+    is used (``generate``, ``calibrate``, ``ClosedLoopConfig``)."""
     if not args.preset_file:
         return args.preset
     # imported here: the simulator (numba) loads only for commands that run, not for --help
-    from merge_env.sim.preset_files import load_preset
+    from merge_env.sim.drivers import preset_from_file
 
-    return load_preset(args.preset_file)
+    return preset_from_file(args.preset_file)

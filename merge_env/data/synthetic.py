@@ -518,7 +518,9 @@ def generate(
     Returns:
         The summary (also written to ``_meta/summary.json``): ``cases``, ``by_outcome``,
         ``samples``, ``skipped`` (simulator rejections by reason), ``attempts``, ``shards``,
-        ``seconds``, ``cases_per_minute``, ``seed``, ``preset``, ``format``, ``workers``.
+        ``seconds``, ``cases_simulated`` (by this run: a resumed run counts only the shards
+        it simulated), ``cases_per_minute`` (of those; None when it simulated none), ``seed``,
+        ``preset``, ``format``, ``workers``.
 
     Raises:
         ValueError: on bad arguments, a manifest that is malformed or from different
@@ -588,6 +590,7 @@ def _run(manifest: dict[str, Any], out: Location, params: dict[str, Any],
         be = BackendConfig()
     # on success the pool waits for started shards (no file may land after the clean-up below);
     # on an error or Ctrl-C it returns at once: local workers end with this process
+    simulated_now: set[int] = set()  # shards this run simulated (throughput counts only these)
     with task_pool(be, wait_on_exit=True) as pool:
         running: dict[Any, int] = {}
         try:
@@ -611,6 +614,7 @@ def _run(manifest: dict[str, Any], out: Location, params: dict[str, Any],
                         running.pop(handle)
                         kk, rec = pool.result(handle)
                         manifest["shards"][str(kk)] = rec
+                        simulated_now.add(int(kk))
                         atomic_write_json(mpath, manifest, indent=1, sort_keys=True)
                 if bar is not None:
                     bar.n = progress_total()
@@ -629,6 +633,7 @@ def _run(manifest: dict[str, Any], out: Location, params: dict[str, Any],
         keep = rec["cases"] - (total - n_cases)
         if ngsim_format:  # the file holds no case structure: simulate the shard again
             _, rec = _shard_job(*job_args, last, shard_size, *tail, keep)
+            simulated_now.add(last)
         else:
             path = out / rec["file"]
             cut = read_cases(path)[:keep]
@@ -644,7 +649,10 @@ def _run(manifest: dict[str, Any], out: Location, params: dict[str, Any],
     summary = _summary(manifest, needed)
     el = _time.perf_counter() - t0
     summary["seconds"] = round(el, 3)
-    summary["cases_per_minute"] = round(summary["cases"] / el * 60.0, 1) if el > 0 else None
+    # a resumed run reports the rate of what it simulated itself (None: it simulated nothing)
+    fresh = sum(manifest["shards"][str(k)]["cases"] for k in needed if k in simulated_now)
+    summary["cases_simulated"] = int(fresh)
+    summary["cases_per_minute"] = round(fresh / el * 60.0, 1) if el > 0 and fresh else None
     summary["workers"] = int(workers)
     atomic_write_json(out / SUMMARY, summary, indent=1, sort_keys=True)
     return summary

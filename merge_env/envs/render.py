@@ -97,18 +97,28 @@ def render_frame(
         ln, wd = float(scene.length[b, i]), float(scene.width[b, i])
         c0, c1 = int((xf - ln - x0) * s), int(np.ceil((xf - x0) * s))
         r0, r1 = int((yc - wd / 2 - y_top) * s), int(np.ceil((yc + wd / 2 - y_top) * s))
-        c0, c1 = max(c0, 0), min(c1, width_px)
-        r0, r1 = max(r0, 0), min(r1, h_px)
-        if c0 < c1 and r0 < r1:
-            img[r0:r1, c0:c1] = COLORS["outline"]
-            bw = max(1, round(0.12 * s))  # outline width [px]
-            img[r0 + bw : r1 - bw, c0 + bw : c1 - bw] = COLORS[role]
-            fb = max(2, round(0.35 * s))  # front bumper / windscreen band [px]
-            img[r0 + bw : r1 - bw, max(c1 - bw - fb, c0):c1 - bw] = COLORS["outline"]
+        bw = max(1, round(0.12 * s))  # outline width [px]
+        fb = max(2, round(0.35 * s))  # front bumper / windscreen band [px]
+        # the box, its inside and its front band in unclipped pixels, each clipped to the image
+        # (clipping first let an inside bound go negative, which numpy reads from the far edge:
+        # a vehicle at the view's left edge drew a band across the whole frame)
+        _fill(img, r0, r1, c0, c1, COLORS["outline"])
+        _fill(img, r0 + bw, r1 - bw, c0 + bw, c1 - bw, COLORS[role])
+        _fill(img, r0 + bw, r1 - bw, max(c1 - bw - fb, c0 + bw), c1 - bw, COLORS["outline"])
     if t is not None:
         bar = max(2, round(0.25 * s))
         img[:bar, : min(width_px, int(width_px * ((t % 10.0) / 10.0)))] = (255, 255, 0)
     return img
+
+
+def _fill(img: NDArray[np.uint8], r0: int, r1: int, c0: int, c1: int,
+          colour: tuple[int, int, int]) -> None:
+    """Paint rows ``r0..r1-1`` x columns ``c0..c1-1`` (pixel bounds that may lie outside the
+    image; only the part inside is painted, nothing when the box is empty or outside)."""
+    h, w = img.shape[:2]
+    r0, r1, c0, c1 = max(r0, 0), min(r1, h), max(c0, 0), min(c1, w)
+    if r0 < r1 and c0 < c1:
+        img[r0:r1, c0:c1] = colour
 
 
 _FIG: dict[str, Any] = {}

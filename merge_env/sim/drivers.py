@@ -20,9 +20,14 @@ measured on NGSIM by published analyses); values marked *inferred* there are mod
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 import math
+import os
 from dataclasses import dataclass, field, fields
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -43,6 +48,8 @@ __all__ = [
     "get_preset",
     "idm_accel",
     "lane_change_profile",
+    "preset_from_file",
+    "preset_label",
     "sample_driver_params",
     "target_utility",
     "update_decision",
@@ -389,6 +396,27 @@ PRESETS: dict[str, DriverPreset] = {
 """Registered presets, keyed by name (docs/DESIGN.md section 4a). ``i80_congested`` and
 ``us101_moderate`` are fitted to NGSIM merge statistics by ``mergebench calibrate``
 (docs/calibration.md) and read from the shipped calibration files; ``free_flow`` is set by hand."""
+
+
+def preset_label(preset: DriverPreset) -> str:
+    """The label of a preset in simulated case IDs (``sim/<label>/s<seed>``): its name for a
+    registered preset as shipped, else ``<name>-<8 hex digits of its contents>``, so presets
+    that differ (a calibrated file that kept a shipped name, say) never share case IDs."""
+    if PRESETS.get(preset.name) == preset:
+        return preset.name
+    text = json.dumps(dataclasses.asdict(preset), sort_keys=True, default=str)
+    return f"{preset.name}-{hashlib.sha256(text.encode()).hexdigest()[:8]}"
+
+
+def preset_from_file(path: str | os.PathLike[str]) -> DriverPreset:
+    """The preset of a preset file (:func:`merge_env.sim.preset_files.load_preset`) named after
+    the file (``cal/us101_v2.json`` -> ``us101_v2``): the file's name labels its cases, not the
+    name of the preset it was calibrated from.
+
+    Raises:
+        FileNotFoundError, ValueError: as :func:`~merge_env.sim.preset_files.load_preset`.
+    """
+    return dataclasses.replace(load_preset(path), name=Path(path).stem)
 
 
 def get_preset(name: str | DriverPreset) -> DriverPreset:

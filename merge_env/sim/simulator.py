@@ -33,6 +33,7 @@ from merge_env.sim.drivers import (
     DriverParams,
     DriverPreset,
     get_preset,
+    preset_label,
     sample_driver_params,
 )
 from merge_env.sim.dynamics import (
@@ -828,10 +829,11 @@ def _track(vid: int, frames: NDArray[np.int64], kin: NDArray[np.float64], length
 
 def _build_case(
     b: int, traj: NDArray[np.float64], end: int, ds: DriverState, params: SimParams,
-    sim0: SimState, preset_name: str,
+    sim0: SimState, preset_name: str, label: str,
 ) -> tuple[Case | None, str]:
     """The case of scenario ``b`` with its roles chosen by :func:`merge_env.targets.merge_roles`
-    (the definition the extractor uses), or ``(None, skip reason)`` when that finds none."""
+    (the definition the extractor uses), or ``(None, skip reason)`` when that finds none.
+    ``preset_name`` goes in ``meta["preset"]``, ``label`` (:func:`preset_label`) in the case ID."""
     road = params.road
     kin = traj[b, : end + 1]  # (S, V, 4)
     frames = np.arange(end + 1, dtype=np.int64)
@@ -864,7 +866,7 @@ def _build_case(
     meta.update({f"param_{k}": v for k, v in params.drivers.scenario_dict(b).items()})
     others = tuple(tracks[i] for i in range(sc.n_vehicles) if i not in (HOST, target, front))
     return Case(
-        case_id=f"sim/{preset_name}/s{seed}", host=tracks[HOST], target=tracks[target],
+        case_id=f"sim/{label}/s{seed}", host=tracks[HOST], target=tracks[target],
         front=tracks[front], merge_frame=merge_frame, interaction_start=inter,
         outcome=roles.outcome, others=others, dt=params.time.dt, source="simulator", meta=meta,
     ), "ok"
@@ -895,6 +897,7 @@ def simulate_cases(
         :data:`ROLE_SLACK`).
     """
     pr = get_preset(preset)
+    label = preset_label(pr)
     seeds_arr = np.asarray(seeds, dtype=np.int64).reshape(-1)
     max_steps = round(MAX_TIME / time.dt)
     post = round(POST_MERGE / time.dt)
@@ -907,7 +910,8 @@ def simulate_cases(
         for b in range(chunk.size):
             why = reason[b]
             if why == "ok":
-                case, why = _build_case(b, traj, int(end[b]), snaps[b], params, sim0, pr.name)
+                case, why = _build_case(b, traj, int(end[b]), snaps[b], params, sim0, pr.name,
+                                        label)
                 if case is not None:
                     cases.append(case)
             counts[why] = counts.get(why, 0) + 1

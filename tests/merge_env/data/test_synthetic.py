@@ -84,9 +84,15 @@ def test_resume_after_interruption(tmp_path, reference, monkeypatch):
     with pytest.raises(FileNotFoundError, match="unfinished"):  # no case table yet
         read_cases(tmp_path)
     mtime = (tmp_path / "tracks" / "cases-00000.parquet").stat().st_mtime_ns
+    kept = manifest["shards"]["0"]["cases"] + manifest["shards"]["1"]["cases"]
     calls.clear()
-    synthetic.generate(N, 3, tmp_path, workers=1, shard_size=SHARD, progress=False)
+    summary = synthetic.generate(N, 3, tmp_path, workers=1, shard_size=SHARD, progress=False)
     assert 0 not in calls and 1 not in calls  # finished shards kept
+    # the rate counts only what this run simulated (issue 24: a resume reported 81,225
+    # cases/min for a run that simulated nothing)
+    assert summary["cases"] == N and summary["cases_simulated"] == N - kept > 0
+    again = synthetic.generate(N, 3, tmp_path, workers=1, shard_size=SHARD, progress=False)
+    assert again["cases_simulated"] == 0 and again["cases_per_minute"] is None
     assert (tmp_path / "tracks" / "cases-00000.parquet").stat().st_mtime_ns == mtime
     got = read_cases(tmp_path)
     assert all(a.equals(b) for a, b in zip(reference, got)) and len(got) == N

@@ -29,6 +29,30 @@ def test_planted_vehicle_drawn_where_it_is():
     assert cols.max() - cols.min() >= 20
 
 
+@pytest.mark.parametrize("front_px", [0.3, 1.0, 1.7, -0.5])
+def test_vehicle_at_the_left_edge_draws_no_band(front_px):
+    """Issue 24: a vehicle whose front was within a pixel of the view's left edge drew a black
+    band over the whole width of the frame (an inside bound below 0 read from the far edge)."""
+    from merge_env.road import RoadGeometry
+
+    road = RoadGeometry.i80()
+    s = 12.8  # the default 1,280 px for 100 m
+    host_x = 200.0
+    other_x = host_x - 50.0 + front_px / s  # its front front_px pixels right of the left edge
+    lane6 = float(road.lane_center(6))
+    sc = SceneState.create(x=[[host_x, 120.0, 260.0, other_x]],
+                           y=[[float(road.lane_center(7)), lane6, lane6, lane6]],
+                           v=[[0.0] * 4], length=4.5, width=1.8)
+    img = render_frame(sc, road)
+    y_top = road.left_edge - 2.0
+    row = int((lane6 - y_top) * s)  # the middle row of the target lane
+    dark = (img[row] == COLORS["outline"]).all(axis=-1)
+    grey = (img[row] == COLORS["other"]).all(axis=-1)
+    # only the few columns of the vehicle's front at the left edge are drawn, nowhere else
+    assert not dark[4:].any() and not grey[4:].any()
+    assert (img[row, 4:] == COLORS["road"]).all(axis=-1).sum() > 1200
+
+
 def test_gif_of_case_and_of_env_episode(tmp_path):
     case, _ = simulate_case(2)
     p = render_episode_gif(case, tmp_path / "case.gif", step=10)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sqlite3
 
 import optuna
@@ -68,7 +69,7 @@ def test_cli_writes_a_preset_that_simulate_accepts(tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert doc["calibration"]["trials"] == 2 and doc["calibration"]["targets"] == "hand"
     preset = load_preset(out)
-    assert preset.name == "i80_congested"
+    assert preset.name == "p"  # the file's name labels the calibrated preset (issue 24)
     md = out.with_suffix(".md").read_text()
     assert "| merger_speed | p50 | 5 |" in md
     assert out.with_suffix(".db").is_file()
@@ -83,6 +84,8 @@ def test_cli_writes_a_preset_that_simulate_accepts(tmp_path, capsys):
     cases = read_cases(sim)
     assert len(cases) == 3
     assert cases[0].meta["param_traffic_speed"] >= preset.traffic_speed[2] - 1e-9
+    assert {c.meta["preset"] for c in cases} == {"p"}
+    assert all(re.fullmatch(r"sim/p-[0-9a-f]{8}/s\d+", c.case_id) for c in cases)
 
 
 def test_cli_rejects_a_bad_preset_file(tmp_path, capsys):

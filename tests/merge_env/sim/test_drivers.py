@@ -1,5 +1,7 @@
 import dataclasses
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,10 +12,14 @@ from merge_env.sim.drivers import (
     get_preset,
     idm_accel,
     lane_change_profile,
+    preset_from_file,
+    preset_label,
     sample_driver_params,
     update_decision,
 )
 from merge_env.sim.dynamics import DynamicsParams, step
+from merge_env.sim.preset_files import save_preset
+from merge_env.sim.simulator import simulate_cases
 from merge_env.sim.state import SceneState, TargetDecision
 
 IDM = dict(v0=30.0, T=1.5, a=1.0, b=1.5, s0=2.0)
@@ -98,3 +104,23 @@ def test_invalid_model_config_raises():
         TargetModel(enter=1.0, switch=0.5)
     with pytest.raises(ValueError, match=r"TargetModel\.bias"):
         TargetModel(bias=float("nan"))
+
+
+def test_presets_that_differ_never_share_case_ids(tmp_path):
+    """Issue 24: a calibrated preset file that kept the name us101_moderate gave case ids equal
+    to the shipped preset's run, with other trajectories."""
+    shipped = get_preset("us101_moderate")
+    changed = dataclasses.replace(shipped, stop_and_go=shipped.stop_and_go + 0.05)
+    assert preset_label(shipped) == "us101_moderate"
+    assert re.fullmatch(r"us101_moderate-[0-9a-f]{8}", preset_label(changed))
+    assert preset_label(changed) == preset_label(dataclasses.replace(shipped, stop_and_go=(
+        shipped.stop_and_go + 0.05)))
+    a, _ = simulate_cases(range(3), shipped)
+    b, _ = simulate_cases(range(3), changed)
+    assert [c.case_id for c in a][:1] == [f"sim/us101_moderate/s{a[0].meta['seed']}"]
+    assert not {c.case_id for c in a} & {c.case_id for c in b}
+    # a preset file is named after the file; the shipped calibration file is the shipped preset
+    save_preset(changed, tmp_path / "us101_v2.json")
+    assert preset_from_file(tmp_path / "us101_v2.json").name == "us101_v2"
+    assert preset_from_file(
+        Path(__file__).parents[3] / "merge_env" / "sim" / "calibrations" / "us101_moderate.json") == shipped
