@@ -441,7 +441,8 @@ def comparison_table(
                 lo, hi = c.get("share_diff_ci_points") or (None, None)
                 diff = "-" if d is None else (
                     f"{d:+.1f} pts [{lo:+.1f}, {hi:+.1f}]" if _finite(lo) else f"{d:+.1f} pts")
-                cells += ["-", f"share {_f(rq.get('mean'))}", "-", "-", diff, "-"]
+                ref_share = f"share {_f(rq['mean'])}" if _finite(rq.get("mean")) else "-"
+                cells += ["-", ref_share, "-", "-", diff, "-"]
             else:
                 cells += [_f(rq.get("p10")), _f(rq.get("p50")), _f(rq.get("p90")),
                           _f(c.get("ratio_of_medians")), _f(c.get("median_diff")),
