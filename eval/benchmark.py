@@ -50,7 +50,7 @@ from merge_env.io import Location, atomic_path, atomic_write_text, make_dir
 from merge_env.prediction.labelling import build_samples, sample_frames
 from merge_env.samples import split_by_case
 from merge_env.sim.drivers import get_preset, preset_from_file
-from merge_env.tracks import road_of_cases
+from merge_env.tracks import roads_of_cases
 from predictors.registry import make
 
 __all__ = ["DEFAULT_PREDICTORS", "BenchConfig", "run_benchmark"]
@@ -163,8 +163,8 @@ def run_benchmark(
         progress: show progress bars.
         log: where stage messages go.
         road: road preset of the cases, only for cases whose metadata names no preset road
-            (default: the road in the cases' metadata, :func:`merge_env.tracks.road_of_cases`;
-            a different one is an error).
+            (default: the road in the cases' metadata, :func:`merge_env.tracks.roads_of_cases`,
+            each case its own; a different one is an error).
         backend: where the predictors train (:mod:`merge_env.backends`; one unit per
             predictor; default in this process). The results do not depend on it.
 
@@ -192,8 +192,8 @@ def run_benchmark(
     timings["data_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
-    road_geom = road_of_cases(cases, road, source=source)
-    samples = build_samples(cases, road_geom, progress=progress, stride=cfg.sample_stride)
+    roads = roads_of_cases(cases, road, source=source)  # CommonRoad scenes keep their own
+    samples = build_samples(cases, roads, progress=progress, stride=cfg.sample_stride)
     train_idx, test_idx = split_by_case(samples.case_id, cfg.test_fraction, cfg.seed, by="samples")
     train, test = samples.subset(train_idx), samples.subset(test_idx)
     timings["samples_s"] = time.perf_counter() - t1
@@ -257,9 +257,9 @@ def run_benchmark(
     paired_md = format_paired_table(results)
     atomic_write_text(out / "table.md", "# mergebench benchmark\n\n" + table + "\n" + paired_md)
     t2 = time.perf_counter()
-    ref_name = st.reference_for(road_geom.name)
+    ref_name = st.reference_for(roads[0].name)
     ref = st.load_reference(ref_name) if ref_name else None
-    doc = st.stats_document(cases, source, ref, road_geom)
+    doc = st.stats_document(cases, source, ref, None if len(set(roads)) > 1 else roads[0])
     atomic_write_text(out / "stats.json", json.dumps(doc, indent=1, allow_nan=False) + "\n")
     stats_md = st.comparison_table(doc["quantities"], doc.get("comparison"), ref)
     figures = _write_plots(out, test, probs_by_pred, doc, ref)

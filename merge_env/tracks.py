@@ -20,7 +20,7 @@ from merge_env.checks import check_finite, check_positive, check_shape
 from merge_env.config import Outcome
 from merge_env.road import ROAD_PRESETS, RoadGeometry
 
-__all__ = ["MAX_SPEED", "Case", "Track", "road_of_cases"]
+__all__ = ["MAX_SPEED", "Case", "Track", "road_of_cases", "roads_of_cases"]
 
 MAX_SPEED = 60.0
 """Speed above which a recorded value is rejected as impossible [m/s] (216 km/h)."""
@@ -304,27 +304,29 @@ class Case:
         )
 
 
-def road_of_cases(cases: Sequence[Case], road: str | None = None, *, source: str = "cases") -> RoadGeometry:
-    """The road geometry the cases were recorded on, from their metadata (``meta["road"]``).
+def roads_of_cases(cases: Sequence[Case], road: str | None = None, *,
+                   source: str = "cases") -> list[RoadGeometry]:
+    """The road geometry of each case, from its metadata (``meta["road"]``).
 
     Cases from the simulator and from the NGSIM / CommonRoad extractors name their road. A
     preset name (:data:`merge_env.road.ROAD_PRESETS`) gives that geometry; cases on a road that
     is no preset (CommonRoad scenes) carry the geometry itself (:meth:`RoadGeometry.to_meta`),
-    and all of them must carry the same one. An explicit ``road`` that disagrees with the
-    cases' (any ``road`` for cases carrying their own geometry) is an error; cases that name
-    no preset and carry no geometry (older extracts) need an explicit ``road``.
+    one per scene, so scenes cut differently give different geometries. An explicit ``road``
+    that disagrees with the cases' (any ``road`` for cases carrying their own geometry) is an
+    error; cases that name no preset and carry no geometry (older extracts) need an explicit
+    ``road``.
 
     Args:
-        cases: the cases (all on one road).
+        cases: the cases (all named after one road).
         road: an explicitly requested preset name, e.g. a CLI ``--road`` (``None``: from the data).
         source: what to call the cases in messages (e.g. their directory).
 
     Returns:
-        The :class:`merge_env.road.RoadGeometry`.
+        One :class:`merge_env.road.RoadGeometry` per case (equal geometries are one object).
 
     Raises:
-        ValueError: cases on several roads (or several geometries), a requested road that
-            disagrees with the cases', an unknown road name, or no road named anywhere.
+        ValueError: cases named after several roads, a requested road that disagrees with the
+            cases', an unknown road name, or no road named anywhere.
     """
     names = sorted({str(c.meta["road"]) for c in cases if "road" in c.meta})
     if len(names) > 1:
@@ -336,33 +338,52 @@ def road_of_cases(cases: Sequence[Case], road: str | None = None, *, source: str
                 f"{source}: road {road!r} was requested but the cases' metadata says road {name!r}; "
                 "drop --road (the road comes from the cases)"
             )
-        return RoadGeometry.preset(name)
-    own: RoadGeometry | None = None
+        return [RoadGeometry.preset(name)] * len(cases)
+    own: list[RoadGeometry | None] = []
+    seen: list[RoadGeometry] = []
     for c in cases:
         try:
             g = RoadGeometry.from_meta(c.meta)
         except ValueError as exc:
             raise ValueError(f"{source}: case {c.case_id!r}: {exc}") from None
-        if g is None:
-            if own is not None:
-                raise ValueError(f"{source}: case {c.case_id!r} carries no road geometry but "
-                                 "others do; use one extraction's cases")
-            continue
-        if own is None:
-            own = g
-        elif diff := own.differences(g):
-            raise ValueError(f"{source}: cases on several {name} road geometries (case "
-                             f"{c.case_id!r}: {', '.join(diff[:3])}); use one road's cases")
-    if own is not None:
+        if g is not None:
+            g = next((s for s in seen if not s.differences(g)), None) or g
+            if g not in seen:
+                seen.append(g)
+        own.append(g)
+    if seen:
         if road is not None:
+            g0 = seen[0]
             raise ValueError(
                 f"{source}: road {road!r} was requested but the cases carry their own road "
-                f"geometry ({name}: gore {own.gore:.1f} m, ramp end {own.ramp_end:.1f} m); drop --road"
+                f"geometry ({name}: gore {g0.gore:.1f} m, ramp end {g0.ramp_end:.1f} m); drop --road"
             )
-        return own
+        bare = next((c for c, g in zip(cases, own) if g is None), None)
+        if bare is not None:
+            raise ValueError(f"{source}: case {bare.case_id!r} carries no road geometry but "
+                             "others do; use one extraction's cases")
+        return [g for g in own if g is not None]
     if road is None:
         what = f"road {name!r}, not a preset" if name else "no road"
         raise ValueError(
             f"{source}: the cases' metadata names {what}; pass --road ({', '.join(ROAD_PRESETS)})"
         )
-    return RoadGeometry.preset(road)
+    return [RoadGeometry.preset(road)] * len(cases)
+
+
+def road_of_cases(cases: Sequence[Case], road: str | None = None, *, source: str = "cases") -> RoadGeometry:
+    """The one road geometry the cases were recorded on (:func:`roads_of_cases`, which see).
+
+    Raises:
+        ValueError: as :func:`roads_of_cases`, and cases on several geometries (CommonRoad
+            scenes cut differently; use :func:`roads_of_cases` where each case may keep its own).
+    """
+    roads = roads_of_cases(cases, road, source=source)
+    if not roads:  # no cases: the requested road (roads_of_cases refused none requested)
+        return RoadGeometry.preset(str(road))
+    first = roads[0]
+    for c, g in zip(cases, roads):
+        if g is not first and (diff := first.differences(g)):
+            raise ValueError(f"{source}: cases on several {first.name} road geometries (case "
+                             f"{c.case_id!r}: {', '.join(diff[:3])}); use one road's cases")
+    return first

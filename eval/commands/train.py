@@ -128,18 +128,19 @@ def no_cases_error(data: str) -> ValueError:
 
 
 def load_samples(data: str, road_name: str | None, progress: bool) -> Any:
-    """Read Parquet cases from ``data`` and label them into a SampleBatch on the cases' road
-    (:func:`merge_env.tracks.road_of_cases`; ``road_name`` only for cases that name no preset)."""
+    """Read Parquet cases from ``data`` and label them into a SampleBatch, each case on its road
+    (:func:`merge_env.tracks.roads_of_cases`; ``road_name`` only for cases that name no preset
+    and carry no geometry)."""
     # imported when the command runs: `mergebench --help` loads none of this
     from merge_env.data.cases import read_cases
     from merge_env.prediction.labelling import build_samples
-    from merge_env.tracks import road_of_cases
+    from merge_env.tracks import roads_of_cases
 
     cases = read_cases(data)
     if not cases:
         raise no_cases_error(data)
-    road = road_of_cases(cases, road_name, source=data)
-    samples = build_samples(cases, road, progress=progress)
+    roads = roads_of_cases(cases, road_name, source=data)  # CommonRoad scenes keep their own
+    samples = build_samples(cases, roads, progress=progress)
     if len(samples) == 0:
         raise ValueError(f"the {len(cases)} cases in {data!r} give no prediction samples")
     return samples

@@ -64,7 +64,7 @@ def nearest_prototype(
 
 def build_samples(
     cases: Sequence[Case],
-    road: RoadGeometry,
+    road: RoadGeometry | Sequence[RoadGeometry],
     proto_cfg: PrototypeConfig | None = None,
     time: TimeConfig = DEFAULT_TIME,
     progress: bool = False,
@@ -74,7 +74,8 @@ def build_samples(
 
     Args:
         cases: merge cases (:class:`merge_env.tracks.Case`), each with ``dt == time.dt``.
-        road: road geometry of the cases.
+        road: road geometry of the cases, or one per case (:func:`merge_env.tracks.roads_of_cases`:
+            CommonRoad scenes keep their own); the samples come in case order either way.
         proto_cfg: prototype configuration (default patterns if None).
         time: time configuration (history window, horizon).
         progress: show a tqdm progress bar over the cases.
@@ -87,6 +88,27 @@ def build_samples(
     Raises:
         ValueError: if a case's ``dt`` differs from ``time.dt``.
     """
+    if not isinstance(road, RoadGeometry):
+        roads = list(road)
+        if len(roads) != len(cases):
+            raise ValueError(f"build_samples: {len(roads)} roads for {len(cases)} cases")
+        distinct = list(dict.fromkeys(roads))
+        if len(distinct) > 1:
+            # one batch per geometry (the queries hold each sample's ramp end and merge edge),
+            # put back in case order
+            parts = []
+            for g in distinct:
+                part = build_samples([c for c, r in zip(cases, roads) if r == g], g, proto_cfg,
+                                     time, progress, stride)
+                if len(part):
+                    parts.append(part)
+            if not parts:
+                return _empty(distinct[0], proto_cfg, time)
+            batch = SampleBatch.concat(parts)
+            pos = {c.case_id: i for i, c in enumerate(cases)}
+            order = np.argsort(np.array([pos[cid] for cid in batch.case_id]), kind="stable")
+            return batch.subset(order)
+        road = distinct[0] if distinct else RoadGeometry.i80()
     h, t = time.history_steps, time.horizon_steps
     hists, dims, plans, futures, outcomes, ids, frames = [], [], [], [], [], [], []
     it = cases

@@ -115,3 +115,33 @@ def test_render_bench_train_evaluate_closed_loop_and_calibrate_need_no_road(extr
     doc = json.loads((tmp_path / "cal" / "p.json").read_text())
     assert doc["calibration"]["trials"] == 2
     assert f"stats of {extracted}" in doc["calibration"]["targets"]
+
+
+def test_scenes_cut_differently_keep_their_own_roads(tmp_path, capsys):
+    """Scenes of one site cut at different points give different geometries: every command
+    labels and measures each case on its own scene's road."""
+    other = RoadGeometry(gore=90.0, ramp_end=230.0, taper_end=260.0, ramp_start=10.0,
+                         section_length=380.0, name="scene")
+    files = []
+    for name, road, (outcome, i, offset) in (("a", ROAD, (Outcome.YIELD, 0, 100)),
+                                              ("b", other, (Outcome.PASS, 1, 110)),
+                                              ("c", ROAD, (Outcome.PASS, 3, 130))):
+        files.append(str(write_commonroad(scenes.merge_case(outcome, i=i), tmp_path / f"{name}.xml",
+                                          road, id_offset=offset)))
+    out = tmp_path / "cases"
+    assert main(["extract", *files, "--out", str(out), "--no-progress"]) == 0
+    table = pq.read_table(out / "cases.parquet").to_pandas().set_index("case_id")
+    assert table["road_gore"].to_dict() == pytest.approx(
+        {"a/v101/f70": 100.7, "b/v111/f70": 90.0, "c/v131/f70": 100.7})
+    assert main(["stats", str(out), "--out", str(tmp_path / "s.json"), "--no-plots"]) == 0
+    q = json.loads((tmp_path / "s.json").read_text())["quantities"]["merge_position"]
+    host_x = [120.0 + 35.0 + 2.45 + 0.3 * i for i in (0, 1, 3)]
+    pos = [(host_x[0] - 100.7) / 142.5, (host_x[1] - 90.0) / 140.0, (host_x[2] - 100.7) / 142.5]
+    assert q["p50"] == pytest.approx(sorted(pos)[1], abs=2e-3)
+    assert main(["bench", "--data", str(out), "--out", str(tmp_path / "bench"), "--predictors",
+                 "cv", "--bootstrap", "10", "--no-progress"]) == 0
+    assert json.loads((tmp_path / "bench" / "results.json").read_text())["data"]["n_cases"] == 3
+    capsys.readouterr()
+    assert main(["train", "--predictor", "cv", "--data", str(out), "--out",
+                 str(tmp_path / "cv.npz"), "--no-progress", "--road", "us101"]) == 2
+    assert "carry their own road geometry" in capsys.readouterr().err

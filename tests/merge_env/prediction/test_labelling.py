@@ -8,7 +8,7 @@ import pytest
 from merge_env.config import DEFAULT_TIME, Outcome, TimeConfig
 from merge_env.prediction.labelling import build_samples, nearest_prototype, sample_frames
 from merge_env.road import RoadGeometry
-from merge_env.sim.simulator import simulate_case
+from merge_env.sim.simulator import simulate_case, simulate_cases
 from merge_env.tracks import Case, Track
 
 ROAD = RoadGeometry.i80()
@@ -115,3 +115,15 @@ def test_sample_frames_stride_spaces_the_instants():
     assert np.array_equal(spaced, every[::10])
     with pytest.raises(ValueError, match="stride"):
         sample_frames(case, stride=0)
+
+
+def test_samples_of_cases_on_different_roads_keep_each_road_in_case_order():
+    cases, _ = simulate_cases(range(3), preset="i80_congested")
+    near = RoadGeometry(gore=100.0, ramp_end=190.0, taper_end=260.0, name="scene")
+    roads = [RoadGeometry.i80(), near, RoadGeometry.i80()][: len(cases)]
+    got = build_samples(cases, roads)
+    one = [build_samples([c], r) for c, r in zip(cases, roads)]
+    assert got.case_id.tolist() == [cid for b in one for cid in b.case_id.tolist()]
+    assert got.queries.ramp_end.tolist() == [v for b in one for v in b.queries.ramp_end.tolist()]
+    assert set(got.queries.ramp_end.tolist()) == {190.0, RoadGeometry.i80().ramp_end}
+    assert np.array_equal(got.gt, np.concatenate([b.gt for b in one]))
