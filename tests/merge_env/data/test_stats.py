@@ -123,6 +123,13 @@ def test_shipped_references_hold_the_issue_figures():
     assert i80["quantities"]["leader_minus_merger_speed"]["p50"] == 0.15
     assert us["quantities"]["accepted_lag_gap_m"] == {"p10": 6.9, "p50": 14.3}
     assert "NGSIM" in i80["source"] and "NGSIM" in us["source"]
+    # issue 24: the US-101 approach states and the I-80 accepted lead-gap spread
+    assert {k: us["quantities"]["state_lag_dv"][k] for k in ("p10", "p50", "p90")} == {
+        "p10": -5.6, "p50": -2.0, "p90": 0.9}
+    assert us["quantities"]["state_speed"]["p25"] == 13.4
+    assert us["quantities"]["state_dist_to_ramp_end"]["p10"] == 80.0
+    assert (i80["quantities"]["accepted_lead_gap_s"]["p25"],
+            i80["quantities"]["accepted_lead_gap_s"]["p75"]) == (0.88, 2.06)
 
 
 def test_cli_writes_json_table_and_plot(tmp_path, capsys):
