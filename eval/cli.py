@@ -142,9 +142,12 @@ def _main(argv: Sequence[str] | None) -> int:
         print(f"mergebench {command}: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # the reader of stdout went away (`| head`): quiet, as `cat` is
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())  # Python's own flush at exit must not fail again
-        os.close(devnull)
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())  # Python's own flush at exit must not fail again
+            os.close(devnull)
+        except (AttributeError, OSError, ValueError):  # a stdout without a file descriptor
+            pass
         return EXIT_BROKEN_PIPE
     except OSError as exc:  # every OS error of every command: one line (merge_env.io wording)
         line = describe_os_error(exc)

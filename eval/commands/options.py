@@ -58,7 +58,7 @@ def check_bound(flag: str, value: Any, lo: int = 0, hi: int | None = None) -> in
 
     Raises:
         ValueError: naming the flag and the bounds (``--cases: must be an integer in [0,
-            10000000], got 10**12``).
+            10000000], got 1000000000000``).
     """
     top = LIMITS[flag] if hi is None else hi
     ok = isinstance(value, int) and not isinstance(value, bool) and lo <= value <= top
