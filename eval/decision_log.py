@@ -258,7 +258,9 @@ def _complete_records(p: Path, data: bytes) -> Iterator[tuple[int, dict[str, Any
             rec = json.loads(raw.decode("utf-8"))
         except (ValueError, UnicodeDecodeError) as exc:
             raise ValueError(f"decision log {str(p)!r}, line {i}: unreadable record ({exc})") from exc
-        if not isinstance(rec, dict) or "record" not in rec:
+        except RecursionError:
+            raise ValueError(f"decision log {str(p)!r}, line {i}: JSON nested too deeply") from None
+        if not isinstance(rec, dict) or not isinstance(rec.get("record"), str):
             raise ValueError(f"decision log {str(p)!r}, line {i}: not a log record")
         yield end, rec
 
@@ -289,8 +291,8 @@ def read_log(path: str | os.PathLike[str]) -> LogContents:
     if tail.strip():
         try:
             rec = json.loads(tail.decode("utf-8"))
-            ok = isinstance(rec, dict) and "record" in rec
-        except (ValueError, UnicodeDecodeError):
+            ok = isinstance(rec, dict) and isinstance(rec.get("record"), str)
+        except (ValueError, UnicodeDecodeError, RecursionError):
             ok = False
         if ok:
             sinks.get(rec["record"], []).append(rec)
