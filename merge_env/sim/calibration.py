@@ -501,10 +501,10 @@ def calibrate(
         raise ValueError("targets: no finite quantiles to calibrate to")
     fingerprint = study_fingerprint(base, targets, n_cases=n_cases, seed=seed, space=space)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    check_storage(storage)
     storage_errors = (sqlalchemy.exc.SQLAlchemyError, optuna.exceptions.StorageInternalError,
                       sqlite3.Error, ImportError)
-    with study_lock(storage):
+    with study_lock(storage):  # first: a second run is told so, whatever the file's state
+        check_storage(storage)
         try:
             sampler = optuna.samplers.TPESampler(
                 seed=seed, n_startup_trials=min(10, max(2, n_trials // 4)))

@@ -96,3 +96,13 @@ def test_bench_on_us101_data(us101, tmp_path, capsys) -> None:
     assert res["data"]["n_samples"] == n101
     assert main([*argv, "--road", "free_flow"]) == 2
     assert "says road 'us101'" in capsys.readouterr().err
+
+
+def test_stats_refuses_a_disagreeing_road(us101, tmp_path, capsys) -> None:
+    """Issue 24: `stats --road` overrode the cases' road silently (exit 0, wrong figures)."""
+    d, _ = us101
+    out = tmp_path / "s.json"
+    assert main(["stats", str(d), "--out", str(out), "--no-plots", "--road", "i80"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "says road 'us101'" in err and not out.exists()
+    assert main(["stats", str(d), "--out", str(out), "--no-plots", "--road", "us101"]) == 0

@@ -172,8 +172,9 @@ def test_cli_refuses_a_study_run_with_other_targets_preset_or_cases(tmp_path, ca
     assert "--new-study" in err and "cases per trial" not in err
     assert main([*_cli(tmp_path)[:-1], "--cases", "30", "--no-progress"]) == 2
     assert "other cases per trial (20 vs 30)" in _err(capsys)
-    # a preset file of the same name with other contents is another base
-    base = tmp_path / "base.json"
+    # a preset file of the same name (its file's) with other contents is another base
+    base = tmp_path / "mine" / "i80_congested.json"
+    base.parent.mkdir()
     save_preset(apply_params(get_preset("i80_congested"), SPEED, {"traffic_speed": 1.1}), base)
     assert main([*_cli(tmp_path), "--preset-file", str(base)]) == 2
     assert "other base preset (" in _err(capsys)
