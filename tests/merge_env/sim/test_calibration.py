@@ -192,7 +192,7 @@ def test_cli_refuses_a_second_run_on_a_locked_study(tmp_path, capsys):
     assert not (tmp_path / "cal" / "p.json").exists()
 
 
-@pytest.mark.parametrize("kind", ["text", "empty", "foreign"])
+@pytest.mark.parametrize("kind", ["text", "empty", "foreign", "corrupt"])
 def test_cli_never_modifies_a_file_that_is_not_an_optuna_study(tmp_path, capsys, kind):
     db = tmp_path / "cal" / "p.db"
     db.parent.mkdir()
@@ -201,12 +201,14 @@ def test_cli_never_modifies_a_file_that_is_not_an_optuna_study(tmp_path, capsys,
         con.execute("CREATE TABLE measurements (x REAL)")
         con.commit()
         con.close()
+    elif kind == "corrupt":  # an SQLite header over garbage
+        db.write_bytes(b"SQLite format 3\x00" + bytes(range(256)) * 8)
     else:
         db.write_bytes(b"" if kind == "empty" else b"my notes, not a database\n")
     before = db.read_bytes()
     assert main(_cli(tmp_path)) == 2
     err = _err(capsys)
-    assert "not an optuna study" in err and str(db) in err
+    assert ("cannot read" if kind == "corrupt" else "not an optuna study") in err and str(db) in err
     assert db.read_bytes() == before and not (tmp_path / "cal" / "p.json").exists()
 
 
