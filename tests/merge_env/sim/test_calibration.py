@@ -172,8 +172,9 @@ def test_cli_refuses_a_study_run_with_other_targets_preset_or_cases(tmp_path, ca
     assert "--new-study" in err and "cases per trial" not in err
     assert main([*_cli(tmp_path)[:-1], "--cases", "30", "--no-progress"]) == 2
     assert "other cases per trial (20 vs 30)" in _err(capsys)
-    # a preset file of the same name with other contents is another base
-    base = tmp_path / "base.json"
+    # a preset file of the same name (its file's) with other contents is another base
+    base = tmp_path / "mine" / "i80_congested.json"
+    base.parent.mkdir()
     save_preset(apply_params(get_preset("i80_congested"), SPEED, {"traffic_speed": 1.1}), base)
     assert main([*_cli(tmp_path), "--preset-file", str(base)]) == 2
     assert "other base preset (" in _err(capsys)
@@ -191,7 +192,7 @@ def test_cli_refuses_a_second_run_on_a_locked_study(tmp_path, capsys):
     assert not (tmp_path / "cal" / "p.json").exists()
 
 
-@pytest.mark.parametrize("kind", ["text", "empty", "foreign"])
+@pytest.mark.parametrize("kind", ["text", "empty", "foreign", "corrupt"])
 def test_cli_never_modifies_a_file_that_is_not_an_optuna_study(tmp_path, capsys, kind):
     db = tmp_path / "cal" / "p.db"
     db.parent.mkdir()
@@ -200,12 +201,14 @@ def test_cli_never_modifies_a_file_that_is_not_an_optuna_study(tmp_path, capsys,
         con.execute("CREATE TABLE measurements (x REAL)")
         con.commit()
         con.close()
+    elif kind == "corrupt":  # an SQLite header over garbage
+        db.write_bytes(b"SQLite format 3\x00" + bytes(range(256)) * 8)
     else:
         db.write_bytes(b"" if kind == "empty" else b"my notes, not a database\n")
     before = db.read_bytes()
     assert main(_cli(tmp_path)) == 2
     err = _err(capsys)
-    assert "not an optuna study" in err and str(db) in err
+    assert ("cannot read" if kind == "corrupt" else "not an optuna study") in err and str(db) in err
     assert db.read_bytes() == before and not (tmp_path / "cal" / "p.json").exists()
 
 
