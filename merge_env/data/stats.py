@@ -342,6 +342,9 @@ def load_reference(path_or_name: str | os.PathLike[str]) -> dict[str, Any]:
                              f"{REFERENCE_MAX_ABS:g} in magnitude)")
     ref["samples"] = {k: np.asarray([math.nan if x is None else x for x in v], dtype=np.float64)
                       for k, v in samples.items()}
+    # null (strict JSON for "no values") is NaN in memory, as summarise computes it
+    ref["quantities"] = {k: {n: math.nan if v is None else v for n, v in q.items()}
+                         for k, q in ref["quantities"].items()}
     ref.setdefault("source", where)
     return ref
 
