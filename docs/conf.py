@@ -18,7 +18,13 @@ sys.path.insert(0, str(DOCS / "_ext"))
 # notebooks run with their small budget; the kernel inherits this environment
 os.environ.setdefault("MERGEBENCH_NB_FAST", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# tqdm.auto warns in a kernel without ipywidgets (the build's): the bars fall back to text, the
+# warning names the build machine's site-packages and says nothing about the page
+os.environ["PYTHONWARNINGS"] = ",".join(
+    filter(None, [os.environ.get("PYTHONWARNINGS"), "ignore:IProgress not found"]))
 os.environ["PYTHONPATH"] = str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")
+# the pages' shell cells run `mergebench`, installed beside the Python that builds the site
+os.environ["PATH"] = str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", "")
 
 from merge_env import __version__  # noqa: E402
 
@@ -41,7 +47,10 @@ source_suffix = {".rst": "restructuredtext", ".md": "myst-nb", ".ipynb": "myst-n
 exclude_patterns = ["_build", "_ext", "**.ipynb_checkpoints"]
 html_theme = "furo"
 html_title = f"mergebench {release}"
-html_static_path: list[str] = []
+# made by the extension at build time: the local MathJax copy (no CDN; the site reads offline)
+(DOCS / "_generated" / "static").mkdir(parents=True, exist_ok=True)
+html_static_path = ["_generated/static"]
+mathjax_path = "mathjax/tex-svg-full.js"
 
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "deflist"]
 myst_heading_anchors = 3
@@ -51,7 +60,11 @@ nb_execution_mode = "cache"
 nb_execution_cache_path = str(DOCS / "_build" / ".jupyter_cache")
 nb_execution_timeout = 600
 nb_execution_raise_on_error = True
+nb_execution_in_temp = True  # pages write their small data sets in a scratch directory
 nb_execution_show_tb = True
+# a warning or anything else a cell writes to stderr fails the build: a reader should not meet the
+# build machine's warnings (and paths) on the page
+nb_output_stderr = "error"
 
 autosummary_generate = True
 autosummary_imported_members = False
@@ -59,6 +72,15 @@ autosummary_imported_members = False
 # it is defined
 autodoc_default_options = {"members": True, "show-inheritance": True, "ignore-module-all": True}
 autodoc_typehints = "signature"
+autodoc_typehints_format = "short"
+# numpy's aliases stay names in signatures (expanded, ArrayLike is a 3-line union of private types)
+autodoc_type_aliases = {
+    "ArrayLike": "numpy.typing.ArrayLike",
+    "NDArray": "numpy.typing.NDArray",
+    "DTypeLike": "numpy.typing.DTypeLike",
+}
+autodoc_preserve_defaults = True  # a default as the source writes it, not its 20-line repr
+python_maximum_signature_line_length = 88  # longer signatures: one argument per line
 autodoc_inherit_docstrings = False  # third-party base classes' docstrings are not ours to render
 autodoc_member_order = "bysource"
 napoleon_google_docstring = True

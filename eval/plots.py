@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike
 
 from merge_env.config import Role
 from merge_env.data.stats import QUANTILES
+from merge_env.envs.render import role_color_hex
 from merge_env.samples import SampleBatch
 
 __all__ = [
@@ -109,9 +110,10 @@ def plot_xt(
     th = np.arange(-(h1 - 1), 1) * dt
     tf = np.arange(1, t + 1) * dt
     fig, ax = _figure(ax, (7.0, 4.5))
-    ax.plot(th, hist[Role.HOST, :, 0], color="0.2", lw=2, label="host history")
-    ax.plot(tf, q.host_plan[index, :, 0], color="0.2", lw=2, ls=":", label="host plan")
-    ax.plot(th, hist[Role.TARGET, :, 0], color="#1f78b4", lw=2, label="target history")
+    host, target = role_color_hex("host"), role_color_hex("target")
+    ax.plot(th, hist[Role.HOST, :, 0], color=host, lw=2, label="host history")
+    ax.plot(tf, q.host_plan[index, :, 0], color=host, lw=2, ls=":", label="host plan")
+    ax.plot(th, hist[Role.TARGET, :, 0], color=target, lw=2, label="target history")
     gt = int(samples.gt[index])
     for j, name in enumerate(q.pattern_names):
         lab = f"{name} (Cr {q.criticality[index, j]:.2f})"
@@ -131,7 +133,7 @@ def plot_xt(
         ls="-.",
         label="target real future",
     )
-    ax.axhline(q.merge_point[index], color="#e31a1c", lw=0.8, ls=":", label="merging point")
+    ax.axhline(q.merge_point[index], color="0.3", lw=0.8, ls=":", label="merging point")
     ax.axvline(0.0, color="0.6", lw=0.6)
     ax.set_xlabel("time relative to prediction instant [s]")
     ax.set_ylabel("longitudinal position x [m]")

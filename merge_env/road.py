@@ -80,7 +80,7 @@ class RoadGeometry:
         """NGSIM I-80 (Emeryville, CA), the Powell St on-ramp (lane 7) merging into lane 6.
 
         Calibration (docs/DESIGN.md section 4a, from the NGSIM I-80 data analysis and FHWA fact sheet
-        FHWA-HRT-06-137): section 505 m (1,650 ft), lanes 3.66 m (12 ft), lane 7 visible from
+        FHWA-HRT-06-137): study area 505 m (1,650 ft), lanes 3.66 m (12 ft), lane 7 visible from
         about 67 m, gore at 117.8 m, the lane-7 band ends at 202.3 m (84.5 m of acceleration
         lane), taper to about 275 m (inferred). Only lanes 5 and 6 are modelled beside the ramp.
         """
@@ -91,7 +91,7 @@ class RoadGeometry:
         """NGSIM US-101 (Los Angeles, CA): the Ventura on-ramp feeding auxiliary lane 6 beside
         main lane 5.
 
-        Calibration (docs/DESIGN.md section 4a; FHWA-HRT-07-030): section 640 m, merge zone of the
+        Calibration (docs/DESIGN.md section 4a; FHWA-HRT-07-030): study area 640 m, merge zone of the
         auxiliary lane 188.6-407.1 m (218.5 m), ramp vehicles appear at about 150 m. The
         auxiliary lane plays the ramp lane's role; the taper length (to 430 m) is inferred.
         """

@@ -1,10 +1,14 @@
 """predictors: the reaction-predictor interface, registry and the HMM / MDN / IRL predictors.
 
-Light to import: the models (hmmlearn, torch) load only when a predictor is made::
+Light to import: the models (hmmlearn, torch) load only when a predictor is made (``train``: a
+:class:`merge_env.samples.SampleBatch`; the docs build runs this example):
 
-    from predictors import make, available
-    model = make("irl").fit(train)          # train: merge_env.samples.SampleBatch
-    probs = model.predict_proba(queries)    # (N, M), rows sum to 1
+>>> from predictors import make
+>>> from predictors.conformance import make_synthetic_samples
+>>> train = make_synthetic_samples(n_cases=8, samples_per_case=4, seed=0)
+>>> model = make("irl", random_state=0).fit(train)
+>>> model.predict_proba(train.queries).shape    # (N, M), rows sum to 1
+(32, 4)
 """
 
 from predictors.base import (

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "plugins.md"
-BLOCKS = re.findall(r"```python\n(.*?)```", DOC.read_text(), re.S)
+BLOCKS = re.findall(r"```\{code-cell\} python3\n(.*?)```", DOC.read_text(), re.S)
 
 
 def test_the_doc_has_one_example_per_plugin_kind() -> None:

@@ -153,8 +153,11 @@ def generate_cases(
     what :func:`generate` writes.
 
     Args:
-        n_cases: number of cases (exact). seed: run seed (non-negative). preset: simulator
-        preset. shard_size: attempts simulated together. time: time configuration.
+        n_cases: number of cases (exact).
+        seed: run seed (non-negative).
+        preset: simulator preset (a name or a :class:`merge_env.sim.drivers.DriverPreset`).
+        shard_size: attempts simulated together.
+        time: time configuration.
         progress: show a tqdm progress bar (cases).
 
     Raises:

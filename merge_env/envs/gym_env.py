@@ -1,9 +1,11 @@
 """Gymnasium single-agent environment of the ramp merge: the policy drives the ``host``.
 
-Registered as ``mergebench/RampMerge-v0`` on ``import merge_env``::
+Registered as ``mergebench/RampMerge-v0`` on ``import merge_env``:
 
-    import gymnasium, merge_env
-    env = gymnasium.make("mergebench/RampMerge-v0")
+>>> import gymnasium, merge_env
+>>> env = gymnasium.make("mergebench/RampMerge-v0")
+>>> env.reset(seed=0)[0].shape
+(35,)
 
 Everything else follows the env card of :mod:`merge_env.envs.parallel_env`, seen from the host: the
 observation is the host's ``(35,)`` float32 vector, the action the host's ``(2,)`` Box

@@ -2,7 +2,7 @@
 
 Frames are drawn with numpy (a top-down view of the road band around the host, by default
 1,280 px for 100 m: asphalt, lane markings, the ramp lane and its taper, outlined vehicle boxes
-with a dark front band, coloured by role: host blue, target red, front yellow, others grey), on
+with a dark front band, coloured by role: host blue, target red, front green, others grey), on
 the road geometry of the episode or case (:func:`merge_env.tracks.road_of_cases`). Like
 highway-env's top-down view, without needing highway-env (it is not a dependency of the
 package), and fast enough to render every step. ``"human"``
@@ -22,18 +22,30 @@ from merge_env.road import RoadGeometry
 from merge_env.sim.state import FRONT, HOST, TARGET, SceneState
 from merge_env.tracks import Case, road_of_cases
 
-__all__ = ["case_frames", "close_human", "render_episode_gif", "render_frame", "show_human"]
+__all__ = ["ROLE_COLORS", "case_frames", "close_human", "render_episode_gif", "render_frame",
+           "role_color_hex", "show_human"]
 
 VIEW_M = 100.0
 """Default longitudinal extent of a frame [m]."""
 WIDTH_PX = 1280
 """Default frame width [px]."""
 
-COLORS = {
-    "grass": (100, 160, 90), "road": (100, 100, 100), "mark": (240, 240, 240),
-    "host": (50, 200, 255), "target": (230, 60, 60), "front": (240, 200, 40), "other": (200, 200, 200),
-    "outline": (20, 20, 20),
+ROLE_COLORS: dict[str, tuple[int, int, int]] = {
+    "host": (40, 120, 230), "target": (220, 40, 40), "front": (30, 170, 70), "other": (200, 200, 200),
 }
+"""The one colour legend of every picture, RGB 0-255: the renders, the x-t and closed-loop plots
+(:mod:`eval.plots`) and the docs' text all say host blue, target red, front green, others grey."""
+
+COLORS = {
+    "grass": (120, 150, 100), "road": (100, 100, 100), "mark": (240, 240, 240),
+    **ROLE_COLORS, "outline": (20, 20, 20),
+}
+
+
+def role_color_hex(role: str) -> str:
+    """``"#rrggbb"`` of ``role`` (``host``, ``target``, ``front``, ``other``) for matplotlib."""
+    r, g, b = ROLE_COLORS[role]
+    return f"#{r:02x}{g:02x}{b:02x}"
 
 
 def render_frame(

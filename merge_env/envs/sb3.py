@@ -1,13 +1,15 @@
 """stable-baselines3 ``VecEnv`` adapter over the natively batched :class:`RampMergeVectorEnv`.
 
-::
+PPO's ``n_steps`` counts steps *per sub-environment*: SB3's default 2048 with 64 envs collects
+131,072 steps before the first update, so set it for the batch (the docs build runs this):
 
-    from stable_baselines3 import PPO
-    from merge_env.envs.vector_env import RampMergeVectorEnv
-    from merge_env.sb3 import SB3VecEnv
-
-    env = SB3VecEnv(RampMergeVectorEnv(64))
-    model = PPO("MlpPolicy", env, seed=0).learn(10_000)
+>>> from stable_baselines3 import PPO
+>>> from merge_env.envs.vector_env import RampMergeVectorEnv
+>>> from merge_env.sb3 import SB3VecEnv
+>>> env = SB3VecEnv(RampMergeVectorEnv(8))
+>>> model = PPO("MlpPolicy", env, n_steps=32, batch_size=64, seed=0).learn(512)
+>>> model.num_timesteps
+512
 
 SB3 drives ``num_envs`` sub-environments that all advance in one numpy / numba step. The
 adapter switches the vector env to ``SAME_STEP`` autoreset (SB3's convention): a sub-environment

@@ -10,7 +10,8 @@ constant-velocity (CV) extrapolation, ``xi_t = x_t - x_0 - v_0 t dt``, so speed,
 jerk are linear in ``xi`` (backward differences, the initial speed ``v_0`` and acceleration
 ``a_0`` fixed)::
 
-    v = v_0 + D xi,   a = D^2 xi,   j = D^3 xi - (a_0 / dt) e_1,      D = backward difference / dt
+    v = v_0 + D xi,   a = D^2 xi,   j = D^3 xi - (a_0 / dt) e_1
+    D = backward difference / dt
 
     minimise   w_acc |a|^2 + w_jerk |j|^2 + w_speed |v - v_0|^2
     subject to x_{k_d} = b_j                               (the pattern's target, equality)

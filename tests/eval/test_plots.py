@@ -113,3 +113,18 @@ def test_reliability_plot_on_given_axes(tmp_path):
     ok = rs["count"] > 0
     assert np.average(np.abs(rs["mean_pred"] - rs["freq"])[ok], weights=rs["count"][ok]) > 0.05
     np.testing.assert_allclose(line.get_xdata(), rc["mean_pred"][rc["count"] > 0])
+
+
+def test_xt_diagram_uses_the_render_colours_of_host_and_target(samples):
+    """One colour legend: the x-t diagram draws host and target in the renders' colours (the
+    host was dark grey and the target blue, while renders draw the host blue, the target red)."""
+    from matplotlib.colors import to_hex
+
+    from merge_env.envs.render import COLORS, role_color_hex
+
+    fig = plot_xt(samples, 10)
+    colour = {ln.get_label(): to_hex(ln.get_color()) for ln in fig.axes[0].get_lines()}
+    assert colour["host history"] == colour["host plan"] == role_color_hex("host") == "#2878e6"
+    assert colour["target history"] == role_color_hex("target") == "#dc2828"
+    assert role_color_hex("front") == "#1eaa46"  # the text's "front green"
+    assert tuple(int(role_color_hex("host")[i:i + 2], 16) for i in (1, 3, 5)) == COLORS["host"]

@@ -21,7 +21,8 @@ def test_closed_loop_notebook_executes(monkeypatch) -> None:
     client = NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}})
     client.execute()
     outputs = "".join(
-        o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
+        o.get("text", "") + o.get("data", {}).get("text/markdown", "")  # tables shown as Markdown
+        for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
     )
     assert "decisions in 6 episodes" in outputs  # 2 predictors x 3 episodes
     counts = ast.literal_eval(re.search(r"\{'consistent'[^}]*\}", outputs).group(0))

@@ -23,7 +23,8 @@ def test_walkthrough_notebook_executes(monkeypatch, tmp_path) -> None:
     )
     client.execute()
     text = "".join(
-        o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
+        o.get("text", "") + o.get("data", {}).get("text/markdown", "")  # tables shown as Markdown
+        for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
     )
     assert re.search(r"16 cases: \d+ yield, \d+ pass", text)
     assert "| B (Brier) |" in text and "leans" in text
