@@ -7,6 +7,8 @@
 - every Python code block was executed by the build: a myst-nb code cell, or a ``>>>`` example
   run by the build's doctest runner (``docs/_ext/mergebench_docs.py``); a block left as plain text
   fails, and so does an executed block whose output is a traceback;
+- no Markdown table is shown as text (printed by a cell, or a Markdown output rendered without
+  tables) instead of as a table;
 - no preformatted line is wider than :data:`PRE_WIDTH` characters (the width of furo's content
   column at its code font size: wider lines are cut off or scroll);
 - no page loads a script or a stylesheet from another site (the site reads offline: math is
@@ -34,6 +36,9 @@ PRE_WIDTH = 88
 # a design-document reference that a reader should be able to follow: "section 4a", "DESIGN.md 4a"
 SECTION_REF = re.compile(r"\bsections? \d+[a-z]?\b|DESIGN\.md,? \d+[a-z]?\b")
 PYTHON_LANGS = ("python", "python3", "ipython3", "pycon", "default")
+TABLE_AS_TEXT = re.compile(r"\|\s*:?(?:-{3,}|\u2014)+:?\s*\|")
+"""The rule row of a Markdown table (``|---|``; "---" typeset as an em dash in a paragraph), seen
+in a page's text or an output block."""
 _VOID = {"area", "base", "br", "col", "embed", "hr", "img", "input", "link", "meta", "source",
          "track", "wbr"}
 
@@ -136,6 +141,9 @@ def check_page(rel: str, page: _Page, build_paths: tuple[str, ...] = ()) -> list
     problems: list[str] = []
     if page.tracebacks:
         problems.append(f"{rel}: a code block raised ({page.tracebacks} traceback(s) shown)")
+    if TABLE_AS_TEXT.search("".join(page.text)) or any(
+            not executed and TABLE_AS_TEXT.search(text) for _, executed, text in page.blocks):
+        problems.append(f"{rel}: a Markdown table shown as text, not as a table")
     for lang, executed, text in page.blocks:
         first = text.strip().splitlines()[0] if text.strip() else ""
         if not executed and _looks_like_python(lang, text):

@@ -65,6 +65,8 @@ nb_execution_show_tb = True
 # a warning or anything else a cell writes to stderr fails the build: a reader should not meet the
 # build machine's warnings (and paths) on the page
 nb_output_stderr = "error"
+nb_merge_streams = True  # a shell cell's lines are one output block, not one block per write
+nb_render_markdown_format = "myst"  # Markdown outputs (the tables of the tutorials) with tables
 
 autosummary_generate = True
 autosummary_imported_members = False

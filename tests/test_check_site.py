@@ -91,6 +91,17 @@ def test_an_unlinked_design_reference_fails(text: str) -> None:
     assert len(probs) == 1 and "unlinked reference" in probs[0]
 
 
+@pytest.mark.parametrize("body", [
+    CELL.format(code="print(table)", output='<div class="cell_output"><div class="output stream">'
+                '<pre>| metric | cv |\n|---|---|\n| B | 0.17 |</pre></div></div>'),
+    "<p>| metric | cv | | --- | --- | | B | 0.17 |</p>",
+    "<p>| metric | cv | | \u2014 | \u2014 | | B | 0.17 |</p>",  # "---" typeset as em dashes
+])
+def test_a_markdown_table_shown_as_text_fails(body: str) -> None:
+    probs = _problems(body)
+    assert len(probs) == 1 and "table shown as text" in probs[0]
+
+
 def test_the_build_machines_path_fails() -> None:
     body = CELL.format(code="1", output='<div class="cell_output"><pre>/build/root/x.py: W</pre></div>')
     assert any("build machine" in p for p in _problems(body, paths=("/build/root",)))
@@ -108,3 +119,25 @@ def test_design_references_are_recognised_as_the_sources_write_them() -> None:
         "(docs/DESIGN.md section 4a), docs/DESIGN.md 4, DESIGN.md,\nsection 7, sections 12 and a "
         "study area 505 m")]
     assert found == ["4a", "4", "7", "12"]
+
+
+def test_the_builds_doctest_runner_fails_on_a_wrong_example(tmp_path: Path) -> None:
+    """The runner the build uses for ``>>>`` examples: one namespace per page, and a failing
+    example reported with its block index (the build turns that into an error under -W)."""
+    import json
+    import subprocess
+    import sys
+
+    gen = _load("mergebench_docs", DOCS / "_ext" / "mergebench_docs.py")
+
+    def run(blocks: list[str]) -> subprocess.CompletedProcess:
+        payload = json.dumps([["page", i, b] for i, b in enumerate(blocks)])
+        return subprocess.run([sys.executable, "-c", gen._DOCTEST_RUNNER], input=payload,
+                              text=True, capture_output=True, cwd=tmp_path)
+
+    good = run([">>> x = 20 + 1", ">>> x * 2\n42"])
+    assert good.returncode == 0, good.stdout + good.stderr
+    bad = run([">>> x = 21", ">>> x * 2\n41"])
+    assert bad.returncode == 1
+    index, report = json.loads(bad.stdout.strip().splitlines()[-1])
+    assert index == 1 and "Expected:\n    41\nGot:\n    42" in report

@@ -222,7 +222,9 @@ runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_
 for i, (name, line, text) in enumerate(blocks):
     out = []
     test = parser.get_doctest(text, globs, name, name, line)
-    if runner.run(test, out=out.append, clear_globs=False).failed:
+    failed = runner.run(test, out=out.append, clear_globs=False).failed
+    globs.update(test.globs)  # DocTest works on a copy: the next block sees this one's names
+    if failed:
         print(json.dumps([i, "".join(out)[-3000:]]))
         sys.exit(1)
 """
