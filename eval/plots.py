@@ -139,9 +139,9 @@ def plot_xt(
     ax.set_ylabel("longitudinal position x [m]")
     if title is None:
         title = f"{samples.case_id[index]} frame {int(samples.frame[index])}"
-        if predictor_name or pnames:
-            title += " - P: " + (predictor_name or " / ".join(pnames))
-    ax.set_title(title)
+        if predictor_name or pnames:  # on its own line: case id and names overflowed the axes
+            title += "\nP: " + (predictor_name or " / ".join(pnames))
+    ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7, loc="upper left")
     _save(fig, path)
     return fig

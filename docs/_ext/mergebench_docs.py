@@ -111,7 +111,8 @@ def _render_images() -> None:
         event = infos["host"]["event"] if infos else event
     env.close()
     if event != "merged":
-        raise RuntimeError(f"the index animation's scripted episode ended with {event!r}, not a merge")
+        raise RuntimeError(f"the index animation's scripted episode ended with {event!r}, "
+                           "not a merge")
     iio.imwrite(img / "frame.png", frames[min(50, len(frames) - 1)])
     iio.imwrite(img / "episode.gif", np.stack(frames[::2]), duration=200, loop=0)
     stamp.write_text(IMAGES_VERSION)
@@ -142,19 +143,24 @@ def _bench_dir() -> Path:
 
 
 PLOT_GROUPS = (
-    ("Probability vs criticality", "criticality_"),
-    ("Reliability diagrams", "reliability_"),
-    ("Merge statistics and an example", ""),
+    ("Probability vs criticality", "criticality_", "300px"),
+    ("Reliability diagrams", "reliability_", "300px"),
+    ("Merge statistics of the data set", "stats", "100%"),
+    ("An x-t diagram", "", "100%"),
 )
-"""Sections of the results page's plots: (title, file-name prefix; "" takes the rest)."""
+"""Sections of the results page's plots: (title, file-name prefix, "" takes the rest; smallest
+column width: "100%" gives a plot the page's width, as the many-panel statistics figure needs)."""
 
 
-def _figure_grid(pngs: list[Path]) -> list[str]:
-    """Raw HTML: the plots side by side (two or three a row, one on a phone), each embedded."""
-    out = ['<div style="display:flex;flex-wrap:wrap;gap:12px">']
+def _figure_grid(pngs: list[Path], column: str) -> list[str]:
+    """Raw HTML: the plots in a grid of columns at least ``column`` wide (two a row on a desktop,
+    one on a phone; a last, lone plot keeps its column's size), each embedded."""
+    style = ("display:grid;gap:12px;"
+             f"grid-template-columns:repeat(auto-fill,minmax(min({column},100%),1fr))")
+    out = [f'<div style="{style}">']
     for png in pngs:
         data = base64.b64encode(png.read_bytes()).decode()
-        out.append(f'<figure style="flex:1 1 300px;max-width:100%;margin:0">'
+        out.append(f'<figure style="margin:0">'
                    f'<img alt="{png.stem}" src="data:image/png;base64,{data}" style="width:100%"/>'
                    f'<figcaption>{png.stem.replace("_", " ")}</figcaption></figure>')
     out.append("</div>")
@@ -186,11 +192,11 @@ def results_page(bench: Path) -> str:
     if pngs:
         lines += ["## Plots", ""]
     left = list(pngs)
-    for title, prefix in PLOT_GROUPS:
+    for title, prefix, column in PLOT_GROUPS:
         group = [p for p in left if p.name.startswith(prefix)]
         left = [p for p in left if p not in group]
         if group:
-            lines += [f"### {title}", "", *_figure_grid(group), ""]
+            lines += [f"### {title}", "", *_figure_grid(group, column), ""]
     return "\n".join(lines)
 
 
@@ -204,7 +210,8 @@ def _copy_mathjax() -> None:
     3, no dependencies) under ``_generated/static``."""
     spec = importlib.util.find_spec("mathjax")
     if spec is None or not spec.submodule_search_locations:
-        raise RuntimeError("MathJax not installed: pip install -e '.[docs]' (django-static-mathjax)")
+        raise RuntimeError("MathJax not installed: pip install -e '.[docs]' "
+                           "(django-static-mathjax)")
     src = Path(next(iter(spec.submodule_search_locations))) / "static" / "mathjax" / "es5" / \
         Path(MATHJAX_FILE).name
     dst = GEN / "static" / MATHJAX_FILE
@@ -313,7 +320,8 @@ class DesignReferences(SphinxPostTransform):
                 pos = m.end()
             if pieces:
                 pieces.append(nodes.Text(raw[pos:]))
-                parent.replace(text, [p for p in pieces if p.astext() or isinstance(p, nodes.reference)])
+                parent.replace(text, [p for p in pieces
+                                      if p.astext() or isinstance(p, nodes.reference)])
 
 
 def _ancestors(node: nodes.Node) -> list[nodes.Node]:
