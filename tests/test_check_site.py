@@ -141,3 +141,16 @@ def test_the_builds_doctest_runner_fails_on_a_wrong_example(tmp_path: Path) -> N
     assert bad.returncode == 1
     index, report = json.loads(bad.stdout.strip().splitlines()[-1])
     assert index == 1 and "Expected:\n    41\nGot:\n    42" in report
+
+
+def test_stream_chunks_are_merged_as_written() -> None:
+    """A shell cell's output arrives in chunks that end mid-line (myst-nb's merge cut such a line
+    in two): the build's merge joins them as written, stdout and stderr apart."""
+    gen = _load("mergebench_docs", DOCS / "_ext" / "mergebench_docs.py")
+    outs = [{"output_type": "stream", "name": "stdout", "text": "1 2 168 11134"},
+            {"output_type": "stream", "name": "stdout", "text": "331355\nnext line\n"},
+            {"output_type": "display_data", "data": {}},
+            {"output_type": "stream", "name": "stdout", "text": "last\n"}]
+    merged = gen.coalesce_streams(outs)
+    assert [o["output_type"] for o in merged] == ["stream", "display_data"]
+    assert merged[0]["text"] == "1 2 168 11134331355\nnext line\nlast\n"

@@ -37,6 +37,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import myst_nb.core.render as nb_render
 from docutils import nodes
 from sphinx.transforms import SphinxTransform
 from sphinx.transforms.post_transforms import SphinxPostTransform
@@ -352,6 +353,24 @@ def _no_inline_type(app: Any, what: str, name: str, obj: Any, options: Any,
         lines[:] = original
 
 
+def coalesce_streams(outputs: list[Any]) -> list[Any]:
+    """A cell's stream outputs merged per stream (``nb_merge_streams``), chunks joined as written.
+
+    myst-nb's own merge strips every chunk and appends a newline, and a kernel sends a shell
+    cell's output in chunks that end mid-line, so lines were cut in two on the page. The merged
+    output takes the place of the stream's first chunk."""
+    merged: list[Any] = []
+    first: dict[str, Any] = {}
+    for out in outputs:
+        if out.get("output_type") == "stream":
+            if out["name"] in first:
+                first[out["name"]]["text"] += out["text"]
+                continue
+            first[out["name"]] = out
+        merged.append(out)
+    return merged
+
+
 def generate(app: Any = None) -> None:
     """Write every generated source (``builder-inited`` hook)."""
     _write(GEN / "cli.md", cli_reference_text())
@@ -366,6 +385,7 @@ def generate(app: Any = None) -> None:
 def setup(app: Any) -> dict[str, Any]:
     """Sphinx entry point of the extension."""
     app.connect("builder-inited", generate)
+    nb_render.coalesce_streams = coalesce_streams  # the name myst-nb's renderer calls
     app.connect("autodoc-process-docstring", _keep_attribute_docstring, priority=400)
     app.connect("autodoc-process-docstring", _no_inline_type, priority=600)
     app.add_transform(DoctestRunner)
