@@ -109,7 +109,7 @@ _OS_ERROR_HINTS: dict[int, str] = {
 
 def os_error_code(exc: OSError) -> int | None:
     """The errno of an OS error: its own, or for pyarrow's C++ errors (which carry it in the
-    text only, ``... [errno 28] No space left on device``) the one named there."""
+    text only, as ``[errno 28] No space left on device``) the one named there."""
     if exc.errno is not None:
         return int(exc.errno)
     m = re.search(r"\[errno (\d+)\]", str(exc), re.IGNORECASE)
