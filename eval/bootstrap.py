@@ -10,6 +10,7 @@ one go with a seeded generator), and every metric of every replicate is a ratio 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
@@ -23,6 +24,10 @@ __all__ = [
     "case_multiplicities",
     "metrics_from_case_sums",
     "paired_differences",
+    "paired_ratio_bootstrap",
+    "ratio_bootstrap",
+    "weighted_median_bootstrap",
+    "wilson_interval",
 ]
 
 
@@ -219,3 +224,95 @@ def paired_differences(
                           "p_a_better": float(np.mean(d[1:] < 0))}
             out[f"{a} - {b}"] = row
     return out
+
+
+# ----------------------------------------------------------------------------- rates and clusters
+def wilson_interval(k: int, n: int, level: float = 0.95) -> tuple[float, float] | None:
+    """Wilson score interval of a binomial rate ``k / n`` (``None`` when ``n = 0``): it stays in
+    ``[0, 1]`` and is not degenerate at 0 or ``n`` successes (0 of 1,000 gives ``(0, 0.0038)``)."""
+    if n <= 0:
+        return None
+    if not 0 <= k <= n:
+        raise ValueError(f"wilson_interval: need 0 <= k <= n, got k={k}, n={n}")
+    z = NormalDist().inv_cdf(0.5 + level / 2.0)
+    p = k / n
+    den = 1.0 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, float(mid - half)), min(1.0, float(mid + half)))
+
+
+def _ratio(w: NDArray[np.float64], num: NDArray[np.float64], den: NDArray[np.float64]) -> NDArray[np.float64]:
+    top, bot = w @ num, w @ den
+    return np.divide(top, bot, out=np.full(top.shape, np.nan), where=bot > 0)
+
+
+def _interval(reps: NDArray[np.float64], level: float) -> tuple[float, float] | None:
+    r = reps[np.isfinite(reps)]
+    if r.size == 0:
+        return None
+    alpha = (1.0 - level) / 2.0
+    lo, hi = np.quantile(r, [alpha, 1.0 - alpha])
+    return (float(lo), float(hi))
+
+
+def ratio_bootstrap(
+    num: ArrayLike, den: ArrayLike, *, n_boot: int = 1000, level: float = 0.95, seed: int = 0
+) -> tuple[float | None, tuple[float, float] | None]:
+    """A ratio of sums over clusters (e.g. episodes) with a bootstrap interval by cluster.
+
+    Args:
+        num, den: ``(C,)`` per-cluster sums, e.g. the avoidable decisions and all decisions of
+            each episode (a decision rate), or ``time_to_merge * merged`` and ``merged`` (the
+            mean time to merge).
+
+    Returns:
+        ``(sum(num) / sum(den), (lo, hi))``, ``(None, None)`` when ``sum(den) = 0``; replicates
+        whose ``den`` sums to 0 are left out of the interval.
+    """
+    a, b = np.asarray(num, np.float64), np.asarray(den, np.float64)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"ratio_bootstrap: num {a.shape} and den {b.shape} must be the same (C,)")
+    if a.size == 0 or b.sum() <= 0:
+        return None, None
+    w = case_multiplicities(a.size, int(n_boot), np.random.default_rng(seed))
+    return float(a.sum() / b.sum()), _interval(_ratio(w, a, b), level)
+
+
+def paired_ratio_bootstrap(
+    num_a: ArrayLike, den_a: ArrayLike, num_b: ArrayLike, den_b: ArrayLike, *,
+    n_boot: int = 1000, level: float = 0.95, seed: int = 0,
+) -> dict[str, Any] | None:
+    """The difference ``a - b`` of two ratios of sums over the **same** clusters (e.g. two
+    predictors on shared episodes), with a paired bootstrap: each replicate draws one cluster
+    multiplicity vector for both.
+
+    Returns:
+        ``{"diff", "ci", "p_a_lower", "n"}`` (``p_a_lower``: share of replicates with ``a < b``),
+        or ``None`` when a ratio is undefined.
+    """
+    arrs = [np.asarray(x, np.float64) for x in (num_a, den_a, num_b, den_b)]
+    if len({x.shape for x in arrs}) != 1 or arrs[0].ndim != 1:
+        raise ValueError("paired_ratio_bootstrap: all four arrays must be the same (C,)")
+    if arrs[0].size == 0 or arrs[1].sum() <= 0 or arrs[3].sum() <= 0:
+        return None
+    w = np.concatenate([np.ones((1, arrs[0].size)),
+                        case_multiplicities(arrs[0].size, int(n_boot), np.random.default_rng(seed))])
+    d = _ratio(w, arrs[0], arrs[1]) - _ratio(w, arrs[2], arrs[3])
+    rest = d[1:][np.isfinite(d[1:])]
+    return {"diff": float(d[0]), "ci": _interval(d[1:], level),
+            "p_a_lower": float(np.mean(rest < 0)) if rest.size else None, "n": int(arrs[0].size)}
+
+
+def weighted_median_bootstrap(
+    values: ArrayLike, *, n_boot: int = 1000, level: float = 0.95, seed: int = 0
+) -> tuple[float | None, tuple[float, float] | None]:
+    """The median of one value per cluster with a bootstrap interval by cluster
+    (``(None, None)`` for no values)."""
+    v = np.sort(np.asarray(values, np.float64))
+    if v.size == 0:
+        return None, None
+    w = case_multiplicities(v.size, int(n_boot), np.random.default_rng(seed))
+    cum = np.cumsum(w, axis=1)
+    idx = np.argmax(cum >= 0.5 * cum[:, -1:], axis=1)
+    return float(np.median(v)), _interval(v[idx], level)

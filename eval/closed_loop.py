@@ -58,11 +58,22 @@ from eval.decision_log import (
     TruthSource,
     format_summary,
     label_decision,
+    paired_outcomes,
     per_sample_cd,
     read_log,
     resume_log,
     summarise,
     write_parquet,
+)
+from eval.outcomes import (
+    NEAR_MISS_TTC,
+    Safety,
+    branch_progress,
+    collision_partners,
+    first_collision,
+    is_avoidable,
+    min_ttc_any,
+    safety_of,
 )
 from eval.planners import (
     Planner,
@@ -138,6 +149,8 @@ class ClosedLoopConfig:
             not re-planned every interval. A merge plan that stays out of the merge lane (its
             lane change could not start safely) is re-planned at the next interval like
             ``wait``.
+        near_miss_ttc: a branch (or episode) whose minimum TTC to any vehicle is below this is
+            a near miss [s] (:func:`eval.outcomes.safety_of`; default 1.5 s).
     """
 
     mode: Mode = Mode.SIMULATE
@@ -148,6 +161,7 @@ class ClosedLoopConfig:
     fsync_every: int = 20
     time: TimeConfig = field(default_factory=lambda: DEFAULT_TIME)
     commit_merges: bool = True
+    near_miss_ttc: float = NEAR_MISS_TTC
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mode", Mode(self.mode))
@@ -167,6 +181,8 @@ class ClosedLoopConfig:
             raise ValueError(f"ClosedLoopConfig.max_time: must exceed the horizon, got {self.max_time}")
         if self.fsync_every < 1:
             raise ValueError("ClosedLoopConfig.fsync_every: must be >= 1")
+        if not (isinstance(self.near_miss_ttc, (int, float)) and 0 <= self.near_miss_ttc < float("inf")):
+            raise ValueError(f"ClosedLoopConfig.near_miss_ttc: must be a finite number >= 0 [s], got {self.near_miss_ttc!r}")
 
     @property
     def decision_steps(self) -> int:
@@ -187,14 +203,23 @@ class EpisodeResult:
     Attributes:
         episode: index within the run. seed: simulator seed (or ``-1`` in replay).
         case_id: the replayed case (replay mode) or ``None``.
-        merged: whether the host's front centre entered the merge lane.
-        time_to_merge: time from the episode start to the merge [s] (``None`` if not merged).
-        collision: a collision involving host or target.
+        merged: the host's front centre entered the merge lane and the episode had no collision
+            (``collision_with`` is ``None``).
+        time_to_merge: time from the episode start to the merge [s] (``None`` unless ``merged``).
+        collision: the episode ended on a collision (``collision_with`` is not ``None``).
         end_reason: ``"merged"``, ``"collision"``, ``"ramp_end"``, ``"timeout"`` or ``"log_end"``.
         n_decisions: decisions taken. duration: simulated time [s].
         labels: count per :class:`DecisionLabel` value.
         decisions: the completed decision records.
         trajectory: ``(S, V, 4)`` kinematics of every vehicle over the episode.
+        collision_with: the host's collision partner (:func:`eval.outcomes.collision_partners`:
+            ``"target"``, ``"front"``, ``"traffic:<slot>"``, ``"road"`` for a host that ran out of
+            ramp, ``"target-<partner>"`` for a collision of the target alone) or ``None``.
+        entered_merge_lane: the host's front centre entered the merge lane (collision or not).
+        min_ttc: smallest TTC between the host and any vehicle over the episode [s] (``inf``:
+            never closing in; :func:`eval.outcomes.min_ttc_any`).
+        safety: :class:`eval.outcomes.Safety` of the episode (``min_ttc`` against
+            :attr:`ClosedLoopConfig.near_miss_ttc`).
     """
 
     episode: int
@@ -209,13 +234,19 @@ class EpisodeResult:
     labels: dict[str, int]
     decisions: tuple[dict[str, Any], ...] = field(repr=False)
     trajectory: NDArray[np.float64] = field(repr=False)
+    collision_with: str | None = None
+    entered_merge_lane: bool = False
+    min_ttc: float = float("inf")
+    safety: str = Safety.SAFE.value
 
     def record(self, planner: str, predictor: str, mode: Mode) -> dict[str, Any]:
-        """The ``"episode"`` log record."""
+        """The ``"episode"`` log record (``min_ttc`` ``null``: never closing in)."""
         return {
             "record": "episode", "planner": planner, "predictor": predictor, "mode": Mode(mode).value,
             "episode": self.episode, "episode_seed": self.seed, "case_id": self.case_id,
             "merged": self.merged, "time_to_merge": self.time_to_merge, "collision": self.collision,
+            "collision_with": self.collision_with, "entered_merge_lane": self.entered_merge_lane,
+            "min_ttc": self.min_ttc if np.isfinite(self.min_ttc) else None, "safety": self.safety,
             "end_reason": self.end_reason, "n_decisions": self.n_decisions,
             "duration": self.duration, "labels": self.labels,
         }  # fmt: skip
@@ -308,6 +339,10 @@ def decide(
     predicted = WhatIfAnswer.from_result(res, **clearances)
     truth_choice = None
     bpat = bcol = bttc = None
+    out_fields: dict[str, Any] = {
+        "branch_collision_with": None, "branch_min_ttc_any": None, "branch_safety": None,
+        "branch_entered": None, "branch_x_end": None, "safety": None, "avoidable": None,
+    }  # fmt: skip
     if simulate:
         br = world.branch(plans)
         bpat = nearest_pattern(br.target[..., 0], protos_x)
@@ -316,11 +351,24 @@ def decide(
         answer = truth if is_oracle else predicted
         decision = planner.decide(obs, answer)
         truth_choice = planner.decide(obs, truth).index
+        present = world.present()
+        partners, _ = first_collision(br.states, world.length, world.width, present, road)
+        ttc_any = min_ttc_any(br.states, world.length, world.width, present)
+        safety = [safety_of(p, t, cfg.near_miss_ttc) for p, t in zip(partners, ttc_any)]
+        entered, x_end = branch_progress(br.states[:, :, HOST], road)
+        chosen = decision.index
+        label = label_decision(chosen, truth_choice, safety, entered, x_end)
+        out_fields.update(
+            branch_collision_with=partners, branch_min_ttc_any=_finite_or_none(ttc_any),
+            branch_safety=[v.value for v in safety], branch_entered=entered.tolist(),
+            branch_x_end=x_end.tolist(), safety=safety[chosen].value,
+            avoidable=is_avoidable(safety, chosen),
+        )  # fmt: skip
     else:
         answer = predicted
         decision = planner.decide(obs, answer)
-    chosen = decision.index
-    label = label_decision(chosen, truth_choice)
+        chosen = decision.index
+        label = label_decision(chosen, None)
     return {
         "record": "decision", "planner": pname, "predictor": prname,
         "mode": cfg.mode.value, "episode": episode, "episode_seed": seed,
@@ -337,6 +385,7 @@ def decide(
         "branch_pattern": None if bpat is None else bpat.tolist(),
         "branch_collision": None if bcol is None else np.asarray(bcol).tolist(),
         "branch_min_ttc": None if bttc is None else _finite_or_none(bttc),
+        **out_fields,
         "truth_choice": truth_choice,
         "truth_choice_name": None if truth_choice is None else names[truth_choice],
         "label": label.value,
@@ -438,6 +487,8 @@ def run_episode(
         seed = -1
     planner.reset()
     log: list[NDArray[np.float64]] = [world.kinematics()]
+    pres_log: list[NDArray[np.bool_]] = [world.present()]
+    partner: str | None = None
     pending: list[dict[str, Any]] = []
     done_records: list[dict[str, Any]] = []
     labels = {lab.value: 0 for lab in DecisionLabel}
@@ -477,7 +528,10 @@ def run_episode(
         else:
             world.step(None)
         log.append(world.kinematics())
+        pres_log.append(world.present())
         reason = world.terminal()
+        if reason is not None:
+            partner = collision_partners(log[-1][None], world.length, world.width, pres_log[-1], world.road)[0]
         if reason == "collision":
             collision_step = k + 1
         while pending and pending[0]["_k"] + t_h <= k + 1:
@@ -493,13 +547,16 @@ def run_episode(
     while pending:
         complete(pending.pop(0), False)
     ms = world.merge_step()
-    merged = ms >= 0
+    merged = ms >= 0 and partner is None
+    traj = np.stack(log)
+    ttc = float(min_ttc_any(traj, world.length, world.width, np.stack(pres_log)))
     return EpisodeResult(
         episode=episode, seed=int(seed), case_id=None if case is None else str(case.case_id),
         merged=merged, time_to_merge=float(ms * dt) if merged else None,
-        collision=collision_step >= 0, end_reason=end_reason, n_decisions=n_dec,
+        collision=partner is not None, end_reason=end_reason, n_decisions=n_dec,
         duration=(len(log) - 1) * dt, labels=labels, decisions=tuple(done_records),
-        trajectory=np.stack(log),
+        trajectory=traj, collision_with=partner, entered_merge_lane=ms >= 0, min_ttc=ttc,
+        safety=safety_of(partner, ttc, cfg.near_miss_ttc).value,
     )  # fmt: skip
 
 
@@ -626,7 +683,8 @@ def run_closed_loop(
 
     Outputs in ``out_dir`` (a path or a URI, :mod:`merge_env.io`): ``decisions.jsonl`` (run,
     decision and episode records, written as they complete), ``decisions.parquet``,
-    ``episodes.parquet``, ``summary.json`` and ``summary.md``. On a filesystem without appends
+    ``episodes.parquet``, ``summary.json`` (:func:`eval.decision_log.summarise`), ``paired.json``
+    (:func:`eval.decision_log.paired_outcomes`) and ``summary.md``. On a filesystem without appends
     (object stores) the log is written to a local working copy and uploaded atomically every
     ``LOG_UPLOAD_EVERY_S`` seconds at an episode's end, and when the run ends or stops
     (:class:`merge_env.io.WorkingCopy`); ``resume`` continues from the uploaded log.
@@ -668,8 +726,10 @@ def run_closed_loop(
     write_parquet(contents.decisions, out / "decisions.parquet")
     write_parquet(contents.episodes, out / "episodes.parquet")
     summary = summarise(contents.decisions, contents.episodes)
+    paired = paired_outcomes(contents.episodes)
     atomic_write_json(out / "summary.json", summary)
-    atomic_write_text(out / "summary.md", format_summary(summary))
+    atomic_write_json(out / "paired.json", paired)
+    atomic_write_text(out / "summary.md", format_summary(summary, paired))
     return summary
 
 

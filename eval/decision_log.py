@@ -14,15 +14,28 @@ truncated last line (the one being written when the process died). At the end of
 decisions and episodes are copied to Parquet (written to a temporary name, then renamed) and
 :func:`summarise` gives the rates per planner x predictor.
 
-Decision labels (:class:`DecisionLabel`), following the seed paper's definitions of
-conservatism and non-defensiveness, applied to decisions instead of predictions: re-deciding
-with the reactions each candidate plan really met (``truth_choice``), the planner's decision was
+Decisions are judged twice (docs/DESIGN.md section 10a; definitions with examples in
+``docs/closed-loop.md``). *Absolutely* (:mod:`eval.outcomes`): the ``safety`` of the executed
+plan's branch (``safe`` / ``near_miss`` / ``unsafe``, naming the collision partner) and whether it
+was ``avoidable`` (another candidate's branch was safe). *Relatively* (:class:`DecisionLabel`,
+:func:`label_decision`), by attribution to the prediction: the planner decides once on the
+prediction (``chosen``) and once on the reactions each candidate plan really met
+(``truth_choice``), and the two choices' **outcomes** (their branches) are compared:
 
-* **conservative** when it chose a *less* progressive plan than it would have with the truth
-  (it over-estimated the threat),
-* **non-defensive** when it chose a *more* progressive plan (it under-estimated a real threat),
-* **consistent** otherwise; **unknown** when the truth for every plan is not available (replay
-  mode: only the executed plan's outcome is known, ``truth_source = "executed_only"``).
+* **non-defensive** when the prediction's choice met a worse outcome than the truth's choice
+  (unsafe or a near miss where the truth's choice was safer: a real threat was under-estimated);
+* **planner defect** when the executed branch was avoidable (unsafe or a near miss while another
+  candidate's branch was safe) but the planner's truth choice was no safer: the prediction is not
+  to blame, the planner is (an oracle-driven planner that crashes lands here);
+* **conservative** when both choices were safe and the prediction's choice made less progress
+  than the truth's (it did not enter the merge lane where the truth's choice did, or ended more
+  than :data:`eval.outcomes.PROGRESS_TOLERANCE` behind it: an over-estimated threat);
+* **consistent** otherwise (the same outcome; or no candidate was safe and the prediction's
+  choice was no worse than the truth's); **unknown** when the truth for every plan is not
+  available (replay mode: only the executed plan's outcome is known,
+  ``truth_source = "executed_only"``).
+
+So an avoidable unsafe (or near-miss) decision is never ``consistent`` or ``conservative``.
 
 Per-decision C and D (:func:`per_sample_cd`) are the fatality-aware decomposition of the
 prediction the planner acted on (the executed plan's row), with the realised pattern as ground
@@ -43,16 +56,27 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from eval.bootstrap import (
+    paired_ratio_bootstrap,
+    ratio_bootstrap,
+    weighted_median_bootstrap,
+    wilson_interval,
+)
+from eval.outcomes import PROGRESS_TOLERANCE, Safety, is_avoidable
 from merge_env.io import Location, atomic_path, location
 
 __all__ = [
     "DECISION_FIELDS",
+    "PAIRED_METRICS",
+    "RATE_LABELS",
+    "SUMMARY_BOOT",
     "DecisionLabel",
     "DecisionLogWriter",
     "LogContents",
     "TruthSource",
     "format_summary",
     "label_decision",
+    "paired_outcomes",
     "per_sample_cd",
     "read_log",
     "resume_log",
@@ -67,6 +91,7 @@ class DecisionLabel(str, enum.Enum):
     CONSISTENT = "consistent"
     CONSERVATIVE = "conservative"
     NON_DEFENSIVE = "non_defensive"
+    PLANNER_DEFECT = "planner_defect"
     UNKNOWN = "unknown"
 
 
@@ -84,7 +109,9 @@ DECISION_FIELDS: tuple[str, ...] = (
     "time", "state", "plan_names", "pattern_names", "probs", "criticality",
     "expected_criticality", "front_clearance", "target_clearance", "traffic_clearance", "ramp_margin",
     "chosen", "chosen_name", "reason", "truth_source", "branch_pattern",
-    "branch_collision", "branch_min_ttc", "truth_choice", "truth_choice_name", "label",
+    "branch_collision", "branch_min_ttc", "branch_collision_with", "branch_min_ttc_any",
+    "branch_safety", "branch_entered", "branch_x_end", "safety", "avoidable",
+    "truth_choice", "truth_choice_name", "label",
     "realised_pattern", "realised_complete", "C", "D", "min_ttc", "collision",
 )  # fmt: skip
 """Keys of a ``"decision"`` record. Units: ``time`` [s], ``criticality`` and
@@ -94,24 +121,53 @@ prototype while the host is in the merge lane, ``null`` = never in it) [m],
 ``traffic_clearance`` (per plan: the same to the other merge-lane vehicles at constant speed)
 [m], ``ramp_margin`` (per plan, :func:`eval.planners.ramp_margin`) [m], ``min_ttc`` and
 ``branch_min_ttc`` [s] (``null`` = no closing
-conflict, infinite TTC). ``probs``/``criticality`` are ``K x M`` nested lists, plans least to
+conflict, infinite TTC), ``branch_min_ttc_any`` (per plan, to any vehicle) [s],
+``branch_collision_with`` (per plan, the host's first collision partner in the branch,
+:func:`eval.outcomes.collision_partners`, ``null`` = none), ``branch_safety`` (per plan,
+:class:`eval.outcomes.Safety`), ``branch_entered`` / ``branch_x_end`` (per plan, the branch's
+progress, :func:`eval.outcomes.branch_progress`) [-, m]; ``safety`` and ``avoidable`` are the
+executed plan's (``null`` in replay mode). ``probs``/``criticality`` are ``K x M`` nested lists, plans least to
 most progressive; ``branch_*`` are ``K`` lists (``null`` in replay mode). ``reason`` is the
 planner's reason for its choice (:class:`eval.planners.Decision`), ``null`` when it gives none."""
 
 
-def label_decision(chosen: int, truth_choice: int | None) -> DecisionLabel:
-    """Label a decision by comparing plan indices (plans ordered least to most progressive).
+def label_decision(
+    chosen: int,
+    truth_choice: int | None,
+    safety: Sequence[Safety | str] | None = None,
+    entered: ArrayLike | None = None,
+    x_end: ArrayLike | None = None,
+    tolerance: float = PROGRESS_TOLERANCE,
+) -> DecisionLabel:
+    """The relative label of a decision, from the outcomes of the branches (module docstring).
 
     Args:
-        chosen: index of the executed plan.
+        chosen: index of the executed plan (the planner's choice on the prediction).
         truth_choice: index the planner picks with the true reactions, or ``None`` if unknown.
+        safety: ``K`` :class:`~eval.outcomes.Safety` of the candidates' branches.
+        entered: ``(K,)`` whether each branch's host entered the merge lane.
+        x_end: ``(K,)`` each branch's host front position at the horizon end [m].
+        tolerance: progress difference that counts [m].
+
+    Raises:
+        ValueError: ``truth_choice`` given without the branch outcomes.
     """
     if truth_choice is None:
         return DecisionLabel.UNKNOWN
-    if int(chosen) < int(truth_choice):
-        return DecisionLabel.CONSERVATIVE
-    if int(chosen) > int(truth_choice):
+    if safety is None or entered is None or x_end is None:
+        raise ValueError("label_decision: a known truth_choice needs the branches' safety, entered and x_end")
+    c, t = int(chosen), int(truth_choice)
+    s = [Safety(v) for v in safety]
+    if s[c].severity > s[t].severity:
         return DecisionLabel.NON_DEFENSIVE
+    if is_avoidable(s, c):
+        return DecisionLabel.PLANNER_DEFECT
+    ent = np.asarray(entered, dtype=bool)
+    xe = np.asarray(x_end, dtype=np.float64)
+    if s[c] is Safety.SAFE and s[t] is Safety.SAFE and c != t:
+        less = (ent[t] and not ent[c]) or (ent[t] == ent[c] and xe[c] < xe[t] - tolerance)
+        if less:
+            return DecisionLabel.CONSERVATIVE
     return DecisionLabel.CONSISTENT
 
 
@@ -370,21 +426,49 @@ def write_parquet(records: Sequence[Mapping[str, Any]],
 
 
 # ----------------------------------------------------------------------------- summary
+SUMMARY_BOOT = 1000
+"""Bootstrap replicates of the summary's intervals (resampled by episode, seed 0)."""
+
+RATE_LABELS = (DecisionLabel.CONSERVATIVE, DecisionLabel.NON_DEFENSIVE, DecisionLabel.PLANNER_DEFECT,
+               DecisionLabel.CONSISTENT)
+"""The relative labels whose rates the summary reports."""
+
+
 def _rate(num: float, den: float) -> float | None:
     return float(num) / float(den) if den else None
+
+
+def _partner(e: Mapping[str, Any]) -> str | None:
+    """An episode's collision partner (``"unknown"`` for a collision logged without one)."""
+    p = e.get("collision_with")
+    if p is None and e.get("collision"):
+        return "unknown"
+    return None if p is None else str(p)
+
+
+def _episode_rate(flags: Sequence[bool]) -> dict[str, Any]:
+    k, n = int(sum(flags)), len(flags)
+    return {"rate": _rate(k, n), "ci": wilson_interval(k, n), "count": k}
 
 
 def summarise(
     decisions: Iterable[Mapping[str, Any]], episodes: Iterable[Mapping[str, Any]]
 ) -> dict[str, Any]:
-    """Rates per ``planner x predictor`` (key ``"<planner>/<predictor>"``).
+    """Outcomes and rates per ``planner x predictor`` (key ``"<planner>/<predictor>"``), each
+    with a 95 % interval (``*_ci``, ``[lo, hi]``; ``null`` when undefined).
 
-    For each pair: ``n_episodes``, ``n_decisions``, ``n_labelled`` (decisions whose label is
-    known), ``conservative`` / ``non_defensive`` / ``consistent`` (fractions of labelled
-    decisions), ``unknown`` (count), ``collision_rate`` and ``merge_success`` (fractions of
-    episodes), ``time_to_merge_mean`` / ``time_to_merge_median`` [s] over merged episodes,
-    ``mean_C`` / ``mean_D`` (per-sample normalisation) and ``mean_min_ttc`` [s] over decisions
-    with a finite realised TTC.
+    Episode rates (fractions of episodes, Wilson score intervals,
+    :func:`eval.bootstrap.wilson_interval`): ``merge_rate`` (merged without a collision),
+    ``collision_rate`` (any collision partner, ``road`` included) with ``collisions_by_partner``
+    (counts), ``near_miss_rate`` (no collision, minimum TTC to any vehicle below the run's
+    threshold). Decision rates (fractions of decisions, bootstrap by episode,
+    :func:`eval.bootstrap.ratio_bootstrap`, because the decisions of an episode are correlated):
+    ``unsafe_rate`` / ``avoidable_rate`` (of decisions with branch outcomes) and the label rates
+    ``conservative`` / ``non_defensive`` / ``planner_defect`` / ``consistent`` (of labelled
+    decisions). ``time_to_merge_mean`` / ``time_to_merge_median`` [s] over merged episodes
+    (bootstrap by episode). Also ``n_episodes``, ``n_decisions``, ``n_labelled``, ``unknown``
+    (count), ``mean_C`` / ``mean_D`` (per-sample normalisation) and ``mean_min_ttc`` [s] over
+    decisions with a finite realised host-target TTC.
     """
     groups: dict[str, dict[str, list[Mapping[str, Any]]]] = {}
     for d in decisions:
@@ -394,58 +478,146 @@ def summarise(
     out: dict[str, Any] = {}
     for key in sorted(groups):
         ds, es = groups[key]["d"], groups[key]["e"]
-        labels = [d["label"] for d in ds]
-        known = [lab for lab in labels if lab != DecisionLabel.UNKNOWN.value]
-        ttm = [float(e["time_to_merge"]) for e in es if e.get("merged") and e.get("time_to_merge") is not None]
+        eps = sorted({int(e["episode"]) for e in es} | {int(d.get("episode", 0)) for d in ds})
+        pos = {ep: i for i, ep in enumerate(eps)}
+        per_ep = np.zeros((len(eps), 3 + len(RATE_LABELS)))  # judged, unsafe, avoidable, labels...; labelled below
+        labelled = np.zeros(len(eps))
+        for d in ds:
+            i = pos[int(d.get("episode", 0))]
+            if d.get("safety") is not None:
+                per_ep[i, 0] += 1
+                per_ep[i, 1] += d["safety"] == "unsafe"
+                per_ep[i, 2] += bool(d.get("avoidable"))
+            if d["label"] != DecisionLabel.UNKNOWN.value:
+                labelled[i] += 1
+                for j, lab in enumerate(RATE_LABELS):
+                    per_ep[i, 3 + j] += d["label"] == lab.value
+        partners = [_partner(e) for e in es]
+        merged = [bool(e.get("merged")) and p is None for e, p in zip(es, partners)]
+        near = [p is None and e.get("safety") == "near_miss" for e, p in zip(es, partners)]
+        ttm = [float(e["time_to_merge"]) for e, m in zip(es, merged) if m and e.get("time_to_merge") is not None]
         cs = [float(d["C"]) for d in ds if d.get("C") is not None]
         dd = [float(d["D"]) for d in ds if d.get("D") is not None]
         ttc = [float(d["min_ttc"]) for d in ds if d.get("min_ttc") is not None]
         planner, _, predictor = key.partition("/")
-        out[key] = {
-            "planner": planner,
-            "predictor": predictor,
-            "n_episodes": len(es),
-            "n_decisions": len(ds),
-            "n_labelled": len(known),
-            **{
-                lab.value: _rate(sum(k == lab.value for k in known), len(known))
-                for lab in (DecisionLabel.CONSERVATIVE, DecisionLabel.NON_DEFENSIVE, DecisionLabel.CONSISTENT)
-            },
-            "unknown": len(labels) - len(known),
-            "collision_rate": _rate(sum(bool(e.get("collision")) for e in es), len(es)),
-            "merge_success": _rate(sum(bool(e.get("merged")) for e in es), len(es)),
-            "time_to_merge_mean": float(np.mean(ttm)) if ttm else None,
-            "time_to_merge_median": float(np.median(ttm)) if ttm else None,
-            "mean_C": float(np.mean(cs)) if cs else None,
-            "mean_D": float(np.mean(dd)) if dd else None,
-            "mean_min_ttc": float(np.mean(ttc)) if ttc else None,
-            "normalisation": "per_sample",
-        }
+        row: dict[str, Any] = {
+            "planner": planner, "predictor": predictor, "n_episodes": len(es), "n_decisions": len(ds),
+            "n_labelled": int(labelled.sum()), "unknown": len(ds) - int(labelled.sum()),
+        }  # fmt: skip
+        for name, flags in (("merge_rate", merged), ("collision_rate", [p is not None for p in partners]),
+                            ("near_miss_rate", near)):
+            r = _episode_rate(flags)
+            row[name], row[f"{name}_ci"] = r["rate"], r["ci"]
+        row["collisions_by_partner"] = dict(sorted(
+            {p: partners.count(p) for p in set(partners) if p is not None}.items()))
+        for j, name in ((1, "unsafe_rate"), (2, "avoidable_rate")):
+            row[name], row[f"{name}_ci"] = ratio_bootstrap(per_ep[:, j], per_ep[:, 0], n_boot=SUMMARY_BOOT)
+        for j, lab in enumerate(RATE_LABELS):
+            row[lab.value], row[f"{lab.value}_ci"] = ratio_bootstrap(per_ep[:, 3 + j], labelled, n_boot=SUMMARY_BOOT)
+        t = np.zeros(len(es))
+        m = np.zeros(len(es))
+        for i, (e, ok) in enumerate(zip(es, merged)):
+            if ok and e.get("time_to_merge") is not None:
+                t[i], m[i] = float(e["time_to_merge"]), 1.0
+        row["time_to_merge_mean"], row["time_to_merge_mean_ci"] = ratio_bootstrap(t, m, n_boot=SUMMARY_BOOT)
+        row["time_to_merge_median"], row["time_to_merge_median_ci"] = weighted_median_bootstrap(ttm, n_boot=SUMMARY_BOOT)
+        row.update(
+            mean_C=float(np.mean(cs)) if cs else None, mean_D=float(np.mean(dd)) if dd else None,
+            mean_min_ttc=float(np.mean(ttc)) if ttc else None, normalisation="per_sample",
+        )
+        out[key] = _clean(row)
     return out
 
 
-def format_summary(summary: Mapping[str, Mapping[str, Any]]) -> str:
-    """A Markdown table of :func:`summarise`'s output (label rates are over labelled decisions;
-    ``unknown`` counts the decisions without branch truth, e.g. in replay mode; C and D use the
-    per-sample normalisation)."""
+PAIRED_METRICS = ("merge_rate", "collision_rate", "near_miss_rate", "time_to_merge_mean")
+"""Episode outcomes differenced between predictors by :func:`paired_outcomes`."""
 
-    def f(v: Any, pct: bool = False) -> str:
-        if v is None:
-            return "-"
-        return f"{100 * v:.1f}%" if pct else (f"{v:.3f}" if isinstance(v, float) else str(v))
 
+def _episode_terms(e: Mapping[str, Any]) -> dict[str, tuple[float, float]]:
+    """``(num, den)`` of each :data:`PAIRED_METRICS` for one episode record."""
+    p = _partner(e)
+    merged = bool(e.get("merged")) and p is None and e.get("time_to_merge") is not None
+    return {
+        "merge_rate": (float(merged), 1.0), "collision_rate": (float(p is not None), 1.0),
+        "near_miss_rate": (float(p is None and e.get("safety") == "near_miss"), 1.0),
+        "time_to_merge_mean": (float(e["time_to_merge"]) if merged else 0.0, float(merged)),
+    }  # fmt: skip
+
+
+def paired_outcomes(episodes: Iterable[Mapping[str, Any]], *, n_boot: int = SUMMARY_BOOT) -> dict[str, Any]:
+    """Differences of episode outcomes between every two predictors of a planner, on the
+    episodes both ran (paired bootstrap by episode, :func:`eval.bootstrap.paired_ratio_bootstrap`).
+
+    Returns:
+        ``{"<planner>: <a> - <b>": {metric: {"diff", "ci", "p_a_lower", "n"} or None}}`` over
+        :data:`PAIRED_METRICS` (``a`` before ``b`` in sorted order).
+    """
+    by: dict[str, dict[str, dict[int, Mapping[str, Any]]]] = {}
+    for e in episodes:
+        by.setdefault(str(e["planner"]), {}).setdefault(str(e["predictor"]), {})[int(e["episode"])] = e
+    out: dict[str, Any] = {}
+    for planner in sorted(by):
+        preds = sorted(by[planner])
+        for i, a in enumerate(preds):
+            for b in preds[i + 1:]:
+                shared = sorted(set(by[planner][a]) & set(by[planner][b]))
+                if not shared:
+                    continue
+                ta = [_episode_terms(by[planner][a][ep]) for ep in shared]
+                tb = [_episode_terms(by[planner][b][ep]) for ep in shared]
+                out[f"{planner}: {a} - {b}"] = {
+                    m: paired_ratio_bootstrap([t[m][0] for t in ta], [t[m][1] for t in ta],
+                                              [t[m][0] for t in tb], [t[m][1] for t in tb], n_boot=n_boot)
+                    for m in PAIRED_METRICS
+                }
+    return _clean(out)
+
+
+def _fmt(v: Any, ci: Any = None, pct: bool = False) -> str:
+    if v is None:
+        return "-"
+    txt = f"{100 * v:.1f}%" if pct else (f"{v:.2f}" if isinstance(v, float) else str(v))
+    if ci:
+        lo, hi = ci
+        txt += f" [{100 * lo:.1f}, {100 * hi:.1f}]" if pct else f" [{lo:.2f}, {hi:.2f}]"
+    return txt
+
+
+def format_summary(summary: Mapping[str, Mapping[str, Any]], paired: Mapping[str, Any] | None = None) -> str:
+    """A Markdown table of :func:`summarise`'s output with 95 % intervals in brackets (label rates
+    are over labelled decisions; ``unknown`` counts the decisions without branch truth, e.g. in
+    replay mode; C and D use the per-sample normalisation), and, with ``paired``
+    (:func:`paired_outcomes`), a table of the differences between predictors."""
     head = (
-        "| planner | predictor | episodes | decisions | conservative | non-defensive | consistent "
-        "| unknown | collisions | merge success | time to merge [s] | mean C | mean D |\n"
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+        "| planner | predictor | episodes | decisions | merged | collisions | collision partners "
+        "| near misses | avoidable decisions | conservative | non-defensive | planner defect "
+        "| consistent | unknown | time to merge [s] | median [s] | mean C | mean D |\n"
+        "|---|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     )
     rows = []
     for s in summary.values():
+        partners = ", ".join(f"{k} {v}" for k, v in s.get("collisions_by_partner", {}).items()) or "-"
         rows.append(
             f"| {s['planner']} | {s['predictor']} | {s['n_episodes']} | {s['n_decisions']} | "
-            f"{f(s['conservative'], True)} | {f(s['non_defensive'], True)} | {f(s['consistent'], True)} | "
-            f"{s['unknown']} | {f(s['collision_rate'], True)} | {f(s['merge_success'], True)} | "
-            f"{f(s['time_to_merge_mean'])} | {f(s['mean_C'])} | {f(s['mean_D'])} |"
+            f"{_fmt(s['merge_rate'], s['merge_rate_ci'], True)} | "
+            f"{_fmt(s['collision_rate'], s['collision_rate_ci'], True)} | {partners} | "
+            f"{_fmt(s['near_miss_rate'], s['near_miss_rate_ci'], True)} | "
+            f"{_fmt(s['avoidable_rate'], s['avoidable_rate_ci'], True)} | "
+            + " | ".join(_fmt(s[lab.value], None, True) for lab in RATE_LABELS)
+            + f" | {s['unknown']} | {_fmt(s['time_to_merge_mean'], s['time_to_merge_mean_ci'])} | "
+            f"{_fmt(s['time_to_merge_median'], s['time_to_merge_median_ci'])} | "
+            f"{_fmt(s['mean_C'])} | {_fmt(s['mean_D'])} |"
         )
-    return head + "\n".join(rows) + "\n"
-
+    text = head + "\n".join(rows) + "\n"
+    if paired:
+        text += (
+            "\nPaired differences between predictors on shared episodes (a - b, 95 % bootstrap "
+            "interval by episode):\n\n| pair | episodes | merged | collisions | near misses "
+            "| time to merge [s] |\n|---|---:|---:|---:|---:|---:|\n"
+        )
+        for pair, row in paired.items():
+            n = next((v["n"] for v in row.values() if v), 0)
+            cells = [_fmt(row[m]["diff"], row[m]["ci"], m != "time_to_merge_mean") if row.get(m) else "-"
+                     for m in PAIRED_METRICS]
+            text += f"| {pair} | {n} | " + " | ".join(cells) + " |\n"
+    return text

@@ -9,7 +9,7 @@ at the next point of the plan being executed (or, once handed over, driven by it
 * :class:`ReplayWorld` (replay mode): every vehicle but the host follows a recorded case.
 
 Both expose ``road``, ``length``, ``width`` ``(V,)`` [m], ``max_steps``, ``handed_over`` and
-``kinematics()`` ``(V, 4)``, ``merge_lane_others()``, ``merged()``, ``merge_step()``,
+``kinematics()`` ``(V, 4)``, ``present()`` ``(V,)``, ``merge_lane_others()``, ``merged()``, ``merge_step()``,
 ``branch(plans)``, ``step(host_xy)``, ``hand_over()``, ``terminal()``.
 """
 
@@ -79,6 +79,10 @@ class SimWorld:
         """``(V, 4)`` current ``(x, y, v, a)``."""
         return self.sim.scene.kinematics()[0]
 
+    def present(self) -> NDArray[np.bool_]:
+        """``(V,)`` which vehicle slots hold a vehicle now."""
+        return np.array(self.sim.scene.present[0], dtype=bool)
+
     def merge_lane_others(self) -> NDArray[np.float64]:
         """``(V', 3)`` current ``(x, v, length)`` of the merge-lane vehicles but host and target."""
         return merge_lane_others(self.kinematics(), self.length, np.asarray(self.sim.scene.present[0]), self.road)
@@ -143,7 +147,7 @@ class ReplayWorld:
         self.road = road
         tracks = case.vehicles
         self.frames = np.arange(case.first_frame, case.last_frame + 1)
-        self.log, self.present = case.scene_log()
+        self.log, self.present_log = case.scene_log()
         self.length = np.array([tr.length for tr in tracks])
         self.width = np.array([tr.width for tr in tracks])
         self.max_steps = min(self.frames.size - 1, round(cfg.max_time / cfg.time.dt))
@@ -156,9 +160,15 @@ class ReplayWorld:
         """``(V, 4)`` current ``(x, y, v, a)``."""
         return self.cur.copy()
 
+    def present(self) -> NDArray[np.bool_]:
+        """``(V,)`` which vehicles of the case are recorded now (the host always)."""
+        pres = np.array(self.present_log[self.k], dtype=bool)
+        pres[HOST] = True
+        return pres
+
     def merge_lane_others(self) -> NDArray[np.float64]:
         """``(V', 3)`` current ``(x, v, length)`` of the merge-lane vehicles but host and target."""
-        return merge_lane_others(self.cur, self.length, self.present[self.k], self.road)
+        return merge_lane_others(self.cur, self.length, self.present_log[self.k], self.road)
 
     def merged(self) -> bool:
         """Whether the host's reference point has entered the merge lane."""
@@ -196,8 +206,7 @@ class ReplayWorld:
 
     def terminal(self) -> str | None:
         """What ends the episode now (:func:`merge_env.sim.dynamics.host_end_reasons`)."""
-        pres = self.present[self.k].copy()
-        pres[HOST] = True
+        pres = self.present()
         c = self.cur
         sc = SceneState.create(
             x=c[None, :, 0], y=c[None, :, 1], v=np.maximum(c[None, :, 2], 0.0),

@@ -86,64 +86,112 @@ def test_nearest_pattern() -> None:
         nearest_pattern(np.zeros(4), protos)
 
 
-def test_oracle_every_decision_consistent() -> None:
+def _attribution_ok(d: dict) -> None:
+    """The relative label agrees with the branches' outcomes (docs/closed-loop.md)."""
+    assert set(DECISION_FIELDS) <= set(d)
+    assert d["safety"] == d["branch_safety"][d["chosen"]]
+    if d["branch_collision_with"][d["chosen"]] is not None:
+        assert d["safety"] == "unsafe"
+    if d["avoidable"]:
+        assert d["label"] in ("non_defensive", "planner_defect")
+    if d["chosen"] == d["truth_choice"]:  # the prediction changed nothing
+        assert d["label"] == ("planner_defect" if d["avoidable"] else "consistent")
+
+
+def test_oracle_decisions_are_consistent_unless_the_planner_errs() -> None:
     cfg = ClosedLoopConfig(max_time=12.0)
     n = 0
     for planner in (P.make("risk", threshold=0.3), P.make("yield_gate")):
         res = run_episode(planner, ORACLE, seed=2, config=cfg, predictor_name=ORACLE)
         for d in res.decisions:
-            assert d["label"] == "consistent"
             assert d["truth_source"] == "branch"
             # the oracle's probabilities are the branch truth
             np.testing.assert_array_equal(np.argmax(d["probs"], axis=1), d["branch_pattern"])
             assert d["chosen"] == d["truth_choice"]
+            _attribution_ok(d)
             n += 1
     assert n >= 3
 
 
-def test_pass_predictor_makes_yield_gate_conservative_exactly_when_target_would_yield() -> None:
-    """All mass on pass_strong: the gate always waits; whenever the target would have yielded to
-    merge_ahead (branch truth), the decision is conservative, otherwise consistent."""
+def test_pass_predictor_makes_yield_gate_conservative_where_merging_ahead_was_safe() -> None:
+    """All mass on pass_strong: the gate always waits (or merges behind a target that has
+    passed). Where the truth would have merged ahead, both branches were safe and merging ahead
+    made more progress (entered the lane, or ended > 0.5 m further), the decision is
+    conservative; where the choices agree, consistent."""
     cfg = ClosedLoopConfig(max_time=10.0)
     n_cons = n_dec = 0
     for seed in range(4):  # seeds 0-2: scenes with a yield (target behind the host early on)
         res = run_episode(P.make("yield_gate"), _constant(3), seed=seed, config=cfg)
         assert res.n_decisions >= 5
         for d in res.decisions:
+            _attribution_ok(d)
             if d["state"]["behind_gap"] > 0:  # the target has passed: merge behind it, either way
-                assert d["chosen_name"] == "merge_behind" and d["label"] == "consistent"
+                assert d["chosen_name"] == d["truth_choice_name"] == "merge_behind"
                 continue
             assert d["chosen_name"] == "wait"
-            would_yield = d["branch_pattern"][AHEAD] in YIELDS and _clear(d)
-            assert d["label"] == ("conservative" if would_yield else "consistent")
-            n_cons += would_yield
-            assert set(DECISION_FIELDS) <= set(d)
+            safe_ahead = d["branch_safety"][AHEAD] == d["branch_safety"][d["chosen"]] == "safe"
+            if d["truth_choice_name"] == "merge_ahead" and safe_ahead:
+                ent, x_end, c = d["branch_entered"], d["branch_x_end"], d["chosen"]
+                more = (ent[AHEAD] and not ent[c]) or (ent[AHEAD] == ent[c] and x_end[AHEAD] > x_end[c] + 0.5)
+                assert d["label"] == ("conservative" if more else "consistent")
+                n_cons += more
+            elif d["truth_choice_name"] == "wait":
+                assert d["label"] == "consistent"
         n_dec += res.n_decisions
     assert n_cons >= 2  # yields ...
     assert n_cons < n_dec  # ... and passes, so both branches of the rule are hit
 
 
-def test_yield_predictor_makes_gate_non_defensive_when_target_would_pass() -> None:
-    """The mirror: all mass on yield_strong; once the gate opens it merges ahead, and where the
-    target would really have passed that decision is non-defensive."""
-    cfg = ClosedLoopConfig(max_time=12.0)
-    res = run_episode(DelayedGate(t_start=5.0), _constant(0), seed=6, config=cfg)
-    n_nd = 0
-    for d in res.decisions:
-        if d["time"] < 5.0:
-            assert d["chosen_name"] == "wait" and d["label"] == "consistent"
-            continue
-        if d["state"]["behind_gap"] > 0:
-            assert d["chosen_name"] == "merge_behind" and d["label"] == "consistent"
-            continue
-        if not _clear(d):  # merge_ahead would run into the front vehicle: the gate waits
-            assert d["chosen_name"] == "wait" and d["label"] == "consistent"
-            continue
-        assert d["chosen_name"] == "merge_ahead"
-        would_pass = d["branch_pattern"][AHEAD] not in YIELDS
-        assert d["label"] == ("non_defensive" if would_pass else "consistent")
-        n_nd += would_pass
-    assert n_nd >= 1
+class PredictedKeep(P.Planner):
+    """Changes lane at once (``keep``) when the target is predicted to yield to it with one of
+    ``patterns``, else waits (no clearance check: it trusts the pattern)."""
+
+    name = "predicted_keep"
+
+    def __init__(self, patterns: tuple[int, ...] = (0,)) -> None:
+        self.patterns = patterns
+
+    def choose(self, obs, answer):
+        keep = answer.index_of("keep")
+        if answer.probs[keep, list(self.patterns)].sum() >= 0.5:
+            return keep
+        return answer.index_of("wait")
+
+
+KEEP_CFG = ClosedLoopConfig(max_time=10.0, plan_kinds=("abort", "wait", "keep"))
+
+
+def test_yield_predictor_that_leads_into_a_collision_is_non_defensive() -> None:
+    """Seed 5: changing lane at once collides with the target beside the host (it yields only
+    mildly). Told it yields strongly, the planner changes lane; with the truth it waits (a safe
+    branch): the decision is unsafe, names the target, is avoidable and non-defensive, and the
+    episode ends on it. The oracle keeps the same planner out of it."""
+    res = run_episode(PredictedKeep(), _constant(0), seed=5, config=KEEP_CFG)
+    d = res.decisions[0]
+    _attribution_ok(d)
+    assert d["chosen_name"] == "keep" and d["truth_choice_name"] == "wait"
+    assert d["pattern_names"][d["branch_pattern"][d["chosen"]]] == "yield_mild"
+    assert d["branch_collision_with"][d["chosen"]] == "target" and d["branch_collision"][d["chosen"]]
+    assert d["safety"] == "unsafe" and d["avoidable"] and d["label"] == "non_defensive"
+    assert d["branch_safety"][d["truth_choice"]] == "safe"
+    assert res.collision and res.collision_with == "target" and not res.merged
+    assert res.end_reason == "collision" and res.time_to_merge is None and res.min_ttc == 0.0
+    assert res.safety == "unsafe"
+    res = run_episode(PredictedKeep(), ORACLE, seed=5, config=KEEP_CFG)
+    assert res.decisions[0]["chosen_name"] == "wait" and res.decisions[0]["label"] == "consistent"
+
+
+def test_planner_that_crashes_with_the_oracle_is_a_planner_defect() -> None:
+    """The same scene with a planner that changes lane whenever the target yields at all: the
+    target's branch really is a (mild) yield, so the oracle leads it into the side-by-side
+    collision; the decision was avoidable (waiting was safe), so it is not consistent but a
+    planner defect."""
+    res = run_episode(PredictedKeep(patterns=(0, 1)), ORACLE, seed=5, config=KEEP_CFG)
+    d = res.decisions[0]
+    _attribution_ok(d)
+    assert d["chosen"] == d["truth_choice"] and d["chosen_name"] == "keep"
+    assert d["safety"] == "unsafe" and d["avoidable"] and d["label"] == "planner_defect"
+    assert res.collision_with == "target" and res.labels["planner_defect"] == 1
 
 
 def test_branch_of_executed_plan_reproduces_the_episode() -> None:
@@ -226,8 +274,7 @@ def test_killed_run_keeps_every_completed_decision(tmp_path) -> None:
     assert len(log.runs) == 1
     assert len(log.decisions) >= seen
     for d in log.decisions:
-        assert set(DECISION_FIELDS) <= set(d)
-        assert d["label"] == "consistent"
+        _attribution_ok(d)  # gap ignores the predictions: consistent unless avoidable
     assert not (out / "summary.json").exists()  # the run never finished
 
 
@@ -243,7 +290,8 @@ def test_cli_closed_loop(tmp_path, capsys) -> None:
     out = capsys.readouterr().out
     assert "| gap | oracle | 1 |" in out and "| risk | oracle | 1 |" in out
     log = read_log(tmp_path / "b")
-    assert {d["label"] for d in log.decisions} == {"consistent"}
+    for d in log.decisions:
+        _attribution_ok(d)
     assert log.runs[0]["seed"] == 3 and len(log.episodes) == 2
 
 

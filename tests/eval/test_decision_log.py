@@ -8,11 +8,13 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from eval.bootstrap import wilson_interval
 from eval.decision_log import (
     DecisionLabel,
     DecisionLogWriter,
     format_summary,
     label_decision,
+    paired_outcomes,
     per_sample_cd,
     read_log,
     resume_log,
@@ -20,12 +22,50 @@ from eval.decision_log import (
     write_parquet,
 )
 
+S, N, U = "safe", "near_miss", "unsafe"
+# four plans, least to most progressive: abort, wait, merge_behind, merge_ahead
+ENTERED = [False, False, True, True]
+X_END = [80.0, 95.0, 100.0, 110.0]
 
-def test_labels() -> None:
-    assert label_decision(1, 3) is DecisionLabel.CONSERVATIVE
-    assert label_decision(3, 1) is DecisionLabel.NON_DEFENSIVE
-    assert label_decision(2, 2) is DecisionLabel.CONSISTENT
+
+def test_labels_are_defined_on_outcomes() -> None:
+    def lab(chosen, truth, safety, entered=ENTERED, x_end=X_END):
+        return label_decision(chosen, truth, safety, entered, x_end)
+
+    # both safe; the prediction's choice (wait) does not enter the lane the truth's choice did
+    assert lab(1, 3, [S, S, S, S]) is DecisionLabel.CONSERVATIVE
+    # both safe, the same lane outcome, 15 m less progress (> 0.5 m tolerance)
+    assert lab(0, 1, [S, S, S, S]) is DecisionLabel.CONSERVATIVE
+    assert lab(0, 1, [S, S, S, S], x_end=[94.8, 95.0, 100.0, 110.0]) is DecisionLabel.CONSISTENT
+    # more progressive than the truth's choice and still safe: nothing to attribute
+    assert lab(3, 2, [S, S, S, S]) is DecisionLabel.CONSISTENT
+    # a less progressive plan is not safer by its index: abort collided where merge_ahead was safe
+    assert lab(0, 3, [U, S, S, S]) is DecisionLabel.NON_DEFENSIVE
+    assert lab(3, 1, [S, S, S, U]) is DecisionLabel.NON_DEFENSIVE
+    assert lab(3, 1, [S, S, S, N]) is DecisionLabel.NON_DEFENSIVE  # a near miss is worse than safe
+    # avoidable, but the planner would have chosen it with the truth too: the planner's defect
+    assert lab(3, 3, [S, S, S, U]) is DecisionLabel.PLANNER_DEFECT
+    assert lab(2, 3, [S, N, N, U]) is DecisionLabel.PLANNER_DEFECT
+    # no candidate was safe and the prediction's choice was no worse than the truth's
+    assert lab(2, 3, [U, U, N, U]) is DecisionLabel.CONSISTENT
+    assert lab(3, 3, [U, U, U, U]) is DecisionLabel.CONSISTENT
+    assert lab(2, 2, [S, S, S, S]) is DecisionLabel.CONSISTENT
     assert label_decision(2, None) is DecisionLabel.UNKNOWN
+    with pytest.raises(ValueError, match="needs the branches"):
+        label_decision(2, 3)
+
+
+def test_an_avoidable_decision_is_never_consistent_or_conservative() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(2000):
+        safety = list(rng.choice([S, N, U], size=4))
+        chosen, truth = (int(i) for i in rng.integers(0, 4, 2))
+        label = label_decision(chosen, truth, safety, rng.random(4) < 0.5, rng.uniform(0, 100, 4))
+        avoidable = safety[chosen] != S and S in safety
+        if avoidable:
+            assert label in (DecisionLabel.NON_DEFENSIVE, DecisionLabel.PLANNER_DEFECT)
+        if label is DecisionLabel.CONSERVATIVE:
+            assert safety[chosen] == safety[truth] == S
 
 
 def test_per_sample_cd_known_values() -> None:
@@ -102,23 +142,58 @@ def test_parquet_copy(tmp_path) -> None:
     assert t.column("state").to_pylist()[1]["time"] == 1.0
 
 
-def test_summary_rates() -> None:
+def _ep(i: int, merged: bool, ttm: float | None, partner: str | None = None, safety: str = "safe",
+        predictor: str = "uniform") -> dict:
+    return {"planner": "gap", "predictor": predictor, "episode": i, "merged": merged, "time_to_merge": ttm,
+            "collision": partner is not None, "collision_with": partner, "safety": safety}
+
+
+def test_summary_rates_with_intervals() -> None:
     decs = [_dec(0, "consistent"), _dec(1, "conservative"), _dec(2, "conservative"),
             _dec(3, "non_defensive"), _dec(4, "unknown")]
-    eps = [
-        {"planner": "gap", "predictor": "uniform", "merged": True, "time_to_merge": 6.0, "collision": False},
-        {"planner": "gap", "predictor": "uniform", "merged": True, "time_to_merge": 8.0, "collision": True},
-        {"planner": "gap", "predictor": "uniform", "merged": False, "time_to_merge": None, "collision": False},
-    ]
+    for d in decs[:4]:
+        d.update(episode=0, safety="safe", avoidable=False)
+    decs[4]["episode"] = 0  # replay-like: no branch outcome, not judged
+    decs[3].update(safety="unsafe", avoidable=True)
+    eps = [_ep(0, True, 6.0), _ep(1, True, 8.0, safety="near_miss"), _ep(2, False, None, "traffic:4", "unsafe")]
     s = summarise(decs, eps)["gap/uniform"]
     assert s["n_decisions"] == 5 and s["n_labelled"] == 4 and s["unknown"] == 1
     assert s["conservative"] == 0.5 and s["non_defensive"] == 0.25 and s["consistent"] == 0.25
-    assert s["merge_success"] == pytest.approx(2 / 3)
-    assert s["collision_rate"] == pytest.approx(1 / 3)
-    assert s["time_to_merge_mean"] == 7.0
+    assert s["planner_defect"] == 0.0
+    assert s["merge_rate"] == pytest.approx(2 / 3) and s["collision_rate"] == pytest.approx(1 / 3)
+    assert s["near_miss_rate"] == pytest.approx(1 / 3)
+    assert s["collisions_by_partner"] == {"traffic:4": 1}
+    # Wilson 95 % interval of 2 of 3: (0.208, 0.939)
+    assert s["merge_rate_ci"] == pytest.approx([0.2077, 0.9385], abs=1e-4)
+    assert s["unsafe_rate"] == 0.25 and s["avoidable_rate"] == 0.25  # 1 of the 4 judged decisions
+    assert s["time_to_merge_mean"] == 7.0 and s["time_to_merge_median"] == 7.0
+    lo, hi = s["time_to_merge_mean_ci"]
+    assert 6.0 <= lo <= 7.0 <= hi <= 8.0
     assert s["mean_C"] == pytest.approx(0.2)
-    assert "| gap | uniform | 3 | 5 | 50.0% |" in format_summary(summarise(decs, eps))
+    text = format_summary(summarise(decs, eps))
+    assert "| gap | uniform | 3 | 5 | 66.7% [20.8, 93.9] | 33.3% [6.1, 79.2] | traffic:4 1 |" in text
     json.dumps(s)
+
+
+def test_wilson_interval_known_values() -> None:
+    assert wilson_interval(0, 1000) == pytest.approx((0.0, 0.003827), abs=1e-6)
+    assert wilson_interval(50, 100) == pytest.approx((0.4038, 0.5962), abs=1e-4)
+    assert wilson_interval(0, 0) is None
+
+
+def test_paired_outcomes_on_shared_episodes() -> None:
+    # oracle merges every episode in 5 s; uniform in 7 s, and collides in episode 3; episode 4
+    # ran only under uniform and is left out of the pairing
+    eps = [_ep(i, True, 5.0, predictor="oracle") for i in range(4)]
+    eps += [_ep(i, i != 3, 7.0 if i != 3 else None, "target" if i == 3 else None) for i in range(5)]
+    out = paired_outcomes(eps, n_boot=200)
+    row = out["gap: oracle - uniform"]
+    assert row["merge_rate"]["diff"] == pytest.approx(0.25) and row["merge_rate"]["n"] == 4
+    assert row["collision_rate"]["diff"] == pytest.approx(-0.25)
+    assert row["time_to_merge_mean"]["diff"] == pytest.approx(-2.0)
+    assert row["time_to_merge_mean"]["ci"] == pytest.approx([-2.0, -2.0])  # every replicate
+    assert row["time_to_merge_mean"]["p_a_lower"] == 1.0
+    assert "| gap: oracle - uniform | 4 |" in format_summary(summarise([], eps), out)
 
 
 def test_resume_log_keeps_completed_episodes_and_cuts_the_rest(tmp_path):

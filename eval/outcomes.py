@@ -1,0 +1,239 @@
+"""Absolute outcomes of closed-loop branches and episodes (docs/DESIGN.md section 10a).
+
+A decision is judged *absolutely* from the branch of the executed plan (the simulator rolled
+out with the host following that plan, :func:`merge_env.sim.simulator.branch`), and an episode
+from what really happened in it:
+
+* **who collided**, :func:`collision_partners`: the other party of the host's first collision,
+  ``"target"``, ``"front"`` (the target's front vehicle), ``"traffic:<slot>"`` (any other
+  vehicle, by its vehicle slot) or ``"road"`` (the host ran off the road or out of ramp, the
+  simulator's ``ramp_end`` event); a collision of the target with another vehicle that does not
+  involve the host is named ``"target-front"`` / ``"target-traffic:<slot>"`` (it ends an
+  episode too, :func:`merge_env.sim.dynamics.host_end_reasons`); ``None``: no collision;
+* **the closest call**, :func:`min_ttc_any`: the smallest time to collision [s] between the
+  host and *any* other present vehicle (:func:`merge_env.sim.kernels.pair_ttc`, the one TTC of
+  the package), ``inf`` when the host never closes in on a vehicle it overlaps laterally;
+* **safety**, :func:`safety_of`: :attr:`Safety.UNSAFE` for a collision (``road`` included),
+  :attr:`Safety.NEAR_MISS` for a minimum TTC below a threshold (1.5 s by default,
+  :data:`NEAR_MISS_TTC`), :attr:`Safety.SAFE` otherwise;
+* **avoidable**, :func:`is_avoidable`: the executed branch was unsafe or a near miss while
+  another candidate's branch was safe;
+* **progress**, :func:`branch_progress`: whether the host's front centre entered the merge lane
+  within the branch and where it ended [m], which the relative labels compare
+  (:func:`eval.decision_log.label_decision`).
+
+Every function is pure (arrays in, arrays out).
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from merge_env.road import RoadGeometry
+from merge_env.sim.dynamics import collision_matrix, off_road, ramp_end_reached
+from merge_env.sim.kernels import pair_ttc_rows
+from merge_env.sim.state import FRONT, HOST, TARGET, SceneState
+
+__all__ = [
+    "NEAR_MISS_TTC",
+    "PROGRESS_TOLERANCE",
+    "ROAD",
+    "Safety",
+    "branch_progress",
+    "collision_partners",
+    "first_collision",
+    "is_avoidable",
+    "min_ttc_any",
+    "partner_name",
+    "safety_of",
+]
+
+ROAD = "road"
+"""Partner name of a host that ran off the road or out of ramp."""
+
+NEAR_MISS_TTC = 1.5
+"""Default near-miss threshold on the minimum TTC to any vehicle [s]."""
+
+PROGRESS_TOLERANCE = 0.5
+"""Two branches whose hosts end within this distance [m] (and agree on entering the merge lane)
+made the same progress (:func:`eval.decision_log.label_decision`)."""
+
+
+class Safety(str, enum.Enum):
+    """Absolute outcome of a branch (or a realised stretch), worst last."""
+
+    SAFE = "safe"
+    NEAR_MISS = "near_miss"
+    UNSAFE = "unsafe"
+
+    @property
+    def severity(self) -> int:
+        """0 safe, 1 near miss, 2 unsafe."""
+        return ("safe", "near_miss", "unsafe").index(self.value)
+
+
+def partner_name(slot: int) -> str:
+    """Name of the vehicle in ``slot`` as a collision partner of the host."""
+    if slot == TARGET:
+        return "target"
+    if slot == FRONT:
+        return "front"
+    if slot == HOST:
+        return "host"
+    return f"traffic:{int(slot)}"
+
+
+def _scene(kin: NDArray[np.float64], length: ArrayLike, width: ArrayLike, present: ArrayLike) -> SceneState:
+    """A ``(B, V)`` scene of ``kin (B, V, 4)`` frames (``length``, ``width``, ``present``
+    broadcast to ``(B, V)``)."""
+    return SceneState.create(
+        x=kin[..., 0], y=kin[..., 1], v=np.maximum(kin[..., 2], 0.0), length=length, width=width,
+        present=present,
+    )
+
+
+def _first_overlap(row: NDArray[np.bool_]) -> int:
+    """The slot an overlap row names first: the target, then the front, then the lowest slot."""
+    for slot in (TARGET, FRONT):
+        if slot < row.size and row[slot]:
+            return slot
+    return int(np.flatnonzero(row)[0])
+
+
+def collision_partners(
+    kin: ArrayLike, length: ArrayLike, width: ArrayLike, present: ArrayLike, road: RoadGeometry
+) -> list[str | None]:
+    """The collision partner of the host in each frame.
+
+    Args:
+        kin: ``(B, V, 4)`` frames of ``(x, y, v, a)`` of every vehicle.
+        length, width: body sizes ``(V,)`` or ``(B, V)`` [m].
+        present: ``(V,)`` or ``(B, V)`` bool.
+        road: road geometry (off road, ramp end).
+
+    Returns:
+        ``B`` names (module docstring): the host's vehicle partner first, else a collision of
+        the target (``"target-<partner>"``), else ``"road"``, else ``None``.
+    """
+    k = np.asarray(kin, dtype=np.float64)
+    if k.ndim != 3 or k.shape[2] < 3:
+        raise ValueError(f"collision_partners: kin must be (B, V, 4), got {k.shape}")
+    sc = _scene(k, length, width, present)
+    cm = collision_matrix(sc)
+    bad = off_road(sc, road)[:, HOST] | ramp_end_reached(sc, road)[:, HOST]
+    out: list[str | None] = []
+    for b in range(k.shape[0]):
+        if cm[b, HOST].any():
+            out.append(partner_name(_first_overlap(cm[b, HOST])))
+        elif cm[b, TARGET].any():
+            row = cm[b, TARGET].copy()
+            out.append("target-" + partner_name(_first_overlap(row)))
+        elif bad[b]:
+            out.append(ROAD)
+        else:
+            out.append(None)
+    return out
+
+
+def first_collision(
+    kin: ArrayLike, length: ArrayLike, width: ArrayLike, present: ArrayLike, road: RoadGeometry
+) -> tuple[list[str | None], NDArray[np.int64]]:
+    """The first collision along each of ``K`` roll-outs.
+
+    Args:
+        kin: ``(K, T, V, 4)`` kinematics of every vehicle at steps ``1..T`` (e.g.
+            :attr:`merge_env.sim.simulator.BranchResult.states`).
+        length, width, present: ``(V,)`` (as :func:`collision_partners`).
+        road: road geometry.
+
+    Returns:
+        ``(partners, steps)``: per roll-out the partner of its first collision
+        (:func:`collision_partners`, ``None``: none) and its step index ``0..T-1`` (``-1``).
+    """
+    k = np.asarray(kin, dtype=np.float64)
+    if k.ndim != 4:
+        raise ValueError(f"first_collision: kin must be (K, T, V, 4), got {k.shape}")
+    n_k, n_t, n_v = k.shape[:3]
+    flat = collision_partners(k.reshape(n_k * n_t, n_v, k.shape[3]), length, width, present, road)
+    partners: list[str | None] = []
+    steps = np.full(n_k, -1, np.int64)
+    for i in range(n_k):
+        hit = next((t for t in range(n_t) if flat[i * n_t + t] is not None), None)
+        partners.append(None if hit is None else flat[i * n_t + hit])
+        if hit is not None:
+            steps[i] = hit
+    return partners, steps
+
+
+def min_ttc_any(kin: ArrayLike, length: ArrayLike, width: ArrayLike, present: ArrayLike) -> NDArray[np.float64]:
+    """Smallest time to collision between the host and any other present vehicle [s].
+
+    Args:
+        kin: ``(..., S, V, 4)`` kinematics over ``S`` steps.
+        length, width: ``(V,)`` body sizes [m]. present: ``(V,)`` (or broadcastable to
+            ``(..., S, V)``) bool.
+
+    Returns:
+        ``(...)`` the minimum over steps and vehicles of :func:`merge_env.sim.kernels.pair_ttc`
+        (host first), ``inf`` when never closing in; 0 while the bodies overlap.
+    """
+    k = np.asarray(kin, dtype=np.float64)
+    if k.ndim < 3:
+        raise ValueError(f"min_ttc_any: kin must be (..., S, V, 4), got {k.shape}")
+    v_n = k.shape[-2]
+    if v_n < 2:
+        return np.full(k.shape[:-3], np.inf)
+    ln = np.broadcast_to(np.asarray(length, np.float64), k.shape[:-1])
+    wd = np.broadcast_to(np.asarray(width, np.float64), k.shape[:-1])
+    pres = np.broadcast_to(np.asarray(present, bool), k.shape[:-1])
+    others = k[..., 1:, :]
+    h = np.broadcast_to(k[..., :1, :], others.shape)
+    args = [h[..., 0], h[..., 1], h[..., 2], np.broadcast_to(ln[..., :1], others.shape[:-1]),
+            np.broadcast_to(wd[..., :1], others.shape[:-1]),
+            others[..., 0], others[..., 1], others[..., 2], ln[..., 1:], wd[..., 1:]]
+    flat = [np.ascontiguousarray(np.broadcast_to(a, others.shape[:-1]).reshape(-1)) for a in args]
+    ttc = pair_ttc_rows(*flat).reshape(others.shape[:-1])
+    ttc = np.where(pres[..., 1:] & pres[..., :1], ttc, np.inf)
+    return ttc.min(axis=(-1, -2))
+
+
+def safety_of(partner: str | None, min_ttc: float | None, near_miss_ttc: float = NEAR_MISS_TTC) -> Safety:
+    """:class:`Safety` of an outcome: unsafe with a collision partner, a near miss when the
+    minimum TTC to any vehicle [s] (``None``/``inf``: never closing in) is below
+    ``near_miss_ttc``, else safe."""
+    if partner is not None:
+        return Safety.UNSAFE
+    if min_ttc is not None and float(min_ttc) < near_miss_ttc:
+        return Safety.NEAR_MISS
+    return Safety.SAFE
+
+
+def is_avoidable(safety: Sequence[Safety | str], chosen: int) -> bool:
+    """Whether the executed branch ``safety[chosen]`` was unsafe or a near miss while another
+    candidate's branch was safe."""
+    s = [Safety(v) for v in safety]
+    return s[chosen] is not Safety.SAFE and any(v is Safety.SAFE for i, v in enumerate(s) if i != chosen)
+
+
+def branch_progress(
+    host_kin: ArrayLike, road: RoadGeometry
+) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+    """What each branch achieved for the host.
+
+    Args:
+        host_kin: ``(K, T, >=2)`` host ``(x, y, ...)`` at steps ``1..T``.
+        road: geometry (the merge lane).
+
+    Returns:
+        ``(entered (K,), x_end (K,))``: whether the host's front centre was in the merge lane at
+        some step, and its front position at the last step [m].
+    """
+    h = np.asarray(host_kin, dtype=np.float64)
+    if h.ndim != 3 or h.shape[2] < 2:
+        raise ValueError(f"branch_progress: host_kin must be (K, T, >=2), got {h.shape}")
+    entered = (road.lane_of(h[..., 0], h[..., 1]) == road.merge_lane).any(axis=1)
+    return entered, h[:, -1, 0].copy()
