@@ -11,8 +11,9 @@ docs/DESIGN.md section 10: a what-if answer is an *intervention*. At every decis
    same random innovations the episode itself will use (same seeds, same target driver, the host
    following the plan kinematically), and labels the reaction each plan really met by the nearest
    prototype (RMSE of ``x``) -> an oracle answer (probability 1 on each branch's pattern);
-4. computes the plan-level safety quantities that complement the criticality
-   (:mod:`eval.planners`): the kinematic clearance of each plan to the target's front vehicle,
+4. takes the plan-level safety quantities that complement the criticality from the same what-if
+   answer (:mod:`merge_env.prediction.clearances`, as ``env.what_if`` gives them): the
+   kinematic clearance of each plan to the target's front vehicle,
    to the other merge-lane vehicles at constant speed (the target's followers), the host-target
    bumper gap along every prototype while the host is in the merge lane, and the room left
    before the ramp end;
@@ -80,11 +81,7 @@ from eval.planners import (
     PlannerObservation,
     WhatIfAnswer,
     expected_criticality,
-    front_clearance,
     order_plans,
-    ramp_margin,
-    target_clearance,
-    traffic_clearance,
 )
 from eval.worlds import ReplayWorld, SimWorld, scene_history
 from merge_env.backends import BackendConfig, BackendKind, fixed_torch_threads, run_tasks
@@ -327,16 +324,14 @@ def decide(
     obs = PlannerObservation.from_scene(hist, dims, road, time=k * dt)
     host_plans = make_host_plans(hist, dims, road, cfg.plan_kinds, time)  # least to most progressive
     plans, names = host_plans.plans, host_plans.names
-    res = what_if(hist, dims, host_plans, _Uniform() if is_oracle else predictor, road, None, time)
+    # the one decision core: plans, what-if and their safety inputs, as env.what_if answers
+    res = what_if(hist, dims, host_plans, _Uniform() if is_oracle else predictor, road, None, time,
+                  others=world.merge_lane_others())
     protos_x = np.asarray(res.prototypes[..., 0])
-    clearance = front_clearance(plans, hist, dims, road, dt)
-    t_clear = target_clearance(plans, protos_x, dims, road)
-    f_clear = traffic_clearance(plans, world.merge_lane_others(), dims[HOST], road, dt,
-                                host_x=float(hist[HOST, -1, 0]))
-    r_margin = ramp_margin(plans, float(hist[HOST, -1, 0]), float(dims[HOST, 1]), road, dt)
-    clearances = {"front_clearance": clearance, "target_clearance": t_clear,
-                  "traffic_clearance": f_clear, "ramp_margin": r_margin}
-    predicted = WhatIfAnswer.from_result(res, **clearances)
+    cl = res.clearances()
+    clearances = cl.as_dict()
+    clearance, t_clear, f_clear, r_margin = cl.front_clearance, cl.target_clearance, cl.traffic_clearance, cl.ramp_margin
+    predicted = WhatIfAnswer.from_result(res)
     truth_choice = None
     bpat = bcol = bttc = None
     out_fields: dict[str, Any] = {
@@ -630,9 +625,12 @@ def run_episode_block(
     done: frozenset[tuple[int, str, str]] = frozenset(),
     on_record: Callable[[dict[str, Any]], None] | None = None,
     on_episode: Callable[[], None] | None = None,
+    seeds: Sequence[int] | None = None,
 ) -> list[dict[str, Any]]:
     """One unit of the closed loop: the episodes from ``block[0]`` to ``block[1] - 1`` for every planner x
     predictor pair (episode-major), skipping the ``(episode, planner, predictor)`` in ``done``.
+    Episode ``i`` uses simulator seed ``seeds[i]`` (default ``100_000 * seed + i``,
+    :func:`eval.scenarios.episode_seeds`).
 
     Returns the decision and episode records in log order; with ``on_record`` each record is
     handed over as soon as it exists instead (and the returned list is empty). Runs torch on one
@@ -647,7 +645,7 @@ def run_episode_block(
                     if (i, pl_name, pr_name) in done:
                         continue
                     res = run_episode(
-                        planner, predictor, seed=100_000 * int(seed) + i,
+                        planner, predictor, seed=100_000 * int(seed) + i if seeds is None else int(seeds[i]),
                         case=None if cases is None else cases[i], config=config, episode=i,
                         planner_name=pl_name, predictor_name=pr_name, on_decision=emit,
                     )  # fmt: skip
@@ -671,6 +669,7 @@ def run_closed_loop(
     first_episode: int = 0,
     resume: bool = False,
     backend: BackendConfig | None = None,
+    episode_seeds: Sequence[int] | None = None,
 ) -> dict[str, Any]:
     """Run every planner x predictor pair over the same episodes and write the logs.
 
@@ -679,7 +678,9 @@ def run_closed_loop(
 
     Episode ``i`` (``first_episode <= i < first_episode + episodes``) uses simulator seed
     ``100_000 * seed + i`` (simulate mode), or the ``i``-th case (replay mode: cases from
-    ``data``, else simulated with those seeds), for every pair.
+    ``data``, else simulated with those seeds), for every pair; ``episode_seeds`` (one per
+    episode index ``0 .. first_episode + episodes - 1``, e.g. the critical scenes of
+    :func:`eval.scenarios.episode_seeds`) replaces those seeds in simulate mode.
 
     Outputs in ``out_dir`` (a path or a URI, :mod:`merge_env.io`): ``decisions.jsonl`` (run,
     decision and episode records, written as they complete), ``decisions.parquet``,
@@ -713,6 +714,9 @@ def run_closed_loop(
     if first_episode < 0:
         raise ValueError(f"run_closed_loop: first_episode must be >= 0, got {first_episode}")
     n_all = first_episode + episodes
+    if episode_seeds is not None and (cfg.mode is Mode.REPLAY or len(episode_seeds) < n_all):
+        raise ValueError(f"run_closed_loop: episode_seeds need simulate mode and {n_all} seeds, "
+                         f"got {len(episode_seeds)} in {cfg.mode.value} mode")
     cases = _episode_cases(n_all, seed, cfg, data) if cfg.mode is Mode.REPLAY else None
     run_record = {
         "record": "run", "config": cfg.to_json(), "seed": seed, "episodes": episodes,
@@ -721,7 +725,7 @@ def run_closed_loop(
     }  # fmt: skip
     with WorkingCopy(log_loc, every_s=LOG_UPLOAD_EVERY_S) as copy:
         _write_log(copy, run_record, resume, planners, predictors, first_episode, n_all, cfg,
-                   seed, cases, progress, backend)
+                   seed, cases, progress, backend, episode_seeds)
         contents = read_log(copy.path)
     write_parquet(contents.decisions, out / "decisions.parquet")
     write_parquet(contents.episodes, out / "episodes.parquet")
@@ -737,7 +741,7 @@ def _write_log(
     copy: WorkingCopy, run_record: dict[str, Any], resume: bool,
     planners: Sequence[tuple[str, Planner]], predictors: Sequence[tuple[str, Any]],
     first_episode: int, n_all: int, cfg: ClosedLoopConfig, seed: int, cases: Any,
-    progress: bool, backend: BackendConfig | None,
+    progress: bool, backend: BackendConfig | None, episode_seeds: Sequence[int] | None = None,
 ) -> None:
     """The episodes of :func:`run_closed_loop` into the log ``copy.path`` (continued if
     ``resume``); ``copy`` is pushed at episode ends when due."""
@@ -753,6 +757,7 @@ def _write_log(
         unit = functools.partial(
             run_episode_block, planners=tuple(planners), predictors=tuple(predictors), config=cfg,
             seed=seed, cases=cases, done=frozenset(done),
+            seeds=None if episode_seeds is None else tuple(int(x) for x in episode_seeds),
         )  # fmt: skip
         be = backend or BackendConfig()
         if be.kind is BackendKind.LOCAL and be.workers == 1:

@@ -20,7 +20,11 @@ Built-in planners (:func:`make`, :func:`available`; plug-ins come through the en
 gap          :class:`GapAcceptancePlanner`: a gap-acceptance rule; ignores the predictions.
 risk         :class:`RiskPlanner`: the most progressive plan whose expected criticality
              ``sum_j P_kj Cr_kj`` stays below a threshold.
-yield_gate   :class:`YieldGatePlanner`: merges ahead only when the target is predicted to yield.
+risk_bounded :class:`RiskBoundedPlanner` (the reference planner): the most progressive plan whose
+             predicted probability of an unsafe outcome (criticality-weighted, all merge-lane
+             traffic) stays below a bound, else the least progressive safe plan.
+yield_gate   :class:`YieldGatePlanner`: merges ahead only when the target is predicted to yield
+             (and the plan is clear of the traffic, the front vehicle and the road).
 ===========  ===================================================================================
 
 Every planner is a pure decision rule: the same observation and answer give the same index
@@ -42,10 +46,21 @@ from numpy.typing import ArrayLike, NDArray
 
 from merge_env.config import Role
 from merge_env.plugins import Registry, constructor_params
+
+# the plan-level safety inputs live with the what-if query that computes them (one decision
+# core); re-exported here, where planners have always found them
+from merge_env.prediction.clearances import (
+    front_clearance,
+    merge_lane_overlap,
+    ramp_margin,
+    target_clearance,
+    traffic_clearance,
+)
 from merge_env.prediction.prototypes import PlanKind, plan_order
 from merge_env.road import RoadGeometry
 
 __all__ = [
+    "AHEAD_KINDS",
     "ENTRY_POINT_GROUP",
     "PLAN_PROGRESSIVENESS",
     "Decision",
@@ -53,6 +68,7 @@ __all__ = [
     "PlanKind",
     "Planner",
     "PlannerObservation",
+    "RiskBoundedPlanner",
     "RiskPlanner",
     "WhatIfAnswer",
     "YieldGatePlanner",
@@ -104,6 +120,10 @@ def order_plans(names: Sequence[str]) -> NDArray[np.int64]:
 def yield_mask(pattern_names: Sequence[str]) -> NDArray[np.bool_]:
     """``(M,)`` True for the patterns in which the target lets the host in (``yield*`` names)."""
     return np.array([str(p).startswith("yield") for p in pattern_names], dtype=bool)
+
+
+_CLEARANCES = ("front_clearance", "target_clearance", "traffic_clearance", "ramp_margin")
+"""The safety inputs of a :class:`WhatIfAnswer` (:class:`merge_env.prediction.clearances.PlanClearances`)."""
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -309,11 +329,14 @@ class WhatIfAnswer:
     @classmethod
     def from_result(cls, result: Any, **clearances: ArrayLike | None) -> WhatIfAnswer:
         """From any object with ``probs``, ``criticality``, ``plan_names``, ``pattern_names``
-        (e.g. :class:`merge_env.prediction.whatif.WhatIfResult`); ``clearances``: any of the
-        attributes ``front_clearance``, ``target_clearance``, ``traffic_clearance``,
-        ``ramp_margin`` by name."""
+        (e.g. :class:`merge_env.prediction.whatif.WhatIfResult`), with the safety inputs it
+        carries (its attributes ``front_clearance``, ``target_clearance``,
+        ``traffic_clearance``, ``ramp_margin``, as :func:`merge_env.prediction.whatif.what_if`
+        computes them); ``clearances`` given by name replace the result's."""
+        carried = {name: getattr(result, name, None) for name in _CLEARANCES}
+        carried.update(clearances)
         return cls(result.probs, result.criticality, tuple(result.plan_names),
-                   tuple(result.pattern_names), **clearances)
+                   tuple(result.pattern_names), **carried)
 
     @classmethod
     def oracle(
@@ -682,35 +705,167 @@ class YieldGatePlanner(Planner):
     """Merges ahead of the target only when the target is predicted to yield, otherwise waits.
 
     Chooses ``merge_ahead`` when the predicted probability of the yield patterns under that plan
-    is at least ``p_min``; otherwise ``wait`` (``abort`` if there is no wait plan). Once the
-    target is entirely ahead of the host (it has passed), ``merge_behind``.
+    is at least ``p_min``; otherwise it holds (``wait``, or ``abort`` when waiting could not stop
+    before the ramp end). Once the target is entirely ahead of the host (it has passed),
+    ``merge_behind``.
 
-    ``merge_ahead`` also needs a kinematic clearance to the front vehicle of at least
-    ``min_front_gap`` (when the answer carries it).
+    A merge plan is taken only when it is safe for the vehicles the yield prediction says
+    nothing about, and for the target's predicted yields themselves (an oracle-driven gate that
+    trusted the yield alone crashed in about half its episodes, mostly into the target's
+    followers, issue 21):
+
+    * its kinematic clearance to the front vehicle is at least ``min_front_gap`` and to the other
+      merge-lane vehicles at constant speed at least ``min_traffic_gap``
+      (:attr:`WhatIfAnswer.front_clearance`, :attr:`WhatIfAnswer.traffic_clearance`);
+    * the host could still stop before the ramp end (:attr:`WhatIfAnswer.ramp_margin` >= 0);
+    * for ``merge_ahead``, the predicted yield probability counts only the yield reactions that
+      leave at least ``min_gap`` between host and target (:attr:`WhatIfAnswer.target_clearance`):
+      a mild yield that leaves the target beside the host is not a yield to merge into.
 
     Args:
         p_min: probability of yielding needed to merge ahead (default 0.5).
         min_front_gap: smallest acceptable clearance to the front vehicle [m] (default 2 m).
+        min_traffic_gap: smallest acceptable clearance to the other merge-lane vehicles, on top
+            of their 0.5 s time gap [m] (default 1 m, as :class:`RiskPlanner`).
+        min_gap: smallest host-target bumper gap of a yield that counts [m] (default 2 m).
     """
 
     name = "yield_gate"
 
-    def __init__(self, p_min: float = 0.5, min_front_gap: float = 2.0) -> None:
+    def __init__(self, p_min: float = 0.5, min_front_gap: float = 2.0, min_traffic_gap: float = 1.0,
+                 min_gap: float = 2.0) -> None:
         if not (isinstance(p_min, (int, float)) and 0.0 <= p_min <= 1.0):
             raise ValueError(f"YieldGatePlanner.p_min: must lie in [0, 1], got {p_min!r}")
+        for k, v in (("min_front_gap", min_front_gap), ("min_traffic_gap", min_traffic_gap), ("min_gap", min_gap)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise ValueError(f"YieldGatePlanner.{k}: must be a finite number [m], got {v!r}")
         self.p_min = float(p_min)
         self.min_front_gap = float(min_front_gap)
+        self.min_traffic_gap = float(min_traffic_gap)
+        self.min_gap = float(min_gap)
+
+    def _clear(self, answer: WhatIfAnswer) -> NDArray[np.bool_]:
+        return (answer.clear_of_front(self.min_front_gap) & answer.clear_of_traffic(self.min_traffic_gap)
+                & answer.can_stop_before_ramp_end())
 
     def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
+        clear = self._clear(answer)
         resolved = self._target_resolved(obs, answer)
         if resolved is not None:
-            return resolved
+            return resolved if clear[resolved] else self._hold(answer)
         ahead = answer.index_of(PlanKind.MERGE_AHEAD)
-        if ahead is not None and answer.clear_of_front(self.min_front_gap)[ahead]:
-            p_yield = float(answer.probs[ahead, yield_mask(answer.pattern_names)].sum())
+        if ahead is not None and clear[ahead]:
+            yields = yield_mask(answer.pattern_names)
+            if answer.target_clearance is not None:
+                yields = yields & (answer.target_clearance[ahead] >= self.min_gap)
+            p_yield = float(answer.probs[ahead, yields].sum())
             if p_yield >= self.p_min - 1e-12:
                 return ahead
-        return self._fallback(answer, PlanKind.WAIT, PlanKind.ABORT)
+        return self._hold(answer)
+
+
+AHEAD_KINDS = frozenset({PlanKind.MERGE_AHEAD, PlanKind.KEEP})
+"""Plan kinds that may put the host into the merge lane ahead of the target: the criticality (the
+target's time to reach the plan's merging point) is a threat only to them; a plan that slots in
+behind the target wants the target past the merging point first."""
+
+
+class RiskBoundedPlanner(Planner):
+    """The reference planner: the most progressive plan whose predicted probability of an unsafe
+    outcome stays below a bound, else the least progressive safe plan (docs/DESIGN.md 10a).
+
+    For each plan ``k`` the probability of an unsafe outcome is
+
+    * 1 when a vehicle that has no predicted reaction makes it unsafe: the other merge-lane traffic
+      (:attr:`WhatIfAnswer.traffic_clearance` below ``min_traffic_gap``, the followers at constant
+      speed: they are not assumed to brake for the host), the target's front vehicle
+      (:attr:`WhatIfAnswer.front_clearance` below ``min_front_gap``) or the road (the host could
+      not stop before the ramp end, :attr:`WhatIfAnswer.ramp_margin` < 0);
+    * else, for a plan whose body enters the merge lane, the **criticality-weighted** predicted
+      probability of an unsafe reaction of the target,
+      ``sum_j P_kj u_kj`` with ``u_kj = 1`` for a reaction that leaves less than ``min_gap``
+      between the bodies while the host is in the lane (:attr:`WhatIfAnswer.target_clearance`)
+      and otherwise ``u_kj = min(1, Cr_kj / cr_max)`` for the plans that merge ahead of the target
+      (:data:`AHEAD_KINDS`; a reaction that reaches the merging point within ``1 / cr_max``
+      seconds counts fully, a slower one in proportion), 0 for a plan that merges behind it;
+    * 0 for a plan that stays in the ramp lane (no conflict with merge-lane traffic is possible).
+
+    The most progressive plan (:attr:`PlanKind.rank`) with a probability at most ``bound`` is
+    taken, the plans that really enter the merge lane first (a merge plan whose lane change
+    cannot start is no more progressive than ``wait``); if none qualifies, the least progressive
+    plan that is kinematically safe (clear of the traffic, the front vehicle and the road), else
+    the least progressive plan.
+
+    With the oracle the probabilities are the branch truth, so this planner is safe as far as the
+    prototypes and the constant-speed traffic describe the branches; with an uninformative
+    predictor a plan passes only when every reaction is harmless, so it is slower; it reads
+    ``answer.probs``, so better predictions make it faster (prediction-sensitive).
+
+    Args:
+        bound: largest acceptable probability of an unsafe outcome (default 0.2).
+        min_gap: smallest acceptable host-target bumper gap along a reaction [m] (default 2 m,
+            about the simulator drivers' mean jam distance, as :class:`RiskPlanner`).
+        cr_max: criticality that counts as unsafe in full [1/s] (default 2 1/s: the target
+            reaches the merging point within 0.5 s).
+        min_front_gap: smallest acceptable clearance to the front vehicle [m] (default 2 m).
+        min_traffic_gap: smallest acceptable clearance to the other merge-lane vehicles, on top
+            of their 0.5 s time gap [m] (default 1 m).
+    """
+
+    name = "risk_bounded"
+
+    def __init__(
+        self,
+        bound: float = 0.2,
+        min_gap: float = 2.0,
+        cr_max: float = 2.0,
+        min_front_gap: float = 2.0,
+        min_traffic_gap: float = 1.0,
+    ) -> None:
+        if not (isinstance(bound, (int, float)) and 0.0 <= bound <= 1.0):
+            raise ValueError(f"RiskBoundedPlanner.bound: must lie in [0, 1], got {bound!r}")
+        if not (isinstance(cr_max, (int, float)) and math.isfinite(cr_max) and cr_max > 0):
+            raise ValueError(f"RiskBoundedPlanner.cr_max: must be a finite number > 0 [1/s], got {cr_max!r}")
+        for k, v in (("min_gap", min_gap), ("min_front_gap", min_front_gap), ("min_traffic_gap", min_traffic_gap)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise ValueError(f"RiskBoundedPlanner.{k}: must be a finite number [m], got {v!r}")
+        self.bound = float(bound)
+        self.min_gap = float(min_gap)
+        self.cr_max = float(cr_max)
+        self.min_front_gap = float(min_front_gap)
+        self.min_traffic_gap = float(min_traffic_gap)
+
+    def kinematically_safe(self, answer: WhatIfAnswer) -> NDArray[np.bool_]:
+        """``(K,)`` plans clear of the other merge-lane traffic, the front vehicle and the road."""
+        return (answer.clear_of_traffic(self.min_traffic_gap) & answer.clear_of_front(self.min_front_gap)
+                & answer.can_stop_before_ramp_end())
+
+    def unsafe_probability(self, answer: WhatIfAnswer) -> NDArray[np.float64]:
+        """``(K,)`` predicted probability of an unsafe outcome of each plan (class docstring)."""
+        k_n, m = answer.probs.shape
+        if answer.target_clearance is None:
+            conflict = np.zeros((k_n, m), dtype=bool)
+        else:
+            conflict = answer.target_clearance < self.min_gap
+        ahead = np.array([kind in AHEAD_KINDS for kind in answer.plan_kinds()])
+        weight = np.where(ahead[:, None], np.minimum(1.0, answer.criticality / self.cr_max), 0.0)
+        u = np.where(conflict, 1.0, weight)
+        p = np.where(answer.enters_merge_lane(), np.einsum("km,km->k", answer.probs, u), 0.0)
+        return np.where(self.kinematically_safe(answer), np.clip(p, 0.0, 1.0), 1.0)
+
+    def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> Decision:
+        p = self.unsafe_probability(answer)
+        ranks = answer.ranks()
+        good = p <= self.bound + 1e-12
+        for cand in (good & answer.enters_merge_lane(), good):
+            ok = np.flatnonzero(cand)
+            if ok.size:
+                i = int(ok[np.argmax(ranks[ok])])
+                return Decision(i, f"p_unsafe {p[i]:.2f} <= {self.bound:g}")
+        safe = np.flatnonzero(self.kinematically_safe(answer))
+        pool = safe if safe.size else np.arange(answer.n_plans)
+        i = int(pool[np.argmin(ranks[pool])])
+        return Decision(i, f"no plan below {self.bound:g}: least progressive {'safe ' if safe.size else ''}plan")
 
 
 # ----------------------------------------------------------------------------- registry
@@ -722,6 +877,7 @@ PlannerFactory = Callable[..., Planner]
 _REGISTRY: Registry[Planner] = Registry("planner", ENTRY_POINT_GROUP, {
     "gap": GapAcceptancePlanner,
     "risk": RiskPlanner,
+    "risk_bounded": RiskBoundedPlanner,
     "yield_gate": YieldGatePlanner,
 })
 
@@ -808,167 +964,3 @@ def make(spec: str, **kwargs: Any) -> Planner:
     check_planner_class(type(obj), spec)
     obj.params()  # a parameter not kept under its own name fails here, not in the log
     return obj
-
-
-def front_clearance(
-    plans: ArrayLike, history: ArrayLike, dims: ArrayLike, road: RoadGeometry, dt: float
-) -> NDArray[np.float64]:
-    """Kinematic clearance of each host plan to the target's front vehicle.
-
-    The front vehicle is extrapolated at its current speed (nothing from the future is read).
-
-    Args:
-        plans: ``(K, T, 2)`` host front ``(x, y)`` at steps ``1..T`` [m].
-        history: ``(3, H1, 4)`` host/target/front states, current frame last.
-        dims: ``(3, 2)`` body ``(length, width)`` [m].
-        road: geometry (the merge lane).
-        dt: step [s].
-
-    Returns:
-        ``(K,)`` smallest ``front rear - host front`` [m] over the steps at which the host's body
-        overlaps the merge lane; ``inf`` for a plan that never enters it.
-    """
-    p = np.asarray(plans, dtype=np.float64)
-    h = np.asarray(history, dtype=np.float64)
-    d = np.asarray(dims, dtype=np.float64)
-    if p.ndim != 3 or p.shape[2] != 2:
-        raise ValueError(f"front_clearance: plans must be (K, T, 2), got {p.shape}")
-    t = dt * np.arange(1, p.shape[1] + 1)
-    fx0, fv0 = h[Role.FRONT, -1, 0], max(h[Role.FRONT, -1, 2], 0.0)
-    rear = fx0 + fv0 * t - d[Role.FRONT, 0]
-    over = road.body_overlaps_lane(p[..., 0], p[..., 1], d[Role.HOST, 0], d[Role.HOST, 1], road.merge_lane)
-    gap = np.where(over, rear[None, :] - p[..., 0], np.inf)
-    return gap.min(axis=1)
-
-
-def merge_lane_overlap(plans: ArrayLike, host_dims: ArrayLike, road: RoadGeometry) -> NDArray[np.bool_]:
-    """``(K, T)`` whether the host's body overlaps the merge lane at each plan step.
-
-    Args:
-        plans: ``(K, T, 2)`` host front ``(x, y)`` [m].
-        host_dims: host ``(length, width)`` [m].
-        road: geometry (the merge lane).
-    """
-    p = np.asarray(plans, dtype=np.float64)
-    d = np.asarray(host_dims, dtype=np.float64)
-    if p.ndim != 3 or p.shape[2] != 2:
-        raise ValueError(f"merge_lane_overlap: plans must be (K, T, 2), got {p.shape}")
-    return road.body_overlaps_lane(p[..., 0], p[..., 1], d[0], d[1], road.merge_lane)
-
-
-def _bumper_gap(host_front: NDArray[np.float64], host_length: float, other_front: NDArray[np.float64],
-                other_length: ArrayLike) -> NDArray[np.float64]:
-    """Longitudinal bumper gap between two bodies in either order [m] (negative: they overlap)."""
-    return np.maximum((host_front - host_length) - other_front, (other_front - other_length) - host_front)
-
-
-def target_clearance(
-    plans: ArrayLike, prototypes_x: ArrayLike, dims: ArrayLike, road: RoadGeometry
-) -> NDArray[np.float64]:
-    """Smallest bumper gap between host and target along each plan, against each prototype.
-
-    Args:
-        plans: ``(K, T, 2)`` host front ``(x, y)`` at steps ``1..T`` [m].
-        prototypes_x: ``(K, M, T)`` target front ``x`` of each prototype under each plan [m].
-        dims: ``(3, 2)`` body ``(length, width)`` of host, target, front [m].
-        road: geometry (the merge lane, which is the target's lane).
-
-    Returns:
-        ``(K, M)``: ``min_t max(host rear - target front, target rear - host front)`` [m] over
-        the steps at which the host's body overlaps the merge lane (``inf`` if it never does);
-        negative when the bodies overlap longitudinally there, i.e. a side-by-side conflict that
-        the criticality (time for the target's front to reach the merging point) does not see.
-    """
-    p = np.asarray(plans, dtype=np.float64)
-    px = np.asarray(prototypes_x, dtype=np.float64)
-    d = np.asarray(dims, dtype=np.float64)
-    if px.ndim != 3 or px.shape[0] != p.shape[0] or px.shape[2] != p.shape[1]:
-        raise ValueError(f"target_clearance: prototypes {px.shape} do not match plans {p.shape}")
-    over = merge_lane_overlap(p, d[Role.HOST], road)
-    gap = _bumper_gap(p[:, None, :, 0], d[Role.HOST, 0], px, d[Role.TARGET, 0])
-    return np.where(over[:, None, :], gap, np.inf).min(axis=-1)
-
-
-def traffic_clearance(
-    plans: ArrayLike,
-    others: ArrayLike,
-    host_dims: ArrayLike,
-    road: RoadGeometry,
-    dt: float,
-    *,
-    host_x: float | None = None,
-    time_gap: float = 0.5,
-) -> NDArray[np.float64]:
-    """Smallest time-gap-corrected bumper gap between the host and the other merge-lane vehicles.
-
-    The other vehicles are extrapolated at their current speed (a follower that does not brake
-    for the host: the no-reaction case; nothing from the future is read).
-
-    Args:
-        plans: ``(K, T, 2)`` host front ``(x, y)`` at steps ``1..T`` [m].
-        others: ``(V, 3)`` current ``(x, v, length)`` of the merge-lane vehicles other than the
-            target (e.g. its follower and its front) [m, m/s, m]; ``V`` may be 0.
-        host_dims: host ``(length, width)`` [m].
-        road: geometry (the merge lane).
-        dt: step [s].
-        host_x: current host front position [m] (the host's speed at step 1; default: that of
-            step 2).
-        time_gap: time gap [s] kept on top of the bumper gap by the rear vehicle of each pair
-            (modelling choice: 0.5 s; a follower queued at standstill behind the host needs only
-            the bumper gap, a moving one needs more).
-
-    Returns:
-        ``(K,)`` ``min`` over vehicles and over the steps at which the host's body overlaps the
-        merge lane of ``bumper gap (either order) - time_gap * v_rear`` [m], ``v_rear`` the speed
-        of whichever of the two is behind (``inf`` if the host never overlaps the lane).
-    """
-    p = np.asarray(plans, dtype=np.float64)
-    o = np.asarray(others, dtype=np.float64).reshape(-1, 3)
-    d = np.asarray(host_dims, dtype=np.float64)
-    k_n, t_n = p.shape[:2]
-    if o.shape[0] == 0:
-        return np.full(k_n, np.inf)
-    t = dt * np.arange(1, t_n + 1)
-    vo = np.maximum(o[:, 1:2], 0.0)
-    ox = o[:, 0:1] + vo * t[None, :]  # (V, T)
-    hx = p[..., 0]
-    x0 = (2 * hx[:, 0] - hx[:, 1]) if (host_x is None and t_n > 1) else np.full(k_n, hx[0, 0] if host_x is None else host_x)
-    vh = np.maximum(np.diff(np.concatenate([x0[:, None], hx], axis=1), axis=1) / dt, 0.0)  # (K, T)
-    over = merge_lane_overlap(p, d, road)
-    host_ahead = (hx[:, None, :] - d[0]) - ox[None] > (ox[None] - o[None, :, 2:3]) - hx[:, None, :]
-    gap = _bumper_gap(hx[:, None, :], d[0], ox[None], o[None, :, 2:3])  # (K, V, T)
-    v_rear = np.where(host_ahead, vo[None], vh[:, None, :])
-    return np.where(over[:, None, :], gap - time_gap * v_rear, np.inf).min(axis=(1, 2))
-
-
-def ramp_margin(
-    plans: ArrayLike, host_x: float, host_width: float, road: RoadGeometry, dt: float, decel: float = 3.0
-) -> NDArray[np.float64]:
-    """Room left before the ramp runs out along each plan [m].
-
-    Args:
-        plans: ``(K, T, 2)`` host front ``(x, y)`` at steps ``1..T`` [m].
-        host_x: current host front position [m] (for the speed at step 1).
-        host_width: host body width [m].
-        road: geometry (``ramp_end``, the taper, the merge lane).
-        dt: step [s].
-        decel: deceleration of a stop [m/s^2] (default 3 m/s^2, firm but not an emergency).
-
-    Returns:
-        ``(K,)``: for a plan along which the host's front centre reaches the merge lane, the
-        distance from that point to where the tapered ramp becomes narrower than the host (where
-        the simulator ends an episode that has not merged); for a plan that stays on the ramp,
-        ``min_t (ramp_end - x_t - v_t^2 / (2 decel))``, the room left before the full-width ramp
-        ends after a stop. Negative: the plan runs off the ramp (or cannot stop before its end).
-    """
-    p = np.asarray(plans, dtype=np.float64)
-    x = p[..., 0]
-    x_prev = np.concatenate([np.full((p.shape[0], 1), float(host_x)), x[:, :-1]], axis=1)
-    v = np.maximum((x - x_prev) / dt, 0.0)
-    in_lane = road.lane_of(x, p[..., 1]) == road.merge_lane
-    enters = in_lane.any(axis=1)
-    taper = road.taper_end - road.ramp_end
-    x_lim = road.ramp_end + taper * max(0.0, 1.0 - float(host_width) / road.lane_width)
-    x_in = x[np.arange(p.shape[0]), np.argmax(in_lane, axis=1)]
-    stop = (road.ramp_end - x - v**2 / (2.0 * decel)).min(axis=1)
-    return np.where(enters, x_lim - x_in, stop)

@@ -198,6 +198,11 @@ class PlanChoiceEnv(gym.Env):
         self._episode_seed = ep_seed
         return self._obs(), {"episode_seed": ep_seed}
 
+    def merge_lane_others(self) -> NDArray[np.float64]:
+        """``(V', 3)`` the current merge-lane vehicles other than host and target, for the
+        what-if answer's traffic clearance (:func:`merge_env.prediction.clearances.merge_lane_others`)."""
+        return self._require().merge_lane_others()
+
     def plans(self) -> tuple[NDArray[np.float64], tuple[str, ...]]:
         """The current candidate plans ``(K, T, 2)`` and names (least to most progressive),
         built once per step (cached until the scene moves on)."""
@@ -262,7 +267,7 @@ def make_env(predictor: Any, **env_kwargs: Any) -> gym.Env:
             history, dims = base.scene_history()
             plans, names = base.plans()
             result = what_if(history, dims, plans, self.predictor, base.road, self.proto_cfg,
-                             base.time, names)
+                             base.time, names, others=base.merge_lane_others())
             self.last_result = result
             return result
 

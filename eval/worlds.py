@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from merge_env.prediction.clearances import merge_lane_others
 from merge_env.road import RoadGeometry
 from merge_env.sim.dynamics import host_end_reasons
 from merge_env.sim.simulator import (
@@ -31,23 +32,13 @@ from merge_env.sim.simulator import (
     sample_scenarios,
     sim_step,
 )
-from merge_env.sim.state import HOST, TARGET, HostMode, SceneState
+from merge_env.sim.state import HOST, HostMode, SceneState
 from merge_env.tracks import Case
 
 if TYPE_CHECKING:  # a type only: eval.closed_loop imports this module
     from eval.closed_loop import ClosedLoopConfig
 
 __all__ = ["ReplayWorld", "SimWorld", "merge_lane_others", "scene_history"]
-
-
-def merge_lane_others(
-    kin: NDArray[np.float64], length: NDArray[np.float64], present: NDArray[np.bool_], road: RoadGeometry
-) -> NDArray[np.float64]:
-    """``(V', 3)`` ``(x, v, length)`` of the present vehicles (not host, not target) whose front
-    centre is in the merge lane (the target's front and followers), from ``kin (V, 4)``."""
-    sel = np.asarray(present, bool) & (road.lane_of(kin[:, 0], kin[:, 1]) == road.merge_lane)
-    sel[[HOST, TARGET]] = False
-    return np.stack([kin[sel, 0], kin[sel, 2], np.asarray(length)[sel]], axis=-1)
 
 
 def scene_history(log: list[NDArray[np.float64]], h: int) -> NDArray[np.float64]:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import inspect
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -25,7 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Add the arguments of ``mergebench closed-loop``."""
     p.add_argument(
         "--planner", required=True, nargs="+", metavar="NAME_OR_MODULE:CLASS",
-        help="planner(s): gap, risk, yield_gate, a plug-in of the entry-point group "
+        help="planner(s): gap, risk, risk_bounded, yield_gate, a plug-in of the entry-point group "
         "mergebench.planners, or module:Class (several run on the same episodes)",
     )  # fmt: skip
     p.add_argument(
@@ -47,7 +49,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="seconds between decisions (default 1.0)")
     p.add_argument("--train-cases", type=int, default=40, metavar="N",
                    help="simulated cases to train each named predictor on (default 40)")
-    p.add_argument("--threshold", type=float, default=None, help="risk planner threshold [1/s]")
+    p.add_argument("--threshold", type=float, default=None,
+                   help="the threshold parameter of every chosen planner that has one (risk: the "
+                        "expected criticality bound [1/s]); an error if none has (see --planner-param)")
+    p.add_argument("--planner-param", action="append", default=[], metavar="NAME.KEY=VALUE",
+                   help="a constructor parameter of planner NAME (as given to --planner, or its "
+                        "name), e.g. risk_bounded.bound=0.1; VALUE is read as JSON, else as a "
+                        "string; repeatable; checked against the planner's parameters and logged")
+    p.add_argument("--plan-kinds", nargs="+", default=None, metavar="KIND",
+                   help="candidate plans (abort wait merge_behind keep merge_ahead; default "
+                        "abort wait merge_behind merge_ahead)")
+    p.add_argument("--max-time", type=float, default=None, metavar="S",
+                   help="episode time limit in seconds (default 60)")
+    p.add_argument("--near-miss-ttc", type=float, default=None, metavar="S",
+                   help="a minimum TTC to any vehicle below this is a near miss (default 1.5 s)")
+    p.add_argument("--scenarios", choices=("all", "critical"), default="all",
+                   help="all: every sampled scene; critical: only scenes that start with a "
+                        "host-target conflict (--critical-gap, --critical-ttc); simulate mode")
+    p.add_argument("--critical-gap", type=float, default=None, metavar="M",
+                   help="--scenarios critical: largest initial host-target bumper gap [m] (default 0)")
+    p.add_argument("--critical-ttc", type=float, default=None, metavar="S",
+                   help="--scenarios critical: largest initial longitudinal TTC [s] (default 1.5)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     add_backend_arguments(p)
 
@@ -78,30 +100,123 @@ def _file_digest(path: str) -> str:
     return h.hexdigest()
 
 
+def _parse_planner_params(items: list[str]) -> dict[str, dict[str, Any]]:
+    """``--planner-param NAME.KEY=VALUE`` items as ``{NAME: {KEY: VALUE}}`` (VALUE as JSON, else
+    the string)."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        lhs, eq, raw = item.partition("=")
+        name, dot, key = lhs.rpartition(".")
+        if not eq or not dot or not name or not key:
+            raise ValueError(f"--planner-param: expected NAME.KEY=VALUE, got {item!r}")
+        try:
+            value: Any = json.loads(raw)
+        except ValueError:
+            value = raw
+        out.setdefault(name, {})[key] = value
+    return out
+
+
+def _planner_kwargs(spec: str, factory: Any, given: dict[str, Any], threshold: float | None) -> dict[str, Any]:
+    """The keyword arguments of planner ``spec``, each checked against its constructor."""
+    # imported when the command runs: `mergebench --help` loads none of this
+    from merge_env.plugins import constructor_params
+
+    try:
+        known = constructor_params(factory) if isinstance(factory, type) else [
+            n for n, p in inspect.signature(factory).parameters.items()
+            if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
+        ]
+    except (TypeError, ValueError):
+        known = list(given)
+    kw = dict(given)
+    bad = sorted(set(kw) - set(known))
+    if bad:
+        raise ValueError(f"--planner-param: planner {spec!r} has no parameter {', '.join(map(repr, bad))}; "
+                         f"its parameters: {', '.join(known) or 'none'}")
+    if threshold is not None and "threshold" in known:
+        kw.setdefault("threshold", threshold)
+    return kw
+
+
+def _config(args: argparse.Namespace) -> Any:
+    """The :class:`~eval.closed_loop.ClosedLoopConfig` of the flags (errors name the flag)."""
+    # imported when the command runs: `mergebench --help` loads none of this
+    from eval.closed_loop import ClosedLoopConfig
+
+    kw: dict[str, Any] = {"mode": args.mode, "preset": preset_of(args), "decision_interval": args.decision_interval}
+    for flag, key in (("--plan-kinds", "plan_kinds"), ("--max-time", "max_time"), ("--near-miss-ttc", "near_miss_ttc")):
+        val = getattr(args, key)
+        if val is None:
+            continue
+        try:
+            ClosedLoopConfig(**{**kw, key: val})
+        except ValueError as exc:
+            raise ValueError(f"{flag}: {exc}") from None
+        kw[key] = val
+    return ClosedLoopConfig(**kw)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``mergebench closed-loop``; returns the exit code."""
     # imported when the command runs: `mergebench --help` loads none of this
     from eval import planners as planner_registry
-    from eval.closed_loop import ORACLE, ClosedLoopConfig, run_closed_loop
+    from eval.closed_loop import ORACLE, run_closed_loop
     from eval.commands.train import is_model_file
     from eval.decision_log import format_summary
+    from eval.scenarios import ScenarioFilter, ScenarioSet, episode_seeds
     from merge_env.io import location
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    cfg = ClosedLoopConfig(mode=args.mode, preset=preset_of(args), decision_interval=args.decision_interval)
-    planners = []
-    for name in args.planner:
-        kw = {"threshold": args.threshold} if (name == "risk" and args.threshold is not None) else {}
-        planners.append((name, planner_registry.make(name, **kw)))
+    cfg = _config(args)
+    given = _parse_planner_params(args.planner_param)
+    planners: list[tuple[str, Any]] = []
+    specs: dict[str, str] = {}
+    used: set[str] = set()
+    takes_threshold = False
+    for spec in args.planner:
+        factory = planner_registry.get_factory(spec)
+        cls_name = getattr(factory, "name", None)
+        # a plug-in named by module:Class is logged by its registered name (its `name`)
+        name = cls_name if (":" in spec and isinstance(cls_name, str) and cls_name != "planner") else spec
+        if name in specs:
+            raise ValueError(f"--planner: two planners named {name!r} ({specs[name]!r} and {spec!r})")
+        params = {**given.get(name, {}), **given.get(spec, {})}
+        used |= {k for k in (name, spec) if k in given}
+        kw = _planner_kwargs(spec, factory, params, args.threshold)
+        takes_threshold |= args.threshold is not None and "threshold" in kw
+        specs[name] = spec
+        planners.append((name, planner_registry.make(spec, **kw)))
+    unknown = sorted(set(given) - used)
+    if unknown:
+        raise ValueError(f"--planner-param: {', '.join(map(repr, unknown))} is not a chosen planner "
+                         f"({', '.join(specs)})")
+    if args.threshold is not None and not takes_threshold:
+        raise ValueError(f"--threshold: none of the planners {', '.join(specs)} has a threshold parameter "
+                         "(set a planner's own parameters with --planner-param NAME.KEY=VALUE)")
+    sset = ScenarioSet(args.scenarios)
+    if sset is ScenarioSet.CRITICAL and args.mode != "simulate":
+        raise ValueError("--scenarios critical: needs --mode simulate")
+    if (args.critical_gap is not None or args.critical_ttc is not None) and sset is not ScenarioSet.CRITICAL:
+        raise ValueError("--critical-gap / --critical-ttc: only with --scenarios critical")
+    flt = ScenarioFilter(**{k: v for k, v in (("max_gap", args.critical_gap), ("max_ttc", args.critical_ttc))
+                            if v is not None})
     log_path = location(args.out) / "decisions.jsonl"
     if log_path.exists() and not args.resume:  # before any training
         raise FileExistsError(f"{log_path} exists; continue that run with --resume, or choose a new --out directory")
     # every predictor is checked before any is trained; a resumed run verifies the model files
     files = {spec: _file_digest(spec) for spec in args.predictor if is_model_file(spec, (ORACLE,))}
+    seeds = None
+    if sset is ScenarioSet.CRITICAL:
+        seeds = episode_seeds(args.episodes, args.seed, cfg.preset, sset, flt, cfg.time)
     predictors = [_predictor(spec, args, cfg.preset, print) for spec in args.predictor]
     t0 = time.perf_counter()
-    run_info: dict[str, Any] = {"predictor_specs": list(args.predictor), "train_cases": args.train_cases}
+    run_info: dict[str, Any] = {"predictor_specs": list(args.predictor), "train_cases": args.train_cases,
+                                "planner_specs": specs, "planner_params": given,
+                                "scenarios": sset.value}
+    if sset is ScenarioSet.CRITICAL:
+        run_info["scenario_filter"] = flt.to_json()
     if files:
         run_info["model_sha256"] = files
     if args.data is not None:  # replayed cases: a resumed run must replay the same ones
@@ -109,7 +224,7 @@ def run(args: argparse.Namespace) -> int:
     summary = run_closed_loop(
         planners, predictors, args.episodes, args.out, config=cfg, seed=args.seed,
         data=args.data, progress=not args.no_progress, run_info=run_info, resume=args.resume,
-        backend=backend_config(args),
+        backend=backend_config(args), episode_seeds=seeds,
     )  # fmt: skip
     print(format_summary(summary))
     print(f"logs in {args.out}/ ({time.perf_counter() - t0:.0f} s)")

@@ -620,13 +620,18 @@ class EnvExtras:
         return self._ep.scene_history()
 
     def what_if(self, host_plans: NDArray[np.float64], predictor: Any) -> Any:
-        """Reaction probabilities for ``K`` candidate host plans ``(K, T, 2)`` from the current
-        state, without advancing the env: delegates to :func:`merge_env.prediction.whatif.what_if`."""
+        """Reaction probabilities for ``K`` candidate host plans ``(K, T, 2)`` (or the
+        :class:`~merge_env.prediction.prototypes.HostPlans` of ``make_host_plans``) from the
+        current state, without advancing the env: :func:`merge_env.prediction.whatif.what_if`
+        with the scene's other merge-lane vehicles, so the answer carries every clearance and
+        the ramp margin (``WhatIfAnswer.from_result`` hands them to planners)."""
         # imported here: a module-level import would load the prediction stack with every env
-        from merge_env.prediction import whatif
+        from merge_env.prediction import clearances, whatif
 
+        sc = self.sim_state.scene
+        others = clearances.merge_lane_others(sc.kinematics()[0], sc.length[0], sc.present[0], self.road)
         return whatif.what_if(*self.scene_history(), host_plans, predictor, road=self.road,
-                              time=self.time)
+                              time=self.time, others=others)
 
     def render(self) -> NDArray[np.uint8] | None:
         """An RGB frame ``(H, W, 3)`` uint8 (``"rgb_array"``) or a window update (``"human"``)."""

@@ -4,9 +4,11 @@
 plans and any fitted reaction predictor, builds the ``K`` queries with
 :func:`merge_env.prediction.queries.build_queries` (the one history broadcast over the plans) and returns
 the predicted pattern probabilities with the prototypes and their criticalities. It is a pure
-function: it reads arrays, never an environment, so nothing is advanced or mutated. The
-environments' ``what_if(host_plans, predictor)`` methods call it with their
-``scene_history()``.
+function: it reads arrays, never an environment, so nothing is advanced or mutated. With the
+probabilities it returns the plans' safety inputs (kinematic clearances and ramp margin,
+:mod:`merge_env.prediction.clearances`), so every caller (the closed loop, the envs, the RL
+plan-choice env) hands planners the same answer. The environments' ``what_if(host_plans,
+predictor)`` methods call it with their ``scene_history()`` and the other merge-lane vehicles.
 
 Nothing here imports :mod:`predictors`: the predictor is any object with
 ``predict_proba(QueryBatch) -> (N, M)``.
@@ -22,6 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from merge_env.config import DEFAULT_TIME, Role, TimeConfig
+from merge_env.prediction.clearances import PlanClearances, plan_clearances
 from merge_env.prediction.prototypes import HostPlans
 from merge_env.prediction.queries import build_queries
 from merge_env.road import RoadGeometry
@@ -52,6 +55,10 @@ class WhatIfResult:
         pattern_names: the M pattern names, least to most aggressive.
         plan_names: the K plan names.
         queries: the :class:`QueryBatch` given to the predictor (one query per plan).
+        front_clearance, target_clearance, traffic_clearance, ramp_margin: the plans' safety
+            inputs (:func:`merge_env.prediction.clearances.plan_clearances`: ``(K,)``,
+            ``(K, M)``, ``(K,)`` or ``None`` when the other merge-lane vehicles were not given,
+            ``(K,)`` [m]), which :meth:`eval.planners.WhatIfAnswer.from_result` hands to planners.
     """
 
     probs: NDArray[np.float64]
@@ -61,6 +68,17 @@ class WhatIfResult:
     pattern_names: tuple[str, ...]
     plan_names: tuple[str, ...]
     queries: QueryBatch
+    front_clearance: NDArray[np.float64] | None = None
+    target_clearance: NDArray[np.float64] | None = None
+    traffic_clearance: NDArray[np.float64] | None = None
+    ramp_margin: NDArray[np.float64] | None = None
+
+    def clearances(self) -> PlanClearances:
+        """The safety inputs as a :class:`~merge_env.prediction.clearances.PlanClearances`."""
+        if self.front_clearance is None or self.target_clearance is None or self.ramp_margin is None:
+            raise ValueError("WhatIfResult: built without its clearances (use what_if)")
+        return PlanClearances(self.front_clearance, self.target_clearance, self.traffic_clearance,
+                              self.ramp_margin)
 
     @property
     def n_plans(self) -> int:
@@ -85,6 +103,8 @@ def what_if(
     proto_cfg: Any = None,
     time: TimeConfig = DEFAULT_TIME,
     plan_names: Sequence[str] | None = None,
+    *,
+    others: ArrayLike | None = None,
 ) -> WhatIfResult:
     """Predict the target's reaction to each of K candidate host plans from the current scene.
 
@@ -103,9 +123,12 @@ def what_if(
         plan_names: K names of bare plans (default ``plan_0 .. plan_{K-1}``: unnamed plans,
             which a planner that picks by plan kind refuses); for :class:`HostPlans` their
             names (a different list is an error).
+        others: ``(V', 3)`` ``(x, v, length)`` of the merge-lane vehicles other than host and
+            target (:func:`merge_env.prediction.clearances.merge_lane_others`; the envs'
+            ``what_if`` pass their scene's) for the traffic clearance; ``None``: not known.
 
     Returns:
-        A :class:`WhatIfResult`.
+        A :class:`WhatIfResult` with the plans' clearances and ramp margin.
 
     Raises:
         ValueError: inconsistent shapes, non-finite values, or a predictor output that is not
@@ -160,9 +183,12 @@ def what_if(
         raise ValueError(f"what_if: predictor returned {probs.shape} values, expected (K, M) = ({k}, {m}) probabilities")
     y = np.broadcast_to(hist[Role.TARGET, -1, 1], queries.prototypes.shape)
     protos = np.stack([queries.prototypes, y], axis=-1)
+    cl = plan_clearances(plans, hist, dims_a, queries.prototypes, road, time.dt, others)
     out = [probs, protos, np.array(queries.criticality), np.array(queries.infeasible)]
-    for arr in out:
-        arr.setflags(write=False)
+    safety = [cl.front_clearance, cl.target_clearance, cl.traffic_clearance, cl.ramp_margin]
+    for arr in (*out, *safety):
+        if arr is not None:
+            arr.setflags(write=False)
     return WhatIfResult(
         probs=out[0],
         prototypes=out[1],
@@ -171,4 +197,8 @@ def what_if(
         pattern_names=tuple(queries.pattern_names),
         plan_names=names,
         queries=queries,
+        front_clearance=safety[0],
+        target_clearance=safety[1],
+        traffic_clearance=safety[2],
+        ramp_margin=safety[3],
     )

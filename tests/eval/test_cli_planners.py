@@ -66,17 +66,20 @@ def plugin_dir(install_distribution):
 def test_installed_planner_runs_through_the_cli(plugin_dir, tmp_path) -> None:
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(plugin_dir), str(ROOT)])}
-    cmd = [sys.executable, "-m", "eval.cli", "closed-loop", "--planner", "cautious",
-           "mb_planner_mod:CautiousPlanner", "--predictor", "oracle", "--episodes", "1",
-           "--out", str(out), "--no-progress"]  # fmt: skip
+    # module:Class is logged by the class's registered name; its parameters set from the CLI
+    cmd = [sys.executable, "-m", "eval.cli", "closed-loop", "--planner", "mb_planner_mod:CautiousPlanner",
+           "gap", "--predictor", "oracle", "--episodes", "1", "--out", str(out), "--no-progress",
+           "--planner-param", "cautious.margin=3.0"]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr
     log = read_log(out / "decisions.jsonl")
-    assert log.runs[0]["planners"] == {"cautious": {"margin": 2.5}, "mb_planner_mod:CautiousPlanner": {"margin": 2.5}}
+    assert log.runs[0]["planners"]["cautious"] == {"margin": 3.0}
+    assert log.runs[0]["planner_specs"] == {"cautious": "mb_planner_mod:CautiousPlanner", "gap": "gap"}
     by = {}
     for d in log.decisions:
         by.setdefault(d["planner"], []).append(d)
-    assert set(by) == {"cautious", "mb_planner_mod:CautiousPlanner"}
+    assert set(by) == {"cautious", "gap"}
+    by.pop("gap")
     for recs in by.values():
         assert recs and all(r["reason"] in ("waiting for the target to pass",) or
                             r["reason"].startswith("target passed by") for r in recs)
@@ -100,3 +103,8 @@ def test_plugin_contract_errors_are_one_line(plugin_dir, tmp_path, capsys) -> No
     assert "unknown planner 'nope'" in err and "cautious" in err
     assert "has no attribute 'Nope'" in run("mb_planner_mod:Nope")
     assert "cannot import module 'no_such_mod'" in run("no_such_mod:X")
+    # the installed name and module:Class name the same planner: one name, one line
+    rc = main(["closed-loop", "--planner", "cautious", "mb_planner_mod:CautiousPlanner", "--predictor", "oracle",
+               "--episodes", "1", "--out", str(tmp_path / "twice"), "--no-progress"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and "two planners named 'cautious'" in err and len(err.strip().splitlines()) == 1

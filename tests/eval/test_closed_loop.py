@@ -125,8 +125,8 @@ def test_pass_predictor_makes_yield_gate_conservative_where_merging_ahead_was_sa
         assert res.n_decisions >= 5
         for d in res.decisions:
             _attribution_ok(d)
-            if d["state"]["behind_gap"] > 0:  # the target has passed: merge behind it, either way
-                assert d["chosen_name"] == d["truth_choice_name"] == "merge_behind"
+            if d["state"]["behind_gap"] > 0:  # the target has passed: merge behind it when clear
+                assert d["chosen_name"] == d["truth_choice_name"] in ("merge_behind", "wait", "abort")
                 continue
             assert d["chosen_name"] == "wait"
             safe_ahead = d["branch_safety"][AHEAD] == d["branch_safety"][d["chosen"]] == "safe"

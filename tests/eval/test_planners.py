@@ -47,7 +47,7 @@ def test_planners_pick_by_plan_kind_not_by_row_and_refuse_unnamed_plans() -> Non
     assert P.PlanKind is __import__("merge_env.prediction.prototypes", fromlist=["PlanKind"]).PlanKind
     assert fwd.ranks().tolist() == [0, 1, 2, 4] and rev.ranks().tolist() == [4, 2, 1, 0]
     unnamed = P.WhatIfAnswer(probs, crit, ("plan_0", "plan_1", "plan_2", "plan_3"), PATTERNS)
-    for name in ("gap", "risk", "yield_gate"):
+    for name in ("gap", "risk", "risk_bounded", "yield_gate"):
         planner = P.make(name)
         assert PLANS[planner.choose(_obs(), fwd)] == PLANS[::-1][planner.choose(_obs(), rev)]
         with pytest.raises(ValueError, match="not plan kinds"):
@@ -247,3 +247,58 @@ def test_gap_planner_checks_traffic_and_ramp() -> None:
     rm = np.array([3.0, -1.0, 3.0, 3.0])  # waiting at speed would run off the ramp: brake
     ans = P.WhatIfAnswer(probs, crit, PLANS, PATTERNS, traffic_clearance=tr, ramp_margin=rm)
     assert PLANS[gap.choose(obs, ans)] == "abort"
+
+
+INF = np.inf
+SAFE_INPUTS = {
+    "front_clearance": [INF, INF, 10.0, 10.0],  # the merge plans enter the lane, clear of the front
+    "target_clearance": [[INF] * 4, [INF] * 4, [3.0] * 4, [5.0, 5.0, 1.0, -2.0]],  # passes conflict
+    "traffic_clearance": [INF, INF, 5.0, 5.0],
+    "ramp_margin": [30.0, 20.0, 40.0, 40.0],
+}
+CRIT = np.array([[0.0] * 4, [0.5] * 4, [10.0] * 4, [0.2, 0.2, 0.4, 1.0]])
+
+
+def _bounded(probs, **inputs) -> tuple[str, np.ndarray]:
+    ans = P.WhatIfAnswer(probs, CRIT, PLANS, PATTERNS, **{**SAFE_INPUTS, **inputs})
+    planner = P.make("risk_bounded")
+    return PLANS[planner.decide(_obs(), ans).index], planner.unsafe_probability(ans)
+
+
+def test_risk_bounded_takes_the_most_progressive_plan_below_the_bound() -> None:
+    yield_strong = np.tile([1.0, 0.0, 0.0, 0.0], (4, 1))
+    uniform = np.full((4, 4), 0.25)
+    # a strong yield: merge ahead, its risk is the criticality weight 0.2 / 2 = 0.1 <= 0.2
+    plan, p = _bounded(yield_strong)
+    assert plan == "merge_ahead" and p.tolist() == pytest.approx([0.0, 0.0, 0.0, 0.1])
+    # uniform: the two passes conflict (1 each) and the yields weigh 0.1: 0.55 > 0.2; merging
+    # behind has no conflict and its criticality (the target passes first) does not count
+    plan, p = _bounded(uniform)
+    assert plan == "merge_behind" and p[3] == pytest.approx(0.55) and p[2] == 0.0
+    # a follower too close behind the merge-behind slot: unsafe whatever the prediction; wait
+    plan, p = _bounded(uniform, traffic_clearance=[INF, INF, 0.5, 5.0])
+    assert plan == "wait" and p[2] == 1.0
+    # only braking can stop before the ramp end: no plan below the bound but abort
+    plan, p = _bounded(uniform, ramp_margin=[5.0, -1.0, -1.0, -1.0])
+    assert plan == "abort" and p.tolist() == [0.0, 1.0, 1.0, 1.0]
+    # nothing is safe: the least progressive plan
+    plan, _ = _bounded(uniform, ramp_margin=[-1.0] * 4)
+    assert plan == "abort"
+    with pytest.raises(ValueError, match="bound: must lie in"):
+        P.make("risk_bounded", bound=1.5)
+    assert "risk_bounded" in P.available()
+
+
+def test_yield_gate_needs_a_yield_that_leaves_room_and_clear_traffic() -> None:
+    mild = np.tile([0.0, 1.0, 0.0, 0.0], (4, 1))
+    gate = P.make("yield_gate")
+    ok = P.WhatIfAnswer(mild, CRIT, PLANS, PATTERNS, **SAFE_INPUTS)
+    assert PLANS[gate.choose(_obs(), ok)] == "merge_ahead"
+    # the mild yield leaves the target beside the host (clearance 1 m < 2 m): not a yield
+    tc = [row[:] for row in SAFE_INPUTS["target_clearance"]]
+    tc[3] = [5.0, 1.0, 1.0, -2.0]
+    side = P.WhatIfAnswer(mild, CRIT, PLANS, PATTERNS, **{**SAFE_INPUTS, "target_clearance": tc})
+    assert PLANS[gate.choose(_obs(), side)] == "wait"
+    # a follower the yield says nothing about is too close
+    close = P.WhatIfAnswer(mild, CRIT, PLANS, PATTERNS, **{**SAFE_INPUTS, "traffic_clearance": [INF, INF, 5.0, 0.0]})
+    assert PLANS[gate.choose(_obs(), close)] == "wait"

@@ -141,8 +141,8 @@ def test_scene_history_and_what_if_delegation(case, monkeypatch):
     assert np.array_equal(hist2[:, -4], hist[:, -1]) and not np.array_equal(hist2[:, -1], hist[:, -1])
     calls = {}
 
-    def fake_what_if(history, dims, host_plans, predictor, road, time):
-        calls.update(history=history, plans=host_plans, predictor=predictor, road=road)
+    def fake_what_if(history, dims, host_plans, predictor, road, time, others):
+        calls.update(history=history, plans=host_plans, predictor=predictor, road=road, others=others)
         return "result"
 
     import merge_env.prediction
@@ -154,6 +154,7 @@ def test_scene_history_and_what_if_delegation(case, monkeypatch):
     assert env.what_if(plans, "pred") == "result"
     assert calls["predictor"] == "pred" and calls["road"] is env.road
     assert np.array_equal(calls["history"], env.scene_history()[0])
+    assert calls["others"].ndim == 2 and calls["others"].shape[1] == 3  # the merge-lane traffic
 
 
 def test_observation_layout():
