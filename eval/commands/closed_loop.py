@@ -162,8 +162,9 @@ def run(args: argparse.Namespace) -> int:
     # imported when the command runs: `mergebench --help` loads none of this
     from eval import planners as planner_registry
     from eval.closed_loop import ORACLE, run_closed_loop
+    from eval.closed_loop_report import write_closed_loop_report
     from eval.commands.train import is_model_file
-    from eval.decision_log import format_summary
+    from eval.decision_log import format_summary, read_log
     from eval.scenarios import ScenarioFilter, ScenarioSet, episode_seeds
     from merge_env.io import location
 
@@ -226,6 +227,11 @@ def run(args: argparse.Namespace) -> int:
         data=args.data, progress=not args.no_progress, run_info=run_info, resume=args.resume,
         backend=backend_config(args), episode_seeds=seeds,
     )  # fmt: skip
+    local = location(args.out).local
+    if local is not None and args.mode == "simulate" and isinstance(cfg.preset, str):
+        # report.html: the table, the paired differences, the worst decisions re-simulated
+        paired = json.loads((local / "paired.json").read_text())
+        write_closed_loop_report(local / "report.html", read_log(local), summary, paired)
     print(format_summary(summary))
     print(f"logs in {args.out}/ ({time.perf_counter() - t0:.0f} s)")
     return 0

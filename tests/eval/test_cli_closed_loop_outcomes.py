@@ -60,6 +60,9 @@ def test_experiment_flags_and_outcomes_through_the_cli(tmp_path) -> None:
     assert set(paired) == {"risk_bounded: oracle - uniform", "gap: oracle - uniform"}
     assert paired["gap: oracle - uniform"]["merge_rate"]["n"] == 2
     assert "Paired differences" in (out / "summary.md").read_text()
+    report = (out / "report.html").read_text()
+    assert "Worst decisions" in report and "Paired differences" in report
+    assert report.count("<img") >= 1 and "| risk_bounded | oracle |" not in report  # tables are HTML
 
 
 @pytest.mark.parametrize(("extra", "message"), [
@@ -81,3 +84,4 @@ def test_bad_experiment_flags_are_one_line_errors_that_write_nothing(tmp_path, c
     err = capsys.readouterr().err
     assert rc == 2 and message in err and len(err.strip().splitlines()) == 1, err
     assert not (out / "decisions.jsonl").exists()
+

@@ -16,6 +16,7 @@ import torch
 
 from eval import planners as P
 from eval.closed_loop import ORACLE, ClosedLoopConfig, nearest_pattern, run_closed_loop, run_episode
+from eval.closed_loop_report import replay_episode, worst_decisions
 from eval.decision_log import DECISION_FIELDS, read_log
 from merge_env.samples import DEFAULT_PATTERNS
 from predictors.base import ReactionPredictor
@@ -192,6 +193,22 @@ def test_planner_that_crashes_with_the_oracle_is_a_planner_defect() -> None:
     assert d["chosen"] == d["truth_choice"] and d["chosen_name"] == "keep"
     assert d["safety"] == "unsafe" and d["avoidable"] and d["label"] == "planner_defect"
     assert res.collision_with == "target" and res.labels["planner_defect"] == 1
+
+
+def test_report_replays_the_worst_decision_of_a_crash() -> None:
+    """The report's worst decision is the avoidable collision, and replaying the logged choices
+    reproduces that episode (seed 5 of the planted keep-on-yield planner, test_closed_loop)."""
+    res = run_episode(PredictedKeep(), _constant(0), seed=5, config=KEEP_CFG, planner_name="pk",
+                      predictor_name="yield")
+    safe = run_episode(PredictedKeep(), _constant(3), seed=5, config=KEEP_CFG, planner_name="pk",
+                       predictor_name="pass")
+    decisions = [*safe.decisions, *res.decisions]
+    worst = worst_decisions(decisions)
+    assert worst[0] is res.decisions[0] and worst[0]["safety"] == "unsafe"
+    run = {"config": KEEP_CFG.to_json()}
+    again = replay_episode(run, list(res.decisions))
+    assert again is not None and again.collision_with == "target" == res.collision_with
+    np.testing.assert_array_equal(again.trajectory, res.trajectory)
 
 
 def test_branch_of_executed_plan_reproduces_the_episode() -> None:
