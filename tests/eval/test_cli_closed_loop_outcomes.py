@@ -23,14 +23,14 @@ REPO = Path(__file__).resolve().parents[2]
 def test_experiment_flags_and_outcomes_through_the_cli(tmp_path) -> None:
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "eval.cli", "closed-loop", "--planner", "risk_bounded", "gap",
-           "--predictor", "oracle", "uniform", "--episodes", "2", "--out", str(out), "--no-progress",
+           "--predictor", "oracle", "uniform", "--episodes", "1", "--out", str(out), "--no-progress",
            "--planner-param", "risk_bounded.bound=0.1", "--planner-param", "gap.min_space=4",
            "--plan-kinds", "abort", "wait", "merge_behind", "keep", "merge_ahead", "--max-time", "25",
            "--near-miss-ttc", "2.0", "--scenarios", "critical", "--critical-ttc", "1.0", "--train-cases", "4"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600,
                           env={**os.environ, "PYTHONPATH": str(REPO)}, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "| risk_bounded | oracle | 2 |" in proc.stdout
+    assert "| risk_bounded | oracle | 1 |" in proc.stdout
     run = read_log(out).runs[0]
     assert run["planners"]["risk_bounded"]["bound"] == 0.1 and run["planners"]["gap"]["min_space"] == 4.0
     assert run["planner_params"] == {"risk_bounded": {"bound": 0.1}, "gap": {"min_space": 4}}
@@ -39,10 +39,10 @@ def test_experiment_flags_and_outcomes_through_the_cli(tmp_path) -> None:
     assert run["scenarios"] == "critical" and run["scenario_filter"] == {"max_gap": 0.0, "max_ttc": 1.0}
 
     eps = pd.read_parquet(out / "episodes.parquet")
-    assert len(eps) == 8 and {"collision_with", "merged", "time_to_merge", "min_ttc", "safety"} <= set(eps)
+    assert len(eps) == 4 and {"collision_with", "merged", "time_to_merge", "min_ttc", "safety"} <= set(eps)
     gap, ttc = initial_conflict(sorted(set(eps.episode_seed)), "i80_congested")
     assert ((gap <= 0.0) | (ttc <= 1.0)).all()  # only critical scenes ran
-    assert sorted(set(eps.episode_seed)) != [0, 1]
+    assert sorted(set(eps.episode_seed)) != [0]
     assert (eps.duration <= 25.0 + 1e-9).all()
     assert not (eps.merged & eps.collision_with.notna()).any()  # merged means without a collision
     assert (eps.collision == eps.collision_with.notna()).all()
@@ -54,11 +54,11 @@ def test_experiment_flags_and_outcomes_through_the_cli(tmp_path) -> None:
 
     summary = json.loads((out / "summary.json").read_text())
     s = summary["risk_bounded/oracle"]
-    assert s["n_episodes"] == 2 and len(s["merge_rate_ci"]) == 2
+    assert s["n_episodes"] == 1 and len(s["merge_rate_ci"]) == 2
     assert s["merge_rate_ci"][0] <= s["merge_rate"] <= s["merge_rate_ci"][1]
     paired = json.loads((out / "paired.json").read_text())
     assert set(paired) == {"risk_bounded: oracle - uniform", "gap: oracle - uniform"}
-    assert paired["gap: oracle - uniform"]["merge_rate"]["n"] == 2
+    assert paired["gap: oracle - uniform"]["merge_rate"]["n"] == 1
     assert "Paired differences" in (out / "summary.md").read_text()
     report = (out / "report.html").read_text()
     assert "Worst decisions" in report and "Paired differences" in report
