@@ -13,7 +13,7 @@
 * :class:`PolicyPlanner` — a :class:`eval.planners.Planner` around a trained policy, so the same
   closed-loop runner and decision log (:func:`eval.closed_loop.run_closed_loop`) evaluate it; it
   reads the what-if probabilities from the answer, so re-deciding with the oracle answer labels
-  its decisions conservative / non-defensive like any planner's.
+  its decisions (safety, avoidable, relative label) like any planner's.
 
 Rewards per step (a modelling choice, documented in :data:`REWARDS`): ``progress`` +0.02 per
 metre the host travels, ``time`` -0.05, ``merge`` +2 when the host's front centre enters the merge

@@ -18,8 +18,9 @@ from eval.commands.options import (
 )
 
 HELP = (
-    "closed-loop planner testing: planners act on what-if predictions; every decision is logged "
-    "as consistent, conservative or non-defensive"
+    "closed-loop planner testing: planners act on what-if predictions; every decision is judged by "
+    "its branch's outcome (safe, near miss, unsafe with the collision partner; avoidable) and "
+    "labelled non-defensive, planner defect, conservative or consistent"
 )
 
 
