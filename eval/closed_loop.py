@@ -11,8 +11,9 @@ docs/DESIGN.md section 10: a what-if answer is an *intervention*. At every decis
    same random innovations the episode itself will use (same seeds, same target driver, the host
    following the plan kinematically), and labels the reaction each plan really met by the nearest
    prototype (RMSE of ``x``) -> an oracle answer (probability 1 on each branch's pattern);
-4. computes the plan-level safety quantities that complement the criticality
-   (:mod:`eval.planners`): the kinematic clearance of each plan to the target's front vehicle,
+4. takes the plan-level safety quantities that complement the criticality from the same what-if
+   answer (:mod:`merge_env.prediction.clearances`, as ``env.what_if`` gives them): the
+   kinematic clearance of each plan to the target's front vehicle,
    to the other merge-lane vehicles at constant speed (the target's followers), the host-target
    bumper gap along every prototype while the host is in the merge lane, and the room left
    before the ramp end;
@@ -58,22 +59,29 @@ from eval.decision_log import (
     TruthSource,
     format_summary,
     label_decision,
+    paired_outcomes,
     per_sample_cd,
     read_log,
     resume_log,
     summarise,
     write_parquet,
 )
+from eval.outcomes import (
+    NEAR_MISS_TTC,
+    Safety,
+    branch_progress,
+    collision_partners,
+    first_collision,
+    is_avoidable,
+    min_ttc_any,
+    safety_of,
+)
 from eval.planners import (
     Planner,
     PlannerObservation,
     WhatIfAnswer,
     expected_criticality,
-    front_clearance,
     order_plans,
-    ramp_margin,
-    target_clearance,
-    traffic_clearance,
 )
 from eval.worlds import ReplayWorld, SimWorld, scene_history
 from merge_env.backends import BackendConfig, BackendKind, fixed_torch_threads, run_tasks
@@ -139,6 +147,8 @@ class ClosedLoopConfig:
             not re-planned every interval. A merge plan that stays out of the merge lane (its
             lane change could not start safely) is re-planned at the next interval like
             ``wait``.
+        near_miss_ttc: a branch (or episode) whose minimum TTC to any vehicle is below this is
+            a near miss [s] (:func:`eval.outcomes.safety_of`; default 1.5 s).
     """
 
     mode: Mode = Mode.SIMULATE
@@ -149,6 +159,7 @@ class ClosedLoopConfig:
     fsync_every: int = 20
     time: TimeConfig = field(default_factory=lambda: DEFAULT_TIME)
     commit_merges: bool = True
+    near_miss_ttc: float = NEAR_MISS_TTC
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mode", Mode(self.mode))
@@ -168,6 +179,8 @@ class ClosedLoopConfig:
             raise ValueError(f"ClosedLoopConfig.max_time: must exceed the horizon, got {self.max_time}")
         if self.fsync_every < 1:
             raise ValueError("ClosedLoopConfig.fsync_every: must be >= 1")
+        if not (isinstance(self.near_miss_ttc, (int, float)) and 0 <= self.near_miss_ttc < float("inf")):
+            raise ValueError(f"ClosedLoopConfig.near_miss_ttc: must be a finite number >= 0 [s], got {self.near_miss_ttc!r}")
 
     @property
     def decision_steps(self) -> int:
@@ -188,14 +201,23 @@ class EpisodeResult:
     Attributes:
         episode: index within the run. seed: simulator seed (or ``-1`` in replay).
         case_id: the replayed case (replay mode) or ``None``.
-        merged: whether the host's front centre entered the merge lane.
-        time_to_merge: time from the episode start to the merge [s] (``None`` if not merged).
-        collision: a collision involving host or target.
+        merged: the host's front centre entered the merge lane and the episode had no collision
+            (``collision_with`` is ``None``).
+        time_to_merge: time from the episode start to the merge [s] (``None`` unless ``merged``).
+        collision: the episode ended on a collision (``collision_with`` is not ``None``).
         end_reason: ``"merged"``, ``"collision"``, ``"ramp_end"``, ``"timeout"`` or ``"log_end"``.
         n_decisions: decisions taken. duration: simulated time [s].
         labels: count per :class:`DecisionLabel` value.
         decisions: the completed decision records.
         trajectory: ``(S, V, 4)`` kinematics of every vehicle over the episode.
+        collision_with: the host's collision partner (:func:`eval.outcomes.collision_partners`:
+            ``"target"``, ``"front"``, ``"traffic:<slot>"``, ``"road"`` for a host that ran out of
+            ramp, ``"target-<partner>"`` for a collision of the target alone) or ``None``.
+        entered_merge_lane: the host's front centre entered the merge lane (collision or not).
+        min_ttc: smallest TTC between the host and any vehicle over the episode [s] (``inf``:
+            never closing in; :func:`eval.outcomes.min_ttc_any`).
+        safety: :class:`eval.outcomes.Safety` of the episode (``min_ttc`` against
+            :attr:`ClosedLoopConfig.near_miss_ttc`).
     """
 
     episode: int
@@ -210,13 +232,19 @@ class EpisodeResult:
     labels: dict[str, int]
     decisions: tuple[dict[str, Any], ...] = field(repr=False)
     trajectory: NDArray[np.float64] = field(repr=False)
+    collision_with: str | None = None
+    entered_merge_lane: bool = False
+    min_ttc: float = float("inf")
+    safety: str = Safety.SAFE.value
 
     def record(self, planner: str, predictor: str, mode: Mode) -> dict[str, Any]:
-        """The ``"episode"`` log record."""
+        """The ``"episode"`` log record (``min_ttc`` ``null``: never closing in)."""
         return {
             "record": "episode", "planner": planner, "predictor": predictor, "mode": Mode(mode).value,
             "episode": self.episode, "episode_seed": self.seed, "case_id": self.case_id,
             "merged": self.merged, "time_to_merge": self.time_to_merge, "collision": self.collision,
+            "collision_with": self.collision_with, "entered_merge_lane": self.entered_merge_lane,
+            "min_ttc": self.min_ttc if np.isfinite(self.min_ttc) else None, "safety": self.safety,
             "end_reason": self.end_reason, "n_decisions": self.n_decisions,
             "duration": self.duration, "labels": self.labels,
         }  # fmt: skip
@@ -300,19 +328,20 @@ def decide(
     # a family member that mixes with the oracle predicts without it here; the truth is mixed in
     # below, once the branches are known (predictors.family)
     w_truth = 0.0 if is_oracle else truth_weight(predictor)
+    # the one decision core: plans, what-if and their safety inputs, as env.what_if answers
     res = what_if(hist, dims, host_plans, _Uniform() if is_oracle else truth_free(predictor), road,
-                  None, time)
+                  None, time, others=world.merge_lane_others())
     protos_x = np.asarray(res.prototypes[..., 0])
-    clearance = front_clearance(plans, hist, dims, road, dt)
-    t_clear = target_clearance(plans, protos_x, dims, road)
-    f_clear = traffic_clearance(plans, world.merge_lane_others(), dims[HOST], road, dt,
-                                host_x=float(hist[HOST, -1, 0]))
-    r_margin = ramp_margin(plans, float(hist[HOST, -1, 0]), float(dims[HOST, 1]), road, dt)
-    clearances = {"front_clearance": clearance, "target_clearance": t_clear,
-                  "traffic_clearance": f_clear, "ramp_margin": r_margin}
-    predicted = WhatIfAnswer.from_result(res, **clearances)
+    cl = res.clearances()
+    clearances = cl.as_dict()
+    clearance, t_clear, f_clear, r_margin = cl.front_clearance, cl.target_clearance, cl.traffic_clearance, cl.ramp_margin
+    predicted = WhatIfAnswer.from_result(res)
     truth_choice = None
     bpat = bcol = bttc = None
+    out_fields: dict[str, Any] = {
+        "branch_collision_with": None, "branch_min_ttc_any": None, "branch_safety": None,
+        "branch_entered": None, "branch_x_end": None, "safety": None, "avoidable": None,
+    }  # fmt: skip
     if simulate:
         br = world.branch(plans)
         bpat = nearest_pattern(br.target[..., 0], protos_x)
@@ -323,11 +352,24 @@ def decide(
         answer = truth if is_oracle else predicted
         decision = planner.decide(obs, answer)
         truth_choice = planner.decide(obs, truth).index
+        present = world.present()
+        partners, _ = first_collision(br.states, world.length, world.width, present, road)
+        ttc_any = min_ttc_any(br.states, world.length, world.width, present)
+        safety = [safety_of(p, t, cfg.near_miss_ttc) for p, t in zip(partners, ttc_any)]
+        entered, x_end = branch_progress(br.states[:, :, HOST], road)
+        chosen = decision.index
+        label = label_decision(chosen, truth_choice, safety, entered, x_end)
+        out_fields.update(
+            branch_collision_with=partners, branch_min_ttc_any=_finite_or_none(ttc_any),
+            branch_safety=[v.value for v in safety], branch_entered=entered.tolist(),
+            branch_x_end=x_end.tolist(), safety=safety[chosen].value,
+            avoidable=is_avoidable(safety, chosen),
+        )  # fmt: skip
     else:
         answer = predicted
         decision = planner.decide(obs, answer)
-    chosen = decision.index
-    label = label_decision(chosen, truth_choice)
+        chosen = decision.index
+        label = label_decision(chosen, None)
     return {
         "record": "decision", "planner": pname, "predictor": prname,
         "mode": cfg.mode.value, "episode": episode, "episode_seed": seed,
@@ -344,6 +386,7 @@ def decide(
         "branch_pattern": None if bpat is None else bpat.tolist(),
         "branch_collision": None if bcol is None else np.asarray(bcol).tolist(),
         "branch_min_ttc": None if bttc is None else _finite_or_none(bttc),
+        **out_fields,
         "truth_choice": truth_choice,
         "truth_choice_name": None if truth_choice is None else names[truth_choice],
         "label": label.value,
@@ -447,6 +490,8 @@ def run_episode(
         seed = -1
     planner.reset()
     log: list[NDArray[np.float64]] = [world.kinematics()]
+    pres_log: list[NDArray[np.bool_]] = [world.present()]
+    partner: str | None = None
     pending: list[dict[str, Any]] = []
     done_records: list[dict[str, Any]] = []
     labels = {lab.value: 0 for lab in DecisionLabel}
@@ -486,7 +531,10 @@ def run_episode(
         else:
             world.step(None)
         log.append(world.kinematics())
+        pres_log.append(world.present())
         reason = world.terminal()
+        if reason is not None:
+            partner = collision_partners(log[-1][None], world.length, world.width, pres_log[-1], world.road)[0]
         if reason == "collision":
             collision_step = k + 1
         while pending and pending[0]["_k"] + t_h <= k + 1:
@@ -502,13 +550,16 @@ def run_episode(
     while pending:
         complete(pending.pop(0), False)
     ms = world.merge_step()
-    merged = ms >= 0
+    merged = ms >= 0 and partner is None
+    traj = np.stack(log)
+    ttc = float(min_ttc_any(traj, world.length, world.width, np.stack(pres_log)))
     return EpisodeResult(
         episode=episode, seed=int(seed), case_id=None if case is None else str(case.case_id),
         merged=merged, time_to_merge=float(ms * dt) if merged else None,
-        collision=collision_step >= 0, end_reason=end_reason, n_decisions=n_dec,
+        collision=partner is not None, end_reason=end_reason, n_decisions=n_dec,
         duration=(len(log) - 1) * dt, labels=labels, decisions=tuple(done_records),
-        trajectory=np.stack(log),
+        trajectory=traj, collision_with=partner, entered_merge_lane=ms >= 0, min_ttc=ttc,
+        safety=safety_of(partner, ttc, cfg.near_miss_ttc).value,
     )  # fmt: skip
 
 
@@ -582,9 +633,12 @@ def run_episode_block(
     done: frozenset[tuple[int, str, str]] = frozenset(),
     on_record: Callable[[dict[str, Any]], None] | None = None,
     on_episode: Callable[[], None] | None = None,
+    seeds: Sequence[int] | None = None,
 ) -> list[dict[str, Any]]:
     """One unit of the closed loop: the episodes from ``block[0]`` to ``block[1] - 1`` for every planner x
     predictor pair (episode-major), skipping the ``(episode, planner, predictor)`` in ``done``.
+    Episode ``i`` uses simulator seed ``seeds[i]`` (default ``100_000 * seed + i``,
+    :func:`eval.scenarios.episode_seeds`).
 
     Returns the decision and episode records in log order; with ``on_record`` each record is
     handed over as soon as it exists instead (and the returned list is empty). Runs torch on one
@@ -599,7 +653,7 @@ def run_episode_block(
                     if (i, pl_name, pr_name) in done:
                         continue
                     res = run_episode(
-                        planner, predictor, seed=100_000 * int(seed) + i,
+                        planner, predictor, seed=100_000 * int(seed) + i if seeds is None else int(seeds[i]),
                         case=None if cases is None else cases[i], config=config, episode=i,
                         planner_name=pl_name, predictor_name=pr_name, on_decision=emit,
                     )  # fmt: skip
@@ -623,6 +677,7 @@ def run_closed_loop(
     first_episode: int = 0,
     resume: bool = False,
     backend: BackendConfig | None = None,
+    episode_seeds: Sequence[int] | None = None,
 ) -> dict[str, Any]:
     """Run every planner x predictor pair over the same episodes and write the logs.
 
@@ -631,11 +686,14 @@ def run_closed_loop(
 
     Episode ``i`` (``first_episode <= i < first_episode + episodes``) uses simulator seed
     ``100_000 * seed + i`` (simulate mode), or the ``i``-th case (replay mode: cases from
-    ``data``, else simulated with those seeds), for every pair.
+    ``data``, else simulated with those seeds), for every pair; ``episode_seeds`` (one per
+    episode index ``0 .. first_episode + episodes - 1``, e.g. the critical scenes of
+    :func:`eval.scenarios.episode_seeds`) replaces those seeds in simulate mode.
 
     Outputs in ``out_dir`` (a path or a URI, :mod:`merge_env.io`): ``decisions.jsonl`` (run,
     decision and episode records, written as they complete), ``decisions.parquet``,
-    ``episodes.parquet``, ``summary.json`` and ``summary.md``. On a filesystem without appends
+    ``episodes.parquet``, ``summary.json`` (:func:`eval.decision_log.summarise`), ``paired.json``
+    (:func:`eval.decision_log.paired_outcomes`) and ``summary.md``. On a filesystem without appends
     (object stores) the log is written to a local working copy and uploaded atomically every
     ``LOG_UPLOAD_EVERY_S`` seconds at an episode's end, and when the run ends or stops
     (:class:`merge_env.io.WorkingCopy`); ``resume`` continues from the uploaded log.
@@ -664,6 +722,9 @@ def run_closed_loop(
     if first_episode < 0:
         raise ValueError(f"run_closed_loop: first_episode must be >= 0, got {first_episode}")
     n_all = first_episode + episodes
+    if episode_seeds is not None and (cfg.mode is Mode.REPLAY or len(episode_seeds) < n_all):
+        raise ValueError(f"run_closed_loop: episode_seeds need simulate mode and {n_all} seeds, "
+                         f"got {len(episode_seeds)} in {cfg.mode.value} mode")
     cases = _episode_cases(n_all, seed, cfg, data) if cfg.mode is Mode.REPLAY else None
     run_record = {
         "record": "run", "config": cfg.to_json(), "seed": seed, "episodes": episodes,
@@ -672,13 +733,15 @@ def run_closed_loop(
     }  # fmt: skip
     with WorkingCopy(log_loc, every_s=LOG_UPLOAD_EVERY_S) as copy:
         _write_log(copy, run_record, resume, planners, predictors, first_episode, n_all, cfg,
-                   seed, cases, progress, backend)
+                   seed, cases, progress, backend, episode_seeds)
         contents = read_log(copy.path)
     write_parquet(contents.decisions, out / "decisions.parquet")
     write_parquet(contents.episodes, out / "episodes.parquet")
     summary = summarise(contents.decisions, contents.episodes)
+    paired = paired_outcomes(contents.episodes)
     atomic_write_json(out / "summary.json", summary)
-    atomic_write_text(out / "summary.md", format_summary(summary))
+    atomic_write_json(out / "paired.json", paired)
+    atomic_write_text(out / "summary.md", format_summary(summary, paired))
     return summary
 
 
@@ -686,7 +749,7 @@ def _write_log(
     copy: WorkingCopy, run_record: dict[str, Any], resume: bool,
     planners: Sequence[tuple[str, Planner]], predictors: Sequence[tuple[str, Any]],
     first_episode: int, n_all: int, cfg: ClosedLoopConfig, seed: int, cases: Any,
-    progress: bool, backend: BackendConfig | None,
+    progress: bool, backend: BackendConfig | None, episode_seeds: Sequence[int] | None = None,
 ) -> None:
     """The episodes of :func:`run_closed_loop` into the log ``copy.path`` (continued if
     ``resume``); ``copy`` is pushed at episode ends when due."""
@@ -702,6 +765,7 @@ def _write_log(
         unit = functools.partial(
             run_episode_block, planners=tuple(planners), predictors=tuple(predictors), config=cfg,
             seed=seed, cases=cases, done=frozenset(done),
+            seeds=None if episode_seeds is None else tuple(int(x) for x in episode_seeds),
         )  # fmt: skip
         be = backend or BackendConfig()
         if be.kind is BackendKind.LOCAL and be.workers == 1:

@@ -9,7 +9,7 @@ at the next point of the plan being executed (or, once handed over, driven by it
 * :class:`ReplayWorld` (replay mode): every vehicle but the host follows a recorded case.
 
 Both expose ``road``, ``length``, ``width`` ``(V,)`` [m], ``max_steps``, ``handed_over`` and
-``kinematics()`` ``(V, 4)``, ``merge_lane_others()``, ``merged()``, ``merge_step()``,
+``kinematics()`` ``(V, 4)``, ``present()`` ``(V,)``, ``merge_lane_others()``, ``merged()``, ``merge_step()``,
 ``branch(plans)``, ``step(host_xy)``, ``hand_over()``, ``terminal()``.
 """
 
@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from merge_env.prediction.clearances import merge_lane_others
 from merge_env.road import RoadGeometry
 from merge_env.sim.dynamics import host_end_reasons
 from merge_env.sim.simulator import (
@@ -31,23 +32,13 @@ from merge_env.sim.simulator import (
     sample_scenarios,
     sim_step,
 )
-from merge_env.sim.state import HOST, TARGET, HostMode, SceneState
+from merge_env.sim.state import HOST, HostMode, SceneState
 from merge_env.tracks import Case
 
 if TYPE_CHECKING:  # a type only: eval.closed_loop imports this module
     from eval.closed_loop import ClosedLoopConfig
 
 __all__ = ["ReplayWorld", "SimWorld", "merge_lane_others", "scene_history"]
-
-
-def merge_lane_others(
-    kin: NDArray[np.float64], length: NDArray[np.float64], present: NDArray[np.bool_], road: RoadGeometry
-) -> NDArray[np.float64]:
-    """``(V', 3)`` ``(x, v, length)`` of the present vehicles (not host, not target) whose front
-    centre is in the merge lane (the target's front and followers), from ``kin (V, 4)``."""
-    sel = np.asarray(present, bool) & (road.lane_of(kin[:, 0], kin[:, 1]) == road.merge_lane)
-    sel[[HOST, TARGET]] = False
-    return np.stack([kin[sel, 0], kin[sel, 2], np.asarray(length)[sel]], axis=-1)
 
 
 def scene_history(log: list[NDArray[np.float64]], h: int) -> NDArray[np.float64]:
@@ -78,6 +69,10 @@ class SimWorld:
     def kinematics(self) -> NDArray[np.float64]:
         """``(V, 4)`` current ``(x, y, v, a)``."""
         return self.sim.scene.kinematics()[0]
+
+    def present(self) -> NDArray[np.bool_]:
+        """``(V,)`` which vehicle slots hold a vehicle now."""
+        return np.array(self.sim.scene.present[0], dtype=bool)
 
     def merge_lane_others(self) -> NDArray[np.float64]:
         """``(V', 3)`` current ``(x, v, length)`` of the merge-lane vehicles but host and target."""
@@ -143,7 +138,7 @@ class ReplayWorld:
         self.road = road
         tracks = case.vehicles
         self.frames = np.arange(case.first_frame, case.last_frame + 1)
-        self.log, self.present = case.scene_log()
+        self.log, self.present_log = case.scene_log()
         self.length = np.array([tr.length for tr in tracks])
         self.width = np.array([tr.width for tr in tracks])
         self.max_steps = min(self.frames.size - 1, round(cfg.max_time / cfg.time.dt))
@@ -156,9 +151,15 @@ class ReplayWorld:
         """``(V, 4)`` current ``(x, y, v, a)``."""
         return self.cur.copy()
 
+    def present(self) -> NDArray[np.bool_]:
+        """``(V,)`` which vehicles of the case are recorded now (the host always)."""
+        pres = np.array(self.present_log[self.k], dtype=bool)
+        pres[HOST] = True
+        return pres
+
     def merge_lane_others(self) -> NDArray[np.float64]:
         """``(V', 3)`` current ``(x, v, length)`` of the merge-lane vehicles but host and target."""
-        return merge_lane_others(self.cur, self.length, self.present[self.k], self.road)
+        return merge_lane_others(self.cur, self.length, self.present_log[self.k], self.road)
 
     def merged(self) -> bool:
         """Whether the host's reference point has entered the merge lane."""
@@ -196,8 +197,7 @@ class ReplayWorld:
 
     def terminal(self) -> str | None:
         """What ends the episode now (:func:`merge_env.sim.dynamics.host_end_reasons`)."""
-        pres = self.present[self.k].copy()
-        pres[HOST] = True
+        pres = self.present()
         c = self.cur
         sc = SceneState.create(
             x=c[None, :, 0], y=c[None, :, 1], v=np.maximum(c[None, :, 2], 0.0),
