@@ -50,6 +50,7 @@ __all__ = [
     "event_codes",
     "events_kernel",
     "floor_bounds",
+    "host_in_merge_lane",
     "libm_trig_is_numpy",
     "observe_kernel",
     "overlap_matrix",
@@ -165,6 +166,8 @@ CONSTANTS = (
     ("yhead", "preset.target.yield_headway"),  # yielding follower's headway factor
     ("merge_y_lo", "=merge_y_lo"),  # merge lane by position: merge_y_lo <= y < merge_y_hi [m]
     ("merge_y_hi", "=merge_y_hi"),  # (floor_bounds of road.lane_width, road.merge_lane - 1)
+    ("sig_v", "=signal_speed"),  # lateral speed of a host's lane change seen by followers [m/s]
+    ("sig_t", "=signal_time"),  # how far ahead followers project it [s] (host_in_merge_lane)
 )
 """The packed scalar constants ``c (N_CONST,)``: ``(name, source)`` in index order; the source
 is an attribute path on :class:`merge_env.sim.simulator.SimParams` or ``=name``, an argument of
@@ -175,7 +178,7 @@ _K = [name for name, _ in CONSTANTS]
  K_SWITCH, K_URANGE, K_IGAP, K_PHEAD, K_PGAIN, K_YGAP, K_MINSP, K_NSPEED, K_FTIME, K_FMARGIN,
  K_FFACTOR, K_SDEC, K_SDECF, K_AMIN, K_AMAX, K_JERK, K_VYMAX, K_AYMAX, K_INTRUDE, K_COOP,
  K_TAPER_END, K_LEFT_EDGE, K_HORIZON, K_AMP, K_SEEK_HEAD, K_SEEK_DV, K_RELAX,
- K_YHEAD, K_MERGE_Y_LO, K_MERGE_Y_HI) = (_K.index(n) for n in _K)
+ K_YHEAD, K_MERGE_Y_LO, K_MERGE_Y_HI, K_SIG_V, K_SIG_T) = (_K.index(n) for n in _K)
 N_CONST = len(CONSTANTS)
 if any(globals().get(f"K_{n.upper()}") != k for k, n in enumerate(_K)):  # pragma: no cover
     raise ImportError("merge_env.sim.kernels: the K_* indices do not match CONSTANTS")
@@ -208,12 +211,16 @@ def floor_bounds(w: float, k: float) -> tuple[float, float]:
     return first(float(k)), first(float(k) + 1.0)
 
 
-def pack_constants(params: Any, intrude: float, coop_decel: float) -> NDArray[np.float64]:
+def pack_constants(params: Any, intrude: float, coop_decel: float, signal_speed: float,
+                   signal_time: float) -> NDArray[np.float64]:
     """``(N_CONST,)`` float64 scalars of a :class:`merge_env.sim.simulator.SimParams` for the
-    kernels, in the order of :data:`CONSTANTS`."""
+    kernels, in the order of :data:`CONSTANTS` (``intrude`` [m], ``coop_decel`` [m/s^2],
+    ``signal_speed`` [m/s] and ``signal_time`` [s]: the model constants of
+    :mod:`merge_env.sim.simulator`)."""
     road = params.road
     lo, hi = floor_bounds(road.lane_width, road.merge_lane - 1)
-    args = {"intrude": intrude, "coop_decel": coop_decel, "merge_y_lo": lo, "merge_y_hi": hi}
+    args = {"intrude": intrude, "coop_decel": coop_decel, "merge_y_lo": lo, "merge_y_hi": hi,
+            "signal_speed": signal_speed, "signal_time": signal_time}
     c = np.zeros(N_CONST)
     for k, (_, src) in enumerate(CONSTANTS):
         if src.startswith("="):
@@ -283,8 +290,8 @@ def _idm_row(v, gap, dv, v0, T, a, scale, s0, delta, out):
 def _nearest_leader(b, i, x, y, v, length, width, present, over, lanes, vlx, vlv, c):
     """Leader gap [m] and speed [m/s] of follower ``i`` of scenario ``b`` without a fixed leader:
     the nearest present vehicle ahead whose body reaches into the follower's lane (band
-    ``floor(y / w) + 1`` less ``intrude`` at each side; a host with ``over`` counts in the merge
-    lane), else vehicle 0's speed at an infinite gap; the lane's virtual leader (``vlx, vlv``)
+    ``floor(y / w) + 1`` less ``intrude`` at each side; a host with ``over``,
+    :func:`host_in_merge_lane`, counts in the merge lane), else vehicle 0's speed at an infinite gap; the lane's virtual leader (``vlx, vlv``)
     where nearer."""
     w, intrude = c[K_W], c[K_INTRUDE]
     xi = x[b, i]
@@ -416,6 +423,21 @@ def seek_headway_factor(seek_headway: Any, since: Any, relax_time: Any) -> Any:
 
 
 _seek_headway_factor = njit(cache=True, error_model="numpy", inline="always")(seek_headway_factor)
+
+
+def host_in_merge_lane(y_edge: Any, vy: Any, merge_edge: Any, signal_speed: Any, signal_time: Any) -> Any:
+    """Whether the host counts as a vehicle of the merge lane for the merge lane's followers
+    (they follow its rear when it is ahead of them): its body reaches over the merge line by any
+    amount, in any phase (``y_edge = y - width / 2 < merge_edge`` [m]), or it moves toward the
+    line faster than ``signal_speed`` [m/s] (a lane change, not a nudge) and at its lateral
+    speed ``vy`` [m/s] (negative: toward the merge lane) reaches it within ``signal_time`` [s].
+    A follower so reacts to a host stopped half in its lane and to one that has begun to change
+    lanes in front of it, not only once the host has intruded. Plain arithmetic (``&``, ``|``):
+    the same source serves numpy arrays and, compiled, the kernels."""
+    return (y_edge < merge_edge) | ((vy < -signal_speed) & (y_edge + vy * signal_time < merge_edge))
+
+
+_host_in_merge_lane = njit(cache=True, error_model="numpy", inline="always")(host_in_merge_lane)
 
 
 @njit(cache=True, error_model="numpy")
@@ -569,7 +591,8 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
         hwh = 0.5 * width[b, 0]
         for k in range(L):
             occ[k] = ((yh + hwh) > (lanes[k] - 1.0) * w + intrude) and ((yh - hwh) < lanes[k] * w - intrude)
-        over = mode >= _CHANGING and yh - hwh < c[K_MERGE_EDGE]  # signalling and over the line
+        # the host seen in the merge lane: over the line, or changing lanes toward it
+        over = _host_in_merge_lane(yh - hwh, vy[b, 0], c[K_MERGE_EDGE], c[K_SIG_V], c[K_SIG_T])
         if over:
             occ[L - 1] = True
         gap_t = inf

@@ -91,6 +91,13 @@ SCENE_LEADERS = np.array([-2, 2, 3, 4, -1, 1, 5, 8, 9, 10, 11, 12, -1], dtype=np
 COOP_DECEL = 1.5
 """Strongest braking of a cooperative merge-lane vehicle letting a seeking host in [m/s^2]
 (modelling choice)."""
+SIGNAL_SPEED = 0.5
+"""Lateral speed toward the merge lane above which merge-lane followers see a host's lane change
+before its body is over the line [m/s] (above the host model's nudge speed, 0.3 m/s in the
+presets: a nudge is not a lane change; modelling choice, :func:`merge_env.sim.kernels.host_in_merge_lane`)."""
+SIGNAL_TIME = 1.5
+"""How far ahead merge-lane followers project such a lane change toward their lane [s]
+(modelling choice)."""
 ROLE_SLACK = 0.75
 """Least slack of a simulated merge's roles (:attr:`merge_env.targets.MergeRoles.slack`) [m]:
 closer calls are dropped as ``"ambiguous_target"`` (an NGSIM file's rounded, smoothed, noisy
@@ -679,7 +686,7 @@ def kernel_consts(params: SimParams) -> NDArray[np.float64]:
     """Packed scalar constants of ``params`` for :mod:`merge_env.sim.kernels` (cached on it)."""
     c = params.__dict__.get("_kconst")
     if c is None:
-        c = pack_constants(params, INTRUDE, COOP_DECEL)
+        c = pack_constants(params, INTRUDE, COOP_DECEL, SIGNAL_SPEED, SIGNAL_TIME)
         object.__setattr__(params, "_kconst", c)
     return c
 

@@ -24,10 +24,12 @@ from numpy.typing import NDArray
 from merge_env.sim import kernels as K
 from merge_env.sim.drivers import idm_accel, lane_change_profile, target_utility, update_decision
 from merge_env.sim.dynamics import host_target_ttc, step
-from merge_env.sim.kernels import event_codes, reward_rows, seek_headway_factor
+from merge_env.sim.kernels import event_codes, host_in_merge_lane, reward_rows, seek_headway_factor
 from merge_env.sim.simulator import (
     COOP_DECEL,
     INTRUDE,
+    SIGNAL_SPEED,
+    SIGNAL_TIME,
     Override,
     SimParams,
     SimState,
@@ -68,8 +70,10 @@ def _follow_generic(
     lo = (follow - 1) * w + INTRUDE
     hi = follow * w - INTRUDE
     occ = ((y + hw)[:, None, :] > lo[:, :, None]) & ((y - hw)[:, None, :] < hi[:, :, None])
-    # a host changing lanes is seen in the merge lane once its body is over the line
-    over = (mode >= _CHANGING) & (y[:, HOST] - hw[:, HOST] < road.merge_edge)
+    # the host is seen in the merge lane once its body is over the line, or while it changes
+    # lanes toward it (host_in_merge_lane)
+    over = host_in_merge_lane(y[:, HOST] - hw[:, HOST], sc.vy[:, HOST], road.merge_edge, SIGNAL_SPEED,
+                              SIGNAL_TIME)
     occ[:, :, HOST] |= over[:, None] & (follow == road.merge_lane)
     cand = occ & (x[:, None, :] > x[:, :, None]) & pres[:, None, :]
     cand[:, np.arange(V), np.arange(V)] = False
@@ -106,9 +110,9 @@ def _follow_fixed(
     lanes = params.lane_numbers
     occ = ((yh + hwh)[:, None] > (lanes - 1) * road.lane_width + INTRUDE) & (
         (yh - hwh)[:, None] < lanes * road.lane_width - INTRUDE)
-    # a host changing lanes counts in the merge lane once its body is over the line (not while
-    # it is still on the ramp)
-    occ[:, -1] |= (mode >= _CHANGING) & (yh - hwh < road.merge_edge)
+    # the host counts in the merge lane once its body is over the line, or while it changes
+    # lanes toward it (host_in_merge_lane)
+    occ[:, -1] |= host_in_merge_lane(yh - hwh, sc.vy[:, HOST], road.merge_edge, SIGNAL_SPEED, SIGNAL_TIME)
     ahead = occ.take(vf).reshape(shape) & (xh[:, None] > x)
     g_h = np.where(ahead, (xh - ln[:, HOST])[:, None] - x, np.inf)
     use_h = g_h < gap

@@ -475,8 +475,9 @@ def test_kernel_interface_lists_cover_every_field() -> None:
     state = set(kernels.STATE_FLOAT + kernels.STATE_INT + kernels.STATE_SMALL) | {"forced"}
     assert state == {f.name for f in fields(DriverState)}
     _, params, _ = sample_scenarios([3, 4], "us101_moderate")
-    c = kernels.pack_constants(params, 0.3, 1.5)
+    c = kernels.pack_constants(params, 0.3, 1.5, 0.5, 2.0)
     assert c.shape == (kernels.N_CONST,) and np.isfinite(c).all()
+    assert (c[kernels.K_INTRUDE], c[kernels.K_COOP], c[kernels.K_SIG_V], c[kernels.K_SIG_T]) == (0.3, 1.5, 0.5, 2.0)
     assert c[kernels.K_GORE] == params.road.gore and c[kernels.K_BIAS] == params.preset.target.bias
     pf, pb, pi, pl, _, _, _ = sim_mod.kernel_args(params)
     back = sim_mod.params_from_blocks(params, pf, pb, pl, pi)

@@ -134,3 +134,54 @@ def test_branch_shapes_determinism_and_no_mutation():
         branch(sim, params, plans[..., :1], rng=0)
     with pytest.raises(ValueError, match="non-finite"):
         branch(sim, params, np.full((1, 3, 2), np.nan), rng=0)
+
+
+def _host_ahead_of_merge_lane_follower(gap: float):
+    """Seed 5 of i80_congested with the host (1.44 m/s, on the ramp centre before the gore) ``gap``
+    metres ahead of the front of merge-lane vehicle 5 (the target's follower, at 5.6 m/s), the
+    target and its leaders moved 20 m ahead and vehicle 6 20 m behind vehicle 5."""
+    from dataclasses import replace
+
+    sim, params, _ = sample_scenarios([5], "i80_congested", n_steps=40)
+    sc = sim.scene
+    x, v = sc.x.copy(), sc.v.copy()
+    x[0, 1:5] += 20.0
+    x[0, 5] = x[0, HOST] - sc.length[0, HOST] - gap
+    x[0, 6] = x[0, 5] - sc.length[0, 5] - 20.0
+    v[0, 5] = v[0, 6] = 5.6
+    return replace(sim, scene=replace(sc, x=x, v=v)), params
+
+
+def test_merge_lane_follower_brakes_for_a_host_that_starts_its_lane_change_ahead():
+    """A host slowly changing lanes 5 m ahead of a faster merge-lane vehicle (not the target):
+    the follower sees the lane change from the host's lateral speed and brakes before the host's
+    body is over the line, so the plan does not end in a collision (the old model reacted only once
+    the body reached 0.3 m into the lane, too late: a rear-end crash)."""
+    sim, params = _host_ahead_of_merge_lane_follower(5.0)
+    sc, road = sim.scene, params.road
+    T, dt = 30, params.time.dt
+    t = np.arange(1, T + 1) * dt
+    y0, y1 = sc.y[0, HOST], float(road.lane_center(road.merge_lane))
+    tau = np.clip(t / 2.5, 0.0, 1.0)
+    y = y0 + (y1 - y0) * tau**3 * (10 - 15 * tau + 6 * tau**2)
+    change = np.stack([sc.x[0, HOST] + sc.v[0, HOST] * t, y], axis=-1)
+    res = branch(sim, params, change[None], rng=0)
+    assert not res.collision[0]
+    # vehicle 5 braked behind the host's rear
+    assert res.states[0, :, 5, 3].min() < -3.0
+    assert (res.states[0, :, 5, 0] < res.states[0, :, HOST, 0] - sc.length[0, HOST]).all()
+
+
+def test_merge_lane_follower_stops_behind_a_host_partly_in_its_lane():
+    """A host stopped with its body 0.2 m over the merge line (less than the 0.3 m the old model
+    needed before a follower saw it): the merge-lane vehicle behind stops behind it instead of
+    driving alongside."""
+    sim, params = _host_ahead_of_merge_lane_follower(15.0)
+    sc, road = sim.scene, params.road
+    T = 60
+    y_stop = road.merge_edge - 0.2 + 0.5 * sc.width[0, HOST]
+    stop = np.tile([sc.x[0, HOST], y_stop], (T, 1))
+    res = branch(sim, params, stop[None], rng=0)
+    assert not res.collision[0]
+    assert (res.states[0, :, 5, 0] < sc.x[0, HOST] - sc.length[0, HOST]).all()
+    assert res.states[0, -1, 5, 2] < 0.5  # stopped behind it
