@@ -48,7 +48,8 @@ closed form ``xi = a_0 g + H^{-1} e_k (beta - a_0 g_k) / H^{-1}_{kk}`` (``H`` th
 ``g`` the free response to ``a_0``), evaluated batched over all samples and patterns in numpy.
 Rows whose closed-form solution still violates a bound (the interval (ii) is empty: the free
 response itself violates one) are re-solved with OSQP on the state-space form (one set-up per
-target step, reused through ``update``, warm-started). Rows OSQP finds infeasible are solved
+target step, reused through ``update``, warm-started from the row's closed form with zero duals
+and OSQP's initial step size, so a solve does not depend on earlier ones). Rows OSQP finds infeasible are solved
 again with slack on the target and every bound and flagged ``infeasible``: there are always
 exactly ``M`` prototypes.
 
@@ -403,6 +404,19 @@ def _violation(
     return np.maximum(viol, 0.0)
 
 
+_RHO0 = 0.1
+"""OSQP's initial ADMM step size (its default), restored before every solve."""
+
+
+def _restart(prob: Any, x: NDArray[np.float64], m: int) -> None:
+    """Start a cached OSQP problem from ``x`` with zero duals and the initial step size, so that
+    a solve depends on its own inputs only, not on the problems solved before it (the adaptive
+    step size and the duals would carry over: a run resumed in a new process, or episodes in
+    another order, gave other plans within OSQP's tolerance)."""
+    prob.update_settings(rho=_RHO0)
+    prob.warm_start(x=x, y=np.zeros(m))
+
+
 class _OsqpTemplates:
     """OSQP problems for one (T, dt, weights, bounds) set-up, one per target step, cached.
 
@@ -436,7 +450,7 @@ class _OsqpTemplates:
         self._slack: dict[int, object] = {}
         self.settings = dict(
             verbose=False, polishing=True, eps_abs=1e-5, eps_rel=1e-5, max_iter=600,
-            warm_starting=True, polish_refine_iter=5,
+            warm_starting=True, polish_refine_iter=5, rho=_RHO0,
         )  # fmt: skip
 
     def _rows(self, k: int) -> sp.csc_matrix:
@@ -529,7 +543,7 @@ class _OsqpTemplates:
         dv_i, a_i, j_i = (
             arr[0] for arr in kinematics(xi_init[None], np.zeros(1), np.array([a0]), self.dt)
         )
-        prob.warm_start(x=np.concatenate([xi_init, dv_i, a_i, j_i]))
+        _restart(prob, np.concatenate([xi_init, dv_i, a_i, j_i]), prob.m)
         res = prob.solve(raise_error=False)
         ok = res.info.status_val in (
             osqp.SolverStatus.OSQP_SOLVED,
@@ -546,6 +560,7 @@ class _OsqpTemplates:
         ls = np.concatenate([eq, lo, -big, np.zeros(nv)])
         us = np.concatenate([eq, big, hi, big])
         prob.update(q=qs, l=ls, u=us)
+        _restart(prob, np.zeros(prob.n), prob.m)
         res = prob.solve(raise_error=False)
         if res.x is None or not np.all(np.isfinite(res.x[:t])):  # pragma: no cover - defensive
             return xi_init, Solver.OSQP_SLACK
@@ -1173,8 +1188,8 @@ def make_host_plans_batch(
     """:func:`make_host_plans` for ``N`` scenes at once (vectorised over the scenes; one batched
     longitudinal solve for all ``N K`` plans). Scene ``i`` gets the plans that
     :func:`make_host_plans` gives for ``histories[i], dims[i]`` (identical where the closed form
-    solves the plan; within OSQP's tolerance where it falls back to OSQP, whose warm start
-    depends on the previous solve).
+    solves the plan; where it falls back to OSQP, each row is solved afresh, whatever was solved
+    before it).
 
     Args:
         histories: ``(N, 3, H1, 4)`` host/target/front states of each scene (current frame last).
