@@ -56,6 +56,7 @@ from eval.decision_log import (
     DecisionLabel,
     DecisionLogWriter,
     TruthSource,
+    discard_unstarted_log,
     format_summary,
     label_decision,
     per_sample_cd,
@@ -79,7 +80,7 @@ from eval.worlds import ReplayWorld, SimWorld, scene_history
 from merge_env.backends import BackendConfig, BackendKind, fixed_torch_threads, run_tasks
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
 from merge_env.data.cases import read_cases
-from merge_env.io import WorkingCopy, atomic_write_json, atomic_write_text, make_dir
+from merge_env.io import WorkingCopy, atomic_write_json, atomic_write_text, make_dir, run_lock
 from merge_env.prediction.labelling import build_samples
 from merge_env.prediction.prototypes import DEFAULT_PLAN_KINDS, make_host_plans
 from merge_env.prediction.whatif import what_if
@@ -96,8 +97,10 @@ __all__ = [
     "LOG_UPLOAD_EVERY_S",
     "MERGE_PLANS",
     "ORACLE",
+    "RUN_LOCK",
     "ClosedLoopConfig",
     "EpisodeResult",
+    "check_run_seed",
     "complete_decision",
     "decide",
     "nearest_pattern",
@@ -112,6 +115,13 @@ ORACLE = "oracle"
 LOG_UPLOAD_EVERY_S = 30.0
 """Least time between two uploads of the decision log when ``out_dir`` is on a filesystem
 without appends (an object store) [s]; the log is also uploaded when the run ends or stops."""
+
+RUN_LOCK = ".lock"
+"""Lock file of a closed-loop run in its output directory (:func:`merge_env.io.run_lock`): a second
+run or ``--resume`` into a directory a run is writing is refused."""
+
+EPISODE_SEED_STRIDE = 100_000
+"""Episode ``i`` of a run with seed ``S`` uses simulator seed ``EPISODE_SEED_STRIDE * S + i``."""
 
 MERGE_PLANS = frozenset({"merge_ahead", "merge_behind", "keep"})
 """Plan kinds that change lane into the merge lane (followed to their end once begun, see
@@ -542,6 +552,20 @@ def train_predictor(
 
 
 # ----------------------------------------------------------------------------- runs
+def check_run_seed(seed: int, n_episodes: int) -> None:
+    """Refuse a run ``seed`` whose episode seeds (``EPISODE_SEED_STRIDE * seed + i`` for ``i <
+    n_episodes``, and the training seeds of :func:`train_predictor`) are not valid simulator seeds
+    (non-negative 64-bit integers), before anything is written.
+
+    Raises:
+        ValueError: naming the seed and the valid range.
+    """
+    top = (2**63 - 1 - max(int(n_episodes), 1)) // EPISODE_SEED_STRIDE
+    if not (isinstance(seed, (int, np.integer)) and 0 <= int(seed) <= top):
+        raise ValueError(f"seed must be an integer in [0, {top}] (episode seeds "
+                         f"{EPISODE_SEED_STRIDE} * seed + episode), got {seed!r}")
+
+
 def _episode_cases(n: int, seed: int, cfg: ClosedLoopConfig, data: str | os.PathLike[str] | None) -> list[Any]:
     if data is not None:
         cases = read_cases(data)
@@ -590,7 +614,7 @@ def run_episode_block(
                     if (i, pl_name, pr_name) in done:
                         continue
                     res = run_episode(
-                        planner, predictor, seed=100_000 * int(seed) + i,
+                        planner, predictor, seed=EPISODE_SEED_STRIDE * int(seed) + i,
                         case=None if cases is None else cases[i], config=config, episode=i,
                         planner_name=pl_name, predictor_name=pr_name, on_decision=emit,
                     )  # fmt: skip
@@ -648,28 +672,36 @@ def run_closed_loop(
         raise ValueError(f"run_closed_loop: episodes must be >= 1, got {episodes}")
     if not planners or not predictors:
         raise ValueError("run_closed_loop: needs at least one planner and one predictor")
-    out = make_dir(out_dir)
-    log_loc = out / "decisions.jsonl"
-    if log_loc.exists() and not resume:
-        raise FileExistsError(f"{log_loc} exists; continue that run with --resume, or choose a new --out directory")
     if first_episode < 0:
         raise ValueError(f"run_closed_loop: first_episode must be >= 0, got {first_episode}")
     n_all = first_episode + episodes
-    cases = _episode_cases(n_all, seed, cfg, data) if cfg.mode is Mode.REPLAY else None
-    run_record = {
-        "record": "run", "config": cfg.to_json(), "seed": seed, "episodes": episodes,
-        "planners": {n: p.params() for n, p in planners},
-        "predictors": [n for n, _ in predictors], **(run_info or {}),
-    }  # fmt: skip
-    with WorkingCopy(log_loc, every_s=LOG_UPLOAD_EVERY_S) as copy:
-        _write_log(copy, run_record, resume, planners, predictors, first_episode, n_all, cfg,
-                   seed, cases, progress, backend)
-        contents = read_log(copy.path)
-    write_parquet(contents.decisions, out / "decisions.parquet")
-    write_parquet(contents.episodes, out / "episodes.parquet")
-    summary = summarise(contents.decisions, contents.episodes)
-    atomic_write_json(out / "summary.json", summary)
-    atomic_write_text(out / "summary.md", format_summary(summary))
+    check_run_seed(seed, n_all)
+    out = make_dir(out_dir)
+    with run_lock(out, RUN_LOCK, "closed-loop"):  # held until the outputs are written
+        log_loc = out / "decisions.jsonl"
+        if log_loc.exists() and not resume:
+            raise FileExistsError(f"{log_loc} exists; continue that run with --resume, or choose a new --out directory")
+        cases = _episode_cases(n_all, seed, cfg, data) if cfg.mode is Mode.REPLAY else None
+        run_record = {
+            "record": "run", "config": cfg.to_json(), "seed": seed, "episodes": episodes,
+            "planners": {n: p.params() for n, p in planners},
+            "predictors": [n for n, _ in predictors], **(run_info or {}),
+        }  # fmt: skip
+        with WorkingCopy(log_loc, every_s=LOG_UPLOAD_EVERY_S) as copy:
+            fresh = not (resume and copy.path.exists())
+            try:
+                _write_log(copy, run_record, resume, planners, predictors, first_episode, n_all, cfg,
+                           seed, cases, progress, backend)
+            except BaseException:
+                if fresh:  # a failed start (full disk, a back end that does not start, Ctrl-C)
+                    discard_unstarted_log(copy.path)  # leaves no log to block a rerun or --resume
+                raise
+            contents = read_log(copy.path)
+        write_parquet(contents.decisions, out / "decisions.parquet")
+        write_parquet(contents.episodes, out / "episodes.parquet")
+        summary = summarise(contents.decisions, contents.episodes)
+        atomic_write_json(out / "summary.json", summary)
+        atomic_write_text(out / "summary.md", format_summary(summary))
     return summary
 
 
@@ -684,7 +716,9 @@ def _write_log(
     log_path = copy.path
     episodes = n_all - first_episode
     appending = resume and log_path.exists()
-    done = resume_log(log_path, run_record) if appending else set()
+    order = [(i, pl, pr, EPISODE_SEED_STRIDE * int(seed) + i if cfg.mode is Mode.SIMULATE else -1)
+             for i in range(first_episode, n_all) for pl, _ in planners for pr, _ in predictors]
+    done = resume_log(log_path, run_record, order) if appending else set()
     with DecisionLogWriter(log_path, fsync_every=cfg.fsync_every) as writer:
         if not appending:
             writer.write(run_record)

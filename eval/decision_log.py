@@ -38,7 +38,7 @@ import math
 import os
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, NoReturn
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -51,6 +51,7 @@ __all__ = [
     "DecisionLogWriter",
     "LogContents",
     "TruthSource",
+    "discard_unstarted_log",
     "format_summary",
     "label_decision",
     "per_sample_cd",
@@ -246,9 +247,10 @@ class LogContents:
         self.truncated = False
 
 
-def _complete_records(p: Path, data: bytes) -> Iterator[tuple[int, dict[str, Any]]]:
-    """``(offset just past its newline, record)`` of every newline-terminated record of the log
-    ``data`` read from ``p`` (blank lines skipped; what follows the last newline is not read)."""
+def _complete_records(p: Path, data: bytes) -> Iterator[tuple[int, int, dict[str, Any]]]:
+    """``(line number, offset just past its newline, record)`` of every newline-terminated record
+    of the log ``data`` read from ``p`` (blank lines skipped; what follows the last newline is not
+    read)."""
     end = 0
     for i, raw in enumerate(data.split(b"\n")[:-1], start=1):
         end += len(raw) + 1
@@ -260,7 +262,7 @@ def _complete_records(p: Path, data: bytes) -> Iterator[tuple[int, dict[str, Any
             raise ValueError(f"decision log {str(p)!r}, line {i}: unreadable record ({exc})") from exc
         if not isinstance(rec, dict) or "record" not in rec:
             raise ValueError(f"decision log {str(p)!r}, line {i}: not a log record")
-        yield end, rec
+        yield i, end, rec
 
 
 def read_log(path: str | os.PathLike[str]) -> LogContents:
@@ -284,7 +286,7 @@ def read_log(path: str | os.PathLike[str]) -> LogContents:
     # being written when the process died (kept only if it happens to be complete JSON)
     tail = data[data.rfind(b"\n") + 1 :]
     sinks = {"run": out.runs, "decision": out.decisions, "episode": out.episodes}
-    for _, rec in _complete_records(p, data):
+    for _, _, rec in _complete_records(p, data):
         sinks.get(rec["record"], []).append(rec)
     if tail.strip():
         try:
@@ -299,32 +301,47 @@ def read_log(path: str | os.PathLike[str]) -> LogContents:
     return out
 
 
-def resume_log(path: str | os.PathLike[str], run_record: Mapping[str, Any]) -> set[tuple[int, str, str]]:
+EpisodeKey = tuple[int, str, str, int]
+"""``(episode, planner, predictor, episode_seed)`` of one episode of a run, in log order."""
+
+
+def resume_log(
+    path: str | os.PathLike[str], run_record: Mapping[str, Any], order: Sequence[EpisodeKey] | None = None,
+) -> set[tuple[int, str, str]]:
     """Prepare the log of an interrupted run to be continued, and say what it completed.
 
     The log must have been written by the same run: its first record must equal ``run_record``
-    (as written). Everything after the last ``"episode"`` record (the decisions of the episode
-    that was running when the process died, and a truncated last line) is cut off, atomically,
-    so that appending the remaining episodes gives the log an uninterrupted run writes.
+    (as written). With ``order`` (the run's episodes in the order it logs them), every later
+    record is checked against the run: each ``"episode"`` record is the next episode of
+    ``order`` (no episode twice, none skipped or out of order, none of another run), with the
+    mode and episode seed of the run, after exactly its own decisions (``"decision"`` records of
+    that episode numbered 0, 1, ... whose chosen plan is one of their plans), and its
+    ``n_decisions`` and label counts agree with them. Everything after the last ``"episode"``
+    record (the decisions of the episode that was running when the process died, and a
+    truncated last line) is cut off, atomically, so that appending the remaining episodes gives
+    the log an uninterrupted run writes.
 
     Args:
         path: the ``decisions.jsonl`` file.
         run_record: the ``"run"`` record the continuing run would write.
+        order: the run's episodes as ``(episode, planner, predictor, episode_seed)`` in log
+            order (``None``: only the run record is checked).
 
     Returns:
         The completed episodes as ``(episode, planner, predictor)``.
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: a damaged log (naming the file and line), or one written by another run
-            (naming the settings that differ).
+        ValueError: a damaged log, a record that does not belong to the run (both naming the file
+            and line), or a log written by another run (naming the settings that differ).
     """
     p = Path(path)
     data = p.read_bytes()
     expected = json.loads(json.dumps(_clean(run_record)))
     done: set[tuple[int, str, str]] = set()
     keep = 0
-    for end, rec in _complete_records(p, data):
+    check = _RecordCheck(p, expected, order)
+    for line, end, rec in _complete_records(p, data):
         if keep == 0:
             if rec["record"] != "run":
                 raise ValueError(f"decision log {str(p)!r} does not start with a run record")
@@ -335,7 +352,9 @@ def resume_log(path: str | os.PathLike[str], run_record: Mapping[str, Any]) -> s
                     f"({', '.join(diff)} differ); resume with the same arguments, or choose a new --out"
                 )
             keep = end
-        elif rec["record"] == "episode":
+            continue
+        check(line, rec)
+        if rec["record"] == "episode":
             done.add((int(rec["episode"]), str(rec["planner"]), str(rec["predictor"])))
             keep = end
     if keep == 0:
@@ -344,6 +363,85 @@ def resume_log(path: str | os.PathLike[str], run_record: Mapping[str, Any]) -> s
         with atomic_path(p) as tmp:
             tmp.write_bytes(data[:keep])
     return done
+
+
+class _RecordCheck:
+    """The checks of :func:`resume_log` on the records after the run record, one at a time."""
+
+    def __init__(self, p: Path, run: Mapping[str, Any], order: Sequence[EpisodeKey] | None) -> None:
+        self.p, self.order = p, None if order is None else list(order)
+        self.mode = (run.get("config") or {}).get("mode")
+        self.next = 0  # index into order of the episode the records now belong to
+        self.decisions: list[str] = []  # labels of that episode's decisions so far
+        self.seen: dict[tuple[int, str, str], int] = {}  # completed episode -> its line
+
+    def fail(self, line: int, why: str) -> NoReturn:
+        raise ValueError(f"decision log {str(self.p)!r}, line {line}: {why}; this log is not the "
+                         "run's own (restore it, or choose a new --out)")
+
+    def __call__(self, line: int, rec: Mapping[str, Any]) -> None:
+        kind = rec["record"]
+        if kind == "run":
+            self.fail(line, "a second run record")
+        if kind not in ("decision", "episode"):
+            self.fail(line, f"unknown record type {kind!r}")
+        if self.order is None:
+            return
+        try:
+            key = (int(rec["episode"]), str(rec["planner"]), str(rec["predictor"]))
+            seed = int(rec["episode_seed"])
+        except (KeyError, TypeError, ValueError):
+            self.fail(line, f"{kind} record without a valid episode, planner, predictor and episode_seed")
+        what = f"{kind} record of episode {key[0]} ({key[1]} x {key[2]})"
+        if key in self.seen:
+            self.fail(line, f"{what} repeats episode {key[0]}, completed on line {self.seen[key]}")
+        if self.next >= len(self.order):
+            self.fail(line, f"{what} after the run's last episode")
+        want = self.order[self.next]
+        if key != want[:3]:
+            self.fail(line, f"{what} where the run logs episode {want[0]} ({want[1]} x {want[2]}) "
+                            "next: out of order or not of this run")
+        if seed != want[3] or (self.mode is not None and rec.get("mode") != self.mode):
+            self.fail(line, f"{what} has another episode seed or mode than the run ({want[3]}, {self.mode})")
+        if kind == "decision":
+            names = rec.get("plan_names")
+            chosen = rec.get("chosen")
+            if rec.get("decision") != len(self.decisions):
+                self.fail(line, f"{what}: decision {rec.get('decision')!r} where decision "
+                                f"{len(self.decisions)} comes next")
+            if not (isinstance(names, list) and isinstance(chosen, int) and 0 <= chosen < len(names)
+                    and names[chosen] == rec.get("chosen_name")):
+                self.fail(line, f"{what}: its chosen plan is not one of its plans")
+            self.decisions.append(str(rec.get("label")))
+            return
+        labels = rec.get("labels")
+        counts = {lab: self.decisions.count(lab) for lab in set(self.decisions)}
+        if (rec.get("n_decisions") != len(self.decisions) or not isinstance(labels, dict)
+                or {k: v for k, v in labels.items() if v} != counts):
+            self.fail(line, f"{what}: its n_decisions and labels disagree with the "
+                            f"{len(self.decisions)} decision records before it")
+        self.seen[key] = line
+        self.next += 1
+        self.decisions = []
+
+
+def discard_unstarted_log(path: str | os.PathLike[str]) -> bool:
+    """Remove the log ``path`` of a run that failed before it completed an episode (it holds at
+    most the run record and decisions of its first episode, perhaps a half-written line: the
+    disk was full, the back end did not start, ...), so that it blocks neither a rerun nor
+    ``--resume``; a log with an ``"episode"`` record is kept. Returns whether it was removed."""
+    p = Path(path)
+    if not p.is_file():
+        return False
+    for raw in p.read_bytes().split(b"\n"):
+        try:
+            rec = json.loads(raw.decode("utf-8"))
+        except (ValueError, UnicodeDecodeError):
+            continue
+        if isinstance(rec, dict) and rec.get("record") == "episode":
+            return False
+    p.unlink(missing_ok=True)
+    return True
 
 
 def _atomic(path: Path | Location, write: Any) -> None:

@@ -57,6 +57,7 @@ __all__ = [
     "is_uri",
     "location",
     "make_dir",
+    "run_lock",
 ]
 
 _URI = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]+)://")
@@ -299,6 +300,62 @@ def make_dir(target: str | os.PathLike[str] | Location) -> Location:
         raise ValueError(f"{loc}: cannot create or reach this directory ({_one_line(exc)})") \
             from None
     return loc
+
+
+_HELD_LOCKS: dict[str, int] = {}
+"""Lock files this process holds (:func:`run_lock`), by path, with how many ``with`` blocks
+hold each."""
+
+
+@contextlib.contextmanager
+def run_lock(out: str | os.PathLike[str] | Location, name: str, command: str) -> Iterator[None]:
+    """Hold an exclusive lock on the run directory ``out`` while a run writes into it: the lock
+    file ``out / name`` (created with its folders) is ``flock``'d without waiting; a second
+    process (or a run started beside it) is refused with a one-line :class:`ValueError` naming
+    ``out`` and ``command``. Worker processes forked by the run inherit the lock. Re-entrant in
+    the process that holds it (a command may take it before its long preparations, and the run
+    function it calls takes it again). The local filesystem only (object stores have no locks:
+    one run per prefix); without ``fcntl`` (not POSIX) no lock either.
+
+    Raises:
+        ValueError: another process holds the lock.
+    """
+    loc = location(out)
+    try:
+        # imported here: fcntl is POSIX-only: imported where the lock is taken
+        import fcntl
+    except ImportError:  # not POSIX: no lock
+        yield
+        return
+    if loc.local is None:
+        yield
+        return
+    path = loc.local / name
+    key = os.path.realpath(path)
+    if key in _HELD_LOCKS:
+        _HELD_LOCKS[key] += 1
+        try:
+            yield
+        finally:
+            _HELD_LOCKS[key] -= 1
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ValueError(
+                f"{loc}: another {command} run (or its workers) is writing here; wait for it "
+                "to end or use another --out directory"
+            ) from None
+        _HELD_LOCKS[key] = 1
+        try:
+            yield
+        finally:
+            del _HELD_LOCKS[key]
+    finally:
+        os.close(fd)
 
 
 @contextlib.contextmanager

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -79,7 +81,23 @@ def _file_digest(path: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``mergebench closed-loop``; returns the exit code."""
+    """Run ``mergebench closed-loop``; returns the exit code. The run lock of ``--out`` is taken
+    once the arguments are checked, so a run (or ``--resume``) beside a running one is refused
+    before any training."""
+    # imported when the command runs: `mergebench --help` loads none of this
+    from eval.closed_loop import RUN_LOCK, check_run_seed
+    from merge_env.io import run_lock
+
+    try:  # checked before anything is created or trained
+        check_run_seed(args.seed, args.episodes)
+    except ValueError as exc:
+        raise ValueError(f"--seed: {exc}") from None
+    with contextlib.ExitStack() as stack:
+        return _run(args, lambda: stack.enter_context(run_lock(args.out, RUN_LOCK, "closed-loop")))
+
+
+def _run(args: argparse.Namespace, lock: Callable[[], None]) -> int:
+    """The body of :func:`run`; ``lock()`` takes the run lock (held until :func:`run` returns)."""
     # imported when the command runs: `mergebench --help` loads none of this
     from eval import planners as planner_registry
     from eval.closed_loop import ORACLE, ClosedLoopConfig, run_closed_loop
@@ -99,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
         raise FileExistsError(f"{log_path} exists; continue that run with --resume, or choose a new --out directory")
     # every predictor is checked before any is trained; a resumed run verifies the model files
     files = {spec: _file_digest(spec) for spec in args.predictor if is_model_file(spec, (ORACLE,))}
+    lock()  # before any training: a run beside a running one is refused at once
     predictors = [_predictor(spec, args, cfg.preset, print) for spec in args.predictor]
     t0 = time.perf_counter()
     run_info: dict[str, Any] = {"predictor_specs": list(args.predictor), "train_cases": args.train_cases}

@@ -40,7 +40,6 @@ a lock on ``_meta/.lock`` refuses a second run into a directory still being writ
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
@@ -48,7 +47,7 @@ import posixpath
 import re
 import sys
 import time as _time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import asdict
 from typing import TYPE_CHECKING, Any
 
@@ -68,7 +67,7 @@ from merge_env.data.cases import (
 )
 from merge_env.data.extract import count_samples
 from merge_env.data.ngsim import NgsimNoise, write_ngsim
-from merge_env.io import Location, atomic_write_json, location, make_dir
+from merge_env.io import Location, atomic_write_json, location, make_dir, run_lock
 from merge_env.tracks import Case
 
 if TYPE_CHECKING:
@@ -190,35 +189,6 @@ def generate_cases(
         if bar is not None:
             bar.close()
     return out[:n_cases]
-
-
-@contextlib.contextmanager
-def _run_lock(out: Location) -> Iterator[None]:
-    """Hold an exclusive lock on ``out`` for the run (and its workers, which inherit it); on
-    the local filesystem only (object stores have no locks)."""
-    try:
-        # imported here: fcntl is POSIX-only: imported where the lock is taken
-        import fcntl
-    except ImportError:  # not POSIX: no lock
-        yield
-        return
-    if out.local is None:
-        yield
-        return
-    path = out.local / LOCK
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise ValueError(
-                f"{out}: another simulate run (or its workers) is writing here; wait for it "
-                "to end or use another --out directory"
-            ) from None
-        yield
-    finally:
-        os.close(fd)
 
 
 # ----------------------------------------------------------------------------- files
@@ -544,7 +514,7 @@ def generate(
     params = {"n_cases": int(n_cases), "seed": int(seed), "preset": preset_key,
               "ngsim_format": bool(ngsim_format), "noise": noise_d, "shard_size": int(shard_size),
               "time": asdict(time)}
-    with _run_lock(out):
+    with run_lock(out, LOCK, "simulate"):
         manifest = _load_manifest(out, params, log)
         _check_no_foreign_shards(out)
         return _run(manifest, out, params, preset, workers, progress, t0, backend)
