@@ -93,7 +93,12 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise ValueError(f"--seed: {exc}") from None
     with contextlib.ExitStack() as stack:
-        return _run(args, lambda: stack.enter_context(run_lock(args.out, RUN_LOCK, "closed-loop")))
+        try:
+            return _run(args, lambda: stack.enter_context(run_lock(args.out, RUN_LOCK, "closed-loop")))
+        except (FileNotFoundError, FileExistsError):
+            raise
+        except OSError as exc:  # a full disk, a file size limit: one line, exit 2
+            raise ValueError(f"{exc.filename or args.out}: {exc.strerror or exc}") from None
 
 
 def _run(args: argparse.Namespace, lock: Callable[[], None]) -> int:

@@ -136,7 +136,8 @@ def test_a_run_that_cannot_write_its_log_leaves_nothing_that_blocks_a_rerun(tmp_
     args = [*ARGS, "--episodes", "1", "--out", str(out)]
     # a full disk: no file may grow past 300 bytes (the run record is longer)
     r = cli(*args, preexec_fn=_file_size_limit(300))
-    assert r.returncode != 0 and "File too large" in r.stderr, r.stderr[-2000:]
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert r.stderr.strip().splitlines() == [f"mergebench closed-loop: error: {out}: File too large"]
     assert not (out / "decisions.jsonl").exists()
     for extra in ([], ["--resume"]):  # neither a rerun nor --resume is blocked
         r = cli(*args, *extra)
