@@ -1,10 +1,12 @@
 import json
 import os
 import stat
+import subprocess
+import sys
 
 import pytest
 
-from merge_env.io import atomic_dir, atomic_path, atomic_write_json, atomic_write_text
+from merge_env.io import atomic_dir, atomic_path, atomic_write_json, atomic_write_text, run_lock
 
 
 def test_atomic_write_text_and_json(tmp_path):
@@ -179,3 +181,22 @@ def test_atomic_dir_needs_the_local_filesystem(tmp_path):
     with pytest.raises(ValueError, match="must be on the local filesystem"), \
             atomic_dir("memory://somewhere/d"):
         pass
+
+
+def test_run_lock_refuses_another_process_and_is_reentrant_in_its_own(tmp_path):
+    pytest.importorskip("fcntl")
+    out = tmp_path / "run"
+    other = ("import sys; from merge_env.io import run_lock\n"
+             "try:\n    run_lock(sys.argv[1], '.lock', 'test').__enter__()\n"
+             "except ValueError as exc:\n    print(exc); sys.exit(3)\n")  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    with run_lock(out, ".lock", "test"):
+        assert (out / ".lock").is_file()
+        with run_lock(out, ".lock", "test"):  # the same process takes it again
+            pass
+        r = subprocess.run([sys.executable, "-c", other, str(out)], capture_output=True, text=True, env=env)
+        assert r.returncode == 3 and r.stdout.strip() == (
+            f"{out}: another test run (or its workers) is writing here; wait for it to end or use "
+            "another --out directory")
+    r = subprocess.run([sys.executable, "-c", other, str(out)], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stdout + r.stderr  # released on leaving the block
