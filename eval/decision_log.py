@@ -33,6 +33,7 @@ truth and the **per-sample** normalisation ``S_k = sum_{j != g} |Cr_j - Cr_g|`` 
 from __future__ import annotations
 
 import enum
+import hashlib
 import json
 import math
 import os
@@ -47,6 +48,7 @@ from merge_env.io import Location, atomic_path, location
 
 __all__ = [
     "DECISION_FIELDS",
+    "LOG_DIGEST",
     "DecisionLabel",
     "DecisionLogWriter",
     "LogContents",
@@ -174,8 +176,30 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
+LOG_DIGEST = "log_sha256"
+"""Key of the digest each ``"episode"`` record carries: the SHA-256 (hex) of the log's bytes
+before the record's line followed by the record itself as written without this key. A changed
+byte anywhere up to and including an episode record no longer matches its digest
+(:func:`resume_log` checks them); it detects edits and pasted records, it is no signature."""
+
+
+def _record_line(rec: Mapping[str, Any]) -> str:
+    """One record as its log line (without the newline)."""
+    return json.dumps(rec, separators=(",", ":"), allow_nan=False)
+
+
+def _episode_digest(before: Any, rec: Mapping[str, Any]) -> str:
+    """:data:`LOG_DIGEST` of ``rec`` given ``before``, a :mod:`hashlib` SHA-256 of the log so far."""
+    h = before.copy()
+    h.update(_record_line({k: v for k, v in rec.items() if k != LOG_DIGEST}).encode("utf-8"))
+    return h.hexdigest()
+
+
 class DecisionLogWriter:
     """Append-only JSON Lines log, flushed every line and ``fsync``'d every ``fsync_every``.
+
+    Each ``"episode"`` record gets its :data:`LOG_DIGEST` (over the file's bytes so far, read
+    once when an existing file is opened).
 
     Args:
         path: the ``.jsonl`` file (its directory is created); an existing file is appended to.
@@ -190,6 +214,7 @@ class DecisionLogWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.fsync_every = fsync_every
+        self._digest = hashlib.sha256(self.path.read_bytes() if self.path.exists() else b"")
         self._fh: IO[str] | None = open(self.path, "a", encoding="utf-8")
         self._since_sync = 0
         self.n_written = 0
@@ -200,9 +225,13 @@ class DecisionLogWriter:
             raise ValueError(f"DecisionLogWriter: {self.path} is closed")
         if "record" not in record:
             raise ValueError("DecisionLogWriter.write: a record needs a 'record' key")
-        line = json.dumps(_clean(record), separators=(",", ":"), allow_nan=False)
-        self._fh.write(line + "\n")
+        rec = _clean(record)
+        if rec["record"] == "episode":
+            rec[LOG_DIGEST] = _episode_digest(self._digest, rec)
+        line = _record_line(rec) + "\n"
+        self._fh.write(line)
         self._fh.flush()
+        self._digest.update(line.encode("utf-8"))
         self.n_written += 1
         self._since_sync += 1
         if self._since_sync >= self.fsync_every:
@@ -341,7 +370,11 @@ def resume_log(
     done: set[tuple[int, str, str]] = set()
     keep = 0
     check = _RecordCheck(p, expected, order)
+    digest, hashed = hashlib.sha256(), 0  # of data[:hashed]
     for line, end, rec in _complete_records(p, data):
+        start = data.rfind(b"\n", 0, end - 1) + 1  # of this record's line
+        digest.update(data[hashed:start])
+        hashed = start
         if keep == 0:
             if rec["record"] != "run":
                 raise ValueError(f"decision log {str(p)!r} does not start with a run record")
@@ -353,7 +386,7 @@ def resume_log(
                 )
             keep = end
             continue
-        check(line, rec)
+        check(line, rec, digest)
         if rec["record"] == "episode":
             done.add((int(rec["episode"]), str(rec["planner"]), str(rec["predictor"])))
             keep = end
@@ -379,7 +412,8 @@ class _RecordCheck:
         raise ValueError(f"decision log {str(self.p)!r}, line {line}: {why}; this log is not the "
                          "run's own (restore it, or choose a new --out)")
 
-    def __call__(self, line: int, rec: Mapping[str, Any]) -> None:
+    def __call__(self, line: int, rec: Mapping[str, Any], before: Any) -> None:
+        """Check record ``rec`` on ``line``; ``before``: SHA-256 of the log's bytes before it."""
         kind = rec["record"]
         if kind == "run":
             self.fail(line, "a second run record")
@@ -420,6 +454,9 @@ class _RecordCheck:
                 or {k: v for k, v in labels.items() if v} != counts):
             self.fail(line, f"{what}: its n_decisions and labels disagree with the "
                             f"{len(self.decisions)} decision records before it")
+        if rec.get(LOG_DIGEST) != _episode_digest(before, rec):
+            self.fail(line, f"{what}: its {LOG_DIGEST} does not match the log up to it (a record "
+                            "up to this line was edited, added or removed)")
         self.seen[key] = line
         self.next += 1
         self.decisions = []

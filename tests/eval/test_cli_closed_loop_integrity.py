@@ -109,6 +109,14 @@ def test_resume_refuses_duplicated_forged_and_out_of_order_records(finished_run,
     resume_fails_at([edited, blocks[1]], 2, "its chosen plan is not one of its plans")
     # a decision removed from an episode
     resume_fails_at([[*blocks[0][:-2], blocks[0][-1]], blocks[1]], n0, "disagree with the")
+    # consistent edits: an episode's outcome, a decision's numbers (caught by the episode digest)
+    ep0 = json.loads(blocks[0][-1])
+    edited = [*blocks[0][:-1], _edit(blocks[0][-1], collision=not ep0["collision"])]
+    resume_fails_at([edited, blocks[1]], 1 + n0, "its log_sha256 does not match the log up to it")
+    edited = [*blocks[1][:-2], _edit(blocks[1][-2], C=0.5), blocks[1][-1]]
+    resume_fails_at([blocks[0], edited], 1 + n0 + n1, "its log_sha256 does not match")
+    spaced = [blocks[1][0].replace('{"record"', '{ "record"', 1), *blocks[1][1:]]  # same JSON
+    resume_fails_at([blocks[0], spaced], 1 + n0 + n1, "its log_sha256 does not match")
     # the same log, untouched, resumes and ends like the uninterrupted run
     _write(d / "decisions.jsonl", run, blocks[:2])
     assert main([*ARGS, "--episodes", "3", "--out", str(d), "--resume"]) == 0
