@@ -8,6 +8,7 @@ import hashlib
 import inspect
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -106,23 +107,6 @@ def _file_digest(path: str) -> str:
     return h.hexdigest()
 
 
-def _remove_log_without_episodes(log_path: Any) -> None:
-    """Delete a new run's ``decisions.jsonl`` that records no finished episode (nothing in it
-    would be kept by ``--resume``), best effort."""
-    try:
-        text = log_path.read_text() if log_path.exists() else None
-    except OSError:
-        return
-    if text is None:
-        return
-    for line in text.splitlines():
-        try:
-            if json.loads(line).get("record") == "episode":
-                return
-        except (ValueError, AttributeError):
-            continue  # a line cut short by the failed write
-    with contextlib.suppress(OSError):
-        log_path.unlink()
 def _parse_planner_params(items: list[str]) -> dict[str, dict[str, Any]]:
     """``--planner-param NAME.KEY=VALUE`` items as ``{NAME: {KEY: VALUE}}`` (VALUE as JSON, else
     the string)."""
@@ -181,7 +165,23 @@ def _config(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``mergebench closed-loop``; returns the exit code."""
+    """Run ``mergebench closed-loop``; returns the exit code. The run lock of ``--out`` is taken
+    once the arguments are checked, so a run (or ``--resume``) beside a running one is refused
+    before any training."""
+    # imported when the command runs: `mergebench --help` loads none of this
+    from eval.closed_loop import RUN_LOCK, check_run_seed
+    from merge_env.io import run_lock
+
+    try:  # checked before anything is created or trained
+        check_run_seed(args.seed, args.episodes)
+    except ValueError as exc:
+        raise ValueError(f"--seed: {exc}") from None
+    with contextlib.ExitStack() as stack:  # OS errors: one line from eval.cli, as every command
+        return _run(args, lambda: stack.enter_context(run_lock(args.out, RUN_LOCK, "closed-loop")))
+
+
+def _run(args: argparse.Namespace, lock: Callable[[], None]) -> int:
+    """The body of :func:`run`; ``lock()`` takes the run lock (held until :func:`run` returns)."""
     # imported when the command runs: `mergebench --help` loads none of this
     from eval import planners as planner_registry
     from eval.closed_loop import ORACLE, run_closed_loop
@@ -242,6 +242,7 @@ def run(args: argparse.Namespace) -> int:
     seeds = None
     if sset is ScenarioSet.CRITICAL:
         seeds = episode_seeds(args.episodes, args.seed, cfg.preset, sset, flt, cfg.time)
+    lock()  # before any training: a run beside a running one is refused at once
     predictors = [_predictor(spec, args, cfg.preset, print) for spec in args.predictor]
     t0 = time.perf_counter()
     run_info: dict[str, Any] = {"predictor_specs": list(args.predictor), "train_cases": args.train_cases,
@@ -253,17 +254,12 @@ def run(args: argparse.Namespace) -> int:
         run_info["model_sha256"] = files
     if args.data is not None:  # replayed cases: a resumed run must replay the same ones
         run_info["data"] = str(args.data)
-    fresh = not log_path.exists()
-    try:
-        summary = run_closed_loop(
-            planners, predictors, args.episodes, args.out, config=cfg, seed=args.seed,
-            data=args.data, progress=not args.no_progress, run_info=run_info, resume=args.resume,
-            backend=backend_config(args), episode_seeds=seeds,
-        )  # fmt: skip
-    except OSError:
-        if fresh:  # a full disk or read-only target: no log without a finished episode is left
-            _remove_log_without_episodes(log_path)
-        raise
+    # a failed start leaves no log without a finished episode (run_closed_loop discards it)
+    summary = run_closed_loop(
+        planners, predictors, args.episodes, args.out, config=cfg, seed=args.seed,
+        data=args.data, progress=not args.no_progress, run_info=run_info, resume=args.resume,
+        backend=backend_config(args), episode_seeds=seeds,
+    )  # fmt: skip
     local = location(args.out).local
     if local is not None and args.mode == "simulate" and isinstance(cfg.preset, str):
         # report.html: the table, the paired differences, the worst decisions re-simulated

@@ -163,22 +163,23 @@ KEEP_CFG = ClosedLoopConfig(max_time=10.0, plan_kinds=("abort", "wait", "keep"))
 
 
 def test_yield_predictor_that_leads_into_a_collision_is_non_defensive() -> None:
-    """Seed 5: changing lane at once collides with the target beside the host (it yields only
-    mildly). Told it yields strongly, the planner changes lane; with the truth it waits (a safe
-    branch): the decision is unsafe, names the target, is avoidable and non-defensive, and the
-    episode ends on it. The oracle keeps the same planner out of it."""
-    res = run_episode(PredictedKeep(), _constant(0), seed=5, config=KEEP_CFG)
+    """Seed 31: changing lane at once collides with the target beside the host, although it
+    brakes hard (its branch is `yield_strong`). A planner that changes lane when told the target
+    yields mildly does so on a `yield_mild` prediction; with the truth it waits (a safe branch):
+    the decision is unsafe, names the target, is avoidable and non-defensive, and the episode
+    ends on it. The oracle keeps the same planner out of it."""
+    res = run_episode(PredictedKeep((1,)), _constant(1), seed=31, config=KEEP_CFG)
     d = res.decisions[0]
     _attribution_ok(d)
     assert d["chosen_name"] == "keep" and d["truth_choice_name"] == "wait"
-    assert d["pattern_names"][d["branch_pattern"][d["chosen"]]] == "yield_mild"
+    assert d["pattern_names"][d["branch_pattern"][d["chosen"]]] == "yield_strong"
     assert d["branch_collision_with"][d["chosen"]] == "target" and d["branch_collision"][d["chosen"]]
     assert d["safety"] == "unsafe" and d["avoidable"] and d["label"] == "non_defensive"
     assert d["branch_safety"][d["truth_choice"]] == "safe"
     assert res.collision and res.collision_with == "target" and not res.merged
     assert res.end_reason == "collision" and res.time_to_merge is None and res.min_ttc == 0.0
     assert res.safety == "unsafe"
-    res = run_episode(PredictedKeep(), ORACLE, seed=5, config=KEEP_CFG)
+    res = run_episode(PredictedKeep((1,)), ORACLE, seed=31, config=KEEP_CFG)
     assert res.decisions[0]["chosen_name"] == "wait" and res.decisions[0]["label"] == "consistent"
 
 
