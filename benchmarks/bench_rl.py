@@ -8,7 +8,7 @@ warm-up that compiles the numba kernels) on:
 
 * ``adapter``: :class:`merge_env.sb3.SB3VecEnv` over ``RampMergeVectorEnv(--n-envs)`` (the
   continuous host task, all envs in one batched step);
-* ``sb3_make_vec_env``: SB3's own ``make_vec_env("mergebench/RampMerge-v0", n_envs=--n-envs)``
+* ``sb3_make_vec_env``: SB3's own ``make_vec_env("mergebench/RampMerge-v1", n_envs=--n-envs)``
   (a ``DummyVecEnv`` of Gymnasium envs, the same task one env at a time);
 * ``plan_choice``: :class:`eval.rl.PlanChoiceVecEnv` (``--n-envs`` decision-level episodes: pick
   a candidate plan, follow it 0.5 s; observation = 8 state features + the ``--predictor``'s

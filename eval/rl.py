@@ -72,6 +72,7 @@ __all__ = [
     "make_env",
     "make_vec_env",
     "run_ppo_example",
+    "step_event",
     "train_ppo",
 ]
 
@@ -95,6 +96,15 @@ def _plan_point(plan: NDArray[np.float64], pos: int) -> NDArray[np.float64]:
     if pos < t:
         return plan[pos]
     return plan[-1] + (plan[-1] - plan[-2]) * (pos - t + 1)
+
+
+def step_event(reason: str | None, merged: bool) -> str:
+    """The ``info["event"]`` of a decision step (the names of :data:`merge_env.sim.kernels.EVENTS`):
+    ``"collision"`` or ``"ramp_end"`` (``reason``), else ``"merged"`` on the step the host enters
+    the merge lane, else ``""``."""
+    if reason is not None:
+        return reason
+    return "merged" if merged else ""
 
 
 def _step_outcome(
@@ -233,8 +243,8 @@ class PlanChoiceEnv(gym.Env):
             self._commit = None
         dx = float(w.kinematics()[0, 0]) - x0
         terms, terminated, truncated = _step_outcome(dx, reason, w.merged(), w.k, w.max_steps, self.cfg)
-        info = {"reward_terms": terms, "merged": w.merged(), "end_reason": reason,
-                "episode_seed": self._episode_seed, "committed": committed}
+        info = {"reward_terms": terms, "event": step_event(reason, w.merged()), "merged": w.merged(),
+                "end_reason": reason, "episode_seed": self._episode_seed, "committed": committed}
         return self._obs(), float(sum(terms.values())), terminated, truncated, info
 
     def _commit_plan(self, plan: NDArray[np.float64], name: str) -> None:
@@ -459,7 +469,8 @@ class PlanChoiceVecEnv(VecEnv):
                                           int(k_end[i]), w.max_steps, cfg)
             rews[i] = sum(terms.values())
             dones[i] = te or tr
-            infos.append({"reward_terms": terms, "merged": bool(merged_at[i]), "end_reason": reasons[i],
+            infos.append({"reward_terms": terms, "event": step_event(reasons[i], bool(merged_at[i])),
+                          "merged": bool(merged_at[i]), "end_reason": reasons[i],
                           "committed": committed[i], "TimeLimit.truncated": bool(tr and not te)})
         obs = self._observe(range(n_envs))
         done_idx = np.flatnonzero(dones)

@@ -15,16 +15,32 @@ from merge_env.tracks import Case, Track
 
 __version__ = "0.1.0"
 
-GYM_ENV_ID = "mergebench/RampMerge-v0"
+GYM_ENV_ID = "mergebench/RampMerge-v1"
+"""The Gymnasium id of the host env (docs/environments/gym.md)."""
+
+GYM_ENV_ID_V0 = "mergebench/RampMerge-v0"
+"""The host env before the v1 rewards (kept for earlier results; version history in the docs)."""
+
+PLAN_CHOICE_ENV_ID = "mergebench/PlanChoice-v0"
+"""The Gymnasium id of the decision-level plan-choice env (:class:`eval.rl.PlanChoiceEnv`)."""
 
 
 def _register_gym() -> None:
-    """Register the Gymnasium env (entry point string: nothing heavy is imported)."""
+    """Register the Gymnasium envs (entry point strings: nothing heavy is imported)."""
     # imported here: gymnasium loads only when the registration hook runs
     import gymnasium
 
     if GYM_ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=GYM_ENV_ID, entry_point="merge_env.envs.gym_env:RampMergeEnv")
+        gymnasium.register(id=GYM_ENV_ID, entry_point="merge_env.envs.gym_env:RampMergeEnv",
+                           vector_entry_point="merge_env.envs.gym_env:make_vector")
+    if GYM_ENV_ID_V0 not in gymnasium.registry:
+        gymnasium.register(id=GYM_ENV_ID_V0, entry_point="merge_env.envs.gym_env:RampMergeEnvV0",
+                           vector_entry_point="merge_env.envs.gym_env:make_vector_v0")
+    if PLAN_CHOICE_ENV_ID not in gymnasium.registry:
+        # an upper bound: the default 40 s time limit over the 0.5 s decision interval (the env
+        # truncates itself on its own clock, after 79 decisions at the defaults)
+        gymnasium.register(id=PLAN_CHOICE_ENV_ID, entry_point="eval.rl:PlanChoiceEnv",
+                           max_episode_steps=80)
 
 
 def _install_gym_registration() -> None:
@@ -75,19 +91,27 @@ def __getattr__(name: str):  # type: ignore[no-untyped-def]
         from merge_env.envs.gym_env import RampMergeEnv
 
         return RampMergeEnv
+    if name == "RampMergeVectorEnv":
+        # imported here, as above
+        from merge_env.envs.vector_env import RampMergeVectorEnv
+
+        return RampMergeVectorEnv
     raise AttributeError(f"module 'merge_env' has no attribute {name!r}")
 
 __all__ = [
     "DEFAULT_PATTERNS",
     "DEFAULT_TIME",
     "GYM_ENV_ID",
+    "GYM_ENV_ID_V0",
     "OFF_ROAD",
+    "PLAN_CHOICE_ENV_ID",
     "Case",
     "Mode",
     "Outcome",
     "QueryBatch",
     "RampMergeEnv",
     "RampMergeParallelEnv",
+    "RampMergeVectorEnv",
     "RoadGeometry",
     "Role",
     "SampleBatch",

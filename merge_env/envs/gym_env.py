@@ -1,9 +1,14 @@
 """Gymnasium single-agent environment of the ramp merge: the policy drives the ``host``.
 
-Registered as ``mergebench/RampMerge-v0`` on ``import merge_env``::
+Registered as ``mergebench/RampMerge-v1`` on ``import merge_env`` (``gymnasium.make_vec`` of the
+id gives the native :class:`merge_env.envs.vector_env.RampMergeVectorEnv`: :func:`make_vector`)::
 
     import gymnasium, merge_env
-    env = gymnasium.make("mergebench/RampMerge-v0")
+    env = gymnasium.make("mergebench/RampMerge-v1")
+
+``mergebench/RampMerge-v0`` (:class:`RampMergeEnvV0`) is the env before the v1 rewards: the
+``"v0"`` reward weights (no time cost, no no-merge penalty; a dict of ``reward_weights`` overrides
+applies to them) and the earlier scenario of each seed; kept for results made with it.
 
 Everything else follows the env card of :mod:`merge_env.envs.parallel_env`, seen from the host: the
 observation is the host's ``(35,)`` float32 vector, the action the host's ``(2,)`` Box
@@ -24,7 +29,7 @@ import gymnasium
 import numpy as np
 from numpy.typing import NDArray
 
-from merge_env import GYM_ENV_ID
+from merge_env import GYM_ENV_ID, GYM_ENV_ID_V0
 from merge_env.config import Mode
 from merge_env.envs.parallel_env import (
     REWARD_TERMS,
@@ -34,13 +39,18 @@ from merge_env.envs.parallel_env import (
     check_action,
     observation_space,
 )
+from merge_env.envs.rewards import REWARD_PRESETS, RewardWeights
 from merge_env.envs.seeding import check_seed, next_episode_seed
+from merge_env.envs.vector_env import RampMergeVectorEnv
 from merge_env.sim.state import TARGET
 
-__all__ = ["ENV_ID", "RampMergeEnv"]
+__all__ = ["ENV_ID", "ENV_ID_V0", "RampMergeEnv", "RampMergeEnvV0", "make_vector", "make_vector_v0"]
 
 ENV_ID = GYM_ENV_ID
 """The Gymnasium id (registered by ``import merge_env``)."""
+
+ENV_ID_V0 = GYM_ENV_ID_V0
+"""The id of the env before the v1 rewards (:class:`RampMergeEnvV0`)."""
 
 
 class RampMergeEnv(EnvExtras, gymnasium.Env):
@@ -56,6 +66,8 @@ class RampMergeEnv(EnvExtras, gymnasium.Env):
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+    reward_preset: ClassVar[str] = "v1"
+    """The version's default weights (:data:`merge_env.envs.rewards.REWARD_PRESETS`)."""
 
     def __init__(
         self,
@@ -69,7 +81,7 @@ class RampMergeEnv(EnvExtras, gymnasium.Env):
         if target not in ("log", "model"):
             raise ValueError(f"target: must be 'log' or 'model', got {target!r}")
         self.target_mode = target
-        self._setup(cfg, ("host",), max_steps)
+        self._setup(cfg, ("host",), max_steps, REWARD_PRESETS[self.reward_preset], self.reward_preset == "v0")
         self.observation_space = observation_space()
         self.action_space = action_space("host", self._ep.dyn, self.meta_actions)
         self._done = True
@@ -92,13 +104,50 @@ class RampMergeEnv(EnvExtras, gymnasium.Env):
         return self._ep.observe("host"), {"reward_terms": dict.fromkeys(REWARD_TERMS, 0.0), "event": ""}
 
     def step(self, action: Any) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
-        """Advance one step with the host's action (validated; out-of-space raises)."""
+        """Advance one step with the host's action (validated; out-of-space raises, or is
+        clipped with ``action_clip=True``)."""
         if self._done:
             raise RuntimeError("step() called on a finished episode; call reset()")
-        cmd = check_action("host", action, self.action_space, self.meta_actions)
+        cmd = check_action("host", action, self.action_space, self.meta_actions, self.action_clip)
         ev = self._ep.step({"host": cmd})
         rew, terms = self._ep.rewards("host", ev)
         self._done = ev["terminated"] or ev["truncated"]
         info = {"reward_terms": terms, "event": ev["event"]}
         return self._ep.observe("host"), rew, ev["terminated"], ev["truncated"], info
 
+
+
+class RampMergeEnvV0(RampMergeEnv):
+    """``mergebench/RampMerge-v0``: :class:`RampMergeEnv` with the ``"v0"`` reward weights (no
+    time cost, no no-merge penalty; ``reward_weights`` dict overrides apply to them) and the
+    scenario of each seed as before v1 (:func:`merge_env.envs.seeding.legacy_scenario_seed`)."""
+
+    reward_preset: ClassVar[str] = "v0"
+
+
+_VECTOR_KWARGS = ("preset", "road", "time", "dyn", "reward_weights", "action_clip", "autoreset_mode")
+
+
+def make_vector(num_envs: int = 1, *, max_steps: int = 300, max_episode_steps: int | None = None,
+                **kwargs: Any) -> RampMergeVectorEnv:
+    """``gymnasium.make_vec(ENV_ID, num_envs)``'s vector entry point: the native
+    :class:`merge_env.envs.vector_env.RampMergeVectorEnv` (simulate mode; its keyword arguments:
+    ``preset``, ``road``, ``time``, ``dyn``, ``reward_weights``, ``action_clip``,
+    ``autoreset_mode``, ``max_steps``; ``max_episode_steps``, when given, is ``max_steps``).
+
+    Raises:
+        ValueError: an argument of the single env that the vector env does not take.
+    """
+    unknown = sorted(set(kwargs) - set(_VECTOR_KWARGS))
+    if unknown:
+        raise ValueError(f"make_vec({ENV_ID!r}): argument(s) {unknown} not supported by the vector env; "
+                         f"it takes {[*_VECTOR_KWARGS, 'max_steps']}")
+    steps = max_steps if max_episode_steps is None else max_episode_steps
+    return RampMergeVectorEnv(num_envs, max_steps=steps, **kwargs)
+
+
+def make_vector_v0(num_envs: int = 1, **kwargs: Any) -> RampMergeVectorEnv:
+    """:func:`make_vector` for ``mergebench/RampMerge-v0``: the ``"v0"`` reward weights (a dict
+    of ``reward_weights`` overrides applies to them)."""
+    kwargs["reward_weights"] = RewardWeights.coerce(kwargs.get("reward_weights"), REWARD_PRESETS["v0"])
+    return make_vector(num_envs, **kwargs)

@@ -56,10 +56,13 @@ index meaning                                        unit   range
 Bounds: dx in [-1000, 1000] m, dy in [-20, 20] m, dv in [-60, 60] m/s, a in [-20, 20] m/s^2.
 
 **Rewards** (per step; the named terms are in ``infos[agent]["reward_terms"]`` and sum to the
-reward): ``progress`` +0.01 per metre travelled; ``comfort`` -0.005 a^2; ``lateral`` -0.01 vy^2
-(host); ``merge`` +1 on the step the host's reference point enters the merge lane (host);
-``headway`` -0.1 while the host-target time to collision is below 2 s; ``collision`` -10 if the
-agent's body overlaps another; ``off_road`` -10 if the host leaves the road or runs out of ramp.
+reward; weights of the default ``"v1"`` preset, :mod:`merge_env.envs.rewards`): ``progress``
++0.01 per metre travelled; ``comfort`` -0.005 a^2; ``lateral`` -0.01 vy^2 (host); ``merge`` +1
+on the step the host's reference point enters the merge lane (host); ``headway`` -0.1 while the
+host-target time to collision is below 2 s; ``collision`` -10 if the agent's body overlaps
+another; ``off_road`` -10 if the host leaves the road or runs out of ramp; ``time`` -0.01 per
+step (host); ``no_merge`` -5 on the step the episode ends if the host never merged (host). The
+``"v0"`` preset (``reward_weights="v0"``) has no time and no no-merge terms.
 
 **Termination** (both agents together): a collision involving either agent; the host off the
 road or at the ramp end without merging; the merge completed and ``horizon`` (3 s) past
@@ -73,12 +76,14 @@ vehicles are parked far behind the road at ``x`` < -10,000 m). Bounds: ``x`` in 
 ``y`` in [-1e3, 1e3] m, ``v`` in [0, 1e3] m/s, ``a`` in [-100, 100] m/s^2 (no vehicle reaches
 them; logged accelerations may exceed the dynamics' limits).
 
-**Seeding**: ``reset(seed=s)`` re-seeds ``np_random`` and starts the episode of seed ``s``;
-``reset()`` continues from ``np_random`` (:mod:`merge_env.envs.seeding`).
+**Seeding**: ``reset(seed=s)`` re-seeds ``np_random`` and starts the episode of seed ``s`` (the
+scenario that ``RampMergeVectorEnv(1).reset(seed=s)`` starts); ``reset()`` continues from
+``np_random`` (:mod:`merge_env.envs.seeding`).
 
 **Arguments** (keyword only): the fields of :class:`EnvConfig`, shared with the Gymnasium env
 (``mode``, ``preset``, ``road``, ``time``, ``render_mode``, ``meta_actions``, ``case``, ``dyn``,
-``end_on_merge``, ``reward_weights``), given one by one or as ``config=EnvConfig(...)``, and
+``end_on_merge``, ``reward_weights``, ``action_clip``), given one by one or as
+``config=EnvConfig(...)``, and
 ``max_cycles`` (``max_steps``: deprecated alias).
 
 Extras: ``road``, ``time``, ``sim_state`` / ``sim_params`` (the pure simulator state and
@@ -106,7 +111,13 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
 from merge_env.envs.rewards import REWARD_TERMS, RewardWeights
-from merge_env.envs.seeding import check_seed, next_episode_seed
+from merge_env.envs.seeding import (
+    check_seed,
+    episode_sequences,
+    legacy_scenario_seed,
+    next_episode_seed,
+    scenario_seeds,
+)
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverPreset, get_preset, idm_accel, sample_driver_params
 from merge_env.sim.dynamics import DynamicsParams, collision_matrix
@@ -226,11 +237,13 @@ def observe(
 def reward_terms(
     prev: SceneState, scene: SceneState, ego: int, collided: NDArray[np.bool_],
     host_bad: NDArray[np.bool_], merged_now: NDArray[np.bool_], ttc: NDArray[np.float64],
-    weights: RewardWeights | None = None,
+    weights: RewardWeights | dict[str, float] | str | None = None,
+    unmerged_end: NDArray[np.bool_] | bool = False,
 ) -> dict[str, NDArray[np.float64]]:
     """Named reward terms ``{name: (B,)}`` of vehicle slot ``ego`` for one step (env card;
     :func:`merge_env.sim.kernels.reward_row` with ``weights``, default
-    :data:`merge_env.envs.rewards.DEFAULT_REWARD_WEIGHTS`)."""
+    :data:`merge_env.envs.rewards.DEFAULT_REWARD_WEIGHTS`); ``unmerged_end``: ``(B,)`` the
+    episode ends with this step and the host never merged."""
     w = RewardWeights.coerce(weights).packed()
     B = scene.batch_size
 
@@ -240,12 +253,14 @@ def reward_terms(
     terms, _ = reward_rows(col(scene.x[:, ego] - prev.x[:, ego], np.float64), col(scene.a[:, ego], np.float64),
                            col(scene.vy[:, ego], np.float64), col(merged_now, np.bool_),
                            col(ttc, np.float64), col(collided, np.bool_), col(host_bad, np.bool_),
-                           ego == HOST, w)
+                           col(unmerged_end, np.bool_), ego == HOST, w)
     return dict(zip(REWARD_TERMS, terms))
 
 
-def check_action(agent: str, act: Any, space: gymnasium.spaces.Space, meta: bool) -> NDArray[np.float64]:
-    """Validate one agent's action; return the continuous command ``(2,)``."""
+def check_action(agent: str, act: Any, space: gymnasium.spaces.Space, meta: bool,
+                 clip: bool = False) -> NDArray[np.float64]:
+    """Validate one agent's action; return the continuous command ``(2,)`` (``clip``: a
+    continuous action outside the box is clipped into it instead of raising)."""
     if meta:
         try:
             k = int(act)
@@ -263,7 +278,10 @@ def check_action(agent: str, act: Any, space: gymnasium.spaces.Space, meta: bool
         if not all(math.isfinite(z) for z in vals):
             raise ValueError(f"actions[{agent!r}]: non-finite value in {vals}")
         lo_t, hi_t = _tolerant_bounds(space)
-        if any(z < lo or z > hi for z, lo, hi in zip(vals, lo_t, hi_t)):
+        if clip:
+            vals = [min(max(z, lo), hi) for z, lo, hi in
+                    zip(vals, space.low.tolist(), space.high.tolist())]
+        elif any(z < lo or z > hi for z, lo, hi in zip(vals, lo_t, hi_t)):
             lo, hi = space.low, space.high
             raise ValueError(f"actions[{agent!r}]: {vals} outside the action space "
                              f"[{lo.tolist()}, {hi.tolist()}]")
@@ -291,7 +309,12 @@ class EnvConfig:
         dyn: vehicle dynamics limits (default ``DynamicsParams(dt=time.dt)``).
         end_on_merge: terminate ``horizon`` after the merge (default: True when simulating,
             False when replaying, so a replay runs to the end of its log).
-        reward_weights: :class:`merge_env.envs.rewards.RewardWeights` or a dict of its terms.
+        reward_weights: :class:`merge_env.envs.rewards.RewardWeights`, a preset name
+            (``"v1"``, the default; ``"v0"``: the weights before the time cost and the no-merge
+            penalty) or a dict of overrides of the env's default weights.
+        action_clip: clip continuous actions into the action space instead of raising
+            ``ValueError`` for values outside it (non-finite values still raise); for wrappers
+            that pad or rescale actions.
 
     Compared by identity (a case holds arrays).
 
@@ -308,7 +331,8 @@ class EnvConfig:
     case: Case | None = None
     dyn: DynamicsParams | None = None
     end_on_merge: bool | None = None
-    reward_weights: RewardWeights | dict[str, float] | None = None
+    reward_weights: RewardWeights | dict[str, float] | str | None = None
+    action_clip: bool = False
 
     def __post_init__(self) -> None:
         try:
@@ -322,6 +346,7 @@ class EnvConfig:
                 f"render_mode: must be None, 'rgb_array' or 'human', got {self.render_mode!r}")
         object.__setattr__(self, "mode", m)
         object.__setattr__(self, "meta_actions", bool(self.meta_actions))
+        object.__setattr__(self, "action_clip", bool(self.action_clip))
 
     @classmethod
     def of(cls, config: EnvConfig | None = None, **options: Any) -> EnvConfig:
@@ -357,7 +382,8 @@ class MergeEpisode:
     def __init__(self, preset: str | DriverPreset, road: RoadGeometry | None, time: TimeConfig,
                  dyn: DynamicsParams | None, controlled: tuple[str, ...], max_steps: int,
                  end_on_merge: bool | None = None,
-                 reward_weights: RewardWeights | dict[str, float] | None = None) -> None:
+                 reward_weights: RewardWeights | dict[str, float] | str | None = None,
+                 legacy_seeds: bool = False) -> None:
         self.preset = get_preset(preset)
         self.road = self.preset.road if road is None else road
         if not isinstance(self.road, RoadGeometry):
@@ -375,6 +401,7 @@ class MergeEpisode:
         self._rw = tuple(self.reward_weights.packed().tolist())  # python floats: a cheap scalar path
         self.controlled = controlled
         self.end_on_merge = end_on_merge
+        self.legacy_seeds = legacy_seeds  # mergebench/RampMerge-v0's scenario of a seed
         self.sim: SimState | None = None
         self.params: SimParams | None = None
         self.rng = np.random.default_rng()
@@ -389,12 +416,12 @@ class MergeEpisode:
     def reset(self, seed: int | None, case: Case | None) -> None:
         if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
             raise ValueError(f"seed: must be a non-negative int or None, got {seed!r}")
-        ss = np.random.SeedSequence(seed)
-        s_scn, s_run = ss.spawn(2)
+        s_scn, s_run = episode_sequences(seed)
         self.rng = np.random.default_rng(s_run)
         self.case = case
         if case is None:
-            scn_seed = int(s_scn.generate_state(1, np.uint32)[0])
+            scn_seed = (legacy_scenario_seed(s_scn) if self.legacy_seeds
+                        else int(scenario_seeds(np.random.default_rng(s_scn), 1)[0]))
             self.sim, self.params, _ = sample_scenarios([scn_seed], self.preset, self.road,
                                                         self.time, self.dyn)
             self.log = None
@@ -501,9 +528,10 @@ class MergeEpisode:
         limit = self.max_steps if self.log is None else min(self.max_steps, self.log.shape[0] - 1)
         self.last_event = event
         self.frames.append(sc)
+        truncated = (not event) and self.t >= limit
         return {"prev": prev, "col": (col_h, col_t), "bad": offr or rend, "merged_now": ms == self.t,
-                "event": event, "terminated": bool(event), "truncated": (not event) and self.t >= limit,
-                "ttc": ttc}
+                "event": event, "terminated": bool(event), "truncated": truncated, "ttc": ttc,
+                "unmerged_end": (bool(event) or truncated) and ms < 0}
 
     def _handover(self, scene: SceneState, logged: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
         """Logged vehicles whose log runs into a deviating vehicle at frame ``k``.
@@ -547,9 +575,10 @@ class MergeEpisode:
         is_host = ego == HOST
         r = reward_row(float(sc.x[0, ego]) - float(px[0, ego]), float(sc.a[0, ego]),
                        float(sc.vy[0, ego]), bool(ev["merged_now"]), float(ev["ttc"][0]),
-                       bool(ev["col"][0] if is_host else ev["col"][1]), bool(ev["bad"]), is_host,
-                       self._rw)
-        return r[7], dict(zip(REWARD_TERMS, r[:7]))
+                       bool(ev["col"][0] if is_host else ev["col"][1]), bool(ev["bad"]),
+                       ev["unmerged_end"], is_host, self._rw)
+        n = len(REWARD_TERMS)
+        return r[n], dict(zip(REWARD_TERMS, r[:n]))
 
     def scene_history(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         h1 = self.time.history_steps + 1
@@ -567,15 +596,20 @@ class EnvExtras:
 
     _ep: MergeEpisode
 
-    def _setup(self, config: EnvConfig, controlled: tuple[str, ...], max_steps: int) -> None:
-        """Keep ``config`` and start the episode engine for the ``controlled`` agents."""
+    def _setup(self, config: EnvConfig, controlled: tuple[str, ...], max_steps: int,
+               reward_base: RewardWeights | None = None, legacy_seeds: bool = False) -> None:
+        """Keep ``config`` and start the episode engine for the ``controlled`` agents
+        (``reward_base``: the weights a dict of overrides applies to, default the ``"v1"``
+        preset; ``legacy_seeds``: ``mergebench/RampMerge-v0``'s scenario of a seed)."""
         self.config = config
         self.mode = config.mode
         self.render_mode = config.render_mode
         self.meta_actions = config.meta_actions
+        self.action_clip = config.action_clip
         self.default_case = config.case
         self._ep = MergeEpisode(config.preset, config.road, config.time, config.dyn, controlled,
-                                max_steps, config.end_on_merge, config.reward_weights)
+                                max_steps, config.end_on_merge,
+                                RewardWeights.coerce(config.reward_weights, reward_base), legacy_seeds)
 
     @property
     def road(self) -> RoadGeometry:
@@ -655,7 +689,7 @@ class EnvExtras:
 class RampMergeParallelEnv(EnvExtras, ParallelEnv):
     """PettingZoo ParallelEnv of the ramp merge (see the module docstring, the env card)."""
 
-    metadata: ClassVar[dict[str, Any]] = {"name": "mergebench_ramp_merge_v0", "render_modes": ["rgb_array", "human"],
+    metadata: ClassVar[dict[str, Any]] = {"name": "mergebench_ramp_merge_v1", "render_modes": ["rgb_array", "human"],
                 "render_fps": 10, "is_parallelizable": True}
 
     def __init__(
@@ -734,7 +768,8 @@ class RampMergeParallelEnv(EnvExtras, ParallelEnv):
         missing = set(self.agents) - set(actions)
         if missing:
             raise ValueError(f"actions: missing action(s) for {sorted(missing)}")
-        cmds = {a: check_action(a, actions[a], self._act_spaces[a], self.meta_actions) for a in self.agents}
+        cmds = {a: check_action(a, actions[a], self._act_spaces[a], self.meta_actions, self.action_clip)
+                for a in self.agents}
         ev = self._ep.step(cmds)
         obs, rew, term, trunc, infos = {}, {}, {}, {}, {}
         for a in self.agents:

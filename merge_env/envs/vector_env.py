@@ -73,7 +73,7 @@ from merge_env.envs.parallel_env import (
     observe,
 )
 from merge_env.envs.rewards import REWARD_TERMS, RewardWeights
-from merge_env.envs.seeding import check_seed, next_episode_seed
+from merge_env.envs.seeding import check_seed, episode_sequences, next_episode_seed, scenario_seeds
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverParams, DriverPreset, get_preset
 from merge_env.sim.dynamics import DynamicsParams
@@ -290,8 +290,11 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         num_envs: number of scenarios ``B``.
         preset: driver preset. road: geometry (default: the preset's). time: time config.
         max_steps: truncation limit per episode [steps]. dyn: physical limits.
-        reward_weights: :class:`merge_env.envs.rewards.RewardWeights` (or a dict of overrides).
+        reward_weights: :class:`merge_env.envs.rewards.RewardWeights`, a preset name or a dict
+            of overrides of the default (``"v1"``) weights.
         autoreset_mode: ``"next_step"`` (default) or ``"same_step"`` (see the module docstring).
+        action_clip: clip actions into the action space instead of raising ``ValueError`` for
+            values outside it (non-finite values still raise).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP,
@@ -305,8 +308,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         time: TimeConfig = DEFAULT_TIME,
         max_steps: int = 300,
         dyn: DynamicsParams | None = None,
-        reward_weights: RewardWeights | dict[str, float] | None = None,
+        reward_weights: RewardWeights | dict[str, float] | str | None = None,
         autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+        action_clip: bool = False,
     ) -> None:
         self.autoreset_mode = autoreset_mode
         if not isinstance(num_envs, int) or num_envs < 1:
@@ -327,6 +331,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self.single_action_space = action_space("host", self.dyn)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
+        self.action_clip = bool(action_clip)
+        self._box_lo = self.single_action_space.low.astype(np.float64)
+        self._box_hi = self.single_action_space.high.astype(np.float64)
         self._lo = self.single_action_space.low.astype(np.float64) - 1e-6
         self._hi = self.single_action_space.high.astype(np.float64) + 1e-6
         self._sim: SimState | None = None  # batch-by-batch step (no fused step)
@@ -375,7 +382,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         its seed, so pooling changes no value.
         """
         if n >= self._pool_size:
-            seeds = self._seed_rng.integers(0, 2**62, n)
+            seeds = scenario_seeds(self._seed_rng, n)
             sim, params, _ = sample_scenarios(seeds, self.preset, self.road, self.time, self.dyn)
             return sim, params, np.arange(n)
         if self._pool is None or self._pool_pos + n > self._pool[2]:
@@ -383,7 +390,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             if self._pool is not None and self._pool_pos < self._pool[2]:
                 left = np.arange(self._pool_pos, self._pool[2])
                 left = (self._pool[0].take(left), self._pool[1].take(left))
-            seeds = self._seed_rng.integers(0, 2**62, self._pool_size)
+            seeds = scenario_seeds(self._seed_rng, self._pool_size)
             sim, params, _ = sample_scenarios(seeds, self.preset, self.road, self.time, self.dyn)
             if left is not None:  # keep the order of the stream: leftovers first
                 sim = _concat_sims(left[0], sim)
@@ -441,7 +448,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         parts = []
         while n > 0:
             if self._ahead is None or self._apos >= _pool_len(self._ahead):
-                seeds = self._seed_rng.integers(0, 2**62, self._ahead_size)
+                seeds = scenario_seeds(self._seed_rng, self._ahead_size)
                 sim, params, _ = sample_scenarios(seeds, self.preset, self.road, self.time, self.dyn)
                 self._ahead, self._apos = _pack_pool(sim, params), 0
             k = min(n, _pool_len(self._ahead) - self._apos)
@@ -473,8 +480,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         """
         check_seed(seed)
         super().reset(seed=seed)
-        ss = np.random.SeedSequence(next_episode_seed(seed, self.np_random))
-        a, b = ss.spawn(2)
+        a, b = episode_sequences(next_episode_seed(seed, self.np_random))
         self._seed_rng = np.random.default_rng(a)
         self._pool = None
         self._pool_pos = 0
@@ -533,13 +539,17 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
 
     def step(self, actions: Any) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_],
                                          NDArray[np.bool_], dict[str, Any]]:
-        """Step every scenario with host actions ``(num_envs, 2)`` (autoreset: see the module docstring)."""
+        """Step every scenario with host actions ``(num_envs, 2)`` (autoreset: see the module
+        docstring); an action outside the space raises ``ValueError`` (``action_clip``: is
+        clipped)."""
         if self._sim is None and not self._fast:
             raise RuntimeError("call reset() first")
         act = np.asarray(actions, dtype=np.float64)
         B = self.num_envs
         if act.shape != (B, 2):
             raise ValueError(f"actions: expected shape ({B}, 2), got {act.shape}")
+        if self.action_clip:  # NaN stays NaN (and raises below)
+            act = np.clip(act, self._box_lo, self._box_hi)
         if self._fast:
             out = self._step_kernel(np.ascontiguousarray(act))
         else:

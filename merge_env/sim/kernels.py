@@ -43,6 +43,7 @@ __all__ = [
     "EVENTS",
     "LEADER_SEARCH",
     "N_CONST",
+    "N_REWARD_TERMS",
     "N_REWARD_WEIGHTS",
     "REWARD_TERMS",
     "bodies_overlap",
@@ -390,10 +391,14 @@ def road_flag_rows(x, y, width, present, lane_width, ramp_end, taper_end, merge_
 EVENTS = ("", "collision", "off_road", "ramp_end", "merged")
 """Event names by integer code (:func:`event_code`)."""
 
-REWARD_TERMS = ("progress", "comfort", "lateral", "merge", "headway", "collision", "off_road")
+REWARD_TERMS = ("progress", "comfort", "lateral", "merge", "headway", "collision", "off_road", "time",
+                "no_merge")
 """Names of the reward terms, in the order of :func:`reward_row`."""
 
-N_REWARD_WEIGHTS = 8
+N_REWARD_TERMS = 9
+"""Number of reward terms (``len(REWARD_TERMS)``: the rows of the kernels' term arrays)."""
+
+N_REWARD_WEIGHTS = 10
 """Length of a packed reward-weight vector (:meth:`merge_env.envs.rewards.RewardWeights.packed`)."""
 
 
@@ -479,16 +484,19 @@ def event_codes(collided, off_road, ramp_end, merged):
 
 
 def reward_row(dx: float, a: float, vy: float, merged_now: bool, ttc: float, collided: bool, bad: bool,
-               is_host: bool, w: Any) -> tuple[float, ...]:
+               unmerged_end: bool, is_host: bool, w: Any) -> tuple[float, ...]:
     """One agent's reward terms for one step, in the order of :data:`REWARD_TERMS`, and their
-    sum (from 0): ``(progress, comfort, lateral, merge, headway, collision, off_road, total)``.
+    sum (from 0): ``(progress, comfort, lateral, merge, headway, collision, off_road, time,
+    no_merge, total)``.
 
     ``dx``: distance travelled [m]; ``a``, ``vy``: acceleration [m/s^2] and lateral speed [m/s]
     after the step; ``merged_now``: the host entered the merge lane this step; ``ttc``: host-target
     time to collision [s]; ``collided``: the agent's body overlaps another; ``bad``: the host
-    left the road or ran out of ramp; ``w``: packed weights (``progress, comfort, lateral,
-    merge, headway, headway_ttc, collision, off_road``; an array or a tuple). The lateral,
-    merge and off-road terms are the host's only (0 for the target).
+    left the road or ran out of ramp; ``unmerged_end``: the episode ends with this step
+    (terminated or truncated) and the host never entered the merge lane; ``w``: packed weights
+    (``progress, comfort, lateral, merge, headway, headway_ttc, collision, off_road, time,
+    no_merge``; an array or a tuple). The lateral, merge, off-road, time and no-merge terms are
+    the host's only (0 for the target).
 
     Plain Python (cheap to call per step from Python on floats); the kernels use it compiled.
     """
@@ -499,23 +507,26 @@ def reward_row(dx: float, a: float, vy: float, merged_now: bool, ttc: float, col
     r4 = w[4] * (1.0 if ttc < w[5] else 0.0)
     r5 = w[6] * (1.0 if collided else 0.0)
     r6 = w[7] * (1.0 if bad else 0.0) if is_host else 0.0
-    return r0, r1, r2, r3, r4, r5, r6, 0.0 + r0 + r1 + r2 + r3 + r4 + r5 + r6
+    r7 = w[8] if is_host else 0.0
+    r8 = w[9] * (1.0 if unmerged_end else 0.0) if is_host else 0.0
+    return r0, r1, r2, r3, r4, r5, r6, r7, r8, 0.0 + r0 + r1 + r2 + r3 + r4 + r5 + r6 + r7 + r8
 
 
 _reward_row = njit(cache=True, error_model="numpy", inline="always")(reward_row)
 
 
 @njit(cache=True, error_model="numpy")
-def reward_rows(dx, a, vy, merged_now, ttc, collided, bad, is_host, w):
-    """:func:`reward_row` of 1-D arrays: ``(terms (7, n), total (n,))``."""
+def reward_rows(dx, a, vy, merged_now, ttc, collided, bad, unmerged_end, is_host, w):
+    """:func:`reward_row` of 1-D arrays: ``(terms (N_REWARD_TERMS, n), total (n,))``."""
     n = dx.shape[0]
-    terms = np.empty((7, n))
+    terms = np.empty((N_REWARD_TERMS, n))
     total = np.empty(n)
     for i in range(n):
-        r = _reward_row(dx[i], a[i], vy[i], merged_now[i], ttc[i], collided[i], bad[i], is_host, w)
-        terms[0, i], terms[1, i], terms[2, i], terms[3, i] = r[0], r[1], r[2], r[3]
-        terms[4, i], terms[5, i], terms[6, i] = r[4], r[5], r[6]
-        total[i] = r[7]
+        r = _reward_row(dx[i], a[i], vy[i], merged_now[i], ttc[i], collided[i], bad[i], unmerged_end[i],
+                        is_host, w)
+        for k in range(N_REWARD_TERMS):
+            terms[k, i] = r[k]
+        total[i] = r[N_REWARD_TERMS]
     return terms, total
 
 
@@ -1065,7 +1076,7 @@ def _outputs_rows(lo, hi, skip, px, x, a, vy, t, merge_step, max_steps, c, rw, c
     use_skip = skip.shape[0] > 0
     for b in range(lo, hi):
         if use_skip and skip[b]:
-            for k in range(7):
+            for k in range(N_REWARD_TERMS):
                 terms[k, b] = 0.0
             reward[b] = 0.0
             event[b] = 0
@@ -1073,15 +1084,15 @@ def _outputs_rows(lo, hi, skip, px, x, a, vy, t, merge_step, max_steps, c, rw, c
             trunc[b] = False
             continue
         ms = merge_step[b]
-        r = _reward_row(x[b, 0] - px[b, 0], a[b, 0], vy[b, 0], ms == t[b], ttc[b], col[b, 0],
-                        offr[b] or rend[b], True, rw)
-        terms[0, b], terms[1, b], terms[2, b], terms[3, b] = r[0], r[1], r[2], r[3]
-        terms[4, b], terms[5, b], terms[6, b] = r[4], r[5], r[6]
-        reward[b] = r[7]
         ev = _event_code(col[b, 0] or col[b, 1], offr[b], rend[b], ms >= 0 and t[b] >= ms + hz)
         event[b] = ev
         term[b] = ev > 0
         trunc[b] = (ev == 0) and t[b] >= max_steps
+        r = _reward_row(x[b, 0] - px[b, 0], a[b, 0], vy[b, 0], ms == t[b], ttc[b], col[b, 0],
+                        offr[b] or rend[b], (term[b] or trunc[b]) and ms < 0, True, rw)
+        for k in range(N_REWARD_TERMS):
+            terms[k, b] = r[k]
+        reward[b] = r[N_REWARD_TERMS]
 
 
 @njit(cache=True, error_model="numpy")
@@ -1094,14 +1105,14 @@ def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_s
         c: packed constants.
 
     Returns:
-        ``(terms (7, B), reward (B,), event (B,) int8, terminated (B,), truncated (B,))``: the
+        ``(terms (N_REWARD_TERMS, B), reward (B,), event (B,) int8, terminated (B,), truncated (B,))``: the
         reward terms of :func:`merge_env.envs.parallel_env.reward_terms` for the host (in the order of
         ``REWARD_TERMS``), their sum (same order, from 0), the event code (``vector_env.EVENTS``)
         and the end flags.
     """
     B = x.shape[0]
     col, offr, rend, ttc = _events_all(x, y, v, length, width, present, c)
-    terms = np.empty((7, B))
+    terms = np.empty((N_REWARD_TERMS, B))
     reward = np.empty(B)
     event = np.zeros(B, np.int8)
     term = np.zeros(B, np.bool_)
@@ -1226,7 +1237,7 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
     on the blocks).
 
     Returns:
-        ``(code, row, terms (7, B), reward, event, terminated, truncated, obs (B, 35) float32,
+        ``(code, row, terms (N_REWARD_TERMS, B), reward, event, terminated, truncated, obs (B, 35) float32,
         n_ended)``: ``code`` 0 on success, 1 non-finite action of scenario ``row``, 2 action of
         ``row`` outside the bounds, 3 a non-finite applied (model) action; ``n_ended`` counts the
         scenarios that terminated or were truncated (reset on the next step).
@@ -1234,7 +1245,7 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
     B, V = kin.shape[1], kin.shape[2]
     L = lanes.shape[0]
     # every entry is written below (restarted rows: zeros) unless a check fails (then unused)
-    terms = np.empty((7, B))
+    terms = np.empty((N_REWARD_TERMS, B))
     reward = np.empty(B)
     event = np.empty(B, np.int8)
     term = np.empty(B, np.bool_)

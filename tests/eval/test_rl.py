@@ -7,10 +7,12 @@ import importlib.util
 import json
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 import pytest
 import torch
 
+import merge_env
 from eval.closed_loop import ClosedLoopConfig, run_episode
 from eval.planners import PlannerObservation, WhatIfAnswer
 from eval.rl import N_BASE, PlanChoiceEnv, PlanChoiceVecEnv, PolicyPlanner, make_env, make_vec_env
@@ -164,3 +166,19 @@ def test_plan_choice_vec_env_with_sb3_tools(uniform) -> None:
     assert np.isfinite(mean)
     with pytest.raises(ValueError, match="n_envs"):
         PlanChoiceVecEnv(uniform, n_envs=0)
+
+
+def test_registered_id_with_time_limit_and_event() -> None:
+    env = gymnasium.make(merge_env.PLAN_CHOICE_ENV_ID)
+    assert isinstance(env.unwrapped, PlanChoiceEnv) and env.spec.max_episode_steps == 80
+    events = []
+    for action in (0, 2):  # "abort" never merges (times out); "merge_behind" at once collides here
+        env.reset(seed=0)
+        n = 0
+        while True:
+            _, _, term, trunc, info = env.step(action)
+            n += 1
+            if term or trunc:
+                break
+        events.append((n, term, info["event"]))
+    assert events == [(79, False, ""), (15, True, "collision")]

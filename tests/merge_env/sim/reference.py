@@ -462,8 +462,10 @@ def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_s
     merged = (merge_step >= 0) & (t >= merge_step + c[K.K_HORIZON])
     event = event_codes(col_h | col_t, offr, rend, merged)
     dx = np.ascontiguousarray(x[:, HOST] - px[:, HOST])
-    terms, _ = reward_rows(dx, np.ascontiguousarray(a[:, HOST]), np.ascontiguousarray(vy[:, HOST]),
-                           merge_step == t, ttc, col_h, offr | rend, True, rw)
-    reward = sum(terms)  # the numpy path's sum of the named terms, from 0
     terminated = event > 0
-    return terms, reward, event, terminated, ~terminated & (t >= max_steps)
+    truncated = ~terminated & (t >= max_steps)
+    unmerged_end = (terminated | truncated) & (merge_step < 0)
+    terms, _ = reward_rows(dx, np.ascontiguousarray(a[:, HOST]), np.ascontiguousarray(vy[:, HOST]),
+                           merge_step == t, ttc, col_h, offr | rend, unmerged_end, True, rw)
+    reward = sum(terms)  # the numpy path's sum of the named terms, from 0
+    return terms, reward, event, terminated, truncated
