@@ -1,6 +1,8 @@
-"""SB3 PPO throughput on mergebench's envs against highway-env's ``merge-v0``, in one run.
+"""SB3 PPO throughput on mergebench's envs against highway-env's ``merge-v0``, in one run; and
+the env-step throughput of batched what-if observations.
 
     python benchmarks/bench_rl.py [--steps 2048] [--hw-steps 200] [--n-envs 64] [--json out.json]
+    python benchmarks/bench_rl.py --only whatif [--whatif-steps 300] [--n-envs 64]
 
 Trains stable-baselines3 PPO (MlpPolicy 64x64, CPU, 1 torch thread, 4 epochs, minibatch 64,
 roll-outs of 1,024 steps over all envs; highway-env: 128) and times ``learn`` (after an untimed
@@ -18,6 +20,13 @@ warm-up that compiles the numba kernels) on:
 
 Prints steps/s of each and the ratios to highway-env measured in this run (the machine is shared:
 compare ratios, not absolute rates); ``--json`` also writes them.
+
+``whatif`` (no PPO) times ``step`` of ``RampMergeVectorEnv(--n-envs)`` plain and wrapped in
+:class:`merge_env.envs.wrappers.VectorWhatIfObservation` with the ``cv`` and ``mdn`` predictors
+(trained on 20 simulated cases), refreshing every step and every 5 steps (0.5 s), all in this
+run, for ``--whatif-steps`` steps each after a 20-step warm-up, the host driven by
+:func:`merge_env.envs.policies.first_safe_gap_action` (its time excluded); it prints env-steps/s
+(sub-environment steps: ``n_envs`` per call).
 """
 
 from __future__ import annotations
@@ -36,7 +45,9 @@ from stable_baselines3.common.env_util import make_vec_env
 import merge_env
 from eval.closed_loop import train_predictor
 from eval.rl import PlanChoiceVecEnv
+from merge_env.envs.policies import first_safe_gap_action
 from merge_env.envs.vector_env import RampMergeVectorEnv
+from merge_env.envs.wrappers import VectorWhatIfObservation
 from merge_env.sb3 import SB3VecEnv
 
 ROLLOUT = 1024
@@ -54,6 +65,33 @@ def _ppo_rate(env: Any, steps: int, rollout: int, seed: int) -> float:
     return steps / (time.perf_counter() - t0)
 
 
+def _step_rate(env: Any, steps: int, seed: int) -> float:
+    """Sub-environment steps per second of ``env.step`` (the policy's time excluded)."""
+    obs, _ = env.reset(seed=seed)
+    spent = 0.0
+    for k in range(20 + steps):
+        act = first_safe_gap_action(obs[:, :35])
+        t0 = time.perf_counter()
+        obs, *_ = env.step(act)
+        if k >= 20:
+            spent += time.perf_counter() - t0
+    return steps * env.num_envs / spent
+
+
+def _whatif_rates(n_envs: int, steps: int, seed: int) -> dict[str, float]:
+    """env-steps/s of the plain and the what-if-wrapped vector env (module docstring)."""
+    rates = {"plain": _step_rate(RampMergeVectorEnv(n_envs), steps, seed)}
+    print(f"{'whatif plain':24s} {rates['plain']:10.0f} env-steps/s", flush=True)
+    for name in ("cv", "mdn"):
+        pred = train_predictor(name, n_cases=20, seed=seed)
+        for every in (1, 5):
+            key = f"{name}_every{every}"
+            env = VectorWhatIfObservation(RampMergeVectorEnv(n_envs), pred, refresh_every=every)
+            rates[key] = _step_rate(env, steps, seed)
+            print(f"{'whatif ' + key:24s} {rates[key]:10.0f} env-steps/s", flush=True)
+    return rates
+
+
 def main() -> None:
     torch.set_num_threads(1)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -62,13 +100,18 @@ def main() -> None:
     p.add_argument("--n-envs", type=int, default=64, help="envs per vector env")
     p.add_argument("--predictor", default="hmm", help="predictor of the plan-choice observations")
     p.add_argument("--only", nargs="*", default=None,
-                   help="subset of: adapter sb3_make_vec_env plan_choice highway")
+                   help="subset of: adapter sb3_make_vec_env plan_choice highway whatif")
+    p.add_argument("--whatif-steps", type=int, default=300, help="timed steps per what-if arm")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="also write the figures to this JSON file")
     a = p.parse_args()
     which = a.only or ["adapter", "sb3_make_vec_env", "plan_choice", "highway"]
     rates: dict[str, float] = {}
+    whatif: dict[str, float] = {}
     for name in which:
+        if name == "whatif":
+            whatif = _whatif_rates(a.n_envs, a.whatif_steps, a.seed)
+            continue
         if name == "adapter":
             rates[name] = _ppo_rate(SB3VecEnv(RampMergeVectorEnv(a.n_envs)), a.steps, ROLLOUT, a.seed)
         elif name == "sb3_make_vec_env":
@@ -86,6 +129,8 @@ def main() -> None:
         print(f"{name:18s} {rates[name]:10.1f} PPO steps/s", flush=True)
     out: dict[str, Any] = {"n_envs": a.n_envs, "steps": a.steps, "hw_steps": a.hw_steps,
                            "predictor": a.predictor, "steps_per_s": rates}
+    if whatif:
+        out["whatif_env_steps_per_s"] = whatif
     if "highway" in rates:
         out["x_highway"] = {k: v / rates["highway"] for k, v in rates.items() if k != "highway"}
         for k, v in out["x_highway"].items():

@@ -43,12 +43,15 @@ class SB3VecEnv(VecEnv):
     docstring).
 
     Args:
-        venv: the batched env; its autoreset mode is set to ``SAME_STEP``.
+        venv: the batched env, or a vector wrapper of it (e.g.
+            :class:`merge_env.envs.wrappers.VectorWhatIfObservation`: the policy then sees the
+            what-if probabilities); its autoreset mode is set to ``SAME_STEP``.
     """
 
-    def __init__(self, venv: RampMergeVectorEnv) -> None:
-        if not isinstance(venv, RampMergeVectorEnv):
-            raise ValueError(f"SB3VecEnv: expected a RampMergeVectorEnv, got {type(venv).__name__}")
+    def __init__(self, venv: RampMergeVectorEnv | gymnasium.vector.VectorWrapper) -> None:
+        if not isinstance(getattr(venv, "unwrapped", venv), RampMergeVectorEnv):
+            raise ValueError(f"SB3VecEnv: expected a RampMergeVectorEnv or a wrapper of one, "
+                             f"got {type(venv).__name__}")
         venv.autoreset_mode = AutoresetMode.SAME_STEP
         self.venv = venv
         super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)

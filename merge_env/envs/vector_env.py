@@ -524,6 +524,28 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._fast = True
         self._sim = None  # the buffers hold the state from now on
 
+    def agent_kinematics(self) -> NDArray[np.float64]:
+        """``(num_envs, 3, 4)`` current ``(x, y, v, a)`` of host, target and front (vehicle slots
+        0-2, the rows of the single env's ``scene_history()``) [m, m, m/s, m/s^2]: a new array
+        (cheap: it reads three slots, unlike :attr:`sim`)."""
+        if self._fast:
+            kin = self._buf["state"][1]
+            return np.ascontiguousarray(kin[:4, :, :3].transpose(1, 2, 0))
+        if self._sim is None:
+            raise RuntimeError("call reset() first")
+        sc = self._sim.scene
+        return np.stack([sc.x[:, :3], sc.y[:, :3], sc.v[:, :3], sc.a[:, :3]], axis=-1)
+
+    def agent_dims(self) -> NDArray[np.float64]:
+        """``(num_envs, 3, 2)`` body ``(length, width)`` of host, target and front [m]."""
+        if self._fast:
+            bf = self._buf
+            return np.stack([bf["length"][:, :3], bf["width"][:, :3]], axis=-1)
+        if self._sim is None:
+            raise RuntimeError("call reset() first")
+        sc = self._sim.scene
+        return np.stack([sc.length[:, :3], sc.width[:, :3]], axis=-1)
+
     def _consts(self) -> NDArray[np.float64]:
         """Packed kernel constants of the current params."""
         return kernel_consts(self._params)

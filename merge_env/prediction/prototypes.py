@@ -119,6 +119,9 @@ class Solver(enum.IntEnum):
     """OSQP with the hard bounds."""
     OSQP_SLACK = 2
     """OSQP with slack on the target and every bound (hard problem infeasible)."""
+    CLOSED_FORM_BOUND = 3
+    """The closed form kept although it violates a bound (``use_osqp=False``: the fast path of
+    batched what-if observations); the row is flagged ``infeasible``."""
 
 
 @dataclass(frozen=True)
@@ -588,7 +591,8 @@ def solve_longitudinal(
         cfg: bounds and weights.
         horizon_steps: ``T``.
         dt: step [s].
-        use_osqp: re-solve rows violating a bound with OSQP (False: closed form only).
+        use_osqp: re-solve rows violating a bound with OSQP (False: closed form only; rows
+            whose closed form violates a bound get :attr:`Solver.CLOSED_FORM_BOUND`).
         force_osqp: solve every row with OSQP (the per-row baseline of the benchmarks).
 
     Returns:
@@ -613,7 +617,10 @@ def solve_longitudinal(
     col = hinv[:, kk].T / hinv[kk, kk][:, None]
     xi = base + col * (beta - base[np.arange(r), kk])[:, None]
     solver = np.zeros(r, dtype=np.int8)
-    if not (use_osqp or force_osqp) or r == 0:
+    if r == 0:
+        return xi, solver
+    if not (use_osqp or force_osqp):
+        solver[_violation(xi, v0, a0, ub, cfg, dt) > cfg.bound_tol] = Solver.CLOSED_FORM_BOUND
         return xi, solver
     if force_osqp:
         bad = np.arange(r)
@@ -831,7 +838,9 @@ def build_prototypes(
         road: road geometry (merge lane for the merging point).
         cfg: prototype configuration (default :data:`DEFAULT_PROTOTYPE_CONFIG`).
         time: time configuration (``dt``; ``T`` is taken from ``host_plans``).
-        use_osqp: re-solve bound-violating rows with OSQP (False: closed form only, for tests).
+        use_osqp: re-solve bound-violating rows with OSQP (False: closed form only, no OSQP
+            call: bound-violating rows keep the closed form, :attr:`Solver.CLOSED_FORM_BOUND`,
+            and are flagged ``infeasible``).
         force_osqp: solve every row with OSQP (benchmark baseline).
 
     Returns:
@@ -883,7 +892,8 @@ def build_prototypes(
         x=x.reshape(n, m, t),
         v=v.reshape(n, m, t),
         a=a.reshape(n, m, t),
-        infeasible=clipped | (solver == Solver.OSQP_SLACK) | front_infeasible[:, None],
+        infeasible=(clipped | (solver == Solver.OSQP_SLACK) | (solver == Solver.CLOSED_FORM_BOUND)
+                    | front_infeasible[:, None]),
         solver=solver,
         target=beta + (x0 + v0 * step * dt)[:, None],
         merge_step=k_m,
@@ -1169,6 +1179,8 @@ def make_host_plans_batch(
     kinds: Sequence[str | PlanKind] = DEFAULT_PLAN_KINDS,
     time: TimeConfig = DEFAULT_TIME,
     config: HostPlanConfig = DEFAULT_HOST_PLAN_CONFIG,
+    *,
+    use_osqp: bool = True,
 ) -> HostPlanBatch:
     """:func:`make_host_plans` for ``N`` scenes at once (vectorised over the scenes; one batched
     longitudinal solve for all ``N K`` plans). Scene ``i`` gets the plans that
@@ -1180,6 +1192,9 @@ def make_host_plans_batch(
         histories: ``(N, 3, H1, 4)`` host/target/front states of each scene (current frame last).
         dims: ``(N, 3, 2)`` body ``(length, width)`` of host, target, front [m].
         road, kinds, time, config: as for :func:`make_host_plans`.
+        use_osqp: re-solve longitudinal profiles whose closed form violates a bound of
+            ``config.qp`` with OSQP (default); False: keep the closed form (no OSQP call; the
+            fast path of :class:`merge_env.envs.wrappers.VectorWhatIfObservation`).
 
     Returns:
         :class:`HostPlanBatch`: plans ``(N, K, T, 2)`` and their kinds (least to most progressive).
@@ -1251,7 +1266,7 @@ def make_host_plans_batch(
     k_end = np.full(n * k_n, t)
     b_lo, b_hi, b_ok = closed_form_band(v0, a0, k_end, np.full((n * k_n, t), np.inf), cfg, t, dt)
     beta = np.where(b_ok, np.clip(beta, b_lo, np.maximum(b_hi, b_lo)), beta)
-    xi, _ = solve_longitudinal(v0, a0, k_end, beta, None, cfg, t, dt)
+    xi, _ = solve_longitudinal(v0, a0, k_end, beta, None, cfg, t, dt, use_osqp=use_osqp)
     xs = hx[:, None, None] + hv[:, None, None] * steps + xi.reshape(n, k_n, t)
     for i, kind in enumerate(kinds_e):
         if kind in (PlanKind.MERGE_AHEAD, PlanKind.MERGE_BEHIND):

@@ -37,6 +37,7 @@ def build_queries(
     *,
     cap: float = DEFAULT_CAP,
     return_prototypes: bool = False,
+    use_osqp: bool = True,
 ) -> QueryBatch | tuple[QueryBatch, PrototypeSet]:
     """Queries for ``N`` (scene, host plan) pairs.
 
@@ -50,6 +51,8 @@ def build_queries(
         time: time configuration.
         cap: criticality cap [1/s] (:func:`merge_env.prediction.criticality.criticality`).
         return_prototypes: also return the :class:`PrototypeSet` (solver codes etc.).
+        use_osqp: :func:`merge_env.prediction.prototypes.build_prototypes`'s (False: closed
+            form only, no OSQP call).
 
     Returns:
         A :class:`QueryBatch` with prototypes ``(N, M, T)``, criticality ``(N, M)`` [1/s],
@@ -67,7 +70,7 @@ def build_queries(
             f"host_plans: expected {time.horizon_steps} future steps (TimeConfig.horizon / dt), "
             f"got {plans.shape[1]}"
         )
-    protos = build_prototypes(hist, dims, plans, road, cfg, time)
+    protos = build_prototypes(hist, dims, plans, road, cfg, time, use_osqp=use_osqp)
     n = hist.shape[0]
     cr = criticality(
         protos.x, protos.v, protos.merge_point, time.dt, cap, x0=hist[:, Role.TARGET, -1, 0]

@@ -8,12 +8,23 @@ function: it reads arrays, never an environment, so nothing is advanced or mutat
 environments' ``what_if(host_plans, predictor)`` methods call it with their
 ``scene_history()``.
 
+:func:`what_if_batch` answers the query for ``N`` scenes at once (the batched what-if
+observations of the vector env, :class:`merge_env.envs.wrappers.VectorWhatIfObservation`, and of
+the single env): the candidate plans of all scenes in one
+:func:`merge_env.prediction.prototypes.make_host_plans_batch` call, the ``N K`` queries in one
+:func:`merge_env.prediction.queries.build_queries` call and one ``predict_proba`` call. With
+:attr:`QuerySolver.CLOSED_FORM` no OSQP problem is solved: host plans and prototypes keep the
+closed-form QP solution, and prototypes whose closed form violates a bound are flagged
+``infeasible`` (with :attr:`QuerySolver.QP` such rows are re-solved with OSQP, one call each, as
+:func:`what_if` does).
+
 Nothing here imports :mod:`predictors`: the predictor is any object with
 ``predict_proba(QueryBatch) -> (N, M)``.
 """
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -22,12 +33,32 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from merge_env.config import DEFAULT_TIME, Role, TimeConfig
-from merge_env.prediction.prototypes import HostPlans
+from merge_env.prediction.prototypes import (
+    DEFAULT_HOST_PLAN_CONFIG,
+    DEFAULT_PLAN_KINDS,
+    HostPlanBatch,
+    HostPlanConfig,
+    HostPlans,
+    PlanKind,
+    make_host_plans_batch,
+)
 from merge_env.prediction.queries import build_queries
 from merge_env.road import RoadGeometry
 from merge_env.samples import QueryBatch
 
-__all__ = ["ProbabilisticPredictor", "WhatIfResult", "what_if"]
+__all__ = ["ProbabilisticPredictor", "QuerySolver", "WhatIfBatch", "WhatIfResult", "what_if",
+           "what_if_batch"]
+
+
+class QuerySolver(str, enum.Enum):
+    """How :func:`what_if_batch` solves the QPs of host plans and prototypes."""
+
+    QP = "qp"
+    """Closed form, and OSQP for every row whose closed form violates a bound (exact; the
+    values of :func:`what_if`)."""
+    CLOSED_FORM = "closed_form"
+    """Closed form only: no OSQP call; bound-violating prototypes are flagged ``infeasible``
+    (:attr:`merge_env.prediction.prototypes.Solver.CLOSED_FORM_BOUND`)."""
 
 
 class ProbabilisticPredictor(Protocol):
@@ -154,13 +185,25 @@ def what_if(
         proto_cfg,
         time,
     )
+    probs = _checked_probs(predictor, queries, "what_if")
+    return _result(probs, queries, hist[Role.TARGET, -1, 1], names)
+
+
+def _checked_probs(predictor: ProbabilisticPredictor, queries: QueryBatch, who: str) -> NDArray[np.float64]:
+    """``predictor.predict_proba(queries)``, checked to be ``(N, M)`` probabilities."""
     probs = np.asarray(predictor.predict_proba(queries), dtype=np.float64)
-    m = queries.n_patterns
-    if probs.shape != (k, m) or not np.all(np.isfinite(probs)) or np.any(probs < 0):
-        raise ValueError(f"what_if: predictor returned {probs.shape} values, expected (K, M) = ({k}, {m}) probabilities")
-    y = np.broadcast_to(hist[Role.TARGET, -1, 1], queries.prototypes.shape)
+    n, m = len(queries), queries.n_patterns
+    if probs.shape != (n, m) or not np.all(np.isfinite(probs)) or np.any(probs < 0):
+        raise ValueError(f"{who}: predictor returned {probs.shape} values, expected ({n}, {m}) probabilities")
+    return probs
+
+
+def _result(probs: NDArray[np.float64], queries: QueryBatch, target_y: float,
+            names: tuple[str, ...]) -> WhatIfResult:
+    """The :class:`WhatIfResult` of one scene's ``K`` queries and their probabilities."""
+    y = np.broadcast_to(target_y, queries.prototypes.shape)
     protos = np.stack([queries.prototypes, y], axis=-1)
-    out = [probs, protos, np.array(queries.criticality), np.array(queries.infeasible)]
+    out = [np.array(probs), protos, np.array(queries.criticality), np.array(queries.infeasible)]
     for arr in out:
         arr.setflags(write=False)
     return WhatIfResult(
@@ -172,3 +215,74 @@ def what_if(
         plan_names=names,
         queries=queries,
     )
+
+
+@dataclass(frozen=True, eq=False)
+class WhatIfBatch:
+    """Answers of :func:`what_if_batch` for ``N`` scenes and the same ``K`` plan kinds.
+
+    Attributes:
+        probs: ``(N, K, M)`` probability of each target reaction pattern under each plan.
+        plans: the candidate host plans (``plans.plans``: ``(N, K, T, 2)``).
+        queries: the ``N K`` queries given to the predictor (scene-major: row ``i K + k`` is
+            plan ``k`` of scene ``i``).
+    """
+
+    probs: NDArray[np.float64]
+    plans: HostPlanBatch
+    queries: QueryBatch
+
+    def scene(self, i: int) -> WhatIfResult:
+        """Scene ``i``'s answer as a :class:`WhatIfResult` (what :func:`what_if` returns)."""
+        k = self.probs.shape[1]
+        q = self.queries.subset(slice(i * k, (i + 1) * k))
+        return _result(self.probs[i], q, float(q.history[0, Role.TARGET, -1, 1]), self.plans.names)
+
+
+def what_if_batch(
+    histories: ArrayLike,
+    dims: ArrayLike,
+    predictor: ProbabilisticPredictor,
+    road: RoadGeometry,
+    kinds: Sequence[str | PlanKind] = DEFAULT_PLAN_KINDS,
+    time: TimeConfig = DEFAULT_TIME,
+    proto_cfg: Any = None,
+    plan_config: HostPlanConfig = DEFAULT_HOST_PLAN_CONFIG,
+    solver: QuerySolver | str = QuerySolver.CLOSED_FORM,
+) -> WhatIfBatch:
+    """What-if answers for ``N`` scenes at once: each scene's candidate plans of ``kinds``
+    (:func:`merge_env.prediction.prototypes.make_host_plans_batch`), their queries and one
+    batched ``predict_proba`` call (module docstring).
+
+    Args:
+        histories: ``(N, 3, H1, 4)`` states ``(x, y, v, a)`` of host, target, front at frames
+            ``k-H..k`` of each scene (current frame last).
+        dims: ``(N, 3, 2)`` body ``(length, width)`` of host, target, front [m].
+        predictor: a fitted predictor (``predict_proba(QueryBatch) -> (N K, M)``).
+        road: road geometry. kinds: plan kinds (they come out least to most progressive).
+        time: time configuration. proto_cfg: prototype configuration (default patterns).
+        plan_config: shape of the host plans.
+        solver: :class:`QuerySolver` (default ``CLOSED_FORM``: no OSQP call).
+
+    Returns:
+        A :class:`WhatIfBatch`.
+
+    Raises:
+        ValueError: inconsistent shapes, an unknown solver, or a predictor output that is not
+            ``(N K, M)`` probabilities.
+    """
+    try:
+        mode = QuerySolver(solver)
+    except ValueError:
+        raise ValueError(f"what_if_batch.solver: must be one of {[s.value for s in QuerySolver]}, "
+                         f"got {solver!r}") from None
+    use_osqp = mode is QuerySolver.QP
+    hist = np.asarray(histories, dtype=np.float64)
+    dims_a = np.asarray(dims, dtype=np.float64)
+    plans = make_host_plans_batch(hist, dims_a, road, kinds, time, plan_config, use_osqp=use_osqp)
+    n, k = plans.plans.shape[:2]
+    queries = build_queries(np.repeat(hist, k, axis=0), np.repeat(dims_a, k, axis=0),
+                            plans.plans.reshape(n * k, *plans.plans.shape[2:]), road, proto_cfg, time,
+                            use_osqp=use_osqp)
+    probs = _checked_probs(predictor, queries, "what_if_batch")
+    return WhatIfBatch(probs.reshape(n, k, -1), plans, queries)

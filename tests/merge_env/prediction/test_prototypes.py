@@ -19,6 +19,7 @@ from merge_env.prediction.prototypes import (
     PrototypeConfig,
     Solver,
     build_prototypes,
+    initial_accel,
     kinematics,
     make_host_plans,
     make_host_plans_batch,
@@ -347,8 +348,6 @@ def test_harsh_states_fall_back_and_flag():
     assert np.all(p.infeasible[p.solver == Solver.OSQP_SLACK])
     assert np.all(np.isfinite(p.x)) and p.x.shape == (n, 4, T)
     cfg = DEFAULT_PROTOTYPE_CONFIG
-    from merge_env.prediction.prototypes import initial_accel
-
     a0 = initial_accel(hist[:, 1, -1, 3], hist[:, 1, -1, 2], cfg)
     j = np.diff(p.a, axis=-1, prepend=np.broadcast_to(a0[:, None, None], (n, 4, 1))) / DT
     steps = np.arange(1, T + 1) * DT
@@ -359,3 +358,39 @@ def test_harsh_states_fall_back_and_flag():
     assert np.all(p.v[ok] >= -tol) and np.all(p.a[ok] >= cfg.a_min - tol)
     assert np.all(p.a[ok] <= cfg.a_max + tol) and np.all(np.abs(j[ok]) <= cfg.j_max + tol)
     assert np.all((rear[:, None, :] - p.x)[ok] >= cfg.min_front_gap - tol)
+
+
+def test_closed_form_only_path_calls_no_osqp_and_keeps_the_documented_properties(monkeypatch):
+    """use_osqp=False (the batched what-if observations' path): rows the QP path solves in
+    closed form are identical; rows it sends to OSQP are flagged; unflagged rows meet their
+    pattern targets and every bound, and the prototypes stay ordered."""
+    n = 300
+    hist, dims, plans = random_states(n, seed=9)
+    close_slow_fronts(hist, dims, seed=3)
+    qp = build_prototypes(hist, dims, plans, ROAD)
+    host_qp = make_host_plans_batch(hist, dims, ROAD)
+
+    def no_osqp(*args, **kwargs):
+        raise AssertionError("OSQP called on the closed-form path")
+
+    monkeypatch.setattr("merge_env.prediction.prototypes._templates", no_osqp)
+    cf = build_prototypes(hist, dims, plans, ROAD, use_osqp=False)
+    host_cf = make_host_plans_batch(hist, dims, ROAD, use_osqp=False)
+    same = qp.solver == Solver.CLOSED_FORM
+    assert same.mean() > 0.5 and (~same).sum() > 10
+    np.testing.assert_array_equal(cf.x[same], qp.x[same])
+    assert np.all(cf.solver[~same] == Solver.CLOSED_FORM_BOUND) and np.all(cf.infeasible[~same])
+    ok = ~cf.infeasible
+    cfg = DEFAULT_PROTOTYPE_CONFIG
+    rows = np.arange(n)[:, None]
+    k_d = np.broadcast_to(cf.decision_step[:, None], (n, 4))
+    np.testing.assert_allclose(cf.x[rows, np.arange(4), k_d - 1][ok], cf.target[ok], atol=1e-6)
+    a0 = initial_accel(hist[:, 1, -1, 3], hist[:, 1, -1, 2], cfg)
+    j = np.diff(cf.a, axis=-1, prepend=np.broadcast_to(a0[:, None, None], (n, 4, 1))) / DT
+    tol = 1e-3
+    assert np.all(cf.v[ok] >= cfg.v_min - tol) and np.all(np.abs(j[ok]) <= cfg.j_max + tol)
+    assert np.all(cf.a[ok] >= cfg.a_min - tol) and np.all(cf.a[ok] <= cfg.a_max + tol)
+    assert np.mean(np.all(np.diff(cf.x[:, :, -1], axis=1) >= -1e-9, axis=1)) >= 0.99
+    # host plans: identical wherever the QP path kept its closed form
+    equal = np.all(host_cf.plans == host_qp.plans, axis=(2, 3))
+    assert equal.mean() > 0.9 and np.all(np.isfinite(host_cf.plans))
