@@ -9,9 +9,12 @@ RLModule (``policy_mapping_fn`` maps an agent id to the module of the same name)
 policies' actions from [-1, 1] to each agent's action box and clips them to it. Ray runs locally
 on ``--num-cpus`` CPUs and is shut down at the end.
 
-Needs ``pip install "mergebench[rllib]"`` (ray[rllib] >= 2.49), which cannot be installed beside
-the ``commonroad`` extra: Ray >= 2.49 needs protobuf >= 3.20.3 and commonroad-io pins 3.20.2 (or
+Needs the ``rllib`` extra in its own virtual environment, ``pip install -e ".[rllib]"``
+(ray[rllib] >= 2.49 with dm-tree, the ``tree`` module ``import ray.rllib`` needs; checked with ray
+2.61.0, gymnasium 1.2.2, dm-tree 0.1.10, protobuf 6.33.6), which cannot be installed beside the
+``commonroad`` extra: Ray >= 2.49 needs protobuf >= 3.20.3 and commonroad-io pins 3.20.2 (or
 3.20.1), while ray[rllib] <= 2.48 pins gymnasium 1.0.0, older than this package's gymnasium >= 1.1.
+Without an extra, ``examples/ppo_two_agent.py`` trains both agents with stable-baselines3.
 """
 
 from __future__ import annotations
