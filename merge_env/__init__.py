@@ -34,8 +34,8 @@ def _register_gym() -> None:
         gymnasium.register(id=GYM_ENV_ID, entry_point="merge_env.envs.gym_env:RampMergeEnv",
                            vector_entry_point="merge_env.envs.gym_env:make_vector")
     if GYM_ENV_ID_V0 not in gymnasium.registry:
-        gymnasium.register(id=GYM_ENV_ID_V0, entry_point="merge_env.envs.gym_env:RampMergeEnvV0",
-                           vector_entry_point="merge_env.envs.gym_env:make_vector_v0")
+        # no vector entry point: make_vec(v0) stays the SyncVectorEnv it was
+        gymnasium.register(id=GYM_ENV_ID_V0, entry_point="merge_env.envs.gym_env:RampMergeEnvV0")
     if PLAN_CHOICE_ENV_ID not in gymnasium.registry:
         # an upper bound: the default 40 s time limit over the 0.5 s decision interval (the env
         # truncates itself on its own clock, after 79 decisions at the defaults)

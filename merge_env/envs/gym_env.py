@@ -8,7 +8,8 @@ id gives the native :class:`merge_env.envs.vector_env.RampMergeVectorEnv`: :func
 
 ``mergebench/RampMerge-v0`` (:class:`RampMergeEnvV0`) is the env before the v1 rewards: the
 ``"v0"`` reward weights (no time cost, no no-merge penalty; a dict of ``reward_weights`` overrides
-applies to them) and the earlier scenario of each seed; kept for results made with it.
+applies to them) and the earlier scenario of each seed; kept for results made with it (it has no
+vector entry point: ``gymnasium.make_vec`` of it is Gymnasium's ``SyncVectorEnv``, as before).
 
 Everything else follows the env card of :mod:`merge_env.envs.parallel_env`, seen from the host: the
 observation is the host's ``(35,)`` float32 vector, the action the host's ``(2,)`` Box
@@ -39,12 +40,12 @@ from merge_env.envs.parallel_env import (
     check_action,
     observation_space,
 )
-from merge_env.envs.rewards import REWARD_PRESETS, RewardWeights
+from merge_env.envs.rewards import REWARD_PRESETS
 from merge_env.envs.seeding import check_seed, next_episode_seed
 from merge_env.envs.vector_env import RampMergeVectorEnv
 from merge_env.sim.state import TARGET
 
-__all__ = ["ENV_ID", "ENV_ID_V0", "RampMergeEnv", "RampMergeEnvV0", "make_vector", "make_vector_v0"]
+__all__ = ["ENV_ID", "ENV_ID_V0", "RampMergeEnv", "RampMergeEnvV0", "make_vector"]
 
 ENV_ID = GYM_ENV_ID
 """The Gymnasium id (registered by ``import merge_env``)."""
@@ -68,6 +69,8 @@ class RampMergeEnv(EnvExtras, gymnasium.Env):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
     reward_preset: ClassVar[str] = "v1"
     """The version's default weights (:data:`merge_env.envs.rewards.REWARD_PRESETS`)."""
+    legacy_seeds: ClassVar[bool] = False
+    """The version's scenario of a seed: v0's (:func:`merge_env.envs.seeding.legacy_scenario_seed`)."""
 
     def __init__(
         self,
@@ -81,7 +84,7 @@ class RampMergeEnv(EnvExtras, gymnasium.Env):
         if target not in ("log", "model"):
             raise ValueError(f"target: must be 'log' or 'model', got {target!r}")
         self.target_mode = target
-        self._setup(cfg, ("host",), max_steps, REWARD_PRESETS[self.reward_preset], self.reward_preset == "v0")
+        self._setup(cfg, ("host",), max_steps, REWARD_PRESETS[self.reward_preset], self.legacy_seeds)
         self.observation_space = observation_space()
         self.action_space = action_space("host", self._ep.dyn, self.meta_actions)
         self._done = True
@@ -123,6 +126,7 @@ class RampMergeEnvV0(RampMergeEnv):
     scenario of each seed as before v1 (:func:`merge_env.envs.seeding.legacy_scenario_seed`)."""
 
     reward_preset: ClassVar[str] = "v0"
+    legacy_seeds: ClassVar[bool] = True
 
 
 _VECTOR_KWARGS = ("preset", "road", "time", "dyn", "reward_weights", "action_clip", "autoreset_mode")
@@ -144,10 +148,3 @@ def make_vector(num_envs: int = 1, *, max_steps: int = 300, max_episode_steps: i
                          f"it takes {[*_VECTOR_KWARGS, 'max_steps']}")
     steps = max_steps if max_episode_steps is None else max_episode_steps
     return RampMergeVectorEnv(num_envs, max_steps=steps, **kwargs)
-
-
-def make_vector_v0(num_envs: int = 1, **kwargs: Any) -> RampMergeVectorEnv:
-    """:func:`make_vector` for ``mergebench/RampMerge-v0``: the ``"v0"`` reward weights (a dict
-    of ``reward_weights`` overrides applies to them)."""
-    kwargs["reward_weights"] = RewardWeights.coerce(kwargs.get("reward_weights"), REWARD_PRESETS["v0"])
-    return make_vector(num_envs, **kwargs)

@@ -126,6 +126,9 @@ class WhatIfObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
         refresh_every: int = 1,
         solver: QuerySolver | str = QuerySolver.QP,
     ) -> None:
+        if isinstance(env, gym.vector.VectorEnv):
+            raise ValueError(f"WhatIfObservation: {type(env).__name__} is a vector env; wrap it with "
+                             "VectorWhatIfObservation")
         gym.utils.RecordConstructorArgs.__init__(self, predictor=predictor, plan_kinds=plan_kinds,
                                                  n_patterns=n_patterns, proto_cfg=proto_cfg,
                                                  refresh_every=refresh_every, solver=solver)

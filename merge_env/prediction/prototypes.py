@@ -579,6 +579,7 @@ def solve_longitudinal(
     *,
     use_osqp: bool = True,
     force_osqp: bool = False,
+    flag_bounds: bool = True,
 ) -> tuple[NDArray[np.float64], NDArray[np.int8]]:
     """Solve ``R`` longitudinal QPs (one equality target each), batched.
 
@@ -594,6 +595,8 @@ def solve_longitudinal(
         use_osqp: re-solve rows violating a bound with OSQP (False: closed form only; rows
             whose closed form violates a bound get :attr:`Solver.CLOSED_FORM_BOUND`).
         force_osqp: solve every row with OSQP (the per-row baseline of the benchmarks).
+        flag_bounds: with ``use_osqp=False``, check the bounds to set
+            :attr:`Solver.CLOSED_FORM_BOUND` (False: skip the check, every code 0).
 
     Returns:
         ``(xi (R, T), solver (R,) int8 Solver codes)``.
@@ -620,7 +623,8 @@ def solve_longitudinal(
     if r == 0:
         return xi, solver
     if not (use_osqp or force_osqp):
-        solver[_violation(xi, v0, a0, ub, cfg, dt) > cfg.bound_tol] = Solver.CLOSED_FORM_BOUND
+        if flag_bounds:
+            solver[_violation(xi, v0, a0, ub, cfg, dt) > cfg.bound_tol] = Solver.CLOSED_FORM_BOUND
         return xi, solver
     if force_osqp:
         bad = np.arange(r)
@@ -1266,7 +1270,9 @@ def make_host_plans_batch(
     k_end = np.full(n * k_n, t)
     b_lo, b_hi, b_ok = closed_form_band(v0, a0, k_end, np.full((n * k_n, t), np.inf), cfg, t, dt)
     beta = np.where(b_ok, np.clip(beta, b_lo, np.maximum(b_hi, b_lo)), beta)
-    xi, _ = solve_longitudinal(v0, a0, k_end, beta, None, cfg, t, dt, use_osqp=use_osqp)
+    # (the plans keep no solver codes: no bound check on the closed-form path)
+    xi, _ = solve_longitudinal(v0, a0, k_end, beta, None, cfg, t, dt, use_osqp=use_osqp,
+                               flag_bounds=False)
     xs = hx[:, None, None] + hv[:, None, None] * steps + xi.reshape(n, k_n, t)
     for i, kind in enumerate(kinds_e):
         if kind in (PlanKind.MERGE_AHEAD, PlanKind.MERGE_BEHIND):

@@ -46,8 +46,9 @@ def test_v0_id_keeps_the_old_weights_and_dict_overrides_apply_to_them() -> None:
     assert gymnasium.make(merge_env.GYM_ENV_ID_V0).unwrapped._ep.reward_weights == REWARD_PRESETS["v0"]
     env = gymnasium.make(merge_env.GYM_ENV_ID_V0, reward_weights={"collision": -1.0})
     assert env.unwrapped._ep.reward_weights == RewardWeights(time=0.0, no_merge=0.0, collision=-1.0)
-    vec = gymnasium.make_vec(merge_env.GYM_ENV_ID_V0, 2, vectorization_mode="vector_entry_point")
-    assert vec.reward_weights == REWARD_PRESETS["v0"]
+    vec = gymnasium.make_vec(merge_env.GYM_ENV_ID_V0, 2)  # as before v1: a SyncVectorEnv of v0 envs
+    assert isinstance(vec, gymnasium.vector.SyncVectorEnv)
+    assert all(e.unwrapped._ep.reward_weights == REWARD_PRESETS["v0"] for e in vec.envs)
     assert RampMergeParallelEnv(reward_weights="v0")._ep.reward_weights == REWARD_PRESETS["v0"]
     with pytest.raises(ValueError, match="unknown preset 'v9'"):
         RewardWeights.coerce("v9")

@@ -120,6 +120,10 @@ def test_vector_wrapper_batches_refreshes_and_restarts_histories(predictor) -> N
         if step == 8:
             assert (term | trunc).all()  # every episode ends at the limit
     assert pred.calls == 4  # reset, steps 4, 8 and 9 (the restarted episodes)
+    with pytest.raises(ValueError, match="is a vector env; wrap it with VectorWhatIfObservation"):
+        WhatIfObservation(RampMergeVectorEnv(2), predictor)
+    with pytest.raises(ValueError, match="refresh_every: must be a positive int"):
+        VectorWhatIfObservation(RampMergeVectorEnv(2), predictor, refresh_every=0)
 
 
 def test_sb3_ppo_on_the_wrapped_vector_env(predictor) -> None:
