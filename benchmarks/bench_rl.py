@@ -26,7 +26,8 @@ compare ratios, not absolute rates); ``--json`` also writes them.
 (trained on 20 simulated cases), refreshing every step and every 5 steps (0.5 s), all in this
 run, for ``--whatif-steps`` steps each after a 20-step warm-up, the host driven by
 :func:`merge_env.envs.policies.first_safe_gap_action` (its time excluded); it prints env-steps/s
-(sub-environment steps: ``n_envs`` per call).
+(sub-environment steps: ``n_envs`` per call) per wall-clock second and per CPU second of the
+process (the machine's load inflates the first).
 """
 
 from __future__ import annotations
@@ -65,30 +66,37 @@ def _ppo_rate(env: Any, steps: int, rollout: int, seed: int) -> float:
     return steps / (time.perf_counter() - t0)
 
 
-def _step_rate(env: Any, steps: int, seed: int) -> float:
-    """Sub-environment steps per second of ``env.step`` (the policy's time excluded)."""
+def _step_rate(env: Any, steps: int, seed: int) -> tuple[float, float]:
+    """Sub-environment steps per second of ``env.step`` (the policy's time excluded): per
+    wall-clock second and per CPU second of this process (``time.process_time``; on a shared,
+    loaded machine the wall rate also counts the time other processes held the core)."""
     obs, _ = env.reset(seed=seed)
-    spent = 0.0
+    wall = cpu = 0.0
     for k in range(20 + steps):
         act = first_safe_gap_action(obs[:, :35])
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         obs, *_ = env.step(act)
         if k >= 20:
-            spent += time.perf_counter() - t0
-    return steps * env.num_envs / spent
+            wall += time.perf_counter() - t0
+            cpu += time.process_time() - c0
+    n = steps * env.num_envs
+    return n / wall, n / cpu
 
 
-def _whatif_rates(n_envs: int, steps: int, seed: int) -> dict[str, float]:
-    """env-steps/s of the plain and the what-if-wrapped vector env (module docstring)."""
-    rates = {"plain": _step_rate(RampMergeVectorEnv(n_envs), steps, seed)}
-    print(f"{'whatif plain':24s} {rates['plain']:10.0f} env-steps/s", flush=True)
+def _whatif_rates(n_envs: int, steps: int, seed: int) -> dict[str, dict[str, float]]:
+    """env-steps/s (wall and CPU) of the plain and the what-if-wrapped vector env (module
+    docstring)."""
+    envs: dict[str, Any] = {"plain": lambda: RampMergeVectorEnv(n_envs)}
     for name in ("cv", "mdn"):
         pred = train_predictor(name, n_cases=20, seed=seed)
         for every in (1, 5):
-            key = f"{name}_every{every}"
-            env = VectorWhatIfObservation(RampMergeVectorEnv(n_envs), pred, refresh_every=every)
-            rates[key] = _step_rate(env, steps, seed)
-            print(f"{'whatif ' + key:24s} {rates[key]:10.0f} env-steps/s", flush=True)
+            envs[f"{name}_every{every}"] = (lambda p=pred, e=every: VectorWhatIfObservation(
+                RampMergeVectorEnv(n_envs), p, refresh_every=e))
+    rates = {}
+    for key, make in envs.items():
+        wall, cpu = _step_rate(make(), steps, seed)
+        rates[key] = {"wall": wall, "cpu": cpu}
+        print(f"{'whatif ' + key:24s} {wall:10.0f} env-steps/s wall {cpu:10.0f} per CPU s", flush=True)
     return rates
 
 
@@ -107,7 +115,7 @@ def main() -> None:
     a = p.parse_args()
     which = a.only or ["adapter", "sb3_make_vec_env", "plan_choice", "highway"]
     rates: dict[str, float] = {}
-    whatif: dict[str, float] = {}
+    whatif: dict[str, dict[str, float]] = {}
     for name in which:
         if name == "whatif":
             whatif = _whatif_rates(a.n_envs, a.whatif_steps, a.seed)

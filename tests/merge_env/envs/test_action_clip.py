@@ -50,3 +50,23 @@ def test_vector_env_clips_or_raises() -> None:
         step(WIDE)
     with pytest.raises(ValueError, match="non-finite"):
         step([np.nan, 0.0], action_clip=True)
+
+
+def test_supersuit_padded_spaces_run_with_action_clip() -> None:
+    """SuperSuit's pad_action_space_v0 gives both agents Box(-8, 4, (2,)), widening the host's
+    lateral bound past its [-2.5, 2.5]: the env raises on such actions, and with action_clip=True
+    clips them (skipped where supersuit is not installed: it is no dependency of the project)."""
+    ss = pytest.importorskip("supersuit")
+    strict = ss.pad_action_space_v0(RampMergeParallelEnv(max_cycles=30))
+    padded = strict.action_space("host")
+    assert padded.shape == (2,) and padded.high[1] == 4.0 and strict.action_space("target").shape == (2,)
+    strict.reset(seed=0)
+    with pytest.raises(ValueError, match="outside the action space"):
+        strict.step({"host": np.array([0.0, 4.0], np.float32), "target": np.zeros(2, np.float32)})
+    env = ss.pad_action_space_v0(RampMergeParallelEnv(max_cycles=30, action_clip=True))
+    env.reset(seed=0)
+    steps = 0
+    while env.agents:
+        env.step({a: env.action_space(a).sample() for a in env.agents})
+        steps += 1
+    assert 1 <= steps <= 30
