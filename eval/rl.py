@@ -60,15 +60,17 @@ from merge_env.envs.wrappers import WhatIfObservation
 from merge_env.prediction.prototypes import make_host_plans, make_host_plans_batch
 from merge_env.prediction.queries import build_queries
 from merge_env.prediction.whatif import what_if
-from merge_env.sim.drivers import get_preset
+from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import host_end_reasons
 from merge_env.sim.simulator import host_override, plan_kinematics, sample_scenarios, sim_step
 
 __all__ = [
+    "CRITICAL_PRESET",
     "REWARDS",
     "PlanChoiceEnv",
     "PlanChoiceVecEnv",
     "PolicyPlanner",
+    "make_critical_env",
     "make_env",
     "make_vec_env",
     "run_ppo_example",
@@ -87,6 +89,35 @@ REWARDS: dict[str, float] = {
 
 N_BASE = 8
 """Length of the base observation (:meth:`PlannerObservation.as_vector`)."""
+
+
+def _critical_preset() -> DriverPreset:
+    base = get_preset("i80_congested")
+    road = base.road
+    target = replace(base.target, bias=-2.0, courtesy_sd=3.0, c_urgency=0.5, c_nudge=0.5, c_standoff=0.1)
+    short = replace(road, ramp_end=road.gore + 35.0, taper_end=road.gore + 65.0)
+    return replace(base, name="i80_critical", road=short, target=target, gap_factor=(0.6, 1.1))
+
+
+CRITICAL_PRESET = _critical_preset()
+"""The critical scenarios of ``mergebench/PlanChoiceCritical-v0`` (a modelling choice, derived from
+``i80_congested``): targets whose choice to yield or pass depends mostly on the driver
+(``courtesy_sd`` 3.0 instead of 0.9, ``bias`` -2.0 instead of -1.07) and hardly on the host's
+urgency, nudging or persistence (``c_urgency`` 0.5, ``c_nudge`` 0.5, ``c_standoff`` 0.1 instead
+of 2.0, 1.5, 0.5), so they often refuse whatever the host does; a short ramp (35 m of
+acceleration lane from the gore, then a 30 m taper, instead of 84.5 m and 73 m), so there is no
+time to wait and see; and smaller
+initial gaps (``gap_factor`` 0.6-1.1 of the IDM equilibrium instead of 1.13-2.01). A fixed plan
+merges only when it guesses the target's choice; a planner that knows the reaction can pick the
+right plan (docs/environments/plan-choice.md gives the measured rates)."""
+
+
+def make_critical_env(**kwargs: Any) -> PlanChoiceEnv:
+    """``mergebench/PlanChoiceCritical-v0``: :class:`PlanChoiceEnv` on :data:`CRITICAL_PRESET`
+    (``kwargs``: the other arguments of :class:`PlanChoiceEnv`)."""
+    if "preset" in kwargs:
+        raise ValueError("make_critical_env: the preset is CRITICAL_PRESET; use PlanChoiceEnv for another")
+    return PlanChoiceEnv(preset=CRITICAL_PRESET, **kwargs)
 
 
 def _plan_point(plan: NDArray[np.float64], pos: int) -> NDArray[np.float64]:
@@ -126,7 +157,7 @@ class PlanChoiceEnv(gym.Env):
     """Decision-level host env: choose a candidate plan, follow it for one decision interval.
 
     Args:
-        preset: simulator preset.
+        preset: simulator preset (a name or a :class:`merge_env.sim.drivers.DriverPreset`).
         decision_interval: seconds per step (multiple of ``dt``, at most the horizon).
         plan_kinds: candidate plans (reordered least to most progressive).
         max_time: time limit [s] (truncation).
@@ -138,7 +169,7 @@ class PlanChoiceEnv(gym.Env):
 
     def __init__(
         self,
-        preset: str = "i80_congested",
+        preset: str | DriverPreset = "i80_congested",
         decision_interval: float = 0.5,
         plan_kinds: Sequence[str] = DEFAULT_PLAN_KINDS,
         max_time: float = 40.0,

@@ -24,6 +24,9 @@ GYM_ENV_ID_V0 = "mergebench/RampMerge-v0"
 PLAN_CHOICE_ENV_ID = "mergebench/PlanChoice-v0"
 """The Gymnasium id of the decision-level plan-choice env (:class:`eval.rl.PlanChoiceEnv`)."""
 
+PLAN_CHOICE_CRITICAL_ENV_ID = "mergebench/PlanChoiceCritical-v0"
+"""The plan-choice env on critical scenarios, where predictions matter (:data:`eval.rl.CRITICAL_PRESET`)."""
+
 
 def _register_gym() -> None:
     """Register the Gymnasium envs (entry point strings: nothing heavy is imported)."""
@@ -40,6 +43,9 @@ def _register_gym() -> None:
         # an upper bound: the default 40 s time limit over the 0.5 s decision interval (the env
         # truncates itself on its own clock, after 79 decisions at the defaults)
         gymnasium.register(id=PLAN_CHOICE_ENV_ID, entry_point="eval.rl:PlanChoiceEnv",
+                           max_episode_steps=80)
+    if PLAN_CHOICE_CRITICAL_ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=PLAN_CHOICE_CRITICAL_ENV_ID, entry_point="eval.rl:make_critical_env",
                            max_episode_steps=80)
 
 
@@ -104,6 +110,7 @@ __all__ = [
     "GYM_ENV_ID",
     "GYM_ENV_ID_V0",
     "OFF_ROAD",
+    "PLAN_CHOICE_CRITICAL_ENV_ID",
     "PLAN_CHOICE_ENV_ID",
     "Case",
     "Mode",

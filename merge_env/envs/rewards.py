@@ -23,13 +23,16 @@ Weight presets (:data:`REWARD_PRESETS`, by name wherever weights are accepted):
 
 * ``"v1"`` (the default, :data:`DEFAULT_REWARD_WEIGHTS`; ``mergebench/RampMerge-v1``): a time
   cost of -0.01 per step (-0.1 per second, -3 over a 30 s episode) and -5 for ending without a
-  merge, so returns track merge success: a merged episode (about +1 to +2: +1 merge, progress)
-  beats a time-out without merging (about -4 to -6: progress +3 to +4, time -3, no-merge -5),
-  which beats a collision or running out of ramp (about -15: -10, and -5 when not merged).
-  The test ``tests/merge_env/envs/test_rewards.py`` checks this order on 100 random episodes
-  and that a never-merging policy scores below a scripted merge-into-the-first-safe-gap one.
+  merge, so returns track merge success. Mean returns on the 100 scenarios of seed 0: merged
+  -0.78 (the scripted :func:`merge_env.envs.policies.first_safe_gap_action`; -5.25 under a
+  random policy, whose accelerations cost comfort), timed out without merging -7.53 (the zero
+  action: progress +0.47, time -3, no-merge -5), collided -13.92 and off the road -18.28
+  (random policy: -10, and -5 when not merged). ``tests/merge_env/envs/test_rewards.py`` checks
+  this order and that the never-merging policy scores well below the scripted one
+  (docs/environments/gym.md has the table).
 * ``"v0"`` (``mergebench/RampMerge-v0``, for results made before the change): no time cost and
-  no no-merge penalty; a time-out without merging scored about +0.5, more than a merge.
+  no no-merge penalty; a time-out without merging scored +0.47, more than the pooled mean of a
+  merge.
 """
 
 from __future__ import annotations

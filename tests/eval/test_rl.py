@@ -182,3 +182,24 @@ def test_registered_id_with_time_limit_and_event() -> None:
                 break
         events.append((n, term, info["event"]))
     assert events == [(79, False, ""), (15, True, "collision")]
+
+
+def test_critical_id_is_the_plan_choice_env_on_critical_scenarios() -> None:
+    env = gymnasium.make(merge_env.PLAN_CHOICE_CRITICAL_ENV_ID)
+    base = env.unwrapped
+    assert isinstance(base, PlanChoiceEnv) and env.spec.max_episode_steps == 80
+    assert base.road.ramp_end - base.road.gore == pytest.approx(35.0)
+    # no fixed merge plan always works there (targets that refuse, a short ramp)
+    for plan in ("merge_behind", "merge_ahead"):
+        a = base.plan_kinds.index(plan)
+        events = []
+        for seed in range(20):
+            env.reset(seed=seed)
+            while True:
+                _, _, term, trunc, info = env.step(a)
+                if term or trunc:
+                    break
+            events.append(info["event"])
+        assert 2 <= sum(e != "merged" for e in events) <= 18, (plan, events)
+    with pytest.raises(ValueError, match="the preset is CRITICAL_PRESET"):
+        gymnasium.make(merge_env.PLAN_CHOICE_CRITICAL_ENV_ID, preset="i80_congested")
