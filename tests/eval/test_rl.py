@@ -7,10 +7,12 @@ import importlib.util
 import json
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 import pytest
 import torch
 
+import merge_env
 from eval.closed_loop import ClosedLoopConfig, run_episode
 from eval.planners import PlannerObservation, WhatIfAnswer
 from eval.rl import N_BASE, PlanChoiceEnv, PlanChoiceVecEnv, PolicyPlanner, make_env, make_vec_env
@@ -164,3 +166,40 @@ def test_plan_choice_vec_env_with_sb3_tools(uniform) -> None:
     assert np.isfinite(mean)
     with pytest.raises(ValueError, match="n_envs"):
         PlanChoiceVecEnv(uniform, n_envs=0)
+
+
+def test_registered_id_with_time_limit_and_event() -> None:
+    env = gymnasium.make(merge_env.PLAN_CHOICE_ENV_ID)
+    assert isinstance(env.unwrapped, PlanChoiceEnv) and env.spec.max_episode_steps == 80
+    events = []
+    for action in (0, 2):  # "abort" never merges (times out); "merge_behind" at once collides here
+        env.reset(seed=0)
+        n = 0
+        while True:
+            _, _, term, trunc, info = env.step(action)
+            n += 1
+            if term or trunc:
+                break
+        events.append((n, term, info["event"]))
+    assert events == [(79, False, ""), (15, True, "collision")]
+
+
+def test_critical_id_is_the_plan_choice_env_on_critical_scenarios() -> None:
+    env = gymnasium.make(merge_env.PLAN_CHOICE_CRITICAL_ENV_ID)
+    base = env.unwrapped
+    assert isinstance(base, PlanChoiceEnv) and env.spec.max_episode_steps == 80
+    assert base.road.ramp_end - base.road.gore == pytest.approx(35.0)
+    # no fixed merge plan always works there (targets that refuse, a short ramp)
+    for plan in ("merge_behind", "merge_ahead"):
+        a = base.plan_kinds.index(plan)
+        events = []
+        for seed in range(20):
+            env.reset(seed=seed)
+            while True:
+                _, _, term, trunc, info = env.step(a)
+                if term or trunc:
+                    break
+            events.append(info["event"])
+        assert 2 <= sum(e != "merged" for e in events) <= 18, (plan, events)
+    with pytest.raises(ValueError, match="the preset is CRITICAL_PRESET"):
+        gymnasium.make(merge_env.PLAN_CHOICE_CRITICAL_ENV_ID, preset="i80_congested")
