@@ -38,7 +38,7 @@ def test_rewards_table_is_the_presets() -> None:
 @pytest.mark.filterwarnings("ignore::UserWarning")
 @pytest.mark.parametrize("page", ENV_PAGES)
 def test_page_example_runs(page: str) -> None:
-    code = re.search(r"```python\n(.*?)```", (PAGES / f"{page}.md").read_text(), re.S).group(1)
+    code = re.search(r"```(?:python|{code-cell} python3)\n(.*?)```", (PAGES / f"{page}.md").read_text(), re.S).group(1)
     torch.set_num_threads(1)  # the SB3 example's PPO: one thread, as the other tests
     scope: dict = {"__name__": "env_page"}
     exec(compile(code, f"docs/environments/{page}.md", "exec"), scope)

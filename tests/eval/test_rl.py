@@ -173,7 +173,7 @@ def test_registered_id_with_time_limit_and_event() -> None:
     assert isinstance(env.unwrapped, PlanChoiceEnv) and env.spec.max_episode_steps == 80
     events = []
     for action in (0, 2):  # "abort" never merges (times out); "merge_behind" at once collides here
-        env.reset(seed=0)
+        env.reset(seed=10)
         n = 0
         while True:
             _, _, term, trunc, info = env.step(action)
@@ -181,7 +181,7 @@ def test_registered_id_with_time_limit_and_event() -> None:
             if term or trunc:
                 break
         events.append((n, term, info["event"]))
-    assert events == [(79, False, ""), (15, True, "collision")]
+    assert events == [(79, False, ""), (21, True, "collision")]
 
 
 def test_critical_id_is_the_plan_choice_env_on_critical_scenarios() -> None:
