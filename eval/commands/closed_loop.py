@@ -169,13 +169,12 @@ def run(args: argparse.Namespace) -> int:
     once the arguments are checked, so a run (or ``--resume``) beside a running one is refused
     before any training."""
     # imported when the command runs: `mergebench --help` loads none of this
-    from eval.closed_loop import RUN_LOCK, check_run_seed
+    from eval.closed_loop import RUN_LOCK
     from merge_env.io import run_lock
 
-    try:  # checked before anything is created or trained
-        check_run_seed(args.seed, args.episodes)
-    except ValueError as exc:
-        raise ValueError(f"--seed: {exc}") from None
+    # checked before anything is created or trained (the episodes' numpy seeds; within it every
+    # episode seed of run_closed_loop's check_run_seed fits too)
+    check_bound("--seed", args.seed, hi=2**32 - 1)
     with contextlib.ExitStack() as stack:  # OS errors: one line from eval.cli, as every command
         return _run(args, lambda: stack.enter_context(run_lock(args.out, RUN_LOCK, "closed-loop")))
 
@@ -192,7 +191,6 @@ def _run(args: argparse.Namespace, lock: Callable[[], None]) -> int:
     from merge_env.io import location
 
     check_bound("--episodes", args.episodes, lo=1)
-    check_bound("--seed", args.seed, hi=2**32 - 1)  # the episodes' numpy seeds
     check_bound("--train-cases", args.train_cases, lo=1, hi=LIMITS["--shard-size"])
     check_finite("--decision-interval", args.decision_interval, 0.0, 60.0)
     if args.decision_interval <= 0:

@@ -126,7 +126,7 @@ def test_resume_refuses_duplicated_forged_and_out_of_order_records(finished_run,
 def test_a_bad_seed_is_refused_before_anything_is_written(tmp_path, capsys):
     out = tmp_path / "cl"
     assert main([*ARGS[:-3], "--seed", "-1", "--no-progress", "--episodes", "1", "--out", str(out)]) == 2
-    assert "--seed: seed must be an integer in [0, " in capsys.readouterr().err
+    assert "--seed: must be an integer in [0, 4294967295], got -1" in capsys.readouterr().err
     assert not out.exists()  # the old code left a decisions.jsonl that refused the rerun
     assert main([*ARGS, "--episodes", "1", "--out", str(out)]) == 0
 
