@@ -23,15 +23,19 @@
 Online outcomes per episode (:data:`OUTCOMES`), averaged over the episodes of a member:
 
 ==================  =========================================================================
-``collision``       the episode ended in a collision involving host or target
-``near_miss``       no collision, but some decision's realised host-target minimum TTC over its
-                    horizon was below ``near_miss_ttc`` (1.5 s)
+``collision``       the episode ended in a collision (the episode's ``collision_with``: host
+                    with target, front, other traffic or the road end, or the target alone);
+                    the partners are counted per member (``collisions_by_partner``)
+``near_miss``       no collision, but the episode's minimum TTC between the host and any
+                    vehicle was below ``near_miss_ttc`` (1.5 s; the episode's ``safety``)
 ``unsafe``          ``collision`` or ``near_miss``
-``avoidable``       some decision executed a plan whose branch collided while another
-                    candidate's branch did not
+``avoidable``       some decision was ``avoidable``: its executed branch was unsafe or a near
+                    miss while another candidate's branch was safe
 ``conservative``    share of the episode's decisions labelled conservative (pooled: decisions
                     of all episodes of the member over their number)
 ``non_defensive``   the same for non-defensive
+``planner_defect``  the same for planner_defect (the planner chose an avoidable unsafe or
+                    near-miss branch although the prediction was not to blame)
 ``delay``           time to merge minus the oracle's on the same episode with the same planner
                     [s]; an episode without a merge counts ``max_time``
 ==================  =========================================================================
@@ -65,6 +69,7 @@ from eval.bootstrap import case_multiplicities, case_sums, metrics_from_case_sum
 from eval.closed_loop import ORACLE, ClosedLoopConfig, run_closed_loop
 from eval.decision_log import read_log
 from eval.metrics import METRIC_NAMES, Normalisation, brier_decomposition
+from eval.outcomes import Safety
 from eval.plots import plot_metric_vs_outcome
 from eval.report import write_html_page
 from eval.validity import bootstrap_tau, member_draws, percentile_interval, tau_difference
@@ -78,16 +83,19 @@ from predictors.registry import get_factory, make
 
 __all__ = [
     "OUTCOMES",
+    "PARTNER_CLASSES",
     "QUICK",
     "UNSAFE_OUTCOMES",
     "StudyConfig",
     "online_outcomes",
+    "partner_class",
     "run_study",
     "strict_json",
 ]
 
 OUTCOMES: tuple[str, ...] = (
-    "collision", "near_miss", "unsafe", "avoidable", "conservative", "non_defensive", "delay",
+    "collision", "near_miss", "unsafe", "avoidable", "conservative", "non_defensive",
+    "planner_defect", "delay",
 )  # fmt: skip
 """Online outcomes of the study, per member and planner (see the module docstring)."""
 
@@ -98,7 +106,11 @@ UNSAFE_OUTCOMES: tuple[str, ...] = ("collision", "near_miss", "unsafe", "avoidab
 # and the offline test set may change)
 _EPISODE_KEYS = ("preset", "planners", "members", "episodes", "train_cases", "sample_stride", "seed",
                  "max_time")
-_RATIO_OUTCOMES = {"conservative": "n_conservative", "non_defensive": "n_non_defensive"}
+_RATIO_OUTCOMES = {"conservative": "n_conservative", "non_defensive": "n_non_defensive",
+                   "planner_defect": "n_planner_defect"}
+
+PARTNER_CLASSES: tuple[str, ...] = ("target", "front", "traffic", "road", "target_only", "unknown")
+"""Collision partners the study counts (:func:`partner_class`)."""
 
 
 @dataclass(frozen=True)
@@ -116,15 +128,16 @@ class StudyConfig:
         seed: seed of data, models, episodes and the bootstrap.
         n_bootstrap: bootstrap replicates of the taus.
         ci_level: confidence level of the intervals.
-        near_miss_ttc: a decision whose realised host-target minimum TTC is below this is a
-            near miss [s].
+        near_miss_ttc: an episode (or branch) whose minimum TTC between the host and any
+            vehicle is below this is a near miss [s] (the closed loop's
+            :attr:`~eval.closed_loop.ClosedLoopConfig.near_miss_ttc`).
         normalisation: C and D weights, ``"global"`` (the paper's) or ``"per_sample"``.
         max_time: closed-loop episode time limit [s] (also the time charged for an episode
             without a merge).
     """
 
     preset: str | DriverPreset = "i80_congested"
-    planners: tuple[str, ...] = ("risk", "yield_gate")
+    planners: tuple[str, ...] = ("risk_bounded", "risk")
     members: tuple[str, ...] = field(default_factory=lambda: tuple(
         f"{b}+{t}" for b in ("cv", "hmm", "irl") for t in STANDARD_TRANSFORMS))
     episodes: int = 300
@@ -189,56 +202,92 @@ docs/study.md with its run time)."""
 
 
 # ----------------------------------------------------------------------------- adapter
+def partner_class(partner: str | None) -> str | None:
+    """The :data:`PARTNER_CLASSES` entry of a collision partner
+    (:func:`eval.outcomes.collision_partners`): ``"traffic:<slot>"`` is ``"traffic"``, a
+    collision of the target alone (``"target-<partner>"``) is ``"target_only"``, a partner the
+    log does not name is ``"unknown"``; ``None``: no collision."""
+    if partner is None:
+        return None
+    p = str(partner)
+    if p.startswith("target-"):
+        return "target_only"
+    if p.startswith("traffic"):
+        return "traffic"
+    return p if p in PARTNER_CLASSES else "unknown"
+
+
+def _require(rec: Mapping[str, Any], keys: Sequence[str], kind: str) -> None:
+    missing = [k for k in keys if k not in rec]
+    if missing:
+        raise ValueError(f"online_outcomes: a {kind} record of {rec.get('planner')}/"
+                         f"{rec.get('predictor')} episode {rec.get('episode')} lacks {missing} "
+                         "(a closed-loop log written before absolute outcomes were logged)")
+
+
 def online_outcomes(
     decisions: Sequence[Mapping[str, Any]], episodes: Sequence[Mapping[str, Any]], *,
-    near_miss_ttc: float = 1.5, max_time: float = 60.0,
+    max_time: float = 60.0,
 ) -> pd.DataFrame:
     """The online outcome table: one row per (planner, predictor, episode) of a closed-loop log.
 
     This is the one place the study reads the closed loop's records (the ``"decision"`` and
-    ``"episode"`` records of :func:`eval.decision_log.read_log`).
+    ``"episode"`` records of :func:`eval.decision_log.read_log`), from their absolute outcomes
+    (:mod:`eval.outcomes`): an episode collided when its ``collision_with`` names a partner (or
+    ``collision`` is set), was a near miss when it did not collide and its ``safety`` is
+    ``"near_miss"`` (the minimum TTC to any vehicle, ``min_ttc``, below the run's
+    ``near_miss_ttc``), and had an avoidable decision when some decision's ``avoidable`` is true
+    (the executed branch unsafe or a near miss while another candidate's branch was safe).
 
     Returns:
-        Columns ``planner, predictor, episode`` (int), ``collision, near_miss, unsafe,
-        avoidable, merged`` (0 / 1 floats), ``n_decisions, n_conservative, n_non_defensive``
-        (counts) and ``time_to_merge`` [s] (``max_time`` where the host did not merge), sorted
-        by planner, predictor, episode.
+        Columns ``planner, predictor, episode`` (int), ``collision``, ``collision_<class>`` for
+        each of :data:`PARTNER_CLASSES` (the partner, :func:`partner_class`), ``near_miss,
+        unsafe, avoidable, merged`` (0 / 1 floats; ``merged``: without a collision),
+        ``min_ttc`` (to any vehicle over the episode [s], ``inf``: never closing in),
+        ``n_decisions, n_conservative, n_non_defensive, n_planner_defect`` (counts) and
+        ``time_to_merge`` [s] (``max_time`` where the host did not merge), sorted by planner,
+        predictor, episode.
+
+    Raises:
+        ValueError: a record lacks the absolute outcome fields (one line naming it).
     """
     per: dict[tuple[str, str, int], dict[str, float]] = {}
     for d in decisions:
+        _require(d, ("avoidable", "label"), "decision")
         key = (str(d["planner"]), str(d["predictor"]), int(d["episode"]))
-        acc = per.setdefault(key, {"min_ttc": math.inf, "avoidable": 0.0, "n_conservative": 0.0,
-                                   "n_non_defensive": 0.0})
-        if d.get("min_ttc") is not None:
-            acc["min_ttc"] = min(acc["min_ttc"], float(d["min_ttc"]))
-        bc = d.get("branch_collision")
-        if bc is not None and bool(bc[int(d["chosen"])]) and not all(bool(x) for x in bc):
+        acc = per.setdefault(key, dict.fromkeys(("avoidable", *_RATIO_OUTCOMES.values()), 0.0))
+        if d["avoidable"]:
             acc["avoidable"] = 1.0
-        acc["n_conservative"] += d["label"] == "conservative"
-        acc["n_non_defensive"] += d["label"] == "non_defensive"
+        for label, col in _RATIO_OUTCOMES.items():
+            acc[col] += d["label"] == label
     rows = []
     for e in episodes:
+        _require(e, ("collision_with", "safety", "merged", "time_to_merge", "n_decisions"), "episode")
         key = (str(e["planner"]), str(e["predictor"]), int(e["episode"]))
-        acc = per.get(key, {"min_ttc": math.inf, "avoidable": 0.0, "n_conservative": 0.0,
-                            "n_non_defensive": 0.0})
-        collision = float(bool(e["collision"]))
-        near = float(not collision and acc["min_ttc"] < near_miss_ttc)
-        merged = bool(e["merged"]) and e.get("time_to_merge") is not None
+        acc = per.get(key, dict.fromkeys(("avoidable", *_RATIO_OUTCOMES.values()), 0.0))
+        cls = partner_class(e["collision_with"])
+        if cls is None and e.get("collision"):
+            cls = "unknown"
+        collision = float(cls is not None)
+        near = float(cls is None and e["safety"] == Safety.NEAR_MISS.value)
+        merged = cls is None and bool(e["merged"]) and e["time_to_merge"] is not None
         rows.append({
-            "planner": key[0], "predictor": key[1], "episode": key[2],
-            "collision": collision, "near_miss": near, "unsafe": max(collision, near),
-            "avoidable": acc["avoidable"], "merged": float(merged),
-            "n_decisions": float(e["n_decisions"]), "n_conservative": acc["n_conservative"],
-            "n_non_defensive": acc["n_non_defensive"],
+            "planner": key[0], "predictor": key[1], "episode": key[2], "collision": collision,
+            **{f"collision_{c}": float(cls == c) for c in PARTNER_CLASSES},
+            "near_miss": near, "unsafe": max(collision, near), "avoidable": acc["avoidable"],
+            "merged": float(merged),
+            "min_ttc": math.inf if e.get("min_ttc") is None else float(e["min_ttc"]),
+            "n_decisions": float(e["n_decisions"]),
+            **{col: acc[col] for col in _RATIO_OUTCOMES.values()},
             "time_to_merge": float(e["time_to_merge"]) if merged else float(max_time),
         })  # fmt: skip
-    cols = ["planner", "predictor", "episode", "collision", "near_miss", "unsafe", "avoidable",
-            "merged", "n_decisions", "n_conservative", "n_non_defensive", "time_to_merge"]
+    cols = ["planner", "predictor", "episode", "collision",
+            *(f"collision_{c}" for c in PARTNER_CLASSES), "near_miss", "unsafe", "avoidable",
+            "merged", "min_ttc", "n_decisions", *_RATIO_OUTCOMES.values(), "time_to_merge"]
     return pd.DataFrame(rows, columns=cols).sort_values(["planner", "predictor", "episode"],
                                                         ignore_index=True)
 
 
-# ----------------------------------------------------------------------------- pieces
 def _simulated_samples(offset: int, n: int, cfg: StudyConfig) -> Any:
     seeds = offset + 10_000 * int(cfg.seed) + np.arange(int(n))
     cases, _ = simulate_cases(seeds, cfg.preset)
@@ -298,8 +347,8 @@ def _online_values(
     replicates (``weights (R, n_episodes)``), for one planner."""
     sub = table[table["planner"] == planner]
     piv = {c: sub.pivot(index="predictor", columns="episode", values=c) for c in
-           ("collision", "near_miss", "unsafe", "avoidable", "n_decisions", "n_conservative",
-            "n_non_defensive", "time_to_merge")}  # fmt: skip
+           ("collision", "near_miss", "unsafe", "avoidable", "n_decisions",
+            *_RATIO_OUTCOMES.values(), "time_to_merge")}  # fmt: skip
     ep = piv["collision"].columns
     def mat(col: str, rows: Sequence[str]) -> NDArray[np.float64]:
         m = piv[col].reindex(index=list(rows), columns=ep).to_numpy(dtype=np.float64)
@@ -321,6 +370,16 @@ def _online_values(
     delay = mat("time_to_merge", members) - mat("time_to_merge", [ORACLE])
     point["delay"], reps["delay"] = delay.mean(1), (weights @ delay.T) / weights.sum(1, keepdims=True)
     return point, reps
+
+
+def _partner_counts(sub: pd.DataFrame, predictors: Sequence[str]) -> dict[str, dict[str, int]]:
+    """Collisions per partner class (:data:`PARTNER_CLASSES`, classes without one left out) of
+    each predictor in one planner's rows of the online table."""
+    out: dict[str, dict[str, int]] = {}
+    for spec in predictors:
+        rows = sub[sub["predictor"] == spec]
+        out[spec] = {c: int(n) for c in PARTNER_CLASSES if (n := rows[f"collision_{c}"].sum()) > 0}
+    return out
 
 
 def _read_log(loc: Location) -> Any:
@@ -393,6 +452,10 @@ def _markdown(doc: Mapping[str, Any]) -> str:
         for spec, row in p["online"].items():
             lines.append(f"| {spec} | " + " | ".join(
                 "—" if row[o] is None else f"{row[o]:.3f}" for o in OUTCOMES) + " |")
+        hits = {s: c for s, c in p["collisions_by_partner"].items() if c}
+        lines += ["", "Collisions by partner (episodes): " + ("; ".join(
+            f"{s}: " + ", ".join(f"{k} {n}" for k, n in c.items()) for s, c in hits.items())
+            if hits else "none") + "."]
         lines.append("")
     return "\n".join(lines)
 
@@ -452,15 +515,14 @@ def run_study(
     n_runs = len(cfg.planners) * (len(cfg.members) + 1) * cfg.episodes
     log(f"[3/5] closed loop: {len(cfg.planners)} planners x {len(cfg.members) + 1} predictors "
         f"(the members and the oracle) x {cfg.episodes} episodes = {n_runs} episodes")
-    cl_cfg = ClosedLoopConfig(preset=cfg.preset, max_time=cfg.max_time)
+    cl_cfg = ClosedLoopConfig(preset=cfg.preset, max_time=cfg.max_time, near_miss_ttc=cfg.near_miss_ttc)
     run_closed_loop(
         planners, [*members.items(), (ORACLE, ORACLE)], cfg.episodes, cl_dir, config=cl_cfg,
         seed=cfg.seed, progress=progress, resume=resume, backend=backend,
         run_info={"study": {k: v for k, v in cfg.to_json().items() if k in _EPISODE_KEYS}},
     )  # fmt: skip
     contents = _read_log(cl_dir / "decisions.jsonl")
-    table = online_outcomes(contents.decisions, contents.episodes, near_miss_ttc=cfg.near_miss_ttc,
-                            max_time=cfg.max_time)
+    table = online_outcomes(contents.decisions, contents.episodes, max_time=cfg.max_time)
     timings["closed_loop_s"] = time.perf_counter() - t2
 
     t3 = time.perf_counter()
@@ -494,6 +556,8 @@ def run_study(
             "tau": {k: {o: {"tau": v["tau"], "ci": v["ci"]} for o, v in row.items()}
                     for k, row in taus.items()},
             "headline": headline,
+            "collisions_by_partner": _partner_counts(table[table["planner"] == planner],
+                                                     [*specs, ORACLE]),
         }  # fmt: skip
     timings["validity_s"] = time.perf_counter() - t3
 

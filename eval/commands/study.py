@@ -27,7 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Add the arguments of ``mergebench study``."""
     add_preset_arguments(p, file_help="a calibrated preset (mergebench calibrate --out) instead of --preset")
     p.add_argument("--planners", nargs="+", default=None, metavar="NAME",
-                   help="planners run with every member (default: risk yield_gate)")
+                   help="planners run with every member (default: risk_bounded risk)")
     p.add_argument(
         "--family", nargs="+", default=None, metavar="MEMBER_OR_BASE",
         help="family members BASE+KIND:VALUE (e.g. hmm+shift:-0.3, irl+temp:2), or bare base "
@@ -48,7 +48,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bootstrap", type=int, default=None, metavar="R",
                    help="bootstrap replicates (default 1000; --quick 500)")
     p.add_argument("--near-miss-ttc", type=float, default=1.5, metavar="S",
-                   help="a realised host-target TTC below this is a near miss [s] (default 1.5)")
+                   help="an episode whose minimum TTC between the host and any vehicle is below "
+                        "this is a near miss [s] (default 1.5)")
     p.add_argument("--seed", type=int, default=0, help="seed of data, models, episodes, bootstrap")
     p.add_argument("--resume", action="store_true",
                    help="continue the interrupted study in --out (same arguments)")

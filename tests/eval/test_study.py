@@ -15,7 +15,7 @@ import pytest
 from scipy.stats import kendalltau
 
 from eval.cli import main
-from eval.study import online_outcomes
+from eval.study import online_outcomes, partner_class
 
 ROOT = Path(__file__).resolve().parents[2]
 MEMBERS = ["cv+temp:1", "cv+shift:-0.6", "cv+shift:0.6", "cv+mix_oracle:0.6"]
@@ -34,7 +34,7 @@ def _strict(text: str) -> dict:
     return json.loads(text, parse_constant=bad)
 
 
-TINY = ["--family", *MEMBERS, "--planners", "risk", "--episodes", "3", "--train-cases", "8",
+TINY = ["--family", *MEMBERS, "--planners", "risk_bounded", "--episodes", "3", "--train-cases", "8",
         "--test-cases", "5", "--no-progress"]  # fmt: skip
 
 
@@ -47,7 +47,7 @@ def study(tmp_path_factory) -> Path:
 
 
 def test_outputs_read_back(study: Path) -> None:
-    for name in ("study.json", "study.md", "online.parquet", "offline.parquet", "study_risk.png",
+    for name in ("study.json", "study.md", "online.parquet", "offline.parquet", "study_risk_bounded.png",
                  "report.html", "closed_loop/decisions.jsonl"):  # fmt: skip
         assert (study / name).is_file(), name
     doc = _strict((study / "study.json").read_text())
@@ -63,12 +63,23 @@ def test_outputs_read_back(study: Path) -> None:
     online = pd.read_parquet(study / "online.parquet")
     assert len(online) == 1 * (len(MEMBERS) + 1) * 3  # planners x (members + oracle) x episodes
     assert set(online["predictor"]) == {*MEMBERS, "oracle"}
-    p = doc["planners"]["risk"]
+    p = doc["planners"]["risk_bounded"]
     oracle_ttm = online[online["predictor"] == "oracle"].set_index("episode")["time_to_merge"]
     for spec in MEMBERS:
         rows = online[online["predictor"] == spec].set_index("episode")
         assert p["online"][spec]["collision"] == pytest.approx(rows["collision"].mean())
         assert p["online"][spec]["delay"] == pytest.approx((rows["time_to_merge"] - oracle_ttm).mean())
+        assert p["online"][spec]["planner_defect"] == pytest.approx(
+            rows["n_planner_defect"].sum() / rows["n_decisions"].sum())
+    # the outcomes are the closed loop's own episode records, read back
+    eps = pd.read_parquet(study / "closed_loop" / "episodes.parquet")
+    both = online.merge(eps, on=["planner", "predictor", "episode"], suffixes=("", "_log"))
+    assert len(both) == len(online)
+    assert (both["collision"] == both["collision_with"].notna()).all()
+    assert (both["near_miss"] == (both["collision_with"].isna() & (both["safety"] == "near_miss"))).all()
+    for spec, counts in p["collisions_by_partner"].items():
+        n = int(online[online["predictor"] == spec]["collision"].sum())
+        assert sum(counts.values()) == n
     # every tau is scipy's on the members' point values (None where one side is constant)
     for k in ("B", "Bc", "C", "D"):
         x = [off[s][k] for s in MEMBERS]
@@ -104,29 +115,63 @@ def test_resume_keeps_the_episodes(study: Path) -> None:
     after = _strict((study / "study.json").read_text())
     assert after["config"]["n_bootstrap"] == 30
     assert after["offline"][0]["B"] == before["offline"][0]["B"]
-    assert after["planners"]["risk"]["online"] == before["planners"]["risk"]["online"]
+    assert after["planners"]["risk_bounded"]["online"] == before["planners"]["risk_bounded"]["online"]
 
 
 def test_online_outcomes_on_hand_made_records() -> None:
-    def dec(ep: int, label: str, min_ttc: float | None, bc: list[bool], chosen: int) -> dict:
-        return {"planner": "p", "predictor": "m", "episode": ep, "label": label, "min_ttc": min_ttc,
-                "branch_collision": bc, "chosen": chosen}
+    def dec(ep: int, label: str, avoidable: bool) -> dict:
+        return {"planner": "p", "predictor": "m", "episode": ep, "label": label, "avoidable": avoidable}
+
+    def epi(ep: int, partner: str | None, safety: str, merged: bool, ttm: float | None, n: int,
+            min_ttc: float | None) -> dict:
+        return {"planner": "p", "predictor": "m", "episode": ep, "collision": partner is not None,
+                "collision_with": partner, "safety": safety, "merged": merged,
+                "time_to_merge": ttm, "n_decisions": n, "min_ttc": min_ttc}
 
     decisions = [
-        dec(0, "consistent", 3.0, [False, False], 1), dec(0, "conservative", 1.2, [False, False], 0),
-        dec(1, "non_defensive", None, [False, True], 1),  # avoidable: another branch was safe
-        dec(2, "consistent", 0.0, [True, True], 0),  # unavoidable
+        dec(0, "consistent", False), dec(0, "conservative", False),
+        dec(1, "non_defensive", True),  # an avoidable near miss: the episode counts avoidable
+        dec(2, "planner_defect", True), dec(2, "consistent", False),
+        dec(3, "consistent", False), dec(4, "consistent", False),
     ]
     episodes = [
-        {"planner": "p", "predictor": "m", "episode": i, "collision": i == 2, "merged": i != 1,
-         "time_to_merge": None if i == 1 else 5.0 + i, "n_decisions": 2 if i == 0 else 1}
-        for i in range(3)
-    ]  # fmt: skip
-    t = online_outcomes(decisions, episodes, near_miss_ttc=1.5, max_time=60.0)
-    assert t["near_miss"].tolist() == [1.0, 0.0, 0.0]  # episode 2 collided: not a near miss
-    assert t["collision"].tolist() == [0.0, 0.0, 1.0]
-    assert t["unsafe"].tolist() == [1.0, 0.0, 1.0]
-    assert t["avoidable"].tolist() == [0.0, 1.0, 0.0]
-    assert t["n_conservative"].tolist() == [1.0, 0.0, 0.0]
-    assert t["n_non_defensive"].tolist() == [0.0, 1.0, 0.0]
-    assert t["time_to_merge"].tolist() == [5.0, 60.0, 7.0]
+        epi(0, None, "near_miss", True, 5.0, 2, 1.2),  # a near miss to some vehicle, merged
+        epi(1, None, "safe", False, None, 1, None),  # never merged: charged max_time
+        # merged before the collision: not merged, and unsafe, not a near miss
+        epi(2, "traffic:4", "unsafe", False, 9.0, 2, 0.0),
+        epi(3, "target-front", "unsafe", False, None, 1, 0.8),  # the target alone collided
+        epi(4, "road", "unsafe", False, None, 1, None),
+    ]
+    t = online_outcomes(decisions, list(reversed(episodes)), max_time=60.0)
+    assert t["episode"].tolist() == [0, 1, 2, 3, 4]  # sorted
+    assert t["collision"].tolist() == [0.0, 0.0, 1.0, 1.0, 1.0]
+    assert t["collision_traffic"].tolist() == [0.0, 0.0, 1.0, 0.0, 0.0]
+    assert t["collision_target_only"].tolist() == [0.0, 0.0, 0.0, 1.0, 0.0]
+    assert t["collision_road"].tolist() == [0.0, 0.0, 0.0, 0.0, 1.0]
+    assert t["collision_target"].sum() == 0.0 and t["collision_unknown"].sum() == 0.0
+    assert t["near_miss"].tolist() == [1.0, 0.0, 0.0, 0.0, 0.0]
+    assert t["unsafe"].tolist() == [1.0, 0.0, 1.0, 1.0, 1.0]
+    assert t["avoidable"].tolist() == [0.0, 1.0, 1.0, 0.0, 0.0]
+    assert t["merged"].tolist() == [1.0, 0.0, 0.0, 0.0, 0.0]
+    assert t["min_ttc"].tolist() == [1.2, np.inf, 0.0, 0.8, np.inf]
+    assert t["n_conservative"].tolist() == [1.0, 0.0, 0.0, 0.0, 0.0]
+    assert t["n_non_defensive"].tolist() == [0.0, 1.0, 0.0, 0.0, 0.0]
+    assert t["n_planner_defect"].tolist() == [0.0, 0.0, 1.0, 0.0, 0.0]
+    assert t["time_to_merge"].tolist() == [5.0, 60.0, 60.0, 60.0, 60.0]
+
+
+def test_partner_classes_and_old_logs() -> None:
+    assert [partner_class(p) for p in (None, "target", "front", "traffic:7", "road", "target-traffic:3",
+                                       "unknown")] == [
+        None, "target", "front", "traffic", "road", "target_only", "unknown"]  # fmt: skip
+    # a collision the log does not name a partner for still counts, as "unknown"
+    e = {"planner": "p", "predictor": "m", "episode": 0, "collision": True, "collision_with": None,
+         "safety": "unsafe", "merged": False, "time_to_merge": None, "n_decisions": 0}
+    t = online_outcomes([], [e])
+    assert t["collision"].tolist() == [1.0] and t["collision_unknown"].tolist() == [1.0]
+    # a log from before absolute outcomes: one line naming the record and the missing fields
+    old = {k: v for k, v in e.items() if k not in ("collision_with", "safety")}
+    with pytest.raises(ValueError, match=r"episode record of p/m episode 0 lacks \['collision_with', 'safety'\]"):
+        online_outcomes([], [old])
+    with pytest.raises(ValueError, match="decision record .* lacks \\['avoidable'\\]"):
+        online_outcomes([{"planner": "p", "predictor": "m", "episode": 0, "label": "consistent"}], [e])
