@@ -173,5 +173,5 @@ def test_partner_classes_and_old_logs() -> None:
     old = {k: v for k, v in e.items() if k not in ("collision_with", "safety")}
     with pytest.raises(ValueError, match=r"episode record of p/m episode 0 lacks \['collision_with', 'safety'\]"):
         online_outcomes([], [old])
-    with pytest.raises(ValueError, match="decision record .* lacks \\['avoidable'\\]"):
+    with pytest.raises(ValueError, match=r"decision record .* lacks \['avoidable'\]"):
         online_outcomes([{"planner": "p", "predictor": "m", "episode": 0, "label": "consistent"}], [e])
