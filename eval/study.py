@@ -87,6 +87,7 @@ __all__ = [
     "QUICK",
     "UNSAFE_OUTCOMES",
     "StudyConfig",
+    "collisions_by_partner",
     "online_outcomes",
     "partner_class",
     "run_study",
@@ -372,9 +373,11 @@ def _online_values(
     return point, reps
 
 
-def _partner_counts(sub: pd.DataFrame, predictors: Sequence[str]) -> dict[str, dict[str, int]]:
-    """Collisions per partner class (:data:`PARTNER_CLASSES`, classes without one left out) of
-    each predictor in one planner's rows of the online table."""
+def collisions_by_partner(table: pd.DataFrame, predictors: Sequence[str]) -> dict[str, dict[str, int]]:
+    """Collisions (episodes) per partner class (:data:`PARTNER_CLASSES`, classes without one
+    left out) of each of ``predictors`` in rows of the online table (:func:`online_outcomes`;
+    one planner's rows for per-planner counts)."""
+    sub = table
     out: dict[str, dict[str, int]] = {}
     for spec in predictors:
         rows = sub[sub["predictor"] == spec]
@@ -556,8 +559,8 @@ def run_study(
             "tau": {k: {o: {"tau": v["tau"], "ci": v["ci"]} for o, v in row.items()}
                     for k, row in taus.items()},
             "headline": headline,
-            "collisions_by_partner": _partner_counts(table[table["planner"] == planner],
-                                                     [*specs, ORACLE]),
+            "collisions_by_partner": collisions_by_partner(table[table["planner"] == planner],
+                                                           [*specs, ORACLE]),
         }  # fmt: skip
     timings["validity_s"] = time.perf_counter() - t3
 

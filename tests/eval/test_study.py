@@ -15,7 +15,7 @@ import pytest
 from scipy.stats import kendalltau
 
 from eval.cli import main
-from eval.study import online_outcomes, partner_class
+from eval.study import collisions_by_partner, online_outcomes, partner_class
 
 ROOT = Path(__file__).resolve().parents[2]
 MEMBERS = ["cv+temp:1", "cv+shift:-0.6", "cv+shift:0.6", "cv+mix_oracle:0.6"]
@@ -158,6 +158,8 @@ def test_online_outcomes_on_hand_made_records() -> None:
     assert t["n_non_defensive"].tolist() == [0.0, 1.0, 0.0, 0.0, 0.0]
     assert t["n_planner_defect"].tolist() == [0.0, 0.0, 1.0, 0.0, 0.0]
     assert t["time_to_merge"].tolist() == [5.0, 60.0, 60.0, 60.0, 60.0]
+    assert collisions_by_partner(t, ["m", "other"]) == {
+        "m": {"traffic": 1, "road": 1, "target_only": 1}, "other": {}}
 
 
 def test_partner_classes_and_old_logs() -> None:
