@@ -16,16 +16,16 @@ aggressive (``yield_strong .. pass_strong``).
 Built-in planners (:func:`make`, :func:`available`; plug-ins come through the entry-point group
 ``mergebench.planners`` or as ``module:Class``, contract in ``docs/plugins.md``):
 
-===========  ===================================================================================
-gap          :class:`GapAcceptancePlanner`: a gap-acceptance rule; ignores the predictions.
-risk         :class:`RiskPlanner`: the most progressive plan whose expected criticality
-             ``sum_j P_kj Cr_kj`` stays below a threshold.
-risk_bounded :class:`RiskBoundedPlanner` (the reference planner): the most progressive plan whose
-             predicted probability of an unsafe outcome (criticality-weighted, all merge-lane
-             traffic) stays below a bound, else the least progressive safe plan.
-yield_gate   :class:`YieldGatePlanner`: merges ahead only when the target is predicted to yield
-             (and the plan is clear of the traffic, the front vehicle and the road).
-===========  ===================================================================================
+============  ==================================================================================
+gap           :class:`GapAcceptancePlanner`: a gap-acceptance rule; ignores the predictions.
+risk          :class:`RiskPlanner`: the most progressive plan whose expected criticality
+              ``sum_j P_kj Cr_kj`` stays below a threshold.
+risk_bounded  :class:`RiskBoundedPlanner` (the reference planner): the most progressive plan
+              whose predicted probability of an unsafe outcome (criticality-weighted, all
+              merge-lane traffic) stays below a bound, else the least progressive safe plan.
+yield_gate    :class:`YieldGatePlanner`: merges ahead only when the target is predicted to
+              yield (and the plan is clear of the traffic, the front vehicle and the road).
+============  ==================================================================================
 
 Every planner is a pure decision rule: the same observation and answer give the same index
 (planners hold no random state; :meth:`Planner.reset` is called at each episode start for the
