@@ -78,6 +78,16 @@ def _check_path_names(flag: str, path: Path) -> None:
             raise ValueError(f"{flag} {path}: {parent} is a file, not a directory")
 
 
+def _local_path(flag: str, target: Any) -> Path | None:
+    """``target`` as a local path whose names are checked (:func:`_check_path_names`); ``None``
+    for no target or a URI (checked when written)."""
+    if target is None or is_uri(str(target)):
+        return None
+    path = Path(target)
+    _check_path_names(flag, path)
+    return path
+
+
 def check_out_file(flag: str, target: Any) -> None:
     """Check an output file path before any work: not an existing directory, no too-long name,
     no file where a parent directory must be (URIs are checked when written).
@@ -85,10 +95,9 @@ def check_out_file(flag: str, target: Any) -> None:
     Raises:
         ValueError: one line naming the flag and the path.
     """
-    if target is None or is_uri(str(target)):
+    path = _local_path(flag, target)
+    if path is None:
         return
-    path = Path(target)
-    _check_path_names(flag, path)
     if str(target).endswith(("/", os.sep)) or path.is_dir():
         raise ValueError(f"{flag} {target}: is a directory; give a file name")
 
@@ -100,10 +109,9 @@ def check_out_dir(flag: str, target: Any) -> None:
     Raises:
         ValueError: one line naming the flag and the path.
     """
-    if target is None or is_uri(str(target)):
+    path = _local_path(flag, target)
+    if path is None:
         return
-    path = Path(target)
-    _check_path_names(flag, path)
     if path.exists() and not path.is_dir():
         raise ValueError(f"{flag} {target}: exists and is not a directory")
 

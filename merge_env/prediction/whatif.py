@@ -228,29 +228,10 @@ def what_if(
         time,
     )
     probs = _checked_probs(predictor, queries, "what_if", names)
-    y = np.broadcast_to(hist[Role.TARGET, -1, 1], queries.prototypes.shape)
-    protos = np.stack([queries.prototypes, y], axis=-1)
     cl = plan_clearances(plans, hist, dims_a, queries.prototypes, road, time.dt, others)
     crit = np.array(queries.criticality)
     crit[plans_off_road(plans, dims_a, road)] = DEFAULT_CAP  # leaving the road is never safe
-    out = [probs, protos, crit, np.array(queries.infeasible)]
-    safety = [cl.front_clearance, cl.target_clearance, cl.traffic_clearance, cl.ramp_margin]
-    for arr in (*out, *safety):
-        if arr is not None:
-            arr.setflags(write=False)
-    return WhatIfResult(
-        probs=out[0],
-        prototypes=out[1],
-        criticality=out[2],
-        infeasible=out[3],
-        pattern_names=tuple(queries.pattern_names),
-        plan_names=names,
-        queries=queries,
-        front_clearance=safety[0],
-        target_clearance=safety[1],
-        traffic_clearance=safety[2],
-        ramp_margin=safety[3],
-    )
+    return _result(probs, queries, hist[Role.TARGET, -1, 1], names, crit, cl)
 
 
 def _checked_probs(predictor: ProbabilisticPredictor, queries: QueryBatch, who: str,
@@ -271,14 +252,21 @@ def _checked_probs(predictor: ProbabilisticPredictor, queries: QueryBatch, who: 
 
 
 def _result(probs: NDArray[np.float64], queries: QueryBatch, target_y: float,
-            names: tuple[str, ...]) -> WhatIfResult:
-    """The :class:`WhatIfResult` of one scene's ``K`` queries and their probabilities (of a
-    :class:`WhatIfBatch`: probabilities and prototypes only, no clearances)."""
+            names: tuple[str, ...], criticality: NDArray[np.float64] | None = None,
+            clearances: PlanClearances | None = None) -> WhatIfResult:
+    """The read-only :class:`WhatIfResult` of one scene's ``K`` queries and their probabilities;
+    ``criticality`` replaces the queries' own (:func:`what_if`: off-road plans capped),
+    ``clearances`` are the plans' safety inputs (a :class:`WhatIfBatch` scene has none)."""
     y = np.broadcast_to(target_y, queries.prototypes.shape)
     protos = np.stack([queries.prototypes, y], axis=-1)
-    out = [np.array(probs), protos, np.array(queries.criticality), np.array(queries.infeasible)]
-    for arr in out:
-        arr.setflags(write=False)
+    crit = np.array(queries.criticality if criticality is None else criticality)
+    out = [np.array(probs), protos, crit, np.array(queries.infeasible)]
+    cl = clearances
+    safety = [None] * 4 if cl is None else [cl.front_clearance, cl.target_clearance,
+                                            cl.traffic_clearance, cl.ramp_margin]
+    for arr in (*out, *safety):
+        if arr is not None:
+            arr.setflags(write=False)
     return WhatIfResult(
         probs=out[0],
         prototypes=out[1],
@@ -287,6 +275,10 @@ def _result(probs: NDArray[np.float64], queries: QueryBatch, target_y: float,
         pattern_names=tuple(queries.pattern_names),
         plan_names=names,
         queries=queries,
+        front_clearance=safety[0],
+        target_clearance=safety[1],
+        traffic_clearance=safety[2],
+        ramp_margin=safety[3],
     )
 
 
