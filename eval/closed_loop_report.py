@@ -24,6 +24,7 @@ from eval.closed_loop import ORACLE, ClosedLoopConfig, EpisodeResult, run_episod
 from eval.decision_log import LogContents, format_summary
 from eval.planners import Planner, PlannerObservation, WhatIfAnswer
 from merge_env.config import Mode, TimeConfig
+from merge_env.envs.render import role_color_hex
 from merge_env.io import Location, atomic_write_text
 from merge_env.sim.state import FRONT, HOST, TARGET
 
@@ -34,6 +35,7 @@ _CSS = (
     "td,th{border:1px solid #ccc;padding:0.2em 0.5em;text-align:right}"
     "td:first-child,th:first-child{text-align:left}img{max-width:100%}"
     "figure{display:inline-block;margin:0.5em;vertical-align:top}"
+    ".wide{overflow-x:auto;max-width:100%}"
 )
 
 
@@ -105,10 +107,12 @@ def _xt_figure(res: EpisodeResult, worst: Mapping[str, Any], decisions: Sequence
     t = np.arange(traj.shape[0]) * dt
     fig = Figure(figsize=(7.0, 3.6))
     ax = fig.add_subplot()
-    slots = {HOST: ("host", "0.1"), TARGET: ("target", "#1f78b4"), FRONT: ("front", "#33a02c")}
+    # the one colour legend of every render and plot (merge_env.envs.render.ROLE_COLORS)
+    slots = {HOST: ("host", role_color_hex("host")), TARGET: ("target", role_color_hex("target")),
+             FRONT: ("front", role_color_hex("front"))}
     partner = worst["branch_collision_with"][worst["chosen"]] if worst.get("branch_collision_with") else None
     if partner and partner.startswith("traffic:"):
-        slots[int(partner.split(":")[1])] = (partner, "#e31a1c")
+        slots[int(partner.split(":")[1])] = (partner, role_color_hex("other"))
     for slot, (name, color) in slots.items():
         if slot < traj.shape[1]:
             ax.plot(t, traj[:, slot, 0], color=color, lw=1.6, label=name)
@@ -170,7 +174,7 @@ def write_closed_loop_report(
             f"{run.get('config', {}).get('near_miss_ttc', '?')} s TTC to any vehicle"
         ) + "</p>",
         "<h2>Outcomes (95 % intervals)</h2>",
-        markdown.markdown(format_summary(summary, paired), extensions=["tables"]),
+        "<div class='wide'>" + markdown.markdown(format_summary(summary, paired), extensions=["tables"]) + "</div>",
         f"<h2>Outcome rates</h2><figure><img alt='rates' src='data:image/png;base64,{_png(_rates_figure(summary))}'></figure>",
         "<h2>Worst decisions</h2>",
     ]
@@ -198,6 +202,7 @@ def write_closed_loop_report(
         if logged and (res.collision_with != logged.get("collision_with") or res.merged != logged.get("merged")):
             note = " (the replay does not reproduce the logged outcome)"
         parts.append(f"<figure><img alt='episode {d['episode']}' src='data:image/png;base64,"
-                     f"{_png(_xt_figure(res, d, ds))}'><figcaption>{html.escape(str(key))}{note}</figcaption></figure>")
+                     f"{_png(_xt_figure(res, d, ds))}'><figcaption>{html.escape(f'{key[0]} / {key[1]}, episode {key[2]}')}"
+                     f"{note}</figcaption></figure>")
     parts.append("</body></html>\n")
     return atomic_write_text(path, "\n".join(parts))
