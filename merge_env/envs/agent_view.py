@@ -3,14 +3,16 @@ given policies: the piece that independent (single-agent) learners such as stabl
 need to train the ``host`` and the ``target`` of
 :class:`merge_env.envs.parallel_env.RampMergeParallelEnv`.
 
-::
+>>> from merge_env.envs.agent_view import AgentView
+>>> from merge_env.envs.parallel_env import RampMergeParallelEnv
+>>> host_env = AgentView(RampMergeParallelEnv(), "host", {"target": lambda obs: [0.0]})
+>>> obs, info = host_env.reset(seed=0)
+>>> obs, reward, terminated, truncated, info = host_env.step([0.5, 0.0])
+>>> obs.shape
+(35,)
 
-    from merge_env.envs.agent_view import AgentView
-    from merge_env.envs.parallel_env import RampMergeParallelEnv
-
-    host_env = AgentView(RampMergeParallelEnv(), "host", {"target": lambda obs: [0.0]})
-    # ... train a host policy on host_env, then drive the host with it in the target's view:
-    target_env = AgentView(RampMergeParallelEnv(), "target", {"host": host_policy})
+Train a host policy on ``host_env``, then drive the host with it in the target's view:
+``AgentView(RampMergeParallelEnv(), "target", {"host": host_policy})``.
 
 Each ``step(action)`` asks every other agent's policy for its action on that agent's latest
 observation, steps the parallel env with all actions and returns the viewed agent's observation,
