@@ -96,7 +96,7 @@ from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import ttc_of
 from merge_env.sim.simulator import simulate_cases
-from merge_env.sim.state import HOST, TARGET
+from merge_env.sim.state import HOST, TARGET, SceneState
 from merge_env.tracks import road_of_cases
 from predictors.family import mix_truth, truth_free, truth_weight
 from predictors.registry import get_factory, make
@@ -220,6 +220,9 @@ class EpisodeResult:
         labels: count per :class:`DecisionLabel` value.
         decisions: the completed decision records.
         trajectory: ``(S, V, 4)`` kinematics of every vehicle over the episode.
+        present: ``(S, V)`` which vehicle slots hold a vehicle at each step.
+        length, width: ``(V,)`` vehicle bodies [m]. road: the episode's road (with
+            ``present`` and the bodies: what :meth:`scenes` draws).
         collision_with: the host's collision partner (:func:`eval.outcomes.collision_partners`:
             ``"target"``, ``"front"``, ``"traffic:<slot>"``, ``"road"`` for a host that ran out of
             ramp, ``"target-<partner>"`` for a collision of the target alone) or ``None``.
@@ -246,6 +249,27 @@ class EpisodeResult:
     entered_merge_lane: bool = False
     min_ttc: float = float("inf")
     safety: str = Safety.SAFE.value
+    present: NDArray[np.bool_] | None = field(default=None, repr=False)
+    length: NDArray[np.float64] | None = field(default=None, repr=False)
+    width: NDArray[np.float64] | None = field(default=None, repr=False)
+    road: RoadGeometry | None = field(default=None, repr=False)
+
+    def scenes(self) -> list[SceneState]:
+        """The episode as one :class:`~merge_env.sim.state.SceneState` per step (a batch of one),
+        e.g. for :func:`merge_env.envs.render.render_episode_gif`.
+
+        Raises:
+            ValueError: the result carries no bodies or presence (made by hand).
+        """
+        if self.present is None or self.length is None or self.width is None:
+            raise ValueError("EpisodeResult.scenes: the result has no presence or vehicle bodies")
+        out = []
+        for k in range(self.trajectory.shape[0]):
+            kin = self.trajectory[k]
+            out.append(SceneState.create(x=kin[None, :, 0], y=kin[None, :, 1], v=kin[None, :, 2],
+                                         length=self.length[None], width=self.width[None],
+                                         present=self.present[k][None]))
+        return out
 
     def record(self, planner: str, predictor: str, mode: Mode) -> dict[str, Any]:
         """The ``"episode"`` log record (``min_ttc`` ``null``: never closing in)."""
@@ -569,7 +593,8 @@ def run_episode(
         collision=partner is not None, end_reason=end_reason, n_decisions=n_dec,
         duration=(len(log) - 1) * dt, labels=labels, decisions=tuple(done_records),
         trajectory=traj, collision_with=partner, entered_merge_lane=ms >= 0, min_ttc=ttc,
-        safety=safety_of(partner, ttc, cfg.near_miss_ttc).value,
+        safety=safety_of(partner, ttc, cfg.near_miss_ttc).value, present=np.stack(pres_log),
+        length=np.array(world.length), width=np.array(world.width), road=world.road,
     )  # fmt: skip
 
 
