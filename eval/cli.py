@@ -9,7 +9,7 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from importlib.metadata import version
 from typing import Any
 
@@ -106,16 +106,40 @@ def interrupt_handler(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
+def resend_lost_interrupts(previous: Callable[[Any], None]) -> Callable[[Any], None]:
+    """A ``sys.unraisablehook`` that sends SIGINT again (50 ms later) when a ``KeyboardInterrupt``
+    is dropped by CPython, and passes everything else to ``previous``.
+
+    CPython cannot raise out of a finaliser or a weakref callback: an exception there is reported
+    to ``sys.unraisablehook`` and lost, and the command would run on. SQLAlchemy's connection
+    pool, for one, re-raises a Ctrl-C that lands while it resets a connection it finalises
+    (``calibrate``'s optuna study)."""
+
+    def hook(unraisable: Any) -> None:
+        exc_type = getattr(unraisable, "exc_type", None)
+        if isinstance(exc_type, type) and issubclass(exc_type, KeyboardInterrupt):
+            timer = threading.Timer(0.05, lambda: os.kill(os.getpid(), signal.SIGINT))
+            timer.daemon = True
+            timer.start()
+            return
+        previous(unraisable)
+
+    return hook
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the process exit code (2 for usage and input errors, 130 after
     Ctrl-C, with one line and no traceback)."""
     previous = signal.getsignal(signal.SIGINT)
+    previous_hook = sys.unraisablehook
     if previous is signal.default_int_handler:  # not where SIGINT is ignored (``cmd &``) or taken
         signal.signal(signal.SIGINT, interrupt_handler)
+        sys.unraisablehook = resend_lost_interrupts(previous_hook)
     try:
         return _main(argv)
     finally:
         signal.signal(signal.SIGINT, previous)
+        sys.unraisablehook = previous_hook
 
 
 def _main(argv: Sequence[str] | None) -> int:

@@ -149,8 +149,10 @@ def test_ctrl_c_during_train_is_one_line_and_exit_130(data_dir, tmp_path):
 
 def test_ctrl_c_during_calibrate_is_one_line(tmp_path):
     """Issue 24: optuna logged the failed trial with a 53-line traceback before the line."""
+    # once the bar shows 3 or more trials done (tqdm skips counts between its refreshes: waiting
+    # for exactly " 3/500 " could miss it and send Ctrl-C after the run had ended)
     r = interrupt(["calibrate", "--targets", "ngsim_i80", "--trials", "500", "--cases", "20",
-                   "--out", "p.json"], tmp_path, r" 3/500 ")  # fmt: skip
+                   "--out", "p.json"], tmp_path, r"\| *([3-9]|[1-9][0-9]+)/500 ")  # fmt: skip
     assert r.returncode == 130, r.stderr[-2000:]
     lines = [ln for ln in r.stderr.replace("\r", "\n").splitlines()
              if ln.strip() and not ln.startswith("calibrate i80_congested")]
@@ -210,3 +212,31 @@ def test_ctrl_c_inside_an_import_lock_callback_is_sent_again_not_lost(monkeypatc
     assert sent == [(os.getpid(), signal.SIGINT)]
     with pytest.raises(KeyboardInterrupt):  # anywhere else: Python's default behaviour
         interrupt_handler(signal.SIGINT, sys._getframe())
+
+
+def test_ctrl_c_dropped_in_a_weakref_callback_is_sent_again(tmp_path):
+    # CPython reports an exception raised in a weakref callback to sys.unraisablehook and drops
+    # it (SQLAlchemy's pool re-raises a Ctrl-C there). The command below loses its first
+    # KeyboardInterrupt that way; the CLI must still stop.
+    (tmp_path / "lost_cli.py").write_text(
+        "import gc, sys, time, weakref\n"
+        "import eval.commands.stats as stats\n"
+        "class Conn: pass\n"
+        "def finalise(ref):\n"
+        "    raise KeyboardInterrupt  # as a pool re-raises inside its callback\n"
+        "def run(args):\n"
+        "    c = Conn(); keep = weakref.ref(c, finalise); del c; gc.collect()\n"
+        "    time.sleep(30)  # the lost interrupt must come back: no 30 s wait\n"
+        "    return 0\n"
+        "stats.run = run\n"
+        "from eval.cli import main\n"
+        "sys.exit(main(['stats', 'cases']))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(tmp_path)])}
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "lost_cli"], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=120,
+                       preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    assert r.returncode == 130, r.stderr[-2000:]
+    assert time.monotonic() - t0 < 25  # not the whole sleep
+    assert r.stderr.strip().splitlines() == ["mergebench stats: interrupted"]
