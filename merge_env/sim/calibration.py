@@ -29,7 +29,6 @@ modified.
 
 from __future__ import annotations
 
-import base64
 import contextlib
 import dataclasses
 import functools
@@ -37,7 +36,6 @@ import hashlib
 import json
 import math
 import os
-import pickle
 import sqlite3
 import time as _time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -354,9 +352,54 @@ _SAMPLER_ATTR = "mergebench_sampler"
 _FINGERPRINT_ATTR = "mergebench_fingerprint"
 
 
+def _random_states(sampler: Any) -> dict[str, np.random.RandomState]:
+    """Every numpy ``RandomState`` inside an optuna sampler, by attribute path (e.g.
+    ``_rng._rng``, ``_random_sampler._rng._rng`` in TPE): what its next draws depend on; the rest
+    is the configuration the sampler is built with again on resume."""
+    found: dict[str, np.random.RandomState] = {}
+
+    def walk(obj: Any, path: str, depth: int) -> None:
+        if isinstance(obj, np.random.RandomState):
+            found[path] = obj
+            return
+        if depth > 4 or not type(obj).__module__.startswith("optuna"):
+            return
+        for key, value in sorted(vars(obj).items()) if hasattr(obj, "__dict__") else ():
+            walk(value, f"{path}.{key}" if path else key, depth + 1)
+
+    walk(sampler, "", 0)
+    return found
+
+
 def _save_sampler(study: Any) -> None:
-    """The sampler's state (pickled, as optuna's FAQ resumes a sampler) in the study."""
-    study.set_user_attr(_SAMPLER_ATTR, base64.b64encode(pickle.dumps(study.sampler)).decode())
+    """The sampler's random states in the study, as JSON (a study file must not be able to run
+    code when it is resumed, so no pickle)."""
+    state = {path: [name, keys.tolist(), int(pos), int(has_gauss), float(gauss)]
+             for path, rs in _random_states(study.sampler).items()
+             for name, keys, pos, has_gauss, gauss in [rs.get_state()]}
+    study.set_user_attr(_SAMPLER_ATTR, state)
+
+
+def _restore_sampler(sampler: Any, state: Any, where: str) -> None:
+    """Put the random states saved by :func:`_save_sampler` into ``sampler`` (built anew with
+    the same configuration).
+
+    Raises:
+        StudyStorageError: the saved state does not fit this sampler (another optuna version,
+            or a study written by an earlier mergebench).
+    """
+    states = _random_states(sampler)
+    if not isinstance(state, dict) or set(state) != set(states):
+        raise StudyStorageError(f"{where}: the study's saved sampler state does not fit this "
+                                "optuna sampler; pass --new-study to replace the study")
+    for path, rs in states.items():
+        try:
+            name, keys, pos, has_gauss, gauss = state[path]
+            rs.set_state((str(name), np.asarray(keys, dtype=np.uint32), int(pos), int(has_gauss),
+                          float(gauss)))
+        except (TypeError, ValueError, OverflowError):
+            raise StudyStorageError(f"{where}: the study's saved sampler state {path} is not a "
+                                    "random state; pass --new-study to replace the study") from None
 
 
 def suggest(trial: Any, space: Sequence[ParamSpec]) -> dict[str, float]:
@@ -434,7 +477,7 @@ def _open_study(name: str, storage: str, fingerprint: dict[str, str], sampler: A
                 "--new-study to replace it or give another --out / --storage")
         state = study.user_attrs.get(_SAMPLER_ATTR)
         if state is not None:
-            study.sampler = pickle.loads(base64.b64decode(state))
+            _restore_sampler(study.sampler, state, f"storage {storage}: study {name!r}")
         study.set_user_attr(_FINGERPRINT_ATTR, fingerprint)
         return study
     study = optuna.create_study(study_name=name, storage=store, direction="minimize",

@@ -143,6 +143,30 @@ def test_interrupted_study_resumes(tmp_path, batched, n_done):
     assert _study(storage) == _study(whole)
 
 
+def test_sampler_state_is_json_and_a_pickled_one_is_never_loaded(tmp_path, monkeypatch):
+    """The sampler's state is kept as JSON random states: a study whose saved state is a pickle
+    (an earlier version's, or a hostile file's) is refused in one line, never unpickled."""
+    import base64
+    import pickle
+
+    storage = f"sqlite:///{tmp_path / 's.db'}"
+    targets = {"quantities": {"merger_speed": {"p50": 6.0}}}
+    calibrate("i80_congested", targets, 3, storage=storage, space=SPEED, n_cases=20, progress=False)
+    st = optuna.load_study(study_name="calibrate-i80_congested", storage=storage)
+    state = st.user_attrs["mergebench_sampler"]
+    assert json.loads(json.dumps(state)) == state and state  # plain JSON, one entry per RandomState
+    assert all(v[0] == "MT19937" and len(v[1]) == 624 for v in state.values())
+
+    class Boom:
+        def __reduce__(self):
+            return (pytest.fail, ("a pickled sampler state was loaded",))
+
+    st.set_user_attr("mergebench_sampler", base64.b64encode(pickle.dumps(Boom())).decode())
+    with pytest.raises(ValueError, match=r"saved sampler state does not fit .* --new-study"):
+        calibrate("i80_congested", targets, 4, storage=storage, space=SPEED, n_cases=20,
+                  progress=False)
+
+
 def _cli(tmp_path, *extra, targets=None):
     if targets is None:
         targets = tmp_path / "t.json"
