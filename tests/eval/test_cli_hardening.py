@@ -233,10 +233,8 @@ def test_ctrl_c_dropped_in_a_weakref_callback_is_sent_again(tmp_path):
         "sys.exit(main(['stats', 'cases']))\n"
     )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(tmp_path)])}
-    t0 = time.monotonic()
     r = subprocess.run([sys.executable, "-m", "lost_cli"], cwd=tmp_path, env=env,
                        capture_output=True, text=True, timeout=120,
                        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
-    assert r.returncode == 130, r.stderr[-2000:]
-    assert time.monotonic() - t0 < 25  # not the whole sleep
+    assert r.returncode == 130, r.stderr[-2000:]  # without it: the sleep ends, exit 0
     assert r.stderr.strip().splitlines() == ["mergebench stats: interrupted"]

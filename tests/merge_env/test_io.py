@@ -251,17 +251,23 @@ def test_atomic_dir_puts_the_old_directory_back_when_the_swap_fails(tmp_path, mo
 def test_remote_mkdir_is_interruptible_and_gcs_gets_a_retry_limit():
     import signal
     import threading
-    import time
 
     from merge_env.io import GCS_RETRY_LIMIT_S, interruptible, location
 
     gone = threading.Event()
+    ran_in, finished = [], []
+
+    def blocked():  # a call blocked in C++ (here: waiting up to 60 s)
+        ran_in.append(threading.current_thread())
+        gone.wait(60)
+        finished.append(True)
+
     threading.Timer(0.2, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
-    t0 = time.monotonic()
     with pytest.raises(KeyboardInterrupt):
-        interruptible(gone.wait, 60)  # a call blocked in C++ (here: waiting 60 s)
+        interruptible(blocked)
+    assert not finished  # Ctrl-C came while the call still blocked: it was not waited for
+    assert ran_in and ran_in[0] is not threading.main_thread()
     gone.set()
-    assert time.monotonic() - t0 < 30  # not the whole wait
     fs = location("gs://bucket/run").fs
     assert fs.__reduce__()[1][0]["retry_time_limit"].total_seconds() == GCS_RETRY_LIMIT_S
     fs = location("gs://bucket/run?retry_limit_seconds=9").fs
