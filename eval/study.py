@@ -69,7 +69,7 @@ from eval.bootstrap import case_multiplicities, case_sums, metrics_from_case_sum
 from eval.closed_loop import ORACLE, ClosedLoopConfig, run_closed_loop
 from eval.decision_log import read_log
 from eval.metrics import METRIC_NAMES, Normalisation, brier_decomposition
-from eval.outcomes import Safety
+from eval.outcomes import NEAR_MISS_TTC, Safety
 from eval.plots import plot_metric_vs_outcome
 from eval.report import write_html_page
 from eval.validity import bootstrap_tau, member_draws, percentile_interval, tau_difference
@@ -148,7 +148,7 @@ class StudyConfig:
     seed: int = 0
     n_bootstrap: int = 1000
     ci_level: float = 0.95
-    near_miss_ttc: float = 1.5
+    near_miss_ttc: float = NEAR_MISS_TTC
     normalisation: str = "global"
     max_time: float = 60.0
 

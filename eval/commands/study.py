@@ -47,7 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="held-out simulated cases of the offline metrics (default 100; --quick 40)")
     p.add_argument("--bootstrap", type=int, default=None, metavar="R",
                    help="bootstrap replicates (default 1000; --quick 500)")
-    p.add_argument("--near-miss-ttc", type=float, default=1.5, metavar="S",
+    p.add_argument("--near-miss-ttc", type=float, default=None, metavar="S",
                    help="an episode whose minimum TTC between the host and any vehicle is below "
                         "this is a near miss [s] (default 1.5)")
     p.add_argument("--seed", type=int, default=0, help="seed of data, models, episodes, bootstrap")
@@ -84,9 +84,11 @@ def run(args: argparse.Namespace) -> int:
         kw["members"] = _members(args.family)
     if args.planners:
         kw["planners"] = tuple(args.planners)
-    if not args.near_miss_ttc > 0:
-        raise ValueError(f"--near-miss-ttc: must be > 0, got {args.near_miss_ttc}")
-    cfg = StudyConfig(preset=preset_of(args), seed=args.seed, near_miss_ttc=args.near_miss_ttc, **kw)
+    if args.near_miss_ttc is not None:  # else the closed loop's default (eval.outcomes.NEAR_MISS_TTC)
+        if not args.near_miss_ttc > 0:
+            raise ValueError(f"--near-miss-ttc: must be > 0, got {args.near_miss_ttc}")
+        kw["near_miss_ttc"] = args.near_miss_ttc
+    cfg = StudyConfig(preset=preset_of(args), seed=args.seed, **kw)
     run_study(args.out, cfg, progress=not args.no_progress, resume=args.resume,
               backend=backend_config(args))
     return 0
