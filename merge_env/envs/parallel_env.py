@@ -130,6 +130,7 @@ from merge_env.sim.kernels import (
     reward_row,
     reward_rows,
 )
+from merge_env.sim.sampling import bind_desired_speed
 from merge_env.sim.simulator import (
     N_NOISE,
     N_VEHICLES,
@@ -485,7 +486,7 @@ class MergeEpisode:
         L = len(self.road.main_lanes)
         dp = sample_driver_params(self.preset, rng, 1, V, L)
         vt = float(np.median(case.target.v))
-        dp = replace(dp, v0=np.maximum(dp.v0, 1.2 * max(vt, 1.0)),
+        dp = replace(dp, v0=bind_desired_speed(dp.v0, max(vt, 1.0)),
                      traffic_speed=np.array([vt]), lane_speed=np.full((1, L), vt))
         lanes = np.clip(np.floor(log[np.argmax(pres, axis=0), np.arange(V), 1] / self.road.lane_width) + 1,
                         self.road.main_lanes[0], self.road.merge_lane)

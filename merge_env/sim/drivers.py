@@ -34,11 +34,24 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.road import RoadGeometry
+from merge_env.sim.draws import (
+    ClippedLogNormal,
+    ClippedNormal,
+    Dims,
+    Layout,
+    Per,
+    Sampled,
+    ScaledNormal,
+    Uniform,
+    draw,
+    sampled,
+)
 from merge_env.sim.kernels import quintic
 from merge_env.sim.preset_files import load_preset
 from merge_env.sim.state import TargetDecision
 
 __all__ = [
+    "DRIVER_DRAWS",
     "PRESETS",
     "DriverParams",
     "DriverPreset",
@@ -491,41 +504,56 @@ def get_preset(name: str | DriverPreset) -> DriverPreset:
 
 
 # ----------------------------------------------------------------------------- parameters
+def _idm(name: str) -> ClippedNormal:
+    """The clipped normal of IDM parameter ``name`` of :class:`IDMDistribution`."""
+    return ClippedNormal(lambda p: getattr(p.idm, name))
+
+
 @dataclass(frozen=True, eq=False)
 class DriverParams:
     """Sampled per-driver parameters of ``B`` scenarios with ``V`` vehicles.
 
+    Every array field declares its law (:func:`merge_env.sim.draws.sampled`, read from the
+    preset) and the fields are drawn in declaration order (:func:`sample_driver_params`, and the
+    scene sampler :func:`merge_env.sim.sampling.draw_scenes` after them): a new sampled
+    parameter is one field here (declared last, so the draws before it keep their values).
+
     Attributes:
         v0, T, a, b, s0: ``(B, V)`` IDM parameters (see :func:`idm_accel`).
-        delta: IDM exponent.
+        traffic_speed: ``(B,)`` main-lane bottleneck speed [m/s].
         crit_lead, crit_lag: ``(B,)`` host critical gaps [s].
         lc_dur: ``(B,)`` host lane-change duration [s].
         nudge: ``(B,)`` host lateral nudge amplitude [m].
         host_desired: ``(B,)`` host desired speed on the ramp [m/s].
         patience: ``(B,)`` host patience with a refusing target [s].
         courtesy: ``(B,)`` latent courtesy of the target [logit units].
-        traffic_speed: ``(B,)`` main-lane bottleneck speed [m/s].
         wave_period: ``(B,)`` stop-and-go period [s]. wave_phase: ``(B, L)`` phase per main lane.
         lane_speed: ``(B, L)`` bottleneck speed per main lane [m/s].
+        delta: IDM exponent (not sampled).
     """
 
-    v0: NDArray[np.float64]
-    T: NDArray[np.float64]
-    a: NDArray[np.float64]
-    b: NDArray[np.float64]
-    s0: NDArray[np.float64]
-    delta: float
-    crit_lead: NDArray[np.float64]
-    crit_lag: NDArray[np.float64]
-    lc_dur: NDArray[np.float64]
-    nudge: NDArray[np.float64]
-    host_desired: NDArray[np.float64]
-    patience: NDArray[np.float64]
-    courtesy: NDArray[np.float64]
-    traffic_speed: NDArray[np.float64]
-    wave_period: NDArray[np.float64]
-    wave_phase: NDArray[np.float64]
-    lane_speed: NDArray[np.float64]
+    v0: NDArray[np.float64] = field(metadata=sampled(_idm("v0"), Per.VEHICLE))
+    T: NDArray[np.float64] = field(metadata=sampled(_idm("T"), Per.VEHICLE))
+    a: NDArray[np.float64] = field(metadata=sampled(_idm("a"), Per.VEHICLE))
+    b: NDArray[np.float64] = field(metadata=sampled(_idm("b"), Per.VEHICLE))
+    s0: NDArray[np.float64] = field(metadata=sampled(_idm("s0"), Per.VEHICLE))
+    traffic_speed: NDArray[np.float64] = field(metadata=sampled(ClippedNormal(lambda p: p.traffic_speed)))
+    crit_lead: NDArray[np.float64] = field(metadata=sampled(ClippedLogNormal(
+        lambda p: (p.host.crit_lead_median, p.host.crit_log_sd, p.host.crit_range))))
+    crit_lag: NDArray[np.float64] = field(metadata=sampled(ClippedLogNormal(
+        lambda p: (p.host.crit_lag_median, p.host.crit_log_sd, p.host.crit_range))))
+    lc_dur: NDArray[np.float64] = field(metadata=sampled(ClippedLogNormal(
+        lambda p: (p.host.lc_median, p.host.lc_log_sd, p.host.lc_range))))
+    nudge: NDArray[np.float64] = field(metadata=sampled(Uniform(lambda p: (0.2, p.host.nudge_max))))
+    host_desired: NDArray[np.float64] = field(metadata=sampled(
+        Uniform(lambda p: p.host.desired_ratio), scale="traffic_speed"))
+    patience: NDArray[np.float64] = field(metadata=sampled(Uniform(lambda p: p.host.patience)))
+    courtesy: NDArray[np.float64] = field(metadata=sampled(ScaledNormal(lambda p: p.target.courtesy_sd)))
+    wave_period: NDArray[np.float64] = field(metadata=sampled(Uniform(lambda p: p.wave_period)))
+    wave_phase: NDArray[np.float64] = field(metadata=sampled(Uniform(lambda p: (0.0, 2 * np.pi)), Per.LANE))
+    lane_speed: NDArray[np.float64] = field(metadata=sampled(
+        Uniform(lambda p: (0.95, 1.05)), Per.LANE, scale="traffic_speed"))
+    delta: float = 4.0
 
     def take(self, idx: Any) -> DriverParams:
         """Sub-batch (or repeated batch) of scenarios ``idx``."""
@@ -546,61 +574,23 @@ class DriverParams:
         return out
 
 
-_UNIFORM_BOUNDS: dict[tuple[Any, ...], tuple[NDArray[np.float64], ...]] = {}
+DRIVER_DRAWS: tuple[tuple[str, Sampled], ...] = tuple(
+    (f.name, f.metadata["sampled"]) for f in fields(DriverParams) if "sampled" in f.metadata)
+"""The sampled fields of :class:`DriverParams` with their laws, in draw order."""
 
 
 def sample_driver_params(
     preset: DriverPreset, rng: np.random.Generator, batch: int, n_vehicles: int, n_lanes: int
 ) -> DriverParams:
-    """Draw the heterogeneous parameters of ``batch`` scenarios (seeded by ``rng``).
+    """Draw the heterogeneous parameters of ``batch`` scenarios from one generator.
+
+    The fields of :class:`DriverParams` in declaration order, each drawing its ``batch x count``
+    values at once (:data:`merge_env.sim.draws.Layout.FIELD_MAJOR`; with ``batch = 1`` the
+    stream of one scenario of :func:`merge_env.sim.sampling.draw_scenes`).
 
     Args:
         preset: calibration. rng: generator (same state -> bit-identical draws).
         batch: ``B``. n_vehicles: ``V``. n_lanes: number of main lanes ``L``.
     """
-    # The draws come in four calls whose streams equal the one-call-per-parameter reference
-    # (consecutive standard normals concatenate; ``uniform`` with array bounds draws element by
-    # element through the same C routine as scalar bounds), so the values are bit-identical.
-    B, V, L = batch, n_vehicles, n_lanes
-    h, idm = preset.host, preset.idm
-    z = rng.standard_normal(5 * B * V + 4 * B)
-    out: dict[str, Any] = {}
-    for k, name in enumerate(("v0", "T", "a", "b", "s0")):
-        mean, sd, lo, hi = getattr(idm, name)
-        out[name] = np.minimum(np.maximum(mean + sd * z[k * B * V:(k + 1) * B * V].reshape(B, V), lo), hi)
-    o = 5 * B * V
-    mean, sd, lo, hi = preset.traffic_speed
-    traffic = np.minimum(np.maximum(mean + sd * z[o:o + B], lo), hi)
-
-    def lognormal(k: int, median: float, log_sd: float, clip: tuple[float, float]) -> NDArray[np.float64]:
-        zz = z[o + (k + 1) * B:o + (k + 2) * B]
-        return np.minimum(np.maximum(median * np.exp(log_sd * zz), clip[0]), clip[1])
-
-    key = (h.nudge_max, h.desired_ratio, h.patience, preset.wave_period, B, L)
-    bounds = _UNIFORM_BOUNDS.get(key)
-    if bounds is None:
-        wp0, wp1 = preset.wave_period
-        bounds = (np.repeat([0.2, h.desired_ratio[0], h.patience[0]], B),
-                  np.repeat([h.nudge_max, h.desired_ratio[1], h.patience[1]], B),
-                  np.concatenate([np.full(B, wp0), np.zeros(B * L), np.full(B * L, 0.95)]),
-                  np.concatenate([np.full(B, wp1), np.full(B * L, 2 * np.pi), np.full(B * L, 1.05)]))
-        if len(_UNIFORM_BOUNDS) < 64:
-            _UNIFORM_BOUNDS[key] = bounds
-    u1 = rng.uniform(bounds[0], bounds[1])
-    courtesy = preset.target.courtesy_sd * rng.standard_normal(B)
-    u2 = rng.uniform(bounds[2], bounds[3])
-    return DriverParams(
-        **out,
-        delta=idm.delta,
-        crit_lead=lognormal(0, h.crit_lead_median, h.crit_log_sd, h.crit_range),
-        crit_lag=lognormal(1, h.crit_lag_median, h.crit_log_sd, h.crit_range),
-        lc_dur=lognormal(2, h.lc_median, h.lc_log_sd, h.lc_range),
-        nudge=u1[:B],
-        host_desired=traffic * u1[B:2 * B],
-        patience=u1[2 * B:],
-        courtesy=courtesy,
-        traffic_speed=traffic,
-        wave_period=u2[:B],
-        wave_phase=u2[B:B + B * L].reshape(B, L),
-        lane_speed=traffic[:, None] * u2[B + B * L:].reshape(B, L),
-    )
+    vals = draw(DRIVER_DRAWS, preset, Dims(batch, n_vehicles, n_lanes), rng, Layout.FIELD_MAJOR)
+    return DriverParams(**vals, delta=preset.idm.delta)

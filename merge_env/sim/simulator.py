@@ -34,7 +34,6 @@ from merge_env.sim.drivers import (
     DriverPreset,
     get_preset,
     preset_label,
-    sample_driver_params,
 )
 from merge_env.sim.dynamics import (
     DynamicsParams,
@@ -54,6 +53,7 @@ from merge_env.sim.kernels import (
     roll_events_kernel,
     sim_step_kernel,
 )
+from merge_env.sim.sampling import N_VEHICLES, draw_scenes
 from merge_env.sim.state import HOST, TARGET, DriverState, HostMode, SceneState, TargetDecision
 from merge_env.targets import merge_roles
 from merge_env.tracks import Case, Track
@@ -79,16 +79,12 @@ __all__ = [
     "state_blocks",
 ]
 
-N_VEHICLES = 13
-"""Vehicle slots per scenario: host, target, front and 10 others."""
 N_NOISE = 1
 """Random numbers drawn per scenario and step (the target's utility-noise innovation)."""
 INTRUDE = 0.3
 """A body occupies a lane for car following when it reaches this far into the lane band [m]."""
 POST_MERGE = 4.5
 """Simulated time kept after the merge frame in a case [s] (>= horizon + 0.5 s)."""
-SCENE_LEADERS = np.array([-2, 2, 3, 4, -1, 1, 5, 8, 9, 10, 11, 12, -1], dtype=np.int64)
-"""Fixed leader slot of each vehicle of a sampled scene (-1: virtual leader; host: unused)."""
 COOP_DECEL = 1.5
 """Strongest braking of a cooperative merge-lane vehicle letting a seeking host in [m/s^2]
 (modelling choice)."""
@@ -218,320 +214,6 @@ class Override:
 
 
 # ----------------------------------------------------------------------------- sampling
-def _place_vehicles(
-    u: Any, vt: Any, lr: Any, s_eq: Any, road: RoadGeometry, maximum: Any
-) -> tuple[list[Any], list[Any]]:
-    """Initial positions and speeds of the 13 scene vehicles from the 27 initial uniforms.
-
-    Shared by the one-scenario reference (:func:`_sample_one`, Python floats, ``maximum=max``)
-    and the batched sampler (:func:`_sample_batch`, ``(B,)`` arrays, ``np.maximum``): the same
-    operations in the same order, so both give the same values.
-
-    Args:
-        u: the 27 uniforms in draw order (each a float or a ``(B,)`` array).
-        vt: traffic speed [m/s]. lr: the 13 vehicle lengths [m].
-        s_eq: ``s_eq(i, v)``, vehicle i's IDM equilibrium gap at speed v [m].
-        road: geometry (gore, ramp start). maximum: elementwise maximum of two values.
-
-    Returns:
-        ``(x, v)``: lists of the 13 front positions [m] and speeds [m/s].
-    """
-    V = N_VEHICLES
-    x: list[Any] = [0.0] * V
-    v: list[Any] = [0.0] * V
-    # host on the ramp, shortly upstream of the gore
-    x[0] = maximum(road.gore - u[0], road.ramp_start + lr[0])
-    v[0] = vt * u[1]
-    # target: behind the host's rear by rel0 (negative = alongside / ahead)
-    v[1] = vt * u[2]
-    x[1] = x[0] - lr[0] - u[3]
-    # front, and two more ahead of it; the front starts ahead of the host (its rear at least at
-    # the host's front), so that the target, not the front, is the vehicle the host meets
-    v[2] = vt * u[4]
-    x[2] = maximum(x[1] + lr[2] + s_eq(1, v[1]) * u[5], x[0] + lr[2])
-    k = 6
-    for i in (3, 4):
-        v[i] = vt * u[k]
-        x[i] = x[i - 1] + lr[i] + s_eq(i - 1, v[i - 1]) * u[k + 1]
-        k += 2
-    # two followers behind the target, with room for a merge behind it
-    for i, ahead in ((5, 1), (6, 5)):
-        v[i] = vt * u[k]
-        x[i] = x[ahead] - lr[ahead] - s_eq(i, v[i]) * u[k + 1]
-        k += 2
-    # next lane: a platoon spanning the scene
-    xs = x[6] - lr[6] - u[k]
-    k += 1
-    for i in range(7, 13):
-        v[i] = vt * u[k]
-        xs = xs + u[k + 1] * s_eq(i, v[i]) + lr[i]
-        x[i] = xs
-        k += 2
-    return x, v
-
-
-def _sample_one(preset: DriverPreset, road: RoadGeometry, rng: np.random.Generator) -> dict[str, Any]:
-    """Initial conditions of one scenario (arrays with a leading batch axis of 1).
-
-    The uniforms of the initial positions and speeds are drawn in one ``rng.uniform`` call with
-    array bounds (the same stream and the same values as one call per draw).
-    """
-    V, L = N_VEHICLES, len(road.main_lanes)
-    dp = sample_driver_params(preset, rng, 1, V, L)
-    z = rng.standard_normal(2 * V)
-    length = np.minimum(np.maximum(4.6 + 0.4 * z[:V], 3.8), 5.6)
-    width = np.minimum(np.maximum(1.85 + 0.1 * z[V:], 1.6), 2.1)
-    lo, hi = preset.gap_factor
-    sr0, sr1 = preset.host.speed_ratio
-    lows, highs = _init_bounds(lo, hi, sr0, sr1)
-    u = rng.uniform(lows, highs).tolist()
-    vt = float(dp.traffic_speed[0])
-    s0r, Tr, lr = dp.s0[0].tolist(), dp.T[0].tolist(), length.tolist()
-    merge, other = road.merge_lane, road.main_lanes[-2] if L > 1 else road.merge_lane
-    c_merge = (merge - 0.5) * road.lane_width
-    c_other = (other - 0.5) * road.lane_width
-
-    def s_eq(i: int, v: float) -> float:  # IDM equilibrium gap (free term negligible)
-        return s0r[i] + v * Tr[i]
-
-    x, v = _place_vehicles(u, vt, lr, s_eq, road, max)
-    ramp_y = (road.ramp_lane - 0.5) * road.lane_width
-    y = [ramp_y] + [c_merge] * 6 + [c_other] * 6
-    # virtual leaders: one equilibrium gap ahead of each lane's first vehicle
-    vl = np.zeros(L)
-    for kk, lane in enumerate(road.main_lanes):
-        cy = (lane - 0.5) * road.lane_width
-        idx = [i for i in range(1, V) if y[i] == cy]
-        if idx:
-            first = max(idx, key=lambda i: x[i])
-            vl[kk] = x[first] + s_eq(first, v[first]) * rng.uniform(lo, hi)
-        else:
-            vl[kk] = max(x) + 50.0
-    # each vehicle's IDM desired speed is at least 20 % above traffic so leaders bind
-    dp = replace(dp, v0=np.maximum(dp.v0, 1.2 * vt))
-    noise0 = preset.target.noise_sd * rng.standard_normal(1)
-    lane_idx = np.full(V, L - 1)
-    lane_idx[7:] = max(L - 2, 0)
-    ya = np.array(y)[None]
-    return {"x": np.array(x)[None], "y": ya, "v": np.array(v)[None], "length": length[None],
-            "width": width[None], "dp": dp, "vl": vl[None], "noise0": noise0,
-            "lane_idx": lane_idx[None], "leader0": SCENE_LEADERS[None], "home": ya}
-
-
-def _init_bounds(lo: float, hi: float, sr0: float, sr1: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Bounds of the 27 initial-condition uniforms of :func:`_sample_one`, in draw order."""
-    key = (lo, hi, sr0, sr1)
-    got = _BOUNDS.get(key)
-    if got is None:
-        pairs = [(5.0, 20.0), (sr0, sr1), (0.95, 1.08), (-2.0, 16.0), (0.95, 1.05), (1.2, 2.2)]
-        pairs += [(0.95, 1.05), (lo, hi)] * 2 + [(0.95, 1.05), (1.2, 2.4)] * 2 + [(0.0, 10.0)]
-        pairs += [(0.95, 1.05), (lo, hi)] * 6
-        got = (np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs]))
-        _BOUNDS[key] = got
-    return got
-
-
-_BOUNDS: dict[tuple[float, ...], tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
-
-
-def _uniform_is_affine() -> bool:
-    """Whether ``rng.uniform(lo, hi)`` equals ``lo + (hi - lo) * rng.random()`` bit for bit here
-    (numpy's C routine computes exactly that; a build that fused it into an FMA would differ)."""
-    lo = np.tile([0.95, 1.2, -2.0, 5.0, 0.0, 30.0, 0.2, 0.6], 128)
-    hi = np.tile([1.05, 2.2, 16.0, 20.0, 2 * np.pi, 60.0, 0.9, 0.95], 128)
-    a = np.random.default_rng(12345).uniform(lo, hi)
-    return bool(np.array_equal(a, lo + (hi - lo) * np.random.default_rng(12345).random(lo.size)))
-
-
-_AFFINE_UNIFORM = _uniform_is_affine()
-
-_M32 = 0xFFFFFFFF
-_PCG_MULT = (0x2360ED051FC65DA4 << 64) + 0x4385DF649FCCF645
-_M128 = (1 << 128) - 1
-
-
-def _pcg64_states(seeds: NDArray[np.int64]) -> list[tuple[int, int]]:
-    """``(state, inc)`` of ``PCG64(SeedSequence(s))`` (``np.random.default_rng(s)``) for every
-    non-negative seed ``s`` below ``2**64``, without building the generators.
-
-    Repeats numpy's ``SeedSequence`` (pool of 4 32-bit words mixed from the seed's two 32-bit
-    words, ``generate_state(4, uint64)``) over all seeds at once on uint32 arrays (wrapping
-    arithmetic, the hash constants do not depend on the data), then PCG64's seeding
-    (``pcg_setseq_128_srandom_r``) on Python ints. Guarded by :func:`_fast_seeding_ok`."""
-    u = np.asarray(seeds).astype(np.uint64)
-    ent = [(u & np.uint64(_M32)).astype(np.uint32), (u >> np.uint64(32)).astype(np.uint32)]
-    hc = [0x43B0D7E5]
-
-    def hashmix(val: NDArray[np.uint32]) -> NDArray[np.uint32]:
-        val = val ^ np.uint32(hc[0])
-        hc[0] = (hc[0] * 0x931E8875) & _M32
-        val = val * np.uint32(hc[0])
-        return val ^ (val >> np.uint32(16))
-
-    def mix(x: NDArray[np.uint32], y: NDArray[np.uint32]) -> NDArray[np.uint32]:
-        r = np.uint32(0xCA01F9DD) * x - np.uint32(0x4973F715) * y
-        return r ^ (r >> np.uint32(16))
-
-    zero = np.zeros_like(ent[0])
-    pool = [hashmix(ent[i] if i < 2 else zero) for i in range(4)]
-    for i_src in range(4):
-        for i_dst in range(4):
-            if i_src != i_dst:
-                pool[i_dst] = mix(pool[i_dst], hashmix(pool[i_src]))
-    hb = 0x8B51F9DD
-    words = []
-    for i in range(8):
-        val = pool[i % 4] ^ np.uint32(hb)
-        hb = (hb * 0x58F38DED) & _M32
-        val = val * np.uint32(hb)
-        words.append((val ^ (val >> np.uint32(16))).astype(np.uint64))
-    w64 = [(words[2 * k + 1] << np.uint64(32)) | words[2 * k] for k in range(4)]
-    out = []
-    for v0, v1, v2, v3 in zip(*(w.tolist() for w in w64)):
-        initstate, initseq = (v0 << 64) | v1, (v2 << 64) | v3
-        inc = ((initseq << 1) | 1) & _M128
-        st = (inc * 1) & _M128  # state 0, one step: 0 * mult + inc
-        st = ((st + initstate) * _PCG_MULT + inc) & _M128
-        out.append((st, inc))
-    return out
-
-
-def _fast_seeding_ok() -> bool:
-    """Whether :func:`_pcg64_states` reproduces ``np.random.default_rng`` here (a numpy with
-    another seeding would fail this and keep the per-seed generators)."""
-    try:
-        seeds = np.array([0, 1, 7, 2**31, 2**32 - 1, 2**32, 12345678901234, 2**62 - 1, 2**63 - 1])
-        got = _pcg64_states(seeds)
-        for s, (st, inc) in zip(seeds.tolist(), got):
-            ref = np.random.default_rng(s).bit_generator.state
-            if ref["bit_generator"] != "PCG64" or ref["state"] != {"state": st, "inc": inc}:
-                return False
-        return True
-    except Exception:  # pragma: no cover - a numpy without these internals
-        return False
-
-
-_FAST_SEEDING = _fast_seeding_ok()
-
-
-def _sample_batch(
-    preset: DriverPreset, road: RoadGeometry, seeds: NDArray[np.int64], n_steps: int
-) -> dict[str, Any]:
-    """:func:`_sample_one` for every seed at once (and the innovations ``eps``), bit-identical.
-
-    Each seed's generator produces the same stream as in :func:`_sample_one` and
-    :func:`merge_env.sim.drivers.sample_driver_params` (consecutive draws of one kind merged into one
-    call, uniforms as ``lo + (hi - lo) * random()``, see :func:`_uniform_is_affine`); the
-    arithmetic is then done on ``(B,)`` columns with the same operations as the scalar code.
-    """
-    V, L, B = N_VEHICLES, len(road.main_lanes), len(seeds)
-    h, idm = preset.host, preset.idm
-    w = road.lane_width
-    merge, other = road.merge_lane, road.main_lanes[-2] if L > 1 else road.merge_lane
-    c_merge, c_other = (merge - 0.5) * w, (other - 0.5) * w
-    y_row = [(road.ramp_lane - 0.5) * w] + [c_merge] * 6 + [c_other] * 6
-    vl_slots = [[i for i in range(1, V) if y_row[i] == (lane - 0.5) * w] for lane in road.main_lanes]
-    n_vl = sum(1 for idx in vl_slots if idx)
-    nA, nU2, nU3 = 5 * V + 4, 1 + 2 * L, 27 + n_vl
-    zA, u1, zc = np.empty((B, nA)), np.empty((B, 3)), np.empty((B, 1))
-    u2, zB, u3 = np.empty((B, nU2)), np.empty((B, 2 * V)), np.empty((B, nU3))
-    z0 = np.empty((B, 1 + n_steps))
-    if _FAST_SEEDING:  # one generator, re-seeded per scenario (same streams as default_rng(s))
-        rng = np.random.default_rng(0)
-        bg = rng.bit_generator
-        st = {"bit_generator": "PCG64", "state": {"state": 0, "inc": 0}, "has_uint32": 0,
-              "uinteger": 0}
-        rngs = ((rng, bg, st, pair) for pair in _pcg64_states(seeds))
-    else:
-        rngs = ((np.random.default_rng(s), None, None, None) for s in seeds.tolist())
-    for b, (rng, bg, st, pair) in enumerate(rngs):
-        if bg is not None:
-            st["state"]["state"], st["state"]["inc"] = pair
-            bg.state = st
-        rng.standard_normal(out=zA[b])
-        rng.random(out=u1[b])
-        rng.standard_normal(out=zc[b])
-        rng.random(out=u2[b])
-        rng.standard_normal(out=zB[b])
-        rng.random(out=u3[b])
-        rng.standard_normal(out=z0[b])
-    # driver parameters (sample_driver_params)
-    out: dict[str, Any] = {}
-    for k, name in enumerate(("v0", "T", "a", "b", "s0")):
-        mean, sd, lo, hi = getattr(idm, name)
-        out[name] = np.minimum(np.maximum(mean + sd * zA[:, k * V:(k + 1) * V], lo), hi)
-    mean, sd, lo, hi = preset.traffic_speed
-    traffic = np.minimum(np.maximum(mean + sd * zA[:, 5 * V], lo), hi)
-
-    def lognormal(k: int, median: float, log_sd: float, clip: tuple[float, float]) -> NDArray[np.float64]:
-        zz = np.ascontiguousarray(zA[:, 5 * V + 1 + k])
-        return np.minimum(np.maximum(median * np.exp(log_sd * zz), clip[0]), clip[1])
-
-    def unif(u: NDArray[np.float64], lo: float, hi: float) -> NDArray[np.float64]:
-        return lo + (hi - lo) * u
-
-    wp0, wp1 = preset.wave_period
-    dr0, dr1 = h.desired_ratio
-    pa0, pa1 = h.patience
-    v0 = np.maximum(out.pop("v0"), 1.2 * traffic[:, None])
-    dp = DriverParams(
-        v0=v0, **out, delta=idm.delta,
-        crit_lead=lognormal(0, h.crit_lead_median, h.crit_log_sd, h.crit_range),
-        crit_lag=lognormal(1, h.crit_lag_median, h.crit_log_sd, h.crit_range),
-        lc_dur=lognormal(2, h.lc_median, h.lc_log_sd, h.lc_range),
-        nudge=unif(u1[:, 0], 0.2, h.nudge_max),
-        host_desired=traffic * unif(u1[:, 1], dr0, dr1),
-        patience=unif(u1[:, 2], pa0, pa1),
-        courtesy=preset.target.courtesy_sd * zc[:, 0],
-        traffic_speed=traffic,
-        wave_period=unif(u2[:, 0], wp0, wp1),
-        wave_phase=unif(u2[:, 1:1 + L], 0.0, 2 * np.pi),
-        lane_speed=traffic[:, None] * unif(u2[:, 1 + L:], 0.95, 1.05),
-    )
-    # initial conditions (_sample_one)
-    length = np.minimum(np.maximum(4.6 + 0.4 * zB[:, :V], 3.8), 5.6)
-    width = np.minimum(np.maximum(1.85 + 0.1 * zB[:, V:], 1.6), 2.1)
-    lo, hi = preset.gap_factor
-    lows, highs = _init_bounds(lo, hi, *h.speed_ratio)
-    u = unif(u3[:, :27], lows, highs).T  # (27, B): row k = the k-th draw of every seed
-    vt = traffic
-    s0, T = out["s0"], out["T"]
-    lr = [length[:, i] for i in range(V)]
-
-    def s_eq(i: int, vi: NDArray[np.float64]) -> NDArray[np.float64]:
-        return s0[:, i] + vi * T[:, i]
-
-    x, v = _place_vehicles(u, vt, lr, s_eq, road, np.maximum)
-    X, Vv = np.stack(x, axis=1), np.stack(v, axis=1)
-    vl = np.zeros((B, L))
-    j = 27
-    rows = np.arange(B)
-    for kk, idx in enumerate(vl_slots):
-        if idx:
-            first = np.asarray(idx)[np.argmax(X[:, idx], axis=1)]
-            vf = Vv[rows, first]
-            vl[:, kk] = X[rows, first] + (s0[rows, first] + vf * T[rows, first]) * unif(u3[:, j], lo, hi)
-            j += 1
-        else:
-            vl[:, kk] = X.max(axis=1) + 50.0
-    lane_idx = np.full(V, L - 1)
-    lane_idx[7:] = max(L - 2, 0)
-    Y = np.tile(np.array(y_row), (B, 1))
-    return {"x": X, "y": Y, "v": Vv, "length": length, "width": width, "dp": dp, "vl": vl,
-            "noise0": preset.target.noise_sd * z0[:, 0], "lane_idx": np.tile(lane_idx, (B, 1)),
-            "leader0": np.tile(SCENE_LEADERS, (B, 1)), "home": Y,
-            "eps": np.ascontiguousarray(z0[:, 1:])[:, :, None]}
-
-
-def _cat_params(dps: Sequence[DriverParams]) -> DriverParams:
-    first = dps[0]
-    kw: dict[str, Any] = {}
-    for name in first.__dataclass_fields__:
-        val = getattr(first, name)
-        kw[name] = np.concatenate([getattr(d, name) for d in dps]) if isinstance(val, np.ndarray) else val
-    return DriverParams(**kw)
-
-
 def sample_scenarios(
     seeds: Sequence[int] | NDArray[np.int64],
     preset: str | DriverPreset = "i80_congested",
@@ -567,31 +249,13 @@ def sample_scenarios(
         raise ValueError("seeds: need at least one seed")
     if np.any(seeds_arr < 0):
         raise ValueError("seeds: must be non-negative integers")
-    if _AFFINE_UNIFORM and N_NOISE == 1:
-        p = _sample_batch(preset, road, seeds_arr, n_steps)
-        scene = SceneState.create(x=p["x"], y=p["y"], v=p["v"], length=p["length"], width=p["width"])
-        drv = replace(DriverState.initial(seeds_arr.size), noise=p["noise0"])
-        params = SimParams(preset=preset, road=road, dyn=dyn, time=time, drivers=p["dp"],
-                           vl_x0=p["vl"], seeds=seeds_arr, home_center=p["home"],
-                           lane_idx=p["lane_idx"],
-                           leader0=p["leader0"] if len(road.main_lanes) > 1 else None)
-        return SimState(scene, drv), params, p["eps"]
-    parts, eps = [], np.zeros((seeds_arr.size, n_steps, N_NOISE))
-    for b, s in enumerate(seeds_arr):
-        rng = np.random.default_rng(int(s))
-        parts.append(_sample_one(preset, road, rng))
-        if n_steps:
-            eps[b] = rng.standard_normal((n_steps, N_NOISE))
-    cat = lambda k: np.concatenate([p[k] for p in parts])  # noqa: E731
-    scene = SceneState.create(x=cat("x"), y=cat("y"), v=cat("v"), length=cat("length"),
-                              width=cat("width"))
-    drv = DriverState.initial(seeds_arr.size)
-    drv = replace(drv, noise=cat("noise0"))
-    params = SimParams(preset=preset, road=road, dyn=dyn, time=time,
-                       drivers=_cat_params([p["dp"] for p in parts]), vl_x0=cat("vl"),
-                       seeds=seeds_arr, home_center=cat("home"), lane_idx=cat("lane_idx"),
-                       leader0=cat("leader0") if len(road.main_lanes) > 1 else None)
-    return SimState(scene, drv), params, eps
+    p = draw_scenes(preset, road, seeds_arr, n_steps, N_NOISE)
+    scene = SceneState.create(x=p.x, y=p.y, v=p.v, length=p.length, width=p.width)
+    drv = replace(DriverState.initial(seeds_arr.size), noise=p.noise0)
+    params = SimParams(preset=preset, road=road, dyn=dyn, time=time, drivers=p.drivers,
+                       vl_x0=p.vl_x0, seeds=seeds_arr, home_center=p.home_center,
+                       lane_idx=p.lane_idx, leader0=p.leader0 if len(road.main_lanes) > 1 else None)
+    return SimState(scene, drv), params, p.eps
 
 
 # ----------------------------------------------------------------------------- host phase

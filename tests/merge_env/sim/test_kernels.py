@@ -16,6 +16,7 @@ import merge_env.sim.simulator as sim_mod
 from merge_env.envs.gym_env import RampMergeEnv
 from merge_env.envs.parallel_env import OBS_HIGH64, OBS_LOW64, RampMergeParallelEnv, observe
 from merge_env.envs.vector_env import RampMergeVectorEnv
+from merge_env.sim import draws, seeding
 from merge_env.sim.dynamics import collisions_of, host_target_ttc, off_road, ramp_end_reached
 from merge_env.sim.simulator import (
     Override,
@@ -351,10 +352,13 @@ def test_dynamics_event_tests_match_the_oracle():
     assert off_road(sc, road).any() and ramp_end_reached(sc, road).any()
 
 
-def test_batched_sampling_identical(monkeypatch):
+@pytest.mark.parametrize("module, flag", [(draws, "AFFINE_UNIFORM"), (seeding, "FAST_SEEDING")])
+def test_batched_sampling_identical(monkeypatch, module, flag):
+    """The fast paths (uniforms as scaled ``random()``, one re-seeded generator) against numpy's
+    ``uniform`` and ``default_rng`` per seed."""
     seeds = [0, 5, 99, 2**40 + 1]
     a = sample_scenarios(seeds, "us101_moderate", n_steps=7)
-    monkeypatch.setattr(sim_mod, "_AFFINE_UNIFORM", False)
+    monkeypatch.setattr(module, flag, False)
     b = sample_scenarios(seeds, "us101_moderate", n_steps=7)
     _state_equal(a[0], b[0])
     _same(a[2], b[2])
