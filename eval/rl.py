@@ -180,8 +180,9 @@ class PlanChoiceEnv(gym.Env):
             raise ValueError(f"PlanChoiceEnv.render_mode: None or 'rgb_array', got {render_mode!r}")
         kinds = tuple(plan_kinds)
         self.plan_kinds = tuple(kinds[i] for i in order_plans(kinds))
+        self.preset = get_preset(preset)  # resolved once; the config and the worlds take the object
         self.cfg = ClosedLoopConfig(
-            preset=preset, decision_interval=decision_interval, plan_kinds=self.plan_kinds,
+            preset=self.preset, decision_interval=decision_interval, plan_kinds=self.plan_kinds,
             max_time=max_time, time=time,
         )  # fmt: skip
         self.render_mode = render_mode
@@ -201,7 +202,7 @@ class PlanChoiceEnv(gym.Env):
     def road(self) -> Any:
         """The road geometry of the current episode."""
         if self._world is None:
-            return get_preset(self.cfg.preset).road
+            return self.preset.road
         return self._world.road
 
     @property

@@ -153,7 +153,8 @@ class StudyConfig:
     max_time: float = 60.0
 
     def __post_init__(self) -> None:
-        get_preset(self.preset)  # an unknown name fails here, naming the known ones
+        # resolved once (an unknown name fails here, naming the known ones); see driver_preset
+        object.__setattr__(self, "_driver_preset", get_preset(self.preset))
         object.__setattr__(self, "planners", tuple(self.planners))
         object.__setattr__(self, "members", tuple(self.members))
         if not self.planners:
@@ -181,6 +182,11 @@ class StudyConfig:
         Normalisation(self.normalisation)
 
     @property
+    def driver_preset(self) -> DriverPreset:
+        """The preset resolved (:func:`merge_env.sim.drivers.get_preset`) on construction."""
+        return self.__dict__["_driver_preset"]
+
+    @property
     def bases(self) -> tuple[str, ...]:
         """The base predictors of the members, in first-use order."""
         return tuple(dict.fromkeys(parse_member(s)[0] for s in self.members))
@@ -188,7 +194,7 @@ class StudyConfig:
     def to_json(self) -> dict[str, Any]:
         """The configuration as a JSON-ready dict (a preset object by its name)."""
         d = asdict(self)
-        d["preset"] = self.preset if isinstance(self.preset, str) else get_preset(self.preset).name
+        d["preset"] = self.preset if isinstance(self.preset, str) else self.driver_preset.name
         return d
 
 
@@ -291,10 +297,10 @@ def online_outcomes(
 
 def _simulated_samples(offset: int, n: int, cfg: StudyConfig) -> Any:
     seeds = offset + 10_000 * int(cfg.seed) + np.arange(int(n))
-    cases, _ = simulate_cases(seeds, cfg.preset)
+    cases, _ = simulate_cases(seeds, cfg.driver_preset)
     if len(cases) < 2:
         raise ValueError(f"study: only {len(cases)} of {n} simulated cases succeeded")
-    samples = build_samples(cases, get_preset(cfg.preset).road, stride=cfg.sample_stride)
+    samples = build_samples(cases, cfg.driver_preset.road, stride=cfg.sample_stride)
     if len(samples) == 0:
         raise ValueError("study: the simulated cases give no prediction samples")
     return samples

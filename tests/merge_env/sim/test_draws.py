@@ -91,7 +91,7 @@ def test_a_scenario_is_a_batch_of_one_and_starts_with_the_driver_stream(preset):
     seeds = [11, 4, 2**33 + 5]
     _, batch, eps_b = sample_scenarios(seeds, preset, n_steps=5)
     for b, s in enumerate(seeds):
-        sim, one, eps = sample_scenarios([s], preset, n_steps=5)
+        _, one, eps = sample_scenarios([s], preset, n_steps=5)
         ref = sample_driver_params(p, np.random.default_rng(s), 1, 13, len(p.road.main_lanes))
         for f in fields(DriverParams):
             mine, theirs = getattr(one.drivers, f.name), getattr(batch.drivers, f.name)
