@@ -60,9 +60,11 @@ from merge_env.envs.wrappers import WhatIfObservation
 from merge_env.prediction.prototypes import make_host_plans, make_host_plans_batch
 from merge_env.prediction.queries import build_queries
 from merge_env.prediction.whatif import what_if
+from merge_env.sim.branching import host_override, plan_kinematics
 from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import host_end_reasons
-from merge_env.sim.simulator import host_override, plan_kinematics, sample_scenarios, sim_step
+from merge_env.sim.sampling import sample_scenarios
+from merge_env.sim.step import sim_step
 
 __all__ = [
     "CRITICAL_PRESET",

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.sim.drivers import DriverPreset
 from merge_env.sim.kernels import pair_ttc_rows
-from merge_env.sim.simulator import sample_scenarios
+from merge_env.sim.sampling import sample_scenarios
 from merge_env.sim.state import HOST, TARGET
 
 __all__ = ["MAX_CANDIDATES", "ScenarioFilter", "ScenarioSet", "episode_seeds", "initial_conflict"]

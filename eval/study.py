@@ -76,8 +76,8 @@ from eval.validity import bootstrap_tau, member_draws, percentile_interval, tau_
 from merge_env.backends import BackendConfig, fixed_torch_threads
 from merge_env.io import Location, atomic_path, atomic_write_text, make_dir
 from merge_env.prediction.labelling import build_samples
+from merge_env.sim.cases import simulate_cases
 from merge_env.sim.drivers import DriverPreset, get_preset
-from merge_env.sim.simulator import simulate_cases
 from predictors.family import STANDARD_TRANSFORMS, FamilyMember, parse_member, predict_with_truth
 from predictors.registry import get_factory, make
 

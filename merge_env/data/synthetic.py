@@ -123,7 +123,7 @@ def simulate_shard(
     """The cases of shard ``shard`` (attempts ``shard*shard_size ...``) and the simulator's
     counts per reason (``ok``, ``no_merge``, ...)."""
     # imported here: the simulator (numba kernels) loads only where cases are simulated
-    from merge_env.sim.simulator import simulate_cases
+    from merge_env.sim.cases import simulate_cases
 
     seeds = scenario_seeds(seed, shard * shard_size, shard_size)
     cases, counts = simulate_cases(seeds, preset=preset, time=time)
@@ -205,7 +205,7 @@ def generate_cases(
     if progress:
         bar = tqdm(total=n_cases, unit="case", desc="simulate")
     # imported here, as in simulate_shard
-    from merge_env.sim.simulator import simulate_cases
+    from merge_env.sim.cases import simulate_cases
 
     attempt = 0
     try:

@@ -120,6 +120,7 @@ from merge_env.envs.seeding import (
     scenario_seeds,
 )
 from merge_env.road import RoadGeometry
+from merge_env.sim.branching import BranchResult, branch
 from merge_env.sim.drivers import DriverPreset, get_preset, idm_accel, sample_driver_params
 from merge_env.sim.dynamics import DynamicsParams, collision_matrix
 from merge_env.sim.kernels import (
@@ -130,21 +131,11 @@ from merge_env.sim.kernels import (
     reward_row,
     reward_rows,
 )
-from merge_env.sim.sampling import bind_desired_speed
-from merge_env.sim.simulator import (
-    N_NOISE,
-    N_VEHICLES,
-    BranchResult,
-    Override,
-    SimParams,
-    SimState,
-    branch,
-    geometric_host_mode,
-    kernel_consts,
-    sample_scenarios,
-    sim_step,
-)
+from merge_env.sim.packing import kernel_consts
+from merge_env.sim.sampling import N_VEHICLES, bind_desired_speed, sample_scenarios
+from merge_env.sim.scenario import N_NOISE, Override, SimParams, SimState
 from merge_env.sim.state import HOST, TARGET, DriverState, SceneState
+from merge_env.sim.step import geometric_host_mode, sim_step
 from merge_env.tracks import Case
 
 __all__ = [

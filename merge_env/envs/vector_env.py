@@ -97,20 +97,17 @@ from merge_env.sim.kernels import (
     vector_step_kernel,
     vector_step_kernel_parallel,
 )
-from merge_env.sim.simulator import (
-    N_NOISE,
-    Override,
-    SimParams,
-    SimState,
+from merge_env.sim.packing import (
     drivers_from_blocks,
     kernel_args,
     kernel_consts,
     params_from_blocks,
-    sample_scenarios,
-    sim_step,
     state_blocks,
 )
+from merge_env.sim.sampling import sample_scenarios
+from merge_env.sim.scenario import N_NOISE, Override, SimParams, SimState
 from merge_env.sim.state import HOST, TARGET, DriverState, SceneState
+from merge_env.sim.step import sim_step
 
 __all__ = ["EVENTS", "EXTRA_DRIVER_FIELDS", "RampMergeVectorEnv"]
 

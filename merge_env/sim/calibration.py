@@ -51,9 +51,9 @@ from merge_env.backends import BackendConfig, BackendKind, map_tasks
 from merge_env.config import Outcome
 from merge_env.data.errors import one_line
 from merge_env.data.stats import QUANTILES, UNITS, StatsConfig, merge_samples, summary
+from merge_env.sim.cases import simulate_cases
 from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.preset_files import preset_to_dict
-from merge_env.sim.simulator import simulate_cases
 
 try:  # POSIX: the SQLite study's lock file
     import fcntl

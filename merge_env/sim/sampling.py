@@ -1,7 +1,7 @@
 """Scenario sampling: initial scenes, driver parameters and innovations of one scenario per seed.
 
-One batched sampler (:func:`draw_scenes`, used by :func:`merge_env.sim.simulator.sample_scenarios`
-for any batch, one scenario included): each seed's generator (:func:`merge_env.sim.seeding.scenario_generators`)
+One batched sampler (:func:`draw_scenes`, behind :func:`sample_scenarios` for any batch, one
+scenario included): each seed's generator (:func:`merge_env.sim.seeding.scenario_generators`)
 draws the fields of :class:`merge_env.sim.drivers.DriverParams` and then :data:`SCENE_DRAWS`, in
 declaration order (:func:`merge_env.sim.draws.draw`); the placement arithmetic then runs on
 ``(B,)`` columns.
@@ -14,13 +14,14 @@ slots 7-12 six vehicles in the next main lane.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.road import RoadGeometry
 from merge_env.sim.draws import (
     ClippedNormal,
@@ -33,8 +34,11 @@ from merge_env.sim.draws import (
     Uniform,
     draw,
 )
-from merge_env.sim.drivers import DRIVER_DRAWS, DriverParams, DriverPreset
+from merge_env.sim.drivers import DRIVER_DRAWS, DriverParams, DriverPreset, get_preset
+from merge_env.sim.dynamics import DynamicsParams
+from merge_env.sim.scenario import N_NOISE, SimParams, SimState
 from merge_env.sim.seeding import scenario_generators
+from merge_env.sim.state import DriverState, SceneState
 
 __all__ = [
     "DESIRED_OVER_TRAFFIC",
@@ -49,6 +53,7 @@ __all__ = [
     "draw_scenes",
     "place_bounds",
     "place_vehicles",
+    "sample_scenarios",
 ]
 
 N_VEHICLES = 13
@@ -221,3 +226,47 @@ def draw_scenes(
         noise0=got["noise0"], lane_idx=np.tile(lane_idx, (B, 1)), leader0=np.tile(SCENE_LEADERS, (B, 1)),
         home_center=Y, eps=got["eps"].reshape(B, n_steps, n_noise),
     )
+
+
+def sample_scenarios(
+    seeds: Sequence[int] | NDArray[np.int64],
+    preset: str | DriverPreset = "i80_congested",
+    road: RoadGeometry | None = None,
+    time: TimeConfig = DEFAULT_TIME,
+    dyn: DynamicsParams | None = None,
+    n_steps: int = 0,
+) -> tuple[SimState, SimParams, NDArray[np.float64]]:
+    """Draw initial conditions and driver parameters for one scenario per seed.
+
+    Args:
+        seeds: ``B`` non-negative integer seeds; scenario ``b`` depends only on ``seeds[b]``.
+        preset: preset name or object. road: geometry (default: the preset's road).
+        time: time config (``dt``). dyn: physical limits (default: ``DynamicsParams(dt)``).
+        n_steps: number of steps of random innovations to pre-draw per scenario.
+
+    Returns:
+        ``(state, params, eps)`` with ``eps`` of shape ``(B, n_steps, N_NOISE)``: standard
+        normal innovations drawn from each scenario's own generator after its initial conditions.
+
+    Raises:
+        ValueError: for an empty or negative seed list, an unknown preset or mismatched dt.
+    """
+    preset = get_preset(preset)
+    road = preset.road if road is None else road
+    if not isinstance(road, RoadGeometry):
+        raise ValueError(f"road: expected a RoadGeometry, got {type(road).__name__}")
+    dyn = DynamicsParams(dt=time.dt) if dyn is None else dyn
+    if abs(dyn.dt - time.dt) > 1e-12:
+        raise ValueError(f"dyn.dt: {dyn.dt} differs from time.dt {time.dt}")
+    seeds_arr = np.asarray(seeds, dtype=np.int64).reshape(-1)
+    if seeds_arr.size == 0:
+        raise ValueError("seeds: need at least one seed")
+    if np.any(seeds_arr < 0):
+        raise ValueError("seeds: must be non-negative integers")
+    p = draw_scenes(preset, road, seeds_arr, n_steps, N_NOISE)
+    scene = SceneState.create(x=p.x, y=p.y, v=p.v, length=p.length, width=p.width)
+    drv = replace(DriverState.initial(seeds_arr.size), noise=p.noise0)
+    params = SimParams(preset=preset, road=road, dyn=dyn, time=time, drivers=p.drivers,
+                       vl_x0=p.vl_x0, seeds=seeds_arr, home_center=p.home_center,
+                       lane_idx=p.lane_idx, leader0=p.leader0 if len(road.main_lanes) > 1 else None)
+    return SimState(scene, drv), params, p.eps

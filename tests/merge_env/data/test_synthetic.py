@@ -312,7 +312,7 @@ def test_an_unlucky_first_shard_asks_for_a_few_shards_not_a_billion(tmp_path):
 
 
 def test_a_preset_that_never_gives_a_case_stops_after_the_no_case_limit(tmp_path, monkeypatch):
-    import merge_env.sim.simulator as simulator
+    import merge_env.sim.cases as cases
 
     calls: list[int] = []
 
@@ -320,7 +320,7 @@ def test_a_preset_that_never_gives_a_case_stops_after_the_no_case_limit(tmp_path
         calls.append(len(seeds))
         return [], {"no_merge": len(seeds)}
 
-    monkeypatch.setattr(simulator, "simulate_cases", nothing)
+    monkeypatch.setattr(cases, "simulate_cases", nothing)
     with pytest.raises(ValueError, match=r"no case in 40 attempts in a row \(skipped: no_merge 40\)"):
         synthetic.generate(5, 0, tmp_path / "run", shard_size=2, workers=1, progress=False)
     assert sum(calls) == synthetic.no_case_limit(2) == 40  # then it stops

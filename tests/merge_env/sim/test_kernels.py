@@ -11,6 +11,7 @@ import pytest
 
 import merge_env.envs.parallel_env as parallel_mod
 import merge_env.envs.vector_env as vector_mod
+import merge_env.sim.cases as cases_mod
 import merge_env.sim.kernels as kernels_mod
 import merge_env.sim.simulator as sim_mod
 from merge_env.envs.gym_env import RampMergeEnv
@@ -56,7 +57,7 @@ def numpy_path():
             for m in self.patched:
                 m.sim_step = reference.sim_step
             self.mp = pytest.MonkeyPatch()
-            for mod in (parallel_mod, vector_mod, sim_mod):
+            for mod in (parallel_mod, vector_mod, sim_mod, cases_mod):
                 for name in _ORACLE_OUTPUTS:
                     if hasattr(mod, name):
                         self.mp.setattr(mod, name, getattr(reference, name))

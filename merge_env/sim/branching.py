@@ -1,0 +1,135 @@
+"""Branching: counterfactual roll-outs of ``K`` host plans from one state (:func:`branch`),
+the host moved kinematically (:func:`plan_kinematics`, :func:`host_override`), the others by
+their models with shared innovations."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from merge_env.sim.dynamics import collisions_of, host_target_ttc
+from merge_env.sim.scenario import N_NOISE, Override, SimParams, SimState
+from merge_env.sim.state import HOST, TARGET
+from merge_env.sim.step import sim_step
+
+__all__ = [
+    "BranchResult",
+    "branch",
+    "host_override",
+    "plan_kinematics",
+]
+
+@dataclass(frozen=True, eq=False)
+class BranchResult:
+    """Counterfactual roll-outs of ``K`` host plans over ``T`` steps.
+
+    Attributes:
+        target: ``(K, T, 4)`` target ``(x, y, v, a)`` at steps 1..T.
+        collision: ``(K,)`` bool, any collision involving the host or target.
+        min_ttc: ``(K,)`` minimum time to collision between host and target [s] (``inf`` if
+            they never close in on each other while laterally overlapping).
+        states: ``(K, T, V, 4)`` kinematics of every vehicle.
+    """
+
+    target: NDArray[np.float64]
+    collision: NDArray[np.bool_]
+    min_ttc: NDArray[np.float64]
+    states: NDArray[np.float64]
+
+
+def plan_kinematics(xy: NDArray[np.float64], x_prev: Any, v_prev: Any, y_prev: Any, dt: float) -> NDArray[np.float64]:
+    """``(..., 5)`` kinematics ``x, y, v, a, vy`` of a host moved to the plan points ``xy
+    (..., 2)`` [m] from ``x_prev, v_prev, y_prev`` by finite differences over ``dt`` [s] (the
+    speed is clipped at 0)."""
+    x, y = xy[..., 0], xy[..., 1]
+    v = np.maximum((x - x_prev) / dt, 0.0)
+    a = (v - v_prev) / dt
+    return np.stack([x, y, v, a, (y - y_prev) / dt], axis=-1)
+
+
+def host_override(host_kin: NDArray[np.float64], n_vehicles: int) -> Override:
+    """Override placing the host of each scenario at ``host_kin (B, 5)`` (:func:`plan_kinematics`).
+
+    The host's model actions are replaced by the implied (acceleration, lateral speed) too, so
+    a host-model state that does not fit a plan-driven host (a lane change it never started)
+    cannot produce invalid actions.
+    """
+    B = host_kin.shape[0]
+    mask = np.zeros((B, n_vehicles), bool)
+    mask[:, HOST] = True
+    kin = np.zeros((B, n_vehicles, 5))
+    kin[:, HOST] = host_kin
+    return Override(act_mask=mask, actions=kin[..., [3, 4]], kin_mask=mask, kin=kin)
+
+
+def branch(
+    sim: SimState,
+    params: SimParams,
+    host_plans: NDArray[np.float64],
+    rng: np.random.Generator | int | None = None,
+    *,
+    eps: NDArray[np.float64] | None = None,
+) -> BranchResult:
+    """Roll out ``K`` candidate host plans from one scene, the others driven by their models.
+
+    The host follows each plan kinematically (speed and acceleration by finite differences);
+    every other vehicle, the target included, is driven by its model with the **same** random
+    innovations in every branch (drawn once from ``rng``), vectorised over ``K``. Nothing is
+    mutated.
+
+    Args:
+        sim: a state with batch size 1. params: its constants (batch size 1).
+        host_plans: ``(K, T, 2)`` host ``(x, y)`` at steps 1..T [m].
+        rng: generator or seed for the innovations (ignored when ``eps`` is given).
+        eps: ``(T, N_NOISE)`` the innovations to use, e.g. an episode's own next ``T`` draws,
+            so that the branch of the plan the host then follows reproduces the episode.
+
+    The host's model actions are replaced by the plan's implied (acceleration, lateral speed)
+    as well as its position, so a host-model state that does not fit a plan-driven host (a
+    lane change it never started) cannot produce invalid actions.
+
+    Returns:
+        :class:`BranchResult`.
+
+    Raises:
+        ValueError: for a batch size other than 1 or a malformed / non-finite plan array.
+    """
+    plans = np.asarray(host_plans, dtype=np.float64)
+    if sim.scene.batch_size != 1:
+        raise ValueError(f"branch.sim: expected a single scenario, got batch {sim.scene.batch_size}")
+    if plans.ndim != 3 or plans.shape[2] != 2 or plans.shape[0] < 1 or plans.shape[1] < 1:
+        raise ValueError(f"branch.host_plans: expected shape (K, T, 2), got {plans.shape}")
+    if not np.isfinite(plans).all():
+        raise ValueError("branch.host_plans: non-finite value")
+    K, T, _ = plans.shape
+    if eps is None:
+        if rng is None:
+            raise ValueError("branch: give rng (a generator or seed) or eps")
+        gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        eps = gen.standard_normal((T, N_NOISE))
+    else:
+        eps = np.asarray(eps, dtype=np.float64)
+        if eps.shape != (T, N_NOISE) or not np.isfinite(eps).all():
+            raise ValueError(f"branch.eps: expected finite values of shape ({T}, {N_NOISE}), got {eps.shape}")
+    dt = params.time.dt
+    st = sim.take(np.zeros(K, np.int64))
+    pr = params.take(np.zeros(K, np.int64))
+    V = st.scene.n_vehicles
+    x_prev, v_prev = st.scene.x[:, HOST], st.scene.v[:, HOST]
+    states = np.zeros((K, T, V, 4))
+    collided = np.zeros(K, bool)
+    min_ttc = np.full(K, np.inf)
+    for k in range(T):
+        hk = plan_kinematics(plans[:, k], x_prev, v_prev, st.scene.y[:, HOST], dt)
+        over = host_override(hk, V)
+        st = sim_step(st, pr, np.broadcast_to(eps[k], (K, N_NOISE)), over)
+        x_prev, v_prev = hk[:, 0], hk[:, 2]
+        sc = st.scene
+        states[:, k] = sc.kinematics()
+        cm = collisions_of(sc, (HOST, TARGET))
+        collided |= cm[:, 0] | cm[:, 1]
+        min_ttc = np.minimum(min_ttc, host_target_ttc(sc))
+    return BranchResult(states[:, :, TARGET].copy(), collided, min_ttc, states)
