@@ -15,8 +15,8 @@ import numpy as np
 from merge_env.prediction.criticality import criticality
 from merge_env.prediction.prototypes import Solver, build_prototypes
 from merge_env.prediction.queries import build_queries
+from merge_env.prediction.scenes import close_slow_fronts, random_merge_scenes
 from merge_env.road import RoadGeometry
-from merge_env.sim.scenes import close_slow_fronts, random_merge_scenes
 
 ROAD = RoadGeometry.i80()
 T, DT, H = 30, 0.1, 10

@@ -53,9 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Calibrate, write PRESET.json and PRESET.md (targets before / after), print the report."""
     # imported when the command runs: `mergebench --help` loads none of this
+    from merge_env.calibration.fit import calibrate, finite_targets, report_table
     from merge_env.data import stats as st
     from merge_env.io import atomic_write_text, location, make_dir
-    from merge_env.sim.calibration import calibrate, finite_targets, report_table
     from merge_env.sim.drivers import get_preset
     from merge_env.sim.preset_files import save_preset
 

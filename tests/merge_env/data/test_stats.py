@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from eval.cli import main
+from merge_env.calibration.fit import finite_targets
 from merge_env.config import Outcome
 from merge_env.data.cases import write_cases
 from merge_env.data.stats import (
@@ -22,7 +23,6 @@ from merge_env.data.stats import (
     stats_document,
     summary,
 )
-from merge_env.sim.calibration import finite_targets
 from merge_env.tracks import Case, Track
 
 _spec = importlib.util.spec_from_file_location(

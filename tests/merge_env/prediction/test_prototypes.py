@@ -25,9 +25,9 @@ from merge_env.prediction.prototypes import (
     make_host_plans_batch,
     solve_longitudinal,
 )
+from merge_env.prediction.scenes import close_slow_fronts, random_merge_scenes
 from merge_env.road import RoadGeometry
 from merge_env.samples import DEFAULT_PATTERNS
-from merge_env.sim.scenes import close_slow_fronts, random_merge_scenes
 
 ROAD = RoadGeometry.i80()
 T, DT, H = 30, 0.1, 10

@@ -1,7 +1,7 @@
 import numpy as np
 
+from merge_env.prediction.scenes import random_merge_scenes
 from merge_env.road import RoadGeometry
-from merge_env.sim.scenes import random_merge_scenes
 
 ROAD = RoadGeometry.i80()
 

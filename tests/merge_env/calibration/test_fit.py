@@ -12,7 +12,7 @@ import pytest
 
 from eval.cli import main
 from merge_env.backends import BackendConfig
-from merge_env.sim.calibration import (
+from merge_env.calibration.fit import (
     ParamSpec,
     apply_params,
     calibrate,
