@@ -67,7 +67,7 @@ def _throughput(model: Any, queries: Any, repeats: int) -> float:
 
 
 def _whatif(model: Any, test: Any, n_scenes: int, repeats: int) -> dict[str, float]:
-    from merge_env.prediction.prototypes import make_host_plans
+    from merge_env.prediction.host_plans import make_host_plans
     from merge_env.prediction.queries import build_queries
     from merge_env.prediction.whatif import what_if
     from merge_env.road import RoadGeometry

@@ -56,7 +56,7 @@ from merge_env.prediction.clearances import (
     target_clearance,
     traffic_clearance,
 )
-from merge_env.prediction.prototypes import PlanKind, plan_order
+from merge_env.prediction.host_plans import PlanKind, plan_order
 from merge_env.road import RoadGeometry
 
 __all__ = [

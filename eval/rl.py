@@ -57,7 +57,7 @@ from eval.worlds import SimWorld, scene_history
 from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.envs.render import render_frame
 from merge_env.envs.wrappers import WhatIfObservation
-from merge_env.prediction.prototypes import make_host_plans, make_host_plans_batch
+from merge_env.prediction.host_plans import make_host_plans, make_host_plans_batch
 from merge_env.prediction.queries import build_queries
 from merge_env.prediction.whatif import what_if
 from merge_env.sim.branching import host_override, plan_kinematics

@@ -33,7 +33,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
-from merge_env.prediction.prototypes import DEFAULT_PLAN_KINDS, plan_order
+from merge_env.prediction.host_plans import DEFAULT_PLAN_KINDS, plan_order
 from merge_env.prediction.whatif import (
     ProbabilisticPredictor,
     QuerySolver,

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.config import DEFAULT_TIME, TimeConfig
-from merge_env.prediction.prototypes import lane_change_path
+from merge_env.prediction.host_plans import lane_change_path
 from merge_env.road import RoadGeometry
 
 __all__ = ["close_slow_fronts", "random_merge_scenes"]

@@ -37,7 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 from merge_env.config import DEFAULT_TIME, PROB_SUM_TOL, Role, TimeConfig
 from merge_env.prediction.clearances import PlanClearances, plan_clearances
 from merge_env.prediction.criticality import DEFAULT_CAP
-from merge_env.prediction.prototypes import (
+from merge_env.prediction.host_plans import (
     DEFAULT_HOST_PLAN_CONFIG,
     DEFAULT_PLAN_KINDS,
     HostPlanBatch,

@@ -14,7 +14,7 @@ from eval.rl import make_env
 from eval.worlds import SimWorld, scene_history
 from merge_env.envs.gym_env import ENV_ID
 from merge_env.prediction.clearances import merge_lane_others
-from merge_env.prediction.prototypes import DEFAULT_PLAN_KINDS, make_host_plans
+from merge_env.prediction.host_plans import DEFAULT_PLAN_KINDS, make_host_plans
 from merge_env.prediction.whatif import what_if
 from predictors.baselines import ConstantVelocityPredictor
 from predictors.conformance import make_synthetic_samples

@@ -7,22 +7,24 @@ import pytest
 
 from merge_env.config import DEFAULT_TIME
 from merge_env.prediction.criticality import criticality
-from merge_env.prediction.prototypes import (
+from merge_env.prediction.host_plans import (
     DEFAULT_PLAN_KINDS,
-    DEFAULT_PROTOTYPE_CONFIG,
     HOST_PLAN_KINDS,
     HostPlanBatch,
     HostPlans,
+    PlanKind,
+    make_host_plans,
+    make_host_plans_batch,
+)
+from merge_env.prediction.prototypes import (
+    DEFAULT_PROTOTYPE_CONFIG,
     PatternKind,
     PatternSpec,
-    PlanKind,
     PrototypeConfig,
     Solver,
     build_prototypes,
     initial_accel,
     kinematics,
-    make_host_plans,
-    make_host_plans_batch,
     solve_longitudinal,
 )
 from merge_env.prediction.scenes import close_slow_fronts, random_merge_scenes
@@ -394,3 +396,12 @@ def test_closed_form_only_path_calls_no_osqp_and_keeps_the_documented_properties
     # host plans: identical wherever the QP path kept its closed form
     equal = np.all(host_cf.plans == host_qp.plans, axis=(2, 3))
     assert equal.mean() > 0.9 and np.all(np.isfinite(host_cf.plans))
+
+
+def test_host_plans_live_in_their_module_and_stay_importable_from_prototypes():
+    from merge_env.prediction import host_plans, prototypes
+
+    assert prototypes.make_host_plans is host_plans.make_host_plans
+    assert prototypes.PlanKind is host_plans.PlanKind and "make_host_plans" not in prototypes.__all__
+    with pytest.raises(AttributeError, match="no attribute 'make_host_plan'"):
+        prototypes.make_host_plan  # noqa: B018 - the attribute access is the test

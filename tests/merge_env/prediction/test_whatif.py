@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from merge_env.prediction.prototypes import make_host_plans
+from merge_env.prediction.host_plans import make_host_plans
 from merge_env.prediction.queries import build_queries
 from merge_env.prediction.whatif import WhatIfResult, what_if
 from merge_env.road import RoadGeometry
@@ -101,7 +101,7 @@ def test_what_if_keeps_the_names_and_order_of_host_plans(scene) -> None:
     progressive (it used to say plan_0..plan_3, in most-progressive-first order)."""
     from eval.planners import RiskPlanner, WhatIfAnswer
     from merge_env.envs.parallel_env import RampMergeParallelEnv
-    from merge_env.prediction.prototypes import HostPlans
+    from merge_env.prediction.host_plans import HostPlans
 
     _, _, model = scene
     env = RampMergeParallelEnv()
