@@ -33,7 +33,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from eval.bootstrap import bootstrap_metrics, paired_differences
+from eval import scoring
+from eval.bootstrap import paired_differences
 from eval.plots import (
     plot_merge_stats,
     plot_probability_vs_criticality,
@@ -41,7 +42,7 @@ from eval.plots import (
     plot_xt_sample,
 )
 from eval.report import format_paired_table, format_table, summary_lines, write_html_report
-from merge_env.backends import BackendConfig, fixed_torch_threads, map_tasks
+from merge_env.backends import BackendConfig, map_tasks
 from merge_env.data import stats as st
 from merge_env.data.cases import read_cases
 from merge_env.data.stats import STAT_KEYS
@@ -51,8 +52,7 @@ from merge_env.prediction.labelling import build_samples, sample_frames
 from merge_env.samples import split_by_case
 from merge_env.sim.drivers import get_preset, preset_from_file
 from merge_env.tracks import roads_of_cases
-from predictors.family import predict_with_truth
-from predictors.registry import make
+from predictors.registry import make_seeded
 
 __all__ = ["DEFAULT_PREDICTORS", "BenchConfig", "run_benchmark"]
 
@@ -280,46 +280,19 @@ def run_benchmark(
 def fit_and_score(
     name: str, *, cfg: BenchConfig, train: Any, test: Any
 ) -> tuple[dict[str, Any], NDArray[np.float64], dict[str, float]]:
-    """One unit of the benchmark: train predictor ``name``, score it on ``test``.
-
-    Runs torch on one thread (:func:`merge_env.backends.fixed_torch_threads`): the predictors'
-    networks are small, thread hand-offs cost more than they save on a loaded machine, and the
-    scores must not depend on the process or back end the unit runs in.
+    """One unit of the benchmark: train predictor ``name`` (seeded with ``cfg.seed``), score it on
+    ``test`` (:func:`eval.scoring.fit_and_score`).
 
     Returns:
         ``(scores, probs (N, M), timings)``: the metrics with their intervals by case, the
         predicted probabilities and the fit / predict seconds.
     """
-
-    timings: dict[str, float] = {}
-    with fixed_torch_threads(1):
-        model = make(name, random_state=cfg.seed)
-        ts = time.perf_counter()
-        model.fit(train)
-        timings[f"fit_{name}_s"] = time.perf_counter() - ts
-        ts = time.perf_counter()
-        # a family member that mixes with the oracle gets the ground truth; others ignore it
-        probs = predict_with_truth(model, test.queries, test.gt)
-        timings[f"predict_{name}_s"] = time.perf_counter() - ts
-    # one call: the point estimates (brier_decomposition's) and the intervals by case
-    res = bootstrap_metrics(
-        probs,
-        test.gt,
-        test.queries.criticality,
-        test.case_id,
-        n_boot=cfg.n_bootstrap,
-        level=cfg.ci_level,
-        seed=cfg.seed,
-        normalisation=cfg.normalisation,
-    )
-    scores, ci = res["point"], res["ci"]
-    out = {
-        **{k: float(scores[k]) for k in ("B", "G", "C", "D", "Bc")},
-        "n_samples": int(res["n_samples"]),
-        "normalisation": cfg.normalisation,
-        "ci": {k: [float(ci[k][0]), float(ci[k][1])] for k in ("B", "G", "C", "D", "Bc")},
-    }
-    return out, probs, timings
+    scores, probs, times = scoring.fit_and_score(
+        make_seeded(name, cfg.seed), train=train, test=test, normalisation=cfg.normalisation,
+        n_boot=cfg.n_bootstrap, level=cfg.ci_level, seed=cfg.seed,
+    )  # fmt: skip
+    del scores["ci_level"]  # results.json states the level once, in its config
+    return scores, probs, {f"fit_{name}_s": times["fit_s"], f"predict_{name}_s": times["predict_s"]}
 
 
 def _write_plots(

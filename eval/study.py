@@ -48,7 +48,6 @@ one PNG per planner (offline metric vs online outcome per member, with intervals
 
 from __future__ import annotations
 
-import inspect
 import json
 import math
 import os
@@ -79,7 +78,7 @@ from merge_env.prediction.labelling import build_samples
 from merge_env.sim.cases import simulate_cases
 from merge_env.sim.drivers import DriverPreset, get_preset
 from predictors.family import STANDARD_TRANSFORMS, FamilyMember, parse_member, predict_with_truth
-from predictors.registry import get_factory, make
+from predictors.registry import get_factory, make_seeded
 
 __all__ = [
     "OUTCOMES",
@@ -310,16 +309,8 @@ def _fit_bases(cfg: StudyConfig, train: Any, progress: bool) -> dict[str, Any]:
     models = {}
     with fixed_torch_threads(1):
         for base in tqdm(cfg.bases, desc="fitting bases", disable=not progress, unit="predictor"):
-            kw = {"random_state": cfg.seed} if "random_state" in _signature(base) else {}
-            models[base] = make(base, **kw).fit(train)
+            models[base] = make_seeded(base, cfg.seed).fit(train)
     return models
-
-
-def _signature(name: str) -> tuple[str, ...]:
-    try:
-        return tuple(inspect.signature(get_factory(name)).parameters)
-    except (TypeError, ValueError):
-        return ()
 
 
 def _offline(

@@ -41,6 +41,7 @@ __all__ = [
     "get_factory",
     "load_model",
     "make",
+    "make_seeded",
     "register",
     "unregister",
 ]
@@ -118,6 +119,22 @@ def make(name: str, **kwargs: Any) -> ReactionPredictor:
             f"its own name ({exc}); see docs/plugins.md"
         ) from None
     return obj
+
+
+def make_seeded(name: str, seed: int | None, **kwargs: Any) -> ReactionPredictor:
+    """:func:`make` with ``random_state=seed`` where the factory takes a ``random_state`` (and
+    ``kwargs`` do not set one); ``seed=None`` or a factory without a signature: ``make`` as is.
+
+    Raises:
+        ValueError: as :func:`make`.
+    """
+    if seed is not None and "random_state" not in kwargs:
+        try:
+            if "random_state" in inspect.signature(get_factory(name)).parameters:
+                kwargs["random_state"] = seed
+        except (TypeError, ValueError):  # no signature to read: the factory gets no seed
+            pass
+    return make(name, **kwargs)
 
 
 def check_predictor_class(cls: type, name: str = "") -> None:

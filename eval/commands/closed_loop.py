@@ -84,7 +84,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _predictor(spec: str, args: argparse.Namespace, preset: Any, log: Any) -> tuple[str, Any]:
     # imported when the command runs: `mergebench --help` loads none of this
     from eval.closed_loop import ORACLE, train_predictor
-    from eval.commands.train import is_model_file
+    from eval.training import is_model_file
 
     if spec == ORACLE:
         return ORACLE, ORACLE
@@ -185,9 +185,9 @@ def _run(args: argparse.Namespace, lock: Callable[[], None]) -> int:
     from eval import planners as planner_registry
     from eval.closed_loop import ORACLE, run_closed_loop
     from eval.closed_loop_report import write_closed_loop_report
-    from eval.commands.train import is_model_file
     from eval.decision_log import format_summary, read_log
     from eval.scenarios import ScenarioFilter, ScenarioSet, episode_seeds
+    from eval.training import is_model_file
     from merge_env.io import location
 
     check_bound("--episodes", args.episodes, lo=1)

@@ -19,13 +19,15 @@ from pathlib import Path
 from typing import Any
 
 from eval.commands.options import (
+    ROAD_HELP,
     add_backend_arguments,
     backend_config,
     check_bound,
     check_finite,
     check_out_file,
+    parse_params,
 )
-from eval.commands.train import ROAD_HELP, is_model_file, load_samples, make_predictor, parse_params
+from eval.training import is_model_file, load_samples, make_predictor
 
 HELP = "score predictors (names or saved models) with B, G, C, D, B_c and bootstrap CIs"
 
@@ -61,38 +63,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_backend_arguments(p)
 
 
-def score(
-    probs: Any, test: Any, *, normalisation: str, n_boot: int, level: float, seed: int,
-    per_sample: bool = False,
-) -> dict[str, Any]:
-    """B, G, C, D, B_c, N, normalisation and bootstrap CIs of ``probs (N, M)`` on ``test``
-    (plus per-sample contributions with ``per_sample``)."""
-    # imported when the command runs: `mergebench --help` loads none of this
-    import numpy as np
-
-    from eval.bootstrap import bootstrap_ci
-    from eval.metrics import brier_decomposition
-
-    probs = np.asarray(probs, dtype=np.float64)
-    crit = test.queries.criticality
-    scores = brier_decomposition(probs, test.gt, crit, normalisation=normalisation)
-    out: dict[str, Any] = {k: float(scores[k]) for k in ("B", "G", "C", "D", "Bc")}
-    out["n_samples"] = int(scores["n_samples"])
-    out["normalisation"] = normalisation
-    if n_boot > 0:
-        ci = bootstrap_ci(
-            probs, test.gt, crit, test.case_id, n_boot=n_boot, level=level, seed=seed,
-            normalisation=normalisation,
-        )  # fmt: skip
-        out["ci"] = {k: [float(ci[k][0]), float(ci[k][1])] for k in ("B", "G", "C", "D", "Bc")}
-        out["ci_level"] = level
-    if per_sample:
-        out["per_sample"] = {
-            k: np.asarray(v, dtype=np.float64).round(10).tolist() for k, v in scores["per_sample"].items()
-        }
-    return out
-
-
 def score_predictor(
     spec: str, *, models: dict[str, Any], train: Any, test: Any, params: dict[str, Any], seed: int,
     normalisation: str, n_boot: int, level: float, per_sample: bool,
@@ -104,19 +74,14 @@ def score_predictor(
     not depend on the process or back end it runs in.
     """
     # imported when the command runs: `mergebench --help` loads none of this
-    from merge_env.backends import fixed_torch_threads
-    from predictors.family import predict_with_truth
+    from eval.scoring import fit_and_score
 
-    with fixed_torch_threads(1):
-        if spec in models:
-            model, label, origin = models[spec], Path(spec).stem, "model file"
-        else:
-            model = make_predictor(spec, params, seed).fit(train)
-            label, origin = spec, f"trained on {len(train)} samples"
-        # a family member that mixes with the oracle gets the ground truth; others ignore it
-        probs = predict_with_truth(model, test.queries, test.gt)
-    res = score(probs, test, normalisation=normalisation, n_boot=n_boot, level=level, seed=seed,
-                per_sample=per_sample)
+    if spec in models:
+        model, label, origin, fit_on = models[spec], Path(spec).stem, "model file", None
+    else:
+        model, label, origin, fit_on = make_predictor(spec, params, seed), spec, f"trained on {len(train)} samples", train
+    res, probs, _ = fit_and_score(model, train=fit_on, test=test, normalisation=normalisation, n_boot=n_boot,
+                                  level=level, seed=seed, per_sample=per_sample)
     res["predictor"] = spec
     res["kind"] = getattr(model, "kind", type(model).__name__)
     res["origin"] = origin

@@ -12,6 +12,7 @@ upper bound (:data:`LIMITS`).
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 from pathlib import Path
@@ -190,3 +191,25 @@ def preset_of(args: argparse.Namespace) -> Any:
     from merge_env.sim.drivers import preset_from_file
 
     return preset_from_file(args.preset_file)
+
+
+ROAD_HELP = (
+    "road preset of the cases: i80, us101, free_flow (default: the road named in the cases' "
+    "metadata; a different one is an error)"
+)
+"""Help of the ``--road`` flag of the commands that read cases."""
+
+
+def parse_params(items: list[str] | None) -> dict[str, Any]:
+    """``KEY=VALUE`` strings -> hyperparameters (values parsed as JSON, else kept as strings)."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--param expects KEY=VALUE, got {item!r}")
+        try:
+            val: Any = json.loads(raw)
+        except json.JSONDecodeError:
+            val = raw
+        out[key.strip()] = tuple(val) if isinstance(val, list) else val
+    return out

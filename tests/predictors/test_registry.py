@@ -160,3 +160,24 @@ def test_plugin_class_missing_part_of_the_contract_gets_a_clear_message() -> Non
     finally:
         for name in ("t_no_predict", "t_hidden", "t_str"):
             registry.unregister(name)
+
+
+def test_make_seeded_passes_the_seed_where_the_factory_takes_one() -> None:
+    """The one "make a predictor with a seed" (train, evaluate, bench, study)."""
+    assert registry.make_seeded("hmm", 7).random_state == 7
+    assert registry.make_seeded("hmm", 7, random_state=3).random_state == 3  # an explicit one wins
+    assert registry.make_seeded("hmm+temp:2", 5).estimator.random_state == 5  # a family member: its base's
+    assert registry.make_seeded("hmm", None).random_state == registry.make("hmm").random_state
+
+    def unseeded() -> UniformPredictor:  # a plug-in factory without random_state
+        return UniformPredictor(random_state=11)
+
+    registry.register("my_unseeded", unseeded)
+    try:
+        assert registry.make_seeded("my_unseeded", 7).random_state == 11  # not passed, no TypeError
+        with pytest.raises(TypeError):
+            registry.make("my_unseeded", random_state=7)
+    finally:
+        registry.unregister("my_unseeded")
+    with pytest.raises(ValueError, match="unknown predictor"):
+        registry.make_seeded("nope", 1)
