@@ -553,7 +553,7 @@ class DriverParams:
     wave_phase: NDArray[np.float64] = field(metadata=sampled(Uniform(lambda p: (0.0, 2 * np.pi)), Per.LANE))
     lane_speed: NDArray[np.float64] = field(metadata=sampled(
         Uniform(lambda p: (0.95, 1.05)), Per.LANE, scale="traffic_speed"))
-    delta: float = 4.0
+    delta: float
 
     def take(self, idx: Any) -> DriverParams:
         """Sub-batch (or repeated batch) of scenarios ``idx``."""
