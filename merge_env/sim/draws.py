@@ -192,16 +192,38 @@ AFFINE_UNIFORM = _uniform_is_affine()
 @dataclass(frozen=True)
 class _Group:
     """Consecutive declarations of one kind, drawn in one call: ``(name, spec, count, offset)``
-    per declaration, ``n`` values per scenario, and the bounds of a uniform group."""
+    per declaration, ``n`` values per scenario, the bounds of a uniform group (per scenario, and
+    tiled over the batch for the field-major layout)."""
 
     kind: Kind
     items: tuple[tuple[str, Sampled, int, int], ...]
     n: int
     lo: NDArray[np.float64] | None
     hi: NDArray[np.float64] | None
+    lo_fm: NDArray[np.float64] | None
+    hi_fm: NDArray[np.float64] | None
 
 
-def _groups(specs: Sequence[tuple[str, Sampled]], preset: Any, dims: Dims) -> list[_Group]:
+def _groups(specs: Sequence[tuple[str, Sampled]], preset: Any, dims: Dims) -> tuple[_Group, ...]:
+    """The draw plan of ``specs`` for ``preset`` and ``dims`` (cached: the same every call).
+
+    Keyed by the identity of ``specs`` and ``preset`` (hashing a preset costs more than the
+    draws); an entry holds both objects, so their ids cannot be reused while it is cached."""
+    key = (id(specs), id(preset), dims.B, dims.V, dims.L, tuple(sorted((dims.sizes or {}).items())))
+    got = _PLANS.get(key)
+    if got is not None and got[0] is specs and got[1] is preset:
+        return got[2]
+    plan = _plan(specs, preset, dims)
+    if len(_PLANS) >= 64:
+        _PLANS.clear()
+    _PLANS[key] = (specs, preset, plan)
+    return plan
+
+
+_PLANS: dict[tuple[Any, ...], tuple[Any, Any, tuple[_Group, ...]]] = {}
+
+
+def _plan(specs: Sequence[tuple[str, Sampled]], preset: Any, dims: Dims) -> tuple[_Group, ...]:
     out: list[_Group] = []
     run: list[tuple[str, Sampled, int]] = []
 
@@ -217,7 +239,12 @@ def _groups(specs: Sequence[tuple[str, Sampled]], preset: Any, dims: Dims) -> li
                 b0, b1 = spec.law.bounds(preset)  # type: ignore[union-attr]
                 lo.append(np.broadcast_to(np.asarray(b0, np.float64), (c,)))
                 hi.append(np.broadcast_to(np.asarray(b1, np.float64), (c,)))
-        bounds = (np.concatenate(lo), np.concatenate(hi)) if kind is Kind.UNIFORM else (None, None)
+        if kind is Kind.UNIFORM:
+            fm = (np.concatenate([np.tile(v, dims.B) for v in lo]),
+                  np.concatenate([np.tile(v, dims.B) for v in hi]))
+            bounds = (np.concatenate(lo), np.concatenate(hi), *fm)
+        else:
+            bounds = (None, None, None, None)
         out.append(_Group(kind, tuple(items), off, *bounds))
         run.clear()
 
@@ -226,7 +253,7 @@ def _groups(specs: Sequence[tuple[str, Sampled]], preset: Any, dims: Dims) -> li
             close()
         run.append((name, spec, dims.count(name, spec.per)))
     close()
-    return out
+    return tuple(out)
 
 
 def draw(
@@ -280,8 +307,7 @@ def draw(
             if g.kind is Kind.NORMAL:
                 flat = rng.standard_normal(B * g.n)
             else:
-                flat = rng.uniform(np.concatenate([np.tile(g.lo[off:off + c], B) for _, _, c, off in g.items]),
-                                   np.concatenate([np.tile(g.hi[off:off + c], B) for _, _, c, off in g.items]))
+                flat = rng.uniform(g.lo_fm, g.hi_fm)
             cols.append([flat[B * off:B * (off + c)].reshape(B, c) for _, _, c, off in g.items])
     out: dict[str, NDArray[np.float64]] = {}
     for g, gcols in zip(groups, cols):

@@ -44,6 +44,7 @@ __all__ = [
     "DESIRED_OVER_TRAFFIC",
     "N_PLACE",
     "N_VEHICLES",
+    "SCENARIO_DRAWS",
     "SCENE_DRAWS",
     "SCENE_LEADERS",
     "VEHICLE_LENGTH",
@@ -93,6 +94,10 @@ SCENE_DRAWS: tuple[tuple[str, Sampled], ...] = (
 """The scene's own draws, after the driver parameters' (:data:`merge_env.sim.drivers.DRIVER_DRAWS`):
 lengths and widths, the placement uniforms, one gap factor per virtual leader of an occupied
 lane, the target's initial utility noise [logit units], then the innovations of every step."""
+
+
+SCENARIO_DRAWS = DRIVER_DRAWS + SCENE_DRAWS
+"""Everything one scenario draws, in draw order."""
 
 
 def bind_desired_speed(v0: Any, traffic_speed: Any) -> Any:
@@ -192,7 +197,7 @@ def draw_scenes(
     vl_slots = [[i for i in range(1, V) if y_row[i] == (lane - 0.5) * w] for lane in road.main_lanes]
     sizes = {"place": N_PLACE, "leader_gap": sum(1 for idx in vl_slots if idx),
              "eps": n_steps * n_noise}
-    got = draw(DRIVER_DRAWS + SCENE_DRAWS, preset, Dims(B, V, L, sizes), scenario_generators(seeds),
+    got = draw(SCENARIO_DRAWS, preset, Dims(B, V, L, sizes), scenario_generators(seeds),
                Layout.PER_SCENARIO)
     dv = {name: got[name] for name, _ in DRIVER_DRAWS}
     traffic, s0, T = dv["traffic_speed"], dv["s0"], dv["T"]
