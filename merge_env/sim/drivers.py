@@ -516,7 +516,10 @@ class DriverParams:
     Every array field declares its law (:func:`merge_env.sim.draws.sampled`, read from the
     preset) and the fields are drawn in declaration order (:func:`sample_driver_params`, and the
     scene sampler :func:`merge_env.sim.sampling.draw_scenes` after them): a new sampled
-    parameter is one field here (declared last, so the draws before it keep their values).
+    parameter is one field here, plus its name in one kernel list (or the vector env's
+    ``EXTRA_DRIVER_FIELDS`` where the kernels do not read it). Declared last, it keeps every
+    driver draw before it; the scene's draws (placement, innovations) come after the driver
+    parameters' in each stream, so they change: a model change.
 
     Attributes:
         v0, T, a, b, s0: ``(B, V)`` IDM parameters (see :func:`idm_accel`).
