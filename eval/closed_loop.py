@@ -42,6 +42,7 @@ The predictor can be any fitted object with ``predict_proba`` or the string :dat
 
 from __future__ import annotations
 
+import copy
 import functools
 import inspect
 import os
@@ -95,26 +96,35 @@ from merge_env.prediction.whatif import what_if
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import ttc_of
-from merge_env.sim.simulator import simulate_cases
+from merge_env.sim.episodes import EpisodeBatch
+from merge_env.sim.simulator import BranchResult, simulate_cases
 from merge_env.sim.state import HOST, TARGET, SceneState
 from merge_env.tracks import road_of_cases
 from predictors.family import mix_truth, truth_free, truth_weight
 from predictors.registry import get_factory, make
 
 __all__ = [
+    "DEFAULT_BATCH",
     "DEFAULT_PLAN_KINDS",
     "LOG_UPLOAD_EVERY_S",
     "MERGE_PLANS",
     "ORACLE",
     "RUN_LOCK",
     "ClosedLoopConfig",
+    "DecisionInputs",
+    "EpisodeLoop",
     "EpisodeResult",
+    "EpisodeTask",
+    "EpisodeView",
     "check_run_seed",
     "complete_decision",
     "decide",
+    "finish_decision",
     "nearest_pattern",
+    "prepare_decision",
     "run_closed_loop",
     "run_episode",
+    "run_episodes",
     "train_predictor",
 ]
 
@@ -324,6 +334,51 @@ def _finite_or_none(values: Any) -> list[Any]:
     return [float(x) if np.isfinite(x) else None for x in values]
 
 
+@dataclass(frozen=True, eq=False)
+class DecisionInputs:
+    """What a decision at step ``k`` knows before any branch is simulated
+    (:func:`prepare_decision`): the planner's observation, the candidate plans and the what-if
+    answer with its safety inputs.
+
+    Attributes:
+        k: the step. obs: the planner's observation. host_plans: the ``K`` candidate plans,
+        least to most progressive. res: the what-if result (:func:`merge_env.prediction.whatif.what_if`).
+        w_truth: the weight the predictor mixes the branch truth in with (0: none).
+    """
+
+    k: int
+    obs: PlannerObservation
+    host_plans: Any
+    res: Any
+    w_truth: float
+
+    @property
+    def plans(self) -> NDArray[np.float64]:
+        """``(K, T, 2)`` the candidate plans (what a branch rolls out)."""
+        return self.host_plans.plans
+
+
+def prepare_decision(
+    world: SimWorld | ReplayWorld | EpisodeView, predictor: Any, log: list[NDArray[np.float64]], k: int,
+    cfg: ClosedLoopConfig, *, is_oracle: bool = False,
+) -> DecisionInputs:
+    """The first half of :func:`decide`: the candidate plans and the what-if answer at step ``k``
+    (``log``: ``(V, 4)`` kinematics of every step so far, the last is now)."""
+    time = cfg.time
+    road = world.road
+    dims = np.stack([world.length[:3], world.width[:3]], axis=-1)
+    hist = scene_history(log, time.history_steps)
+    obs = PlannerObservation.from_scene(hist, dims, road, time=k * time.dt)
+    host_plans = make_host_plans(hist, dims, road, cfg.plan_kinds, time)  # least to most progressive
+    # a family member that mixes with the oracle predicts without it here; the truth is mixed in
+    # below, once the branches are known (predictors.family)
+    w_truth = 0.0 if is_oracle else truth_weight(predictor)
+    # the one decision core: plans, what-if and their safety inputs, as env.what_if answers
+    res = what_if(hist, dims, host_plans, _Uniform() if is_oracle else truth_free(predictor), road,
+                  None, time, others=world.merge_lane_others())
+    return DecisionInputs(k, obs, host_plans, res, w_truth)
+
+
 def decide(
     world: SimWorld | ReplayWorld,
     planner: Planner,
@@ -336,7 +391,8 @@ def decide(
     names_in_record: tuple[str, str, int, int, int] = ("planner", "predictor", 0, 0, 0),
 ) -> dict[str, Any]:
     """One decision at step ``k``: candidate plans, what-if prediction, (simulate mode) branch
-    truth, plan-level safety quantities and the planner's choice.
+    truth, plan-level safety quantities and the planner's choice (:func:`prepare_decision`,
+    the world's branch of the plans, :func:`finish_decision`).
 
     Args:
         world: the episode's world. planner: the planner. predictor: a fitted predictor
@@ -349,22 +405,25 @@ def decide(
         step) and ``"_protos_x"`` (the executed plan's prototypes, ``(M, T)``), and
         ``"_plan"`` (the chosen plan ``(T, 2)``).
     """
-    time = cfg.time
-    dt = time.dt
+    inputs = prepare_decision(world, predictor, log, k, cfg, is_oracle=is_oracle)
+    br = world.branch(inputs.plans) if cfg.mode is Mode.SIMULATE else None
+    return finish_decision(world, planner, inputs, br, cfg, is_oracle=is_oracle,
+                           names_in_record=names_in_record)
+
+
+def finish_decision(
+    world: SimWorld | ReplayWorld | EpisodeView, planner: Planner, inputs: DecisionInputs,
+    br: BranchResult | None, cfg: ClosedLoopConfig, *, is_oracle: bool = False,
+    names_in_record: tuple[str, str, int, int, int] = ("planner", "predictor", 0, 0, 0),
+) -> dict[str, Any]:
+    """The second half of :func:`decide`: from the decision's inputs and (simulate mode) the
+    branch ``br`` of its plans, the branch truth, the planner's choices and the record."""
+    dt = cfg.time.dt
     simulate = cfg.mode is Mode.SIMULATE
     pname, prname, episode, seed, n_dec = names_in_record
     road = world.road
-    dims = np.stack([world.length[:3], world.width[:3]], axis=-1)
-    hist = scene_history(log, time.history_steps)
-    obs = PlannerObservation.from_scene(hist, dims, road, time=k * dt)
-    host_plans = make_host_plans(hist, dims, road, cfg.plan_kinds, time)  # least to most progressive
-    plans, names = host_plans.plans, host_plans.names
-    # a family member that mixes with the oracle predicts without it here; the truth is mixed in
-    # below, once the branches are known (predictors.family)
-    w_truth = 0.0 if is_oracle else truth_weight(predictor)
-    # the one decision core: plans, what-if and their safety inputs, as env.what_if answers
-    res = what_if(hist, dims, host_plans, _Uniform() if is_oracle else truth_free(predictor), road,
-                  None, time, others=world.merge_lane_others())
+    k, obs, res, w_truth = inputs.k, inputs.obs, inputs.res, inputs.w_truth
+    plans, names = inputs.host_plans.plans, inputs.host_plans.names
     protos_x = np.asarray(res.prototypes[..., 0])
     cl = res.clearances()
     clearances = cl.as_dict()
@@ -377,7 +436,8 @@ def decide(
         "branch_entered": None, "branch_x_end": None, "safety": None, "avoidable": None,
     }  # fmt: skip
     if simulate:
-        br = world.branch(plans)
+        if br is None:
+            raise ValueError("finish_decision: simulate mode needs the branch of the plans")
         bpat = nearest_pattern(br.target[..., 0], protos_x)
         truth = WhatIfAnswer.oracle(bpat, res.criticality, names, res.pattern_names, **clearances)
         if w_truth > 0:
@@ -481,6 +541,171 @@ def _replay_road(case: Any) -> RoadGeometry:
     return road_of_cases([case], source=f"case {case.case_id}")
 
 
+class EpisodeView:
+    """One live episode of an :class:`~merge_env.sim.episodes.EpisodeBatch` seen as a world
+    (the interface of :class:`eval.worlds.SimWorld` that :class:`EpisodeLoop` reads; branching
+    and stepping are done for the whole batch by :func:`run_episodes`)."""
+
+    def __init__(self, engine: EpisodeBatch, episode: int, max_steps: int) -> None:
+        self.engine, self.id, self.max_steps = engine, episode, max_steps
+        self.road = engine.road
+        self.length, self.width = engine.bodies(episode)
+
+    @property
+    def handed_over(self) -> bool:
+        return self.engine.handed_over(self.id)
+
+    def kinematics(self) -> NDArray[np.float64]:
+        return self.engine.kinematics(self.id)
+
+    def present(self) -> NDArray[np.bool_]:
+        return self.engine.present(self.id)
+
+    def merge_lane_others(self) -> NDArray[np.float64]:
+        return self.engine.merge_lane_others(self.id)
+
+    def merged(self) -> bool:
+        return self.engine.merge_step(self.id) >= 0
+
+    def merge_step(self) -> int:
+        return self.engine.merge_step(self.id)
+
+    def hand_over(self) -> None:
+        self.engine.hand_over([self.id])
+
+    def terminal(self) -> str | None:
+        return self.engine.terminal(self.id)
+
+
+class EpisodeLoop:
+    """The bookkeeping of one closed-loop episode, step by step: when to decide, which plan
+    point the host follows, the log, the completion of decisions and the result. Shared by
+    :func:`run_episode` (one world stepped alone) and :func:`run_episodes` (many episodes in one
+    :class:`~merge_env.sim.episodes.EpisodeBatch`), so both take the same decisions.
+
+    Per step: :meth:`wants_decision` (then :func:`prepare_decision`, the branch,
+    :meth:`decide`), :meth:`command` (the host point to step the world with, ``None``: the
+    host model drives), the world's step, :meth:`observe` (True once the episode is over), and
+    at the end :meth:`result`.
+    """
+
+    def __init__(self, world: SimWorld | ReplayWorld | EpisodeView, planner: Planner, predictor: Any,
+                 cfg: ClosedLoopConfig, *, is_oracle: bool, seed: int, case: Any, episode: int,
+                 planner_name: str, predictor_name: str,
+                 on_decision: Callable[[dict[str, Any]], None] | None = None) -> None:
+        self.world, self.planner, self.predictor, self.cfg = world, planner, predictor, cfg
+        self.is_oracle, self.seed, self.case, self.episode = is_oracle, seed, case, episode
+        self.names = (planner_name, predictor_name)
+        self.on_decision = on_decision
+        planner.reset()
+        self.log: list[NDArray[np.float64]] = [world.kinematics()]
+        self.pres_log: list[NDArray[np.bool_]] = [world.present()]
+        self.partner: str | None = None
+        self.pending: list[dict[str, Any]] = []
+        self.done_records: list[dict[str, Any]] = []
+        self.labels = {lab.value: 0 for lab in DecisionLabel}
+        self.plan: NDArray[np.float64] | None = None
+        self.plan_pos = 0
+        self.plan_name = ""
+        self.plan_enters = False
+        self.n_dec = 0
+        self.last_dec_step = -1
+        self.end_reason = "timeout"
+        self.collision_step = -1
+        self.k = 0
+
+    def wants_decision(self) -> bool:
+        """Whether a decision is due now (not merged, no committed merge plan running, the
+        decision interval passed)."""
+        cfg, k = self.cfg, self.k
+        committed = (
+            cfg.commit_merges and self.plan is not None and self.plan_pos < self.plan.shape[0]
+            and self.plan_name in MERGE_PLANS and self.plan_enters
+        )  # fmt: skip
+        return (not self.world.merged() and not committed
+                and (self.last_dec_step < 0 or k - self.last_dec_step >= cfg.decision_steps))
+
+    def prepare(self) -> DecisionInputs:
+        """:func:`prepare_decision` now."""
+        return prepare_decision(self.world, self.predictor, self.log, self.k, self.cfg,
+                                is_oracle=self.is_oracle)
+
+    def decide(self, inputs: DecisionInputs, br: BranchResult | None) -> None:
+        """:func:`finish_decision` with the branch ``br``; the chosen plan is executed from now."""
+        rec = finish_decision(self.world, self.planner, inputs, br, self.cfg, is_oracle=self.is_oracle,
+                              names_in_record=(*self.names, self.episode, self.seed, self.n_dec))
+        self.plan, self.plan_pos = rec["_plan"], 0
+        self.plan_name, self.plan_enters = rec["chosen_name"], rec["_enters"]
+        self.pending.append(rec)
+        self.n_dec += 1
+        self.last_dec_step = self.k
+
+    def command(self) -> NDArray[np.float64] | None:
+        """The host's next plan point ``(2,)`` [m], or ``None`` (handed over to its model; a
+        merged host is handed over here)."""
+        w = self.world
+        if w.merged() and not w.handed_over:
+            w.hand_over()
+        if self.plan is not None and self.plan_pos < self.plan.shape[0] and not w.handed_over:
+            self.plan_pos += 1
+            return self.plan[self.plan_pos - 1]
+        return None
+
+    def _complete(self, rec: dict[str, Any], full: bool) -> None:
+        w = self.world
+        complete_decision(rec, self.log, w.length, w.width, self.cfg.time.horizon_steps, full,
+                          self.collision_step)
+        self.done_records.append(rec)
+        self.labels[rec["label"]] += 1
+        if self.on_decision is not None:
+            self.on_decision(rec)
+
+    def observe(self) -> bool:
+        """Record the world after its step; True when the episode is over."""
+        w, k, t_h = self.world, self.k, self.cfg.time.horizon_steps
+        self.k += 1
+        self.log.append(w.kinematics())
+        self.pres_log.append(w.present())
+        reason = w.terminal()
+        if reason is not None:
+            self.partner = collision_partners(self.log[-1][None], w.length, w.width, self.pres_log[-1], w.road)[0]
+        if reason == "collision":
+            self.collision_step = k + 1
+        while self.pending and self.pending[0]["_k"] + t_h <= k + 1:
+            self._complete(self.pending.pop(0), True)
+        if reason is not None:
+            self.end_reason = reason
+            return True
+        if w.merged() and (self.last_dec_step < 0 or k + 1 >= self.last_dec_step + t_h):
+            self.end_reason = "merged"
+            return True
+        if self.k >= w.max_steps:
+            self.end_reason = "timeout" if self.cfg.mode is Mode.SIMULATE else "log_end"
+            return True
+        return False
+
+    def result(self) -> EpisodeResult:
+        """The :class:`EpisodeResult` (the decisions still open are completed, short)."""
+        w, dt = self.world, self.cfg.time.dt
+        while self.pending:
+            self._complete(self.pending.pop(0), False)
+        ms = w.merge_step()
+        partner = self.partner
+        merged = ms >= 0 and partner is None
+        traj = np.stack(self.log)
+        ttc = float(min_ttc_any(traj, w.length, w.width, np.stack(self.pres_log)))
+        case = self.case
+        return EpisodeResult(
+            episode=self.episode, seed=int(self.seed), case_id=None if case is None else str(case.case_id),
+            merged=merged, time_to_merge=float(ms * dt) if merged else None,
+            collision=partner is not None, end_reason=self.end_reason, n_decisions=self.n_dec,
+            duration=(len(self.log) - 1) * dt, labels=self.labels, decisions=tuple(self.done_records),
+            trajectory=traj, collision_with=partner, entered_merge_lane=ms >= 0, min_ttc=ttc,
+            safety=safety_of(partner, ttc, self.cfg.near_miss_ttc).value, present=np.stack(self.pres_log),
+            length=np.array(w.length), width=np.array(w.width), road=w.road,
+        )  # fmt: skip
+
+
 def run_episode(
     planner: Planner,
     predictor: Any,
@@ -494,7 +719,7 @@ def run_episode(
     on_decision: Callable[[dict[str, Any]], None] | None = None,
 ) -> EpisodeResult:
     """Run one closed-loop episode: the loop of :func:`decide`, executing the chosen plan, and
-    :func:`complete_decision`.
+    :func:`complete_decision` (:class:`EpisodeLoop` on one world).
 
     Args:
         planner: the planner (its :meth:`~eval.planners.Planner.reset` is called first).
@@ -515,87 +740,129 @@ def run_episode(
     cfg = config or ClosedLoopConfig()
     simulate = cfg.mode is Mode.SIMULATE
     is_oracle = _check_predictor(predictor, simulate, case)
-    pname = planner_name or planner.name
-    dt, t_h = cfg.time.dt, cfg.time.horizon_steps
     if simulate:
         world: SimWorld | ReplayWorld = SimWorld(seed, cfg)
     else:
         world = ReplayWorld(case, cfg, _replay_road(case))
         seed = -1
-    planner.reset()
-    log: list[NDArray[np.float64]] = [world.kinematics()]
-    pres_log: list[NDArray[np.bool_]] = [world.present()]
-    partner: str | None = None
-    pending: list[dict[str, Any]] = []
-    done_records: list[dict[str, Any]] = []
-    labels = {lab.value: 0 for lab in DecisionLabel}
-    plan: NDArray[np.float64] | None = None
-    plan_pos = 0
-    plan_name = ""
-    plan_enters = False
-    n_dec = 0
-    last_dec_step = -1
-    end_reason = "timeout"
-    collision_step = -1
+    loop = EpisodeLoop(world, planner, predictor, cfg, is_oracle=is_oracle, seed=seed, case=case,
+                       episode=episode, planner_name=planner_name or planner.name,
+                       predictor_name=predictor_name, on_decision=on_decision)
+    if world.max_steps > 0:
+        while True:
+            if loop.wants_decision():
+                loop.decide(*_with_branch(loop.prepare(), world, cfg))
+            world.step(loop.command())
+            if loop.observe():
+                break
+    return loop.result()
 
-    def complete(rec: dict[str, Any], full: bool) -> None:
-        complete_decision(rec, log, world.length, world.width, t_h, full, collision_step)
-        done_records.append(rec)
-        labels[rec["label"]] += 1
-        if on_decision is not None:
-            on_decision(rec)
 
-    for k in range(world.max_steps):
-        committed = (
-            cfg.commit_merges and plan is not None and plan_pos < plan.shape[0]
-            and plan_name in MERGE_PLANS and plan_enters
-        )  # fmt: skip
-        if not world.merged() and not committed and (last_dec_step < 0 or k - last_dec_step >= cfg.decision_steps):
-            rec = decide(world, planner, predictor, log, k, cfg, is_oracle=is_oracle,
-                         names_in_record=(pname, predictor_name, episode, seed, n_dec))
-            plan, plan_pos, plan_name, plan_enters = rec["_plan"], 0, rec["chosen_name"], rec["_enters"]
-            pending.append(rec)
-            n_dec += 1
-            last_dec_step = k
-        if world.merged() and not world.handed_over:
-            world.hand_over()
-        if plan is not None and plan_pos < plan.shape[0] and not world.handed_over:
-            world.step(plan[plan_pos])
-            plan_pos += 1
-        else:
-            world.step(None)
-        log.append(world.kinematics())
-        pres_log.append(world.present())
-        reason = world.terminal()
-        if reason is not None:
-            partner = collision_partners(log[-1][None], world.length, world.width, pres_log[-1], world.road)[0]
-        if reason == "collision":
-            collision_step = k + 1
-        while pending and pending[0]["_k"] + t_h <= k + 1:
-            complete(pending.pop(0), True)
-        if reason is not None:
-            end_reason = reason
-            break
-        if world.merged() and (last_dec_step < 0 or k + 1 >= last_dec_step + t_h):
-            end_reason = "merged"
-            break
-    else:
-        end_reason = "timeout" if simulate else "log_end"
-    while pending:
-        complete(pending.pop(0), False)
-    ms = world.merge_step()
-    merged = ms >= 0 and partner is None
-    traj = np.stack(log)
-    ttc = float(min_ttc_any(traj, world.length, world.width, np.stack(pres_log)))
-    return EpisodeResult(
-        episode=episode, seed=int(seed), case_id=None if case is None else str(case.case_id),
-        merged=merged, time_to_merge=float(ms * dt) if merged else None,
-        collision=partner is not None, end_reason=end_reason, n_decisions=n_dec,
-        duration=(len(log) - 1) * dt, labels=labels, decisions=tuple(done_records),
-        trajectory=traj, collision_with=partner, entered_merge_lane=ms >= 0, min_ttc=ttc,
-        safety=safety_of(partner, ttc, cfg.near_miss_ttc).value, present=np.stack(pres_log),
-        length=np.array(world.length), width=np.array(world.width), road=world.road,
-    )  # fmt: skip
+def _with_branch(inputs: DecisionInputs, world: SimWorld | ReplayWorld, cfg: ClosedLoopConfig
+                 ) -> tuple[DecisionInputs, BranchResult | None]:
+    return inputs, (world.branch(inputs.plans) if cfg.mode is Mode.SIMULATE else None)
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One episode of a run for :func:`run_episodes`: its index, simulator seed and the planner
+    and predictor (by name and object) that drive it."""
+
+    episode: int
+    seed: int
+    planner_name: str
+    planner: Planner
+    predictor_name: str
+    predictor: Any
+
+
+DEFAULT_BATCH = 32
+"""Episodes a batched closed loop keeps live at once (:func:`run_episodes`)."""
+
+
+def run_episodes(
+    tasks: Sequence[EpisodeTask],
+    config: ClosedLoopConfig,
+    *,
+    on_record: Callable[[dict[str, Any]], None],
+    on_episode: Callable[[], None] | None = None,
+    batch: int = DEFAULT_BATCH,
+) -> None:
+    """Run simulate-mode episodes ``batch`` at a time in one :class:`~merge_env.sim.episodes.EpisodeBatch`
+    (all live episodes stepped together, the candidate plans of every deciding episode branched
+    in one roll-out; a finished episode's slot takes the next task), each episode exactly as
+    :func:`run_episode` runs it alone.
+
+    Records go to ``on_record`` in task order (each episode's decisions, then its ``episode``
+    record, as :func:`run_episode_block` writes them); the first unfinished task's decisions are
+    handed over as they complete, later tasks' once it is done. ``on_episode`` is called after
+    each episode record. Each live episode gets its own copy of its planner (planners may keep
+    state within an episode); predictors are shared.
+    """
+    cfg = config
+    if cfg.mode is not Mode.SIMULATE:
+        raise ValueError("run_episodes: batched episodes need simulate mode")
+    if batch < 1:
+        raise ValueError(f"run_episodes: batch must be >= 1, got {batch}")
+    for t in tasks:
+        _check_predictor(t.predictor, True, None)
+    max_steps = round(cfg.max_time / cfg.time.dt)
+    engine = EpisodeBatch(cfg.preset, cfg.time, max_steps=max_steps, extra_steps=cfg.time.horizon_steps + 1)
+    free: dict[int, list[Planner]] = {}  # spare planner copies per task planner object
+    live: dict[int, EpisodeLoop] = {}
+    held: dict[int, Planner] = {}
+    buffered: dict[int, list[dict[str, Any]]] = {}
+    finished: dict[int, dict[str, Any]] = {}
+    head = 0
+    nxt = 0
+
+    def sink(j: int) -> Callable[[dict[str, Any]], None]:
+        def put(rec: dict[str, Any]) -> None:
+            if j == head:
+                on_record(rec)
+            else:
+                buffered.setdefault(j, []).append(rec)
+        return put
+
+    def flush() -> None:
+        nonlocal head
+        while head in finished:
+            on_record(finished.pop(head))
+            if on_episode is not None:
+                on_episode()
+            head += 1
+            for rec in buffered.pop(head, []):
+                on_record(rec)
+
+    while nxt < len(tasks) or live:
+        start = list(range(nxt, min(len(tasks), nxt + batch - len(live))))
+        if start:
+            engine.reset({j: tasks[j].seed for j in start})
+            for j in start:
+                t = tasks[j]
+                pool = free.setdefault(id(t.planner), [])
+                pl = pool.pop() if pool else copy.deepcopy(t.planner)
+                held[j] = pl
+                live[j] = EpisodeLoop(
+                    EpisodeView(engine, j, max_steps), pl, t.predictor, cfg,
+                    is_oracle=isinstance(t.predictor, str), seed=t.seed, case=None,
+                    episode=t.episode, planner_name=t.planner_name, predictor_name=t.predictor_name,
+                    on_decision=sink(j),
+                )  # fmt: skip
+            nxt = start[-1] + 1
+        deciding = {j: lp.prepare() for j, lp in live.items() if lp.wants_decision()}
+        branches = engine.branch({j: d.plans for j, d in deciding.items()})
+        for j, d in deciding.items():
+            live[j].decide(d, branches[j])
+        engine.step({j: lp.command() for j, lp in live.items()})
+        over = [j for j, lp in live.items() if lp.observe()]
+        for j in over:
+            t = tasks[j]
+            res = live.pop(j).result()
+            finished[j] = res.record(t.planner_name, t.predictor_name, cfg.mode)
+            free[id(t.planner)].append(held.pop(j))
+        engine.remove(over)
+        flush()
 
 
 # ----------------------------------------------------------------------------- training
@@ -683,27 +950,41 @@ def run_episode_block(
     on_record: Callable[[dict[str, Any]], None] | None = None,
     on_episode: Callable[[], None] | None = None,
     seeds: Sequence[int] | None = None,
+    batch: int = DEFAULT_BATCH,
 ) -> list[dict[str, Any]]:
     """One unit of the closed loop: the episodes from ``block[0]`` to ``block[1] - 1`` for every planner x
     predictor pair (episode-major), skipping the ``(episode, planner, predictor)`` in ``done``.
     Episode ``i`` uses simulator seed ``seeds[i]`` (default ``100_000 * seed + i``,
     :func:`eval.scenarios.episode_seeds`).
 
+    In simulate mode the block's episodes run ``batch`` at a time in one batched engine
+    (:func:`run_episodes`; ``batch = 1``: one after the other, :func:`run_episode`); the
+    records are the same either way.
+
     Returns the decision and episode records in log order; with ``on_record`` each record is
-    handed over as soon as it exists instead (and the returned list is empty). Runs torch on one
-    thread, so the records do not depend on the process or back end.
+    handed over as soon as it exists instead (the first unfinished episode's; later ones' once
+    it is done) and the returned list is empty. Runs torch on one thread, so the records do not
+    depend on the process or back end.
     """
     out: list[dict[str, Any]] = []
     emit = on_record or out.append
+    def seed_of(i: int) -> int:
+        return EPISODE_SEED_STRIDE * int(seed) + i if seeds is None else int(seeds[i])
+
     with fixed_torch_threads(1):
+        if config.mode is Mode.SIMULATE and batch > 1:
+            tasks = [EpisodeTask(i, seed_of(i), pl_name, planner, pr_name, predictor)
+                     for i in range(*block) for pl_name, planner in planners
+                     for pr_name, predictor in predictors if (i, pl_name, pr_name) not in done]
+            run_episodes(tasks, config, on_record=emit, on_episode=on_episode, batch=batch)
+            return out
         for i in range(*block):
             for pl_name, planner in planners:
                 for pr_name, predictor in predictors:
                     if (i, pl_name, pr_name) in done:
                         continue
                     res = run_episode(
-                        planner, predictor, seed=(EPISODE_SEED_STRIDE * int(seed) + i if seeds is None
-                                                  else int(seeds[i])),
+                        planner, predictor, seed=seed_of(i),
                         case=None if cases is None else cases[i], config=config, episode=i,
                         planner_name=pl_name, predictor_name=pr_name, on_decision=emit,
                     )  # fmt: skip
@@ -728,6 +1009,7 @@ def run_closed_loop(
     resume: bool = False,
     backend: BackendConfig | None = None,
     episode_seeds: Sequence[int] | None = None,
+    batch: int = DEFAULT_BATCH,
 ) -> dict[str, Any]:
     """Run every planner x predictor pair over the same episodes and write the logs.
 
@@ -755,7 +1037,9 @@ def run_closed_loop(
     ``backend`` (:mod:`merge_env.backends`) says where episodes run: by default in this process,
     each record written as it completes; with more local workers or on Ray, blocks of episodes
     (:func:`episode_blocks`) run in parallel and their records are written in episode order, so
-    the logs and the summary are identical.
+    the logs and the summary are identical. In simulate mode each process runs ``batch`` episodes
+    at a time in one batched engine (:func:`run_episodes`); ``batch`` never changes the outputs
+    (``1``: one episode after the other).
 
     Returns:
         The summary (see :func:`eval.decision_log.summarise`).
@@ -787,7 +1071,7 @@ def run_closed_loop(
             fresh = not (resume and copy.path.exists())
             try:
                 _write_log(copy, run_record, resume, planners, predictors, first_episode, n_all, cfg,
-                           seed, cases, progress, backend, episode_seeds)
+                           seed, cases, progress, backend, episode_seeds, batch)
             except BaseException:
                 if fresh:  # a failed start (full disk, a back end that does not start, Ctrl-C)
                     discard_unstarted_log(copy.path)  # leaves no log to block a rerun or --resume
@@ -808,6 +1092,7 @@ def _write_log(
     planners: Sequence[tuple[str, Planner]], predictors: Sequence[tuple[str, Any]],
     first_episode: int, n_all: int, cfg: ClosedLoopConfig, seed: int, cases: Any,
     progress: bool, backend: BackendConfig | None, episode_seeds: Sequence[int] | None = None,
+    batch: int = DEFAULT_BATCH,
 ) -> None:
     """The episodes of :func:`run_closed_loop` into the log ``copy.path`` (continued if
     ``resume``); ``copy`` is pushed at episode ends when due."""
@@ -830,7 +1115,7 @@ def _write_log(
         unit = functools.partial(
             run_episode_block, planners=tuple(planners), predictors=tuple(predictors), config=cfg,
             seed=seed, cases=cases, done=frozenset(done),
-            seeds=None if episode_seeds is None else tuple(int(x) for x in episode_seeds),
+            seeds=None if episode_seeds is None else tuple(int(x) for x in episode_seeds), batch=batch,
         )  # fmt: skip
         be = backend or BackendConfig()
         if be.kind is BackendKind.LOCAL and be.workers == 1:
@@ -841,8 +1126,7 @@ def _write_log(
                 bar.update(1)
                 copy.push()
 
-            for i in range(first_episode, n_all):
-                unit((i, i + 1), on_record=writer.write, on_episode=episode_done)
+            unit((first_episode, n_all), on_record=writer.write, on_episode=episode_done)
             bar.close()
         else:
             # blocks of episodes as units of work; written in episode order as they complete,

@@ -15,7 +15,6 @@ Both expose ``road``, ``length``, ``width`` ``(V,)`` [m], ``max_steps``, ``hande
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -24,6 +23,7 @@ from numpy.typing import NDArray
 from merge_env.prediction.clearances import merge_lane_others
 from merge_env.road import RoadGeometry
 from merge_env.sim.dynamics import host_end_reasons
+from merge_env.sim.episodes import handed_over_drivers
 from merge_env.sim.simulator import (
     BranchResult,
     branch,
@@ -32,7 +32,7 @@ from merge_env.sim.simulator import (
     sample_scenarios,
     sim_step,
 )
-from merge_env.sim.state import HOST, HostMode, SceneState
+from merge_env.sim.state import HOST, SceneState
 from merge_env.tracks import Case
 
 if TYPE_CHECKING:  # a type only: eval.closed_loop imports this module
@@ -105,24 +105,11 @@ class SimWorld:
         self.k += 1
 
     def hand_over(self) -> None:
-        """The host's driver model takes over: it completes the lane change to the lane centre."""
+        """The host's driver model takes over: it completes the lane change to the lane centre
+        (:func:`merge_env.sim.episodes.handed_over_drivers`)."""
         if self.handed_over:
             return
-        ds, sc = self.sim.drivers, self.sim.scene
-        y = float(sc.y[0, HOST])
-        y_goal = float(self.road.lane_center(self.road.merge_lane))
-        if abs(y - y_goal) < 0.3:
-            mode = np.array([int(HostMode.MERGED)], np.int8)
-        elif y < self.road.merge_edge + 0.5 * float(sc.width[0, HOST]):
-            mode = np.array([int(HostMode.CHANGING)], np.int8)
-        else:
-            mode = np.array([int(HostMode.SEEK)], np.int8)
-        t_now = float(sc.t[0]) * self.cfg.time.dt
-        self.sim = replace(
-            self.sim,
-            drivers=replace(ds, host_mode=mode, lc_t0=np.array([t_now]), lc_y0=np.array([y]),
-                            lc_dur=np.array([2.0])),
-        )
+        self.sim = handed_over_drivers(self.sim, self.road, self.cfg.time.dt)
         self.handed_over = True
 
     def terminal(self) -> str | None:

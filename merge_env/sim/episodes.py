@@ -1,0 +1,385 @@
+"""A batched episode engine: many episodes of sampled scenarios stepped and branched together.
+
+One :class:`EpisodeBatch` holds the live episodes of a run, each under a caller-chosen integer
+id, and advances **all of them** with one :func:`merge_env.sim.simulator.sim_step` call per
+host regime and step (the kernel steps a batch ``B`` of scenes; a scene's next state does not
+depend on the other scenes of its batch), and branches the candidate plans of many episodes
+in **one** batched roll-out. Episodes join (:meth:`EpisodeBatch.reset`, any time: autoreset)
+and leave (:meth:`EpisodeBatch.remove`) independently; each keeps its own step counter and its
+own pre-drawn random innovations, so an episode evolves exactly as it would alone
+(:class:`eval.worlds.SimWorld`, one episode per simulator) whatever else is in the batch.
+
+Host regimes: an episode's host either follows the points it is given at every
+:meth:`EpisodeBatch.step` (``"plan"``, the host placed kinematically,
+:func:`merge_env.sim.simulator.host_override`) or, once handed over
+(:meth:`EpisodeBatch.hand_over`, or a step given ``None``), is driven by its driver model,
+which completes the lane change (``"model"``). The kernel skips the host model only when every
+host of its batch is plan-driven, so the two regimes are stepped as separate batches.
+
+Typical use (the closed loop, :func:`eval.closed_loop.run_episodes`)::
+
+    eng = EpisodeBatch("i80_congested", max_steps=600, extra_steps=31)
+    eng.reset({0: 100_000, 1: 100_001})          # id -> simulator seed
+    res = eng.branch({0: plans0})                 # id -> BranchResult of plans (K, T, 2)
+    eng.step({0: xy0, 1: None})                   # (2,) host point, or None: model-driven
+    eng.terminal(0), eng.kinematics(1)            # per-episode views after the step
+    eng.remove([0])
+
+Units: positions [m], speeds [m/s], time steps of ``time.dt`` [s].
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, fields, is_dataclass, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from merge_env.config import DEFAULT_TIME, TimeConfig
+from merge_env.prediction.clearances import merge_lane_others
+from merge_env.road import RoadGeometry
+from merge_env.sim.drivers import DriverPreset, get_preset
+from merge_env.sim.dynamics import collisions_of, host_end_reasons, host_target_ttc
+from merge_env.sim.simulator import (
+    N_NOISE,
+    BranchResult,
+    SimParams,
+    SimState,
+    host_override,
+    plan_kinematics,
+    sample_scenarios,
+    sim_step,
+)
+from merge_env.sim.state import HOST, TARGET, HostMode
+
+__all__ = ["EpisodeBatch", "cat_batches", "handed_over_drivers"]
+
+_PLAN, _MODEL = "plan", "model"
+
+
+def cat_batches(parts: list[Any]) -> Any:
+    """Concatenate batched frozen dataclasses along their batch axis: :class:`SimState`,
+    :class:`SimParams`, :class:`~merge_env.sim.state.SceneState`, ... (every ``ndarray``
+    field has a leading batch axis, as their ``take`` assumes; other fields are taken from the
+    first part). The inverse of ``take``: ``cat_batches([s.take(a), s.take(b)])`` equals
+    ``s.take(a + b)``."""
+    first = parts[0]
+    if len(parts) == 1:
+        return first
+    kw: dict[str, Any] = {}
+    for f in fields(first):
+        vals = [getattr(p, f.name) for p in parts]
+        v0 = vals[0]
+        if isinstance(v0, np.ndarray):
+            arr = np.concatenate(vals)
+            arr.setflags(write=v0.flags.writeable)
+            kw[f.name] = arr
+        elif is_dataclass(v0) and not isinstance(v0, type) and _batched(v0):
+            kw[f.name] = cat_batches(vals)
+        else:
+            kw[f.name] = v0
+    return type(first)(**kw)
+
+
+def _batched(obj: Any) -> bool:
+    """Whether a dataclass holds batched arrays (drivers, scene) rather than constants."""
+    return any(isinstance(getattr(obj, f.name), np.ndarray) for f in fields(obj))
+
+
+def handed_over_drivers(sim: SimState, road: RoadGeometry, dt: float) -> SimState:
+    """``sim`` with every host handed to its driver model, which completes the lane change to
+    the merge-lane centre in 2 s from where the host is: ``MERGED`` within 0.3 m of the lane
+    centre, ``CHANGING`` while the body is not yet half a width past the merge edge, else
+    ``SEEK`` (:meth:`eval.worlds.SimWorld.hand_over`; ``dt`` [s])."""
+    ds, sc = sim.drivers, sim.scene
+    y = np.asarray(sc.y[:, HOST], np.float64)
+    y_goal = float(road.lane_center(road.merge_lane))
+    mode = np.where(np.abs(y - y_goal) < 0.3, int(HostMode.MERGED),
+                    np.where(y < road.merge_edge + 0.5 * np.asarray(sc.width[:, HOST]),
+                             int(HostMode.CHANGING), int(HostMode.SEEK))).astype(np.int8)
+    t_now = np.asarray(sc.t, np.float64) * dt
+    return replace(sim, drivers=replace(ds, host_mode=mode, lc_t0=t_now, lc_y0=y.copy(),
+                                        lc_dur=np.full(y.shape, 2.0)))
+
+
+@dataclass(eq=False)
+class _Group:
+    """Episodes of one host regime, stepped as one batch: state, constants, innovations
+    ``(B, S, N_NOISE)``, step counters ``(B,)`` and the episode ids of the rows."""
+
+    sim: SimState
+    params: SimParams
+    eps: NDArray[np.float64]
+    k: NDArray[np.int64]
+    ids: list[int]
+
+    def take(self, rows: Any) -> _Group:
+        rows = np.asarray(rows, np.int64)
+        return _Group(self.sim.take(rows), self.params.take(rows), self.eps[rows], self.k[rows],
+                      [self.ids[r] for r in rows.tolist()])
+
+
+def _cat_groups(parts: list[_Group]) -> _Group:
+    parts = [p for p in parts if p.ids]
+    if len(parts) == 1:
+        return parts[0]
+    return _Group(cat_batches([p.sim for p in parts]), cat_batches([p.params for p in parts]),
+                  np.concatenate([p.eps for p in parts]), np.concatenate([p.k for p in parts]),
+                  [i for p in parts for i in p.ids])
+
+
+class EpisodeBatch:
+    """Live episodes of sampled scenarios (one preset and time config), stepped and branched
+    as batches.
+
+    Args:
+        preset: simulator preset (name or :class:`~merge_env.sim.drivers.DriverPreset`).
+        time: time discretisation (``dt`` [s]).
+        max_steps: the most steps an episode may take (innovations are pre-drawn for
+            ``max_steps + extra_steps`` steps, as :class:`eval.worlds.SimWorld` draws them).
+        extra_steps: further innovations per episode (a branch at the last step reads
+            ``horizon`` more).
+
+    Per-episode views (``kinematics``, ``present``, ...) describe the episode's current state
+    (after its last :meth:`step`); they are valid until the next :meth:`step`.
+    """
+
+    def __init__(self, preset: str | DriverPreset, time: TimeConfig = DEFAULT_TIME, *,
+                 max_steps: int, extra_steps: int = 0) -> None:
+        self.preset = get_preset(preset)
+        self.time = time
+        self.road: RoadGeometry = self.preset.road
+        self.max_steps = int(max_steps)
+        self.n_eps = int(max_steps) + int(extra_steps)
+        self._groups: dict[str, _Group | None] = {_PLAN: None, _MODEL: None}
+        self._where: dict[int, tuple[str, int]] = {}
+        self._cache: dict[str, dict[str, Any]] = {}
+
+    # ------------------------------------------------------------------ membership
+    @property
+    def ids(self) -> list[int]:
+        """The live episodes' ids (plan-driven first, then model-driven)."""
+        return [i for g in self._groups.values() if g is not None for i in g.ids]
+
+    def __len__(self) -> int:
+        return len(self._where)
+
+    def __contains__(self, episode: int) -> bool:
+        return episode in self._where
+
+    def reset(self, seeds: Mapping[int, int]) -> None:
+        """Start new episodes ``{id: simulator seed}`` at step 0 (plan-driven hosts); the seed
+        alone decides each scenario (:func:`merge_env.sim.simulator.sample_scenarios`).
+
+        Raises:
+            ValueError: an id that is already live, or an invalid seed.
+        """
+        new = [int(i) for i in seeds]
+        if not new:
+            return
+        dup = [i for i in new if i in self._where]
+        if dup:
+            raise ValueError(f"EpisodeBatch.reset: episode ids {dup} are already live")
+        sim, params, eps = sample_scenarios([int(seeds[i]) for i in new], self.preset, None,
+                                            self.time, n_steps=self.n_eps)
+        g = _Group(sim, params, eps, np.zeros(len(new), np.int64), new)
+        self._set(_PLAN, g if self._groups[_PLAN] is None else _cat_groups([self._groups[_PLAN], g]))
+
+    def remove(self, episodes: Iterable[int]) -> None:
+        """End episodes (their rows leave the batch)."""
+        gone = {int(i) for i in episodes}
+        for name, g in self._groups.items():
+            if g is None or not gone.intersection(g.ids):
+                continue
+            keep = [r for r, i in enumerate(g.ids) if i not in gone]
+            self._set(name, g.take(keep) if keep else None)
+
+    def _set(self, name: str, g: _Group | None) -> None:
+        old = self._groups[name]
+        if old is not None:
+            for i in old.ids:
+                if self._where.get(i, (None,))[0] == name:
+                    del self._where[i]
+        self._groups[name] = g
+        if g is not None:
+            for r, i in enumerate(g.ids):
+                self._where[i] = (name, r)
+        self._cache.pop(name, None)
+
+    def _row(self, episode: int) -> tuple[_Group, int]:
+        try:
+            name, r = self._where[episode]
+        except KeyError:
+            raise KeyError(f"EpisodeBatch: no live episode {episode}") from None
+        g = self._groups[name]
+        assert g is not None
+        return g, r
+
+    def _view(self, name: str) -> dict[str, Any]:
+        c = self._cache.get(name)
+        if c is None:
+            g = self._groups[name]
+            assert g is not None
+            sc = g.sim.scene
+            c = {"kin": sc.kinematics(), "present": np.array(sc.present, dtype=bool)}
+            self._cache[name] = c
+        return c
+
+    # ------------------------------------------------------------------ per-episode views
+    def kinematics(self, episode: int) -> NDArray[np.float64]:
+        """``(V, 4)`` current ``(x, y, v, a)`` of every vehicle slot."""
+        name, r = self._where[episode]
+        return self._view(name)["kin"][r]
+
+    def present(self, episode: int) -> NDArray[np.bool_]:
+        """``(V,)`` which vehicle slots hold a vehicle now."""
+        name, r = self._where[episode]
+        return self._view(name)["present"][r].copy()
+
+    def bodies(self, episode: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(length, width)``, each ``(V,)`` [m]."""
+        g, r = self._row(episode)
+        return np.array(g.sim.scene.length[r]), np.array(g.sim.scene.width[r])
+
+    def step_of(self, episode: int) -> int:
+        """Steps the episode has taken."""
+        g, r = self._row(episode)
+        return int(g.k[r])
+
+    def handed_over(self, episode: int) -> bool:
+        """Whether the episode's host is driven by its model."""
+        return self._where[episode][0] == _MODEL
+
+    def merge_step(self, episode: int) -> int:
+        """The step the host's reference point entered the merge lane (-1 before)."""
+        g, r = self._row(episode)
+        return int(g.sim.drivers.merge_step[r])
+
+    def merge_lane_others(self, episode: int) -> NDArray[np.float64]:
+        """``(V', 3)`` ``(x, v, length)`` of the merge-lane vehicles but host and target
+        (:func:`merge_env.prediction.clearances.merge_lane_others`)."""
+        g, r = self._row(episode)
+        return merge_lane_others(self.kinematics(episode), g.sim.scene.length[r],
+                                 np.asarray(g.sim.scene.present[r]), self.road)
+
+    def terminal(self, episode: int) -> str | None:
+        """What ends the episode now: ``"collision"``, ``"ramp_end"`` or ``None``
+        (:func:`merge_env.sim.dynamics.host_end_reasons`, computed once per step for the batch)."""
+        name, r = self._where[episode]
+        c = self._view(name)
+        if "terminal" not in c:
+            g = self._groups[name]
+            assert g is not None
+            c["terminal"] = host_end_reasons(g.sim.scene, self.road)
+        return c["terminal"][r]
+
+    # ------------------------------------------------------------------ dynamics
+    def hand_over(self, episodes: Iterable[int]) -> None:
+        """Hand the hosts of ``episodes`` to their driver models (:func:`handed_over_drivers`);
+        already handed-over episodes are left as they are."""
+        plan = self._groups[_PLAN]
+        move = [i for i in episodes if self._where.get(i, ("",))[0] == _PLAN]
+        if not move or plan is None:
+            return
+        rows = [self._where[i][1] for i in move]
+        moved = plan.take(rows)
+        moved.sim = handed_over_drivers(moved.sim, self.road, self.time.dt)
+        keep = [r for r in range(len(plan.ids)) if r not in set(rows)]
+        model = self._groups[_MODEL]
+        self._set(_PLAN, plan.take(keep) if keep else None)
+        self._set(_MODEL, moved if model is None else _cat_groups([model, moved]))
+
+    def step(self, host_points: Mapping[int, NDArray[np.float64] | None]) -> None:
+        """Advance every live episode one step.
+
+        Args:
+            host_points: ``{id: (2,) host front (x, y) [m]}`` for plan-driven hosts; an id
+                given ``None`` or not given is handed over first (:meth:`hand_over`) and its host
+                model drives it.
+        """
+        self.hand_over([i for i in self.ids if host_points.get(i) is None])
+        dt = self.time.dt
+        plan = self._groups[_PLAN]
+        if plan is not None:
+            sc = plan.sim.scene
+            xy = np.stack([np.asarray(host_points[i], np.float64) for i in plan.ids])
+            kin = plan_kinematics(xy, sc.x[:, HOST], sc.v[:, HOST], sc.y[:, HOST], dt)
+            ov = host_override(kin, sc.n_vehicles)
+            plan.sim = sim_step(plan.sim, plan.params, self._eps_now(plan), ov)
+            plan.k = plan.k + 1
+            self._cache.pop(_PLAN, None)
+        model = self._groups[_MODEL]
+        if model is not None:
+            model.sim = sim_step(model.sim, model.params, self._eps_now(model), None)
+            model.k = model.k + 1
+            self._cache.pop(_MODEL, None)
+
+    @staticmethod
+    def _eps_now(g: _Group) -> NDArray[np.float64]:
+        return np.ascontiguousarray(g.eps[np.arange(len(g.ids)), g.k])
+
+    def branch(self, plans: Mapping[int, NDArray[np.float64]]) -> dict[int, BranchResult]:
+        """Roll out candidate host plans of many plan-driven episodes from now, in one batch.
+
+        Each episode's ``(K, T, 2)`` host plans (front ``(x, y)`` at its steps ``1..T`` [m])
+        are followed kinematically while every other vehicle is driven by its model with that
+        episode's own next ``T`` innovations, exactly as
+        :func:`merge_env.sim.simulator.branch` with ``eps`` (the episode's innovations from
+        its current step) does for one episode. Nothing is mutated.
+
+        Returns:
+            ``{id: BranchResult}``.
+
+        Raises:
+            ValueError: an episode that is handed over or not live, or a malformed plan array.
+        """
+        if not plans:
+            return {}
+        g = self._groups[_PLAN]
+        ids = list(plans)
+        arrs = [np.asarray(plans[i], np.float64) for i in ids]
+        T = arrs[0].shape[1] if arrs[0].ndim == 3 else -1
+        for i, p in zip(ids, arrs):
+            if self._where.get(i, ("",))[0] != _PLAN or g is None:
+                raise ValueError(f"EpisodeBatch.branch: episode {i} is not a live plan-driven episode")
+            if p.ndim != 3 or p.shape[2] != 2 or p.shape[0] < 1 or p.shape[1] != T or T < 1:
+                raise ValueError(f"EpisodeBatch.branch: episode {i}'s plans must be (K, {T}, 2), got {p.shape}")
+            if not np.isfinite(p).all():
+                raise ValueError(f"EpisodeBatch.branch: episode {i}'s plans hold a non-finite value")
+        assert g is not None
+        rows = np.array([self._where[i][1] for i in ids], np.int64)
+        ks = np.array([p.shape[0] for p in arrs], np.int64)
+        rep = np.repeat(rows, ks)
+        k0 = g.k[rep]
+        if np.any(k0 + T > g.eps.shape[1]):
+            raise ValueError(f"EpisodeBatch.branch: {T} steps from step {int(k0.max())} pass the "
+                             f"{g.eps.shape[1]} pre-drawn innovations")
+        eps = g.eps[rep[:, None], k0[:, None] + np.arange(T)[None]]  # (N, T, N_NOISE)
+        P = np.concatenate(arrs)
+        dt = self.time.dt
+        st, pr = g.sim.take(rep), g.params.take(rep)
+        n, V = P.shape[0], st.scene.n_vehicles
+        x_prev, v_prev = st.scene.x[:, HOST], st.scene.v[:, HOST]
+        states = np.zeros((n, T, V, 4))
+        collided = np.zeros(n, bool)
+        min_ttc = np.full(n, np.inf)
+        for k in range(T):
+            hk = plan_kinematics(P[:, k], x_prev, v_prev, st.scene.y[:, HOST], dt)
+            st = sim_step(st, pr, np.ascontiguousarray(eps[:, k].reshape(n, N_NOISE)),
+                          host_override(hk, V))
+            x_prev, v_prev = hk[:, 0], hk[:, 2]
+            sc = st.scene
+            states[:, k] = sc.kinematics()
+            cm = collisions_of(sc, (HOST, TARGET))
+            collided |= cm[:, 0] | cm[:, 1]
+            min_ttc = np.minimum(min_ttc, host_target_ttc(sc))
+        out: dict[int, BranchResult] = {}
+        lo = 0
+        for i, kk in zip(ids, ks.tolist()):
+            s = states[lo: lo + kk]
+            out[i] = BranchResult(s[:, :, TARGET].copy(), collided[lo: lo + kk].copy(),
+                                  min_ttc[lo: lo + kk].copy(), s)
+            lo += kk
+        return out
