@@ -91,8 +91,8 @@ from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
 from merge_env.data.cases import read_cases
 from merge_env.io import WorkingCopy, atomic_write_json, atomic_write_text, make_dir, run_lock
 from merge_env.prediction.labelling import build_samples
-from merge_env.prediction.prototypes import DEFAULT_PLAN_KINDS, make_host_plans
-from merge_env.prediction.whatif import what_if
+from merge_env.prediction.prototypes import DEFAULT_PLAN_KINDS, HostPlanBatch, make_host_plans_batch
+from merge_env.prediction.whatif import what_if_scenes
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import ttc_of
@@ -122,6 +122,7 @@ __all__ = [
     "finish_decision",
     "nearest_pattern",
     "prepare_decision",
+    "prepare_decisions",
     "run_closed_loop",
     "run_episode",
     "run_episodes",
@@ -328,6 +329,9 @@ class _Uniform:
         return np.full((queries.n_samples, m), 1.0 / m)
 
 
+_UNIFORM = _Uniform()
+
+
 # ----------------------------------------------------------------------------- episode
 def _finite_or_none(values: Any) -> list[Any]:
     """A list of floats with non-finite values as ``None`` (JSON)."""
@@ -364,19 +368,45 @@ def prepare_decision(
 ) -> DecisionInputs:
     """The first half of :func:`decide`: the candidate plans and the what-if answer at step ``k``
     (``log``: ``(V, 4)`` kinematics of every step so far, the last is now)."""
+    return prepare_decisions([(world, predictor, log, k, is_oracle)], cfg)[0]
+
+
+def prepare_decisions(
+    items: Sequence[tuple[SimWorld | ReplayWorld | EpisodeView, Any, list[NDArray[np.float64]], int, bool]],
+    cfg: ClosedLoopConfig,
+) -> list[DecisionInputs]:
+    """:func:`prepare_decision` for many episodes at once, ``items`` of ``(world, predictor, log,
+    k, is_oracle)``: the candidate plans of all in one
+    :func:`~merge_env.prediction.prototypes.make_host_plans_batch` call, the what-if answers of
+    the episodes sharing a predictor in one :func:`~merge_env.prediction.whatif.what_if_scenes`
+    call (the predictor asked per episode); entry ``i`` equals ``prepare_decision(*items[i])``."""
     time = cfg.time
-    road = world.road
-    dims = np.stack([world.length[:3], world.width[:3]], axis=-1)
-    hist = scene_history(log, time.history_steps)
-    obs = PlannerObservation.from_scene(hist, dims, road, time=k * time.dt)
-    host_plans = make_host_plans(hist, dims, road, cfg.plan_kinds, time)  # least to most progressive
+    if not items:
+        return []
+    road = items[0][0].road
+    dims = np.stack([np.stack([w.length[:3], w.width[:3]], axis=-1) for w, *_ in items])
+    hist = np.stack([scene_history(log, time.history_steps) for _, _, log, _, _ in items])
+    obs = [PlannerObservation.from_scene(hist[i], dims[i], road, time=it[3] * time.dt)
+           for i, it in enumerate(items)]
+    plans = make_host_plans_batch(hist, dims, road, cfg.plan_kinds, time)  # least to most progressive
     # a family member that mixes with the oracle predicts without it here; the truth is mixed in
     # below, once the branches are known (predictors.family)
-    w_truth = 0.0 if is_oracle else truth_weight(predictor)
-    # the one decision core: plans, what-if and their safety inputs, as env.what_if answers
-    res = what_if(hist, dims, host_plans, _Uniform() if is_oracle else truth_free(predictor), road,
-                  None, time, others=world.merge_lane_others())
-    return DecisionInputs(k, obs, host_plans, res, w_truth)
+    w_truth = [0.0 if it[4] else truth_weight(it[1]) for it in items]
+    groups: dict[int, list[int]] = {}
+    askers: dict[int, Any] = {}
+    for i, (_, predictor, _, _, is_oracle) in enumerate(items):
+        asker = _UNIFORM if is_oracle else truth_free(predictor)
+        groups.setdefault(id(asker), []).append(i)
+        askers[id(asker)] = asker
+    res: list[Any] = [None] * len(items)
+    for key, idx in groups.items():
+        # the one decision core: plans, what-if and their safety inputs, as env.what_if answers
+        sub = HostPlanBatch(plans.plans[idx], plans.kinds)
+        got = what_if_scenes(hist[idx], dims[idx], sub, askers[key], road, time,
+                             others=[items[i][0].merge_lane_others() for i in idx])
+        for i, r in zip(idx, got):
+            res[i] = r
+    return [DecisionInputs(it[3], obs[i], plans.scene(i), res[i], w_truth[i]) for i, it in enumerate(items)]
 
 
 def decide(
@@ -627,8 +657,11 @@ class EpisodeLoop:
 
     def prepare(self) -> DecisionInputs:
         """:func:`prepare_decision` now."""
-        return prepare_decision(self.world, self.predictor, self.log, self.k, self.cfg,
-                                is_oracle=self.is_oracle)
+        return prepare_decisions([self.inputs_args()], self.cfg)[0]
+
+    def inputs_args(self) -> tuple[Any, Any, list[NDArray[np.float64]], int, bool]:
+        """The ``(world, predictor, log, k, is_oracle)`` item of :func:`prepare_decisions` now."""
+        return (self.world, self.predictor, self.log, self.k, self.is_oracle)
 
     def decide(self, inputs: DecisionInputs, br: BranchResult | None) -> None:
         """:func:`finish_decision` with the branch ``br``; the chosen plan is executed from now."""
@@ -850,7 +883,8 @@ def run_episodes(
                     on_decision=sink(j),
                 )  # fmt: skip
             nxt = start[-1] + 1
-        deciding = {j: lp.prepare() for j, lp in live.items() if lp.wants_decision()}
+        due = [j for j, lp in live.items() if lp.wants_decision()]
+        deciding = dict(zip(due, prepare_decisions([live[j].inputs_args() for j in due], cfg)))
         branches = engine.branch({j: d.plans for j, d in deciding.items()})
         for j, d in deciding.items():
             live[j].decide(d, branches[j])

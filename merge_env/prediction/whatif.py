@@ -52,7 +52,7 @@ from merge_env.samples import QueryBatch
 
 __all__ = ["ProbabilisticPredictor", "QuerySolver", "WhatIfBatch", "WhatIfResult", "plans_off_road",
            "what_if",
-           "what_if_batch"]
+           "what_if_batch", "what_if_scenes"]
 
 
 class QuerySolver(str, enum.Enum):
@@ -219,19 +219,77 @@ def what_if(
     if len(names) != k:
         raise ValueError(f"what_if: {len(names)} plan names for {k} plans")
 
+    return _scene_answers(hist[None], dims_a[None], plans[None], names, predictor, road, proto_cfg,
+                          time, [others])[0]
+
+
+def what_if_scenes(
+    histories: ArrayLike,
+    dims: ArrayLike,
+    host_plans: HostPlanBatch,
+    predictor: ProbabilisticPredictor,
+    road: RoadGeometry,
+    time: TimeConfig = DEFAULT_TIME,
+    *,
+    others: Sequence[ArrayLike | None],
+) -> list[WhatIfResult]:
+    """:func:`what_if` for ``N`` scenes at once: entry ``i`` equals ``what_if(histories[i],
+    dims[i], host_plans.scene(i), predictor, road, None, time, others=others[i])``, with its
+    clearances (the batched closed loop, :func:`eval.closed_loop.run_episodes`).
+
+    The ``N K`` queries are built in one :func:`merge_env.prediction.queries.build_queries` call
+    (row by row the same values); the predictor is asked once per scene, with that scene's ``K``
+    queries, so its answer is the one :func:`what_if` gets whatever the other scenes are.
+
+    Args:
+        histories: ``(N, 3, H1, 4)``; dims: ``(N, 3, 2)``; host_plans: the scenes' plans
+            (:func:`merge_env.prediction.prototypes.make_host_plans_batch`); others: per scene
+            ``(V', 3)`` or ``None`` (see :func:`what_if`).
+
+    Raises:
+        ValueError: as :func:`what_if`.
+    """
+    hist = np.asarray(histories, dtype=np.float64)
+    dims_a = np.asarray(dims, dtype=np.float64)
+    plans = host_plans.plans
+    n = plans.shape[0]
+    if hist.shape[:2] != (n, 3) or hist.ndim != 4 or dims_a.shape != (n, 3, 2) or len(others) != n:
+        raise ValueError(f"what_if_scenes: histories {hist.shape}, dims {dims_a.shape} and "
+                         f"{len(others)} others do not fit {n} scenes")
+    if plans.shape[2] != time.horizon_steps:
+        raise ValueError(f"what_if_scenes: host_plans have {plans.shape[2]} steps, the horizon has {time.horizon_steps}")
+    for name, arr in (("histories", hist), ("dims", dims_a), ("host_plans", plans)):
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"what_if_scenes: {name} contains non-finite values")
+    if not callable(getattr(predictor, "predict_proba", None)):
+        raise ValueError(f"what_if_scenes: predictor {type(predictor).__name__} has no predict_proba")
+    return _scene_answers(hist, dims_a, plans, host_plans.names, predictor, road, None, time, others)
+
+
+def _scene_answers(hist: NDArray[np.float64], dims_a: NDArray[np.float64], plans: NDArray[np.float64],
+                   names: tuple[str, ...], predictor: ProbabilisticPredictor, road: RoadGeometry,
+                   proto_cfg: Any, time: TimeConfig, others: Sequence[ArrayLike | None]) -> list[WhatIfResult]:
+    """The answers of ``N`` scenes ``hist (N, 3, H1, 4)``, ``dims_a (N, 3, 2)``, ``plans (N, K,
+    T, 2)``: the queries of all scenes built at once, the predictor asked per scene, clearances
+    and the off-road criticality cap per scene (checked inputs)."""
+    n, k = plans.shape[:2]
     queries = build_queries(
-        np.broadcast_to(hist, (k, *hist.shape)),
-        np.broadcast_to(dims_a, (k, 3, 2)),
-        plans,
+        np.repeat(hist, k, axis=0) if n > 1 else np.broadcast_to(hist[0], (k, *hist.shape[1:])),
+        np.repeat(dims_a, k, axis=0) if n > 1 else np.broadcast_to(dims_a[0], (k, 3, 2)),
+        plans.reshape(n * k, *plans.shape[2:]),
         road,
         proto_cfg,
         time,
     )
-    probs = _checked_probs(predictor, queries, "what_if", names)
-    cl = plan_clearances(plans, hist, dims_a, queries.prototypes, road, time.dt, others)
-    crit = np.array(queries.criticality)
-    crit[plans_off_road(plans, dims_a, road)] = DEFAULT_CAP  # leaving the road is never safe
-    return _result(probs, queries, hist[Role.TARGET, -1, 1], names, crit, cl)
+    out = []
+    for i in range(n):
+        q = queries if n == 1 else queries.subset(slice(i * k, (i + 1) * k))
+        probs = _checked_probs(predictor, q, "what_if", names)
+        cl = plan_clearances(plans[i], hist[i], dims_a[i], q.prototypes, road, time.dt, others[i])
+        crit = np.array(q.criticality)
+        crit[plans_off_road(plans[i], dims_a[i], road)] = DEFAULT_CAP  # leaving the road is never safe
+        out.append(_result(probs, q, hist[i, Role.TARGET, -1, 1], names, crit, cl))
+    return out
 
 
 def _checked_probs(predictor: ProbabilisticPredictor, queries: QueryBatch, who: str,
