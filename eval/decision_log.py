@@ -214,6 +214,17 @@ def per_sample_cd(
 # ----------------------------------------------------------------------------- writing
 def _clean(obj: Any) -> Any:
     """JSON-able copy: numpy scalars/arrays to Python, non-finite floats to ``None``."""
+    t = type(obj)  # fast paths for the exact built-in types and plain arrays (the same values)
+    if t is float:
+        return obj if math.isfinite(obj) else None
+    if t is str or t is int or t is bool or obj is None:
+        return obj
+    if t is list or t is tuple:
+        return [_clean(v) for v in obj]
+    if t is dict:
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if t is np.ndarray and (obj.dtype.kind in "biu" or (obj.dtype.kind == "f" and np.isfinite(obj).all())):
+        return obj.tolist()
     if isinstance(obj, Mapping):
         return {str(k): _clean(v) for k, v in obj.items()}
     if isinstance(obj, enum.Enum):

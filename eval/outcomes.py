@@ -125,17 +125,15 @@ def collision_partners(
     sc = _scene(k, length, width, present)
     cm = collision_matrix(sc)
     bad = off_road(sc, road)[:, HOST] | ramp_end_reached(sc, road)[:, HOST]
-    out: list[str | None] = []
-    for b in range(k.shape[0]):
-        if cm[b, HOST].any():
-            out.append(partner_name(_first_overlap(cm[b, HOST])))
-        elif cm[b, TARGET].any():
-            row = cm[b, TARGET].copy()
-            out.append("target-" + partner_name(_first_overlap(row)))
-        elif bad[b]:
-            out.append(ROAD)
+    host_hit, target_hit = cm[:, HOST].any(axis=1), cm[:, TARGET].any(axis=1)
+    out: list[str | None] = [None] * k.shape[0]
+    for b in np.flatnonzero(host_hit | target_hit | bad).tolist():  # the frames with an event
+        if host_hit[b]:
+            out[b] = partner_name(_first_overlap(cm[b, HOST]))
+        elif target_hit[b]:
+            out[b] = "target-" + partner_name(_first_overlap(cm[b, TARGET].copy()))
         else:
-            out.append(None)
+            out[b] = ROAD
     return out
 
 

@@ -1,0 +1,100 @@
+"""The batched closed loop (merge_env.sim.episodes.EpisodeBatch, eval.closed_loop.run_episodes)
+writes exactly the logs and summaries of the one-episode-at-a-time path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import torch
+
+from eval import planners as P
+from eval.closed_loop import ORACLE, ClosedLoopConfig, run_closed_loop
+from eval.worlds import SimWorld
+from merge_env.samples import DEFAULT_PATTERNS
+from merge_env.sim.episodes import EpisodeBatch
+from merge_env.sim.simulator import branch
+from predictors.base import ReactionPredictor
+
+torch.set_num_threads(1)
+
+
+class ConstantPattern(ReactionPredictor):
+    """Test predictor: all probability on one pattern, whatever the query."""
+
+    kind = "test_constant_batched"
+
+    def __init__(self, pattern: int = 0) -> None:
+        self.pattern = pattern
+
+    def _fit(self, train) -> None:  # pragma: no cover - never trained
+        pass
+
+    def _predict_log_scores(self, queries):
+        s = np.full((queries.n_samples, queries.n_patterns), -np.inf)
+        s[:, self.pattern] = 0.0
+        return s
+
+
+def _constant(pattern: int) -> ConstantPattern:
+    p = ConstantPattern(pattern)
+    p.pattern_names_ = DEFAULT_PATTERNS
+    p.n_patterns_ = len(DEFAULT_PATTERNS)
+    return p
+
+
+def test_batched_run_writes_the_logs_of_the_one_at_a_time_run(tmp_path) -> None:
+    cfg = ClosedLoopConfig(preset="us101_moderate", max_time=20.0)
+    planners = [("risk_bounded", P.make("risk_bounded")), ("yield_gate", P.make("yield_gate"))]
+    predictors = [("oracle", ORACLE), ("always_yield", _constant(0)), ("always_pass", _constant(3))]
+    outs = {}
+    for b in (1, 5):  # 5 live episodes of 18 tasks: slots are refilled many times (autoreset)
+        outs[b] = tmp_path / f"b{b}"
+        run_closed_loop(planners, predictors, 3, outs[b], config=cfg, seed=1, progress=False, batch=b)
+    for name in ("decisions.jsonl", "summary.json", "paired.json", "summary.md"):
+        assert (outs[1] / name).read_bytes() == (outs[5] / name).read_bytes(), name
+    eps = pd.read_parquet(outs[5] / "episodes.parquet")
+    assert len(eps) == 18 and eps["n_decisions"].sum() > 18  # real episodes, several decisions each
+    assert set(eps["end_reason"]) & {"merged", "collision"}
+
+
+def test_engine_steps_each_episode_as_a_world_alone() -> None:
+    cfg = ClosedLoopConfig(preset="i80_congested")
+    t_h = cfg.time.horizon_steps
+    seeds = {0: 11, 1: 12, 2: 13}
+    worlds = {i: SimWorld(s, cfg) for i, s in seeds.items()}
+    eng = EpisodeBatch(cfg.preset, cfg.time, max_steps=worlds[0].max_steps, extra_steps=t_h + 1)
+    eng.reset({0: 11, 1: 12})
+    rng = np.random.default_rng(0)
+    for k in range(40):
+        if k == 7:
+            eng.reset({2: 13})  # joins late: its own step counter and innovations
+        live = [i for i in eng.ids]
+        if k == 15:  # a branch of two episodes at once equals each one's own branch
+            plans = {i: worlds[i].kinematics()[0, :2] + np.cumsum(
+                np.tile([[1.0, 0.0]], (3, t_h, 1)) * rng.uniform(0.5, 1.5, (3, 1, 1)), axis=1)
+                for i in (0, 2)}
+            got = eng.branch(plans)
+            for i, p in plans.items():
+                ref = worlds[i].branch(p)
+                np.testing.assert_array_equal(got[i].states, ref.states)
+                np.testing.assert_array_equal(got[i].min_ttc, ref.min_ttc)
+        cmds = {}
+        for i in live:
+            w = worlds[i]
+            # episode 1 is handed over to its host model at step 20 (the other two stay plan-driven)
+            cmds[i] = None if (i == 1 and k >= 20) else w.kinematics()[0, :2] + [w.kinematics()[0, 2] * 0.1, 0.0]
+        for i in live:
+            worlds[i].step(cmds[i])
+        eng.step(cmds)
+        for i in live:
+            np.testing.assert_array_equal(eng.kinematics(i), worlds[i].kinematics())
+            assert eng.terminal(i) == worlds[i].terminal()
+            assert eng.handed_over(i) == worlds[i].handed_over
+    assert eng.step_of(2) == 33 and eng.handed_over(1)
+    eng.remove([0, 1])
+    assert eng.ids == [2] and len(eng) == 1
+    # the reference branch of the simulator, for a world alone
+    w = worlds[2]
+    p = w.kinematics()[0, :2] + np.cumsum(np.tile([[1.0, 0.0]], (2, t_h, 1)), axis=1)
+    ref = branch(w.sim, w.params, p, eps=w.eps[w.k: w.k + t_h])
+    np.testing.assert_array_equal(eng.branch({2: p})[2].target, ref.target)
