@@ -830,7 +830,8 @@ def run_episodes(
     record, as :func:`run_episode_block` writes them); the first unfinished task's decisions are
     handed over as they complete, later tasks' once it is done. ``on_episode`` is called after
     each episode record. Each live episode gets its own copy of its planner (planners may keep
-    state within an episode); predictors are shared.
+    state within an episode; a planner that cannot be copied drives one live episode at a time);
+    predictors are shared.
     """
     cfg = config
     if cfg.mode is not Mode.SIMULATE:
@@ -847,7 +848,6 @@ def run_episodes(
     buffered: dict[int, list[dict[str, Any]]] = {}
     finished: dict[int, dict[str, Any]] = {}
     head = 0
-    nxt = 0
 
     def sink(j: int) -> Callable[[dict[str, Any]], None]:
         def put(rec: dict[str, Any]) -> None:
@@ -867,22 +867,45 @@ def run_episodes(
             for rec in buffered.pop(head, []):
                 on_record(rec)
 
-    while nxt < len(tasks) or live:
-        start = list(range(nxt, min(len(tasks), nxt + batch - len(live))))
+    shared: set[int] = set()  # planners that cannot be copied: one live episode each, the object itself
+    waiting = list(range(len(tasks)))
+
+    def planner_for(t: EpisodeTask) -> Planner | None:
+        key = id(t.planner)
+        pool = free.setdefault(key, [])
+        if pool:
+            return pool.pop()
+        if key not in shared:
+            try:
+                return copy.deepcopy(t.planner)
+            except Exception:  # e.g. a torch policy with non-leaf tensors
+                shared.add(key)
+                pool.append(t.planner)
+                return planner_for(t)
+        return None  # its only instance drives a live episode
+
+    while waiting or live:
+        start: list[int] = []
+        for j in waiting[: 4 * batch]:  # the next tasks (a busy uncopyable planner's wait)
+            if len(live) + len(start) >= batch:
+                break
+            pl = planner_for(tasks[j])
+            if pl is not None:
+                held[j] = pl
+                start.append(j)
         if start:
+            taken = set(start)
+            waiting = [j for j in waiting if j not in taken]
             engine.reset({j: tasks[j].seed for j in start})
             for j in start:
                 t = tasks[j]
-                pool = free.setdefault(id(t.planner), [])
-                pl = pool.pop() if pool else copy.deepcopy(t.planner)
-                held[j] = pl
+                pl = held[j]
                 live[j] = EpisodeLoop(
                     EpisodeView(engine, j, max_steps), pl, t.predictor, cfg,
                     is_oracle=isinstance(t.predictor, str), seed=t.seed, case=None,
                     episode=t.episode, planner_name=t.planner_name, predictor_name=t.predictor_name,
                     on_decision=sink(j),
                 )  # fmt: skip
-            nxt = start[-1] + 1
         due = [j for j, lp in live.items() if lp.wants_decision()]
         deciding = dict(zip(due, prepare_decisions([live[j].inputs_args() for j in due], cfg)))
         branches = engine.branch({j: d.plans for j, d in deciding.items()})

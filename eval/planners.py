@@ -748,6 +748,29 @@ class YieldGatePlanner(Planner):
         return (answer.clear_of_front(self.min_front_gap) & answer.clear_of_traffic(self.min_traffic_gap)
                 & answer.can_stop_before_ramp_end())
 
+    def _hold(self, answer: WhatIfAnswer) -> int:
+        """``wait`` when it is clear (front, traffic, ramp end), else ``abort`` when that is;
+        when neither is, the one of them that can stop before the ramp end with the more room
+        to the merge-lane vehicles (the smaller of its front and traffic clearances; ``wait`` on
+        a tie), else the base rule (:meth:`Planner._hold`). A host whose committed merge left it
+        partly in the merge lane and that waits there stays in the front vehicle's path: holding
+        by ``wait`` whatever its clearances drove an oracle-driven gate into the front vehicle
+        (2 of 300 ``us101_moderate`` episodes, issue 21); ``abort`` steers back to the ramp."""
+        clear = self._clear(answer)
+        holds = [i for i in (answer.index_of(PlanKind.WAIT), answer.index_of(PlanKind.ABORT)) if i is not None]
+        for idx in holds:
+            if clear[idx]:
+                return idx
+        stop = answer.can_stop_before_ramp_end()
+        n = answer.n_plans
+        room = np.minimum(np.inf if answer.front_clearance is None else answer.front_clearance,
+                          np.inf if answer.traffic_clearance is None else answer.traffic_clearance)
+        room = np.broadcast_to(room, (n,))
+        ok = [i for i in holds if stop[i]]
+        if ok:
+            return max(ok, key=lambda i: (room[i], -ok.index(i)))
+        return super()._hold(answer)
+
     def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> int:
         clear = self._clear(answer)
         resolved = self._target_resolved(obs, answer)

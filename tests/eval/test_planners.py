@@ -302,3 +302,27 @@ def test_yield_gate_needs_a_yield_that_leaves_room_and_clear_traffic() -> None:
     # a follower the yield says nothing about is too close
     close = P.WhatIfAnswer(mild, CRIT, PLANS, PATTERNS, **{**SAFE_INPUTS, "traffic_clearance": [INF, INF, 5.0, 0.0]})
     assert PLANS[gate.choose(_obs(), close)] == "wait"
+
+
+def test_yield_gate_holds_by_abort_when_waiting_stays_in_the_front_vehicles_path() -> None:
+    """Issue 21 (us101_moderate, oracle, episode 104): a committed merge_ahead left the host partly
+    in the merge lane; the target no longer yields, and `wait` (holding there) closes on the front
+    vehicle while `abort` steers back to the ramp. The gate held by `wait` and hit the front."""
+    gate = P.make("yield_gate")
+    inf = np.inf
+    probs = np.tile([0.0, 0.0, 0.0, 1.0], (4, 1))  # the target passes under every plan
+    crit = np.zeros((4, 4))
+    tc = np.full((4, 4), 5.0)
+    ramp = np.array([73.7, 49.0, 73.7, 73.6])
+    # the logged decision: abort 9.7 m to the front but 0.0 m to the followers; wait -1.1 m / -11.2 m
+    fc = np.array([9.74, -1.06, 3.73, 3.71])
+    tr = np.array([0.0, -11.19, -4.79, -4.82])
+    ans = P.WhatIfAnswer(probs, crit, PLANS, PATTERNS, fc, tc, tr, ramp)
+    assert PLANS[gate.choose(_obs(), ans)] == "abort"
+    # abort clear, wait not: abort
+    ans = P.WhatIfAnswer(probs, crit, PLANS, PATTERNS, fc, tc, np.array([3.0, -11.19, -4.79, -4.82]), ramp)
+    assert PLANS[gate.choose(_obs(), ans)] == "abort"
+    # on the ramp (wait never in the merge lane, clear): wait, as before
+    ans = P.WhatIfAnswer(probs, crit, PLANS, PATTERNS, np.array([inf, inf, 3.7, 3.7]), tc,
+                         np.array([inf, inf, -4.8, -4.8]), ramp)
+    assert PLANS[gate.choose(_obs(), ans)] == "wait"
