@@ -98,3 +98,42 @@ def test_engine_steps_each_episode_as_a_world_alone() -> None:
     p = w.kinematics()[0, :2] + np.cumsum(np.tile([[1.0, 0.0]], (2, t_h, 1)), axis=1)
     ref = branch(w.sim, w.params, p, eps=w.eps[w.k: w.k + t_h])
     np.testing.assert_array_equal(eng.branch({2: p})[2].target, ref.target)
+
+
+class CountingPlanner(P.Planner):
+    """A stateful planner that cannot be copied (as a torch policy with non-leaf tensors):
+    merges ahead on its third call of an episode (the runner asks twice per decision, on the
+    prediction and on the truth: the second decision's choice), else waits."""
+
+    name = "counting"
+    uses_predictions = False
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def reset(self) -> None:
+        self.n = 0
+
+    def choose(self, obs, answer):
+        self.n += 1
+        return answer.index_of("merge_ahead" if self.n == 3 else "wait")
+
+    def __deepcopy__(self, memo):
+        raise TypeError("CountingPlanner cannot be copied")
+
+
+def test_a_planner_that_cannot_be_copied_drives_one_episode_at_a_time(tmp_path) -> None:
+    cfg = ClosedLoopConfig(max_time=15.0)
+    counting = CountingPlanner()
+    planners = [("counting", counting), ("gap", P.make("gap"))]
+    for b in (1, 4):
+        run_closed_loop(planners, [("oracle", ORACLE)], 4, tmp_path / f"b{b}", config=cfg, progress=False, batch=b)
+    assert (tmp_path / "b1/decisions.jsonl").read_bytes() == (tmp_path / "b4/decisions.jsonl").read_bytes()
+    dec = pd.read_parquet(tmp_path / "b4/decisions.parquet")
+    mine = dec[dec["planner"] == "counting"]
+    assert (mine.groupby("episode")["decision"].min() == 0).all()
+    # the count restarts every episode (one instance, never shared by two live episodes): the
+    # first decision of each episode waits, the second merges ahead
+    assert (mine[mine["decision"] == 0]["chosen_name"] == "wait").all()
+    second = mine[mine["decision"] == 1]
+    assert len(second) >= 2 and (second["chosen_name"] == "merge_ahead").all()
