@@ -38,6 +38,12 @@ at ``max_time``.
 
 The predictor can be any fitted object with ``predict_proba`` or the string :data:`ORACLE`
 (simulate mode only): the oracle acts on the branch truth, an upper bound for any predictor.
+
+One episode's bookkeeping is :class:`EpisodeLoop`: :func:`run_episode` drives it on one world;
+in simulate mode :func:`run_closed_loop` runs many episodes at once with :func:`run_episodes`
+(one :class:`merge_env.sim.episodes.EpisodeBatch`: all live episodes stepped together, the plans
+and what-if queries of every deciding episode built at once, their branches rolled out in one
+batch, :func:`branch_outcomes` for all), with byte-identical logs.
 """
 
 from __future__ import annotations
@@ -116,6 +122,7 @@ __all__ = [
     "EpisodeResult",
     "EpisodeTask",
     "EpisodeView",
+    "branch_outcomes",
     "check_run_seed",
     "complete_decision",
     "decide",
@@ -445,13 +452,14 @@ def finish_decision(
     world: SimWorld | ReplayWorld | EpisodeView, planner: Planner, inputs: DecisionInputs,
     br: BranchResult | None, cfg: ClosedLoopConfig, *, is_oracle: bool = False,
     names_in_record: tuple[str, str, int, int, int] = ("planner", "predictor", 0, 0, 0),
+    outcomes: tuple[list[str | None], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]] | None = None,
 ) -> dict[str, Any]:
     """The second half of :func:`decide`: from the decision's inputs and (simulate mode) the
-    branch ``br`` of its plans, the branch truth, the planner's choices and the record."""
+    branch ``br`` of its plans, the branch truth, the planner's choices and the record
+    (``outcomes``: :func:`branch_outcomes` of ``br`` when already known)."""
     dt = cfg.time.dt
     simulate = cfg.mode is Mode.SIMULATE
     pname, prname, episode, seed, n_dec = names_in_record
-    road = world.road
     k, obs, res, w_truth = inputs.k, inputs.obs, inputs.res, inputs.w_truth
     plans, names = inputs.host_plans.plans, inputs.host_plans.names
     protos_x = np.asarray(res.prototypes[..., 0])
@@ -476,11 +484,9 @@ def finish_decision(
         answer = truth if is_oracle else predicted
         decision = planner.decide(obs, answer)
         truth_choice = planner.decide(obs, truth).index
-        present = world.present()
-        partners, _ = first_collision(br.states, world.length, world.width, present, road)
-        ttc_any = min_ttc_any(br.states, world.length, world.width, present)
+        partners, ttc_any, entered, x_end = (outcomes if outcomes is not None
+                                             else branch_outcomes([(world, br)])[0])
         safety = [safety_of(p, t, cfg.near_miss_ttc) for p, t in zip(partners, ttc_any)]
-        entered, x_end = branch_progress(br.states[:, :, HOST], road)
         chosen = decision.index
         label = label_decision(chosen, truth_choice, safety, entered, x_end)
         out_fields.update(
@@ -517,6 +523,36 @@ def finish_decision(
         "_k": k, "_protos_x": protos_x[chosen], "_plan": plans[chosen],
         "_enters": bool(np.isfinite(clearance[chosen])),  # the plan's body enters the merge lane
     }  # fmt: skip
+
+
+def branch_outcomes(
+    items: Sequence[tuple[SimWorld | ReplayWorld | EpisodeView, BranchResult]],
+) -> list[tuple[list[str | None], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]]:
+    """What the branches of several decisions met, computed for all at once: per item
+    ``(world, branch)`` the host's first collision partner of each plan
+    (:func:`eval.outcomes.first_collision`), its minimum TTC to any vehicle
+    (:func:`eval.outcomes.min_ttc_any`, [s]) and whether / how far it progressed
+    (:func:`eval.outcomes.branch_progress`: entered ``(K,)``, front position at the end ``(K,)`` [m])."""
+    if not items:
+        return []
+    road = items[0][0].road
+    ks = [br.states.shape[0] for _, br in items]
+    states = np.concatenate([br.states for _, br in items]) if len(items) > 1 else items[0][1].states
+    def rows(values: list[NDArray[Any]]) -> NDArray[Any]:  # (K_all, V) per roll-out
+        return np.repeat(np.stack(values), ks, axis=0)
+
+    length = rows([np.asarray(w.length) for w, _ in items])
+    width = rows([np.asarray(w.width) for w, _ in items])
+    present = rows([w.present() for w, _ in items])
+    partners, _ = first_collision(states, length, width, present, road)
+    ttc_any = min_ttc_any(states, length[:, None], width[:, None], present[:, None])
+    entered, x_end = branch_progress(states[:, :, HOST], road)
+    out = []
+    lo = 0
+    for k in ks:
+        out.append((partners[lo: lo + k], ttc_any[lo: lo + k], entered[lo: lo + k], x_end[lo: lo + k]))
+        lo += k
+    return out
 
 
 def complete_decision(
@@ -663,10 +699,12 @@ class EpisodeLoop:
         """The ``(world, predictor, log, k, is_oracle)`` item of :func:`prepare_decisions` now."""
         return (self.world, self.predictor, self.log, self.k, self.is_oracle)
 
-    def decide(self, inputs: DecisionInputs, br: BranchResult | None) -> None:
-        """:func:`finish_decision` with the branch ``br``; the chosen plan is executed from now."""
+    def decide(self, inputs: DecisionInputs, br: BranchResult | None, outcomes: Any = None) -> None:
+        """:func:`finish_decision` with the branch ``br`` (and its :func:`branch_outcomes`, when
+        known); the chosen plan is executed from now."""
         rec = finish_decision(self.world, self.planner, inputs, br, self.cfg, is_oracle=self.is_oracle,
-                              names_in_record=(*self.names, self.episode, self.seed, self.n_dec))
+                              names_in_record=(*self.names, self.episode, self.seed, self.n_dec),
+                              outcomes=outcomes)
         self.plan, self.plan_pos = rec["_plan"], 0
         self.plan_name, self.plan_enters = rec["chosen_name"], rec["_enters"]
         self.pending.append(rec)
@@ -909,8 +947,9 @@ def run_episodes(
         due = [j for j, lp in live.items() if lp.wants_decision()]
         deciding = dict(zip(due, prepare_decisions([live[j].inputs_args() for j in due], cfg)))
         branches = engine.branch({j: d.plans for j, d in deciding.items()})
-        for j, d in deciding.items():
-            live[j].decide(d, branches[j])
+        met = branch_outcomes([(live[j].world, branches[j]) for j in deciding])
+        for (j, d), o in zip(deciding.items(), met):
+            live[j].decide(d, branches[j], o)
         engine.step({j: lp.command() for j, lp in live.items()})
         over = [j for j, lp in live.items() if lp.observe()]
         for j in over:

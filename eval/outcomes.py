@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -145,7 +146,8 @@ def first_collision(
     Args:
         kin: ``(K, T, V, 4)`` kinematics of every vehicle at steps ``1..T`` (e.g.
             :attr:`merge_env.sim.simulator.BranchResult.states`).
-        length, width, present: ``(V,)`` (as :func:`collision_partners`).
+        length, width, present: ``(V,)`` (as :func:`collision_partners`), or ``(K, V)`` per
+            roll-out (roll-outs of several scenes at once).
         road: road geometry.
 
     Returns:
@@ -156,7 +158,13 @@ def first_collision(
     if k.ndim != 4:
         raise ValueError(f"first_collision: kin must be (K, T, V, 4), got {k.shape}")
     n_k, n_t, n_v = k.shape[:3]
-    flat = collision_partners(k.reshape(n_k * n_t, n_v, k.shape[3]), length, width, present, road)
+
+    def per_frame(a: ArrayLike) -> Any:  # (K, V) per roll-out -> (K T, V) per frame
+        arr = np.asarray(a)
+        return np.broadcast_to(arr[:, None, :], (n_k, n_t, n_v)).reshape(n_k * n_t, n_v) if arr.ndim == 2 else arr
+
+    flat = collision_partners(k.reshape(n_k * n_t, n_v, k.shape[3]), per_frame(length), per_frame(width),
+                              per_frame(present), road)
     partners: list[str | None] = []
     steps = np.full(n_k, -1, np.int64)
     for i in range(n_k):

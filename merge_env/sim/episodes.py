@@ -286,7 +286,8 @@ class EpisodeBatch:
         rows = [self._where[i][1] for i in move]
         moved = plan.take(rows)
         moved.sim = handed_over_drivers(moved.sim, self.road, self.time.dt)
-        keep = [r for r in range(len(plan.ids)) if r not in set(rows)]
+        gone = set(rows)
+        keep = [r for r in range(len(plan.ids)) if r not in gone]
         model = self._groups[_MODEL]
         self._set(_PLAN, plan.take(keep) if keep else None)
         self._set(_MODEL, moved if model is None else _cat_groups([model, moved]))
