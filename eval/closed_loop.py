@@ -619,27 +619,35 @@ class EpisodeView:
 
     @property
     def handed_over(self) -> bool:
+        """Whether the host is driven by its model."""
         return self.engine.handed_over(self.id)
 
     def kinematics(self) -> NDArray[np.float64]:
+        """``(V, 4)`` current ``(x, y, v, a)``."""
         return self.engine.kinematics(self.id)
 
     def present(self) -> NDArray[np.bool_]:
+        """``(V,)`` which vehicle slots hold a vehicle now."""
         return self.engine.present(self.id)
 
     def merge_lane_others(self) -> NDArray[np.float64]:
+        """``(V', 3)`` ``(x, v, length)`` of the merge-lane vehicles but host and target."""
         return self.engine.merge_lane_others(self.id)
 
     def merged(self) -> bool:
+        """Whether the host's reference point has entered the merge lane."""
         return self.engine.merge_step(self.id) >= 0
 
     def merge_step(self) -> int:
+        """The merge step (-1 before)."""
         return self.engine.merge_step(self.id)
 
     def hand_over(self) -> None:
+        """The host's driver model takes over (:meth:`merge_env.sim.episodes.EpisodeBatch.hand_over`)."""
         self.engine.hand_over([self.id])
 
     def terminal(self) -> str | None:
+        """What ends the episode now (``"collision"``, ``"ramp_end"`` or ``None``)."""
         return self.engine.terminal(self.id)
 
 
