@@ -24,7 +24,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["OFF_ROAD", "ROAD_META_KEYS", "ROAD_PRESETS", "RoadGeometry"]
+from merge_env.config import Role
+
+__all__ = ["OFF_ROAD", "ROAD_META_KEYS", "ROAD_PRESETS", "RoadGeometry", "merge_lane_others"]
 
 ROAD_PRESETS: tuple[str, ...] = ("i80", "us101", "free_flow")
 """Names of the preset geometries (:meth:`RoadGeometry.preset`), as cases name them in their
@@ -319,3 +321,17 @@ class RoadGeometry:
     def distance_to_ramp_end(self, x: ArrayLike) -> NDArray[np.float64]:
         """Remaining full-width ramp length ahead of ``x`` [m] (negative past ``ramp_end``)."""
         return self.ramp_end - np.asarray(x, dtype=np.float64)
+
+
+def merge_lane_others(
+    kin: ArrayLike, length: ArrayLike, present: ArrayLike, road: RoadGeometry
+) -> NDArray[np.float64]:
+    """``(V', 3)`` ``(x, v, length)`` of the present vehicles (not host, not target) whose front
+    centre is in the merge lane (the target's front and followers), from a frame ``kin (V, 4)``
+    of every vehicle's ``(x, y, v, a)`` (slots as :mod:`merge_env.sim.state`): the merge-lane
+    traffic every safety check looks at (:mod:`merge_env.prediction.clearances`, the closed
+    loop's branches)."""
+    k = np.asarray(kin, dtype=np.float64)
+    sel = np.array(present, dtype=bool) & (road.lane_of(k[:, 0], k[:, 1]) == road.merge_lane)
+    sel[[Role.HOST, Role.TARGET]] = False
+    return np.stack([k[sel, 0], k[sel, 2], np.asarray(length, dtype=np.float64)[sel]], axis=-1)

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from merge_env.config import Role
-from merge_env.road import RoadGeometry
+from merge_env.road import RoadGeometry, merge_lane_others
 
 __all__ = [
     "PlanClearances",
@@ -58,18 +58,6 @@ class PlanClearances:
         """The four arrays by name (keyword arguments of :class:`eval.planners.WhatIfAnswer`)."""
         return {"front_clearance": self.front_clearance, "target_clearance": self.target_clearance,
                 "traffic_clearance": self.traffic_clearance, "ramp_margin": self.ramp_margin}
-
-
-def merge_lane_others(
-    kin: ArrayLike, length: ArrayLike, present: ArrayLike, road: RoadGeometry
-) -> NDArray[np.float64]:
-    """``(V', 3)`` ``(x, v, length)`` of the present vehicles (not host, not target) whose front
-    centre is in the merge lane (the target's front and followers), from a frame ``kin (V, 4)``
-    of every vehicle's ``(x, y, v, a)`` (slots as :mod:`merge_env.sim.state`)."""
-    k = np.asarray(kin, dtype=np.float64)
-    sel = np.array(present, dtype=bool) & (road.lane_of(k[:, 0], k[:, 1]) == road.merge_lane)
-    sel[[Role.HOST, Role.TARGET]] = False
-    return np.stack([k[sel, 0], k[sel, 2], np.asarray(length, dtype=np.float64)[sel]], axis=-1)
 
 
 def plan_clearances(
