@@ -70,6 +70,7 @@ __all__ = [
     "PlannerObservation",
     "RiskBoundedPlanner",
     "RiskPlanner",
+    "TrustingPlanner",
     "WhatIfAnswer",
     "YieldGatePlanner",
     "available",
@@ -868,6 +869,89 @@ class RiskBoundedPlanner(Planner):
         return Decision(i, f"no plan below {self.bound:g}: least progressive {'safe ' if safe.size else ''}plan")
 
 
+class TrustingPlanner(Planner):
+    """A prediction-trusting planner: the most progressive plan whose *predicted* probability of
+    a conflicting reaction of the target is at most a bound, with no margin of its own for the
+    target (docs/closed-loop.md; the contrast to :class:`RiskBoundedPlanner` in the validity
+    study, docs/study.md).
+
+    For each plan ``k`` that enters the merge lane (:meth:`WhatIfAnswer.enters_merge_lane`), the
+    predicted risk is ``sum_j P_kj c_kj`` with ``c_kj = 1`` for a reaction ``j`` that leaves less
+    than ``min_gap`` between the bodies while the host is in the lane
+    (:attr:`WhatIfAnswer.target_clearance`), else 0; a plan that stays in the ramp lane has risk
+    0. Unlike :class:`RiskBoundedPlanner` it adds no worst-case margin for the target: no
+    criticality-weighted risk for the reactions that do not conflict, and a larger default bound
+    (the predictor's majority view is trusted). So a prediction that under-estimates the target's
+    threat (mass on the yields when the target passes) leads it into the branches that
+    prediction says are harmless, while with the oracle the risks are the branch truth.
+
+    What no prediction describes is checked kinematically, as in :class:`RiskBoundedPlanner`: a
+    plan too close to the other merge-lane traffic (``min_traffic_gap``) or the front vehicle
+    (``min_front_gap``), or that could not stop before the ramp end, is never taken. The plans
+    that really enter the merge lane come first; once the target has passed (``behind_gap >
+    0``), ``merge_behind`` when it is clear; if no plan qualifies, the least progressive plan
+    that is kinematically safe, else the least progressive plan.
+
+    Args:
+        bound: largest acceptable predicted probability of a conflicting reaction (default 0.5).
+        min_gap: smallest host-target bumper gap along a reaction that is no conflict [m]
+            (default 2 m, as :class:`RiskBoundedPlanner`).
+        min_front_gap: smallest acceptable clearance to the front vehicle [m] (default 2 m).
+        min_traffic_gap: smallest acceptable clearance to the other merge-lane vehicles, on top
+            of their 0.5 s time gap [m] (default 1 m).
+    """
+
+    name = "trusting"
+
+    def __init__(
+        self,
+        bound: float = 0.5,
+        min_gap: float = 2.0,
+        min_front_gap: float = 2.0,
+        min_traffic_gap: float = 1.0,
+    ) -> None:
+        if not (isinstance(bound, (int, float)) and 0.0 <= bound <= 1.0):
+            raise ValueError(f"TrustingPlanner.bound: must lie in [0, 1], got {bound!r}")
+        for k, v in (("min_gap", min_gap), ("min_front_gap", min_front_gap), ("min_traffic_gap", min_traffic_gap)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise ValueError(f"TrustingPlanner.{k}: must be a finite number [m], got {v!r}")
+        self.bound = float(bound)
+        self.min_gap = float(min_gap)
+        self.min_front_gap = float(min_front_gap)
+        self.min_traffic_gap = float(min_traffic_gap)
+
+    def kinematically_safe(self, answer: WhatIfAnswer) -> NDArray[np.bool_]:
+        """``(K,)`` plans clear of the other merge-lane traffic, the front vehicle and the road."""
+        return (answer.clear_of_traffic(self.min_traffic_gap) & answer.clear_of_front(self.min_front_gap)
+                & answer.can_stop_before_ramp_end())
+
+    def predicted_risk(self, answer: WhatIfAnswer) -> NDArray[np.float64]:
+        """``(K,)`` predicted probability of a conflicting reaction of the target (class
+        docstring); 0 for the plans that stay in the ramp lane."""
+        if answer.target_clearance is None:
+            return np.zeros(answer.n_plans)
+        conflict = (answer.target_clearance < self.min_gap).astype(np.float64)
+        p = np.einsum("km,km->k", answer.probs, conflict)
+        return np.where(answer.enters_merge_lane(), np.clip(p, 0.0, 1.0), 0.0)
+
+    def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> Decision:
+        safe = self.kinematically_safe(answer)
+        ranks = answer.ranks()
+        resolved = self._target_resolved(obs, answer)
+        if resolved is not None and safe[resolved]:
+            return Decision(resolved, "target passed")
+        p = self.predicted_risk(answer)
+        good = safe & (p <= self.bound + 1e-12)
+        for cand in (good & answer.enters_merge_lane(), good):
+            ok = np.flatnonzero(cand)
+            if ok.size:
+                i = int(ok[np.argmax(ranks[ok])])
+                return Decision(i, f"predicted risk {p[i]:.2f} <= {self.bound:g}")
+        pool = np.flatnonzero(safe)
+        pool = pool if pool.size else np.arange(answer.n_plans)
+        i = int(pool[np.argmin(ranks[pool])])
+        return Decision(i, f"no plan below {self.bound:g}: least progressive {'safe ' if safe.any() else ''}plan")
+
 # ----------------------------------------------------------------------------- registry
 ENTRY_POINT_GROUP = "mergebench.planners"
 """Entry-point group through which installed packages add planners (``name = "module:Class"``)."""
@@ -878,6 +962,7 @@ _REGISTRY: Registry[Planner] = Registry("planner", ENTRY_POINT_GROUP, {
     "gap": GapAcceptancePlanner,
     "risk": RiskPlanner,
     "risk_bounded": RiskBoundedPlanner,
+    "trusting": TrustingPlanner,
     "yield_gate": YieldGatePlanner,
 })
 

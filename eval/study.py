@@ -72,6 +72,7 @@ from eval.metrics import METRIC_NAMES, Normalisation, brier_decomposition
 from eval.outcomes import NEAR_MISS_TTC, Safety
 from eval.plots import plot_metric_vs_outcome
 from eval.report import write_html_page
+from eval.scenarios import ScenarioFilter, ScenarioSet, episode_seeds
 from eval.validity import bootstrap_tau, member_draws, percentile_interval, tau_difference
 from merge_env.backends import BackendConfig, fixed_torch_threads
 from merge_env.io import Location, atomic_path, atomic_write_text, make_dir
@@ -106,7 +107,7 @@ UNSAFE_OUTCOMES: tuple[str, ...] = ("collision", "near_miss", "unsafe", "avoidab
 # the settings the closed-loop episodes depend on (a resumed study must keep them; the bootstrap
 # and the offline test set may change)
 _EPISODE_KEYS = ("preset", "planners", "members", "episodes", "train_cases", "sample_stride", "seed",
-                 "max_time")
+                 "max_time", "scenarios", "scenario_filter")
 _RATIO_OUTCOMES = {"conservative": "n_conservative", "non_defensive": "n_non_defensive",
                    "planner_defect": "n_planner_defect"}
 
@@ -135,6 +136,11 @@ class StudyConfig:
         normalisation: C and D weights, ``"global"`` (the paper's) or ``"per_sample"``.
         max_time: closed-loop episode time limit [s] (also the time charged for an episode
             without a merge).
+        scenarios: which sampled scenes the closed-loop episodes use
+            (:class:`~eval.scenarios.ScenarioSet`: every seed, or only the scenes that start
+            with a host-target conflict, where unsafe outcomes are more frequent).
+        scenario_filter: what makes a scene critical (:class:`~eval.scenarios.ScenarioFilter`;
+            used with ``scenarios="critical"``).
     """
 
     preset: str | DriverPreset = "i80_congested"
@@ -151,9 +157,19 @@ class StudyConfig:
     near_miss_ttc: float = NEAR_MISS_TTC
     normalisation: str = "global"
     max_time: float = 60.0
+    scenarios: ScenarioSet = ScenarioSet.ALL
+    scenario_filter: ScenarioFilter = field(default_factory=ScenarioFilter)
 
     def __post_init__(self) -> None:
         get_preset(self.preset)  # an unknown name fails here, naming the known ones
+        try:
+            object.__setattr__(self, "scenarios", ScenarioSet(self.scenarios))
+        except ValueError:
+            raise ValueError(f"StudyConfig.scenarios: must be one of "
+                             f"{', '.join(m.value for m in ScenarioSet)}, got {self.scenarios!r}") from None
+        if not isinstance(self.scenario_filter, ScenarioFilter):
+            raise ValueError("StudyConfig.scenario_filter: must be an eval.scenarios.ScenarioFilter, "
+                             f"got {type(self.scenario_filter).__name__}")
         object.__setattr__(self, "planners", tuple(self.planners))
         object.__setattr__(self, "members", tuple(self.members))
         if not self.planners:
@@ -189,6 +205,8 @@ class StudyConfig:
         """The configuration as a JSON-ready dict (a preset object by its name)."""
         d = asdict(self)
         d["preset"] = self.preset if isinstance(self.preset, str) else get_preset(self.preset).name
+        d["scenarios"] = self.scenarios.value
+        d["scenario_filter"] = self.scenario_filter.to_json()
         return d
 
 
@@ -422,12 +440,20 @@ def _ci(c: Sequence[Any]) -> str:
     return f"[{_fmt(c[0])}, {_fmt(c[1])}]"
 
 
+def _scenes(cfg: Mapping[str, Any]) -> str:
+    if cfg.get("scenarios", "all") != ScenarioSet.CRITICAL.value:
+        return "every sampled scene"
+    f = cfg["scenario_filter"]
+    return (f"critical scenes only: initial host-target gap <= {f['max_gap']:g} m or TTC <= "
+            f"{f['max_ttc']:g} s")
+
+
 def _markdown(doc: Mapping[str, Any]) -> str:
     cfg = doc["config"]
     lines = [
         "# mergebench study: does the fatality-aware score predict closed-loop outcomes?", "",
         f"Preset `{cfg['preset']}`, {len(cfg['members'])} members, {cfg['episodes']} episodes per "
-        f"planner x member, {doc['data']['n_test']} held-out samples ({doc['data']['n_test_cases']} "
+        f"planner x member ({_scenes(cfg)}), {doc['data']['n_test']} held-out samples ({doc['data']['n_test_cases']} "
         f"cases), {cfg['n_bootstrap']} bootstrap replicates, {int(100 * cfg['ci_level'])} % "
         f"intervals; run time {doc['timings']['total_s']:.0f} s.", "",
         "## Offline metrics of the family", "",
@@ -519,9 +545,13 @@ def run_study(
     log(f"[3/5] closed loop: {len(cfg.planners)} planners x {len(cfg.members) + 1} predictors "
         f"(the members and the oracle) x {cfg.episodes} episodes = {n_runs} episodes")
     cl_cfg = ClosedLoopConfig(preset=cfg.preset, max_time=cfg.max_time, near_miss_ttc=cfg.near_miss_ttc)
+    seeds = None
+    if cfg.scenarios is ScenarioSet.CRITICAL:
+        seeds = episode_seeds(cfg.episodes, cfg.seed, cfg.preset, cfg.scenarios, cfg.scenario_filter,
+                              cl_cfg.time)
     run_closed_loop(
         planners, [*members.items(), (ORACLE, ORACLE)], cfg.episodes, cl_dir, config=cl_cfg,
-        seed=cfg.seed, progress=progress, resume=resume, backend=backend,
+        seed=cfg.seed, progress=progress, resume=resume, backend=backend, episode_seeds=seeds,
         run_info={"study": {k: v for k, v in cfg.to_json().items() if k in _EPISODE_KEYS}},
     )  # fmt: skip
     contents = _read_log(cl_dir / "decisions.jsonl")

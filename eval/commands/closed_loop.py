@@ -16,11 +16,13 @@ from eval.commands.options import (
     LIMITS,
     add_backend_arguments,
     add_preset_arguments,
+    add_scenario_arguments,
     backend_config,
     check_bound,
     check_finite,
     check_out_dir,
     preset_of,
+    scenario_selection,
 )
 
 HELP = (
@@ -34,7 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Add the arguments of ``mergebench closed-loop``."""
     p.add_argument(
         "--planner", required=True, nargs="+", metavar="NAME_OR_MODULE:CLASS",
-        help="planner(s): gap, risk, risk_bounded, yield_gate, a plug-in of the entry-point group "
+        help="planner(s): gap, risk, risk_bounded, trusting, yield_gate, a plug-in of the entry-point group "
         "mergebench.planners, or module:Class (several run on the same episodes)",
     )  # fmt: skip
     p.add_argument(
@@ -70,13 +72,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="episode time limit in seconds (default 60)")
     p.add_argument("--near-miss-ttc", type=float, default=None, metavar="S",
                    help="a minimum TTC to any vehicle below this is a near miss (default 1.5 s)")
-    p.add_argument("--scenarios", choices=("all", "critical"), default="all",
-                   help="all: every sampled scene; critical: only scenes that start with a "
-                        "host-target conflict (--critical-gap, --critical-ttc); simulate mode")
-    p.add_argument("--critical-gap", type=float, default=None, metavar="M",
-                   help="--scenarios critical: largest initial host-target bumper gap [m] (default 0)")
-    p.add_argument("--critical-ttc", type=float, default=None, metavar="S",
-                   help="--scenarios critical: largest initial longitudinal TTC [s] (default 1.5)")
+    add_scenario_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     add_backend_arguments(p)
 
@@ -187,7 +183,7 @@ def _run(args: argparse.Namespace, lock: Callable[[], None]) -> int:
     from eval.closed_loop_report import write_closed_loop_report
     from eval.commands.train import is_model_file
     from eval.decision_log import format_summary, read_log
-    from eval.scenarios import ScenarioFilter, ScenarioSet, episode_seeds
+    from eval.scenarios import ScenarioSet, episode_seeds
     from merge_env.io import location
 
     check_bound("--episodes", args.episodes, lo=1)
@@ -225,13 +221,9 @@ def _run(args: argparse.Namespace, lock: Callable[[], None]) -> int:
     if args.threshold is not None and not takes_threshold:
         raise ValueError(f"--threshold: none of the planners {', '.join(specs)} has a threshold parameter "
                          "(set a planner's own parameters with --planner-param NAME.KEY=VALUE)")
-    sset = ScenarioSet(args.scenarios)
+    sset, flt = scenario_selection(args)
     if sset is ScenarioSet.CRITICAL and args.mode != "simulate":
         raise ValueError("--scenarios critical: needs --mode simulate")
-    if (args.critical_gap is not None or args.critical_ttc is not None) and sset is not ScenarioSet.CRITICAL:
-        raise ValueError("--critical-gap / --critical-ttc: only with --scenarios critical")
-    flt = ScenarioFilter(**{k: v for k, v in (("max_gap", args.critical_gap), ("max_ttc", args.critical_ttc))
-                            if v is not None})
     log_path = location(args.out) / "decisions.jsonl"
     if log_path.exists() and not args.resume:  # before any training
         raise FileExistsError(f"{log_path} exists; continue that run with --resume, or choose a new --out directory")

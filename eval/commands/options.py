@@ -190,3 +190,36 @@ def preset_of(args: argparse.Namespace) -> Any:
     from merge_env.sim.drivers import preset_from_file
 
     return preset_from_file(args.preset_file)
+
+
+def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
+    """Add ``--scenarios {all,critical}``, ``--critical-gap M`` and ``--critical-ttc S`` (the
+    episodes' scene selection, :mod:`eval.scenarios`; read back by :func:`scenario_selection`)."""
+    p.add_argument("--scenarios", choices=("all", "critical"), default="all",
+                   help="all: every sampled scene; critical: only scenes that start with a "
+                        "host-target conflict (--critical-gap, --critical-ttc); simulate mode")
+    p.add_argument("--critical-gap", type=float, default=None, metavar="M",
+                   help="--scenarios critical: largest initial host-target bumper gap [m] (default 0)")
+    p.add_argument("--critical-ttc", type=float, default=None, metavar="S",
+                   help="--scenarios critical: largest initial longitudinal TTC [s] (default 1.5)")
+
+
+def scenario_selection(args: argparse.Namespace) -> tuple[Any, Any]:
+    """``(ScenarioSet, ScenarioFilter)`` of :func:`add_scenario_arguments`' flags.
+
+    Raises:
+        ValueError: ``--critical-gap`` / ``--critical-ttc`` without ``--scenarios critical``, or
+            a value that is not a finite number (one line naming the flag).
+    """
+    # imported here: eval.scenarios loads the simulator (numba), not needed for --help
+    from eval.scenarios import ScenarioFilter, ScenarioSet
+
+    sset = ScenarioSet(args.scenarios)
+    if (args.critical_gap is not None or args.critical_ttc is not None) and sset is not ScenarioSet.CRITICAL:
+        raise ValueError("--critical-gap / --critical-ttc: only with --scenarios critical")
+    for flag, v in (("--critical-gap", args.critical_gap), ("--critical-ttc", args.critical_ttc)):
+        if v is not None and not math.isfinite(v):
+            raise ValueError(f"{flag}: must be a finite number, got {v!r}")
+    flt = ScenarioFilter(**{k: v for k, v in (("max_gap", args.critical_gap), ("max_ttc", args.critical_ttc))
+                            if v is not None})
+    return sset, flt

@@ -13,8 +13,10 @@ from typing import Any
 from eval.commands.options import (
     add_backend_arguments,
     add_preset_arguments,
+    add_scenario_arguments,
     backend_config,
     preset_of,
+    scenario_selection,
 )
 
 HELP = (
@@ -50,6 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--near-miss-ttc", type=float, default=None, metavar="S",
                    help="an episode whose minimum TTC between the host and any vehicle is below "
                         "this is a near miss [s] (default 1.5)")
+    add_scenario_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="seed of data, models, episodes, bootstrap")
     p.add_argument("--resume", action="store_true",
                    help="continue the interrupted study in --out (same arguments)")
@@ -88,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.near_miss_ttc > 0:
             raise ValueError(f"--near-miss-ttc: must be > 0, got {args.near_miss_ttc}")
         kw["near_miss_ttc"] = args.near_miss_ttc
+    kw["scenarios"], kw["scenario_filter"] = scenario_selection(args)
     cfg = StudyConfig(preset=preset_of(args), seed=args.seed, **kw)
     run_study(args.out, cfg, progress=not args.no_progress, resume=args.resume,
               backend=backend_config(args))

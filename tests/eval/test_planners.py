@@ -302,3 +302,39 @@ def test_yield_gate_needs_a_yield_that_leaves_room_and_clear_traffic() -> None:
     # a follower the yield says nothing about is too close
     close = P.WhatIfAnswer(mild, CRIT, PLANS, PATTERNS, **{**SAFE_INPUTS, "traffic_clearance": [INF, INF, 5.0, 0.0]})
     assert PLANS[gate.choose(_obs(), close)] == "wait"
+
+
+def _trusting(probs, **inputs) -> tuple[str, np.ndarray]:
+    ans = P.WhatIfAnswer(probs, CRIT, PLANS, PATTERNS, **{**SAFE_INPUTS, **inputs})
+    planner = P.make("trusting")
+    return PLANS[planner.decide(_obs(), ans).index], planner.predicted_risk(ans)
+
+
+def test_trusting_planner_counts_only_the_predicted_conflicts() -> None:
+    uniform = np.full((4, 4), 0.25)
+    # uniform: the two passes conflict under merge_ahead: predicted risk 0.5 <= 0.5, taken (the
+    # reference planner adds the yields' criticality weight, 0.55 > 0.2, and merges behind)
+    plan, p = _trusting(uniform)
+    assert plan == "merge_ahead" and p.tolist() == pytest.approx([0.0, 0.0, 0.0, 0.5])
+    assert _bounded(uniform)[0] == "merge_behind"
+    # a strong pass predicted under merge_ahead: risk 0.7 > 0.5, the next plan merges behind
+    pass_heavy = np.tile([0.1, 0.2, 0.3, 0.4], (4, 1))
+    plan, p = _trusting(pass_heavy)
+    assert plan == "merge_behind" and p[3] == pytest.approx(0.7)
+    # an under-estimating prediction (all mass on the strong yield) merges ahead whatever the
+    # target's criticality: it trusts the prediction
+    assert _trusting(np.tile([1.0, 0.0, 0.0, 0.0], (4, 1)))[0] == "merge_ahead"
+    # what no prediction describes is still checked: a follower too close behind both merge slots
+    plan, _ = _trusting(uniform, traffic_clearance=[INF, INF, 0.5, 0.0])
+    assert plan == "wait"
+    # only braking can stop before the ramp end
+    assert _trusting(uniform, ramp_margin=[5.0, -1.0, -1.0, -1.0])[0] == "abort"
+    # nothing is safe: the least progressive plan
+    assert _trusting(uniform, ramp_margin=[-1.0] * 4)[0] == "abort"
+    # the target has passed: merge behind it when clear
+    ans = P.WhatIfAnswer(pass_heavy, CRIT, PLANS, PATTERNS, **SAFE_INPUTS)
+    assert PLANS[P.make("trusting").decide(_obs(behind_gap=3.0), ans).index] == "merge_behind"
+    with pytest.raises(ValueError, match="bound: must lie in"):
+        P.make("trusting", bound=-0.1)
+    assert "trusting" in P.available()
+    assert P.make("trusting", bound=0.3).params()["bound"] == 0.3

@@ -15,6 +15,8 @@ import pytest
 from scipy.stats import kendalltau
 
 from eval.cli import main
+from eval.decision_log import read_log
+from eval.scenarios import ScenarioFilter, episode_seeds, initial_conflict
 from eval.study import collisions_by_partner, online_outcomes, partner_class
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -177,3 +179,34 @@ def test_partner_classes_and_old_logs() -> None:
         online_outcomes([], [old])
     with pytest.raises(ValueError, match=r"decision record .* lacks \['avoidable'\]"):
         online_outcomes([{"planner": "p", "predictor": "m", "episode": 0, "label": "consistent"}], [e])
+
+
+def test_critical_scenarios_flag(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "crit"
+    members = MEMBERS[:3]
+    args = ["study", "--family", *members, "--planners", "trusting", "--episodes", "2", "--train-cases",
+            "6", "--test-cases", "4", "--bootstrap", "20", "--no-progress", "--scenarios", "critical",
+            "--critical-ttc", "1.0", "--out", str(out)]  # fmt: skip
+    p = cli(*args)
+    assert p.returncode == 0, p.stderr
+    doc = _strict((out / "study.json").read_text())
+    assert doc["config"]["scenarios"] == "critical"
+    assert doc["config"]["scenario_filter"] == {"max_gap": 0.0, "max_ttc": 1.0}
+    assert "critical scenes only" in (out / "study.md").read_text()
+    # the episodes are the closed loop's critical scenes: the first two of the run seed's block
+    eps = pd.read_parquet(out / "closed_loop" / "episodes.parquet")
+    seeds = sorted(set(eps["episode_seed"]))
+    assert seeds == episode_seeds(2, 0, "i80_congested", "critical", ScenarioFilter(max_ttc=1.0))
+    gap, ttc = initial_conflict(seeds, "i80_congested")
+    assert ((gap <= 0.0) | (ttc <= 1.0)).all() and seeds != [0, 1]
+    run = read_log(out / "closed_loop" / "decisions.jsonl").runs[0]
+    assert run["study"]["scenarios"] == "critical"
+    assert run["study"]["scenario_filter"] == {"max_gap": 0.0, "max_ttc": 1.0}
+    # the scene selection is part of the resume fingerprint: other scenes are refused
+    assert main([*args[:-6], "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "scenario" in err
+    # the filter flags need --scenarios critical
+    assert main(["study", "--family", *members, "--critical-gap", "1", "--out", str(tmp_path / "x")]) == 2
+    assert "--critical-gap / --critical-ttc: only with --scenarios critical" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
