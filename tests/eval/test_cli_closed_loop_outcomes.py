@@ -85,3 +85,24 @@ def test_bad_experiment_flags_are_one_line_errors_that_write_nothing(tmp_path, c
     assert rc == 2 and message in err and len(err.strip().splitlines()) == 1, err
     assert not (out / "decisions.jsonl").exists()
 
+
+
+def test_trusting_planner_follows_the_prediction_in_closed_loop(tmp_path) -> None:
+    # the prediction-trusting planner on the same two critical episodes: with the oracle it merges
+    # in both without a conservative decision; a member that shifts mass toward the more critical
+    # reactions (over-estimating the threat) keeps it waiting: conservative decisions, no merge
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "eval.cli", "closed-loop", "--planner", "trusting", "--predictor",
+           "oracle", "cv+shift:0.6", "--episodes", "2", "--scenarios", "critical", "--train-cases", "4",
+           "--out", str(out), "--no-progress"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "PYTHONPATH": str(REPO)}, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert read_log(out).runs[0]["planners"]["trusting"]["bound"] == 0.5
+    eps = pd.read_parquet(out / "episodes.parquet").set_index(["predictor", "episode"])
+    assert eps.loc["oracle", "merged"].all() and not eps.loc["cv+shift:0.6", "merged"].any()
+    assert (eps.loc["oracle", "episode_seed"] == eps.loc["cv+shift:0.6", "episode_seed"]).all()
+    decs = pd.read_parquet(out / "decisions.parquet")
+    conservative = decs[decs.label == "conservative"].groupby("predictor").size()
+    assert conservative.get("oracle", 0) == 0 and conservative.get("cv+shift:0.6", 0) > 10
+    assert decs.reason.str.startswith(("predicted risk", "no plan below", "target passed")).all()
