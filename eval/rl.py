@@ -48,7 +48,9 @@ from eval import planners as planner_registry
 from eval.closed_loop import (
     DEFAULT_PLAN_KINDS,
     MERGE_PLANS,
+    ORACLE,
     ClosedLoopConfig,
+    nearest_pattern,
     run_closed_loop,
     train_predictor,
 )
@@ -57,12 +59,19 @@ from eval.worlds import SimWorld, scene_history
 from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.envs.render import render_frame
 from merge_env.envs.wrappers import WhatIfObservation
-from merge_env.prediction.prototypes import make_host_plans, make_host_plans_batch
+from merge_env.prediction.prototypes import DEFAULT_PATTERNS, make_host_plans, make_host_plans_batch
 from merge_env.prediction.queries import build_queries
 from merge_env.prediction.whatif import what_if
 from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import host_end_reasons
-from merge_env.sim.simulator import host_override, plan_kinematics, sample_scenarios, sim_step
+from merge_env.sim.simulator import (
+    BranchResult,
+    branch,
+    host_override,
+    plan_kinematics,
+    sample_scenarios,
+    sim_step,
+)
 
 __all__ = [
     "CRITICAL_PRESET",
@@ -371,6 +380,13 @@ class _BatchSim:
         for i in range(self.n):
             self.logs[i].append(kins[i])
 
+    def branch(self, i: int, plans: NDArray[np.float64]) -> BranchResult:
+        """:func:`merge_env.sim.simulator.branch` of episode ``i`` for ``plans (K, T, 2)`` from
+        now, with the innovations the episode itself will use (as
+        :meth:`eval.worlds.SimWorld.branch`)."""
+        k, t = int(self.k[i]), plans.shape[1]
+        return branch(self.sim.take([i]), self.params.take([i]), plans, eps=self.eps[i, k : k + t])
+
     def merged(self) -> NDArray[np.bool_]:
         return self.sim.drivers.merge_step >= 0
 
@@ -387,11 +403,20 @@ class PlanChoiceVecEnv(VecEnv):
 
     Observations, rewards, terminations and episodes are those of :func:`make_env` with the
     same seeds (env ``i`` seeded ``seed + i``, episode seeds drawn as
-    :meth:`PlanChoiceEnv.reset` draws them); finished envs reset automatically (SB3 convention:
+    :meth:`PlanChoiceEnv.reset` draws them; ``reset_infos[i]["episode_seed"]`` is env ``i``'s
+    current one); finished envs reset automatically (SB3 convention:
     ``info["terminal_observation"]``, ``info["TimeLimit.truncated"]``).
 
+    With ``predictor="oracle"`` (:data:`eval.closed_loop.ORACLE`) the probabilities are the
+    oracle's, as in the closed-loop runner: each plan's probability 1 on the pattern the target
+    truly takes under it (the simulator branched for every candidate plan with the episode's own
+    innovations, the branch's target path matched to the nearest prototype,
+    :func:`eval.closed_loop.nearest_pattern`, one-hot as :meth:`eval.planners.WhatIfAnswer.oracle`);
+    it costs one branch roll-out of ``K`` plans per env and step.
+
     Args:
-        predictor: fitted reaction predictor (``predict_proba``; ``pattern_names_`` gives ``M``).
+        predictor: fitted reaction predictor (``predict_proba``; ``pattern_names_`` gives ``M``),
+            or ``"oracle"``.
         n_envs: number of episodes ``N`` stepped together.
         **env_kwargs: :class:`PlanChoiceEnv` arguments (preset, decision interval, plan kinds,
             time limit, time).
@@ -400,11 +425,16 @@ class PlanChoiceVecEnv(VecEnv):
     def __init__(self, predictor: Any, n_envs: int = 16, **env_kwargs: Any) -> None:
         if not isinstance(n_envs, int) or n_envs < 1:
             raise ValueError(f"PlanChoiceVecEnv: n_envs must be an int >= 1, got {n_envs!r}")
+        self.oracle = isinstance(predictor, str) and predictor == ORACLE
+        if isinstance(predictor, str) and not self.oracle:
+            raise ValueError(f"PlanChoiceVecEnv: predictor must be a fitted predictor or {ORACLE!r}, got {predictor!r}")
+        if not self.oracle and not callable(getattr(predictor, "predict_proba", None)):
+            raise ValueError("PlanChoiceVecEnv: predictor needs a predict_proba method (or use 'oracle')")
         proto = PlanChoiceEnv(**env_kwargs)
         self.predictor = predictor
         self.cfg, self.plan_kinds = proto.cfg, proto.plan_kinds
         k_n = len(self.plan_kinds)
-        m = len(getattr(predictor, "pattern_names_", ()) or ()) or 4
+        m = len(DEFAULT_PATTERNS) if self.oracle else len(getattr(predictor, "pattern_names_", ()) or ()) or 4
         low = np.concatenate([np.full(N_BASE, -5.0), np.zeros(k_n * m)]).astype(np.float32)
         high = np.concatenate([np.full(N_BASE, 5.0), np.ones(k_n * m)]).astype(np.float32)
         super().__init__(n_envs, spaces.Box(low, high, dtype=np.float32), proto.action_space)
@@ -442,13 +472,34 @@ class PlanChoiceVecEnv(VecEnv):
             np.repeat(hists, k_n, axis=0), np.repeat(dims, k_n, axis=0),
             batch.plans.reshape(-1, *batch.plans.shape[2:]), w.road, None, cfg.time,
         )  # fmt: skip
-        probs = np.asarray(self.predictor.predict_proba(q), dtype=np.float64).reshape(len(idx), -1)
+        if self.oracle:
+            probs = self._oracle_probs(idx, batch.plans, q)
+        else:
+            probs = np.asarray(self.predictor.predict_proba(q), dtype=np.float64).reshape(len(idx), -1)
         return np.concatenate([np.stack(base), np.clip(probs, 0.0, 1.0)], axis=1).astype(np.float32)
+
+    def _oracle_probs(self, idx: Sequence[int], plans: NDArray[np.float64], q: Any) -> NDArray[np.float64]:
+        """``(len(idx), K M)`` the oracle's one-hot probabilities of envs ``idx`` for their plans
+        ``(len(idx), K, T, 2)`` and queries ``q`` (prototypes ``(len(idx) K, M, T)``), as the
+        closed-loop runner's oracle answer (:func:`eval.closed_loop.decide`)."""
+        w = self.world
+        assert w is not None
+        k_n = len(self.plan_kinds)
+        protos = np.asarray(q.prototypes).reshape(len(idx), k_n, *q.prototypes.shape[1:])
+        crit = np.asarray(q.criticality).reshape(len(idx), k_n, -1)
+        out = []
+        for j, i in enumerate(idx):
+            br = w.branch(int(i), plans[j])
+            bpat = nearest_pattern(br.target[..., 0], protos[j])
+            out.append(WhatIfAnswer.oracle(bpat, crit[j], self.plan_kinds, q.pattern_names).probs.ravel())
+        return np.stack(out)
 
     def reset(self) -> NDArray[np.float32]:
         """Start a new episode in every env (episode seeds drawn from the envs' generators)."""
         n, cfg = self.num_envs, self.cfg
-        self.world = _BatchSim([self._draw(i) for i in range(n)], cfg)
+        seeds = [self._draw(i) for i in range(n)]
+        self.reset_infos = [{"episode_seed": s} for s in seeds]
+        self.world = _BatchSim(seeds, cfg)
         self._plans = np.zeros((n, len(self.plan_kinds), cfg.time.horizon_steps, 2))
         self._cur = [(np.zeros((0, 2)), 0)] * n
         self._commit = [False] * n
@@ -513,7 +564,9 @@ class PlanChoiceVecEnv(VecEnv):
         if done_idx.size:
             for i in done_idx:
                 infos[i]["terminal_observation"] = obs[i].copy()
-                w.reset_one(int(i), self._draw(int(i)))
+                ep_seed = self._draw(int(i))
+                self.reset_infos[i] = {"episode_seed": ep_seed}
+                w.reset_one(int(i), ep_seed)
                 self._commit[i] = False
                 self._cur[i] = (np.zeros((0, 2)), 0)
             obs[done_idx] = self._observe(list(done_idx))

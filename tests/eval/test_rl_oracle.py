@@ -1,0 +1,86 @@
+"""The oracle prediction source of the plan-choice vector env (``PlanChoiceVecEnv("oracle")``):
+its one-hot probabilities are the pattern the target really takes when the host executes the
+plan, checked by running each plan in an independent world and matching the realised target
+path to the plan's prototypes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eval.rl import CRITICAL_PRESET, N_BASE, PlanChoiceVecEnv
+from eval.worlds import SimWorld, scene_history
+from merge_env.prediction.prototypes import make_host_plans
+from merge_env.prediction.queries import build_queries
+from merge_env.samples import DEFAULT_PATTERNS
+from merge_env.sim.state import TARGET
+
+M = len(DEFAULT_PATTERNS)
+
+
+def _realised_patterns(seed: int, cfg, pre_steps: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Run every candidate plan of the scene of episode ``seed`` (after the host followed
+    ``pre_steps (S, 2)``) for the whole horizon in a fresh world; returns the index of the
+    prototype nearest (RMSE of x) to the target's realised path per plan ``(K,)`` and the plans."""
+    t_h, h = cfg.time.horizon_steps, cfg.time.history_steps
+
+    def world_now() -> tuple[SimWorld, list[np.ndarray]]:
+        w = SimWorld(seed, cfg)
+        log = [w.kinematics()]
+        for xy in [] if pre_steps is None else pre_steps:
+            w.step(xy)
+            log.append(w.kinematics())
+        return w, log
+
+    w, log = world_now()
+    hist = scene_history(log, h)
+    dims = np.stack([w.length[:3], w.width[:3]], axis=-1)
+    plans = make_host_plans(hist, dims, w.road, cfg.plan_kinds, cfg.time).plans
+    assert plans.shape[1] == t_h  # each plan is run for the whole horizon
+    q = build_queries(np.repeat(hist[None], len(plans), 0), np.repeat(dims[None], len(plans), 0),
+                      plans, w.road, None, cfg.time)
+    out = []
+    for a, plan in enumerate(plans):
+        w, _ = world_now()  # the same episode, from the same scene
+        xs = []
+        for xy in plan:
+            w.step(xy)
+            xs.append(w.kinematics()[TARGET, 0])
+        rmse = np.sqrt(np.mean((q.prototypes[a] - np.asarray(xs)[None, :]) ** 2, axis=-1))
+        out.append(int(np.argmin(rmse)))
+    return np.array(out), plans
+
+
+def test_oracle_probabilities_are_the_realised_pattern_of_each_plan() -> None:
+    n = 3
+    env = PlanChoiceVecEnv("oracle", n, preset=CRITICAL_PRESET)
+    env.seed(11)
+    obs = env.reset()
+    k_n = len(env.plan_kinds)
+    assert env.observation_space.shape == (N_BASE + k_n * M,)
+    seeds = [info["episode_seed"] for info in env.reset_infos]
+    assert seeds == [int(np.random.default_rng(11 + i).integers(0, 2**31 - 1)) for i in range(n)]
+    seen = set()
+    wait = env.plan_kinds.index("wait")
+    first_plans = []
+    for i, s in enumerate(seeds):
+        g, plans = _realised_patterns(s, env.cfg, None)
+        first_plans.append(plans)
+        np.testing.assert_array_equal(obs[i, N_BASE:].reshape(k_n, M), np.eye(M)[g])
+        seen.update(g.tolist())
+    # one decision of `wait` later (the oracle branches from step 5 with the episode's own noise)
+    obs, _, dones, _ = env.step(np.full(n, wait))
+    assert not dones.any()
+    for i, s in enumerate(seeds):
+        pre = first_plans[i][wait][: env.cfg.decision_steps]
+        g, _ = _realised_patterns(s, env.cfg, pre)
+        np.testing.assert_array_equal(obs[i, N_BASE:].reshape(k_n, M), np.eye(M)[g])
+        seen.update(g.tolist())
+    assert len(seen) >= 2  # the answers depend on the plan / scene: not one constant pattern
+
+
+def test_oracle_sentinel_is_checked() -> None:
+    with pytest.raises(ValueError, match="'oracle'"):
+        PlanChoiceVecEnv("orcale", 2)
+    with pytest.raises(ValueError, match="predict_proba"):
+        PlanChoiceVecEnv(object(), 2)
