@@ -1,6 +1,7 @@
 """A small PPO comparison on the critical decision task: does a policy gain from predictions?
 
-    python examples/ppo_critical.py --arms none uniform learned --seeds 0 1 --timesteps 10000
+    python examples/ppo_critical.py --arms none uniform learned oracle --seeds 0 1 2 3 4 \
+        --timesteps 40000 --eval-episodes 192
 
 Each arm trains stable-baselines3 PPO (:func:`eval.rl.train_ppo`: 16 batched envs of
 :class:`eval.rl.PlanChoiceVecEnv` on :data:`eval.rl.CRITICAL_PRESET`) for ``--timesteps``
@@ -11,17 +12,20 @@ the same for every arm):
 * ``none``: the 8 state features only (the probability columns dropped);
 * ``uniform``: plus the ``uniform`` predictor's probabilities (no information);
 * ``learned``: plus the probabilities of ``--predictor`` (default ``hmm``) trained on 20
-  simulated merges of the critical preset.
+  simulated merges of the critical preset;
+* ``oracle``: plus the oracle's probabilities (``PlanChoiceVecEnv("oracle", ...)``: probability 1
+  on the pattern the target truly takes under each plan, the closed-loop runner's oracle).
 
-The oracle arm of issue 23 is not here: the plan-choice envs take a fitted predictor, and the
-oracle answers only inside the closed-loop runner. Prints, per arm, the merged-without-collision
-rate of each seed and their mean with a 95 % t interval.
+Every arm runs the same PPO code, the same seeds and the same number of decisions. Prints, per
+arm, the merged-without-collision rate of each seed and their mean with a 95 % t interval, and
+the wall time of each run and of the whole grid.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -31,12 +35,13 @@ from scipy import stats
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from eval.closed_loop import train_predictor
+from eval.closed_loop import ORACLE, train_predictor
 from eval.rl import CRITICAL_PRESET, N_BASE, PlanChoiceVecEnv
 from predictors.conformance import make_synthetic_samples
 from predictors.registry import make
 
 N_ENVS = 16
+ARMS = ("none", "uniform", "learned", "oracle")
 
 
 class StateOnly(VecEnvWrapper):
@@ -78,32 +83,53 @@ def success_rate(model: PPO, env: VecEnv, episodes: int) -> float:
     return float(np.mean([d[:per_env] for d in done]))
 
 
+def train_and_evaluate(arm: str, pred: Any, seed: int, timesteps: int, eval_episodes: int) -> float:
+    """One run: PPO on ``arm``'s env seeded ``seed`` for ``timesteps`` decisions, then the
+    deterministic policy's merged-without-collision rate on the evaluation episodes of ``seed``
+    (envs seeded ``10_000 + seed``: the same episodes for every arm)."""
+    env = make_env(arm, pred, seed)
+    model = PPO("MlpPolicy", env, n_steps=256 // N_ENVS * 4, batch_size=64, n_epochs=4,
+                gamma=0.97, seed=seed, device="cpu", policy_kwargs={"net_arch": [64, 64]})
+    model.learn(timesteps)
+    return success_rate(model, make_env(arm, pred, 10_000 + seed), eval_episodes)
+
+
+def mean_ci(rates: Sequence[float]) -> tuple[float, float]:
+    """Mean and half-width of the 95 % t interval (``nan`` for a single rate)."""
+    mean = float(np.mean(rates))
+    if len(rates) < 2:
+        return mean, float("nan")
+    return mean, float(stats.t.ppf(0.975, len(rates) - 1) * stats.sem(rates))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(1)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--arms", nargs="*", default=["none", "uniform", "learned"])
-    p.add_argument("--seeds", nargs="*", type=int, default=[0, 1])
-    p.add_argument("--timesteps", type=int, default=10_000, help="PPO decisions per run")
-    p.add_argument("--eval-episodes", type=int, default=200)
+    p.add_argument("--arms", nargs="*", default=list(ARMS), choices=ARMS)
+    p.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2, 3, 4])
+    p.add_argument("--timesteps", type=int, default=40_000, help="PPO decisions per run")
+    p.add_argument("--eval-episodes", type=int, default=192)
     p.add_argument("--predictor", default="hmm", help="the learned arm's predictor")
     a = p.parse_args(argv)
+    t_grid = time.perf_counter()
     uniform = make("uniform").fit(make_synthetic_samples(3, 3))
+    preds: dict[str, Any] = {"none": uniform, "uniform": uniform, "oracle": ORACLE}
+    if "learned" in a.arms:
+        preds["learned"] = train_predictor(a.predictor, n_cases=20, preset=CRITICAL_PRESET)
+    rates: dict[str, list[float]] = {arm: [] for arm in a.arms}
+    # seeds outer: an interrupted grid still has every arm for the seeds it finished
+    for seed in a.seeds:
+        for arm in a.arms:
+            t_run = time.perf_counter()
+            rates[arm].append(train_and_evaluate(arm, preds[arm], seed, a.timesteps, a.eval_episodes))
+            print(f"{arm:8s} seed {seed}: {rates[arm][-1]:.3f} ({time.perf_counter() - t_run:.0f} s)",
+                  flush=True)
     for arm in a.arms:
-        pred = uniform if arm != "learned" else train_predictor(a.predictor, n_cases=20,
-                                                                 preset=CRITICAL_PRESET)
-        rates = []
-        for seed in a.seeds:
-            env = make_env(arm, pred, seed)
-            model = PPO("MlpPolicy", env, n_steps=256 // N_ENVS * 4, batch_size=64, n_epochs=4,
-                        gamma=0.97, seed=seed, device="cpu", policy_kwargs={"net_arch": [64, 64]})
-            model.learn(a.timesteps)
-            rates.append(success_rate(model, make_env(arm, pred, 10_000 + seed), a.eval_episodes))
-        mean = float(np.mean(rates))
-        half = (float(stats.t.ppf(0.975, len(rates) - 1) * stats.sem(rates)) if len(rates) > 1
-                else float("nan"))
-        shown = " ".join(f"{r:.3f}" for r in rates)
+        mean, half = mean_ci(rates[arm])
+        shown = " ".join(f"{r:.3f}" for r in rates[arm])
         print(f"{arm:8s} merged without collision per seed: {shown}  mean {mean:.3f} +- {half:.3f}",
               flush=True)
+    print(f"grid wall time {time.perf_counter() - t_grid:.0f} s", flush=True)
     return 0
 
 
