@@ -49,3 +49,25 @@ def test_state_only_env_and_first_episodes_of_every_env() -> None:
         for i in np.flatnonzero(dones):
             first.setdefault(int(i), infos[i]["event"] == "merged")
     assert rate == np.mean(list(first.values()))
+
+
+def test_mean_and_95_percent_t_interval() -> None:
+    mean, half = _example().mean_ci([0.5, 0.7])
+    # t(0.975, 1 dof) = 12.7062, standard error 0.1
+    assert mean == 0.6 and abs(half - 1.27062) < 1e-4
+
+
+def test_four_arm_grid_runs_with_the_oracle_arm(capsys) -> None:
+    mod = _example()
+    oracle_env = mod.make_env("oracle", mod.ORACLE, 5)
+    assert isinstance(oracle_env, PlanChoiceVecEnv) and oracle_env.oracle
+    probs = oracle_env.reset()[:, N_BASE:].reshape(mod.N_ENVS, len(oracle_env.plan_kinds), -1)
+    assert set(np.unique(probs)) == {0.0, 1.0} and (probs.sum(axis=-1) == 1.0).all()  # one-hot
+    assert mod.main(["--arms", "none", "oracle", "--seeds", "0", "--timesteps", "16",
+                     "--eval-episodes", "16"]) == 0
+    out = capsys.readouterr().out
+    for arm in ("none", "oracle"):
+        line = next(x for x in out.splitlines() if x.startswith(f"{arm} ") and "per seed" in x)
+        rate = float(line.split("per seed:")[1].split()[0])
+        assert 0.0 <= rate <= 1.0 and rate * 16 == round(rate * 16)  # a share of 16 episodes
+    assert "grid wall time" in out
