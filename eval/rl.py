@@ -9,6 +9,9 @@
   appends the predicted reaction probabilities ``(K * M,)`` of the same plans.
   ``render_mode="rgb_array"`` draws with :func:`merge_env.envs.render.render_frame`.
 * :func:`make_env` — the env wrapped with the what-if observation wrapper.
+* :class:`PlanChoiceVecEnv` — the batched stable-baselines3 version; ``PlanChoiceVecEnv("oracle")``
+  observes the oracle's probabilities (the closed-loop runner's oracle: the pattern the target
+  truly takes under each plan), so every prediction arm of an experiment runs the same code.
 * :func:`train_ppo` — stable-baselines3 PPO on it.
 * :class:`PolicyPlanner` — a :class:`eval.planners.Planner` around a trained policy, so the same
   closed-loop runner and decision log (:func:`eval.closed_loop.run_closed_loop`) evaluate it; it
