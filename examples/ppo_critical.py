@@ -3,8 +3,9 @@
     python examples/ppo_critical.py --arms none uniform learned oracle --seeds 0 1 2 3 4 \
         --timesteps 40000 --eval-episodes 192
 
-Each arm trains stable-baselines3 PPO (:func:`eval.rl.train_ppo`: 16 batched envs of
-:class:`eval.rl.PlanChoiceVecEnv` on :data:`eval.rl.CRITICAL_PRESET`) for ``--timesteps``
+Each arm trains stable-baselines3 PPO (16 batched envs of :class:`eval.rl.PlanChoiceVecEnv` on
+:data:`eval.rl.CRITICAL_PRESET`, MLP 64x64, roll-outs of 1,024 decisions, 4 epochs, minibatch
+64, gamma 0.97, CPU, 1 torch thread) for ``--timesteps``
 decisions per seed, then evaluates the deterministic policy on ``--eval-episodes`` episodes
 (rounded up to a multiple of 16: the first episodes of each of 16 envs seeded ``10_000 + seed``,
 the same for every arm):
@@ -16,9 +17,11 @@ the same for every arm):
 * ``oracle``: plus the oracle's probabilities (``PlanChoiceVecEnv("oracle", ...)``: probability 1
   on the pattern the target truly takes under each plan, the closed-loop runner's oracle).
 
-Every arm runs the same PPO code, the same seeds and the same number of decisions. Prints, per
-arm, the merged-without-collision rate of each seed and their mean with a 95 % t interval, and
-the wall time of each run and of the whole grid.
+Every arm runs the same PPO code, the same seeds and the same number of decisions;
+``--fixed-plans merge_ahead merge_behind`` adds always-the-same-plan policies on the same
+evaluation episodes (no training) as a reference. Prints, per arm, the merged-without-collision
+rate of each seed and their mean with a 95 % t interval, and the wall time of each run and of
+the whole grid.
 """
 
 from __future__ import annotations
@@ -83,6 +86,16 @@ def success_rate(model: PPO, env: VecEnv, episodes: int) -> float:
     return float(np.mean([d[:per_env] for d in done]))
 
 
+class FixedPlan:
+    """A policy that always picks plan ``action`` (the fixed-plan reference rows)."""
+
+    def __init__(self, action: int) -> None:
+        self.action = action
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, None]:
+        return np.full(len(obs), self.action), None
+
+
 def train_and_evaluate(arm: str, pred: Any, seed: int, timesteps: int, eval_episodes: int) -> float:
     """One run: PPO on ``arm``'s env seeded ``seed`` for ``timesteps`` decisions, then the
     deterministic policy's merged-without-collision rate on the evaluation episodes of ``seed``
@@ -110,6 +123,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--timesteps", type=int, default=40_000, help="PPO decisions per run")
     p.add_argument("--eval-episodes", type=int, default=192)
     p.add_argument("--predictor", default="hmm", help="the learned arm's predictor")
+    p.add_argument("--fixed-plans", nargs="*", default=[], metavar="PLAN",
+                   help="also evaluate these always-the-same-plan policies on the same episodes")
     a = p.parse_args(argv)
     t_grid = time.perf_counter()
     uniform = make("uniform").fit(make_synthetic_samples(3, 3))
@@ -117,6 +132,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if "learned" in a.arms:
         preds["learned"] = train_predictor(a.predictor, n_cases=20, preset=CRITICAL_PRESET)
     rates: dict[str, list[float]] = {arm: [] for arm in a.arms}
+    kinds = make_env("none", uniform, 0).venv.plan_kinds
+    for plan in a.fixed_plans:
+        if plan not in kinds:
+            p.error(f"--fixed-plans: {plan!r} is not one of {', '.join(kinds)}")
+        rates[f"always {plan}"] = [success_rate(FixedPlan(kinds.index(plan)),
+                                                make_env("none", uniform, 10_000 + seed), a.eval_episodes)
+                                   for seed in a.seeds]
     # seeds outer: an interrupted grid still has every arm for the seeds it finished
     for seed in a.seeds:
         for arm in a.arms:
@@ -124,7 +146,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             rates[arm].append(train_and_evaluate(arm, preds[arm], seed, a.timesteps, a.eval_episodes))
             print(f"{arm:8s} seed {seed}: {rates[arm][-1]:.3f} ({time.perf_counter() - t_run:.0f} s)",
                   flush=True)
-    for arm in a.arms:
+    for arm in rates:
         mean, half = mean_ci(rates[arm])
         shown = " ".join(f"{r:.3f}" for r in rates[arm])
         print(f"{arm:8s} merged without collision per seed: {shown}  mean {mean:.3f} +- {half:.3f}",

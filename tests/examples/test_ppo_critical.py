@@ -64,8 +64,11 @@ def test_four_arm_grid_runs_with_the_oracle_arm(capsys) -> None:
     probs = oracle_env.reset()[:, N_BASE:].reshape(mod.N_ENVS, len(oracle_env.plan_kinds), -1)
     assert set(np.unique(probs)) == {0.0, 1.0} and (probs.sum(axis=-1) == 1.0).all()  # one-hot
     assert mod.main(["--arms", "none", "oracle", "--seeds", "0", "--timesteps", "16",
-                     "--eval-episodes", "16"]) == 0
+                     "--eval-episodes", "16", "--fixed-plans", "merge_ahead"]) == 0
     out = capsys.readouterr().out
+    ahead = oracle_env.plan_kinds.index("merge_ahead")
+    fixed = mod.success_rate(FixedModel(ahead), mod.make_env("none", make("uniform").fit(make_synthetic_samples(3, 3)), 10_000), 16)
+    assert f"always merge_ahead merged without collision per seed: {fixed:.3f}" in out
     for arm in ("none", "oracle"):
         line = next(x for x in out.splitlines() if x.startswith(f"{arm} ") and "per seed" in x)
         rate = float(line.split("per seed:")[1].split()[0])
