@@ -21,7 +21,9 @@ Every arm runs the same PPO code, the same seeds and the same number of decision
 ``--fixed-plans merge_ahead merge_behind`` adds always-the-same-plan policies on the same
 evaluation episodes (no training) as a reference. Prints, per arm, the merged-without-collision
 rate of each seed and their mean with a 95 % t interval, and the wall time of each run and of
-the whole grid.
+the whole grid. Env ``i`` of seed ``s`` is seeded ``s + i``, so neighbouring seeds share 15 of
+their 16 envs (training and evaluation episodes); the seeds differ mainly in PPO's own
+randomness. The measured table and its reading are in docs/environments/plan-choice.md.
 """
 
 from __future__ import annotations
