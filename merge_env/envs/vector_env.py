@@ -90,6 +90,12 @@ from merge_env.sim.kernels import (
     STATE_FLOAT,
     STATE_INT,
     STATE_SMALL,
+    KernelEpisode,
+    KernelInputs,
+    KernelState,
+    ResetRows,
+    VectorActions,
+    VectorSpec,
     libm_trig_is_numpy,
     observe_kernel,
     vector_outputs_kernel,
@@ -654,10 +660,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             bf = self._buf
             pool, src0 = self._draw_packed(rs.size)
             t, kin, dflt, dint, dsm, forced, _ = bf["state"]
-            vector_reset_kernel(
-                ended, src0, t, kin, dflt, dint, dsm, forced, bf["length"], bf["width"],
-                bf["present"], bf["pf"], bf["pb"], bf["pi"], bf["pl"], bf["om"], bf["ext_f"],
-                bf["ext_i"], *pool)
+            vector_reset_kernel(ended, src0, ResetRows(
+                t, kin, dflt, dint, dsm, forced, bf["length"], bf["width"], bf["present"], bf["pf"],
+                bf["pb"], bf["pi"], bf["pl"], bf["om"], bf["ext_f"], bf["ext_i"]), ResetRows(*pool))
             om, ef = bf["om"], bf["ext_f"]
             ph = om[rs, None] * (t[rs] * self.time.dt)[:, None] + ef[rs, 2:]
             bf["ph"][rs] = ph
@@ -688,23 +693,24 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             bf["pool"] = pool
         else:
             pool, src0 = bf["pool"], 0  # unused: no scenario restarts
-        q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb, q_pi, q_pl, \
-            q_om, q_ef, q_ei = pool
-        t, kin, dflt, dint, dsm, forced, ro_t = bf["state"]
+        _, kin, dflt, dint, dsm, forced, ro_t = bf["state"]
         t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, _ = nxt = bf["next"]
         ph_n = np.empty_like(bf["ph"])
         kernel, chunk = vector_step_kernel, self.num_envs
         if self._threads > 1:
             kernel, chunk = vector_step_kernel_parallel, -(-self.num_envs // self._threads)
         code, row, tb, reward, event, terminated, truncated, obs, n_end = kernel(
-            act, self._lo, self._hi, bf["full"], bf["mask"], self._needs_reset, src0,
-            t, kin, dflt, dint, dsm, forced, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n,
-            bf["length"], bf["width"], bf["present"], bf["pf"], bf["pb"], bf["pi"], bf["pl"],
-            bf["om"], bf["ext_f"], bf["ext_i"], ro_t, *bf["ro"],
-            q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb, q_pi,
-            q_pl, q_om, q_ef, q_ei,
-            bf["lanes"], bf["cph"], bf["sph"], bf["eps"], ph_n, self.max_steps, OBS_LOW64,
-            OBS_HIGH64, bf["consts"], self._rw, chunk, bf["trig"])
+            VectorActions(act=act, lo=self._lo, hi=self._hi, full=bf["full"], mask=bf["mask"]),
+            self._needs_reset, src0,
+            KernelState(ro_t, kin, dflt, dint, dsm, forced),
+            KernelEpisode(*bf["ro"], bf["pf"], bf["pb"], bf["pi"], bf["lanes"], bf["pl"], bf["om"]),
+            KernelInputs(bf["cph"], bf["sph"], bf["eps"]),
+            ResetRows(t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, bf["length"], bf["width"], bf["present"],
+                      bf["pf"], bf["pb"], bf["pi"], bf["pl"], bf["om"], bf["ext_f"], bf["ext_i"]),
+            ResetRows(*pool),
+            VectorSpec(max_steps=self.max_steps, low=OBS_LOW64, high=OBS_HIGH64, c=bf["consts"], rw=self._rw,
+                       trig=bf["trig"]),
+            ph_n, chunk)
         if code == 1:
             raise ValueError(f"actions: non-finite value for sub-environment {row}")
         if code == 2:

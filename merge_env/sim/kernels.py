@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 import types
+from collections import namedtuple
 from typing import Any
 
 import numpy as np
@@ -41,11 +42,37 @@ from numpy.typing import NDArray
 
 __all__ = [
     "EVENTS",
+    "FORCED_LC_FACTOR",
+    "IDM_MIN_GAP",
+    "KEEP_VY",
+    "LC_DUR_MAX",
+    "LC_DUR_MIN",
+    "LC_END_FACTOR",
     "LEADER_SEARCH",
+    "MERGED_Y_TOL",
+    "MIN_SPEED",
     "N_CONST",
     "N_REWARD_TERMS",
     "N_REWARD_WEIGHTS",
+    "PASS_ACCEL_GAIN",
+    "PASS_MARGIN",
     "REWARD_TERMS",
+    "SEEK_ACCEL",
+    "SEEK_DECEL",
+    "SEEK_GAIN",
+    "SEEK_GAP_CLIP",
+    "SEEK_IDM_DECEL",
+    "STANDOFF_CLIP",
+    "STOP_S0",
+    "TG_CLIP",
+    "YIELD_DECEL",
+    "KernelEpisode",
+    "KernelInputs",
+    "KernelOverrides",
+    "KernelState",
+    "ResetRows",
+    "VectorActions",
+    "VectorSpec",
     "bodies_overlap",
     "event_code",
     "event_codes",
@@ -184,6 +211,65 @@ N_CONST = len(CONSTANTS)
 if any(globals().get(f"K_{n.upper()}") != k for k, n in enumerate(_K)):  # pragma: no cover
     raise ImportError("merge_env.sim.kernels: the K_* indices do not match CONSTANTS")
 
+# ---------------------------------------------------------------- model constants
+# The driver model's fixed numbers (modelling choices, not calibrated: the calibrated ones are
+# preset fields packed into CONSTANTS). Module-level floats, so numba compiles them as literals
+# (the same machine code as before they were named); the numpy oracle reads the same names.
+MIN_SPEED = 1.0
+"""Speed floor of every time gap and time-to-ramp-end quotient [m/s] (a time gap is
+meaningless at a standstill: the target's time gap to the host, the critical gaps, the lane
+change's time to the ramp end, the interaction test)."""
+TG_CLIP = 4.0
+"""The host-target time gap enters the target's utility clipped to ``+-TG_CLIP`` [s] (beyond
+4 s the host is no longer a question of yielding)."""
+STANDOFF_CLIP = 10.0
+"""The side-by-side (standoff) time enters the target's utility clipped to ``STANDOFF_CLIP``
+[s] (the pressure of a host alongside saturates)."""
+PASS_MARGIN = 1.0
+"""A host whose front is this far behind the target's rear [m] has been passed: the decision
+resolves to pass."""
+PASS_ACCEL_GAIN = 1.0
+"""A passing target accelerates (its IDM with ``pass_headway`` / ``pass_speed_gain``) at most
+this much above its own car following [m/s^2] (closing a gap, not a sprint)."""
+YIELD_DECEL = 3.5
+"""Hardest braking of a yielding target following the host's rear [m/s^2] (a yield, not an
+emergency stop: the IDM's unbounded braking is floored here)."""
+STOP_S0 = 0.5
+"""Jam distance of the host's stop at the ramp end [m] (the IDM toward ``stop_x``)."""
+SEEK_GAIN = 0.2
+"""Gain of the seeking host's station keeping on its gap error [1/s]: desired speed = lead
+speed + ``seek_speed_gain`` + ``SEEK_GAIN`` x (gap - desired gap)."""
+SEEK_GAP_CLIP = 8.0
+"""The station keeping's gap error is clipped to ``+-SEEK_GAP_CLIP`` [m] (a lead far ahead or
+alongside is approached / dropped behind gently)."""
+SEEK_DECEL = 2.5
+"""Hardest braking of the station keeping [m/s^2] (a lead alongside is dropped behind gently,
+not by hard braking)."""
+SEEK_ACCEL = 1.5
+"""Floor of the station keeping's acceleration bound [m/s^2] (the bound is ``max(a,
+SEEK_ACCEL)``, so a driver with a low IDM ``a`` can still close up)."""
+SEEK_IDM_DECEL = 3.0
+"""While seeking, the IDM braking behind the chosen lead is floored at ``-SEEK_IDM_DECEL``
+[m/s^2] before the station keeping caps it."""
+FORCED_LC_FACTOR = 0.6
+"""A forced lane change (short ramp left) takes this fraction of the driver's duration [-]."""
+LC_END_FACTOR = 2.0
+"""A lane change lasts at most ``LC_END_FACTOR`` x the time to the ramp end at the current speed
+[-] (its lateral progress must be well under way before the ramp runs out)."""
+LC_DUR_MIN = 2.0
+"""Shortest lane change [s] (docs/DESIGN.md 4a: durations within 2-10 s)."""
+LC_DUR_MAX = 10.0
+"""Longest lane change [s]."""
+KEEP_VY = 0.5
+"""Lateral speed limit of lane keeping [m/s]: main-lane vehicles steering back to their lane
+centre, the merged host settling on the merge lane's centre."""
+MERGED_Y_TOL = 0.3
+"""A policy- or log-driven host within this distance of the merge lane's centre [m] is in the
+MERGED phase (its phase from its position)."""
+IDM_MIN_GAP = 0.1
+"""The IDM's gap floor [m] (:func:`merge_env.sim.drivers.idm_accel`): a touching or overlapping
+leader gives a large finite braking, not a division by zero."""
+
 # plain-int copies of the enums (merge_env.sim.state)
 _APPROACH, _SEEK, _CHANGING, _MERGED = 0, 1, 2, 3
 _UNDECIDED, _YIELD, _PASS = 0, 1, 2
@@ -264,7 +350,7 @@ def _idm_scaled(v: float, gap: float, dv: float, v0: float, T: float, a: float, 
     """:func:`_idm` given ``scale = 2 sqrt(a b)`` (a vehicle's own parameters: the packed
     ``idm_scale`` row, computed once per episode instead of a square root per call)."""
     s_star = s0 + _mx(0.0, v * T + v * dv / scale)
-    q = s_star / _mx(gap, 0.1)
+    q = s_star / _mx(gap, IDM_MIN_GAP)
     r = v / v0
     if delta == 4.0:
         r = r * r
@@ -285,41 +371,6 @@ def _idm_row(v, gap, dv, v0, T, a, scale, s0, delta, out):
     else:
         for i in range(1, v.shape[0]):
             out[i] = _idm_scaled(v[i], gap[i], dv[i], v0[i], T[i], a[i], scale[i], s0[i], delta)
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _nearest_leader(b, i, x, y, v, length, width, present, over, lanes, vlx, vlv, c):
-    """Leader gap [m] and speed [m/s] of follower ``i`` of scenario ``b`` without a fixed leader:
-    the nearest present vehicle ahead whose body reaches into the follower's lane (band
-    ``floor(y / w) + 1`` less ``intrude`` at each side; a host with ``over``,
-    :func:`host_in_merge_lane`, counts in the merge lane), else vehicle 0's speed at an infinite gap; the lane's virtual leader (``vlx, vlv``)
-    where nearer."""
-    w, intrude = c[K_W], c[K_INTRUDE]
-    xi = x[b, i]
-    fl = math.floor(y[b, i] / w) + 1.0
-    lo = (fl - 1.0) * w + intrude
-    hi = fl * w - intrude
-    in_merge = fl == c[K_MERGE]
-    best = np.inf
-    jb = 0
-    for j in range(x.shape[1]):
-        if j == i or not present[b, j] or not x[b, j] > xi:
-            continue
-        hw = 0.5 * width[b, j]
-        occ = (y[b, j] + hw) > lo and (y[b, j] - hw) < hi
-        if j == 0 and over and in_merge:
-            occ = True
-        if occ:
-            g = (x[b, j] - length[b, j]) - xi
-            if g < best:
-                best, jb = g, j
-    gap, vl = best, v[b, jb]
-    li = fl - lanes[0]
-    if li >= 0.0 and li < lanes.shape[0]:
-        g_vl = vlx[int(li)] - xi
-        if g_vl < gap:
-            gap, vl = g_vl, vlv[int(li)]
-    return gap, vl
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -555,358 +606,503 @@ def reward_rows(dx, a, vy, merged_now, ttc, collided, bad, unmerged_end, is_host
 # ---------------------------------------------------------------- the step
 _NO_SKIP = np.zeros(0, np.bool_)
 
+KernelState = namedtuple("KernelState", ("t", "kin", "dflt", "dint", "dsmall", "forced"))
+"""The state block of the step kernels: ``t (B,)`` int64 steps since reset, ``kin (5, B, V)``
+(rows :data:`KIN_FIELDS`), ``dflt`` / ``dint`` / ``dsmall`` (rows :data:`STATE_FLOAT`,
+:data:`STATE_INT`, :data:`STATE_SMALL`) and ``forced (B,)`` bool; the step reads one and writes
+another."""
+KernelEpisode = namedtuple("KernelEpisode", ("length", "width", "present", "pf", "pb", "pi", "lanes",
+                                             "pl", "om"))
+"""Episode arrays of the step kernels: body ``length, width (B, V)`` [m], ``present (B, V)`` bool,
+the packed parameters ``pf, pb, pi, pl`` (rows :data:`VEHICLE_PARAMS`, :data:`SCENARIO_PARAMS`,
+:data:`INDEX_PARAMS`, :data:`LANE_PARAMS`), ``lanes (L,)`` main-lane numbers (float) and ``om (B,)``
+the wave's angular frequency [rad/s]."""
+KernelInputs = namedtuple("KernelInputs", ("cph", "sph", "eps"))
+"""Per-step inputs: ``cph, sph (B, L)`` cosine and sine of the virtual leaders' wave phase now
+(numpy's, see the module docstring) and ``eps (B,)`` the target's utility innovations."""
+KernelOverrides = namedtuple("KernelOverrides", ("act_mask", "act", "use_act", "kin_mask", "kin",
+                                                 "use_kin", "noise_a", "use_noise", "host_external"))
+"""What overrides the driver models: ``act_mask (B, V)`` bool / ``act (B, V, 2)`` actions (used if
+``use_act``), ``kin_mask (B, V)`` / ``kin (B, V, 5)`` kinematics imposed after the step (used if
+``use_kin``), ``noise_a (B, V)`` actuation noise [m/s^2] (used if ``use_noise``) and
+``host_external``: every host is driven from outside (the host model is skipped). Built with
+keywords (the flags are named)."""
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _virtual_leaders(b, t_sec, ep, inp, amp, vlx, vlv):
+    """Phase 0: positions ``vlx`` [m] and speeds ``vlv`` [m/s] ``(L,)`` of scenario ``b``'s
+    virtual leaders at ``t_sec`` [s] (the stop-and-go wave of relative amplitude ``amp``)."""
+    pl, om, cph, sph = ep.pl, ep.om, inp.cph, inp.sph
+    for k in range(vlx.shape[0]):
+        vlx[k] = pl[L_VL_X0, b, k] + pl[L_SPEED, b, k] * (t_sec + amp * (pl[L_COS0, b, k] - cph[b, k]) / om[b])
+        vlv[k] = pl[L_SPEED, b, k] * (1.0 + amp * sph[b, k])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _nearest_leader(b, i, kin, ep, over, vlx, vlv, c):
+    """Leader gap [m] and speed [m/s] of follower ``i`` of scenario ``b`` without a fixed leader:
+    the nearest present vehicle ahead whose body reaches into the follower's lane (band
+    ``floor(y / w) + 1`` less ``intrude`` at each side; a host with ``over``,
+    :func:`host_in_merge_lane`, counts in the merge lane), else vehicle 0's speed at an infinite
+    gap; the lane's virtual leader (``vlx, vlv``) where nearer."""
+    x, y, v = kin[0], kin[1], kin[2]
+    length, width, present, lanes = ep.length, ep.width, ep.present, ep.lanes
+    w, intrude = c[K_W], c[K_INTRUDE]
+    xi = x[b, i]
+    fl = math.floor(y[b, i] / w) + 1.0
+    lo = (fl - 1.0) * w + intrude
+    hi = fl * w - intrude
+    in_merge = fl == c[K_MERGE]
+    best = np.inf
+    jb = 0
+    for j in range(x.shape[1]):
+        if j == i or not present[b, j] or not x[b, j] > xi:
+            continue
+        hw = 0.5 * width[b, j]
+        occ = (y[b, j] + hw) > lo and (y[b, j] - hw) < hi
+        if j == 0 and over and in_merge:
+            occ = True
+        if occ:
+            g = (x[b, j] - length[b, j]) - xi
+            if g < best:
+                best, jb = g, j
+    gap, vl = best, v[b, jb]
+    li = fl - lanes[0]
+    if li >= 0.0 and li < lanes.shape[0]:
+        g_vl = vlx[int(li)] - xi
+        if g_vl < gap:
+            gap, vl = g_vl, vlv[int(li)]
+    return gap, vl
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _leaders(b, kin, ep, c, vlx, vlv, occ, gaps, dvs):
+    """Phase 1, leaders: gap [m] and approach rate [m/s] of every follower ``1 <= i < V`` of
+    scenario ``b`` to its leader into ``gaps, dvs (V,)`` (entry 0, the host, untouched; scratch
+    ``occ (L,)``); returns whether the host counts in the merge lane
+    (:func:`host_in_merge_lane`)."""
+    x, y, v, vy = kin[0], kin[1], kin[2], kin[4]
+    length, width, lanes = ep.length, ep.width, ep.lanes
+    leader0, vl_idx = ep.pi[I_LEADER], ep.pi[I_LANE]
+    w, intrude = c[K_W], c[K_INTRUDE]
+    L = lanes.shape[0]
+    xh, yh, vh, lh = x[b, 0], y[b, 0], v[b, 0], length[b, 0]
+    hwh = 0.5 * width[b, 0]
+    for k in range(L):
+        occ[k] = ((yh + hwh) > (lanes[k] - 1.0) * w + intrude) and ((yh - hwh) < lanes[k] * w - intrude)
+    # the host seen in the merge lane: over the line, or changing lanes toward it
+    over = _host_in_merge_lane(yh - hwh, vy[b, 0], c[K_MERGE_EDGE], c[K_SIG_V], c[K_SIG_T])
+    if over:
+        occ[L - 1] = True
+    for i in range(1, x.shape[1]):
+        li = vl_idx[b, i]
+        ld = leader0[b, i]
+        xi = x[b, i]
+        if ld == LEADER_SEARCH:
+            g, vl = _nearest_leader(b, i, kin, ep, over, vlx, vlv, c)
+            gaps[i] = g
+            dvs[i] = v[b, i] - vl
+            continue
+        if ld < 0:
+            g = vlx[li] - xi
+            vl = vlv[li]
+        else:
+            g = (x[b, ld] - length[b, ld]) - xi
+            vl = v[b, ld]
+        if occ[li] and xh > xi:
+            gh = (xh - lh) - xi
+            if gh < g:
+                g = gh
+                vl = vh
+        gaps[i] = g
+        dvs[i] = v[b, i] - vl
+    return over
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _target_decision(b, st, ep, c, eps_b, acc_t, gap_t, dv_t):
+    """Phase 2, the interactive target of scenario ``b``: its utility, decision (hysteresis) and
+    acceleration [m/s^2] from its car-following ``acc_t`` (leader gap ``gap_t`` [m], approach
+    rate ``dv_t`` [m/s]; ``eps_b`` the innovation). Returns ``(decision, n_changes, noise,
+    acc_t, since)``, ``since`` the time since the merge frame [s] (0 before)."""
+    x, y, v = st.kin[0], st.kin[1], st.kin[2]
+    length, pf = ep.length, ep.pf
+    dt, w, delta = c[K_DT], c[K_W], c[K_DELTA]
+    xh, yh, vh, lh = x[b, 0], y[b, 0], v[b, 0], length[b, 0]
+    xt, vt, lt = x[b, 1], v[b, 1], length[b, 1]
+    mode = st.dsmall[D_MODE, b]
+    tg = (xh - lh - xt) / _mx(vt, MIN_SPEED)
+    d_end = c[K_RAMP_END] - xh
+    nz = c[K_RHO] * st.dflt[D_NOISE, b] + c[K_NOISE_GAIN] * eps_b
+    urg = _mn(_mx(1.0 - d_end / c[K_URANGE], 0.0), 1.0)
+    nudge_l = (c[K_RAMP_C] - yh) / w
+    standoff = st.dint[D_STANDOFF, b] * dt
+    u = (c[K_BIAS] + c[K_CGAP] * _mn(_mx(tg, -TG_CLIP), TG_CLIP) + c[K_CDV] * (vh - vt)
+         + c[K_CURG] * urg + c[K_CNUDGE] * _mn(_mx(nudge_l, 0.0), 1.0)
+         + c[K_CSTAND] * _mn(_mx(standoff, 0.0), STANDOFF_CLIP) + ep.pb[S_COURTESY, b] + nz)
+    not_merged = mode != _MERGED
+    passed = xh < xt - lt - PASS_MARGIN
+    active = (xh >= c[K_GORE]) and (abs(tg) < c[K_IGAP]) and not_merged and not passed
+    d_old = st.dsmall[D_DECISION, b]
+    dec = d_old
+    if active:
+        if (d_old == _UNDECIDED and u > c[K_ENTER]) or (d_old == _PASS and u > c[K_SWITCH]):
+            dec = _YIELD
+        if (d_old == _UNDECIDED and u < -c[K_ENTER]) or (d_old == _YIELD and u < -c[K_SWITCH]):
+            dec = _PASS
+    if passed and not_merged and d_old != _UNDECIDED:
+        dec = _PASS
+    if (not not_merged) and (xh - lh > xt):
+        dec = _YIELD
+    n_ch = st.dint[D_N_CHANGES, b]
+    if dec != d_old and d_old != _UNDECIDED and dec != _UNDECIDED:
+        n_ch += 1
+    T1, a1, b1, s01, v01 = pf[P_T, b, 1], pf[P_A, b, 1], pf[P_B, b, 1], pf[P_S0, b, 1], pf[P_V0, b, 1]
+    if dec == _PASS:
+        acc_pass = _idm(vt, gap_t, dv_t, v01, T1 * c[K_PHEAD], a1 * c[K_PGAIN], b1, s01, delta)
+        acc_t = _mn(acc_pass, acc_t + PASS_ACCEL_GAIN)
+    ms = st.dint[D_MERGE, b]
+    since = (st.t[b] - ms) * dt if ms >= 0 else 0.0
+    if dec == _YIELD and (not_merged or (xh - lh > xt and c[K_YHEAD] != 1.0 and xh - lh - xt <= gap_t)):
+        T_y = T1 * _seek_headway_factor(c[K_YHEAD], since, c[K_RELAX])
+        acc_y = _idm_scaled(vt, xh - lh - xt - c[K_YGAP], vt - vh, v01, T_y, a1, pf[P_SCALE, b, 1], s01,
+                            delta)
+        if not_merged:
+            acc_t = _mn(acc_t, _mx(acc_y, -YIELD_DECEL))
+        else:
+            acc_t = _mx(acc_y, -YIELD_DECEL)
+    return dec, n_ch, nz, acc_t, since
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _merge_lane_neighbours(b, kin, ep, c):
+    """Phase 3a: the host's merge-lane neighbours by body centres, ``(lead, lead2, lag, lag2,
+    d_lead, d_lead2, d_lag, d_lag2)``: the nearest vehicles ahead / behind (slots; distances
+    [m], ``inf`` for none) and the nearest ones that are not the target (``*2``)."""
+    x, y, length, present = kin[0], kin[1], ep.length, ep.present
+    y_lo, y_hi = c[K_MERGE_Y_LO], c[K_MERGE_Y_HI]
+    inf = np.inf
+    relh = x[b, 0] - 0.5 * length[b, 0]
+    lead, lead2, lag, lag2 = 0, 0, 0, 0
+    ba, ba2, bb, bb2 = inf, inf, inf, inf
+    for i in range(1, x.shape[1]):
+        yi = y[b, i]  # in the merge lane: floor(yi / w) + 1 == merge (floor_bounds)
+        if present[b, i] and yi >= y_lo and yi < y_hi:
+            rel = (x[b, i] - 0.5 * length[b, i]) - relh
+            if rel > 0:
+                if rel < ba:
+                    ba, lead = rel, i
+                if i != 1 and rel < ba2:
+                    ba2, lead2 = rel, i
+            elif rel <= 0:
+                if -rel < bb:
+                    bb, lag = -rel, i
+                if i != 1 and -rel < bb2:
+                    bb2, lag2 = -rel, i
+    return lead, lead2, lag, lag2, ba, ba2, bb, bb2
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _gap_acceptance(b, st, ep, c, nb, dec, since, pass_steps):
+    """Phase 3b, the model-driven host of scenario ``b``: its lead and lag (the target dropped
+    behind after ``patience``, passed in front of when it yields), longitudinal command and gap
+    acceptance. ``nb``: :func:`_merge_lane_neighbours`; ``dec``: the target's decision;
+    ``since`` [s]; ``pass_steps``: steps the target has refused so far. Returns ``(acc_h,
+    accept, abort, forced, lag, has_lag)`` (acceleration [m/s^2]; start / abandon a lane change;
+    the lag slot, 0 and False for none)."""
+    x, v = st.kin[0], st.kin[2]
+    length, pf, pb = ep.length, ep.pf, ep.pb
+    dt, delta, inf = c[K_DT], c[K_DELTA], np.inf
+    lead, lead2, lag, lag2, ba, ba2, bb, bb2 = nb
+    has_lead, has_lag = ba < inf, bb < inf
+    mode = st.dsmall[D_MODE, b]
+    seeking = mode == _SEEK
+    xh, yh, vh, lh = x[b, 0], st.kin[1, b, 0], v[b, 0], length[b, 0]
+    d_end = c[K_RAMP_END] - xh
+    hT, ha, hs0, hdes = pf[P_T, b, 0], pf[P_A, b, 0], pf[P_S0, b, 0], pb[S_HOST_DESIRED, b]
+    hsc = pf[P_SCALE, b, 0]
+    a_free = _idm_scaled(vh, inf, 0.0, hdes, hT, ha, hsc, hs0, delta)
+    a_end = _idm_scaled(vh, c[K_STOP_X] - xh, vh, hdes, hT, ha, hsc, STOP_S0, delta)
+    if has_lag and lag == 1 and dec == _PASS and (pass_steps * dt > pb[S_PATIENCE, b]):
+        lead = 1
+        has_lead = True
+        lag = lag2
+        has_lag = bb2 < inf
+    if has_lead and lead == 1 and dec == _YIELD:
+        lead = lead2
+        has_lead = ba2 < inf
+        lag = 1
+        has_lag = True
+    lead_gap = ((x[b, lead] - length[b, lead]) - xh) if has_lead else inf
+    lag_gap = (xh - lh - x[b, lag]) if has_lag else inf
+    v_lag = v[b, lag] if has_lag else 0.0
+    v_ld = v[b, lead] if has_lead else vh
+    hTe = hT * _seek_headway_factor(c[K_SEEK_HEAD], since, c[K_RELAX])
+    a_idm = _idm_scaled(vh, lead_gap, vh - v_ld, hdes, hTe, ha, hsc, hs0, delta)
+    v_des = v_ld + c[K_SEEK_DV] + SEEK_GAIN * _mn(_mx(lead_gap - (hs0 + vh * hTe), -SEEK_GAP_CLIP),
+                                                  SEEK_GAP_CLIP)
+    a_ctrl = _mn(_mx(v_des - vh, -SEEK_DECEL), _mx(ha, SEEK_ACCEL))
+    if lead_gap > 0.0:
+        a_aim = _mn(_mx(a_idm, -SEEK_IDM_DECEL), a_ctrl)
+    else:
+        a_aim = a_ctrl
+    if not has_lead:
+        a_aim = a_free
+    frc = st.forced[b] or (seeking and (d_end < c[K_FTIME] * vh + c[K_FMARGIN]))
+    f = c[K_FFACTOR] if frc else 1.0
+    lg = lag if has_lag else 0
+    a_lag = _idm_scaled(v_lag, lag_gap, v_lag - vh, pf[P_V0, b, lg], pf[P_T, b, lg], pf[P_A, b, lg],
+                        pf[P_SCALE, b, lg], pf[P_S0, b, lg], delta)
+    if not has_lag:
+        a_lag = 0.0
+    minsp = c[K_MINSP]
+    safe = -(c[K_SDECF] if frc else c[K_SDEC])
+    lag_space = lag_gap + _mn(vh - v_lag, 0.0)
+    accept = (
+        seeking
+        and (lead_gap >= _mx(pb[S_CRIT_LEAD, b] * _mx(vh, MIN_SPEED), minsp) * f)
+        and (lag_gap >= _mx(pb[S_CRIT_LAG, b] * _mx(v_lag, MIN_SPEED), minsp) * f)
+        and (lag_space >= minsp * f)
+        and (a_lag >= safe)
+        and (a_idm >= safe)
+    )
+    # a lane change whose space closes before the host is over the line is abandoned
+    abort = (mode == _CHANGING and yh >= c[K_MERGE_EDGE]
+             and (lead_gap < minsp * f or lag_space < minsp * f))
+    if seeking:
+        acc_h = _mn(_mn(a_free, a_end), a_aim)
+    elif mode == _APPROACH:
+        acc_h = _mn(a_free, a_end)
+    else:
+        acc_h = a_idm
+    return acc_h, accept, abort, frc, lag, has_lag
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _lane_change(b, st, ep, c, t_sec, accept, abort, frc):
+    """Phase 4, the model-driven host's lateral motion: a lane change started on ``accept``
+    (quintic profile over a duration [s] shortened when ``frc``), nudging while seeking, the
+    phase transitions. Returns ``(lc_t0, lc_y0, lc_dur, mode, vy)`` (the lane change's start
+    [s], start position [m], duration [s]; the next phase; the lateral command [m/s])."""
+    dt, gore = c[K_DT], c[K_GORE]
+    mode = st.dsmall[D_MODE, b]
+    lc_t0, lc_y0, lc_dur = st.dflt[D_LC_T0, b], st.dflt[D_LC_Y0, b], st.dflt[D_LC_DUR, b]
+    xh, yh, vh = st.kin[0, b, 0], st.kin[1, b, 0], st.kin[2, b, 0]
+    d_end = c[K_RAMP_END] - xh
+    start = accept or (mode == _CHANGING and math.isnan(lc_t0))
+    lct0 = t_sec if start else lc_t0
+    lcy0 = yh if start else lc_y0
+    dur = _mn(_mx(_mn(ep.pb[S_LC_DUR, b] * (FORCED_LC_FACTOR if frc else 1.0),
+                      LC_END_FACTOR * _mx(d_end, 0.0) / _mx(vh, MIN_SPEED)), LC_DUR_MIN), LC_DUR_MAX)
+    lcd = dur if start else lc_dur
+    nmode = _CHANGING if accept else (_SEEK if abort else mode)
+    y_goal = c[K_MERGE_C]
+    tau_next = (t_sec + dt - lct0) / lcd
+    changing = nmode == _CHANGING
+    if changing:
+        prof = _quintic(_mn(_mx(tau_next, 0.0), 1.0))
+        vy_h = (lcy0 + (y_goal - lcy0) * prof - yh) / dt
+    elif nmode == _SEEK:
+        vy_h = _mn(_mx((c[K_RAMP_C] - ep.pb[S_NUDGE, b] - yh) / dt, -c[K_NSPEED]), c[K_NSPEED])
+    else:
+        vy_h = 0.0
+    if changing and tau_next >= 1.0:
+        nmode = _MERGED
+    if nmode == _APPROACH and xh >= gore:
+        nmode = _SEEK
+    if mode == _MERGED:
+        vy_h = _mn(_mx((y_goal - yh) / dt, -KEEP_VY), KEEP_VY)
+    return lct0, lcy0, lcd, nmode, vy_h
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _cooperation(b, st, ep, c, lag, has_lag, acc, cmd_vy):
+    """Phase 5, the other drivers' commands: a cooperative lag (not the target) lets a seeking
+    host in (braking at most ``coop``), main-lane vehicles steer back to their lane centre
+    (into ``acc``, ``cmd_vy (V,)``; entries 0 and 1, host and target, are the caller's)."""
+    x, y, v = st.kin[0], st.kin[1], st.kin[2]
+    pf, dt = ep.pf, c[K_DT]
+    xh, vh, lh = x[b, 0], v[b, 0], ep.length[b, 0]
+    lg = lag if has_lag else 0
+    lag_gap = (xh - lh - x[b, lag]) if has_lag else np.inf
+    v_lag = v[b, lag] if has_lag else 0.0
+    if st.dsmall[D_MODE, b] == _SEEK and has_lag and lag != 1 and lag_gap > 0.0:
+        a_c = _idm_scaled(v_lag, lag_gap, v_lag - vh, pf[P_V0, b, lg], pf[P_T, b, lg], pf[P_A, b, lg],
+                          pf[P_SCALE, b, lg], pf[P_S0, b, lg], c[K_DELTA])
+        acc[lg] = _mn(acc[lg], _mx(a_c, -c[K_COOP]))
+    home = pf[P_HOME]
+    for i in range(1, x.shape[1]):
+        dy = home[b, i] - y[b, i]  # in its lane (dy = +-0): dy / dt is dy, no division
+        cmd_vy[i] = _mn(_mx(dy / dt if dy != 0.0 else dy, -KEEP_VY), KEEP_VY)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _integrate(b, st, ep, ov, c, acc, cmd_vy, kin_n):
+    """Phase 6, overrides and dynamics of scenario ``b``: the commands ``acc, cmd_vy (V,)`` (or
+    the overriding actions, plus actuation noise) through the jerk / acceleration / lateral
+    limits of :func:`merge_env.sim.dynamics.step` into row ``b`` of ``kin_n``, then imposed
+    kinematics; returns whether an applied action was non-finite."""
+    x, y, v, a, vy = st.kin[0], st.kin[1], st.kin[2], st.kin[3], st.kin[4]
+    present = ep.present
+    ddt = c[K_DDT]
+    dj = c[K_JERK] * ddt
+    dvy = c[K_AYMAX] * ddt
+    amin, amax, vymax = c[K_AMIN], c[K_AMAX], c[K_VYMAX]
+    x_n, y_n, v_n, a_n, vy_n = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
+    bad = False
+    for i in range(x.shape[1]):
+        ca, cv = acc[i], cmd_vy[i]
+        if ov.use_act and ov.act_mask[b, i]:
+            ca, cv = ov.act[b, i, 0], ov.act[b, i, 1]
+        if not (math.isfinite(ca) and math.isfinite(cv)):
+            bad = True
+        if ov.use_noise:  # actuation noise (drawn by the caller: dynamics.step's draw)
+            ca = ca + ov.noise_a[b, i]
+        ai, vyi, vi, xi = a[b, i], vy[b, i], v[b, i], x[b, i]
+        an = _mn(_mx(ca, ai - dj), ai + dj)
+        an = _mn(_mx(an, amin), amax)
+        vyn = _mn(_mx(cv, vyi - dvy), vyi + dvy)
+        vyn = _mn(_mx(vyn, -vymax), vymax)
+        vn = vi + an * ddt
+        xn = xi + vi * ddt + 0.5 * an * ddt * ddt
+        if vn < 0.0:
+            xn = xi + vi * vi / _mx(-2.0 * an, 1e-12)
+            vn = 0.0
+        yn = y[b, i] + vyn * ddt
+        if not present[b, i]:
+            xn, yn, vn, an, vyn = xi, y[b, i], vi, 0.0, 0.0
+        if ov.use_kin and ov.kin_mask[b, i]:
+            kin_o = ov.kin
+            xn, yn, vn = kin_o[b, i, 0], kin_o[b, i, 1], kin_o[b, i, 2]
+            an, vyn = kin_o[b, i, 3], kin_o[b, i, 4]
+        x_n[b, i], y_n[b, i], v_n[b, i], a_n[b, i], vy_n[b, i] = xn, yn, vn, an, vyn
+    return bad
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _bookkeeping(b, st, ep, ov, c, out, drv):
+    """Phase 7, bookkeeping on the new state of scenario ``b`` (row ``b`` of ``out``, whose
+    ``kin`` the integration wrote): the host's phase from its position when a policy or a log
+    drives it, the merge and interaction steps, the side-by-side (standoff) count, and the
+    driver state ``drv = (mode, decision, lc_t0, lc_y0, lc_dur, noise, forced, n_changes,
+    pass_steps)`` of the step's decisions."""
+    nmode, dec, lct0, lcy0, lcd, nz, frc, n_ch, ps = drv
+    x, length = st.kin[0], ep.length
+    gore, edge = c[K_GORE], c[K_MERGE_EDGE]
+    xh, lh, xt, lt = x[b, 0], length[b, 0], x[b, 1], length[b, 1]
+    side = st.dsmall[D_MODE, b] == _SEEK and (xh > xt - lt) and (xh - lh < xt)
+    tn = st.t[b] + 1
+    out.t[b] = tn
+    xhn, yhn = out.kin[0, b, 0], out.kin[1, b, 0]
+    if (ov.use_act and ov.act_mask[b, 0]) or (ov.use_kin and ov.kin_mask[b, 0]):
+        gm = _APPROACH if xhn < gore else _SEEK
+        if yhn - 0.5 * ep.width[b, 0] < edge - c[K_INTRUDE]:
+            gm = _CHANGING
+        if abs(yhn - c[K_MERGE_C]) < MERGED_Y_TOL or (nmode == _MERGED and yhn < edge):
+            gm = _MERGED
+        nmode = gm
+    ms = st.dint[D_MERGE, b]
+    if ms < 0 and yhn < edge:
+        ms = tn
+    tg2 = (xhn - lh - out.kin[0, b, 1]) / _mx(out.kin[2, b, 1], MIN_SPEED)
+    ist = st.dint[D_INTERACTION, b]
+    if ist < 0 and xhn >= gore and abs(tg2) < c[K_IGAP]:
+        ist = tn
+    dsmall_n, dflt_n, dint_n = out.dsmall, out.dflt, out.dint
+    dsmall_n[D_MODE, b], dsmall_n[D_DECISION, b] = nmode, dec
+    dflt_n[D_LC_T0, b], dflt_n[D_LC_Y0, b], dflt_n[D_LC_DUR, b], dflt_n[D_NOISE, b] = lct0, lcy0, lcd, nz
+    out.forced[b] = frc
+    dint_n[D_N_CHANGES, b], dint_n[D_PASS, b] = n_ch, ps
+    dint_n[D_STANDOFF, b] = st.dint[D_STANDOFF, b] + (1 if side else 0)
+    dint_n[D_INTERACTION, b], dint_n[D_MERGE, b] = ist, ms
+
 
 @njit(cache=True, error_model="numpy")
-def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes, pl, om, cph,
-              sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin, noise_a, use_noise,
-              host_ext_all, c, acc, cmd_vy, occ, vlx, vlv, t_n, kin_n, dflt_n, dint_n, dsmall_n,
-              forced_n):
+def _step_rows(lo, hi, skip, st, ep, inp, ov, c, out):
     """Scenarios ``lo <= b < hi`` of :func:`sim_step_kernel`, except those with ``skip[b]`` (an
-    empty ``skip``: none): reads rows ``b`` of the inputs, writes rows ``b`` of the outputs
-    ``t_n ... forced_n`` (scratch ``acc, cmd_vy (V,)``, ``occ, vlx, vlv (L,)``); returns whether
-    an applied action was non-finite. Rows are independent of each other."""
-    x, y, v, a, vy = kin[0], kin[1], kin[2], kin[3], kin[4]
-    lc_t0, lc_y0, lc_dur, noise = dflt[D_LC_T0], dflt[D_LC_Y0], dflt[D_LC_DUR], dflt[D_NOISE]
-    n_changes, pass_steps, standoff_steps, interaction_step, merge_step = (
-        dint[D_N_CHANGES], dint[D_PASS], dint[D_STANDOFF], dint[D_INTERACTION], dint[D_MERGE])
-    host_mode, decision = dsmall[D_MODE], dsmall[D_DECISION]
-    p_v0, p_T, p_a, p_b, p_s0, home_center = pf[P_V0], pf[P_T], pf[P_A], pf[P_B], pf[P_S0], pf[P_HOME]
-    p_scale = pf[P_SCALE]
-    crit_lead, crit_lag, p_lc_dur, p_nudge, host_desired, patience, courtesy = (
-        pb[S_CRIT_LEAD], pb[S_CRIT_LAG], pb[S_LC_DUR], pb[S_NUDGE], pb[S_HOST_DESIRED],
-        pb[S_PATIENCE], pb[S_COURTESY])
-    leader0, vl_idx = pi[I_LEADER], pi[I_LANE]
-    V = x.shape[1]
-    L = lanes.shape[0]
-    dt, ddt, w = c[K_DT], c[K_DDT], c[K_W]
-    gore, ramp_end, delta = c[K_GORE], c[K_RAMP_END], c[K_DELTA]
-    intrude, inf = c[K_INTRUDE], np.inf
-    amp = c[K_AMP]
-    y_lo, y_hi = c[K_MERGE_Y_LO], c[K_MERGE_Y_HI]
+    empty ``skip``: none): reads rows ``b`` of ``st`` (:data:`KernelState`), ``ep``
+    (:data:`KernelEpisode`), ``inp`` (:data:`KernelInputs`) and ``ov`` (:data:`KernelOverrides`),
+    writes rows ``b`` of ``out`` (a :data:`KernelState`) through the phases of the module
+    docstring; returns whether an applied action was non-finite. Rows are independent of each
+    other."""
+    V = st.kin.shape[2]
+    L = ep.lanes.shape[0]
+    dt, delta, amp = c[K_DT], c[K_DELTA], c[K_AMP]
+    pf = ep.pf
     gaps = np.empty(V)  # car-following gaps and approach rates of the row
     dvs = np.empty(V)
-    x_n, y_n, v_n, a_n, vy_n = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
+    acc = np.empty(V)  # the drivers' commands of the row
+    cmd_vy = np.empty(V)
+    occ = np.empty(L, np.bool_)
+    vlx = np.empty(L)
+    vlv = np.empty(L)
     bad = False
     use_skip = skip.shape[0] > 0
     for b in range(lo, hi):
         if use_skip and skip[b]:
             continue
-        t_sec = t[b] * dt
-        for k in range(L):  # virtual leaders (the numpy oracle's formulas)
-            vlx[k] = pl[L_VL_X0, b, k] + pl[L_SPEED, b, k] * (t_sec + amp * (pl[L_COS0, b, k] - cph[b, k]) / om[b])
-            vlv[k] = pl[L_SPEED, b, k] * (1.0 + amp * sph[b, k])
-        mode = host_mode[b]
-        xh, yh, vh, lh = x[b, 0], y[b, 0], v[b, 0], length[b, 0]
-        xt, vt, lt = x[b, 1], v[b, 1], length[b, 1]
-        # ---- car following behind the fixed leader (or the host reaching into the lane)
-        hwh = 0.5 * width[b, 0]
-        for k in range(L):
-            occ[k] = ((yh + hwh) > (lanes[k] - 1.0) * w + intrude) and ((yh - hwh) < lanes[k] * w - intrude)
-        # the host seen in the merge lane: over the line, or changing lanes toward it
-        over = _host_in_merge_lane(yh - hwh, vy[b, 0], c[K_MERGE_EDGE], c[K_SIG_V], c[K_SIG_T])
-        if over:
-            occ[L - 1] = True
-        gap_t = inf
-        dv_t = 0.0
-        acc[0] = 0.0
-        for i in range(1, V):
-            li = vl_idx[b, i]
-            ld = leader0[b, i]
-            xi = x[b, i]
-            if ld == LEADER_SEARCH:
-                g, vl = _nearest_leader(b, i, x, y, v, length, width, present, over, lanes, vlx, vlv, c)
-                gaps[i] = g
-                dvs[i] = v[b, i] - vl
-                continue
-            if ld < 0:
-                g = vlx[li] - xi
-                vl = vlv[li]
-            else:
-                g = (x[b, ld] - length[b, ld]) - xi
-                vl = v[b, ld]
-            if occ[li] and xh > xi:
-                gh = (xh - lh) - xi
-                if gh < g:
-                    g = gh
-                    vl = vh
-            gaps[i] = g
-            dvs[i] = v[b, i] - vl
-        if V > 1:
-            gap_t, dv_t = gaps[1], dvs[1]
-        _idm_row(v[b], gaps, dvs, p_v0[b], p_T[b], p_a[b], p_scale[b], p_s0[b], delta, acc)
-        # ---- interactive target
-        tg = (xh - lh - xt) / _mx(vt, 1.0)
-        d_end = ramp_end - xh
-        nz = c[K_RHO] * noise[b] + c[K_NOISE_GAIN] * eps[b]
-        urg = _mn(_mx(1.0 - d_end / c[K_URANGE], 0.0), 1.0)
-        nudge_l = (c[K_RAMP_C] - yh) / w
-        standoff = standoff_steps[b] * dt
-        u = (c[K_BIAS] + c[K_CGAP] * _mn(_mx(tg, -4.0), 4.0) + c[K_CDV] * (vh - vt)
-             + c[K_CURG] * urg + c[K_CNUDGE] * _mn(_mx(nudge_l, 0.0), 1.0)
-             + c[K_CSTAND] * _mn(_mx(standoff, 0.0), 10.0) + courtesy[b] + nz)
-        not_merged = mode != _MERGED
-        passed = xh < xt - lt - 1.0
-        active = (xh >= gore) and (abs(tg) < c[K_IGAP]) and not_merged and not passed
-        d_old = decision[b]
-        dec = d_old
-        if active:
-            if (d_old == _UNDECIDED and u > c[K_ENTER]) or (d_old == _PASS and u > c[K_SWITCH]):
-                dec = _YIELD
-            if (d_old == _UNDECIDED and u < -c[K_ENTER]) or (d_old == _YIELD and u < -c[K_SWITCH]):
-                dec = _PASS
-        if passed and not_merged and d_old != _UNDECIDED:
-            dec = _PASS
-        if (not not_merged) and (xh - lh > xt):
-            dec = _YIELD
-        n_ch = n_changes[b]
-        if dec != d_old and d_old != _UNDECIDED and dec != _UNDECIDED:
-            n_ch += 1
-        is_pass, is_yield = dec == _PASS, dec == _YIELD
-        T1, a1, b1, s01, v01 = p_T[b, 1], p_a[b, 1], p_b[b, 1], p_s0[b, 1], p_v0[b, 1]
-        acc_t = acc[1]
-        if is_pass:
-            acc_pass = _idm(vt, gap_t, dv_t, v01, T1 * c[K_PHEAD], a1 * c[K_PGAIN], b1, s01, delta)
-            acc_t = _mn(acc_pass, acc_t + 1.0)
-        since = (t[b] - merge_step[b]) * dt if merge_step[b] >= 0 else 0.0
-        if is_yield and (not_merged or (xh - lh > xt and c[K_YHEAD] != 1.0 and xh - lh - xt <= gap_t)):
-            T_y = T1 * _seek_headway_factor(c[K_YHEAD], since, c[K_RELAX])
-            acc_y = _idm_scaled(vt, xh - lh - xt - c[K_YGAP], vt - vh, v01, T_y, a1, p_scale[b, 1], s01,
-                                delta)
-            if not_merged:
-                acc_t = _mn(acc_t, _mx(acc_y, -3.5))
-            else:
-                acc_t = _mx(acc_y, -3.5)
-        # ---- merging host: merge-lane lead / lag by body centres
-        relh = xh - 0.5 * lh
-        lead, lead2, lag, lag2 = 0, 0, 0, 0
-        ba, ba2, bb, bb2 = inf, inf, inf, inf
-        for i in range(1, V):
-            yi = y[b, i]  # in the merge lane: floor(yi / w) + 1 == merge (floor_bounds)
-            if present[b, i] and yi >= y_lo and yi < y_hi:
-                rel = (x[b, i] - 0.5 * length[b, i]) - relh
-                if rel > 0:
-                    if rel < ba:
-                        ba, lead = rel, i
-                    if i != 1 and rel < ba2:
-                        ba2, lead2 = rel, i
-                elif rel <= 0:
-                    if -rel < bb:
-                        bb, lag = -rel, i
-                    if i != 1 and -rel < bb2:
-                        bb2, lag2 = -rel, i
-        has_lead = ba < inf
-        has_lag = bb < inf
-        ps = pass_steps[b] + 1 if is_pass else 0
-        seeking = mode == _SEEK
-        f_old = forced[b]
-        if host_ext_all:
-            lg = lag if has_lag else 0
-            lag_gap = (xh - lh - x[b, lag]) if has_lag else inf
-            v_lag = v[b, lag] if has_lag else 0.0
-            acc_h = 0.0
-            vy_h = 0.0
-            lct0, lcy0, lcd, nmode, frc = lc_t0[b], lc_y0[b], lc_dur[b], mode, f_old
+        t_sec = st.t[b] * dt
+        _virtual_leaders(b, t_sec, ep, inp, amp, vlx, vlv)
+        _leaders(b, st.kin, ep, c, vlx, vlv, occ, gaps, dvs)
+        gap_t, dv_t = (gaps[1], dvs[1]) if V > 1 else (np.inf, 0.0)
+        _idm_row(st.kin[2, b], gaps, dvs, pf[P_V0, b], pf[P_T, b], pf[P_A, b], pf[P_SCALE, b], pf[P_S0, b],
+                 delta, acc)
+        dec, n_ch, nz, acc_t, since = _target_decision(b, st, ep, c, inp.eps[b], acc[1], gap_t, dv_t)
+        nb = _merge_lane_neighbours(b, st.kin, ep, c)
+        ps = st.dint[D_PASS, b] + 1 if dec == _PASS else 0
+        if ov.host_external:
+            lag, has_lag = nb[2], nb[6] < np.inf
+            acc_h, vy_h, frc = 0.0, 0.0, st.forced[b]
+            lct0, lcy0, lcd = st.dflt[D_LC_T0, b], st.dflt[D_LC_Y0, b], st.dflt[D_LC_DUR, b]
+            nmode = st.dsmall[D_MODE, b]
         else:
-            hT, ha, hs0, hdes = p_T[b, 0], p_a[b, 0], p_s0[b, 0], host_desired[b]
-            hsc = p_scale[b, 0]
-            a_free = _idm_scaled(vh, inf, 0.0, hdes, hT, ha, hsc, hs0, delta)
-            a_end = _idm_scaled(vh, c[K_STOP_X] - xh, vh, hdes, hT, ha, hsc, 0.5, delta)
-            drop = has_lag and lag == 1 and is_pass and (ps * dt > patience[b])
-            if drop:
-                lead = 1
-                has_lead = True
-                lag = lag2
-                has_lag = bb2 < inf
-            go = has_lead and lead == 1 and is_yield
-            if go:
-                lead = lead2
-                has_lead = ba2 < inf
-                lag = 1
-                has_lag = True
-            lead_gap = ((x[b, lead] - length[b, lead]) - xh) if has_lead else inf
-            lag_gap = (xh - lh - x[b, lag]) if has_lag else inf
-            v_lag = v[b, lag] if has_lag else 0.0
-            v_ld = v[b, lead] if has_lead else vh
-            hTe = hT * _seek_headway_factor(c[K_SEEK_HEAD], since, c[K_RELAX])
-            a_idm = _idm_scaled(vh, lead_gap, vh - v_ld, hdes, hTe, ha, hsc, hs0, delta)
-            v_des = v_ld + c[K_SEEK_DV] + 0.2 * _mn(_mx(lead_gap - (hs0 + vh * hTe), -8.0), 8.0)
-            a_ctrl = _mn(_mx(v_des - vh, -2.5), _mx(ha, 1.5))
-            if lead_gap > 0.0:
-                a_aim = _mn(_mx(a_idm, -3.0), a_ctrl)
-            else:
-                a_aim = a_ctrl
-            if not has_lead:
-                a_aim = a_free
-            frc = f_old or (seeking and (d_end < c[K_FTIME] * vh + c[K_FMARGIN]))
-            f = c[K_FFACTOR] if frc else 1.0
-            lg = lag if has_lag else 0
-            a_lag = _idm_scaled(v_lag, lag_gap, v_lag - vh, p_v0[b, lg], p_T[b, lg], p_a[b, lg],
-                                p_scale[b, lg], p_s0[b, lg], delta)
-            if not has_lag:
-                a_lag = 0.0
-            minsp = c[K_MINSP]
-            safe = -(c[K_SDECF] if frc else c[K_SDEC])
-            lag_space = lag_gap + _mn(vh - v_lag, 0.0)
-            accept = (
-                seeking
-                and (lead_gap >= _mx(crit_lead[b] * _mx(vh, 1.0), minsp) * f)
-                and (lag_gap >= _mx(crit_lag[b] * _mx(v_lag, 1.0), minsp) * f)
-                and (lag_space >= minsp * f)
-                and (a_lag >= safe)
-                and (a_idm >= safe)
-            )
-            # a lane change whose space closes before the host is over
-            # the line is abandoned
-            abort = (mode == _CHANGING and yh >= c[K_MERGE_EDGE]
-                     and (lead_gap < minsp * f or lag_space < minsp * f))
-            if seeking:
-                acc_h = _mn(_mn(a_free, a_end), a_aim)
-            elif mode == _APPROACH:
-                acc_h = _mn(a_free, a_end)
-            else:
-                acc_h = a_idm
-            start = accept or (mode == _CHANGING and math.isnan(lc_t0[b]))
-            lct0 = t_sec if start else lc_t0[b]
-            lcy0 = yh if start else lc_y0[b]
-            dur = _mn(_mx(_mn(p_lc_dur[b] * (0.6 if frc else 1.0),
-                              2.0 * _mx(d_end, 0.0) / _mx(vh, 1.0)), 2.0), 10.0)
-            lcd = dur if start else lc_dur[b]
-            nmode = _CHANGING if accept else (_SEEK if abort else mode)
-            y_goal = c[K_MERGE_C]
-            tau_next = (t_sec + dt - lct0) / lcd
-            changing = nmode == _CHANGING
-            if changing:
-                prof = _quintic(_mn(_mx(tau_next, 0.0), 1.0))
-                vy_h = (lcy0 + (y_goal - lcy0) * prof - yh) / dt
-            elif nmode == _SEEK:
-                vy_h = _mn(_mx((c[K_RAMP_C] - p_nudge[b] - yh) / dt, -c[K_NSPEED]), c[K_NSPEED])
-            else:
-                vy_h = 0.0
-            if changing and tau_next >= 1.0:
-                nmode = _MERGED
-            if nmode == _APPROACH and xh >= gore:
-                nmode = _SEEK
-            if mode == _MERGED:
-                vy_h = _mn(_mx((y_goal - yh) / dt, -0.5), 0.5)
-        # ---- a cooperative lag (not the target) lets a seeking host in
-        if seeking and has_lag and lag != 1 and lag_gap > 0.0:
-            a_c = _idm_scaled(v_lag, lag_gap, v_lag - vh, p_v0[b, lg], p_T[b, lg], p_a[b, lg],
-                              p_scale[b, lg], p_s0[b, lg], delta)
-            acc[lg] = _mn(acc[lg], _mx(a_c, -c[K_COOP]))
+            acc_h, accept, abort, frc, lag, has_lag = _gap_acceptance(b, st, ep, c, nb, dec, since, ps)
+            lct0, lcy0, lcd, nmode, vy_h = _lane_change(b, st, ep, c, t_sec, accept, abort, frc)
+        _cooperation(b, st, ep, c, lag, has_lag, acc, cmd_vy)
         acc[1] = acc_t
         acc[0] = acc_h
         cmd_vy[0] = vy_h
-        for i in range(1, V):
-            dy = home_center[b, i] - y[b, i]  # in its lane (dy = +-0): dy / dt is dy, no division
-            cmd_vy[i] = _mn(_mx(dy / dt if dy != 0.0 else dy, -0.5), 0.5)
-        side = seeking and (xh > xt - lt) and (xh - lh < xt)
-        # ---- overrides and dynamics
-        dj = c[K_JERK] * ddt
-        dvy = c[K_AYMAX] * ddt
-        amin, amax, vymax = c[K_AMIN], c[K_AMAX], c[K_VYMAX]
-        for i in range(V):
-            ca, cv = acc[i], cmd_vy[i]
-            if use_act and act_mask[b, i]:
-                ca, cv = act[b, i, 0], act[b, i, 1]
-            if not (math.isfinite(ca) and math.isfinite(cv)):
-                bad = True
-            if use_noise:  # actuation noise (drawn by the caller: dynamics.step's draw)
-                ca = ca + noise_a[b, i]
-            ai, vyi, vi, xi = a[b, i], vy[b, i], v[b, i], x[b, i]
-            an = _mn(_mx(ca, ai - dj), ai + dj)
-            an = _mn(_mx(an, amin), amax)
-            vyn = _mn(_mx(cv, vyi - dvy), vyi + dvy)
-            vyn = _mn(_mx(vyn, -vymax), vymax)
-            vn = vi + an * ddt
-            xn = xi + vi * ddt + 0.5 * an * ddt * ddt
-            if vn < 0.0:
-                xn = xi + vi * vi / _mx(-2.0 * an, 1e-12)
-                vn = 0.0
-            yn = y[b, i] + vyn * ddt
-            if not present[b, i]:
-                xn, yn, vn, an, vyn = xi, y[b, i], vi, 0.0, 0.0
-            if use_kin and kin_mask[b, i]:
-                xn, yn, vn = kin_over[b, i, 0], kin_over[b, i, 1], kin_over[b, i, 2]
-                an, vyn = kin_over[b, i, 3], kin_over[b, i, 4]
-            x_n[b, i], y_n[b, i], v_n[b, i], a_n[b, i], vy_n[b, i] = xn, yn, vn, an, vyn
-        tn = t[b] + 1
-        t_n[b] = tn
-        # ---- host phase from its position when a policy drives it
-        xhn, yhn = x_n[b, 0], y_n[b, 0]
-        if (use_act and act_mask[b, 0]) or (use_kin and kin_mask[b, 0]):
-            gm = _APPROACH if xhn < gore else _SEEK
-            if yhn - hwh < c[K_MERGE_EDGE] - intrude:
-                gm = _CHANGING
-            if abs(yhn - c[K_MERGE_C]) < 0.3 or (nmode == _MERGED and yhn < c[K_MERGE_EDGE]):
-                gm = _MERGED
-            nmode = gm
-        # ---- bookkeeping on the new state
-        ms = merge_step[b]
-        if ms < 0 and yhn < c[K_MERGE_EDGE]:
-            ms = tn
-        tg2 = (xhn - lh - x_n[b, 1]) / _mx(v_n[b, 1], 1.0)
-        ist = interaction_step[b]
-        if ist < 0 and xhn >= gore and abs(tg2) < c[K_IGAP]:
-            ist = tn
-        dsmall_n[D_MODE, b], dsmall_n[D_DECISION, b] = nmode, dec
-        dflt_n[D_LC_T0, b], dflt_n[D_LC_Y0, b], dflt_n[D_LC_DUR, b], dflt_n[D_NOISE, b] = lct0, lcy0, lcd, nz
-        forced_n[b] = frc
-        dint_n[D_N_CHANGES, b], dint_n[D_PASS, b] = n_ch, ps
-        dint_n[D_STANDOFF, b] = standoff_steps[b] + (1 if side else 0)
-        dint_n[D_INTERACTION, b], dint_n[D_MERGE, b] = ist, ms
+        if _integrate(b, st, ep, ov, c, acc, cmd_vy, out.kin):
+            bad = True
+        _bookkeeping(b, st, ep, ov, c, out, (nmode, dec, lct0, lcy0, lcd, nz, frc, n_ch, ps))
     return bad
 
 
 @njit(cache=True, error_model="numpy")
-def sim_step_kernel(t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes,
-                    pl, om, cph, sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin,
-                    noise_a, use_noise, host_ext_all, c):
+def sim_step_kernel(st, ep, inp, ov, c):
     """One step of every scenario (see :func:`merge_env.sim.simulator.sim_step`).
 
     Args (``B`` scenarios, ``V`` vehicles, ``L`` main lanes):
-        t: ``(B,)`` int64 steps since reset. kin: ``(5, B, V)`` ``x, y, v, a, vy`` of the
-            :class:`merge_env.sim.state.SceneState`. length, width: ``(B, V)`` [m]. present:
-            ``(B, V)`` bool.
-        dflt: ``(4, B)`` driver state ``lc_t0, lc_y0, lc_dur, noise``; dint: ``(5, B)`` int64
-            ``n_changes, pass_steps, standoff_steps, interaction_step, merge_step``; dsmall:
-            ``(2, B)`` int8 ``host_mode, decision``; forced: ``(B,)`` bool
-            (:class:`merge_env.sim.state.DriverState`).
-        pf: ``(6, B, V)`` IDM ``v0, T, a, b, s0`` and lane-keeping ``home_center``. pb:
-            ``(7, B)`` ``crit_lead, crit_lag, lc_dur, nudge, host_desired, patience, courtesy``.
-            pi: ``(2, B, V)`` int64 fixed leader slot (-1: virtual) and clipped lane index.
-            lanes: ``(L,)`` lane numbers (float). pl: ``(3, B, L)`` virtual leaders'
-            ``vl_x0`` [m], ``lane_speed`` [m/s] and ``cos(wave_phase)``; om: ``(B,)`` wave
-            angular frequency [rad/s]; cph, sph: ``(B, L)`` cos and sin of the wave phase now
-            (numpy's, so that the virtual leaders match the numpy path). eps: ``(B,)`` innovations. act_mask: ``(B, V)`` bool, act:
-            ``(B, V, 2)`` overriding actions (used if ``use_act``). kin_mask: ``(B, V)`` bool,
-            kin_over: ``(B, V, 5)`` kinematics ``x, y, v, a, vy`` imposed after the step (used if
-            ``use_kin``). noise_a: ``(B, V)`` actuation noise [m/s^2] added to the applied
-            accelerations (used if ``use_noise``). host_ext_all: every host is externally
-            driven (skip the host model).
-            c: packed constants (:func:`pack_constants`).
+        st: :data:`KernelState`, the state now: ``t (B,)`` int64 steps since reset, ``kin (5, B, V)``
+            ``x, y, v, a, vy`` of the :class:`merge_env.sim.state.SceneState`; ``dflt (4, B)``
+            ``lc_t0, lc_y0, lc_dur, noise``, ``dint (5, B)`` int64 ``n_changes, pass_steps,
+            standoff_steps, interaction_step, merge_step``, ``dsmall (2, B)`` int8 ``host_mode,
+            decision``, ``forced (B,)`` bool (:class:`merge_env.sim.state.DriverState`).
+        ep: :data:`KernelEpisode`: ``length, width (B, V)`` [m], ``present (B, V)`` bool; ``pf
+            (7, B, V)`` IDM ``v0, T, a, b, s0``, lane-keeping ``home_center`` and ``idm_scale``;
+            ``pb (7, B)`` ``crit_lead, crit_lag, lc_dur, nudge, host_desired, patience,
+            courtesy``; ``pi (2, B, V)`` int64 fixed leader slot (-1: virtual,
+            :data:`LEADER_SEARCH`: searched) and clipped lane index; ``lanes (L,)`` lane numbers
+            (float); ``pl (3, B, L)`` virtual leaders' ``vl_x0`` [m], ``lane_speed`` [m/s] and
+            ``cos(wave_phase)``; ``om (B,)`` wave angular frequency [rad/s].
+        inp: :data:`KernelInputs`: ``cph, sph (B, L)`` cos and sin of the wave phase now
+            (numpy's, so that the virtual leaders match the numpy path); ``eps (B,)``
+            innovations.
+        ov: :data:`KernelOverrides` (overriding actions, imposed kinematics, actuation noise,
+            an externally driven host).
+        c: packed constants (:func:`pack_constants`).
 
     Returns:
         ``(t, kin, dflt, dint, dsmall, forced, bad)``: the next state in the same layout and
         whether any applied action was non-finite.
     """
-    B, V = kin.shape[1], kin.shape[2]
-    L = lanes.shape[0]
-    t_n = np.empty(B, np.int64)
-    kin_n = np.empty((5, B, V))
-    dflt_n = np.empty((len(STATE_FLOAT), B))
-    dint_n = np.empty((len(STATE_INT), B), np.int64)
-    dsmall_n = np.empty((len(STATE_SMALL), B), np.int8)
-    forced_n = np.empty(B, np.bool_)
-    acc = np.empty(V)
-    cmd_vy = np.empty(V)
-    occ = np.empty(L, np.bool_)
-    vlx = np.empty(L)
-    vlv = np.empty(L)
-    bad = _step_rows(B - B, B, np.zeros(0, np.bool_), t, kin, length, width, present, dflt, dint, dsmall, forced, pf, pb, pi, lanes,
-                     pl, om, cph, sph, eps, act_mask, act, use_act, kin_mask, kin_over, use_kin,
-                     noise_a, use_noise, host_ext_all, c, acc, cmd_vy, occ, vlx, vlv, t_n, kin_n, dflt_n, dint_n,
-                     dsmall_n, forced_n)
-    return t_n, kin_n, dflt_n, dint_n, dsmall_n, forced_n, bad
+    B, V = st.kin.shape[1], st.kin.shape[2]
+    out = KernelState(np.empty(B, np.int64), np.empty((5, B, V)), np.empty((len(STATE_FLOAT), B)),
+                      np.empty((len(STATE_INT), B), np.int64), np.empty((len(STATE_SMALL), B), np.int8),
+                      np.empty(B, np.bool_))
+    bad = _step_rows(B - B, B, np.zeros(0, np.bool_), st, ep, inp, ov, c, out)
+    return out.t, out.kin, out.dflt, out.dint, out.dsmall, out.forced, bad
 
 
 # ---------------------------------------------------------------- environment outputs
@@ -1162,60 +1358,80 @@ def _vector_check(act, act_lo, act_hi, full):
     return 0, 0
 
 
+VectorActions = namedtuple("VectorActions", ("act", "lo", "hi", "full", "mask"))
+"""The host actions of a vector-env step: ``act (B, 2)`` as given, the action space's bounds
+``lo, hi (2,)``, and the step's action override ``full (B, V, 2)`` / ``mask (B, V)`` bool (host
+column True) that the checked actions are copied into."""
+ResetRows = namedtuple("ResetRows", (*KernelState._fields, "length", "width", "present", "pf", "pb", "pi",
+                                    "pl", "om", "ext_f", "ext_i"))
+"""A state (the fields of :data:`KernelState`) with the episode arrays an autoreset replaces
+(the fields of :data:`KernelEpisode` but ``lanes``) and the vector env's extra parameters ``ext_f
+(B, 2 + L)`` (traffic speed, wave period, wave phase) and ``ext_i (B, 1 + V)`` (seed, lane
+index): the env-owned buffers written in place and, with the same layout, the sampled pool
+read from."""
+VectorSpec = namedtuple("VectorSpec", ("max_steps", "low", "high", "c", "rw", "trig"))
+"""Constants of a vector env: truncation limit ``max_steps``, observation bounds ``low, high
+(35,)``, packed constants ``c`` and reward weights ``rw``, and ``trig``: the kernel computes the
+next wave phase's cosine and sine (:func:`libm_trig_is_numpy`)."""
+
+
 @njit(cache=True, error_model="numpy")
-def _vector_reset(need, src0, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, length, width, present,
-                  pf, pb, pi, pl, om, ext_f, ext_i, q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced,
-                  q_len, q_wid, q_pres, q_pf, q_pb, q_pi, q_pl, q_om, q_ext_f, q_ext_i):
-    """Rows ``src0, src0 + 1, ...`` of the pool ``q_*`` into the rows flagged in ``need``."""
-    B, V = kin_n.shape[1], kin_n.shape[2]
-    L = pl.shape[2]
+def _vector_reset(need, src0, dst, pool):
+    """Rows ``src0, src0 + 1, ...`` of the pool into the rows flagged in ``need`` of ``dst``
+    (both :data:`ResetRows`)."""
+    B, V = dst.kin.shape[1], dst.kin.shape[2]
+    L = dst.pl.shape[2]
     j = 0
     for b in range(B):
         if not need[b]:
             continue
         s = src0 + j
         j += 1
-        t_n[b] = q_t[s]
+        dst.t[b] = pool.t[s]
         for k in range(5):
             for i in range(V):
-                kin_n[k, b, i] = q_kin[k, s, i]
-        for k in range(dflt_n.shape[0]):
-            dflt_n[k, b] = q_dflt[k, s]
-        for k in range(dint_n.shape[0]):
-            dint_n[k, b] = q_dint[k, s]
-        for k in range(dsm_n.shape[0]):
-            dsm_n[k, b] = q_dsm[k, s]
-        forced_n[b] = q_forced[s]
+                dst.kin[k, b, i] = pool.kin[k, s, i]
+        for k in range(dst.dflt.shape[0]):
+            dst.dflt[k, b] = pool.dflt[k, s]
+        for k in range(dst.dint.shape[0]):
+            dst.dint[k, b] = pool.dint[k, s]
+        for k in range(dst.dsmall.shape[0]):
+            dst.dsmall[k, b] = pool.dsmall[k, s]
+        dst.forced[b] = pool.forced[s]
         for i in range(V):
-            length[b, i], width[b, i], present[b, i] = q_len[s, i], q_wid[s, i], q_pres[s, i]
-            for k in range(pf.shape[0]):
-                pf[k, b, i] = q_pf[k, s, i]
-            for k in range(pi.shape[0]):
-                pi[k, b, i] = q_pi[k, s, i]
-        for k in range(pb.shape[0]):
-            pb[k, b] = q_pb[k, s]
-        for k in range(pl.shape[0]):
+            dst.length[b, i], dst.width[b, i], dst.present[b, i] = pool.length[s, i], pool.width[s, i], pool.present[s, i]
+            for k in range(dst.pf.shape[0]):
+                dst.pf[k, b, i] = pool.pf[k, s, i]
+            for k in range(dst.pi.shape[0]):
+                dst.pi[k, b, i] = pool.pi[k, s, i]
+        for k in range(dst.pb.shape[0]):
+            dst.pb[k, b] = pool.pb[k, s]
+        for k in range(dst.pl.shape[0]):
             for i in range(L):
-                pl[k, b, i] = q_pl[k, s, i]
-        om[b] = q_om[s]
-        for k in range(ext_f.shape[1]):
-            ext_f[b, k] = q_ext_f[s, k]
-        for k in range(ext_i.shape[1]):
-            ext_i[b, k] = q_ext_i[s, k]
+                dst.pl[k, b, i] = pool.pl[k, s, i]
+        dst.om[b] = pool.om[s]
+        for k in range(dst.ext_f.shape[1]):
+            dst.ext_f[b, k] = pool.ext_f[s, k]
+        for k in range(dst.ext_i.shape[1]):
+            dst.ext_i[b, k] = pool.ext_i[s, k]
 
 
 @njit(cache=True, error_model="numpy")
-def _vector_after(lo, hi, need, px, t_n, kin_n, dint_n, length, width, present, om, ext_f,
-                  max_steps, low, high, c, rw, col, offr, rend, ttc, terms, reward, event, term, trunc,
-                  obs, ph_n, trig, cph, sph):
-    """Rows ``lo <= b < hi`` after the step: events, reward terms, end flags (rows flagged in
-    ``need``: zeros), observations and the next wave phase (with ``trig``, also its cosine and
-    sine into ``cph``, ``sph``); returns how many rows ended."""
+def _vector_after(lo, hi, need, px, dst, spec, ev, res, ph_n, inp):
+    """Rows ``lo <= b < hi`` after the step of the new state ``dst`` (:data:`ResetRows`):
+    events ``ev = (col, offr, rend, ttc)``, reward terms and end flags (rows flagged in
+    ``need``: zeros) and observations into ``res = (terms, reward, event, term, trunc, obs)``,
+    the next wave phase into ``ph_n`` (with ``spec.trig``, also its cosine and sine into
+    ``inp.cph``, ``inp.sph``); returns how many rows ended."""
+    col, offr, rend, ttc = ev
+    terms, reward, event, term, trunc, obs = res
+    c, max_steps = spec.c, spec.max_steps
+    kin_n, t_n, om, ext_f = dst.kin, dst.t, dst.om, dst.ext_f
     L = ph_n.shape[1]
     x, y, v, a, vy = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
-    _events_rows(lo, hi, need, x, y, v, length, width, present, c, col, offr, rend, ttc)
-    _outputs_rows(lo, hi, need, px, x, a, vy, t_n, dint_n[D_MERGE], max_steps, c, rw, col, offr, rend, ttc,
-                  terms, reward, event, term, trunc)
+    _events_rows(lo, hi, need, x, y, v, dst.length, dst.width, dst.present, c, col, offr, rend, ttc)
+    _outputs_rows(lo, hi, need, px, x, a, vy, t_n, dst.dint[D_MERGE], max_steps, c, spec.rw, col, offr,
+                  rend, ttc, terms, reward, event, term, trunc)
     frac = np.empty(hi)  # rows lo.. used
     n_end = 0
     dt = c[K_DT]
@@ -1226,38 +1442,32 @@ def _vector_after(lo, hi, need, px, t_n, kin_n, dint_n, length, width, present, 
         for k in range(L):
             ph = om[b] * (t_n[b] * dt) + ext_f[b, 2 + k]
             ph_n[b, k] = ph
-            if trig:
-                cph[b, k] = math.cos(ph)
-                sph[b, k] = math.sin(ph)
-    _observe_rows(lo, hi, x, y, v, a, vy, present, 0, 1, frac, low, high, c, obs)
+            if spec.trig:
+                inp.cph[b, k] = math.cos(ph)
+                inp.sph[b, k] = math.sin(ph)
+    _observe_rows(lo, hi, x, y, v, a, vy, dst.present, 0, 1, frac, spec.low, spec.high, c, obs)
     return n_end
 
 
-def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
-                 t, kin, dflt, dint, dsm, forced, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n,
-                 length, width, present, pf, pb, pi, pl, om, ext_f, ext_i,
-                 ro_t, ro_len, ro_wid, ro_pres, q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced, q_len, q_wid, q_pres, q_pf, q_pb,
-                 q_pi, q_pl, q_om, q_ext_f, q_ext_i,
-                 lanes, cph, sph, eps, ph_n, max_steps, low, high, c, rw, chunk, trig):
+def _vector_step(acts, need, src0, st, ep, inp, dst, pool, spec, ph_n, chunk):
     """One step of :class:`merge_env.envs.vector_env.RampMergeVectorEnv` in one call.
 
-    Checks the host actions ``act (B, 2)`` (finite, within ``[act_lo, act_hi]``), steps every
-    scenario not flagged in ``need`` from the state ``t ... forced`` into the env-owned buffers
-    ``t_n ... forced_n`` (:func:`_step_rows`, host actions through ``full (B, V, 2)`` /
-    ``mask``), then (NEXT_STEP autoreset) writes rows ``src0, src0 + 1, ...`` of the sampled pool
-    ``q_*`` into the flagged rows, in order: the new state and, in place, the episode arrays
-    ``length, width, present``, the packed parameters ``pf, pb, pi, pl, om`` and the extra
-    parameters ``ext_f (B, 2 + L)`` (traffic speed, wave period, wave phase) and ``ext_i
-    (B, 1 + V)`` (seed, lane index). Computes events, reward terms, end flags (reset rows: zeros
-    and ``False``), observations of the new state and the wave phase ``ph_n (B, L)`` of the
-    next step (with ``trig``: its cosine and sine, in place into ``cph``, ``sph``; for a libm whose
-    ``cos`` / ``sin`` equal numpy's, see :func:`libm_trig_is_numpy`). Nothing is written before
-    the checks pass, and nothing but ``t_n ... forced_n``
-    before the step is known to have applied only finite actions. ``ro_t, ro_len, ro_wid,
-    ro_pres`` are read-only views of ``t, length, width, present`` (so that the step shares the
-    compiled :func:`_step_rows` of :func:`sim_step_kernel`, which gets read-only state). Rows are processed in blocks
-    of ``chunk`` (in parallel in :func:`vector_step_kernel_parallel`; the values do not depend
-    on the blocks).
+    Checks the host actions ``acts`` (:data:`VectorActions`: finite, within the bounds), steps
+    every scenario not flagged in ``need`` from the state ``st`` (:data:`KernelState`, episode
+    ``ep``, :data:`KernelEpisode`, inputs ``inp``, :data:`KernelInputs`) into the state fields
+    of the env-owned buffers ``dst`` (:data:`ResetRows`; :func:`_step_rows`, the host actions
+    through ``acts.full`` / ``acts.mask``), then (NEXT_STEP autoreset) writes rows ``src0, src0 +
+    1, ...`` of the sampled ``pool`` (:data:`ResetRows`) into the flagged rows of ``dst``, in
+    order: the new state and, in place, the episode arrays and the extra parameters. Computes
+    events, reward terms, end flags (reset rows: zeros and ``False``), observations of the new
+    state and the wave phase ``ph_n (B, L)`` of the next step (with ``spec.trig``: its cosine and
+    sine, in place into ``inp.cph``, ``inp.sph``; for a libm whose ``cos`` / ``sin`` equal
+    numpy's, see :func:`libm_trig_is_numpy`). Nothing is written before the checks pass, and
+    nothing but the state fields of ``dst`` before the step is known to have applied only
+    finite actions. ``st.t`` and ``ep.length, width, present`` are read-only views of ``dst``'s
+    (so that the step shares the compiled :func:`_step_rows` of :func:`sim_step_kernel`, which
+    gets read-only state). Rows are processed in blocks of ``chunk`` (in parallel in
+    :func:`vector_step_kernel_parallel`; the values do not depend on the blocks).
 
     Returns:
         ``(code, row, terms (N_REWARD_TERMS, B), reward, event, terminated, truncated, obs (B, 35) float32,
@@ -1265,8 +1475,7 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
         ``row`` outside the bounds, 3 a non-finite applied (model) action; ``n_ended`` counts the
         scenarios that terminated or were truncated (reset on the next step).
     """
-    B, V = kin.shape[1], kin.shape[2]
-    L = lanes.shape[0]
+    B = st.kin.shape[1]
     # every entry is written below (restarted rows: zeros) unless a check fails (then unused)
     terms = np.empty((N_REWARD_TERMS, B))
     reward = np.empty(B)
@@ -1274,36 +1483,30 @@ def _vector_step(act, act_lo, act_hi, full, mask, need, src0,
     term = np.empty(B, np.bool_)
     trunc = np.empty(B, np.bool_)
     obs = np.empty((B, 35), np.float32)
-    code, row = _vector_check(act, act_lo, act_hi, full)
+    code, row = _vector_check(acts.act, acts.lo, acts.hi, acts.full)
     if code:
         return code, row, terms, reward, event, term, trunc, obs, 0
     nch = (B + chunk - 1) // chunk
     bad = np.zeros(nch, np.bool_)
     yes = B > 0  # a run-time bool: the same _step_rows specialisation as sim_step_kernel's
+    ov = KernelOverrides(act_mask=acts.mask, act=acts.full, use_act=yes, kin_mask=np.zeros((1, 1), np.bool_),
+                         kin=np.zeros((1, 1, 5)), use_kin=not yes, noise_a=np.zeros((1, 1)),
+                         use_noise=not yes, host_external=yes)
+    out = KernelState(dst.t, dst.kin, dst.dflt, dst.dint, dst.dsmall, dst.forced)
+    c = spec.c
     for ch in prange(nch):
         lo = ch * chunk
-        bad[ch] = _step_rows(lo, min(B, lo + chunk), need, ro_t, kin, ro_len, ro_wid, ro_pres,
-                             dflt, dint, dsm, forced, pf, pb, pi, lanes, pl, om, cph, sph, eps, mask,
-                             full, yes, np.zeros((1, 1), np.bool_), np.zeros((1, 1, 5)), not yes,
-                             np.zeros((1, 1)), not yes, yes,
-                             c, np.empty(V), np.empty(V),
-                             np.empty(L, np.bool_), np.empty(L), np.empty(L), t_n, kin_n, dflt_n,
-                             dint_n, dsm_n, forced_n)
+        bad[ch] = _step_rows(lo, min(B, lo + chunk), need, st, ep, inp, ov, c, out)
     if bad.any():
         return 3, 0, terms, reward, event, term, trunc, obs, 0
-    _vector_reset(need, src0, t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, length, width, present,
-                  pf, pb, pi, pl, om, ext_f, ext_i, q_t, q_kin, q_dflt, q_dint, q_dsm, q_forced,
-                  q_len, q_wid, q_pres, q_pf, q_pb, q_pi, q_pl, q_om, q_ext_f, q_ext_i)
-    col = np.zeros((B, 2), np.bool_)
-    offr = np.zeros(B, np.bool_)
-    rend = np.zeros(B, np.bool_)
-    ttc = np.empty(B)
+    _vector_reset(need, src0, dst, pool)
+    ev = (np.zeros((B, 2), np.bool_), np.zeros(B, np.bool_), np.zeros(B, np.bool_), np.empty(B))
+    res = (terms, reward, event, term, trunc, obs)
     ends = np.zeros(nch, np.int64)
+    px = st.kin[0]
     for ch in prange(nch):
         lo = ch * chunk
-        ends[ch] = _vector_after(lo, min(B, lo + chunk), need, kin[0], t_n, kin_n, dint_n, length,
-                                 width, present, om, ext_f, max_steps, low, high, c, rw, col, offr, rend,
-                                 ttc, terms, reward, event, term, trunc, obs, ph_n, trig, cph, sph)
+        ends[ch] = _vector_after(lo, min(B, lo + chunk), need, px, dst, spec, ev, res, ph_n, inp)
     return 0, 0, terms, reward, event, term, trunc, obs, ends.sum()
 
 

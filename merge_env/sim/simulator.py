@@ -50,6 +50,10 @@ from merge_env.sim.kernels import (
     STATE_INT,
     STATE_SMALL,
     VEHICLE_PARAMS,
+    KernelEpisode,
+    KernelInputs,
+    KernelOverrides,
+    KernelState,
     pack_constants,
     roll_events_kernel,
     sim_step_kernel,
@@ -764,10 +768,12 @@ def sim_step(
     if dblk is None:
         dblk = state_blocks(ds)
     t_n, kin_n, dflt, dint, dsm, forced, bad = sim_step_kernel(
-        sc.t, kin, sc.length, sc.width, sc.present, dblk[0], dblk[1], dblk[2],
-        np.asarray(ds.forced, np.bool_), pf, pb, pi, lanes, pl, om, np.cos(ph), np.sin(ph),
-        np.ascontiguousarray(eps[:, 0]), mask, act, use, kmask, kin_o, use_kin, noise_a, use_noise,
-        ext, const,
+        KernelState(sc.t, kin, dblk[0], dblk[1], dblk[2], np.asarray(ds.forced, np.bool_)),
+        KernelEpisode(sc.length, sc.width, sc.present, pf, pb, pi, lanes, pl, om),
+        KernelInputs(np.cos(ph), np.sin(ph), np.ascontiguousarray(eps[:, 0])),
+        KernelOverrides(act_mask=mask, act=act, use_act=use, kin_mask=kmask, kin=kin_o, use_kin=use_kin,
+                        noise_a=noise_a, use_noise=use_noise, host_external=ext),
+        const,
     )
     if bad:
         raise ValueError("step.actions: non-finite (NaN or inf) action")
