@@ -243,7 +243,7 @@ def _shard_dir(out: Location, ngsim_format: bool) -> Location:
     return out if ngsim_format else out / TRACKS_DIR
 
 
-def _write_shard(cases: list[Case], path: Location, ngsim_format: bool, noise: dict[str, Any] | None,
+def _write_shard(cases: list[Case], path: Location, *, ngsim_format: bool, noise: dict[str, Any] | None,
                  noise_seed: tuple[int, int]) -> None:
     if ngsim_format:
         if not cases:
@@ -296,7 +296,7 @@ def _shard_job(
         cases = cases[:keep]
     name = _shard_name(shard, ngsim_format)
     path = location(out_dir) / name
-    _write_shard(cases, path, ngsim_format, noise, (seed, shard))
+    _write_shard(cases, path, ngsim_format=ngsim_format, noise=noise, noise_seed=(seed, shard))
     return shard, _shard_record(cases, counts, name, path)
 
 
@@ -680,7 +680,7 @@ def _run(manifest: dict[str, Any], out: Location, params: dict[str, Any],
         else:
             path = out / rec["file"]
             cut = read_cases(path)[:keep]
-            _write_shard(cut, path, False, None, (seed, last))
+            _write_shard(cut, path, ngsim_format=False, noise=None, noise_seed=(seed, last))
             rec = _shard_record(cut, rec["sim"], rec["file"], path)
         manifest["shards"][str(last)] = rec
     manifest["shards"] = {str(k): manifest["shards"][str(k)] for k in needed}

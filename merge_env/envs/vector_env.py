@@ -626,7 +626,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         sim = sim_step(self._sim, self._params, eps, Override(act_mask=self._mask, actions=full), self._rng)
         sc = sim.scene
         tb, reward, event, terminated, truncated = vector_outputs_kernel(
-            prev.x, sc.x, sc.y, sc.v, sc.a, sc.vy, sc.length, sc.width, sc.present, sc.t,
+            prev.x, np.stack([getattr(sc, n) for n in KIN_FIELDS]), sc.length, sc.width, sc.present, sc.t,
             sim.drivers.merge_step, self.max_steps, self._consts(), self._rw)
         terms = dict(zip(REWARD_TERMS, tb))
         # NEXT_STEP autoreset: scenarios that ended last step start afresh now

@@ -22,6 +22,67 @@ stop-and-go wave phase are computed by numpy in the caller, since numpy's vector
 ``cos`` need not round like libm's (the vector env lets the kernel compute them where
 :func:`libm_trig_is_numpy` finds them equal).
 
+**The driver model, phase by phase.** :func:`sim_step_kernel` runs, for each scenario row
+``b``, the phases below in this order (each an ``@njit(inline="always")`` function ``*_row``;
+the numpy oracle has one function per phase, of the same name without ``_row``, and
+``tests/merge_env/sim/test_kernels.py`` compares them phase by phase). Slot 0 is the host,
+slot 1 the target; the fixed numbers are the named model constants below (``MIN_SPEED``,
+``YIELD_DECEL``, ...), the calibrated ones preset fields packed into :data:`CONSTANTS`.
+
+0. *Virtual leaders* (:func:`virtual_leaders_row`): each main lane's first vehicle follows a
+   virtual leader standing for the downstream bottleneck, at the lane speed modulated by a
+   stop-and-go wave (relative amplitude ``stop_and_go``); its position is the wave's exact
+   integral, so position and speed agree.
+1. *Leaders and car following* (:func:`leaders_row`, :func:`car_following_row`): every vehicle
+   follows the IDM behind its fixed leader (the scene's order, or the lane's virtual leader),
+   or behind the host where the host's body reaches into its lane band (``intrude`` inside
+   either lane line) ahead of it. The host counts in the merge lane once its body is over the
+   line by any amount, or while it moves toward the line faster than ``signal_speed`` and
+   would reach it within ``signal_time`` (:func:`host_in_merge_lane`): followers react to a
+   lane change that has begun, not only once the host has intruded. Without fixed leaders
+   (:data:`LEADER_SEARCH`, a replayed log) the nearest present vehicle ahead whose body reaches
+   into the follower's lane is searched each step.
+2. *Target decision* (:func:`target_decision_row`): the interactive target weighs a yield
+   utility (logit units: bias, the host's time gap ahead of it clipped to ``+-TG_CLIP``, the
+   speed difference, the host's urgency near the ramp end, its nudge toward the line, the
+   side-by-side time clipped to ``STANDOFF_CLIP``, the driver's courtesy and an AR(1) noise)
+   with hysteresis (``enter`` to decide, ``switch`` to change its mind) while the host is past
+   the gore and within ``interact_gap``. A host that fell ``PASS_MARGIN`` behind it has been
+   passed; a merged host ahead has been yielded to. Passing, it closes up (shorter headway,
+   more acceleration, at most ``PASS_ACCEL_GAIN`` above its car following); yielding, it
+   follows the host's rear with its IDM (braking at most ``YIELD_DECEL``), and with a
+   ``yield_headway`` below 1 keeps doing so after the merge, relaxing back to its own headway
+   (:func:`seek_headway_factor`).
+3. *Host decision and gap acceptance* (:func:`merge_lane_neighbours_row`,
+   :func:`gap_acceptance_row`): the host's lead and lag in the merge lane are the nearest
+   vehicles ahead / behind by body centres. A target that refuses longer than the host's
+   ``patience`` is dropped behind (the host aims behind it); a yielding target slightly ahead
+   is passed in front of. Seeking, the host keeps station one desired gap behind its lead at
+   the lead's speed plus ``seek_speed_gain`` (proportional gain ``SEEK_GAIN`` on the gap error
+   clipped to ``SEEK_GAP_CLIP``, braking at most ``SEEK_DECEL``), with a squeezed headway
+   (``seek_headway``) that relaxes after the merge frame. It accepts a gap when the lead and
+   lag time gaps exceed its critical gaps, both spaces exceed ``min_space`` (a time gap alone
+   is meaningless at crawling speeds), and the new follower's and its own IDM braking stay
+   above the safe deceleration (MOBIL-style); near the ramp end (``forced_time``,
+   ``forced_margin``) the merge is forced: gaps scaled by ``forced_factor``, a harder safe
+   deceleration. A lane change whose space closes before the host is over the line is
+   abandoned.
+4. *Lane change* (:func:`lane_change_row`): an accepted lane change follows the quintic
+   minimum-jerk profile (:func:`quintic`) from where it started to the merge lane's centre over
+   the driver's duration (``FORCED_LC_FACTOR`` of it when forced, at most ``LC_END_FACTOR`` x the
+   time to the ramp end, within ``LC_DUR_MIN``-``LC_DUR_MAX``); a seeking host nudges toward the
+   line (``nudge``, at most ``nudge_speed``); a merged host settles on the lane centre.
+5. *Cooperation and lane keeping* (:func:`cooperation_row`): the host's lag, if not the target,
+   lets a seeking host in by following its rear, braking at most ``coop``; main-lane vehicles
+   steer back to their lane centre at most ``KEEP_VY``.
+6. *Integration* (:func:`integrate_row`): overriding actions (a policy) replace the models'
+   commands, actuation noise is added, the jerk / acceleration / lateral limits and the
+   stop-at-zero-speed rule of :func:`merge_env.sim.dynamics.step` apply, absent vehicles stay
+   put, imposed kinematics (a log) replace the result.
+7. *Bookkeeping* (:func:`bookkeeping_row`): a policy- or log-driven host's phase from its
+   position (``MERGED_Y_TOL`` of the merge lane's centre: merged), the merge step (the host's
+   reference point over the line), the interaction step, the side-by-side count.
+
 Scalars are passed packed in one float64 array (indices ``K_*`` below, filled by
 :func:`pack_constants`), which keeps the dispatch signature short and the compiled code shared by
 every preset. Compiled once per machine (``cache=True``; about 20 s of CPU for all of them on the
@@ -74,12 +135,20 @@ __all__ = [
     "VectorActions",
     "VectorSpec",
     "bodies_overlap",
+    "bookkeeping_row",
+    "car_following_row",
+    "cooperation_row",
     "event_code",
     "event_codes",
     "events_kernel",
     "floor_bounds",
+    "gap_acceptance_row",
     "host_in_merge_lane",
+    "integrate_row",
+    "lane_change_row",
+    "leaders_row",
     "libm_trig_is_numpy",
+    "merge_lane_neighbours_row",
     "observe_kernel",
     "overlap_matrix",
     "pack_constants",
@@ -94,10 +163,12 @@ __all__ = [
     "roll_events_kernel",
     "seek_headway_factor",
     "sim_step_kernel",
+    "target_decision_row",
     "vector_outputs_kernel",
     "vector_reset_kernel",
     "vector_step_kernel",
     "vector_step_kernel_parallel",
+    "virtual_leaders_row",
 ]
 
 # ---------------------------------------------------------------- the kernel interface
@@ -630,7 +701,7 @@ keywords (the flags are named)."""
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _virtual_leaders(b, t_sec, ep, inp, amp, vlx, vlv):
+def virtual_leaders_row(b, t_sec, ep, inp, amp, vlx, vlv):
     """Phase 0: positions ``vlx`` [m] and speeds ``vlv`` [m/s] ``(L,)`` of scenario ``b``'s
     virtual leaders at ``t_sec`` [s] (the stop-and-go wave of relative amplitude ``amp``)."""
     pl, om, cph, sph = ep.pl, ep.om, inp.cph, inp.sph
@@ -677,7 +748,7 @@ def _nearest_leader(b, i, kin, ep, over, vlx, vlv, c):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _leaders(b, kin, ep, c, vlx, vlv, occ, gaps, dvs):
+def leaders_row(b, kin, ep, c, vlx, vlv, occ, gaps, dvs):
     """Phase 1, leaders: gap [m] and approach rate [m/s] of every follower ``1 <= i < V`` of
     scenario ``b`` to its leader into ``gaps, dvs (V,)`` (entry 0, the host, untouched; scratch
     ``occ (L,)``); returns whether the host counts in the merge lane
@@ -721,7 +792,17 @@ def _leaders(b, kin, ep, c, vlx, vlv, occ, gaps, dvs):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _target_decision(b, st, ep, c, eps_b, acc_t, gap_t, dv_t):
+def car_following_row(b, kin, ep, c, gaps, dvs, acc):
+    """Phase 1b, car following: the IDM acceleration [m/s^2] of every follower ``1 <= i < V`` of
+    scenario ``b`` behind its leader (``gaps, dvs (V,)`` of :func:`leaders_row`) into ``acc
+    (V,)`` (entry 0 untouched)."""
+    pf = ep.pf
+    _idm_row(kin[2, b], gaps, dvs, pf[P_V0, b], pf[P_T, b], pf[P_A, b], pf[P_SCALE, b], pf[P_S0, b], c[K_DELTA],
+             acc)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def target_decision_row(b, st, ep, c, eps_b, acc_t, gap_t, dv_t):
     """Phase 2, the interactive target of scenario ``b``: its utility, decision (hysteresis) and
     acceleration [m/s^2] from its car-following ``acc_t`` (leader gap ``gap_t`` [m], approach
     rate ``dv_t`` [m/s]; ``eps_b`` the innovation). Returns ``(decision, n_changes, noise,
@@ -776,7 +857,7 @@ def _target_decision(b, st, ep, c, eps_b, acc_t, gap_t, dv_t):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _merge_lane_neighbours(b, kin, ep, c):
+def merge_lane_neighbours_row(b, kin, ep, c):
     """Phase 3a: the host's merge-lane neighbours by body centres, ``(lead, lead2, lag, lag2,
     d_lead, d_lead2, d_lag, d_lag2)``: the nearest vehicles ahead / behind (slots; distances
     [m], ``inf`` for none) and the nearest ones that are not the target (``*2``)."""
@@ -804,10 +885,10 @@ def _merge_lane_neighbours(b, kin, ep, c):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _gap_acceptance(b, st, ep, c, nb, dec, since, pass_steps):
+def gap_acceptance_row(b, st, ep, c, nb, dec, since, pass_steps):
     """Phase 3b, the model-driven host of scenario ``b``: its lead and lag (the target dropped
     behind after ``patience``, passed in front of when it yields), longitudinal command and gap
-    acceptance. ``nb``: :func:`_merge_lane_neighbours`; ``dec``: the target's decision;
+    acceptance. ``nb``: :func:`merge_lane_neighbours_row`; ``dec``: the target's decision;
     ``since`` [s]; ``pass_steps``: steps the target has refused so far. Returns ``(acc_h,
     accept, abort, forced, lag, has_lag)`` (acceleration [m/s^2]; start / abandon a lane change;
     the lag slot, 0 and False for none)."""
@@ -880,7 +961,7 @@ def _gap_acceptance(b, st, ep, c, nb, dec, since, pass_steps):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _lane_change(b, st, ep, c, t_sec, accept, abort, frc):
+def lane_change_row(b, st, ep, c, t_sec, accept, abort, frc):
     """Phase 4, the model-driven host's lateral motion: a lane change started on ``accept``
     (quintic profile over a duration [s] shortened when ``frc``), nudging while seeking, the
     phase transitions. Returns ``(lc_t0, lc_y0, lc_dur, mode, vy)`` (the lane change's start
@@ -917,7 +998,7 @@ def _lane_change(b, st, ep, c, t_sec, accept, abort, frc):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _cooperation(b, st, ep, c, lag, has_lag, acc, cmd_vy):
+def cooperation_row(b, st, ep, c, lag, has_lag, acc, cmd_vy):
     """Phase 5, the other drivers' commands: a cooperative lag (not the target) lets a seeking
     host in (braking at most ``coop``), main-lane vehicles steer back to their lane centre
     (into ``acc``, ``cmd_vy (V,)``; entries 0 and 1, host and target, are the caller's)."""
@@ -938,7 +1019,7 @@ def _cooperation(b, st, ep, c, lag, has_lag, acc, cmd_vy):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _integrate(b, st, ep, ov, c, acc, cmd_vy, kin_n):
+def integrate_row(b, st, ep, ov, c, acc, cmd_vy, kin_n):
     """Phase 6, overrides and dynamics of scenario ``b``: the commands ``acc, cmd_vy (V,)`` (or
     the overriding actions, plus actuation noise) through the jerk / acceleration / lateral
     limits of :func:`merge_env.sim.dynamics.step` into row ``b`` of ``kin_n``, then imposed
@@ -981,7 +1062,7 @@ def _integrate(b, st, ep, ov, c, acc, cmd_vy, kin_n):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _bookkeeping(b, st, ep, ov, c, out, drv):
+def bookkeeping_row(b, st, ep, ov, c, out, drv):
     """Phase 7, bookkeeping on the new state of scenario ``b`` (row ``b`` of ``out``, whose
     ``kin`` the integration wrote): the host's phase from its position when a policy or a log
     drives it, the merge and interaction steps, the side-by-side (standoff) count, and the
@@ -1028,8 +1109,7 @@ def _step_rows(lo, hi, skip, st, ep, inp, ov, c, out):
     other."""
     V = st.kin.shape[2]
     L = ep.lanes.shape[0]
-    dt, delta, amp = c[K_DT], c[K_DELTA], c[K_AMP]
-    pf = ep.pf
+    dt, amp = c[K_DT], c[K_AMP]
     gaps = np.empty(V)  # car-following gaps and approach rates of the row
     dvs = np.empty(V)
     acc = np.empty(V)  # the drivers' commands of the row
@@ -1043,13 +1123,12 @@ def _step_rows(lo, hi, skip, st, ep, inp, ov, c, out):
         if use_skip and skip[b]:
             continue
         t_sec = st.t[b] * dt
-        _virtual_leaders(b, t_sec, ep, inp, amp, vlx, vlv)
-        _leaders(b, st.kin, ep, c, vlx, vlv, occ, gaps, dvs)
+        virtual_leaders_row(b, t_sec, ep, inp, amp, vlx, vlv)
+        leaders_row(b, st.kin, ep, c, vlx, vlv, occ, gaps, dvs)
         gap_t, dv_t = (gaps[1], dvs[1]) if V > 1 else (np.inf, 0.0)
-        _idm_row(st.kin[2, b], gaps, dvs, pf[P_V0, b], pf[P_T, b], pf[P_A, b], pf[P_SCALE, b], pf[P_S0, b],
-                 delta, acc)
-        dec, n_ch, nz, acc_t, since = _target_decision(b, st, ep, c, inp.eps[b], acc[1], gap_t, dv_t)
-        nb = _merge_lane_neighbours(b, st.kin, ep, c)
+        car_following_row(b, st.kin, ep, c, gaps, dvs, acc)
+        dec, n_ch, nz, acc_t, since = target_decision_row(b, st, ep, c, inp.eps[b], acc[1], gap_t, dv_t)
+        nb = merge_lane_neighbours_row(b, st.kin, ep, c)
         ps = st.dint[D_PASS, b] + 1 if dec == _PASS else 0
         if ov.host_external:
             lag, has_lag = nb[2], nb[6] < np.inf
@@ -1057,15 +1136,15 @@ def _step_rows(lo, hi, skip, st, ep, inp, ov, c, out):
             lct0, lcy0, lcd = st.dflt[D_LC_T0, b], st.dflt[D_LC_Y0, b], st.dflt[D_LC_DUR, b]
             nmode = st.dsmall[D_MODE, b]
         else:
-            acc_h, accept, abort, frc, lag, has_lag = _gap_acceptance(b, st, ep, c, nb, dec, since, ps)
-            lct0, lcy0, lcd, nmode, vy_h = _lane_change(b, st, ep, c, t_sec, accept, abort, frc)
-        _cooperation(b, st, ep, c, lag, has_lag, acc, cmd_vy)
+            acc_h, accept, abort, frc, lag, has_lag = gap_acceptance_row(b, st, ep, c, nb, dec, since, ps)
+            lct0, lcy0, lcd, nmode, vy_h = lane_change_row(b, st, ep, c, t_sec, accept, abort, frc)
+        cooperation_row(b, st, ep, c, lag, has_lag, acc, cmd_vy)
         acc[1] = acc_t
         acc[0] = acc_h
         cmd_vy[0] = vy_h
-        if _integrate(b, st, ep, ov, c, acc, cmd_vy, out.kin):
+        if integrate_row(b, st, ep, ov, c, acc, cmd_vy, out.kin):
             bad = True
-        _bookkeeping(b, st, ep, ov, c, out, (nmode, dec, lct0, lcy0, lcd, nz, frc, n_ch, ps))
+        bookkeeping_row(b, st, ep, ov, c, out, (nmode, dec, lct0, lcy0, lcd, nz, frc, n_ch, ps))
     return bad
 
 
@@ -1107,8 +1186,10 @@ def sim_step_kernel(st, ep, inp, ov, c):
 
 # ---------------------------------------------------------------- environment outputs
 @njit(cache=True, error_model="numpy", inline="always")
-def _observe_rows(lo, hi, x, y, v, a, vy, present, ego, other, frac, low, high, c, out):
-    """Rows ``lo <= b < hi`` of :func:`observe_kernel` into ``out``."""
+def _observe_rows(lo, hi, scene, ego, other, frac, low, high, c, out):
+    """Rows ``lo <= b < hi`` of :func:`observe_kernel` into ``out`` (``scene = (x, y, v, a, vy,
+    present)``)."""
+    x, y, v, a, vy, present = scene
     V = x.shape[1]
     row = np.zeros(35)  # each row writes the same entries; the others (neighbours past n) stay 0
     keys = np.empty(4)
@@ -1200,14 +1281,17 @@ def observe_kernel(x, y, v, a, vy, present, ego, other, frac, low, high, c):
     """
     B = x.shape[0]
     out = np.zeros((B, 35), np.float32)
-    _observe_rows(0, B, x, y, v, a, vy, present, ego, other, frac, low, high, c, out)
+    _observe_rows(0, B, (x, y, v, a, vy, present), ego, other, frac, low, high, c, out)
     return out
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _events_rows(lo, hi, skip, x, y, v, length, width, present, c, col, offr, rend, ttc):
-    """Rows ``lo <= b < hi`` of :func:`events_kernel` (except ``skip[b]``; empty: none) into
-    ``col (B, 2)``, ``offr``, ``rend``, ``ttc`` (``offr`` / ``rend`` untouched for an absent host)."""
+def _events_rows(lo, hi, skip, scene, c, ev):
+    """Rows ``lo <= b < hi`` of :func:`events_kernel` (except ``skip[b]``; empty: none) of ``scene
+    = (x, y, v, length, width, present)`` into ``ev = (col (B, 2), offr, rend, ttc)`` (``offr`` /
+    ``rend`` untouched for an absent host)."""
+    x, y, v, length, width, present = scene
+    col, offr, rend, ttc = ev
     V = x.shape[1]
     me, le = c[K_MERGE_EDGE], c[K_LEFT_EDGE]
     use_skip = skip.shape[0] > 0
@@ -1239,7 +1323,7 @@ def _events_all(x, y, v, length, width, present, c):
     offr = np.zeros(B, np.bool_)
     rend = np.zeros(B, np.bool_)
     ttc = np.empty(B)
-    _events_rows(0, B, _NO_SKIP, x, y, v, length, width, present, c, col, offr, rend, ttc)
+    _events_rows(0, B, _NO_SKIP, (x, y, v, length, width, present), c, (col, offr, rend, ttc))
     return col, offr, rend, ttc
 
 
@@ -1287,10 +1371,14 @@ def roll_events_kernel(x, y, length, width, present, c):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _outputs_rows(lo, hi, skip, px, x, a, vy, t, merge_step, max_steps, c, rw, col, offr, rend, ttc,
-                  terms, reward, event, term, trunc):
-    """Rows ``lo <= b < hi`` of :func:`vector_outputs_kernel` from the events of
-    :func:`_events_rows`; rows with ``skip[b]`` (empty: none) get zeros and ``False``."""
+def _outputs_rows(lo, hi, skip, px, host, max_steps, c, rw, ev, res):
+    """Rows ``lo <= b < hi`` of :func:`vector_outputs_kernel` from ``host = (x, a, vy, t,
+    merge_step)`` and the events ``ev = (col, offr, rend, ttc)`` of :func:`_events_rows` into
+    ``res = (terms, reward, event, term, trunc)``; rows with ``skip[b]`` (empty: none) get zeros
+    and ``False``."""
+    x, a, vy, t, merge_step = host
+    col, offr, rend, ttc = ev
+    terms, reward, event, term, trunc = res
     hz = np.int64(c[K_HORIZON])
     use_skip = skip.shape[0] > 0
     for b in range(lo, hi):
@@ -1308,18 +1396,19 @@ def _outputs_rows(lo, hi, skip, px, x, a, vy, t, merge_step, max_steps, c, rw, c
         term[b] = ev > 0
         trunc[b] = (ev == 0) and t[b] >= max_steps
         r = _reward_row(x[b, 0] - px[b, 0], a[b, 0], vy[b, 0], ms == t[b], ttc[b], col[b, 0],
-                        offr[b] or rend[b], (term[b] or trunc[b]) and ms < 0, True, rw)
+                        offr[b] or rend[b], (term[b] or trunc[b]) and ms < 0, is_host=True, w=rw)
         for k in range(N_REWARD_TERMS):
             terms[k, b] = r[k]
         reward[b] = r[N_REWARD_TERMS]
 
 
 @njit(cache=True, error_model="numpy")
-def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_step, max_steps, c, rw):
+def vector_outputs_kernel(px, kin, length, width, present, t, merge_step, max_steps, c, rw):
     """Host-env outputs of every scenario after a step (:class:`merge_env.envs.vector_env.RampMergeVectorEnv`).
 
     Args:
-        px: ``(B, V)`` positions before the step [m]. x ... present: the new scene. t: ``(B,)``
+        px: ``(B, V)`` positions before the step [m]. kin: ``(5, B, V)`` the new scene's ``x, y,
+        v, a, vy`` (:data:`KIN_FIELDS`); length, width, present: its ``(B, V)`` bodies. t: ``(B,)``
         steps. merge_step: ``(B,)`` merge step (-1 before). max_steps: truncation limit.
         c: packed constants.
 
@@ -1329,6 +1418,7 @@ def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_s
         ``REWARD_TERMS``), their sum (same order, from 0), the event code (``vector_env.EVENTS``)
         and the end flags.
     """
+    x, y, v, a, vy = kin[0], kin[1], kin[2], kin[3], kin[4]
     B = x.shape[0]
     col, offr, rend, ttc = _events_all(x, y, v, length, width, present, c)
     terms = np.empty((N_REWARD_TERMS, B))
@@ -1336,8 +1426,8 @@ def vector_outputs_kernel(px, x, y, v, a, vy, length, width, present, t, merge_s
     event = np.zeros(B, np.int8)
     term = np.zeros(B, np.bool_)
     trunc = np.zeros(B, np.bool_)
-    _outputs_rows(0, B, _NO_SKIP, px, x, a, vy, t, merge_step, max_steps, c, rw, col, offr, rend, ttc,
-                  terms, reward, event, term, trunc)
+    _outputs_rows(0, B, _NO_SKIP, px, (x, a, vy, t, merge_step), max_steps, c, rw, (col, offr, rend, ttc),
+                  (terms, reward, event, term, trunc))
     return terms, reward, event, term, trunc
 
 
@@ -1423,15 +1513,14 @@ def _vector_after(lo, hi, need, px, dst, spec, ev, res, ph_n, inp):
     ``need``: zeros) and observations into ``res = (terms, reward, event, term, trunc, obs)``,
     the next wave phase into ``ph_n`` (with ``spec.trig``, also its cosine and sine into
     ``inp.cph``, ``inp.sph``); returns how many rows ended."""
-    col, offr, rend, ttc = ev
     terms, reward, event, term, trunc, obs = res
     c, max_steps = spec.c, spec.max_steps
     kin_n, t_n, om, ext_f = dst.kin, dst.t, dst.om, dst.ext_f
     L = ph_n.shape[1]
     x, y, v, a, vy = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
-    _events_rows(lo, hi, need, x, y, v, dst.length, dst.width, dst.present, c, col, offr, rend, ttc)
-    _outputs_rows(lo, hi, need, px, x, a, vy, t_n, dst.dint[D_MERGE], max_steps, c, spec.rw, col, offr,
-                  rend, ttc, terms, reward, event, term, trunc)
+    _events_rows(lo, hi, need, (x, y, v, dst.length, dst.width, dst.present), c, ev)
+    _outputs_rows(lo, hi, need, px, (x, a, vy, t_n, dst.dint[D_MERGE]), max_steps, c, spec.rw, ev,
+                  (terms, reward, event, term, trunc))
     frac = np.empty(hi)  # rows lo.. used
     n_end = 0
     dt = c[K_DT]
@@ -1445,7 +1534,7 @@ def _vector_after(lo, hi, need, px, dst, spec, ev, res, ph_n, inp):
             if spec.trig:
                 inp.cph[b, k] = math.cos(ph)
                 inp.sph[b, k] = math.sin(ph)
-    _observe_rows(lo, hi, x, y, v, a, vy, dst.present, 0, 1, frac, spec.low, spec.high, c, obs)
+    _observe_rows(lo, hi, (x, y, v, a, vy, dst.present), 0, 1, frac, spec.low, spec.high, c, obs)
     return n_end
 
 

@@ -19,12 +19,13 @@ from merge_env.envs.vector_env import RampMergeVectorEnv
 from merge_env.sim.dynamics import collisions_of, host_target_ttc, off_road, ramp_end_reached
 from merge_env.sim.simulator import (
     Override,
+    SimState,
     kernel_consts,
     sample_scenarios,
     sim_step,
     simulate_cases,
 )
-from merge_env.sim.state import HOST, TARGET, HostMode, SceneState
+from merge_env.sim.state import HOST, TARGET, HostMode, SceneState, TargetDecision
 
 
 def _load_reference():
@@ -577,3 +578,118 @@ def test_observation_neighbours_ties_absent_and_nan():
         dy = [np.float32(np.clip((sc.y[b, s] - sc.y[b, 0]) * pres[b, s], OBS_LOW64[16 + 4 * j],
                                  OBS_HIGH64[16 + 4 * j])) for j, s in enumerate(_first4_insertion(keys))]
         assert obs[b, 16:31:4].tolist() == dy, b
+
+
+# ---------------------------------------------------------------- phase by phase
+def _kernel_blocks(sim, params, eps, ov=None):
+    """The kernels' argument blocks of a state (as :func:`merge_env.sim.simulator.sim_step`
+    packs them)."""
+    pf, pb, pi, pl, om, lanes, c = sim_mod.kernel_args(params)
+    dflt, dint, dsm = sim_mod.state_blocks(sim.drivers)
+    sc = sim.scene
+    st = kernels_mod.KernelState(sc.t, np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy]), dflt, dint, dsm,
+                                 np.asarray(sim.drivers.forced, np.bool_))
+    ep = kernels_mod.KernelEpisode(sc.length, sc.width, sc.present, pf, pb, pi, lanes, pl, om)
+    ph = params.wave_omega * (sc.t * params.time.dt)[:, None] + params.drivers.wave_phase
+    inp = kernels_mod.KernelInputs(np.cos(ph), np.sin(ph), np.ascontiguousarray(eps[:, 0]))
+    if ov is None:
+        mask, act, use = np.zeros((1, 1), bool), np.zeros((1, 1, 2)), False
+    else:
+        mask, act, use = ov.act_mask, ov.actions, True
+    kov = kernels_mod.KernelOverrides(act_mask=mask, act=act, use_act=use, kin_mask=np.zeros((1, 1), bool),
+                                      kin=np.zeros((1, 1, 5)), use_kin=False, noise_a=np.zeros((1, 1)),
+                                      use_noise=False, host_external=False)
+    return st, ep, inp, kov, c
+
+
+def _compare_phases(sim, params, eps, ov, seen):
+    """Every phase of the kernel's step against the oracle's phase of the same name, each on
+    the oracle's inputs (the previous phases' outputs), row by row; counts in ``seen`` which
+    branches the rows took."""
+    K = kernels_mod
+    st, ep, inp, kov, c = _kernel_blocks(sim, params, eps, ov)
+    sc, ds = sim.scene, sim.drivers
+    B, V = sc.x.shape
+    L = len(params.road.main_lanes)
+    dt = params.time.dt
+    vlx_all, vlv_all = reference.virtual_leaders(sim, params)
+    gap, v_lead = reference.leaders(sim, params, vlx_all, vlv_all)
+    dv = sc.v - v_lead
+    d = params.drivers
+    acc = reference.idm_accel(sc.v, gap, dv, d.v0, d.T, d.a, d.b, d.s0, d.delta)
+    tgt = reference.target_decision(sim, params, eps, acc, gap, dv)
+    nb = reference.merge_lane_neighbours(sim, params)
+    ps = np.where(tgt[0] == int(TargetDecision.PASS), ds.pass_steps + 1, 0)
+    ga = reference.gap_acceptance(sim, params, nb, tgt[0], tgt[4], ps)
+    lc = reference.lane_change(sim, params, ga[1], ga[2], ga[3])
+    acc_c, vy_c = reference.cooperation(sim, params, ga[4], ga[5], acc)
+    actions = np.stack([acc_c, vy_c], -1)
+    actions[:, TARGET, 0], actions[:, HOST, 0], actions[:, HOST, 1] = tgt[3], ga[0], lc[4]
+    scene_n = reference.integrate(sim, actions, params, ov, None)
+    drivers = replace(ds, host_mode=lc[3].astype(np.int8), lc_t0=lc[0], lc_y0=lc[1], lc_dur=lc[2],
+                      forced=ga[3], decision=tgt[0], n_changes=tgt[1], noise=tgt[2], pass_steps=ps)
+    host_ext = None if ov is None else ov.act_mask[:, HOST]
+    booked = reference.bookkeeping(sim, scene_n, drivers, params, host_ext)
+    kin_n = np.empty((5, B, V))
+    out = K.KernelState(np.empty(B, np.int64), kin_n, np.empty((4, B)), np.empty((5, B), np.int64),
+                        np.empty((2, B), np.int8), np.empty(B, bool))
+    vlx, vlv, occ, g_k, dv_k, acc_k = np.empty(L), np.empty(L), np.empty(L, bool), np.empty(V), np.empty(V), np.empty(V)
+    for b in range(B):
+        K.virtual_leaders_row(b, sc.t[b] * dt, ep, inp, params.preset.stop_and_go, vlx, vlv)
+        _same((vlx, vlv), (vlx_all[b], vlv_all[b]), "virtual_leaders")
+        K.leaders_row(b, st.kin, ep, c, vlx, vlv, occ, g_k, dv_k)
+        _same((g_k[1:], dv_k[1:]), (gap[b, 1:], dv[b, 1:]), "leaders")
+        K.car_following_row(b, st.kin, ep, c, g_k, dv_k, acc_k)
+        _same(acc_k[1:], acc[b, 1:], "car_following")
+        got = K.target_decision_row(b, st, ep, c, inp.eps[b], acc[b, 1], gap[b, 1], dv[b, 1])
+        _same([float(g) for g in got], [float(w[b]) for w in tgt], "target_decision")
+        nb_k = K.merge_lane_neighbours_row(b, st.kin, ep, c)
+        _same([float(g) for g in nb_k], [float(w[b]) for w in nb], "merge_lane_neighbours")
+        got = K.gap_acceptance_row(b, st, ep, c, nb_k, tgt[0][b], tgt[4][b], ps[b])
+        _same([float(g) for g in got], [float(w[b]) for w in ga], "gap_acceptance")
+        got = K.lane_change_row(b, st, ep, c, sc.t[b] * dt, ga[1][b], ga[2][b], ga[3][b])
+        _same([float(g) for g in got], [float(w[b]) for w in lc], "lane_change")
+        a_row, vy_row = acc[b].copy(), np.zeros(V)
+        K.cooperation_row(b, st, ep, c, ga[4][b], ga[5][b], a_row, vy_row)
+        _same((a_row, vy_row[1:]), (acc_c[b], vy_c[b, 1:]), "cooperation")
+        assert not K.integrate_row(b, st, ep, kov, c, actions[b, :, 0].copy(), actions[b, :, 1].copy(), kin_n)
+        drv = (lc[3][b], tgt[0][b], lc[0][b], lc[1][b], lc[2][b], tgt[2][b], ga[3][b], tgt[1][b], ps[b])
+        K.bookkeeping_row(b, st, ep, kov, c, out, drv)
+        seen["accept"] += int(ga[1][b])
+        seen["abort"] += int(ga[2][b])
+        seen["yield"] += int(tgt[0][b] == int(TargetDecision.YIELD))
+        seen["pass"] += int(tgt[0][b] == int(TargetDecision.PASS))
+        seen["coop"] += int(not np.array_equal(a_row, acc[b]))
+    _same(tuple(kin_n), (scene_n.x, scene_n.y, scene_n.v, scene_n.a, scene_n.vy), "integrate")
+    _same(out.t, scene_n.t, "bookkeeping.t")
+    _state_equal(SimState(scene_n, sim_mod.drivers_from_blocks(out.dflt, out.dint, out.dsmall, out.forced)),
+                 SimState(scene_n, booked))
+
+
+@pytest.mark.parametrize(("preset", "search", "policy"), [("i80_congested", False, False),
+                                                            ("us101_moderate", True, False),
+                                                            ("i80_congested", False, True)])
+def test_phases_identical(preset, search, policy):
+    """Each phase of the kernel's step (``*_row`` in :mod:`merge_env.sim.kernels`) equals the
+    oracle's phase of the same name bit for bit on the same inputs, on states along sampled
+    runs (fixed and searched leaders; a policy-driven host with action overrides), and the
+    rows take the branches that matter (accepted and abandoned lane changes, yields, passes,
+    cooperative lags)."""
+    sim, params, eps = sample_scenarios(range(40), preset, n_steps=200)
+    if search:
+        params = replace(params, leader0=None)
+    B, V = sim.scene.x.shape
+    rng = np.random.default_rng(8)
+    seen = dict.fromkeys(("accept", "abort", "yield", "pass", "coop"), 0)
+    for k in range(200):
+        ov = None
+        if policy:
+            mask = np.zeros((B, V), bool)
+            mask[::2, HOST] = True
+            ov = Override(act_mask=mask, actions=np.stack([rng.uniform(-3, 2, (B, V)),
+                                                           rng.uniform(-1.0, 0.5, (B, V))], -1))
+        if k % 4 == 0:
+            _compare_phases(sim, params, eps[:, k], ov, seen)
+        sim = sim_step(sim, params, eps[:, k], ov)
+    print(seen)
+    assert seen["accept"] > 0 and seen["yield"] > 0 and seen["pass"] > 0 and seen["coop"] > 0, seen

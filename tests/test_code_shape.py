@@ -1,0 +1,116 @@
+"""The shape of the code in ``merge_env/``: no function longer than 120 lines or with more than 12
+positional parameters, and no literal ``True`` / ``False`` passed positionally to a function of
+the package (a flag is named at its call site: a keyword or an enum).
+
+The functions over the limits today are listed in :data:`ALLOWED` with their current size; the
+list may only shrink: a new offender, an allowed one that grew, or an entry that is no longer
+needed (the function is within the limits or gone) fails the test.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1] / "merge_env"
+MAX_LINES = 120
+"""Longest function, ``def`` line to its last line (``end_lineno``) inclusive."""
+MAX_POSITIONAL = 12
+"""Most positional parameters (``posonlyargs + args``; ``self`` / ``cls`` count)."""
+
+ALLOWED: dict[str, tuple[int, int]] = {
+    # "path:qualname": (positional parameters, lines) as they are now; shrink, never grow
+    "data/commonroad.py:map_lanelets": (2, 130),
+    "data/commonroad.py:write_commonroad": (3, 149),
+    "data/extract.py:extract_cases": (3, 185),
+    "data/ngsim.py:read_ngsim": (1, 216),
+    "prediction/prototypes.py:_timed_lane_change": (13, 44),
+}
+
+
+def _functions(tree: ast.AST, prefix: str = ""):
+    """``(qualname, node)`` of every function in ``tree``, nested ones and methods included."""
+    for node in ast.iter_child_nodes(tree):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            name = f"{prefix}{node.name}"
+            yield name, node
+            yield from _functions(node, f"{name}.")
+        elif isinstance(node, ast.ClassDef):
+            yield from _functions(node, f"{prefix}{node.name}.")
+        else:
+            yield from _functions(node, prefix)
+
+
+def _trees() -> dict[str, ast.Module]:
+    return {p.relative_to(ROOT).as_posix(): ast.parse(p.read_text(), str(p)) for p in sorted(ROOT.rglob("*.py"))}
+
+
+def measure(trees: dict[str, ast.Module]) -> dict[str, tuple[int, int]]:
+    """``{"path:qualname": (positional parameters, lines)}`` of every function of ``trees``."""
+    out = {}
+    for path, tree in trees.items():
+        for name, node in _functions(tree):
+            n_pos = len(node.args.posonlyargs) + len(node.args.args)
+            out[f"{path}:{name}"] = (n_pos, node.end_lineno - node.lineno + 1)
+    return out
+
+
+def offenders(sizes: dict[str, tuple[int, int]]) -> dict[str, tuple[int, int]]:
+    return {k: v for k, v in sizes.items() if v[0] > MAX_POSITIONAL or v[1] > MAX_LINES}
+
+
+def test_function_sizes_within_limits_or_allowed() -> None:
+    found = offenders(measure(_trees()))
+    new = {k: v for k, v in found.items() if k not in ALLOWED}
+    grew = {k: (ALLOWED[k], v) for k, v in found.items()
+            if k in ALLOWED and (v[0] > ALLOWED[k][0] or v[1] > ALLOWED[k][1])}
+    stale = sorted(set(ALLOWED) - set(found))
+    assert not new, f"functions over {MAX_POSITIONAL} positional parameters or {MAX_LINES} lines: {new}"
+    assert not grew, f"allowed functions grew (allowed, now): {grew}"
+    assert not stale, f"no longer over the limits: remove from ALLOWED: {stale}"
+
+
+def test_the_measure_counts_positional_parameters_and_lines() -> None:
+    """A known answer: keyword-only parameters do not count, ``self`` does, the def line and
+    the last line do; nested functions and methods are named by their qualname."""
+    body = "\n".join(f"    x{i} = {i}" for i in range(MAX_LINES - 1))
+    src = (f"def long(a, /, b, *args, c, d=1, **kw):\n{body}\n"
+           "class C:\n    def m(self, a, b, c, d, e, f, g, h, i, j, k, l):\n        def inner(x):\n"
+           "            return x\n        return inner\n")
+    sizes = measure({"m.py": ast.parse(src)})
+    assert sizes["m.py:long"] == (2, MAX_LINES)
+    assert sizes["m.py:C.m"] == (13, 4) and sizes["m.py:C.m.inner"] == (1, 2)
+    assert offenders(sizes) == {"m.py:C.m": (13, 4)}
+    longer = measure({"m.py": ast.parse(src.replace("    x0 = 0\n", "    x0 = 0\n    y = 0\n"))})
+    assert offenders(longer) == {"m.py:long": (2, MAX_LINES + 1), "m.py:C.m": (13, 4)}
+
+
+def _package_function_names(trees: dict[str, ast.Module]) -> set[str]:
+    return {node.name for tree in trees.values() for _, node in _functions(tree)}
+
+
+def positional_flags(trees: dict[str, ast.Module]) -> list[str]:
+    """``path:line callee`` of every call to a function of the package (by name, or a method on
+    ``self`` / ``cls``) that passes a literal ``True`` / ``False`` positionally."""
+    names = _package_function_names(trees)
+    out = []
+    for path, tree in trees.items():
+        for node in ast.walk(tree):
+            if not isinstance(node, ast.Call):
+                continue
+            f = node.func  # a plain name, or a method of self / cls (not list.index(True) and the like)
+            callee = f.id if isinstance(f, ast.Name) else None
+            if isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) and f.value.id in ("self", "cls"):
+                callee = f.attr
+            if callee in names and any(isinstance(a, ast.Constant) and isinstance(a.value, bool)
+                                       for a in node.args):
+                out.append(f"{path}:{node.lineno} {callee}")
+    return out
+
+
+def test_no_positional_flags_at_call_sites() -> None:
+    trees = _trees()
+    assert positional_flags(trees) == []
+    bad = {"m.py": ast.parse("def f(a, flag):\n    return a\nf(1, True)\nf(1, flag=True)\n[1].index(True)\n"
+                             "class C:\n    def g(self, on):\n        return self.g(False)\n")}
+    assert positional_flags(bad) == ["m.py:3 f", "m.py:8 g"]
