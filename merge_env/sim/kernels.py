@@ -23,17 +23,18 @@ stop-and-go wave phase are computed by numpy in the caller, since numpy's vector
 :func:`libm_trig_is_numpy` finds them equal).
 
 **The driver model, phase by phase.** :func:`sim_step_kernel` runs, for each scenario row
-``b``, the phases below in this order (each an ``@njit(inline="always")`` function ``*_row``;
-the numpy oracle has one function per phase, of the same name without ``_row``, and
+block of rows, the phases below in this order (each an ``@njit`` function ``*_rows`` that loops over
+the rows and passes its results to the next phases in arrays by row, :func:`phase_buffers`;
+the numpy oracle has one function per phase, of the same name without ``_rows``, and
 ``tests/merge_env/sim/test_kernels.py`` compares them phase by phase). Slot 0 is the host,
 slot 1 the target; the fixed numbers are the named model constants below (``MIN_SPEED``,
 ``YIELD_DECEL``, ...), the calibrated ones preset fields packed into :data:`CONSTANTS`.
 
-0. *Virtual leaders* (:func:`virtual_leaders_row`): each main lane's first vehicle follows a
+0. *Virtual leaders* (:func:`virtual_leaders_rows`): each main lane's first vehicle follows a
    virtual leader standing for the downstream bottleneck, at the lane speed modulated by a
    stop-and-go wave (relative amplitude ``stop_and_go``); its position is the wave's exact
    integral, so position and speed agree.
-1. *Leaders and car following* (:func:`leaders_row`, :func:`car_following_row`): every vehicle
+1. *Leaders and car following* (:func:`leaders_rows`, :func:`car_following_rows`): every vehicle
    follows the IDM behind its fixed leader (the scene's order, or the lane's virtual leader),
    or behind the host where the host's body reaches into its lane band (``intrude`` inside
    either lane line) ahead of it. The host counts in the merge lane once its body is over the
@@ -42,7 +43,7 @@ slot 1 the target; the fixed numbers are the named model constants below (``MIN_
    lane change that has begun, not only once the host has intruded. Without fixed leaders
    (:data:`LEADER_SEARCH`, a replayed log) the nearest present vehicle ahead whose body reaches
    into the follower's lane is searched each step.
-2. *Target decision* (:func:`target_decision_row`): the interactive target weighs a yield
+2. *Target decision* (:func:`target_decision_rows`): the interactive target weighs a yield
    utility (logit units: bias, the host's time gap ahead of it clipped to ``+-TG_CLIP``, the
    speed difference, the host's urgency near the ramp end, its nudge toward the line, the
    side-by-side time clipped to ``STANDOFF_CLIP``, the driver's courtesy and an AR(1) noise)
@@ -53,8 +54,8 @@ slot 1 the target; the fixed numbers are the named model constants below (``MIN_
    follows the host's rear with its IDM (braking at most ``YIELD_DECEL``), and with a
    ``yield_headway`` below 1 keeps doing so after the merge, relaxing back to its own headway
    (:func:`seek_headway_factor`).
-3. *Host decision and gap acceptance* (:func:`merge_lane_neighbours_row`,
-   :func:`gap_acceptance_row`): the host's lead and lag in the merge lane are the nearest
+3. *Host decision and gap acceptance* (:func:`merge_lane_neighbours_rows`,
+   :func:`gap_acceptance_rows`): the host's lead and lag in the merge lane are the nearest
    vehicles ahead / behind by body centres. A target that refuses longer than the host's
    ``patience`` is dropped behind (the host aims behind it); a yielding target slightly ahead
    is passed in front of. Seeking, the host keeps station one desired gap behind its lead at
@@ -67,19 +68,19 @@ slot 1 the target; the fixed numbers are the named model constants below (``MIN_
    ``forced_margin``) the merge is forced: gaps scaled by ``forced_factor``, a harder safe
    deceleration. A lane change whose space closes before the host is over the line is
    abandoned.
-4. *Lane change* (:func:`lane_change_row`): an accepted lane change follows the quintic
+4. *Lane change* (:func:`lane_change_rows`): an accepted lane change follows the quintic
    minimum-jerk profile (:func:`quintic`) from where it started to the merge lane's centre over
    the driver's duration (``FORCED_LC_FACTOR`` of it when forced, at most ``LC_END_FACTOR`` x the
    time to the ramp end, within ``LC_DUR_MIN``-``LC_DUR_MAX``); a seeking host nudges toward the
    line (``nudge``, at most ``nudge_speed``); a merged host settles on the lane centre.
-5. *Cooperation and lane keeping* (:func:`cooperation_row`): the host's lag, if not the target,
+5. *Cooperation and lane keeping* (:func:`cooperation_rows`): the host's lag, if not the target,
    lets a seeking host in by following its rear, braking at most ``coop``; main-lane vehicles
    steer back to their lane centre at most ``KEEP_VY``.
-6. *Integration* (:func:`integrate_row`): overriding actions (a policy) replace the models'
+6. *Integration* (:func:`integrate_rows`): overriding actions (a policy) replace the models'
    commands, actuation noise is added, the jerk / acceleration / lateral limits and the
    stop-at-zero-speed rule of :func:`merge_env.sim.dynamics.step` apply, absent vehicles stay
    put, imposed kinematics (a log) replace the result.
-7. *Bookkeeping* (:func:`bookkeeping_row`): a policy- or log-driven host's phase from its
+7. *Bookkeeping* (:func:`bookkeeping_rows`): a policy- or log-driven host's phase from its
    position (``MERGED_Y_TOL`` of the merge lane's centre: merged), the merge step (the host's
    reference point over the line), the interaction step, the side-by-side count.
 
@@ -135,25 +136,26 @@ __all__ = [
     "VectorActions",
     "VectorSpec",
     "bodies_overlap",
-    "bookkeeping_row",
-    "car_following_row",
-    "cooperation_row",
+    "bookkeeping_rows",
+    "car_following_rows",
+    "cooperation_rows",
     "event_code",
     "event_codes",
     "events_kernel",
     "floor_bounds",
-    "gap_acceptance_row",
+    "gap_acceptance_rows",
     "host_in_merge_lane",
-    "integrate_row",
-    "lane_change_row",
-    "leaders_row",
+    "integrate_rows",
+    "lane_change_rows",
+    "leaders_rows",
     "libm_trig_is_numpy",
-    "merge_lane_neighbours_row",
+    "merge_lane_neighbours_rows",
     "observe_kernel",
     "overlap_matrix",
     "pack_constants",
     "pair_ttc",
     "pair_ttc_rows",
+    "phase_buffers",
     "quintic",
     "ramp_width",
     "reward_row",
@@ -163,12 +165,12 @@ __all__ = [
     "roll_events_kernel",
     "seek_headway_factor",
     "sim_step_kernel",
-    "target_decision_row",
+    "target_decision_rows",
     "vector_outputs_kernel",
     "vector_reset_kernel",
     "vector_step_kernel",
     "vector_step_kernel_parallel",
-    "virtual_leaders_row",
+    "virtual_leaders_rows",
 ]
 
 # ---------------------------------------------------------------- the kernel interface
@@ -701,24 +703,15 @@ keywords (the flags are named)."""
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def virtual_leaders_row(b, t_sec, ep, inp, amp, vlx, vlv):
-    """Phase 0: positions ``vlx`` [m] and speeds ``vlv`` [m/s] ``(L,)`` of scenario ``b``'s
-    virtual leaders at ``t_sec`` [s] (the stop-and-go wave of relative amplitude ``amp``)."""
-    pl, om, cph, sph = ep.pl, ep.om, inp.cph, inp.sph
-    for k in range(vlx.shape[0]):
-        vlx[k] = pl[L_VL_X0, b, k] + pl[L_SPEED, b, k] * (t_sec + amp * (pl[L_COS0, b, k] - cph[b, k]) / om[b])
-        vlv[k] = pl[L_SPEED, b, k] * (1.0 + amp * sph[b, k])
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _nearest_leader(b, i, kin, ep, over, vlx, vlv, c):
+def _nearest_leader(b, i, kin, ep, over, vl, c):
     """Leader gap [m] and speed [m/s] of follower ``i`` of scenario ``b`` without a fixed leader:
     the nearest present vehicle ahead whose body reaches into the follower's lane (band
     ``floor(y / w) + 1`` less ``intrude`` at each side; a host with ``over``,
     :func:`host_in_merge_lane`, counts in the merge lane), else vehicle 0's speed at an infinite
-    gap; the lane's virtual leader (``vlx, vlv``) where nearer."""
+    gap; the lane's virtual leader (``vl = (vlx, vlv)``, row ``b``) where nearer."""
     x, y, v = kin[0], kin[1], kin[2]
     length, width, present, lanes = ep.length, ep.width, ep.present, ep.lanes
+    vlx, vlv = vl
     w, intrude = c[K_W], c[K_INTRUDE]
     xi = x[b, i]
     fl = math.floor(y[b, i] / w) + 1.0
@@ -738,365 +731,486 @@ def _nearest_leader(b, i, kin, ep, over, vlx, vlv, c):
             g = (x[b, j] - length[b, j]) - xi
             if g < best:
                 best, jb = g, j
-    gap, vl = best, v[b, jb]
+    gap, vlead = best, v[b, jb]
     li = fl - lanes[0]
     if li >= 0.0 and li < lanes.shape[0]:
-        g_vl = vlx[int(li)] - xi
+        g_vl = vlx[b, int(li)] - xi
         if g_vl < gap:
-            gap, vl = g_vl, vlv[int(li)]
-    return gap, vl
+            gap, vlead = g_vl, vlv[b, int(li)]
+    return gap, vlead
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def leaders_row(b, kin, ep, c, vlx, vlv, occ, gaps, dvs):
-    """Phase 1, leaders: gap [m] and approach rate [m/s] of every follower ``1 <= i < V`` of
-    scenario ``b`` to its leader into ``gaps, dvs (V,)`` (entry 0, the host, untouched; scratch
-    ``occ (L,)``); returns whether the host counts in the merge lane
-    (:func:`host_in_merge_lane`)."""
+# Each phase below loops over the rows ``lo <= b < hi`` itself (rows with ``skip[b]`` skipped; an
+# empty ``skip``: none) and passes its results to the next phases in arrays indexed by row (a row
+# loop calling a function of arrays per row would pay numba's reference counting of every array
+# argument once per row).
+@njit(cache=True, error_model="numpy")
+def virtual_leaders_rows(lo, hi, skip, st, ep, inp, c, vl):
+    """Phase 0, virtual leaders: positions [m] and speeds [m/s] of every main lane's virtual
+    leader now into ``vl = (vlx, vlv)``, ``(B, L)`` each (the stop-and-go wave of relative
+    amplitude ``stop_and_go``: the position is the speed's exact integral)."""
+    pl, om, cph, sph = ep.pl, ep.om, inp.cph, inp.sph
+    vlx, vlv = vl
+    dt, amp = c[K_DT], c[K_AMP]
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
+            continue
+        t_sec = st.t[b] * dt
+        for k in range(vlx.shape[1]):
+            vlx[b, k] = pl[L_VL_X0, b, k] + pl[L_SPEED, b, k] * (t_sec + amp * (pl[L_COS0, b, k] - cph[b, k]) / om[b])
+            vlv[b, k] = pl[L_SPEED, b, k] * (1.0 + amp * sph[b, k])
+
+
+@njit(cache=True, error_model="numpy")
+def leaders_rows(lo, hi, skip, st, ep, c, vl, fol):
+    """Phase 1a, leaders: gap [m] and approach rate [m/s] of every follower ``1 <= i < V`` to its
+    leader into ``fol = (gaps, dvs)``, ``(B, V)`` each (column 0, the host, untouched): its fixed
+    leader (or the lane's virtual leader, ``vl``), or the host where the host's body reaches
+    into its lane band ahead of it (the host counts in the merge lane by
+    :func:`host_in_merge_lane`); without a fixed leader (:data:`LEADER_SEARCH`) the nearest
+    vehicle ahead in its lane (:func:`_nearest_leader`)."""
+    kin = st.kin
     x, y, v, vy = kin[0], kin[1], kin[2], kin[4]
     length, width, lanes = ep.length, ep.width, ep.lanes
     leader0, vl_idx = ep.pi[I_LEADER], ep.pi[I_LANE]
+    vlx, vlv = vl
+    gaps, dvs = fol
     w, intrude = c[K_W], c[K_INTRUDE]
     L = lanes.shape[0]
-    xh, yh, vh, lh = x[b, 0], y[b, 0], v[b, 0], length[b, 0]
-    hwh = 0.5 * width[b, 0]
-    for k in range(L):
-        occ[k] = ((yh + hwh) > (lanes[k] - 1.0) * w + intrude) and ((yh - hwh) < lanes[k] * w - intrude)
-    # the host seen in the merge lane: over the line, or changing lanes toward it
-    over = _host_in_merge_lane(yh - hwh, vy[b, 0], c[K_MERGE_EDGE], c[K_SIG_V], c[K_SIG_T])
-    if over:
-        occ[L - 1] = True
-    for i in range(1, x.shape[1]):
-        li = vl_idx[b, i]
-        ld = leader0[b, i]
-        xi = x[b, i]
-        if ld == LEADER_SEARCH:
-            g, vl = _nearest_leader(b, i, kin, ep, over, vlx, vlv, c)
-            gaps[i] = g
-            dvs[i] = v[b, i] - vl
+    occ = np.empty(L, np.bool_)
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
             continue
-        if ld < 0:
-            g = vlx[li] - xi
-            vl = vlv[li]
-        else:
-            g = (x[b, ld] - length[b, ld]) - xi
-            vl = v[b, ld]
-        if occ[li] and xh > xi:
-            gh = (xh - lh) - xi
-            if gh < g:
-                g = gh
-                vl = vh
-        gaps[i] = g
-        dvs[i] = v[b, i] - vl
-    return over
+        xh, yh, vh, lh = x[b, 0], y[b, 0], v[b, 0], length[b, 0]
+        hwh = 0.5 * width[b, 0]
+        for k in range(L):
+            occ[k] = ((yh + hwh) > (lanes[k] - 1.0) * w + intrude) and ((yh - hwh) < lanes[k] * w - intrude)
+        # the host seen in the merge lane: over the line, or changing lanes toward it
+        over = _host_in_merge_lane(yh - hwh, vy[b, 0], c[K_MERGE_EDGE], c[K_SIG_V], c[K_SIG_T])
+        if over:
+            occ[L - 1] = True
+        for i in range(1, x.shape[1]):
+            li = vl_idx[b, i]
+            ld = leader0[b, i]
+            xi = x[b, i]
+            if ld == LEADER_SEARCH:
+                g, vlead = _nearest_leader(b, i, kin, ep, over, vl, c)
+                gaps[b, i] = g
+                dvs[b, i] = v[b, i] - vlead
+                continue
+            if ld < 0:
+                g = vlx[b, li] - xi
+                vlead = vlv[b, li]
+            else:
+                g = (x[b, ld] - length[b, ld]) - xi
+                vlead = v[b, ld]
+            if occ[li] and xh > xi:
+                gh = (xh - lh) - xi
+                if gh < g:
+                    g = gh
+                    vlead = vh
+            gaps[b, i] = g
+            dvs[b, i] = v[b, i] - vlead
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def car_following_row(b, kin, ep, c, gaps, dvs, acc):
-    """Phase 1b, car following: the IDM acceleration [m/s^2] of every follower ``1 <= i < V`` of
-    scenario ``b`` behind its leader (``gaps, dvs (V,)`` of :func:`leaders_row`) into ``acc
-    (V,)`` (entry 0 untouched)."""
+@njit(cache=True, error_model="numpy")
+def car_following_rows(lo, hi, skip, st, ep, c, fol, acc):
+    """Phase 1b, car following: the IDM acceleration [m/s^2] of every follower ``1 <= i < V``
+    behind its leader (``fol`` of :func:`leaders_rows`) into ``acc (B, V)`` (column 0: 0)."""
     pf = ep.pf
-    _idm_row(kin[2, b], gaps, dvs, pf[P_V0, b], pf[P_T, b], pf[P_A, b], pf[P_SCALE, b], pf[P_S0, b], c[K_DELTA],
-             acc)
+    gaps, dvs = fol
+    delta = c[K_DELTA]
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
+            continue
+        acc[b, 0] = 0.0
+        _idm_row(st.kin[2, b], gaps[b], dvs[b], pf[P_V0, b], pf[P_T, b], pf[P_A, b], pf[P_SCALE, b], pf[P_S0, b],
+                 delta, acc[b])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def target_decision_row(b, st, ep, c, eps_b, acc_t, gap_t, dv_t):
-    """Phase 2, the interactive target of scenario ``b``: its utility, decision (hysteresis) and
-    acceleration [m/s^2] from its car-following ``acc_t`` (leader gap ``gap_t`` [m], approach
-    rate ``dv_t`` [m/s]; ``eps_b`` the innovation). Returns ``(decision, n_changes, noise,
-    acc_t, since)``, ``since`` the time since the merge frame [s] (0 before)."""
+@njit(cache=True, error_model="numpy")
+def target_decision_rows(lo, hi, skip, st, ep, inp, c, fol, acc, tgt):
+    """Phase 2, the interactive target: its yield utility, decision (hysteresis), acceleration
+    (from its car following ``acc[:, 1]``, leader ``fol``) into ``tgt = (decision, n_changes,
+    noise, acc_t, since, pass_steps)``, ``(B,)`` each (``since``: time since the merge frame
+    [s], 0 before; ``pass_steps``: steps it has refused so far)."""
     x, y, v = st.kin[0], st.kin[1], st.kin[2]
-    length, pf = ep.length, ep.pf
+    length, pf, pb = ep.length, ep.pf, ep.pb
+    gaps, dvs = fol
+    dec_o, nch_o, nz_o, acct_o, since_o, ps_o = tgt
     dt, w, delta = c[K_DT], c[K_W], c[K_DELTA]
-    xh, yh, vh, lh = x[b, 0], y[b, 0], v[b, 0], length[b, 0]
-    xt, vt, lt = x[b, 1], v[b, 1], length[b, 1]
-    mode = st.dsmall[D_MODE, b]
-    tg = (xh - lh - xt) / _mx(vt, MIN_SPEED)
-    d_end = c[K_RAMP_END] - xh
-    nz = c[K_RHO] * st.dflt[D_NOISE, b] + c[K_NOISE_GAIN] * eps_b
-    urg = _mn(_mx(1.0 - d_end / c[K_URANGE], 0.0), 1.0)
-    nudge_l = (c[K_RAMP_C] - yh) / w
-    standoff = st.dint[D_STANDOFF, b] * dt
-    u = (c[K_BIAS] + c[K_CGAP] * _mn(_mx(tg, -TG_CLIP), TG_CLIP) + c[K_CDV] * (vh - vt)
-         + c[K_CURG] * urg + c[K_CNUDGE] * _mn(_mx(nudge_l, 0.0), 1.0)
-         + c[K_CSTAND] * _mn(_mx(standoff, 0.0), STANDOFF_CLIP) + ep.pb[S_COURTESY, b] + nz)
-    not_merged = mode != _MERGED
-    passed = xh < xt - lt - PASS_MARGIN
-    active = (xh >= c[K_GORE]) and (abs(tg) < c[K_IGAP]) and not_merged and not passed
-    d_old = st.dsmall[D_DECISION, b]
-    dec = d_old
-    if active:
-        if (d_old == _UNDECIDED and u > c[K_ENTER]) or (d_old == _PASS and u > c[K_SWITCH]):
-            dec = _YIELD
-        if (d_old == _UNDECIDED and u < -c[K_ENTER]) or (d_old == _YIELD and u < -c[K_SWITCH]):
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
+            continue
+        xh, yh, vh, lh = x[b, 0], y[b, 0], v[b, 0], length[b, 0]
+        xt, vt, lt = x[b, 1], v[b, 1], length[b, 1]
+        gap_t, dv_t = gaps[b, 1], dvs[b, 1]
+        acc_t = acc[b, 1]
+        mode = st.dsmall[D_MODE, b]
+        tg = (xh - lh - xt) / _mx(vt, MIN_SPEED)
+        d_end = c[K_RAMP_END] - xh
+        nz = c[K_RHO] * st.dflt[D_NOISE, b] + c[K_NOISE_GAIN] * inp.eps[b]
+        urg = _mn(_mx(1.0 - d_end / c[K_URANGE], 0.0), 1.0)
+        nudge_l = (c[K_RAMP_C] - yh) / w
+        standoff = st.dint[D_STANDOFF, b] * dt
+        u = (c[K_BIAS] + c[K_CGAP] * _mn(_mx(tg, -TG_CLIP), TG_CLIP) + c[K_CDV] * (vh - vt)
+             + c[K_CURG] * urg + c[K_CNUDGE] * _mn(_mx(nudge_l, 0.0), 1.0)
+             + c[K_CSTAND] * _mn(_mx(standoff, 0.0), STANDOFF_CLIP) + pb[S_COURTESY, b] + nz)
+        not_merged = mode != _MERGED
+        passed = xh < xt - lt - PASS_MARGIN
+        active = (xh >= c[K_GORE]) and (abs(tg) < c[K_IGAP]) and not_merged and not passed
+        d_old = st.dsmall[D_DECISION, b]
+        dec = d_old
+        if active:
+            if (d_old == _UNDECIDED and u > c[K_ENTER]) or (d_old == _PASS and u > c[K_SWITCH]):
+                dec = _YIELD
+            if (d_old == _UNDECIDED and u < -c[K_ENTER]) or (d_old == _YIELD and u < -c[K_SWITCH]):
+                dec = _PASS
+        if passed and not_merged and d_old != _UNDECIDED:
             dec = _PASS
-    if passed and not_merged and d_old != _UNDECIDED:
-        dec = _PASS
-    if (not not_merged) and (xh - lh > xt):
-        dec = _YIELD
-    n_ch = st.dint[D_N_CHANGES, b]
-    if dec != d_old and d_old != _UNDECIDED and dec != _UNDECIDED:
-        n_ch += 1
-    T1, a1, b1, s01, v01 = pf[P_T, b, 1], pf[P_A, b, 1], pf[P_B, b, 1], pf[P_S0, b, 1], pf[P_V0, b, 1]
-    if dec == _PASS:
-        acc_pass = _idm(vt, gap_t, dv_t, v01, T1 * c[K_PHEAD], a1 * c[K_PGAIN], b1, s01, delta)
-        acc_t = _mn(acc_pass, acc_t + PASS_ACCEL_GAIN)
-    ms = st.dint[D_MERGE, b]
-    since = (st.t[b] - ms) * dt if ms >= 0 else 0.0
-    if dec == _YIELD and (not_merged or (xh - lh > xt and c[K_YHEAD] != 1.0 and xh - lh - xt <= gap_t)):
-        T_y = T1 * _seek_headway_factor(c[K_YHEAD], since, c[K_RELAX])
-        acc_y = _idm_scaled(vt, xh - lh - xt - c[K_YGAP], vt - vh, v01, T_y, a1, pf[P_SCALE, b, 1], s01,
-                            delta)
-        if not_merged:
-            acc_t = _mn(acc_t, _mx(acc_y, -YIELD_DECEL))
-        else:
-            acc_t = _mx(acc_y, -YIELD_DECEL)
-    return dec, n_ch, nz, acc_t, since
+        if (not not_merged) and (xh - lh > xt):
+            dec = _YIELD
+        n_ch = st.dint[D_N_CHANGES, b]
+        if dec != d_old and d_old != _UNDECIDED and dec != _UNDECIDED:
+            n_ch += 1
+        T1, a1, b1, s01, v01 = pf[P_T, b, 1], pf[P_A, b, 1], pf[P_B, b, 1], pf[P_S0, b, 1], pf[P_V0, b, 1]
+        if dec == _PASS:
+            acc_pass = _idm(vt, gap_t, dv_t, v01, T1 * c[K_PHEAD], a1 * c[K_PGAIN], b1, s01, delta)
+            acc_t = _mn(acc_pass, acc_t + PASS_ACCEL_GAIN)
+        ms = st.dint[D_MERGE, b]
+        since = (st.t[b] - ms) * dt if ms >= 0 else 0.0
+        if dec == _YIELD and (not_merged or (xh - lh > xt and c[K_YHEAD] != 1.0 and xh - lh - xt <= gap_t)):
+            T_y = T1 * _seek_headway_factor(c[K_YHEAD], since, c[K_RELAX])
+            acc_y = _idm_scaled(vt, xh - lh - xt - c[K_YGAP], vt - vh, v01, T_y, a1, pf[P_SCALE, b, 1], s01,
+                                delta)
+            if not_merged:
+                acc_t = _mn(acc_t, _mx(acc_y, -YIELD_DECEL))
+            else:
+                acc_t = _mx(acc_y, -YIELD_DECEL)
+        dec_o[b], nch_o[b], nz_o[b], acct_o[b], since_o[b] = dec, n_ch, nz, acc_t, since
+        ps_o[b] = st.dint[D_PASS, b] + 1 if dec == _PASS else 0
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def merge_lane_neighbours_row(b, kin, ep, c):
-    """Phase 3a: the host's merge-lane neighbours by body centres, ``(lead, lead2, lag, lag2,
-    d_lead, d_lead2, d_lag, d_lag2)``: the nearest vehicles ahead / behind (slots; distances
-    [m], ``inf`` for none) and the nearest ones that are not the target (``*2``)."""
-    x, y, length, present = kin[0], kin[1], ep.length, ep.present
+@njit(cache=True, error_model="numpy")
+def merge_lane_neighbours_rows(lo, hi, skip, st, ep, c, nb):
+    """Phase 3a: the host's merge-lane neighbours by body centres into ``nb = (lead, lead2, lag,
+    lag2, d_lead, d_lead2, d_lag, d_lag2)``, ``(B,)`` each: the slots of the nearest vehicles
+    ahead / behind and of the nearest ones that are not the target (``*2``; 0 for none), and
+    their distances [m] (``inf`` for none)."""
+    x, y, length, present = st.kin[0], st.kin[1], ep.length, ep.present
+    lead_o, lead2_o, lag_o, lag2_o, ba_o, ba2_o, bb_o, bb2_o = nb
     y_lo, y_hi = c[K_MERGE_Y_LO], c[K_MERGE_Y_HI]
     inf = np.inf
-    relh = x[b, 0] - 0.5 * length[b, 0]
-    lead, lead2, lag, lag2 = 0, 0, 0, 0
-    ba, ba2, bb, bb2 = inf, inf, inf, inf
-    for i in range(1, x.shape[1]):
-        yi = y[b, i]  # in the merge lane: floor(yi / w) + 1 == merge (floor_bounds)
-        if present[b, i] and yi >= y_lo and yi < y_hi:
-            rel = (x[b, i] - 0.5 * length[b, i]) - relh
-            if rel > 0:
-                if rel < ba:
-                    ba, lead = rel, i
-                if i != 1 and rel < ba2:
-                    ba2, lead2 = rel, i
-            elif rel <= 0:
-                if -rel < bb:
-                    bb, lag = -rel, i
-                if i != 1 and -rel < bb2:
-                    bb2, lag2 = -rel, i
-    return lead, lead2, lag, lag2, ba, ba2, bb, bb2
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
+            continue
+        relh = x[b, 0] - 0.5 * length[b, 0]
+        lead, lead2, lag, lag2 = 0, 0, 0, 0
+        ba, ba2, bb, bb2 = inf, inf, inf, inf
+        for i in range(1, x.shape[1]):
+            yi = y[b, i]  # in the merge lane: floor(yi / w) + 1 == merge (floor_bounds)
+            if present[b, i] and yi >= y_lo and yi < y_hi:
+                rel = (x[b, i] - 0.5 * length[b, i]) - relh
+                if rel > 0:
+                    if rel < ba:
+                        ba, lead = rel, i
+                    if i != 1 and rel < ba2:
+                        ba2, lead2 = rel, i
+                elif rel <= 0:
+                    if -rel < bb:
+                        bb, lag = -rel, i
+                    if i != 1 and -rel < bb2:
+                        bb2, lag2 = -rel, i
+        lead_o[b], lead2_o[b], lag_o[b], lag2_o[b] = lead, lead2, lag, lag2
+        ba_o[b], ba2_o[b], bb_o[b], bb2_o[b] = ba, ba2, bb, bb2
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def gap_acceptance_row(b, st, ep, c, nb, dec, since, pass_steps):
-    """Phase 3b, the model-driven host of scenario ``b``: its lead and lag (the target dropped
-    behind after ``patience``, passed in front of when it yields), longitudinal command and gap
-    acceptance. ``nb``: :func:`merge_lane_neighbours_row`; ``dec``: the target's decision;
-    ``since`` [s]; ``pass_steps``: steps the target has refused so far. Returns ``(acc_h,
-    accept, abort, forced, lag, has_lag)`` (acceleration [m/s^2]; start / abandon a lane change;
-    the lag slot, 0 and False for none)."""
-    x, v = st.kin[0], st.kin[2]
-    length, pf, pb = ep.length, ep.pf, ep.pb
-    dt, delta, inf = c[K_DT], c[K_DELTA], np.inf
-    lead, lead2, lag, lag2, ba, ba2, bb, bb2 = nb
-    has_lead, has_lag = ba < inf, bb < inf
-    mode = st.dsmall[D_MODE, b]
-    seeking = mode == _SEEK
-    xh, yh, vh, lh = x[b, 0], st.kin[1, b, 0], v[b, 0], length[b, 0]
-    d_end = c[K_RAMP_END] - xh
-    hT, ha, hs0, hdes = pf[P_T, b, 0], pf[P_A, b, 0], pf[P_S0, b, 0], pb[S_HOST_DESIRED, b]
-    hsc = pf[P_SCALE, b, 0]
-    a_free = _idm_scaled(vh, inf, 0.0, hdes, hT, ha, hsc, hs0, delta)
-    a_end = _idm_scaled(vh, c[K_STOP_X] - xh, vh, hdes, hT, ha, hsc, STOP_S0, delta)
-    if has_lag and lag == 1 and dec == _PASS and (pass_steps * dt > pb[S_PATIENCE, b]):
-        lead = 1
-        has_lead = True
-        lag = lag2
-        has_lag = bb2 < inf
-    if has_lead and lead == 1 and dec == _YIELD:
-        lead = lead2
-        has_lead = ba2 < inf
-        lag = 1
-        has_lag = True
-    lead_gap = ((x[b, lead] - length[b, lead]) - xh) if has_lead else inf
-    lag_gap = (xh - lh - x[b, lag]) if has_lag else inf
-    v_lag = v[b, lag] if has_lag else 0.0
-    v_ld = v[b, lead] if has_lead else vh
-    hTe = hT * _seek_headway_factor(c[K_SEEK_HEAD], since, c[K_RELAX])
-    a_idm = _idm_scaled(vh, lead_gap, vh - v_ld, hdes, hTe, ha, hsc, hs0, delta)
-    v_des = v_ld + c[K_SEEK_DV] + SEEK_GAIN * _mn(_mx(lead_gap - (hs0 + vh * hTe), -SEEK_GAP_CLIP),
-                                                  SEEK_GAP_CLIP)
-    a_ctrl = _mn(_mx(v_des - vh, -SEEK_DECEL), _mx(ha, SEEK_ACCEL))
-    if lead_gap > 0.0:
-        a_aim = _mn(_mx(a_idm, -SEEK_IDM_DECEL), a_ctrl)
-    else:
-        a_aim = a_ctrl
-    if not has_lead:
-        a_aim = a_free
-    frc = st.forced[b] or (seeking and (d_end < c[K_FTIME] * vh + c[K_FMARGIN]))
-    f = c[K_FFACTOR] if frc else 1.0
-    lg = lag if has_lag else 0
-    a_lag = _idm_scaled(v_lag, lag_gap, v_lag - vh, pf[P_V0, b, lg], pf[P_T, b, lg], pf[P_A, b, lg],
-                        pf[P_SCALE, b, lg], pf[P_S0, b, lg], delta)
-    if not has_lag:
-        a_lag = 0.0
-    minsp = c[K_MINSP]
-    safe = -(c[K_SDECF] if frc else c[K_SDEC])
-    lag_space = lag_gap + _mn(vh - v_lag, 0.0)
-    accept = (
-        seeking
-        and (lead_gap >= _mx(pb[S_CRIT_LEAD, b] * _mx(vh, MIN_SPEED), minsp) * f)
-        and (lag_gap >= _mx(pb[S_CRIT_LAG, b] * _mx(v_lag, MIN_SPEED), minsp) * f)
-        and (lag_space >= minsp * f)
-        and (a_lag >= safe)
-        and (a_idm >= safe)
-    )
-    # a lane change whose space closes before the host is over the line is abandoned
-    abort = (mode == _CHANGING and yh >= c[K_MERGE_EDGE]
-             and (lead_gap < minsp * f or lag_space < minsp * f))
-    if seeking:
-        acc_h = _mn(_mn(a_free, a_end), a_aim)
-    elif mode == _APPROACH:
-        acc_h = _mn(a_free, a_end)
-    else:
-        acc_h = a_idm
-    return acc_h, accept, abort, frc, lag, has_lag
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def lane_change_row(b, st, ep, c, t_sec, accept, abort, frc):
-    """Phase 4, the model-driven host's lateral motion: a lane change started on ``accept``
-    (quintic profile over a duration [s] shortened when ``frc``), nudging while seeking, the
-    phase transitions. Returns ``(lc_t0, lc_y0, lc_dur, mode, vy)`` (the lane change's start
-    [s], start position [m], duration [s]; the next phase; the lateral command [m/s])."""
-    dt, gore = c[K_DT], c[K_GORE]
-    mode = st.dsmall[D_MODE, b]
-    lc_t0, lc_y0, lc_dur = st.dflt[D_LC_T0, b], st.dflt[D_LC_Y0, b], st.dflt[D_LC_DUR, b]
-    xh, yh, vh = st.kin[0, b, 0], st.kin[1, b, 0], st.kin[2, b, 0]
-    d_end = c[K_RAMP_END] - xh
-    start = accept or (mode == _CHANGING and math.isnan(lc_t0))
-    lct0 = t_sec if start else lc_t0
-    lcy0 = yh if start else lc_y0
-    dur = _mn(_mx(_mn(ep.pb[S_LC_DUR, b] * (FORCED_LC_FACTOR if frc else 1.0),
-                      LC_END_FACTOR * _mx(d_end, 0.0) / _mx(vh, MIN_SPEED)), LC_DUR_MIN), LC_DUR_MAX)
-    lcd = dur if start else lc_dur
-    nmode = _CHANGING if accept else (_SEEK if abort else mode)
-    y_goal = c[K_MERGE_C]
-    tau_next = (t_sec + dt - lct0) / lcd
-    changing = nmode == _CHANGING
-    if changing:
-        prof = _quintic(_mn(_mx(tau_next, 0.0), 1.0))
-        vy_h = (lcy0 + (y_goal - lcy0) * prof - yh) / dt
-    elif nmode == _SEEK:
-        vy_h = _mn(_mx((c[K_RAMP_C] - ep.pb[S_NUDGE, b] - yh) / dt, -c[K_NSPEED]), c[K_NSPEED])
-    else:
-        vy_h = 0.0
-    if changing and tau_next >= 1.0:
-        nmode = _MERGED
-    if nmode == _APPROACH and xh >= gore:
-        nmode = _SEEK
-    if mode == _MERGED:
-        vy_h = _mn(_mx((y_goal - yh) / dt, -KEEP_VY), KEEP_VY)
-    return lct0, lcy0, lcd, nmode, vy_h
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def cooperation_row(b, st, ep, c, lag, has_lag, acc, cmd_vy):
-    """Phase 5, the other drivers' commands: a cooperative lag (not the target) lets a seeking
-    host in (braking at most ``coop``), main-lane vehicles steer back to their lane centre
-    (into ``acc``, ``cmd_vy (V,)``; entries 0 and 1, host and target, are the caller's)."""
+@njit(cache=True, error_model="numpy")
+def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
+    """Phase 3b, the host's lead and lag (the target dropped behind after ``patience``, passed
+    in front of when it yields), longitudinal command and gap acceptance into ``ga = (acc_h,
+    accept, abort, forced, lag, has_lag)``, ``(B,)`` each (acceleration [m/s^2]; start /
+    abandon a lane change; forced merge; the lag slot, 0 and False for none). With
+    ``ov.host_external`` only the lag is chosen (acceleration 0, no lane change)."""
     x, y, v = st.kin[0], st.kin[1], st.kin[2]
-    pf, dt = ep.pf, c[K_DT]
-    xh, vh, lh = x[b, 0], v[b, 0], ep.length[b, 0]
-    lg = lag if has_lag else 0
-    lag_gap = (xh - lh - x[b, lag]) if has_lag else np.inf
-    v_lag = v[b, lag] if has_lag else 0.0
-    if st.dsmall[D_MODE, b] == _SEEK and has_lag and lag != 1 and lag_gap > 0.0:
-        a_c = _idm_scaled(v_lag, lag_gap, v_lag - vh, pf[P_V0, b, lg], pf[P_T, b, lg], pf[P_A, b, lg],
-                          pf[P_SCALE, b, lg], pf[P_S0, b, lg], c[K_DELTA])
-        acc[lg] = _mn(acc[lg], _mx(a_c, -c[K_COOP]))
+    length, pf, pb = ep.length, ep.pf, ep.pb
+    dec_a, since_a, ps_a = tgt[0], tgt[4], tgt[5]
+    lead_a, lead2_a, lag_a, lag2_a, ba_a, ba2_a, bb_a, bb2_a = nb
+    acch_o, accept_o, abort_o, frc_o, lag_o, haslag_o = ga
+    dt, delta, inf = c[K_DT], c[K_DELTA], np.inf
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
+            continue
+        lead, lag = lead_a[b], lag_a[b]
+        has_lead, has_lag = ba_a[b] < inf, bb_a[b] < inf
+        if ov.host_external:
+            acch_o[b], accept_o[b], abort_o[b], frc_o[b] = 0.0, False, False, st.forced[b]
+            lag_o[b], haslag_o[b] = lag, has_lag
+            continue
+        dec = dec_a[b]
+        mode = st.dsmall[D_MODE, b]
+        seeking = mode == _SEEK
+        xh, yh, vh, lh = x[b, 0], y[b, 0], v[b, 0], length[b, 0]
+        d_end = c[K_RAMP_END] - xh
+        hT, ha, hs0, hdes = pf[P_T, b, 0], pf[P_A, b, 0], pf[P_S0, b, 0], pb[S_HOST_DESIRED, b]
+        hsc = pf[P_SCALE, b, 0]
+        a_free = _idm_scaled(vh, inf, 0.0, hdes, hT, ha, hsc, hs0, delta)
+        a_end = _idm_scaled(vh, c[K_STOP_X] - xh, vh, hdes, hT, ha, hsc, STOP_S0, delta)
+        if has_lag and lag == 1 and dec == _PASS and (ps_a[b] * dt > pb[S_PATIENCE, b]):
+            lead = 1
+            has_lead = True
+            lag = lag2_a[b]
+            has_lag = bb2_a[b] < inf
+        if has_lead and lead == 1 and dec == _YIELD:
+            lead = lead2_a[b]
+            has_lead = ba2_a[b] < inf
+            lag = 1
+            has_lag = True
+        lead_gap = ((x[b, lead] - length[b, lead]) - xh) if has_lead else inf
+        lag_gap = (xh - lh - x[b, lag]) if has_lag else inf
+        v_lag = v[b, lag] if has_lag else 0.0
+        v_ld = v[b, lead] if has_lead else vh
+        hTe = hT * _seek_headway_factor(c[K_SEEK_HEAD], since_a[b], c[K_RELAX])
+        a_idm = _idm_scaled(vh, lead_gap, vh - v_ld, hdes, hTe, ha, hsc, hs0, delta)
+        v_des = v_ld + c[K_SEEK_DV] + SEEK_GAIN * _mn(_mx(lead_gap - (hs0 + vh * hTe), -SEEK_GAP_CLIP),
+                                                      SEEK_GAP_CLIP)
+        a_ctrl = _mn(_mx(v_des - vh, -SEEK_DECEL), _mx(ha, SEEK_ACCEL))
+        if lead_gap > 0.0:
+            a_aim = _mn(_mx(a_idm, -SEEK_IDM_DECEL), a_ctrl)
+        else:
+            a_aim = a_ctrl
+        if not has_lead:
+            a_aim = a_free
+        frc = st.forced[b] or (seeking and (d_end < c[K_FTIME] * vh + c[K_FMARGIN]))
+        f = c[K_FFACTOR] if frc else 1.0
+        lg = lag if has_lag else 0
+        a_lag = _idm_scaled(v_lag, lag_gap, v_lag - vh, pf[P_V0, b, lg], pf[P_T, b, lg], pf[P_A, b, lg],
+                            pf[P_SCALE, b, lg], pf[P_S0, b, lg], delta)
+        if not has_lag:
+            a_lag = 0.0
+        minsp = c[K_MINSP]
+        safe = -(c[K_SDECF] if frc else c[K_SDEC])
+        lag_space = lag_gap + _mn(vh - v_lag, 0.0)
+        accept = (
+            seeking
+            and (lead_gap >= _mx(pb[S_CRIT_LEAD, b] * _mx(vh, MIN_SPEED), minsp) * f)
+            and (lag_gap >= _mx(pb[S_CRIT_LAG, b] * _mx(v_lag, MIN_SPEED), minsp) * f)
+            and (lag_space >= minsp * f)
+            and (a_lag >= safe)
+            and (a_idm >= safe)
+        )
+        # a lane change whose space closes before the host is over the line is abandoned
+        abort = (mode == _CHANGING and yh >= c[K_MERGE_EDGE]
+                 and (lead_gap < minsp * f or lag_space < minsp * f))
+        if seeking:
+            acc_h = _mn(_mn(a_free, a_end), a_aim)
+        elif mode == _APPROACH:
+            acc_h = _mn(a_free, a_end)
+        else:
+            acc_h = a_idm
+        acch_o[b], accept_o[b], abort_o[b], frc_o[b], lag_o[b], haslag_o[b] = acc_h, accept, abort, frc, lag, has_lag
+
+
+@njit(cache=True, error_model="numpy")
+def lane_change_rows(lo, hi, skip, st, ep, ov, c, ga, lc):
+    """Phase 4, the host's lateral motion into ``lc = (lc_t0, lc_y0, lc_dur, mode, vy)``,
+    ``(B,)`` each (the lane change's start [s], start position [m], duration [s]; the next
+    phase; the lateral command [m/s]): a lane change started on ``accept`` follows the quintic
+    profile, a seeking host nudges, a merged one settles on the lane centre. With
+    ``ov.host_external`` the state is kept (lateral command 0)."""
+    x, y, v = st.kin[0], st.kin[1], st.kin[2]
+    accept_a, abort_a, frc_a = ga[1], ga[2], ga[3]
+    t0_o, y0_o, dur_o, mode_o, vy_o = lc
+    dt, gore = c[K_DT], c[K_GORE]
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
+            continue
+        mode = st.dsmall[D_MODE, b]
+        lc_t0, lc_y0, lc_dur = st.dflt[D_LC_T0, b], st.dflt[D_LC_Y0, b], st.dflt[D_LC_DUR, b]
+        if ov.host_external:
+            t0_o[b], y0_o[b], dur_o[b], mode_o[b], vy_o[b] = lc_t0, lc_y0, lc_dur, mode, 0.0
+            continue
+        t_sec = st.t[b] * dt
+        xh, yh, vh = x[b, 0], y[b, 0], v[b, 0]
+        d_end = c[K_RAMP_END] - xh
+        start = accept_a[b] or (mode == _CHANGING and math.isnan(lc_t0))
+        lct0 = t_sec if start else lc_t0
+        lcy0 = yh if start else lc_y0
+        dur = _mn(_mx(_mn(ep.pb[S_LC_DUR, b] * (FORCED_LC_FACTOR if frc_a[b] else 1.0),
+                          LC_END_FACTOR * _mx(d_end, 0.0) / _mx(vh, MIN_SPEED)), LC_DUR_MIN), LC_DUR_MAX)
+        lcd = dur if start else lc_dur
+        nmode = _CHANGING if accept_a[b] else (_SEEK if abort_a[b] else mode)
+        y_goal = c[K_MERGE_C]
+        tau_next = (t_sec + dt - lct0) / lcd
+        changing = nmode == _CHANGING
+        if changing:
+            prof = _quintic(_mn(_mx(tau_next, 0.0), 1.0))
+            vy_h = (lcy0 + (y_goal - lcy0) * prof - yh) / dt
+        elif nmode == _SEEK:
+            vy_h = _mn(_mx((c[K_RAMP_C] - ep.pb[S_NUDGE, b] - yh) / dt, -c[K_NSPEED]), c[K_NSPEED])
+        else:
+            vy_h = 0.0
+        if changing and tau_next >= 1.0:
+            nmode = _MERGED
+        if nmode == _APPROACH and xh >= gore:
+            nmode = _SEEK
+        if mode == _MERGED:
+            vy_h = _mn(_mx((y_goal - yh) / dt, -KEEP_VY), KEEP_VY)
+        t0_o[b], y0_o[b], dur_o[b], mode_o[b], vy_o[b] = lct0, lcy0, lcd, nmode, vy_h
+
+
+@njit(cache=True, error_model="numpy")
+def cooperation_rows(lo, hi, skip, st, ep, c, tgt, ga, lc, cmd):
+    """Phase 5, the commands ``cmd = (acc, vy)``, ``(B, V)`` each (``acc`` holding the car
+    following of :func:`car_following_rows`): a cooperative lag (not the target) lets a seeking
+    host in (braking at most ``coop``), main-lane vehicles steer back to their lane centre, and
+    the target's and host's commands of phases 2-4."""
+    x, y, v = st.kin[0], st.kin[1], st.kin[2]
+    pf, dt, delta = ep.pf, c[K_DT], c[K_DELTA]
     home = pf[P_HOME]
-    for i in range(1, x.shape[1]):
-        dy = home[b, i] - y[b, i]  # in its lane (dy = +-0): dy / dt is dy, no division
-        cmd_vy[i] = _mn(_mx(dy / dt if dy != 0.0 else dy, -KEEP_VY), KEEP_VY)
+    acc, cmd_vy = cmd
+    acct_a, acch_a, lag_a, haslag_a, vyh_a = tgt[3], ga[0], ga[4], ga[5], lc[4]
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
+            continue
+        xh, vh, lh = x[b, 0], v[b, 0], ep.length[b, 0]
+        lag, has_lag = lag_a[b], haslag_a[b]
+        lg = lag if has_lag else 0
+        lag_gap = (xh - lh - x[b, lag]) if has_lag else np.inf
+        v_lag = v[b, lag] if has_lag else 0.0
+        if st.dsmall[D_MODE, b] == _SEEK and has_lag and lag != 1 and lag_gap > 0.0:
+            a_c = _idm_scaled(v_lag, lag_gap, v_lag - vh, pf[P_V0, b, lg], pf[P_T, b, lg], pf[P_A, b, lg],
+                              pf[P_SCALE, b, lg], pf[P_S0, b, lg], delta)
+            acc[b, lg] = _mn(acc[b, lg], _mx(a_c, -c[K_COOP]))
+        acc[b, 1] = acct_a[b]
+        acc[b, 0] = acch_a[b]
+        cmd_vy[b, 0] = vyh_a[b]
+        for i in range(1, x.shape[1]):
+            dy = home[b, i] - y[b, i]  # in its lane (dy = +-0): dy / dt is dy, no division
+            cmd_vy[b, i] = _mn(_mx(dy / dt if dy != 0.0 else dy, -KEEP_VY), KEEP_VY)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def integrate_row(b, st, ep, ov, c, acc, cmd_vy, kin_n):
-    """Phase 6, overrides and dynamics of scenario ``b``: the commands ``acc, cmd_vy (V,)`` (or
-    the overriding actions, plus actuation noise) through the jerk / acceleration / lateral
-    limits of :func:`merge_env.sim.dynamics.step` into row ``b`` of ``kin_n``, then imposed
-    kinematics; returns whether an applied action was non-finite."""
+@njit(cache=True, error_model="numpy")
+def integrate_rows(lo, hi, skip, st, ep, ov, c, cmd, out):
+    """Phase 6, overrides and dynamics: the commands ``cmd = (acc, vy)`` (or the overriding
+    actions, plus actuation noise) through the jerk / acceleration / lateral limits of
+    :func:`merge_env.sim.dynamics.step` into ``out.kin``, then imposed kinematics; returns
+    whether an applied action was non-finite."""
     x, y, v, a, vy = st.kin[0], st.kin[1], st.kin[2], st.kin[3], st.kin[4]
     present = ep.present
+    acc, cmd_vy = cmd
+    act_mask, act, kin_mask, kin_o, noise_a = ov.act_mask, ov.act, ov.kin_mask, ov.kin, ov.noise_a
+    use_act, use_kin, use_noise = ov.use_act, ov.use_kin, ov.use_noise
     ddt = c[K_DDT]
     dj = c[K_JERK] * ddt
     dvy = c[K_AYMAX] * ddt
     amin, amax, vymax = c[K_AMIN], c[K_AMAX], c[K_VYMAX]
+    kin_n = out.kin
     x_n, y_n, v_n, a_n, vy_n = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
     bad = False
-    for i in range(x.shape[1]):
-        ca, cv = acc[i], cmd_vy[i]
-        if ov.use_act and ov.act_mask[b, i]:
-            ca, cv = ov.act[b, i, 0], ov.act[b, i, 1]
-        if not (math.isfinite(ca) and math.isfinite(cv)):
-            bad = True
-        if ov.use_noise:  # actuation noise (drawn by the caller: dynamics.step's draw)
-            ca = ca + ov.noise_a[b, i]
-        ai, vyi, vi, xi = a[b, i], vy[b, i], v[b, i], x[b, i]
-        an = _mn(_mx(ca, ai - dj), ai + dj)
-        an = _mn(_mx(an, amin), amax)
-        vyn = _mn(_mx(cv, vyi - dvy), vyi + dvy)
-        vyn = _mn(_mx(vyn, -vymax), vymax)
-        vn = vi + an * ddt
-        xn = xi + vi * ddt + 0.5 * an * ddt * ddt
-        if vn < 0.0:
-            xn = xi + vi * vi / _mx(-2.0 * an, 1e-12)
-            vn = 0.0
-        yn = y[b, i] + vyn * ddt
-        if not present[b, i]:
-            xn, yn, vn, an, vyn = xi, y[b, i], vi, 0.0, 0.0
-        if ov.use_kin and ov.kin_mask[b, i]:
-            kin_o = ov.kin
-            xn, yn, vn = kin_o[b, i, 0], kin_o[b, i, 1], kin_o[b, i, 2]
-            an, vyn = kin_o[b, i, 3], kin_o[b, i, 4]
-        x_n[b, i], y_n[b, i], v_n[b, i], a_n[b, i], vy_n[b, i] = xn, yn, vn, an, vyn
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
+            continue
+        for i in range(x.shape[1]):
+            ca, cv = acc[b, i], cmd_vy[b, i]
+            if use_act and act_mask[b, i]:
+                ca, cv = act[b, i, 0], act[b, i, 1]
+            if not (math.isfinite(ca) and math.isfinite(cv)):
+                bad = True
+            if use_noise:  # actuation noise (drawn by the caller: dynamics.step's draw)
+                ca = ca + noise_a[b, i]
+            ai, vyi, vi, xi = a[b, i], vy[b, i], v[b, i], x[b, i]
+            an = _mn(_mx(ca, ai - dj), ai + dj)
+            an = _mn(_mx(an, amin), amax)
+            vyn = _mn(_mx(cv, vyi - dvy), vyi + dvy)
+            vyn = _mn(_mx(vyn, -vymax), vymax)
+            vn = vi + an * ddt
+            xn = xi + vi * ddt + 0.5 * an * ddt * ddt
+            if vn < 0.0:
+                xn = xi + vi * vi / _mx(-2.0 * an, 1e-12)
+                vn = 0.0
+            yn = y[b, i] + vyn * ddt
+            if not present[b, i]:
+                xn, yn, vn, an, vyn = xi, y[b, i], vi, 0.0, 0.0
+            if use_kin and kin_mask[b, i]:
+                xn, yn, vn = kin_o[b, i, 0], kin_o[b, i, 1], kin_o[b, i, 2]
+                an, vyn = kin_o[b, i, 3], kin_o[b, i, 4]
+            x_n[b, i], y_n[b, i], v_n[b, i], a_n[b, i], vy_n[b, i] = xn, yn, vn, an, vyn
     return bad
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def bookkeeping_row(b, st, ep, ov, c, out, drv):
-    """Phase 7, bookkeeping on the new state of scenario ``b`` (row ``b`` of ``out``, whose
-    ``kin`` the integration wrote): the host's phase from its position when a policy or a log
-    drives it, the merge and interaction steps, the side-by-side (standoff) count, and the
-    driver state ``drv = (mode, decision, lc_t0, lc_y0, lc_dur, noise, forced, n_changes,
-    pass_steps)`` of the step's decisions."""
-    nmode, dec, lct0, lcy0, lcd, nz, frc, n_ch, ps = drv
+@njit(cache=True, error_model="numpy")
+def bookkeeping_rows(lo, hi, skip, st, ep, ov, c, tgt, ga, lc, out):
+    """Phase 7, bookkeeping on the new state ``out`` (whose ``kin`` the integration wrote): the
+    host's phase from its position where a policy or a log drives it, the merge and
+    interaction steps, the side-by-side (standoff) count, and the driver state of the step's
+    decisions (``tgt``, ``ga``, ``lc`` of phases 2-4)."""
     x, length = st.kin[0], ep.length
+    dec_a, nch_a, nz_a, ps_a = tgt[0], tgt[1], tgt[2], tgt[5]
+    frc_a = ga[3]
+    t0_a, y0_a, dur_a, mode_a = lc[0], lc[1], lc[2], lc[3]
+    act_mask, kin_mask, use_act, use_kin = ov.act_mask, ov.kin_mask, ov.use_act, ov.use_kin
+    kin_n, dsmall_n, dflt_n, dint_n = out.kin, out.dsmall, out.dflt, out.dint
     gore, edge = c[K_GORE], c[K_MERGE_EDGE]
-    xh, lh, xt, lt = x[b, 0], length[b, 0], x[b, 1], length[b, 1]
-    side = st.dsmall[D_MODE, b] == _SEEK and (xh > xt - lt) and (xh - lh < xt)
-    tn = st.t[b] + 1
-    out.t[b] = tn
-    xhn, yhn = out.kin[0, b, 0], out.kin[1, b, 0]
-    if (ov.use_act and ov.act_mask[b, 0]) or (ov.use_kin and ov.kin_mask[b, 0]):
-        gm = _APPROACH if xhn < gore else _SEEK
-        if yhn - 0.5 * ep.width[b, 0] < edge - c[K_INTRUDE]:
-            gm = _CHANGING
-        if abs(yhn - c[K_MERGE_C]) < MERGED_Y_TOL or (nmode == _MERGED and yhn < edge):
-            gm = _MERGED
-        nmode = gm
-    ms = st.dint[D_MERGE, b]
-    if ms < 0 and yhn < edge:
-        ms = tn
-    tg2 = (xhn - lh - out.kin[0, b, 1]) / _mx(out.kin[2, b, 1], MIN_SPEED)
-    ist = st.dint[D_INTERACTION, b]
-    if ist < 0 and xhn >= gore and abs(tg2) < c[K_IGAP]:
-        ist = tn
-    dsmall_n, dflt_n, dint_n = out.dsmall, out.dflt, out.dint
-    dsmall_n[D_MODE, b], dsmall_n[D_DECISION, b] = nmode, dec
-    dflt_n[D_LC_T0, b], dflt_n[D_LC_Y0, b], dflt_n[D_LC_DUR, b], dflt_n[D_NOISE, b] = lct0, lcy0, lcd, nz
-    out.forced[b] = frc
-    dint_n[D_N_CHANGES, b], dint_n[D_PASS, b] = n_ch, ps
-    dint_n[D_STANDOFF, b] = st.dint[D_STANDOFF, b] + (1 if side else 0)
-    dint_n[D_INTERACTION, b], dint_n[D_MERGE, b] = ist, ms
+    use_skip = skip.shape[0] > 0
+    for b in range(lo, hi):
+        if use_skip and skip[b]:
+            continue
+        nmode = mode_a[b]
+        xh, lh, xt, lt = x[b, 0], length[b, 0], x[b, 1], length[b, 1]
+        side = st.dsmall[D_MODE, b] == _SEEK and (xh > xt - lt) and (xh - lh < xt)
+        tn = st.t[b] + 1
+        out.t[b] = tn
+        xhn, yhn = kin_n[0, b, 0], kin_n[1, b, 0]
+        if (use_act and act_mask[b, 0]) or (use_kin and kin_mask[b, 0]):
+            gm = _APPROACH if xhn < gore else _SEEK
+            if yhn - 0.5 * ep.width[b, 0] < edge - c[K_INTRUDE]:
+                gm = _CHANGING
+            if abs(yhn - c[K_MERGE_C]) < MERGED_Y_TOL or (nmode == _MERGED and yhn < edge):
+                gm = _MERGED
+            nmode = gm
+        ms = st.dint[D_MERGE, b]
+        if ms < 0 and yhn < edge:
+            ms = tn
+        tg2 = (xhn - lh - kin_n[0, b, 1]) / _mx(kin_n[2, b, 1], MIN_SPEED)
+        ist = st.dint[D_INTERACTION, b]
+        if ist < 0 and xhn >= gore and abs(tg2) < c[K_IGAP]:
+            ist = tn
+        dsmall_n[D_MODE, b], dsmall_n[D_DECISION, b] = nmode, dec_a[b]
+        dflt_n[D_LC_T0, b], dflt_n[D_LC_Y0, b], dflt_n[D_LC_DUR, b] = t0_a[b], y0_a[b], dur_a[b]
+        dflt_n[D_NOISE, b] = nz_a[b]
+        out.forced[b] = frc_a[b]
+        dint_n[D_N_CHANGES, b], dint_n[D_PASS, b] = nch_a[b], ps_a[b]
+        dint_n[D_STANDOFF, b] = st.dint[D_STANDOFF, b] + (1 if side else 0)
+        dint_n[D_INTERACTION, b], dint_n[D_MERGE, b] = ist, ms
+
+
+@njit(cache=True, error_model="numpy")
+def phase_buffers(n, V, L):
+    """Scratch arrays of the phases for rows ``0 <= b < n`` (``V`` vehicles, ``L`` main lanes):
+    ``(vl, fol, acc, tgt, nb, ga, lc, cmd)`` in the layouts the phase functions document."""
+    i64, f64 = np.int64, np.float64
+    vl = (np.empty((n, L)), np.empty((n, L)))
+    fol = (np.empty((n, V)), np.empty((n, V)))
+    acc = np.empty((n, V))
+    tgt = (np.empty(n, i64), np.empty(n, i64), np.empty(n, f64), np.empty(n, f64), np.empty(n, f64),
+           np.empty(n, i64))
+    nb = (np.empty(n, i64), np.empty(n, i64), np.empty(n, i64), np.empty(n, i64), np.empty(n, f64),
+          np.empty(n, f64), np.empty(n, f64), np.empty(n, f64))
+    ga = (np.empty(n, f64), np.empty(n, np.bool_), np.empty(n, np.bool_), np.empty(n, np.bool_),
+          np.empty(n, i64), np.empty(n, np.bool_))
+    lc = (np.empty(n, f64), np.empty(n, f64), np.empty(n, f64), np.empty(n, i64), np.empty(n, f64))
+    cmd = (acc, np.empty((n, V)))
+    return vl, fol, acc, tgt, nb, ga, lc, cmd
 
 
 @njit(cache=True, error_model="numpy")
@@ -1105,46 +1219,19 @@ def _step_rows(lo, hi, skip, st, ep, inp, ov, c, out):
     empty ``skip``: none): reads rows ``b`` of ``st`` (:data:`KernelState`), ``ep``
     (:data:`KernelEpisode`), ``inp`` (:data:`KernelInputs`) and ``ov`` (:data:`KernelOverrides`),
     writes rows ``b`` of ``out`` (a :data:`KernelState`) through the phases of the module
-    docstring; returns whether an applied action was non-finite. Rows are independent of each
-    other."""
-    V = st.kin.shape[2]
-    L = ep.lanes.shape[0]
-    dt, amp = c[K_DT], c[K_AMP]
-    gaps = np.empty(V)  # car-following gaps and approach rates of the row
-    dvs = np.empty(V)
-    acc = np.empty(V)  # the drivers' commands of the row
-    cmd_vy = np.empty(V)
-    occ = np.empty(L, np.bool_)
-    vlx = np.empty(L)
-    vlv = np.empty(L)
-    bad = False
-    use_skip = skip.shape[0] > 0
-    for b in range(lo, hi):
-        if use_skip and skip[b]:
-            continue
-        t_sec = st.t[b] * dt
-        virtual_leaders_row(b, t_sec, ep, inp, amp, vlx, vlv)
-        leaders_row(b, st.kin, ep, c, vlx, vlv, occ, gaps, dvs)
-        gap_t, dv_t = (gaps[1], dvs[1]) if V > 1 else (np.inf, 0.0)
-        car_following_row(b, st.kin, ep, c, gaps, dvs, acc)
-        dec, n_ch, nz, acc_t, since = target_decision_row(b, st, ep, c, inp.eps[b], acc[1], gap_t, dv_t)
-        nb = merge_lane_neighbours_row(b, st.kin, ep, c)
-        ps = st.dint[D_PASS, b] + 1 if dec == _PASS else 0
-        if ov.host_external:
-            lag, has_lag = nb[2], nb[6] < np.inf
-            acc_h, vy_h, frc = 0.0, 0.0, st.forced[b]
-            lct0, lcy0, lcd = st.dflt[D_LC_T0, b], st.dflt[D_LC_Y0, b], st.dflt[D_LC_DUR, b]
-            nmode = st.dsmall[D_MODE, b]
-        else:
-            acc_h, accept, abort, frc, lag, has_lag = gap_acceptance_row(b, st, ep, c, nb, dec, since, ps)
-            lct0, lcy0, lcd, nmode, vy_h = lane_change_row(b, st, ep, c, t_sec, accept, abort, frc)
-        cooperation_row(b, st, ep, c, lag, has_lag, acc, cmd_vy)
-        acc[1] = acc_t
-        acc[0] = acc_h
-        cmd_vy[0] = vy_h
-        if integrate_row(b, st, ep, ov, c, acc, cmd_vy, out.kin):
-            bad = True
-        bookkeeping_row(b, st, ep, ov, c, out, (nmode, dec, lct0, lcy0, lcd, nz, frc, n_ch, ps))
+    docstring, in order; returns whether an applied action was non-finite. Rows are
+    independent of each other."""
+    vl, fol, acc, tgt, nb, ga, lc, cmd = phase_buffers(hi, st.kin.shape[2], ep.lanes.shape[0])
+    virtual_leaders_rows(lo, hi, skip, st, ep, inp, c, vl)
+    leaders_rows(lo, hi, skip, st, ep, c, vl, fol)
+    car_following_rows(lo, hi, skip, st, ep, c, fol, acc)
+    target_decision_rows(lo, hi, skip, st, ep, inp, c, fol, acc, tgt)
+    merge_lane_neighbours_rows(lo, hi, skip, st, ep, c, nb)
+    gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga)
+    lane_change_rows(lo, hi, skip, st, ep, ov, c, ga, lc)
+    cooperation_rows(lo, hi, skip, st, ep, c, tgt, ga, lc, cmd)
+    bad = integrate_rows(lo, hi, skip, st, ep, ov, c, cmd, out)
+    bookkeeping_rows(lo, hi, skip, st, ep, ov, c, tgt, ga, lc, out)
     return bad
 
 

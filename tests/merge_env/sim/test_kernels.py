@@ -602,75 +602,82 @@ def _kernel_blocks(sim, params, eps, ov=None):
     return st, ep, inp, kov, c
 
 
+def _values(got, want, name):
+    """Equal values (NaN equal to NaN), the kernel's dtypes being wider than the oracle's
+    (int64 decisions and phases)."""
+    for k, (g, w) in enumerate(zip(got, want, strict=True)):
+        assert np.array_equal(np.asarray(g, np.float64), np.asarray(w, np.float64), equal_nan=True), (name, k)
+
+
 def _compare_phases(sim, params, eps, ov, seen):
     """Every phase of the kernel's step against the oracle's phase of the same name, each on
-    the oracle's inputs (the previous phases' outputs), row by row; counts in ``seen`` which
-    branches the rows took."""
+    the oracle's inputs (the previous phases' outputs), on the whole batch; counts in ``seen``
+    which branches the rows took."""
     K = kernels_mod
     st, ep, inp, kov, c = _kernel_blocks(sim, params, eps, ov)
     sc, ds = sim.scene, sim.drivers
     B, V = sc.x.shape
     L = len(params.road.main_lanes)
-    dt = params.time.dt
+    rows = (0, B, np.zeros(0, bool))
+    i64 = np.int64
+    d = params.drivers
+    vl, fol, acc_k, tgt_k, nb_k, ga_k, lc_k, _ = K.phase_buffers(B, V, L)
+    # the oracle, phase by phase
     vlx_all, vlv_all = reference.virtual_leaders(sim, params)
     gap, v_lead = reference.leaders(sim, params, vlx_all, vlv_all)
     dv = sc.v - v_lead
-    d = params.drivers
     acc = reference.idm_accel(sc.v, gap, dv, d.v0, d.T, d.a, d.b, d.s0, d.delta)
-    tgt = reference.target_decision(sim, params, eps, acc, gap, dv)
+    dec, n_ch, noise, acc_t, since = reference.target_decision(sim, params, eps, acc, gap, dv)
+    ps = np.where(dec == int(TargetDecision.PASS), ds.pass_steps + 1, 0)
+    tgt = (dec.astype(i64), n_ch.astype(i64), noise, acc_t, since, ps.astype(i64))
     nb = reference.merge_lane_neighbours(sim, params)
-    ps = np.where(tgt[0] == int(TargetDecision.PASS), ds.pass_steps + 1, 0)
-    ga = reference.gap_acceptance(sim, params, nb, tgt[0], tgt[4], ps)
+    ga = reference.gap_acceptance(sim, params, nb, dec, since, ps)
     lc = reference.lane_change(sim, params, ga[1], ga[2], ga[3])
     acc_c, vy_c = reference.cooperation(sim, params, ga[4], ga[5], acc)
     actions = np.stack([acc_c, vy_c], -1)
-    actions[:, TARGET, 0], actions[:, HOST, 0], actions[:, HOST, 1] = tgt[3], ga[0], lc[4]
+    actions[:, TARGET, 0], actions[:, HOST, 0], actions[:, HOST, 1] = acc_t, ga[0], lc[4]
     scene_n = reference.integrate(sim, actions, params, ov, None)
     drivers = replace(ds, host_mode=lc[3].astype(np.int8), lc_t0=lc[0], lc_y0=lc[1], lc_dur=lc[2],
-                      forced=ga[3], decision=tgt[0], n_changes=tgt[1], noise=tgt[2], pass_steps=ps)
-    host_ext = None if ov is None else ov.act_mask[:, HOST]
-    booked = reference.bookkeeping(sim, scene_n, drivers, params, host_ext)
-    kin_n = np.empty((5, B, V))
-    out = K.KernelState(np.empty(B, np.int64), kin_n, np.empty((4, B)), np.empty((5, B), np.int64),
+                      forced=ga[3], decision=dec, n_changes=n_ch, noise=noise, pass_steps=ps)
+    booked = reference.bookkeeping(sim, scene_n, drivers, params, None if ov is None else ov.act_mask[:, HOST])
+    # the kernel's phases on the same inputs
+    K.virtual_leaders_rows(*rows, st, ep, inp, c, vl)
+    _values(vl, (vlx_all, vlv_all), "virtual_leaders")
+    K.leaders_rows(*rows, st, ep, c, (vlx_all, vlv_all), fol)
+    _values((fol[0][:, 1:], fol[1][:, 1:]), (gap[:, 1:], dv[:, 1:]), "leaders")
+    K.car_following_rows(*rows, st, ep, c, (gap, dv), acc_k)
+    _values((acc_k[:, 1:],), (acc[:, 1:],), "car_following")
+    K.target_decision_rows(*rows, st, ep, inp, c, (gap, dv), acc, tgt_k)
+    _values(tgt_k, tgt, "target_decision")
+    K.merge_lane_neighbours_rows(*rows, st, ep, c, nb_k)
+    _values(nb_k, nb, "merge_lane_neighbours")
+    K.gap_acceptance_rows(*rows, st, ep, kov, c, tgt, nb, ga_k)
+    _values(ga_k, ga, "gap_acceptance")
+    K.lane_change_rows(*rows, st, ep, kov, c, ga, lc_k)
+    _values(lc_k, lc, "lane_change")
+    cmd = (acc.copy(), np.empty((B, V)))
+    K.cooperation_rows(*rows, st, ep, c, tgt, ga, lc, cmd)
+    _values(cmd, (actions[..., 0], actions[..., 1]), "cooperation")
+    out = K.KernelState(np.empty(B, i64), np.empty((5, B, V)), np.empty((4, B)), np.empty((5, B), i64),
                         np.empty((2, B), np.int8), np.empty(B, bool))
-    vlx, vlv, occ, g_k, dv_k, acc_k = np.empty(L), np.empty(L), np.empty(L, bool), np.empty(V), np.empty(V), np.empty(V)
-    for b in range(B):
-        K.virtual_leaders_row(b, sc.t[b] * dt, ep, inp, params.preset.stop_and_go, vlx, vlv)
-        _same((vlx, vlv), (vlx_all[b], vlv_all[b]), "virtual_leaders")
-        K.leaders_row(b, st.kin, ep, c, vlx, vlv, occ, g_k, dv_k)
-        _same((g_k[1:], dv_k[1:]), (gap[b, 1:], dv[b, 1:]), "leaders")
-        K.car_following_row(b, st.kin, ep, c, g_k, dv_k, acc_k)
-        _same(acc_k[1:], acc[b, 1:], "car_following")
-        got = K.target_decision_row(b, st, ep, c, inp.eps[b], acc[b, 1], gap[b, 1], dv[b, 1])
-        _same([float(g) for g in got], [float(w[b]) for w in tgt], "target_decision")
-        nb_k = K.merge_lane_neighbours_row(b, st.kin, ep, c)
-        _same([float(g) for g in nb_k], [float(w[b]) for w in nb], "merge_lane_neighbours")
-        got = K.gap_acceptance_row(b, st, ep, c, nb_k, tgt[0][b], tgt[4][b], ps[b])
-        _same([float(g) for g in got], [float(w[b]) for w in ga], "gap_acceptance")
-        got = K.lane_change_row(b, st, ep, c, sc.t[b] * dt, ga[1][b], ga[2][b], ga[3][b])
-        _same([float(g) for g in got], [float(w[b]) for w in lc], "lane_change")
-        a_row, vy_row = acc[b].copy(), np.zeros(V)
-        K.cooperation_row(b, st, ep, c, ga[4][b], ga[5][b], a_row, vy_row)
-        _same((a_row, vy_row[1:]), (acc_c[b], vy_c[b, 1:]), "cooperation")
-        assert not K.integrate_row(b, st, ep, kov, c, actions[b, :, 0].copy(), actions[b, :, 1].copy(), kin_n)
-        drv = (lc[3][b], tgt[0][b], lc[0][b], lc[1][b], lc[2][b], tgt[2][b], ga[3][b], tgt[1][b], ps[b])
-        K.bookkeeping_row(b, st, ep, kov, c, out, drv)
-        seen["accept"] += int(ga[1][b])
-        seen["abort"] += int(ga[2][b])
-        seen["yield"] += int(tgt[0][b] == int(TargetDecision.YIELD))
-        seen["pass"] += int(tgt[0][b] == int(TargetDecision.PASS))
-        seen["coop"] += int(not np.array_equal(a_row, acc[b]))
-    _same(tuple(kin_n), (scene_n.x, scene_n.y, scene_n.v, scene_n.a, scene_n.vy), "integrate")
+    assert not K.integrate_rows(*rows, st, ep, kov, c, (actions[..., 0].copy(), actions[..., 1].copy()), out)
+    _values(tuple(out.kin), (scene_n.x, scene_n.y, scene_n.v, scene_n.a, scene_n.vy), "integrate")
+    K.bookkeeping_rows(*rows, st, ep, kov, c, tgt, ga, lc, out)
     _same(out.t, scene_n.t, "bookkeeping.t")
     _state_equal(SimState(scene_n, sim_mod.drivers_from_blocks(out.dflt, out.dint, out.dsmall, out.forced)),
                  SimState(scene_n, booked))
+    seen["accept"] += int(ga[1].sum())
+    seen["abort"] += int(ga[2].sum())
+    seen["yield"] += int((dec == int(TargetDecision.YIELD)).sum())
+    seen["pass"] += int((dec == int(TargetDecision.PASS)).sum())
+    seen["coop"] += int((acc_c[:, 2:] != acc[:, 2:]).any(axis=1).sum())
 
 
 @pytest.mark.parametrize(("preset", "search", "policy"), [("i80_congested", False, False),
                                                             ("us101_moderate", True, False),
                                                             ("i80_congested", False, True)])
 def test_phases_identical(preset, search, policy):
-    """Each phase of the kernel's step (``*_row`` in :mod:`merge_env.sim.kernels`) equals the
+    """Each phase of the kernel's step (``*_rows`` in :mod:`merge_env.sim.kernels`) equals the
     oracle's phase of the same name bit for bit on the same inputs, on states along sampled
     runs (fixed and searched leaders; a policy-driven host with action overrides), and the
     rows take the branches that matter (accepted and abandoned lane changes, yields, passes,
@@ -691,5 +698,4 @@ def test_phases_identical(preset, search, policy):
         if k % 4 == 0:
             _compare_phases(sim, params, eps[:, k], ov, seen)
         sim = sim_step(sim, params, eps[:, k], ov)
-    print(seen)
     assert seen["accept"] > 0 and seen["yield"] > 0 and seen["pass"] > 0 and seen["coop"] > 0, seen
