@@ -3,8 +3,7 @@
 :func:`sim_step_kernel` is the implementation of :func:`merge_env.sim.simulator.sim_step`: driver
 models (fixed leaders of a sampled scene or leaders searched each step, :data:`LEADER_SEARCH`),
 action / kinematic overrides, dynamics (the formulas of :func:`merge_env.sim.dynamics.step`,
-actuation noise passed in) and the merge / interaction bookkeeping, looping over ``(B, V)``
-once. :func:`observe_kernel` and :func:`events_kernel` compute what
+actuation noise passed in) and the merge / interaction bookkeeping, in the phases below. :func:`observe_kernel` and :func:`events_kernel` compute what
 the environments need after a step (observations, collision / road events, time to collision and
 reward terms) in one pass. :func:`vector_step_kernel` is a whole step of
 :class:`merge_env.envs.vector_env.RampMergeVectorEnv` in one call (action checks, the step, autoreset
@@ -22,8 +21,8 @@ stop-and-go wave phase are computed by numpy in the caller, since numpy's vector
 ``cos`` need not round like libm's (the vector env lets the kernel compute them where
 :func:`libm_trig_is_numpy` finds them equal).
 
-**The driver model, phase by phase.** :func:`sim_step_kernel` runs, for each scenario row
-block of rows, the phases below in this order (each an ``@njit`` function ``*_rows`` that loops over
+**The driver model, phase by phase.** :func:`sim_step_kernel` runs, for a block of scenario
+rows, the phases below in this order (each an ``@njit`` function ``*_rows`` that loops over
 the rows and passes its results to the next phases in arrays by row, :func:`phase_buffers`;
 the numpy oracle has one function per phase, of the same name without ``_rows``, and
 ``tests/merge_env/sim/test_kernels.py`` compares them phase by phase). Slot 0 is the host,
