@@ -743,7 +743,7 @@ def _nearest_leader(b, i, kin, ep, over, vl, c):
 # empty ``skip``: none) and passes its results to the next phases in arrays indexed by row (a row
 # loop calling a function of arrays per row would pay numba's reference counting of every array
 # argument once per row).
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def virtual_leaders_rows(lo, hi, skip, st, ep, inp, c, vl):
     """Phase 0, virtual leaders: positions [m] and speeds [m/s] of every main lane's virtual
     leader now into ``vl = (vlx, vlv)``, ``(B, L)`` each (the stop-and-go wave of relative
@@ -761,7 +761,7 @@ def virtual_leaders_rows(lo, hi, skip, st, ep, inp, c, vl):
             vlv[b, k] = pl[L_SPEED, b, k] * (1.0 + amp * sph[b, k])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def leaders_rows(lo, hi, skip, st, ep, c, vl, fol):
     """Phase 1a, leaders: gap [m] and approach rate [m/s] of every follower ``1 <= i < V`` to its
     leader into ``fol = (gaps, dvs)``, ``(B, V)`` each (column 0, the host, untouched): its fixed
@@ -814,7 +814,7 @@ def leaders_rows(lo, hi, skip, st, ep, c, vl, fol):
             dvs[b, i] = v[b, i] - vlead
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def car_following_rows(lo, hi, skip, st, ep, c, fol, acc):
     """Phase 1b, car following: the IDM acceleration [m/s^2] of every follower ``1 <= i < V``
     behind its leader (``fol`` of :func:`leaders_rows`) into ``acc (B, V)`` (column 0: 0)."""
@@ -830,7 +830,7 @@ def car_following_rows(lo, hi, skip, st, ep, c, fol, acc):
                  delta, acc[b])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def target_decision_rows(lo, hi, skip, st, ep, inp, c, fol, acc, tgt):
     """Phase 2, the interactive target: its yield utility, decision (hysteresis), acceleration
     (from its car following ``acc[:, 1]``, leader ``fol``) into ``tgt = (decision, n_changes,
@@ -894,7 +894,7 @@ def target_decision_rows(lo, hi, skip, st, ep, inp, c, fol, acc, tgt):
         ps_o[b] = st.dint[D_PASS, b] + 1 if dec == _PASS else 0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def merge_lane_neighbours_rows(lo, hi, skip, st, ep, c, nb):
     """Phase 3a: the host's merge-lane neighbours by body centres into ``nb = (lead, lead2, lag,
     lag2, d_lead, d_lead2, d_lag, d_lag2)``, ``(B,)`` each: the slots of the nearest vehicles
@@ -929,7 +929,7 @@ def merge_lane_neighbours_rows(lo, hi, skip, st, ep, c, nb):
         ba_o[b], ba2_o[b], bb_o[b], bb2_o[b] = ba, ba2, bb, bb2
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
     """Phase 3b, the host's lead and lag (the target dropped behind after ``patience``, passed
     in front of when it yields), longitudinal command and gap acceptance into ``ga = (acc_h,
@@ -1016,7 +1016,7 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
         acch_o[b], accept_o[b], abort_o[b], frc_o[b], lag_o[b], haslag_o[b] = acc_h, accept, abort, frc, lag, has_lag
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def lane_change_rows(lo, hi, skip, st, ep, ov, c, ga, lc):
     """Phase 4, the host's lateral motion into ``lc = (lc_t0, lc_y0, lc_dur, mode, vy)``,
     ``(B,)`` each (the lane change's start [s], start position [m], duration [s]; the next
@@ -1065,7 +1065,7 @@ def lane_change_rows(lo, hi, skip, st, ep, ov, c, ga, lc):
         t0_o[b], y0_o[b], dur_o[b], mode_o[b], vy_o[b] = lct0, lcy0, lcd, nmode, vy_h
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def cooperation_rows(lo, hi, skip, st, ep, c, tgt, ga, lc, cmd):
     """Phase 5, the commands ``cmd = (acc, vy)``, ``(B, V)`` each (``acc`` holding the car
     following of :func:`car_following_rows`): a cooperative lag (not the target) lets a seeking
@@ -1097,7 +1097,7 @@ def cooperation_rows(lo, hi, skip, st, ep, c, tgt, ga, lc, cmd):
             cmd_vy[b, i] = _mn(_mx(dy / dt if dy != 0.0 else dy, -KEEP_VY), KEEP_VY)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def integrate_rows(lo, hi, skip, st, ep, ov, c, cmd, out):
     """Phase 6, overrides and dynamics: the commands ``cmd = (acc, vy)`` (or the overriding
     actions, plus actuation noise) through the jerk / acceleration / lateral limits of
@@ -1147,7 +1147,7 @@ def integrate_rows(lo, hi, skip, st, ep, ov, c, cmd, out):
     return bad
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def bookkeeping_rows(lo, hi, skip, st, ep, ov, c, tgt, ga, lc, out):
     """Phase 7, bookkeeping on the new state ``out`` (whose ``kin`` the integration wrote): the
     host's phase from its position where a policy or a log drives it, the merge and
@@ -1193,22 +1193,24 @@ def bookkeeping_rows(lo, hi, skip, st, ep, ov, c, tgt, ga, lc, out):
         dint_n[D_INTERACTION, b], dint_n[D_MERGE, b] = ist, ms
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def phase_buffers(n, V, L):
     """Scratch arrays of the phases for rows ``0 <= b < n`` (``V`` vehicles, ``L`` main lanes):
-    ``(vl, fol, acc, tgt, nb, ga, lc, cmd)`` in the layouts the phase functions document."""
-    i64, f64 = np.int64, np.float64
-    vl = (np.empty((n, L)), np.empty((n, L)))
-    fol = (np.empty((n, V)), np.empty((n, V)))
-    acc = np.empty((n, V))
-    tgt = (np.empty(n, i64), np.empty(n, i64), np.empty(n, f64), np.empty(n, f64), np.empty(n, f64),
-           np.empty(n, i64))
-    nb = (np.empty(n, i64), np.empty(n, i64), np.empty(n, i64), np.empty(n, i64), np.empty(n, f64),
-          np.empty(n, f64), np.empty(n, f64), np.empty(n, f64))
-    ga = (np.empty(n, f64), np.empty(n, np.bool_), np.empty(n, np.bool_), np.empty(n, np.bool_),
-          np.empty(n, i64), np.empty(n, np.bool_))
-    lc = (np.empty(n, f64), np.empty(n, f64), np.empty(n, f64), np.empty(n, i64), np.empty(n, f64))
-    cmd = (acc, np.empty((n, V)))
+    ``(vl, fol, acc, tgt, nb, ga, lc, cmd)`` in the layouts the phase functions document (rows
+    of five allocations, so that a step of one scenario does not pay thirty)."""
+    f2 = np.empty((4, n, V))
+    fl = np.empty((2, n, L))
+    f1 = np.empty((12, n))
+    i1 = np.empty((9, n), np.int64)
+    b1 = np.empty((4, n), np.bool_)
+    vl = (fl[0], fl[1])
+    fol = (f2[0], f2[1])
+    acc = f2[2]
+    tgt = (i1[0], i1[1], f1[0], f1[1], f1[2], i1[2])
+    nb = (i1[3], i1[4], i1[5], i1[6], f1[3], f1[4], f1[5], f1[6])
+    ga = (f1[7], b1[0], b1[1], b1[2], i1[7], b1[3])
+    lc = (f1[8], f1[9], f1[10], i1[8], f1[11])
+    cmd = (acc, f2[3])
     return vl, fol, acc, tgt, nb, ga, lc, cmd
 
 
