@@ -22,7 +22,7 @@ stop-and-go wave phase are computed by numpy in the caller, since numpy's vector
 :func:`libm_trig_is_numpy` finds them equal).
 
 **The driver model, phase by phase.** :func:`sim_step_kernel` runs, for a block of scenario
-rows, the phases below in this order (each an ``@njit`` function ``*_rows`` that loops over
+rows, the phases below in this order (each an ``@njit(inline="always")`` function ``*_rows`` that loops over
 the rows and passes its results to the next phases in arrays by row, :func:`phase_buffers`;
 the numpy oracle has one function per phase, of the same name without ``_rows``, and
 ``tests/merge_env/sim/test_kernels.py`` compares them phase by phase). Slot 0 is the host,
