@@ -391,7 +391,7 @@ def make_host_plans_batch(
         if kind in (PlanKind.MERGE_AHEAD, PlanKind.MERGE_BEHIND):
             ys[:, i] = _timed_lane_change(
                 xs[:, i], hx, hy, y_merge, tx, tv_c, fx, fv, lh, lt, lf, dims_a[:, Role.HOST, 1],
-                road, ahead=kind is PlanKind.MERGE_AHEAD, duration=lane_change_duration,
+                road=road, ahead=kind is PlanKind.MERGE_AHEAD, duration=lane_change_duration,
                 steps=steps, lc_gap=lc_gap, lc_time_gap=lc_time_gap,
             )  # fmt: skip
     return HostPlanBatch(np.stack([xs, ys], axis=-1), tuple(kinds_e))
@@ -410,8 +410,8 @@ def _timed_lane_change(
     lt: NDArray[np.float64],
     lf: NDArray[np.float64],
     wh: NDArray[np.float64],
-    road: RoadGeometry,
     *,
+    road: RoadGeometry,
     ahead: bool,
     duration: float,
     steps: NDArray[np.float64],

@@ -10,7 +10,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.road import RoadGeometry
-from merge_env.sim.kernels import sim_step_kernel
+from merge_env.sim.kernels import (
+    KernelEpisode,
+    KernelInputs,
+    KernelOverrides,
+    KernelState,
+    sim_step_kernel,
+)
 from merge_env.sim.packing import drivers_from_blocks, kernel_args, state_blocks
 from merge_env.sim.scenario import INTRUDE, N_NOISE, Override, SimParams, SimState
 from merge_env.sim.state import HOST, HostMode, SceneState
@@ -108,10 +114,12 @@ def sim_step(
     if dblk is None:
         dblk = state_blocks(ds)
     t_n, kin_n, dflt, dint, dsm, forced, bad = sim_step_kernel(
-        sc.t, kin, sc.length, sc.width, sc.present, dblk[0], dblk[1], dblk[2],
-        np.asarray(ds.forced, np.bool_), pf, pb, pi, lanes, pl, om, np.cos(ph), np.sin(ph),
-        np.ascontiguousarray(eps[:, 0]), mask, act, use, kmask, kin_o, use_kin, noise_a, use_noise,
-        ext, const,
+        KernelState(sc.t, kin, dblk[0], dblk[1], dblk[2], np.asarray(ds.forced, np.bool_)),
+        KernelEpisode(sc.length, sc.width, sc.present, pf, pb, pi, lanes, pl, om),
+        KernelInputs(np.cos(ph), np.sin(ph), np.ascontiguousarray(eps[:, 0])),
+        KernelOverrides(act_mask=mask, act=act, use_act=use, kin_mask=kmask, kin=kin_o, use_kin=use_kin,
+                        noise_a=noise_a, use_noise=use_noise, host_external=ext),
+        const,
     )
     if bad:
         raise ValueError("step.actions: non-finite (NaN or inf) action")

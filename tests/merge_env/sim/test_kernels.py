@@ -21,12 +21,13 @@ from merge_env.sim import draws, seeding
 from merge_env.sim.dynamics import collisions_of, host_target_ttc, off_road, ramp_end_reached
 from merge_env.sim.simulator import (
     Override,
+    SimState,
     kernel_consts,
     sample_scenarios,
     sim_step,
     simulate_cases,
 )
-from merge_env.sim.state import HOST, TARGET, HostMode, SceneState
+from merge_env.sim.state import HOST, TARGET, HostMode, SceneState, TargetDecision
 
 
 def _load_reference():
@@ -582,3 +583,124 @@ def test_observation_neighbours_ties_absent_and_nan():
         dy = [np.float32(np.clip((sc.y[b, s] - sc.y[b, 0]) * pres[b, s], OBS_LOW64[16 + 4 * j],
                                  OBS_HIGH64[16 + 4 * j])) for j, s in enumerate(_first4_insertion(keys))]
         assert obs[b, 16:31:4].tolist() == dy, b
+
+
+# ---------------------------------------------------------------- phase by phase
+def _kernel_blocks(sim, params, eps, ov=None):
+    """The kernels' argument blocks of a state (as :func:`merge_env.sim.simulator.sim_step`
+    packs them)."""
+    pf, pb, pi, pl, om, lanes, c = sim_mod.kernel_args(params)
+    dflt, dint, dsm = sim_mod.state_blocks(sim.drivers)
+    sc = sim.scene
+    st = kernels_mod.KernelState(sc.t, np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy]), dflt, dint, dsm,
+                                 np.asarray(sim.drivers.forced, np.bool_))
+    ep = kernels_mod.KernelEpisode(sc.length, sc.width, sc.present, pf, pb, pi, lanes, pl, om)
+    ph = params.wave_omega * (sc.t * params.time.dt)[:, None] + params.drivers.wave_phase
+    inp = kernels_mod.KernelInputs(np.cos(ph), np.sin(ph), np.ascontiguousarray(eps[:, 0]))
+    if ov is None:
+        mask, act, use = np.zeros((1, 1), bool), np.zeros((1, 1, 2)), False
+    else:
+        mask, act, use = ov.act_mask, ov.actions, True
+    kov = kernels_mod.KernelOverrides(act_mask=mask, act=act, use_act=use, kin_mask=np.zeros((1, 1), bool),
+                                      kin=np.zeros((1, 1, 5)), use_kin=False, noise_a=np.zeros((1, 1)),
+                                      use_noise=False, host_external=False)
+    return st, ep, inp, kov, c
+
+
+def _values(got, want, name):
+    """Equal values (NaN equal to NaN), the kernel's dtypes being wider than the oracle's
+    (int64 decisions and phases)."""
+    for k, (g, w) in enumerate(zip(got, want, strict=True)):
+        assert np.array_equal(np.asarray(g, np.float64), np.asarray(w, np.float64), equal_nan=True), (name, k)
+
+
+def _compare_phases(sim, params, eps, ov, seen):
+    """Every phase of the kernel's step against the oracle's phase of the same name, each on
+    the oracle's inputs (the previous phases' outputs), on the whole batch; counts in ``seen``
+    which branches the rows took."""
+    K = kernels_mod
+    st, ep, inp, kov, c = _kernel_blocks(sim, params, eps, ov)
+    sc, ds = sim.scene, sim.drivers
+    B, V = sc.x.shape
+    L = len(params.road.main_lanes)
+    rows = (0, B, np.zeros(0, bool))
+    i64 = np.int64
+    d = params.drivers
+    vl, fol, acc_k, tgt_k, nb_k, ga_k, lc_k, _ = K.phase_buffers(B, V, L)
+    # the oracle, phase by phase
+    vlx_all, vlv_all = reference.virtual_leaders(sim, params)
+    gap, v_lead = reference.leaders(sim, params, vlx_all, vlv_all)
+    dv = sc.v - v_lead
+    acc = reference.idm_accel(sc.v, gap, dv, d.v0, d.T, d.a, d.b, d.s0, d.delta)
+    dec, n_ch, noise, acc_t, since = reference.target_decision(sim, params, eps, acc, gap, dv)
+    ps = np.where(dec == int(TargetDecision.PASS), ds.pass_steps + 1, 0)
+    tgt = (dec.astype(i64), n_ch.astype(i64), noise, acc_t, since, ps.astype(i64))
+    nb = reference.merge_lane_neighbours(sim, params)
+    ga = reference.gap_acceptance(sim, params, nb, dec, since, ps)
+    lc = reference.lane_change(sim, params, ga[1], ga[2], ga[3])
+    acc_c, vy_c = reference.cooperation(sim, params, ga[4], ga[5], acc)
+    actions = np.stack([acc_c, vy_c], -1)
+    actions[:, TARGET, 0], actions[:, HOST, 0], actions[:, HOST, 1] = acc_t, ga[0], lc[4]
+    scene_n = reference.integrate(sim, actions, params, ov, None)
+    drivers = replace(ds, host_mode=lc[3].astype(np.int8), lc_t0=lc[0], lc_y0=lc[1], lc_dur=lc[2],
+                      forced=ga[3], decision=dec, n_changes=n_ch, noise=noise, pass_steps=ps)
+    booked = reference.bookkeeping(sim, scene_n, drivers, params, None if ov is None else ov.act_mask[:, HOST])
+    # the kernel's phases on the same inputs
+    K.virtual_leaders_rows(*rows, st, ep, inp, c, vl)
+    _values(vl, (vlx_all, vlv_all), "virtual_leaders")
+    K.leaders_rows(*rows, st, ep, c, (vlx_all, vlv_all), fol)
+    _values((fol[0][:, 1:], fol[1][:, 1:]), (gap[:, 1:], dv[:, 1:]), "leaders")
+    K.car_following_rows(*rows, st, ep, c, (gap, dv), acc_k)
+    _values((acc_k[:, 1:],), (acc[:, 1:],), "car_following")
+    K.target_decision_rows(*rows, st, ep, inp, c, (gap, dv), acc, tgt_k)
+    _values(tgt_k, tgt, "target_decision")
+    K.merge_lane_neighbours_rows(*rows, st, ep, c, nb_k)
+    _values(nb_k, nb, "merge_lane_neighbours")
+    K.gap_acceptance_rows(*rows, st, ep, kov, c, tgt, nb, ga_k)
+    _values(ga_k, ga, "gap_acceptance")
+    K.lane_change_rows(*rows, st, ep, kov, c, ga, lc_k)
+    _values(lc_k, lc, "lane_change")
+    cmd = (acc.copy(), np.empty((B, V)))
+    K.cooperation_rows(*rows, st, ep, c, tgt, ga, lc, cmd)
+    _values(cmd, (actions[..., 0], actions[..., 1]), "cooperation")
+    out = K.KernelState(np.empty(B, i64), np.empty((5, B, V)), np.empty((4, B)), np.empty((5, B), i64),
+                        np.empty((2, B), np.int8), np.empty(B, bool))
+    assert not K.integrate_rows(*rows, st, ep, kov, c, (actions[..., 0].copy(), actions[..., 1].copy()), out)
+    _values(tuple(out.kin), (scene_n.x, scene_n.y, scene_n.v, scene_n.a, scene_n.vy), "integrate")
+    K.bookkeeping_rows(*rows, st, ep, kov, c, tgt, ga, lc, out)
+    _same(out.t, scene_n.t, "bookkeeping.t")
+    _state_equal(SimState(scene_n, sim_mod.drivers_from_blocks(out.dflt, out.dint, out.dsmall, out.forced)),
+                 SimState(scene_n, booked))
+    seen["accept"] += int(ga[1].sum())
+    seen["abort"] += int(ga[2].sum())
+    seen["yield"] += int((dec == int(TargetDecision.YIELD)).sum())
+    seen["pass"] += int((dec == int(TargetDecision.PASS)).sum())
+    seen["coop"] += int((acc_c[:, 2:] != acc[:, 2:]).any(axis=1).sum())
+
+
+@pytest.mark.parametrize(("preset", "search", "policy"), [("i80_congested", False, False),
+                                                            ("us101_moderate", True, False),
+                                                            ("i80_congested", False, True)])
+def test_phases_identical(preset, search, policy):
+    """Each phase of the kernel's step (``*_rows`` in :mod:`merge_env.sim.kernels`) equals the
+    oracle's phase of the same name bit for bit on the same inputs, on states along sampled
+    runs (fixed and searched leaders; a policy-driven host with action overrides), and the
+    rows take the branches that matter (accepted and abandoned lane changes, yields, passes,
+    cooperative lags)."""
+    sim, params, eps = sample_scenarios(range(40), preset, n_steps=200)
+    if search:
+        params = replace(params, leader0=None)
+    B, V = sim.scene.x.shape
+    rng = np.random.default_rng(8)
+    seen = dict.fromkeys(("accept", "abort", "yield", "pass", "coop"), 0)
+    for k in range(200):
+        ov = None
+        if policy:
+            mask = np.zeros((B, V), bool)
+            mask[::2, HOST] = True
+            ov = Override(act_mask=mask, actions=np.stack([rng.uniform(-3, 2, (B, V)),
+                                                           rng.uniform(-1.0, 0.5, (B, V))], -1))
+        if k % 4 == 0:
+            _compare_phases(sim, params, eps[:, k], ov, seen)
+        sim = sim_step(sim, params, eps[:, k], ov)
+    assert seen["accept"] > 0 and seen["yield"] > 0 and seen["pass"] > 0 and seen["coop"] > 0, seen
