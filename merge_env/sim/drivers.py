@@ -329,6 +329,16 @@ class HostModel:
             that accelerates through the lane; its desired speed still caps it).
         relax_time: relaxation time of the headway after the merge [s] (docs/DESIGN.md 4a: gaps relax
             with a time constant of about 7.5 s on US-101).
+        sync_distance: distance to the ramp end within which the seeking host synchronises with
+            its chosen gap [m] (issue 24: real auxiliary-lane mergers run faster than the
+            congested lane beside them). Farther from the end it drives its own speed,
+            ``aux_speed_gain`` above its chosen lead and capped by its desired speed, without
+            station keeping behind the lead or anticipating the ramp end; the two hand over
+            linearly over :data:`merge_env.sim.kernels.SYNC_BLEND` metres
+            (:func:`merge_env.sim.kernels.aux_free_weight`). 0 (default): off, the host
+            synchronises all along the ramp.
+        aux_speed_gain: speed above its chosen merge-lane lead at which the seeking host drives
+            beyond ``sync_distance`` [m/s] (no effect while ``sync_distance`` is 0).
     """
 
     crit_lead_median: float = 0.24
@@ -352,6 +362,8 @@ class HostModel:
     seek_headway: float = 1.0
     seek_speed_gain: float = 0.0
     relax_time: float = 7.5
+    sync_distance: float = 0.0
+    aux_speed_gain: float = 0.0
 
     def __post_init__(self) -> None:
         _check("HostModel", self)
@@ -364,7 +376,7 @@ class HostModel:
         _check_signs("HostModel", self, ("nudge_speed", "forced_factor", "safe_decel",
                                          "safe_decel_forced"),
                      ("crit_log_sd", "lc_log_sd", "forced_time", "forced_margin",
-                      "seek_speed_gain"))
+                      "seek_speed_gain", "sync_distance", "aux_speed_gain"))
         if not self.nudge_max >= 0.2:  # the per-driver nudge is uniform in [0.2, nudge_max]
             raise ValueError(f"HostModel.nudge_max: must be >= 0.2 m, got {self.nudge_max!r}")
 

@@ -46,6 +46,8 @@ __all__ = [
     "N_REWARD_TERMS",
     "N_REWARD_WEIGHTS",
     "REWARD_TERMS",
+    "SYNC_BLEND",
+    "aux_free_weight",
     "bodies_overlap",
     "event_code",
     "event_codes",
@@ -169,6 +171,8 @@ CONSTANTS = (
     ("merge_y_hi", "=merge_y_hi"),  # (floor_bounds of road.lane_width, road.merge_lane - 1)
     ("sig_v", "=signal_speed"),  # lateral speed of a host's lane change seen by followers [m/s]
     ("sig_t", "=signal_time"),  # how far ahead followers project it [s] (host_in_merge_lane)
+    ("sync_dist", "preset.host.sync_distance"),  # [m] issue 24: aux-lane free driving (0: off)
+    ("aux_dv", "preset.host.aux_speed_gain"),  # [m/s] its speed above the chosen lead
 )
 """The packed scalar constants ``c (N_CONST,)``: ``(name, source)`` in index order; the source
 is an attribute path on :class:`merge_env.sim.simulator.SimParams` or ``=name``, an argument of
@@ -179,7 +183,8 @@ _K = [name for name, _ in CONSTANTS]
  K_SWITCH, K_URANGE, K_IGAP, K_PHEAD, K_PGAIN, K_YGAP, K_MINSP, K_NSPEED, K_FTIME, K_FMARGIN,
  K_FFACTOR, K_SDEC, K_SDECF, K_AMIN, K_AMAX, K_JERK, K_VYMAX, K_AYMAX, K_INTRUDE, K_COOP,
  K_TAPER_END, K_LEFT_EDGE, K_HORIZON, K_AMP, K_SEEK_HEAD, K_SEEK_DV, K_RELAX,
- K_YHEAD, K_MERGE_Y_LO, K_MERGE_Y_HI, K_SIG_V, K_SIG_T) = (_K.index(n) for n in _K)
+ K_YHEAD, K_MERGE_Y_LO, K_MERGE_Y_HI, K_SIG_V, K_SIG_T, K_SYNC_DIST, K_AUX_DV) = (
+    _K.index(n) for n in _K)
 N_CONST = len(CONSTANTS)
 if any(globals().get(f"K_{n.upper()}") != k for k, n in enumerate(_K)):  # pragma: no cover
     raise ImportError("merge_env.sim.kernels: the K_* indices do not match CONSTANTS")
@@ -428,6 +433,24 @@ def seek_headway_factor(seek_headway: Any, since: Any, relax_time: Any) -> Any:
 
 
 _seek_headway_factor = njit(cache=True, error_model="numpy", inline="always")(seek_headway_factor)
+
+SYNC_BLEND = 20.0
+"""Length of road over which a seeking host's free auxiliary-lane driving hands over to
+synchronising with its chosen gap [m] (:func:`aux_free_weight`; issue 24, a modelling choice)."""
+
+
+def aux_free_weight(d_end: Any, sync_distance: Any) -> Any:
+    """Weight in ``[0, 1]`` of free auxiliary-lane driving of a seeking host (issue 24): 1 while
+    its distance to the ramp end ``d_end`` [m] exceeds ``sync_distance + SYNC_BLEND`` [m], 0
+    within ``sync_distance``, linear between. The host then drives its own speed relative to the
+    lane (``HostModel.aux_speed_gain`` above its chosen lead, capped by its desired speed) and
+    only synchronises with the gap it will take (lead tracking and ramp-end anticipation) within
+    ``sync_distance`` of the end. Plain arithmetic on scalars or arrays (numpy and, compiled, the
+    kernels)."""
+    return np.minimum(np.maximum((d_end - sync_distance) / SYNC_BLEND, 0.0), 1.0)
+
+
+_aux_free_weight = njit(cache=True, error_model="numpy", inline="always")(aux_free_weight)
 
 
 def host_in_merge_lane(y_edge: Any, vy: Any, merge_edge: Any, signal_speed: Any, signal_time: Any) -> Any:
@@ -761,6 +784,12 @@ def _step_rows(lo, hi, skip, t, kin, length, width, present, dflt, dint, dsmall,
                      and (lead_gap < minsp * f or lag_space < minsp * f))
             if seeking:
                 acc_h = _mn(_mn(a_free, a_end), a_aim)
+                # --- issue 24: aux-lane free driving (HostModel.sync_distance; 0 = off) ---
+                if c[K_SYNC_DIST] > 0.0:
+                    wf = _aux_free_weight(d_end, c[K_SYNC_DIST])
+                    a_rel = _mn(_mx(v_ld + c[K_AUX_DV] - vh, -2.5), _mx(ha, 1.5))
+                    acc_h = (1.0 - wf) * acc_h + wf * _mn(a_free, a_rel)
+                # --- end issue 24 ---
             elif mode == _APPROACH:
                 acc_h = _mn(a_free, a_end)
             else:

@@ -24,7 +24,13 @@ from numpy.typing import NDArray
 from merge_env.sim import kernels as K
 from merge_env.sim.drivers import idm_accel, lane_change_profile, target_utility, update_decision
 from merge_env.sim.dynamics import host_target_ttc, step
-from merge_env.sim.kernels import event_codes, host_in_merge_lane, reward_rows, seek_headway_factor
+from merge_env.sim.kernels import (
+    aux_free_weight,
+    event_codes,
+    host_in_merge_lane,
+    reward_rows,
+    seek_headway_factor,
+)
 from merge_env.sim.simulator import (
     COOP_DECEL,
     INTRUDE,
@@ -278,7 +284,17 @@ def driver_actions(
         # and a faster vehicle comes alongside)
         abort = (mode == _CHANGING) & (yh >= road.merge_edge) & (
             (lead_space < hm.min_space * f) | (lag_space < hm.min_space * f))
-        acc_h = np.where(seeking, np.minimum(np.minimum(a_free, a_end), a_aim),
+        acc_seek = np.minimum(np.minimum(a_free, a_end), a_aim)
+        # --- issue 24: aux-lane free driving (HostModel.sync_distance; 0 = off) ---
+        # beyond sync_distance of the ramp end the seeking host drives aux_speed_gain above its
+        # chosen lead (capped by its desired speed: a_free), handing over to the synchronising
+        # acceleration above linearly over kernels.SYNC_BLEND metres
+        if hm.sync_distance > 0.0:
+            wf = aux_free_weight(d_end, hm.sync_distance)
+            a_rel = _clip(v_ld + hm.aux_speed_gain - vh, -2.5, np.maximum(ha, 1.5))
+            acc_seek = (1.0 - wf) * acc_seek + wf * np.minimum(a_free, a_rel)
+        # --- end issue 24 ---
+        acc_h = np.where(seeking, acc_seek,
                          np.where(mode == _APPROACH, np.minimum(a_free, a_end), a_idm))
         # lateral: nudge while seeking, quintic lane change once accepted
         # (a host placed in the merge lane by a policy or a log has no lane change on record: start

@@ -124,6 +124,25 @@ def test_squeezing_host_identical(numpy_path):
     assert not all(a.equals(b) for a, b in zip(fast, plain))  # the parameters act
 
 
+def test_aux_lane_free_driving_identical(numpy_path):
+    """Issue 24's free auxiliary-lane driving (``sync_distance``, ``aux_speed_gain``) switched
+    on: both paths still agree bit for bit, and the term acts."""
+    from merge_env.sim.drivers import get_preset
+
+    base = get_preset("us101_moderate")
+    base = replace(base, host=replace(base.host, sync_distance=0.0, aux_speed_gain=0.0))
+    preset = replace(base, host=replace(base.host, sync_distance=120.0, aux_speed_gain=3.0))
+    seeds = list(range(40))
+    fast, c_fast = simulate_cases(seeds, preset)
+    with numpy_path:
+        ref, c_ref = simulate_cases(seeds, preset)
+    assert c_fast == c_ref and len(fast) == len(ref) > 30
+    for a, b in zip(fast, ref):
+        assert a.equals(b) and a.meta == b.meta
+    plain, _ = simulate_cases(seeds, base)
+    assert not all(a.equals(b) for a, b in zip(fast, plain))  # the parameters act
+
+
 @pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate"])
 def test_abandoned_lane_changes_identical(preset, numpy_path):
     """Step by step through lane changes the host abandons (CHANGING -> SEEK): both paths."""

@@ -1,8 +1,11 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from merge_env.config import Outcome
-from merge_env.sim.drivers import get_preset
+from merge_env.data.stats import merge_samples
+from merge_env.sim.drivers import HostModel, get_preset
 from merge_env.sim.dynamics import collision_matrix
 from merge_env.sim.simulator import (
     N_VEHICLES,
@@ -185,3 +188,39 @@ def test_merge_lane_follower_stops_behind_a_host_partly_in_its_lane():
     assert not res.collision[0]
     assert (res.states[0, :, 5, 0] < sc.x[0, HOST] - sc.length[0, HOST]).all()
     assert res.states[0, -1, 5, 2] < 0.5  # stopped behind it
+
+
+# ---------------------------------------------------------------- issue 24: aux-lane free driving
+def _us101_without_free_driving():
+    base = get_preset("us101_moderate")
+    return replace(base, host=replace(base.host, sync_distance=0.0, aux_speed_gain=0.0))
+
+
+def test_aux_speed_gain_alone_changes_nothing():
+    """``sync_distance`` 0 (the default) switches the term off: ``aux_speed_gain`` then has no
+    effect, so a preset without the parameters simulates as before."""
+    base = _us101_without_free_driving()
+    gain_only = replace(base, host=replace(base.host, aux_speed_gain=5.0))
+    seeds = list(range(30))
+    a, ca = simulate_cases(seeds, base)
+    b, cb = simulate_cases(seeds, gain_only)
+    assert ca == cb and len(a) == len(b) > 20
+    for x, y in zip(a, b):
+        assert x.host.equals(y.host) and x.target.equals(y.target)
+    assert HostModel().sync_distance == 0.0 and HostModel().aux_speed_gain == 0.0
+
+
+def test_aux_lane_free_driving_runs_faster_than_the_lane_and_still_merges():
+    """Switched on, seeking hosts overtake the merge-lane traffic beside them on the auxiliary
+    lane (the nearest merge-lane vehicle behind is slower than the host: ``state_lag_dv`` falls)
+    and run faster, and they still merge before the ramp end."""
+    base = _us101_without_free_driving()
+    on = replace(base, host=replace(base.host, sync_distance=150.0, aux_speed_gain=4.0))
+    seeds = list(range(120))
+    off_cases, _ = simulate_cases(seeds, base)
+    on_cases, on_counts = simulate_cases(seeds, on)
+    s_off = merge_samples(off_cases, road=base.road)
+    s_on = merge_samples(on_cases, road=base.road)
+    assert np.median(s_on["state_lag_dv"]) < np.median(s_off["state_lag_dv"]) - 0.5
+    assert np.median(s_on["state_speed"]) > np.median(s_off["state_speed"]) + 0.3
+    assert on_counts["ok"] >= 0.95 * len(seeds) and on_counts["ramp_end"] == 0
