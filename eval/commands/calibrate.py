@@ -40,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--new-study", action="store_true",
                         help="replace the stored study, even one run with other targets, preset, "
                              "cases or seed (without it such a study is an error)")
+    parser.add_argument("--params", default=None, metavar="PATH[,PATH...]",
+                        help="fit only these parameters of the default space (comma-separated "
+                             "paths, e.g. host.sync_distance,host.aux_speed_gain); default: all")
     parser.add_argument("--cases", type=int, default=300, metavar="K",
                         help="scenarios simulated per trial (default 300)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sampler and scenarios")
@@ -55,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     # imported when the command runs: `mergebench --help` loads none of this
     from merge_env.data import stats as st
     from merge_env.io import atomic_write_text, location, make_dir
-    from merge_env.sim.calibration import calibrate, finite_targets, report_table
+    from merge_env.sim.calibration import DEFAULT_SPACE, calibrate, finite_targets, report_table
     from merge_env.sim.drivers import get_preset
     from merge_env.sim.preset_files import save_preset
 
@@ -68,6 +71,15 @@ def run(args: argparse.Namespace) -> int:
         check_bound("--batch", args.batch, lo=1)
     check_out_file("--out", args.out)
     backend_config(args)
+    space = DEFAULT_SPACE
+    if args.params is not None:
+        known = {spec.path: spec for spec in DEFAULT_SPACE}
+        names = [name.strip() for name in args.params.split(",")]
+        bad = next((name for name in names if name not in known), None)
+        if bad is not None or len(set(names)) != len(names):
+            what = f"unknown parameter {bad!r}" if bad is not None else "a parameter named twice"
+            raise ValueError(f"--params: {what}; known: {', '.join(known)}")
+        space = tuple(known[name] for name in names)
     targets = st.load_reference(args.targets) if args.targets else {"source": "", "quantities": {}}
     if args.data:
         # imported when the command runs: `mergebench --help` loads none of this
@@ -99,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
     logging.getLogger("sqlalchemy").setLevel(logging.CRITICAL)
     new_db = db is not None and args.storage is None and not db.with_suffix(".db").exists()
     try:
-        res = calibrate(base, targets, args.trials, storage=storage, n_cases=args.cases,
+        res = calibrate(base, targets, args.trials, storage=storage, space=space, n_cases=args.cases,
                         seed=args.seed, progress=not args.no_progress, backend=backend,
                         batch=batch, new_study=args.new_study)
     except BaseException:

@@ -88,6 +88,29 @@ def test_cli_writes_a_preset_that_simulate_accepts(tmp_path, capsys):
     assert all(re.fullmatch(r"sim/p-[0-9a-f]{8}/s\d+", c.case_id) for c in cases)
 
 
+def test_cli_params_fits_only_the_named_parameters(tmp_path, capsys):
+    """``--params`` restricts the fit to part of the default space (issue 24's recalibration of
+    the new term alone); the other fields keep the base preset's values; a name outside the space
+    is a one-line error (exit 2) naming the flag."""
+    out = tmp_path / "p.json"
+    targets = tmp_path / "t.json"
+    targets.write_text(json.dumps({"source": "hand", "quantities": {"state_lag_dv": {"p50": -2.0}}}))
+    args = ["calibrate", "--preset", "us101_moderate", "--targets", str(targets), "--trials", "3",
+            "--cases", "20", "--out", str(out), "--no-progress",
+            "--params", "host.sync_distance,host.aux_speed_gain"]
+    assert main(args) == 0
+    doc = json.loads(out.read_text())
+    assert sorted(doc["calibration"]["params"]) == ["host.aux_speed_gain", "host.sync_distance"]
+    base, fitted = get_preset("us101_moderate"), load_preset(out)
+    assert fitted.target == base.target and fitted.traffic_speed == base.traffic_speed
+    rest = {k: v for k, v in vars(fitted.host).items() if k not in ("sync_distance", "aux_speed_gain")}
+    assert rest == {k: v for k, v in vars(base.host).items() if k in rest}
+    capsys.readouterr()
+    assert main([*args[:-1], "host.sync_distance,host.nonsense"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--params: unknown parameter 'host.nonsense'" in err
+
+
 def test_cli_rejects_a_bad_preset_file(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"format": "mergebench-preset", "version": 1,
