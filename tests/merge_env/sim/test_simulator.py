@@ -211,16 +211,20 @@ def test_aux_speed_gain_alone_changes_nothing():
 
 
 def test_aux_lane_free_driving_runs_faster_than_the_lane_and_still_merges():
-    """Switched on, seeking hosts overtake the merge-lane traffic beside them on the auxiliary
-    lane (the nearest merge-lane vehicle behind is slower than the host: ``state_lag_dv`` falls)
-    and run faster, and they still merge before the ramp end."""
-    base = _us101_without_free_driving()
-    on = replace(base, host=replace(base.host, sync_distance=150.0, aux_speed_gain=4.0))
+    """Switched on (as in the shipped ``us101_moderate``), seeking hosts overtake the merge-lane
+    traffic beside them on the auxiliary lane: the nearest merge-lane vehicles behind and ahead
+    are slower relative to the host (``state_lag_dv``, ``state_lead_dv`` fall), the host runs
+    faster, and every scenario still merges before the ramp end."""
+    on = get_preset("us101_moderate")
+    assert on.host.sync_distance > 0.0 and on.host.aux_speed_gain > 0.0
+    off = _us101_without_free_driving()
     seeds = list(range(120))
-    off_cases, _ = simulate_cases(seeds, base)
+    off_cases, _ = simulate_cases(seeds, off)
     on_cases, on_counts = simulate_cases(seeds, on)
-    s_off = merge_samples(off_cases, road=base.road)
-    s_on = merge_samples(on_cases, road=base.road)
-    assert np.median(s_on["state_lag_dv"]) < np.median(s_off["state_lag_dv"]) - 0.5
-    assert np.median(s_on["state_speed"]) > np.median(s_off["state_speed"]) + 0.3
-    assert on_counts["ok"] >= 0.95 * len(seeds) and on_counts["ramp_end"] == 0
+    s_off = merge_samples(off_cases, road=off.road)
+    s_on = merge_samples(on_cases, road=on.road)
+    assert np.median(s_on["state_lag_dv"]) < np.median(s_off["state_lag_dv"]) - 0.3
+    assert np.quantile(s_on["state_lag_dv"], 0.25) < np.quantile(s_off["state_lag_dv"], 0.25) - 0.8
+    assert np.median(s_on["state_lead_dv"]) < np.median(s_off["state_lead_dv"]) - 0.4
+    assert np.median(s_on["state_speed"]) > np.median(s_off["state_speed"]) + 0.2
+    assert on_counts["ok"] == len(seeds) and on_counts["ramp_end"] == 0
