@@ -305,9 +305,10 @@ def test_kill_9_of_simulate_ends_its_workers(tmp_path):
 
 
 def test_an_unlucky_first_shard_asks_for_a_few_shards_not_a_billion(tmp_path):
-    """Seed 20's first attempt is a rejected scenario: a success rate of 0 after one shard made
-    the run list ~1e9 shards (MemoryError; issue 25)."""
-    s = synthetic.generate(1, 20, tmp_path / "run", shard_size=1, workers=1, progress=False)
+    """Seed 5's first attempt is a rejected scenario (with the round-4 ``i80_congested``; seed 20's
+    was before): a success rate of 0 after one shard made the run list ~1e9 shards (MemoryError;
+    issue 25)."""
+    s = synthetic.generate(1, 5, tmp_path / "run", shard_size=1, workers=1, progress=False)
     assert s["cases"] == 1 and s["attempts"] == 2 and s["skipped"] == {"ambiguous_target": 1}
 
 
