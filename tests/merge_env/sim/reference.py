@@ -24,7 +24,13 @@ from numpy.typing import NDArray
 from merge_env.sim import kernels as K
 from merge_env.sim.drivers import idm_accel, lane_change_profile, target_utility, update_decision
 from merge_env.sim.dynamics import host_target_ttc, step
-from merge_env.sim.kernels import event_codes, host_in_merge_lane, reward_rows, seek_headway_factor
+from merge_env.sim.kernels import (
+    aux_free_weight,
+    event_codes,
+    host_in_merge_lane,
+    reward_rows,
+    seek_headway_factor,
+)
 from merge_env.sim.simulator import (
     COOP_DECEL,
     INTRUDE,
@@ -288,8 +294,16 @@ def gap_acceptance(sim: SimState, params: SimParams, nb: tuple[NDArray[Any], ...
     # and a faster vehicle comes alongside)
     abort = (mode == _CHANGING) & (yh >= road.merge_edge) & (
         (lead_space < hm.min_space * f) | (lag_space < hm.min_space * f))
-    acc_h = np.where(seeking, np.minimum(np.minimum(a_free, a_end), a_aim),
-                     np.where(mode == _APPROACH, np.minimum(a_free, a_end), a_idm))
+    acc_seek = np.minimum(np.minimum(a_free, a_end), a_aim)
+    # issue 24, free auxiliary-lane driving (HostModel.sync_distance; 0 = off): beyond
+    # sync_distance of the ramp end the seeking host drives aux_speed_gain above its chosen lead
+    # (capped by its desired speed: a_free), handing over to the synchronising acceleration
+    # above linearly over kernels.SYNC_BLEND metres
+    if hm.sync_distance > 0.0:
+        wf = aux_free_weight(d_end, hm.sync_distance)
+        a_rel = _clip(v_ld + hm.aux_speed_gain - vh, -K.SEEK_DECEL, np.maximum(ha, K.SEEK_ACCEL))
+        acc_seek = (1.0 - wf) * acc_seek + wf * np.minimum(a_free, a_rel)
+    acc_h = np.where(seeking, acc_seek, np.where(mode == _APPROACH, np.minimum(a_free, a_end), a_idm))
     return acc_h, accept, abort, forced, lag, has_lag
 
 

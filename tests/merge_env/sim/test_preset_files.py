@@ -30,14 +30,14 @@ def test_invalid_value_names_file_and_field(tmp_path):
         load_preset(path)
 
 
-@pytest.mark.parametrize("name", ["i80_congested", "us101_moderate"])
+@pytest.mark.parametrize("name", ["i80_congested", "us101_moderate", "i80_congested_aux", "us101_moderate_aux"])
 def test_shipped_calibrations_are_the_registered_presets(name):
     path = resources.files("merge_env.sim").joinpath("calibrations", f"{name}.json")
     doc = json.loads(path.read_text())
     # the file is what save_preset writes for the registered preset (the numbers live only there)
     assert doc["preset"] == preset_to_dict(PRESETS[name]) and PRESETS[name].name == name
     cal = doc["calibration"]
-    assert cal["base_preset"] == name and cal["trials"] >= 100 and cal["loss_after"] < cal["loss_before"]
+    assert cal["base_preset"] == name.removesuffix("_aux") and cal["trials"] >= 100 and cal["loss_after"] < cal["loss_before"]
     # every fitted parameter the provenance names is a parameter of the preset
     host, target = PRESETS[name].host, PRESETS[name].target
     for key in cal["params"]:
