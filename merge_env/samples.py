@@ -75,6 +75,7 @@ class QueryBatch:
         "history", "dims", "host_plan", "prototypes", "proto_v", "proto_a",
         "criticality", "merge_point", "ramp_end", "merge_edge",
     )  # fmt: skip
+    _ARRAYS = (*_FLOAT, "infeasible")
 
     def __post_init__(self) -> None:
         for name in self._FLOAT:
@@ -132,8 +133,18 @@ class QueryBatch:
         return self.n_samples
 
     def subset(self, idx: NDArray[Any] | slice | Sequence[int]) -> QueryBatch:
-        """The queries at ``idx`` (index array, boolean mask or slice)."""
-        return replace(self, **{f: getattr(self, f)[idx] for f in (*self._FLOAT, "infeasible")})
+        """The queries at ``idx`` (index array, boolean mask or slice).
+
+        A slice of this (validated, read-only) batch is a valid batch: its rows are views of
+        this batch's, taken without copying or validating again (the batched what-if slices
+        every scene's queries out of one batch); an index array or mask copies and validates."""
+        if isinstance(idx, slice):
+            out = object.__new__(type(self))
+            for f in fields(self):
+                v = getattr(self, f.name)
+                object.__setattr__(out, f.name, v[idx] if f.name in self._ARRAYS else v)
+            return out
+        return replace(self, **{f: getattr(self, f)[idx] for f in self._ARRAYS})
 
     @staticmethod
     def concat(batches: Sequence[QueryBatch]) -> QueryBatch:

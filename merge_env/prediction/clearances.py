@@ -9,13 +9,18 @@ planners).
 * :func:`traffic_clearance`: the gap to the other merge-lane vehicles (at constant speed),
   :func:`merge_lane_others` picks them from a scene;
 * :func:`ramp_margin`: the room left before the ramp runs out;
-* :func:`plan_clearances`: all four at once (:class:`PlanClearances`).
+* :func:`plan_clearances`: all four at once (:class:`PlanClearances`);
+  :func:`plan_clearances_scenes` for ``N`` scenes in one vectorised pass.
 
 All are pure functions of the current scene and the plans; nothing from the future is read.
+Each function also takes leading batch axes ``(..., K, T, 2)`` of plans with the matching
+leading axes of the scene inputs (``(N, K, T, 2)`` plans, ``(N, 3, H1, 4)`` histories, ...),
+element by element the same values as one call per scene.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +35,7 @@ __all__ = [
     "merge_lane_others",
     "merge_lane_overlap",
     "plan_clearances",
+    "plan_clearances_scenes",
     "ramp_margin",
     "target_clearance",
     "traffic_clearance",
@@ -92,6 +98,55 @@ def plan_clearances(
     )
 
 
+_NO_VEHICLE = (np.inf, 0.0, 0.0)
+"""``(x, v, length)`` padding a scene's other merge-lane vehicles in :func:`plan_clearances_scenes`:
+a vehicle infinitely far ahead, whose gap to the host is ``inf`` (it changes no minimum)."""
+
+
+def plan_clearances_scenes(
+    plans: ArrayLike,
+    histories: ArrayLike,
+    dims: ArrayLike,
+    prototypes_x: ArrayLike,
+    road: RoadGeometry,
+    dt: float,
+    others: Sequence[ArrayLike | None],
+) -> list[PlanClearances]:
+    """:func:`plan_clearances` of ``N`` scenes in one vectorised pass: entry ``i`` equals
+    ``plan_clearances(plans[i], histories[i], dims[i], prototypes_x[i], road, dt, others[i])``
+    (the same values; the batched what-if, :func:`merge_env.prediction.whatif.what_if_scenes`).
+
+    Args:
+        plans: ``(N, K, T, 2)``; histories: ``(N, 3, H1, 4)``; dims: ``(N, 3, 2)``;
+        prototypes_x: ``(N, K, M, T)`` [m]; others: per scene ``(V_i, 3)`` or ``None``
+        (padded to the largest ``V_i`` with vehicles that change no gap).
+    """
+    p = np.asarray(plans, dtype=np.float64)
+    h = np.asarray(histories, dtype=np.float64)
+    d = np.asarray(dims, dtype=np.float64)
+    n = p.shape[0]
+    if p.ndim != 4 or h.shape[:2] != (n, 3) or d.shape != (n, 3, 2) or len(others) != n:
+        raise ValueError(f"plan_clearances_scenes: plans {p.shape}, histories {h.shape}, dims {d.shape} "
+                         f"and {len(others)} others do not fit N scenes")
+    host_x = h[:, Role.HOST, -1, 0]
+    fc = front_clearance(p, h, d, road, dt)
+    tc = target_clearance(p, prototypes_x, d, road)
+    rm = ramp_margin(p, host_x, d[:, Role.HOST, 1], road, dt)
+    given = [np.asarray(o, dtype=np.float64).reshape(-1, 3) for o in others if o is not None]
+    tr: NDArray[np.float64] | None = None
+    if given:
+        v_max = max(o.shape[0] for o in given)
+        pad = np.tile(np.asarray(_NO_VEHICLE), (n, v_max, 1))
+        for i, o in enumerate(others):
+            if o is not None:
+                oi = np.asarray(o, dtype=np.float64).reshape(-1, 3)
+                pad[i, : oi.shape[0]] = oi
+        tr = traffic_clearance(p, pad, d[:, Role.HOST], road, dt, host_x=host_x)
+    return [PlanClearances(front_clearance=fc[i], target_clearance=tc[i],
+                           traffic_clearance=None if tr is None or others[i] is None else tr[i],
+                           ramp_margin=rm[i]) for i in range(n)]
+
+
 def front_clearance(
     plans: ArrayLike, history: ArrayLike, dims: ArrayLike, road: RoadGeometry, dt: float
 ) -> NDArray[np.float64]:
@@ -113,14 +168,14 @@ def front_clearance(
     p = np.asarray(plans, dtype=np.float64)
     h = np.asarray(history, dtype=np.float64)
     d = np.asarray(dims, dtype=np.float64)
-    if p.ndim != 3 or p.shape[2] != 2:
+    if p.ndim < 3 or p.shape[-1] != 2:
         raise ValueError(f"front_clearance: plans must be (K, T, 2), got {p.shape}")
-    t = dt * np.arange(1, p.shape[1] + 1)
-    fx0, fv0 = h[Role.FRONT, -1, 0], max(h[Role.FRONT, -1, 2], 0.0)
-    rear = fx0 + fv0 * t - d[Role.FRONT, 0]
-    over = road.body_overlaps_lane(p[..., 0], p[..., 1], d[Role.HOST, 0], d[Role.HOST, 1], road.merge_lane)
-    gap = np.where(over, rear[None, :] - p[..., 0], np.inf)
-    return gap.min(axis=1)
+    t = dt * np.arange(1, p.shape[-2] + 1)
+    fx0, fv0 = h[..., Role.FRONT, -1, 0, None], np.maximum(h[..., Role.FRONT, -1, 2, None], 0.0)
+    rear = fx0 + fv0 * t - d[..., Role.FRONT, 0, None]  # (..., T)
+    over = merge_lane_overlap(p, d[..., Role.HOST, :], road)
+    gap = np.where(over, rear[..., None, :] - p[..., 0], np.inf)
+    return gap.min(axis=-1)
 
 
 def merge_lane_overlap(plans: ArrayLike, host_dims: ArrayLike, road: RoadGeometry) -> NDArray[np.bool_]:
@@ -133,9 +188,10 @@ def merge_lane_overlap(plans: ArrayLike, host_dims: ArrayLike, road: RoadGeometr
     """
     p = np.asarray(plans, dtype=np.float64)
     d = np.asarray(host_dims, dtype=np.float64)
-    if p.ndim != 3 or p.shape[2] != 2:
+    if p.ndim < 3 or p.shape[-1] != 2:
         raise ValueError(f"merge_lane_overlap: plans must be (K, T, 2), got {p.shape}")
-    return road.body_overlaps_lane(p[..., 0], p[..., 1], d[0], d[1], road.merge_lane)
+    return road.body_overlaps_lane(p[..., 0], p[..., 1], d[..., 0, None, None], d[..., 1, None, None],
+                                   road.merge_lane)
 
 
 def _bumper_gap(host_front: NDArray[np.float64], host_length: float, other_front: NDArray[np.float64],
@@ -164,11 +220,12 @@ def target_clearance(
     p = np.asarray(plans, dtype=np.float64)
     px = np.asarray(prototypes_x, dtype=np.float64)
     d = np.asarray(dims, dtype=np.float64)
-    if px.ndim != 3 or px.shape[0] != p.shape[0] or px.shape[2] != p.shape[1]:
+    if px.ndim != p.ndim or px.shape[-3] != p.shape[-3] or px.shape[-1] != p.shape[-2]:
         raise ValueError(f"target_clearance: prototypes {px.shape} do not match plans {p.shape}")
-    over = merge_lane_overlap(p, d[Role.HOST], road)
-    gap = _bumper_gap(p[:, None, :, 0], d[Role.HOST, 0], px, d[Role.TARGET, 0])
-    return np.where(over[:, None, :], gap, np.inf).min(axis=-1)
+    over = merge_lane_overlap(p, d[..., Role.HOST, :], road)
+    one = (..., None, None, None)  # a scene's body lengths against its (K, M, T)
+    gap = _bumper_gap(p[..., :, None, :, 0], d[..., Role.HOST, 0][one], px, d[..., Role.TARGET, 0][one])
+    return np.where(over[..., :, None, :], gap, np.inf).min(axis=-1)
 
 
 def traffic_clearance(
@@ -205,22 +262,29 @@ def traffic_clearance(
         of whichever of the two is behind (``inf`` if the host never overlaps the lane).
     """
     p = np.asarray(plans, dtype=np.float64)
-    o = np.asarray(others, dtype=np.float64).reshape(-1, 3)
+    o = np.asarray(others, dtype=np.float64)
+    o = o.reshape(-1, 3) if p.ndim == 3 else o.reshape(*p.shape[:-3], -1, 3)  # (..., V, 3)
     d = np.asarray(host_dims, dtype=np.float64)
-    k_n, t_n = p.shape[:2]
-    if o.shape[0] == 0:
-        return np.full(k_n, np.inf)
+    t_n = p.shape[-2]
+    if o.shape[-2] == 0:
+        return np.full(p.shape[:-2], np.inf)
     t = dt * np.arange(1, t_n + 1)
-    vo = np.maximum(o[:, 1:2], 0.0)
-    ox = o[:, 0:1] + vo * t[None, :]  # (V, T)
+    vo = np.maximum(o[..., 1:2], 0.0)
+    ox = o[..., 0:1] + vo * t  # (..., V, T)
+    o_len = o[..., None, :, 2:3]  # (..., 1, V, 1)
     hx = p[..., 0]
-    x0 = (2 * hx[:, 0] - hx[:, 1]) if (host_x is None and t_n > 1) else np.full(k_n, hx[0, 0] if host_x is None else host_x)
-    vh = np.maximum(np.diff(np.concatenate([x0[:, None], hx], axis=1), axis=1) / dt, 0.0)  # (K, T)
+    if host_x is None:
+        x0 = (2 * hx[..., 0] - hx[..., 1]) if t_n > 1 else np.broadcast_to(hx[..., :1, 0], hx.shape[:-1])
+    else:
+        x0 = np.broadcast_to(np.asarray(host_x, dtype=np.float64)[..., None], hx.shape[:-1])
+    vh = np.maximum(np.diff(np.concatenate([x0[..., None], hx], axis=-1), axis=-1) / dt, 0.0)  # (..., K, T)
     over = merge_lane_overlap(p, d, road)
-    host_ahead = (hx[:, None, :] - d[0]) - ox[None] > (ox[None] - o[None, :, 2:3]) - hx[:, None, :]
-    gap = _bumper_gap(hx[:, None, :], d[0], ox[None], o[None, :, 2:3])  # (K, V, T)
-    v_rear = np.where(host_ahead, vo[None], vh[:, None, :])
-    return np.where(over[:, None, :], gap - time_gap * v_rear, np.inf).min(axis=(1, 2))
+    h_len = d[..., 0, None, None, None]
+    hxv, oxv = hx[..., :, None, :], ox[..., None, :, :]  # (..., K, 1, T), (..., 1, V, T)
+    host_ahead = (hxv - h_len) - oxv > (oxv - o_len) - hxv
+    gap = _bumper_gap(hxv, h_len, oxv, o_len)  # (..., K, V, T)
+    v_rear = np.where(host_ahead, vo[..., None, :, :], vh[..., :, None, :])
+    return np.where(over[..., :, None, :], gap - time_gap * v_rear, np.inf).min(axis=(-2, -1))
 
 
 def ramp_margin(
@@ -245,12 +309,13 @@ def ramp_margin(
     """
     p = np.asarray(plans, dtype=np.float64)
     x = p[..., 0]
-    x_prev = np.concatenate([np.full((p.shape[0], 1), float(host_x)), x[:, :-1]], axis=1)
+    x_start = np.asarray(host_x, dtype=np.float64)[..., None, None]
+    x_prev = np.concatenate([np.broadcast_to(x_start, (*x.shape[:-1], 1)), x[..., :-1]], axis=-1)
     v = np.maximum((x - x_prev) / dt, 0.0)
     in_lane = road.lane_of(x, p[..., 1]) == road.merge_lane
-    enters = in_lane.any(axis=1)
+    enters = in_lane.any(axis=-1)
     taper = road.taper_end - road.ramp_end
-    x_lim = road.ramp_end + taper * max(0.0, 1.0 - float(host_width) / road.lane_width)
-    x_in = x[np.arange(p.shape[0]), np.argmax(in_lane, axis=1)]
-    stop = (road.ramp_end - x - v**2 / (2.0 * decel)).min(axis=1)
-    return np.where(enters, x_lim - x_in, stop)
+    x_lim = road.ramp_end + taper * np.maximum(0.0, 1.0 - np.asarray(host_width, dtype=np.float64) / road.lane_width)
+    x_in = np.take_along_axis(x, np.argmax(in_lane, axis=-1)[..., None], axis=-1)[..., 0]
+    stop = (road.ramp_end - x - v**2 / (2.0 * decel)).min(axis=-1)
+    return np.where(enters, x_lim[..., None] - x_in, stop)

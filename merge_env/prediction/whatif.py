@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from merge_env.config import DEFAULT_TIME, PROB_SUM_TOL, Role, TimeConfig
-from merge_env.prediction.clearances import PlanClearances, plan_clearances
+from merge_env.prediction.clearances import PlanClearances, plan_clearances_scenes
 from merge_env.prediction.criticality import DEFAULT_CAP
 from merge_env.prediction.host_plans import (
     DEFAULT_HOST_PLAN_CONFIG,
@@ -281,11 +281,13 @@ def _scene_answers(hist: NDArray[np.float64], dims_a: NDArray[np.float64], plans
         proto_cfg,
         time,
     )
+    protos_x = queries.prototypes.reshape(n, k, *queries.prototypes.shape[1:])
+    cls = plan_clearances_scenes(plans, hist, dims_a, protos_x, road, time.dt, others)
     out = []
     for i in range(n):
         q = queries if n == 1 else queries.subset(slice(i * k, (i + 1) * k))
         probs = _checked_probs(predictor, q, "what_if", names)
-        cl = plan_clearances(plans[i], hist[i], dims_a[i], q.prototypes, road, time.dt, others[i])
+        cl = cls[i]
         crit = np.array(q.criticality)
         crit[plans_off_road(plans[i], dims_a[i], road)] = DEFAULT_CAP  # leaving the road is never safe
         out.append(_result(probs, q, hist[i, Role.TARGET, -1, 1], names, crit, cl))
