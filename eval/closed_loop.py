@@ -63,6 +63,7 @@ from tqdm.auto import tqdm
 from eval.decision_log import (
     DecisionLabel,
     DecisionLogWriter,
+    LogContents,
     TruthSource,
     discard_unstarted_log,
     format_summary,
@@ -1175,13 +1176,14 @@ def run_closed_loop(
         with WorkingCopy(log_loc, every_s=LOG_UPLOAD_EVERY_S) as copy:
             fresh = not (resume and copy.path.exists())
             try:
-                _write_log(copy, run_record, resume, planners, predictors, first_episode, n_all, cfg,
-                           seed, cases, progress, backend, episode_seeds, batch)
+                kept = _write_log(copy, run_record, resume, planners, predictors, first_episode, n_all,
+                                  cfg, seed, cases, progress, backend, episode_seeds, batch)
             except BaseException:
                 if fresh:  # a failed start (full disk, a back end that does not start, Ctrl-C)
                     discard_unstarted_log(copy.path)  # leaves no log to block a rerun or --resume
                 raise
-            contents = read_log(copy.path)
+            # a fresh log's records are at hand; a continued one's first part is only in the file
+            contents = kept if kept is not None else read_log(copy.path)
         write_parquet(contents.decisions, out / "decisions.parquet")
         write_parquet(contents.episodes, out / "episodes.parquet")
         summary = summarise(contents.decisions, contents.episodes)
@@ -1198,9 +1200,11 @@ def _write_log(
     first_episode: int, n_all: int, cfg: ClosedLoopConfig, seed: int, cases: Any,
     progress: bool, backend: BackendConfig | None, episode_seeds: Sequence[int] | None = None,
     batch: int = DEFAULT_BATCH,
-) -> None:
+) -> LogContents | None:
     """The episodes of :func:`run_closed_loop` into the log ``copy.path`` (continued if
-    ``resume``); ``copy`` is pushed at episode ends when due."""
+    ``resume``); ``copy`` is pushed at episode ends when due. Returns the records written
+    (what :func:`eval.decision_log.read_log` would read) when the log was started here, ``None``
+    when an existing log was continued."""
     log_path = copy.path
     episodes = n_all - first_episode
     appending = resume and log_path.exists()
@@ -1212,7 +1216,7 @@ def _write_log(
     order = [(i, pl, pr, seed_of(i))
              for i in range(first_episode, n_all) for pl, _ in planners for pr, _ in predictors]
     done = resume_log(log_path, run_record, order) if appending else set()
-    with DecisionLogWriter(log_path, fsync_every=cfg.fsync_every) as writer:
+    with DecisionLogWriter(log_path, fsync_every=cfg.fsync_every, keep=not appending) as writer:
         if not appending:
             writer.write(run_record)
             writer.sync()
@@ -1247,3 +1251,4 @@ def _write_log(
                         writer.write(rec)
                     nxt += 1
                 copy.push()
+    return writer.contents

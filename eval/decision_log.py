@@ -271,11 +271,13 @@ class DecisionLogWriter:
     Args:
         path: the ``.jsonl`` file (its directory is created); an existing file is appended to.
         fsync_every: lines between ``os.fsync`` calls (>= 1).
+        keep: also keep the records written, as :func:`read_log` would read them back
+            (:attr:`contents`), so a run need not read its own log again at the end.
 
     Use as a context manager, or call :meth:`close`.
     """
 
-    def __init__(self, path: str | os.PathLike[str], fsync_every: int = 20) -> None:
+    def __init__(self, path: str | os.PathLike[str], fsync_every: int = 20, *, keep: bool = False) -> None:
         if not isinstance(fsync_every, int) or fsync_every < 1:
             raise ValueError(f"DecisionLogWriter.fsync_every: must be an int >= 1, got {fsync_every!r}")
         self.path = Path(path)
@@ -285,6 +287,9 @@ class DecisionLogWriter:
         self._fh: IO[str] | None = open(self.path, "a", encoding="utf-8")
         self._since_sync = 0
         self.n_written = 0
+        self.contents: LogContents | None = LogContents() if keep else None
+        """With ``keep``: the records written by this writer (not those of a file it appended
+        to), each the JSON value of its line (what :func:`read_log` reads)."""
 
     def write(self, record: Mapping[str, Any]) -> None:
         """Write one record (a mapping with a ``"record"`` key) as one line, then flush."""
@@ -299,6 +304,8 @@ class DecisionLogWriter:
         self._fh.write(line)
         self._fh.flush()
         self._digest.update(line.encode("utf-8"))
+        if self.contents is not None:  # the cleaned record is the JSON value of its line
+            self.contents.sink(rec["record"]).append(rec)
         self.n_written += 1
         self._since_sync += 1
         if self._since_sync >= self.fsync_every:
@@ -342,6 +349,11 @@ class LogContents:
         self.episodes: list[dict[str, Any]] = []
         self.truncated = False
 
+    def sink(self, kind: str) -> list[dict[str, Any]]:
+        """The list records of ``kind`` (``"run"``, ``"decision"``, ``"episode"``) go to (a
+        throw-away list for any other kind)."""
+        return {"run": self.runs, "decision": self.decisions, "episode": self.episodes}.get(kind, [])
+
 
 def _complete_records(p: Path, data: bytes) -> Iterator[tuple[int, int, dict[str, Any]]]:
     """``(line number, offset just past its newline, record)`` of every newline-terminated record
@@ -383,9 +395,8 @@ def read_log(path: str | os.PathLike[str]) -> LogContents:
     # the writer ends every record with a newline: what follows the last one is a line that was
     # being written when the process died (kept only if it happens to be complete JSON)
     tail = data[data.rfind(b"\n") + 1 :]
-    sinks = {"run": out.runs, "decision": out.decisions, "episode": out.episodes}
     for _, _, rec in _complete_records(p, data):
-        sinks.get(rec["record"], []).append(rec)
+        out.sink(rec["record"]).append(rec)
     if tail.strip():
         try:
             rec = json.loads(tail.decode("utf-8"))
@@ -393,7 +404,7 @@ def read_log(path: str | os.PathLike[str]) -> LogContents:
         except (ValueError, UnicodeDecodeError, RecursionError):
             ok = False
         if ok:
-            sinks.get(rec["record"], []).append(rec)
+            out.sink(rec["record"]).append(rec)
         else:
             out.truncated = True
     return out

@@ -133,6 +133,26 @@ def test_writer_reader_roundtrip_and_truncation(tmp_path) -> None:
         DecisionLogWriter(tmp_path / "x.jsonl").write({"a": 1})
 
 
+def test_writer_keeps_the_records_as_read_back(tmp_path) -> None:
+    """``keep=True``: the records the writer kept are what ``read_log`` reads (numpy values,
+    tuples, non-finite floats, the episode digest), and only those it wrote itself."""
+    path = tmp_path / "decisions.jsonl"
+    with DecisionLogWriter(path) as w:
+        w.write({"record": "run", "seed": 0})
+    with DecisionLogWriter(path, keep=True) as w:
+        for i, lab in enumerate(["consistent", "conservative"]):
+            w.write({**_dec(i, lab), "x": np.float32(0.1), "v": np.array([1.0, np.inf]), "t": (1, 2),
+                     "n": np.int64(3), "b": np.bool_(True), "z": -0.0})
+        w.write({"record": "episode", "planner": "gap", "predictor": "uniform", "min_ttc": float("nan")})
+        w.write({"record": "other"})
+    kept, back = w.contents, read_log(path)
+    assert kept is not None and kept.runs == [] and len(back.runs) == 1
+    assert kept.decisions == back.decisions and kept.episodes == back.episodes
+    assert kept.decisions[0]["v"] == [1.0, None] and kept.decisions[0]["t"] == [1, 2]
+    assert kept.episodes[0]["min_ttc"] is None and len(kept.episodes[0]["log_sha256"]) == 64
+    assert DecisionLogWriter(tmp_path / "y.jsonl").contents is None
+
+
 def test_parquet_copy(tmp_path) -> None:
     recs = [_dec(i, "consistent") for i in range(3)]
     p = write_parquet(recs, tmp_path / "d.parquet")
