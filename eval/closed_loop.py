@@ -169,7 +169,8 @@ class ClosedLoopConfig:
         plan_kinds: candidate plan kinds (the plans are taken least to most progressive,
             :class:`~merge_env.prediction.prototypes.PlanKind` order).
         max_time: episode time limit [s].
-        fsync_every: log lines between ``fsync`` calls.
+        fsync_every: log lines between ``fsync`` calls (a due one waits for an episode's end,
+            at most one per :data:`eval.decision_log.SYNC_EVERY_S`).
         time: time discretisation (``dt``, horizon, history).
         commit_merges: a chosen merge plan (``merge_ahead``, ``merge_behind``, ``keep``) whose
             body enters the merge lane within the horizon is followed to its end (or until the
@@ -1216,7 +1217,8 @@ def _write_log(
     order = [(i, pl, pr, seed_of(i))
              for i in range(first_episode, n_all) for pl, _ in planners for pr, _ in predictors]
     done = resume_log(log_path, run_record, order) if appending else set()
-    with DecisionLogWriter(log_path, fsync_every=cfg.fsync_every, keep=not appending) as writer:
+    with DecisionLogWriter(log_path, fsync_every=cfg.fsync_every, keep=not appending,
+                           at_episodes=True) as writer:
         if not appending:
             writer.write(run_record)
             writer.sync()

@@ -50,6 +50,7 @@ import hashlib
 import json
 import math
 import os
+import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any, NoReturn
@@ -72,6 +73,7 @@ __all__ = [
     "PAIRED_METRICS",
     "RATE_LABELS",
     "SUMMARY_BOOT",
+    "SYNC_EVERY_S",
     "DecisionLabel",
     "DecisionLogWriter",
     "LogContents",
@@ -262,8 +264,17 @@ def _episode_digest(before: Any, rec: Mapping[str, Any]) -> str:
     return h.hexdigest()
 
 
+SYNC_EVERY_S = 1.0
+"""Least time between two ``fsync`` calls of a :class:`DecisionLogWriter` that syncs at episode
+ends (``at_episodes``) [s]."""
+
+
 class DecisionLogWriter:
     """Append-only JSON Lines log, flushed every line and ``fsync``'d every ``fsync_every``.
+
+    Every line is flushed to the operating system as it is written, so a process that dies
+    (killed, out of memory) loses at most the line it was writing; ``fsync`` makes the lines
+    durable against a machine that stops (power loss).
 
     Each ``"episode"`` record gets its :data:`LOG_DIGEST` (over the file's bytes so far, read
     once when an existing file is opened).
@@ -271,13 +282,19 @@ class DecisionLogWriter:
     Args:
         path: the ``.jsonl`` file (its directory is created); an existing file is appended to.
         fsync_every: lines between ``os.fsync`` calls (>= 1).
+        at_episodes: a due ``fsync`` waits for the next ``"episode"`` record and for
+            :data:`SYNC_EVERY_S` since the last one (:func:`resume_log` continues a log after its
+            last episode record, so a sync within an episode makes no more of it resumable; one
+            sync per second at most bounds what a stopped machine loses to about a second of
+            episodes). The file is always synced when closed.
         keep: also keep the records written, as :func:`read_log` would read them back
             (:attr:`contents`), so a run need not read its own log again at the end.
 
     Use as a context manager, or call :meth:`close`.
     """
 
-    def __init__(self, path: str | os.PathLike[str], fsync_every: int = 20, *, keep: bool = False) -> None:
+    def __init__(self, path: str | os.PathLike[str], fsync_every: int = 20, *, keep: bool = False,
+                 at_episodes: bool = False) -> None:
         if not isinstance(fsync_every, int) or fsync_every < 1:
             raise ValueError(f"DecisionLogWriter.fsync_every: must be an int >= 1, got {fsync_every!r}")
         self.path = Path(path)
@@ -286,6 +303,8 @@ class DecisionLogWriter:
         self._digest = hashlib.sha256(self.path.read_bytes() if self.path.exists() else b"")
         self._fh: IO[str] | None = open(self.path, "a", encoding="utf-8")
         self._since_sync = 0
+        self._at_episodes = bool(at_episodes)
+        self._synced_at = time.monotonic()
         self.n_written = 0
         self.contents: LogContents | None = LogContents() if keep else None
         """With ``keep``: the records written by this writer (not those of a file it appended
@@ -308,7 +327,10 @@ class DecisionLogWriter:
             self.contents.sink(rec["record"]).append(rec)
         self.n_written += 1
         self._since_sync += 1
-        if self._since_sync >= self.fsync_every:
+        if self._since_sync >= self.fsync_every and (
+            not self._at_episodes
+            or (rec["record"] == "episode" and time.monotonic() - self._synced_at >= SYNC_EVERY_S)
+        ):
             self.sync()
 
     def sync(self) -> None:
@@ -317,6 +339,7 @@ class DecisionLogWriter:
             self._fh.flush()
             os.fsync(self._fh.fileno())
             self._since_sync = 0
+            self._synced_at = time.monotonic()
 
     def close(self) -> None:
         """Flush, ``fsync`` and close (idempotent)."""

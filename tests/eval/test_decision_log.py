@@ -8,6 +8,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+import eval.decision_log as dl
 from eval.bootstrap import wilson_interval
 from eval.decision_log import (
     DecisionLabel,
@@ -151,6 +152,32 @@ def test_writer_keeps_the_records_as_read_back(tmp_path) -> None:
     assert kept.decisions[0]["v"] == [1.0, None] and kept.decisions[0]["t"] == [1, 2]
     assert kept.episodes[0]["min_ttc"] is None and len(kept.episodes[0]["log_sha256"]) == 64
     assert DecisionLogWriter(tmp_path / "y.jsonl").contents is None
+
+
+def test_writer_at_episodes_syncs_only_at_episode_ends(tmp_path, monkeypatch) -> None:
+    """``at_episodes``: a due ``fsync`` waits for an episode record (and ``SYNC_EVERY_S``);
+    every line is still flushed as written, and closing syncs."""
+    synced: list[int] = []
+    monkeypatch.setattr(dl.os, "fsync", lambda fd: synced.append(fd))
+    monkeypatch.setattr(dl, "SYNC_EVERY_S", 0.0)
+    path = tmp_path / "decisions.jsonl"
+    with DecisionLogWriter(path, fsync_every=1, at_episodes=True) as w:
+        for ep in range(2):
+            for i in range(3):
+                w.write(_dec(i, "consistent"))
+            assert len(synced) == ep  # the decisions are not synced ...
+            assert len(path.read_text().splitlines()) == 4 * ep + 3  # ... but flushed
+            w.write({"record": "episode", "planner": "gap", "predictor": "uniform"})
+            assert len(synced) == ep + 1  # the episode's end is
+        monkeypatch.setattr(dl, "SYNC_EVERY_S", 1e9)
+        w.write({"record": "episode", "planner": "gap", "predictor": "uniform"})
+        assert len(synced) == 2  # within SYNC_EVERY_S of the last sync: not yet
+    assert len(synced) == 3  # closed
+    synced.clear()
+    with DecisionLogWriter(tmp_path / "b.jsonl", fsync_every=2) as w:  # default: every 2 lines
+        for i in range(4):
+            w.write(_dec(i, "consistent"))
+        assert len(synced) == 2
 
 
 def test_parquet_copy(tmp_path) -> None:
