@@ -1185,8 +1185,8 @@ def run_closed_loop(
                 raise
             # a fresh log's records are at hand; a continued one's first part is only in the file
             contents = kept if kept is not None else read_log(copy.path)
-        write_parquet(contents.decisions, out / "decisions.parquet")
-        write_parquet(contents.episodes, out / "episodes.parquet")
+        write_parquet(contents.decisions, out / "decisions.parquet", plain=True)
+        write_parquet(contents.episodes, out / "episodes.parquet", plain=True)
         summary = summarise(contents.decisions, contents.episodes)
         paired = paired_outcomes(contents.episodes)
         atomic_write_json(out / "summary.json", summary)

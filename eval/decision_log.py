@@ -590,19 +590,22 @@ def _atomic(path: Path | Location, write: Any) -> None:
 
 
 def write_parquet(records: Sequence[Mapping[str, Any]],
-                  path: str | os.PathLike[str] | Location) -> Path | Location:
+                  path: str | os.PathLike[str] | Location, *, plain: bool = False) -> Path | Location:
     """Write records (e.g. ``read_log(...).decisions``) to Parquet atomically (``path`` a path
     or URI, :mod:`merge_env.io`).
 
     Nested values (``state``) become struct columns, ``K x M`` lists become list columns.
-    An empty sequence writes an empty table.
+    An empty sequence writes an empty table. ``plain``: the records are JSON values already
+    (:func:`read_log`'s, :attr:`DecisionLogWriter.contents`), written without cleaning a copy
+    (numpy values to Python, non-finite floats to ``null``) first.
     """
     # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     p = location(path).plain()
-    table = pa.Table.from_pylist([_clean(dict(r)) for r in records]) if records else pa.table({})
+    rows = records if plain else [_clean(dict(r)) for r in records]
+    table = pa.Table.from_pylist(rows) if records else pa.table({})
     _atomic(p, lambda tmp: pq.write_table(table, tmp))
     return p
 

@@ -152,6 +152,11 @@ def test_writer_keeps_the_records_as_read_back(tmp_path) -> None:
     assert kept.decisions[0]["v"] == [1.0, None] and kept.decisions[0]["t"] == [1, 2]
     assert kept.episodes[0]["min_ttc"] is None and len(kept.episodes[0]["log_sha256"]) == 64
     assert DecisionLogWriter(tmp_path / "y.jsonl").contents is None
+    # their Parquet copy, written without cleaning them again, is the same file
+    write_parquet(kept.decisions, tmp_path / "kept.parquet", plain=True)
+    write_parquet(back.decisions, tmp_path / "back.parquet")
+    assert (tmp_path / "kept.parquet").read_bytes() == (tmp_path / "back.parquet").read_bytes()
+    assert pq.read_table(tmp_path / "kept.parquet").column("v").to_pylist() == [[1.0, None]] * 2
 
 
 def test_writer_at_episodes_syncs_only_at_episode_ends(tmp_path, monkeypatch) -> None:
