@@ -506,7 +506,7 @@ def finish_decision(
     return {
         "record": "decision", "planner": pname, "predictor": prname,
         "mode": cfg.mode.value, "episode": episode, "episode_seed": seed,
-        "decision": n_dec, "step": k, "time": k * dt, "state": asdict(obs),
+        "decision": n_dec, "step": k, "time": k * dt, "state": obs.as_dict(),
         "plan_names": list(names), "pattern_names": list(res.pattern_names),
         "probs": answer.probs.tolist(), "criticality": answer.criticality.tolist(),
         "expected_criticality": expected_criticality(answer.probs, answer.criticality).tolist(),

@@ -38,7 +38,7 @@ import importlib
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -126,6 +126,11 @@ _CLEARANCES = ("front_clearance", "target_clearance", "traffic_clearance", "ramp
 """The safety inputs of a :class:`WhatIfAnswer` (:class:`merge_env.prediction.clearances.PlanClearances`)."""
 
 
+_SUM_TOL = 1e-6 + 1e-5
+"""Tolerance of a :class:`WhatIfAnswer`'s row sums about 1 (``np.allclose``'s ``atol=1e-6`` and
+default ``rtol=1e-5`` at 1, written out: the check runs twice per closed-loop decision)."""
+
+
 # ----------------------------------------------------------------------------- inputs
 @dataclass(frozen=True)
 class PlannerObservation:
@@ -202,6 +207,11 @@ class PlannerObservation:
             in_merge_lane=bool(road.lane_of(hx, hy) == road.merge_lane),
         )  # fmt: skip
 
+    def as_dict(self) -> dict[str, float | bool]:
+        """The fields by name, in order (``dataclasses.asdict`` of these scalar fields, without
+        its deep copy: the decision record's ``state``)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
     def as_vector(self) -> NDArray[np.float32]:
         """``(8,)`` float32 features for learned policies: speeds and gaps, scaled to ~unit range."""
         return np.array(
@@ -268,7 +278,7 @@ class WhatIfAnswer:
             raise ValueError(f"WhatIfAnswer: needs K >= 1 plans and M >= 2 patterns, got {k}, {m}")
         if not (np.isfinite(p).all() and np.isfinite(c).all()):
             raise ValueError("WhatIfAnswer: probs and criticality must be finite")
-        if np.any(p < -1e-12) or not np.allclose(p.sum(axis=1), 1.0, atol=1e-6):
+        if np.any(p < -1e-12) or np.any(np.abs(p.sum(axis=1) - 1.0) > _SUM_TOL):
             raise ValueError("WhatIfAnswer.probs: rows must be non-negative and sum to 1")
         if np.any(c < 0):
             raise ValueError("WhatIfAnswer.criticality: must be non-negative [1/s]")

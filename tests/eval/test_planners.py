@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -67,6 +69,8 @@ def test_observation_from_scene_gaps() -> None:
     assert obs.dist_to_ramp_end == pytest.approx(202.3 - 150)
     assert not obs.in_merge_lane and obs.time == 2.5
     assert obs.as_vector().shape == (8,)
+    assert obs.as_dict() == dataclasses.asdict(obs) and list(obs.as_dict())[:2] == ["time", "host_x"]
+    assert obs.as_dict()["lead_gap"] == pytest.approx(170 - 4.5 - 150)
     with pytest.raises(ValueError, match="expected"):
         P.PlannerObservation.from_scene(hist[:2], dims, road)
 
