@@ -1,6 +1,8 @@
 """Branching: counterfactual roll-outs of ``K`` host plans from one state (:func:`branch`),
 the host moved kinematically (:func:`plan_kinematics`, :func:`host_override`), the others by
-their models with shared innovations."""
+their models with shared innovations. :func:`roll_out_plans` is the roll-out itself, one plan
+per scene of a batch (what :func:`branch` and
+:meth:`merge_env.sim.episodes.EpisodeBatch.branch` both run)."""
 
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ __all__ = [
     "branch",
     "host_override",
     "plan_kinematics",
+    "roll_out_plans",
 ]
 
 @dataclass(frozen=True, eq=False)
@@ -114,18 +117,36 @@ def branch(
         eps = np.asarray(eps, dtype=np.float64)
         if eps.shape != (T, N_NOISE) or not np.isfinite(eps).all():
             raise ValueError(f"branch.eps: expected finite values of shape ({T}, {N_NOISE}), got {eps.shape}")
+    rows = np.zeros(K, np.int64)
+    return roll_out_plans(sim.take(rows), params.take(rows), plans, np.broadcast_to(eps, (K, T, N_NOISE)))
+
+
+def roll_out_plans(
+    sim: SimState, params: SimParams, host_plans: NDArray[np.float64], eps: NDArray[np.float64]
+) -> BranchResult:
+    """Roll out one host plan per scene of a batch: scene ``n`` of ``sim`` (batch ``N``) with
+    its host following ``host_plans[n]`` kinematically, every other vehicle driven by its model
+    with the innovations ``eps[n]`` (checked inputs; nothing is mutated).
+
+    Args:
+        sim, params: ``N`` scenes and their constants (e.g. one scene taken ``K`` times,
+            :func:`branch`). host_plans: ``(N, T, 2)`` host ``(x, y)`` at steps 1..T [m].
+        eps: ``(N, T, N_NOISE)`` innovations.
+
+    Returns:
+        :class:`BranchResult` with ``N`` roll-outs.
+    """
+    n, T = host_plans.shape[:2]
     dt = params.time.dt
-    st = sim.take(np.zeros(K, np.int64))
-    pr = params.take(np.zeros(K, np.int64))
+    st, pr = sim, params
     V = st.scene.n_vehicles
     x_prev, v_prev = st.scene.x[:, HOST], st.scene.v[:, HOST]
-    states = np.zeros((K, T, V, 4))
-    collided = np.zeros(K, bool)
-    min_ttc = np.full(K, np.inf)
+    states = np.zeros((n, T, V, 4))
+    collided = np.zeros(n, bool)
+    min_ttc = np.full(n, np.inf)
     for k in range(T):
-        hk = plan_kinematics(plans[:, k], x_prev, v_prev, st.scene.y[:, HOST], dt)
-        over = host_override(hk, V)
-        st = sim_step(st, pr, np.broadcast_to(eps[k], (K, N_NOISE)), over)
+        hk = plan_kinematics(host_plans[:, k], x_prev, v_prev, st.scene.y[:, HOST], dt)
+        st = sim_step(st, pr, np.ascontiguousarray(eps[:, k]), host_override(hk, V))
         x_prev, v_prev = hk[:, 0], hk[:, 2]
         sc = st.scene
         states[:, k] = sc.kinematics()

@@ -39,11 +39,11 @@ from numpy.typing import NDArray
 
 from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.road import RoadGeometry, merge_lane_others
-from merge_env.sim.branching import BranchResult, host_override, plan_kinematics
+from merge_env.sim.branching import BranchResult, host_override, plan_kinematics, roll_out_plans
 from merge_env.sim.drivers import DriverPreset, get_preset
-from merge_env.sim.dynamics import collisions_of, host_end_reasons, host_target_ttc
+from merge_env.sim.dynamics import host_end_reasons
 from merge_env.sim.sampling import sample_scenarios
-from merge_env.sim.scenario import N_NOISE, SimParams, SimState
+from merge_env.sim.scenario import SimParams, SimState
 from merge_env.sim.state import HOST, TARGET, HostMode
 from merge_env.sim.step import sim_step
 
@@ -351,29 +351,12 @@ class EpisodeBatch:
             raise ValueError(f"EpisodeBatch.branch: {T} steps from step {int(k0.max())} pass the "
                              f"{g.eps.shape[1]} pre-drawn innovations")
         eps = g.eps[rep[:, None], k0[:, None] + np.arange(T)[None]]  # (N, T, N_NOISE)
-        P = np.concatenate(arrs)
-        dt = self.time.dt
-        st, pr = g.sim.take(rep), g.params.take(rep)
-        n, V = P.shape[0], st.scene.n_vehicles
-        x_prev, v_prev = st.scene.x[:, HOST], st.scene.v[:, HOST]
-        states = np.zeros((n, T, V, 4))
-        collided = np.zeros(n, bool)
-        min_ttc = np.full(n, np.inf)
-        for k in range(T):
-            hk = plan_kinematics(P[:, k], x_prev, v_prev, st.scene.y[:, HOST], dt)
-            st = sim_step(st, pr, np.ascontiguousarray(eps[:, k].reshape(n, N_NOISE)),
-                          host_override(hk, V))
-            x_prev, v_prev = hk[:, 0], hk[:, 2]
-            sc = st.scene
-            states[:, k] = sc.kinematics()
-            cm = collisions_of(sc, (HOST, TARGET))
-            collided |= cm[:, 0] | cm[:, 1]
-            min_ttc = np.minimum(min_ttc, host_target_ttc(sc))
+        res = roll_out_plans(g.sim.take(rep), g.params.take(rep), np.concatenate(arrs), eps)
         out: dict[int, BranchResult] = {}
         lo = 0
         for i, kk in zip(ids, ks.tolist()):
-            s = states[lo: lo + kk]
-            out[i] = BranchResult(s[:, :, TARGET].copy(), collided[lo: lo + kk].copy(),
-                                  min_ttc[lo: lo + kk].copy(), s)
+            s = res.states[lo: lo + kk]
+            out[i] = BranchResult(s[:, :, TARGET].copy(), res.collision[lo: lo + kk].copy(),
+                                  res.min_ttc[lo: lo + kk].copy(), s)
             lo += kk
         return out
