@@ -50,7 +50,6 @@ from __future__ import annotations
 
 import copy
 import functools
-import inspect
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -109,7 +108,7 @@ from merge_env.sim.episodes import EpisodeBatch
 from merge_env.sim.state import HOST, TARGET, SceneState
 from merge_env.tracks import road_of_cases
 from predictors.family import mix_truth, truth_free, truth_weight
-from predictors.registry import get_factory, make
+from predictors.registry import make_seeded
 
 __all__ = [
     "DEFAULT_BATCH",
@@ -993,18 +992,13 @@ def train_predictor(
     Raises:
         ValueError: unknown predictor, or the simulated cases give no samples.
     """
-    kw = dict(params or {})
-    try:
-        if "random_state" in inspect.signature(get_factory(name)).parameters:
-            kw.setdefault("random_state", seed)
-    except (TypeError, ValueError):
-        pass
-    model = make(name, **kw)
+    model = make_seeded(name, seed, **dict(params or {}))
+    resolved = get_preset(preset)  # once: a preset file is read here, not again per use
     seeds = 10_000_000 + 10_000 * int(seed) + np.arange(int(n_cases))
-    cases, _ = simulate_cases(seeds, preset, None, time)
+    cases, _ = simulate_cases(seeds, resolved, None, time)
     if len(cases) < 2:
         raise ValueError(f"train_predictor: only {len(cases)} of {n_cases} simulated cases succeeded")
-    samples = build_samples(cases, get_preset(preset).road, time=time)
+    samples = build_samples(cases, resolved.road, time=time)
     if len(samples) == 0:
         raise ValueError("train_predictor: the simulated cases give no prediction samples")
     return model.fit(samples)
