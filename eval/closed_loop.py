@@ -857,8 +857,10 @@ class EpisodeTask:
     predictor: Any
 
 
-DEFAULT_BATCH = 32
-"""Episodes a batched closed loop keeps live at once (:func:`run_episodes`)."""
+DEFAULT_BATCH = 64
+"""Episodes a batched closed loop keeps live at once (:func:`run_episodes`; ``mergebench
+closed-loop --batch``). Measured (docs/closed-loop.md): 300 episodes of ``risk_bounded`` with
+``cv`` ran at 51, 56, 56 and 54 episodes per CPU second with 32, 64, 128 and 256."""
 
 
 def run_episodes(

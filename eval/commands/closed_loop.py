@@ -77,6 +77,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="--scenarios critical: largest initial host-target bumper gap [m] (default 0)")
     p.add_argument("--critical-ttc", type=float, default=None, metavar="S",
                    help="--scenarios critical: largest initial longitudinal TTC [s] (default 1.5)")
+    p.add_argument("--batch", type=int, default=None, metavar="N",
+                   help="simulate mode: episodes each process runs at once in one batched engine "
+                        "(default 64; 1: one after the other); never changes the outputs")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     add_backend_arguments(p)
 
@@ -183,7 +186,7 @@ def _run(args: argparse.Namespace, lock: Callable[[], None]) -> int:
     """The body of :func:`run`; ``lock()`` takes the run lock (held until :func:`run` returns)."""
     # imported when the command runs: `mergebench --help` loads none of this
     from eval import planners as planner_registry
-    from eval.closed_loop import ORACLE, run_closed_loop
+    from eval.closed_loop import DEFAULT_BATCH, ORACLE, run_closed_loop
     from eval.closed_loop_report import write_closed_loop_report
     from eval.decision_log import format_summary, read_log
     from eval.scenarios import ScenarioFilter, ScenarioSet, episode_seeds
@@ -191,6 +194,8 @@ def _run(args: argparse.Namespace, lock: Callable[[], None]) -> int:
     from merge_env.io import location
 
     check_bound("--episodes", args.episodes, lo=1)
+    if args.batch is not None:
+        check_bound("--batch", args.batch, lo=1)
     check_bound("--train-cases", args.train_cases, lo=1, hi=LIMITS["--shard-size"])
     check_finite("--decision-interval", args.decision_interval, 0.0, 60.0)
     if args.decision_interval <= 0:
@@ -257,6 +262,7 @@ def _run(args: argparse.Namespace, lock: Callable[[], None]) -> int:
         planners, predictors, args.episodes, args.out, config=cfg, seed=args.seed,
         data=args.data, progress=not args.no_progress, run_info=run_info, resume=args.resume,
         backend=backend_config(args), episode_seeds=seeds,
+        batch=DEFAULT_BATCH if args.batch is None else args.batch,
     )  # fmt: skip
     local = location(args.out).local
     if local is not None and args.mode == "simulate" and isinstance(cfg.preset, str):
