@@ -137,11 +137,13 @@ def plans_off_road(plans: ArrayLike, dims: ArrayLike, road: RoadGeometry) -> NDA
 
     Args:
         plans: ``(K, T, 2)`` host front ``(x, y)`` [m]. dims: ``(3, 2)`` body sizes [m] (row 0
-            the host's). road: geometry.
+            the host's). road: geometry. Leading batch axes (``(N, K, T, 2)`` plans with
+            ``(N, 3, 2)`` dims: ``(N, K)``) give one scene's answer per row.
     """
     p = np.asarray(plans, dtype=np.float64)
-    length, width = np.asarray(dims, dtype=np.float64)[Role.HOST]
-    return ~np.all(road.body_on_road(p[..., 0], p[..., 1], length, width), axis=1)
+    host = np.asarray(dims, dtype=np.float64)[..., Role.HOST, :]
+    length, width = host[..., 0, None, None], host[..., 1, None, None]
+    return ~np.all(road.body_on_road(p[..., 0], p[..., 1], length, width), axis=-1)
 
 
 def what_if(
@@ -283,13 +285,14 @@ def _scene_answers(hist: NDArray[np.float64], dims_a: NDArray[np.float64], plans
     )
     protos_x = queries.prototypes.reshape(n, k, *queries.prototypes.shape[1:])
     cls = plan_clearances_scenes(plans, hist, dims_a, protos_x, road, time.dt, others)
+    off_road = plans_off_road(plans, dims_a, road)  # (N, K)
     out = []
     for i in range(n):
         q = queries if n == 1 else queries.subset(slice(i * k, (i + 1) * k))
         probs = _checked_probs(predictor, q, "what_if", names)
         cl = cls[i]
         crit = np.array(q.criticality)
-        crit[plans_off_road(plans[i], dims_a[i], road)] = DEFAULT_CAP  # leaving the road is never safe
+        crit[off_road[i]] = DEFAULT_CAP  # leaving the road is never safe
         out.append(_result(probs, q, hist[i, Role.TARGET, -1, 1], names, crit, cl))
     return out
 

@@ -7,7 +7,7 @@ import pytest
 
 from merge_env.prediction.host_plans import make_host_plans
 from merge_env.prediction.queries import build_queries
-from merge_env.prediction.whatif import WhatIfResult, what_if
+from merge_env.prediction.whatif import WhatIfResult, plans_off_road, what_if
 from merge_env.road import RoadGeometry
 from predictors.baselines import ConstantVelocityPredictor
 from predictors.conformance import make_synthetic_samples
@@ -154,3 +154,21 @@ def test_a_plan_that_leaves_the_road_gets_the_cap_not_zero(scene) -> None:
     np.testing.assert_array_equal(res.criticality[1], 10.0)  # DEFAULT_CAP: never the safest
     np.testing.assert_array_equal(res.criticality[0], ref.criticality[0])
     assert res.expected_criticality()[1] == pytest.approx(10.0)
+
+
+def test_plans_off_road_per_scene_and_batched() -> None:
+    """A plan whose body crosses the left road edge is off the road; with leading scene axes
+    each row is that scene's answer (the batched what-if's one call)."""
+    road = RoadGeometry.i80()
+    dims = np.array([[4.0, 1.8], [5.0, 1.8], [4.5, 1.8]])
+    x = 150.0 + np.arange(1, 31)[:, None] * 0.5
+    lane_y = road.lane_center(road.merge_lane)
+    on = np.concatenate([x, np.full_like(x, lane_y)], axis=1)
+    off = on.copy()
+    off[20:, 1] = road.left_edge + 0.5  # half a width past the left edge: the body leaves the road
+    plans = np.stack([on, off])  # (2, 30, 2)
+    np.testing.assert_array_equal(plans_off_road(plans, dims, road), [False, True])
+    wide = dims.copy()
+    wide[0, 1] = 0.5  # a narrow host stays on the road along the same plan
+    both = plans_off_road(np.stack([plans, plans]), np.stack([dims, wide]), road)
+    np.testing.assert_array_equal(both, [[False, True], [False, False]])
