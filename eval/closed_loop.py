@@ -50,7 +50,6 @@ from __future__ import annotations
 
 import copy
 import functools
-import inspect
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -63,6 +62,7 @@ from tqdm.auto import tqdm
 from eval.decision_log import (
     DecisionLabel,
     DecisionLogWriter,
+    LogContents,
     TruthSource,
     discard_unstarted_log,
     format_summary,
@@ -108,7 +108,7 @@ from merge_env.sim.episodes import EpisodeBatch
 from merge_env.sim.state import HOST, TARGET, SceneState
 from merge_env.tracks import road_of_cases
 from predictors.family import mix_truth, truth_free, truth_weight
-from predictors.registry import get_factory, make
+from predictors.registry import make_seeded
 
 __all__ = [
     "DEFAULT_BATCH",
@@ -168,7 +168,8 @@ class ClosedLoopConfig:
         plan_kinds: candidate plan kinds (the plans are taken least to most progressive,
             :class:`~merge_env.prediction.prototypes.PlanKind` order).
         max_time: episode time limit [s].
-        fsync_every: log lines between ``fsync`` calls.
+        fsync_every: log lines between ``fsync`` calls (a due one waits for an episode's end,
+            at most one per :data:`eval.decision_log.SYNC_EVERY_S`).
         time: time discretisation (``dt``, horizon, history).
         commit_merges: a chosen merge plan (``merge_ahead``, ``merge_behind``, ``keep``) whose
             body enters the merge lane within the horizon is followed to its end (or until the
@@ -504,7 +505,7 @@ def finish_decision(
     return {
         "record": "decision", "planner": pname, "predictor": prname,
         "mode": cfg.mode.value, "episode": episode, "episode_seed": seed,
-        "decision": n_dec, "step": k, "time": k * dt, "state": asdict(obs),
+        "decision": n_dec, "step": k, "time": k * dt, "state": obs.as_dict(),
         "plan_names": list(names), "pattern_names": list(res.pattern_names),
         "probs": answer.probs.tolist(), "criticality": answer.criticality.tolist(),
         "expected_criticality": expected_criticality(answer.probs, answer.criticality).tolist(),
@@ -856,8 +857,10 @@ class EpisodeTask:
     predictor: Any
 
 
-DEFAULT_BATCH = 32
-"""Episodes a batched closed loop keeps live at once (:func:`run_episodes`)."""
+DEFAULT_BATCH = 64
+"""Episodes a batched closed loop keeps live at once (:func:`run_episodes`; ``mergebench
+closed-loop --batch``). Measured (docs/closed-loop.md): 300 episodes of ``risk_bounded`` with
+``cv`` ran at 51, 56, 56 and 54 episodes per CPU second with 32, 64, 128 and 256."""
 
 
 def run_episodes(
@@ -991,18 +994,13 @@ def train_predictor(
     Raises:
         ValueError: unknown predictor, or the simulated cases give no samples.
     """
-    kw = dict(params or {})
-    try:
-        if "random_state" in inspect.signature(get_factory(name)).parameters:
-            kw.setdefault("random_state", seed)
-    except (TypeError, ValueError):
-        pass
-    model = make(name, **kw)
+    model = make_seeded(name, seed, **dict(params or {}))
+    resolved = get_preset(preset)  # once: a preset file is read here, not again per use
     seeds = 10_000_000 + 10_000 * int(seed) + np.arange(int(n_cases))
-    cases, _ = simulate_cases(seeds, preset, None, time)
+    cases, _ = simulate_cases(seeds, resolved, None, time)
     if len(cases) < 2:
         raise ValueError(f"train_predictor: only {len(cases)} of {n_cases} simulated cases succeeded")
-    samples = build_samples(cases, get_preset(preset).road, time=time)
+    samples = build_samples(cases, resolved.road, time=time)
     if len(samples) == 0:
         raise ValueError("train_predictor: the simulated cases give no prediction samples")
     return model.fit(samples)
@@ -1175,15 +1173,16 @@ def run_closed_loop(
         with WorkingCopy(log_loc, every_s=LOG_UPLOAD_EVERY_S) as copy:
             fresh = not (resume and copy.path.exists())
             try:
-                _write_log(copy, run_record, resume, planners, predictors, first_episode, n_all, cfg,
-                           seed, cases, progress, backend, episode_seeds, batch)
+                kept = _write_log(copy, run_record, resume, planners, predictors, first_episode, n_all,
+                                  cfg, seed, cases, progress, backend, episode_seeds, batch)
             except BaseException:
                 if fresh:  # a failed start (full disk, a back end that does not start, Ctrl-C)
                     discard_unstarted_log(copy.path)  # leaves no log to block a rerun or --resume
                 raise
-            contents = read_log(copy.path)
-        write_parquet(contents.decisions, out / "decisions.parquet")
-        write_parquet(contents.episodes, out / "episodes.parquet")
+            # a fresh log's records are at hand; a continued one's first part is only in the file
+            contents = kept if kept is not None else read_log(copy.path)
+        write_parquet(contents.decisions, out / "decisions.parquet", plain=True)
+        write_parquet(contents.episodes, out / "episodes.parquet", plain=True)
         summary = summarise(contents.decisions, contents.episodes)
         paired = paired_outcomes(contents.episodes)
         atomic_write_json(out / "summary.json", summary)
@@ -1198,9 +1197,11 @@ def _write_log(
     first_episode: int, n_all: int, cfg: ClosedLoopConfig, seed: int, cases: Any,
     progress: bool, backend: BackendConfig | None, episode_seeds: Sequence[int] | None = None,
     batch: int = DEFAULT_BATCH,
-) -> None:
+) -> LogContents | None:
     """The episodes of :func:`run_closed_loop` into the log ``copy.path`` (continued if
-    ``resume``); ``copy`` is pushed at episode ends when due."""
+    ``resume``); ``copy`` is pushed at episode ends when due. Returns the records written
+    (what :func:`eval.decision_log.read_log` would read) when the log was started here, ``None``
+    when an existing log was continued."""
     log_path = copy.path
     episodes = n_all - first_episode
     appending = resume and log_path.exists()
@@ -1212,7 +1213,8 @@ def _write_log(
     order = [(i, pl, pr, seed_of(i))
              for i in range(first_episode, n_all) for pl, _ in planners for pr, _ in predictors]
     done = resume_log(log_path, run_record, order) if appending else set()
-    with DecisionLogWriter(log_path, fsync_every=cfg.fsync_every) as writer:
+    with DecisionLogWriter(log_path, fsync_every=cfg.fsync_every, keep=not appending,
+                           at_episodes=True) as writer:
         if not appending:
             writer.write(run_record)
             writer.sync()
@@ -1247,3 +1249,4 @@ def _write_log(
                         writer.write(rec)
                     nxt += 1
                 copy.push()
+    return writer.contents

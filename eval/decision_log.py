@@ -50,6 +50,7 @@ import hashlib
 import json
 import math
 import os
+import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any, NoReturn
@@ -72,6 +73,7 @@ __all__ = [
     "PAIRED_METRICS",
     "RATE_LABELS",
     "SUMMARY_BOOT",
+    "SYNC_EVERY_S",
     "DecisionLabel",
     "DecisionLogWriter",
     "LogContents",
@@ -262,8 +264,17 @@ def _episode_digest(before: Any, rec: Mapping[str, Any]) -> str:
     return h.hexdigest()
 
 
+SYNC_EVERY_S = 1.0
+"""Least time between two ``fsync`` calls of a :class:`DecisionLogWriter` that syncs at episode
+ends (``at_episodes``) [s]."""
+
+
 class DecisionLogWriter:
     """Append-only JSON Lines log, flushed every line and ``fsync``'d every ``fsync_every``.
+
+    Every line is flushed to the operating system as it is written, so a process that dies
+    (killed, out of memory) loses at most the line it was writing; ``fsync`` makes the lines
+    durable against a machine that stops (power loss).
 
     Each ``"episode"`` record gets its :data:`LOG_DIGEST` (over the file's bytes so far, read
     once when an existing file is opened).
@@ -271,11 +282,19 @@ class DecisionLogWriter:
     Args:
         path: the ``.jsonl`` file (its directory is created); an existing file is appended to.
         fsync_every: lines between ``os.fsync`` calls (>= 1).
+        at_episodes: a due ``fsync`` waits for the next ``"episode"`` record and for
+            :data:`SYNC_EVERY_S` since the last one (:func:`resume_log` continues a log after its
+            last episode record, so a sync within an episode makes no more of it resumable; one
+            sync per second at most bounds what a stopped machine loses to about a second of
+            episodes). The file is always synced when closed.
+        keep: also keep the records written, as :func:`read_log` would read them back
+            (:attr:`contents`), so a run need not read its own log again at the end.
 
     Use as a context manager, or call :meth:`close`.
     """
 
-    def __init__(self, path: str | os.PathLike[str], fsync_every: int = 20) -> None:
+    def __init__(self, path: str | os.PathLike[str], fsync_every: int = 20, *, keep: bool = False,
+                 at_episodes: bool = False) -> None:
         if not isinstance(fsync_every, int) or fsync_every < 1:
             raise ValueError(f"DecisionLogWriter.fsync_every: must be an int >= 1, got {fsync_every!r}")
         self.path = Path(path)
@@ -284,7 +303,12 @@ class DecisionLogWriter:
         self._digest = hashlib.sha256(self.path.read_bytes() if self.path.exists() else b"")
         self._fh: IO[str] | None = open(self.path, "a", encoding="utf-8")
         self._since_sync = 0
+        self._at_episodes = bool(at_episodes)
+        self._synced_at = time.monotonic()
         self.n_written = 0
+        self.contents: LogContents | None = LogContents() if keep else None
+        """With ``keep``: the records written by this writer (not those of a file it appended
+        to), each the JSON value of its line (what :func:`read_log` reads)."""
 
     def write(self, record: Mapping[str, Any]) -> None:
         """Write one record (a mapping with a ``"record"`` key) as one line, then flush."""
@@ -299,9 +323,14 @@ class DecisionLogWriter:
         self._fh.write(line)
         self._fh.flush()
         self._digest.update(line.encode("utf-8"))
+        if self.contents is not None:  # the cleaned record is the JSON value of its line
+            self.contents.sink(rec["record"]).append(rec)
         self.n_written += 1
         self._since_sync += 1
-        if self._since_sync >= self.fsync_every:
+        if self._since_sync >= self.fsync_every and (
+            not self._at_episodes
+            or (rec["record"] == "episode" and time.monotonic() - self._synced_at >= SYNC_EVERY_S)
+        ):
             self.sync()
 
     def sync(self) -> None:
@@ -310,6 +339,7 @@ class DecisionLogWriter:
             self._fh.flush()
             os.fsync(self._fh.fileno())
             self._since_sync = 0
+            self._synced_at = time.monotonic()
 
     def close(self) -> None:
         """Flush, ``fsync`` and close (idempotent)."""
@@ -341,6 +371,11 @@ class LogContents:
         self.decisions: list[dict[str, Any]] = []
         self.episodes: list[dict[str, Any]] = []
         self.truncated = False
+
+    def sink(self, kind: str) -> list[dict[str, Any]]:
+        """The list records of ``kind`` (``"run"``, ``"decision"``, ``"episode"``) go to (a
+        throw-away list for any other kind)."""
+        return {"run": self.runs, "decision": self.decisions, "episode": self.episodes}.get(kind, [])
 
 
 def _complete_records(p: Path, data: bytes) -> Iterator[tuple[int, int, dict[str, Any]]]:
@@ -383,9 +418,8 @@ def read_log(path: str | os.PathLike[str]) -> LogContents:
     # the writer ends every record with a newline: what follows the last one is a line that was
     # being written when the process died (kept only if it happens to be complete JSON)
     tail = data[data.rfind(b"\n") + 1 :]
-    sinks = {"run": out.runs, "decision": out.decisions, "episode": out.episodes}
     for _, _, rec in _complete_records(p, data):
-        sinks.get(rec["record"], []).append(rec)
+        out.sink(rec["record"]).append(rec)
     if tail.strip():
         try:
             rec = json.loads(tail.decode("utf-8"))
@@ -393,7 +427,7 @@ def read_log(path: str | os.PathLike[str]) -> LogContents:
         except (ValueError, UnicodeDecodeError, RecursionError):
             ok = False
         if ok:
-            sinks.get(rec["record"], []).append(rec)
+            out.sink(rec["record"]).append(rec)
         else:
             out.truncated = True
     return out
@@ -556,19 +590,22 @@ def _atomic(path: Path | Location, write: Any) -> None:
 
 
 def write_parquet(records: Sequence[Mapping[str, Any]],
-                  path: str | os.PathLike[str] | Location) -> Path | Location:
+                  path: str | os.PathLike[str] | Location, *, plain: bool = False) -> Path | Location:
     """Write records (e.g. ``read_log(...).decisions``) to Parquet atomically (``path`` a path
     or URI, :mod:`merge_env.io`).
 
     Nested values (``state``) become struct columns, ``K x M`` lists become list columns.
-    An empty sequence writes an empty table.
+    An empty sequence writes an empty table. ``plain``: the records are JSON values already
+    (:func:`read_log`'s, :attr:`DecisionLogWriter.contents`), written without cleaning a copy
+    (numpy values to Python, non-finite floats to ``null``) first.
     """
     # imported here: pyarrow loads with the first file read or written (`import merge_env` stays light)
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     p = location(path).plain()
-    table = pa.Table.from_pylist([_clean(dict(r)) for r in records]) if records else pa.table({})
+    rows = records if plain else [_clean(dict(r)) for r in records]
+    table = pa.Table.from_pylist(rows) if records else pa.table({})
     _atomic(p, lambda tmp: pq.write_table(table, tmp))
     return p
 
