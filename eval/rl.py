@@ -93,17 +93,10 @@ N_BASE = 8
 """Length of the base observation (:meth:`PlannerObservation.as_vector`)."""
 
 
-def _critical_preset() -> DriverPreset:
-    base = get_preset("i80_congested")
-    road = base.road
-    target = replace(base.target, bias=-2.0, courtesy_sd=3.0, c_urgency=0.5, c_nudge=0.5, c_standoff=0.1)
-    short = replace(road, ramp_end=road.gore + 35.0, taper_end=road.gore + 65.0)
-    return replace(base, name="i80_critical", road=short, target=target, gap_factor=(0.6, 1.1))
-
-
-CRITICAL_PRESET = _critical_preset()
-"""The critical scenarios of ``mergebench/PlanChoiceCritical-v0`` (a modelling choice, derived from
-``i80_congested``): targets whose choice to yield or pass depends mostly on the driver
+CRITICAL_PRESET = get_preset("i80_critical")
+"""The critical scenarios of ``mergebench/PlanChoiceCritical-v0``: the registered preset
+``i80_critical`` (:data:`merge_env.sim.drivers.PRESETS`, ``--preset i80_critical``; a modelling
+choice, derived from ``i80_congested``): targets whose choice to yield or pass depends mostly on the driver
 (``courtesy_sd`` 3.0 instead of 0.9, ``bias`` -2.0 instead of -1.07) and hardly on the host's
 urgency, nudging or persistence (``c_urgency`` 0.5, ``c_nudge`` 0.5, ``c_standoff`` 0.1 instead
 of 2.0, 1.5, 0.5), so they often refuse whatever the host does; a short ramp (35 m of

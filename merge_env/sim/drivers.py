@@ -439,6 +439,21 @@ def _shipped(name: str) -> DriverPreset:
     return load_preset(resources.files("merge_env.sim").joinpath("calibrations", f"{name}.json"))
 
 
+def _critical(base: DriverPreset) -> DriverPreset:
+    """``i80_critical``, derived from ``base`` (``i80_congested``): a modelling choice, the
+    critical scenarios of ``mergebench/PlanChoiceCritical-v0`` (:data:`eval.rl.CRITICAL_PRESET`,
+    docs/environments/plan-choice.md). Targets whose choice to yield or pass depends mostly on the
+    driver (``courtesy_sd`` 3.0, ``bias`` -2.0) and hardly on the host's urgency, nudging or
+    persistence (``c_urgency`` 0.5, ``c_nudge`` 0.5, ``c_standoff`` 0.1); a short ramp (35 m of
+    acceleration lane from the gore, then a 30 m taper); smaller initial gaps (``gap_factor``
+    0.6-1.1 of the IDM equilibrium)."""
+    road = base.road
+    target = dataclasses.replace(base.target, bias=-2.0, courtesy_sd=3.0, c_urgency=0.5, c_nudge=0.5,
+                                 c_standoff=0.1)
+    short = dataclasses.replace(road, ramp_end=road.gore + 35.0, taper_end=road.gore + 65.0)
+    return dataclasses.replace(base, name="i80_critical", road=short, target=target, gap_factor=(0.6, 1.1))
+
+
 PRESETS: dict[str, DriverPreset] = {
     # I-80 5:00-5:30 pm and US-101 7:50-8:05 am: the behaviour parameters are fitted by
     # ``mergebench calibrate`` to NGSIM merge statistics (merge_env/data/references/ngsim_*.json);
@@ -463,9 +478,12 @@ PRESETS: dict[str, DriverPreset] = {
         target=TargetModel(bias=1.4),
     ),
 }
+PRESETS["i80_critical"] = _critical(PRESETS["i80_congested"])
 """Registered presets, keyed by name (docs/DESIGN.md section 4a). ``i80_congested`` and
 ``us101_moderate`` are fitted to NGSIM merge statistics by ``mergebench calibrate``
-(docs/calibration.md) and read from the shipped calibration files; ``free_flow`` is set by hand."""
+(docs/calibration.md) and read from the shipped calibration files; ``free_flow`` is set by hand;
+``i80_critical`` is ``i80_congested`` made critical by hand (targets that often refuse, a short
+ramp, small gaps: the preset of :data:`eval.rl.CRITICAL_PRESET`)."""
 
 
 def preset_label(preset: DriverPreset) -> str:

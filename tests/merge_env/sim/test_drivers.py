@@ -71,7 +71,7 @@ def test_hysteresis_rule():
 
 
 def test_presets_and_their_speed_ranges():
-    assert set(PRESETS) == {"i80_congested", "us101_moderate", "free_flow"}
+    assert set(PRESETS) == {"i80_congested", "us101_moderate", "free_flow", "i80_critical"}
     lo = {k: p.traffic_speed[2] for k, p in PRESETS.items()}
     hi = {k: p.traffic_speed[3] for k, p in PRESETS.items()}
     # the mergers ride with the traffic: each site's band holds the NGSIM mergers' speeds
