@@ -11,7 +11,23 @@ import enum
 import math
 from dataclasses import dataclass
 
-__all__ = ["DEFAULT_TIME", "LIMITS", "PROB_SUM_TOL", "Limits", "Mode", "Outcome", "Role", "TimeConfig"]
+__all__ = [
+    "DEFAULT_TIME",
+    "LIMITS",
+    "N_NEIGHBOURS",
+    "OBS_DIM",
+    "OBS_EGO",
+    "OBS_NEIGHBOURS",
+    "OBS_NEIGHBOUR_WIDTH",
+    "OBS_PARTNERS",
+    "OBS_PARTNER_WIDTH",
+    "OBS_ROAD",
+    "Limits",
+    "Mode",
+    "Outcome",
+    "Role",
+    "TimeConfig",
+]
 
 
 @dataclass(frozen=True)
@@ -127,3 +143,25 @@ class TimeConfig:
 
 
 DEFAULT_TIME = TimeConfig()
+
+
+# ---------------------------------------------------------------- observation layout
+# The agents' observation vector (the env card in merge_env.envs.parallel_env lists each entry):
+# declared here, in the core, because the simulator's kernels write it and the envs read it.
+OBS_EGO = 0
+"""Offset of the ego block: x - ramp end, y - merge edge, speed, acceleration, lateral speed (5)."""
+OBS_PARTNERS = 5
+"""Offset of the two partner blocks (the other agent, then the target's front vehicle)."""
+OBS_PARTNER_WIDTH = 5
+"""Entries per partner block: dx, dy, dv, a, present."""
+OBS_NEIGHBOURS = OBS_PARTNERS + 2 * OBS_PARTNER_WIDTH
+"""Offset of the neighbour blocks (the others nearest by ``|dx|``)."""
+N_NEIGHBOURS = 4
+"""Neighbour blocks in an observation."""
+OBS_NEIGHBOUR_WIDTH = 4
+"""Entries per neighbour block: dx, dy, dv, present."""
+OBS_ROAD = OBS_NEIGHBOURS + N_NEIGHBOURS * OBS_NEIGHBOUR_WIDTH
+"""Offset of the road block: x - gore, ramp width at x, in the merge lane (0/1), elapsed
+fraction of the time limit (4)."""
+OBS_DIM = OBS_ROAD + 4
+"""Length of an observation vector (35)."""

@@ -109,7 +109,7 @@ from numpy.typing import NDArray
 from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from merge_env.config import DEFAULT_TIME, Mode, TimeConfig
+from merge_env.config import DEFAULT_TIME, N_NEIGHBOURS, OBS_DIM, Mode, TimeConfig
 from merge_env.envs.rewards import REWARD_TERMS, RewardWeights
 from merge_env.envs.seeding import (
     check_options,
@@ -155,8 +155,6 @@ __all__ = [
 
 AGENTS = ("host", "target")
 SLOT = {"host": HOST, "target": TARGET}
-N_NEIGHBOURS = 4
-OBS_DIM = 5 + 5 + 5 + 4 * N_NEIGHBOURS + 4
 _DX, _DY, _DV, _A = 1000.0, 20.0, 60.0, 20.0
 OBS_LOW = np.array(
     [-_DX, -_DY, 0.0, -_A, -5.0]
@@ -172,6 +170,8 @@ OBS_HIGH = np.array(
     + [_DX, 10.0, 1.0, 1.0],
     dtype=np.float32,
 )
+if OBS_LOW.shape != (OBS_DIM,) or OBS_HIGH.shape != (OBS_DIM,):  # pragma: no cover
+    raise ImportError("merge_env.envs.parallel_env: the bounds do not match merge_env.config.OBS_DIM")
 HOST_META = np.array([[0.0, 0.0], [1.5, 0.0], [-2.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
 TARGET_META = np.array([[0.0], [1.5], [-2.0]])
 

@@ -104,9 +104,15 @@ from merge_env.sim.kernels import (
     vector_step_kernel_parallel,
 )
 from merge_env.sim.packing import (
+    attach_kernel_args,
+    attach_kinematics,
+    cached,
     drivers_from_blocks,
     kernel_args,
     kernel_consts,
+    packed_drivers,
+    packed_kernel_args,
+    packed_kinematics,
     params_from_blocks,
     state_blocks,
 )
@@ -192,8 +198,7 @@ def _splice_fresh(sim: SimState, params: SimParams, src_sim: SimState, src_param
     read without building a sub-batch). Falls back to :func:`_splice` for states without blocks.
     """
     sc, ds = sim.scene, sim.drivers
-    kin, dblk = sc.__dict__.get("_blk"), ds.__dict__.get("_blk")
-    kargs = params.__dict__.get("_kargs")
+    kin, dblk, kargs = packed_kinematics(sc), packed_drivers(ds), packed_kernel_args(params)
     if kin is None or dblk is None or kargs is None:
         return _splice(sim, params, src_sim.take(src), src_params.take(src), idx)
     ns, nd = src_sim.scene, src_sim.drivers
@@ -207,7 +212,7 @@ def _splice_fresh(sim: SimState, params: SimParams, src_sim: SimState, src_param
     for arr in shared.values():
         arr.setflags(write=False)
     scene = SceneState(x=sc.x, y=sc.y, v=sc.v, a=sc.a, vy=sc.vy, **shared)
-    object.__setattr__(scene, "_blk", kin)
+    attach_kinematics(scene, kin)
     # params: splice the packed kernel arguments and make the per-driver fields views of them
     # (one copy per block instead of one per field)
     pf, pb, pi, pl, om, lanes, consts = kargs
@@ -218,8 +223,7 @@ def _splice_fresh(sim: SimState, params: SimParams, src_sim: SimState, src_param
     small = _splice_rows(params.drivers, src_params.drivers, src, idx, list(EXTRA_DRIVER_FIELDS))
     pk = _splice_rows(params, src_params, src, idx, ["seeds", "lane_idx"])
     new_p = params_from_blocks(params, pf, pb, pl, pi, **small, **pk)
-    object.__setattr__(new_p, "_kargs", (pf, pb, pi, pl, om, lanes, consts))
-    object.__setattr__(new_p, "_kconst", consts)
+    attach_kernel_args(new_p, (pf, pb, pi, pl, om, lanes, consts))
     return SimState(scene, ds), new_p
 
 
@@ -228,12 +232,11 @@ def _pack_pool(sim: SimState, params: SimParams) -> tuple[NDArray[Any], ...]:
     on ``params``): ``t, kin, dflt, dint, dsm, forced, length, width, present, pf, pb, pi, pl,
     om, ext_f, ext_i`` (``ext_f (B, 2 + L)``: traffic speed, wave period, wave phase; ``ext_i
     (B, 1 + V)``: seed, lane index)."""
-    pk = params.__dict__.get("_vpack")
-    if pk is None:
+    def pack() -> tuple[NDArray[Any], ...]:
         sc, ds, d = sim.scene, sim.drivers, params.drivers
         pf, pb, pi, pl, om, _, _ = kernel_args(params)
         c = np.ascontiguousarray
-        pk = (
+        return (
             c(sc.t, np.int64),
             np.stack([getattr(sc, n) for n in KIN_FIELDS]).astype(np.float64, copy=False),
             *state_blocks(ds),
@@ -243,8 +246,8 @@ def _pack_pool(sim: SimState, params: SimParams) -> tuple[NDArray[Any], ...]:
                             for n in EXTRA_DRIVER_FIELDS if n != "lane_speed"], axis=1),
             np.concatenate([params.seeds[:, None], params.lane_idx], axis=1).astype(np.int64),
         )
-        object.__setattr__(params, "_vpack", pk)
-    return pk
+
+    return cached(params, "vector_pool", pack)
 
 
 POOL_AXES = (0, 1, 1, 1, 1, 0, 0, 0, 0, 1, 1, 1, 1, 0, 0, 0)

@@ -14,7 +14,7 @@ from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverPreset, get_preset, preset_label
 from merge_env.sim.kernels import roll_events_kernel
-from merge_env.sim.packing import kernel_consts
+from merge_env.sim.packing import kernel_consts, packed_kinematics
 from merge_env.sim.sampling import sample_scenarios
 from merge_env.sim.scenario import SimParams, SimState
 from merge_env.sim.state import HOST, TARGET, DriverState, TargetDecision
@@ -56,7 +56,7 @@ def _roll(
     for k in range(max_steps):
         sim = sim_step(sim, params, eps[:, k])
         sc = sim.scene
-        kin = sc.__dict__.get("_blk")  # sim_step's packed kinematics (x, y, v, a, vy)
+        kin = packed_kinematics(sc)  # sim_step's packed kinematics (x, y, v, a, vy)
         traj[:, k + 1] = sc.kinematics() if kin is None else kin[:4].transpose(1, 2, 0)
         col, bad = roll_events_kernel(sc.x, sc.y, sc.length, sc.width, sc.present, kernel_consts(params))
         ms = sim.drivers.merge_step

@@ -46,7 +46,7 @@ from merge_env.sim.draws import (
     draw,
     sampled,
 )
-from merge_env.sim.kernels import quintic
+from merge_env.sim.kernels import IDM_MIN_GAP, STANDOFF_CLIP, TG_CLIP, quintic
 from merge_env.sim.preset_files import load_preset
 from merge_env.sim.state import TargetDecision
 
@@ -120,7 +120,8 @@ def idm_accel(
 
     Args:
         v: own speed [m/s].
-        gap: bumper-to-bumper gap to the leader [m] (``inf`` for a free road); clipped to 0.1 m.
+        gap: bumper-to-bumper gap to the leader [m] (``inf`` for a free road); floored at
+            :data:`merge_env.sim.kernels.IDM_MIN_GAP` (0.1 m).
         dv: approach rate ``v - v_leader`` [m/s].
         v0: desired speed [m/s]. T: desired time headway [s]. a: maximum acceleration [m/s^2].
         b: comfortable deceleration [m/s^2]. s0: jam distance [m]. delta: free-road exponent.
@@ -129,7 +130,7 @@ def idm_accel(
         Acceleration [m/s^2] (unbounded below; the dynamics apply the physical limits).
     """
     s_star = s0 + np.maximum(0.0, v * T + v * dv / (2.0 * np.sqrt(a * b)))
-    q = s_star / np.maximum(gap, 0.1)
+    q = s_star / np.maximum(gap, IDM_MIN_GAP)
     r = v / v0
     if isinstance(delta, float | int) and delta == 4:
         r = r * r
@@ -276,11 +277,11 @@ def target_utility(
     urg = np.minimum(np.maximum(1.0 - d_end / model.urgency_range, 0.0), 1.0)
     return (
         model.bias
-        + model.c_gap * np.minimum(np.maximum(tg, -4.0), 4.0)
+        + model.c_gap * np.minimum(np.maximum(tg, -TG_CLIP), TG_CLIP)
         + model.c_dv * dv
         + model.c_urgency * urg
         + model.c_nudge * np.minimum(np.maximum(nudge, 0.0), 1.0)
-        + model.c_standoff * np.minimum(np.maximum(standoff, 0.0), 10.0)
+        + model.c_standoff * np.minimum(np.maximum(standoff, 0.0), STANDOFF_CLIP)
         + courtesy
         + noise
     )

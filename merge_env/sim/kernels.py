@@ -84,7 +84,7 @@ slot 1 the target; the fixed numbers are the named model constants below (``MIN_
    reference point over the line), the interaction step, the side-by-side count.
 
 Scalars are passed packed in one float64 array (indices ``K_*`` below, filled by
-:func:`pack_constants`), which keeps the dispatch signature short and the compiled code shared by
+:func:`merge_env.sim.packing.pack_constants`), which keeps the dispatch signature short and the compiled code shared by
 every preset. Compiled once per machine (``cache=True``; about 20 s of CPU for all of them on the
 2-core development machine, the threaded kernel another ~10 s on first use) and then loaded from
 the on-disk cache (about 1 s).
@@ -100,6 +100,17 @@ from typing import Any
 import numpy as np
 from numba import njit, prange
 from numpy.typing import NDArray
+
+from merge_env.config import (
+    N_NEIGHBOURS,
+    OBS_DIM,
+    OBS_EGO,
+    OBS_NEIGHBOUR_WIDTH,
+    OBS_NEIGHBOURS,
+    OBS_PARTNER_WIDTH,
+    OBS_PARTNERS,
+    OBS_ROAD,
+)
 
 __all__ = [
     "EVENTS",
@@ -153,7 +164,6 @@ __all__ = [
     "merge_lane_neighbours_rows",
     "observe_kernel",
     "overlap_matrix",
-    "pack_constants",
     "pair_ttc",
     "pair_ttc_rows",
     "phase_buffers",
@@ -176,7 +186,7 @@ __all__ = [
 
 # ---------------------------------------------------------------- the kernel interface
 # Everything the kernels read is declared here once; packing (merge_env.sim.simulator.kernel_args,
-# pack_constants, the vector env's pools and buffers) and unpacking (the vector env's snapshots)
+# merge_env.sim.packing.pack_constants, the vector env's pools and buffers) and unpacking (the vector env's snapshots)
 # iterate these lists. A new driver parameter: a field of DriverParams (or SimParams), its
 # sampler, its name in one list below, and a row index where the kernel reads it.
 VEHICLE_PARAMS = ("v0", "T", "a", "b", "s0", "home_center", "idm_scale")
@@ -218,65 +228,67 @@ D_N_CHANGES, D_PASS, D_STANDOFF, D_INTERACTION, D_MERGE = (
 D_MODE, D_DECISION = (STATE_SMALL.index(n) for n in ("host_mode", "decision"))
 
 CONSTANTS = (
-    ("dt", "time.dt"),  # driver-model step [s]
-    ("ddt", "dyn.dt"),  # dynamics step [s]
-    ("w", "road.lane_width"),  # [m]
-    ("merge", "road.merge_lane"),  # merge lane number (float)
-    ("gore", "road.gore"),
-    ("ramp_end", "road.ramp_end"),
-    ("stop_x", "stop_x"),
-    ("ramp_c", "ramp_center"),  # ramp lane centre [m]
-    ("merge_c", "merge_center"),  # merge lane centre [m]
-    ("merge_edge", "road.merge_edge"),
-    ("noise_gain", "noise_gain"),
-    ("delta", "drivers.delta"),
-    ("bias", "preset.target.bias"),
-    ("cgap", "preset.target.c_gap"),
-    ("cdv", "preset.target.c_dv"),
-    ("curg", "preset.target.c_urgency"),
-    ("cnudge", "preset.target.c_nudge"),
-    ("cstand", "preset.target.c_standoff"),
-    ("rho", "preset.target.noise_rho"),
-    ("enter", "preset.target.enter"),
-    ("switch", "preset.target.switch"),
-    ("urange", "preset.target.urgency_range"),
-    ("igap", "preset.target.interact_gap"),
-    ("phead", "preset.target.pass_headway"),
-    ("pgain", "preset.target.pass_speed_gain"),
-    ("ygap", "preset.target.yield_gap"),
-    ("minsp", "preset.host.min_space"),
-    ("nspeed", "preset.host.nudge_speed"),
-    ("ftime", "preset.host.forced_time"),
-    ("fmargin", "preset.host.forced_margin"),
-    ("ffactor", "preset.host.forced_factor"),
-    ("sdec", "preset.host.safe_decel"),
-    ("sdecf", "preset.host.safe_decel_forced"),
-    ("amin", "dyn.a_min"),
-    ("amax", "dyn.a_max"),
-    ("jerk", "dyn.jerk_max"),
-    ("vymax", "dyn.vy_max"),
-    ("aymax", "dyn.ay_max"),
-    ("intrude", "=intrude"),  # an argument of pack_constants
-    ("coop", "=coop_decel"),  # an argument of pack_constants
-    ("taper_end", "road.taper_end"),
-    ("left_edge", "road.left_edge"),
-    ("horizon", "time.horizon_steps"),  # (float)
-    ("amp", "preset.stop_and_go"),  # relative stop-and-go amplitude of the virtual leaders
-    ("seek_head", "preset.host.seek_headway"),  # squeezing host's headway factor
-    ("seek_dv", "preset.host.seek_speed_gain"),  # [m/s]
-    ("relax", "preset.host.relax_time"),  # [s]
-    ("yhead", "preset.target.yield_headway"),  # yielding follower's headway factor
-    ("merge_y_lo", "=merge_y_lo"),  # merge lane by position: merge_y_lo <= y < merge_y_hi [m]
-    ("merge_y_hi", "=merge_y_hi"),  # (floor_bounds of road.lane_width, road.merge_lane - 1)
-    ("sig_v", "=signal_speed"),  # lateral speed of a host's lane change seen by followers [m/s]
-    ("sig_t", "=signal_time"),  # how far ahead followers project it [s] (host_in_merge_lane)
-    ("sync_dist", "preset.host.sync_distance"),  # [m] issue 24: aux-lane free driving (0: off)
-    ("aux_dv", "preset.host.aux_speed_gain"),  # [m/s] its speed above the chosen lead
+    "dt",  # driver-model step [s]
+    "ddt",  # dynamics step [s]
+    "w",  # [m]
+    "merge",  # merge lane number (float)
+    "gore",  # [m]
+    "ramp_end",  # [m]
+    "stop_x",  # where a host without a gap stops [m]
+    "ramp_c",  # ramp lane centre [m]
+    "merge_c",  # merge lane centre [m]
+    "merge_edge",  # [m]
+    "noise_gain",  # innovation gain of the AR(1) utility noise [logit]
+    "delta",  # IDM acceleration exponent [-]
+    "bias",
+    "cgap",
+    "cdv",
+    "curg",
+    "cnudge",
+    "cstand",
+    "rho",
+    "enter",
+    "switch",
+    "urange",
+    "igap",
+    "phead",
+    "pgain",
+    "ygap",
+    "minsp",
+    "nspeed",
+    "ftime",
+    "fmargin",
+    "ffactor",
+    "sdec",
+    "sdecf",
+    "amin",  # [m/s^2]
+    "amax",  # [m/s^2]
+    "jerk",  # [m/s^3]
+    "vymax",  # [m/s]
+    "aymax",  # [m/s^2]
+    "intrude",  # [m]
+    "coop",  # [m/s^2]
+    "taper_end",  # [m]
+    "left_edge",  # [m]
+    "horizon",  # episode length [steps] (float)
+    "amp",  # relative stop-and-go amplitude of the virtual leaders
+    "seek_head",  # squeezing host's headway factor
+    "seek_dv",  # [m/s]
+    "relax",  # [s]
+    "yhead",  # yielding follower's headway factor
+    "merge_y_lo",  # merge lane by position: merge_y_lo <= y < merge_y_hi [m]
+    "merge_y_hi",  # (floor_bounds of road.lane_width, road.merge_lane - 1)
+    "sig_v",  # lateral speed of a host's lane change seen by followers [m/s]
+    "sig_t",  # how far ahead followers project it [s] (host_in_merge_lane)
+    "sync_dist",  # [m] issue 24: aux-lane free driving (0: off)
+    "aux_dv",  # [m/s] its speed above the chosen lead
 )
-"""The packed scalar constants ``c (N_CONST,)``: ``(name, source)`` in index order; the source
-is an attribute path on :class:`merge_env.sim.simulator.SimParams` or ``=name``, an argument of
-:func:`pack_constants` or a value it derives (``merge_y_lo``, ``merge_y_hi``). ``K_<NAME>`` is the index of each (the kernels read ``c[K_<NAME>]``)."""
-_K = [name for name, _ in CONSTANTS]
+"""The packed scalar constants ``c (N_CONST,)`` by name, in index order (the kernels read
+``c[K_<NAME>]``; ``K_<NAME>`` is the index of each). Where each value comes from is declared once
+in :data:`merge_env.sim.packing.CONSTANT_SOURCES` (an accessor per name on
+:class:`merge_env.sim.scenario.SimParams`, checked at import to list exactly these names in this
+order); the comments give the units."""
+_K = list(CONSTANTS)
 (K_DT, K_DDT, K_W, K_MERGE, K_GORE, K_RAMP_END, K_STOP_X, K_RAMP_C, K_MERGE_C, K_MERGE_EDGE,
  K_NOISE_GAIN, K_DELTA, K_BIAS, K_CGAP, K_CDV, K_CURG, K_CNUDGE, K_CSTAND, K_RHO, K_ENTER,
  K_SWITCH, K_URANGE, K_IGAP, K_PHEAD, K_PGAIN, K_YGAP, K_MINSP, K_NSPEED, K_FTIME, K_FMARGIN,
@@ -373,28 +385,6 @@ def floor_bounds(w: float, k: float) -> tuple[float, float]:
         return y
 
     return first(float(k)), first(float(k) + 1.0)
-
-
-def pack_constants(params: Any, intrude: float, coop_decel: float, signal_speed: float,
-                   signal_time: float) -> NDArray[np.float64]:
-    """``(N_CONST,)`` float64 scalars of a :class:`merge_env.sim.simulator.SimParams` for the
-    kernels, in the order of :data:`CONSTANTS` (``intrude`` [m], ``coop_decel`` [m/s^2],
-    ``signal_speed`` [m/s] and ``signal_time`` [s]: the model constants of
-    :mod:`merge_env.sim.simulator`)."""
-    road = params.road
-    lo, hi = floor_bounds(road.lane_width, road.merge_lane - 1)
-    args = {"intrude": intrude, "coop_decel": coop_decel, "merge_y_lo": lo, "merge_y_hi": hi,
-            "signal_speed": signal_speed, "signal_time": signal_time}
-    c = np.zeros(N_CONST)
-    for k, (_, src) in enumerate(CONSTANTS):
-        if src.startswith("="):
-            c[k] = args[src[1:]]
-            continue
-        val: Any = params
-        for part in src.split("."):
-            val = getattr(val, part)
-        c[k] = val
-    return c
 
 
 # ---------------------------------------------------------------- scalar helpers
@@ -1288,7 +1278,7 @@ def sim_step_kernel(st, ep, inp, ov, c):
             innovations.
         ov: :data:`KernelOverrides` (overriding actions, imposed kinematics, actuation noise,
             an externally driven host).
-        c: packed constants (:func:`pack_constants`).
+        c: packed constants (:func:`merge_env.sim.packing.pack_constants`).
 
     Returns:
         ``(t, kin, dflt, dint, dsmall, forced, bad)``: the next state in the same layout and
@@ -1309,23 +1299,23 @@ def _observe_rows(lo, hi, scene, ego, other, frac, low, high, c, out):
     present)``)."""
     x, y, v, a, vy, present = scene
     V = x.shape[1]
-    row = np.zeros(35)  # each row writes the same entries; the others (neighbours past n) stay 0
-    keys = np.empty(4)
-    order = np.empty(4, np.int64)
+    row = np.zeros(OBS_DIM)  # each row writes the same entries; the others (neighbours past n) stay 0
+    keys = np.empty(N_NEIGHBOURS)
+    order = np.empty(N_NEIGHBOURS, np.int64)
     kall = np.empty(max(V - 3, 0))  # the sort keys of a row
-    n = min(4, V - 3) if V > 3 else 0
+    n = min(N_NEIGHBOURS, V - 3) if V > 3 else 0
     for b in range(lo, hi):
         xe, ye, ve, ae = x[b, ego], y[b, ego], v[b, ego], a[b, ego]
         az = ae * 0.0
-        row[0] = xe - c[K_RAMP_END]
-        row[1] = ye - c[K_MERGE_EDGE]
-        row[2] = ve
-        row[3] = ae
-        row[4] = vy[b, ego]
+        row[OBS_EGO] = xe - c[K_RAMP_END]
+        row[OBS_EGO + 1] = ye - c[K_MERGE_EDGE]
+        row[OBS_EGO + 2] = ve
+        row[OBS_EGO + 3] = ae
+        row[OBS_EGO + 4] = vy[b, ego]
         for k in range(2):
             s = other if k == 0 else 2
             p = 1.0 if present[b, s] else 0.0
-            o = 5 + 5 * k
+            o = OBS_PARTNERS + OBS_PARTNER_WIDTH * k
             row[o] = (x[b, s] - xe) * p
             row[o + 1] = (y[b, s] - ye) * p
             row[o + 2] = (v[b, s] - ve) * p
@@ -1333,7 +1323,7 @@ def _observe_rows(lo, hi, scene, ego, other, frac, low, high, c, out):
             row[o + 4] = p
         if n > 0:
             m = V - 3
-            fast = n == 4
+            fast = n == 4  # the branch-free insertion below is written for 4 neighbours
             for j in range(m):
                 s = j + 3
                 key = abs(x[b, s] - xe) if present[b, s] else np.inf
@@ -1375,16 +1365,16 @@ def _observe_rows(lo, hi, scene, ego, other, frac, low, high, c, out):
             for j in range(n):
                 s = order[j]
                 p = 1.0 if present[b, s] else 0.0
-                o = 15 + 4 * j
+                o = OBS_NEIGHBOURS + OBS_NEIGHBOUR_WIDTH * j
                 row[o] = (x[b, s] - xe) * p
                 row[o + 1] = (y[b, s] - ye) * p
                 row[o + 2] = (v[b, s] - ve) * p
                 row[o + 3] = p
-        row[31] = xe - c[K_GORE]
-        row[32] = _ramp_width(xe, c)
-        row[33] = 1.0 if ye < c[K_MERGE_EDGE] else 0.0
-        row[34] = frac[b]
-        for k in range(35):
+        row[OBS_ROAD] = xe - c[K_GORE]
+        row[OBS_ROAD + 1] = _ramp_width(xe, c)
+        row[OBS_ROAD + 2] = 1.0 if ye < c[K_MERGE_EDGE] else 0.0
+        row[OBS_ROAD + 3] = frac[b]
+        for k in range(OBS_DIM):
             out[b, k] = np.float32(_mn(_mx(row[k], low[k]), high[k]))
 
 
@@ -1398,7 +1388,7 @@ def observe_kernel(x, y, v, a, vy, present, ego, other, frac, low, high, c):
         float64 bounds. c: packed constants.
     """
     B = x.shape[0]
-    out = np.zeros((B, 35), np.float32)
+    out = np.zeros((B, OBS_DIM), np.float32)
     _observe_rows(0, B, (x, y, v, a, vy, present), ego, other, frac, low, high, c, out)
     return out
 
@@ -1689,7 +1679,7 @@ def _vector_step(acts, need, src0, st, ep, inp, dst, pool, spec, ph_n, chunk):
     event = np.empty(B, np.int8)
     term = np.empty(B, np.bool_)
     trunc = np.empty(B, np.bool_)
-    obs = np.empty((B, 35), np.float32)
+    obs = np.empty((B, OBS_DIM), np.float32)
     code, row = _vector_check(acts.act, acts.lo, acts.hi, acts.full)
     if code:
         return code, row, terms, reward, event, term, trunc, obs, 0

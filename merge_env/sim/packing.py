@@ -4,34 +4,109 @@ driver state as the blocks :mod:`merge_env.sim.kernels` reads (rows in the order
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import fields, replace
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.sim.drivers import DriverParams
 from merge_env.sim.kernels import (
+    CONSTANTS,
     INDEX_PARAMS,
     LANE_PARAMS,
     LEADER_SEARCH,
+    N_CONST,
     SCENARIO_PARAMS,
     STATE_FLOAT,
     STATE_INT,
     STATE_SMALL,
     VEHICLE_PARAMS,
-    pack_constants,
+    floor_bounds,
 )
 from merge_env.sim.scenario import COOP_DECEL, INTRUDE, SIGNAL_SPEED, SIGNAL_TIME, SimParams
-from merge_env.sim.state import DriverState
+from merge_env.sim.state import PACKED_KEY, DriverState, SceneState
 
 __all__ = [
+    "CONSTANT_SOURCES",
+    "ConstantSource",
+    "attach_drivers",
+    "attach_kernel_args",
+    "attach_kinematics",
+    "cached",
     "drivers_from_blocks",
     "kernel_args",
     "kernel_consts",
+    "pack_constants",
+    "packed_drivers",
+    "packed_kernel_args",
+    "packed_kinematics",
     "params_from_blocks",
     "state_blocks",
 ]
+
+_T = TypeVar("_T")
+
+# ---------------------------------------------------------------- caches of packed blocks
+# A step's packed output blocks and a params object's packed kernel arguments are cached on the
+# (frozen) objects themselves, so the next step reads them without re-stacking; these functions
+# are the only readers and writers of those caches (the keys are this module's business).
+
+DriverBlocks = tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int8]]
+"""``(dflt, dint, dsmall)``: a driver state's packed rows (:func:`state_blocks`)."""
+
+_KARGS, _KCONST = "_kargs", "_kconst"
+
+
+def packed_kinematics(scene: SceneState) -> NDArray[np.float64] | None:
+    """The ``(5, B, V)`` float64 block whose rows (:data:`merge_env.sim.kernels.KIN_FIELDS`)
+    are ``scene``'s ``x, y, v, a, vy`` (the same memory), if a step attached one, else None."""
+    return scene.__dict__.get(PACKED_KEY)
+
+
+def attach_kinematics(scene: SceneState, kin: NDArray[np.float64]) -> None:
+    """Record ``kin (5, B, V)`` as ``scene``'s packed kinematics (its fields must be its rows)."""
+    object.__setattr__(scene, PACKED_KEY, kin)
+
+
+def packed_drivers(ds: DriverState) -> DriverBlocks | None:
+    """The packed blocks ``(dflt, dint, dsmall)`` behind ``ds``'s fields (views), if attached."""
+    return ds.__dict__.get(PACKED_KEY)
+
+
+def attach_drivers(ds: DriverState, blocks: DriverBlocks) -> None:
+    """Record ``blocks`` as ``ds``'s packed driver state (its fields must be their rows)."""
+    object.__setattr__(ds, PACKED_KEY, blocks)
+
+
+def packed_kernel_args(params: SimParams) -> tuple[Any, ...] | None:
+    """``params``' kernel arguments if :func:`kernel_args` or :func:`attach_kernel_args` has
+    recorded them, else None (nothing is computed)."""
+    return params.__dict__.get(_KARGS)
+
+
+def attach_kernel_args(params: SimParams, kargs: tuple[Any, ...]) -> None:
+    """Record ``kargs`` (the tuple :func:`kernel_args` returns, its last entry the packed
+    constants) as ``params``' kernel arguments: for params built from spliced blocks
+    (:func:`params_from_blocks`) whose fields are views of them."""
+    object.__setattr__(params, _KARGS, kargs)
+    object.__setattr__(params, _KCONST, kargs[-1])
+
+
+def cached(params: SimParams, key: str, make: Callable[[], _T]) -> _T:
+    """``make()`` computed once per ``params`` object and cached on it under ``key`` (a packing
+    of the params a caller keeps, e.g. the vector env's pools; ``key`` names the caller's
+    packing and must not start with ``_``)."""
+    if key.startswith("_"):
+        raise ValueError(f"packing.cached: key {key!r} must not start with '_'")
+    name = f"_cache_{key}"
+    val = params.__dict__.get(name)
+    if val is None:
+        val = make()
+        object.__setattr__(params, name, val)
+    return val
+
 
 _DRIVER_FIELDS = frozenset(f.name for f in fields(DriverParams))
 _PARAM_FIELDS = frozenset(f.name for f in fields(SimParams))
@@ -47,8 +122,8 @@ def kernel_args(params: SimParams) -> tuple[Any, ...]:
     """The constant kernel arguments of ``params`` (``pf, pb, pi, pl, om, lanes, consts``, the
     rows in the order of :data:`merge_env.sim.kernels.VEHICLE_PARAMS`, ``SCENARIO_PARAMS``,
     ``INDEX_PARAMS``, ``LANE_PARAMS``; computed once per params object)."""
-    cached = params.__dict__.get("_kargs")
-    if cached is None:
+    kargs = params.__dict__.get(_KARGS)
+    if kargs is None:
         B, V = params.home_center.shape
         L = len(params.road.main_lanes)
         f64 = np.float64
@@ -61,9 +136,9 @@ def kernel_args(params: SimParams) -> tuple[Any, ...]:
         pi = np.stack([index[n] for n in INDEX_PARAMS])
         pl = np.stack([np.asarray(_param_field(params, n), f64).reshape(B, L) for n in LANE_PARAMS])
         om = np.ascontiguousarray(np.asarray(params.wave_omega, f64).reshape(B))
-        cached = (pf, pb, pi, pl, om, np.ascontiguousarray(params.lane_numbers, f64), kernel_consts(params))
-        object.__setattr__(params, "_kargs", cached)
-    return cached
+        kargs = (pf, pb, pi, pl, om, np.ascontiguousarray(params.lane_numbers, f64), kernel_consts(params))
+        object.__setattr__(params, _KARGS, kargs)
+    return kargs
 
 
 def params_from_blocks(params: SimParams, pf: NDArray[np.float64], pb: NDArray[np.float64],
@@ -105,10 +180,94 @@ def drivers_from_blocks(dflt: NDArray[np.float64], dint: NDArray[np.int64], dsma
     return DriverState(forced=forced, **{n: blocks[j][k] for n, j, k in _STATE_ROWS})
 
 
+def _merge_lane_bounds(params: SimParams) -> tuple[float, float]:
+    """``(merge_y_lo, merge_y_hi)``: the merge lane by position (:func:`merge_env.sim.kernels.floor_bounds`)."""
+    return floor_bounds(params.road.lane_width, params.road.merge_lane - 1)
+
+
+ConstantSource = Callable[[SimParams], float]
+"""Where one packed constant comes from: its value for a :class:`SimParams`."""
+
+CONSTANT_SOURCES: dict[str, ConstantSource] = {
+    "dt": lambda p: p.time.dt,
+    "ddt": lambda p: p.dyn.dt,
+    "w": lambda p: p.road.lane_width,
+    "merge": lambda p: p.road.merge_lane,
+    "gore": lambda p: p.road.gore,
+    "ramp_end": lambda p: p.road.ramp_end,
+    "stop_x": lambda p: p.stop_x,
+    "ramp_c": lambda p: p.ramp_center,
+    "merge_c": lambda p: p.merge_center,
+    "merge_edge": lambda p: p.road.merge_edge,
+    "noise_gain": lambda p: p.noise_gain,
+    "delta": lambda p: p.drivers.delta,
+    "bias": lambda p: p.preset.target.bias,
+    "cgap": lambda p: p.preset.target.c_gap,
+    "cdv": lambda p: p.preset.target.c_dv,
+    "curg": lambda p: p.preset.target.c_urgency,
+    "cnudge": lambda p: p.preset.target.c_nudge,
+    "cstand": lambda p: p.preset.target.c_standoff,
+    "rho": lambda p: p.preset.target.noise_rho,
+    "enter": lambda p: p.preset.target.enter,
+    "switch": lambda p: p.preset.target.switch,
+    "urange": lambda p: p.preset.target.urgency_range,
+    "igap": lambda p: p.preset.target.interact_gap,
+    "phead": lambda p: p.preset.target.pass_headway,
+    "pgain": lambda p: p.preset.target.pass_speed_gain,
+    "ygap": lambda p: p.preset.target.yield_gap,
+    "minsp": lambda p: p.preset.host.min_space,
+    "nspeed": lambda p: p.preset.host.nudge_speed,
+    "ftime": lambda p: p.preset.host.forced_time,
+    "fmargin": lambda p: p.preset.host.forced_margin,
+    "ffactor": lambda p: p.preset.host.forced_factor,
+    "sdec": lambda p: p.preset.host.safe_decel,
+    "sdecf": lambda p: p.preset.host.safe_decel_forced,
+    "amin": lambda p: p.dyn.a_min,
+    "amax": lambda p: p.dyn.a_max,
+    "jerk": lambda p: p.dyn.jerk_max,
+    "vymax": lambda p: p.dyn.vy_max,
+    "aymax": lambda p: p.dyn.ay_max,
+    "intrude": lambda p: INTRUDE,
+    "coop": lambda p: COOP_DECEL,
+    "taper_end": lambda p: p.road.taper_end,
+    "left_edge": lambda p: p.road.left_edge,
+    "horizon": lambda p: p.time.horizon_steps,
+    "amp": lambda p: p.preset.stop_and_go,
+    "seek_head": lambda p: p.preset.host.seek_headway,
+    "seek_dv": lambda p: p.preset.host.seek_speed_gain,
+    "relax": lambda p: p.preset.host.relax_time,
+    "yhead": lambda p: p.preset.target.yield_headway,
+    "merge_y_lo": lambda p: _merge_lane_bounds(p)[0],
+    "merge_y_hi": lambda p: _merge_lane_bounds(p)[1],
+    "sig_v": lambda p: SIGNAL_SPEED,
+    "sig_t": lambda p: SIGNAL_TIME,
+    "sync_dist": lambda p: p.preset.host.sync_distance,
+    "aux_dv": lambda p: p.preset.host.aux_speed_gain,
+}
+"""The source of each packed constant of :data:`merge_env.sim.kernels.CONSTANTS`, by name: an
+attribute of :class:`SimParams` (a preset, road, dynamics or time field, or one it derives), a
+model constant of :mod:`merge_env.sim.scenario` or the merge lane's bounds. Plain attribute
+reads, so a reader, an IDE or a type checker follows each one to its field (the calibration's
+user-facing paths such as ``host.seek_headway`` are those of :mod:`merge_env.calibration`)."""
+
+if tuple(CONSTANT_SOURCES) != CONSTANTS:  # pragma: no cover
+    raise ImportError("merge_env.sim.packing: CONSTANT_SOURCES must name kernels.CONSTANTS in order")
+
+
+def pack_constants(params: SimParams) -> NDArray[np.float64]:
+    """``(N_CONST,)`` float64 scalars of ``params`` for the kernels, in the order of
+    :data:`merge_env.sim.kernels.CONSTANTS` (each from :data:`CONSTANT_SOURCES`; not cached,
+    see :func:`kernel_consts`)."""
+    c = np.zeros(N_CONST)
+    for k, source in enumerate(CONSTANT_SOURCES.values()):
+        c[k] = source(params)
+    return c
+
+
 def kernel_consts(params: SimParams) -> NDArray[np.float64]:
     """Packed scalar constants of ``params`` for :mod:`merge_env.sim.kernels` (cached on it)."""
-    c = params.__dict__.get("_kconst")
+    c = params.__dict__.get(_KCONST)
     if c is None:
-        c = pack_constants(params, INTRUDE, COOP_DECEL, SIGNAL_SPEED, SIGNAL_TIME)
-        object.__setattr__(params, "_kconst", c)
+        c = pack_constants(params)
+        object.__setattr__(params, _KCONST, c)
     return c

@@ -25,6 +25,7 @@ from merge_env.checks import check_finite, check_positive, check_shape
 __all__ = [
     "FRONT",
     "HOST",
+    "PACKED_KEY",
     "TARGET",
     "DriverState",
     "HostMode",
@@ -38,6 +39,12 @@ TARGET = 1
 """Vehicle slot of the target (main-lane vehicle the host interacts with)."""
 FRONT = 2
 """Vehicle slot of the target's front vehicle."""
+
+PACKED_KEY = "_blk"
+"""Instance-dict key under which :mod:`merge_env.sim.packing` caches the packed kernel block of a
+state a step made (:func:`merge_env.sim.packing.packed_kinematics`, ``packed_drivers``): not a
+field, so ``replace`` / ``with_`` / ``take`` do not carry it, and pickling drops it. Only
+:mod:`merge_env.sim.packing` reads or writes it."""
 
 _KIN = ("x", "y", "v", "a", "vy", "length", "width")
 
@@ -156,7 +163,7 @@ class SceneState:
     def __getstate__(self) -> dict[str, Any]:
         """Pickle / copy the fields only (not the packed kernel block a step may attach: a copy
         would no longer share memory with the fields)."""
-        return {k: v for k, v in self.__dict__.items() if k != "_blk"}
+        return {k: v for k, v in self.__dict__.items() if k != PACKED_KEY}
 
 
 class HostMode(enum.IntEnum):
@@ -243,4 +250,4 @@ class DriverState:
     def __getstate__(self) -> dict[str, Any]:
         """Pickle / copy the fields only (not the packed kernel block a step may attach: a copy
         would no longer share memory with the fields)."""
-        return {k: v for k, v in self.__dict__.items() if k != "_blk"}
+        return {k: v for k, v in self.__dict__.items() if k != PACKED_KEY}

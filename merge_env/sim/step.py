@@ -11,13 +11,22 @@ from numpy.typing import NDArray
 
 from merge_env.road import RoadGeometry
 from merge_env.sim.kernels import (
+    MERGED_Y_TOL,
     KernelEpisode,
     KernelInputs,
     KernelOverrides,
     KernelState,
     sim_step_kernel,
 )
-from merge_env.sim.packing import drivers_from_blocks, kernel_args, state_blocks
+from merge_env.sim.packing import (
+    attach_drivers,
+    attach_kinematics,
+    drivers_from_blocks,
+    kernel_args,
+    packed_drivers,
+    packed_kinematics,
+    state_blocks,
+)
 from merge_env.sim.scenario import INTRUDE, N_NOISE, Override, SimParams, SimState
 from merge_env.sim.state import HOST, HostMode, SceneState
 
@@ -37,7 +46,7 @@ def geometric_host_mode(scene: SceneState, road: RoadGeometry, prev: NDArray[np.
     intr = yh - hwh < road.merge_edge - INTRUDE
     mode = np.where(xh < road.gore, _APPROACH, _SEEK)
     mode = np.where(intr, _CHANGING, mode)
-    mode = np.where((np.abs(yh - c6) < 0.3) | (prev == _MERGED) & (yh < road.merge_edge),
+    mode = np.where((np.abs(yh - c6) < MERGED_Y_TOL) | (prev == _MERGED) & (yh < road.merge_edge),
                     _MERGED, mode)
     return mode.astype(np.int8)
 
@@ -107,10 +116,10 @@ def sim_step(
     # phase of the virtual leaders' stop-and-go wave: numpy's sin / cos (see merge_env.sim.kernels)
     ph = params.wave_omega * (sc.t * params.time.dt)[:, None] + params.drivers.wave_phase
     # states made by the kernel carry their packed blocks; others are packed here
-    kin = sc.__dict__.get("_blk")
+    kin = packed_kinematics(sc)
     if kin is None:
         kin = np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy]).astype(np.float64, copy=False)
-    dblk = ds.__dict__.get("_blk")
+    dblk = packed_drivers(ds)
     if dblk is None:
         dblk = state_blocks(ds)
     t_n, kin_n, dflt, dint, dsm, forced, bad = sim_step_kernel(
@@ -132,9 +141,9 @@ def sim_step(
         present.setflags(write=False)
     scene = SceneState(t=t_n, x=x, y=y, v=v, a=a, vy=vy, length=sc.length, width=sc.width,
                        present=present)
-    object.__setattr__(scene, "_blk", kin_n)
+    attach_kinematics(scene, kin_n)
     drivers = drivers_from_blocks(dflt, dint, dsm, forced)
-    object.__setattr__(drivers, "_blk", (dflt, dint, dsm))
+    attach_drivers(drivers, (dflt, dint, dsm))
     return SimState(scene, drivers)
 
 

@@ -17,8 +17,9 @@ import merge_env.sim.simulator as sim_mod
 from merge_env.envs.gym_env import RampMergeEnv
 from merge_env.envs.parallel_env import OBS_HIGH64, OBS_LOW64, RampMergeParallelEnv, observe
 from merge_env.envs.vector_env import RampMergeVectorEnv
-from merge_env.sim import draws, seeding
+from merge_env.sim import draws, scenario, seeding
 from merge_env.sim.dynamics import collisions_of, host_target_ttc, off_road, ramp_end_reached
+from merge_env.sim.packing import CONSTANT_SOURCES, pack_constants
 from merge_env.sim.simulator import (
     Override,
     SimState,
@@ -518,10 +519,16 @@ def test_kernel_interface_lists_cover_every_field() -> None:
     state = set(kernels.STATE_FLOAT + kernels.STATE_INT + kernels.STATE_SMALL) | {"forced"}
     assert state == {f.name for f in fields(DriverState)}
     _, params, _ = sample_scenarios([3, 4], "us101_moderate")
-    c = kernels.pack_constants(params, 0.3, 1.5, 0.5, 2.0)
+    c = pack_constants(params)
     assert c.shape == (kernels.N_CONST,) and np.isfinite(c).all()
-    assert (c[kernels.K_INTRUDE], c[kernels.K_COOP], c[kernels.K_SIG_V], c[kernels.K_SIG_T]) == (0.3, 1.5, 0.5, 2.0)
+    assert tuple(CONSTANT_SOURCES) == kernels.CONSTANTS
+    assert (c[kernels.K_INTRUDE], c[kernels.K_COOP], c[kernels.K_SIG_V], c[kernels.K_SIG_T]) == (
+        scenario.INTRUDE, scenario.COOP_DECEL, scenario.SIGNAL_SPEED, scenario.SIGNAL_TIME) == (0.3, 1.5, 0.5, 1.5)
     assert c[kernels.K_GORE] == params.road.gore and c[kernels.K_BIAS] == params.preset.target.bias
+    assert c[kernels.K_SEEK_HEAD] == params.preset.host.seek_headway
+    assert c[kernels.K_HORIZON] == params.time.horizon_steps and c[kernels.K_DT] == params.time.dt
+    lo, hi = kernels.floor_bounds(params.road.lane_width, params.road.merge_lane - 1)
+    assert (c[kernels.K_MERGE_Y_LO], c[kernels.K_MERGE_Y_HI]) == (lo, hi)
     pf, pb, pi, pl, _, _, _ = sim_mod.kernel_args(params)
     back = sim_mod.params_from_blocks(params, pf, pb, pl, pi)
     for k, name in enumerate(kernels.VEHICLE_PARAMS):
