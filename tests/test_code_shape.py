@@ -2,7 +2,7 @@
 positional parameters, and no literal ``True`` / ``False`` passed positionally to a function of
 the package (a flag is named at its call site: a keyword or an enum).
 
-The functions over the limits today are listed in :data:`ALLOWED` with their current size; the
+Functions over the limits would be listed in :data:`ALLOWED` with their size (none are now); the
 list may only shrink: a new offender, an allowed one that grew, or an entry that is no longer
 needed (the function is within the limits or gone) fails the test.
 """
@@ -20,10 +20,7 @@ MAX_POSITIONAL = 12
 
 ALLOWED: dict[str, tuple[int, int]] = {
     # "path:qualname": (positional parameters, lines) as they are now; shrink, never grow
-    "data/commonroad.py:map_lanelets": (2, 130),
-    "data/commonroad.py:write_commonroad": (3, 149),
-    "data/extract.py:extract_cases": (3, 185),
-    "data/ngsim.py:read_ngsim": (1, 216),
+    # (empty since issue 27's follow-up cut the data readers' long functions into named steps)
 }
 
 
@@ -113,3 +110,44 @@ def test_no_positional_flags_at_call_sites() -> None:
     bad = {"m.py": ast.parse("def f(a, flag):\n    return a\nf(1, True)\nf(1, flag=True)\n[1].index(True)\n"
                              "class C:\n    def g(self, on):\n        return self.g(False)\n")}
     assert positional_flags(bad) == ["m.py:3 f", "m.py:8 g"]
+
+
+CACHE_OWNER = "sim/packing.py"
+"""The one module that keeps caches on other modules' (frozen) objects: the packed blocks."""
+FOREIGN_CACHE_EXCEPTIONS = {
+    # a cache on gymnasium's Box (a third-party object), not on an object of the package
+    "envs/parallel_env.py:_tolerant_bounds",
+}
+
+
+def foreign_private_access(trees: dict[str, ast.Module]) -> list[str]:
+    """``path:function`` of every read or write of another object's private state outside
+    :data:`CACHE_OWNER`: ``object.__setattr__(x, "_name", ...)`` or ``x.__dict__`` with ``x``
+    not ``self``."""
+    out = []
+    for path, tree in trees.items():
+        if path == CACHE_OWNER:
+            continue
+        for name, fn in _functions(tree):
+            for node in ast.walk(fn):
+                hit = False
+                if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                        and node.func.attr == "__setattr__" and isinstance(node.func.value, ast.Name)
+                        and node.func.value.id == "object" and len(node.args) >= 2):
+                    target, key = node.args[0], node.args[1]
+                    hit = (not (isinstance(target, ast.Name) and target.id == "self")
+                           and isinstance(key, ast.Constant) and str(key.value).startswith("_"))
+                elif isinstance(node, ast.Attribute) and node.attr == "__dict__":
+                    hit = not (isinstance(node.value, ast.Name) and node.value.id == "self")
+                if hit and f"{path}:{name}" not in FOREIGN_CACHE_EXCEPTIONS:
+                    out.append(f"{path}:{name}")
+    return sorted(set(out))
+
+
+def test_only_packing_touches_the_packed_caches() -> None:
+    """The vector env, the step and the case builder reach the packed blocks through
+    :mod:`merge_env.sim.packing`'s public functions, not by writing private attributes."""
+    assert foreign_private_access(_trees()) == []
+    bad = {"m.py": ast.parse("def f(s, p):\n    object.__setattr__(s, '_blk', 1)\n    return p.__dict__.get('_k')\n"
+                             "def g(self):\n    object.__setattr__(self, '_x', 1)\n    object.__setattr__(s, 'x', 1)\n")}
+    assert foreign_private_access(bad) == ["m.py:f"]

@@ -61,7 +61,7 @@ from __future__ import annotations
 import os
 import warnings
 import xml.etree.ElementTree as ET
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -182,17 +182,40 @@ def _project(ref: NDArray[np.float64], pts: NDArray[np.float64]) -> tuple[NDArra
     return s, left
 
 
-def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
-    """Map a scenario's lanelets to main lanes, auxiliary lane and on-ramp (see module docs).
+class _Lanelets:
+    """A scenario's lanelets by ID with their same-direction neighbours (:meth:`left_of`,
+    :meth:`right_of`), upstream / downstream links and the main-lane rank (:meth:`rank`)."""
 
-    Raises:
-        NoRampMergeError: if no on-ramp -> auxiliary lanelet pair beside a main lane is found.
-        CommonRoadFormatError: if a lanelet bound is not a finite polyline, or the ramp
-            geometry is unusable.
-    """
-    net = scenario.lanelet_network
-    lanelets = {ll.lanelet_id: ll for ll in net.lanelets}
-    for ll in lanelets.values():
+    def __init__(self, scenario: Any) -> None:
+        self.by_id = {ll.lanelet_id: ll for ll in scenario.lanelet_network.lanelets}
+
+    def left_of(self, ll: Any) -> Any:
+        if ll.adj_left is not None and ll.adj_left_same_direction:
+            return self.by_id.get(ll.adj_left)
+        return None
+
+    def right_of(self, ll: Any) -> Any:
+        if ll.adj_right is not None and ll.adj_right_same_direction:
+            return self.by_id.get(ll.adj_right)
+        return None
+
+    def linked(self, ll: Any, link: str) -> list[Any]:
+        """The lanelets of ``ll``'s ``link`` (``"predecessor"`` / ``"successor"``) present."""
+        return [self.by_id[p] for p in (getattr(ll, link) or []) if p in self.by_id]
+
+    def rank(self, ll: Any) -> int:
+        """Lane number of ``ll``: 1 + the lanelets to its left (1: leftmost)."""
+        k, cur, seen = 1, ll, {ll.lanelet_id}
+        while (nxt := self.left_of(cur)) is not None and nxt.lanelet_id not in seen:
+            seen.add(nxt.lanelet_id)
+            cur, k = nxt, k + 1
+        return k
+
+
+def _check_bounds(lls: _Lanelets, where: str) -> None:
+    """Every lanelet bound a finite polyline of at least two points, else
+    :class:`CommonRoadFormatError`."""
+    for ll in lls.by_id.values():
         for side in ("left", "center", "right"):
             v = np.asarray(getattr(ll, f"{side}_vertices"), dtype=np.float64)
             if v.ndim != 2 or v.shape[0] < 2 or v.shape[1] != 2 or not np.all(np.isfinite(v)):
@@ -200,22 +223,16 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
                     f"{where}: lanelet {ll.lanelet_id}: {side} bound needs at least two finite "
                     f"points, got {v.tolist()[:4]}")
 
-    def left_of(ll: Any) -> Any:
-        if ll.adj_left is not None and ll.adj_left_same_direction:
-            return lanelets.get(ll.adj_left)
-        return None
 
-    def right_of(ll: Any) -> Any:
-        if ll.adj_right is not None and ll.adj_right_same_direction:
-            return lanelets.get(ll.adj_right)
-        return None
-
+def _ramp_merge(lls: _Lanelets, where: str) -> tuple[list[Any], list[Any]]:
+    """``(ramp_chain, aux_chain)``: the on-ramp's lanelets (upstream first) and the auxiliary
+    lane's (the first on-ramp -> auxiliary pair beside a main lane, then downstream), else
+    :class:`NoRampMergeError`."""
     aux = []
-    for ll in lanelets.values():
-        if left_of(ll) is None or right_of(ll) is not None:
+    for ll in lls.by_id.values():
+        if lls.left_of(ll) is None or lls.right_of(ll) is not None:
             continue
-        preds = [lanelets[p] for p in (ll.predecessor or []) if p in lanelets]
-        ramps = [p for p in preds if left_of(p) is None]
+        ramps = [p for p in lls.linked(ll, "predecessor") if lls.left_of(p) is None]
         if ramps:
             aux.append((ll, ramps[0]))
     if not aux:
@@ -224,65 +241,58 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
             "whose successor is an auxiliary lanelet right of a main lanelet)"
         )
     aux_ll, ramp_ll = aux[0]
-
-    def rank(ll: Any) -> int:
-        k, cur, seen = 1, ll, {ll.lanelet_id}
-        while (nxt := left_of(cur)) is not None and nxt.lanelet_id not in seen:
-            seen.add(nxt.lanelet_id)
-            cur, k = nxt, k + 1
-        return k
-
     # the on-ramp may be split too: its upstream lanelets without a left neighbour
     ramp_chain = [ramp_ll]
     while True:
-        preds = [lanelets[p] for p in (ramp_chain[0].predecessor or []) if p in lanelets]
-        preds = [p for p in preds if left_of(p) is None and p not in ramp_chain]
+        preds = [p for p in lls.linked(ramp_chain[0], "predecessor")
+                 if lls.left_of(p) is None and p not in ramp_chain]
         if not preds:
             break
         ramp_chain.insert(0, preds[0])
     # ... and so may the auxiliary lane: downstream lanelets right of a main lanelet
     aux_chain = [aux_ll]
     while True:
-        succ = [lanelets[p] for p in (aux_chain[-1].successor or []) if p in lanelets]
-        succ = [q for q in succ if left_of(q) is not None and right_of(q) is None
-                and q not in aux_chain]
+        succ = [q for q in lls.linked(aux_chain[-1], "successor")
+                if lls.left_of(q) is not None and lls.right_of(q) is None and q not in aux_chain]
         if not succ:
             break
         aux_chain.append(succ[0])
-    lane_of: dict[int, int] = {}
-    merge_ll = left_of(aux_ll)
-    merge = rank(merge_ll)
-    for lid, ll in lanelets.items():
-        lane_of[lid] = rank(ll)
-    for a in aux_chain:
-        lane_of[a.lanelet_id] = merge + 1
-    for r in ramp_chain:
-        lane_of[r.lanelet_id] = merge + 2
-    # reference line: chain the merge lane's lanelets upstream and downstream
-    chain = [merge_ll]
+    return ramp_chain, aux_chain
 
-    def walk(link: str, add: Callable[[Any], None]) -> None:
-        # follow ``link`` (predecessor / successor) along the merge lane until it ends or loops
+
+def _merge_lane_chain(lls: _Lanelets, merge_ll: Any, lane_of: dict[int, int], merge: int) -> list[Any]:
+    """The merge lane's lanelets through ``merge_ll``, upstream first (each link followed
+    until the lane ends or loops)."""
+    chain = [merge_ll]
+    for link in ("predecessor", "successor"):
         cur = merge_ll
         while True:
-            nxt = [lanelets[p] for p in (getattr(cur, link) or []) if p in lanelets
-                   and lane_of.get(p) == merge]
+            nxt = [q for q in lls.linked(cur, link) if lane_of.get(q.lanelet_id) == merge]
             if not nxt or nxt[0] in chain:
                 break
             cur = nxt[0]
-            add(cur)
+            if link == "predecessor":
+                chain.insert(0, cur)
+            else:
+                chain.append(cur)
+    return chain
 
-    walk("predecessor", lambda ll: chain.insert(0, ll))
-    walk("successor", chain.append)
+
+def _lanelet_widths(ll: Any) -> NDArray[np.float64]:
+    """Lanelet width at each vertex [m]."""
+    return np.hypot(*(np.asarray(ll.left_vertices) - np.asarray(ll.right_vertices)).T)
+
+
+def _road_geometry(chain: list[Any], ramp_chain: list[Any], aux_chain: list[Any], merge: int,
+                   where: str) -> tuple[NDArray[np.float64], float, RoadGeometry]:
+    """``(ref, lane_width, road)``: the reference line along the merge lane's ``chain``, the
+    mean lane width [m] and the :class:`RoadGeometry` of the ramp and auxiliary chains on it."""
     pts = [np.asarray(chain[0].center_vertices, dtype=np.float64)]
     for ll in chain[1:]:
         cv = np.asarray(ll.center_vertices, dtype=np.float64)
         pts.append(cv[1:] if np.allclose(cv[0], pts[-1][-1]) else cv)
     ref = np.concatenate(pts)
-    def widths(ll: Any) -> NDArray[np.float64]:  # lanelet width at each vertex [m]
-        return np.hypot(*(np.asarray(ll.left_vertices) - np.asarray(ll.right_vertices)).T)
-
-    w = float(np.mean([float(np.mean(widths(ll))) for ll in chain]))
+    w = float(np.mean([float(np.mean(_lanelet_widths(ll))) for ll in chain]))
 
     def span(ll: Any) -> tuple[float, float]:
         s, _ = _project(ref, np.asarray(ll.center_vertices, dtype=np.float64))
@@ -293,7 +303,7 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
     g1 = max(span(a)[1] for a in aux_chain)
     # a taper: the auxiliary chain's downstream lanelets that narrow below full width; the
     # ramp lane ends (full width) where they begin
-    full = [float(np.min(widths(a))) >= _TAPER_FULL_SHARE * w for a in aux_chain]
+    full = [float(np.min(_lanelet_widths(a))) >= _TAPER_FULL_SHARE * w for a in aux_chain]
     n_full = len(full) - full[::-1].index(True) if any(full) else len(full)
     ramp_end = max(span(a)[1] for a in aux_chain[:n_full])
     total = float(np.sum(np.hypot(*np.diff(ref, axis=0).T)))
@@ -311,6 +321,29 @@ def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
         )
     except ValueError as exc:
         raise CommonRoadFormatError(f"{where}: unusable ramp geometry ({exc})") from exc
+    return ref, w, road
+
+
+def map_lanelets(scenario: Any, where: str = "<scenario>") -> LaneMap:
+    """Map a scenario's lanelets to main lanes, auxiliary lane and on-ramp (see module docs).
+
+    Raises:
+        NoRampMergeError: if no on-ramp -> auxiliary lanelet pair beside a main lane is found.
+        CommonRoadFormatError: if a lanelet bound is not a finite polyline, or the ramp
+            geometry is unusable.
+    """
+    lls = _Lanelets(scenario)
+    _check_bounds(lls, where)
+    ramp_chain, aux_chain = _ramp_merge(lls, where)
+    merge_ll = lls.left_of(aux_chain[0])
+    merge = lls.rank(merge_ll)
+    lane_of = {lid: lls.rank(ll) for lid, ll in lls.by_id.items()}
+    for a in aux_chain:
+        lane_of[a.lanelet_id] = merge + 1
+    for r in ramp_chain:
+        lane_of[r.lanelet_id] = merge + 2
+    chain = _merge_lane_chain(lls, merge_ll, lane_of, merge)
+    ref, w, road = _road_geometry(chain, ramp_chain, aux_chain, merge, where)
     return LaneMap(lane_of, merge, merge + 1, merge + 2, ref, w, road)
 
 
@@ -615,48 +648,54 @@ def write_commonroad(
     """
     _require_commonroad()
     # imported here: the optional commonroad extra, needed only for CommonRoad scenarios
-    from commonroad.common.common_lanelet import LaneletType
     from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
     from commonroad.common.util import FileFormat
     from commonroad.planning.planning_problem import PlanningProblemSet
-    from commonroad.prediction.prediction import TrajectoryPrediction
-    from commonroad.scenario.lanelet import Lanelet
-    from commonroad.scenario.obstacle import DynamicObstacle, ObstacleType
     from commonroad.scenario.scenario import Scenario, ScenarioID
-    from commonroad.scenario.state import InitialState, KSState
-    from commonroad.scenario.trajectory import Trajectory
-
-    try:  # commonroad-io >= 2025
-        # imported here: the optional commonroad extra, needed only for CommonRoad scenarios
-        from commonroad.geometry.obstacle_shapes.rect_obstacle_shape import (
-            RectObstacleShape as Rectangle,
-        )
-    except ImportError:  # pragma: no cover - older commonroad-io
-        from commonroad.geometry.shape import Rectangle  # type: ignore[no-redef]
 
     road = road or RoadGeometry.i80()
     tracks = list(data.roles + data.others) if isinstance(data, Case) else list(data)
     if not tracks:
         raise ValueError(f"write_commonroad({path}): nothing to write")
-    f0 = min(t.first_frame for t in tracks)
-    w = road.lane_width
     if aux_segments < 1 or ramp_segments < 1:
         raise ValueError("write_commonroad: aux_segments and ramp_segments must be >= 1")
+    scenario = Scenario(dt=dt, scenario_id=ScenarioID(country_id="USA", map_name="Merge",
+                                                      map_id=1))
+    for ll in _road_lanelets(road, upstream=upstream, all_lanes=all_lanes, aux_segments=aux_segments,
+                             ramp_segments=ramp_segments):
+        scenario.lanelet_network.add_lanelet(ll)
+    for obstacle in _dynamic_obstacles(tracks, id_offset=id_offset):
+        scenario.add_objects(obstacle)
+    p = Path(path)
+    writer = CommonRoadFileWriter(scenario, PlanningProblemSet(), author="mergebench",
+                                  affiliation="mergebench", source="mergebench synthetic",
+                                  tags=set(), decimal_precision=4, file_format=FileFormat.XML)
+    with atomic_path(p, suffix=".xml") as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        writer.write_to_file(str(tmp), OverwriteExistingFile.ALWAYS)
+    return p
+
+
+def _road_lanelets(road: RoadGeometry, *, upstream: float, all_lanes: bool, aux_segments: int,
+                   ramp_segments: int) -> list[Any]:
+    """The CommonRoad lanelets of ``road`` (:func:`write_commonroad` describes the layout and
+    the arguments)."""
+    # imported here: the optional commonroad extra, needed only for CommonRoad scenarios
+    from commonroad.common.common_lanelet import LaneletType
+    from commonroad.scenario.lanelet import Lanelet
+
+    w = road.lane_width
     aux_cuts = np.linspace(road.gore, road.ramp_end, aux_segments + 1).tolist()
     # the taper (the ramp lane narrowing from ramp_end to taper_end) is one more lanelet
     taper = road.ramp_end < road.taper_end < road.section_length
     cuts = [upstream, *aux_cuts, *([road.taper_end] if taper else []), road.section_length]
     n_seg = len(cuts) - 1  # main-lane segments; segments 1..aux_segments (+ taper) beside the aux lane
     ramp_cuts = np.linspace(upstream, road.gore, ramp_segments + 1).tolist()
-    scenario = Scenario(dt=dt, scenario_id=ScenarioID(country_id="USA", map_name="Merge",
-                                                      map_id=1))
     ids: dict[tuple[int, int], int] = {}
-    next_id = [1]
 
     def lid(lane: int, seg: int) -> int:
         if (lane, seg) not in ids:
-            ids[(lane, seg)] = next_id[0]
-            next_id[0] += 1
+            ids[(lane, seg)] = len(ids) + 1
         return ids[(lane, seg)]
 
     def make(lane: int, seg: int, x0: float, x1: float, *, left: int | None, right: int | None,
@@ -702,8 +741,28 @@ def write_commonroad(
         lls.append(make(ramp, seg, cuts[seg], cuts[seg + 1], left=lid(road.merge_lane, seg),
                         right=None, pred=pred, succ=succ, kind=LaneletType.ACCESS_RAMP,
                         narrowing=seg > aux_segments))
-    for ll in lls:
-        scenario.lanelet_network.add_lanelet(ll)
+    return lls
+
+
+def _dynamic_obstacles(tracks: list[Track], *, id_offset: int) -> list[Any]:
+    """The CommonRoad dynamic obstacles of ``tracks`` (rectangles; :func:`write_commonroad`):
+    time step = frame - the tracks' first frame."""
+    # imported here: the optional commonroad extra, needed only for CommonRoad scenarios
+    from commonroad.prediction.prediction import TrajectoryPrediction
+    from commonroad.scenario.obstacle import DynamicObstacle, ObstacleType
+    from commonroad.scenario.state import InitialState, KSState
+    from commonroad.scenario.trajectory import Trajectory
+
+    try:  # commonroad-io >= 2025
+        # imported here: the optional commonroad extra, needed only for CommonRoad scenarios
+        from commonroad.geometry.obstacle_shapes.rect_obstacle_shape import (
+            RectObstacleShape as Rectangle,
+        )
+    except ImportError:  # pragma: no cover - older commonroad-io
+        from commonroad.geometry.shape import Rectangle  # type: ignore[no-redef]
+
+    f0 = min(t.first_frame for t in tracks)
+    out = []
     for t in tracks:
         cx = t.x - t.length / 2.0
         cy = -t.y
@@ -722,13 +781,5 @@ def write_commonroad(
             pred = TrajectoryPrediction(Trajectory(int(steps[1]), states[1:]), shape)
         otype = {1: ObstacleType.MOTORCYCLE, 3: ObstacleType.TRUCK}.get(t.vehicle_class,
                                                                          ObstacleType.CAR)
-        scenario.add_objects(DynamicObstacle(int(t.vehicle_id) + id_offset, otype, shape, init,
-                                             pred))
-    p = Path(path)
-    writer = CommonRoadFileWriter(scenario, PlanningProblemSet(), author="mergebench",
-                                  affiliation="mergebench", source="mergebench synthetic",
-                                  tags=set(), decimal_precision=4, file_format=FileFormat.XML)
-    with atomic_path(p, suffix=".xml") as tmp, warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        writer.write_to_file(str(tmp), OverwriteExistingFile.ALWAYS)
-    return p
+        out.append(DynamicObstacle(int(t.vehicle_id) + id_offset, otype, shape, init, pred))
+    return out

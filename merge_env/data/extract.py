@@ -304,6 +304,131 @@ def merge_summaries(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _vehicle_table(data: Any) -> VehicleTable:
+    """``data`` of :func:`extract_cases` as a :class:`VehicleTable`."""
+    if isinstance(data, VehicleTable):
+        return data
+    if hasattr(data, "table") and hasattr(data, "starts"):
+        return VehicleTable.from_ngsim(data)
+    return VehicleTable.from_tracks(list(data))
+
+
+class _Recording:
+    """The columns of one :class:`VehicleTable` as the extraction reads them: ``frame``,
+    ``lane`` (int64), ``x`` [m], ``v`` [m/s] (float64) by row, ``key`` the vehicle index of each
+    row, ``kfirst`` / ``klast`` the first / last frame and ``length_k`` [m] of each vehicle, and
+    the rows in frame order (:meth:`rows_at`)."""
+
+    def __init__(self, vt: VehicleTable) -> None:
+        c = vt.columns
+        self.vt, self.ids = vt, c["vehicle_id"]
+        self.frame = c["frame"].astype(np.int64)
+        self.lane = c["lane"].astype(np.int64)
+        self.x = c["x"].astype(np.float64)
+        self.v = c["v"].astype(np.float64)
+        self.key = np.repeat(np.arange(vt.n_vehicles), vt.ends - vt.starts)
+        none = vt.n_vehicles == 0
+        self.kfirst = np.zeros(0, np.int64) if none else self.frame[vt.starts]
+        self.klast = np.zeros(0, np.int64) if none else self.frame[vt.ends - 1]
+        self.length_k = np.zeros(0) if none else c["length"][vt.starts].astype(np.float64)
+        self.by_frame = np.argsort(self.frame, kind="stable")
+        self.frame_sorted = self.frame[self.by_frame]
+
+    def rows_at(self, f0: int, f1: int) -> NDArray[np.int64]:
+        """Rows of frames ``f0..f1`` (inclusive), in frame order."""
+        a, b = np.searchsorted(self.frame_sorted, [f0, f1 + 1])
+        return self.by_frame[a:b]
+
+    def row_of(self, k: int, f: int) -> int:
+        """Row of vehicle ``k`` at frame ``f`` (within its track)."""
+        return int(self.vt.starts[k] + (f - self.kfirst[k]))
+
+    def x_of(self, k: int, f0: int, f1: int) -> NDArray[np.float64]:
+        """``x`` of vehicle ``k`` over frames ``f0..f1`` [m]."""
+        return self.x[self.row_of(k, f0) : self.row_of(k, f1) + 1]
+
+    def vehicle_id(self, k: int) -> int:
+        return int(self.ids[self.vt.starts[k]])
+
+
+def _merging_hosts(rec: _Recording, ramp: Sequence[int], merge: int, *, require_ramp_entry: bool
+                   ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``(hosts, rows)``: the vehicles that change from a ramp lane into the merge lane and the
+    row of each one's first such change (hosts that start off the ramp dropped if
+    ``require_ramp_entry``)."""
+    key, lane = rec.key, rec.lane
+    in_ramp = np.isin(lane, ramp)
+    same = np.r_[key[1:] == key[:-1], False]
+    trans = np.flatnonzero(same & in_ramp & np.r_[lane[1:] == merge, False]) + 1
+    hk, first_idx = np.unique(key[trans], return_index=True)
+    merge_rows = trans[first_idx]
+    if require_ramp_entry:
+        keep = in_ramp[rec.vt.starts[hk]]
+        hk, merge_rows = hk[keep], merge_rows[keep]
+    return hk, merge_rows
+
+
+def _merge_window(rec: _Recording, h: int, m: int, *, look: int, merge: int
+                  ) -> tuple[NDArray[np.int64], int, NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+    """The dense window (frames ``f0..m``, ``f0`` at most ``look`` frames before the merge frame
+    ``m``) of host ``h`` and the merge-lane vehicles at ``m``: ``(cols, f0, x, v, lane)`` with
+    ``cols (N,)`` the vehicle indices (host first) and ``(S, N)`` arrays (NaN / 0 outside a
+    vehicle's track)."""
+    f0 = max(int(rec.kfirst[h]), m - look)
+    at = rec.rows_at(m, m)
+    at = at[(rec.lane[at] == merge) & (rec.key[at] != h)]
+    cols_k = np.r_[h, rec.key[at]].astype(np.int64)
+    S, N = m - f0 + 1, cols_k.shape[0]
+    X, Vw, Lw = np.full((S, N), np.nan), np.zeros((S, N)), np.zeros((S, N), np.int64)
+    for j, k in enumerate(cols_k.tolist()):
+        a0, a1 = max(f0, int(rec.kfirst[k])), min(m, int(rec.klast[k]))
+        if a0 > a1:
+            continue
+        sl = slice(rec.row_of(k, a0), rec.row_of(k, a1) + 1)
+        X[a0 - f0 : a1 - f0 + 1, j] = rec.x[sl]
+        Vw[a0 - f0 : a1 - f0 + 1, j] = rec.v[sl]
+        Lw[a0 - f0 : a1 - f0 + 1, j] = rec.lane[sl]
+    return cols_k, f0, X, Vw, Lw
+
+
+def _case_span(rec: _Recording, trio: tuple[int, int, int], m: int, f0: int, roles: Any,
+               cfg: ExtractConfig) -> tuple[int, int, int] | str:
+    """``(first, last, interaction_start)`` frames of the case of host, target and front
+    ``trio`` merging at frame ``m`` (window from ``f0``, roles of :func:`merge_roles`), or the
+    skip reason (``short_future``, ``short_history``)."""
+    tc = cfg.time
+    ks = list(trio)
+    r = f0 + roles.window_start
+    c0 = int(max(rec.kfirst[ks]))
+    istart = max(f0 + roles.interaction_start, c0)
+    c1 = int(min(rec.klast[ks]))
+    if c1 < m - 1 + tc.horizon_steps:
+        return "short_future"
+    if max(c0, r) > m - 1:
+        return "short_history"
+    first = max(c0, min(r, istart - round(cfg.keep_before / tc.dt)))
+    last = min(c1, m + round(cfg.keep_after / tc.dt))
+    if max(istart, first + tc.history_steps) > m - 1:
+        return "short_history"
+    return first, last, istart
+
+
+def _nearby_others(rec: _Recording, trio: tuple[int, int, int], first: int, last: int, *,
+                   distance: float, lanes: NDArray[np.int64]) -> NDArray[np.int64]:
+    """The vehicles other than ``trio`` within ``distance`` [m] of the host (``trio[0]``) along
+    x in one of ``lanes`` at some frame of ``first..last``, ordered by their first frame in the
+    case, then vehicle ID (deterministic)."""
+    key = rec.key
+    rows = rec.rows_at(first, last)
+    rows = rows[(key[rows] != trio[0]) & (key[rows] != trio[1]) & (key[rows] != trio[2])]
+    host_x = rec.x_of(trio[0], first, last)
+    near = (np.abs(rec.x[rows] - host_x[rec.frame[rows] - first]) <= distance) & np.isin(rec.lane[rows], lanes)
+    other_keys = np.unique(key[rows[near]])
+    okf = np.maximum(rec.kfirst[other_keys], first)
+    oid = rec.ids[rec.vt.starts[other_keys]]
+    return other_keys[np.lexsort((oid, okf))]
+
+
 def extract_cases(
     data: Any,
     road: RoadGeometry | None = None,
@@ -327,29 +452,13 @@ def extract_cases(
     """
     road = road or RoadGeometry.i80()
     cfg = config or ExtractConfig()
-    if isinstance(data, VehicleTable):
-        vt = data
-    elif hasattr(data, "table") and hasattr(data, "starts"):
-        vt = VehicleTable.from_ngsim(data)
-    else:
-        vt = VehicleTable.from_tracks(list(data))
+    vt = _vehicle_table(data)
     src = source if source is not None else vt.source
     stem = Path(src.split(":")[0]).stem if src else "tracks"
     if ":" in src:
         stem = f"{stem}:{src.rsplit(':', 1)[1]}"
     ramp, merge = cfg.lanes_for(road)
     tc = cfg.time
-    H, T = tc.history_steps, tc.horizon_steps
-    dt = tc.dt
-    c = vt.columns
-    frame = c["frame"].astype(np.int64)
-    lane = c["lane"].astype(np.int64)
-    x = c["x"].astype(np.float64)
-    n_rows = frame.shape[0]
-    key = np.repeat(np.arange(vt.n_vehicles), vt.ends - vt.starts)
-    kfirst = frame[vt.starts] if vt.n_vehicles else np.zeros(0, np.int64)
-    klast = frame[vt.ends - 1] if vt.n_vehicles else np.zeros(0, np.int64)
-
     summary: dict[str, Any] = {
         "files": [src] if src else [],
         "hosts": 0,
@@ -360,31 +469,11 @@ def extract_cases(
         "skip_examples": {},
         "read_skipped": dict(vt.read_skipped or {}),
     }
-    if n_rows == 0:
+    rec = _Recording(vt)
+    if rec.frame.shape[0] == 0:
         return [], summary
-
-    in_ramp = np.isin(lane, ramp)
-    same = np.r_[key[1:] == key[:-1], False]
-    trans = np.flatnonzero(same & in_ramp & np.r_[lane[1:] == merge, False]) + 1
-    hk, first_idx = np.unique(key[trans], return_index=True)
-    merge_rows = trans[first_idx]
-    if cfg.require_ramp_entry:
-        keep = in_ramp[vt.starts[hk]]
-        hk, merge_rows = hk[keep], merge_rows[keep]
+    hk, merge_rows = _merging_hosts(rec, ramp, merge, require_ramp_entry=cfg.require_ramp_entry)
     summary["hosts"] = int(hk.shape[0])
-
-    by_frame = np.argsort(frame, kind="stable")
-    frame_sorted = frame[by_frame]
-
-    def rows_at(f0: int, f1: int) -> NDArray[np.int64]:
-        a, b = np.searchsorted(frame_sorted, [f0, f1 + 1])
-        return by_frame[a:b]
-
-    def row_of(k: int, f: int) -> int:
-        return int(vt.starts[k] + (f - kfirst[k]))
-
-    def x_of(k: int, f0: int, f1: int) -> NDArray[np.float64]:
-        return x[row_of(k, f0) : row_of(k, f1) + 1]
 
     def skip(reason: str, host_id: int, m: int) -> None:
         summary["skipped"][reason] = summary["skipped"].get(reason, 0) + 1
@@ -393,69 +482,31 @@ def extract_cases(
             ex.append(f"{stem}/v{host_id}/f{m}")
 
     rule = cfg.rule()
-    look = round(rule.lookback / dt)
-    kb, ka = round(cfg.keep_before / dt), round(cfg.keep_after / dt)
+    look = round(rule.lookback / tc.dt)
     lanes_all = np.array(sorted({*road.lanes, *ramp, merge}), dtype=np.int64)
-    v_all = c["v"].astype(np.float64)
-    length_k = c["length"][vt.starts].astype(np.float64) if vt.n_vehicles else np.zeros(0)
     # a road that is no preset (a CommonRoad scene's) travels with the cases
     road_meta = {} if road.name in ROAD_PRESETS else road.to_meta()
     found: list[tuple[int, int, Case]] = []
     for h, mr in zip(hk.tolist(), merge_rows.tolist()):
-        m = int(frame[mr])
-        hid = int(c["vehicle_id"][vt.starts[h]])
-        # dense window (frames f0..m) of the host and the merge-lane vehicles at the merge frame
-        f0 = max(int(kfirst[h]), m - look)
-        at = rows_at(m, m)
-        at = at[(lane[at] == merge) & (key[at] != h)]
-        cols_k = np.r_[h, key[at]].astype(np.int64)
-        S, N = m - f0 + 1, cols_k.shape[0]
-        X, Vw, Lw = np.full((S, N), np.nan), np.zeros((S, N)), np.zeros((S, N), np.int64)
-        for j, k in enumerate(cols_k.tolist()):
-            a0, a1 = max(f0, int(kfirst[k])), min(m, int(klast[k]))
-            if a0 > a1:
-                continue
-            sl = slice(row_of(k, a0), row_of(k, a1) + 1)
-            X[a0 - f0 : a1 - f0 + 1, j] = x[sl]
-            Vw[a0 - f0 : a1 - f0 + 1, j] = v_all[sl]
-            Lw[a0 - f0 : a1 - f0 + 1, j] = lane[sl]
-        roles = merge_roles(X, Vw, Lw, length_k[cols_k], 0, m - f0, ramp_lanes=ramp,
-                            merge_lane=merge, gore=road.gore, dt=dt, rule=rule)
+        m = int(rec.frame[mr])
+        hid = rec.vehicle_id(h)
+        cols_k, f0, X, Vw, Lw = _merge_window(rec, h, m, look=look, merge=merge)
+        roles = merge_roles(X, Vw, Lw, rec.length_k[cols_k], 0, m - f0, ramp_lanes=ramp,
+                            merge_lane=merge, gore=road.gore, dt=tc.dt, rule=rule)
         if roles.reason is not None:
             skip(roles.reason, hid, m)
             continue
         target, front = int(cols_k[roles.target]), int(cols_k[roles.front])
-        outcome = roles.outcome
-        r = f0 + roles.window_start
-        c0 = int(max(kfirst[h], kfirst[target], kfirst[front]))
-        istart = max(f0 + roles.interaction_start, c0)
-        c1 = int(min(klast[h], klast[target], klast[front]))
-        if c1 < m - 1 + T:
-            skip("short_future", hid, m)
+        span = _case_span(rec, (h, target, front), m, f0, roles, cfg)
+        if isinstance(span, str):
+            skip(span, hid, m)
             continue
-        if max(c0, r) > m - 1:
-            skip("short_history", hid, m)
-            continue
-        first = max(c0, min(r, istart - kb))
-        last = min(c1, m + ka)
-        if max(istart, first + H) > m - 1:
-            skip("short_history", hid, m)
-            continue
-        # others near the host
-        rows = rows_at(first, last)
-        rows = rows[(key[rows] != h) & (key[rows] != target) & (key[rows] != front)]
-        host_x = x_of(h, first, last)
-        near = (np.abs(x[rows] - host_x[frame[rows] - first]) <= cfg.others_distance) & np.isin(
-            lane[rows], lanes_all
-        )
-        other_keys = np.unique(key[rows[near]])
-        # order others by their first frame, then vehicle ID (deterministic)
-        okf = np.maximum(kfirst[other_keys], first)
-        oid = c["vehicle_id"][vt.starts[other_keys]]
-        other_keys = other_keys[np.lexsort((oid, okf))]
+        first, last, istart = span
+        other_keys = _nearby_others(rec, (h, target, front), first, last,
+                                    distance=cfg.others_distance, lanes=lanes_all)
         try:
             others = tuple(
-                vt.track(int(k), max(first, int(kfirst[k])), min(last, int(klast[k])))
+                vt.track(int(k), max(first, int(rec.kfirst[k])), min(last, int(rec.klast[k])))
                 for k in other_keys
             )
             case = Case(
@@ -465,14 +516,14 @@ def extract_cases(
                 front=vt.track(front, first, last),
                 merge_frame=m,
                 interaction_start=istart,
-                outcome=outcome,
+                outcome=roles.outcome,
                 others=others,
-                dt=dt,
+                dt=tc.dt,
                 source=src,
                 meta={
                     "host_id": hid,
-                    "target_id": int(c["vehicle_id"][vt.starts[target]]),
-                    "front_id": int(c["vehicle_id"][vt.starts[front]]),
+                    "target_id": rec.vehicle_id(target),
+                    "front_id": rec.vehicle_id(front),
                     "road": road.name,
                     **road_meta,
                     "extractor": "merge_env.data.extract/2",

@@ -630,7 +630,6 @@ def read_ngsim(
             vehicle with ``strict``.
     """
     # imported here: pandas loads with the first file read (`import merge_env` stays light)
-    import pandas as pd
 
     p = Path(path)
     if p.is_dir():
@@ -650,22 +649,86 @@ def read_ngsim(
     frame = raw["Frame_ID"].astype(np.int64)
     row = raw["row"]
     vkey = _vehicle_keys(vid, frame, raw.get("Global_Time"), dt)
-    skipped: dict[str, int] = {}
-    problems: list[str] = []
-    bad_keys: set[int] = set()
+    skip = _Skips(p, strict=strict)
+    _skip_bad_rows(raw, vkey, lines, skip, check_order=form is not NgsimForm.COMBINED)
+    order = _unique_rows(raw, vkey, lines, skip)
+    sk, sv, sf = vkey[order], vid[order], frame[order]
+    # split reused IDs at long gaps; short gaps are defects
+    step = np.r_[0, np.diff(sf)]
+    new_id = np.r_[sk[:1] == sk[:1], sk[1:] != sk[:-1]]  # (no rows left: empty)
+    new_seg = new_id | (step > split_gap)
+    segs = _Segments(np.cumsum(new_seg) - 1, np.flatnonzero(new_seg), skip)
+    starts = segs.starts
+    ends = np.r_[starts[1:], sv.shape[0]]
+    x = raw["Local_Y"][order] * FT
+    y = raw["Local_X"][order] * FT
+    segs.skip_rows(np.flatnonzero(~new_seg & (step > 1)), "frame_gap",
+                   lambda i: f"vehicle {int(sv[i])}: frames jump from {int(sf[i - 1])} to "
+                             f"{int(sf[i])} (gap in the track)")
+    with np.errstate(over="ignore", invalid="ignore"):
+        jump = np.r_[0.0, np.hypot(np.diff(x), np.diff(y))]
+    segs.skip_rows(np.flatnonzero(~new_seg & ~(jump <= max_jump)), "position_jump",
+                   lambda i: f"vehicle {int(sv[i])}: line {lines(row[order[i]])}: position jumps "
+                             f"{jump[i]:.1f} m between frames {int(sf[i - 1])} and {int(sf[i])} "
+                             f"(more than {max_jump} m)")
+    lengths = ends - starts
+    if smoothing.method is SmoothingMethod.SAVGOL:
+        min_frames = max(min_frames, smoothing.polyorder + 2)  # the fit needs a window > order
+    ok = segs.ok
+    for s in np.flatnonzero(ok & (lengths < min_frames)).tolist():
+        ok[s] = False
+        skip("too_short", f"vehicle {int(sv[starts[s]])}: only {int(lengths[s])} frame(s) from "
+             f"frame {int(sf[starts[s]])} (fewer than {min_frames})")
+    x, y, v, acc = _kinematics(raw, order, x, y, segs, ends, smoothing=smoothing, dt=dt)
+    table = _vehicle_table(raw, order, segs, x, y, v, acc)
+    k = table["key"].to_numpy()
+    kst = np.flatnonzero(np.r_[True, k[1:] != k[:-1]]) if k.size else np.zeros(0, np.int64)
+    ken = np.r_[kst[1:], k.size].astype(np.int64)
+    return NgsimData(
+        file=str(p),
+        form=form,
+        location=loc if form is NgsimForm.COMBINED else None,
+        table=table,
+        starts=kst.astype(np.int64),
+        ends=ken,
+        n_rows=n_rows,
+        skipped=skip.counts,
+        problems=tuple(skip.problems),
+        dt=dt,
+    )
 
-    def skip(reason: str, msg: str, key: int | None = None) -> None:
-        if strict:
-            raise NgsimFormatError(f"{p}: {msg}")
+
+class _Skips:
+    """The vehicles :func:`read_ngsim` skips: ``counts`` by reason, the ``problems`` (one
+    message each) and the vehicle keys already skipped (a key is counted once); with
+    ``strict`` the first one raises :class:`NgsimFormatError`."""
+
+    def __init__(self, p: Path, *, strict: bool) -> None:
+        self.p, self.strict = p, strict
+        self.counts: dict[str, int] = {}
+        self.problems: list[str] = []
+        self.bad_keys: set[int] = set()
+
+    def __call__(self, reason: str, msg: str, key: int | None = None) -> None:
+        if self.strict:
+            raise NgsimFormatError(f"{self.p}: {msg}")
         if key is not None:
-            if key in bad_keys:
+            if key in self.bad_keys:
                 return
-            bad_keys.add(key)
-        skipped[reason] = skipped.get(reason, 0) + 1
-        problems.append(f"{p}: {msg}")
+            self.bad_keys.add(key)
+        self.counts[reason] = self.counts.get(reason, 0) + 1
+        self.problems.append(f"{self.p}: {msg}")
 
-    # non-finite positions, sizes, speeds: the vehicle is unusable (reported, not silently lost)
-    nonfinite = np.zeros(n_rows, dtype=bool)
+
+def _skip_bad_rows(raw: dict[str, NDArray[Any]], vkey: NDArray[np.int64], lines: Any, skip: _Skips, *,
+                   check_order: bool) -> None:
+    """Skip the vehicles with a non-finite position, size or speed (the vehicle is unusable:
+    reported, not silently lost) and, with ``check_order``, those whose frames go backwards in
+    file order (the combined file is unordered: sorted instead)."""
+    vid = raw["Vehicle_ID"].astype(np.int64)
+    frame = raw["Frame_ID"].astype(np.int64)
+    row = raw["row"]
+    nonfinite = np.zeros(vid.shape[0], dtype=bool)
     for c in _FINITE:
         nonfinite |= ~np.isfinite(raw[c])
     if nonfinite.any():
@@ -675,8 +738,7 @@ def read_ngsim(
             c = next(c for c in _FINITE if not np.isfinite(raw[c][i]))
             skip("non_finite_value", f"vehicle {int(vid[i])}: line {lines(row[i])}: column {c}: "
                  f"{_num(raw[c][i])} is not a finite number", int(vkey[i]))
-    # order within each vehicle, in file order (the combined file is unordered: sorted instead)
-    if form is not NgsimForm.COMBINED:
+    if check_order:
         order = np.argsort(vkey, kind="stable")
         sk, sf = vkey[order], frame[order]
         back = np.r_[False, sk[1:] == sk[:-1]] & (np.r_[0, np.diff(sf)] < 0)
@@ -685,12 +747,20 @@ def read_ngsim(
                  f"vehicle {int(vid[order[i]])}: line {lines(row[order[i]])}: frame "
                  f"{int(sf[i])} comes after frame {int(sf[i - 1])} (frames out of order)",
                  int(sk[i]))
+
+
+def _unique_rows(raw: dict[str, NDArray[Any]], vkey: NDArray[np.int64], lines: Any, skip: _Skips
+                 ) -> NDArray[np.intp]:
+    """The rows to keep, by vehicle key then frame: repeated identical rows are counted
+    (``duplicate_rows``) and dropped; rows that disagree mean two vehicles share the ID (or the
+    file is corrupt): the vehicle is skipped, reported; skipped vehicles' rows are dropped."""
+    vid = raw["Vehicle_ID"].astype(np.int64)
+    frame = raw["Frame_ID"].astype(np.int64)
+    row = raw["row"]
     order = np.lexsort((frame, vkey))
     sk, sf = vkey[order], frame[order]
     dup = np.r_[False, (sk[1:] == sk[:-1]) & (sf[1:] == sf[:-1])]
     if dup.any():
-        # repeated rows: identical ones are counted and dropped; rows that disagree mean two
-        # vehicles share the ID (or the file is corrupt): the vehicle is skipped, reported
         head = np.maximum.accumulate(np.where(dup, 0, np.arange(dup.shape[0])))
         di = np.flatnonzero(dup)
         hi = head[di]
@@ -705,78 +775,81 @@ def read_ngsim(
                  f"vehicle {int(vid[a])}: frame {int(frame[a])}: lines {lines(row[a])} and "
                  f"{lines(row[b])} disagree ({c} {_num(raw[c][a])} vs {_num(raw[c][b])}); "
                  "two vehicles may share the Vehicle_ID", int(vkey[a]))
-            if len(bad_keys) >= 10_000:
+            if len(skip.bad_keys) >= 10_000:
                 break
         n_dup = int((~differs).sum())
         if n_dup:
-            skipped["duplicate_rows"] = n_dup
+            skip.counts["duplicate_rows"] = n_dup
     order = order[~dup]
-    if bad_keys:
-        order = order[~np.isin(vkey[order], np.fromiter(bad_keys, np.int64))]
-    sk, sv, sf = vkey[order], vid[order], frame[order]
-    # split reused IDs at long gaps; short gaps are defects
-    step = np.r_[0, np.diff(sf)]
-    new_id = np.r_[sk[:1] == sk[:1], sk[1:] != sk[:-1]]  # (no rows left: empty)
-    new_seg = new_id | (step > split_gap)
-    seg = np.cumsum(new_seg) - 1
-    starts = np.flatnonzero(new_seg)
-    ends = np.r_[starts[1:], sv.shape[0]]
-    x = raw["Local_Y"][order] * FT
-    y = raw["Local_X"][order] * FT
-    ok = np.ones(starts.shape[0], dtype=bool)
+    if skip.bad_keys:
+        order = order[~np.isin(vkey[order], np.fromiter(skip.bad_keys, np.int64))]
+    return order
 
-    def skip_rows(rows_: NDArray[np.intp], reason: str, describe: Any) -> None:
+
+class _Segments:
+    """The track segments of the kept rows: ``seg`` the segment of each row, ``starts`` the
+    first row of each, ``ok`` whether each is still kept (:meth:`skip_rows`)."""
+
+    def __init__(self, seg: NDArray[np.int64], starts: NDArray[np.intp], skip: _Skips) -> None:
+        self.seg, self.starts, self.skip = seg, starts, skip
+        self.ok = np.ones(starts.shape[0], dtype=bool)
+
+    def skip_rows(self, rows_: NDArray[np.intp], reason: str, describe: Any) -> None:
+        """Skip the segment of each of ``rows_`` (once; ``describe(row)`` the message)."""
         for i in rows_.tolist():
-            s = int(seg[i])
-            if ok[s]:
-                ok[s] = False
-                skip(reason, describe(i))
+            s = int(self.seg[i])
+            if self.ok[s]:
+                self.ok[s] = False
+                self.skip(reason, describe(i))
 
-    skip_rows(np.flatnonzero(~new_seg & (step > 1)), "frame_gap",
-              lambda i: f"vehicle {int(sv[i])}: frames jump from {int(sf[i - 1])} to "
-                        f"{int(sf[i])} (gap in the track)")
-    with np.errstate(over="ignore", invalid="ignore"):
-        jump = np.r_[0.0, np.hypot(np.diff(x), np.diff(y))]
-    skip_rows(np.flatnonzero(~new_seg & ~(jump <= max_jump)), "position_jump",
-              lambda i: f"vehicle {int(sv[i])}: line {lines(row[order[i]])}: position jumps "
-                        f"{jump[i]:.1f} m between frames {int(sf[i - 1])} and {int(sf[i])} "
-                        f"(more than {max_jump} m)")
-    lengths = ends - starts
-    if smoothing.method is SmoothingMethod.SAVGOL:
-        min_frames = max(min_frames, smoothing.polyorder + 2)  # the fit needs a window > order
-    for s in np.flatnonzero(ok & (lengths < min_frames)).tolist():
-        ok[s] = False
-        skip("too_short", f"vehicle {int(sv[starts[s]])}: only {int(lengths[s])} frame(s) from "
-             f"frame {int(sf[starts[s]])} (fewer than {min_frames})")
 
+def _kinematics(raw: dict[str, NDArray[Any]], order: NDArray[np.intp], x: NDArray[np.float64],
+                y: NDArray[np.float64], segs: _Segments, ends: NDArray[np.intp], *, smoothing: Smoothing,
+                dt: float) -> tuple[NDArray[np.float64], ...]:
+    """``(x, y, v, a)`` of the kept rows [SI]: smoothed per kept segment, or as recorded; the
+    segments with non-finite or impossible values skipped."""
+    sv, sf, seg, ok = raw["Vehicle_ID"].astype(np.int64)[order], raw["Frame_ID"].astype(np.int64)[order], segs.seg, segs.ok
     if smoothing.method is SmoothingMethod.SAVGOL:
         sel = np.flatnonzero(ok)
         with np.errstate(over="ignore", invalid="ignore"):
-            x, v, acc, y = savgol_segments(x, y, starts[sel], ends[sel], smoothing, dt)
+            x, v, acc, y = savgol_segments(x, y, segs.starts[sel], ends[sel], smoothing, dt)
         v = np.maximum(v, 0.0)
     else:
         v = raw["v_Vel"][order] * FT
         acc = raw["v_Acc"][order] * FT
-    skip_rows(np.flatnonzero(ok[seg] & ~(np.isfinite(x) & np.isfinite(y) & np.isfinite(v)
-                                       & np.isfinite(acc))), "non_finite_value",
-              lambda i: f"vehicle {int(sv[i])}: positions too large to smooth (non-finite "
-                        f"position, speed or acceleration at frame {int(sf[i])})")
-    skip_rows(np.flatnonzero(ok[seg] & (v > MAX_SPEED)), "impossible_speed",
-              lambda i: f"vehicle {int(sv[i])}: speed {v[i]:.1f} m/s at frame {int(sf[i])} "
-                        f"(allowed 0..{MAX_SPEED})")
-    skip_rows(np.flatnonzero(ok[seg] & (v < 0)), "impossible_speed",
-              lambda i: f"vehicle {int(sv[i])}: negative speed {v[i]:.2f} m/s at frame "
-                        f"{int(sf[i])}")
+    segs.skip_rows(np.flatnonzero(ok[seg] & ~(np.isfinite(x) & np.isfinite(y) & np.isfinite(v)
+                                            & np.isfinite(acc))), "non_finite_value",
+                   lambda i: f"vehicle {int(sv[i])}: positions too large to smooth (non-finite "
+                             f"position, speed or acceleration at frame {int(sf[i])})")
+    segs.skip_rows(np.flatnonzero(ok[seg] & (v > MAX_SPEED)), "impossible_speed",
+                   lambda i: f"vehicle {int(sv[i])}: speed {v[i]:.1f} m/s at frame {int(sf[i])} "
+                             f"(allowed 0..{MAX_SPEED})")
+    segs.skip_rows(np.flatnonzero(ok[seg] & (v < 0)), "impossible_speed",
+                   lambda i: f"vehicle {int(sv[i])}: negative speed {v[i]:.2f} m/s at frame "
+                             f"{int(sf[i])}")
+    return x, y, v, acc
 
-    first_of_seg = starts[seg]  # per-vehicle constants from each vehicle's first row
+
+def _vehicle_table(raw: dict[str, NDArray[Any]], order: NDArray[np.intp], segs: _Segments,
+                   x: NDArray[np.float64], y: NDArray[np.float64], v: NDArray[np.float64],
+                   acc: NDArray[np.float64]) -> Any:
+    """The :class:`NgsimData` table (a pandas DataFrame) of the kept segments' rows; the
+    per-vehicle constants from each vehicle's first row, segments with non-positive sizes
+    skipped first."""
+    # imported here: pandas loads with the first file read (`import merge_env` stays light)
+    import pandas as pd
+
+    seg, ok = segs.seg, segs.ok
+    sv, sf = raw["Vehicle_ID"].astype(np.int64)[order], raw["Frame_ID"].astype(np.int64)[order]
+    first_of_seg = segs.starts[seg]
     length = raw["v_Length"][order][first_of_seg] * FT
     width = raw["v_Width"][order][first_of_seg] * FT
     vclass = raw["v_Class"][order][first_of_seg]
-    skip_rows(np.flatnonzero(ok[seg] & ~((length > 0) & (width > 0))), "bad_dimensions",
-              lambda i: f"vehicle {int(sv[i])}: non-positive v_Length/v_Width")
+    segs.skip_rows(np.flatnonzero(ok[seg] & ~((length > 0) & (width > 0))), "bad_dimensions",
+                   lambda i: f"vehicle {int(sv[i])}: non-positive v_Length/v_Width")
     keep_rows = ok[seg]
     new_key = np.cumsum(ok) - 1
-    table = pd.DataFrame(
+    return pd.DataFrame(
         {
             "key": new_key[seg][keep_rows].astype(np.int64),
             "vehicle_id": sv[keep_rows],
@@ -790,21 +863,6 @@ def read_ngsim(
             "width": width[keep_rows],
             "vehicle_class": vclass[keep_rows].astype(np.int8),
         }
-    )
-    k = table["key"].to_numpy()
-    kst = np.flatnonzero(np.r_[True, k[1:] != k[:-1]]) if k.size else np.zeros(0, np.int64)
-    ken = np.r_[kst[1:], k.size].astype(np.int64)
-    return NgsimData(
-        file=str(p),
-        form=form,
-        location=loc if form is NgsimForm.COMBINED else None,
-        table=table,
-        starts=kst.astype(np.int64),
-        ends=ken,
-        n_rows=n_rows,
-        skipped=skipped,
-        problems=tuple(problems),
-        dt=dt,
     )
 
 
