@@ -106,6 +106,7 @@ class ClippedNormal:
     kind: ClassVar[Kind] = Kind.NORMAL
 
     def apply(self, z: NDArray[np.float64], preset: Any) -> NDArray[np.float64]:
+        """The values of standard-normal draws ``z`` (any shape) for ``preset``."""
         mean, sd, lo, hi = self.params(preset)
         return np.minimum(np.maximum(mean + sd * z, lo), hi)
 
@@ -119,6 +120,7 @@ class ClippedLogNormal:
     kind: ClassVar[Kind] = Kind.NORMAL
 
     def apply(self, z: NDArray[np.float64], preset: Any) -> NDArray[np.float64]:
+        """The values of standard-normal draws ``z`` (any shape) for ``preset``."""
         median, log_sd, (lo, hi) = self.params(preset)
         return np.minimum(np.maximum(median * np.exp(log_sd * z), lo), hi)
 
@@ -131,6 +133,7 @@ class ScaledNormal:
     kind: ClassVar[Kind] = Kind.NORMAL
 
     def apply(self, z: NDArray[np.float64], preset: Any) -> NDArray[np.float64]:
+        """The values of standard-normal draws ``z`` (any shape) for ``preset``."""
         return self.sd(preset) * z
 
 
@@ -141,6 +144,7 @@ class StandardNormal:
     kind: ClassVar[Kind] = Kind.NORMAL
 
     def apply(self, z: NDArray[np.float64], preset: Any) -> NDArray[np.float64]:
+        """The draws ``z`` unchanged (``preset`` unused)."""
         return z
 
 
@@ -153,6 +157,7 @@ class Uniform:
     kind: ClassVar[Kind] = Kind.UNIFORM
 
     def apply(self, u: NDArray[np.float64], preset: Any) -> NDArray[np.float64]:
+        """The uniform draws ``u`` unchanged: :func:`draw` already scaled them to the bounds."""
         return u
 
 
