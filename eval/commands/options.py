@@ -175,8 +175,9 @@ def add_preset_arguments(p: argparse.ArgumentParser, *, file_help: str) -> None:
     the known ones), so ``--help`` does not import the simulator.
     """
     p.add_argument("--preset", default="i80_congested", metavar="NAME",
-                   help="simulator preset: i80_congested (default), us101_moderate, free_flow or "
-                        "i80_critical (the critical plan-choice scenarios)")
+                   help="simulator preset: i80_congested (default), us101_moderate, free_flow, "
+                        "i80_critical (the critical plan-choice scenarios), or the candidate "
+                        "refits i80_congested_aux / us101_moderate_aux (docs/calibration.md)")
     p.add_argument("--preset-file", default=None, metavar="PRESET.json", help=file_help)
 
 
