@@ -7,6 +7,7 @@ results page from a ``mergebench bench`` run. Warnings are errors (``-W`` in the
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import sys
 from pathlib import Path
@@ -47,6 +48,16 @@ source_suffix = {".rst": "restructuredtext", ".md": "myst-nb", ".ipynb": "myst-n
 exclude_patterns = ["_build", "_ext", "**.ipynb_checkpoints"]
 html_theme = "furo"
 html_title = f"mergebench {release}"
+# autosummary writes one page per module into _generated/api and never removes one: the page of
+# a module that has since moved would fail the build (-W), so such stale pages go first
+for _page in (DOCS / "_generated" / "api").glob("*.rst"):
+    if importlib.util.find_spec(_page.stem.split(".")[0]) is not None:
+        try:
+            _found = importlib.util.find_spec(_page.stem) is not None
+        except ImportError:  # a parent that is no longer a package
+            _found = False
+        if not _found:
+            _page.unlink()
 # made by the extension at build time: the local MathJax copy (no CDN; the site reads offline)
 (DOCS / "_generated" / "static").mkdir(parents=True, exist_ok=True)
 html_static_path = ["_generated/static"]

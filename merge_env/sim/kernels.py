@@ -1258,16 +1258,17 @@ def _step_rows(lo, hi, skip, st, ep, inp, ov, c, out):
 
 @njit(cache=True, error_model="numpy")
 def sim_step_kernel(st, ep, inp, ov, c):
-    """One step of every scenario (see :func:`merge_env.sim.simulator.sim_step`).
+    """One step of every scenario (see :func:`merge_env.sim.simulator.sim_step`); ``B``
+    scenarios, ``V`` vehicles, ``L`` main lanes.
 
-    Args (``B`` scenarios, ``V`` vehicles, ``L`` main lanes):
+    Args:
         st: :data:`KernelState`, the state now: ``t (B,)`` int64 steps since reset, ``kin (5, B, V)``
             ``x, y, v, a, vy`` of the :class:`merge_env.sim.state.SceneState`; ``dflt (4, B)``
             ``lc_t0, lc_y0, lc_dur, noise``, ``dint (5, B)`` int64 ``n_changes, pass_steps,
             standoff_steps, interaction_step, merge_step``, ``dsmall (2, B)`` int8 ``host_mode,
             decision``, ``forced (B,)`` bool (:class:`merge_env.sim.state.DriverState`).
-        ep: :data:`KernelEpisode`: ``length, width (B, V)`` [m], ``present (B, V)`` bool; ``pf
-            (7, B, V)`` IDM ``v0, T, a, b, s0``, lane-keeping ``home_center`` and ``idm_scale``;
+        ep: :data:`KernelEpisode`: ``length, width (B, V)`` [m], ``present (B, V)`` bool;
+            ``pf (7, B, V)`` IDM ``v0, T, a, b, s0``, lane-keeping ``home_center`` and ``idm_scale``;
             ``pb (7, B)`` ``crit_lead, crit_lag, lc_dur, nudge, host_desired, patience,
             courtesy``; ``pi (2, B, V)`` int64 fixed leader slot (-1: virtual,
             :data:`LEADER_SEARCH`: searched) and clipped lane index; ``lanes (L,)`` lane numbers
@@ -1515,10 +1516,16 @@ def vector_outputs_kernel(px, kin, length, width, present, t, merge_step, max_st
     """Host-env outputs of every scenario after a step (:class:`merge_env.envs.vector_env.RampMergeVectorEnv`).
 
     Args:
-        px: ``(B, V)`` positions before the step [m]. kin: ``(5, B, V)`` the new scene's ``x, y,
-        v, a, vy`` (:data:`KIN_FIELDS`); length, width, present: its ``(B, V)`` bodies. t: ``(B,)``
-        steps. merge_step: ``(B,)`` merge step (-1 before). max_steps: truncation limit.
+        px: ``(B, V)`` positions before the step [m].
+        kin: ``(5, B, V)`` the new scene's kinematics in the order of :data:`KIN_FIELDS`.
+        length: ``(B, V)`` body lengths [m].
+        width: ``(B, V)`` body widths [m].
+        present: ``(B, V)`` presence flags.
+        t: ``(B,)`` steps.
+        merge_step: ``(B,)`` merge step (-1 before).
+        max_steps: truncation limit.
         c: packed constants.
+        rw: reward weights.
 
     Returns:
         ``(terms (N_REWARD_TERMS, B), reward (B,), event (B,) int8, terminated (B,), truncated (B,))``: the
