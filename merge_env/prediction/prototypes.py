@@ -936,25 +936,11 @@ def _check_inputs(
 # The host plans live in merge_env.prediction.host_plans, which builds on the QP machinery above:
 # their names stay importable from here for users, lazily (an import at the top would be
 # circular); the project imports them from their home.
-_HOST_PLAN_NAMES = frozenset({
-    "DEFAULT_HOST_PLAN_CONFIG",
-    "DEFAULT_PLAN_KINDS",
-    "HOST_PLAN_KINDS",
-    "HostPlanBatch",
-    "HostPlanConfig",
-    "HostPlanKind",
-    "HostPlans",
-    "PlanKind",
-    "lane_change_path",
-    "make_host_plans",
-    "make_host_plans_batch",
-    "plan_order",
-})
 
 
 def __getattr__(name: str) -> Any:
-    if name in _HOST_PLAN_NAMES:
-        from merge_env.prediction import host_plans  # circular at import time, see above
+    from merge_env.prediction import host_plans  # circular at import time, see above
 
+    if name in host_plans.__all__:
         return getattr(host_plans, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -10,10 +10,13 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from merge_env.data.cases import write_cases
+from merge_env.samples import DEFAULT_PATTERNS
 from merge_env.sim.simulator import simulate_cases
+from predictors.base import ReactionPredictor
 
 
 @pytest.fixture(scope="module")
@@ -50,3 +53,34 @@ def kill_cli_when() -> Callable[..., int]:
         return p.returncode
 
     return kill
+
+
+class ConstantPattern(ReactionPredictor):
+    """Test predictor: all probability on one pattern, whatever the query."""
+
+    kind = "test_constant"
+
+    def __init__(self, pattern: int = 0) -> None:
+        self.pattern = pattern
+
+    def _fit(self, train) -> None:  # pragma: no cover - never trained
+        pass
+
+    def _predict_log_scores(self, queries):
+        s = np.full((queries.n_samples, queries.n_patterns), -np.inf)
+        s[:, self.pattern] = 0.0
+        return s
+
+
+@pytest.fixture
+def constant() -> Callable[[int], ConstantPattern]:
+    """A fitted :class:`ConstantPattern` for a pattern index (the closed-loop tests' scripted
+    predictions)."""
+
+    def make(pattern: int) -> ConstantPattern:
+        p = ConstantPattern(pattern)
+        p.pattern_names_ = DEFAULT_PATTERNS
+        p.n_patterns_ = len(DEFAULT_PATTERNS)
+        return p
+
+    return make

@@ -18,35 +18,11 @@ from eval import planners as P
 from eval.closed_loop import ORACLE, ClosedLoopConfig, nearest_pattern, run_closed_loop, run_episode
 from eval.closed_loop_report import replay_episode, worst_decisions
 from eval.decision_log import DECISION_FIELDS, read_log
-from merge_env.samples import DEFAULT_PATTERNS
-from predictors.base import ReactionPredictor
 
 torch.set_num_threads(1)
 YIELDS = {0, 1}  # yield_strong, yield_mild
 
 
-class ConstantPattern(ReactionPredictor):
-    """Test predictor: all probability on one pattern, whatever the query."""
-
-    kind = "test_constant"
-
-    def __init__(self, pattern: int = 0) -> None:
-        self.pattern = pattern
-
-    def _fit(self, train) -> None:  # pragma: no cover - never trained
-        pass
-
-    def _predict_log_scores(self, queries):
-        s = np.full((queries.n_samples, queries.n_patterns), -np.inf)
-        s[:, self.pattern] = 0.0
-        return s
-
-
-def _constant(pattern: int) -> ConstantPattern:
-    p = ConstantPattern(pattern)
-    p.pattern_names_ = DEFAULT_PATTERNS
-    p.n_patterns_ = len(DEFAULT_PATTERNS)
-    return p
 
 
 class DelayedGate(P.YieldGatePlanner):
@@ -114,7 +90,7 @@ def test_oracle_decisions_are_consistent_unless_the_planner_errs() -> None:
     assert n >= 3
 
 
-def test_pass_predictor_makes_yield_gate_conservative_where_merging_ahead_was_safe() -> None:
+def test_pass_predictor_makes_yield_gate_conservative_where_merging_ahead_was_safe(constant) -> None:
     """All mass on pass_strong: the gate always waits (or merges behind a target that has
     passed). Where the truth would have merged ahead, both branches were safe and merging ahead
     made more progress (entered the lane, or ended > 0.5 m further), the decision is
@@ -122,7 +98,7 @@ def test_pass_predictor_makes_yield_gate_conservative_where_merging_ahead_was_sa
     cfg = ClosedLoopConfig(max_time=10.0)
     n_cons = n_dec = 0
     for seed in range(4):  # seeds 0-2: scenes with a yield (target behind the host early on)
-        res = run_episode(P.make("yield_gate"), _constant(3), seed=seed, config=cfg)
+        res = run_episode(P.make("yield_gate"), constant(3), seed=seed, config=cfg)
         assert res.n_decisions >= 5
         for d in res.decisions:
             _attribution_ok(d)
@@ -162,13 +138,13 @@ class PredictedKeep(P.Planner):
 KEEP_CFG = ClosedLoopConfig(max_time=10.0, plan_kinds=("abort", "wait", "keep"))
 
 
-def test_yield_predictor_that_leads_into_a_collision_is_non_defensive() -> None:
+def test_yield_predictor_that_leads_into_a_collision_is_non_defensive(constant) -> None:
     """Seed 31: changing lane at once collides with the target beside the host, although it
     brakes hard (its branch is `yield_strong`). A planner that changes lane when told the target
     yields mildly does so on a `yield_mild` prediction; with the truth it waits (a safe branch):
     the decision is unsafe, names the target, is avoidable and non-defensive, and the episode
     ends on it. The oracle keeps the same planner out of it."""
-    res = run_episode(PredictedKeep((1,)), _constant(1), seed=31, config=KEEP_CFG)
+    res = run_episode(PredictedKeep((1,)), constant(1), seed=31, config=KEEP_CFG)
     d = res.decisions[0]
     _attribution_ok(d)
     assert d["chosen_name"] == "keep" and d["truth_choice_name"] == "wait"
@@ -196,12 +172,12 @@ def test_planner_that_crashes_with_the_oracle_is_a_planner_defect() -> None:
     assert res.collision_with == "target" and res.labels["planner_defect"] == 1
 
 
-def test_report_replays_the_worst_decision_of_a_crash() -> None:
+def test_report_replays_the_worst_decision_of_a_crash(constant) -> None:
     """The report's worst decision is the avoidable collision, and replaying the logged choices
     reproduces that episode (seed 5 of the planted keep-on-yield planner, test_closed_loop)."""
-    res = run_episode(PredictedKeep(), _constant(0), seed=5, config=KEEP_CFG, planner_name="pk",
+    res = run_episode(PredictedKeep(), constant(0), seed=5, config=KEEP_CFG, planner_name="pk",
                       predictor_name="yield")
-    safe = run_episode(PredictedKeep(), _constant(3), seed=5, config=KEEP_CFG, planner_name="pk",
+    safe = run_episode(PredictedKeep(), constant(3), seed=5, config=KEEP_CFG, planner_name="pk",
                        predictor_name="pass")
     decisions = [*safe.decisions, *res.decisions]
     worst = worst_decisions(decisions)
@@ -212,11 +188,11 @@ def test_report_replays_the_worst_decision_of_a_crash() -> None:
     np.testing.assert_array_equal(again.trajectory, res.trajectory)
 
 
-def test_branch_of_executed_plan_reproduces_the_episode() -> None:
+def test_branch_of_executed_plan_reproduces_the_episode(constant) -> None:
     """With one decision per horizon and a plan the host follows to its end, the branch of the
     executed plan (same innovations) is exactly what then happens in the episode."""
     cfg = ClosedLoopConfig(max_time=9.5, decision_interval=3.0)
-    res = run_episode(AlwaysWait(), _constant(0), seed=6, config=cfg)
+    res = run_episode(AlwaysWait(), constant(0), seed=6, config=cfg)
     full = [d for d in res.decisions if d["realised_complete"]]
     assert len(full) >= 2
     for d in full:
@@ -225,21 +201,21 @@ def test_branch_of_executed_plan_reproduces_the_episode() -> None:
         assert (bt is None and d["min_ttc"] is None) or bt == pytest.approx(d["min_ttc"], rel=1e-12)
 
 
-def test_same_seed_same_log() -> None:
+def test_same_seed_same_log(constant) -> None:
     cfg = ClosedLoopConfig(max_time=6.0)
-    a = run_episode(P.make("risk"), _constant(2), seed=3, config=cfg)
-    b = run_episode(P.make("risk"), _constant(2), seed=3, config=cfg)
+    a = run_episode(P.make("risk"), constant(2), seed=3, config=cfg)
+    b = run_episode(P.make("risk"), constant(2), seed=3, config=cfg)
     assert a.decisions == b.decisions  # bit-identical records
     np.testing.assert_array_equal(a.trajectory, b.trajectory)
 
 
-def test_replay_mode_is_executed_only(tmp_path) -> None:
+def test_replay_mode_is_executed_only(tmp_path, constant) -> None:
     from merge_env.sim.simulator import simulate_case
 
     case, why = simulate_case(5)
     assert case is not None, why
     cfg = ClosedLoopConfig(mode="replay", max_time=8.0)
-    res = run_episode(P.make("gap"), _constant(1), case=case, config=cfg)
+    res = run_episode(P.make("gap"), constant(1), case=case, config=cfg)
     assert res.n_decisions >= 1 and res.case_id == case.case_id
     for d in res.decisions:
         assert d["label"] == "unknown" and d["truth_source"] == "executed_only"
@@ -248,10 +224,10 @@ def test_replay_mode_is_executed_only(tmp_path) -> None:
         run_episode(P.make("gap"), ORACLE, case=case, config=cfg)
 
 
-def test_run_writes_logs_and_summary(tmp_path) -> None:
+def test_run_writes_logs_and_summary(tmp_path, constant) -> None:
     cfg = ClosedLoopConfig(max_time=5.0)
     summary = run_closed_loop(
-        [("yield_gate", P.make("yield_gate"))], [("always_pass", _constant(3))], 2, tmp_path,
+        [("yield_gate", P.make("yield_gate"))], [("always_pass", constant(3))], 2, tmp_path,
         config=cfg, progress=False,
     )  # fmt: skip
     s = summary["yield_gate/always_pass"]
@@ -323,14 +299,14 @@ class AlwaysKeep(P.Planner):
         return answer.index_of("keep")
 
 
-def test_collision_is_logged_on_the_decisions_that_led_to_it() -> None:
+def test_collision_is_logged_on_the_decisions_that_led_to_it(constant) -> None:
     """A host that changes lane at once whatever the gaps (``keep``, the one unchecked plan);
     where that episode ends in a collision, the decisions whose horizon covers the collision
     step say so."""
     cfg = ClosedLoopConfig(max_time=10.0, plan_kinds=("abort", "wait", "keep"))
     found = False
     for seed in range(6):
-        res = run_episode(AlwaysKeep(), _constant(0), seed=seed, config=cfg)
+        res = run_episode(AlwaysKeep(), constant(0), seed=seed, config=cfg)
         if not res.collision:
             assert not any(d["collision"] for d in res.decisions)
             continue
@@ -343,14 +319,14 @@ def test_collision_is_logged_on_the_decisions_that_led_to_it() -> None:
     assert found
 
 
-def test_merge_plan_that_stays_out_of_the_lane_is_replanned_next_interval() -> None:
+def test_merge_plan_that_stays_out_of_the_lane_is_replanned_next_interval(constant) -> None:
     """A merge plan whose lane change cannot start safely (its body never enters the merge lane:
     ``front_clearance`` null) is re-planned after one decision interval; a merge plan that
     enters the lane is followed to its end (one horizon) unless the host merges first."""
     cfg = ClosedLoopConfig(max_time=20.0)
     # seed 5: a congested scene whose host tries many merge plans that stay out of the lane, then
     # plans that enter it but end before the slow host has merged
-    res = run_episode(P.make("risk"), _constant(0), seed=5, config=cfg)
+    res = run_episode(P.make("risk"), constant(0), seed=5, config=cfg)
     ds = res.decisions
     n_out = n_in = 0
     for d, nxt in itertools.pairwise(ds):

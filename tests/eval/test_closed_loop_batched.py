@@ -10,42 +10,18 @@ import torch
 from eval import planners as P
 from eval.closed_loop import ORACLE, ClosedLoopConfig, run_closed_loop
 from eval.worlds import SimWorld
-from merge_env.samples import DEFAULT_PATTERNS
 from merge_env.sim.episodes import EpisodeBatch
 from merge_env.sim.simulator import branch
-from predictors.base import ReactionPredictor
 
 torch.set_num_threads(1)
 
 
-class ConstantPattern(ReactionPredictor):
-    """Test predictor: all probability on one pattern, whatever the query."""
-
-    kind = "test_constant_batched"
-
-    def __init__(self, pattern: int = 0) -> None:
-        self.pattern = pattern
-
-    def _fit(self, train) -> None:  # pragma: no cover - never trained
-        pass
-
-    def _predict_log_scores(self, queries):
-        s = np.full((queries.n_samples, queries.n_patterns), -np.inf)
-        s[:, self.pattern] = 0.0
-        return s
 
 
-def _constant(pattern: int) -> ConstantPattern:
-    p = ConstantPattern(pattern)
-    p.pattern_names_ = DEFAULT_PATTERNS
-    p.n_patterns_ = len(DEFAULT_PATTERNS)
-    return p
-
-
-def test_batched_run_writes_the_logs_of_the_one_at_a_time_run(tmp_path) -> None:
+def test_batched_run_writes_the_logs_of_the_one_at_a_time_run(tmp_path, constant) -> None:
     cfg = ClosedLoopConfig(preset="us101_moderate", max_time=20.0)
     planners = [("risk_bounded", P.make("risk_bounded")), ("yield_gate", P.make("yield_gate"))]
-    predictors = [("oracle", ORACLE), ("always_yield", _constant(0)), ("always_pass", _constant(3))]
+    predictors = [("oracle", ORACLE), ("always_yield", constant(0)), ("always_pass", constant(3))]
     outs = {}
     for b in (1, 5):  # 5 live episodes of 18 tasks: slots are refilled many times (autoreset)
         outs[b] = tmp_path / f"b{b}"
