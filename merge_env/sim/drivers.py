@@ -28,6 +28,7 @@ import os
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
@@ -52,6 +53,7 @@ from merge_env.sim.state import TargetDecision
 
 __all__ = [
     "DRIVER_DRAWS",
+    "INATTENTIVE_SHARE",
     "PRESETS",
     "DriverParams",
     "DriverPreset",
@@ -222,6 +224,15 @@ class TargetModel:
         yield_headway: factor on the yielding target's time headway behind the host (< 1: the
             new follower accepts a short gap); after the merge it relaxes toward 1 with the
             host's ``relax_time`` (:func:`merge_env.sim.kernels.seek_headway_factor`).
+        inattentive_share: share of target drivers in [0, 1] who do not see a cut-in (a
+            modelling choice: inattentive / distracted drivers): such a target does not brake
+            for a host that is changing lanes or partly over the line, only for one whose whole
+            body is in its lane; otherwise it keeps its own decision's acceleration and follows
+            its own leader (:func:`merge_env.sim.kernels.target_inattentive`). Which targets
+            are inattentive is not a new draw (that would shift every preset's scenario
+            draws): the targets whose latent ``courtesy`` lies below its ``inattentive_share``
+            quantile (the least courteous drivers are the ones that do not give way;
+            :meth:`inattentive_courtesy`). 0 (every shipped calibration): today's model exactly.
     """
 
     bias: float = 0.0
@@ -241,9 +252,12 @@ class TargetModel:
     pass_speed_gain: float = 1.3
     yield_gap: float = 1.0
     yield_headway: float = 1.0
+    inattentive_share: float = 0.0
 
     def __post_init__(self) -> None:
         _check("TargetModel", self)
+        if not 0 <= self.inattentive_share <= 1:
+            raise ValueError(f"TargetModel.inattentive_share: must lie in [0, 1], got {self.inattentive_share!r}")
         if not self.switch >= self.enter >= 0:
             raise ValueError("TargetModel.switch: need switch >= enter >= 0 (hysteresis)")
         if not 0 <= self.noise_rho < 1:
@@ -252,6 +266,16 @@ class TargetModel:
             if getattr(self, name) <= 0:
                 raise ValueError(f"TargetModel.{name}: must be positive")
         _check_signs("TargetModel", self, (), ("courtesy_sd", "noise_sd", "yield_gap"))
+
+    def inattentive_courtesy(self) -> float:
+        """The ``inattentive_share`` quantile of the courtesy law N(0, ``courtesy_sd``) [logit
+        units]: a target whose courtesy lies below it is inattentive (with a share strictly
+        between 0 and 1; a share of 0 makes none, 1 every target inattentive,
+        :func:`merge_env.sim.kernels.target_inattentive`). Finite: 0.0 where the share is 0 or 1
+        or ``courtesy_sd`` is 0 (no driver lies strictly below the degenerate law's quantile)."""
+        if not 0 < self.inattentive_share < 1 or self.courtesy_sd == 0:
+            return 0.0
+        return NormalDist(0.0, self.courtesy_sd).inv_cdf(self.inattentive_share)
 
 
 def target_utility(
@@ -467,6 +491,20 @@ def _critical(base: DriverPreset) -> DriverPreset:
     return dataclasses.replace(base, name="i80_critical", road=short, target=target, gap_factor=(0.6, 1.1))
 
 
+INATTENTIVE_SHARE = 0.3
+"""``inattentive_share`` of the ``i80_inattentive`` preset (a modelling choice, issue 22)."""
+
+
+def _inattentive(base: DriverPreset) -> DriverPreset:
+    """``i80_inattentive``, derived from ``base`` (``i80_critical``): a modelling choice (issue
+    22), the same scenarios with :data:`INATTENTIVE_SHARE` of the targets inattentive
+    (:attr:`TargetModel.inattentive_share`: the least courteous ones do not brake for a host
+    cutting in until its whole body is in their lane). The draws are those of ``base`` (the
+    share adds no draw), so a wrong prediction of such a target's choice can cost safety."""
+    target = dataclasses.replace(base.target, inattentive_share=INATTENTIVE_SHARE)
+    return dataclasses.replace(base, name="i80_inattentive", target=target)
+
+
 PRESETS: dict[str, DriverPreset] = {
     # I-80 5:00-5:30 pm and US-101 7:50-8:05 am: the behaviour parameters are fitted by
     # ``mergebench calibrate`` to NGSIM merge statistics (merge_env/data/references/ngsim_*.json);
@@ -497,11 +535,13 @@ PRESETS: dict[str, DriverPreset] = {
     ),
 }
 PRESETS["i80_critical"] = _critical(PRESETS["i80_congested"])
+PRESETS["i80_inattentive"] = _inattentive(PRESETS["i80_critical"])
 """Registered presets, keyed by name (docs/DESIGN.md section 4a). ``i80_congested`` and
 ``us101_moderate`` are fitted to NGSIM merge statistics by ``mergebench calibrate``
 (docs/calibration.md) and read from the shipped calibration files; ``free_flow`` is set by hand;
 ``i80_critical`` is ``i80_congested`` made critical by hand (targets that often refuse, a short
-ramp, small gaps: the preset of :data:`eval.rl.CRITICAL_PRESET`)."""
+ramp, small gaps: the preset of :data:`eval.rl.CRITICAL_PRESET`); ``i80_inattentive`` is
+``i80_critical`` with inattentive targets (issue 22: targets that do not brake for a cut-in)."""
 
 
 def preset_label(preset: DriverPreset) -> str:

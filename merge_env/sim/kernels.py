@@ -177,6 +177,7 @@ __all__ = [
     "seek_headway_factor",
     "sim_step_kernel",
     "target_decision_rows",
+    "target_inattentive",
     "vector_outputs_kernel",
     "vector_reset_kernel",
     "vector_step_kernel",
@@ -282,6 +283,8 @@ CONSTANTS = (
     "sig_t",  # how far ahead followers project it [s] (host_in_merge_lane)
     "sync_dist",  # [m] issue 24: aux-lane free driving (0: off)
     "aux_dv",  # [m/s] its speed above the chosen lead
+    "inatt",  # share of inattentive targets [-] (issue 22; 0: none)
+    "inatt_c",  # courtesy below which a target is inattentive [logit units] (target_inattentive)
 )
 """The packed scalar constants ``c (N_CONST,)`` by name, in index order (the kernels read
 ``c[K_<NAME>]``; ``K_<NAME>`` is the index of each). Where each value comes from is declared once
@@ -294,7 +297,7 @@ _K = list(CONSTANTS)
  K_SWITCH, K_URANGE, K_IGAP, K_PHEAD, K_PGAIN, K_YGAP, K_MINSP, K_NSPEED, K_FTIME, K_FMARGIN,
  K_FFACTOR, K_SDEC, K_SDECF, K_AMIN, K_AMAX, K_JERK, K_VYMAX, K_AYMAX, K_INTRUDE, K_COOP,
  K_TAPER_END, K_LEFT_EDGE, K_HORIZON, K_AMP, K_SEEK_HEAD, K_SEEK_DV, K_RELAX,
- K_YHEAD, K_MERGE_Y_LO, K_MERGE_Y_HI, K_SIG_V, K_SIG_T, K_SYNC_DIST, K_AUX_DV) = (
+ K_YHEAD, K_MERGE_Y_LO, K_MERGE_Y_HI, K_SIG_V, K_SIG_T, K_SYNC_DIST, K_AUX_DV, K_INATT, K_INATT_C) = (
     _K.index(n) for n in _K)
 N_CONST = len(CONSTANTS)
 if any(globals().get(f"K_{n.upper()}") != k for k, n in enumerate(_K)):  # pragma: no cover
@@ -581,6 +584,21 @@ def host_in_merge_lane(y_edge: Any, vy: Any, merge_edge: Any, signal_speed: Any,
 _host_in_merge_lane = njit(cache=True, error_model="numpy", inline="always")(host_in_merge_lane)
 
 
+def target_inattentive(courtesy: Any, share: Any, threshold: Any) -> Any:
+    """Whether a target driver is inattentive (issue 22,
+    :attr:`merge_env.sim.drivers.TargetModel.inattentive_share`): every target with a ``share``
+    of 1 or more, none with 0, else those whose latent ``courtesy`` [logit units] lies below
+    ``threshold`` (the share's quantile of the courtesy law,
+    :meth:`merge_env.sim.drivers.TargetModel.inattentive_courtesy`; no new random draw). An
+    inattentive target sees the host in its lane only once the host's whole body is over the
+    line (:func:`leaders_rows`), not while it changes lanes or intrudes. Plain arithmetic on
+    scalars or arrays, as :func:`host_in_merge_lane`."""
+    return (share >= 1.0) | ((share > 0.0) & (courtesy < threshold))
+
+
+_target_inattentive = njit(cache=True, error_model="numpy", inline="always")(target_inattentive)
+
+
 @njit(cache=True, error_model="numpy")
 def pair_ttc(xh, yh, vh, lh, wh, xt, yt, vt, lt, wt):
     """Host-target time to collision [s] from their front positions, lateral positions, speeds
@@ -781,7 +799,10 @@ def leaders_rows(lo, hi, skip, st, ep, c, vl, fol):
     leader (or the lane's virtual leader, ``vl``), or the host where the host's body reaches
     into its lane band ahead of it (the host counts in the merge lane by
     :func:`host_in_merge_lane`); without a fixed leader (:data:`LEADER_SEARCH`) the nearest
-    vehicle ahead in its lane (:func:`_nearest_leader`)."""
+    vehicle ahead in its lane (:func:`_nearest_leader`). An inattentive target
+    (:func:`target_inattentive`) in the merge lane sees the host there only once the host's
+    whole body is over the line (``y + width / 2 < merge_edge``), not while it changes lanes or
+    intrudes (fixed leaders only: a searched leader, a replayed log, is unchanged)."""
     kin = st.kin
     x, y, v, vy = kin[0], kin[1], kin[2], kin[4]
     length, width, lanes = ep.length, ep.width, ep.lanes
@@ -803,6 +824,9 @@ def leaders_rows(lo, hi, skip, st, ep, c, vl, fol):
         over = _host_in_merge_lane(yh - hwh, vy[b, 0], c[K_MERGE_EDGE], c[K_SIG_V], c[K_SIG_T])
         if over:
             occ[L - 1] = True
+        # an inattentive target sees the host in the merge lane only once it is wholly over the line
+        inatt = _target_inattentive(ep.pb[S_COURTESY, b], c[K_INATT], c[K_INATT_C])
+        full = (yh + hwh) < c[K_MERGE_EDGE]
         for i in range(1, x.shape[1]):
             li = vl_idx[b, i]
             ld = leader0[b, i]
@@ -818,7 +842,10 @@ def leaders_rows(lo, hi, skip, st, ep, c, vl, fol):
             else:
                 g = (x[b, ld] - length[b, ld]) - xi
                 vlead = v[b, ld]
-            if occ[li] and xh > xi:
+            seen = occ[li]
+            if i == 1 and inatt and li == L - 1:
+                seen = full
+            if seen and xh > xi:
                 gh = (xh - lh) - xi
                 if gh < g:
                     g = gh

@@ -243,6 +243,8 @@ CONSTANT_SOURCES: dict[str, ConstantSource] = {
     "sig_t": lambda p: SIGNAL_TIME,
     "sync_dist": lambda p: p.preset.host.sync_distance,
     "aux_dv": lambda p: p.preset.host.aux_speed_gain,
+    "inatt": lambda p: p.preset.target.inattentive_share,
+    "inatt_c": lambda p: p.preset.target.inattentive_courtesy(),
 }
 """The source of each packed constant of :data:`merge_env.sim.kernels.CONSTANTS`, by name: an
 attribute of :class:`SimParams` (a preset, road, dynamics or time field, or one it derives), a

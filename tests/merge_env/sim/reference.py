@@ -30,6 +30,7 @@ from merge_env.sim.kernels import (
     host_in_merge_lane,
     reward_rows,
     seek_headway_factor,
+    target_inattentive,
 )
 from merge_env.sim.simulator import (
     COOP_DECEL,
@@ -119,7 +120,14 @@ def _follow_fixed(
     # the host counts in the merge lane once its body is over the line, or while it changes
     # lanes toward it (host_in_merge_lane)
     occ[:, -1] |= host_in_merge_lane(yh - hwh, sc.vy[:, HOST], road.merge_edge, SIGNAL_SPEED, SIGNAL_TIME)
-    ahead = occ.take(vf).reshape(shape) & (xh[:, None] > x)
+    seen = occ.take(vf).reshape(shape)
+    # an inattentive target in the merge lane sees the host only once its whole body is over the
+    # line (target_inattentive, issue 22)
+    target = params.preset.target
+    inatt = target_inattentive(params.drivers.courtesy, target.inattentive_share, target.inattentive_courtesy())
+    in_merge = np.clip(params.lane_idx[:, TARGET], 0, len(lanes) - 1) == len(lanes) - 1
+    seen[:, TARGET] = np.where(inatt & in_merge, yh + hwh < road.merge_edge, seen[:, TARGET])
+    ahead = seen & (xh[:, None] > x)
     g_h = np.where(ahead, (xh - ln[:, HOST])[:, None] - x, np.inf)
     use_h = g_h < gap
     return np.where(use_h, g_h, gap), np.where(use_h, v[:, HOST:HOST + 1], v_lead)

@@ -147,6 +147,27 @@ def test_aux_lane_free_driving_identical(numpy_path):
     assert not all(a.equals(b) for a, b in zip(fast, plain))  # the parameters act
 
 
+def test_inattentive_targets_identical(numpy_path):
+    """Issue 22's inattentive targets (``i80_inattentive``: ``TargetModel.inattentive_share``
+    0.3 on ``i80_critical``): both paths agree bit for bit; only scenarios whose target is
+    inattentive (courtesy below the share's quantile) differ from ``i80_critical``, and some do."""
+    from merge_env.sim.drivers import get_preset
+
+    preset = get_preset("i80_inattentive")
+    seeds = list(range(40))
+    fast, c_fast = simulate_cases(seeds, preset)
+    with numpy_path:
+        ref, c_ref = simulate_cases(seeds, preset)
+    assert c_fast == c_ref and len(fast) == len(ref) > 20
+    for a, b in zip(fast, ref):
+        assert a.equals(b) and a.meta == b.meta
+    plain, _ = simulate_cases(seeds, "i80_critical")
+    thr = preset.target.inattentive_courtesy()
+    differ = [not a.equals(b) for a, b in zip(fast, plain)]
+    inatt = [a.meta["param_courtesy"] < thr for a in fast]
+    assert any(differ) and all(i for i, d in zip(inatt, differ) if d), (differ, inatt)
+
+
 @pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate"])
 def test_abandoned_lane_changes_identical(preset, numpy_path):
     """Step by step through lane changes the host abandons (CHANGING -> SEEK): both paths."""
@@ -706,6 +727,7 @@ def _compare_phases(sim, params, eps, ov, seen):
 
 @pytest.mark.parametrize(("preset", "search", "policy"), [("i80_congested", False, False),
                                                             ("us101_moderate", True, False),
+                                                            ("i80_inattentive", False, False),
                                                             ("i80_congested", False, True)])
 def test_phases_identical(preset, search, policy):
     """Each phase of the kernel's step (``*_rows`` in :mod:`merge_env.sim.kernels`) equals the
