@@ -491,7 +491,7 @@ def _critical(base: DriverPreset) -> DriverPreset:
     return dataclasses.replace(base, name="i80_critical", road=short, target=target, gap_factor=(0.6, 1.1))
 
 
-INATTENTIVE_SHARE = 0.3
+INATTENTIVE_SHARE = 0.6
 """``inattentive_share`` of the ``i80_inattentive`` preset (a modelling choice, issue 22)."""
 
 

@@ -22,14 +22,14 @@ def test_share_zero_is_the_old_model():
     assert not target_inattentive(courtesy, 0.0, TargetModel().inattentive_courtesy()).any()
     assert target_inattentive(courtesy, 1.0, 0.0).all()
     for name, preset in PRESETS.items():
-        assert preset.target.inattentive_share == (0.3 if name == "i80_inattentive" else 0.0), name
+        assert preset.target.inattentive_share == (0.6 if name == "i80_inattentive" else 0.0), name
     crit, inatt = PRESETS["i80_critical"], PRESETS["i80_inattentive"]
     assert replace(inatt, name=crit.name, target=replace(inatt.target, inattentive_share=0.0)) == crit
-    # the share's quantile of N(0, courtesy_sd = 3): 3 * Phi^-1(0.3) = -1.5732 logit units
-    assert inatt.target.inattentive_courtesy() == pytest.approx(3.0 * -0.5244005127080407)
-    share = target_inattentive(np.random.default_rng(0).normal(0, 3.0, 20000), 0.3,
+    # the share's quantile of N(0, courtesy_sd = 3): 3 * Phi^-1(0.6) = +0.7600 logit units
+    assert inatt.target.inattentive_courtesy() == pytest.approx(3.0 * 0.2533471031357997)
+    share = target_inattentive(np.random.default_rng(0).normal(0, 3.0, 20000), 0.6,
                                inatt.target.inattentive_courtesy()).mean()
-    assert share == pytest.approx(0.3, abs=0.015)
+    assert share == pytest.approx(0.6, abs=0.015)
     # an explicit share of 0 on a calibrated preset gives its cases bit for bit
     base = PRESETS["i80_congested"]
     zero = replace(base, target=replace(base.target, inattentive_share=0.0))
@@ -43,8 +43,8 @@ def test_share_zero_is_the_old_model():
 def _cut_in(preset: str, over: float, vy: float):
     """One step of a scripted cut-in on scenario seed 5: the host level with the target's
     speed, its rear 4 m ahead of the target's front, its body ``over`` m over the merge line,
-    moving toward it at ``vy`` m/s; the target's courtesy set to -5 (below the 0.3 quantile,
-    -1.57: inattentive where the share is 0.3). Returns the target's acceleration [m/s^2]."""
+    moving toward it at ``vy`` m/s; the target's courtesy set to -5 (below the 0.6 quantile,
+    +0.76: inattentive where the share is 0.6). Returns the target's acceleration [m/s^2]."""
     sim, params, eps = sample_scenarios([5], preset, n_steps=1)
     params = replace(params, drivers=replace(params.drivers, courtesy=np.array([-5.0])))
     sc = sim.scene

@@ -149,7 +149,7 @@ def test_aux_lane_free_driving_identical(numpy_path):
 
 def test_inattentive_targets_identical(numpy_path):
     """Issue 22's inattentive targets (``i80_inattentive``: ``TargetModel.inattentive_share``
-    0.3 on ``i80_critical``): both paths agree bit for bit; only scenarios whose target is
+    0.6 on ``i80_critical``): both paths agree bit for bit; only scenarios whose target is
     inattentive (courtesy below the share's quantile) differ from ``i80_critical``, and some do."""
     from merge_env.sim.drivers import get_preset
 
@@ -163,7 +163,7 @@ def test_inattentive_targets_identical(numpy_path):
         assert a.equals(b) and a.meta == b.meta
     plain, _ = simulate_cases(seeds, "i80_critical")
     thr = preset.target.inattentive_courtesy()
-    differ = [not a.equals(b) for a, b in zip(fast, plain)]
+    differ = [not a.equals(replace(b, case_id=a.case_id)) for a, b in zip(fast, plain)]  # IDs name the preset
     inatt = [a.meta["param_courtesy"] < thr for a in fast]
     assert any(differ) and all(i for i, d in zip(inatt, differ) if d), (differ, inatt)
 
