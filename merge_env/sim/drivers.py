@@ -232,7 +232,7 @@ class TargetModel:
             are inattentive is not a new draw (that would shift every preset's scenario
             draws): the targets whose latent ``courtesy`` lies below its ``inattentive_share``
             quantile (the least courteous drivers are the ones that do not give way;
-            :meth:`inattentive_courtesy`). 0 (every shipped calibration): today's model exactly.
+            :meth:`merge_env.sim.drivers.TargetModel.inattentive_courtesy`). 0 (every shipped calibration): today's model exactly.
     """
 
     bias: float = 0.0
@@ -498,7 +498,7 @@ INATTENTIVE_SHARE = 0.6
 def _inattentive(base: DriverPreset) -> DriverPreset:
     """``i80_inattentive``, derived from ``base`` (``i80_critical``): a modelling choice (issue
     22), the same scenarios with :data:`INATTENTIVE_SHARE` of the targets inattentive
-    (:attr:`TargetModel.inattentive_share`: the least courteous ones do not brake for a host
+    (:attr:`merge_env.sim.drivers.TargetModel.inattentive_share`: the least courteous ones do not brake for a host
     cutting in until its whole body is in their lane). The draws are those of ``base`` (the
     share adds no draw), so a wrong prediction of such a target's choice can cost safety."""
     target = dataclasses.replace(base.target, inattentive_share=INATTENTIVE_SHARE)
