@@ -39,7 +39,9 @@ slot 1 the target; the fixed numbers are the named model constants below (``MIN_
    either lane line) ahead of it. The host counts in the merge lane once its body is over the
    line by any amount, or while it moves toward the line faster than ``signal_speed`` and
    would reach it within ``signal_time`` (:func:`host_in_merge_lane`): followers react to a
-   lane change that has begun, not only once the host has intruded. Without fixed leaders
+   lane change that has begun, not only once the host has intruded. An inattentive target
+   (:func:`target_inattentive`, ``TargetModel.inattentive_share``; none by default) sees the host
+   in its lane only once the host's whole body is over the line. Without fixed leaders
    (:data:`LEADER_SEARCH`, a replayed log) the nearest present vehicle ahead whose body reaches
    into the follower's lane is searched each step.
 2. *Target decision* (:func:`target_decision_rows`): the interactive target weighs a yield
