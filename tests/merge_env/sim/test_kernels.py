@@ -18,6 +18,7 @@ from merge_env.envs.gym_env import RampMergeEnv
 from merge_env.envs.parallel_env import OBS_HIGH64, OBS_LOW64, RampMergeParallelEnv, observe
 from merge_env.envs.vector_env import RampMergeVectorEnv
 from merge_env.sim import draws, scenario, seeding
+from merge_env.sim.drivers import get_preset
 from merge_env.sim.dynamics import collisions_of, host_target_ttc, off_road, ramp_end_reached
 from merge_env.sim.packing import CONSTANT_SOURCES, pack_constants
 from merge_env.sim.simulator import (
@@ -98,32 +99,31 @@ def _state_equal(s1, s2):
             _same(getattr(getattr(s1, part), f.name), getattr(getattr(s2, part), f.name), f.name)
 
 
-@pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate", "free_flow"])
-def test_simulate_cases_identical(preset, numpy_path):
-    seeds = [3, 17, 101, 2024]
+def _cases_on_both_paths(seeds, preset, numpy_path, more_than: int = -1):
+    """``simulate_cases`` on the fused kernels and on the numpy reference path: the counts equal,
+    more than ``more_than`` cases, each bit for bit the same; returns the kernels' cases."""
     fast, c_fast = simulate_cases(seeds, preset)
     with numpy_path:
         ref, c_ref = simulate_cases(seeds, preset)
-    assert c_fast == c_ref and len(fast) == len(ref)
+    assert c_fast == c_ref and len(fast) == len(ref) > more_than
     for a, b in zip(fast, ref):
         assert a.equals(b) and a.meta == b.meta
+    return fast
+
+
+@pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate", "free_flow"])
+def test_simulate_cases_identical(preset, numpy_path):
+    _cases_on_both_paths([3, 17, 101, 2024], preset, numpy_path)
 
 
 def test_squeezing_host_identical(numpy_path):
     """A host with the squeeze / relaxation parameters away from their neutral defaults."""
-    from merge_env.sim.drivers import get_preset
-
     base = get_preset("i80_congested")
     preset = replace(base, host=replace(base.host, seek_headway=0.45, seek_speed_gain=0.8,
                                         relax_time=5.0),
                      target=replace(base.target, yield_headway=0.5))
     seeds = list(range(40))
-    fast, c_fast = simulate_cases(seeds, preset)
-    with numpy_path:
-        ref, c_ref = simulate_cases(seeds, preset)
-    assert c_fast == c_ref and len(fast) == len(ref) > 20
-    for a, b in zip(fast, ref):
-        assert a.equals(b) and a.meta == b.meta
+    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=20)
     plain, _ = simulate_cases(seeds, base)
     assert not all(a.equals(b) for a, b in zip(fast, plain))  # the parameters act
 
@@ -131,18 +131,11 @@ def test_squeezing_host_identical(numpy_path):
 def test_aux_lane_free_driving_identical(numpy_path):
     """Issue 24's free auxiliary-lane driving (``sync_distance``, ``aux_speed_gain``) switched
     on: both paths still agree bit for bit, and the term acts."""
-    from merge_env.sim.drivers import get_preset
-
     base = get_preset("us101_moderate")
     base = replace(base, host=replace(base.host, sync_distance=0.0, aux_speed_gain=0.0))
     preset = replace(base, host=replace(base.host, sync_distance=120.0, aux_speed_gain=3.0))
     seeds = list(range(40))
-    fast, c_fast = simulate_cases(seeds, preset)
-    with numpy_path:
-        ref, c_ref = simulate_cases(seeds, preset)
-    assert c_fast == c_ref and len(fast) == len(ref) > 30
-    for a, b in zip(fast, ref):
-        assert a.equals(b) and a.meta == b.meta
+    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
     plain, _ = simulate_cases(seeds, base)
     assert not all(a.equals(b) for a, b in zip(fast, plain))  # the parameters act
 
@@ -151,16 +144,9 @@ def test_inattentive_targets_identical(numpy_path):
     """Issue 22's inattentive targets (``i80_inattentive``: ``TargetModel.inattentive_share``
     0.6 on ``i80_critical``): both paths agree bit for bit; only scenarios whose target is
     inattentive (courtesy below the share's quantile) differ from ``i80_critical``, and some do."""
-    from merge_env.sim.drivers import get_preset
-
     preset = get_preset("i80_inattentive")
     seeds = list(range(40))
-    fast, c_fast = simulate_cases(seeds, preset)
-    with numpy_path:
-        ref, c_ref = simulate_cases(seeds, preset)
-    assert c_fast == c_ref and len(fast) == len(ref) > 20
-    for a, b in zip(fast, ref):
-        assert a.equals(b) and a.meta == b.meta
+    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=20)
     plain, _ = simulate_cases(seeds, "i80_critical")
     thr = preset.target.inattentive_courtesy()
     differ = [not a.equals(replace(b, case_id=a.case_id)) for a, b in zip(fast, plain)]  # IDs name the preset
@@ -255,8 +241,6 @@ def test_searched_leaders_identical(preset, numpy_path):
 
 def test_one_main_lane_road_identical(numpy_path):
     """A road with one main lane samples scenes without fixed leaders: whole cases agree."""
-    from merge_env.sim.drivers import get_preset
-
     road = replace(get_preset("us101_moderate").road, main_lanes=(5,), ramp_lane=6)
     seeds = list(range(12))
     assert sample_scenarios(seeds, "us101_moderate", road=road)[1].leader0 is None
