@@ -42,7 +42,9 @@ benchmark's ``dt`` and correctly scaled speeds and accelerations.
 **Bad input**: a file that cannot be used raises :class:`CommonRoadFormatError` with one line
 naming the file and the problem: not XML, not ``<commonRoad>``, an unsupported
 ``commonRoadVersion`` (a 2018b header on a 2020a body is recognised and explained), a bad
-``timeStepSize``, lanelet bounds that are not finite polylines, anything commonroad-io rejects.
+``timeStepSize``, an orientation that is not a finite angle within +-1e4 rad (commonroad-io
+would loop forever wrapping it, so such a file is rejected in both modes), lanelet bounds
+that are not finite polylines, anything commonroad-io rejects.
 A bad obstacle is skipped, counted by reason (``non_finite_value`` for NaN / inf positions,
 speeds or accelerations, ``bad_dimensions``, ``bad_state``, ``frame_gap``,
 ``impossible_speed``) and described in :attr:`CommonRoadData.problems` (file, obstacle, time
@@ -394,12 +396,46 @@ def _read_header(p: Path) -> tuple[str, float]:
     return version, dt
 
 
+_MAX_ORIENTATION = 1.0e4
+"""Largest orientation magnitude accepted [rad]. commonroad-io wraps an orientation into
+[-2 pi, 2 pi] by subtracting 2 pi in a loop while it builds each obstacle, so a huge value
+(``1e20``, where subtracting 2 pi changes nothing) never returns; real files stay within a few
+turns."""
+
+
+def _check_orientations(p: Path) -> None:
+    """Reject a file with an ``<orientation>`` value that is not a finite number within
+    :data:`_MAX_ORIENTATION`, before commonroad-io reads it (streamed, elements cleared as they
+    close, so memory stays bounded). Non-numeric text and malformed XML are left for
+    commonroad-io to reject."""
+    depth = 0  # > 0 inside an <orientation> element
+    try:
+        for event, elem in ET.iterparse(str(p), events=("start", "end")):
+            if elem.tag == "orientation":
+                depth += 1 if event == "start" else -1
+            if event != "end":
+                continue
+            if depth > 0 and elem.text is not None and elem.text.strip():
+                try:
+                    value = float(elem.text)
+                except ValueError:
+                    value = 0.0
+                if not abs(value) <= _MAX_ORIENTATION:  # also catches NaN
+                    raise CommonRoadFormatError(
+                        f"{p}: orientation {elem.text.strip()[:40]} rad is not a finite angle "
+                        f"within +-{_MAX_ORIENTATION:g} rad")
+            if depth == 0:
+                elem.clear()
+    except ET.ParseError:
+        return  # malformed XML: commonroad-io's own error names it
+
+
 _MAX_STEP = 2**31 - 1
+"""Largest time step accepted (about 6.8 years at 0.1 s)."""
 _TAPER_END_WIDTH = 0.01
 """Width of a written taper lanelet at its downstream end [m] (a lanelet needs some width)."""
 _TAPER_FULL_SHARE = 0.95
 """An auxiliary lanelet narrower than this share of the lane width somewhere is a taper."""
-"""Largest time step accepted (about 6.8 years at 0.1 s)."""
 
 
 class _BadObstacle(Exception):
@@ -469,6 +505,7 @@ def read_commonroad(
     if not p.is_file():
         raise FileNotFoundError(f"{p}: no such CommonRoad file")
     _, dt = _read_header(p)
+    _check_orientations(p)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

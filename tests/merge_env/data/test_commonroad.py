@@ -207,6 +207,30 @@ def test_non_finite_state_is_reported(tmp_path, edit, what):
         read_commonroad(p, strict=True)
 
 
+@pytest.mark.parametrize("angle", ["1e20", "-1e12", "nan", "inf", "10001"])
+def test_absurd_orientation_is_rejected_not_looped_on(tmp_path, capsys, angle):
+    """commonroad-io wraps orientations by subtracting 2 pi in a loop (forever for 1e20): the
+    reader rejects such a file first, naming it and the value (found by CI's fuzzing)."""
+    p = tmp_path / "turn.xml"
+    text = crxml.scene_xml()
+    first = text.index("<orientation><exact>") + len("<orientation><exact>")
+    p.write_text(text[:first] + angle + text[text.index("</exact>", first):])
+    with pytest.raises(CommonRoadFormatError, match=rf"turn\.xml: orientation {angle} rad is not "
+                                                    r"a finite angle within \+-10000 rad"):
+        read_commonroad(p)
+    assert main(["extract", str(p), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(p) in err[0]
+
+
+def test_large_but_finite_orientation_reads(tmp_path):
+    p = tmp_path / "turns.xml"
+    text = crxml.scene_xml()
+    first = text.index("<orientation><exact>") + len("<orientation><exact>")
+    p.write_text(text[:first] + "628.3" + text[text.index("</exact>", first):])
+    assert len(read_commonroad(p).tracks) == 5
+
+
 def test_2018b_header_on_2020a_body_is_explained(tmp_path, capsys):
     p = tmp_path / "old.xml"
     p.write_text(crxml.scene_xml(version="2018b"))

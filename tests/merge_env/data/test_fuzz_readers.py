@@ -20,8 +20,11 @@ elements replaced, repeated or removed. Properties:
   moderate CommonRoad scene (~0.6 MB), each randomly corrupted.
 
 Settings come from a hypothesis profile: ``readers-fuzz`` (default: 50 examples per property,
-a third of that for the memory properties; seconds, not minutes) or ``readers-fuzz-ci`` (300); pick one with ``MERGEBENCH_FUZZ_PROFILE=readers-fuzz-ci``. Corruptions
-that once broke a reader are kept as explicit ``@example`` cases.
+a third of that for the memory properties, derandomized so that every run of the test suite
+draws the same examples; seconds, not minutes) or ``readers-fuzz-ci`` (300 fresh examples per
+run, for deliberate fuzzing); pick one with ``MERGEBENCH_FUZZ_PROFILE=readers-fuzz-ci``.
+Corruptions that once broke a reader are kept as explicit ``@example`` cases (a fresh draw once
+found an orientation of ``1e20``, on which commonroad-io loops forever).
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ from hypothesis import strategies as st
 from merge_env.data.ngsim import NgsimData, NgsimFormatError, read_ngsim
 
 settings.register_profile(
-    "readers-fuzz", max_examples=50, deadline=None, derandomize=False,
+    "readers-fuzz", max_examples=50, deadline=None, derandomize=True,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 settings.register_profile(
     "readers-fuzz-ci", max_examples=300, deadline=None,
@@ -341,6 +344,7 @@ def _write_corrupted(base: bytes, ops: list[tuple], path: Path) -> Path:
 @given(st.lists(xml_ops(), min_size=1, max_size=3), st.booleans())
 @example(ops=[("number", 3, b"nan")], strict=False)  # found: NaN lanelet vertex (shapely)
 @example(ops=[("number", 710, b"9" * 40)], strict=False)  # found: huge time step (overflow)
+@example(ops=[("number", 88, b"1e20")], strict=False)  # found: huge orientation (CI hang)
 def test_commonroad_corruptions_raise_only_the_format_error(tmp_path, ops, strict):
     pytest.importorskip("commonroad")
     from merge_env.data.commonroad import CommonRoadFormatError, read_commonroad
