@@ -1,6 +1,7 @@
 """Shared fixtures: a third-party distribution installed on sys.path (plug-in tests); a local Ray
 instance (back-end tests). The ``hang_guard(seconds)`` marker: a test that runs longer fails with
-a traceback of where it was (catches hangs in the fuzz suites; not a speed check)."""
+a traceback of where it was (catches hangs in the fuzz suites; not a speed check). The
+Hypothesis profiles of the whole suite (derandomized by default; see below)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,20 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
+
+# Hypothesis profiles, registered once for the whole suite. Every property test is derandomized
+# by default ("suite"), so a test run draws the same examples each time and CI cannot go red
+# on a fresh draw; the fuzz suites read MERGEBENCH_FUZZ_PROFILE: "readers-fuzz" (their default:
+# 50 examples, derandomized) or "readers-fuzz-ci" (300 fresh examples per run, for deliberate
+# fuzzing; a failure found that way becomes an explicit @example).
+_FUZZ_CHECKS = [HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+settings.register_profile("suite", derandomize=True, deadline=None)
+settings.register_profile("readers-fuzz", max_examples=50, deadline=None, derandomize=True,
+                          suppress_health_check=_FUZZ_CHECKS)
+settings.register_profile("readers-fuzz-ci", max_examples=300, deadline=None,
+                          derandomize=False, suppress_health_check=_FUZZ_CHECKS)
+settings.load_profile("suite")
 
 
 def pytest_configure(config) -> None:

@@ -37,17 +37,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, example, given, settings
+from hypothesis import event, example, given, settings
 from hypothesis import strategies as st
 
 from merge_env.data.ngsim import NgsimData, NgsimFormatError, read_ngsim
 
-settings.register_profile(
-    "readers-fuzz", max_examples=50, deadline=None, derandomize=True,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-settings.register_profile(
-    "readers-fuzz-ci", max_examples=300, deadline=None,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 FUZZ = settings.get_profile(os.environ.get("MERGEBENCH_FUZZ_PROFILE", "readers-fuzz"))
 HANG_S = 600.0
 """Seconds after which a test of this module counts as hung (the ci profile takes ~1 min)."""

@@ -26,7 +26,7 @@ import os
 from importlib import resources
 
 import pytest
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from eval.commands.options import LIMITS, check_bound
@@ -34,12 +34,6 @@ from merge_env.data.stats import load_reference
 from merge_env.sim.drivers import PRESETS
 from merge_env.sim.preset_files import load_preset, preset_from_dict, preset_to_dict, save_preset
 
-settings.register_profile(
-    "readers-fuzz", max_examples=50, deadline=None,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-settings.register_profile(
-    "readers-fuzz-ci", max_examples=300, deadline=None,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 FUZZ = settings.get_profile(os.environ.get("MERGEBENCH_FUZZ_PROFILE", "readers-fuzz"))
 
 BASE = json.loads(json.dumps({"format": "mergebench-preset", "version": 1,
