@@ -37,20 +37,40 @@ def pytest_configure(config) -> None:
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_call(item):
-    """The ``hang_guard`` marker: SIGALRM fails the test with a traceback of where it hung; if the
-    interpreter cannot get there (stuck in C code), faulthandler ends the run 60 s later."""
+    """The ``hang_guard`` marker: SIGALRM prints the stack of where the test hung to the
+    terminal and fails it (and fails any re-run of it every 5 s after); if the interpreter cannot
+    get there (stuck in C code), faulthandler ends the run 600 s later."""
     marker = item.get_closest_marker("hang_guard")
     if marker is None or not hasattr(signal, "SIGALRM"):
         yield
         return
     seconds = float(marker.args[0])
 
+    dumped = []
+
     def hung(signum, frame):
+        # where it hung, on the terminal at once: output captured for the test would be lost if
+        # the run ends here, and a property test's shrinking may re-run the hanging example
+        if not dumped:
+            dumped.append(True)
+            capman = item.config.pluginmanager.getplugin("capturemanager")
+            if capman is not None:
+                capman.suspend(in_=True)
+            try:
+                sys.stderr.write(f"\nhang_guard: {item.nodeid} still running after "
+                                 f"{seconds:.0f} s; its stack:\n")
+                faulthandler.dump_traceback(file=sys.stderr, all_threads=False)
+                sys.stderr.flush()
+            finally:
+                if capman is not None:
+                    capman.resume()
         pytest.fail(f"hang_guard: {item.name} still running after {seconds:.0f} s (a hang?)")
 
     previous = signal.signal(signal.SIGALRM, hung)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    faulthandler.dump_traceback_later(seconds + 60.0, exit=True)
+    # then every 5 s: a Hypothesis test shrinks a failure by re-running it, so each re-run of a
+    # hanging example fails too instead of hanging
+    signal.setitimer(signal.ITIMER_REAL, seconds, 5.0)
+    faulthandler.dump_traceback_later(seconds + 600.0, exit=True)
     try:
         yield
     finally:
