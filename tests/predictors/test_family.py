@@ -11,11 +11,13 @@ import pytest
 from eval import planners
 from eval.closed_loop import ORACLE, run_episode
 from eval.metrics import brier_decomposition
+from eval.study import QUICK, StudyConfig
 from predictors import registry
 from predictors.base import NotFittedError
 from predictors.baselines import ConstantVelocityPredictor
 from predictors.conformance import make_synthetic_samples
 from predictors.family import (
+    STANDARD_TRANSFORMS,
     FamilyMember,
     Transform,
     TruthRequiredError,
@@ -24,6 +26,7 @@ from predictors.family import (
     parse_member,
     predict_with_truth,
 )
+from predictors.registry import make_seeded
 
 
 @pytest.fixture(scope="module")
@@ -145,3 +148,35 @@ def test_mix_oracle_one_acts_as_the_oracle_in_closed_loop(cv) -> None:
         assert [d["chosen"] for d in a.decisions] == [d["chosen"] for d in b.decisions]
         assert all(d["label"] == "consistent" for d in b.decisions)
         np.testing.assert_allclose(b.decisions[0]["probs"], a.decisions[0]["probs"])
+
+
+def test_study_families_span_c_and_d_at_least_threefold(samples) -> None:
+    # the requirement of the family: >= 24 members whose offline C and D each vary by at
+    # least 3x. Measured on a fixed held-out set with the bases trained as the study trains them
+    # (make_seeded): C 0.0027 .. 0.1954 (73x), D 0.0002 .. 0.0998 (592x) over the 33 default
+    # members; per base C 33x / 14x / 53x and D 592x / 20x / 23x (cv / hmm / irl).
+    held_out = make_synthetic_samples(20, 6, seed=4)
+    q, gt, cr = held_out.queries, held_out.gt, held_out.queries.criticality
+    default, quick = StudyConfig().members, QUICK["members"]
+    assert len(default) == 33 and len(quick) == 24
+    bases = {parse_member(s)[0] for s in (*default, *quick)}
+    assert bases == {"cv", "hmm", "irl"}
+    fitted = {b: make_seeded(b, 0).fit(samples) for b in sorted(bases)}
+
+    def c_and_d(spec: str) -> tuple[float, float]:
+        base, transforms = parse_member(spec)
+        p = predict_with_truth(FamilyMember.from_fitted(fitted[base], transforms), q, gt)
+        s = brier_decomposition(p, gt, cr)
+        return float(s["C"]), float(s["D"])
+
+    values = {s: c_and_d(s) for s in dict.fromkeys((*default, *quick))}
+    groups = {"default": default, "quick": quick,
+              **{b: [f"{b}+{t}" for t in STANDARD_TRANSFORMS] for b in bases}}
+    # within each base too (the spread is the transforms', not the bases' differences), and
+    # without the oracle mixtures (which lower C and D together): a deployable prediction's
+    # over- and under-estimation of the threat moves C and D on its own
+    for name, specs in groups.items():
+        for subset in (specs, [s for s in specs if "mix_oracle" not in s]):
+            c, d = np.array([values[s] for s in subset]).T
+            assert c.min() > 0 and d.min() > 0, name
+            assert c.max() / c.min() >= 3.0 and d.max() / d.min() >= 3.0, (name, c, d)
