@@ -62,6 +62,12 @@ def test_outputs_read_back(study: Path) -> None:
     assert off["cv+mix_oracle:0.6"]["B"] < base["B"]  # closer to the truth
     for m in off.values():
         assert m["Bc"] == pytest.approx(m["G"] + m["C"] + m["D"])
+    rng = doc["offline_range"]  # the family's spread, as study.md reports it
+    for k in ("C", "D"):
+        vals = [m[k] for m in off.values()]
+        assert rng[k] == pytest.approx([min(vals), max(vals)])
+        assert rng[f"{k}_ratio"] == pytest.approx(max(vals) / min(vals))
+        assert f"({rng[f'{k}_ratio']:.1f}x)" in (study / "study.md").read_text()
     online = pd.read_parquet(study / "online.parquet")
     assert len(online) == 1 * (len(MEMBERS) + 1) * 3  # planners x (members + oracle) x episodes
     assert set(online["predictor"]) == {*MEMBERS, "oracle"}
