@@ -144,6 +144,7 @@ DEFAULT_SPACE: tuple[ParamSpec, ...] = (
     ParamSpec("host.seek_speed_gain", 0.0, 3.0),
     ParamSpec("host.sync_distance", 0.0, 200.0),
     ParamSpec("host.aux_speed_gain", 0.0, 5.0),
+    ParamSpec("host.drop_speed", 0.0, 6.0),
     ParamSpec("target.bias", -2.0, 3.0),
     ParamSpec("target.yield_gap", 0.0, 4.0),
     ParamSpec("target.yield_headway", 0.2, 1.0),
@@ -151,7 +152,8 @@ DEFAULT_SPACE: tuple[ParamSpec, ...] = (
 )
 """Parameters :func:`calibrate` fits by default (critical gaps, host and traffic speeds, space
 gaps, lane-change duration, the host's squeeze (headway factor and speed gain while seeking),
-its free auxiliary-lane driving (synchronisation distance and speed above the lane, issue 24),
+its free auxiliary-lane driving (synchronisation distance and speed above the lane, issue 24)
+and its speed below a passing target it drops behind (issue 24),
 the target's yield bias and gap, the traffic's initial headways)."""
 
 

@@ -377,6 +377,15 @@ class HostModel:
             synchronises all along the ramp.
         aux_speed_gain: speed above its chosen merge-lane lead at which the seeking host drives
             beyond ``sync_distance`` [m/s] (no effect while ``sync_distance`` is 0).
+        drop_speed: speed below a passing target at which the seeking host drops behind it [m/s]
+            (issue 24): while its chosen lead is the target, the target passes and the target's
+            rear is not yet ahead of the host's front (alongside, or after ``patience``), the
+            host aims ``drop_speed`` below the target's speed (braking at most
+            :data:`merge_env.sim.kernels.SEEK_DECEL`) instead of keeping station, and its free
+            auxiliary-lane driving pauses. Without it the station keeping's speed offsets
+            (``seek_speed_gain`` above the lead, at most ``SEEK_GAIN * SEEK_GAP_CLIP`` below)
+            let a host drop behind a passing target at a few tenths of a m/s, so it rode
+            alongside toward the ramp end. 0 (default): off, as before.
     """
 
     crit_lead_median: float = 0.24
@@ -402,6 +411,7 @@ class HostModel:
     relax_time: float = 7.5
     sync_distance: float = 0.0
     aux_speed_gain: float = 0.0
+    drop_speed: float = 0.0
 
     def __post_init__(self) -> None:
         _check("HostModel", self)
@@ -414,7 +424,7 @@ class HostModel:
         _check_signs("HostModel", self, ("nudge_speed", "forced_factor", "safe_decel",
                                          "safe_decel_forced"),
                      ("crit_log_sd", "lc_log_sd", "forced_time", "forced_margin",
-                      "seek_speed_gain", "sync_distance", "aux_speed_gain"))
+                      "seek_speed_gain", "sync_distance", "aux_speed_gain", "drop_speed"))
         if not self.nudge_max >= 0.2:  # the per-driver nudge is uniform in [0.2, nudge_max]
             raise ValueError(f"HostModel.nudge_max: must be >= 0.2 m, got {self.nudge_max!r}")
 

@@ -285,6 +285,7 @@ CONSTANTS = (
     "sig_t",  # how far ahead followers project it [s] (host_in_merge_lane)
     "sync_dist",  # [m] issue 24: aux-lane free driving (0: off)
     "aux_dv",  # [m/s] its speed above the chosen lead
+    "drop_dv",  # [m/s] issue 24: speed below a passing target the host drops behind (0: off)
     "inatt",  # share of inattentive targets [-] (issue 22; 0: none)
     "inatt_c",  # courtesy below which a target is inattentive [logit units] (target_inattentive)
 )
@@ -299,7 +300,7 @@ _K = list(CONSTANTS)
  K_SWITCH, K_URANGE, K_IGAP, K_PHEAD, K_PGAIN, K_YGAP, K_MINSP, K_NSPEED, K_FTIME, K_FMARGIN,
  K_FFACTOR, K_SDEC, K_SDECF, K_AMIN, K_AMAX, K_JERK, K_VYMAX, K_AYMAX, K_INTRUDE, K_COOP,
  K_TAPER_END, K_LEFT_EDGE, K_HORIZON, K_AMP, K_SEEK_HEAD, K_SEEK_DV, K_RELAX,
- K_YHEAD, K_MERGE_Y_LO, K_MERGE_Y_HI, K_SIG_V, K_SIG_T, K_SYNC_DIST, K_AUX_DV, K_INATT, K_INATT_C) = (
+ K_YHEAD, K_MERGE_Y_LO, K_MERGE_Y_HI, K_SIG_V, K_SIG_T, K_SYNC_DIST, K_AUX_DV, K_DROP_DV, K_INATT, K_INATT_C) = (
     _K.index(n) for n in _K)
 N_CONST = len(CONSTANTS)
 if any(globals().get(f"K_{n.upper()}") != k for k, n in enumerate(_K)):  # pragma: no cover
@@ -1021,6 +1022,11 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
         a_idm = _idm_scaled(vh, lead_gap, vh - v_ld, hdes, hTe, ha, hsc, hs0, delta)
         v_des = v_ld + c[K_SEEK_DV] + SEEK_GAIN * _mn(_mx(lead_gap - (hs0 + vh * hTe), -SEEK_GAP_CLIP),
                                                       SEEK_GAP_CLIP)
+        # issue 24 (HostModel.drop_speed; 0 = off): a host whose chosen lead is a passing target
+        # still alongside drops behind it drop_speed below its speed, not by station keeping
+        dropping = c[K_DROP_DV] > 0.0 and has_lead and lead == 1 and dec == _PASS and lead_gap < 0.0
+        if dropping:
+            v_des = v_ld - c[K_DROP_DV]
         a_ctrl = _mn(_mx(v_des - vh, -SEEK_DECEL), _mx(ha, SEEK_ACCEL))
         if lead_gap > 0.0:
             a_aim = _mn(_mx(a_idm, -SEEK_IDM_DECEL), a_ctrl)
@@ -1055,7 +1061,7 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
             # sync_distance of the ramp end the host drives aux_speed_gain above its chosen lead
             # (capped by its desired speed: a_free), with the same controller limits as a_ctrl
             if c[K_SYNC_DIST] > 0.0:
-                wf = _aux_free_weight(d_end, c[K_SYNC_DIST])
+                wf = 0.0 if dropping else _aux_free_weight(d_end, c[K_SYNC_DIST])
                 a_rel = _mn(_mx(v_ld + c[K_AUX_DV] - vh, -SEEK_DECEL), _mx(ha, SEEK_ACCEL))
                 acc_h = (1.0 - wf) * acc_h + wf * _mn(a_free, a_rel)
         elif mode == _APPROACH:

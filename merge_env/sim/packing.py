@@ -243,6 +243,7 @@ CONSTANT_SOURCES: dict[str, ConstantSource] = {
     "sig_t": lambda p: SIGNAL_TIME,
     "sync_dist": lambda p: p.preset.host.sync_distance,
     "aux_dv": lambda p: p.preset.host.aux_speed_gain,
+    "drop_dv": lambda p: p.preset.host.drop_speed,
     "inatt": lambda p: p.preset.target.inattentive_share,
     "inatt_c": lambda p: p.preset.target.inattentive_courtesy(),
 }

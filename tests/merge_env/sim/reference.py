@@ -274,6 +274,10 @@ def gap_acceptance(sim: SimState, params: SimParams, nb: tuple[NDArray[Any], ...
     # behind gently, not by hard braking)
     v_des = v_ld + hm.seek_speed_gain + K.SEEK_GAIN * _clip(lead_gap - (hs0 + vh * hTe), -K.SEEK_GAP_CLIP,
                                                             K.SEEK_GAP_CLIP)
+    # issue 24 (HostModel.drop_speed; 0 = off): a host whose chosen lead is a passing target
+    # still alongside drops behind it drop_speed below its speed, not by station keeping
+    dropping = (hm.drop_speed > 0.0) & has_lead & (lead == TARGET) & is_pass & (lead_gap < 0.0)
+    v_des = np.where(dropping, v_ld - hm.drop_speed, v_des)
     a_ctrl = _clip(v_des - vh, -K.SEEK_DECEL, np.maximum(ha, K.SEEK_ACCEL))
     a_aim = np.where(lead_gap > 0.0, np.minimum(np.maximum(a_idm, -K.SEEK_IDM_DECEL), a_ctrl), a_ctrl)
     a_aim = np.where(has_lead, a_aim, a_free)
@@ -308,7 +312,7 @@ def gap_acceptance(sim: SimState, params: SimParams, nb: tuple[NDArray[Any], ...
     # (capped by its desired speed: a_free), handing over to the synchronising acceleration
     # above linearly over kernels.SYNC_BLEND metres
     if hm.sync_distance > 0.0:
-        wf = aux_free_weight(d_end, hm.sync_distance)
+        wf = np.where(dropping, 0.0, aux_free_weight(d_end, hm.sync_distance))
         a_rel = _clip(v_ld + hm.aux_speed_gain - vh, -K.SEEK_DECEL, np.maximum(ha, K.SEEK_ACCEL))
         acc_seek = (1.0 - wf) * acc_seek + wf * np.minimum(a_free, a_rel)
     acc_h = np.where(seeking, acc_seek, np.where(mode == _APPROACH, np.minimum(a_free, a_end), a_idm))

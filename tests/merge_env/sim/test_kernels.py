@@ -140,6 +140,19 @@ def test_aux_lane_free_driving_identical(numpy_path):
     assert not all(a.equals(b) for a, b in zip(fast, plain))  # the parameters act
 
 
+@pytest.mark.parametrize("sync_distance", [0.0, 100.0])
+def test_dropping_behind_a_passing_target_identical(sync_distance, numpy_path):
+    """Issue 24's ``drop_speed`` (a host dropping behind a passing target alongside), with the
+    free auxiliary-lane driving off and on: both paths agree bit for bit, and the term acts."""
+    base = get_preset("us101_moderate_aux")
+    base = replace(base, host=replace(base.host, sync_distance=sync_distance))
+    preset = replace(base, host=replace(base.host, drop_speed=3.0))
+    seeds = list(range(40))
+    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
+    plain, _ = simulate_cases(seeds, base)
+    assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
+
+
 def test_inattentive_targets_identical(numpy_path):
     """Issue 22's inattentive targets (``i80_inattentive``: ``TargetModel.inattentive_share``
     0.6 on ``i80_critical``): both paths agree bit for bit; only scenarios whose target is

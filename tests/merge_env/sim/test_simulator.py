@@ -228,3 +228,27 @@ def test_aux_lane_free_driving_runs_faster_than_the_lane_and_still_merges():
     assert np.median(s_on["state_lead_dv"]) < np.median(s_off["state_lead_dv"]) - 0.4
     assert np.median(s_on["state_speed"]) > np.median(s_off["state_speed"]) + 0.2
     assert on_counts["ok"] == len(seeds) and on_counts["ramp_end"] == 0
+
+
+def test_dropping_behind_a_passing_target_merges_behind_it_earlier():
+    """Issue 24's ``drop_speed``: a host whose passing target is still alongside drops behind it
+    instead of riding beside it toward the ramp end, so in the cases the target passes the host
+    merges earlier, faster and closer to its new leader's speed; every scenario still merges
+    without a collision. Measured here (120 scenarios of ``us101_moderate_aux``): merge position
+    median 0.96 -> 0.71, new leader - merger 6.5 -> 2.3 m/s, approach speed p10 8.8 -> 11.6 m/s."""
+    off = get_preset("us101_moderate_aux")
+    assert off.host.drop_speed == 0.0 == HostModel().drop_speed
+    on = replace(off, host=replace(off.host, drop_speed=3.0))
+    seeds = list(range(120))
+    got = {}
+    for name, preset in (("off", off), ("on", on)):
+        cases, counts = simulate_cases(seeds, preset)
+        assert counts["ok"] == len(seeds) and counts["collision"] == 0 and counts["ramp_end"] == 0
+        passed = [c for c in cases if c.outcome is Outcome.PASS]
+        assert len(passed) > 20
+        got[name] = merge_samples(passed, road=preset.road)
+    med = {k: {n: float(np.median(s[k])) for n, s in got.items()}
+           for k in ("merge_position", "leader_minus_merger_speed")}
+    assert med["merge_position"]["on"] < med["merge_position"]["off"] - 0.15
+    assert med["leader_minus_merger_speed"]["on"] < med["leader_minus_merger_speed"]["off"] - 2.0
+    assert np.quantile(got["on"]["state_speed"], 0.1) > np.quantile(got["off"]["state_speed"], 0.1) + 1.5
