@@ -58,8 +58,9 @@ slot 1 the target; the fixed numbers are the named model constants below (``MIN_
 3. *Host decision and gap acceptance* (:func:`merge_lane_neighbours_rows`,
    :func:`gap_acceptance_rows`): the host's lead and lag in the merge lane are the nearest
    vehicles ahead / behind by body centres. A target that refuses longer than the host's
-   ``patience`` is dropped behind (the host aims behind it); a yielding target slightly ahead
-   is passed in front of. Seeking, the host keeps station one desired gap behind its lead at
+   ``patience`` is dropped behind (the host aims behind it; with ``drop_speed`` > 0 a passing
+   target still alongside is dropped behind at ``drop_speed`` below its speed, issue 24); a
+   yielding target slightly ahead is passed in front of. Seeking, the host keeps station one desired gap behind its lead at
    the lead's speed plus ``seek_speed_gain`` (proportional gain ``SEEK_GAIN`` on the gap error
    clipped to ``SEEK_GAP_CLIP``, braking at most ``SEEK_DECEL``), with a squeezed headway
    (``seek_headway``) that relaxes after the merge frame. It accepts a gap when the lead and
