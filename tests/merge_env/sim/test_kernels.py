@@ -111,7 +111,7 @@ def _cases_on_both_paths(seeds, preset, numpy_path, more_than: int = -1):
     return fast
 
 
-@pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate", "free_flow"])
+@pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate", "free_flow", "us101_moderate_aux"])
 def test_simulate_cases_identical(preset, numpy_path):
     _cases_on_both_paths([3, 17, 101, 2024], preset, numpy_path)
 
@@ -145,7 +145,7 @@ def test_dropping_behind_a_passing_target_identical(sync_distance, numpy_path):
     """Issue 24's ``drop_speed`` (a host dropping behind a passing target alongside), with the
     free auxiliary-lane driving off and on: both paths agree bit for bit, and the term acts."""
     base = get_preset("us101_moderate_aux")
-    base = replace(base, host=replace(base.host, sync_distance=sync_distance))
+    base = replace(base, host=replace(base.host, sync_distance=sync_distance, drop_speed=0.0))
     preset = replace(base, host=replace(base.host, drop_speed=3.0))
     seeds = list(range(40))
     fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
