@@ -330,6 +330,15 @@ def pair_ttc_log(kin: NDArray[np.float64], length: NDArray[np.float64], width: N
     return ttc_of(kin[..., 0], kin[..., 1], kin[..., 2], length, width)
 
 
+def _history(log: Sequence[NDArray[np.float64]] | NDArray[np.float64], h: int) -> NDArray[np.float64]:
+    """:func:`eval.worlds.scene_history` of a log given as a list of ``(V, 4)`` frames or as
+    one ``(S, V, 4)`` array (the same values, without stacking the frames)."""
+    if not isinstance(log, np.ndarray):
+        return scene_history(list(log), h)
+    idx = np.maximum(np.arange(log.shape[0] - 1 - h, log.shape[0]), 0)
+    return log[idx, :3].transpose(1, 0, 2)
+
+
 class _Uniform:
     """Predictor stand-in used to build prototypes when the oracle decides."""
 
@@ -343,8 +352,21 @@ _UNIFORM = _Uniform()
 
 # ----------------------------------------------------------------------------- episode
 def _finite_or_none(values: Any) -> list[Any]:
-    """A list of floats with non-finite values as ``None`` (JSON)."""
-    return [float(x) if np.isfinite(x) else None for x in values]
+    """A (nested) list of floats of an array with non-finite values as ``None`` (JSON)."""
+    a = np.asarray(values, dtype=np.float64)
+    out = a.tolist()
+    bad = ~np.isfinite(a)
+    if bad.any():
+        if a.ndim == 1:
+            for i in np.flatnonzero(bad).tolist():
+                out[i] = None
+        else:
+            for idx in np.argwhere(bad).tolist():
+                row = out
+                for i in idx[:-1]:
+                    row = row[i]
+                row[idx[-1]] = None
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -372,16 +394,17 @@ class DecisionInputs:
 
 
 def prepare_decision(
-    world: SimWorld | ReplayWorld | EpisodeView, predictor: Any, log: list[NDArray[np.float64]], k: int,
+    world: SimWorld | ReplayWorld | EpisodeView, predictor: Any, log: list[NDArray[np.float64]] | NDArray[np.float64], k: int,
     cfg: ClosedLoopConfig, *, is_oracle: bool = False,
 ) -> DecisionInputs:
     """The first half of :func:`decide`: the candidate plans and the what-if answer at step ``k``
-    (``log``: ``(V, 4)`` kinematics of every step so far, the last is now)."""
+    (``log``: ``(V, 4)`` kinematics of every step so far, the last is now, as a list or one
+    ``(S, V, 4)`` array)."""
     return prepare_decisions([(world, predictor, log, k, is_oracle)], cfg)[0]
 
 
 def prepare_decisions(
-    items: Sequence[tuple[SimWorld | ReplayWorld | EpisodeView, Any, list[NDArray[np.float64]], int, bool]],
+    items: Sequence[tuple[SimWorld | ReplayWorld | EpisodeView, Any, list[NDArray[np.float64]] | NDArray[np.float64], int, bool]],
     cfg: ClosedLoopConfig,
 ) -> list[DecisionInputs]:
     """:func:`prepare_decision` for many episodes at once, ``items`` of ``(world, predictor, log,
@@ -394,7 +417,7 @@ def prepare_decisions(
         return []
     road = items[0][0].road
     dims = np.stack([np.stack([w.length[:3], w.width[:3]], axis=-1) for w, *_ in items])
-    hist = np.stack([scene_history(log, time.history_steps) for _, _, log, _, _ in items])
+    hist = np.stack([_history(log, time.history_steps) for _, _, log, _, _ in items])
     obs = [PlannerObservation.from_scene(hist[i], dims[i], road, time=it[3] * time.dt)
            for i, it in enumerate(items)]
     plans = make_host_plans_batch(hist, dims, road, cfg.plan_kinds, time)  # least to most progressive
@@ -422,7 +445,7 @@ def decide(
     world: SimWorld | ReplayWorld,
     planner: Planner,
     predictor: Any,
-    log: list[NDArray[np.float64]],
+    log: list[NDArray[np.float64]] | NDArray[np.float64],
     k: int,
     cfg: ClosedLoopConfig,
     *,
@@ -436,7 +459,7 @@ def decide(
     Args:
         world: the episode's world. planner: the planner. predictor: a fitted predictor
         (ignored when ``is_oracle``). log: ``(V, 4)`` kinematics of every step so far (the last
-        is now). k: the step. cfg: episode configuration.
+        is now; a list of frames or one ``(S, V, 4)`` array). k: the step. cfg: episode configuration.
         names_in_record: ``(planner_name, predictor_name, episode, episode_seed, decision)``.
 
     Returns:
@@ -468,7 +491,10 @@ def finish_decision(
     cl = res.clearances()
     clearances = cl.as_dict()
     clearance, t_clear, f_clear, r_margin = cl.front_clearance, cl.target_clearance, cl.traffic_clearance, cl.ramp_margin
-    predicted = WhatIfAnswer.from_result(res)
+    # the what-if result's arrays are read-only and its probabilities checked (what_if_scenes):
+    # the answers are made of them without copying and checking them again
+    pattern_names = tuple(res.pattern_names)
+    predicted = WhatIfAnswer.of_checked(res.probs, res.criticality, names, pattern_names, **clearances)
     truth_choice = None
     bpat = bcol = bttc = None
     out_fields: dict[str, Any] = {
@@ -479,7 +505,10 @@ def finish_decision(
         if br is None:
             raise ValueError("finish_decision: simulate mode needs the branch of the plans")
         bpat = nearest_pattern(br.target[..., 0], protos_x)
-        truth = WhatIfAnswer.oracle(bpat, res.criticality, names, res.pattern_names, **clearances)
+        one_hot = np.zeros(res.probs.shape)
+        one_hot[np.arange(bpat.shape[0]), bpat] = 1.0  # the oracle's answer (WhatIfAnswer.oracle)
+        one_hot.setflags(write=False)
+        truth = WhatIfAnswer.of_checked(one_hot, res.criticality, names, pattern_names, **clearances)
         if w_truth > 0:
             predicted = replace(predicted, probs=mix_truth(predicted.probs, bpat, w_truth))
         bcol, bttc = br.collision, br.min_ttc
@@ -510,7 +539,7 @@ def finish_decision(
         "probs": answer.probs.tolist(), "criticality": answer.criticality.tolist(),
         "expected_criticality": expected_criticality(answer.probs, answer.criticality).tolist(),
         "front_clearance": _finite_or_none(clearance),
-        "target_clearance": [_finite_or_none(row) for row in t_clear],
+        "target_clearance": _finite_or_none(t_clear),
         "traffic_clearance": _finite_or_none(f_clear),
         "ramp_margin": _finite_or_none(r_margin),
         "chosen": chosen, "chosen_name": names[chosen], "reason": decision.reason,
@@ -558,7 +587,7 @@ def branch_outcomes(
 
 
 def complete_decision(
-    rec: dict[str, Any], log: list[NDArray[np.float64]], length: NDArray[np.float64],
+    rec: dict[str, Any], log: list[NDArray[np.float64]] | NDArray[np.float64], length: NDArray[np.float64],
     width: NDArray[np.float64], horizon_steps: int, full: bool, collision_step: int = -1,
 ) -> dict[str, Any]:
     """Complete a decision record of :func:`decide` (in place; returned) once its horizon has
@@ -573,7 +602,10 @@ def complete_decision(
         rec.pop(key, None)
     probs_exec = np.asarray(rec["probs"][rec["chosen"]])
     crit_exec = np.asarray(rec["criticality"][rec["chosen"]])
-    seg = np.stack(log[k0 + 1 : k0 + t_h + 1]) if len(log) > k0 + 1 else np.zeros((0, *log[0].shape))
+    if isinstance(log, np.ndarray):
+        seg = log[k0 + 1 : k0 + t_h + 1]
+    else:
+        seg = np.stack(log[k0 + 1 : k0 + t_h + 1]) if len(log) > k0 + 1 else np.zeros((0, *log[0].shape))
     if full and seg.shape[0] == t_h:
         g = int(nearest_pattern(seg[:, TARGET, 0], protos))
         c_val, d_val = per_sample_cd(probs_exec[None], np.array([g]), crit_exec[None])
@@ -674,8 +706,12 @@ class EpisodeLoop:
         self.names = (planner_name, predictor_name)
         self.on_decision = on_decision
         planner.reset()
-        self.log: list[NDArray[np.float64]] = [world.kinematics()]
-        self.pres_log: list[NDArray[np.bool_]] = [world.present()]
+        kin0 = world.kinematics()
+        # the episode's kinematics and presence, one row per step so far (at most max_steps + 1)
+        self._kin = np.empty((world.max_steps + 1, *kin0.shape))
+        self._pres = np.empty((world.max_steps + 1, kin0.shape[0]), bool)
+        self._kin[0], self._pres[0] = kin0, world.present()
+        self._n = 1
         self.partner: str | None = None
         self.pending: list[dict[str, Any]] = []
         self.done_records: list[dict[str, Any]] = []
@@ -705,9 +741,14 @@ class EpisodeLoop:
         """:func:`prepare_decision` now."""
         return prepare_decisions([self.inputs_args()], self.cfg)[0]
 
-    def inputs_args(self) -> tuple[Any, Any, list[NDArray[np.float64]], int, bool]:
+    @property
+    def log(self) -> NDArray[np.float64]:
+        """``(S, V, 4)`` kinematics of every step so far (the last is now; a view)."""
+        return self._kin[: self._n]
+
+    def inputs_args(self) -> tuple[Any, Any, NDArray[np.float64], int, bool]:
         """The ``(world, predictor, log, k, is_oracle)`` item of :func:`prepare_decisions` now."""
-        return (self.world, self.predictor, self.log, self.k, self.is_oracle)
+        return (self.world, self.predictor, self._kin[: self._n], self.k, self.is_oracle)
 
     def decide(self, inputs: DecisionInputs, br: BranchResult | None, outcomes: Any = None) -> None:
         """:func:`finish_decision` with the branch ``br`` (and its :func:`branch_outcomes`, when
@@ -734,8 +775,8 @@ class EpisodeLoop:
 
     def _complete(self, rec: dict[str, Any], full: bool) -> None:
         w = self.world
-        complete_decision(rec, self.log, w.length, w.width, self.cfg.time.horizon_steps, full,
-                          self.collision_step)
+        complete_decision(rec, self._kin[: self._n], w.length, w.width, self.cfg.time.horizon_steps,
+                          full, self.collision_step)
         self.done_records.append(rec)
         self.labels[rec["label"]] += 1
         if self.on_decision is not None:
@@ -745,11 +786,12 @@ class EpisodeLoop:
         """Record the world after its step; True when the episode is over."""
         w, k, t_h = self.world, self.k, self.cfg.time.horizon_steps
         self.k += 1
-        self.log.append(w.kinematics())
-        self.pres_log.append(w.present())
+        n = self._n
+        self._kin[n], self._pres[n] = w.kinematics(), w.present()
+        self._n = n + 1
         reason = w.terminal()
         if reason is not None:
-            self.partner = collision_partners(self.log[-1][None], w.length, w.width, self.pres_log[-1], w.road)[0]
+            self.partner = collision_partners(self._kin[n][None], w.length, w.width, self._pres[n], w.road)[0]
         if reason == "collision":
             self.collision_step = k + 1
         while self.pending and self.pending[0]["_k"] + t_h <= k + 1:
@@ -773,16 +815,16 @@ class EpisodeLoop:
         ms = w.merge_step()
         partner = self.partner
         merged = ms >= 0 and partner is None
-        traj = np.stack(self.log)
-        ttc = float(min_ttc_any(traj, w.length, w.width, np.stack(self.pres_log)))
+        traj, pres = self._kin[: self._n].copy(), self._pres[: self._n].copy()
+        ttc = float(min_ttc_any(traj, w.length, w.width, pres))
         case = self.case
         return EpisodeResult(
             episode=self.episode, seed=int(self.seed), case_id=None if case is None else str(case.case_id),
             merged=merged, time_to_merge=float(ms * dt) if merged else None,
             collision=partner is not None, end_reason=self.end_reason, n_decisions=self.n_dec,
-            duration=(len(self.log) - 1) * dt, labels=self.labels, decisions=tuple(self.done_records),
+            duration=(self._n - 1) * dt, labels=self.labels, decisions=tuple(self.done_records),
             trajectory=traj, collision_with=partner, entered_merge_lane=ms >= 0, min_ttc=ttc,
-            safety=safety_of(partner, ttc, self.cfg.near_miss_ttc).value, present=np.stack(self.pres_log),
+            safety=safety_of(partner, ttc, self.cfg.near_miss_ttc).value, present=pres,
             length=np.array(w.length), width=np.array(w.width), road=w.road,
         )  # fmt: skip
 

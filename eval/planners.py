@@ -350,6 +350,31 @@ class WhatIfAnswer:
                    tuple(result.pattern_names), **carried)
 
     @classmethod
+    def of_checked(
+        cls,
+        probs: NDArray[np.float64],
+        criticality: NDArray[np.float64],
+        plan_names: tuple[str, ...],
+        pattern_names: tuple[str, ...],
+        **clearances: NDArray[np.float64] | None,
+    ) -> WhatIfAnswer:
+        """An answer from inputs that are already what the constructor would make of them:
+        read-only ``float64`` arrays of the shapes of the attributes (``probs`` checked rows,
+        e.g. a :class:`merge_env.prediction.whatif.WhatIfResult`'s, whose predictor output
+        :func:`~merge_env.prediction.whatif.what_if` checked), names as tuples of ``str``;
+        neither copied nor checked again (the closed loop builds two answers per decision).
+        Anything else: use the constructor."""
+        obj = object.__new__(cls)
+        for name, val in (("probs", probs), ("criticality", criticality), ("plan_names", plan_names),
+                          ("pattern_names", pattern_names)):
+            object.__setattr__(obj, name, val)
+        for name in _CLEARANCES:
+            object.__setattr__(obj, name, clearances.pop(name, None))
+        if clearances:
+            raise TypeError(f"WhatIfAnswer.of_checked: unknown fields {sorted(clearances)}")
+        return obj
+
+    @classmethod
     def oracle(
         cls,
         truth: ArrayLike,

@@ -246,9 +246,19 @@ class EpisodeBatch:
         return self._where[episode][0] == _MODEL
 
     def merge_step(self, episode: int) -> int:
-        """The step the host's reference point entered the merge lane (-1 before)."""
-        g, r = self._row(episode)
-        return int(g.sim.drivers.merge_step[r])
+        """The step the host's reference point entered the merge lane (-1 before; read once
+        per step for the batch)."""
+        try:
+            name, r = self._where[episode]
+        except KeyError:
+            raise KeyError(f"EpisodeBatch: no live episode {episode}") from None
+        c = self._view(name)
+        ms = c.get("merge_step")
+        if ms is None:
+            g = self._groups[name]
+            assert g is not None
+            ms = c["merge_step"] = g.sim.drivers.merge_step.tolist()
+        return ms[r]
 
     def merge_lane_others(self, episode: int) -> NDArray[np.float64]:
         """``(V', 3)`` ``(x, v, length)`` of the merge-lane vehicles but host and target
