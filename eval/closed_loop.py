@@ -80,6 +80,7 @@ from eval.outcomes import (
     branch_progress,
     collision_partners,
     first_collision,
+    first_collision_of,
     is_avoidable,
     min_ttc_any,
     safety_of,
@@ -561,7 +562,8 @@ def branch_outcomes(
 ) -> list[tuple[list[str | None], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]]:
     """What the branches of several decisions met, computed for all at once: per item
     ``(world, branch)`` the host's first collision partner of each plan
-    (:func:`eval.outcomes.first_collision`), its minimum TTC to any vehicle
+    (:func:`eval.outcomes.first_collision`; from the overlaps and road events the roll-out
+    recorded, :func:`eval.outcomes.first_collision_of`, when it did), its minimum TTC to any vehicle
     (:func:`eval.outcomes.min_ttc_any`, [s]) and whether / how far it progressed
     (:func:`eval.outcomes.branch_progress`: entered ``(K,)``, front position at the end ``(K,)`` [m])."""
     if not items:
@@ -575,7 +577,15 @@ def branch_outcomes(
     length = rows([np.asarray(w.length) for w, _ in items])
     width = rows([np.asarray(w.width) for w, _ in items])
     present = rows([w.present() for w, _ in items])
-    partners, _ = first_collision(states, length, width, present, road)
+    if all(br.host_overlaps is not None and br.target_overlaps is not None and br.host_road is not None
+           for _, br in items):
+        # the roll-outs recorded their collisions and road events: the same partners, not recomputed
+        def cat(name: str) -> NDArray[np.bool_]:
+            return np.concatenate([getattr(br, name) for _, br in items])
+
+        partners, _ = first_collision_of(cat("host_overlaps"), cat("target_overlaps"), cat("host_road"))
+    else:
+        partners, _ = first_collision(states, length, width, present, road)
     ttc_any = min_ttc_any(states, length[:, None], width[:, None], present[:, None])
     entered, x_end = branch_progress(states[:, :, HOST], road)
     out = []

@@ -47,8 +47,10 @@ __all__ = [
     "branch_progress",
     "collision_partners",
     "first_collision",
+    "first_collision_of",
     "is_avoidable",
     "min_ttc_any",
+    "name_partners",
     "partner_name",
     "safety_of",
 ]
@@ -123,19 +125,49 @@ def collision_partners(
     k = np.asarray(kin, dtype=np.float64)
     if k.ndim != 3 or k.shape[2] < 3:
         raise ValueError(f"collision_partners: kin must be (B, V, 4), got {k.shape}")
+    cm, bad = _frame_events(k, length, width, present, road)
+    return name_partners(cm[:, HOST], cm[:, TARGET], bad)
+
+
+def _frame_events(k: NDArray[np.float64], length: ArrayLike, width: ArrayLike, present: ArrayLike,
+                  road: RoadGeometry) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """``(collision matrix (B, V, V), host off road or out of ramp (B,))`` of ``(B, V, 4)`` frames."""
     sc = _scene(k, length, width, present)
-    cm = collision_matrix(sc)
-    bad = off_road(sc, road)[:, HOST] | ramp_end_reached(sc, road)[:, HOST]
-    host_hit, target_hit = cm[:, HOST].any(axis=1), cm[:, TARGET].any(axis=1)
-    out: list[str | None] = [None] * k.shape[0]
-    for b in np.flatnonzero(host_hit | target_hit | bad).tolist():  # the frames with an event
+    return collision_matrix(sc), off_road(sc, road)[:, HOST] | ramp_end_reached(sc, road)[:, HOST]
+
+
+def name_partners(host_overlaps: NDArray[np.bool_], target_overlaps: NDArray[np.bool_],
+                  host_road: NDArray[np.bool_]) -> list[str | None]:
+    """The collision partner of the host in each of ``B`` frames (:func:`collision_partners`)
+    from what the host's and the target's bodies overlap, ``(B, V)`` bool each (rows of
+    :func:`merge_env.sim.dynamics.collision_matrix`), and whether the host is off the road or
+    out of ramp, ``(B,)`` bool."""
+    host_hit, target_hit = host_overlaps.any(axis=1), target_overlaps.any(axis=1)
+    out: list[str | None] = [None] * host_overlaps.shape[0]
+    for b in np.flatnonzero(host_hit | target_hit | host_road).tolist():  # the frames with an event
         if host_hit[b]:
-            out[b] = partner_name(_first_overlap(cm[b, HOST]))
+            out[b] = partner_name(_first_overlap(host_overlaps[b]))
         elif target_hit[b]:
-            out[b] = "target-" + partner_name(_first_overlap(cm[b, TARGET].copy()))
+            out[b] = "target-" + partner_name(_first_overlap(target_overlaps[b].copy()))
         else:
             out[b] = ROAD
     return out
+
+
+def first_collision_of(host_overlaps: NDArray[np.bool_], target_overlaps: NDArray[np.bool_],
+                       host_road: NDArray[np.bool_]) -> tuple[list[str | None], NDArray[np.int64]]:
+    """:func:`first_collision` of ``K`` roll-outs over ``T`` steps from their events: the host's
+    and the target's overlaps ``(K, T, V)`` and the host's road events ``(K, T)`` (e.g. those a
+    :class:`merge_env.sim.branching.BranchResult` recorded)."""
+    event = host_overlaps.any(axis=2) | target_overlaps.any(axis=2) | host_road  # (K, T)
+    hit = event.any(axis=1)
+    steps = np.where(hit, np.argmax(event, axis=1), -1).astype(np.int64)
+    partners: list[str | None] = [None] * event.shape[0]
+    for i in np.flatnonzero(hit).tolist():
+        t = int(steps[i])
+        partners[i] = name_partners(host_overlaps[i, t][None], target_overlaps[i, t][None],
+                                    host_road[i, t][None])[0]
+    return partners, steps
 
 
 def first_collision(
@@ -163,16 +195,10 @@ def first_collision(
         arr = np.asarray(a)
         return np.broadcast_to(arr[:, None, :], (n_k, n_t, n_v)).reshape(n_k * n_t, n_v) if arr.ndim == 2 else arr
 
-    flat = collision_partners(k.reshape(n_k * n_t, n_v, k.shape[3]), per_frame(length), per_frame(width),
-                              per_frame(present), road)
-    partners: list[str | None] = []
-    steps = np.full(n_k, -1, np.int64)
-    for i in range(n_k):
-        hit = next((t for t in range(n_t) if flat[i * n_t + t] is not None), None)
-        partners.append(None if hit is None else flat[i * n_t + hit])
-        if hit is not None:
-            steps[i] = hit
-    return partners, steps
+    cm, bad = _frame_events(k.reshape(n_k * n_t, n_v, k.shape[3]), per_frame(length), per_frame(width),
+                            per_frame(present), road)
+    return first_collision_of(cm[:, HOST].reshape(n_k, n_t, n_v), cm[:, TARGET].reshape(n_k, n_t, n_v),
+                              bad.reshape(n_k, n_t))
 
 
 def min_ttc_any(kin: ArrayLike, length: ArrayLike, width: ArrayLike, present: ArrayLike) -> NDArray[np.float64]:

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from merge_env.sim.dynamics import collisions_of, host_target_ttc
+from merge_env.sim.dynamics import collision_matrix, host_target_ttc, off_road, ramp_end_reached
 from merge_env.sim.scenario import N_NOISE, Override, SimParams, SimState
 from merge_env.sim.state import HOST, TARGET
 from merge_env.sim.step import sim_step
@@ -35,12 +35,31 @@ class BranchResult:
         min_ttc: ``(K,)`` minimum time to collision between host and target [s] (``inf`` if
             they never close in on each other while laterally overlapping).
         states: ``(K, T, V, 4)`` kinematics of every vehicle.
+        host_overlaps, target_overlaps: ``(K, T, V)`` bool, the rows of the host and of the
+            target of :func:`merge_env.sim.dynamics.collision_matrix` at every step (which
+            vehicle each body overlaps), or ``None`` (not recorded).
+        host_road: ``(K, T)`` bool, the host off the road or out of ramp at each step
+            (:func:`merge_env.sim.dynamics.off_road`, :func:`~merge_env.sim.dynamics.ramp_end_reached`),
+            or ``None``. With the overlaps, what :func:`eval.outcomes.first_collision` reads
+            without recomputing them from ``states``.
     """
 
     target: NDArray[np.float64]
     collision: NDArray[np.bool_]
     min_ttc: NDArray[np.float64]
     states: NDArray[np.float64]
+    host_overlaps: NDArray[np.bool_] | None = None
+    target_overlaps: NDArray[np.bool_] | None = None
+    host_road: NDArray[np.bool_] | None = None
+
+    def rows(self, lo: int, hi: int) -> BranchResult:
+        """The roll-outs ``lo .. hi - 1`` (copies, but ``states``: a view)."""
+        def cut(a: NDArray[Any] | None) -> NDArray[Any] | None:
+            return None if a is None else a[lo:hi].copy()
+
+        return BranchResult(self.target[lo:hi].copy(), self.collision[lo:hi].copy(),
+                            self.min_ttc[lo:hi].copy(), self.states[lo:hi], cut(self.host_overlaps),
+                            cut(self.target_overlaps), cut(self.host_road))
 
 
 def plan_kinematics(xy: NDArray[np.float64], x_prev: Any, v_prev: Any, y_prev: Any, dt: float) -> NDArray[np.float64]:
@@ -134,15 +153,19 @@ def roll_out_plans(
         eps: ``(N, T, N_NOISE)`` innovations.
 
     Returns:
-        :class:`BranchResult` with ``N`` roll-outs.
+        :class:`BranchResult` with ``N`` roll-outs, with the host's and target's overlaps and
+        the host's road events at every step.
     """
     n, T = host_plans.shape[:2]
     dt = params.time.dt
+    road = params.road
     st, pr = sim, params
     V = st.scene.n_vehicles
     x_prev, v_prev = st.scene.x[:, HOST], st.scene.v[:, HOST]
     states = np.zeros((n, T, V, 4))
-    collided = np.zeros(n, bool)
+    host_rows = np.zeros((n, T, V), bool)
+    target_rows = np.zeros((n, T, V), bool)
+    host_road = np.zeros((n, T), bool)
     min_ttc = np.full(n, np.inf)
     for k in range(T):
         hk = plan_kinematics(host_plans[:, k], x_prev, v_prev, st.scene.y[:, HOST], dt)
@@ -150,7 +173,11 @@ def roll_out_plans(
         x_prev, v_prev = hk[:, 0], hk[:, 2]
         sc = st.scene
         states[:, k] = sc.kinematics()
-        cm = collisions_of(sc, (HOST, TARGET))
-        collided |= cm[:, 0] | cm[:, 1]
+        cm = collision_matrix(sc)
+        host_rows[:, k], target_rows[:, k] = cm[:, HOST], cm[:, TARGET]
+        host_road[:, k] = off_road(sc, road)[:, HOST] | ramp_end_reached(sc, road)[:, HOST]
         min_ttc = np.minimum(min_ttc, host_target_ttc(sc))
-    return BranchResult(states[:, :, TARGET].copy(), collided, min_ttc, states)
+    # any collision of host or target (merge_env.sim.dynamics.collisions_of of both) at any step
+    collided = host_rows.any(axis=(1, 2)) | target_rows.any(axis=(1, 2))
+    return BranchResult(states[:, :, TARGET].copy(), collided, min_ttc, states, host_rows, target_rows,
+                        host_road)

@@ -44,7 +44,7 @@ from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import host_end_reasons
 from merge_env.sim.sampling import sample_scenarios
 from merge_env.sim.scenario import SimParams, SimState
-from merge_env.sim.state import HOST, TARGET, HostMode
+from merge_env.sim.state import HOST, HostMode
 from merge_env.sim.step import sim_step
 
 __all__ = ["EpisodeBatch", "cat_batches", "handed_over_drivers"]
@@ -365,8 +365,6 @@ class EpisodeBatch:
         out: dict[int, BranchResult] = {}
         lo = 0
         for i, kk in zip(ids, ks.tolist()):
-            s = res.states[lo: lo + kk]
-            out[i] = BranchResult(s[:, :, TARGET].copy(), res.collision[lo: lo + kk].copy(),
-                                  res.min_ttc[lo: lo + kk].copy(), s)
+            out[i] = res.rows(lo, lo + kk)
             lo += kk
         return out
