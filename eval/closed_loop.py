@@ -106,6 +106,7 @@ from merge_env.sim.cases import simulate_cases
 from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import ttc_of
 from merge_env.sim.episodes import EpisodeBatch
+from merge_env.sim.kernels import pair_ttc_rows
 from merge_env.sim.state import HOST, TARGET, SceneState
 from merge_env.tracks import road_of_cases
 from predictors.family import mix_truth, truth_free, truth_weight
@@ -328,6 +329,15 @@ def pair_ttc_log(kin: NDArray[np.float64], length: NDArray[np.float64], width: N
     """TTC between host and target per step, ``(S,)`` [s], of a kinematics log ``kin (S, V, 4)``
     with body sizes ``(V,)`` (:func:`merge_env.sim.dynamics.ttc_of`, the definition of
     :attr:`merge_env.sim.simulator.BranchResult.min_ttc`)."""
+    if kin.ndim == 3 and np.ndim(length) == 1 and np.ndim(width) == 1:
+        # one log: the host and target columns straight to the kernel (ttc_of's broadcast, without it)
+        n = kin.shape[0]
+        h, t = kin[:, HOST], kin[:, TARGET]
+        cols = [np.ascontiguousarray(c) for c in (h[:, 0], h[:, 1], h[:, 2])]
+        cols += [np.full(n, float(length[HOST])), np.full(n, float(width[HOST]))]
+        cols += [np.ascontiguousarray(c) for c in (t[:, 0], t[:, 1], t[:, 2])]
+        cols += [np.full(n, float(length[TARGET])), np.full(n, float(width[TARGET]))]
+        return pair_ttc_rows(*cols)
     return ttc_of(kin[..., 0], kin[..., 1], kin[..., 2], length, width)
 
 

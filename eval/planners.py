@@ -34,6 +34,7 @@ ones that keep memory, e.g. the RL policy adapter in :mod:`eval.rl`).
 
 from __future__ import annotations
 
+import functools
 import importlib
 import math
 from abc import ABC, abstractmethod
@@ -417,14 +418,7 @@ class WhatIfAnswer:
             ValueError: a plan name that is not a plan kind (e.g. the ``plan_0 ..`` of unnamed
                 plans): a planner that picks by kind cannot guess which plan is which.
         """
-        bad = [n for n in self.plan_names if n not in PLAN_PROGRESSIVENESS]
-        if bad:
-            raise ValueError(
-                f"WhatIfAnswer: plan name(s) {bad} are not plan kinds {sorted(PLAN_PROGRESSIVENESS)}; "
-                "a planner that picks by kind needs named plans: pass the HostPlans of "
-                "make_host_plans to what_if (or plan_names=...)"
-            )
-        return tuple(PlanKind(n) for n in self.plan_names)
+        return _kinds_of(self.plan_names)
 
     def ranks(self) -> NDArray[np.int64]:
         """``(K,)`` :attr:`PlanKind.rank` of each plan (0: least progressive).
@@ -432,7 +426,7 @@ class WhatIfAnswer:
         Raises:
             ValueError: unnamed plans (see :meth:`plan_kinds`).
         """
-        return np.array([k.rank for k in self.plan_kinds()], dtype=np.int64)
+        return _ranks_of(self.plan_names).copy()
 
     def index_of(self, kind: str | PlanKind) -> int | None:
         """Index of the plan of ``kind``, or ``None`` if it is not a candidate.
@@ -443,6 +437,28 @@ class WhatIfAnswer:
         k = PlanKind(kind)
         kinds = self.plan_kinds()
         return kinds.index(k) if k in kinds else None
+
+
+@functools.lru_cache(maxsize=64)
+def _kinds_of(names: tuple[str, ...]) -> tuple[PlanKind, ...]:
+    """:meth:`WhatIfAnswer.plan_kinds` of the plan names ``names`` (once per set of names: a
+    planner asks twice per closed-loop decision)."""
+    bad = [n for n in names if n not in PLAN_PROGRESSIVENESS]
+    if bad:
+        raise ValueError(
+            f"WhatIfAnswer: plan name(s) {bad} are not plan kinds {sorted(PLAN_PROGRESSIVENESS)}; "
+            "a planner that picks by kind needs named plans: pass the HostPlans of "
+            "make_host_plans to what_if (or plan_names=...)"
+        )
+    return tuple(PlanKind(n) for n in names)
+
+
+@functools.lru_cache(maxsize=64)
+def _ranks_of(names: tuple[str, ...]) -> NDArray[np.int64]:
+    """``(K,)`` read-only :attr:`PlanKind.rank` of each of ``names`` (:meth:`WhatIfAnswer.ranks`)."""
+    out = np.array([k.rank for k in _kinds_of(names)], dtype=np.int64)
+    out.setflags(write=False)
+    return out
 
 
 def expected_criticality(probs: ArrayLike, criticality: ArrayLike) -> NDArray[np.float64]:
