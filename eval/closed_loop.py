@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import math
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -364,20 +365,15 @@ _UNIFORM = _Uniform()
 # ----------------------------------------------------------------------------- episode
 def _finite_or_none(values: Any) -> list[Any]:
     """A (nested) list of floats of an array with non-finite values as ``None`` (JSON)."""
-    a = np.asarray(values, dtype=np.float64)
-    out = a.tolist()
-    bad = ~np.isfinite(a)
-    if bad.any():
-        if a.ndim == 1:
-            for i in np.flatnonzero(bad).tolist():
-                out[i] = None
-        else:
-            for idx in np.argwhere(bad).tolist():
-                row = out
-                for i in idx[:-1]:
-                    row = row[i]
-                row[idx[-1]] = None
-    return out
+    return _finite_list(np.asarray(values, dtype=np.float64).tolist())
+
+
+def _finite_list(values: list[Any]) -> list[Any]:
+    """:func:`_finite_or_none` of a (nested) list of Python floats."""
+    if values and isinstance(values[0], list):
+        return [_finite_list(v) for v in values]
+    isfinite = math.isfinite
+    return [x if isfinite(x) else None for x in values]
 
 
 @dataclass(frozen=True, eq=False)
@@ -784,10 +780,13 @@ class EpisodeLoop:
 
     def command(self) -> NDArray[np.float64] | None:
         """The host's next plan point ``(2,)`` [m], or ``None`` (handed over to its model; a
-        merged host is handed over here)."""
+        merged host is handed over here, an episode of the batched engine by its next step with
+        every other host given None)."""
         w = self.world
         if w.merged() and not w.handed_over:
-            w.hand_over()
+            if not isinstance(w, EpisodeView):  # the engine's step hands all merged hosts over at once
+                w.hand_over()
+            return None
         if self.plan is not None and self.plan_pos < self.plan.shape[0] and not w.handed_over:
             self.plan_pos += 1
             return self.plan[self.plan_pos - 1]
