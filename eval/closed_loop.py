@@ -129,6 +129,7 @@ __all__ = [
     "branch_outcomes",
     "check_run_seed",
     "complete_decision",
+    "complete_decisions",
     "decide",
     "finish_decision",
     "nearest_pattern",
@@ -611,28 +612,63 @@ def complete_decision(
     prediction acted on, the realised minimum TTC and whether a collision involving host or
     target happened within the horizon (``collision_step``: the step of the episode's
     collision, -1 none)."""
+    return complete_decisions([(rec, log, length, width, full, collision_step)], horizon_steps)[0]
+
+
+def complete_decisions(
+    items: Sequence[tuple[dict[str, Any], list[NDArray[np.float64]] | NDArray[np.float64], NDArray[np.float64],
+                          NDArray[np.float64], bool, int]],
+    horizon_steps: int,
+) -> list[dict[str, Any]]:
+    """:func:`complete_decision` of many records at once, ``items`` of ``(rec, log, length,
+    width, full, collision_step)`` (e.g. of several episodes whose decisions' horizons passed at
+    the same step): the records with a complete horizon in one vectorised pass (the realised
+    patterns, C and D, the TTCs), the others one by one; the same values as one at a time.
+    Returns the records (completed in place)."""
     t_h = horizon_steps
-    k0 = rec.pop("_k")
-    protos = rec.pop("_protos_x")
-    for key in ("_plan", "_enters"):
-        rec.pop(key, None)
-    probs_exec = np.asarray(rec["probs"][rec["chosen"]])
-    crit_exec = np.asarray(rec["criticality"][rec["chosen"]])
-    if isinstance(log, np.ndarray):
-        seg = log[k0 + 1 : k0 + t_h + 1]
-    else:
-        seg = np.stack(log[k0 + 1 : k0 + t_h + 1]) if len(log) > k0 + 1 else np.zeros((0, *log[0].shape))
-    if full and seg.shape[0] == t_h:
-        g = int(nearest_pattern(seg[:, TARGET, 0], protos))
-        c_val, d_val = per_sample_cd(probs_exec[None], np.array([g]), crit_exec[None])
-        rec.update(realised_pattern=g, realised_complete=True, C=float(c_val[0]), D=float(d_val[0]))
-    else:
-        rec.update(realised_pattern=None, realised_complete=False, C=None, D=None)
-    ttc = pair_ttc_log(seg, length, width) if seg.shape[0] else np.array([np.inf])
-    mt = float(np.min(ttc))
-    rec["min_ttc"] = mt if np.isfinite(mt) else None  # None: never closing in (inf)
-    rec["collision"] = bool(np.any(ttc == 0.0)) or (collision_step >= 0 and k0 < collision_step <= k0 + t_h)
-    return rec
+    segs: list[NDArray[np.float64] | None] = []
+    whole: list[int] = []
+    for j, (rec, log, _, _, full, _) in enumerate(items):
+        k0 = rec["_k"]
+        if isinstance(log, np.ndarray):
+            seg = log[k0 + 1 : k0 + t_h + 1]
+        else:
+            seg = np.stack(log[k0 + 1 : k0 + t_h + 1]) if len(log) > k0 + 1 else np.zeros((0, *log[0].shape))
+        segs.append(seg)
+        if full and seg.shape[0] == t_h:
+            whole.append(j)
+    ttc_rows: dict[int, NDArray[np.float64]] = {}
+    if whole:
+        recs = [items[j][0] for j in whole]
+        seg_w = np.stack([segs[j] for j in whole])  # (R, T, V, 4)
+        protos = np.stack([rec["_protos_x"] for rec in recs])  # (R, M, T)
+        g = nearest_pattern(seg_w[:, :, TARGET, 0], protos)
+        probs_exec = np.array([rec["probs"][rec["chosen"]] for rec in recs], dtype=np.float64)
+        crit_exec = np.array([rec["criticality"][rec["chosen"]] for rec in recs], dtype=np.float64)
+        c_val, d_val = per_sample_cd(probs_exec, g, crit_exec)
+        for rec, gi, ci, di in zip(recs, g.tolist(), c_val.tolist(), d_val.tolist()):
+            rec.update(realised_pattern=gi, realised_complete=True, C=ci, D=di)
+        lengths = np.stack([items[j][2] for j in whole])[:, None, :]
+        widths = np.stack([items[j][3] for j in whole])[:, None, :]
+        ttc_w = ttc_of(seg_w[..., 0], seg_w[..., 1], seg_w[..., 2], lengths, widths)  # (R, T)
+        ttc_rows = dict(zip(whole, ttc_w))
+    out = []
+    for j, (rec, _, length, width, _, collision_step) in enumerate(items):
+        k0 = rec.pop("_k")
+        for key in ("_protos_x", "_plan", "_enters"):
+            rec.pop(key, None)
+        seg = segs[j]
+        assert seg is not None
+        if j in ttc_rows:
+            ttc = ttc_rows[j]
+        else:
+            rec.update(realised_pattern=None, realised_complete=False, C=None, D=None)
+            ttc = pair_ttc_log(seg, length, width) if seg.shape[0] else np.array([np.inf])
+        mt = float(np.min(ttc))
+        rec["min_ttc"] = mt if np.isfinite(mt) else None  # None: never closing in (inf)
+        rec["collision"] = bool(np.any(ttc == 0.0)) or (collision_step >= 0 and k0 < collision_step <= k0 + t_h)
+        out.append(rec)
+    return out
 
 
 def _check_predictor(predictor: Any, simulate: bool, case: Any) -> bool:
@@ -730,6 +766,7 @@ class EpisodeLoop:
         self._n = 1
         self.partner: str | None = None
         self.pending: list[dict[str, Any]] = []
+        self.due: list[dict[str, Any]] = []  # horizon passed, left by observe(defer=True)
         self.done_records: list[dict[str, Any]] = []
         self.labels = {lab.value: 0 for lab in DecisionLabel}
         self.plan: NDArray[np.float64] | None = None
@@ -796,13 +833,31 @@ class EpisodeLoop:
         w = self.world
         complete_decision(rec, self._kin[: self._n], w.length, w.width, self.cfg.time.horizon_steps,
                           full, self.collision_step)
+        self.completed(rec)
+
+    def completed(self, rec: dict[str, Any]) -> None:
+        """Take a record of :attr:`due` completed (:func:`complete_decisions`): counted, kept and
+        handed to ``on_decision``."""
         self.done_records.append(rec)
         self.labels[rec["label"]] += 1
         if self.on_decision is not None:
             self.on_decision(rec)
 
-    def observe(self) -> bool:
-        """Record the world after its step; True when the episode is over."""
+    def due_items(self) -> list[tuple[dict[str, Any], NDArray[np.float64], NDArray[np.float64],
+                                      NDArray[np.float64], bool, int]]:
+        """The :func:`complete_decisions` items of the records :meth:`observe` found due
+        (``observe(defer=True)``), taken out of :attr:`due`; hand each completed record to
+        :meth:`completed`, in order, before the next step or :meth:`result`."""
+        w, log = self.world, self._kin[: self._n]
+        items = [(rec, log, w.length, w.width, True, self.collision_step) for rec in self.due]
+        self.due = []
+        return items
+
+    def observe(self, defer: bool = False) -> bool:
+        """Record the world after its step; True when the episode is over. The decisions whose
+        horizon has passed are completed now, or with ``defer`` left in :attr:`due` for the
+        caller to complete (:meth:`due_items`; the batched engine completes every episode's at
+        once)."""
         w, k, t_h = self.world, self.k, self.cfg.time.horizon_steps
         self.k += 1
         n = self._n
@@ -814,7 +869,10 @@ class EpisodeLoop:
         if reason == "collision":
             self.collision_step = k + 1
         while self.pending and self.pending[0]["_k"] + t_h <= k + 1:
-            self._complete(self.pending.pop(0), True)
+            if defer:
+                self.due.append(self.pending.pop(0))
+            else:
+                self._complete(self.pending.pop(0), True)
         if reason is not None:
             self.end_reason = reason
             return True
@@ -1024,7 +1082,11 @@ def run_episodes(
         for (j, d), o in zip(deciding.items(), met):
             live[j].decide(d, branches[j], o)
         engine.step({j: lp.command() for j, lp in live.items()})
-        over = [j for j, lp in live.items() if lp.observe()]
+        over = [j for j, lp in live.items() if lp.observe(defer=True)]
+        # the decisions of every episode whose horizon passed now, completed in one pass
+        owners = [(lp, item) for lp in live.values() if lp.due for item in lp.due_items()]
+        for (lp, _), rec in zip(owners, complete_decisions([item for _, item in owners], cfg.time.horizon_steps)):
+            lp.completed(rec)
         for j in over:
             t = tasks[j]
             res = live.pop(j).result()
