@@ -48,11 +48,13 @@ batch, :func:`branch_outcomes` for all), with byte-identical logs.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
+import gc
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -128,6 +130,7 @@ __all__ = [
     "EpisodeView",
     "branch_outcomes",
     "check_run_seed",
+    "collector_frozen",
     "complete_decision",
     "complete_decisions",
     "decide",
@@ -1144,6 +1147,25 @@ def check_run_seed(seed: int, n_episodes: int) -> None:
                          f"{EPISODE_SEED_STRIDE} * seed + episode), got {seed!r}")
 
 
+@contextlib.contextmanager
+def collector_frozen() -> Iterator[None]:
+    """While a run lasts, the objects that existed before it (the imported modules, torch, the
+    trained predictors: hundreds of thousands) sit in the garbage collector's permanent
+    generation (:func:`gc.freeze`), so its full collections scan only what the run made; they
+    are handed back (:func:`gc.unfreeze`) when it ends. Nothing is collected differently: the
+    frozen objects were alive. A process that froze objects itself is left as it is. (Measured
+    on 300 closed-loop episodes, ``cv``, ``risk_bounded``: about 15 % of the run's CPU time was
+    full collections rescanning those objects.)"""
+    if gc.get_freeze_count():
+        yield
+        return
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def _episode_cases(n: int, seed: int, cfg: ClosedLoopConfig, data: str | os.PathLike[str] | None) -> list[Any]:
     if data is not None:
         cases = read_cases(data)
@@ -1197,7 +1219,7 @@ def run_episode_block(
     def seed_of(i: int) -> int:
         return EPISODE_SEED_STRIDE * int(seed) + i if seeds is None else int(seeds[i])
 
-    with fixed_torch_threads(1):
+    with fixed_torch_threads(1), collector_frozen():
         if config.mode is Mode.SIMULATE and batch > 1:
             tasks = [EpisodeTask(i, seed_of(i), pl_name, planner, pr_name, predictor)
                      for i in range(*block) for pl_name, planner in planners
@@ -1283,7 +1305,7 @@ def run_closed_loop(
                          f"got {len(episode_seeds)} in {cfg.mode.value} mode")
     check_run_seed(seed, n_all)
     out = make_dir(out_dir)
-    with run_lock(out, RUN_LOCK, "closed-loop"):  # held until the outputs are written
+    with run_lock(out, RUN_LOCK, "closed-loop"), collector_frozen():  # held until the outputs are written
         log_loc = out / "decisions.jsonl"
         if log_loc.exists() and not resume:
             raise FileExistsError(f"{log_loc} exists; continue that run with --resume, or choose a new --out directory")
