@@ -222,9 +222,18 @@ def _clean(obj: Any) -> Any:
     if t is str or t is int or t is bool or obj is None:
         return obj
     if t is list or t is tuple:
-        return [_clean(v) for v in obj]
+        out = []
+        for v in obj:  # the built-in scalars inline (a decision record's lists hold a few hundred)
+            tv = type(v)
+            if tv is float:
+                out.append(v if math.isfinite(v) else None)
+            elif tv is str or tv is int or tv is bool or v is None:
+                out.append(v)
+            else:
+                out.append(_clean(v))
+        return out
     if t is dict:
-        return {str(k): _clean(v) for k, v in obj.items()}
+        return {str(k): _clean_item(v) for k, v in obj.items()}
     if t is np.ndarray and (obj.dtype.kind in "biu" or (obj.dtype.kind == "f" and np.isfinite(obj).all())):
         return obj.tolist()
     if isinstance(obj, Mapping):
@@ -245,6 +254,17 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
+def _clean_item(v: Any) -> Any:
+    """:func:`_clean` of an item of a list or dict, the built-in scalars without a further call
+    (a decision record holds a few hundred)."""
+    t = type(v)
+    if t is float:
+        return v if math.isfinite(v) else None
+    if t is str or t is int or t is bool or v is None:
+        return v
+    return _clean(v)
+
+
 LOG_DIGEST = "log_sha256"
 """Key of the digest each ``"episode"`` record carries: the SHA-256 (hex) of the log's bytes
 before the record's line followed by the record itself as written without this key. A changed
@@ -252,9 +272,14 @@ byte anywhere up to and including an episode record no longer matches its digest
 (:func:`resume_log` checks them); it detects edits and pasted records, it is no signature."""
 
 
+_LINE_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+"""The encoder of every log line (``json.dumps`` with these options builds a new one per call)."""
+
+
 def _record_line(rec: Mapping[str, Any]) -> str:
-    """One record as its log line (without the newline)."""
-    return json.dumps(rec, separators=(",", ":"), allow_nan=False)
+    """One record as its log line (without the newline; ``json.dumps(rec, separators=(",", ":"),
+    allow_nan=False)``)."""
+    return _LINE_ENCODER.encode(rec)
 
 
 def _episode_digest(before: Any, rec: Mapping[str, Any]) -> str:
