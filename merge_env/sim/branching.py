@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from merge_env.sim.dynamics import collision_matrix, host_target_ttc, off_road, ramp_end_reached
+from merge_env.sim.dynamics import collision_matrix, road_events, ttc_of
 from merge_env.sim.scenario import N_NOISE, Override, SimParams, SimState
 from merge_env.sim.state import HOST, TARGET
 from merge_env.sim.step import sim_step
@@ -166,7 +166,6 @@ def roll_out_plans(
     host_rows = np.zeros((n, T, V), bool)
     target_rows = np.zeros((n, T, V), bool)
     host_road = np.zeros((n, T), bool)
-    min_ttc = np.full(n, np.inf)
     for k in range(T):
         hk = plan_kinematics(host_plans[:, k], x_prev, v_prev, st.scene.y[:, HOST], dt)
         st = sim_step(st, pr, np.ascontiguousarray(eps[:, k]), host_override(hk, V))
@@ -175,8 +174,13 @@ def roll_out_plans(
         states[:, k] = sc.kinematics()
         cm = collision_matrix(sc)
         host_rows[:, k], target_rows[:, k] = cm[:, HOST], cm[:, TARGET]
-        host_road[:, k] = off_road(sc, road)[:, HOST] | ramp_end_reached(sc, road)[:, HOST]
-        min_ttc = np.minimum(min_ttc, host_target_ttc(sc))
+        host_road[:, k] = road_events(sc, road)[:, HOST]
+    # host-target TTC of every step (merge_env.sim.dynamics.host_target_ttc of each), at once
+    min_ttc = np.full(n, np.inf)
+    if T:
+        sc = st.scene  # the bodies: the same at every step
+        min_ttc = ttc_of(states[..., 0], states[..., 1], states[..., 2], sc.length[:, None],
+                         sc.width[:, None]).min(axis=1)
     # any collision of host or target (merge_env.sim.dynamics.collisions_of of both) at any step
     collided = host_rows.any(axis=(1, 2)) | target_rows.any(axis=(1, 2))
     return BranchResult(states[:, :, TARGET].copy(), collided, min_ttc, states, host_rows, target_rows,

@@ -39,6 +39,7 @@ __all__ = [
     "host_target_ttc",
     "off_road",
     "ramp_end_reached",
+    "road_events",
     "step",
 ]
 
@@ -169,6 +170,12 @@ def _road_flags(state: SceneState, road: RoadGeometry) -> tuple[NDArray[np.bool_
     return road_flag_rows(state.x, state.y, state.width, state.present, float(road.lane_width),
                           float(road.ramp_end), float(road.taper_end), float(road.merge_edge),
                           float(road.left_edge))
+
+
+def road_events(state: SceneState, road: RoadGeometry) -> NDArray[np.bool_]:
+    """``(B, V)`` bool: :func:`off_road` or :func:`ramp_end_reached`, from one pass of the kernel."""
+    off, rend = _road_flags(state, road)
+    return off | rend
 
 
 def off_road(state: SceneState, road: RoadGeometry) -> NDArray[np.bool_]:
