@@ -427,10 +427,10 @@ def prepare_decisions(
     if not items:
         return []
     road = items[0][0].road
-    dims = np.stack([np.stack([w.length[:3], w.width[:3]], axis=-1) for w, *_ in items])
+    dims = np.stack([np.stack([w.length[:3] for w, *_ in items]), np.stack([w.width[:3] for w, *_ in items])],
+                    axis=-1)
     hist = np.stack([_history(log, time.history_steps) for _, _, log, _, _ in items])
-    obs = [PlannerObservation.from_scene(hist[i], dims[i], road, time=it[3] * time.dt)
-           for i, it in enumerate(items)]
+    obs = PlannerObservation.from_scenes(hist, dims, road, [it[3] * time.dt for it in items])
     plans = make_host_plans_batch(hist, dims, road, cfg.plan_kinds, time)  # least to most progressive
     # a family member that mixes with the oracle predicts without it here; the truth is mixed in
     # below, once the branches are known (predictors.family)

@@ -189,25 +189,57 @@ class PlannerObservation:
             raise ValueError(f"PlannerObservation.history: expected (3, H1, 4), got {h.shape}")
         if d.shape != (3, 2):
             raise ValueError(f"PlannerObservation.dims: expected (3, 2), got {d.shape}")
+        return cls.from_scenes(h[None], d[None], road, [time])[0]
+
+    @classmethod
+    def from_scenes(
+        cls, histories: ArrayLike, dims: ArrayLike, road: RoadGeometry, times: Sequence[float]
+    ) -> list[PlannerObservation]:
+        """:meth:`from_scene` of ``N`` scenes at once (the road's lanes and ramp end looked up
+        for all together; entry ``i`` equals ``from_scene(histories[i], dims[i], road, times[i])``).
+
+        Args:
+            histories: ``(N, 3, H1, 4)``. dims: ``(N, 3, 2)`` [m]. road: road geometry.
+            times: ``N`` times since the episode starts [s].
+
+        Raises:
+            ValueError: wrong shapes or non-finite values.
+        """
+        h = np.asarray(histories, dtype=np.float64)
+        d = np.asarray(dims, dtype=np.float64)
+        if h.ndim != 4 or h.shape[1] != 3 or h.shape[3] != 4 or h.shape[2] < 1:
+            raise ValueError(f"PlannerObservation.from_scenes: histories must be (N, 3, H1, 4), got {h.shape}")
+        n = h.shape[0]
+        if d.shape != (n, 3, 2) or len(times) != n:
+            raise ValueError(f"PlannerObservation.from_scenes: dims {d.shape} and {len(times)} times "
+                             f"for {n} scenes")
         if not (np.isfinite(h).all() and np.isfinite(d).all()):
             raise ValueError("PlannerObservation: history and dims must be finite")
-        cur = h[:, -1]
-        hx, hy, hv = (float(v) for v in cur[Role.HOST, :3])
-        tx, tv = float(cur[Role.TARGET, 0]), float(cur[Role.TARGET, 2])
-        fx, fv = float(cur[Role.FRONT, 0]), float(cur[Role.FRONT, 2])
-        lh, lt, lf = (float(v) for v in d[:, 0])
-        return cls(
-            time=float(time),
-            host_x=hx, host_y=hy, host_v=hv,
-            target_x=tx, target_v=tv,
-            front_x=fx, front_v=fv,
-            host_length=lh, target_length=lt, front_length=lf,
-            lag_gap=(hx - lh) - tx,
-            lead_gap=(fx - lf) - hx,
-            behind_gap=(tx - lt) - hx,
-            dist_to_ramp_end=float(road.distance_to_ramp_end(hx)),
-            in_merge_lane=bool(road.lane_of(hx, hy) == road.merge_lane),
-        )  # fmt: skip
+        cur = h[:, :, -1]  # (N, 3, 4)
+        host_x, host_y = cur[:, Role.HOST, 0], cur[:, Role.HOST, 1]
+        dist = road.distance_to_ramp_end(host_x).tolist()
+        in_lane = (road.lane_of(host_x, host_y) == road.merge_lane).tolist()
+        rows, lengths = cur.tolist(), d[:, :, 0].tolist()
+        out = []
+        for i in range(n):
+            row = rows[i]
+            hx, hy, hv = row[Role.HOST][:3]
+            tx, tv = row[Role.TARGET][0], row[Role.TARGET][2]
+            fx, fv = row[Role.FRONT][0], row[Role.FRONT][2]
+            lh, lt, lf = lengths[i]
+            out.append(cls(
+                time=float(times[i]),
+                host_x=hx, host_y=hy, host_v=hv,
+                target_x=tx, target_v=tv,
+                front_x=fx, front_v=fv,
+                host_length=lh, target_length=lt, front_length=lf,
+                lag_gap=(hx - lh) - tx,
+                lead_gap=(fx - lf) - hx,
+                behind_gap=(tx - lt) - hx,
+                dist_to_ramp_end=dist[i],
+                in_merge_lane=bool(in_lane[i]),
+            ))  # fmt: skip
+        return out
 
     def as_dict(self) -> dict[str, float | bool]:
         """The fields by name, in order (``dataclasses.asdict`` of these scalar fields, without
