@@ -26,7 +26,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from merge_env.config import Role
 
-__all__ = ["OFF_ROAD", "ROAD_META_KEYS", "ROAD_PRESETS", "RoadGeometry", "merge_lane_others"]
+__all__ = ["OFF_ROAD", "ROAD_META_KEYS", "ROAD_PRESETS", "RoadGeometry", "merge_lane_mask", "merge_lane_others",
+           "others_of_mask"]
 
 ROAD_PRESETS: tuple[str, ...] = ("i80", "us101", "free_flow")
 """Names of the preset geometries (:meth:`RoadGeometry.preset`), as cases name them in their
@@ -332,6 +333,19 @@ def merge_lane_others(
     traffic every safety check looks at (:mod:`merge_env.prediction.clearances`, the closed
     loop's branches)."""
     k = np.asarray(kin, dtype=np.float64)
-    sel = np.array(present, dtype=bool) & (road.lane_of(k[:, 0], k[:, 1]) == road.merge_lane)
-    sel[[Role.HOST, Role.TARGET]] = False
-    return np.stack([k[sel, 0], k[sel, 2], np.asarray(length, dtype=np.float64)[sel]], axis=-1)
+    return others_of_mask(k, length, merge_lane_mask(k, present, road))
+
+
+def merge_lane_mask(kin: ArrayLike, present: ArrayLike, road: RoadGeometry) -> NDArray[np.bool_]:
+    """``(..., V)`` bool: the vehicles of :func:`merge_lane_others` in frames ``kin (..., V, 4)``
+    with ``present (..., V)`` (e.g. every scene of a batch at once)."""
+    k = np.asarray(kin, dtype=np.float64)
+    sel = np.array(present, dtype=bool) & (road.lane_of(k[..., 0], k[..., 1]) == road.merge_lane)
+    sel[..., [Role.HOST, Role.TARGET]] = False
+    return sel
+
+
+def others_of_mask(kin: NDArray[np.float64], length: ArrayLike, sel: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """``(V', 3)`` ``(x, v, length)`` of the vehicles ``sel (V,)`` of one frame ``kin (V, 4)``
+    (:func:`merge_lane_others` of its :func:`merge_lane_mask`)."""
+    return np.stack([kin[sel, 0], kin[sel, 2], np.asarray(length, dtype=np.float64)[sel]], axis=-1)

@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.config import DEFAULT_TIME, TimeConfig
-from merge_env.road import RoadGeometry, merge_lane_others
+from merge_env.road import RoadGeometry, merge_lane_mask, others_of_mask
 from merge_env.sim.branching import BranchResult, host_override, plan_kinematics, roll_out_plans
 from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import host_end_reasons
@@ -262,10 +262,14 @@ class EpisodeBatch:
 
     def merge_lane_others(self, episode: int) -> NDArray[np.float64]:
         """``(V', 3)`` ``(x, v, length)`` of the merge-lane vehicles but host and target
-        (:func:`merge_env.road.merge_lane_others`)."""
+        (:func:`merge_env.road.merge_lane_others`; the lanes of the batch looked up once per step)."""
         g, r = self._row(episode)
-        return merge_lane_others(self.kinematics(episode), g.sim.scene.length[r],
-                                 np.asarray(g.sim.scene.present[r]), self.road)
+        name = self._where[episode][0]
+        c = self._view(name)
+        mask = c.get("merge_lane")
+        if mask is None:
+            mask = c["merge_lane"] = merge_lane_mask(c["kin"], c["present"], self.road)
+        return others_of_mask(c["kin"][r], g.sim.scene.length[r], mask[r])
 
     def terminal(self, episode: int) -> str | None:
         """What ends the episode now: ``"collision"``, ``"ramp_end"`` or ``None``
