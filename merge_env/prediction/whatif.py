@@ -286,15 +286,34 @@ def _scene_answers(hist: NDArray[np.float64], dims_a: NDArray[np.float64], plans
     protos_x = queries.prototypes.reshape(n, k, *queries.prototypes.shape[1:])
     cls = plan_clearances_scenes(plans, hist, dims_a, protos_x, road, time.dt, others)
     off_road = plans_off_road(plans, dims_a, road)  # (N, K)
+    if n == 1:
+        probs = _checked_probs(predictor, queries, "what_if", names)
+        crit = np.array(queries.criticality)
+        crit[off_road[0]] = DEFAULT_CAP  # leaving the road is never safe
+        return [_result(probs, queries, hist[0, Role.TARGET, -1, 1], names, crit, cls[0])]
+    # the read-only arrays of every scene's result made at once, each result holding its rows
+    crit_all = np.array(queries.criticality)
+    crit_all[off_road.reshape(-1)] = DEFAULT_CAP  # leaving the road is never safe
+    protos_all = _with_target_y(queries.prototypes, np.repeat(hist[:, Role.TARGET, -1, 1], k))
+    infeasible_all = np.array(queries.infeasible)
+    for arr in (crit_all, protos_all, infeasible_all):
+        arr.setflags(write=False)
     out = []
     for i in range(n):
-        q = queries if n == 1 else queries.subset(slice(i * k, (i + 1) * k))
+        rows = slice(i * k, (i + 1) * k)
+        q = queries.subset(rows)
         probs = _checked_probs(predictor, q, "what_if", names)
-        cl = cls[i]
-        crit = np.array(q.criticality)
-        crit[off_road[i]] = DEFAULT_CAP  # leaving the road is never safe
-        out.append(_result(probs, q, hist[i, Role.TARGET, -1, 1], names, crit, cl))
+        out.append(_result(probs, q, 0.0, names, crit_all[rows], cls[i], prototypes=protos_all[rows],
+                           infeasible=infeasible_all[rows]))
     return out
+
+
+def _with_target_y(prototypes_x: NDArray[np.float64], target_y: Any) -> NDArray[np.float64]:
+    """``(..., M, T, 2)`` prototypes ``(x, y)`` of ``prototypes_x (..., M, T)`` [m], the target
+    keeping its lateral position ``target_y`` (a number, or one per leading row) [m]."""
+    y = np.asarray(target_y, dtype=np.float64)
+    y = np.broadcast_to(y.reshape(y.shape + (1,) * (prototypes_x.ndim - y.ndim)), prototypes_x.shape)
+    return np.stack([prototypes_x, y], axis=-1)
 
 
 def _checked_probs(predictor: ProbabilisticPredictor, queries: QueryBatch, who: str,
@@ -316,19 +335,27 @@ def _checked_probs(predictor: ProbabilisticPredictor, queries: QueryBatch, who: 
 
 def _result(probs: NDArray[np.float64], queries: QueryBatch, target_y: float,
             names: tuple[str, ...], criticality: NDArray[np.float64] | None = None,
-            clearances: PlanClearances | None = None) -> WhatIfResult:
+            clearances: PlanClearances | None = None, *, prototypes: NDArray[np.float64] | None = None,
+            infeasible: NDArray[np.bool_] | None = None) -> WhatIfResult:
     """The read-only :class:`WhatIfResult` of one scene's ``K`` queries and their probabilities;
     ``criticality`` replaces the queries' own (:func:`what_if`: off-road plans capped),
-    ``clearances`` are the plans' safety inputs (a :class:`WhatIfBatch` scene has none)."""
-    y = np.broadcast_to(target_y, queries.prototypes.shape)
-    protos = np.stack([queries.prototypes, y], axis=-1)
-    crit = np.array(queries.criticality if criticality is None else criticality)
-    out = [np.array(probs), protos, crit, np.array(queries.infeasible)]
+    ``clearances`` are the plans' safety inputs (a :class:`WhatIfBatch` scene has none).
+    ``prototypes`` (with ``target_y`` then unused) and ``infeasible``, when given, are read-only
+    arrays of this scene made already (rows of the batch's, :func:`what_if_scenes`), taken as
+    they are, with ``criticality``."""
+    if prototypes is None:
+        protos = _with_target_y(queries.prototypes, target_y)
+        crit = np.array(queries.criticality if criticality is None else criticality)
+        infeasible = np.array(queries.infeasible)
+    else:
+        protos, crit = prototypes, criticality
+        assert crit is not None and infeasible is not None
+    out = [np.array(probs), protos, crit, infeasible]
     cl = clearances
     safety = [None] * 4 if cl is None else [cl.front_clearance, cl.target_clearance,
                                             cl.traffic_clearance, cl.ramp_margin]
     for arr in (*out, *safety):
-        if arr is not None:
+        if arr is not None and arr.flags.writeable:
             arr.setflags(write=False)
     return WhatIfResult(
         probs=out[0],
