@@ -3,17 +3,50 @@ writes exactly the logs and summaries of the one-episode-at-a-time path."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 import torch
 
 from eval import planners as P
-from eval.closed_loop import ORACLE, ClosedLoopConfig, run_closed_loop
+from eval.closed_loop import ORACLE, ClosedLoopConfig, EpisodeView, branch_outcomes, run_closed_loop
 from eval.worlds import SimWorld
 from merge_env.sim.episodes import EpisodeBatch
 from merge_env.sim.simulator import branch
+from merge_env.sim.state import FRONT, HOST, TARGET
 
 torch.set_num_threads(1)
+
+
+def test_branch_partners_from_the_roll_outs_events_equal_the_recomputed_ones() -> None:
+    """The closed loop names a branch's collision partner from the overlaps and road events its
+    roll-out recorded; recomputed from the branch's kinematics (eval.outcomes.first_collision)
+    they are the same, for a safe plan, one off the road, one into the target, one into the
+    front vehicle, of two episodes branched at once."""
+    cfg = ClosedLoopConfig(preset="i80_congested")
+    t_h, dt = cfg.time.horizon_steps, cfg.time.dt
+    eng = EpisodeBatch(cfg.preset, cfg.time, max_steps=600, extra_steps=t_h + 1)
+    eng.reset({0: 11, 1: 12})
+    views = {i: EpisodeView(eng, i, 600) for i in (0, 1)}
+    steps = np.arange(1, t_h + 1)[:, None]
+    plans = {}
+    def along(kin: np.ndarray, slot: int, dy: float = 0.0) -> np.ndarray:  # a vehicle's lane at its speed
+        x, y, v = kin[slot, :3]
+        return np.hstack([x + v * dt * steps, y + dy * steps])
+
+    for i, w in views.items():
+        kin = w.kinematics()
+        plans[i] = np.stack([along(kin, HOST), along(kin, HOST, dy=0.4), along(kin, TARGET), along(kin, FRONT)])
+    got = eng.branch(plans)
+    assert all(got[i].host_overlaps is not None for i in got)
+    items = [(views[i], got[i]) for i in (0, 1)]
+    recorded = branch_outcomes(items)
+    recomputed = branch_outcomes([(w, replace(b, host_overlaps=None, target_overlaps=None, host_road=None))
+                                  for w, b in items])
+    for rec, ref in zip(recorded, recomputed):
+        assert rec[0] == ref[0] == [None, "road", "target", "front"]
+        np.testing.assert_array_equal(rec[1], ref[1])
 
 
 
