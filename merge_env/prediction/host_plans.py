@@ -285,8 +285,14 @@ class HostPlanBatch:
         return self.plans.shape[0]
 
     def scene(self, i: int) -> HostPlans:
-        """The plans of scene ``i`` as :class:`HostPlans`."""
-        return HostPlans(self.plans[i], self.kinds)
+        """The plans of scene ``i`` as :class:`HostPlans` (a read-only copy; the batch's kinds are
+        checked and ordered already, so it is made without sorting them again)."""
+        p = np.array(self.plans[i], dtype=np.float64)
+        p.setflags(write=False)
+        out = object.__new__(HostPlans)
+        object.__setattr__(out, "plans", p)
+        object.__setattr__(out, "kinds", tuple(PlanKind(k) for k in self.kinds))
+        return out
 
 
 def make_host_plans_batch(
