@@ -233,7 +233,7 @@ def _clean(obj: Any) -> Any:
                 out.append(_clean(v))
         return out
     if t is dict:
-        return {str(k): _clean_item(v) for k, v in obj.items()}
+        return {k if type(k) is str else str(k): _clean_item(v) for k, v in obj.items()}
     if t is np.ndarray and (obj.dtype.kind in "biu" or (obj.dtype.kind == "f" and np.isfinite(obj).all())):
         return obj.tolist()
     if isinstance(obj, Mapping):

@@ -493,6 +493,14 @@ def _ranks_of(names: tuple[str, ...]) -> NDArray[np.int64]:
     return out
 
 
+@functools.lru_cache(maxsize=64)
+def _ahead_of(names: tuple[str, ...]) -> NDArray[np.bool_]:
+    """``(K,)`` read-only: the plans of ``names`` whose kind is in :data:`AHEAD_KINDS`."""
+    out = np.array([kind in AHEAD_KINDS for kind in _kinds_of(names)])
+    out.setflags(write=False)
+    return out
+
+
 def expected_criticality(probs: ArrayLike, criticality: ArrayLike) -> NDArray[np.float64]:
     """Expected criticality ``sum_j P_kj Cr_kj`` of each plan, ``(K,)`` [1/s]."""
     p = np.asarray(probs, dtype=np.float64)
@@ -954,7 +962,7 @@ class RiskBoundedPlanner(Planner):
             conflict = np.zeros((k_n, m), dtype=bool)
         else:
             conflict = answer.target_clearance < self.min_gap
-        ahead = np.array([kind in AHEAD_KINDS for kind in answer.plan_kinds()])
+        ahead = _ahead_of(answer.plan_names)
         weight = np.where(ahead[:, None], np.minimum(1.0, answer.criticality / self.cr_max), 0.0)
         u = np.where(conflict, 1.0, weight)
         p = np.where(answer.enters_merge_lane(), np.einsum("km,km->k", answer.probs, u), 0.0)
@@ -962,9 +970,10 @@ class RiskBoundedPlanner(Planner):
 
     def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> Decision:
         p = self.unsafe_probability(answer)
+        enters = answer.enters_merge_lane()
         ranks = answer.ranks()
         good = p <= self.bound + 1e-12
-        for cand in (good & answer.enters_merge_lane(), good):
+        for cand in (good & enters, good):
             ok = np.flatnonzero(cand)
             if ok.size:
                 i = int(ok[np.argmax(ranks[ok])])
