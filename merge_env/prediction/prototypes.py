@@ -401,6 +401,10 @@ _RHO0 = 0.1
 """OSQP's initial ADMM step size (its default), restored before every solve."""
 
 
+_SOLVED_MAX = 4096
+"""Solves an :class:`_OsqpTemplates` keeps by their inputs (then it starts afresh)."""
+
+
 def _restart(prob: Any, x: NDArray[np.float64], m: int) -> None:
     """Start a cached OSQP problem from ``x`` with zero duals and the initial step size, so that
     a solve depends on its own inputs only, not on the problems solved before it (the adaptive
@@ -441,6 +445,9 @@ class _OsqpTemplates:
         )
         self._hard: dict[int, object] = {}
         self._slack: dict[int, object] = {}
+        # solves by their inputs: a solve depends on its own inputs only (_restart), and the
+        # plans and prototypes of one decision repeat some (a quarter of a closed loop's solves)
+        self._solved: dict[tuple[Any, ...], tuple[NDArray[np.float64], Solver]] = {}
         self.settings = dict(
             verbose=False, polishing=True, eps_abs=1e-5, eps_rel=1e-5, max_iter=600,
             warm_starting=True, polish_refine_iter=5, rho=_RHO0,
@@ -522,6 +529,21 @@ class _OsqpTemplates:
         return self._slack[k]
 
     def solve(
+        self, k: int, beta: float, v0: float, a0: float, ub: NDArray[np.float64],
+        xi_init: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], Solver]:  # fmt: skip
+        """The QP of target step ``k`` (``xi_k = beta``) from ``v0``, ``a0`` under the upper
+        bounds ``ub (T,)``, started from ``xi_init (T,)``: ``(xi (T,), solver)`` (the same
+        inputs again: the result kept from the first solve, a copy)."""
+        key = (k, beta, v0, a0, ub.tobytes(), xi_init.tobytes())
+        got = self._solved.get(key)
+        if got is None:
+            if len(self._solved) >= _SOLVED_MAX:
+                self._solved.clear()
+            got = self._solved[key] = self._solve(k, beta, v0, a0, ub, xi_init)
+        return got[0].copy(), got[1]
+
+    def _solve(
         self, k: int, beta: float, v0: float, a0: float, ub: NDArray[np.float64],
         xi_init: NDArray[np.float64],
     ) -> tuple[NDArray[np.float64], Solver]:  # fmt: skip
