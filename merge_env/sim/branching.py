@@ -53,13 +53,13 @@ class BranchResult:
     host_road: NDArray[np.bool_] | None = None
 
     def rows(self, lo: int, hi: int) -> BranchResult:
-        """The roll-outs ``lo .. hi - 1`` (copies, but ``states``: a view)."""
+        """The roll-outs ``lo .. hi - 1`` (views of this result's arrays)."""
         def cut(a: NDArray[Any] | None) -> NDArray[Any] | None:
-            return None if a is None else a[lo:hi].copy()
+            return None if a is None else a[lo:hi]
 
-        return BranchResult(self.target[lo:hi].copy(), self.collision[lo:hi].copy(),
-                            self.min_ttc[lo:hi].copy(), self.states[lo:hi], cut(self.host_overlaps),
-                            cut(self.target_overlaps), cut(self.host_road))
+        return BranchResult(self.target[lo:hi], self.collision[lo:hi], self.min_ttc[lo:hi],
+                            self.states[lo:hi], cut(self.host_overlaps), cut(self.target_overlaps),
+                            cut(self.host_road))
 
 
 def plan_kinematics(xy: NDArray[np.float64], x_prev: Any, v_prev: Any, y_prev: Any, dt: float) -> NDArray[np.float64]:
