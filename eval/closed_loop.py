@@ -48,10 +48,13 @@ batch, :func:`branch_outcomes` for all), with byte-identical logs.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
+import gc
+import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -80,6 +83,7 @@ from eval.outcomes import (
     branch_progress,
     collision_partners,
     first_collision,
+    first_collision_of,
     is_avoidable,
     min_ttc_any,
     safety_of,
@@ -105,6 +109,7 @@ from merge_env.sim.cases import simulate_cases
 from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import ttc_of
 from merge_env.sim.episodes import EpisodeBatch
+from merge_env.sim.kernels import pair_ttc_rows
 from merge_env.sim.state import HOST, TARGET, SceneState
 from merge_env.tracks import road_of_cases
 from predictors.family import mix_truth, truth_free, truth_weight
@@ -125,7 +130,9 @@ __all__ = [
     "EpisodeView",
     "branch_outcomes",
     "check_run_seed",
+    "collector_frozen",
     "complete_decision",
+    "complete_decisions",
     "decide",
     "finish_decision",
     "nearest_pattern",
@@ -327,7 +334,25 @@ def pair_ttc_log(kin: NDArray[np.float64], length: NDArray[np.float64], width: N
     """TTC between host and target per step, ``(S,)`` [s], of a kinematics log ``kin (S, V, 4)``
     with body sizes ``(V,)`` (:func:`merge_env.sim.dynamics.ttc_of`, the definition of
     :attr:`merge_env.sim.simulator.BranchResult.min_ttc`)."""
+    if kin.ndim == 3 and np.ndim(length) == 1 and np.ndim(width) == 1:
+        # one log: the host and target columns straight to the kernel (ttc_of's broadcast, without it)
+        n = kin.shape[0]
+        h, t = kin[:, HOST], kin[:, TARGET]
+        cols = [np.ascontiguousarray(c) for c in (h[:, 0], h[:, 1], h[:, 2])]
+        cols += [np.full(n, float(length[HOST])), np.full(n, float(width[HOST]))]
+        cols += [np.ascontiguousarray(c) for c in (t[:, 0], t[:, 1], t[:, 2])]
+        cols += [np.full(n, float(length[TARGET])), np.full(n, float(width[TARGET]))]
+        return pair_ttc_rows(*cols)
     return ttc_of(kin[..., 0], kin[..., 1], kin[..., 2], length, width)
+
+
+def _history(log: Sequence[NDArray[np.float64]] | NDArray[np.float64], h: int) -> NDArray[np.float64]:
+    """:func:`eval.worlds.scene_history` of a log given as a list of ``(V, 4)`` frames or as
+    one ``(S, V, 4)`` array (the same values, without stacking the frames)."""
+    if not isinstance(log, np.ndarray):
+        return scene_history(list(log), h)
+    idx = np.maximum(np.arange(log.shape[0] - 1 - h, log.shape[0]), 0)
+    return log[idx, :3].transpose(1, 0, 2)
 
 
 class _Uniform:
@@ -343,8 +368,16 @@ _UNIFORM = _Uniform()
 
 # ----------------------------------------------------------------------------- episode
 def _finite_or_none(values: Any) -> list[Any]:
-    """A list of floats with non-finite values as ``None`` (JSON)."""
-    return [float(x) if np.isfinite(x) else None for x in values]
+    """A (nested) list of floats of an array with non-finite values as ``None`` (JSON)."""
+    return _finite_list(np.asarray(values, dtype=np.float64).tolist())
+
+
+def _finite_list(values: list[Any]) -> list[Any]:
+    """:func:`_finite_or_none` of a (nested) list of Python floats."""
+    if values and isinstance(values[0], list):
+        return [_finite_list(v) for v in values]
+    isfinite = math.isfinite
+    return [x if isfinite(x) else None for x in values]
 
 
 @dataclass(frozen=True, eq=False)
@@ -372,16 +405,17 @@ class DecisionInputs:
 
 
 def prepare_decision(
-    world: SimWorld | ReplayWorld | EpisodeView, predictor: Any, log: list[NDArray[np.float64]], k: int,
+    world: SimWorld | ReplayWorld | EpisodeView, predictor: Any, log: list[NDArray[np.float64]] | NDArray[np.float64], k: int,
     cfg: ClosedLoopConfig, *, is_oracle: bool = False,
 ) -> DecisionInputs:
     """The first half of :func:`decide`: the candidate plans and the what-if answer at step ``k``
-    (``log``: ``(V, 4)`` kinematics of every step so far, the last is now)."""
+    (``log``: ``(V, 4)`` kinematics of every step so far, the last is now, as a list or one
+    ``(S, V, 4)`` array)."""
     return prepare_decisions([(world, predictor, log, k, is_oracle)], cfg)[0]
 
 
 def prepare_decisions(
-    items: Sequence[tuple[SimWorld | ReplayWorld | EpisodeView, Any, list[NDArray[np.float64]], int, bool]],
+    items: Sequence[tuple[SimWorld | ReplayWorld | EpisodeView, Any, list[NDArray[np.float64]] | NDArray[np.float64], int, bool]],
     cfg: ClosedLoopConfig,
 ) -> list[DecisionInputs]:
     """:func:`prepare_decision` for many episodes at once, ``items`` of ``(world, predictor, log,
@@ -393,10 +427,10 @@ def prepare_decisions(
     if not items:
         return []
     road = items[0][0].road
-    dims = np.stack([np.stack([w.length[:3], w.width[:3]], axis=-1) for w, *_ in items])
-    hist = np.stack([scene_history(log, time.history_steps) for _, _, log, _, _ in items])
-    obs = [PlannerObservation.from_scene(hist[i], dims[i], road, time=it[3] * time.dt)
-           for i, it in enumerate(items)]
+    dims = np.stack([np.stack([w.length[:3] for w, *_ in items]), np.stack([w.width[:3] for w, *_ in items])],
+                    axis=-1)
+    hist = np.stack([_history(log, time.history_steps) for _, _, log, _, _ in items])
+    obs = PlannerObservation.from_scenes(hist, dims, road, [it[3] * time.dt for it in items])
     plans = make_host_plans_batch(hist, dims, road, cfg.plan_kinds, time)  # least to most progressive
     # a family member that mixes with the oracle predicts without it here; the truth is mixed in
     # below, once the branches are known (predictors.family)
@@ -422,7 +456,7 @@ def decide(
     world: SimWorld | ReplayWorld,
     planner: Planner,
     predictor: Any,
-    log: list[NDArray[np.float64]],
+    log: list[NDArray[np.float64]] | NDArray[np.float64],
     k: int,
     cfg: ClosedLoopConfig,
     *,
@@ -436,7 +470,7 @@ def decide(
     Args:
         world: the episode's world. planner: the planner. predictor: a fitted predictor
         (ignored when ``is_oracle``). log: ``(V, 4)`` kinematics of every step so far (the last
-        is now). k: the step. cfg: episode configuration.
+        is now; a list of frames or one ``(S, V, 4)`` array). k: the step. cfg: episode configuration.
         names_in_record: ``(planner_name, predictor_name, episode, episode_seed, decision)``.
 
     Returns:
@@ -468,7 +502,10 @@ def finish_decision(
     cl = res.clearances()
     clearances = cl.as_dict()
     clearance, t_clear, f_clear, r_margin = cl.front_clearance, cl.target_clearance, cl.traffic_clearance, cl.ramp_margin
-    predicted = WhatIfAnswer.from_result(res)
+    # the what-if result's arrays are read-only and its probabilities checked (what_if_scenes):
+    # the answers are made of them without copying and checking them again
+    pattern_names = tuple(res.pattern_names)
+    predicted = WhatIfAnswer.of_checked(res.probs, res.criticality, names, pattern_names, **clearances)
     truth_choice = None
     bpat = bcol = bttc = None
     out_fields: dict[str, Any] = {
@@ -479,7 +516,10 @@ def finish_decision(
         if br is None:
             raise ValueError("finish_decision: simulate mode needs the branch of the plans")
         bpat = nearest_pattern(br.target[..., 0], protos_x)
-        truth = WhatIfAnswer.oracle(bpat, res.criticality, names, res.pattern_names, **clearances)
+        one_hot = np.zeros(res.probs.shape)
+        one_hot[np.arange(bpat.shape[0]), bpat] = 1.0  # the oracle's answer (WhatIfAnswer.oracle)
+        one_hot.setflags(write=False)
+        truth = WhatIfAnswer.of_checked(one_hot, res.criticality, names, pattern_names, **clearances)
         if w_truth > 0:
             predicted = replace(predicted, probs=mix_truth(predicted.probs, bpat, w_truth))
         bcol, bttc = br.collision, br.min_ttc
@@ -510,7 +550,7 @@ def finish_decision(
         "probs": answer.probs.tolist(), "criticality": answer.criticality.tolist(),
         "expected_criticality": expected_criticality(answer.probs, answer.criticality).tolist(),
         "front_clearance": _finite_or_none(clearance),
-        "target_clearance": [_finite_or_none(row) for row in t_clear],
+        "target_clearance": _finite_or_none(t_clear),
         "traffic_clearance": _finite_or_none(f_clear),
         "ramp_margin": _finite_or_none(r_margin),
         "chosen": chosen, "chosen_name": names[chosen], "reason": decision.reason,
@@ -532,7 +572,8 @@ def branch_outcomes(
 ) -> list[tuple[list[str | None], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]]:
     """What the branches of several decisions met, computed for all at once: per item
     ``(world, branch)`` the host's first collision partner of each plan
-    (:func:`eval.outcomes.first_collision`), its minimum TTC to any vehicle
+    (:func:`eval.outcomes.first_collision`; from the overlaps and road events the roll-out
+    recorded, :func:`eval.outcomes.first_collision_of`, when it did), its minimum TTC to any vehicle
     (:func:`eval.outcomes.min_ttc_any`, [s]) and whether / how far it progressed
     (:func:`eval.outcomes.branch_progress`: entered ``(K,)``, front position at the end ``(K,)`` [m])."""
     if not items:
@@ -546,7 +587,15 @@ def branch_outcomes(
     length = rows([np.asarray(w.length) for w, _ in items])
     width = rows([np.asarray(w.width) for w, _ in items])
     present = rows([w.present() for w, _ in items])
-    partners, _ = first_collision(states, length, width, present, road)
+    if all(br.host_overlaps is not None and br.target_overlaps is not None and br.host_road is not None
+           for _, br in items):
+        # the roll-outs recorded their collisions and road events: the same partners, not recomputed
+        def cat(name: str) -> NDArray[np.bool_]:
+            return np.concatenate([getattr(br, name) for _, br in items])
+
+        partners, _ = first_collision_of(cat("host_overlaps"), cat("target_overlaps"), cat("host_road"))
+    else:
+        partners, _ = first_collision(states, length, width, present, road)
     ttc_any = min_ttc_any(states, length[:, None], width[:, None], present[:, None])
     entered, x_end = branch_progress(states[:, :, HOST], road)
     out = []
@@ -558,7 +607,7 @@ def branch_outcomes(
 
 
 def complete_decision(
-    rec: dict[str, Any], log: list[NDArray[np.float64]], length: NDArray[np.float64],
+    rec: dict[str, Any], log: list[NDArray[np.float64]] | NDArray[np.float64], length: NDArray[np.float64],
     width: NDArray[np.float64], horizon_steps: int, full: bool, collision_step: int = -1,
 ) -> dict[str, Any]:
     """Complete a decision record of :func:`decide` (in place; returned) once its horizon has
@@ -566,25 +615,63 @@ def complete_decision(
     prediction acted on, the realised minimum TTC and whether a collision involving host or
     target happened within the horizon (``collision_step``: the step of the episode's
     collision, -1 none)."""
+    return complete_decisions([(rec, log, length, width, full, collision_step)], horizon_steps)[0]
+
+
+def complete_decisions(
+    items: Sequence[tuple[dict[str, Any], list[NDArray[np.float64]] | NDArray[np.float64], NDArray[np.float64],
+                          NDArray[np.float64], bool, int]],
+    horizon_steps: int,
+) -> list[dict[str, Any]]:
+    """:func:`complete_decision` of many records at once, ``items`` of ``(rec, log, length,
+    width, full, collision_step)`` (e.g. of several episodes whose decisions' horizons passed at
+    the same step): the records with a complete horizon in one vectorised pass (the realised
+    patterns, C and D, the TTCs), the others one by one; the same values as one at a time.
+    Returns the records (completed in place)."""
     t_h = horizon_steps
-    k0 = rec.pop("_k")
-    protos = rec.pop("_protos_x")
-    for key in ("_plan", "_enters"):
-        rec.pop(key, None)
-    probs_exec = np.asarray(rec["probs"][rec["chosen"]])
-    crit_exec = np.asarray(rec["criticality"][rec["chosen"]])
-    seg = np.stack(log[k0 + 1 : k0 + t_h + 1]) if len(log) > k0 + 1 else np.zeros((0, *log[0].shape))
-    if full and seg.shape[0] == t_h:
-        g = int(nearest_pattern(seg[:, TARGET, 0], protos))
-        c_val, d_val = per_sample_cd(probs_exec[None], np.array([g]), crit_exec[None])
-        rec.update(realised_pattern=g, realised_complete=True, C=float(c_val[0]), D=float(d_val[0]))
-    else:
-        rec.update(realised_pattern=None, realised_complete=False, C=None, D=None)
-    ttc = pair_ttc_log(seg, length, width) if seg.shape[0] else np.array([np.inf])
-    mt = float(np.min(ttc))
-    rec["min_ttc"] = mt if np.isfinite(mt) else None  # None: never closing in (inf)
-    rec["collision"] = bool(np.any(ttc == 0.0)) or (collision_step >= 0 and k0 < collision_step <= k0 + t_h)
-    return rec
+    segs: list[NDArray[np.float64] | None] = []
+    whole: list[int] = []
+    for j, (rec, log, _, _, full, _) in enumerate(items):
+        k0 = rec["_k"]
+        if isinstance(log, np.ndarray):
+            seg = log[k0 + 1 : k0 + t_h + 1]
+        else:
+            seg = np.stack(log[k0 + 1 : k0 + t_h + 1]) if len(log) > k0 + 1 else np.zeros((0, *log[0].shape))
+        segs.append(seg)
+        if full and seg.shape[0] == t_h:
+            whole.append(j)
+    ttc_rows: dict[int, NDArray[np.float64]] = {}
+    if whole:
+        recs = [items[j][0] for j in whole]
+        seg_w = np.stack([segs[j] for j in whole])  # (R, T, V, 4)
+        protos = np.stack([rec["_protos_x"] for rec in recs])  # (R, M, T)
+        g = nearest_pattern(seg_w[:, :, TARGET, 0], protos)
+        probs_exec = np.array([rec["probs"][rec["chosen"]] for rec in recs], dtype=np.float64)
+        crit_exec = np.array([rec["criticality"][rec["chosen"]] for rec in recs], dtype=np.float64)
+        c_val, d_val = per_sample_cd(probs_exec, g, crit_exec)
+        for rec, gi, ci, di in zip(recs, g.tolist(), c_val.tolist(), d_val.tolist()):
+            rec.update(realised_pattern=gi, realised_complete=True, C=ci, D=di)
+        lengths = np.stack([items[j][2] for j in whole])[:, None, :]
+        widths = np.stack([items[j][3] for j in whole])[:, None, :]
+        ttc_w = ttc_of(seg_w[..., 0], seg_w[..., 1], seg_w[..., 2], lengths, widths)  # (R, T)
+        ttc_rows = dict(zip(whole, ttc_w))
+    out = []
+    for j, (rec, _, length, width, _, collision_step) in enumerate(items):
+        k0 = rec.pop("_k")
+        for key in ("_protos_x", "_plan", "_enters"):
+            rec.pop(key, None)
+        seg = segs[j]
+        assert seg is not None
+        if j in ttc_rows:
+            ttc = ttc_rows[j]
+        else:
+            rec.update(realised_pattern=None, realised_complete=False, C=None, D=None)
+            ttc = pair_ttc_log(seg, length, width) if seg.shape[0] else np.array([np.inf])
+        mt = float(np.min(ttc))
+        rec["min_ttc"] = mt if np.isfinite(mt) else None  # None: never closing in (inf)
+        rec["collision"] = bool(np.any(ttc == 0.0)) or (collision_step >= 0 and k0 < collision_step <= k0 + t_h)
+        out.append(rec)
+    return out
 
 
 def _check_predictor(predictor: Any, simulate: bool, case: Any) -> bool:
@@ -674,10 +761,15 @@ class EpisodeLoop:
         self.names = (planner_name, predictor_name)
         self.on_decision = on_decision
         planner.reset()
-        self.log: list[NDArray[np.float64]] = [world.kinematics()]
-        self.pres_log: list[NDArray[np.bool_]] = [world.present()]
+        kin0 = world.kinematics()
+        # the episode's kinematics and presence, one row per step so far (at most max_steps + 1)
+        self._kin = np.empty((world.max_steps + 1, *kin0.shape))
+        self._pres = np.empty((world.max_steps + 1, kin0.shape[0]), bool)
+        self._kin[0], self._pres[0] = kin0, world.present()
+        self._n = 1
         self.partner: str | None = None
         self.pending: list[dict[str, Any]] = []
+        self.due: list[dict[str, Any]] = []  # horizon passed, left by observe(defer=True)
         self.done_records: list[dict[str, Any]] = []
         self.labels = {lab.value: 0 for lab in DecisionLabel}
         self.plan: NDArray[np.float64] | None = None
@@ -705,9 +797,14 @@ class EpisodeLoop:
         """:func:`prepare_decision` now."""
         return prepare_decisions([self.inputs_args()], self.cfg)[0]
 
-    def inputs_args(self) -> tuple[Any, Any, list[NDArray[np.float64]], int, bool]:
+    @property
+    def log(self) -> NDArray[np.float64]:
+        """``(S, V, 4)`` kinematics of every step so far (the last is now; a view)."""
+        return self._kin[: self._n]
+
+    def inputs_args(self) -> tuple[Any, Any, NDArray[np.float64], int, bool]:
         """The ``(world, predictor, log, k, is_oracle)`` item of :func:`prepare_decisions` now."""
-        return (self.world, self.predictor, self.log, self.k, self.is_oracle)
+        return (self.world, self.predictor, self._kin[: self._n], self.k, self.is_oracle)
 
     def decide(self, inputs: DecisionInputs, br: BranchResult | None, outcomes: Any = None) -> None:
         """:func:`finish_decision` with the branch ``br`` (and its :func:`branch_outcomes`, when
@@ -723,10 +820,13 @@ class EpisodeLoop:
 
     def command(self) -> NDArray[np.float64] | None:
         """The host's next plan point ``(2,)`` [m], or ``None`` (handed over to its model; a
-        merged host is handed over here)."""
+        merged host is handed over here, an episode of the batched engine by its next step with
+        every other host given None)."""
         w = self.world
         if w.merged() and not w.handed_over:
-            w.hand_over()
+            if not isinstance(w, EpisodeView):  # the engine's step hands all merged hosts over at once
+                w.hand_over()
+            return None
         if self.plan is not None and self.plan_pos < self.plan.shape[0] and not w.handed_over:
             self.plan_pos += 1
             return self.plan[self.plan_pos - 1]
@@ -734,26 +834,48 @@ class EpisodeLoop:
 
     def _complete(self, rec: dict[str, Any], full: bool) -> None:
         w = self.world
-        complete_decision(rec, self.log, w.length, w.width, self.cfg.time.horizon_steps, full,
-                          self.collision_step)
+        complete_decision(rec, self._kin[: self._n], w.length, w.width, self.cfg.time.horizon_steps,
+                          full, self.collision_step)
+        self.completed(rec)
+
+    def completed(self, rec: dict[str, Any]) -> None:
+        """Take a record of :attr:`due` completed (:func:`complete_decisions`): counted, kept and
+        handed to ``on_decision``."""
         self.done_records.append(rec)
         self.labels[rec["label"]] += 1
         if self.on_decision is not None:
             self.on_decision(rec)
 
-    def observe(self) -> bool:
-        """Record the world after its step; True when the episode is over."""
+    def due_items(self) -> list[tuple[dict[str, Any], NDArray[np.float64], NDArray[np.float64],
+                                      NDArray[np.float64], bool, int]]:
+        """The :func:`complete_decisions` items of the records :meth:`observe` found due
+        (``observe(defer=True)``), taken out of :attr:`due`; hand each completed record to
+        :meth:`completed`, in order, before the next step or :meth:`result`."""
+        w, log = self.world, self._kin[: self._n]
+        items = [(rec, log, w.length, w.width, True, self.collision_step) for rec in self.due]
+        self.due = []
+        return items
+
+    def observe(self, defer: bool = False) -> bool:
+        """Record the world after its step; True when the episode is over. The decisions whose
+        horizon has passed are completed now, or with ``defer`` left in :attr:`due` for the
+        caller to complete (:meth:`due_items`; the batched engine completes every episode's at
+        once)."""
         w, k, t_h = self.world, self.k, self.cfg.time.horizon_steps
         self.k += 1
-        self.log.append(w.kinematics())
-        self.pres_log.append(w.present())
+        n = self._n
+        self._kin[n], self._pres[n] = w.kinematics(), w.present()
+        self._n = n + 1
         reason = w.terminal()
         if reason is not None:
-            self.partner = collision_partners(self.log[-1][None], w.length, w.width, self.pres_log[-1], w.road)[0]
+            self.partner = collision_partners(self._kin[n][None], w.length, w.width, self._pres[n], w.road)[0]
         if reason == "collision":
             self.collision_step = k + 1
         while self.pending and self.pending[0]["_k"] + t_h <= k + 1:
-            self._complete(self.pending.pop(0), True)
+            if defer:
+                self.due.append(self.pending.pop(0))
+            else:
+                self._complete(self.pending.pop(0), True)
         if reason is not None:
             self.end_reason = reason
             return True
@@ -773,16 +895,16 @@ class EpisodeLoop:
         ms = w.merge_step()
         partner = self.partner
         merged = ms >= 0 and partner is None
-        traj = np.stack(self.log)
-        ttc = float(min_ttc_any(traj, w.length, w.width, np.stack(self.pres_log)))
+        traj, pres = self._kin[: self._n].copy(), self._pres[: self._n].copy()
+        ttc = float(min_ttc_any(traj, w.length, w.width, pres))
         case = self.case
         return EpisodeResult(
             episode=self.episode, seed=int(self.seed), case_id=None if case is None else str(case.case_id),
             merged=merged, time_to_merge=float(ms * dt) if merged else None,
             collision=partner is not None, end_reason=self.end_reason, n_decisions=self.n_dec,
-            duration=(len(self.log) - 1) * dt, labels=self.labels, decisions=tuple(self.done_records),
+            duration=(self._n - 1) * dt, labels=self.labels, decisions=tuple(self.done_records),
             trajectory=traj, collision_with=partner, entered_merge_lane=ms >= 0, min_ttc=ttc,
-            safety=safety_of(partner, ttc, self.cfg.near_miss_ttc).value, present=np.stack(self.pres_log),
+            safety=safety_of(partner, ttc, self.cfg.near_miss_ttc).value, present=pres,
             length=np.array(w.length), width=np.array(w.width), road=w.road,
         )  # fmt: skip
 
@@ -963,7 +1085,11 @@ def run_episodes(
         for (j, d), o in zip(deciding.items(), met):
             live[j].decide(d, branches[j], o)
         engine.step({j: lp.command() for j, lp in live.items()})
-        over = [j for j, lp in live.items() if lp.observe()]
+        over = [j for j, lp in live.items() if lp.observe(defer=True)]
+        # the decisions of every episode whose horizon passed now, completed in one pass
+        owners = [(lp, item) for lp in live.values() if lp.due for item in lp.due_items()]
+        for (lp, _), rec in zip(owners, complete_decisions([item for _, item in owners], cfg.time.horizon_steps)):
+            lp.completed(rec)
         for j in over:
             t = tasks[j]
             res = live.pop(j).result()
@@ -1021,6 +1147,25 @@ def check_run_seed(seed: int, n_episodes: int) -> None:
                          f"{EPISODE_SEED_STRIDE} * seed + episode), got {seed!r}")
 
 
+@contextlib.contextmanager
+def collector_frozen() -> Iterator[None]:
+    """While a run lasts, the objects that existed before it (the imported modules, torch, the
+    trained predictors: hundreds of thousands) sit in the garbage collector's permanent
+    generation (:func:`gc.freeze`), so its full collections scan only what the run made; they
+    are handed back (:func:`gc.unfreeze`) when it ends. Nothing is collected differently: the
+    frozen objects were alive. A process that froze objects itself is left as it is. (Measured
+    on 300 closed-loop episodes, ``cv``, ``risk_bounded``: about 15 % of the run's CPU time was
+    full collections rescanning those objects.)"""
+    if gc.get_freeze_count():
+        yield
+        return
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def _episode_cases(n: int, seed: int, cfg: ClosedLoopConfig, data: str | os.PathLike[str] | None) -> list[Any]:
     if data is not None:
         cases = read_cases(data)
@@ -1074,7 +1219,7 @@ def run_episode_block(
     def seed_of(i: int) -> int:
         return EPISODE_SEED_STRIDE * int(seed) + i if seeds is None else int(seeds[i])
 
-    with fixed_torch_threads(1):
+    with fixed_torch_threads(1), collector_frozen():
         if config.mode is Mode.SIMULATE and batch > 1:
             tasks = [EpisodeTask(i, seed_of(i), pl_name, planner, pr_name, predictor)
                      for i in range(*block) for pl_name, planner in planners
@@ -1160,7 +1305,7 @@ def run_closed_loop(
                          f"got {len(episode_seeds)} in {cfg.mode.value} mode")
     check_run_seed(seed, n_all)
     out = make_dir(out_dir)
-    with run_lock(out, RUN_LOCK, "closed-loop"):  # held until the outputs are written
+    with run_lock(out, RUN_LOCK, "closed-loop"), collector_frozen():  # held until the outputs are written
         log_loc = out / "decisions.jsonl"
         if log_loc.exists() and not resume:
             raise FileExistsError(f"{log_loc} exists; continue that run with --resume, or choose a new --out directory")

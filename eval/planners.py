@@ -34,6 +34,7 @@ ones that keep memory, e.g. the RL policy adapter in :mod:`eval.rl`).
 
 from __future__ import annotations
 
+import functools
 import importlib
 import math
 from abc import ABC, abstractmethod
@@ -188,25 +189,57 @@ class PlannerObservation:
             raise ValueError(f"PlannerObservation.history: expected (3, H1, 4), got {h.shape}")
         if d.shape != (3, 2):
             raise ValueError(f"PlannerObservation.dims: expected (3, 2), got {d.shape}")
+        return cls.from_scenes(h[None], d[None], road, [time])[0]
+
+    @classmethod
+    def from_scenes(
+        cls, histories: ArrayLike, dims: ArrayLike, road: RoadGeometry, times: Sequence[float]
+    ) -> list[PlannerObservation]:
+        """:meth:`from_scene` of ``N`` scenes at once (the road's lanes and ramp end looked up
+        for all together; entry ``i`` equals ``from_scene(histories[i], dims[i], road, times[i])``).
+
+        Args:
+            histories: ``(N, 3, H1, 4)``. dims: ``(N, 3, 2)`` [m]. road: road geometry.
+            times: ``N`` times since the episode starts [s].
+
+        Raises:
+            ValueError: wrong shapes or non-finite values.
+        """
+        h = np.asarray(histories, dtype=np.float64)
+        d = np.asarray(dims, dtype=np.float64)
+        if h.ndim != 4 or h.shape[1] != 3 or h.shape[3] != 4 or h.shape[2] < 1:
+            raise ValueError(f"PlannerObservation.from_scenes: histories must be (N, 3, H1, 4), got {h.shape}")
+        n = h.shape[0]
+        if d.shape != (n, 3, 2) or len(times) != n:
+            raise ValueError(f"PlannerObservation.from_scenes: dims {d.shape} and {len(times)} times "
+                             f"for {n} scenes")
         if not (np.isfinite(h).all() and np.isfinite(d).all()):
             raise ValueError("PlannerObservation: history and dims must be finite")
-        cur = h[:, -1]
-        hx, hy, hv = (float(v) for v in cur[Role.HOST, :3])
-        tx, tv = float(cur[Role.TARGET, 0]), float(cur[Role.TARGET, 2])
-        fx, fv = float(cur[Role.FRONT, 0]), float(cur[Role.FRONT, 2])
-        lh, lt, lf = (float(v) for v in d[:, 0])
-        return cls(
-            time=float(time),
-            host_x=hx, host_y=hy, host_v=hv,
-            target_x=tx, target_v=tv,
-            front_x=fx, front_v=fv,
-            host_length=lh, target_length=lt, front_length=lf,
-            lag_gap=(hx - lh) - tx,
-            lead_gap=(fx - lf) - hx,
-            behind_gap=(tx - lt) - hx,
-            dist_to_ramp_end=float(road.distance_to_ramp_end(hx)),
-            in_merge_lane=bool(road.lane_of(hx, hy) == road.merge_lane),
-        )  # fmt: skip
+        cur = h[:, :, -1]  # (N, 3, 4)
+        host_x, host_y = cur[:, Role.HOST, 0], cur[:, Role.HOST, 1]
+        dist = road.distance_to_ramp_end(host_x).tolist()
+        in_lane = (road.lane_of(host_x, host_y) == road.merge_lane).tolist()
+        rows, lengths = cur.tolist(), d[:, :, 0].tolist()
+        out = []
+        for i in range(n):
+            row = rows[i]
+            hx, hy, hv = row[Role.HOST][:3]
+            tx, tv = row[Role.TARGET][0], row[Role.TARGET][2]
+            fx, fv = row[Role.FRONT][0], row[Role.FRONT][2]
+            lh, lt, lf = lengths[i]
+            out.append(cls(
+                time=float(times[i]),
+                host_x=hx, host_y=hy, host_v=hv,
+                target_x=tx, target_v=tv,
+                front_x=fx, front_v=fv,
+                host_length=lh, target_length=lt, front_length=lf,
+                lag_gap=(hx - lh) - tx,
+                lead_gap=(fx - lf) - hx,
+                behind_gap=(tx - lt) - hx,
+                dist_to_ramp_end=dist[i],
+                in_merge_lane=bool(in_lane[i]),
+            ))  # fmt: skip
+        return out
 
     def as_dict(self) -> dict[str, float | bool]:
         """The fields by name, in order (``dataclasses.asdict`` of these scalar fields, without
@@ -350,6 +383,31 @@ class WhatIfAnswer:
                    tuple(result.pattern_names), **carried)
 
     @classmethod
+    def of_checked(
+        cls,
+        probs: NDArray[np.float64],
+        criticality: NDArray[np.float64],
+        plan_names: tuple[str, ...],
+        pattern_names: tuple[str, ...],
+        **clearances: NDArray[np.float64] | None,
+    ) -> WhatIfAnswer:
+        """An answer from inputs that are already what the constructor would make of them:
+        read-only ``float64`` arrays of the shapes of the attributes (``probs`` checked rows,
+        e.g. a :class:`merge_env.prediction.whatif.WhatIfResult`'s, whose predictor output
+        :func:`~merge_env.prediction.whatif.what_if` checked), names as tuples of ``str``;
+        neither copied nor checked again (the closed loop builds two answers per decision).
+        Anything else: use the constructor."""
+        obj = object.__new__(cls)
+        for name, val in (("probs", probs), ("criticality", criticality), ("plan_names", plan_names),
+                          ("pattern_names", pattern_names)):
+            object.__setattr__(obj, name, val)
+        for name in _CLEARANCES:
+            object.__setattr__(obj, name, clearances.pop(name, None))
+        if clearances:
+            raise TypeError(f"WhatIfAnswer.of_checked: unknown fields {sorted(clearances)}")
+        return obj
+
+    @classmethod
     def oracle(
         cls,
         truth: ArrayLike,
@@ -392,14 +450,7 @@ class WhatIfAnswer:
             ValueError: a plan name that is not a plan kind (e.g. the ``plan_0 ..`` of unnamed
                 plans): a planner that picks by kind cannot guess which plan is which.
         """
-        bad = [n for n in self.plan_names if n not in PLAN_PROGRESSIVENESS]
-        if bad:
-            raise ValueError(
-                f"WhatIfAnswer: plan name(s) {bad} are not plan kinds {sorted(PLAN_PROGRESSIVENESS)}; "
-                "a planner that picks by kind needs named plans: pass the HostPlans of "
-                "make_host_plans to what_if (or plan_names=...)"
-            )
-        return tuple(PlanKind(n) for n in self.plan_names)
+        return _kinds_of(self.plan_names)
 
     def ranks(self) -> NDArray[np.int64]:
         """``(K,)`` :attr:`PlanKind.rank` of each plan (0: least progressive).
@@ -407,7 +458,7 @@ class WhatIfAnswer:
         Raises:
             ValueError: unnamed plans (see :meth:`plan_kinds`).
         """
-        return np.array([k.rank for k in self.plan_kinds()], dtype=np.int64)
+        return _ranks_of(self.plan_names).copy()
 
     def index_of(self, kind: str | PlanKind) -> int | None:
         """Index of the plan of ``kind``, or ``None`` if it is not a candidate.
@@ -418,6 +469,36 @@ class WhatIfAnswer:
         k = PlanKind(kind)
         kinds = self.plan_kinds()
         return kinds.index(k) if k in kinds else None
+
+
+@functools.lru_cache(maxsize=64)
+def _kinds_of(names: tuple[str, ...]) -> tuple[PlanKind, ...]:
+    """:meth:`WhatIfAnswer.plan_kinds` of the plan names ``names`` (once per set of names: a
+    planner asks twice per closed-loop decision)."""
+    bad = [n for n in names if n not in PLAN_PROGRESSIVENESS]
+    if bad:
+        raise ValueError(
+            f"WhatIfAnswer: plan name(s) {bad} are not plan kinds {sorted(PLAN_PROGRESSIVENESS)}; "
+            "a planner that picks by kind needs named plans: pass the HostPlans of "
+            "make_host_plans to what_if (or plan_names=...)"
+        )
+    return tuple(PlanKind(n) for n in names)
+
+
+@functools.lru_cache(maxsize=64)
+def _ranks_of(names: tuple[str, ...]) -> NDArray[np.int64]:
+    """``(K,)`` read-only :attr:`PlanKind.rank` of each of ``names`` (:meth:`WhatIfAnswer.ranks`)."""
+    out = np.array([k.rank for k in _kinds_of(names)], dtype=np.int64)
+    out.setflags(write=False)
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _ahead_of(names: tuple[str, ...]) -> NDArray[np.bool_]:
+    """``(K,)`` read-only: the plans of ``names`` whose kind is in :data:`AHEAD_KINDS`."""
+    out = np.array([kind in AHEAD_KINDS for kind in _kinds_of(names)])
+    out.setflags(write=False)
+    return out
 
 
 def expected_criticality(probs: ArrayLike, criticality: ArrayLike) -> NDArray[np.float64]:
@@ -881,7 +962,7 @@ class RiskBoundedPlanner(Planner):
             conflict = np.zeros((k_n, m), dtype=bool)
         else:
             conflict = answer.target_clearance < self.min_gap
-        ahead = np.array([kind in AHEAD_KINDS for kind in answer.plan_kinds()])
+        ahead = _ahead_of(answer.plan_names)
         weight = np.where(ahead[:, None], np.minimum(1.0, answer.criticality / self.cr_max), 0.0)
         u = np.where(conflict, 1.0, weight)
         p = np.where(answer.enters_merge_lane(), np.einsum("km,km->k", answer.probs, u), 0.0)
@@ -889,9 +970,10 @@ class RiskBoundedPlanner(Planner):
 
     def choose(self, obs: PlannerObservation, answer: WhatIfAnswer) -> Decision:
         p = self.unsafe_probability(answer)
+        enters = answer.enters_merge_lane()
         ranks = answer.ranks()
         good = p <= self.bound + 1e-12
-        for cand in (good & answer.enters_merge_lane(), good):
+        for cand in (good & enters, good):
             ok = np.flatnonzero(cand)
             if ok.size:
                 i = int(ok[np.argmax(ranks[ok])])

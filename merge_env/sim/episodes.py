@@ -38,13 +38,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.config import DEFAULT_TIME, TimeConfig
-from merge_env.road import RoadGeometry, merge_lane_others
+from merge_env.road import RoadGeometry, merge_lane_mask, others_of_mask
 from merge_env.sim.branching import BranchResult, host_override, plan_kinematics, roll_out_plans
 from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import host_end_reasons
 from merge_env.sim.sampling import sample_scenarios
 from merge_env.sim.scenario import SimParams, SimState
-from merge_env.sim.state import HOST, TARGET, HostMode
+from merge_env.sim.state import HOST, HostMode
 from merge_env.sim.step import sim_step
 
 __all__ = ["EpisodeBatch", "cat_batches", "handed_over_drivers"]
@@ -246,16 +246,30 @@ class EpisodeBatch:
         return self._where[episode][0] == _MODEL
 
     def merge_step(self, episode: int) -> int:
-        """The step the host's reference point entered the merge lane (-1 before)."""
-        g, r = self._row(episode)
-        return int(g.sim.drivers.merge_step[r])
+        """The step the host's reference point entered the merge lane (-1 before; read once
+        per step for the batch)."""
+        try:
+            name, r = self._where[episode]
+        except KeyError:
+            raise KeyError(f"EpisodeBatch: no live episode {episode}") from None
+        c = self._view(name)
+        ms = c.get("merge_step")
+        if ms is None:
+            g = self._groups[name]
+            assert g is not None
+            ms = c["merge_step"] = g.sim.drivers.merge_step.tolist()
+        return ms[r]
 
     def merge_lane_others(self, episode: int) -> NDArray[np.float64]:
         """``(V', 3)`` ``(x, v, length)`` of the merge-lane vehicles but host and target
-        (:func:`merge_env.road.merge_lane_others`)."""
+        (:func:`merge_env.road.merge_lane_others`; the lanes of the batch looked up once per step)."""
         g, r = self._row(episode)
-        return merge_lane_others(self.kinematics(episode), g.sim.scene.length[r],
-                                 np.asarray(g.sim.scene.present[r]), self.road)
+        name = self._where[episode][0]
+        c = self._view(name)
+        mask = c.get("merge_lane")
+        if mask is None:
+            mask = c["merge_lane"] = merge_lane_mask(c["kin"], c["present"], self.road)
+        return others_of_mask(c["kin"][r], g.sim.scene.length[r], mask[r])
 
     def terminal(self, episode: int) -> str | None:
         """What ends the episode now: ``"collision"``, ``"ramp_end"`` or ``None``
@@ -355,8 +369,6 @@ class EpisodeBatch:
         out: dict[int, BranchResult] = {}
         lo = 0
         for i, kk in zip(ids, ks.tolist()):
-            s = res.states[lo: lo + kk]
-            out[i] = BranchResult(s[:, :, TARGET].copy(), res.collision[lo: lo + kk].copy(),
-                                  res.min_ttc[lo: lo + kk].copy(), s)
+            out[i] = res.rows(lo, lo + kk)
             lo += kk
         return out
