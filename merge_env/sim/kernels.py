@@ -1146,53 +1146,104 @@ def cooperation_rows(lo, hi, skip, st, ep, c, tgt, ga, lc, cmd):
             cmd_vy[b, i] = _mn(_mx(dy / dt if dy != 0.0 else dy, -KEEP_VY), KEEP_VY)
 
 
+def _span(arr, j0, j1):
+    """Entries ``j0 <= j < j1`` of ``arr`` flattened (a view; the kernels' arrays are
+    C-contiguous)."""
+    return arr.reshape(arr.size)[j0:j1]
+
+
+_span = njit(cache=True, error_model="numpy", inline="always")(_span)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _integrate_span(j0, j1, st, ep, ov, c, cmd, out, with_act, with_noise):
+    """Vehicles ``j0 <= j < j1`` of the flattened ``(B, V)`` arrays (whole rows) of
+    :func:`integrate_rows` without imposed kinematics; ``with_act`` / ``with_noise`` are
+    constants where it is inlined, so the loop has no branch and LLVM vectorises it over the
+    span (each select computes both sides: the same bits as the branches it replaces; the
+    loop indexes from 0, so no negative-index wraparound stops it); returns whether an applied
+    action was non-finite."""
+    kin, kin_n = st.kin, out.kin
+    x, y, v, a, vy = (_span(kin[0], j0, j1), _span(kin[1], j0, j1), _span(kin[2], j0, j1),
+                      _span(kin[3], j0, j1), _span(kin[4], j0, j1))
+    x_n, y_n, v_n, a_n, vy_n = (_span(kin_n[0], j0, j1), _span(kin_n[1], j0, j1), _span(kin_n[2], j0, j1),
+                                _span(kin_n[3], j0, j1), _span(kin_n[4], j0, j1))
+    present, acc, cmd_vy = _span(ep.present, j0, j1), _span(cmd[0], j0, j1), _span(cmd[1], j0, j1)
+    if with_act:
+        act_mask, act = _span(ov.act_mask, j0, j1), _span(ov.act, 2 * j0, 2 * j1)
+    else:
+        act_mask, act = ov.act_mask.reshape(ov.act_mask.size), ov.act.reshape(ov.act.size)
+    noise_a = _span(ov.noise_a, j0, j1) if with_noise else ov.noise_a.reshape(ov.noise_a.size)
+    ddt = c[K_DDT]
+    dj = c[K_JERK] * ddt
+    dvy = c[K_AYMAX] * ddt
+    amin, amax, vymax = c[K_AMIN], c[K_AMAX], c[K_VYMAX]
+    bad = False
+    for j in range(j1 - j0):
+        ca, cv = acc[j], cmd_vy[j]
+        if with_act:
+            m, act_a, act_vy = act_mask[j], act[2 * j], act[2 * j + 1]  # loaded unconditionally
+            ca = act_a if m else ca
+            cv = act_vy if m else cv
+        bad |= not (math.isfinite(ca) & math.isfinite(cv))
+        if with_noise:  # actuation noise (drawn by the caller: dynamics.step's draw)
+            ca = ca + noise_a[j]
+        ai, vyi, vi, xi, yi = a[j], vy[j], v[j], x[j], y[j]
+        an = _mn(_mx(ca, ai - dj), ai + dj)
+        an = _mn(_mx(an, amin), amax)
+        vyn = _mn(_mx(cv, vyi - dvy), vyi + dvy)
+        vyn = _mn(_mx(vyn, -vymax), vymax)
+        vn = vi + an * ddt
+        xn = xi + vi * ddt + 0.5 * an * ddt * ddt
+        x_stop = xi + vi * vi / _mx(-2.0 * an, 1e-12)  # stopped within the step
+        stop = vn < 0.0
+        p = present[j]  # absent vehicles stay put
+        x_n[j] = xi if not p else (x_stop if stop else xn)
+        y_n[j] = yi if not p else yi + vyn * ddt
+        v_n[j] = vi if not p else (0.0 if stop else vn)
+        a_n[j] = an if p else 0.0
+        vy_n[j] = vyn if p else 0.0
+    return bad
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def integrate_rows(lo, hi, skip, st, ep, ov, c, cmd, out):
     """Phase 6, overrides and dynamics: the commands ``cmd = (acc, vy)`` (or the overriding
     actions, plus actuation noise) through the jerk / acceleration / lateral limits of
     :func:`merge_env.sim.dynamics.step` into ``out.kin``, then imposed kinematics; returns
-    whether an applied action was non-finite."""
-    x, y, v, a, vy = st.kin[0], st.kin[1], st.kin[2], st.kin[3], st.kin[4]
-    present = ep.present
-    acc, cmd_vy = cmd
-    act_mask, act, kin_mask, kin_o, noise_a = ov.act_mask, ov.act, ov.kin_mask, ov.kin, ov.noise_a
-    use_act, use_kin, use_noise = ov.use_act, ov.use_kin, ov.use_noise
-    ddt = c[K_DDT]
-    dj = c[K_JERK] * ddt
-    dvy = c[K_AYMAX] * ddt
-    amin, amax, vymax = c[K_AMIN], c[K_AMAX], c[K_VYMAX]
-    kin_n = out.kin
-    x_n, y_n, v_n, a_n, vy_n = kin_n[0], kin_n[1], kin_n[2], kin_n[3], kin_n[4]
-    bad = False
+    whether an applied action was non-finite. Runs of consecutive rows not skipped are
+    integrated as one span of vehicles (:func:`_integrate_span`)."""
+    V = st.kin.shape[2]
+    use_act, use_noise = ov.use_act, ov.use_noise
     use_skip = skip.shape[0] > 0
-    for b in range(lo, hi):
+    bad = False
+    b = lo
+    while b < hi:
         if use_skip and skip[b]:
+            b += 1
             continue
-        for i in range(x.shape[1]):
-            ca, cv = acc[b, i], cmd_vy[b, i]
-            if use_act and act_mask[b, i]:
-                ca, cv = act[b, i, 0], act[b, i, 1]
-            if not (math.isfinite(ca) and math.isfinite(cv)):
-                bad = True
-            if use_noise:  # actuation noise (drawn by the caller: dynamics.step's draw)
-                ca = ca + noise_a[b, i]
-            ai, vyi, vi, xi = a[b, i], vy[b, i], v[b, i], x[b, i]
-            an = _mn(_mx(ca, ai - dj), ai + dj)
-            an = _mn(_mx(an, amin), amax)
-            vyn = _mn(_mx(cv, vyi - dvy), vyi + dvy)
-            vyn = _mn(_mx(vyn, -vymax), vymax)
-            vn = vi + an * ddt
-            xn = xi + vi * ddt + 0.5 * an * ddt * ddt
-            if vn < 0.0:
-                xn = xi + vi * vi / _mx(-2.0 * an, 1e-12)
-                vn = 0.0
-            yn = y[b, i] + vyn * ddt
-            if not present[b, i]:
-                xn, yn, vn, an, vyn = xi, y[b, i], vi, 0.0, 0.0
-            if use_kin and kin_mask[b, i]:
-                xn, yn, vn = kin_o[b, i, 0], kin_o[b, i, 1], kin_o[b, i, 2]
-                an, vyn = kin_o[b, i, 3], kin_o[b, i, 4]
-            x_n[b, i], y_n[b, i], v_n[b, i], a_n[b, i], vy_n[b, i] = xn, yn, vn, an, vyn
+        e = b + 1
+        while e < hi and not (use_skip and skip[e]):
+            e += 1
+        if use_act:
+            if use_noise:
+                bad |= _integrate_span(b * V, e * V, st, ep, ov, c, cmd, out, True, True)
+            else:
+                bad |= _integrate_span(b * V, e * V, st, ep, ov, c, cmd, out, True, False)
+        elif use_noise:
+            bad |= _integrate_span(b * V, e * V, st, ep, ov, c, cmd, out, False, True)
+        else:
+            bad |= _integrate_span(b * V, e * V, st, ep, ov, c, cmd, out, False, False)
+        b = e
+    if ov.use_kin:  # imposed kinematics (a log) replace the result
+        kin_mask, kin_o, kin_n = ov.kin_mask, ov.kin, out.kin
+        for b in range(lo, hi):
+            if use_skip and skip[b]:
+                continue
+            for i in range(V):
+                if kin_mask[b, i]:
+                    for k in range(5):
+                        kin_n[k, b, i] = kin_o[b, i, k]
     return bad
 
 
