@@ -393,20 +393,17 @@ def floor_bounds(w: float, k: float) -> tuple[float, float]:
 
 
 # ---------------------------------------------------------------- scalar helpers
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _mx(a: float, b: float) -> float:
-    """``np.maximum`` of two scalars (NaN propagates)."""
-    if a != a:
-        return a
-    return a if a >= b else b
+    """``np.maximum`` of two scalars (NaN propagates): one select, inlined (a call per use
+    kept the loops around it from vectorising)."""
+    return a if (a != a) | (a >= b) else b
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _mn(a: float, b: float) -> float:
-    """``np.minimum`` of two scalars (NaN propagates)."""
-    if a != a:
-        return a
-    return a if a <= b else b
+    """``np.minimum`` of two scalars (NaN propagates), as :func:`_mx`."""
+    return a if (a != a) | (a <= b) else b
 
 
 @njit(cache=True, error_model="numpy")
@@ -416,7 +413,7 @@ def _idm(v: float, gap: float, dv: float, v0: float, T: float, a: float, b: floa
     return _idm_scaled(v, gap, dv, v0, T, a, 2.0 * math.sqrt(a * b), s0, delta)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _idm_scaled(v: float, gap: float, dv: float, v0: float, T: float, a: float, scale: float,
                 s0: float, delta: float) -> float:
     """:func:`_idm` given ``scale = 2 sqrt(a b)`` (a vehicle's own parameters: the packed
@@ -433,16 +430,37 @@ def _idm_scaled(v: float, gap: float, dv: float, v0: float, T: float, a: float, 
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _idm_row(v, gap, dv, v0, T, a, scale, s0, delta, out):
-    """``out[i] = _idm_scaled(...)`` of slots ``1 <= i < V`` of one scenario's rows: a loop
-    without branches over contiguous arrays, which LLVM vectorises (the usual ``delta = 4``
-    as a constant, so that no lane calls ``pow``)."""
+def _idm_span(v, gap, dv, v0, T, a, scale, s0, delta, out):
+    """``out[j] = _idm_scaled(...)`` over 1-D spans of equal length: a loop without branches
+    over contiguous arrays, which LLVM vectorises (the usual ``delta = 4`` as a constant, so
+    that no lane calls ``pow``)."""
     if delta == 4.0:
-        for i in range(1, v.shape[0]):
-            out[i] = _idm_scaled(v[i], gap[i], dv[i], v0[i], T[i], a[i], scale[i], s0[i], 4.0)
+        for j in range(v.shape[0]):
+            out[j] = _idm_scaled(v[j], gap[j], dv[j], v0[j], T[j], a[j], scale[j], s0[j], 4.0)
     else:
-        for i in range(1, v.shape[0]):
-            out[i] = _idm_scaled(v[i], gap[i], dv[i], v0[i], T[i], a[i], scale[i], s0[i], delta)
+        for j in range(v.shape[0]):
+            out[j] = _idm_scaled(v[j], gap[j], dv[j], v0[j], T[j], a[j], scale[j], s0[j], delta)
+
+
+def _span(arr, j0, j1):
+    """Entries ``j0 <= j < j1`` of ``arr`` flattened (a view; the kernels' arrays are
+    C-contiguous)."""
+    return arr.reshape(arr.size)[j0:j1]
+
+
+_span = njit(cache=True, error_model="numpy", inline="always")(_span)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _run_end(b, hi, skip):
+    """The end of the run of rows ``b, b + 1, ... < hi`` that ``skip`` does not flag (an empty
+    ``skip``: none): the phases that vectorise over vehicles take such a run of whole rows as
+    one span of the flattened ``(B, V)`` arrays."""
+    use_skip = skip.shape[0] > 0
+    e = b + 1
+    while e < hi and not (use_skip and skip[e]):
+        e += 1
+    return e
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -860,16 +878,23 @@ def leaders_rows(lo, hi, skip, st, ep, c, vl, fol):
 def car_following_rows(lo, hi, skip, st, ep, c, fol, acc):
     """Phase 1b, car following: the IDM acceleration [m/s^2] of every follower ``1 <= i < V``
     behind its leader (``fol`` of :func:`leaders_rows`) into ``acc (B, V)`` (column 0: 0)."""
-    pf = ep.pf
+    pf, v = ep.pf, st.kin[2]
     gaps, dvs = fol
-    delta = c[K_DELTA]
+    delta, V = c[K_DELTA], v.shape[1]
     use_skip = skip.shape[0] > 0
-    for b in range(lo, hi):
+    b = lo
+    while b < hi:  # runs of whole rows as one span (the host's slot computed, then set to 0)
         if use_skip and skip[b]:
+            b += 1
             continue
-        acc[b, 0] = 0.0
-        _idm_row(st.kin[2, b], gaps[b], dvs[b], pf[P_V0, b], pf[P_T, b], pf[P_A, b], pf[P_SCALE, b], pf[P_S0, b],
-                 delta, acc[b])
+        e = _run_end(b, hi, skip)
+        j0, j1 = b * V, e * V
+        _idm_span(_span(v, j0, j1), _span(gaps, j0, j1), _span(dvs, j0, j1), _span(pf[P_V0], j0, j1),
+                  _span(pf[P_T], j0, j1), _span(pf[P_A], j0, j1), _span(pf[P_SCALE], j0, j1),
+                  _span(pf[P_S0], j0, j1), delta, _span(acc, j0, j1))
+        for r in range(b, e):
+            acc[r, 0] = 0.0
+        b = e
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -1146,15 +1171,6 @@ def cooperation_rows(lo, hi, skip, st, ep, c, tgt, ga, lc, cmd):
             cmd_vy[b, i] = _mn(_mx(dy / dt if dy != 0.0 else dy, -KEEP_VY), KEEP_VY)
 
 
-def _span(arr, j0, j1):
-    """Entries ``j0 <= j < j1`` of ``arr`` flattened (a view; the kernels' arrays are
-    C-contiguous)."""
-    return arr.reshape(arr.size)[j0:j1]
-
-
-_span = njit(cache=True, error_model="numpy", inline="always")(_span)
-
-
 @njit(cache=True, error_model="numpy", inline="always")
 def _integrate_span(j0, j1, st, ep, ov, c, cmd, out, with_act, with_noise):
     """Vehicles ``j0 <= j < j1`` of the flattened ``(B, V)`` arrays (whole rows) of
@@ -1222,9 +1238,7 @@ def integrate_rows(lo, hi, skip, st, ep, ov, c, cmd, out):
         if use_skip and skip[b]:
             b += 1
             continue
-        e = b + 1
-        while e < hi and not (use_skip and skip[e]):
-            e += 1
+        e = _run_end(b, hi, skip)
         if use_act:
             if use_noise:
                 bad |= _integrate_span(b * V, e * V, st, ep, ov, c, cmd, out, True, True)
