@@ -85,7 +85,7 @@ slot 1 the target; the fixed numbers are the named model constants below (``MIN_
    position (``MERGED_Y_TOL`` of the merge lane's centre: merged), the merge step (the host's
    reference point over the line), the interaction step, the side-by-side count.
 
-Scalars are passed packed in one float64 array (indices ``K_*`` below, filled by
+Scalars are passed packed in one float64 array (indices :data:`KC` below, filled by
 :func:`merge_env.sim.packing.pack_constants`), which keeps the dispatch signature short and the compiled code shared by
 every preset. Compiled once per machine (``cache=True``; about 20 s of CPU for all of them on the
 2-core development machine, the threaded kernel another ~10 s on first use) and then loaded from
@@ -118,6 +118,7 @@ __all__ = [
     "EVENTS",
     "FORCED_LC_FACTOR",
     "IDM_MIN_GAP",
+    "KC",
     "KEEP_VY",
     "LC_DUR_MAX",
     "LC_DUR_MIN",
@@ -289,21 +290,16 @@ CONSTANTS = (
     "inatt_c",  # courtesy below which a target is inattentive [logit units] (target_inattentive)
 )
 """The packed scalar constants ``c (N_CONST,)`` by name, in index order (the kernels read
-``c[K_<NAME>]``; ``K_<NAME>`` is the index of each). Where each value comes from is declared once
+``c[KC.<name>]``, :data:`KC`). Where each value comes from is declared once
 in :data:`merge_env.sim.packing.CONSTANT_SOURCES` (an accessor per name on
 :class:`merge_env.sim.scenario.SimParams`, checked at import to list exactly these names in this
 order); the comments give the units."""
-_K = list(CONSTANTS)
-(K_DT, K_DDT, K_W, K_MERGE, K_GORE, K_RAMP_END, K_STOP_X, K_RAMP_C, K_MERGE_C, K_MERGE_EDGE,
- K_NOISE_GAIN, K_DELTA, K_BIAS, K_CGAP, K_CDV, K_CURG, K_CNUDGE, K_CSTAND, K_RHO, K_ENTER,
- K_SWITCH, K_URANGE, K_IGAP, K_PHEAD, K_PGAIN, K_YGAP, K_MINSP, K_NSPEED, K_FTIME, K_FMARGIN,
- K_FFACTOR, K_SDEC, K_SDECF, K_AMIN, K_AMAX, K_JERK, K_VYMAX, K_AYMAX, K_INTRUDE, K_COOP,
- K_TAPER_END, K_LEFT_EDGE, K_HORIZON, K_AMP, K_SEEK_HEAD, K_SEEK_DV, K_RELAX,
- K_YHEAD, K_MERGE_Y_LO, K_MERGE_Y_HI, K_SIG_V, K_SIG_T, K_SYNC_DIST, K_AUX_DV, K_INATT, K_INATT_C) = (
-    _K.index(n) for n in _K)
+KC = namedtuple("KC", CONSTANTS)(*range(len(CONSTANTS)))
+"""The index of each packed constant by name, built from :data:`CONSTANTS` at import (the
+kernels read ``c[KC.dt]``, ``c[KC.ramp_end]``, ...; no list of indices kept by hand). numba
+compiles a global namedtuple's fields as constants, so ``c[KC.gore]`` is the same machine code
+as a literal index (an ``IntEnum`` was 10x slower)."""
 N_CONST = len(CONSTANTS)
-if any(globals().get(f"K_{n.upper()}") != k for k, n in enumerate(_K)):  # pragma: no cover
-    raise ImportError("merge_env.sim.kernels: the K_* indices do not match CONSTANTS")
 
 # ---------------------------------------------------------------- model constants
 # The driver model's fixed numbers (modelling choices, not calibrated: the calibrated ones are
@@ -475,7 +471,7 @@ def ramp_width(x, lane_width, ramp_end, taper_end):
 @njit(cache=True, error_model="numpy")
 def _ramp_width(x: float, c: NDArray[np.float64]) -> float:
     """:func:`ramp_width` with the road of the packed constants ``c``."""
-    return ramp_width(x, c[K_W], c[K_RAMP_END], c[K_TAPER_END])
+    return ramp_width(x, c[KC.w], c[KC.ramp_end], c[KC.taper_end])
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -762,12 +758,12 @@ def _nearest_leader(b, i, kin, ep, over, vl, c):
     x, y, v = kin[0], kin[1], kin[2]
     length, width, present, lanes = ep.length, ep.width, ep.present, ep.lanes
     vlx, vlv = vl
-    w, intrude = c[K_W], c[K_INTRUDE]
+    w, intrude = c[KC.w], c[KC.intrude]
     xi = x[b, i]
     fl = math.floor(y[b, i] / w) + 1.0
     lo = (fl - 1.0) * w + intrude
     hi = fl * w - intrude
-    in_merge = fl == c[K_MERGE]
+    in_merge = fl == c[KC.merge]
     best = np.inf
     jb = 0
     for j in range(x.shape[1]):
@@ -801,7 +797,7 @@ def virtual_leaders_rows(lo, hi, skip, st, ep, inp, c, vl):
     amplitude ``stop_and_go``: the position is the speed's exact integral)."""
     pl, om, cph, sph = ep.pl, ep.om, inp.cph, inp.sph
     vlx, vlv = vl
-    dt, amp = c[K_DT], c[K_AMP]
+    dt, amp = c[KC.dt], c[KC.amp]
     use_skip = skip.shape[0] > 0
     for b in range(lo, hi):
         if use_skip and skip[b]:
@@ -829,7 +825,7 @@ def leaders_rows(lo, hi, skip, st, ep, c, vl, fol):
     leader0, vl_idx = ep.pi[I_LEADER], ep.pi[I_LANE]
     vlx, vlv = vl
     gaps, dvs = fol
-    w, intrude = c[K_W], c[K_INTRUDE]
+    w, intrude = c[KC.w], c[KC.intrude]
     L = lanes.shape[0]
     occ = np.empty(L, np.bool_)
     use_skip = skip.shape[0] > 0
@@ -841,12 +837,12 @@ def leaders_rows(lo, hi, skip, st, ep, c, vl, fol):
         for k in range(L):
             occ[k] = ((yh + hwh) > (lanes[k] - 1.0) * w + intrude) and ((yh - hwh) < lanes[k] * w - intrude)
         # the host seen in the merge lane: over the line, or changing lanes toward it
-        over = _host_in_merge_lane(yh - hwh, vy[b, 0], c[K_MERGE_EDGE], c[K_SIG_V], c[K_SIG_T])
+        over = _host_in_merge_lane(yh - hwh, vy[b, 0], c[KC.merge_edge], c[KC.sig_v], c[KC.sig_t])
         if over:
             occ[L - 1] = True
         # an inattentive target sees the host in the merge lane only once it is wholly over the line
-        inatt = _target_inattentive(ep.pb[S_COURTESY, b], c[K_INATT], c[K_INATT_C])
-        full = (yh + hwh) < c[K_MERGE_EDGE]
+        inatt = _target_inattentive(ep.pb[S_COURTESY, b], c[KC.inatt], c[KC.inatt_c])
+        full = (yh + hwh) < c[KC.merge_edge]
         for i in range(1, x.shape[1]):
             li = vl_idx[b, i]
             ld = leader0[b, i]
@@ -880,7 +876,7 @@ def car_following_rows(lo, hi, skip, st, ep, c, fol, acc):
     behind its leader (``fol`` of :func:`leaders_rows`) into ``acc (B, V)`` (column 0: 0)."""
     pf, v = ep.pf, st.kin[2]
     gaps, dvs = fol
-    delta, V = c[K_DELTA], v.shape[1]
+    delta, V = c[KC.delta], v.shape[1]
     use_skip = skip.shape[0] > 0
     b = lo
     while b < hi:  # runs of whole rows as one span (the host's slot computed, then set to 0)
@@ -907,7 +903,7 @@ def target_decision_rows(lo, hi, skip, st, ep, inp, c, fol, acc, tgt):
     length, pf, pb = ep.length, ep.pf, ep.pb
     gaps, dvs = fol
     dec_o, nch_o, nz_o, acct_o, since_o, ps_o = tgt
-    dt, w, delta = c[K_DT], c[K_W], c[K_DELTA]
+    dt, w, delta = c[KC.dt], c[KC.w], c[KC.delta]
     use_skip = skip.shape[0] > 0
     for b in range(lo, hi):
         if use_skip and skip[b]:
@@ -918,23 +914,23 @@ def target_decision_rows(lo, hi, skip, st, ep, inp, c, fol, acc, tgt):
         acc_t = acc[b, 1]
         mode = st.dsmall[D_MODE, b]
         tg = (xh - lh - xt) / _mx(vt, MIN_SPEED)
-        d_end = c[K_RAMP_END] - xh
-        nz = c[K_RHO] * st.dflt[D_NOISE, b] + c[K_NOISE_GAIN] * inp.eps[b]
-        urg = _mn(_mx(1.0 - d_end / c[K_URANGE], 0.0), 1.0)
-        nudge_l = (c[K_RAMP_C] - yh) / w
+        d_end = c[KC.ramp_end] - xh
+        nz = c[KC.rho] * st.dflt[D_NOISE, b] + c[KC.noise_gain] * inp.eps[b]
+        urg = _mn(_mx(1.0 - d_end / c[KC.urange], 0.0), 1.0)
+        nudge_l = (c[KC.ramp_c] - yh) / w
         standoff = st.dint[D_STANDOFF, b] * dt
-        u = (c[K_BIAS] + c[K_CGAP] * _mn(_mx(tg, -TG_CLIP), TG_CLIP) + c[K_CDV] * (vh - vt)
-             + c[K_CURG] * urg + c[K_CNUDGE] * _mn(_mx(nudge_l, 0.0), 1.0)
-             + c[K_CSTAND] * _mn(_mx(standoff, 0.0), STANDOFF_CLIP) + pb[S_COURTESY, b] + nz)
+        u = (c[KC.bias] + c[KC.cgap] * _mn(_mx(tg, -TG_CLIP), TG_CLIP) + c[KC.cdv] * (vh - vt)
+             + c[KC.curg] * urg + c[KC.cnudge] * _mn(_mx(nudge_l, 0.0), 1.0)
+             + c[KC.cstand] * _mn(_mx(standoff, 0.0), STANDOFF_CLIP) + pb[S_COURTESY, b] + nz)
         not_merged = mode != _MERGED
         passed = xh < xt - lt - PASS_MARGIN
-        active = (xh >= c[K_GORE]) and (abs(tg) < c[K_IGAP]) and not_merged and not passed
+        active = (xh >= c[KC.gore]) and (abs(tg) < c[KC.igap]) and not_merged and not passed
         d_old = st.dsmall[D_DECISION, b]
         dec = d_old
         if active:
-            if (d_old == _UNDECIDED and u > c[K_ENTER]) or (d_old == _PASS and u > c[K_SWITCH]):
+            if (d_old == _UNDECIDED and u > c[KC.enter]) or (d_old == _PASS and u > c[KC.switch]):
                 dec = _YIELD
-            if (d_old == _UNDECIDED and u < -c[K_ENTER]) or (d_old == _YIELD and u < -c[K_SWITCH]):
+            if (d_old == _UNDECIDED and u < -c[KC.enter]) or (d_old == _YIELD and u < -c[KC.switch]):
                 dec = _PASS
         if passed and not_merged and d_old != _UNDECIDED:
             dec = _PASS
@@ -945,13 +941,13 @@ def target_decision_rows(lo, hi, skip, st, ep, inp, c, fol, acc, tgt):
             n_ch += 1
         T1, a1, b1, s01, v01 = pf[P_T, b, 1], pf[P_A, b, 1], pf[P_B, b, 1], pf[P_S0, b, 1], pf[P_V0, b, 1]
         if dec == _PASS:
-            acc_pass = _idm(vt, gap_t, dv_t, v01, T1 * c[K_PHEAD], a1 * c[K_PGAIN], b1, s01, delta)
+            acc_pass = _idm(vt, gap_t, dv_t, v01, T1 * c[KC.phead], a1 * c[KC.pgain], b1, s01, delta)
             acc_t = _mn(acc_pass, acc_t + PASS_ACCEL_GAIN)
         ms = st.dint[D_MERGE, b]
         since = (st.t[b] - ms) * dt if ms >= 0 else 0.0
-        if dec == _YIELD and (not_merged or (xh - lh > xt and c[K_YHEAD] != 1.0 and xh - lh - xt <= gap_t)):
-            T_y = T1 * _seek_headway_factor(c[K_YHEAD], since, c[K_RELAX])
-            acc_y = _idm_scaled(vt, xh - lh - xt - c[K_YGAP], vt - vh, v01, T_y, a1, pf[P_SCALE, b, 1], s01,
+        if dec == _YIELD and (not_merged or (xh - lh > xt and c[KC.yhead] != 1.0 and xh - lh - xt <= gap_t)):
+            T_y = T1 * _seek_headway_factor(c[KC.yhead], since, c[KC.relax])
+            acc_y = _idm_scaled(vt, xh - lh - xt - c[KC.ygap], vt - vh, v01, T_y, a1, pf[P_SCALE, b, 1], s01,
                                 delta)
             if not_merged:
                 acc_t = _mn(acc_t, _mx(acc_y, -YIELD_DECEL))
@@ -969,7 +965,7 @@ def merge_lane_neighbours_rows(lo, hi, skip, st, ep, c, nb):
     their distances [m] (``inf`` for none)."""
     x, y, length, present = st.kin[0], st.kin[1], ep.length, ep.present
     lead_o, lead2_o, lag_o, lag2_o, ba_o, ba2_o, bb_o, bb2_o = nb
-    y_lo, y_hi = c[K_MERGE_Y_LO], c[K_MERGE_Y_HI]
+    y_lo, y_hi = c[KC.merge_y_lo], c[KC.merge_y_hi]
     inf = np.inf
     use_skip = skip.shape[0] > 0
     for b in range(lo, hi):
@@ -1008,7 +1004,7 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
     dec_a, since_a, ps_a = tgt[0], tgt[4], tgt[5]
     lead_a, lead2_a, lag_a, lag2_a, ba_a, ba2_a, bb_a, bb2_a = nb
     acch_o, accept_o, abort_o, frc_o, lag_o, haslag_o = ga
-    dt, delta, inf = c[K_DT], c[K_DELTA], np.inf
+    dt, delta, inf = c[KC.dt], c[KC.delta], np.inf
     use_skip = skip.shape[0] > 0
     for b in range(lo, hi):
         if use_skip and skip[b]:
@@ -1023,11 +1019,11 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
         mode = st.dsmall[D_MODE, b]
         seeking = mode == _SEEK
         xh, yh, vh, lh = x[b, 0], y[b, 0], v[b, 0], length[b, 0]
-        d_end = c[K_RAMP_END] - xh
+        d_end = c[KC.ramp_end] - xh
         hT, ha, hs0, hdes = pf[P_T, b, 0], pf[P_A, b, 0], pf[P_S0, b, 0], pb[S_HOST_DESIRED, b]
         hsc = pf[P_SCALE, b, 0]
         a_free = _idm_scaled(vh, inf, 0.0, hdes, hT, ha, hsc, hs0, delta)
-        a_end = _idm_scaled(vh, c[K_STOP_X] - xh, vh, hdes, hT, ha, hsc, STOP_S0, delta)
+        a_end = _idm_scaled(vh, c[KC.stop_x] - xh, vh, hdes, hT, ha, hsc, STOP_S0, delta)
         if has_lag and lag == 1 and dec == _PASS and (ps_a[b] * dt > pb[S_PATIENCE, b]):
             lead = 1
             has_lead = True
@@ -1042,9 +1038,9 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
         lag_gap = (xh - lh - x[b, lag]) if has_lag else inf
         v_lag = v[b, lag] if has_lag else 0.0
         v_ld = v[b, lead] if has_lead else vh
-        hTe = hT * _seek_headway_factor(c[K_SEEK_HEAD], since_a[b], c[K_RELAX])
+        hTe = hT * _seek_headway_factor(c[KC.seek_head], since_a[b], c[KC.relax])
         a_idm = _idm_scaled(vh, lead_gap, vh - v_ld, hdes, hTe, ha, hsc, hs0, delta)
-        v_des = v_ld + c[K_SEEK_DV] + SEEK_GAIN * _mn(_mx(lead_gap - (hs0 + vh * hTe), -SEEK_GAP_CLIP),
+        v_des = v_ld + c[KC.seek_dv] + SEEK_GAIN * _mn(_mx(lead_gap - (hs0 + vh * hTe), -SEEK_GAP_CLIP),
                                                       SEEK_GAP_CLIP)
         a_ctrl = _mn(_mx(v_des - vh, -SEEK_DECEL), _mx(ha, SEEK_ACCEL))
         if lead_gap > 0.0:
@@ -1053,15 +1049,15 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
             a_aim = a_ctrl
         if not has_lead:
             a_aim = a_free
-        frc = st.forced[b] or (seeking and (d_end < c[K_FTIME] * vh + c[K_FMARGIN]))
-        f = c[K_FFACTOR] if frc else 1.0
+        frc = st.forced[b] or (seeking and (d_end < c[KC.ftime] * vh + c[KC.fmargin]))
+        f = c[KC.ffactor] if frc else 1.0
         lg = lag if has_lag else 0
         a_lag = _idm_scaled(v_lag, lag_gap, v_lag - vh, pf[P_V0, b, lg], pf[P_T, b, lg], pf[P_A, b, lg],
                             pf[P_SCALE, b, lg], pf[P_S0, b, lg], delta)
         if not has_lag:
             a_lag = 0.0
-        minsp = c[K_MINSP]
-        safe = -(c[K_SDECF] if frc else c[K_SDEC])
+        minsp = c[KC.minsp]
+        safe = -(c[KC.sdecf] if frc else c[KC.sdec])
         lag_space = lag_gap + _mn(vh - v_lag, 0.0)
         accept = (
             seeking
@@ -1072,16 +1068,16 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
             and (a_idm >= safe)
         )
         # a lane change whose space closes before the host is over the line is abandoned
-        abort = (mode == _CHANGING and yh >= c[K_MERGE_EDGE]
+        abort = (mode == _CHANGING and yh >= c[KC.merge_edge]
                  and (lead_gap < minsp * f or lag_space < minsp * f))
         if seeking:
             acc_h = _mn(_mn(a_free, a_end), a_aim)
             # issue 24, free auxiliary-lane driving (HostModel.sync_distance; 0 = off): beyond
             # sync_distance of the ramp end the host drives aux_speed_gain above its chosen lead
             # (capped by its desired speed: a_free), with the same controller limits as a_ctrl
-            if c[K_SYNC_DIST] > 0.0:
-                wf = _aux_free_weight(d_end, c[K_SYNC_DIST])
-                a_rel = _mn(_mx(v_ld + c[K_AUX_DV] - vh, -SEEK_DECEL), _mx(ha, SEEK_ACCEL))
+            if c[KC.sync_dist] > 0.0:
+                wf = _aux_free_weight(d_end, c[KC.sync_dist])
+                a_rel = _mn(_mx(v_ld + c[KC.aux_dv] - vh, -SEEK_DECEL), _mx(ha, SEEK_ACCEL))
                 acc_h = (1.0 - wf) * acc_h + wf * _mn(a_free, a_rel)
         elif mode == _APPROACH:
             acc_h = _mn(a_free, a_end)
@@ -1100,7 +1096,7 @@ def lane_change_rows(lo, hi, skip, st, ep, ov, c, ga, lc):
     x, y, v = st.kin[0], st.kin[1], st.kin[2]
     accept_a, abort_a, frc_a = ga[1], ga[2], ga[3]
     t0_o, y0_o, dur_o, mode_o, vy_o = lc
-    dt, gore = c[K_DT], c[K_GORE]
+    dt, gore = c[KC.dt], c[KC.gore]
     use_skip = skip.shape[0] > 0
     for b in range(lo, hi):
         if use_skip and skip[b]:
@@ -1112,7 +1108,7 @@ def lane_change_rows(lo, hi, skip, st, ep, ov, c, ga, lc):
             continue
         t_sec = st.t[b] * dt
         xh, yh, vh = x[b, 0], y[b, 0], v[b, 0]
-        d_end = c[K_RAMP_END] - xh
+        d_end = c[KC.ramp_end] - xh
         start = accept_a[b] or (mode == _CHANGING and math.isnan(lc_t0))
         lct0 = t_sec if start else lc_t0
         lcy0 = yh if start else lc_y0
@@ -1120,14 +1116,14 @@ def lane_change_rows(lo, hi, skip, st, ep, ov, c, ga, lc):
                           LC_END_FACTOR * _mx(d_end, 0.0) / _mx(vh, MIN_SPEED)), LC_DUR_MIN), LC_DUR_MAX)
         lcd = dur if start else lc_dur
         nmode = _CHANGING if accept_a[b] else (_SEEK if abort_a[b] else mode)
-        y_goal = c[K_MERGE_C]
+        y_goal = c[KC.merge_c]
         tau_next = (t_sec + dt - lct0) / lcd
         changing = nmode == _CHANGING
         if changing:
             prof = _quintic(_mn(_mx(tau_next, 0.0), 1.0))
             vy_h = (lcy0 + (y_goal - lcy0) * prof - yh) / dt
         elif nmode == _SEEK:
-            vy_h = _mn(_mx((c[K_RAMP_C] - ep.pb[S_NUDGE, b] - yh) / dt, -c[K_NSPEED]), c[K_NSPEED])
+            vy_h = _mn(_mx((c[KC.ramp_c] - ep.pb[S_NUDGE, b] - yh) / dt, -c[KC.nspeed]), c[KC.nspeed])
         else:
             vy_h = 0.0
         if changing and tau_next >= 1.0:
@@ -1146,7 +1142,7 @@ def cooperation_rows(lo, hi, skip, st, ep, c, tgt, ga, lc, cmd):
     host in (braking at most ``coop``), main-lane vehicles steer back to their lane centre, and
     the target's and host's commands of phases 2-4."""
     x, y, v = st.kin[0], st.kin[1], st.kin[2]
-    pf, dt, delta = ep.pf, c[K_DT], c[K_DELTA]
+    pf, dt, delta = ep.pf, c[KC.dt], c[KC.delta]
     home = pf[P_HOME]
     acc, cmd_vy = cmd
     acct_a, acch_a, lag_a, haslag_a, vyh_a = tgt[3], ga[0], ga[4], ga[5], lc[4]
@@ -1162,7 +1158,7 @@ def cooperation_rows(lo, hi, skip, st, ep, c, tgt, ga, lc, cmd):
         if st.dsmall[D_MODE, b] == _SEEK and has_lag and lag != 1 and lag_gap > 0.0:
             a_c = _idm_scaled(v_lag, lag_gap, v_lag - vh, pf[P_V0, b, lg], pf[P_T, b, lg], pf[P_A, b, lg],
                               pf[P_SCALE, b, lg], pf[P_S0, b, lg], delta)
-            acc[b, lg] = _mn(acc[b, lg], _mx(a_c, -c[K_COOP]))
+            acc[b, lg] = _mn(acc[b, lg], _mx(a_c, -c[KC.coop]))
         acc[b, 1] = acct_a[b]
         acc[b, 0] = acch_a[b]
         cmd_vy[b, 0] = vyh_a[b]
@@ -1190,10 +1186,10 @@ def _integrate_span(j0, j1, st, ep, ov, c, cmd, out, with_act, with_noise):
     else:
         act_mask, act = ov.act_mask.reshape(ov.act_mask.size), ov.act.reshape(ov.act.size)
     noise_a = _span(ov.noise_a, j0, j1) if with_noise else ov.noise_a.reshape(ov.noise_a.size)
-    ddt = c[K_DDT]
-    dj = c[K_JERK] * ddt
-    dvy = c[K_AYMAX] * ddt
-    amin, amax, vymax = c[K_AMIN], c[K_AMAX], c[K_VYMAX]
+    ddt = c[KC.ddt]
+    dj = c[KC.jerk] * ddt
+    dvy = c[KC.aymax] * ddt
+    amin, amax, vymax = c[KC.amin], c[KC.amax], c[KC.vymax]
     bad = False
     for j in range(j1 - j0):
         ca, cv = acc[j], cmd_vy[j]
@@ -1273,7 +1269,7 @@ def bookkeeping_rows(lo, hi, skip, st, ep, ov, c, tgt, ga, lc, out):
     t0_a, y0_a, dur_a, mode_a = lc[0], lc[1], lc[2], lc[3]
     act_mask, kin_mask, use_act, use_kin = ov.act_mask, ov.kin_mask, ov.use_act, ov.use_kin
     kin_n, dsmall_n, dflt_n, dint_n = out.kin, out.dsmall, out.dflt, out.dint
-    gore, edge = c[K_GORE], c[K_MERGE_EDGE]
+    gore, edge = c[KC.gore], c[KC.merge_edge]
     use_skip = skip.shape[0] > 0
     for b in range(lo, hi):
         if use_skip and skip[b]:
@@ -1286,9 +1282,9 @@ def bookkeeping_rows(lo, hi, skip, st, ep, ov, c, tgt, ga, lc, out):
         xhn, yhn = kin_n[0, b, 0], kin_n[1, b, 0]
         if (use_act and act_mask[b, 0]) or (use_kin and kin_mask[b, 0]):
             gm = _APPROACH if xhn < gore else _SEEK
-            if yhn - 0.5 * ep.width[b, 0] < edge - c[K_INTRUDE]:
+            if yhn - 0.5 * ep.width[b, 0] < edge - c[KC.intrude]:
                 gm = _CHANGING
-            if abs(yhn - c[K_MERGE_C]) < MERGED_Y_TOL or (nmode == _MERGED and yhn < edge):
+            if abs(yhn - c[KC.merge_c]) < MERGED_Y_TOL or (nmode == _MERGED and yhn < edge):
                 gm = _MERGED
             nmode = gm
         ms = st.dint[D_MERGE, b]
@@ -1296,7 +1292,7 @@ def bookkeeping_rows(lo, hi, skip, st, ep, ov, c, tgt, ga, lc, out):
             ms = tn
         tg2 = (xhn - lh - kin_n[0, b, 1]) / _mx(kin_n[2, b, 1], MIN_SPEED)
         ist = st.dint[D_INTERACTION, b]
-        if ist < 0 and xhn >= gore and abs(tg2) < c[K_IGAP]:
+        if ist < 0 and xhn >= gore and abs(tg2) < c[KC.igap]:
             ist = tn
         dsmall_n[D_MODE, b], dsmall_n[D_DECISION, b] = nmode, dec_a[b]
         dflt_n[D_LC_T0, b], dflt_n[D_LC_Y0, b], dflt_n[D_LC_DUR, b] = t0_a[b], y0_a[b], dur_a[b]
@@ -1402,8 +1398,8 @@ def _observe_rows(lo, hi, scene, ego, other, frac, low, high, c, out):
     for b in range(lo, hi):
         xe, ye, ve, ae = x[b, ego], y[b, ego], v[b, ego], a[b, ego]
         az = ae * 0.0
-        row[OBS_EGO] = xe - c[K_RAMP_END]
-        row[OBS_EGO + 1] = ye - c[K_MERGE_EDGE]
+        row[OBS_EGO] = xe - c[KC.ramp_end]
+        row[OBS_EGO + 1] = ye - c[KC.merge_edge]
         row[OBS_EGO + 2] = ve
         row[OBS_EGO + 3] = ae
         row[OBS_EGO + 4] = vy[b, ego]
@@ -1465,9 +1461,9 @@ def _observe_rows(lo, hi, scene, ego, other, frac, low, high, c, out):
                 row[o + 1] = (y[b, s] - ye) * p
                 row[o + 2] = (v[b, s] - ve) * p
                 row[o + 3] = p
-        row[OBS_ROAD] = xe - c[K_GORE]
+        row[OBS_ROAD] = xe - c[KC.gore]
         row[OBS_ROAD + 1] = _ramp_width(xe, c)
-        row[OBS_ROAD + 2] = 1.0 if ye < c[K_MERGE_EDGE] else 0.0
+        row[OBS_ROAD + 2] = 1.0 if ye < c[KC.merge_edge] else 0.0
         row[OBS_ROAD + 3] = frac[b]
         for k in range(OBS_DIM):
             out[b, k] = np.float32(_mn(_mx(row[k], low[k]), high[k]))
@@ -1496,7 +1492,7 @@ def _events_rows(lo, hi, skip, scene, c, ev):
     x, y, v, length, width, present = scene
     col, offr, rend, ttc = ev
     V = x.shape[1]
-    me, le = c[K_MERGE_EDGE], c[K_LEFT_EDGE]
+    me, le = c[KC.merge_edge], c[KC.left_edge]
     use_skip = skip.shape[0] > 0
     for b in range(lo, hi):
         if use_skip and skip[b]:
@@ -1553,7 +1549,7 @@ def roll_events_kernel(x, y, length, width, present, c):
     B, V = x.shape
     col = np.zeros(B, np.bool_)
     bad = np.zeros(B, np.bool_)
-    me, le = c[K_MERGE_EDGE], c[K_LEFT_EDGE]
+    me, le = c[KC.merge_edge], c[KC.left_edge]
     for b in range(B):
         hit = False
         for i in range(V):
@@ -1582,7 +1578,7 @@ def _outputs_rows(lo, hi, skip, px, host, max_steps, c, rw, ev, res):
     x, a, vy, t, merge_step = host
     col, offr, rend, ttc = ev
     terms, reward, event, term, trunc = res
-    hz = np.int64(c[K_HORIZON])
+    hz = np.int64(c[KC.horizon])
     use_skip = skip.shape[0] > 0
     for b in range(lo, hi):
         if use_skip and skip[b]:
@@ -1732,7 +1728,7 @@ def _vector_after(lo, hi, need, px, dst, spec, ev, res, ph_n, inp):
                   (terms, reward, event, term, trunc))
     frac = np.empty(hi)  # rows lo.. used
     n_end = 0
-    dt = c[K_DT]
+    dt = c[KC.dt]
     for b in range(lo, hi):
         frac[b] = t_n[b] / max_steps
         if term[b] or trunc[b]:

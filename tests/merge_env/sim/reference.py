@@ -501,8 +501,8 @@ class ConstRoad:
     numpy methods (ramp width, right edge, body on the road)."""
 
     def __init__(self, c: NDArray[np.float64]) -> None:
-        self.lane_width, self.gore, self.ramp_end = c[K.K_W], c[K.K_GORE], c[K.K_RAMP_END]
-        self.taper_end, self.merge_edge, self.left_edge = c[K.K_TAPER_END], c[K.K_MERGE_EDGE], c[K.K_LEFT_EDGE]
+        self.lane_width, self.gore, self.ramp_end = c[K.KC.w], c[K.KC.gore], c[K.KC.ramp_end]
+        self.taper_end, self.merge_edge, self.left_edge = c[K.KC.taper_end], c[K.KC.merge_edge], c[K.KC.left_edge]
 
     def ramp_width(self, x: Any) -> NDArray[np.float64]:
         x = np.asarray(x, dtype=np.float64)
@@ -593,7 +593,7 @@ def vector_outputs_kernel(px, kin, length, width, present, t, merge_step, max_st
     """Numpy oracle of :func:`merge_env.sim.kernels.vector_outputs_kernel`."""
     x, y, v, a, vy = kin
     col_h, col_t, offr, rend, ttc = events_kernel(x, y, v, length, width, present, c)
-    merged = (merge_step >= 0) & (t >= merge_step + c[K.K_HORIZON])
+    merged = (merge_step >= 0) & (t >= merge_step + c[K.KC.horizon])
     event = event_codes(col_h | col_t, offr, rend, merged)
     dx = np.ascontiguousarray(x[:, HOST] - px[:, HOST])
     terminated = event > 0

@@ -511,6 +511,23 @@ def test_libm_trig_check_detects_a_one_ulp_difference(monkeypatch):
         assert kernels.libm_trig_is_numpy() is expected
 
 
+def test_constant_indices_derive_from_the_declared_names() -> None:
+    """The kernels' index of every packed constant (``kernels.KC``) is built from
+    ``CONSTANTS`` (no list of indices kept by hand remains), and reading a packed array by it
+    gives each constant's declared source value for the name."""
+    import merge_env.sim.kernels as kernels
+
+    assert kernels.KC._fields == kernels.CONSTANTS
+    assert [getattr(kernels.KC, n) for n in kernels.CONSTANTS] == list(range(kernels.N_CONST))
+    assert not [n for n in vars(kernels) if n.startswith("K_")]
+    for preset in ("i80_congested", "free_flow"):
+        _, params, _ = sample_scenarios([5], preset)
+        c = pack_constants(params)
+        for name, source in CONSTANT_SOURCES.items():
+            assert c[getattr(kernels.KC, name)] == np.float64(source(params)), (preset, name)
+    assert c[kernels.KC.ramp_end] == params.road.ramp_end and c[kernels.KC.ddt] == params.dyn.dt
+
+
 def test_kernel_interface_lists_cover_every_field() -> None:
     """Every sampled driver parameter and driver-state field travels through a declared list
     (so adding one to a list is all the packing / unpacking needs)."""
@@ -527,13 +544,13 @@ def test_kernel_interface_lists_cover_every_field() -> None:
     c = pack_constants(params)
     assert c.shape == (kernels.N_CONST,) and np.isfinite(c).all()
     assert tuple(CONSTANT_SOURCES) == kernels.CONSTANTS
-    assert (c[kernels.K_INTRUDE], c[kernels.K_COOP], c[kernels.K_SIG_V], c[kernels.K_SIG_T]) == (
+    assert (c[kernels.KC.intrude], c[kernels.KC.coop], c[kernels.KC.sig_v], c[kernels.KC.sig_t]) == (
         scenario.INTRUDE, scenario.COOP_DECEL, scenario.SIGNAL_SPEED, scenario.SIGNAL_TIME) == (0.3, 1.5, 0.5, 1.5)
-    assert c[kernels.K_GORE] == params.road.gore and c[kernels.K_BIAS] == params.preset.target.bias
-    assert c[kernels.K_SEEK_HEAD] == params.preset.host.seek_headway
-    assert c[kernels.K_HORIZON] == params.time.horizon_steps and c[kernels.K_DT] == params.time.dt
+    assert c[kernels.KC.gore] == params.road.gore and c[kernels.KC.bias] == params.preset.target.bias
+    assert c[kernels.KC.seek_head] == params.preset.host.seek_headway
+    assert c[kernels.KC.horizon] == params.time.horizon_steps and c[kernels.KC.dt] == params.time.dt
     lo, hi = kernels.floor_bounds(params.road.lane_width, params.road.merge_lane - 1)
-    assert (c[kernels.K_MERGE_Y_LO], c[kernels.K_MERGE_Y_HI]) == (lo, hi)
+    assert (c[kernels.KC.merge_y_lo], c[kernels.KC.merge_y_hi]) == (lo, hi)
     pf, pb, pi, pl, _, _, _ = sim_mod.kernel_args(params)
     back = sim_mod.params_from_blocks(params, pf, pb, pl, pi)
     for k, name in enumerate(kernels.VEHICLE_PARAMS):
