@@ -1237,13 +1237,13 @@ def integrate_rows(lo, hi, skip, st, ep, ov, c, cmd, out):
         e = _run_end(b, hi, skip)
         if use_act:
             if use_noise:
-                bad |= _integrate_span(b * V, e * V, st, ep, ov, c, cmd, out, True, True)
+                bad |= _integrate_span(b * V, e * V, st, ep, ov, c, cmd, out, with_act=True, with_noise=True)
             else:
-                bad |= _integrate_span(b * V, e * V, st, ep, ov, c, cmd, out, True, False)
+                bad |= _integrate_span(b * V, e * V, st, ep, ov, c, cmd, out, with_act=True, with_noise=False)
         elif use_noise:
-            bad |= _integrate_span(b * V, e * V, st, ep, ov, c, cmd, out, False, True)
+            bad |= _integrate_span(b * V, e * V, st, ep, ov, c, cmd, out, with_act=False, with_noise=True)
         else:
-            bad |= _integrate_span(b * V, e * V, st, ep, ov, c, cmd, out, False, False)
+            bad |= _integrate_span(b * V, e * V, st, ep, ov, c, cmd, out, with_act=False, with_noise=False)
         b = e
     if ov.use_kin:  # imposed kinematics (a log) replace the result
         kin_mask, kin_o, kin_n = ov.kin_mask, ov.kin, out.kin
@@ -1497,16 +1497,17 @@ def _events_rows(lo, hi, skip, scene, c, ev):
     for b in range(lo, hi):
         if use_skip and skip[b]:
             continue
-        for k in range(2):
-            if not present[b, k]:
-                col[b, k] = False
-                continue
-            xs, ys, ls, ws = x[b, k], y[b, k], length[b, k], width[b, k]
-            hit = False
-            for j in range(V):  # no branches: & of the tests, | over the others
-                hit |= ((j != k) & present[b, j]
-                        & bodies_overlap(xs, ys, ls, ws, x[b, j], y[b, j], length[b, j], width[b, j]))
-            col[b, k] = hit
+        # host (slot 0) and target (slot 1) against every other present vehicle, in one loop
+        # over the others (no branches: & of the tests, | over the others)
+        x0, y0, l0, w0 = x[b, 0], y[b, 0], length[b, 0], width[b, 0]
+        x1, y1, l1, w1 = x[b, 1], y[b, 1], length[b, 1], width[b, 1]
+        hit0, hit1 = False, False
+        for j in range(V):
+            xj, yj, lj, wj, pj = x[b, j], y[b, j], length[b, j], width[b, j], present[b, j]
+            hit0 |= (j != 0) & pj & bodies_overlap(x0, y0, l0, w0, xj, yj, lj, wj)
+            hit1 |= (j != 1) & pj & bodies_overlap(x1, y1, l1, w1, xj, yj, lj, wj)
+        col[b, 0] = hit0 & present[b, 0]
+        col[b, 1] = hit1 & present[b, 1]
         xh, yh, wh = x[b, 0], y[b, 0], width[b, 0]
         if present[b, 0]:
             offr[b], rend[b] = road_flags(yh, wh, _ramp_width(xh, c), me, le)
