@@ -137,6 +137,17 @@ class HostPlans:
         object.__setattr__(self, "plans", p)
         object.__setattr__(self, "kinds", tuple(PlanKind(kinds[i]) for i in order))
 
+    @classmethod
+    def of_checked(cls, plans: NDArray[np.float64], kinds: tuple[PlanKind, ...]) -> HostPlans:
+        """Plans from inputs that are already what the constructor would make of them: a
+        read-only ``float64`` array ``(K, T, 2)`` whose rows are in :class:`PlanKind` order and
+        their kinds as a tuple of :class:`PlanKind`; neither copied, checked nor sorted again
+        (a :class:`HostPlanBatch`'s scenes). Anything else: use the constructor."""
+        out = object.__new__(cls)
+        object.__setattr__(out, "plans", plans)
+        object.__setattr__(out, "kinds", kinds)
+        return out
+
     @property
     def names(self) -> tuple[str, ...]:
         """The plan names (the :class:`PlanKind` values), row order."""
@@ -289,10 +300,7 @@ class HostPlanBatch:
         checked and ordered already, so it is made without sorting them again)."""
         p = np.array(self.plans[i], dtype=np.float64)
         p.setflags(write=False)
-        out = object.__new__(HostPlans)
-        object.__setattr__(out, "plans", p)
-        object.__setattr__(out, "kinds", tuple(PlanKind(k) for k in self.kinds))
-        return out
+        return HostPlans.of_checked(p, tuple(PlanKind(k) for k in self.kinds))
 
 
 def make_host_plans_batch(
