@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from merge_env.road import RoadGeometry
-from merge_env.sim.dynamics import collision_matrix, off_road, ramp_end_reached
+from merge_env.sim.dynamics import collision_matrix, road_events
 from merge_env.sim.kernels import pair_ttc_rows
 from merge_env.sim.state import FRONT, HOST, TARGET, SceneState
 
@@ -133,7 +133,7 @@ def _frame_events(k: NDArray[np.float64], length: ArrayLike, width: ArrayLike, p
                   road: RoadGeometry) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """``(collision matrix (B, V, V), host off road or out of ramp (B,))`` of ``(B, V, 4)`` frames."""
     sc = _scene(k, length, width, present)
-    return collision_matrix(sc), off_road(sc, road)[:, HOST] | ramp_end_reached(sc, road)[:, HOST]
+    return collision_matrix(sc), road_events(sc, road)[:, HOST]
 
 
 def name_partners(host_overlaps: NDArray[np.bool_], target_overlaps: NDArray[np.bool_],

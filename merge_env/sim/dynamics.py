@@ -195,8 +195,8 @@ def ramp_end_reached(state: SceneState, road: RoadGeometry) -> NDArray[np.bool_]
 def host_events(state: SceneState, road: RoadGeometry) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
     """``(collided (B, 2), off_road (B,), ramp_end (B,))``: the host / target body overlaps
     another present vehicle; the host is off the road; the host ran out of ramp."""
-    return (collisions_of(state, (HOST, TARGET)), off_road(state, road)[:, HOST],
-            ramp_end_reached(state, road)[:, HOST])
+    off, rend = _road_flags(state, road)  # both flags from one kernel pass
+    return collisions_of(state, (HOST, TARGET)), off[:, HOST], rend[:, HOST]
 
 
 def host_end_reasons(state: SceneState, road: RoadGeometry) -> list[str | None]:
