@@ -346,15 +346,6 @@ def pair_ttc_log(kin: NDArray[np.float64], length: NDArray[np.float64], width: N
     return ttc_of(kin[..., 0], kin[..., 1], kin[..., 2], length, width)
 
 
-def _history(log: Sequence[NDArray[np.float64]] | NDArray[np.float64], h: int) -> NDArray[np.float64]:
-    """:func:`eval.worlds.scene_history` of a log given as a list of ``(V, 4)`` frames or as
-    one ``(S, V, 4)`` array (the same values, without stacking the frames)."""
-    if not isinstance(log, np.ndarray):
-        return scene_history(list(log), h)
-    idx = np.maximum(np.arange(log.shape[0] - 1 - h, log.shape[0]), 0)
-    return log[idx, :3].transpose(1, 0, 2)
-
-
 class _Uniform:
     """Predictor stand-in used to build prototypes when the oracle decides."""
 
@@ -429,7 +420,7 @@ def prepare_decisions(
     road = items[0][0].road
     dims = np.stack([np.stack([w.length[:3] for w, *_ in items]), np.stack([w.width[:3] for w, *_ in items])],
                     axis=-1)
-    hist = np.stack([_history(log, time.history_steps) for _, _, log, _, _ in items])
+    hist = np.stack([scene_history(log, time.history_steps) for _, _, log, _, _ in items])
     obs = PlannerObservation.from_scenes(hist, dims, road, [it[3] * time.dt for it in items])
     plans = make_host_plans_batch(hist, dims, road, cfg.plan_kinds, time)  # least to most progressive
     # a family member that mixes with the oracle predicts without it here; the truth is mixed in

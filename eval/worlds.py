@@ -15,6 +15,7 @@ Both expose ``road``, ``length``, ``width`` ``(V,)`` [m], ``max_steps``, ``hande
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -35,10 +36,13 @@ if TYPE_CHECKING:  # a type only: eval.closed_loop imports this module
 __all__ = ["ReplayWorld", "SimWorld", "merge_lane_others", "scene_history"]
 
 
-def scene_history(log: list[NDArray[np.float64]], h: int) -> NDArray[np.float64]:
+def scene_history(log: Sequence[NDArray[np.float64]] | NDArray[np.float64], h: int) -> NDArray[np.float64]:
     """``(3, h + 1, 4)`` host / target / front history from a kinematics log of ``(V, 4)``
-    frames (the last ``h + 1``; padded by repeating the first frame when the log is shorter)."""
+    frames, given as a list or as one ``(S, V, 4)`` array (the last ``h + 1`` frames; padded by
+    repeating the first frame when the log is shorter)."""
     idx = np.maximum(np.arange(len(log) - 1 - h, len(log)), 0)
+    if isinstance(log, np.ndarray):  # one array: the rows picked at once, no stacking of frames
+        return log[idx, :3].transpose(1, 0, 2)
     return np.stack([log[i][:3] for i in idx], axis=1)
 
 
