@@ -620,7 +620,7 @@ def complete_decisions(
     patterns, C and D, the TTCs), the others one by one; the same values as one at a time.
     Returns the records (completed in place)."""
     t_h = horizon_steps
-    segs: list[NDArray[np.float64] | None] = []
+    segs: list[NDArray[np.float64]] = []
     whole: list[int] = []
     for j, (rec, log, _, _, full, _) in enumerate(items):
         k0 = rec["_k"]
@@ -652,7 +652,6 @@ def complete_decisions(
         for key in ("_protos_x", "_plan", "_enters"):
             rec.pop(key, None)
         seg = segs[j]
-        assert seg is not None
         if j in ttc_rows:
             ttc = ttc_rows[j]
         else:
