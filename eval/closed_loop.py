@@ -93,6 +93,7 @@ from eval.planners import (
     PlannerObservation,
     WhatIfAnswer,
     expected_criticality,
+    oracle_probs,
     order_plans,
 )
 from eval.worlds import ReplayWorld, SimWorld, scene_history
@@ -507,10 +508,8 @@ def finish_decision(
         if br is None:
             raise ValueError("finish_decision: simulate mode needs the branch of the plans")
         bpat = nearest_pattern(br.target[..., 0], protos_x)
-        one_hot = np.zeros(res.probs.shape)
-        one_hot[np.arange(bpat.shape[0]), bpat] = 1.0  # the oracle's answer (WhatIfAnswer.oracle)
-        one_hot.setflags(write=False)
-        truth = WhatIfAnswer.of_checked(one_hot, res.criticality, names, pattern_names, **clearances)
+        truth = WhatIfAnswer.of_checked(oracle_probs(bpat, res.probs.shape[1]), res.criticality, names,
+                                        pattern_names, **clearances)
         if w_truth > 0:
             predicted = replace(predicted, probs=mix_truth(predicted.probs, bpat, w_truth))
         bcol, bttc = br.collision, br.min_ttc

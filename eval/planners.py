@@ -81,6 +81,7 @@ __all__ = [
     "get_factory",
     "make",
     "merge_lane_overlap",
+    "oracle_probs",
     "order_plans",
     "ramp_margin",
     "register",
@@ -433,10 +434,8 @@ class WhatIfAnswer:
             raise ValueError(f"WhatIfAnswer.oracle: truth must have shape ({len(plan_names)},), got {g.shape}")
         if g.size and (g.min() < 0 or g.max() >= m):
             raise ValueError(f"WhatIfAnswer.oracle: pattern indices must lie in 0..{m - 1}")
-        probs = np.zeros((g.shape[0], m))
-        probs[np.arange(g.shape[0]), g] = 1.0
-        return cls(probs, np.asarray(criticality), tuple(plan_names), tuple(pattern_names),
-                   **clearances)
+        return cls(oracle_probs(g, m), np.asarray(criticality), tuple(plan_names),
+                   tuple(pattern_names), **clearances)
 
     @property
     def n_plans(self) -> int:
@@ -469,6 +468,15 @@ class WhatIfAnswer:
         k = PlanKind(kind)
         kinds = self.plan_kinds()
         return kinds.index(k) if k in kinds else None
+
+
+def oracle_probs(truth: NDArray[np.int64], n_patterns: int) -> NDArray[np.float64]:
+    """``(K, n_patterns)`` read-only probabilities of an oracle: 1 on the pattern ``truth (K,)``
+    each plan really met, 0 elsewhere (:meth:`WhatIfAnswer.oracle`; indices not checked)."""
+    probs = np.zeros((truth.shape[0], n_patterns))
+    probs[np.arange(truth.shape[0]), truth] = 1.0
+    probs.setflags(write=False)
+    return probs
 
 
 @functools.lru_cache(maxsize=64)
