@@ -233,7 +233,7 @@ def _clean(obj: Any) -> Any:
                 out.append(_clean(v))
         return out
     if t is dict:
-        return {k if type(k) is str else str(k): _clean_item(v) for k, v in obj.items()}
+        return {k if type(k) is str else str(k): _clean(v) for k, v in obj.items()}
     if t is np.ndarray and (obj.dtype.kind in "biu" or (obj.dtype.kind == "f" and np.isfinite(obj).all())):
         return obj.tolist()
     if isinstance(obj, Mapping):
@@ -252,17 +252,6 @@ def _clean(obj: Any) -> Any:
         f = float(obj)
         return f if math.isfinite(f) else None
     return obj
-
-
-def _clean_item(v: Any) -> Any:
-    """:func:`_clean` of an item of a list or dict, the built-in scalars without a further call
-    (a decision record holds a few hundred)."""
-    t = type(v)
-    if t is float:
-        return v if math.isfinite(v) else None
-    if t is str or t is int or t is bool or v is None:
-        return v
-    return _clean(v)
 
 
 LOG_DIGEST = "log_sha256"
