@@ -26,7 +26,9 @@ Performance: a step is one call of
 :func:`merge_env.sim.kernels.vector_step_kernel` (action checks, driver models, dynamics, autoreset,
 events, rewards, observations, and, where libm's ``cos`` / ``sin`` agree with numpy's
 (:func:`merge_env.sim.kernels.libm_trig_is_numpy`), the next wave phase's; else numpy computes them)
-and the noise draw for the next step. Unlike the rest of the simulator (where
+and the noise draw for the next step; it is called through the compiled entry point of its
+arguments' types (:func:`merge_env.sim.kernels.compiled_entry`, one per buffer set, actions'
+flags and pool layout), which skips numba's typing of the ~60 arrays on every step. Unlike the rest of the simulator (where
 :func:`merge_env.sim.simulator.sim_step` returns a new immutable state every step), the env keeps the state and parameters in env-private
 packed buffers: the kernel steps the state from one buffer into a second (the two alternate) and
 writes autoreset scenarios, parameters included, in place into the rows they replace. Nothing
@@ -84,6 +86,7 @@ from merge_env.envs.seeding import (
 from merge_env.road import RoadGeometry
 from merge_env.sim.drivers import DriverParams, DriverPreset, get_preset
 from merge_env.sim.dynamics import DynamicsParams
+from merge_env.sim.episodes import cat_batches
 from merge_env.sim.kernels import (
     EVENTS,
     KIN_FIELDS,
@@ -96,6 +99,7 @@ from merge_env.sim.kernels import (
     ResetRows,
     VectorActions,
     VectorSpec,
+    compiled_entry,
     libm_trig_is_numpy,
     observe_kernel,
     vector_outputs_kernel,
@@ -151,28 +155,6 @@ def _splice_rows(full: Any, part: Any, src: NDArray[np.int64], idx: NDArray[np.i
         new[idx] = getattr(part, name)[src]
         out[name] = new
     return out
-
-
-def _concat_sims(a: SimState, b: SimState) -> SimState:
-    """Scenarios of ``a`` followed by those of ``b``."""
-    cat = {f.name: np.concatenate([getattr(a.scene, f.name), getattr(b.scene, f.name)])
-           for f in fields(SceneState)}
-    for arr in cat.values():
-        arr.setflags(write=False)
-    dcat = {f.name: np.concatenate([getattr(a.drivers, f.name), getattr(b.drivers, f.name)])
-            for f in fields(DriverState)}
-    return SimState(SceneState(**cat), DriverState(**dcat))
-
-
-def _concat_params(a: SimParams, b: SimParams) -> SimParams:
-    """Scenarios of ``a`` followed by those of ``b`` (same preset, road, dyn and time)."""
-    dp = {f.name: (np.concatenate([getattr(a.drivers, f.name), getattr(b.drivers, f.name)])
-                   if isinstance(getattr(a.drivers, f.name), np.ndarray) else getattr(a.drivers, f.name))
-          for f in fields(DriverParams)}
-    kw = {name: np.concatenate([getattr(a, name), getattr(b, name)])
-          for name in ("vl_x0", "seeds", "home_center", "lane_idx")}
-    leader0 = None if a.leader0 is None else np.concatenate([a.leader0, b.leader0])
-    return replace(a, drivers=DriverParams(**dp), leader0=leader0, **kw)
 
 
 def _splice(sim: SimState, params: SimParams, new_sim: SimState, new_params: SimParams,
@@ -273,6 +255,13 @@ def _pool_join(parts: list[tuple[NDArray[Any], ...]]) -> tuple[NDArray[Any], ...
 def _pool_rows(pool: tuple[NDArray[Any], ...], lo: int, hi: int) -> tuple[NDArray[Any], ...]:
     """Scenarios ``lo <= s < hi`` of a packed pool (views)."""
     return tuple(arr[lo:hi] if ax == 0 else arr[:, lo:hi] for arr, ax in zip(pool, POOL_AXES))
+
+
+def _array_key(arrays: tuple[NDArray[Any], ...]) -> tuple[Any, ...]:
+    """What numba's type of each of ``arrays`` depends on (dtype, dimensions, layout, writeable
+    and aligned flags): equal keys, equal compiled signatures."""
+    return tuple((a.dtype.str, a.ndim, a.flags.c_contiguous, a.flags.f_contiguous, a.flags.writeable,
+                  a.flags.aligned) for a in arrays)
 
 
 def _ro_view(arr: NDArray[Any]) -> NDArray[Any]:
@@ -413,8 +402,8 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             seeds = scenario_seeds(self._seed_rng, self._pool_size)
             sim, params, _ = sample_scenarios(seeds, self.preset, self.road, self.time, self.dyn)
             if left is not None:  # keep the order of the stream: leftovers first
-                sim = _concat_sims(left[0], sim)
-                params = _concat_params(left[1], params)
+                sim = cat_batches([left[0], sim])
+                params = cat_batches([left[1], params])
             self._pool, self._pool_pos = (sim, params, sim.scene.batch_size), 0
         idx = np.arange(self._pool_pos, self._pool_pos + n)
         self._pool_pos += n
@@ -536,7 +525,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         bf["cph"], bf["sph"] = np.cos(bf["ph"]), np.sin(bf["ph"])
         bf["trig"] = bool(libm_trig_is_numpy())
         bf["n_end"] = 0
-        bf["pool"] = first
+        bf["pool"], bf["pool_rows"], bf["pool_key"] = first, ResetRows(*first), _array_key(first)
+        bf["entries"] = {}  # compiled kernel entries by argument types (_step_kernel)
+        bf["args"], bf["parity"] = self._kernel_args(bf), 0
         if self._pool is not None:  # what is left of the first pool continues, packed
             self._ppool, self._ppos = _pack_pool(self._pool[0], self._pool[1]), self._pool_pos
             self._pool = None
@@ -544,6 +535,26 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._rng.standard_normal(out=bf["eps"])  # the first step's innovations
         self._fast = True
         self._sim = None  # the buffers hold the state from now on
+
+    def _kernel_args(self, bf: dict[str, Any]) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+        """The kernel's argument blocks for a step from buffer set 0 into set 1 and for one from
+        set 1 into set 0 (the two alternate; the arrays are written in place, so the blocks are
+        built once): ``(state, dst, episode, inputs, spec, next wave phase)``."""
+        ep = KernelEpisode(*bf["ro"], bf["pf"], bf["pb"], bf["pi"], bf["lanes"], bf["pl"], bf["om"])
+        inp = KernelInputs(bf["cph"], bf["sph"], bf["eps"])
+        spec = VectorSpec(max_steps=self.max_steps, low=OBS_LOW64, high=OBS_HIGH64, c=bf["consts"],
+                          rw=self._rw, trig=bf["trig"])
+        phs = (np.empty_like(bf["ph"]), bf["ph"])  # set 0 steps while bf["ph"] is current
+
+        def blocks(src: tuple[Any, ...], dst: tuple[Any, ...], ph_n: NDArray[np.float64]) -> tuple[Any, ...]:
+            _, kin, dflt, dint, dsm, forced, ro_t = src
+            t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, _ = dst
+            return (KernelState(ro_t, kin, dflt, dint, dsm, forced),
+                    ResetRows(t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, bf["length"], bf["width"],
+                              bf["present"], bf["pf"], bf["pb"], bf["pi"], bf["pl"], bf["om"],
+                              bf["ext_f"], bf["ext_i"]), ep, inp, spec, ph_n)
+
+        return blocks(bf["state"], bf["next"], phs[0]), blocks(bf["next"], bf["state"], phs[1])
 
     def agent_kinematics(self) -> NDArray[np.float64]:
         """``(num_envs, 3, 4)`` current ``(x, y, v, a)`` of host, target and front (vehicle slots
@@ -690,27 +701,26 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         n = bf["n_end"]
         if n:
             pool, src0 = self._draw_packed(n)
-            bf["pool"] = pool
+            if pool is not bf["pool"]:
+                bf["pool"], bf["pool_rows"], bf["pool_key"] = pool, ResetRows(*pool), _array_key(pool)
         else:
-            pool, src0 = bf["pool"], 0  # unused: no scenario restarts
-        _, kin, dflt, dint, dsm, forced, ro_t = bf["state"]
-        t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, _ = nxt = bf["next"]
-        ph_n = np.empty_like(bf["ph"])
-        kernel, chunk = vector_step_kernel, self.num_envs
+            src0 = 0  # the pool is unused: no scenario restarts
+        nxt = bf["next"]
+        st, dst, ep, inp, spec, ph_n = bf["args"][bf["parity"]]
+        chunk = self.num_envs
         if self._threads > 1:
-            kernel, chunk = vector_step_kernel_parallel, -(-self.num_envs // self._threads)
-        code, row, tb, reward, event, terminated, truncated, obs, n_end = kernel(
-            VectorActions(act=act, lo=self._lo, hi=self._hi, full=bf["full"], mask=bf["mask"]),
-            self._needs_reset, src0,
-            KernelState(ro_t, kin, dflt, dint, dsm, forced),
-            KernelEpisode(*bf["ro"], bf["pf"], bf["pb"], bf["pi"], bf["lanes"], bf["pl"], bf["om"]),
-            KernelInputs(bf["cph"], bf["sph"], bf["eps"]),
-            ResetRows(t_n, kin_n, dflt_n, dint_n, dsm_n, forced_n, bf["length"], bf["width"], bf["present"],
-                      bf["pf"], bf["pb"], bf["pi"], bf["pl"], bf["om"], bf["ext_f"], bf["ext_i"]),
-            ResetRows(*pool),
-            VectorSpec(max_steps=self.max_steps, low=OBS_LOW64, high=OBS_HIGH64, c=bf["consts"], rw=self._rw,
-                       trig=bf["trig"]),
-            ph_n, chunk)
+            chunk = -(-self.num_envs // self._threads)
+        args = (VectorActions(act=act, lo=self._lo, hi=self._hi, full=bf["full"], mask=bf["mask"]),
+                self._needs_reset, src0, st, ep, inp, dst, bf["pool_rows"], spec, ph_n, chunk)
+        # the compiled entry for these argument types (compiled_entry: the dispatcher's typing
+        # skipped); only the actions' and the pool's flags can change the types between steps
+        fl = act.flags
+        key = (bf["parity"], fl.writeable, fl.aligned, bf["pool_key"])
+        entry = bf["entries"].get(key)
+        if entry is None:
+            kernel = vector_step_kernel_parallel if self._threads > 1 else vector_step_kernel
+            entry = bf["entries"][key] = compiled_entry(kernel, args)
+        code, row, tb, reward, event, terminated, truncated, obs, n_end = entry(*args)
         if code == 1:
             raise ValueError(f"actions: non-finite value for sub-environment {row}")
         if code == 2:
@@ -719,7 +729,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         if code == 3:
             raise ValueError("step.actions: non-finite (NaN or inf) action")
         bf["state"], bf["next"] = nxt, bf["state"]
-        bf["ph"], bf["n_end"] = ph_n, n_end
+        bf["ph"], bf["n_end"], bf["parity"] = ph_n, n_end, 1 - bf["parity"]
         self._needs_reset = terminated | truncated
         self._rng.standard_normal(out=bf["eps"])  # the next step's innovations
         terms = dict(zip(REWARD_TERMS, tb))

@@ -9,7 +9,10 @@ scene's own (lengths, initial placement, noise); adding a sampled parameter is o
 Two stream layouts of the same declarations (:class:`Layout`):
 
 * ``PER_SCENARIO``: one generator per scenario (the simulator's, so that a scenario depends only
-  on its seed); each draws its values declaration by declaration.
+  on its seed); each draws its values declaration by declaration. Given the seeds, every
+  scenario's ``np.random.default_rng(seed)`` stream is drawn in one compiled call
+  (:func:`merge_env.sim.pcg64.draw_rows`, where :data:`merge_env.sim.pcg64.NUMBA_STREAMS`
+  confirms it is numpy's stream bit for bit; else numpy's generators).
 * ``FIELD_MAJOR``: one generator for the whole batch; each declaration draws its ``B x count``
   values at once (:func:`merge_env.sim.drivers.sample_driver_params`).
 
@@ -30,6 +33,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
+
+from merge_env.sim.pcg64 import NORMAL, NUMBA_STREAMS, UNIFORM, draw_rows
+from merge_env.sim.seeding import scenario_generators
 
 __all__ = [
     "AFFINE_UNIFORM",
@@ -261,11 +267,41 @@ def _plan(specs: Sequence[tuple[str, Sampled]], preset: Any, dims: Dims) -> tupl
     return tuple(out)
 
 
+def _per_scenario(groups: tuple[_Group, ...], gens: Any, B: int) -> list[NDArray[np.float64]]:
+    """The raw values ``(B, g.n)`` of every group, scenario by scenario (uniforms unscaled where
+    :data:`AFFINE_UNIFORM`): from the seeds' streams in one compiled call
+    (:func:`merge_env.sim.pcg64.draw_rows`) where :data:`merge_env.sim.pcg64.NUMBA_STREAMS`
+    holds, else from each scenario's numpy generator."""
+    if isinstance(gens, np.ndarray):  # the seeds
+        if gens.shape != (B,):
+            raise ValueError(f"draw.gens: expected {B} seeds, got shape {gens.shape}")
+        if NUMBA_STREAMS and AFFINE_UNIFORM:
+            kinds = np.array([NORMAL if g.kind is Kind.NORMAL else UNIFORM for g in groups], np.int64)
+            flat = draw_rows(gens.astype(np.int64, copy=False), kinds,
+                             np.array([g.n for g in groups], np.int64))
+            ends = np.cumsum([0] + [g.n for g in groups])
+            return [flat[:, ends[k]:ends[k + 1]] for k in range(len(groups))]
+        gens = scenario_generators(gens)
+    bufs = [np.empty((B, g.n)) for g in groups]
+    b = -1
+    for b, rng in enumerate(gens):  # b: the count, checked below
+        for g, buf in zip(groups, bufs):
+            if g.kind is Kind.NORMAL:
+                rng.standard_normal(out=buf[b])
+            elif AFFINE_UNIFORM:
+                rng.random(out=buf[b])
+            else:
+                buf[b] = rng.uniform(g.lo, g.hi)
+    if b != B - 1:
+        raise ValueError(f"draw.gens: expected {B} generators, got {b + 1}")
+    return bufs
+
+
 def draw(
     specs: Sequence[tuple[str, Sampled]],
     preset: Any,
     dims: Dims,
-    gens: np.random.Generator | Iterable[np.random.Generator],
+    gens: np.random.Generator | Iterable[np.random.Generator] | NDArray[np.integer],
     layout: Layout,
 ) -> dict[str, NDArray[np.float64]]:
     """Draw every declaration of ``specs`` (in order) for ``dims.B`` scenarios.
@@ -273,8 +309,10 @@ def draw(
     Args:
         specs: ``(name, Sampled)`` in draw order. preset: what the laws read their parameters
             from. dims: sizes.
-        gens: ``PER_SCENARIO``: ``B`` generators (an iterable; each may be the same object,
-            re-seeded between scenarios by the caller's iterator); ``FIELD_MAJOR``: one generator.
+        gens: ``PER_SCENARIO``: the ``(B,)`` integer seeds of the scenarios (scenario ``b``'s
+            generator is ``np.random.default_rng(gens[b])``, run in numba where it is the same
+            stream), or ``B`` generators (an iterable; each may be the same object, re-seeded
+            between scenarios by the caller's iterator); ``FIELD_MAJOR``: one generator.
         layout: :class:`Layout`.
 
     Returns:
@@ -285,18 +323,7 @@ def draw(
     groups = _groups(specs, preset, dims)
     raw: list[NDArray[np.float64]] = []
     if layout is Layout.PER_SCENARIO:
-        bufs = [np.empty((B, g.n)) for g in groups]
-        b = -1
-        for b, rng in enumerate(gens):  # b: the count, checked below
-            for g, buf in zip(groups, bufs):
-                if g.kind is Kind.NORMAL:
-                    rng.standard_normal(out=buf[b])
-                elif AFFINE_UNIFORM:
-                    rng.random(out=buf[b])
-                else:
-                    buf[b] = rng.uniform(g.lo, g.hi)
-        if b != B - 1:
-            raise ValueError(f"draw.gens: expected {B} generators, got {b + 1}")
+        bufs = _per_scenario(groups, gens, B)
         for g, buf in zip(groups, bufs):
             if g.kind is Kind.UNIFORM and AFFINE_UNIFORM:
                 buf = g.lo + (g.hi - g.lo) * buf

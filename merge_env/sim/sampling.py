@@ -1,10 +1,10 @@
 """Scenario sampling: initial scenes, driver parameters and innovations of one scenario per seed.
 
 One batched sampler (:func:`draw_scenes`, behind :func:`sample_scenarios` for any batch, one
-scenario included): each seed's generator (:func:`merge_env.sim.seeding.scenario_generators`)
-draws the fields of :class:`merge_env.sim.drivers.DriverParams` and then :data:`SCENE_DRAWS`, in
-declaration order (:func:`merge_env.sim.draws.draw`); the placement arithmetic then runs on
-``(B,)`` columns.
+scenario included): each seed's generator (``np.random.default_rng(seed)``'s stream, drawn for
+all seeds in one compiled call, :mod:`merge_env.sim.pcg64`) draws the fields of
+:class:`merge_env.sim.drivers.DriverParams` and then :data:`SCENE_DRAWS`, in declaration order
+(:func:`merge_env.sim.draws.draw`); the placement arithmetic then runs on ``(B,)`` columns.
 
 Scene (``V = 13`` vehicle slots, :mod:`merge_env.sim.state`): slot 0 the host on the ramp lane, slot 1
 the target in the merge lane approaching from behind, slot 2 the target's front vehicle, slots 3-4
@@ -37,7 +37,6 @@ from merge_env.sim.draws import (
 from merge_env.sim.drivers import DRIVER_DRAWS, DriverParams, DriverPreset, get_preset
 from merge_env.sim.dynamics import DynamicsParams
 from merge_env.sim.scenario import N_NOISE, SimParams, SimState
-from merge_env.sim.seeding import scenario_generators
 from merge_env.sim.state import DriverState, SceneState
 
 __all__ = [
@@ -197,8 +196,7 @@ def draw_scenes(
     vl_slots = [[i for i in range(1, V) if y_row[i] == (lane - 0.5) * w] for lane in road.main_lanes]
     sizes = {"place": N_PLACE, "leader_gap": sum(1 for idx in vl_slots if idx),
              "eps": n_steps * n_noise}
-    got = draw(SCENARIO_DRAWS, preset, Dims(B, V, L, sizes), scenario_generators(seeds),
-               Layout.PER_SCENARIO)
+    got = draw(SCENARIO_DRAWS, preset, Dims(B, V, L, sizes), seeds, Layout.PER_SCENARIO)
     dv = {name: got[name] for name, _ in DRIVER_DRAWS}
     traffic, s0, T = dv["traffic_speed"], dv["s0"], dv["T"]
     dv["v0"] = bind_desired_speed(dv["v0"], traffic[:, None])

@@ -1,6 +1,7 @@
 """Seeding: ``np.random.default_rng(seed)`` for many seeds without building a generator per seed.
 
-:func:`pcg64_states` repeats numpy's ``SeedSequence`` and PCG64 seeding over all seeds at once;
+:func:`pcg64_states` repeats numpy's ``SeedSequence`` and PCG64 seeding over all seeds at once
+(compiled, :func:`merge_env.sim.pcg64.seed_states`);
 :func:`scenario_generators` yields one generator per seed (one object re-seeded where
 :data:`FAST_SEEDING` confirms the clone reproduces numpy here, else ``default_rng`` per seed).
 """
@@ -13,57 +14,19 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["FAST_SEEDING", "fast_seeding_ok", "pcg64_states", "scenario_generators"]
+from merge_env.sim.pcg64 import seed_states
 
-_M32 = 0xFFFFFFFF
-_PCG_MULT = (0x2360ED051FC65DA4 << 64) + 0x4385DF649FCCF645
-_M128 = (1 << 128) - 1
+__all__ = ["FAST_SEEDING", "fast_seeding_ok", "pcg64_states", "scenario_generators"]
 
 
 def pcg64_states(seeds: NDArray[np.int64]) -> list[tuple[int, int]]:
     """``(state, inc)`` of ``PCG64(SeedSequence(s))`` (``np.random.default_rng(s)``) for every
-    non-negative seed ``s`` below ``2**64``, without building the generators.
-
-    Repeats numpy's ``SeedSequence`` (pool of 4 32-bit words mixed from the seed's two 32-bit
-    words, ``generate_state(4, uint64)``) over all seeds at once on uint32 arrays (wrapping
-    arithmetic, the hash constants do not depend on the data), then PCG64's seeding
-    (``pcg_setseq_128_srandom_r``) on Python ints. Guarded by :func:`fast_seeding_ok`."""
-    u = np.asarray(seeds).astype(np.uint64)
-    ent = [(u & np.uint64(_M32)).astype(np.uint32), (u >> np.uint64(32)).astype(np.uint32)]
-    hc = [0x43B0D7E5]
-
-    def hashmix(val: NDArray[np.uint32]) -> NDArray[np.uint32]:
-        val = val ^ np.uint32(hc[0])
-        hc[0] = (hc[0] * 0x931E8875) & _M32
-        val = val * np.uint32(hc[0])
-        return val ^ (val >> np.uint32(16))
-
-    def mix(x: NDArray[np.uint32], y: NDArray[np.uint32]) -> NDArray[np.uint32]:
-        r = np.uint32(0xCA01F9DD) * x - np.uint32(0x4973F715) * y
-        return r ^ (r >> np.uint32(16))
-
-    zero = np.zeros_like(ent[0])
-    pool = [hashmix(ent[i] if i < 2 else zero) for i in range(4)]
-    for i_src in range(4):
-        for i_dst in range(4):
-            if i_src != i_dst:
-                pool[i_dst] = mix(pool[i_dst], hashmix(pool[i_src]))
-    hb = 0x8B51F9DD
-    words = []
-    for i in range(8):
-        val = pool[i % 4] ^ np.uint32(hb)
-        hb = (hb * 0x58F38DED) & _M32
-        val = val * np.uint32(hb)
-        words.append((val ^ (val >> np.uint32(16))).astype(np.uint64))
-    w64 = [(words[2 * k + 1] << np.uint64(32)) | words[2 * k] for k in range(4)]
-    out = []
-    for v0, v1, v2, v3 in zip(*(w.tolist() for w in w64)):
-        initstate, initseq = (v0 << 64) | v1, (v2 << 64) | v3
-        inc = ((initseq << 1) | 1) & _M128
-        st = (inc * 1) & _M128  # state 0, one step: 0 * mult + inc
-        st = ((st + initstate) * _PCG_MULT + inc) & _M128
-        out.append((st, inc))
-    return out
+    non-negative seed ``s`` below ``2**63``, without building the generators: the 128-bit
+    words of :func:`merge_env.sim.pcg64.seed_states` (numpy's ``SeedSequence`` hashing and
+    PCG64 seeding, compiled) as Python ints. Guarded by :func:`fast_seeding_ok`."""
+    with np.errstate(over="ignore"):  # the intended wrap-around, where NUMBA_DISABLE_JIT interprets it
+        st = seed_states(np.asarray(seeds, dtype=np.int64).reshape(-1)).tolist()
+    return [((sh << 64) | sl, (ih << 64) | il) for sh, sl, ih, il in st]
 
 
 def fast_seeding_ok() -> bool:

@@ -1,8 +1,10 @@
 import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
+from numba import njit
 
 from merge_env.envs.vector_env import EVENTS, RampMergeVectorEnv
+from merge_env.sim.kernels import compiled_entry
 
 
 def _run(seed, n=40, B=16):
@@ -120,3 +122,37 @@ def test_complex_vector_actions_and_list_options_are_refused():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="actions: expected real numbers, got complex values"):
         env.step(np.zeros((2, 2)) + 0.5j)
+
+
+def test_compiled_entry_is_the_overload_of_the_arguments_types():
+    @njit
+    def first(a):
+        return a[0] * 2
+
+    ints, floats = np.array([7, 1], np.int64), np.array([2.5, 1.0])
+    e_int, e_float = compiled_entry(first, (ints,)), compiled_entry(first, (floats,))
+    if not hasattr(first, "overloads"):  # NUMBA_DISABLE_JIT: the function itself
+        assert e_int is first and e_float is first
+        return
+    assert e_int is not first and e_float is not e_int
+    assert len(first.signatures) == 2  # compiled on the way, one per set of types
+    assert e_int(ints) == 14 and isinstance(e_int(ints), int)
+    assert e_float(floats) == 5.0 and isinstance(e_float(floats), float)
+
+
+def test_read_only_and_writable_actions_step_alike_across_pools():
+    # the fused step's compiled entry is kept per argument types: read-only actions (another
+    # numba type) and the pools sampled ahead as scenarios restart must give the same steps
+    B, n = 16, 100  # 16 restarts every 5 steps: the pool of 256 is replaced after 80 steps
+    envs = [RampMergeVectorEnv(B, max_steps=5) for _ in range(2)]
+    outs = [[env.reset(seed=3)[0]] for env in envs]
+    rng = np.random.default_rng(0)
+    for k in range(n):
+        act = np.stack([rng.uniform(-2.0, 1.5, B), rng.uniform(-0.5, 0.5, B)], axis=1)
+        ro = act.copy()
+        ro.flags.writeable = False
+        for j, (env, out) in enumerate(zip(envs, outs)):
+            obs, r, term, trunc, info = env.step(ro if (j == 1 and k % 3) else act)
+            out += [obs, r, term, trunc, info["event"], *info["reward_terms"].values()]
+    assert all(np.array_equal(a, b) for a, b in zip(*outs))
+    assert envs[0].agent_kinematics().tobytes() == envs[1].agent_kinematics().tobytes()
