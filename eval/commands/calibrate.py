@@ -46,6 +46,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cases", type=int, default=300, metavar="K",
                         help="scenarios simulated per trial (default 300)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sampler and scenarios")
+    parser.add_argument("--loss", choices=("relative", "tolerance"), default="relative",
+                        help="how the loss scales each quantile's error: relative to its size "
+                             "(default) or by issue 24's realism tolerance (1 m/s for speeds, 25 %% "
+                             "for gaps and distances, ...; docs/calibration.md)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--batch", type=int, default=None, metavar="K",
                         help="trials simulated in parallel, told back in trial order (default: "
@@ -56,7 +60,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Calibrate, write PRESET.json and PRESET.md (targets before / after), print the report."""
     # imported when the command runs: `mergebench --help` loads none of this
-    from merge_env.calibration.fit import DEFAULT_SPACE, calibrate, finite_targets, report_table
+    from merge_env.calibration.fit import (
+        DEFAULT_SPACE,
+        LossScale,
+        calibrate,
+        finite_targets,
+        report_table,
+    )
     from merge_env.data import stats as st
     from merge_env.io import atomic_write_text, location, make_dir
     from merge_env.sim.drivers import get_preset
@@ -113,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         res = calibrate(base, targets, args.trials, storage=storage, space=space, n_cases=args.cases,
                         seed=args.seed, progress=not args.no_progress, backend=backend,
-                        batch=batch, new_study=args.new_study)
+                        batch=batch, new_study=args.new_study, loss_scale=LossScale(args.loss))
     except BaseException:
         # a study that could not even be created (full disk, read-only) leaves no empty database
         if new_db and db.with_suffix(".db").is_file() and db.with_suffix(".db").stat().st_size == 0:  # type: ignore[union-attr]
@@ -123,7 +133,8 @@ def run(args: argparse.Namespace) -> int:
     provenance = {
         "targets": targets.get("source", ""), "base_preset": args.preset_file or args.preset, "trials": res.n_trials,
         "cases_per_trial": args.cases, "seed": args.seed, "study": res.study_name,
-        "params": res.params, "loss_before": res.loss_before, "loss_after": res.loss_after,
+        "params": res.params, "loss": args.loss, "loss_before": res.loss_before,
+        "loss_after": res.loss_after,
         "seconds_this_run": round(res.seconds, 1),
     }
     # the file's name is the calibrated preset's name (what its cases are labelled with)
@@ -131,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
                 calibration=provenance)
     report = (
         f"# calibration of {args.preset_file or args.preset}\n\nTargets: {targets.get('source', '')}\n\n"
-        f"{res.n_trials} trials ({args.cases} scenarios each, seed {args.seed}), study "
+        f"{res.n_trials} trials ({args.cases} scenarios each, seed {args.seed}, {args.loss} loss), study "
         f"`{res.study_name}` in `{storage}`; loss {res.loss_before:.4f} -> {res.loss_after:.4f}; "
         f"this run {res.seconds:.0f} s.\n\nParameters: "
         + ", ".join(f"`{k}` = {v:.4g}" for k, v in res.params.items()) + "\n\n" + table

@@ -10,8 +10,8 @@ the parameters only).
 
 Loss: the mean over every target quantile ``q`` of every target quantity of
 ``((sim_q - target_q) / scale)^2`` with ``scale = max(|target_q|, floor)`` and a floor per unit
-(:data:`SCALE_FLOOR`: 0.5 s, 3 m, 0.5 m/s, ...), plus a penalty when fewer than 90 % of the
-scenarios end in a merge. Target values that are not finite numbers are left out
+(:data:`SCALE_FLOOR`: 0.5 s, 3 m, 0.5 m/s, ...), or by the quantile's realism tolerance
+(:class:`LossScale`), plus a penalty when fewer than 90 % of the scenarios end in a merge. Target values that are not finite numbers are left out
 (:func:`finite_targets`), and a share (``let_by_share``) is a target by its mean only.
 
 **One study, one fit.** A study is bound to the fingerprint of everything that decides its
@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import enum
 import functools
 import hashlib
 import json
@@ -48,6 +49,7 @@ from tqdm.auto import tqdm
 
 from merge_env import __version__
 from merge_env.backends import BackendConfig, BackendKind, map_tasks
+from merge_env.calibration.realism import tolerance
 from merge_env.config import Outcome
 from merge_env.data.errors import one_line
 from merge_env.data.stats import QUANTILES, UNITS, StatsConfig, merge_samples, summary
@@ -65,6 +67,7 @@ __all__ = [
     "LOSS_VERSION",
     "SCALE_FLOOR",
     "CalibrationResult",
+    "LossScale",
     "ParamSpec",
     "StudyBusyError",
     "StudyMismatchError",
@@ -86,6 +89,23 @@ __all__ = [
 LOSS_VERSION = "2"
 """Version of the loss definition (:func:`target_loss`, :func:`target_rows`); part of a study's
 fingerprint, so a changed definition never continues an old study."""
+
+
+class LossScale(str, enum.Enum):
+    """How :func:`target_loss` scales a target quantile's error ``sim - target``.
+
+    * ``RELATIVE`` (the default, every shipped calibration): by ``max(|target|, floor)``
+      (:data:`SCALE_FLOOR`), a relative error; a speed quantile of 15 m/s that is 3 m/s off
+      costs 0.04, as much as a speed difference of 2 m/s that is 0.4 m/s off.
+    * ``TOLERANCE`` (issue 24): by the realism tolerance of the quantile
+      (:func:`merge_env.calibration.realism.tolerance`: 1 m/s for speeds, absolute; 0.5 m/s
+      for the merge-moment speed differences; 25 % for gaps and distances; ...), so an error of
+      one tolerance costs 1 whatever the quantity's size, and a fit cannot win by slowing the
+      traffic (every speed quantile then costs its error in m/s).
+    """
+
+    RELATIVE = "relative"
+    TOLERANCE = "tolerance"
 
 
 class StudyStorageError(ValueError):
@@ -145,6 +165,7 @@ DEFAULT_SPACE: tuple[ParamSpec, ...] = (
     ParamSpec("host.sync_distance", 0.0, 200.0),
     ParamSpec("host.aux_speed_gain", 0.0, 5.0),
     ParamSpec("host.drop_speed", 0.0, 6.0),
+    ParamSpec("host.seek_jam", 0.1, 1.0),
     ParamSpec("target.bias", -2.0, 3.0),
     ParamSpec("target.yield_gap", 0.0, 4.0),
     ParamSpec("target.yield_headway", 0.2, 1.0),
@@ -152,8 +173,8 @@ DEFAULT_SPACE: tuple[ParamSpec, ...] = (
 )
 """Parameters :func:`calibrate` fits by default (critical gaps, host and traffic speeds, space
 gaps, lane-change duration, the host's squeeze (headway factor and speed gain while seeking),
-its free auxiliary-lane driving (synchronisation distance and speed above the lane, issue 24)
-and its speed below a passing target it drops behind (issue 24),
+its free auxiliary-lane driving (synchronisation distance and speed above the lane, issue 24),
+its speed below a passing target it drops behind and the squeeze of its jam distance (issue 24),
 the target's yield bias and gap, the traffic's initial headways)."""
 
 
@@ -215,8 +236,11 @@ def finite_targets(targets: Mapping[str, Any]) -> tuple[dict[str, Any], list[str
 
 
 def target_loss(stats: Mapping[str, Mapping[str, float]], targets: Mapping[str, Any],
-                ok_share: float = 1.0, yield_share: float = 0.5) -> float:
-    """The calibration loss of ``stats`` (a :func:`merge_env.data.stats.summary`) against ``targets``.
+                ok_share: float = 1.0, yield_share: float = 0.5,
+                scale: LossScale = LossScale.RELATIVE) -> float:
+    """The calibration loss of ``stats`` (a :func:`merge_env.data.stats.summary`) against ``targets``:
+    the mean over the target rows of ``((sim - target) / s)^2``, ``s`` as ``scale`` says
+    (:class:`LossScale`), a missing value costing 25.
 
     ``ok_share`` (scenarios that merged) below 0.9 and ``yield_share`` (cases the target
     yielded) outside 0.3-0.7 are penalised: both outcomes must stay common (docs/DESIGN.md 4).
@@ -224,11 +248,12 @@ def target_loss(stats: Mapping[str, Mapping[str, float]], targets: Mapping[str, 
     rows = target_rows(targets)
     if not rows:
         raise ValueError("targets: no numeric quantiles to calibrate to")
+    by_tolerance = LossScale(scale) is LossScale.TOLERANCE
     errs = []
     for key, name, val in rows:
         sim = stats.get(key, {}).get(name, math.nan)
-        scale = max(abs(val), SCALE_FLOOR[UNITS[key]])
-        errs.append(((sim - val) / scale) ** 2 if math.isfinite(sim) else 25.0)
+        scale_q = tolerance(key, name, val) if by_tolerance else max(abs(val), SCALE_FLOOR[UNITS[key]])
+        errs.append(((sim - val) / scale_q) ** 2 if math.isfinite(sim) else 25.0)
     return float(np.mean(errs) + 5.0 * max(0.0, 0.9 - ok_share)
                  + 5.0 * max(0.0, abs(yield_share - 0.5) - 0.2))
 
@@ -271,10 +296,14 @@ def _digest(obj: Any) -> str:
 
 
 def study_fingerprint(base: DriverPreset, targets: Mapping[str, Any], *, n_cases: int, seed: int,
-                      space: Sequence[ParamSpec]) -> dict[str, str]:
+                      space: Sequence[ParamSpec],
+                      loss_scale: LossScale = LossScale.RELATIVE) -> dict[str, str]:
     """What decides a study's losses, part by part (``{part: value or short hash}``): the target
     rows, the base preset's contents, scenarios per trial, seed, parameter space, loss definition
-    (:data:`LOSS_VERSION`, :data:`SCALE_FLOOR`, the stats definitions) and code version."""
+    (:data:`LOSS_VERSION`, :data:`SCALE_FLOOR`, the stats definitions, and the
+    :class:`LossScale` where it is not the default, so a relative study's fingerprint is what it
+    was before the choice existed) and code version."""
+    scale = LossScale(loss_scale)
     return {
         "targets": _digest(target_rows(targets)),
         "base preset": _digest(preset_to_dict(base)),
@@ -282,7 +311,8 @@ def study_fingerprint(base: DriverPreset, targets: Mapping[str, Any], *, n_cases
         "seed": str(int(seed)),
         "parameter space": _digest([dataclasses.astuple(p) for p in space]),
         "loss definition": f"{LOSS_VERSION}/"
-                           f"{_digest([dict(SCALE_FLOOR), dataclasses.asdict(StatsConfig())])}",
+                           f"{_digest([dict(SCALE_FLOOR), dataclasses.asdict(StatsConfig())])}"
+                           + ("" if scale is LossScale.RELATIVE else f"/{scale.value}"),
         "code version": __version__,
     }
 
@@ -413,7 +443,8 @@ def suggest(trial: Any, space: Sequence[ParamSpec]) -> dict[str, float]:
 
 
 def trial_loss(values: Mapping[str, float], *, base: DriverPreset, space: Sequence[ParamSpec],
-               seeds: Sequence[int], targets: Mapping[str, Any]) -> float:
+               seeds: Sequence[int], targets: Mapping[str, Any],
+               loss_scale: LossScale = LossScale.RELATIVE) -> float:
     """One unit of calibration: the loss of ``base`` with the parameter ``values`` (1e3 when the
     values make an invalid preset)."""
     try:
@@ -421,19 +452,20 @@ def trial_loss(values: Mapping[str, float], *, base: DriverPreset, space: Sequen
     except ValueError:
         return 1e3
     st, ok, ys = evaluate_preset(cand, seeds)
-    return target_loss(st, targets, ok, ys)
+    return target_loss(st, targets, ok, ys, loss_scale)
 
 
 def _run_trials(study: Any, space: Sequence[ParamSpec], base: DriverPreset,
                 seeds: Sequence[int], targets: Mapping[str, Any], remaining: int, batch: int,
                 backend: BackendConfig | None, bar: Any,
-                hook: Callable[[int], None] | None) -> None:
+                hook: Callable[[int], None] | None, loss_scale: LossScale) -> None:
     """Ask ``batch`` trials, simulate them (in this process for one local trial at a time, else
     as units on ``backend``), tell them in trial order, save the sampler's state."""
     # imported here: optuna loads only when a calibration runs
     import optuna
 
-    unit = functools.partial(trial_loss, base=base, space=space, seeds=list(seeds), targets=targets)
+    unit = functools.partial(trial_loss, base=base, space=space, seeds=list(seeds), targets=targets,
+                             loss_scale=loss_scale)
     local = batch <= 1 and (backend is None or backend.kind is BackendKind.LOCAL)
     while remaining > 0:
         trials = [study.ask() for _ in range(min(batch, remaining))]
@@ -506,6 +538,7 @@ def calibrate(
     backend: BackendConfig | None = None,
     batch: int = 1,
     new_study: bool = False,
+    loss_scale: LossScale = LossScale.RELATIVE,
 ) -> CalibrationResult:
     """Fit ``space`` of ``preset`` to ``targets`` with optuna's seeded TPE sampler.
 
@@ -528,6 +561,8 @@ def calibrate(
             trials are marked failed, and a resumed run (the sampler's saved state restored)
             runs the missing ones as the uninterrupted run would have.
         new_study: replace a stored study of this name whatever it was run with.
+        loss_scale: how the loss scales each quantile's error (:class:`LossScale`; part of the
+            study's fingerprint).
 
     Returns:
         A :class:`CalibrationResult`.
@@ -547,7 +582,9 @@ def calibrate(
     seeds = list(range(seed * 1_000_003, seed * 1_000_003 + int(n_cases)))
     if not target_rows(targets):
         raise ValueError("targets: no finite quantiles to calibrate to")
-    fingerprint = study_fingerprint(base, targets, n_cases=n_cases, seed=seed, space=space)
+    loss_scale = LossScale(loss_scale)
+    fingerprint = study_fingerprint(base, targets, n_cases=n_cases, seed=seed, space=space,
+                                    loss_scale=loss_scale)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     storage_errors = (sqlalchemy.exc.SQLAlchemyError, optuna.exceptions.StorageInternalError,
                       sqlite3.Error, ImportError)
@@ -561,7 +598,7 @@ def calibrate(
                 if t.state == optuna.trial.TrialState.RUNNING:
                     study.tell(t.number, state=optuna.trial.TrialState.FAIL)
             before, ok0, y0 = evaluate_preset(base, seeds)
-            loss0 = target_loss(before, targets, ok0, y0)
+            loss0 = target_loss(before, targets, ok0, y0, loss_scale)
             done = sum(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
             waiting = any(t.state == optuna.trial.TrialState.WAITING for t in study.trials)
             if done == 0 and not waiting:
@@ -576,7 +613,7 @@ def calibrate(
                        disable=not progress)
             try:
                 _run_trials(study, space, base, seeds, targets, remaining, max(1, batch),
-                            backend, bar, objective_hook)
+                            backend, bar, objective_hook, loss_scale)
             finally:
                 bar.close()
             best = study.best_trial
@@ -592,7 +629,7 @@ def calibrate(
     after, ok1, y1 = evaluate_preset(best_preset, seeds)
     return CalibrationResult(
         preset=best_preset, params=params, before=before, after=after, loss_before=loss0,
-        loss_after=target_loss(after, targets, ok1, y1), n_trials=n_done,
+        loss_after=target_loss(after, targets, ok1, y1, loss_scale), n_trials=n_done,
         seconds=_time.perf_counter() - t0, study_name=name, storage=storage,
     )
 

@@ -386,6 +386,13 @@ class HostModel:
             (``seek_speed_gain`` above the lead, at most ``SEEK_GAIN * SEEK_GAP_CLIP`` below)
             let a host drop behind a passing target at a few tenths of a m/s, so it rode
             alongside toward the ramp end. 0 (default): off, as before.
+        seek_jam: factor on the host's jam distance ``s0`` while it seeks and changes lane,
+            relaxing toward 1 after the merge frame like ``seek_headway``
+            (:func:`merge_env.sim.kernels.seek_headway_factor`; issue 24). At crawling speeds
+            the host's desired gap ``s0 + v T`` is mostly ``s0`` (I-80: about 2 m against
+            ``v T seek_headway`` under 1 m at 4 m/s), so ``seek_headway`` alone cannot make the
+            short accepted lead gaps of congested merges. 1 (default): off, bit for bit as
+            before.
     """
 
     crit_lead_median: float = 0.24
@@ -412,11 +419,12 @@ class HostModel:
     sync_distance: float = 0.0
     aux_speed_gain: float = 0.0
     drop_speed: float = 0.0
+    seek_jam: float = 1.0
 
     def __post_init__(self) -> None:
         _check("HostModel", self)
         for name in ("crit_lead_median", "crit_lag_median", "lc_median", "min_space", "seek_headway",
-                     "relax_time"):
+                     "seek_jam", "relax_time"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"HostModel.{name}: must be positive")
         for name in ("crit_range", "lc_range", "speed_ratio", "desired_ratio", "patience"):
@@ -486,33 +494,48 @@ def _shipped(name: str) -> DriverPreset:
     return load_preset(resources.files("merge_env.sim").joinpath("calibrations", f"{name}.json"))
 
 
-def _critical(base: DriverPreset) -> DriverPreset:
-    """``i80_critical``, derived from ``base`` (``i80_congested``): a modelling choice, the
-    critical scenarios of ``mergebench/PlanChoiceCritical-v0`` (:data:`eval.rl.CRITICAL_PRESET`,
+CRITICAL_TAPER = 30.0
+"""Length of the critical presets' taper after their acceleration lane [m] (:func:`_critical`)."""
+
+
+def _critical(base: DriverPreset, name: str, *, accel_lane: float) -> DriverPreset:
+    """The critical variant ``name`` of ``base`` (``i80_critical`` of ``i80_congested``,
+    ``us101_critical`` of ``us101_moderate``): a modelling choice, the critical scenarios of
+    ``mergebench/PlanChoiceCritical-v0`` (:data:`eval.rl.CRITICAL_PRESET`,
     docs/environments/plan-choice.md). Targets whose choice to yield or pass depends mostly on the
     driver (``courtesy_sd`` 3.0, ``bias`` -2.0) and hardly on the host's urgency, nudging or
-    persistence (``c_urgency`` 0.5, ``c_nudge`` 0.5, ``c_standoff`` 0.1); a short ramp (35 m of
-    acceleration lane from the gore, then a 30 m taper); smaller initial gaps (``gap_factor``
-    0.6-1.1 of the IDM equilibrium)."""
+    persistence (``c_urgency`` 0.5, ``c_nudge`` 0.5, ``c_standoff`` 0.1); a short ramp
+    (``accel_lane`` [m] of acceleration lane from the gore, then :data:`CRITICAL_TAPER` of taper);
+    smaller initial gaps (``gap_factor`` 0.6-1.1 of the IDM equilibrium). Everything else
+    (traffic, drivers, host, the road's other geometry) is ``base``'s.
+
+    ``accel_lane`` [m] is the one site-dependent choice: 35 m on I-80 (hosts start at about
+    1-3 m/s), 60 m on US-101 (hosts start near the 15 m/s traffic): with 35 m (about 2.3 s of
+    travel there) the hosts ran off the road end whatever the prediction, the oracle's too
+    (docs/study.md, "US-101")."""
     road = base.road
     target = dataclasses.replace(base.target, bias=-2.0, courtesy_sd=3.0, c_urgency=0.5, c_nudge=0.5,
                                  c_standoff=0.1)
-    short = dataclasses.replace(road, ramp_end=road.gore + 35.0, taper_end=road.gore + 65.0)
-    return dataclasses.replace(base, name="i80_critical", road=short, target=target, gap_factor=(0.6, 1.1))
+    short = dataclasses.replace(road, ramp_end=road.gore + accel_lane,
+                                taper_end=road.gore + (accel_lane + CRITICAL_TAPER))
+    return dataclasses.replace(base, name=name, road=short, target=target, gap_factor=(0.6, 1.1))
 
 
 INATTENTIVE_SHARE = 0.6
-"""``inattentive_share`` of the ``i80_inattentive`` preset (a modelling choice, issue 22)."""
+"""``inattentive_share`` of the inattentive presets (``i80_inattentive``, ``us101_inattentive``;
+a modelling choice, issue 22)."""
 
 
-def _inattentive(base: DriverPreset) -> DriverPreset:
-    """``i80_inattentive``, derived from ``base`` (``i80_critical``): a modelling choice (issue
-    22), the same scenarios with :data:`INATTENTIVE_SHARE` of the targets inattentive
-    (:attr:`merge_env.sim.drivers.TargetModel.inattentive_share`: the least courteous ones do not brake for a host
-    cutting in until its whole body is in their lane). The draws are those of ``base`` (the
-    share adds no draw), so a wrong prediction of such a target's choice can cost safety."""
+def _inattentive(base: DriverPreset, name: str) -> DriverPreset:
+    """The inattentive variant ``name`` of ``base`` (``i80_inattentive`` of ``i80_critical``,
+    ``us101_inattentive`` of ``us101_critical``): a modelling choice (issue 22), the same
+    scenarios with :data:`INATTENTIVE_SHARE` of the targets inattentive
+    (:attr:`merge_env.sim.drivers.TargetModel.inattentive_share`: the least courteous ones do not
+    brake for a host cutting in until its whole body is in their lane). The draws are those of
+    ``base`` (the share adds no draw), so a wrong prediction of such a target's choice can cost
+    safety."""
     target = dataclasses.replace(base.target, inattentive_share=INATTENTIVE_SHARE)
-    return dataclasses.replace(base, name="i80_inattentive", target=target)
+    return dataclasses.replace(base, name=name, target=target)
 
 
 PRESETS: dict[str, DriverPreset] = {
@@ -544,14 +567,18 @@ PRESETS: dict[str, DriverPreset] = {
         target=TargetModel(bias=1.4),
     ),
 }
-PRESETS["i80_critical"] = _critical(PRESETS["i80_congested"])
-PRESETS["i80_inattentive"] = _inattentive(PRESETS["i80_critical"])
+PRESETS["i80_critical"] = _critical(PRESETS["i80_congested"], "i80_critical", accel_lane=35.0)
+PRESETS["i80_inattentive"] = _inattentive(PRESETS["i80_critical"], "i80_inattentive")
+PRESETS["us101_critical"] = _critical(PRESETS["us101_moderate"], "us101_critical", accel_lane=60.0)
+PRESETS["us101_inattentive"] = _inattentive(PRESETS["us101_critical"], "us101_inattentive")
 """Registered presets, keyed by name (docs/DESIGN.md section 4a). ``i80_congested`` and
 ``us101_moderate`` are fitted to NGSIM merge statistics by ``mergebench calibrate``
 (docs/calibration.md) and read from the shipped calibration files; ``free_flow`` is set by hand;
 ``i80_critical`` is ``i80_congested`` made critical by hand (targets that often refuse, a short
-ramp, small gaps: the preset of :data:`eval.rl.CRITICAL_PRESET`); ``i80_inattentive`` is
-``i80_critical`` with inattentive targets (issue 22: targets that do not brake for a cut-in)."""
+ramp, small gaps: the preset of :data:`eval.rl.CRITICAL_PRESET`) and ``us101_critical``
+``us101_moderate`` made critical the same way (:func:`_critical`); ``i80_inattentive`` and
+``us101_inattentive`` are those with inattentive targets (:func:`_inattentive`; issue 22:
+targets that do not brake for a cut-in)."""
 
 
 def preset_label(preset: DriverPreset) -> str:

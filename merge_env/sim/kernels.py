@@ -63,7 +63,7 @@ slot 1 the target; the fixed numbers are the named model constants below (``MIN_
    yielding target slightly ahead is passed in front of. Seeking, the host keeps station one desired gap behind its lead at
    the lead's speed plus ``seek_speed_gain`` (proportional gain ``SEEK_GAIN`` on the gap error
    clipped to ``SEEK_GAP_CLIP``, braking at most ``SEEK_DECEL``), with a squeezed headway
-   (``seek_headway``) that relaxes after the merge frame. It accepts a gap when the lead and
+   (``seek_headway``) and jam distance (``seek_jam``, issue 24) that relax after the merge frame. It accepts a gap when the lead and
    lag time gaps exceed its critical gaps, both spaces exceed ``min_space`` (a time gap alone
    is meaningless at crawling speeds), and the new follower's and its own IDM braking stay
    above the safe deceleration (MOBIL-style); near the ramp end (``forced_time``,
@@ -288,6 +288,7 @@ CONSTANTS = (
     "sync_dist",  # [m] issue 24: aux-lane free driving (0: off)
     "aux_dv",  # [m/s] its speed above the chosen lead
     "drop_dv",  # [m/s] issue 24: speed below a passing target the host drops behind (0: off)
+    "seek_jam",  # squeezing host's jam-distance factor (issue 24; 1: off)
     "inatt",  # share of inattentive targets [-] (issue 22; 0: none)
     "inatt_c",  # courtesy below which a target is inattentive [logit units] (target_inattentive)
 )
@@ -1041,8 +1042,10 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
         v_lag = v[b, lag] if has_lag else 0.0
         v_ld = v[b, lead] if has_lead else vh
         hTe = hT * _seek_headway_factor(c[KC.seek_head], since_a[b], c[KC.relax])
-        a_idm = _idm_scaled(vh, lead_gap, vh - v_ld, hdes, hTe, ha, hsc, hs0, delta)
-        v_des = v_ld + c[KC.seek_dv] + SEEK_GAIN * _mn(_mx(lead_gap - (hs0 + vh * hTe), -SEEK_GAP_CLIP),
+        # issue 24 (HostModel.seek_jam; 1 = off): the squeeze shortens the jam distance too
+        hs0e = hs0 * _seek_headway_factor(c[KC.seek_jam], since_a[b], c[KC.relax])
+        a_idm = _idm_scaled(vh, lead_gap, vh - v_ld, hdes, hTe, ha, hsc, hs0e, delta)
+        v_des = v_ld + c[KC.seek_dv] + SEEK_GAIN * _mn(_mx(lead_gap - (hs0e + vh * hTe), -SEEK_GAP_CLIP),
                                                       SEEK_GAP_CLIP)
         # issue 24 (HostModel.drop_speed; 0 = off): a host whose chosen lead is a passing target
         # still alongside drops behind it drop_speed below its speed, not by station keeping
@@ -1154,6 +1157,20 @@ def cooperation_rows(lo, hi, skip, st, ep, c, tgt, ga, lc, cmd):
     acc, cmd_vy = cmd
     acct_a, acch_a, lag_a, haslag_a, vyh_a = tgt[3], ga[0], ga[4], ga[5], lc[4]
     use_skip = skip.shape[0] > 0
+    V = x.shape[1]
+    b = lo
+    while b < hi:  # lane keeping: runs of whole rows as one span (the host's slot set below)
+        if use_skip and skip[b]:
+            b += 1
+            continue
+        e = _run_end(b, hi, skip)
+        j0, j1 = b * V, e * V
+        hm, yy, cv = _span(home, j0, j1), _span(y, j0, j1), _span(cmd_vy, j0, j1)
+        for j in range(j1 - j0):
+            dy = hm[j] - yy[j]
+            q = dy / dt  # in its lane (dy = +-0): dy itself (a select: both sides computed)
+            cv[j] = _mn(_mx(q if dy != 0.0 else dy, -KEEP_VY), KEEP_VY)
+        b = e
     for b in range(lo, hi):
         if use_skip and skip[b]:
             continue
@@ -1169,9 +1186,6 @@ def cooperation_rows(lo, hi, skip, st, ep, c, tgt, ga, lc, cmd):
         acc[b, 1] = acct_a[b]
         acc[b, 0] = acch_a[b]
         cmd_vy[b, 0] = vyh_a[b]
-        for i in range(1, x.shape[1]):
-            dy = home[b, i] - y[b, i]  # in its lane (dy = +-0): dy / dt is dy, no division
-            cmd_vy[b, i] = _mn(_mx(dy / dt if dy != 0.0 else dy, -KEEP_VY), KEEP_VY)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -1505,16 +1519,17 @@ def _events_rows(lo, hi, skip, scene, c, ev):
         if use_skip and skip[b]:
             continue
         # host (slot 0) and target (slot 1) against every other present vehicle, in one loop
-        # over the others (no branches: & of the tests, | over the others)
+        # over the others (no branches: & of the tests, counted over the others: an integer
+        # sum vectorises better than a chain of bool |, about 6 ns less per row; any = count > 0)
         x0, y0, l0, w0 = x[b, 0], y[b, 0], length[b, 0], width[b, 0]
         x1, y1, l1, w1 = x[b, 1], y[b, 1], length[b, 1], width[b, 1]
-        hit0, hit1 = False, False
+        n0, n1 = 0, 0
         for j in range(V):
             xj, yj, lj, wj, pj = x[b, j], y[b, j], length[b, j], width[b, j], present[b, j]
-            hit0 |= (j != 0) & pj & bodies_overlap(x0, y0, l0, w0, xj, yj, lj, wj)
-            hit1 |= (j != 1) & pj & bodies_overlap(x1, y1, l1, w1, xj, yj, lj, wj)
-        col[b, 0] = hit0 & present[b, 0]
-        col[b, 1] = hit1 & present[b, 1]
+            n0 += np.int64((j != 0) & pj & bodies_overlap(x0, y0, l0, w0, xj, yj, lj, wj))
+            n1 += np.int64((j != 1) & pj & bodies_overlap(x1, y1, l1, w1, xj, yj, lj, wj))
+        col[b, 0] = (n0 > 0) & present[b, 0]
+        col[b, 1] = (n1 > 0) & present[b, 1]
         xh, yh, wh = x[b, 0], y[b, 0], width[b, 0]
         if present[b, 0]:
             offr[b], rend[b] = road_flags(yh, wh, _ramp_width(xh, c), me, le)
@@ -1824,6 +1839,27 @@ def _named(fn: Any, name: str) -> Any:
     f = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
     f.__qualname__, f.__doc__, f.__module__ = name, fn.__doc__, fn.__module__
     return f
+
+
+def compiled_entry(kernel: Any, args: tuple[Any, ...]) -> Any:
+    """The compiled entry point of numba dispatcher ``kernel`` for arguments of the types of
+    ``args`` (compiled or loaded on the way), or ``kernel`` itself where there is none to take
+    (``NUMBA_DISABLE_JIT``, or no overload of exactly these types).
+
+    Calling the entry point skips the dispatcher's typing of the arguments (about 13 us for
+    the vector step's ~60 arrays in namedtuples) but checks nothing: a caller may only pass it
+    arguments of the same numba types as ``args`` (the same dtypes, dimensions, layouts and
+    writeable / aligned flags; the same Python scalar kinds), so it keeps one per set of types
+    (:class:`merge_env.envs.vector_env.RampMergeVectorEnv` keys them by its buffers and the
+    flags of the arrays that change)."""
+    overloads = getattr(kernel, "overloads", None)
+    if overloads is None:  # NUMBA_DISABLE_JIT: a plain function
+        return kernel
+    sig = tuple(kernel.typeof_pyval(a) for a in args)
+    if sig not in overloads:
+        kernel.compile(sig)
+    cres = overloads.get(sig)
+    return kernel if cres is None else cres.entry_point
 
 
 vector_step_kernel = njit(cache=True, error_model="numpy")(_named(_vector_step, "vector_step_kernel"))

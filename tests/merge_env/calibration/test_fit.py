@@ -219,6 +219,9 @@ def test_cli_refuses_a_study_run_with_other_targets_preset_or_cases(tmp_path, ca
     assert "--new-study" in err and "cases per trial" not in err
     assert main([*_cli(tmp_path)[:-1], "--cases", "30", "--no-progress"]) == 2
     assert "other cases per trial (20 vs 30)" in _err(capsys)
+    # issue 24: the loss scale decides the losses, so it is part of the study's fingerprint
+    assert main(_cli(tmp_path, "--loss", "tolerance")) == 2
+    assert "other loss definition (" in _err(capsys)
     # a preset file of the same name (its file's) with other contents is another base
     base = tmp_path / "mine" / "i80_congested.json"
     base.parent.mkdir()
@@ -228,6 +231,7 @@ def test_cli_refuses_a_study_run_with_other_targets_preset_or_cases(tmp_path, ca
     assert main(_cli(tmp_path, "--new-study", targets=other)) == 0
     doc = json.loads((tmp_path / "cal" / "p.json").read_text())
     assert doc["calibration"]["trials"] == 2 and doc["calibration"]["targets"] == "b"
+    assert doc["calibration"]["loss"] == "relative"
 
 
 def test_cli_refuses_a_second_run_on_a_locked_study(tmp_path, capsys):

@@ -268,11 +268,14 @@ def gap_acceptance(sim: SimState, params: SimParams, nb: tuple[NDArray[Any], ...
     # a squeezing merger holds a shorter headway (``seek_headway``) until the merge frame,
     # then relaxes back to its own (docs/DESIGN.md 4a: time constant about 7.5 s)
     hTe = hT * seek_headway_factor(hm.seek_headway, since, hm.relax_time)
-    a_idm = idm_accel(vh, lead_gap, vh - v_ld, d.host_desired, hTe, ha, hb, hs0, d.delta)
+    # issue 24 (HostModel.seek_jam; 1 = off): the squeeze shortens the jam distance s0 as well
+    # (at crawling speeds s0, not v T, sets the gap), relaxing back the same way
+    hs0e = hs0 * seek_headway_factor(hm.seek_jam, since, hm.relax_time)
+    a_idm = idm_accel(vh, lead_gap, vh - v_ld, d.host_desired, hTe, ha, hb, hs0e, d.delta)
     # seeking: hold station one desired gap behind the chosen lead at its speed plus
     # ``seek_speed_gain`` (a smooth proportional controller; a lead alongside is dropped
     # behind gently, not by hard braking)
-    v_des = v_ld + hm.seek_speed_gain + K.SEEK_GAIN * _clip(lead_gap - (hs0 + vh * hTe), -K.SEEK_GAP_CLIP,
+    v_des = v_ld + hm.seek_speed_gain + K.SEEK_GAIN * _clip(lead_gap - (hs0e + vh * hTe), -K.SEEK_GAP_CLIP,
                                                             K.SEEK_GAP_CLIP)
     # issue 24 (HostModel.drop_speed; 0 = off): a host whose chosen lead is a passing target
     # still alongside drops behind it drop_speed below its speed, not by station keeping

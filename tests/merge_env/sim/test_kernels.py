@@ -153,6 +153,19 @@ def test_dropping_behind_a_passing_target_identical(sync_distance, numpy_path):
     assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
 
 
+def test_squeezed_jam_distance_identical(numpy_path):
+    """Issue 24's ``seek_jam`` (the squeezing host's jam distance shortened while it seeks and
+    changes lane, relaxing after the merge): both paths agree bit for bit with it on, and the
+    term acts; at its default 1 the preset simulates bit for bit as one without the field."""
+    base = get_preset("i80_congested")
+    assert base.host.seek_jam == 1.0
+    preset = replace(base, host=replace(base.host, seek_jam=0.3))
+    seeds = list(range(40))
+    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
+    plain, _ = simulate_cases(seeds, base)
+    assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
+
+
 def test_inattentive_targets_identical(numpy_path):
     """Issue 22's inattentive targets (``i80_inattentive``: ``TargetModel.inattentive_share``
     0.6 on ``i80_critical``): both paths agree bit for bit; only scenarios whose target is
@@ -392,13 +405,15 @@ def test_dynamics_event_tests_match_the_oracle():
     assert off_road(sc, road).any() and ramp_end_reached(sc, road).any()
 
 
-@pytest.mark.parametrize("module, flag", [(draws, "AFFINE_UNIFORM"), (seeding, "FAST_SEEDING")])
-def test_batched_sampling_identical(monkeypatch, module, flag):
-    """The fast paths (uniforms as scaled ``random()``, one re-seeded generator) against numpy's
-    ``uniform`` and ``default_rng`` per seed."""
+@pytest.mark.parametrize("off", [((draws, "AFFINE_UNIFORM"),), ((draws, "NUMBA_STREAMS"),),
+                                 ((draws, "NUMBA_STREAMS"), (seeding, "FAST_SEEDING"))])
+def test_batched_sampling_identical(monkeypatch, off):
+    """The fast paths (the compiled streams, uniforms as scaled ``random()``, one re-seeded
+    generator) against numpy's generators, ``uniform`` and ``default_rng`` per seed."""
     seeds = [0, 5, 99, 2**40 + 1]
     a = sample_scenarios(seeds, "us101_moderate", n_steps=7)
-    monkeypatch.setattr(module, flag, False)
+    for module, flag in off:
+        monkeypatch.setattr(module, flag, False)
     b = sample_scenarios(seeds, "us101_moderate", n_steps=7)
     _state_equal(a[0], b[0])
     _same(a[2], b[2])
@@ -742,13 +757,17 @@ def _compare_phases(sim, params, eps, ov, seen):
 @pytest.mark.parametrize(("preset", "search", "policy"), [("i80_congested", False, False),
                                                             ("us101_moderate", True, False),
                                                             ("i80_inattentive", False, False),
-                                                            ("i80_congested", False, True)])
+                                                            ("i80_congested", False, True),
+                                                            ("i80_congested_jam", False, False)])
 def test_phases_identical(preset, search, policy):
     """Each phase of the kernel's step (``*_rows`` in :mod:`merge_env.sim.kernels`) equals the
     oracle's phase of the same name bit for bit on the same inputs, on states along sampled
     runs (fixed and searched leaders; a policy-driven host with action overrides), and the
     rows take the branches that matter (accepted and abandoned lane changes, yields, passes,
     cooperative lags)."""
+    if preset == "i80_congested_jam":  # issue 24's seek_jam on
+        base = get_preset("i80_congested")
+        preset = replace(base, host=replace(base.host, seek_jam=0.3))
     sim, params, eps = sample_scenarios(range(40), preset, n_steps=200)
     if search:
         params = replace(params, leader0=None)

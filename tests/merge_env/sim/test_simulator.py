@@ -191,8 +191,18 @@ def test_merge_lane_follower_stops_behind_a_host_partly_in_its_lane():
 
 
 # ---------------------------------------------------------------- issue 24: aux-lane free driving
+def _us101_round4():
+    """``us101_moderate_aux`` as issue 24's round 4 shipped it (docs/calibration.md; the figures
+    of these tests were measured on it): ``us101_moderate`` with the free auxiliary-lane driving
+    fitted on (``sync_distance`` 128 m, ``aux_speed_gain`` 2.49 m/s, ``seek_speed_gain`` 1.3
+    m/s). Round 6 refitted the candidate preset."""
+    base = get_preset("us101_moderate")
+    return replace(base, name="us101_round4", host=replace(base.host, sync_distance=128.0,
+                                                           aux_speed_gain=2.49, seek_speed_gain=1.3))
+
+
 def _us101_without_free_driving():
-    base = get_preset("us101_moderate_aux")
+    base = _us101_round4()
     return replace(base, host=replace(base.host, sync_distance=0.0, aux_speed_gain=0.0))
 
 
@@ -211,11 +221,11 @@ def test_aux_speed_gain_alone_changes_nothing():
 
 
 def test_aux_lane_free_driving_runs_faster_than_the_lane_and_still_merges():
-    """Switched on (as in the candidate fit ``us101_moderate_aux``), seeking hosts overtake the merge-lane
+    """Switched on (as in round 4's candidate fit ``us101_moderate_aux``), seeking hosts overtake the merge-lane
     traffic beside them on the auxiliary lane: the nearest merge-lane vehicles behind and ahead
     are slower relative to the host (``state_lag_dv``, ``state_lead_dv`` fall), the host runs
     faster, and every scenario still merges before the ramp end."""
-    on = get_preset("us101_moderate_aux")
+    on = _us101_round4()
     assert on.host.sync_distance > 0.0 and on.host.aux_speed_gain > 0.0
     off = _us101_without_free_driving()
     seeds = list(range(120))
@@ -234,9 +244,9 @@ def test_dropping_behind_a_passing_target_merges_behind_it_earlier():
     """Issue 24's ``drop_speed``: a host whose passing target is still alongside drops behind it
     instead of riding beside it toward the ramp end, so in the cases the target passes the host
     merges earlier, faster and closer to its new leader's speed; every scenario still merges
-    without a collision. Measured here (120 scenarios of ``us101_moderate_aux``): merge position
+    without a collision. Measured here (120 scenarios of round 4's ``us101_moderate_aux``): merge position
     median 0.96 -> 0.71, new leader - merger 6.5 -> 2.3 m/s, approach speed p10 8.8 -> 11.6 m/s."""
-    off = get_preset("us101_moderate_aux")
+    off = _us101_round4()
     assert off.host.drop_speed == 0.0 == HostModel().drop_speed
     on = replace(off, host=replace(off.host, drop_speed=3.0))
     seeds = list(range(120))
@@ -252,3 +262,21 @@ def test_dropping_behind_a_passing_target_merges_behind_it_earlier():
     assert med["merge_position"]["on"] < med["merge_position"]["off"] - 0.15
     assert med["leader_minus_merger_speed"]["on"] < med["leader_minus_merger_speed"]["off"] - 2.0
     assert np.quantile(got["on"]["state_speed"], 0.1) > np.quantile(got["off"]["state_speed"], 0.1) + 1.5
+
+
+def test_squeezed_jam_distance_shortens_the_short_accepted_lead_gaps():
+    """Issue 24's ``seek_jam``: on I-80 (about 4 m/s) the squeezing host's desired gap is mostly
+    its jam distance, so shortening it while the host seeks and changes lane makes the short
+    accepted lead time gaps shorter (the lower quartile that ``seek_headway`` could not reach);
+    every scenario still merges or is rejected without a collision. Measured here (120
+    scenarios of ``i80_congested``, seeds 100000-100119): p25 1.14 -> 0.82 s at 0.3."""
+    off = get_preset("i80_congested")
+    assert off.host.seek_jam == 1.0 == HostModel().seek_jam
+    on = replace(off, host=replace(off.host, seek_jam=0.3))
+    seeds = list(range(100000, 100120))
+    p25 = {}
+    for name, preset in (("off", off), ("on", on)):
+        cases, counts = simulate_cases(seeds, preset)
+        assert counts["collision"] == 0 and counts["ramp_end"] == 0 and counts["ok"] > 110
+        p25[name] = float(np.quantile(merge_samples(cases, road=preset.road)["accepted_lead_gap_s"], 0.25))
+    assert p25["on"] < p25["off"] - 0.2, p25
