@@ -130,6 +130,7 @@ __all__ = [
     "EpisodeTask",
     "EpisodeView",
     "branch_outcomes",
+    "branch_patterns",
     "check_run_seed",
     "collector_frozen",
     "complete_decision",
@@ -350,6 +351,8 @@ def pair_ttc_log(kin: NDArray[np.float64], length: NDArray[np.float64], width: N
 class _Uniform:
     """Predictor stand-in used to build prototypes when the oracle decides."""
 
+    rows_independent = True  # every row the same constant (merge_env.prediction.whatif.rows_independent)
+
     def predict_proba(self, queries: Any) -> NDArray[np.float64]:
         m = queries.n_patterns
         return np.full((queries.n_samples, m), 1.0 / m)
@@ -481,10 +484,13 @@ def finish_decision(
     br: BranchResult | None, cfg: ClosedLoopConfig, *, is_oracle: bool = False,
     names_in_record: tuple[str, str, int, int, int] = ("planner", "predictor", 0, 0, 0),
     outcomes: tuple[list[str | None], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]] | None = None,
+    branch_pattern: NDArray[np.int64] | None = None,
 ) -> dict[str, Any]:
     """The second half of :func:`decide`: from the decision's inputs and (simulate mode) the
     branch ``br`` of its plans, the branch truth, the planner's choices and the record
-    (``outcomes``: :func:`branch_outcomes` of ``br`` when already known)."""
+    (``outcomes``: :func:`branch_outcomes` of ``br`` when already known; ``branch_pattern``:
+    ``(K,)`` :func:`nearest_pattern` of the branches' target futures to the prototypes, when
+    already known)."""
     dt = cfg.time.dt
     simulate = cfg.mode is Mode.SIMULATE
     pname, prname, episode, seed, n_dec = names_in_record
@@ -507,7 +513,7 @@ def finish_decision(
     if simulate:
         if br is None:
             raise ValueError("finish_decision: simulate mode needs the branch of the plans")
-        bpat = nearest_pattern(br.target[..., 0], protos_x)
+        bpat = nearest_pattern(br.target[..., 0], protos_x) if branch_pattern is None else branch_pattern
         truth = WhatIfAnswer.of_checked(oracle_probs(bpat, res.probs.shape[1]), res.criticality, names,
                                         pattern_names, **clearances)
         if w_truth > 0:
@@ -515,7 +521,14 @@ def finish_decision(
         bcol, bttc = br.collision, br.min_ttc
         answer = truth if is_oracle else predicted
         decision = planner.decide(obs, answer)
-        truth_choice = planner.decide(obs, truth).index
+        # a planner without memory is asked once when the truth's answer cannot change its
+        # choice: the oracle's answer is the truth, and a planner that ignores the predictions
+        # sees the same clearances and criticalities in both (Planner.stateless)
+        same = is_oracle or not getattr(planner, "uses_predictions", True)
+        if same and getattr(planner, "stateless", False) is True:
+            truth_choice = decision.index
+        else:
+            truth_choice = planner.decide(obs, truth).index
         partners, ttc_any, entered, x_end = (outcomes if outcomes is not None
                                              else branch_outcomes([(world, br)])[0])
         safety = [safety_of(p, t, cfg.near_miss_ttc) for p, t in zip(partners, ttc_any)]
@@ -592,6 +605,23 @@ def branch_outcomes(
     lo = 0
     for k in ks:
         out.append((partners[lo: lo + k], ttc_any[lo: lo + k], entered[lo: lo + k], x_end[lo: lo + k]))
+        lo += k
+    return out
+
+
+def branch_patterns(items: Sequence[tuple[DecisionInputs, BranchResult]]) -> list[NDArray[np.int64]]:
+    """The branch truth of several decisions at once: per item ``(inputs, branch)`` the ``(K,)``
+    :func:`nearest_pattern` of each plan's branch target future to that plan's prototypes
+    (what :func:`finish_decision` computes for one)."""
+    if not items:
+        return []
+    tx = np.concatenate([br.target[..., 0] for _, br in items])  # (K_all, T)
+    px = np.concatenate([np.asarray(d.res.prototypes[..., 0]) for d, _ in items])  # (K_all, M, T)
+    g = nearest_pattern(tx, px)
+    out, lo = [], 0
+    for _, br in items:
+        k = br.target.shape[0]
+        out.append(g[lo: lo + k])
         lo += k
     return out
 
@@ -756,6 +786,9 @@ class EpisodeLoop:
         self._pres = np.empty((world.max_steps + 1, kin0.shape[0]), bool)
         self._kin[0], self._pres[0] = kin0, world.present()
         self._n = 1
+        # the world's merge step, read once per step (it changes only when the world steps)
+        self._merge_step = world.merge_step()
+        self._t_h = cfg.time.horizon_steps
         self.partner: str | None = None
         self.pending: list[dict[str, Any]] = []
         self.due: list[dict[str, Any]] = []  # horizon passed, left by observe(defer=True)
@@ -779,7 +812,7 @@ class EpisodeLoop:
             cfg.commit_merges and self.plan is not None and self.plan_pos < self.plan.shape[0]
             and self.plan_name in MERGE_PLANS and self.plan_enters
         )  # fmt: skip
-        return (not self.world.merged() and not committed
+        return (self._merge_step < 0 and not committed
                 and (self.last_dec_step < 0 or k - self.last_dec_step >= cfg.decision_steps))
 
     def prepare(self) -> DecisionInputs:
@@ -795,12 +828,13 @@ class EpisodeLoop:
         """The ``(world, predictor, log, k, is_oracle)`` item of :func:`prepare_decisions` now."""
         return (self.world, self.predictor, self._kin[: self._n], self.k, self.is_oracle)
 
-    def decide(self, inputs: DecisionInputs, br: BranchResult | None, outcomes: Any = None) -> None:
+    def decide(self, inputs: DecisionInputs, br: BranchResult | None, outcomes: Any = None,
+               branch_pattern: NDArray[np.int64] | None = None) -> None:
         """:func:`finish_decision` with the branch ``br`` (and its :func:`branch_outcomes`, when
         known); the chosen plan is executed from now."""
         rec = finish_decision(self.world, self.planner, inputs, br, self.cfg, is_oracle=self.is_oracle,
                               names_in_record=(*self.names, self.episode, self.seed, self.n_dec),
-                              outcomes=outcomes)
+                              outcomes=outcomes, branch_pattern=branch_pattern)
         self.plan, self.plan_pos = rec["_plan"], 0
         self.plan_name, self.plan_enters = rec["chosen_name"], rec["_enters"]
         self.pending.append(rec)
@@ -812,7 +846,7 @@ class EpisodeLoop:
         merged host is handed over here, an episode of the batched engine by its next step with
         every other host given None)."""
         w = self.world
-        if w.merged() and not w.handed_over:
+        if self._merge_step >= 0 and not w.handed_over:
             if not isinstance(w, EpisodeView):  # the engine's step hands all merged hosts over at once
                 w.hand_over()
             return None
@@ -845,17 +879,21 @@ class EpisodeLoop:
         self.due = []
         return items
 
-    def observe(self, defer: bool = False) -> bool:
+    def observe(self, defer: bool = False,
+                seen: tuple[NDArray[np.float64], NDArray[np.bool_], int, str | None] | None = None) -> bool:
         """Record the world after its step; True when the episode is over. The decisions whose
         horizon has passed are completed now, or with ``defer`` left in :attr:`due` for the
         caller to complete (:meth:`due_items`; the batched engine completes every episode's at
-        once)."""
-        w, k, t_h = self.world, self.k, self.cfg.time.horizon_steps
+        once). ``seen``: the world's ``(kinematics, present, merge_step, terminal)`` now when the
+        caller has them (:meth:`merge_env.sim.episodes.EpisodeBatch.observations`, read for all
+        episodes at once), else they are read from the world."""
+        w, k, t_h = self.world, self.k, self._t_h
         self.k += 1
         n = self._n
-        self._kin[n], self._pres[n] = w.kinematics(), w.present()
+        if seen is None:
+            seen = (w.kinematics(), w.present(), w.merge_step(), w.terminal())
+        self._kin[n], self._pres[n], self._merge_step, reason = seen
         self._n = n + 1
-        reason = w.terminal()
         if reason is not None:
             self.partner = collision_partners(self._kin[n][None], w.length, w.width, self._pres[n], w.road)[0]
         if reason == "collision":
@@ -868,7 +906,7 @@ class EpisodeLoop:
         if reason is not None:
             self.end_reason = reason
             return True
-        if w.merged() and (self.last_dec_step < 0 or k + 1 >= self.last_dec_step + t_h):
+        if self._merge_step >= 0 and (self.last_dec_step < 0 or k + 1 >= self.last_dec_step + t_h):
             self.end_reason = "merged"
             return True
         if self.k >= w.max_steps:
@@ -1071,10 +1109,12 @@ def run_episodes(
         deciding = dict(zip(due, prepare_decisions([live[j].inputs_args() for j in due], cfg)))
         branches = engine.branch({j: d.plans for j, d in deciding.items()})
         met = branch_outcomes([(live[j].world, branches[j]) for j in deciding])
-        for (j, d), o in zip(deciding.items(), met):
-            live[j].decide(d, branches[j], o)
+        pats = branch_patterns([(d, branches[j]) for j, d in deciding.items()])
+        for (j, d), o, g in zip(deciding.items(), met, pats):
+            live[j].decide(d, branches[j], o, g)
         engine.step({j: lp.command() for j, lp in live.items()})
-        over = [j for j, lp in live.items() if lp.observe(defer=True)]
+        seen = engine.observations()
+        over = [j for j, lp in live.items() if lp.observe(defer=True, seen=seen[j])]
         # the decisions of every episode whose horizon passed now, completed in one pass
         owners = [(lp, item) for lp in live.values() if lp.due for item in lp.due_items()]
         for (lp, _), rec in zip(owners, complete_decisions([item for _, item in owners], cfg.time.horizon_steps)):
@@ -1144,15 +1184,31 @@ def collector_frozen() -> Iterator[None]:
     are handed back (:func:`gc.unfreeze`) when it ends. Nothing is collected differently: the
     frozen objects were alive. A process that froze objects itself is left as it is. (Measured
     on 300 closed-loop episodes, ``cv``, ``risk_bounded``: about 15 % of the run's CPU time was
-    full collections rescanning those objects.)"""
+    full collections rescanning those objects.) Nested uses inside a freeze of this function's
+    own do nothing and ask the collector nothing: :func:`gc.get_freeze_count` walks the whole
+    permanent generation (about 30 ms per call once it holds a run's imports)."""
+    global _FROZEN_DEPTH
+    if _FROZEN_DEPTH:  # inside our own freeze: nothing to do, and no O(n) count
+        _FROZEN_DEPTH += 1
+        try:
+            yield
+        finally:
+            _FROZEN_DEPTH -= 1
+        return
     if gc.get_freeze_count():
         yield
         return
     gc.freeze()
+    _FROZEN_DEPTH = 1
     try:
         yield
     finally:
+        _FROZEN_DEPTH = 0
         gc.unfreeze()
+
+
+_FROZEN_DEPTH = 0
+"""Depth of :func:`collector_frozen` blocks inside one that froze the collector (0: none)."""
 
 
 def _episode_cases(n: int, seed: int, cfg: ClosedLoopConfig, data: str | os.PathLike[str] | None) -> list[Any]:

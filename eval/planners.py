@@ -567,6 +567,13 @@ class Planner(ABC):
     uses_predictions: bool = True
     """Whether :meth:`choose` reads ``answer.probs`` (a planner that does not is always
     *consistent*: the truth cannot change its decision)."""
+    stateless: bool = False
+    """``True`` promises that :meth:`choose` keeps no episode memory: its choice depends on
+    ``(obs, answer)`` alone and calling it changes nothing. The closed loop then asks it once
+    where the truth's answer is the prediction's (the oracle) or the planner ignores the
+    predictions (:attr:`uses_predictions` ``False``), and takes that choice as the truth's
+    (:func:`eval.closed_loop.finish_decision`). ``False`` (the default, e.g. a plug-in with a
+    hold or a policy with memory) keeps both calls."""
 
     def reset(self) -> None:  # noqa: B027 - optional hook
         """Forget episode memory (called at every episode start)."""
@@ -669,6 +676,7 @@ class GapAcceptancePlanner(Planner):
     """
 
     name = "gap"
+    stateless = True  # no memory: choose reads only its arguments
     uses_predictions = False
 
     def __init__(
@@ -754,6 +762,7 @@ class RiskPlanner(Planner):
     """
 
     name = "risk"
+    stateless = True  # no memory: choose reads only its arguments
 
     def __init__(
         self,
@@ -831,6 +840,7 @@ class YieldGatePlanner(Planner):
     """
 
     name = "yield_gate"
+    stateless = True  # no memory: choose reads only its arguments
 
     def __init__(self, p_min: float = 0.5, min_front_gap: float = 2.0, min_traffic_gap: float = 1.0,
                  min_gap: float = 2.0) -> None:
@@ -936,6 +946,7 @@ class RiskBoundedPlanner(Planner):
     """
 
     name = "risk_bounded"
+    stateless = True  # no memory: choose reads only its arguments
 
     def __init__(
         self,
@@ -1025,6 +1036,7 @@ class TrustingPlanner(Planner):
     """
 
     name = "trusting"
+    stateless = True  # no memory: choose reads only its arguments
 
     def __init__(
         self,

@@ -409,6 +409,15 @@ class ReactionPredictor(ABC):
     kind: ClassVar[str] = "base"
     """Model kind written in saved files (the registry name of the predictor)."""
 
+    rows_independent: ClassVar[bool] = False
+    """The batch contract: ``True`` promises that each row of :meth:`predict_proba` depends
+    only on that row's query, bit for bit, whatever else is in the batch (its size, its other
+    rows), so a caller may ask once for the queries of many scenes and slice the answer (the
+    batched closed loop, :func:`merge_env.prediction.whatif.what_if_scenes`). ``False`` (the
+    default: a torch model whose kernels change with the batch, a plug-in that normalises over
+    its batch) keeps the per-scene calls. Set it only for a model checked row by row
+    (:func:`predictors.conformance.check_predictor` checks a predictor that claims it)."""
+
     # ------------------------------------------------------------- parameters
     @classmethod
     def _param_names(cls) -> list[str]:

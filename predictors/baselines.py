@@ -32,6 +32,7 @@ class UniformPredictor(ReactionPredictor):
     """
 
     kind = "uniform"
+    rows_independent = True  # every row the same constant
 
     def __init__(self, random_state: int = 0) -> None:
         self.random_state = random_state  # unused (deterministic); kept for a uniform interface
@@ -71,6 +72,7 @@ class ConstantVelocityPredictor(ReactionPredictor):
     """
 
     kind = "cv"
+    rows_independent = True  # row-wise RMSE and softmax (checked by predictors.conformance)
 
     def __init__(self, scale: float | None = None, random_state: int = 0) -> None:
         self.scale = scale

@@ -231,6 +231,22 @@ def check_predictor(
     for i in (0, n - 1):
         one = model.predict_proba(test.subset([i]))
         assert np.allclose(one[0], p[i], atol=atol, rtol=0), f"batch of one != row {i} of the batch"
+    if getattr(type(model), "rows_independent", False) is True:
+        # the batch contract (ReactionPredictor.rows_independent): every row bit for bit the
+        # same in any batch: alone, in slices, reversed, and repeated inside a larger batch
+        for i in range(n):
+            assert np.array_equal(model.predict_proba(test.subset([i]))[0], p[i]), \
+                f"rows_independent: row {i} alone differs from row {i} of the batch"
+        half = n // 2
+        parts = np.concatenate([model.predict_proba(test.subset(slice(0, half))),
+                                model.predict_proba(test.subset(slice(half, n)))])
+        assert np.array_equal(parts, p), "rows_independent: the batch's halves differ from the batch"
+        rev = np.arange(n)[::-1]
+        assert np.array_equal(model.predict_proba(test.subset(rev)), p[rev]), \
+            "rows_independent: the reversed batch differs"
+        big = np.tile(np.arange(n), 3)
+        assert np.array_equal(model.predict_proba(test.subset(big)), p[big]), \
+            "rows_independent: a larger batch holding the rows differs"
 
     with tempfile.TemporaryDirectory(dir=tmp_dir) as d:
         path = model.save(Path(d) / "model.npz")

@@ -51,8 +51,7 @@ from merge_env.road import RoadGeometry
 from merge_env.samples import QueryBatch
 
 __all__ = ["ProbabilisticPredictor", "QuerySolver", "WhatIfBatch", "WhatIfResult", "plans_off_road",
-           "what_if",
-           "what_if_batch", "what_if_scenes"]
+           "rows_independent", "what_if", "what_if_batch", "what_if_scenes"]
 
 
 class QuerySolver(str, enum.Enum):
@@ -241,7 +240,9 @@ def what_if_scenes(
 
     The ``N K`` queries are built in one :func:`merge_env.prediction.queries.build_queries` call
     (row by row the same values); the predictor is asked once per scene, with that scene's ``K``
-    queries, so its answer is the one :func:`what_if` gets whatever the other scenes are.
+    queries, so its answer is the one :func:`what_if` gets whatever the other scenes are; a
+    predictor that keeps the batch contract (:func:`rows_independent`: its rows do not depend
+    on their batch) is asked once for all ``N K`` queries, which gives the same answers.
 
     Args:
         histories: ``(N, 3, H1, 4)``; dims: ``(N, 3, 2)``; host_plans: the scenes' plans
@@ -298,11 +299,12 @@ def _scene_answers(hist: NDArray[np.float64], dims_a: NDArray[np.float64], plans
     infeasible_all = np.array(queries.infeasible)
     for arr in (crit_all, protos_all, infeasible_all):
         arr.setflags(write=False)
+    probs_all = _rows_independent_probs(predictor, queries)
     out = []
     for i in range(n):
         rows = slice(i * k, (i + 1) * k)
         q = queries.subset(rows)
-        probs = _checked_probs(predictor, q, "what_if", names)
+        probs = probs_all[rows] if probs_all is not None else _checked_probs(predictor, q, "what_if", names)
         out.append(_result(probs, q, 0.0, names, crit_all[rows], cls[i], prototypes=protos_all[rows],
                            infeasible=infeasible_all[rows]))
     return out
@@ -316,11 +318,36 @@ def _with_target_y(prototypes_x: NDArray[np.float64], target_y: Any) -> NDArray[
     return np.stack([prototypes_x, y], axis=-1)
 
 
+def rows_independent(predictor: Any) -> bool:
+    """Whether ``predictor`` keeps the batch contract of
+    :attr:`predictors.base.ReactionPredictor.rows_independent` (each row of its answer depends
+    on that row's query alone): its class attribute ``rows_independent`` is ``True``."""
+    return getattr(type(predictor), "rows_independent", False) is True
+
+
+def _rows_independent_probs(predictor: ProbabilisticPredictor, queries: QueryBatch) -> NDArray[np.float64] | None:
+    """The probabilities of every scene's queries from one ``predict_proba`` call, when the
+    predictor's rows do not depend on their batch (:func:`rows_independent`) and the answer
+    is valid; ``None`` otherwise (the caller asks per scene, which also names a bad row)."""
+    if not rows_independent(predictor):
+        return None
+    probs = np.asarray(predictor.predict_proba(queries), dtype=np.float64)
+    try:  # the one check of a predictor's answer; the per-scene path raises its error again
+        return _check_probs(probs, queries, "what_if")
+    except ValueError:
+        return None
+
+
 def _checked_probs(predictor: ProbabilisticPredictor, queries: QueryBatch, who: str,
                    names: Sequence[str] | None = None) -> NDArray[np.float64]:
     """``predictor.predict_proba(queries)``, checked to be ``(N, M)`` probabilities whose rows
     sum to 1 (within ``PROB_SUM_TOL``; ``names`` name the rows in the error)."""
-    probs = np.asarray(predictor.predict_proba(queries), dtype=np.float64)
+    return _check_probs(np.asarray(predictor.predict_proba(queries), dtype=np.float64), queries, who, names)
+
+
+def _check_probs(probs: NDArray[np.float64], queries: QueryBatch, who: str,
+                 names: Sequence[str] | None = None) -> NDArray[np.float64]:
+    """``probs``, checked to be ``(N, M)`` probabilities of ``queries`` (see :func:`_checked_probs`)."""
     n, m = len(queries), queries.n_patterns
     if probs.shape != (n, m) or not np.all(np.isfinite(probs)) or np.any(probs < 0):
         raise ValueError(f"{who}: predictor returned {probs.shape} values, expected ({n}, {m}) probabilities")

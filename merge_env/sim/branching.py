@@ -12,7 +12,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from merge_env.sim.dynamics import collision_matrix, road_events, ttc_of
+from merge_env.sim.dynamics import ttc_of
+from merge_env.sim.kernels import bodies_overlap, road_flag_rows
+from merge_env.sim.packing import packed_kinematics
 from merge_env.sim.scenario import N_NOISE, Override, SimParams, SimState
 from merge_env.sim.state import HOST, TARGET
 from merge_env.sim.step import sim_step
@@ -158,30 +160,75 @@ def roll_out_plans(
     """
     n, T = host_plans.shape[:2]
     dt = params.time.dt
-    road = params.road
+    sc0 = sim.scene
+    V = sc0.n_vehicles
+    # the host's kinematics along every plan, all steps at once: the override places the host
+    # exactly at its plan point (and speed), so each step's previous point is the plan's own
+    # (the values plan_kinematics gives step by step)
+    xy = host_plans
+    x_prev = np.concatenate([sc0.x[:, HOST, None], xy[:, :-1, 0]], axis=1)  # (n, T)
+    y_prev = np.concatenate([sc0.y[:, HOST, None], xy[:, :-1, 1]], axis=1)
+    v_plan = np.maximum((xy[..., 0] - x_prev) / dt, 0.0)
+    v_prev = np.concatenate([sc0.v[:, HOST, None], v_plan[:, :-1]], axis=1)
+    hk = plan_kinematics(xy, x_prev, v_prev, y_prev, dt)  # (n, T, 5)
+    # every step's override (host_override of that step's kinematics), in two buffers whose
+    # host column is rewritten per step (the kernel copies what it reads)
+    mask = np.zeros((n, V), bool)
+    mask[:, HOST] = True
+    kin_ov = np.zeros((n, V, 5))
+    act_ov = np.zeros((n, V, 2))
+    ov = Override(act_mask=mask, actions=act_ov, kin_mask=mask, kin=kin_ov)
+    eps_t = np.ascontiguousarray(np.swapaxes(eps, 0, 1))  # (T, n, N_NOISE)
+    kin_t = np.empty((T, 5, n, V))  # x, y, v, a, vy of every step
     st, pr = sim, params
-    V = st.scene.n_vehicles
-    x_prev, v_prev = st.scene.x[:, HOST], st.scene.v[:, HOST]
-    states = np.zeros((n, T, V, 4))
-    host_rows = np.zeros((n, T, V), bool)
-    target_rows = np.zeros((n, T, V), bool)
-    host_road = np.zeros((n, T), bool)
     for k in range(T):
-        hk = plan_kinematics(host_plans[:, k], x_prev, v_prev, st.scene.y[:, HOST], dt)
-        st = sim_step(st, pr, np.ascontiguousarray(eps[:, k]), host_override(hk, V))
-        x_prev, v_prev = hk[:, 0], hk[:, 2]
+        kin_ov[:, HOST] = hk[:, k]
+        act_ov[:, HOST] = hk[:, k, 3:5]
+        st = sim_step(st, pr, eps_t[k], ov)
         sc = st.scene
-        states[:, k] = sc.kinematics()
-        cm = collision_matrix(sc)
-        host_rows[:, k], target_rows[:, k] = cm[:, HOST], cm[:, TARGET]
-        host_road[:, k] = road_events(sc, road)[:, HOST]
+        blk = packed_kinematics(sc)
+        kin_t[k] = blk if blk is not None else np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy])
+    host_rows, target_rows, host_road = _host_target_events(kin_t, sc0.length, sc0.width, sc0.present, params.road)
+    states = np.ascontiguousarray(kin_t[:, :4].transpose(2, 0, 3, 1))  # (n, T, V, 4)
     # host-target TTC of every step (merge_env.sim.dynamics.host_target_ttc of each), at once
     min_ttc = np.full(n, np.inf)
     if T:
-        sc = st.scene  # the bodies: the same at every step
-        min_ttc = ttc_of(states[..., 0], states[..., 1], states[..., 2], sc.length[:, None],
-                         sc.width[:, None]).min(axis=1)
+        min_ttc = ttc_of(states[..., 0], states[..., 1], states[..., 2], sc0.length[:, None],
+                         sc0.width[:, None]).min(axis=1)
     # any collision of host or target (merge_env.sim.dynamics.collisions_of of both) at any step
     collided = host_rows.any(axis=(1, 2)) | target_rows.any(axis=(1, 2))
     return BranchResult(states[:, :, TARGET].copy(), collided, min_ttc, states, host_rows, target_rows,
                         host_road)
+
+
+def _host_target_events(
+    kin_t: NDArray[np.float64], length: NDArray[np.float64], width: NDArray[np.float64],
+    present: NDArray[np.bool_], road: Any,
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
+    """The rows of the host and of the target of :func:`merge_env.sim.dynamics.collision_matrix`
+    (``(n, T, V)`` each) and the host's :func:`~merge_env.sim.dynamics.road_events` (``(n, T)``)
+    at every step of a roll-out, from its kinematics ``kin_t (T, 5, n, V)`` and the scenes' body
+    sizes and presence ``(n, V)`` (a roll-out changes neither): the same tests
+    (:func:`merge_env.sim.kernels.bodies_overlap` on arrays, :func:`~merge_env.sim.kernels.road_flag_rows`
+    of the host's column) for all steps at once instead of the whole matrix step by step."""
+    T, _, n, V = kin_t.shape
+    x = kin_t[:, 0].transpose(1, 0, 2)  # (n, T, V)
+    y = kin_t[:, 1].transpose(1, 0, 2)
+    ln, wd = length[:, None, :], width[:, None, :]
+    others = np.arange(V)
+
+    def row(i: int) -> NDArray[np.bool_]:  # vehicle i's row: both present, i != j, bodies overlap
+        pair = present[:, i, None] & present & (others != i)  # (n, V)
+        hit = bodies_overlap.py_func(x[..., i, None], y[..., i, None], ln[..., i, None], wd[..., i, None],
+                                     x, y, ln, wd)
+        return hit & pair[:, None, :]
+
+    # road_flag_rows of the host's column of every frame (read-only arrays, as a scene's)
+    cols = [np.ascontiguousarray(a) for a in (x[..., HOST].reshape(-1, 1), y[..., HOST].reshape(-1, 1),
+                                                np.repeat(width[:, HOST], T)[:, None],
+                                                np.repeat(present[:, HOST], T)[:, None])]
+    for a in cols:
+        a.setflags(write=False)
+    off, rend = road_flag_rows(*cols, float(road.lane_width), float(road.ramp_end), float(road.taper_end),
+                               float(road.merge_edge), float(road.left_edge))
+    return row(HOST), row(TARGET), (off | rend).reshape(n, T)

@@ -282,6 +282,27 @@ class EpisodeBatch:
             c["terminal"] = host_end_reasons(g.sim.scene, self.road)
         return c["terminal"][r]
 
+    def observations(self) -> dict[int, tuple[NDArray[np.float64], NDArray[np.bool_], int, str | None]]:
+        """Every live episode's ``(kinematics (V, 4), present (V,), merge step, terminal)``
+        now, for all at once: the values of :meth:`kinematics`, :meth:`present`,
+        :meth:`merge_step` and :meth:`terminal` (the arrays are read-only-by-contract views of
+        the batch's, valid until the next :meth:`step`)."""
+        out: dict[int, tuple[NDArray[np.float64], NDArray[np.bool_], int, str | None]] = {}
+        for name, g in self._groups.items():
+            if g is None:
+                continue
+            c = self._view(name)
+            kin, present = c["kin"], c["present"]
+            ms = c.get("merge_step")
+            if ms is None:
+                ms = c["merge_step"] = g.sim.drivers.merge_step.tolist()
+            if "terminal" not in c:
+                c["terminal"] = host_end_reasons(g.sim.scene, self.road)
+            term = c["terminal"]
+            for r, i in enumerate(g.ids):
+                out[i] = (kin[r], present[r], ms[r], term[r])
+        return out
+
     # ------------------------------------------------------------------ dynamics
     def hand_over(self, episodes: Iterable[int]) -> None:
         """Hand the hosts of ``episodes`` to their driver models (:func:`handed_over_drivers`);

@@ -10,7 +10,14 @@ import pandas as pd
 import torch
 
 from eval import planners as P
-from eval.closed_loop import ORACLE, ClosedLoopConfig, EpisodeView, branch_outcomes, run_closed_loop
+from eval.closed_loop import (
+    ORACLE,
+    ClosedLoopConfig,
+    EpisodeView,
+    branch_outcomes,
+    run_closed_loop,
+    run_episode,
+)
 from eval.worlds import SimWorld
 from merge_env.sim.episodes import EpisodeBatch
 from merge_env.sim.simulator import branch
@@ -95,10 +102,16 @@ def test_engine_steps_each_episode_as_a_world_alone() -> None:
         for i in live:
             worlds[i].step(cmds[i])
         eng.step(cmds)
+        seen = eng.observations()  # every episode's views at once: the same values
+        assert sorted(seen) == sorted(live)
         for i in live:
             np.testing.assert_array_equal(eng.kinematics(i), worlds[i].kinematics())
             assert eng.terminal(i) == worlds[i].terminal()
             assert eng.handed_over(i) == worlds[i].handed_over
+            kin, present, merge_step, terminal = seen[i]
+            np.testing.assert_array_equal(kin, worlds[i].kinematics())
+            np.testing.assert_array_equal(present, worlds[i].present())
+            assert merge_step == worlds[i].merge_step() and terminal == worlds[i].terminal()
     assert eng.step_of(2) == 33 and eng.handed_over(1)
     eng.remove([0, 1])
     assert eng.ids == [2] and len(eng) == 1
@@ -146,3 +159,34 @@ def test_a_planner_that_cannot_be_copied_drives_one_episode_at_a_time(tmp_path) 
     assert (mine[mine["decision"] == 0]["chosen_name"] == "wait").all()
     second = mine[mine["decision"] == 1]
     assert len(second) >= 2 and (second["chosen_name"] == "merge_ahead").all()
+
+
+CALLS: list[str] = []
+
+
+class _CountedRiskBounded(P.RiskBoundedPlanner):
+    """risk_bounded with its choose calls counted (stateless, as the built-in)."""
+
+    def choose(self, obs, answer):
+        CALLS.append(type(self).__name__)
+        return super().choose(obs, answer)
+
+
+class _StatefulRiskBounded(_CountedRiskBounded):
+    stateless = False
+
+
+def test_a_stateless_planner_is_asked_once_per_oracle_decision_with_the_same_records() -> None:
+    """With the oracle the truth's answer is the prediction's: a stateless planner is asked
+    once per decision and its choice is the truth's; one that may keep memory is asked twice;
+    the records are the same."""
+    cfg = ClosedLoopConfig(max_time=20.0)
+    assert all(P.make(n).stateless for n in ("gap", "risk", "risk_bounded", "trusting", "yield_gate"))
+    assert not P.Planner.stateless and not CountingPlanner.stateless
+    got = {}
+    for cls in (_CountedRiskBounded, _StatefulRiskBounded):
+        CALLS.clear()
+        got[cls] = run_episode(cls(), ORACLE, seed=5, config=cfg, planner_name="rb")  # 15 decisions
+        n = got[cls].n_decisions
+        assert n >= 3 and len(CALLS) == (n if cls is _CountedRiskBounded else 2 * n)
+    assert got[_CountedRiskBounded].decisions == got[_StatefulRiskBounded].decisions

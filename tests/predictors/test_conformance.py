@@ -99,3 +99,30 @@ def test_conformance_check_catches_broken_predictors(cls, msg, data) -> None:
     train, test = data
     with pytest.raises(AssertionError, match=msg):
         check_predictor(cls, train, test)
+
+
+class _BatchSized(ReactionPredictor):
+    """Claims the batch contract but its scores move with the batch size, by far less than the
+    batch-of-one tolerance: its rows change with the batch, which the conformance check must
+    catch."""
+
+    kind = "test_batch_sized"
+    rows_independent = True
+
+    def __init__(self, random_state: int = 0) -> None:
+        self.random_state = random_state
+
+    def _fit(self, train: SampleBatch) -> None:
+        pass
+
+    def _predict_log_scores(self, queries: QueryBatch) -> np.ndarray:
+        x_end = queries.prototypes[:, :, -1]
+        drift = 1e-12 * queries.n_samples * np.arange(queries.n_patterns)
+        return -np.abs(x_end - x_end[:, :1]) / 10.0 + drift
+
+
+def test_a_false_batch_contract_fails_the_check(data, tmp_path) -> None:
+    train, test = data
+    # it passes the batch-of-one check (a tolerance) that runs first, and fails the contract's
+    with pytest.raises(AssertionError, match="rows_independent: row 0 alone differs"):
+        check_predictor(_BatchSized, train, test, tmp_dir=tmp_path)

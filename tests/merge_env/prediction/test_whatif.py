@@ -5,9 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from merge_env.prediction.host_plans import make_host_plans
+from merge_env.prediction.host_plans import make_host_plans, make_host_plans_batch
 from merge_env.prediction.queries import build_queries
-from merge_env.prediction.whatif import WhatIfResult, plans_off_road, what_if
+from merge_env.prediction.whatif import (
+    WhatIfResult,
+    plans_off_road,
+    rows_independent,
+    what_if,
+    what_if_scenes,
+)
 from merge_env.road import RoadGeometry
 from predictors.baselines import ConstantVelocityPredictor
 from predictors.conformance import make_synthetic_samples
@@ -172,3 +178,40 @@ def test_plans_off_road_per_scene_and_batched() -> None:
     wide[0, 1] = 0.5  # a narrow host stays on the road along the same plan
     both = plans_off_road(np.stack([plans, plans]), np.stack([dims, wide]), road)
     np.testing.assert_array_equal(both, [[False, True], [False, False]])
+
+
+class _Counting(ConstantVelocityPredictor):
+    """The cv model with the sizes of the batches it was asked counted."""
+
+    def __init__(self, scale: float | None = None, random_state: int = 0) -> None:
+        super().__init__(scale=scale, random_state=random_state)
+        self.calls: list[int] = []
+
+    def predict_proba(self, queries):
+        self.calls.append(len(queries))
+        return super().predict_proba(queries)
+
+
+class _Dependent(_Counting):
+    rows_independent = False
+
+
+def test_a_rows_independent_predictor_is_asked_once_for_all_scenes_with_the_same_answers() -> None:
+    """what_if_scenes asks a predictor that keeps the batch contract once for the N K queries
+    of all scenes, one that does not once per scene; every scene's answer is bit for bit
+    what_if's for that scene alone either way."""
+    s = make_synthetic_samples(4, 3, seed=5)
+    hist, dims = s.queries.history[[0, 4, 8, 11]], s.queries.dims[[0, 4, 8, 11]]
+    plans = make_host_plans_batch(hist, dims, ROAD)
+    once, per_scene = _Counting(scale=2.0).fit(s), _Dependent(scale=2.0).fit(s)
+    assert rows_independent(once) and not rows_independent(per_scene)
+    assert ConstantVelocityPredictor.rows_independent and not IRLPredictor.rows_independent
+    k = plans.plans.shape[1]
+    a = what_if_scenes(hist, dims, plans, once, ROAD, others=[None] * 4)
+    b = what_if_scenes(hist, dims, plans, per_scene, ROAD, others=[None] * 4)
+    assert once.calls == [4 * k] and per_scene.calls == [k] * 4
+    for i in range(4):
+        alone = what_if(hist[i], dims[i], plans.plans[i], ConstantVelocityPredictor(scale=2.0).fit(s), ROAD,
+                        plan_names=plans.names)
+        assert np.array_equal(a[i].probs, alone.probs) and np.array_equal(b[i].probs, alone.probs)
+        assert not a[i].probs.flags.writeable

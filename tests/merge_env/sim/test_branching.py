@@ -1,0 +1,60 @@
+"""The roll-out's recorded events (issue 21): the host's and target's overlap rows and the host's
+road events of every step, computed after the loop for all steps at once, are the rows of
+``collision_matrix`` and ``road_events`` of each step's scene."""
+
+import numpy as np
+
+from merge_env.sim.branching import roll_out_plans
+from merge_env.sim.dynamics import collision_matrix, road_events
+from merge_env.sim.scenario import Override
+from merge_env.sim.simulator import sample_scenarios, sim_step
+from merge_env.sim.state import HOST, TARGET
+
+
+def _per_step_events(sim, params, plans, eps):
+    """The host / target rows of collision_matrix and the host's road_events of every step of the
+    roll-out, scene by scene, the way the simulator's own functions give them."""
+    n, T = plans.shape[:2]
+    V = sim.scene.n_vehicles
+    host, target, road = np.zeros((n, T, V), bool), np.zeros((n, T, V), bool), np.zeros((n, T), bool)
+    mask = np.zeros((n, V), bool)
+    mask[:, HOST] = True
+    x_prev, y_prev, v_prev = sim.scene.x[:, HOST], sim.scene.y[:, HOST], sim.scene.v[:, HOST]
+    st = sim
+    for k in range(T):
+        x, y = plans[:, k, 0], plans[:, k, 1]
+        v = np.maximum((x - x_prev) / 0.1, 0.0)
+        kin = np.zeros((n, V, 5))
+        kin[:, HOST] = np.stack([x, y, v, (v - v_prev) / 0.1, (y - y_prev) / 0.1], axis=-1)
+        st = sim_step(st, params, eps[:, k], Override(act_mask=mask, actions=kin[..., [3, 4]], kin_mask=mask, kin=kin))
+        cm = collision_matrix(st.scene)
+        host[:, k], target[:, k] = cm[:, HOST], cm[:, TARGET]
+        road[:, k] = road_events(st.scene, params.road)[:, HOST]
+        x_prev, y_prev, v_prev = x, y, v
+    return host, target, road
+
+
+def test_recorded_events_are_each_steps_collision_rows_and_road_events():
+    sim, params, eps = sample_scenarios(list(range(12)), n_steps=70)
+    for k in range(30):
+        sim = sim_step(sim, params, eps[:, k])
+    rng = np.random.default_rng(4)
+    n, T = 24, 30
+    rows = np.arange(n) % 12
+    s, p = sim.take(rows), params.take(rows)
+    sc = s.scene
+    assert params.time.dt == 0.1
+    t = np.arange(1, T + 1) * 0.1
+    # plans from braking to charging ahead, drifting into the merge lane or off the road's right edge
+    speed = sc.v[:, HOST, None] + rng.uniform(-3.0, 10.0, n)[:, None]
+    drift = rng.uniform(-4.0, 2.0, n)[:, None] * np.linspace(0.0, 1.0, T)
+    plans = np.stack([sc.x[:, HOST, None] + speed * t, sc.y[:, HOST, None] + drift], axis=-1)
+    e = np.ascontiguousarray(eps[rows][:, 30:30 + T])
+    res = roll_out_plans(s, p, plans, e)
+    host, target, road = _per_step_events(s, p, plans, e)
+    # the plans meet both kinds of event (a test that cannot fail otherwise)
+    assert host.any(axis=(1, 2)).sum() >= 3 and road.any(axis=1).sum() >= 1
+    assert np.array_equal(res.host_overlaps, host)
+    assert np.array_equal(res.target_overlaps, target)
+    assert np.array_equal(res.host_road, road)
+    assert np.array_equal(res.collision, host.any(axis=(1, 2)) | target.any(axis=(1, 2)))
