@@ -1,8 +1,10 @@
-"""Issue 22's inattentive targets (``TargetModel.inattentive_share``, preset ``i80_inattentive``):
-a share of 0 changes nothing, and an inattentive target does not brake for a host cutting in
-until the host's whole body is in its lane."""
+"""Issue 22's inattentive targets (``TargetModel.inattentive_share``, presets ``i80_inattentive``
+and ``us101_inattentive``): a share of 0 changes nothing, and an inattentive target does not brake
+for a host cutting in until the host's whole body is in its lane. The critical presets they derive
+from (``i80_critical``, ``us101_critical``) differ from their calibrated presets only in the
+fields of the one derivation."""
 
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
@@ -13,18 +15,51 @@ from merge_env.sim.sampling import sample_scenarios
 from merge_env.sim.simulator import SimState, sim_step, simulate_cases
 from merge_env.sim.state import HOST, TARGET
 
+INATTENTIVE = {"i80_inattentive": "i80_critical", "us101_inattentive": "us101_critical"}
+
+
+def _flat(obj, prefix=""):
+    """A preset as ``{"road.gore": 117.8, ...}``: every leaf field by its dotted path."""
+    out = {}
+    for key, value in (asdict(obj) if prefix == "" else obj).items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+@pytest.mark.parametrize(("critical", "calibrated", "accel_lane"), [("i80_critical", "i80_congested", 35.0),
+                                                                    ("us101_critical", "us101_moderate", 60.0)])
+def test_critical_presets_differ_only_in_the_derivation(critical, calibrated, accel_lane):
+    """``<site>_critical`` is its calibrated preset with only the derivation's fields changed: the
+    target's refusal terms, a ramp of ``accel_lane`` m of acceleration lane (35 m on I-80, 60 m on
+    US-101) + 30 m taper from the gore, smaller initial gaps; traffic, drivers, host and the rest
+    of the road are the calibrated ones."""
+    crit, base = _flat(PRESETS[critical]), _flat(PRESETS[calibrated])
+    changed = {k for k in base if crit[k] != base[k]}
+    assert changed == {"name", "road.ramp_end", "road.taper_end", "target.bias", "target.courtesy_sd",
+                       "target.c_urgency", "target.c_nudge", "target.c_standoff", "gap_factor"}
+    assert crit["road.ramp_end"] == base["road.gore"] + accel_lane
+    assert crit["road.taper_end"] == base["road.gore"] + (accel_lane + 30.0)
+    assert (crit["target.bias"], crit["target.courtesy_sd"], crit["gap_factor"]) == (-2.0, 3.0, (0.6, 1.1))
+    assert (crit["target.c_urgency"], crit["target.c_nudge"], crit["target.c_standoff"]) == (0.5, 0.5, 0.1)
+    assert crit["target.inattentive_share"] == 0.0
+
 
 def test_share_zero_is_the_old_model():
     """No target is inattentive at a share of 0 (every shipped preset), all at 1; the presets
-    other than ``i80_inattentive`` keep a share of 0, and ``i80_inattentive`` is ``i80_critical``
-    with only the share changed (so the same draws)."""
+    other than the inattentive ones keep a share of 0, and each inattentive preset is its critical
+    preset with only the share changed (so the same draws)."""
     courtesy = np.array([-1e9, -3.0, 0.0, 3.0])
     assert not target_inattentive(courtesy, 0.0, TargetModel().inattentive_courtesy()).any()
     assert target_inattentive(courtesy, 1.0, 0.0).all()
     for name, preset in PRESETS.items():
-        assert preset.target.inattentive_share == (0.6 if name == "i80_inattentive" else 0.0), name
-    crit, inatt = PRESETS["i80_critical"], PRESETS["i80_inattentive"]
-    assert replace(inatt, name=crit.name, target=replace(inatt.target, inattentive_share=0.0)) == crit
+        assert preset.target.inattentive_share == (0.6 if name in INATTENTIVE else 0.0), name
+    for inatt_name, crit_name in INATTENTIVE.items():
+        crit, inatt = PRESETS[crit_name], PRESETS[inatt_name]
+        assert replace(inatt, name=crit.name, target=replace(inatt.target, inattentive_share=0.0)) == crit
+    inatt = PRESETS["i80_inattentive"]
     # the share's quantile of N(0, courtesy_sd = 3): 3 * Phi^-1(0.6) = +0.7600 logit units
     assert inatt.target.inattentive_courtesy() == pytest.approx(3.0 * 0.2533471031357997)
     share = target_inattentive(np.random.default_rng(0).normal(0, 3.0, 20000), 0.6,
@@ -56,15 +91,16 @@ def _cut_in(preset: str, over: float, vy: float):
     return sim_step(SimState(scene, sim.drivers), params, eps[:, 0]).scene.a[0, TARGET]
 
 
-def test_inattentive_target_does_not_brake_for_a_cut_in():
-    """The same scripted cut-in on ``i80_critical`` (share 0) and ``i80_inattentive``: a host
+@pytest.mark.parametrize(("inatt", "crit"), sorted(INATTENTIVE.items()))
+def test_inattentive_target_does_not_brake_for_a_cut_in(inatt, crit):
+    """The same scripted cut-in on the critical preset (share 0) and its inattentive one: a host
     0.5 m over the line and changing lanes makes the attentive target brake; the inattentive
     one accelerates exactly as with the host 1 m short of the line and not moving (not in its
     lane at all). Once the host's whole body is in the lane (over by more than its width) both
     brake alike."""
-    attentive = _cut_in("i80_critical", 0.5, -1.0)
-    inattentive = _cut_in("i80_inattentive", 0.5, -1.0)
-    unseen = _cut_in("i80_inattentive", -1.0, 0.0)
+    attentive = _cut_in(crit, 0.5, -1.0)
+    inattentive = _cut_in(inatt, 0.5, -1.0)
+    unseen = _cut_in(inatt, -1.0, 0.0)
     assert attentive < -0.5 < 0.0 < inattentive
     assert inattentive == unseen
-    assert _cut_in("i80_inattentive", 2.5, -1.0) == _cut_in("i80_critical", 2.5, -1.0) < -0.5
+    assert _cut_in(inatt, 2.5, -1.0) == _cut_in(crit, 2.5, -1.0) < -0.5
