@@ -33,7 +33,6 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Sequence
-from dataclasses import fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -66,11 +65,9 @@ from merge_env.prediction.host_plans import make_host_plans, make_host_plans_bat
 from merge_env.prediction.queries import build_queries
 from merge_env.prediction.whatif import what_if
 from merge_env.samples import DEFAULT_PATTERNS
-from merge_env.sim.branching import BranchResult, branch, host_override, plan_kinematics
 from merge_env.sim.drivers import DriverPreset, get_preset
-from merge_env.sim.dynamics import host_end_reasons
-from merge_env.sim.sampling import sample_scenarios
-from merge_env.sim.step import sim_step
+from merge_env.sim.episodes import EpisodeBatch
+from merge_env.sim.state import HOST
 
 __all__ = [
     "CRITICAL_PRESET",
@@ -318,81 +315,15 @@ def make_env(predictor: Any, **env_kwargs: Any) -> gym.Env:
     return _SharedPlansWhatIf(env, predictor, plan_kinds=env.plan_kinds)
 
 
-def _splice(batch: Any, one: Any, i: int, n: int) -> Any:
-    """Dataclass ``batch`` (leading batch axis ``n``) with row ``i`` replaced by ``one``'s row 0."""
-    kw: dict[str, Any] = {}
-    for f in fields(batch):
-        a, b = getattr(batch, f.name), getattr(one, f.name)
-        if f.name in ("preset", "road", "dyn", "time"):
-            continue
-        if is_dataclass(a):
-            kw[f.name] = _splice(a, b, i, n)
-        elif isinstance(a, np.ndarray) and a.ndim >= 1 and a.shape[0] == n:
-            c = np.array(a, copy=True)
-            c[i] = b[0]
-            kw[f.name] = c
-    return replace(batch, **kw)
-
-
-class _BatchSim:
-    """``N`` independent simulate-mode episodes stepped together (one batched ``sim_step``);
-    episode ``i`` is exactly what :class:`eval.worlds.SimWorld` would simulate for its seed
-    (a scenario depends only on its own seed and innovations)."""
-
-    def __init__(self, seeds: Sequence[int], cfg: ClosedLoopConfig) -> None:
-        self.cfg = cfg
-        self.n = len(seeds)
-        dt = cfg.time.dt
-        self.max_steps = round(cfg.max_time / dt)
-        self.n_eps = self.max_steps + cfg.time.horizon_steps + 1
-        self.sim, self.params, self.eps = sample_scenarios(
-            [int(s) for s in seeds], cfg.preset, None, cfg.time, n_steps=self.n_eps
-        )
-        self.road = self.params.road
-        self.k = np.zeros(self.n, np.int64)
-        self.logs: list[list[NDArray[np.float64]]] = [[row] for row in self.sim.scene.kinematics()]
-
-    def reset_one(self, i: int, seed: int) -> None:
-        sim1, par1, eps1 = sample_scenarios([int(seed)], self.cfg.preset, None, self.cfg.time,
-                                            n_steps=self.n_eps)
-        self.sim = _splice(self.sim, sim1, i, self.n)
-        self.params = _splice(self.params, par1, i, self.n)
-        self.eps = np.array(self.eps, copy=True)
-        self.eps[i] = eps1[0]
-        self.k[i] = 0
-        self.logs[i] = [sim1.scene.kinematics()[0]]
-
-    def step(self, host_xy: NDArray[np.float64]) -> None:
-        sc = self.sim.scene
-        v_n = sc.n_vehicles
-        kin = plan_kinematics(host_xy, sc.x[:, 0], sc.v[:, 0], sc.y[:, 0], self.cfg.time.dt)
-        eps = self.eps[np.arange(self.n), np.minimum(self.k, self.n_eps - 1)]
-        self.sim = sim_step(self.sim, self.params, eps, host_override(kin, v_n))
-        self.k += 1
-        kins = self.sim.scene.kinematics()
-        for i in range(self.n):
-            self.logs[i].append(kins[i])
-
-    def branch(self, i: int, plans: NDArray[np.float64]) -> BranchResult:
-        """:func:`merge_env.sim.simulator.branch` of episode ``i`` for ``plans (K, T, 2)`` from
-        now, with the innovations the episode itself will use (as
-        :meth:`eval.worlds.SimWorld.branch`)."""
-        k, t = int(self.k[i]), plans.shape[1]
-        return branch(self.sim.take([i]), self.params.take([i]), plans, eps=self.eps[i, k : k + t])
-
-    def merged(self) -> NDArray[np.bool_]:
-        return self.sim.drivers.merge_step >= 0
-
-    def terminal(self) -> list[str | None]:
-        return host_end_reasons(self.sim.scene, self.road)
-
-
 class PlanChoiceVecEnv(VecEnv):
     """A stable-baselines3 ``VecEnv`` of ``n_envs`` plan-choice episodes, natively batched: one
     batched simulator step for all envs, the candidate plans of every env in one
     :func:`merge_env.prediction.prototypes.make_host_plans_batch` call and **one batched what-if
     query** per env step (``N * K`` queries through :func:`merge_env.prediction.queries.build_queries`,
-    one ``predict_proba``).
+    one ``predict_proba``). The episodes are those of one
+    :class:`merge_env.sim.episodes.EpisodeBatch` (the closed loop's engine), env ``i`` its
+    episode ``i``; an env that ends within a decision interval is observed where it ended
+    (``info["terminal_observation"]``) and keeps its log, reward and step count from then on.
 
     Observations, rewards, terminations and episodes are those of :func:`make_env` with the
     same seeds (env ``i`` seeded ``seed + i``, episode seeds drawn as
@@ -434,7 +365,9 @@ class PlanChoiceVecEnv(VecEnv):
         self._rngs = [np.random.default_rng() for _ in range(n_envs)]
         self._actions: NDArray[np.int64] | None = None
         self._merge_plan = np.array([k in MERGE_PLANS for k in self.plan_kinds])
-        self.world: _BatchSim | None = None
+        self.world: EpisodeBatch | None = None
+        self._logs: list[list[NDArray[np.float64]]] = []
+        self._k = np.zeros(n_envs, np.int64)  # steps of each env's episode up to its end
 
     def seed(self, seed: int | None = None) -> list[int | None]:
         """Seed env ``i`` with ``seed + i`` (its episode seeds; ``None``: OS entropy)."""
@@ -450,16 +383,15 @@ class PlanChoiceVecEnv(VecEnv):
         w = self.world
         assert w is not None
         cfg, h = self.cfg, self.cfg.time.history_steps
-        idx = list(idx)
-        hists = np.stack([scene_history(w.logs[i], h) for i in idx])
-        sc = w.sim.scene
-        dims = np.stack([sc.length[idx, :3], sc.width[idx, :3]], axis=-1)
+        idx = [int(i) for i in idx]
+        hists = np.stack([scene_history(self._logs[i], h) for i in idx])
+        dims = np.stack([np.stack([ln[:3], wd[:3]], axis=-1) for ln, wd in map(w.bodies, idx)])
         batch = make_host_plans_batch(hists, dims, w.road, self.plan_kinds, cfg.time)
         if batch.names != self.plan_kinds:  # pragma: no cover - both use the one plan order
             raise RuntimeError(f"PlanChoiceVecEnv: plans {batch.names} != actions {self.plan_kinds}")
         self._plans[idx] = batch.plans
         k_n = len(self.plan_kinds)
-        base = [PlannerObservation.from_scene(hists[j], dims[j], w.road, time=int(w.k[i]) * cfg.time.dt)
+        base = [PlannerObservation.from_scene(hists[j], dims[j], w.road, time=int(self._k[i]) * cfg.time.dt)
                 .as_vector() for j, i in enumerate(idx)]
         q = build_queries(
             np.repeat(hists, k_n, axis=0), np.repeat(dims, k_n, axis=0),
@@ -480,19 +412,33 @@ class PlanChoiceVecEnv(VecEnv):
         k_n = len(self.plan_kinds)
         protos = np.asarray(q.prototypes).reshape(len(idx), k_n, *q.prototypes.shape[1:])
         crit = np.asarray(q.criticality).reshape(len(idx), k_n, -1)
+        branches = w.branch({int(i): plans[j] for j, i in enumerate(idx)})  # one roll-out for all
         out = []
         for j, i in enumerate(idx):
-            br = w.branch(int(i), plans[j])
-            bpat = nearest_pattern(br.target[..., 0], protos[j])
+            bpat = nearest_pattern(branches[int(i)].target[..., 0], protos[j])
             out.append(WhatIfAnswer.oracle(bpat, crit[j], self.plan_kinds, q.pattern_names).probs.ravel())
         return np.stack(out)
+
+    def _start(self, seeds: dict[int, int]) -> None:
+        """Start new episodes of envs ``{i: episode seed}`` in the engine (env ``i`` is its
+        episode ``i``)."""
+        w = self.world
+        assert w is not None
+        w.remove([i for i in seeds if i in w])
+        w.reset(seeds)
+        for i in seeds:
+            self._logs[i] = [w.kinematics(i).copy()]
+            self._k[i] = 0
 
     def reset(self) -> NDArray[np.float32]:
         """Start a new episode in every env (episode seeds drawn from the envs' generators)."""
         n, cfg = self.num_envs, self.cfg
         seeds = [self._draw(i) for i in range(n)]
         self.reset_infos = [{"episode_seed": s} for s in seeds]
-        self.world = _BatchSim(seeds, cfg)
+        self.world = EpisodeBatch(cfg.preset, cfg.time, max_steps=round(cfg.max_time / cfg.time.dt),
+                                  extra_steps=cfg.time.horizon_steps + 1)
+        self._logs = [[] for _ in range(n)]
+        self._start(dict(enumerate(seeds)))
         self._plans = np.zeros((n, len(self.plan_kinds), cfg.time.horizon_steps, 2))
         self._cur = [(np.zeros((0, 2)), 0)] * n
         self._commit = [False] * n
@@ -513,33 +459,34 @@ class PlanChoiceVecEnv(VecEnv):
                 a = int(self._actions[i])
                 self._cur[i] = (self._plans[i, a].copy(), 0)  # _observe overwrites _plans
                 self._commit[i] = bool(cfg.commit_merges and self._merge_plan[a])
-        x0 = w.sim.scene.x[:, 0].copy()
+        x0 = np.array([w.kinematics(i)[HOST, 0] for i in range(n_envs)])
         x_end = x0.copy()
         active = np.ones(n_envs, bool)
         reasons: list[str | None] = [None] * n_envs
         merged_at = np.zeros(n_envs, bool)
-        stop: dict[int, tuple[int, int]] = {}
+        final: dict[int, NDArray[np.float32]] = {}  # oracle: observations where an env ended
         for _ in range(cfg.decision_steps):
-            xy = np.stack([_plan_point(p, pos) for p, pos in self._cur])
-            w.step(xy)
-            self._cur = [(p, pos + 1) if active[i] else (p, pos) for i, (p, pos) in enumerate(self._cur)]
-            term = w.terminal()
-            mg = w.merged()
+            # an env that has ended keeps its last point (its rows are stepped with the batch,
+            # not read: its log, step count and observation are those of its end)
+            w.step({i: _plan_point(p, pos) for i, (p, pos) in enumerate(self._cur)})
+            now = w.observations()
+            ended = []
             for i in np.flatnonzero(active):
-                if term[i] is not None or mg[i]:
-                    reasons[i], merged_at[i] = term[i], bool(mg[i])
+                kin, _, ms, term = now[int(i)]
+                p, pos = self._cur[i]
+                self._cur[i] = (p, pos + 1)
+                self._logs[i].append(kin.copy())
+                self._k[i] += 1
+                x_end[i] = kin[HOST, 0]
+                if term is not None or ms >= 0:
+                    reasons[i], merged_at[i] = term, ms >= 0
                     active[i] = False
-                    x_end[i] = w.sim.scene.x[i, 0]
-                    stop[i] = (len(w.logs[i]), int(w.k[i]))
+                    ended.append(int(i))
+            if ended and self.oracle:  # branched from the state it ended in
+                final.update(zip(ended, self._observe(ended)))
             if not active.any():
                 break
-        # an env that ended mid-step is observed where it ended (it resets next)
-        for i, (n_log, k_i) in stop.items():
-            del w.logs[i][n_log:]
-            w.k[i] = k_i
-        xs = w.sim.scene.x[:, 0]
-        x_end = np.where(active, xs, x_end)
-        k_end = w.k.copy()
+        k_end = self._k.copy()
         rews, dones, infos = np.zeros(n_envs, np.float32), np.zeros(n_envs, bool), []
         for i in range(n_envs):
             p, pos = self._cur[i]
@@ -555,13 +502,14 @@ class PlanChoiceVecEnv(VecEnv):
         obs = self._observe(range(n_envs))
         done_idx = np.flatnonzero(dones)
         if done_idx.size:
+            seeds: dict[int, int] = {}
             for i in done_idx:
-                infos[i]["terminal_observation"] = obs[i].copy()
-                ep_seed = self._draw(int(i))
-                self.reset_infos[i] = {"episode_seed": ep_seed}
-                w.reset_one(int(i), ep_seed)
+                infos[i]["terminal_observation"] = final.get(int(i), obs[i]).copy()
+                seeds[int(i)] = self._draw(int(i))
+                self.reset_infos[i] = {"episode_seed": seeds[int(i)]}
                 self._commit[i] = False
                 self._cur[i] = (np.zeros((0, 2)), 0)
+            self._start(seeds)
             obs[done_idx] = self._observe(list(done_idx))
         return obs, rews, dones, infos
 

@@ -8,12 +8,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from eval.rl import CRITICAL_PRESET, N_BASE, PlanChoiceVecEnv
+from eval.rl import CRITICAL_PRESET, N_BASE, PlanChoiceEnv, PlanChoiceVecEnv
 from eval.worlds import SimWorld, scene_history
 from merge_env.prediction.prototypes import make_host_plans
 from merge_env.prediction.queries import build_queries
 from merge_env.samples import DEFAULT_PATTERNS
-from merge_env.sim.state import TARGET
+from merge_env.sim.state import HOST, TARGET
 
 M = len(DEFAULT_PATTERNS)
 
@@ -84,3 +84,36 @@ def test_oracle_sentinel_is_checked() -> None:
         PlanChoiceVecEnv("orcale", 2)
     with pytest.raises(ValueError, match="predict_proba"):
         PlanChoiceVecEnv(object(), 2)
+
+
+def test_oracle_terminal_observation_is_branched_where_the_episode_ended() -> None:
+    """An env that ends inside a decision interval (it merges, collides or runs out of ramp at
+    one of the interval's steps) is observed in the state it ended in: its terminal
+    observation's oracle probabilities are the realised patterns of plans run from that state
+    with the episode's own innovations (an independent world replaying the host's points), and
+    its base features are the single env's."""
+    n = 6
+    env = PlanChoiceVecEnv("oracle", n, max_time=10.0)
+    env.seed(3)
+    env.reset()
+    k_n = len(env.plan_kinds)
+    singles = [PlanChoiceEnv(max_time=10.0) for _ in range(n)]
+    seeds = [s.reset(seed=3 + i)[1]["episode_seed"] for i, s in enumerate(singles)]
+    rng = np.random.default_rng(1)
+    checked = 0
+    for _ in range(20):
+        acts = rng.integers(0, k_n, n)
+        _, _, dones, infos = env.step(acts)
+        for i, single in enumerate(singles):
+            o, _, term, trunc, _ = single.step(int(acts[i]))
+            assert bool(dones[i]) == (term or trunc)
+            if term:
+                final = infos[i]["terminal_observation"]
+                np.testing.assert_allclose(final[:N_BASE], o, atol=1e-3)
+                pre = np.array([k[HOST, :2] for k in single._log[1:]])
+                g, _ = _realised_patterns(seeds[i], env.cfg, pre)
+                np.testing.assert_array_equal(final[N_BASE:].reshape(k_n, M), np.eye(M)[g])
+                checked += 1
+            if term or trunc:
+                seeds[i] = single.reset()[1]["episode_seed"]
+    assert checked >= 3
