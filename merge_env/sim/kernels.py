@@ -187,6 +187,8 @@ __all__ = [
     "vector_step_kernel",
     "vector_step_kernel_parallel",
     "virtual_leaders_rows",
+    "wave_inputs_kernel",
+    "wave_phase",
 ]
 
 # ---------------------------------------------------------------- the kernel interface
@@ -1734,6 +1736,35 @@ def _vector_reset(need, src0, dst, pool):
             dst.ext_i[b, k] = pool.ext_i[s, k]
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def wave_phase(om, t, dt, phase0):
+    """The virtual leaders' wave phase [rad] at step ``t`` of a lane: ``om * (t * dt) + phase0``
+    (angular frequency ``om`` [rad/s], step length ``dt`` [s], the lane's phase ``phase0``; the
+    operations and their order of numpy's ``wave_omega * (t * dt)[:, None] + wave_phase``)."""
+    return om * (t * dt) + phase0
+
+
+@njit(cache=True, error_model="numpy")
+def wave_inputs_kernel(t, om, phase0, dt, trig):
+    """The wave phase ``(B, L)`` of every lane now (:func:`wave_phase` of steps ``t (B,)``,
+    frequencies ``om (B,)``, phases ``phase0 (B, L)``) and, with ``trig``, its cosine and sine
+    (``math.cos`` / ``math.sin``: numpy's values only where :func:`libm_trig_is_numpy`; without
+    ``trig`` they are ``(0, L)``, for the caller's numpy)."""
+    B, L = phase0.shape
+    ph = np.empty((B, L))
+    n = B if trig else 0
+    cph = np.empty((n, L))
+    sph = np.empty((n, L))
+    for b in range(B):
+        for k in range(L):
+            p = wave_phase(om[b], t[b], dt, phase0[b, k])
+            ph[b, k] = p
+            if trig:
+                cph[b, k] = math.cos(p)
+                sph[b, k] = math.sin(p)
+    return ph, cph, sph
+
+
 @njit(cache=True, error_model="numpy")
 def _vector_after(lo, hi, need, px, dst, spec, ev, res, ph_n, inp):
     """Rows ``lo <= b < hi`` after the step of the new state ``dst`` (:data:`ResetRows`):
@@ -1757,7 +1788,7 @@ def _vector_after(lo, hi, need, px, dst, spec, ev, res, ph_n, inp):
         if term[b] or trunc[b]:
             n_end += 1
         for k in range(L):
-            ph = om[b] * (t_n[b] * dt) + ext_f[b, 2 + k]
+            ph = wave_phase(om[b], t_n[b], dt, ext_f[b, 2 + k])
             ph_n[b, k] = ph
             if spec.trig:
                 inp.cph[b, k] = math.cos(ph)

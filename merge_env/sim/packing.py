@@ -25,7 +25,14 @@ from merge_env.sim.kernels import (
     VEHICLE_PARAMS,
     floor_bounds,
 )
-from merge_env.sim.scenario import COOP_DECEL, INTRUDE, SIGNAL_SPEED, SIGNAL_TIME, SimParams
+from merge_env.sim.scenario import (
+    COOP_DECEL,
+    INTRUDE,
+    SIGNAL_SPEED,
+    SIGNAL_TIME,
+    SimParams,
+    SimState,
+)
 from merge_env.sim.state import PACKED_KEY, DriverState, SceneState
 
 __all__ = [
@@ -36,6 +43,7 @@ __all__ = [
     "attach_kinematics",
     "cached",
     "drivers_from_blocks",
+    "frozen_from_fields",
     "kernel_args",
     "kernel_consts",
     "pack_constants",
@@ -43,6 +51,7 @@ __all__ = [
     "packed_kernel_args",
     "packed_kinematics",
     "params_from_blocks",
+    "scene_from_kernel",
     "state_blocks",
 ]
 
@@ -171,13 +180,51 @@ def state_blocks(ds: DriverState) -> tuple[NDArray[np.float64], NDArray[np.int64
 
 _STATE_ROWS = tuple((n, j, k) for j, names in enumerate((STATE_FLOAT, STATE_INT, STATE_SMALL))
                     for k, n in enumerate(names))
+# every DriverState field in field order as (name, block, row) of (dflt, dint, dsmall, (forced,))
+_DRIVER_ROWS = tuple(next(((n, j, k) for m, j, k in _STATE_ROWS if m == n), (n, 3, 0))
+                     for n in (f.name for f in fields(DriverState)))
+if [n for n, j, _ in _DRIVER_ROWS if j == 3] != ["forced"]:  # pragma: no cover
+    raise ImportError("merge_env.sim.packing: every DriverState field but forced must be a packed row")
+
+
+def frozen_from_fields(cls: type[_T], values: dict[str, Any]) -> _T:
+    """The instance of frozen dataclass ``cls`` that ``cls(**values)`` builds (``values``: every
+    field, in field order, then any non-field entries such as the packed blocks), without the
+    generated ``__init__``'s per-field ``object.__setattr__`` (the step builds two states per
+    call). Only for classes without ``__post_init__`` or slots."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(values)
+    return obj
+
+
+for _cls in (SceneState, DriverState, SimState):  # pragma: no cover - what frozen_from_fields relies on
+    if hasattr(_cls, "__post_init__") or hasattr(_cls, "__slots__"):
+        raise ImportError(f"merge_env.sim.packing: {_cls.__name__} gained __post_init__ or slots")
 
 
 def drivers_from_blocks(dflt: NDArray[np.float64], dint: NDArray[np.int64], dsmall: NDArray[np.int8],
-                        forced: NDArray[np.bool_]) -> DriverState:
-    """The :class:`DriverState` whose fields are the rows of the packed blocks (views)."""
-    blocks = (dflt, dint, dsmall)
-    return DriverState(forced=forced, **{n: blocks[j][k] for n, j, k in _STATE_ROWS})
+                        forced: NDArray[np.bool_], attach: bool = False) -> DriverState:
+    """The :class:`DriverState` whose fields are the rows of the packed blocks (views);
+    ``attach``: with the blocks recorded as its packed driver state (:func:`attach_drivers`)."""
+    blocks = (dflt, dint, dsmall, (forced,))
+    values: dict[str, Any] = {n: blocks[j][k] for n, j, k in _DRIVER_ROWS}
+    if attach:
+        values[PACKED_KEY] = (dflt, dint, dsmall)
+    return frozen_from_fields(DriverState, values)
+
+
+def scene_from_kernel(t: NDArray[np.int64], kin: NDArray[np.float64], length: NDArray[np.float64],
+                      width: NDArray[np.float64], present: NDArray[np.bool_]) -> SceneState:
+    """The :class:`SceneState` of a step's new ``t (B,)`` and ``kin (5, B, V)`` (rows
+    :data:`merge_env.sim.kernels.KIN_FIELDS`, recorded as its packed kinematics, which stay
+    writable) and the unchanged ``length, width, present``; ``t`` and the kinematic rows are
+    made read-only (``t`` in place, the rows as views of one read-only view of ``kin``)."""
+    t.setflags(write=False)
+    ro = kin.view()
+    ro.flags.writeable = False
+    x, y, v, a, vy = ro
+    return frozen_from_fields(SceneState, {"t": t, "x": x, "y": y, "v": v, "a": a, "vy": vy, "length": length,
+                                           "width": width, "present": present, PACKED_KEY: kin})
 
 
 def _merge_lane_bounds(params: SimParams) -> tuple[float, float]:

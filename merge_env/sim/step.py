@@ -16,15 +16,17 @@ from merge_env.sim.kernels import (
     KernelInputs,
     KernelOverrides,
     KernelState,
+    libm_trig_is_numpy,
     sim_step_kernel,
+    wave_inputs_kernel,
 )
 from merge_env.sim.packing import (
-    attach_drivers,
-    attach_kinematics,
     drivers_from_blocks,
+    frozen_from_fields,
     kernel_args,
     packed_drivers,
     packed_kinematics,
+    scene_from_kernel,
     state_blocks,
 )
 from merge_env.sim.scenario import INTRUDE, N_NOISE, Override, SimParams, SimState
@@ -113,8 +115,12 @@ def sim_step(
         noise_a, use_noise = noise_sd * rng.standard_normal((B, V)), True
     else:
         noise_a, use_noise = _NO_NOISE, False
-    # phase of the virtual leaders' stop-and-go wave: numpy's sin / cos (see merge_env.sim.kernels)
-    ph = params.wave_omega * (sc.t * params.time.dt)[:, None] + params.drivers.wave_phase
+    # phase of the virtual leaders' stop-and-go wave and numpy's cos / sin of it (see
+    # merge_env.sim.kernels): the kernel's libm values where they equal numpy's, else numpy's
+    trig = libm_trig_is_numpy()
+    ph, cph, sph = wave_inputs_kernel(sc.t, om, params.drivers.wave_phase, params.time.dt, trig)
+    if not trig:
+        cph, sph = np.cos(ph), np.sin(ph)
     # states made by the kernel carry their packed blocks; others are packed here
     kin = packed_kinematics(sc)
     if kin is None:
@@ -125,26 +131,20 @@ def sim_step(
     t_n, kin_n, dflt, dint, dsm, forced, bad = sim_step_kernel(
         KernelState(sc.t, kin, dblk[0], dblk[1], dblk[2], np.asarray(ds.forced, np.bool_)),
         KernelEpisode(sc.length, sc.width, sc.present, pf, pb, pi, lanes, pl, om),
-        KernelInputs(np.cos(ph), np.sin(ph), np.ascontiguousarray(eps[:, 0])),
+        KernelInputs(cph, sph, np.ascontiguousarray(eps[:, 0])),
         KernelOverrides(act_mask=mask, act=act, use_act=use, kin_mask=kmask, kin=kin_o, use_kin=use_kin,
                         noise_a=noise_a, use_noise=use_noise, host_external=ext),
         const,
     )
     if bad:
         raise ValueError("step.actions: non-finite (NaN or inf) action")
-    x, y, v, a, vy = kin_n
-    for arr in (t_n, x, y, v, a, vy):
-        arr.setflags(write=False)
     present = sc.present
     if override is not None and override.present is not None:
         present = np.array(override.present, dtype=np.bool_)
         present.setflags(write=False)
-    scene = SceneState(t=t_n, x=x, y=y, v=v, a=a, vy=vy, length=sc.length, width=sc.width,
-                       present=present)
-    attach_kinematics(scene, kin_n)
-    drivers = drivers_from_blocks(dflt, dint, dsm, forced)
-    attach_drivers(drivers, (dflt, dint, dsm))
-    return SimState(scene, drivers)
+    scene = scene_from_kernel(t_n, kin_n, sc.length, sc.width, present)
+    drivers = drivers_from_blocks(dflt, dint, dsm, forced, attach=True)
+    return frozen_from_fields(SimState, {"scene": scene, "drivers": drivers})
 
 
 _NO_MASK = np.zeros((1, 1), np.bool_)
