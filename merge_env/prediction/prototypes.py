@@ -367,11 +367,21 @@ def kinematics(
     Returns:
         ``(v, a, j)`` each ``(..., T)`` in m/s, m/s^2, m/s^3 (backward differences).
     """
-    dxi = np.diff(xi, axis=-1, prepend=0.0) / dt
+    xi = np.asarray(xi, dtype=np.float64)
+    dxi = _diff_from(xi, 0.0) / dt
     v = np.asarray(v0)[..., None] + dxi
-    a = np.diff(dxi, axis=-1, prepend=0.0) / dt
-    j = np.diff(a, axis=-1, prepend=np.asarray(a0, dtype=np.float64)[..., None]) / dt
+    a = _diff_from(dxi, 0.0) / dt
+    j = _diff_from(a, np.asarray(a0, dtype=np.float64)[..., None]) / dt
     return v, a, j
+
+
+def _diff_from(x: NDArray[np.float64], first: Any) -> NDArray[np.float64]:
+    """``np.diff(x, axis=-1, prepend=first)`` without building the prepended array (the same
+    element-wise differences): ``(..., T)``, ``first`` a number or ``(..., 1)``."""
+    out = np.empty(x.shape)
+    np.subtract(x[..., :1], first, out=out[..., :1])
+    np.subtract(x[..., 1:], x[..., :-1], out=out[..., 1:])
+    return out
 
 
 def _violation(

@@ -95,3 +95,31 @@ def test_branch_progress() -> None:
     h[1, :, 0], h[1, :, 1] = [100, 102, 104], [RAMP_Y, 21.0, MAIN_Y]
     entered, x_end = branch_progress(h, ROAD)
     assert entered.tolist() == [False, True] and x_end.tolist() == [102.0, 104.0]
+
+
+def test_min_ttc_any_is_the_least_pair_ttc_of_present_pairs() -> None:
+    # every (host, other) pair with both present, through the scalar pair_ttc (the definition),
+    # against the batched min_ttc_any: the same float, with presence per slot, per roll-out
+    # and per step (absent slots are skipped, not computed and masked)
+    from merge_env.sim.kernels import pair_ttc
+
+    rng = np.random.default_rng(3)
+    k_n, s_n, v_n = 4, 6, 7
+    kin = np.zeros((k_n, s_n, v_n, 4))
+    kin[..., 0] = rng.uniform(0.0, 60.0, (k_n, s_n, v_n))
+    kin[..., 1] = rng.choice([MAIN_Y, MAIN_Y - 1.5, MAIN_Y - 3.66], (k_n, s_n, v_n))
+    kin[..., 2] = rng.uniform(0.0, 20.0, (k_n, s_n, v_n))
+    length, width = rng.uniform(3.5, 6.0, v_n), rng.uniform(1.6, 2.2, v_n)
+    for pres in (rng.random(v_n) < 0.7, rng.random((k_n, 1, v_n)) < 0.6, rng.random((k_n, s_n, v_n)) < 0.5):
+        p = np.broadcast_to(pres, (k_n, s_n, v_n))
+        want = np.full(k_n, np.inf)
+        for r in range(k_n):
+            for s in range(s_n):
+                h = kin[r, s, 0]
+                for j in range(1, v_n):
+                    if p[r, s, 0] and p[r, s, j]:
+                        o = kin[r, s, j]
+                        want[r] = min(want[r], pair_ttc(h[0], h[1], h[2], length[0], width[0],
+                                                        o[0], o[1], o[2], length[j], width[j]))
+        got = min_ttc_any(kin, length, width, pres)
+        assert got.shape == (k_n,) and got.tobytes() == want.tobytes()

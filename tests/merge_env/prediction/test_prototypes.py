@@ -405,3 +405,17 @@ def test_host_plans_live_in_their_module_and_stay_importable_from_prototypes():
     assert prototypes.PlanKind is host_plans.PlanKind and "make_host_plans" not in prototypes.__all__
     with pytest.raises(AttributeError, match="no attribute 'make_host_plan'"):
         prototypes.make_host_plan  # noqa: B018 - the attribute access is the test
+
+
+def test_kinematics_are_backward_differences() -> None:
+    # the same floats as numpy's diff with the initial values prepended (speed from 0, acceleration
+    # from 0, jerk from a0), for one row and a batch
+    rng = np.random.default_rng(5)
+    for shape in [(30,), (4, 30), (2, 3, 30)]:
+        xi = rng.normal(size=shape) * 3.0
+        v0, a0 = rng.normal(size=shape[:-1]), rng.normal(size=shape[:-1])
+        dxi = np.diff(xi, axis=-1, prepend=0.0) / DT
+        a = np.diff(dxi, axis=-1, prepend=0.0) / DT
+        j = np.diff(a, axis=-1, prepend=np.asarray(a0)[..., None]) / DT
+        for got, want in zip(kinematics(xi, v0, a0, DT), (np.asarray(v0)[..., None] + dxi, a, j)):
+            assert got.shape == want.shape and got.tobytes() == want.tobytes()
