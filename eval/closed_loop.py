@@ -140,6 +140,7 @@ __all__ = [
     "nearest_pattern",
     "prepare_decision",
     "prepare_decisions",
+    "rejoined",
     "run_closed_loop",
     "run_episode",
     "run_episodes",
@@ -583,7 +584,7 @@ def branch_outcomes(
         return []
     road = items[0][0].road
     ks = [br.states.shape[0] for _, br in items]
-    states = np.concatenate([br.states for _, br in items]) if len(items) > 1 else items[0][1].states
+    states = rejoined([br.states for _, br in items])
     def rows(values: list[NDArray[Any]]) -> NDArray[Any]:  # (K_all, V) per roll-out
         return np.repeat(np.stack(values), ks, axis=0)
 
@@ -607,6 +608,31 @@ def branch_outcomes(
         out.append((partners[lo: lo + k], ttc_any[lo: lo + k], entered[lo: lo + k], x_end[lo: lo + k]))
         lo += k
     return out
+
+
+def rejoined(parts: Sequence[NDArray[Any]]) -> NDArray[Any]:
+    """``np.concatenate(parts)`` (along the first axis), without a copy when the parts are
+    consecutive row blocks of one C-contiguous array (the per-episode views of one batched
+    roll-out, :meth:`merge_env.sim.branching.BranchResult.rows`): then a view of those rows of
+    it, the same values (read-only use)."""
+    if len(parts) == 1:
+        return parts[0]
+    base = parts[0].base
+    if (isinstance(base, np.ndarray) and base.flags.c_contiguous and base.ndim == parts[0].ndim
+            and base.dtype == parts[0].dtype and base.shape[1:] == parts[0].shape[1:]
+            and all(p.base is base and p.flags.c_contiguous for p in parts)):
+        row = base.strides[0] if base.shape[0] else 0
+        lo = (parts[0].ctypes.data - base.ctypes.data) // row if row else 0
+        at = parts[0].ctypes.data
+        for p in parts:  # each part starts where the one before it ends
+            if p.ctypes.data != at:
+                break
+            at += p.nbytes
+        else:
+            n = sum(p.shape[0] for p in parts)
+            if row and (parts[0].ctypes.data - base.ctypes.data) % row == 0 and lo + n <= base.shape[0]:
+                return base[lo: lo + n]
+    return np.concatenate(parts)
 
 
 def branch_patterns(items: Sequence[tuple[DecisionInputs, BranchResult]]) -> list[NDArray[np.int64]]:
