@@ -222,16 +222,15 @@ def min_ttc_any(kin: ArrayLike, length: ArrayLike, width: ArrayLike, present: Ar
     ln = np.broadcast_to(np.asarray(length, np.float64), k.shape[:-1])
     wd = np.broadcast_to(np.asarray(width, np.float64), k.shape[:-1])
     pres = np.broadcast_to(np.asarray(present, bool), k.shape[:-1])
-    # the TTC of the pairs with both vehicles present only (the others are inf): pair_ttc_rows
-    # is row by row, so the same values as over every pair, without the absent slots' work
-    pair = pres & pres[..., :1]
-    pair[..., 0] = False  # a new array (&); the host is no pair of its own
-    at = np.nonzero(pair)  # index arrays over (..., S, V)
-    host = (*at[:-1], np.zeros_like(at[-1]))
-    ttc = np.full(k.shape[:-1], np.inf)
-    ttc[at] = pair_ttc_rows(k[(*host, 0)], k[(*host, 1)], k[(*host, 2)], ln[host], wd[host],
-                            k[(*at, 0)], k[(*at, 1)], k[(*at, 2)], ln[at], wd[at])
-    return ttc[..., 1:].min(axis=(-1, -2))
+    others = k[..., 1:, :]
+    h = np.broadcast_to(k[..., :1, :], others.shape)
+    args = [h[..., 0], h[..., 1], h[..., 2], np.broadcast_to(ln[..., :1], others.shape[:-1]),
+            np.broadcast_to(wd[..., :1], others.shape[:-1]),
+            others[..., 0], others[..., 1], others[..., 2], ln[..., 1:], wd[..., 1:]]
+    flat = [np.ascontiguousarray(np.broadcast_to(a, others.shape[:-1]).reshape(-1)) for a in args]
+    ttc = pair_ttc_rows(*flat).reshape(others.shape[:-1])
+    ttc = np.where(pres[..., 1:] & pres[..., :1], ttc, np.inf)
+    return ttc.min(axis=(-1, -2))
 
 
 def safety_of(partner: str | None, min_ttc: float | None, near_miss_ttc: float = NEAR_MISS_TTC) -> Safety:
