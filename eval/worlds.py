@@ -5,7 +5,9 @@ at the next point of the plan being executed (or, once handed over, driven by it
 
 * :class:`SimWorld` (simulate mode): the model-driven scene of a sampled scenario, the host
   following plans kinematically (:func:`merge_env.sim.simulator.plan_kinematics`); it can
-  branch the simulator for candidate plans with the episode's own random innovations.
+  branch the simulator for candidate plans with the episode's own random innovations. It is
+  one episode of :class:`merge_env.sim.episodes.EpisodeBatch`, the engine of the batched
+  closed loop and of :class:`eval.rl.PlanChoiceVecEnv`.
 * :class:`ReplayWorld` (replay mode): every vehicle but the host follows a recorded case.
 
 Both expose ``road``, ``length``, ``width`` ``(V,)`` [m], ``max_steps``, ``handed_over`` and
@@ -22,12 +24,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.road import RoadGeometry, merge_lane_others
-from merge_env.sim.branching import BranchResult, branch, host_override, plan_kinematics
+from merge_env.sim.branching import BranchResult, plan_kinematics
 from merge_env.sim.dynamics import host_end_reasons
-from merge_env.sim.episodes import handed_over_drivers
-from merge_env.sim.sampling import sample_scenarios
+from merge_env.sim.episodes import EpisodeBatch
+from merge_env.sim.scenario import SimState
 from merge_env.sim.state import HOST, SceneState
-from merge_env.sim.step import sim_step
 from merge_env.tracks import Case
 
 if TYPE_CHECKING:  # a type only: eval.closed_loop imports this module
@@ -47,72 +48,78 @@ def scene_history(log: Sequence[NDArray[np.float64]] | NDArray[np.float64], h: i
 
 
 class SimWorld:
-    """Simulate mode: the model-driven scene, the host following plans kinematically."""
+    """Simulate mode: the model-driven scene of a sampled scenario, the host following plans
+    kinematically; episode 0 of a one-episode :class:`merge_env.sim.episodes.EpisodeBatch`,
+    the engine the batched closed loop and the plan-choice vector env run (so an episode here
+    is exactly one of theirs).
+
+    Args:
+        seed: simulator seed of the scenario.
+        cfg: the episode configuration (preset, time, time limit ``max_time``).
+    """
 
     def __init__(self, seed: int, cfg: ClosedLoopConfig) -> None:
         self.cfg = cfg
         self.max_steps = round(cfg.max_time / cfg.time.dt)
-        t = cfg.time.horizon_steps
-        self.sim, self.params, eps = sample_scenarios(
-            [int(seed)], cfg.preset, None, cfg.time, n_steps=self.max_steps + t + 1
-        )
-        self.eps = eps[0]
-        self.road = self.params.road
-        sc = self.sim.scene
-        self.length = np.array(sc.length[0])
-        self.width = np.array(sc.width[0])
-        self.k = 0
-        self.handed_over = False
+        self.engine = EpisodeBatch(cfg.preset, cfg.time, max_steps=self.max_steps,
+                                   extra_steps=cfg.time.horizon_steps + 1)
+        self.engine.reset({0: int(seed)})
+        self.road = self.engine.road
+        self.length, self.width = self.engine.bodies(0)
+
+    @property
+    def k(self) -> int:
+        """Steps taken since the start."""
+        return self.engine.step_of(0)
+
+    @property
+    def handed_over(self) -> bool:
+        """Whether the host is driven by its model."""
+        return self.engine.handed_over(0)
+
+    @property
+    def sim(self) -> SimState:
+        """The current simulator state (a batch of one; a copy)."""
+        return self.engine.state(0)
 
     def kinematics(self) -> NDArray[np.float64]:
         """``(V, 4)`` current ``(x, y, v, a)``."""
-        return self.sim.scene.kinematics()[0]
+        return self.engine.kinematics(0)
 
     def present(self) -> NDArray[np.bool_]:
         """``(V,)`` which vehicle slots hold a vehicle now."""
-        return np.array(self.sim.scene.present[0], dtype=bool)
+        return self.engine.present(0)
 
     def merge_lane_others(self) -> NDArray[np.float64]:
         """``(V', 3)`` current ``(x, v, length)`` of the merge-lane vehicles but host and target."""
-        return merge_lane_others(self.kinematics(), self.length, np.asarray(self.sim.scene.present[0]), self.road)
+        return self.engine.merge_lane_others(0)
 
     def merged(self) -> bool:
         """Whether the host's reference point has entered the merge lane."""
-        return bool(self.sim.drivers.merge_step[0] >= 0)
+        return self.engine.merge_step(0) >= 0
 
     def merge_step(self) -> int:
         """The merge step (-1 before)."""
-        return int(self.sim.drivers.merge_step[0])
+        return int(self.engine.merge_step(0))
 
     def branch(self, plans: NDArray[np.float64]) -> BranchResult:
         """:func:`merge_env.sim.simulator.branch` of ``plans (K, T, 2)`` from now, with the
         innovations the episode itself will use."""
-        t = plans.shape[1]
-        return branch(self.sim, self.params, plans, eps=self.eps[self.k : self.k + t])
+        return self.engine.branch({0: plans})[0]
 
     def step(self, host_xy: NDArray[np.float64] | None) -> None:
-        """One step, the host at ``host_xy (2,)`` (``None``: handed over to its driver model)."""
-        sc = self.sim.scene
-        ov = None
-        if host_xy is not None and not self.handed_over:
-            kin = plan_kinematics(host_xy[None], sc.x[:, HOST], sc.v[:, HOST], sc.y[:, HOST], self.cfg.time.dt)
-            ov = host_override(kin, sc.n_vehicles)
-        elif not self.handed_over:
-            self.hand_over()
-        self.sim = sim_step(self.sim, self.params, self.eps[self.k][None], ov)
-        self.k += 1
+        """One step, the host at ``host_xy (2,)`` (``None``: handed over to its driver model;
+        once handed over, the point is ignored)."""
+        self.engine.step({0: host_xy})
 
     def hand_over(self) -> None:
         """The host's driver model takes over: it completes the lane change to the lane centre
         (:func:`merge_env.sim.episodes.handed_over_drivers`)."""
-        if self.handed_over:
-            return
-        self.sim = handed_over_drivers(self.sim, self.road, self.cfg.time.dt)
-        self.handed_over = True
+        self.engine.hand_over([0])
 
     def terminal(self) -> str | None:
         """What ends the episode now (:func:`merge_env.sim.dynamics.host_end_reasons`)."""
-        return host_end_reasons(self.sim.scene, self.road)[0]
+        return self.engine.terminal(0)
 
 
 class ReplayWorld:

@@ -236,6 +236,12 @@ class EpisodeBatch:
         g, r = self._row(episode)
         return np.array(g.sim.scene.length[r]), np.array(g.sim.scene.width[r])
 
+    def state(self, episode: int) -> SimState:
+        """The episode's current simulator state, a batch of one (a copy: for rendering and
+        inspection; stepping goes through :meth:`step`)."""
+        g, r = self._row(episode)
+        return g.sim.take([r])
+
     def step_of(self, episode: int) -> int:
         """Steps the episode has taken."""
         g, r = self._row(episode)
@@ -328,9 +334,13 @@ class EpisodeBatch:
                 given ``None`` or not given is handed over first (:meth:`hand_over`) and its host
                 model drives it.
         """
-        self.hand_over([i for i in self.ids if host_points.get(i) is None])
-        dt = self.time.dt
         plan = self._groups[_PLAN]
+        if plan is not None:  # handed-over episodes stay so: only plan-driven ones can move
+            idle = [i for i in plan.ids if host_points.get(i) is None]
+            if idle:
+                self.hand_over(idle)
+                plan = self._groups[_PLAN]
+        dt = self.time.dt
         if plan is not None:
             sc = plan.sim.scene
             xy = np.stack([np.asarray(host_points[i], np.float64) for i in plan.ids])

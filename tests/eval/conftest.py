@@ -1,7 +1,8 @@
-"""Fixtures shared by the CLI tests."""
+"""Fixtures shared by the CLI and closed-loop tests."""
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import signal
 import subprocess
@@ -30,6 +31,19 @@ def data_dir(tmp_path_factory):
 
 
 REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="session")
+def reference_world() -> type:
+    """The class ``ReferenceWorld`` of ``tests/eval/reference_world.py``: one simulate-mode
+    episode written directly on ``sim_step`` and ``branch``, the independent reference of the
+    episode engine and of :class:`eval.worlds.SimWorld`."""
+    spec = importlib.util.spec_from_file_location("eval_reference_world",
+                                                  Path(__file__).with_name("reference_world.py"))
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.ReferenceWorld
 
 
 @pytest.fixture

@@ -74,11 +74,15 @@ def test_batched_run_writes_the_logs_of_the_one_at_a_time_run(tmp_path, constant
     assert set(eps["end_reason"]) & {"merged", "collision"}
 
 
-def test_engine_steps_each_episode_as_a_world_alone() -> None:
+def test_engine_steps_each_episode_as_a_world_alone(reference_world) -> None:
+    """Each episode of the engine is stepped, handed over and branched exactly as the
+    reference world (sim_step and branch on one episode, tests/eval/reference_world.py) and
+    :class:`eval.worlds.SimWorld` do alone."""
     cfg = ClosedLoopConfig(preset="i80_congested")
     t_h = cfg.time.horizon_steps
     seeds = {0: 11, 1: 12, 2: 13}
-    worlds = {i: SimWorld(s, cfg) for i, s in seeds.items()}
+    worlds = {i: reference_world(s, cfg) for i, s in seeds.items()}
+    alone = {i: SimWorld(s, cfg) for i, s in seeds.items()}
     eng = EpisodeBatch(cfg.preset, cfg.time, max_steps=worlds[0].max_steps, extra_steps=t_h + 1)
     eng.reset({0: 11, 1: 12})
     rng = np.random.default_rng(0)
@@ -95,6 +99,7 @@ def test_engine_steps_each_episode_as_a_world_alone() -> None:
                 ref = worlds[i].branch(p)
                 np.testing.assert_array_equal(got[i].states, ref.states)
                 np.testing.assert_array_equal(got[i].min_ttc, ref.min_ttc)
+                np.testing.assert_array_equal(alone[i].branch(p).states, ref.states)
         cmds = {}
         for i in live:
             w = worlds[i]
@@ -102,6 +107,7 @@ def test_engine_steps_each_episode_as_a_world_alone() -> None:
             cmds[i] = None if (i == 1 and k >= 20) else w.kinematics()[0, :2] + [w.kinematics()[0, 2] * 0.1, 0.0]
         for i in live:
             worlds[i].step(cmds[i])
+            alone[i].step(cmds[i])
         eng.step(cmds)
         seen = eng.observations()  # every episode's views at once: the same values
         assert sorted(seen) == sorted(live)
@@ -113,6 +119,10 @@ def test_engine_steps_each_episode_as_a_world_alone() -> None:
             np.testing.assert_array_equal(kin, worlds[i].kinematics())
             np.testing.assert_array_equal(present, worlds[i].present())
             assert merge_step == worlds[i].merge_step() and terminal == worlds[i].terminal()
+            np.testing.assert_array_equal(alone[i].kinematics(), worlds[i].kinematics())
+            assert alone[i].k == worlds[i].k and alone[i].handed_over == worlds[i].handed_over
+            assert alone[i].terminal() == worlds[i].terminal()
+            np.testing.assert_array_equal(alone[i].merge_lane_others(), worlds[i].merge_lane_others())
     assert eng.step_of(2) == 33 and eng.handed_over(1)
     eng.remove([0, 1])
     assert eng.ids == [2] and len(eng) == 1

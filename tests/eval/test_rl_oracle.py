@@ -5,11 +5,13 @@ path to the plan's prototypes."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
 from eval.rl import CRITICAL_PRESET, N_BASE, PlanChoiceEnv, PlanChoiceVecEnv
-from eval.worlds import SimWorld, scene_history
+from eval.worlds import scene_history
 from merge_env.prediction.prototypes import make_host_plans
 from merge_env.prediction.queries import build_queries
 from merge_env.samples import DEFAULT_PATTERNS
@@ -18,14 +20,15 @@ from merge_env.sim.state import HOST, TARGET
 M = len(DEFAULT_PATTERNS)
 
 
-def _realised_patterns(seed: int, cfg, pre_steps: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+def _realised_patterns(world: type, seed: int, cfg, pre_steps: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """Run every candidate plan of the scene of episode ``seed`` (after the host followed
-    ``pre_steps (S, 2)``) for the whole horizon in a fresh world; returns the index of the
+    ``pre_steps (S, 2)``) for the whole horizon in a fresh ``world`` (the reference world of
+    tests/eval/reference_world.py: sim_step on one episode, not the engine); returns the index of the
     prototype nearest (RMSE of x) to the target's realised path per plan ``(K,)`` and the plans."""
     t_h, h = cfg.time.horizon_steps, cfg.time.history_steps
 
-    def world_now() -> tuple[SimWorld, list[np.ndarray]]:
-        w = SimWorld(seed, cfg)
+    def world_now() -> tuple[Any, list[np.ndarray]]:
+        w = world(seed, cfg)
         log = [w.kinematics()]
         for xy in [] if pre_steps is None else pre_steps:
             w.step(xy)
@@ -51,7 +54,7 @@ def _realised_patterns(seed: int, cfg, pre_steps: np.ndarray | None) -> tuple[np
     return np.array(out), plans
 
 
-def test_oracle_probabilities_are_the_realised_pattern_of_each_plan() -> None:
+def test_oracle_probabilities_are_the_realised_pattern_of_each_plan(reference_world) -> None:
     n = 3
     env = PlanChoiceVecEnv("oracle", n, preset=CRITICAL_PRESET)
     env.seed(11)
@@ -64,7 +67,7 @@ def test_oracle_probabilities_are_the_realised_pattern_of_each_plan() -> None:
     wait = env.plan_kinds.index("wait")
     first_plans = []
     for i, s in enumerate(seeds):
-        g, plans = _realised_patterns(s, env.cfg, None)
+        g, plans = _realised_patterns(reference_world, s, env.cfg, None)
         first_plans.append(plans)
         np.testing.assert_array_equal(obs[i, N_BASE:].reshape(k_n, M), np.eye(M)[g])
         seen.update(g.tolist())
@@ -73,7 +76,7 @@ def test_oracle_probabilities_are_the_realised_pattern_of_each_plan() -> None:
     assert not dones.any()
     for i, s in enumerate(seeds):
         pre = first_plans[i][wait][: env.cfg.decision_steps]
-        g, _ = _realised_patterns(s, env.cfg, pre)
+        g, _ = _realised_patterns(reference_world, s, env.cfg, pre)
         np.testing.assert_array_equal(obs[i, N_BASE:].reshape(k_n, M), np.eye(M)[g])
         seen.update(g.tolist())
     assert len(seen) >= 2  # the answers depend on the plan / scene: not one constant pattern
@@ -86,7 +89,7 @@ def test_oracle_sentinel_is_checked() -> None:
         PlanChoiceVecEnv(object(), 2)
 
 
-def test_oracle_terminal_observation_is_branched_where_the_episode_ended() -> None:
+def test_oracle_terminal_observation_is_branched_where_the_episode_ended(reference_world) -> None:
     """An env that ends inside a decision interval (it merges, collides or runs out of ramp at
     one of the interval's steps) is observed in the state it ended in: its terminal
     observation's oracle probabilities are the realised patterns of plans run from that state
@@ -111,7 +114,7 @@ def test_oracle_terminal_observation_is_branched_where_the_episode_ended() -> No
                 final = infos[i]["terminal_observation"]
                 np.testing.assert_allclose(final[:N_BASE], o, atol=1e-3)
                 pre = np.array([k[HOST, :2] for k in single._log[1:]])
-                g, _ = _realised_patterns(seeds[i], env.cfg, pre)
+                g, _ = _realised_patterns(reference_world, seeds[i], env.cfg, pre)
                 np.testing.assert_array_equal(final[N_BASE:].reshape(k_n, M), np.eye(M)[g])
                 checked += 1
             if term or trunc:
