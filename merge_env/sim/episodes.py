@@ -258,13 +258,7 @@ class EpisodeBatch:
             name, r = self._where[episode]
         except KeyError:
             raise KeyError(f"EpisodeBatch: no live episode {episode}") from None
-        c = self._view(name)
-        ms = c.get("merge_step")
-        if ms is None:
-            g = self._groups[name]
-            assert g is not None
-            ms = c["merge_step"] = g.sim.drivers.merge_step.tolist()
-        return ms[r]
+        return self._merge_steps(name)[r]
 
     def merge_lane_others(self, episode: int) -> NDArray[np.float64]:
         """``(V', 3)`` ``(x, v, length)`` of the merge-lane vehicles but host and target
@@ -281,12 +275,27 @@ class EpisodeBatch:
         """What ends the episode now: ``"collision"``, ``"ramp_end"`` or ``None``
         (:func:`merge_env.sim.dynamics.host_end_reasons`, computed once per step for the batch)."""
         name, r = self._where[episode]
+        return self._terminals(name)[r]
+
+    def _merge_steps(self, name: str) -> list[int]:
+        """Group ``name``'s merge steps now (read once per step, in its view)."""
         c = self._view(name)
-        if "terminal" not in c:
+        ms = c.get("merge_step")
+        if ms is None:
             g = self._groups[name]
             assert g is not None
-            c["terminal"] = host_end_reasons(g.sim.scene, self.road)
-        return c["terminal"][r]
+            ms = c["merge_step"] = g.sim.drivers.merge_step.tolist()
+        return ms
+
+    def _terminals(self, name: str) -> list[str | None]:
+        """Group ``name``'s :func:`~merge_env.sim.dynamics.host_end_reasons` now (once per step)."""
+        c = self._view(name)
+        term = c.get("terminal")
+        if term is None:
+            g = self._groups[name]
+            assert g is not None
+            term = c["terminal"] = host_end_reasons(g.sim.scene, self.road)
+        return term
 
     def observations(self) -> dict[int, tuple[NDArray[np.float64], NDArray[np.bool_], int, str | None]]:
         """Every live episode's ``(kinematics (V, 4), present (V,), merge step, terminal)``
@@ -299,12 +308,7 @@ class EpisodeBatch:
                 continue
             c = self._view(name)
             kin, present = c["kin"], c["present"]
-            ms = c.get("merge_step")
-            if ms is None:
-                ms = c["merge_step"] = g.sim.drivers.merge_step.tolist()
-            if "terminal" not in c:
-                c["terminal"] = host_end_reasons(g.sim.scene, self.road)
-            term = c["terminal"]
+            ms, term = self._merge_steps(name), self._terminals(name)
             for r, i in enumerate(g.ids):
                 out[i] = (kin[r], present[r], ms[r], term[r])
         return out
