@@ -106,6 +106,7 @@ from merge_env.sim.kernels import (
     vector_reset_kernel,
     vector_step_kernel,
     vector_step_kernel_parallel,
+    wave_inputs_kernel,
 )
 from merge_env.sim.packing import (
     attach_kernel_args,
@@ -521,7 +522,8 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         bf["mask"][:, HOST] = True
         bf["full"] = np.zeros((B, V, 2))
         bf["eps"] = np.empty(B)
-        bf["ph"] = om[:, None] * (t * self.time.dt)[:, None] + ef[:, 2:]
+        # the wave phase now (merge_env.sim.kernels.wave_phase, the kernel's formula)
+        bf["ph"] = wave_inputs_kernel(t, om, np.ascontiguousarray(ef[:, 2:]), self.time.dt, trig=False)[0]
         bf["cph"], bf["sph"] = np.cos(bf["ph"]), np.sin(bf["ph"])
         bf["trig"] = bool(libm_trig_is_numpy())
         bf["n_end"] = 0
@@ -675,7 +677,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
                 t, kin, dflt, dint, dsm, forced, bf["length"], bf["width"], bf["present"], bf["pf"],
                 bf["pb"], bf["pi"], bf["pl"], bf["om"], bf["ext_f"], bf["ext_i"]), ResetRows(*pool))
             om, ef = bf["om"], bf["ext_f"]
-            ph = om[rs, None] * (t[rs] * self.time.dt)[:, None] + ef[rs, 2:]
+            ph = wave_inputs_kernel(t[rs], om[rs], ef[rs, 2:], self.time.dt, trig=False)[0]
             bf["ph"][rs] = ph
             if bf["trig"]:  # the kernel computes the next step's cos / sin: update those rows
                 bf["cph"][rs], bf["sph"][rs] = np.cos(ph), np.sin(ph)
