@@ -42,6 +42,7 @@ from merge_env.road import RoadGeometry, merge_lane_mask, others_of_mask
 from merge_env.sim.branching import BranchResult, host_override, plan_kinematics, roll_out_plans
 from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import host_end_reasons
+from merge_env.sim.packing import attach_kernel_args, kernel_args, packed_kernel_args, take_params
 from merge_env.sim.sampling import sample_scenarios
 from merge_env.sim.scenario import SimParams, SimState
 from merge_env.sim.state import HOST, HostMode
@@ -74,6 +75,22 @@ def cat_batches(parts: list[Any]) -> Any:
         else:
             kw[f.name] = v0
     return type(first)(**kw)
+
+
+def cat_params(parts: list[SimParams]) -> SimParams:
+    """:func:`cat_batches` of parameter batches, with the kernel arguments concatenated from
+    the parts' cached ones (:func:`merge_env.sim.packing.kernel_args`; batch axis 1 of every
+    block) when every part has them and their constants agree, so the joined batch is not
+    packed again."""
+    out = cat_batches(parts)
+    if len(parts) == 1:
+        return out
+    kargs = [packed_kernel_args(p) for p in parts]
+    if all(k is not None for k in kargs) and all(np.array_equal(k[-1], kargs[0][-1]) for k in kargs):
+        blocks = [np.concatenate([k[j] for k in kargs], axis=1) for j in range(4)]
+        om = np.concatenate([k[4] for k in kargs])
+        attach_kernel_args(out, (*blocks, om, kargs[0][5], kargs[0][6]))
+    return out
 
 
 def _batched(obj: Any) -> bool:
@@ -110,7 +127,7 @@ class _Group:
 
     def take(self, rows: Any) -> _Group:
         rows = np.asarray(rows, np.int64)
-        return _Group(self.sim.take(rows), self.params.take(rows), self.eps[rows], self.k[rows],
+        return _Group(self.sim.take(rows), take_params(self.params, rows), self.eps[rows], self.k[rows],
                       [self.ids[r] for r in rows.tolist()])
 
 
@@ -118,7 +135,7 @@ def _cat_groups(parts: list[_Group]) -> _Group:
     parts = [p for p in parts if p.ids]
     if len(parts) == 1:
         return parts[0]
-    return _Group(cat_batches([p.sim for p in parts]), cat_batches([p.params for p in parts]),
+    return _Group(cat_batches([p.sim for p in parts]), cat_params([p.params for p in parts]),
                   np.concatenate([p.eps for p in parts]), np.concatenate([p.k for p in parts]),
                   [i for p in parts for i in p.ids])
 
@@ -177,6 +194,7 @@ class EpisodeBatch:
             raise ValueError(f"EpisodeBatch.reset: episode ids {dup} are already live")
         sim, params, eps = sample_scenarios([int(seeds[i]) for i in new], self.preset, None,
                                             self.time, n_steps=self.n_eps)
+        kernel_args(params)  # packed for the new rows only; the joined batch concatenates them
         g = _Group(sim, params, eps, np.zeros(len(new), np.int64), new)
         self._set(_PLAN, g if self._groups[_PLAN] is None else _cat_groups([self._groups[_PLAN], g]))
 
@@ -400,7 +418,7 @@ class EpisodeBatch:
             raise ValueError(f"EpisodeBatch.branch: {T} steps from step {int(k0.max())} pass the "
                              f"{g.eps.shape[1]} pre-drawn innovations")
         eps = g.eps[rep[:, None], k0[:, None] + np.arange(T)[None]]  # (N, T, N_NOISE)
-        res = roll_out_plans(g.sim.take(rep), g.params.take(rep), np.concatenate(arrs), eps)
+        res = roll_out_plans(g.sim.take(rep), take_params(g.params, rep), np.concatenate(arrs), eps)
         out: dict[int, BranchResult] = {}
         lo = 0
         for i, kk in zip(ids, ks.tolist()):

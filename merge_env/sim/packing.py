@@ -53,6 +53,7 @@ __all__ = [
     "params_from_blocks",
     "scene_from_kernel",
     "state_blocks",
+    "take_params",
 ]
 
 _T = TypeVar("_T")
@@ -148,6 +149,22 @@ def kernel_args(params: SimParams) -> tuple[Any, ...]:
         kargs = (pf, pb, pi, pl, om, np.ascontiguousarray(params.lane_numbers, f64), kernel_consts(params))
         object.__setattr__(params, _KARGS, kargs)
     return kargs
+
+
+def take_params(params: SimParams, idx: Any) -> SimParams:
+    """``params.take(idx)`` (scenarios ``idx``: a sub-batch, a repeated or reordered batch), with
+    its :func:`kernel_args` taken from ``params``' own when they are cached (the same values
+    :func:`kernel_args` computes from the taken fields: every block row has the batch axis 1,
+    the constants are the preset's), so a batch that changes its members every few steps (an
+    episode engine's joins, leaves and branches) packs its parameters once."""
+    idx = np.asarray(idx, np.int64)
+    out = params.take(idx)
+    kargs = packed_kernel_args(params)
+    if kargs is not None:
+        pf, pb, pi, pl, om, lanes, consts = kargs
+        blocks = (np.take(b, idx, axis=1) for b in (pf, pb, pi, pl))  # C-contiguous, as packed
+        attach_kernel_args(out, (*blocks, om[idx], lanes, consts))
+    return out
 
 
 def params_from_blocks(params: SimParams, pf: NDArray[np.float64], pb: NDArray[np.float64],
