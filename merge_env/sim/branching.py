@@ -13,8 +13,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from merge_env.sim.dynamics import ttc_of
-from merge_env.sim.kernels import bodies_overlap, road_flag_rows
-from merge_env.sim.packing import packed_kinematics
+from merge_env.sim.kernels import (
+    KernelEpisode,
+    KernelState,
+    bodies_overlap,
+    libm_trig_is_numpy,
+    road_flag_rows,
+    roll_out_kernel,
+    sim_step_kernel,
+)
+from merge_env.sim.packing import kernel_args, packed_drivers, packed_kinematics, state_blocks
 from merge_env.sim.scenario import N_NOISE, Override, SimParams, SimState
 from merge_env.sim.state import HOST, TARGET
 from merge_env.sim.step import sim_step
@@ -161,7 +169,6 @@ def roll_out_plans(
     n, T = host_plans.shape[:2]
     dt = params.time.dt
     sc0 = sim.scene
-    V = sc0.n_vehicles
     # the host's kinematics along every plan, all steps at once: the override places the host
     # exactly at its plan point (and speed), so each step's previous point is the plan's own
     # (the values plan_kinematics gives step by step)
@@ -171,23 +178,15 @@ def roll_out_plans(
     v_plan = np.maximum((xy[..., 0] - x_prev) / dt, 0.0)
     v_prev = np.concatenate([sc0.v[:, HOST, None], v_plan[:, :-1]], axis=1)
     hk = plan_kinematics(xy, x_prev, v_prev, y_prev, dt)  # (n, T, 5)
-    # every step's override (host_override of that step's kinematics), in two buffers whose
-    # host column is rewritten per step (the kernel copies what it reads)
-    mask = np.zeros((n, V), bool)
-    mask[:, HOST] = True
-    kin_ov = np.zeros((n, V, 5))
-    act_ov = np.zeros((n, V, 2))
-    ov = Override(act_mask=mask, actions=act_ov, kin_mask=mask, kin=kin_ov)
     eps_t = np.ascontiguousarray(np.swapaxes(eps, 0, 1))  # (T, n, N_NOISE)
-    kin_t = np.empty((T, 5, n, V))  # x, y, v, a, vy of every step
-    st, pr = sim, params
-    for k in range(T):
-        kin_ov[:, HOST] = hk[:, k]
-        act_ov[:, HOST] = hk[:, k, 3:5]
-        st = sim_step(st, pr, eps_t[k], ov)
-        sc = st.scene
-        blk = packed_kinematics(sc)
-        kin_t[k] = blk if blk is not None else np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy])
+    # the fused kernel once sim_step_kernel is compiled (or loaded from numba's cache) in this
+    # process: compiled first, it is linked into the roll-out kernel as it is (seconds); typed
+    # from inside the roll-out kernel instead, LLVM optimises the two as one (minutes)
+    if params.dyn.accel_noise == 0 and libm_trig_is_numpy() and sim_step_kernel.signatures:
+        kin_t = _roll_out_fused(sim, params, eps_t, hk)
+    else:  # numpy's trig, actuation noise (which sim_step refuses without a generator), or the
+        # step kernel not yet compiled here (this roll-out compiles or loads it)
+        kin_t = _roll_out_steps(sim, params, eps_t, hk)
     host_rows, target_rows, host_road = _host_target_events(kin_t, sc0.length, sc0.width, sc0.present, params.road)
     states = np.ascontiguousarray(kin_t[:, :4].transpose(2, 0, 3, 1))  # (n, T, V, 4)
     # host-target TTC of every step (merge_env.sim.dynamics.host_target_ttc of each), at once
@@ -199,6 +198,55 @@ def roll_out_plans(
     collided = host_rows.any(axis=(1, 2)) | target_rows.any(axis=(1, 2))
     return BranchResult(states[:, :, TARGET].copy(), collided, min_ttc, states, host_rows, target_rows,
                         host_road)
+
+
+def _roll_out_steps(sim: SimState, params: SimParams, eps_t: NDArray[np.float64],
+                    hk: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The roll-out's kinematics ``(T, 5, n, V)``, one :func:`~merge_env.sim.step.sim_step` per
+    step with :func:`host_override` of the host's plan kinematics ``hk (n, T, 5)``."""
+    T, n = eps_t.shape[:2]
+    V = sim.scene.n_vehicles
+    # every step's override (host_override of that step's kinematics), in two buffers whose
+    # host column is rewritten per step (the kernel copies what it reads)
+    mask = np.zeros((n, V), bool)
+    mask[:, HOST] = True
+    kin_ov = np.zeros((n, V, 5))
+    act_ov = np.zeros((n, V, 2))
+    ov = Override(act_mask=mask, actions=act_ov, kin_mask=mask, kin=kin_ov)
+    kin_t = np.empty((T, 5, n, V))  # x, y, v, a, vy of every step
+    st = sim
+    for k in range(T):
+        kin_ov[:, HOST] = hk[:, k]
+        act_ov[:, HOST] = hk[:, k, 3:5]
+        st = sim_step(st, params, eps_t[k], ov)
+        sc = st.scene
+        blk = packed_kinematics(sc)
+        kin_t[k] = blk if blk is not None else np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy])
+    return kin_t
+
+
+def _roll_out_fused(sim: SimState, params: SimParams, eps_t: NDArray[np.float64],
+                    hk: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`_roll_out_steps` in one kernel call (:func:`merge_env.sim.kernels.roll_out_kernel`:
+    the same step kernel with the same inputs, the same values; a roll-out's ``T`` steps cost
+    one Python call instead of ``T``)."""
+    sc, ds = sim.scene, sim.drivers
+    pf, pb, pi, pl, om, lanes, const = kernel_args(params)
+    kin = packed_kinematics(sc)
+    if kin is None:
+        kin = np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy])
+    dblk = packed_drivers(ds)
+    if dblk is None:
+        dblk = state_blocks(ds)
+    # writable C copies: the kernel's step states are its own arrays, of one type
+    st = KernelState(np.array(sc.t, np.int64), np.array(kin, np.float64), np.array(dblk[0], np.float64),
+                     np.array(dblk[1], np.int64), np.array(dblk[2], np.int8), np.array(ds.forced, np.bool_))
+    ep = KernelEpisode(sc.length, sc.width, sc.present, pf, pb, pi, lanes, pl, om)
+    kin_t, bad = roll_out_kernel(st, ep, np.asarray(params.drivers.wave_phase, np.float64),
+                                 float(params.time.dt), eps_t, np.ascontiguousarray(hk), HOST, const)
+    if bad:
+        raise ValueError("step.actions: non-finite (NaN or inf) action")
+    return kin_t
 
 
 def _host_target_events(

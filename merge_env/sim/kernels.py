@@ -178,6 +178,7 @@ __all__ = [
     "road_flag_rows",
     "road_flags",
     "roll_events_kernel",
+    "roll_out_kernel",
     "seek_headway_factor",
     "sim_step_kernel",
     "target_decision_rows",
@@ -1405,6 +1406,52 @@ def sim_step_kernel(st, ep, inp, ov, c):
     bad = _step_rows(B - B, B, np.zeros(0, np.bool_), st, ep, inp, ov, c, out)
     return out.t, out.kin, out.dflt, out.dint, out.dsmall, out.forced, bad
 
+
+
+@njit(cache=True, error_model="numpy")
+def roll_out_kernel(st, ep, phase0, dt, eps_t, host_kin, host, c):
+    """``T`` steps of :func:`sim_step_kernel` in one call: every scene with its vehicle ``host``
+    placed at ``host_kin[:, k] (n, 5)`` (``x, y, v, a, vy``, its actions the implied ``a, vy``)
+    at step ``k``, as :func:`merge_env.sim.step.sim_step` with
+    :func:`merge_env.sim.branching.host_override` steps it, every other vehicle driven by its model
+    with the innovations ``eps_t[k] (n, N_NOISE)``; the wave's cosine and sine from
+    :func:`wave_inputs_kernel` (the caller checks :func:`libm_trig_is_numpy`), no actuation
+    noise. The state ``st`` (writable C arrays) is not changed.
+
+    Returns:
+        ``(kin_t (T, 5, n, V), bad)``: the kinematics after every step and whether any applied
+        action was non-finite.
+    """
+    T = eps_t.shape[0]
+    n, V = st.kin.shape[1], st.kin.shape[2]
+    mask = np.zeros((n, V), np.bool_)
+    mask[:, host] = True
+    kin_ov = np.zeros((n, V, 5))
+    act_ov = np.zeros((n, V, 2))
+    no_noise = np.zeros((1, 1))
+    out = np.empty((T, 5, n, V))
+    bad_any = False
+    # the flags as run-time booleans, so the step is the one sim_step calls (one compilation of
+    # sim_step_kernel for both: its argument types are sim_step's; a literal would be a new type)
+    on = T >= 0
+    off = not on
+    for k in range(T):
+        for b in range(n):
+            for j in range(5):
+                kin_ov[b, host, j] = host_kin[b, k, j]
+            act_ov[b, host, 0] = host_kin[b, k, 3]
+            act_ov[b, host, 1] = host_kin[b, k, 4]
+        _, cph, sph = wave_inputs_kernel(st.t, ep.om, phase0, dt, True)
+        eps = np.empty(n)
+        for b in range(n):
+            eps[b] = eps_t[k, b, 0]
+        ov = KernelOverrides(act_mask=mask, act=act_ov, use_act=on, kin_mask=mask, kin=kin_ov,
+                             use_kin=on, noise_a=no_noise, use_noise=off, host_external=on)
+        t_n, kin_n, dflt, dint, dsm, forced, bad = sim_step_kernel(st, ep, KernelInputs(cph, sph, eps), ov, c)
+        bad_any = bad_any or bad
+        out[k] = kin_n
+        st = KernelState(t_n, kin_n, dflt, dint, dsm, forced)
+    return out, bad_any
 
 # ---------------------------------------------------------------- environment outputs
 @njit(cache=True, error_model="numpy", inline="always")

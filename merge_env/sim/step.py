@@ -129,7 +129,7 @@ def sim_step(
     if dblk is None:
         dblk = state_blocks(ds)
     t_n, kin_n, dflt, dint, dsm, forced, bad = sim_step_kernel(
-        KernelState(sc.t, kin, dblk[0], dblk[1], dblk[2], np.asarray(ds.forced, np.bool_)),
+        KernelState(np.array(sc.t, np.int64), kin, dblk[0], dblk[1], dblk[2], np.asarray(ds.forced, np.bool_)),
         KernelEpisode(sc.length, sc.width, sc.present, pf, pb, pi, lanes, pl, om),
         KernelInputs(cph, sph, np.ascontiguousarray(eps[:, 0])),
         KernelOverrides(act_mask=mask, act=act, use_act=use, kin_mask=kmask, kin=kin_o, use_kin=use_kin,

@@ -4,6 +4,7 @@ road events of every step, computed after the loop for all steps at once, are th
 
 import numpy as np
 
+import merge_env.sim.kernels as kernels
 from merge_env.sim.branching import roll_out_plans
 from merge_env.sim.dynamics import collision_matrix, road_events
 from merge_env.sim.scenario import Override
@@ -17,6 +18,7 @@ def _per_step_events(sim, params, plans, eps):
     n, T = plans.shape[:2]
     V = sim.scene.n_vehicles
     host, target, road = np.zeros((n, T, V), bool), np.zeros((n, T, V), bool), np.zeros((n, T), bool)
+    states = np.zeros((n, T, V, 4))
     mask = np.zeros((n, V), bool)
     mask[:, HOST] = True
     x_prev, y_prev, v_prev = sim.scene.x[:, HOST], sim.scene.y[:, HOST], sim.scene.v[:, HOST]
@@ -30,8 +32,9 @@ def _per_step_events(sim, params, plans, eps):
         cm = collision_matrix(st.scene)
         host[:, k], target[:, k] = cm[:, HOST], cm[:, TARGET]
         road[:, k] = road_events(st.scene, params.road)[:, HOST]
+        states[:, k] = np.stack([st.scene.x, st.scene.y, st.scene.v, st.scene.a], axis=-1)
         x_prev, y_prev, v_prev = x, y, v
-    return host, target, road
+    return host, target, road, states
 
 
 def test_recorded_events_are_each_steps_collision_rows_and_road_events():
@@ -51,10 +54,35 @@ def test_recorded_events_are_each_steps_collision_rows_and_road_events():
     plans = np.stack([sc.x[:, HOST, None] + speed * t, sc.y[:, HOST, None] + drift], axis=-1)
     e = np.ascontiguousarray(eps[rows][:, 30:30 + T])
     res = roll_out_plans(s, p, plans, e)
-    host, target, road = _per_step_events(s, p, plans, e)
+    host, target, road, _ = _per_step_events(s, p, plans, e)
     # the plans meet both kinds of event (a test that cannot fail otherwise)
     assert host.any(axis=(1, 2)).sum() >= 3 and road.any(axis=1).sum() >= 1
     assert np.array_equal(res.host_overlaps, host)
     assert np.array_equal(res.target_overlaps, target)
     assert np.array_equal(res.host_road, road)
     assert np.array_equal(res.collision, host.any(axis=(1, 2)) | target.any(axis=(1, 2)))
+
+
+def test_fused_roll_out_equals_stepping_bit_for_bit():
+    """The roll-out's T steps run in one kernel call (kernels.roll_out_kernel) once the step
+    kernel is compiled: every state equals sim_step's step by step, on both sites."""
+    for preset in ("i80_congested", "us101_moderate"):
+        sim, params, eps = sample_scenarios(list(range(100, 110)), preset, None, n_steps=60)
+        for k in range(20):
+            sim = sim_step(sim, params, eps[:, k])
+        rng = np.random.default_rng(7)
+        n, T = 20, 30
+        rows = np.arange(n) % 10
+        s, p = sim.take(rows), params.take(rows)
+        sc = s.scene
+        t = np.arange(1, T + 1) * 0.1
+        speed = sc.v[:, HOST, None] + rng.uniform(-4.0, 6.0, n)[:, None]
+        drift = rng.uniform(-1.0, 4.0, n)[:, None] * np.linspace(0.0, 1.0, T)
+        plans = np.stack([sc.x[:, HOST, None] + speed * t, sc.y[:, HOST, None] + drift], axis=-1)
+        e = np.ascontiguousarray(eps[rows][:, 20:20 + T])
+        res = roll_out_plans(s, p, plans, e)
+        *_, states = _per_step_events(s, p, plans, e)
+        assert np.array_equal(res.states, states), preset
+        assert np.array_equal(res.target, states[:, :, TARGET])
+    if kernels.libm_trig_is_numpy():  # else the roll-out steps with numpy's trig, as sim_step does
+        assert kernels.roll_out_kernel.signatures, "the fused roll-out kernel was not used"
