@@ -1449,7 +1449,10 @@ def _write_log(
                 bar.update(1)
                 copy.push()
 
-            unit((first_episode, n_all), on_record=writer.write, on_episode=episode_done)
+            # the episodes' records are JSON values already (finish_decision, complete_decisions,
+            # EpisodeResult.record; tests/eval/test_closed_loop_records.py)
+            unit((first_episode, n_all), on_record=functools.partial(writer.write, is_json=True),
+                 on_episode=episode_done)
             bar.close()
         else:
             # blocks of episodes as units of work; written in episode order as they complete,
@@ -1462,7 +1465,7 @@ def _write_log(
                 pending[k] = records
                 while nxt in pending:
                     for rec in pending.pop(nxt):
-                        writer.write(rec)
+                        writer.write(rec, is_json=True)
                     nxt += 1
                 copy.push()
     return writer.contents

@@ -324,13 +324,24 @@ class DecisionLogWriter:
         """With ``keep``: the records written by this writer (not those of a file it appended
         to), each the JSON value of its line (what :func:`read_log` reads)."""
 
-    def write(self, record: Mapping[str, Any]) -> None:
-        """Write one record (a mapping with a ``"record"`` key) as one line, then flush."""
+    def write(self, record: Mapping[str, Any], *, is_json: bool = False) -> None:
+        """Write one record (a mapping with a ``"record"`` key) as one line, then flush.
+
+        ``is_json``: the record is already the JSON value :func:`read_log` reads back (dicts
+        with ``str`` keys, lists, ``str``, ``int``, ``bool``, ``None`` and finite floats only,
+        as the closed loop builds its decision and episode records), so it is written (and kept)
+        as it is instead of through the copy that turns numpy values, tuples and non-finite
+        floats into JSON (the encoder still refuses a non-finite float or a non-JSON type); a
+        decision record is then kept as the same object (the caller leaves it as it is).
+        """
         if self._fh is None:
             raise ValueError(f"DecisionLogWriter: {self.path} is closed")
         if "record" not in record:
             raise ValueError("DecisionLogWriter.write: a record needs a 'record' key")
-        rec = _clean(record)
+        if is_json:
+            rec = dict(record) if record["record"] == "episode" else record  # (the digest is added below)
+        else:
+            rec = _clean(record)
         if rec["record"] == "episode":
             rec[LOG_DIGEST] = _episode_digest(self._digest, rec)
         line = _record_line(rec) + "\n"
