@@ -166,6 +166,7 @@ DEFAULT_SPACE: tuple[ParamSpec, ...] = (
     ParamSpec("host.aux_speed_gain", 0.0, 5.0),
     ParamSpec("host.drop_speed", 0.0, 6.0),
     ParamSpec("host.seek_jam", 0.1, 1.0),
+    ParamSpec("host.drop_reach", 0.0, 30.0),
     ParamSpec("target.bias", -2.0, 3.0),
     ParamSpec("target.yield_gap", 0.0, 4.0),
     ParamSpec("target.yield_headway", 0.2, 1.0),
@@ -174,7 +175,8 @@ DEFAULT_SPACE: tuple[ParamSpec, ...] = (
 """Parameters :func:`calibrate` fits by default (critical gaps, host and traffic speeds, space
 gaps, lane-change duration, the host's squeeze (headway factor and speed gain while seeking),
 its free auxiliary-lane driving (synchronisation distance and speed above the lane, issue 24),
-its speed below a passing target it drops behind and the squeeze of its jam distance (issue 24),
+its speed below a passing target it drops behind, how far behind it such a target may be and
+the squeeze of its jam distance (issue 24),
 the target's yield bias and gap, the traffic's initial headways)."""
 
 

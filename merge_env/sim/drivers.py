@@ -393,6 +393,15 @@ class HostModel:
             ``v T seek_headway`` under 1 m at 4 m/s), so ``seek_headway`` alone cannot make the
             short accepted lead gaps of congested merges. 1 (default): off, bit for bit as
             before.
+        drop_reach: how far behind the host's rear a passing target's front may be for the
+            host, its ``patience`` spent, to give up and aim behind it [m] (issue 24). A target
+            farther behind stays the host's lag: the host keeps seeking ahead of it (and its
+            free auxiliary-lane driving), and drops behind it only once it has come within
+            ``drop_reach``. Without it a host whose patience ran out dropped behind the target
+            wherever it was (10-20 m behind in the traced US-101 cases), ``drop_speed`` below
+            it for several seconds: approach frames with the target as the merger's lag at
+            ``state_lag_dv`` = ``drop_speed``, the upper tail that real mergers do not show
+            (docs/calibration.md, round 7). 0 (default): off, any distance, as before.
     """
 
     crit_lead_median: float = 0.24
@@ -420,6 +429,7 @@ class HostModel:
     aux_speed_gain: float = 0.0
     drop_speed: float = 0.0
     seek_jam: float = 1.0
+    drop_reach: float = 0.0
 
     def __post_init__(self) -> None:
         _check("HostModel", self)
@@ -432,7 +442,8 @@ class HostModel:
         _check_signs("HostModel", self, ("nudge_speed", "forced_factor", "safe_decel",
                                          "safe_decel_forced"),
                      ("crit_log_sd", "lc_log_sd", "forced_time", "forced_margin",
-                      "seek_speed_gain", "sync_distance", "aux_speed_gain", "drop_speed"))
+                      "seek_speed_gain", "sync_distance", "aux_speed_gain", "drop_speed",
+                      "drop_reach"))
         if not self.nudge_max >= 0.2:  # the per-driver nudge is uniform in [0.2, nudge_max]
             raise ValueError(f"HostModel.nudge_max: must be >= 0.2 m, got {self.nudge_max!r}")
 

@@ -59,7 +59,9 @@ slot 1 the target; the fixed numbers are the named model constants below (``MIN_
    :func:`gap_acceptance_rows`): the host's lead and lag in the merge lane are the nearest
    vehicles ahead / behind by body centres. A target that refuses longer than the host's
    ``patience`` is dropped behind (the host aims behind it; with ``drop_speed`` > 0 a passing
-   target still alongside is dropped behind at ``drop_speed`` below its speed, issue 24); a
+   target still alongside is dropped behind at ``drop_speed`` below its speed, issue 24; with
+   ``drop_reach`` > 0 only once the target's front is within ``drop_reach`` behind the host's
+   rear, issue 24); a
    yielding target slightly ahead is passed in front of. Seeking, the host keeps station one desired gap behind its lead at
    the lead's speed plus ``seek_speed_gain`` (proportional gain ``SEEK_GAIN`` on the gap error
    clipped to ``SEEK_GAP_CLIP``, braking at most ``SEEK_DECEL``), with a squeezed headway
@@ -291,6 +293,7 @@ CONSTANTS = (
     "aux_dv",  # [m/s] its speed above the chosen lead
     "drop_dv",  # [m/s] issue 24: speed below a passing target the host drops behind (0: off)
     "seek_jam",  # squeezing host's jam-distance factor (issue 24; 1: off)
+    "drop_reach",  # [m] issue 24: reach behind the host of a passing target it drops behind (0: off)
     "inatt",  # share of inattentive targets [-] (issue 22; 0: none)
     "inatt_c",  # courtesy below which a target is inattentive [logit units] (target_inattentive)
 )
@@ -1029,7 +1032,10 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
         hsc = pf[P_SCALE, b, 0]
         a_free = _idm_scaled(vh, inf, 0.0, hdes, hT, ha, hsc, hs0, delta)
         a_end = _idm_scaled(vh, c[KC.stop_x] - xh, vh, hdes, hT, ha, hsc, STOP_S0, delta)
-        if has_lag and lag == 1 and dec == _PASS and (ps_a[b] * dt > pb[S_PATIENCE, b]):
+        # issue 24 (HostModel.drop_reach; 0 = off): a passing target farther behind the host's
+        # rear than drop_reach is not dropped behind (yet): the host keeps seeking ahead of it
+        near = c[KC.drop_reach] <= 0.0 or (xh - lh - x[b, 1]) < c[KC.drop_reach]
+        if has_lag and lag == 1 and dec == _PASS and (ps_a[b] * dt > pb[S_PATIENCE, b]) and near:
             lead = 1
             has_lead = True
             lag = lag2_a[b]

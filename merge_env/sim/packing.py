@@ -292,6 +292,7 @@ CONSTANT_SOURCES: dict[str, ConstantSource] = {
     "aux_dv": lambda p: p.preset.host.aux_speed_gain,
     "drop_dv": lambda p: p.preset.host.drop_speed,
     "seek_jam": lambda p: p.preset.host.seek_jam,
+    "drop_reach": lambda p: p.preset.host.drop_reach,
     "inatt": lambda p: p.preset.target.inattentive_share,
     "inatt_c": lambda p: p.preset.target.inattentive_courtesy(),
 }

@@ -251,6 +251,10 @@ def gap_acceptance(sim: SimState, params: SimParams, nb: tuple[NDArray[Any], ...
     a_end = idm_accel(vh, params.stop_x - xh, vh, d.host_desired, hT, ha, hb, K.STOP_S0, d.delta)
     # a target that keeps refusing longer than the host's patience: aim behind it
     drop = has_lag & (lag == TARGET) & is_pass & (pass_steps * dt > d.patience)
+    # issue 24 (HostModel.drop_reach; 0 = off): only once the target's front is within
+    # drop_reach behind the host's rear (farther back it stays the lag the host seeks ahead of)
+    if hm.drop_reach > 0.0:
+        drop = drop & (xh - lh - x[:, TARGET] < hm.drop_reach)
     lead = np.where(drop, TARGET, lead)
     has_lead = has_lead | drop
     lag = np.where(drop, lag2, lag)

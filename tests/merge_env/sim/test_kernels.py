@@ -153,6 +153,21 @@ def test_dropping_behind_a_passing_target_identical(sync_distance, numpy_path):
     assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
 
 
+@pytest.mark.parametrize("drop_speed", [0.0, 3.0])
+def test_drop_reach_identical(drop_speed, numpy_path):
+    """Issue 24's ``drop_reach`` (a passing target farther behind the host than that is not
+    dropped behind yet), with ``drop_speed`` off and on: both paths agree bit for bit, and the
+    parameter acts; at its default 0 the preset simulates as before."""
+    base = get_preset("us101_moderate_aux")
+    assert base.host.drop_reach == 0.0
+    base = replace(base, host=replace(base.host, drop_speed=drop_speed))
+    preset = replace(base, host=replace(base.host, drop_reach=6.0))
+    seeds = list(range(40))
+    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
+    plain, _ = simulate_cases(seeds, base)
+    assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
+
+
 def test_squeezed_jam_distance_identical(numpy_path):
     """Issue 24's ``seek_jam`` (the squeezing host's jam distance shortened while it seeks and
     changes lane, relaxing after the merge): both paths agree bit for bit with it on, and the

@@ -264,6 +264,28 @@ def test_dropping_behind_a_passing_target_merges_behind_it_earlier():
     assert np.quantile(got["on"]["state_speed"], 0.1) > np.quantile(got["off"]["state_speed"], 0.1) + 1.5
 
 
+def test_drop_reach_keeps_the_host_ahead_of_a_far_passing_target():
+    """Issue 24's ``drop_reach``: a host whose patience with a passing target has run out
+    drops behind it only once the target is within ``drop_reach`` behind it; farther back it
+    keeps seeking ahead of it, so fewer targets pass and fewer approach frames have a lag
+    faster than the merger by more than 2.5 m/s (the host dropping ``drop_speed`` = 2.94 m/s
+    below the target); no collision, no host at the ramp end. Measured here (300 scenarios
+    of ``us101_moderate_aux``, seeds 100000-100299): passing targets 76 -> 67, frames with
+    lag dv > 2.5 m/s 16.8 % -> 12.8 % at 6 m."""
+    off = get_preset("us101_moderate_aux")
+    assert off.host.drop_reach == 0.0 == HostModel().drop_reach
+    on = replace(off, host=replace(off.host, drop_reach=6.0))
+    seeds = list(range(100000, 100300))
+    got = {}
+    for name, preset in (("off", off), ("on", on)):
+        cases, counts = simulate_cases(seeds, preset)
+        assert counts["collision"] == 0 and counts["ramp_end"] == 0 and counts["ok"] > 280
+        lag_dv = merge_samples(cases, road=preset.road)["state_lag_dv"]
+        got[name] = (sum(c.outcome is Outcome.PASS for c in cases), float(np.mean(lag_dv > 2.5)))
+    assert got["on"][0] < got["off"][0] - 5, got
+    assert got["on"][1] < got["off"][1] - 0.02, got
+
+
 def test_squeezed_jam_distance_shortens_the_short_accepted_lead_gaps():
     """Issue 24's ``seek_jam``: on I-80 (about 4 m/s) the squeezing host's desired gap is mostly
     its jam distance, so shortening it while the host seeks and changes lane makes the short
