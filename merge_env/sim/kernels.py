@@ -1447,7 +1447,7 @@ def roll_out_kernel(st, ep, phase0, dt, eps_t, host_kin, host, c):
                 kin_ov[b, host, j] = host_kin[b, k, j]
             act_ov[b, host, 0] = host_kin[b, k, 3]
             act_ov[b, host, 1] = host_kin[b, k, 4]
-        _, cph, sph = wave_inputs_kernel(st.t, ep.om, phase0, dt, True)
+        _, cph, sph = wave_inputs_kernel(st.t, ep.om, phase0, dt, trig=on)
         eps = np.empty(n)
         for b in range(n):
             eps[b] = eps_t[k, b, 0]
