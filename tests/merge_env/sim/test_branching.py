@@ -37,22 +37,29 @@ def _per_step_events(sim, params, plans, eps):
     return host, target, road, states
 
 
-def test_recorded_events_are_each_steps_collision_rows_and_road_events():
-    sim, params, eps = sample_scenarios(list(range(12)), n_steps=70)
-    for k in range(30):
+def _mid_episode_plans(seeds, preset, warm, n, rng_seed, speed, drift, T=30):
+    """``n`` rows of the scenes of ``seeds`` (repeated) after ``warm`` steps, each with a host
+    plan of ``T`` steps at its speed plus a uniform draw in ``speed`` [m/s], drifting sideways
+    by a uniform draw in ``drift`` [m] over the horizon, and the rows' next innovations:
+    ``(sim, params, plans (n, T, 2), eps (n, T, N_NOISE))``."""
+    sim, params, eps = sample_scenarios(list(seeds), preset, None, n_steps=warm + T + 10)
+    for k in range(warm):
         sim = sim_step(sim, params, eps[:, k])
-    rng = np.random.default_rng(4)
-    n, T = 24, 30
-    rows = np.arange(n) % 12
+    rng = np.random.default_rng(rng_seed)
+    rows = np.arange(n) % len(seeds)
     s, p = sim.take(rows), params.take(rows)
     sc = s.scene
     assert params.time.dt == 0.1
     t = np.arange(1, T + 1) * 0.1
+    v = sc.v[:, HOST, None] + rng.uniform(*speed, n)[:, None]
+    side = rng.uniform(*drift, n)[:, None] * np.linspace(0.0, 1.0, T)
+    plans = np.stack([sc.x[:, HOST, None] + v * t, sc.y[:, HOST, None] + side], axis=-1)
+    return s, p, plans, np.ascontiguousarray(eps[rows][:, warm:warm + T])
+
+
+def test_recorded_events_are_each_steps_collision_rows_and_road_events():
     # plans from braking to charging ahead, drifting into the merge lane or off the road's right edge
-    speed = sc.v[:, HOST, None] + rng.uniform(-3.0, 10.0, n)[:, None]
-    drift = rng.uniform(-4.0, 2.0, n)[:, None] * np.linspace(0.0, 1.0, T)
-    plans = np.stack([sc.x[:, HOST, None] + speed * t, sc.y[:, HOST, None] + drift], axis=-1)
-    e = np.ascontiguousarray(eps[rows][:, 30:30 + T])
+    s, p, plans, e = _mid_episode_plans(range(12), "i80_congested", 30, 24, 4, (-3.0, 10.0), (-4.0, 2.0))
     res = roll_out_plans(s, p, plans, e)
     host, target, road, _ = _per_step_events(s, p, plans, e)
     # the plans meet both kinds of event (a test that cannot fail otherwise)
@@ -67,19 +74,7 @@ def test_fused_roll_out_equals_stepping_bit_for_bit():
     """The roll-out's T steps run in one kernel call (kernels.roll_out_kernel) once the step
     kernel is compiled: every state equals sim_step's step by step, on both sites."""
     for preset in ("i80_congested", "us101_moderate"):
-        sim, params, eps = sample_scenarios(list(range(100, 110)), preset, None, n_steps=60)
-        for k in range(20):
-            sim = sim_step(sim, params, eps[:, k])
-        rng = np.random.default_rng(7)
-        n, T = 20, 30
-        rows = np.arange(n) % 10
-        s, p = sim.take(rows), params.take(rows)
-        sc = s.scene
-        t = np.arange(1, T + 1) * 0.1
-        speed = sc.v[:, HOST, None] + rng.uniform(-4.0, 6.0, n)[:, None]
-        drift = rng.uniform(-1.0, 4.0, n)[:, None] * np.linspace(0.0, 1.0, T)
-        plans = np.stack([sc.x[:, HOST, None] + speed * t, sc.y[:, HOST, None] + drift], axis=-1)
-        e = np.ascontiguousarray(eps[rows][:, 20:20 + T])
+        s, p, plans, e = _mid_episode_plans(range(100, 110), preset, 20, 20, 7, (-4.0, 6.0), (-1.0, 4.0))
         res = roll_out_plans(s, p, plans, e)
         *_, states = _per_step_events(s, p, plans, e)
         assert np.array_equal(res.states, states), preset
