@@ -8,26 +8,27 @@ the mean decisions per episode. The first episode of the first planner warms up 
 OSQP set-ups) and is not counted.
 
 Run: ``.venv/bin/python benchmarks/bench_closed_loop.py [--episodes 100] [--planner gap risk
-yield_gate] [--predictor oracle] [--preset i80_congested] [--batch 32]`` (``--batch``: episodes
-run at once, as ``mergebench closed-loop --batch``). A ratio against another checkout is
-meaningful only when both run in one session on the same machine.
+yield_gate] [--predictor oracle] [--preset i80_congested] [--batch 32] [--seed 0]`` (``--batch``:
+episodes run at once, as ``mergebench closed-loop --batch``; ``--seed``: the run seed, i.e. which
+episodes). A ratio against another checkout is meaningful only when both run in one session on
+the same machine, interleaved: ``PYTHONPATH=OLD_CHECKOUT python benchmarks/bench_closed_loop.py
+...`` runs this script on an older tree (one without the batched engine ignores ``--batch``).
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import tempfile
 import time
 from pathlib import Path
 
+import eval.closed_loop as closed_loop
 from eval import planners as planner_registry
-from eval.closed_loop import (
-    DEFAULT_BATCH,
-    ORACLE,
-    ClosedLoopConfig,
-    run_closed_loop,
-    train_predictor,
-)
+from eval.closed_loop import ORACLE, ClosedLoopConfig, run_closed_loop, train_predictor
+
+DEFAULT_BATCH = getattr(closed_loop, "DEFAULT_BATCH", 1)
+HAS_BATCH = "batch" in inspect.signature(run_closed_loop).parameters  # older trees: one at a time
 
 
 def main() -> None:
@@ -37,11 +38,13 @@ def main() -> None:
     ap.add_argument("--predictor", default=ORACLE, help="oracle (default) or a predictor name")
     ap.add_argument("--preset", default="i80_congested")
     ap.add_argument("--batch", type=int, default=DEFAULT_BATCH, help=f"episodes at once (default {DEFAULT_BATCH})")
+    ap.add_argument("--seed", type=int, default=0, help="run seed: which episodes (default 0)")
     args = ap.parse_args()
     cfg = ClosedLoopConfig(preset=args.preset)
     pred = ORACLE if args.predictor == ORACLE else train_predictor(args.predictor, n_cases=40, preset=args.preset)
     print(f"closed loop, preset {args.preset}, predictor {args.predictor}, {args.episodes} episodes each, "
-          f"batch {args.batch}")
+          f"batch {args.batch if HAS_BATCH else 1}, seed {args.seed}")
+    extra = {"batch": args.batch} if HAS_BATCH else {}
     print("| planner | episodes/s (wall) | episodes/s (CPU) | decisions/episode |")
     print("|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
@@ -52,8 +55,8 @@ def main() -> None:
                                 config=cfg, seed=7, progress=False)  # fmt: skip
             t0, c0 = time.perf_counter(), time.process_time()
             s = run_closed_loop([(name, planner)], [(args.predictor, pred)], args.episodes,
-                                Path(tmp) / name, config=cfg, seed=0, progress=False,
-                                batch=args.batch)  # fmt: skip
+                                Path(tmp) / name, config=cfg, seed=args.seed, progress=False,
+                                **extra)  # fmt: skip
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             row = next(iter(s.values()))
             print(f"| {name} | {args.episodes / wall:.2f} | {args.episodes / cpu:.2f} | "
