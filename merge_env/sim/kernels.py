@@ -3,7 +3,9 @@
 :func:`sim_step_kernel` is the implementation of :func:`merge_env.sim.simulator.sim_step`: driver
 models (fixed leaders of a sampled scene or leaders searched each step, :data:`LEADER_SEARCH`),
 action / kinematic overrides, dynamics (the formulas of :func:`merge_env.sim.dynamics.step`,
-actuation noise passed in) and the merge / interaction bookkeeping, in the phases below. :func:`observe_kernel` and :func:`events_kernel` compute what
+actuation noise passed in) and the merge / interaction bookkeeping, in the phases below;
+:func:`roll_out_kernel` loops it over the steps of a roll-out of host plans (one call for a
+branch). :func:`observe_kernel` and :func:`events_kernel` compute what
 the environments need after a step (observations, collision / road events, time to collision and
 reward terms) in one pass. :func:`vector_step_kernel` is a whole step of
 :class:`merge_env.envs.vector_env.RampMergeVectorEnv` in one call (action checks, the step, autoreset
