@@ -14,7 +14,6 @@ from numpy.typing import NDArray
 
 from merge_env.sim.dynamics import ttc_of
 from merge_env.sim.kernels import (
-    KernelEpisode,
     KernelState,
     bodies_overlap,
     libm_trig_is_numpy,
@@ -22,10 +21,10 @@ from merge_env.sim.kernels import (
     roll_out_kernel,
     sim_step_kernel,
 )
-from merge_env.sim.packing import kernel_args, packed_drivers, packed_kinematics, state_blocks
+from merge_env.sim.packing import kernel_consts, packed_kinematics
 from merge_env.sim.scenario import N_NOISE, Override, SimParams, SimState
 from merge_env.sim.state import HOST, TARGET
-from merge_env.sim.step import sim_step
+from merge_env.sim.step import check_applied_actions, kernel_blocks, sim_step
 
 __all__ = [
     "BranchResult",
@@ -230,22 +229,12 @@ def _roll_out_fused(sim: SimState, params: SimParams, eps_t: NDArray[np.float64]
     """:func:`_roll_out_steps` in one kernel call (:func:`merge_env.sim.kernels.roll_out_kernel`:
     the same step kernel with the same inputs, the same values; a roll-out's ``T`` steps cost
     one Python call instead of ``T``)."""
-    sc, ds = sim.scene, sim.drivers
-    pf, pb, pi, pl, om, lanes, const = kernel_args(params)
-    kin = packed_kinematics(sc)
-    if kin is None:
-        kin = np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy])
-    dblk = packed_drivers(ds)
-    if dblk is None:
-        dblk = state_blocks(ds)
-    # writable C copies: the kernel's step states are its own arrays, of one type
-    st = KernelState(np.array(sc.t, np.int64), np.array(kin, np.float64), np.array(dblk[0], np.float64),
-                     np.array(dblk[1], np.int64), np.array(dblk[2], np.int8), np.array(ds.forced, np.bool_))
-    ep = KernelEpisode(sc.length, sc.width, sc.present, pf, pb, pi, lanes, pl, om)
+    st, ep = kernel_blocks(sim, params)
+    st = KernelState(*(np.array(a) for a in st))  # writable copies: the loop's states are the kernel's own arrays
     kin_t, bad = roll_out_kernel(st, ep, np.asarray(params.drivers.wave_phase, np.float64),
-                                 float(params.time.dt), eps_t, np.ascontiguousarray(hk), HOST, const)
-    if bad:
-        raise ValueError("step.actions: non-finite (NaN or inf) action")
+                                 float(params.time.dt), eps_t, np.ascontiguousarray(hk), HOST,
+                                 kernel_consts(params))
+    check_applied_actions(bad)
     return kin_t
 
 

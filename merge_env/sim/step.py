@@ -24,6 +24,7 @@ from merge_env.sim.packing import (
     drivers_from_blocks,
     frozen_from_fields,
     kernel_args,
+    kernel_consts,
     packed_drivers,
     packed_kinematics,
     scene_from_kernel,
@@ -33,7 +34,9 @@ from merge_env.sim.scenario import INTRUDE, N_NOISE, Override, SimParams, SimSta
 from merge_env.sim.state import HOST, HostMode, SceneState
 
 __all__ = [
+    "check_applied_actions",
     "geometric_host_mode",
+    "kernel_blocks",
     "sim_step",
 ]
 
@@ -64,6 +67,34 @@ def _override_pair(mask: Any, values: Any, names: tuple[str, str], B: int, V: in
     return m, a
 
 
+def kernel_blocks(sim: SimState, params: SimParams) -> tuple[KernelState, KernelEpisode]:
+    """``sim`` and ``params`` as the step kernel's :data:`~merge_env.sim.kernels.KernelState` and
+    :data:`~merge_env.sim.kernels.KernelEpisode` (what :func:`sim_step` passes
+    :func:`~merge_env.sim.kernels.sim_step_kernel`; also the start of a fused roll-out): the
+    packed blocks a kernel-made state carries, others packed here. The step counter is a
+    writable copy, so a state the kernel makes (its own arrays) has the same argument types."""
+    sc, ds = sim.scene, sim.drivers
+    pf, pb, pi, pl, om, lanes, _ = kernel_args(params)
+    kin = packed_kinematics(sc)
+    if kin is None:
+        kin = np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy]).astype(np.float64, copy=False)
+    dblk = packed_drivers(ds)
+    if dblk is None:
+        dblk = state_blocks(ds)
+    st = KernelState(np.array(sc.t, np.int64), kin, dblk[0], dblk[1], dblk[2], np.asarray(ds.forced, np.bool_))
+    return st, KernelEpisode(sc.length, sc.width, sc.present, pf, pb, pi, lanes, pl, om)
+
+
+def check_applied_actions(bad: bool) -> None:
+    """Raise for a step kernel's ``bad`` flag (an applied action was non-finite).
+
+    Raises:
+        ValueError: ``step.actions: non-finite (NaN or inf) action``.
+    """
+    if bad:
+        raise ValueError("step.actions: non-finite (NaN or inf) action")
+
+
 def sim_step(
     sim: SimState,
     params: SimParams,
@@ -91,12 +122,13 @@ def sim_step(
         ValueError: wrongly shaped ``eps`` or override arrays, a non-finite applied action, or
             actuation noise without ``rng``.
     """
-    sc, ds = sim.scene, sim.drivers
+    sc = sim.scene
     B, V = sc.x.shape
     eps = np.asarray(eps, dtype=np.float64)
     if eps.ndim != 2 or eps.shape[0] != B or eps.shape[1] < 1:
         raise ValueError(f"sim_step.eps: expected shape ({B}, {N_NOISE}), got {eps.shape}")
-    pf, pb, pi, pl, om, lanes, const = kernel_args(params)
+    st, ep = kernel_blocks(sim, params)
+    const = kernel_consts(params)
     if override is not None and override.act_mask is not None:
         mask, act = _override_pair(override.act_mask, override.actions, ("act_mask", "actions"), B, V, 2)
         use, ext = True, bool(mask[:, HOST].all())
@@ -118,26 +150,16 @@ def sim_step(
     # phase of the virtual leaders' stop-and-go wave and numpy's cos / sin of it (see
     # merge_env.sim.kernels): the kernel's libm values where they equal numpy's, else numpy's
     trig = libm_trig_is_numpy()
-    ph, cph, sph = wave_inputs_kernel(sc.t, om, params.drivers.wave_phase, params.time.dt, trig)
+    ph, cph, sph = wave_inputs_kernel(sc.t, ep.om, params.drivers.wave_phase, params.time.dt, trig)
     if not trig:
         cph, sph = np.cos(ph), np.sin(ph)
-    # states made by the kernel carry their packed blocks; others are packed here
-    kin = packed_kinematics(sc)
-    if kin is None:
-        kin = np.stack([sc.x, sc.y, sc.v, sc.a, sc.vy]).astype(np.float64, copy=False)
-    dblk = packed_drivers(ds)
-    if dblk is None:
-        dblk = state_blocks(ds)
     t_n, kin_n, dflt, dint, dsm, forced, bad = sim_step_kernel(
-        KernelState(np.array(sc.t, np.int64), kin, dblk[0], dblk[1], dblk[2], np.asarray(ds.forced, np.bool_)),
-        KernelEpisode(sc.length, sc.width, sc.present, pf, pb, pi, lanes, pl, om),
-        KernelInputs(cph, sph, np.ascontiguousarray(eps[:, 0])),
+        st, ep, KernelInputs(cph, sph, np.ascontiguousarray(eps[:, 0])),
         KernelOverrides(act_mask=mask, act=act, use_act=use, kin_mask=kmask, kin=kin_o, use_kin=use_kin,
                         noise_a=noise_a, use_noise=use_noise, host_external=ext),
         const,
     )
-    if bad:
-        raise ValueError("step.actions: non-finite (NaN or inf) action")
+    check_applied_actions(bad)
     present = sc.present
     if override is not None and override.present is not None:
         present = np.array(override.present, dtype=np.bool_)
