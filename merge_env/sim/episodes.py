@@ -42,7 +42,7 @@ from merge_env.road import RoadGeometry, merge_lane_mask, others_of_mask
 from merge_env.sim.branching import BranchResult, host_override, plan_kinematics, roll_out_plans
 from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import host_end_reasons
-from merge_env.sim.packing import attach_kernel_args, kernel_args, packed_kernel_args, take_params
+from merge_env.sim.packing import attach_kernel_args, joined_kernel_args, kernel_args, take_params
 from merge_env.sim.sampling import sample_scenarios
 from merge_env.sim.scenario import SimParams, SimState
 from merge_env.sim.state import HOST, HostMode
@@ -78,18 +78,15 @@ def cat_batches(parts: list[Any]) -> Any:
 
 
 def cat_params(parts: list[SimParams]) -> SimParams:
-    """:func:`cat_batches` of parameter batches, with the kernel arguments concatenated from
-    the parts' cached ones (:func:`merge_env.sim.packing.kernel_args`; batch axis 1 of every
-    block) when every part has them and their constants agree, so the joined batch is not
-    packed again."""
+    """:func:`cat_batches` of parameter batches, with the kernel arguments joined from the
+    parts' packed ones (:func:`merge_env.sim.packing.joined_kernel_args`) when they have them,
+    so the joined batch is not packed again."""
     out = cat_batches(parts)
     if len(parts) == 1:
         return out
-    kargs = [packed_kernel_args(p) for p in parts]
-    if all(k is not None for k in kargs) and all(np.array_equal(k[-1], kargs[0][-1]) for k in kargs):
-        blocks = [np.concatenate([k[j] for k in kargs], axis=1) for j in range(4)]
-        om = np.concatenate([k[4] for k in kargs])
-        attach_kernel_args(out, (*blocks, om, kargs[0][5], kargs[0][6]))
+    kargs = joined_kernel_args(parts)
+    if kargs is not None:
+        attach_kernel_args(out, kargs)
     return out
 
 

@@ -44,6 +44,7 @@ __all__ = [
     "cached",
     "drivers_from_blocks",
     "frozen_from_fields",
+    "joined_kernel_args",
     "kernel_args",
     "kernel_consts",
     "pack_constants",
@@ -165,6 +166,19 @@ def take_params(params: SimParams, idx: Any) -> SimParams:
         blocks = (np.take(b, idx, axis=1) for b in (pf, pb, pi, pl))  # C-contiguous, as packed
         attach_kernel_args(out, (*blocks, om[idx], lanes, consts))
     return out
+
+
+def joined_kernel_args(parts: list[SimParams]) -> tuple[Any, ...] | None:
+    """The :func:`kernel_args` of the batch that joins ``parts`` in order (``cat`` of their
+    scenarios), concatenated from the parts' cached ones (every block row has the batch axis 1,
+    ``om`` axis 0; the lanes and constants are the preset's); None unless every part has them
+    and their constants agree."""
+    kargs = [packed_kernel_args(p) for p in parts]
+    if any(k is None for k in kargs) or not all(np.array_equal(k[-1], kargs[0][-1]) for k in kargs):
+        return None
+    pf, pb, pi, pl, om, lanes, consts = zip(*kargs)
+    blocks = (np.concatenate(b, axis=1) for b in (pf, pb, pi, pl))
+    return (*blocks, np.concatenate(om), lanes[0], consts[0])
 
 
 def params_from_blocks(params: SimParams, pf: NDArray[np.float64], pb: NDArray[np.float64],
