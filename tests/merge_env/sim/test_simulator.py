@@ -240,6 +240,17 @@ def test_aux_lane_free_driving_runs_faster_than_the_lane_and_still_merges():
     assert on_counts["ok"] == len(seeds) and on_counts["ramp_end"] == 0
 
 
+def _simulated_off_on(off, on, seeds, *, min_ok):
+    """The cases of ``seeds`` under a model knob off and on: ``{"off": (preset, cases), "on":
+    ...}``, each run with no collision, no host at the ramp end and at least ``min_ok`` cases."""
+    out = {}
+    for name, preset in (("off", off), ("on", on)):
+        cases, counts = simulate_cases(seeds, preset)
+        assert counts["collision"] == 0 and counts["ramp_end"] == 0 and counts["ok"] >= min_ok, counts
+        out[name] = (preset, cases)
+    return out
+
+
 def test_dropping_behind_a_passing_target_merges_behind_it_earlier():
     """Issue 24's ``drop_speed``: a host whose passing target is still alongside drops behind it
     instead of riding beside it toward the ramp end, so in the cases the target passes the host
@@ -251,9 +262,7 @@ def test_dropping_behind_a_passing_target_merges_behind_it_earlier():
     on = replace(off, host=replace(off.host, drop_speed=3.0))
     seeds = list(range(120))
     got = {}
-    for name, preset in (("off", off), ("on", on)):
-        cases, counts = simulate_cases(seeds, preset)
-        assert counts["ok"] == len(seeds) and counts["collision"] == 0 and counts["ramp_end"] == 0
+    for name, (preset, cases) in _simulated_off_on(off, on, seeds, min_ok=len(seeds)).items():
         passed = [c for c in cases if c.outcome is Outcome.PASS]
         assert len(passed) > 20
         got[name] = merge_samples(passed, road=preset.road)
@@ -277,9 +286,7 @@ def test_drop_reach_keeps_the_host_ahead_of_a_far_passing_target():
     on = replace(off, host=replace(off.host, drop_reach=6.0))
     seeds = list(range(100000, 100300))
     got = {}
-    for name, preset in (("off", off), ("on", on)):
-        cases, counts = simulate_cases(seeds, preset)
-        assert counts["collision"] == 0 and counts["ramp_end"] == 0 and counts["ok"] > 280
+    for name, (preset, cases) in _simulated_off_on(off, on, seeds, min_ok=281).items():
         lag_dv = merge_samples(cases, road=preset.road)["state_lag_dv"]
         got[name] = (sum(c.outcome is Outcome.PASS for c in cases), float(np.mean(lag_dv > 2.5)))
     assert got["on"][0] < got["off"][0] - 5, got
@@ -297,8 +304,6 @@ def test_squeezed_jam_distance_shortens_the_short_accepted_lead_gaps():
     on = replace(off, host=replace(off.host, seek_jam=0.3))
     seeds = list(range(100000, 100120))
     p25 = {}
-    for name, preset in (("off", off), ("on", on)):
-        cases, counts = simulate_cases(seeds, preset)
-        assert counts["collision"] == 0 and counts["ramp_end"] == 0 and counts["ok"] > 110
+    for name, (preset, cases) in _simulated_off_on(off, on, seeds, min_ok=111).items():
         p25[name] = float(np.quantile(merge_samples(cases, road=preset.road)["accepted_lead_gap_s"], 0.25))
     assert p25["on"] < p25["off"] - 0.2, p25
