@@ -89,6 +89,7 @@ __all__ = [
     "cv_front_bound",
     "decision_step",
     "extreme_profiles",
+    "first_step_violation",
     "initial_accel",
     "kinematics",
     "pattern_targets",
@@ -407,6 +408,30 @@ def _violation(
     return np.maximum(viol, 0.0)
 
 
+_ACCEPT_TOL = 1e-3
+"""Largest bound violation [mixed units, as :func:`_violation`] and target miss [m] of an OSQP
+solution of the hard QP that is accepted (else the slack QP solves the row)."""
+
+
+def first_step_violation(v0: float, a0: float, cfg: PrototypeConfig, dt: float) -> float:
+    """A lower bound on :func:`_violation` of *every* trajectory from ``v0``, ``a0``: the first
+    step's speed and jerk bounds alone.
+
+    With backward differences the first step has ``v_1 = v_0 + a_1 dt`` and
+    ``j_1 = (a_1 - a_0) / dt``. Braking (``a_0 < 0``) near ``v_min``, keeping ``v_1 >= v_min``
+    needs ``a_1 >= (v_min - v_0) / dt`` while the jerk bound allows ``a_1 <= a_0 + j_max dt``; the
+    smallest largest violation of the two is where they are equal,
+    ``a_1* = (v_min - v_0 + a_0 / dt + j_max) / (dt + 1 / dt)``, and it is
+    ``v_min - v_0 - a_1* dt`` (the same, mirrored, at ``v_max``). 0 where the first step can
+    meet both bounds. Example: ``v_0 = 0``, ``a_0 = -3``, ``j_max = 12``, ``dt = 0.1`` give
+    ``a_1* = -1.78`` and 0.178 (a stopped vehicle cannot keep braking).
+    """
+    k = dt + 1.0 / dt
+    a_lo = (cfg.v_min - v0 + a0 / dt + cfg.j_max) / k
+    a_hi = (cfg.v_max - v0 + a0 / dt - cfg.j_max) / k
+    return max(0.0, cfg.v_min - v0 - a_lo * dt, v0 + a_hi * dt - cfg.v_max)
+
+
 _RHO0 = 0.1
 """OSQP's initial ADMM step size (its default), restored before every solve."""
 
@@ -563,22 +588,27 @@ class _OsqpTemplates:
         t, cfg, nv = self.t, self.cfg, self.nv
         lo, hi = self._box(v0, ub)
         eq = self._eq(beta, a0)
-        prob = self.hard(k)
-        prob.update(l=np.concatenate([eq, lo]), u=np.concatenate([eq, hi]))
-        dv_i, a_i, j_i = (
-            arr[0] for arr in kinematics(xi_init[None], np.zeros(1), np.array([a0]), self.dt)
-        )
-        _restart(prob, np.concatenate([xi_init, dv_i, a_i, j_i]), prob.m)
-        res = prob.solve(raise_error=False)
-        ok = res.info.status_val in (
-            osqp.SolverStatus.OSQP_SOLVED,
-            osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
-        )
-        if ok and res.x is not None and np.all(np.isfinite(res.x)):
-            xi = np.asarray(res.x[:t], dtype=np.float64)
-            viol = _violation(xi[None], np.array([v0]), np.array([a0]), ub[None], cfg, self.dt)[0]
-            if viol < 1e-3 and abs(xi[k - 1] - beta) < 1e-3:
-                return xi, Solver.OSQP
+        # the hard QP's answer is kept only within _ACCEPT_TOL of every bound: where no
+        # trajectory can be (twice the tolerance, against rounding), it is not solved at all
+        # (the same result: the slack QP below does not depend on it)
+        if first_step_violation(v0, a0, cfg, self.dt) <= 2.0 * _ACCEPT_TOL:
+            prob = self.hard(k)
+            prob.update(l=np.concatenate([eq, lo]), u=np.concatenate([eq, hi]))
+            dv_i, a_i, j_i = (
+                arr[0] for arr in kinematics(xi_init[None], np.zeros(1), np.array([a0]), self.dt)
+            )
+            _restart(prob, np.concatenate([xi_init, dv_i, a_i, j_i]), prob.m)
+            res = prob.solve(raise_error=False)
+            ok = res.info.status_val in (
+                osqp.SolverStatus.OSQP_SOLVED,
+                osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+            )
+            if ok and res.x is not None and np.all(np.isfinite(res.x)):
+                xi = np.asarray(res.x[:t], dtype=np.float64)
+                viol = _violation(xi[None], np.array([v0]), np.array([a0]), ub[None], cfg,
+                                  self.dt)[0]  # fmt: skip
+                if viol < _ACCEPT_TOL and abs(xi[k - 1] - beta) < _ACCEPT_TOL:
+                    return xi, Solver.OSQP
         prob = self.slack(k)
         big = np.full(nv, 1e30)
         qs = np.concatenate([np.zeros(nv), [0.0], np.full(nv, cfg.slack_bound_weight)])

@@ -23,6 +23,7 @@ from merge_env.prediction.prototypes import (
     PrototypeConfig,
     Solver,
     build_prototypes,
+    first_step_violation,
     initial_accel,
     kinematics,
     solve_longitudinal,
@@ -419,3 +420,59 @@ def test_kinematics_are_backward_differences() -> None:
         j = np.diff(a, axis=-1, prepend=np.asarray(a0)[..., None]) / DT
         for got, want in zip(kinematics(xi, v0, a0, DT), (np.asarray(v0)[..., None] + dxi, a, j)):
             assert got.shape == want.shape and got.tobytes() == want.tobytes()
+
+
+def test_first_step_violation_known_answer_and_lower_bound() -> None:
+    """A stopped vehicle braking at -3 m/s^2 misses a bound by 0.178 on its first step whatever it
+    does; no first step of any trajectory does better than the bound."""
+    cfg = DEFAULT_PROTOTYPE_CONFIG  # j_max = 12, v_min = 0
+    assert first_step_violation(0.0, -3.0, cfg, DT) == pytest.approx(1.8 / 10.1, rel=1e-12)
+    assert first_step_violation(0.0, -1.0, cfg, DT) == 0.0  # one jerk-limited step releases it
+    assert first_step_violation(10.0, -6.0, cfg, DT) == 0.0
+    assert first_step_violation(cfg.v_max, 3.0, cfg, DT) > 0.0  # the same at the top speed
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        v0, a0 = rng.uniform(0.0, 3.0), rng.uniform(cfg.a_min, cfg.a_max)
+        bound = first_step_violation(v0, a0, cfg, DT)
+        # first-step accelerations around what the jerk bound allows (xi_1 = a_1 dt^2)
+        a1 = rng.uniform(a0 - 2 * cfg.j_max * DT, a0 + 2 * cfg.j_max * DT, size=500)
+        xi = np.concatenate([a1[:, None] * DT**2, rng.normal(0.0, 0.05, size=(500, T - 1))], 1)
+        v, a, j = kinematics(np.cumsum(xi, axis=1), np.full(500, v0), np.full(500, a0), DT)
+        np.testing.assert_allclose(a[:, 0], a1)
+        worst = np.maximum.reduce([cfg.v_min - v[:, 0], v[:, 0] - cfg.v_max,
+                                   np.abs(j[:, 0]) - cfg.j_max, np.zeros(500)])  # fmt: skip
+        assert np.all(worst >= bound - 1e-12)
+        if bound > 0:
+            assert worst.min() < bound + 0.02  # and it is tight
+
+
+def test_rows_no_trajectory_can_keep_skip_the_hard_qp_with_the_same_result(monkeypatch) -> None:
+    """A stopped host still braking: the hard QP cannot be met, so it is not solved, and the plans
+    are bit for bit those of solving it first (its answer was always rejected)."""
+    import merge_env.prediction.prototypes as prototypes
+
+    cfg = DEFAULT_PROTOTYPE_CONFIG
+    r = 6
+    v0 = np.array([0.0, 0.0, 0.2, 0.0, 5.0, 0.0])
+    a0 = np.array([-3.0, -2.0, -4.0, -3.5, -1.0, -0.5])
+    beta = np.array([-0.5, 0.0, 0.3, -2.0, 1.0, 0.2])
+    step = np.array([30, 20, 30, 10, 30, 30])
+    assert [first_step_violation(v, a, cfg, DT) > 2e-3 for v, a in zip(v0, a0)] == [
+        True, True, True, True, False, False]  # fmt: skip
+    calls = []
+    real = prototypes.first_step_violation
+
+    def spy(*args):
+        calls.append(real(*args))
+        return real(*args)
+
+    monkeypatch.setattr(prototypes, "first_step_violation", spy)
+    monkeypatch.setattr(prototypes, "_TEMPLATE_CACHE", {})
+    xi_skip, s_skip = solve_longitudinal(v0, a0, step, beta, None, cfg, T, DT, force_osqp=True)
+    assert len(calls) == r and sum(c > 2e-3 for c in calls) == 4
+    monkeypatch.setattr(prototypes, "first_step_violation", lambda *args: 0.0)
+    monkeypatch.setattr(prototypes, "_TEMPLATE_CACHE", {})
+    xi_hard, s_hard = solve_longitudinal(v0, a0, step, beta, None, cfg, T, DT, force_osqp=True)
+    np.testing.assert_array_equal(s_skip, s_hard)
+    np.testing.assert_array_equal(xi_skip, xi_hard)
+    assert np.all(s_skip[:4] == Solver.OSQP_SLACK)
