@@ -22,7 +22,6 @@ from merge_env.prediction.prototypes import (
     PrototypeConfig,
     closed_form_band,
     extreme_profiles,
-    initial_accel,
     solve_longitudinal,
 )
 from merge_env.road import RoadGeometry
@@ -391,10 +390,7 @@ def make_host_plans_batch(
         else:  # KEEP
             ys[:, i] = lane_change_path(hy[:, None], y_merge, 0.0, lane_change_duration, steps)
     v0 = np.repeat(hv, k_n)
-    # the measured acceleration, floored where braking that hard would reverse the host before
-    # the jerk limit releases the brake (a host at rest cannot keep braking; the prototypes'
-    # rule): such a start has no feasible plan, and every QP for it fails
-    a0 = np.repeat(initial_accel(ha, hv, cfg), k_n)
+    a0 = np.repeat(np.clip(ha, cfg.a_min, cfg.a_max), k_n)
     beta = beta.reshape(-1)
     xi_lo, xi_hi = extreme_profiles(v0, a0, cfg, t, dt)
     beta = np.clip(beta, cfg.reach_fraction * xi_lo[:, -1], cfg.reach_fraction * xi_hi[:, -1])

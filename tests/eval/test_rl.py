@@ -181,7 +181,7 @@ def test_registered_id_with_time_limit_and_event() -> None:
             if term or trunc:
                 break
         events.append((n, term, info["event"]))
-    assert events == [(79, False, ""), (12, True, "collision")]
+    assert events == [(79, False, ""), (21, True, "collision")]
 
 
 def test_critical_id_is_the_plan_choice_env_on_critical_scenarios() -> None:
