@@ -1,0 +1,39 @@
+"""benchmarks/ab_closed_loop.py as typed: both sides run, the table row's ratio is theirs, and a
+wrong checkout is one line (no timing is asserted)."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = ROOT / "benchmarks" / "ab_closed_loop.py"
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="the script needs two cores")
+def test_one_checkout_against_itself_gives_a_row_with_its_ratio() -> None:
+    out = subprocess.run(
+        [sys.executable, str(SCRIPT), "--baseline", str(ROOT), "--candidate", str(ROOT),
+         "--episodes", "2", "--configs", "oracle/gap"],
+        capture_output=True, text=True, timeout=600, check=True,
+    ).stdout  # fmt: skip
+    row = re.search(r"^\| oracle/gap \| ([\d.]+) \| ([\d.]+) \((\d+)\) \| ([\d.]+)x \|$", out, re.M)
+    assert row, out
+    base, cand, runs, ratio = float(row[1]), float(row[2]), int(row[3]), float(row[4])
+    assert base > 0 and cand > 0 and runs >= 1
+    assert ratio == pytest.approx(cand / base, abs=0.006)
+
+
+def test_a_directory_that_is_no_checkout_is_refused_in_one_line(tmp_path) -> None:
+    got = subprocess.run(
+        [sys.executable, str(SCRIPT), "--baseline", str(tmp_path)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert got.returncode == 2
+    assert "--baseline" in got.stderr and "not a mergebench checkout" in got.stderr
+    assert "Traceback" not in got.stderr
