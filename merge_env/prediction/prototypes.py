@@ -52,7 +52,9 @@ response itself violates one) are re-solved with OSQP on the state-space form (o
 target step, reused through ``update``, warm-started from the row's closed form with zero duals
 and OSQP's initial step size, so a solve does not depend on earlier ones). Rows OSQP finds infeasible are solved
 again with slack on the target and every bound and flagged ``infeasible``: there are always
-exactly ``M`` prototypes.
+exactly ``M`` prototypes. Rows whose first step alone cannot keep the bounds
+(:func:`first_step_violation`, e.g. a stopped vehicle still braking) go to the slack problem
+directly: the hard one could only fail.
 
 Host plans for what-if queries (:mod:`merge_env.prediction.host_plans`, re-exported here) use
 the same QP machinery for the host's longitudinal motion and a smooth quintic lane-change profile
