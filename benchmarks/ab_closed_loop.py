@@ -89,11 +89,23 @@ def run_pair(args: argparse.Namespace, config: str) -> dict[str, dict[str, float
                    str(args.episodes), "--preset", args.preset, "--seed", str(args.seed)]  # fmt: skip
             procs[role] = subprocess.Popen(cmd, cwd=Path(tree).resolve(), env=env,
                                            stdout=subprocess.PIPE, text=True)  # fmt: skip
+        # a side that fails stops the other (which would wait for it forever)
+        while any(p.poll() is None for p in procs.values()):
+            failed = [r for r, p in procs.items() if p.returncode not in (None, 0)]
+            if failed:
+                for p in procs.values():
+                    if p.poll() is None:
+                        p.kill()
+                for p in procs.values():
+                    p.wait()
+                raise SystemExit(f"ab_closed_loop: the {failed[0]} side failed "
+                                 f"(exit {procs[failed[0]].returncode}) on {config}")
+            time.sleep(0.2)
         out = {}
         for role, proc in procs.items():
-            stdout, _ = proc.communicate()
+            stdout = proc.stdout.read() if proc.stdout else ""
             if proc.returncode:
-                raise SystemExit(f"ab_closed_loop: the {role} side failed (exit {proc.returncode})")
+                raise SystemExit(f"ab_closed_loop: the {role} side failed (exit {proc.returncode}) on {config}")
             out[role] = json.loads(stdout.strip().splitlines()[-1])
     return out
 
@@ -122,6 +134,9 @@ def main() -> None:
             ap.error(f"{flag} {tree}: not a mergebench checkout (no eval/closed_loop.py)")
     if args.episodes < 1:
         ap.error(f"--episodes: must be at least 1, got {args.episodes}")
+    for config in args.configs:
+        if len(config.split("/")) != 2 or not all(config.split("/")):
+            ap.error(f"--configs {config}: expected PREDICTOR/PLANNER, e.g. oracle/risk_bounded")
     print(f"closed loop side by side, preset {args.preset}, {args.episodes} episodes, seed {args.seed}; "
           f"baseline {args.baseline}, candidate {args.candidate}")
     print("| predictor / planner | baseline episodes/CPU s | candidate episodes/CPU s (runs) | ratio |")

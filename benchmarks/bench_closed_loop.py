@@ -11,8 +11,10 @@ Run: ``.venv/bin/python benchmarks/bench_closed_loop.py [--episodes 100] [--plan
 yield_gate] [--predictor oracle] [--preset i80_congested] [--batch 32] [--seed 0]`` (``--batch``:
 episodes run at once, as ``mergebench closed-loop --batch``; ``--seed``: the run seed, i.e. which
 episodes). A ratio against another checkout is meaningful only when both run in one session on
-the same machine, interleaved: ``PYTHONPATH=OLD_CHECKOUT python benchmarks/bench_closed_loop.py
-...`` runs this script on an older tree (one without the batched engine ignores ``--batch``).
+the same machine: ``PYTHONPATH=OLD_CHECKOUT python benchmarks/bench_closed_loop.py ...`` runs
+this script on an older tree (one without the batched engine ignores ``--batch``), and
+``benchmarks/ab_closed_loop.py`` runs two checkouts side by side over the same time window (on a
+shared machine, back-to-back runs moved by up to 1.6x).
 """
 
 from __future__ import annotations

@@ -37,3 +37,25 @@ def test_a_directory_that_is_no_checkout_is_refused_in_one_line(tmp_path) -> Non
     assert got.returncode == 2
     assert "--baseline" in got.stderr and "not a mergebench checkout" in got.stderr
     assert "Traceback" not in got.stderr
+
+
+def test_a_side_that_fails_stops_the_other_instead_of_leaving_it_waiting(tmp_path) -> None:
+    """A baseline checkout whose closed loop cannot even be imported: the candidate side, which
+    would wait for the baseline to be warm forever, is stopped and the run names the side."""
+    broken = tmp_path / "broken"
+    (broken / "eval").mkdir(parents=True)
+    (broken / "eval" / "__init__.py").write_text("")
+    (broken / "eval" / "closed_loop.py").write_text("raise ImportError('no closed loop here')\n")
+    got = subprocess.run(
+        [sys.executable, str(SCRIPT), "--baseline", str(broken), "--candidate", str(ROOT),
+         "--episodes", "1", "--configs", "oracle/gap"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert got.returncode == 1
+    assert "ab_closed_loop: the baseline side failed" in got.stderr and "oracle/gap" in got.stderr
+
+
+def test_a_config_that_is_not_predictor_slash_planner_is_refused(tmp_path) -> None:
+    got = subprocess.run([sys.executable, str(SCRIPT), "--baseline", str(ROOT), "--configs", "gap"],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert got.returncode == 2 and "expected PREDICTOR/PLANNER" in got.stderr
