@@ -240,9 +240,13 @@ def test_aux_lane_free_driving_runs_faster_than_the_lane_and_still_merges():
     assert on_counts["ok"] == len(seeds) and on_counts["ramp_end"] == 0
 
 
-def _simulated_off_on(off, on, seeds, *, min_ok):
-    """The cases of ``seeds`` under a model knob off and on: ``{"off": (preset, cases), "on":
-    ...}``, each run with no collision, no host at the ramp end and at least ``min_ok`` cases."""
+def _simulated_off_on(off, knob, off_value, on_value, seeds, *, min_ok):
+    """The cases of ``seeds`` with the host-model knob ``knob`` off (its value in the preset
+    ``off``, which must be ``off_value``, the model's default) and set to ``on_value``:
+    ``{"off": (preset, cases), "on": ...}``, each run with no collision, no host at the ramp end
+    and at least ``min_ok`` cases."""
+    assert getattr(off.host, knob) == off_value == getattr(HostModel(), knob)
+    on = replace(off, host=replace(off.host, **{knob: on_value}))
     out = {}
     for name, preset in (("off", off), ("on", on)):
         cases, counts = simulate_cases(seeds, preset)
@@ -257,12 +261,10 @@ def test_dropping_behind_a_passing_target_merges_behind_it_earlier():
     merges earlier, faster and closer to its new leader's speed; every scenario still merges
     without a collision. Measured here (120 scenarios of round 4's ``us101_moderate_aux``): merge position
     median 0.96 -> 0.71, new leader - merger 6.5 -> 2.3 m/s, approach speed p10 8.8 -> 11.6 m/s."""
-    off = _us101_round4()
-    assert off.host.drop_speed == 0.0 == HostModel().drop_speed
-    on = replace(off, host=replace(off.host, drop_speed=3.0))
     seeds = list(range(120))
     got = {}
-    for name, (preset, cases) in _simulated_off_on(off, on, seeds, min_ok=len(seeds)).items():
+    runs = _simulated_off_on(_us101_round4(), "drop_speed", 0.0, 3.0, seeds, min_ok=len(seeds))
+    for name, (preset, cases) in runs.items():
         passed = [c for c in cases if c.outcome is Outcome.PASS]
         assert len(passed) > 20
         got[name] = merge_samples(passed, road=preset.road)
@@ -281,12 +283,10 @@ def test_drop_reach_keeps_the_host_ahead_of_a_far_passing_target():
     below the target); no collision, no host at the ramp end. Measured here (300 scenarios
     of ``us101_moderate_aux``, seeds 100000-100299): passing targets 76 -> 67, frames with
     lag dv > 2.5 m/s 16.8 % -> 12.8 % at 6 m."""
-    off = get_preset("us101_moderate_aux")
-    assert off.host.drop_reach == 0.0 == HostModel().drop_reach
-    on = replace(off, host=replace(off.host, drop_reach=6.0))
     seeds = list(range(100000, 100300))
     got = {}
-    for name, (preset, cases) in _simulated_off_on(off, on, seeds, min_ok=281).items():
+    runs = _simulated_off_on(get_preset("us101_moderate_aux"), "drop_reach", 0.0, 6.0, seeds, min_ok=281)
+    for name, (preset, cases) in runs.items():
         lag_dv = merge_samples(cases, road=preset.road)["state_lag_dv"]
         got[name] = (sum(c.outcome is Outcome.PASS for c in cases), float(np.mean(lag_dv > 2.5)))
     assert got["on"][0] < got["off"][0] - 5, got
@@ -299,11 +299,9 @@ def test_squeezed_jam_distance_shortens_the_short_accepted_lead_gaps():
     accepted lead time gaps shorter (the lower quartile that ``seek_headway`` could not reach);
     every scenario still merges or is rejected without a collision. Measured here (120
     scenarios of ``i80_congested``, seeds 100000-100119): p25 1.14 -> 0.82 s at 0.3."""
-    off = get_preset("i80_congested")
-    assert off.host.seek_jam == 1.0 == HostModel().seek_jam
-    on = replace(off, host=replace(off.host, seek_jam=0.3))
     seeds = list(range(100000, 100120))
     p25 = {}
-    for name, (preset, cases) in _simulated_off_on(off, on, seeds, min_ok=111).items():
+    runs = _simulated_off_on(get_preset("i80_congested"), "seek_jam", 1.0, 0.3, seeds, min_ok=111)
+    for name, (preset, cases) in runs.items():
         p25[name] = float(np.quantile(merge_samples(cases, road=preset.road)["accepted_lead_gap_s"], 0.25))
     assert p25["on"] < p25["off"] - 0.2, p25
