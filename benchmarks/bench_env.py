@@ -8,7 +8,8 @@ merge-v0 gets 8 extra IDM vehicles on top of its 5 so it also has 13). Measures:
 * :class:`merge_env.envs.gym_env.RampMergeEnv` env steps/s,
 * :class:`merge_env.envs.vector_env.RampMergeVectorEnv` scenario-steps/s at 1,000 scenarios,
 * a bare batched numpy IDM step of the same batch (``--scenarios`` x 10 vehicles, no
-  observations, events or rewards), the ceiling of a numpy step, and the vector env's ratio to it,
+  observations, events or rewards), the ceiling of a numpy step, and the vector env's ratio to it
+  (and the same step with 13 vehicles a scenario, the vector env's slot count, for reference),
 * :func:`merge_env.sim.simulator.simulate_cases` cases per minute,
 
 and prints ratios to highway-env (targets: single env >= 50x, vector env >= 1,000,000
@@ -189,6 +190,11 @@ def main() -> None:
                  _peak_mb(lambda: make_vector(args.scenarios), 10)))
     idm, idm_c = _rate(make_numpy_idm(args.scenarios), args.seconds)
     rows.append((f"bare numpy IDM step ({args.scenarios} x 10)", idm, idm_c, "scenario-steps/s", float("nan")))
+    # the same ceiling with as many vehicles as the vector env's scenes hold (13 slots, all
+    # stepped): the baseline is the 10-vehicle one above, this row is for reference
+    idm13, idm13_c = _rate(make_numpy_idm(args.scenarios, n_vehicles=13), args.seconds)
+    rows.append((f"bare numpy IDM step ({args.scenarios} x 13)", idm13, idm13_c, "scenario-steps/s",
+                 float("nan")))
     t0, c0 = time.perf_counter(), time.process_time()
     simulate_cases(range(256))
     cpm = 256 / (time.perf_counter() - t0) * 60.0
@@ -204,7 +210,8 @@ def main() -> None:
           f"gym {gym / hw:.1f}x (CPU {gym_c / hw_c:.1f}x); vector >= 1,000,000 scenario-steps/s -> "
           f"{vec:,.0f} wall, {vec_c:,.0f} per CPU-second")
     print(f"vector env / bare numpy IDM step of the same batch: {vec / idm:.2f}x wall "
-          f"({vec_c / idm_c:.2f}x CPU)")
+          f"({vec_c / idm_c:.2f}x CPU); against 13 vehicles a scenario (the env's slot count): "
+          f"{vec / idm13:.2f}x wall ({vec_c / idm13_c:.2f}x CPU)")
     print(f"kernel start-up (numba import + compile or cache load + first steps): {jit_s:.1f} s; {cache_state}")
     print(f"process peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB; "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
