@@ -104,7 +104,7 @@ class RampMergeEnv(EnvExtras, gymnasium.Env):
         case = options.get("case", self.default_case if self.mode is Mode.REPLAY else None)
         self._ep.reset(next_episode_seed(seed, self.np_random), case)
         if case is not None and self.target_mode == "model":
-            self._ep.released[TARGET] = True
+            self._ep.release([TARGET])
         self._done = False
         return self._ep.observe("host"), {"reward_terms": dict.fromkeys(REWARD_TERMS, 0.0), "event": ""}
 

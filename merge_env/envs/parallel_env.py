@@ -121,8 +121,9 @@ from merge_env.envs.seeding import (
 )
 from merge_env.road import RoadGeometry
 from merge_env.sim.branching import BranchResult, branch
-from merge_env.sim.drivers import DriverPreset, get_preset, idm_accel, sample_driver_params
-from merge_env.sim.dynamics import DynamicsParams, collision_matrix
+from merge_env.sim.drivers import DriverPreset, get_preset
+from merge_env.sim.dynamics import DynamicsParams
+from merge_env.sim.episodes import EpisodeBatch
 from merge_env.sim.kernels import (
     EVENTS,
     event_code,
@@ -132,10 +133,10 @@ from merge_env.sim.kernels import (
     reward_rows,
 )
 from merge_env.sim.packing import kernel_consts
-from merge_env.sim.sampling import N_VEHICLES, bind_desired_speed, sample_scenarios
-from merge_env.sim.scenario import N_NOISE, Override, SimParams, SimState
-from merge_env.sim.state import HOST, TARGET, DriverState, SceneState
-from merge_env.sim.step import geometric_host_mode, sim_step
+from merge_env.sim.replay import ReplayLog, replay_scenario
+from merge_env.sim.sampling import N_VEHICLES, sample_scenarios
+from merge_env.sim.scenario import N_NOISE, SimParams, SimState
+from merge_env.sim.state import HOST, TARGET, SceneState
 from merge_env.tracks import Case
 
 __all__ = [
@@ -385,7 +386,9 @@ def _tolerant_bounds(space: gymnasium.spaces.Box) -> tuple[list[float], list[flo
 
 
 class MergeEpisode:
-    """One episode (batch 1) of the ramp merge with a set of policy-controlled agents.
+    """One episode (batch 1) of the ramp merge with a set of policy-controlled agents: a shell
+    over the episode engine (:class:`merge_env.sim.episodes.EpisodeBatch`, episode 0 of an
+    action-driven one), adding the env's seeding, events, observations, rewards and frames.
 
     The engine shared by :class:`RampMergeParallelEnv` and :class:`merge_env.envs.gym_env.RampMergeEnv`.
     """
@@ -413,16 +416,29 @@ class MergeEpisode:
         self.controlled = controlled
         self.end_on_merge = end_on_merge
         self.legacy_seeds = legacy_seeds  # mergebench/RampMerge-v0's scenario of a seed
+        self.engine = EpisodeBatch(self.preset, time, max_steps=max_steps)
+        # the engine's current state, constants and step count of episode 0, as of the last
+        # reset / step (references, refreshed by them: what the outputs read several times a step)
         self.sim: SimState | None = None
         self.params: SimParams | None = None
+        self.t = 0
         self.rng = np.random.default_rng()
         self.case: Case | None = None
-        self.log: NDArray[np.float64] | None = None
-        self.t = 0
+        self.log: ReplayLog | None = None
         self.last_event = ""
         self.frames: list[SceneState] = []
         self.keep_frames = True  # False: only the last history_steps + 1 (bounded memory)
         self._consts = np.zeros(0)  # packed constants of the params (set by reset)
+
+    @property
+    def released(self) -> NDArray[np.bool_] | None:
+        """``(V,)`` the replayed case's vehicles handed over to their driver models (``None``
+        when simulating)."""
+        return self.engine.released(0) if 0 in self.engine else None
+
+    def release(self, slots: list[int]) -> None:
+        """Hand the replayed vehicles ``slots`` to their driver models from now on."""
+        self.engine.release(0, slots)
 
     # ------------------------------------------------------------------ reset
     def reset(self, seed: int | None, case: Case | None) -> None:
@@ -434,18 +450,22 @@ class MergeEpisode:
         if case is None:
             scn_seed = (legacy_scenario_seed(s_scn) if self.legacy_seeds
                         else int(scenario_seeds(np.random.default_rng(s_scn), 1)[0]))
-            self.sim, self.params, _ = sample_scenarios([scn_seed], self.preset, self.road,
-                                                        self.time, self.dyn)
-            self.log = None
+            sim, params, _ = sample_scenarios([scn_seed], self.preset, self.road, self.time, self.dyn)
+            log = None
         else:
-            self._reset_replay(case, np.random.default_rng(s_scn))
-        self.t = 0
+            self._check_case(case)
+            sim, params, log = replay_scenario(case, self.preset, self.road, self.time, self.dyn,
+                                               np.random.default_rng(s_scn), where="options['case']")
+        self.engine.remove([0])
+        self.engine.start(0, sim, params, rng=self.rng, log=log)
+        self.sim, self.params, self.t = self.engine.live_state(0), self.engine.params_of(0), 0
+        self.log = log
         self.last_event = ""
-        self.frames = [self.sim.scene]
+        self.frames = [sim.scene]
         # packed constants of the params for the output kernels (observations, events)
-        self._consts = kernel_consts(self.params)
+        self._consts = kernel_consts(params)
 
-    def _reset_replay(self, case: Case, rng: np.random.Generator) -> None:
+    def _check_case(self, case: Case) -> None:
         if not isinstance(case, Case):
             raise ValueError(f"options['case']: expected a Case, got {type(case).__name__}")
         if abs(case.dt - self.time.dt) > 1e-9:
@@ -453,128 +473,33 @@ class MergeEpisode:
         if case.n_frames < 2:
             raise ValueError(f"options['case']: case {case.case_id!r} has fewer than 2 frames")
         case.validate()
-        tracks = case.vehicles
-        kin4, pres = case.scene_log()
-        F, V = pres.shape
-        log = np.zeros((F, V, 5))
-        log[..., :4] = kin4
-        dims = np.zeros((V, 2))
-        for i, tr in enumerate(tracks):
-            sl = slice(tr.first_frame - case.first_frame, tr.last_frame - case.first_frame + 1)
-            vy = np.zeros(tr.n_frames)
-            if tr.n_frames > 1:
-                vy[1:] = np.diff(tr.y) / case.dt
-                vy[0] = vy[1]
-            log[sl, i, 4] = vy
-            dims[i] = tr.length, tr.width
-            if not (np.abs(vy) <= self.dyn.vy_max + 1e-6).all():
-                raise ValueError(f"options['case']: vehicle {tr.vehicle_id} moves laterally faster "
-                                 f"than vy_max={self.dyn.vy_max} m/s (inconsistent track)")
-        far = -1e4 - 100.0 * np.arange(V)  # parking spots of absent vehicles (never interact)
-        x0 = np.where(pres[0], log[0, :, 0], far)
-        self.log, self.log_present = log, pres
-        self.released = np.zeros(V, bool)
-        L = len(self.road.main_lanes)
-        dp = sample_driver_params(self.preset, rng, 1, V, L)
-        vt = float(np.median(case.target.v))
-        dp = replace(dp, v0=bind_desired_speed(dp.v0, max(vt, 1.0)),
-                     traffic_speed=np.array([vt]), lane_speed=np.full((1, L), vt))
-        lanes = np.clip(np.floor(log[np.argmax(pres, axis=0), np.arange(V), 1] / self.road.lane_width) + 1,
-                        self.road.main_lanes[0], self.road.merge_lane)
-        scene = SceneState.create(x=x0[None], y=log[0, :, 1][None], v=log[0, :, 2][None],
-                                  length=dims[:, 0][None], width=dims[:, 1][None],
-                                  a=log[0, :, 3][None], vy=log[0, :, 4][None], present=pres[0][None])
-        self.params = SimParams(
-            preset=self.preset, road=self.road, dyn=self.dyn, time=self.time, drivers=dp,
-            vl_x0=np.full((1, L), 1e6), seeds=np.array([-1]),
-            home_center=self.road.lane_center(lanes)[None],
-            lane_idx=np.full((1, V), L - 1), leader0=None,
-        )
-        drv = DriverState.initial(1)
-
-        drv = replace(drv, host_mode=geometric_host_mode(scene, self.road, drv.host_mode),
-                      noise=self.preset.target.noise_sd * rng.standard_normal(1))
-        self.sim = SimState(scene, drv)
 
     # ------------------------------------------------------------------ step
     def step(self, cmds: dict[str, NDArray[np.float64]]) -> dict[str, Any]:
         """Advance one step with validated commands ``{agent: (2,)}``; returns step events."""
-        assert self.sim is not None and self.params is not None
+        eng = self.engine
         prev = self.sim.scene
-        V = prev.n_vehicles
-        act_mask = np.zeros((1, V), bool)
-        actions = np.zeros((1, V, 2))
-        for agent, cmd in cmds.items():
-            act_mask[0, SLOT[agent]] = True
-            actions[0, SLOT[agent]] = cmd
-        eps = self.rng.standard_normal((1, N_NOISE))
-        ov = Override(act_mask=act_mask, actions=actions)
-        if self.log is not None:
-            k = self.t + 1
-            logged = ~self.released & ~act_mask[0]
-            kin = self.log[k][None]
-            pres = np.where(logged, self.log_present[k], prev.present[0])[None]
-            ov = Override(act_mask=act_mask, actions=actions, kin_mask=(logged & self.log_present[k])[None],
-                          kin=kin, present=pres)
-            nxt = sim_step(self.sim, self.params, eps, ov, self.rng)
-            hit = self._handover(nxt.scene, logged, k)
-            if hit.any():
-                self.released |= hit
-                logged = logged & ~hit
-                ov = Override(act_mask=act_mask, actions=actions,
-                              kin_mask=(logged & self.log_present[k])[None], kin=kin,
-                              present=np.where(logged, self.log_present[k], prev.present[0] | hit)[None])
-                nxt = sim_step(self.sim, self.params, eps, ov, self.rng)
-        else:
-            nxt = sim_step(self.sim, self.params, eps, ov, self.rng)
-        self.sim = nxt
-        self.t += 1
+        eps = self.rng.standard_normal(N_NOISE)  # the env's stream: innovations, then noise
+        eng.step(actions={0: {SLOT[agent]: cmd for agent, cmd in cmds.items()}}, eps={0: eps})
+        self.sim = nxt = eng.live_state(0)
+        self.t = t = eng.step_of(0)
         sc = nxt.scene
         col_h, col_t, offr_a, rend_a, ttc = events_kernel(sc.x, sc.y, sc.v, sc.length, sc.width, sc.present,
                                                           self._consts)
         col_h, col_t, offr, rend = bool(col_h[0]), bool(col_t[0]), bool(offr_a[0]), bool(rend_a[0])
         ms = int(nxt.drivers.merge_step[0])
         end_merge = (self.log is None) if self.end_on_merge is None else self.end_on_merge
-        done_merge = end_merge and ms >= 0 and self.t >= ms + self.time.horizon_steps
+        done_merge = end_merge and ms >= 0 and t >= ms + self.time.horizon_steps
         event = EVENTS[event_code(col_h or col_t, offr, rend, done_merge)]
-        limit = self.max_steps if self.log is None else min(self.max_steps, self.log.shape[0] - 1)
+        limit = self.max_steps if self.log is None else min(self.max_steps, self.log.n_frames - 1)
         self.last_event = event
         self.frames.append(sc)
         if not self.keep_frames and len(self.frames) > self.time.history_steps + 1:
             del self.frames[0]  # what scene_history reads is kept; ~2 KB a step otherwise
-        truncated = (not event) and self.t >= limit
-        return {"prev": prev, "col": (col_h, col_t), "bad": offr or rend, "merged_now": ms == self.t,
+        truncated = (not event) and t >= limit
+        return {"prev": prev, "col": (col_h, col_t), "bad": offr or rend, "merged_now": ms == t,
                 "event": event, "terminated": bool(event), "truncated": truncated, "ttc": ttc,
                 "unmerged_end": (bool(event) or truncated) and ms < 0}
-
-    def _handover(self, scene: SceneState, logged: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
-        """Logged vehicles whose log runs into a deviating vehicle at frame ``k``.
-
-        A vehicle deviates when it is off its own log by more than 0.1 m (or has no log there).
-        A logged vehicle hands over when its logged position overlaps a deviating vehicle, or
-        follows one (lateral overlap, ahead) closer than the log did and so closely that its IDM
-        driver model would brake harder than its comfortable deceleration ``b``.
-        """
-        x, y, v = scene.x[0], scene.y[0], scene.v[0]
-        ln, w, pres = scene.length[0], scene.width[0], scene.present[0]
-        log, lp = self.log[k], self.log_present[k]
-        d = self.params.drivers
-        off = ~lp | (np.abs(x - log[:, 0]) > 0.1) | (np.abs(y - log[:, 1]) > 0.1)
-        dev = ~logged & pres & off
-        if not dev.any():
-            return np.zeros_like(logged)
-        lat = np.abs(y[:, None] - y[None, :]) < 0.5 * (w[:, None] + w[None, :])
-        ahead = (x[None, :] > x[:, None]) & lat & dev[None, :]
-        np.fill_diagonal(ahead, False)
-        gap = np.where(ahead, (x - ln)[None, :] - x[:, None], np.inf)
-        gap_log = (log[:, 0] - ln)[None, :] - log[:, 0][:, None]
-        gap = np.where(gap < gap_log - 0.1, gap, np.inf)
-        j = np.argmin(gap, axis=1)
-        g = gap[np.arange(len(x)), j]
-        a = idm_accel(v, g, np.where(np.isfinite(g), v - v[j], 0.0), d.v0[0], d.T[0], d.a[0],
-                      d.b[0], d.s0[0], d.delta)
-        cm = collision_matrix(scene)[0] & dev[None, :]
-        return logged & pres & (cm.any(axis=1) | (a < -d.b[0]))
 
     def observe(self, agent: str) -> NDArray[np.float32]:
         ego = SLOT[agent]

@@ -16,6 +16,15 @@ Host regimes: an episode's host either follows the points it is given at every
 which completes the lane change (``"model"``). The kernel skips the host model only when every
 host of its batch is plan-driven, so the two regimes are stepped as separate batches.
 
+Action-driven episodes (:meth:`EpisodeBatch.start`, the engine of
+:class:`merge_env.envs.parallel_env.RampMergeParallelEnv` and
+:class:`merge_env.envs.gym_env.RampMergeEnv`): a given scene whose policy-driven vehicle slots
+(host and/or target) take the actions given at each :meth:`EpisodeBatch.step`, with the
+innovations the caller gives (its own generator's stream) and actuation noise from the
+caller's generator; with a case's log (:mod:`merge_env.sim.replay`) the other vehicles follow
+it until they hand over to their models. Each is stepped as a batch of its own (its road,
+dynamics, vehicle count and log are its own).
+
 Typical use (the closed loop, :func:`eval.closed_loop.run_episodes`)::
 
     eng = EpisodeBatch("i80_congested", max_steps=600, extra_steps=31)
@@ -24,6 +33,10 @@ Typical use (the closed loop, :func:`eval.closed_loop.run_episodes`)::
     eng.step({0: xy0, 1: None})                   # (2,) host point, or None: model-driven
     eng.terminal(0), eng.kinematics(1)            # per-episode views after the step
     eng.remove([0])
+
+    env_eng = EpisodeBatch("i80_congested", max_steps=300)   # the single envs' engine
+    env_eng.start(0, sim, params, rng=gen)        # an action-driven scene (batch 1)
+    env_eng.step(actions={0: {0: cmd}}, eps={0: gen.standard_normal(N_NOISE)})  # slot 0: (2,)
 
 Units: positions [m], speeds [m/s], time steps of ``time.dt`` [s].
 """
@@ -43,14 +56,15 @@ from merge_env.sim.branching import BranchResult, host_override, plan_kinematics
 from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import host_end_reasons
 from merge_env.sim.packing import attach_kernel_args, joined_kernel_args, kernel_args, take_params
+from merge_env.sim.replay import ReplayLog, replay_step
 from merge_env.sim.sampling import sample_scenarios
-from merge_env.sim.scenario import SimParams, SimState
+from merge_env.sim.scenario import N_NOISE, Override, SimParams, SimState
 from merge_env.sim.state import HOST, HostMode
 from merge_env.sim.step import sim_step
 
 __all__ = ["EpisodeBatch", "cat_batches", "handed_over_drivers"]
 
-_PLAN, _MODEL = "plan", "model"
+_PLAN, _MODEL, _ACT = "plan", "model", "act"
 
 
 def cat_batches(parts: list[Any]) -> Any:
@@ -114,15 +128,22 @@ def handed_over_drivers(sim: SimState, road: RoadGeometry, dt: float) -> SimStat
 @dataclass(eq=False)
 class _Group:
     """Episodes of one host regime, stepped as one batch: state, constants, innovations
-    ``(B, S, N_NOISE)``, step counters ``(B,)`` and the episode ids of the rows."""
+    ``(B, S, N_NOISE)`` (``None``: an action-driven episode, its innovations given at each
+    step), step counters ``(B,)`` and the episode ids of the rows; an action-driven episode
+    (a batch of one) also keeps its actuation-noise generator, its log and its ``(V,)``
+    handed-over vehicles when it replays a case."""
 
     sim: SimState
     params: SimParams
-    eps: NDArray[np.float64]
+    eps: NDArray[np.float64] | None
     k: NDArray[np.int64]
     ids: list[int]
+    rng: np.random.Generator | None = None
+    log: ReplayLog | None = None
+    released: NDArray[np.bool_] | None = None
 
     def take(self, rows: Any) -> _Group:
+        assert self.eps is not None  # action-driven episodes are batches of one: never taken
         rows = np.asarray(rows, np.int64)
         return _Group(self.sim.take(rows), take_params(self.params, rows), self.eps[rows], self.k[rows],
                       [self.ids[r] for r in rows.tolist()])
@@ -195,22 +216,54 @@ class EpisodeBatch:
         g = _Group(sim, params, eps, np.zeros(len(new), np.int64), new)
         self._set(_PLAN, g if self._groups[_PLAN] is None else _cat_groups([self._groups[_PLAN], g]))
 
+    def start(self, episode: int, sim: SimState, params: SimParams, *,
+              rng: np.random.Generator | None = None, log: ReplayLog | None = None) -> None:
+        """Start an action-driven episode ``episode`` at step 0 from a given scene (a batch of
+        one: e.g. :func:`merge_env.sim.sampling.sample_scenarios` of one seed, or
+        :func:`merge_env.sim.replay.replay_scenario` of a case), stepped as a batch of its own.
+
+        At each :meth:`step` the caller gives its vehicles' actions (``actions``: the slots
+        driven by a policy, the others by their models) and its innovations (``eps``); with
+        ``log``, every other vehicle follows the log until it hands over to its model
+        (:func:`merge_env.sim.replay.replay_step`).
+
+        Args:
+            episode: the new episode's id. sim, params: its scene and constants (batch 1;
+                their road, dynamics and vehicle count may differ from the batch's).
+            rng: the generator of the actuation noise (needed when ``params.dyn.accel_noise``
+                > 0; :func:`merge_env.sim.step.sim_step`).
+            log: the case's log, frame 0 the scene's first (replay).
+
+        Raises:
+            ValueError: an id that is already live, or a batch other than one scene.
+        """
+        i = int(episode)
+        if i in self._where:
+            raise ValueError(f"EpisodeBatch.start: episode id {i} is already live")
+        if sim.scene.batch_size != 1:
+            raise ValueError(f"EpisodeBatch.start: expected one scene, got a batch of {sim.scene.batch_size}")
+        released = None if log is None else np.zeros(sim.scene.n_vehicles, bool)
+        self._set(f"{_ACT}:{i}", _Group(sim, params, None, np.zeros(1, np.int64), [i], rng, log, released))
+
     def remove(self, episodes: Iterable[int]) -> None:
         """End episodes (their rows leave the batch)."""
         gone = {int(i) for i in episodes}
-        for name, g in self._groups.items():
+        for name, g in list(self._groups.items()):
             if g is None or not gone.intersection(g.ids):
                 continue
             keep = [r for r, i in enumerate(g.ids) if i not in gone]
             self._set(name, g.take(keep) if keep else None)
 
     def _set(self, name: str, g: _Group | None) -> None:
-        old = self._groups[name]
+        old = self._groups.get(name)
         if old is not None:
             for i in old.ids:
                 if self._where.get(i, (None,))[0] == name:
                     del self._where[i]
-        self._groups[name] = g
+        if g is None and name not in (_PLAN, _MODEL):
+            self._groups.pop(name, None)  # an action-driven episode's batch ends with it
+        else:
+            self._groups[name] = g
         if g is not None:
             for r, i in enumerate(g.ids):
                 self._where[i] = (name, r)
@@ -257,6 +310,36 @@ class EpisodeBatch:
         g, r = self._row(episode)
         return g.sim.take([r])
 
+    def live_state(self, episode: int) -> SimState:
+        """The episode's current simulator state (a batch of one): the batch's own object where
+        the episode is stepped alone (an action-driven episode: no copy; read-only by contract,
+        the next :meth:`step` replaces it with a new one and leaves it as it is), else a copy
+        (:meth:`state`)."""
+        g, r = self._row(episode)
+        return g.sim if len(g.ids) == 1 else g.sim.take([r])
+
+    def params_of(self, episode: int) -> SimParams:
+        """The episode's constants (a batch of one; the batch's own where it is stepped alone)."""
+        g, r = self._row(episode)
+        return g.params if len(g.ids) == 1 else take_params(g.params, np.array([r]))
+
+    def released(self, episode: int) -> NDArray[np.bool_] | None:
+        """``(V,)`` the logged vehicles of a replaying episode that its log no longer drives
+        (handed over to their driver models; the episode's own array), or ``None`` (no log)."""
+        g, _ = self._row(episode)
+        return g.released
+
+    def release(self, episode: int, slots: Iterable[int]) -> None:
+        """Hand the logged vehicles ``slots`` of a replaying episode to their driver models.
+
+        Raises:
+            ValueError: the episode replays no log.
+        """
+        g, _ = self._row(episode)
+        if g.released is None:
+            raise ValueError(f"EpisodeBatch.release: episode {episode} replays no log")
+        g.released[list(slots)] = True
+
     def step_of(self, episode: int) -> int:
         """Steps the episode has taken."""
         g, r = self._row(episode)
@@ -283,7 +366,7 @@ class EpisodeBatch:
         c = self._view(name)
         mask = c.get("merge_lane")
         if mask is None:
-            mask = c["merge_lane"] = merge_lane_mask(c["kin"], c["present"], self.road)
+            mask = c["merge_lane"] = merge_lane_mask(c["kin"], c["present"], g.params.road)
         return others_of_mask(c["kin"][r], g.sim.scene.length[r], mask[r])
 
     def terminal(self, episode: int) -> str | None:
@@ -309,7 +392,7 @@ class EpisodeBatch:
         if term is None:
             g = self._groups[name]
             assert g is not None
-            term = c["terminal"] = host_end_reasons(g.sim.scene, self.road)
+            term = c["terminal"] = host_end_reasons(g.sim.scene, g.params.road)
         return term
 
     def observations(self) -> dict[int, tuple[NDArray[np.float64], NDArray[np.bool_], int, str | None]]:
@@ -345,24 +428,40 @@ class EpisodeBatch:
         self._set(_PLAN, plan.take(keep) if keep else None)
         self._set(_MODEL, moved if model is None else _cat_groups([model, moved]))
 
-    def step(self, host_points: Mapping[int, NDArray[np.float64] | None]) -> None:
+    def step(
+        self,
+        host_points: Mapping[int, NDArray[np.float64] | None] | None = None,
+        *,
+        actions: Mapping[int, Mapping[int, NDArray[np.float64]]] | None = None,
+        eps: Mapping[int, NDArray[np.float64]] | None = None,
+    ) -> None:
         """Advance every live episode one step.
 
         Args:
             host_points: ``{id: (2,) host front (x, y) [m]}`` for plan-driven hosts; an id
                 given ``None`` or not given is handed over first (:meth:`hand_over`) and its host
                 model drives it.
+            actions: ``{id: {slot: (2,) command}}`` for action-driven episodes (:meth:`start`):
+                the (longitudinal acceleration [m/s^2], lateral speed [m/s]) commands of the
+                policy-driven vehicle slots (an episode not given, or given ``{}``: every
+                vehicle its model's or its log's).
+            eps: ``{id: (N_NOISE,)}`` standard-normal innovations of this step for every
+                action-driven episode (the caller's own stream); pre-drawn for the others.
+
+        Raises:
+            ValueError: an action-driven episode without its innovations.
         """
+        points = {} if host_points is None else host_points
         plan = self._groups[_PLAN]
         if plan is not None:  # handed-over episodes stay so: only plan-driven ones can move
-            idle = [i for i in plan.ids if host_points.get(i) is None]
+            idle = [i for i in plan.ids if points.get(i) is None]
             if idle:
                 self.hand_over(idle)
                 plan = self._groups[_PLAN]
         dt = self.time.dt
         if plan is not None:
             sc = plan.sim.scene
-            xy = np.stack([np.asarray(host_points[i], np.float64) for i in plan.ids])
+            xy = np.stack([np.asarray(points[i], np.float64) for i in plan.ids])
             kin = plan_kinematics(xy, sc.x[:, HOST], sc.v[:, HOST], sc.y[:, HOST], dt)
             ov = host_override(kin, sc.n_vehicles)
             plan.sim = sim_step(plan.sim, plan.params, self._eps_now(plan), ov)
@@ -373,6 +472,33 @@ class EpisodeBatch:
             model.sim = sim_step(model.sim, model.params, self._eps_now(model), None)
             model.k = model.k + 1
             self._cache.pop(_MODEL, None)
+        for name, g in self._groups.items():
+            if g is not None and g.eps is None:
+                self._step_driven(name, g, {} if actions is None else actions.get(g.ids[0], {}), eps)
+
+    def _step_driven(self, name: str, g: _Group, cmds: Mapping[int, NDArray[np.float64]],
+                     eps: Mapping[int, NDArray[np.float64]] | None) -> None:
+        """One step of the action-driven episode of batch ``g`` with the commands ``{slot: (2,)}``."""
+        i = g.ids[0]
+        e = None if eps is None else eps.get(i)
+        if e is None:
+            raise ValueError(f"EpisodeBatch.step: action-driven episode {i} needs its innovations (eps)")
+        e = np.asarray(e, np.float64).reshape(1, N_NOISE)
+        V = g.sim.scene.n_vehicles
+        mask = np.zeros((1, V), bool)
+        act = np.zeros((1, V, 2))
+        for slot, cmd in cmds.items():
+            mask[0, slot] = True
+            act[0, slot] = cmd
+        ov = Override(act_mask=mask, actions=act)
+        if g.log is None:
+            g.sim = sim_step(g.sim, g.params, e, ov, g.rng)
+        else:
+            assert g.released is not None
+            g.sim = replay_step(g.sim, g.params, e, ov, log=g.log, frame=int(g.k[0]) + 1,
+                                released=g.released, rng=g.rng)
+        g.k += 1  # the batch's own counter (never shared: action-driven batches are not taken)
+        self._cache.pop(name, None)
 
     @staticmethod
     def _eps_now(g: _Group) -> NDArray[np.float64]:

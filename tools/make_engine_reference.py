@@ -1,0 +1,86 @@
+"""Write tests/merge_env/envs/data/merge_episode_reference.npz: trajectories of the single envs'
+episode engine, for ``tests/merge_env/envs/test_engine_reference.py``.
+
+Made with the engine before issue 27 moved it onto :class:`merge_env.sim.episodes.EpisodeBatch`
+(``merge_env.envs.parallel_env.MergeEpisode`` stepping ``sim_step`` itself, commit d9ecca7):
+
+    PYTHONPATH=OLD_CHECKOUT python tools/make_engine_reference.py OUT.npz
+
+Runs (:func:`runs`, shared with the test): :class:`merge_env.RampMergeParallelEnv` from
+``reset(seed=s)``, both agents given the actions of :func:`actions`; in simulate mode (with and
+without actuation noise) and replaying a simulated case with the host and target braking hard
+for 40 steps (the logged vehicles behind them hand over). Stored per run: ``state()`` ``(S + 1,
+4 V)`` after reset and every step, the host's observations ``(S + 1, 35)`` and, when replaying,
+the handed-over vehicles ``(V,)`` at the end.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numpy as np
+
+STEPS = 120
+
+
+def runs() -> dict[str, dict[str, Any]]:
+    """``{name: {"seed", "env" (keyword arguments), "case" (index or None), "brake"}}``."""
+    from merge_env.sim.dynamics import DynamicsParams
+
+    return {
+        "sim_s3": {"seed": 3, "env": {}, "case": None, "brake": 0},
+        "sim_noise_s5": {"seed": 5, "env": {"dyn": DynamicsParams(accel_noise=0.5)}, "case": None, "brake": 0},
+        "replay_c0": {"seed": 0, "env": {}, "case": 0, "brake": 40},
+        "replay_noise_c1": {"seed": 1, "env": {"dyn": DynamicsParams(accel_noise=0.5)}, "case": 1, "brake": 40},
+    }
+
+
+def cases() -> list[Any]:
+    """The replayed cases: the first two simulated merges of seeds 0.. (i80_congested)."""
+    from merge_env.sim.cases import simulate_cases
+
+    out, _ = simulate_cases(list(range(6)))
+    return out[:2]
+
+
+def actions(k: int, brake: int) -> dict[str, np.ndarray]:
+    """Both agents' actions at step ``k``: hard braking for the first ``brake`` steps, then a
+    smooth, deterministic pattern (accelerations [m/s^2], host lateral speed [m/s])."""
+    if k < brake:
+        return {"host": np.array([-8.0, 0.0], np.float32), "target": np.array([-8.0], np.float32)}
+    return {"host": np.array([0.8 * np.sin(0.1 * k), -0.4 + 0.3 * np.cos(0.07 * k)], np.float32),
+            "target": np.array([0.6 * np.cos(0.05 * k)], np.float32)}
+
+
+def run(name: str, spec: dict[str, Any], case_list: list[Any]) -> dict[str, np.ndarray]:
+    """One run's ``state``, ``obs`` (and ``released``) arrays."""
+    from merge_env import RampMergeParallelEnv
+
+    env = RampMergeParallelEnv(max_cycles=1000, **spec["env"])
+    options = None if spec["case"] is None else {"case": case_list[spec["case"]]}
+    obs, _ = env.reset(seed=spec["seed"], options=options)
+    states, host_obs = [env.state()], [obs["host"]]
+    for k in range(STEPS):
+        obs, _, term, trunc, _ = env.step(actions(k, spec["brake"]))
+        states.append(env.state())
+        host_obs.append(obs["host"])
+        if term["host"] or trunc["host"]:
+            break
+    out = {f"{name}.state": np.stack(states), f"{name}.obs": np.stack(host_obs)}
+    if options is not None:
+        out[f"{name}.released"] = np.array(env._ep.released)
+    return out
+
+
+def main(path: str) -> None:
+    case_list = cases()
+    out: dict[str, np.ndarray] = {}
+    for name, spec in runs().items():
+        out.update(run(name, spec, case_list))
+    np.savez_compressed(path, **out)
+    print({k: v.shape for k, v in out.items()})
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
