@@ -477,6 +477,7 @@ class MergeEpisode:
     # ------------------------------------------------------------------ step
     def step(self, cmds: dict[str, NDArray[np.float64]]) -> dict[str, Any]:
         """Advance one step with validated commands ``{agent: (2,)}``; returns step events."""
+        assert self.sim is not None, "reset() first"
         eng = self.engine
         prev = self.sim.scene
         eps = self.rng.standard_normal(N_NOISE)  # the env's stream: innovations, then noise
