@@ -9,9 +9,12 @@ Made with the engine before issue 27 moved it onto :class:`merge_env.sim.episode
 Runs (:func:`runs`, shared with the test): :class:`merge_env.RampMergeParallelEnv` from
 ``reset(seed=s)``, both agents given the actions of :func:`actions`; in simulate mode (with and
 without actuation noise) and replaying a simulated case with the host and target braking hard
-for 40 steps (the logged vehicles behind them hand over). Stored per run: ``state()`` ``(S + 1,
-4 V)`` after reset and every step, the host's observations ``(S + 1, 35)`` and, when replaying,
-the handed-over vehicles ``(V,)`` at the end.
+for 40 steps (the logged vehicles behind them hand over); and
+:class:`merge_env.envs.gym_env.RampMergeEnv` (the host given the actions, the target driven by
+its model, which reads the episode's innovations) simulating and replaying (``target="model"``).
+Stored per run: the scene's ``(x, y, v, a)`` ``(S + 1, 4 V)`` after reset and every step, the
+target model's noise state ``(S + 1,)`` (which the innovations drive), the host's observations
+``(S + 1, 35)`` and, when replaying, the handed-over vehicles ``(V,)`` at the end.
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ def runs() -> dict[str, dict[str, Any]]:
         "sim_noise_s5": {"seed": 5, "env": {"dyn": DynamicsParams(accel_noise=0.5)}, "case": None, "brake": 0},
         "replay_c0": {"seed": 0, "env": {}, "case": 0, "brake": 40},
         "replay_noise_c1": {"seed": 1, "env": {"dyn": DynamicsParams(accel_noise=0.5)}, "case": 1, "brake": 40},
+        "gym_sim_s4": {"seed": 4, "env": {}, "case": None, "brake": 0, "gym": True},
+        "gym_replay_c1": {"seed": 2, "env": {"target": "model"}, "case": 1, "brake": 20, "gym": True},
     }
 
 
@@ -53,21 +58,45 @@ def actions(k: int, brake: int) -> dict[str, np.ndarray]:
             "target": np.array([0.6 * np.cos(0.05 * k)], np.float32)}
 
 
+def run_gym(name: str, spec: dict[str, Any], case_list: list[Any]) -> dict[str, np.ndarray]:
+    """One run of the Gymnasium env: ``state``, ``obs`` (and ``released``) arrays."""
+    from merge_env.envs.gym_env import RampMergeEnv
+
+    env = RampMergeEnv(max_steps=1000, **spec["env"])
+    options = None if spec["case"] is None else {"case": case_list[spec["case"]]}
+    obs, _ = env.reset(seed=spec["seed"], options=options)
+    states, noise, host_obs = [env.sim_state.scene.kinematics()[0].ravel()], [env.sim_state.drivers.noise[0]], [obs]
+    for k in range(STEPS):
+        obs, _, term, trunc, _ = env.step(actions(k, spec["brake"])["host"])
+        states.append(env.sim_state.scene.kinematics()[0].ravel())
+        noise.append(env.sim_state.drivers.noise[0])
+        host_obs.append(obs)
+        if term or trunc:
+            break
+    out = {f"{name}.state": np.stack(states), f"{name}.noise": np.array(noise), f"{name}.obs": np.stack(host_obs)}
+    if options is not None:
+        out[f"{name}.released"] = np.array(env._ep.released)
+    return out
+
+
 def run(name: str, spec: dict[str, Any], case_list: list[Any]) -> dict[str, np.ndarray]:
     """One run's ``state``, ``obs`` (and ``released``) arrays."""
     from merge_env import RampMergeParallelEnv
 
+    if spec.get("gym"):
+        return run_gym(name, spec, case_list)
     env = RampMergeParallelEnv(max_cycles=1000, **spec["env"])
     options = None if spec["case"] is None else {"case": case_list[spec["case"]]}
     obs, _ = env.reset(seed=spec["seed"], options=options)
-    states, host_obs = [env.state()], [obs["host"]]
+    states, noise, host_obs = [env.state()], [env.sim_state.drivers.noise[0]], [obs["host"]]
     for k in range(STEPS):
         obs, _, term, trunc, _ = env.step(actions(k, spec["brake"]))
         states.append(env.state())
+        noise.append(env.sim_state.drivers.noise[0])
         host_obs.append(obs["host"])
         if term["host"] or trunc["host"]:
             break
-    out = {f"{name}.state": np.stack(states), f"{name}.obs": np.stack(host_obs)}
+    out = {f"{name}.state": np.stack(states), f"{name}.noise": np.array(noise), f"{name}.obs": np.stack(host_obs)}
     if options is not None:
         out[f"{name}.released"] = np.array(env._ep.released)
     return out

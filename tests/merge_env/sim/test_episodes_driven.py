@@ -49,6 +49,7 @@ def test_action_driven_episode_equals_a_sim_step_loop(noise):
         got = eng.live_state(0)
         assert np.array_equal(got.scene.kinematics(), ref.scene.kinematics()), k
         assert np.array_equal(got.drivers.merge_step, ref.drivers.merge_step)
+        assert np.array_equal(got.drivers.noise, ref.drivers.noise)  # the innovations it was given
     assert eng.step_of(0) == 80
     assert not np.array_equal(eng.live_state(0).scene.x, sim.scene.x)
 
