@@ -262,9 +262,15 @@ def test_remote_mkdir_is_interruptible_and_gcs_gets_a_retry_limit():
         gone.wait(60)
         finished.append(True)
 
-    threading.Timer(0.2, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
-    with pytest.raises(KeyboardInterrupt):
-        interruptible(blocked)
+    # Python's own Ctrl-C handler for the test: a run started in the background of a
+    # non-interactive shell (``pytest &``) inherits SIGINT ignored, and the signal would be lost
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        threading.Timer(0.2, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+        with pytest.raises(KeyboardInterrupt):
+            interruptible(blocked)
+    finally:
+        signal.signal(signal.SIGINT, old)
     assert not finished  # Ctrl-C came while the call still blocked: it was not waited for
     assert ran_in and ran_in[0] is not threading.main_thread()
     gone.set()
