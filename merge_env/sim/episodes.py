@@ -36,7 +36,8 @@ Typical use (the closed loop, :func:`eval.closed_loop.run_episodes`)::
 
     env_eng = EpisodeBatch("i80_congested", max_steps=300)   # the single envs' engine
     env_eng.start(0, sim, params, rng=gen)        # an action-driven scene (batch 1)
-    env_eng.step(actions={0: {0: cmd}}, eps={0: gen.standard_normal(N_NOISE)})  # slot 0: (2,)
+    eps = gen.standard_normal(N_NOISE)             # the caller's innovations
+    env_eng.step(actions={0: {0: cmd}}, eps={0: eps})  # slot 0 (the host): cmd (2,)
 
 Units: positions [m], speeds [m/s], time steps of ``time.dt`` [s].
 """
