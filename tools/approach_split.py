@@ -33,7 +33,13 @@ import numpy as np
 import merge_env.sim.cases as sim_cases
 from merge_env.calibration.realism import tolerance, within
 from merge_env.config import Outcome
-from merge_env.data.stats import _grid, _nearest, load_reference, merge_samples, summary
+from merge_env.data.stats import (
+    approach_frames,
+    approach_neighbours,
+    load_reference,
+    merge_samples,
+    summary,
+)
 from merge_env.data.synthetic import scenario_seeds
 from merge_env.sim.drivers import DriverPreset, preset_from_file
 
@@ -76,19 +82,10 @@ def _simulate(preset: DriverPreset, seed: int | None, seeds: range | None, n_cas
 
 
 def _lag_frames(case: Any, road: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Frame indices (case frames) and lag dv [m/s] of the approach frames that have a lag, as
-    ``merge_samples`` measures ``state_lag_dv``."""
-    k = case.merge_frame - case.first_frame
-    h = case.host
-    x, v, lane, _ = _grid(case)
-    in_ml = lane == road.merge_lane
-    dx = x - h.x[None, :]
-    pre = np.arange(case.n_frames) < k
-    frames = np.flatnonzero((h.lane == road.ramp_lane) & pre & (h.x >= road.ramp_start))
-    idx = _nearest(dx[:, frames], in_ml[:, frames], ahead=False)
-    has = idx >= 0
-    cols = np.arange(frames.size)[has]
-    return frames[has], v[:, frames][idx[has], cols] - h.v[frames[has]]
+    """Frame indices (case frames) and lag dv [m/s] of the approach frames that have a lag
+    (``merge_samples``' ``state_lag_dv``)."""
+    frames, _, dv = approach_neighbours(case, road, approach_frames(case, road))["lag"]
+    return frames, dv
 
 
 def main(argv: Sequence[str]) -> int:

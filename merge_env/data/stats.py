@@ -64,6 +64,8 @@ __all__ = [
     "STAT_KEYS",
     "UNITS",
     "StatsConfig",
+    "approach_frames",
+    "approach_neighbours",
     "compare",
     "comparison_table",
     "load_reference",
@@ -157,6 +159,39 @@ def _grid(case: Case) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray
     return x, v, lane, length
 
 
+def approach_frames(case: Case, road: RoadGeometry) -> NDArray[np.int64]:
+    """Indices (from the case's first frame) of the frames of the per-frame approach states
+    (``state_*`` of :func:`merge_samples`): the merger in the ramp lane, at or past the ramp
+    start, before the merge frame."""
+    h = case.host
+    pre = np.arange(case.n_frames) < case.merge_frame - case.first_frame
+    return np.flatnonzero((h.lane == road.ramp_lane) & pre & (h.x >= road.ramp_start))
+
+
+def approach_neighbours(
+    case: Case, road: RoadGeometry, frames: NDArray[np.int64],
+    grid: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]] | None = None,
+) -> dict[str, tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]]:
+    """The merger's nearest merge-lane vehicle behind (``"lag"``) and ahead (``"lead"``) at
+    ``frames`` (:func:`approach_frames`): per side ``(frames that have one, dx, dv)``, ``dx =
+    x_other - x_merger`` [m] front to front and ``dv = v_other - v_merger`` [m/s] (the
+    ``state_lag_*`` / ``state_lead_*`` samples of :func:`merge_samples`). ``grid``: the case's
+    other vehicles' ``(x, v, lane, length)`` on its frames where the caller has built them
+    (:func:`merge_samples` does), else built here."""
+    x, v, lane, _ = _grid(case) if grid is None else grid
+    h = case.host
+    in_ml = lane[:, frames] == road.merge_lane
+    dx = x[:, frames] - h.x[None, frames]
+    cols = np.arange(frames.size)
+    out = {}
+    for side, ahead in (("lag", False), ("lead", True)):
+        idx = _nearest(dx, in_ml, ahead=ahead)
+        has = idx >= 0
+        sel = idx[has]
+        out[side] = (frames[has], dx[sel, cols[has]], v[:, frames][sel, cols[has]] - h.v[frames][has])
+    return out
+
+
 def _nearest(dx: NDArray[np.float64], ok: NDArray[np.bool_], ahead: bool) -> NDArray[np.int64]:
     """Index per column of the nearest vehicle ahead (``dx > 0``) or behind (``dx <= 0``); -1 if none."""
     sel = ok & ((dx > 0) if ahead else (dx <= 0))
@@ -242,18 +277,14 @@ def merge_samples(
         ahead_now = in_ml[:, k] & (dx[:, k] > 0)
         out["let_by_share"].append(float(np.any(behind_then & ahead_now)))
         # ---- per-frame states on the ramp before the merge frame
-        frames = np.flatnonzero(on_ramp & (h.x >= rd.ramp_start))
+        frames = approach_frames(case, rd)
         if frames.size:
             out["state_speed"].append(h.v[frames])
             out["state_accel"].append(h.a[frames])
             out["state_dist_to_ramp_end"].append(rd.ramp_end - h.x[frames])
-            cols = np.arange(frames.size)
-            for side, ahead in (("lag", False), ("lead", True)):
-                idx = _nearest(dx[:, frames], in_ml[:, frames], ahead=ahead)
-                has = idx >= 0
-                sel = idx[has]
-                out[f"state_{side}_dx"].append(dx[:, frames][sel, cols[has]])
-                out[f"state_{side}_dv"].append(v[:, frames][sel, cols[has]] - h.v[frames][has])
+            for side, (_, n_dx, n_dv) in approach_neighbours(case, rd, frames, (x, v, lane, length)).items():
+                out[f"state_{side}_dx"].append(n_dx)
+                out[f"state_{side}_dv"].append(n_dv)
     res = {}
     for key, vals in out.items():
         if key in STATE_KEYS:
