@@ -58,43 +58,32 @@ def actions(k: int, brake: int) -> dict[str, np.ndarray]:
             "target": np.array([0.6 * np.cos(0.05 * k)], np.float32)}
 
 
-def run_gym(name: str, spec: dict[str, Any], case_list: list[Any]) -> dict[str, np.ndarray]:
-    """One run of the Gymnasium env: ``state``, ``obs`` (and ``released``) arrays."""
+def run(name: str, spec: dict[str, Any], case_list: list[Any]) -> dict[str, np.ndarray]:
+    """One run's ``state``, ``noise``, ``obs`` (and ``released``) arrays: the parallel env's
+    ``state()`` and host observations, or (``spec["gym"]``) the Gymnasium env's scene
+    kinematics and observations with the host given the host's actions."""
+    from merge_env import RampMergeParallelEnv
     from merge_env.envs.gym_env import RampMergeEnv
 
-    env = RampMergeEnv(max_steps=1000, **spec["env"])
+    gym = bool(spec.get("gym"))
     options = None if spec["case"] is None else {"case": case_list[spec["case"]]}
+    if gym:
+        env: Any = RampMergeEnv(max_steps=1000, **spec["env"])
+
+        def state() -> np.ndarray:
+            return env.sim_state.scene.kinematics()[0].ravel()
+    else:
+        env = RampMergeParallelEnv(max_cycles=1000, **spec["env"])
+        state = env.state
     obs, _ = env.reset(seed=spec["seed"], options=options)
-    states, noise, host_obs = [env.sim_state.scene.kinematics()[0].ravel()], [env.sim_state.drivers.noise[0]], [obs]
+    states, noise, host_obs = [state()], [env.sim_state.drivers.noise[0]], [obs if gym else obs["host"]]
     for k in range(STEPS):
-        obs, _, term, trunc, _ = env.step(actions(k, spec["brake"])["host"])
-        states.append(env.sim_state.scene.kinematics()[0].ravel())
+        act = actions(k, spec["brake"])
+        obs, _, term, trunc, _ = env.step(act["host"] if gym else act)
+        states.append(state())
         noise.append(env.sim_state.drivers.noise[0])
-        host_obs.append(obs)
-        if term or trunc:
-            break
-    out = {f"{name}.state": np.stack(states), f"{name}.noise": np.array(noise), f"{name}.obs": np.stack(host_obs)}
-    if options is not None:
-        out[f"{name}.released"] = np.array(env._ep.released)
-    return out
-
-
-def run(name: str, spec: dict[str, Any], case_list: list[Any]) -> dict[str, np.ndarray]:
-    """One run's ``state``, ``obs`` (and ``released``) arrays."""
-    from merge_env import RampMergeParallelEnv
-
-    if spec.get("gym"):
-        return run_gym(name, spec, case_list)
-    env = RampMergeParallelEnv(max_cycles=1000, **spec["env"])
-    options = None if spec["case"] is None else {"case": case_list[spec["case"]]}
-    obs, _ = env.reset(seed=spec["seed"], options=options)
-    states, noise, host_obs = [env.state()], [env.sim_state.drivers.noise[0]], [obs["host"]]
-    for k in range(STEPS):
-        obs, _, term, trunc, _ = env.step(actions(k, spec["brake"]))
-        states.append(env.state())
-        noise.append(env.sim_state.drivers.noise[0])
-        host_obs.append(obs["host"])
-        if term["host"] or trunc["host"]:
+        host_obs.append(obs if gym else obs["host"])
+        if (term or trunc) if gym else (term["host"] or trunc["host"]):
             break
     out = {f"{name}.state": np.stack(states), f"{name}.noise": np.array(noise), f"{name}.obs": np.stack(host_obs)}
     if options is not None:
