@@ -402,14 +402,6 @@ class HostModel:
             it for several seconds: approach frames with the target as the merger's lag at
             ``state_lag_dv`` = ``drop_speed``, the upper tail that real mergers do not show
             (docs/calibration.md, round 7). 0 (default): off, any distance, as before.
-        tuck_time: anticipation of the gap behind a passing target [s] (issue 24, round 9):
-            while the host's chosen lead is a passing target, its gap acceptance judges the
-            lead gap it will have ``tuck_time`` ahead, ``lead_gap + max(v_target - v_host, 0)
-            tuck_time`` (the critical lead gap and the host's own IDM braking behind the
-            target at that gap), so it begins its lane change as the target's rear comes by
-            rather than once it has cleared; the lag criteria are unchanged and the abort rule
-            (a lane change whose actual space closes before the host is over the line is
-            abandoned) keeps the actual gap. 0 (default): off, as before.
     """
 
     crit_lead_median: float = 0.24
@@ -438,7 +430,6 @@ class HostModel:
     drop_speed: float = 0.0
     seek_jam: float = 1.0
     drop_reach: float = 0.0
-    tuck_time: float = 0.0
 
     def __post_init__(self) -> None:
         _check("HostModel", self)
@@ -452,7 +443,7 @@ class HostModel:
                                          "safe_decel_forced"),
                      ("crit_log_sd", "lc_log_sd", "forced_time", "forced_margin",
                       "seek_speed_gain", "sync_distance", "aux_speed_gain", "drop_speed",
-                      "drop_reach", "tuck_time"))
+                      "drop_reach"))
         if not self.nudge_max >= 0.2:  # the per-driver nudge is uniform in [0.2, nudge_max]
             raise ValueError(f"HostModel.nudge_max: must be >= 0.2 m, got {self.nudge_max!r}")
 

@@ -63,8 +63,7 @@ slot 1 the target; the fixed numbers are the named model constants below (``MIN_
    ``patience`` is dropped behind (the host aims behind it; with ``drop_speed`` > 0 a passing
    target still alongside is dropped behind at ``drop_speed`` below its speed, issue 24; with
    ``drop_reach`` > 0 only once the target's front is within ``drop_reach`` behind the host's
-   rear, issue 24; with ``tuck_time`` > 0 the lead gap behind a passing target is judged as it
-   will be ``tuck_time`` ahead, issue 24); a
+   rear, issue 24); a
    yielding target slightly ahead is passed in front of. Seeking, the host keeps station one desired gap behind its lead at
    the lead's speed plus ``seek_speed_gain`` (proportional gain ``SEEK_GAIN`` on the gap error
    clipped to ``SEEK_GAP_CLIP``, braking at most ``SEEK_DECEL``), with a squeezed headway
@@ -298,7 +297,6 @@ CONSTANTS = (
     "drop_dv",  # [m/s] issue 24: speed below a passing target the host drops behind (0: off)
     "seek_jam",  # squeezing host's jam-distance factor (issue 24; 1: off)
     "drop_reach",  # [m] issue 24: reach behind the host of a passing target it drops behind (0: off)
-    "tuck_t",  # [s] issue 24: anticipation of a passing target's lead gap in gap acceptance (0: off)
     "inatt",  # share of inattentive targets [-] (issue 22; 0: none)
     "inatt_c",  # courtesy below which a target is inattentive [logit units] (target_inattentive)
 )
@@ -1082,20 +1080,13 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
         minsp = c[KC.minsp]
         safe = -(c[KC.sdecf] if frc else c[KC.sdec])
         lag_space = lag_gap + _mn(vh - v_lag, 0.0)
-        # issue 24 (HostModel.tuck_time; 0 = off): behind a passing target the host judges the
-        # lead gap it will have tuck_time ahead (the target pulling away), so it starts its lane
-        # change as the target's rear comes by; the abort rule below keeps the actual gap
-        g_acc, a_acc = lead_gap, a_idm
-        if c[KC.tuck_t] > 0.0 and has_lead and lead == 1 and dec == _PASS:
-            g_acc = lead_gap + _mx(v_ld - vh, 0.0) * c[KC.tuck_t]
-            a_acc = _idm_scaled(vh, g_acc, vh - v_ld, hdes, hTe, ha, hsc, hs0e, delta)
         accept = (
             seeking
-            and (g_acc >= _mx(pb[S_CRIT_LEAD, b] * _mx(vh, MIN_SPEED), minsp) * f)
+            and (lead_gap >= _mx(pb[S_CRIT_LEAD, b] * _mx(vh, MIN_SPEED), minsp) * f)
             and (lag_gap >= _mx(pb[S_CRIT_LAG, b] * _mx(v_lag, MIN_SPEED), minsp) * f)
             and (lag_space >= minsp * f)
             and (a_lag >= safe)
-            and (a_acc >= safe)
+            and (a_idm >= safe)
         )
         # a lane change whose space closes before the host is over the line is abandoned
         abort = (mode == _CHANGING and yh >= c[KC.merge_edge]

@@ -324,7 +324,6 @@ CONSTANT_SOURCES: dict[str, ConstantSource] = {
     "drop_dv": lambda p: p.preset.host.drop_speed,
     "seek_jam": lambda p: p.preset.host.seek_jam,
     "drop_reach": lambda p: p.preset.host.drop_reach,
-    "tuck_t": lambda p: p.preset.host.tuck_time,
     "inatt": lambda p: p.preset.target.inattentive_share,
     "inatt_c": lambda p: p.preset.target.inattentive_courtesy(),
 }

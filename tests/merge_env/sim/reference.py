@@ -299,22 +299,14 @@ def gap_acceptance(sim: SimState, params: SimParams, nb: tuple[NDArray[Any], ...
     # space left to the chosen lead and, one second ahead, to the lag [m]
     lead_space = lead_gap
     lag_space = lag_gap + np.minimum(vh - v_lag, 0.0)
-    # issue 24 (HostModel.tuck_time; 0 = off): behind a passing target the lead gap (and the
-    # host's IDM braking at it) is judged as it will be tuck_time ahead; abort keeps the actual gap
-    g_acc, a_acc = lead_gap, a_idm
-    if hm.tuck_time > 0.0:
-        ant = has_lead & (lead == TARGET) & is_pass
-        g_ant = lead_gap + np.maximum(v_ld - vh, 0.0) * hm.tuck_time
-        a_ant = idm_accel(vh, g_ant, vh - v_ld, d.host_desired, hTe, ha, hb, hs0e, d.delta)
-        g_acc, a_acc = np.where(ant, g_ant, lead_gap), np.where(ant, a_ant, a_idm)
     accept = (
         seeking
-        & (g_acc >= np.maximum(d.crit_lead * np.maximum(vh, K.MIN_SPEED), hm.min_space) * f)
+        & (lead_gap >= np.maximum(d.crit_lead * np.maximum(vh, K.MIN_SPEED), hm.min_space) * f)
         & (lag_gap >= np.maximum(d.crit_lag * np.maximum(v_lag, K.MIN_SPEED), hm.min_space) * f)
         & (lag_space >= hm.min_space * f)
         & (a_lag >= safe)
         # and the host's own braking behind the lead it squeezes in front of stays bounded
-        & (a_acc >= safe)
+        & (a_idm >= safe)
     )
     # a lane change whose space closes before the host's reference point is over the line
     # is abandoned: back to seeking (the lag sped up, or the host had to stop behind its lead
