@@ -36,11 +36,20 @@ outside the env sees these buffers: :attr:`RampMergeVectorEnv.sim` and
 :attr:`RampMergeVectorEnv.params` are read-only snapshots (copies) built on access. Autoreset
 scenarios come from a pool of 256 (the same seed stream, so the same scenarios); on the kernel
 path the pool is kept packed (the kernel reads its rows directly) and its scenarios are sampled
-ahead in batches of 1,024 (the sampler has a large cost per call); the noise innovations of step ``k`` are drawn at the end of step ``k - 1`` (the same
-stream of values). Scenarios the fused step does not cover (searched leaders, actuation noise)
-step through :func:`merge_env.sim.simulator.sim_step` (the same step kernel), with their outputs
-from :func:`merge_env.sim.kernels.vector_outputs_kernel` and
-:func:`merge_env.sim.kernels.observe_kernel` (the fused step's own output functions).
+ahead in batches of 1,024 (the sampler has a large cost per call); the noise innovations of step
+``k`` are drawn at the end of step ``k - 1`` (the same stream of values).
+
+The episode engine: scenarios the fused step does not cover (searched leaders, actuation noise)
+are one batched group of :class:`merge_env.sim.episodes.EpisodeBatch`
+(:meth:`~merge_env.sim.episodes.EpisodeBatch.start_group`, stepped by
+:func:`merge_env.sim.step.sim_step`, the same step kernel; autoreset through
+:meth:`~merge_env.sim.episodes.EpisodeBatch.restart`), with their outputs from
+:func:`merge_env.sim.kernels.vector_outputs_kernel` and
+:func:`merge_env.sim.kernels.observe_kernel` (the fused step's own output functions). The fused
+step is the engine's batched fast path: the same values, tested bit for bit against the engine
+path (``tests/merge_env/envs/test_vector_env.py``,
+``test_same_step_autoreset_identical_on_fused_and_batch_paths``; the ``numpy_path`` tests of
+``tests/merge_env/sim/test_kernels.py``, which also switch the fused step off).
 
 Threads: ``MERGEBENCH_VECTOR_THREADS=N`` (``0``: numba's thread count) steps batches of at least
 :data:`PARALLEL_MIN_ENVS` scenarios in ``N`` blocks of rows on numba's threads
@@ -56,7 +65,6 @@ fork-safe. Worth trying on a machine with free cores.
 from __future__ import annotations
 
 import os
-from dataclasses import fields, replace
 from typing import Any, ClassVar
 
 import gymnasium
@@ -84,15 +92,12 @@ from merge_env.envs.seeding import (
     scenario_seeds,
 )
 from merge_env.road import RoadGeometry
-from merge_env.sim.drivers import DriverParams, DriverPreset, get_preset
+from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import DynamicsParams
-from merge_env.sim.episodes import cat_batches
+from merge_env.sim.episodes import EpisodeBatch, RowInputs, cat_batches
 from merge_env.sim.kernels import (
     EVENTS,
     KIN_FIELDS,
-    STATE_FLOAT,
-    STATE_INT,
-    STATE_SMALL,
     KernelEpisode,
     KernelInputs,
     KernelState,
@@ -109,105 +114,22 @@ from merge_env.sim.kernels import (
     wave_inputs_kernel,
 )
 from merge_env.sim.packing import (
-    attach_kernel_args,
-    attach_kinematics,
+    EXTRA_DRIVER_FIELDS,
     cached,
     drivers_from_blocks,
     kernel_args,
     kernel_consts,
-    packed_drivers,
-    packed_kernel_args,
-    packed_kinematics,
     params_from_blocks,
     state_blocks,
 )
 from merge_env.sim.sampling import sample_scenarios
-from merge_env.sim.scenario import N_NOISE, Override, SimParams, SimState
-from merge_env.sim.state import HOST, TARGET, DriverState, SceneState
-from merge_env.sim.step import sim_step
+from merge_env.sim.scenario import N_NOISE, SimParams, SimState
+from merge_env.sim.state import HOST, TARGET, SceneState
 
 __all__ = ["EVENTS", "EXTRA_DRIVER_FIELDS", "RampMergeVectorEnv"]
 
-EXTRA_DRIVER_FIELDS = ("traffic_speed", "wave_period", "wave_phase", "lane_speed")
-"""The :class:`merge_env.sim.drivers.DriverParams` fields the kernels do not read (or read
-through a derived block): spliced field by field at autoreset; ``traffic_speed``,
-``wave_period``, ``wave_phase`` travel in the pool's ``ext_f`` columns (``lane_speed`` is in
-``pl``)."""
-
-
-
-def _splice_fields(full: Any, part: Any, idx: NDArray[np.int64], names: list[str]) -> dict[str, Any]:
-    out = {}
-    for name in names:
-        arr = getattr(full, name)
-        if isinstance(arr, np.ndarray):
-            new = arr.copy()
-            new[idx] = getattr(part, name)
-            out[name] = new
-    return out
-
-
-def _splice_rows(full: Any, part: Any, src: NDArray[np.int64], idx: NDArray[np.int64],
-                 names: list[str]) -> dict[str, Any]:
-    """Copies of arrays ``names`` of ``full`` with rows ``idx`` set to rows ``src`` of ``part``."""
-    out = {}
-    for name in names:
-        new = getattr(full, name).copy()
-        new[idx] = getattr(part, name)[src]
-        out[name] = new
-    return out
-
-
-def _splice(sim: SimState, params: SimParams, new_sim: SimState, new_params: SimParams,
-            idx: NDArray[np.int64]) -> tuple[SimState, SimParams]:
-    """Replace scenarios ``idx`` of a batch by freshly sampled ones."""
-    sc = SceneState(**_splice_fields(sim.scene, new_sim.scene, idx, [f.name for f in fields(SceneState)]))
-    ds = DriverState(**_splice_fields(sim.drivers, new_sim.drivers, idx, [f.name for f in fields(DriverState)]))
-    dnames = [f.name for f in fields(DriverParams)]
-    dp = replace(params.drivers, **_splice_fields(params.drivers, new_params.drivers, idx, dnames))
-    pk = _splice_fields(params, new_params, idx, ["vl_x0", "seeds", "home_center", "lane_idx", "leader0"])
-    return SimState(sc, ds), replace(params, drivers=dp, **pk)
-
-
-def _splice_fresh(sim: SimState, params: SimParams, src_sim: SimState, src_params: SimParams,
-                  src: NDArray[np.int64], idx: NDArray[np.int64]) -> tuple[SimState, SimParams]:
-    """:func:`_splice` for a state just returned by the step kernel and not yet published.
-
-    Its packed blocks (the arrays behind ``x, y, v, a, vy`` and the driver state) belong to
-    nobody else yet, so rows ``idx`` are written into them in place; the arrays the state shares
-    with earlier states (``t`` is rebuilt, ``length``, ``width``, ``present``) and every
-    params array are copied, and the packed kernel arguments are spliced instead of re-stacked.
-    Rows ``idx`` of the batch get rows ``src`` of ``src_sim`` / ``src_params`` (a sampled pool,
-    read without building a sub-batch). Falls back to :func:`_splice` for states without blocks.
-    """
-    sc, ds = sim.scene, sim.drivers
-    kin, dblk, kargs = packed_kinematics(sc), packed_drivers(ds), packed_kernel_args(params)
-    if kin is None or dblk is None or kargs is None:
-        return _splice(sim, params, src_sim.take(src), src_params.take(src), idx)
-    ns, nd = src_sim.scene, src_sim.drivers
-    for k, name in enumerate(KIN_FIELDS):
-        kin[k, idx] = getattr(ns, name)[src]
-    for names, blk in zip((STATE_FLOAT, STATE_INT, STATE_SMALL), dblk):
-        for k, name in enumerate(names):
-            blk[k, idx] = getattr(nd, name)[src]
-    ds.forced[idx] = nd.forced[src]
-    shared = _splice_rows(sc, ns, src, idx, ["t", "length", "width", "present"])
-    for arr in shared.values():
-        arr.setflags(write=False)
-    scene = SceneState(x=sc.x, y=sc.y, v=sc.v, a=sc.a, vy=sc.vy, **shared)
-    attach_kinematics(scene, kin)
-    # params: splice the packed kernel arguments and make the per-driver fields views of them
-    # (one copy per block instead of one per field)
-    pf, pb, pi, pl, om, lanes, consts = kargs
-    npf, npb, npi, npl, nom, _, _ = kernel_args(src_params)
-    pf, pb, pi, pl, om = pf.copy(), pb.copy(), pi.copy(), pl.copy(), om.copy()
-    pf[:, idx], pb[:, idx], pi[:, idx] = npf[:, src], npb[:, src], npi[:, src]
-    pl[:, idx], om[idx] = npl[:, src], nom[src]
-    small = _splice_rows(params.drivers, src_params.drivers, src, idx, list(EXTRA_DRIVER_FIELDS))
-    pk = _splice_rows(params, src_params, src, idx, ["seeds", "lane_idx"])
-    new_p = params_from_blocks(params, pf, pb, pl, pi, **small, **pk)
-    attach_kernel_args(new_p, (pf, pb, pi, pl, om, lanes, consts))
-    return SimState(scene, ds), new_p
+GROUP = "envs"
+"""The name of the env's scenarios' group in its :class:`merge_env.sim.episodes.EpisodeBatch`."""
 
 
 def _pack_pool(sim: SimState, params: SimParams) -> tuple[NDArray[Any], ...]:
@@ -346,8 +268,12 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._box_hi = self.single_action_space.high.astype(np.float64)
         self._lo = self.single_action_space.low.astype(np.float64) - 1e-6
         self._hi = self.single_action_space.high.astype(np.float64) + 1e-6
-        self._sim: SimState | None = None  # batch-by-batch step (no fused step)
-        self._params: SimParams | None = None
+        # batch-by-batch step (no fused step): the scenarios are a group of an episode engine,
+        # row r episode self._ids[r] (new ids from self._next_id at each autoreset)
+        self._eng: EpisodeBatch | None = None
+        self._ids = np.arange(num_envs)
+        self._next_id = num_envs
+        self._params: SimParams | None = None  # fused step: the params snapshot's template
         self._fast = False  # fused step: state and parameters in the buffers below
         self._threads = _threads(num_envs)
         self._buf: dict[str, Any] = {}
@@ -422,7 +348,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         """The current state of every scenario (kernel path: a read-only copy of the env's
         buffers, made on each access)."""
         if not self._fast:
-            return self._sim
+            return None if self._eng is None else self._eng.group_state(GROUP)
         bf = self._buf
         t, kin, dflt, dint, dsm, forced, _ = bf["state"]
 
@@ -441,7 +367,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         """The episode constants of every scenario (kernel path: a copy of the env's buffers,
         made on each access)."""
         if not self._fast:
-            return self._params
+            return None if self._eng is None else self._eng.group_params(GROUP)
         bf = self._buf
         pf, pb, pi, pl = (bf[k].copy() for k in ("pf", "pb", "pi", "pl"))
         ef, ei = bf["ext_f"], bf["ext_i"]
@@ -498,17 +424,22 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._ppool, self._ppos, self._ahead, self._apos = None, 0, None, 0
         self._rng = np.random.default_rng(b)
         self._fast = False
-        self._sim, self._params = self._new(self.num_envs)
+        sim, p = self._new(self.num_envs)
+        self._eng = EpisodeBatch(self.preset, self.time, max_steps=self.max_steps)
+        self._ids, self._next_id = np.arange(self.num_envs), self.num_envs
+        self._eng.start_group(GROUP, self._ids.tolist(), sim, p, rng=self._rng)
         self._needs_reset[:] = False
-        p = self._params
         if p.leader0 is not None and p.dyn.accel_noise == 0:
             self._init_buffers()
         return self._obs(), {}
 
     def _init_buffers(self) -> None:
-        """Kernel path: copy the initial batch into the env-private buffers."""
-        B, V = self._sim.scene.x.shape
-        first = _pack_pool(self._sim, self._params)
+        """Kernel path: copy the initial batch (the engine's group) into the env-private
+        buffers."""
+        assert self._eng is not None
+        sim, self._params = self._eng.group_state(GROUP), self._eng.group_params(GROUP)
+        B, V = sim.scene.x.shape
+        first = _pack_pool(sim, self._params)
         (t, kin, dflt, dint, dsm, forced, length, width, present, pf, pb, pi, pl, om, ef,
          ei) = (arr.copy() for arr in first)
         t2 = np.empty_like(t)
@@ -536,7 +467,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._buf = bf
         self._rng.standard_normal(out=bf["eps"])  # the first step's innovations
         self._fast = True
-        self._sim = None  # the buffers hold the state from now on
+        self._eng = None  # the buffers hold the state from now on
 
     def _kernel_args(self, bf: dict[str, Any]) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
         """The kernel's argument blocks for a step from buffer set 0 into set 1 and for one from
@@ -565,9 +496,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         if self._fast:
             kin = self._buf["state"][1]
             return np.ascontiguousarray(kin[:4, :, :3].transpose(1, 2, 0))
-        if self._sim is None:
-            raise RuntimeError("call reset() first")
-        sc = self._sim.scene
+        sc = self._scene()
         return np.stack([sc.x[:, :3], sc.y[:, :3], sc.v[:, :3], sc.a[:, :3]], axis=-1)
 
     def agent_dims(self) -> NDArray[np.float64]:
@@ -575,14 +504,19 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         if self._fast:
             bf = self._buf
             return np.stack([bf["length"][:, :3], bf["width"][:, :3]], axis=-1)
-        if self._sim is None:
-            raise RuntimeError("call reset() first")
-        sc = self._sim.scene
+        sc = self._scene()
         return np.stack([sc.length[:, :3], sc.width[:, :3]], axis=-1)
 
+    def _scene(self) -> SceneState:
+        """Batch-by-batch step: the engine's current scene of every scenario."""
+        if self._eng is None:
+            raise RuntimeError("call reset() first")
+        return self._eng.group_state(GROUP).scene
+
     def _consts(self) -> NDArray[np.float64]:
-        """Packed kernel constants of the current params."""
-        return kernel_consts(self._params)
+        """Batch-by-batch step: packed kernel constants of the current params."""
+        assert self._eng is not None
+        return kernel_consts(self._eng.group_params(GROUP))
 
     def _obs(self) -> NDArray[np.float32]:
         if self._fast:
@@ -590,7 +524,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             t, kin = bf["state"][0], bf["state"][1]
             return observe_kernel(kin[0], kin[1], kin[2], kin[3], kin[4], bf["present"], HOST, TARGET,
                                   t / self.max_steps, OBS_LOW64, OBS_HIGH64, bf["consts"])
-        sc = self._sim.scene
+        sc = self._scene()
         return observe(sc, self.road, HOST, TARGET, sc.t / self.max_steps, self._consts())
 
     def step(self, actions: Any) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_],
@@ -598,7 +532,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         """Step every scenario with host actions ``(num_envs, 2)`` (autoreset: see the module
         docstring); an action outside the space raises ``ValueError`` (``action_clip``: is
         clipped)."""
-        if self._sim is None and not self._fast:
+        if self._eng is None and not self._fast:
             raise RuntimeError("call reset() first")
         act = real_actions(actions, "actions")
         B = self.num_envs
@@ -616,8 +550,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
 
     def _step_sim(self, act: NDArray[np.float64]) -> tuple[
             NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
-        """:meth:`step` through :func:`merge_env.sim.simulator.sim_step`, the outputs (events,
-        rewards, observations) from the kernels."""
+        """:meth:`step` through the episode engine (its group's batch stepped by
+        :func:`merge_env.sim.step.sim_step`), the outputs (events, rewards, observations) from
+        the kernels."""
         B = self.num_envs
         if not np.isfinite(act).all():
             bad = int(np.argwhere(~np.isfinite(act))[0, 0])
@@ -627,16 +562,19 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             bad = int(np.argwhere(out)[0, 0])
             raise ValueError(f"actions: sub-environment {bad} action {act[bad].tolist()} outside "
                              f"the action space [{self._lo + 1e-6}, {self._hi - 1e-6}]")
-        prev = self._sim.scene
+        eng = self._eng
+        assert eng is not None
+        prev = eng.group_state(GROUP).scene
         V = prev.n_vehicles
         if self._mask is None or self._mask.shape != (B, V):
             self._mask = np.zeros((B, V), bool)
             self._mask[:, HOST] = True
             self._full = np.zeros((B, V, 2))
-        full = self._full  # read by sim_step only, never kept: reused across steps
+        full = self._full  # read by the step only, never kept: reused across steps
         full[:, HOST] = act
-        eps = self._rng.standard_normal((B, N_NOISE))
-        sim = sim_step(self._sim, self._params, eps, Override(act_mask=self._mask, actions=full), self._rng)
+        eps = self._rng.standard_normal((B, N_NOISE))  # before the step's actuation noise
+        eng.step(groups={GROUP: RowInputs(self._mask, full, eps)})
+        sim = eng.group_state(GROUP)
         sc = sim.scene
         tb, reward, event, terminated, truncated = vector_outputs_kernel(
             prev.x, np.stack([getattr(sc, n) for n in KIN_FIELDS]), sc.length, sc.width, sc.present, sc.t,
@@ -645,17 +583,25 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         # NEXT_STEP autoreset: scenarios that ended last step start afresh now
         rs = np.flatnonzero(self._needs_reset)
         if rs.size:
-            src_sim, src_params, src = self._draw(rs.size)
-            sim, self._params = _splice_fresh(sim, self._params, src_sim, src_params, src, rs)
+            self._restart(rs)
             reward[rs] = 0.0
             terminated[rs] = False
             truncated[rs] = False
             event[rs] = 0
             for v in terms.values():
                 v[rs] = 0.0
-        self._sim = sim
         self._needs_reset = terminated | truncated
         return self._obs(), reward, terminated, truncated, {"event": event, "reward_terms": terms}
+
+    def _restart(self, rows: NDArray[np.int64]) -> None:
+        """Batch-by-batch step: the episodes of ``rows`` end and the next scenarios of the seed
+        stream start in their rows (:meth:`merge_env.sim.episodes.EpisodeBatch.restart`)."""
+        assert self._eng is not None
+        src_sim, src_params, src = self._draw(rows.size)
+        new = np.arange(self._next_id, self._next_id + rows.size)
+        self._next_id += rows.size
+        self._eng.restart(self._ids[rows].tolist(), new.tolist(), src_sim, src_params, src)
+        self._ids[rows] = new
 
     def _reset_ended(self, obs: NDArray[np.float32], reward: NDArray[np.float64],
                      terminated: NDArray[np.bool_], truncated: NDArray[np.bool_], infos: dict[str, Any]
@@ -686,9 +632,7 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
                 kin[0, rs], kin[1, rs], kin[2, rs], kin[3, rs], kin[4, rs], bf["present"][rs],
                 HOST, TARGET, t[rs] / self.max_steps, OBS_LOW64, OBS_HIGH64, bf["consts"])
         else:
-            src_sim, src_params, src = self._draw(rs.size)
-            self._sim, self._params = _splice_fresh(self._sim, self._params, src_sim, src_params,
-                                                    src, rs)
+            self._restart(rs)
             obs = self._obs()
         self._needs_reset = np.zeros(self.num_envs, bool)
         return obs, reward, terminated, truncated, infos

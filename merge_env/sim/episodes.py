@@ -25,6 +25,18 @@ caller's generator; with a case's log (:mod:`merge_env.sim.replay`) the other ve
 it until they hand over to their models. Each is stepped as a batch of its own (its road,
 dynamics, vehicle count and log are its own).
 
+Batched action-driven groups (:meth:`EpisodeBatch.start_group`, the engine of
+:class:`merge_env.envs.vector_env.RampMergeVectorEnv`'s batch-by-batch step): ``B`` scenes
+started together under a caller-chosen group name, stepped as **one** batch with per-row
+commands and innovations (:class:`RowInputs`); the rows keep their order, and autoreset is
+:meth:`EpisodeBatch.restart`: ended episodes leave their rows and fresh scenes take them (a
+row's next state does not depend on the other rows, so restarting one changes no other).
+The vector env's fused step (:func:`merge_env.sim.kernels.vector_step_kernel`: step, outputs
+and autoreset in one compiled call, the state in env-private buffers) is this engine's batched
+fast path: the same step kernel, tested bit for bit against this path
+(``tests/merge_env/envs/test_vector_env.py``, the ``_init_buffers`` switch;
+``tests/merge_env/sim/test_kernels.py``'s ``numpy_path``).
+
 Typical use (the closed loop, :func:`eval.closed_loop.run_episodes`)::
 
     eng = EpisodeBatch("i80_congested", max_steps=600, extra_steps=31)
@@ -38,6 +50,11 @@ Typical use (the closed loop, :func:`eval.closed_loop.run_episodes`)::
     env_eng.start(0, sim, params, rng=gen)        # an action-driven scene (batch 1)
     eps = gen.standard_normal(N_NOISE)             # the caller's innovations
     env_eng.step(actions={0: {0: cmd}}, eps={0: eps})  # slot 0 (the host): cmd (2,)
+
+    vec = EpisodeBatch("i80_congested", max_steps=300)       # the vector env's engine
+    vec.start_group("envs", range(B), sim, params, rng=gen)  # B scenes, one batch
+    vec.step(groups={"envs": RowInputs(mask, act, eps)})    # (B, V), (B, V, 2), (B, N)
+    vec.restart([3], [B], new_sim, new_params)  # episode 3 ends, episode B takes its row
 
 Units: positions [m], speeds [m/s], time steps of ``time.dt`` [s].
 """
@@ -54,18 +71,30 @@ from numpy.typing import NDArray
 from merge_env.config import DEFAULT_TIME, TimeConfig
 from merge_env.road import RoadGeometry, merge_lane_mask, others_of_mask
 from merge_env.sim.branching import BranchResult, host_override, plan_kinematics, roll_out_plans
-from merge_env.sim.drivers import DriverPreset, get_preset
+from merge_env.sim.drivers import DriverParams, DriverPreset, get_preset
 from merge_env.sim.dynamics import host_end_reasons
-from merge_env.sim.packing import attach_kernel_args, joined_kernel_args, kernel_args, take_params
+from merge_env.sim.kernels import KIN_FIELDS, STATE_FLOAT, STATE_INT, STATE_SMALL
+from merge_env.sim.packing import (
+    EXTRA_DRIVER_FIELDS,
+    attach_kernel_args,
+    attach_kinematics,
+    joined_kernel_args,
+    kernel_args,
+    packed_drivers,
+    packed_kernel_args,
+    packed_kinematics,
+    params_from_blocks,
+    take_params,
+)
 from merge_env.sim.replay import ReplayLog, replay_step
 from merge_env.sim.sampling import sample_scenarios
 from merge_env.sim.scenario import N_NOISE, Override, SimParams, SimState
-from merge_env.sim.state import HOST, HostMode
+from merge_env.sim.state import HOST, DriverState, HostMode, SceneState
 from merge_env.sim.step import sim_step
 
-__all__ = ["EpisodeBatch", "cat_batches", "handed_over_drivers"]
+__all__ = ["EpisodeBatch", "RowInputs", "cat_batches", "handed_over_drivers"]
 
-_PLAN, _MODEL, _ACT = "plan", "model", "act"
+_PLAN, _MODEL, _ACT, _GROUP = "plan", "model", "act", "group"
 
 
 def cat_batches(parts: list[Any]) -> Any:
@@ -126,13 +155,111 @@ def handed_over_drivers(sim: SimState, road: RoadGeometry, dt: float) -> SimStat
                                         lc_dur=np.full(y.shape, 2.0)))
 
 
+def _splice_fields(full: Any, part: Any, idx: NDArray[np.int64], names: list[str]) -> dict[str, Any]:
+    """Copies of the array fields ``names`` of ``full`` with rows ``idx`` set to ``part``'s."""
+    out = {}
+    for name in names:
+        arr = getattr(full, name)
+        if isinstance(arr, np.ndarray):
+            new = arr.copy()
+            new[idx] = getattr(part, name)
+            out[name] = new
+    return out
+
+
+def _splice_rows(full: Any, part: Any, src: NDArray[np.int64], idx: NDArray[np.int64],
+                 names: list[str]) -> dict[str, Any]:
+    """Copies of arrays ``names`` of ``full`` with rows ``idx`` set to rows ``src`` of ``part``."""
+    out = {}
+    for name in names:
+        new = getattr(full, name).copy()
+        new[idx] = getattr(part, name)[src]
+        out[name] = new
+    return out
+
+
+def _splice(sim: SimState, params: SimParams, new_sim: SimState, new_params: SimParams,
+            idx: NDArray[np.int64]) -> tuple[SimState, SimParams]:
+    """Rows ``idx`` of a batch replaced by the scenes ``new_sim`` / ``new_params`` (one per
+    row, in order): new arrays throughout (nothing of ``sim`` / ``params`` is written)."""
+    sc = SceneState(**_splice_fields(sim.scene, new_sim.scene, idx, [f.name for f in fields(SceneState)]))
+    ds = DriverState(**_splice_fields(sim.drivers, new_sim.drivers, idx, [f.name for f in fields(DriverState)]))
+    dnames = [f.name for f in fields(DriverParams)]
+    dp = replace(params.drivers, **_splice_fields(params.drivers, new_params.drivers, idx, dnames))
+    pk = _splice_fields(params, new_params, idx, ["vl_x0", "seeds", "home_center", "lane_idx", "leader0"])
+    return SimState(sc, ds), replace(params, drivers=dp, **pk)
+
+
+def _splice_stepped(sim: SimState, params: SimParams, src_sim: SimState, src_params: SimParams,
+                    src: NDArray[np.int64], idx: NDArray[np.int64]) -> tuple[SimState, SimParams]:
+    """:func:`_splice` for a state the engine's last step built (its packed blocks belong to
+    the engine alone).
+
+    Rows ``idx`` are written in place into its packed blocks (the arrays behind ``x, y, v, a,
+    vy`` and the driver state); the arrays the state shares with earlier states (``t`` is
+    rebuilt, ``length``, ``width``, ``present``) and every params array are copied, and the
+    packed kernel arguments are spliced instead of re-stacked. Rows ``idx`` of the batch get
+    rows ``src`` of ``src_sim`` / ``src_params`` (e.g. a sampled pool, read without building a
+    sub-batch). Falls back to :func:`_splice` for states without blocks.
+    """
+    sc, ds = sim.scene, sim.drivers
+    kin, dblk, kargs = packed_kinematics(sc), packed_drivers(ds), packed_kernel_args(params)
+    if kin is None or dblk is None or kargs is None:
+        return _splice(sim, params, src_sim.take(src), src_params.take(src), idx)
+    ns, nd = src_sim.scene, src_sim.drivers
+    for k, name in enumerate(KIN_FIELDS):
+        kin[k, idx] = getattr(ns, name)[src]
+    for names, blk in zip((STATE_FLOAT, STATE_INT, STATE_SMALL), dblk):
+        for k, name in enumerate(names):
+            blk[k, idx] = getattr(nd, name)[src]
+    ds.forced[idx] = nd.forced[src]
+    shared = _splice_rows(sc, ns, src, idx, ["t", "length", "width", "present"])
+    for arr in shared.values():
+        arr.setflags(write=False)
+    scene = SceneState(x=sc.x, y=sc.y, v=sc.v, a=sc.a, vy=sc.vy, **shared)
+    attach_kinematics(scene, kin)
+    # params: splice the packed kernel arguments and make the per-driver fields views of them
+    # (one copy per block instead of one per field)
+    pf, pb, pi, pl, om, lanes, consts = kargs
+    npf, npb, npi, npl, nom, _, _ = kernel_args(src_params)
+    pf, pb, pi, pl, om = pf.copy(), pb.copy(), pi.copy(), pl.copy(), om.copy()
+    pf[:, idx], pb[:, idx], pi[:, idx] = npf[:, src], npb[:, src], npi[:, src]
+    pl[:, idx], om[idx] = npl[:, src], nom[src]
+    small = _splice_rows(params.drivers, src_params.drivers, src, idx, list(EXTRA_DRIVER_FIELDS))
+    pk = _splice_rows(params, src_params, src, idx, ["seeds", "lane_idx"])
+    new_p = params_from_blocks(params, pf, pb, pl, pi, **small, **pk)
+    attach_kernel_args(new_p, (pf, pb, pi, pl, om, lanes, consts))
+    return SimState(scene, ds), new_p
+
+
+@dataclass(frozen=True, eq=False)
+class RowInputs:
+    """One step's inputs of a batched action-driven group (:meth:`EpisodeBatch.start_group`):
+    its ``B`` rows in the group's order (:meth:`EpisodeBatch.group_ids`), ``V`` vehicle slots.
+    Read during the step only (a caller may reuse the arrays for the next step).
+
+    Attributes:
+        act_mask: ``(B, V)`` bool, the policy-driven slots (the others: their driver models).
+        actions: ``(B, V, 2)`` float64 commands, (longitudinal acceleration [m/s^2], lateral
+            speed [m/s]), read where ``act_mask``.
+        eps: ``(B, N_NOISE)`` float64 standard-normal innovations of this step (the caller's
+            own stream).
+    """
+
+    act_mask: NDArray[np.bool_]
+    actions: NDArray[np.float64]
+    eps: NDArray[np.float64]
+
+
 @dataclass(eq=False)
 class _Group:
     """Episodes of one host regime, stepped as one batch: state, constants, innovations
     ``(B, S, N_NOISE)`` (``None``: an action-driven episode, its innovations given at each
-    step), step counters ``(B,)`` and the episode ids of the rows; an action-driven episode
-    (a batch of one) also keeps its actuation-noise generator, its log and its ``(V,)``
-    handed-over vehicles when it replays a case."""
+    step), step counters ``(B,)`` and the episode ids of the rows; an action-driven batch (a
+    single episode, or a group: ``batched``) also keeps its actuation-noise generator, a single
+    episode its log and its ``(V,)`` handed-over vehicles when it replays a case. ``stepped``:
+    the state is the one the engine's last step built (its packed blocks the engine's alone, so
+    :meth:`EpisodeBatch.restart` may write rows into them)."""
 
     sim: SimState
     params: SimParams
@@ -142,12 +269,16 @@ class _Group:
     rng: np.random.Generator | None = None
     log: ReplayLog | None = None
     released: NDArray[np.bool_] | None = None
+    batched: bool = False
+    stepped: bool = False
 
     def take(self, rows: Any) -> _Group:
-        assert self.eps is not None  # action-driven episodes are batches of one: never taken
+        # a single action-driven episode is never taken (it ends with its batch)
+        assert self.eps is not None or self.batched
         rows = np.asarray(rows, np.int64)
-        return _Group(self.sim.take(rows), take_params(self.params, rows), self.eps[rows], self.k[rows],
-                      [self.ids[r] for r in rows.tolist()])
+        return _Group(self.sim.take(rows), take_params(self.params, rows),
+                      None if self.eps is None else self.eps[rows], self.k[rows],
+                      [self.ids[r] for r in rows.tolist()], self.rng, batched=self.batched)
 
 
 def _cat_groups(parts: list[_Group]) -> _Group:
@@ -246,6 +377,105 @@ class EpisodeBatch:
         released = None if log is None else np.zeros(sim.scene.n_vehicles, bool)
         self._set(f"{_ACT}:{i}", _Group(sim, params, None, np.zeros(1, np.int64), [i], rng, log, released))
 
+    def start_group(self, name: str, episodes: Iterable[int], sim: SimState, params: SimParams, *,
+                    rng: np.random.Generator | None = None) -> None:
+        """Start a batched action-driven group ``name``: episodes ``episodes`` (``B`` ids, row
+        ``r`` of the batch is episode ``episodes[r]``) at step 0 from the scenes ``sim`` /
+        ``params`` (batch ``B``; their road, dynamics and vehicle count may differ from the
+        engine's), stepped together as **one** batch by :meth:`step`'s ``groups`` (per-row
+        commands and innovations: :class:`RowInputs`). Rows keep their order;
+        :meth:`restart` replaces ended episodes in place, :meth:`remove` drops rows.
+
+        Args:
+            name: the group's name (one live group per name). episodes: the new ids.
+            sim, params: the scenes and their constants.
+            rng: the generator of the actuation noise (needed when ``params.dyn.accel_noise``
+                > 0; drawn ``(B, V)`` at each step by :func:`merge_env.sim.step.sim_step`).
+
+        Raises:
+            ValueError: a group ``name`` already live, an id already live or given twice, or
+                not as many ids as scenes.
+        """
+        key = f"{_GROUP}:{name}"
+        ids = [int(i) for i in episodes]
+        B = sim.scene.batch_size
+        if self._groups.get(key) is not None:
+            raise ValueError(f"EpisodeBatch.start_group: group {name!r} is already live")
+        if len(ids) != B or len(set(ids)) != B:
+            raise ValueError(f"EpisodeBatch.start_group: expected {B} distinct ids, got {len(ids)}")
+        dup = [i for i in ids if i in self._where]
+        if dup:
+            raise ValueError(f"EpisodeBatch.start_group: episode ids {dup[:10]} are already live")
+        self._set(key, _Group(sim, params, None, np.zeros(B, np.int64), ids, rng, batched=True))
+
+    def restart(self, ended: Iterable[int], episodes: Iterable[int], sim: SimState,
+                params: SimParams, src: NDArray[np.int64] | None = None) -> None:
+        """Autoreset in a batched group: the live episodes ``ended`` (``n`` ids, all of one
+        :meth:`start_group` group) leave their rows and new episodes ``episodes`` (``n`` ids)
+        start at step 0 in those rows, from scenes ``src`` (``(n,)`` row indices, default
+        ``0..n-1``) of the batch ``sim`` / ``params`` (e.g. a pool sampled ahead; the same road
+        and vehicle count as the group's). The other rows are left as they are.
+
+        Where the group's state is the one its last :meth:`step` built, the new rows are
+        written into that state's packed arrays in place (a state obtained through
+        :meth:`group_state` since that step sees them; earlier states are never written), else
+        into copies.
+
+        Raises:
+            ValueError: counts that differ, ended episodes not all of one group, or new ids
+                that repeat or are already live.
+        """
+        old, new = [int(i) for i in ended], [int(i) for i in episodes]
+        if len(old) != len(new):
+            raise ValueError(f"EpisodeBatch.restart: {len(old)} ended episodes, {len(new)} new ids")
+        if not old:
+            return
+        where = [self._where.get(i) for i in old]
+        key = where[0][0] if where[0] is not None else ""
+        if not key.startswith(f"{_GROUP}:") or any(w is None or w[0] != key for w in where):
+            raise ValueError(f"EpisodeBatch.restart: episodes {old[:10]} are not live episodes of one group")
+        gone = set(old)
+        if len(gone) != len(old) or len(set(new)) != len(new) or any(
+                i in self._where and i not in gone for i in new):
+            raise ValueError(f"EpisodeBatch.restart: new ids {new[:10]} repeat or are already live")
+        g = self._groups[key]
+        assert g is not None
+        rows = np.array([w[1] for w in where if w is not None], np.int64)
+        src = np.arange(len(new), dtype=np.int64) if src is None else np.asarray(src, np.int64)
+        if g.stepped:
+            g.sim, g.params = _splice_stepped(g.sim, g.params, sim, params, src, rows)
+        else:
+            g.sim, g.params = _splice(g.sim, g.params, sim.take(src), params.take(src), rows)
+        g.k = g.k.copy()
+        g.k[rows] = 0
+        for i in old:
+            del self._where[i]
+        for r, i in zip(rows.tolist(), new):
+            g.ids[r] = i
+            self._where[i] = (key, r)
+        self._cache.pop(key, None)
+
+    def _group(self, name: str) -> _Group:
+        g = self._groups.get(f"{_GROUP}:{name}")
+        if g is None:
+            raise KeyError(f"EpisodeBatch: no live group {name!r}")
+        return g
+
+    def group_ids(self, name: str) -> list[int]:
+        """The episode ids of group ``name``'s rows, in row order (a copy)."""
+        return list(self._group(name).ids)
+
+    def group_state(self, name: str) -> SimState:
+        """Group ``name``'s current simulator state (batch ``B``, rows in :meth:`group_ids`'
+        order): the engine's own object, no copy, read-only by contract; the next
+        :meth:`step` replaces it with a new one and leaves it as it is (a :meth:`restart`
+        before that step writes the restarted rows into it: take a copy to keep it)."""
+        return self._group(name).sim
+
+    def group_params(self, name: str) -> SimParams:
+        """Group ``name``'s constants (batch ``B``; the engine's own object, read-only)."""
+        return self._group(name).params
+
     def remove(self, episodes: Iterable[int]) -> None:
         """End episodes (their rows leave the batch)."""
         gone = {int(i) for i in episodes}
@@ -262,7 +492,7 @@ class EpisodeBatch:
                 if self._where.get(i, (None,))[0] == name:
                     del self._where[i]
         if g is None and name not in (_PLAN, _MODEL):
-            self._groups.pop(name, None)  # an action-driven episode's batch ends with it
+            self._groups.pop(name, None)  # an action-driven batch ends with its last episode
         else:
             self._groups[name] = g
         if g is not None:
@@ -435,6 +665,7 @@ class EpisodeBatch:
         *,
         actions: Mapping[int, Mapping[int, NDArray[np.float64]]] | None = None,
         eps: Mapping[int, NDArray[np.float64]] | None = None,
+        groups: Mapping[str, RowInputs] | None = None,
     ) -> None:
         """Advance every live episode one step.
 
@@ -448,9 +679,12 @@ class EpisodeBatch:
                 vehicle its model's or its log's).
             eps: ``{id: (N_NOISE,)}`` standard-normal innovations of this step for every
                 action-driven episode (the caller's own stream); pre-drawn for the others.
+            groups: ``{name: RowInputs}``: every live batched group's (:meth:`start_group`)
+                per-row commands and innovations.
 
         Raises:
-            ValueError: an action-driven episode without its innovations.
+            ValueError: an action-driven episode or group without its innovations, or a
+                group's inputs of the wrong shape.
         """
         points = {} if host_points is None else host_points
         plan = self._groups[_PLAN]
@@ -474,8 +708,26 @@ class EpisodeBatch:
             model.k = model.k + 1
             self._cache.pop(_MODEL, None)
         for name, g in self._groups.items():
-            if g is not None and g.eps is None:
+            if g is not None and g.batched:
+                self._step_group(name, g, None if groups is None else groups.get(name[len(_GROUP) + 1:]))
+            elif g is not None and g.eps is None:
                 self._step_driven(name, g, {} if actions is None else actions.get(g.ids[0], {}), eps)
+
+    def _step_group(self, name: str, g: _Group, inp: RowInputs | None) -> None:
+        """One step of the batched group ``g`` with its rows' inputs."""
+        B, V = g.sim.scene.batch_size, g.sim.scene.n_vehicles
+        label = name[len(_GROUP) + 1:]
+        if inp is None:
+            raise ValueError(f"EpisodeBatch.step: group {label!r} needs its inputs (groups)")
+        if inp.act_mask.shape != (B, V) or inp.actions.shape != (B, V, 2) or inp.eps.shape != (B, N_NOISE):
+            raise ValueError(f"EpisodeBatch.step: group {label!r} expects act_mask ({B}, {V}), actions "
+                             f"({B}, {V}, 2) and eps ({B}, {N_NOISE}), got {inp.act_mask.shape}, "
+                             f"{inp.actions.shape} and {inp.eps.shape}")
+        ov = Override(act_mask=inp.act_mask, actions=inp.actions)
+        g.sim = sim_step(g.sim, g.params, inp.eps, ov, g.rng)
+        g.k = g.k + 1
+        g.stepped = True
+        self._cache.pop(name, None)
 
     def _step_driven(self, name: str, g: _Group, cmds: Mapping[int, NDArray[np.float64]],
                      eps: Mapping[int, NDArray[np.float64]] | None) -> None:

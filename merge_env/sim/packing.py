@@ -37,6 +37,7 @@ from merge_env.sim.state import PACKED_KEY, DriverState, SceneState
 
 __all__ = [
     "CONSTANT_SOURCES",
+    "EXTRA_DRIVER_FIELDS",
     "ConstantSource",
     "attach_drivers",
     "attach_kernel_args",
@@ -58,6 +59,13 @@ __all__ = [
 ]
 
 _T = TypeVar("_T")
+
+EXTRA_DRIVER_FIELDS = ("traffic_speed", "wave_period", "wave_phase", "lane_speed")
+"""The :class:`merge_env.sim.drivers.DriverParams` fields the kernels do not read (or read
+through a derived block): spliced field by field when rows of a batch are restarted
+(:meth:`merge_env.sim.episodes.EpisodeBatch.restart`); ``traffic_speed``, ``wave_period``,
+``wave_phase`` travel in the vector env's packed pool's ``ext_f`` columns (``lane_speed`` is in
+``pl``)."""
 
 # ---------------------------------------------------------------- caches of packed blocks
 # A step's packed output blocks and a params object's packed kernel arguments are cached on the
