@@ -105,7 +105,7 @@ from merge_env.prediction.labelling import build_samples
 from merge_env.prediction.prototypes import DEFAULT_PLAN_KINDS, HostPlanBatch, make_host_plans_batch
 from merge_env.prediction.whatif import what_if_scenes
 from merge_env.road import RoadGeometry
-from merge_env.sim.branching import BranchResult
+from merge_env.sim.branching import BranchResult, join_rows
 from merge_env.sim.cases import simulate_cases
 from merge_env.sim.drivers import DriverPreset, get_preset
 from merge_env.sim.dynamics import ttc_of
@@ -140,7 +140,6 @@ __all__ = [
     "nearest_pattern",
     "prepare_decision",
     "prepare_decisions",
-    "rejoined",
     "run_closed_loop",
     "run_episode",
     "run_episodes",
@@ -584,7 +583,8 @@ def branch_outcomes(
         return []
     road = items[0][0].road
     ks = [br.states.shape[0] for _, br in items]
-    states = rejoined([br.states for _, br in items])
+    joined = join_rows([br for _, br in items])  # one block of a batched roll-out: no copy
+    states = joined.states
     def rows(values: list[NDArray[Any]]) -> NDArray[Any]:  # (K_all, V) per roll-out
         return np.repeat(np.stack(values), ks, axis=0)
 
@@ -594,10 +594,9 @@ def branch_outcomes(
     if all(br.host_overlaps is not None and br.target_overlaps is not None and br.host_road is not None
            for _, br in items):
         # the roll-outs recorded their collisions and road events: the same partners, not recomputed
-        def cat(name: str) -> NDArray[np.bool_]:
-            return np.concatenate([getattr(br, name) for _, br in items])
-
-        partners, _ = first_collision_of(cat("host_overlaps"), cat("target_overlaps"), cat("host_road"))
+        assert joined.host_overlaps is not None and joined.target_overlaps is not None
+        assert joined.host_road is not None
+        partners, _ = first_collision_of(joined.host_overlaps, joined.target_overlaps, joined.host_road)
     else:
         partners, _ = first_collision(states, length, width, present, road)
     ttc_any = min_ttc_any(states, length[:, None], width[:, None], present[:, None])
@@ -608,31 +607,6 @@ def branch_outcomes(
         out.append((partners[lo: lo + k], ttc_any[lo: lo + k], entered[lo: lo + k], x_end[lo: lo + k]))
         lo += k
     return out
-
-
-def rejoined(parts: Sequence[NDArray[Any]]) -> NDArray[Any]:
-    """``np.concatenate(parts)`` (along the first axis), without a copy when the parts are
-    consecutive row blocks of one C-contiguous array (the per-episode views of one batched
-    roll-out, :meth:`merge_env.sim.branching.BranchResult.rows`): then a view of those rows of
-    it, the same values (read-only use)."""
-    if len(parts) == 1:
-        return parts[0]
-    base = parts[0].base
-    if (isinstance(base, np.ndarray) and base.flags.c_contiguous and base.ndim == parts[0].ndim
-            and base.dtype == parts[0].dtype and base.shape[1:] == parts[0].shape[1:]
-            and all(p.base is base and p.flags.c_contiguous for p in parts)):
-        row = base.strides[0] if base.shape[0] else 0
-        lo = (parts[0].ctypes.data - base.ctypes.data) // row if row else 0
-        at = parts[0].ctypes.data
-        for p in parts:  # each part starts where the one before it ends
-            if p.ctypes.data != at:
-                break
-            at += p.nbytes
-        else:
-            n = sum(p.shape[0] for p in parts)
-            if row and (parts[0].ctypes.data - base.ctypes.data) % row == 0 and lo + n <= base.shape[0]:
-                return base[lo: lo + n]
-    return np.concatenate(parts)
 
 
 def branch_patterns(items: Sequence[tuple[DecisionInputs, BranchResult]]) -> list[NDArray[np.int64]]:

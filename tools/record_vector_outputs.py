@@ -25,11 +25,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from record_env_outputs import Recorder, compare  # noqa: E402
+from record_env_outputs import Recorder, compare
 
-from merge_env.envs.vector_env import RampMergeVectorEnv  # noqa: E402
-from merge_env.sim.drivers import get_preset  # noqa: E402
-from merge_env.sim.dynamics import DynamicsParams  # noqa: E402
+from merge_env.envs.vector_env import RampMergeVectorEnv
+from merge_env.sim.drivers import get_preset
+from merge_env.sim.dynamics import DynamicsParams
 
 STEPS = 500
 SEEDS = (0, 1, 2)

@@ -6,7 +6,8 @@ per scene of a batch (what :func:`branch` and
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -30,6 +31,7 @@ __all__ = [
     "BranchResult",
     "branch",
     "host_override",
+    "join_rows",
     "plan_kinematics",
     "roll_out_plans",
 ]
@@ -51,6 +53,9 @@ class BranchResult:
             (:func:`merge_env.sim.dynamics.off_road`, :func:`~merge_env.sim.dynamics.ramp_end_reached`),
             or ``None``. With the overlaps, what :func:`eval.outcomes.first_collision` reads
             without recomputing them from ``states``.
+        source, start: where a result is roll-outs ``start ..`` of a batched roll-out
+            ``source`` (set by :meth:`rows`; ``None``, 0: a roll-out of its own), so
+            :func:`join_rows` can rejoin consecutive row blocks without a copy.
     """
 
     target: NDArray[np.float64]
@@ -60,15 +65,50 @@ class BranchResult:
     host_overlaps: NDArray[np.bool_] | None = None
     target_overlaps: NDArray[np.bool_] | None = None
     host_road: NDArray[np.bool_] | None = None
+    source: BranchResult | None = field(default=None, repr=False)
+    start: int = field(default=0, repr=False)
 
     def rows(self, lo: int, hi: int) -> BranchResult:
-        """The roll-outs ``lo .. hi - 1`` (views of this result's arrays)."""
+        """The roll-outs ``lo .. hi - 1`` (views of this result's arrays; Python slice rules),
+        with their provenance: rows ``start ..`` of the batched roll-out ``source`` this result
+        is or is a part of."""
         def cut(a: NDArray[Any] | None) -> NDArray[Any] | None:
             return None if a is None else a[lo:hi]
 
+        first = range(self.states.shape[0])[lo:hi].start
         return BranchResult(self.target[lo:hi], self.collision[lo:hi], self.min_ttc[lo:hi],
                             self.states[lo:hi], cut(self.host_overlaps), cut(self.target_overlaps),
-                            cut(self.host_road))
+                            cut(self.host_road), source=self if self.source is None else self.source,
+                            start=self.start + first)
+
+
+def join_rows(parts: Sequence[BranchResult]) -> BranchResult:
+    """The roll-outs of ``parts`` in order, as one result (``np.concatenate`` of each field
+    along the roll-out axis; an optional field ``None`` where a part lacks it).
+
+    Where the parts are consecutive row blocks of one batched roll-out (:meth:`BranchResult.rows`
+    of one ``source``, each starting where the one before it ends: the per-episode results of
+    :meth:`merge_env.sim.episodes.EpisodeBatch.branch`), that block of it: views, no copy, the
+    same values (read-only use).
+    """
+    if len(parts) == 1:
+        return parts[0]
+    src = parts[0].source
+    if src is not None and all(p.source is src for p in parts):
+        at = parts[0].start
+        for p in parts:
+            if p.start != at:
+                break
+            at += p.states.shape[0]
+        else:
+            return src.rows(parts[0].start, at)
+
+    def cat(name: str) -> NDArray[Any] | None:
+        vals = [getattr(p, name) for p in parts]
+        return None if any(v is None for v in vals) else np.concatenate(vals)
+
+    return BranchResult(*(cat(n) for n in ("target", "collision", "min_ttc", "states", "host_overlaps",
+                                           "target_overlaps", "host_road")))
 
 
 def plan_kinematics(xy: NDArray[np.float64], x_prev: Any, v_prev: Any, y_prev: Any, dt: float) -> NDArray[np.float64]:

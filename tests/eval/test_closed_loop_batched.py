@@ -15,7 +15,6 @@ from eval.closed_loop import (
     ClosedLoopConfig,
     EpisodeView,
     branch_outcomes,
-    rejoined,
     run_closed_loop,
     run_episode,
 )
@@ -201,21 +200,3 @@ def test_a_stateless_planner_is_asked_once_per_oracle_decision_with_the_same_rec
         n = got[cls].n_decisions
         assert n >= 3 and len(CALLS) == (n if cls is _CountedRiskBounded else 2 * n)
     assert got[_CountedRiskBounded].decisions == got[_StatefulRiskBounded].decisions
-
-
-def test_rejoined_is_the_concatenation_and_a_view_of_consecutive_row_blocks() -> None:
-    base = np.array(np.arange(120.0).reshape(6, 4, 5))
-    for parts, view in [([base[0:2], base[2:3], base[3:6]], True), ([base[1:2], base[2:4]], True),
-                        ([base[0:2], base[3:6]], False), ([base[2:4], base[0:2]], False),
-                        ([base[0:2], np.ones((1, 4, 5))], False), ([base[:, :2][:3], base[:, :2][3:]], False)]:
-        got = rejoined(parts)
-        assert np.array_equal(got, np.concatenate(parts)) and np.shares_memory(got, base) is view
-    # the per-episode views of one batched roll-out are joined without a copy
-    engine = EpisodeBatch("i80_congested", max_steps=40, extra_steps=31)
-    engine.reset({0: 3, 1: 4})
-    plans = {j: np.stack([np.column_stack([engine.kinematics(j)[HOST, 0] + 2.0 * np.arange(1, 31),
-                                           np.full(30, engine.kinematics(j)[HOST, 1])])] * 2)
-             for j in (0, 1)}
-    got = engine.branch(plans)
-    parts = [got[0].states, got[1].states]
-    assert np.shares_memory(rejoined(parts), parts[0]) and np.array_equal(rejoined(parts), np.concatenate(parts))

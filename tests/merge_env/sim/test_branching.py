@@ -5,8 +5,9 @@ road events of every step, computed after the loop for all steps at once, are th
 import numpy as np
 
 import merge_env.sim.kernels as kernels
-from merge_env.sim.branching import roll_out_plans
+from merge_env.sim.branching import BranchResult, join_rows, roll_out_plans
 from merge_env.sim.dynamics import collision_matrix, road_events
+from merge_env.sim.episodes import EpisodeBatch
 from merge_env.sim.scenario import Override
 from merge_env.sim.simulator import sample_scenarios, sim_step
 from merge_env.sim.state import HOST, TARGET
@@ -81,3 +82,39 @@ def test_fused_roll_out_equals_stepping_bit_for_bit():
         assert np.array_equal(res.target, states[:, :, TARGET])
     if kernels.libm_trig_is_numpy():  # else the roll-out steps with numpy's trig, as sim_step does
         assert kernels.roll_out_kernel.signatures, "the fused roll-out kernel was not used"
+
+
+def _cut(result, bounds):
+    return [result.rows(lo, hi) for lo, hi in bounds]
+
+
+def test_join_rows_is_the_concatenation_and_a_view_of_consecutive_row_blocks():
+    base = np.arange(120.0).reshape(6, 4, 5)
+    full = BranchResult(base[:, :, :4], base[:, 0, 0] > 50, base[:, 1, 1], base.reshape(6, 4, 5, 1)[..., 0],
+                        base[:, :, :3] > 40, None, base[:, :, 0] > 60)
+    other = BranchResult(*(None if a is None else a.copy() for a in (
+        full.target, full.collision, full.min_ttc, full.states, full.host_overlaps, None, full.host_road)))
+    for parts, view in [(_cut(full, [(0, 2), (2, 3), (3, 6)]), True), (_cut(full, [(1, 2), (2, 4)]), True),
+                        (_cut(full.rows(1, 6), [(0, 2), (2, 5)]), True),  # a cut of a cut: the same source
+                        (_cut(full, [(0, 2), (3, 6)]), False), (_cut(full, [(2, 4), (0, 2)]), False),
+                        ([full.rows(0, 2), other.rows(2, 3)], False), ([full.rows(0, 2), other], False)]:
+        got = join_rows(parts)
+        for name in ("target", "collision", "min_ttc", "states", "host_overlaps", "host_road"):
+            want = np.concatenate([getattr(p, name) for p in parts])
+            assert np.array_equal(getattr(got, name), want), name
+        assert got.target_overlaps is None
+        assert np.shares_memory(got.states, base) is view
+    assert full.rows(-2, 99).start == 4 and full.rows(1, 3).rows(1, 2).start == 2
+
+
+def test_join_rows_of_an_engines_branches_is_one_block_of_its_roll_out():
+    engine = EpisodeBatch("i80_congested", max_steps=40, extra_steps=31)
+    engine.reset({0: 3, 1: 4})
+    plans = {j: np.stack([np.column_stack([engine.kinematics(j)[HOST, 0] + 2.0 * np.arange(1, 31),
+                                           np.full(30, engine.kinematics(j)[HOST, 1])])] * 2)
+             for j in (0, 1)}
+    got = engine.branch(plans)
+    joined = join_rows([got[0], got[1]])
+    assert np.shares_memory(joined.states, got[0].states)
+    assert np.array_equal(joined.states, np.concatenate([got[0].states, got[1].states]))
+    assert np.array_equal(joined.host_overlaps, np.concatenate([got[0].host_overlaps, got[1].host_overlaps]))
