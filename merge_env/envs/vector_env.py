@@ -3,7 +3,8 @@
 Each sub-environment is the host-only env of :mod:`merge_env.envs.gym_env` in ``"simulate"`` mode
 (target and traffic by their driver models): the same observation ``(35,)``, action ``(2,)``,
 reward, termination and truncation (env card in :mod:`merge_env.envs.parallel_env`), but all
-scenarios advance together through :func:`merge_env.sim.simulator.sim_step`.
+scenarios advance together as one batch, through the step kernel of
+:func:`merge_env.sim.step.sim_step` (the fused step, or the episode engine: below).
 
 Autoreset follows Gymnasium's default ``NEXT_STEP`` mode: the step after a sub-environment
 terminated or truncated resets it (its action is ignored) and returns its first observation with
