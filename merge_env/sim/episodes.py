@@ -683,10 +683,13 @@ class EpisodeBatch:
                 per-row commands and innovations.
 
         Raises:
-            ValueError: an action-driven episode or group without its innovations, or a
-                group's inputs of the wrong shape.
+            ValueError: an action-driven episode or group without its innovations, a
+                group's inputs of the wrong shape, or inputs for a group that is not live.
         """
         points = {} if host_points is None else host_points
+        unknown = [n for n in (groups or {}) if f"{_GROUP}:{n}" not in self._groups]
+        if unknown:
+            raise ValueError(f"EpisodeBatch.step: no live group {unknown[0]!r}")
         plan = self._groups[_PLAN]
         if plan is not None:  # handed-over episodes stay so: only plan-driven ones can move
             idle = [i for i in plan.ids if points.get(i) is None]

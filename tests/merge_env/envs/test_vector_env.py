@@ -91,6 +91,32 @@ def test_same_step_autoreset_identical_on_fused_and_batch_paths(monkeypatch):
     assert (fused[1] != 0).any()  # episodes did end (time limit 7 in 20 steps)
 
 
+def _next_step_run():
+    env = RampMergeVectorEnv(9, max_steps=6)
+    env.reset(seed=4)
+    rng = np.random.default_rng(0)
+    out = []
+    for _ in range(25):
+        obs, rew, term, trunc, info = env.step(rng.uniform(env.action_space.low, env.action_space.high))
+        out.append((obs, rew, term, trunc, info["event"], *info["reward_terms"].values(),
+                    env.agent_kinematics(), env.params.seeds))
+    return env, out
+
+
+def test_next_step_autoreset_identical_on_fused_and_engine_paths(monkeypatch):
+    """``NEXT_STEP`` autoreset: every output of the fused step equals the episode engine's
+    (``EpisodeBatch.start_group`` / ``restart``), step by step."""
+    fused_env, fused = _next_step_run()
+    assert fused_env.sim is not fused_env.sim  # the fused step's snapshots: a copy per access
+    monkeypatch.setattr(RampMergeVectorEnv, "_init_buffers", lambda env: None)  # no fused step
+    env, batch = _next_step_run()
+    for a, b in zip(fused, batch):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+    assert len(set(env.params.seeds.tolist()) - set(fused[0][-1].tolist())) == 9  # all restarted
+    assert env.sim is env.sim  # the engine's own state, no copy
+
+
 def test_same_step_autoreset_mode():
     env = RampMergeVectorEnv(3, max_steps=4, autoreset_mode="same_step")
     assert env.metadata["autoreset_mode"] is AutoresetMode.SAME_STEP is env.autoreset_mode

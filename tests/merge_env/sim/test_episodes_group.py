@@ -118,6 +118,8 @@ def test_group_errors_name_the_problem():
     V = sim.scene.n_vehicles
     with pytest.raises(ValueError, match=r"eps \(3, "):
         eng.step(groups={"g": RowInputs(np.zeros((3, V), bool), np.zeros((3, V, 2)), np.zeros((2, N_NOISE)))})
+    with pytest.raises(ValueError, match="no live group 'x'"):
+        eng.step(groups={"x": RowInputs(np.zeros((3, V), bool), np.zeros((3, V, 2)), np.zeros((3, N_NOISE)))})
     with pytest.raises(ValueError, match="1 ended episodes, 2 new ids"):
         eng.restart([0], [3, 4], sim, params)
     with pytest.raises(ValueError, match="not live episodes of one group"):
