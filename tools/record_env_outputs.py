@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -254,7 +255,9 @@ def compare(a: Path, b: Path) -> int:
     return 1 if bad or only else 0
 
 
-def main(argv: list[str]) -> int:
+def main(argv: list[str], record: Callable[[], dict[str, np.ndarray]] = record) -> int:
+    """``OUT.npz``: ``record()``'s arrays saved there; ``--compare A.npz B.npz``: exit 1 unless
+    they are equal (the command line of this tool and of ``record_vector_outputs.py``)."""
     if argv and argv[0] == "--compare":
         return compare(Path(argv[1]), Path(argv[2]))
     out = record()

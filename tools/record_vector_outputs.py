@@ -12,7 +12,7 @@ restart): observations, rewards, terminations, truncations and infos (events, re
 ``final_obs``), and every 50 steps the :attr:`~RampMergeVectorEnv.sim` /
 :attr:`~RampMergeVectorEnv.params` snapshots and :meth:`~RampMergeVectorEnv.agent_kinematics`.
 
-``--compare`` is :func:`tools.record_env_outputs.compare` (exact equality, NaN equal to NaN).
+``--compare`` is :func:`tools.record_env_outputs.compare` (its `main`) (exact equality, NaN equal to NaN).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from record_env_outputs import Recorder, compare
+from record_env_outputs import Recorder, main
 
 from merge_env.envs.vector_env import RampMergeVectorEnv
 from merge_env.sim.drivers import get_preset
@@ -91,14 +91,5 @@ def record() -> dict[str, np.ndarray]:
     return rec.out
 
 
-def main(argv: list[str]) -> int:
-    if argv and argv[0] == "--compare":
-        return compare(Path(argv[1]), Path(argv[2]))
-    out = record()
-    np.savez_compressed(argv[0], **out)
-    print(f"{len(out)} arrays recorded to {argv[0]}")
-    return 0
-
-
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    sys.exit(main(sys.argv[1:], record))
