@@ -402,6 +402,16 @@ class HostModel:
             it for several seconds: approach frames with the target as the merger's lag at
             ``state_lag_dv`` = ``drop_speed``, the upper tail that real mergers do not show
             (docs/calibration.md, round 7). 0 (default): off, any distance, as before.
+        aux_gain_spread: per-driver spread of ``aux_speed_gain`` [m/s] (issue 24, round 10),
+            tied to the host's desired-speed draw (no new draw): the host drives
+            ``aux_speed_gain + aux_gain_spread * u`` above its chosen lead beyond
+            ``sync_distance``, with ``u = (host_desired - m) / h`` its desired speed's deviation
+            from the middle ``m`` of ``desired_ratio`` times the preset's mean traffic speed, in
+            units of the half width ``h`` of that range (``u`` in about ``[-1, 1]``, wider by the
+            per-scenario traffic speed). Drivers who want to go faster run faster on the free
+            auxiliary lane beside a congested lane; a uniform gain made every merger the same few
+            m/s faster than its lag (docs/calibration.md, round 10). 0 (default): off, bit for bit
+            as before.
     """
 
     crit_lead_median: float = 0.24
@@ -430,6 +440,7 @@ class HostModel:
     drop_speed: float = 0.0
     seek_jam: float = 1.0
     drop_reach: float = 0.0
+    aux_gain_spread: float = 0.0
 
     def __post_init__(self) -> None:
         _check("HostModel", self)
@@ -443,7 +454,7 @@ class HostModel:
                                          "safe_decel_forced"),
                      ("crit_log_sd", "lc_log_sd", "forced_time", "forced_margin",
                       "seek_speed_gain", "sync_distance", "aux_speed_gain", "drop_speed",
-                      "drop_reach"))
+                      "drop_reach", "aux_gain_spread"))
         if not self.nudge_max >= 0.2:  # the per-driver nudge is uniform in [0.2, nudge_max]
             raise ValueError(f"HostModel.nudge_max: must be >= 0.2 m, got {self.nudge_max!r}")
 
@@ -498,6 +509,24 @@ class DriverPreset:
             raise ValueError(f"DriverPreset.traffic_speed: need 0 < lo <= mean <= hi, sd >= 0, got {self.traffic_speed}")
         if not 0 <= self.stop_and_go < 1:
             raise ValueError("DriverPreset.stop_and_go: must lie in [0, 1)")
+
+    def aux_desired_middle(self) -> float:
+        """The middle of the host's desired-speed range at the mean traffic speed [m/s]: the
+        ``m`` of :attr:`HostModel.aux_gain_spread` (``desired_ratio``'s middle times
+        ``traffic_speed``'s mean)."""
+        lo, hi = self.host.desired_ratio
+        return 0.5 * (lo + hi) * self.traffic_speed[0]
+
+    def aux_gain_slope(self) -> float:
+        """Extra auxiliary-lane speed gain per m/s of host desired speed above
+        :meth:`aux_desired_middle` [-]: :attr:`HostModel.aux_gain_spread` over the half width of
+        the desired-speed range at the mean traffic speed. 0.0 where the spread is 0 (off) or
+        the range is a single value."""
+        lo, hi = self.host.desired_ratio
+        half = 0.5 * (hi - lo) * self.traffic_speed[0]
+        if self.host.aux_gain_spread == 0.0 or half <= 0.0:
+            return 0.0
+        return self.host.aux_gain_spread / half
 
 
 def _shipped(name: str) -> DriverPreset:

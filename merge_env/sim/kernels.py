@@ -297,6 +297,8 @@ CONSTANTS = (
     "drop_dv",  # [m/s] issue 24: speed below a passing target the host drops behind (0: off)
     "seek_jam",  # squeezing host's jam-distance factor (issue 24; 1: off)
     "drop_reach",  # [m] issue 24: reach behind the host of a passing target it drops behind (0: off)
+    "aux_spread",  # [-] issue 24: aux_speed_gain per m/s of host desired speed above aux_vmid (0: off)
+    "aux_vmid",  # [m/s] middle of the host's desired-speed range (HostModel.aux_gain_spread)
     "inatt",  # share of inattentive targets [-] (issue 22; 0: none)
     "inatt_c",  # courtesy below which a target is inattentive [logit units] (target_inattentive)
 )
@@ -1098,7 +1100,12 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
             # (capped by its desired speed: a_free), with the same controller limits as a_ctrl
             if c[KC.sync_dist] > 0.0:
                 wf = 0.0 if dropping else _aux_free_weight(d_end, c[KC.sync_dist])
-                a_rel = _mn(_mx(v_ld + c[KC.aux_dv] - vh, -SEEK_DECEL), _mx(ha, SEEK_ACCEL))
+                # issue 24 (HostModel.aux_gain_spread; 0 = off): the gain spread by the host's
+                # desired-speed draw
+                gain = c[KC.aux_dv]
+                if c[KC.aux_spread] != 0.0:
+                    gain = gain + c[KC.aux_spread] * (hdes - c[KC.aux_vmid])
+                a_rel = _mn(_mx(v_ld + gain - vh, -SEEK_DECEL), _mx(ha, SEEK_ACCEL))
                 acc_h = (1.0 - wf) * acc_h + wf * _mn(a_free, a_rel)
         elif mode == _APPROACH:
             acc_h = _mn(a_free, a_end)

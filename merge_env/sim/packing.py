@@ -324,6 +324,8 @@ CONSTANT_SOURCES: dict[str, ConstantSource] = {
     "drop_dv": lambda p: p.preset.host.drop_speed,
     "seek_jam": lambda p: p.preset.host.seek_jam,
     "drop_reach": lambda p: p.preset.host.drop_reach,
+    "aux_spread": lambda p: p.preset.aux_gain_slope(),
+    "aux_vmid": lambda p: p.preset.aux_desired_middle(),
     "inatt": lambda p: p.preset.target.inattentive_share,
     "inatt_c": lambda p: p.preset.target.inattentive_courtesy(),
 }

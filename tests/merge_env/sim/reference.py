@@ -320,7 +320,13 @@ def gap_acceptance(sim: SimState, params: SimParams, nb: tuple[NDArray[Any], ...
     # above linearly over kernels.SYNC_BLEND metres
     if hm.sync_distance > 0.0:
         wf = np.where(dropping, 0.0, aux_free_weight(d_end, hm.sync_distance))
-        a_rel = _clip(v_ld + hm.aux_speed_gain - vh, -K.SEEK_DECEL, np.maximum(ha, K.SEEK_ACCEL))
+        # issue 24 (HostModel.aux_gain_spread; 0 = off): the gain spread by the host's
+        # desired-speed draw (DriverPreset.aux_gain_slope, aux_desired_middle)
+        gain = hm.aux_speed_gain
+        slope = params.preset.aux_gain_slope()
+        if slope != 0.0:
+            gain = gain + slope * (d.host_desired - params.preset.aux_desired_middle())
+        a_rel = _clip(v_ld + gain - vh, -K.SEEK_DECEL, np.maximum(ha, K.SEEK_ACCEL))
         acc_seek = (1.0 - wf) * acc_seek + wf * np.minimum(a_free, a_rel)
     acc_h = np.where(seeking, acc_seek, np.where(mode == _APPROACH, np.minimum(a_free, a_end), a_idm))
     return acc_h, accept, abort, forced, lag, has_lag

@@ -168,6 +168,21 @@ def test_drop_reach_identical(drop_speed, numpy_path):
     assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
 
 
+@pytest.mark.parametrize("spread", [1.5, 4.0])
+def test_aux_gain_spread_identical(spread, numpy_path):
+    """Issue 24's ``aux_gain_spread`` (the free auxiliary-lane speed gain spread by the host's
+    desired-speed draw): both paths agree bit for bit with it on, and the parameter acts; at its
+    default 0 the preset simulates as before."""
+    base = get_preset("us101_moderate_aux")
+    assert base.host.aux_gain_spread == 0.0 and base.aux_gain_slope() == 0.0
+    preset = replace(base, host=replace(base.host, aux_gain_spread=spread))
+    assert preset.aux_gain_slope() > 0.0
+    seeds = list(range(40))
+    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
+    plain, _ = simulate_cases(seeds, base)
+    assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
+
+
 def test_squeezed_jam_distance_identical(numpy_path):
     """Issue 24's ``seek_jam`` (the squeezing host's jam distance shortened while it seeks and
     changes lane, relaxing after the merge): both paths agree bit for bit with it on, and the
@@ -773,7 +788,8 @@ def _compare_phases(sim, params, eps, ov, seen):
                                                             ("us101_moderate", True, False),
                                                             ("i80_inattentive", False, False),
                                                             ("i80_congested", False, True),
-                                                            ("i80_congested_jam", False, False)])
+                                                            ("i80_congested_jam", False, False),
+                                                            ("us101_spread", False, False)])
 def test_phases_identical(preset, search, policy):
     """Each phase of the kernel's step (``*_rows`` in :mod:`merge_env.sim.kernels`) equals the
     oracle's phase of the same name bit for bit on the same inputs, on states along sampled
@@ -783,6 +799,9 @@ def test_phases_identical(preset, search, policy):
     if preset == "i80_congested_jam":  # issue 24's seek_jam on
         base = get_preset("i80_congested")
         preset = replace(base, host=replace(base.host, seek_jam=0.3))
+    if preset == "us101_spread":  # issue 24's aux_gain_spread on (free aux-lane driving on)
+        base = get_preset("us101_moderate_aux")
+        preset = replace(base, host=replace(base.host, aux_gain_spread=3.0))
     sim, params, eps = sample_scenarios(range(40), preset, n_steps=200)
     if search:
         params = replace(params, leader0=None)
