@@ -412,6 +412,14 @@ class HostModel:
             auxiliary lane beside a congested lane; a uniform gain made every merger the same few
             m/s faster than its lag (docs/calibration.md, round 10). 0 (default): off, bit for bit
             as before.
+        aux_speed_floor: fraction of its desired speed below which the seeking host's free
+            auxiliary-lane driving does not aim [-] (issue 24, round 10): beyond
+            ``sync_distance`` it aims at ``max(v_lead + gain, aux_speed_floor * host_desired)``
+            (the gain as above), so where the merge lane beside it slows (a stop-and-go trough,
+            a queue) a driver on the free auxiliary lane keeps its own speed instead of
+            following the lane down: mergers much faster than a slow lag, more so for drivers
+            who want to go faster, without a faster upper tail. 0 (default): off, bit for bit as
+            before.
     """
 
     crit_lead_median: float = 0.24
@@ -441,6 +449,7 @@ class HostModel:
     seek_jam: float = 1.0
     drop_reach: float = 0.0
     aux_gain_spread: float = 0.0
+    aux_speed_floor: float = 0.0
 
     def __post_init__(self) -> None:
         _check("HostModel", self)
@@ -454,7 +463,7 @@ class HostModel:
                                          "safe_decel_forced"),
                      ("crit_log_sd", "lc_log_sd", "forced_time", "forced_margin",
                       "seek_speed_gain", "sync_distance", "aux_speed_gain", "drop_speed",
-                      "drop_reach", "aux_gain_spread"))
+                      "drop_reach", "aux_gain_spread", "aux_speed_floor"))
         if not self.nudge_max >= 0.2:  # the per-driver nudge is uniform in [0.2, nudge_max]
             raise ValueError(f"HostModel.nudge_max: must be >= 0.2 m, got {self.nudge_max!r}")
 

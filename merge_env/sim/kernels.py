@@ -299,6 +299,7 @@ CONSTANTS = (
     "drop_reach",  # [m] issue 24: reach behind the host of a passing target it drops behind (0: off)
     "aux_spread",  # [-] issue 24: aux_speed_gain per m/s of host desired speed above aux_vmid (0: off)
     "aux_vmid",  # [m/s] middle of the host's desired-speed range (HostModel.aux_gain_spread)
+    "aux_floor",  # [-] issue 24: free aux-lane aim at least this fraction of desired speed (0: off)
     "inatt",  # share of inattentive targets [-] (issue 22; 0: none)
     "inatt_c",  # courtesy below which a target is inattentive [logit units] (target_inattentive)
 )
@@ -1105,7 +1106,13 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
                 gain = c[KC.aux_dv]
                 if c[KC.aux_spread] != 0.0:
                     gain = gain + c[KC.aux_spread] * (hdes - c[KC.aux_vmid])
-                a_rel = _mn(_mx(v_ld + gain - vh, -SEEK_DECEL), _mx(ha, SEEK_ACCEL))
+                # issue 24 (HostModel.aux_speed_floor; 0 = off): not below a share of its
+                # desired speed where the lane beside it slows
+                if c[KC.aux_floor] > 0.0:
+                    dv_aim = _mx(v_ld + gain, c[KC.aux_floor] * hdes) - vh
+                else:
+                    dv_aim = v_ld + gain - vh
+                a_rel = _mn(_mx(dv_aim, -SEEK_DECEL), _mx(ha, SEEK_ACCEL))
                 acc_h = (1.0 - wf) * acc_h + wf * _mn(a_free, a_rel)
         elif mode == _APPROACH:
             acc_h = _mn(a_free, a_end)

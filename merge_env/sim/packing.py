@@ -326,6 +326,7 @@ CONSTANT_SOURCES: dict[str, ConstantSource] = {
     "drop_reach": lambda p: p.preset.host.drop_reach,
     "aux_spread": lambda p: p.preset.aux_gain_slope(),
     "aux_vmid": lambda p: p.preset.aux_desired_middle(),
+    "aux_floor": lambda p: p.preset.host.aux_speed_floor,
     "inatt": lambda p: p.preset.target.inattentive_share,
     "inatt_c": lambda p: p.preset.target.inattentive_courtesy(),
 }

@@ -326,7 +326,12 @@ def gap_acceptance(sim: SimState, params: SimParams, nb: tuple[NDArray[Any], ...
         slope = params.preset.aux_gain_slope()
         if slope != 0.0:
             gain = gain + slope * (d.host_desired - params.preset.aux_desired_middle())
-        a_rel = _clip(v_ld + gain - vh, -K.SEEK_DECEL, np.maximum(ha, K.SEEK_ACCEL))
+        # issue 24 (HostModel.aux_speed_floor; 0 = off): not below a share of its desired speed
+        if hm.aux_speed_floor > 0.0:
+            dv_aim = np.maximum(v_ld + gain, hm.aux_speed_floor * d.host_desired) - vh
+        else:
+            dv_aim = v_ld + gain - vh
+        a_rel = _clip(dv_aim, -K.SEEK_DECEL, np.maximum(ha, K.SEEK_ACCEL))
         acc_seek = (1.0 - wf) * acc_seek + wf * np.minimum(a_free, a_rel)
     acc_h = np.where(seeking, acc_seek, np.where(mode == _APPROACH, np.minimum(a_free, a_end), a_idm))
     return acc_h, accept, abort, forced, lag, has_lag

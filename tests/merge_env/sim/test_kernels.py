@@ -183,6 +183,21 @@ def test_aux_gain_spread_identical(spread, numpy_path):
     assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
 
 
+@pytest.mark.parametrize("spread", [0.0, 2.0])
+def test_aux_speed_floor_identical(spread, numpy_path):
+    """Issue 24's ``aux_speed_floor`` (free auxiliary-lane driving at least that share of the
+    host's desired speed), with ``aux_gain_spread`` off and on: both paths agree bit for bit,
+    and the parameter acts; at its default 0 the preset simulates as before."""
+    base = get_preset("us101_moderate_aux")
+    assert base.host.aux_speed_floor == 0.0
+    base = replace(base, host=replace(base.host, aux_gain_spread=spread))
+    preset = replace(base, host=replace(base.host, aux_speed_floor=0.6))
+    seeds = list(range(40))
+    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
+    plain, _ = simulate_cases(seeds, base)
+    assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
+
+
 def test_squeezed_jam_distance_identical(numpy_path):
     """Issue 24's ``seek_jam`` (the squeezing host's jam distance shortened while it seeks and
     changes lane, relaxing after the merge): both paths agree bit for bit with it on, and the
@@ -789,7 +804,8 @@ def _compare_phases(sim, params, eps, ov, seen):
                                                             ("i80_inattentive", False, False),
                                                             ("i80_congested", False, True),
                                                             ("i80_congested_jam", False, False),
-                                                            ("us101_spread", False, False)])
+                                                            ("us101_spread", False, False),
+                                                            ("us101_floor", False, False)])
 def test_phases_identical(preset, search, policy):
     """Each phase of the kernel's step (``*_rows`` in :mod:`merge_env.sim.kernels`) equals the
     oracle's phase of the same name bit for bit on the same inputs, on states along sampled
@@ -802,6 +818,9 @@ def test_phases_identical(preset, search, policy):
     if preset == "us101_spread":  # issue 24's aux_gain_spread on (free aux-lane driving on)
         base = get_preset("us101_moderate_aux")
         preset = replace(base, host=replace(base.host, aux_gain_spread=3.0))
+    if preset == "us101_floor":  # issue 24's aux_speed_floor on, with the spread
+        base = get_preset("us101_moderate_aux")
+        preset = replace(base, host=replace(base.host, aux_gain_spread=2.0, aux_speed_floor=0.6))
     sim, params, eps = sample_scenarios(range(40), preset, n_steps=200)
     if search:
         params = replace(params, leader0=None)

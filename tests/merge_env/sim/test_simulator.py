@@ -293,6 +293,50 @@ def test_drop_reach_keeps_the_host_ahead_of_a_far_passing_target():
     assert got["on"][1] < got["off"][1] - 0.02, got
 
 
+def test_aux_gain_spread_makes_faster_drivers_faster_than_their_lag():
+    """Issue 24's ``aux_gain_spread``: the free auxiliary-lane speed gain spread by the host's
+    desired-speed draw (no new draw: every scenario keeps its drivers and placement) makes the
+    hosts who want to go faster run faster than the merge lane beside them, so the approach
+    frames' lag dv separates by desired speed and its lower tail grows; no collision, no host at
+    the ramp end. Measured here (300 scenarios of ``us101_moderate_aux``, seeds
+    100000-100299, spread 0 -> 3 m/s): median lag dv of the hosts with a desired speed above
+    the range's middle minus that of the others -0.13 -> -1.50 m/s, lag dv p10 -3.87 -> -4.43."""
+    off = get_preset("us101_moderate_aux")
+    seeds = list(range(100000, 100300))
+    runs = _simulated_off_on(off, "aux_gain_spread", 0.0, 3.0, seeds, min_ok=280)
+    mid = off.aux_desired_middle()
+    got = {}
+    for name, (preset, cases) in runs.items():
+        fast = [c for c in cases if c.meta["param_host_desired"] > mid]
+        slow = [c for c in cases if c.meta["param_host_desired"] <= mid]
+        assert len(fast) > 100 and len(slow) > 100
+        lag_dv = merge_samples(cases, road=preset.road)["state_lag_dv"]
+        split = (np.median(merge_samples(fast, road=preset.road)["state_lag_dv"])
+                 - np.median(merge_samples(slow, road=preset.road)["state_lag_dv"]))
+        got[name] = (split, np.quantile(lag_dv, 0.1))
+    assert got["on"][0] < got["off"][0] - 0.8, got
+    assert got["on"][1] < got["off"][1] - 0.3, got
+
+
+def test_aux_speed_floor_keeps_the_host_faster_than_a_slow_lane():
+    """Issue 24's ``aux_speed_floor``: a host driving free on the auxiliary lane aims at least
+    that share of its desired speed, so where the lane beside it is slow it is faster than its
+    lag by more; no collision, no host at the ramp end. Measured here (300 scenarios of
+    ``us101_moderate_aux``, seeds 100000-100299, floor 0 -> 0.6): lag dv median -0.86 -> -1.18
+    m/s, frames with lag dv below -4 m/s 9.4 % -> 11.5 %, approach speed median 15.57 -> 15.89."""
+    off = get_preset("us101_moderate_aux")
+    seeds = list(range(100000, 100300))
+    runs = _simulated_off_on(off, "aux_speed_floor", 0.0, 0.6, seeds, min_ok=280)
+    got = {}
+    for name, (preset, cases) in runs.items():
+        s = merge_samples(cases, road=preset.road)
+        got[name] = (np.median(s["state_lag_dv"]), np.mean(s["state_lag_dv"] < -4.0),
+                     np.median(s["state_speed"]))
+    assert got["on"][0] < got["off"][0] - 0.15, got
+    assert got["on"][1] > got["off"][1] + 0.01, got
+    assert got["on"][2] > got["off"][2] + 0.15, got
+
+
 def test_squeezed_jam_distance_shortens_the_short_accepted_lead_gaps():
     """Issue 24's ``seek_jam``: on I-80 (about 4 m/s) the squeezing host's desired gap is mostly
     its jam distance, so shortening it while the host seeks and changes lane makes the short
