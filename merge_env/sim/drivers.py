@@ -420,6 +420,12 @@ class HostModel:
             following the lane down: mergers much faster than a slow lag, more so for drivers
             who want to go faster, without a faster upper tail. 0 (default): off, bit for bit as
             before.
+        pass_gain_cut: how much the seeking host lowers its free auxiliary-lane speed gain
+            while its lag is the target and the target has decided to pass [m/s] (issue 24,
+            round 10): a driver who sees the vehicle behind it close in to pass eases off and
+            lets it by, so the pass takes less relative travel at the host's speed above the
+            lane (the gain may fall below 0: the host then drives below its chosen lead's
+            speed). 0 (default): off, bit for bit as before.
     """
 
     crit_lead_median: float = 0.24
@@ -450,6 +456,7 @@ class HostModel:
     drop_reach: float = 0.0
     aux_gain_spread: float = 0.0
     aux_speed_floor: float = 0.0
+    pass_gain_cut: float = 0.0
 
     def __post_init__(self) -> None:
         _check("HostModel", self)
@@ -463,7 +470,8 @@ class HostModel:
                                          "safe_decel_forced"),
                      ("crit_log_sd", "lc_log_sd", "forced_time", "forced_margin",
                       "seek_speed_gain", "sync_distance", "aux_speed_gain", "drop_speed",
-                      "drop_reach", "aux_gain_spread", "aux_speed_floor"))
+                      "drop_reach", "aux_gain_spread", "aux_speed_floor",
+                      "pass_gain_cut"))
         if not self.nudge_max >= 0.2:  # the per-driver nudge is uniform in [0.2, nudge_max]
             raise ValueError(f"HostModel.nudge_max: must be >= 0.2 m, got {self.nudge_max!r}")
 

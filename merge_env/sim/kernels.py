@@ -300,6 +300,7 @@ CONSTANTS = (
     "aux_spread",  # [-] issue 24: aux_speed_gain per m/s of host desired speed above aux_vmid (0: off)
     "aux_vmid",  # [m/s] middle of the host's desired-speed range (HostModel.aux_gain_spread)
     "aux_floor",  # [-] issue 24: free aux-lane aim at least this fraction of desired speed (0: off)
+    "pass_cut",  # [m/s] issue 24: free aux-lane gain lowered while the target behind passes (0: off)
     "inatt",  # share of inattentive targets [-] (issue 22; 0: none)
     "inatt_c",  # courtesy below which a target is inattentive [logit units] (target_inattentive)
 )
@@ -1106,6 +1107,10 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
                 gain = c[KC.aux_dv]
                 if c[KC.aux_spread] != 0.0:
                     gain = gain + c[KC.aux_spread] * (hdes - c[KC.aux_vmid])
+                # issue 24 (HostModel.pass_gain_cut; 0 = off): eases off while the target
+                # behind it has decided to pass
+                if c[KC.pass_cut] > 0.0 and has_lag and lag == 1 and dec == _PASS:
+                    gain = gain - c[KC.pass_cut]
                 # issue 24 (HostModel.aux_speed_floor; 0 = off): not below a share of its
                 # desired speed where the lane beside it slows
                 if c[KC.aux_floor] > 0.0:

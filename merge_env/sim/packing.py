@@ -327,6 +327,7 @@ CONSTANT_SOURCES: dict[str, ConstantSource] = {
     "aux_spread": lambda p: p.preset.aux_gain_slope(),
     "aux_vmid": lambda p: p.preset.aux_desired_middle(),
     "aux_floor": lambda p: p.preset.host.aux_speed_floor,
+    "pass_cut": lambda p: p.preset.host.pass_gain_cut,
     "inatt": lambda p: p.preset.target.inattentive_share,
     "inatt_c": lambda p: p.preset.target.inattentive_courtesy(),
 }

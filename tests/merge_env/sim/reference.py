@@ -326,6 +326,10 @@ def gap_acceptance(sim: SimState, params: SimParams, nb: tuple[NDArray[Any], ...
         slope = params.preset.aux_gain_slope()
         if slope != 0.0:
             gain = gain + slope * (d.host_desired - params.preset.aux_desired_middle())
+        # issue 24 (HostModel.pass_gain_cut; 0 = off): eases off while the target behind it
+        # has decided to pass
+        if hm.pass_gain_cut > 0.0:
+            gain = np.where(has_lag & (lag == TARGET) & is_pass, gain - hm.pass_gain_cut, gain)
         # issue 24 (HostModel.aux_speed_floor; 0 = off): not below a share of its desired speed
         if hm.aux_speed_floor > 0.0:
             dv_aim = np.maximum(v_ld + gain, hm.aux_speed_floor * d.host_desired) - vh

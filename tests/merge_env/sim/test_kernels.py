@@ -198,6 +198,21 @@ def test_aux_speed_floor_identical(spread, numpy_path):
     assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
 
 
+@pytest.mark.parametrize("spread", [0.0, 2.0])
+def test_pass_gain_cut_identical(spread, numpy_path):
+    """Issue 24's ``pass_gain_cut`` (the free auxiliary-lane gain lowered while the target behind
+    the host passes), with ``aux_gain_spread`` off and on: both paths agree bit for bit, and the
+    parameter acts; at its default 0 the preset simulates as before."""
+    base = get_preset("us101_moderate_aux")
+    assert base.host.pass_gain_cut == 0.0
+    base = replace(base, host=replace(base.host, aux_gain_spread=spread))
+    preset = replace(base, host=replace(base.host, pass_gain_cut=2.0))
+    seeds = list(range(40))
+    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
+    plain, _ = simulate_cases(seeds, base)
+    assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
+
+
 def test_squeezed_jam_distance_identical(numpy_path):
     """Issue 24's ``seek_jam`` (the squeezing host's jam distance shortened while it seeks and
     changes lane, relaxing after the merge): both paths agree bit for bit with it on, and the
@@ -820,7 +835,8 @@ def test_phases_identical(preset, search, policy):
         preset = replace(base, host=replace(base.host, aux_gain_spread=3.0))
     if preset == "us101_floor":  # issue 24's aux_speed_floor on, with the spread
         base = get_preset("us101_moderate_aux")
-        preset = replace(base, host=replace(base.host, aux_gain_spread=2.0, aux_speed_floor=0.6))
+        preset = replace(base, host=replace(base.host, aux_gain_spread=2.0, aux_speed_floor=0.6,
+                                            pass_gain_cut=2.0))
     sim, params, eps = sample_scenarios(range(40), preset, n_steps=200)
     if search:
         params = replace(params, leader0=None)

@@ -337,6 +337,26 @@ def test_aux_speed_floor_keeps_the_host_faster_than_a_slow_lane():
     assert got["on"][2] > got["off"][2] + 0.15, got
 
 
+def test_pass_gain_cut_lets_a_passing_target_by_sooner():
+    """Issue 24's ``pass_gain_cut``: a host that eases off while the target behind it passes
+    is passed sooner, so the passing cases merge earlier after fewer approach frames; the same
+    scenarios merge, no collision, no host at the ramp end. Measured here (300 scenarios of
+    ``us101_moderate_aux``, seeds 100000-100299, cut 0 -> 3 m/s): 76 passing cases either
+    way, approach frames per passing case 132.5 -> 125.2, their merge position median 0.83 ->
+    0.75."""
+    off = get_preset("us101_moderate_aux")
+    seeds = list(range(100000, 100300))
+    runs = _simulated_off_on(off, "pass_gain_cut", 0.0, 3.0, seeds, min_ok=280)
+    got = {}
+    for name, (preset, cases) in runs.items():
+        passed = [c for c in cases if c.outcome is Outcome.PASS]
+        s = merge_samples(passed, road=preset.road)
+        got[name] = (len(passed), s["state_speed"].size / len(passed), np.median(s["merge_position"]))
+    assert abs(got["on"][0] - got["off"][0]) <= 5, got
+    assert got["on"][1] < got["off"][1] - 4.0, got
+    assert got["on"][2] < got["off"][2] - 0.04, got
+
+
 def test_squeezed_jam_distance_shortens_the_short_accepted_lead_gaps():
     """Issue 24's ``seek_jam``: on I-80 (about 4 m/s) the squeezing host's desired gap is mostly
     its jam distance, so shortening it while the host seeks and changes lane makes the short
