@@ -607,6 +607,10 @@ PRESETS: dict[str, DriverPreset] = {
     # not yet the defaults (docs/calibration.md says what they reach and what they miss)
     "i80_congested_aux": _shipped("i80_congested_aux"),
     "us101_moderate_aux": _shipped("us101_moderate_aux"),
+    # issue 24 round 10's candidate: us101_moderate_aux with the round-10 host terms
+    # (aux_gain_spread, aux_speed_floor, pass_gain_cut) and the target's yield gap searched
+    # under the acceptance rule (docs/calibration.md, round 10); not the default
+    "us101_moderate_r10": _shipped("us101_moderate_r10"),
     "free_flow": DriverPreset(
         # Free flow (inferred): ~29 m/s main-lane speed, ramp 15-28 m/s, Treiber's IDM defaults
         # with narrower spreads, critical gaps ~0.5-0.6 s (I-24 free-flow class), LC median 5 s.

@@ -48,6 +48,23 @@ def test_shipped_calibrations_are_the_registered_presets(name):
             assert hasattr(PRESETS[name], group), key
 
 
+def test_round_10_candidate_is_the_registered_preset():
+    """``us101_moderate_r10`` (issue 24 round 10, a search under the acceptance rule, not a
+    ``calibrate`` study): the file is what ``save_preset`` writes for the registered preset, on
+    ``us101_moderate_aux``'s road and with the three round-10 host terms on."""
+    path = resources.files("merge_env.sim").joinpath("calibrations", "us101_moderate_r10.json")
+    doc = json.loads(path.read_text())
+    preset = PRESETS["us101_moderate_r10"]
+    assert doc["preset"] == preset_to_dict(preset) and preset.name == "us101_moderate_r10"
+    assert doc["calibration"]["base_preset"] == "us101_moderate_aux"
+    assert preset.road == PRESETS["us101_moderate_aux"].road
+    host = preset.host
+    assert host.aux_gain_spread > 0 and host.aux_speed_floor > 0 and host.pass_gain_cut > 0
+    for key in doc["calibration"]["params"]:
+        group, _, field = key.partition(".")
+        assert hasattr({"host": host, "target": preset.target}[group], field) if field else hasattr(preset, group), key
+
+
 def _set(path: str, value):
     """A change to the preset document: ``preset.<path> = value`` (``version`` / ``-version``
     at the top)."""
