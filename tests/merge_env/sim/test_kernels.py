@@ -111,7 +111,8 @@ def _cases_on_both_paths(seeds, preset, numpy_path, more_than: int = -1):
     return fast
 
 
-@pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate", "free_flow", "us101_moderate_aux"])
+@pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate", "free_flow", "us101_moderate_aux",
+                                    "us101_moderate_r10"])
 def test_simulate_cases_identical(preset, numpy_path):
     _cases_on_both_paths([3, 17, 101, 2024], preset, numpy_path)
 
@@ -162,6 +163,51 @@ def test_drop_reach_identical(drop_speed, numpy_path):
     assert base.host.drop_reach == 0.0
     base = replace(base, host=replace(base.host, drop_speed=drop_speed))
     preset = replace(base, host=replace(base.host, drop_reach=6.0))
+    seeds = list(range(40))
+    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
+    plain, _ = simulate_cases(seeds, base)
+    assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
+
+
+@pytest.mark.parametrize("spread", [1.5, 4.0])
+def test_aux_gain_spread_identical(spread, numpy_path):
+    """Issue 24's ``aux_gain_spread`` (the free auxiliary-lane speed gain spread by the host's
+    desired-speed draw): both paths agree bit for bit with it on, and the parameter acts; at its
+    default 0 the preset simulates as before."""
+    base = get_preset("us101_moderate_aux")
+    assert base.host.aux_gain_spread == 0.0 and base.aux_gain_slope() == 0.0
+    preset = replace(base, host=replace(base.host, aux_gain_spread=spread))
+    assert preset.aux_gain_slope() > 0.0
+    seeds = list(range(40))
+    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
+    plain, _ = simulate_cases(seeds, base)
+    assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
+
+
+@pytest.mark.parametrize("spread", [0.0, 2.0])
+def test_aux_speed_floor_identical(spread, numpy_path):
+    """Issue 24's ``aux_speed_floor`` (free auxiliary-lane driving at least that share of the
+    host's desired speed), with ``aux_gain_spread`` off and on: both paths agree bit for bit,
+    and the parameter acts; at its default 0 the preset simulates as before."""
+    base = get_preset("us101_moderate_aux")
+    assert base.host.aux_speed_floor == 0.0
+    base = replace(base, host=replace(base.host, aux_gain_spread=spread))
+    preset = replace(base, host=replace(base.host, aux_speed_floor=0.6))
+    seeds = list(range(40))
+    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
+    plain, _ = simulate_cases(seeds, base)
+    assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
+
+
+@pytest.mark.parametrize("spread", [0.0, 2.0])
+def test_pass_gain_cut_identical(spread, numpy_path):
+    """Issue 24's ``pass_gain_cut`` (the free auxiliary-lane gain lowered while the target behind
+    the host passes), with ``aux_gain_spread`` off and on: both paths agree bit for bit, and the
+    parameter acts; at its default 0 the preset simulates as before."""
+    base = get_preset("us101_moderate_aux")
+    assert base.host.pass_gain_cut == 0.0
+    base = replace(base, host=replace(base.host, aux_gain_spread=spread))
+    preset = replace(base, host=replace(base.host, pass_gain_cut=2.0))
     seeds = list(range(40))
     fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
     plain, _ = simulate_cases(seeds, base)
@@ -773,7 +819,9 @@ def _compare_phases(sim, params, eps, ov, seen):
                                                             ("us101_moderate", True, False),
                                                             ("i80_inattentive", False, False),
                                                             ("i80_congested", False, True),
-                                                            ("i80_congested_jam", False, False)])
+                                                            ("i80_congested_jam", False, False),
+                                                            ("us101_spread", False, False),
+                                                            ("us101_floor", False, False)])
 def test_phases_identical(preset, search, policy):
     """Each phase of the kernel's step (``*_rows`` in :mod:`merge_env.sim.kernels`) equals the
     oracle's phase of the same name bit for bit on the same inputs, on states along sampled
@@ -783,6 +831,13 @@ def test_phases_identical(preset, search, policy):
     if preset == "i80_congested_jam":  # issue 24's seek_jam on
         base = get_preset("i80_congested")
         preset = replace(base, host=replace(base.host, seek_jam=0.3))
+    if preset == "us101_spread":  # issue 24's aux_gain_spread on (free aux-lane driving on)
+        base = get_preset("us101_moderate_aux")
+        preset = replace(base, host=replace(base.host, aux_gain_spread=3.0))
+    if preset == "us101_floor":  # issue 24's aux_speed_floor on, with the spread
+        base = get_preset("us101_moderate_aux")
+        preset = replace(base, host=replace(base.host, aux_gain_spread=2.0, aux_speed_floor=0.6,
+                                            pass_gain_cut=2.0))
     sim, params, eps = sample_scenarios(range(40), preset, n_steps=200)
     if search:
         params = replace(params, leader0=None)
