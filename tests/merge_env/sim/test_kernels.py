@@ -141,77 +141,43 @@ def test_aux_lane_free_driving_identical(numpy_path):
     assert not all(a.equals(b) for a, b in zip(fast, plain))  # the parameters act
 
 
-@pytest.mark.parametrize("sync_distance", [0.0, 100.0])
-def test_dropping_behind_a_passing_target_identical(sync_distance, numpy_path):
-    """Issue 24's ``drop_speed`` (a host dropping behind a passing target alongside), with the
-    free auxiliary-lane driving off and on: both paths agree bit for bit, and the term acts."""
-    base = get_preset("us101_moderate_aux")
-    base = replace(base, host=replace(base.host, sync_distance=sync_distance, drop_speed=0.0))
-    preset = replace(base, host=replace(base.host, drop_speed=3.0))
+HOST_TERMS = [  # (name, the base's host fields, the term's field and value)
+    ("drop_speed, no free aux driving", {"sync_distance": 0.0, "drop_speed": 0.0}, "drop_speed", 3.0),
+    ("drop_speed, free aux driving", {"sync_distance": 100.0, "drop_speed": 0.0}, "drop_speed", 3.0),
+    ("drop_reach, drop_speed off", {"drop_speed": 0.0}, "drop_reach", 6.0),
+    ("drop_reach, drop_speed on", {"drop_speed": 3.0}, "drop_reach", 6.0),
+    ("aux_gain_spread 1.5", {}, "aux_gain_spread", 1.5),
+    ("aux_gain_spread 4", {}, "aux_gain_spread", 4.0),
+    ("aux_speed_floor, spread off", {"aux_gain_spread": 0.0}, "aux_speed_floor", 0.6),
+    ("aux_speed_floor, spread on", {"aux_gain_spread": 2.0}, "aux_speed_floor", 0.6),
+    ("pass_gain_cut, spread off", {"aux_gain_spread": 0.0}, "pass_gain_cut", 2.0),
+    ("pass_gain_cut, spread on", {"aux_gain_spread": 2.0}, "pass_gain_cut", 2.0),
+]
+"""Issue 24's host terms on ``us101_moderate_aux``: ``drop_speed`` (dropping behind a passing
+target alongside), ``drop_reach`` (a passing target farther behind than that is not dropped
+behind yet), ``aux_gain_spread`` (the free auxiliary-lane speed gain spread by the host's
+desired-speed draw), ``aux_speed_floor`` (free auxiliary-lane driving at least that share of
+the host's desired speed) and ``pass_gain_cut`` (that gain lowered while the target behind the
+host passes), each alone or with another term."""
+
+
+@pytest.mark.parametrize("base_fields, field, value", [t[1:] for t in HOST_TERMS],
+                         ids=[t[0] for t in HOST_TERMS])
+def test_host_terms_identical(base_fields, field, value, numpy_path):
+    """Each of :data:`HOST_TERMS`: both paths agree bit for bit with it on, and the term acts
+    (the host's tracks differ from the base's); the shipped candidate has every term but
+    ``drop_speed`` off (0), so that it simulates as before they existed."""
+    shipped = get_preset("us101_moderate_aux")
+    assert (shipped.host.drop_reach, shipped.host.aux_gain_spread, shipped.host.aux_speed_floor,
+            shipped.host.pass_gain_cut, shipped.aux_gain_slope()) == (0.0, 0.0, 0.0, 0.0, 0.0)
+    base = replace(shipped, host=replace(shipped.host, **base_fields))
+    preset = replace(base, host=replace(base.host, **{field: value}))
+    if field == "aux_gain_spread":
+        assert preset.aux_gain_slope() > 0.0
     seeds = list(range(40))
     fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
     plain, _ = simulate_cases(seeds, base)
-    assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
-
-
-@pytest.mark.parametrize("drop_speed", [0.0, 3.0])
-def test_drop_reach_identical(drop_speed, numpy_path):
-    """Issue 24's ``drop_reach`` (a passing target farther behind the host than that is not
-    dropped behind yet), with ``drop_speed`` off and on: both paths agree bit for bit, and the
-    parameter acts; at its default 0 the preset simulates as before."""
-    base = get_preset("us101_moderate_aux")
-    assert base.host.drop_reach == 0.0
-    base = replace(base, host=replace(base.host, drop_speed=drop_speed))
-    preset = replace(base, host=replace(base.host, drop_reach=6.0))
-    seeds = list(range(40))
-    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
-    plain, _ = simulate_cases(seeds, base)
-    assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
-
-
-@pytest.mark.parametrize("spread", [1.5, 4.0])
-def test_aux_gain_spread_identical(spread, numpy_path):
-    """Issue 24's ``aux_gain_spread`` (the free auxiliary-lane speed gain spread by the host's
-    desired-speed draw): both paths agree bit for bit with it on, and the parameter acts; at its
-    default 0 the preset simulates as before."""
-    base = get_preset("us101_moderate_aux")
-    assert base.host.aux_gain_spread == 0.0 and base.aux_gain_slope() == 0.0
-    preset = replace(base, host=replace(base.host, aux_gain_spread=spread))
-    assert preset.aux_gain_slope() > 0.0
-    seeds = list(range(40))
-    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
-    plain, _ = simulate_cases(seeds, base)
-    assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
-
-
-@pytest.mark.parametrize("spread", [0.0, 2.0])
-def test_aux_speed_floor_identical(spread, numpy_path):
-    """Issue 24's ``aux_speed_floor`` (free auxiliary-lane driving at least that share of the
-    host's desired speed), with ``aux_gain_spread`` off and on: both paths agree bit for bit,
-    and the parameter acts; at its default 0 the preset simulates as before."""
-    base = get_preset("us101_moderate_aux")
-    assert base.host.aux_speed_floor == 0.0
-    base = replace(base, host=replace(base.host, aux_gain_spread=spread))
-    preset = replace(base, host=replace(base.host, aux_speed_floor=0.6))
-    seeds = list(range(40))
-    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
-    plain, _ = simulate_cases(seeds, base)
-    assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
-
-
-@pytest.mark.parametrize("spread", [0.0, 2.0])
-def test_pass_gain_cut_identical(spread, numpy_path):
-    """Issue 24's ``pass_gain_cut`` (the free auxiliary-lane gain lowered while the target behind
-    the host passes), with ``aux_gain_spread`` off and on: both paths agree bit for bit, and the
-    parameter acts; at its default 0 the preset simulates as before."""
-    base = get_preset("us101_moderate_aux")
-    assert base.host.pass_gain_cut == 0.0
-    base = replace(base, host=replace(base.host, aux_gain_spread=spread))
-    preset = replace(base, host=replace(base.host, pass_gain_cut=2.0))
-    seeds = list(range(40))
-    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
-    plain, _ = simulate_cases(seeds, base)
-    assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the parameter acts
+    assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the term acts
 
 
 def test_squeezed_jam_distance_identical(numpy_path):
