@@ -41,8 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="replace the stored study, even one run with other targets, preset, "
                              "cases or seed (without it such a study is an error)")
     parser.add_argument("--params", default=None, metavar="PATH[,PATH...]",
-                        help="fit only these parameters of the default space (comma-separated "
-                             "paths, e.g. host.sync_distance,host.aux_speed_gain); default: all")
+                        help="fit only these parameters (comma-separated paths, e.g. "
+                             "host.sync_distance,host.aux_speed_gain; the default space or the "
+                             "optional round-10 terms such as host.aux_gain_spread); default: "
+                             "the default space")
     parser.add_argument("--cases", type=int, default=300, metavar="K",
                         help="scenarios simulated per trial (default 300)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sampler and scenarios")
@@ -62,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
     # imported when the command runs: `mergebench --help` loads none of this
     from merge_env.calibration.fit import (
         DEFAULT_SPACE,
+        NAMED_SPACE,
         LossScale,
         calibrate,
         finite_targets,
@@ -83,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     backend_config(args)
     space = DEFAULT_SPACE
     if args.params is not None:
-        known = {spec.path: spec for spec in DEFAULT_SPACE}
+        known = NAMED_SPACE
         names = [name.strip() for name in args.params.split(",")]
         bad = next((name for name in names if name not in known), None)
         if bad is not None or len(set(names)) != len(names):

@@ -65,6 +65,8 @@ except ImportError:  # pragma: no cover - Windows: no lock
 __all__ = [
     "DEFAULT_SPACE",
     "LOSS_VERSION",
+    "NAMED_SPACE",
+    "OPTIONAL_SPACE",
     "SCALE_FLOOR",
     "CalibrationResult",
     "LossScale",
@@ -178,6 +180,23 @@ its free auxiliary-lane driving (synchronisation distance and speed above the la
 its speed below a passing target it drops behind, how far behind it such a target may be and
 the squeeze of its jam distance (issue 24),
 the target's yield bias and gap, the traffic's initial headways)."""
+
+
+OPTIONAL_SPACE: tuple[ParamSpec, ...] = (
+    ParamSpec("host.aux_gain_spread", 0.0, 5.0),
+    ParamSpec("host.aux_speed_floor", 0.0, 0.9),
+    ParamSpec("host.pass_gain_cut", 0.0, 6.0),
+    ParamSpec("target.pass_speed_gain", 0.0, 4.0),
+)
+"""Parameters :func:`calibrate` fits only when they are named (``calibrate --params``), not by
+default: issue 24's round-10 host terms (the spread of the free auxiliary-lane speed gain by the
+host's desired speed [m/s], the floor of that driving as a share of its desired speed [-], the
+gain lowered while the target behind it passes [m/s]; all 0 = off in the shipped presets) and
+the passing target's speed gain [m/s]. Kept out of :data:`DEFAULT_SPACE` so that a default fit
+searches what it always searched."""
+
+NAMED_SPACE: Mapping[str, ParamSpec] = {spec.path: spec for spec in (*DEFAULT_SPACE, *OPTIONAL_SPACE)}
+"""Every parameter ``calibrate --params`` may name, by path."""
 
 
 def _get(obj: Any, path: str) -> Any:

@@ -111,6 +111,39 @@ def test_cli_params_fits_only_the_named_parameters(tmp_path, capsys):
     assert len(err.splitlines()) == 1 and "--params: unknown parameter 'host.nonsense'" in err
 
 
+def test_cli_params_names_the_optional_round_10_terms(tmp_path, capsys):
+    """Issue 24's round-10 host terms are not in the default space (a default fit searches what
+    it always searched) but ``--params`` may name them: the study searches them in their ranges,
+    the fit takes a tried value, and every other field keeps the base preset's."""
+    from merge_env.calibration.fit import DEFAULT_SPACE, OPTIONAL_SPACE
+
+    names = ["host.aux_gain_spread", "host.pass_gain_cut"]
+    assert not {s.path for s in DEFAULT_SPACE} & {s.path for s in OPTIONAL_SPACE}
+    assert set(names) <= {s.path for s in OPTIONAL_SPACE}
+    out = tmp_path / "p.json"
+    targets = tmp_path / "t.json"
+    targets.write_text(json.dumps({"source": "hand", "quantities": {"state_lag_dv": {"p10": -5.6}}}))
+    assert main(["calibrate", "--preset", "us101_moderate_aux", "--targets", str(targets),
+                 "--trials", "2", "--cases", "20", "--out", str(out), "--no-progress",
+                 "--params", ",".join(names)]) == 0
+    doc = json.loads(out.read_text())
+    assert sorted(doc["calibration"]["params"]) == names
+    base, fitted = get_preset("us101_moderate_aux"), load_preset(out)
+    assert (base.host.aux_gain_spread, base.host.pass_gain_cut) == (0.0, 0.0)
+    storage = f"sqlite:///{out.with_suffix('.db')}"
+    (summary,) = optuna.get_all_study_summaries(storage)
+    tried = [t.params for t in optuna.load_study(study_name=summary.study_name, storage=storage).trials]
+    assert len(tried) == 2 and all(sorted(t) == names for t in tried)
+    spec = {s.path: s for s in OPTIONAL_SPACE}
+    assert any(t[n] > 0.0 for t in tried for n in names)  # the sampler moved them off 0
+    assert all(spec[n].low <= t[n] <= spec[n].high for t in tried for n in names)
+    assert fitted.host.aux_gain_spread in {t["host.aux_gain_spread"] for t in tried}
+    assert fitted.host.pass_gain_cut in {t["host.pass_gain_cut"] for t in tried}
+    rest = {k: v for k, v in vars(fitted.host).items() if k not in ("aux_gain_spread", "pass_gain_cut")}
+    assert rest == {k: v for k, v in vars(base.host).items() if k in rest}
+    assert fitted.target == base.target
+
+
 def test_cli_rejects_a_bad_preset_file(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"format": "mergebench-preset", "version": 1,
