@@ -270,9 +270,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._lo = self.single_action_space.low.astype(np.float64) - 1e-6
         self._hi = self.single_action_space.high.astype(np.float64) + 1e-6
         # batch-by-batch step (no fused step): the scenarios are a group of an episode engine,
-        # row r episode self._ids[r] (new ids from self._next_id at each autoreset)
+        # its rows' episode ids (EpisodeBatch.group_ids), new ones from self._next_id at each
+        # autoreset
         self._eng: EpisodeBatch | None = None
-        self._ids = np.arange(num_envs)
         self._next_id = num_envs
         self._params: SimParams | None = None  # fused step: the params snapshot's template
         self._fast = False  # fused step: state and parameters in the buffers below
@@ -427,8 +427,8 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         self._fast = False
         sim, p = self._new(self.num_envs)
         self._eng = EpisodeBatch(self.preset, self.time, max_steps=self.max_steps)
-        self._ids, self._next_id = np.arange(self.num_envs), self.num_envs
-        self._eng.start_group(GROUP, self._ids.tolist(), sim, p, rng=self._rng)
+        self._next_id = self.num_envs
+        self._eng.start_group(GROUP, range(self.num_envs), sim, p, rng=self._rng)
         self._needs_reset[:] = False
         if p.leader0 is not None and p.dyn.accel_noise == 0:
             self._init_buffers()
@@ -599,10 +599,10 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         stream start in their rows (:meth:`merge_env.sim.episodes.EpisodeBatch.restart`)."""
         assert self._eng is not None
         src_sim, src_params, src = self._draw(rows.size)
-        new = np.arange(self._next_id, self._next_id + rows.size)
+        ids = self._eng.group_ids(GROUP)
+        new = range(self._next_id, self._next_id + rows.size)
         self._next_id += rows.size
-        self._eng.restart(self._ids[rows].tolist(), new.tolist(), src_sim, src_params, src)
-        self._ids[rows] = new
+        self._eng.restart([ids[r] for r in rows.tolist()], new, src_sim, src_params, src)
 
     def _reset_ended(self, obs: NDArray[np.float32], reward: NDArray[np.float64],
                      terminated: NDArray[np.bool_], truncated: NDArray[np.bool_], infos: dict[str, Any]
