@@ -155,38 +155,32 @@ def handed_over_drivers(sim: SimState, road: RoadGeometry, dt: float) -> SimStat
                                         lc_dur=np.full(y.shape, 2.0)))
 
 
-def _splice_fields(full: Any, part: Any, idx: NDArray[np.int64], names: list[str]) -> dict[str, Any]:
-    """Copies of the array fields ``names`` of ``full`` with rows ``idx`` set to ``part``'s."""
+def _splice_rows(full: Any, part: Any, src: NDArray[np.int64], idx: NDArray[np.int64],
+                 names: list[str]) -> dict[str, Any]:
+    """Copies of the array fields ``names`` of ``full`` (the others, e.g. ``None``, left out)
+    with rows ``idx`` set to rows ``src`` of ``part``."""
     out = {}
     for name in names:
         arr = getattr(full, name)
         if isinstance(arr, np.ndarray):
             new = arr.copy()
-            new[idx] = getattr(part, name)
+            new[idx] = getattr(part, name)[src]
             out[name] = new
     return out
 
 
-def _splice_rows(full: Any, part: Any, src: NDArray[np.int64], idx: NDArray[np.int64],
-                 names: list[str]) -> dict[str, Any]:
-    """Copies of arrays ``names`` of ``full`` with rows ``idx`` set to rows ``src`` of ``part``."""
-    out = {}
-    for name in names:
-        new = getattr(full, name).copy()
-        new[idx] = getattr(part, name)[src]
-        out[name] = new
-    return out
-
-
 def _splice(sim: SimState, params: SimParams, new_sim: SimState, new_params: SimParams,
-            idx: NDArray[np.int64]) -> tuple[SimState, SimParams]:
-    """Rows ``idx`` of a batch replaced by the scenes ``new_sim`` / ``new_params`` (one per
-    row, in order): new arrays throughout (nothing of ``sim`` / ``params`` is written)."""
-    sc = SceneState(**_splice_fields(sim.scene, new_sim.scene, idx, [f.name for f in fields(SceneState)]))
-    ds = DriverState(**_splice_fields(sim.drivers, new_sim.drivers, idx, [f.name for f in fields(DriverState)]))
-    dnames = [f.name for f in fields(DriverParams)]
-    dp = replace(params.drivers, **_splice_fields(params.drivers, new_params.drivers, idx, dnames))
-    pk = _splice_fields(params, new_params, idx, ["vl_x0", "seeds", "home_center", "lane_idx", "leader0"])
+            src: NDArray[np.int64], idx: NDArray[np.int64]) -> tuple[SimState, SimParams]:
+    """Rows ``idx`` of a batch replaced by the scenes ``src`` of ``new_sim`` / ``new_params``
+    (one per row, in order): new arrays throughout (nothing of ``sim`` / ``params`` is
+    written)."""
+    def rows(full: Any, part: Any, names: list[str]) -> dict[str, Any]:
+        return _splice_rows(full, part, src, idx, names)
+
+    sc = SceneState(**rows(sim.scene, new_sim.scene, [f.name for f in fields(SceneState)]))
+    ds = DriverState(**rows(sim.drivers, new_sim.drivers, [f.name for f in fields(DriverState)]))
+    dp = replace(params.drivers, **rows(params.drivers, new_params.drivers, [f.name for f in fields(DriverParams)]))
+    pk = rows(params, new_params, ["vl_x0", "seeds", "home_center", "lane_idx", "leader0"])
     return SimState(sc, ds), replace(params, drivers=dp, **pk)
 
 
@@ -205,7 +199,7 @@ def _splice_stepped(sim: SimState, params: SimParams, src_sim: SimState, src_par
     sc, ds = sim.scene, sim.drivers
     kin, dblk, kargs = packed_kinematics(sc), packed_drivers(ds), packed_kernel_args(params)
     if kin is None or dblk is None or kargs is None:
-        return _splice(sim, params, src_sim.take(src), src_params.take(src), idx)
+        return _splice(sim, params, src_sim, src_params, src, idx)
     ns, nd = src_sim.scene, src_sim.drivers
     for k, name in enumerate(KIN_FIELDS):
         kin[k, idx] = getattr(ns, name)[src]
@@ -445,7 +439,7 @@ class EpisodeBatch:
         if g.stepped:
             g.sim, g.params = _splice_stepped(g.sim, g.params, sim, params, src, rows)
         else:
-            g.sim, g.params = _splice(g.sim, g.params, sim.take(src), params.take(src), rows)
+            g.sim, g.params = _splice(g.sim, g.params, sim, params, src, rows)
         g.k = g.k.copy()
         g.k[rows] = 0
         for i in old:
