@@ -611,6 +611,10 @@ PRESETS: dict[str, DriverPreset] = {
     # (aux_gain_spread, aux_speed_floor, pass_gain_cut) and the target's yield gap searched
     # under the acceptance rule (docs/calibration.md, round 10); not the default
     "us101_moderate_r10": _shipped("us101_moderate_r10"),
+    # issue 24 round 11's candidate: us101_moderate_r10 moved for margin on the acceptance rule
+    # (the accepted lag gap and the new leader - merger sign; docs/calibration.md, round 11);
+    # not the default
+    "us101_moderate_r11": _shipped("us101_moderate_r11"),
     "free_flow": DriverPreset(
         # Free flow (inferred): ~29 m/s main-lane speed, ramp 15-28 m/s, Treiber's IDM defaults
         # with narrower spreads, critical gaps ~0.5-0.6 s (I-24 free-flow class), LC median 5 s.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from importlib import resources
 
@@ -63,6 +64,29 @@ def test_round_10_candidate_is_the_registered_preset():
     for key in doc["calibration"]["params"]:
         group, _, field = key.partition(".")
         assert hasattr({"host": host, "target": preset.target}[group], field) if field else hasattr(preset, group), key
+
+
+def test_round_11_candidate_is_the_registered_preset():
+    """``us101_moderate_r11`` (issue 24 round 11, a margin search from ``us101_moderate_r10``
+    under the acceptance rule, not a ``calibrate`` study): the file is what ``save_preset``
+    writes for the registered preset, on round 10's road and terms, only the searched fields
+    moved."""
+    path = resources.files("merge_env.sim").joinpath("calibrations", "us101_moderate_r11.json")
+    doc = json.loads(path.read_text())
+    preset, r10 = PRESETS["us101_moderate_r11"], PRESETS["us101_moderate_r10"]
+    assert doc["preset"] == preset_to_dict(preset) and preset.name == "us101_moderate_r11"
+    assert doc["calibration"]["base_preset"] == "us101_moderate_r10"
+    assert preset.road == r10.road and preset.idm == r10.idm and preset.traffic_speed == r10.traffic_speed
+    host, target = preset.host, preset.target
+    assert host.aux_gain_spread > 0 and host.aux_speed_floor > 0 and host.pass_gain_cut > 0
+    searched = set(doc["calibration"]["params"])
+    for group, now, before in (("host", host, r10.host), ("target", target, r10.target)):
+        for f in dataclasses.fields(now):
+            if f"{group}.{f.name}" not in searched:
+                assert getattr(now, f.name) == getattr(before, f.name), f"{group}.{f.name}"
+    for key in searched:
+        group, _, field = key.partition(".")
+        assert hasattr({"host": host, "target": target}[group], field), key
 
 
 def _set(path: str, value):
