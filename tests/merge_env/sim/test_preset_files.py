@@ -49,44 +49,31 @@ def test_shipped_calibrations_are_the_registered_presets(name):
             assert hasattr(PRESETS[name], group), key
 
 
-def test_round_10_candidate_is_the_registered_preset():
-    """``us101_moderate_r10`` (issue 24 round 10, a search under the acceptance rule, not a
-    ``calibrate`` study): the file is what ``save_preset`` writes for the registered preset, on
-    ``us101_moderate_aux``'s road and with the three round-10 host terms on."""
-    path = resources.files("merge_env.sim").joinpath("calibrations", "us101_moderate_r10.json")
+@pytest.mark.parametrize("name, base", [("us101_moderate_r10", "us101_moderate_aux"),
+                                        ("us101_moderate_r11", "us101_moderate_r10")])
+def test_searched_candidate_is_the_registered_preset(name, base):
+    """The candidates of issue 24's searches under the acceptance rule (round 10 from
+    ``us101_moderate_aux``, round 11 from round 10; not ``calibrate`` studies): the file is what
+    ``save_preset`` writes for the registered preset, on its base's road and IDM, with the three
+    round-10 host terms on, and only the fields its provenance names moved from the base."""
+    path = resources.files("merge_env.sim").joinpath("calibrations", f"{name}.json")
     doc = json.loads(path.read_text())
-    preset = PRESETS["us101_moderate_r10"]
-    assert doc["preset"] == preset_to_dict(preset) and preset.name == "us101_moderate_r10"
-    assert doc["calibration"]["base_preset"] == "us101_moderate_aux"
-    assert preset.road == PRESETS["us101_moderate_aux"].road
-    host = preset.host
-    assert host.aux_gain_spread > 0 and host.aux_speed_floor > 0 and host.pass_gain_cut > 0
-    for key in doc["calibration"]["params"]:
-        group, _, field = key.partition(".")
-        assert hasattr({"host": host, "target": preset.target}[group], field) if field else hasattr(preset, group), key
-
-
-def test_round_11_candidate_is_the_registered_preset():
-    """``us101_moderate_r11`` (issue 24 round 11, a margin search from ``us101_moderate_r10``
-    under the acceptance rule, not a ``calibrate`` study): the file is what ``save_preset``
-    writes for the registered preset, on round 10's road and terms, only the searched fields
-    moved."""
-    path = resources.files("merge_env.sim").joinpath("calibrations", "us101_moderate_r11.json")
-    doc = json.loads(path.read_text())
-    preset, r10 = PRESETS["us101_moderate_r11"], PRESETS["us101_moderate_r10"]
-    assert doc["preset"] == preset_to_dict(preset) and preset.name == "us101_moderate_r11"
-    assert doc["calibration"]["base_preset"] == "us101_moderate_r10"
-    assert preset.road == r10.road and preset.idm == r10.idm and preset.traffic_speed == r10.traffic_speed
+    preset, prev = PRESETS[name], PRESETS[base]
+    assert doc["preset"] == preset_to_dict(preset) and preset.name == name
+    assert doc["calibration"]["base_preset"] == base
+    assert preset.road == prev.road and preset.idm == prev.idm
     host, target = preset.host, preset.target
     assert host.aux_gain_spread > 0 and host.aux_speed_floor > 0 and host.pass_gain_cut > 0
     searched = set(doc["calibration"]["params"])
-    for group, now, before in (("host", host, r10.host), ("target", target, r10.target)):
+    for key in searched:
+        group, _, field = key.partition(".")
+        assert hasattr({"host": host, "target": target}[group], field) if field else hasattr(preset, group), key
+    if "traffic_speed" not in searched:
+        assert preset.traffic_speed == prev.traffic_speed
+    for group, now, before in (("host", host, prev.host), ("target", target, prev.target)):
         for f in dataclasses.fields(now):
             if f"{group}.{f.name}" not in searched:
                 assert getattr(now, f.name) == getattr(before, f.name), f"{group}.{f.name}"
-    for key in searched:
-        group, _, field = key.partition(".")
-        assert hasattr({"host": host, "target": target}[group], field), key
 
 
 def _set(path: str, value):
