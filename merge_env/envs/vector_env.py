@@ -38,7 +38,8 @@ outside the env sees these buffers: :attr:`RampMergeVectorEnv.sim` and
 scenarios come from a pool of 256 (the same seed stream, so the same scenarios); on the kernel
 path the pool is kept packed (the kernel reads its rows directly) and its scenarios are sampled
 ahead in batches of 1,024 (the sampler has a large cost per call); the noise innovations of step
-``k`` are drawn at the end of step ``k - 1`` (the same stream of values).
+``k`` are drawn at the end of step ``k - 1`` (the same stream of values; on the kernel path by
+:func:`merge_env.sim.pcg64.standard_normals`, numpy's generator's values in a compiled loop).
 
 The episode engine: scenarios the fused step does not cover (searched leaders, actuation noise)
 are one batched group of :class:`merge_env.sim.episodes.EpisodeBatch`
@@ -123,6 +124,7 @@ from merge_env.sim.packing import (
     params_from_blocks,
     state_blocks,
 )
+from merge_env.sim.pcg64 import generator_words, standard_normals
 from merge_env.sim.sampling import sample_scenarios
 from merge_env.sim.scenario import N_NOISE, SimParams, SimState
 from merge_env.sim.state import HOST, TARGET, SceneState
@@ -467,6 +469,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
             self._pool = None
         self._buf = bf
         self._rng.standard_normal(out=bf["eps"])  # the first step's innovations
+        # the later steps' innovations continue its stream in a compiled loop (merge_env.sim.pcg64:
+        # the same values, a third of the time); the generator itself is not advanced from here
+        bf["eps_words"] = generator_words(self._rng)
         self._fast = True
         self._eng = None  # the buffers hold the state from now on
 
@@ -678,6 +683,9 @@ class RampMergeVectorEnv(gymnasium.vector.VectorEnv):
         bf["state"], bf["next"] = nxt, bf["state"]
         bf["ph"], bf["n_end"], bf["parity"] = ph_n, n_end, 1 - bf["parity"]
         self._needs_reset = terminated | truncated
-        self._rng.standard_normal(out=bf["eps"])  # the next step's innovations
+        if bf["eps_words"] is None:  # the next step's innovations
+            self._rng.standard_normal(out=bf["eps"])
+        else:
+            standard_normals(bf["eps_words"], bf["eps"])
         terms = dict(zip(REWARD_TERMS, tb))
         return obs, reward, terminated, truncated, {"event": event, "reward_terms": terms}

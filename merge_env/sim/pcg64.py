@@ -41,7 +41,16 @@ except ImportError:  # pragma: no cover - a numba without them: numpy's generato
     wi_double = fi_double = np.zeros(256)
     ziggurat_nor_r = ziggurat_nor_inv_r = 0.0
 
-__all__ = ["NORMAL", "NUMBA_STREAMS", "UNIFORM", "draw_rows", "numba_streams_ok", "seed_states"]
+__all__ = [
+    "NORMAL",
+    "NUMBA_STREAMS",
+    "UNIFORM",
+    "draw_rows",
+    "generator_words",
+    "numba_streams_ok",
+    "seed_states",
+    "standard_normals",
+]
 
 NORMAL = 0
 """Group kind of :func:`draw_rows`: standard normals (``Generator.standard_normal``)."""
@@ -215,6 +224,27 @@ def draw_rows(seeds: NDArray[np.int64], kinds: NDArray[np.int64], counts: NDArra
                     out[b, j] = _next_double(st)
                     j += 1
     return out
+
+
+def generator_words(rng: np.random.Generator) -> NDArray[np.uint64] | None:
+    """The state of ``rng``'s PCG64 as the words ``[state_hi, state_lo, inc_hi, inc_lo]`` that
+    :func:`standard_normals` steps (a new array; ``rng`` itself is not advanced by it), or
+    ``None`` where its bit generator is not numpy's ``PCG64`` or :data:`NUMBA_STREAMS` does not
+    hold (then draw from ``rng`` itself)."""
+    if not NUMBA_STREAMS or type(rng.bit_generator) is not np.random.PCG64:
+        return None
+    st = rng.bit_generator.state["state"]
+    m = (1 << 64) - 1
+    return np.array([st["state"] >> 64, st["state"] & m, st["inc"] >> 64, st["inc"] & m], np.uint64)
+
+
+@njit(cache=True, error_model="numpy")
+def standard_normals(st: NDArray[np.uint64], out: NDArray[np.float64]) -> None:
+    """``Generator.standard_normal(out=out)`` for a 1-D ``out`` of the generator whose PCG64 words
+    are ``st`` (:func:`generator_words`): the same values in the same order, ``st`` stepped in
+    place (about 4 ns a value here against numpy's 10-13, for the vector env's innovations)."""
+    for i in range(out.shape[0]):
+        out[i] = _standard_normal(st)
 
 
 def numba_streams_ok() -> bool:

@@ -105,3 +105,28 @@ def test_without_the_jit_numpys_generators_draw(tmp_path):
                          capture_output=True, text=True, check=True, cwd=tmp_path).stdout.split()
     assert out[:2] == ["False", "True"]
     assert out[2] == sample_scenarios([12345], "i80_congested")[0].scene.x.tobytes().hex()
+
+
+@pytest.mark.parametrize("seed", [0, 2**63 - 1, 987654321])
+def test_standard_normals_continue_a_generators_stream(seed):
+    """``generator_words`` then ``standard_normals`` (the vector env's innovations) give what the
+    generator itself would draw next, wherever it stands in its stream (here after a mixed
+    prefix of draws; 30,000 normals pass the ziggurat's rejection and tail paths), and leave the
+    generator where it was."""
+    rng = np.random.default_rng(seed)
+    rng.random(3)
+    rng.standard_normal(11)
+    words = pcg64.generator_words(rng)
+    assert words is not None and words.dtype == np.uint64 and words.shape == (4,)
+    before = rng.bit_generator.state
+    got = np.empty(30_000)
+    for lo in range(0, got.size, 1000):  # consecutive calls continue one stream
+        pcg64.standard_normals(words, got[lo:lo + 1000])
+    assert rng.bit_generator.state == before
+    assert np.array_equal(got, rng.standard_normal(got.size))
+
+
+def test_generator_words_refuse_other_bit_generators():
+    """Only numpy's PCG64 has these words: any other bit generator draws through numpy."""
+    assert pcg64.generator_words(np.random.Generator(np.random.MT19937(0))) is None
+    assert pcg64.generator_words(np.random.Generator(np.random.PCG64DXSM(0))) is None
