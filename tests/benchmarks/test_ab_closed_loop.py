@@ -39,6 +39,7 @@ def test_a_directory_that_is_no_checkout_is_refused_in_one_line(tmp_path) -> Non
     assert "Traceback" not in got.stderr
 
 
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="the script needs two cores")
 def test_a_side_that_fails_stops_the_other_instead_of_leaving_it_waiting(tmp_path) -> None:
     """A baseline checkout whose closed loop cannot even be imported: the candidate side, which
     would wait for the baseline to be warm forever, is stopped and the run names the side."""
