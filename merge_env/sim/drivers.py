@@ -426,16 +426,14 @@ class HostModel:
             lets it by, so the pass takes less relative travel at the host's speed above the
             lane (the gain may fall below 0: the host then drives below its chosen lead's
             speed). 0 (default): off, bit for bit as before.
-        drop_taper: gap error over which the drop behind a passing target tapers off [m]
-            (issue 24, round 12): while the host drops behind a passing target alongside
-            (``drop_speed``), it aims ``drop_speed * min(1, e / drop_taper)`` below the target's
-            speed, ``e = s0 + v T - lead_gap`` the distance still to go to its desired gap
-            behind the target (the squeezed jam distance and headway of the seeking host;
-            ``lead_gap`` < 0 while they overlap), so the host is nearer the target's speed
-            when the target has got ahead of it instead of ``drop_speed`` below it (the merger
-            much slower than its new lead and its lag for the frames after the drop:
-            docs/calibration.md, round 12). 0 (default): off, the full ``drop_speed`` to the end
-            of the overlap, bit for bit as before.
+        drop_taper: overlap over which the drop behind a passing target tapers off [m] (issue
+            24, round 12): while the host drops behind a passing target alongside (``drop_speed``),
+            it aims ``drop_speed * min(1, overlap / drop_taper)`` below the target's speed, the
+            overlap being how far the target's rear is still behind the host's front, so the host
+            is back near the target's speed when the target has got ahead of it instead of
+            ``drop_speed`` below it (the merger much slower than its new lead and its lag for the
+            frames after the drop: docs/calibration.md, round 12). 0 (default): off, the full
+            ``drop_speed`` to the end of the overlap, bit for bit as before.
     """
 
     crit_lead_median: float = 0.24

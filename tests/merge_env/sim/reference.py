@@ -286,9 +286,9 @@ def gap_acceptance(sim: SimState, params: SimParams, nb: tuple[NDArray[Any], ...
     dropping = (hm.drop_speed > 0.0) & has_lead & (lead == TARGET) & is_pass & (lead_gap < 0.0)
     drop_dv = hm.drop_speed
     # issue 24 (HostModel.drop_taper; 0 = off): the drop tapers off over the last drop_taper
-    # before the host's desired gap behind the target (its gap error while it overlaps)
+    # of the overlap (how far the target's rear is still behind the host's front)
     if hm.drop_speed > 0.0 and hm.drop_taper > 0.0:
-        drop_dv = hm.drop_speed * np.minimum(((hs0e + vh * hTe) - lead_gap) / hm.drop_taper, 1.0)
+        drop_dv = hm.drop_speed * np.minimum(-lead_gap / hm.drop_taper, 1.0)
     v_des = np.where(dropping, v_ld - drop_dv, v_des)
     a_ctrl = _clip(v_des - vh, -K.SEEK_DECEL, np.maximum(ha, K.SEEK_ACCEL))
     a_aim = np.where(lead_gap > 0.0, np.minimum(np.maximum(a_idm, -K.SEEK_IDM_DECEL), a_ctrl), a_ctrl)

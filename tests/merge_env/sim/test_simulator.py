@@ -358,17 +358,17 @@ def test_pass_gain_cut_lets_a_passing_target_by_sooner():
 
 
 def test_drop_taper_brings_the_host_back_to_the_passing_targets_speed():
-    """Issue 24's ``drop_taper``: a host whose drop behind a passing target tapers off as it
-    nears its desired gap behind the target is nearer the target's speed once the target has
-    got ahead, not ``drop_speed`` below it, so in the passing cases the merger's new lead is
-    less often much faster than it and its slow frames are fewer; no collision either way.
-    Measured here (300 scenarios of ``us101_moderate_aux`` with ``drop_speed`` 5.7 m/s, seeds
-    100000-100299, taper 0 -> 20 m): 289 / 290 cases, 76 / 77 passing, their lead dv p90 5.45
-    -> 4.26 m/s, approach speed p10 9.37 -> 10.07 m/s."""
+    """Issue 24's ``drop_taper``: a host whose drop behind a passing target tapers off with the
+    overlap left is near the target's speed once the target has got ahead, not ``drop_speed``
+    below it, so in the passing cases the merger's new lead is less often much faster than it
+    and its slow frames are fewer; no collision either way. Measured here (300 scenarios of
+    ``us101_moderate_aux`` with ``drop_speed`` 5.7 m/s, seeds 100000-100299, taper 0 -> 12 m):
+    289 / 290 cases, 76 / 73 passing, their lead dv p90 5.45 -> 4.17 m/s, approach speed p10
+    9.37 -> 10.18 m/s."""
     base = get_preset("us101_moderate_aux")
     off = replace(base, host=replace(base.host, drop_speed=5.7))
     assert off.host.drop_taper == 0.0 == HostModel().drop_taper
-    on = replace(off, host=replace(off.host, drop_taper=20.0))
+    on = replace(off, host=replace(off.host, drop_taper=12.0))
     seeds = list(range(100000, 100300))
     got = {}
     for name, preset in (("off", off), ("on", on)):
