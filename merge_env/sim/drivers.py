@@ -426,14 +426,6 @@ class HostModel:
             lets it by, so the pass takes less relative travel at the host's speed above the
             lane (the gain may fall below 0: the host then drives below its chosen lead's
             speed). 0 (default): off, bit for bit as before.
-        drop_taper: overlap over which the drop behind a passing target tapers off [m] (issue
-            24, round 12): while the host drops behind a passing target alongside (``drop_speed``),
-            it aims ``drop_speed * min(1, overlap / drop_taper)`` below the target's speed, the
-            overlap being how far the target's rear is still behind the host's front, so the host
-            is back near the target's speed when the target has got ahead of it instead of
-            ``drop_speed`` below it (the merger much slower than its new lead and its lag for the
-            frames after the drop: docs/calibration.md, round 12). 0 (default): off, the full
-            ``drop_speed`` to the end of the overlap, bit for bit as before.
     """
 
     crit_lead_median: float = 0.24
@@ -465,7 +457,6 @@ class HostModel:
     aux_gain_spread: float = 0.0
     aux_speed_floor: float = 0.0
     pass_gain_cut: float = 0.0
-    drop_taper: float = 0.0
 
     def __post_init__(self) -> None:
         _check("HostModel", self)
@@ -480,7 +471,7 @@ class HostModel:
                      ("crit_log_sd", "lc_log_sd", "forced_time", "forced_margin",
                       "seek_speed_gain", "sync_distance", "aux_speed_gain", "drop_speed",
                       "drop_reach", "aux_gain_spread", "aux_speed_floor",
-                      "pass_gain_cut", "drop_taper"))
+                      "pass_gain_cut"))
         if not self.nudge_max >= 0.2:  # the per-driver nudge is uniform in [0.2, nudge_max]
             raise ValueError(f"HostModel.nudge_max: must be >= 0.2 m, got {self.nudge_max!r}")
 

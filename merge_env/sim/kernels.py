@@ -61,8 +61,7 @@ slot 1 the target; the fixed numbers are the named model constants below (``MIN_
    :func:`gap_acceptance_rows`): the host's lead and lag in the merge lane are the nearest
    vehicles ahead / behind by body centres. A target that refuses longer than the host's
    ``patience`` is dropped behind (the host aims behind it; with ``drop_speed`` > 0 a passing
-   target still alongside is dropped behind at ``drop_speed`` below its speed, issue 24,
-   tapering off over the last ``drop_taper`` of the overlap, issue 24; with
+   target still alongside is dropped behind at ``drop_speed`` below its speed, issue 24; with
    ``drop_reach`` > 0 only once the target's front is within ``drop_reach`` behind the host's
    rear, issue 24); a
    yielding target slightly ahead is passed in front of. Seeking, the host keeps station one desired gap behind its lead at
@@ -302,7 +301,6 @@ CONSTANTS = (
     "aux_vmid",  # [m/s] middle of the host's desired-speed range (HostModel.aux_gain_spread)
     "aux_floor",  # [-] issue 24: free aux-lane aim at least this fraction of desired speed (0: off)
     "pass_cut",  # [m/s] issue 24: free aux-lane gain lowered while the target behind passes (0: off)
-    "drop_taper",  # [m] issue 24: overlap over which the drop behind a passing target tapers (0: off)
     "inatt",  # share of inattentive targets [-] (issue 22; 0: none)
     "inatt_c",  # courtesy below which a target is inattentive [logit units] (target_inattentive)
 )
@@ -1068,11 +1066,7 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
         # still alongside drops behind it drop_speed below its speed, not by station keeping
         dropping = c[KC.drop_dv] > 0.0 and has_lead and lead == 1 and dec == _PASS and lead_gap < 0.0
         if dropping:
-            # issue 24 (HostModel.drop_taper; 0 = off): the drop tapers off with the overlap left
-            ddv = c[KC.drop_dv]
-            if c[KC.drop_taper] > 0.0:
-                ddv = ddv * _mn(-lead_gap / c[KC.drop_taper], 1.0)
-            v_des = v_ld - ddv
+            v_des = v_ld - c[KC.drop_dv]
         a_ctrl = _mn(_mx(v_des - vh, -SEEK_DECEL), _mx(ha, SEEK_ACCEL))
         if lead_gap > 0.0:
             a_aim = _mn(_mx(a_idm, -SEEK_IDM_DECEL), a_ctrl)

@@ -336,7 +336,6 @@ CONSTANT_SOURCES: dict[str, ConstantSource] = {
     "aux_vmid": lambda p: p.preset.aux_desired_middle(),
     "aux_floor": lambda p: p.preset.host.aux_speed_floor,
     "pass_cut": lambda p: p.preset.host.pass_gain_cut,
-    "drop_taper": lambda p: p.preset.host.drop_taper,
     "inatt": lambda p: p.preset.target.inattentive_share,
     "inatt_c": lambda p: p.preset.target.inattentive_courtesy(),
 }

@@ -284,12 +284,7 @@ def gap_acceptance(sim: SimState, params: SimParams, nb: tuple[NDArray[Any], ...
     # issue 24 (HostModel.drop_speed; 0 = off): a host whose chosen lead is a passing target
     # still alongside drops behind it drop_speed below its speed, not by station keeping
     dropping = (hm.drop_speed > 0.0) & has_lead & (lead == TARGET) & is_pass & (lead_gap < 0.0)
-    drop_dv = hm.drop_speed
-    # issue 24 (HostModel.drop_taper; 0 = off): the drop tapers off over the last drop_taper
-    # of the overlap (how far the target's rear is still behind the host's front)
-    if hm.drop_speed > 0.0 and hm.drop_taper > 0.0:
-        drop_dv = hm.drop_speed * np.minimum(-lead_gap / hm.drop_taper, 1.0)
-    v_des = np.where(dropping, v_ld - drop_dv, v_des)
+    v_des = np.where(dropping, v_ld - hm.drop_speed, v_des)
     a_ctrl = _clip(v_des - vh, -K.SEEK_DECEL, np.maximum(ha, K.SEEK_ACCEL))
     a_aim = np.where(lead_gap > 0.0, np.minimum(np.maximum(a_idm, -K.SEEK_IDM_DECEL), a_ctrl), a_ctrl)
     a_aim = np.where(has_lead, a_aim, a_free)

@@ -357,31 +357,6 @@ def test_pass_gain_cut_lets_a_passing_target_by_sooner():
     assert got["on"][2] < got["off"][2] - 0.04, got
 
 
-def test_drop_taper_brings_the_host_back_to_the_passing_targets_speed():
-    """Issue 24's ``drop_taper``: a host whose drop behind a passing target tapers off with the
-    overlap left is near the target's speed once the target has got ahead, not ``drop_speed``
-    below it, so in the passing cases the merger's new lead is less often much faster than it
-    and its slow frames are fewer; no collision either way. Measured here (300 scenarios of
-    ``us101_moderate_aux`` with ``drop_speed`` 5.7 m/s, seeds 100000-100299, taper 0 -> 12 m):
-    289 / 290 cases, 76 / 73 passing, their lead dv p90 5.45 -> 4.17 m/s, approach speed p10
-    9.37 -> 10.18 m/s."""
-    base = get_preset("us101_moderate_aux")
-    off = replace(base, host=replace(base.host, drop_speed=5.7))
-    assert off.host.drop_taper == 0.0 == HostModel().drop_taper
-    on = replace(off, host=replace(off.host, drop_taper=12.0))
-    seeds = list(range(100000, 100300))
-    got = {}
-    for name, preset in (("off", off), ("on", on)):
-        cases, counts = simulate_cases(seeds, preset)
-        assert counts["collision"] == 0 and counts["ok"] >= 285, counts
-        passed = [c for c in cases if c.outcome is Outcome.PASS]
-        s = merge_samples(passed, road=preset.road)
-        got[name] = (len(passed), np.quantile(s["state_lead_dv"], 0.9), np.quantile(s["state_speed"], 0.1))
-    assert abs(got["on"][0] - got["off"][0]) <= 6, got
-    assert got["on"][1] < got["off"][1] - 0.8, got
-    assert got["on"][2] > got["off"][2] + 0.4, got
-
-
 def test_squeezed_jam_distance_shortens_the_short_accepted_lead_gaps():
     """Issue 24's ``seek_jam``: on I-80 (about 4 m/s) the squeezing host's desired gap is mostly
     its jam distance, so shortening it while the host seeks and changes lane makes the short
