@@ -615,6 +615,10 @@ PRESETS: dict[str, DriverPreset] = {
     # (the accepted lag gap and the new leader - merger sign; docs/calibration.md, round 11);
     # not the default
     "us101_moderate_r11": _shipped("us101_moderate_r11"),
+    # issue 24 round 13's candidate: us101_moderate_r11 with a narrower free auxiliary-lane
+    # speed (aux_gain_spread, aux_speed_gain, desired_ratio) that brings state speed p90 in
+    # (docs/calibration.md, round 13); not the default
+    "us101_moderate_r13": _shipped("us101_moderate_r13"),
     "free_flow": DriverPreset(
         # Free flow (inferred): ~29 m/s main-lane speed, ramp 15-28 m/s, Treiber's IDM defaults
         # with narrower spreads, critical gaps ~0.5-0.6 s (I-24 free-flow class), LC median 5 s.

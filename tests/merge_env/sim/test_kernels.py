@@ -112,7 +112,8 @@ def _cases_on_both_paths(seeds, preset, numpy_path, more_than: int = -1):
 
 
 @pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate", "free_flow", "us101_moderate_aux",
-                                    "us101_moderate_r10", "us101_moderate_r11"])
+                                    "us101_moderate_r10", "us101_moderate_r11",
+                                    "us101_moderate_r13"])
 def test_simulate_cases_identical(preset, numpy_path):
     _cases_on_both_paths([3, 17, 101, 2024], preset, numpy_path)
 

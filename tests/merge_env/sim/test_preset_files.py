@@ -50,7 +50,8 @@ def test_shipped_calibrations_are_the_registered_presets(name):
 
 
 @pytest.mark.parametrize("name, base", [("us101_moderate_r10", "us101_moderate_aux"),
-                                        ("us101_moderate_r11", "us101_moderate_r10")])
+                                        ("us101_moderate_r11", "us101_moderate_r10"),
+                                        ("us101_moderate_r13", "us101_moderate_r11")])
 def test_searched_candidate_is_the_registered_preset(name, base):
     """The candidates of issue 24's searches under the acceptance rule (round 10 from
     ``us101_moderate_aux``, round 11 from round 10; not ``calibrate`` studies): the file is what
