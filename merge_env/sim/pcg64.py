@@ -191,6 +191,15 @@ def seed_states(seeds: NDArray[np.int64]) -> NDArray[np.uint64]:
 
 
 @njit(cache=True, error_model="numpy")
+def standard_normals(st: NDArray[np.uint64], out: NDArray[np.float64]) -> None:
+    """``Generator.standard_normal(out=out)`` for a 1-D ``out`` of the generator whose PCG64 words
+    are ``st`` (:func:`generator_words`): the same values in the same order, ``st`` stepped in
+    place (about 4 ns a value here against numpy's 10-13, for the vector env's innovations)."""
+    for i in range(out.shape[0]):
+        out[i] = _standard_normal(st)
+
+
+@njit(cache=True, error_model="numpy")
 def draw_rows(seeds: NDArray[np.int64], kinds: NDArray[np.int64], counts: NDArray[np.int64]
               ) -> NDArray[np.float64]:
     """Each seed's ``default_rng`` drawing groups of values in order.
@@ -216,9 +225,8 @@ def draw_rows(seeds: NDArray[np.int64], kinds: NDArray[np.int64], counts: NDArra
         j = 0
         for g in range(kinds.shape[0]):
             if kinds[g] == NORMAL:
-                for _ in range(counts[g]):
-                    out[b, j] = _standard_normal(st)
-                    j += 1
+                standard_normals(st, out[b, j:j + counts[g]])
+                j += counts[g]
             else:
                 for _ in range(counts[g]):
                     out[b, j] = _next_double(st)
@@ -236,15 +244,6 @@ def generator_words(rng: np.random.Generator) -> NDArray[np.uint64] | None:
     st = rng.bit_generator.state["state"]
     m = (1 << 64) - 1
     return np.array([st["state"] >> 64, st["state"] & m, st["inc"] >> 64, st["inc"] & m], np.uint64)
-
-
-@njit(cache=True, error_model="numpy")
-def standard_normals(st: NDArray[np.uint64], out: NDArray[np.float64]) -> None:
-    """``Generator.standard_normal(out=out)`` for a 1-D ``out`` of the generator whose PCG64 words
-    are ``st`` (:func:`generator_words`): the same values in the same order, ``st`` stepped in
-    place (about 4 ns a value here against numpy's 10-13, for the vector env's innovations)."""
-    for i in range(out.shape[0]):
-        out[i] = _standard_normal(st)
 
 
 def numba_streams_ok() -> bool:
