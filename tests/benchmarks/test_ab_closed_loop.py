@@ -13,9 +13,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "benchmarks" / "ab_closed_loop.py"
+NEEDS_TWO_CORES = pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="the script needs two cores")
 
 
-@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="the script needs two cores")
+@NEEDS_TWO_CORES
 def test_one_checkout_against_itself_gives_a_row_with_its_ratio() -> None:
     out = subprocess.run(
         [sys.executable, str(SCRIPT), "--baseline", str(ROOT), "--candidate", str(ROOT),
@@ -39,7 +40,7 @@ def test_a_directory_that_is_no_checkout_is_refused_in_one_line(tmp_path) -> Non
     assert "Traceback" not in got.stderr
 
 
-@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="the script needs two cores")
+@NEEDS_TWO_CORES
 def test_a_side_that_fails_stops_the_other_instead_of_leaving_it_waiting(tmp_path) -> None:
     """A baseline checkout whose closed loop cannot even be imported: the candidate side, which
     would wait for the baseline to be warm forever, is stopped and the run names the side."""

@@ -39,14 +39,16 @@ def test_shipped_calibrations_are_the_registered_presets(name):
     assert doc["preset"] == preset_to_dict(PRESETS[name]) and PRESETS[name].name == name
     cal = doc["calibration"]
     assert cal["base_preset"] == name.removesuffix("_aux") and cal["trials"] >= 100 and cal["loss_after"] < cal["loss_before"]
-    # every fitted parameter the provenance names is a parameter of the preset
-    host, target = PRESETS[name].host, PRESETS[name].target
-    for key in cal["params"]:
+    _assert_params_are_fields(PRESETS[name], cal["params"])
+
+
+def _assert_params_are_fields(preset, params):
+    """Every parameter a provenance names (``host.x``, ``target.x`` or a preset field) is a
+    parameter of ``preset``."""
+    groups = {"host": preset.host, "target": preset.target}
+    for key in params:
         group, _, field = key.partition(".")
-        if field:
-            assert hasattr({"host": host, "target": target}[group], field), key
-        else:
-            assert hasattr(PRESETS[name], group), key
+        assert hasattr(groups[group], field) if field else hasattr(preset, group), key
 
 
 @pytest.mark.parametrize("name, base", [("us101_moderate_r10", "us101_moderate_aux"),
@@ -66,9 +68,7 @@ def test_searched_candidate_is_the_registered_preset(name, base):
     host, target = preset.host, preset.target
     assert host.aux_gain_spread > 0 and host.aux_speed_floor > 0 and host.pass_gain_cut > 0
     searched = set(doc["calibration"]["params"])
-    for key in searched:
-        group, _, field = key.partition(".")
-        assert hasattr({"host": host, "target": target}[group], field) if field else hasattr(preset, group), key
+    _assert_params_are_fields(preset, searched)
     if "traffic_speed" not in searched:
         assert preset.traffic_speed == prev.traffic_speed
     for group, now, before in (("host", host, prev.host), ("target", target, prev.target)):
