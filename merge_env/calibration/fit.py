@@ -186,14 +186,16 @@ OPTIONAL_SPACE: tuple[ParamSpec, ...] = (
     ParamSpec("host.aux_gain_spread", 0.0, 5.0),
     ParamSpec("host.aux_speed_floor", 0.0, 0.9),
     ParamSpec("host.pass_gain_cut", 0.0, 6.0),
+    ParamSpec("host.drop_floor", 0.0, 0.9),
     ParamSpec("target.pass_speed_gain", 0.0, 4.0),
 )
 """Parameters :func:`calibrate` fits only when they are named (``calibrate --params``), not by
 default: issue 24's round-10 host terms (the spread of the free auxiliary-lane speed gain by the
 host's desired speed [m/s], the floor of that driving as a share of its desired speed [-], the
-gain lowered while the target behind it passes [m/s]; all 0 = off in the shipped presets) and
-the passing target's speed gain [m/s]. Kept out of :data:`DEFAULT_SPACE` so that a default fit
-searches what it always searched."""
+gain lowered while the target behind it passes [m/s]; all 0 = off in the shipped presets), the
+round-14 floor of the drop behind a passing target as a share of the host's desired speed [-]
+(0 = off in every shipped preset) and the passing target's speed gain [m/s]. Kept out of
+:data:`DEFAULT_SPACE` so that a default fit searches what it always searched."""
 
 NAMED_SPACE: Mapping[str, ParamSpec] = {spec.path: spec for spec in (*DEFAULT_SPACE, *OPTIONAL_SPACE)}
 """Every parameter ``calibrate --params`` may name, by path."""

@@ -426,6 +426,13 @@ class HostModel:
             lets it by, so the pass takes less relative travel at the host's speed above the
             lane (the gain may fall below 0: the host then drives below its chosen lead's
             speed). 0 (default): off, bit for bit as before.
+        drop_floor: fraction of its desired speed below which the host dropping behind a
+            passing target alongside (``drop_speed``) does not aim [-] (issue 24, round 14):
+            the drop aims at ``max(v_target - drop_speed, drop_floor * host_desired)``. A driver
+            letting the car beside it by eases off to slot in behind it, but does not brake far
+            below its own pace where the lane beside it is slow (``drop_speed`` below a slow
+            target left the merger far below the lane: round 12's tails of the approach speed
+            and of the lead's speed difference). 0 (default): off, bit for bit as before.
     """
 
     crit_lead_median: float = 0.24
@@ -457,6 +464,7 @@ class HostModel:
     aux_gain_spread: float = 0.0
     aux_speed_floor: float = 0.0
     pass_gain_cut: float = 0.0
+    drop_floor: float = 0.0
 
     def __post_init__(self) -> None:
         _check("HostModel", self)
@@ -471,7 +479,7 @@ class HostModel:
                      ("crit_log_sd", "lc_log_sd", "forced_time", "forced_margin",
                       "seek_speed_gain", "sync_distance", "aux_speed_gain", "drop_speed",
                       "drop_reach", "aux_gain_spread", "aux_speed_floor",
-                      "pass_gain_cut"))
+                      "pass_gain_cut", "drop_floor"))
         if not self.nudge_max >= 0.2:  # the per-driver nudge is uniform in [0.2, nudge_max]
             raise ValueError(f"HostModel.nudge_max: must be >= 0.2 m, got {self.nudge_max!r}")
 

@@ -303,6 +303,7 @@ CONSTANTS = (
     "pass_cut",  # [m/s] issue 24: free aux-lane gain lowered while the target behind passes (0: off)
     "inatt",  # share of inattentive targets [-] (issue 22; 0: none)
     "inatt_c",  # courtesy below which a target is inattentive [logit units] (target_inattentive)
+    "drop_floor",  # [-] issue 24: the drop behind a passing target aims at least this share of desired speed (0: off)
 )
 """The packed scalar constants ``c (N_CONST,)`` by name, in index order (the kernels read
 ``c[KC.<name>]``, :data:`KC`). Where each value comes from is declared once
@@ -1067,6 +1068,9 @@ def gap_acceptance_rows(lo, hi, skip, st, ep, ov, c, tgt, nb, ga):
         dropping = c[KC.drop_dv] > 0.0 and has_lead and lead == 1 and dec == _PASS and lead_gap < 0.0
         if dropping:
             v_des = v_ld - c[KC.drop_dv]
+            # issue 24 (HostModel.drop_floor; 0 = off): not below a share of its desired speed
+            if c[KC.drop_floor] > 0.0:
+                v_des = _mx(v_des, c[KC.drop_floor] * hdes)
         a_ctrl = _mn(_mx(v_des - vh, -SEEK_DECEL), _mx(ha, SEEK_ACCEL))
         if lead_gap > 0.0:
             a_aim = _mn(_mx(a_idm, -SEEK_IDM_DECEL), a_ctrl)

@@ -338,6 +338,7 @@ CONSTANT_SOURCES: dict[str, ConstantSource] = {
     "pass_cut": lambda p: p.preset.host.pass_gain_cut,
     "inatt": lambda p: p.preset.target.inattentive_share,
     "inatt_c": lambda p: p.preset.target.inattentive_courtesy(),
+    "drop_floor": lambda p: p.preset.host.drop_floor,
 }
 """The source of each packed constant of :data:`merge_env.sim.kernels.CONSTANTS`, by name: an
 attribute of :class:`SimParams` (a preset, road, dynamics or time field, or one it derives), a

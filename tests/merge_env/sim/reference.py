@@ -285,6 +285,10 @@ def gap_acceptance(sim: SimState, params: SimParams, nb: tuple[NDArray[Any], ...
     # still alongside drops behind it drop_speed below its speed, not by station keeping
     dropping = (hm.drop_speed > 0.0) & has_lead & (lead == TARGET) & is_pass & (lead_gap < 0.0)
     v_des = np.where(dropping, v_ld - hm.drop_speed, v_des)
+    # issue 24 (HostModel.drop_floor; 0 = off): the drop aims no lower than that share of the
+    # host's desired speed
+    if hm.drop_floor > 0.0:
+        v_des = np.where(dropping, np.maximum(v_des, hm.drop_floor * d.host_desired), v_des)
     a_ctrl = _clip(v_des - vh, -K.SEEK_DECEL, np.maximum(ha, K.SEEK_ACCEL))
     a_aim = np.where(lead_gap > 0.0, np.minimum(np.maximum(a_idm, -K.SEEK_IDM_DECEL), a_ctrl), a_ctrl)
     a_aim = np.where(has_lead, a_aim, a_free)

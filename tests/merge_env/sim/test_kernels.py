@@ -153,13 +153,15 @@ HOST_TERMS = [  # (name, the base's host fields, the term's field and value)
     ("aux_speed_floor, spread on", {"aux_gain_spread": 2.0}, "aux_speed_floor", 0.6),
     ("pass_gain_cut, spread off", {"aux_gain_spread": 0.0}, "pass_gain_cut", 2.0),
     ("pass_gain_cut, spread on", {"aux_gain_spread": 2.0}, "pass_gain_cut", 2.0),
+    ("drop_floor, drop_speed on", {"drop_speed": 5.0}, "drop_floor", 0.5),
 ]
 """Issue 24's host terms on ``us101_moderate_aux``: ``drop_speed`` (dropping behind a passing
 target alongside), ``drop_reach`` (a passing target farther behind than that is not dropped
 behind yet), ``aux_gain_spread`` (the free auxiliary-lane speed gain spread by the host's
 desired-speed draw), ``aux_speed_floor`` (free auxiliary-lane driving at least that share of
-the host's desired speed) and ``pass_gain_cut`` (that gain lowered while the target behind the
-host passes), each alone or with another term."""
+the host's desired speed), ``pass_gain_cut`` (that gain lowered while the target behind the
+host passes) and ``drop_floor`` (the drop behind a passing target at least that share of the
+host's desired speed), each alone or with another term."""
 
 
 @pytest.mark.parametrize("base_fields, field, value", [t[1:] for t in HOST_TERMS],
@@ -170,7 +172,7 @@ def test_host_terms_identical(base_fields, field, value, numpy_path):
     ``drop_speed`` off (0), so that it simulates as before they existed."""
     shipped = get_preset("us101_moderate_aux")
     assert (shipped.host.drop_reach, shipped.host.aux_gain_spread, shipped.host.aux_speed_floor,
-            shipped.host.pass_gain_cut, shipped.aux_gain_slope()) == (0.0, 0.0, 0.0, 0.0, 0.0)
+            shipped.host.pass_gain_cut, shipped.aux_gain_slope(), shipped.host.drop_floor) == (0.0,) * 6
     base = replace(shipped, host=replace(shipped.host, **base_fields))
     preset = replace(base, host=replace(base.host, **{field: value}))
     if field == "aux_gain_spread":
