@@ -47,7 +47,7 @@ from merge_env.sim.draws import (
     draw,
     sampled,
 )
-from merge_env.sim.kernels import IDM_MIN_GAP, STANDOFF_CLIP, TG_CLIP, quintic
+from merge_env.sim.kernels import IDM_MIN_GAP, PASS_ACCEL_GAIN, STANDOFF_CLIP, TG_CLIP, quintic
 from merge_env.sim.preset_files import load_preset
 from merge_env.sim.state import TargetDecision
 
@@ -233,6 +233,17 @@ class TargetModel:
             draws): the targets whose latent ``courtesy`` lies below its ``inattentive_share``
             quantile (the least courteous drivers are the ones that do not give way;
             :meth:`merge_env.sim.drivers.TargetModel.inattentive_courtesy`). 0 (every shipped calibration): today's model exactly.
+        pass_accel_gain: how much a passing target's acceleration (its IDM with ``pass_headway``
+            / ``pass_speed_gain``) may exceed its own car following [m/s^2] (issue 24; >= 0, 0:
+            a passing target drives no harder than its car following). The default
+            :data:`merge_env.sim.kernels.PASS_ACCEL_GAIN` (1.0, every shipped calibration) is
+            the model as it was before the field existed.
+        pass_alongside_gain: how much more a passing target may accelerate while alongside the
+            host (its front past the host's rear, its rear not yet past the host's front, the host
+            not merged) [m/s^2] (issue 24; >= 0): its acceleration is at most ``pass_accel_gain
+            + pass_alongside_gain`` above its car following there (and at most its passing
+            IDM's, ``pass_speed_gain``), so that a pass, once alongside, is completed rather than
+            prolonged. 0 (every shipped calibration): off, the model as before.
     """
 
     bias: float = 0.0
@@ -253,6 +264,8 @@ class TargetModel:
     yield_gap: float = 1.0
     yield_headway: float = 1.0
     inattentive_share: float = 0.0
+    pass_accel_gain: float = PASS_ACCEL_GAIN
+    pass_alongside_gain: float = 0.0
 
     def __post_init__(self) -> None:
         _check("TargetModel", self)
@@ -265,7 +278,8 @@ class TargetModel:
         for name in ("urgency_range", "interact_gap", "pass_headway", "pass_speed_gain", "yield_headway"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"TargetModel.{name}: must be positive")
-        _check_signs("TargetModel", self, (), ("courtesy_sd", "noise_sd", "yield_gap"))
+        _check_signs("TargetModel", self, (), ("courtesy_sd", "noise_sd", "yield_gap", "pass_accel_gain",
+                                               "pass_alongside_gain"))
 
     def inattentive_courtesy(self) -> float:
         """The ``inattentive_share`` quantile of the courtesy law N(0, ``courtesy_sd``) [logit

@@ -303,6 +303,8 @@ CONSTANTS = (
     "pass_cut",  # [m/s] issue 24: free aux-lane gain lowered while the target behind passes (0: off)
     "inatt",  # share of inattentive targets [-] (issue 22; 0: none)
     "inatt_c",  # courtesy below which a target is inattentive [logit units] (target_inattentive)
+    "pacc",  # [m/s^2] issue 24: a passing target's acceleration above its car following (PASS_ACCEL_GAIN)
+    "palong",  # [m/s^2] issue 24: a passing target's extra acceleration gain alongside the host (0: off)
 )
 """The packed scalar constants ``c (N_CONST,)`` by name, in index order (the kernels read
 ``c[KC.<name>]``, :data:`KC`). Where each value comes from is declared once
@@ -335,7 +337,8 @@ PASS_MARGIN = 1.0
 resolves to pass."""
 PASS_ACCEL_GAIN = 1.0
 """A passing target accelerates (its IDM with ``pass_headway`` / ``pass_speed_gain``) at most
-this much above its own car following [m/s^2] (closing a gap, not a sprint)."""
+this much above its own car following [m/s^2] (closing a gap, not a sprint): the default of
+``TargetModel.pass_accel_gain`` (issue 24), which the kernels read (``c[KC.pacc]``)."""
 YIELD_DECEL = 3.5
 """Hardest braking of a yielding target following the host's rear [m/s^2] (a yield, not an
 emergency stop: the IDM's unbounded braking is floored here)."""
@@ -957,7 +960,13 @@ def target_decision_rows(lo, hi, skip, st, ep, inp, c, fol, acc, tgt):
         T1, a1, b1, s01, v01 = pf[P_T, b, 1], pf[P_A, b, 1], pf[P_B, b, 1], pf[P_S0, b, 1], pf[P_V0, b, 1]
         if dec == _PASS:
             acc_pass = _idm(vt, gap_t, dv_t, v01, T1 * c[KC.phead], a1 * c[KC.pgain], b1, s01, delta)
-            acc_t = _mn(acc_pass, acc_t + PASS_ACCEL_GAIN)
+            gain = c[KC.pacc]
+            # issue 24 (TargetModel.pass_alongside_gain; 0 = off): alongside the host (its
+            # front past the host's rear, its rear not yet past the host's front) it may
+            # accelerate that much more (completing the pass)
+            if c[KC.palong] > 0.0 and not_merged and xt > xh - lh and xt - lt < xh:
+                gain = gain + c[KC.palong]
+            acc_t = _mn(acc_pass, acc_t + gain)
         ms = st.dint[D_MERGE, b]
         since = (st.t[b] - ms) * dt if ms >= 0 else 0.0
         if dec == _YIELD and (not_merged or (xh - lh > xt and c[KC.yhead] != 1.0 and xh - lh - xt <= gap_t)):

@@ -338,6 +338,8 @@ CONSTANT_SOURCES: dict[str, ConstantSource] = {
     "pass_cut": lambda p: p.preset.host.pass_gain_cut,
     "inatt": lambda p: p.preset.target.inattentive_share,
     "inatt_c": lambda p: p.preset.target.inattentive_courtesy(),
+    "pacc": lambda p: p.preset.target.pass_accel_gain,
+    "palong": lambda p: p.preset.target.pass_alongside_gain,
 }
 """The source of each packed constant of :data:`merge_env.sim.kernels.CONSTANTS`, by name: an
 attribute of :class:`SimParams` (a preset, road, dynamics or time field, or one it derives), a

@@ -185,10 +185,17 @@ def target_decision(sim: SimState, params: SimParams, eps: NDArray[np.float64], 
     acc_t = acc[:, TARGET]
     if is_pass.any():
         # a passing target closes up: shorter headway, more acceleration, at most
-        # PASS_ACCEL_GAIN above its own car following
+        # pass_accel_gain (default PASS_ACCEL_GAIN) above its own car following
         acc_pass = idm_accel(vt, gap[:, TARGET], dv[:, TARGET], v01, T1 * tm.pass_headway,
                              a1 * tm.pass_speed_gain, b1, s01, d.delta)
-        acc_t = np.where(is_pass, np.minimum(acc_pass, acc_t + K.PASS_ACCEL_GAIN), acc_t)
+        gain = np.full(vt.shape, tm.pass_accel_gain)
+        # issue 24 (TargetModel.pass_alongside_gain; 0 = off): alongside the host (its front
+        # past the host's rear, its rear not yet past the host's front) it may accelerate that
+        # much more (completing the pass)
+        if tm.pass_alongside_gain > 0.0:
+            along = not_merged & (xt > xh - lh) & (xt - lt < xh)
+            gain = np.where(along, gain + tm.pass_alongside_gain, gain)
+        acc_t = np.where(is_pass, np.minimum(acc_pass, acc_t + gain), acc_t)
     # time since the merge frame [s] (0 before): squeezed headways relax back over it
     since = np.where(ds.merge_step >= 0, (sc.t - ds.merge_step) * dt, 0.0)
     yielding = is_yield & not_merged
