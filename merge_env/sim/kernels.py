@@ -53,7 +53,8 @@ slot 1 the target; the fixed numbers are the named model constants below (``MIN_
    with hysteresis (``enter`` to decide, ``switch`` to change its mind) while the host is past
    the gore and within ``interact_gap``. A host that fell ``PASS_MARGIN`` behind it has been
    passed; a merged host ahead has been yielded to. Passing, it closes up (shorter headway,
-   more acceleration, at most ``PASS_ACCEL_GAIN`` above its car following); yielding, it
+   more acceleration, at most ``pass_accel_gain``, by default ``PASS_ACCEL_GAIN``, above its car
+   following, and ``pass_alongside_gain`` more while alongside the host, issue 24); yielding, it
    follows the host's rear with its IDM (braking at most ``YIELD_DECEL``), and with a
    ``yield_headway`` below 1 keeps doing so after the merge, relaxing back to its own headway
    (:func:`seek_headway_factor`).

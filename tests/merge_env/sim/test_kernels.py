@@ -181,6 +181,50 @@ def test_host_terms_identical(base_fields, field, value, numpy_path):
     assert not all(a.host.equals(b.host) for a, b in zip(fast, plain))  # the term acts
 
 
+TARGET_TERMS = [  # (name, the base's target fields, the term's fields)
+    ("pass_accel_gain 0", {}, {"pass_accel_gain": 0.0}),
+    ("pass_accel_gain 2.5", {"pass_speed_gain": 4.0}, {"pass_accel_gain": 2.5}),
+    ("pass_alongside_gain", {"pass_speed_gain": 6.0}, {"pass_alongside_gain": 4.0}),
+    ("pass_alongside_gain, pass_accel_gain 0.5", {"pass_speed_gain": 6.0},
+     {"pass_accel_gain": 0.5, "pass_alongside_gain": 4.0}),
+]
+"""Issue 24's target terms on ``us101_moderate_r13`` (round 14, target side): ``pass_accel_gain``
+(a passing target's acceleration above its car following, the former constant
+``PASS_ACCEL_GAIN``) and ``pass_alongside_gain`` (that much more while alongside the host), each
+alone or with the other."""
+
+
+@pytest.mark.parametrize("base_fields, fields", [t[1:] for t in TARGET_TERMS], ids=[t[0] for t in TARGET_TERMS])
+def test_target_terms_identical(base_fields, fields, numpy_path):
+    """Each of :data:`TARGET_TERMS`: both paths agree bit for bit with it on, and the term acts
+    (the target's tracks differ from the base's); every shipped preset has both at their
+    defaults (``PASS_ACCEL_GAIN``, 0), so that it simulates as before they existed."""
+    from merge_env.sim.drivers import PRESETS
+    from merge_env.sim.kernels import PASS_ACCEL_GAIN
+
+    for name in PRESETS:
+        tm = get_preset(name).target
+        assert (tm.pass_accel_gain, tm.pass_alongside_gain) == (PASS_ACCEL_GAIN, 0.0), name
+    shipped = get_preset("us101_moderate_r13")
+    base = replace(shipped, target=replace(shipped.target, **base_fields))
+    preset = replace(base, target=replace(base.target, **fields))
+    seeds = list(range(40))
+    fast = _cases_on_both_paths(seeds, preset, numpy_path, more_than=30)
+    plain, _ = simulate_cases(seeds, base)
+    assert not all(a.target.equals(b.target) for a, b in zip(fast, plain))  # the term acts
+
+
+def test_target_terms_checked():
+    """``pass_accel_gain`` and ``pass_alongside_gain`` must be finite and >= 0."""
+    from merge_env.sim.drivers import TargetModel
+
+    for name in ("pass_accel_gain", "pass_alongside_gain"):
+        with pytest.raises(ValueError, match=name):
+            TargetModel(**{name: -0.1})
+        with pytest.raises(ValueError, match=name):
+            TargetModel(**{name: float("inf")})
+
+
 def test_squeezed_jam_distance_identical(numpy_path):
     """Issue 24's ``seek_jam`` (the squeezing host's jam distance shortened while it seeks and
     changes lane, relaxing after the merge): both paths agree bit for bit with it on, and the
