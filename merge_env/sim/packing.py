@@ -339,6 +339,8 @@ CONSTANT_SOURCES: dict[str, ConstantSource] = {
     "inatt": lambda p: p.preset.target.inattentive_share,
     "inatt_c": lambda p: p.preset.target.inattentive_courtesy(),
     "drop_floor": lambda p: p.preset.host.drop_floor,
+    "pacc": lambda p: p.preset.target.pass_accel_gain,
+    "palong": lambda p: p.preset.target.pass_alongside_gain,
 }
 """The source of each packed constant of :data:`merge_env.sim.kernels.CONSTANTS`, by name: an
 attribute of :class:`SimParams` (a preset, road, dynamics or time field, or one it derives), a
