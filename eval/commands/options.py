@@ -180,7 +180,8 @@ def add_preset_arguments(p: argparse.ArgumentParser, *, file_help: str) -> None:
                         "(i80_critical with targets that do not brake for a cut-in), us101_critical / "
                         "us101_inattentive (the same two made from us101_moderate), or the candidate "
                         "refits i80_congested_aux / us101_moderate_aux / us101_moderate_r10 / "
-                        "us101_moderate_r11 / us101_moderate_r13 (docs/calibration.md)")
+                        "us101_moderate_r11 / us101_moderate_r13 / us101_moderate_r15 "
+                        "(docs/calibration.md)")
     p.add_argument("--preset-file", default=None, metavar="PRESET.json", help=file_help)
 
 

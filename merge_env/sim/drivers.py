@@ -641,6 +641,10 @@ PRESETS: dict[str, DriverPreset] = {
     # speed (aux_gain_spread, aux_speed_gain, desired_ratio) that brings state speed p90 in
     # (docs/calibration.md, round 13); not the default
     "us101_moderate_r13": _shipped("us101_moderate_r13"),
+    # issue 24 round 15's candidate: us101_moderate_r13 with round 14's target terms
+    # (pass_accel_gain, pass_alongside_gain), a shorter patience and a gentler drop, searched
+    # under the acceptance rule (docs/calibration.md, round 15); not the default
+    "us101_moderate_r15": _shipped("us101_moderate_r15"),
     "free_flow": DriverPreset(
         # Free flow (inferred): ~29 m/s main-lane speed, ramp 15-28 m/s, Treiber's IDM defaults
         # with narrower spreads, critical gaps ~0.5-0.6 s (I-24 free-flow class), LC median 5 s.

@@ -74,7 +74,7 @@ def test_presets_and_their_speed_ranges():
     assert set(PRESETS) == {"i80_congested", "us101_moderate", "free_flow", "i80_critical", "i80_inattentive",
                             "us101_critical", "us101_inattentive", "i80_congested_aux",
                             "us101_moderate_aux", "us101_moderate_r10", "us101_moderate_r11",
-                            "us101_moderate_r13"}
+                            "us101_moderate_r13", "us101_moderate_r15"}
     lo = {k: p.traffic_speed[2] for k, p in PRESETS.items()}
     hi = {k: p.traffic_speed[3] for k, p in PRESETS.items()}
     # the mergers ride with the traffic: each site's band holds the NGSIM mergers' speeds

@@ -113,7 +113,7 @@ def _cases_on_both_paths(seeds, preset, numpy_path, more_than: int = -1):
 
 @pytest.mark.parametrize("preset", ["i80_congested", "us101_moderate", "free_flow", "us101_moderate_aux",
                                     "us101_moderate_r10", "us101_moderate_r11",
-                                    "us101_moderate_r13"])
+                                    "us101_moderate_r13", "us101_moderate_r15"])
 def test_simulate_cases_identical(preset, numpy_path):
     _cases_on_both_paths([3, 17, 101, 2024], preset, numpy_path)
 
@@ -199,14 +199,17 @@ alone or with the other."""
 @pytest.mark.parametrize("base_fields, fields", [t[1:] for t in TARGET_TERMS], ids=[t[0] for t in TARGET_TERMS])
 def test_target_terms_identical(base_fields, fields, numpy_path):
     """Each of :data:`TARGET_TERMS`: both paths agree bit for bit with it on, and the term acts
-    (the target's tracks differ from the base's); every shipped preset has both at their
-    defaults (``PASS_ACCEL_GAIN``, 0), so that it simulates as before they existed."""
+    (the target's tracks differ from the base's); every shipped preset but round 15's
+    candidate (which uses them) has both at their defaults (``PASS_ACCEL_GAIN``, 0), so that it
+    simulates as before they existed."""
     from merge_env.sim.drivers import PRESETS
     from merge_env.sim.kernels import PASS_ACCEL_GAIN
 
+    uses_them = {"us101_moderate_r15"}
     for name in PRESETS:
         tm = get_preset(name).target
-        assert (tm.pass_accel_gain, tm.pass_alongside_gain) == (PASS_ACCEL_GAIN, 0.0), name
+        off = (tm.pass_accel_gain, tm.pass_alongside_gain) == (PASS_ACCEL_GAIN, 0.0)
+        assert off != (name in uses_them), name
     shipped = get_preset("us101_moderate_r13")
     base = replace(shipped, target=replace(shipped.target, **base_fields))
     preset = replace(base, target=replace(base.target, **fields))

@@ -53,10 +53,11 @@ def _assert_params_are_fields(preset, params):
 
 @pytest.mark.parametrize("name, base", [("us101_moderate_r10", "us101_moderate_aux"),
                                         ("us101_moderate_r11", "us101_moderate_r10"),
-                                        ("us101_moderate_r13", "us101_moderate_r11")])
+                                        ("us101_moderate_r13", "us101_moderate_r11"),
+                                        ("us101_moderate_r15", "us101_moderate_r13")])
 def test_searched_candidate_is_the_registered_preset(name, base):
     """The candidates of issue 24's searches under the acceptance rule (round 10 from
-    ``us101_moderate_aux``, round 11 from round 10; not ``calibrate`` studies): the file is what
+    ``us101_moderate_aux``, each later one from the one before; not ``calibrate`` studies): the file is what
     ``save_preset`` writes for the registered preset, on its base's road and IDM, with the three
     round-10 host terms on, and only the fields its provenance names moved from the base."""
     path = resources.files("merge_env.sim").joinpath("calibrations", f"{name}.json")
