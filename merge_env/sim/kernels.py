@@ -155,6 +155,7 @@ __all__ = [
     "ResetRows",
     "VectorActions",
     "VectorSpec",
+    "alongside",
     "aux_free_weight",
     "bodies_overlap",
     "bookkeeping_rows",
@@ -495,11 +496,20 @@ def _ramp_width(x: float, c: NDArray[np.float64]) -> float:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def alongside(xi, li, xj, lj):
+    """Whether the bodies ``[x - length, x]`` of vehicles ``i`` and ``j`` overlap along the road
+    (front positions ``x``, lengths ``l`` [m]; touching ends do not count): the longitudinal
+    half of :func:`bodies_overlap`, and what "side by side" means for the standoff count and a
+    passing target alongside the host. Without branches (``&``)."""
+    return (xi > xj - lj) & (xi - li < xj)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def bodies_overlap(xi, yi, li, wi, xj, yj, lj, wj):
     """Whether the bodies ``[x - length, x] x [y - width / 2, y + width / 2]`` of vehicles ``i``
     and ``j`` overlap (touching edges do not count): the one collision test of every caller
     (the kernels, :mod:`merge_env.sim.dynamics`). Without branches (``&``)."""
-    return (xi > xj - lj) & (xi - li < xj) & (abs(yi - yj) < 0.5 * wi + 0.5 * wj)
+    return alongside(xi, li, xj, lj) & (abs(yi - yj) < 0.5 * wi + 0.5 * wj)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -966,7 +976,7 @@ def target_decision_rows(lo, hi, skip, st, ep, inp, c, fol, acc, tgt):
             # issue 24 (TargetModel.pass_alongside_gain; 0 = off): alongside the host (its
             # front past the host's rear, its rear not yet past the host's front) it may
             # accelerate that much more (completing the pass)
-            if c[KC.palong] > 0.0 and not_merged and xt > xh - lh and xt - lt < xh:
+            if c[KC.palong] > 0.0 and not_merged and alongside(xt, lt, xh, lh):
                 gain = gain + c[KC.palong]
             acc_t = _mn(acc_pass, acc_t + gain)
         ms = st.dint[D_MERGE, b]
@@ -1341,7 +1351,7 @@ def bookkeeping_rows(lo, hi, skip, st, ep, ov, c, tgt, ga, lc, out):
             continue
         nmode = mode_a[b]
         xh, lh, xt, lt = x[b, 0], length[b, 0], x[b, 1], length[b, 1]
-        side = st.dsmall[D_MODE, b] == _SEEK and (xh > xt - lt) and (xh - lh < xt)
+        side = st.dsmall[D_MODE, b] == _SEEK and alongside(xh, lh, xt, lt)
         tn = st.t[b] + 1
         out.t[b] = tn
         xhn, yhn = kin_n[0, b, 0], kin_n[1, b, 0]
